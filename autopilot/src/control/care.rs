@@ -1,0 +1,1 @@
+//! Continuous-time algebraic Riccati equation by the ordered real Schur method.

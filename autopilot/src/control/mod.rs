@@ -1,0 +1,3 @@
+//! Riccati solver, LQR attitude and position control, and motor mixing.
+
+pub mod care;

@@ -1,0 +1,1 @@
+//! Attitude, altitude and position estimation.

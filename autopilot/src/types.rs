@@ -1,0 +1,68 @@
+//! The plain structs that pass between the stages of one tick
+//! (sense → estimate → setpoint → control → safety → mix → output).
+
+use nalgebra::Vector3;
+
+/// One IMU sample in the body frame (FRD), after the mounting rotation.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ImuSample {
+    /// Angular rate, rad/s, body frame.
+    pub gyro_rad_s: Vector3<f64>,
+    /// Specific force, m/s², body frame (level and at rest it reads (0, 0, -9.81)).
+    pub accel_m_s2: Vector3<f64>,
+    /// Magnetic field in any consistent unit, body frame; `None` when no new sample.
+    pub mag: Option<Vector3<f64>>,
+}
+
+/// A position fix in the local NED frame (a GPS, motion capture or the simulator).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PositionFix {
+    pub pos_ned_m: Vector3<f64>,
+    pub vel_ned_m_s: Vector3<f64>,
+}
+
+/// Receiver channels as pulse widths, µs: roll, pitch, yaw, throttle, arm/kill switch.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RcInput {
+    pub channels_us: [u16; 5],
+}
+
+impl RcInput {
+    pub const ROLL: usize = 0;
+    pub const PITCH: usize = 1;
+    pub const YAW: usize = 2;
+    pub const THROTTLE: usize = 3;
+    pub const SWITCH: usize = 4;
+
+    /// The report's rule: the switch reads ARM above 1.4 ms.
+    pub fn switch_armed(&self) -> bool {
+        self.channels_us[Self::SWITCH] > 1400
+    }
+}
+
+/// What the hardware delivered this tick. `None` means nothing new arrived: the safety
+/// stage decides from the age of the last sample when a source counts as lost.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Sensors {
+    pub imu: Option<ImuSample>,
+    /// LIDAR range along the body z axis, m.
+    pub lidar_range_m: Option<f64>,
+    pub position: Option<PositionFix>,
+    pub rc: Option<RcInput>,
+}
+
+/// Motor commands as ESC pulse widths, µs (1000 = off, 2000 = full), motors 1..4.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Actuators {
+    pub motor_pw_us: [f64; 4],
+    /// Whether the motors may spin; when false every pulse is the off pulse.
+    pub armed: bool,
+}
+
+impl Actuators {
+    pub const OFF_US: f64 = 1000.0;
+
+    pub fn off() -> Self {
+        Actuators { motor_pw_us: [Self::OFF_US; 4], armed: false }
+    }
+}

@@ -1,0 +1,219 @@
+//! The single source of truth for parameter names, types, ranges, units and docs, and
+//! the vehicle file. The autopilot serves this table over MAVLink, the ground station
+//! shows and validates it, and the simulator reads the vehicle from `vehicle.toml`.
+
+mod table;
+pub mod vehicle;
+
+pub use table::TABLE;
+pub use vehicle::Vehicle;
+
+use std::collections::BTreeMap;
+
+/// Standard gravity, m/s².
+pub const GRAVITY_M_S2: f64 = 9.80665;
+
+/// How a parameter travels in PARAM_VALUE (MAV_PARAM_TYPE).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ParamKind {
+    Real32,
+    Int32,
+}
+
+/// One row of the parameter table.
+#[derive(Clone, Copy, Debug)]
+pub struct ParamDef {
+    /// At most 16 characters (MAVLink's param_id).
+    pub name: &'static str,
+    pub kind: ParamKind,
+    pub default: f64,
+    pub min: f64,
+    pub max: f64,
+    pub unit: &'static str,
+    pub doc: &'static str,
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    #[error("no parameter named {0}")]
+    Unknown(String),
+    #[error("{name} = {value} is not a finite number")]
+    NotFinite { name: &'static str, value: f64 },
+    #[error("{name} = {value} is out of range [{min}, {max}]")]
+    OutOfRange { name: &'static str, value: f64, min: f64, max: f64 },
+    #[error("{name} = {value} is not a whole number")]
+    NotInteger { name: &'static str, value: f64 },
+    #[error("parameter file line {line}: {message}")]
+    File { line: usize, message: String },
+}
+
+/// Index of a parameter in [`TABLE`] by name.
+pub fn index_of(name: &str) -> Option<usize> {
+    TABLE.iter().position(|p| p.name == name)
+}
+
+pub fn def(name: &str) -> Option<&'static ParamDef> {
+    TABLE.iter().find(|p| p.name == name)
+}
+
+impl ParamDef {
+    /// Checks a candidate value against type and range without changing anything.
+    pub fn check(&self, value: f64) -> Result<f64, ParamError> {
+        if !value.is_finite() {
+            return Err(ParamError::NotFinite { name: self.name, value });
+        }
+        if self.kind == ParamKind::Int32 && value.fract() != 0.0 {
+            return Err(ParamError::NotInteger { name: self.name, value });
+        }
+        if value < self.min || value > self.max {
+            return Err(ParamError::OutOfRange {
+                name: self.name,
+                value,
+                min: self.min,
+                max: self.max,
+            });
+        }
+        Ok(value)
+    }
+}
+
+/// Current values, index-aligned with [`TABLE`]; the count never changes (QGC relies on it).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParamSet {
+    values: Vec<f64>,
+}
+
+impl Default for ParamSet {
+    fn default() -> Self {
+        ParamSet { values: TABLE.iter().map(|p| p.default).collect() }
+    }
+}
+
+impl ParamSet {
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    /// Value by name; panics on a name missing from the table, which is a programming error.
+    pub fn get(&self, name: &str) -> f64 {
+        let i = index_of(name).unwrap_or_else(|| panic!("parameter {name} is not in the table"));
+        self.values[i]
+    }
+
+    pub fn get_index(&self, index: usize) -> Option<(&'static ParamDef, f64)> {
+        Some((TABLE.get(index)?, self.values[index]))
+    }
+
+    pub fn try_get(&self, name: &str) -> Result<f64, ParamError> {
+        index_of(name).map(|i| self.values[i]).ok_or_else(|| ParamError::Unknown(name.to_string()))
+    }
+
+    /// Sets a value after checking it; returns the old value. A refused value changes nothing.
+    pub fn set(&mut self, name: &str, value: f64) -> Result<f64, ParamError> {
+        let i = index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
+        let checked = TABLE[i].check(value)?;
+        Ok(std::mem::replace(&mut self.values[i], checked))
+    }
+
+    /// Values that differ from the defaults, by name, as they are saved.
+    pub fn changed(&self) -> BTreeMap<&'static str, f64> {
+        TABLE
+            .iter()
+            .zip(&self.values)
+            .filter(|(p, v)| **v != p.default)
+            .map(|(p, v)| (p.name, *v))
+            .collect()
+    }
+
+    /// Every value as a TOML table `NAME = value`, sorted by name.
+    pub fn to_toml(&self) -> String {
+        let mut out = String::from("# Parameters (see params/src/table.rs for ranges and docs)\n");
+        let mut rows: Vec<_> = TABLE.iter().zip(&self.values).collect();
+        rows.sort_by_key(|(p, _)| p.name);
+        for (p, v) in rows {
+            match p.kind {
+                ParamKind::Int32 => out.push_str(&format!("{} = {}\n", p.name, *v as i64)),
+                ParamKind::Real32 => out.push_str(&format!("{} = {:?}\n", p.name, v)),
+            }
+        }
+        out
+    }
+
+    /// Reads `NAME = value` lines over the defaults. Every name and value is checked; the
+    /// first bad one is reported with its line and nothing is applied.
+    pub fn from_toml(text: &str) -> Result<ParamSet, ParamError> {
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| ParamError::File {
+            line: e.span().map(|s| line_of(text, s.start)).unwrap_or(0),
+            message: e.message().to_string(),
+        })?;
+        let mut set = ParamSet::default();
+        for (name, value) in &table {
+            let line = text
+                .lines()
+                .position(|l| l.trim_start().starts_with(name.as_str()))
+                .map(|i| i + 1)
+                .unwrap_or(0);
+            let number = match value {
+                toml::Value::Float(f) => *f,
+                toml::Value::Integer(i) => *i as f64,
+                other => {
+                    return Err(ParamError::File {
+                        line,
+                        message: format!("{name} must be a number, not {}", other.type_str()),
+                    })
+                }
+            };
+            set.set(name, number)
+                .map_err(|e| ParamError::File { line, message: e.to_string() })?;
+        }
+        Ok(set)
+    }
+}
+
+fn line_of(text: &str, byte: usize) -> usize {
+    text[..byte.min(text.len())].matches('\n').count() + 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_fit_mavlink_and_are_unique() {
+        for (i, p) in TABLE.iter().enumerate() {
+            assert!(p.name.len() <= 16, "{} is longer than 16", p.name);
+            assert!(p.min <= p.default && p.default <= p.max, "{} default out of range", p.name);
+            assert!(!p.doc.is_empty() && !p.unit.is_empty(), "{} lacks doc/unit", p.name);
+            assert_eq!(index_of(p.name), Some(i), "{} appears twice", p.name);
+        }
+    }
+
+    #[test]
+    fn refused_values_keep_the_old_one() {
+        let mut set = ParamSet::default();
+        let old = set.get("ATT_LQR_R");
+        assert!(matches!(set.set("ATT_LQR_R", -5.0), Err(ParamError::OutOfRange { .. })));
+        assert!(matches!(set.set("ATT_LQR_R", f64::NAN), Err(ParamError::NotFinite { .. })));
+        assert!(matches!(set.set("ATT_LQR_R", f64::INFINITY), Err(ParamError::NotFinite { .. })));
+        assert!(matches!(set.set("NO_SUCH", 1.0), Err(ParamError::Unknown(_))));
+        assert_eq!(set.get("ATT_LQR_R"), old);
+        assert_eq!(set.set("ATT_LQR_R", 0.5), Ok(old));
+        assert_eq!(set.get("ATT_LQR_R"), 0.5);
+    }
+
+    #[test]
+    fn toml_round_trip_and_bad_line_named() {
+        let mut set = ParamSet::default();
+        set.set("MIS_TAKEOFF_ALT", 1.5).unwrap();
+        let back = ParamSet::from_toml(&set.to_toml()).unwrap();
+        assert_eq!(back, set);
+        let err = ParamSet::from_toml("MIS_TAKEOFF_ALT = 1.0\nATT_LQR_R = -1\n").unwrap_err();
+        assert_eq!(err.to_string().split(':').next().unwrap(), "parameter file line 2");
+        let err = ParamSet::from_toml("MIS_TAKEOFF_ALT = [1\n").unwrap_err();
+        assert!(matches!(err, ParamError::File { line: 1, .. }), "{err}");
+    }
+}

@@ -1,0 +1,215 @@
+//! The vehicle file: airframe, motors and sensor noise, read by the simulator and by the
+//! autopilot's mixer. Frames: body FRD, world NED. Units are SI unless a name says so.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The vehicle file shipped with the repository: the report's Phantom 1.
+pub const DEFAULT_VEHICLE_TOML: &str = include_str!("../vehicle.toml");
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Vehicle {
+    pub mass_kg: f64,
+    /// Principal moments of inertia about body x, y, z, kg·m².
+    pub inertia_kg_m2: [f64; 3],
+    /// Distance from each rotor to the body x and y axes, m.
+    pub arm_m: f64,
+    pub motor: Motor,
+    pub drag: Drag,
+    pub sensors: Sensors,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Motor {
+    /// Thrust per rotor per millisecond of pulse above `pw_min_ms`, N/ms.
+    pub thrust_slope_n_per_ms: f64,
+    /// Pulse width at which the ESC stops the motor, ms.
+    pub pw_min_ms: f64,
+    /// Pulse width for full throttle, ms.
+    pub pw_max_ms: f64,
+    /// ESC update rate, Hz.
+    pub esc_rate_hz: f64,
+    /// Rotor speed at full throttle, rad/s.
+    pub omega_max_rad_s: f64,
+    /// First-order spin-up lag of the rotor speed, s.
+    pub time_constant_s: f64,
+    /// Drag torque per newton of thrust, m (b/k).
+    pub torque_per_thrust_m: f64,
+    /// Spin direction seen from above, +1 clockwise, per motor 1..4.
+    pub spin: [i8; 4],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Drag {
+    /// Linear drag force per m/s of airspeed, N·s/m.
+    pub linear_n_per_m_s: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sensors {
+    pub imu_rate_hz: f64,
+    /// Gyro white noise, standard deviation per sample, rad/s.
+    pub gyro_noise_rad_s: f64,
+    /// Initial gyro bias, rad/s.
+    pub gyro_bias_rad_s: [f64; 3],
+    /// Gyro bias random walk, rad/s per sqrt(s).
+    pub gyro_bias_walk_rad_s2: f64,
+    /// Accelerometer white noise per sample, m/s².
+    pub accel_noise_m_s2: f64,
+    pub accel_bias_m_s2: [f64; 3],
+    /// Accelerometer bias random walk, m/s² per sqrt(s).
+    pub accel_bias_walk_m_s3: f64,
+    /// Magnetometer white noise per sample, in field units.
+    pub mag_noise: f64,
+    /// Earth's field in NED, in field units.
+    pub mag_field_ned: [f64; 3],
+    /// Hard-iron offset added in the sensor frame.
+    pub mag_hard_iron: [f64; 3],
+    /// Soft-iron matrix applied to the body-frame field (rows).
+    pub mag_soft_iron: [[f64; 3]; 3],
+    /// Rotor vibration amplitude at full rotor speed, m/s²; it scales with speed².
+    pub vibration_m_s2: f64,
+    pub lidar_rate_hz: f64,
+    pub lidar_noise_m: f64,
+    pub lidar_max_m: f64,
+    pub position_rate_hz: f64,
+    pub position_noise_m: f64,
+    pub velocity_noise_m_s: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum VehicleError {
+    #[error("cannot read vehicle file {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("vehicle file {path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("vehicle file {path}: {field} = {value} is not physical ({why})")]
+    Invalid { path: String, field: &'static str, value: f64, why: &'static str },
+}
+
+impl Default for Vehicle {
+    fn default() -> Self {
+        Vehicle::from_toml_str(DEFAULT_VEHICLE_TOML, "params/vehicle.toml")
+            .expect("the shipped vehicle file is valid")
+    }
+}
+
+impl Vehicle {
+    pub fn load(path: &Path) -> Result<Self, VehicleError> {
+        let text = std::fs::read_to_string(path).map_err(|source| VehicleError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Parses and checks a vehicle file; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, VehicleError> {
+        let v: Vehicle = toml::from_str(text).map_err(|e| VehicleError::Parse {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        v.validate(origin)?;
+        Ok(v)
+    }
+
+    fn validate(&self, origin: &str) -> Result<(), VehicleError> {
+        let positive: [(&'static str, f64); 9] = [
+            ("mass_kg", self.mass_kg),
+            ("inertia_kg_m2[0]", self.inertia_kg_m2[0]),
+            ("inertia_kg_m2[1]", self.inertia_kg_m2[1]),
+            ("inertia_kg_m2[2]", self.inertia_kg_m2[2]),
+            ("arm_m", self.arm_m),
+            ("motor.thrust_slope_n_per_ms", self.motor.thrust_slope_n_per_ms),
+            ("motor.omega_max_rad_s", self.motor.omega_max_rad_s),
+            ("motor.time_constant_s", self.motor.time_constant_s),
+            ("sensors.imu_rate_hz", self.sensors.imu_rate_hz),
+        ];
+        for (field, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(VehicleError::Invalid {
+                    path: origin.to_string(),
+                    field,
+                    value,
+                    why: "must be a positive number",
+                });
+            }
+        }
+        if !(self.motor.pw_max_ms > self.motor.pw_min_ms) {
+            return Err(VehicleError::Invalid {
+                path: origin.to_string(),
+                field: "motor.pw_max_ms",
+                value: self.motor.pw_max_ms,
+                why: "must exceed motor.pw_min_ms",
+            });
+        }
+        if self.max_total_thrust_n() <= self.mass_kg * crate::GRAVITY_M_S2 {
+            return Err(VehicleError::Invalid {
+                path: origin.to_string(),
+                field: "motor.thrust_slope_n_per_ms",
+                value: self.motor.thrust_slope_n_per_ms,
+                why: "four rotors at full throttle cannot lift the mass",
+            });
+        }
+        if self.motor.spin.iter().any(|s| s.abs() != 1) || self.motor.spin.iter().sum::<i8>() != 0 {
+            return Err(VehicleError::Invalid {
+                path: origin.to_string(),
+                field: "motor.spin",
+                value: f64::NAN,
+                why: "each entry is +1 or -1, two of each",
+            });
+        }
+        Ok(())
+    }
+
+    /// Thrust of one rotor at full throttle, N.
+    pub fn max_rotor_thrust_n(&self) -> f64 {
+        self.motor.thrust_slope_n_per_ms * (self.motor.pw_max_ms - self.motor.pw_min_ms)
+    }
+
+    pub fn max_total_thrust_n(&self) -> f64 {
+        4.0 * self.max_rotor_thrust_n()
+    }
+
+    /// Thrust coefficient k in T = k·ω², N/(rad/s)².
+    pub fn thrust_coeff(&self) -> f64 {
+        self.max_rotor_thrust_n() / (self.motor.omega_max_rad_s * self.motor.omega_max_rad_s)
+    }
+
+    /// Pulse width that holds hover, ms.
+    pub fn hover_pw_ms(&self) -> f64 {
+        self.motor.pw_min_ms
+            + self.mass_kg * crate::GRAVITY_M_S2 / 4.0 / self.motor.thrust_slope_n_per_ms
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_vehicle_hovers_near_report_pulse() {
+        let v = Vehicle::default();
+        let hover = v.hover_pw_ms();
+        assert!((hover - 1.428).abs() < 0.002, "hover at {hover} ms");
+        assert!((v.max_total_thrust_n() / (v.mass_kg * crate::GRAVITY_M_S2) - 2.336).abs() < 0.01);
+    }
+
+    #[test]
+    fn vehicle_too_heavy_to_lift_is_refused() {
+        let text = DEFAULT_VEHICLE_TOML.replace("mass_kg = 1.0", "mass_kg = 3.0");
+        let err = Vehicle::from_toml_str(&text, "test.toml").unwrap_err().to_string();
+        assert!(err.contains("cannot lift"), "{err}");
+    }
+
+    #[test]
+    fn unknown_field_is_named() {
+        let text = format!("{DEFAULT_VEHICLE_TOML}\nmass_lb = 2.2\n");
+        let err = Vehicle::from_toml_str(&text, "test.toml").unwrap_err().to_string();
+        assert!(err.contains("mass_lb"), "{err}");
+    }
+}

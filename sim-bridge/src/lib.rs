@@ -1,0 +1,1 @@
+//! Quadrotor physics and sensor models.
