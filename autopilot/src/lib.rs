@@ -3,6 +3,8 @@
 
 pub mod control;
 pub mod estimator;
+pub mod mission;
+pub mod safety;
 pub mod types;
 
 pub use types::*;

@@ -79,6 +79,30 @@ pub struct Sensors {
     pub position_rate_hz: f64,
     pub position_noise_m: f64,
     pub velocity_noise_m_s: f64,
+    /// Magnetometer sample rate, Hz (the MPU-9250's AK8963 runs at 100 Hz); IMU samples
+    /// in between carry no magnetometer reading.
+    #[serde(default = "default_mag_rate_hz")]
+    pub mag_rate_hz: f64,
+    /// Rotor vibration on the gyro at full rotor speed, rad/s; it scales with speed².
+    #[serde(default = "default_gyro_vibration_rad_s")]
+    pub gyro_vibration_rad_s: f64,
+    /// The LIDAR gives no reading when its axis (body z) is tilted further than this
+    /// from the vertical, degrees.
+    #[serde(default = "default_lidar_max_tilt_deg")]
+    pub lidar_max_tilt_deg: f64,
+}
+
+// Defaults for fields added after the first vehicle files, so those still load.
+fn default_mag_rate_hz() -> f64 {
+    100.0
+}
+
+fn default_gyro_vibration_rad_s() -> f64 {
+    0.02
+}
+
+fn default_lidar_max_tilt_deg() -> f64 {
+    60.0
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -204,6 +228,23 @@ mod tests {
         let text = DEFAULT_VEHICLE_TOML.replace("mass_kg = 1.0", "mass_kg = 3.0");
         let err = Vehicle::from_toml_str(&text, "test.toml").unwrap_err().to_string();
         assert!(err.contains("cannot lift"), "{err}");
+    }
+
+    #[test]
+    fn vehicle_file_without_the_later_sensor_fields_still_loads() {
+        let text: String = DEFAULT_VEHICLE_TOML
+            .lines()
+            .filter(|l| {
+                !l.starts_with("mag_rate_hz")
+                    && !l.starts_with("gyro_vibration_rad_s")
+                    && !l.starts_with("lidar_max_tilt_deg")
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        let v = Vehicle::from_toml_str(&text, "old.toml").unwrap();
+        assert_eq!(v.sensors.mag_rate_hz, 100.0);
+        assert_eq!(v.sensors.gyro_vibration_rad_s, 0.02);
+        assert_eq!(v.sensors.lidar_max_tilt_deg, 60.0);
     }
 
     #[test]

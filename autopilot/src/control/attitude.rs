@@ -1,0 +1,308 @@
+//! Attitude LQR on the error quaternion, relinearized and re-solved every tick.
+//!
+//! The report regulated q − q_ref in the world frame, which couples the axes once the
+//! vehicle has yawed and made its controller ring or fail at large yaw. Here the state is
+//! the body-frame error quaternion q_e = q_ref* ⊗ q (sign chosen so w ≥ 0) and the rate
+//! error, so the problem the Riccati solver sees depends only on the error, never on the
+//! heading. At ω = 0 the linearization at any q_e is an orthogonal change of coordinates of
+//! the one at identity, so the law reduces to τ = −K_q·vec(q_e) − K_ω·ω_e, the classic
+//! almost-globally stable quaternion feedback; at ω ≠ 0 the re-solve adds the gyroscopic
+//! and kinematic coupling terms.
+
+use super::care::{lqr, CareError};
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3, Vector4};
+
+/// LQR weights of the attitude loop (parameters ATT_LQR_*).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttitudeWeights {
+    /// Weight on each error-quaternion component.
+    pub q_ang: f64,
+    /// Weight on each body-rate error component.
+    pub q_rate: f64,
+    /// Scale of the yaw component's weight relative to `q_ang`.
+    pub q_yaw_scale: f64,
+    /// Weight on each of the four inputs (three torques, one virtual).
+    pub r: f64,
+}
+
+/// Integrator settings of the attitude loop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttitudeIntegrator {
+    /// Torque per radian-second of error, N·m/(rad·s).
+    pub gain: f64,
+    /// Limit on the integrated torque per axis, N·m.
+    pub limit_n_m: f64,
+}
+
+pub type Gain = SMatrix<f64, 4, 7>;
+
+pub struct AttitudeLqr {
+    inertia_kg_m2: Vector3<f64>,
+    weights: AttitudeWeights,
+    q_mat: SMatrix<f64, 7, 7>,
+    r_mat: SMatrix<f64, 4, 4>,
+    integrator: AttitudeIntegrator,
+    integral_n_m: Vector3<f64>,
+    /// The last gain that solved; kept when a tick's solve fails.
+    gain: Gain,
+    solve_failures: u64,
+}
+
+/// Error quaternion q_ref* ⊗ q in the hemisphere w ≥ 0, as (w, x, y, z).
+pub fn error_quaternion(q: &UnitQuaternion<f64>, q_ref: &UnitQuaternion<f64>) -> Vector4<f64> {
+    let e = (q_ref.inverse() * q).into_inner();
+    let s = if e.w < 0.0 { -1.0 } else { 1.0 };
+    Vector4::new(s * e.w, s * e.i, s * e.j, s * e.k)
+}
+
+/// Linearized error dynamics at (q_e, ω): state [q_e (4); ω (3)], inputs [τ (3); virtual].
+/// q̇ = ½ q ⊗ (0, ω) and J ω̇ = τ − ω × Jω; the virtual input acts along q_e, the one
+/// direction the quaternion kinematics cannot move (Lustosa et al.; report eq. 51).
+pub fn linearize(
+    q_e: &Vector4<f64>,
+    omega: &Vector3<f64>,
+    inertia_kg_m2: &Vector3<f64>,
+) -> (SMatrix<f64, 7, 7>, SMatrix<f64, 7, 4>) {
+    let (w, x, y, z) = (q_e[0], q_e[1], q_e[2], q_e[3]);
+    let (p, q, r) = (omega[0], omega[1], omega[2]);
+    let mut a = SMatrix::<f64, 7, 7>::zeros();
+    // ∂q̇/∂q = ½ Ω(ω) (report eq. 39, for q ⊗ ω with ω in the body frame).
+    let omega_mat = SMatrix::<f64, 4, 4>::new(
+        0.0, -p, -q, -r, //
+        p, 0.0, r, -q, //
+        q, -r, 0.0, p, //
+        r, q, -p, 0.0,
+    ) * 0.5;
+    a.fixed_view_mut::<4, 4>(0, 0).copy_from(&omega_mat);
+    // ∂q̇/∂ω = ½ Ξ(q) (report eq. 40, whose printed last row has a slip).
+    let xi = SMatrix::<f64, 4, 3>::new(
+        -x, -y, -z, //
+        w, -z, y, //
+        z, w, -x, //
+        -y, x, w,
+    ) * 0.5;
+    a.fixed_view_mut::<4, 3>(0, 4).copy_from(&xi);
+    // ∂ω̇/∂ω = J⁻¹([Jω]× − [ω]× J), the derivative of −J⁻¹(ω × Jω).
+    let j = Matrix3::from_diagonal(inertia_kg_m2);
+    let j_inv = Matrix3::from_diagonal(&inertia_kg_m2.map(|v| 1.0 / v));
+    let jw = j * omega;
+    let dw = j_inv * (jw.cross_matrix() - omega.cross_matrix() * j);
+    a.fixed_view_mut::<3, 3>(4, 4).copy_from(&dw);
+
+    let mut b = SMatrix::<f64, 7, 4>::zeros();
+    b.fixed_view_mut::<3, 3>(4, 0).copy_from(&j_inv);
+    b.fixed_view_mut::<4, 1>(0, 3).copy_from(q_e);
+    (a, b)
+}
+
+impl AttitudeLqr {
+    /// Builds the controller; refuses weights for which the hover problem has no solution.
+    pub fn new(
+        inertia_kg_m2: Vector3<f64>,
+        weights: AttitudeWeights,
+        integrator: AttitudeIntegrator,
+    ) -> Result<Self, CareError> {
+        let (q_mat, r_mat) = weight_matrices(&weights);
+        let gain = hover_gain(&inertia_kg_m2, &q_mat, &r_mat)?;
+        Ok(AttitudeLqr {
+            inertia_kg_m2,
+            weights,
+            q_mat,
+            r_mat,
+            integrator,
+            integral_n_m: Vector3::zeros(),
+            gain,
+            solve_failures: 0,
+        })
+    }
+
+    /// Changes the weights live. A set that leaves the Riccati equation unsolvable is
+    /// refused and the old weights and gains stay.
+    pub fn set_weights(&mut self, weights: AttitudeWeights) -> Result<(), CareError> {
+        let (q_mat, r_mat) = weight_matrices(&weights);
+        let gain = hover_gain(&self.inertia_kg_m2, &q_mat, &r_mat)?;
+        self.weights = weights;
+        self.q_mat = q_mat;
+        self.r_mat = r_mat;
+        self.gain = gain;
+        Ok(())
+    }
+
+    pub fn weights(&self) -> AttitudeWeights {
+        self.weights
+    }
+
+    pub fn set_integrator(&mut self, integrator: AttitudeIntegrator) {
+        self.integrator = integrator;
+        self.integral_n_m = self.integral_n_m.map(|v| v.clamp(-integrator.limit_n_m, integrator.limit_n_m));
+    }
+
+    pub fn reset_integrator(&mut self) {
+        self.integral_n_m = Vector3::zeros();
+    }
+
+    /// The gain used on the last tick (rows: τx, τy, τz, virtual).
+    pub fn gain(&self) -> &Gain {
+        &self.gain
+    }
+
+    /// Ticks whose re-solve failed and fell back to the previous gain.
+    pub fn solve_failures(&self) -> u64 {
+        self.solve_failures
+    }
+
+    /// One tick: body torque, N·m, that drives `q` (body→NED) to `q_ref` and the body rate
+    /// to `rate_ref_rad_s`. `integrate` is false on the ground so the integrator cannot wind up.
+    pub fn update(
+        &mut self,
+        q: &UnitQuaternion<f64>,
+        rate_rad_s: &Vector3<f64>,
+        q_ref: &UnitQuaternion<f64>,
+        rate_ref_rad_s: &Vector3<f64>,
+        dt_s: f64,
+        integrate: bool,
+    ) -> Vector3<f64> {
+        let q_e = error_quaternion(q, q_ref);
+        let (a, b) = linearize(&q_e, rate_rad_s, &self.inertia_kg_m2);
+        match lqr::<7, 4, 14>(&a, &b, &self.q_mat, &self.r_mat) {
+            Ok((k, _)) => self.gain = k,
+            // A singular relinearization (it has not happened in tests) keeps the last gain.
+            Err(_) => self.solve_failures += 1,
+        }
+        let mut x = SMatrix::<f64, 7, 1>::zeros();
+        x[0] = q_e[0] - 1.0;
+        x.fixed_view_mut::<3, 1>(1, 0).copy_from(&q_e.fixed_rows::<3>(1));
+        x.fixed_view_mut::<3, 1>(4, 0).copy_from(&(rate_rad_s - rate_ref_rad_s));
+        let u = -self.gain * x;
+        // Small-angle error vector, rad: 2·vec(q_e).
+        let err_rad = 2.0 * Vector3::new(q_e[1], q_e[2], q_e[3]);
+        if integrate && self.integrator.gain > 0.0 {
+            let lim = self.integrator.limit_n_m;
+            self.integral_n_m -= self.integrator.gain * err_rad * dt_s;
+            self.integral_n_m = self.integral_n_m.map(|v| v.clamp(-lim, lim));
+        }
+        Vector3::new(u[0], u[1], u[2]) + self.integral_n_m
+    }
+}
+
+fn weight_matrices(w: &AttitudeWeights) -> (SMatrix<f64, 7, 7>, SMatrix<f64, 4, 4>) {
+    let diag = SMatrix::<f64, 7, 1>::from_column_slice(&[
+        w.q_ang,
+        w.q_ang,
+        w.q_ang,
+        w.q_ang * w.q_yaw_scale,
+        w.q_rate,
+        w.q_rate,
+        w.q_rate,
+    ]);
+    (SMatrix::from_diagonal(&diag), SMatrix::<f64, 4, 4>::identity() * w.r)
+}
+
+fn hover_gain(
+    inertia: &Vector3<f64>,
+    q_mat: &SMatrix<f64, 7, 7>,
+    r_mat: &SMatrix<f64, 4, 4>,
+) -> Result<Gain, CareError> {
+    let (a, b) = linearize(&Vector4::new(1.0, 0.0, 0.0, 0.0), &Vector3::zeros(), inertia);
+    lqr::<7, 4, 14>(&a, &b, q_mat, r_mat).map(|(k, _)| k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report_inertia() -> Vector3<f64> {
+        Vector3::new(0.081, 0.081, 0.142)
+    }
+
+    fn defaults() -> AttitudeLqr {
+        AttitudeLqr::new(
+            report_inertia(),
+            AttitudeWeights { q_ang: 40.0, q_rate: 0.05, q_yaw_scale: 1.0, r: 0.1 },
+            AttitudeIntegrator { gain: 0.0, limit_n_m: 0.1 },
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn roll_error_gives_restoring_roll_torque_only() {
+        let mut c = defaults();
+        let q = UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0);
+        let tau = c.update(&q, &Vector3::zeros(), &UnitQuaternion::identity(), &Vector3::zeros(), 0.001, false);
+        assert!(tau.x < -0.1, "rolled right must torque left: {tau}");
+        assert!(tau.y.abs() < 1e-9 && tau.z.abs() < 1e-9, "{tau}");
+    }
+
+    #[test]
+    fn law_is_heading_invariant() {
+        // The same error seen at four headings gives the same body torque.
+        let mut c = defaults();
+        let err = UnitQuaternion::from_euler_angles(0.05, -0.08, 0.02);
+        let rate = Vector3::new(0.3, -0.2, 0.1);
+        let mut first = None;
+        for yaw_deg in [0.0_f64, 90.0, 170.0, 180.0] {
+            let q_ref = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians());
+            let tau = c.update(&(q_ref * err), &rate, &q_ref, &Vector3::zeros(), 0.001, false);
+            let first = *first.get_or_insert(tau);
+            assert!((tau - first).norm() < 1e-9, "yaw {yaw_deg}: {tau} vs {first}");
+        }
+    }
+
+    #[test]
+    fn hover_gain_matches_the_closed_form_per_axis() {
+        // At hover each axis is θ̈ = τ/J with cost q_ang·(θ/2)² + q_rate·ω² + r·τ²:
+        // k_θ = sqrt(q_ang/4/r) N·m/rad.
+        let c = defaults();
+        let k = c.gain();
+        let k_theta = (40.0_f64 / 4.0 / 0.1).sqrt();
+        // The gain on vec(q) = θ/2 is twice the gain on θ.
+        assert!((k[(0, 1)] / 2.0 - k_theta).abs() < 1e-6, "{}", k[(0, 1)]);
+        let j = 0.081;
+        let k_omega = (0.05 / 0.1 + 2.0 * k_theta * j).sqrt();
+        assert!((k[(0, 4)] - k_omega).abs() < 1e-6, "{} vs {k_omega}", k[(0, 4)]);
+    }
+
+    #[test]
+    fn refused_weights_keep_old_gains() {
+        let mut c = defaults();
+        let before = *c.gain();
+        let bad = AttitudeWeights { q_ang: 40.0, q_rate: 0.05, q_yaw_scale: 1.0, r: -1.0 };
+        assert!(c.set_weights(bad).is_err());
+        assert_eq!(*c.gain(), before);
+        assert_eq!(c.weights().r, 0.1);
+        let stiffer = AttitudeWeights { q_ang: 160.0, ..c.weights() };
+        c.set_weights(stiffer).unwrap();
+        assert!(c.gain()[(0, 1)] > 1.9 * before[(0, 1)]);
+    }
+
+    #[test]
+    fn hemisphere_is_chosen_for_the_short_way() {
+        let q_ref = UnitQuaternion::identity();
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 3.0);
+        let minus_q = UnitQuaternion::new_unchecked(-q.into_inner());
+        assert_eq!(error_quaternion(&q, &q_ref), error_quaternion(&minus_q, &q_ref));
+        assert!(error_quaternion(&q, &q_ref)[0] >= 0.0);
+    }
+
+    #[test]
+    fn integrator_removes_a_constant_disturbance_direction() {
+        let mut c = AttitudeLqr::new(
+            report_inertia(),
+            AttitudeWeights { q_ang: 40.0, q_rate: 0.05, q_yaw_scale: 1.0, r: 0.1 },
+            AttitudeIntegrator { gain: 0.5, limit_n_m: 0.05 },
+        )
+        .unwrap();
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.02, 0.0);
+        let id = UnitQuaternion::identity();
+        let mut tau = Vector3::zeros();
+        for _ in 0..10_000 {
+            tau = c.update(&q, &Vector3::zeros(), &id, &Vector3::zeros(), 0.001, true);
+        }
+        let p = c.update(&q, &Vector3::zeros(), &id, &Vector3::zeros(), 0.001, false);
+        assert!((p - tau).norm() < 1e-12);
+        // Integrated to its limit in the restoring direction.
+        let mut d = defaults();
+        let no_int = d.update(&q, &Vector3::zeros(), &id, &Vector3::zeros(), 0.001, false);
+        assert!((tau.y - no_int.y + 0.05).abs() < 1e-9, "{} {}", tau.y, no_int.y);
+    }
+}

@@ -1,0 +1,212 @@
+//! Position LQR (report eq. 52) and the reference attitude and thrust from the thrust
+//! vector (report eq. 53).
+//!
+//! The model is a double integrator per axis with force input, ṗ = v, v̇ = u/m; the gains
+//! are solved once per weight change (the model does not depend on the state). Its closed
+//! loop is s² + (k_v/m)s + k_p/m per axis; the default weights put both poles on the real
+//! axis, which is the report's "zero overshoot" requirement for landing.
+
+use super::care::{lqr, CareError};
+use nalgebra::{SMatrix, UnitQuaternion, Vector3};
+use params::GRAVITY_M_S2;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PositionWeights {
+    pub q_pos: f64,
+    pub q_vel: f64,
+    pub r: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PositionLimits {
+    /// Largest tilt the controller asks for, rad.
+    pub max_tilt_rad: f64,
+    /// Largest vertical acceleration either way, m/s².
+    pub max_acc_z_m_s2: f64,
+    /// Integrator gain, 1/s, on the acceleration command.
+    pub i_gain: f64,
+}
+
+/// What the position loop hands to the attitude loop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ThrustSetpoint {
+    /// Reference attitude, body→NED.
+    pub q_ref: UnitQuaternion<f64>,
+    /// Collective thrust along −z body, N.
+    pub thrust_n: f64,
+    /// Commanded acceleration, NED, m/s² (for logs).
+    pub accel_ned_m_s2: Vector3<f64>,
+}
+
+pub struct PositionLqr {
+    mass_kg: f64,
+    weights: PositionWeights,
+    limits: PositionLimits,
+    /// Per-axis gains (k_p, k_v) in N/m and N/(m/s).
+    k_pos: f64,
+    k_vel: f64,
+    integral_m_s2: Vector3<f64>,
+}
+
+/// Gains of one axis: u = −k_p·p_e − k_v·v_e.
+pub fn axis_gains(mass_kg: f64, w: &PositionWeights) -> Result<(f64, f64), CareError> {
+    let a = SMatrix::<f64, 2, 2>::new(0.0, 1.0, 0.0, 0.0);
+    let b = SMatrix::<f64, 2, 1>::new(0.0, 1.0 / mass_kg);
+    let q = SMatrix::<f64, 2, 2>::new(w.q_pos, 0.0, 0.0, w.q_vel);
+    let r = SMatrix::<f64, 1, 1>::new(w.r);
+    let (k, _) = lqr::<2, 1, 4>(&a, &b, &q, &r)?;
+    Ok((k[(0, 0)], k[(0, 1)]))
+}
+
+impl PositionLqr {
+    pub fn new(mass_kg: f64, weights: PositionWeights, limits: PositionLimits) -> Result<Self, CareError> {
+        let (k_pos, k_vel) = axis_gains(mass_kg, &weights)?;
+        Ok(PositionLqr { mass_kg, weights, limits, k_pos, k_vel, integral_m_s2: Vector3::zeros() })
+    }
+
+    /// Live weight change; refused weights keep the old gains.
+    pub fn set_weights(&mut self, weights: PositionWeights) -> Result<(), CareError> {
+        let (k_pos, k_vel) = axis_gains(self.mass_kg, &weights)?;
+        self.weights = weights;
+        self.k_pos = k_pos;
+        self.k_vel = k_vel;
+        Ok(())
+    }
+
+    pub fn weights(&self) -> PositionWeights {
+        self.weights
+    }
+
+    pub fn set_limits(&mut self, limits: PositionLimits) {
+        self.limits = limits;
+    }
+
+    pub fn gains(&self) -> (f64, f64) {
+        (self.k_pos, self.k_vel)
+    }
+
+    pub fn reset_integrator(&mut self) {
+        self.integral_m_s2 = Vector3::zeros();
+    }
+
+    /// Acceleration command, NED, m/s², for a position and velocity error (estimate minus
+    /// setpoint) plus a feed-forward acceleration.
+    pub fn accel_command(
+        &mut self,
+        pos_err_m: &Vector3<f64>,
+        vel_err_m_s: &Vector3<f64>,
+        accel_ff_m_s2: &Vector3<f64>,
+        dt_s: f64,
+        integrate: bool,
+    ) -> Vector3<f64> {
+        let lqr_acc = -(self.k_pos * pos_err_m + self.k_vel * vel_err_m_s) / self.mass_kg;
+        // Integrate only near the setpoint: a step must not wind it up into overshoot.
+        if integrate && self.limits.i_gain > 0.0 && pos_err_m.norm() < 0.1 && vel_err_m_s.norm() < 0.2 {
+            self.integral_m_s2 -= self.limits.i_gain * pos_err_m * dt_s;
+            self.integral_m_s2 = self.integral_m_s2.map(|v| v.clamp(-1.0, 1.0));
+        }
+        lqr_acc + self.integral_m_s2 + accel_ff_m_s2
+    }
+
+    /// Thrust vector for an acceleration command, with tilt and vertical limits, turned
+    /// into a reference attitude with heading `yaw_rad` and a collective thrust.
+    pub fn thrust_setpoint(&self, accel_ned_m_s2: &Vector3<f64>, yaw_rad: f64, q_now: &UnitQuaternion<f64>) -> ThrustSetpoint {
+        let lim = &self.limits;
+        let mut acc = *accel_ned_m_s2;
+        acc.z = acc.z.clamp(-lim.max_acc_z_m_s2, lim.max_acc_z_m_s2.min(0.8 * GRAVITY_M_S2));
+        // Specific force the rotors must produce: f = a − g.
+        let mut f = acc - Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+        let horiz = (f.x * f.x + f.y * f.y).sqrt();
+        let max_horiz = -f.z * lim.max_tilt_rad.tan();
+        if horiz > max_horiz {
+            // Keep the vertical part (altitude wins over horizontal) and shorten the rest.
+            let s = max_horiz / horiz;
+            f.x *= s;
+            f.y *= s;
+        }
+        let q_ref = attitude_from_thrust(&f, yaw_rad);
+        // Project onto the current body axis so a tilted vehicle does not sink or climb.
+        let body_down = q_now * Vector3::z();
+        let along = (-f).dot(&body_down).max(0.1 * GRAVITY_M_S2);
+        ThrustSetpoint { q_ref, thrust_n: self.mass_kg * along, accel_ned_m_s2: f + Vector3::new(0.0, 0.0, GRAVITY_M_S2) }
+    }
+}
+
+/// Reference attitude whose −z body axis points along the specific force `f_ned` and
+/// whose heading is `yaw_rad`: the shortest arc of eq. 53, q' = (ẑ·u + |u|, ẑ × u),
+/// taken in the heading frame and composed with the heading.
+pub fn attitude_from_thrust(f_ned: &Vector3<f64>, yaw_rad: f64) -> UnitQuaternion<f64> {
+    let q_yaw = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad);
+    // Desired body z (down) in the heading frame.
+    let z_des = q_yaw.inverse() * (-f_ned);
+    let n = z_des.norm();
+    if n < 1e-9 {
+        return q_yaw;
+    }
+    let u = z_des / n;
+    let z = Vector3::z();
+    let w = z.dot(&u) + 1.0;
+    let v = z.cross(&u);
+    let q_tilt = if w < 1e-9 {
+        // Thrust straight down: roll over, the arc is not unique.
+        UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0)
+    } else {
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, v.x, v.y, v.z))
+    };
+    q_yaw * q_tilt
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ctl() -> PositionLqr {
+        PositionLqr::new(
+            1.0,
+            PositionWeights { q_pos: 9.0, q_vel: 10.0, r: 1.0 },
+            PositionLimits { max_tilt_rad: 25f64.to_radians(), max_acc_z_m_s2: 4.0, i_gain: 0.0 },
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn double_integrator_gains_match_closed_form_and_are_overdamped() {
+        let (kp, kv) = ctl().gains();
+        // k_p = sqrt(q_p/r); k_v = sqrt(q_v/r + 2 k_p m).
+        assert!((kp - 3.0).abs() < 1e-9, "{kp}");
+        assert!((kv - 4.0).abs() < 1e-9, "{kv}");
+        let zeta = kv / (2.0 * kp.sqrt());
+        assert!(zeta > 1.1, "damping {zeta}: the poles must be real");
+    }
+
+    #[test]
+    fn hover_thrust_is_weight_and_level() {
+        let c = ctl();
+        let sp = c.thrust_setpoint(&Vector3::zeros(), 0.0, &UnitQuaternion::identity());
+        assert!((sp.thrust_n - GRAVITY_M_S2).abs() < 1e-9);
+        assert!(sp.q_ref.angle() < 1e-12);
+    }
+
+    #[test]
+    fn north_acceleration_pitches_nose_down_at_any_heading() {
+        let c = ctl();
+        for yaw_deg in [0.0_f64, 90.0, 170.0, 180.0] {
+            let yaw = yaw_deg.to_radians();
+            let sp = c.thrust_setpoint(&Vector3::new(1.0, 0.0, 0.0), yaw, &UnitQuaternion::identity());
+            // Thrust (−z body) must lean north.
+            let thrust_dir = sp.q_ref * -Vector3::z();
+            assert!(thrust_dir.x > 0.09 && thrust_dir.y.abs() < 1e-9, "{thrust_dir}");
+            let (_, _, got_yaw) = sp.q_ref.euler_angles();
+            let d = (got_yaw - yaw).rem_euclid(std::f64::consts::TAU);
+            // The shortest-arc tilt about a diagonal axis moves the ZYX yaw by a second-order amount.
+            assert!(d < 1e-3 || (std::f64::consts::TAU - d) < 1e-3, "yaw {yaw_deg}: {got_yaw}");
+        }
+    }
+
+    #[test]
+    fn tilt_is_limited() {
+        let c = ctl();
+        let sp = c.thrust_setpoint(&Vector3::new(50.0, 0.0, 0.0), 0.0, &UnitQuaternion::identity());
+        assert!((sp.q_ref.angle() - 25f64.to_radians()).abs() < 1e-9, "{}", sp.q_ref.angle().to_degrees());
+    }
+}

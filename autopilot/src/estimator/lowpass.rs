@@ -1,0 +1,138 @@
+//! The report's discrete first-order low-pass filter (section 6.4, eqs. 57–58).
+//!
+//! `â_t = (1 − α)·â_{t−1} + α·a_t` with `α = Δt / (RC + Δt)` and `RC = 1/(2π f)`.
+//! The report prints `α = Δt/(2πf + Δt)`, which adds seconds to hertz and is dimensionally
+//! wrong; this is the RC form it means (the textbook discretisation of `1/(1 + s·RC)`).
+
+use core::ops::{Add, Mul};
+
+/// Smoothing factor `α` of eq. 58 (RC form) for a cut-off `cutoff_hz` and step `dt_s`.
+///
+/// A cut-off that is not positive and finite gives `α = 1`: the filter passes its input.
+pub fn alpha(cutoff_hz: f64, dt_s: f64) -> f64 {
+    if !(cutoff_hz > 0.0 && cutoff_hz.is_finite()) || !(dt_s > 0.0) {
+        return 1.0;
+    }
+    let rc_s = 1.0 / (2.0 * core::f64::consts::PI * cutoff_hz);
+    dt_s / (rc_s + dt_s)
+}
+
+/// First-order low-pass filter over `f64` or `Vector3<f64>` (anything that can be scaled
+/// and added). The first sample initialises the state, so there is no start-up transient.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LowPass<T> {
+    cutoff_hz: f64,
+    state: Option<T>,
+}
+
+impl<T> LowPass<T>
+where
+    T: Copy + Add<Output = T> + Mul<f64, Output = T>,
+{
+    /// A filter with cut-off `cutoff_hz` (Hz); a non-positive cut-off passes the input.
+    pub fn new(cutoff_hz: f64) -> Self {
+        LowPass { cutoff_hz, state: None }
+    }
+
+    /// A filter that starts from `initial` instead of from its first sample.
+    pub fn with_state(cutoff_hz: f64, initial: T) -> Self {
+        LowPass { cutoff_hz, state: Some(initial) }
+    }
+
+    pub fn cutoff_hz(&self) -> f64 {
+        self.cutoff_hz
+    }
+
+    /// Changes the cut-off and keeps the state (live parameter changes).
+    pub fn set_cutoff_hz(&mut self, cutoff_hz: f64) {
+        self.cutoff_hz = cutoff_hz;
+    }
+
+    /// Filters one sample taken `dt_s` seconds after the previous one; returns `â_t`.
+    pub fn update(&mut self, input: T, dt_s: f64) -> T {
+        let out = match self.state {
+            None => input,
+            Some(prev) => {
+                let a = alpha(self.cutoff_hz, dt_s);
+                prev * (1.0 - a) + input * a
+            }
+        };
+        self.state = Some(out);
+        out
+    }
+
+    /// The last output, or `None` before the first sample.
+    pub fn value(&self) -> Option<T> {
+        self.state
+    }
+
+    /// Forgets the state; the next sample initialises it again.
+    pub fn reset(&mut self) {
+        self.state = None;
+    }
+
+    /// Forces the state to `value`.
+    pub fn reset_to(&mut self, value: T) {
+        self.state = Some(value);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::f64::consts::PI;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn alpha_is_dimensionally_sane() {
+        // 30 Hz at 1 kHz: RC = 5.305 ms, α = 1/(1 + 5.305) = 0.1586.
+        assert!((alpha(30.0, 1e-3) - 0.158_600).abs() < 1e-5, "{}", alpha(30.0, 1e-3));
+        assert_eq!(alpha(0.0, 1e-3), 1.0);
+        assert_eq!(alpha(f64::NAN, 1e-3), 1.0);
+        assert_eq!(alpha(10.0, 0.0), 1.0);
+    }
+
+    #[test]
+    fn step_reaches_63_percent_after_one_time_constant() {
+        let cutoff_hz = 1.0;
+        let dt = 1e-4;
+        let tau = 1.0 / (2.0 * PI * cutoff_hz);
+        let mut lp = LowPass::with_state(cutoff_hz, 0.0);
+        let steps = (tau / dt).round() as usize;
+        let mut y = 0.0;
+        for _ in 0..steps {
+            y = lp.update(1.0, dt);
+        }
+        // 1 − e⁻¹ = 0.632; the discretisation error is O(Δt/RC).
+        assert!((y - (1.0 - (-1.0f64).exp())).abs() < 1e-3, "y = {y}");
+    }
+
+    #[test]
+    fn sine_above_cutoff_is_attenuated_as_predicted() {
+        // |H(jω)| = 1/√(1 + (f/f_c)²): 10 Hz through a 1 Hz filter keeps 9.95 %.
+        let (cutoff_hz, f, dt) = (1.0, 10.0, 1e-4);
+        let mut lp = LowPass::with_state(cutoff_hz, 0.0);
+        let mut peak: f64 = 0.0;
+        for k in 0..400_000 {
+            let t = k as f64 * dt;
+            let y = lp.update((2.0 * PI * f * t).sin(), dt);
+            if t > 30.0 {
+                peak = peak.max(y.abs());
+            }
+        }
+        let predicted = 1.0 / (1.0 + (f / cutoff_hz).powi(2)).sqrt();
+        assert!((peak - predicted).abs() < 0.002, "peak {peak} vs {predicted}");
+    }
+
+    #[test]
+    fn vectors_filter_per_axis_and_first_sample_initialises() {
+        let mut lp = LowPass::new(5.0);
+        let v0 = Vector3::new(1.0, -2.0, 9.0);
+        assert_eq!(lp.update(v0, 0.01), v0);
+        let a = alpha(5.0, 0.01);
+        let y = lp.update(Vector3::zeros(), 0.01);
+        assert!((y - v0 * (1.0 - a)).norm() < 1e-15);
+        lp.reset();
+        assert_eq!(lp.value(), None);
+    }
+}

@@ -1,0 +1,660 @@
+//! One synchronous tick, in a fixed order:
+//! sense → estimate → mission/setpoint → control → safety → mix → output.
+//! The same `FlightCore::step` runs on the Pi, in SITL and in the in-process tests.
+
+use crate::control::attitude::{AttitudeIntegrator, AttitudeLqr, AttitudeWeights};
+use crate::control::care::CareError;
+use crate::control::mixer::Mixer;
+use crate::control::position::{PositionLimits, PositionLqr, PositionWeights};
+use crate::nav::{Navigator, NavigatorConfig};
+use crate::mission::{Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget};
+use crate::safety::{autoarm_failure, KillReason, SafetyConfig, SourceAges};
+use crate::types::{Actuators, Sensors};
+use nalgebra::{UnitQuaternion, Vector3};
+use params::{ParamError, ParamSet, Vehicle, GRAVITY_M_S2};
+
+/// What the vehicle is doing; the link maps these onto PX4's custom modes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// On the ground (armed at idle or disarmed), or nothing to fly.
+    Idle,
+    Takeoff,
+    /// Holding the current position (PX4 AUTO.LOITER).
+    Hold,
+    Mission,
+    Land,
+    /// An external setpoint (tests, PX4 OFFBOARD).
+    Offboard,
+}
+
+/// An external setpoint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Setpoint {
+    Position(PositionTarget),
+    /// Attitude held directly with altitude control (the report's step experiments).
+    AttitudeAltitude { q_ref: UnitQuaternion<f64>, alt_m: f64 },
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum Command {
+    Arm,
+    Disarm,
+    /// Motors off now, in flight too (MAVLink param2 = 21196).
+    Kill,
+    /// Take off to `alt_m` above the current point; `None` uses MIS_TAKEOFF_ALT.
+    Takeoff { alt_m: Option<f64> },
+    Land,
+    Hold,
+    /// Replace the stored mission (not while flying it).
+    SetMission(Mission),
+    StartMission,
+    Offboard(Setpoint),
+}
+
+/// Why a command was refused; the text goes into STATUSTEXT and COMMAND_ACK.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Refusal {
+    /// Cannot ever run in this state (MAV_RESULT_DENIED).
+    #[error("{0}")]
+    Denied(String),
+    /// May run later (MAV_RESULT_TEMPORARILY_REJECTED).
+    #[error("{0}")]
+    NotNow(String),
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SetParamError {
+    #[error(transparent)]
+    Param(#[from] ParamError),
+    #[error("{name} = {value} refused: {source}")]
+    Unsolvable { name: String, value: f64, source: CareError },
+}
+
+/// Things that happened during a tick, for STATUSTEXT and mission messages.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Event {
+    Armed,
+    Disarmed,
+    Killed(KillReason),
+    TookOff,
+    Landed,
+    MissionItemReached(usize),
+    MissionFinished,
+}
+
+/// A snapshot of the vehicle after each tick, for telemetry.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Telemetry {
+    pub time_us: u64,
+    pub attitude: UnitQuaternion<f64>,
+    pub rate_rad_s: Vector3<f64>,
+    pub pos_ned_m: Vector3<f64>,
+    pub vel_ned_m_s: Vector3<f64>,
+    /// Height above ground from the LIDAR filter, m.
+    pub alt_m: f64,
+    pub armed: bool,
+    pub mode: Mode,
+    pub landed: bool,
+    pub motor_pw_us: [f64; 4],
+    pub thrust_n: f64,
+    pub torque_n_m: Vector3<f64>,
+    pub q_ref: UnitQuaternion<f64>,
+    pub target: PositionTarget,
+    pub mission_current: usize,
+    pub last_kill: Option<KillReason>,
+    pub estimator_converged: bool,
+    pub gyro_bias_rad_s: Vector3<f64>,
+    pub mixer_saturated: bool,
+}
+
+const EVENT_CAPACITY: usize = 32;
+
+pub struct FlightCore {
+    vehicle: Vehicle,
+    params: ParamSet,
+    mixer: Mixer,
+    nav: Navigator,
+    att_ctl: AttitudeLqr,
+    pos_ctl: PositionLqr,
+    safety: SafetyConfig,
+    mode: Mode,
+    armed: bool,
+    mission: Option<Mission>,
+    runner: Option<MissionRunner>,
+    offboard: Option<Setpoint>,
+    home_ned_m: Vector3<f64>,
+    hold_target: PositionTarget,
+    last_us: Option<u64>,
+    last_imu_us: Option<u64>,
+    last_lidar_us: Option<u64>,
+    last_rc_us: Option<u64>,
+    rc_switch_armed: bool,
+    landed: bool,
+    /// Since when the land detector has seen ground contact, µs.
+    touchdown_since_us: Option<u64>,
+    landed_since_us: Option<u64>,
+    events: Vec<Event>,
+    tel: Telemetry,
+}
+
+fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
+    AttitudeWeights {
+        q_ang: p.get("ATT_LQR_Q_ANG"),
+        q_rate: p.get("ATT_LQR_Q_RATE"),
+        q_yaw_scale: p.get("ATT_LQR_Q_YAW"),
+        r: p.get("ATT_LQR_R"),
+    }
+}
+
+fn attitude_integrator(p: &ParamSet) -> AttitudeIntegrator {
+    AttitudeIntegrator { gain: p.get("ATT_I_GAIN"), limit_n_m: p.get("ATT_I_LIM") }
+}
+
+fn position_weights(p: &ParamSet) -> PositionWeights {
+    PositionWeights { q_pos: p.get("POS_LQR_Q_POS"), q_vel: p.get("POS_LQR_Q_VEL"), r: p.get("POS_LQR_R") }
+}
+
+fn position_limits(p: &ParamSet) -> PositionLimits {
+    PositionLimits {
+        max_tilt_rad: p.get("POS_MAX_TILT").to_radians(),
+        max_acc_z_m_s2: p.get("POS_MAX_ACC_Z"),
+        i_gain: p.get("POS_I_GAIN"),
+    }
+}
+
+fn mission_config(p: &ParamSet) -> MissionConfig {
+    MissionConfig {
+        climb_speed_m_s: p.get("MIS_CLIMB_SPEED"),
+        land_speed_m_s: p.get("MIS_LAND_SPEED"),
+        cruise_speed_m_s: p.get("MIS_CRUISE_SPEED"),
+        accel_m_s2: 1.0,
+        acceptance_m: p.get("MIS_ACC_RAD"),
+        yaw_rate_rad_s: p.get("MIS_YAW_RATE").to_radians(),
+    }
+}
+
+fn safety_config(p: &ParamSet) -> SafetyConfig {
+    SafetyConfig {
+        rc_loss_s: p.get("RC_LOSS_T"),
+        imu_loss_s: p.get("IMU_LOSS_T"),
+        lidar_loss_s: p.get("LIDAR_LOSS_T"),
+        rc_required: p.get("COM_RC_REQ") != 0.0,
+    }
+}
+
+fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
+    q.euler_angles().2
+}
+
+impl FlightCore {
+    pub fn new(vehicle: Vehicle, params: ParamSet) -> Result<Self, CareError> {
+        let inertia = Vector3::from(vehicle.inertia_kg_m2);
+        let att_ctl = AttitudeLqr::new(inertia, attitude_weights(&params), attitude_integrator(&params))?;
+        let pos_ctl = PositionLqr::new(vehicle.mass_kg, position_weights(&params), position_limits(&params))?;
+        let mixer = Mixer::new(&vehicle, params.get("MOT_PW_IDLE"));
+        let nav = Navigator::new(NavigatorConfig::from_params(&params));
+        let hold = PositionTarget::hold(Vector3::zeros(), 0.0);
+        let tel = Telemetry {
+            time_us: 0,
+            attitude: UnitQuaternion::identity(),
+            rate_rad_s: Vector3::zeros(),
+            pos_ned_m: Vector3::zeros(),
+            vel_ned_m_s: Vector3::zeros(),
+            alt_m: 0.0,
+            armed: false,
+            mode: Mode::Idle,
+            landed: true,
+            motor_pw_us: [Actuators::OFF_US; 4],
+            thrust_n: 0.0,
+            torque_n_m: Vector3::zeros(),
+            q_ref: UnitQuaternion::identity(),
+            target: hold,
+            mission_current: 0,
+            last_kill: None,
+            estimator_converged: false,
+            gyro_bias_rad_s: Vector3::zeros(),
+            mixer_saturated: false,
+        };
+        Ok(FlightCore {
+            safety: safety_config(&params),
+            vehicle,
+            params,
+            mixer,
+            nav,
+            att_ctl,
+            pos_ctl,
+            mode: Mode::Idle,
+            armed: false,
+            mission: None,
+            runner: None,
+            offboard: None,
+            home_ned_m: Vector3::zeros(),
+            hold_target: hold,
+            last_us: None,
+            last_imu_us: None,
+            last_lidar_us: None,
+            last_rc_us: None,
+            rc_switch_armed: false,
+            landed: true,
+            touchdown_since_us: None,
+            landed_since_us: None,
+            events: Vec::with_capacity(EVENT_CAPACITY),
+            tel,
+        })
+    }
+
+    pub fn params(&self) -> &ParamSet {
+        &self.params
+    }
+
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+
+    pub fn telemetry(&self) -> &Telemetry {
+        &self.tel
+    }
+
+    pub fn mission(&self) -> Option<&Mission> {
+        self.mission.as_ref()
+    }
+
+    pub fn attitude_controller(&self) -> &AttitudeLqr {
+        &self.att_ctl
+    }
+
+    /// Events since the last call, oldest first.
+    pub fn drain_events(&mut self) -> std::vec::Drain<'_, Event> {
+        self.events.drain(..)
+    }
+
+    fn push(&mut self, e: Event) {
+        // Bounded so a link that stops draining cannot grow the vehicle's memory.
+        if self.events.len() < EVENT_CAPACITY {
+            self.events.push(e);
+        }
+    }
+
+    /// Sets a parameter and applies it at once: new LQR weights re-solve the gains. A value
+    /// out of range, or weights that leave the Riccati equation unsolvable, change nothing.
+    pub fn set_param(&mut self, name: &str, value: f64) -> Result<f64, SetParamError> {
+        let old = self.params.set(name, value)?;
+        if let Err(source) = self.apply_params() {
+            self.params.set(name, old).expect("the old value was valid");
+            self.apply_params().expect("the old parameters solved before");
+            return Err(SetParamError::Unsolvable { name: name.to_string(), value, source });
+        }
+        Ok(old)
+    }
+
+    fn apply_params(&mut self) -> Result<(), CareError> {
+        let p = &self.params;
+        // Solve both before committing either, so a refusal leaves both loops untouched.
+        let att = attitude_weights(p);
+        let pos = position_weights(p);
+        crate::control::position::axis_gains(self.vehicle.mass_kg, &pos)?;
+        self.att_ctl.set_weights(att)?;
+        self.pos_ctl.set_weights(pos)?;
+        self.att_ctl.set_integrator(attitude_integrator(p));
+        self.pos_ctl.set_limits(position_limits(p));
+        self.safety = safety_config(p);
+        self.nav.set_config(NavigatorConfig::from_params(p));
+        self.mixer = Mixer::new(&self.vehicle, p.get("MOT_PW_IDLE"));
+        if let Some(r) = self.runner.as_mut() {
+            r.set_config(mission_config(p));
+        }
+        Ok(())
+    }
+
+    fn ages(&self, now_us: u64) -> SourceAges {
+        let age = |t: Option<u64>| t.map(|t| now_us.saturating_sub(t) as f64 * 1e-6);
+        SourceAges {
+            imu_s: age(self.last_imu_us),
+            lidar_s: age(self.last_lidar_us),
+            rc_s: age(self.last_rc_us),
+            rc_switch_armed: self.rc_switch_armed,
+        }
+    }
+
+    fn nav_state(&self) -> NavState {
+        NavState {
+            pos_ned_m: self.nav.pos_ned_m(),
+            vel_ned_m_s: self.nav.vel_ned_m_s(),
+            yaw_rad: yaw_of(&self.nav.attitude()),
+            landed: self.landed,
+        }
+    }
+
+    /// The reasons arming is refused now, first one first; empty when it may arm.
+    pub fn prearm_failures(&self, now_us: u64) -> Vec<&'static str> {
+        let mut out = Vec::new();
+        if let Some(k) = autoarm_failure(&self.safety, &self.ages(now_us)) {
+            out.push(k.as_str());
+        }
+        if !self.nav.converged() {
+            out.push("attitude estimator not converged");
+        }
+        let tilt = (self.nav.attitude() * Vector3::z()).z.clamp(-1.0, 1.0).acos();
+        if tilt > 10f64.to_radians() {
+            out.push("not level (tilt over 10 deg)");
+        }
+        out
+    }
+
+    pub fn command(&mut self, cmd: Command, now_us: u64) -> Result<(), Refusal> {
+        match cmd {
+            Command::Arm => {
+                if self.armed {
+                    return Ok(());
+                }
+                let failures = self.prearm_failures(now_us);
+                if !failures.is_empty() {
+                    return Err(Refusal::NotNow(format!("Arming denied: {}", failures.join(", "))));
+                }
+                self.arm(now_us);
+                Ok(())
+            }
+            Command::Disarm => {
+                if !self.armed {
+                    return Ok(());
+                }
+                if !self.landed {
+                    return Err(Refusal::Denied("Disarm denied: in flight (use kill)".into()));
+                }
+                self.disarm();
+                Ok(())
+            }
+            Command::Kill => {
+                self.kill(KillReason::Commanded);
+                Ok(())
+            }
+            Command::Takeoff { alt_m } => {
+                if !self.armed {
+                    return Err(Refusal::NotNow("Takeoff denied: disarmed".into()));
+                }
+                if !self.landed {
+                    return Err(Refusal::NotNow("Takeoff denied: already flying".into()));
+                }
+                let alt_m = alt_m.unwrap_or(self.params.get("MIS_TAKEOFF_ALT"));
+                let mission = Mission::new(vec![MissionItem::Takeoff { alt_m }, MissionItem::Hold { duration_s: 0.0 }])
+                    .map_err(|e| Refusal::Denied(format!("Takeoff denied: {e}")))?;
+                self.start_runner(mission, Mode::Takeoff, now_us);
+                Ok(())
+            }
+            Command::Land => {
+                if !self.armed || self.landed {
+                    return Err(Refusal::NotNow("Land denied: not flying".into()));
+                }
+                let mission = Mission::new(vec![MissionItem::Land]).expect("a land item is valid");
+                self.start_runner(mission, Mode::Land, now_us);
+                Ok(())
+            }
+            Command::Hold => {
+                if !self.armed || self.landed {
+                    return Err(Refusal::NotNow("Hold denied: not flying".into()));
+                }
+                self.hold_target = PositionTarget::hold(self.nav.pos_ned_m(), yaw_of(&self.nav.attitude()));
+                self.runner = None;
+                self.mode = Mode::Hold;
+                Ok(())
+            }
+            Command::SetMission(m) => {
+                if self.mode == Mode::Mission {
+                    return Err(Refusal::NotNow("Mission upload denied: mission running".into()));
+                }
+                self.mission = Some(m);
+                Ok(())
+            }
+            Command::StartMission => {
+                let Some(m) = self.mission.clone() else {
+                    return Err(Refusal::Denied("Mission start denied: no mission".into()));
+                };
+                if !self.armed {
+                    return Err(Refusal::NotNow("Mission start denied: disarmed".into()));
+                }
+                if self.landed && !matches!(m.items()[0], MissionItem::Takeoff { .. }) {
+                    return Err(Refusal::Denied("Mission start denied: on the ground and item 0 is not a take-off".into()));
+                }
+                self.start_runner(m, Mode::Mission, now_us);
+                Ok(())
+            }
+            Command::Offboard(sp) => {
+                if !self.armed {
+                    return Err(Refusal::NotNow("Offboard denied: disarmed".into()));
+                }
+                self.offboard = Some(sp);
+                self.runner = None;
+                self.mode = Mode::Offboard;
+                Ok(())
+            }
+        }
+    }
+
+    fn start_runner(&mut self, mission: Mission, mode: Mode, now_us: u64) {
+        let nav = self.nav_state();
+        if self.landed {
+            self.home_ned_m = nav.pos_ned_m;
+        }
+        // Start from the current setpoint in the air so a new mission does not jump.
+        let mut from = nav;
+        if !self.landed {
+            from.pos_ned_m = self.tel.target.pos_ned_m;
+            from.yaw_rad = self.tel.target.yaw_rad;
+        }
+        self.runner = Some(MissionRunner::start(mission, mission_config(&self.params), &from, self.home_ned_m, now_us));
+        self.offboard = None;
+        self.mode = mode;
+    }
+
+    fn arm(&mut self, now_us: u64) {
+        self.armed = true;
+        self.landed = true;
+        self.landed_since_us = Some(now_us);
+        self.mode = Mode::Idle;
+        self.att_ctl.reset_integrator();
+        self.pos_ctl.reset_integrator();
+        self.push(Event::Armed);
+    }
+
+    fn disarm(&mut self) {
+        self.armed = false;
+        self.mode = Mode::Idle;
+        self.runner = None;
+        self.offboard = None;
+        self.push(Event::Disarmed);
+    }
+
+    fn kill(&mut self, reason: KillReason) {
+        self.tel.last_kill = Some(reason);
+        if self.armed {
+            self.push(Event::Killed(reason));
+            self.disarm();
+        }
+    }
+
+    pub fn step(&mut self, sensors: &Sensors, now_us: u64) -> Actuators {
+        let dt_s = match self.last_us {
+            Some(t) => (now_us.saturating_sub(t) as f64 * 1e-6).clamp(1e-5, 0.05),
+            None => 1e-3,
+        };
+        self.last_us = Some(now_us);
+
+        // Sense and estimate.
+        if let Some(imu) = &sensors.imu {
+            self.nav.imu(imu, dt_s);
+            self.last_imu_us = Some(now_us);
+        } else {
+            self.nav.predict_without_imu(dt_s);
+        }
+        if let Some(range) = sensors.lidar_range_m {
+            if self.nav.lidar(range) {
+                self.last_lidar_us = Some(now_us);
+            }
+        }
+        if let Some(fix) = &sensors.position {
+            self.nav.position(fix);
+        }
+        if let Some(rc) = &sensors.rc {
+            self.last_rc_us = Some(now_us);
+            self.rc_switch_armed = rc.switch_armed();
+        }
+        let nav = self.nav_state();
+
+        // Mission or setpoint.
+        let setpoint = self.setpoint(&nav, now_us);
+
+        // Control.
+        let q = self.nav.attitude();
+        let rate = self.nav.rate_rad_s();
+        let airborne = self.armed && !self.landed;
+        let (thrust_n, torque, q_ref, target) = match setpoint {
+            None => (0.0, Vector3::zeros(), q, self.tel.target),
+            Some(Setpoint::Position(t)) => {
+                let acc = self.pos_ctl.accel_command(
+                    &(nav.pos_ned_m - t.pos_ned_m),
+                    &(nav.vel_ned_m_s - t.vel_ned_m_s),
+                    &t.acc_ned_m_s2,
+                    dt_s,
+                    airborne,
+                );
+                let ts = self.pos_ctl.thrust_setpoint(&acc, t.yaw_rad, &q);
+                let torque = self.att_ctl.update(&q, &rate, &ts.q_ref, &Vector3::zeros(), dt_s, airborne);
+                (ts.thrust_n, torque, ts.q_ref, t)
+            }
+            Some(Setpoint::AttitudeAltitude { q_ref, alt_m }) => {
+                let z_err = Vector3::new(0.0, 0.0, nav.pos_ned_m.z + alt_m);
+                let vz_err = Vector3::new(0.0, 0.0, nav.vel_ned_m_s.z);
+                let acc = self.pos_ctl.accel_command(&z_err, &vz_err, &Vector3::zeros(), dt_s, airborne);
+                let body_down_z = (q * Vector3::z()).z.max(0.5);
+                let thrust = self.vehicle.mass_kg * (GRAVITY_M_S2 - acc.z) / body_down_z;
+                let torque = self.att_ctl.update(&q, &rate, &q_ref, &Vector3::zeros(), dt_s, airborne);
+                let mut t = PositionTarget::hold(nav.pos_ned_m, yaw_of(&q_ref));
+                t.pos_ned_m.z = -alt_m;
+                (thrust, torque, q_ref, t)
+            }
+        };
+
+        // Safety last: it can always force the motors off.
+        if self.armed {
+            if let Some(reason) = autoarm_failure(&self.safety, &self.ages(now_us)) {
+                self.kill(reason);
+            }
+        }
+
+        // Mix and output.
+        let mut act = Actuators::off();
+        let mut saturated = false;
+        if self.armed {
+            act.armed = true;
+            if setpoint.is_some() {
+                let out = self.mixer.mix(thrust_n, &torque);
+                act.motor_pw_us = out.pw_us;
+                saturated = out.saturated;
+            } else {
+                act.motor_pw_us = [self.params.get("MOT_PW_IDLE"); 4];
+            }
+        }
+        self.detect_landing(thrust_n, setpoint.is_some(), now_us);
+
+        self.tel = Telemetry {
+            time_us: now_us,
+            attitude: q,
+            rate_rad_s: rate,
+            pos_ned_m: nav.pos_ned_m,
+            vel_ned_m_s: nav.vel_ned_m_s,
+            alt_m: -nav.pos_ned_m.z,
+            armed: self.armed,
+            mode: self.mode,
+            landed: self.landed,
+            motor_pw_us: act.motor_pw_us,
+            thrust_n,
+            torque_n_m: torque,
+            q_ref,
+            target,
+            mission_current: self.runner.as_ref().map_or(self.tel.mission_current, |r| r.current()),
+            last_kill: self.tel.last_kill,
+            estimator_converged: self.nav.converged(),
+            gyro_bias_rad_s: self.nav.gyro_bias(),
+            mixer_saturated: saturated,
+        };
+        act
+    }
+
+    fn setpoint(&mut self, nav: &NavState, now_us: u64) -> Option<Setpoint> {
+        if !self.armed {
+            return None;
+        }
+        match self.mode {
+            Mode::Idle => None,
+            Mode::Hold => Some(Setpoint::Position(self.hold_target)),
+            Mode::Offboard => self.offboard,
+            Mode::Takeoff | Mode::Mission | Mode::Land => {
+                let runner = self.runner.as_mut()?;
+                let st = runner.update(nav, now_us);
+                if let Some(i) = st.reached {
+                    if self.mode == Mode::Mission {
+                        self.push(Event::MissionItemReached(i));
+                    }
+                }
+                if st.finished {
+                    if self.mode == Mode::Mission {
+                        self.push(Event::MissionFinished);
+                    }
+                    self.runner = None;
+                    if self.landed {
+                        self.mode = Mode::Idle;
+                        return None;
+                    }
+                    // A finished take-off or mission that did not land holds where it is.
+                    self.hold_target = st.target;
+                    self.mode = Mode::Hold;
+                }
+                Some(Setpoint::Position(st.target))
+            }
+        }
+    }
+
+    /// Landed when the LIDAR reads the ground and the vehicle is still, or when the
+    /// controller has throttled down far below hover without moving, for 0.3 s.
+    fn detect_landing(&mut self, thrust_n: f64, flying_setpoint: bool, now_us: u64) {
+        let alt = self.nav.alt_m();
+        let vz = self.nav.vel_ned_m_s().z;
+        let hover_n = self.vehicle.mass_kg * GRAVITY_M_S2;
+        if !self.armed {
+            self.landed = true;
+            self.touchdown_since_us = None;
+            return;
+        }
+        if self.landed {
+            // Lift-off once the vehicle has climbed clear of the ground.
+            if flying_setpoint && alt > 0.05 && vz < -0.05 {
+                self.landed = false;
+                self.landed_since_us = None;
+                self.push(Event::TookOff);
+            } else if !flying_setpoint {
+                let delay_us = (self.params.get("COM_DISARM_LAND") * 1e6) as u64;
+                let since = *self.landed_since_us.get_or_insert(now_us);
+                if now_us.saturating_sub(since) >= delay_us {
+                    self.disarm();
+                }
+            }
+            return;
+        }
+        let still = vz.abs() < 0.1;
+        let contact = still && (alt < 0.03 || thrust_n < 0.4 * hover_n);
+        let descending = matches!(self.mode, Mode::Land) || self.runner.as_ref().is_some_and(|_| self.mode == Mode::Mission);
+        if contact && descending {
+            let since = *self.touchdown_since_us.get_or_insert(now_us);
+            if now_us.saturating_sub(since) >= 300_000 {
+                self.landed = true;
+                self.landed_since_us = Some(now_us);
+                self.touchdown_since_us = None;
+                self.att_ctl.reset_integrator();
+                self.pos_ctl.reset_integrator();
+                self.push(Event::Landed);
+            }
+        } else {
+            self.touchdown_since_us = None;
+        }
+    }
+}

@@ -1,0 +1,177 @@
+//! The attitude estimator on the eight BROAD trials in `shared/data/broad` (real IMU data with
+//! optical truth), with the default configuration: one fixed parameter set for every trial.
+//!
+//! `cargo test --release -p autopilot --test broad -- --nocapture` prints the figures.
+
+use autopilot::estimator::metrics::{broad_errors, parse_imu_csv, parse_truth_csv, BroadErrors, ImuRow, TruthRow};
+use autopilot::estimator::{AttitudeEstimator, AttitudeEstimatorConfig};
+use std::path::{Path, PathBuf};
+
+/// Madgwick's mean total RMSE on these trials (β = 0.12), degrees.
+const MADGWICK_MEAN_DEG: f64 = 6.4;
+
+struct Trial {
+    name: String,
+    imu: Vec<ImuRow>,
+    truth: Vec<TruthRow>,
+}
+
+fn data_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/broad")
+}
+
+fn load_trials() -> Vec<Trial> {
+    let dir = data_dir();
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter_map(|n| n.strip_suffix(".imu.csv").map(str::to_string))
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 8, "expected the eight BROAD trials in {}", dir.display());
+    std::thread::scope(|s| {
+        let handles: Vec<_> = names
+            .iter()
+            .map(|name| {
+                let dir = &dir;
+                s.spawn(move || {
+                    let imu_path = dir.join(format!("{name}.imu.csv"));
+                    let truth_path = dir.join(format!("{name}.truth.csv"));
+                    let imu = parse_imu_csv(&std::fs::read_to_string(&imu_path).unwrap(), &imu_path).unwrap();
+                    let truth =
+                        parse_truth_csv(&std::fs::read_to_string(&truth_path).unwrap(), &truth_path).unwrap();
+                    Trial { name: name.clone(), imu, truth }
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    })
+}
+
+fn run(trial: &Trial, cfg: AttitudeEstimatorConfig) -> BroadErrors {
+    let mut est = AttitudeEstimator::new(cfg);
+    let mut out = Vec::with_capacity(trial.imu.len());
+    let mut last_t = trial.imu[0].t_s;
+    for row in &trial.imu {
+        out.push(est.update(&row.imu, row.t_s - last_t));
+        last_t = row.t_s;
+    }
+    broad_errors(&out, &trial.truth).unwrap()
+}
+
+/// Runs every trial (two threads) and returns the per-trial errors.
+fn run_all(trials: &[Trial], cfg: AttitudeEstimatorConfig) -> Vec<BroadErrors> {
+    std::thread::scope(|s| {
+        let half = trials.len().div_ceil(2);
+        let handles: Vec<_> =
+            trials.chunks(half).map(|c| s.spawn(move || c.iter().map(|t| run(t, cfg)).collect::<Vec<_>>())).collect();
+        handles.into_iter().flat_map(|h| h.join().unwrap()).collect()
+    })
+}
+
+fn mean(errors: &[BroadErrors]) -> BroadErrors {
+    let n = errors.len() as f64;
+    BroadErrors {
+        total_deg: errors.iter().map(|e| e.total_deg).sum::<f64>() / n,
+        heading_deg: errors.iter().map(|e| e.heading_deg).sum::<f64>() / n,
+        inclination_deg: errors.iter().map(|e| e.inclination_deg).sum::<f64>() / n,
+        rows: errors.iter().map(|e| e.rows).sum(),
+    }
+}
+
+#[test]
+fn broad_mean_total_rmse_beats_madgwick() {
+    let trials = load_trials();
+    let errors = run_all(&trials, AttitudeEstimatorConfig::default());
+    println!("{:<40} {:>8} {:>8} {:>8}", "trial (RMSE, deg)", "total", "heading", "incl.");
+    for (t, e) in trials.iter().zip(&errors) {
+        println!("{:<40} {:>8.2} {:>8.2} {:>8.2}", t.name, e.total_deg, e.heading_deg, e.inclination_deg);
+    }
+    let m = mean(&errors);
+    println!("{:<40} {:>8.2} {:>8.2} {:>8.2}", "mean", m.total_deg, m.heading_deg, m.inclination_deg);
+    assert!(m.total_deg < MADGWICK_MEAN_DEG, "mean total RMSE {:.2}° ≥ {MADGWICK_MEAN_DEG}°", m.total_deg);
+}
+
+/// Parameter sweep used to choose the defaults; not part of the normal run. Set
+/// `BROAD_SWEEP="EKF_TILT_NOISE=0.01,0.02;EKF_HEAD_NOISE=0.05,0.1"` (the full grid is run).
+#[test]
+#[ignore]
+fn broad_sweep() {
+    let spec = std::env::var("BROAD_SWEEP").unwrap_or_default();
+    let axes: Vec<(String, Vec<f64>)> = spec
+        .split(';')
+        .filter(|s| !s.trim().is_empty())
+        .map(|axis| {
+            let (name, values) = axis.split_once('=').expect("NAME=v1,v2");
+            (name.trim().to_string(), values.split(',').map(|v| v.trim().parse().unwrap()).collect())
+        })
+        .collect();
+    let trials = load_trials();
+    let mut index = vec![0usize; axes.len()];
+    loop {
+        let mut set = params::ParamSet::default();
+        let mut label = String::new();
+        for (k, (name, values)) in axes.iter().enumerate() {
+            set.set(name, values[index[k]]).unwrap();
+            label.push_str(&format!("{name}={} ", values[index[k]]));
+        }
+        let errors = run_all(&trials, AttitudeEstimatorConfig::from_params(&set));
+        let m = mean(&errors);
+        let per: Vec<String> = errors.iter().map(|e| format!("{:.2}", e.total_deg)).collect();
+        println!(
+            "{label}| mean {:.3} (head {:.2} incl {:.2}) | {}",
+            m.total_deg,
+            m.heading_deg,
+            m.inclination_deg,
+            per.join(" ")
+        );
+        // Odometer over the grid.
+        let mut k = 0;
+        loop {
+            if k == axes.len() {
+                return;
+            }
+            index[k] += 1;
+            if index[k] < axes[k].1.len() {
+                break;
+            }
+            index[k] = 0;
+            k += 1;
+        }
+    }
+}
+
+/// Writes `t, signed heading error (deg), inclination error (deg), mag used, at rest, bias
+/// (deg/s)` per row to `$BROAD_DUMP/NAME.csv`, for looking at where the error comes from.
+#[test]
+#[ignore]
+fn broad_dump() {
+    let Ok(dir) = std::env::var("BROAD_DUMP") else { return };
+    let trials = load_trials();
+    for trial in &trials {
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        let mut text = String::from("t,head,incl,mag,rest,bx,by,bz,moving\n");
+        let mut last_t = trial.imu[0].t_s;
+        for (row, truth) in trial.imu.iter().zip(&trial.truth) {
+            let q = est.update(&row.imu, row.t_s - last_t);
+            last_t = row.t_s;
+            let e = q.into_inner() * truth.q.conjugate();
+            let e = if e.w < 0.0 { -e } else { e };
+            let (_, _, incl) = autopilot::estimator::metrics::attitude_errors_rad(&q, &truth.q);
+            let b = est.gyro_bias() * 57.29578;
+            text.push_str(&format!(
+                "{},{:.3},{:.3},{},{},{:.4},{:.4},{:.4},{}\n",
+                row.t_s,
+                (2.0 * e.k.atan2(e.w)).to_degrees(),
+                incl.to_degrees(),
+                est.mag_used() as u8,
+                est.at_rest() as u8,
+                b.x,
+                b.y,
+                b.z,
+                truth.moving as u8
+            ));
+        }
+        std::fs::write(Path::new(&dir).join(format!("{}.csv", trial.name)), text).unwrap();
+    }
+}

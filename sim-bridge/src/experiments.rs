@@ -1,0 +1,325 @@
+//! The report's experiments flown in one process: the physics drives `FlightCore::step`
+//! every 1 ms with noise and delays on (sensor noise and vibration, the estimator's
+//! filters, the 1 ms zero-order hold, 400 Hz ESC latching and the motors' spin-up lag).
+//! Tests assert the figures; the `experiments` example prints them and draws the plots.
+
+use crate::{RigidBodyState, Sim, SimConfig};
+use autopilot::flight::{Command, FlightCore, Mode, Setpoint};
+use autopilot::mission::{Mission, MissionItem, PositionTarget};
+use nalgebra::{UnitQuaternion, Vector3};
+use params::{ParamSet, Vehicle};
+
+/// Control period of the experiments, s (the default 1 kHz loop).
+pub const TICK_S: f64 = 0.001;
+
+/// The physics and the flight core in lockstep.
+pub struct ClosedLoop {
+    pub sim: Sim,
+    pub core: FlightCore,
+}
+
+/// One logged tick: truth and what the controller believed and wanted.
+#[derive(Clone, Copy, Debug)]
+pub struct Sample {
+    pub t_s: f64,
+    pub truth: RigidBodyState,
+    pub est_attitude: UnitQuaternion<f64>,
+    pub est_alt_m: f64,
+    pub q_ref: UnitQuaternion<f64>,
+    pub target: PositionTarget,
+    pub motor_pw_us: [f64; 4],
+}
+
+impl ClosedLoop {
+    /// On the ground at the origin facing `yaw_deg`, with the shipped vehicle and defaults.
+    pub fn on_ground(yaw_deg: f64, seed: u64) -> Self {
+        Self::with(Vehicle::default(), ParamSet::default(), yaw_deg, seed)
+    }
+
+    pub fn with(vehicle: Vehicle, params: ParamSet, yaw_deg: f64, seed: u64) -> Self {
+        let mut sim = Sim::new(&vehicle, SimConfig { seed, ..SimConfig::default() });
+        let state = RigidBodyState {
+            attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
+            ..RigidBodyState::default()
+        };
+        sim.set_state(state);
+        let core = FlightCore::new(vehicle, params).expect("default weights solve");
+        ClosedLoop { sim, core }
+    }
+
+    pub fn now_us(&self) -> u64 {
+        self.sim.time_us()
+    }
+
+    pub fn tick(&mut self) -> Sample {
+        let sensors = self.sim.sensors();
+        let now = self.sim.time_us();
+        let act = self.core.step(&sensors, now);
+        self.sim.set_motor_pw_us(act.motor_pw_us);
+        self.sim.advance(TICK_S);
+        let tel = self.core.telemetry();
+        Sample {
+            t_s: self.sim.time_s(),
+            truth: *self.sim.truth(),
+            est_attitude: tel.attitude,
+            est_alt_m: tel.alt_m,
+            q_ref: tel.q_ref,
+            target: tel.target,
+            motor_pw_us: act.motor_pw_us,
+        }
+    }
+
+    /// Runs `seconds` of ticks, handing each sample to `f`.
+    pub fn run(&mut self, seconds: f64, mut f: impl FnMut(&Sample)) {
+        let n = (seconds / TICK_S).round() as u64;
+        for _ in 0..n {
+            let s = self.tick();
+            f(&s);
+        }
+    }
+
+    pub fn command(&mut self, cmd: Command) {
+        let now = self.now_us();
+        if let Err(e) = self.core.command(cmd.clone(), now) {
+            panic!("{cmd:?} refused: {e}");
+        }
+    }
+
+    /// Lets the estimator settle on the ground, arms, and takes off to `alt_m`, then
+    /// holds `settle_s` so the experiment starts from a steady hover.
+    pub fn take_off_and_settle(&mut self, alt_m: f64, settle_s: f64) {
+        self.run(2.0, |_| {});
+        self.command(Command::Arm);
+        self.command(Command::Takeoff { alt_m: Some(alt_m) });
+        let mut waited = 0.0;
+        while self.core.telemetry().mode != Mode::Hold {
+            self.run(0.1, |_| {});
+            waited += 0.1;
+            assert!(waited < 20.0, "take-off did not finish");
+        }
+        self.run(settle_s, |_| {});
+    }
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+fn tilt_rad(q: &UnitQuaternion<f64>) -> f64 {
+    (q * Vector3::z()).z.clamp(-1.0, 1.0).acos()
+}
+
+#[derive(Clone, Debug)]
+pub struct HoverFigures {
+    /// RMS of the true tilt from level, deg.
+    pub attitude_rms_deg: f64,
+    /// RMS of the true altitude about the setpoint, m.
+    pub altitude_rms_m: f64,
+    /// RMS horizontal distance from the hover point, m.
+    pub horizontal_rms_m: f64,
+    pub trace: Vec<Sample>,
+}
+
+/// Hover at 1 m for `seconds`.
+pub fn hover(seconds: f64, seed: u64) -> HoverFigures {
+    let mut cl = ClosedLoop::on_ground(0.0, seed);
+    cl.take_off_and_settle(1.0, 3.0);
+    let hold = cl.core.telemetry().target.pos_ned_m;
+    let (mut tilt, mut alt, mut horiz, mut trace) = (vec![], vec![], vec![], vec![]);
+    cl.run(seconds, |s| {
+        tilt.push(tilt_rad(&s.truth.attitude).to_degrees());
+        alt.push(-s.truth.pos_ned_m.z - (-hold.z));
+        horiz.push((s.truth.pos_ned_m - hold).xy().norm());
+        if trace.len() < 200_000 {
+            trace.push(*s);
+        }
+    });
+    HoverFigures { attitude_rms_deg: rms(&tilt), altitude_rms_m: rms(&alt), horizontal_rms_m: rms(&horiz), trace }
+}
+
+#[derive(Clone, Debug)]
+pub struct StepFigures {
+    /// 10–90 % rise time, s.
+    pub rise_s: f64,
+    /// Peak beyond the step, % of the step.
+    pub overshoot_pct: f64,
+    /// Mean over the last 0.3 s, as a fraction of the step.
+    pub final_fraction: f64,
+    /// (t since step, response) pairs.
+    pub response: Vec<(f64, f64)>,
+}
+
+fn step_figures(response: Vec<(f64, f64)>, step: f64) -> StepFigures {
+    let first = |frac: f64| response.iter().find(|(_, y)| *y >= frac * step).map(|p| p.0).unwrap_or(f64::INFINITY);
+    let peak = response.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+    let tail: Vec<f64> = response.iter().rev().take(300).map(|p| p.1).collect();
+    StepFigures {
+        rise_s: first(0.9) - first(0.1),
+        overshoot_pct: ((peak - step) / step * 100.0).max(0.0),
+        final_fraction: tail.iter().sum::<f64>() / tail.len() as f64 / step,
+        response,
+    }
+}
+
+/// A 10° pitch-up step from hover at heading `yaw_deg`, attitude held directly with
+/// altitude control (the report's fig. 17 experiment).
+pub fn pitch_step(yaw_deg: f64, step_deg: f64, seed: u64) -> StepFigures {
+    let mut cl = ClosedLoop::on_ground(yaw_deg, seed);
+    cl.take_off_and_settle(1.0, 2.0);
+    let yaw = yaw_deg.to_radians();
+    let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+    let alt_m = -cl.core.telemetry().target.pos_ned_m.z;
+    let q_ref = heading * UnitQuaternion::from_euler_angles(0.0, step_deg.to_radians(), 0.0);
+    cl.command(Command::Offboard(Setpoint::AttitudeAltitude { q_ref, alt_m }));
+    let mut response = vec![];
+    let t0 = cl.sim.time_s();
+    cl.run(1.5, |s| {
+        // Pitch in the heading frame, so the figure means the same at any yaw.
+        let rel = heading.inverse() * s.truth.attitude;
+        response.push((s.t_s - t0, rel.euler_angles().1.to_degrees()));
+    });
+    step_figures(response, step_deg)
+}
+
+#[derive(Clone, Debug)]
+pub struct PositionStepFigures {
+    pub north: StepFigures,
+    pub up: StepFigures,
+    pub max_tilt_deg: f64,
+}
+
+/// From hover, a step of the position setpoint to 1 m north and 1 m up (report fig. 15).
+pub fn position_step(yaw_deg: f64, seed: u64) -> PositionStepFigures {
+    let mut cl = ClosedLoop::on_ground(yaw_deg, seed);
+    cl.take_off_and_settle(1.0, 2.0);
+    let start = cl.sim.truth().pos_ned_m;
+    let target = cl.core.telemetry().target;
+    let goal = target.pos_ned_m + Vector3::new(1.0, 0.0, -1.0);
+    cl.command(Command::Offboard(Setpoint::Position(PositionTarget::hold(goal, target.yaw_rad))));
+    let t0 = cl.sim.time_s();
+    let (mut north, mut up, mut max_tilt) = (vec![], vec![], 0.0f64);
+    cl.run(8.0, |s| {
+        let d = s.truth.pos_ned_m - start;
+        north.push((s.t_s - t0, d.x));
+        up.push((s.t_s - t0, -d.z));
+        max_tilt = max_tilt.max(tilt_rad(&s.truth.attitude).to_degrees());
+    });
+    PositionStepFigures { north: step_figures(north, 1.0), up: step_figures(up, 1.0), max_tilt_deg: max_tilt }
+}
+
+#[derive(Clone, Debug)]
+pub struct YawFigures {
+    /// Heading error after the turn, deg.
+    pub final_error_deg: f64,
+    /// Largest tilt while turning, deg: the report's controller rang here.
+    pub max_tilt_deg: f64,
+    /// Time to come within 5° of the target, s.
+    pub settle_s: f64,
+}
+
+/// From hover facing north, a heading step straight to `yaw_deg` (no setpoint ramp).
+pub fn yaw_step(yaw_deg: f64, seed: u64) -> YawFigures {
+    let mut cl = ClosedLoop::on_ground(0.0, seed);
+    cl.take_off_and_settle(1.0, 2.0);
+    let target = cl.core.telemetry().target;
+    let goal = yaw_deg.to_radians();
+    cl.command(Command::Offboard(Setpoint::Position(PositionTarget::hold(target.pos_ned_m, goal))));
+    let t0 = cl.sim.time_s();
+    let (mut max_tilt, mut settle, mut err) = (0.0f64, f64::INFINITY, 0.0);
+    let goal_q = UnitQuaternion::from_euler_angles(0.0, 0.0, goal);
+    cl.run(8.0, |s| {
+        max_tilt = max_tilt.max(tilt_rad(&s.truth.attitude).to_degrees());
+        let (_, _, yaw) = s.truth.attitude.euler_angles();
+        err = (UnitQuaternion::from_euler_angles(0.0, 0.0, yaw).angle_to(&goal_q)).to_degrees();
+        if err < 5.0 && settle.is_infinite() {
+            settle = s.t_s - t0;
+        } else if err >= 5.0 {
+            settle = f64::INFINITY;
+        }
+    });
+    YawFigures { final_error_deg: err, max_tilt_deg: max_tilt, settle_s: settle }
+}
+
+#[derive(Clone, Debug)]
+pub struct MissionFigures {
+    /// Largest |altitude − 0.4 m| during the 2 s hold, m (truth).
+    pub hold_max_error_m: f64,
+    /// Vertical speed at ground contact, m/s.
+    pub touchdown_speed_m_s: f64,
+    /// Arm to disarm, s.
+    pub duration_s: f64,
+    pub disarmed: bool,
+    pub trace: Vec<Sample>,
+}
+
+/// The report's altitude mission: take off to 0.4 m, hold 2 s, land.
+pub fn altitude_mission(seed: u64) -> MissionFigures {
+    let mut cl = ClosedLoop::on_ground(0.0, seed);
+    cl.run(2.0, |_| {});
+    let mission = Mission::new(vec![
+        MissionItem::Takeoff { alt_m: 0.4 },
+        MissionItem::Hold { duration_s: 2.0 },
+        MissionItem::Land,
+    ])
+    .expect("valid mission");
+    cl.command(Command::SetMission(mission));
+    cl.command(Command::Arm);
+    cl.command(Command::StartMission);
+    let t0 = cl.sim.time_s();
+    let (mut hold_err, mut touchdown, mut trace) = (0.0f64, None, vec![]);
+    let mut was_airborne = false;
+    let mut last_vz = 0.0;
+    let mut t_end = None;
+    for _ in 0..30_000 {
+        let s = cl.tick();
+        trace.push(s);
+        let tel = cl.core.telemetry();
+        if tel.mode == Mode::Mission && tel.mission_current == 1 {
+            hold_err = hold_err.max((-s.truth.pos_ned_m.z - 0.4).abs());
+        }
+        let on_ground = cl.sim.on_ground();
+        if was_airborne && on_ground && touchdown.is_none() {
+            touchdown = Some(last_vz);
+        }
+        was_airborne |= !on_ground;
+        last_vz = s.truth.vel_ned_m_s.z;
+        if !tel.armed {
+            t_end = Some(s.t_s);
+            break;
+        }
+    }
+    MissionFigures {
+        hold_max_error_m: hold_err,
+        touchdown_speed_m_s: touchdown.unwrap_or(f64::NAN),
+        duration_s: t_end.unwrap_or(f64::NAN) - t0,
+        disarmed: t_end.is_some(),
+        trace,
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct GustFigures {
+    /// Largest horizontal displacement from the hold point during the gust, m.
+    pub max_deviation_m: f64,
+    /// Horizontal displacement 5 s after the gust ended, m.
+    pub final_deviation_m: f64,
+    pub max_tilt_deg: f64,
+}
+
+/// A 1−cos gust of `peak_m_s` from the north-east lasting 2 s, while hovering at 1 m.
+pub fn gust(peak_m_s: f64, seed: u64) -> GustFigures {
+    let mut cl = ClosedLoop::on_ground(0.0, seed);
+    cl.take_off_and_settle(1.0, 2.0);
+    let hold = cl.core.telemetry().target.pos_ned_m;
+    let start = cl.sim.time_s();
+    let dir = Vector3::new(1.0, 1.0, 0.0).normalize();
+    cl.sim.wind_mut().add_gust(dir * peak_m_s, start + 0.5, 2.0);
+    let (mut max_dev, mut max_tilt) = (0.0f64, 0.0f64);
+    cl.run(2.5, |s| {
+        max_dev = max_dev.max((s.truth.pos_ned_m - hold).xy().norm());
+        max_tilt = max_tilt.max(tilt_rad(&s.truth.attitude).to_degrees());
+    });
+    cl.run(5.0, |_| {});
+    let final_dev = (cl.sim.truth().pos_ned_m - hold).xy().norm();
+    GustFigures { max_deviation_m: max_dev, final_deviation_m: final_dev, max_tilt_deg: max_tilt }
+}
