@@ -130,6 +130,8 @@ pub struct FlightCore {
     last_rc_us: Option<u64>,
     rc_switch_armed: bool,
     landed: bool,
+    /// Heading of the setpoint after the slew limits and its rate, rad and rad/s.
+    yaw_sp_rad: Option<(f64, f64)>,
     /// Since when the land detector has seen ground contact, µs.
     touchdown_since_us: Option<u64>,
     landed_since_us: Option<u64>,
@@ -180,6 +182,10 @@ fn safety_config(p: &ParamSet) -> SafetyConfig {
         lidar_loss_s: p.get("LIDAR_LOSS_T"),
         rc_required: p.get("COM_RC_REQ") != 0.0,
     }
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
@@ -236,6 +242,7 @@ impl FlightCore {
             last_rc_us: None,
             rc_switch_armed: false,
             landed: true,
+            yaw_sp_rad: None,
             touchdown_since_us: None,
             landed_since_us: None,
             events: Vec::with_capacity(EVENT_CAPACITY),
@@ -448,6 +455,7 @@ impl FlightCore {
 
     fn arm(&mut self, now_us: u64) {
         self.armed = true;
+        self.yaw_sp_rad = None;
         self.landed = true;
         self.landed_since_us = Some(now_us);
         self.mode = Mode::Idle;
@@ -480,19 +488,12 @@ impl FlightCore {
         self.last_us = Some(now_us);
 
         // Sense and estimate.
-        if let Some(imu) = &sensors.imu {
-            self.nav.imu(imu, dt_s);
+        self.nav.update(sensors.imu.as_ref(), sensors.lidar_range_m, sensors.position.as_ref(), dt_s);
+        if sensors.imu.is_some() {
             self.last_imu_us = Some(now_us);
-        } else {
-            self.nav.predict_without_imu(dt_s);
         }
-        if let Some(range) = sensors.lidar_range_m {
-            if self.nav.lidar(range) {
-                self.last_lidar_us = Some(now_us);
-            }
-        }
-        if let Some(fix) = &sensors.position {
-            self.nav.position(fix);
+        if sensors.lidar_range_m.is_some() {
+            self.last_lidar_us = Some(now_us);
         }
         if let Some(rc) = &sensors.rc {
             self.last_rc_us = Some(now_us);
@@ -509,7 +510,11 @@ impl FlightCore {
         let airborne = self.armed && !self.landed;
         let (thrust_n, torque, q_ref, target) = match setpoint {
             None => (0.0, Vector3::zeros(), q, self.tel.target),
-            Some(Setpoint::Position(t)) => {
+            Some(Setpoint::Position(mut t)) => {
+                // Slew the heading with rate and acceleration limits: a yaw step would saturate
+                // the small yaw authority, lag, and overshoot.
+                let (yaw_sp, yaw_rate) = self.slew_yaw(t.yaw_rad, yaw_of(&q), dt_s);
+                t.yaw_rad = yaw_sp;
                 let acc = self.pos_ctl.accel_command(
                     &(nav.pos_ned_m - t.pos_ned_m),
                     &(nav.vel_ned_m_s - t.vel_ned_m_s),
@@ -518,7 +523,8 @@ impl FlightCore {
                     airborne,
                 );
                 let ts = self.pos_ctl.thrust_setpoint(&acc, t.yaw_rad, &q);
-                let torque = self.att_ctl.update(&q, &rate, &ts.q_ref, &Vector3::zeros(), dt_s, airborne);
+                let yaw_rate_ref = ts.q_ref.inverse() * Vector3::new(0.0, 0.0, yaw_rate);
+                let torque = self.att_ctl.update(&q, &rate, &ts.q_ref, &yaw_rate_ref, dt_s, airborne);
                 (ts.thrust_n, torque, ts.q_ref, t)
             }
             Some(Setpoint::AttitudeAltitude { q_ref, alt_m }) => {
@@ -612,6 +618,24 @@ impl FlightCore {
                 Some(Setpoint::Position(st.target))
             }
         }
+    }
+
+    /// Moves the heading setpoint toward `target_rad` at most at MIS_YAW_RATE, speeding up
+    /// and braking at MIS_YAW_ACC, so it arrives without overshoot. Returns (yaw, rate).
+    fn slew_yaw(&mut self, target_rad: f64, yaw_now_rad: f64, dt_s: f64) -> (f64, f64) {
+        let rate_max = self.params.get("MIS_YAW_RATE").to_radians();
+        let acc_max = self.params.get("MIS_YAW_ACC").to_radians();
+        let (yaw, rate) = self.yaw_sp_rad.unwrap_or((yaw_now_rad, 0.0));
+        let err = wrap_pi(target_rad - yaw);
+        // The fastest rate from which the setpoint can still stop at the target.
+        let wanted = err.signum() * rate_max.min((2.0 * acc_max * err.abs()).sqrt());
+        let dv = acc_max * dt_s;
+        let rate = rate + (wanted - rate).clamp(-dv, dv);
+        let step = rate * dt_s;
+        // Land exactly on the target rather than dither around it.
+        let (yaw, rate) = if step.abs() >= err.abs() && (wanted - rate).abs() <= dv { (target_rad, 0.0) } else { (wrap_pi(yaw + step), rate) };
+        self.yaw_sp_rad = Some((yaw, rate));
+        (yaw, rate)
     }
 
     /// Landed when the LIDAR reads the ground and the vehicle is still, or when the

@@ -2,8 +2,10 @@
 //! and time and return numbers. I/O lives in `link` and `hal`.
 
 pub mod control;
+pub mod flight;
 pub mod estimator;
 pub mod mission;
+pub mod nav;
 pub mod safety;
 pub mod types;
 

@@ -4,7 +4,8 @@
 //! `cargo test --release -p autopilot --test broad -- --nocapture` prints the figures.
 
 use autopilot::estimator::metrics::{broad_errors, parse_imu_csv, parse_truth_csv, BroadErrors, ImuRow, TruthRow};
-use autopilot::estimator::{AttitudeEstimator, AttitudeEstimatorConfig};
+use autopilot::estimator::{replay, AttitudeEstimator, AttitudeEstimatorConfig};
+use std::time::Instant;
 use std::path::{Path, PathBuf};
 
 /// Madgwick's mean total RMSE on these trials (β = 0.12), degrees.
@@ -49,14 +50,7 @@ fn load_trials() -> Vec<Trial> {
 }
 
 fn run(trial: &Trial, cfg: AttitudeEstimatorConfig) -> BroadErrors {
-    let mut est = AttitudeEstimator::new(cfg);
-    let mut out = Vec::with_capacity(trial.imu.len());
-    let mut last_t = trial.imu[0].t_s;
-    for row in &trial.imu {
-        out.push(est.update(&row.imu, row.t_s - last_t));
-        last_t = row.t_s;
-    }
-    broad_errors(&out, &trial.truth).unwrap()
+    broad_errors(&replay(cfg, &trial.imu), &trial.truth).unwrap()
 }
 
 /// Runs every trial (two threads) and returns the per-trial errors.
@@ -89,6 +83,14 @@ fn broad_mean_total_rmse_beats_madgwick() {
     }
     let m = mean(&errors);
     println!("{:<40} {:>8.2} {:>8.2} {:>8.2}", "mean", m.total_deg, m.heading_deg, m.inclination_deg);
+    // Time per update on one thread (only meaningful in a release build).
+    let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+    let start = Instant::now();
+    for row in &trials[1].imu {
+        std::hint::black_box(est.update(std::hint::black_box(&row.imu), 0.0035));
+    }
+    let per_update = start.elapsed().as_secs_f64() / trials[1].imu.len() as f64;
+    println!("update: {:.2} µs per sample", per_update * 1e6);
     assert!(m.total_deg < MADGWICK_MEAN_DEG, "mean total RMSE {:.2}° ≥ {MADGWICK_MEAN_DEG}°", m.total_deg);
 }
 
@@ -149,8 +151,13 @@ fn broad_dump() {
     let Ok(dir) = std::env::var("BROAD_DUMP") else { return };
     let trials = load_trials();
     for trial in &trials {
-        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
-        let mut text = String::from("t,head,incl,mag,rest,bx,by,bz,moving\n");
+        let mut set = params::ParamSet::default();
+        for kv in std::env::var("BROAD_PARAMS").unwrap_or_default().split(',').filter(|s| !s.is_empty()) {
+            let (k, v) = kv.split_once('=').unwrap();
+            set.set(k, v.parse().unwrap()).unwrap();
+        }
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::from_params(&set));
+        let mut text = String::from("t,head,incl,mag,rest,bx,by,bz,moving,rate,sh\n");
         let mut last_t = trial.imu[0].t_s;
         for (row, truth) in trial.imu.iter().zip(&trial.truth) {
             let q = est.update(&row.imu, row.t_s - last_t);
@@ -160,7 +167,7 @@ fn broad_dump() {
             let (_, _, incl) = autopilot::estimator::metrics::attitude_errors_rad(&q, &truth.q);
             let b = est.gyro_bias() * 57.29578;
             text.push_str(&format!(
-                "{},{:.3},{:.3},{},{},{:.4},{:.4},{:.4},{}\n",
+                "{},{:.3},{:.3},{},{},{:.4},{:.4},{:.4},{},{:.3},{:.3}\n",
                 row.t_s,
                 (2.0 * e.k.atan2(e.w)).to_degrees(),
                 incl.to_degrees(),
@@ -169,7 +176,9 @@ fn broad_dump() {
                 b.x,
                 b.y,
                 b.z,
-                truth.moving as u8
+                truth.moving as u8,
+                est.rate_rad_s().norm().to_degrees(),
+                est.attitude_sigma_rad().z.to_degrees()
             ));
         }
         std::fs::write(Path::new(&dir).join(format!("{}.csv", trial.name)), text).unwrap();

@@ -1,6 +1,7 @@
 //! Simulator benchmarks. Add new benches to the one `benches` group below.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use sim_bridge::experiments::ClosedLoop;
 use sim_bridge::{RigidBodyState, Sim, SimConfig};
 use std::hint::black_box;
 
@@ -35,5 +36,20 @@ fn physics_1s(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, physics_1s);
+/// One simulated second of the whole closed loop in hover: physics, sensors and the
+/// autopilot's full tick (EKF, navigation, mission, LQR re-solve, mixer) at 1 kHz.
+fn closed_loop_1s(c: &mut Criterion) {
+    let mut hovering = ClosedLoop::on_ground(0.0, 7);
+    hovering.take_off_and_settle(1.0, 1.0);
+    c.bench_function("sim/closed_loop_1s", |b| {
+        b.iter(|| {
+            // Continue the same flight: every iteration is another second of hover.
+            hovering.run(1.0, |s| {
+                black_box(s);
+            });
+        })
+    });
+}
+
+criterion_group!(benches, physics_1s, closed_loop_1s);
 criterion_main!(benches);

@@ -5,12 +5,17 @@
 
 use crate::{RigidBodyState, Sim, SimConfig};
 use autopilot::flight::{Command, FlightCore, Mode, Setpoint};
+use autopilot::estimator::magcal::{fit_ellipsoid, MagCalError, MagCalibration};
 use autopilot::mission::{Mission, MissionItem, PositionTarget};
+use autopilot::nav::{level_calibration, mag_calibration_params};
 use nalgebra::{UnitQuaternion, Vector3};
 use params::{ParamSet, Vehicle};
 
 /// Control period of the experiments, s (the default 1 kHz loop).
 pub const TICK_S: f64 = 0.001;
+
+/// Time on the ground before arming, for the estimator to converge, s.
+pub const GROUND_SETTLE_S: f64 = 4.0;
 
 /// The physics and the flight core in lockstep.
 pub struct ClosedLoop {
@@ -36,8 +41,18 @@ impl ClosedLoop {
         Self::with(Vehicle::default(), ParamSet::default(), yaw_deg, seed)
     }
 
+    /// As a user would after installing the vehicle: the magnetometer is calibrated first
+    /// (see [`calibrate_magnetometer`]) and its CAL_MAG_* parameters set.
     pub fn with(vehicle: Vehicle, params: ParamSet, yaw_deg: f64, seed: u64) -> Self {
-        let mut sim = Sim::new(&vehicle, SimConfig { seed, ..SimConfig::default() });
+        Self::with_config(vehicle, params, yaw_deg, SimConfig { seed, ..SimConfig::default() })
+    }
+
+    pub fn with_config(vehicle: Vehicle, mut params: ParamSet, yaw_deg: f64, cfg: SimConfig) -> Self {
+        let cal = calibrate_magnetometer(&vehicle, cfg.seed).expect("calibration samples fit an ellipsoid");
+        for (name, value) in mag_calibration_params(&cal).into_iter().chain(level_calibrate(&vehicle, cfg.seed)) {
+            params.set(name, value).expect("calibration within the parameter ranges");
+        }
+        let mut sim = Sim::new(&vehicle, cfg);
         let state = RigidBodyState {
             attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
             ..RigidBodyState::default()
@@ -88,7 +103,7 @@ impl ClosedLoop {
     /// Lets the estimator settle on the ground, arms, and takes off to `alt_m`, then
     /// holds `settle_s` so the experiment starts from a steady hover.
     pub fn take_off_and_settle(&mut self, alt_m: f64, settle_s: f64) {
-        self.run(2.0, |_| {});
+        self.run(GROUND_SETTLE_S, |_| {});
         self.command(Command::Arm);
         self.command(Command::Takeoff { alt_m: Some(alt_m) });
         let mut waited = 0.0;
@@ -99,6 +114,45 @@ impl ClosedLoop {
         }
         self.run(settle_s, |_| {});
     }
+}
+
+/// The calibration dance: the vehicle turned through 300 attitudes spread over the sphere,
+/// one magnetometer sample at each, fitted with the report's ellipsoid method.
+pub fn calibrate_magnetometer(vehicle: &Vehicle, seed: u64) -> Result<MagCalibration, MagCalError> {
+    let mut sim = Sim::new(vehicle, SimConfig { seed: seed ^ 0xCA1, ..SimConfig::default() });
+    let mut samples = Vec::new();
+    let n = 300;
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    for i in 0..n {
+        // A Fibonacci lattice of body-z directions, with the heading turning as well.
+        let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+        let lon = golden * i as f64;
+        let axis = Vector3::new((1.0 - z * z).sqrt() * lon.cos(), (1.0 - z * z).sqrt() * lon.sin(), z);
+        let attitude = UnitQuaternion::rotation_between(&Vector3::z(), &axis).unwrap_or_else(UnitQuaternion::identity)
+            * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.37 * i as f64);
+        sim.set_state(RigidBodyState { attitude, ..RigidBodyState::hovering_at(100.0) });
+        // Long enough for one 100 Hz magnetometer sample.
+        for _ in 0..10 {
+            sim.advance(TICK_S);
+            if let Some(m) = sim.sensors().imu.and_then(|imu| imu.mag) {
+                samples.push(m);
+            }
+        }
+    }
+    fit_ellipsoid(&samples)
+}
+
+/// Accelerometer level calibration: 2 s at rest on level ground.
+pub fn level_calibrate(vehicle: &Vehicle, seed: u64) -> [(&'static str, f64); 3] {
+    let mut sim = Sim::new(vehicle, SimConfig { seed: seed ^ 0x1E7E1, ..SimConfig::default() });
+    let mut samples = Vec::with_capacity(2000);
+    for _ in 0..2000 {
+        sim.advance(TICK_S);
+        if let Some(imu) = sim.sensors().imu {
+            samples.push(imu.accel_m_s2);
+        }
+    }
+    level_calibration(&samples).expect("the IMU delivered samples")
 }
 
 fn rms(v: &[f64]) -> f64 {
@@ -141,9 +195,9 @@ pub fn hover(seconds: f64, seed: u64) -> HoverFigures {
 pub struct StepFigures {
     /// 10–90 % rise time, s.
     pub rise_s: f64,
-    /// Peak beyond the step, % of the step.
+    /// Peak beyond the settled value (mean of the last 0.3 s), % of the step.
     pub overshoot_pct: f64,
-    /// Mean over the last 0.3 s, as a fraction of the step.
+    /// The settled value as a fraction of the step.
     pub final_fraction: f64,
     /// (t since step, response) pairs.
     pub response: Vec<(f64, f64)>,
@@ -153,10 +207,13 @@ fn step_figures(response: Vec<(f64, f64)>, step: f64) -> StepFigures {
     let first = |frac: f64| response.iter().find(|(_, y)| *y >= frac * step).map(|p| p.0).unwrap_or(f64::INFINITY);
     let peak = response.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
     let tail: Vec<f64> = response.iter().rev().take(300).map(|p| p.1).collect();
+    let settled = tail.iter().sum::<f64>() / tail.len() as f64;
     StepFigures {
         rise_s: first(0.9) - first(0.1),
-        overshoot_pct: ((peak - step) / step * 100.0).max(0.0),
-        final_fraction: tail.iter().sum::<f64>() / tail.len() as f64 / step,
+        // As MATLAB's stepinfo: peak over the settled value, so a steady offset (reported
+        // as `final_fraction`) is not counted as overshoot.
+        overshoot_pct: ((peak - settled) / step * 100.0).max(0.0),
+        final_fraction: settled / step,
         response,
     }
 }
@@ -189,11 +246,14 @@ pub struct PositionStepFigures {
 }
 
 /// From hover, a step of the position setpoint to 1 m north and 1 m up (report fig. 15).
-pub fn position_step(yaw_deg: f64, seed: u64) -> PositionStepFigures {
-    let mut cl = ClosedLoop::on_ground(yaw_deg, seed);
+/// `noise = false` turns off sensor noise and vibration to show the controller's own shape.
+pub fn position_step(yaw_deg: f64, seed: u64, noise: bool) -> PositionStepFigures {
+    let cfg = SimConfig { seed, noise, ..SimConfig::default() };
+    let mut cl = ClosedLoop::with_config(Vehicle::default(), ParamSet::default(), yaw_deg, cfg);
     cl.take_off_and_settle(1.0, 2.0);
-    let start = cl.sim.truth().pos_ned_m;
     let target = cl.core.telemetry().target;
+    // Measured from the old setpoint, so a hover offset before the step is not counted.
+    let start = target.pos_ned_m;
     let goal = target.pos_ned_m + Vector3::new(1.0, 0.0, -1.0);
     cl.command(Command::Offboard(Setpoint::Position(PositionTarget::hold(goal, target.yaw_rad))));
     let t0 = cl.sim.time_s();
@@ -255,7 +315,7 @@ pub struct MissionFigures {
 /// The report's altitude mission: take off to 0.4 m, hold 2 s, land.
 pub fn altitude_mission(seed: u64) -> MissionFigures {
     let mut cl = ClosedLoop::on_ground(0.0, seed);
-    cl.run(2.0, |_| {});
+    cl.run(GROUND_SETTLE_S, |_| {});
     let mission = Mission::new(vec![
         MissionItem::Takeoff { alt_m: 0.4 },
         MissionItem::Hold { duration_s: 2.0 },

@@ -22,6 +22,7 @@ pub mod motor;
 pub mod rigid_body;
 pub mod sensors;
 pub mod wind;
+pub mod experiments;
 
 pub use motor::Motors;
 pub use rigid_body::{RigidBody, RigidBodyState, Wrench};

@@ -81,7 +81,9 @@ pub enum CareError {
 impl CareError {
     fn from_schur(e: SchurError) -> Self {
         match e {
-            SchurError::NotConverged { row, iterations } => Self::SchurNotConverged { row, iterations },
+            SchurError::NotConverged { row, iterations } => {
+                Self::SchurNotConverged { row, iterations }
+            }
             SchurError::SwapRejected { row } => Self::ReorderFailed { row },
         }
     }
@@ -124,8 +126,13 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
     if l_min * l_min <= M as f64 * EPS * l_max * l_max {
         return Err(CareError::RNotPositiveDefinite);
     }
-    let rinv_bt = chol.solve(&b.transpose());
-    let g = symmetrized(&(b * rinv_bt)).unwrap_or_else(|_| unreachable!("B R⁻¹ Bᵀ is symmetric"));
+    // G = WᵀW with W = L⁻¹Bᵀ (R = LLᵀ): symmetric positive semidefinite by construction.
+    let w = chol
+        .l_dirty()
+        .solve_lower_triangular(&b.transpose())
+        .ok_or(CareError::RNotPositiveDefinite)?;
+    let g = w.tr_mul(&w);
+    let g = (g + g.transpose()) * 0.5;
 
     let mut z = SMatrix::<f64, N2, N2>::zeros();
     z.fixed_view_mut::<N, N>(0, 0).copy_from(a);
@@ -135,9 +142,14 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
 
     let mut schur = RealSchur::new(&z).map_err(CareError::from_schur)?;
     check_spectrum::<N, N2>(&schur.eigenvalues(), IMAG_AXIS_TOL * z.norm())?;
-    let stable = schur.reorder(|lambda| lambda.re < 0.0).map_err(CareError::from_schur)?;
+    let stable = schur
+        .reorder(|lambda| lambda.re < 0.0)
+        .map_err(CareError::from_schur)?;
     if stable != N {
-        return Err(CareError::StableSubspaceDimension { found: stable, expected: N });
+        return Err(CareError::StableSubspaceDimension {
+            found: stable,
+            expected: N,
+        });
     }
 
     // S U11 = U21 with S symmetric is U11ᵀ S = U21ᵀ: one LU, no inverse.
@@ -145,7 +157,7 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
     let u21t = schur.u.fixed_view::<N, N>(N, 0).transpose();
     let (s, min_pivot) = lu_solve(u11t, u21t);
     // ‖U11‖₂ ≤ 1 (U is orthogonal), so an absolute pivot threshold is meaningful.
-    if !(min_pivot > N as f64 * EPS) {
+    if min_pivot.is_nan() || min_pivot <= N as f64 * EPS {
         return Err(CareError::SingularU11 { min_pivot });
     }
     let s = (s + s.transpose()) * 0.5;
@@ -158,20 +170,35 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
     let s_g_s = s * g_s;
     let residual = at_s + at_s.transpose() - s_g_s + q;
     let scale = 2.0 * at_s.norm() + s_g_s.norm() + q.norm();
-    let relative = if scale > 0.0 { residual.norm() / scale } else { residual.norm() };
-    if !(relative <= RESIDUAL_TOL) {
-        return Err(CareError::ResidualTooLarge { relative, tolerance: RESIDUAL_TOL });
+    let relative = if scale > 0.0 {
+        residual.norm() / scale
+    } else {
+        residual.norm()
+    };
+    // NaN must fail too, hence the explicit test.
+    if relative.is_nan() || relative > RESIDUAL_TOL {
+        return Err(CareError::ResidualTooLarge {
+            relative,
+            tolerance: RESIDUAL_TOL,
+        });
     }
 
-    let closed_loop = a - g_s;
-    check_hurwitz(&closed_loop)?;
-    Ok((rinv_bt * s, s))
+    check_closed_loop(&(a - g_s), &s)?;
+    // K = R⁻¹BᵀS = L⁻ᵀ(W S).
+    let k = chol
+        .l_dirty()
+        .tr_solve_lower_triangular(&(w * s))
+        .ok_or(CareError::RNotPositiveDefinite)?;
+    Ok((k, s))
 }
 
 /// Solves `A X = B` by Gaussian elimination with partial pivoting; also returns the smallest
 /// pivot magnitude (0 if `A` is exactly singular, in which case `X` is meaningless).
 /// nalgebra's `LU` needs a concrete size, so it cannot be used with a generic `N`.
-fn lu_solve<const N: usize>(mut a: SMatrix<f64, N, N>, mut b: SMatrix<f64, N, N>) -> (SMatrix<f64, N, N>, f64) {
+fn lu_solve<const N: usize>(
+    mut a: SMatrix<f64, N, N>,
+    mut b: SMatrix<f64, N, N>,
+) -> (SMatrix<f64, N, N>, f64) {
     let mut min_pivot = f64::INFINITY;
     for k in 0..N {
         let (offset, _) = a.view_range(k.., k).iamax_full();
@@ -205,7 +232,10 @@ fn lu_solve<const N: usize>(mut a: SMatrix<f64, N, N>, mut b: SMatrix<f64, N, N>
     (b, min_pivot)
 }
 
-fn check_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>, matrix: &'static str) -> Result<(), CareError> {
+fn check_finite<const R: usize, const C: usize>(
+    m: &SMatrix<f64, R, C>,
+    matrix: &'static str,
+) -> Result<(), CareError> {
     if m.iter().all(|x| x.is_finite()) {
         Ok(())
     } else {
@@ -217,7 +247,11 @@ fn check_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>, matrix: 
 fn symmetrized<const K: usize>(x: &SMatrix<f64, K, K>) -> Result<SMatrix<f64, K, K>, f64> {
     let xt = x.transpose();
     let scale = x.amax();
-    let asymmetry = if scale > 0.0 { (x - xt).amax() / scale } else { 0.0 };
+    let asymmetry = if scale > 0.0 {
+        (x - xt).amax() / scale
+    } else {
+        0.0
+    };
     if asymmetry > SYMMETRY_TOL {
         return Err(asymmetry);
     }
@@ -226,30 +260,75 @@ fn symmetrized<const K: usize>(x: &SMatrix<f64, K, K>) -> Result<SMatrix<f64, K,
 
 /// Refuses a Hamiltonian spectrum with an eigenvalue within `tolerance` of the imaginary
 /// axis (reporting the nearest) or without exactly `N` stable eigenvalues.
-fn check_spectrum<const N: usize, const N2: usize>(eigenvalues: &[Complex<f64>; N2], tolerance: f64) -> Result<(), CareError> {
-    let nearest = eigenvalues.iter().min_by(|x, y| x.re.abs().total_cmp(&y.re.abs()));
+fn check_spectrum<const N: usize, const N2: usize>(
+    eigenvalues: &[Complex<f64>; N2],
+    tolerance: f64,
+) -> Result<(), CareError> {
+    let nearest = eigenvalues
+        .iter()
+        .min_by(|x, y| x.re.abs().total_cmp(&y.re.abs()));
     if let Some(lambda) = nearest {
-        if !(lambda.re.abs() > tolerance) {
-            return Err(CareError::ImaginaryAxisEigenvalue { re: lambda.re, im: lambda.im, tolerance });
+        if lambda.re.is_nan() || lambda.re.abs() <= tolerance {
+            return Err(CareError::ImaginaryAxisEigenvalue {
+                re: lambda.re,
+                im: lambda.im,
+                tolerance,
+            });
         }
     }
     let stable = eigenvalues.iter().filter(|lambda| lambda.re < 0.0).count();
     if stable != N {
-        return Err(CareError::StableSubspaceDimension { found: stable, expected: N });
+        return Err(CareError::StableSubspaceDimension {
+            found: stable,
+            expected: N,
+        });
     }
     Ok(())
 }
 
-/// Requires every eigenvalue of `a` to have `Re λ < −√ε·‖A‖_F`: an uncontrolled axis mode
-/// (a Jordan block at 0 rounds to about `√ε·‖A‖`) must not pass as stable.
-fn check_hurwitz<const N: usize>(a: &SMatrix<f64, N, N>) -> Result<(), CareError> {
-    let eigenvalues = schur::eigenvalues(a).map_err(CareError::from_schur)?;
-    let margin = EPS.sqrt() * a.norm();
+/// Requires every eigenvalue of the closed loop `A_cl = A − G S` to have
+/// `Re λ < −√ε·‖A_cl‖_F`, so that an uncontrolled axis mode (a Jordan block at 0 rounds to
+/// about `√ε·‖A‖`) cannot pass as stable. Tries the cheap Lyapunov certificate first and
+/// computes eigenvalues only when it is inconclusive (e.g. `Q` singular or indefinite).
+fn check_closed_loop<const N: usize>(
+    a_cl: &SMatrix<f64, N, N>,
+    s: &SMatrix<f64, N, N>,
+) -> Result<(), CareError> {
+    let margin = EPS.sqrt() * a_cl.norm();
+    if lyapunov_certificate(a_cl, s, margin) {
+        return Ok(());
+    }
+    let eigenvalues = schur::eigenvalues(a_cl).map_err(CareError::from_schur)?;
     let worst = eigenvalues.iter().max_by(|x, y| x.re.total_cmp(&y.re));
     match worst {
-        Some(lambda) if !(lambda.re < -margin) => Err(CareError::ClosedLoopNotHurwitz { re: lambda.re, im: lambda.im }),
+        Some(lambda) if lambda.re.is_nan() || lambda.re >= -margin => {
+            Err(CareError::ClosedLoopNotHurwitz {
+                re: lambda.re,
+                im: lambda.im,
+            })
+        }
         _ => Ok(()),
     }
+}
+
+/// True if `S ≻ 0` and `W = −(A_clᵀS + S A_cl) ≻ 2·margin·‖S‖_F·I`, each with room for the
+/// rounding of forming them. That proves `Re λ < −margin` for every eigenvalue of `A_cl`:
+/// for `A_cl v = λ v`, `2 Re λ · vᴴSv = −vᴴWv`, so `Re λ ≤ −λmin(W) / (2 λmax(S))`.
+fn lyapunov_certificate<const N: usize>(
+    a_cl: &SMatrix<f64, N, N>,
+    s: &SMatrix<f64, N, N>,
+    margin: f64,
+) -> bool {
+    let eye = SMatrix::<f64, N, N>::identity();
+    let rounding = 10.0 * N as f64 * EPS;
+    let s_norm = s.norm();
+    if Cholesky::new(s - eye * (rounding * s_norm)).is_none() {
+        return false;
+    }
+    let at_s = a_cl.transpose() * s;
+    let w = -(at_s + at_s.transpose());
+    let shift = 2.0 * margin * s_norm + rounding * (w.norm() + 2.0 * a_cl.norm() * s_norm);
+    Cholesky::new(w - eye * shift).is_some()
 }
 
 #[cfg(test)]
@@ -275,12 +354,22 @@ mod tests {
     /// Max real part of the eigenvalues, by nalgebra's (independent) eigenvalue solver.
     fn spectral_abscissa<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
         DMatrix::from_column_slice(N, N, m.as_slice())
-            .complex_eigenvalues().iter().map(|l| l.re).fold(f64::NEG_INFINITY, f64::max)
+            .complex_eigenvalues()
+            .iter()
+            .map(|l| l.re)
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 
-    fn assert_close<const R: usize, const C: usize>(got: &SMatrix<f64, R, C>, want: &SMatrix<f64, R, C>, rel: f64) {
+    fn assert_close<const R: usize, const C: usize>(
+        got: &SMatrix<f64, R, C>,
+        want: &SMatrix<f64, R, C>,
+        rel: f64,
+    ) {
         let err = (got - want).amax() / want.amax();
-        assert!(err <= rel, "relative error {err:e} > {rel:e}\n got {got}\nwant {want}");
+        assert!(
+            err <= rel,
+            "relative error {err:e} > {rel:e}\n got {got}\nwant {want}"
+        );
     }
 
     /// Attitude model linearized at q = (1,0,0,0), ω = 0; x = [qw qx qy qz ωx ωy ωz].
@@ -305,12 +394,25 @@ mod tests {
         b
     }
 
-    fn attitude_problem() -> (SMatrix<f64, 7, 7>, SMatrix<f64, 7, 4>, SMatrix<f64, 7, 7>, SMatrix<f64, 4, 4>) {
-        (attitude_a(), attitude_b(), SMatrix::identity() * 100.0, SMatrix::identity() * 0.1)
+    fn attitude_problem() -> (
+        SMatrix<f64, 7, 7>,
+        SMatrix<f64, 7, 4>,
+        SMatrix<f64, 7, 7>,
+        SMatrix<f64, 4, 4>,
+    ) {
+        (
+            attitude_a(),
+            attitude_b(),
+            SMatrix::identity() * 100.0,
+            SMatrix::identity() * 0.1,
+        )
     }
 
     /// Solves AᵀP + PA + W = 0 through the N²×N² Kronecker system.
-    fn lyapunov<const N: usize>(a: &SMatrix<f64, N, N>, w: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+    fn lyapunov<const N: usize>(
+        a: &SMatrix<f64, N, N>,
+        w: &SMatrix<f64, N, N>,
+    ) -> SMatrix<f64, N, N> {
         let at = DMatrix::from_fn(N, N, |i, j| a[(j, i)]);
         let eye = DMatrix::<f64>::identity(N, N);
         let op = eye.kronecker(&at) + at.kronecker(&eye);
@@ -348,7 +450,10 @@ mod tests {
     struct Lcg(u64);
     impl Lcg {
         fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
         }
         fn matrix<const R: usize, const C: usize>(&mut self) -> SMatrix<f64, R, C> {
@@ -359,10 +464,24 @@ mod tests {
     #[test]
     fn scalar_matches_closed_form() {
         // 2as − s²b²/r + q = 0 ⇒ s = r(a + √(a² + b²q/r))/b², for unstable and stable a.
-        for (a, b, q, r) in [(1.0, 2.0, 3.0, 0.5), (-2.0, 0.5, 10.0, 4.0), (0.0, 1.0, 1.0, 1.0)] {
-            let s = solve_care::<1, 1, 2>(&Matrix1::new(a), &Matrix1::new(b), &Matrix1::new(q), &Matrix1::new(r)).unwrap();
+        for (a, b, q, r) in [
+            (1.0, 2.0, 3.0, 0.5),
+            (-2.0, 0.5, 10.0, 4.0),
+            (0.0, 1.0, 1.0, 1.0),
+        ] {
+            let s = solve_care::<1, 1, 2>(
+                &Matrix1::new(a),
+                &Matrix1::new(b),
+                &Matrix1::new(q),
+                &Matrix1::new(r),
+            )
+            .unwrap();
             let want = r * (a + (a * a + b * b * q / r).sqrt()) / (b * b);
-            assert!((s[0] - want).abs() <= 1e-14 * want, "a={a}: s = {} want {want}", s[0]);
+            assert!(
+                (s[0] - want).abs() <= 1e-14 * want,
+                "a={a}: s = {} want {want}",
+                s[0]
+            );
         }
     }
 
@@ -372,7 +491,8 @@ mod tests {
         let (q1, q2, r) = (4.0, 3.0, 0.25);
         let a = Matrix2::new(0.0, 1.0, 0.0, 0.0);
         let b = Vector2::new(0.0, 1.0);
-        let (k, s) = lqr::<2, 1, 4>(&a, &b, &Matrix2::new(q1, 0.0, 0.0, q2), &Matrix1::new(r)).unwrap();
+        let (k, s) =
+            lqr::<2, 1, 4>(&a, &b, &Matrix2::new(q1, 0.0, 0.0, q2), &Matrix1::new(r)).unwrap();
         let s12 = (q1 * r).sqrt();
         let s22 = (r * (q2 + 2.0 * s12)).sqrt();
         let s11 = s12 * s22 / r;
@@ -396,8 +516,13 @@ mod tests {
 
         // Example 2: X = (1 + √2)·Q.
         let q = Matrix2::new(9.0, 6.0, 6.0, 4.0);
-        let s = solve_care::<2, 1, 4>(&Matrix2::new(4.0, 3.0, -4.5, -3.5), &Vector2::new(1.0, -1.0), &q, &Matrix1::new(1.0))
-            .unwrap();
+        let s = solve_care::<2, 1, 4>(
+            &Matrix2::new(4.0, 3.0, -4.5, -3.5),
+            &Vector2::new(1.0, -1.0),
+            &q,
+            &Matrix1::new(1.0),
+        )
+        .unwrap();
         assert_close(&s, &(q * (1.0 + 2f64.sqrt())), 1e-13);
 
         // Example 11: A = [3−d 1; 4 2−d], G = 11ᵀ, Q = [4d−11 2d−5; 2d−5 2d−2] (indefinite),
@@ -410,24 +535,37 @@ mod tests {
                 &Matrix1::new(1.0),
             )
         };
-        assert_close(&carex11(1.0).unwrap(), &Matrix2::new(2.0, 1.0, 1.0, 1.0), 1e-13);
+        assert_close(
+            &carex11(1.0).unwrap(),
+            &Matrix2::new(2.0, 1.0, 1.0, 1.0),
+            1e-13,
+        );
         // At d = 0 the poles sit on ±j: X exists but is not stabilizing, so it is refused.
         let err = carex11(0.0).unwrap_err();
-        let CareError::ImaginaryAxisEigenvalue { im, .. } = err else { panic!("{err}") };
+        let CareError::ImaginaryAxisEigenvalue { im, .. } = err else {
+            panic!("{err}")
+        };
         assert!((im.abs() - 1.0).abs() < 1e-6, "{err}");
 
         // Example 12 (3×3) with d = 2: C = I − ⅔·11ᵀ is orthogonal and decouples the problem,
         // X = C·diag(d² + √(1 + d⁴), 2d² + √(d + 4d⁴), 3d² + d√(1 + 9d²))·C.
         let d: f64 = 2.0;
         let c = SMatrix::<f64, 3, 3>::identity() - SMatrix::<f64, 3, 3>::repeat(2.0 / 3.0);
-        let a = c * SMatrix::<f64, 3, 3>::from_diagonal(&nalgebra::Vector3::new(1.0, 2.0, 3.0)) * c * d;
-        let q = c * SMatrix::<f64, 3, 3>::from_diagonal(&nalgebra::Vector3::new(1.0 / d, 1.0, d)) * c;
+        let a =
+            c * SMatrix::<f64, 3, 3>::from_diagonal(&nalgebra::Vector3::new(1.0, 2.0, 3.0)) * c * d;
+        let q =
+            c * SMatrix::<f64, 3, 3>::from_diagonal(&nalgebra::Vector3::new(1.0 / d, 1.0, d)) * c;
         let q = (q + q.transpose()) * 0.5;
         let dd = d * d;
-        let x_diag = nalgebra::Vector3::new(dd + (1.0 + dd * dd).sqrt(), 2.0 * dd + (d + 4.0 * dd * dd).sqrt(), 3.0 * dd + d * (1.0 + 9.0 * dd).sqrt());
+        let x_diag = nalgebra::Vector3::new(
+            dd + (1.0 + dd * dd).sqrt(),
+            2.0 * dd + (d + 4.0 * dd * dd).sqrt(),
+            3.0 * dd + d * (1.0 + 9.0 * dd).sqrt(),
+        );
         let want = c * SMatrix::<f64, 3, 3>::from_diagonal(&x_diag) * c;
         // G = I/d from B = I, R = d·I.
-        let s = solve_care::<3, 3, 6>(&a, &SMatrix::identity(), &q, &(SMatrix::identity() * d)).unwrap();
+        let s = solve_care::<3, 3, 6>(&a, &SMatrix::identity(), &q, &(SMatrix::identity() * d))
+            .unwrap();
         assert_close(&s, &want, 1e-13);
     }
 
@@ -447,7 +585,11 @@ mod tests {
         assert_close(&k, &(r.try_inverse().unwrap() * b.transpose() * s), 1e-14);
 
         // The qw channel decouples: q̇w = u_a with q = 100, r = 0.1 gives s = √(q r).
-        assert!((s[(0, 0)] - 10f64.sqrt()).abs() < 1e-12, "S[0,0] = {}", s[(0, 0)]);
+        assert!(
+            (s[(0, 0)] - 10f64.sqrt()).abs() < 1e-12,
+            "S[0,0] = {}",
+            s[(0, 0)]
+        );
 
         // Independent check: Newton–Kleinman from a stabilizing PD gain
         // τ = −I(kp·q_v + kd·ω), u_a = −qw.
@@ -460,6 +602,63 @@ mod tests {
         assert!(spectral_abscissa(&(a - b * k0)) < 0.0);
         let newton = kleinman(&a, &b, &q, &r, k0);
         assert_close(&s, &newton, 1e-8);
+    }
+
+    /// Attitude model linearized at a general unit `q` (w,x,y,z) and body rate `ω`, rad/s:
+    /// q̇ = ½ q ⊗ (0, ω) gives ∂q̇/∂q = ½[0 −ωᵀ; ω −[ω]×] and ∂q̇/∂ω = ½[−vᵀ; wI + [v]×];
+    /// ω̇ = I⁻¹(τ − ω × Iω) gives ∂ω̇/∂ω = I⁻¹([Iω]× − [ω]× I). The virtual input is along q.
+    fn attitude_at(q: [f64; 4], w: [f64; 3]) -> (SMatrix<f64, 7, 7>, SMatrix<f64, 7, 4>) {
+        let cross = |v: [f64; 3]| {
+            nalgebra::Matrix3::new(0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0)
+        };
+        let inertia = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::from(INERTIA_KG_M2));
+        let inertia_inv = inertia.try_inverse().unwrap();
+        let mut a = SMatrix::<f64, 7, 7>::zeros();
+        let mut b = SMatrix::<f64, 7, 4>::zeros();
+        for i in 0..3 {
+            a[(0, 1 + i)] = -0.5 * w[i];
+            a[(1 + i, 0)] = 0.5 * w[i];
+            a[(0, 4 + i)] = -0.5 * q[1 + i];
+        }
+        a.fixed_view_mut::<3, 3>(1, 1).copy_from(&(cross(w) * -0.5));
+        a.fixed_view_mut::<3, 3>(1, 4)
+            .copy_from(&((nalgebra::Matrix3::identity() * q[0] + cross([q[1], q[2], q[3]])) * 0.5));
+        let iw = inertia * nalgebra::Vector3::from(w);
+        a.fixed_view_mut::<3, 3>(4, 4)
+            .copy_from(&(inertia_inv * (cross([iw[0], iw[1], iw[2]]) - cross(w) * inertia)));
+        b.fixed_view_mut::<3, 3>(4, 0).copy_from(&inertia_inv);
+        for i in 0..4 {
+            b[(i, 3)] = q[i];
+        }
+        (a, b)
+    }
+
+    #[test]
+    fn attitude_model_solves_across_linearization_points() {
+        // The flight controller re-solves at the current attitude error and rate every tick.
+        let (a0, b0) = attitude_at([1.0, 0.0, 0.0, 0.0], [0.0; 3]);
+        assert_eq!((a0, b0), (attitude_a(), attitude_b()));
+        let (_, _, q, r) = attitude_problem();
+        let mut rng = Lcg(42);
+        for case in 0..200 {
+            let raw = [rng.next(), rng.next(), rng.next(), rng.next()];
+            let norm = raw.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let quat = raw.map(|x| x / norm);
+            // Up to ±5 rad/s on each axis, well past what the vehicle flies.
+            let rate = [5.0 * rng.next(), 5.0 * rng.next(), 5.0 * rng.next()];
+            let (a, b) = attitude_at(quat, rate);
+            let (k, s) = lqr::<7, 4, 14>(&a, &b, &q, &r)
+                .unwrap_or_else(|e| panic!("case {case} q={quat:?} ω={rate:?}: {e}"));
+            let residual = relative_residual(&a, &b, &q, &r, &s);
+            assert!(
+                residual <= 1e-9,
+                "case {case}: relative residual {residual:e}"
+            );
+            assert!(
+                spectral_abscissa(&(a - b * k)) < 0.0,
+                "case {case}: closed loop not Hurwitz"
+            );
+        }
     }
 
     #[test]
@@ -475,10 +674,15 @@ mod tests {
 
         let mut z = SMatrix::<f64, 4, 4>::zeros();
         z.fixed_view_mut::<2, 2>(0, 0).copy_from(&a);
-        z.fixed_view_mut::<2, 2>(0, 2).copy_from(&-(b * b.transpose()));
+        z.fixed_view_mut::<2, 2>(0, 2)
+            .copy_from(&-(b * b.transpose()));
         z.fixed_view_mut::<2, 2>(2, 0).copy_from(&-q);
         z.fixed_view_mut::<2, 2>(2, 2).copy_from(&-a.transpose());
-        assert!(RealSchur::new(&z).unwrap().eigenvalues().iter().all(|l| l.im != 0.0));
+        assert!(RealSchur::new(&z)
+            .unwrap()
+            .eigenvalues()
+            .iter()
+            .all(|l| l.im != 0.0));
 
         // Closed form from the three scalar equations (q1 = q2 = r = 1).
         let s12 = -w2 + (w2 * w2 + 1.0).sqrt();
@@ -501,12 +705,22 @@ mod tests {
             let q = c.transpose() * c + SMatrix::<f64, 6, 6>::identity() * 0.1;
             let d: SMatrix<f64, 2, 2> = rng.matrix();
             let r = d.transpose() * d + SMatrix::<f64, 2, 2>::identity() * 0.5;
-            let (k, s) = lqr::<6, 2, 12>(&a, &b, &q, &r).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+            let (k, s) =
+                lqr::<6, 2, 12>(&a, &b, &q, &r).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
 
             let residual = relative_residual(&a, &b, &q, &r, &s);
-            assert!(residual <= 1e-9, "seed {seed}: relative residual {residual:e}");
-            assert!(spectral_abscissa(&(a - b * k)) < 0.0, "seed {seed}: closed loop not Hurwitz");
-            assert!(s.symmetric_eigenvalues().min() > 0.0, "seed {seed}: S not positive definite");
+            assert!(
+                residual <= 1e-9,
+                "seed {seed}: relative residual {residual:e}"
+            );
+            assert!(
+                spectral_abscissa(&(a - b * k)) < 0.0,
+                "seed {seed}: closed loop not Hurwitz"
+            );
+            assert!(
+                s.symmetric_eigenvalues().min() > 0.0,
+                "seed {seed}: S not positive definite"
+            );
 
             let g = b * r.try_inverse().unwrap() * b.transpose();
             let mut z = SMatrix::<f64, 12, 12>::zeros();
@@ -514,11 +728,19 @@ mod tests {
             z.fixed_view_mut::<6, 6>(0, 6).copy_from(&-g);
             z.fixed_view_mut::<6, 6>(6, 0).copy_from(&-q);
             z.fixed_view_mut::<6, 6>(6, 6).copy_from(&-a.transpose());
-            if RealSchur::new(&z).unwrap().eigenvalues().iter().any(|l| l.im != 0.0) {
+            if RealSchur::new(&z)
+                .unwrap()
+                .eigenvalues()
+                .iter()
+                .any(|l| l.im != 0.0)
+            {
                 with_complex_pairs += 1;
             }
         }
-        assert!(with_complex_pairs >= 20, "only {with_complex_pairs} seeds exercised 2×2 swaps");
+        assert!(
+            with_complex_pairs >= 20,
+            "only {with_complex_pairs} seeds exercised 2×2 swaps"
+        );
     }
 
     #[test]
@@ -527,7 +749,13 @@ mod tests {
         // has a double eigenvalue at 0 and no stabilizing solution exists.
         let a = attitude_a();
         let b = attitude_b().fixed_view::<7, 3>(0, 0).into_owned();
-        let err = solve_care::<7, 3, 14>(&a, &b, &(SMatrix::identity() * 100.0), &(SMatrix::identity() * 0.1)).unwrap_err();
+        let err = solve_care::<7, 3, 14>(
+            &a,
+            &b,
+            &(SMatrix::identity() * 100.0),
+            &(SMatrix::identity() * 0.1),
+        )
+        .unwrap_err();
         match err {
             CareError::ImaginaryAxisEigenvalue { re, im, tolerance } => {
                 assert!(re.abs() <= tolerance && im.abs() <= tolerance, "{err}");
@@ -540,7 +768,13 @@ mod tests {
     fn refuses_undamped_oscillator_without_input() {
         // Eigenvalues ±j with B = 0: the Hamiltonian has ±j (twice each).
         let a = Matrix2::new(0.0, 1.0, -1.0, 0.0);
-        let err = solve_care::<2, 1, 4>(&a, &Vector2::zeros(), &Matrix2::identity(), &Matrix1::new(1.0)).unwrap_err();
+        let err = solve_care::<2, 1, 4>(
+            &a,
+            &Vector2::zeros(),
+            &Matrix2::identity(),
+            &Matrix1::new(1.0),
+        )
+        .unwrap_err();
         let CareError::ImaginaryAxisEigenvalue { re, im, tolerance } = err else {
             panic!("expected an imaginary-axis refusal, got {err}");
         };
@@ -560,32 +794,85 @@ mod tests {
         )
         .unwrap_err();
         assert!(
-            matches!(err, CareError::SingularU11 { .. } | CareError::ResidualTooLarge { .. } | CareError::ClosedLoopNotHurwitz { .. }),
+            matches!(
+                err,
+                CareError::SingularU11 { .. }
+                    | CareError::ResidualTooLarge { .. }
+                    | CareError::ClosedLoopNotHurwitz { .. }
+            ),
             "{err}"
         );
     }
 
     #[test]
+    fn closed_loop_check_refuses_marginal_and_unstable_loops() {
+        let s = Matrix2::identity();
+        // Stable: the Lyapunov certificate alone passes it.
+        let stable = Matrix2::new(-1.0, 2.0, -2.0, -1.0);
+        assert!(lyapunov_certificate(&stable, &s, 1e-8));
+        assert_eq!(check_closed_loop(&stable, &s), Ok(()));
+        // Stable but far from normal: the certificate with S = I fails, eigenvalues pass it.
+        let skewed = Matrix2::new(-0.1, 10.0, 0.0, -0.2);
+        assert!(!lyapunov_certificate(&skewed, &s, 1e-8));
+        assert_eq!(check_closed_loop(&skewed, &s), Ok(()));
+        // A double integrator left uncontrolled, an undamped pair, and an unstable pole.
+        for a_cl in [
+            Matrix2::new(0.0, 1.0, 0.0, 0.0),
+            Matrix2::new(0.0, 1.0, -1.0, 0.0),
+            Matrix2::new(0.5, 0.0, 0.0, -1.0),
+        ] {
+            let err = check_closed_loop(&a_cl, &s).unwrap_err();
+            assert!(
+                matches!(err, CareError::ClosedLoopNotHurwitz { re, .. } if re >= -1e-7),
+                "{err}"
+            );
+            assert!(err.to_string().contains("not Hurwitz"));
+        }
+    }
+
+    #[test]
     fn refuses_bad_weights_and_non_finite_input() {
         let (a, b, q, r) = attitude_problem();
-        let indefinite = SMatrix::<f64, 4, 4>::from_diagonal(&nalgebra::Vector4::new(0.1, 0.1, -0.1, 0.1));
-        assert_eq!(lqr::<7, 4, 14>(&a, &b, &q, &indefinite).unwrap_err(), CareError::RNotPositiveDefinite);
-        assert_eq!(lqr::<7, 4, 14>(&a, &b, &q, &SMatrix::zeros()).unwrap_err(), CareError::RNotPositiveDefinite);
+        let indefinite =
+            SMatrix::<f64, 4, 4>::from_diagonal(&nalgebra::Vector4::new(0.1, 0.1, -0.1, 0.1));
+        assert_eq!(
+            lqr::<7, 4, 14>(&a, &b, &q, &indefinite).unwrap_err(),
+            CareError::RNotPositiveDefinite
+        );
+        assert_eq!(
+            lqr::<7, 4, 14>(&a, &b, &q, &SMatrix::zeros()).unwrap_err(),
+            CareError::RNotPositiveDefinite
+        );
         let mut asymmetric = r;
         asymmetric[(0, 1)] = 0.05;
-        assert!(matches!(lqr::<7, 4, 14>(&a, &b, &q, &asymmetric), Err(CareError::RNotSymmetric { .. })));
+        assert!(matches!(
+            lqr::<7, 4, 14>(&a, &b, &q, &asymmetric),
+            Err(CareError::RNotSymmetric { .. })
+        ));
         let mut q_asym = q;
         q_asym[(2, 5)] = 1.0;
-        assert!(matches!(lqr::<7, 4, 14>(&a, &b, &q_asym, &r), Err(CareError::QNotSymmetric { .. })));
+        assert!(matches!(
+            lqr::<7, 4, 14>(&a, &b, &q_asym, &r),
+            Err(CareError::QNotSymmetric { .. })
+        ));
 
         let mut a_nan = a;
         a_nan[(3, 2)] = f64::NAN;
-        assert_eq!(lqr::<7, 4, 14>(&a_nan, &b, &q, &r).unwrap_err(), CareError::NonFinite { matrix: "A" });
+        assert_eq!(
+            lqr::<7, 4, 14>(&a_nan, &b, &q, &r).unwrap_err(),
+            CareError::NonFinite { matrix: "A" }
+        );
         let mut b_inf = b;
         b_inf[(6, 2)] = f64::INFINITY;
-        assert_eq!(lqr::<7, 4, 14>(&a, &b_inf, &q, &r).unwrap_err(), CareError::NonFinite { matrix: "B" });
+        assert_eq!(
+            lqr::<7, 4, 14>(&a, &b_inf, &q, &r).unwrap_err(),
+            CareError::NonFinite { matrix: "B" }
+        );
         let mut q_nan = q;
         q_nan[(0, 0)] = f64::NAN;
-        assert_eq!(lqr::<7, 4, 14>(&a, &b, &q_nan, &r).unwrap_err(), CareError::NonFinite { matrix: "Q" });
+        assert_eq!(
+            lqr::<7, 4, 14>(&a, &b, &q_nan, &r).unwrap_err(),
+            CareError::NonFinite { matrix: "Q" }
+        );
     }
 }

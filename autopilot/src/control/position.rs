@@ -100,8 +100,8 @@ impl PositionLqr {
         integrate: bool,
     ) -> Vector3<f64> {
         let lqr_acc = -(self.k_pos * pos_err_m + self.k_vel * vel_err_m_s) / self.mass_kg;
-        // Integrate only near the setpoint: a step must not wind it up into overshoot.
-        if integrate && self.limits.i_gain > 0.0 && pos_err_m.norm() < 0.1 && vel_err_m_s.norm() < 0.2 {
+        // Integrate only when settled: the tail of a step must not wind it up into overshoot.
+        if integrate && self.limits.i_gain > 0.0 && pos_err_m.norm() < 0.05 && vel_err_m_s.norm() < 0.05 {
             self.integral_m_s2 -= self.limits.i_gain * pos_err_m * dt_s;
             self.integral_m_s2 = self.integral_m_s2.map(|v| v.clamp(-1.0, 1.0));
         }

@@ -43,14 +43,13 @@ impl<const N: usize> RealSchur<N> {
     /// Factors `a`; `Err` only if the QR iteration fails to converge (not seen in practice
     /// on finite input).
     pub fn new(a: &SMatrix<f64, N, N>) -> Result<Self, SchurError> {
-        let mut t = a.data.0;
-        let mut u = SMatrix::<f64, N, N>::identity().data.0;
-        hessenberg(&mut t, Some(&mut u));
-        francis_qr(&mut t, Some(&mut u))?;
-        Ok(Self {
-            t: SMatrix::from_data(nalgebra::ArrayStorage(t)),
-            u: SMatrix::from_data(nalgebra::ArrayStorage(u)),
-        })
+        let mut f = Self {
+            t: *a,
+            u: SMatrix::identity(),
+        };
+        hessenberg(&mut f.t.data.0, Some(&mut f.u.data.0));
+        francis_qr(&mut f.t.data.0, Some(&mut f.u.data.0))?;
+        Ok(f)
     }
 
     /// Size (1 or 2) of the diagonal block starting at row `k`.
@@ -68,29 +67,29 @@ impl<const N: usize> RealSchur<N> {
     /// selected by testing its member with positive imaginary part. Returns the order of the
     /// leading (selected) block.
     pub fn reorder(&mut self, select: impl Fn(Complex<f64>) -> bool) -> Result<usize, SchurError> {
-        let mut t = self.t.data.0;
-        let mut u = self.u.data.0;
-        let result = reorder(&mut t, &mut u, select);
-        self.t = SMatrix::from_data(nalgebra::ArrayStorage(t));
-        self.u = SMatrix::from_data(nalgebra::ArrayStorage(u));
-        result
+        reorder(&mut self.t.data.0, &mut self.u.data.0, select)
     }
 
     /// Exchanges the adjacent diagonal blocks of orders `n1` (at row `j1`) and `n2` (at row
     /// `j1 + n1`), updating `T` and `U`. On `Err` nothing has changed.
+    ///
+    /// # Panics
+    /// If `j1`, `n1`, `n2` do not describe two adjacent diagonal blocks of `T`.
     pub fn swap_blocks(&mut self, j1: usize, n1: usize, n2: usize) -> Result<(), SchurError> {
-        let mut t = self.t.data.0;
-        let mut u = self.u.data.0;
-        swap_blocks(&mut t, &mut u, j1, n1, n2)?;
-        self.t = SMatrix::from_data(nalgebra::ArrayStorage(t));
-        self.u = SMatrix::from_data(nalgebra::ArrayStorage(u));
-        Ok(())
+        assert!(
+            j1 + n1 + n2 <= N && self.block_size(j1) == n1 && self.block_size(j1 + n1) == n2,
+            "no adjacent {n1}×{n2} diagonal blocks at row {j1}"
+        );
+        // swap_blocks checks before it writes, so an Err leaves T and U untouched.
+        swap_blocks(&mut self.t.data.0, &mut self.u.data.0, j1, n1, n2)
     }
 }
 
 /// Eigenvalues of `a` (in no particular order), by Hessenberg reduction and QR without
 /// Schur vectors.
-pub fn eigenvalues<const N: usize>(a: &SMatrix<f64, N, N>) -> Result<[Complex<f64>; N], SchurError> {
+pub fn eigenvalues<const N: usize>(
+    a: &SMatrix<f64, N, N>,
+) -> Result<[Complex<f64>; N], SchurError> {
     let mut t = a.data.0;
     hessenberg(&mut t, None);
     francis_qr(&mut t, None)?;
@@ -113,26 +112,43 @@ fn quasi_triangular_eigenvalues<const N: usize>(t: &Cols<N>) -> [Complex<f64>; N
             out[k] = Complex::new(t[k][k], 0.0);
             k += 1;
         } else {
-            let (re, im) = block_eigenvalue(t, k);
-            out[k] = Complex::new(re, im);
-            out[k + 1] = Complex::new(re, -im);
+            let [first, second] = block_eigenvalues(t, k);
+            out[k] = first;
+            out[k + 1] = second;
             k += 2;
         }
     }
     out
 }
 
-/// Eigenvalue with `im ≥ 0` of the 2×2 block at row `k` (standardized or not).
-fn block_eigenvalue<const N: usize>(t: &Cols<N>, k: usize) -> (f64, f64) {
+/// Eigenvalues of the 2×2 block at row `k` (standardized or not): a complex pair with the
+/// positive imaginary part first, or two reals with the larger first.
+fn block_eigenvalues<const N: usize>(t: &Cols<N>, k: usize) -> [Complex<f64>; 2] {
     let (a, b, c, d) = (t[k][k], t[k + 1][k], t[k][k + 1], t[k + 1][k + 1]);
     let half_trace = 0.5 * (a + d);
     let half_diff = 0.5 * (a - d);
     let disc = half_diff * half_diff + b * c;
     if disc < 0.0 {
-        (half_trace, (-disc).sqrt())
+        let im = (-disc).sqrt();
+        [Complex::new(half_trace, im), Complex::new(half_trace, -im)]
     } else {
-        // A real pair in a 2×2 block only happens transiently; report the larger.
-        (half_trace + disc.sqrt(), 0.0)
+        let root = disc.sqrt();
+        [
+            Complex::new(half_trace + root, 0.0),
+            Complex::new(half_trace - root, 0.0),
+        ]
+    }
+}
+
+/// `√(a² + b²)`. libm's `hypot` guards against over/underflow at several times the cost,
+/// which showed in profiles; only fall back to it outside `[1e-150, 1e150]`.
+#[inline]
+fn hypot(a: f64, b: f64) -> f64 {
+    let big = a.abs().max(b.abs());
+    if big < 1e150 && big > 1e-150 {
+        (a * a + b * b).sqrt()
+    } else {
+        a.hypot(b)
     }
 }
 
@@ -157,7 +173,7 @@ fn householder(x: &mut [f64]) -> f64 {
     if tail2 == 0.0 {
         return 0.0;
     }
-    let beta = -sign(alpha.hypot(tail2.sqrt()), alpha);
+    let beta = -sign((alpha * alpha + tail2).sqrt(), alpha);
     let scale = 1.0 / (alpha - beta);
     for xi in &mut x[1..] {
         *xi *= scale;
@@ -166,9 +182,33 @@ fn householder(x: &mut [f64]) -> f64 {
     (beta - alpha) / beta
 }
 
+/// [`householder`] for exactly three elements, inlined into the bulge chase where it
+/// runs once per step.
+#[inline(always)]
+fn householder3(x: &mut [f64; 3]) -> f64 {
+    let tail2 = x[1] * x[1] + x[2] * x[2];
+    if tail2 == 0.0 {
+        return 0.0;
+    }
+    let alpha = x[0];
+    let beta = -sign((alpha * alpha + tail2).sqrt(), alpha);
+    let scale = 1.0 / (alpha - beta);
+    x[1] *= scale;
+    x[2] *= scale;
+    x[0] = beta;
+    (beta - alpha) / beta
+}
+
 /// Rotates rows `r1`, `r2` over columns `cols`: `(x, y) ← (c·x + s·y, c·y − s·x)`.
 #[inline]
-fn rot_rows<const N: usize>(m: &mut Cols<N>, r1: usize, r2: usize, c: f64, s: f64, cols: core::ops::Range<usize>) {
+fn rot_rows<const N: usize>(
+    m: &mut Cols<N>,
+    r1: usize,
+    r2: usize,
+    c: f64,
+    s: f64,
+    cols: core::ops::Range<usize>,
+) {
     for col in &mut m[cols] {
         let (x, y) = (col[r1], col[r2]);
         col[r1] = c * x + s * y;
@@ -178,7 +218,14 @@ fn rot_rows<const N: usize>(m: &mut Cols<N>, r1: usize, r2: usize, c: f64, s: f6
 
 /// Rotates columns `c1 < c2` over rows `rows`: `(x, y) ← (c·x + s·y, c·y − s·x)`.
 #[inline]
-fn rot_cols<const N: usize>(m: &mut Cols<N>, c1: usize, c2: usize, c: f64, s: f64, rows: core::ops::Range<usize>) {
+fn rot_cols<const N: usize>(
+    m: &mut Cols<N>,
+    c1: usize,
+    c2: usize,
+    c: f64,
+    s: f64,
+    rows: core::ops::Range<usize>,
+) {
     let (left, right) = m.split_at_mut(c2);
     let (x, y) = (&mut left[c1][rows.clone()], &mut right[0][rows]);
     for (xi, yi) in x.iter_mut().zip(y.iter_mut()) {
@@ -268,7 +315,10 @@ fn negligible_subdiagonal<const N: usize>(h: &Cols<N>, k: usize, smlnum: f64) ->
 
 /// Francis double-shift QR on the Hessenberg `h`, to standardized real Schur form, with the
 /// transforms accumulated into `z` (`z ← z·Q`).
-fn francis_qr<const N: usize>(h: &mut Cols<N>, mut z: Option<&mut Cols<N>>) -> Result<(), SchurError> {
+fn francis_qr<const N: usize>(
+    h: &mut Cols<N>,
+    mut z: Option<&mut Cols<N>>,
+) -> Result<(), SchurError> {
     if N == 0 {
         return Ok(());
     }
@@ -297,7 +347,10 @@ fn francis_qr<const N: usize>(h: &mut Cols<N>, mut z: Option<&mut Cols<N>>) -> R
             chase_bulge(h, z.as_deref_mut(), l, m, i, v);
         }
         if !split {
-            return Err(SchurError::NotConverged { row: i, iterations: itmax });
+            return Err(SchurError::NotConverged {
+                row: i,
+                iterations: itmax,
+            });
         }
         if l + 1 == i {
             standardize_block(h, z.as_deref_mut(), l);
@@ -339,7 +392,11 @@ fn shifts<const N: usize>(h: &Cols<N>, l: usize, i: usize, its: usize) -> (f64, 
     } else {
         // Real shifts: use the one nearer h22 twice.
         let (r1, r2) = (tr + rtdisc, tr - rtdisc);
-        let r = if (r1 - h22).abs() <= (r2 - h22).abs() { r1 } else { r2 } * s;
+        let r = if (r1 - h22).abs() <= (r2 - h22).abs() {
+            r1
+        } else {
+            r2
+        } * s;
         (r, 0.0, r, 0.0)
     }
 }
@@ -374,7 +431,8 @@ fn bulge_start<const N: usize>(
             return (m, v);
         }
         let coupling = h[m - 1][m].abs() * (v[1].abs() + v[2].abs());
-        let scale = EPS * v[0].abs() * (h[m - 1][m - 1].abs() + h[m][m].abs() + h[m + 1][m + 1].abs());
+        let scale =
+            EPS * v[0].abs() * (h[m - 1][m - 1].abs() + h[m][m].abs() + h[m + 1][m + 1].abs());
         if coupling <= scale {
             return (m, v);
         }
@@ -384,13 +442,27 @@ fn bulge_start<const N: usize>(
 
 /// One implicit double-shift sweep over rows `m..=i`, applied to all of `h` (full Schur
 /// form) and to `z`.
-fn chase_bulge<const N: usize>(h: &mut Cols<N>, mut z: Option<&mut Cols<N>>, l: usize, m: usize, i: usize, mut v: [f64; 3]) {
+fn chase_bulge<const N: usize>(
+    h: &mut Cols<N>,
+    mut z: Option<&mut Cols<N>>,
+    l: usize,
+    m: usize,
+    i: usize,
+    mut v: [f64; 3],
+) {
     for k in m..i {
         let nr = 3.min(i - k + 1);
         if k > m {
-            v[..nr].copy_from_slice(&h[k - 1][k..k + nr]);
+            // Element-wise: a length-2-or-3 copy_from_slice compiles to a memcpy call.
+            for (r, vr) in v.iter_mut().enumerate().take(nr) {
+                *vr = h[k - 1][k + r];
+            }
         }
-        let t1 = householder(&mut v[..nr]);
+        let t1 = if nr == 3 {
+            householder3(&mut v)
+        } else {
+            householder(&mut v[..2])
+        };
         if k > m {
             h[k - 1][k] = v[0];
             h[k - 1][k + 1] = 0.0;
@@ -435,10 +507,23 @@ fn chase_bulge<const N: usize>(h: &mut Cols<N>, mut z: Option<&mut Cols<N>>, l: 
 /// Applies a 3-element reflector from the right to columns `k..k+3`, rows `0..rows`.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn reflect3_cols<const N: usize>(m: &mut Cols<N>, k: usize, rows: usize, t1: f64, t2: f64, t3: f64, v2: f64, v3: f64) {
+fn reflect3_cols<const N: usize>(
+    m: &mut Cols<N>,
+    k: usize,
+    rows: usize,
+    t1: f64,
+    t2: f64,
+    t3: f64,
+    v2: f64,
+    v3: f64,
+) {
     let (a, rest) = m[k..].split_at_mut(1);
     let (b, c) = rest.split_at_mut(1);
-    for ((x, y), w) in a[0][..rows].iter_mut().zip(&mut b[0][..rows]).zip(&mut c[0][..rows]) {
+    for ((x, y), w) in a[0][..rows]
+        .iter_mut()
+        .zip(&mut b[0][..rows])
+        .zip(&mut c[0][..rows])
+    {
         let s = *x + v2 * *y + v3 * *w;
         *x -= s * t1;
         *y -= s * t2;
@@ -504,7 +589,7 @@ fn lanv2(mut a: f64, mut b: f64, mut c: f64, mut d: f64) -> (f64, f64, f64, f64,
             z = p + sign(scale.sqrt() * z.sqrt(), p);
             a = d + z;
             d -= (bcmax / z) * bcmis;
-            let tau = c.hypot(z);
+            let tau = hypot(c, z);
             cs = z / tau;
             sn = c / tau;
             b -= c;
@@ -512,7 +597,7 @@ fn lanv2(mut a: f64, mut b: f64, mut c: f64, mut d: f64) -> (f64, f64, f64, f64,
         } else {
             // Complex or (nearly) equal real eigenvalues: equalize the diagonal.
             let sigma = b + c;
-            let tau = sigma.hypot(temp);
+            let tau = hypot(sigma, temp);
             cs = (0.5 * (1.0 + sigma.abs() / tau)).sqrt();
             sn = -(p / (tau * cs)) * sign(1.0, sigma);
             let aa = a * cs + b * sn;
@@ -568,8 +653,7 @@ fn reorder<const N: usize>(
         let lambda = if nb == 1 {
             Complex::new(t[k][k], 0.0)
         } else {
-            let (re, im) = block_eigenvalue(t, k);
-            Complex::new(re, im)
+            block_eigenvalues(t, k)[0]
         };
         select(lambda)
     };
@@ -592,7 +676,11 @@ fn reorder<const N: usize>(
         };
         let mut split = false;
         while j > placed {
-            let above = if j >= placed + 2 && t[j - 2][j - 1] != 0.0 { 2 } else { 1 };
+            let above = if j >= placed + 2 && t[j - 2][j - 1] != 0.0 {
+                2
+            } else {
+                1
+            };
             swap_blocks(t, u, j - above, above, nb)?;
             j -= above;
             if nb == 2 && t[j][j + 1] == 0.0 {
@@ -615,14 +703,20 @@ fn reorder<const N: usize>(
 /// subspace of `T22`, so the orthogonal factor `Q` of their QR brings `T22` to the top:
 /// `Qᵀ [T11 T12; 0 T22] Q = [T22' *; 0 T11']`. The swap is rejected if the computed
 /// lower-left block is not negligible.
-fn swap_blocks<const N: usize>(t: &mut Cols<N>, u: &mut Cols<N>, j1: usize, n1: usize, n2: usize) -> Result<(), SchurError> {
+fn swap_blocks<const N: usize>(
+    t: &mut Cols<N>,
+    u: &mut Cols<N>,
+    j1: usize,
+    n1: usize,
+    n2: usize,
+) -> Result<(), SchurError> {
     debug_assert!((1..=2).contains(&n1) && (1..=2).contains(&n2) && j1 + n1 + n2 <= N);
     let j2 = j1 + 1;
     if n1 == 1 && n2 == 1 {
         let (t11, t22) = (t[j1][j1], t[j2][j2]);
         // Rotation taking the eigenvector (t12, t22 − t11) of t22 to e1.
         let (f, g) = (t[j2][j1], t22 - t11);
-        let r = f.hypot(g);
+        let r = hypot(f, g);
         let (cs, sn) = if r == 0.0 { (1.0, 0.0) } else { (f / r, g / r) };
         rot_rows(t, j1, j2, cs, sn, j1 + 2..N);
         rot_cols(t, j1, j2, cs, sn, 0..j1);
@@ -632,79 +726,98 @@ fn swap_blocks<const N: usize>(t: &mut Cols<N>, u: &mut Cols<N>, j1: usize, n1: 
         return Ok(());
     }
 
-    let nd = n1 + n2;
-    let mut d = [[0.0; 4]; 4];
+    match (n1, n2) {
+        (2, 2) => swap_with_pair::<N, 4, 4>(t, u, j1, n1, n2),
+        _ => swap_with_pair::<N, 3, 2>(t, u, j1, n1, n2),
+    }
+}
+
+/// The swaps that involve a 2×2 block, for `ND = n1 + n2` and `NX = n1·n2` known at compile
+/// time so that the small loops unroll (with a runtime length LLVM emits `memcpy` calls).
+// Index loops mirror the small dense matrix formulas.
+#[allow(clippy::needless_range_loop)]
+fn swap_with_pair<const N: usize, const ND: usize, const NX: usize>(
+    t: &mut Cols<N>,
+    u: &mut Cols<N>,
+    j1: usize,
+    n1: usize,
+    n2: usize,
+) -> Result<(), SchurError> {
+    debug_assert!(n1 + n2 == ND && n1 * n2 == NX);
+    // d = [T11 T12; 0 T22], row-major.
+    let mut d = [[0.0; ND]; ND];
     let mut dnorm: f64 = 0.0;
-    for r in 0..nd {
-        for c in 0..nd {
-            d[r][c] = t[j1 + c][j1 + r];
-            dnorm = dnorm.max(d[r][c].abs());
+    for (r, row) in d.iter_mut().enumerate() {
+        for (c, x) in row.iter_mut().enumerate() {
+            *x = t[j1 + c][j1 + r];
+            dnorm = dnorm.max(x.abs());
         }
     }
     let thresh = (10.0 * EPS * dnorm).max(f64::MIN_POSITIVE / EPS);
-    let x = solve_small_sylvester(&d, n1, n2);
+    let x = solve_small_sylvester::<ND, NX>(&d, n1, n2);
 
-    // Householder QR of the nd×n2 matrix [−X; I]; q accumulates the reflectors.
-    let mut basis = [[0.0; 2]; 4];
+    // Householder QR of the ND×n2 matrix [−X; I]; q (row-major) accumulates the reflectors.
+    let mut basis = [[0.0; 2]; ND];
     for c in 0..n2 {
         for r in 0..n1 {
             basis[r][c] = -x[r][c];
         }
         basis[n1 + c][c] = 1.0;
     }
-    let mut q = [[0.0; 4]; 4];
-    for (r, row) in q.iter_mut().enumerate().take(nd) {
+    let mut q = [[0.0; ND]; ND];
+    for (r, row) in q.iter_mut().enumerate() {
         row[r] = 1.0;
     }
     for c in 0..n2 {
-        let mut v = [0.0; 4];
-        for r in c..nd {
+        let mut v = [0.0; ND];
+        for r in c..ND {
             v[r - c] = basis[r][c];
         }
-        let tau = householder(&mut v[..nd - c]);
+        let tau = householder(&mut v[..ND - c]);
         v[0] = 1.0;
         // Later basis columns (only c = 0 → 1) and q ← q·H.
         for cc in c + 1..n2 {
-            let s: f64 = (c..nd).map(|r| v[r - c] * basis[r][cc]).sum::<f64>() * tau;
-            for r in c..nd {
+            let s: f64 = (c..ND).map(|r| v[r - c] * basis[r][cc]).sum::<f64>() * tau;
+            for r in c..ND {
                 basis[r][cc] -= s * v[r - c];
             }
         }
-        for row in q.iter_mut().take(nd) {
-            let s: f64 = (c..nd).map(|r| row[r] * v[r - c]).sum::<f64>() * tau;
-            for r in c..nd {
+        for row in &mut q {
+            let s: f64 = (c..ND).map(|r| row[r] * v[r - c]).sum::<f64>() * tau;
+            for r in c..ND {
                 row[r] -= s * v[r - c];
             }
         }
     }
 
     // Provisional swap on the copy: qᵀ d q, and reject if the new lower-left is not tiny.
-    let mut dq = [[0.0; 4]; 4];
-    for r in 0..nd {
-        for c in 0..nd {
-            dq[r][c] = (0..nd).map(|k| d[r][k] * q[k][c]).sum();
+    let mut dq = [[0.0; ND]; ND];
+    for r in 0..ND {
+        for c in 0..ND {
+            dq[r][c] = (0..ND).map(|k| d[r][k] * q[k][c]).sum();
         }
     }
-    for r in n2..nd {
+    for r in n2..ND {
         for c in 0..n2 {
-            let entry: f64 = (0..nd).map(|k| q[k][r] * dq[k][c]).sum();
+            let entry: f64 = (0..ND).map(|k| q[k][r] * dq[k][c]).sum();
             if entry.abs() > thresh {
                 return Err(SchurError::SwapRejected { row: j1 });
             }
         }
     }
 
-    // Accept: T ← Qᵀ T on rows j1..j1+nd, T ← T Q on those columns, U ← U Q.
+    // Accept: T ← Qᵀ T on rows j1..j1+ND, T ← T Q on those columns, U ← U Q.
     for col in &mut t[j1..] {
-        let mut seg = [0.0; 4];
-        for (c, s) in seg.iter_mut().enumerate().take(nd) {
-            *s = (0..nd).map(|k| q[k][c] * col[j1 + k]).sum();
+        let seg = &mut col[j1..j1 + ND];
+        let mut old = [0.0; ND];
+        old.copy_from_slice(seg);
+        for (c, x) in seg.iter_mut().enumerate() {
+            *x = (0..ND).map(|k| q[k][c] * old[k]).sum();
         }
-        col[j1..j1 + nd].copy_from_slice(&seg[..nd]);
     }
-    apply_right_small(t, &q, j1, nd, j1 + nd);
-    apply_right_small(u, &q, j1, nd, N);
-    for r in n2..nd {
+    apply_right_small::<N, ND>(t, &q, j1, j1 + ND);
+    apply_right_small::<N, ND>(u, &q, j1, N);
+    for r in n2..ND {
         for c in 0..n2 {
             t[j1 + c][j1 + r] = 0.0;
         }
@@ -718,28 +831,38 @@ fn swap_blocks<const N: usize>(t: &mut Cols<N>, u: &mut Cols<N>, j1: usize, n1: 
     Ok(())
 }
 
-/// `M[0..rows, j1..j1+nd] ← M[0..rows, j1..j1+nd] · Q` for a small dense `Q` (row-major).
-fn apply_right_small<const N: usize>(m: &mut Cols<N>, q: &[[f64; 4]; 4], j1: usize, nd: usize, rows: usize) {
-    let mut old = [[0.0; N]; 4];
-    for (k, o) in old.iter_mut().enumerate().take(nd) {
-        o[..rows].copy_from_slice(&m[j1 + k][..rows]);
-    }
-    for c in 0..nd {
-        let col = &mut m[j1 + c];
-        for (i, mi) in col[..rows].iter_mut().enumerate() {
-            *mi = (0..nd).map(|k| old[k][i] * q[k][c]).sum();
+/// `M[0..rows, j1..j1+ND] ← M[0..rows, j1..j1+ND] · Q` for a small dense `Q` (row-major).
+fn apply_right_small<const N: usize, const ND: usize>(
+    m: &mut Cols<N>,
+    q: &[[f64; ND]; ND],
+    j1: usize,
+    rows: usize,
+) {
+    let cols = &mut m[j1..j1 + ND];
+    for i in 0..rows {
+        let mut old = [0.0; ND];
+        for (o, col) in old.iter_mut().zip(cols.iter()) {
+            *o = col[i];
+        }
+        for (c, col) in cols.iter_mut().enumerate() {
+            col[i] = (0..ND).map(|k| old[k] * q[k][c]).sum();
         }
     }
 }
 
 /// Solves `T11 X − X T22 = T12` for the `n1×n2` `X`, where `d = [T11 T12; 0 T22]`
-/// (row-major), as the `n1·n2` Kronecker system by Gaussian elimination with complete
+/// (row-major), as the `NX = n1·n2` Kronecker system by Gaussian elimination with complete
 /// pivoting. Tiny pivots are bumped to `ε·max|coef|` (as LAPACK `dlasy2`): the blocks we
 /// swap have well-separated spectra, and a bad `X` is caught by the swap's residual test.
-fn solve_small_sylvester(d: &[[f64; 4]; 4], n1: usize, n2: usize) -> [[f64; 2]; 2] {
-    let n = n1 * n2;
-    let mut a = [[0.0; 4]; 4];
-    let mut rhs = [0.0; 4];
+// Index loops mirror the small dense matrix formulas.
+#[allow(clippy::needless_range_loop)]
+fn solve_small_sylvester<const ND: usize, const NX: usize>(
+    d: &[[f64; ND]; ND],
+    n1: usize,
+    n2: usize,
+) -> [[f64; 2]; 2] {
+    let mut a = [[0.0; NX]; NX];
+    let mut rhs = [0.0; NX];
     // Unknown p = r + c·n1 is X[r][c]; equation p is entry (r, c).
     for c in 0..n2 {
         for r in 0..n1 {
@@ -753,18 +876,16 @@ fn solve_small_sylvester(d: &[[f64; 4]; 4], n1: usize, n2: usize) -> [[f64; 2]; 
             }
         }
     }
-    let mut amax: f64 = 0.0;
-    for row in a.iter().take(n) {
-        for &x in row.iter().take(n) {
-            amax = amax.max(x.abs());
-        }
-    }
+    let amax = a.iter().flatten().fold(0.0_f64, |m, x| m.max(x.abs()));
     let smin = (EPS * amax).max(f64::MIN_POSITIVE);
-    let mut perm = [0, 1, 2, 3];
-    for k in 0..n {
+    let mut perm = [0; NX];
+    for (k, p) in perm.iter_mut().enumerate() {
+        *p = k;
+    }
+    for k in 0..NX {
         let (mut pr, mut pc, mut best) = (k, k, -1.0);
-        for (r, row) in a.iter().enumerate().take(n).skip(k) {
-            for (c, &x) in row.iter().enumerate().take(n).skip(k) {
+        for (r, row) in a.iter().enumerate().skip(k) {
+            for (c, &x) in row.iter().enumerate().skip(k) {
                 if x.abs() > best {
                     (pr, pc, best) = (r, c, x.abs());
                 }
@@ -779,22 +900,21 @@ fn solve_small_sylvester(d: &[[f64; 4]; 4], n1: usize, n2: usize) -> [[f64; 2]; 
         if a[k][k].abs() < smin {
             a[k][k] = smin;
         }
-        for r in k + 1..n {
+        for r in k + 1..NX {
             let f = a[r][k] / a[k][k];
-            for c in k..n {
+            for c in k..NX {
                 a[r][c] -= f * a[k][c];
             }
             rhs[r] -= f * rhs[k];
         }
     }
-    let mut y = [0.0; 4];
-    for k in (0..n).rev() {
-        let s: f64 = (k + 1..n).map(|c| a[k][c] * y[c]).sum();
+    let mut y = [0.0; NX];
+    for k in (0..NX).rev() {
+        let s: f64 = (k + 1..NX).map(|c| a[k][c] * y[c]).sum();
         y[k] = (rhs[k] - s) / a[k][k];
     }
     let mut x = [[0.0; 2]; 2];
-    for k in 0..n {
-        let p = perm[k];
+    for (k, &p) in perm.iter().enumerate() {
         x[p % n1][p / n1] = y[k];
     }
     x
@@ -809,7 +929,10 @@ mod tests {
     struct Lcg(u64);
     impl Lcg {
         fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
         }
         fn matrix<const N: usize>(&mut self) -> SMatrix<f64, N, N> {
@@ -822,7 +945,11 @@ mod tests {
     fn assert_valid_schur<const N: usize>(a: &SMatrix<f64, N, N>, f: &RealSchur<N>) {
         let scale = a.norm();
         let back = f.u.transpose() * a * f.u - f.t;
-        assert!(back.amax() <= 1e-12 * scale, "‖UᵀAU − T‖ = {:e}", back.amax());
+        assert!(
+            back.amax() <= 1e-12 * scale,
+            "‖UᵀAU − T‖ = {:e}",
+            back.amax()
+        );
         let orth = f.u.transpose() * f.u - SMatrix::<f64, N, N>::identity();
         assert!(orth.amax() <= 1e-13, "‖UᵀU − I‖ = {:e}", orth.amax());
         for j in 0..N {
@@ -833,9 +960,19 @@ mod tests {
         let mut k = 0;
         while k < N {
             if f.block_size(k) == 2 {
-                assert!(k + 2 >= N || f.t[(k + 2, k + 1)] == 0.0, "overlapping 2×2 blocks at {k}");
-                assert_eq!(f.t[(k, k)], f.t[(k + 1, k + 1)], "2×2 block at {k} not standardized");
-                assert!(f.t[(k, k + 1)] * f.t[(k + 1, k)] < 0.0, "2×2 block at {k} has real eigenvalues");
+                assert!(
+                    k + 2 >= N || f.t[(k + 2, k + 1)] == 0.0,
+                    "overlapping 2×2 blocks at {k}"
+                );
+                assert_eq!(
+                    f.t[(k, k)],
+                    f.t[(k + 1, k + 1)],
+                    "2×2 block at {k} not standardized"
+                );
+                assert!(
+                    f.t[(k, k + 1)] * f.t[(k + 1, k)] < 0.0,
+                    "2×2 block at {k} has real eigenvalues"
+                );
                 k += 2;
             } else {
                 k += 1;
@@ -855,13 +992,20 @@ mod tests {
                 .map(|(i, w)| (i, (g - w).norm()))
                 .min_by(|x, y| x.1.total_cmp(&y.1))
                 .unwrap();
-            assert!(dist <= tol * (1.0 + g.norm()), "eigenvalue {g} unmatched (nearest off by {dist:e})");
+            assert!(
+                dist <= tol * (1.0 + g.norm()),
+                "eigenvalue {g} unmatched (nearest off by {dist:e})"
+            );
             used[best] = true;
         }
     }
 
     fn nalgebra_eigenvalues<const N: usize>(a: &SMatrix<f64, N, N>) -> Vec<Complex<f64>> {
-        DMatrix::from_column_slice(N, N, a.as_slice()).complex_eigenvalues().iter().copied().collect()
+        DMatrix::from_column_slice(N, N, a.as_slice())
+            .complex_eigenvalues()
+            .iter()
+            .copied()
+            .collect()
     }
 
     #[test]
@@ -878,9 +1022,18 @@ mod tests {
     #[test]
     fn factors_special_matrices() {
         // Already triangular, zero, a Jordan block, and a rotation (pure imaginary pair).
-        let tri = SMatrix::<f64, 4, 4>::from_fn(|i, j| if i <= j { (1 + i + j) as f64 } else { 0.0 });
+        let tri =
+            SMatrix::<f64, 4, 4>::from_fn(|i, j| if i <= j { (1 + i + j) as f64 } else { 0.0 });
         let zero = SMatrix::<f64, 4, 4>::zeros();
-        let jordan = SMatrix::<f64, 4, 4>::from_fn(|i, j| if j == i + 1 { 1.0 } else if i == j { 2.0 } else { 0.0 });
+        let jordan = SMatrix::<f64, 4, 4>::from_fn(|i, j| {
+            if j == i + 1 {
+                1.0
+            } else if i == j {
+                2.0
+            } else {
+                0.0
+            }
+        });
         let rotation = SMatrix::<f64, 4, 4>::from_fn(|i, j| match (i, j) {
             (0, 1) => -3.0,
             (1, 0) => 3.0,
@@ -895,7 +1048,10 @@ mod tests {
         let f = RealSchur::new(&rotation).unwrap();
         let mut ims: Vec<f64> = f.eigenvalues().iter().map(|l| l.im.abs()).collect();
         ims.sort_by(f64::total_cmp);
-        assert!((ims[0] - 1.0).abs() < 1e-14 && (ims[3] - 3.0).abs() < 1e-14, "{ims:?}");
+        assert!(
+            (ims[0] - 1.0).abs() < 1e-14 && (ims[3] - 3.0).abs() < 1e-14,
+            "{ims:?}"
+        );
     }
 
     /// A quasi-triangular matrix with the given diagonal blocks and a dense upper part.
@@ -929,20 +1085,32 @@ mod tests {
     fn swaps_every_block_size_combination() {
         // Blocks: −1 | 2 ± 3j | −0.5 ± 1j | 4 | 5 ± 0.5j.
         let mut rng = Lcg(7);
-        let t: SMatrix<f64, 8, 8> = block_triangular(&[&[-1.0], &[2.0, 3.0], &[-0.5, 1.0], &[4.0], &[5.0, 0.5]], &mut rng);
-        let mut f = RealSchur { t, u: SMatrix::identity() };
+        let t: SMatrix<f64, 8, 8> = block_triangular(
+            &[&[-1.0], &[2.0, 3.0], &[-0.5, 1.0], &[4.0], &[5.0, 0.5]],
+            &mut rng,
+        );
+        let mut f = RealSchur {
+            t,
+            u: SMatrix::identity(),
+        };
         let eig = |f: &RealSchur<8>, k: usize| f.eigenvalues()[k];
         let c = Complex::new;
         let tol = 1e-12;
         // (1,2): −1 with 2 ± 3j.
         f.swap_blocks(0, 1, 2).unwrap();
-        assert!((eig(&f, 0) - c(2.0, 3.0)).norm() < tol && (eig(&f, 2) - c(-1.0, 0.0)).norm() < tol);
+        assert!(
+            (eig(&f, 0) - c(2.0, 3.0)).norm() < tol && (eig(&f, 2) - c(-1.0, 0.0)).norm() < tol
+        );
         // (2,1) back.
         f.swap_blocks(0, 2, 1).unwrap();
-        assert!((eig(&f, 0) - c(-1.0, 0.0)).norm() < tol && (eig(&f, 1) - c(2.0, 3.0)).norm() < tol);
+        assert!(
+            (eig(&f, 0) - c(-1.0, 0.0)).norm() < tol && (eig(&f, 1) - c(2.0, 3.0)).norm() < tol
+        );
         // (2,2): 2 ± 3j with −0.5 ± 1j.
         f.swap_blocks(1, 2, 2).unwrap();
-        assert!((eig(&f, 1) - c(-0.5, 1.0)).norm() < tol && (eig(&f, 3) - c(2.0, 3.0)).norm() < tol);
+        assert!(
+            (eig(&f, 1) - c(-0.5, 1.0)).norm() < tol && (eig(&f, 3) - c(2.0, 3.0)).norm() < tol
+        );
         // (1,2) and (2,1) again further down: 4 past 5 ± 0.5j and back.
         f.swap_blocks(5, 1, 2).unwrap();
         assert!((eig(&f, 5) - c(5.0, 0.5)).norm() < tol && (eig(&f, 7) - c(4.0, 0.0)).norm() < tol);
@@ -951,7 +1119,10 @@ mod tests {
         assert_valid_schur(&t, &f);
         // (1,1) on a triangular matrix.
         let tri: SMatrix<f64, 3, 3> = block_triangular(&[&[1.0], &[-2.0], &[3.0]], &mut rng);
-        let mut g = RealSchur { t: tri, u: SMatrix::identity() };
+        let mut g = RealSchur {
+            t: tri,
+            u: SMatrix::identity(),
+        };
         g.swap_blocks(0, 1, 1).unwrap();
         assert_eq!((g.t[(0, 0)], g.t[(1, 1)]), (-2.0, 1.0));
         assert_valid_schur(&tri, &g);
@@ -965,8 +1136,16 @@ mod tests {
         assert_eq!(placed, stable);
         assert_valid_schur(a, &f);
         let after = f.eigenvalues();
-        assert!(after[..placed].iter().all(|l| l.re < 0.0), "leading block: {:?}", &after[..placed]);
-        assert!(after[placed..].iter().all(|l| l.re >= 0.0), "trailing block: {:?}", &after[placed..]);
+        assert!(
+            after[..placed].iter().all(|l| l.re < 0.0),
+            "leading block: {:?}",
+            &after[..placed]
+        );
+        assert!(
+            after[placed..].iter().all(|l| l.re >= 0.0),
+            "trailing block: {:?}",
+            &after[placed..]
+        );
         // Swaps move eigenvalues; they must not change them.
         assert_same_spectrum(&after, &before, 1e-10);
         // The leading block is exactly the stable part of the original spectrum.
@@ -994,8 +1173,10 @@ mod tests {
             let qc: SMatrix<f64, 7, 7> = rng.matrix();
             let mut z = SMatrix::<f64, 14, 14>::zeros();
             z.fixed_view_mut::<7, 7>(0, 0).copy_from(&a);
-            z.fixed_view_mut::<7, 7>(0, 7).copy_from(&-(gb * gb.transpose()));
-            z.fixed_view_mut::<7, 7>(7, 0).copy_from(&-(qc * qc.transpose()));
+            z.fixed_view_mut::<7, 7>(0, 7)
+                .copy_from(&-(gb * gb.transpose()));
+            z.fixed_view_mut::<7, 7>(7, 0)
+                .copy_from(&-(qc * qc.transpose()));
             z.fixed_view_mut::<7, 7>(7, 7).copy_from(&-a.transpose());
             assert_eq!(check_reorder(&z), 7);
         }
@@ -1004,8 +1185,10 @@ mod tests {
     #[test]
     fn reorders_already_ordered_and_reversed() {
         let mut rng = Lcg(3);
-        let ordered: SMatrix<f64, 6, 6> = block_triangular(&[&[-1.0], &[-2.0, 1.0], &[3.0], &[1.0, 2.0]], &mut rng);
-        let reversed: SMatrix<f64, 6, 6> = block_triangular(&[&[1.0, 2.0], &[3.0], &[-2.0, 1.0], &[-1.0]], &mut rng);
+        let ordered: SMatrix<f64, 6, 6> =
+            block_triangular(&[&[-1.0], &[-2.0, 1.0], &[3.0], &[1.0, 2.0]], &mut rng);
+        let reversed: SMatrix<f64, 6, 6> =
+            block_triangular(&[&[1.0, 2.0], &[3.0], &[-2.0, 1.0], &[-1.0]], &mut rng);
         assert_eq!(check_reorder(&ordered), 3);
         assert_eq!(check_reorder(&reversed), 3);
     }
@@ -1013,12 +1196,23 @@ mod tests {
     #[test]
     fn lanv2_standardizes() {
         // Complex pair, real pair, b = 0, c = 0.
-        for (a, b, c, d) in [(1.0, 2.0, -3.0, 4.0), (1.0, 2.0, 3.0, 4.0), (1.0, 0.0, 3.0, 4.0), (1.0, 2.0, 0.0, 4.0)] {
+        for (a, b, c, d) in [
+            (1.0, 2.0, -3.0, 4.0),
+            (1.0, 2.0, 3.0, 4.0),
+            (1.0, 0.0, 3.0, 4.0),
+            (1.0, 2.0, 0.0, 4.0),
+        ] {
             let (aa, bb, cc, dd, cs, sn) = lanv2(a, b, c, d);
             let rot = nalgebra::Matrix2::new(cs, -sn, sn, cs);
             let back = rot * nalgebra::Matrix2::new(aa, bb, cc, dd) * rot.transpose();
-            assert!((back - nalgebra::Matrix2::new(a, b, c, d)).amax() < 1e-14, "{back}");
-            assert!(cc == 0.0 || (aa == dd && bb * cc < 0.0), "({aa}, {bb}, {cc}, {dd})");
+            assert!(
+                (back - nalgebra::Matrix2::new(a, b, c, d)).amax() < 1e-14,
+                "{back}"
+            );
+            assert!(
+                cc == 0.0 || (aa == dd && bb * cc < 0.0),
+                "({aa}, {bb}, {cc}, {dd})"
+            );
         }
     }
 }

@@ -39,23 +39,46 @@ use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 const G_M_S2: f64 = params::GRAVITY_M_S2;
 /// One-sigma initial tilt error after the first FQA solution, rad: the vehicle may be moving.
 const INIT_TILT_SIGMA_RAD: f64 = 0.1;
-/// One-sigma initial heading error with a magnetometer, rad.
-const INIT_HEADING_SIGMA_RAD: f64 = 0.2;
+/// One-sigma initial heading error with a magnetometer, rad: one reading, whose tilt error
+/// reaches heading amplified by tan(dip), and which may be disturbed.
+const INIT_HEADING_SIGMA_RAD: f64 = 0.5;
 /// Heading sigma beyond which a magnetometer reading resets heading outright, rad (30°):
 /// the linearised update is poor for large errors (e.g. first mag after a start without one).
 const HEADING_RESET_SIGMA_RAD: f64 = 0.52;
-/// One-sigma initial gyro bias, rad/s (0.6 °/s, a MEMS gyro after its factory trim).
-const INIT_BIAS_SIGMA_RAD_S: f64 = 0.01;
+/// One-sigma initial gyro bias, rad/s (1.1 °/s; the report's MPU-9250 had 0.0185 rad/s).
+const INIT_BIAS_SIGMA_RAD_S: f64 = 0.02;
 /// Largest gyro bias the filter accepts, rad/s (5 °/s): beyond this it is motion, not bias.
 const MAX_BIAS_RAD_S: f64 = 0.0873;
-/// Time constant of the low-pass filters that judge rest and field consistency, s.
+/// Time constant of the low-pass filters that judge rest, s.
 const DETECTOR_TAU_S: f64 = 0.5;
+/// Time constant of the low-pass filters on the field norm and dip, s: short, so a magnet
+/// is caught within a few samples, yet it halves the magnetometer's noise.
+const MAG_DETECT_TAU_S: f64 = 0.05;
+/// Floor of the gyro noise assumed at rest, rad/√s, should the measured scatter be zero
+/// (a quantised gyro can read the same value for a while).
+const REST_GYRO_NOISE_FLOOR: f64 = 1e-5;
 /// Time the rest conditions must hold before the gyro is taken as bias, s.
 const REST_MIN_S: f64 = 1.5;
 /// Time constant with which the reference field norm and dip follow an undisturbed field, s.
 const MAG_REF_TAU_S: f64 = 20.0;
 /// Time a disturbed but self-consistent field must persist before it becomes the reference, s.
 const MAG_NEW_FIELD_S: f64 = 20.0;
+/// Time the field must agree with the provisional start-up reference before that reference
+/// is trusted and disturbances are rejected, s.
+const MAG_FIRST_FIELD_S: f64 = 5.0;
+/// Time constant with which the provisional reference follows the field, s.
+const MAG_FIRST_REF_TAU_S: f64 = 1.0;
+/// Heading is not updated while the tilt is less certain than this, rad (3°).
+const HEADING_MAX_TILT_SIGMA_RAD: f64 = 0.052;
+/// Time constant of the heading divergence guard's average, s.
+const HEADING_GUARD_TAU_S: f64 = 10.0;
+/// 15°: a heading residual persisting beyond this (and 3 expected sigmas) widens P.
+const HEADING_DIVERGENCE_MIN_RAD: f64 = 0.26;
+/// A persistent tilt residual (low-passed over twice EKF_ACC_TAU) beyond this many expected
+/// sigmas, and beyond DIVERGENCE_MIN_RAD, widens the tilt covariance to match it.
+const DIVERGENCE_SIGMAS: f64 = 3.0;
+/// 5°: ten times the steady tilt uncertainty, more than any averaged-out motion leaves.
+const DIVERGENCE_MIN_RAD: f64 = 0.087;
 /// Longest step integrated as one, s; longer gaps are clamped (and show as process noise).
 const MAX_DT_S: f64 = 0.1;
 
@@ -120,13 +143,15 @@ impl AttitudeEstimatorConfig {
     }
 }
 
-/// Gravity in a rotating frame, seen through two cascaded first-order low-passes (the
-/// report's filter) applied in the gyro-propagated frame and rotated back into the body.
+/// A vector fixed in a rotating frame, seen through the report's low-pass against vibration
+/// and two more against motion, all applied in the gyro-propagated frame. The motion stages
+/// start as a running mean, so a disturbed first reading is forgotten within a few samples.
 #[derive(Clone, Copy, Debug)]
 struct FrameFilter {
     vibration: LowPass<Vector3<f64>>,
     motion_1: LowPass<Vector3<f64>>,
     motion_2: LowPass<Vector3<f64>>,
+    samples: u32,
 }
 
 impl FrameFilter {
@@ -136,6 +161,7 @@ impl FrameFilter {
             vibration: LowPass::new(vibration_hz),
             motion_1: LowPass::new(motion_hz),
             motion_2: LowPass::new(motion_hz),
+            samples: 0,
         }
     }
 
@@ -150,8 +176,10 @@ impl FrameFilter {
     fn update(&mut self, v_frame: Vector3<f64>, dt_s: f64, with_motion: bool) -> Vector3<f64> {
         let v = self.vibration.update(v_frame, dt_s);
         if with_motion {
-            let v = self.motion_1.update(v, dt_s);
-            self.motion_2.update(v, dt_s)
+            self.samples = self.samples.saturating_add(1);
+            let a = super::lowpass::alpha(self.motion_1.cutoff_hz(), dt_s).max(1.0 / self.samples as f64);
+            let v = self.motion_1.update_with_alpha(v, a);
+            self.motion_2.update_with_alpha(v, a)
         } else {
             v
         }
@@ -161,6 +189,7 @@ impl FrameFilter {
         self.vibration.reset();
         self.motion_1.reset();
         self.motion_2.reset();
+        self.samples = 0;
     }
 }
 
@@ -174,24 +203,38 @@ fn motion_cutoff_hz(tau_s: f64) -> f64 {
     }
 }
 
-/// Decides rest from the spread of gyro and accelerometer about their recent means.
+/// Cut-off of the divergence guard's average: a time constant of twice EKF_ACC_TAU.
+fn guard_cutoff_hz(acc_tau_s: f64) -> f64 {
+    1.0 / (2.0 * core::f64::consts::PI * 2.0 * acc_tau_s.max(DETECTOR_TAU_S))
+}
+
+/// Decides rest from the spread of gyro and accelerometer about their recent means, and
+/// measures the gyro's scatter, which is the noise of the zero-rate update.
 #[derive(Clone, Copy, Debug)]
 struct RestDetector {
     gyro_mean: LowPass<Vector3<f64>>,
     accel_mean: LowPass<Vector3<f64>>,
+    /// Per-axis variance of the gyro about its mean, (rad/s)².
+    gyro_var: LowPass<Vector3<f64>>,
     rest_s: f64,
 }
 
 impl RestDetector {
     fn new() -> Self {
         let hz = 1.0 / (2.0 * core::f64::consts::PI * DETECTOR_TAU_S);
-        RestDetector { gyro_mean: LowPass::new(hz), accel_mean: LowPass::new(hz), rest_s: 0.0 }
+        RestDetector {
+            gyro_mean: LowPass::new(hz),
+            accel_mean: LowPass::new(hz),
+            gyro_var: LowPass::new(hz),
+            rest_s: 0.0,
+        }
     }
 
     /// True once the vehicle has been still for [`REST_MIN_S`].
     fn update(&mut self, gyro: &Vector3<f64>, accel: &Vector3<f64>, bias: &Vector3<f64>, dt_s: f64, cfg: &AttitudeEstimatorConfig) -> bool {
         let gm = self.gyro_mean.update(*gyro, dt_s);
         let am = self.accel_mean.update(*accel, dt_s);
+        self.gyro_var.update((gyro - gm).component_mul(&(gyro - gm)), dt_s);
         let still = (gyro - gm).norm() < cfg.rest_gyro_rad_s
             && (gm - bias).norm() < cfg.rest_gyro_rad_s
             && gm.amax() < MAX_BIAS_RAD_S
@@ -212,11 +255,15 @@ struct MagMonitor {
     candidate_dip_rad: f64,
     candidate_s: f64,
     disturbed: bool,
+    /// Whether a reference has been confirmed, other than the start-up reading.
+    confirmed: bool,
+    /// Time the field has agreed with the reference, s.
+    undisturbed_s: f64,
 }
 
 impl MagMonitor {
     fn new() -> Self {
-        let hz = 1.0 / (2.0 * core::f64::consts::PI * DETECTOR_TAU_S);
+        let hz = 1.0 / (2.0 * core::f64::consts::PI * MAG_DETECT_TAU_S);
         MagMonitor {
             norm_now: LowPass::new(hz),
             dip_now: LowPass::new(hz),
@@ -226,6 +273,8 @@ impl MagMonitor {
             candidate_dip_rad: 0.0,
             candidate_s: 0.0,
             disturbed: false,
+            confirmed: false,
+            undisturbed_s: 0.0,
         }
     }
 
@@ -246,9 +295,21 @@ impl MagMonitor {
         let off = |norm: f64, dip: f64, r_norm: f64, r_dip: f64| {
             (norm - r_norm).abs() > cfg.mag_norm_tol * r_norm || (dip - r_dip).abs() > cfg.mag_dip_tol_rad
         };
+        let tau_hz = |tau_s: f64| 1.0 / (2.0 * core::f64::consts::PI * tau_s);
         self.disturbed = off(n_now, dip_now, ref_norm, self.ref_dip_rad);
+        if !self.confirmed {
+            // Until a field has held steady for a while the reference is provisional: it
+            // follows the field quickly (the first reading may be disturbed or badly levelled).
+            let a = super::lowpass::alpha(tau_hz(MAG_FIRST_REF_TAU_S), dt_s);
+            self.ref_norm = Some(ref_norm + a * (n_now - ref_norm));
+            self.ref_dip_rad += a * (dip_now - self.ref_dip_rad);
+            self.undisturbed_s = if self.disturbed { 0.0 } else { self.undisturbed_s + dt_s };
+            self.confirmed = self.undisturbed_s >= MAG_FIRST_FIELD_S;
+            self.disturbed = false;
+            return true;
+        }
         if !self.disturbed {
-            let a = super::lowpass::alpha(1.0 / (2.0 * core::f64::consts::PI * MAG_REF_TAU_S), dt_s);
+            let a = super::lowpass::alpha(tau_hz(MAG_REF_TAU_S), dt_s);
             self.ref_norm = Some(ref_norm + a * (n_now - ref_norm));
             self.ref_dip_rad += a * (dip_now - self.ref_dip_rad);
             self.candidate_s = 0.0;
@@ -299,6 +360,10 @@ pub struct AttitudeEstimator {
     tilt_used: bool,
     last_fqa: Option<UnitQuaternion<f64>>,
     tilt_residual_lp: LowPass<f64>,
+    /// The tilt residual averaged over seconds, NED, rad: the divergence guard.
+    tilt_guard: LowPass<Vector3<f64>>,
+    /// The heading residual averaged over HEADING_GUARD_TAU_S, rad.
+    heading_guard: LowPass<f64>,
     time_s: f64,
     /// Time since the previous magnetometer reading, s (the magnetometer may run slower).
     mag_dt_s: f64,
@@ -325,6 +390,8 @@ impl AttitudeEstimator {
             tilt_used: false,
             last_fqa: None,
             tilt_residual_lp: LowPass::new(1.0 / (2.0 * core::f64::consts::PI * DETECTOR_TAU_S)),
+            tilt_guard: LowPass::with_state(guard_cutoff_hz(cfg.acc_tau_s), Vector3::zeros()),
+            heading_guard: LowPass::with_state(1.0 / (2.0 * core::f64::consts::PI * HEADING_GUARD_TAU_S), 0.0),
             time_s: 0.0,
             mag_dt_s: 0.0,
         }
@@ -335,6 +402,7 @@ impl AttitudeEstimator {
         self.cfg = cfg;
         self.accel_filter.configure(cfg.imu_cutoff_hz, cfg.acc_tau_s);
         self.mag_filter.configure(cfg.imu_cutoff_hz, 0.0);
+        self.tilt_guard.set_cutoff_hz(guard_cutoff_hz(cfg.acc_tau_s));
     }
 
     pub fn config(&self) -> &AttitudeEstimatorConfig {
@@ -391,7 +459,7 @@ impl AttitudeEstimator {
         self.tilt_used
     }
 
-    /// True when tilt is known within 2°, heading within 10° (or there is no magnetometer
+    /// True when tilt is known within 2°, heading within 15° (or there is no magnetometer
     /// and heading is relative), bias within 0.3 °/s, and the tilt residual has settled.
     pub fn converged(&self) -> bool {
         let sigma = self.attitude_sigma_rad();
@@ -399,7 +467,7 @@ impl AttitudeEstimator {
         self.initialized
             && self.time_s > REST_MIN_S
             && sigma.x.max(sigma.y) < 2f64.to_radians()
-            && (sigma.z < 10f64.to_radians() || self.mag_monitor.ref_norm.is_none())
+            && (sigma.z < 15f64.to_radians() || self.mag_monitor.ref_norm.is_none())
             && bias.amax() < 0.3f64.to_radians()
             && self.tilt_residual_lp.value().is_some_and(|r| r < 3f64.to_radians())
     }
@@ -453,6 +521,18 @@ impl AttitudeEstimator {
             let r = shortest_arc_to_down(&down_ned);
             self.tilt_residual_lp.update(r.norm(), dt);
             if gate_ok && dt > 0.0 {
+                // A residual that persists far beyond what P and the noise explain means the
+                // filter is wrong and too sure (a bad first reading, a gyro glitch): widen P.
+                // Averaged over seconds, so passing accelerations do not trigger it.
+                let guard_tau_s = 2.0 * self.cfg.acc_tau_s.max(DETECTOR_TAU_S);
+                let persistent = self.tilt_guard.update(r, dt).norm_squared();
+                let expected = 0.5 * (self.p_aa[(0, 0)] + self.p_aa[(1, 1)])
+                    + self.cfg.tilt_noise * self.cfg.tilt_noise / (2.0 * guard_tau_s);
+                if persistent > (DIVERGENCE_SIGMAS * DIVERGENCE_SIGMAS * expected).max(DIVERGENCE_MIN_RAD * DIVERGENCE_MIN_RAD) {
+                    for i in 0..2 {
+                        self.p_aa[(i, i)] = self.p_aa[(i, i)].max(persistent);
+                    }
+                }
                 let var = self.cfg.tilt_noise * self.cfg.tilt_noise / dt;
                 self.scalar_update(0, r.x, var, &mut dx_att, &mut dx_bias);
                 self.scalar_update(1, r.y, var, &mut dx_att, &mut dx_bias);
@@ -467,8 +547,19 @@ impl AttitudeEstimator {
             let m_ned = self.q * m;
             let usable = self.mag_monitor.update(&m_ned, mag_dt, &self.cfg);
             let horizontal = m_ned.x.hypot(m_ned.y);
-            if usable && horizontal > 0.017 * m_ned.norm() && mag_dt > 0.0 {
+            // Levelling the field needs the tilt: a tilt error reaches heading times tan(dip).
+            let tilt_known = self.p_aa[(0, 0)].max(self.p_aa[(1, 1)]) < HEADING_MAX_TILT_SIGMA_RAD.powi(2);
+            if usable && tilt_known && horizontal > 0.017 * m_ned.norm() && mag_dt > 0.0 {
                 let residual = -m_ned.y.atan2(m_ned.x);
+                // As for tilt: a heading residual that persists far beyond P widens P.
+                let persistent = self.heading_guard.update(residual, mag_dt);
+                let expected = self.p_aa[(2, 2)]
+                    + self.cfg.heading_noise * self.cfg.heading_noise / (2.0 * HEADING_GUARD_TAU_S);
+                let limit = (DIVERGENCE_SIGMAS * DIVERGENCE_SIGMAS * expected)
+                    .max(HEADING_DIVERGENCE_MIN_RAD * HEADING_DIVERGENCE_MIN_RAD);
+                if persistent * persistent > limit {
+                    self.p_aa[(2, 2)] = self.p_aa[(2, 2)].max(persistent * persistent);
+                }
                 if self.p_aa[(2, 2)].sqrt() > HEADING_RESET_SIGMA_RAD {
                     self.reset_heading(residual);
                 } else {
@@ -484,10 +575,12 @@ impl AttitudeEstimator {
         if gyro_ok && accel_ok && dt > 0.0 {
             self.at_rest = self.rest.update(&imu.gyro_rad_s, &imu.accel_m_s2, &self.bias, dt, &self.cfg);
             if self.at_rest {
-                let var = self.cfg.gyro_noise * self.cfg.gyro_noise / dt;
+                // The gyro's own scatter at rest is its noise; the samples are independent.
+                let floor = REST_GYRO_NOISE_FLOOR * REST_GYRO_NOISE_FLOOR / dt;
+                let var = self.rest.gyro_var.value().unwrap_or_default();
                 for i in 0..3 {
                     let residual = imu.gyro_rad_s[i] - self.bias[i];
-                    self.scalar_update(3 + i, residual, var, &mut dx_att, &mut dx_bias);
+                    self.scalar_update(3 + i, residual, var[i].max(floor), &mut dx_att, &mut dx_bias);
                 }
             }
         }
@@ -588,6 +681,7 @@ impl AttitudeEstimator {
             self.p_ab[(2, i)] = 0.0;
         }
         self.p_aa[(2, 2)] = heading_var;
+        self.heading_guard.reset_to(0.0);
     }
 }
 
@@ -606,4 +700,276 @@ fn shortest_arc_to_down(down_ned: &Vector3<f64>) -> Vector3<f64> {
 fn renormalized(q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
     let c = q.into_inner();
     UnitQuaternion::new_unchecked(Quaternion::from(c.coords / c.coords.norm()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::f64::consts::PI;
+
+    const RATE_HZ: f64 = 400.0;
+    const DT: f64 = 1.0 / RATE_HZ;
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn gauss(&mut self) -> f64 {
+            let mut u = || {
+                self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            let (a, b) = (u(), u());
+            (-2.0 * a.ln()).sqrt() * (2.0 * PI * b).cos()
+        }
+        fn vec(&mut self, sigma: f64) -> Vector3<f64> {
+            Vector3::new(self.gauss(), self.gauss(), self.gauss()) * sigma
+        }
+    }
+
+    /// A body with a true attitude and sensors: gyro with bias and noise (about the
+    /// benchmark IMU's levels), accelerometer and magnetometer with noise.
+    struct Sim {
+        q: UnitQuaternion<f64>,
+        gyro_bias: Vector3<f64>,
+        field_ned: Vector3<f64>,
+        rng: Lcg,
+    }
+
+    impl Sim {
+        fn new(q: UnitQuaternion<f64>) -> Self {
+            Sim { q, gyro_bias: Vector3::zeros(), field_ned: Vector3::new(18.0, 0.0, 45.0), rng: Lcg(11) }
+        }
+
+        /// Rotates by body rate `omega` over one step and returns the readings, with external
+        /// acceleration `accel_ned` (m/s²) and a field disturbance `mag_extra_ned` added.
+        fn step(&mut self, omega: Vector3<f64>, accel_ned: Vector3<f64>, mag_extra_ned: Vector3<f64>, with_mag: bool) -> ImuSample {
+            self.q = self.q * UnitQuaternion::from_scaled_axis(omega * DT);
+            let inv = self.q.inverse();
+            let f_ned = accel_ned - Vector3::new(0.0, 0.0, G_M_S2);
+            ImuSample {
+                gyro_rad_s: omega + self.gyro_bias + self.rng.vec(1e-4 / DT.sqrt()),
+                accel_m_s2: inv * f_ned + self.rng.vec(0.05),
+                mag: with_mag.then(|| inv * (self.field_ned + mag_extra_ned) + self.rng.vec(0.3)),
+            }
+        }
+
+        fn still(&mut self) -> ImuSample {
+            self.step(Vector3::zeros(), Vector3::zeros(), Vector3::zeros(), true)
+        }
+    }
+
+    /// (tilt, heading) errors of `est` against `truth`, degrees.
+    fn errors_deg(est: &UnitQuaternion<f64>, truth: &UnitQuaternion<f64>) -> (f64, f64) {
+        let (_, heading, tilt) = super::super::metrics::attitude_errors_rad(est, truth.quaternion());
+        (tilt.to_degrees(), heading.to_degrees())
+    }
+
+    fn run(est: &mut AttitudeEstimator, sim: &mut Sim, seconds: f64, mut sample: impl FnMut(&mut Sim, f64) -> ImuSample) -> (f64, f64) {
+        let (mut worst_tilt, mut worst_heading): (f64, f64) = (0.0, 0.0);
+        for k in 0..(seconds * RATE_HZ) as usize {
+            let imu = sample(sim, k as f64 * DT);
+            let q = est.update(&imu, DT);
+            let (t, h) = errors_deg(&q, &sim.q);
+            worst_tilt = worst_tilt.max(t);
+            worst_heading = worst_heading.max(h);
+        }
+        (worst_tilt, worst_heading)
+    }
+
+    #[test]
+    fn default_config_is_the_parameter_table() {
+        let cfg = AttitudeEstimatorConfig::default();
+        assert_eq!(cfg.imu_cutoff_hz, 30.0);
+        assert_eq!(cfg, AttitudeEstimatorConfig::from_params(&params::ParamSet::default()));
+        let mut set = params::ParamSet::default();
+        set.set("EKF_MAG_DIP_TOL", 5.0).unwrap();
+        assert!((AttitudeEstimatorConfig::from_params(&set).mag_dip_tol_rad - 5f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn starts_from_the_first_fqa_solution() {
+        let truth = UnitQuaternion::from_euler_angles(0.3, -0.2, 2.0);
+        let mut sim = Sim::new(truth);
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        assert!(!est.converged());
+        let q = est.update(&sim.still(), DT);
+        let (tilt, heading) = errors_deg(&q, &truth);
+        assert!(tilt < 1.0 && heading < 3.0, "tilt {tilt}°, heading {heading}°");
+        run(&mut est, &mut sim, 5.0, |s, _| s.still());
+        assert!(est.converged());
+    }
+
+    #[test]
+    fn converges_from_a_wrong_first_reading() {
+        // The first sample is taken during a knock: 6 m/s² sideways and a stray field put the
+        // FQA's first solution about 30° off in tilt and far off in heading.
+        let truth = UnitQuaternion::from_euler_angles(0.1, 0.05, -1.0);
+        let mut sim = Sim::new(truth);
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        let first = sim.step(Vector3::zeros(), Vector3::new(0.0, 6.0, 0.0), Vector3::new(0.0, 20.0, 0.0), true);
+        let (tilt0, heading0) = errors_deg(&est.update(&first, DT), &truth);
+        assert!(tilt0 > 25.0 && heading0 > 30.0, "start {tilt0}° {heading0}°");
+        run(&mut est, &mut sim, 10.0, |s, _| s.still());
+        let (tilt, heading) = errors_deg(&est.attitude(), &sim.q);
+        assert!(tilt < 0.5 && heading < 15.0, "after 10 s: tilt {tilt}°, heading {heading}°");
+        run(&mut est, &mut sim, 30.0, |s, _| s.still());
+        let (tilt, heading_40) = errors_deg(&est.attitude(), &sim.q);
+        println!("wrong start: {tilt0:.1}°/{heading0:.1}° → after 10 s heading {heading:.2}°, after 40 s {tilt:.3}°/{heading_40:.2}°");
+        // Heading converges as the average of the (noisy, distrusted) magnetometer grows.
+        assert!(tilt < 0.2 && heading_40 < 4.0, "after 40 s: tilt {tilt}°, heading {heading_40}°");
+        assert!(est.converged());
+    }
+
+    #[test]
+    fn estimates_gyro_bias_at_rest() {
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(-0.2, 0.1, 0.5));
+        sim.gyro_bias = Vector3::new(0.01, -0.02, 0.015);
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        // 1.1 °/s of bias drifts the attitude until rest is detected (1.5 s) and the bias known.
+        let (tilt, heading) = run(&mut est, &mut sim, 2.0, |s, _| s.still());
+        assert!(tilt < 2.5 && heading < 3.0, "worst tilt {tilt}°, heading {heading}° while learning");
+        run(&mut est, &mut sim, 18.0, |s, _| s.still());
+        let err = est.gyro_bias() - sim.gyro_bias;
+        assert!(est.at_rest());
+        assert!(err.amax() < 1e-4, "bias error {err} rad/s");
+        assert!(est.rate_rad_s().amax() < 0.01);
+        // The drift is then taken out by the tilt and heading updates.
+        run(&mut est, &mut sim, 30.0, |s, _| s.still());
+        let (tilt, heading) = errors_deg(&est.attitude(), &sim.q);
+        println!("bias at rest: error {:.1e} rad/s; after 50 s tilt {tilt:.2}°, heading {heading:.2}°", err.amax());
+        assert!(tilt < 0.3 && heading < 1.5, "after 50 s: tilt {tilt}°, heading {heading}°");
+    }
+
+    #[test]
+    fn estimates_gyro_bias_in_motion() {
+        // Never still: the bias is seen only through the tilt and heading residuals.
+        let mut sim = Sim::new(UnitQuaternion::identity());
+        sim.gyro_bias = Vector3::new(0.01, -0.02, 0.015);
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        let omega = |t: f64| Vector3::new(0.6 * (0.7 * t).sin(), 0.5 * (0.5 * t + 1.0).sin(), 0.4 * (0.3 * t).cos());
+        run(&mut est, &mut sim, 150.0, |s, t| s.step(omega(t), Vector3::zeros(), Vector3::zeros(), true));
+        let err = est.gyro_bias() - sim.gyro_bias;
+        let (tilt, heading) = run(&mut est, &mut sim, 30.0, |s, t| s.step(omega(t + 150.0), Vector3::zeros(), Vector3::zeros(), true));
+        println!("bias error in motion {:.5} rad/s, last 30 s worst tilt {tilt:.2}°, heading {heading:.2}°", err.amax());
+        assert!(!est.at_rest());
+        assert!(err.amax() < 0.002, "bias error {err} rad/s");
+        assert!(tilt < 1.0 && heading < 3.0, "worst tilt {tilt}°, heading {heading}°");
+    }
+
+    #[test]
+    fn upside_down_rolls_and_fqa_sign_flips_are_handled() {
+        // Roll continuously at 1 rad/s with some pitch and yaw motion: the body passes upside
+        // down again and again, and the FQA's quaternion changes sign along the way.
+        let mut sim = Sim::new(UnitQuaternion::identity());
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 2.0, |s, _| s.still());
+        let (mut flips, mut prev_fqa, mut prev_est) = (0, None::<UnitQuaternion<f64>>, est.attitude());
+        let mut worst: f64 = 0.0;
+        for k in 0..(30.0 * RATE_HZ) as usize {
+            let t = k as f64 * DT;
+            let imu = sim.step(Vector3::new(1.0, 0.3 * (0.5 * t).sin(), 0.2), Vector3::zeros(), Vector3::zeros(), true);
+            let q = est.update(&imu, DT);
+            // The raw FQA of the noise-free readings, to count its sign jumps.
+            let raw = fqa::fqa(&(sim.q.inverse() * Vector3::new(0.0, 0.0, -G_M_S2)), &(sim.q.inverse() * sim.field_ned)).unwrap();
+            if prev_fqa.is_some_and(|p| p.coords.dot(&raw.coords) < 0.0) {
+                flips += 1;
+            }
+            prev_fqa = Some(raw);
+            assert!(q.coords.dot(&prev_est.coords) > 0.99, "estimate jumped at {t} s");
+            prev_est = q;
+            assert!(est.fqa_measurement().is_none_or(|f| f.coords.dot(&q.coords) >= 0.0));
+            let (tilt, heading) = errors_deg(&q, &sim.q);
+            worst = worst.max(tilt.max(heading));
+        }
+        assert!(flips >= 3, "only {flips} FQA sign flips: the test does not exercise them");
+        assert!(worst < 1.0, "worst error {worst}° while rolling");
+    }
+
+    #[test]
+    fn external_acceleration_barely_tilts_the_estimate() {
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.0, 0.0, 0.7));
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 10.0, |s, _| s.still());
+        // Shaken back and forth at 1 Hz, ±3 m/s² (the FQA alone would tilt by 17°).
+        let (shake_tilt, shake_heading) = run(&mut est, &mut sim, 10.0, |s, t| {
+            s.step(Vector3::zeros(), Vector3::new(3.0 * (2.0 * PI * t).sin(), 1.5 * (2.0 * PI * t).cos(), 0.0), Vector3::zeros(), true)
+        });
+        // A dash: 2 s at +2 m/s², 2 s at −2 m/s² (the FQA alone would tilt by 11.5°).
+        let (dash_tilt, dash_heading) = run(&mut est, &mut sim, 6.0, |s, t| {
+            let a = if t < 2.0 { 2.0 } else if t < 4.0 { -2.0 } else { 0.0 };
+            s.step(Vector3::zeros(), Vector3::new(a, 0.0, 0.0), Vector3::zeros(), true)
+        });
+        println!("external acceleration: shake {shake_tilt:.2}°/{shake_heading:.2}°, dash {dash_tilt:.2}°/{dash_heading:.2}° (tilt/heading)");
+        assert!(shake_tilt < 0.5 && shake_heading < 1.5, "shake: {shake_tilt}°, {shake_heading}°");
+        assert!(dash_tilt < 2.5 && dash_heading < 2.0, "dash: {dash_tilt}°, {dash_heading}°");
+    }
+
+    #[test]
+    fn a_magnet_barely_turns_the_estimate() {
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.1, -0.1, 0.0));
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 10.0, |s, _| s.still());
+        // Yawing slowly past a magnet that adds 25 units sideways (the FQA alone would turn
+        // by over 50°).
+        let yaw = Vector3::new(0.0, 0.0, 0.2);
+        let (tilt, heading) = run(&mut est, &mut sim, 10.0, |s, _| s.step(yaw, Vector3::zeros(), Vector3::new(5.0, 25.0, 0.0), true));
+        assert!(!est.mag_used(), "the disturbance went unnoticed");
+        println!("magnet: worst tilt {tilt:.2}°, heading {heading:.2}°");
+        assert!(tilt < 0.5 && heading < 1.5, "magnet: {tilt}°, {heading}°");
+        run(&mut est, &mut sim, 3.0, |s, _| s.step(yaw, Vector3::zeros(), Vector3::zeros(), true));
+        assert!(est.mag_used(), "the clean field was not taken back");
+        // A weak magnet that changes neither norm nor dip enough to be noticed, 20° off, for
+        // 10 s: once the heading filter has settled (two minutes in), its slow update keeps
+        // the error small.
+        run(&mut est, &mut sim, 120.0, |s, _| s.step(yaw, Vector3::zeros(), Vector3::zeros(), true));
+        let (_, heading) = run(&mut est, &mut sim, 10.0, |s, _| s.step(yaw, Vector3::zeros(), Vector3::new(-2.0, 6.5, 0.0), true));
+        println!("unnoticed 20° magnet: worst heading {heading:.2}°");
+        assert!(heading < 3.0, "unnoticed magnet: {heading}°");
+    }
+
+    #[test]
+    fn without_a_magnetometer_heading_follows_the_gyro() {
+        let truth = UnitQuaternion::from_euler_angles(0.05, 0.02, 0.0);
+        let mut sim = Sim::new(truth);
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        let no_mag = |s: &mut Sim, omega: Vector3<f64>| s.step(omega, Vector3::zeros(), Vector3::zeros(), false);
+        // With no magnetometer heading starts at zero: the truth here starts at zero too.
+        run(&mut est, &mut sim, 5.0, |s, _| no_mag(s, Vector3::zeros()));
+        let (tilt, heading) = run(&mut est, &mut sim, PI, |s, _| no_mag(s, Vector3::new(0.0, 0.0, 0.5)));
+        assert!(tilt < 0.3 && heading < 0.5, "tilt {tilt}°, heading {heading}° after a 90° turn");
+        assert!(!est.mag_used() && est.fqa_measurement().is_none());
+        // The first magnetometer reading then sets heading outright if it was unknown.
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.0, 0.0, 2.0));
+        run(&mut est, &mut sim, 1.0, |s, _| no_mag(s, Vector3::zeros()));
+        assert!(errors_deg(&est.attitude(), &sim.q).1 > 100.0);
+        run(&mut est, &mut sim, 0.1, |s, _| s.still());
+        assert!(errors_deg(&est.attitude(), &sim.q).1 < 5.0);
+    }
+
+    #[test]
+    fn set_config_keeps_the_state() {
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.2, 0.0, 1.0));
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 2.0, |s, _| s.still());
+        let before = est.attitude();
+        est.set_config(AttitudeEstimatorConfig { heading_noise: 0.1, imu_cutoff_hz: 10.0, ..Default::default() });
+        assert_eq!(est.config().heading_noise, 0.1);
+        let after = est.update(&sim.still(), DT);
+        assert!(before.angle_to(&after) < 1e-3);
+    }
+
+    #[test]
+    fn bad_samples_are_survived() {
+        let mut sim = Sim::new(UnitQuaternion::identity());
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 1.0, |s, _| s.still());
+        let mut bad = sim.still();
+        bad.gyro_rad_s.x = f64::NAN;
+        bad.accel_m_s2 = Vector3::zeros();
+        bad.mag = Some(Vector3::new(f64::INFINITY, 0.0, 0.0));
+        let q = est.update(&bad, DT);
+        let q = est.update(&sim.still(), f64::NAN).angle_to(&q).max(est.update(&sim.still(), -1.0).angle_to(&q));
+        assert!(q < 1e-3);
+        assert!(est.attitude().coords.iter().all(|v| v.is_finite()));
+    }
 }

@@ -50,12 +50,15 @@ where
 
     /// Filters one sample taken `dt_s` seconds after the previous one; returns `â_t`.
     pub fn update(&mut self, input: T, dt_s: f64) -> T {
+        self.update_with_alpha(input, alpha(self.cutoff_hz, dt_s))
+    }
+
+    /// Filters one sample with an explicit smoothing factor `alpha` ∈ (0, 1] instead of the
+    /// one of the cut-off (used to start a filter as a running mean).
+    pub fn update_with_alpha(&mut self, input: T, alpha: f64) -> T {
         let out = match self.state {
             None => input,
-            Some(prev) => {
-                let a = alpha(self.cutoff_hz, dt_s);
-                prev * (1.0 - a) + input * a
-            }
+            Some(prev) => prev * (1.0 - alpha) + input * alpha,
         };
         self.state = Some(out);
         out

@@ -4,12 +4,32 @@
 //! - [`lowpass`]: the report's first-order low-pass (eqs. 57–58).
 //! - [`fqa`]: the Factored Quaternion Algorithm (eqs. 19–23) in NED/FRD.
 //! - [`ekf`]: the quaternion EKF (eqs. 24–30) with bias and disturbance handling.
+//! - [`magcal`]: ellipsoid magnetometer calibration (eqs. 31–32).
+//! - [`altitude`]: tilt-compensated LIDAR altitude, the report's filter and a Kalman filter.
 //! - [`metrics`]: the BROAD error metric and the replay CSV formats.
 
+pub mod altitude;
 pub mod ekf;
 pub mod fqa;
 pub mod lowpass;
+pub mod magcal;
 pub mod metrics;
 
+pub use altitude::{AltitudeConfig, AltitudeEstimate, AltitudeEstimator, AltitudeMode, AxisKf};
 pub use ekf::{AttitudeEstimator, AttitudeEstimatorConfig};
 pub use lowpass::LowPass;
+pub use magcal::{MagCalError, MagCalibration};
+
+/// Runs the attitude estimator over logged rows (time s, IMU sample) and returns one
+/// attitude (body→NED) per row, for replays and benchmarks.
+pub fn replay(cfg: AttitudeEstimatorConfig, rows: &[metrics::ImuRow]) -> Vec<nalgebra::UnitQuaternion<f64>> {
+    let mut est = AttitudeEstimator::new(cfg);
+    let mut last_t = rows.first().map_or(0.0, |r| r.t_s);
+    rows.iter()
+        .map(|row| {
+            let q = est.update(&row.imu, row.t_s - last_t);
+            last_t = row.t_s;
+            q
+        })
+        .collect()
+}

@@ -1,0 +1,186 @@
+//! The navigation state the controllers use: attitude from the quaternion EKF, altitude
+//! from the tilt-compensated LIDAR fused with the accelerometer, and north/east from a
+//! position fix fused the same way.
+
+use crate::estimator::altitude::{AltitudeConfig, AltitudeEstimate, AltitudeEstimator, AxisKf};
+use crate::estimator::magcal::MagCalibration;
+use crate::estimator::{AttitudeEstimator, AttitudeEstimatorConfig};
+use crate::types::{ImuSample, PositionFix};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use params::{ParamSet, GRAVITY_M_S2};
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NavigatorConfig {
+    pub attitude: AttitudeEstimatorConfig,
+    pub altitude: AltitudeConfig,
+    /// Position fix noise, m (1σ) (NAV_POS_NOISE).
+    pub position_sigma_m: f64,
+    /// Velocity fix noise, m/s (1σ) (NAV_VEL_NOISE).
+    pub velocity_sigma_m_s: f64,
+    /// Hard- and soft-iron correction applied to every magnetometer sample (CAL_MAG_*).
+    pub mag_calibration: MagCalibration,
+    /// Subtracted from every accelerometer sample, m/s² (CAL_ACC_*OFF).
+    pub accel_offset_m_s2: Vector3<f64>,
+}
+
+/// Accelerometer offsets from samples taken at rest on a level surface: the mean minus
+/// the specific force a level, still body feels, (0, 0, −g). Returns CAL_ACC_* values.
+pub fn level_calibration(samples: &[Vector3<f64>]) -> Option<[(&'static str, f64); 3]> {
+    if samples.is_empty() {
+        return None;
+    }
+    let mean = samples.iter().sum::<Vector3<f64>>() / samples.len() as f64;
+    let off = mean - Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
+    Some([("CAL_ACC_XOFF", off.x), ("CAL_ACC_YOFF", off.y), ("CAL_ACC_ZOFF", off.z)])
+}
+
+/// The CAL_MAG_* parameters as a calibration.
+pub fn mag_calibration(p: &ParamSet) -> MagCalibration {
+    let (xy, xz, yz) = (p.get("CAL_MAG_XY"), p.get("CAL_MAG_XZ"), p.get("CAL_MAG_YZ"));
+    MagCalibration {
+        hard_iron: Vector3::new(p.get("CAL_MAG_XOFF"), p.get("CAL_MAG_YOFF"), p.get("CAL_MAG_ZOFF")),
+        soft_iron: Matrix3::new(
+            p.get("CAL_MAG_XX"), xy, xz, //
+            xy, p.get("CAL_MAG_YY"), yz, //
+            xz, yz, p.get("CAL_MAG_ZZ"),
+        ),
+        ..MagCalibration::identity()
+    }
+}
+
+/// The parameter values that store `cal`.
+pub fn mag_calibration_params(cal: &MagCalibration) -> [(&'static str, f64); 9] {
+    let (o, s) = (cal.hard_iron, cal.soft_iron);
+    [
+        ("CAL_MAG_XOFF", o.x),
+        ("CAL_MAG_YOFF", o.y),
+        ("CAL_MAG_ZOFF", o.z),
+        ("CAL_MAG_XX", s[(0, 0)]),
+        ("CAL_MAG_YY", s[(1, 1)]),
+        ("CAL_MAG_ZZ", s[(2, 2)]),
+        ("CAL_MAG_XY", 0.5 * (s[(0, 1)] + s[(1, 0)])),
+        ("CAL_MAG_XZ", 0.5 * (s[(0, 2)] + s[(2, 0)])),
+        ("CAL_MAG_YZ", 0.5 * (s[(1, 2)] + s[(2, 1)])),
+    ]
+}
+
+impl NavigatorConfig {
+    pub fn from_params(p: &ParamSet) -> Self {
+        NavigatorConfig {
+            attitude: AttitudeEstimatorConfig::from_params(p),
+            altitude: AltitudeConfig::from_params(p),
+            position_sigma_m: p.get("NAV_POS_NOISE"),
+            velocity_sigma_m_s: p.get("NAV_VEL_NOISE"),
+            mag_calibration: mag_calibration(p),
+            accel_offset_m_s2: Vector3::new(p.get("CAL_ACC_XOFF"), p.get("CAL_ACC_YOFF"), p.get("CAL_ACC_ZOFF")),
+        }
+    }
+}
+
+pub struct Navigator {
+    cfg: NavigatorConfig,
+    attitude: AttitudeEstimator,
+    altitude: AltitudeEstimator,
+    alt: AltitudeEstimate,
+    /// North and east, started by the first fix.
+    horizontal: Option<[AxisKf; 2]>,
+}
+
+impl Navigator {
+    pub fn new(cfg: NavigatorConfig) -> Self {
+        Navigator {
+            attitude: AttitudeEstimator::new(cfg.attitude),
+            altitude: AltitudeEstimator::new(cfg.altitude),
+            alt: AltitudeEstimate::default(),
+            horizontal: None,
+            cfg,
+        }
+    }
+
+    pub fn set_config(&mut self, cfg: NavigatorConfig) {
+        self.attitude.set_config(cfg.attitude);
+        self.altitude.set_config(cfg.altitude);
+        if let Some(h) = self.horizontal.as_mut() {
+            h.iter_mut().for_each(|kf| kf.set_noise(cfg.altitude.accel_noise, cfg.altitude.bias_noise));
+        }
+        self.cfg = cfg;
+    }
+
+    /// One tick of estimation from whatever arrived; without an IMU sample the filters
+    /// coast on their velocities.
+    pub fn update(&mut self, imu: Option<&ImuSample>, lidar_range_m: Option<f64>, fix: Option<&PositionFix>, dt_s: f64) {
+        let accel_body = match imu {
+            Some(imu) => {
+                let mut imu = *imu;
+                imu.accel_m_s2 -= self.cfg.accel_offset_m_s2;
+                imu.mag = imu.mag.map(|m| self.cfg.mag_calibration.apply(&m));
+                self.attitude.update(&imu, dt_s);
+                imu.accel_m_s2
+            }
+            // Coasting: the specific force that cancels gravity means no acceleration.
+            None => self.attitude.attitude().inverse() * Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+        };
+        let q = self.attitude.attitude();
+        self.alt = self.altitude.update(&accel_body, &q, lidar_range_m, dt_s);
+        let acc_ned = q * accel_body + Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+        if let Some([n, e]) = self.horizontal.as_mut() {
+            n.predict(acc_ned.x, dt_s);
+            e.predict(acc_ned.y, dt_s);
+        }
+        if let Some(fix) = fix {
+            let (ps, vs) = (self.cfg.position_sigma_m, self.cfg.velocity_sigma_m_s);
+            let a = &self.cfg.altitude;
+            let axes = self.horizontal.get_or_insert_with(|| {
+                [
+                    AxisKf::new(fix.pos_ned_m.x, ps, vs, 0.5, a.accel_noise, a.bias_noise),
+                    AxisKf::new(fix.pos_ned_m.y, ps, vs, 0.5, a.accel_noise, a.bias_noise),
+                ]
+            });
+            for (kf, (p, v)) in axes.iter_mut().zip([(fix.pos_ned_m.x, fix.vel_ned_m_s.x), (fix.pos_ned_m.y, fix.vel_ned_m_s.y)]) {
+                kf.update_position(p, ps);
+                kf.update_velocity(v, vs);
+            }
+        }
+    }
+
+    pub fn attitude(&self) -> UnitQuaternion<f64> {
+        self.attitude.attitude()
+    }
+
+    pub fn rate_rad_s(&self) -> Vector3<f64> {
+        self.attitude.rate_rad_s()
+    }
+
+    pub fn gyro_bias(&self) -> Vector3<f64> {
+        self.attitude.gyro_bias()
+    }
+
+    pub fn converged(&self) -> bool {
+        self.attitude.converged()
+    }
+
+    /// Whether a LIDAR reading has started the altitude filter.
+    pub fn altitude_valid(&self) -> bool {
+        self.alt.valid
+    }
+
+    /// Whether a position fix has started the horizontal filter.
+    pub fn position_valid(&self) -> bool {
+        self.horizontal.is_some()
+    }
+
+    /// Height above the ground, m.
+    pub fn alt_m(&self) -> f64 {
+        self.alt.alt_m
+    }
+
+    pub fn pos_ned_m(&self) -> Vector3<f64> {
+        let (n, e) = self.horizontal.as_ref().map_or((0.0, 0.0), |[n, e]| (n.pos, e.pos));
+        Vector3::new(n, e, -self.alt.alt_m)
+    }
+
+    pub fn vel_ned_m_s(&self) -> Vector3<f64> {
+        let (n, e) = self.horizontal.as_ref().map_or((0.0, 0.0), |[n, e]| (n.vel, e.vel));
+        Vector3::new(n, e, -self.alt.climb_m_s)
+    }
+}
