@@ -7,10 +7,13 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use autopilot::control::attitude::linearize;
 use autopilot::control::care::lqr;
+use autopilot::flight::{Command, FlightCore};
+use autopilot::{ImuSample, PositionFix, Sensors};
 use autopilot::control::schur::RealSchur;
 use criterion::{criterion_group, criterion_main, Criterion};
-use nalgebra::{Matrix3, SMatrix, Vector3, Vector4};
+use nalgebra::{SMatrix, Vector3, Vector4};
 
 /// Counts heap allocations, so the benches can assert the control path makes none.
 struct CountingAllocator;
@@ -64,29 +67,10 @@ fn attitude_problem_tilted() -> AttitudeProblem {
     attitude_problem_at(q, Vector3::new(0.5, -0.3, 0.2))
 }
 
-/// Linearization of q̇ = ½ q ⊗ (0, ω), ω̇ = I⁻¹(τ − ω × Iω) at unit `q` (w,x,y,z) and body
-/// rate `rate` (rad/s): ∂q̇/∂q = ½[0 −ωᵀ; ω −[ω]×], ∂q̇/∂ω = ½[−vᵀ; wI + [v]×],
-/// ∂ω̇/∂ω = I⁻¹([Iω]× − [ω]× I); the virtual input is along q.
+/// The flight controller's own linearization at `q` (w,x,y,z) and body rate `rate`, with
+/// the benchmark weights Q = 100·I₇, R = 0.1·I₄.
 fn attitude_problem_at(q: Vector4<f64>, rate: Vector3<f64>) -> AttitudeProblem {
-    let (w, v) = (q[0], Vector3::new(q[1], q[2], q[3]));
-    let inertia = Matrix3::from_diagonal(&Vector3::from(INERTIA_KG_M2));
-    let inertia_inv = inertia.try_inverse().expect("inertia invertible");
-    let mut a = SMatrix::<f64, 7, 7>::zeros();
-    a.fixed_view_mut::<1, 3>(0, 1)
-        .copy_from(&(rate.transpose() * -0.5));
-    a.fixed_view_mut::<3, 1>(1, 0).copy_from(&(rate * 0.5));
-    a.fixed_view_mut::<3, 3>(1, 1)
-        .copy_from(&(rate.cross_matrix() * -0.5));
-    a.fixed_view_mut::<1, 3>(0, 4)
-        .copy_from(&(v.transpose() * -0.5));
-    a.fixed_view_mut::<3, 3>(1, 4)
-        .copy_from(&((Matrix3::identity() * w + v.cross_matrix()) * 0.5));
-    let gyro = (inertia * rate).cross_matrix() - rate.cross_matrix() * inertia;
-    a.fixed_view_mut::<3, 3>(4, 4)
-        .copy_from(&(inertia_inv * gyro));
-    let mut b = SMatrix::<f64, 7, 4>::zeros();
-    b.fixed_view_mut::<3, 3>(4, 0).copy_from(&inertia_inv);
-    b.fixed_view_mut::<4, 1>(0, 3).copy_from(&q);
+    let (a, b) = linearize(&q, &rate, &Vector3::from(INERTIA_KG_M2));
     (a, b, SMatrix::identity() * 100.0, SMatrix::identity() * 0.1)
 }
 
@@ -138,5 +122,38 @@ fn bench_schur(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_care, bench_schur);
+/// What a level vehicle at rest 1 m up senses on tick `i` of a 1 kHz loop: IMU every tick,
+/// magnetometer and LIDAR at 100 Hz, a position fix at 10 Hz.
+fn hover_sensors(i: u64) -> Sensors {
+    let mag = (i % 10 == 0).then(|| Vector3::new(0.5, 0.0, 0.866));
+    Sensors {
+        imu: Some(ImuSample { gyro_rad_s: Vector3::zeros(), accel_m_s2: Vector3::new(0.0, 0.0, -9.80665), mag }),
+        lidar_range_m: (i % 10 == 0).then_some(1.0),
+        position: (i % 100 == 0).then(|| PositionFix { pos_ned_m: Vector3::new(0.0, 0.0, -1.0), vel_ned_m_s: Vector3::zeros() }),
+        rc: (i % 20 == 0).then_some(autopilot::RcInput { channels_us: [1500, 1500, 1500, 1000, 2000] }),
+    }
+}
+
+/// One whole control tick in flight: EKF, altitude and position filters, mission
+/// setpoint, position LQR, attitude relinearization and Riccati re-solve, safety, mixer.
+fn bench_tick(c: &mut Criterion) {
+    let mut core = FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).expect("defaults solve");
+    let mut i = 0u64;
+    let tick = |core: &mut FlightCore, i: &mut u64| {
+        *i += 1;
+        core.step(&hover_sensors(*i), *i * 1000)
+    };
+    for _ in 0..5000 {
+        tick(&mut core, &mut i);
+    }
+    core.command(Command::Arm, i * 1000).expect("converged at rest");
+    core.command(Command::Takeoff { alt_m: Some(1.0) }, i * 1000).expect("armed");
+    for _ in 0..100 {
+        tick(&mut core, &mut i);
+    }
+    assert_no_allocation("tick", || tick(&mut core, &mut i));
+    c.bench_function("tick/full", |b| b.iter(|| black_box(tick(&mut core, &mut i))));
+}
+
+criterion_group!(benches, bench_care, bench_schur, bench_tick);
 criterion_main!(benches);

@@ -171,6 +171,7 @@ fn mission_config(p: &ParamSet) -> MissionConfig {
         cruise_speed_m_s: p.get("MIS_CRUISE_SPEED"),
         accel_m_s2: 1.0,
         acceptance_m: p.get("MIS_ACC_RAD"),
+        takeoff_tolerance_m: p.get("MIS_TKO_ACC"),
         yaw_rate_rad_s: p.get("MIS_YAW_RATE").to_radians(),
     }
 }

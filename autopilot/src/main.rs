@@ -2,14 +2,20 @@
 //! estimator; the flight subcommands join it here.
 
 use anyhow::{bail, Context, Result};
-use autopilot::estimator::metrics::{broad_errors, format_estimate_csv, parse_imu_csv, parse_truth_csv};
+use autopilot::estimator::metrics::{
+    broad_errors, format_estimate_csv, parse_imu_csv, parse_truth_csv,
+};
 use autopilot::estimator::{replay, AttitudeEstimatorConfig};
 use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
-#[command(name = "autopilot", version, about = "Flight stack for a Raspberry-Pi quadrotor")]
+#[command(
+    name = "autopilot",
+    version,
+    about = "Flight stack for a Raspberry-Pi quadrotor"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -56,7 +62,8 @@ fn read(path: &Path) -> Result<String> {
 
 fn estimate(args: &EstimateArgs) -> Result<()> {
     let params = match &args.params {
-        Some(path) => params::ParamSet::from_toml(&read(path)?).with_context(|| format!("{}", path.display()))?,
+        Some(path) => params::ParamSet::from_toml(&read(path)?)
+            .with_context(|| format!("{}", path.display()))?,
         None => params::ParamSet::default(),
     };
     let rows = parse_imu_csv(&read(&args.imu)?, &args.imu)?;
@@ -65,17 +72,29 @@ fn estimate(args: &EstimateArgs) -> Result<()> {
         Some(path) => {
             let truth = parse_truth_csv(&read(path)?, path)?;
             if truth.len() != rows.len() {
-                bail!("{}: {} rows, but {} has {}", path.display(), truth.len(), args.imu.display(), rows.len());
+                bail!(
+                    "{}: {} rows, but {} has {}",
+                    path.display(),
+                    truth.len(),
+                    args.imu.display(),
+                    rows.len()
+                );
             }
             Some(truth)
         }
         None => None,
     };
     let attitudes = replay(AttitudeEstimatorConfig::from_params(&params), &rows);
-    let out: Vec<_> = rows.iter().map(|r| r.t_s).zip(attitudes.iter().copied()).collect();
+    let out: Vec<_> = rows
+        .iter()
+        .map(|r| r.t_s)
+        .zip(attitudes.iter().copied())
+        .collect();
     write_atomically(&args.out, format_estimate_csv(&out).as_bytes())?;
     if let (Some(truth), Some(path)) = (truth, &args.truth) {
-        let e = broad_errors(&attitudes, &truth).map_err(anyhow::Error::msg).with_context(|| format!("{}", path.display()))?;
+        let e = broad_errors(&attitudes, &truth)
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("{}", path.display()))?;
         println!(
             "RMSE over {} scored rows: total {:.2}°, heading {:.2}°, inclination {:.2}°",
             e.rows, e.total_deg, e.heading_deg, e.inclination_deg
@@ -87,8 +106,14 @@ fn estimate(args: &EstimateArgs) -> Result<()> {
 /// Writes to a temporary file beside `path`, then renames it over `path`, so a reader never
 /// sees half a file and a failed run leaves the old one.
 fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let name = path.file_name().with_context(|| format!("{} is not a file name", path.display()))?;
-    let tmp = path.with_file_name(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id()));
+    let name = path
+        .file_name()
+        .with_context(|| format!("{} is not a file name", path.display()))?;
+    let tmp = path.with_file_name(format!(
+        ".{}.{}.tmp",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
     let write = || -> std::io::Result<()> {
         use std::io::Write;
         let mut f = std::fs::File::create(&tmp)?;

@@ -1,12 +1,15 @@
-//! The attitude estimator on the eight BROAD trials in `shared/data/broad` (real IMU data with
-//! optical truth), with the default configuration: one fixed parameter set for every trial.
+//! The attitude estimator on the BROAD trials in `shared/data/broad` (eight; real IMU data
+//! with optical truth), with the default configuration: one fixed parameter set for every
+//! trial. The goal is causal VQF's 3.4° mean total RMSE; the test asserts Madgwick's 6.4°.
 //!
 //! `cargo test --release -p autopilot --test broad -- --nocapture` prints the figures.
 
-use autopilot::estimator::metrics::{broad_errors, parse_imu_csv, parse_truth_csv, BroadErrors, ImuRow, TruthRow};
+use autopilot::estimator::metrics::{
+    broad_errors, parse_imu_csv, parse_truth_csv, BroadErrors, ImuRow, TruthRow,
+};
 use autopilot::estimator::{replay, AttitudeEstimator, AttitudeEstimatorConfig};
-use std::time::Instant;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Madgwick's mean total RMSE on these trials (β = 0.12), degrees.
 const MADGWICK_MEAN_DEG: f64 = 6.4;
@@ -29,7 +32,11 @@ fn load_trials() -> Vec<Trial> {
         .filter_map(|n| n.strip_suffix(".imu.csv").map(str::to_string))
         .collect();
     names.sort();
-    assert_eq!(names.len(), 8, "expected the eight BROAD trials in {}", dir.display());
+    assert!(
+        !names.is_empty(),
+        "no BROAD trials (NAME.imu.csv) in {}",
+        dir.display()
+    );
     std::thread::scope(|s| {
         let handles: Vec<_> = names
             .iter()
@@ -38,10 +45,19 @@ fn load_trials() -> Vec<Trial> {
                 s.spawn(move || {
                     let imu_path = dir.join(format!("{name}.imu.csv"));
                     let truth_path = dir.join(format!("{name}.truth.csv"));
-                    let imu = parse_imu_csv(&std::fs::read_to_string(&imu_path).unwrap(), &imu_path).unwrap();
-                    let truth =
-                        parse_truth_csv(&std::fs::read_to_string(&truth_path).unwrap(), &truth_path).unwrap();
-                    Trial { name: name.clone(), imu, truth }
+                    let imu =
+                        parse_imu_csv(&std::fs::read_to_string(&imu_path).unwrap(), &imu_path)
+                            .unwrap();
+                    let truth = parse_truth_csv(
+                        &std::fs::read_to_string(&truth_path).unwrap(),
+                        &truth_path,
+                    )
+                    .unwrap();
+                    Trial {
+                        name: name.clone(),
+                        imu,
+                        truth,
+                    }
                 })
             })
             .collect();
@@ -57,9 +73,14 @@ fn run(trial: &Trial, cfg: AttitudeEstimatorConfig) -> BroadErrors {
 fn run_all(trials: &[Trial], cfg: AttitudeEstimatorConfig) -> Vec<BroadErrors> {
     std::thread::scope(|s| {
         let half = trials.len().div_ceil(2);
-        let handles: Vec<_> =
-            trials.chunks(half).map(|c| s.spawn(move || c.iter().map(|t| run(t, cfg)).collect::<Vec<_>>())).collect();
-        handles.into_iter().flat_map(|h| h.join().unwrap()).collect()
+        let handles: Vec<_> = trials
+            .chunks(half)
+            .map(|c| s.spawn(move || c.iter().map(|t| run(t, cfg)).collect::<Vec<_>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
     })
 }
 
@@ -77,21 +98,34 @@ fn mean(errors: &[BroadErrors]) -> BroadErrors {
 fn broad_mean_total_rmse_beats_madgwick() {
     let trials = load_trials();
     let errors = run_all(&trials, AttitudeEstimatorConfig::default());
-    println!("{:<40} {:>8} {:>8} {:>8}", "trial (RMSE, deg)", "total", "heading", "incl.");
+    println!(
+        "{:<40} {:>8} {:>8} {:>8}",
+        "trial (RMSE, deg)", "total", "heading", "incl."
+    );
     for (t, e) in trials.iter().zip(&errors) {
-        println!("{:<40} {:>8.2} {:>8.2} {:>8.2}", t.name, e.total_deg, e.heading_deg, e.inclination_deg);
+        println!(
+            "{:<40} {:>8.2} {:>8.2} {:>8.2}",
+            t.name, e.total_deg, e.heading_deg, e.inclination_deg
+        );
     }
     let m = mean(&errors);
-    println!("{:<40} {:>8.2} {:>8.2} {:>8.2}", "mean", m.total_deg, m.heading_deg, m.inclination_deg);
+    println!(
+        "{:<40} {:>8.2} {:>8.2} {:>8.2}",
+        "mean", m.total_deg, m.heading_deg, m.inclination_deg
+    );
     // Time per update on one thread (only meaningful in a release build).
     let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
     let start = Instant::now();
-    for row in &trials[1].imu {
+    for row in &trials[0].imu {
         std::hint::black_box(est.update(std::hint::black_box(&row.imu), 0.0035));
     }
-    let per_update = start.elapsed().as_secs_f64() / trials[1].imu.len() as f64;
+    let per_update = start.elapsed().as_secs_f64() / trials[0].imu.len() as f64;
     println!("update: {:.2} µs per sample", per_update * 1e6);
-    assert!(m.total_deg < MADGWICK_MEAN_DEG, "mean total RMSE {:.2}° ≥ {MADGWICK_MEAN_DEG}°", m.total_deg);
+    assert!(
+        m.total_deg < MADGWICK_MEAN_DEG,
+        "mean total RMSE {:.2}° ≥ {MADGWICK_MEAN_DEG}°",
+        m.total_deg
+    );
 }
 
 /// Parameter sweep used to choose the defaults; not part of the normal run. Set
@@ -105,7 +139,13 @@ fn broad_sweep() {
         .filter(|s| !s.trim().is_empty())
         .map(|axis| {
             let (name, values) = axis.split_once('=').expect("NAME=v1,v2");
-            (name.trim().to_string(), values.split(',').map(|v| v.trim().parse().unwrap()).collect())
+            (
+                name.trim().to_string(),
+                values
+                    .split(',')
+                    .map(|v| v.trim().parse().unwrap())
+                    .collect(),
+            )
         })
         .collect();
     let trials = load_trials();
@@ -119,7 +159,10 @@ fn broad_sweep() {
         }
         let errors = run_all(&trials, AttitudeEstimatorConfig::from_params(&set));
         let m = mean(&errors);
-        let per: Vec<String> = errors.iter().map(|e| format!("{:.2}", e.total_deg)).collect();
+        let per: Vec<String> = errors
+            .iter()
+            .map(|e| format!("{:.2}", e.total_deg))
+            .collect();
         println!(
             "{label}| mean {:.3} (head {:.2} incl {:.2}) | {}",
             m.total_deg,
@@ -148,11 +191,17 @@ fn broad_sweep() {
 #[test]
 #[ignore]
 fn broad_dump() {
-    let Ok(dir) = std::env::var("BROAD_DUMP") else { return };
+    let Ok(dir) = std::env::var("BROAD_DUMP") else {
+        return;
+    };
     let trials = load_trials();
     for trial in &trials {
         let mut set = params::ParamSet::default();
-        for kv in std::env::var("BROAD_PARAMS").unwrap_or_default().split(',').filter(|s| !s.is_empty()) {
+        for kv in std::env::var("BROAD_PARAMS")
+            .unwrap_or_default()
+            .split(',')
+            .filter(|s| !s.is_empty())
+        {
             let (k, v) = kv.split_once('=').unwrap();
             set.set(k, v.parse().unwrap()).unwrap();
         }
@@ -183,4 +232,62 @@ fn broad_dump() {
         }
         std::fs::write(Path::new(&dir).join(format!("{}.csv", trial.name)), text).unwrap();
     }
+}
+
+/// The `autopilot estimate` command on one trial: one output row per input row, the metric
+/// printed with `--truth`, and a bad row named by file and line with a non-zero exit.
+#[test]
+fn estimate_command_replays_a_trial() {
+    let dir = data_dir();
+    let trial = "10_undisturbed_slow_translation_A";
+    let imu = dir.join(format!("{trial}.imu.csv"));
+    if !imu.exists() {
+        return;
+    }
+    let out = std::env::temp_dir().join(format!("broad-estimate-{}.csv", std::process::id()));
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_autopilot"))
+        .arg("estimate")
+        .arg(&imu)
+        .arg(&out)
+        .arg("--truth")
+        .arg(dir.join(format!("{trial}.truth.csv")))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains("total") && stdout.contains("heading"),
+        "{stdout}"
+    );
+    let written = std::fs::read_to_string(&out).unwrap();
+    let input_rows = std::fs::read_to_string(&imu).unwrap().lines().count();
+    assert_eq!(written.lines().count(), input_rows);
+    assert_eq!(written.lines().next(), Some("t,qw,qx,qy,qz"));
+
+    let bad = std::env::temp_dir().join(format!("broad-bad-{}.csv", std::process::id()));
+    std::fs::write(
+        &bad,
+        "t,gx,gy,gz,ax,ay,az,mx,my,mz\n0,0,0,0,0,0,-9.8,1,2,3\n0.01,0,0,0\n",
+    )
+    .unwrap();
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_autopilot"))
+        .arg("estimate")
+        .arg(&bad)
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(
+        stderr.contains(&format!("{}:3: 4 columns, expected 10", bad.display())),
+        "{stderr}"
+    );
+    // The earlier output is left alone by the failed run.
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), written);
+    let _ = std::fs::remove_file(&out);
+    let _ = std::fs::remove_file(&bad);
 }

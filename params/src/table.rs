@@ -47,6 +47,7 @@ pub static TABLE: &[ParamDef] = &[
     real("MIS_LAND_SPEED", 0.2, 0.05, 1.0, "m/s", "Descent speed on landing; touchdown is at or below it."),
     real("MIS_CRUISE_SPEED", 0.5, 0.05, 5.0, "m/s", "Horizontal speed between waypoints."),
     real("MIS_ACC_RAD", 0.05, 0.01, 10.0, "m", "Default waypoint acceptance radius."),
+    real("MIS_TKO_ACC", 0.02, 0.005, 1.0, "m", "A take-off is complete when the altitude is within this of its target (the report's 2 cm)."),
     real("MIS_YAW_RATE", 45.0, 5.0, 180.0, "deg/s", "Largest yaw rate of the setpoint (missions, hold, offboard): a heading step is slewed at this rate."),
     real("MIS_YAW_ACC", 30.0, 5.0, 360.0, "deg/s²", "Largest yaw acceleration of the setpoint; keep it below the vehicle's yaw authority (about 50 deg/s² for the Phantom)."),
     // Safety: the report's ARM/AUTOARM rules.
@@ -76,7 +77,7 @@ pub static TABLE: &[ParamDef] = &[
     real("NAV_POS_NOISE", 0.03, 0.001, 50.0, "m", "One-sigma noise of the position fix (simulator, motion capture or GPS)."),
     real("NAV_VEL_NOISE", 0.03, 0.001, 10.0, "m/s", "One-sigma noise of the velocity fix."),
     // Estimation. Cut-offs are the report's (section 6.4).
-    real("IMU_ACC_CUTOFF", 30.0, 1.0, 500.0, "Hz", "Accelerometer and magnetometer low-pass cut-off before the FQA (report: 30 Hz)."),
+    real("IMU_ACC_CUTOFF", 30.0, 1.0, 500.0, "Hz", "Accelerometer and magnetometer low-pass cut-off before the FQA, applied in the gyro-propagated frame so it adds no attitude lag (report: 30 Hz)."),
     real("ALT_LPF_CUTOFF", 1.0, 0.05, 100.0, "Hz", "Report altitude filter: low-pass cut-off on the LIDAR altitude (report: 1 Hz)."),
     real("VZ_LPF_CUTOFF", 1.5, 0.05, 100.0, "Hz", "Report altitude filter: low-pass cut-off on the differentiated climb rate (report: 1.5 Hz)."),
     int("ALT_EST_MODE", 0.0, 0.0, 1.0, "enum", "Altitude estimator: 0 Kalman filter fusing the accelerometer, 1 the report's two low-pass filters."),
@@ -88,12 +89,12 @@ pub static TABLE: &[ParamDef] = &[
     real("EKF_GYRO_NOISE", 0.002, 0.00001, 0.1, "rad/√s", "EKF gyro angle random walk in flight (white rate noise density, rotor vibration included); with EKF_TILT_NOISE it sets the tilt time constant at low rates."),
     real("EKF_GYRO_SCALE", 0.005, 0.0, 0.2, "1", "EKF gyro rate error as a fraction of the rate (scale factor, misalignment); extra process noise with a 1 s correlation."),
     real("EKF_BIAS_NOISE", 0.00003, 0.0, 0.1, "rad/s/√s", "EKF gyro-bias random walk."),
-    real("EKF_TILT_NOISE", 0.02, 0.0001, 10.0, "rad·√s", "EKF noise density of the tilt measured by the filtered accelerometer (FQA elevation and roll)."),
-    real("EKF_HEAD_NOISE", 0.5, 0.0001, 10.0, "rad·√s", "EKF noise density of the heading measured by the magnetometer (FQA azimuth)."),
+    real("EKF_TILT_NOISE", 0.02, 0.0001, 10.0, "rad·√s", "EKF noise density of the tilt measured by the filtered accelerometer (FQA elevation and roll): ~0.01 rad of residual motion correlated over ~2 s."),
+    real("EKF_HEAD_NOISE", 0.5, 0.0001, 10.0, "rad·√s", "EKF noise density of the heading measured by the magnetometer (FQA azimuth): indoor field errors of ~3° that persist for ~30 s."),
     real("EKF_ACC_TAU", 2.0, 0.0, 30.0, "s", "Time constant of the accelerometer low-pass in the gyro-propagated frame, which averages out external acceleration; 0 disables it."),
     real("EKF_ACC_GATE", 1.0, 0.05, 20.0, "m/s²", "EKF skips the tilt update while the filtered specific force departs from g by more than this."),
     real("EKF_MAG_NORM_TOL", 0.1, 0.01, 1.0, "1", "EKF skips the heading update while the field norm departs from its reference by more than this fraction."),
     real("EKF_MAG_DIP_TOL", 10.0, 0.5, 90.0, "deg", "EKF skips the heading update while the field dip departs from its reference by more than this."),
-    real("EKF_REST_GYRO", 2.0, 0.05, 20.0, "deg/s", "Rest detection: largest gyro spread about its 0.5 s mean (and mean minus bias); at rest the gyro reads its bias."),
+    real("EKF_REST_GYRO", 2.0, 0.05, 20.0, "deg/s", "Rest detection: largest gyro deviation from its 0.5 s mean, and of that mean from the bias; at rest the gyro reads its bias."),
     real("EKF_REST_ACC", 0.5, 0.01, 10.0, "m/s²", "Rest detection: largest accelerometer spread about its 0.5 s mean."),
 ];

@@ -36,7 +36,7 @@ pub fn tilt_compensated_altitude(
     }
     // (R(q) e_z)·e_D: the cosine of the angle between body z and NED down.
     let cos_tilt = (attitude * Vector3::z()).z;
-    if !(cos_tilt >= max_tilt_rad.cos()) {
+    if cos_tilt.is_nan() || cos_tilt < max_tilt_rad.cos() {
         return None;
     }
     Some(range_m * cos_tilt)
@@ -60,12 +60,23 @@ pub struct AxisKf {
 
 impl AxisKf {
     /// A filter at `pos` with one-sigma uncertainties `pos_sigma`, `vel_sigma`, `bias_sigma`.
-    pub fn new(pos: f64, pos_sigma: f64, vel_sigma: f64, bias_sigma: f64, accel_noise: f64, bias_noise: f64) -> Self {
+    pub fn new(
+        pos: f64,
+        pos_sigma: f64,
+        vel_sigma: f64,
+        bias_sigma: f64,
+        accel_noise: f64,
+        bias_noise: f64,
+    ) -> Self {
         AxisKf {
             pos,
             vel: 0.0,
             accel_bias: 0.0,
-            p: Matrix3::from_diagonal(&Vector3::new(pos_sigma.powi(2), vel_sigma.powi(2), bias_sigma.powi(2))),
+            p: Matrix3::from_diagonal(&Vector3::new(
+                pos_sigma.powi(2),
+                vel_sigma.powi(2),
+                bias_sigma.powi(2),
+            )),
             accel_noise,
             bias_noise,
         }
@@ -167,7 +178,11 @@ pub struct ReportAltitudeFilter {
 
 impl ReportAltitudeFilter {
     pub fn new(alt_cutoff_hz: f64, climb_cutoff_hz: f64) -> Self {
-        ReportAltitudeFilter { alt: LowPass::new(alt_cutoff_hz), climb: LowPass::with_state(climb_cutoff_hz, 0.0), since_last_s: 0.0 }
+        ReportAltitudeFilter {
+            alt: LowPass::new(alt_cutoff_hz),
+            climb: LowPass::with_state(climb_cutoff_hz, 0.0),
+            since_last_s: 0.0,
+        }
     }
 
     pub fn set_cutoffs(&mut self, alt_cutoff_hz: f64, climb_cutoff_hz: f64) {
@@ -187,7 +202,10 @@ impl ReportAltitudeFilter {
             }
             self.since_last_s = 0.0;
         }
-        (self.alt.value().unwrap_or(0.0), self.climb.value().unwrap_or(0.0))
+        (
+            self.alt.value().unwrap_or(0.0),
+            self.climb.value().unwrap_or(0.0),
+        )
     }
 }
 
@@ -230,7 +248,11 @@ impl AltitudeConfig {
     /// Reads the ALT_ and VZ_ rows of the parameter table.
     pub fn from_params(p: &params::ParamSet) -> Self {
         AltitudeConfig {
-            mode: if p.get("ALT_EST_MODE") == 1.0 { AltitudeMode::Report } else { AltitudeMode::Kalman },
+            mode: if p.get("ALT_EST_MODE") == 1.0 {
+                AltitudeMode::Report
+            } else {
+                AltitudeMode::Kalman
+            },
             alt_cutoff_hz: p.get("ALT_LPF_CUTOFF"),
             climb_cutoff_hz: p.get("VZ_LPF_CUTOFF"),
             max_tilt_rad: p.get("ALT_MAX_TILT").to_radians(),
@@ -274,7 +296,8 @@ impl AltitudeEstimator {
 
     pub fn set_config(&mut self, cfg: AltitudeConfig) {
         self.cfg = cfg;
-        self.report.set_cutoffs(cfg.alt_cutoff_hz, cfg.climb_cutoff_hz);
+        self.report
+            .set_cutoffs(cfg.alt_cutoff_hz, cfg.climb_cutoff_hz);
         if let Some(kf) = self.kf.as_mut() {
             kf.set_noise(cfg.accel_noise, cfg.bias_noise);
         }
@@ -290,8 +313,9 @@ impl AltitudeEstimator {
         dt_s: f64,
     ) -> AltitudeEstimate {
         let dt = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
-        let alt = lidar_range_m
-            .and_then(|r| tilt_compensated_altitude(r, attitude, self.cfg.max_tilt_rad, self.cfg.max_range_m));
+        let alt = lidar_range_m.and_then(|r| {
+            tilt_compensated_altitude(r, attitude, self.cfg.max_tilt_rad, self.cfg.max_range_m)
+        });
         self.last_lidar_alt_m = alt.or(self.last_lidar_alt_m);
         let report = self.report.update(alt, dt);
 
@@ -300,7 +324,14 @@ impl AltitudeEstimator {
         let cfg = self.cfg;
         match (self.kf.as_mut(), alt) {
             (None, Some(z)) => {
-                self.kf = Some(AxisKf::new(z, cfg.lidar_noise_m, 0.5, 0.5, cfg.accel_noise, cfg.bias_noise));
+                self.kf = Some(AxisKf::new(
+                    z,
+                    cfg.lidar_noise_m,
+                    0.5,
+                    0.5,
+                    cfg.accel_noise,
+                    cfg.bias_noise,
+                ));
             }
             (Some(kf), _) => {
                 kf.predict(climb_accel, dt);
@@ -328,8 +359,16 @@ impl AltitudeEstimator {
     fn estimate_from(&self, report: (f64, f64)) -> AltitudeEstimate {
         match (self.cfg.mode, self.kf.as_ref()) {
             (_, None) => AltitudeEstimate::default(),
-            (AltitudeMode::Kalman, Some(kf)) => AltitudeEstimate { alt_m: kf.pos, climb_m_s: kf.vel, valid: true },
-            (AltitudeMode::Report, Some(_)) => AltitudeEstimate { alt_m: report.0, climb_m_s: report.1, valid: true },
+            (AltitudeMode::Kalman, Some(kf)) => AltitudeEstimate {
+                alt_m: kf.pos,
+                climb_m_s: kf.vel,
+                valid: true,
+            },
+            (AltitudeMode::Report, Some(_)) => AltitudeEstimate {
+                alt_m: report.0,
+                climb_m_s: report.1,
+                valid: true,
+            },
         }
     }
 
@@ -340,7 +379,10 @@ impl AltitudeEstimator {
 
     /// The report filter's (altitude, climb rate).
     pub fn report(&self) -> (f64, f64) {
-        (self.report.alt.value().unwrap_or(0.0), self.report.climb.value().unwrap_or(0.0))
+        (
+            self.report.alt.value().unwrap_or(0.0),
+            self.report.climb.value().unwrap_or(0.0),
+        )
     }
 
     /// The last accepted tilt-compensated LIDAR altitude, m.
@@ -360,13 +402,17 @@ mod tests {
         assert_eq!(tilt_compensated_altitude(2.0, &level, 0.5, 40.0), Some(2.0));
         // Rolled 30°: the beam is long by 1/cos 30°.
         let rolled = UnitQuaternion::from_euler_angles(30f64.to_radians(), 0.0, 0.0);
-        let alt = tilt_compensated_altitude(2.0 / 30f64.to_radians().cos(), &rolled, 0.7, 40.0).unwrap();
+        let alt =
+            tilt_compensated_altitude(2.0 / 30f64.to_radians().cos(), &rolled, 0.7, 40.0).unwrap();
         assert!((alt - 2.0).abs() < 1e-12);
         // Heading does not matter.
         let turned = UnitQuaternion::from_euler_angles(0.2, -0.1, 2.5);
         let alt = tilt_compensated_altitude(1.0, &turned, 0.7, 40.0).unwrap();
         assert!((alt - 0.2f64.cos() * 0.1f64.cos()).abs() < 1e-12);
-        assert_eq!(tilt_compensated_altitude(2.0, &rolled, 25f64.to_radians(), 40.0), None);
+        assert_eq!(
+            tilt_compensated_altitude(2.0, &rolled, 25f64.to_radians(), 40.0),
+            None
+        );
         assert_eq!(tilt_compensated_altitude(50.0, &level, 0.5, 40.0), None);
         assert_eq!(tilt_compensated_altitude(-1.0, &level, 0.5, 40.0), None);
         assert_eq!(tilt_compensated_altitude(f64::NAN, &level, 0.5, 40.0), None);
@@ -395,7 +441,10 @@ mod tests {
     impl Lcg {
         fn gauss(&mut self) -> f64 {
             let mut u = || {
-                self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                self.0 = self
+                    .0
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
             };
             let (a, b) = (u(), u());
@@ -437,10 +486,16 @@ mod tests {
         let lidar_sigma = 0.01;
         let mut rng = Lcg(3);
         for mode in [AltitudeMode::Kalman, AltitudeMode::Report] {
-            assert!(AltitudeEstimator::new(AltitudeConfig { mode, ..Default::default() }).kalman().is_none());
+            assert!(AltitudeEstimator::new(AltitudeConfig {
+                mode,
+                ..Default::default()
+            })
+            .kalman()
+            .is_none());
         }
         let mut est = AltitudeEstimator::new(AltitudeConfig::default());
-        let (mut sq_alt_kf, mut sq_vz_kf, mut sq_alt_rep, mut sq_vz_rep, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
+        let (mut sq_alt_kf, mut sq_vz_kf, mut sq_alt_rep, mut sq_vz_rep, mut n) =
+            (0.0, 0.0, 0.0, 0.0, 0usize);
         let steps = (16.0 * imu_hz) as usize;
         for k in 0..steps {
             let t = k as f64 * dt;
@@ -455,7 +510,8 @@ mod tests {
             let accel = q.inverse() * f_ned
                 + accel_bias
                 + Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * accel_sigma;
-            let lidar = (k % lidar_every == 0).then(|| h / (q * Vector3::z()).z + lidar_sigma * rng.gauss());
+            let lidar = (k % lidar_every == 0)
+                .then(|| h / (q * Vector3::z()).z + lidar_sigma * rng.gauss());
             let kf_est = est.update(&accel, &q, lidar, if k == 0 { 0.0 } else { dt });
             assert!(kf_est.valid);
             let (rep_alt, rep_vz) = est.report();
@@ -468,10 +524,24 @@ mod tests {
             }
         }
         let rms = |s: f64| (s / n as f64).sqrt();
-        let (alt_kf, vz_kf, alt_rep, vz_rep) = (rms(sq_alt_kf), rms(sq_vz_kf), rms(sq_alt_rep), rms(sq_vz_rep));
-        println!("altitude RMS: Kalman {:.4} m, report LPF {:.4} m", alt_kf, alt_rep);
-        println!("climb rate RMS: Kalman {:.4} m/s, report LPF {:.4} m/s", vz_kf, vz_rep);
-        assert!(alt_kf < alt_rep, "altitude: KF {alt_kf} vs report {alt_rep}");
+        let (alt_kf, vz_kf, alt_rep, vz_rep) = (
+            rms(sq_alt_kf),
+            rms(sq_vz_kf),
+            rms(sq_alt_rep),
+            rms(sq_vz_rep),
+        );
+        println!(
+            "altitude RMS: Kalman {:.4} m, report LPF {:.4} m",
+            alt_kf, alt_rep
+        );
+        println!(
+            "climb rate RMS: Kalman {:.4} m/s, report LPF {:.4} m/s",
+            vz_kf, vz_rep
+        );
+        assert!(
+            alt_kf < alt_rep,
+            "altitude: KF {alt_kf} vs report {alt_rep}"
+        );
         assert!(vz_kf < vz_rep, "climb rate: KF {vz_kf} vs report {vz_rep}");
         // The filter also finds the accelerometer bias along the (mostly) vertical body axis;
         // body +z is down, so it shows as an upward bias of −b_z.

@@ -3,10 +3,11 @@
 //!
 //! How it maps to the report:
 //! - Process model (eqs. 24–27): `q ← q ⊗ exp(½(ω − b)Δt)`, the exact exponential of eq. 26
-//!   instead of the linearised eq. 27, so the norm is kept without ad-hoc renormalising.
+//!   instead of the linearised eq. 27, which does not keep the norm.
 //! - Process noise (eqs. 28–29): the report maps gyro noise into 4-D quaternion space with
 //!   `G_t`; in 3-D error coordinates that map is the rotation matrix, and for the NED-frame
-//!   error used here an isotropic gyro noise stays isotropic: `Q_θ = σ_g²·Δt·I`.
+//!   error used here an isotropic gyro noise stays isotropic: `Q_θ = σ_θ²·Δt·I`, where
+//!   `σ_θ² = σ_g² + (k·|ω|)²·1 s` adds a rate-proportional (scale-factor) error to the noise.
 //! - Measurement `z = q_est` from the FQA (eq. 30): the residual is the error rotation between
 //!   the FQA attitude and the prediction, in NED: `q_fqa ⊗ q_pred*` (the body-frame
 //!   `q_pred* ⊗ q_fqa` rotated into NED), split into its horizontal part (tilt, from the FQA's
@@ -27,8 +28,13 @@
 //!   while they depart from the learned reference, and a new field that stays consistent is
 //!   adopted after a while. With `mag: None` heading follows the gyro alone.
 //!
+//! - Over-confidence: a tilt or heading residual that persists far beyond what the covariance
+//!   explains (a corrupted first reading, a gyro glitch) widens the covariance to match.
+//!
 //! The report's 30 Hz accel/mag low-pass (IMU_ACC_CUTOFF, eqs. 57–58) runs in the same
 //! gyro-propagated frame, so it removes vibration without delaying the attitude it measures.
+//! Noises are densities, so the tuning does not depend on the IMU rate; at low rates the
+//! tilt and heading time constants are about `σ_tilt/σ_g` and `σ_head/σ_g`.
 
 use super::fqa;
 use super::lowpass::LowPass;
@@ -88,7 +94,7 @@ const MAX_DT_S: f64 = 0.1;
 pub struct AttitudeEstimatorConfig {
     /// Accel/mag low-pass cut-off before the FQA, Hz (IMU_ACC_CUTOFF; report: 30 Hz).
     pub imu_cutoff_hz: f64,
-    /// Gyro angle random walk, rad/√s (EKF_GYRO_NOISE).
+    /// Gyro angle random walk in flight (rotor vibration included), rad/√s (EKF_GYRO_NOISE).
     pub gyro_noise: f64,
     /// Gyro rate error as a fraction of the rate (scale factor, misalignment), 1
     /// (EKF_GYRO_SCALE). It enters as extra process noise with a 1 s correlation time.
@@ -110,8 +116,8 @@ pub struct AttitudeEstimatorConfig {
     pub mag_norm_tol: f64,
     /// ... or the field dip departs from its reference by more, rad (EKF_MAG_DIP_TOL, in deg).
     pub mag_dip_tol_rad: f64,
-    /// At rest the low-passed gyro stays within this of its mean and bias, rad/s
-    /// (EKF_REST_GYRO, in deg/s).
+    /// At rest the gyro stays within this of its 0.5 s mean, and that mean within this of
+    /// the bias, rad/s (EKF_REST_GYRO, in deg/s).
     pub rest_gyro_rad_s: f64,
     /// ... and the accelerometer within this of its mean, m/s² (EKF_REST_ACC).
     pub rest_accel_m_s2: f64,
@@ -177,7 +183,8 @@ impl FrameFilter {
         let v = self.vibration.update(v_frame, dt_s);
         if with_motion {
             self.samples = self.samples.saturating_add(1);
-            let a = super::lowpass::alpha(self.motion_1.cutoff_hz(), dt_s).max(1.0 / self.samples as f64);
+            let a = super::lowpass::alpha(self.motion_1.cutoff_hz(), dt_s)
+                .max(1.0 / self.samples as f64);
             let v = self.motion_1.update_with_alpha(v, a);
             self.motion_2.update_with_alpha(v, a)
         } else {
@@ -193,8 +200,8 @@ impl FrameFilter {
     }
 }
 
-/// Cut-off of each of two cascaded stages whose combined time constant (the time to reach
-/// 1 − 1/e… of a step's integral, i.e. the summed RC) is `tau_s`; 0 disables the stage.
+/// Cut-off of each of two cascaded first-order stages whose time constants add up to
+/// `tau_s` (the pair's delay at low frequency); 0 disables them.
 fn motion_cutoff_hz(tau_s: f64) -> f64 {
     if tau_s > 0.0 {
         2.0 / (2.0 * core::f64::consts::PI * tau_s)
@@ -231,10 +238,18 @@ impl RestDetector {
     }
 
     /// True once the vehicle has been still for [`REST_MIN_S`].
-    fn update(&mut self, gyro: &Vector3<f64>, accel: &Vector3<f64>, bias: &Vector3<f64>, dt_s: f64, cfg: &AttitudeEstimatorConfig) -> bool {
+    fn update(
+        &mut self,
+        gyro: &Vector3<f64>,
+        accel: &Vector3<f64>,
+        bias: &Vector3<f64>,
+        dt_s: f64,
+        cfg: &AttitudeEstimatorConfig,
+    ) -> bool {
         let gm = self.gyro_mean.update(*gyro, dt_s);
         let am = self.accel_mean.update(*accel, dt_s);
-        self.gyro_var.update((gyro - gm).component_mul(&(gyro - gm)), dt_s);
+        self.gyro_var
+            .update((gyro - gm).component_mul(&(gyro - gm)), dt_s);
         let still = (gyro - gm).norm() < cfg.rest_gyro_rad_s
             && (gm - bias).norm() < cfg.rest_gyro_rad_s
             && gm.amax() < MAX_BIAS_RAD_S
@@ -281,7 +296,7 @@ impl MagMonitor {
     /// Feeds the field in NED (levelled by the current tilt); returns true if it is usable.
     fn update(&mut self, m_ned: &Vector3<f64>, dt_s: f64, cfg: &AttitudeEstimatorConfig) -> bool {
         let n = m_ned.norm();
-        if !(n > 0.0) {
+        if n.is_nan() || n <= 0.0 {
             return false;
         }
         let dip = (m_ned.z / n).clamp(-1.0, 1.0).asin();
@@ -293,7 +308,8 @@ impl MagMonitor {
             return true;
         };
         let off = |norm: f64, dip: f64, r_norm: f64, r_dip: f64| {
-            (norm - r_norm).abs() > cfg.mag_norm_tol * r_norm || (dip - r_dip).abs() > cfg.mag_dip_tol_rad
+            (norm - r_norm).abs() > cfg.mag_norm_tol * r_norm
+                || (dip - r_dip).abs() > cfg.mag_dip_tol_rad
         };
         let tau_hz = |tau_s: f64| 1.0 / (2.0 * core::f64::consts::PI * tau_s);
         self.disturbed = off(n_now, dip_now, ref_norm, self.ref_dip_rad);
@@ -303,7 +319,11 @@ impl MagMonitor {
             let a = super::lowpass::alpha(tau_hz(MAG_FIRST_REF_TAU_S), dt_s);
             self.ref_norm = Some(ref_norm + a * (n_now - ref_norm));
             self.ref_dip_rad += a * (dip_now - self.ref_dip_rad);
-            self.undisturbed_s = if self.disturbed { 0.0 } else { self.undisturbed_s + dt_s };
+            self.undisturbed_s = if self.disturbed {
+                0.0
+            } else {
+                self.undisturbed_s + dt_s
+            };
             self.confirmed = self.undisturbed_s >= MAG_FIRST_FIELD_S;
             self.disturbed = false;
             return true;
@@ -316,7 +336,9 @@ impl MagMonitor {
             return true;
         }
         // A disturbed field that stays the same is a new place, not a passing magnet.
-        if self.candidate_s == 0.0 || off(n_now, dip_now, self.candidate_norm, self.candidate_dip_rad) {
+        if self.candidate_s == 0.0
+            || off(n_now, dip_now, self.candidate_norm, self.candidate_dip_rad)
+        {
             self.candidate_norm = n_now;
             self.candidate_dip_rad = dip_now;
             self.candidate_s = dt_s;
@@ -391,7 +413,10 @@ impl AttitudeEstimator {
             last_fqa: None,
             tilt_residual_lp: LowPass::new(1.0 / (2.0 * core::f64::consts::PI * DETECTOR_TAU_S)),
             tilt_guard: LowPass::with_state(guard_cutoff_hz(cfg.acc_tau_s), Vector3::zeros()),
-            heading_guard: LowPass::with_state(1.0 / (2.0 * core::f64::consts::PI * HEADING_GUARD_TAU_S), 0.0),
+            heading_guard: LowPass::with_state(
+                1.0 / (2.0 * core::f64::consts::PI * HEADING_GUARD_TAU_S),
+                0.0,
+            ),
             time_s: 0.0,
             mag_dt_s: 0.0,
         }
@@ -400,9 +425,11 @@ impl AttitudeEstimator {
     /// Changes the tuning live; the state and covariance are kept.
     pub fn set_config(&mut self, cfg: AttitudeEstimatorConfig) {
         self.cfg = cfg;
-        self.accel_filter.configure(cfg.imu_cutoff_hz, cfg.acc_tau_s);
+        self.accel_filter
+            .configure(cfg.imu_cutoff_hz, cfg.acc_tau_s);
         self.mag_filter.configure(cfg.imu_cutoff_hz, 0.0);
-        self.tilt_guard.set_cutoff_hz(guard_cutoff_hz(cfg.acc_tau_s));
+        self.tilt_guard
+            .set_cutoff_hz(guard_cutoff_hz(cfg.acc_tau_s));
     }
 
     pub fn config(&self) -> &AttitudeEstimatorConfig {
@@ -469,22 +496,36 @@ impl AttitudeEstimator {
             && sigma.x.max(sigma.y) < 2f64.to_radians()
             && (sigma.z < 15f64.to_radians() || self.mag_monitor.ref_norm.is_none())
             && bias.amax() < 0.3f64.to_radians()
-            && self.tilt_residual_lp.value().is_some_and(|r| r < 3f64.to_radians())
+            && self
+                .tilt_residual_lp
+                .value()
+                .is_some_and(|r| r < 3f64.to_radians())
     }
 
     /// Processes one IMU sample taken `dt_s` after the previous one; returns the attitude,
     /// body→NED. Before the first usable accelerometer reading it returns the identity.
     pub fn update(&mut self, imu: &ImuSample, dt_s: f64) -> UnitQuaternion<f64> {
-        let dt = if dt_s.is_finite() && dt_s > 0.0 { dt_s.min(MAX_DT_S) } else { 0.0 };
+        let dt = if dt_s.is_finite() && dt_s > 0.0 {
+            dt_s.min(MAX_DT_S)
+        } else {
+            0.0
+        };
         let gyro_ok = imu.gyro_rad_s.iter().all(|v| v.is_finite());
-        let accel_ok = imu.accel_m_s2.iter().all(|v| v.is_finite()) && imu.accel_m_s2.norm() > 0.1 * G_M_S2;
-        let mag = imu.mag.filter(|m| m.iter().all(|v| v.is_finite()) && m.norm() > 0.0);
+        let accel_ok =
+            imu.accel_m_s2.iter().all(|v| v.is_finite()) && imu.accel_m_s2.norm() > 0.1 * G_M_S2;
+        let mag = imu
+            .mag
+            .filter(|m| m.iter().all(|v| v.is_finite()) && m.norm() > 0.0);
 
         if !self.initialized {
             if accel_ok {
                 self.initialize(&imu.accel_m_s2, mag.as_ref());
             }
-            self.rate = if gyro_ok { imu.gyro_rad_s - self.bias } else { Vector3::zeros() };
+            self.rate = if gyro_ok {
+                imu.gyro_rad_s - self.bias
+            } else {
+                Vector3::zeros()
+            };
             return self.q;
         }
         self.time_s += dt;
@@ -498,7 +539,9 @@ impl AttitudeEstimator {
         // Low-pass accel and mag in the gyro-propagated frame, then back into the body.
         let frame_inv = self.q_frame.inverse();
         let accel = if accel_ok {
-            let a = self.accel_filter.update(self.q_frame * imu.accel_m_s2, dt, true);
+            let a = self
+                .accel_filter
+                .update(self.q_frame * imu.accel_m_s2, dt, true);
             Some(frame_inv * a)
         } else {
             None
@@ -528,7 +571,10 @@ impl AttitudeEstimator {
                 let persistent = self.tilt_guard.update(r, dt).norm_squared();
                 let expected = 0.5 * (self.p_aa[(0, 0)] + self.p_aa[(1, 1)])
                     + self.cfg.tilt_noise * self.cfg.tilt_noise / (2.0 * guard_tau_s);
-                if persistent > (DIVERGENCE_SIGMAS * DIVERGENCE_SIGMAS * expected).max(DIVERGENCE_MIN_RAD * DIVERGENCE_MIN_RAD) {
+                if persistent
+                    > (DIVERGENCE_SIGMAS * DIVERGENCE_SIGMAS * expected)
+                        .max(DIVERGENCE_MIN_RAD * DIVERGENCE_MIN_RAD)
+                {
                     for i in 0..2 {
                         self.p_aa[(i, i)] = self.p_aa[(i, i)].max(persistent);
                     }
@@ -548,7 +594,8 @@ impl AttitudeEstimator {
             let usable = self.mag_monitor.update(&m_ned, mag_dt, &self.cfg);
             let horizontal = m_ned.x.hypot(m_ned.y);
             // Levelling the field needs the tilt: a tilt error reaches heading times tan(dip).
-            let tilt_known = self.p_aa[(0, 0)].max(self.p_aa[(1, 1)]) < HEADING_MAX_TILT_SIGMA_RAD.powi(2);
+            let tilt_known =
+                self.p_aa[(0, 0)].max(self.p_aa[(1, 1)]) < HEADING_MAX_TILT_SIGMA_RAD.powi(2);
             if usable && tilt_known && horizontal > 0.017 * m_ned.norm() && mag_dt > 0.0 {
                 let residual = -m_ned.y.atan2(m_ned.x);
                 // As for tilt: a heading residual that persists far beyond P widens P.
@@ -573,14 +620,22 @@ impl AttitudeEstimator {
         // Zero-rate update: at rest the gyro reads its bias.
         self.at_rest = false;
         if gyro_ok && accel_ok && dt > 0.0 {
-            self.at_rest = self.rest.update(&imu.gyro_rad_s, &imu.accel_m_s2, &self.bias, dt, &self.cfg);
+            self.at_rest =
+                self.rest
+                    .update(&imu.gyro_rad_s, &imu.accel_m_s2, &self.bias, dt, &self.cfg);
             if self.at_rest {
                 // The gyro's own scatter at rest is its noise; the samples are independent.
                 let floor = REST_GYRO_NOISE_FLOOR * REST_GYRO_NOISE_FLOOR / dt;
                 let var = self.rest.gyro_var.value().unwrap_or_default();
                 for i in 0..3 {
                     let residual = imu.gyro_rad_s[i] - self.bias[i];
-                    self.scalar_update(3 + i, residual, var[i].max(floor), &mut dx_att, &mut dx_bias);
+                    self.scalar_update(
+                        3 + i,
+                        residual,
+                        var[i].max(floor),
+                        &mut dx_att,
+                        &mut dx_bias,
+                    );
                 }
             }
         }
@@ -599,7 +654,11 @@ impl AttitudeEstimator {
             Some(psi) => fqa::azimuth_quaternion(psi) * tilt,
             None => tilt,
         };
-        let heading_sigma = if with_heading.is_some() { INIT_HEADING_SIGMA_RAD } else { core::f64::consts::PI };
+        let heading_sigma = if with_heading.is_some() {
+            INIT_HEADING_SIGMA_RAD
+        } else {
+            core::f64::consts::PI
+        };
         self.p_aa = Matrix3::from_diagonal(&Vector3::new(
             INIT_TILT_SIGMA_RAD.powi(2),
             INIT_TILT_SIGMA_RAD.powi(2),
@@ -631,24 +690,47 @@ impl AttitudeEstimator {
         let q_bias = self.cfg.bias_noise * self.cfg.bias_noise * dt;
         let rp_bb = r_dt * self.p_bb;
         let rp_ba = r_dt * self.p_ab.transpose();
-        self.p_aa += -rp_ba - rp_ba.transpose() + rp_bb * r_dt.transpose() + Matrix3::identity() * q_att;
+        self.p_aa +=
+            -rp_ba - rp_ba.transpose() + rp_bb * r_dt.transpose() + Matrix3::identity() * q_att;
         self.p_ab -= rp_bb;
         self.p_bb += Matrix3::identity() * q_bias;
     }
 
     /// Kalman update with one scalar measurement of error-state component `index`
     /// (0–2 NED attitude, 3–5 body bias): `residual = z − h(x_pred)`, `var` its variance.
-    fn scalar_update(&mut self, index: usize, residual: f64, var: f64, dx_att: &mut Vector3<f64>, dx_bias: &mut Vector3<f64>) {
+    fn scalar_update(
+        &mut self,
+        index: usize,
+        residual: f64,
+        var: f64,
+        dx_att: &mut Vector3<f64>,
+        dx_bias: &mut Vector3<f64>,
+    ) {
         let (col_a, col_b) = if index < 3 {
-            (self.p_aa.column(index).into_owned(), self.p_ab.row(index).transpose())
+            (
+                self.p_aa.column(index).into_owned(),
+                self.p_ab.row(index).transpose(),
+            )
         } else {
-            (self.p_ab.column(index - 3).into_owned(), self.p_bb.column(index - 3).into_owned())
+            (
+                self.p_ab.column(index - 3).into_owned(),
+                self.p_bb.column(index - 3).into_owned(),
+            )
         };
-        let s = if index < 3 { col_a[index] } else { col_b[index - 3] } + var;
-        if !(s > 0.0) || !residual.is_finite() {
+        let s = if index < 3 {
+            col_a[index]
+        } else {
+            col_b[index - 3]
+        } + var;
+        if s.is_nan() || s <= 0.0 || !residual.is_finite() {
             return;
         }
-        let innovation = residual - if index < 3 { dx_att[index] } else { dx_bias[index - 3] };
+        let innovation = residual
+            - if index < 3 {
+                dx_att[index]
+            } else {
+                dx_bias[index - 3]
+            };
         *dx_att += col_a * (innovation / s);
         *dx_bias += col_b * (innovation / s);
         self.p_aa -= col_a * col_a.transpose() / s;
@@ -692,7 +774,11 @@ fn shortest_arc_to_down(down_ned: &Vector3<f64>) -> Vector3<f64> {
     let angle = s.atan2(down_ned.z);
     if s < 1e-12 {
         // Exactly up: any horizontal axis turns it down; exactly down: nothing to do.
-        return if down_ned.z < 0.0 { Vector3::new(angle, 0.0, 0.0) } else { Vector3::zeros() };
+        return if down_ned.z < 0.0 {
+            Vector3::new(angle, 0.0, 0.0)
+        } else {
+            Vector3::zeros()
+        };
     }
     Vector3::new(down_ned.y, -down_ned.x, 0.0) * (angle / s)
 }
@@ -714,7 +800,10 @@ mod tests {
     impl Lcg {
         fn gauss(&mut self) -> f64 {
             let mut u = || {
-                self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                self.0 = self
+                    .0
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
             };
             let (a, b) = (u(), u());
@@ -736,13 +825,24 @@ mod tests {
 
     impl Sim {
         fn new(q: UnitQuaternion<f64>) -> Self {
-            Sim { q, gyro_bias: Vector3::zeros(), field_ned: Vector3::new(18.0, 0.0, 45.0), rng: Lcg(11) }
+            Sim {
+                q,
+                gyro_bias: Vector3::zeros(),
+                field_ned: Vector3::new(18.0, 0.0, 45.0),
+                rng: Lcg(11),
+            }
         }
 
         /// Rotates by body rate `omega` over one step and returns the readings, with external
         /// acceleration `accel_ned` (m/s²) and a field disturbance `mag_extra_ned` added.
-        fn step(&mut self, omega: Vector3<f64>, accel_ned: Vector3<f64>, mag_extra_ned: Vector3<f64>, with_mag: bool) -> ImuSample {
-            self.q = self.q * UnitQuaternion::from_scaled_axis(omega * DT);
+        fn step(
+            &mut self,
+            omega: Vector3<f64>,
+            accel_ned: Vector3<f64>,
+            mag_extra_ned: Vector3<f64>,
+            with_mag: bool,
+        ) -> ImuSample {
+            self.q *= UnitQuaternion::from_scaled_axis(omega * DT);
             let inv = self.q.inverse();
             let f_ned = accel_ned - Vector3::new(0.0, 0.0, G_M_S2);
             ImuSample {
@@ -759,11 +859,17 @@ mod tests {
 
     /// (tilt, heading) errors of `est` against `truth`, degrees.
     fn errors_deg(est: &UnitQuaternion<f64>, truth: &UnitQuaternion<f64>) -> (f64, f64) {
-        let (_, heading, tilt) = super::super::metrics::attitude_errors_rad(est, truth.quaternion());
+        let (_, heading, tilt) =
+            super::super::metrics::attitude_errors_rad(est, truth.quaternion());
         (tilt.to_degrees(), heading.to_degrees())
     }
 
-    fn run(est: &mut AttitudeEstimator, sim: &mut Sim, seconds: f64, mut sample: impl FnMut(&mut Sim, f64) -> ImuSample) -> (f64, f64) {
+    fn run(
+        est: &mut AttitudeEstimator,
+        sim: &mut Sim,
+        seconds: f64,
+        mut sample: impl FnMut(&mut Sim, f64) -> ImuSample,
+    ) -> (f64, f64) {
         let (mut worst_tilt, mut worst_heading): (f64, f64) = (0.0, 0.0);
         for k in 0..(seconds * RATE_HZ) as usize {
             let imu = sample(sim, k as f64 * DT);
@@ -776,13 +882,50 @@ mod tests {
     }
 
     #[test]
+    fn heading_residual_is_the_fqa_azimuth_with_the_predicted_tilt() {
+        // The update's heading residual −atan2(m_E, m_N) equals the twist about NED down of
+        // q_fqa ⊗ q_pred*, where q_fqa is the FQA (eqs. 19–23) run with the predicted tilt:
+        // the report's z = q_est residual, restricted to heading.
+        let mut rng = Lcg(5);
+        let field = Vector3::new(18.0, 0.0, 45.0);
+        for _ in 0..200 {
+            let q_pred = UnitQuaternion::from_scaled_axis(rng.vec(1.5));
+            let truth = UnitQuaternion::from_scaled_axis(Vector3::z() * rng.gauss()) * q_pred;
+            let m = truth.inverse() * field;
+            let m_ned = q_pred * m;
+            let residual = -m_ned.y.atan2(m_ned.x);
+            let tilt = fqa::tilt(&(q_pred.inverse() * Vector3::new(0.0, 0.0, -G_M_S2))).unwrap();
+            let q_fqa = fqa::azimuth_quaternion(fqa::azimuth(&tilt, &m).unwrap()) * tilt;
+            let e = fqa::same_hemisphere(&(q_fqa * q_pred.inverse()), &UnitQuaternion::identity());
+            assert!(
+                e.i.abs() < 1e-9 && e.j.abs() < 1e-9,
+                "not a pure heading error: {e:?}"
+            );
+            let twist = 2.0 * e.k.atan2(e.w);
+            assert!((twist - residual).abs() < 1e-9, "{twist} vs {residual}");
+            // And it is the heading error of the prediction.
+            assert!(
+                (UnitQuaternion::from_scaled_axis(Vector3::z() * residual) * q_pred)
+                    .angle_to(&truth)
+                    < 1e-9
+            );
+        }
+    }
+
+    #[test]
     fn default_config_is_the_parameter_table() {
         let cfg = AttitudeEstimatorConfig::default();
         assert_eq!(cfg.imu_cutoff_hz, 30.0);
-        assert_eq!(cfg, AttitudeEstimatorConfig::from_params(&params::ParamSet::default()));
+        assert_eq!(
+            cfg,
+            AttitudeEstimatorConfig::from_params(&params::ParamSet::default())
+        );
         let mut set = params::ParamSet::default();
         set.set("EKF_MAG_DIP_TOL", 5.0).unwrap();
-        assert!((AttitudeEstimatorConfig::from_params(&set).mag_dip_tol_rad - 5f64.to_radians()).abs() < 1e-12);
+        assert!(
+            (AttitudeEstimatorConfig::from_params(&set).mag_dip_tol_rad - 5f64.to_radians()).abs()
+                < 1e-12
+        );
     }
 
     #[test]
@@ -793,7 +936,10 @@ mod tests {
         assert!(!est.converged());
         let q = est.update(&sim.still(), DT);
         let (tilt, heading) = errors_deg(&q, &truth);
-        assert!(tilt < 1.0 && heading < 3.0, "tilt {tilt}°, heading {heading}°");
+        assert!(
+            tilt < 1.0 && heading < 3.0,
+            "tilt {tilt}°, heading {heading}°"
+        );
         run(&mut est, &mut sim, 5.0, |s, _| s.still());
         assert!(est.converged());
     }
@@ -805,17 +951,31 @@ mod tests {
         let truth = UnitQuaternion::from_euler_angles(0.1, 0.05, -1.0);
         let mut sim = Sim::new(truth);
         let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
-        let first = sim.step(Vector3::zeros(), Vector3::new(0.0, 6.0, 0.0), Vector3::new(0.0, 20.0, 0.0), true);
+        let first = sim.step(
+            Vector3::zeros(),
+            Vector3::new(0.0, 6.0, 0.0),
+            Vector3::new(0.0, 20.0, 0.0),
+            true,
+        );
         let (tilt0, heading0) = errors_deg(&est.update(&first, DT), &truth);
-        assert!(tilt0 > 25.0 && heading0 > 30.0, "start {tilt0}° {heading0}°");
+        assert!(
+            tilt0 > 25.0 && heading0 > 30.0,
+            "start {tilt0}° {heading0}°"
+        );
         run(&mut est, &mut sim, 10.0, |s, _| s.still());
         let (tilt, heading) = errors_deg(&est.attitude(), &sim.q);
-        assert!(tilt < 0.5 && heading < 15.0, "after 10 s: tilt {tilt}°, heading {heading}°");
+        assert!(
+            tilt < 0.5 && heading < 15.0,
+            "after 10 s: tilt {tilt}°, heading {heading}°"
+        );
         run(&mut est, &mut sim, 30.0, |s, _| s.still());
         let (tilt, heading_40) = errors_deg(&est.attitude(), &sim.q);
         println!("wrong start: {tilt0:.1}°/{heading0:.1}° → after 10 s heading {heading:.2}°, after 40 s {tilt:.3}°/{heading_40:.2}°");
         // Heading converges as the average of the (noisy, distrusted) magnetometer grows.
-        assert!(tilt < 0.2 && heading_40 < 4.0, "after 40 s: tilt {tilt}°, heading {heading_40}°");
+        assert!(
+            tilt < 0.2 && heading_40 < 4.0,
+            "after 40 s: tilt {tilt}°, heading {heading_40}°"
+        );
         assert!(est.converged());
     }
 
@@ -826,7 +986,10 @@ mod tests {
         let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
         // 1.1 °/s of bias drifts the attitude until rest is detected (1.5 s) and the bias known.
         let (tilt, heading) = run(&mut est, &mut sim, 2.0, |s, _| s.still());
-        assert!(tilt < 2.5 && heading < 3.0, "worst tilt {tilt}°, heading {heading}° while learning");
+        assert!(
+            tilt < 2.5 && heading < 3.0,
+            "worst tilt {tilt}°, heading {heading}° while learning"
+        );
         run(&mut est, &mut sim, 18.0, |s, _| s.still());
         let err = est.gyro_bias() - sim.gyro_bias;
         assert!(est.at_rest());
@@ -835,8 +998,14 @@ mod tests {
         // The drift is then taken out by the tilt and heading updates.
         run(&mut est, &mut sim, 30.0, |s, _| s.still());
         let (tilt, heading) = errors_deg(&est.attitude(), &sim.q);
-        println!("bias at rest: error {:.1e} rad/s; after 50 s tilt {tilt:.2}°, heading {heading:.2}°", err.amax());
-        assert!(tilt < 0.3 && heading < 1.5, "after 50 s: tilt {tilt}°, heading {heading}°");
+        println!(
+            "bias at rest: error {:.1e} rad/s; after 50 s tilt {tilt:.2}°, heading {heading:.2}°",
+            err.amax()
+        );
+        assert!(
+            tilt < 0.3 && heading < 1.5,
+            "after 50 s: tilt {tilt}°, heading {heading}°"
+        );
     }
 
     #[test]
@@ -845,14 +1014,27 @@ mod tests {
         let mut sim = Sim::new(UnitQuaternion::identity());
         sim.gyro_bias = Vector3::new(0.01, -0.02, 0.015);
         let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
-        let omega = |t: f64| Vector3::new(0.6 * (0.7 * t).sin(), 0.5 * (0.5 * t + 1.0).sin(), 0.4 * (0.3 * t).cos());
-        run(&mut est, &mut sim, 150.0, |s, t| s.step(omega(t), Vector3::zeros(), Vector3::zeros(), true));
+        let omega = |t: f64| {
+            Vector3::new(
+                0.6 * (0.7 * t).sin(),
+                0.5 * (0.5 * t + 1.0).sin(),
+                0.4 * (0.3 * t).cos(),
+            )
+        };
+        run(&mut est, &mut sim, 150.0, |s, t| {
+            s.step(omega(t), Vector3::zeros(), Vector3::zeros(), true)
+        });
         let err = est.gyro_bias() - sim.gyro_bias;
-        let (tilt, heading) = run(&mut est, &mut sim, 30.0, |s, t| s.step(omega(t + 150.0), Vector3::zeros(), Vector3::zeros(), true));
+        let (tilt, heading) = run(&mut est, &mut sim, 30.0, |s, t| {
+            s.step(omega(t + 150.0), Vector3::zeros(), Vector3::zeros(), true)
+        });
         println!("bias error in motion {:.5} rad/s, last 30 s worst tilt {tilt:.2}°, heading {heading:.2}°", err.amax());
         assert!(!est.at_rest());
         assert!(err.amax() < 0.002, "bias error {err} rad/s");
-        assert!(tilt < 1.0 && heading < 3.0, "worst tilt {tilt}°, heading {heading}°");
+        assert!(
+            tilt < 1.0 && heading < 3.0,
+            "worst tilt {tilt}°, heading {heading}°"
+        );
     }
 
     #[test]
@@ -862,25 +1044,43 @@ mod tests {
         let mut sim = Sim::new(UnitQuaternion::identity());
         let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
         run(&mut est, &mut sim, 2.0, |s, _| s.still());
-        let (mut flips, mut prev_fqa, mut prev_est) = (0, None::<UnitQuaternion<f64>>, est.attitude());
+        let (mut flips, mut prev_fqa, mut prev_est) =
+            (0, None::<UnitQuaternion<f64>>, est.attitude());
         let mut worst: f64 = 0.0;
         for k in 0..(30.0 * RATE_HZ) as usize {
             let t = k as f64 * DT;
-            let imu = sim.step(Vector3::new(1.0, 0.3 * (0.5 * t).sin(), 0.2), Vector3::zeros(), Vector3::zeros(), true);
+            let imu = sim.step(
+                Vector3::new(1.0, 0.3 * (0.5 * t).sin(), 0.2),
+                Vector3::zeros(),
+                Vector3::zeros(),
+                true,
+            );
             let q = est.update(&imu, DT);
             // The raw FQA of the noise-free readings, to count its sign jumps.
-            let raw = fqa::fqa(&(sim.q.inverse() * Vector3::new(0.0, 0.0, -G_M_S2)), &(sim.q.inverse() * sim.field_ned)).unwrap();
+            let raw = fqa::fqa(
+                &(sim.q.inverse() * Vector3::new(0.0, 0.0, -G_M_S2)),
+                &(sim.q.inverse() * sim.field_ned),
+            )
+            .unwrap();
             if prev_fqa.is_some_and(|p| p.coords.dot(&raw.coords) < 0.0) {
                 flips += 1;
             }
             prev_fqa = Some(raw);
-            assert!(q.coords.dot(&prev_est.coords) > 0.99, "estimate jumped at {t} s");
+            assert!(
+                q.coords.dot(&prev_est.coords) > 0.99,
+                "estimate jumped at {t} s"
+            );
             prev_est = q;
-            assert!(est.fqa_measurement().is_none_or(|f| f.coords.dot(&q.coords) >= 0.0));
+            assert!(est
+                .fqa_measurement()
+                .is_none_or(|f| f.coords.dot(&q.coords) >= 0.0));
             let (tilt, heading) = errors_deg(&q, &sim.q);
             worst = worst.max(tilt.max(heading));
         }
-        assert!(flips >= 3, "only {flips} FQA sign flips: the test does not exercise them");
+        assert!(
+            flips >= 3,
+            "only {flips} FQA sign flips: the test does not exercise them"
+        );
         assert!(worst < 1.0, "worst error {worst}° while rolling");
     }
 
@@ -891,16 +1091,38 @@ mod tests {
         run(&mut est, &mut sim, 10.0, |s, _| s.still());
         // Shaken back and forth at 1 Hz, ±3 m/s² (the FQA alone would tilt by 17°).
         let (shake_tilt, shake_heading) = run(&mut est, &mut sim, 10.0, |s, t| {
-            s.step(Vector3::zeros(), Vector3::new(3.0 * (2.0 * PI * t).sin(), 1.5 * (2.0 * PI * t).cos(), 0.0), Vector3::zeros(), true)
+            s.step(
+                Vector3::zeros(),
+                Vector3::new(3.0 * (2.0 * PI * t).sin(), 1.5 * (2.0 * PI * t).cos(), 0.0),
+                Vector3::zeros(),
+                true,
+            )
         });
         // A dash: 2 s at +2 m/s², 2 s at −2 m/s² (the FQA alone would tilt by 11.5°).
         let (dash_tilt, dash_heading) = run(&mut est, &mut sim, 6.0, |s, t| {
-            let a = if t < 2.0 { 2.0 } else if t < 4.0 { -2.0 } else { 0.0 };
-            s.step(Vector3::zeros(), Vector3::new(a, 0.0, 0.0), Vector3::zeros(), true)
+            let a = if t < 2.0 {
+                2.0
+            } else if t < 4.0 {
+                -2.0
+            } else {
+                0.0
+            };
+            s.step(
+                Vector3::zeros(),
+                Vector3::new(a, 0.0, 0.0),
+                Vector3::zeros(),
+                true,
+            )
         });
         println!("external acceleration: shake {shake_tilt:.2}°/{shake_heading:.2}°, dash {dash_tilt:.2}°/{dash_heading:.2}° (tilt/heading)");
-        assert!(shake_tilt < 0.5 && shake_heading < 1.5, "shake: {shake_tilt}°, {shake_heading}°");
-        assert!(dash_tilt < 2.5 && dash_heading < 2.0, "dash: {dash_tilt}°, {dash_heading}°");
+        assert!(
+            shake_tilt < 0.5 && shake_heading < 1.5,
+            "shake: {shake_tilt}°, {shake_heading}°"
+        );
+        assert!(
+            dash_tilt < 2.5 && dash_heading < 2.0,
+            "dash: {dash_tilt}°, {dash_heading}°"
+        );
     }
 
     #[test]
@@ -911,17 +1133,25 @@ mod tests {
         // Yawing slowly past a magnet that adds 25 units sideways (the FQA alone would turn
         // by over 50°).
         let yaw = Vector3::new(0.0, 0.0, 0.2);
-        let (tilt, heading) = run(&mut est, &mut sim, 10.0, |s, _| s.step(yaw, Vector3::zeros(), Vector3::new(5.0, 25.0, 0.0), true));
+        let (tilt, heading) = run(&mut est, &mut sim, 10.0, |s, _| {
+            s.step(yaw, Vector3::zeros(), Vector3::new(5.0, 25.0, 0.0), true)
+        });
         assert!(!est.mag_used(), "the disturbance went unnoticed");
         println!("magnet: worst tilt {tilt:.2}°, heading {heading:.2}°");
         assert!(tilt < 0.5 && heading < 1.5, "magnet: {tilt}°, {heading}°");
-        run(&mut est, &mut sim, 3.0, |s, _| s.step(yaw, Vector3::zeros(), Vector3::zeros(), true));
+        run(&mut est, &mut sim, 3.0, |s, _| {
+            s.step(yaw, Vector3::zeros(), Vector3::zeros(), true)
+        });
         assert!(est.mag_used(), "the clean field was not taken back");
         // A weak magnet that changes neither norm nor dip enough to be noticed, 20° off, for
         // 10 s: once the heading filter has settled (two minutes in), its slow update keeps
         // the error small.
-        run(&mut est, &mut sim, 120.0, |s, _| s.step(yaw, Vector3::zeros(), Vector3::zeros(), true));
-        let (_, heading) = run(&mut est, &mut sim, 10.0, |s, _| s.step(yaw, Vector3::zeros(), Vector3::new(-2.0, 6.5, 0.0), true));
+        run(&mut est, &mut sim, 120.0, |s, _| {
+            s.step(yaw, Vector3::zeros(), Vector3::zeros(), true)
+        });
+        let (_, heading) = run(&mut est, &mut sim, 10.0, |s, _| {
+            s.step(yaw, Vector3::zeros(), Vector3::new(-2.0, 6.5, 0.0), true)
+        });
         println!("unnoticed 20° magnet: worst heading {heading:.2}°");
         assert!(heading < 3.0, "unnoticed magnet: {heading}°");
     }
@@ -931,11 +1161,18 @@ mod tests {
         let truth = UnitQuaternion::from_euler_angles(0.05, 0.02, 0.0);
         let mut sim = Sim::new(truth);
         let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
-        let no_mag = |s: &mut Sim, omega: Vector3<f64>| s.step(omega, Vector3::zeros(), Vector3::zeros(), false);
+        let no_mag = |s: &mut Sim, omega: Vector3<f64>| {
+            s.step(omega, Vector3::zeros(), Vector3::zeros(), false)
+        };
         // With no magnetometer heading starts at zero: the truth here starts at zero too.
         run(&mut est, &mut sim, 5.0, |s, _| no_mag(s, Vector3::zeros()));
-        let (tilt, heading) = run(&mut est, &mut sim, PI, |s, _| no_mag(s, Vector3::new(0.0, 0.0, 0.5)));
-        assert!(tilt < 0.3 && heading < 0.5, "tilt {tilt}°, heading {heading}° after a 90° turn");
+        let (tilt, heading) = run(&mut est, &mut sim, PI, |s, _| {
+            no_mag(s, Vector3::new(0.0, 0.0, 0.5))
+        });
+        assert!(
+            tilt < 0.3 && heading < 0.5,
+            "tilt {tilt}°, heading {heading}° after a 90° turn"
+        );
         assert!(!est.mag_used() && est.fqa_measurement().is_none());
         // The first magnetometer reading then sets heading outright if it was unknown.
         let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
@@ -952,7 +1189,11 @@ mod tests {
         let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
         run(&mut est, &mut sim, 2.0, |s, _| s.still());
         let before = est.attitude();
-        est.set_config(AttitudeEstimatorConfig { heading_noise: 0.1, imu_cutoff_hz: 10.0, ..Default::default() });
+        est.set_config(AttitudeEstimatorConfig {
+            heading_noise: 0.1,
+            imu_cutoff_hz: 10.0,
+            ..Default::default()
+        });
         assert_eq!(est.config().heading_noise, 0.1);
         let after = est.update(&sim.still(), DT);
         assert!(before.angle_to(&after) < 1e-3);
@@ -968,7 +1209,10 @@ mod tests {
         bad.accel_m_s2 = Vector3::zeros();
         bad.mag = Some(Vector3::new(f64::INFINITY, 0.0, 0.0));
         let q = est.update(&bad, DT);
-        let q = est.update(&sim.still(), f64::NAN).angle_to(&q).max(est.update(&sim.still(), -1.0).angle_to(&q));
+        let q = est
+            .update(&sim.still(), f64::NAN)
+            .angle_to(&q)
+            .max(est.update(&sim.still(), -1.0).angle_to(&q));
         assert!(q < 1e-3);
         assert!(est.attitude().coords.iter().all(|v| v.is_finite()));
     }

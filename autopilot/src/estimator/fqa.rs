@@ -29,7 +29,12 @@ pub fn tilt(accel: &Vector3<f64>) -> Option<UnitQuaternion<f64>> {
     let (se, ce) = (0.5 * pitch).sin_cos();
     let (sr, cr) = (0.5 * roll).sin_cos();
     // q_e ⊗ q_r with q_e = (ce, 0, se, 0), q_r = (cr, sr, 0, 0), multiplied out.
-    Some(UnitQuaternion::new_unchecked(Quaternion::new(ce * cr, ce * sr, se * cr, -se * sr)))
+    Some(UnitQuaternion::new_unchecked(Quaternion::new(
+        ce * cr,
+        ce * sr,
+        se * cr,
+        -se * sr,
+    )))
 }
 
 /// Azimuth ψ (rad, about NED down, from magnetic north) of a body whose tilt is `tilt`,
@@ -63,7 +68,10 @@ pub fn fqa(accel: &Vector3<f64>, mag: &Vector3<f64>) -> Option<UnitQuaternion<f6
 /// `q` or `−q`, whichever lies in the hemisphere of `reference` (non-negative dot product).
 /// Both are the same attitude; the FQA's sign jumps (e.g. upside down, where `w ≈ 0`), and a
 /// quaternion difference such as the report's `z − q` (eq. 30) is only meaningful after this.
-pub fn same_hemisphere(q: &UnitQuaternion<f64>, reference: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+pub fn same_hemisphere(
+    q: &UnitQuaternion<f64>,
+    reference: &UnitQuaternion<f64>,
+) -> UnitQuaternion<f64> {
     if q.coords.dot(&reference.coords) < 0.0 {
         UnitQuaternion::new_unchecked(-q.into_inner())
     } else {
@@ -82,7 +90,10 @@ mod tests {
     struct Lcg(u64);
     impl Lcg {
         fn unit(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (self.0 >> 11) as f64 / (1u64 << 53) as f64
         }
     }
@@ -160,7 +171,11 @@ mod tests {
         for q in cases {
             let (a, m) = readings(&q);
             let est = fqa(&a, &m).unwrap();
-            assert!(angle_between(&est, &q) < 1e-9, "{q:?}: error {}", angle_between(&est, &q));
+            assert!(
+                angle_between(&est, &q) < 1e-9,
+                "{q:?}: error {}",
+                angle_between(&est, &q)
+            );
         }
     }
 

@@ -9,9 +9,15 @@ use core::ops::{Add, Mul};
 /// Smoothing factor `α` of eq. 58 (RC form) for a cut-off `cutoff_hz` and step `dt_s`.
 ///
 /// A cut-off that is not positive and finite gives `α = 1`: the filter passes its input.
+/// A step that is not positive gives `α = 0`: no time has passed, nothing changes.
 pub fn alpha(cutoff_hz: f64, dt_s: f64) -> f64 {
-    if !(cutoff_hz > 0.0 && cutoff_hz.is_finite()) || !(dt_s > 0.0) {
+    let filtering = cutoff_hz > 0.0 && cutoff_hz.is_finite();
+    if !filtering {
         return 1.0;
+    }
+    let elapsed = dt_s > 0.0;
+    if !elapsed {
+        return 0.0;
     }
     let rc_s = 1.0 / (2.0 * core::f64::consts::PI * cutoff_hz);
     dt_s / (rc_s + dt_s)
@@ -31,12 +37,18 @@ where
 {
     /// A filter with cut-off `cutoff_hz` (Hz); a non-positive cut-off passes the input.
     pub fn new(cutoff_hz: f64) -> Self {
-        LowPass { cutoff_hz, state: None }
+        LowPass {
+            cutoff_hz,
+            state: None,
+        }
     }
 
     /// A filter that starts from `initial` instead of from its first sample.
     pub fn with_state(cutoff_hz: f64, initial: T) -> Self {
-        LowPass { cutoff_hz, state: Some(initial) }
+        LowPass {
+            cutoff_hz,
+            state: Some(initial),
+        }
     }
 
     pub fn cutoff_hz(&self) -> f64 {
@@ -89,10 +101,15 @@ mod tests {
     #[test]
     fn alpha_is_dimensionally_sane() {
         // 30 Hz at 1 kHz: RC = 5.305 ms, α = 1/(1 + 5.305) = 0.1586.
-        assert!((alpha(30.0, 1e-3) - 0.158_600).abs() < 1e-5, "{}", alpha(30.0, 1e-3));
+        assert!(
+            (alpha(30.0, 1e-3) - 0.158_600).abs() < 1e-5,
+            "{}",
+            alpha(30.0, 1e-3)
+        );
         assert_eq!(alpha(0.0, 1e-3), 1.0);
         assert_eq!(alpha(f64::NAN, 1e-3), 1.0);
-        assert_eq!(alpha(10.0, 0.0), 1.0);
+        assert_eq!(alpha(10.0, 0.0), 0.0);
+        assert_eq!(alpha(10.0, f64::NAN), 0.0);
     }
 
     #[test]
@@ -124,7 +141,10 @@ mod tests {
             }
         }
         let predicted = 1.0 / (1.0 + (f / cutoff_hz).powi(2)).sqrt();
-        assert!((peak - predicted).abs() < 0.002, "peak {peak} vs {predicted}");
+        assert!(
+            (peak - predicted).abs() < 0.002,
+            "peak {peak} vs {predicted}"
+        );
     }
 
     #[test]

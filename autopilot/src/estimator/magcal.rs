@@ -76,19 +76,32 @@ pub fn fit_axis_aligned(samples: &[Vector3<f64>]) -> Result<MagCalibration, MagC
 /// readings' mean and spread for conditioning.
 fn fit<const N: usize>(samples: &[Vector3<f64>]) -> Result<MagCalibration, MagCalError> {
     if samples.len() < MIN_SAMPLES {
-        return Err(MagCalError::TooFewSamples { got: samples.len(), need: MIN_SAMPLES });
+        return Err(MagCalError::TooFewSamples {
+            got: samples.len(),
+            need: MIN_SAMPLES,
+        });
     }
-    if let Some(index) = samples.iter().position(|m| !m.iter().all(|v| v.is_finite())) {
+    if let Some(index) = samples
+        .iter()
+        .position(|m| !m.iter().all(|v| v.is_finite()))
+    {
         return Err(MagCalError::NotFinite { index });
     }
     let n = samples.len() as f64;
     let mean = samples.iter().sum::<Vector3<f64>>() / n;
-    let cov = samples.iter().map(|m| (m - mean) * (m - mean).transpose()).sum::<Matrix3<f64>>() / n;
+    let cov = samples
+        .iter()
+        .map(|m| (m - mean) * (m - mean).transpose())
+        .sum::<Matrix3<f64>>()
+        / n;
     let eig = SymmetricEigen::new(cov);
     let (lo, hi) = (eig.eigenvalues.min().max(0.0), eig.eigenvalues.max());
     let ratio = if hi > 0.0 { (lo / hi).sqrt() } else { 0.0 };
     if ratio < MIN_SPREAD_RATIO {
-        return Err(MagCalError::Planar { ratio, min: MIN_SPREAD_RATIO });
+        return Err(MagCalError::Planar {
+            ratio,
+            min: MIN_SPREAD_RATIO,
+        });
     }
     let scale = cov.trace().sqrt();
 
@@ -100,7 +113,10 @@ fn fit<const N: usize>(samples: &[Vector3<f64>]) -> Result<MagCalibration, MagCa
         normal += psi * psi.transpose();
         rhs += psi;
     }
-    let theta = normal.cholesky().ok_or(MagCalError::NotEllipsoid)?.solve(&rhs);
+    let theta = normal
+        .cholesky()
+        .ok_or(MagCalError::NotEllipsoid)?
+        .solve(&rhs);
     let (quad, lin) = if N == 9 {
         (
             Matrix3::new(
@@ -111,18 +127,22 @@ fn fit<const N: usize>(samples: &[Vector3<f64>]) -> Result<MagCalibration, MagCa
             Vector3::new(theta[6], theta[7], theta[8]),
         )
     } else {
-        (Matrix3::from_diagonal(&Vector3::new(theta[0], theta[1], theta[2])), Vector3::new(theta[3], theta[4], theta[5]))
+        (
+            Matrix3::from_diagonal(&Vector3::new(theta[0], theta[1], theta[2])),
+            Vector3::new(theta[3], theta[4], theta[5]),
+        )
     };
     // pᵀQp + 2lᵀp = 1  ⇔  (p − c)ᵀ Q (p − c) = 1 + cᵀQc with c = −Q⁻¹l.
     let centre_n = -quad.try_inverse().ok_or(MagCalError::NotEllipsoid)? * lin;
     let k = 1.0 + centre_n.dot(&(quad * centre_n));
-    if !(k > 0.0) {
+    if k.is_nan() || k <= 0.0 {
         return Err(MagCalError::NotEllipsoid);
     }
     // Back to raw units: m = mean + scale·p.
     let shape = quad / (k * scale * scale);
     let shape_eig = SymmetricEigen::new(shape);
-    if !(shape_eig.eigenvalues.min() > 0.0) {
+    let positive_definite = shape_eig.eigenvalues.min() > 0.0;
+    if !positive_definite {
         return Err(MagCalError::NotEllipsoid);
     }
     let sqrt_shape = shape_eig.eigenvectors
@@ -140,14 +160,29 @@ fn fit<const N: usize>(samples: &[Vector3<f64>]) -> Result<MagCalibration, MagCa
             r * r
         })
         .sum::<f64>();
-    Ok(MagCalibration { hard_iron, soft_iron, field_strength, residual_rms: (sq / n).sqrt() })
+    Ok(MagCalibration {
+        hard_iron,
+        soft_iron,
+        field_strength,
+        residual_rms: (sq / n).sqrt(),
+    })
 }
 
 fn quadric_terms<const N: usize>(p: &Vector3<f64>) -> SVector<f64, N> {
     let mut psi = SVector::<f64, N>::zeros();
     let (x, y, z) = (p.x, p.y, p.z);
     if N == 9 {
-        let terms = [x * x, y * y, z * z, 2.0 * x * y, 2.0 * x * z, 2.0 * y * z, 2.0 * x, 2.0 * y, 2.0 * z];
+        let terms = [
+            x * x,
+            y * y,
+            z * z,
+            2.0 * x * y,
+            2.0 * x * z,
+            2.0 * y * z,
+            2.0 * x,
+            2.0 * y,
+            2.0 * z,
+        ];
         psi.copy_from_slice(&terms[..N]);
     } else {
         let terms = [x * x, y * y, z * z, 2.0 * x, 2.0 * y, 2.0 * z];
@@ -185,17 +220,26 @@ mod tests {
         let hard_iron = Vector3::new(12.0, -7.5, 30.0);
         // Soft iron: unequal gains along turned axes.
         let rot = Rotation3::from_euler_angles(0.3, -0.5, 1.1);
-        let distortion = rot * Matrix3::from_diagonal(&Vector3::new(1.25, 0.9, 0.8)) * rot.transpose();
+        let distortion =
+            rot * Matrix3::from_diagonal(&Vector3::new(1.25, 0.9, 0.8)) * rot.transpose();
         let raw: Vec<Vector3<f64>> = sphere(500)
             .iter()
             .enumerate()
             .map(|(i, u)| distortion * (u * field) + hard_iron + Vector3::repeat(0.05 * noise(i)))
             .collect();
         let cal = fit_ellipsoid(&raw).unwrap();
-        assert!((cal.hard_iron - hard_iron).norm() < 0.05, "{:?}", cal.hard_iron);
+        assert!(
+            (cal.hard_iron - hard_iron).norm() < 0.05,
+            "{:?}",
+            cal.hard_iron
+        );
         // The calibrated readings lie on a sphere whose radius is field·det(D)^(1/3).
         let expected_radius = field * distortion.determinant().cbrt();
-        assert!((cal.field_strength - expected_radius).abs() < 0.05, "{}", cal.field_strength);
+        assert!(
+            (cal.field_strength - expected_radius).abs() < 0.05,
+            "{}",
+            cal.field_strength
+        );
         assert!(cal.residual_rms < 0.05, "{}", cal.residual_rms);
         assert!((cal.soft_iron.determinant() - 1.0).abs() < 1e-9);
         // Up to the scale of eq. 32, W undoes D.
@@ -207,14 +251,20 @@ mod tests {
     fn axis_aligned_fit_is_the_reports_equation_32() {
         let (a, b, c) = (50.0, 40.0, 35.0);
         let centre = Vector3::new(-3.0, 4.0, 1.0);
-        let raw: Vec<Vector3<f64>> =
-            sphere(300).iter().map(|u| Vector3::new(a * u.x, b * u.y, c * u.z) + centre).collect();
+        let raw: Vec<Vector3<f64>> = sphere(300)
+            .iter()
+            .map(|u| Vector3::new(a * u.x, b * u.y, c * u.z) + centre)
+            .collect();
         let cal = fit_axis_aligned(&raw).unwrap();
         assert!((cal.hard_iron - centre).norm() < 1e-9);
         // (u, v, w) = (bc·x, ac·y, ab·z) / (abc)^(2/3).
         let k = (a * b * c).powf(2.0 / 3.0);
         let expected = Matrix3::from_diagonal(&Vector3::new(b * c / k, a * c / k, a * b / k));
-        assert!((cal.soft_iron - expected).norm() < 1e-9, "{}", cal.soft_iron);
+        assert!(
+            (cal.soft_iron - expected).norm() < 1e-9,
+            "{}",
+            cal.soft_iron
+        );
         assert!((cal.field_strength - (a * b * c).cbrt()).abs() < 1e-9);
         // The full fit agrees on an axis-aligned ellipsoid.
         let full = fit_ellipsoid(&raw).unwrap();
@@ -230,7 +280,8 @@ mod tests {
         let raw: Vec<Vector3<f64>> = sphere(200)
             .iter()
             .map(|u| {
-                let q = UnitQuaternion::rotation_between(&Vector3::z(), u).unwrap_or_else(UnitQuaternion::identity);
+                let q = UnitQuaternion::rotation_between(&Vector3::z(), u)
+                    .unwrap_or_else(UnitQuaternion::identity);
                 q.inverse() * field_ned + hard_iron
             })
             .collect();
@@ -242,7 +293,13 @@ mod tests {
     #[test]
     fn refuses_too_few_planar_and_bad_samples() {
         let few: Vec<_> = sphere(10);
-        assert_eq!(fit_ellipsoid(&few), Err(MagCalError::TooFewSamples { got: 10, need: MIN_SAMPLES }));
+        assert_eq!(
+            fit_ellipsoid(&few),
+            Err(MagCalError::TooFewSamples {
+                got: 10,
+                need: MIN_SAMPLES
+            })
+        );
         // Turning about one axis only: the readings are a circle.
         let circle: Vec<_> = (0..100)
             .map(|i| {
@@ -255,6 +312,9 @@ mod tests {
         assert!(err.to_string().contains("plane"));
         let mut bad = sphere(50);
         bad[7].y = f64::NAN;
-        assert_eq!(fit_axis_aligned(&bad), Err(MagCalError::NotFinite { index: 7 }));
+        assert_eq!(
+            fit_axis_aligned(&bad),
+            Err(MagCalError::NotFinite { index: 7 })
+        );
     }
 }

@@ -35,7 +35,11 @@ pub struct CsvError {
 }
 
 fn err(file: &Path, line: usize, message: impl Into<String>) -> CsvError {
-    CsvError { file: file.to_path_buf(), line, message: message.into() }
+    CsvError {
+        file: file.to_path_buf(),
+        line,
+        message: message.into(),
+    }
 }
 
 const IMU_HEADER: [&str; 10] = ["t", "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz"];
@@ -47,8 +51,13 @@ fn data_lines<'a>(
     file: &'a Path,
     header: &'static [&'static str],
 ) -> Result<impl Iterator<Item = (usize, &'a str)> + 'a, CsvError> {
-    let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
-    let (_, first) = lines.next().ok_or_else(|| err(file, 1, "empty file, expected a header"))?;
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
+    let (_, first) = lines
+        .next()
+        .ok_or_else(|| err(file, 1, "empty file, expected a header"))?;
     let names: Vec<&str> = first.split(',').map(str::trim).collect();
     if names != header {
         return Err(err(
@@ -79,7 +88,11 @@ fn fields<const N: usize>(
             continue;
         }
         let v: f64 = field.parse().map_err(|_| {
-            err(file, n, format!("column `{}`: `{field}` is not a number", header[i]))
+            err(
+                file,
+                n,
+                format!("column `{}`: `{field}` is not a number", header[i]),
+            )
         })?;
         out[i] = Some(v);
     }
@@ -106,7 +119,11 @@ pub fn parse_imu_csv(text: &str, file: &Path) -> Result<Vec<ImuRow>, CsvError> {
         let g = |i: usize| f[i].unwrap_or(f64::NAN);
         let t_s = g(0);
         if t_s < last_t {
-            return Err(err(file, n, format!("time {t_s} s is before the previous row's {last_t} s")));
+            return Err(err(
+                file,
+                n,
+                format!("time {t_s} s is before the previous row's {last_t} s"),
+            ));
         }
         last_t = t_s;
         let mag_fields = [f[7], f[8], f[9]];
@@ -115,7 +132,11 @@ pub fn parse_imu_csv(text: &str, file: &Path) -> Result<Vec<ImuRow>, CsvError> {
         } else if mag_fields.iter().all(|v| v.is_none_or(f64::is_nan)) {
             None
         } else {
-            return Err(err(file, n, "magnetometer needs all three of mx,my,mz or none"));
+            return Err(err(
+                file,
+                n,
+                "magnetometer needs all three of mx,my,mz or none",
+            ));
         };
         rows.push(ImuRow {
             t_s,
@@ -142,11 +163,15 @@ pub fn parse_truth_csv(text: &str, file: &Path) -> Result<Vec<TruthRow>, CsvErro
             return Err(err(file, n, "column `t` must be a finite number"));
         }
         let moving = match f[5] {
-            Some(v) if v == 1.0 => true,
-            Some(v) if v == 0.0 => false,
+            Some(1.0) => true,
+            Some(0.0) => false,
             _ => return Err(err(file, n, "column `moving` must be 0 or 1")),
         };
-        rows.push(TruthRow { t_s: g(0), q: Quaternion::new(g(1), g(2), g(3), g(4)), moving });
+        rows.push(TruthRow {
+            t_s: g(0),
+            q: Quaternion::new(g(1), g(2), g(3), g(4)),
+            moving,
+        });
     }
     Ok(rows)
 }
@@ -162,7 +187,10 @@ pub fn format_estimate_csv(rows: &[(f64, UnitQuaternion<f64>)]) -> String {
 }
 
 /// Reads `t,qw,qx,qy,qz` estimate files (as written by [`format_estimate_csv`]).
-pub fn parse_estimate_csv(text: &str, file: &Path) -> Result<Vec<(f64, UnitQuaternion<f64>)>, CsvError> {
+pub fn parse_estimate_csv(
+    text: &str,
+    file: &Path,
+) -> Result<Vec<(f64, UnitQuaternion<f64>)>, CsvError> {
     const HEADER: [&str; 5] = ["t", "qw", "qx", "qy", "qz"];
     let mut rows = Vec::new();
     for (n, line) in data_lines(text, file, &HEADER)? {
@@ -172,7 +200,7 @@ pub fn parse_estimate_csv(text: &str, file: &Path) -> Result<Vec<(f64, UnitQuate
         }
         let g = |i: usize| f[i].unwrap_or(f64::NAN);
         let q = Quaternion::new(g(1), g(2), g(3), g(4));
-        if !(q.norm() > 1e-6) {
+        if q.norm().is_nan() || q.norm() <= 1e-6 {
             return Err(err(file, n, "quaternion has zero norm"));
         }
         rows.push((g(0), UnitQuaternion::from_quaternion(q)));
@@ -207,13 +235,22 @@ pub fn attitude_errors_rad(est: &UnitQuaternion<f64>, truth: &Quaternion<f64>) -
 
 /// The BROAD RMSEs of `est` against `truth`, row by row (the files must have the same rows).
 /// Errors if the counts differ or no row is scored.
-pub fn broad_errors(est: &[UnitQuaternion<f64>], truth: &[TruthRow]) -> Result<BroadErrors, String> {
+pub fn broad_errors(
+    est: &[UnitQuaternion<f64>],
+    truth: &[TruthRow],
+) -> Result<BroadErrors, String> {
     if est.len() != truth.len() {
-        return Err(format!("{} estimates for {} truth rows", est.len(), truth.len()));
+        return Err(format!(
+            "{} estimates for {} truth rows",
+            est.len(),
+            truth.len()
+        ));
     }
     let (mut sum_t, mut sum_h, mut sum_i, mut n) = (0.0, 0.0, 0.0, 0usize);
     for (q, row) in est.iter().zip(truth) {
-        let finite = [row.q.w, row.q.i, row.q.j, row.q.k].iter().all(|v| v.is_finite());
+        let finite = [row.q.w, row.q.i, row.q.j, row.q.k]
+            .iter()
+            .all(|v| v.is_finite());
         if !row.moving || !finite || row.q.norm() == 0.0 {
             continue;
         }
@@ -268,10 +305,26 @@ mod tests {
         let tilted = UnitQuaternion::from_euler_angles(0.0, 2f64.to_radians(), 0.0);
         let nan = Quaternion::new(f64::NAN, f64::NAN, f64::NAN, f64::NAN);
         let truth = [
-            TruthRow { t_s: 0.0, q: *id.quaternion(), moving: false },
-            TruthRow { t_s: 1.0, q: *id.quaternion(), moving: true },
-            TruthRow { t_s: 2.0, q: nan, moving: true },
-            TruthRow { t_s: 3.0, q: *id.quaternion(), moving: true },
+            TruthRow {
+                t_s: 0.0,
+                q: *id.quaternion(),
+                moving: false,
+            },
+            TruthRow {
+                t_s: 1.0,
+                q: *id.quaternion(),
+                moving: true,
+            },
+            TruthRow {
+                t_s: 2.0,
+                q: nan,
+                moving: true,
+            },
+            TruthRow {
+                t_s: 3.0,
+                q: *id.quaternion(),
+                moving: true,
+            },
         ];
         let est = [tilted, tilted, tilted, id];
         let e = broad_errors(&est, &truth).unwrap();
@@ -289,27 +342,44 @@ mod tests {
         assert_eq!(rows[0].imu.mag, Some(Vector3::new(1.0, 2.0, 3.0)));
         assert_eq!(rows[1].imu.mag, None);
 
-        let bad = "t,gx,gy,gz,ax,ay,az,mx,my,mz\n0,0,0,0,0,0,-9.8,1,2,3\n0.01,0,0,x,0,0,-9.8,1,2,3\n";
+        let bad =
+            "t,gx,gy,gz,ax,ay,az,mx,my,mz\n0,0,0,0,0,0,-9.8,1,2,3\n0.01,0,0,x,0,0,-9.8,1,2,3\n";
         let e = parse_imu_csv(bad, p()).unwrap_err();
         assert_eq!(e.line, 3);
         assert_eq!(e.to_string(), "x.csv:3: column `gz`: `x` is not a number");
 
         let short = "t,gx,gy,gz,ax,ay,az,mx,my,mz\n0,0,0,0,0,0,-9.8,1,2\n";
-        assert_eq!(parse_imu_csv(short, p()).unwrap_err().to_string(), "x.csv:2: 9 columns, expected 10");
+        assert_eq!(
+            parse_imu_csv(short, p()).unwrap_err().to_string(),
+            "x.csv:2: 9 columns, expected 10"
+        );
         let header = "t,gx,gy\n";
         assert_eq!(parse_imu_csv(header, p()).unwrap_err().line, 1);
-        let back = "t,gx,gy,gz,ax,ay,az,mx,my,mz\n1,0,0,0,0,0,-9.8,1,2,3\n0.5,0,0,0,0,0,-9.8,1,2,3\n";
-        assert!(parse_imu_csv(back, p()).unwrap_err().message.contains("before"));
+        let back =
+            "t,gx,gy,gz,ax,ay,az,mx,my,mz\n1,0,0,0,0,0,-9.8,1,2,3\n0.5,0,0,0,0,0,-9.8,1,2,3\n";
+        assert!(parse_imu_csv(back, p())
+            .unwrap_err()
+            .message
+            .contains("before"));
         let half_mag = "t,gx,gy,gz,ax,ay,az,mx,my,mz\n0,0,0,0,0,0,-9.8,1,,3\n";
-        assert!(parse_imu_csv(half_mag, p()).unwrap_err().message.contains("magnetometer"));
+        assert!(parse_imu_csv(half_mag, p())
+            .unwrap_err()
+            .message
+            .contains("magnetometer"));
     }
 
     #[test]
     fn truth_and_estimate_round_trip() {
-        let truth = parse_truth_csv("t,qw,qx,qy,qz,moving\n0,1,0,0,0,0\n1,nan,nan,nan,nan,1\n", p()).unwrap();
+        let truth = parse_truth_csv(
+            "t,qw,qx,qy,qz,moving\n0,1,0,0,0,0\n1,nan,nan,nan,nan,1\n",
+            p(),
+        )
+        .unwrap();
         assert!(!truth[0].moving && truth[1].moving && truth[1].q.w.is_nan());
         assert_eq!(
-            parse_truth_csv("t,qw,qx,qy,qz,moving\n0,1,0,0,0,2\n", p()).unwrap_err().line,
+            parse_truth_csv("t,qw,qx,qy,qz,moving\n0,1,0,0,0,2\n", p())
+                .unwrap_err()
+                .line,
             2
         );
         let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);

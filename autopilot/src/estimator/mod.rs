@@ -22,7 +22,10 @@ pub use magcal::{MagCalError, MagCalibration};
 
 /// Runs the attitude estimator over logged rows (time s, IMU sample) and returns one
 /// attitude (body→NED) per row, for replays and benchmarks.
-pub fn replay(cfg: AttitudeEstimatorConfig, rows: &[metrics::ImuRow]) -> Vec<nalgebra::UnitQuaternion<f64>> {
+pub fn replay(
+    cfg: AttitudeEstimatorConfig,
+    rows: &[metrics::ImuRow],
+) -> Vec<nalgebra::UnitQuaternion<f64>> {
     let mut est = AttitudeEstimator::new(cfg);
     let mut last_t = rows.first().map_or(0.0, |r| r.t_s);
     rows.iter()

@@ -101,6 +101,8 @@ pub struct MissionConfig {
     pub cruise_speed_m_s: f64,
     pub accel_m_s2: f64,
     pub acceptance_m: f64,
+    /// A take-off is reached when the altitude is this close, m (the report's 2 cm).
+    pub takeoff_tolerance_m: f64,
     pub yaw_rate_rad_s: f64,
 }
 
@@ -298,11 +300,12 @@ impl MissionRunner {
         let target = match self.phase {
             Phase::Moving(leg) => {
                 let (target, done) = leg.target(now_us, a, yr);
-                let acceptance = match self.mission.items()[self.index] {
-                    MissionItem::Waypoint { acceptance_m: Some(r), .. } => r,
-                    _ => self.cfg.acceptance_m,
+                let arrived = match self.mission.items()[self.index] {
+                    MissionItem::Takeoff { .. } => (nav.pos_ned_m.z - leg.to.z).abs() <= self.cfg.takeoff_tolerance_m,
+                    MissionItem::Waypoint { acceptance_m: Some(r), .. } => (nav.pos_ned_m - leg.to).norm() <= r,
+                    _ => (nav.pos_ned_m - leg.to).norm() <= self.cfg.acceptance_m,
                 };
-                if done && (nav.pos_ned_m - leg.to).norm() <= acceptance {
+                if done && arrived {
                     reached = Some(self.index);
                     let hold_s = match self.mission.items()[self.index] {
                         MissionItem::Waypoint { hold_s, .. } => hold_s,
@@ -357,6 +360,7 @@ mod tests {
             cruise_speed_m_s: 0.5,
             accel_m_s2: 1.0,
             acceptance_m: 0.05,
+            takeoff_tolerance_m: 0.02,
             yaw_rate_rad_s: 1.0,
         }
     }
