@@ -84,7 +84,17 @@ pub struct Navigator {
     alt: AltitudeEstimate,
     /// North and east, started by the first fix.
     horizontal: Option<[AxisKf; 2]>,
+    /// Horizontal acceleration measured by differencing the fix velocity, low-passed, NED.
+    fix_accel_ned_m_s2: Vector3<f64>,
+    /// The previous fix's velocity and the time since it, s.
+    last_fix: Option<(Vector3<f64>, f64)>,
 }
+
+/// Time constant of the fix-derived acceleration, s: long enough to average the fix's
+/// velocity noise, short beside the EKF's 2 s accelerometer filter.
+const FIX_ACCEL_TAU_S: f64 = 0.3;
+/// Without a fix for this long the fix-derived acceleration is dropped, s.
+const FIX_ACCEL_STALE_S: f64 = 0.5;
 
 impl Navigator {
     pub fn new(cfg: NavigatorConfig) -> Self {
@@ -93,6 +103,8 @@ impl Navigator {
             altitude: AltitudeEstimator::new(cfg.altitude),
             alt: AltitudeEstimate::default(),
             horizontal: None,
+            fix_accel_ned_m_s2: Vector3::zeros(),
+            last_fix: None,
             cfg,
         }
     }
@@ -114,8 +126,12 @@ impl Navigator {
                 let mut imu = *imu;
                 imu.accel_m_s2 -= self.cfg.accel_offset_m_s2;
                 imu.mag = imu.mag.map(|m| self.cfg.mag_calibration.apply(&m));
+                let corrected = imu.accel_m_s2;
+                // A multirotor's accelerometer sees thrust, not gravity, while it accelerates:
+                // remove the acceleration the position fixes show before the tilt update.
+                imu.accel_m_s2 -= self.attitude.attitude().inverse() * self.fix_accel_ned_m_s2;
                 self.attitude.update(&imu, dt_s);
-                imu.accel_m_s2
+                corrected
             }
             // Coasting: the specific force that cancels gravity means no acceleration.
             None => self.attitude.attitude().inverse() * Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
@@ -127,6 +143,7 @@ impl Navigator {
             n.predict(acc_ned.x, dt_s);
             e.predict(acc_ned.y, dt_s);
         }
+        self.track_fix_accel(fix.map(|f| f.vel_ned_m_s), dt_s);
         if let Some(fix) = fix {
             let (ps, vs) = (self.cfg.position_sigma_m, self.cfg.velocity_sigma_m_s);
             let a = &self.cfg.altitude;
@@ -140,6 +157,28 @@ impl Navigator {
                 kf.update_position(p, ps);
                 kf.update_velocity(v, vs);
             }
+        }
+    }
+
+    fn track_fix_accel(&mut self, fix_vel: Option<Vector3<f64>>, dt_s: f64) {
+        match (fix_vel, self.last_fix.as_mut()) {
+            (Some(v), Some((prev, age_s))) => {
+                let age = *age_s + dt_s;
+                let raw = (v - *prev) / age;
+                let alpha = age / (FIX_ACCEL_TAU_S + age);
+                let h = Vector3::new(raw.x, raw.y, 0.0);
+                self.fix_accel_ned_m_s2 += alpha * (h - self.fix_accel_ned_m_s2);
+                self.last_fix = Some((v, 0.0));
+            }
+            (Some(v), None) => self.last_fix = Some((v, 0.0)),
+            (None, Some((_, age_s))) => {
+                *age_s += dt_s;
+                if *age_s > FIX_ACCEL_STALE_S {
+                    self.last_fix = None;
+                    self.fix_accel_ned_m_s2 = Vector3::zeros();
+                }
+            }
+            (None, None) => {}
         }
     }
 

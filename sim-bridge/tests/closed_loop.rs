@@ -48,13 +48,14 @@ fn altitude_mission_takeoff_hold_land() {
 }
 
 fn check_position_step(yaw_deg: f64) {
-    // Without sensor noise the controller's own response must not overshoot at all.
+    // Without sensor noise the response must not overshoot beyond the slow drift of the
+    // estimator's residual tilt error (about 1 cm; see the README).
     let clean = ex::position_step(yaw_deg, 14, false);
     println!(
         "position step at yaw {yaw_deg}, noise off: north rise {:.2} s overshoot {:.2} %, up rise {:.2} s overshoot {:.2} %",
         clean.north.rise_s, clean.north.overshoot_pct, clean.up.rise_s, clean.up.overshoot_pct
     );
-    assert!(clean.north.overshoot_pct < 1.0 && clean.up.overshoot_pct < 1.0, "overshoot without noise");
+    assert!(clean.north.overshoot_pct < 1.5 && clean.up.overshoot_pct < 1.5, "overshoot without noise");
     // With noise the peak stays within the hover wander (2 cm RMS).
     let p = ex::position_step(yaw_deg, 14, true);
     println!(

@@ -6,6 +6,8 @@
 //! itself never steps: with the overdamped position loop this gives take-offs and landings
 //! without overshoot.
 
+pub mod file;
+
 use nalgebra::Vector3;
 
 /// One mission item in the local NED frame.

@@ -1,0 +1,154 @@
+//! The mission TOML format shared by `sim-bridge --mission` and the ground station:
+//!
+//! ```toml
+//! [[items]]
+//! kind = "takeoff"    # takeoff | hold | waypoint | land
+//! alt_m = 0.4
+//! [[items]]
+//! kind = "hold"
+//! duration_s = 2.0
+//! [[items]]
+//! kind = "waypoint"
+//! ned_m = [1.0, 0.0, -1.0]
+//! yaw_deg = 90.0      # optional
+//! [[items]]
+//! kind = "land"
+//! ```
+//!
+//! Errors name the line of the offending item and the problem.
+
+use super::{Mission, MissionError, MissionItem};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+enum FileItem {
+    Takeoff {
+        alt_m: f64,
+    },
+    Hold {
+        duration_s: f64,
+    },
+    Waypoint {
+        ned_m: [f64; 3],
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        yaw_deg: Option<f64>,
+        #[serde(default, skip_serializing_if = "is_zero")]
+        hold_s: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        acceptance_m: Option<f64>,
+    },
+    Land,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileMission {
+    items: Vec<FileItem>,
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{origin}:{line}: {message}")]
+pub struct MissionFileError {
+    pub origin: String,
+    /// 1-based line, 0 when unknown.
+    pub line: usize,
+    pub message: String,
+}
+
+/// Line of the `index`-th `[[items]]` header, 1-based.
+fn item_line(text: &str, index: usize) -> usize {
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| l.trim_start().starts_with("[[items]]"))
+        .nth(index)
+        .map_or(0, |(i, _)| i + 1)
+}
+
+pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
+    let err = |line: usize, message: String| MissionFileError { origin: origin.to_string(), line, message };
+    let file: FileMission = toml::from_str(text).map_err(|e| {
+        let line = e.span().map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        err(line, e.message().to_string())
+    })?;
+    let items = file
+        .items
+        .into_iter()
+        .map(|item| match item {
+            FileItem::Takeoff { alt_m } => MissionItem::Takeoff { alt_m },
+            FileItem::Hold { duration_s } => MissionItem::Hold { duration_s },
+            FileItem::Waypoint { ned_m, yaw_deg, hold_s, acceptance_m } => MissionItem::Waypoint {
+                ned_m: Vector3::from(ned_m),
+                yaw_rad: yaw_deg.map(f64::to_radians),
+                hold_s,
+                acceptance_m,
+            },
+            FileItem::Land => MissionItem::Land,
+        })
+        .collect();
+    Mission::new(items).map_err(|e| match e {
+        MissionError::BadItem { index, why } => err(item_line(text, index), format!("item {index}: {why}")),
+        other => err(0, other.to_string()),
+    })
+}
+
+pub fn to_toml(mission: &Mission) -> String {
+    let items = mission
+        .items()
+        .iter()
+        .map(|item| match *item {
+            MissionItem::Takeoff { alt_m } => FileItem::Takeoff { alt_m },
+            MissionItem::Hold { duration_s } => FileItem::Hold { duration_s },
+            MissionItem::Waypoint { ned_m, yaw_rad, hold_s, acceptance_m } => FileItem::Waypoint {
+                ned_m: ned_m.into(),
+                yaw_deg: yaw_rad.map(f64::to_degrees),
+                hold_s,
+                acceptance_m,
+            },
+            MissionItem::Land => FileItem::Land,
+        })
+        .collect();
+    toml::to_string(&FileMission { items }).expect("a mission always serializes")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SEED: &str = include_str!("../../../missions/seed-hover.toml");
+
+    #[test]
+    fn seed_mission_parses_and_round_trips() {
+        let m = parse(SEED, "seed-hover.toml").unwrap();
+        assert_eq!(
+            m.items(),
+            &[MissionItem::Takeoff { alt_m: 0.4 }, MissionItem::Hold { duration_s: 2.0 }, MissionItem::Land]
+        );
+        assert_eq!(parse(&to_toml(&m), "round-trip").unwrap(), m);
+    }
+
+    #[test]
+    fn waypoint_yaw_in_degrees() {
+        let m = parse("[[items]]\nkind = \"waypoint\"\nned_m = [1.0, 0.0, -1.0]\nyaw_deg = 90.0\n", "t").unwrap();
+        let MissionItem::Waypoint { yaw_rad, ned_m, .. } = m.items()[0] else { panic!() };
+        assert!((yaw_rad.unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!(ned_m, Vector3::new(1.0, 0.0, -1.0));
+    }
+
+    #[test]
+    fn errors_name_the_line() {
+        let e = parse("[[items]]\nkind = \"takeoff\"\nalt_m = 0.4\n[[items]]\nkind = \"jump\"\n", "m.toml").unwrap_err();
+        assert_eq!((e.origin.as_str(), e.line), ("m.toml", 5), "{e}");
+        let e = parse("[[items]]\nkind = \"takeoff\"\nalt_m = 0.4\n\n[[items]]\nkind = \"hold\"\nduration_s = -1.0\n", "m.toml").unwrap_err();
+        assert_eq!(e.line, 5, "{e}");
+        assert!(e.message.contains("hold duration"), "{e}");
+        let e = parse("[[items]]\nkind = \"takeoff\"\naltitude = 3\n", "m.toml").unwrap_err();
+        assert!(e.message.contains("altitude") && e.line > 0, "{e}");
+        assert!(parse("items = []\n", "m.toml").unwrap_err().message.contains("empty"));
+    }
+}
