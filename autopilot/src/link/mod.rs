@@ -1,0 +1,3 @@
+//! MAVLink endpoints and microservices (heartbeat, command, parameter, mission).
+
+pub mod protocol;
