@@ -47,6 +47,9 @@ pub enum Command {
     Hold,
     /// Replace the stored mission (not while flying it).
     SetMission(Mission),
+    ClearMission,
+    /// Fly to and hold a point (MAV_CMD_DO_REPOSITION).
+    Reposition(PositionTarget),
     StartMission,
     Offboard(Setpoint),
 }
@@ -80,6 +83,18 @@ pub enum Event {
     Landed,
     MissionItemReached(usize),
     MissionFinished,
+    /// The ground station went quiet for GCS_LOSS_T in flight: landing.
+    GcsLostLanding,
+    GcsRegained,
+}
+
+/// Landed state as EXTENDED_SYS_STATE reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LandedState {
+    OnGround,
+    Takeoff,
+    InAir,
+    Landing,
 }
 
 /// A snapshot of the vehicle after each tick, for telemetry.
@@ -129,6 +144,10 @@ pub struct FlightCore {
     last_lidar_us: Option<u64>,
     last_rc_us: Option<u64>,
     rc_switch_armed: bool,
+    last_rc: Option<crate::types::RcInput>,
+    /// Wall-clock age of the last ground-station heartbeat, s; `None` until one is seen.
+    gcs_age_s: Option<f64>,
+    gcs_failsafe: bool,
     landed: bool,
     /// Heading of the setpoint after the slew limits and its rate, rad and rad/s.
     yaw_sp_rad: Option<(f64, f64)>,
@@ -242,6 +261,9 @@ impl FlightCore {
             last_lidar_us: None,
             last_rc_us: None,
             rc_switch_armed: false,
+            last_rc: None,
+            gcs_age_s: None,
+            gcs_failsafe: false,
             landed: true,
             yaw_sp_rad: None,
             touchdown_since_us: None,
@@ -265,6 +287,51 @@ impl FlightCore {
 
     pub fn mission(&self) -> Option<&Mission> {
         self.mission.as_ref()
+    }
+
+    pub fn last_rc(&self) -> Option<crate::types::RcInput> {
+        self.last_rc
+    }
+
+    /// Whether a position fix has started the horizontal filter.
+    pub fn position_valid(&self) -> bool {
+        self.nav.position_valid()
+    }
+
+    /// The take-off point in the local frame.
+    pub fn home_ned_m(&self) -> Vector3<f64> {
+        self.home_ned_m
+    }
+
+    pub fn landed_state(&self) -> LandedState {
+        match (self.landed, self.mode) {
+            (true, _) => LandedState::OnGround,
+            (false, Mode::Takeoff) => LandedState::Takeoff,
+            (false, Mode::Land) => LandedState::Landing,
+            (false, _) => LandedState::InAir,
+        }
+    }
+
+    /// The ground station's heartbeat age, measured by the link on the wall clock (the
+    /// vehicle's own clock may run faster in SITL). Losing it in flight lands the vehicle.
+    pub fn set_gcs_heartbeat_age(&mut self, age_s: Option<f64>, now_us: u64) {
+        self.gcs_age_s = age_s;
+        let lost = age_s.is_some_and(|a| a > self.params.get("GCS_LOSS_T"));
+        if lost && !self.gcs_failsafe && self.armed && !self.landed {
+            self.gcs_failsafe = true;
+            if self.mode != Mode::Land {
+                let mission = Mission::new(vec![MissionItem::Land]).expect("a land item is valid");
+                self.start_runner(mission, Mode::Land, now_us);
+            }
+            self.push(Event::GcsLostLanding);
+        } else if !lost && self.gcs_failsafe {
+            self.gcs_failsafe = false;
+            self.push(Event::GcsRegained);
+        }
+    }
+
+    pub fn gcs_failsafe(&self) -> bool {
+        self.gcs_failsafe
     }
 
     pub fn attitude_controller(&self) -> &AttitudeLqr {
@@ -314,7 +381,8 @@ impl FlightCore {
         Ok(())
     }
 
-    fn ages(&self, now_us: u64) -> SourceAges {
+    /// Ages of the sensor sources, for health reporting.
+    pub fn ages(&self, now_us: u64) -> SourceAges {
         let age = |t: Option<u64>| t.map(|t| now_us.saturating_sub(t) as f64 * 1e-6);
         SourceAges {
             imu_s: age(self.last_imu_us),
@@ -338,6 +406,9 @@ impl FlightCore {
         let mut out = Vec::new();
         if let Some(k) = autoarm_failure(&self.safety, &self.ages(now_us)) {
             out.push(k.as_str());
+        }
+        if self.safety.rc_required && self.last_rc.is_some_and(|rc| rc.channels_us[crate::types::RcInput::THROTTLE] > 1100) {
+            out.push("RC throttle not low");
         }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");
@@ -402,6 +473,22 @@ impl FlightCore {
                     return Err(Refusal::NotNow("Hold denied: not flying".into()));
                 }
                 self.hold_target = PositionTarget::hold(self.nav.pos_ned_m(), yaw_of(&self.nav.attitude()));
+                self.runner = None;
+                self.mode = Mode::Hold;
+                Ok(())
+            }
+            Command::ClearMission => {
+                if self.mode == Mode::Mission {
+                    return Err(Refusal::NotNow("Mission clear denied: mission running".into()));
+                }
+                self.mission = None;
+                Ok(())
+            }
+            Command::Reposition(target) => {
+                if !self.armed || self.landed {
+                    return Err(Refusal::NotNow("Reposition denied: not flying".into()));
+                }
+                self.hold_target = target;
                 self.runner = None;
                 self.mode = Mode::Hold;
                 Ok(())
@@ -499,6 +586,7 @@ impl FlightCore {
         if let Some(rc) = &sensors.rc {
             self.last_rc_us = Some(now_us);
             self.rc_switch_armed = rc.switch_armed();
+            self.last_rc = Some(*rc);
         }
         let nav = self.nav_state();
 

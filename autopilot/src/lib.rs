@@ -3,10 +3,13 @@
 
 pub mod control;
 pub mod flight;
+pub mod link;
+pub mod hal;
 pub mod estimator;
 pub mod mission;
 pub mod nav;
 pub mod safety;
+pub mod sitl;
 pub mod types;
 
 pub use types::*;

@@ -16,9 +16,89 @@ use std::process::ExitCode;
     version,
     about = "Flight stack for a Raspberry-Pi quadrotor"
 )]
+#[command(args_conflicts_with_subcommands = true)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    fly: FlyArgs,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Hal {
+    /// The simulator over TCP (sim-bridge), PX4's HIL messages in lockstep.
+    Sim,
+    /// The report's Raspberry Pi hardware (build with --features pi).
+    Pi,
+}
+
+/// Fly: the control loop on the chosen hardware and the MAVLink link.
+#[derive(Args, Debug)]
+struct FlyArgs {
+    /// Hardware backend.
+    #[arg(long, value_enum)]
+    hal: Option<Hal>,
+    /// Simulator address (`--hal sim`), rust-mavlink style.
+    #[arg(long, default_value = "tcpout:127.0.0.1:4560", value_name = "ADDR")]
+    sim: String,
+    /// Ground-station link: local port and where it pushes (PX4: 18570 → 14550).
+    #[arg(long, default_value = "udpin:0.0.0.0:18570", value_name = "ADDR")]
+    gcs_bind: String,
+    #[arg(long, default_value = "udpout:127.0.0.1:14550", value_name = "ADDR")]
+    gcs: String,
+    /// API link (MAVSDK): local port and where it pushes (PX4: 14580 → 14540).
+    #[arg(long, default_value = "udpin:0.0.0.0:14580", value_name = "ADDR")]
+    api_bind: String,
+    #[arg(long, default_value = "udpout:127.0.0.1:14540", value_name = "ADDR")]
+    api: String,
+    /// Parameter file: loaded at start; accepted changes are saved to it atomically.
+    #[arg(long, default_value = "autopilot-params.toml", value_name = "FILE")]
+    params: PathBuf,
+    /// Vehicle file (airframe, motors); default: the report's Phantom 1.
+    #[arg(long, value_name = "FILE")]
+    vehicle: Option<PathBuf>,
+}
+
+/// The socket address in a rust-mavlink address (`udpin:`, `udpout:`, `tcpout:`...).
+fn socket_addr(addr: &str) -> Result<std::net::SocketAddr> {
+    let rest = addr.split_once(':').map(|(_, r)| r).unwrap_or(addr);
+    use std::net::ToSocketAddrs;
+    rest.to_socket_addrs()
+        .with_context(|| format!("bad address {addr:?} (expected e.g. udpin:0.0.0.0:18570)"))?
+        .next()
+        .with_context(|| format!("address {addr:?} resolves to nothing"))
+}
+
+fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
+    let vehicle = match &args.vehicle {
+        Some(p) => params::Vehicle::load(p)?,
+        None => params::Vehicle::default(),
+    };
+    let endpoints = vec![
+        autopilot::link::udp::Endpoint { bind: socket_addr(&args.gcs_bind)?, push_to: Some(socket_addr(&args.gcs)?) },
+        autopilot::link::udp::Endpoint { bind: socket_addr(&args.api_bind)?, push_to: Some(socket_addr(&args.api)?) },
+    ];
+    match hal {
+        Hal::Sim => autopilot::sitl::run(autopilot::sitl::SitlOptions {
+            sim: socket_addr(&args.sim)?,
+            endpoints,
+            params_path: args.params.clone(),
+            vehicle,
+            connect_timeout: std::time::Duration::from_secs(10),
+        }),
+        Hal::Pi => fly_pi(args, endpoints, vehicle),
+    }
+}
+
+#[cfg(feature = "pi")]
+fn fly_pi(args: &FlyArgs, endpoints: Vec<autopilot::link::udp::Endpoint>, vehicle: params::Vehicle) -> Result<()> {
+    let _ = (endpoints, vehicle);
+    autopilot::hal::pi::run(autopilot::hal::pi::PiOptions::from_cli(&args.params, &args.gcs))
+}
+
+#[cfg(not(feature = "pi"))]
+fn fly_pi(_: &FlyArgs, _: Vec<autopilot::link::udp::Endpoint>, _: params::Vehicle) -> Result<()> {
+    bail!("this autopilot was built without the Raspberry Pi backend: build it with `cargo build -p autopilot --features pi`")
 }
 
 #[derive(Subcommand, Debug)]
@@ -44,8 +124,10 @@ struct EstimateArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Estimate(args) => estimate(&args),
+    let result = match (cli.command, cli.fly.hal) {
+        (Some(Command::Estimate(args)), _) => estimate(&args),
+        (None, Some(hal)) => fly(&cli.fly, hal),
+        (None, None) => Err(anyhow::anyhow!("nothing to do: give --hal sim|pi to fly, or a subcommand (see --help)")),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

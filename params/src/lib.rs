@@ -217,3 +217,82 @@ mod tests {
         assert!(matches!(err, ParamError::File { line: 1, .. }), "{err}");
     }
 }
+
+/// Writes `contents` so that a crash leaves either the old file or the new one, never a
+/// half-written one: a temporary file beside it, fsync, rename over, fsync the folder.
+pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(contents)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    // The rename itself is durable only once the folder is synced.
+    if let Ok(d) = std::fs::File::open(&dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// Loads a parameter file. A missing file gives the defaults; a corrupt one is moved
+/// aside to `FILE.corrupt` and the defaults are used, with the reason returned.
+pub fn load_or_default(path: &std::path::Path) -> (ParamSet, Option<String>) {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return (ParamSet::default(), None),
+        Err(e) => return (ParamSet::default(), Some(format!("cannot read {}: {e}; using defaults", path.display()))),
+    };
+    match ParamSet::from_toml(&text) {
+        Ok(set) => (set, None),
+        Err(e) => {
+            let aside = path.with_extension("toml.corrupt");
+            let moved = std::fs::rename(path, &aside).is_ok();
+            let kept = if moved { format!("kept as {}", aside.display()) } else { "could not move it aside".into() };
+            (ParamSet::default(), Some(format!("{} is corrupt ({e}); {kept}; using defaults", path.display())))
+        }
+    }
+}
+
+#[cfg(test)]
+mod file_tests {
+    use super::*;
+
+    fn temp_dir(tag: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("params-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn atomic_write_replaces_and_leaves_no_temp() {
+        let d = temp_dir("atomic");
+        let p = d.join("p.toml");
+        write_atomic(&p, b"A = 1\n").unwrap();
+        write_atomic(&p, b"MIS_TAKEOFF_ALT = 2.0\n").unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "MIS_TAKEOFF_ALT = 2.0\n");
+        let leftovers: Vec<_> = std::fs::read_dir(&d).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name() != "p.toml").collect();
+        assert!(leftovers.is_empty(), "{leftovers:?}");
+        std::fs::remove_dir_all(d).unwrap();
+    }
+
+    #[test]
+    fn corrupt_file_is_kept_aside_and_defaults_used() {
+        let d = temp_dir("corrupt");
+        let p = d.join("p.toml");
+        std::fs::write(&p, "MIS_TAKEOFF_ALT = [oops\n").unwrap();
+        let (set, warning) = load_or_default(&p);
+        assert_eq!(set, ParamSet::default());
+        assert!(warning.unwrap().contains("corrupt"));
+        assert!(d.join("p.toml.corrupt").exists() && !p.exists());
+        let (_, none) = load_or_default(&p);
+        assert!(none.is_none(), "a missing file is not an error");
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}

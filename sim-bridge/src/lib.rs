@@ -23,6 +23,7 @@ pub mod rigid_body;
 pub mod sensors;
 pub mod wind;
 pub mod experiments;
+pub mod scenario;
 
 pub use motor::Motors;
 pub use rigid_body::{RigidBody, RigidBodyState, Wrench};

@@ -1,3 +1,5 @@
 //! MAVLink endpoints and microservices (heartbeat, command, parameter, mission).
 
 pub mod protocol;
+pub mod services;
+pub mod udp;

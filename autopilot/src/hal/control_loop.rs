@@ -1,0 +1,221 @@
+//! The flight loop on real hardware: read the sources into `Sensors`, run
+//! `FlightCore::step`, write the motors; and the timed loop around it. Generic over the
+//! hardware traits, so the whole path (driver → safety → motors) runs in tests without a
+//! Pi.
+
+use super::loop_stats::LoopStats;
+use super::rt::Ticker;
+use super::{HalError, Health, ImuSource, Motors, Mounting, RangeSource, RcSource};
+use crate::flight::{Command, FlightCore};
+use crate::types::{Actuators, Sensors};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+
+/// The ground link's side of the loop. Both calls run on the control thread every tick
+/// and must not block (use `try_recv`/`try_send` towards the MAVLink tasks).
+pub trait LinkPort {
+    /// Before the step: apply commands and parameter writes.
+    fn before_step(&mut self, _core: &mut FlightCore, _now_us: u64) {}
+    /// After the step: telemetry, events (`core.drain_events()`), STATUSTEXT.
+    fn after_step(&mut self, _core: &mut FlightCore, _status: &LoopStatus<'_>, _now_us: u64) {}
+}
+
+/// No ground link: the vehicle cannot be armed (arming is a command).
+pub struct NoLink;
+
+impl LinkPort for NoLink {}
+
+/// What the loop knows about itself, for the link.
+pub struct LoopStatus<'a> {
+    /// Tick-time statistics up to the previous tick.
+    pub stats: &'a LoopStats,
+    pub health: Health,
+    /// What the step asked for this tick.
+    pub actuators: Actuators,
+    /// The pulses actually written, µs.
+    pub motor_pw_us: [f64; 4],
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoopConfig {
+    /// Tick rate, Hz.
+    pub rate_hz: f64,
+    /// How often to read the magnetometer, Hz; it updates at 100 Hz, so twice that
+    /// catches every sample within 5 ms.
+    pub mag_rate_hz: f64,
+    /// Motor writes failing for this long end the loop, s (LOOP_WDOG_T).
+    pub motor_fail_s: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        LoopConfig { rate_hz: 400.0, mag_rate_hz: 200.0, motor_fail_s: 0.05 }
+    }
+}
+
+pub struct FlightLoop<I, R, L, M> {
+    core: FlightCore,
+    imu: I,
+    rc: R,
+    lidar: L,
+    motors: M,
+    mounting: Mounting,
+    mag_every: u64,
+    motor_fail_us: u64,
+    tick: u64,
+    health: Health,
+    heartbeat: Arc<AtomicU64>,
+    watchdog: Arc<AtomicBool>,
+    motor_fail_since_us: Option<u64>,
+    last_pw_us: [f64; 4],
+}
+
+impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M> {
+    pub fn new(core: FlightCore, imu: I, rc: R, lidar: L, motors: M, mounting: Mounting, cfg: LoopConfig) -> Self {
+        FlightLoop {
+            core,
+            imu,
+            rc,
+            lidar,
+            motors,
+            mounting,
+            mag_every: (cfg.rate_hz / cfg.mag_rate_hz).floor().max(1.0) as u64,
+            motor_fail_us: (cfg.motor_fail_s * 1e6) as u64,
+            tick: 0,
+            health: Health::default(),
+            heartbeat: Arc::new(AtomicU64::new(0)),
+            watchdog: Arc::new(AtomicBool::new(false)),
+            motor_fail_since_us: None,
+            last_pw_us: [Actuators::OFF_US; 4],
+        }
+    }
+
+    /// The counter the watchdog watches: +1 per tick.
+    pub fn heartbeat(&self) -> Arc<AtomicU64> {
+        self.heartbeat.clone()
+    }
+
+    /// The watchdog's latch: once set the loop kills the core and writes only off pulses.
+    pub fn set_watchdog_flag(&mut self, flag: Arc<AtomicBool>) {
+        self.watchdog = flag;
+    }
+
+    pub fn core(&self) -> &FlightCore {
+        &self.core
+    }
+
+    pub fn core_mut(&mut self) -> &mut FlightCore {
+        &mut self.core
+    }
+
+    pub fn motors_mut(&mut self) -> &mut M {
+        &mut self.motors
+    }
+
+    pub fn health(&self) -> Health {
+        self.health
+    }
+
+    pub fn health_mut(&mut self) -> &mut Health {
+        &mut self.health
+    }
+
+    /// The pulses last written, µs.
+    pub fn motor_pw_us(&self) -> [f64; 4] {
+        self.last_pw_us
+    }
+
+    /// One tick at `now_us`: sense → `FlightCore::step` (which kills on stale sources) →
+    /// motors. A failed IMU read is a tick without a sample; only motor writes failing for
+    /// longer than `motor_fail_s` end the loop with an error.
+    pub fn tick(&mut self, now_us: u64) -> Result<Actuators, HalError> {
+        let with_mag = self.tick % self.mag_every == 0;
+        let imu = match self.imu.sample(with_mag) {
+            Ok(s) => Some(self.mounting.apply(&s)),
+            Err(_) => {
+                self.health.set(Health::IMU_BUS);
+                self.health.imu_errors += 1;
+                None
+            }
+        };
+        let mag_errors = self.imu.mag_errors();
+        if mag_errors > self.health.mag_errors {
+            self.health.set(Health::MAG);
+            self.health.mag_errors = mag_errors;
+        }
+        let rc = self.rc.sample(now_us);
+        let lidar_range_m = self.lidar.range_m(now_us);
+        // These two follow the present state; the error flags latch.
+        self.health.flags &= !(Health::RC_LOST | Health::LIDAR_LOST);
+        if self.rc.lost_mask(now_us) != 0 {
+            self.health.set(Health::RC_LOST);
+        }
+        if self.lidar.lost(now_us) {
+            self.health.set(Health::LIDAR_LOST);
+        }
+        let tripped = self.watchdog.load(Ordering::Acquire);
+        if tripped {
+            self.health.set(Health::WATCHDOG);
+            if self.core.telemetry().armed {
+                let _ = self.core.command(Command::Kill, now_us);
+            }
+        }
+
+        let act = self.core.step(&Sensors { imu, lidar_range_m, position: None, rc }, now_us);
+
+        let pw = if act.armed && !tripped { act.motor_pw_us } else { [Actuators::OFF_US; 4] };
+        match self.motors.write_us(pw) {
+            Ok(()) => {
+                self.motor_fail_since_us = None;
+                self.last_pw_us = pw;
+            }
+            Err(e) => {
+                self.health.set(Health::MOTOR_OUTPUT);
+                self.health.motor_errors += 1;
+                let since = *self.motor_fail_since_us.get_or_insert(now_us);
+                if now_us.saturating_sub(since) >= self.motor_fail_us {
+                    let _ = self.core.command(Command::Kill, now_us);
+                    self.motors.off();
+                    return Err(e);
+                }
+            }
+        }
+        self.tick += 1;
+        self.heartbeat.fetch_add(1, Ordering::Release);
+        Ok(act)
+    }
+}
+
+/// Ticks until `stop()` says so or the motors fail, then writes the off pulse. Records
+/// every tick's time (wake-up to the end of the link's work) in `stats`.
+pub fn run_loop<I, R, L, M, K, T>(fl: &mut FlightLoop<I, R, L, M>, link: &mut K, ticker: &mut T, stats: &mut LoopStats, stop: &dyn Fn() -> bool) -> Result<(), HalError>
+where
+    I: ImuSource,
+    R: RcSource,
+    L: RangeSource,
+    M: Motors,
+    K: LinkPort,
+    T: Ticker,
+{
+    let result = loop {
+        if stop() {
+            break Ok(());
+        }
+        let wake = ticker.wait();
+        let now = wake.now_us;
+        link.before_step(&mut fl.core, now);
+        let act = match fl.tick(now) {
+            Ok(a) => a,
+            Err(e) => break Err(e),
+        };
+        let status = LoopStatus { stats, health: fl.health, actuators: act, motor_pw_us: fl.last_pw_us };
+        link.after_step(&mut fl.core, &status, now);
+        let work_us = ticker.now_us().saturating_sub(now);
+        if work_us + wake.late_us > ticker.period_us() {
+            fl.health.set(Health::OVERRUN);
+        }
+        stats.record(work_us.min(u64::from(u32::MAX)) as u32, wake.late_us.min(u64::from(u32::MAX)) as u32);
+    };
+    fl.motors.off();
+    result
+}

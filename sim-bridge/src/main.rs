@@ -1,0 +1,379 @@
+//! `sim-bridge`: the physics as a MAVLink SITL. It listens on TCP 4560, starts the
+//! `autopilot --hal sim` beside it, and exchanges PX4's simulator messages in lockstep:
+//! one HIL_SENSOR (plus HIL_GPS, HIL_RC_INPUTS_RAW and DISTANCE_SENSOR when due) per
+//! 1 ms step, then waits for HIL_ACTUATOR_CONTROLS. Faults come from `--scenario` or
+//! standard input. `--mission FILE` flies a mission headless and prints a summary.
+
+mod mission_client;
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use mavlink::dialects::common::*;
+use mavlink::{MavHeader, MavlinkReader};
+use nalgebra::Vector3;
+use sim_bridge::experiments::{calibrate_magnetometer, level_calibrate, TICK_S};
+use sim_bridge::scenario::{parse_fault, Fault, Scenario};
+use sim_bridge::{Sim, SimConfig};
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpListener;
+use std::path::PathBuf;
+use std::process::{Child, ExitCode};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
+
+#[derive(Parser, Debug)]
+#[command(name = "sim-bridge", version, about = "Quadrotor physics as a MAVLink SITL (PX4 simulator protocol on TCP 4560)")]
+struct Cli {
+    /// Real-time factor: a number (1 = real time) or `max` (lockstep as fast as possible).
+    #[arg(long, default_value = "1")]
+    speedup: String,
+    /// TCP port the autopilot connects to.
+    #[arg(long, default_value_t = 4560)]
+    port: u16,
+    /// Do not start the autopilot; wait for one to connect (hardware in the loop).
+    #[arg(long)]
+    no_autopilot: bool,
+    /// The autopilot binary; default: `autopilot` next to this one.
+    #[arg(long, value_name = "PATH")]
+    autopilot: Option<PathBuf>,
+    /// Parameter file handed to the autopilot. Created with this vehicle's sensor
+    /// calibration (magnetometer ellipsoid fit, accelerometer level) when missing.
+    #[arg(long, default_value = "sitl-params.toml", value_name = "FILE")]
+    params: PathBuf,
+    /// Fly this mission headless (TOML, see missions/) and exit when it is done.
+    #[arg(long, value_name = "FILE")]
+    mission: Option<PathBuf>,
+    /// Timed faults (TOML `[[events]] at_s = .. do = ".."`).
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+    /// Seed of the sensor noise and turbulence.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Home position: latitude, longitude (deg) and altitude above sea level (m).
+    #[arg(long, default_value = "47.397742,8.545594,488.0", value_name = "LAT,LON,ALT")]
+    home: String,
+    /// Extra arguments for the autopilot, e.g. `--autopilot-arg=--gcs=udpout:10.0.0.2:14550`.
+    #[arg(long = "autopilot-arg", value_name = "ARG", allow_hyphen_values = true)]
+    autopilot_args: Vec<String>,
+    /// Stop after this much simulated time, s.
+    #[arg(long, value_name = "S")]
+    duration: Option<f64>,
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Speed {
+    Factor(f64),
+    Max,
+}
+
+fn parse_speed(s: &str) -> Result<Speed> {
+    if s == "max" {
+        return Ok(Speed::Max);
+    }
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(Speed::Factor(v)),
+        _ => bail!("--speedup takes a positive number or `max`, not {s:?}"),
+    }
+}
+
+fn parse_home(s: &str) -> Result<autopilot::link::protocol::GeoOrigin> {
+    let v: Vec<f64> = s.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().with_context(|| format!("--home {s:?}"))?;
+    match v.as_slice() {
+        [lat, lon, alt] if lat.abs() <= 90.0 && lon.abs() <= 180.0 => {
+            Ok(autopilot::link::protocol::GeoOrigin { lat_deg: *lat, lon_deg: *lon, alt_m: *alt })
+        }
+        _ => bail!("--home takes LAT,LON,ALT with |lat| <= 90 and |lon| <= 180, not {s:?}"),
+    }
+}
+
+/// Kills the autopilot when the simulator exits, however it exits.
+struct ChildGuard(Option<Child>);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn write_msg(stream: &mut impl Write, msg: &MavMessage, seq: &mut u8, buf: &mut Vec<u8>) -> std::io::Result<()> {
+    buf.clear();
+    let header = MavHeader { system_id: 1, component_id: 51, sequence: *seq };
+    *seq = seq.wrapping_add(1);
+    mavlink::write_v2_msg(buf, header, msg).map_err(|e| std::io::Error::other(e.to_string()))?;
+    stream.write_all(buf)
+}
+
+fn ensure_calibrated_params(path: &PathBuf, vehicle: &params::Vehicle, seed: u64) -> Result<()> {
+    if path.exists() {
+        return Ok(());
+    }
+    let mut set = params::ParamSet::default();
+    let cal = calibrate_magnetometer(vehicle, seed).map_err(|e| anyhow::anyhow!("magnetometer calibration: {e}"))?;
+    for (name, value) in autopilot::nav::mag_calibration_params(&cal).into_iter().chain(level_calibrate(vehicle, seed)) {
+        set.set(name, value).map_err(|e| anyhow::anyhow!("calibration: {e}"))?;
+    }
+    params::write_atomic(path, set.to_toml().as_bytes()).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("sim-bridge: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    let speed = parse_speed(&cli.speedup)?;
+    let home = parse_home(&cli.home)?;
+    // Bad files fail before anything flies.
+    let mut scenario = match &cli.scenario {
+        Some(p) => Scenario::parse(&std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?, &p.display().to_string())
+            .map_err(|e| anyhow::anyhow!(e))?,
+        None => Scenario::default(),
+    };
+    let mission = match &cli.mission {
+        Some(p) => Some(
+            autopilot::mission::file::parse(&std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?, &p.display().to_string())?,
+        ),
+        None => None,
+    };
+    let vehicle = params::Vehicle::default();
+    ensure_calibrated_params(&cli.params, &vehicle, cli.seed)?;
+
+    let listener = TcpListener::bind(("0.0.0.0", cli.port)).with_context(|| format!("cannot listen on TCP {}", cli.port))?;
+    let _child = if cli.no_autopilot {
+        eprintln!("sim-bridge: waiting for an autopilot on TCP {}", cli.port);
+        ChildGuard(None)
+    } else {
+        let exe = match &cli.autopilot {
+            Some(p) => p.clone(),
+            None => std::env::current_exe()?.with_file_name("autopilot"),
+        };
+        let child = std::process::Command::new(&exe)
+            .arg("--hal")
+            .arg("sim")
+            .arg(format!("--sim=tcpout:127.0.0.1:{}", cli.port))
+            .arg(format!("--params={}", cli.params.display()))
+            .args(&cli.autopilot_args)
+            .spawn()
+            .with_context(|| format!("cannot start {} (build it with cargo build -p autopilot)", exe.display()))?;
+        ChildGuard(Some(child))
+    };
+    let (stream, _) = listener.accept().context("accepting the autopilot")?;
+    stream.set_nodelay(true)?;
+    eprintln!("sim-bridge: autopilot connected; speed-up {}", cli.speedup);
+
+    // Faults typed on standard input.
+    let (fault_tx, fault_rx) = mpsc::channel::<Fault>();
+    std::thread::spawn(move || {
+        for line in std::io::stdin().lock().lines().map_while(Result::ok) {
+            let line = line.trim().to_string();
+            if line.is_empty() {
+                continue;
+            }
+            match parse_fault(&line) {
+                Ok(f) => {
+                    if fault_tx.send(f).is_err() {
+                        return;
+                    }
+                }
+                Err(e) => eprintln!("sim-bridge: {e}"),
+            }
+        }
+    });
+
+    let done = Arc::new(AtomicBool::new(false));
+    let hold_active = Arc::new(AtomicBool::new(false));
+    let client = mission.as_ref().map(|m| mission_client::start(m.clone(), done.clone(), hold_active.clone()));
+    let hold_alt = mission.as_ref().and_then(mission_client::hold_altitude);
+
+    let mut sim = Sim::new(&vehicle, SimConfig { seed: cli.seed, ..SimConfig::default() });
+    let mut writer = stream.try_clone()?;
+    writer.set_nodelay(true)?;
+    stream.set_read_timeout(Some(Duration::from_millis(100)))?;
+    let mut reader = MavlinkReader::new(BufReader::new(stream));
+    let (mut seq, mut buf) = (0u8, Vec::with_capacity(300));
+    let wall0 = Instant::now();
+    let mut out = Vec::with_capacity(1024);
+    let mut hold_err = 0.0f64;
+    let (mut was_airborne, mut touchdown, mut last_vz) = (false, None::<f64>, 0.0);
+    let mut esc_timeouts = 0u64;
+
+    loop {
+        let t_s = sim.time_s();
+        for f in scenario.due(t_s).into_iter().chain(fault_rx.try_iter()) {
+            eprintln!("sim-bridge: t={t_s:.3} s: {f:?}");
+            f.apply(&mut sim);
+        }
+        let s = sim.sensors();
+        let time_usec = sim.time_us();
+        out.clear();
+        hil_messages(&s, time_usec, &home, &mut out);
+        for m in &out {
+            write_msg(&mut writer, m, &mut seq, &mut buf).context("autopilot link")?;
+        }
+        // Lockstep: wait for the answer to this step's sensors.
+        let pw = loop {
+            match reader.read_any_message::<MavMessage>() {
+                Ok((_, MavMessage::HIL_ACTUATOR_CONTROLS(a))) => {
+                    break Some(std::array::from_fn::<f64, 4, _>(|i| 1000.0 + 1000.0 * a.controls[i].clamp(0.0, 1.0) as f64));
+                }
+                Ok(_) => continue,
+                Err(mavlink::error::MessageReadError::Io(e))
+                    if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) =>
+                {
+                    break None
+                }
+                Err(mavlink::error::MessageReadError::Io(e)) => {
+                    eprintln!("sim-bridge: autopilot link closed: {e}");
+                    return Ok(ExitCode::FAILURE);
+                }
+                Err(_) => continue,
+            }
+        };
+        match pw {
+            Some(pw) => sim.set_motor_pw_us(pw),
+            None => {
+                // No answer in 100 ms of wall time: the ESCs time out and stop, as real ones do.
+                esc_timeouts += 1;
+                sim.set_motor_pw_us([1000.0; 4]);
+            }
+        }
+        sim.advance(TICK_S);
+
+        let truth = sim.truth();
+        if let Some(alt) = hold_alt {
+            if hold_active.load(Ordering::Relaxed) {
+                hold_err = hold_err.max((-truth.pos_ned_m.z - alt).abs());
+            }
+        }
+        let on_ground = sim.on_ground();
+        if was_airborne && on_ground && touchdown.is_none() {
+            touchdown = Some(last_vz);
+        }
+        if !on_ground {
+            was_airborne = true;
+            touchdown = None;
+        }
+        last_vz = truth.vel_ned_m_s.z;
+
+        if let Speed::Factor(f) = speed {
+            let ahead = Duration::from_secs_f64(sim.time_s() / f).saturating_sub(wall0.elapsed());
+            if ahead > Duration::from_micros(200) {
+                std::thread::sleep(ahead);
+            }
+        }
+        if done.load(Ordering::Relaxed) {
+            break;
+        }
+        if cli.duration.is_some_and(|d| sim.time_s() >= d) {
+            break;
+        }
+    }
+    let wall = wall0.elapsed().as_secs_f64();
+    let sim_s = sim.time_s();
+    if esc_timeouts > 0 {
+        eprintln!("sim-bridge: {esc_timeouts} steps had no actuator answer within 100 ms");
+    }
+    if let Some(client) = client {
+        let result = client.join().unwrap_or_else(|_| Err("the mission client panicked".into()));
+        match result {
+            Ok(()) => {
+                println!(
+                    "mission complete: sim {sim_s:.2} s, wall {wall:.2} s, {:.1}x real time, hold max error {:.4} m, touchdown {:.3} m/s",
+                    sim_s / wall,
+                    hold_err,
+                    touchdown.unwrap_or(f64::NAN).abs()
+                );
+                return Ok(ExitCode::SUCCESS);
+            }
+            Err(e) => {
+                println!("mission failed after sim {sim_s:.2} s: {e}");
+                return Ok(ExitCode::FAILURE);
+            }
+        }
+    }
+    println!("stopped: sim {sim_s:.2} s, wall {wall:.2} s, {:.1}x real time", sim_s / wall);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The HIL messages for one step's sensor samples.
+fn hil_messages(s: &autopilot::Sensors, time_usec: u64, home: &autopilot::link::protocol::GeoOrigin, out: &mut Vec<MavMessage>) {
+    if let Some(rc) = s.rc {
+        let c = rc.channels_us;
+        out.push(MavMessage::HIL_RC_INPUTS_RAW(HIL_RC_INPUTS_RAW_DATA {
+            time_usec,
+            chan1_raw: c[0],
+            chan2_raw: c[1],
+            chan3_raw: c[2],
+            chan4_raw: c[3],
+            chan5_raw: c[4],
+            rssi: 255,
+            ..HIL_RC_INPUTS_RAW_DATA::DEFAULT
+        }));
+    }
+    if let Some(r) = s.lidar_range_m {
+        out.push(MavMessage::DISTANCE_SENSOR(DISTANCE_SENSOR_DATA {
+            time_boot_ms: (time_usec / 1000) as u32,
+            min_distance: 0,
+            max_distance: 4000,
+            current_distance: (r * 100.0).round().clamp(0.0, 65535.0) as u16,
+            mavtype: MavDistanceSensor::MAV_DISTANCE_SENSOR_LASER,
+            orientation: MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270,
+            covariance: 255,
+            ..DISTANCE_SENSOR_DATA::DEFAULT
+        }));
+    }
+    if let Some(fix) = s.position {
+        let (lat, lon, rel) = home.to_global(&fix.pos_ned_m);
+        let v: Vector3<f64> = fix.vel_ned_m_s * 100.0;
+        out.push(MavMessage::HIL_GPS(HIL_GPS_DATA {
+            time_usec,
+            lat: (lat * 1e7).round() as i32,
+            lon: (lon * 1e7).round() as i32,
+            alt: ((home.alt_m + rel) * 1000.0).round() as i32,
+            eph: 30,
+            epv: 40,
+            vel: (v.xy().norm()).round() as u16,
+            vn: v.x.round() as i16,
+            ve: v.y.round() as i16,
+            vd: v.z.round() as i16,
+            cog: u16::MAX,
+            fix_type: 3,
+            satellites_visible: 12,
+            ..HIL_GPS_DATA::DEFAULT
+        }));
+    }
+    use HilSensorUpdatedFlags as F;
+    let mut data = HIL_SENSOR_DATA { time_usec, ..HIL_SENSOR_DATA::DEFAULT };
+    let mut fields = F::empty();
+    if let Some(imu) = s.imu {
+        data.xacc = imu.accel_m_s2.x as f32;
+        data.yacc = imu.accel_m_s2.y as f32;
+        data.zacc = imu.accel_m_s2.z as f32;
+        data.xgyro = imu.gyro_rad_s.x as f32;
+        data.ygyro = imu.gyro_rad_s.y as f32;
+        data.zgyro = imu.gyro_rad_s.z as f32;
+        fields |= F::HIL_SENSOR_UPDATED_XACC
+            | F::HIL_SENSOR_UPDATED_YACC
+            | F::HIL_SENSOR_UPDATED_ZACC
+            | F::HIL_SENSOR_UPDATED_XGYRO
+            | F::HIL_SENSOR_UPDATED_YGYRO
+            | F::HIL_SENSOR_UPDATED_ZGYRO;
+        if let Some(m) = imu.mag {
+            data.xmag = m.x as f32;
+            data.ymag = m.y as f32;
+            data.zmag = m.z as f32;
+            fields |= F::HIL_SENSOR_UPDATED_XMAG | F::HIL_SENSOR_UPDATED_YMAG | F::HIL_SENSOR_UPDATED_ZMAG;
+        }
+    }
+    data.fields_updated = fields;
+    out.push(MavMessage::HIL_SENSOR(data));
+}

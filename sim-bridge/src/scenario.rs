@@ -1,0 +1,176 @@
+//! Faults injected into the simulation, typed on standard input one per line or timed in
+//! a scenario file:
+//!
+//! ```toml
+//! [[events]]
+//! at_s = 5.0
+//! do = "rc lost"
+//! ```
+//!
+//! Commands: `rc kill`, `rc arm`, `rc lost`, `rc restored`, `imu lost`, `imu restored`,
+//! `lidar lost`, `lidar restored`, `gps lost`, `gps restored`, `wind N E D` (m/s).
+
+use crate::Sim;
+use nalgebra::Vector3;
+use serde::Deserialize;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Fault {
+    RcKill,
+    RcArm,
+    RcLost,
+    RcRestored,
+    ImuLost,
+    ImuRestored,
+    LidarLost,
+    LidarRestored,
+    GpsLost,
+    GpsRestored,
+    /// Steady wind, NED, m/s.
+    Wind(Vector3<f64>),
+}
+
+pub const COMMANDS: &str =
+    "rc kill | rc arm | rc lost | rc restored | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D";
+
+/// One command line; the error says what was expected.
+pub fn parse_fault(line: &str) -> Result<Fault, String> {
+    let words: Vec<&str> = line.split_whitespace().collect();
+    Ok(match words.as_slice() {
+        ["rc", "kill"] => Fault::RcKill,
+        ["rc", "arm"] => Fault::RcArm,
+        ["rc", "lost"] => Fault::RcLost,
+        ["rc", "restored"] => Fault::RcRestored,
+        ["imu", "lost"] => Fault::ImuLost,
+        ["imu", "restored"] => Fault::ImuRestored,
+        ["lidar", "lost"] => Fault::LidarLost,
+        ["lidar", "restored"] => Fault::LidarRestored,
+        ["gps", "lost"] => Fault::GpsLost,
+        ["gps", "restored"] => Fault::GpsRestored,
+        ["wind", n, e, d] => {
+            let v: Result<Vec<f64>, _> = [n, e, d].iter().map(|s| s.parse::<f64>()).collect();
+            match v {
+                Ok(v) if v.iter().all(|x| x.is_finite() && x.abs() <= 50.0) => Fault::Wind(Vector3::new(v[0], v[1], v[2])),
+                _ => return Err(format!("wind takes three numbers within ±50 m/s, got {:?}", &words[1..])),
+            }
+        }
+        _ => return Err(format!("unknown command {line:?}; expected one of: {COMMANDS}")),
+    })
+}
+
+impl Fault {
+    pub fn apply(&self, sim: &mut Sim) {
+        let f = sim.faults_mut();
+        match *self {
+            Fault::RcKill => f.rc_kill = true,
+            Fault::RcArm => f.rc_kill = false,
+            Fault::RcLost => f.rc_lost = true,
+            Fault::RcRestored => f.rc_lost = false,
+            Fault::ImuLost => f.imu_lost = true,
+            Fault::ImuRestored => f.imu_lost = false,
+            Fault::LidarLost => f.lidar_lost = true,
+            Fault::LidarRestored => f.lidar_lost = false,
+            Fault::GpsLost => f.position_lost = true,
+            Fault::GpsRestored => f.position_lost = false,
+            Fault::Wind(v) => sim.wind_mut().steady_ned_m_s = v,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileEvent {
+    at_s: f64,
+    #[serde(rename = "do")]
+    action: String,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    events: Vec<FileEvent>,
+}
+
+/// A scenario: faults at simulated times, sorted.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Scenario {
+    pub events: Vec<(f64, Fault)>,
+}
+
+impl Scenario {
+    /// Parses a scenario file; errors name `origin`, the line and the problem.
+    pub fn parse(text: &str, origin: &str) -> Result<Scenario, String> {
+        let file: File = toml::from_str(text).map_err(|e| {
+            let line = e.span().map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+            format!("{origin}:{line}: {}", e.message())
+        })?;
+        let header_lines: Vec<usize> = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| l.trim_start().starts_with("[[events]]"))
+            .map(|(i, _)| i + 1)
+            .collect();
+        let mut events = Vec::with_capacity(file.events.len());
+        for (i, e) in file.events.iter().enumerate() {
+            let line = header_lines.get(i).copied().unwrap_or(0);
+            if !(e.at_s.is_finite() && e.at_s >= 0.0) {
+                return Err(format!("{origin}:{line}: at_s must be a time of 0 s or more, got {}", e.at_s));
+            }
+            let fault = parse_fault(&e.action).map_err(|why| format!("{origin}:{line}: {why}"))?;
+            events.push((e.at_s, fault));
+        }
+        events.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Ok(Scenario { events })
+    }
+
+    /// Faults due at or before `t_s`, removed from the list.
+    pub fn due(&mut self, t_s: f64) -> Vec<Fault> {
+        let n = self.events.iter().take_while(|(t, _)| *t <= t_s).count();
+        self.events.drain(..n).map(|(_, f)| f).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_command_parses_and_bad_ones_say_why() {
+        for c in ["rc kill", "rc arm", "rc lost", "rc restored", "imu lost", "imu restored", "lidar lost", "lidar restored", "gps lost", "gps restored"] {
+            assert!(parse_fault(c).is_ok(), "{c}");
+        }
+        assert_eq!(parse_fault("wind 2 0 -0.5"), Ok(Fault::Wind(Vector3::new(2.0, 0.0, -0.5))));
+        assert!(parse_fault("wind 2 x 0").unwrap_err().contains("three numbers"));
+        assert!(parse_fault("rc explode").unwrap_err().contains("expected one of"));
+    }
+
+    #[test]
+    fn scenario_sorted_and_errors_name_the_line() {
+        let text = "[[events]]\nat_s = 5.0\ndo = \"rc lost\"\n\n[[events]]\nat_s = 1.0\ndo = \"wind 1 0 0\"\n";
+        let mut s = Scenario::parse(text, "s.toml").unwrap();
+        assert_eq!(s.events[0].0, 1.0);
+        assert_eq!(s.due(2.0), vec![Fault::Wind(Vector3::new(1.0, 0.0, 0.0))]);
+        assert_eq!(s.due(2.0), vec![]);
+        assert_eq!(s.due(5.0), vec![Fault::RcLost]);
+        let bad = "[[events]]\nat_s = 1.0\ndo = \"rc lost\"\n[[events]]\nat_s = 2.0\ndo = \"imu melt\"\n";
+        let e = Scenario::parse(bad, "s.toml").unwrap_err();
+        assert!(e.starts_with("s.toml:4:") && e.contains("imu melt"), "{e}");
+        let e = Scenario::parse("[[events]]\nat_s = -1\ndo = \"rc lost\"\n", "s.toml").unwrap_err();
+        assert!(e.starts_with("s.toml:1:"), "{e}");
+        let e = Scenario::parse("[[events]]\nat = 1\n", "s.toml").unwrap_err();
+        assert!(e.contains("s.toml:2"), "{e}");
+    }
+
+    #[test]
+    fn faults_switch_the_sim() {
+        let mut sim = Sim::new(&params::Vehicle::default(), crate::SimConfig::default());
+        Fault::ImuLost.apply(&mut sim);
+        sim.advance(0.001);
+        assert!(sim.sensors().imu.is_none());
+        Fault::ImuRestored.apply(&mut sim);
+        sim.advance(0.001);
+        assert!(sim.sensors().imu.is_some());
+        Fault::Wind(Vector3::new(3.0, 0.0, 0.0)).apply(&mut sim);
+        assert_eq!(sim.wind_ned_m_s(), Vector3::new(3.0, 0.0, 0.0));
+    }
+}
