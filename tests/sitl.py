@@ -1,0 +1,61 @@
+"""Starts and stops the SITL (sim-bridge, which starts the autopilot) for the tests."""
+
+import os
+import re
+import signal
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(os.environ.get("SITL_BIN_DIR", ROOT / "target" / "release"))
+
+
+class Sitl:
+    """One SITL run with its own parameter file; faults go to its standard input."""
+
+    def __init__(self, speedup="5", extra=(), params_text=None):
+        self.dir = Path(tempfile.mkdtemp(prefix="sitl-"))
+        self.params = self.dir / "params.toml"
+        if params_text is not None:
+            self.params.write_text(params_text)
+        self.log_path = self.dir / "sim-bridge.log"
+        self.log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(
+            [str(BIN / "sim-bridge"), "--speedup", str(speedup), "--params", str(self.params), *extra],
+            stdin=subprocess.PIPE,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=self.dir,
+        )
+
+    def fault(self, line):
+        """Types a fault command on sim-bridge's standard input."""
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def log_text(self):
+        self.log.flush()
+        return self.log_path.read_text()
+
+    def fault_time(self, name, timeout=10.0):
+        """Simulated time, s, at which sim-bridge applied a fault (from its log)."""
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            m = re.search(r"t=([0-9.]+) s: " + re.escape(name), self.log_text())
+            if m:
+                return float(m.group(1))
+            time.sleep(0.05)
+        raise AssertionError(f"sim-bridge never applied {name}; log:\n{self.log_text()}")
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
