@@ -57,6 +57,9 @@ struct FlyArgs {
     /// Vehicle file (airframe, motors); default: the report's Phantom 1.
     #[arg(long, value_name = "FILE")]
     vehicle: Option<PathBuf>,
+    /// GPIO pin map (`--hal pi`).
+    #[arg(long, default_value = "params/pi-pins.toml", value_name = "FILE")]
+    pins: PathBuf,
 }
 
 /// The socket address in a rust-mavlink address (`udpin:`, `udpout:`, `tcpout:`...).
@@ -84,21 +87,20 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
             endpoints,
             params_path: args.params.clone(),
             vehicle,
-            connect_timeout: std::time::Duration::from_secs(10),
+            connect_timeout: std::time::Duration::from_secs(3),
         }),
         Hal::Pi => fly_pi(args, endpoints, vehicle),
     }
 }
 
-#[cfg(feature = "pi")]
-fn fly_pi(args: &FlyArgs, endpoints: Vec<autopilot::link::udp::Endpoint>, vehicle: params::Vehicle) -> Result<()> {
-    let _ = (endpoints, vehicle);
-    autopilot::hal::pi::run(autopilot::hal::pi::PiOptions::from_cli(&args.params, &args.gcs))
-}
-
-#[cfg(not(feature = "pi"))]
-fn fly_pi(_: &FlyArgs, _: Vec<autopilot::link::udp::Endpoint>, _: params::Vehicle) -> Result<()> {
-    bail!("this autopilot was built without the Raspberry Pi backend: build it with `cargo build -p autopilot --features pi`")
+/// The Pi backend with the MAVLink link on its control loop. Without the `pi` feature
+/// it checks the configuration and says to rebuild.
+fn fly_pi(args: &FlyArgs, endpoints: Vec<autopilot::link::udp::Endpoint>, _vehicle: params::Vehicle) -> Result<()> {
+    let mut opts = autopilot::hal::pi::PiOptions::from_cli(&args.params, &args.gcs);
+    opts.pin_map = args.pins.clone();
+    opts.vehicle = args.vehicle.clone();
+    let port = autopilot::link::port::MavlinkPort::start(endpoints, Some(args.params.clone()))?;
+    autopilot::hal::pi::run_with_link(opts, port)
 }
 
 #[derive(Subcommand, Debug)]

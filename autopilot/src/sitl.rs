@@ -6,8 +6,8 @@
 
 use crate::flight::FlightCore;
 use crate::link::protocol::GeoOrigin;
-use crate::link::services::Services;
-use crate::link::udp::{self, Endpoint};
+use crate::link::port::MavlinkPort;
+use crate::link::udp::Endpoint;
 use crate::types::{Actuators, ImuSample, PositionFix, RcInput, Sensors};
 use anyhow::{Context, Result};
 use mavlink::dialects::common::*;
@@ -92,12 +92,10 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let (params, warning) = params::load_or_default(&opts.params_path);
     let mut core = FlightCore::new(opts.vehicle.clone(), params)
         .map_err(|e| anyhow::anyhow!("the parameter file's weights do not solve: {e}"))?;
-    let mut services = Services::new();
-    let link = udp::start(opts.endpoints.clone())?;
-    let mut out: Vec<MavMessage> = Vec::with_capacity(256);
+    let mut port = MavlinkPort::start(opts.endpoints.clone(), Some(opts.params_path.clone()))?;
     if let Some(w) = &warning {
         eprintln!("autopilot: warning: {w}");
-        services.statustext(MavSeverity::MAV_SEVERITY_WARNING, w, &mut out);
+        port.warn(w);
     }
 
     let stream = connect(opts.sim, opts.connect_timeout)?;
@@ -111,10 +109,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let mut writer = stream.try_clone()?;
     let mut reader = MavlinkReader::new(BufReader::with_capacity(1 << 16, stream));
     let mut seq = 0u8;
-    let wall0 = Instant::now();
     let mut pending = Pending::default();
     let mut home: Option<GeoOrigin> = None;
-    let persist = persistence_thread(opts.params_path.clone());
 
     loop {
         let (_, msg) = match reader.read_any_message::<MavMessage>() {
@@ -136,7 +132,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
                 let (lat, lon, alt) = (g.lat as f64 * 1e-7, g.lon as f64 * 1e-7, g.alt as f64 * 1e-3);
                 let origin = *home.get_or_insert_with(|| {
                     let o = GeoOrigin { lat_deg: lat, lon_deg: lon, alt_m: alt };
-                    services.set_home(o);
+                    port.services.set_home(o);
                     o
                 });
                 pending.fix = Some(PositionFix {
@@ -161,46 +157,14 @@ pub fn run(opts: SitlOptions) -> Result<()> {
                     rc: pending.rc.take(),
                 };
                 if let Some(r) = sensors.lidar_range_m {
-                    services.lidar_range_m = Some(r);
+                    port.services.lidar_range_m = Some(r);
                 }
                 let now_us = s.time_usec;
                 let act = core.step(&sensors, now_us);
                 write_msg(&mut writer, &actuator_message(&act, now_us), &mut seq).context("simulator link")?;
-
-                let wall_us = wall0.elapsed().as_micros() as u64;
-                while let Ok(inb) = link.inbound.try_recv() {
-                    services.handle(&mut core, &inb.header, &inb.message, now_us, wall_us, &mut out);
-                }
-                services.poll(&mut core, now_us, wall_us, &mut out);
-                if services.take_effects().params_changed {
-                    let _ = persist.try_send(core.params().to_toml());
-                }
-                for m in out.drain(..) {
-                    // A full queue drops telemetry rather than stall the control loop.
-                    let _ = link.outbound.try_send(m);
-                }
+                port.service(&mut core, now_us);
             }
             _ => {}
         }
     }
-}
-
-/// Saves the parameter table off the control thread, newest first, atomically.
-fn persistence_thread(path: PathBuf) -> std::sync::mpsc::SyncSender<String> {
-    let (tx, rx) = std::sync::mpsc::sync_channel::<String>(4);
-    std::thread::Builder::new()
-        .name("params".into())
-        .spawn(move || {
-            while let Ok(mut text) = rx.recv() {
-                // Only the newest table matters.
-                while let Ok(newer) = rx.try_recv() {
-                    text = newer;
-                }
-                if let Err(e) = params::write_atomic(&path, text.as_bytes()) {
-                    eprintln!("autopilot: cannot save parameters to {}: {e}", path.display());
-                }
-            }
-        })
-        .expect("spawn the parameter writer");
-    tx
 }

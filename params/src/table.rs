@@ -109,7 +109,7 @@ pub static TABLE: &[ParamDef] = &[
     int("SENS_REST_ACC", 0.0, 0.0, 1.0, "bool", "1: also remove the accelerometer offset at start-up, assuming the vehicle stands level (the report's routine); 0: leave it to CAL_ACC_*."),
     real("PI_SPI_REG_HZ", 1.0e6, 1.0e5, 1.0e6, "Hz", "SPI clock for MPU-9250 register access (datasheet limit 1 MHz)."),
     real("PI_SPI_DATA_HZ", 1.0e7, 1.0e6, 2.0e7, "Hz", "SPI clock for MPU-9250 sensor-data reads (datasheet limit 20 MHz; long jumper wires may need less)."),
-    real("PI_PCA_OSC_HZ", 25.0e6, 2.0e7, 3.0e7, "Hz", "PCA9685 oscillator as measured: 25e6 x 1500 / (measured width of a 1500 us pulse). Chips vary by several percent."),
+    real("PI_PCA_OSC_HZ", 25.0e6, 2.0e7, 3.0e7, "Hz", "PCA9685 oscillator as measured: old value x 1000 / (measured width of the 1000 us off pulse, us). Chips vary by several percent."),
     int("PI_RT_PRIO", 80.0, 0.0, 98.0, "1", "SCHED_FIFO priority of the control thread (the watchdog gets one more); 0 keeps the normal scheduler."),
     int("LOOP_RATE_HZ", 0.0, 0.0, 2000.0, "Hz", "Control loop rate on the Pi; 0 picks 1000 Hz with the IMU on SPI and 400 Hz on I2C at 400 kHz."),
     real("LOOP_WDOG_T", 0.05, 0.005, 1.0, "s", "Watchdog: the motors are cut when the control loop has not ticked, or the motors have not taken a write, for this long."),

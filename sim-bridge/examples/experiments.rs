@@ -114,6 +114,51 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let hover_alt: Vec<(f64, f64)> =
         h.trace.iter().step_by(10).map(|s| (s.t_s, 100.0 * (-s.truth.pos_ned_m.z - 1.0))).collect();
     chart(&dir.join("hover_altitude.svg"), "Hover at 1 m: altitude error (truth)", "s", "cm", &[("altitude − 1 m", hover_alt, BLUE)])?;
+    broad_plot(&dir)?;
     println!("plots written to {}", dir.display());
+    Ok(())
+}
+
+/// The EKF against the optical truth on BROAD trial 21 (fast combined motion): Euler
+/// angles of both over the first 60 s of motion, and the total error.
+fn broad_plot(dir: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    use autopilot::estimator::metrics::{attitude_errors_rad, parse_imu_csv, parse_truth_csv};
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/broad/21_undisturbed_fast_combined");
+    let (imu_path, truth_path) = (base.with_extension("imu.csv"), base.with_extension("truth.csv"));
+    let Ok(imu_text) = std::fs::read_to_string(&imu_path) else {
+        println!("no BROAD data at {}: skipping its plot", imu_path.display());
+        return Ok(());
+    };
+    let rows = parse_imu_csv(&imu_text, &imu_path)?;
+    let truth = parse_truth_csv(&std::fs::read_to_string(&truth_path)?, &truth_path)?;
+    let est = autopilot::estimator::replay(autopilot::estimator::AttitudeEstimatorConfig::default(), &rows);
+    let start = truth.iter().position(|t| t.moving).unwrap_or(0);
+    let (mut e_roll, mut t_roll, mut e_yaw, mut t_yaw, mut err) = (vec![], vec![], vec![], vec![], vec![]);
+    for i in (start..truth.len()).step_by(10) {
+        let tr = &truth[i];
+        if tr.t_s - truth[start].t_s > 60.0 {
+            break;
+        }
+        if !tr.q.w.is_finite() {
+            continue;
+        }
+        let t = tr.t_s - truth[start].t_s;
+        let tq = nalgebra::UnitQuaternion::from_quaternion(tr.q);
+        let (er, _, ey) = est[i].euler_angles();
+        let (tr_, _, ty) = tq.euler_angles();
+        e_roll.push((t, er.to_degrees()));
+        t_roll.push((t, tr_.to_degrees()));
+        e_yaw.push((t, ey.to_degrees()));
+        t_yaw.push((t, ty.to_degrees()));
+        err.push((t, attitude_errors_rad(&est[i], &tr.q).0.to_degrees()));
+    }
+    chart(
+        &dir.join("broad_21_euler.svg"),
+        "BROAD trial 21: EKF (solid) vs optical truth, roll and yaw",
+        "s of motion",
+        "deg",
+        &[("EKF roll", e_roll, BLUE), ("truth roll", t_roll, CYAN), ("EKF yaw", e_yaw, RED), ("truth yaw", t_yaw, MAGENTA)],
+    )?;
+    chart(&dir.join("broad_21_error.svg"), "BROAD trial 21: total attitude error", "s of motion", "deg", &[("total error", err, BLACK)])?;
     Ok(())
 }

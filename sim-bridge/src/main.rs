@@ -11,7 +11,7 @@ use clap::Parser;
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkReader};
 use nalgebra::Vector3;
-use sim_bridge::experiments::{calibrate_magnetometer, level_calibrate, TICK_S};
+use sim_bridge::experiments::{calibrate_magnetometer, level_calibrate};
 use sim_bridge::scenario::{parse_fault, Fault, Scenario};
 use sim_bridge::{Sim, SimConfig};
 use std::io::{BufRead, BufReader, Write};
@@ -56,6 +56,9 @@ struct Cli {
     /// Extra arguments for the autopilot, e.g. `--autopilot-arg=--gcs=udpout:10.0.0.2:14550`.
     #[arg(long = "autopilot-arg", value_name = "ARG", allow_hyphen_values = true)]
     autopilot_args: Vec<String>,
+    /// Lockstep rate: one HIL_SENSOR and one control tick per step, Hz.
+    #[arg(long, default_value_t = 1000.0, value_name = "HZ")]
+    rate_hz: f64,
     /// Stop after this much simulated time, s.
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
@@ -131,6 +134,10 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     let speed = parse_speed(&cli.speedup)?;
+    if !(cli.rate_hz.is_finite() && (50.0..=4000.0).contains(&cli.rate_hz)) {
+        bail!("--rate-hz must be within 50..=4000, not {}", cli.rate_hz);
+    }
+    let step_s = 1.0 / cli.rate_hz;
     let home = parse_home(&cli.home)?;
     // Bad files fail before anything flies.
     let mut scenario = match &cli.scenario {
@@ -246,7 +253,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 sim.set_motor_pw_us([1000.0; 4]);
             }
         }
-        sim.advance(TICK_S);
+        sim.advance(step_s);
 
         let truth = sim.truth();
         if let Some(alt) = hold_alt {

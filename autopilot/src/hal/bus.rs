@@ -36,7 +36,12 @@ pub trait ImuBus {
     /// the MPU-9250's I²C master.
     fn mag_enable(&mut self, delay: &mut dyn DelayNs) -> Result<(), HalError>;
     fn mag_write(&mut self, reg: u8, value: u8, delay: &mut dyn DelayNs) -> Result<(), HalError>;
-    fn mag_read(&mut self, reg: u8, buf: &mut [u8], delay: &mut dyn DelayNs) -> Result<(), HalError>;
+    fn mag_read(
+        &mut self,
+        reg: u8,
+        buf: &mut [u8],
+        delay: &mut dyn DelayNs,
+    ) -> Result<(), HalError>;
     /// After the AK8963 is configured: SPI points slave 0 at ST1..ST2.
     fn mag_stream_start(&mut self) -> Result<(), HalError> {
         Ok(())
@@ -46,7 +51,12 @@ pub trait ImuBus {
 }
 
 fn bus_error(device: &'static str, bus: String, op: String, e: impl core::fmt::Debug) -> HalError {
-    HalError::Bus { device, bus, op, detail: format!("{e:?}") }
+    HalError::Bus {
+        device,
+        bus,
+        op,
+        detail: format!("{e:?}"),
+    }
 }
 
 /// The MPU-9250 on I²C, with the AK8963 behind the bypass on the same bus.
@@ -59,7 +69,11 @@ pub struct I2cImuBus<I> {
 impl<I: I2c> I2cImuBus<I> {
     /// `bus_name` names the bus in errors ("I2C bus 1"); `mpu_address` is 0x68 or 0x69.
     pub fn new(i2c: I, bus_name: impl Into<String>, mpu_address: u8) -> Self {
-        I2cImuBus { i2c, bus_name: bus_name.into(), mpu_address }
+        I2cImuBus {
+            i2c,
+            bus_name: bus_name.into(),
+            mpu_address,
+        }
     }
 
     pub fn release(self) -> I {
@@ -81,18 +95,26 @@ impl<I: I2c> ImuBus for I2cImuBus<I> {
     }
 
     fn mag_location(&self) -> String {
-        format!("{} address {:#04x} (MPU-9250 bypass)", self.bus_name, ak::ADDRESS)
+        format!(
+            "{} address {:#04x} (MPU-9250 bypass)",
+            self.bus_name,
+            ak::ADDRESS
+        )
     }
 
     fn write(&mut self, reg: u8, value: u8) -> Result<(), HalError> {
         let addr = self.mpu_address;
-        self.i2c.write(addr, &[reg, value]).map_err(|e| self.mpu_err(format!("write {value:#04x} to register {reg:#04x}"), e))
+        self.i2c
+            .write(addr, &[reg, value])
+            .map_err(|e| self.mpu_err(format!("write {value:#04x} to register {reg:#04x}"), e))
     }
 
     fn read(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), HalError> {
         let addr = self.mpu_address;
         let n = buf.len();
-        self.i2c.write_read(addr, &[reg], buf).map_err(|e| self.mpu_err(format!("read {n} bytes from register {reg:#04x}"), e))
+        self.i2c
+            .write_read(addr, &[reg], buf)
+            .map_err(|e| self.mpu_err(format!("read {n} bytes from register {reg:#04x}"), e))
     }
 
     fn mag_enable(&mut self, _delay: &mut dyn DelayNs) -> Result<(), HalError> {
@@ -103,16 +125,27 @@ impl<I: I2c> ImuBus for I2cImuBus<I> {
     }
 
     fn mag_write(&mut self, reg: u8, value: u8, _delay: &mut dyn DelayNs) -> Result<(), HalError> {
-        self.i2c.write(ak::ADDRESS, &[reg, value]).map_err(|e| self.mag_err(format!("write {value:#04x} to register {reg:#04x}"), e))
+        self.i2c
+            .write(ak::ADDRESS, &[reg, value])
+            .map_err(|e| self.mag_err(format!("write {value:#04x} to register {reg:#04x}"), e))
     }
 
-    fn mag_read(&mut self, reg: u8, buf: &mut [u8], _delay: &mut dyn DelayNs) -> Result<(), HalError> {
+    fn mag_read(
+        &mut self,
+        reg: u8,
+        buf: &mut [u8],
+        _delay: &mut dyn DelayNs,
+    ) -> Result<(), HalError> {
         let n = buf.len();
-        self.i2c.write_read(ak::ADDRESS, &[reg], buf).map_err(|e| self.mag_err(format!("read {n} bytes from register {reg:#04x}"), e))
+        self.i2c
+            .write_read(ak::ADDRESS, &[reg], buf)
+            .map_err(|e| self.mag_err(format!("read {n} bytes from register {reg:#04x}"), e))
     }
 
     fn mag_stream_read(&mut self, buf: &mut [u8; 8]) -> Result<(), HalError> {
-        self.i2c.write_read(ak::ADDRESS, &[ak::ST1], buf).map_err(|e| self.mag_err("read ST1..ST2".into(), e))
+        self.i2c
+            .write_read(ak::ADDRESS, &[ak::ST1], buf)
+            .map_err(|e| self.mag_err("read ST1..ST2".into(), e))
     }
 }
 
@@ -131,7 +164,11 @@ const SLV4_POLLS: usize = 10;
 impl<D: SpiDevice> SpiImuBus<D> {
     /// `bus_name` names the bus in errors ("SPI0 CE0").
     pub fn new(registers: D, bus_name: impl Into<String>) -> Self {
-        SpiImuBus { registers, data: None, bus_name: bus_name.into() }
+        SpiImuBus {
+            registers,
+            data: None,
+            bus_name: bus_name.into(),
+        }
     }
 
     /// Sensor-data bursts go through `data`, a handle on the same chip at a faster clock.
@@ -145,7 +182,13 @@ impl<D: SpiDevice> SpiImuBus<D> {
     }
 
     /// One single-byte transfer through the MPU-9250's I²C master slave 4.
-    fn slv4(&mut self, address: u8, reg: u8, out: Option<u8>, delay: &mut dyn DelayNs) -> Result<u8, HalError> {
+    fn slv4(
+        &mut self,
+        address: u8,
+        reg: u8,
+        out: Option<u8>,
+        delay: &mut dyn DelayNs,
+    ) -> Result<u8, HalError> {
         self.write(reg::I2C_SLV4_ADDR, address)?;
         self.write(reg::I2C_SLV4_REG, reg)?;
         if let Some(v) = out {
@@ -157,7 +200,12 @@ impl<D: SpiDevice> SpiImuBus<D> {
             let mut status = [0u8];
             self.read(reg::I2C_MST_STATUS, &mut status)?;
             if status[0] & reg::I2C_SLV4_NACK != 0 {
-                return Err(bus_error("AK8963", self.mag_location(), format!("register {reg:#04x}"), "no acknowledge (I2C_SLV4_NACK)"));
+                return Err(bus_error(
+                    "AK8963",
+                    self.mag_location(),
+                    format!("register {reg:#04x}"),
+                    "no acknowledge (I2C_SLV4_NACK)",
+                ));
             }
             if status[0] & reg::I2C_SLV4_DONE != 0 {
                 let mut di = [0u8];
@@ -165,7 +213,12 @@ impl<D: SpiDevice> SpiImuBus<D> {
                 return Ok(di[0]);
             }
         }
-        Err(bus_error("AK8963", self.mag_location(), format!("register {reg:#04x}"), "I2C master timeout (I2C_SLV4_DONE never set)"))
+        Err(bus_error(
+            "AK8963",
+            self.mag_location(),
+            format!("register {reg:#04x}"),
+            "I2C master timeout (I2C_SLV4_DONE never set)",
+        ))
     }
 }
 
@@ -175,7 +228,11 @@ impl<D: SpiDevice> ImuBus for SpiImuBus<D> {
     }
 
     fn mag_location(&self) -> String {
-        format!("the MPU-9250's I2C master (address {:#04x}) behind {}", ak::ADDRESS, self.bus_name)
+        format!(
+            "the MPU-9250's I2C master (address {:#04x}) behind {}",
+            ak::ADDRESS,
+            self.bus_name
+        )
     }
 
     fn write(&mut self, reg: u8, value: u8) -> Result<(), HalError> {
@@ -187,14 +244,22 @@ impl<D: SpiDevice> ImuBus for SpiImuBus<D> {
     fn read(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), HalError> {
         let n = buf.len();
         self.registers
-            .transaction(&mut [Operation::Write(&[reg | reg::SPI_READ]), Operation::Read(buf)])
+            .transaction(&mut [
+                Operation::Write(&[reg | reg::SPI_READ]),
+                Operation::Read(buf),
+            ])
             .map_err(|e| self.err(format!("read {n} bytes from register {reg:#04x}"), e))
     }
 
     fn read_data(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), HalError> {
         let n = buf.len();
-        let Some(dev) = self.data.as_mut() else { return self.read(reg, buf) };
-        let r = dev.transaction(&mut [Operation::Write(&[reg | reg::SPI_READ]), Operation::Read(buf)]);
+        let Some(dev) = self.data.as_mut() else {
+            return self.read(reg, buf);
+        };
+        let r = dev.transaction(&mut [
+            Operation::Write(&[reg | reg::SPI_READ]),
+            Operation::Read(buf),
+        ]);
         r.map_err(|e| self.err(format!("read {n} bytes from register {reg:#04x}"), e))
     }
 
@@ -214,7 +279,12 @@ impl<D: SpiDevice> ImuBus for SpiImuBus<D> {
         self.slv4(ak::ADDRESS, reg, Some(value), delay).map(|_| ())
     }
 
-    fn mag_read(&mut self, reg: u8, buf: &mut [u8], delay: &mut dyn DelayNs) -> Result<(), HalError> {
+    fn mag_read(
+        &mut self,
+        reg: u8,
+        buf: &mut [u8],
+        delay: &mut dyn DelayNs,
+    ) -> Result<(), HalError> {
         for (i, b) in buf.iter_mut().enumerate() {
             *b = self.slv4(ak::ADDRESS | reg::I2C_READ, reg + i as u8, None, delay)?;
         }

@@ -49,7 +49,11 @@ pub struct LoopConfig {
 
 impl Default for LoopConfig {
     fn default() -> Self {
-        LoopConfig { rate_hz: 400.0, mag_rate_hz: 200.0, motor_fail_s: 0.05 }
+        LoopConfig {
+            rate_hz: 400.0,
+            mag_rate_hz: 200.0,
+            motor_fail_s: 0.05,
+        }
     }
 }
 
@@ -71,7 +75,15 @@ pub struct FlightLoop<I, R, L, M> {
 }
 
 impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M> {
-    pub fn new(core: FlightCore, imu: I, rc: R, lidar: L, motors: M, mounting: Mounting, cfg: LoopConfig) -> Self {
+    pub fn new(
+        core: FlightCore,
+        imu: I,
+        rc: R,
+        lidar: L,
+        motors: M,
+        mounting: Mounting,
+        cfg: LoopConfig,
+    ) -> Self {
         FlightLoop {
             core,
             imu,
@@ -129,7 +141,8 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
     /// motors. A failed IMU read is a tick without a sample; only motor writes failing for
     /// longer than `motor_fail_s` end the loop with an error.
     pub fn tick(&mut self, now_us: u64) -> Result<Actuators, HalError> {
-        let with_mag = self.tick % self.mag_every == 0;
+        // Every mag_every-th tick, starting with the first.
+        let with_mag = self.tick.checked_rem(self.mag_every) == Some(0);
         let imu = match self.imu.sample(with_mag) {
             Ok(s) => Some(self.mounting.apply(&s)),
             Err(_) => {
@@ -161,9 +174,21 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             }
         }
 
-        let act = self.core.step(&Sensors { imu, lidar_range_m, position: None, rc }, now_us);
+        let act = self.core.step(
+            &Sensors {
+                imu,
+                lidar_range_m,
+                position: None,
+                rc,
+            },
+            now_us,
+        );
 
-        let pw = if act.armed && !tripped { act.motor_pw_us } else { [Actuators::OFF_US; 4] };
+        let pw = if act.armed && !tripped {
+            act.motor_pw_us
+        } else {
+            [Actuators::OFF_US; 4]
+        };
         match self.motors.write_us(pw) {
             Ok(()) => {
                 self.motor_fail_since_us = None;
@@ -188,7 +213,13 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
 
 /// Ticks until `stop()` says so or the motors fail, then writes the off pulse. Records
 /// every tick's time (wake-up to the end of the link's work) in `stats`.
-pub fn run_loop<I, R, L, M, K, T>(fl: &mut FlightLoop<I, R, L, M>, link: &mut K, ticker: &mut T, stats: &mut LoopStats, stop: &dyn Fn() -> bool) -> Result<(), HalError>
+pub fn run_loop<I, R, L, M, K, T>(
+    fl: &mut FlightLoop<I, R, L, M>,
+    link: &mut K,
+    ticker: &mut T,
+    stats: &mut LoopStats,
+    stop: &dyn Fn() -> bool,
+) -> Result<(), HalError>
 where
     I: ImuSource,
     R: RcSource,
@@ -208,13 +239,21 @@ where
             Ok(a) => a,
             Err(e) => break Err(e),
         };
-        let status = LoopStatus { stats, health: fl.health, actuators: act, motor_pw_us: fl.last_pw_us };
+        let status = LoopStatus {
+            stats,
+            health: fl.health,
+            actuators: act,
+            motor_pw_us: fl.last_pw_us,
+        };
         link.after_step(&mut fl.core, &status, now);
         let work_us = ticker.now_us().saturating_sub(now);
         if work_us + wake.late_us > ticker.period_us() {
             fl.health.set(Health::OVERRUN);
         }
-        stats.record(work_us.min(u64::from(u32::MAX)) as u32, wake.late_us.min(u64::from(u32::MAX)) as u32);
+        stats.record(
+            work_us.min(u64::from(u32::MAX)) as u32,
+            wake.late_us.min(u64::from(u32::MAX)) as u32,
+        );
     };
     fl.motors.off();
     result

@@ -26,7 +26,9 @@ pub struct SharedMotors {
 
 impl SharedMotors {
     pub fn new(motors: impl Motors + Send + 'static) -> Self {
-        SharedMotors { inner: Arc::new(Mutex::new(Box::new(motors))) }
+        SharedMotors {
+            inner: Arc::new(Mutex::new(Box::new(motors))),
+        }
     }
 
     /// The off pulse, waiting for the lock as long as it takes. A poisoned lock (a panic
@@ -49,7 +51,9 @@ impl SharedMotors {
                     p.into_inner().off();
                     return true;
                 }
-                Err(TryLockError::WouldBlock) if Instant::now() < until => std::thread::sleep(Duration::from_micros(200)),
+                Err(TryLockError::WouldBlock) if Instant::now() < until => {
+                    std::thread::sleep(Duration::from_micros(200))
+                }
                 Err(TryLockError::WouldBlock) => return false,
             }
         }
@@ -58,7 +62,10 @@ impl SharedMotors {
 
 impl Motors for SharedMotors {
     fn write_us(&mut self, pw_us: [f64; 4]) -> Result<(), HalError> {
-        self.inner.lock().unwrap_or_else(|p| p.into_inner()).write_us(pw_us)
+        self.inner
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .write_us(pw_us)
     }
 
     fn off(&mut self) {
@@ -121,7 +128,12 @@ impl Watchdog {
     /// As [`Watchdog::spawn`], the thread at SCHED_FIFO `priority` (0: inherit). Give it
     /// one above the control loop, so a loop spinning at real-time priority on the same
     /// core cannot starve it.
-    pub fn spawn_rt(heartbeat: Arc<AtomicU64>, timeout: Duration, motors: SharedMotors, priority: i32) -> Watchdog {
+    pub fn spawn_rt(
+        heartbeat: Arc<AtomicU64>,
+        timeout: Duration,
+        motors: SharedMotors,
+        priority: i32,
+    ) -> Watchdog {
         let stop = Arc::new(AtomicBool::new(false));
         let tripped = Arc::new(AtomicBool::new(false));
         let (stop_t, tripped_t) = (stop.clone(), tripped.clone());
@@ -152,7 +164,11 @@ impl Watchdog {
                 }
             })
             .expect("spawn the watchdog thread");
-        Watchdog { stop, tripped, handle: Some(handle) }
+        Watchdog {
+            stop,
+            tripped,
+            handle: Some(handle),
+        }
     }
 
     /// Whether the watchdog has cut the motors; it stays set.
@@ -189,7 +205,9 @@ pub fn install_stop_signals() -> Result<(), HalError> {
         let handler = on_stop_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
         // SAFETY: the handler only stores to an atomic.
         if unsafe { libc::signal(sig, handler) } == libc::SIG_ERR {
-            return Err(HalError::Config(format!("cannot install a handler for signal {sig}")));
+            return Err(HalError::Config(format!(
+                "cannot install a handler for signal {sig}"
+            )));
         }
     }
     Ok(())

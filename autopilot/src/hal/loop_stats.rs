@@ -39,7 +39,15 @@ pub struct LoopSummary {
 impl LoopStats {
     /// `period_us` is the tick period (1000 at 1 kHz).
     pub fn new(period_us: u32) -> Self {
-        LoopStats { period_us, ticks: 0, sum_us: 0, max_us: 0, max_late_us: 0, missed: 0, hist: [0; BINS] }
+        LoopStats {
+            period_us,
+            ticks: 0,
+            sum_us: 0,
+            max_us: 0,
+            max_late_us: 0,
+            missed: 0,
+            hist: [0; BINS],
+        }
     }
 
     /// One tick: `work_us` from wake-up to done, `late_us` the wake-up after its deadline.
@@ -66,7 +74,11 @@ impl LoopStats {
         for (i, n) in self.hist.iter().enumerate() {
             seen += u64::from(*n);
             if seen >= target {
-                return if i == BINS - 1 { self.max_us } else { (i as u32 + 1) * BIN_US };
+                return if i == BINS - 1 {
+                    self.max_us
+                } else {
+                    (i as u32 + 1) * BIN_US
+                };
             }
         }
         self.max_us
@@ -76,7 +88,11 @@ impl LoopStats {
         LoopSummary {
             period_us: self.period_us,
             ticks: self.ticks,
-            mean_us: if self.ticks == 0 { 0.0 } else { self.sum_us as f64 / self.ticks as f64 },
+            mean_us: if self.ticks == 0 {
+                0.0
+            } else {
+                self.sum_us as f64 / self.ticks as f64
+            },
             p99_us: self.p99_us(),
             max_us: self.max_us,
             max_late_us: self.max_late_us,
@@ -93,7 +109,7 @@ impl LoopStats {
     /// `loop 1000Hz avg 212 p99 480 max 1210us miss 3`.
     pub fn status_text<'a>(&self, buf: &'a mut [u8; 50]) -> &'a str {
         let s = self.summary();
-        let rate = if s.period_us == 0 { 0 } else { 1_000_000 / s.period_us };
+        let rate = 1_000_000u32.checked_div(s.period_us).unwrap_or(0);
         let mut w = SliceWriter { buf, len: 0 };
         let _ = write!(
             w,
@@ -161,7 +177,13 @@ mod tests {
         assert_eq!(s.p99_us(), 25_000);
         assert_eq!(s.summary().missed, 1);
         s.reset();
-        assert_eq!(s.summary(), LoopSummary { period_us: 2500, ..LoopSummary::default() });
+        assert_eq!(
+            s.summary(),
+            LoopSummary {
+                period_us: 2500,
+                ..LoopSummary::default()
+            }
+        );
     }
 
     #[test]
@@ -169,11 +191,17 @@ mod tests {
         let mut s = LoopStats::new(2500);
         s.record(212, 35);
         let mut buf = [0u8; 50];
-        assert_eq!(s.status_text(&mut buf), "loop 400Hz avg 212 p99 220 max 212us miss 0");
+        assert_eq!(
+            s.status_text(&mut buf),
+            "loop 400Hz avg 212 p99 220 max 212us miss 0"
+        );
         let mut s = LoopStats::new(1000);
         s.record(5_000, 0);
         let mut buf = [0u8; 50];
-        assert_eq!(s.status_text(&mut buf), "loop 1000Hz avg 5000 p99 5010 max 5000us miss 1");
+        assert_eq!(
+            s.status_text(&mut buf),
+            "loop 1000Hz avg 5000 p99 5010 max 5000us miss 1"
+        );
         let mut big = LoopStats::new(1000);
         big.record(4_000_000_000, 4_000_000_000);
         let mut buf = [0u8; 50];

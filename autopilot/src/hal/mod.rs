@@ -36,10 +36,24 @@ use crate::types::{Actuators, ImuSample, RcInput};
 pub enum HalError {
     /// A transfer failed (NACK, arbitration loss, I/O error).
     #[error("{device} on {bus}: {op} failed: {detail}")]
-    Bus { device: &'static str, bus: String, op: String, detail: String },
+    Bus {
+        device: &'static str,
+        bus: String,
+        op: String,
+        detail: String,
+    },
     /// The chip at that address is not the one we drive.
-    #[error("{device} not found on {bus}: {register} read {found:#04x}, expected {expected}{hint}")]
-    WrongChip { device: &'static str, bus: String, register: &'static str, found: u8, expected: &'static str, hint: &'static str },
+    #[error(
+        "{device} not found on {bus}: {register} read {found:#04x}, expected {expected}{hint}"
+    )]
+    WrongChip {
+        device: &'static str,
+        bus: String,
+        register: &'static str,
+        found: u8,
+        expected: &'static str,
+        hint: &'static str,
+    },
     /// The hardware answered but the data is unusable (moved during calibration, overflow).
     #[error("{0}")]
     Data(String),

@@ -32,7 +32,9 @@ pub struct Mounting {
 
 impl Default for Mounting {
     fn default() -> Self {
-        Mounting { q_static: UnitQuaternion::identity() }
+        Mounting {
+            q_static: UnitQuaternion::identity(),
+        }
     }
 }
 
@@ -47,12 +49,19 @@ impl Mounting {
                 "SENS_QS_W/X/Y/Z = {q:?} has norm {n:.3}: a rotation quaternion has norm 1"
             )));
         }
-        Ok(Mounting { q_static: UnitQuaternion::from_quaternion(raw) })
+        Ok(Mounting {
+            q_static: UnitQuaternion::from_quaternion(raw),
+        })
     }
 
     /// From SENS_QS_W, SENS_QS_X, SENS_QS_Y, SENS_QS_Z.
     pub fn from_params(p: &ParamSet) -> Result<Self, HalError> {
-        Self::from_wxyz([p.get("SENS_QS_W"), p.get("SENS_QS_X"), p.get("SENS_QS_Y"), p.get("SENS_QS_Z")])
+        Self::from_wxyz([
+            p.get("SENS_QS_W"),
+            p.get("SENS_QS_X"),
+            p.get("SENS_QS_Y"),
+            p.get("SENS_QS_Z"),
+        ])
     }
 
     pub fn q_static(&self) -> UnitQuaternion<f64> {
@@ -103,7 +112,11 @@ mod tests {
     fn the_reports_value_is_about_minus_110_deg_about_x() {
         let q = Mounting::from_wxyz(REPORT_Q_STATIC).unwrap().q_static();
         let (axis, angle) = q.axis_angle().unwrap();
-        assert!((angle.to_degrees() - 109.9).abs() < 0.5, "{}", angle.to_degrees());
+        assert!(
+            (angle.to_degrees() - 109.9).abs() < 0.5,
+            "{}",
+            angle.to_degrees()
+        );
         assert!(axis.x < -0.99, "{axis:?}");
     }
 
@@ -111,10 +124,17 @@ mod tests {
     fn identity_by_default_and_bad_norm_refused() {
         let p = ParamSet::default();
         let m = Mounting::from_params(&p).unwrap();
-        let s = ImuSample { gyro_rad_s: Vector3::new(1.0, 2.0, 3.0), accel_m_s2: Vector3::new(0.0, 0.0, -9.8), mag: Some(Vector3::x()) };
+        let s = ImuSample {
+            gyro_rad_s: Vector3::new(1.0, 2.0, 3.0),
+            accel_m_s2: Vector3::new(0.0, 0.0, -9.8),
+            mag: Some(Vector3::x()),
+        };
         assert_eq!(m.apply(&s), s);
         assert!(Mounting::from_wxyz([0.0; 4]).is_err());
-        assert!(Mounting::from_wxyz([0.5, 0.0, 0.0, 0.0]).unwrap_err().to_string().contains("norm 0.500"));
+        assert!(Mounting::from_wxyz([0.5, 0.0, 0.0, 0.0])
+            .unwrap_err()
+            .to_string()
+            .contains("norm 0.500"));
     }
 
     #[test]
@@ -124,8 +144,15 @@ mod tests {
         let m = Mounting { q_static: q };
         let level_body = Vector3::new(0.0, 0.0, -9.81);
         let in_sensor = m.body_to_sensor(&level_body);
-        assert!((in_sensor - Vector3::new(0.0, 9.81, 0.0)).norm() < 1e-9, "{in_sensor}");
-        let s = ImuSample { gyro_rad_s: m.body_to_sensor(&Vector3::z()), accel_m_s2: in_sensor, mag: Some(m.body_to_sensor(&Vector3::x())) };
+        assert!(
+            (in_sensor - Vector3::new(0.0, 9.81, 0.0)).norm() < 1e-9,
+            "{in_sensor}"
+        );
+        let s = ImuSample {
+            gyro_rad_s: m.body_to_sensor(&Vector3::z()),
+            accel_m_s2: in_sensor,
+            mag: Some(m.body_to_sensor(&Vector3::x())),
+        };
         let b = m.apply(&s);
         assert!((b.accel_m_s2 - level_body).norm() < 1e-9);
         assert!((b.gyro_rad_s - Vector3::z()).norm() < 1e-12);

@@ -111,7 +111,12 @@ pub struct Mpu9250Config {
 
 impl Default for Mpu9250Config {
     fn default() -> Self {
-        Mpu9250Config { gyro_range_deg_s: 1000, dlpf_cfg: 1, rest_samples: 500, rest_accel_reference: None }
+        Mpu9250Config {
+            gyro_range_deg_s: 1000,
+            dlpf_cfg: 1,
+            rest_samples: 500,
+            rest_accel_reference: None,
+        }
     }
 }
 
@@ -124,7 +129,8 @@ impl Mpu9250Config {
             gyro_range_deg_s: p.get("IMU_GYRO_RANGE") as u16,
             dlpf_cfg: p.get("IMU_DLPF_CFG") as u8,
             rest_samples: p.get("SENS_REST_N") as u32,
-            rest_accel_reference: (p.get("SENS_REST_ACC") != 0.0).then(|| mounting.body_to_sensor(&level)),
+            rest_accel_reference: (p.get("SENS_REST_ACC") != 0.0)
+                .then(|| mounting.body_to_sensor(&level)),
         }
     }
 
@@ -135,9 +141,16 @@ impl Mpu9250Config {
             500 => 1,
             1000 => 2,
             2000 => 3,
-            other => return Err(HalError::Config(format!("IMU_GYRO_RANGE = {other}: the MPU-9250 has 250, 500, 1000 or 2000 deg/s"))),
+            other => {
+                return Err(HalError::Config(format!(
+                    "IMU_GYRO_RANGE = {other}: the MPU-9250 has 250, 500, 1000 or 2000 deg/s"
+                )))
+            }
         };
-        Ok((fs_sel << 3, f64::from(self.gyro_range_deg_s).to_radians() / 32768.0))
+        Ok((
+            fs_sel << 3,
+            f64::from(self.gyro_range_deg_s).to_radians() / 32768.0,
+        ))
     }
 }
 
@@ -171,7 +184,11 @@ pub fn asa_gain(asa: u8) -> f64 {
 /// scale (µT/LSB, ASA included).
 pub fn convert_mag(data: &[u8; 6], ut_per_lsb: &[f64; 3]) -> Vector3<f64> {
     let word = |i: usize| f64::from(i16::from_le_bytes([data[2 * i], data[2 * i + 1]]));
-    ak8963_to_sensor(Vector3::new(word(0) * ut_per_lsb[0], word(1) * ut_per_lsb[1], word(2) * ut_per_lsb[2]))
+    ak8963_to_sensor(Vector3::new(
+        word(0) * ut_per_lsb[0],
+        word(1) * ut_per_lsb[1],
+        word(2) * ut_per_lsb[2],
+    ))
 }
 
 /// Largest gyro deviation from its mean during the rest measurement, rad/s (~6 °/s):
@@ -196,10 +213,17 @@ pub struct Mpu9250<B> {
 impl<B: ImuBus> Mpu9250<B> {
     /// Runs the start-up sequence and the rest measurement. Errors name the bus and the
     /// address of the chip that failed.
-    pub fn start(mut bus: B, cfg: &Mpu9250Config, delay: &mut impl DelayNs) -> Result<Self, HalError> {
+    pub fn start(
+        mut bus: B,
+        cfg: &Mpu9250Config,
+        delay: &mut impl DelayNs,
+    ) -> Result<Self, HalError> {
         let (gyro_fs_bits, gyro_scale) = cfg.gyro_setting()?;
         if cfg.dlpf_cfg > 6 {
-            return Err(HalError::Config(format!("IMU_DLPF_CFG = {}: 0..6", cfg.dlpf_cfg)));
+            return Err(HalError::Config(format!(
+                "IMU_DLPF_CFG = {}: 0..6",
+                cfg.dlpf_cfg
+            )));
         }
         // Identify before writing anything, so a wrong device is never reconfigured.
         let mut who = [0u8];
@@ -278,13 +302,20 @@ impl<B: ImuBus> Mpu9250<B> {
 
     /// Averages `rest_samples` bursts; refuses if the gyro moved or the accelerometer is
     /// far from the reference.
-    fn measure_offsets(&mut self, cfg: &Mpu9250Config, delay: &mut impl DelayNs) -> Result<(), HalError> {
+    fn measure_offsets(
+        &mut self,
+        cfg: &Mpu9250Config,
+        delay: &mut impl DelayNs,
+    ) -> Result<(), HalError> {
         let n = cfg.rest_samples;
         if n == 0 {
             return Ok(());
         }
         let (mut sum_g, mut sum_a) = (Vector3::zeros(), Vector3::zeros());
-        let (mut min_g, mut max_g) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+        let (mut min_g, mut max_g) = (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        );
         for _ in 0..n {
             delay.delay_ms(1);
             let (accel, gyro, _) = self.read_burst()?;
@@ -338,7 +369,10 @@ impl<B: ImuBus> Mpu9250<B> {
         let (st1, st2) = (block[0], block[7]);
         let data: [u8; 6] = block[1..7].try_into().expect("six bytes");
         if st2 & ak::HOFL != 0 {
-            return Err(HalError::Data(format!("AK8963 on {}: magnetic sensor overflow (ST2 HOFL)", self.bus.mag_location())));
+            return Err(HalError::Data(format!(
+                "AK8963 on {}: magnetic sensor overflow (ST2 HOFL)",
+                self.bus.mag_location()
+            )));
         }
         // Over SPI the block is a copy the I²C master refreshes every sample, and DRDY is
         // already cleared in most copies: new data shows as changed bytes instead.
@@ -384,7 +418,11 @@ impl<B: ImuBus> ImuSource for Mpu9250<B> {
         } else {
             None
         };
-        Ok(ImuSample { gyro_rad_s: gyro - self.gyro_offset_rad_s, accel_m_s2: accel - self.accel_offset_m_s2, mag })
+        Ok(ImuSample {
+            gyro_rad_s: gyro - self.gyro_offset_rad_s,
+            accel_m_s2: accel - self.accel_offset_m_s2,
+            mag,
+        })
     }
 
     fn mag_errors(&self) -> u32 {
@@ -448,7 +486,10 @@ mod tests {
     }
 
     fn cfg(rest: u32) -> Mpu9250Config {
-        Mpu9250Config { rest_samples: rest, ..Mpu9250Config::default() }
+        Mpu9250Config {
+            rest_samples: rest,
+            ..Mpu9250Config::default()
+        }
     }
 
     #[test]
@@ -457,7 +498,12 @@ mod tests {
         // Gyro bias of 10 LSB on chip x (sensor x) at ±1000 deg/s.
         ex.extend((0..4).map(|_| r(0x3B, level_burst([10, 0, 0]))));
         let mut i2c = I2cMock::new(&ex);
-        let imu = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &cfg(4), &mut NoopDelay::new()).unwrap();
+        let imu = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &cfg(4),
+            &mut NoopDelay::new(),
+        )
+        .unwrap();
         let expect = 10.0 * 1000f64.to_radians() / 32768.0;
         assert!((imu.gyro_offset_rad_s() - Vector3::new(expect, 0.0, 0.0)).norm() < 1e-12);
         assert_eq!(imu.accel_offset_m_s2(), Vector3::zeros());
@@ -473,18 +519,31 @@ mod tests {
         let raw: Vec<u8> = words.iter().flat_map(|w| w.to_be_bytes()).collect();
         let (a, g, t) = convert_burst(&raw.try_into().unwrap(), 1000f64.to_radians() / 32768.0);
         let gm = GRAVITY_M_S2;
-        assert!((a - Vector3::new(0.5 * gm, 0.25 * gm, -gm)).norm() < 1e-9, "{a}");
+        assert!(
+            (a - Vector3::new(0.5 * gm, 0.25 * gm, -gm)).norm() < 1e-9,
+            "{a}"
+        );
         assert!((t - 21.0).abs() < 1e-12);
         let dps = |lsb: f64| (lsb * 1000.0 / 32768.0).to_radians();
-        assert!((g - Vector3::new(0.0, -dps(3277.0), dps(1638.0))).norm() < 1e-12, "{g}");
+        assert!(
+            (g - Vector3::new(0.0, -dps(3277.0), dps(1638.0))).norm() < 1e-12,
+            "{g}"
+        );
         assert!((g.y + 100f64.to_radians()).abs() < 0.002);
 
         // AK8963: x = 100, y = −200, z = 300 LSB with ASA (128, 154, 102).
-        let data = [100i16, -200, 300].iter().flat_map(|w| w.to_le_bytes()).collect::<Vec<_>>();
+        let data = [100i16, -200, 300]
+            .iter()
+            .flat_map(|w| w.to_le_bytes())
+            .collect::<Vec<_>>();
         let scale = [128u8, 154, 102].map(|a| 0.15 * asa_gain(a));
         assert!((asa_gain(154) - 1.1015625).abs() < 1e-12);
         let m = convert_mag(&data.try_into().unwrap(), &scale);
-        let expect = Vector3::new(-200.0 * 0.15 * 1.1015625, -100.0 * 0.15, 300.0 * 0.15 * (1.0 - 26.0 / 256.0));
+        let expect = Vector3::new(
+            -200.0 * 0.15 * 1.1015625,
+            -100.0 * 0.15,
+            300.0 * 0.15 * (1.0 - 26.0 / 256.0),
+        );
         assert!((m - expect).norm() < 1e-9, "{m} vs {expect}");
     }
 
@@ -503,7 +562,12 @@ mod tests {
         ex.extend([r(0x3B, level_burst([10, 0, 0])), mag(0x01, 201, 0x18)]); // overflow
         ex.push(r(0x3B, level_burst([10, 0, 0])));
         let mut i2c = I2cMock::new(&ex);
-        let mut imu = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &cfg(1), &mut NoopDelay::new()).unwrap();
+        let mut imu = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &cfg(1),
+            &mut NoopDelay::new(),
+        )
+        .unwrap();
         let s = imu.sample(true).unwrap();
         assert!(s.gyro_rad_s.norm() < 1e-12);
         assert!((s.accel_m_s2 - Vector3::new(0.0, 0.0, -GRAVITY_M_S2)).norm() < 1e-9);
@@ -519,10 +583,19 @@ mod tests {
     #[test]
     fn wrong_who_am_i_names_bus_and_address() {
         let mut i2c = I2cMock::new(&[I2cT::write_read(0x69, vec![0x75], vec![0x70])]);
-        let err = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", 0x69), &cfg(0), &mut NoopDelay::new()).err().unwrap();
+        let err = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", 0x69),
+            &cfg(0),
+            &mut NoopDelay::new(),
+        )
+        .err()
+        .unwrap();
         let text = err.to_string();
         assert!(text.contains("I2C bus 1 address 0x69"), "{text}");
-        assert!(text.contains("0x70") && text.contains("0x71") && text.contains("MPU-6500"), "{text}");
+        assert!(
+            text.contains("0x70") && text.contains("0x71") && text.contains("MPU-6500"),
+            "{text}"
+        );
         i2c.done();
     }
 
@@ -532,27 +605,57 @@ mod tests {
         ex.truncate(12);
         ex.push(mr(0x00, vec![0xFF]));
         let mut i2c = I2cMock::new(&ex);
-        let err = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &cfg(0), &mut NoopDelay::new()).err().unwrap();
+        let err = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &cfg(0),
+            &mut NoopDelay::new(),
+        )
+        .err()
+        .unwrap();
         let text = err.to_string();
-        assert!(text.contains("AK8963") && text.contains("I2C bus 1 address 0x0c") && text.contains("0x48"), "{text}");
+        assert!(
+            text.contains("AK8963")
+                && text.contains("I2C bus 1 address 0x0c")
+                && text.contains("0x48"),
+            "{text}"
+        );
         i2c.done();
     }
 
     #[test]
     fn bus_error_at_start_up_and_in_flight() {
-        let mut i2c = I2cMock::new(&[I2cT::write_read(MPU, vec![0x75], vec![0]).with_error(ErrorKind::NoAcknowledge(embedded_hal::i2c::NoAcknowledgeSource::Address))]);
-        let err = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &cfg(0), &mut NoopDelay::new()).err().unwrap();
+        let mut i2c = I2cMock::new(&[I2cT::write_read(MPU, vec![0x75], vec![0]).with_error(
+            ErrorKind::NoAcknowledge(embedded_hal::i2c::NoAcknowledgeSource::Address),
+        )]);
+        let err = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &cfg(0),
+            &mut NoopDelay::new(),
+        )
+        .err()
+        .unwrap();
         let text = err.to_string();
-        assert!(text.contains("I2C bus 1 address 0x68") && text.contains("NoAcknowledge"), "{text}");
+        assert!(
+            text.contains("I2C bus 1 address 0x68") && text.contains("NoAcknowledge"),
+            "{text}"
+        );
         i2c.done();
 
         let mut ex = i2c_startup([128; 3]);
         ex.push(r(0x3B, level_burst([0; 3])).with_error(ErrorKind::Bus));
         ex.push(r(0x3B, level_burst([0; 3])));
         let mut i2c = I2cMock::new(&ex);
-        let mut imu = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &cfg(0), &mut NoopDelay::new()).unwrap();
+        let mut imu = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &cfg(0),
+            &mut NoopDelay::new(),
+        )
+        .unwrap();
         assert!(matches!(imu.sample(false), Err(HalError::Bus { .. })));
-        assert!(imu.sample(false).is_ok(), "a transient error does not end the driver");
+        assert!(
+            imu.sample(false).is_ok(),
+            "a transient error does not end the driver"
+        );
         i2c.done();
     }
 
@@ -562,8 +665,17 @@ mod tests {
         ex.push(r(0x3B, level_burst([0, 0, 0])));
         ex.push(r(0x3B, level_burst([0, 500, 0]))); // 15 deg/s
         let mut i2c = I2cMock::new(&ex);
-        let err = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &cfg(2), &mut NoopDelay::new()).err().unwrap();
-        assert!(err.to_string().contains("moved during the start-up"), "{err}");
+        let err = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &cfg(2),
+            &mut NoopDelay::new(),
+        )
+        .err()
+        .unwrap();
+        assert!(
+            err.to_string().contains("moved during the start-up"),
+            "{err}"
+        );
         i2c.done();
     }
 
@@ -574,34 +686,69 @@ mod tests {
         let mut i2c = I2cMock::new(&ex);
         // The reference says the chip should feel gravity 0.1 m/s² off its z axis.
         let reference = Vector3::new(0.1, 0.0, -GRAVITY_M_S2);
-        let c = Mpu9250Config { rest_accel_reference: Some(reference), ..cfg(2) };
-        let imu = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &c, &mut NoopDelay::new()).unwrap();
+        let c = Mpu9250Config {
+            rest_accel_reference: Some(reference),
+            ..cfg(2)
+        };
+        let imu = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &c,
+            &mut NoopDelay::new(),
+        )
+        .unwrap();
         assert!((imu.accel_offset_m_s2() - Vector3::new(-0.1, 0.0, 0.0)).norm() < 1e-9);
         i2c.done();
 
         // A reference 90° away (wrong q_static) is refused.
         let mut i2c = I2cMock::new(&ex);
-        let c = Mpu9250Config { rest_accel_reference: Some(Vector3::new(GRAVITY_M_S2, 0.0, 0.0)), ..cfg(2) };
-        let err = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &c, &mut NoopDelay::new()).err().unwrap();
+        let c = Mpu9250Config {
+            rest_accel_reference: Some(Vector3::new(GRAVITY_M_S2, 0.0, 0.0)),
+            ..cfg(2)
+        };
+        let err = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &c,
+            &mut NoopDelay::new(),
+        )
+        .err()
+        .unwrap();
         assert!(err.to_string().contains("q_static is wrong"), "{err}");
         i2c.done();
     }
 
     #[test]
     fn bad_gyro_range_is_refused() {
-        let c = Mpu9250Config { gyro_range_deg_s: 300, ..cfg(0) };
+        let c = Mpu9250Config {
+            gyro_range_deg_s: 300,
+            ..cfg(0)
+        };
         let mut i2c = I2cMock::new(&[]);
-        let err = Mpu9250::start(I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU), &c, &mut NoopDelay::new()).err().unwrap();
+        let err = Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            &c,
+            &mut NoopDelay::new(),
+        )
+        .err()
+        .unwrap();
         assert!(err.to_string().contains("IMU_GYRO_RANGE = 300"));
         i2c.done();
     }
 
     // SPI: every register access is one transaction: address byte (0x80 set to read), data.
     fn sw(reg: u8, v: u8) -> Vec<SpiT<u8>> {
-        vec![SpiT::transaction_start(), SpiT::write_vec(vec![reg, v]), SpiT::transaction_end()]
+        vec![
+            SpiT::transaction_start(),
+            SpiT::write_vec(vec![reg, v]),
+            SpiT::transaction_end(),
+        ]
     }
     fn sr(reg: u8, resp: Vec<u8>) -> Vec<SpiT<u8>> {
-        vec![SpiT::transaction_start(), SpiT::write_vec(vec![reg | 0x80]), SpiT::read_vec(resp), SpiT::transaction_end()]
+        vec![
+            SpiT::transaction_start(),
+            SpiT::write_vec(vec![reg | 0x80]),
+            SpiT::read_vec(resp),
+            SpiT::transaction_end(),
+        ]
     }
     /// One AK8963 byte through slave 4: address, register, (data), enable, status, DI.
     fn slv4(addr: u8, reg: u8, out: Option<u8>, di: u8) -> Vec<SpiT<u8>> {
@@ -663,8 +810,17 @@ mod tests {
         regs.truncate(0);
         regs.extend(sr(0x75, vec![0xFF]));
         let mut spi = SpiMock::new(&regs);
-        let err = Mpu9250::start(SpiImuBus::new(spi.clone(), "SPI0 CE0"), &cfg(0), &mut NoopDelay::new()).err().unwrap();
-        assert!(err.to_string().contains("SPI0 CE0") && err.to_string().contains("nothing answering"), "{err}");
+        let err = Mpu9250::start(
+            SpiImuBus::new(spi.clone(), "SPI0 CE0"),
+            &cfg(0),
+            &mut NoopDelay::new(),
+        )
+        .err()
+        .unwrap();
+        assert!(
+            err.to_string().contains("SPI0 CE0") && err.to_string().contains("nothing answering"),
+            "{err}"
+        );
         spi.done();
     }
 }

@@ -4,22 +4,26 @@
 //! # Why a PCA9685
 //! The ESCs want 400 Hz, 1–2 ms. The Pi's hardware PWM has two channels and we need four.
 //! The options:
-//! - **Software timing** (rppal's soft PWM, the report's pigpio without DMA): a thread per
-//!   pin at top SCHED_RR priority that sleeps, then busy-waits 0.2 ms before each edge.
-//!   Its jitter is the kernel's scheduling latency: tens of µs on a loaded Pi 3 with rare
-//!   millisecond outliers (stock kernel, not PREEMPT_RT), and four such threads burn about
-//!   0.4 ms of CPU every 2.5 ms each, at a priority above the control loop.
-//! - **DMA** (pigpio): ±6 µs as the report found, but it needs /dev/mem, claims a DMA
-//!   channel and the PWM/PCM clock, and rppal does not offer it.
+//! - **Software timing** (rppal's soft PWM): a thread per pin at top SCHED_RR priority
+//!   that sleeps, then busy-waits 0.2 ms before each edge. Its jitter is the kernel's
+//!   scheduling latency: tens of µs on a loaded Pi 3 with rare millisecond outliers
+//!   (stock kernel, not PREEMPT_RT), and four such threads burn about 0.4 ms of CPU every
+//!   2.5 ms each, at a priority above the control loop. Measured on the 2-core x86
+//!   development VM under a build load (not a Pi; the hypervisor adds stalls of its own),
+//!   400 Hz edges timed rppal's way (sleep, then busy-wait, SCHED_FIFO) were on time at
+//!   the median but 0.66–0.81 ms late at p99 and up to 4.8–10 ms late; plain sleeps were
+//!   128 µs late at the median, 1.2 ms at p99. A 1 ms error is the whole throttle range.
+//! - **DMA** (pigpio, the report's choice): ±6 µs as the report found, but it needs
+//!   /dev/mem, claims a DMA channel and the PWM/PCM clock, and rppal does not offer it.
 //! - **PCA9685** (chosen): hardware-timed by its own counter. At 400 Hz the prescaler
 //!   gives a 2.458 ms period (406.9 Hz) of 4096 counts: **0.60 µs per count, so ±0.3 µs
 //!   quantisation and period-to-period jitter expected below one count (< 0.6 µs)**, with
 //!   no CPU time and no dependence on the scheduler. Not measured here (no Pi or scope in
 //!   this workspace): these are the expected figures from the counter's resolution. The
 //!   one real error is the gain of its internal oscillator, nominally 25 MHz but anywhere
-//!   in about 23–27 MHz (±8%): uncorrected, a 1000 µs command could come out 1040 µs and
-//!   spin the rotors. Measure a 1500 µs pulse once and set PI_PCA_OSC_HZ =
-//!   25e6 · 1500 / measured_µs (see DEPLOY.md).
+//!   in about 23–27 MHz (±8%): uncorrected, a 1000 µs command could come out as 1090 µs
+//!   and spin the rotors. Measure the 1000 µs off pulse once (it is out while disarmed)
+//!   and set PI_PCA_OSC_HZ = 25e6 · 1000 / measured_µs (see DEPLOY.md).
 //!
 //! Bus cost: one 17-byte write per tick (~0.43 ms at 400 kHz). Sharing the I²C bus with
 //! the IMU, a tick needs ~0.85 ms of bus time, so 400 Hz is the safe rate; with the IMU
@@ -60,7 +64,12 @@ pub struct Pca9685Config {
 
 impl Default for Pca9685Config {
     fn default() -> Self {
-        Pca9685Config { address: 0x40, channels: [0, 1, 2, 3], oscillator_hz: 25.0e6, frame_hz: 400.0 }
+        Pca9685Config {
+            address: 0x40,
+            channels: [0, 1, 2, 3],
+            oscillator_hz: 25.0e6,
+            frame_hz: 400.0,
+        }
     }
 }
 
@@ -68,7 +77,9 @@ impl Default for Pca9685Config {
 pub fn prescale(oscillator_hz: f64, frame_hz: f64) -> Result<(u8, f64), HalError> {
     let p = (oscillator_hz / (4096.0 * frame_hz)).round() - 1.0;
     if !(3.0..=255.0).contains(&p) {
-        return Err(HalError::Config(format!("PCA9685 cannot make {frame_hz} Hz from a {oscillator_hz} Hz oscillator")));
+        return Err(HalError::Config(format!(
+            "PCA9685 cannot make {frame_hz} Hz from a {oscillator_hz} Hz oscillator"
+        )));
     }
     Ok((p as u8, 4096.0 * (p + 1.0) / oscillator_hz * 1e6))
 }
@@ -84,12 +95,25 @@ pub struct Pca9685Motors<I> {
 impl<I: I2c> Pca9685Motors<I> {
     /// Sets the frame rate and puts the off pulse on every channel *before* the outputs
     /// start, so the ESCs never see anything but 1 ms at power-up.
-    pub fn start(i2c: I, bus_name: impl Into<String>, cfg: Pca9685Config, delay: &mut impl DelayNs) -> Result<Self, HalError> {
+    pub fn start(
+        i2c: I,
+        bus_name: impl Into<String>,
+        cfg: Pca9685Config,
+        delay: &mut impl DelayNs,
+    ) -> Result<Self, HalError> {
         if let Some(c) = cfg.channels.iter().find(|c| **c > 15) {
-            return Err(HalError::Config(format!("PCA9685 channel {c} does not exist (0..15)")));
+            return Err(HalError::Config(format!(
+                "PCA9685 channel {c} does not exist (0..15)"
+            )));
         }
         let (pre, period_us) = prescale(cfg.oscillator_hz, cfg.frame_hz)?;
-        let mut m = Pca9685Motors { i2c, bus_name: bus_name.into(), cfg, period_us, errors: 0 };
+        let mut m = Pca9685Motors {
+            i2c,
+            bus_name: bus_name.into(),
+            cfg,
+            period_us,
+            errors: 0,
+        };
         // PRE_SCALE can only be written while asleep.
         m.write(&[reg::MODE1, reg::SLEEP | reg::AI], "MODE1 sleep")?;
         m.write(&[reg::PRE_SCALE, pre], "PRE_SCALE")?;
@@ -155,7 +179,10 @@ impl<I: I2c> Motors for Pca9685Motors<I> {
         } else {
             for (c, n) in ch.iter().zip(counts) {
                 let off = n.to_le_bytes();
-                self.write(&[reg::LED0_ON_L + 4 * c, 0, 0, off[0], off[1]], "LEDn pulse width")?;
+                self.write(
+                    &[reg::LED0_ON_L + 4 * c, 0, 0, off[0], off[1]],
+                    "LEDn pulse width",
+                )?;
             }
             Ok(())
         }
@@ -202,7 +229,13 @@ mod tests {
     #[test]
     fn start_puts_the_off_pulse_out_before_waking() {
         let mut i2c = Mock::new(&startup());
-        let m = Pca9685Motors::start(i2c.clone(), "I2C bus 1", Pca9685Config::default(), &mut NoopDelay::new()).unwrap();
+        let m = Pca9685Motors::start(
+            i2c.clone(),
+            "I2C bus 1",
+            Pca9685Config::default(),
+            &mut NoopDelay::new(),
+        )
+        .unwrap();
         assert_eq!(m.counts(1000.0), 1667);
         assert_eq!(m.counts(2000.0), 3333);
         assert_eq!(m.counts(2500.0), 3333, "clamped to full");
@@ -223,7 +256,13 @@ mod tests {
         ex.push(T::write(0x40, vec![0xFA, 0, 0, 0x83, 0x06]).with_error(ErrorKind::Bus));
         ex.push(T::write(0x40, vec![0xFA, 0, 0, 0x83, 0x06]));
         let mut i2c = Mock::new(&ex);
-        let mut m = Pca9685Motors::start(i2c.clone(), "I2C bus 1", Pca9685Config::default(), &mut NoopDelay::new()).unwrap();
+        let mut m = Pca9685Motors::start(
+            i2c.clone(),
+            "I2C bus 1",
+            Pca9685Config::default(),
+            &mut NoopDelay::new(),
+        )
+        .unwrap();
         m.write_us([1000.0, 1500.0, 2000.0, 1200.0]).unwrap();
         m.off();
         assert_eq!(m.errors(), 1);
@@ -234,10 +273,18 @@ mod tests {
     fn scattered_channels_are_written_one_by_one_and_errors_name_the_board() {
         let mut ex = startup();
         ex.push(T::write(0x40, vec![0x06 + 4 * 8, 0, 0, 0x83, 0x06]));
-        ex.push(T::write(0x40, vec![0x06 + 4 * 3, 0, 0, 0x83, 0x06]).with_error(ErrorKind::NoAcknowledge(embedded_hal::i2c::NoAcknowledgeSource::Address)));
+        ex.push(
+            T::write(0x40, vec![0x06 + 4 * 3, 0, 0, 0x83, 0x06]).with_error(
+                ErrorKind::NoAcknowledge(embedded_hal::i2c::NoAcknowledgeSource::Address),
+            ),
+        );
         let mut i2c = Mock::new(&ex);
-        let cfg = Pca9685Config { channels: [8, 3, 4, 5], ..Pca9685Config::default() };
-        let mut m = Pca9685Motors::start(i2c.clone(), "I2C bus 1", cfg, &mut NoopDelay::new()).unwrap();
+        let cfg = Pca9685Config {
+            channels: [8, 3, 4, 5],
+            ..Pca9685Config::default()
+        };
+        let mut m =
+            Pca9685Motors::start(i2c.clone(), "I2C bus 1", cfg, &mut NoopDelay::new()).unwrap();
         let err = m.write_us([1000.0; 4]).unwrap_err().to_string();
         assert!(err.contains("PCA9685 on I2C bus 1 address 0x40"), "{err}");
         i2c.done();

@@ -125,7 +125,13 @@ enum Owner {
     Device,
 }
 
-const RC_NAMES: [&str; 5] = ["RC channel 1 (roll)", "RC channel 2 (pitch)", "RC channel 3 (yaw)", "RC channel 4 (throttle)", "RC channel 5 (arm/kill)"];
+const RC_NAMES: [&str; 5] = [
+    "RC channel 1 (roll)",
+    "RC channel 2 (pitch)",
+    "RC channel 3 (yaw)",
+    "RC channel 4 (throttle)",
+    "RC channel 5 (arm/kill)",
+];
 
 fn i2c_pins(bus: u8) -> Option<[(u8, &'static str); 2]> {
     match bus {
@@ -139,12 +145,19 @@ fn spi_pins(bus: u8, cs: u8) -> Result<Vec<(u8, String)>, String> {
     let (base, cs_pins): ([(u8, &str); 3], &[u8]) = match bus {
         0 => ([(9, "MISO"), (10, "MOSI"), (11, "SCLK")], &[8, 7]),
         1 => ([(19, "MISO"), (20, "MOSI"), (21, "SCLK")], &[18, 17, 16]),
-        _ => return Err(format!("SPI bus {bus} is not on a Raspberry Pi 3's header (0 or 1)")),
+        _ => {
+            return Err(format!(
+                "SPI bus {bus} is not on a Raspberry Pi 3's header (0 or 1)"
+            ))
+        }
     };
     let Some(cs_pin) = cs_pins.get(cs as usize) else {
         return Err(format!("SPI{bus} has no chip select {cs}"));
     };
-    let mut v: Vec<_> = base.iter().map(|(p, n)| (*p, format!("SPI{bus} {n}"))).collect();
+    let mut v: Vec<_> = base
+        .iter()
+        .map(|(p, n)| (*p, format!("SPI{bus} {n}")))
+        .collect();
     v.push((*cs_pin, format!("SPI{bus} CE{cs}")));
     Ok(v)
 }
@@ -152,57 +165,106 @@ fn spi_pins(bus: u8, cs: u8) -> Result<Vec<(u8, String)>, String> {
 impl PinMap {
     /// Parses and validates; `origin` names the file in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<PinMap, PinMapError> {
-        let map: PinMap = toml::from_str(text).map_err(|e| PinMapError { origin: origin.into(), problems: vec![e.message().to_string()] })?;
+        let map: PinMap = toml::from_str(text).map_err(|e| PinMapError {
+            origin: origin.into(),
+            problems: vec![e.message().to_string()],
+        })?;
         map.validate(origin)?;
         Ok(map)
     }
 
     pub fn load(path: &Path) -> Result<PinMap, PinMapError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| PinMapError { origin: origin.clone(), problems: vec![format!("cannot read it: {e}")] })?;
+        let text = std::fs::read_to_string(path).map_err(|e| PinMapError {
+            origin: origin.clone(),
+            problems: vec![format!("cannot read it: {e}")],
+        })?;
         Self::from_toml(&text, &origin)
     }
 
     /// Every pin with its use and owner, in the order listed.
     fn uses(&self, problems: &mut Vec<String>) -> Vec<(u8, String, Owner)> {
         let mut uses = Vec::new();
-        let i2c = |bus: u8, who: &str, uses: &mut Vec<(u8, String, Owner)>, problems: &mut Vec<String>| match i2c_pins(bus) {
+        let i2c = |bus: u8,
+                   who: &str,
+                   uses: &mut Vec<(u8, String, Owner)>,
+                   problems: &mut Vec<String>| {
+            match i2c_pins(bus) {
             Some(pins) => uses.extend(pins.iter().map(|(p, n)| (*p, format!("I2C bus {bus} {n} ({who})"), Owner::Bus(format!("i2c{bus}"))))),
             None => problems.push(format!("I2C bus {bus} ({who}) is not on a Raspberry Pi 3's header (use 1, or 0 with dtparam=i2c_vc=on)")),
+        }
         };
         match self.imu.bus {
             ImuBusKind::I2c => {
                 i2c(self.imu.i2c_bus, "IMU", &mut uses, problems);
                 if !matches!(self.imu.address, 0x68 | 0x69) {
-                    problems.push(format!("IMU address {:#04x}: an MPU-9250 answers at 0x68 or 0x69", self.imu.address));
+                    problems.push(format!(
+                        "IMU address {:#04x}: an MPU-9250 answers at 0x68 or 0x69",
+                        self.imu.address
+                    ));
                 }
             }
             ImuBusKind::Spi => match spi_pins(self.imu.spi_bus, self.imu.chip_select) {
-                Ok(pins) => uses.extend(pins.into_iter().map(|(p, n)| (p, format!("{n} (IMU)"), Owner::Bus(format!("spi{}", self.imu.spi_bus))))),
+                Ok(pins) => uses.extend(pins.into_iter().map(|(p, n)| {
+                    (
+                        p,
+                        format!("{n} (IMU)"),
+                        Owner::Bus(format!("spi{}", self.imu.spi_bus)),
+                    )
+                })),
                 Err(e) => problems.push(e),
             },
         }
-        uses.extend(self.rc.pins.iter().zip(RC_NAMES).map(|(p, n)| (*p, n.to_string(), Owner::Device)));
+        uses.extend(
+            self.rc
+                .pins
+                .iter()
+                .zip(RC_NAMES)
+                .map(|(p, n)| (*p, n.to_string(), Owner::Device)),
+        );
         uses.push((self.lidar.pin, "LIDAR".into(), Owner::Device));
         match &self.motors {
-            MotorWiring::Gpio { pins } => uses.extend(pins.iter().enumerate().map(|(i, p)| (*p, format!("motor {}", i + 1), Owner::Device))),
-            MotorWiring::Pca9685 { i2c_bus, address, channels, oe_pin } => {
+            MotorWiring::Gpio { pins } => uses.extend(
+                pins.iter()
+                    .enumerate()
+                    .map(|(i, p)| (*p, format!("motor {}", i + 1), Owner::Device)),
+            ),
+            MotorWiring::Pca9685 {
+                i2c_bus,
+                address,
+                channels,
+                oe_pin,
+            } => {
                 i2c(*i2c_bus, "PCA9685", &mut uses, problems);
                 if let Some(p) = oe_pin {
                     uses.push((*p, "PCA9685 OE".into(), Owner::Device));
                 }
                 for (i, c) in channels.iter().enumerate() {
                     if *c > 15 {
-                        problems.push(format!("motor {}: PCA9685 channel {c} does not exist (0-15)", i + 1));
+                        problems.push(format!(
+                            "motor {}: PCA9685 channel {c} does not exist (0-15)",
+                            i + 1
+                        ));
                     }
                     if let Some(j) = channels[..i].iter().position(|d| d == c) {
-                        problems.push(format!("PCA9685 channel {c} is used twice: motor {} and motor {}", j + 1, i + 1));
+                        problems.push(format!(
+                            "PCA9685 channel {c} is used twice: motor {} and motor {}",
+                            j + 1,
+                            i + 1
+                        ));
                     }
                 }
-                let imu_on_same_bus = self.imu.bus == ImuBusKind::I2c && self.imu.i2c_bus == *i2c_bus;
-                let taken: &[(u8, &str)] = if imu_on_same_bus { &[(self.imu.address, "the MPU-9250"), (0x0C, "the AK8963")] } else { &[] };
+                let imu_on_same_bus =
+                    self.imu.bus == ImuBusKind::I2c && self.imu.i2c_bus == *i2c_bus;
+                let taken: &[(u8, &str)] = if imu_on_same_bus {
+                    &[(self.imu.address, "the MPU-9250"), (0x0C, "the AK8963")]
+                } else {
+                    &[]
+                };
                 if let Some((_, who)) = taken.iter().find(|(a, _)| a == address) {
-                    problems.push(format!("PCA9685 address {address:#04x} is {who}'s on I2C bus {i2c_bus}"));
+                    problems.push(format!(
+                        "PCA9685 address {address:#04x} is {who}'s on I2C bus {i2c_bus}"
+                    ));
                 }
             }
         }
@@ -215,7 +277,9 @@ impl PinMap {
         let uses = self.uses(&mut problems);
         for (p, what, _) in &uses {
             if *p > MAX_GPIO {
-                problems.push(format!("GPIO {p} does not exist on a Raspberry Pi 3 (BCM 0-{MAX_GPIO}): {what}"));
+                problems.push(format!(
+                    "GPIO {p} does not exist on a Raspberry Pi 3 (BCM 0-{MAX_GPIO}): {what}"
+                ));
             }
         }
         for pin in 0..=u8::MAX {
@@ -228,14 +292,24 @@ impl PinMap {
             }
             if claims.len() > 1 {
                 let names: Vec<&str> = claims.iter().map(|c| c.1.as_str()).collect();
-                let times = if claims.len() == 2 { "twice".to_string() } else { format!("{} times", claims.len()) };
-                problems.push(format!("GPIO {pin} is used {times}: {}", names.join(" and ")));
+                let times = if claims.len() == 2 {
+                    "twice".to_string()
+                } else {
+                    format!("{} times", claims.len())
+                };
+                problems.push(format!(
+                    "GPIO {pin} is used {times}: {}",
+                    names.join(" and ")
+                ));
             }
         }
         if problems.is_empty() {
             Ok(())
         } else {
-            Err(PinMapError { origin: origin.into(), problems })
+            Err(PinMapError {
+                origin: origin.into(),
+                problems,
+            })
         }
     }
 
@@ -271,16 +345,32 @@ mod tests {
     #[test]
     fn the_reports_table_is_refused_naming_gpio_11() {
         let err = PinMap::from_toml(REPORT_TABLE_3, "report table 3").unwrap_err();
-        assert_eq!(err.problems, vec!["GPIO 11 is used twice: RC channel 5 (arm/kill) and motor 4".to_string()], "{err}");
-        assert!(err.to_string().starts_with("pin map report table 3: GPIO 11"));
+        assert_eq!(
+            err.problems,
+            vec!["GPIO 11 is used twice: RC channel 5 (arm/kill) and motor 4".to_string()],
+            "{err}"
+        );
+        assert!(err
+            .to_string()
+            .starts_with("pin map report table 3: GPIO 11"));
     }
 
     #[test]
     fn the_shipped_example_is_valid() {
-        let map = PinMap::from_toml(include_str!("../../../params/pi-pins.toml"), "params/pi-pins.toml").unwrap();
+        let map = PinMap::from_toml(
+            include_str!("../../../params/pi-pins.toml"),
+            "params/pi-pins.toml",
+        )
+        .unwrap();
         assert_eq!(map.rc.pins[..4], [17, 27, 22, 18]);
         assert_eq!(map.lidar.pin, 7);
-        assert!(matches!(map.motors, MotorWiring::Pca9685 { channels: [0, 1, 2, 3], .. }));
+        assert!(matches!(
+            map.motors,
+            MotorWiring::Pca9685 {
+                channels: [0, 1, 2, 3],
+                ..
+            }
+        ));
         // Switching the example's IMU to SPI0 CE0 must still be a valid map.
         let mut spi = map.clone();
         spi.imu.bus = ImuBusKind::Spi;
@@ -302,9 +392,18 @@ mod tests {
         "#;
         let err = PinMap::from_toml(text, "t").unwrap_err();
         let all = err.to_string();
-        assert!(all.contains("GPIO 30 does not exist on a Raspberry Pi 3 (BCM 0-27): LIDAR"), "{all}");
-        assert!(all.contains("GPIO 11 is used twice: SPI0 SCLK (IMU) and RC channel 5 (arm/kill)"), "{all}");
-        assert!(all.contains("PCA9685 channel 1 is used twice: motor 2 and motor 3"), "{all}");
+        assert!(
+            all.contains("GPIO 30 does not exist on a Raspberry Pi 3 (BCM 0-27): LIDAR"),
+            "{all}"
+        );
+        assert!(
+            all.contains("GPIO 11 is used twice: SPI0 SCLK (IMU) and RC channel 5 (arm/kill)"),
+            "{all}"
+        );
+        assert!(
+            all.contains("PCA9685 channel 1 is used twice: motor 2 and motor 3"),
+            "{all}"
+        );
         assert!(all.contains("channel 16 does not exist"), "{all}");
     }
 
@@ -322,12 +421,23 @@ mod tests {
             channels = [0, 1, 2, 3]
         "#;
         PinMap::from_toml(ok, "t").unwrap();
-        let clash = ok.replace("channels = [0, 1, 2, 3]", "channels = [0, 1, 2, 3]\naddress = 0x68");
+        let clash = ok.replace(
+            "channels = [0, 1, 2, 3]",
+            "channels = [0, 1, 2, 3]\naddress = 0x68",
+        );
         let err = PinMap::from_toml(&clash, "t").unwrap_err();
-        assert!(err.to_string().contains("PCA9685 address 0x68 is the MPU-9250's"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("PCA9685 address 0x68 is the MPU-9250's"),
+            "{err}"
+        );
         // The SDA pin used for something else is a conflict.
         let err = PinMap::from_toml(&ok.replace("pin = 7", "pin = 2"), "t").unwrap_err();
-        assert!(err.to_string().contains("GPIO 2 is used twice: I2C bus 1 SDA (IMU) and LIDAR"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("GPIO 2 is used twice: I2C bus 1 SDA (IMU) and LIDAR"),
+            "{err}"
+        );
     }
 
     #[test]

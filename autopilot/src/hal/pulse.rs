@@ -129,7 +129,9 @@ impl PulseDecoder {
     /// A plausible width not taken before, µs.
     pub fn take(&mut self, now_us: u64) -> Option<u32> {
         self.poll(now_us);
-        std::mem::take(&mut self.fresh).then_some(self.width_us).flatten()
+        std::mem::take(&mut self.fresh)
+            .then_some(self.width_us)
+            .flatten()
     }
 
     /// The last plausible width, µs.
@@ -139,7 +141,8 @@ impl PulseDecoder {
 
     /// No plausible pulse for longer than `timeout_us` (or never).
     pub fn lost(&self, now_us: u64, timeout_us: u64) -> bool {
-        self.last_valid_us.is_none_or(|t| now_us.saturating_sub(t) > timeout_us)
+        self.last_valid_us
+            .is_none_or(|t| now_us.saturating_sub(t) > timeout_us)
     }
 
     /// Pulses refused as implausible.
@@ -170,7 +173,9 @@ impl RcFrame {
     pub fn complete(&mut self) -> Option<RcInput> {
         (self.updated == 0x1f).then(|| {
             self.updated = 0;
-            RcInput { channels_us: self.widths_us }
+            RcInput {
+                channels_us: self.widths_us,
+            }
         })
     }
 }
@@ -186,7 +191,11 @@ pub struct RcDecoder {
 impl RcDecoder {
     /// `loss_s` is RC_LOSS_T.
     pub fn new(loss_s: f64) -> Self {
-        RcDecoder { channels: std::array::from_fn(|_| PulseDecoder::rc()), frame: RcFrame::default(), loss_us: (loss_s * 1e6) as u64 }
+        RcDecoder {
+            channels: std::array::from_fn(|_| PulseDecoder::rc()),
+            frame: RcFrame::default(),
+            loss_us: (loss_s * 1e6) as u64,
+        }
     }
 
     pub fn edge(&mut self, channel: usize, high: bool, t_us: u64) {
@@ -205,7 +214,9 @@ impl RcSource for RcDecoder {
     }
 
     fn lost_mask(&self, now_us: u64) -> u8 {
-        self.channels.iter().enumerate().fold(0, |m, (i, c)| m | (u8::from(c.lost(now_us, self.loss_us)) << i))
+        self.channels.iter().enumerate().fold(0, |m, (i, c)| {
+            m | (u8::from(c.lost(now_us, self.loss_us)) << i)
+        })
     }
 }
 
@@ -256,7 +267,11 @@ impl RcSource for SharedRc {
                     self.frame.offer(i, w);
                 }
                 let bit = 1 << i;
-                self.lost = if d.lost(now_us, self.loss_us) { self.lost | bit } else { self.lost & !bit };
+                self.lost = if d.lost(now_us, self.loss_us) {
+                    self.lost | bit
+                } else {
+                    self.lost & !bit
+                };
             }
         }
         self.frame.complete()
@@ -277,7 +292,11 @@ pub struct SharedLidar {
 impl SharedLidar {
     /// `loss_s` is LIDAR_LOSS_T.
     pub fn new(loss_s: f64) -> Self {
-        SharedLidar { pulse: Arc::new(Mutex::new(PulseDecoder::lidar())), loss_us: (loss_s * 1e6) as u64, lost: true }
+        SharedLidar {
+            pulse: Arc::new(Mutex::new(PulseDecoder::lidar())),
+            loss_us: (loss_s * 1e6) as u64,
+            lost: true,
+        }
     }
 
     pub fn pulse(&self) -> SharedPulse {
@@ -432,7 +451,10 @@ mod tests {
             })
             .collect();
         handles.into_iter().for_each(|h| h.join().unwrap());
-        assert_eq!(rc.sample(3_000).unwrap().channels_us, [1000, 1100, 1200, 1300, 1400]);
+        assert_eq!(
+            rc.sample(3_000).unwrap().channels_us,
+            [1000, 1100, 1200, 1300, 1400]
+        );
         assert_eq!(rc.lost_mask(3_000), 0);
 
         let mut lidar = SharedLidar::new(0.1);
@@ -451,7 +473,13 @@ mod tests {
         assert!((stick_angle_rad(1000) + 10f64.to_radians()).abs() < 1e-12);
         assert!((stick_angle_rad(2100) - 10f64.to_radians()).abs() < 1e-12);
         assert_eq!(throttle_fraction(1500), 0.5);
-        assert!(!RcInput { channels_us: [1500, 1500, 1500, 1000, 1400] }.switch_armed());
-        assert!(RcInput { channels_us: [1500, 1500, 1500, 1000, 1401] }.switch_armed());
+        assert!(!RcInput {
+            channels_us: [1500, 1500, 1500, 1000, 1400]
+        }
+        .switch_armed());
+        assert!(RcInput {
+            channels_us: [1500, 1500, 1500, 1000, 1401]
+        }
+        .switch_armed());
     }
 }

@@ -13,7 +13,10 @@ pub fn monotonic_us() -> u64 {
 
 #[cfg(target_os = "linux")]
 fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: a valid out-pointer; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -23,7 +26,10 @@ fn monotonic_ns() -> u64 {
 fn monotonic_ns() -> u64 {
     use std::sync::OnceLock;
     static START: OnceLock<std::time::Instant> = OnceLock::new();
-    START.get_or_init(std::time::Instant::now).elapsed().as_nanos() as u64
+    START
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_nanos() as u64
 }
 
 /// Makes the calling thread real-time: SCHED_FIFO at `priority` (1..99; 0 skips it) and
@@ -41,7 +47,9 @@ pub fn set_fifo(priority: i32) -> Option<String> {
     }
     #[cfg(target_os = "linux")]
     {
-        let param = libc::sched_param { sched_priority: priority };
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
         // SAFETY: pid 0 is the calling thread; param is a valid pointer.
         if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
             return Some(format!(
@@ -52,7 +60,9 @@ pub fn set_fifo(priority: i32) -> Option<String> {
         None
     }
     #[cfg(not(target_os = "linux"))]
-    Some(format!("SCHED_FIFO priority {priority}: only implemented on Linux"))
+    Some(format!(
+        "SCHED_FIFO priority {priority}: only implemented on Linux"
+    ))
 }
 
 /// Locks all current and future memory of the process and pre-faults this thread's
@@ -114,15 +124,28 @@ impl PeriodicTimer {
     /// Ticks at `rate_hz`, the first deadline one period from now.
     pub fn new(rate_hz: f64) -> Self {
         let period_ns = (1e9 / rate_hz).round() as u64;
-        PeriodicTimer { period_ns, next_ns: monotonic_ns() + period_ns }
+        PeriodicTimer {
+            period_ns,
+            next_ns: monotonic_ns() + period_ns,
+        }
     }
 }
 
 #[cfg(target_os = "linux")]
 fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t, tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long };
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
     // SAFETY: a valid timespec; EINTR (a signal) just returns early and the loop goes on.
-    unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+    unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        )
+    };
 }
 
 #[cfg(not(target_os = "linux"))]
@@ -141,7 +164,11 @@ impl Ticker for PeriodicTimer {
         // Over a whole period late: skip the deadlines already past, keep the phase.
         let skipped = late_ns / self.period_ns;
         self.next_ns += (skipped + 1) * self.period_ns;
-        Wake { now_us: now / 1000, late_us: late_ns / 1000, skipped }
+        Wake {
+            now_us: now / 1000,
+            late_us: late_ns / 1000,
+            skipped,
+        }
     }
 
     fn now_us(&self) -> u64 {
@@ -177,7 +204,10 @@ mod tests {
         // is left out: it would lock the whole test process).
         let warning = std::thread::spawn(|| set_fifo(1)).join().unwrap();
         if let Some(w) = warning {
-            assert!(w.contains("refused") || w.contains("only implemented"), "{w}");
+            assert!(
+                w.contains("refused") || w.contains("only implemented"),
+                "{w}"
+            );
         }
         assert_eq!(set_fifo(0), None);
     }

@@ -3,3 +3,4 @@
 pub mod protocol;
 pub mod services;
 pub mod udp;
+pub mod port;

@@ -11,27 +11,49 @@ use crate::hal::pca9685::{Pca9685Config, Pca9685Motors};
 use crate::hal::pinmap::{ImuBusKind, MotorWiring};
 use crate::hal::pulse::{SharedLidar, SharedRc};
 use crate::hal::rt::{self, PeriodicTimer};
-use crate::hal::{FlightLoop, ImuSource, LinkPort, LoopStats, MotorGuard, Motors, SharedMotors, StdDelay, Watchdog};
+use crate::hal::{
+    FlightLoop, ImuSource, LinkPort, LoopStats, MotorGuard, Motors, SharedMotors, StdDelay,
+    Watchdog,
+};
 use anyhow::{anyhow, Context, Result};
 use rppal::gpio::Gpio;
 use std::time::Duration;
 
 fn open_gpio() -> Result<Gpio> {
     Gpio::new().map_err(|e| {
-        anyhow!("cannot open the Raspberry Pi's GPIO ({e}): `--hal pi` runs on a Raspberry Pi, with /dev/gpiomem and /dev/gpiochip0 (this machine has neither, or is not a Pi)")
+        anyhow!("cannot open the Raspberry Pi's GPIO ({e}): `--hal pi` needs a Raspberry Pi with /dev/gpiomem and /dev/gpiochip0; is this one?")
     })
 }
 
 /// The motor output named by the pin map, already putting out the off pulse.
 fn open_motors(gpio: &Gpio, cfg: &PiConfig) -> Result<Box<dyn Motors + Send>> {
     match &cfg.pins.motors {
-        MotorWiring::Pca9685 { i2c_bus, address, channels, oe_pin } => {
+        MotorWiring::Pca9685 {
+            i2c_bus,
+            address,
+            channels,
+            oe_pin,
+        } => {
             let oe = match oe_pin {
-                Some(p) => Some(gpio.get(*p).with_context(|| format!("GPIO {p} (PCA9685 OE)"))?.into_output_low()),
+                Some(p) => Some(
+                    gpio.get(*p)
+                        .with_context(|| format!("GPIO {p} (PCA9685 OE)"))?
+                        .into_output_low(),
+                ),
                 None => None,
             };
-            let pca_cfg = Pca9685Config { address: *address, channels: *channels, oscillator_hz: cfg.params.get("PI_PCA_OSC_HZ"), frame_hz: cfg.vehicle.motor.esc_rate_hz };
-            let pca = Pca9685Motors::start(PiI2c::open(*i2c_bus)?, format!("I2C bus {i2c_bus}"), pca_cfg, &mut StdDelay)?;
+            let pca_cfg = Pca9685Config {
+                address: *address,
+                channels: *channels,
+                oscillator_hz: cfg.params.get("PI_PCA_OSC_HZ"),
+                frame_hz: cfg.vehicle.motor.esc_rate_hz,
+            };
+            let pca = Pca9685Motors::start(
+                PiI2c::open(*i2c_bus)?,
+                format!("I2C bus {i2c_bus}"),
+                pca_cfg,
+                &mut StdDelay,
+            )?;
             Ok(Box::new(PcaBoard { pca, oe }))
         }
         MotorWiring::Gpio { pins } => {
@@ -51,13 +73,29 @@ fn open_imu(cfg: &PiConfig) -> Result<Box<dyn ImuSource + Send>> {
             if let Some(hz) = i2c.clock_hz() {
                 eprintln!("autopilot: I2C bus {} at {} kHz", w.i2c_bus, hz / 1000);
             }
-            Box::new(Mpu9250::start(I2cImuBus::new(i2c, format!("I2C bus {}", w.i2c_bus), w.address), &imu_cfg, &mut delay)?)
+            Box::new(Mpu9250::start(
+                I2cImuBus::new(i2c, format!("I2C bus {}", w.i2c_bus), w.address),
+                &imu_cfg,
+                &mut delay,
+            )?)
         }
         ImuBusKind::Spi => {
             let name = format!("SPI{} CE{}", w.spi_bus, w.chip_select);
-            let regs = PiSpiDevice::open(w.spi_bus, w.chip_select, cfg.params.get("PI_SPI_REG_HZ") as u32)?;
-            let data = PiSpiDevice::open(w.spi_bus, w.chip_select, cfg.params.get("PI_SPI_DATA_HZ") as u32)?;
-            Box::new(Mpu9250::start(SpiImuBus::new(regs, name).with_data_device(data), &imu_cfg, &mut delay)?)
+            let regs = PiSpiDevice::open(
+                w.spi_bus,
+                w.chip_select,
+                cfg.params.get("PI_SPI_REG_HZ") as u32,
+            )?;
+            let data = PiSpiDevice::open(
+                w.spi_bus,
+                w.chip_select,
+                cfg.params.get("PI_SPI_DATA_HZ") as u32,
+            )?;
+            Box::new(Mpu9250::start(
+                SpiImuBus::new(regs, name).with_data_device(data),
+                &imu_cfg,
+                &mut delay,
+            )?)
         }
     })
 }
@@ -74,37 +112,80 @@ pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> R
     let imu = open_imu(&cfg)?;
     let rc = SharedRc::new(cfg.params.get("RC_LOSS_T"));
     let lidar = SharedLidar::new(cfg.params.get("LIDAR_LOSS_T"));
-    const RC_NAMES: [&str; 5] = ["RC roll", "RC pitch", "RC yaw", "RC throttle", "RC arm/kill"];
+    const RC_NAMES: [&str; 5] = [
+        "RC roll",
+        "RC pitch",
+        "RC yaw",
+        "RC throttle",
+        "RC arm/kill",
+    ];
     let mut inputs = Vec::new();
     for (i, pin) in cfg.pins.rc.pins.iter().enumerate() {
         inputs.push(capture_edges(&gpio, *pin, RC_NAMES[i], rc.channel(i))?);
     }
-    inputs.push(capture_edges(&gpio, cfg.pins.lidar.pin, "LIDAR", lidar.pulse())?);
+    inputs.push(capture_edges(
+        &gpio,
+        cfg.pins.lidar.pin,
+        "LIDAR",
+        lidar.pulse(),
+    )?);
 
-    let core = FlightCore::new(cfg.vehicle.clone(), cfg.params.clone()).map_err(|e| anyhow!("the parameters give no stabilising controller: {e}"))?;
-    let loop_cfg = LoopConfig { rate_hz: cfg.rate_hz, motor_fail_s: cfg.params.get("LOOP_WDOG_T"), ..LoopConfig::default() };
+    let core = FlightCore::new(cfg.vehicle.clone(), cfg.params.clone())
+        .map_err(|e| anyhow!("the parameters give no stabilising controller: {e}"))?;
+    let loop_cfg = LoopConfig {
+        rate_hz: cfg.rate_hz,
+        motor_fail_s: cfg.params.get("LOOP_WDOG_T"),
+        ..LoopConfig::default()
+    };
     let priority = cfg.params.get("PI_RT_PRIO") as i32;
     let watchdog_timeout = Duration::from_secs_f64(cfg.params.get("LOOP_WDOG_T"));
     let mounting = cfg.mounting;
     let loop_motors = motors.clone();
-    eprintln!("autopilot: flying at {} Hz, IMU on {}, ground station {}", cfg.rate_hz, cfg.bus, cfg.gcs);
+    eprintln!(
+        "autopilot: flying at {} Hz, IMU on {}, ground station {}",
+        cfg.rate_hz, cfg.bus, cfg.gcs
+    );
 
-    let control = std::thread::Builder::new().name("flight".into()).spawn(move || -> Result<()> {
-        for w in rt::make_realtime(priority) {
-            eprintln!("autopilot: warning: {w}");
-        }
-        let mut fl = FlightLoop::new(core, imu, rc, lidar, loop_motors.clone(), mounting, loop_cfg);
-        let watchdog = Watchdog::spawn_rt(fl.heartbeat(), watchdog_timeout, loop_motors, (priority + 1).min(99));
-        fl.set_watchdog_flag(watchdog.tripped_flag());
-        let mut timer = PeriodicTimer::new(loop_cfg.rate_hz);
-        let mut stats = LoopStats::new((1e6 / loop_cfg.rate_hz) as u32);
-        let result = run_loop(&mut fl, &mut link, &mut timer, &mut stats, &failsafe::stop_requested);
-        drop(watchdog);
-        let mut text = [0u8; 50];
-        eprintln!("autopilot: {}", stats.status_text(&mut text));
-        result.map_err(anyhow::Error::from)
-    })?;
-    let result = control.join().unwrap_or_else(|_| Err(anyhow!("the control thread panicked; the motors were cut")));
+    let control =
+        std::thread::Builder::new()
+            .name("flight".into())
+            .spawn(move || -> Result<()> {
+                for w in rt::make_realtime(priority) {
+                    eprintln!("autopilot: warning: {w}");
+                }
+                let mut fl = FlightLoop::new(
+                    core,
+                    imu,
+                    rc,
+                    lidar,
+                    loop_motors.clone(),
+                    mounting,
+                    loop_cfg,
+                );
+                let watchdog = Watchdog::spawn_rt(
+                    fl.heartbeat(),
+                    watchdog_timeout,
+                    loop_motors,
+                    (priority + 1).min(99),
+                );
+                fl.set_watchdog_flag(watchdog.tripped_flag());
+                let mut timer = PeriodicTimer::new(loop_cfg.rate_hz);
+                let mut stats = LoopStats::new((1e6 / loop_cfg.rate_hz) as u32);
+                let result = run_loop(
+                    &mut fl,
+                    &mut link,
+                    &mut timer,
+                    &mut stats,
+                    &failsafe::stop_requested,
+                );
+                drop(watchdog);
+                let mut text = [0u8; 50];
+                eprintln!("autopilot: {}", stats.status_text(&mut text));
+                result.map_err(anyhow::Error::from)
+            })?;
+    let result = control
+        .join()
+        .unwrap_or_else(|_| Err(anyhow!("the control thread panicked; the motors were cut")));
     drop(inputs);
     drop(guard);
     result

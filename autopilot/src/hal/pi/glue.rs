@@ -6,8 +6,12 @@ use crate::hal::pca9685::Pca9685Motors;
 use crate::hal::pulse::{feed, SharedPulse};
 use crate::hal::{esc_clamp_us, HalError, Motors};
 use crate::types::Actuators;
-use embedded_hal::i2c::{ErrorKind as I2cErrorKind, ErrorType as I2cErrorType, I2c, Operation as I2cOperation};
-use embedded_hal::spi::{ErrorKind as SpiErrorKind, ErrorType as SpiErrorType, Operation as SpiOperation, SpiDevice};
+use embedded_hal::i2c::{
+    ErrorKind as I2cErrorKind, ErrorType as I2cErrorType, I2c, Operation as I2cOperation,
+};
+use embedded_hal::spi::{
+    ErrorKind as SpiErrorKind, ErrorType as SpiErrorType, Operation as SpiOperation, SpiDevice,
+};
 use rppal::gpio::{Event, Gpio, InputPin, OutputPin, Trigger};
 use std::time::Duration;
 
@@ -52,7 +56,9 @@ impl PiI2c {
 
     fn select(&mut self, address: u8) -> Result<(), PiBusError> {
         if self.address != Some(address) {
-            self.i2c.set_slave_address(u16::from(address)).map_err(err)?;
+            self.i2c
+                .set_slave_address(u16::from(address))
+                .map_err(err)?;
             self.address = Some(address);
         }
         Ok(())
@@ -64,7 +70,11 @@ impl I2cErrorType for PiI2c {
 }
 
 impl I2c for PiI2c {
-    fn transaction(&mut self, address: u8, operations: &mut [I2cOperation<'_>]) -> Result<(), PiBusError> {
+    fn transaction(
+        &mut self,
+        address: u8,
+        operations: &mut [I2cOperation<'_>],
+    ) -> Result<(), PiBusError> {
         self.select(address)?;
         for op in operations {
             match op {
@@ -99,13 +109,21 @@ impl PiSpiDevice {
         let b = match bus {
             0 => Bus::Spi0,
             1 => Bus::Spi1,
-            _ => return Err(HalError::Config(format!("SPI bus {bus}: the Pi 3 header has SPI0 and SPI1"))),
+            _ => {
+                return Err(HalError::Config(format!(
+                    "SPI bus {bus}: the Pi 3 header has SPI0 and SPI1"
+                )))
+            }
         };
         let ss = match chip_select {
             0 => SlaveSelect::Ss0,
             1 => SlaveSelect::Ss1,
             2 => SlaveSelect::Ss2,
-            _ => return Err(HalError::Config(format!("SPI chip select {chip_select}: 0, 1 or 2"))),
+            _ => {
+                return Err(HalError::Config(format!(
+                    "SPI chip select {chip_select}: 0, 1 or 2"
+                )))
+            }
         };
         let spi = Spi::new(b, ss, clock_hz, Mode::Mode0)
             .map_err(|e| HalError::Config(format!("cannot open SPI{bus} CE{chip_select} (/dev/spidev{bus}.{chip_select}): {e}; enable it with dtparam=spi=on")))?;
@@ -124,10 +142,16 @@ impl SpiDevice for PiSpiDevice {
         // The driver only issues [Write] and [Write, Read]; those go out in one ioctl
         // without allocating. Anything else goes segment by segment.
         match operations {
-            [SpiOperation::Write(w)] => self.spi.transfer_segments(&[Segment::with_settings(None, Some(w), hz, 0, 8, false)]).map_err(err),
+            [SpiOperation::Write(w)] => self
+                .spi
+                .transfer_segments(&[Segment::with_settings(None, Some(w), hz, 0, 8, false)])
+                .map_err(err),
             [SpiOperation::Write(w), SpiOperation::Read(r)] => self
                 .spi
-                .transfer_segments(&[Segment::with_settings(None, Some(w), hz, 0, 8, false), Segment::with_settings(Some(r), None, hz, 0, 8, false)])
+                .transfer_segments(&[
+                    Segment::with_settings(None, Some(w), hz, 0, 8, false),
+                    Segment::with_settings(Some(r), None, hz, 0, 8, false),
+                ])
                 .map_err(err),
             ops => {
                 let mut segments = Vec::with_capacity(ops.len());
@@ -140,11 +164,31 @@ impl SpiDevice for PiSpiDevice {
                 let mut copy_iter = copies.iter();
                 for op in ops.iter_mut() {
                     segments.push(match op {
-                        SpiOperation::Read(r) => Segment::with_settings(Some(r), None, hz, 0, 8, false),
-                        SpiOperation::Write(w) => Segment::with_settings(None, Some(w), hz, 0, 8, false),
-                        SpiOperation::Transfer(r, w) => Segment::with_settings(Some(r), Some(w), hz, 0, 8, false),
-                        SpiOperation::TransferInPlace(buf) => Segment::with_settings(Some(buf), Some(copy_iter.next().expect("copied above")), hz, 0, 8, false),
-                        SpiOperation::DelayNs(ns) => Segment::with_settings(None, None, hz, (*ns / 1000).min(u32::from(u16::MAX)) as u16, 8, false),
+                        SpiOperation::Read(r) => {
+                            Segment::with_settings(Some(r), None, hz, 0, 8, false)
+                        }
+                        SpiOperation::Write(w) => {
+                            Segment::with_settings(None, Some(w), hz, 0, 8, false)
+                        }
+                        SpiOperation::Transfer(r, w) => {
+                            Segment::with_settings(Some(r), Some(w), hz, 0, 8, false)
+                        }
+                        SpiOperation::TransferInPlace(buf) => Segment::with_settings(
+                            Some(buf),
+                            Some(copy_iter.next().expect("copied above")),
+                            hz,
+                            0,
+                            8,
+                            false,
+                        ),
+                        SpiOperation::DelayNs(ns) => Segment::with_settings(
+                            None,
+                            None,
+                            hz,
+                            (*ns / 1000).min(u32::from(u16::MAX)) as u16,
+                            8,
+                            false,
+                        ),
                     });
                 }
                 self.spi.transfer_segments(&segments).map_err(err)
@@ -155,17 +199,32 @@ impl SpiDevice for PiSpiDevice {
 
 /// Listens to both edges of `pin` and feeds their kernel timestamps into `pulse`. The
 /// returned pin must be kept: dropping it stops the interrupt thread.
-pub fn capture_edges(gpio: &Gpio, pin: u8, what: &str, pulse: SharedPulse) -> Result<InputPin, HalError> {
-    let mut input = gpio.get(pin).map_err(|e| HalError::Config(format!("GPIO {pin} ({what}): {e}")))?.into_input();
+pub fn capture_edges(
+    gpio: &Gpio,
+    pin: u8,
+    what: &str,
+    pulse: SharedPulse,
+) -> Result<InputPin, HalError> {
+    let mut input = gpio
+        .get(pin)
+        .map_err(|e| HalError::Config(format!("GPIO {pin} ({what}): {e}")))?
+        .into_input();
     let mut last_seq: Option<u32> = None;
     input
         .set_async_interrupt(Trigger::Both, None, move |ev: Event| {
             // A gap in the per-line sequence number means the kernel dropped edges.
             let lost = last_seq.is_some_and(|s| ev.seqno != s.wrapping_add(1));
             last_seq = Some(ev.seqno);
-            feed(&pulse, ev.trigger == Trigger::RisingEdge, ev.timestamp.as_micros() as u64, lost);
+            feed(
+                &pulse,
+                ev.trigger == Trigger::RisingEdge,
+                ev.timestamp.as_micros() as u64,
+                lost,
+            );
         })
-        .map_err(|e| HalError::Config(format!("GPIO {pin} ({what}): cannot watch its edges: {e}")))?;
+        .map_err(|e| {
+            HalError::Config(format!("GPIO {pin} ({what}): cannot watch its edges: {e}"))
+        })?;
     Ok(input)
 }
 
@@ -206,7 +265,10 @@ impl SoftPwmMotors {
     pub fn open(gpio: &Gpio, pins: [u8; 4]) -> Result<Self, HalError> {
         let mut out = Vec::with_capacity(4);
         for (i, p) in pins.iter().enumerate() {
-            let pin = gpio.get(*p).map_err(|e| HalError::Config(format!("GPIO {p} (motor {}): {e}", i + 1)))?.into_output_low();
+            let pin = gpio
+                .get(*p)
+                .map_err(|e| HalError::Config(format!("GPIO {p} (motor {}): {e}", i + 1)))?
+                .into_output_low();
             out.push(pin);
         }
         let mut m = SoftPwmMotors { pins: out };
@@ -220,19 +282,23 @@ impl Motors for SoftPwmMotors {
         for (pin, pw) in self.pins.iter_mut().zip(pw_us) {
             let width = Duration::from_nanos((esc_clamp_us(pw) * 1000.0) as u64);
             let n = pin.pin();
-            pin.set_pwm(Duration::from_micros(ESC_PERIOD_US), width).map_err(|e| HalError::Bus {
-                device: "soft PWM",
-                bus: format!("GPIO {n}"),
-                op: "set pulse width".into(),
-                detail: e.to_string(),
-            })?;
+            pin.set_pwm(Duration::from_micros(ESC_PERIOD_US), width)
+                .map_err(|e| HalError::Bus {
+                    device: "soft PWM",
+                    bus: format!("GPIO {n}"),
+                    op: "set pulse width".into(),
+                    detail: e.to_string(),
+                })?;
         }
         Ok(())
     }
 
     fn off(&mut self) {
         for pin in &mut self.pins {
-            let _ = pin.set_pwm(Duration::from_micros(ESC_PERIOD_US), Duration::from_micros(Actuators::OFF_US as u64));
+            let _ = pin.set_pwm(
+                Duration::from_micros(ESC_PERIOD_US),
+                Duration::from_micros(Actuators::OFF_US as u64),
+            );
         }
     }
 }

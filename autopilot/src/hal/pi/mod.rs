@@ -58,8 +58,16 @@ impl PiOptions {
     /// name that was never saved is no error) and `--gcs` (`HOST:PORT` means
     /// `udpout:HOST:PORT`); the rest at defaults.
     pub fn from_cli(params: &Path, gcs: &str) -> Self {
-        let gcs = if gcs.contains("udp") || gcs.contains("tcp") { gcs.to_string() } else { format!("udpout:{gcs}") };
-        PiOptions { params: params.exists().then(|| params.to_path_buf()), gcs, ..PiOptions::default() }
+        let gcs = if gcs.contains("udp") || gcs.contains("tcp") {
+            gcs.to_string()
+        } else {
+            format!("udpout:{gcs}")
+        };
+        PiOptions {
+            params: params.exists().then(|| params.to_path_buf()),
+            gcs,
+            ..PiOptions::default()
+        }
     }
 }
 
@@ -81,8 +89,12 @@ pub struct PiConfig {
 /// Checks a ground-station address: `udpout:`, `udpin:`, `udpbcast:`, `tcpout:` or
 /// `tcpin:` followed by `HOST:PORT`.
 pub fn check_gcs_address(address: &str) -> Result<()> {
-    let rest = ["udpout:", "udpin:", "udpbcast:", "tcpout:", "tcpin:"].iter().find_map(|p| address.strip_prefix(p));
-    let ok = rest.and_then(|r| r.rsplit_once(':')).is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
+    let rest = ["udpout:", "udpin:", "udpbcast:", "tcpout:", "tcpin:"]
+        .iter()
+        .find_map(|p| address.strip_prefix(p));
+    let ok = rest
+        .and_then(|r| r.rsplit_once(':'))
+        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
     if !ok {
         bail!("ground station address {address:?}: expected udpout:HOST:PORT (or udpin:, tcpout:, tcpin:), e.g. udpout:192.168.1.10:14550");
     }
@@ -90,7 +102,12 @@ pub fn check_gcs_address(address: &str) -> Result<()> {
 }
 
 /// The loop rate: the option, else LOOP_RATE_HZ, else by bus.
-fn loop_rate(opts: &PiOptions, params: &ParamSet, bus: ImuBusKind, warnings: &mut Vec<String>) -> Result<f64> {
+fn loop_rate(
+    opts: &PiOptions,
+    params: &ParamSet,
+    bus: ImuBusKind,
+    warnings: &mut Vec<String>,
+) -> Result<f64> {
     let wanted = opts.loop_rate_hz.unwrap_or(params.get("LOOP_RATE_HZ"));
     let rate = if wanted == 0.0 {
         match bus {
@@ -115,7 +132,8 @@ fn loop_rate(opts: &PiOptions, params: &ParamSet, bus: ImuBusKind, warnings: &mu
 pub fn prepare(opts: &PiOptions) -> Result<PiConfig> {
     let params = match &opts.params {
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
             ParamSet::from_toml(&text).with_context(|| path.display().to_string())?
         }
         None => ParamSet::default(),
@@ -135,7 +153,16 @@ pub fn prepare(opts: &PiOptions) -> Result<PiConfig> {
     let mut warnings = Vec::new();
     let bus = pins.imu.bus;
     let rate_hz = loop_rate(opts, &params, bus, &mut warnings)?;
-    Ok(PiConfig { params, vehicle, pins, mounting, bus, rate_hz, gcs: opts.gcs.clone(), warnings })
+    Ok(PiConfig {
+        params,
+        vehicle,
+        pins,
+        mounting,
+        bus,
+        rate_hz,
+        gcs: opts.gcs.clone(),
+        warnings,
+    })
 }
 
 /// The whole Pi flight process: check the configuration, open the hardware (motors first,
@@ -146,14 +173,18 @@ pub fn prepare(opts: &PiOptions) -> Result<PiConfig> {
 /// No MAVLink link is attached here (the vehicle can then not be armed); the link's owner
 /// calls [`run_with_link`].
 pub fn run(opts: PiOptions) -> Result<()> {
-    eprintln!("autopilot: warning: no MAVLink link attached (ground station {}): the vehicle cannot be armed", opts.gcs);
-    run_with_link(opts, NoLink)
+    let cfg = prepare(&opts)?;
+    eprintln!("autopilot: warning: no MAVLink link attached (ground station {}): the vehicle cannot be armed", cfg.gcs);
+    launch(cfg, NoLink)
 }
 
 /// [`run`] with a ground link: `link` runs on the control thread, once before and once
 /// after every step, and must never block.
 pub fn run_with_link<K: LinkPort + Send + 'static>(opts: PiOptions, link: K) -> Result<()> {
-    let cfg = prepare(&opts)?;
+    launch(prepare(&opts)?, link)
+}
+
+fn launch<K: LinkPort + Send + 'static>(cfg: PiConfig, link: K) -> Result<()> {
     for w in &cfg.warnings {
         eprintln!("autopilot: warning: {w}");
     }
@@ -172,7 +203,11 @@ pub fn run_with_link<K: LinkPort + Send + 'static>(opts: PiOptions, link: K) -> 
 /// flight process ends in any way, SIGKILL included (the PCA9685 would otherwise keep the
 /// last pulse).
 pub fn motors_off(pin_map: &Path, params: Option<&Path>) -> Result<()> {
-    let opts = PiOptions { pin_map: pin_map.to_path_buf(), params: params.map(Path::to_path_buf), ..PiOptions::default() };
+    let opts = PiOptions {
+        pin_map: pin_map.to_path_buf(),
+        params: params.map(Path::to_path_buf),
+        ..PiOptions::default()
+    };
     let cfg = prepare(&opts)?;
     #[cfg(feature = "pi")]
     {
@@ -190,7 +225,13 @@ mod tests {
     use super::*;
 
     fn example() -> PiOptions {
-        PiOptions { pin_map: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../params/pi-pins.toml")), ..PiOptions::default() }
+        PiOptions {
+            pin_map: PathBuf::from(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../params/pi-pins.toml"
+            )),
+            ..PiOptions::default()
+        }
     }
 
     #[test]
@@ -199,21 +240,58 @@ mod tests {
         assert_eq!(cfg.bus, ImuBusKind::I2c);
         assert_eq!(cfg.rate_hz, 400.0);
         assert!(cfg.warnings.is_empty());
-        let spi = prepare(&PiOptions { bus: Some(ImuBusKind::Spi), ..example() }).unwrap();
+        let spi = prepare(&PiOptions {
+            bus: Some(ImuBusKind::Spi),
+            ..example()
+        })
+        .unwrap();
         assert_eq!(spi.rate_hz, 1000.0);
-        let fast = prepare(&PiOptions { loop_rate_hz: Some(1000.0), ..example() }).unwrap();
+        let fast = prepare(&PiOptions {
+            loop_rate_hz: Some(1000.0),
+            ..example()
+        })
+        .unwrap();
         assert!(fast.warnings[0].contains("600000"), "{:?}", fast.warnings);
-        assert!(prepare(&PiOptions { loop_rate_hz: Some(5000.0), ..example() }).is_err());
+        assert!(prepare(&PiOptions {
+            loop_rate_hz: Some(5000.0),
+            ..example()
+        })
+        .is_err());
+    }
+
+    #[test]
+    fn from_cli_takes_what_the_flight_command_line_has() {
+        let o = PiOptions::from_cli(Path::new("/nonexistent/params.toml"), "192.168.1.10:14550");
+        assert_eq!(o.gcs, "udpout:192.168.1.10:14550");
+        assert_eq!(
+            o.params, None,
+            "a params file that was never saved is no error"
+        );
+        let o = PiOptions::from_cli(&example().pin_map, "tcpout:10.0.0.2:5760");
+        assert_eq!(o.gcs, "tcpout:10.0.0.2:5760");
+        assert!(o.params.is_some());
     }
 
     #[test]
     fn bad_addresses_and_files_are_named() {
         check_gcs_address("udpout:192.168.1.10:14550").unwrap();
         check_gcs_address("tcpout:localhost:5760").unwrap();
-        for bad in ["192.168.1.10:14550", "udpout:host", "udpout::14550", "udpout:host:99999"] {
+        for bad in [
+            "192.168.1.10:14550",
+            "udpout:host",
+            "udpout::14550",
+            "udpout:host:99999",
+        ] {
             assert!(check_gcs_address(bad).is_err(), "{bad}");
         }
-        let err = prepare(&PiOptions { pin_map: "/nonexistent/pins.toml".into(), ..example() }).unwrap_err();
-        assert!(format!("{err:#}").contains("/nonexistent/pins.toml"), "{err:#}");
+        let err = prepare(&PiOptions {
+            pin_map: "/nonexistent/pins.toml".into(),
+            ..example()
+        })
+        .unwrap_err();
+        assert!(
+            format!("{err:#}").contains("/nonexistent/pins.toml"),
+            "{err:#}"
+        );
     }
 }

@@ -1,0 +1,110 @@
+//! SIGINT and SIGTERM end the flight loop through the stop flag, with the motors off. A
+//! binary of its own: the handlers are process-wide.
+
+use autopilot::flight::FlightCore;
+use autopilot::hal::control_loop::{run_loop, FlightLoop, LoopConfig};
+use autopilot::hal::failsafe::{self, install_stop_signals};
+use autopilot::hal::rt::PeriodicTimer;
+use autopilot::hal::{
+    HalError, ImuSource, LoopStats, MotorGuard, Motors, Mounting, NoLink, RangeSource, RcSource,
+    SharedMotors,
+};
+use autopilot::{ImuSample, RcInput};
+use nalgebra::Vector3;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+#[derive(Clone, Default)]
+struct Recorder(Arc<Mutex<Vec<Option<[f64; 4]>>>>);
+impl Motors for Recorder {
+    fn write_us(&mut self, pw_us: [f64; 4]) -> Result<(), HalError> {
+        self.0.lock().unwrap().push(Some(pw_us));
+        Ok(())
+    }
+    fn off(&mut self) {
+        self.0.lock().unwrap().push(None);
+    }
+}
+
+struct StillImu;
+impl ImuSource for StillImu {
+    fn sample(&mut self, _: bool) -> Result<ImuSample, HalError> {
+        Ok(ImuSample {
+            gyro_rad_s: Vector3::zeros(),
+            accel_m_s2: Vector3::new(0.0, 0.0, -9.80665),
+            mag: None,
+        })
+    }
+}
+struct NoRc;
+impl RcSource for NoRc {
+    fn sample(&mut self, _: u64) -> Option<RcInput> {
+        None
+    }
+    fn lost_mask(&self, _: u64) -> u8 {
+        0x1f
+    }
+}
+struct NoLidar;
+impl RangeSource for NoLidar {
+    fn range_m(&mut self, _: u64) -> Option<f64> {
+        None
+    }
+    fn lost(&self, _: u64) -> bool {
+        true
+    }
+}
+
+/// Runs the loop on its own thread, as the Pi does, and sends `signal` to the process.
+fn loop_ends_on(signal: libc::c_int) {
+    failsafe::clear_stop();
+    let rec = Recorder::default();
+    let motors = SharedMotors::new(rec.clone());
+    let m = motors.clone();
+    let control = std::thread::spawn(move || {
+        let _guard = MotorGuard::new(m.clone());
+        let core =
+            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut fl = FlightLoop::new(
+            core,
+            StillImu,
+            NoRc,
+            NoLidar,
+            m,
+            Mounting::default(),
+            LoopConfig {
+                rate_hz: 500.0,
+                ..LoopConfig::default()
+            },
+        );
+        let mut stats = LoopStats::new(2000);
+        run_loop(
+            &mut fl,
+            &mut NoLink,
+            &mut PeriodicTimer::new(500.0),
+            &mut stats,
+            &failsafe::stop_requested,
+        )
+        .map(|_| stats.summary().ticks)
+    });
+    std::thread::sleep(Duration::from_millis(50));
+    // SAFETY: sending a signal to our own process; the handler only sets a flag.
+    assert_eq!(unsafe { libc::kill(libc::getpid(), signal) }, 0);
+    let ticks = control.join().expect("no panic").expect("clean exit");
+    assert!(ticks > 5, "{ticks}");
+    assert!(failsafe::stop_requested());
+    assert_eq!(
+        *rec.0.lock().unwrap().last().unwrap(),
+        None,
+        "off pulse last"
+    );
+    failsafe::clear_stop();
+}
+
+#[test]
+fn sigint_and_sigterm_stop_the_loop_with_the_motors_off() {
+    install_stop_signals().unwrap();
+    // One test, so the two signals never overlap.
+    loop_ends_on(libc::SIGINT);
+    loop_ends_on(libc::SIGTERM);
+}
