@@ -155,5 +155,22 @@ fn bench_tick(c: &mut Criterion) {
     c.bench_function("tick/full", |b| b.iter(|| black_box(tick(&mut core, &mut i))));
 }
 
-criterion_group!(benches, bench_care, bench_schur, bench_tick);
+/// One attitude EKF update (FQA measurement, prediction, tilt and heading updates) on a
+/// moving sample with a magnetometer reading.
+fn bench_ekf(c: &mut Criterion) {
+    use autopilot::estimator::{AttitudeEstimator, AttitudeEstimatorConfig};
+    let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+    let sample = ImuSample {
+        gyro_rad_s: Vector3::new(0.3, -0.2, 0.1),
+        accel_m_s2: Vector3::new(0.4, -0.3, -9.7),
+        mag: Some(Vector3::new(0.5, 0.05, 0.86)),
+    };
+    for _ in 0..1000 {
+        est.update(&sample, 0.001);
+    }
+    assert_no_allocation("ekf", || est.update(&sample, 0.001));
+    c.bench_function("ekf/update", |b| b.iter(|| black_box(est.update(black_box(&sample), 0.001))));
+}
+
+criterion_group!(benches, bench_care, bench_schur, bench_tick, bench_ekf);
 criterion_main!(benches);

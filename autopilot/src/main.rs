@@ -107,6 +107,13 @@ fn fly_pi(args: &FlyArgs, endpoints: Vec<autopilot::link::udp::Endpoint>, _vehic
 enum Command {
     /// Replay a logged IMU file through the attitude estimator.
     Estimate(EstimateArgs),
+    /// Write the off pulse to every ESC of the Pi backend and exit (systemd ExecStopPost).
+    PiMotorsOff {
+        #[arg(long, default_value = "params/pi-pins.toml", value_name = "FILE")]
+        pins: PathBuf,
+        #[arg(long, value_name = "FILE")]
+        params: Option<PathBuf>,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -128,6 +135,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match (cli.command, cli.fly.hal) {
         (Some(Command::Estimate(args)), _) => estimate(&args),
+        (Some(Command::PiMotorsOff { pins, params }), _) => autopilot::hal::pi::motors_off(&pins, params.as_deref()),
         (None, Some(hal)) => fly(&cli.fly, hal),
         (None, None) => Err(anyhow::anyhow!("nothing to do: give --hal sim|pi to fly, or a subcommand (see --help)")),
     };

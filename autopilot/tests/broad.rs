@@ -9,7 +9,6 @@ use autopilot::estimator::metrics::{
 };
 use autopilot::estimator::{replay, AttitudeEstimator, AttitudeEstimatorConfig};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// Madgwick's mean total RMSE on these trials (β = 0.12), degrees.
 const MADGWICK_MEAN_DEG: f64 = 6.4;
@@ -113,14 +112,6 @@ fn broad_mean_total_rmse_beats_madgwick() {
         "{:<40} {:>8.2} {:>8.2} {:>8.2}",
         "mean", m.total_deg, m.heading_deg, m.inclination_deg
     );
-    // Time per update on one thread (only meaningful in a release build).
-    let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
-    let start = Instant::now();
-    for row in &trials[0].imu {
-        std::hint::black_box(est.update(std::hint::black_box(&row.imu), 0.0035));
-    }
-    let per_update = start.elapsed().as_secs_f64() / trials[0].imu.len() as f64;
-    println!("update: {:.2} µs per sample", per_update * 1e6);
     assert!(
         m.total_deg < MADGWICK_MEAN_DEG,
         "mean total RMSE {:.2}° ≥ {MADGWICK_MEAN_DEG}°",
