@@ -9,9 +9,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use autopilot::control::attitude::linearize;
 use autopilot::control::care::lqr;
+use autopilot::control::schur::RealSchur;
 use autopilot::flight::{Command, FlightCore};
 use autopilot::{ImuSample, PositionFix, Sensors};
-use autopilot::control::schur::RealSchur;
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{SMatrix, Vector3, Vector4};
 
@@ -125,19 +125,29 @@ fn bench_schur(c: &mut Criterion) {
 /// What a level vehicle at rest 1 m up senses on tick `i` of a 1 kHz loop: IMU every tick,
 /// magnetometer and LIDAR at 100 Hz, a position fix at 10 Hz.
 fn hover_sensors(i: u64) -> Sensors {
-    let mag = (i % 10 == 0).then(|| Vector3::new(0.5, 0.0, 0.866));
+    let mag = i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866));
     Sensors {
-        imu: Some(ImuSample { gyro_rad_s: Vector3::zeros(), accel_m_s2: Vector3::new(0.0, 0.0, -9.80665), mag }),
-        lidar_range_m: (i % 10 == 0).then_some(1.0),
-        position: (i % 100 == 0).then(|| PositionFix { pos_ned_m: Vector3::new(0.0, 0.0, -1.0), vel_ned_m_s: Vector3::zeros() }),
-        rc: (i % 20 == 0).then_some(autopilot::RcInput { channels_us: [1500, 1500, 1500, 1000, 2000] }),
+        imu: Some(ImuSample {
+            gyro_rad_s: Vector3::zeros(),
+            accel_m_s2: Vector3::new(0.0, 0.0, -9.80665),
+            mag,
+        }),
+        lidar_range_m: i.is_multiple_of(10).then_some(1.0),
+        position: i.is_multiple_of(100).then(|| PositionFix {
+            pos_ned_m: Vector3::new(0.0, 0.0, -1.0),
+            vel_ned_m_s: Vector3::zeros(),
+        }),
+        rc: i.is_multiple_of(20).then_some(autopilot::RcInput {
+            channels_us: [1500, 1500, 1500, 1000, 2000],
+        }),
     }
 }
 
 /// One whole control tick in flight: EKF, altitude and position filters, mission
 /// setpoint, position LQR, attitude relinearization and Riccati re-solve, safety, mixer.
 fn bench_tick(c: &mut Criterion) {
-    let mut core = FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).expect("defaults solve");
+    let mut core = FlightCore::new(params::Vehicle::default(), params::ParamSet::default())
+        .expect("defaults solve");
     let mut i = 0u64;
     let tick = |core: &mut FlightCore, i: &mut u64| {
         *i += 1;
@@ -146,13 +156,17 @@ fn bench_tick(c: &mut Criterion) {
     for _ in 0..5000 {
         tick(&mut core, &mut i);
     }
-    core.command(Command::Arm, i * 1000).expect("converged at rest");
-    core.command(Command::Takeoff { alt_m: Some(1.0) }, i * 1000).expect("armed");
+    core.command(Command::Arm, i * 1000)
+        .expect("converged at rest");
+    core.command(Command::Takeoff { alt_m: Some(1.0) }, i * 1000)
+        .expect("armed");
     for _ in 0..100 {
         tick(&mut core, &mut i);
     }
     assert_no_allocation("tick", || tick(&mut core, &mut i));
-    c.bench_function("tick/full", |b| b.iter(|| black_box(tick(&mut core, &mut i))));
+    c.bench_function("tick/full", |b| {
+        b.iter(|| black_box(tick(&mut core, &mut i)))
+    });
 }
 
 /// One attitude EKF update (FQA measurement, prediction, tilt and heading updates) on a
@@ -169,7 +183,9 @@ fn bench_ekf(c: &mut Criterion) {
         est.update(&sample, 0.001);
     }
     assert_no_allocation("ekf", || est.update(&sample, 0.001));
-    c.bench_function("ekf/update", |b| b.iter(|| black_box(est.update(black_box(&sample), 0.001))));
+    c.bench_function("ekf/update", |b| {
+        b.iter(|| black_box(est.update(black_box(&sample), 0.001)))
+    });
 }
 
 criterion_group!(benches, bench_care, bench_schur, bench_tick, bench_ekf);

@@ -6,8 +6,10 @@ use crate::control::attitude::{AttitudeIntegrator, AttitudeLqr, AttitudeWeights}
 use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
 use crate::control::position::{PositionLimits, PositionLqr, PositionWeights};
+use crate::mission::{
+    Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget,
+};
 use crate::nav::{Navigator, NavigatorConfig};
-use crate::mission::{Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget};
 use crate::safety::{autoarm_failure, KillReason, SafetyConfig, SourceAges};
 use crate::types::{Actuators, Sensors};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -32,7 +34,10 @@ pub enum Mode {
 pub enum Setpoint {
     Position(PositionTarget),
     /// Attitude held directly with altitude control (the report's step experiments).
-    AttitudeAltitude { q_ref: UnitQuaternion<f64>, alt_m: f64 },
+    AttitudeAltitude {
+        q_ref: UnitQuaternion<f64>,
+        alt_m: f64,
+    },
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -42,7 +47,9 @@ pub enum Command {
     /// Motors off now, in flight too (MAVLink param2 = 21196).
     Kill,
     /// Take off to `alt_m` above the current point; `None` uses MIS_TAKEOFF_ALT.
-    Takeoff { alt_m: Option<f64> },
+    Takeoff {
+        alt_m: Option<f64>,
+    },
     Land,
     Hold,
     /// Replace the stored mission (not while flying it).
@@ -70,7 +77,11 @@ pub enum SetParamError {
     #[error(transparent)]
     Param(#[from] ParamError),
     #[error("{name} = {value} refused: {source}")]
-    Unsolvable { name: String, value: f64, source: CareError },
+    Unsolvable {
+        name: String,
+        value: f64,
+        source: CareError,
+    },
 }
 
 /// Things that happened during a tick, for STATUSTEXT and mission messages.
@@ -168,11 +179,18 @@ fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
 }
 
 fn attitude_integrator(p: &ParamSet) -> AttitudeIntegrator {
-    AttitudeIntegrator { gain: p.get("ATT_I_GAIN"), limit_n_m: p.get("ATT_I_LIM") }
+    AttitudeIntegrator {
+        gain: p.get("ATT_I_GAIN"),
+        limit_n_m: p.get("ATT_I_LIM"),
+    }
 }
 
 fn position_weights(p: &ParamSet) -> PositionWeights {
-    PositionWeights { q_pos: p.get("POS_LQR_Q_POS"), q_vel: p.get("POS_LQR_Q_VEL"), r: p.get("POS_LQR_R") }
+    PositionWeights {
+        q_pos: p.get("POS_LQR_Q_POS"),
+        q_vel: p.get("POS_LQR_Q_VEL"),
+        r: p.get("POS_LQR_R"),
+    }
 }
 
 fn position_limits(p: &ParamSet) -> PositionLimits {
@@ -215,8 +233,16 @@ fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
 impl FlightCore {
     pub fn new(vehicle: Vehicle, params: ParamSet) -> Result<Self, CareError> {
         let inertia = Vector3::from(vehicle.inertia_kg_m2);
-        let att_ctl = AttitudeLqr::new(inertia, attitude_weights(&params), attitude_integrator(&params))?;
-        let pos_ctl = PositionLqr::new(vehicle.mass_kg, position_weights(&params), position_limits(&params))?;
+        let att_ctl = AttitudeLqr::new(
+            inertia,
+            attitude_weights(&params),
+            attitude_integrator(&params),
+        )?;
+        let pos_ctl = PositionLqr::new(
+            vehicle.mass_kg,
+            position_weights(&params),
+            position_limits(&params),
+        )?;
         let mixer = Mixer::new(&vehicle, params.get("MOT_PW_IDLE"));
         let nav = Navigator::new(NavigatorConfig::from_params(&params));
         let hold = PositionTarget::hold(Vector3::zeros(), 0.0);
@@ -356,8 +382,13 @@ impl FlightCore {
         let old = self.params.set(name, value)?;
         if let Err(source) = self.apply_params() {
             self.params.set(name, old).expect("the old value was valid");
-            self.apply_params().expect("the old parameters solved before");
-            return Err(SetParamError::Unsolvable { name: name.to_string(), value, source });
+            self.apply_params()
+                .expect("the old parameters solved before");
+            return Err(SetParamError::Unsolvable {
+                name: name.to_string(),
+                value,
+                source,
+            });
         }
         Ok(old)
     }
@@ -407,13 +438,20 @@ impl FlightCore {
         if let Some(k) = autoarm_failure(&self.safety, &self.ages(now_us)) {
             out.push(k.as_str());
         }
-        if self.safety.rc_required && self.last_rc.is_some_and(|rc| rc.channels_us[crate::types::RcInput::THROTTLE] > 1100) {
+        if self.safety.rc_required
+            && self
+                .last_rc
+                .is_some_and(|rc| rc.channels_us[crate::types::RcInput::THROTTLE] > 1100)
+        {
             out.push("RC throttle not low");
         }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");
         }
-        let tilt = (self.nav.attitude() * Vector3::z()).z.clamp(-1.0, 1.0).acos();
+        let tilt = (self.nav.attitude() * Vector3::z())
+            .z
+            .clamp(-1.0, 1.0)
+            .acos();
         if tilt > 10f64.to_radians() {
             out.push("not level (tilt over 10 deg)");
         }
@@ -428,7 +466,10 @@ impl FlightCore {
                 }
                 let failures = self.prearm_failures(now_us);
                 if !failures.is_empty() {
-                    return Err(Refusal::NotNow(format!("Arming denied: {}", failures.join(", "))));
+                    return Err(Refusal::NotNow(format!(
+                        "Arming denied: {}",
+                        failures.join(", ")
+                    )));
                 }
                 self.arm(now_us);
                 Ok(())
@@ -438,7 +479,9 @@ impl FlightCore {
                     return Ok(());
                 }
                 if !self.landed {
-                    return Err(Refusal::Denied("Disarm denied: in flight (use kill)".into()));
+                    return Err(Refusal::Denied(
+                        "Disarm denied: in flight (use kill)".into(),
+                    ));
                 }
                 self.disarm();
                 Ok(())
@@ -455,8 +498,11 @@ impl FlightCore {
                     return Err(Refusal::NotNow("Takeoff denied: already flying".into()));
                 }
                 let alt_m = alt_m.unwrap_or(self.params.get("MIS_TAKEOFF_ALT"));
-                let mission = Mission::new(vec![MissionItem::Takeoff { alt_m }, MissionItem::Hold { duration_s: 0.0 }])
-                    .map_err(|e| Refusal::Denied(format!("Takeoff denied: {e}")))?;
+                let mission = Mission::new(vec![
+                    MissionItem::Takeoff { alt_m },
+                    MissionItem::Hold { duration_s: 0.0 },
+                ])
+                .map_err(|e| Refusal::Denied(format!("Takeoff denied: {e}")))?;
                 self.start_runner(mission, Mode::Takeoff, now_us);
                 Ok(())
             }
@@ -472,14 +518,17 @@ impl FlightCore {
                 if !self.armed || self.landed {
                     return Err(Refusal::NotNow("Hold denied: not flying".into()));
                 }
-                self.hold_target = PositionTarget::hold(self.nav.pos_ned_m(), yaw_of(&self.nav.attitude()));
+                self.hold_target =
+                    PositionTarget::hold(self.nav.pos_ned_m(), yaw_of(&self.nav.attitude()));
                 self.runner = None;
                 self.mode = Mode::Hold;
                 Ok(())
             }
             Command::ClearMission => {
                 if self.mode == Mode::Mission {
-                    return Err(Refusal::NotNow("Mission clear denied: mission running".into()));
+                    return Err(Refusal::NotNow(
+                        "Mission clear denied: mission running".into(),
+                    ));
                 }
                 self.mission = None;
                 Ok(())
@@ -495,7 +544,9 @@ impl FlightCore {
             }
             Command::SetMission(m) => {
                 if self.mode == Mode::Mission {
-                    return Err(Refusal::NotNow("Mission upload denied: mission running".into()));
+                    return Err(Refusal::NotNow(
+                        "Mission upload denied: mission running".into(),
+                    ));
                 }
                 self.mission = Some(m);
                 Ok(())
@@ -508,7 +559,9 @@ impl FlightCore {
                     return Err(Refusal::NotNow("Mission start denied: disarmed".into()));
                 }
                 if self.landed && !matches!(m.items()[0], MissionItem::Takeoff { .. }) {
-                    return Err(Refusal::Denied("Mission start denied: on the ground and item 0 is not a take-off".into()));
+                    return Err(Refusal::Denied(
+                        "Mission start denied: on the ground and item 0 is not a take-off".into(),
+                    ));
                 }
                 self.start_runner(m, Mode::Mission, now_us);
                 Ok(())
@@ -536,7 +589,13 @@ impl FlightCore {
             from.pos_ned_m = self.tel.target.pos_ned_m;
             from.yaw_rad = self.tel.target.yaw_rad;
         }
-        self.runner = Some(MissionRunner::start(mission, mission_config(&self.params), &from, self.home_ned_m, now_us));
+        self.runner = Some(MissionRunner::start(
+            mission,
+            mission_config(&self.params),
+            &from,
+            self.home_ned_m,
+            now_us,
+        ));
         self.offboard = None;
         self.mode = mode;
     }
@@ -576,7 +635,12 @@ impl FlightCore {
         self.last_us = Some(now_us);
 
         // Sense and estimate.
-        self.nav.update(sensors.imu.as_ref(), sensors.lidar_range_m, sensors.position.as_ref(), dt_s);
+        self.nav.update(
+            sensors.imu.as_ref(),
+            sensors.lidar_range_m,
+            sensors.position.as_ref(),
+            dt_s,
+        );
         if sensors.imu.is_some() {
             self.last_imu_us = Some(now_us);
         }
@@ -613,16 +677,22 @@ impl FlightCore {
                 );
                 let ts = self.pos_ctl.thrust_setpoint(&acc, t.yaw_rad, &q);
                 let yaw_rate_ref = ts.q_ref.inverse() * Vector3::new(0.0, 0.0, yaw_rate);
-                let torque = self.att_ctl.update(&q, &rate, &ts.q_ref, &yaw_rate_ref, dt_s, airborne);
+                let torque =
+                    self.att_ctl
+                        .update(&q, &rate, &ts.q_ref, &yaw_rate_ref, dt_s, airborne);
                 (ts.thrust_n, torque, ts.q_ref, t)
             }
             Some(Setpoint::AttitudeAltitude { q_ref, alt_m }) => {
                 let z_err = Vector3::new(0.0, 0.0, nav.pos_ned_m.z + alt_m);
                 let vz_err = Vector3::new(0.0, 0.0, nav.vel_ned_m_s.z);
-                let acc = self.pos_ctl.accel_command(&z_err, &vz_err, &Vector3::zeros(), dt_s, airborne);
+                let acc =
+                    self.pos_ctl
+                        .accel_command(&z_err, &vz_err, &Vector3::zeros(), dt_s, airborne);
                 let body_down_z = (q * Vector3::z()).z.max(0.5);
                 let thrust = self.vehicle.mass_kg * (GRAVITY_M_S2 - acc.z) / body_down_z;
-                let torque = self.att_ctl.update(&q, &rate, &q_ref, &Vector3::zeros(), dt_s, airborne);
+                let torque =
+                    self.att_ctl
+                        .update(&q, &rate, &q_ref, &Vector3::zeros(), dt_s, airborne);
                 let mut t = PositionTarget::hold(nav.pos_ned_m, yaw_of(&q_ref));
                 t.pos_ned_m.z = -alt_m;
                 (thrust, torque, q_ref, t)
@@ -666,7 +736,10 @@ impl FlightCore {
             torque_n_m: torque,
             q_ref,
             target,
-            mission_current: self.runner.as_ref().map_or(self.tel.mission_current, |r| r.current()),
+            mission_current: self
+                .runner
+                .as_ref()
+                .map_or(self.tel.mission_current, |r| r.current()),
             last_kill: self.tel.last_kill,
             estimator_converged: self.nav.converged(),
             gyro_bias_rad_s: self.nav.gyro_bias(),
@@ -722,7 +795,11 @@ impl FlightCore {
         let rate = rate + (wanted - rate).clamp(-dv, dv);
         let step = rate * dt_s;
         // Land exactly on the target rather than dither around it.
-        let (yaw, rate) = if step.abs() >= err.abs() && (wanted - rate).abs() <= dv { (target_rad, 0.0) } else { (wrap_pi(yaw + step), rate) };
+        let (yaw, rate) = if step.abs() >= err.abs() && (wanted - rate).abs() <= dv {
+            (target_rad, 0.0)
+        } else {
+            (wrap_pi(yaw + step), rate)
+        };
         self.yaw_sp_rad = Some((yaw, rate));
         (yaw, rate)
     }
@@ -755,7 +832,11 @@ impl FlightCore {
         }
         let still = vz.abs() < 0.1;
         let contact = still && (alt < 0.03 || thrust_n < 0.4 * hover_n);
-        let descending = matches!(self.mode, Mode::Land) || self.runner.as_ref().is_some_and(|_| self.mode == Mode::Mission);
+        let descending = matches!(self.mode, Mode::Land)
+            || self
+                .runner
+                .as_ref()
+                .is_some_and(|_| self.mode == Mode::Mission);
         if contact && descending {
             let since = *self.touchdown_since_us.get_or_insert(now_us);
             if now_us.saturating_sub(since) >= 300_000 {

@@ -2,10 +2,10 @@
 //! and time and return numbers. I/O lives in `link` and `hal`.
 
 pub mod control;
-pub mod flight;
-pub mod link;
-pub mod hal;
 pub mod estimator;
+pub mod flight;
+pub mod hal;
+pub mod link;
 pub mod mission;
 pub mod nav;
 pub mod safety;

@@ -78,8 +78,14 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
         None => params::Vehicle::default(),
     };
     let endpoints = vec![
-        autopilot::link::udp::Endpoint { bind: socket_addr(&args.gcs_bind)?, push_to: Some(socket_addr(&args.gcs)?) },
-        autopilot::link::udp::Endpoint { bind: socket_addr(&args.api_bind)?, push_to: Some(socket_addr(&args.api)?) },
+        autopilot::link::udp::Endpoint {
+            bind: socket_addr(&args.gcs_bind)?,
+            push_to: Some(socket_addr(&args.gcs)?),
+        },
+        autopilot::link::udp::Endpoint {
+            bind: socket_addr(&args.api_bind)?,
+            push_to: Some(socket_addr(&args.api)?),
+        },
     ];
     match hal {
         Hal::Sim => autopilot::sitl::run(autopilot::sitl::SitlOptions {
@@ -95,7 +101,11 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
 
 /// The Pi backend with the MAVLink link on its control loop. Without the `pi` feature
 /// it checks the configuration and says to rebuild.
-fn fly_pi(args: &FlyArgs, endpoints: Vec<autopilot::link::udp::Endpoint>, _vehicle: params::Vehicle) -> Result<()> {
+fn fly_pi(
+    args: &FlyArgs,
+    endpoints: Vec<autopilot::link::udp::Endpoint>,
+    _vehicle: params::Vehicle,
+) -> Result<()> {
     let mut opts = autopilot::hal::pi::PiOptions::from_cli(&args.params, &args.gcs);
     opts.pin_map = args.pins.clone();
     opts.vehicle = args.vehicle.clone();
@@ -135,9 +145,13 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match (cli.command, cli.fly.hal) {
         (Some(Command::Estimate(args)), _) => estimate(&args),
-        (Some(Command::PiMotorsOff { pins, params }), _) => autopilot::hal::pi::motors_off(&pins, params.as_deref()),
+        (Some(Command::PiMotorsOff { pins, params }), _) => {
+            autopilot::hal::pi::motors_off(&pins, params.as_deref())
+        }
         (None, Some(hal)) => fly(&cli.fly, hal),
-        (None, None) => Err(anyhow::anyhow!("nothing to do: give --hal sim|pi to fly, or a subcommand (see --help)")),
+        (None, None) => Err(anyhow::anyhow!(
+            "nothing to do: give --hal sim|pi to fly, or a subcommand (see --help)"
+        )),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -31,18 +31,36 @@ pub fn level_calibration(samples: &[Vector3<f64>]) -> Option<[(&'static str, f64
     }
     let mean = samples.iter().sum::<Vector3<f64>>() / samples.len() as f64;
     let off = mean - Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
-    Some([("CAL_ACC_XOFF", off.x), ("CAL_ACC_YOFF", off.y), ("CAL_ACC_ZOFF", off.z)])
+    Some([
+        ("CAL_ACC_XOFF", off.x),
+        ("CAL_ACC_YOFF", off.y),
+        ("CAL_ACC_ZOFF", off.z),
+    ])
 }
 
 /// The CAL_MAG_* parameters as a calibration.
 pub fn mag_calibration(p: &ParamSet) -> MagCalibration {
-    let (xy, xz, yz) = (p.get("CAL_MAG_XY"), p.get("CAL_MAG_XZ"), p.get("CAL_MAG_YZ"));
+    let (xy, xz, yz) = (
+        p.get("CAL_MAG_XY"),
+        p.get("CAL_MAG_XZ"),
+        p.get("CAL_MAG_YZ"),
+    );
     MagCalibration {
-        hard_iron: Vector3::new(p.get("CAL_MAG_XOFF"), p.get("CAL_MAG_YOFF"), p.get("CAL_MAG_ZOFF")),
+        hard_iron: Vector3::new(
+            p.get("CAL_MAG_XOFF"),
+            p.get("CAL_MAG_YOFF"),
+            p.get("CAL_MAG_ZOFF"),
+        ),
         soft_iron: Matrix3::new(
-            p.get("CAL_MAG_XX"), xy, xz, //
-            xy, p.get("CAL_MAG_YY"), yz, //
-            xz, yz, p.get("CAL_MAG_ZZ"),
+            p.get("CAL_MAG_XX"),
+            xy,
+            xz, //
+            xy,
+            p.get("CAL_MAG_YY"),
+            yz, //
+            xz,
+            yz,
+            p.get("CAL_MAG_ZZ"),
         ),
         ..MagCalibration::identity()
     }
@@ -72,7 +90,11 @@ impl NavigatorConfig {
             position_sigma_m: p.get("NAV_POS_NOISE"),
             velocity_sigma_m_s: p.get("NAV_VEL_NOISE"),
             mag_calibration: mag_calibration(p),
-            accel_offset_m_s2: Vector3::new(p.get("CAL_ACC_XOFF"), p.get("CAL_ACC_YOFF"), p.get("CAL_ACC_ZOFF")),
+            accel_offset_m_s2: Vector3::new(
+                p.get("CAL_ACC_XOFF"),
+                p.get("CAL_ACC_YOFF"),
+                p.get("CAL_ACC_ZOFF"),
+            ),
         }
     }
 }
@@ -113,14 +135,21 @@ impl Navigator {
         self.attitude.set_config(cfg.attitude);
         self.altitude.set_config(cfg.altitude);
         if let Some(h) = self.horizontal.as_mut() {
-            h.iter_mut().for_each(|kf| kf.set_noise(cfg.altitude.accel_noise, cfg.altitude.bias_noise));
+            h.iter_mut()
+                .for_each(|kf| kf.set_noise(cfg.altitude.accel_noise, cfg.altitude.bias_noise));
         }
         self.cfg = cfg;
     }
 
     /// One tick of estimation from whatever arrived; without an IMU sample the filters
     /// coast on their velocities.
-    pub fn update(&mut self, imu: Option<&ImuSample>, lidar_range_m: Option<f64>, fix: Option<&PositionFix>, dt_s: f64) {
+    pub fn update(
+        &mut self,
+        imu: Option<&ImuSample>,
+        lidar_range_m: Option<f64>,
+        fix: Option<&PositionFix>,
+        dt_s: f64,
+    ) {
         let accel_body = match imu {
             Some(imu) => {
                 let mut imu = *imu;
@@ -153,7 +182,10 @@ impl Navigator {
                     AxisKf::new(fix.pos_ned_m.y, ps, vs, 0.5, a.accel_noise, a.bias_noise),
                 ]
             });
-            for (kf, (p, v)) in axes.iter_mut().zip([(fix.pos_ned_m.x, fix.vel_ned_m_s.x), (fix.pos_ned_m.y, fix.vel_ned_m_s.y)]) {
+            for (kf, (p, v)) in axes.iter_mut().zip([
+                (fix.pos_ned_m.x, fix.vel_ned_m_s.x),
+                (fix.pos_ned_m.y, fix.vel_ned_m_s.y),
+            ]) {
                 kf.update_position(p, ps);
                 kf.update_velocity(v, vs);
             }
@@ -214,12 +246,18 @@ impl Navigator {
     }
 
     pub fn pos_ned_m(&self) -> Vector3<f64> {
-        let (n, e) = self.horizontal.as_ref().map_or((0.0, 0.0), |[n, e]| (n.pos, e.pos));
+        let (n, e) = self
+            .horizontal
+            .as_ref()
+            .map_or((0.0, 0.0), |[n, e]| (n.pos, e.pos));
         Vector3::new(n, e, -self.alt.alt_m)
     }
 
     pub fn vel_ned_m_s(&self) -> Vector3<f64> {
-        let (n, e) = self.horizontal.as_ref().map_or((0.0, 0.0), |[n, e]| (n.vel, e.vel));
+        let (n, e) = self
+            .horizontal
+            .as_ref()
+            .map_or((0.0, 0.0), |[n, e]| (n.vel, e.vel));
         Vector3::new(n, e, -self.alt.climb_m_s)
     }
 }

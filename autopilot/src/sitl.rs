@@ -5,8 +5,8 @@
 //! everything it calls is pure.
 
 use crate::flight::FlightCore;
-use crate::link::protocol::GeoOrigin;
 use crate::link::port::MavlinkPort;
+use crate::link::protocol::GeoOrigin;
 use crate::link::udp::Endpoint;
 use crate::types::{Actuators, ImuSample, PositionFix, RcInput, Sensors};
 use anyhow::{Context, Result};
@@ -37,9 +37,17 @@ static SIM_SOCKET: OnceLock<Mutex<TcpStream>> = OnceLock::new();
 fn actuator_message(act: &Actuators, time_usec: u64) -> MavMessage {
     let mut controls = [0f32; 16];
     for (c, pw) in controls.iter_mut().zip(act.motor_pw_us) {
-        *c = if act.armed { ((pw - 1000.0) / 1000.0).clamp(0.0, 1.0) as f32 } else { 0.0 };
+        *c = if act.armed {
+            ((pw - 1000.0) / 1000.0).clamp(0.0, 1.0) as f32
+        } else {
+            0.0
+        };
     }
-    let mode = if act.armed { MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED } else { MavModeFlag::empty() };
+    let mode = if act.armed {
+        MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+    } else {
+        MavModeFlag::empty()
+    };
     MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
         time_usec,
         flags: HilActuatorControlsFlags::empty(),
@@ -50,9 +58,14 @@ fn actuator_message(act: &Actuators, time_usec: u64) -> MavMessage {
 
 fn write_msg(stream: &mut TcpStream, msg: &MavMessage, seq: &mut u8) -> std::io::Result<()> {
     let mut frame = Vec::with_capacity(96);
-    let header = MavHeader { system_id: 1, component_id: 1, sequence: *seq };
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence: *seq,
+    };
     *seq = seq.wrapping_add(1);
-    mavlink::write_v2_msg(&mut frame, header, msg).map_err(|e| std::io::Error::other(e.to_string()))?;
+    mavlink::write_v2_msg(&mut frame, header, msg)
+        .map_err(|e| std::io::Error::other(e.to_string()))?;
     stream.write_all(&frame)
 }
 
@@ -75,7 +88,11 @@ fn connect(addr: SocketAddr, timeout: Duration) -> Result<TcpStream> {
                 let _ = e;
                 std::thread::sleep(Duration::from_millis(100));
             }
-            Err(e) => return Err(e).with_context(|| format!("no simulator at tcp {addr} (start sim-bridge first)")),
+            Err(e) => {
+                return Err(e).with_context(|| {
+                    format!("no simulator at tcp {addr} (start sim-bridge first)")
+                })
+            }
         }
     }
 }
@@ -115,23 +132,45 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     loop {
         let (_, msg) = match reader.read_any_message::<MavMessage>() {
             Ok(m) => m,
-            Err(mavlink::error::MessageReadError::Io(e)) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+            Err(mavlink::error::MessageReadError::Io(e))
+                if e.kind() == std::io::ErrorKind::UnexpectedEof =>
+            {
                 eprintln!("autopilot: simulator closed the connection");
                 return Ok(());
             }
-            Err(mavlink::error::MessageReadError::Io(e)) => return Err(e).context("simulator link"),
+            Err(mavlink::error::MessageReadError::Io(e)) => {
+                return Err(e).context("simulator link")
+            }
             // A frame that fails to parse is skipped; the next HIL_SENSOR carries on.
             Err(_) => continue,
         };
         match msg {
-            MavMessage::DISTANCE_SENSOR(d) => pending.lidar_m = Some(d.current_distance as f64 / 100.0),
+            MavMessage::DISTANCE_SENSOR(d) => {
+                pending.lidar_m = Some(d.current_distance as f64 / 100.0)
+            }
             MavMessage::HIL_RC_INPUTS_RAW(r) => {
-                pending.rc = Some(RcInput { channels_us: [r.chan1_raw, r.chan2_raw, r.chan3_raw, r.chan4_raw, r.chan5_raw] })
+                pending.rc = Some(RcInput {
+                    channels_us: [
+                        r.chan1_raw,
+                        r.chan2_raw,
+                        r.chan3_raw,
+                        r.chan4_raw,
+                        r.chan5_raw,
+                    ],
+                })
             }
             MavMessage::HIL_GPS(g) if g.fix_type >= 3 => {
-                let (lat, lon, alt) = (g.lat as f64 * 1e-7, g.lon as f64 * 1e-7, g.alt as f64 * 1e-3);
+                let (lat, lon, alt) = (
+                    g.lat as f64 * 1e-7,
+                    g.lon as f64 * 1e-7,
+                    g.alt as f64 * 1e-3,
+                );
                 let origin = *home.get_or_insert_with(|| {
-                    let o = GeoOrigin { lat_deg: lat, lon_deg: lon, alt_m: alt };
+                    let o = GeoOrigin {
+                        lat_deg: lat,
+                        lon_deg: lon,
+                        alt_m: alt,
+                    };
                     port.services.set_home(o);
                     o
                 });
@@ -142,7 +181,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
             }
             MavMessage::HIL_SENSOR(s) => {
                 let f = s.fields_updated;
-                let imu_fields = HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XACC | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XGYRO;
+                let imu_fields = HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XACC
+                    | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XGYRO;
                 let imu = f.contains(imu_fields).then(|| ImuSample {
                     gyro_rad_s: Vector3::new(s.xgyro as f64, s.ygyro as f64, s.zgyro as f64),
                     accel_m_s2: Vector3::new(s.xacc as f64, s.yacc as f64, s.zacc as f64),
@@ -161,7 +201,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
                 }
                 let now_us = s.time_usec;
                 let act = core.step(&sensors, now_us);
-                write_msg(&mut writer, &actuator_message(&act, now_us), &mut seq).context("simulator link")?;
+                write_msg(&mut writer, &actuator_message(&act, now_us), &mut seq)
+                    .context("simulator link")?;
                 port.service(&mut core, now_us);
             }
             _ => {}

@@ -63,6 +63,9 @@ impl Actuators {
     pub const OFF_US: f64 = 1000.0;
 
     pub fn off() -> Self {
-        Actuators { motor_pw_us: [Self::OFF_US; 4], armed: false }
+        Actuators {
+            motor_pw_us: [Self::OFF_US; 4],
+            armed: false,
+        }
     }
 }

@@ -3,8 +3,12 @@
 use std::process::Command;
 
 fn autopilot(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_autopilot")).args(args).output().expect("run autopilot");
-    let text = String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout);
+    let out = Command::new(env!("CARGO_BIN_EXE_autopilot"))
+        .args(args)
+        .output()
+        .expect("run autopilot");
+    let text =
+        String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout);
     (out.status.success(), text)
 }
 
@@ -27,12 +31,26 @@ fn hal_pi_off_a_pi_fails_cleanly() {
         "udpin:127.0.0.1:0",
     ]);
     assert!(!ok, "{text}");
-    assert!(text.contains("Raspberry Pi") && !text.contains("panicked"), "{text}");
+    assert!(
+        text.contains("Raspberry Pi") && !text.contains("panicked"),
+        "{text}"
+    );
 }
 
 #[test]
 fn sim_without_simulator_names_the_address() {
-    let (ok, text) = autopilot(&["--hal", "sim", "--sim", "tcpout:127.0.0.1:1", "--gcs-bind", "udpin:127.0.0.1:0", "--api-bind", "udpin:127.0.0.1:0", "--params", "/nonexistent-dir/p.toml"]);
+    let (ok, text) = autopilot(&[
+        "--hal",
+        "sim",
+        "--sim",
+        "tcpout:127.0.0.1:1",
+        "--gcs-bind",
+        "udpin:127.0.0.1:0",
+        "--api-bind",
+        "udpin:127.0.0.1:0",
+        "--params",
+        "/nonexistent-dir/p.toml",
+    ]);
     assert!(!ok && text.contains("127.0.0.1:1"), "{text}");
 }
 

@@ -40,7 +40,12 @@ pub enum ParamError {
     #[error("{name} = {value} is not a finite number")]
     NotFinite { name: &'static str, value: f64 },
     #[error("{name} = {value} is out of range [{min}, {max}]")]
-    OutOfRange { name: &'static str, value: f64, min: f64, max: f64 },
+    OutOfRange {
+        name: &'static str,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
     #[error("{name} = {value} is not a whole number")]
     NotInteger { name: &'static str, value: f64 },
     #[error("parameter file line {line}: {message}")]
@@ -60,10 +65,16 @@ impl ParamDef {
     /// Checks a candidate value against type and range without changing anything.
     pub fn check(&self, value: f64) -> Result<f64, ParamError> {
         if !value.is_finite() {
-            return Err(ParamError::NotFinite { name: self.name, value });
+            return Err(ParamError::NotFinite {
+                name: self.name,
+                value,
+            });
         }
         if self.kind == ParamKind::Int32 && value.fract() != 0.0 {
-            return Err(ParamError::NotInteger { name: self.name, value });
+            return Err(ParamError::NotInteger {
+                name: self.name,
+                value,
+            });
         }
         if value < self.min || value > self.max {
             return Err(ParamError::OutOfRange {
@@ -85,7 +96,9 @@ pub struct ParamSet {
 
 impl Default for ParamSet {
     fn default() -> Self {
-        ParamSet { values: TABLE.iter().map(|p| p.default).collect() }
+        ParamSet {
+            values: TABLE.iter().map(|p| p.default).collect(),
+        }
     }
 }
 
@@ -109,7 +122,9 @@ impl ParamSet {
     }
 
     pub fn try_get(&self, name: &str) -> Result<f64, ParamError> {
-        index_of(name).map(|i| self.values[i]).ok_or_else(|| ParamError::Unknown(name.to_string()))
+        index_of(name)
+            .map(|i| self.values[i])
+            .ok_or_else(|| ParamError::Unknown(name.to_string()))
     }
 
     /// Sets a value after checking it; returns the old value. A refused value changes nothing.
@@ -146,10 +161,12 @@ impl ParamSet {
     /// Reads `NAME = value` lines over the defaults. Every name and value is checked; the
     /// first bad one is reported with its line and nothing is applied.
     pub fn from_toml(text: &str) -> Result<ParamSet, ParamError> {
-        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| ParamError::File {
-            line: e.span().map(|s| line_of(text, s.start)).unwrap_or(0),
-            message: e.message().to_string(),
-        })?;
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ParamError::File {
+                line: e.span().map(|s| line_of(text, s.start)).unwrap_or(0),
+                message: e.message().to_string(),
+            })?;
         let mut set = ParamSet::default();
         for (name, value) in &table {
             let line = text
@@ -167,8 +184,10 @@ impl ParamSet {
                     })
                 }
             };
-            set.set(name, number)
-                .map_err(|e| ParamError::File { line, message: e.to_string() })?;
+            set.set(name, number).map_err(|e| ParamError::File {
+                line,
+                message: e.to_string(),
+            })?;
         }
         Ok(set)
     }
@@ -186,8 +205,16 @@ mod tests {
     fn names_fit_mavlink_and_are_unique() {
         for (i, p) in TABLE.iter().enumerate() {
             assert!(p.name.len() <= 16, "{} is longer than 16", p.name);
-            assert!(p.min <= p.default && p.default <= p.max, "{} default out of range", p.name);
-            assert!(!p.doc.is_empty() && !p.unit.is_empty(), "{} lacks doc/unit", p.name);
+            assert!(
+                p.min <= p.default && p.default <= p.max,
+                "{} default out of range",
+                p.name
+            );
+            assert!(
+                !p.doc.is_empty() && !p.unit.is_empty(),
+                "{} lacks doc/unit",
+                p.name
+            );
             assert_eq!(index_of(p.name), Some(i), "{} appears twice", p.name);
         }
     }
@@ -196,10 +223,22 @@ mod tests {
     fn refused_values_keep_the_old_one() {
         let mut set = ParamSet::default();
         let old = set.get("ATT_LQR_R");
-        assert!(matches!(set.set("ATT_LQR_R", -5.0), Err(ParamError::OutOfRange { .. })));
-        assert!(matches!(set.set("ATT_LQR_R", f64::NAN), Err(ParamError::NotFinite { .. })));
-        assert!(matches!(set.set("ATT_LQR_R", f64::INFINITY), Err(ParamError::NotFinite { .. })));
-        assert!(matches!(set.set("NO_SUCH", 1.0), Err(ParamError::Unknown(_))));
+        assert!(matches!(
+            set.set("ATT_LQR_R", -5.0),
+            Err(ParamError::OutOfRange { .. })
+        ));
+        assert!(matches!(
+            set.set("ATT_LQR_R", f64::NAN),
+            Err(ParamError::NotFinite { .. })
+        ));
+        assert!(matches!(
+            set.set("ATT_LQR_R", f64::INFINITY),
+            Err(ParamError::NotFinite { .. })
+        ));
+        assert!(matches!(
+            set.set("NO_SUCH", 1.0),
+            Err(ParamError::Unknown(_))
+        ));
         assert_eq!(set.get("ATT_LQR_R"), old);
         assert_eq!(set.set("ATT_LQR_R", 0.5), Ok(old));
         assert_eq!(set.get("ATT_LQR_R"), 0.5);
@@ -212,7 +251,10 @@ mod tests {
         let back = ParamSet::from_toml(&set.to_toml()).unwrap();
         assert_eq!(back, set);
         let err = ParamSet::from_toml("MIS_TAKEOFF_ALT = 1.0\nATT_LQR_R = -1\n").unwrap_err();
-        assert_eq!(err.to_string().split(':').next().unwrap(), "parameter file line 2");
+        assert_eq!(
+            err.to_string().split(':').next().unwrap(),
+            "parameter file line 2"
+        );
         let err = ParamSet::from_toml("MIS_TAKEOFF_ALT = [1\n").unwrap_err();
         assert!(matches!(err, ParamError::File { line: 1, .. }), "{err}");
     }
@@ -226,7 +268,10 @@ pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => std::path::PathBuf::from("."),
     };
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     {
         let mut f = std::fs::File::create(&tmp)?;
@@ -247,15 +292,33 @@ pub fn load_or_default(path: &std::path::Path) -> (ParamSet, Option<String>) {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return (ParamSet::default(), None),
-        Err(e) => return (ParamSet::default(), Some(format!("cannot read {}: {e}; using defaults", path.display()))),
+        Err(e) => {
+            return (
+                ParamSet::default(),
+                Some(format!(
+                    "cannot read {}: {e}; using defaults",
+                    path.display()
+                )),
+            )
+        }
     };
     match ParamSet::from_toml(&text) {
         Ok(set) => (set, None),
         Err(e) => {
             let aside = path.with_extension("toml.corrupt");
             let moved = std::fs::rename(path, &aside).is_ok();
-            let kept = if moved { format!("kept as {}", aside.display()) } else { "could not move it aside".into() };
-            (ParamSet::default(), Some(format!("{} is corrupt ({e}); {kept}; using defaults", path.display())))
+            let kept = if moved {
+                format!("kept as {}", aside.display())
+            } else {
+                "could not move it aside".into()
+            };
+            (
+                ParamSet::default(),
+                Some(format!(
+                    "{} is corrupt ({e}); {kept}; using defaults",
+                    path.display()
+                )),
+            )
         }
     }
 }
@@ -276,8 +339,15 @@ mod file_tests {
         let p = d.join("p.toml");
         write_atomic(&p, b"A = 1\n").unwrap();
         write_atomic(&p, b"MIS_TAKEOFF_ALT = 2.0\n").unwrap();
-        assert_eq!(std::fs::read_to_string(&p).unwrap(), "MIS_TAKEOFF_ALT = 2.0\n");
-        let leftovers: Vec<_> = std::fs::read_dir(&d).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name() != "p.toml").collect();
+        assert_eq!(
+            std::fs::read_to_string(&p).unwrap(),
+            "MIS_TAKEOFF_ALT = 2.0\n"
+        );
+        let leftovers: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name() != "p.toml")
+            .collect();
         assert!(leftovers.is_empty(), "{leftovers:?}");
         std::fs::remove_dir_all(d).unwrap();
     }

@@ -11,7 +11,15 @@ const fn real(
     unit: &'static str,
     doc: &'static str,
 ) -> ParamDef {
-    ParamDef { name, kind: Real32, default, min, max, unit, doc }
+    ParamDef {
+        name,
+        kind: Real32,
+        default,
+        min,
+        max,
+        unit,
+        doc,
+    }
 }
 
 const fn int(
@@ -22,7 +30,15 @@ const fn int(
     unit: &'static str,
     doc: &'static str,
 ) -> ParamDef {
-    ParamDef { name, kind: Int32, default, min, max, unit, doc }
+    ParamDef {
+        name,
+        kind: Int32,
+        default,
+        min,
+        max,
+        unit,
+        doc,
+    }
 }
 
 pub static TABLE: &[ParamDef] = &[

@@ -108,11 +108,19 @@ fn default_lidar_max_tilt_deg() -> f64 {
 #[derive(Debug, thiserror::Error)]
 pub enum VehicleError {
     #[error("cannot read vehicle file {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("vehicle file {path}: {message}")]
     Parse { path: String, message: String },
     #[error("vehicle file {path}: {field} = {value} is not physical ({why})")]
-    Invalid { path: String, field: &'static str, value: f64, why: &'static str },
+    Invalid {
+        path: String,
+        field: &'static str,
+        value: f64,
+        why: &'static str,
+    },
 }
 
 impl Default for Vehicle {
@@ -148,7 +156,10 @@ impl Vehicle {
             ("inertia_kg_m2[1]", self.inertia_kg_m2[1]),
             ("inertia_kg_m2[2]", self.inertia_kg_m2[2]),
             ("arm_m", self.arm_m),
-            ("motor.thrust_slope_n_per_ms", self.motor.thrust_slope_n_per_ms),
+            (
+                "motor.thrust_slope_n_per_ms",
+                self.motor.thrust_slope_n_per_ms,
+            ),
             ("motor.omega_max_rad_s", self.motor.omega_max_rad_s),
             ("motor.time_constant_s", self.motor.time_constant_s),
             ("sensors.imu_rate_hz", self.sensors.imu_rate_hz),
@@ -163,7 +174,9 @@ impl Vehicle {
                 });
             }
         }
-        if !(self.motor.pw_max_ms > self.motor.pw_min_ms) {
+        if self.motor.pw_max_ms.partial_cmp(&self.motor.pw_min_ms)
+            != Some(std::cmp::Ordering::Greater)
+        {
             return Err(VehicleError::Invalid {
                 path: origin.to_string(),
                 field: "motor.pw_max_ms",
@@ -226,7 +239,9 @@ mod tests {
     #[test]
     fn vehicle_too_heavy_to_lift_is_refused() {
         let text = DEFAULT_VEHICLE_TOML.replace("mass_kg = 1.0", "mass_kg = 3.0");
-        let err = Vehicle::from_toml_str(&text, "test.toml").unwrap_err().to_string();
+        let err = Vehicle::from_toml_str(&text, "test.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("cannot lift"), "{err}");
     }
 
@@ -250,7 +265,9 @@ mod tests {
     #[test]
     fn unknown_field_is_named() {
         let text = format!("{DEFAULT_VEHICLE_TOML}\nmass_lb = 2.2\n");
-        let err = Vehicle::from_toml_str(&text, "test.toml").unwrap_err().to_string();
+        let err = Vehicle::from_toml_str(&text, "test.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("mass_lb"), "{err}");
     }
 }

@@ -9,8 +9,19 @@ use std::path::{Path, PathBuf};
 type Series<'a> = (&'a str, Vec<(f64, f64)>, RGBColor);
 
 /// A line chart of `series` with a title and axis labels, written to `path`.
-fn chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<(), Box<dyn std::error::Error>> {
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+fn chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for (_, pts, _) in series {
         for &(x, y) in pts {
             x0 = x0.min(x);
@@ -33,9 +44,14 @@ fn chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Serie
         let color = *color;
         c.draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))?
             .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
     }
-    c.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
     root.present()?;
     Ok(())
 }
@@ -90,18 +106,39 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
 
     let Some(dir) = out else { return Ok(()) };
-    let series: Vec<Series> = pitch.iter().map(|(n, r, c)| (n.as_str(), r.clone(), *c)).collect();
-    chart(&dir.join("pitch_step.svg"), "10° pitch step (truth), noise and delays on", "s after step", "pitch, deg", &series)?;
+    let series: Vec<Series> = pitch
+        .iter()
+        .map(|(n, r, c)| (n.as_str(), r.clone(), *c))
+        .collect();
+    chart(
+        &dir.join("pitch_step.svg"),
+        "10° pitch step (truth), noise and delays on",
+        "s after step",
+        "pitch, deg",
+        &series,
+    )?;
     let t0 = m.trace.first().map_or(0.0, |s| s.t_s);
-    let alt: Vec<(f64, f64)> = m.trace.iter().map(|s| (s.t_s - t0, -s.truth.pos_ned_m.z)).collect();
-    let sp: Vec<(f64, f64)> = m.trace.iter().map(|s| (s.t_s - t0, (-s.target.pos_ned_m.z).max(0.0))).collect();
+    let alt: Vec<(f64, f64)> = m
+        .trace
+        .iter()
+        .map(|s| (s.t_s - t0, -s.truth.pos_ned_m.z))
+        .collect();
+    let sp: Vec<(f64, f64)> = m
+        .trace
+        .iter()
+        .map(|s| (s.t_s - t0, (-s.target.pos_ned_m.z).max(0.0)))
+        .collect();
     let est: Vec<(f64, f64)> = m.trace.iter().map(|s| (s.t_s - t0, s.est_alt_m)).collect();
     chart(
         &dir.join("altitude_mission.svg"),
         "Take off to 0.4 m, hold 2 s, land",
         "s after arming",
         "altitude, m",
-        &[("truth", alt, BLUE), ("setpoint", sp, BLACK), ("estimate", est, RED)],
+        &[
+            ("truth", alt, BLUE),
+            ("setpoint", sp, BLACK),
+            ("estimate", est, RED),
+        ],
     )?;
     let p = &pos[0];
     chart(
@@ -109,11 +146,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "Position step to 1 m north, 1 m up (report fig. 15)",
         "s after step",
         "m",
-        &[("north", p.north.response.clone(), BLUE), ("up", p.up.response.clone(), RED)],
+        &[
+            ("north", p.north.response.clone(), BLUE),
+            ("up", p.up.response.clone(), RED),
+        ],
     )?;
-    let hover_alt: Vec<(f64, f64)> =
-        h.trace.iter().step_by(10).map(|s| (s.t_s, 100.0 * (-s.truth.pos_ned_m.z - 1.0))).collect();
-    chart(&dir.join("hover_altitude.svg"), "Hover at 1 m: altitude error (truth)", "s", "cm", &[("altitude − 1 m", hover_alt, BLUE)])?;
+    let hover_alt: Vec<(f64, f64)> = h
+        .trace
+        .iter()
+        .step_by(10)
+        .map(|s| (s.t_s, 100.0 * (-s.truth.pos_ned_m.z - 1.0)))
+        .collect();
+    chart(
+        &dir.join("hover_altitude.svg"),
+        "Hover at 1 m: altitude error (truth)",
+        "s",
+        "cm",
+        &[("altitude − 1 m", hover_alt, BLUE)],
+    )?;
     broad_plot(&dir)?;
     println!("plots written to {}", dir.display());
     Ok(())
@@ -123,17 +173,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 /// angles of both over the first 60 s of motion, and the total error.
 fn broad_plot(dir: &Path) -> Result<(), Box<dyn std::error::Error>> {
     use autopilot::estimator::metrics::{attitude_errors_rad, parse_imu_csv, parse_truth_csv};
-    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/broad/21_undisturbed_fast_combined");
-    let (imu_path, truth_path) = (base.with_extension("imu.csv"), base.with_extension("truth.csv"));
+    let base = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data/broad/21_undisturbed_fast_combined");
+    let (imu_path, truth_path) = (
+        base.with_extension("imu.csv"),
+        base.with_extension("truth.csv"),
+    );
     let Ok(imu_text) = std::fs::read_to_string(&imu_path) else {
         println!("no BROAD data at {}: skipping its plot", imu_path.display());
         return Ok(());
     };
     let rows = parse_imu_csv(&imu_text, &imu_path)?;
     let truth = parse_truth_csv(&std::fs::read_to_string(&truth_path)?, &truth_path)?;
-    let est = autopilot::estimator::replay(autopilot::estimator::AttitudeEstimatorConfig::default(), &rows);
+    let est = autopilot::estimator::replay(
+        autopilot::estimator::AttitudeEstimatorConfig::default(),
+        &rows,
+    );
     let start = truth.iter().position(|t| t.moving).unwrap_or(0);
-    let (mut e_roll, mut t_roll, mut e_yaw, mut t_yaw, mut err) = (vec![], vec![], vec![], vec![], vec![]);
+    let (mut e_roll, mut t_roll, mut e_yaw, mut t_yaw, mut err) =
+        (vec![], vec![], vec![], vec![], vec![]);
     for i in (start..truth.len()).step_by(10) {
         let tr = &truth[i];
         if tr.t_s - truth[start].t_s > 60.0 {
@@ -157,8 +215,19 @@ fn broad_plot(dir: &Path) -> Result<(), Box<dyn std::error::Error>> {
         "BROAD trial 21: EKF (solid) vs optical truth, roll and yaw",
         "s of motion",
         "deg",
-        &[("EKF roll", e_roll, BLUE), ("truth roll", t_roll, CYAN), ("EKF yaw", e_yaw, RED), ("truth yaw", t_yaw, MAGENTA)],
+        &[
+            ("EKF roll", e_roll, BLUE),
+            ("truth roll", t_roll, CYAN),
+            ("EKF yaw", e_yaw, RED),
+            ("truth yaw", t_yaw, MAGENTA),
+        ],
     )?;
-    chart(&dir.join("broad_21_error.svg"), "BROAD trial 21: total attitude error", "s of motion", "deg", &[("total error", err, BLACK)])?;
+    chart(
+        &dir.join("broad_21_error.svg"),
+        "BROAD trial 21: total attitude error",
+        "s of motion",
+        "deg",
+        &[("total error", err, BLACK)],
+    )?;
     Ok(())
 }

@@ -4,8 +4,8 @@
 //! Tests assert the figures; the `experiments` example prints them and draws the plots.
 
 use crate::{RigidBodyState, Sim, SimConfig};
-use autopilot::flight::{Command, FlightCore, Mode, Setpoint};
 use autopilot::estimator::magcal::{fit_ellipsoid, MagCalError, MagCalibration};
+use autopilot::flight::{Command, FlightCore, Mode, Setpoint};
 use autopilot::mission::{Mission, MissionItem, PositionTarget};
 use autopilot::nav::{level_calibration, mag_calibration_params};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -44,13 +44,32 @@ impl ClosedLoop {
     /// As a user would after installing the vehicle: the magnetometer is calibrated first
     /// (see [`calibrate_magnetometer`]) and its CAL_MAG_* parameters set.
     pub fn with(vehicle: Vehicle, params: ParamSet, yaw_deg: f64, seed: u64) -> Self {
-        Self::with_config(vehicle, params, yaw_deg, SimConfig { seed, ..SimConfig::default() })
+        Self::with_config(
+            vehicle,
+            params,
+            yaw_deg,
+            SimConfig {
+                seed,
+                ..SimConfig::default()
+            },
+        )
     }
 
-    pub fn with_config(vehicle: Vehicle, mut params: ParamSet, yaw_deg: f64, cfg: SimConfig) -> Self {
-        let cal = calibrate_magnetometer(&vehicle, cfg.seed).expect("calibration samples fit an ellipsoid");
-        for (name, value) in mag_calibration_params(&cal).into_iter().chain(level_calibrate(&vehicle, cfg.seed)) {
-            params.set(name, value).expect("calibration within the parameter ranges");
+    pub fn with_config(
+        vehicle: Vehicle,
+        mut params: ParamSet,
+        yaw_deg: f64,
+        cfg: SimConfig,
+    ) -> Self {
+        let cal = calibrate_magnetometer(&vehicle, cfg.seed)
+            .expect("calibration samples fit an ellipsoid");
+        for (name, value) in mag_calibration_params(&cal)
+            .into_iter()
+            .chain(level_calibrate(&vehicle, cfg.seed))
+        {
+            params
+                .set(name, value)
+                .expect("calibration within the parameter ranges");
         }
         let mut sim = Sim::new(&vehicle, cfg);
         let state = RigidBodyState {
@@ -119,7 +138,13 @@ impl ClosedLoop {
 /// The calibration dance: the vehicle turned through 300 attitudes spread over the sphere,
 /// one magnetometer sample at each, fitted with the report's ellipsoid method.
 pub fn calibrate_magnetometer(vehicle: &Vehicle, seed: u64) -> Result<MagCalibration, MagCalError> {
-    let mut sim = Sim::new(vehicle, SimConfig { seed: seed ^ 0xCA1, ..SimConfig::default() });
+    let mut sim = Sim::new(
+        vehicle,
+        SimConfig {
+            seed: seed ^ 0xCA1,
+            ..SimConfig::default()
+        },
+    );
     let mut samples = Vec::new();
     let n = 300;
     let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
@@ -127,10 +152,18 @@ pub fn calibrate_magnetometer(vehicle: &Vehicle, seed: u64) -> Result<MagCalibra
         // A Fibonacci lattice of body-z directions, with the heading turning as well.
         let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
         let lon = golden * i as f64;
-        let axis = Vector3::new((1.0 - z * z).sqrt() * lon.cos(), (1.0 - z * z).sqrt() * lon.sin(), z);
-        let attitude = UnitQuaternion::rotation_between(&Vector3::z(), &axis).unwrap_or_else(UnitQuaternion::identity)
+        let axis = Vector3::new(
+            (1.0 - z * z).sqrt() * lon.cos(),
+            (1.0 - z * z).sqrt() * lon.sin(),
+            z,
+        );
+        let attitude = UnitQuaternion::rotation_between(&Vector3::z(), &axis)
+            .unwrap_or_else(UnitQuaternion::identity)
             * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.37 * i as f64);
-        sim.set_state(RigidBodyState { attitude, ..RigidBodyState::hovering_at(100.0) });
+        sim.set_state(RigidBodyState {
+            attitude,
+            ..RigidBodyState::hovering_at(100.0)
+        });
         // Long enough for one 100 Hz magnetometer sample.
         for _ in 0..10 {
             sim.advance(TICK_S);
@@ -144,7 +177,13 @@ pub fn calibrate_magnetometer(vehicle: &Vehicle, seed: u64) -> Result<MagCalibra
 
 /// Accelerometer level calibration: 2 s at rest on level ground.
 pub fn level_calibrate(vehicle: &Vehicle, seed: u64) -> [(&'static str, f64); 3] {
-    let mut sim = Sim::new(vehicle, SimConfig { seed: seed ^ 0x1E7E1, ..SimConfig::default() });
+    let mut sim = Sim::new(
+        vehicle,
+        SimConfig {
+            seed: seed ^ 0x1E7E1,
+            ..SimConfig::default()
+        },
+    );
     let mut samples = Vec::with_capacity(2000);
     for _ in 0..2000 {
         sim.advance(TICK_S);
@@ -188,7 +227,12 @@ pub fn hover(seconds: f64, seed: u64) -> HoverFigures {
             trace.push(*s);
         }
     });
-    HoverFigures { attitude_rms_deg: rms(&tilt), altitude_rms_m: rms(&alt), horizontal_rms_m: rms(&horiz), trace }
+    HoverFigures {
+        attitude_rms_deg: rms(&tilt),
+        altitude_rms_m: rms(&alt),
+        horizontal_rms_m: rms(&horiz),
+        trace,
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -204,8 +248,17 @@ pub struct StepFigures {
 }
 
 fn step_figures(response: Vec<(f64, f64)>, step: f64) -> StepFigures {
-    let first = |frac: f64| response.iter().find(|(_, y)| *y >= frac * step).map(|p| p.0).unwrap_or(f64::INFINITY);
-    let peak = response.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+    let first = |frac: f64| {
+        response
+            .iter()
+            .find(|(_, y)| *y >= frac * step)
+            .map(|p| p.0)
+            .unwrap_or(f64::INFINITY)
+    };
+    let peak = response
+        .iter()
+        .map(|p| p.1)
+        .fold(f64::NEG_INFINITY, f64::max);
     let tail: Vec<f64> = response.iter().rev().take(300).map(|p| p.1).collect();
     let settled = tail.iter().sum::<f64>() / tail.len() as f64;
     StepFigures {
@@ -227,7 +280,10 @@ pub fn pitch_step(yaw_deg: f64, step_deg: f64, seed: u64) -> StepFigures {
     let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
     let alt_m = -cl.core.telemetry().target.pos_ned_m.z;
     let q_ref = heading * UnitQuaternion::from_euler_angles(0.0, step_deg.to_radians(), 0.0);
-    cl.command(Command::Offboard(Setpoint::AttitudeAltitude { q_ref, alt_m }));
+    cl.command(Command::Offboard(Setpoint::AttitudeAltitude {
+        q_ref,
+        alt_m,
+    }));
     let mut response = vec![];
     let t0 = cl.sim.time_s();
     cl.run(1.5, |s| {
@@ -248,14 +304,21 @@ pub struct PositionStepFigures {
 /// From hover, a step of the position setpoint to 1 m north and 1 m up (report fig. 15).
 /// `noise = false` turns off sensor noise and vibration to show the controller's own shape.
 pub fn position_step(yaw_deg: f64, seed: u64, noise: bool) -> PositionStepFigures {
-    let cfg = SimConfig { seed, noise, ..SimConfig::default() };
+    let cfg = SimConfig {
+        seed,
+        noise,
+        ..SimConfig::default()
+    };
     let mut cl = ClosedLoop::with_config(Vehicle::default(), ParamSet::default(), yaw_deg, cfg);
     cl.take_off_and_settle(1.0, 2.0);
     let target = cl.core.telemetry().target;
     // Measured from the old setpoint, so a hover offset before the step is not counted.
     let start = target.pos_ned_m;
     let goal = target.pos_ned_m + Vector3::new(1.0, 0.0, -1.0);
-    cl.command(Command::Offboard(Setpoint::Position(PositionTarget::hold(goal, target.yaw_rad))));
+    cl.command(Command::Offboard(Setpoint::Position(PositionTarget::hold(
+        goal,
+        target.yaw_rad,
+    ))));
     let t0 = cl.sim.time_s();
     let (mut north, mut up, mut max_tilt) = (vec![], vec![], 0.0f64);
     cl.run(8.0, |s| {
@@ -264,7 +327,11 @@ pub fn position_step(yaw_deg: f64, seed: u64, noise: bool) -> PositionStepFigure
         up.push((s.t_s - t0, -d.z));
         max_tilt = max_tilt.max(tilt_rad(&s.truth.attitude).to_degrees());
     });
-    PositionStepFigures { north: step_figures(north, 1.0), up: step_figures(up, 1.0), max_tilt_deg: max_tilt }
+    PositionStepFigures {
+        north: step_figures(north, 1.0),
+        up: step_figures(up, 1.0),
+        max_tilt_deg: max_tilt,
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -283,7 +350,10 @@ pub fn yaw_step(yaw_deg: f64, seed: u64) -> YawFigures {
     cl.take_off_and_settle(1.0, 2.0);
     let target = cl.core.telemetry().target;
     let goal = yaw_deg.to_radians();
-    cl.command(Command::Offboard(Setpoint::Position(PositionTarget::hold(target.pos_ned_m, goal))));
+    cl.command(Command::Offboard(Setpoint::Position(PositionTarget::hold(
+        target.pos_ned_m,
+        goal,
+    ))));
     let t0 = cl.sim.time_s();
     let (mut max_tilt, mut settle, mut err) = (0.0f64, f64::INFINITY, 0.0);
     let goal_q = UnitQuaternion::from_euler_angles(0.0, 0.0, goal);
@@ -297,7 +367,11 @@ pub fn yaw_step(yaw_deg: f64, seed: u64) -> YawFigures {
             settle = f64::INFINITY;
         }
     });
-    YawFigures { final_error_deg: err, max_tilt_deg: max_tilt, settle_s: settle }
+    YawFigures {
+        final_error_deg: err,
+        max_tilt_deg: max_tilt,
+        settle_s: settle,
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -381,5 +455,9 @@ pub fn gust(peak_m_s: f64, seed: u64) -> GustFigures {
     });
     cl.run(5.0, |_| {});
     let final_dev = (cl.sim.truth().pos_ned_m - hold).xy().norm();
-    GustFigures { max_deviation_m: max_dev, final_deviation_m: final_dev, max_tilt_deg: max_tilt }
+    GustFigures {
+        max_deviation_m: max_dev,
+        final_deviation_m: final_dev,
+        max_tilt_deg: max_tilt,
+    }
 }

@@ -18,12 +18,12 @@
 //!
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
+pub mod experiments;
 pub mod motor;
 pub mod rigid_body;
+pub mod scenario;
 pub mod sensors;
 pub mod wind;
-pub mod experiments;
-pub mod scenario;
 
 pub use motor::Motors;
 pub use rigid_body::{RigidBody, RigidBodyState, Wrench};

@@ -23,7 +23,11 @@ use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 #[derive(Parser, Debug)]
-#[command(name = "sim-bridge", version, about = "Quadrotor physics as a MAVLink SITL (PX4 simulator protocol on TCP 4560)")]
+#[command(
+    name = "sim-bridge",
+    version,
+    about = "Quadrotor physics as a MAVLink SITL (PX4 simulator protocol on TCP 4560)"
+)]
 struct Cli {
     /// Real-time factor: a number (1 = real time) or `max` (lockstep as fast as possible).
     #[arg(long, default_value = "1")]
@@ -51,7 +55,11 @@ struct Cli {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Home position: latitude, longitude (deg) and altitude above sea level (m).
-    #[arg(long, default_value = "47.397742,8.545594,488.0", value_name = "LAT,LON,ALT")]
+    #[arg(
+        long,
+        default_value = "47.397742,8.545594,488.0",
+        value_name = "LAT,LON,ALT"
+    )]
     home: String,
     /// Extra arguments for the autopilot, e.g. `--autopilot-arg=--gcs=udpout:10.0.0.2:14550`.
     #[arg(long = "autopilot-arg", value_name = "ARG", allow_hyphen_values = true)]
@@ -81,10 +89,18 @@ fn parse_speed(s: &str) -> Result<Speed> {
 }
 
 fn parse_home(s: &str) -> Result<autopilot::link::protocol::GeoOrigin> {
-    let v: Vec<f64> = s.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().with_context(|| format!("--home {s:?}"))?;
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--home {s:?}"))?;
     match v.as_slice() {
         [lat, lon, alt] if lat.abs() <= 90.0 && lon.abs() <= 180.0 => {
-            Ok(autopilot::link::protocol::GeoOrigin { lat_deg: *lat, lon_deg: *lon, alt_m: *alt })
+            Ok(autopilot::link::protocol::GeoOrigin {
+                lat_deg: *lat,
+                lon_deg: *lon,
+                alt_m: *alt,
+            })
         }
         _ => bail!("--home takes LAT,LON,ALT with |lat| <= 90 and |lon| <= 180, not {s:?}"),
     }
@@ -102,24 +118,43 @@ impl Drop for ChildGuard {
     }
 }
 
-fn write_msg(stream: &mut impl Write, msg: &MavMessage, seq: &mut u8, buf: &mut Vec<u8>) -> std::io::Result<()> {
+fn write_msg(
+    stream: &mut impl Write,
+    msg: &MavMessage,
+    seq: &mut u8,
+    buf: &mut Vec<u8>,
+) -> std::io::Result<()> {
     buf.clear();
-    let header = MavHeader { system_id: 1, component_id: 51, sequence: *seq };
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 51,
+        sequence: *seq,
+    };
     *seq = seq.wrapping_add(1);
     mavlink::write_v2_msg(buf, header, msg).map_err(|e| std::io::Error::other(e.to_string()))?;
     stream.write_all(buf)
 }
 
-fn ensure_calibrated_params(path: &PathBuf, vehicle: &params::Vehicle, seed: u64) -> Result<()> {
+fn ensure_calibrated_params(
+    path: &std::path::Path,
+    vehicle: &params::Vehicle,
+    seed: u64,
+) -> Result<()> {
     if path.exists() {
         return Ok(());
     }
     let mut set = params::ParamSet::default();
-    let cal = calibrate_magnetometer(vehicle, seed).map_err(|e| anyhow::anyhow!("magnetometer calibration: {e}"))?;
-    for (name, value) in autopilot::nav::mag_calibration_params(&cal).into_iter().chain(level_calibrate(vehicle, seed)) {
-        set.set(name, value).map_err(|e| anyhow::anyhow!("calibration: {e}"))?;
+    let cal = calibrate_magnetometer(vehicle, seed)
+        .map_err(|e| anyhow::anyhow!("magnetometer calibration: {e}"))?;
+    for (name, value) in autopilot::nav::mag_calibration_params(&cal)
+        .into_iter()
+        .chain(level_calibrate(vehicle, seed))
+    {
+        set.set(name, value)
+            .map_err(|e| anyhow::anyhow!("calibration: {e}"))?;
     }
-    params::write_atomic(path, set.to_toml().as_bytes()).with_context(|| format!("cannot write {}", path.display()))
+    params::write_atomic(path, set.to_toml().as_bytes())
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn main() -> ExitCode {
@@ -141,20 +176,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let home = parse_home(&cli.home)?;
     // Bad files fail before anything flies.
     let mut scenario = match &cli.scenario {
-        Some(p) => Scenario::parse(&std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?, &p.display().to_string())
-            .map_err(|e| anyhow::anyhow!(e))?,
+        Some(p) => Scenario::parse(
+            &std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
+            &p.display().to_string(),
+        )
+        .map_err(|e| anyhow::anyhow!(e))?,
         None => Scenario::default(),
     };
     let mission = match &cli.mission {
-        Some(p) => Some(
-            autopilot::mission::file::parse(&std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?, &p.display().to_string())?,
-        ),
+        Some(p) => Some(autopilot::mission::file::parse(
+            &std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
+            &p.display().to_string(),
+        )?),
         None => None,
     };
     let vehicle = params::Vehicle::default();
     ensure_calibrated_params(&cli.params, &vehicle, cli.seed)?;
 
-    let listener = TcpListener::bind(("0.0.0.0", cli.port)).with_context(|| format!("cannot listen on TCP {}", cli.port))?;
+    let listener = TcpListener::bind(("0.0.0.0", cli.port))
+        .with_context(|| format!("cannot listen on TCP {}", cli.port))?;
     let _child = if cli.no_autopilot {
         eprintln!("sim-bridge: waiting for an autopilot on TCP {}", cli.port);
         ChildGuard(None)
@@ -170,7 +210,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             .arg(format!("--params={}", cli.params.display()))
             .args(&cli.autopilot_args)
             .spawn()
-            .with_context(|| format!("cannot start {} (build it with cargo build -p autopilot)", exe.display()))?;
+            .with_context(|| {
+                format!(
+                    "cannot start {} (build it with cargo build -p autopilot)",
+                    exe.display()
+                )
+            })?;
         ChildGuard(Some(child))
     };
     let (stream, _) = listener.accept().context("accepting the autopilot")?;
@@ -198,10 +243,18 @@ fn run(cli: Cli) -> Result<ExitCode> {
 
     let done = Arc::new(AtomicBool::new(false));
     let hold_active = Arc::new(AtomicBool::new(false));
-    let client = mission.as_ref().map(|m| mission_client::start(m.clone(), done.clone(), hold_active.clone()));
+    let client = mission
+        .as_ref()
+        .map(|m| mission_client::start(m.clone(), done.clone(), hold_active.clone()));
     let hold_alt = mission.as_ref().and_then(mission_client::hold_altitude);
 
-    let mut sim = Sim::new(&vehicle, SimConfig { seed: cli.seed, ..SimConfig::default() });
+    let mut sim = Sim::new(
+        &vehicle,
+        SimConfig {
+            seed: cli.seed,
+            ..SimConfig::default()
+        },
+    );
     let mut writer = stream.try_clone()?;
     writer.set_nodelay(true)?;
     stream.set_read_timeout(Some(Duration::from_millis(100)))?;
@@ -230,11 +283,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
         let pw = loop {
             match reader.read_any_message::<MavMessage>() {
                 Ok((_, MavMessage::HIL_ACTUATOR_CONTROLS(a))) => {
-                    break Some(std::array::from_fn::<f64, 4, _>(|i| 1000.0 + 1000.0 * a.controls[i].clamp(0.0, 1.0) as f64));
+                    break Some(std::array::from_fn::<f64, 4, _>(|i| {
+                        1000.0 + 1000.0 * a.controls[i].clamp(0.0, 1.0) as f64
+                    }));
                 }
                 Ok(_) => continue,
                 Err(mavlink::error::MessageReadError::Io(e))
-                    if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) =>
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
                 {
                     break None
                 }
@@ -290,7 +348,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         eprintln!("sim-bridge: {esc_timeouts} steps had no actuator answer within 100 ms");
     }
     if let Some(client) = client {
-        let result = client.join().unwrap_or_else(|_| Err("the mission client panicked".into()));
+        let result = client
+            .join()
+            .unwrap_or_else(|_| Err("the mission client panicked".into()));
         match result {
             Ok(()) => {
                 println!(
@@ -307,12 +367,20 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
         }
     }
-    println!("stopped: sim {sim_s:.2} s, wall {wall:.2} s, {:.1}x real time", sim_s / wall);
+    println!(
+        "stopped: sim {sim_s:.2} s, wall {wall:.2} s, {:.1}x real time",
+        sim_s / wall
+    );
     Ok(ExitCode::SUCCESS)
 }
 
 /// The HIL messages for one step's sensor samples.
-fn hil_messages(s: &autopilot::Sensors, time_usec: u64, home: &autopilot::link::protocol::GeoOrigin, out: &mut Vec<MavMessage>) {
+fn hil_messages(
+    s: &autopilot::Sensors,
+    time_usec: u64,
+    home: &autopilot::link::protocol::GeoOrigin,
+    out: &mut Vec<MavMessage>,
+) {
     if let Some(rc) = s.rc {
         let c = rc.channels_us;
         out.push(MavMessage::HIL_RC_INPUTS_RAW(HIL_RC_INPUTS_RAW_DATA {
@@ -359,7 +427,10 @@ fn hil_messages(s: &autopilot::Sensors, time_usec: u64, home: &autopilot::link::
         }));
     }
     use HilSensorUpdatedFlags as F;
-    let mut data = HIL_SENSOR_DATA { time_usec, ..HIL_SENSOR_DATA::DEFAULT };
+    let mut data = HIL_SENSOR_DATA {
+        time_usec,
+        ..HIL_SENSOR_DATA::DEFAULT
+    };
     let mut fields = F::empty();
     if let Some(imu) = s.imu {
         data.xacc = imu.accel_m_s2.x as f32;
@@ -378,7 +449,9 @@ fn hil_messages(s: &autopilot::Sensors, time_usec: u64, home: &autopilot::link::
             data.xmag = m.x as f32;
             data.ymag = m.y as f32;
             data.zmag = m.z as f32;
-            fields |= F::HIL_SENSOR_UPDATED_XMAG | F::HIL_SENSOR_UPDATED_YMAG | F::HIL_SENSOR_UPDATED_ZMAG;
+            fields |= F::HIL_SENSOR_UPDATED_XMAG
+                | F::HIL_SENSOR_UPDATED_YMAG
+                | F::HIL_SENSOR_UPDATED_ZMAG;
         }
     }
     data.fields_updated = fields;

@@ -17,7 +17,10 @@ const VEHICLE: &str = "127.0.0.1:18570";
 
 /// Altitude the first hold item holds: that of the take-off or waypoint before it.
 pub fn hold_altitude(m: &Mission) -> Option<f64> {
-    let i = m.items().iter().position(|it| matches!(it, MissionItem::Hold { .. }))?;
+    let i = m
+        .items()
+        .iter()
+        .position(|it| matches!(it, MissionItem::Hold { .. }))?;
     m.items()[..i].iter().rev().find_map(|it| match it {
         MissionItem::Takeoff { alt_m } => Some(*alt_m),
         MissionItem::Waypoint { ned_m, .. } => Some(-ned_m.z),
@@ -34,7 +37,11 @@ struct Client {
 impl Client {
     fn send(&mut self, msg: &MavMessage) {
         let mut buf = Vec::with_capacity(300);
-        let h = MavHeader { system_id: GCS_SYSTEM_ID as u32, component_id: GCS_COMPONENT_ID, sequence: self.seq };
+        let h = MavHeader {
+            system_id: GCS_SYSTEM_ID as u32,
+            component_id: GCS_COMPONENT_ID,
+            sequence: self.seq,
+        };
         self.seq = self.seq.wrapping_add(1);
         if mavlink::write_v2_msg(&mut buf, h, msg).is_ok() {
             let _ = self.sock.send_to(&buf, VEHICLE);
@@ -57,7 +64,10 @@ impl Client {
                 return None;
             }
             if let Ok(n) = self.sock.recv(&mut buf) {
-                if let Some((_, m)) = autopilot::link::udp::parse_datagram(&buf[..n]).into_iter().next() {
+                if let Some((_, m)) = autopilot::link::udp::parse_datagram(&buf[..n])
+                    .into_iter()
+                    .next()
+                {
                     return Some(m);
                 }
             }
@@ -89,7 +99,10 @@ impl Client {
                             return Ok(());
                         }
                         if attempt == 9 {
-                            return Err(format!("{command:?} refused ({:?}): {last_text}", a.result));
+                            return Err(format!(
+                                "{command:?} refused ({:?}): {last_text}",
+                                a.result
+                            ));
                         }
                         // Not ready yet (estimator settling): try again shortly.
                         std::thread::sleep(Duration::from_millis(500));
@@ -119,7 +132,9 @@ impl Client {
             match m {
                 Some(MavMessage::MISSION_REQUEST_INT(r)) => {
                     last = Instant::now();
-                    let Some(item) = items.get(r.seq as usize) else { return Err(format!("vehicle asked for item {}", r.seq)) };
+                    let Some(item) = items.get(r.seq as usize) else {
+                        return Err(format!("vehicle asked for item {}", r.seq));
+                    };
                     self.send(&MavMessage::MISSION_ITEM_INT(item.clone()));
                 }
                 Some(MavMessage::MISSION_ACK(a)) => {
@@ -148,7 +163,11 @@ fn text_of(t: &STATUSTEXT_DATA) -> String {
 
 /// Starts the client thread; it sets `done` when the vehicle has landed and disarmed,
 /// and `hold_active` while a hold item is being flown.
-pub fn start(mission: Mission, done: Arc<AtomicBool>, hold_active: Arc<AtomicBool>) -> JoinHandle<Result<(), String>> {
+pub fn start(
+    mission: Mission,
+    done: Arc<AtomicBool>,
+    hold_active: Arc<AtomicBool>,
+) -> JoinHandle<Result<(), String>> {
     std::thread::spawn(move || {
         let result = fly(&mission, &hold_active);
         done.store(true, Ordering::Relaxed);
@@ -158,8 +177,13 @@ pub fn start(mission: Mission, done: Arc<AtomicBool>, hold_active: Arc<AtomicBoo
 
 fn fly(mission: &Mission, hold_active: &AtomicBool) -> Result<(), String> {
     let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
-    sock.set_read_timeout(Some(Duration::from_millis(50))).map_err(|e| e.to_string())?;
-    let mut c = Client { sock, seq: 0, last_hb: Instant::now() - Duration::from_secs(2) };
+    sock.set_read_timeout(Some(Duration::from_millis(50)))
+        .map_err(|e| e.to_string())?;
+    let mut c = Client {
+        sock,
+        seq: 0,
+        last_hb: Instant::now() - Duration::from_secs(2),
+    };
     let start = Instant::now();
     // Wait for the vehicle, then for its pre-arm checks (the estimator converging).
     let mut seen = false;
@@ -167,7 +191,8 @@ fn fly(mission: &Mission, hold_active: &AtomicBool) -> Result<(), String> {
         match c.recv(Instant::now() + Duration::from_millis(200)) {
             Some(MavMessage::HEARTBEAT(_)) => seen = true,
             Some(MavMessage::SYS_STATUS(s))
-                if s.onboard_control_sensors_health.contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK) =>
+                if s.onboard_control_sensors_health
+                    .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK) =>
             {
                 break
             }
@@ -180,13 +205,20 @@ fn fly(mission: &Mission, hold_active: &AtomicBool) -> Result<(), String> {
     c.upload(mission)?;
     c.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)?;
     c.command(MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0)?;
-    let holds: Vec<u16> =
-        mission.items().iter().enumerate().filter(|(_, it)| matches!(it, MissionItem::Hold { .. })).map(|(i, _)| i as u16).collect();
+    let holds: Vec<u16> = mission
+        .items()
+        .iter()
+        .enumerate()
+        .filter(|(_, it)| matches!(it, MissionItem::Hold { .. }))
+        .map(|(i, _)| i as u16)
+        .collect();
     let mut last_reached = None;
     let deadline = Instant::now() + Duration::from_secs(600);
     while Instant::now() < deadline {
         match c.recv(Instant::now() + Duration::from_millis(200)) {
-            Some(MavMessage::MISSION_CURRENT(m)) => hold_active.store(holds.contains(&m.seq), Ordering::Relaxed),
+            Some(MavMessage::MISSION_CURRENT(m)) => {
+                hold_active.store(holds.contains(&m.seq), Ordering::Relaxed)
+            }
             Some(MavMessage::MISSION_ITEM_REACHED(r)) => {
                 last_reached = Some(r.seq);
                 if holds.contains(&r.seq) {
@@ -194,15 +226,17 @@ fn fly(mission: &Mission, hold_active: &AtomicBool) -> Result<(), String> {
                 }
             }
             Some(MavMessage::STATUSTEXT(t)) => eprintln!("vehicle: {}", text_of(&t)),
-            Some(MavMessage::HEARTBEAT(h)) => {
-                if !h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) {
-                    let last = mission.len() as u16 - 1;
-                    return if last_reached == Some(last) {
-                        Ok(())
-                    } else {
-                        Err(format!("disarmed before the mission finished (last item reached: {last_reached:?})"))
-                    };
-                }
+            Some(MavMessage::HEARTBEAT(h))
+                if !h
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) =>
+            {
+                let last = mission.len() as u16 - 1;
+                return if last_reached == Some(last) {
+                    Ok(())
+                } else {
+                    Err(format!("disarmed before the mission finished (last item reached: {last_reached:?})"))
+                };
             }
             _ => {}
         }

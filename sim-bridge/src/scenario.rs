@@ -50,11 +50,22 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
         ["wind", n, e, d] => {
             let v: Result<Vec<f64>, _> = [n, e, d].iter().map(|s| s.parse::<f64>()).collect();
             match v {
-                Ok(v) if v.iter().all(|x| x.is_finite() && x.abs() <= 50.0) => Fault::Wind(Vector3::new(v[0], v[1], v[2])),
-                _ => return Err(format!("wind takes three numbers within ±50 m/s, got {:?}", &words[1..])),
+                Ok(v) if v.iter().all(|x| x.is_finite() && x.abs() <= 50.0) => {
+                    Fault::Wind(Vector3::new(v[0], v[1], v[2]))
+                }
+                _ => {
+                    return Err(format!(
+                        "wind takes three numbers within ±50 m/s, got {:?}",
+                        &words[1..]
+                    ))
+                }
             }
         }
-        _ => return Err(format!("unknown command {line:?}; expected one of: {COMMANDS}")),
+        _ => {
+            return Err(format!(
+                "unknown command {line:?}; expected one of: {COMMANDS}"
+            ))
+        }
     })
 }
 
@@ -101,7 +112,9 @@ impl Scenario {
     /// Parses a scenario file; errors name `origin`, the line and the problem.
     pub fn parse(text: &str, origin: &str) -> Result<Scenario, String> {
         let file: File = toml::from_str(text).map_err(|e| {
-            let line = e.span().map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+            let line = e.span().map_or(0, |s| {
+                text[..s.start.min(text.len())].matches('\n').count() + 1
+            });
             format!("{origin}:{line}: {}", e.message())
         })?;
         let header_lines: Vec<usize> = text
@@ -114,7 +127,10 @@ impl Scenario {
         for (i, e) in file.events.iter().enumerate() {
             let line = header_lines.get(i).copied().unwrap_or(0);
             if !(e.at_s.is_finite() && e.at_s >= 0.0) {
-                return Err(format!("{origin}:{line}: at_s must be a time of 0 s or more, got {}", e.at_s));
+                return Err(format!(
+                    "{origin}:{line}: at_s must be a time of 0 s or more, got {}",
+                    e.at_s
+                ));
             }
             let fault = parse_fault(&e.action).map_err(|why| format!("{origin}:{line}: {why}"))?;
             events.push((e.at_s, fault));
@@ -136,12 +152,30 @@ mod tests {
 
     #[test]
     fn every_command_parses_and_bad_ones_say_why() {
-        for c in ["rc kill", "rc arm", "rc lost", "rc restored", "imu lost", "imu restored", "lidar lost", "lidar restored", "gps lost", "gps restored"] {
+        for c in [
+            "rc kill",
+            "rc arm",
+            "rc lost",
+            "rc restored",
+            "imu lost",
+            "imu restored",
+            "lidar lost",
+            "lidar restored",
+            "gps lost",
+            "gps restored",
+        ] {
             assert!(parse_fault(c).is_ok(), "{c}");
         }
-        assert_eq!(parse_fault("wind 2 0 -0.5"), Ok(Fault::Wind(Vector3::new(2.0, 0.0, -0.5))));
-        assert!(parse_fault("wind 2 x 0").unwrap_err().contains("three numbers"));
-        assert!(parse_fault("rc explode").unwrap_err().contains("expected one of"));
+        assert_eq!(
+            parse_fault("wind 2 0 -0.5"),
+            Ok(Fault::Wind(Vector3::new(2.0, 0.0, -0.5)))
+        );
+        assert!(parse_fault("wind 2 x 0")
+            .unwrap_err()
+            .contains("three numbers"));
+        assert!(parse_fault("rc explode")
+            .unwrap_err()
+            .contains("expected one of"));
     }
 
     #[test]
@@ -152,7 +186,8 @@ mod tests {
         assert_eq!(s.due(2.0), vec![Fault::Wind(Vector3::new(1.0, 0.0, 0.0))]);
         assert_eq!(s.due(2.0), vec![]);
         assert_eq!(s.due(5.0), vec![Fault::RcLost]);
-        let bad = "[[events]]\nat_s = 1.0\ndo = \"rc lost\"\n[[events]]\nat_s = 2.0\ndo = \"imu melt\"\n";
+        let bad =
+            "[[events]]\nat_s = 1.0\ndo = \"rc lost\"\n[[events]]\nat_s = 2.0\ndo = \"imu melt\"\n";
         let e = Scenario::parse(bad, "s.toml").unwrap_err();
         assert!(e.starts_with("s.toml:4:") && e.contains("imu melt"), "{e}");
         let e = Scenario::parse("[[events]]\nat_s = -1\ndo = \"rc lost\"\n", "s.toml").unwrap_err();

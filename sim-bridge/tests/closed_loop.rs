@@ -7,19 +7,41 @@ use sim_bridge::experiments as ex;
 #[test]
 fn hover_60_s_holds_attitude_and_altitude() {
     let h = ex::hover(60.0, 11);
-    println!("hover: attitude RMS {:.3} deg, altitude RMS {:.4} m, horizontal RMS {:.4} m", h.attitude_rms_deg, h.altitude_rms_m, h.horizontal_rms_m);
-    assert!(h.attitude_rms_deg < 0.5, "attitude RMS {:.3} deg", h.attitude_rms_deg);
-    assert!(h.altitude_rms_m < 0.01, "altitude RMS {:.4} m", h.altitude_rms_m);
-    assert!(h.horizontal_rms_m < 0.1, "horizontal RMS {:.4} m", h.horizontal_rms_m);
+    println!(
+        "hover: attitude RMS {:.3} deg, altitude RMS {:.4} m, horizontal RMS {:.4} m",
+        h.attitude_rms_deg, h.altitude_rms_m, h.horizontal_rms_m
+    );
+    assert!(
+        h.attitude_rms_deg < 0.5,
+        "attitude RMS {:.3} deg",
+        h.attitude_rms_deg
+    );
+    assert!(
+        h.altitude_rms_m < 0.01,
+        "altitude RMS {:.4} m",
+        h.altitude_rms_m
+    );
+    assert!(
+        h.horizontal_rms_m < 0.1,
+        "horizontal RMS {:.4} m",
+        h.horizontal_rms_m
+    );
 }
 
 fn check_pitch_step(yaw_deg: f64) {
     let p = ex::pitch_step(yaw_deg, 10.0, 12);
-    println!("pitch step at yaw {yaw_deg}: rise {:.3} s, overshoot {:.2} %, final {:.3}", p.rise_s, p.overshoot_pct, p.final_fraction);
+    println!(
+        "pitch step at yaw {yaw_deg}: rise {:.3} s, overshoot {:.2} %, final {:.3}",
+        p.rise_s, p.overshoot_pct, p.final_fraction
+    );
     assert!(p.rise_s <= 0.3, "rise {:.3} s", p.rise_s);
     assert!(p.overshoot_pct <= 5.0, "overshoot {:.2} %", p.overshoot_pct);
     // The residual is the estimator's tilt error, not the controller's.
-    assert!((p.final_fraction - 1.0).abs() < 0.1, "settled at {:.3} of the step", p.final_fraction);
+    assert!(
+        (p.final_fraction - 1.0).abs() < 0.1,
+        "settled at {:.3} of the step",
+        p.final_fraction
+    );
 }
 
 #[test]
@@ -40,10 +62,21 @@ fn pitch_step_10_deg_at_yaw_170() {
 #[test]
 fn altitude_mission_takeoff_hold_land() {
     let m = ex::altitude_mission(13);
-    println!("mission: hold max error {:.4} m, touchdown {:.3} m/s, duration {:.2} s", m.hold_max_error_m, m.touchdown_speed_m_s, m.duration_s);
+    println!(
+        "mission: hold max error {:.4} m, touchdown {:.3} m/s, duration {:.2} s",
+        m.hold_max_error_m, m.touchdown_speed_m_s, m.duration_s
+    );
     assert!(m.disarmed, "did not land and disarm");
-    assert!(m.hold_max_error_m <= 0.02, "hold error {:.4} m", m.hold_max_error_m);
-    assert!(m.touchdown_speed_m_s < 0.3, "touchdown {:.3} m/s", m.touchdown_speed_m_s);
+    assert!(
+        m.hold_max_error_m <= 0.02,
+        "hold error {:.4} m",
+        m.hold_max_error_m
+    );
+    assert!(
+        m.touchdown_speed_m_s < 0.3,
+        "touchdown {:.3} m/s",
+        m.touchdown_speed_m_s
+    );
     assert!(m.duration_s < 15.0, "took {:.1} s", m.duration_s);
 }
 
@@ -55,16 +88,24 @@ fn check_position_step(yaw_deg: f64) {
         "position step at yaw {yaw_deg}, noise off: north rise {:.2} s overshoot {:.2} %, up rise {:.2} s overshoot {:.2} %",
         clean.north.rise_s, clean.north.overshoot_pct, clean.up.rise_s, clean.up.overshoot_pct
     );
-    assert!(clean.north.overshoot_pct < 1.5 && clean.up.overshoot_pct < 1.5, "overshoot without noise");
+    assert!(
+        clean.north.overshoot_pct < 1.5 && clean.up.overshoot_pct < 1.5,
+        "overshoot without noise"
+    );
     // With noise the peak stays within the hover wander (2 cm RMS).
     let p = ex::position_step(yaw_deg, 14, true);
     println!(
         "position step at yaw {yaw_deg}: north rise {:.2} s overshoot {:.2} %, up rise {:.2} s overshoot {:.2} %, max tilt {:.1} deg",
         p.north.rise_s, p.north.overshoot_pct, p.up.rise_s, p.up.overshoot_pct, p.max_tilt_deg
     );
-    assert!(p.north.overshoot_pct < 3.0 && p.up.overshoot_pct < 3.0, "overshoot with noise");
+    assert!(
+        p.north.overshoot_pct < 3.0 && p.up.overshoot_pct < 3.0,
+        "overshoot with noise"
+    );
     assert!(p.north.rise_s < 4.0 && p.up.rise_s < 4.0);
-    assert!((p.north.final_fraction - 1.0).abs() < 0.05 && (p.up.final_fraction - 1.0).abs() < 0.05);
+    assert!(
+        (p.north.final_fraction - 1.0).abs() < 0.05 && (p.up.final_fraction - 1.0).abs() < 0.05
+    );
 }
 
 #[test]
@@ -86,10 +127,21 @@ fn position_step_at_yaw_170() {
 fn yaw_control_at_any_heading() {
     for yaw in [0.0, 90.0, 170.0, 180.0] {
         let y = ex::yaw_step(yaw, 15);
-        println!("yaw to {yaw}: final error {:.2} deg, settle {:.2} s, max tilt {:.2} deg", y.final_error_deg, y.settle_s, y.max_tilt_deg);
-        assert!(y.final_error_deg < 2.0, "yaw {yaw}: error {:.2} deg", y.final_error_deg);
+        println!(
+            "yaw to {yaw}: final error {:.2} deg, settle {:.2} s, max tilt {:.2} deg",
+            y.final_error_deg, y.settle_s, y.max_tilt_deg
+        );
+        assert!(
+            y.final_error_deg < 2.0,
+            "yaw {yaw}: error {:.2} deg",
+            y.final_error_deg
+        );
         // The report's controller rang in roll/pitch when yawed; here tilt stays small.
-        assert!(y.max_tilt_deg < 3.0, "yaw {yaw}: tilt {:.2} deg", y.max_tilt_deg);
+        assert!(
+            y.max_tilt_deg < 3.0,
+            "yaw {yaw}: tilt {:.2} deg",
+            y.max_tilt_deg
+        );
         assert!(y.settle_s < 8.0, "yaw {yaw}: settle {:.2} s", y.settle_s);
     }
 }
@@ -97,7 +149,14 @@ fn yaw_control_at_any_heading() {
 #[test]
 fn gust_of_2_m_s_is_rejected() {
     let g = ex::gust(2.0, 16);
-    println!("gust: max deviation {:.3} m, after 5 s {:.3} m, max tilt {:.1} deg", g.max_deviation_m, g.final_deviation_m, g.max_tilt_deg);
+    println!(
+        "gust: max deviation {:.3} m, after 5 s {:.3} m, max tilt {:.1} deg",
+        g.max_deviation_m, g.final_deviation_m, g.max_tilt_deg
+    );
     assert!(g.max_deviation_m < 0.3, "blown {:.3} m", g.max_deviation_m);
-    assert!(g.final_deviation_m < 0.05, "did not return: {:.3} m", g.final_deviation_m);
+    assert!(
+        g.final_deviation_m < 0.05,
+        "did not return: {:.3} m",
+        g.final_deviation_m
+    );
 }

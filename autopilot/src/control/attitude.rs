@@ -134,7 +134,9 @@ impl AttitudeLqr {
 
     pub fn set_integrator(&mut self, integrator: AttitudeIntegrator) {
         self.integrator = integrator;
-        self.integral_n_m = self.integral_n_m.map(|v| v.clamp(-integrator.limit_n_m, integrator.limit_n_m));
+        self.integral_n_m = self
+            .integral_n_m
+            .map(|v| v.clamp(-integrator.limit_n_m, integrator.limit_n_m));
     }
 
     pub fn reset_integrator(&mut self) {
@@ -171,8 +173,10 @@ impl AttitudeLqr {
         }
         let mut x = SMatrix::<f64, 7, 1>::zeros();
         x[0] = q_e[0] - 1.0;
-        x.fixed_view_mut::<3, 1>(1, 0).copy_from(&q_e.fixed_rows::<3>(1));
-        x.fixed_view_mut::<3, 1>(4, 0).copy_from(&(rate_rad_s - rate_ref_rad_s));
+        x.fixed_view_mut::<3, 1>(1, 0)
+            .copy_from(&q_e.fixed_rows::<3>(1));
+        x.fixed_view_mut::<3, 1>(4, 0)
+            .copy_from(&(rate_rad_s - rate_ref_rad_s));
         let u = -self.gain * x;
         // Small-angle error vector, rad: 2·vec(q_e).
         let err_rad = 2.0 * Vector3::new(q_e[1], q_e[2], q_e[3]);
@@ -195,7 +199,10 @@ fn weight_matrices(w: &AttitudeWeights) -> (SMatrix<f64, 7, 7>, SMatrix<f64, 4, 
         w.q_rate,
         w.q_rate,
     ]);
-    (SMatrix::from_diagonal(&diag), SMatrix::<f64, 4, 4>::identity() * w.r)
+    (
+        SMatrix::from_diagonal(&diag),
+        SMatrix::<f64, 4, 4>::identity() * w.r,
+    )
 }
 
 fn hover_gain(
@@ -203,7 +210,11 @@ fn hover_gain(
     q_mat: &SMatrix<f64, 7, 7>,
     r_mat: &SMatrix<f64, 4, 4>,
 ) -> Result<Gain, CareError> {
-    let (a, b) = linearize(&Vector4::new(1.0, 0.0, 0.0, 0.0), &Vector3::zeros(), inertia);
+    let (a, b) = linearize(
+        &Vector4::new(1.0, 0.0, 0.0, 0.0),
+        &Vector3::zeros(),
+        inertia,
+    );
     lqr::<7, 4, 14>(&a, &b, q_mat, r_mat).map(|(k, _)| k)
 }
 
@@ -218,8 +229,16 @@ mod tests {
     fn defaults() -> AttitudeLqr {
         AttitudeLqr::new(
             report_inertia(),
-            AttitudeWeights { q_ang: 40.0, q_rate: 0.05, q_yaw_scale: 1.0, r: 0.1 },
-            AttitudeIntegrator { gain: 0.0, limit_n_m: 0.1 },
+            AttitudeWeights {
+                q_ang: 40.0,
+                q_rate: 0.05,
+                q_yaw_scale: 1.0,
+                r: 0.1,
+            },
+            AttitudeIntegrator {
+                gain: 0.0,
+                limit_n_m: 0.1,
+            },
         )
         .unwrap()
     }
@@ -228,7 +247,14 @@ mod tests {
     fn roll_error_gives_restoring_roll_torque_only() {
         let mut c = defaults();
         let q = UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0);
-        let tau = c.update(&q, &Vector3::zeros(), &UnitQuaternion::identity(), &Vector3::zeros(), 0.001, false);
+        let tau = c.update(
+            &q,
+            &Vector3::zeros(),
+            &UnitQuaternion::identity(),
+            &Vector3::zeros(),
+            0.001,
+            false,
+        );
         assert!(tau.x < -0.1, "rolled right must torque left: {tau}");
         assert!(tau.y.abs() < 1e-9 && tau.z.abs() < 1e-9, "{tau}");
     }
@@ -242,9 +268,19 @@ mod tests {
         let mut first = None;
         for yaw_deg in [0.0_f64, 90.0, 170.0, 180.0] {
             let q_ref = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians());
-            let tau = c.update(&(q_ref * err), &rate, &q_ref, &Vector3::zeros(), 0.001, false);
+            let tau = c.update(
+                &(q_ref * err),
+                &rate,
+                &q_ref,
+                &Vector3::zeros(),
+                0.001,
+                false,
+            );
             let first = *first.get_or_insert(tau);
-            assert!((tau - first).norm() < 1e-9, "yaw {yaw_deg}: {tau} vs {first}");
+            assert!(
+                (tau - first).norm() < 1e-9,
+                "yaw {yaw_deg}: {tau} vs {first}"
+            );
         }
     }
 
@@ -259,18 +295,30 @@ mod tests {
         assert!((k[(0, 1)] / 2.0 - k_theta).abs() < 1e-6, "{}", k[(0, 1)]);
         let j = 0.081;
         let k_omega = (0.05 / 0.1 + 2.0 * k_theta * j).sqrt();
-        assert!((k[(0, 4)] - k_omega).abs() < 1e-6, "{} vs {k_omega}", k[(0, 4)]);
+        assert!(
+            (k[(0, 4)] - k_omega).abs() < 1e-6,
+            "{} vs {k_omega}",
+            k[(0, 4)]
+        );
     }
 
     #[test]
     fn refused_weights_keep_old_gains() {
         let mut c = defaults();
         let before = *c.gain();
-        let bad = AttitudeWeights { q_ang: 40.0, q_rate: 0.05, q_yaw_scale: 1.0, r: -1.0 };
+        let bad = AttitudeWeights {
+            q_ang: 40.0,
+            q_rate: 0.05,
+            q_yaw_scale: 1.0,
+            r: -1.0,
+        };
         assert!(c.set_weights(bad).is_err());
         assert_eq!(*c.gain(), before);
         assert_eq!(c.weights().r, 0.1);
-        let stiffer = AttitudeWeights { q_ang: 160.0, ..c.weights() };
+        let stiffer = AttitudeWeights {
+            q_ang: 160.0,
+            ..c.weights()
+        };
         c.set_weights(stiffer).unwrap();
         assert!(c.gain()[(0, 1)] > 1.9 * before[(0, 1)]);
     }
@@ -280,7 +328,10 @@ mod tests {
         let q_ref = UnitQuaternion::identity();
         let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 3.0);
         let minus_q = UnitQuaternion::new_unchecked(-q.into_inner());
-        assert_eq!(error_quaternion(&q, &q_ref), error_quaternion(&minus_q, &q_ref));
+        assert_eq!(
+            error_quaternion(&q, &q_ref),
+            error_quaternion(&minus_q, &q_ref)
+        );
         assert!(error_quaternion(&q, &q_ref)[0] >= 0.0);
     }
 
@@ -288,8 +339,16 @@ mod tests {
     fn integrator_removes_a_constant_disturbance_direction() {
         let mut c = AttitudeLqr::new(
             report_inertia(),
-            AttitudeWeights { q_ang: 40.0, q_rate: 0.05, q_yaw_scale: 1.0, r: 0.1 },
-            AttitudeIntegrator { gain: 0.5, limit_n_m: 0.05 },
+            AttitudeWeights {
+                q_ang: 40.0,
+                q_rate: 0.05,
+                q_yaw_scale: 1.0,
+                r: 0.1,
+            },
+            AttitudeIntegrator {
+                gain: 0.5,
+                limit_n_m: 0.05,
+            },
         )
         .unwrap();
         let q = UnitQuaternion::from_euler_angles(0.0, 0.02, 0.0);
@@ -303,6 +362,11 @@ mod tests {
         // Integrated to its limit in the restoring direction.
         let mut d = defaults();
         let no_int = d.update(&q, &Vector3::zeros(), &id, &Vector3::zeros(), 0.001, false);
-        assert!((tau.y - no_int.y + 0.05).abs() < 1e-9, "{} {}", tau.y, no_int.y);
+        assert!(
+            (tau.y - no_int.y + 0.05).abs() < 1e-9,
+            "{} {}",
+            tau.y,
+            no_int.y
+        );
     }
 }

@@ -51,11 +51,9 @@ impl Mixer {
     pub fn wrench(&self, thrust_n: &[f64; 4]) -> (f64, Vector3<f64>) {
         let mut total = 0.0;
         let mut tau = Vector3::zeros();
-        for i in 0..4 {
-            let (x, y) = self.pos_m[i];
-            let t = thrust_n[i];
+        for ((&(x, y), &spin), &t) in self.pos_m.iter().zip(&self.spin).zip(thrust_n) {
             total += t;
-            tau += Vector3::new(-y * t, x * t, -self.spin[i] * self.torque_per_thrust_m * t);
+            tau += Vector3::new(-y * t, x * t, -spin * self.torque_per_thrust_m * t);
         }
         (total, tau)
     }
@@ -88,7 +86,11 @@ impl Mixer {
         let wanted = thrust_n / 4.0;
         let (c_lo, c_hi) = (lo - rp_min, hi - rp_max);
         // After scaling the two bounds meet; rounding may cross them.
-        let collective = if c_lo >= c_hi { 0.5 * (c_lo + c_hi) } else { wanted.clamp(c_lo, c_hi) };
+        let collective = if c_lo >= c_hi {
+            0.5 * (c_lo + c_hi)
+        } else {
+            wanted.clamp(c_lo, c_hi)
+        };
         saturated |= (collective - wanted).abs() > 1e-12;
         // Yaw last, scaled down to the headroom that is left.
         let mut k: f64 = 1.0;
@@ -103,7 +105,11 @@ impl Mixer {
         let k = k.clamp(0.0, 1.0);
         saturated |= k < 1.0;
 
-        let mut out = MixOutput { thrust_n: [0.0; 4], pw_us: [0.0; 4], saturated };
+        let mut out = MixOutput {
+            thrust_n: [0.0; 4],
+            pw_us: [0.0; 4],
+            saturated,
+        };
         for i in 0..4 {
             let t = (collective + rp[i] + k * yaw[i]).clamp(lo, hi);
             out.thrust_n[i] = t;
@@ -114,7 +120,10 @@ impl Mixer {
 }
 
 fn min_max(v: &[f64; 4]) -> (f64, f64) {
-    v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)))
+    v.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        })
 }
 
 #[cfg(test)]
@@ -132,7 +141,10 @@ mod tests {
         let out = m.mix(9.8, &tau);
         assert!(!out.saturated);
         let (t, got) = m.wrench(&out.thrust_n);
-        assert!((t - 9.8).abs() < 1e-12 && (got - tau).norm() < 1e-12, "{t} {got}");
+        assert!(
+            (t - 9.8).abs() < 1e-12 && (got - tau).norm() < 1e-12,
+            "{t} {got}"
+        );
     }
 
     #[test]
@@ -176,6 +188,12 @@ mod tests {
         // A roll demand beyond the rotors' range is scaled, never sign-flipped.
         let out = m.mix(9.8, &Vector3::new(50.0, 0.0, 0.0));
         let (_, got) = m.wrench(&out.thrust_n);
-        assert!(got.x > 1.0 && out.thrust_n.iter().all(|t| *t >= 0.0 && *t <= m.max_rotor_thrust_n() + 1e-12));
+        assert!(
+            got.x > 1.0
+                && out
+                    .thrust_n
+                    .iter()
+                    .all(|t| *t >= 0.0 && *t <= m.max_rotor_thrust_n() + 1e-12)
+        );
     }
 }

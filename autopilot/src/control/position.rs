@@ -59,9 +59,20 @@ pub fn axis_gains(mass_kg: f64, w: &PositionWeights) -> Result<(f64, f64), CareE
 }
 
 impl PositionLqr {
-    pub fn new(mass_kg: f64, weights: PositionWeights, limits: PositionLimits) -> Result<Self, CareError> {
+    pub fn new(
+        mass_kg: f64,
+        weights: PositionWeights,
+        limits: PositionLimits,
+    ) -> Result<Self, CareError> {
         let (k_pos, k_vel) = axis_gains(mass_kg, &weights)?;
-        Ok(PositionLqr { mass_kg, weights, limits, k_pos, k_vel, integral_m_s2: Vector3::zeros() })
+        Ok(PositionLqr {
+            mass_kg,
+            weights,
+            limits,
+            k_pos,
+            k_vel,
+            integral_m_s2: Vector3::zeros(),
+        })
     }
 
     /// Live weight change; refused weights keep the old gains.
@@ -101,7 +112,11 @@ impl PositionLqr {
     ) -> Vector3<f64> {
         let lqr_acc = -(self.k_pos * pos_err_m + self.k_vel * vel_err_m_s) / self.mass_kg;
         // Integrate only when settled: the tail of a step must not wind it up into overshoot.
-        if integrate && self.limits.i_gain > 0.0 && pos_err_m.norm() < 0.05 && vel_err_m_s.norm() < 0.05 {
+        if integrate
+            && self.limits.i_gain > 0.0
+            && pos_err_m.norm() < 0.05
+            && vel_err_m_s.norm() < 0.05
+        {
             self.integral_m_s2 -= self.limits.i_gain * pos_err_m * dt_s;
             self.integral_m_s2 = self.integral_m_s2.map(|v| v.clamp(-1.0, 1.0));
         }
@@ -110,10 +125,18 @@ impl PositionLqr {
 
     /// Thrust vector for an acceleration command, with tilt and vertical limits, turned
     /// into a reference attitude with heading `yaw_rad` and a collective thrust.
-    pub fn thrust_setpoint(&self, accel_ned_m_s2: &Vector3<f64>, yaw_rad: f64, q_now: &UnitQuaternion<f64>) -> ThrustSetpoint {
+    pub fn thrust_setpoint(
+        &self,
+        accel_ned_m_s2: &Vector3<f64>,
+        yaw_rad: f64,
+        q_now: &UnitQuaternion<f64>,
+    ) -> ThrustSetpoint {
         let lim = &self.limits;
         let mut acc = *accel_ned_m_s2;
-        acc.z = acc.z.clamp(-lim.max_acc_z_m_s2, lim.max_acc_z_m_s2.min(0.8 * GRAVITY_M_S2));
+        acc.z = acc.z.clamp(
+            -lim.max_acc_z_m_s2,
+            lim.max_acc_z_m_s2.min(0.8 * GRAVITY_M_S2),
+        );
         // Specific force the rotors must produce: f = a − g.
         let mut f = acc - Vector3::new(0.0, 0.0, GRAVITY_M_S2);
         let horiz = (f.x * f.x + f.y * f.y).sqrt();
@@ -128,7 +151,11 @@ impl PositionLqr {
         // Project onto the current body axis so a tilted vehicle does not sink or climb.
         let body_down = q_now * Vector3::z();
         let along = (-f).dot(&body_down).max(0.1 * GRAVITY_M_S2);
-        ThrustSetpoint { q_ref, thrust_n: self.mass_kg * along, accel_ned_m_s2: f + Vector3::new(0.0, 0.0, GRAVITY_M_S2) }
+        ThrustSetpoint {
+            q_ref,
+            thrust_n: self.mass_kg * along,
+            accel_ned_m_s2: f + Vector3::new(0.0, 0.0, GRAVITY_M_S2),
+        }
     }
 }
 
@@ -163,8 +190,16 @@ mod tests {
     fn ctl() -> PositionLqr {
         PositionLqr::new(
             1.0,
-            PositionWeights { q_pos: 9.0, q_vel: 10.0, r: 1.0 },
-            PositionLimits { max_tilt_rad: 25f64.to_radians(), max_acc_z_m_s2: 4.0, i_gain: 0.0 },
+            PositionWeights {
+                q_pos: 9.0,
+                q_vel: 10.0,
+                r: 1.0,
+            },
+            PositionLimits {
+                max_tilt_rad: 25f64.to_radians(),
+                max_acc_z_m_s2: 4.0,
+                i_gain: 0.0,
+            },
         )
         .unwrap()
     }
@@ -192,21 +227,39 @@ mod tests {
         let c = ctl();
         for yaw_deg in [0.0_f64, 90.0, 170.0, 180.0] {
             let yaw = yaw_deg.to_radians();
-            let sp = c.thrust_setpoint(&Vector3::new(1.0, 0.0, 0.0), yaw, &UnitQuaternion::identity());
+            let sp = c.thrust_setpoint(
+                &Vector3::new(1.0, 0.0, 0.0),
+                yaw,
+                &UnitQuaternion::identity(),
+            );
             // Thrust (−z body) must lean north.
             let thrust_dir = sp.q_ref * -Vector3::z();
-            assert!(thrust_dir.x > 0.09 && thrust_dir.y.abs() < 1e-9, "{thrust_dir}");
+            assert!(
+                thrust_dir.x > 0.09 && thrust_dir.y.abs() < 1e-9,
+                "{thrust_dir}"
+            );
             let (_, _, got_yaw) = sp.q_ref.euler_angles();
             let d = (got_yaw - yaw).rem_euclid(std::f64::consts::TAU);
             // The shortest-arc tilt about a diagonal axis moves the ZYX yaw by a second-order amount.
-            assert!(d < 1e-3 || (std::f64::consts::TAU - d) < 1e-3, "yaw {yaw_deg}: {got_yaw}");
+            assert!(
+                d < 1e-3 || (std::f64::consts::TAU - d) < 1e-3,
+                "yaw {yaw_deg}: {got_yaw}"
+            );
         }
     }
 
     #[test]
     fn tilt_is_limited() {
         let c = ctl();
-        let sp = c.thrust_setpoint(&Vector3::new(50.0, 0.0, 0.0), 0.0, &UnitQuaternion::identity());
-        assert!((sp.q_ref.angle() - 25f64.to_radians()).abs() < 1e-9, "{}", sp.q_ref.angle().to_degrees());
+        let sp = c.thrust_setpoint(
+            &Vector3::new(50.0, 0.0, 0.0),
+            0.0,
+            &UnitQuaternion::identity(),
+        );
+        assert!(
+            (sp.q_ref.angle() - 25f64.to_radians()).abs() < 1e-9,
+            "{}",
+            sp.q_ref.angle().to_degrees()
+        );
     }
 }

@@ -1,6 +1,6 @@
 //! MAVLink endpoints and microservices (heartbeat, command, parameter, mission).
 
+pub mod port;
 pub mod protocol;
 pub mod services;
 pub mod udp;
-pub mod port;

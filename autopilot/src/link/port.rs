@@ -36,14 +36,22 @@ impl MavlinkPort {
     }
 
     pub fn warn(&mut self, text: &str) {
-        self.services.statustext(MavSeverity::MAV_SEVERITY_WARNING, text, &mut self.out);
+        self.services
+            .statustext(MavSeverity::MAV_SEVERITY_WARNING, text, &mut self.out);
     }
 
     /// One pass after a control tick: inbound messages, streams, events, persistence.
     pub fn service(&mut self, core: &mut FlightCore, now_us: u64) {
         let wall_us = self.wall0.elapsed().as_micros() as u64;
         while let Ok(inb) = self.link.inbound.try_recv() {
-            self.services.handle(core, &inb.header, &inb.message, now_us, wall_us, &mut self.out);
+            self.services.handle(
+                core,
+                &inb.header,
+                &inb.message,
+                now_us,
+                wall_us,
+                &mut self.out,
+            );
         }
         self.services.poll(core, now_us, wall_us, &mut self.out);
         if self.services.take_effects().params_changed {
@@ -64,7 +72,8 @@ impl LinkPort for MavlinkPort {
             self.next_stats_us = now_us + LOOP_STATS_PERIOD_US;
             let mut text = [0u8; 50];
             let line = status.stats.status_text(&mut text).to_string();
-            self.services.statustext(MavSeverity::MAV_SEVERITY_INFO, &line, &mut self.out);
+            self.services
+                .statustext(MavSeverity::MAV_SEVERITY_INFO, &line, &mut self.out);
         }
         self.service(core, now_us);
     }
@@ -82,7 +91,10 @@ fn persistence_thread(path: PathBuf) -> std::sync::mpsc::SyncSender<String> {
                     text = newer;
                 }
                 if let Err(e) = params::write_atomic(&path, text.as_bytes()) {
-                    eprintln!("autopilot: cannot save parameters to {}: {e}", path.display());
+                    eprintln!(
+                        "autopilot: cannot save parameters to {}: {e}",
+                        path.display()
+                    );
                 }
             }
         })

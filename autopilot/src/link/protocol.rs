@@ -7,7 +7,9 @@
 
 use crate::flight::Mode;
 use crate::mission::{Mission, MissionItem};
-use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionResult, MavMissionType, MavParamType, MISSION_ITEM_INT_DATA};
+use mavlink::dialects::common::{
+    MavCmd, MavFrame, MavMissionResult, MavMissionType, MavParamType, MISSION_ITEM_INT_DATA,
+};
 use nalgebra::Vector3;
 use params::ParamKind;
 
@@ -73,7 +75,9 @@ pub enum ModeRequest {
 pub fn mode_request(main: u8, sub: u8) -> Option<ModeRequest> {
     use px4::*;
     match (main, sub) {
-        (MAIN_AUTO, AUTO_LOITER) | (MAIN_AUTO, AUTO_READY) | (MAIN_POSCTL, _) => Some(ModeRequest::Hold),
+        (MAIN_AUTO, AUTO_LOITER) | (MAIN_AUTO, AUTO_READY) | (MAIN_POSCTL, _) => {
+            Some(ModeRequest::Hold)
+        }
         (MAIN_AUTO, AUTO_MISSION) => Some(ModeRequest::Mission),
         (MAIN_AUTO, AUTO_LAND) => Some(ModeRequest::Land),
         (MAIN_AUTO, AUTO_TAKEOFF) => Some(ModeRequest::Takeoff),
@@ -159,14 +163,17 @@ impl GeoOrigin {
     /// NED position of a point with altitude above the origin (`rel_alt_m`, up).
     pub fn to_ned(&self, lat_deg: f64, lon_deg: f64, rel_alt_m: f64) -> Vector3<f64> {
         let n = (lat_deg - self.lat_deg).to_radians() * EARTH_RADIUS_M;
-        let e = (lon_deg - self.lon_deg).to_radians() * EARTH_RADIUS_M * self.lat_deg.to_radians().cos();
+        let e = (lon_deg - self.lon_deg).to_radians()
+            * EARTH_RADIUS_M
+            * self.lat_deg.to_radians().cos();
         Vector3::new(n, e, -rel_alt_m)
     }
 
     /// (lat, lon, altitude above the origin) of a NED position.
     pub fn to_global(&self, ned: &Vector3<f64>) -> (f64, f64, f64) {
         let lat = self.lat_deg + (ned.x / EARTH_RADIUS_M).to_degrees();
-        let lon = self.lon_deg + (ned.y / (EARTH_RADIUS_M * self.lat_deg.to_radians().cos())).to_degrees();
+        let lon = self.lon_deg
+            + (ned.y / (EARTH_RADIUS_M * self.lat_deg.to_radians().cos())).to_degrees();
         (lat, lon, -ned.z)
     }
 }
@@ -201,11 +208,20 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
                     m
                 }
                 MissionItem::Hold { duration_s } => {
-                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_LOITER_TIME, MavFrame::MAV_FRAME_MISSION);
+                    let mut m = item(
+                        seq,
+                        MavCmd::MAV_CMD_NAV_LOITER_TIME,
+                        MavFrame::MAV_FRAME_MISSION,
+                    );
                     m.param1 = duration_s as f32;
                     m
                 }
-                MissionItem::Waypoint { ned_m, yaw_rad, hold_s, acceptance_m } => {
+                MissionItem::Waypoint {
+                    ned_m,
+                    yaw_rad,
+                    hold_s,
+                    acceptance_m,
+                } => {
                     let mut m = item(seq, MavCmd::MAV_CMD_NAV_WAYPOINT, local);
                     m.param1 = hold_s as f32;
                     m.param2 = acceptance_m.unwrap_or(0.0) as f32;
@@ -215,7 +231,9 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
                     m.z = ned_m.z as f32;
                     m
                 }
-                MissionItem::Land => item(seq, MavCmd::MAV_CMD_NAV_LAND, MavFrame::MAV_FRAME_MISSION),
+                MissionItem::Land => {
+                    item(seq, MavCmd::MAV_CMD_NAV_LAND, MavFrame::MAV_FRAME_MISSION)
+                }
             }
         })
         .collect()
@@ -230,13 +248,27 @@ pub struct ItemRefusal {
 }
 
 /// Position of an item's x, y, z in local NED, for the frames the vehicle flies.
-fn item_position(m: &MISSION_ITEM_INT_DATA, home: Option<&GeoOrigin>) -> Result<Vector3<f64>, ItemRefusal> {
-    let refuse = |result, why| ItemRefusal { seq: m.seq, result, why };
+fn item_position(
+    m: &MISSION_ITEM_INT_DATA,
+    home: Option<&GeoOrigin>,
+) -> Result<Vector3<f64>, ItemRefusal> {
+    let refuse = |result, why| ItemRefusal {
+        seq: m.seq,
+        result,
+        why,
+    };
     #[allow(deprecated)]
     match m.frame {
-        MavFrame::MAV_FRAME_LOCAL_NED => Ok(Vector3::new(m.x as f64 * 1e-4, m.y as f64 * 1e-4, m.z as f64)),
+        MavFrame::MAV_FRAME_LOCAL_NED => Ok(Vector3::new(
+            m.x as f64 * 1e-4,
+            m.y as f64 * 1e-4,
+            m.z as f64,
+        )),
         MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
-            let home = home.ok_or(refuse(MavMissionResult::MAV_MISSION_DENIED, "global frame but home is not known yet"))?;
+            let home = home.ok_or(refuse(
+                MavMissionResult::MAV_MISSION_DENIED,
+                "global frame but home is not known yet",
+            ))?;
             Ok(home.to_ned(m.x as f64 * 1e-7, m.y as f64 * 1e-7, m.z as f64))
         }
         _ => Err(refuse(
@@ -249,41 +281,81 @@ fn item_position(m: &MISSION_ITEM_INT_DATA, home: Option<&GeoOrigin>) -> Result<
 /// One uploaded MISSION_ITEM_INT as a mission item. Take-off, land and loiter-time items
 /// ignore their position (they act where the vehicle is); `MAV_FRAME_MISSION` is accepted
 /// for them.
-pub fn item_from_mavlink(m: &MISSION_ITEM_INT_DATA, home: Option<&GeoOrigin>) -> Result<MissionItem, ItemRefusal> {
-    let refuse = |result, why| ItemRefusal { seq: m.seq, result, why };
+pub fn item_from_mavlink(
+    m: &MISSION_ITEM_INT_DATA,
+    home: Option<&GeoOrigin>,
+) -> Result<MissionItem, ItemRefusal> {
+    let refuse = |result, why| ItemRefusal {
+        seq: m.seq,
+        result,
+        why,
+    };
     let positional = m.frame != MavFrame::MAV_FRAME_MISSION;
     match m.command {
         MavCmd::MAV_CMD_NAV_TAKEOFF => {
-            let alt = if positional { -item_position(m, home)?.z } else { m.z as f64 };
+            let alt = if positional {
+                -item_position(m, home)?.z
+            } else {
+                m.z as f64
+            };
             if !(alt.is_finite() && alt > 0.0) {
-                return Err(refuse(MavMissionResult::MAV_MISSION_INVALID_PARAM7, "take-off altitude must be above 0"));
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM7,
+                    "take-off altitude must be above 0",
+                ));
             }
             Ok(MissionItem::Takeoff { alt_m: alt })
         }
         MavCmd::MAV_CMD_NAV_WAYPOINT => {
             if !positional {
-                return Err(refuse(MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME, "a waypoint needs a position frame"));
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+                    "a waypoint needs a position frame",
+                ));
             }
             let ned_m = item_position(m, home)?;
-            let hold_s = if m.param1.is_finite() { m.param1.max(0.0) as f64 } else { 0.0 };
+            let hold_s = if m.param1.is_finite() {
+                m.param1.max(0.0) as f64
+            } else {
+                0.0
+            };
             let acceptance_m = (m.param2.is_finite() && m.param2 > 0.0).then_some(m.param2 as f64);
             let yaw_rad = m.param4.is_finite().then(|| (m.param4 as f64).to_radians());
-            Ok(MissionItem::Waypoint { ned_m, yaw_rad, hold_s, acceptance_m })
+            Ok(MissionItem::Waypoint {
+                ned_m,
+                yaw_rad,
+                hold_s,
+                acceptance_m,
+            })
         }
         MavCmd::MAV_CMD_NAV_LOITER_TIME => {
             if !(m.param1.is_finite() && m.param1 >= 0.0) {
-                return Err(refuse(MavMissionResult::MAV_MISSION_INVALID_PARAM1, "loiter time must be 0 s or more"));
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                    "loiter time must be 0 s or more",
+                ));
             }
-            Ok(MissionItem::Hold { duration_s: m.param1 as f64 })
+            Ok(MissionItem::Hold {
+                duration_s: m.param1 as f64,
+            })
         }
         MavCmd::MAV_CMD_NAV_LAND => Ok(MissionItem::Land),
-        _ => Err(refuse(MavMissionResult::MAV_MISSION_UNSUPPORTED, "command not supported in missions")),
+        _ => Err(refuse(
+            MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            "command not supported in missions",
+        )),
     }
 }
 
 /// A whole uploaded list as a checked mission; the first refusal wins.
-pub fn items_to_mission(items: &[MISSION_ITEM_INT_DATA], home: Option<&GeoOrigin>) -> Result<Mission, ItemRefusal> {
-    let parsed = items.iter().map(|m| item_from_mavlink(m, home)).collect::<Result<Vec<_>, _>>()?;
+pub fn items_to_mission(
+    items: &[MISSION_ITEM_INT_DATA],
+    home: Option<&GeoOrigin>,
+) -> Result<Mission, ItemRefusal> {
+    let parsed = items
+        .iter()
+        .map(|m| item_from_mavlink(m, home))
+        .collect::<Result<Vec<_>, _>>()?;
     Mission::new(parsed).map_err(|e| {
         let seq = match e {
             crate::mission::MissionError::BadItem { index, .. } => index as u16,
@@ -293,7 +365,11 @@ pub fn items_to_mission(items: &[MISSION_ITEM_INT_DATA], home: Option<&GeoOrigin
             crate::mission::MissionError::TooLong { .. } => MavMissionResult::MAV_MISSION_NO_SPACE,
             _ => MavMissionResult::MAV_MISSION_INVALID,
         };
-        ItemRefusal { seq, result, why: "the mission fails its checks" }
+        ItemRefusal {
+            seq,
+            result,
+            why: "the mission fails its checks",
+        }
     })
 }
 
@@ -304,9 +380,15 @@ mod tests {
     #[test]
     fn px4_modes_round_trip() {
         assert_eq!(custom_mode(Mode::Mission), 0x0404_0000);
-        assert_eq!(px4::split(custom_mode(Mode::Land)), (px4::MAIN_AUTO, px4::AUTO_LAND));
+        assert_eq!(
+            px4::split(custom_mode(Mode::Land)),
+            (px4::MAIN_AUTO, px4::AUTO_LAND)
+        );
         assert_eq!(mode_name(custom_mode(Mode::Idle)), "Hold");
-        assert_eq!(mode_request(px4::MAIN_AUTO, px4::AUTO_MISSION), Some(ModeRequest::Mission));
+        assert_eq!(
+            mode_request(px4::MAIN_AUTO, px4::AUTO_MISSION),
+            Some(ModeRequest::Mission)
+        );
         assert_eq!(mode_request(px4::MAIN_MANUAL, 0), None);
     }
 
@@ -315,9 +397,18 @@ mod tests {
         let raw = encode_param(ParamKind::Int32, 1.0);
         assert_eq!(raw.to_bits(), 1);
         assert_eq!(decode_param(MavParamType::MAV_PARAM_TYPE_INT32, raw), 1.0);
-        assert_eq!(decode_param(MavParamType::MAV_PARAM_TYPE_REAL32, encode_param(ParamKind::Real32, 0.25)), 0.25);
+        assert_eq!(
+            decode_param(
+                MavParamType::MAV_PARAM_TYPE_REAL32,
+                encode_param(ParamKind::Real32, 0.25)
+            ),
+            0.25
+        );
         assert_eq!(param_name(&param_id("ATT_LQR_R")), "ATT_LQR_R");
-        assert_eq!(param_name(&param_id("SIXTEEN_CHARS_AB")), "SIXTEEN_CHARS_AB");
+        assert_eq!(
+            param_name(&param_id("SIXTEEN_CHARS_AB")),
+            "SIXTEEN_CHARS_AB"
+        );
     }
 
     #[test]
@@ -325,41 +416,83 @@ mod tests {
         let m = Mission::new(vec![
             MissionItem::Takeoff { alt_m: 0.4 },
             MissionItem::Hold { duration_s: 2.0 },
-            MissionItem::Waypoint { ned_m: Vector3::new(1.0, -2.0, -1.5), yaw_rad: Some(0.5), hold_s: 1.0, acceptance_m: Some(0.2) },
+            MissionItem::Waypoint {
+                ned_m: Vector3::new(1.0, -2.0, -1.5),
+                yaw_rad: Some(0.5),
+                hold_s: 1.0,
+                acceptance_m: Some(0.2),
+            },
             MissionItem::Land,
         ])
         .unwrap();
         let items = mission_to_items(&m);
         let back = items_to_mission(&items, None).unwrap();
-        let MissionItem::Waypoint { ned_m, yaw_rad, .. } = back.items()[2] else { panic!() };
+        let MissionItem::Waypoint { ned_m, yaw_rad, .. } = back.items()[2] else {
+            panic!()
+        };
         assert!((ned_m - Vector3::new(1.0, -2.0, -1.5)).norm() < 1e-6);
         assert!((yaw_rad.unwrap() - 0.5).abs() < 1e-6);
-        assert_eq!(back.items()[0], MissionItem::Takeoff { alt_m: 0.4000000059604645 });
+        assert_eq!(
+            back.items()[0],
+            MissionItem::Takeoff {
+                alt_m: 0.4000000059604645
+            }
+        );
     }
 
     #[test]
     fn global_items_need_home_and_convert() {
-        let home = GeoOrigin { lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0 };
-        let mut wp = item(0, MavCmd::MAV_CMD_NAV_WAYPOINT, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT);
+        let home = GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        };
+        let mut wp = item(
+            0,
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        );
         let (lat, lon, _) = home.to_global(&Vector3::new(10.0, 5.0, 0.0));
         wp.x = (lat * 1e7).round() as i32;
         wp.y = (lon * 1e7).round() as i32;
         wp.z = 3.0;
-        assert_eq!(item_from_mavlink(&wp, None).unwrap_err().result, MavMissionResult::MAV_MISSION_DENIED);
-        let MissionItem::Waypoint { ned_m, .. } = item_from_mavlink(&wp, Some(&home)).unwrap() else { panic!() };
-        assert!((ned_m - Vector3::new(10.0, 5.0, -3.0)).norm() < 0.02, "{ned_m}");
+        assert_eq!(
+            item_from_mavlink(&wp, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_DENIED
+        );
+        let MissionItem::Waypoint { ned_m, .. } = item_from_mavlink(&wp, Some(&home)).unwrap()
+        else {
+            panic!()
+        };
+        assert!(
+            (ned_m - Vector3::new(10.0, 5.0, -3.0)).norm() < 0.02,
+            "{ned_m}"
+        );
     }
 
     #[test]
     fn unflyable_items_are_refused_with_the_right_code() {
         let mut m = item(3, MavCmd::MAV_CMD_DO_SET_SERVO, MavFrame::MAV_FRAME_MISSION);
-        assert_eq!(item_from_mavlink(&m, None).unwrap_err().result, MavMissionResult::MAV_MISSION_UNSUPPORTED);
+        assert_eq!(
+            item_from_mavlink(&m, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_UNSUPPORTED
+        );
         m.command = MavCmd::MAV_CMD_NAV_WAYPOINT;
         m.frame = MavFrame::MAV_FRAME_BODY_FRD;
         let e = item_from_mavlink(&m, None).unwrap_err();
-        assert_eq!((e.seq, e.result), (3, MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME));
-        let mut t = item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!(
+            (e.seq, e.result),
+            (3, MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME)
+        );
+        let mut t = item(
+            0,
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            MavFrame::MAV_FRAME_LOCAL_NED,
+        );
         t.z = 1.0;
-        assert_eq!(item_from_mavlink(&t, None).unwrap_err().result, MavMissionResult::MAV_MISSION_INVALID_PARAM7);
+        assert_eq!(
+            item_from_mavlink(&t, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_INVALID_PARAM7
+        );
     }
 }

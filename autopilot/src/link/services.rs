@@ -29,25 +29,30 @@ struct Stream {
 }
 
 const fn stream(id: u32, hz: u64) -> Stream {
-    Stream { id, interval_us: 1_000_000 / hz, default_us: 1_000_000 / hz, next_us: 0 }
+    Stream {
+        id,
+        interval_us: 1_000_000 / hz,
+        default_us: 1_000_000 / hz,
+        next_us: 0,
+    }
 }
 
 /// Message ids of the streams, with PX4-like default rates.
 const STREAMS: [Stream; 14] = [
-    stream(0, 1),    // HEARTBEAT
-    stream(1, 2),    // SYS_STATUS
-    stream(24, 2),   // GPS_RAW_INT
-    stream(30, 25),  // ATTITUDE
-    stream(31, 25),  // ATTITUDE_QUATERNION
-    stream(32, 10),  // LOCAL_POSITION_NED
-    stream(33, 5),   // GLOBAL_POSITION_INT
-    stream(36, 10),  // SERVO_OUTPUT_RAW
-    stream(42, 1),   // MISSION_CURRENT
-    stream(65, 5),   // RC_CHANNELS
-    stream(85, 10),  // POSITION_TARGET_LOCAL_NED
-    stream(132, 5),  // DISTANCE_SENSOR
-    stream(242, 1),  // HOME_POSITION (when known)
-    stream(245, 2),  // EXTENDED_SYS_STATE
+    stream(0, 1),   // HEARTBEAT
+    stream(1, 2),   // SYS_STATUS
+    stream(24, 2),  // GPS_RAW_INT
+    stream(30, 25), // ATTITUDE
+    stream(31, 25), // ATTITUDE_QUATERNION
+    stream(32, 10), // LOCAL_POSITION_NED
+    stream(33, 5),  // GLOBAL_POSITION_INT
+    stream(36, 10), // SERVO_OUTPUT_RAW
+    stream(42, 1),  // MISSION_CURRENT
+    stream(65, 5),  // RC_CHANNELS
+    stream(85, 10), // POSITION_TARGET_LOCAL_NED
+    stream(132, 5), // DISTANCE_SENSOR
+    stream(242, 1), // HOME_POSITION (when known)
+    stream(245, 2), // EXTENDED_SYS_STATE
 ];
 
 /// Mission protocol timing (MAVLink mission service): a request unanswered this long is
@@ -174,10 +179,20 @@ impl Services {
         for (i, chunk) in bytes.chunks(50).enumerate().take(chunks) {
             let mut buf = [0u8; 50];
             buf[..chunk.len()].copy_from_slice(chunk);
-            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity, text: buf.into(), id, chunk_seq: i as u8 }));
+            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: buf.into(),
+                id,
+                chunk_seq: i as u8,
+            }));
         }
         if bytes.is_empty() {
-            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity, text: [0u8; 50].into(), id: 0, chunk_seq: 0 }));
+            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: [0u8; 50].into(),
+                id: 0,
+                chunk_seq: 0,
+            }));
         }
     }
 
@@ -189,7 +204,13 @@ impl Services {
         }
     }
 
-    fn run(&mut self, core: &mut FlightCore, cmd: Command, now_us: u64, out: &mut Vec<MavMessage>) -> MavResult {
+    fn run(
+        &mut self,
+        core: &mut FlightCore,
+        cmd: Command,
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> MavResult {
         match core.command(cmd, now_us) {
             Ok(()) => MavResult::MAV_RESULT_ACCEPTED,
             Err(r) => self.refusal(&r, out),
@@ -208,18 +229,20 @@ impl Services {
     ) {
         let from = (header.system_id as u8, header.component_id);
         match msg {
-            MavMessage::HEARTBEAT(hb) => {
-                if hb.mavtype == MavType::MAV_TYPE_GCS {
-                    self.last_gcs_heartbeat_wall_us = Some(wall_us);
-                }
+            MavMessage::HEARTBEAT(hb) if hb.mavtype == MavType::MAV_TYPE_GCS => {
+                self.last_gcs_heartbeat_wall_us = Some(wall_us);
             }
             MavMessage::COMMAND_LONG(c) if header_target_ok(c.target_system) => {
-                let p = [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7];
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ];
                 let result = self.command(core, c.command, p, None, now_us, out);
                 out.push(cmd_ack(c.command, result, from));
             }
             MavMessage::COMMAND_INT(c) if header_target_ok(c.target_system) => {
-                let p = [c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z];
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                ];
                 let result = self.command(core, c.command, p, Some(c), now_us, out);
                 out.push(cmd_ack(c.command, result, from));
             }
@@ -236,14 +259,22 @@ impl Services {
                     Some(i) => out.push(param_value(core, i)),
                     None => {
                         let name = protocol::param_name(&r.param_id);
-                        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &format!("no parameter {name}"), out);
+                        self.statustext(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("no parameter {name}"),
+                            out,
+                        );
                     }
                 }
             }
             MavMessage::PARAM_SET(s) if header_target_ok(s.target_system) => {
                 let name = protocol::param_name(&s.param_id);
                 let Some(index) = params::index_of(&name) else {
-                    self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &format!("Param set refused: no parameter {name}"), out);
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!("Param set refused: no parameter {name}"),
+                        out,
+                    );
                     return;
                 };
                 let value = protocol::decode_param(s.param_type, s.param_value);
@@ -254,7 +285,11 @@ impl Services {
                             SetParamError::Param(p) => p.to_string(),
                             other => other.to_string(),
                         };
-                        self.statustext(MavSeverity::MAV_SEVERITY_ERROR, &format!("Param set refused: {why}"), out);
+                        self.statustext(
+                            MavSeverity::MAV_SEVERITY_ERROR,
+                            &format!("Param set refused: {why}"),
+                            out,
+                        );
                     }
                 }
                 // Accepted or refused, the answer is the value now in force.
@@ -266,11 +301,11 @@ impl Services {
             MavMessage::MISSION_ITEM_INT(item) if header_target_ok(item.target_system) => {
                 self.mission_item(core, item, from, now_us, wall_us, out);
             }
-            MavMessage::MISSION_ITEM(item) if header_target_ok(item.target_system) => {
-                // The float item is deprecated: ask for the INT form of the same item.
-                if self.upload.is_some() {
-                    out.push(request_item(item.seq, from));
-                }
+            // The float item is deprecated: ask for the INT form of the same item.
+            MavMessage::MISSION_ITEM(item)
+                if header_target_ok(item.target_system) && self.upload.is_some() =>
+            {
+                out.push(request_item(item.seq, from));
             }
             MavMessage::MISSION_REQUEST_LIST(r) if header_target_ok(r.target_system) => {
                 let count = if r.mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
@@ -312,8 +347,18 @@ impl Services {
         }
     }
 
-    fn send_item(&mut self, core: &FlightCore, seq: u16, mission_type: MavMissionType, to: (u8, u8), out: &mut Vec<MavMessage>) {
-        let items = core.mission().map(protocol::mission_to_items).unwrap_or_default();
+    fn send_item(
+        &mut self,
+        core: &FlightCore,
+        seq: u16,
+        mission_type: MavMissionType,
+        to: (u8, u8),
+        out: &mut Vec<MavMessage>,
+    ) {
+        let items = core
+            .mission()
+            .map(protocol::mission_to_items)
+            .unwrap_or_default();
         match items.get(seq as usize) {
             Some(item) if mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION => {
                 let mut item = item.clone();
@@ -322,15 +367,29 @@ impl Services {
                 item.current = (seq as usize == core.telemetry().mission_current) as u8;
                 out.push(MavMessage::MISSION_ITEM_INT(item));
             }
-            _ => out.push(mission_ack(MavMissionResult::MAV_MISSION_INVALID_SEQUENCE, to, mission_type)),
+            _ => out.push(mission_ack(
+                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+                to,
+                mission_type,
+            )),
         }
     }
 
-    fn mission_count(&mut self, core: &mut FlightCore, c: &MISSION_COUNT_DATA, from: (u8, u8), wall_us: u64, out: &mut Vec<MavMessage>) {
+    fn mission_count(
+        &mut self,
+        core: &mut FlightCore,
+        c: &MISSION_COUNT_DATA,
+        from: (u8, u8),
+        wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) {
         if c.mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
             // No geofence or rally points: an empty list is fine, anything else is not.
-            let result =
-                if c.count == 0 { MavMissionResult::MAV_MISSION_ACCEPTED } else { MavMissionResult::MAV_MISSION_UNSUPPORTED };
+            let result = if c.count == 0 {
+                MavMissionResult::MAV_MISSION_ACCEPTED
+            } else {
+                MavMissionResult::MAV_MISSION_UNSUPPORTED
+            };
             out.push(mission_ack(result, from, c.mission_type));
             return;
         }
@@ -345,10 +404,17 @@ impl Services {
         if c.count as usize > MAX_ITEMS {
             self.statustext(
                 MavSeverity::MAV_SEVERITY_ERROR,
-                &format!("Mission refused: {} items, at most {MAX_ITEMS} fit", c.count),
+                &format!(
+                    "Mission refused: {} items, at most {MAX_ITEMS} fit",
+                    c.count
+                ),
                 out,
             );
-            out.push(mission_ack(MavMissionResult::MAV_MISSION_NO_SPACE, from, c.mission_type));
+            out.push(mission_ack(
+                MavMissionResult::MAV_MISSION_NO_SPACE,
+                from,
+                c.mission_type,
+            ));
             return;
         }
         self.upload = Some(Upload {
@@ -391,14 +457,28 @@ impl Services {
         let result = match protocol::items_to_mission(&up.items, self.home.as_ref()) {
             Ok(mission) => self.store_mission(core, mission, now_us, out),
             Err(ItemRefusal { seq, result, why }) => {
-                self.statustext(MavSeverity::MAV_SEVERITY_ERROR, &format!("Mission refused: item {seq}: {why}"), out);
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_ERROR,
+                    &format!("Mission refused: item {seq}: {why}"),
+                    out,
+                );
                 result
             }
         };
-        out.push(mission_ack(result, from, MavMissionType::MAV_MISSION_TYPE_MISSION));
+        out.push(mission_ack(
+            result,
+            from,
+            MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ));
     }
 
-    fn store_mission(&mut self, core: &mut FlightCore, mission: Mission, now_us: u64, out: &mut Vec<MavMessage>) -> MavMissionResult {
+    fn store_mission(
+        &mut self,
+        core: &mut FlightCore,
+        mission: Mission,
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> MavMissionResult {
         match core.command(Command::SetMission(mission), now_us) {
             Ok(()) => MavMissionResult::MAV_MISSION_ACCEPTED,
             Err(r) => {
@@ -444,7 +524,11 @@ impl Services {
                 match protocol::mode_request(main, sub) {
                     None => {
                         let name = protocol::mode_name(protocol::px4::custom_mode(main, sub));
-                        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &format!("Mode {name} is not supported"), out);
+                        self.statustext(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("Mode {name} is not supported"),
+                            out,
+                        );
                         MavResult::MAV_RESULT_DENIED
                     }
                     Some(req) => {
@@ -464,22 +548,43 @@ impl Services {
             }
             MAV_CMD_DO_REPOSITION => {
                 let Some(c) = int else {
-                    self.statustext(MavSeverity::MAV_SEVERITY_WARNING, "DO_REPOSITION needs COMMAND_INT", out);
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "DO_REPOSITION needs COMMAND_INT",
+                        out,
+                    );
                     return MavResult::MAV_RESULT_COMMAND_INT_ONLY;
                 };
                 let Some(home) = self.home else {
-                    self.statustext(MavSeverity::MAV_SEVERITY_WARNING, "Reposition denied: home not known", out);
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Reposition denied: home not known",
+                        out,
+                    );
                     return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
                 };
                 let here = core.telemetry().target;
                 let mut pos = home.to_ned(c.x as f64 * 1e-7, c.y as f64 * 1e-7, 0.0);
-                pos.z = if c.z.is_finite() { home.alt_m - c.z as f64 } else { here.pos_ned_m.z };
+                pos.z = if c.z.is_finite() {
+                    home.alt_m - c.z as f64
+                } else {
+                    here.pos_ned_m.z
+                };
                 if c.x == 0 && c.y == 0 {
                     pos.x = here.pos_ned_m.x;
                     pos.y = here.pos_ned_m.y;
                 }
-                let yaw = if c.param4.is_finite() { (c.param4 as f64).to_radians() } else { here.yaw_rad };
-                self.run(core, Command::Reposition(PositionTarget::hold(pos, yaw)), now_us, out)
+                let yaw = if c.param4.is_finite() {
+                    (c.param4 as f64).to_radians()
+                } else {
+                    here.yaw_rad
+                };
+                self.run(
+                    core,
+                    Command::Reposition(PositionTarget::hold(pos, yaw)),
+                    now_us,
+                    out,
+                )
             }
             MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 out.push(autopilot_version());
@@ -508,7 +613,9 @@ impl Services {
                         out.push(m);
                         MavResult::MAV_RESULT_ACCEPTED
                     }
-                    None if self.streams.iter().any(|s| s.id == id) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    None if self.streams.iter().any(|s| s.id == id) => {
+                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                    }
                     None => MavResult::MAV_RESULT_UNSUPPORTED,
                 }
             }
@@ -518,7 +625,7 @@ impl Services {
                     return MavResult::MAV_RESULT_UNSUPPORTED;
                 };
                 s.interval_us = match p[1] {
-                    v if v == 0.0 => s.default_us,
+                    0.0 => s.default_us,
                     v if v < 0.0 => 0,
                     v if v.is_finite() => (v as u64).max(1000),
                     _ => return MavResult::MAV_RESULT_DENIED,
@@ -531,8 +638,16 @@ impl Services {
     }
 
     /// Streams, queued parameters, mission timeouts, flight events and the GCS-loss timer.
-    pub fn poll(&mut self, core: &mut FlightCore, now_us: u64, wall_us: u64, out: &mut Vec<MavMessage>) {
-        let gcs_age = self.last_gcs_heartbeat_wall_us.map(|t| wall_us.saturating_sub(t) as f64 * 1e-6);
+    pub fn poll(
+        &mut self,
+        core: &mut FlightCore,
+        now_us: u64,
+        wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) {
+        let gcs_age = self
+            .last_gcs_heartbeat_wall_us
+            .map(|t| wall_us.saturating_sub(t) as f64 * 1e-6);
         core.set_gcs_heartbeat_age(gcs_age, now_us);
         let events: Vec<Event> = core.drain_events().collect();
         for e in events {
@@ -548,7 +663,8 @@ impl Services {
         for i in 0..self.streams.len() {
             let s = self.streams[i];
             // The heartbeat also keeps a 1 Hz wall-clock floor: peers drop links after 3 s.
-            let wall_due = s.id == 0 && wall_us.saturating_sub(self.last_heartbeat_wall_us) >= 1_000_000;
+            let wall_due =
+                s.id == 0 && wall_us.saturating_sub(self.last_heartbeat_wall_us) >= 1_000_000;
             if (s.interval_us == 0 || now_us < s.next_us) && !wall_due {
                 continue;
             }
@@ -581,8 +697,16 @@ impl Services {
         }
         if let Some(partner) = cancelled {
             self.upload = None;
-            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, "Mission upload timed out; the old mission stays", out);
-            out.push(mission_ack(MavMissionResult::MAV_MISSION_OPERATION_CANCELLED, partner, MavMissionType::MAV_MISSION_TYPE_MISSION));
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Mission upload timed out; the old mission stays",
+                out,
+            );
+            out.push(mission_ack(
+                MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+                partner,
+                MavMissionType::MAV_MISSION_TYPE_MISSION,
+            ));
         }
     }
 
@@ -591,15 +715,27 @@ impl Services {
         match e {
             Event::Armed => self.statustext(MAV_SEVERITY_INFO, "Armed", out),
             Event::Disarmed => self.statustext(MAV_SEVERITY_INFO, "Disarmed", out),
-            Event::Killed(reason) => self.statustext(MAV_SEVERITY_EMERGENCY, &format!("Motors cut: {}", reason.as_str()), out),
+            Event::Killed(reason) => self.statustext(
+                MAV_SEVERITY_EMERGENCY,
+                &format!("Motors cut: {}", reason.as_str()),
+                out,
+            ),
             Event::TookOff => self.statustext(MAV_SEVERITY_INFO, "Takeoff detected", out),
             Event::Landed => self.statustext(MAV_SEVERITY_INFO, "Landing detected", out),
             Event::MissionItemReached(i) => {
-                out.push(MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq: i as u16 }));
+                out.push(MavMessage::MISSION_ITEM_REACHED(
+                    MISSION_ITEM_REACHED_DATA { seq: i as u16 },
+                ));
             }
             Event::MissionFinished => self.statustext(MAV_SEVERITY_INFO, "Mission finished", out),
-            Event::GcsLostLanding => self.statustext(MAV_SEVERITY_CRITICAL, "Failsafe: ground station lost, landing", out),
-            Event::GcsRegained => self.statustext(MAV_SEVERITY_INFO, "Ground station regained", out),
+            Event::GcsLostLanding => self.statustext(
+                MAV_SEVERITY_CRITICAL,
+                "Failsafe: ground station lost, landing",
+                out,
+            ),
+            Event::GcsRegained => {
+                self.statustext(MAV_SEVERITY_INFO, "Ground station regained", out)
+            }
         }
         let _ = core;
     }
@@ -677,7 +813,9 @@ impl Services {
                 })
             }
             36 => {
-                let pw = t.motor_pw_us.map(|v| v.round().clamp(0.0, u16::MAX as f64) as u16);
+                let pw = t
+                    .motor_pw_us
+                    .map(|v| v.round().clamp(0.0, u16::MAX as f64) as u16);
                 MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA {
                     time_usec: now_us as u32,
                     servo1_raw: pw[0],
@@ -772,7 +910,10 @@ impl Services {
 }
 
 fn param_value(core: &FlightCore, index: usize) -> MavMessage {
-    let (def, value) = core.params().get_index(index).expect("index within the table");
+    let (def, value) = core
+        .params()
+        .get_index(index)
+        .expect("index within the table");
     MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
         param_value: protocol::encode_param(def.kind, value),
         param_count: TABLE.len() as u16,
@@ -791,7 +932,11 @@ pub fn heartbeat(core: &FlightCore) -> MavMessage {
     if t.armed {
         base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
     }
-    let status = match (t.armed, t.last_kill.is_some() && !t.armed, core.gcs_failsafe()) {
+    let status = match (
+        t.armed,
+        t.last_kill.is_some() && !t.armed,
+        core.gcs_failsafe(),
+    ) {
         (true, _, true) => MavState::MAV_STATE_CRITICAL,
         (true, _, false) => MavState::MAV_STATE_ACTIVE,
         (false, _, _) => MavState::MAV_STATE_STANDBY,
@@ -825,7 +970,9 @@ fn sys_status(core: &FlightCore, now_us: u64) -> MavMessage {
     }
     let mut health = S::empty();
     if fresh(ages.imu_s, p.get("IMU_LOSS_T")) {
-        health |= S::MAV_SYS_STATUS_SENSOR_3D_GYRO | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL | S::MAV_SYS_STATUS_SENSOR_3D_MAG;
+        health |= S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S::MAV_SYS_STATUS_SENSOR_3D_MAG;
     }
     if fresh(ages.lidar_s, p.get("LIDAR_LOSS_T")) {
         health |= S::MAV_SYS_STATUS_SENSOR_LASER_POSITION;

@@ -30,6 +30,9 @@ pub struct Link {
     pub rejected: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
 
+/// The peers that wrote to one endpoint, with when they last did.
+type Peers = std::sync::Arc<std::sync::Mutex<Vec<(SocketAddr, std::time::Instant)>>>;
+
 /// Peers forgotten after this long without a datagram from them.
 const PEER_TIMEOUT: Duration = Duration::from_secs(10);
 /// Outbound messages waiting to be sent; beyond this, telemetry is dropped, not queued.
@@ -51,7 +54,9 @@ pub fn start(endpoints: Vec<Endpoint>) -> anyhow::Result<Link> {
     let (out_tx, mut out_rx) = tokio::sync::mpsc::channel::<MavMessage>(OUTBOUND_QUEUE);
     let rejected = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let rejected_count = rejected.clone();
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     // Bind before spawning so a taken port is reported to the caller.
     let sockets: Vec<(std::sync::Arc<UdpSocket>, Option<SocketAddr>)> = rt.block_on(async {
         let mut v = Vec::new();
@@ -63,72 +68,79 @@ pub fn start(endpoints: Vec<Endpoint>) -> anyhow::Result<Link> {
         }
         anyhow::Ok(v)
     })?;
-    std::thread::Builder::new().name("mavlink".into()).spawn(move || {
-        rt.block_on(async move {
-            let peers: Vec<std::sync::Arc<std::sync::Mutex<Vec<(SocketAddr, std::time::Instant)>>>> =
-                sockets.iter().map(|_| Default::default()).collect();
-            for (i, (sock, _)) in sockets.iter().enumerate() {
-                let sock = sock.clone();
-                let peers = peers[i].clone();
-                let in_tx = in_tx.clone();
-                let rejected = rejected_count.clone();
-                tokio::spawn(async move {
-                    let mut buf = vec![0u8; 2048];
-                    loop {
-                        let Ok((n, from)) = sock.recv_from(&mut buf).await else { continue };
-                        let frames = parse_datagram(&buf[..n]);
-                        if frames.is_empty() {
-                            rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                            continue;
-                        }
-                        {
-                            let mut p = peers.lock().expect("peer list");
-                            match p.iter_mut().find(|(a, _)| *a == from) {
-                                Some(entry) => entry.1 = std::time::Instant::now(),
-                                None => p.push((from, std::time::Instant::now())),
+    std::thread::Builder::new()
+        .name("mavlink".into())
+        .spawn(move || {
+            rt.block_on(async move {
+                let peers: Vec<Peers> = sockets.iter().map(|_| Default::default()).collect();
+                for (i, (sock, _)) in sockets.iter().enumerate() {
+                    let sock = sock.clone();
+                    let peers = peers[i].clone();
+                    let in_tx = in_tx.clone();
+                    let rejected = rejected_count.clone();
+                    tokio::spawn(async move {
+                        let mut buf = vec![0u8; 2048];
+                        loop {
+                            let Ok((n, from)) = sock.recv_from(&mut buf).await else {
+                                continue;
+                            };
+                            let frames = parse_datagram(&buf[..n]);
+                            if frames.is_empty() {
+                                rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                continue;
+                            }
+                            {
+                                let mut p = peers.lock().expect("peer list");
+                                match p.iter_mut().find(|(a, _)| *a == from) {
+                                    Some(entry) => entry.1 = std::time::Instant::now(),
+                                    None => p.push((from, std::time::Instant::now())),
+                                }
+                            }
+                            for (header, message) in frames {
+                                if in_tx.send(Inbound { header, message }).is_err() {
+                                    return;
+                                }
                             }
                         }
-                        for (header, message) in frames {
-                            if in_tx.send(Inbound { header, message }).is_err() {
-                                return;
-                            }
-                        }
-                    }
-                });
-            }
-            let mut sequence: u8 = 0;
-            let mut frame = Vec::with_capacity(300);
-            while let Some(msg) = out_rx.recv().await {
-                frame.clear();
-                let header = MavHeader {
-                    system_id: super::protocol::VEHICLE_SYSTEM_ID as u32,
-                    component_id: super::protocol::VEHICLE_COMPONENT_ID,
-                    sequence,
-                };
-                sequence = sequence.wrapping_add(1);
-                if mavlink::write_v2_msg(&mut frame, header, &msg).is_err() {
-                    continue;
+                    });
                 }
-                for (i, (sock, push_to)) in sockets.iter().enumerate() {
-                    let mut targets: Vec<SocketAddr> = {
-                        let mut p = peers[i].lock().expect("peer list");
-                        p.retain(|(_, seen)| seen.elapsed() < PEER_TIMEOUT);
-                        p.iter().map(|(a, _)| *a).collect()
+                let mut sequence: u8 = 0;
+                let mut frame = Vec::with_capacity(300);
+                while let Some(msg) = out_rx.recv().await {
+                    frame.clear();
+                    let header = MavHeader {
+                        system_id: super::protocol::VEHICLE_SYSTEM_ID as u32,
+                        component_id: super::protocol::VEHICLE_COMPONENT_ID,
+                        sequence,
                     };
-                    if let Some(d) = push_to {
-                        if !targets.contains(d) {
-                            targets.push(*d);
+                    sequence = sequence.wrapping_add(1);
+                    if mavlink::write_v2_msg(&mut frame, header, &msg).is_err() {
+                        continue;
+                    }
+                    for (i, (sock, push_to)) in sockets.iter().enumerate() {
+                        let mut targets: Vec<SocketAddr> = {
+                            let mut p = peers[i].lock().expect("peer list");
+                            p.retain(|(_, seen)| seen.elapsed() < PEER_TIMEOUT);
+                            p.iter().map(|(a, _)| *a).collect()
+                        };
+                        if let Some(d) = push_to {
+                            if !targets.contains(d) {
+                                targets.push(*d);
+                            }
+                        }
+                        for t in targets {
+                            // A peer that is not listening is not an error worth reporting.
+                            let _ = sock.send_to(&frame, t).await;
                         }
                     }
-                    for t in targets {
-                        // A peer that is not listening is not an error worth reporting.
-                        let _ = sock.send_to(&frame, t).await;
-                    }
                 }
-            }
-        });
-    })?;
-    Ok(Link { inbound: in_rx, outbound: out_tx, rejected })
+            });
+        })?;
+    Ok(Link {
+        inbound: in_rx,
+        outbound: out_tx,
+        rejected,
+    })
 }
 
 #[cfg(test)]
@@ -138,7 +150,16 @@ mod tests {
 
     fn frame(msg: &MavMessage) -> Vec<u8> {
         let mut v = Vec::new();
-        mavlink::write_v2_msg(&mut v, MavHeader { system_id: 255, component_id: 190, sequence: 7 }, msg).unwrap();
+        mavlink::write_v2_msg(
+            &mut v,
+            MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 7,
+            },
+            msg,
+        )
+        .unwrap();
         v
     }
 
@@ -154,7 +175,10 @@ mod tests {
         let mut corrupt = good.clone();
         let mid = corrupt.len() / 2;
         corrupt[mid] ^= 0x55;
-        assert!(parse_datagram(&corrupt).is_empty(), "a bad CRC must not parse");
+        assert!(
+            parse_datagram(&corrupt).is_empty(),
+            "a bad CRC must not parse"
+        );
         assert!(parse_datagram(&[]).is_empty());
     }
 }

@@ -71,9 +71,15 @@ fn item_line(text: &str, index: usize) -> usize {
 }
 
 pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
-    let err = |line: usize, message: String| MissionFileError { origin: origin.to_string(), line, message };
+    let err = |line: usize, message: String| MissionFileError {
+        origin: origin.to_string(),
+        line,
+        message,
+    };
     let file: FileMission = toml::from_str(text).map_err(|e| {
-        let line = e.span().map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let line = e.span().map_or(0, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        });
         err(line, e.message().to_string())
     })?;
     let items = file
@@ -82,7 +88,12 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
         .map(|item| match item {
             FileItem::Takeoff { alt_m } => MissionItem::Takeoff { alt_m },
             FileItem::Hold { duration_s } => MissionItem::Hold { duration_s },
-            FileItem::Waypoint { ned_m, yaw_deg, hold_s, acceptance_m } => MissionItem::Waypoint {
+            FileItem::Waypoint {
+                ned_m,
+                yaw_deg,
+                hold_s,
+                acceptance_m,
+            } => MissionItem::Waypoint {
                 ned_m: Vector3::from(ned_m),
                 yaw_rad: yaw_deg.map(f64::to_radians),
                 hold_s,
@@ -92,7 +103,9 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
         })
         .collect();
     Mission::new(items).map_err(|e| match e {
-        MissionError::BadItem { index, why } => err(item_line(text, index), format!("item {index}: {why}")),
+        MissionError::BadItem { index, why } => {
+            err(item_line(text, index), format!("item {index}: {why}"))
+        }
         other => err(0, other.to_string()),
     })
 }
@@ -104,7 +117,12 @@ pub fn to_toml(mission: &Mission) -> String {
         .map(|item| match *item {
             MissionItem::Takeoff { alt_m } => FileItem::Takeoff { alt_m },
             MissionItem::Hold { duration_s } => FileItem::Hold { duration_s },
-            MissionItem::Waypoint { ned_m, yaw_rad, hold_s, acceptance_m } => FileItem::Waypoint {
+            MissionItem::Waypoint {
+                ned_m,
+                yaw_rad,
+                hold_s,
+                acceptance_m,
+            } => FileItem::Waypoint {
                 ned_m: ned_m.into(),
                 yaw_deg: yaw_rad.map(f64::to_degrees),
                 hold_s,
@@ -127,28 +145,45 @@ mod tests {
         let m = parse(SEED, "seed-hover.toml").unwrap();
         assert_eq!(
             m.items(),
-            &[MissionItem::Takeoff { alt_m: 0.4 }, MissionItem::Hold { duration_s: 2.0 }, MissionItem::Land]
+            &[
+                MissionItem::Takeoff { alt_m: 0.4 },
+                MissionItem::Hold { duration_s: 2.0 },
+                MissionItem::Land
+            ]
         );
         assert_eq!(parse(&to_toml(&m), "round-trip").unwrap(), m);
     }
 
     #[test]
     fn waypoint_yaw_in_degrees() {
-        let m = parse("[[items]]\nkind = \"waypoint\"\nned_m = [1.0, 0.0, -1.0]\nyaw_deg = 90.0\n", "t").unwrap();
-        let MissionItem::Waypoint { yaw_rad, ned_m, .. } = m.items()[0] else { panic!() };
+        let m = parse(
+            "[[items]]\nkind = \"waypoint\"\nned_m = [1.0, 0.0, -1.0]\nyaw_deg = 90.0\n",
+            "t",
+        )
+        .unwrap();
+        let MissionItem::Waypoint { yaw_rad, ned_m, .. } = m.items()[0] else {
+            panic!()
+        };
         assert!((yaw_rad.unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         assert_eq!(ned_m, Vector3::new(1.0, 0.0, -1.0));
     }
 
     #[test]
     fn errors_name_the_line() {
-        let e = parse("[[items]]\nkind = \"takeoff\"\nalt_m = 0.4\n[[items]]\nkind = \"jump\"\n", "m.toml").unwrap_err();
+        let e = parse(
+            "[[items]]\nkind = \"takeoff\"\nalt_m = 0.4\n[[items]]\nkind = \"jump\"\n",
+            "m.toml",
+        )
+        .unwrap_err();
         assert_eq!((e.origin.as_str(), e.line), ("m.toml", 5), "{e}");
         let e = parse("[[items]]\nkind = \"takeoff\"\nalt_m = 0.4\n\n[[items]]\nkind = \"hold\"\nduration_s = -1.0\n", "m.toml").unwrap_err();
         assert_eq!(e.line, 5, "{e}");
         assert!(e.message.contains("hold duration"), "{e}");
         let e = parse("[[items]]\nkind = \"takeoff\"\naltitude = 3\n", "m.toml").unwrap_err();
         assert!(e.message.contains("altitude") && e.line > 0, "{e}");
-        assert!(parse("items = []\n", "m.toml").unwrap_err().message.contains("empty"));
+        assert!(parse("items = []\n", "m.toml")
+            .unwrap_err()
+            .message
+            .contains("empty"));
     }
 }

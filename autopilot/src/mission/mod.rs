@@ -18,7 +18,12 @@ pub enum MissionItem {
     /// Hold the current setpoint for `duration_s` (MAV_CMD_NAV_LOITER_TIME too).
     Hold { duration_s: f64 },
     /// Fly to `ned_m` (z is down), turn to `yaw_rad` if given, wait `hold_s` once there.
-    Waypoint { ned_m: Vector3<f64>, yaw_rad: Option<f64>, hold_s: f64, acceptance_m: Option<f64> },
+    Waypoint {
+        ned_m: Vector3<f64>,
+        yaw_rad: Option<f64>,
+        hold_s: f64,
+        acceptance_m: Option<f64>,
+    },
     /// Descend at the landing speed until the vehicle reports touchdown.
     Land,
 }
@@ -48,18 +53,35 @@ impl Mission {
             return Err(MissionError::Empty);
         }
         if items.len() > MAX_ITEMS {
-            return Err(MissionError::TooLong { count: items.len(), max: MAX_ITEMS });
+            return Err(MissionError::TooLong {
+                count: items.len(),
+                max: MAX_ITEMS,
+            });
         }
         for (index, item) in items.iter().enumerate() {
-            let bad = |why: &str| Err(MissionError::BadItem { index, why: why.to_string() });
+            let bad = |why: &str| {
+                Err(MissionError::BadItem {
+                    index,
+                    why: why.to_string(),
+                })
+            };
             match *item {
-                MissionItem::Takeoff { alt_m } if !(alt_m.is_finite() && alt_m > 0.0 && alt_m <= 100.0) => {
+                MissionItem::Takeoff { alt_m }
+                    if !(alt_m.is_finite() && alt_m > 0.0 && alt_m <= 100.0) =>
+                {
                     return bad("take-off altitude must be in (0, 100] m")
                 }
-                MissionItem::Hold { duration_s } if !(duration_s.is_finite() && (0.0..=3600.0).contains(&duration_s)) => {
+                MissionItem::Hold { duration_s }
+                    if !(duration_s.is_finite() && (0.0..=3600.0).contains(&duration_s)) =>
+                {
                     return bad("hold duration must be in [0, 3600] s")
                 }
-                MissionItem::Waypoint { ned_m, yaw_rad, hold_s, acceptance_m } => {
+                MissionItem::Waypoint {
+                    ned_m,
+                    yaw_rad,
+                    hold_s,
+                    acceptance_m,
+                } => {
                     if !ned_m.iter().all(|v| v.is_finite()) || ned_m.norm() > 1000.0 {
                         return bad("waypoint must be finite and within 1000 m of home");
                     }
@@ -119,7 +141,12 @@ pub struct PositionTarget {
 
 impl PositionTarget {
     pub fn hold(pos_ned_m: Vector3<f64>, yaw_rad: f64) -> Self {
-        PositionTarget { pos_ned_m, vel_ned_m_s: Vector3::zeros(), acc_ned_m_s2: Vector3::zeros(), yaw_rad }
+        PositionTarget {
+            pos_ned_m,
+            vel_ned_m_s: Vector3::zeros(),
+            acc_ned_m_s2: Vector3::zeros(),
+            yaw_rad,
+        }
     }
 }
 
@@ -190,14 +217,23 @@ impl Leg {
         let t = now_us.saturating_sub(self.t0_us) as f64 * 1e-6;
         let delta = self.to - self.from;
         let dist = delta.norm();
-        let dir = if dist > 1e-9 { delta / dist } else { Vector3::zeros() };
+        let dir = if dist > 1e-9 {
+            delta / dist
+        } else {
+            Vector3::zeros()
+        };
         let (s, v, a) = trapezoid(dist, self.speed_m_s, accel, t);
         let dyaw = wrap_pi(self.yaw_to - self.yaw_from);
         let yaw_done = (yaw_rate * t).min(dyaw.abs());
         let yaw = wrap_pi(self.yaw_from + yaw_done * dyaw.signum());
         let done = s >= dist && yaw_done >= dyaw.abs();
         (
-            PositionTarget { pos_ned_m: self.from + dir * s, vel_ned_m_s: dir * v, acc_ned_m_s2: dir * a, yaw_rad: yaw },
+            PositionTarget {
+                pos_ned_m: self.from + dir * s,
+                vel_ned_m_s: dir * v,
+                acc_ned_m_s2: dir * a,
+                yaw_rad: yaw,
+            },
             done,
         )
     }
@@ -205,7 +241,11 @@ impl Leg {
 
 fn wrap_pi(a: f64) -> f64 {
     let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    if w <= -std::f64::consts::PI { w + std::f64::consts::TAU } else { w }
+    if w <= -std::f64::consts::PI {
+        w + std::f64::consts::TAU
+    } else {
+        w
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -213,7 +253,10 @@ enum Phase {
     /// Flying the leg toward the item's target.
     Moving(Leg),
     /// Target reached; holding until `until_us`.
-    Holding { target: PositionTarget, until_us: u64 },
+    Holding {
+        target: PositionTarget,
+        until_us: u64,
+    },
     /// Descending below the ground until touchdown is reported.
     Landing(Leg),
     Finished(PositionTarget),
@@ -232,9 +275,21 @@ pub struct MissionRunner {
 
 impl MissionRunner {
     /// Starts `mission` from the current state; `home_ned_m` is the take-off point.
-    pub fn start(mission: Mission, cfg: MissionConfig, nav: &NavState, home_ned_m: Vector3<f64>, now_us: u64) -> Self {
+    pub fn start(
+        mission: Mission,
+        cfg: MissionConfig,
+        nav: &NavState,
+        home_ned_m: Vector3<f64>,
+        now_us: u64,
+    ) -> Self {
         let hold = PositionTarget::hold(nav.pos_ned_m, nav.yaw_rad);
-        let mut runner = MissionRunner { mission, index: 0, phase: Phase::Finished(hold), cfg, home_ned_m };
+        let mut runner = MissionRunner {
+            mission,
+            index: 0,
+            phase: Phase::Finished(hold),
+            cfg,
+            home_ned_m,
+        };
         runner.enter(0, hold, now_us);
         runner
     }
@@ -267,7 +322,11 @@ impl MissionRunner {
         };
         self.phase = match item {
             MissionItem::Takeoff { alt_m } => {
-                let to = Vector3::new(from.pos_ned_m.x, from.pos_ned_m.y, self.home_ned_m.z - alt_m);
+                let to = Vector3::new(
+                    from.pos_ned_m.x,
+                    from.pos_ned_m.y,
+                    self.home_ned_m.z - alt_m,
+                );
                 Phase::Moving(leg(to, self.cfg.climb_speed_m_s, from.yaw_rad))
             }
             MissionItem::Hold { duration_s } => Phase::Holding {
@@ -280,7 +339,8 @@ impl MissionRunner {
                 // The slower of cruise and climb speed sets the pace of a slanted leg.
                 let speed = if vertical > 1e-6 && horizontal > 1e-6 {
                     let len = (horizontal * horizontal + vertical * vertical).sqrt();
-                    (self.cfg.cruise_speed_m_s * len / horizontal).min(self.cfg.climb_speed_m_s * len / vertical)
+                    (self.cfg.cruise_speed_m_s * len / horizontal)
+                        .min(self.cfg.climb_speed_m_s * len / vertical)
                 } else if vertical > 1e-6 {
                     self.cfg.climb_speed_m_s
                 } else {
@@ -303,8 +363,13 @@ impl MissionRunner {
             Phase::Moving(leg) => {
                 let (target, done) = leg.target(now_us, a, yr);
                 let arrived = match self.mission.items()[self.index] {
-                    MissionItem::Takeoff { .. } => (nav.pos_ned_m.z - leg.to.z).abs() <= self.cfg.takeoff_tolerance_m,
-                    MissionItem::Waypoint { acceptance_m: Some(r), .. } => (nav.pos_ned_m - leg.to).norm() <= r,
+                    MissionItem::Takeoff { .. } => {
+                        (nav.pos_ned_m.z - leg.to.z).abs() <= self.cfg.takeoff_tolerance_m
+                    }
+                    MissionItem::Waypoint {
+                        acceptance_m: Some(r),
+                        ..
+                    } => (nav.pos_ned_m - leg.to).norm() <= r,
                     _ => (nav.pos_ned_m - leg.to).norm() <= self.cfg.acceptance_m,
                 };
                 if done && arrived {
@@ -314,7 +379,10 @@ impl MissionRunner {
                         _ => 0.0,
                     };
                     if hold_s > 0.0 {
-                        self.phase = Phase::Holding { target, until_us: now_us + (hold_s * 1e6) as u64 };
+                        self.phase = Phase::Holding {
+                            target,
+                            until_us: now_us + (hold_s * 1e6) as u64,
+                        };
                     } else {
                         self.enter(self.index + 1, target, now_us);
                     }
@@ -368,7 +436,12 @@ mod tests {
     }
 
     fn ground() -> NavState {
-        NavState { pos_ned_m: Vector3::zeros(), vel_ned_m_s: Vector3::zeros(), yaw_rad: 0.0, landed: true }
+        NavState {
+            pos_ned_m: Vector3::zeros(),
+            vel_ned_m_s: Vector3::zeros(),
+            yaw_rad: 0.0,
+            landed: true,
+        }
     }
 
     #[test]
@@ -413,11 +486,17 @@ mod tests {
                 finished_at = Some(t);
                 break;
             }
-            assert!(st.target.pos_ned_m.z >= -0.4 - 1e-12, "no overshoot of the set altitude");
+            assert!(
+                st.target.pos_ned_m.z >= -0.4 - 1e-12,
+                "no overshoot of the set altitude"
+            );
             assert!(st.target.vel_ned_m_s.z <= 0.2 + 1e-12 || st.current == 0);
             t += 10_000;
         }
-        assert_eq!(reached.iter().map(|r| r.0).collect::<Vec<_>>(), vec![0, 1, 2]);
+        assert_eq!(
+            reached.iter().map(|r| r.0).collect::<Vec<_>>(),
+            vec![0, 1, 2]
+        );
         // Take-off 1.3 s, hold 2 s, land 0.4 m at 0.2 m/s with 0.2 s ramps: ≈ 2.2 s.
         let hold_time = (reached[1].1 - reached[0].1) as f64 * 1e-6;
         assert!((hold_time - 2.0).abs() < 0.011, "{hold_time}");
@@ -449,17 +528,36 @@ mod tests {
     #[test]
     fn bad_missions_are_refused_by_item() {
         assert_eq!(Mission::new(vec![]), Err(MissionError::Empty));
-        let e = Mission::new(vec![MissionItem::Takeoff { alt_m: 1.0 }, MissionItem::Takeoff { alt_m: f64::NAN }]);
-        assert!(matches!(e, Err(MissionError::BadItem { index: 1, .. })), "{e:?}");
-        let below = MissionItem::Waypoint { ned_m: Vector3::new(0.0, 0.0, 1.0), yaw_rad: None, hold_s: 0.0, acceptance_m: None };
-        assert!(matches!(Mission::new(vec![below]), Err(MissionError::BadItem { index: 0, .. })));
+        let e = Mission::new(vec![
+            MissionItem::Takeoff { alt_m: 1.0 },
+            MissionItem::Takeoff { alt_m: f64::NAN },
+        ]);
+        assert!(
+            matches!(e, Err(MissionError::BadItem { index: 1, .. })),
+            "{e:?}"
+        );
+        let below = MissionItem::Waypoint {
+            ned_m: Vector3::new(0.0, 0.0, 1.0),
+            yaw_rad: None,
+            hold_s: 0.0,
+            acceptance_m: None,
+        };
+        assert!(matches!(
+            Mission::new(vec![below]),
+            Err(MissionError::BadItem { index: 0, .. })
+        ));
         let long = vec![MissionItem::Hold { duration_s: 1.0 }; MAX_ITEMS + 1];
-        assert!(matches!(Mission::new(long), Err(MissionError::TooLong { .. })));
+        assert!(matches!(
+            Mission::new(long),
+            Err(MissionError::TooLong { .. })
+        ));
     }
 
     #[test]
     fn yaw_takes_the_short_way_round() {
-        assert!((wrap_pi(3.0 * std::f64::consts::PI / 2.0) + std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!(
+            (wrap_pi(3.0 * std::f64::consts::PI / 2.0) + std::f64::consts::FRAC_PI_2).abs() < 1e-12
+        );
         let leg = Leg {
             from: Vector3::zeros(),
             to: Vector3::zeros(),
@@ -469,6 +567,10 @@ mod tests {
             yaw_to: -170f64.to_radians(),
         };
         let (t, _) = leg.target(100_000, 1.0, 1.0);
-        assert!(t.yaw_rad > 170f64.to_radians() || t.yaw_rad < -170f64.to_radians(), "{}", t.yaw_rad);
+        assert!(
+            t.yaw_rad > 170f64.to_radians() || t.yaw_rad < -170f64.to_radians(),
+            "{}",
+            t.yaw_rad
+        );
     }
 }

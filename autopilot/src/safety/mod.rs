@@ -73,21 +73,89 @@ pub fn autoarm_failure(cfg: &SafetyConfig, ages: &SourceAges) -> Option<KillReas
 mod tests {
     use super::*;
 
-    const CFG: SafetyConfig = SafetyConfig { rc_loss_s: 0.5, imu_loss_s: 0.05, lidar_loss_s: 0.1, rc_required: true };
+    const CFG: SafetyConfig = SafetyConfig {
+        rc_loss_s: 0.5,
+        imu_loss_s: 0.05,
+        lidar_loss_s: 0.1,
+        rc_required: true,
+    };
 
     fn healthy() -> SourceAges {
-        SourceAges { imu_s: Some(0.001), lidar_s: Some(0.01), rc_s: Some(0.02), rc_switch_armed: true }
+        SourceAges {
+            imu_s: Some(0.001),
+            lidar_s: Some(0.01),
+            rc_s: Some(0.02),
+            rc_switch_armed: true,
+        }
     }
 
     #[test]
     fn each_rule_case_by_case() {
         assert_eq!(autoarm_failure(&CFG, &healthy()), None);
-        assert_eq!(autoarm_failure(&CFG, &SourceAges { imu_s: Some(0.051), ..healthy() }), Some(KillReason::ImuLost));
-        assert_eq!(autoarm_failure(&CFG, &SourceAges { imu_s: None, ..healthy() }), Some(KillReason::ImuLost));
-        assert_eq!(autoarm_failure(&CFG, &SourceAges { lidar_s: Some(0.2), ..healthy() }), Some(KillReason::LidarLost));
-        assert_eq!(autoarm_failure(&CFG, &SourceAges { rc_s: Some(0.6), ..healthy() }), Some(KillReason::RcLost));
-        assert_eq!(autoarm_failure(&CFG, &SourceAges { rc_switch_armed: false, ..healthy() }), Some(KillReason::RcSwitch));
-        let no_rc = SafetyConfig { rc_required: false, ..CFG };
-        assert_eq!(autoarm_failure(&no_rc, &SourceAges { rc_s: None, rc_switch_armed: false, ..healthy() }), None);
+        assert_eq!(
+            autoarm_failure(
+                &CFG,
+                &SourceAges {
+                    imu_s: Some(0.051),
+                    ..healthy()
+                }
+            ),
+            Some(KillReason::ImuLost)
+        );
+        assert_eq!(
+            autoarm_failure(
+                &CFG,
+                &SourceAges {
+                    imu_s: None,
+                    ..healthy()
+                }
+            ),
+            Some(KillReason::ImuLost)
+        );
+        assert_eq!(
+            autoarm_failure(
+                &CFG,
+                &SourceAges {
+                    lidar_s: Some(0.2),
+                    ..healthy()
+                }
+            ),
+            Some(KillReason::LidarLost)
+        );
+        assert_eq!(
+            autoarm_failure(
+                &CFG,
+                &SourceAges {
+                    rc_s: Some(0.6),
+                    ..healthy()
+                }
+            ),
+            Some(KillReason::RcLost)
+        );
+        assert_eq!(
+            autoarm_failure(
+                &CFG,
+                &SourceAges {
+                    rc_switch_armed: false,
+                    ..healthy()
+                }
+            ),
+            Some(KillReason::RcSwitch)
+        );
+        let no_rc = SafetyConfig {
+            rc_required: false,
+            ..CFG
+        };
+        assert_eq!(
+            autoarm_failure(
+                &no_rc,
+                &SourceAges {
+                    rc_s: None,
+                    rc_switch_armed: false,
+                    ..healthy()
+                }
+            ),
+            None
+        );
     }
 }
