@@ -149,6 +149,10 @@ def test_parameters_refused_kept_and_saved(sitl):
         echo, texts = set_param(m, "ATT_LQR_R", bad)
         assert echo.param_value == 0.10000000149011612, echo
         assert any("refused" in t and "ATT_LQR_R" in t for t in texts), texts
+    # In range, but it leaves yaw out of the cost: the Riccati equation has no stabilizing
+    # solution, so the vehicle refuses it and keeps its gains.
+    echo, texts = set_param(m, "ATT_LQR_Q_YAW", 0.0)
+    assert echo.param_value == 0.25 and any("imaginary axis" in t or "refused" in t for t in texts), (echo, texts)
     echo, texts = set_param(m, "ATT_LQR_R", 0.2)
     assert abs(echo.param_value - 0.2) < 1e-6 and not texts
     deadline = time.time() + 5

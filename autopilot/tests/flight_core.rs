@@ -256,3 +256,16 @@ fn mission_upload_retries_then_gives_up_keeping_the_old_mission() {
     assert!(cancelled);
     assert!(b.core.mission().is_none());
 }
+
+#[test]
+fn weights_without_a_stabilizing_solution_are_refused_and_gains_kept() {
+    let mut b = Bench::new();
+    let before = *b.core.attitude_controller().gain();
+    let err = b.core.set_param("ATT_LQR_Q_YAW", 0.0).unwrap_err().to_string();
+    assert!(err.contains("imaginary axis"), "{err}");
+    assert_eq!(b.core.params().get("ATT_LQR_Q_YAW"), 0.25);
+    assert_eq!(*b.core.attitude_controller().gain(), before);
+    // An accepted change re-solves at once.
+    b.core.set_param("ATT_LQR_Q_ANG", 160.0).unwrap();
+    assert!(b.core.attitude_controller().gain()[(0, 1)] > 1.9 * before[(0, 1)]);
+}
