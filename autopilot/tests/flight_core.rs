@@ -39,7 +39,7 @@ impl Bench {
                 mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
             }),
             lidar_range_m: (self.lidar && i.is_multiple_of(10)).then_some(0.0),
-            position: i.is_multiple_of(100).then(|| PositionFix::default()),
+            position: i.is_multiple_of(100).then(PositionFix::default),
             rc: self
                 .rc
                 .filter(|_| i.is_multiple_of(20))
@@ -261,7 +261,11 @@ fn mission_upload_retries_then_gives_up_keeping_the_old_mission() {
 fn weights_without_a_stabilizing_solution_are_refused_and_gains_kept() {
     let mut b = Bench::new();
     let before = *b.core.attitude_controller().gain();
-    let err = b.core.set_param("ATT_LQR_Q_YAW", 0.0).unwrap_err().to_string();
+    let err = b
+        .core
+        .set_param("ATT_LQR_Q_YAW", 0.0)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("imaginary axis"), "{err}");
     assert_eq!(b.core.params().get("ATT_LQR_Q_YAW"), 0.25);
     assert_eq!(*b.core.attitude_controller().gain(), before);

@@ -1,1 +1,5 @@
-fn main() {}
+//! `gcs`: the terminal ground station, and subcommands for scripts (`gcs --help`).
+
+fn main() -> std::process::ExitCode {
+    gcs::cli::main()
+}

@@ -1,0 +1,158 @@
+//! The one-line text form of a mission item, for the mission editor's prompt:
+//! `takeoff ALT_M` · `hold S` · `waypoint N E D [yaw DEG] [hold S] [acc M]` · `land`
+//! (N, E, D in metres, NED: D is negative above the ground).
+
+use autopilot::mission::{Mission, MissionError, MissionItem};
+
+pub const HINT: &str = "takeoff 0.4 | hold 2 | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land";
+
+fn num(tok: Option<&str>, what: &str) -> Result<f64, String> {
+    let t = tok.ok_or_else(|| format!("{what} is missing"))?;
+    t.parse::<f64>()
+        .map_err(|_| format!("{what}: '{t}' is not a number"))
+}
+
+/// Parses and checks one item (the same checks as a whole mission's).
+pub fn parse_item(text: &str) -> Result<MissionItem, String> {
+    let mut toks = text.split_whitespace();
+    let kind = toks
+        .next()
+        .ok_or_else(|| format!("empty; write one of: {HINT}"))?
+        .to_ascii_lowercase();
+    let item = match kind.as_str() {
+        "takeoff" | "t" => MissionItem::Takeoff {
+            alt_m: num(toks.next(), "altitude")?,
+        },
+        "hold" | "h" => MissionItem::Hold {
+            duration_s: num(toks.next(), "duration")?,
+        },
+        "land" | "l" => MissionItem::Land,
+        "waypoint" | "wp" | "w" => {
+            let n = num(toks.next(), "north")?;
+            let e = num(toks.next(), "east")?;
+            let d = num(toks.next(), "down")?;
+            let (mut yaw_rad, mut hold_s, mut acceptance_m) = (None, 0.0, None);
+            while let Some(key) = toks.next() {
+                match key {
+                    "yaw" => yaw_rad = Some(num(toks.next(), "yaw")?.to_radians()),
+                    "hold" => hold_s = num(toks.next(), "hold")?,
+                    "acc" => acceptance_m = Some(num(toks.next(), "acceptance")?),
+                    other => {
+                        return Err(format!(
+                            "unknown waypoint option '{other}' (yaw, hold, acc)"
+                        ))
+                    }
+                }
+            }
+            MissionItem::Waypoint {
+                ned_m: [n, e, d].into(),
+                yaw_rad,
+                hold_s,
+                acceptance_m,
+            }
+        }
+        other => return Err(format!("unknown item '{other}'; write one of: {HINT}")),
+    };
+    if let Some(extra) = toks
+        .next()
+        .filter(|_| !matches!(item, MissionItem::Waypoint { .. }))
+    {
+        return Err(format!("unexpected '{extra}'"));
+    }
+    Mission::new(vec![item]).map_err(|e| match e {
+        MissionError::BadItem { why, .. } => why,
+        other => other.to_string(),
+    })?;
+    Ok(item)
+}
+
+/// The text [`parse_item`] reads back.
+pub fn format_item(item: &MissionItem) -> String {
+    match *item {
+        MissionItem::Takeoff { alt_m } => format!("takeoff {alt_m}"),
+        MissionItem::Hold { duration_s } => format!("hold {duration_s}"),
+        MissionItem::Land => "land".into(),
+        MissionItem::Waypoint {
+            ned_m,
+            yaw_rad,
+            hold_s,
+            acceptance_m,
+        } => {
+            let mut s = format!("waypoint {} {} {}", ned_m.x, ned_m.y, ned_m.z);
+            if let Some(y) = yaw_rad {
+                s.push_str(&format!(" yaw {}", (y.to_degrees() * 1e6).round() / 1e6));
+            }
+            if hold_s != 0.0 {
+                s.push_str(&format!(" hold {hold_s}"));
+            }
+            if let Some(a) = acceptance_m {
+                s.push_str(&format!(" acc {a}"));
+            }
+            s
+        }
+    }
+}
+
+/// A short description for the list.
+pub fn describe(item: &MissionItem) -> String {
+    match *item {
+        MissionItem::Takeoff { alt_m } => format!("take off to {alt_m:.2} m"),
+        MissionItem::Hold { duration_s } => format!("hold {duration_s:.1} s"),
+        MissionItem::Land => "land".into(),
+        MissionItem::Waypoint {
+            ned_m,
+            yaw_rad,
+            hold_s,
+            ..
+        } => {
+            let mut s = format!(
+                "waypoint N {:.2} E {:.2} alt {:.2} m",
+                ned_m.x, ned_m.y, -ned_m.z
+            );
+            if let Some(y) = yaw_rad {
+                s.push_str(&format!(" yaw {:.0}°", y.to_degrees()));
+            }
+            if hold_s > 0.0 {
+                s.push_str(&format!(" hold {hold_s:.1} s"));
+            }
+            s
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn items_round_trip_through_text() {
+        for text in [
+            "takeoff 0.4",
+            "hold 2",
+            "land",
+            "waypoint 1 -2 -1.5 yaw 90 hold 1 acc 0.2",
+            "waypoint 0 0 -1",
+        ] {
+            let item = parse_item(text).unwrap();
+            assert_eq!(format_item(&item), text);
+        }
+        assert_eq!(
+            parse_item("T 1").unwrap(),
+            MissionItem::Takeoff { alt_m: 1.0 }
+        );
+    }
+
+    #[test]
+    fn bad_items_say_why() {
+        assert!(parse_item("hold -1").unwrap_err().contains("hold duration"));
+        assert!(parse_item("waypoint 1 0 1")
+            .unwrap_err()
+            .contains("below the ground"));
+        assert!(parse_item("takeoff x")
+            .unwrap_err()
+            .contains("not a number"));
+        assert!(parse_item("jump 3").unwrap_err().contains("unknown item"));
+        assert!(parse_item("land now").unwrap_err().contains("unexpected"));
+        assert!(parse_item("").is_err());
+    }
+}

@@ -1,0 +1,18 @@
+//! The terminal ground station, in the Elm architecture: a [`model::Model`], a
+//! [`update::Message`] enum, `update(&mut Model, Message) -> Vec<Effect>`, and
+//! `view(&Model, &mut Frame)`; `runtime` executes the effects and `terminal` sets the
+//! terminal up.
+
+pub mod edit;
+pub mod model;
+pub mod runtime;
+pub mod terminal;
+pub mod update;
+pub mod view;
+
+#[cfg(test)]
+mod tests;
+
+pub use model::Model;
+pub use update::{update, Effect, FilePurpose, Message};
+pub use view::view;

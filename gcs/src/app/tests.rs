@@ -1,0 +1,716 @@
+//! `update` without a terminal, and the screens on ratatui's TestBackend.
+
+use super::model::*;
+use super::update::*;
+use super::view::view;
+use autopilot::link::protocol::{encode_param, param_id, param_type, px4};
+use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use mavlink::dialects::common::*;
+use mavlink::MavHeader;
+use ratatui::backend::TestBackend;
+use ratatui::Terminal;
+
+struct Harness {
+    m: Model,
+    seq: u8,
+}
+
+impl Harness {
+    fn new() -> Self {
+        Harness {
+            m: Model::new("udpin:0.0.0.0:14550", Some("logs/test.tlog".into()), None),
+            seq: 0,
+        }
+    }
+
+    /// A harness whose vehicle has been heard from, with the connect-time requests done.
+    fn connected() -> Self {
+        let mut h = Harness::new();
+        let fx = h.vehicle(heartbeat(false));
+        assert!(sent(&fx)
+            .iter()
+            .any(|m| matches!(m, MavMessage::PARAM_REQUEST_LIST(_))));
+        assert!(sent(&fx)
+            .iter()
+            .any(|m| matches!(m, MavMessage::MISSION_REQUEST_LIST(_))));
+        // The vehicle has no mission yet and sends no parameters: drop those jobs.
+        h.vehicle(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: 0,
+            target_system: 255,
+            ..MISSION_COUNT_DATA::DEFAULT
+        }));
+        h.m.params.download = None;
+        h
+    }
+
+    fn vehicle(&mut self, msg: MavMessage) -> Vec<Effect> {
+        self.seq = self.seq.wrapping_add(1);
+        let header = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: self.seq,
+        };
+        let now_us = self.m.now_us;
+        update(
+            &mut self.m,
+            Message::Mavlink {
+                header,
+                msg,
+                now_us,
+            },
+        )
+    }
+
+    fn at(&mut self, now_us: u64) -> Vec<Effect> {
+        update(&mut self.m, Message::Tick { now_us })
+    }
+
+    fn press(&mut self, code: KeyCode) -> Vec<Effect> {
+        update(
+            &mut self.m,
+            Message::Key(KeyEvent::new(code, KeyModifiers::NONE)),
+        )
+    }
+
+    fn keys(&mut self, s: &str) -> Vec<Effect> {
+        s.chars()
+            .flat_map(|c| self.press(KeyCode::Char(c)))
+            .collect()
+    }
+
+    fn log_has(&self, s: &str) -> bool {
+        self.m.log.iter().any(|l| l.text.contains(s))
+    }
+}
+
+fn heartbeat(armed: bool) -> MavMessage {
+    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+    if armed {
+        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: px4::custom_mode(px4::MAIN_AUTO, px4::AUTO_LOITER),
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: base,
+        system_status: MavState::MAV_STATE_STANDBY,
+        mavlink_version: 3,
+    })
+}
+
+fn sent(fx: &[Effect]) -> Vec<MavMessage> {
+    fx.iter()
+        .filter_map(|e| match e {
+            Effect::Send(m) => Some(m.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+fn command_long(fx: &[Effect]) -> COMMAND_LONG_DATA {
+    match &sent(fx)[..] {
+        [MavMessage::COMMAND_LONG(c)] => c.clone(),
+        other => panic!("expected one COMMAND_LONG, got {other:?}"),
+    }
+}
+
+fn ack(command: MavCmd, result: MavResult) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result,
+        target_system: 255,
+        target_component: 190,
+        ..COMMAND_ACK_DATA::DEFAULT
+    })
+}
+
+fn text(severity: MavSeverity, s: &str) -> MavMessage {
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: s.into(),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
+
+fn param_value(name: &str, value: f64) -> MavMessage {
+    let i = params::index_of(name).unwrap();
+    let d = &params::TABLE[i];
+    MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+        param_value: encode_param(d.kind, value),
+        param_count: params::TABLE.len() as u16,
+        param_index: i as u16,
+        param_id: param_id(name),
+        param_type: param_type(d.kind),
+    })
+}
+
+#[test]
+fn arm_asks_for_y_and_a_refusal_shows_the_reason_and_the_result() {
+    let mut h = Harness::connected();
+    assert!(sent(&h.keys("a")).is_empty(), "nothing is sent before y");
+    assert!(matches!(
+        h.m.overlay,
+        Some(Overlay::Confirm {
+            action: Action::Arm,
+            ..
+        })
+    ));
+    assert!(sent(&h.keys("n")).is_empty());
+    assert!(h.log_has("Cancelled"));
+    h.keys("a");
+    let c = command_long(&h.keys("y"));
+    assert_eq!(
+        (c.command, c.param1, c.target_system),
+        (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 1)
+    );
+    let why = "Arming denied: RC switch not at ARM";
+    h.vehicle(text(MavSeverity::MAV_SEVERITY_CRITICAL, why));
+    h.vehicle(ack(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+    ));
+    assert!(
+        h.m.log.iter().any(|l| l.text == why),
+        "the vehicle's STATUSTEXT is shown"
+    );
+    assert!(
+        h.log_has(&format!("arm: TEMPORARILY_REJECTED: {why}")),
+        "and the result with it"
+    );
+    assert!(h.m.commands.is_empty());
+}
+
+#[test]
+fn kill_is_a_confirmed_force_disarm_that_overrides_a_pending_arm() {
+    let mut h = Harness::connected();
+    h.keys("a");
+    h.keys("y");
+    h.keys("k");
+    let c = command_long(&h.keys("y"));
+    assert_eq!((c.param1, c.param2), (0.0, 21196.0));
+    assert_eq!(h.m.commands.len(), 1);
+    assert_eq!(h.m.commands[0].label(), "kill");
+}
+
+#[test]
+fn commands_are_resent_on_ticks_and_time_out() {
+    let mut h = Harness::connected();
+    let c = command_long(&h.keys("l"));
+    assert_eq!(c.command, MavCmd::MAV_CMD_NAV_LAND);
+    assert!(sent(&h.at(500_000)).is_empty());
+    assert_eq!(command_long(&h.at(1_000_000)).confirmation, 1);
+    h.at(2_000_000);
+    h.at(3_000_000);
+    h.at(4_000_000);
+    assert!(
+        h.log_has("land: no answer from the vehicle after 4 attempts"),
+        "{:?}",
+        h.m.log
+    );
+}
+
+#[test]
+fn takeoff_prompt_default_altitude_and_home() {
+    let mut h = Harness::connected();
+    h.keys("t");
+    let c = command_long(&h.press(KeyCode::Enter));
+    assert_eq!(c.command, MavCmd::MAV_CMD_NAV_TAKEOFF);
+    assert!(c.param7.is_nan(), "Enter takes MIS_TAKEOFF_ALT");
+    h.vehicle(ack(
+        MavCmd::MAV_CMD_NAV_TAKEOFF,
+        MavResult::MAV_RESULT_ACCEPTED,
+    ));
+    // Out of MIS_TAKEOFF_ALT's range: refused in the prompt.
+    h.keys("t99");
+    assert!(sent(&h.press(KeyCode::Enter)).is_empty());
+    assert!(
+        matches!(&h.m.overlay, Some(Overlay::Input { error: Some(e), .. }) if e.contains("out of range"))
+    );
+    h.press(KeyCode::Esc);
+    h.vehicle(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        altitude: 488_000,
+        ..HOME_POSITION_DATA::DEFAULT
+    }));
+    h.keys("t2");
+    let c = command_long(&h.press(KeyCode::Enter));
+    assert_eq!(c.param7, 490.0, "param7 is above mean sea level");
+}
+
+#[test]
+fn takeoff_altitude_without_home_goes_through_mis_takeoff_alt() {
+    let mut h = Harness::connected();
+    h.keys("t1.5");
+    let fx = h.press(KeyCode::Enter);
+    assert!(matches!(&sent(&fx)[..], [MavMessage::PARAM_SET(p)] if p.param_value == 1.5));
+    let c = command_long(&h.vehicle(param_value("MIS_TAKEOFF_ALT", 1.5)));
+    assert!(c.command == MavCmd::MAV_CMD_NAV_TAKEOFF && c.param7.is_nan());
+}
+
+#[test]
+fn param_edit_is_range_checked_then_confirmed_or_refused() {
+    let mut h = Harness::connected();
+    h.keys("p/ATT_LQR_R");
+    h.press(KeyCode::Enter);
+    assert_eq!(h.m.params.selected_index(), params::index_of("ATT_LQR_R"));
+    h.vehicle(param_value("ATT_LQR_R", 0.1));
+    h.press(KeyCode::Enter);
+    assert!(
+        matches!(&h.m.overlay, Some(Overlay::Input { text, .. }) if text == "0.1"),
+        "prefilled with the value"
+    );
+    for _ in 0..3 {
+        h.press(KeyCode::Backspace);
+    }
+    h.keys("-5");
+    assert!(
+        sent(&h.press(KeyCode::Enter)).is_empty(),
+        "refused before sending"
+    );
+    assert!(
+        matches!(&h.m.overlay, Some(Overlay::Input { error: Some(e), .. }) if e.contains("out of range [0.0001, 1000]"))
+    );
+    h.press(KeyCode::Backspace);
+    h.press(KeyCode::Backspace);
+    h.keys("0.2");
+    let fx = h.press(KeyCode::Enter);
+    assert!(matches!(&sent(&fx)[..], [MavMessage::PARAM_SET(p)] if p.param_value == 0.2));
+    assert!(h.m.params.pending(params::index_of("ATT_LQR_R").unwrap()));
+    h.vehicle(param_value("ATT_LQR_R", 0.2));
+    assert_eq!(
+        h.m.params.status,
+        "ATT_LQR_R = 0.2 (confirmed by the vehicle)"
+    );
+    assert_eq!(h.m.param("ATT_LQR_R").map(|v| v as f32), Some(0.2));
+
+    h.press(KeyCode::Enter);
+    h.press(KeyCode::Backspace);
+    h.keys("5");
+    h.press(KeyCode::Enter);
+    h.vehicle(text(
+        MavSeverity::MAV_SEVERITY_ERROR,
+        "Param set refused: CARE has no solution",
+    ));
+    h.vehicle(param_value("ATT_LQR_R", 0.2));
+    assert_eq!(
+        h.m.params.status,
+        "ATT_LQR_R = 0.5 refused: Param set refused: CARE has no solution; the vehicle kept 0.2"
+    );
+}
+
+#[test]
+fn param_file_load_shows_a_diff_and_y_sends_the_changes() {
+    let mut h = Harness::connected();
+    h.vehicle(param_value("ATT_LQR_R", 0.1));
+    h.vehicle(param_value("POS_LQR_Q_VEL", 10.0));
+    h.keys("po");
+    let fx = h.press(KeyCode::Enter);
+    assert_eq!(
+        fx,
+        vec![Effect::ReadFile {
+            path: "params.toml".into(),
+            purpose: FilePurpose::ParamLoad
+        }]
+    );
+    let read = Message::FileRead {
+        purpose: FilePurpose::ParamLoad,
+        path: "params.toml".into(),
+        result: Ok("ATT_LQR_R = 0.1\nPOS_LQR_Q_VEL = 12.0\n".into()),
+    };
+    update(&mut h.m, read);
+    let Some(Overlay::Diff {
+        rows,
+        apply: Some(changes),
+        ..
+    }) = &h.m.overlay
+    else {
+        panic!("{:?}", h.m.overlay)
+    };
+    assert_eq!(rows.len(), 1, "{rows:?}");
+    assert_eq!(changes, &vec![("POS_LQR_Q_VEL".to_string(), 12.0)]);
+    let fx = h.keys("y");
+    assert!(matches!(&sent(&fx)[..], [MavMessage::PARAM_SET(p)] if p.param_value == 12.0));
+    let bad = Message::FileRead {
+        purpose: FilePurpose::ParamDiff,
+        path: "x".into(),
+        result: Ok("ATT_LQR_R = -1\n".into()),
+    };
+    update(&mut h.m, bad);
+    assert!(
+        h.m.params.status.contains("line 1"),
+        "{}",
+        h.m.params.status
+    );
+}
+
+#[test]
+fn link_loss_is_announced_and_recovers() {
+    let mut h = Harness::connected();
+    h.at(2_000_000);
+    assert_eq!(h.m.link_state, crate::vehicle::LinkState::Up);
+    h.at(3_100_000);
+    assert!(h.log_has("Link lost"));
+    h.m.now_us = 5_000_000;
+    h.vehicle(heartbeat(false));
+    h.at(5_050_000);
+    assert!(h.log_has("Link regained"));
+}
+
+#[test]
+fn mission_editing_upload_error_names_the_item() {
+    let mut h = Harness::connected();
+    h.keys("m");
+    assert_eq!(h.m.screen, Screen::Mission);
+    for item in ["takeoff 0.4", "hold 2", "land"] {
+        h.keys("i");
+        h.keys(item);
+        h.press(KeyCode::Enter);
+    }
+    assert_eq!(h.m.mission.items.len(), 3);
+    let fx = h.keys("u");
+    assert!(matches!(&sent(&fx)[..], [MavMessage::MISSION_COUNT(c)] if c.count == 3));
+    let req = |seq| {
+        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: 255,
+            ..MISSION_REQUEST_INT_DATA::DEFAULT
+        })
+    };
+    let fx = h.vehicle(req(0));
+    assert!(
+        matches!(&sent(&fx)[..], [MavMessage::MISSION_ITEM_INT(i)] if i.command == MavCmd::MAV_CMD_NAV_TAKEOFF && i.frame == MavFrame::MAV_FRAME_LOCAL_NED)
+    );
+    h.vehicle(req(1));
+    h.vehicle(text(
+        MavSeverity::MAV_SEVERITY_ERROR,
+        "Mission refused: item 1: bad loiter time",
+    ));
+    h.vehicle(MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+        mavtype: MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+        target_system: 255,
+        ..MISSION_ACK_DATA::DEFAULT
+    }));
+    assert_eq!(
+        h.m.mission.status,
+        "upload failed: mission refused at item 1: INVALID_PARAM1 (vehicle: Mission refused: item 1: bad loiter time)"
+    );
+    assert!(h.m.mission.job.is_none());
+    // A bad item is refused in the prompt; an invalid list is not uploaded.
+    h.keys("i");
+    h.keys("hold -1");
+    h.press(KeyCode::Enter);
+    assert!(
+        matches!(&h.m.overlay, Some(Overlay::Input { error: Some(e), .. }) if e.contains("hold duration"))
+    );
+    h.press(KeyCode::Esc);
+    h.m.mission.items.clear();
+    assert!(sent(&h.keys("u")).is_empty());
+    assert!(h.m.mission.status.contains("empty"));
+}
+
+#[test]
+fn mission_load_save_and_start() {
+    let mut h = Harness::connected();
+    h.keys("mo");
+    let fx = h.press(KeyCode::Enter);
+    assert_eq!(
+        fx,
+        vec![Effect::ReadFile {
+            path: "missions/seed-hover.toml".into(),
+            purpose: FilePurpose::MissionLoad
+        }]
+    );
+    let seed = include_str!("../../../missions/seed-hover.toml").to_string();
+    update(
+        &mut h.m,
+        Message::FileRead {
+            purpose: FilePurpose::MissionLoad,
+            path: "missions/seed-hover.toml".into(),
+            result: Ok(seed),
+        },
+    );
+    assert_eq!(h.m.mission.items.len(), 3);
+    h.keys("w");
+    for _ in 0.."missions/seed-hover.toml".len() {
+        h.press(KeyCode::Backspace);
+    }
+    h.keys("out.toml");
+    let fx = h.press(KeyCode::Enter);
+    let [Effect::WriteFile { path, contents }] = &fx[..] else {
+        panic!("{fx:?}")
+    };
+    assert_eq!(path, "out.toml");
+    assert_eq!(
+        autopilot::mission::file::parse(contents, "out")
+            .unwrap()
+            .len(),
+        3
+    );
+    let c = command_long(&h.keys("s"));
+    assert_eq!(c.command, MavCmd::MAV_CMD_MISSION_START);
+    let fx = h.keys("cy");
+    assert!(matches!(&sent(&fx)[..], [MavMessage::MISSION_CLEAR_ALL(_)]));
+}
+
+#[test]
+fn quit_asks_when_armed() {
+    let mut h = Harness::connected();
+    h.vehicle(heartbeat(true));
+    assert!(!h.keys("q").contains(&Effect::Quit));
+    assert!(matches!(
+        h.m.overlay,
+        Some(Overlay::Confirm {
+            action: Action::Quit,
+            ..
+        })
+    ));
+    assert!(h.keys("y").contains(&Effect::Quit));
+    let mut h = Harness::connected();
+    assert!(h.keys("q").contains(&Effect::Quit));
+    let mut h = Harness::new();
+    let fx = update(
+        &mut h.m,
+        Message::Key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL)),
+    );
+    assert!(fx.contains(&Effect::Quit) && h.m.quit);
+}
+
+fn screen(m: &Model, w: u16, h: u16) -> String {
+    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+    t.draw(|f| view(m, f)).unwrap();
+    let buf = t.backend().buffer();
+    (0..h)
+        .map(|y| (0..w).map(|x| buf[(x, y)].symbol()).collect::<String>())
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// A model with a flying vehicle and a few seconds of telemetry.
+fn flying() -> Harness {
+    let mut h = Harness::connected();
+    h.vehicle(heartbeat(true));
+    for i in 0..50u64 {
+        h.m.now_us = i * 100_000;
+        if i % 10 == 0 {
+            h.vehicle(heartbeat(true));
+        }
+        let a = i as f32 * 0.002;
+        h.vehicle(MavMessage::ATTITUDE(ATTITUDE_DATA {
+            roll: a,
+            pitch: -a,
+            yaw: std::f32::consts::FRAC_PI_2,
+            ..ATTITUDE_DATA::DEFAULT
+        }));
+        h.vehicle(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            z: -(i as f32) * 0.008,
+            vz: -0.08,
+            ..LOCAL_POSITION_NED_DATA::DEFAULT
+        }));
+        h.vehicle(MavMessage::POSITION_TARGET_LOCAL_NED(
+            POSITION_TARGET_LOCAL_NED_DATA {
+                z: -0.4,
+                ..POSITION_TARGET_LOCAL_NED_DATA::DEFAULT
+            },
+        ));
+    }
+    h.vehicle(MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA {
+        servo1_raw: 1500,
+        servo2_raw: 1510,
+        servo3_raw: 1490,
+        servo4_raw: 1505,
+        ..SERVO_OUTPUT_RAW_DATA::DEFAULT
+    }));
+    h.vehicle(MavMessage::RC_CHANNELS(RC_CHANNELS_DATA {
+        chan5_raw: 1900,
+        chancount: 8,
+        ..RC_CHANNELS_DATA::DEFAULT
+    }));
+    h.vehicle(MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+        seq: 1,
+        total: 3,
+        mission_state: MissionState::MISSION_STATE_ACTIVE,
+        ..MISSION_CURRENT_DATA::DEFAULT
+    }));
+    h.vehicle(MavMessage::MISSION_ITEM_REACHED(
+        MISSION_ITEM_REACHED_DATA { seq: 0 },
+    ));
+    let bit = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+    h.vehicle(MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+        onboard_control_sensors_present: bit,
+        onboard_control_sensors_health: bit,
+        ..SYS_STATUS_DATA::DEFAULT
+    }));
+    h.vehicle(MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+        landed_state: MavLandedState::MAV_LANDED_STATE_IN_AIR,
+        ..EXTENDED_SYS_STATE_DATA::DEFAULT
+    }));
+    h.vehicle(text(MavSeverity::MAV_SEVERITY_INFO, "Takeoff detected"));
+    let seed =
+        autopilot::mission::file::parse(include_str!("../../../missions/seed-hover.toml"), "seed")
+            .unwrap();
+    h.m.mission.items = seed.items().to_vec();
+    h
+}
+
+#[test]
+fn main_screen_80x24_shows_the_vitals() {
+    let h = flying();
+    let s = screen(&h.m, 80, 24);
+    for want in [
+        "LINK OK sys 1",
+        "ARMED",
+        "Hold",
+        "RC ARM",
+        "in air",
+        "Pre-arm OK",
+        "Failsafe none",
+        "roll +5.6°",
+        "pitch -5.6°",
+        "yaw 90.0°",
+        "0.39 m",
+        "sp 0.40",
+        "M1 1500",
+        "M4 1505",
+        "item 2/3 hold 2.0 s",
+        "Takeoff detected",
+        "a arm  d disarm  t takeoff  l land  k KILL",
+    ] {
+        assert!(s.contains(want), "missing {want:?} in\n{s}");
+    }
+    assert!(
+        s.contains('⣿') || s.chars().any(|c| ('\u{2801}'..='\u{28ff}').contains(&c)),
+        "the charts are drawn\n{s}"
+    );
+}
+
+#[test]
+fn main_screen_uses_a_large_terminal() {
+    let h = flying();
+    let small = screen(&h.m, 80, 24);
+    let large = screen(&h.m, 160, 48);
+    assert!(large.contains("LINK OK") && large.contains("M3 1490"));
+    let braille = |s: &str| {
+        s.chars()
+            .filter(|c| ('\u{2801}'..='\u{28ff}').contains(c))
+            .count()
+    };
+    assert!(
+        braille(&large) > braille(&small) * 2,
+        "the charts grow with the terminal"
+    );
+}
+
+#[test]
+fn link_states_are_shown_clearly() {
+    let h = Harness::new();
+    assert!(screen(&h.m, 80, 24).contains("WAITING FOR VEHICLE on udpin:0.0.0.0:14550"));
+    let mut h = Harness::connected();
+    h.at(4_000_000);
+    let s = screen(&h.m, 80, 24);
+    assert!(s.contains("LINK LOST: no heartbeat for 4 s"), "{s}");
+    assert!(s.contains("Link lost"), "and in the log\n{s}");
+}
+
+#[test]
+fn mission_screen_lists_items_and_keeps_a_chart() {
+    let mut h = flying();
+    h.keys("m");
+    for (w, hh) in [(80, 24), (160, 48)] {
+        let s = screen(&h.m, w, hh);
+        for want in [
+            "Mission editor: 3 items",
+            "take off to 0.40 m",
+            "hold 2.0 s",
+            "land",
+            "+5.6°",
+            "0.39 m",
+            "u upload",
+        ] {
+            assert!(s.contains(want), "missing {want:?} at {w}x{hh}\n{s}");
+        }
+        assert!(s.contains("▶ 1"), "the current item is marked\n{s}");
+    }
+}
+
+#[test]
+fn param_screen_shows_table_docs_and_charts() {
+    let mut h = flying();
+    h.vehicle(param_value("ATT_LQR_Q_ANG", 40.0));
+    h.keys("p");
+    let s = screen(&h.m, 80, 24);
+    for want in [
+        "ATT_LQR_Q_ANG",
+        "40",
+        "0.001..1e6",
+        "r+5.6°",
+        "0.39 m",
+        "/ search",
+    ] {
+        assert!(s.contains(want), "missing {want:?}\n{s}");
+    }
+    assert!(
+        s.contains(&format!(
+            "Parameters {}/{}",
+            params::TABLE.len(),
+            params::TABLE.len()
+        )),
+        "{s}"
+    );
+    assert!(
+        s.contains("Attitude LQR") && s.contains("error-quaternion"),
+        "the selected row's doc\n{s}"
+    );
+    let large = screen(&h.m, 160, 48);
+    let rows = |s: &str| params::TABLE.iter().filter(|p| s.contains(p.name)).count();
+    assert!(
+        rows(&large) > rows(&s) + 15,
+        "more rows in a taller terminal: {} vs {}",
+        rows(&large),
+        rows(&s)
+    );
+    h.keys("/lqr_r");
+    let s = screen(&h.m, 80, 24);
+    assert!(
+        s.contains("/lqr_r")
+            && s.contains("ATT_LQR_R")
+            && s.contains("POS_LQR_R")
+            && !s.contains("MIS_TAKEOFF_ALT"),
+        "{s}"
+    );
+}
+
+#[test]
+fn overlays_and_tiny_terminals_do_not_break() {
+    let mut h = flying();
+    h.keys("?");
+    let s = screen(&h.m, 80, 24);
+    assert!(
+        s.contains("Keys (any key closes)") && s.contains("KILL"),
+        "{s}"
+    );
+    h.keys("x");
+    h.keys("k");
+    assert!(screen(&h.m, 80, 24).contains("KILL: cut the motors now"));
+    h.keys("n");
+    h.keys("t");
+    assert!(screen(&h.m, 80, 24).contains("Take-off altitude"));
+    for screen_key in ["", "m", "p"] {
+        h.press(KeyCode::Esc);
+        h.press(KeyCode::Esc);
+        h.keys(screen_key);
+        for (w, hh) in [(20, 5), (1, 1), (40, 12)] {
+            screen(&h.m, w, hh);
+        }
+    }
+}
+
+#[test]
+fn a_wide_param_screen_shows_docs_in_the_table() {
+    let mut h = flying();
+    h.keys("p");
+    let s = screen(&h.m, 160, 48);
+    assert!(
+        s.contains("doc") && s.contains("Attitude LQR weight on each body-rate"),
+        "{s}"
+    );
+}

@@ -1,0 +1,26 @@
+//! The ground station: a ratatui TUI (`app`) and scriptable subcommands (`cli`) over the
+//! same pure pieces: `vehicle` (what we know of the vehicle), `services` (command, mission
+//! and parameter protocols as state machines), `tlog` (logs) and `fly` (flight figures).
+//! `link`, `session`, `sitl` and `app::runtime` are the only parts that touch sockets,
+//! processes and clocks.
+
+pub mod app;
+pub mod cli;
+pub mod fly;
+pub mod json;
+pub mod link;
+pub mod services;
+pub mod session;
+pub mod sitl;
+pub mod tlog;
+pub mod vehicle;
+
+/// `v` with a magnitude that rounds to zero at `decimals` places made exactly 0, so that
+/// `{:+.2}` prints `+0.00` and not `-0.00`.
+pub fn tidy(v: f64, decimals: i32) -> f64 {
+    if v.abs() < 0.5 * 10f64.powi(-decimals) {
+        0.0
+    } else {
+        v
+    }
+}

@@ -1,0 +1,471 @@
+//! What the ground station knows about the vehicle, fed one MAVLink message at a time: the
+//! link (heartbeat age, packet loss from sequence numbers), mode, arming, health and
+//! telemetry. Pure: the caller passes the time.
+
+use autopilot::link::protocol;
+use mavlink::dialects::common::*;
+use mavlink::MavHeader;
+use std::collections::{HashMap, VecDeque};
+
+use crate::services::Target;
+
+/// No heartbeat this long and the link counts as lost, µs (MAVSDK drops a link after 3 s).
+pub const LINK_TIMEOUT_US: u64 = 3_000_000;
+/// RC_CHANNELS chan5 above this is the switch at ARM, µs.
+pub const RC_ARM_THRESHOLD_US: u16 = 1400;
+/// Packets over which the loss percentage is computed.
+const LOSS_WINDOW: usize = 256;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LinkState {
+    /// No vehicle heartbeat yet.
+    Waiting,
+    Up,
+    Lost,
+}
+
+/// A complete STATUSTEXT (chunks joined).
+#[derive(Clone, Debug, PartialEq)]
+pub struct StatusText {
+    pub severity: MavSeverity,
+    pub text: String,
+}
+
+/// Packet loss from each sender's sequence numbers.
+#[derive(Clone, Debug, Default)]
+pub struct LinkStats {
+    last_seq: HashMap<(u32, u8), u8>,
+    /// Packets lost before each of the last packets received.
+    window: VecDeque<u8>,
+    pub received: u64,
+    pub lost: u64,
+}
+
+impl LinkStats {
+    pub fn record(&mut self, system: u32, component: u8, seq: u8) {
+        self.received += 1;
+        let gap = match self.last_seq.insert((system, component), seq) {
+            // A jump backwards is a restart or a duplicate, not a loss.
+            Some(prev) => Some(seq.wrapping_sub(prev).wrapping_sub(1))
+                .filter(|g| *g < 128)
+                .unwrap_or(0),
+            None => 0,
+        };
+        self.lost += gap as u64;
+        self.window.push_back(gap);
+        if self.window.len() > LOSS_WINDOW {
+            self.window.pop_front();
+        }
+    }
+
+    /// Loss over the recent window, %.
+    pub fn loss_pct(&self) -> f64 {
+        let lost: u64 = self.window.iter().map(|g| *g as u64).sum();
+        let total = lost + self.window.len() as u64;
+        if total == 0 {
+            0.0
+        } else {
+            100.0 * lost as f64 / total as f64
+        }
+    }
+}
+
+/// Joins STATUSTEXT chunks (MAVLink 2: same `id`, a short chunk ends the text).
+#[derive(Clone, Debug, Default)]
+struct TextJoiner {
+    id: u16,
+    parts: String,
+}
+
+impl TextJoiner {
+    fn push(&mut self, st: &STATUSTEXT_DATA) -> Option<String> {
+        let bytes: &[u8; 50] = &st.text;
+        let end = bytes.iter().position(|b| *b == 0);
+        let chunk = String::from_utf8_lossy(&bytes[..end.unwrap_or(50)]).into_owned();
+        if st.id == 0 {
+            return Some(chunk);
+        }
+        if st.id != self.id || st.chunk_seq == 0 {
+            self.id = st.id;
+            self.parts.clear();
+        }
+        self.parts.push_str(&chunk);
+        end.map(|_| {
+            self.id = 0;
+            std::mem::take(&mut self.parts)
+        })
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Prearm {
+    Unknown,
+    Ok,
+    Failing,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct VehicleState {
+    pub system_id: Option<u8>,
+    pub component_id: u8,
+    pub last_heartbeat_us: Option<u64>,
+    pub heartbeat: Option<HEARTBEAT_DATA>,
+    pub link: LinkStats,
+    pub attitude: Option<ATTITUDE_DATA>,
+    pub position: Option<LOCAL_POSITION_NED_DATA>,
+    pub target: Option<POSITION_TARGET_LOCAL_NED_DATA>,
+    pub sys_status: Option<SYS_STATUS_DATA>,
+    pub landed_state: Option<MavLandedState>,
+    pub rc_chan5_us: Option<u16>,
+    pub servo_us: Option<[u16; 4]>,
+    pub mission_current: Option<MISSION_CURRENT_DATA>,
+    pub mission_reached: Option<u16>,
+    /// HOME_POSITION altitude above mean sea level, m (NAV_TAKEOFF's param7 is AMSL).
+    pub home_alt_amsl_m: Option<f64>,
+    /// The last pre-arm or arming refusal the vehicle gave.
+    pub prearm_text: Option<String>,
+    /// The last failsafe announcement, cleared when the vehicle says it is over.
+    pub failsafe_text: Option<String>,
+    /// The last "Motors cut" announcement, cleared on arming.
+    pub kill_text: Option<String>,
+    joiner: TextJoiner,
+}
+
+impl VehicleState {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The vehicle to address, once its heartbeat has been seen.
+    pub fn target(&self) -> Option<Target> {
+        self.system_id.map(|system| Target {
+            system,
+            component: self.component_id,
+        })
+    }
+
+    /// Feeds one message received at `now_us`; returns a STATUSTEXT once it is complete.
+    pub fn handle(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now_us: u64,
+    ) -> Option<StatusText> {
+        if self.system_id.is_none() {
+            if let MavMessage::HEARTBEAT(hb) = msg {
+                if hb.mavtype != MavType::MAV_TYPE_GCS
+                    && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+                {
+                    self.system_id = Some(header.system_id as u8);
+                    self.component_id = header.component_id;
+                }
+            }
+        }
+        if self.system_id.map(u32::from) != Some(header.system_id) {
+            return None;
+        }
+        self.link
+            .record(header.system_id, header.component_id, header.sequence);
+        match msg {
+            // Armed state and mode come from the autopilot component only (MAVSDK's rule).
+            MavMessage::HEARTBEAT(hb) if header.component_id == self.component_id => {
+                self.heartbeat = Some(hb.clone());
+                self.last_heartbeat_us = Some(now_us);
+            }
+            MavMessage::ATTITUDE(a) => self.attitude = Some(a.clone()),
+            MavMessage::LOCAL_POSITION_NED(p) => self.position = Some(p.clone()),
+            MavMessage::POSITION_TARGET_LOCAL_NED(t) => self.target = Some(t.clone()),
+            MavMessage::SYS_STATUS(s) => self.sys_status = Some(s.clone()),
+            MavMessage::EXTENDED_SYS_STATE(e) => self.landed_state = Some(e.landed_state),
+            MavMessage::RC_CHANNELS(rc) => {
+                self.rc_chan5_us =
+                    (rc.chancount >= 5 && rc.chan5_raw != 0 && rc.chan5_raw != u16::MAX)
+                        .then_some(rc.chan5_raw)
+            }
+            MavMessage::SERVO_OUTPUT_RAW(s) => {
+                self.servo_us = Some([s.servo1_raw, s.servo2_raw, s.servo3_raw, s.servo4_raw])
+            }
+            MavMessage::MISSION_CURRENT(m) => self.mission_current = Some(m.clone()),
+            MavMessage::MISSION_ITEM_REACHED(r) => self.mission_reached = Some(r.seq),
+            MavMessage::HOME_POSITION(h) => self.home_alt_amsl_m = Some(h.altitude as f64 * 1e-3),
+            MavMessage::STATUSTEXT(st) => {
+                let text = self.joiner.push(st)?;
+                self.classify(&text);
+                return Some(StatusText {
+                    severity: st.severity,
+                    text,
+                });
+            }
+            _ => {}
+        }
+        None
+    }
+
+    fn classify(&mut self, text: &str) {
+        let lower = text.to_ascii_lowercase();
+        if lower.starts_with("arming denied")
+            || lower.contains("preflight")
+            || lower.contains("prearm")
+            || lower.contains("pre-arm")
+        {
+            self.prearm_text = Some(text.to_string());
+        } else if lower.starts_with("failsafe") {
+            self.failsafe_text = Some(text.to_string());
+        } else if lower.contains("regained") {
+            self.failsafe_text = None;
+        } else if lower.starts_with("motors cut") {
+            self.kill_text = Some(text.to_string());
+        } else if lower == "armed" {
+            self.prearm_text = None;
+            self.kill_text = None;
+        }
+    }
+
+    pub fn heartbeat_age_s(&self, now_us: u64) -> Option<f64> {
+        self.last_heartbeat_us
+            .map(|t| now_us.saturating_sub(t) as f64 * 1e-6)
+    }
+
+    pub fn link_state(&self, now_us: u64) -> LinkState {
+        match self.last_heartbeat_us {
+            None => LinkState::Waiting,
+            Some(t) if now_us.saturating_sub(t) > LINK_TIMEOUT_US => LinkState::Lost,
+            Some(_) => LinkState::Up,
+        }
+    }
+
+    pub fn armed(&self) -> Option<bool> {
+        self.heartbeat.as_ref().map(|h| {
+            h.base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+        })
+    }
+
+    /// PX4 mode name; the custom mode counts only with CUSTOM_MODE_ENABLED.
+    pub fn mode_name(&self) -> Option<&'static str> {
+        let h = self.heartbeat.as_ref()?;
+        Some(
+            if h.base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+            {
+                protocol::mode_name(h.custom_mode)
+            } else {
+                "Unknown"
+            },
+        )
+    }
+
+    /// Whether the RC switch (channel 5) is at ARM.
+    pub fn rc_switch_armed(&self) -> Option<bool> {
+        self.rc_chan5_us.map(|us| us > RC_ARM_THRESHOLD_US)
+    }
+
+    /// SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK: present and healthy means it may arm.
+    pub fn prearm(&self) -> Prearm {
+        let Some(s) = &self.sys_status else {
+            return Prearm::Unknown;
+        };
+        let bit = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+        if !s.onboard_control_sensors_present.contains(bit) {
+            Prearm::Unknown
+        } else if s.onboard_control_sensors_health.contains(bit) {
+            Prearm::Ok
+        } else {
+            Prearm::Failing
+        }
+    }
+
+    /// The failsafe in force, if any: the vehicle's announcement or its CRITICAL state.
+    pub fn failsafe(&self) -> Option<String> {
+        let critical = self.heartbeat.as_ref().is_some_and(|h| {
+            matches!(
+                h.system_status,
+                MavState::MAV_STATE_CRITICAL | MavState::MAV_STATE_EMERGENCY
+            )
+        });
+        match (&self.failsafe_text, critical) {
+            (Some(t), _) => Some(t.clone()),
+            (None, true) => Some("vehicle state CRITICAL".into()),
+            (None, false) => None,
+        }
+    }
+
+    /// Altitude above the local origin, m (−z of LOCAL_POSITION_NED).
+    pub fn alt_m(&self) -> Option<f64> {
+        self.position.as_ref().map(|p| -p.z as f64)
+    }
+
+    /// Vertical speed, m/s, down positive (NED vz).
+    pub fn vz_m_s(&self) -> Option<f64> {
+        self.position.as_ref().map(|p| p.vz as f64)
+    }
+
+    pub fn setpoint_alt_m(&self) -> Option<f64> {
+        self.target
+            .as_ref()
+            .map(|t| -t.z as f64)
+            .filter(|a| a.is_finite())
+    }
+
+    pub fn landed_name(&self) -> &'static str {
+        match self.landed_state {
+            Some(MavLandedState::MAV_LANDED_STATE_ON_GROUND) => "on ground",
+            Some(MavLandedState::MAV_LANDED_STATE_IN_AIR) => "in air",
+            Some(MavLandedState::MAV_LANDED_STATE_TAKEOFF) => "taking off",
+            Some(MavLandedState::MAV_LANDED_STATE_LANDING) => "landing",
+            _ => "unknown",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hdr(sys: u32, comp: u8, seq: u8) -> MavHeader {
+        MavHeader {
+            system_id: sys,
+            component_id: comp,
+            sequence: seq,
+        }
+    }
+
+    pub fn vehicle_heartbeat(armed: bool, custom_mode: u32) -> MavMessage {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: base,
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
+    }
+
+    fn text(id: u16, chunk_seq: u8, s: &str) -> MavMessage {
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+            text: s.into(),
+            id,
+            chunk_seq,
+        })
+    }
+
+    #[test]
+    fn locks_on_the_autopilot_and_ignores_other_systems() {
+        let mut v = VehicleState::new();
+        let gcs = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            ..HEARTBEAT_DATA::DEFAULT
+        });
+        v.handle(&hdr(200, 190, 0), &gcs, 0);
+        assert_eq!(v.system_id, None);
+        let mode =
+            protocol::px4::custom_mode(protocol::px4::MAIN_AUTO, protocol::px4::AUTO_MISSION);
+        v.handle(&hdr(1, 1, 0), &vehicle_heartbeat(true, mode), 10);
+        assert_eq!(
+            v.target(),
+            Some(Target {
+                system: 1,
+                component: 1
+            })
+        );
+        assert_eq!((v.armed(), v.mode_name()), (Some(true), Some("Mission")));
+        v.handle(&hdr(2, 1, 0), &vehicle_heartbeat(false, 0), 20);
+        assert_eq!(
+            v.armed(),
+            Some(true),
+            "another vehicle does not change ours"
+        );
+    }
+
+    #[test]
+    fn link_state_and_loss_from_sequence_numbers() {
+        let mut v = VehicleState::new();
+        assert_eq!(v.link_state(0), LinkState::Waiting);
+        v.handle(&hdr(1, 1, 250), &vehicle_heartbeat(false, 0), 0);
+        // 251..=255 and 0 arrive except 253 and 254: 2 lost of 7 sent after the first.
+        for seq in [251u8, 252, 255, 0, 1] {
+            v.handle(
+                &hdr(1, 1, seq),
+                &MavMessage::ATTITUDE(ATTITUDE_DATA::DEFAULT),
+                1000,
+            );
+        }
+        assert_eq!((v.link.received, v.link.lost), (6, 2));
+        assert!(
+            (v.link.loss_pct() - 25.0).abs() < 1e-9,
+            "{}",
+            v.link.loss_pct()
+        );
+        assert_eq!(v.link_state(LINK_TIMEOUT_US), LinkState::Up);
+        assert_eq!(v.link_state(LINK_TIMEOUT_US + 1), LinkState::Lost);
+        v.handle(&hdr(1, 1, 2), &vehicle_heartbeat(false, 0), 5_000_000);
+        assert_eq!(v.link_state(5_000_001), LinkState::Up, "recovers by itself");
+    }
+
+    #[test]
+    fn statustext_chunks_join_and_classify() {
+        let mut v = VehicleState::new();
+        v.handle(&hdr(1, 1, 0), &vehicle_heartbeat(false, 0), 0);
+        let long = "Arming denied: RC switch not at ARM, attitude estimator not converged";
+        let (a, b) = long.split_at(50);
+        assert_eq!(v.handle(&hdr(1, 1, 1), &text(7, 0, a), 1), None);
+        let t = v.handle(&hdr(1, 1, 2), &text(7, 1, b), 2).unwrap();
+        assert_eq!(t.text, long);
+        assert_eq!(v.prearm_text.as_deref(), Some(long));
+        v.handle(
+            &hdr(1, 1, 3),
+            &text(0, 0, "Failsafe: ground station lost, landing"),
+            3,
+        );
+        assert!(v.failsafe().unwrap().contains("ground station lost"));
+        v.handle(&hdr(1, 1, 4), &text(0, 0, "Ground station regained"), 4);
+        assert_eq!(v.failsafe(), None);
+    }
+
+    #[test]
+    fn rc_switch_prearm_and_altitude() {
+        let mut v = VehicleState::new();
+        v.handle(&hdr(1, 1, 0), &vehicle_heartbeat(false, 0), 0);
+        let rc = |ch5| {
+            MavMessage::RC_CHANNELS(RC_CHANNELS_DATA {
+                chan5_raw: ch5,
+                chancount: 5,
+                ..RC_CHANNELS_DATA::DEFAULT
+            })
+        };
+        v.handle(&hdr(1, 1, 1), &rc(1900), 0);
+        assert_eq!(v.rc_switch_armed(), Some(true));
+        v.handle(&hdr(1, 1, 2), &rc(1000), 0);
+        assert_eq!(v.rc_switch_armed(), Some(false));
+        let bit = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+        let st = |healthy: bool| {
+            MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                onboard_control_sensors_present: bit,
+                onboard_control_sensors_health: if healthy {
+                    bit
+                } else {
+                    MavSysStatusSensor::empty()
+                },
+                ..SYS_STATUS_DATA::DEFAULT
+            })
+        };
+        assert_eq!(v.prearm(), Prearm::Unknown);
+        v.handle(&hdr(1, 1, 3), &st(false), 0);
+        assert_eq!(v.prearm(), Prearm::Failing);
+        v.handle(&hdr(1, 1, 4), &st(true), 0);
+        assert_eq!(v.prearm(), Prearm::Ok);
+        let pos = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            z: -0.4,
+            vz: 0.1,
+            ..LOCAL_POSITION_NED_DATA::DEFAULT
+        });
+        v.handle(&hdr(1, 1, 5), &pos, 0);
+        assert!((v.alt_m().unwrap() - 0.4).abs() < 1e-6);
+    }
+}
