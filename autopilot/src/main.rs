@@ -196,7 +196,8 @@ fn estimate(args: &EstimateArgs) -> Result<()> {
         .map(|r| r.t_s)
         .zip(attitudes.iter().copied())
         .collect();
-    write_atomically(&args.out, format_estimate_csv(&out).as_bytes())?;
+    params::write_atomic(&args.out, format_estimate_csv(&out).as_bytes())
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
     if let (Some(truth), Some(path)) = (truth, &args.truth) {
         let e = broad_errors(&attitudes, &truth)
             .map_err(anyhow::Error::msg)
@@ -207,28 +208,4 @@ fn estimate(args: &EstimateArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// Writes to a temporary file beside `path`, then renames it over `path`, so a reader never
-/// sees half a file and a failed run leaves the old one.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} is not a file name", path.display()))?;
-    let tmp = path.with_file_name(format!(
-        ".{}.{}.tmp",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let write = || -> std::io::Result<()> {
-        use std::io::Write;
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    };
-    write().map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        anyhow::Error::new(e).context(format!("cannot write {}", path.display()))
-    })
 }

@@ -84,10 +84,8 @@ fn connect(addr: SocketAddr, timeout: Duration) -> Result<TcpStream> {
     loop {
         match TcpStream::connect_timeout(&addr, Duration::from_millis(500)) {
             Ok(s) => return Ok(s),
-            Err(e) if start.elapsed() < timeout => {
-                let _ = e;
-                std::thread::sleep(Duration::from_millis(100));
-            }
+            // The simulator may still be starting: retry until the timeout.
+            Err(_) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(100)),
             Err(e) => {
                 return Err(e).with_context(|| {
                     format!("no simulator at tcp {addr} (start sim-bridge first)")
