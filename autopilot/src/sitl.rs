@@ -31,6 +31,9 @@ pub struct SitlOptions {
     pub connect_timeout: Duration,
 }
 
+/// How long a lockstep read polls before it blocks.
+const LOCKSTEP_SPIN: Duration = Duration::from_micros(500);
+
 /// The simulator socket, for the panic hook's motors-off message.
 static SIM_SOCKET: OnceLock<Mutex<TcpStream>> = OnceLock::new();
 
@@ -122,7 +125,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         previous_hook(info);
     }));
     let mut writer = stream.try_clone()?;
-    let mut reader = MavlinkReader::new(BufReader::with_capacity(1 << 16, stream));
+    let spin = crate::link::spin::SpinReader::new(stream, LOCKSTEP_SPIN)?;
+    let mut reader = MavlinkReader::new(BufReader::with_capacity(1 << 16, spin));
     let mut seq = 0u8;
     let mut pending = Pending::default();
     let mut home: Option<GeoOrigin> = None;

@@ -258,7 +258,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let mut writer = stream.try_clone()?;
     writer.set_nodelay(true)?;
     stream.set_read_timeout(Some(Duration::from_millis(100)))?;
-    let mut reader = MavlinkReader::new(BufReader::new(stream));
+    // Poll briefly before blocking: the lockstep ping-pong is faster than a core wake-up.
+    let spin = autopilot::link::spin::SpinReader::new(stream, Duration::from_micros(500))?;
+    let mut reader = MavlinkReader::new(BufReader::new(spin));
     let (mut seq, mut buf) = (0u8, Vec::with_capacity(300));
     let wall0 = Instant::now();
     let mut out = Vec::with_capacity(1024);

@@ -3,4 +3,5 @@
 pub mod port;
 pub mod protocol;
 pub mod services;
+pub mod spin;
 pub mod udp;
