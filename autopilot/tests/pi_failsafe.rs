@@ -2,16 +2,16 @@
 //! panic (caught with `catch_unwind`, and on the control thread), the watchdog, the stop
 //! flag, and motors that stop taking writes. No Pi needed.
 
+mod common;
+
 use autopilot::flight::FlightCore;
 use autopilot::hal::control_loop::{run_loop, FlightLoop, LoopConfig};
 use autopilot::hal::failsafe;
 use autopilot::hal::rt::{PeriodicTimer, Ticker, Wake};
 use autopilot::hal::{
-    HalError, ImuSource, LoopStats, MotorGuard, Motors, Mounting, NoLink, RangeSource, RcSource,
-    SharedMotors, Watchdog,
+    HalError, LoopStats, MotorGuard, Motors, Mounting, NoLink, SharedMotors, Watchdog,
 };
-use autopilot::{ImuSample, RcInput};
-use nalgebra::Vector3;
+use common::{NoLidar, NoRc, StillImu};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -179,36 +179,6 @@ fn the_watchdog_waits_out_a_lock_held_by_a_hung_write() {
         vec![Out::Pulse([1500.0; 4]), Out::Off]
     );
     assert!(start.elapsed() >= Duration::from_millis(200));
-}
-
-/// A level vehicle at rest.
-struct StillImu;
-impl ImuSource for StillImu {
-    fn sample(&mut self, _: bool) -> Result<ImuSample, HalError> {
-        Ok(ImuSample {
-            gyro_rad_s: Vector3::zeros(),
-            accel_m_s2: Vector3::new(0.0, 0.0, -9.80665),
-            mag: None,
-        })
-    }
-}
-struct NoRc;
-impl RcSource for NoRc {
-    fn sample(&mut self, _: u64) -> Option<RcInput> {
-        None
-    }
-    fn lost_mask(&self, _: u64) -> u8 {
-        0x1f
-    }
-}
-struct NoLidar;
-impl RangeSource for NoLidar {
-    fn range_m(&mut self, _: u64) -> Option<f64> {
-        None
-    }
-    fn lost(&self, _: u64) -> bool {
-        true
-    }
 }
 
 fn flight_loop(rec: &Recorder) -> FlightLoop<StillImu, NoRc, NoLidar, Recorder> {

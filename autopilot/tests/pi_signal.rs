@@ -1,16 +1,14 @@
 //! SIGINT and SIGTERM end the flight loop through the stop flag, with the motors off. A
 //! binary of its own: the handlers are process-wide.
 
+mod common;
+
 use autopilot::flight::FlightCore;
 use autopilot::hal::control_loop::{run_loop, FlightLoop, LoopConfig};
 use autopilot::hal::failsafe::{self, install_stop_signals};
 use autopilot::hal::rt::PeriodicTimer;
-use autopilot::hal::{
-    HalError, ImuSource, LoopStats, MotorGuard, Motors, Mounting, NoLink, RangeSource, RcSource,
-    SharedMotors,
-};
-use autopilot::{ImuSample, RcInput};
-use nalgebra::Vector3;
+use autopilot::hal::{HalError, LoopStats, MotorGuard, Motors, Mounting, NoLink, SharedMotors};
+use common::{NoLidar, NoRc, StillImu};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -23,35 +21,6 @@ impl Motors for Recorder {
     }
     fn off(&mut self) {
         self.0.lock().unwrap().push(None);
-    }
-}
-
-struct StillImu;
-impl ImuSource for StillImu {
-    fn sample(&mut self, _: bool) -> Result<ImuSample, HalError> {
-        Ok(ImuSample {
-            gyro_rad_s: Vector3::zeros(),
-            accel_m_s2: Vector3::new(0.0, 0.0, -9.80665),
-            mag: None,
-        })
-    }
-}
-struct NoRc;
-impl RcSource for NoRc {
-    fn sample(&mut self, _: u64) -> Option<RcInput> {
-        None
-    }
-    fn lost_mask(&self, _: u64) -> u8 {
-        0x1f
-    }
-}
-struct NoLidar;
-impl RangeSource for NoLidar {
-    fn range_m(&mut self, _: u64) -> Option<f64> {
-        None
-    }
-    fn lost(&self, _: u64) -> bool {
-        true
     }
 }
 
