@@ -143,6 +143,7 @@ pub struct FlightCore {
     att_ctl: AttitudeLqr,
     pos_ctl: PositionLqr,
     safety: SafetyConfig,
+    tick: TickParams,
     mode: Mode,
     armed: bool,
     mission: Option<Mission>,
@@ -213,6 +214,27 @@ fn mission_config(p: &ParamSet) -> MissionConfig {
     }
 }
 
+/// Parameters the tick reads, resolved once per change: a lookup by name every tick
+/// would scan the table in the control loop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct TickParams {
+    idle_pw_us: f64,
+    gcs_loss_s: f64,
+    yaw_rate_rad_s: f64,
+    yaw_acc_rad_s2: f64,
+    disarm_land_us: u64,
+}
+
+fn tick_params(p: &ParamSet) -> TickParams {
+    TickParams {
+        idle_pw_us: p.get("MOT_PW_IDLE"),
+        gcs_loss_s: p.get("GCS_LOSS_T"),
+        yaw_rate_rad_s: p.get("MIS_YAW_RATE").to_radians(),
+        yaw_acc_rad_s2: p.get("MIS_YAW_ACC").to_radians(),
+        disarm_land_us: (p.get("COM_DISARM_LAND") * 1e6) as u64,
+    }
+}
+
 fn safety_config(p: &ParamSet) -> SafetyConfig {
     SafetyConfig {
         rc_loss_s: p.get("RC_LOSS_T"),
@@ -243,7 +265,8 @@ impl FlightCore {
             position_weights(&params),
             position_limits(&params),
         )?;
-        let mixer = Mixer::new(&vehicle, params.get("MOT_PW_IDLE"));
+        let tick = tick_params(&params);
+        let mixer = Mixer::new(&vehicle, tick.idle_pw_us);
         let nav = Navigator::new(NavigatorConfig::from_params(&params));
         let hold = PositionTarget::hold(Vector3::zeros(), 0.0);
         let tel = Telemetry {
@@ -269,6 +292,7 @@ impl FlightCore {
         };
         Ok(FlightCore {
             safety: safety_config(&params),
+            tick,
             vehicle,
             params,
             mixer,
@@ -342,7 +366,7 @@ impl FlightCore {
     /// vehicle's own clock may run faster in SITL). Losing it in flight lands the vehicle.
     pub fn set_gcs_heartbeat_age(&mut self, age_s: Option<f64>, now_us: u64) {
         self.gcs_age_s = age_s;
-        let lost = age_s.is_some_and(|a| a > self.params.get("GCS_LOSS_T"));
+        let lost = age_s.is_some_and(|a| a > self.tick.gcs_loss_s);
         if lost && !self.gcs_failsafe && self.armed && !self.landed {
             self.gcs_failsafe = true;
             if self.mode != Mode::Land {
@@ -404,8 +428,9 @@ impl FlightCore {
         self.att_ctl.set_integrator(attitude_integrator(p));
         self.pos_ctl.set_limits(position_limits(p));
         self.safety = safety_config(p);
+        self.tick = tick_params(p);
         self.nav.set_config(NavigatorConfig::from_params(p));
-        self.mixer = Mixer::new(&self.vehicle, p.get("MOT_PW_IDLE"));
+        self.mixer = Mixer::new(&self.vehicle, self.tick.idle_pw_us);
         if let Some(r) = self.runner.as_mut() {
             r.set_config(mission_config(p));
         }
@@ -716,7 +741,7 @@ impl FlightCore {
                 act.motor_pw_us = out.pw_us;
                 saturated = out.saturated;
             } else {
-                act.motor_pw_us = [self.params.get("MOT_PW_IDLE"); 4];
+                act.motor_pw_us = [self.tick.idle_pw_us; 4];
             }
         }
         self.detect_landing(thrust_n, setpoint.is_some(), now_us);
@@ -785,8 +810,7 @@ impl FlightCore {
     /// Moves the heading setpoint toward `target_rad` at most at MIS_YAW_RATE, speeding up
     /// and braking at MIS_YAW_ACC, so it arrives without overshoot. Returns (yaw, rate).
     fn slew_yaw(&mut self, target_rad: f64, yaw_now_rad: f64, dt_s: f64) -> (f64, f64) {
-        let rate_max = self.params.get("MIS_YAW_RATE").to_radians();
-        let acc_max = self.params.get("MIS_YAW_ACC").to_radians();
+        let (rate_max, acc_max) = (self.tick.yaw_rate_rad_s, self.tick.yaw_acc_rad_s2);
         let (yaw, rate) = self.yaw_sp_rad.unwrap_or((yaw_now_rad, 0.0));
         let err = wrap_pi(target_rad - yaw);
         // The fastest rate from which the setpoint can still stop at the target.
@@ -822,7 +846,7 @@ impl FlightCore {
                 self.landed_since_us = None;
                 self.push(Event::TookOff);
             } else if !flying_setpoint {
-                let delay_us = (self.params.get("COM_DISARM_LAND") * 1e6) as u64;
+                let delay_us = self.tick.disarm_land_us;
                 let since = *self.landed_since_us.get_or_insert(now_us);
                 if now_us.saturating_sub(since) >= delay_us {
                     self.disarm();

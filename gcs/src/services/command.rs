@@ -3,8 +3,8 @@
 //! the reason of a refusal.
 
 use super::{
-    for_us, is_reason, Service, ServiceError, Target, COMMAND_IN_PROGRESS_TIMEOUT_US,
-    COMMAND_RETRIES, COMMAND_TIMEOUT_US,
+    for_us, Service, ServiceError, Target, COMMAND_IN_PROGRESS_TIMEOUT_US, COMMAND_RETRIES,
+    COMMAND_TIMEOUT_US,
 };
 use autopilot::link::protocol::FORCE_ARM_DISARM;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA};
@@ -222,10 +222,8 @@ impl Service for CommandService {
         }))
     }
 
-    fn status_text(&mut self, severity: mavlink::dialects::common::MavSeverity, text: &str) {
-        if is_reason(severity) {
-            self.reason = Some(text.to_string());
-        }
+    fn reason_slot(&mut self) -> Option<&mut Option<String>> {
+        Some(&mut self.reason)
     }
 }
 

@@ -2,9 +2,7 @@
 //! MISSION_ITEM_INT … → MISSION_ACK), download (MISSION_REQUEST_LIST → MISSION_COUNT →
 //! MISSION_REQUEST_INT … → MISSION_ACK from us) and clear (MISSION_CLEAR_ALL → MISSION_ACK).
 
-use super::{
-    for_us, is_reason, Service, ServiceError, Target, MISSION_RETRIES, MISSION_TIMEOUT_US,
-};
+use super::{for_us, Service, ServiceError, Target, MISSION_RETRIES, MISSION_TIMEOUT_US};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 
@@ -202,10 +200,8 @@ impl Service for MissionUpload {
         }
     }
 
-    fn status_text(&mut self, severity: MavSeverity, text: &str) {
-        if is_reason(severity) {
-            self.reason = Some(text.to_string());
-        }
+    fn reason_slot(&mut self) -> Option<&mut Option<String>> {
+        Some(&mut self.reason)
     }
 }
 
@@ -333,10 +329,8 @@ impl Service for MissionDownload {
         }
     }
 
-    fn status_text(&mut self, severity: MavSeverity, text: &str) {
-        if is_reason(severity) {
-            self.reason = Some(text.to_string());
-        }
+    fn reason_slot(&mut self) -> Option<&mut Option<String>> {
+        Some(&mut self.reason)
     }
 }
 
@@ -413,10 +407,8 @@ impl Service for MissionClear {
         }
     }
 
-    fn status_text(&mut self, severity: MavSeverity, text: &str) {
-        if is_reason(severity) {
-            self.reason = Some(text.to_string());
-        }
+    fn reason_slot(&mut self) -> Option<&mut Option<String>> {
+        Some(&mut self.reason)
     }
 }
 

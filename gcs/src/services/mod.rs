@@ -124,9 +124,19 @@ pub trait Service {
     ) -> Option<Self::Output>;
     /// Timeouts and retries; `Some` once the service is finished.
     fn poll(&mut self, now_us: u64, out: &mut Vec<MavMessage>) -> Option<Self::Output>;
+    /// Where the service keeps the vehicle's latest reason, if it reports one.
+    fn reason_slot(&mut self) -> Option<&mut Option<String>> {
+        None
+    }
     /// A complete STATUSTEXT from the vehicle: the vehicle sends its reason right before a
     /// refusal, so services keep the latest warning to report with it.
-    fn status_text(&mut self, _severity: MavSeverity, _text: &str) {}
+    fn status_text(&mut self, severity: MavSeverity, text: &str) {
+        if is_reason(severity) {
+            if let Some(slot) = self.reason_slot() {
+                *slot = Some(text.to_string());
+            }
+        }
+    }
 }
 
 #[cfg(test)]

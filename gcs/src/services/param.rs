@@ -427,10 +427,8 @@ impl Service for ParamSetService {
         }))
     }
 
-    fn status_text(&mut self, severity: MavSeverity, text: &str) {
-        if is_reason(severity) {
-            self.reason = Some(text.to_string());
-        }
+    fn reason_slot(&mut self) -> Option<&mut Option<String>> {
+        Some(&mut self.reason)
     }
 }
 
