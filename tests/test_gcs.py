@@ -136,3 +136,46 @@ def test_tui_arms_and_opens_the_parameter_screen(sitl, tmp_path):
         time.sleep(1)
     finally:
         subprocess.run(["tmux", "kill-session", "-t", session], capture_output=True)
+
+
+def test_ctrl_c_during_fly_commands_hold_and_a_second_exits_leaving_it(sitl):
+    import signal
+    import threading
+
+    import mav
+
+    sitl(speedup="1")
+    obs = mav.connect("udpin:0.0.0.0:14540", timeout=30)
+    proc = subprocess.Popen([GCS, "fly", str(ROOT / "missions" / "seed-hover.toml")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err = []
+    threading.Thread(target=lambda: err.extend(proc.stderr), daemon=True).start()
+
+    def mode(hb):
+        return (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
+
+    try:
+        mav.recv(obs, "LOCAL_POSITION_NED", 60, cond=lambda p: -p.z > 0.25, heartbeat=False)
+        proc.send_signal(signal.SIGINT)
+        deadline = time.time() + 10
+        while not any("commanded Hold" in line for line in err) and time.time() < deadline:
+            time.sleep(0.1)
+        assert any("commanded Hold (set mode: ACCEPTED)" in line for line in err), err
+        hb = mav.recv(obs, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1 and mode(h) == (4, 3),
+                      heartbeat=False)
+        assert hb.base_mode & mav.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        # The seed mission alone would have landed by now (2 s hold); Hold keeps it up.
+        time.sleep(5)
+        p = mav.recv(obs, "LOCAL_POSITION_NED", 5, heartbeat=False)
+        assert -p.z > 0.25, f"came down to {-p.z:.2f} m in Hold"
+        assert proc.poll() is None, "the first Ctrl-C must not exit"
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 130
+        time.sleep(0.5)
+        assert any("second Ctrl-C: exiting; the vehicle is left as it is: ARMED, Hold" in line
+                   for line in err), err
+        hb = mav.recv(obs, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1, heartbeat=False)
+        assert hb.base_mode & mav.mavlink.MAV_MODE_FLAG_SAFETY_ARMED and mode(hb) == (4, 3)
+    finally:
+        if proc.poll() is None:
+            proc.kill()

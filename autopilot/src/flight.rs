@@ -92,11 +92,23 @@ pub enum Event {
     Killed(KillReason),
     TookOff,
     Landed,
+    /// Disarmed by itself on the ground: COM_DISARM_PRFLT (never took off) or
+    /// COM_DISARM_LAND (after a landing) ran out.
+    AutoDisarmed(AutoDisarm),
     MissionItemReached(usize),
     MissionFinished,
     /// The ground station went quiet for GCS_LOSS_T in flight: landing.
     GcsLostLanding,
     GcsRegained,
+}
+
+/// Which ground timer disarmed the vehicle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AutoDisarm {
+    /// Armed but never took off within COM_DISARM_PRFLT.
+    Preflight,
+    /// Landed for COM_DISARM_LAND.
+    Landed,
 }
 
 /// Landed state as EXTENDED_SYS_STATE reports it.
@@ -166,6 +178,8 @@ pub struct FlightCore {
     /// Since when the land detector has seen ground contact, µs.
     touchdown_since_us: Option<u64>,
     landed_since_us: Option<u64>,
+    /// Lifted off since the last arming: picks COM_DISARM_LAND over COM_DISARM_PRFLT.
+    flown_since_arm: bool,
     events: Vec<Event>,
     tel: Telemetry,
 }
@@ -222,7 +236,9 @@ struct TickParams {
     gcs_loss_s: f64,
     yaw_rate_rad_s: f64,
     yaw_acc_rad_s2: f64,
-    disarm_land_us: u64,
+    /// Ground auto-disarm delays; `None` when the parameter is 0 (never).
+    disarm_prflt_us: Option<u64>,
+    disarm_land_us: Option<u64>,
 }
 
 fn tick_params(p: &ParamSet) -> TickParams {
@@ -231,8 +247,14 @@ fn tick_params(p: &ParamSet) -> TickParams {
         gcs_loss_s: p.get("GCS_LOSS_T"),
         yaw_rate_rad_s: p.get("MIS_YAW_RATE").to_radians(),
         yaw_acc_rad_s2: p.get("MIS_YAW_ACC").to_radians(),
-        disarm_land_us: (p.get("COM_DISARM_LAND") * 1e6) as u64,
+        disarm_prflt_us: delay_us(p.get("COM_DISARM_PRFLT")),
+        disarm_land_us: delay_us(p.get("COM_DISARM_LAND")),
     }
+}
+
+/// A delay parameter in s as µs; 0 (or less) disables it, as in PX4.
+fn delay_us(s: f64) -> Option<u64> {
+    (s > 0.0).then_some((s * 1e6) as u64)
 }
 
 fn safety_config(p: &ParamSet) -> SafetyConfig {
@@ -318,6 +340,7 @@ impl FlightCore {
             yaw_sp_rad: None,
             touchdown_since_us: None,
             landed_since_us: None,
+            flown_since_arm: false,
             events: Vec::with_capacity(EVENT_CAPACITY),
             tel,
         })
@@ -630,6 +653,7 @@ impl FlightCore {
         self.yaw_sp_rad = None;
         self.landed = true;
         self.landed_since_us = Some(now_us);
+        self.flown_since_arm = false;
         self.mode = Mode::Idle;
         self.att_ctl.reset_integrator();
         self.pos_ctl.reset_integrator();
@@ -844,11 +868,17 @@ impl FlightCore {
             if flying_setpoint && alt > 0.05 && vz < -0.05 {
                 self.landed = false;
                 self.landed_since_us = None;
+                self.flown_since_arm = true;
                 self.push(Event::TookOff);
             } else if !flying_setpoint {
-                let delay_us = self.tick.disarm_land_us;
+                let (delay_us, why) = if self.flown_since_arm {
+                    (self.tick.disarm_land_us, AutoDisarm::Landed)
+                } else {
+                    (self.tick.disarm_prflt_us, AutoDisarm::Preflight)
+                };
                 let since = *self.landed_since_us.get_or_insert(now_us);
-                if now_us.saturating_sub(since) >= delay_us {
+                if delay_us.is_some_and(|d| now_us.saturating_sub(since) >= d) {
+                    self.push(Event::AutoDisarmed(why));
                     self.disarm();
                 }
             }

@@ -105,9 +105,22 @@ fn takeoff_needs_arming_and_idle_disarms_itself() {
     b.cmd(Command::Arm).unwrap();
     let pw = b.run(0.5);
     assert!(pw.iter().all(|p| *p == 1080.0), "armed idle: {pw:?}");
-    // COM_DISARM_LAND = 1 s: a landed, idle vehicle disarms by itself.
+    // COM_DISARM_PRFLT = 10 s: armed and never taken off, it stays armed at a person's pace…
+    b.run(9.0);
+    assert!(b.core.telemetry().armed, "disarmed before COM_DISARM_PRFLT");
+    // …and disarms by itself once the 10 s have passed.
     b.run(0.6);
     assert!(!b.core.telemetry().armed);
+}
+
+#[test]
+fn zero_disarm_delays_never_disarm() {
+    let mut b = Bench::new();
+    b.core.set_param("COM_DISARM_PRFLT", 0.0).unwrap();
+    b.run(4.0);
+    b.cmd(Command::Arm).unwrap();
+    b.run(30.0);
+    assert!(b.core.telemetry().armed);
 }
 
 #[test]

@@ -171,6 +171,30 @@ pub fn main() -> ExitCode {
     ExitCode::from(rt.block_on(run(cli)))
 }
 
+/// Resolves on SIGTERM only: `fly` answers Ctrl-C itself (the first one commands Hold).
+async fn terminate_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                term.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    }
+    #[cfg(not(unix))]
+    std::future::pending::<()>().await;
+}
+
+/// Runs `f` unless Ctrl-C comes first.
+async fn unless_interrupted<T>(f: impl std::future::Future<Output = T>) -> Option<T> {
+    tokio::select! {
+        v = f => Some(v),
+        _ = tokio::signal::ctrl_c() => None,
+    }
+}
+
 /// Resolves on Ctrl-C (SIGINT) or SIGTERM; in the TUI's raw mode Ctrl-C is a key instead.
 pub async fn shutdown_signal() {
     #[cfg(unix)]
@@ -231,10 +255,15 @@ pub async fn run(cli: Cli) -> u8 {
         }
         Some(cmd) => {
             let out = Out { json: cli.json };
+            let fly = matches!(cmd, Cmd::Fly { .. });
             tokio::select! {
                 c = subcommand(&cli, cmd, &out, sitl.as_mut()) => c,
-                _ = shutdown_signal() => {
+                _ = shutdown_signal(), if !fly => {
                     eprintln!("gcs: interrupted");
+                    exit::INTERRUPTED
+                }
+                _ = terminate_signal(), if fly => {
+                    eprintln!("gcs: terminated; the vehicle is left as it is");
                     exit::INTERRUPTED
                 }
             }
@@ -394,7 +423,18 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
         }
         _ => {}
     }
-    let (mut s, target) = match connect(cli, out, sitl).await {
+    let connected = if matches!(cmd, Cmd::Fly { .. }) {
+        match unless_interrupted(connect(cli, out, sitl)).await {
+            Some(c) => c,
+            None => {
+                eprintln!("gcs: interrupted before connecting; nothing was sent");
+                return exit::INTERRUPTED;
+            }
+        }
+    } else {
+        connect(cli, out, sitl).await
+    };
+    let (mut s, target) = match connected {
         Ok(c) => c,
         Err(code) => return code,
     };
@@ -866,13 +906,38 @@ const FLY_PREARM_WAIT_S: f64 = 60.0;
 /// Seconds the link may be silent during a flight before `fly` gives up.
 const FLY_LINK_GIVE_UP_S: f64 = 10.0;
 
+/// Ctrl-C before the mission starts: stop, and say what state the vehicle is left in.
+fn fly_interrupted_on_ground(s: &Session) -> u8 {
+    let state = if s.vehicle.armed() == Some(true) {
+        "ARMED on the ground: it disarms itself after COM_DISARM_PRFLT"
+    } else {
+        "disarmed"
+    };
+    eprintln!("gcs: interrupted before the mission started; the vehicle is {state}");
+    exit::INTERRUPTED
+}
+
 async fn fly(s: &mut Session, out: &Out, target: Target, file: &Path, timeout_s: f64) -> u8 {
-    let m = load_mission(file).expect("checked before connecting");
-    let fail_json = || Json::obj([("file", Json::from(file.display().to_string()))]);
-    eprintln!("gcs: uploading {} items from {}", m.len(), file.display());
-    if let Err(c) = upload(s, out, target, &m).await {
-        return c;
+    match unless_interrupted(fly_start(s, out, target, file, timeout_s)).await {
+        Some(Ok((m, ground_alt_m))) => {
+            fly_follow(s, out, target, file, timeout_s, &m, ground_alt_m).await
+        }
+        Some(Err(code)) => code,
+        None => fly_interrupted_on_ground(s),
     }
+}
+
+/// Upload, arm and start; returns the mission and the take-off point's altitude.
+async fn fly_start(
+    s: &mut Session,
+    out: &Out,
+    target: Target,
+    file: &Path,
+    timeout_s: f64,
+) -> Result<(Mission, Option<f64>), u8> {
+    let m = load_mission(file).expect("checked before connecting");
+    eprintln!("gcs: uploading {} items from {}", m.len(), file.display());
+    upload(s, out, target, &m).await?;
     // A vehicle that has just booted refuses to arm until its estimator converges.
     s.settle(Duration::from_secs(1), |v| v.sys_status.is_some())
         .await;
@@ -882,32 +947,80 @@ async fn fly(s: &mut Session, out: &Out, target: Target, file: &Path, timeout_s:
         s.settle(wait, |v| v.prearm() != Prearm::Failing).await;
     }
     eprintln!("gcs: arming");
-    if let Err(c) = run_command(s, out, CommandService::arm(target), true).await {
-        return c;
-    }
+    run_command(s, out, CommandService::arm(target), true).await?;
     // The take-off point's altitude is the reference for the hold error.
     s.settle(Duration::from_secs(1), |v| v.position.is_some())
         .await;
     let ground_alt_m = s.vehicle.alt_m();
     eprintln!("gcs: starting the mission");
-    if let Err(c) = run_command(
+    run_command(
         s,
         out,
         CommandService::mission_start(target, Some(m.len() as u16)),
         true,
     )
-    .await
-    {
-        return c;
-    }
+    .await?;
+    Ok((m, ground_alt_m))
+}
+
+/// Follows the flight to its landing. The first Ctrl-C commands Hold; the second exits and
+/// leaves the vehicle as it is.
+async fn fly_follow(
+    s: &mut Session,
+    out: &Out,
+    target: Target,
+    file: &Path,
+    timeout_s: f64,
+    m: &Mission,
+    ground_alt_m: Option<f64>,
+) -> u8 {
+    let fail_json = || Json::obj([("file", Json::from(file.display().to_string()))]);
     let start = s.now_us();
-    let mut rec = FlightRecorder::new(&m, start).with_ground(ground_alt_m);
+    let mut held = false;
+    let mut rec = FlightRecorder::new(m, start).with_ground(ground_alt_m);
     let tty = std::io::stderr().is_terminal();
     let mut last_draw = 0;
     let mut last_item = usize::MAX;
     loop {
         let now = s.now_us();
-        if let Some(inb) = s.recv(Duration::from_millis(50)).await {
+        let Some(inbound) = unless_interrupted(s.recv(Duration::from_millis(50))).await else {
+            if tty {
+                eprintln!();
+            }
+            if held {
+                eprintln!(
+                    "gcs: second Ctrl-C: exiting; the vehicle is left as it is: {}, {}, {}",
+                    if s.vehicle.armed() == Some(true) {
+                        "ARMED"
+                    } else {
+                        "disarmed"
+                    },
+                    s.vehicle.mode_name().unwrap_or("mode unknown"),
+                    s.vehicle.landed_name()
+                );
+                return exit::INTERRUPTED;
+            }
+            held = true;
+            let hold = CommandService::set_mode(
+                target,
+                autopilot::link::protocol::px4::MAIN_AUTO,
+                autopilot::link::protocol::px4::AUTO_LOITER,
+            );
+            let answer = match unless_interrupted(s.run(&mut hold.clone())).await {
+                Some(Ok(r)) => r.summary(),
+                Some(Err(e)) => e.to_string(),
+                None => {
+                    eprintln!("gcs: second Ctrl-C while commanding Hold: exiting; the vehicle is left as it is");
+                    return exit::INTERRUPTED;
+                }
+            };
+            eprintln!(
+                "gcs: Ctrl-C: commanded Hold ({answer}); the vehicle holds where it is. \
+                 Ctrl-C again exits and leaves it as it is"
+            );
+            continue;
+        };
+        if let Some(inb) = inbound {
             rec.observe(&s.vehicle, &inb.msg, inb.now_us);
             if let Some(t) = &inb.text {
                 if tty {
@@ -927,7 +1040,8 @@ async fn fly(s: &mut Session, out: &Out, target: Target, file: &Path, timeout_s:
             break;
         }
         let elapsed_s = now.saturating_sub(start) as f64 * 1e-6;
-        if elapsed_s > timeout_s {
+        // Held by Ctrl-C, the mission will not finish by itself: wait for the second one.
+        if elapsed_s > timeout_s && !held {
             return out.fail(
                 exit::NO_ANSWER,
                 format!("the flight did not finish within {timeout_s} s"),
@@ -961,7 +1075,7 @@ async fn fly(s: &mut Session, out: &Out, target: Target, file: &Path, timeout_s:
             progress_bar(seq, m.len(), 20),
             (seq + 1).min(m.len()),
             m.len(),
-            item_name(&m, seq),
+            item_name(m, seq),
             crate::tidy(s.vehicle.alt_m().unwrap_or(0.0), 2),
             crate::tidy(s.vehicle.vz_m_s().unwrap_or(0.0), 2),
             s.vehicle.landed_name(),

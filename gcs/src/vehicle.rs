@@ -128,7 +128,24 @@ pub struct VehicleState {
     pub failsafe_text: Option<String>,
     /// The last "Motors cut" announcement, cleared on arming.
     pub kill_text: Option<String>,
+    /// The vehicle's clock (time_boot_ms of its telemetry), ms: the ground timers run on it,
+    /// so a countdown is right at any SITL speed-up.
+    pub vehicle_time_ms: Option<u32>,
+    /// Vehicle time of the last arming, ms.
+    pub armed_at_ms: Option<u32>,
+    /// In the air at some point since the last arming.
+    pub flown_since_arm: bool,
+    /// Vehicle time at which the landed state last became ON_GROUND, ms.
+    pub on_ground_since_ms: Option<u32>,
     joiner: TextJoiner,
+}
+
+/// Which ground timer will disarm the vehicle, and in how long.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AutoDisarmCountdown {
+    /// COM_DISARM_LAND after a landing; COM_DISARM_PRFLT when it never took off.
+    pub after_landing: bool,
+    pub remaining_s: f64,
 }
 
 impl VehicleState {
@@ -169,14 +186,42 @@ impl VehicleState {
         match msg {
             // Armed state and mode come from the autopilot component only (MAVSDK's rule).
             MavMessage::HEARTBEAT(hb) if header.component_id == self.component_id => {
+                let was_armed = self.armed() == Some(true);
                 self.heartbeat = Some(hb.clone());
                 self.last_heartbeat_us = Some(now_us);
+                if !was_armed && self.armed() == Some(true) {
+                    self.armed_at_ms = self.vehicle_time_ms;
+                    self.flown_since_arm = false;
+                    // A new arming clears the refusals and the kill of the last attempt.
+                    self.prearm_text = None;
+                    self.kill_text = None;
+                }
             }
-            MavMessage::ATTITUDE(a) => self.attitude = Some(a.clone()),
-            MavMessage::LOCAL_POSITION_NED(p) => self.position = Some(p.clone()),
+            MavMessage::ATTITUDE(a) => {
+                self.vehicle_time_ms = Some(a.time_boot_ms);
+                self.attitude = Some(a.clone())
+            }
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                self.vehicle_time_ms = Some(p.time_boot_ms);
+                self.position = Some(p.clone())
+            }
             MavMessage::POSITION_TARGET_LOCAL_NED(t) => self.target = Some(t.clone()),
             MavMessage::SYS_STATUS(s) => self.sys_status = Some(s.clone()),
-            MavMessage::EXTENDED_SYS_STATE(e) => self.landed_state = Some(e.landed_state),
+            MavMessage::EXTENDED_SYS_STATE(e) => {
+                use MavLandedState::*;
+                if matches!(
+                    e.landed_state,
+                    MAV_LANDED_STATE_IN_AIR | MAV_LANDED_STATE_LANDING
+                ) {
+                    self.flown_since_arm = true;
+                }
+                if e.landed_state == MAV_LANDED_STATE_ON_GROUND
+                    && self.landed_state != Some(MAV_LANDED_STATE_ON_GROUND)
+                {
+                    self.on_ground_since_ms = self.vehicle_time_ms;
+                }
+                self.landed_state = Some(e.landed_state)
+            }
             MavMessage::RC_CHANNELS(rc) => {
                 self.rc_chan5_us =
                     (rc.chancount >= 5 && rc.chan5_raw != 0 && rc.chan5_raw != u16::MAX)
@@ -215,10 +260,30 @@ impl VehicleState {
             self.failsafe_text = None;
         } else if lower.starts_with("motors cut") {
             self.kill_text = Some(text.to_string());
-        } else if lower == "armed" {
-            self.prearm_text = None;
-            self.kill_text = None;
         }
+    }
+
+    /// How long until an armed vehicle on the ground disarms by itself, given the
+    /// vehicle's COM_DISARM_PRFLT and COM_DISARM_LAND (s; 0 = never, as on the vehicle).
+    pub fn auto_disarm(&self, prflt_s: f64, land_s: f64) -> Option<AutoDisarmCountdown> {
+        if self.armed() != Some(true)
+            || self.landed_state != Some(MavLandedState::MAV_LANDED_STATE_ON_GROUND)
+        {
+            return None;
+        }
+        let (start_ms, delay_s) = if self.flown_since_arm {
+            (self.on_ground_since_ms?, land_s)
+        } else {
+            (self.armed_at_ms?, prflt_s)
+        };
+        if delay_s <= 0.0 {
+            return None;
+        }
+        let elapsed_s = self.vehicle_time_ms?.wrapping_sub(start_ms) as f64 * 1e-3;
+        Some(AutoDisarmCountdown {
+            after_landing: self.flown_since_arm,
+            remaining_s: (delay_s - elapsed_s).max(0.0),
+        })
     }
 
     pub fn heartbeat_age_s(&self, now_us: u64) -> Option<f64> {

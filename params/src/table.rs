@@ -72,7 +72,8 @@ pub static TABLE: &[ParamDef] = &[
     real("LIDAR_LOSS_T", 0.1, 0.01, 2.0, "s", "LIDAR loss timeout: no range this long cuts the motors."),
     real("GCS_LOSS_T", 5.0, 1.0, 60.0, "s", "Ground-station loss timeout, counted after the first heartbeat; it lands the vehicle."),
     int("COM_RC_REQ", 1.0, 0.0, 1.0, "bool", "Require the receiver: motors run only with the switch at ARM (report rule). 0 for RC-less scripts."),
-    real("COM_DISARM_LAND", 1.0, 0.0, 20.0, "s", "Disarm this long after touchdown; 0 disarms at once."),
+    real("COM_DISARM_PRFLT", 10.0, 0.0, 60.0, "s", "Disarm an armed vehicle that has not taken off this long after arming (PX4 COM_DISARM_PRFLT); 0 never."),
+    real("COM_DISARM_LAND", 2.0, 0.0, 20.0, "s", "Disarm this long after a detected landing (PX4 COM_DISARM_LAND); 0 never."),
     real("MOT_PW_IDLE", 1080.0, 1000.0, 1300.0, "us", "ESC pulse while armed at idle, so rotors keep spinning and respond at once."),
     // Accelerometer calibration: subtracted from every sample (PX4 CAL_ACC0_*OFF).
     real("CAL_ACC_XOFF", 0.0, -5.0, 5.0, "m/s²", "Accelerometer offset, body x; a 0.05 m/s² offset alone tilts the estimate 0.3°."),

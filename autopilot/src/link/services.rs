@@ -12,7 +12,7 @@
 #![allow(deprecated)]
 
 use super::protocol::{self, GeoOrigin, ItemRefusal, ModeRequest, FORCE_ARM_DISARM};
-use crate::flight::{Command, Event, FlightCore, LandedState, Refusal, SetParamError};
+use crate::flight::{AutoDisarm, Command, Event, FlightCore, LandedState, Refusal, SetParamError};
 use crate::mission::{Mission, PositionTarget, MAX_ITEMS};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
@@ -650,8 +650,23 @@ impl Services {
             .map(|t| wall_us.saturating_sub(t) as f64 * 1e-6);
         core.set_gcs_heartbeat_age(gcs_age, now_us);
         let events: Vec<Event> = core.drain_events().collect();
+        let mut arming_changed = false;
         for e in events {
+            arming_changed |= matches!(
+                e,
+                Event::Armed | Event::Disarmed | Event::TookOff | Event::Landed
+            );
             self.event(core, e, out);
+        }
+        // Clients time arming and landing from the heartbeat and EXTENDED_SYS_STATE (the
+        // ground station's auto-disarm countdown): send both at once, not up to 1 s late.
+        if arming_changed {
+            out.push(heartbeat(core));
+            out.extend(self.stream_message(
+                core,
+                <EXTENDED_SYS_STATE_DATA as mavlink::MessageData>::ID,
+                now_us,
+            ));
         }
         let current = core.telemetry().mission_current as u16;
         if self.last_mission_current != Some(current) && core.mission().is_some() {
@@ -713,7 +728,29 @@ impl Services {
     fn event(&mut self, core: &FlightCore, e: Event, out: &mut Vec<MavMessage>) {
         use MavSeverity::*;
         match e {
-            Event::Armed => self.statustext(MAV_SEVERITY_INFO, "Armed", out),
+            Event::Armed => {
+                // Say when the ground timer will disarm, so nobody is surprised by it.
+                let prflt_s = core.params().get("COM_DISARM_PRFLT");
+                let text = if prflt_s > 0.0 {
+                    format!("Armed: disarms in {prflt_s:.0} s unless it takes off")
+                } else {
+                    "Armed".to_string()
+                };
+                self.statustext(MAV_SEVERITY_INFO, &text, out)
+            }
+            Event::AutoDisarmed(why) => {
+                let text = match why {
+                    AutoDisarm::Preflight => format!(
+                        "Auto-disarm: no take-off within {:.0} s of arming (COM_DISARM_PRFLT)",
+                        core.params().get("COM_DISARM_PRFLT")
+                    ),
+                    AutoDisarm::Landed => format!(
+                        "Auto-disarm: landed for {:.1} s (COM_DISARM_LAND)",
+                        core.params().get("COM_DISARM_LAND")
+                    ),
+                };
+                self.statustext(MAV_SEVERITY_INFO, &text, out)
+            }
             Event::Disarmed => self.statustext(MAV_SEVERITY_INFO, "Disarmed", out),
             Event::Killed(reason) => self.statustext(
                 MAV_SEVERITY_EMERGENCY,
@@ -737,7 +774,6 @@ impl Services {
                 self.statustext(MAV_SEVERITY_INFO, "Ground station regained", out)
             }
         }
-        let _ = core;
     }
 
     /// One message of a stream, built from the core's telemetry; `None` if it has no data.

@@ -73,6 +73,10 @@ impl History {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Action {
     Arm,
+    /// Arm, wait for the acknowledgement, then take off (the altitude as typed).
+    ArmThenTakeoff(String),
+    /// Arm, wait for the acknowledgement, then MISSION_START.
+    ArmThenMissionStart,
     Kill,
     Quit,
     MissionClear,
@@ -187,6 +191,22 @@ impl ParamPane {
     }
 }
 
+/// The second step of "arm and …", sent once the vehicle accepts the arming.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AfterArm {
+    Takeoff(String),
+    MissionStart,
+}
+
+impl AfterArm {
+    pub fn what(&self) -> &'static str {
+        match self {
+            AfterArm::Takeoff(_) => "arm and take off",
+            AfterArm::MissionStart => "arm and start the mission",
+        }
+    }
+}
+
 pub struct Model {
     pub address: String,
     pub tlog: Option<String>,
@@ -196,6 +216,10 @@ pub struct Model {
     pub vehicle: VehicleState,
     pub screen: Screen,
     pub overlay: Option<Overlay>,
+    /// The overlay a kill confirmation interrupted; it comes back when that is answered.
+    pub interrupted: Option<Overlay>,
+    /// What to send once the pending arm command is accepted.
+    pub after_arm: Option<AfterArm>,
     pub log: VecDeque<LogLine>,
     pub history: History,
     pub commands: Vec<CommandService>,
@@ -216,6 +240,8 @@ impl Model {
             vehicle: VehicleState::new(),
             screen: Screen::Main,
             overlay: None,
+            interrupted: None,
+            after_arm: None,
             log: VecDeque::new(),
             history: History::default(),
             commands: Vec::new(),
@@ -261,5 +287,20 @@ impl Model {
     /// The value of a parameter as the vehicle last reported it.
     pub fn param(&self, name: &str) -> Option<f64> {
         params::index_of(name).and_then(|i| self.params.values[i])
+    }
+
+    /// The vehicle's value, or the table's default before the parameters have arrived.
+    pub fn param_or_default(&self, name: &str) -> f64 {
+        self.param(name)
+            .or_else(|| params::def(name).map(|d| d.default))
+            .unwrap_or(0.0)
+    }
+
+    /// The armed-on-the-ground countdown to the vehicle's own disarm, if one runs.
+    pub fn auto_disarm(&self) -> Option<crate::vehicle::AutoDisarmCountdown> {
+        self.vehicle.auto_disarm(
+            self.param_or_default("COM_DISARM_PRFLT"),
+            self.param_or_default("COM_DISARM_LAND"),
+        )
     }
 }

@@ -213,6 +213,7 @@ fn commands_are_resent_on_ticks_and_time_out() {
 #[test]
 fn takeoff_prompt_default_altitude_and_home() {
     let mut h = Harness::connected();
+    h.vehicle(heartbeat(true));
     h.keys("t");
     let c = command_long(&h.press(KeyCode::Enter));
     assert_eq!(c.command, MavCmd::MAV_CMD_NAV_TAKEOFF);
@@ -240,6 +241,7 @@ fn takeoff_prompt_default_altitude_and_home() {
 #[test]
 fn takeoff_altitude_without_home_goes_through_mis_takeoff_alt() {
     let mut h = Harness::connected();
+    h.vehicle(heartbeat(true));
     h.keys("t1.5");
     let fx = h.press(KeyCode::Enter);
     assert!(matches!(&sent(&fx)[..], [MavMessage::PARAM_SET(p)] if p.param_value == 1.5));
@@ -446,6 +448,7 @@ fn mission_load_save_and_start() {
             .len(),
         3
     );
+    h.vehicle(heartbeat(true));
     let c = command_long(&h.keys("s"));
     assert_eq!(c.command, MavCmd::MAV_CMD_MISSION_START);
     let fx = h.keys("cy");
@@ -713,4 +716,209 @@ fn a_wide_param_screen_shows_docs_in_the_table() {
         s.contains("doc") && s.contains("Attitude LQR weight on each body-rate"),
         "{s}"
     );
+}
+
+fn arm_command(fx: &[Effect]) -> COMMAND_LONG_DATA {
+    let c = command_long(fx);
+    assert!(
+        c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM && c.param1 == 1.0,
+        "{c:?}"
+    );
+    c
+}
+
+#[test]
+fn takeoff_when_disarmed_arms_waits_for_the_ack_then_takes_off() {
+    let mut h = Harness::connected();
+    h.vehicle(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        altitude: 488_000,
+        ..HOME_POSITION_DATA::DEFAULT
+    }));
+    h.keys("t1");
+    assert!(sent(&h.press(KeyCode::Enter)).is_empty(), "asks first");
+    assert!(
+        matches!(&h.m.overlay, Some(Overlay::Confirm { question, .. }) if question.contains("arm and take off to 1 m")),
+        "{:?}",
+        h.m.overlay
+    );
+    arm_command(&h.keys("y"));
+    // Nothing more until the vehicle accepts the arming.
+    assert!(sent(&h.at(100_000)).is_empty());
+    let c = command_long(&h.vehicle(ack(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        MavResult::MAV_RESULT_ACCEPTED,
+    )));
+    assert_eq!((c.command, c.param7), (MavCmd::MAV_CMD_NAV_TAKEOFF, 489.0));
+    assert!(h.log_has("arm and take off: step 2 of 2"));
+}
+
+#[test]
+fn a_refused_arming_stops_arm_and_take_off_and_says_so() {
+    let mut h = Harness::connected();
+    h.keys("t");
+    h.press(KeyCode::Enter);
+    arm_command(&h.keys("y"));
+    h.vehicle(text(
+        MavSeverity::MAV_SEVERITY_CRITICAL,
+        "Arming denied: RC switch at KILL",
+    ));
+    let fx = h.vehicle(ack(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        MavResult::MAV_RESULT_DENIED,
+    ));
+    assert!(sent(&fx).is_empty(), "no take-off after a refused arming");
+    assert!(h.log_has("arm and take off: stopped at step 1, arming failed"));
+    assert!(h.log_has("RC switch at KILL"));
+}
+
+#[test]
+fn mission_start_when_disarmed_arms_first_in_one_confirmation() {
+    let mut h = Harness::connected();
+    h.keys("m");
+    assert!(sent(&h.keys("s")).is_empty());
+    assert!(matches!(
+        &h.m.overlay,
+        Some(Overlay::Confirm {
+            action: Action::ArmThenMissionStart,
+            ..
+        })
+    ));
+    arm_command(&h.keys("y"));
+    let c = command_long(&h.vehicle(ack(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        MavResult::MAV_RESULT_ACCEPTED,
+    )));
+    assert_eq!(c.command, MavCmd::MAV_CMD_MISSION_START);
+    // `a` arms from the mission screen too.
+    h.vehicle(heartbeat(false));
+    h.keys("a");
+    arm_command(&h.keys("y"));
+}
+
+#[test]
+fn the_kill_key_works_inside_every_prompt_and_gives_the_prompt_back() {
+    let mut h = Harness::connected();
+    // A mission item being typed: `k` is a letter there ("takeoff")…
+    h.keys("mitak");
+    assert!(
+        matches!(&h.m.overlay, Some(Overlay::Input { text, .. }) if text == "tak"),
+        "{:?}",
+        h.m.overlay
+    );
+    // …and Ctrl-K asks to kill.
+    update(
+        &mut h.m,
+        Message::Key(KeyEvent::new(KeyCode::Char('k'), KeyModifiers::CONTROL)),
+    );
+    assert!(matches!(
+        &h.m.overlay,
+        Some(Overlay::Confirm {
+            action: Action::Kill,
+            ..
+        })
+    ));
+    // Cancelled: the prompt comes back with its text.
+    h.keys("n");
+    assert!(
+        matches!(&h.m.overlay, Some(Overlay::Input { text, .. }) if text == "tak"),
+        "{:?}",
+        h.m.overlay
+    );
+    // Confirmed: force disarm (param2 21196), from the parameter screen's search too.
+    h.press(KeyCode::Esc);
+    h.keys("p/");
+    update(
+        &mut h.m,
+        Message::Key(KeyEvent::new(KeyCode::Char('k'), KeyModifiers::CONTROL)),
+    );
+    let c = command_long(&h.keys("y"));
+    assert_eq!((c.param1, c.param2), (0.0, 21196.0));
+    // On a screen, or over a confirmation, a plain `k` is the kill key.
+    h.press(KeyCode::Esc);
+    h.keys("a");
+    h.keys("k");
+    assert!(matches!(
+        &h.m.overlay,
+        Some(Overlay::Confirm {
+            action: Action::Kill,
+            ..
+        })
+    ));
+}
+
+fn attitude_at(ms: u32) -> MavMessage {
+    MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms: ms,
+        ..ATTITUDE_DATA::DEFAULT
+    })
+}
+
+fn landed(state: MavLandedState) -> MavMessage {
+    MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+        landed_state: state,
+        ..EXTENDED_SYS_STATE_DATA::DEFAULT
+    })
+}
+
+fn header_line(h: &Harness) -> String {
+    let mut term = Terminal::new(TestBackend::new(120, 30)).unwrap();
+    term.draw(|f| view(&h.m, f)).unwrap();
+    let buf = term.backend().buffer().clone();
+    (0..buf.area.width)
+        .map(|x| buf[(x, 0)].symbol().to_string())
+        .collect()
+}
+
+#[test]
+fn the_header_counts_down_to_the_vehicles_own_disarm() {
+    let mut h = Harness::connected();
+    h.vehicle(attitude_at(1_000));
+    h.vehicle(landed(MavLandedState::MAV_LANDED_STATE_ON_GROUND));
+    h.vehicle(heartbeat(true));
+    // COM_DISARM_PRFLT = 10 s (the table's default until the vehicle's value arrives).
+    h.vehicle(attitude_at(4_500));
+    assert!(
+        header_line(&h).contains("DISARMS IN 7 s (no take-off)"),
+        "{}",
+        header_line(&h)
+    );
+    h.vehicle(param_value("COM_DISARM_PRFLT", 20.0));
+    assert!(
+        header_line(&h).contains("DISARMS IN 17 s"),
+        "{}",
+        header_line(&h)
+    );
+    // In the air: no countdown. Landed again: COM_DISARM_LAND (2 s) from the touchdown.
+    h.vehicle(landed(MavLandedState::MAV_LANDED_STATE_IN_AIR));
+    assert!(!header_line(&h).contains("DISARMS"));
+    h.vehicle(attitude_at(30_000));
+    h.vehicle(landed(MavLandedState::MAV_LANDED_STATE_ON_GROUND));
+    h.vehicle(attitude_at(30_600));
+    assert!(
+        header_line(&h).contains("DISARMS IN 2 s (landed)"),
+        "{}",
+        header_line(&h)
+    );
+    h.vehicle(heartbeat(false));
+    assert!(!header_line(&h).contains("DISARMS"));
+}
+
+#[test]
+fn parameter_columns_show_whole_units_at_80_columns() {
+    let mut h = Harness::connected();
+    h.keys("p/ATT_I_GAIN");
+    h.press(KeyCode::Enter);
+    let unit = params::def("ATT_I_GAIN").unwrap().unit;
+    let mut term = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    term.draw(|f| view(&h.m, f)).unwrap();
+    let buf = term.backend().buffer().clone();
+    let screen: String = (0..buf.area.height)
+        .map(|y| {
+            (0..buf.area.width)
+                .map(|x| buf[(x, y)].symbol().to_string())
+                .collect::<String>()
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(screen.contains(unit), "unit {unit} cut:\n{screen}");
 }

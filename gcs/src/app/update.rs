@@ -117,7 +117,8 @@ fn target_or_log(m: &mut Model) -> Option<Target> {
     t
 }
 
-fn start_command(m: &mut Model, mut svc: CommandService, fx: &mut Vec<Effect>) {
+/// Sends a command; false when an earlier one of the same kind is still unanswered.
+fn start_command(m: &mut Model, mut svc: CommandService, fx: &mut Vec<Effect>) -> bool {
     if let Some(i) = m.commands.iter().position(|c| c.command() == svc.command()) {
         // One ACK cannot be told from another: a kill replaces a pending (dis)arm,
         // anything else waits for the first to finish.
@@ -132,7 +133,7 @@ fn start_command(m: &mut Model, mut svc: CommandService, fx: &mut Vec<Effect>) {
                     svc.label()
                 ),
             );
-            return;
+            return false;
         }
     }
     let mut out = Vec::new();
@@ -140,6 +141,7 @@ fn start_command(m: &mut Model, mut svc: CommandService, fx: &mut Vec<Effect>) {
     m.log(Level::Info, format!("{} sent", svc.label()));
     sends(out, fx);
     m.commands.push(svc);
+    true
 }
 
 fn start_param_set(
@@ -189,14 +191,11 @@ fn start_mission_job(m: &mut Model, mut job: MissionJob, what: &str, fx: &mut Ve
     m.mission.job = Some(job);
 }
 
-fn takeoff(m: &mut Model, text: &str, fx: &mut Vec<Effect>) -> Result<(), String> {
-    let Some(target) = target_or_log(m) else {
-        return Ok(());
-    };
+/// The take-off altitude as typed: empty is MIS_TAKEOFF_ALT (None), else range-checked, m.
+fn takeoff_alt(text: &str) -> Result<Option<f64>, String> {
     let text = text.trim();
     if text.is_empty() {
-        start_command(m, CommandService::takeoff(target, f32::NAN), fx);
-        return Ok(());
+        return Ok(None);
     }
     let alt: f64 = text
         .parse()
@@ -205,9 +204,23 @@ fn takeoff(m: &mut Model, text: &str, fx: &mut Vec<Effect>) -> Result<(), String
         .expect("in the table")
         .check(alt)
         .map_err(|e| e.to_string())?;
+    Ok(Some(alt))
+}
+
+fn takeoff(m: &mut Model, text: &str, fx: &mut Vec<Effect>) -> Result<(), String> {
+    let alt = takeoff_alt(text)?;
+    let Some(target) = target_or_log(m) else {
+        return Ok(());
+    };
+    let Some(alt) = alt else {
+        start_command(m, CommandService::takeoff(target, f32::NAN), fx);
+        return Ok(());
+    };
     match m.vehicle.home_alt_amsl_m {
         // NAV_TAKEOFF's param7 is an altitude above mean sea level.
-        Some(home) => start_command(m, CommandService::takeoff(target, (home + alt) as f32), fx),
+        Some(home) => {
+            start_command(m, CommandService::takeoff(target, (home + alt) as f32), fx);
+        }
         None => {
             m.log(
                 Level::Info,
@@ -226,6 +239,22 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
     if k.modifiers.contains(KeyModifiers::CONTROL) && k.code == KeyCode::Char('c') {
         m.quit = true;
         fx.push(Effect::Quit);
+        return;
+    }
+    // The kill key: Ctrl-K anywhere, even inside a text prompt, and a plain `k` wherever
+    // it is not typed text. No prompt may swallow it.
+    let ctrl = k.modifiers.contains(KeyModifiers::CONTROL);
+    let typing = matches!(m.overlay, Some(Overlay::Input { .. }));
+    let kill_asked = matches!(
+        m.overlay,
+        Some(Overlay::Confirm {
+            action: Action::Kill,
+            ..
+        })
+    );
+    if k.code == KeyCode::Char('k') && (ctrl || !typing) && !kill_asked {
+        m.interrupted = m.overlay.take().filter(|o| *o != Overlay::Help);
+        m.overlay = Some(kill_confirm());
         return;
     }
     if let Some(ov) = m.overlay.take() {
@@ -250,12 +279,6 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
             m.overlay = Some(Overlay::Confirm {
                 action: Action::Arm,
                 question: "Arm the motors? y/n".into(),
-            });
-        }
-        KeyCode::Char('k') => {
-            m.overlay = Some(Overlay::Confirm {
-                action: Action::Kill,
-                question: "KILL: cut the motors now, in flight too? y/n".into(),
             });
         }
         KeyCode::Char('d') => {
@@ -389,12 +412,17 @@ fn mission_key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
             }
         }
         KeyCode::Char('s') => {
-            if let Some(target) = target_or_log(m) {
-                let count =
-                    m.mission
-                        .vehicle_count
-                        .or(m.vehicle.mission_current.as_ref().map(|c| c.total));
-                start_command(m, CommandService::mission_start(target, count), fx);
+            if m.vehicle.armed() == Some(false) {
+                let count = m
+                    .mission
+                    .vehicle_count
+                    .map_or(String::new(), |n| format!(" ({n} items on the vehicle)"));
+                m.overlay = Some(Overlay::Confirm {
+                    action: Action::ArmThenMissionStart,
+                    question: format!("DISARMED: arm and start the mission{count}? y/n"),
+                });
+            } else {
+                start_mission(m, fx);
             }
         }
         KeyCode::Char('c') => {
@@ -404,6 +432,23 @@ fn mission_key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
             });
         }
         _ => {}
+    }
+}
+
+fn kill_confirm() -> Overlay {
+    Overlay::Confirm {
+        action: Action::Kill,
+        question: "KILL: cut the motors now, in flight too? y/n".into(),
+    }
+}
+
+fn start_mission(m: &mut Model, fx: &mut Vec<Effect>) {
+    if let Some(target) = target_or_log(m) {
+        let count = m
+            .mission
+            .vehicle_count
+            .or(m.vehicle.mission_current.as_ref().map(|c| c.total));
+        start_command(m, CommandService::mission_start(target, count), fx);
     }
 }
 
@@ -432,10 +477,20 @@ fn overlay_key(m: &mut Model, ov: Overlay, k: KeyEvent, fx: &mut Vec<Effect>) {
     match ov {
         Overlay::Help => {}
         Overlay::Confirm { action, .. } => {
-            if matches!(k.code, KeyCode::Char('y') | KeyCode::Char('Y')) {
+            let yes = matches!(k.code, KeyCode::Char('y') | KeyCode::Char('Y'));
+            let kill = action == Action::Kill;
+            if yes {
                 confirmed(m, action, fx);
-            } else if matches!(action, Action::Arm | Action::Kill) {
+            } else if !matches!(action, Action::Quit | Action::MissionClear) {
                 m.log(Level::Info, "Cancelled");
+            }
+            // A cancelled kill gives back the prompt it interrupted, text and all.
+            if kill {
+                match m.interrupted.take() {
+                    Some(ov) if !yes && m.overlay.is_none() => m.overlay = Some(ov),
+                    Some(_) => m.log(Level::Info, "The open prompt was closed by the kill"),
+                    None => {}
+                }
             }
         }
         Overlay::Diff { apply, title, rows } => match (k.code, apply) {
@@ -513,6 +568,8 @@ fn confirmed(m: &mut Model, action: Action, fx: &mut Vec<Effect>) {
                 start_command(m, CommandService::arm(t), fx);
             }
         }
+        Action::ArmThenTakeoff(alt) => arm_then(m, AfterArm::Takeoff(alt), fx),
+        Action::ArmThenMissionStart => arm_then(m, AfterArm::MissionStart, fx),
         Action::Kill => {
             if let Some(t) = target_or_log(m) {
                 start_command(m, CommandService::kill(t), fx);
@@ -531,8 +588,66 @@ fn confirmed(m: &mut Model, action: Action, fx: &mut Vec<Effect>) {
     }
 }
 
+/// Step 1 of "arm and …": the arm command; step 2 goes when its ACK says ACCEPTED.
+fn arm_then(m: &mut Model, next: AfterArm, fx: &mut Vec<Effect>) {
+    let Some(t) = target_or_log(m) else {
+        return;
+    };
+    let what = next.what();
+    if start_command(m, CommandService::arm(t), fx) {
+        m.log(Level::Info, format!("{what}: step 1 of 2, arming"));
+        m.after_arm = Some(next);
+    } else {
+        m.log(Level::Warn, format!("{what}: not started"));
+    }
+}
+
+/// Step 2 of "arm and …", or why it is not sent.
+fn after_arm(m: &mut Model, next: AfterArm, armed: Result<(), String>, fx: &mut Vec<Effect>) {
+    let what = next.what();
+    if let Err(why) = armed {
+        m.log(
+            Level::Error,
+            format!("{what}: stopped at step 1, arming failed ({why}); nothing else was sent"),
+        );
+        return;
+    }
+    match next {
+        AfterArm::Takeoff(alt) => {
+            m.log(Level::Info, format!("{what}: step 2 of 2, take-off"));
+            if let Err(e) = takeoff(m, &alt, fx) {
+                m.log(
+                    Level::Error,
+                    format!("{what}: step 2, take-off not sent: {e}"),
+                );
+            }
+        }
+        AfterArm::MissionStart => {
+            m.log(Level::Info, format!("{what}: step 2 of 2, mission start"));
+            start_mission(m, fx);
+        }
+    }
+}
+
 fn submit(m: &mut Model, purpose: Input, text: &str, fx: &mut Vec<Effect>) -> Result<(), String> {
     match purpose {
+        Input::TakeoffAlt if m.vehicle.armed() == Some(false) => {
+            // One confirmation for both steps, as QGroundControl's slide-to-confirm.
+            let alt = takeoff_alt(text)?;
+            let to = alt.map_or_else(
+                || {
+                    format!(
+                        "MIS_TAKEOFF_ALT ({} m)",
+                        fmt_value(m.param_or_default("MIS_TAKEOFF_ALT"))
+                    )
+                },
+                |a| format!("{} m", fmt_value(a)),
+            );
+            m.overlay = Some(Overlay::Confirm {
+                action: Action::ArmThenTakeoff(text.to_string()),
+                question: format!("DISARMED: arm and take off to {to}? y/n"),
+            });
+        }
         Input::TakeoffAlt => takeoff(m, text, fx)?,
         Input::MissionItem { index, insert } => {
             let item = edit::parse_item(text)?;
@@ -870,8 +985,25 @@ fn finish(m: &mut Model, o: Outcome, then_takeoff: bool, fx: &mut Vec<Effect>) {
             if r.command == MavCmd::MAV_CMD_MISSION_START {
                 m.mission.status = r.summary();
             }
+            if r.label == "arm" {
+                if let Some(next) = m.after_arm.take() {
+                    let armed = if r.accepted() {
+                        Ok(())
+                    } else {
+                        Err(r.summary())
+                    };
+                    after_arm(m, next, armed, fx);
+                }
+            }
         }
-        Outcome::Command(Err(e)) => m.log(Level::Error, e.to_string()),
+        Outcome::Command(Err(e)) => {
+            m.log(Level::Error, e.to_string());
+            if matches!(&e, ServiceError::Timeout { what, .. } if what == "arm") {
+                if let Some(next) = m.after_arm.take() {
+                    after_arm(m, next, Err(e.to_string()), fx);
+                }
+            }
+        }
         Outcome::Upload(r) => {
             let (level, text) = match r {
                 Ok(n) => {

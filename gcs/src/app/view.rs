@@ -18,23 +18,30 @@ use ratatui::Frame;
 pub const HELP_MAIN: &str =
     "a arm  d disarm  t takeoff  l land  k KILL  m mission  p params  ? help  q quit";
 pub const HELP_MISSION: &str =
-    "↑↓ select  i insert  e edit  x del  o load  w save  u upload  g get  s start  c clear";
+    "↑↓ select  i insert  e edit  x del  o load  w save  u upload  g get  s start  c clear  a arm  k KILL";
 pub const HELP_PARAMS: &str =
-    "↑↓ select  / search  Enter edit  r refresh  o load  w save  f diff  Esc back";
+    "↑↓ select  / search  Enter edit  r refresh  o load  w save  f diff  Esc back  k KILL";
 
-const HELP_TEXT: &[&str] = &[
-    "Everywhere",
-    " a arm (asks y)   d disarm   k KILL: force disarm, in flight too (asks y)",
-    " t take off (asks the altitude; Enter alone takes MIS_TAKEOFF_ALT)   l land",
-    " m mission screen   p parameter screen   Tab next   Esc main   q quit",
+/// The `?` overlay; gcs/README.md has the same key map.
+pub const HELP_TEXT: &[&str] = &[
+    "Every screen",
+    " k KILL: force disarm, in flight too (asks y). Ctrl-K does it from inside a",
+    "   text prompt too; a cancelled kill gives the prompt back",
+    " a arm (asks y)   d disarm   l land   q quit (asks when armed)",
+    " t take off: asks the altitude (Enter alone = MIS_TAKEOFF_ALT); when",
+    "   disarmed, one y arms, waits for the ACK, then takes off",
+    " m mission   p parameters   Tab next   Esc main   ? this help",
     "Mission screen",
     " ↑↓ select  i insert  e/Enter edit  x delete  o load  w save (TOML file)",
-    " u upload  g download  s start (MISSION_START)  c clear (asks y)",
+    " u upload  g download  c clear (asks y)  s start: when disarmed, one y",
+    "   arms, waits for the ACK, then starts the mission",
     " takeoff ALT | hold S | waypoint N E D [yaw DEG] [hold S] [acc M] | land",
     "Parameter screen",
     " ↑↓ PgUp PgDn select  / search  Enter edit: range-checked here, then",
     " confirmed by the vehicle   r download all   o load (diff, y sends)",
     " w save   f diff with a file   The charts keep running on every screen.",
+    "Armed on the ground, the header counts down to the vehicle's own disarm",
+    " (COM_DISARM_PRFLT before take-off, COM_DISARM_LAND after a landing).",
 ];
 
 fn level_style(l: Level) -> Style {
@@ -119,14 +126,29 @@ fn draw_header(m: &Model, f: &mut Frame, area: Rect) {
         Some(false) => " RC KILL ",
         None => " RC — ",
     };
-    let line1 = Line::from(vec![
+    let mut line1 = vec![
         link,
         Span::raw(" "),
         armed,
         Span::styled(mode, Style::default().bold()),
         Span::raw(rc),
         Span::raw(v.landed_name()),
-    ]);
+    ];
+    if let Some(c) = m.auto_disarm() {
+        let why = if c.after_landing {
+            "landed"
+        } else {
+            "no take-off"
+        };
+        line1.push(Span::styled(
+            format!(" DISARMS IN {:.0} s ({why}) ", c.remaining_s.ceil()),
+            Style::default()
+                .fg(Color::Black)
+                .bg(Color::Yellow)
+                .add_modifier(Modifier::BOLD),
+        ));
+    }
+    let line1 = Line::from(line1);
     let prearm = match v.prearm() {
         Prearm::Ok => Span::styled("Pre-arm OK", Style::default().fg(Color::Green)),
         Prearm::Failing => Span::styled(
@@ -507,9 +529,7 @@ fn draw_params(m: &Model, f: &mut Frame, area: Rect) {
         Layout::vertical([Constraint::Min(5), Constraint::Length(5)]).areas(left);
     let p = &m.params;
     let indices = p.rows();
-    // A wide terminal also gets each parameter's doc in the table.
-    let wide = table_area.width >= 100;
-    let rows: Vec<Row> = indices
+    let rows: Vec<(Vec<String>, Style)> = indices
         .iter()
         .map(|&i| {
             let d = &params::TABLE[i];
@@ -525,16 +545,31 @@ fn draw_params(m: &Model, f: &mut Frame, area: Rect) {
             } else {
                 Style::default()
             };
-            let mut cells = vec![
+            let cells = vec![
                 d.name.to_string(),
                 value,
                 d.unit.to_string(),
                 format!("{}..{}", short(d.min), short(d.max)),
+                d.doc.to_string(),
             ];
-            if wide {
-                cells.push(d.doc.to_string());
-            }
-            Row::new(cells).style(style)
+            (cells, style)
+        })
+        .collect();
+    let header = ["name", "value", "unit", "range", "doc"];
+    let shown = param_columns(&rows, &header, table_area.width.saturating_sub(2));
+    let widths: Vec<Constraint> = shown.iter().map(|(_, c)| *c).collect();
+    let header = Row::new(shown.iter().map(|(i, _)| header[*i]).collect::<Vec<_>>())
+        .style(Style::default().bold());
+    let rows: Vec<Row> = rows
+        .into_iter()
+        .map(|(cells, style)| {
+            Row::new(
+                shown
+                    .iter()
+                    .map(|(i, _)| cells[*i].clone())
+                    .collect::<Vec<_>>(),
+            )
+            .style(style)
         })
         .collect();
     let progress = p.download.as_ref().map_or(String::new(), |d| {
@@ -552,30 +587,8 @@ fn draw_params(m: &Model, f: &mut Frame, area: Rect) {
         indices.len(),
         params::TABLE.len()
     );
-    let (widths, header) = if wide {
-        (
-            vec![
-                Constraint::Length(16),
-                Constraint::Length(11),
-                Constraint::Length(12),
-                Constraint::Length(14),
-                Constraint::Min(20),
-            ],
-            vec!["name", "value", "unit", "range", "doc"],
-        )
-    } else {
-        (
-            vec![
-                Constraint::Length(16),
-                Constraint::Length(10),
-                Constraint::Length(6),
-                Constraint::Min(8),
-            ],
-            vec!["name", "value", "unit", "range"],
-        )
-    };
     let table = Table::new(rows, widths)
-        .header(Row::new(header).style(Style::default().bold()))
+        .header(header)
         .block(Block::bordered().title(title))
         .row_highlight_style(Style::default().add_modifier(Modifier::REVERSED));
     let mut state =
@@ -587,7 +600,9 @@ fn draw_params(m: &Model, f: &mut Frame, area: Rect) {
         lines.push(Line::from(vec![
             Span::styled(d.name, Style::default().bold()),
             Span::raw(format!(
-                " unit {} default {} │ ",
+                " {} .. {} {} default {} │ ",
+                short(d.min),
+                short(d.max),
                 d.unit,
                 fmt_value(d.default)
             )),
@@ -607,6 +622,40 @@ fn draw_params(m: &Model, f: &mut Frame, area: Rect) {
         doc,
     );
     draw_side_charts(m, f, side);
+}
+
+/// The parameter table's columns, each as wide as its widest cell: name, value and unit
+/// always; the range when it fits whole (the panel below shows it too); the doc with what
+/// is left of a wide terminal. Returns (column index, width).
+fn param_columns(
+    rows: &[(Vec<String>, Style)],
+    header: &[&str],
+    width: u16,
+) -> Vec<(usize, Constraint)> {
+    let fit = |i: usize| {
+        rows.iter()
+            .map(|(c, _)| c[i].chars().count())
+            .chain([header[i].chars().count()])
+            .max()
+            .unwrap_or(0) as u16
+    };
+    let mut shown: Vec<(usize, Constraint)> = Vec::new();
+    // One column of spacing between cells.
+    let mut used = 0u16;
+    for i in 0..3 {
+        let w = fit(i);
+        used += w + u16::from(i > 0);
+        shown.push((i, Constraint::Length(w)));
+    }
+    let range = fit(3);
+    if used + 1 + range <= width {
+        used += 1 + range;
+        shown.push((3, Constraint::Length(range)));
+    }
+    if width.saturating_sub(used + 1) >= 20 {
+        shown.push((4, Constraint::Min(20)));
+    }
+    shown
 }
 
 fn popup(area: Rect, width: u16, height: u16) -> Rect {
