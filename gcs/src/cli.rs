@@ -8,6 +8,7 @@ use crate::services::command::result_name;
 use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
 use crate::session::Session;
+use crate::signals::{shutdown_signal, terminate_signal, unless_interrupted};
 use crate::sitl::Sitl;
 use crate::vehicle::{Prearm, VehicleState};
 use autopilot::link::protocol::{items_to_mission, mission_to_items};
@@ -169,49 +170,6 @@ pub fn main() -> ExitCode {
         }
     };
     ExitCode::from(rt.block_on(run(cli)))
-}
-
-/// Resolves on SIGTERM only: `fly` answers Ctrl-C itself (the first one commands Hold).
-async fn terminate_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                term.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    }
-    #[cfg(not(unix))]
-    std::future::pending::<()>().await;
-}
-
-/// Runs `f` unless Ctrl-C comes first.
-async fn unless_interrupted<T>(f: impl std::future::Future<Output = T>) -> Option<T> {
-    tokio::select! {
-        v = f => Some(v),
-        _ = tokio::signal::ctrl_c() => None,
-    }
-}
-
-/// Resolves on Ctrl-C (SIGINT) or SIGTERM; in the TUI's raw mode Ctrl-C is a key instead.
-pub async fn shutdown_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = term.recv() => {}
-            },
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    let _ = tokio::signal::ctrl_c().await;
 }
 
 pub async fn run(cli: Cli) -> u8 {

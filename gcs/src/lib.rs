@@ -1,7 +1,7 @@
 //! The ground station: a ratatui TUI (`app`) and scriptable subcommands (`cli`) over the
 //! same pure pieces: `vehicle` (what we know of the vehicle), `services` (command, mission
 //! and parameter protocols as state machines), `tlog` (logs) and `fly` (flight figures).
-//! `link`, `session`, `sitl` and `app::runtime` are the only parts that touch sockets,
+//! `link`, `session`, `sitl`, `signals` and `app::runtime` are the only parts that touch sockets,
 //! processes and clocks.
 
 pub mod app;
@@ -11,6 +11,7 @@ pub mod json;
 pub mod link;
 pub mod services;
 pub mod session;
+pub mod signals;
 pub mod sitl;
 pub mod tlog;
 pub mod vehicle;

@@ -10,7 +10,7 @@
 //!   reached through the MPU-9250's own I²C master (slave 4 for set-up, slave 0 copying
 //!   ST1..ST2 into EXT_SENS_DATA every sample).
 
-use super::mpu9250::{ak, reg};
+use super::mpu9250_regs::{ak, reg};
 use super::HalError;
 use embedded_hal::delay::DelayNs;
 use embedded_hal::i2c::I2c;

@@ -15,6 +15,7 @@ pub mod failsafe;
 pub mod loop_stats;
 pub mod mount;
 pub mod mpu9250;
+pub mod mpu9250_regs;
 pub mod pca9685;
 pub mod pi;
 pub mod pinmap;

@@ -63,7 +63,7 @@ pub async fn run(cfg: Config) -> anyhow::Result<()> {
     }
     let mut frame = tokio::time::interval(FRAME);
     frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let shutdown = crate::cli::shutdown_signal();
+    let shutdown = crate::signals::shutdown_signal();
     tokio::pin!(shutdown);
     let mut link_open = true;
     loop {
