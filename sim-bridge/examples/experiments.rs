@@ -1,6 +1,9 @@
 //! Flies the report's experiments in-process, prints their figures, and with an output
 //! folder draws them as SVG:
 //! `cargo run --release -p sim-bridge --example experiments -- docs/plots`
+//!
+//! `-- --ablation` prints instead the issue-18 ablation table: the report's simulation and
+//! flight conditions added one at a time to the shipped model (see `sim_bridge::report`).
 
 use plotters::prelude::*;
 use sim_bridge::experiments as ex;
@@ -56,7 +59,33 @@ fn chart(
     Ok(())
 }
 
+/// Seeds of the ablation's noisy rows.
+const ABLATION_SEEDS: [u64; 3] = [1, 2, 3];
+
+fn ablation() {
+    use sim_bridge::report::ablation as ab;
+    println!("10° pitch step, measured against the command; flight rows: mean (min–max) over seeds {ABLATION_SEEDS:?}\n");
+    println!(
+        "Report simulation (R = 0.1, perfect knowledge, torque input); the report: 48 %, 0.5 s\n"
+    );
+    let sim: Vec<_> = ab::simulation_rows()
+        .iter()
+        .map(|r| ab::run_row(r, &[1]))
+        .collect();
+    println!("{}", ab::table(&sim, ab::REPORT_SIMULATION));
+    println!("Report flight (R = 0.2) on the shipped vehicle model; the report: ~100 %, 0.5 s\n");
+    let flight: Vec<_> = ab::flight_rows()
+        .iter()
+        .map(|r| ab::run_row(r, &ABLATION_SEEDS))
+        .collect();
+    println!("{}", ab::table(&flight, ab::REPORT_FLIGHT));
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    if std::env::args().any(|a| a == "--ablation") {
+        ablation();
+        return Ok(());
+    }
     let out: Option<PathBuf> = std::env::args().nth(1).map(PathBuf::from);
     if let Some(dir) = &out {
         std::fs::create_dir_all(dir)?;

@@ -20,6 +20,7 @@
 
 pub mod experiments;
 pub mod motor;
+pub mod report;
 pub mod rigid_body;
 pub mod scenario;
 pub mod sensors;
