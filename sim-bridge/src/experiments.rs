@@ -55,12 +55,20 @@ impl ClosedLoop {
         )
     }
 
-    pub fn with_config(
-        vehicle: Vehicle,
+    pub fn with_config(vehicle: Vehicle, params: ParamSet, yaw_deg: f64, cfg: SimConfig) -> Self {
+        Self::with_plant(vehicle.clone(), vehicle, params, yaw_deg, cfg)
+    }
+
+    /// The flight core believes `model` (its vehicle file) while the physics flies
+    /// `plant`: for robustness runs over the vehicle's uncertainty.
+    pub fn with_plant(
+        plant: Vehicle,
+        model: Vehicle,
         mut params: ParamSet,
         yaw_deg: f64,
         cfg: SimConfig,
     ) -> Self {
+        let vehicle = plant;
         let cal = calibrate_magnetometer(&vehicle, cfg.seed)
             .expect("calibration samples fit an ellipsoid");
         for (name, value) in mag_calibration_params(&cal)
@@ -77,7 +85,7 @@ impl ClosedLoop {
             ..RigidBodyState::default()
         };
         sim.set_state(state);
-        let core = FlightCore::new(vehicle, params).expect("default weights solve");
+        let core = FlightCore::new(model, params).expect("default weights solve");
         ClosedLoop { sim, core }
     }
 

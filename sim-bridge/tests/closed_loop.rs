@@ -160,3 +160,143 @@ fn gust_of_2_m_s_is_rejected() {
         g.final_deviation_m
     );
 }
+
+// ---- Issue 18: the report's 48 % and ~100 %, and robustness of the defaults ----
+// Figures quoted in the README's "Closed loop in one process" ablation; margins here are
+// a few times the seed-to-seed spread.
+
+use sim_bridge::report::ablation::{self as ab, Row, RowResult};
+use sim_bridge::report::StepMetrics;
+
+fn find(rows: &[Row], prefix: &str) -> Row {
+    rows.iter()
+        .find(|r| r.label.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no row {prefix}"))
+        .clone()
+}
+
+fn show(r: &RowResult) {
+    println!(
+        "{}: truth {:.1} % / {:.3} s, estimate {:.1} % / {:.3} s, settled {:.2} deg, stepinfo {:.0} %, clipped {:.1} %",
+        r.label,
+        r.truth_overshoot_pct.mean,
+        r.truth_rise_s.mean,
+        r.est_overshoot_pct.mean,
+        r.est_rise_s.mean,
+        r.est_settled_deg.mean,
+        r.est_overshoot_vs_settled_pct.mean,
+        r.saturated_share * 100.0
+    );
+}
+
+#[test]
+fn report_simulation_48_percent_comes_from_a_kgf_torque() {
+    let rows = ab::simulation_rows();
+    let run = |p: &str| {
+        let r = ab::run_row(&find(&rows, p), &[1]);
+        show(&r);
+        r
+    };
+    // The LQR as designed: ζ = 1/√2, 4 %.
+    let s7 = run("S7 ");
+    assert!(s7.est_overshoot_pct.mean < 6.0);
+    // Its torque divided by g: 48.9 % (report 48 %), rise 0.27 s 10–90 %, 0.41 s 0–100 %.
+    let s8 = run("S8 ");
+    assert!((s8.est_overshoot_pct.mean - 48.9).abs() < 3.0);
+    assert!((s8.est_rise_s.mean - 0.27).abs() < 0.03);
+    assert!((s8.est_rise_0_100_s.mean - 0.41).abs() < 0.03);
+    // The law as written stops at half the command.
+    let s2 = run("S2 ");
+    assert!((s2.est_settled_deg.mean - 5.0).abs() < 0.1);
+    // The printed slips give no step response at all.
+    let s3 = run("S3 ");
+    assert!(
+        s3.est_settled_deg.mean < 0.0,
+        "Algorithm 1 as printed drifts the wrong way"
+    );
+    let s4 = run("S4 ");
+    assert!(
+        s4.care_refusals >= 900,
+        "eq. 40 as printed has no CARE solution at hover"
+    );
+}
+
+#[test]
+fn report_flight_overshoot_from_the_kg_reading_and_its_loop() {
+    let rows = ab::flight_rows();
+    let seeds = [1, 2];
+    let run = |p: &str| {
+        let r = ab::run_row(&find(&rows, p), &seeds);
+        show(&r);
+        r
+    };
+    // The shipped core with the report's weights (the issue's measurement).
+    let f0 = run("F0 ");
+    assert!(f0.truth_overshoot_pct.mean < 8.0 && f0.truth_rise_s.mean < 0.2);
+    // With the N/ms reading the step clips the pulses; the report saw no clipping.
+    let f1 = run("F1 ");
+    assert!(f1.saturated_share > 0.02);
+    // All the report's conditions, the law as written: settles near the report's 5°.
+    let c2 = run("C2 ");
+    assert_eq!(c2.saturated_share, 0.0);
+    assert!((c2.est_settled_deg.mean - 5.1).abs() < 0.5);
+    assert!((c2.est_overshoot_vs_settled_pct.mean - 70.0).abs() < 10.0);
+    // The same with the difference law: the true pitch overshoots ~100 %, the logged
+    // estimate ~42 %, rise 0.34 s.
+    let c7 = run("C7 ");
+    assert!((c7.truth_overshoot_pct.mean - 101.3).abs() < 10.0);
+    assert!((c7.truth_rise_s.mean - 0.34).abs() < 0.04);
+    assert!((c7.est_overshoot_pct.mean - 41.8).abs() < 6.0);
+}
+
+/// The uncertainty range a tuning sweep should use (README, "Weights and the report's"):
+/// inertia ×0.1 (a Phantom 1 from its parts, 0.008 kg·m²) to ×1 (the report's 0.081, which
+/// its data support), thrust per pulse ±12 % about the vehicle file's (a 3S pack from
+/// 12.6 V to 11.1 V is ×0.78 in thrust), rotor lag 20–60 ms (the report's data cannot
+/// tell 30 from 60 ms: rows C7 and C8). The flight core keeps the vehicle file.
+const INERTIA_SCALE: [f64; 2] = [0.1, 1.0];
+const THRUST_SCALE: [f64; 2] = [0.88, 1.12];
+
+fn worst_default_overshoot(lags_s: &[f64]) -> f64 {
+    let d = params::ParamSet::default();
+    let (q_ang, q_rate, r) = (
+        d.get("ATT_LQR_Q_ANG"),
+        d.get("ATT_LQR_Q_RATE"),
+        d.get("ATT_LQR_R"),
+    );
+    let mut worst = 0.0f64;
+    for j in INERTIA_SCALE {
+        for k in THRUST_SCALE {
+            for &lag in lags_s {
+                let mut v = params::Vehicle::default();
+                v.inertia_kg_m2 = v.inertia_kg_m2.map(|x| x * j);
+                v.motor.thrust_slope_n_per_ms *= k;
+                v.motor.time_constant_s = lag;
+                let (truth, _) = ab::shipped_core_step(q_ang, q_rate, r, v, 21);
+                let m = StepMetrics::of(&truth, ab::STEP_DEG);
+                println!(
+                    "defaults at inertia ×{j}, thrust ×{k}, lag {lag} s: overshoot {:.2} %, rise {:.3} s",
+                    m.overshoot_pct, m.rise_s
+                );
+                worst = worst.max(m.overshoot_pct);
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn default_weights_stay_below_5_percent_overshoot_for_lags_up_to_40_ms() {
+    let worst = worst_default_overshoot(&[0.02, 0.04]);
+    assert!(worst < 5.0, "worst overshoot {worst:.2} %");
+}
+
+/// Fails today (12.6 % at inertia ×1, thrust ×0.88): the acceptance test for the Q/R
+/// tuning issue, which owns the defaults. `cargo test --release -p sim-bridge --test
+/// closed_loop -- --ignored --nocapture`.
+#[test]
+#[ignore = "defaults overshoot up to 12.6 % at a 60 ms rotor lag; for the Q/R tuning issue"]
+fn default_weights_stay_below_5_percent_overshoot_at_a_60_ms_lag() {
+    let worst = worst_default_overshoot(&[0.06]);
+    assert!(worst < 5.0, "worst overshoot {worst:.2} %");
+}

@@ -8,7 +8,7 @@ use autopilot::flight::{Command, Setpoint};
 use nalgebra::UnitQuaternion;
 use params::{ParamSet, Vehicle};
 
-use super::controller::{Linearization, ReportControllerConfig};
+use super::controller::{ErrorForm, Linearization, ReportControllerConfig};
 use super::estimator::ReportEstimatorConfig;
 use super::flight::{self, Conditions, ThrustReading};
 use super::simulation::{self, Propagator, ReportSimConfig};
@@ -81,8 +81,10 @@ pub struct RowResult {
     pub label: String,
     pub truth_overshoot_pct: Spread,
     pub truth_rise_s: Spread,
+    pub truth_end_deg: Spread,
     pub est_overshoot_pct: Spread,
     pub est_rise_s: Spread,
+    pub est_rise_0_100_s: Spread,
     pub est_overshoot_vs_settled_pct: Spread,
     pub est_rise_vs_settled_s: Spread,
     pub est_settled_deg: Spread,
@@ -102,6 +104,11 @@ impl RowResult {
         within(self.est_overshoot_pct.mean, target.0) && within(self.est_rise_s.mean, target.1)
     }
 
+    /// The same on the true pitch.
+    pub fn truth_matches_against_command(&self, target: (f64, f64)) -> bool {
+        within(self.truth_overshoot_pct.mean, target.0) && within(self.truth_rise_s.mean, target.1)
+    }
+
     /// The same against the settled value, as MATLAB's `stepinfo` measures.
     pub fn matches_against_settled(&self, target: (f64, f64)) -> bool {
         within(self.est_overshoot_vs_settled_pct.mean, target.0)
@@ -113,12 +120,13 @@ fn within(x: f64, target: f64) -> bool {
     (x - target).abs() <= MATCH_TOLERANCE * target
 }
 
-/// The shipped flight core's 10° step with the given weights: (truth, estimate) responses.
+/// The shipped flight core's 10° step with the given weights, its vehicle file the shipped
+/// one and `plant` flown: (truth, estimate) responses.
 pub fn shipped_core_step(
     q_ang: f64,
     q_rate: f64,
     r: f64,
-    vehicle: Vehicle,
+    plant: Vehicle,
     seed: u64,
 ) -> (Vec<(f64, f64)>, Vec<(f64, f64)>) {
     let mut params = ParamSet::default();
@@ -130,8 +138,23 @@ pub fn shipped_core_step(
     ] {
         params.set(name, v).expect("weights within range");
     }
-    let mut cl = ClosedLoop::with(vehicle, params, 0.0, seed);
-    cl.take_off_and_settle(1.0, SETTLE_S);
+    let cfg = crate::SimConfig {
+        seed,
+        ..crate::SimConfig::default()
+    };
+    let mut cl = ClosedLoop::with_plant(plant, Vehicle::default(), params, 0.0, cfg);
+    // Not `take_off_and_settle`: a plant whose thrust differs from the vehicle file's
+    // hovers off the take-off height (the altitude loop has no integrator during take-off),
+    // and the attitude step does not need the take-off to finish.
+    cl.run(crate::experiments::GROUND_SETTLE_S, |_| {});
+    cl.command(Command::Arm);
+    cl.command(Command::Takeoff { alt_m: Some(1.0) });
+    let mut waited = 0.0;
+    while cl.core.telemetry().mode != autopilot::flight::Mode::Hold && waited < 6.0 {
+        cl.run(0.1, |_| {});
+        waited += 0.1;
+    }
+    cl.run(SETTLE_S, |_| {});
     let alt_m = -cl.core.telemetry().target.pos_ned_m.z;
     let q_ref = UnitQuaternion::from_euler_angles(0.0, STEP_DEG.to_radians(), 0.0);
     cl.command(Command::Offboard(Setpoint::AttitudeAltitude {
@@ -190,14 +213,20 @@ pub fn run_row(row: &Row, seeds: &[u64]) -> RowResult {
         label: row.label.clone(),
         truth_overshoot_pct: col(&truth, |m| m.overshoot_pct),
         truth_rise_s: col(&truth, |m| m.rise_s),
+        truth_end_deg: col(&truth, |m| m.end),
         est_overshoot_pct: col(&est, |m| m.overshoot_pct),
         est_rise_s: col(&est, |m| m.rise_s),
+        est_rise_0_100_s: col(&est, |m| m.rise_0_100_s),
         est_overshoot_vs_settled_pct: col(&est, |m| m.overshoot_vs_settled_pct),
         est_rise_vs_settled_s: col(&est, |m| m.rise_vs_settled_s),
         est_settled_deg: col(&est, |m| m.settled),
         est_peak_deg: col(&est, |m| m.peak),
         est_peak_time_s: col(&est, |m| m.peak_time_s),
-        saturated_share: saturated.iter().sum::<f64>() / saturated.len().max(1) as f64,
+        saturated_share: if saturated.is_empty() {
+            f64::NAN
+        } else {
+            saturated.iter().sum::<f64>() / saturated.len() as f64
+        },
         mean_period_ms: period_s.iter().sum::<f64>() / period_s.len().max(1) as f64 * 1e3,
         care_refusals: refusals,
     }
@@ -218,6 +247,10 @@ pub fn simulation_rows() -> Vec<Row> {
         ..base
     };
     let kgf = 1.0 / params::GRAVITY_M_S2;
+    let difference = ReportControllerConfig {
+        error_form: ErrorForm::Difference,
+        ..base.controller
+    };
     let printed_lin = ReportControllerConfig {
         linearization: Linearization::AsPrinted,
         ..base.controller
@@ -254,6 +287,30 @@ pub fn simulation_rows() -> Vec<Row> {
             Setup::Simulation(ReportSimConfig {
                 torque_scale: kgf,
                 ..one_ms
+            }),
+        ),
+        row(
+            "S7 S2 with the difference law (settles at the command)",
+            Setup::Simulation(ReportSimConfig {
+                controller: difference,
+                ..base
+            }),
+        ),
+        row(
+            "S8 S7 + torque in kgf·m",
+            Setup::Simulation(ReportSimConfig {
+                controller: difference,
+                torque_scale: kgf,
+                ..base
+            }),
+        ),
+        row(
+            "S9 S8 + Algorithm 1 as printed",
+            Setup::Simulation(ReportSimConfig {
+                controller: difference,
+                torque_scale: kgf,
+                propagator: Propagator::Algorithm1AsPrinted,
+                ..base
             }),
         ),
     ]
@@ -376,7 +433,71 @@ pub fn flight_rows() -> Vec<Row> {
             }),
         ),
         row(
-            "C6 C5 + motor lag 60 ms",
+            "C7 C2 with the difference law",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+            }),
+        ),
+        row(
+            "C8 C7 + motor lag 60 ms",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+                c.motor_lag_s = 0.06;
+            }),
+        ),
+        row(
+            "C9 C7 + gyro low-passed",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+                c.estimator = Some(ReportEstimatorConfig {
+                    filter_gyro: true,
+                    ..ReportEstimatorConfig::default()
+                });
+            }),
+        ),
+        row(
+            "C10 C7 at 400 kbps",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+                c.timing = Some(LoopTiming::report(400.0));
+            }),
+        ),
+        row(
+            "C11 C7 without the report estimator (true attitude)",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+                c.estimator = None;
+            }),
+        ),
+        row(
+            "C12 C7 with a physical Phantom inertia (×0.1: 0.008 kg·m²)",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+                c.plant_inertia_scale = 0.1;
+            }),
+        ),
+        row(
+            "C13 C12 with the N/ms reading",
+            with(&|c| {
+                all_but_units(c);
+                c.controller.error_form = ErrorForm::Difference;
+                c.plant_inertia_scale = 0.1;
+            }),
+        ),
+        row(
+            "C14 C5 + motor lag 60 ms",
             with(&|c| {
                 all_but_units(c);
                 c.thrust_reading = ThrustReading::KgPerMs;
@@ -402,11 +523,11 @@ fn yes(b: bool) -> &'static str {
     }
 }
 
-/// Markdown table of `results`; `target` marks the rows within ±25 % of it.
+/// Markdown table of `results`; the ±25 % columns mark rows within it of `target`.
 pub fn table(results: &[RowResult], target: (f64, f64)) -> String {
     let mut s = String::from(
-        "| row | truth: overshoot % | truth: rise s | estimate: overshoot % | estimate: rise s | ±25 % | settled ° | stepinfo overshoot % | stepinfo rise s | ±25 % | peak ° at s | clipped | loop ms |\n\
-         | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+        "| row | true pitch: overshoot % | rise s | at 4 s ° | ±25 % | estimate: overshoot % | rise s | 0–100 % s | ±25 % | estimate settled ° | stepinfo overshoot % | stepinfo rise s | ±25 % | clipped | loop ms |\n\
+         | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
     );
     for r in results {
         let refused = if r.care_refusals > 0 {
@@ -414,22 +535,28 @@ pub fn table(results: &[RowResult], target: (f64, f64)) -> String {
         } else {
             String::new()
         };
+        let clipped = if r.saturated_share.is_nan() {
+            "—".to_string()
+        } else {
+            format!("{:.0} %", r.saturated_share * 100.0)
+        };
         s += &format!(
-            "| {}{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} at {} | {:.0} % | {:.2} |\n",
+            "| {}{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
             r.label,
             refused,
             r.truth_overshoot_pct.show(1),
             r.truth_rise_s.show(2),
+            r.truth_end_deg.show(1),
+            yes(r.truth_matches_against_command(target)),
             r.est_overshoot_pct.show(1),
             r.est_rise_s.show(2),
+            r.est_rise_0_100_s.show(2),
             yes(r.matches_against_command(target)),
             r.est_settled_deg.show(1),
             r.est_overshoot_vs_settled_pct.show(0),
             r.est_rise_vs_settled_s.show(2),
             yes(r.matches_against_settled(target)),
-            r.est_peak_deg.show(1),
-            r.est_peak_time_s.show(2),
-            r.saturated_share * 100.0,
+            clipped,
             r.mean_period_ms,
         );
     }

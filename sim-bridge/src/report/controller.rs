@@ -24,6 +24,19 @@ pub enum Linearization {
     AsPrinted,
 }
 
+/// How the gain is applied to the error.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ErrorForm {
+    /// As the report writes it: `u = K·[q⁻¹ ⊗ q_r; ω_r − ω]` with K linearized at the
+    /// estimate q. The torque is then K's projection of q_e onto the tangent at q, which
+    /// vanishes at q ⊗ q = q_r: the vehicle settles at half the commanded angle, with
+    /// twice the stiffness.
+    Literal,
+    /// The state regulated to the reference: `u = −K·[q − q_r; ω − ω_r]` with q_r in q's
+    /// hemisphere. Settles at the command.
+    Difference,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ReportControllerConfig {
     /// Q = q_weight·CᵀC (the report: 100).
@@ -31,6 +44,7 @@ pub struct ReportControllerConfig {
     /// R = r_weight·I₄ (the report: 0.1 in simulation, 0.2 in flight).
     pub r_weight: f64,
     pub linearization: Linearization,
+    pub error_form: ErrorForm,
     /// Integrator gain relative to the proportional gain, 1/s (0: off, as flown).
     pub integrator_per_s: f64,
 }
@@ -41,6 +55,7 @@ impl ReportControllerConfig {
             q_weight: 100.0,
             r_weight: 0.2,
             linearization: Linearization::Corrected,
+            error_form: ErrorForm::Literal,
             integrator_per_s: 0.0,
         }
     }
@@ -161,15 +176,29 @@ impl ReportController {
         }
         let q_r = nalgebra::Quaternion::new(q_r[0], q_r[1], q_r[2], q_r[3]);
         let q_est = nalgebra::Quaternion::new(qv[0], qv[1], qv[2], qv[3]);
-        let q_e = q_est.conjugate() * q_r;
-        let w_e = -w;
-        let x = SMatrix::<f64, 7, 1>::from_column_slice(&[
-            q_e.w, q_e.i, q_e.j, q_e.k, w_e.x, w_e.y, w_e.z,
-        ]);
+        // `u = K·x` with x the error the law feeds back (sign folded in).
+        let x = match self.cfg.error_form {
+            ErrorForm::Literal => {
+                let q_e = q_est.conjugate() * q_r;
+                let w_e = -w;
+                SMatrix::<f64, 7, 1>::from_column_slice(&[
+                    q_e.w, q_e.i, q_e.j, q_e.k, w_e.x, w_e.y, w_e.z,
+                ])
+            }
+            ErrorForm::Difference => {
+                let q_r = if q_r.coords.dot(&q_est.coords) < 0.0 {
+                    -q_r
+                } else {
+                    q_r
+                };
+                let d = q_r - q_est;
+                SMatrix::<f64, 7, 1>::from_column_slice(&[d.w, d.i, d.j, d.k, -w.x, -w.y, -w.z])
+            }
+        };
         let u = k * x;
         let mut tau = Vector3::new(u[0], u[1], 0.0);
         if self.cfg.integrator_per_s > 0.0 {
-            self.integral += Vector3::new(q_e.i, q_e.j, q_e.k) * dt_s;
+            self.integral += Vector3::new(x[1], x[2], x[3]) * dt_s;
             let kv = k.fixed_view::<3, 3>(0, 1);
             let ti = kv * self.integral * self.cfg.integrator_per_s;
             tau += Vector3::new(ti.x, ti.y, 0.0);
@@ -204,6 +233,30 @@ mod tests {
         // A nose-up rate is damped.
         let damp = c.torque(&up, &Vector3::new(0.0, 1.0, 0.0), &up, 0.001);
         assert!(damp.y < -0.1, "{damp}");
+    }
+
+    #[test]
+    fn the_literal_law_settles_at_half_the_command_and_the_difference_law_at_it() {
+        let up = UnitQuaternion::from_euler_angles(0.0, 10f64.to_radians(), 0.0);
+        let half = UnitQuaternion::from_euler_angles(0.0, 5f64.to_radians(), 0.0);
+        let mut lit = ReportController::new(ReportControllerConfig::simulation(), J);
+        let mut dif = ReportController::new(
+            ReportControllerConfig {
+                error_form: ErrorForm::Difference,
+                ..ReportControllerConfig::simulation()
+            },
+            J,
+        );
+        let zero = Vector3::zeros();
+        assert!(lit.torque(&half, &zero, &up, 0.001).norm() < 1e-9);
+        assert!(dif.torque(&half, &zero, &up, 0.001).y > 1.0);
+        assert!(dif.torque(&up, &zero, &up, 0.001).norm() < 1e-9);
+        assert!(lit.torque(&up, &zero, &up, 0.001).y < -1.0);
+        // From level both start with the same torque.
+        let level = UnitQuaternion::identity();
+        let a = lit.torque(&level, &zero, &up, 0.001);
+        let b = dif.torque(&level, &zero, &up, 0.001);
+        assert!((a - b).norm() < 0.01 * a.norm(), "{a} {b}");
     }
 
     #[test]

@@ -56,6 +56,8 @@ pub struct Conditions {
     pub motor_lag_s: f64,
     /// Plant thrust per pulse relative to a full battery (≈ (V/V_full)²).
     pub battery_thrust_scale: f64,
+    /// Plant inertia relative to the vehicle file's (the controller keeps the file's).
+    pub plant_inertia_scale: f64,
 }
 
 impl Conditions {
@@ -68,6 +70,7 @@ impl Conditions {
             thrust_reading: ThrustReading::NewtonPerMs,
             motor_lag_s: 0.03,
             battery_thrust_scale: 1.0,
+            plant_inertia_scale: 1.0,
         }
     }
 }
@@ -105,6 +108,7 @@ pub fn pitch_step(
     let mut plant = vehicle.clone();
     plant.motor.time_constant_s = cond.motor_lag_s;
     plant.motor.thrust_slope_n_per_ms *= cond.battery_thrust_scale;
+    plant.inertia_kg_m2 = plant.inertia_kg_m2.map(|j| j * cond.plant_inertia_scale);
     if cond.thrust_reading == ThrustReading::PlantKgPerMs {
         plant.motor.thrust_slope_n_per_ms *= params::GRAVITY_M_S2;
     }

@@ -25,12 +25,18 @@ pub struct StepMetrics {
     pub overshoot_pct: f64,
     /// Time from 10 % to 90 % of the command, s (∞ if it never gets there).
     pub rise_s: f64,
-    /// Mean of the last 0.3 s, deg.
+    /// Mean over the second half of the response (long enough to average out the slow
+    /// ringing of the report's controller), deg.
     pub settled: f64,
+    /// The last value, deg.
+    pub end: f64,
     /// MATLAB `stepinfo`'s overshoot: (peak − settled) / (settled − start), %.
     pub overshoot_vs_settled_pct: f64,
     /// `stepinfo`'s rise: 10 % to 90 % of the way from the start to the settled value, s.
     pub rise_vs_settled_s: f64,
+    /// Time to first reach the command (the 0–100 % rise of textbooks for underdamped
+    /// responses), s (∞ if never).
+    pub rise_0_100_s: f64,
     /// Highest value, and when, s.
     pub peak: f64,
     pub peak_time_s: f64,
@@ -57,7 +63,7 @@ impl StepMetrics {
         let t_end = response.last().map_or(0.0, |p| p.0);
         let tail: Vec<f64> = response
             .iter()
-            .filter(|p| p.0 >= t_end - 0.3)
+            .filter(|p| p.0 >= 0.5 * t_end)
             .map(|p| p.1)
             .collect();
         let settled = tail.iter().sum::<f64>() / tail.len().max(1) as f64;
@@ -68,6 +74,8 @@ impl StepMetrics {
             overshoot_vs_settled_pct: ((peak - settled) / (settled - start) * 100.0).max(0.0),
             rise_vs_settled_s: crossing(start + 0.9 * (settled - start))
                 - crossing(start + 0.1 * (settled - start)),
+            rise_0_100_s: first(1.0),
+            end: response.last().map_or(f64::NAN, |p| p.1),
             peak,
             peak_time_s,
         }
@@ -80,13 +88,13 @@ mod tests {
 
     #[test]
     fn metrics_of_a_known_shape() {
-        // A ramp to 12 by t = 1, then 10 from t = 1.5 to 2.5.
+        // A ramp to 12 by t = 1, then 10 from t = 1.2 to 2.5.
         let r: Vec<(f64, f64)> = (0..=250)
             .map(|i| {
                 let t = i as f64 * 0.01;
                 let y = if t <= 1.0 {
                     12.0 * t
-                } else if t < 1.5 {
+                } else if t < 1.2 {
                     12.0
                 } else {
                     10.0

@@ -161,19 +161,32 @@ mod tests {
 
     #[test]
     fn the_lqr_alone_is_well_damped_and_a_kgf_torque_rings_at_48_percent() {
-        let fine = ReportSimConfig {
+        use super::super::controller::ErrorForm;
+        use super::super::StepMetrics;
+        let difference = ReportSimConfig {
             loop_period_s: 0.001,
+            controller: ReportControllerConfig {
+                error_form: ErrorForm::Difference,
+                ..ReportControllerConfig::simulation()
+            },
             ..ReportSimConfig::report()
         };
-        let m = super::super::StepMetrics::of(&pitch_step(&fine, 10.0, 4.0).response, 10.0);
+        let m = StepMetrics::of(&pitch_step(&difference, 10.0, 4.0).response, 10.0);
         // Q = 100 on q_v only gives ζ = 1/√2 per axis: 4.3 % continuous.
         assert!((m.overshoot_pct - 4.3).abs() < 1.0, "{m:?}");
         let kgf = ReportSimConfig {
             torque_scale: 1.0 / params::GRAVITY_M_S2,
-            ..fine
+            ..difference
         };
-        let m = super::super::StepMetrics::of(&pitch_step(&kgf, 10.0, 4.0).response, 10.0);
+        let m = StepMetrics::of(&pitch_step(&kgf, 10.0, 4.0).response, 10.0);
         // Both gains /g: ζ = 0.707/√g = 0.226, e^(−πζ/√(1−ζ²)) = 48 %.
-        assert!((m.overshoot_pct - 48.0).abs() < 2.0, "{m:?}");
+        assert!((m.overshoot_pct - 48.2).abs() < 2.0, "{m:?}");
+        // The literal law stops at half the command.
+        let literal = ReportSimConfig {
+            controller: ReportControllerConfig::simulation(),
+            ..difference
+        };
+        let m = StepMetrics::of(&pitch_step(&literal, 10.0, 4.0).response, 10.0);
+        assert!((m.settled - 5.0).abs() < 0.05, "{m:?}");
     }
 }
