@@ -2,8 +2,9 @@
 //! folder draws them as SVG:
 //! `cargo run --release -p sim-bridge --example experiments -- docs/plots`
 //!
-//! `-- --ablation` prints instead the issue-18 ablation table: the report's simulation and
-//! flight conditions added one at a time to the shipped model (see `sim_bridge::report`).
+//! `-- --ablation [docs/plots]` prints instead the issue-18 ablation table: the report's
+//! simulation and flight conditions added one at a time to the shipped model (see
+//! `sim_bridge::report`), and with a folder draws `report_reproduction.svg`.
 
 use plotters::prelude::*;
 use sim_bridge::experiments as ex;
@@ -62,7 +63,8 @@ fn chart(
 /// Seeds of the ablation's noisy rows.
 const ABLATION_SEEDS: [u64; 3] = [1, 2, 3];
 
-fn ablation() {
+/// The ablation table, and with `out` its plot of the key rows (seed 1).
+fn ablation(out: Option<&Path>) -> Result<(), Box<dyn std::error::Error>> {
     use sim_bridge::report::ablation as ab;
     println!("10° pitch step, measured against the command; flight rows: mean (min–max) over seeds {ABLATION_SEEDS:?}\n");
     println!(
@@ -79,16 +81,69 @@ fn ablation() {
         .map(|r| ab::run_row(r, &ABLATION_SEEDS))
         .collect();
     println!("{}", ab::table(&flight, ab::REPORT_FLIGHT));
+    let Some(dir) = out else { return Ok(()) };
+    let rows: Vec<ab::Row> = ab::simulation_rows()
+        .into_iter()
+        .chain(ab::flight_rows())
+        .collect();
+    let pick = |prefix: &str| {
+        rows.iter()
+            .find(|r| r.label.starts_with(prefix))
+            .expect("row exists")
+            .setup
+            .clone()
+    };
+    let vehicle = params::Vehicle::default();
+    let (f0, _) = ab::shipped_core_step(100.0, 0.0, 0.2, vehicle.clone(), 1);
+    let ab::Setup::Simulation(s8) = pick("S8 ") else {
+        unreachable!()
+    };
+    let s8 = sim_bridge::report::simulation::pitch_step(&s8, ab::STEP_DEG, ab::STEP_S).response;
+    let flown = |prefix: &str| {
+        let ab::Setup::Flight(c) = pick(prefix) else {
+            unreachable!()
+        };
+        sim_bridge::report::flight::pitch_step(
+            &vehicle,
+            &c,
+            ab::STEP_DEG,
+            ab::SETTLE_S,
+            ab::STEP_S,
+            1,
+        )
+    };
+    let c2 = flown("C2 ");
+    let c7 = flown("C7 ");
+    chart(
+        &dir.join("report_reproduction.svg"),
+        "10° pitch step with the report's weights (seed 1)",
+        "s after step",
+        "pitch, deg",
+        &[
+            ("F0 shipped flight core (truth)", f0, BLACK),
+            ("S8 report simulation, torque in kgf·m", s8, BLUE),
+            ("C7 report flight, difference law (truth)", c7.truth, RED),
+            ("C7 same, logged estimate", c7.estimate, MAGENTA),
+            (
+                "C2 report flight, law as written (estimate)",
+                c2.estimate,
+                GREEN,
+            ),
+        ],
+    )?;
+    Ok(())
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    if std::env::args().any(|a| a == "--ablation") {
-        ablation();
-        return Ok(());
-    }
-    let out: Option<PathBuf> = std::env::args().nth(1).map(PathBuf::from);
+    let out: Option<PathBuf> = std::env::args()
+        .skip(1)
+        .find(|a| !a.starts_with("--"))
+        .map(PathBuf::from);
     if let Some(dir) = &out {
         std::fs::create_dir_all(dir)?;
+    }
+    if std::env::args().any(|a| a == "--ablation") {
+        return ablation(out.as_deref());
     }
     let seed = 1;
     let h = ex::hover(60.0, seed);
