@@ -120,6 +120,9 @@ fn within(x: f64, target: f64) -> bool {
     (x - target).abs() <= MATCH_TOLERANCE * target
 }
 
+/// (s since the step, pitch deg) samples.
+pub type Response = Vec<(f64, f64)>;
+
 /// The shipped flight core's 10° step with the given weights, its vehicle file the shipped
 /// one and `plant` flown: (truth, estimate) responses.
 pub fn shipped_core_step(
@@ -128,7 +131,7 @@ pub fn shipped_core_step(
     r: f64,
     plant: Vehicle,
     seed: u64,
-) -> (Vec<(f64, f64)>, Vec<(f64, f64)>) {
+) -> (Response, Response) {
     let mut params = ParamSet::default();
     for (name, v) in [
         ("ATT_LQR_Q_ANG", q_ang),

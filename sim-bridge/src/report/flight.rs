@@ -22,7 +22,8 @@ pub enum ThrustReading {
     /// rotors deliver 1/g of the torque asked for (the plant is still 5.73 N/ms).
     KgPerMs,
     /// 5.73 N/ms plus the 1.16 N intercept; with the pilot trimming the throttle to hover
-    /// the intercept cancels from the differential pulses.
+    /// the intercept cancels from the differential pulses (it only shifts the pilot's
+    /// tilt and height corrections a little).
     NewtonPerMsWithIntercept,
     /// The plant really is 5.73 kgf/ms (56 N/ms, 225 N at full throttle) and the code
     /// reads N/ms: g times the torque. Physically implausible for a 1 kg Phantom.
@@ -187,7 +188,7 @@ pub fn pitch_step(
         let mut sat = false;
         for (i, &(x, y)) in rotor_xy.iter().enumerate() {
             let t_i = collective_n / 4.0 + (-y * tau.x + x * tau.y) / (4.0 * arm * arm);
-            let mut pw_ms = pw_min_ms + (t_i - intercept_n * pilot) / believed_slope;
+            let mut pw_ms = pw_min_ms + (t_i - intercept_n) / believed_slope;
             if !(vehicle.motor.pw_min_ms..=vehicle.motor.pw_max_ms).contains(&pw_ms) {
                 sat = true;
                 pw_ms = pw_ms.clamp(vehicle.motor.pw_min_ms, vehicle.motor.pw_max_ms);
