@@ -511,6 +511,42 @@ pub fn flight_rows() -> Vec<Row> {
                 });
             }),
         ),
+        row(
+            "F14 F1 with ESCs latching at every 0.5 ms physics step (no 400 Hz hold)",
+            with(&|c| c.esc_rate_hz = 2000.0),
+        ),
+        row(
+            "C15 C2 + integrator (1/s)",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.integrator_per_s = 1.0;
+            }),
+        ),
+        row(
+            "C16 C7 with the EKF trusting the FQA 3× more (Σz 0.003)",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+                c.estimator = Some(ReportEstimatorConfig {
+                    fqa_noise: 0.003,
+                    ..ReportEstimatorConfig::default()
+                });
+            }),
+        ),
+        row(
+            "C17 C7 with the EKF trusting the FQA 3× less (Σz 0.03)",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+                c.estimator = Some(ReportEstimatorConfig {
+                    fqa_noise: 0.03,
+                    ..ReportEstimatorConfig::default()
+                });
+            }),
+        ),
     ]
 }
 

@@ -59,6 +59,8 @@ pub struct Conditions {
     pub battery_thrust_scale: f64,
     /// Plant inertia relative to the vehicle file's (the controller keeps the file's).
     pub plant_inertia_scale: f64,
+    /// ESC update rate, Hz (the report's and the shipped: 400).
+    pub esc_rate_hz: f64,
 }
 
 impl Conditions {
@@ -72,6 +74,7 @@ impl Conditions {
             motor_lag_s: 0.03,
             battery_thrust_scale: 1.0,
             plant_inertia_scale: 1.0,
+            esc_rate_hz: 400.0,
         }
     }
 }
@@ -108,6 +111,7 @@ pub fn pitch_step(
 ) -> FlightStep {
     let mut plant = vehicle.clone();
     plant.motor.time_constant_s = cond.motor_lag_s;
+    plant.motor.esc_rate_hz = cond.esc_rate_hz;
     plant.motor.thrust_slope_n_per_ms *= cond.battery_thrust_scale;
     plant.inertia_kg_m2 = plant.inertia_kg_m2.map(|j| j * cond.plant_inertia_scale);
     if cond.thrust_reading == ThrustReading::PlantKgPerMs {
