@@ -99,7 +99,7 @@ pub struct FlightStep {
     pub saturated_share: f64,
 }
 
-/// Hover at 1 m for `settle_s` holding level, then a `step_deg` pitch step for
+/// Hover at [`START_ALT_M`] for `settle_s` holding level, then a `step_deg` pitch step for
 /// `duration_s`, with `vehicle` as the plant and `cond` as the report's conditions.
 pub fn pitch_step(
     vehicle: &Vehicle,
