@@ -547,8 +547,25 @@ pub fn flight_rows() -> Vec<Row> {
                 });
             }),
         ),
+        row(
+            "C18 C7 with eq. 58's α as printed (Δt/(2πf + Δt): a 0.0008 Hz cut-off)",
+            with(&|c| {
+                all_but_units(c);
+                c.thrust_reading = ThrustReading::KgPerMs;
+                c.controller.error_form = ErrorForm::Difference;
+                c.estimator = Some(ReportEstimatorConfig {
+                    lowpass_hz: PRINTED_EQ58_CUTOFF_HZ,
+                    ..ReportEstimatorConfig::default()
+                });
+            }),
+        ),
     ]
 }
+
+/// The cut-off the report's printed α = Δt/(2πf + Δt) amounts to for f = 30 Hz: an RC of
+/// 2π·30 s.
+pub const PRINTED_EQ58_CUTOFF_HZ: f64 =
+    1.0 / (2.0 * std::f64::consts::PI * 2.0 * std::f64::consts::PI * 30.0);
 
 /// Thrust per pulse at 11.1 V (the report's nominal 3S) relative to a full 12.6 V pack:
 /// rotor speed scales with voltage, thrust with its square.
