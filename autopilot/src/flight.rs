@@ -6,6 +6,7 @@ use crate::control::attitude::{AttitudeIntegrator, AttitudeLqr, AttitudeWeights}
 use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
 use crate::control::position::{PositionLimits, PositionLqr, PositionWeights};
+use crate::control::thrust_scale::ThrustScale;
 use crate::mission::{
     Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget,
 };
@@ -143,6 +144,8 @@ pub struct Telemetry {
     pub estimator_converged: bool,
     pub gyro_bias_rad_s: Vector3<f64>,
     pub mixer_saturated: bool,
+    /// Real rotor thrust per commanded thrust, learned in flight (MPC_USE_HTE).
+    pub thrust_scale: f64,
 }
 
 const EVENT_CAPACITY: usize = 32;
@@ -180,6 +183,10 @@ pub struct FlightCore {
     landed_since_us: Option<u64>,
     /// Lifted off since the last arming: picks COM_DISARM_LAND over COM_DISARM_PRFLT.
     flown_since_arm: bool,
+    /// Real thrust per commanded thrust, learned in flight.
+    thrust_scale: ThrustScale,
+    /// The collective thrust sent to the mixer last tick, N.
+    last_thrust_cmd_n: f64,
     events: Vec<Event>,
     tel: Telemetry,
 }
@@ -236,6 +243,8 @@ struct TickParams {
     gcs_loss_s: f64,
     yaw_rate_rad_s: f64,
     yaw_acc_rad_s2: f64,
+    /// Scale motor commands by the learned thrust scale (MPC_USE_HTE).
+    use_thrust_scale: bool,
     /// Ground auto-disarm delays; `None` when the parameter is 0 (never).
     disarm_prflt_us: Option<u64>,
     disarm_land_us: Option<u64>,
@@ -247,6 +256,7 @@ fn tick_params(p: &ParamSet) -> TickParams {
         gcs_loss_s: p.get("GCS_LOSS_T"),
         yaw_rate_rad_s: p.get("MIS_YAW_RATE").to_radians(),
         yaw_acc_rad_s2: p.get("MIS_YAW_ACC").to_radians(),
+        use_thrust_scale: p.get("MPC_USE_HTE") != 0.0,
         disarm_prflt_us: delay_us(p.get("COM_DISARM_PRFLT")),
         disarm_land_us: delay_us(p.get("COM_DISARM_LAND")),
     }
@@ -311,6 +321,7 @@ impl FlightCore {
             estimator_converged: false,
             gyro_bias_rad_s: Vector3::zeros(),
             mixer_saturated: false,
+            thrust_scale: 1.0,
         };
         Ok(FlightCore {
             safety: safety_config(&params),
@@ -341,6 +352,8 @@ impl FlightCore {
             touchdown_since_us: None,
             landed_since_us: None,
             flown_since_arm: false,
+            thrust_scale: ThrustScale::default(),
+            last_thrust_cmd_n: 0.0,
             events: Vec::with_capacity(EVENT_CAPACITY),
             tel,
         })
@@ -702,6 +715,14 @@ impl FlightCore {
             self.last_rc = Some(*rc);
         }
         let nav = self.nav_state();
+        self.thrust_scale.update(
+            self.last_thrust_cmd_n,
+            self.nav.specific_force_body_m_s2().z,
+            self.vehicle.mass_kg,
+            dt_s,
+            self.armed && !self.landed,
+            self.tel.mixer_saturated,
+        );
 
         // Mission or setpoint.
         let setpoint = self.setpoint(&nav, now_us);
@@ -758,10 +779,19 @@ impl FlightCore {
         // Mix and output.
         let mut act = Actuators::off();
         let mut saturated = false;
+        self.last_thrust_cmd_n = 0.0;
         if self.armed {
             act.armed = true;
             if setpoint.is_some() {
-                let out = self.mixer.mix(thrust_n, &torque);
+                // Thrust and torques both come from the rotors' thrust: both get the scale.
+                let scale = if self.tick.use_thrust_scale {
+                    self.thrust_scale.scale()
+                } else {
+                    1.0
+                };
+                let cmd_n = thrust_n / scale;
+                self.last_thrust_cmd_n = cmd_n;
+                let out = self.mixer.mix(cmd_n, &(torque / scale));
                 act.motor_pw_us = out.pw_us;
                 saturated = out.saturated;
             } else {
@@ -793,6 +823,7 @@ impl FlightCore {
             estimator_converged: self.nav.converged(),
             gyro_bias_rad_s: self.nav.gyro_bias(),
             mixer_saturated: saturated,
+            thrust_scale: self.thrust_scale.scale(),
         };
         act
     }

@@ -110,6 +110,8 @@ pub struct Navigator {
     fix_accel_ned_m_s2: Vector3<f64>,
     /// The previous fix's velocity and the time since it, s.
     last_fix: Option<(Vector3<f64>, f64)>,
+    /// The last calibrated accelerometer reading (specific force), body FRD, m/s².
+    specific_force_body_m_s2: Vector3<f64>,
 }
 
 /// Time constant of the fix-derived acceleration, s: long enough to average the fix's
@@ -127,6 +129,7 @@ impl Navigator {
             horizontal: None,
             fix_accel_ned_m_s2: Vector3::zeros(),
             last_fix: None,
+            specific_force_body_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
             cfg,
         }
     }
@@ -165,6 +168,7 @@ impl Navigator {
             // Coasting: the specific force that cancels gravity means no acceleration.
             None => self.attitude.attitude().inverse() * Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
         };
+        self.specific_force_body_m_s2 = accel_body;
         let q = self.attitude.attitude();
         self.alt = self.altitude.update(&accel_body, &q, lidar_range_m, dt_s);
         let acc_ned = q * accel_body + Vector3::new(0.0, 0.0, GRAVITY_M_S2);
@@ -228,6 +232,11 @@ impl Navigator {
 
     pub fn converged(&self) -> bool {
         self.attitude.converged()
+    }
+
+    /// The last calibrated accelerometer reading: the rotors' specific force, body FRD, m/s².
+    pub fn specific_force_body_m_s2(&self) -> Vector3<f64> {
+        self.specific_force_body_m_s2
     }
 
     /// Whether a LIDAR reading has started the altitude filter.

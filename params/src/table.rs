@@ -45,7 +45,7 @@ pub static TABLE: &[ParamDef] = &[
     // Attitude LQR. The state is the body-frame error quaternion (w, x, y, z) and the rate
     // error; Q = diag(Q_ANG·I4, Q_RATE·I3), R = R·I4 (three torques and the virtual input).
     real("ATT_LQR_Q_ANG", 40.0, 0.001, 1.0e6, "1", "Attitude LQR weight on each error-quaternion component (the report's 100·CᵀC)."),
-    real("ATT_LQR_Q_RATE", 0.05, 0.0, 1.0e4, "1", "Attitude LQR weight on each body-rate error component."),
+    real("ATT_LQR_Q_RATE", 0.1, 0.0, 1.0e4, "1", "Attitude LQR weight on each body-rate error component. 0.1 keeps a 10° step under 1 % overshoot over the rotor lags (20–60 ms), inertias and thrust errors the report's flight leaves open; 0.05 overshoots 9 % at a 60 ms lag."),
     real("ATT_LQR_R", 0.1, 0.0001, 1.0e3, "1", "Attitude LQR weight on each torque input (report: 0.1 in simulation, 0.2 in flight)."),
     real("ATT_LQR_Q_YAW", 0.25, 0.0, 10.0, "1", "Scale of the yaw (z) error-quaternion weight relative to ATT_LQR_Q_ANG; yaw authority is small."),
     real("ATT_I_GAIN", 0.3, 0.0, 10.0, "N·m/(rad·s)", "Attitude integrator gain on the roll/pitch/yaw error."),
@@ -57,6 +57,7 @@ pub static TABLE: &[ParamDef] = &[
     real("POS_I_GAIN", 0.5, 0.0, 10.0, "1/s", "Position integrator gain (per axis), on the LQR's acceleration output."),
     real("POS_MAX_TILT", 25.0, 5.0, 60.0, "deg", "Largest tilt the position controller asks for."),
     real("POS_MAX_ACC_Z", 4.0, 0.5, 10.0, "m/s²", "Largest vertical acceleration the position controller asks for."),
+    int("MPC_USE_HTE", 1.0, 0.0, 1.0, "bool", "Learn in flight how much thrust the rotors really give (battery sag, propellers) from the accelerometer, and scale the motor commands by it (PX4 MPC_USE_HTE). 0 trusts the vehicle file's thrust slope."),
     // Missions.
     real("MIS_TAKEOFF_ALT", 0.4, 0.1, 50.0, "m", "Take-off altitude when the command gives none (MAVSDK writes this)."),
     real("MIS_CLIMB_SPEED", 0.5, 0.05, 3.0, "m/s", "Climb speed on take-off and between waypoints."),

@@ -286,17 +286,9 @@ fn worst_default_overshoot(lags_s: &[f64]) -> f64 {
 }
 
 #[test]
-fn default_weights_stay_below_5_percent_overshoot_for_lags_up_to_40_ms() {
-    let worst = worst_default_overshoot(&[0.02, 0.04]);
-    assert!(worst < 5.0, "worst overshoot {worst:.2} %");
-}
-
-/// Fails today (12.6 % at inertia ×1, thrust ×0.88): the acceptance test for the Q/R
-/// tuning issue, which owns the defaults. `cargo test --release -p sim-bridge --test
-/// closed_loop -- --ignored --nocapture`.
-#[test]
-#[ignore = "defaults overshoot up to 12.6 % at a 60 ms rotor lag; for the Q/R tuning issue"]
-fn default_weights_stay_below_5_percent_overshoot_at_a_60_ms_lag() {
-    let worst = worst_default_overshoot(&[0.06]);
+fn default_weights_stay_below_5_percent_overshoot_across_the_uncertainty_range() {
+    // With the in-flight thrust scale (MPC_USE_HTE) and ATT_LQR_Q_RATE = 0.1 the worst case
+    // measured 0.78 % (inertia ×1, 60 ms); ATT_LQR_Q_RATE = 0.05 gave 9.05 % there.
+    let worst = worst_default_overshoot(&[0.02, 0.04, 0.06]);
     assert!(worst < 5.0, "worst overshoot {worst:.2} %");
 }

@@ -5,3 +5,4 @@ pub mod care;
 pub mod mixer;
 pub mod position;
 pub mod schur;
+pub mod thrust_scale;
