@@ -10,6 +10,7 @@ use crate::mission::{
     Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget,
 };
 use crate::nav::{Navigator, NavigatorConfig};
+use crate::safety::finite::{self, Stage};
 use crate::safety::{autoarm_failure, KillReason, SafetyConfig, SourceAges};
 use crate::types::{Actuators, Sensors};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -97,6 +98,9 @@ pub enum Event {
     /// The ground station went quiet for GCS_LOSS_T in flight: landing.
     GcsLostLanding,
     GcsRegained,
+    /// A stage produced a NaN or infinite value in flight: its state was reset, the tick
+    /// flew zero torque at hover thrust, and the vehicle is landing.
+    NonFiniteLanding(Stage),
 }
 
 /// Landed state as EXTENDED_SYS_STATE reports it.
@@ -131,9 +135,18 @@ pub struct Telemetry {
     pub estimator_converged: bool,
     pub gyro_bias_rad_s: Vector3<f64>,
     pub mixer_saturated: bool,
+    /// Ticks on which some stage's output was non-finite, since start.
+    pub non_finite_ticks: u64,
+    /// The stage that was non-finite most recently.
+    pub last_non_finite: Option<Stage>,
+    /// Sensor fields dropped as NaN, infinite or beyond full scale, since start.
+    pub rejected_samples: u64,
 }
 
 const EVENT_CAPACITY: usize = 32;
+/// Consecutive non-finite ticks for this long cut the motors, s: landing on zero torque
+/// is only safe for a moment.
+pub const NONFINITE_KILL_S: f64 = 0.25;
 
 pub struct FlightCore {
     vehicle: Vehicle,
@@ -168,6 +181,8 @@ pub struct FlightCore {
     landed_since_us: Option<u64>,
     events: Vec<Event>,
     tel: Telemetry,
+    /// Since when every tick has had a non-finite stage, µs.
+    non_finite_since_us: Option<u64>,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -244,6 +259,27 @@ fn safety_config(p: &ParamSet) -> SafetyConfig {
     }
 }
 
+/// Why a command's numbers cannot be flown (NaN, infinite or absurd), or `None`.
+fn command_problem(cmd: &Command) -> Option<&'static str> {
+    match cmd {
+        Command::Takeoff { alt_m: Some(a) } if !a.is_finite() => {
+            Some("take-off altitude is NaN or infinite")
+        }
+        Command::Reposition(t) => finite::position_target_problem(t),
+        Command::Offboard(sp) => setpoint_problem(sp),
+        _ => None,
+    }
+}
+
+fn setpoint_problem(sp: &Setpoint) -> Option<&'static str> {
+    match sp {
+        Setpoint::Position(t) => finite::position_target_problem(t),
+        Setpoint::AttitudeAltitude { q_ref, alt_m } => {
+            finite::attitude_target_problem(q_ref, *alt_m)
+        }
+    }
+}
+
 fn wrap_pi(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
@@ -289,6 +325,9 @@ impl FlightCore {
             estimator_converged: false,
             gyro_bias_rad_s: Vector3::zeros(),
             mixer_saturated: false,
+            non_finite_ticks: 0,
+            last_non_finite: None,
+            rejected_samples: 0,
         };
         Ok(FlightCore {
             safety: safety_config(&params),
@@ -320,6 +359,7 @@ impl FlightCore {
             landed_since_us: None,
             events: Vec::with_capacity(EVENT_CAPACITY),
             tel,
+            non_finite_since_us: None,
         })
     }
 
@@ -484,6 +524,9 @@ impl FlightCore {
     }
 
     pub fn command(&mut self, cmd: Command, now_us: u64) -> Result<(), Refusal> {
+        if let Some(problem) = command_problem(&cmd) {
+            return Err(Refusal::Denied(format!("Command denied: {problem}")));
+        }
         match cmd {
             Command::Arm => {
                 if self.armed {
@@ -653,6 +696,10 @@ impl FlightCore {
     }
 
     pub fn step(&mut self, sensors: &Sensors, now_us: u64) -> Actuators {
+        let (clean, rejected) = finite::sanitize(sensors);
+        let sensors = &clean;
+        let rejected_samples = self.tel.rejected_samples + u64::from(rejected.count());
+        let mut non_finite: Option<Stage> = None;
         let dt_s = match self.last_us {
             Some(t) => (now_us.saturating_sub(t) as f64 * 1e-6).clamp(1e-5, 0.05),
             None => 1e-3,
@@ -677,16 +724,29 @@ impl FlightCore {
             self.rc_switch_armed = rc.switch_armed();
             self.last_rc = Some(*rc);
         }
+        if !self.nav_finite() {
+            // A poisoned filter never recovers by itself: start it again from the sensors.
+            non_finite = Some(Stage::Estimator);
+            self.nav = Navigator::new(NavigatorConfig::from_params(&self.params));
+        }
         let nav = self.nav_state();
 
         // Mission or setpoint.
-        let setpoint = self.setpoint(&nav, now_us);
+        let mut setpoint = self.setpoint(&nav, now_us);
+        if setpoint.is_some_and(|sp| setpoint_problem(&sp).is_some()) {
+            non_finite = non_finite.or(Some(Stage::Setpoint));
+            self.runner = None;
+            self.offboard = None;
+            self.hold_target = PositionTarget::hold(nav.pos_ned_m, nav.yaw_rad);
+            self.mode = Mode::Hold;
+            setpoint = Some(Setpoint::Position(self.hold_target));
+        }
 
         // Control.
         let q = self.nav.attitude();
         let rate = self.nav.rate_rad_s();
         let airborne = self.armed && !self.landed;
-        let (thrust_n, torque, q_ref, target) = match setpoint {
+        let (mut thrust_n, mut torque, q_ref, target) = match setpoint {
             None => (0.0, Vector3::zeros(), q, self.tel.target),
             Some(Setpoint::Position(mut t)) => {
                 // Slew the heading with rate and acceleration limits: a yaw step would saturate
@@ -723,6 +783,25 @@ impl FlightCore {
                 (thrust, torque, q_ref, t)
             }
         };
+
+        // Guard the controller outputs before mixing: reset the integrators they may have
+        // stored and fly this tick level-neutral at hover thrust.
+        let thrust_bad = !thrust_n.is_finite();
+        let torque_bad = !finite::finite3(&torque);
+        if thrust_bad || torque_bad {
+            non_finite = non_finite.or(Some(if thrust_bad {
+                Stage::Thrust
+            } else {
+                Stage::Torque
+            }));
+            self.att_ctl.reset_integrator();
+            self.pos_ctl.reset_integrator();
+            torque = Vector3::zeros();
+            if thrust_bad {
+                thrust_n = self.vehicle.mass_kg * GRAVITY_M_S2;
+            }
+        }
+        self.non_finite_failsafe(non_finite, now_us);
 
         // Safety last: it can always force the motors off.
         if self.armed {
@@ -769,8 +848,46 @@ impl FlightCore {
             estimator_converged: self.nav.converged(),
             gyro_bias_rad_s: self.nav.gyro_bias(),
             mixer_saturated: saturated,
+            non_finite_ticks: self.tel.non_finite_ticks + u64::from(non_finite.is_some()),
+            last_non_finite: non_finite.or(self.tel.last_non_finite),
+            rejected_samples,
         };
         act
+    }
+
+    fn nav_finite(&self) -> bool {
+        let q = self.nav.attitude();
+        q.coords.iter().all(|v| v.is_finite())
+            && finite::finite3(&self.nav.rate_rad_s())
+            && finite::finite3(&self.nav.pos_ned_m())
+            && finite::finite3(&self.nav.vel_ned_m_s())
+            && finite::finite3(&self.nav.gyro_bias())
+    }
+
+    /// The named failsafe for a non-finite stage: in flight, land (announced once per
+    /// episode); armed on the ground, or for NONFINITE_KILL_S without a clean tick, cut.
+    fn non_finite_failsafe(&mut self, stage: Option<Stage>, now_us: u64) {
+        let Some(stage) = stage else {
+            self.non_finite_since_us = None;
+            return;
+        };
+        let first = self.non_finite_since_us.is_none();
+        let since = *self.non_finite_since_us.get_or_insert(now_us);
+        if !self.armed {
+            return;
+        }
+        let persisted = now_us.saturating_sub(since) as f64 * 1e-6 >= NONFINITE_KILL_S;
+        if self.landed || persisted {
+            self.kill(KillReason::NonFinite);
+            return;
+        }
+        if first {
+            self.push(Event::NonFiniteLanding(stage));
+        }
+        if self.mode != Mode::Land {
+            let mission = Mission::new(vec![MissionItem::Land]).expect("a land item is valid");
+            self.start_runner(mission, Mode::Land, now_us);
+        }
     }
 
     fn setpoint(&mut self, nav: &NavState, now_us: u64) -> Option<Setpoint> {
@@ -874,5 +991,69 @@ impl FlightCore {
         } else {
             self.touchdown_since_us = None;
         }
+    }
+}
+
+#[cfg(test)]
+mod non_finite_tests {
+    use super::*;
+    use crate::types::{ImuSample, PositionFix, RcInput};
+
+    fn sensors(t_us: u64, lidar_m: f64) -> Sensors {
+        let i = t_us / 1000;
+        Sensors {
+            imu: Some(ImuSample {
+                gyro_rad_s: Vector3::zeros(),
+                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+            }),
+            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
+            position: i.is_multiple_of(100).then(PositionFix::default),
+            rc: Some(RcInput {
+                channels_us: [1500, 1500, 1500, 1000, 2000],
+            }),
+        }
+    }
+
+    /// A setpoint that got past the command checks (a runner bug, memory corruption) is
+    /// caught before control: the named failsafe lands, and pulses stay finite.
+    #[test]
+    fn non_finite_setpoint_in_flight_is_the_named_landing_failsafe() {
+        let mut c = FlightCore::new(Vehicle::default(), ParamSet::default()).unwrap();
+        let mut t = 0u64;
+        let mut lidar = 0.0;
+        let step = |c: &mut FlightCore, t: &mut u64, lidar: f64| {
+            *t += 1000;
+            let act = c.step(&sensors(*t, lidar), *t);
+            assert!(act.motor_pw_us.iter().all(|p| p.is_finite()), "{act:?}");
+        };
+        for _ in 0..4000 {
+            step(&mut c, &mut t, 0.0);
+        }
+        c.command(Command::Arm, t).unwrap();
+        c.command(Command::Takeoff { alt_m: Some(1.0) }, t).unwrap();
+        for _ in 0..3000 {
+            lidar = f64::min(lidar + 0.001, 1.0);
+            step(&mut c, &mut t, lidar);
+        }
+        assert!(!c.landed);
+        c.drain_events().for_each(drop);
+        let mut bad = PositionTarget::hold(Vector3::zeros(), 0.0);
+        bad.pos_ned_m.z = f64::NAN;
+        c.offboard = Some(Setpoint::Position(bad));
+        c.mode = Mode::Offboard;
+        step(&mut c, &mut t, lidar);
+        let events: Vec<_> = c.drain_events().collect();
+        assert_eq!(events, vec![Event::NonFiniteLanding(Stage::Setpoint)]);
+        assert_eq!(c.telemetry().mode, Mode::Land);
+        assert_eq!(c.telemetry().last_non_finite, Some(Stage::Setpoint));
+        assert_eq!(c.telemetry().non_finite_ticks, 1);
+        assert!(c.telemetry().armed);
+        // The land runner's setpoints are clean: no more non-finite ticks.
+        for _ in 0..100 {
+            step(&mut c, &mut t, lidar);
+        }
+        assert_eq!(c.telemetry().non_finite_ticks, 1);
+        assert!(c.telemetry().target.pos_ned_m.iter().all(|v| v.is_finite()));
     }
 }

@@ -46,6 +46,8 @@ pub struct AttitudeLqr {
     /// The last gain that solved; kept when a tick's solve fails.
     gain: Gain,
     solve_failures: u64,
+    /// Ticks refused because an input was NaN or infinite.
+    non_finite_inputs: u64,
 }
 
 /// Error quaternion q_ref* ⊗ q in the hemisphere w ≥ 0, as (w, x, y, z).
@@ -113,6 +115,7 @@ impl AttitudeLqr {
             integral_n_m: Vector3::zeros(),
             gain,
             solve_failures: 0,
+            non_finite_inputs: 0,
         })
     }
 
@@ -153,6 +156,11 @@ impl AttitudeLqr {
         self.solve_failures
     }
 
+    /// Ticks refused because an input was NaN or infinite (state left untouched).
+    pub fn non_finite_inputs(&self) -> u64 {
+        self.non_finite_inputs
+    }
+
     /// One tick: body torque, N·m, that drives `q` (body→NED) to `q_ref` and the body rate
     /// to `rate_ref_rad_s`. `integrate` is false on the ground so the integrator cannot wind up.
     pub fn update(
@@ -165,6 +173,18 @@ impl AttitudeLqr {
         integrate: bool,
     ) -> Vector3<f64> {
         let q_e = error_quaternion(q, q_ref);
+        let rate_err = rate_rad_s - rate_ref_rad_s;
+        // A non-finite input must not reach the integrator or the kept gain: it would stay
+        // there (clamp passes NaN) and poison every later tick. State is left untouched and
+        // the NaN torque returned tells the caller's guard (FlightCore) to fail safe.
+        if !(q_e.iter().all(|v| v.is_finite())
+            && rate_rad_s.iter().all(|v| v.is_finite())
+            && rate_err.iter().all(|v| v.is_finite())
+            && dt_s.is_finite())
+        {
+            self.non_finite_inputs += 1;
+            return Vector3::repeat(f64::NAN);
+        }
         let (a, b) = linearize(&q_e, rate_rad_s, &self.inertia_kg_m2);
         match lqr::<7, 4, 14>(&a, &b, &self.q_mat, &self.r_mat) {
             Ok((k, _)) => self.gain = k,
@@ -175,8 +195,7 @@ impl AttitudeLqr {
         x[0] = q_e[0] - 1.0;
         x.fixed_view_mut::<3, 1>(1, 0)
             .copy_from(&q_e.fixed_rows::<3>(1));
-        x.fixed_view_mut::<3, 1>(4, 0)
-            .copy_from(&(rate_rad_s - rate_ref_rad_s));
+        x.fixed_view_mut::<3, 1>(4, 0).copy_from(&rate_err);
         let u = -self.gain * x;
         // Small-angle error vector, rad: 2·vec(q_e).
         let err_rad = 2.0 * Vector3::new(q_e[1], q_e[2], q_e[3]);
@@ -184,6 +203,10 @@ impl AttitudeLqr {
             let lim = self.integrator.limit_n_m;
             self.integral_n_m -= self.integrator.gain * err_rad * dt_s;
             self.integral_n_m = self.integral_n_m.map(|v| v.clamp(-lim, lim));
+            // Finite inputs with a huge error can still overflow (∞·0 in the clamp bounds).
+            if !self.integral_n_m.iter().all(|v| v.is_finite()) {
+                self.integral_n_m = Vector3::zeros();
+            }
         }
         Vector3::new(u[0], u[1], u[2]) + self.integral_n_m
     }
@@ -367,6 +390,47 @@ mod tests {
             "{} {}",
             tau.y,
             no_int.y
+        );
+    }
+}
+
+#[cfg(test)]
+mod non_finite {
+    use super::*;
+
+    #[test]
+    fn one_nan_attitude_does_not_poison_later_torques() {
+        let mut c = AttitudeLqr::new(
+            Vector3::new(0.081, 0.081, 0.142),
+            AttitudeWeights {
+                q_ang: 40.0,
+                q_rate: 0.05,
+                q_yaw_scale: 1.0,
+                r: 0.1,
+            },
+            AttitudeIntegrator {
+                gain: 0.5,
+                limit_n_m: 0.05,
+            },
+        )
+        .unwrap();
+        let id = UnitQuaternion::identity();
+        let bad = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
+        let z = Vector3::zeros();
+        let _ = c.update(&bad, &z, &id, &z, 0.001, true);
+        let _ = c.update(
+            &id,
+            &Vector3::new(f64::INFINITY, 0.0, 0.0),
+            &id,
+            &z,
+            0.001,
+            true,
+        );
+        let tau = c.update(&id, &z, &id, &z, 0.001, true);
+        assert!(tau.iter().all(|v| v.is_finite()), "{tau}");
+        assert!(
+            tau.norm() < 1e-12,
+            "level and still must give no torque: {tau}"
         );
     }
 }

@@ -21,6 +21,11 @@ pub struct Mixer {
     pw_min_ms: f64,
 }
 
+/// The mixer was asked for a NaN, infinite or overflowing thrust or torque.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("mixer demand is NaN or infinite")]
+pub struct NonFiniteDemand;
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MixOutput {
     pub thrust_n: [f64; 4],
@@ -62,7 +67,42 @@ impl Mixer {
         self.max_thrust_n
     }
 
+    /// Rotor thrusts and pulses for a collective thrust (N) and body torque (N·m). A
+    /// non-finite demand (`clamp` would pass NaN straight to the ESCs) gives idle on every
+    /// rotor with `saturated` set, and `mix_checked` names it; the flight core fails safe.
     pub fn mix(&self, thrust_n: f64, torque_n_m: &Vector3<f64>) -> MixOutput {
+        self.mix_checked(thrust_n, torque_n_m)
+            .unwrap_or_else(|_| self.idle_output())
+    }
+
+    /// As [`mix`](Self::mix), but refuses a non-finite or overflowing demand.
+    pub fn mix_checked(
+        &self,
+        thrust_n: f64,
+        torque_n_m: &Vector3<f64>,
+    ) -> Result<MixOutput, NonFiniteDemand> {
+        if !(thrust_n.is_finite() && torque_n_m.iter().all(|v| v.is_finite())) {
+            return Err(NonFiniteDemand);
+        }
+        let out = self.mix_finite(thrust_n, torque_n_m);
+        // Finite but huge demands can overflow to ∞ − ∞ inside the allocation.
+        if out.pw_us.iter().all(|v| v.is_finite()) {
+            Ok(out)
+        } else {
+            Err(NonFiniteDemand)
+        }
+    }
+
+    fn idle_output(&self) -> MixOutput {
+        let pw = 1000.0 * (self.pw_min_ms + self.idle_thrust_n / self.slope_n_per_ms);
+        MixOutput {
+            thrust_n: [self.idle_thrust_n; 4],
+            pw_us: [pw; 4],
+            saturated: true,
+        }
+    }
+
+    fn mix_finite(&self, thrust_n: f64, torque_n_m: &Vector3<f64>) -> MixOutput {
         let l2 = 4.0 * self.arm_m * self.arm_m;
         let mut rp = [0.0; 4];
         let mut yaw = [0.0; 4];
@@ -159,6 +199,31 @@ mod tests {
         // Positive yaw (nose right) from the counter-clockwise rotors 2 and 4 (eq. 9: +w2², +w4²).
         let out = m.mix(9.8, &Vector3::new(0.0, 0.0, 0.02));
         assert!(out.thrust_n[1] > out.thrust_n[0] && out.thrust_n[3] > out.thrust_n[2]);
+    }
+
+    #[test]
+    fn non_finite_or_huge_demand_gives_idle_never_nan() {
+        let m = mixer();
+        for (t, tau) in [
+            (f64::NAN, Vector3::zeros()),
+            (9.8, Vector3::new(0.0, f64::INFINITY, 0.0)),
+            (9.8, Vector3::new(f64::NEG_INFINITY, 0.0, f64::NAN)),
+            (f64::MAX, Vector3::new(f64::MAX, -f64::MAX, f64::MAX)),
+        ] {
+            assert_eq!(m.mix_checked(t, &tau), Err(NonFiniteDemand), "{t} {tau}");
+            let out = m.mix(t, &tau);
+            assert!(out.saturated);
+            assert!(
+                out.pw_us.iter().all(|pw| (*pw - 1080.0).abs() < 1e-9),
+                "{out:?}"
+            );
+        }
+        // Large but finite demands saturate to finite pulses in range.
+        let out = m.mix(1e300, &Vector3::new(1e300, 0.0, -1e300));
+        assert!(
+            out.pw_us.iter().all(|pw| (1000.0..=2000.0).contains(pw)),
+            "{out:?}"
+        );
     }
 
     #[test]

@@ -110,6 +110,12 @@ impl PositionLqr {
         dt_s: f64,
         integrate: bool,
     ) -> Vector3<f64> {
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+        // A non-finite error must not reach the integrator (see AttitudeLqr::update).
+        if !(finite(pos_err_m) && finite(vel_err_m_s) && finite(accel_ff_m_s2) && dt_s.is_finite())
+        {
+            return Vector3::repeat(f64::NAN);
+        }
         let lqr_acc = -(self.k_pos * pos_err_m + self.k_vel * vel_err_m_s) / self.mass_kg;
         // Integrate only when settled: the tail of a step must not wind it up into overshoot.
         if integrate

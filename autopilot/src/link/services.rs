@@ -736,6 +736,14 @@ impl Services {
             Event::GcsRegained => {
                 self.statustext(MAV_SEVERITY_INFO, "Ground station regained", out)
             }
+            Event::NonFiniteLanding(stage) => self.statustext(
+                MAV_SEVERITY_CRITICAL,
+                &format!(
+                    "Failsafe: non-finite {}, state reset, landing",
+                    stage.as_str()
+                ),
+                out,
+            ),
         }
         let _ = core;
     }

@@ -1,6 +1,8 @@
 //! The report's ARM/AUTOARM rule and the loss timeouts, as pure functions of ages and
 //! flags. Safety runs last in the tick and can always force the motors off.
 
+pub mod finite;
+
 /// Why the motors were cut.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum KillReason {
@@ -14,6 +16,9 @@ pub enum KillReason {
     Commanded,
     /// The control thread stalled or panicked.
     Watchdog,
+    /// A stage kept producing NaN or infinite values (see [`finite`]) for NONFINITE_KILL_S,
+    /// or did so while armed on the ground.
+    NonFinite,
 }
 
 impl KillReason {
@@ -25,6 +30,7 @@ impl KillReason {
             KillReason::LidarLost => "LIDAR stopped answering",
             KillReason::Commanded => "emergency kill commanded",
             KillReason::Watchdog => "control loop watchdog",
+            KillReason::NonFinite => "non-finite values in the control loop",
         }
     }
 }
