@@ -11,6 +11,13 @@
 //!    is the graph of `S`: `S = U21 U11⁻¹`;
 //! 4. verify: relative residual small and `A − G S` Hurwitz.
 //!
+//! Before step 1, `Q` and `G` are scaled by a common factor `c` and `1/c` so that
+//! `‖cQ‖_F = ‖G/c‖_F`: the solution scales by `c` and the gain not at all, but the
+//! Hamiltonian is balanced, so a Q weighted by 1e4 or an R with cond(R) = 1e6 no longer
+//! drowns the small blocks in rounding. Where the residual of step 3 is marginal,
+//! Newton steps on the Riccati equation (each a Lyapunov solve by Bartels–Stewart on the
+//! closed loop's real Schur form) refine `S` before it is judged.
+//!
 //! Problems with no stabilizing solution (a Hamiltonian eigenvalue on the imaginary axis,
 //! i.e. a mode on the axis that is uncontrollable or unobservable; or an unstable mode that
 //! is uncontrollable) are refused with a [`CareError`] instead of returning a wrong `S`.
@@ -20,10 +27,22 @@ use nalgebra::{Cholesky, Complex, SMatrix};
 
 use super::schur::{self, RealSchur, SchurError};
 
-/// Hamiltonian eigenvalues with `|Re λ| ≤ IMAG_AXIS_TOL · ‖Z‖_F` count as on the imaginary
-/// axis. An axis eigenvalue of a Hamiltonian is typically a 2×2 Jordan block, which rounding
-/// splits by up to `√ε·‖Z‖`; ten times that keeps such a pair from passing as stable/unstable.
+/// Hamiltonian eigenvalues with `|Re λ| ≤ IMAG_AXIS_TOL·|λ| + ZERO_FLOOR·ε·‖Z‖_F` (of the
+/// balanced Hamiltonian) are on the imaginary axis: a simple eigenvalue is computed to
+/// about ε relative to its size, so this refuses near-axis modes without refusing a slow,
+/// stable mode of a heavily weighted problem. A defective (Jordan) axis eigenvalue can
+/// split by up to `√ε·‖Z‖` = IMAG_AXIS_TOL/10·‖Z‖ and pass this test; the solve then fails
+/// its residual or closed-loop check and is reported against that eigenvalue.
 pub const IMAG_AXIS_TOL: f64 = 1.5e-7;
+
+/// Floor of the axis test near `λ = 0`, in units of `ε·‖Z‖_F`.
+const ZERO_FLOOR: f64 = 100.0;
+
+/// Relative residuals above this are refined by Newton steps before they are judged.
+pub const REFINE_TOL: f64 = 1e-13;
+
+/// Newton steps tried at most when refining.
+const REFINE_STEPS: usize = 4;
 
 /// Largest accepted `‖AᵀS + SA − SGS + Q‖_F / (2‖AᵀS‖_F + ‖SGS‖_F + ‖Q‖_F)`. A backward
 /// stable solve gives about `ε·cond(U11)`; above this `U11` was too ill-conditioned to trust.
@@ -53,32 +72,43 @@ pub enum CareError {
     /// axis: a mode on the axis is uncontrollable or unobservable (e.g. the quaternion's
     /// norm mode without the virtual input), so no stabilizing solution exists.
     #[error(
-        "Hamiltonian eigenvalue {re:.3e} {im:+.6e}j is on (within {tolerance:.3e} of) the imaginary axis: \
-         an imaginary-axis mode is uncontrollable or unobservable, no stabilizing solution exists"
+        "no stabilizing solution exists: Hamiltonian eigenvalue {re:.3e} {im:+.6e}j is on (within {tolerance:.3e} of) \
+         the imaginary axis, an imaginary-axis mode is uncontrollable or unobservable"
     )]
     ImaginaryAxisEigenvalue { re: f64, im: f64, tolerance: f64 },
     /// The stable invariant subspace does not have dimension `N`.
-    #[error("Hamiltonian has {found} stable eigenvalues, expected {expected}: not stabilizable/detectable")]
+    #[error("no stabilizing solution exists: Hamiltonian has {found} stable eigenvalues, expected {expected}")]
     StableSubspaceDimension { found: usize, expected: usize },
     /// `U11` is singular: the stable subspace is not the graph of any `S`, which happens when
     /// `(A, B)` is not stabilizable (an unstable mode has no input).
-    #[error("U11 is singular (smallest LU pivot {min_pivot:.3e}): (A, B) is not stabilizable")]
+    #[error("no stabilizing solution exists: U11 is singular (smallest LU pivot {min_pivot:.3e}), (A, B) is not stabilizable")]
     SingularU11 { min_pivot: f64 },
     /// The Hessenberg QR iteration did not converge.
-    #[error("Schur iteration on the Hamiltonian did not converge (rows 0..={row} after {iterations} iterations)")]
+    #[error("ill-conditioned: Schur iteration did not converge (rows 0..={row} after {iterations} iterations)")]
     SchurNotConverged { row: usize, iterations: usize },
     /// A block swap while ordering the Schur form was rejected as unstable.
-    #[error("reordering the Hamiltonian's Schur form failed at row {row}: eigenvalues too close to separate")]
+    #[error("ill-conditioned: reordering the Hamiltonian's Schur form failed at row {row}, eigenvalues too close to separate")]
     ReorderFailed { row: usize },
     /// The computed `S` does not satisfy the equation to [`RESIDUAL_TOL`].
-    #[error("CARE residual {relative:.3e} (relative) exceeds {tolerance:.1e}: the problem is too ill-conditioned")]
+    #[error("ill-conditioned: CARE residual {relative:.3e} (relative) exceeds {tolerance:.1e} after refinement")]
     ResidualTooLarge { relative: f64, tolerance: f64 },
     /// `A − B K` has the eigenvalue `re + j·im` with `re` not safely negative.
-    #[error("closed loop A − BK is not Hurwitz: eigenvalue {re:.3e} {im:+.6e}j")]
+    #[error("no stabilizing solution exists: closed loop A − BK is not Hurwitz, eigenvalue {re:.3e} {im:+.6e}j")]
     ClosedLoopNotHurwitz { re: f64, im: f64 },
 }
 
 impl CareError {
+    /// True when the problem was refused for want of accuracy (it may have a stabilizing
+    /// solution that double precision cannot deliver), false when it has none.
+    pub fn is_ill_conditioned(&self) -> bool {
+        matches!(
+            self,
+            Self::SchurNotConverged { .. }
+                | Self::ReorderFailed { .. }
+                | Self::ResidualTooLarge { .. }
+        )
+    }
+
     fn from_schur(e: SchurError) -> Self {
         match e {
             SchurError::NotConverged { row, iterations } => {
@@ -133,15 +163,70 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
         .ok_or(CareError::RNotPositiveDefinite)?;
     let g = w.tr_mul(&w);
     let g = (g + g.transpose()) * 0.5;
+    // Common scaling: Q → cQ, R → cR leaves K unchanged and makes S → cS; balances Z.
+    let (g_norm, q_norm) = (g.norm(), q.norm());
+    let c = if g_norm > 0.0 && q_norm > 0.0 {
+        (g_norm / q_norm).sqrt()
+    } else {
+        1.0
+    };
+    let (gs, qs) = (g / c, q * c);
 
     let mut z = SMatrix::<f64, N2, N2>::zeros();
     z.fixed_view_mut::<N, N>(0, 0).copy_from(a);
-    z.fixed_view_mut::<N, N>(0, N).copy_from(&(-g));
-    z.fixed_view_mut::<N, N>(N, 0).copy_from(&(-q));
+    z.fixed_view_mut::<N, N>(0, N).copy_from(&(-gs));
+    z.fixed_view_mut::<N, N>(N, 0).copy_from(&(-qs));
     z.fixed_view_mut::<N, N>(N, N).copy_from(&(-a.transpose()));
 
     let mut schur = RealSchur::new(&z).map_err(CareError::from_schur)?;
-    check_spectrum::<N, N2>(&schur.eigenvalues(), IMAG_AXIS_TOL * z.norm())?;
+    let eigenvalues = schur.eigenvalues();
+    let z_norm = z.norm();
+    check_spectrum::<N, N2>(&eigenvalues, z_norm)?;
+    let s = stabilizing_solution::<N, N2>(a, &gs, &qs, &mut schur)
+        .map_err(|e| blame_axis::<N2>(e, &eigenvalues, z_norm))?;
+    // Undo the scaling: S of the scaled problem is c·S.
+    let s = s / c;
+    // K = R⁻¹BᵀS = L⁻ᵀ(W S).
+    let k = chol
+        .l_dirty()
+        .tr_solve_lower_triangular(&(w * s))
+        .ok_or(CareError::RNotPositiveDefinite)?;
+    Ok((k, s))
+}
+
+/// An accuracy failure (residual, reordering) of a Hamiltonian that has an eigenvalue
+/// within `IMAG_AXIS_TOL·‖Z‖_F` of the axis is blamed on that eigenvalue: a defective axis
+/// eigenvalue splits by up to `√ε·‖Z‖` whatever its size, so the relative test of
+/// [`check_spectrum`] lets it through and only the failed solve shows it was one.
+fn blame_axis<const N2: usize>(
+    e: CareError,
+    eigenvalues: &[Complex<f64>; N2],
+    z_norm: f64,
+) -> CareError {
+    if !e.is_ill_conditioned() {
+        return e;
+    }
+    let tolerance = IMAG_AXIS_TOL * z_norm;
+    match eigenvalues
+        .iter()
+        .min_by(|x, y| x.re.abs().total_cmp(&y.re.abs()))
+    {
+        Some(l) if l.re.abs() <= tolerance => CareError::ImaginaryAxisEigenvalue {
+            re: l.re,
+            im: l.im,
+            tolerance,
+        },
+        _ => e,
+    }
+}
+
+/// Steps 2–4 on the balanced problem: reorder, `S = U21 U11⁻¹`, refine, verify.
+fn stabilizing_solution<const N: usize, const N2: usize>(
+    a: &SMatrix<f64, N, N>,
+    gs: &SMatrix<f64, N, N>,
+    qs: &SMatrix<f64, N, N>,
+    schur: &mut RealSchur<N2>,
+) -> Result<SMatrix<f64, N, N>, CareError> {
     let stable = schur
         .reorder(|lambda| lambda.re < 0.0)
         .map_err(CareError::from_schur)?;
@@ -160,21 +245,27 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
     if min_pivot.is_nan() || min_pivot <= N as f64 * EPS {
         return Err(CareError::SingularU11 { min_pivot });
     }
-    let s = (s + s.transpose()) * 0.5;
+    let mut s = (s + s.transpose()) * 0.5;
     if !s.iter().all(|x| x.is_finite()) {
         return Err(CareError::SingularU11 { min_pivot });
     }
 
-    let at_s = a.transpose() * s;
-    let g_s = g * s;
-    let s_g_s = s * g_s;
-    let residual = at_s + at_s.transpose() - s_g_s + q;
-    let scale = 2.0 * at_s.norm() + s_g_s.norm() + q.norm();
-    let relative = if scale > 0.0 {
-        residual.norm() / scale
-    } else {
-        residual.norm()
-    };
+    let (mut residual, mut relative) = riccati_residual(a, gs, qs, &s);
+    let mut steps = 0;
+    while relative > REFINE_TOL && steps < REFINE_STEPS {
+        steps += 1;
+        // Newton: (A − GS)ᵀX + X(A − GS) = −R(S), then S + X.
+        let Some(x) = lyapunov_solve(&(a - gs * s), &(-residual)) else {
+            break;
+        };
+        let next = s + (x + x.transpose()) * 0.5;
+        let (next_res, next_rel) = riccati_residual(a, gs, qs, &next);
+        if !(next_rel < relative) {
+            break;
+        }
+        (s, residual, relative) = (next, next_res, next_rel);
+    }
+    let g_s = gs * s;
     // NaN must fail too, hence the explicit test.
     if relative.is_nan() || relative > RESIDUAL_TOL {
         return Err(CareError::ResidualTooLarge {
@@ -184,12 +275,110 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
     }
 
     check_closed_loop(&(a - g_s), &s)?;
-    // K = R⁻¹BᵀS = L⁻ᵀ(W S).
-    let k = chol
-        .l_dirty()
-        .tr_solve_lower_triangular(&(w * s))
-        .ok_or(CareError::RNotPositiveDefinite)?;
-    Ok((k, s))
+    Ok(s)
+}
+
+/// `R(S) = AᵀS + SA − SGS + Q` and `‖R‖_F / (2‖AᵀS‖_F + ‖SGS‖_F + ‖Q‖_F)`.
+fn riccati_residual<const N: usize>(
+    a: &SMatrix<f64, N, N>,
+    g: &SMatrix<f64, N, N>,
+    q: &SMatrix<f64, N, N>,
+    s: &SMatrix<f64, N, N>,
+) -> (SMatrix<f64, N, N>, f64) {
+    let at_s = a.transpose() * s;
+    let s_g_s = s * g * s;
+    let residual = at_s + at_s.transpose() - s_g_s + q;
+    let scale = 2.0 * at_s.norm() + s_g_s.norm() + q.norm();
+    let norm = residual.norm();
+    (residual, if scale > 0.0 { norm / scale } else { norm })
+}
+
+/// Solves `FᵀX + XF = C` (Bartels–Stewart): `F = U T Uᵀ` in real Schur form, then the
+/// quasi-triangular `TᵀY + YT = UᵀCU` block by block, `X = U Y Uᵀ`. `None` if the Schur
+/// iteration fails or `F` has eigenvalues `λᵢ + λⱼ ≈ 0` (never for a Hurwitz `F`).
+fn lyapunov_solve<const N: usize>(
+    f: &SMatrix<f64, N, N>,
+    c: &SMatrix<f64, N, N>,
+) -> Option<SMatrix<f64, N, N>> {
+    let schur = RealSchur::new(f).ok()?;
+    let t = &schur.t;
+    let ct = schur.u.transpose() * c * schur.u;
+    let mut y = SMatrix::<f64, N, N>::zeros();
+    let mut i = 0;
+    while i < N {
+        let p = schur.block_size(i);
+        let mut j = 0;
+        while j < N {
+            let q = schur.block_size(j);
+            // T_iiᵀ Y_ij + Y_ij T_jj = C_ij − Σ_{k<i} T_kiᵀ Y_kj − Σ_{l<j} Y_il T_lj.
+            let mut rhs = [0.0; 4];
+            for (cj, jj) in (j..j + q).enumerate() {
+                for (ci, ii) in (i..i + p).enumerate() {
+                    let mut v = ct[(ii, jj)];
+                    for k in 0..i {
+                        v -= t[(k, ii)] * y[(k, jj)];
+                    }
+                    for l in 0..j {
+                        v -= y[(ii, l)] * t[(l, jj)];
+                    }
+                    rhs[ci + p * cj] = v;
+                }
+            }
+            // The pq×pq system (I_q ⊗ T_iiᵀ + T_jjᵀ ⊗ I_p) vec(Y_ij) = vec(rhs).
+            let n = p * q;
+            let mut m = [[0.0; 4]; 4];
+            for cj in 0..q {
+                for ci in 0..p {
+                    let row = ci + p * cj;
+                    for ck in 0..p {
+                        m[row][ck + p * cj] += t[(i + ck, i + ci)];
+                    }
+                    for cl in 0..q {
+                        m[row][ci + p * cl] += t[(j + cl, j + cj)];
+                    }
+                }
+            }
+            let sol = small_solve(&mut m, &mut rhs, n)?;
+            for cj in 0..q {
+                for ci in 0..p {
+                    y[(i + ci, j + cj)] = sol[ci + p * cj];
+                }
+            }
+            j += q;
+        }
+        i += p;
+    }
+    let x = schur.u * y * schur.u.transpose();
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Gaussian elimination with partial pivoting on the leading `n ≤ 4` rows of `m`.
+fn small_solve(m: &mut [[f64; 4]; 4], b: &mut [f64; 4], n: usize) -> Option<[f64; 4]> {
+    let scale = m.iter().flatten().fold(0.0_f64, |a, v| a.max(v.abs()));
+    for k in 0..n {
+        let p = (k..n).max_by(|&x, &y| m[x][k].abs().total_cmp(&m[y][k].abs()))?;
+        m.swap(k, p);
+        b.swap(k, p);
+        if m[k][k].abs() <= EPS * scale || m[k][k].is_nan() {
+            return None;
+        }
+        for i in k + 1..n {
+            let f = m[i][k] / m[k][k];
+            for j in k..n {
+                m[i][j] -= f * m[k][j];
+            }
+            b[i] -= f * b[k];
+        }
+    }
+    let mut x = [0.0; 4];
+    for k in (0..n).rev() {
+        let mut v = b[k];
+        for j in k + 1..n {
+            v -= m[k][j] * x[j];
+        }
+        x[k] = v / m[k][k];
+    }
+    Some(x)
 }
 
 /// Solves `A X = B` by Gaussian elimination with partial pivoting; also returns the smallest
@@ -258,21 +447,25 @@ fn symmetrized<const K: usize>(x: &SMatrix<f64, K, K>) -> Result<SMatrix<f64, K,
     Ok((x + xt) * 0.5)
 }
 
-/// Refuses a Hamiltonian spectrum with an eigenvalue within `tolerance` of the imaginary
-/// axis (reporting the nearest) or without exactly `N` stable eigenvalues.
+/// Refuses a Hamiltonian spectrum with an eigenvalue on the imaginary axis (within
+/// [`IMAG_AXIS_TOL`] relative to its own magnitude, or to `‖Z‖_F` near the origin) or
+/// without exactly `N` stable eigenvalues.
 fn check_spectrum<const N: usize, const N2: usize>(
     eigenvalues: &[Complex<f64>; N2],
-    tolerance: f64,
+    z_norm: f64,
 ) -> Result<(), CareError> {
+    let tolerance = |l: &Complex<f64>| IMAG_AXIS_TOL * l.norm() + ZERO_FLOOR * EPS * z_norm;
+    // The eigenvalue nearest the axis relative to its tolerance.
     let nearest = eigenvalues
         .iter()
-        .min_by(|x, y| x.re.abs().total_cmp(&y.re.abs()));
+        .min_by(|x, y| (x.re.abs() / tolerance(x)).total_cmp(&(y.re.abs() / tolerance(y))));
     if let Some(lambda) = nearest {
-        if lambda.re.is_nan() || lambda.re.abs() <= tolerance {
+        let tol = tolerance(lambda);
+        if lambda.re.is_nan() || lambda.re.abs() <= tol {
             return Err(CareError::ImaginaryAxisEigenvalue {
                 re: lambda.re,
                 im: lambda.im,
-                tolerance,
+                tolerance: tol,
             });
         }
     }
@@ -874,5 +1067,268 @@ mod tests {
             lqr::<7, 4, 14>(&a, &b, &q_nan, &r).unwrap_err(),
             CareError::NonFinite { matrix: "Q" }
         );
+    }
+}
+
+/// Against Kleinman's Newton iteration (an independent solver) on random stabilizable
+/// problems, badly scaled ones included, and the hard cases of issue 14.
+#[cfg(test)]
+mod robustness {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+        fn matrix<const R: usize, const C: usize>(&mut self) -> SMatrix<f64, R, C> {
+            SMatrix::from_fn(|_, _| self.next())
+        }
+        /// Random orthogonal matrix (QR of a random one).
+        fn orthogonal<const K: usize>(&mut self) -> SMatrix<f64, K, K> {
+            let m = DMatrix::from_fn(K, K, |_, _| self.next());
+            let q = m.qr().q();
+            SMatrix::from_fn(|i, j| q[(i, j)])
+        }
+    }
+
+    /// Solves AᵀP + PA + W = 0 through the N²×N² Kronecker system.
+    fn lyapunov<const N: usize>(
+        a: &SMatrix<f64, N, N>,
+        w: &SMatrix<f64, N, N>,
+    ) -> SMatrix<f64, N, N> {
+        let at = DMatrix::from_fn(N, N, |i, j| a[(j, i)]);
+        let eye = DMatrix::<f64>::identity(N, N);
+        let op = eye.kronecker(&at) + at.kronecker(&eye);
+        let rhs = -DVector::from_iterator(N * N, w.iter().copied());
+        let p = op.lu().solve(&rhs).expect("Lyapunov operator singular");
+        SMatrix::from_iterator(p.iter().copied())
+    }
+
+    /// Kleinman's iteration from the stabilizing gain `k0`.
+    fn kleinman<const N: usize, const M: usize>(
+        a: &SMatrix<f64, N, N>,
+        b: &SMatrix<f64, N, M>,
+        q: &SMatrix<f64, N, N>,
+        r: &SMatrix<f64, M, M>,
+        k0: SMatrix<f64, M, N>,
+    ) -> SMatrix<f64, N, N> {
+        let r_dyn = DMatrix::from_column_slice(M, M, r.as_slice());
+        let chol = r_dyn.cholesky().expect("R positive definite");
+        let mut k = k0;
+        let mut p = SMatrix::<f64, N, N>::zeros();
+        for _ in 0..100 {
+            let next = lyapunov(&(a - b * k), &(q + k.transpose() * r * k));
+            let next = (next + next.transpose()) * 0.5;
+            let step = (next - p).amax();
+            p = next;
+            let btp = DMatrix::from_column_slice(M, N, (b.transpose() * p).as_slice());
+            let kd = chol.solve(&btp);
+            k = SMatrix::from_column_slice(kd.as_slice());
+            if step <= 1e-14 * p.amax() {
+                break;
+            }
+        }
+        p
+    }
+
+    /// A stabilizable random problem: A = F + B·K0 with F Hurwitz, so K0 stabilizes it;
+    /// R with condition number `r_cond` (random orientation) and Q = q_scale·(CᵀC + 0.01 I).
+    #[allow(clippy::type_complexity)]
+    fn problem<const N: usize, const M: usize>(
+        seed: usize,
+        r_cond: f64,
+        q_scale: f64,
+    ) -> (
+        SMatrix<f64, N, N>,
+        SMatrix<f64, N, M>,
+        SMatrix<f64, N, N>,
+        SMatrix<f64, M, M>,
+        SMatrix<f64, M, N>,
+    ) {
+        let mut rng = Lcg(seed as u64);
+        let f0: SMatrix<f64, N, N> = rng.matrix();
+        // Shift F so its spectral abscissa is −0.1·(1 + |rand|).
+        let abscissa = DMatrix::from_column_slice(N, N, f0.as_slice())
+            .complex_eigenvalues()
+            .iter()
+            .map(|l| l.re)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let f = f0 - SMatrix::<f64, N, N>::identity() * (abscissa + 0.1 * (1.0 + rng.next().abs()));
+        let b: SMatrix<f64, N, M> = rng.matrix();
+        let k0: SMatrix<f64, M, N> = rng.matrix() * 2.0;
+        let a = f + b * k0;
+        let c: SMatrix<f64, N, N> = rng.matrix();
+        let q = (c.transpose() * c + SMatrix::<f64, N, N>::identity() * 0.01) * q_scale;
+        let u: SMatrix<f64, M, M> = rng.orthogonal();
+        let d = SMatrix::<f64, M, 1>::from_fn(|i, _| {
+            if M == 1 {
+                1.0
+            } else {
+                r_cond.powf(i as f64 / (M - 1) as f64)
+            }
+        });
+        let r = u * SMatrix::from_diagonal(&d) * u.transpose();
+        let r = (r + r.transpose()) * 0.5;
+        // The test's sign convention is u = −Kx with A − BK stable: A − B·K0 = F.
+        (a, b, q, r, k0)
+    }
+
+    fn check<const N: usize, const M: usize, const N2: usize>(
+        seed: usize,
+        r_cond: f64,
+        q_scale: f64,
+    ) -> Result<f64, String> {
+        let (a, b, q, r, k0) = problem::<N, M>(seed, r_cond, q_scale);
+        let reference = kleinman(&a, &b, &q, &r, k0);
+        let (_, s) = lqr::<N, M, N2>(&a, &b, &q, &r).map_err(|e| {
+            format!("n={N} m={M} seed={seed} cond(R)={r_cond:e} Q×{q_scale:e}: {e}")
+        })?;
+        let err = (s - reference).amax() / reference.amax();
+        if err > 1e-7 {
+            let g = b * r.try_inverse().unwrap() * b.transpose();
+            let (_, ours) = riccati_residual(&a, &g, &q, &s);
+            let (_, theirs) = riccati_residual(&a, &g, &q, &reference);
+            eprintln!("n={N} seed={seed} cond(R)={r_cond:e}: err {err:e} residual ours {ours:e} reference {theirs:e}");
+        }
+        Ok(err)
+    }
+
+    macro_rules! sweep {
+        ($fails:ident, $worst:ident, $n:literal, $m:literal, $n2:literal) => {
+            for seed in 1..=(if $n > 10 { 3 } else { 6 }) {
+                for (r_cond, q_scale) in [(1.0, 1.0), (1e6, 1.0), (1e8, 1.0), (1.0, 1e4), (1.0, 1e-4), (1e6, 1e4)] {
+                    // At cond(R) = 1e8 the reference itself (and the residual, which needs
+                    // R⁻¹) is good to about cond(R)·ε only.
+                    let tol = if r_cond > 1e6 { 1e-7 } else { 1e-9 };
+                    match check::<$n, $m, $n2>(seed + 100 * $n, r_cond, q_scale) {
+                        Ok(err) => {
+                            if err > tol {
+                                $fails.push(format!("n={} seed={seed} cond(R)={r_cond:e} Q×{q_scale:e}: error {err:e}", $n));
+                            }
+                            $worst = f64::max($worst, err);
+                        }
+                        Err(e) => $fails.push(e),
+                    }
+                }
+            }
+        };
+    }
+
+    #[test]
+    fn hard_cases_are_told_apart() {
+        use nalgebra::{Matrix1, Matrix2, Matrix3, Vector2, Vector3};
+        // Stable but uncontrollable slow mode (λ = −1e-4) with Q weighted 1e4: the old
+        // ‖Z‖-relative axis test (1.5e-7·‖Z‖ ≈ 1.5e-3) called it an axis eigenvalue.
+        let a = Matrix2::new(-1e-4, 0.0, 0.0, 1.0);
+        let b = Vector2::new(0.0, 1.0);
+        let q = Matrix2::identity() * 1e4;
+        let r = Matrix1::new(1.0);
+        let (k, s) = lqr::<2, 1, 4>(&a, &b, &q, &r).expect("stable uncontrollable mode");
+        // Decoupled: s11 = q/(2·1e-4), s22 = r(1 + √(1 + q/r)).
+        assert!((s[(0, 0)] / (1e4 / 2e-4) - 1.0).abs() < 1e-9, "{s}");
+        assert!((s[(1, 1)] - (1.0 + (1.0f64 + 1e4).sqrt())).abs() < 1e-9 * s[(1, 1)]);
+        assert!(s[(0, 1)].abs() < 1e-9 && k[(0, 0)].abs() < 1e-9, "{s} {k}");
+
+        // Indefinite Q with a 1e4 scale (CAREX 11 at d = 1, X = 1e4·[2 1; 1 1]), and
+        // cond(R) = 1e6 on a 3-input version of CAREX 12-like decoupled problem.
+        let q11 = Matrix2::new(-7.0, -3.0, -3.0, 0.0);
+        let s = solve_care::<2, 1, 4>(
+            &Matrix2::new(2.0, 1.0, 4.0, 1.0),
+            &(Vector2::new(1.0, 1.0) * 1e-2),
+            &(q11 * 1e4),
+            &Matrix1::new(1.0),
+        )
+        .expect("indefinite Q");
+        let want = Matrix2::new(2.0, 1.0, 1.0, 1.0) * 1e4;
+        assert!((s - want).amax() / want.amax() < 1e-11, "{s}");
+        let r = Matrix3::from_diagonal(&Vector3::new(1e-3, 1.0, 1e3));
+        let a = Matrix3::from_diagonal(&Vector3::new(1.0, -2.0, 0.5));
+        let (_, s) = lqr::<3, 3, 6>(&a, &Matrix3::identity(), &Matrix3::identity(), &r)
+            .expect("cond(R) = 1e6");
+        for i in 0..3 {
+            // Scalar: s = r(a + √(a² + q/r)).
+            let want = r[(i, i)] * (a[(i, i)] + (a[(i, i)].powi(2) + 1.0 / r[(i, i)]).sqrt());
+            assert!(
+                (s[(i, i)] / want - 1.0).abs() < 1e-10,
+                "{i}: {} vs {want}",
+                s[(i, i)]
+            );
+        }
+
+        // An uncontrollable unstable mode and an imaginary-axis mode have no stabilizing
+        // solution, and say so rather than blame the conditioning.
+        for q_scale in [1.0, 1e4, 1e-4] {
+            let unstable = lqr::<2, 1, 4>(
+                &Matrix2::new(1.0, 0.0, 0.0, -1.0),
+                &Vector2::new(0.0, 1.0),
+                &(Matrix2::identity() * q_scale),
+                &Matrix1::new(1.0),
+            )
+            .unwrap_err();
+            assert!(!unstable.is_ill_conditioned(), "{unstable}");
+            assert!(
+                unstable.to_string().starts_with("no stabilizing solution"),
+                "{unstable}"
+            );
+            let axis = lqr::<2, 1, 4>(
+                &Matrix2::new(0.0, 1.0, -1.0, 0.0),
+                &Vector2::zeros(),
+                &(Matrix2::identity() * q_scale),
+                &Matrix1::new(1.0),
+            )
+            .unwrap_err();
+            assert!(
+                matches!(axis, CareError::ImaginaryAxisEigenvalue { .. }),
+                "{axis}"
+            );
+            assert!(
+                axis.to_string().starts_with("no stabilizing solution"),
+                "{axis}"
+            );
+        }
+        assert!(CareError::ResidualTooLarge {
+            relative: 1e-6,
+            tolerance: RESIDUAL_TOL
+        }
+        .to_string()
+        .starts_with("ill-conditioned"));
+    }
+
+    #[test]
+    fn lyapunov_solver_matches_kronecker() {
+        let mut rng = Lcg(7);
+        let f0: SMatrix<f64, 9, 9> = rng.matrix();
+        let f = f0 - SMatrix::<f64, 9, 9>::identity() * 3.0;
+        let c0: SMatrix<f64, 9, 9> = rng.matrix();
+        let c = c0 + c0.transpose();
+        let x = lyapunov_solve(&f, &c).unwrap();
+        let want = lyapunov(&f, &(-c));
+        assert!((x - want).amax() / want.amax() < 1e-12);
+        assert!((f.transpose() * x + x * f - c).amax() < 1e-12 * c.amax());
+    }
+
+    #[test]
+    fn random_badly_scaled_problems_up_to_n14_match_newton_kleinman() {
+        let mut fails: Vec<String> = vec![];
+        let mut worst = 0.0f64;
+        sweep!(fails, worst, 2, 1, 4);
+        sweep!(fails, worst, 3, 2, 6);
+        sweep!(fails, worst, 5, 2, 10);
+        sweep!(fails, worst, 7, 4, 14);
+        sweep!(fails, worst, 10, 3, 20);
+        sweep!(fails, worst, 14, 4, 28);
+        assert!(
+            fails.is_empty(),
+            "{} failures (worst error {worst:e}):\n{}",
+            fails.len(),
+            fails.join("\n")
+        );
+        eprintln!("worst relative error vs Newton–Kleinman: {worst:e}");
     }
 }
