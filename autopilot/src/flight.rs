@@ -2,7 +2,7 @@
 //! sense → estimate → mission/setpoint → control → safety → mix → output.
 //! The same `FlightCore::step` runs on the Pi, in SITL and in the in-process tests.
 
-use crate::control::attitude::{AttitudeIntegrator, AttitudeLqr, AttitudeWeights};
+use crate::control::attitude::{AttitudeIntegrator, AttitudeLqr, AttitudeWeights, WeightsError};
 use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
 use crate::control::position::{PositionLimits, PositionLqr, PositionWeights};
@@ -81,7 +81,7 @@ pub enum SetParamError {
     Unsolvable {
         name: String,
         value: f64,
-        source: CareError,
+        source: WeightsError,
     },
 }
 
@@ -141,6 +141,10 @@ pub struct Telemetry {
     pub last_non_finite: Option<Stage>,
     /// Sensor fields dropped as NaN, infinite or beyond full scale, since start.
     pub rejected_samples: u64,
+    /// Ticks whose attitude re-solve failed (the last good gain was flown), since start.
+    pub att_solve_failures: u64,
+    /// Age of the attitude gain in use, s: 0 while every tick re-solves.
+    pub att_gain_age_s: f64,
 }
 
 const EVENT_CAPACITY: usize = 32;
@@ -183,6 +187,8 @@ pub struct FlightCore {
     tel: Telemetry,
     /// Since when every tick has had a non-finite stage, µs.
     non_finite_since_us: Option<u64>,
+    /// When the attitude gain in use was solved, µs.
+    att_gain_since_us: u64,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -289,13 +295,16 @@ fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
 }
 
 impl FlightCore {
+    /// Refuses parameters whose attitude weights fail anywhere on the validation grid
+    /// (reported as that point's solver error) or whose position weights do not solve.
     pub fn new(vehicle: Vehicle, params: ParamSet) -> Result<Self, CareError> {
         let inertia = Vector3::from(vehicle.inertia_kg_m2);
         let att_ctl = AttitudeLqr::new(
             inertia,
             attitude_weights(&params),
             attitude_integrator(&params),
-        )?;
+        )
+        .map_err(|e| e.source)?;
         let pos_ctl = PositionLqr::new(
             vehicle.mass_kg,
             position_weights(&params),
@@ -328,6 +337,8 @@ impl FlightCore {
             non_finite_ticks: 0,
             last_non_finite: None,
             rejected_samples: 0,
+            att_solve_failures: 0,
+            att_gain_age_s: 0.0,
         };
         Ok(FlightCore {
             safety: safety_config(&params),
@@ -360,6 +371,7 @@ impl FlightCore {
             events: Vec::with_capacity(EVENT_CAPACITY),
             tel,
             non_finite_since_us: None,
+            att_gain_since_us: 0,
         })
     }
 
@@ -457,7 +469,7 @@ impl FlightCore {
         Ok(old)
     }
 
-    fn apply_params(&mut self) -> Result<(), CareError> {
+    fn apply_params(&mut self) -> Result<(), WeightsError> {
         let p = &self.params;
         // Solve both before committing either, so a refusal leaves both loops untouched.
         let att = attitude_weights(p);
@@ -802,6 +814,9 @@ impl FlightCore {
             }
         }
         self.non_finite_failsafe(non_finite, now_us);
+        if self.att_ctl.stale_ticks() == 0 {
+            self.att_gain_since_us = now_us;
+        }
 
         // Safety last: it can always force the motors off.
         if self.armed {
@@ -851,6 +866,8 @@ impl FlightCore {
             non_finite_ticks: self.tel.non_finite_ticks + u64::from(non_finite.is_some()),
             last_non_finite: non_finite.or(self.tel.last_non_finite),
             rejected_samples,
+            att_solve_failures: self.att_ctl.solve_failures(),
+            att_gain_age_s: now_us.saturating_sub(self.att_gain_since_us) as f64 * 1e-6,
         };
         act
     }

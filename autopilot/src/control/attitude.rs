@@ -36,6 +36,111 @@ pub struct AttitudeIntegrator {
 
 pub type Gain = SMatrix<f64, 4, 7>;
 
+/// Largest body rate of the validation grid, rad/s (about 290 °/s; the position loop's
+/// tilt limit keeps flown rates far below).
+pub const ENVELOPE_RATE_RAD_S: f64 = 5.0;
+
+/// One point of the flight envelope the weights are validated over.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EnvelopePoint {
+    /// Attitude error angle, degrees, about `axis` (body frame, unit).
+    pub error_deg: f64,
+    pub axis: [f64; 3],
+    /// Body rate, rad/s.
+    pub rate_rad_s: [f64; 3],
+}
+
+impl std::fmt::Display for EnvelopePoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [ax, ay, az] = self.axis;
+        let [p, q, r] = self.rate_rad_s;
+        write!(
+            f,
+            "{:.0}° error about ({ax:.2}, {ay:.2}, {az:.2}) at rate ({p:.1}, {q:.1}, {r:.1}) rad/s",
+            self.error_deg
+        )
+    }
+}
+
+/// Weights refused: the Riccati equation failed at hover (`at` is `None`) or at a point of
+/// the flight envelope.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub struct WeightsError {
+    pub at: Option<EnvelopePoint>,
+    pub source: CareError,
+}
+
+impl std::fmt::Display for WeightsError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.at {
+            None => write!(f, "at hover: {}", self.source),
+            Some(p) => write!(f, "in flight, at {p}: {}", self.source),
+        }
+    }
+}
+
+impl From<CareError> for WeightsError {
+    fn from(source: CareError) -> Self {
+        WeightsError { at: None, source }
+    }
+}
+
+/// The validation grid: error angles 0–179° about the body axes and two oblique axes,
+/// each at rest and at [`ENVELOPE_RATE_RAD_S`] about each axis and obliquely.
+pub fn envelope_points() -> impl Iterator<Item = EnvelopePoint> {
+    let s = ENVELOPE_RATE_RAD_S;
+    let r3 = 1.0 / 3f64.sqrt();
+    let r2 = 1.0 / 2f64.sqrt();
+    let axes = [
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [r2, r2, 0.0],
+        [r3, -r3, r3],
+    ];
+    let rates = [
+        [0.0, 0.0, 0.0],
+        [s, 0.0, 0.0],
+        [0.0, s, 0.0],
+        [0.0, 0.0, s],
+        [s * r3, -s * r3, s * r3],
+        [-0.4 * s, 0.2 * s, 0.8 * s],
+    ];
+    let angles = [0.0, 30.0, 60.0, 90.0, 135.0, 179.0];
+    angles.into_iter().flat_map(move |error_deg| {
+        // At zero error every axis is the same point.
+        let n_axes = if error_deg == 0.0 { 1 } else { axes.len() };
+        (0..n_axes).flat_map(move |k| {
+            let axis = axes[k];
+            rates.into_iter().map(move |rate_rad_s| EnvelopePoint {
+                error_deg,
+                axis,
+                rate_rad_s,
+            })
+        })
+    })
+}
+
+/// Solves the relinearized problem at every [`envelope_points`] point; the first failure.
+pub fn validate_envelope(
+    inertia_kg_m2: &Vector3<f64>,
+    weights: &AttitudeWeights,
+) -> Result<(), WeightsError> {
+    let (q_mat, r_mat) = weight_matrices(weights);
+    hover_gain(inertia_kg_m2, &q_mat, &r_mat)?;
+    for p in envelope_points() {
+        let axis = nalgebra::Unit::new_normalize(Vector3::from(p.axis));
+        let q = UnitQuaternion::from_axis_angle(&axis, p.error_deg.to_radians());
+        let q_e = error_quaternion(&q, &UnitQuaternion::identity());
+        let (a, b) = linearize(&q_e, &Vector3::from(p.rate_rad_s), inertia_kg_m2);
+        lqr::<7, 4, 14>(&a, &b, &q_mat, &r_mat).map_err(|source| WeightsError {
+            at: Some(p),
+            source,
+        })?;
+    }
+    Ok(())
+}
+
 pub struct AttitudeLqr {
     inertia_kg_m2: Vector3<f64>,
     weights: AttitudeWeights,
@@ -48,6 +153,8 @@ pub struct AttitudeLqr {
     solve_failures: u64,
     /// Ticks refused because an input was NaN or infinite.
     non_finite_inputs: u64,
+    /// Consecutive ticks flown on a kept gain because the re-solve failed.
+    stale_ticks: u64,
 }
 
 /// Error quaternion q_ref* ⊗ q in the hemisphere w ≥ 0, as (w, x, y, z).
@@ -98,12 +205,14 @@ pub fn linearize(
 }
 
 impl AttitudeLqr {
-    /// Builds the controller; refuses weights for which the hover problem has no solution.
+    /// Builds the controller; refuses weights for which the Riccati equation fails at hover
+    /// or anywhere on the validation grid ([`validate_envelope`]).
     pub fn new(
         inertia_kg_m2: Vector3<f64>,
         weights: AttitudeWeights,
         integrator: AttitudeIntegrator,
-    ) -> Result<Self, CareError> {
+    ) -> Result<Self, WeightsError> {
+        validate_envelope(&inertia_kg_m2, &weights)?;
         let (q_mat, r_mat) = weight_matrices(&weights);
         let gain = hover_gain(&inertia_kg_m2, &q_mat, &r_mat)?;
         Ok(AttitudeLqr {
@@ -116,12 +225,14 @@ impl AttitudeLqr {
             gain,
             solve_failures: 0,
             non_finite_inputs: 0,
+            stale_ticks: 0,
         })
     }
 
-    /// Changes the weights live. A set that leaves the Riccati equation unsolvable is
-    /// refused and the old weights and gains stay.
-    pub fn set_weights(&mut self, weights: AttitudeWeights) -> Result<(), CareError> {
+    /// Changes the weights live. A set that leaves the Riccati equation unsolvable at hover
+    /// or at any point of the validation grid is refused and the old weights and gains stay.
+    pub fn set_weights(&mut self, weights: AttitudeWeights) -> Result<(), WeightsError> {
+        validate_envelope(&self.inertia_kg_m2, &weights)?;
         let (q_mat, r_mat) = weight_matrices(&weights);
         let gain = hover_gain(&self.inertia_kg_m2, &q_mat, &r_mat)?;
         self.weights = weights;
@@ -156,6 +267,11 @@ impl AttitudeLqr {
         self.solve_failures
     }
 
+    /// Consecutive ticks since the gain in use was solved (0: solved this tick).
+    pub fn stale_ticks(&self) -> u64 {
+        self.stale_ticks
+    }
+
     /// Ticks refused because an input was NaN or infinite (state left untouched).
     pub fn non_finite_inputs(&self) -> u64 {
         self.non_finite_inputs
@@ -187,9 +303,16 @@ impl AttitudeLqr {
         }
         let (a, b) = linearize(&q_e, rate_rad_s, &self.inertia_kg_m2);
         match lqr::<7, 4, 14>(&a, &b, &self.q_mat, &self.r_mat) {
-            Ok((k, _)) => self.gain = k,
-            // A singular relinearization (it has not happened in tests) keeps the last gain.
-            Err(_) => self.solve_failures += 1,
+            Ok((k, _)) => {
+                self.gain = k;
+                self.stale_ticks = 0;
+            }
+            // Fallback: fly the last gain that solved (the hover gain at worst, which
+            // set_weights solved), counted and reported by the link.
+            Err(_) => {
+                self.solve_failures += 1;
+                self.stale_ticks += 1;
+            }
         }
         let mut x = SMatrix::<f64, 7, 1>::zeros();
         x[0] = q_e[0] - 1.0;
@@ -432,5 +555,106 @@ mod non_finite {
             tau.norm() < 1e-12,
             "level and still must give no torque: {tau}"
         );
+    }
+}
+
+#[cfg(test)]
+mod envelope {
+    use super::*;
+
+    #[test]
+    fn grid_spans_every_heading_error_and_fast_rates() {
+        let pts: Vec<_> = envelope_points().collect();
+        assert_eq!(pts.len(), 6 + 5 * 5 * 6);
+        assert!(pts
+            .iter()
+            .any(|p| p.error_deg == 179.0 && p.axis == [0.0, 0.0, 1.0]));
+        let fastest = pts
+            .iter()
+            .map(|p| Vector3::from(p.rate_rad_s).norm())
+            .fold(0.0, f64::max);
+        assert!((fastest - ENVELOPE_RATE_RAD_S).abs() < 1e-12);
+    }
+
+    #[test]
+    fn weights_that_solve_at_hover_but_not_in_flight_are_refused_by_point() {
+        // A long thin body with a slow roll inertia: at 5 rad/s of yaw rate the gyroscopic
+        // coupling leaves a 14 000 rad/s mode undamped by so little weight that it sits on
+        // the imaginary axis. Hover solves; flight does not.
+        let inertia = Vector3::new(
+            0.0010526768920833221,
+            0.00010415626547421935,
+            0.9354071672124552,
+        );
+        let bad = AttitudeWeights {
+            q_ang: 0.008891271851558491,
+            q_rate: 0.0,
+            q_yaw_scale: 0.22565608031653983,
+            r: 825.4615156159226,
+        };
+        let (q_mat, r_mat) = weight_matrices(&bad);
+        assert!(hover_gain(&inertia, &q_mat, &r_mat).is_ok());
+        let good = AttitudeWeights {
+            q_ang: 40.0,
+            q_rate: 0.05,
+            q_yaw_scale: 1.0,
+            r: 0.1,
+        };
+        let integ = AttitudeIntegrator {
+            gain: 0.0,
+            limit_n_m: 0.1,
+        };
+        let mut c = AttitudeLqr::new(inertia, good, integ).unwrap();
+        let before = *c.gain();
+        let err = c.set_weights(bad).unwrap_err();
+        let at = err.at.expect("a flight point");
+        assert_eq!(at.rate_rad_s, [0.0, 0.0, 5.0]);
+        let text = err.to_string();
+        assert!(
+            text.contains("in flight, at 0° error") && text.contains("no stabilizing solution"),
+            "{text}"
+        );
+        assert_eq!(c.weights(), good);
+        assert_eq!(*c.gain(), before);
+        assert!(AttitudeLqr::new(inertia, bad, integ).is_err());
+    }
+
+    #[test]
+    fn issue_example_weights_fly_the_whole_grid_with_no_failed_solve() {
+        // Q_ANG 1e6, Q_RATE 1e4, R 1e3 are inside the table's ranges. They solved at hover
+        // and, before the Riccati solver scaled its Hamiltonian, failed in flight.
+        let inertia = Vector3::new(0.081, 0.081, 0.142);
+        let w = AttitudeWeights {
+            q_ang: 1e6,
+            q_rate: 1e4,
+            q_yaw_scale: 0.25,
+            r: 1e3,
+        };
+        validate_envelope(&inertia, &w).unwrap();
+        let mut c = AttitudeLqr::new(
+            inertia,
+            w,
+            AttitudeIntegrator {
+                gain: 0.0,
+                limit_n_m: 0.1,
+            },
+        )
+        .unwrap();
+        for p in envelope_points() {
+            let axis = nalgebra::Unit::new_normalize(Vector3::from(p.axis));
+            let q = UnitQuaternion::from_axis_angle(&axis, p.error_deg.to_radians());
+            let id = UnitQuaternion::identity();
+            let tau = c.update(
+                &q,
+                &Vector3::from(p.rate_rad_s),
+                &id,
+                &Vector3::zeros(),
+                0.001,
+                false,
+            );
+            assert!(tau.iter().all(|v| v.is_finite()));
+            assert_eq!(c.stale_ticks(), 0, "{p}");
+        }
+        assert_eq!(c.solve_failures(), 0);
     }
 }

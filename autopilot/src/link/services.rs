@@ -38,7 +38,7 @@ const fn stream(id: u32, hz: u64) -> Stream {
 }
 
 /// Message ids of the streams, with PX4-like default rates.
-const STREAMS: [Stream; 14] = [
+const STREAMS: [Stream; 16] = [
     stream(0, 1),   // HEARTBEAT
     stream(1, 2),   // SYS_STATUS
     stream(24, 2),  // GPS_RAW_INT
@@ -53,7 +53,12 @@ const STREAMS: [Stream; 14] = [
     stream(132, 5), // DISTANCE_SENSOR
     stream(242, 1), // HOME_POSITION (when known)
     stream(245, 2), // EXTENDED_SYS_STATE
+    stream(251, 1), // NAMED_VALUE_FLOAT "LQR_AGE": age of the attitude gain in use, s
+    stream(252, 1), // NAMED_VALUE_INT "LQR_FAIL": attitude re-solve failures since boot
 ];
+
+/// Least wall time between two "attitude re-solve failed" STATUSTEXTs, µs.
+const LQR_WARN_INTERVAL_US: u64 = 5_000_000;
 
 /// Mission protocol timing (MAVLink mission service): a request unanswered this long is
 /// sent again, at most this many times.
@@ -79,7 +84,7 @@ pub struct Effects {
 }
 
 pub struct Services {
-    streams: [Stream; 14],
+    streams: [Stream; 16],
     /// Next table index to stream after PARAM_REQUEST_LIST.
     param_cursor: Option<usize>,
     upload: Option<Upload>,
@@ -88,6 +93,9 @@ pub struct Services {
     last_heartbeat_wall_us: u64,
     statustext_id: u16,
     last_mission_current: Option<u16>,
+    /// Attitude re-solve failures already announced, and when the last warning went.
+    lqr_failures_reported: u64,
+    lqr_warned_wall_us: Option<u64>,
     effects: Effects,
     /// Motor pulses last output, µs (SERVO_OUTPUT_RAW).
     pub motor_pw_us: [f64; 4],
@@ -146,6 +154,8 @@ impl Services {
             last_heartbeat_wall_us: 0,
             statustext_id: 0,
             last_mission_current: None,
+            lqr_failures_reported: 0,
+            lqr_warned_wall_us: None,
             effects: Effects::default(),
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
@@ -653,6 +663,19 @@ impl Services {
         for e in events {
             self.event(core, e, out);
         }
+        let tel = core.telemetry();
+        let quiet = self
+            .lqr_warned_wall_us
+            .is_none_or(|t| wall_us.saturating_sub(t) >= LQR_WARN_INTERVAL_US);
+        if tel.att_solve_failures > self.lqr_failures_reported && quiet {
+            let text = format!(
+                "Attitude LQR re-solve failed {} times; flying a gain {:.2} s old",
+                tel.att_solve_failures, tel.att_gain_age_s
+            );
+            self.lqr_failures_reported = tel.att_solve_failures;
+            self.lqr_warned_wall_us = Some(wall_us);
+            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, out);
+        }
         let current = core.telemetry().mission_current as u16;
         if self.last_mission_current != Some(current) && core.mission().is_some() {
             self.last_mission_current = Some(current);
@@ -903,6 +926,16 @@ impl Services {
                     ..HOME_POSITION_DATA::DEFAULT
                 })
             }
+            251 => MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                time_boot_ms,
+                value: t.att_gain_age_s as f32,
+                name: "LQR_AGE".into(),
+            }),
+            252 => MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
+                time_boot_ms,
+                value: t.att_solve_failures.min(i32::MAX as u64) as i32,
+                name: "LQR_FAIL".into(),
+            }),
             245 => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
                 vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
                 landed_state: match core.landed_state() {
