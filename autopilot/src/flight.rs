@@ -525,7 +525,10 @@ impl FlightCore {
                 let alt_m = alt_m.unwrap_or(self.params.get("MIS_TAKEOFF_ALT"));
                 let mission = Mission::new(vec![
                     MissionItem::Takeoff { alt_m },
-                    MissionItem::Hold { duration_s: 0.0 },
+                    MissionItem::Hold {
+                        duration_s: 0.0,
+                        at: None,
+                    },
                 ])
                 .map_err(|e| Refusal::Denied(format!("Takeoff denied: {e}")))?;
                 self.start_runner(mission, Mode::Takeoff, now_us);

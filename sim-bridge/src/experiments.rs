@@ -392,7 +392,10 @@ pub fn altitude_mission(seed: u64) -> MissionFigures {
     cl.run(GROUND_SETTLE_S, |_| {});
     let mission = Mission::new(vec![
         MissionItem::Takeoff { alt_m: 0.4 },
-        MissionItem::Hold { duration_s: 2.0 },
+        MissionItem::Hold {
+            duration_s: 2.0,
+            at: None,
+        },
         MissionItem::Land,
     ])
     .expect("valid mission");

@@ -6,7 +6,7 @@
 //! changes); with MAV_AUTOPILOT_GENERIC QGC blocks guided actions and mission start.
 
 use crate::flight::Mode;
-use crate::mission::{Mission, MissionItem};
+use crate::mission::{HoldAt, Mission, MissionItem};
 use mavlink::dialects::common::{
     MavCmd, MavFrame, MavMissionResult, MavMissionType, MavParamType, MISSION_ITEM_INT_DATA,
 };
@@ -160,6 +160,13 @@ pub struct GeoOrigin {
 const EARTH_RADIUS_M: f64 = 6_371_000.0;
 
 impl GeoOrigin {
+    /// A stand-in origin where only relative altitudes matter.
+    pub const ZERO: GeoOrigin = GeoOrigin {
+        lat_deg: 0.0,
+        lon_deg: 0.0,
+        alt_m: 0.0,
+    };
+
     /// NED position of a point with altitude above the origin (`rel_alt_m`, up).
     pub fn to_ned(&self, lat_deg: f64, lon_deg: f64, rel_alt_m: f64) -> Vector3<f64> {
         let n = (lat_deg - self.lat_deg).to_radians() * EARTH_RADIUS_M;
@@ -207,13 +214,22 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
                     m.z = -alt_m as f32;
                     m
                 }
-                MissionItem::Hold { duration_s } => {
-                    let mut m = item(
-                        seq,
-                        MavCmd::MAV_CMD_NAV_LOITER_TIME,
-                        MavFrame::MAV_FRAME_MISSION,
-                    );
+                MissionItem::Hold { duration_s, at } => {
+                    let frame = if at.is_some() {
+                        local
+                    } else {
+                        MavFrame::MAV_FRAME_MISSION
+                    };
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_LOITER_TIME, frame);
                     m.param1 = duration_s as f32;
+                    if let Some(at) = at {
+                        // x = y = 0 is "here" (see `item_from_mavlink`).
+                        if let Some(ne) = at.ne_m {
+                            m.x = (ne.x * 1e4).round() as i32;
+                            m.y = (ne.y * 1e4).round() as i32;
+                        }
+                        m.z = at.down_m as f32;
+                    }
                     m
                 }
                 MissionItem::Waypoint {
@@ -278,9 +294,31 @@ fn item_position(
     }
 }
 
-/// One uploaded MISSION_ITEM_INT as a mission item. Take-off, land and loiter-time items
-/// ignore their position (they act where the vehicle is); `MAV_FRAME_MISSION` is accepted
-/// for them.
+/// Where a NAV_LOITER_TIME item holds. x = y = 0 means over the point where the item
+/// starts (MAVLink's "0 = here"), at altitude z; x = y = z = 0 and `MAV_FRAME_MISSION`
+/// mean in place.
+fn loiter_at(
+    m: &MISSION_ITEM_INT_DATA,
+    home: Option<&GeoOrigin>,
+) -> Result<Option<HoldAt>, ItemRefusal> {
+    if m.frame == MavFrame::MAV_FRAME_MISSION || (m.x == 0 && m.y == 0 && m.z == 0.0) {
+        return Ok(None);
+    }
+    if m.x == 0 && m.y == 0 {
+        // Only the altitude: checks the frame, and needs no home.
+        let down_m = item_position(m, Some(&GeoOrigin::ZERO))?.z;
+        return Ok(Some(HoldAt { ne_m: None, down_m }));
+    }
+    let p = item_position(m, home)?;
+    Ok(Some(HoldAt {
+        ne_m: Some(p.xy()),
+        down_m: p.z,
+    }))
+}
+
+/// One uploaded MISSION_ITEM_INT as a mission item. Take-off and land items ignore their
+/// horizontal position (they act where the vehicle is); `MAV_FRAME_MISSION` is accepted
+/// for them and for loiter-time items, which otherwise fly to their location first.
 pub fn item_from_mavlink(
     m: &MISSION_ITEM_INT_DATA,
     home: Option<&GeoOrigin>,
@@ -337,6 +375,7 @@ pub fn item_from_mavlink(
             }
             Ok(MissionItem::Hold {
                 duration_s: m.param1 as f64,
+                at: loiter_at(m, home)?,
             })
         }
         MavCmd::MAV_CMD_NAV_LAND => Ok(MissionItem::Land),
@@ -415,7 +454,10 @@ mod tests {
     fn mission_round_trips_through_mavlink() {
         let m = Mission::new(vec![
             MissionItem::Takeoff { alt_m: 0.4 },
-            MissionItem::Hold { duration_s: 2.0 },
+            MissionItem::Hold {
+                duration_s: 2.0,
+                at: None,
+            },
             MissionItem::Waypoint {
                 ned_m: Vector3::new(1.0, -2.0, -1.5),
                 yaw_rad: Some(0.5),

@@ -83,6 +83,9 @@ pub struct Services {
     /// Next table index to stream after PARAM_REQUEST_LIST.
     param_cursor: Option<usize>,
     upload: Option<Upload>,
+    /// The last accepted upload as received, with the mission made from it: a download
+    /// returns these items (frames, commands, params, x/y/z) while that mission is loaded.
+    uploaded: Option<(Mission, Vec<MISSION_ITEM_INT_DATA>)>,
     home: Option<GeoOrigin>,
     last_gcs_heartbeat_wall_us: Option<u64>,
     last_heartbeat_wall_us: u64,
@@ -141,6 +144,7 @@ impl Services {
             streams: STREAMS,
             param_cursor: None,
             upload: None,
+            uploaded: None,
             home: None,
             last_gcs_heartbeat_wall_us: None,
             last_heartbeat_wall_us: 0,
@@ -355,10 +359,15 @@ impl Services {
         to: (u8, u8),
         out: &mut Vec<MavMessage>,
     ) {
-        let items = core
-            .mission()
-            .map(protocol::mission_to_items)
-            .unwrap_or_default();
+        let converted;
+        let items = match (core.mission(), &self.uploaded) {
+            (Some(m), Some((up, items))) if m == up => items.as_slice(),
+            (m, _) => {
+                // Loaded some other way (TOML through sim-bridge, a take-off command).
+                converted = m.map(protocol::mission_to_items).unwrap_or_default();
+                converted.as_slice()
+            }
+        };
         match items.get(seq as usize) {
             Some(item) if mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION => {
                 let mut item = item.clone();
@@ -455,7 +464,13 @@ impl Services {
         }
         let up = self.upload.take().expect("checked above");
         let result = match protocol::items_to_mission(&up.items, self.home.as_ref()) {
-            Ok(mission) => self.store_mission(core, mission, now_us, out),
+            Ok(mission) => {
+                let result = self.store_mission(core, mission.clone(), now_us, out);
+                if result == MavMissionResult::MAV_MISSION_ACCEPTED {
+                    self.uploaded = Some((mission, up.items));
+                }
+                result
+            }
             Err(ItemRefusal { seq, result, why }) => {
                 self.statustext(
                     MavSeverity::MAV_SEVERITY_ERROR,
@@ -1025,4 +1040,167 @@ fn protocol_version() -> MavMessage {
         spec_version_hash: [0; 8],
         library_version_hash: [0; 8],
     })
+}
+
+#[cfg(test)]
+mod mission_tests {
+    use super::*;
+    use crate::link::protocol::GeoOrigin;
+    use crate::mission::MissionItem;
+
+    const HOME: GeoOrigin = GeoOrigin {
+        lat_deg: 47.397742,
+        lon_deg: 8.545594,
+        alt_m: 488.0,
+    };
+
+    fn gcs() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        }
+    }
+
+    fn item(
+        seq: u16,
+        command: MavCmd,
+        frame: MavFrame,
+        x: i32,
+        y: i32,
+        z: f32,
+    ) -> MISSION_ITEM_INT_DATA {
+        MISSION_ITEM_INT_DATA {
+            seq,
+            command,
+            frame,
+            x,
+            y,
+            z,
+            target_system: 1,
+            target_component: 1,
+            autocontinue: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            ..MISSION_ITEM_INT_DATA::DEFAULT
+        }
+    }
+
+    fn upload(
+        s: &mut Services,
+        core: &mut FlightCore,
+        items: &[MISSION_ITEM_INT_DATA],
+    ) -> MavMissionResult {
+        let mut out = vec![];
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: items.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        });
+        s.handle(core, &gcs(), &count, 0, 0, &mut out);
+        for it in items {
+            s.handle(
+                core,
+                &gcs(),
+                &MavMessage::MISSION_ITEM_INT(it.clone()),
+                0,
+                0,
+                &mut out,
+            );
+        }
+        out.iter()
+            .find_map(|m| match m {
+                MavMessage::MISSION_ACK(a) => Some(a.mavtype),
+                _ => None,
+            })
+            .expect("an ACK")
+    }
+
+    fn download(s: &mut Services, core: &mut FlightCore, n: u16) -> Vec<MISSION_ITEM_INT_DATA> {
+        (0..n)
+            .map(|seq| {
+                let mut out = vec![];
+                let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                    seq,
+                    target_system: 1,
+                    target_component: 1,
+                    mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                });
+                s.handle(core, &gcs(), &req, 0, 0, &mut out);
+                match out.pop() {
+                    Some(MavMessage::MISSION_ITEM_INT(i)) => i,
+                    other => panic!("{other:?}"),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn uploaded_items_download_as_received() {
+        let mut core =
+            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut s = Services::new();
+        s.set_home(HOME);
+        let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
+        let (lat, lon) = ((HOME.lat_deg * 1e7) as i32, (HOME.lon_deg * 1e7) as i32);
+        let mut wp = item(
+            1,
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            rel,
+            lat + 99,
+            lon - 50,
+            1.5,
+        );
+        wp.param4 = f32::NAN;
+        wp.param2 = 0.25;
+        let mut loiter = item(2, MavCmd::MAV_CMD_NAV_LOITER_TIME, rel, lat + 99, lon, 1.2);
+        loiter.param1 = 3.0;
+        let items = vec![
+            item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, rel, 0, 0, 1.0),
+            wp,
+            loiter,
+            item(
+                3,
+                MavCmd::MAV_CMD_NAV_LAND,
+                MavFrame::MAV_FRAME_MISSION,
+                0,
+                0,
+                0.0,
+            ),
+        ];
+        assert_eq!(
+            upload(&mut s, &mut core, &items),
+            MavMissionResult::MAV_MISSION_ACCEPTED
+        );
+        let back = download(&mut s, &mut core, 4);
+        for (a, b) in items.iter().zip(&back) {
+            assert_eq!(
+                (a.seq, a.frame, a.command, a.x, a.y, a.autocontinue),
+                (b.seq, b.frame, b.command, b.x, b.y, b.autocontinue)
+            );
+            for (p, q) in [a.param1, a.param2, a.param3, a.param4, a.z]
+                .iter()
+                .zip([b.param1, b.param2, b.param3, b.param4, b.z])
+            {
+                assert!(p.to_bits() == q.to_bits(), "{a:?} vs {b:?}");
+            }
+        }
+        // The loiter flies to its point: 99e-7° of latitude north, 1.2 m up.
+        let MissionItem::Hold { at: Some(at), .. } = core.mission().unwrap().items()[2] else {
+            panic!()
+        };
+        let ne = at.ne_m.unwrap();
+        assert!((ne.x - 1.1008).abs() < 1e-3 && ne.y.abs() < 1e-9, "{ne}");
+        assert!((at.down_m + 1.2).abs() < 1e-6);
+
+        // A refused upload keeps the mission, and its items as received.
+        let mut bad = items.clone();
+        bad[1].command = MavCmd::MAV_CMD_DO_SET_SERVO;
+        assert_eq!(
+            upload(&mut s, &mut core, &bad),
+            MavMissionResult::MAV_MISSION_UNSUPPORTED
+        );
+        assert_eq!(download(&mut s, &mut core, 4)[1].frame, rel);
+    }
 }

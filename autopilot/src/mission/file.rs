@@ -7,6 +7,8 @@
 //! [[items]]
 //! kind = "hold"
 //! duration_s = 2.0
+//! # ned_m = [1.0, 0.0, -1.0]   optional: fly there first
+//! # alt_m = 1.0                optional instead: climb or descend to it here first
 //! [[items]]
 //! kind = "waypoint"
 //! ned_m = [1.0, 0.0, -1.0]
@@ -17,7 +19,7 @@
 //!
 //! Errors name the line of the offending item and the problem.
 
-use super::{Mission, MissionError, MissionItem};
+use super::{HoldAt, Mission, MissionError, MissionItem};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +31,10 @@ enum FileItem {
     },
     Hold {
         duration_s: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        ned_m: Option<[f64; 3]>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        alt_m: Option<f64>,
     },
     Waypoint {
         ned_m: [f64; 3],
@@ -82,12 +88,34 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
         });
         err(line, e.message().to_string())
     })?;
-    let items = file
-        .items
-        .into_iter()
-        .map(|item| match item {
+    let mut items = Vec::with_capacity(file.items.len());
+    for (index, item) in file.items.into_iter().enumerate() {
+        items.push(match item {
             FileItem::Takeoff { alt_m } => MissionItem::Takeoff { alt_m },
-            FileItem::Hold { duration_s } => MissionItem::Hold { duration_s },
+            FileItem::Hold {
+                duration_s,
+                ned_m,
+                alt_m,
+            } => {
+                let at = match (ned_m, alt_m) {
+                    (Some(_), Some(_)) => {
+                        return Err(err(
+                            item_line(text, index),
+                            format!("item {index}: a hold takes ned_m or alt_m, not both"),
+                        ))
+                    }
+                    (Some(p), None) => Some(HoldAt {
+                        ne_m: Some([p[0], p[1]].into()),
+                        down_m: p[2],
+                    }),
+                    (None, Some(a)) => Some(HoldAt {
+                        ne_m: None,
+                        down_m: -a,
+                    }),
+                    (None, None) => None,
+                };
+                MissionItem::Hold { duration_s, at }
+            }
             FileItem::Waypoint {
                 ned_m,
                 yaw_deg,
@@ -100,8 +128,8 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
                 acceptance_m,
             },
             FileItem::Land => MissionItem::Land,
-        })
-        .collect();
+        });
+    }
     Mission::new(items).map_err(|e| match e {
         MissionError::BadItem { index, why } => {
             err(item_line(text, index), format!("item {index}: {why}"))
@@ -116,7 +144,11 @@ pub fn to_toml(mission: &Mission) -> String {
         .iter()
         .map(|item| match *item {
             MissionItem::Takeoff { alt_m } => FileItem::Takeoff { alt_m },
-            MissionItem::Hold { duration_s } => FileItem::Hold { duration_s },
+            MissionItem::Hold { duration_s, at } => FileItem::Hold {
+                duration_s,
+                ned_m: at.and_then(|a| a.ne_m.map(|ne| [ne.x, ne.y, a.down_m])),
+                alt_m: at.filter(|a| a.ne_m.is_none()).map(|a| -a.down_m),
+            },
             MissionItem::Waypoint {
                 ned_m,
                 yaw_rad,
@@ -147,7 +179,10 @@ mod tests {
             m.items(),
             &[
                 MissionItem::Takeoff { alt_m: 0.4 },
-                MissionItem::Hold { duration_s: 2.0 },
+                MissionItem::Hold {
+                    duration_s: 2.0,
+                    at: None
+                },
                 MissionItem::Land
             ]
         );

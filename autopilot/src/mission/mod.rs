@@ -8,15 +8,33 @@
 
 pub mod file;
 
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
+
+/// Where a hold flies to before it starts timing (MAV_CMD_NAV_LOITER_TIME's location).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HoldAt {
+    /// North, east of home, m; `None` holds over the point where the item starts.
+    pub ne_m: Option<Vector2<f64>>,
+    /// Down of home, m (negative above it).
+    pub down_m: f64,
+}
+
+impl HoldAt {
+    /// The point to hold at, for a vehicle whose setpoint is `from_ned_m`.
+    pub fn resolve(&self, from_ned_m: &Vector3<f64>) -> Vector3<f64> {
+        let ne = self.ne_m.unwrap_or(from_ned_m.xy());
+        Vector3::new(ne.x, ne.y, self.down_m)
+    }
+}
 
 /// One mission item in the local NED frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum MissionItem {
     /// Climb straight up to `alt_m` above the take-off point.
     Takeoff { alt_m: f64 },
-    /// Hold the current setpoint for `duration_s` (MAV_CMD_NAV_LOITER_TIME too).
-    Hold { duration_s: f64 },
+    /// Hold for `duration_s` (MAV_CMD_NAV_LOITER_TIME): where the vehicle is, or, with
+    /// `at`, at that point once it has flown there.
+    Hold { duration_s: f64, at: Option<HoldAt> },
     /// Fly to `ned_m` (z is down), turn to `yaw_rad` if given, wait `hold_s` once there.
     Waypoint {
         ned_m: Vector3<f64>,
@@ -71,10 +89,20 @@ impl Mission {
                 {
                     return bad("take-off altitude must be in (0, 100] m")
                 }
-                MissionItem::Hold { duration_s }
-                    if !(duration_s.is_finite() && (0.0..=3600.0).contains(&duration_s)) =>
-                {
-                    return bad("hold duration must be in [0, 3600] s")
+                MissionItem::Hold { duration_s, at } => {
+                    if !(duration_s.is_finite() && (0.0..=3600.0).contains(&duration_s)) {
+                        return bad("hold duration must be in [0, 3600] s");
+                    }
+                    if let Some(at) = at {
+                        let ne = at.ne_m.unwrap_or_else(Vector2::zeros);
+                        let p = Vector3::new(ne.x, ne.y, at.down_m);
+                        if !p.iter().all(|v| v.is_finite()) || p.norm() > 1000.0 {
+                            return bad("hold point must be finite and within 1000 m of home");
+                        }
+                        if at.down_m > 0.0 {
+                            return bad("hold point is below the ground (z down must be <= 0)");
+                        }
+                    }
                 }
                 MissionItem::Waypoint {
                     ned_m,
@@ -329,23 +357,23 @@ impl MissionRunner {
                 );
                 Phase::Moving(leg(to, self.cfg.climb_speed_m_s, from.yaw_rad))
             }
-            MissionItem::Hold { duration_s } => Phase::Holding {
+            MissionItem::Hold { at: Some(at), .. } => {
+                let to = at.resolve(&from.pos_ned_m);
+                let horizontal = (to - from.pos_ned_m).xy().norm();
+                let vertical = (to.z - from.pos_ned_m.z).abs();
+                Phase::Moving(leg(to, self.leg_speed(horizontal, vertical), from.yaw_rad))
+            }
+            MissionItem::Hold {
+                duration_s,
+                at: None,
+            } => Phase::Holding {
                 target: PositionTarget::hold(from.pos_ned_m, from.yaw_rad),
                 until_us: now_us + (duration_s * 1e6) as u64,
             },
             MissionItem::Waypoint { ned_m, yaw_rad, .. } => {
                 let horizontal = (ned_m - from.pos_ned_m).xy().norm();
                 let vertical = (ned_m.z - from.pos_ned_m.z).abs();
-                // The slower of cruise and climb speed sets the pace of a slanted leg.
-                let speed = if vertical > 1e-6 && horizontal > 1e-6 {
-                    let len = (horizontal * horizontal + vertical * vertical).sqrt();
-                    (self.cfg.cruise_speed_m_s * len / horizontal)
-                        .min(self.cfg.climb_speed_m_s * len / vertical)
-                } else if vertical > 1e-6 {
-                    self.cfg.climb_speed_m_s
-                } else {
-                    self.cfg.cruise_speed_m_s
-                };
+                let speed = self.leg_speed(horizontal, vertical);
                 Phase::Moving(leg(ned_m, speed, yaw_rad.unwrap_or(from.yaw_rad)))
             }
             MissionItem::Land => {
@@ -354,6 +382,20 @@ impl MissionRunner {
                 Phase::Landing(leg(to, self.cfg.land_speed_m_s, from.yaw_rad))
             }
         };
+    }
+
+    /// Speed of a leg with these horizontal and vertical extents, m/s.
+    fn leg_speed(&self, horizontal_m: f64, vertical_m: f64) -> f64 {
+        // The slower of cruise and climb speed sets the pace of a slanted leg.
+        if vertical_m > 1e-6 && horizontal_m > 1e-6 {
+            let len = (horizontal_m * horizontal_m + vertical_m * vertical_m).sqrt();
+            (self.cfg.cruise_speed_m_s * len / horizontal_m)
+                .min(self.cfg.climb_speed_m_s * len / vertical_m)
+        } else if vertical_m > 1e-6 {
+            self.cfg.climb_speed_m_s
+        } else {
+            self.cfg.cruise_speed_m_s
+        }
     }
 
     pub fn update(&mut self, nav: &NavState, now_us: u64) -> MissionStatus {
@@ -373,12 +415,16 @@ impl MissionRunner {
                     _ => (nav.pos_ned_m - leg.to).norm() <= self.cfg.acceptance_m,
                 };
                 if done && arrived {
-                    reached = Some(self.index);
-                    let hold_s = match self.mission.items()[self.index] {
-                        MissionItem::Waypoint { hold_s, .. } => hold_s,
-                        _ => 0.0,
+                    let (hold_s, is_hold) = match self.mission.items()[self.index] {
+                        MissionItem::Waypoint { hold_s, .. } => (hold_s, false),
+                        MissionItem::Hold { duration_s, .. } => (duration_s, true),
+                        _ => (0.0, false),
                     };
-                    if hold_s > 0.0 {
+                    // A located hold is reached when its time is up, as one in place.
+                    if !is_hold {
+                        reached = Some(self.index);
+                    }
+                    if is_hold || hold_s > 0.0 {
                         self.phase = Phase::Holding {
                             target,
                             until_us: now_us + (hold_s * 1e6) as u64,
@@ -465,7 +511,10 @@ mod tests {
     fn takeoff_hold_land_sequence() {
         let m = Mission::new(vec![
             MissionItem::Takeoff { alt_m: 0.4 },
-            MissionItem::Hold { duration_s: 2.0 },
+            MissionItem::Hold {
+                duration_s: 2.0,
+                at: None,
+            },
             MissionItem::Land,
         ])
         .unwrap();
@@ -526,6 +575,67 @@ mod tests {
     }
 
     #[test]
+    fn located_hold_flies_there_then_holds() {
+        let at = HoldAt {
+            ne_m: Some(Vector2::new(1.1, 0.0)),
+            down_m: -1.2,
+        };
+        let m = Mission::new(vec![
+            MissionItem::Takeoff { alt_m: 0.5 },
+            MissionItem::Hold {
+                duration_s: 2.0,
+                at: Some(at),
+            },
+            MissionItem::Hold {
+                duration_s: 1.0,
+                at: Some(HoldAt {
+                    ne_m: None,
+                    down_m: -0.8,
+                }),
+            },
+        ])
+        .unwrap();
+        let mut nav = ground();
+        let mut r = MissionRunner::start(m, cfg(), &nav, Vector3::zeros(), 0);
+        let (mut t, mut reached) = (0u64, vec![]);
+        let mut arrived_at = None;
+        while t < 30_000_000 {
+            let st = r.update(&nav, t);
+            nav.pos_ned_m = st.target.pos_ned_m;
+            if let Some(i) = st.reached {
+                reached.push((i, t, nav.pos_ned_m));
+            }
+            let point = Vector3::new(1.1, 0.0, -1.2);
+            if st.current == 1 && arrived_at.is_none() && (nav.pos_ned_m - point).norm() < 1e-9 {
+                arrived_at = Some(t);
+            }
+            if st.finished {
+                break;
+            }
+            t += 10_000;
+        }
+        assert_eq!(reached.len(), 3, "{reached:?}");
+        // Item 1 is reached 2 s after arriving at its point, and held there.
+        let (_, t1, p1) = reached[1];
+        assert!((p1 - Vector3::new(1.1, 0.0, -1.2)).norm() < 1e-9, "{p1}");
+        let held_s = (t1 - arrived_at.unwrap()) as f64 * 1e-6;
+        assert!((held_s - 2.0).abs() < 0.011, "{held_s}");
+        // Item 2 descends straight down to 0.8 m above home, over the same point.
+        assert!((reached[2].2 - Vector3::new(1.1, 0.0, -0.8)).norm() < 1e-9);
+        let far = HoldAt {
+            ne_m: Some(Vector2::new(2000.0, 0.0)),
+            down_m: -1.0,
+        };
+        assert!(matches!(
+            Mission::new(vec![MissionItem::Hold {
+                duration_s: 1.0,
+                at: Some(far)
+            }]),
+            Err(MissionError::BadItem { index: 0, .. })
+        ));
+    }
+
+    #[test]
     fn bad_missions_are_refused_by_item() {
         assert_eq!(Mission::new(vec![]), Err(MissionError::Empty));
         let e = Mission::new(vec![
@@ -546,7 +656,13 @@ mod tests {
             Mission::new(vec![below]),
             Err(MissionError::BadItem { index: 0, .. })
         ));
-        let long = vec![MissionItem::Hold { duration_s: 1.0 }; MAX_ITEMS + 1];
+        let long = vec![
+            MissionItem::Hold {
+                duration_s: 1.0,
+                at: None
+            };
+            MAX_ITEMS + 1
+        ];
         assert!(matches!(
             Mission::new(long),
             Err(MissionError::TooLong { .. })

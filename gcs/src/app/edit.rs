@@ -1,10 +1,11 @@
 //! The one-line text form of a mission item, for the mission editor's prompt:
-//! `takeoff ALT_M` · `hold S` · `waypoint N E D [yaw DEG] [hold S] [acc M]` · `land`
+//! `takeoff ALT_M` · `hold S [at N E D | alt ALT_M]` · `waypoint N E D [yaw DEG] [hold S] [acc M]` · `land`
 //! (N, E, D in metres, NED: D is negative above the ground).
 
-use autopilot::mission::{Mission, MissionError, MissionItem};
+use autopilot::mission::{HoldAt, Mission, MissionError, MissionItem};
 
-pub const HINT: &str = "takeoff 0.4 | hold 2 | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land";
+pub const HINT: &str =
+    "takeoff 0.4 | hold 2 [at 1 0 -1 | alt 1] | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land";
 
 fn num(tok: Option<&str>, what: &str) -> Result<f64, String> {
     let t = tok.ok_or_else(|| format!("{what} is missing"))?;
@@ -23,9 +24,29 @@ pub fn parse_item(text: &str) -> Result<MissionItem, String> {
         "takeoff" | "t" => MissionItem::Takeoff {
             alt_m: num(toks.next(), "altitude")?,
         },
-        "hold" | "h" => MissionItem::Hold {
-            duration_s: num(toks.next(), "duration")?,
-        },
+        "hold" | "h" => {
+            let duration_s = num(toks.next(), "duration")?;
+            let at = match toks.next() {
+                None => None,
+                Some("at") => {
+                    let n = num(toks.next(), "north")?;
+                    let e = num(toks.next(), "east")?;
+                    let d = num(toks.next(), "down")?;
+                    Some(HoldAt {
+                        ne_m: Some([n, e].into()),
+                        down_m: d,
+                    })
+                }
+                Some("alt") => Some(HoldAt {
+                    ne_m: None,
+                    down_m: -num(toks.next(), "altitude")?,
+                }),
+                Some(other) => {
+                    return Err(format!("unknown hold option '{other}' (at N E D, alt A)"))
+                }
+            };
+            MissionItem::Hold { duration_s, at }
+        }
         "land" | "l" => MissionItem::Land,
         "waypoint" | "wp" | "w" => {
             let n = num(toks.next(), "north")?;
@@ -70,7 +91,14 @@ pub fn parse_item(text: &str) -> Result<MissionItem, String> {
 pub fn format_item(item: &MissionItem) -> String {
     match *item {
         MissionItem::Takeoff { alt_m } => format!("takeoff {alt_m}"),
-        MissionItem::Hold { duration_s } => format!("hold {duration_s}"),
+        MissionItem::Hold { duration_s, at } => match at {
+            None => format!("hold {duration_s}"),
+            Some(HoldAt {
+                ne_m: Some(ne),
+                down_m,
+            }) => format!("hold {duration_s} at {} {} {down_m}", ne.x, ne.y),
+            Some(HoldAt { ne_m: None, down_m }) => format!("hold {duration_s} alt {}", -down_m),
+        },
         MissionItem::Land => "land".into(),
         MissionItem::Waypoint {
             ned_m,
@@ -97,7 +125,19 @@ pub fn format_item(item: &MissionItem) -> String {
 pub fn describe(item: &MissionItem) -> String {
     match *item {
         MissionItem::Takeoff { alt_m } => format!("take off to {alt_m:.2} m"),
-        MissionItem::Hold { duration_s } => format!("hold {duration_s:.1} s"),
+        MissionItem::Hold { duration_s, at } => match at {
+            None => format!("hold {duration_s:.1} s"),
+            Some(HoldAt {
+                ne_m: Some(ne),
+                down_m,
+            }) => format!(
+                "hold {duration_s:.1} s at N {:.2} E {:.2} alt {:.2} m",
+                ne.x, ne.y, -down_m
+            ),
+            Some(HoldAt { ne_m: None, down_m }) => {
+                format!("hold {duration_s:.1} s at alt {:.2} m", -down_m)
+            }
+        },
         MissionItem::Land => "land".into(),
         MissionItem::Waypoint {
             ned_m,

@@ -161,7 +161,7 @@ fn telemetry(g: &mut FakeState, n: u32) -> Vec<MavMessage> {
                     (g.alt_m, g.vz_m_s, next) = (*alt_m, 0.0, true);
                 }
             }
-            Some(MissionItem::Hold { duration_s }) => {
+            Some(MissionItem::Hold { duration_s, .. }) => {
                 let base = mission.items()[..item].iter().rev().find_map(|i| match i {
                     MissionItem::Takeoff { alt_m } => Some(*alt_m),
                     _ => None,
