@@ -255,6 +255,9 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
         .collect()
 }
 
+/// The refusal of a command the vehicle does not fly in missions.
+pub const UNSUPPORTED_COMMAND: &str = "command not supported in missions";
+
 /// Why an uploaded item cannot be flown, as the MISSION_ACK type to answer with.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ItemRefusal {
@@ -381,7 +384,7 @@ pub fn item_from_mavlink(
         MavCmd::MAV_CMD_NAV_LAND => Ok(MissionItem::Land),
         _ => Err(refuse(
             MavMissionResult::MAV_MISSION_UNSUPPORTED,
-            "command not supported in missions",
+            UNSUPPORTED_COMMAND,
         )),
     }
 }

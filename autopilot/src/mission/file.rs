@@ -58,17 +58,32 @@ struct FileMission {
     items: Vec<FileItem>,
 }
 
+/// A refused mission file: where (file, line or JSON path) and why.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("{origin}:{line}: {message}")]
+#[error("{}", self.describe())]
 pub struct MissionFileError {
     pub origin: String,
     /// 1-based line, 0 when unknown.
     pub line: usize,
+    /// JSON path (`mission.items[2].command`), empty when the line says where.
+    pub path: String,
     pub message: String,
 }
 
+impl MissionFileError {
+    fn describe(&self) -> String {
+        if self.line > 0 {
+            format!("{}:{}: {}", self.origin, self.line, self.message)
+        } else if !self.path.is_empty() {
+            format!("{}: {}: {}", self.origin, self.path, self.message)
+        } else {
+            format!("{}: {}", self.origin, self.message)
+        }
+    }
+}
+
 /// Line of the `index`-th `[[items]]` header, 1-based.
-fn item_line(text: &str, index: usize) -> usize {
+pub(crate) fn item_line(text: &str, index: usize) -> usize {
     text.lines()
         .enumerate()
         .filter(|(_, l)| l.trim_start().starts_with("[[items]]"))
@@ -80,6 +95,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
     let err = |line: usize, message: String| MissionFileError {
         origin: origin.to_string(),
         line,
+        path: String::new(),
         message,
     };
     let file: FileMission = toml::from_str(text).map_err(|e| {

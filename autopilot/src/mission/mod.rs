@@ -7,6 +7,9 @@
 //! without overshoot.
 
 pub mod file;
+pub mod formats;
+pub mod plan;
+pub mod wpl;
 
 use nalgebra::{Vector2, Vector3};
 
