@@ -4,14 +4,16 @@
 
 use crate::fly::{progress_bar, FlightRecorder};
 use crate::json::Json;
+use crate::mission_files::{self, Loaded};
 use crate::services::command::result_name;
 use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
 use crate::session::Session;
 use crate::sitl::Sitl;
 use crate::vehicle::{Prearm, VehicleState};
-use autopilot::link::protocol::{items_to_mission, mission_to_items};
-use autopilot::mission::{file as mission_file, Mission, MissionItem};
+use autopilot::link::protocol::GeoOrigin;
+use autopilot::mission::formats::is_global;
+use autopilot::mission::{Mission, MissionItem};
 use clap::{Parser, Subcommand};
 use params::ParamSet;
 use std::io::{IsTerminal, Write};
@@ -133,9 +135,10 @@ pub enum ParamCmd {
 
 #[derive(Subcommand, Debug)]
 pub enum MissionCmd {
-    /// Upload a mission TOML file.
+    /// Upload a mission file: TOML, QGroundControl .plan or QGC WPL 110 (read by content).
     Upload { file: PathBuf },
-    /// Download the vehicle's mission to a TOML file.
+    /// Download the vehicle's mission, in the format the extension names: .toml, .plan,
+    /// .waypoints or .txt (QGC WPL 110).
     Download { file: PathBuf },
     /// Start the uploaded mission (MISSION_START).
     Start,
@@ -293,10 +296,16 @@ fn write_text(path: &Path, text: &str) -> Result<(), String> {
     std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
-fn load_mission(path: &Path) -> Result<Mission, String> {
+/// A mission file read and checked against `home` (the vehicle's, when known).
+fn load_mission(path: &Path, home: Option<&GeoOrigin>) -> Result<Loaded, String> {
     let text = read_text(path)?;
-    mission_file::parse(&text, &path.display().to_string()).map_err(|e| e.to_string())
+    mission_files::load(&text, &path.display().to_string(), home).map_err(|e| e.to_string())
 }
+
+/// Seconds to wait for HOME_POSITION when a file's global items or a `.plan` need it.
+const HOME_WAIT_S: f64 = 3.0;
+/// A plan whose home is farther than this from the vehicle's gets a warning, m.
+const HOME_WARN_M: f64 = 5.0;
 
 async fn connect(cli: &Cli, out: &Out, sitl: Option<&mut Sitl>) -> Result<(Session, Target), u8> {
     let mut s = match Session::open(&cli.connect, cli.tlog.as_deref()).await {
@@ -372,8 +381,17 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
                 );
             }
         }
+        Cmd::Mission(MissionCmd::Download { file }) => {
+            if let Err(e) = mission_files::format_for(file) {
+                return out.fail(
+                    exit::USAGE,
+                    e,
+                    Json::obj([("file", Json::from(file.display().to_string()))]),
+                );
+            }
+        }
         Cmd::Fly { file, .. } | Cmd::Mission(MissionCmd::Upload { file }) => {
-            if let Err(e) = load_mission(file) {
+            if let Err(e) = load_mission(file, None) {
                 return out.fail(
                     exit::REFUSED,
                     e,
@@ -788,25 +806,56 @@ async fn param(s: &mut Session, out: &Out, target: Target, cmd: &ParamCmd) -> u8
     }
 }
 
-async fn upload(s: &mut Session, out: &Out, target: Target, m: &Mission) -> Result<u16, u8> {
-    let mut up = MissionUpload::new(target, mission_to_items(m));
-    s.run(&mut up)
+/// Reads `file` again, checks it against the vehicle's home and uploads its items as the
+/// file states them. Nothing is sent if the check fails.
+async fn upload(
+    s: &mut Session,
+    out: &Out,
+    target: Target,
+    file: &Path,
+) -> Result<(Loaded, u16), u8> {
+    let fail_json = || Json::obj([("file", Json::from(file.display().to_string()))]);
+    let first = load_mission(file, None).map_err(|e| out.fail(exit::REFUSED, e, fail_json()))?;
+    if s.vehicle.home.is_none() && first.wire.items.iter().any(|m| is_global(m.frame)) {
+        s.settle(Duration::from_secs_f64(HOME_WAIT_S), |v| v.home.is_some())
+            .await;
+    }
+    let home = s.vehicle.home;
+    let loaded =
+        load_mission(file, home.as_ref()).map_err(|e| out.fail(exit::REFUSED, e, fail_json()))?;
+    if let Some(d) = mission_files::home_offset_m(loaded.wire.home.as_ref(), home.as_ref()) {
+        if d > HOME_WARN_M {
+            eprintln!(
+                "gcs: warning: {}'s planned home is {d:.0} m from the vehicle's; its points fly where the file puts them, altitudes are above the vehicle's home",
+                file.display()
+            );
+        }
+    }
+    let mut up = MissionUpload::new(target, loaded.wire.items.clone());
+    let n = s
+        .run(&mut up)
         .await
-        .map_err(|e| out.service_error("mission upload", &e))
+        .map_err(|e| out.service_error("mission upload", &e))?;
+    Ok((loaded, n))
 }
 
 async fn mission(s: &mut Session, out: &Out, target: Target, cmd: &MissionCmd) -> u8 {
     match cmd {
-        MissionCmd::Upload { file } => {
-            let m = load_mission(file).expect("checked before connecting");
-            match upload(s, out, target, &m).await {
-                Ok(n) => out.ok(
-                    format!("uploaded {n} items from {}", file.display()),
-                    Json::obj([("ok", Json::from(true)), ("count", Json::from(n as f64))]),
+        MissionCmd::Upload { file } => match upload(s, out, target, file).await {
+            Ok((loaded, n)) => out.ok(
+                format!(
+                    "uploaded {n} items from {} ({})",
+                    file.display(),
+                    loaded.format.name()
                 ),
-                Err(c) => c,
-            }
-        }
+                Json::obj([
+                    ("ok", Json::from(true)),
+                    ("count", Json::from(n as f64)),
+                    ("format", Json::from(loaded.format.name())),
+                ]),
+            ),
+            Err(c) => c,
+        },
         MissionCmd::Download { file } => {
             let items = match s.run(&mut MissionDownload::new(target)).await {
                 Ok(i) => i,
@@ -819,25 +868,25 @@ async fn mission(s: &mut Session, out: &Out, target: Target, cmd: &MissionCmd) -
                     Json::obj([("count", Json::from(0.0))]),
                 );
             }
-            let m = match items_to_mission(&items, None) {
-                Ok(m) => m,
-                Err(r) => {
-                    return out.fail(
-                        exit::REFUSED,
-                        format!("item {}: {}", r.seq, r.why),
-                        Json::Obj(vec![]),
-                    )
-                }
+            if s.vehicle.home.is_none() {
+                s.settle(Duration::from_secs_f64(HOME_WAIT_S), |v| v.home.is_some())
+                    .await;
+            }
+            let n = items.len();
+            let text = match mission_files::download_text(file, items, s.vehicle.home.as_ref()) {
+                Ok(t) => t,
+                Err(e) => return out.fail(exit::REFUSED, e, Json::Obj(vec![])),
             };
-            match write_text(file, &mission_file::to_toml(&m)) {
+            match params::write_atomic(file, text.as_bytes()) {
                 Ok(()) => out.ok(
-                    format!("downloaded {} items to {}", m.len(), file.display()),
-                    Json::obj([
-                        ("ok", Json::from(true)),
-                        ("count", Json::from(m.len() as f64)),
-                    ]),
+                    format!("downloaded {n} items to {}", file.display()),
+                    Json::obj([("ok", Json::from(true)), ("count", Json::from(n as f64))]),
                 ),
-                Err(e) => out.fail(exit::REFUSED, e, Json::Obj(vec![])),
+                Err(e) => out.fail(
+                    exit::REFUSED,
+                    format!("cannot write {}: {e}", file.display()),
+                    Json::Obj(vec![]),
+                ),
             }
         }
         MissionCmd::Start => {
@@ -867,12 +916,12 @@ const FLY_PREARM_WAIT_S: f64 = 60.0;
 const FLY_LINK_GIVE_UP_S: f64 = 10.0;
 
 async fn fly(s: &mut Session, out: &Out, target: Target, file: &Path, timeout_s: f64) -> u8 {
-    let m = load_mission(file).expect("checked before connecting");
     let fail_json = || Json::obj([("file", Json::from(file.display().to_string()))]);
-    eprintln!("gcs: uploading {} items from {}", m.len(), file.display());
-    if let Err(c) = upload(s, out, target, &m).await {
-        return c;
-    }
+    eprintln!("gcs: uploading {}", file.display());
+    let m = match upload(s, out, target, file).await {
+        Ok((loaded, _)) => loaded.mission,
+        Err(c) => return c,
+    };
     // A vehicle that has just booted refuses to arm until its estimator converges.
     s.settle(Duration::from_secs(1), |v| v.sys_status.is_some())
         .await;

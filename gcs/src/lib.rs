@@ -1,6 +1,6 @@
 //! The ground station: a ratatui TUI (`app`) and scriptable subcommands (`cli`) over the
 //! same pure pieces: `vehicle` (what we know of the vehicle), `services` (command, mission
-//! and parameter protocols as state machines), `tlog` (logs) and `fly` (flight figures).
+//! and parameter protocols as state machines), `tlog` (logs), `fly` (flight figures) and `mission_files` (TOML, .plan, WPL 110).
 //! `link`, `session`, `sitl` and `app::runtime` are the only parts that touch sockets,
 //! processes and clocks.
 
@@ -9,6 +9,7 @@ pub mod cli;
 pub mod fly;
 pub mod json;
 pub mod link;
+pub mod mission_files;
 pub mod services;
 pub mod session;
 pub mod sitl;

@@ -122,6 +122,8 @@ pub struct VehicleState {
     pub mission_reached: Option<u16>,
     /// HOME_POSITION altitude above mean sea level, m (NAV_TAKEOFF's param7 is AMSL).
     pub home_alt_amsl_m: Option<f64>,
+    /// HOME_POSITION on the globe: the origin of global-frame mission items.
+    pub home: Option<autopilot::link::protocol::GeoOrigin>,
     /// The last pre-arm or arming refusal the vehicle gave.
     pub prearm_text: Option<String>,
     /// The last failsafe announcement, cleared when the vehicle says it is over.
@@ -187,7 +189,14 @@ impl VehicleState {
             }
             MavMessage::MISSION_CURRENT(m) => self.mission_current = Some(m.clone()),
             MavMessage::MISSION_ITEM_REACHED(r) => self.mission_reached = Some(r.seq),
-            MavMessage::HOME_POSITION(h) => self.home_alt_amsl_m = Some(h.altitude as f64 * 1e-3),
+            MavMessage::HOME_POSITION(h) => {
+                self.home_alt_amsl_m = Some(h.altitude as f64 * 1e-3);
+                self.home = Some(autopilot::link::protocol::GeoOrigin {
+                    lat_deg: h.latitude as f64 * 1e-7,
+                    lon_deg: h.longitude as f64 * 1e-7,
+                    alt_m: h.altitude as f64 * 1e-3,
+                });
+            }
             MavMessage::STATUSTEXT(st) => {
                 let text = self.joiner.push(st)?;
                 self.classify(&text);

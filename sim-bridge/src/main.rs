@@ -45,7 +45,8 @@ struct Cli {
     /// calibration (magnetometer ellipsoid fit, accelerometer level) when missing.
     #[arg(long, default_value = "sitl-params.toml", value_name = "FILE")]
     params: PathBuf,
-    /// Fly this mission headless (TOML, see missions/) and exit when it is done.
+    /// Fly this mission headless (TOML, QGC .plan or QGC WPL 110; see missions/) and exit
+    /// when it is done.
     #[arg(long, value_name = "FILE")]
     mission: Option<PathBuf>,
     /// Timed faults (TOML `[[events]] at_s = .. do = ".."`).
@@ -173,7 +174,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
         bail!("--rate-hz must be within 50..=4000, not {}", cli.rate_hz);
     }
     let step_s = 1.0 / cli.rate_hz;
-    let home = parse_home(&cli.home)?;
     // Bad files fail before anything flies.
     let mut scenario = match &cli.scenario {
         Some(p) => Scenario::parse(
@@ -183,11 +183,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
         .map_err(|e| anyhow::anyhow!(e))?,
         None => Scenario::default(),
     };
+    let home = parse_home(&cli.home)?;
+    // Any of the three formats (TOML, .plan, WPL 110), checked against the SITL's home.
     let mission = match &cli.mission {
-        Some(p) => Some(autopilot::mission::file::parse(
-            &std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
-            &p.display().to_string(),
-        )?),
+        Some(p) => {
+            let origin = p.display().to_string();
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("cannot read {origin}"))?;
+            let (wire, _) = autopilot::mission::formats::parse(&text, &origin)?;
+            let m = autopilot::mission::formats::check(&wire, Some(&home), &origin)?;
+            Some((m, wire.items))
+        }
         None => None,
     };
     let vehicle = params::Vehicle::default();
@@ -243,10 +249,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
 
     let done = Arc::new(AtomicBool::new(false));
     let hold_active = Arc::new(AtomicBool::new(false));
-    let client = mission
+    let client = mission.as_ref().map(|(m, items)| {
+        mission_client::start(m.clone(), items.clone(), done.clone(), hold_active.clone())
+    });
+    let hold_alt = mission
         .as_ref()
-        .map(|m| mission_client::start(m.clone(), done.clone(), hold_active.clone()));
-    let hold_alt = mission.as_ref().and_then(mission_client::hold_altitude);
+        .and_then(|(m, _)| mission_client::hold_altitude(m));
 
     let mut sim = Sim::new(
         &vehicle,

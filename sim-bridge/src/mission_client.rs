@@ -2,7 +2,7 @@
 //! autopilot's ground-station port it uploads the mission, arms, starts it and waits for
 //! the landing and disarm, as a pilot with QGroundControl would.
 
-use autopilot::link::protocol::{self, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
+use autopilot::link::protocol::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use autopilot::mission::{Mission, MissionItem};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
@@ -21,6 +21,9 @@ pub fn hold_altitude(m: &Mission) -> Option<f64> {
         .items()
         .iter()
         .position(|it| matches!(it, MissionItem::Hold { .. }))?;
+    if let MissionItem::Hold { at: Some(at), .. } = m.items()[i] {
+        return Some(-at.down_m);
+    }
     m.items()[..i].iter().rev().find_map(|it| match it {
         MissionItem::Takeoff { alt_m } => Some(*alt_m),
         MissionItem::Waypoint { ned_m, .. } => Some(-ned_m.z),
@@ -115,8 +118,7 @@ impl Client {
         Err(format!("{command:?}: no answer"))
     }
 
-    fn upload(&mut self, mission: &Mission) -> Result<(), String> {
-        let items = protocol::mission_to_items(mission);
+    fn upload(&mut self, items: &[MISSION_ITEM_INT_DATA]) -> Result<(), String> {
         let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
             count: items.len() as u16,
             target_system: 1,
@@ -162,20 +164,26 @@ fn text_of(t: &STATUSTEXT_DATA) -> String {
 }
 
 /// Starts the client thread; it sets `done` when the vehicle has landed and disarmed,
-/// and `hold_active` while a hold item is being flown.
+/// and `hold_active` while a hold item is being flown. `items` are uploaded as they are
+/// (a file's frames kept); `mission` is what the vehicle makes of them.
 pub fn start(
     mission: Mission,
+    items: Vec<MISSION_ITEM_INT_DATA>,
     done: Arc<AtomicBool>,
     hold_active: Arc<AtomicBool>,
 ) -> JoinHandle<Result<(), String>> {
     std::thread::spawn(move || {
-        let result = fly(&mission, &hold_active);
+        let result = fly(&mission, &items, &hold_active);
         done.store(true, Ordering::Relaxed);
         result
     })
 }
 
-fn fly(mission: &Mission, hold_active: &AtomicBool) -> Result<(), String> {
+fn fly(
+    mission: &Mission,
+    items: &[MISSION_ITEM_INT_DATA],
+    hold_active: &AtomicBool,
+) -> Result<(), String> {
     let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
     sock.set_read_timeout(Some(Duration::from_millis(50)))
         .map_err(|e| e.to_string())?;
@@ -202,7 +210,7 @@ fn fly(mission: &Mission, hold_active: &AtomicBool) -> Result<(), String> {
     if !seen {
         return Err("no heartbeat from the autopilot on UDP 18570".into());
     }
-    c.upload(mission)?;
+    c.upload(items)?;
     c.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)?;
     c.command(MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0)?;
     let holds: Vec<u16> = mission

@@ -159,6 +159,33 @@ pub fn write(
     }
 }
 
+/// `items` with their LOCAL_NED positions in MAV_FRAME_GLOBAL_RELATIVE_ALT (degrees ×1e7,
+/// altitude above home), as QGroundControl and MAVProxy plan them. A take-off gets home's
+/// position so a map shows it there; a loiter "here" (x = y = 0) stays here.
+pub fn globalize(items: &[MISSION_ITEM_INT_DATA], home: &GeoOrigin) -> Vec<MISSION_ITEM_INT_DATA> {
+    items
+        .iter()
+        .map(|m| {
+            let mut g = m.clone();
+            if m.frame != MavFrame::MAV_FRAME_LOCAL_NED {
+                return g;
+            }
+            #[allow(deprecated)]
+            let frame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+            g.frame = frame;
+            g.z = -m.z;
+            let here = m.command == MavCmd::MAV_CMD_NAV_LOITER_TIME && m.x == 0 && m.y == 0;
+            if !here {
+                let ned = nalgebra::Vector3::new(m.x as f64 * 1e-4, m.y as f64 * 1e-4, 0.0);
+                let (lat, lon, _) = home.to_global(&ned);
+                g.x = (lat * 1e7).round() as i32;
+                g.y = (lon * 1e7).round() as i32;
+            }
+            g
+        })
+        .collect()
+}
+
 /// Origin for checking global items when neither the vehicle's nor the file's home is
 /// known: the first global item's position (relative altitudes need no home altitude).
 fn stand_in_home(items: &[MISSION_ITEM_INT_DATA]) -> GeoOrigin {
@@ -417,5 +444,51 @@ mod tests {
         assert_eq!(e.unwrap_err(), "unknown command 99999");
         let e = item_from_numbers(0, 77.0, 16.0, [0.0; 7], true, false);
         assert_eq!(e.unwrap_err(), "unknown frame 77");
+    }
+
+    #[test]
+    fn local_missions_globalize_to_the_same_points() {
+        use crate::mission::{HoldAt, MissionItem};
+        let home = GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        };
+        let m = Mission::new(vec![
+            MissionItem::Takeoff { alt_m: 1.0 },
+            MissionItem::Waypoint {
+                ned_m: nalgebra::Vector3::new(3.0, -2.0, -1.5),
+                yaw_rad: None,
+                hold_s: 0.0,
+                acceptance_m: None,
+            },
+            MissionItem::Hold {
+                duration_s: 2.0,
+                at: Some(HoldAt {
+                    ne_m: None,
+                    down_m: -1.2,
+                }),
+            },
+            MissionItem::Land,
+        ])
+        .unwrap();
+        let g = globalize(&protocol::mission_to_items(&m), &home);
+        assert!(g[..3].iter().all(|i| is_global(i.frame)));
+        assert_eq!((g[2].x, g[2].y, g[2].z), (0, 0, 1.2));
+        let back = check(&WireMission::from_items(g, None), Some(&home), "g").unwrap();
+        let MissionItem::Waypoint { ned_m, .. } = back.items()[1] else {
+            panic!()
+        };
+        // 1e-7 degrees of latitude is 1.1 cm.
+        assert!(
+            (ned_m - nalgebra::Vector3::new(3.0, -2.0, -1.5)).norm() < 0.01,
+            "{ned_m}"
+        );
+        // z travels as f32.
+        let MissionItem::Hold { at: Some(at), .. } = back.items()[2] else {
+            panic!()
+        };
+        assert_eq!((at.ne_m, at.down_m), (None, -1.2f32 as f64));
+        assert_eq!(back.items()[0], MissionItem::Takeoff { alt_m: 1.0 });
     }
 }

@@ -9,7 +9,7 @@ use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
 use crate::vehicle::LinkState;
 use autopilot::link::protocol::{items_to_mission, mission_to_items, param_name};
-use autopilot::mission::{file as mission_file, Mission, MissionError};
+use autopilot::mission::{Mission, MissionError};
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use mavlink::dialects::common::{MavCmd, MavMessage};
 use mavlink::MavHeader;
@@ -555,9 +555,15 @@ fn submit(m: &mut Model, purpose: Input, text: &str, fx: &mut Vec<Effect>) -> Re
         Input::MissionSave => {
             let mission = Mission::new(m.mission.items.clone()).map_err(|e| e.to_string())?;
             m.mission.path = text.trim().to_string();
+            // The extension picks the format: .toml, .plan, .waypoints/.txt.
+            let contents = crate::mission_files::mission_text(
+                std::path::Path::new(&m.mission.path),
+                &mission,
+                m.vehicle.home.as_ref(),
+            )?;
             fx.push(Effect::WriteFile {
                 path: m.mission.path.clone(),
-                contents: mission_file::to_toml(&mission),
+                contents,
             });
         }
         Input::ParamValue(i) => {
@@ -613,18 +619,22 @@ fn file_read(m: &mut Model, purpose: FilePurpose, path: &str, result: Result<Str
         }
     };
     match purpose {
-        FilePurpose::MissionLoad => match mission_file::parse(&text, path) {
-            Ok(mission) => {
-                m.mission.items = mission.items().to_vec();
-                m.mission.selected = 0;
-                m.mission.touched = true;
-                m.mission.status = format!("loaded {} items from {path}", mission.len());
+        FilePurpose::MissionLoad => {
+            match crate::mission_files::load(&text, path, m.vehicle.home.as_ref())
+                .map(|l| l.mission)
+            {
+                Ok(mission) => {
+                    m.mission.items = mission.items().to_vec();
+                    m.mission.selected = 0;
+                    m.mission.touched = true;
+                    m.mission.status = format!("loaded {} items from {path}", mission.len());
+                }
+                Err(e) => {
+                    m.mission.status = e.to_string();
+                    m.log(Level::Error, e.to_string());
+                }
             }
-            Err(e) => {
-                m.mission.status = e.to_string();
-                m.log(Level::Error, e.to_string());
-            }
-        },
+        }
         FilePurpose::ParamLoad | FilePurpose::ParamDiff => {
             let parsed = ParamSet::from_toml(&text)
                 .map_err(|e| format!("{path}: {e}"))
