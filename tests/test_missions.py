@@ -107,32 +107,39 @@ def test_global_mission_downloads_identical_and_its_loiter_is_flown_there(sitl):
     result, texts = command(m, mavlink.MAV_CMD_MISSION_START, 0, 0)
     assert result == mavlink.MAV_RESULT_ACCEPTED, texts
     current, reached, samples = 0, {}, []  # samples: (time_boot_ms, kind, values) while on item 2
-    t_ms = 0
+    t_ms, home = 0, None
     while 3 not in reached:
-        msg = recv(m, ["MISSION_CURRENT", "MISSION_ITEM_REACHED", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"], 10)
+        msg = recv(m, ["MISSION_CURRENT", "MISSION_ITEM_REACHED", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+                       "HOME_POSITION"], 10)
         kind = msg.get_type()
         if kind == "MISSION_CURRENT":
             current = msg.seq
         elif kind == "MISSION_ITEM_REACHED":
             reached.setdefault(msg.seq, t_ms)
+        elif kind == "HOME_POSITION" and current >= 1:
+            home = msg  # set where the take-off started
         elif kind == "LOCAL_POSITION_NED":
             t_ms = msg.time_boot_ms
             if current == 2:
                 samples.append((t_ms, "local", (msg.x, msg.y, msg.z)))
         elif kind == "GLOBAL_POSITION_INT" and current == 2:
-            samples.append((msg.time_boot_ms, "global", (msg.lat, msg.lon, msg.relative_alt)))
-    # The last 2 s of the 3 s loiter: the vehicle is holding at the item's point.
+            samples.append((msg.time_boot_ms, "global", (msg.lat, msg.lon, msg.alt)))
+    assert home is not None
+    # The last 2 s of the 3 s loiter: the vehicle is holding at the item's point, whose
+    # altitude is above home (the take-off point), as the global relative frame says.
     t_end = reached[2]
     held = [s for s in samples if t_end - 2000 <= s[0] <= t_end]
     local = [v for _, k, v in held if k == "local"]
     glob = [v for _, k, v in held if k == "global"]
     assert len(local) >= 10 and len(glob) >= 5, (len(local), len(glob))
-    err = max(math.dist(v, (1.1, 0.0, -1.2)) for v in local)
-    print(f"loiter: {len(local)} LOCAL_POSITION_NED samples, max distance from (1.1 N, 0 E, 1.2 up) {err:.3f} m")
+    point = (north * LAT_UNIT_M, 0.0, home.z - 1.2)
+    err = max(math.dist(v, point) for v in local)
+    print(f"loiter: {len(local)} LOCAL_POSITION_NED samples, max distance from {point} {err:.3f} m;",
+          f"home z {home.z:.4f} m; first, last:", local[0], local[-1])
     assert err < 0.05
-    for la, lo, rel_mm in glob:
+    for la, lo, alt_mm in glob:
         assert abs((la - (lat + north)) * LAT_UNIT_M) < 0.05 and abs((lo - lon) * LAT_UNIT_M) < 0.05
-        assert abs(rel_mm - 1200) < 50, rel_mm
+        assert abs(alt_mm - home.altitude - 1200) < 50, (alt_mm, home.altitude)
 
 
 def test_wpl_from_mavwp_round_trips_through_gcs(sitl, tmp_path):
@@ -146,8 +153,7 @@ def test_wpl_from_mavwp_round_trips_through_gcs(sitl, tmp_path):
         (mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, NAN, 0, 0, 0),
     ]
     for seq, (frame, cmd, p1, p2, p3, p4, x, y, z) in enumerate(rows):
-        loader.add(mavlink.MAVLink_mission_item_message(1, 1, seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z,
-                                                        mavlink.MAV_MISSION_TYPE_MISSION))
+        loader.add(mavlink.MAVLink_mission_item_message(1, 1, seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z))
     path = tmp_path / "mission.txt"
     loader.save(str(path))
     assert path.read_text().startswith("QGC WPL 110\n")
@@ -264,9 +270,10 @@ def test_bad_files_are_refused_before_sending_and_the_mission_is_kept(sitl, tmp_
 
 
 def headless(path, tmp_path):
+    # One parameter file for all runs: the first run calibrates, the others reuse it.
     out = subprocess.run(
         [str(BIN / "sim-bridge"), "--mission", str(path), "--speedup", "max",
-         "--params", str(tmp_path / f"{path.name}.params.toml"),
+         "--params", str(tmp_path / "params.toml"),
          "--autopilot-arg=--gcs-bind=udpin:0.0.0.0:18570"],
         capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, (out.stdout, out.stderr[-2000:])

@@ -23,6 +23,14 @@ enum HoldRef {
     Absolute(f64),
 }
 
+fn height_ref(up_m: f64, from_home: bool) -> HoldRef {
+    if from_home {
+        HoldRef::AboveGround(up_m)
+    } else {
+        HoldRef::Absolute(up_m)
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct FlightFigures {
     /// Largest |altitude − hold altitude| during hold (LOITER_TIME) items, m.
@@ -53,12 +61,19 @@ impl FlightRecorder {
         let items = mission.items();
         let hold_refs = (0..items.len())
             .map(|i| {
-                if !matches!(items[i], MissionItem::Hold { .. }) {
-                    return None;
+                let at = match items[i] {
+                    MissionItem::Hold { at, .. } => at,
+                    _ => return None,
+                };
+                // A located hold keeps its own height; one in place, the last item's.
+                if let Some(a) = at {
+                    return Some(height_ref(-a.down_m, a.z_from_home));
                 }
                 items[..i].iter().rev().find_map(|it| match *it {
                     MissionItem::Takeoff { alt_m } => Some(HoldRef::AboveGround(alt_m)),
-                    MissionItem::Waypoint { ned_m, .. } => Some(HoldRef::Absolute(-ned_m.z)),
+                    MissionItem::Waypoint {
+                        ned_m, z_from_home, ..
+                    } => Some(height_ref(-ned_m.z, z_from_home)),
                     _ => None,
                 })
             })

@@ -139,6 +139,7 @@ mod tests {
             MissionItem::Takeoff { alt_m: 1.0 },
             MissionItem::Waypoint {
                 ned_m: [2.0, 1.0, -1.0].into(),
+                z_from_home: false,
                 yaw_rad: None,
                 hold_s: 1.0,
                 acceptance_m: None,

@@ -232,11 +232,13 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
                     }
                     m
                 }
+                // LOCAL_NED has no "above home": such heights go as from the origin.
                 MissionItem::Waypoint {
                     ned_m,
                     yaw_rad,
                     hold_s,
                     acceptance_m,
+                    ..
                 } => {
                     let mut m = item(seq, MavCmd::MAV_CMD_NAV_WAYPOINT, local);
                     m.param1 = hold_s as f32;
@@ -297,6 +299,11 @@ fn item_position(
     }
 }
 
+/// Global frames give altitudes above home (the take-off point), local NED from its origin.
+fn z_from_home(frame: MavFrame) -> bool {
+    frame != MavFrame::MAV_FRAME_LOCAL_NED
+}
+
 /// Where a NAV_LOITER_TIME item holds. x = y = 0 means over the point where the item
 /// starts (MAVLink's "0 = here"), at altitude z; x = y = z = 0 and `MAV_FRAME_MISSION`
 /// mean in place.
@@ -310,12 +317,17 @@ fn loiter_at(
     if m.x == 0 && m.y == 0 {
         // Only the altitude: checks the frame, and needs no home.
         let down_m = item_position(m, Some(&GeoOrigin::ZERO))?.z;
-        return Ok(Some(HoldAt { ne_m: None, down_m }));
+        return Ok(Some(HoldAt {
+            ne_m: None,
+            down_m,
+            z_from_home: z_from_home(m.frame),
+        }));
     }
     let p = item_position(m, home)?;
     Ok(Some(HoldAt {
         ne_m: Some(p.xy()),
         down_m: p.z,
+        z_from_home: z_from_home(m.frame),
     }))
 }
 
@@ -364,6 +376,7 @@ pub fn item_from_mavlink(
             let yaw_rad = m.param4.is_finite().then(|| (m.param4 as f64).to_radians());
             Ok(MissionItem::Waypoint {
                 ned_m,
+                z_from_home: z_from_home(m.frame),
                 yaw_rad,
                 hold_s,
                 acceptance_m,
@@ -463,6 +476,7 @@ mod tests {
             },
             MissionItem::Waypoint {
                 ned_m: Vector3::new(1.0, -2.0, -1.5),
+                z_from_home: false,
                 yaw_rad: Some(0.5),
                 hold_s: 1.0,
                 acceptance_m: Some(0.2),

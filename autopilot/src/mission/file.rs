@@ -8,11 +8,14 @@
 //! kind = "hold"
 //! duration_s = 2.0
 //! # ned_m = [1.0, 0.0, -1.0]   optional: fly there first
-//! # alt_m = 1.0                optional instead: climb or descend to it here first
+//! # alt_m = 1.0                optional instead: climb or descend to it (above home) here
+//! # z_from_home = true         ned_m's down is from home (the take-off point), as the
+//! #                            altitudes of global-frame items are; else from the origin
 //! [[items]]
 //! kind = "waypoint"
 //! ned_m = [1.0, 0.0, -1.0]
 //! yaw_deg = 90.0      # optional
+//! # z_from_home = true   optional, as for hold
 //! [[items]]
 //! kind = "land"
 //! ```
@@ -35,9 +38,13 @@ enum FileItem {
         ned_m: Option<[f64; 3]>,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         alt_m: Option<f64>,
+        #[serde(default, skip_serializing_if = "is_false")]
+        z_from_home: bool,
     },
     Waypoint {
         ned_m: [f64; 3],
+        #[serde(default, skip_serializing_if = "is_false")]
+        z_from_home: bool,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         yaw_deg: Option<f64>,
         #[serde(default, skip_serializing_if = "is_zero")]
@@ -50,6 +57,10 @@ enum FileItem {
 
 fn is_zero(v: &f64) -> bool {
     *v == 0.0
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -112,6 +123,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
                 duration_s,
                 ned_m,
                 alt_m,
+                z_from_home,
             } => {
                 let at = match (ned_m, alt_m) {
                     (Some(_), Some(_)) => {
@@ -123,10 +135,12 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
                     (Some(p), None) => Some(HoldAt {
                         ne_m: Some([p[0], p[1]].into()),
                         down_m: p[2],
+                        z_from_home,
                     }),
                     (None, Some(a)) => Some(HoldAt {
                         ne_m: None,
                         down_m: -a,
+                        z_from_home: true,
                     }),
                     (None, None) => None,
                 };
@@ -134,11 +148,13 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
             }
             FileItem::Waypoint {
                 ned_m,
+                z_from_home,
                 yaw_deg,
                 hold_s,
                 acceptance_m,
             } => MissionItem::Waypoint {
                 ned_m: Vector3::from(ned_m),
+                z_from_home,
                 yaw_rad: yaw_deg.map(f64::to_radians),
                 hold_s,
                 acceptance_m,
@@ -160,18 +176,23 @@ pub fn to_toml(mission: &Mission) -> String {
         .iter()
         .map(|item| match *item {
             MissionItem::Takeoff { alt_m } => FileItem::Takeoff { alt_m },
+            // A height "here" is written above home (the take-off point), which is where
+            // the origin is unless the vehicle took off elsewhere.
             MissionItem::Hold { duration_s, at } => FileItem::Hold {
                 duration_s,
                 ned_m: at.and_then(|a| a.ne_m.map(|ne| [ne.x, ne.y, a.down_m])),
                 alt_m: at.filter(|a| a.ne_m.is_none()).map(|a| -a.down_m),
+                z_from_home: at.is_some_and(|a| a.ne_m.is_some() && a.z_from_home),
             },
             MissionItem::Waypoint {
                 ned_m,
+                z_from_home,
                 yaw_rad,
                 hold_s,
                 acceptance_m,
             } => FileItem::Waypoint {
                 ned_m: ned_m.into(),
+                z_from_home,
                 yaw_deg: yaw_rad.map(f64::to_degrees),
                 hold_s,
                 acceptance_m,

@@ -161,7 +161,8 @@ pub fn write(
 
 /// `items` with their LOCAL_NED positions in MAV_FRAME_GLOBAL_RELATIVE_ALT (degrees ×1e7,
 /// altitude above home), as QGroundControl and MAVProxy plan them. A take-off gets home's
-/// position so a map shows it there; a loiter "here" (x = y = 0) stays here.
+/// position so a map shows it there; a loiter "here" (x = y = 0) stays here. Heights from
+/// the local origin become heights above home: the same for a take-off at the origin.
 pub fn globalize(items: &[MISSION_ITEM_INT_DATA], home: &GeoOrigin) -> Vec<MISSION_ITEM_INT_DATA> {
     items
         .iter()
@@ -458,6 +459,7 @@ mod tests {
             MissionItem::Takeoff { alt_m: 1.0 },
             MissionItem::Waypoint {
                 ned_m: nalgebra::Vector3::new(3.0, -2.0, -1.5),
+                z_from_home: false,
                 yaw_rad: None,
                 hold_s: 0.0,
                 acceptance_m: None,
@@ -467,6 +469,7 @@ mod tests {
                 at: Some(HoldAt {
                     ne_m: None,
                     down_m: -1.2,
+                    z_from_home: false,
                 }),
             },
             MissionItem::Land,

@@ -18,15 +18,20 @@ use nalgebra::{Vector2, Vector3};
 pub struct HoldAt {
     /// North, east of home, m; `None` holds over the point where the item starts.
     pub ne_m: Option<Vector2<f64>>,
-    /// Down of home, m (negative above it).
+    /// Down, m (negative above): of home when `z_from_home`, else of the local origin.
     pub down_m: f64,
+    /// `down_m` is measured from home, the take-off point, as the altitudes of
+    /// MAV_FRAME_GLOBAL_RELATIVE_ALT are; else from the local frame's origin (LOCAL_NED).
+    pub z_from_home: bool,
 }
 
 impl HoldAt {
-    /// The point to hold at, for a vehicle whose setpoint is `from_ned_m`.
-    pub fn resolve(&self, from_ned_m: &Vector3<f64>) -> Vector3<f64> {
+    /// The point to hold at, for a vehicle whose setpoint is `from_ned_m`, with home
+    /// (the take-off point) at `home_ned_m`.
+    pub fn resolve(&self, from_ned_m: &Vector3<f64>, home_ned_m: &Vector3<f64>) -> Vector3<f64> {
         let ne = self.ne_m.unwrap_or(from_ned_m.xy());
-        Vector3::new(ne.x, ne.y, self.down_m)
+        let base = if self.z_from_home { home_ned_m.z } else { 0.0 };
+        Vector3::new(ne.x, ne.y, base + self.down_m)
     }
 }
 
@@ -38,9 +43,11 @@ pub enum MissionItem {
     /// Hold for `duration_s` (MAV_CMD_NAV_LOITER_TIME): where the vehicle is, or, with
     /// `at`, at that point once it has flown there.
     Hold { duration_s: f64, at: Option<HoldAt> },
-    /// Fly to `ned_m` (z is down), turn to `yaw_rad` if given, wait `hold_s` once there.
+    /// Fly to `ned_m` (z is down; of home when `z_from_home`, else of the local origin),
+    /// turn to `yaw_rad` if given, wait `hold_s` once there.
     Waypoint {
         ned_m: Vector3<f64>,
+        z_from_home: bool,
         yaw_rad: Option<f64>,
         hold_s: f64,
         acceptance_m: Option<f64>,
@@ -112,6 +119,7 @@ impl Mission {
                     yaw_rad,
                     hold_s,
                     acceptance_m,
+                    ..
                 } => {
                     if !ned_m.iter().all(|v| v.is_finite()) || ned_m.norm() > 1000.0 {
                         return bad("waypoint must be finite and within 1000 m of home");
@@ -361,7 +369,7 @@ impl MissionRunner {
                 Phase::Moving(leg(to, self.cfg.climb_speed_m_s, from.yaw_rad))
             }
             MissionItem::Hold { at: Some(at), .. } => {
-                let to = at.resolve(&from.pos_ned_m);
+                let to = at.resolve(&from.pos_ned_m, &self.home_ned_m);
                 let horizontal = (to - from.pos_ned_m).xy().norm();
                 let vertical = (to.z - from.pos_ned_m.z).abs();
                 Phase::Moving(leg(to, self.leg_speed(horizontal, vertical), from.yaw_rad))
@@ -373,7 +381,14 @@ impl MissionRunner {
                 target: PositionTarget::hold(from.pos_ned_m, from.yaw_rad),
                 until_us: now_us + (duration_s * 1e6) as u64,
             },
-            MissionItem::Waypoint { ned_m, yaw_rad, .. } => {
+            MissionItem::Waypoint {
+                ned_m,
+                yaw_rad,
+                z_from_home,
+                ..
+            } => {
+                let base = if z_from_home { self.home_ned_m.z } else { 0.0 };
+                let ned_m = Vector3::new(ned_m.x, ned_m.y, base + ned_m.z);
                 let horizontal = (ned_m - from.pos_ned_m).xy().norm();
                 let vertical = (ned_m.z - from.pos_ned_m.z).abs();
                 let speed = self.leg_speed(horizontal, vertical);
@@ -559,6 +574,7 @@ mod tests {
     fn waypoint_turns_yaw_and_waits_for_acceptance() {
         let m = Mission::new(vec![MissionItem::Waypoint {
             ned_m: Vector3::new(1.0, 0.0, -1.0),
+            z_from_home: false,
             yaw_rad: Some(std::f64::consts::FRAC_PI_2),
             hold_s: 0.0,
             acceptance_m: Some(0.1),
@@ -582,6 +598,7 @@ mod tests {
         let at = HoldAt {
             ne_m: Some(Vector2::new(1.1, 0.0)),
             down_m: -1.2,
+            z_from_home: false,
         };
         let m = Mission::new(vec![
             MissionItem::Takeoff { alt_m: 0.5 },
@@ -594,12 +611,16 @@ mod tests {
                 at: Some(HoldAt {
                     ne_m: None,
                     down_m: -0.8,
+                    z_from_home: true,
                 }),
             },
         ])
         .unwrap();
+        // The take-off point is 5 cm below the local origin.
+        let home = Vector3::new(0.0, 0.0, 0.05);
         let mut nav = ground();
-        let mut r = MissionRunner::start(m, cfg(), &nav, Vector3::zeros(), 0);
+        nav.pos_ned_m = home;
+        let mut r = MissionRunner::start(m, cfg(), &nav, home, 0);
         let (mut t, mut reached) = (0u64, vec![]);
         let mut arrived_at = None;
         while t < 30_000_000 {
@@ -624,10 +645,15 @@ mod tests {
         let held_s = (t1 - arrived_at.unwrap()) as f64 * 1e-6;
         assert!((held_s - 2.0).abs() < 0.011, "{held_s}");
         // Item 2 descends straight down to 0.8 m above home, over the same point.
-        assert!((reached[2].2 - Vector3::new(1.1, 0.0, -0.8)).norm() < 1e-9);
+        assert!(
+            (reached[2].2 - Vector3::new(1.1, 0.0, -0.75)).norm() < 1e-9,
+            "{}",
+            reached[2].2
+        );
         let far = HoldAt {
             ne_m: Some(Vector2::new(2000.0, 0.0)),
             down_m: -1.0,
+            z_from_home: false,
         };
         assert!(matches!(
             Mission::new(vec![MissionItem::Hold {
@@ -651,6 +677,7 @@ mod tests {
         );
         let below = MissionItem::Waypoint {
             ned_m: Vector3::new(0.0, 0.0, 1.0),
+            z_from_home: false,
             yaw_rad: None,
             hold_s: 0.0,
             acceptance_m: None,

@@ -1,6 +1,8 @@
 //! The one-line text form of a mission item, for the mission editor's prompt:
-//! `takeoff ALT_M` · `hold S [at N E D | alt ALT_M]` · `waypoint N E D [yaw DEG] [hold S] [acc M]` · `land`
-//! (N, E, D in metres, NED: D is negative above the ground).
+//! `takeoff ALT_M` · `hold S [at N E D [home] | alt ALT_M]` ·
+//! `waypoint N E D [yaw DEG] [hold S] [acc M] [home]` · `land`
+//! (N, E, D in metres, NED: D is negative above the ground; `home` measures D from the
+//! take-off point, as global-frame altitudes are, instead of the local origin).
 
 use autopilot::mission::{HoldAt, Mission, MissionError, MissionItem};
 
@@ -32,14 +34,21 @@ pub fn parse_item(text: &str) -> Result<MissionItem, String> {
                     let n = num(toks.next(), "north")?;
                     let e = num(toks.next(), "east")?;
                     let d = num(toks.next(), "down")?;
+                    let z_from_home = match toks.next() {
+                        None => false,
+                        Some("home") => true,
+                        Some(other) => return Err(format!("unexpected '{other}' (home)")),
+                    };
                     Some(HoldAt {
                         ne_m: Some([n, e].into()),
                         down_m: d,
+                        z_from_home,
                     })
                 }
                 Some("alt") => Some(HoldAt {
                     ne_m: None,
                     down_m: -num(toks.next(), "altitude")?,
+                    z_from_home: true,
                 }),
                 Some(other) => {
                     return Err(format!("unknown hold option '{other}' (at N E D, alt A)"))
@@ -53,20 +62,23 @@ pub fn parse_item(text: &str) -> Result<MissionItem, String> {
             let e = num(toks.next(), "east")?;
             let d = num(toks.next(), "down")?;
             let (mut yaw_rad, mut hold_s, mut acceptance_m) = (None, 0.0, None);
+            let mut z_from_home = false;
             while let Some(key) = toks.next() {
                 match key {
+                    "home" => z_from_home = true,
                     "yaw" => yaw_rad = Some(num(toks.next(), "yaw")?.to_radians()),
                     "hold" => hold_s = num(toks.next(), "hold")?,
                     "acc" => acceptance_m = Some(num(toks.next(), "acceptance")?),
                     other => {
                         return Err(format!(
-                            "unknown waypoint option '{other}' (yaw, hold, acc)"
+                            "unknown waypoint option '{other}' (yaw, hold, acc, home)"
                         ))
                     }
                 }
             }
             MissionItem::Waypoint {
                 ned_m: [n, e, d].into(),
+                z_from_home,
                 yaw_rad,
                 hold_s,
                 acceptance_m,
@@ -96,17 +108,29 @@ pub fn format_item(item: &MissionItem) -> String {
             Some(HoldAt {
                 ne_m: Some(ne),
                 down_m,
-            }) => format!("hold {duration_s} at {} {} {down_m}", ne.x, ne.y),
-            Some(HoldAt { ne_m: None, down_m }) => format!("hold {duration_s} alt {}", -down_m),
+                z_from_home,
+            }) => format!(
+                "hold {duration_s} at {} {} {down_m}{}",
+                ne.x,
+                ne.y,
+                if z_from_home { " home" } else { "" }
+            ),
+            Some(HoldAt {
+                ne_m: None, down_m, ..
+            }) => format!("hold {duration_s} alt {}", -down_m),
         },
         MissionItem::Land => "land".into(),
         MissionItem::Waypoint {
             ned_m,
+            z_from_home,
             yaw_rad,
             hold_s,
             acceptance_m,
         } => {
             let mut s = format!("waypoint {} {} {}", ned_m.x, ned_m.y, ned_m.z);
+            if z_from_home {
+                s.push_str(" home");
+            }
             if let Some(y) = yaw_rad {
                 s.push_str(&format!(" yaw {}", (y.to_degrees() * 1e6).round() / 1e6));
             }
@@ -130,11 +154,14 @@ pub fn describe(item: &MissionItem) -> String {
             Some(HoldAt {
                 ne_m: Some(ne),
                 down_m,
+                ..
             }) => format!(
                 "hold {duration_s:.1} s at N {:.2} E {:.2} alt {:.2} m",
                 ne.x, ne.y, -down_m
             ),
-            Some(HoldAt { ne_m: None, down_m }) => {
+            Some(HoldAt {
+                ne_m: None, down_m, ..
+            }) => {
                 format!("hold {duration_s:.1} s at alt {:.2} m", -down_m)
             }
         },
