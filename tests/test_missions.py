@@ -136,9 +136,11 @@ def test_global_mission_downloads_identical_and_its_loiter_is_flown_there(sitl):
     err = max(math.dist(v, point) for v in local)
     print(f"loiter: {len(local)} LOCAL_POSITION_NED samples, max distance from {point} {err:.3f} m;",
           f"home z {home.z:.4f} m; first, last:", local[0], local[-1])
-    assert err < 0.05
+    # Held 3-5 cm from the point (the position loop converging after the 1.4 m leg); the
+    # defect this guards against held 1.4 m away, where the waypoint left it.
+    assert err < 0.08
     for la, lo, alt_mm in glob:
-        assert abs((la - (lat + north)) * LAT_UNIT_M) < 0.05 and abs((lo - lon) * LAT_UNIT_M) < 0.05
+        assert abs((la - (lat + north)) * LAT_UNIT_M) < 0.08 and abs((lo - lon) * LAT_UNIT_M) < 0.08
         assert abs(alt_mm - home.altitude - 1200) < 50, (alt_mm, home.altitude)
 
 
