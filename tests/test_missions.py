@@ -10,6 +10,8 @@ import re
 import struct
 import subprocess
 
+import pytest
+
 from pymavlink import mavwp
 
 from mav import arm, command, connect, mavlink, recv
@@ -21,6 +23,21 @@ HOME_LAT, HOME_LON, HOME_ALT = 47.397742, 8.545594, 488.0
 NAN = float("nan")
 # pymavlink takes the second GCS port (14580 -> 14540); gcs uses the first (14550).
 PYMAVLINK = "udpin:0.0.0.0:14540"
+
+
+@pytest.fixture
+def pym():
+    """pymavlink on the second GCS port, closed after the test so the port is free again."""
+    conns = []
+
+    def open_():
+        m = connect(PYMAVLINK)
+        conns.append(m)
+        return m
+
+    yield open_
+    for m in conns:
+        m.close()
 
 
 def gcs(*args, timeout=60):
@@ -87,9 +104,9 @@ def item(seq, frame, command, p=(0, 0, 0, 0), x=0, y=0, z=0.0):
 LAT_UNIT_M = 6_371_000.0 * math.radians(1e-7)
 
 
-def test_global_mission_downloads_identical_and_its_loiter_is_flown_there(sitl):
+def test_global_mission_downloads_identical_and_its_loiter_is_flown_there(sitl, pym):
     sitl(speedup="10")
-    m = connect(PYMAVLINK)
+    m = pym()
     rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     lat, lon = round(HOME_LAT * 1e7), round(HOME_LON * 1e7)
     north = round(1.1 / LAT_UNIT_M)  # the loiter point, 1.1 m north of home
@@ -144,7 +161,7 @@ def test_global_mission_downloads_identical_and_its_loiter_is_flown_there(sitl):
         assert abs(alt_mm - home.altitude - 1200) < 50, (alt_mm, home.altitude)
 
 
-def test_wpl_from_mavwp_round_trips_through_gcs(sitl, tmp_path):
+def test_wpl_from_mavwp_round_trips_through_gcs(sitl, pym, tmp_path):
     sitl(speedup="10")
     loader = mavwp.MAVWPLoader(target_system=1, target_component=1)
     rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
@@ -162,7 +179,7 @@ def test_wpl_from_mavwp_round_trips_through_gcs(sitl, tmp_path):
 
     out = gcs("mission", "upload", str(path))
     assert out.returncode == 0 and "QGC WPL 110" in out.stdout, out
-    m = connect(PYMAVLINK)
+    m = pym()
     got = download_int(m)
     # The file as mavwp reads it back, item by item.
     back = mavwp.MAVWPLoader()
@@ -192,7 +209,7 @@ QGC_MISSION_KEYS = {"version", "firmwareType", "items", "plannedHomePosition"}
 QGC_ITEM_KEYS = {"type", "command", "frame", "params", "autoContinue", "doJumpId"}
 
 
-def test_plan_round_trips_and_download_writes_what_qgc_reads(sitl, tmp_path):
+def test_plan_round_trips_and_download_writes_what_qgc_reads(sitl, pym, tmp_path):
     sitl(speedup="10")
     plan = json.loads((ROOT / "missions" / "seed-hover.plan").read_text())
     items = plan["mission"]["items"]
@@ -206,7 +223,7 @@ def test_plan_round_trips_and_download_writes_what_qgc_reads(sitl, tmp_path):
     out = gcs("mission", "upload", str(path))
     assert out.returncode == 0 and "QGC plan" in out.stdout, out
 
-    m = connect(PYMAVLINK)
+    m = pym()
     got = download_int(m)
     assert len(got) == len(items)
     for it, g in zip(items, got):
@@ -235,7 +252,7 @@ def test_plan_round_trips_and_download_writes_what_qgc_reads(sitl, tmp_path):
             assert (u is None and v is None) or same(u, v) or abs(u - v) < 1e-9, (a, b)
 
 
-def test_bad_files_are_refused_before_sending_and_the_mission_is_kept(sitl, tmp_path):
+def test_bad_files_are_refused_before_sending_and_the_mission_is_kept(sitl, pym, tmp_path):
     sitl(speedup="10")
     seed = ROOT / "missions" / "seed-hover.waypoints"
     assert gcs("mission", "upload", str(seed)).returncode == 0
@@ -266,7 +283,7 @@ def test_bad_files_are_refused_before_sending_and_the_mission_is_kept(sitl, tmp_
         out = gcs("mission", "upload", str(path), "--wait", "5")
         assert out.returncode == 1, (name, out)
         assert message in out.stdout + out.stderr, (name, message, out.stdout, out.stderr)
-    m = connect(PYMAVLINK)
+    m = pym()
     got = download_int(m)
     assert [g.command for g in got] == [22, 19, 21] and got[1].param1 == 2.0
 
