@@ -227,7 +227,7 @@ async fn mission_upload_of_the_seed_mission_and_download_back() {
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert_eq!(
         r.stdout.trim(),
-        "uploaded 3 items from ../missions/seed-hover.toml"
+        "uploaded 3 items from ../missions/seed-hover.toml (TOML)"
     );
     let seed =
         autopilot::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
