@@ -1,7 +1,8 @@
 //! The ground station: a ratatui TUI (`app`) and scriptable subcommands (`cli`) over the
 //! same pure pieces: `vehicle` (what we know of the vehicle), `services` (command, mission
-//! and parameter protocols as state machines), `tlog` (logs) and `fly` (flight figures).
-//! `link`, `session`, `sitl`, `signals` and `app::runtime` are the only parts that touch sockets,
+//! and parameter protocols as state machines), `tlog` (logs), `fly` (flight figures) and
+//! `mission_files` (TOML, .plan, WPL 110). `link`, `session`, `sitl`, `signals` and
+//! `app::runtime` are the only parts that touch sockets,
 //! processes and clocks.
 
 pub mod app;
@@ -9,6 +10,7 @@ pub mod cli;
 pub mod fly;
 pub mod json;
 pub mod link;
+pub mod mission_files;
 pub mod services;
 pub mod session;
 pub mod signals;

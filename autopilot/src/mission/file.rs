@@ -7,17 +7,22 @@
 //! [[items]]
 //! kind = "hold"
 //! duration_s = 2.0
+//! # ned_m = [1.0, 0.0, -1.0]   optional: fly there first
+//! # alt_m = 1.0                optional instead: climb or descend to it (above home) here
+//! # z_from_home = true         ned_m's down is from home (the take-off point), as the
+//! #                            altitudes of global-frame items are; else from the origin
 //! [[items]]
 //! kind = "waypoint"
 //! ned_m = [1.0, 0.0, -1.0]
 //! yaw_deg = 90.0      # optional
+//! # z_from_home = true   optional, as for hold
 //! [[items]]
 //! kind = "land"
 //! ```
 //!
 //! Errors name the line of the offending item and the problem.
 
-use super::{Mission, MissionError, MissionItem};
+use super::{HoldAt, Mission, MissionError, MissionItem};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -29,9 +34,17 @@ enum FileItem {
     },
     Hold {
         duration_s: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        ned_m: Option<[f64; 3]>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        alt_m: Option<f64>,
+        #[serde(default, skip_serializing_if = "is_false")]
+        z_from_home: bool,
     },
     Waypoint {
         ned_m: [f64; 3],
+        #[serde(default, skip_serializing_if = "is_false")]
+        z_from_home: bool,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         yaw_deg: Option<f64>,
         #[serde(default, skip_serializing_if = "is_zero")]
@@ -46,23 +59,42 @@ fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
 
+fn is_false(v: &bool) -> bool {
+    !*v
+}
+
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FileMission {
     items: Vec<FileItem>,
 }
 
+/// A refused mission file: where (file, line or JSON path) and why.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("{origin}:{line}: {message}")]
+#[error("{}", self.describe())]
 pub struct MissionFileError {
     pub origin: String,
     /// 1-based line, 0 when unknown.
     pub line: usize,
+    /// JSON path (`mission.items[2].command`), empty when the line says where.
+    pub path: String,
     pub message: String,
 }
 
+impl MissionFileError {
+    fn describe(&self) -> String {
+        if self.line > 0 {
+            format!("{}:{}: {}", self.origin, self.line, self.message)
+        } else if !self.path.is_empty() {
+            format!("{}: {}: {}", self.origin, self.path, self.message)
+        } else {
+            format!("{}: {}", self.origin, self.message)
+        }
+    }
+}
+
 /// Line of the `index`-th `[[items]]` header, 1-based.
-fn item_line(text: &str, index: usize) -> usize {
+pub(crate) fn item_line(text: &str, index: usize) -> usize {
     text.lines()
         .enumerate()
         .filter(|(_, l)| l.trim_start().starts_with("[[items]]"))
@@ -74,6 +106,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
     let err = |line: usize, message: String| MissionFileError {
         origin: origin.to_string(),
         line,
+        path: String::new(),
         message,
     };
     let file: FileMission = toml::from_str(text).map_err(|e| {
@@ -82,26 +115,53 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
         });
         err(line, e.message().to_string())
     })?;
-    let items = file
-        .items
-        .into_iter()
-        .map(|item| match item {
+    let mut items = Vec::with_capacity(file.items.len());
+    for (index, item) in file.items.into_iter().enumerate() {
+        items.push(match item {
             FileItem::Takeoff { alt_m } => MissionItem::Takeoff { alt_m },
-            FileItem::Hold { duration_s } => MissionItem::Hold { duration_s },
+            FileItem::Hold {
+                duration_s,
+                ned_m,
+                alt_m,
+                z_from_home,
+            } => {
+                let at = match (ned_m, alt_m) {
+                    (Some(_), Some(_)) => {
+                        return Err(err(
+                            item_line(text, index),
+                            format!("item {index}: a hold takes ned_m or alt_m, not both"),
+                        ))
+                    }
+                    (Some(p), None) => Some(HoldAt {
+                        ne_m: Some([p[0], p[1]].into()),
+                        down_m: p[2],
+                        z_from_home,
+                    }),
+                    (None, Some(a)) => Some(HoldAt {
+                        ne_m: None,
+                        down_m: -a,
+                        z_from_home: true,
+                    }),
+                    (None, None) => None,
+                };
+                MissionItem::Hold { duration_s, at }
+            }
             FileItem::Waypoint {
                 ned_m,
+                z_from_home,
                 yaw_deg,
                 hold_s,
                 acceptance_m,
             } => MissionItem::Waypoint {
                 ned_m: Vector3::from(ned_m),
+                z_from_home,
                 yaw_rad: yaw_deg.map(f64::to_radians),
                 hold_s,
                 acceptance_m,
             },
             FileItem::Land => MissionItem::Land,
-        })
-        .collect();
+        });
+    }
     Mission::new(items).map_err(|e| match e {
         MissionError::BadItem { index, why } => {
             err(item_line(text, index), format!("item {index}: {why}"))
@@ -116,14 +176,23 @@ pub fn to_toml(mission: &Mission) -> String {
         .iter()
         .map(|item| match *item {
             MissionItem::Takeoff { alt_m } => FileItem::Takeoff { alt_m },
-            MissionItem::Hold { duration_s } => FileItem::Hold { duration_s },
+            // A height "here" is written above home (the take-off point), which is where
+            // the origin is unless the vehicle took off elsewhere.
+            MissionItem::Hold { duration_s, at } => FileItem::Hold {
+                duration_s,
+                ned_m: at.and_then(|a| a.ne_m.map(|ne| [ne.x, ne.y, a.down_m])),
+                alt_m: at.filter(|a| a.ne_m.is_none()).map(|a| -a.down_m),
+                z_from_home: at.is_some_and(|a| a.ne_m.is_some() && a.z_from_home),
+            },
             MissionItem::Waypoint {
                 ned_m,
+                z_from_home,
                 yaw_rad,
                 hold_s,
                 acceptance_m,
             } => FileItem::Waypoint {
                 ned_m: ned_m.into(),
+                z_from_home,
                 yaw_deg: yaw_rad.map(f64::to_degrees),
                 hold_s,
                 acceptance_m,
@@ -147,7 +216,10 @@ mod tests {
             m.items(),
             &[
                 MissionItem::Takeoff { alt_m: 0.4 },
-                MissionItem::Hold { duration_s: 2.0 },
+                MissionItem::Hold {
+                    duration_s: 2.0,
+                    at: None
+                },
                 MissionItem::Land
             ]
         );

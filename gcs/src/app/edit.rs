@@ -1,10 +1,13 @@
 //! The one-line text form of a mission item, for the mission editor's prompt:
-//! `takeoff ALT_M` · `hold S` · `waypoint N E D [yaw DEG] [hold S] [acc M]` · `land`
-//! (N, E, D in metres, NED: D is negative above the ground).
+//! `takeoff ALT_M` · `hold S [at N E D [home] | alt ALT_M]` ·
+//! `waypoint N E D [yaw DEG] [hold S] [acc M] [home]` · `land`
+//! (N, E, D in metres, NED: D is negative above the ground; `home` measures D from the
+//! take-off point, as global-frame altitudes are, instead of the local origin).
 
-use autopilot::mission::{Mission, MissionError, MissionItem};
+use autopilot::mission::{HoldAt, Mission, MissionError, MissionItem};
 
-pub const HINT: &str = "takeoff 0.4 | hold 2 | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land";
+pub const HINT: &str =
+    "takeoff 0.4 | hold 2 [at 1 0 -1 | alt 1] | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land";
 
 fn num(tok: Option<&str>, what: &str) -> Result<f64, String> {
     let t = tok.ok_or_else(|| format!("{what} is missing"))?;
@@ -23,29 +26,59 @@ pub fn parse_item(text: &str) -> Result<MissionItem, String> {
         "takeoff" | "t" => MissionItem::Takeoff {
             alt_m: num(toks.next(), "altitude")?,
         },
-        "hold" | "h" => MissionItem::Hold {
-            duration_s: num(toks.next(), "duration")?,
-        },
+        "hold" | "h" => {
+            let duration_s = num(toks.next(), "duration")?;
+            let at = match toks.next() {
+                None => None,
+                Some("at") => {
+                    let n = num(toks.next(), "north")?;
+                    let e = num(toks.next(), "east")?;
+                    let d = num(toks.next(), "down")?;
+                    let z_from_home = match toks.next() {
+                        None => false,
+                        Some("home") => true,
+                        Some(other) => return Err(format!("unexpected '{other}' (home)")),
+                    };
+                    Some(HoldAt {
+                        ne_m: Some([n, e].into()),
+                        down_m: d,
+                        z_from_home,
+                    })
+                }
+                Some("alt") => Some(HoldAt {
+                    ne_m: None,
+                    down_m: -num(toks.next(), "altitude")?,
+                    z_from_home: true,
+                }),
+                Some(other) => {
+                    return Err(format!("unknown hold option '{other}' (at N E D, alt A)"))
+                }
+            };
+            MissionItem::Hold { duration_s, at }
+        }
         "land" | "l" => MissionItem::Land,
         "waypoint" | "wp" | "w" => {
             let n = num(toks.next(), "north")?;
             let e = num(toks.next(), "east")?;
             let d = num(toks.next(), "down")?;
             let (mut yaw_rad, mut hold_s, mut acceptance_m) = (None, 0.0, None);
+            let mut z_from_home = false;
             while let Some(key) = toks.next() {
                 match key {
+                    "home" => z_from_home = true,
                     "yaw" => yaw_rad = Some(num(toks.next(), "yaw")?.to_radians()),
                     "hold" => hold_s = num(toks.next(), "hold")?,
                     "acc" => acceptance_m = Some(num(toks.next(), "acceptance")?),
                     other => {
                         return Err(format!(
-                            "unknown waypoint option '{other}' (yaw, hold, acc)"
+                            "unknown waypoint option '{other}' (yaw, hold, acc, home)"
                         ))
                     }
                 }
             }
             MissionItem::Waypoint {
                 ned_m: [n, e, d].into(),
+                z_from_home,
                 yaw_rad,
                 hold_s,
                 acceptance_m,
@@ -70,15 +103,34 @@ pub fn parse_item(text: &str) -> Result<MissionItem, String> {
 pub fn format_item(item: &MissionItem) -> String {
     match *item {
         MissionItem::Takeoff { alt_m } => format!("takeoff {alt_m}"),
-        MissionItem::Hold { duration_s } => format!("hold {duration_s}"),
+        MissionItem::Hold { duration_s, at } => match at {
+            None => format!("hold {duration_s}"),
+            Some(HoldAt {
+                ne_m: Some(ne),
+                down_m,
+                z_from_home,
+            }) => format!(
+                "hold {duration_s} at {} {} {down_m}{}",
+                ne.x,
+                ne.y,
+                if z_from_home { " home" } else { "" }
+            ),
+            Some(HoldAt {
+                ne_m: None, down_m, ..
+            }) => format!("hold {duration_s} alt {}", -down_m),
+        },
         MissionItem::Land => "land".into(),
         MissionItem::Waypoint {
             ned_m,
+            z_from_home,
             yaw_rad,
             hold_s,
             acceptance_m,
         } => {
             let mut s = format!("waypoint {} {} {}", ned_m.x, ned_m.y, ned_m.z);
+            if z_from_home {
+                s.push_str(" home");
+            }
             if let Some(y) = yaw_rad {
                 s.push_str(&format!(" yaw {}", (y.to_degrees() * 1e6).round() / 1e6));
             }
@@ -97,7 +149,22 @@ pub fn format_item(item: &MissionItem) -> String {
 pub fn describe(item: &MissionItem) -> String {
     match *item {
         MissionItem::Takeoff { alt_m } => format!("take off to {alt_m:.2} m"),
-        MissionItem::Hold { duration_s } => format!("hold {duration_s:.1} s"),
+        MissionItem::Hold { duration_s, at } => match at {
+            None => format!("hold {duration_s:.1} s"),
+            Some(HoldAt {
+                ne_m: Some(ne),
+                down_m,
+                ..
+            }) => format!(
+                "hold {duration_s:.1} s at N {:.2} E {:.2} alt {:.2} m",
+                ne.x, ne.y, -down_m
+            ),
+            Some(HoldAt {
+                ne_m: None, down_m, ..
+            }) => {
+                format!("hold {duration_s:.1} s at alt {:.2} m", -down_m)
+            }
+        },
         MissionItem::Land => "land".into(),
         MissionItem::Waypoint {
             ned_m,
