@@ -107,6 +107,7 @@ pub static TABLE: &[ParamDef] = &[
     real("EKF_BIAS_NOISE", 0.00003, 0.0, 0.1, "rad/s/√s", "EKF gyro-bias random walk."),
     real("EKF_TILT_NOISE", 0.02, 0.0001, 10.0, "rad·√s", "EKF noise density of the tilt measured by the filtered accelerometer (FQA elevation and roll): ~0.01 rad of residual motion correlated over ~2 s."),
     real("EKF_HEAD_NOISE", 0.5, 0.0001, 10.0, "rad·√s", "EKF noise density of the heading measured by the magnetometer (FQA azimuth): indoor field errors of ~3° that persist for ~30 s."),
+    real("EKF_HEAD_REST", 0.1, 0.0001, 10.0, "rad·√s", "EKF heading noise density of the magnetometer at rest, when the tilt is exact and the field does not change: a 3° error of the heading carried out of motion is taken out in ~5 s."),
     real("EKF_ACC_TAU", 2.0, 0.0, 30.0, "s", "Time constant of the accelerometer low-pass in the gyro-propagated frame, which averages out external acceleration; 0 disables it."),
     real("EKF_ACC_GATE", 1.0, 0.05, 20.0, "m/s²", "EKF skips the tilt update while the filtered specific force departs from g by more than this."),
     real("EKF_MAG_NORM_TOL", 0.1, 0.01, 1.0, "1", "EKF skips the heading update while the field norm departs from its reference by more than this fraction."),

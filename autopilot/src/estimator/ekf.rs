@@ -74,6 +74,12 @@ const MAG_NEW_FIELD_S: f64 = 20.0;
 const MAG_FIRST_FIELD_S: f64 = 5.0;
 /// Time constant with which the provisional reference follows the field, s.
 const MAG_FIRST_REF_TAU_S: f64 = 1.0;
+/// A candidate field gathers time only while the body turns faster than this, rad/s (20°/s,
+/// VQF's magNewMinGyr): a magnet carried along keeps norm and dip fixed until the body turns.
+const MAG_NEW_MIN_RATE_RAD_S: f64 = 0.349;
+/// Direction error of an indoor field at one spot, rad (3°): at rest the same error is read
+/// again and again, so no amount of averaging makes heading surer than this.
+const MAG_FIELD_SIGMA_RAD: f64 = 0.052;
 /// Heading is not updated while the tilt is less certain than this, rad (3°).
 const HEADING_MAX_TILT_SIGMA_RAD: f64 = 0.052;
 /// Time constant of the heading divergence guard's average, s.
@@ -103,8 +109,12 @@ pub struct AttitudeEstimatorConfig {
     pub bias_noise: f64,
     /// Tilt measurement noise density of the filtered accelerometer, rad·√s (EKF_TILT_NOISE).
     pub tilt_noise: f64,
-    /// Heading measurement noise density of the magnetometer, rad·√s (EKF_HEAD_NOISE).
+    /// Heading measurement noise density of the magnetometer in motion, rad·√s
+    /// (EKF_HEAD_NOISE).
     pub heading_noise: f64,
+    /// ... and at rest, rad·√s (EKF_HEAD_REST): the tilt is then exact and the field does
+    /// not change, so heading follows the magnetometer faster.
+    pub heading_noise_rest: f64,
     /// Time constant of the accelerometer low-pass in the gyro-propagated frame that averages
     /// out external acceleration, s (EKF_ACC_TAU); 0 disables it.
     pub acc_tau_s: f64,
@@ -139,6 +149,7 @@ impl AttitudeEstimatorConfig {
             bias_noise: p.get("EKF_BIAS_NOISE"),
             tilt_noise: p.get("EKF_TILT_NOISE"),
             heading_noise: p.get("EKF_HEAD_NOISE"),
+            heading_noise_rest: p.get("EKF_HEAD_REST"),
             acc_tau_s: p.get("EKF_ACC_TAU"),
             acc_gate_m_s2: p.get("EKF_ACC_GATE"),
             mag_norm_tol: p.get("EKF_MAG_NORM_TOL"),
@@ -243,6 +254,7 @@ impl RestDetector {
         gyro: &Vector3<f64>,
         accel: &Vector3<f64>,
         bias: &Vector3<f64>,
+        bias_tol_rad_s: f64,
         dt_s: f64,
         cfg: &AttitudeEstimatorConfig,
     ) -> bool {
@@ -251,7 +263,7 @@ impl RestDetector {
         self.gyro_var
             .update((gyro - gm).component_mul(&(gyro - gm)), dt_s);
         let still = (gyro - gm).norm() < cfg.rest_gyro_rad_s
-            && (gm - bias).norm() < cfg.rest_gyro_rad_s
+            && (gm - bias).norm() < bias_tol_rad_s
             && gm.amax() < MAX_BIAS_RAD_S
             && (accel - am).norm() < cfg.rest_accel_m_s2;
         self.rest_s = if still { self.rest_s + dt_s } else { 0.0 };
@@ -293,8 +305,15 @@ impl MagMonitor {
         }
     }
 
-    /// Feeds the field in NED (levelled by the current tilt); returns true if it is usable.
-    fn update(&mut self, m_ned: &Vector3<f64>, dt_s: f64, cfg: &AttitudeEstimatorConfig) -> bool {
+    /// Feeds the field in NED (levelled by the current tilt) and the body rate (rad/s);
+    /// returns true if the field is usable.
+    fn update(
+        &mut self,
+        m_ned: &Vector3<f64>,
+        dt_s: f64,
+        rate_rad_s: f64,
+        cfg: &AttitudeEstimatorConfig,
+    ) -> bool {
         let n = m_ned.norm();
         if n.is_nan() || n <= 0.0 {
             return false;
@@ -343,7 +362,10 @@ impl MagMonitor {
             self.candidate_dip_rad = dip_now;
             self.candidate_s = dt_s;
         } else {
-            self.candidate_s += dt_s;
+            // Only turning proves the field is the place's and not a magnet carried along.
+            if rate_rad_s >= MAG_NEW_MIN_RATE_RAD_S {
+                self.candidate_s += dt_s;
+            }
             if self.candidate_s >= MAG_NEW_FIELD_S {
                 self.ref_norm = Some(self.candidate_norm);
                 self.ref_dip_rad = self.candidate_dip_rad;
@@ -556,6 +578,22 @@ impl AttitudeEstimator {
         let mut dx_att = Vector3::zeros();
         let mut dx_bias = Vector3::zeros();
 
+        // Rest first: it sets how far the magnetometer is trusted.
+        self.at_rest = false;
+        if gyro_ok && accel_ok && dt > 0.0 {
+            // The bias test allows for the bias's own uncertainty, so a bias larger than the
+            // rest threshold can still be found at the first rest.
+            let bias_tol = self.cfg.rest_gyro_rad_s + 3.0 * self.bias_sigma_rad_s().amax();
+            self.at_rest = self.rest.update(
+                &imu.gyro_rad_s,
+                &imu.accel_m_s2,
+                &self.bias,
+                bias_tol,
+                dt,
+                &self.cfg,
+            );
+        }
+
         // Tilt: the FQA's down axis, mapped by the prediction, should be NED down.
         self.tilt_used = false;
         if let Some(a) = accel {
@@ -591,7 +629,9 @@ impl AttitudeEstimator {
         self.mag_used = false;
         if let Some(m) = mag {
             let m_ned = self.q * m;
-            let usable = self.mag_monitor.update(&m_ned, mag_dt, &self.cfg);
+            let usable =
+                self.mag_monitor
+                    .update(&m_ned, mag_dt, self.rate.norm(), &self.cfg);
             let horizontal = m_ned.x.hypot(m_ned.y);
             // Levelling the field needs the tilt: a tilt error reaches heading times tan(dip).
             let tilt_known =
@@ -610,19 +650,18 @@ impl AttitudeEstimator {
                 if self.p_aa[(2, 2)].sqrt() > HEADING_RESET_SIGMA_RAD {
                     self.reset_heading(residual);
                 } else {
-                    let var = self.cfg.heading_noise * self.cfg.heading_noise / mag_dt;
+                    let var = self.heading_noise_density2() / mag_dt;
                     self.scalar_update(2, residual, var, &mut dx_att, &mut dx_bias);
+                    if self.at_rest {
+                        self.p_aa[(2, 2)] = self.p_aa[(2, 2)].max(MAG_FIELD_SIGMA_RAD.powi(2));
+                    }
                 }
                 self.mag_used = true;
             }
         }
 
         // Zero-rate update: at rest the gyro reads its bias.
-        self.at_rest = false;
         if gyro_ok && accel_ok && dt > 0.0 {
-            self.at_rest =
-                self.rest
-                    .update(&imu.gyro_rad_s, &imu.accel_m_s2, &self.bias, dt, &self.cfg);
             if self.at_rest {
                 // The gyro's own scatter at rest is its noise; the samples are independent.
                 let floor = REST_GYRO_NOISE_FLOOR * REST_GYRO_NOISE_FLOOR / dt;
@@ -645,6 +684,18 @@ impl AttitudeEstimator {
             self.last_fqa = fqa::fqa(&a, &m).map(|q| fqa::same_hemisphere(&q, &self.q));
         }
         self.q
+    }
+
+    /// Squared heading noise density of the magnetometer, rad²·s. At rest the tilt is exact
+    /// and the field cannot change, so the field is trusted more than in motion, where the
+    /// body crosses an uneven field and tilt errors reach heading times tan(dip).
+    fn heading_noise_density2(&self) -> f64 {
+        let d = if self.at_rest {
+            self.cfg.heading_noise_rest
+        } else {
+            self.cfg.heading_noise
+        };
+        d * d
     }
 
     fn initialize(&mut self, accel: &Vector3<f64>, mag: Option<&Vector3<f64>>) {
