@@ -6,8 +6,10 @@ After every BREAK_EVERY_S of the motion phase, at the next moment the body turns
 (< SLOW_RAD_S), a rest of BREAK_S is spliced in where the body is: the gyro replays the
 trial's own opening rest (its bias and noise); the accelerometer replays that rest turned
 by the truth from the opening rest's attitude to the splice point's (the point is slow, so
-truth and IMU agree there); the magnetometer holds its reading at the splice point (a 50 ms
-mean) plus the opening rest's noise. The inserted rows are scored (moving = 1)
+truth and IMU agree there). The magnetometer either holds its reading at the splice point (a
+50 ms mean) plus the opening rest's noise (BREAK_FIELD=local, the default: a rest where the
+body is), or replays the opening rest turned the same way (BREAK_FIELD=table: the body is
+put back where it started). The inserted rows are scored (moving = 1)
 with the splice point's truth, as the breaks of the real trials are.
 
 Usage: .venv/bin/python scripts/broad_breaks.py [DATA_DIR]
@@ -66,8 +68,11 @@ def splice(imu, truth):
             next_break = t[i] + BREAK_EVERY_S
             ri = rot(truth[i:i + 1, 1:5])[0]
             acc = rest[:, 4:7] @ (ri.T @ r0).T
-            m_local = imu[i - win:i + win + 1, 7:10].mean(axis=0)
-            block = np.column_stack([np.zeros(n_rest), rest[:, 1:4], acc, m_local + noise[:, 3:]])
+            if os.environ.get("BREAK_FIELD", "local") == "table":
+                mag = rest[:, 7:10] @ (ri.T @ r0).T
+            else:
+                mag = imu[i - win:i + win + 1, 7:10].mean(axis=0) + noise[:, 3:]
+            block = np.column_stack([np.zeros(n_rest), rest[:, 1:4], acc, mag])
             tb = np.tile(truth[i], (n_rest, 1))
             pieces_imu.append(block)
             pieces_truth.append(tb)

@@ -177,6 +177,71 @@ fn broad_sweep() {
     }
 }
 
+/// The grid searched by leave-one-out: noise densities and the field-error model.
+const LOO_GRID: [(&str, &[f64]); 3] = [
+    ("EKF_HEAD_NOISE", &[0.2, 0.5, 1.0]),
+    ("EKF_HEAD_REST", &[0.05, 0.1, 0.2, 0.5]),
+    ("EKF_TILT_NOISE", &[0.01, 0.02, 0.04]),
+];
+
+/// Leave-one-out parameter choice: for each trial, the grid point with the best mean on the
+/// other seven, and that choice's score on the held-out trial. About 40 s on 2 cores.
+#[test]
+#[ignore]
+fn broad_leave_one_out() {
+    let trials = load_trials();
+    let mut points: Vec<Vec<f64>> = vec![vec![]];
+    for (_, values) in LOO_GRID {
+        points = points
+            .iter()
+            .flat_map(|p| {
+                values.iter().map(move |v| {
+                    let mut p = p.clone();
+                    p.push(*v);
+                    p
+                })
+            })
+            .collect();
+    }
+    let results: Vec<(Vec<f64>, Vec<f64>)> = points
+        .into_iter()
+        .map(|p| {
+            let mut set = params::ParamSet::default();
+            for ((name, _), v) in LOO_GRID.iter().zip(&p) {
+                set.set(name, *v).unwrap();
+            }
+            let errors = run_all(&trials, AttitudeEstimatorConfig::from_params(&set));
+            (p, errors.iter().map(|e| e.total_deg).collect())
+        })
+        .collect();
+    let names: Vec<&str> = LOO_GRID.iter().map(|(n, _)| *n).collect();
+    println!("held-out trial: chosen {} -> held-out total RMSE", names.join(", "));
+    let mut held_out = vec![];
+    for (k, trial) in trials.iter().enumerate() {
+        let others = |r: &(Vec<f64>, Vec<f64>)| {
+            r.1.iter()
+                .enumerate()
+                .filter(|(j, _)| *j != k)
+                .map(|(_, e)| e)
+                .sum::<f64>()
+        };
+        let best = results
+            .iter()
+            .min_by(|a, b| others(a).total_cmp(&others(b)))
+            .unwrap();
+        held_out.push(best.1[k]);
+        println!("{:<40} {:?} -> {:.2}", trial.name, best.0, best.1[k]);
+    }
+    let defaults: Vec<f64> = names
+        .iter()
+        .map(|n| params::ParamSet::default().get(n))
+        .collect();
+    println!(
+        "mean held-out {:.3}; defaults {defaults:?}",
+        held_out.iter().sum::<f64>() / held_out.len() as f64
+    );
+}
+
 /// Writes `t, signed heading error (deg), inclination error (deg), mag used, at rest, bias
 /// (deg/s)` per row to `$BROAD_DUMP/NAME.csv`, for looking at where the error comes from.
 #[test]
