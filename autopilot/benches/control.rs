@@ -188,5 +188,72 @@ fn bench_ekf(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_care, bench_schur, bench_tick, bench_ekf);
+/// The full attitude estimator update at 1 kHz as it runs onboard: prediction, frame
+/// low-passes, tilt and heading updates, field monitor, rest detection and zero-rate update.
+/// The samples cycle through 2 s of turning (1 s out, 1 s back) and 4 s of rest, with noise,
+/// so every branch runs;
+/// the figure is the mean over the cycle.
+fn bench_estimator_1khz(c: &mut Criterion) {
+    use autopilot::estimator::{AttitudeEstimator, AttitudeEstimatorConfig};
+    use nalgebra::UnitQuaternion;
+    let dt = 0.001;
+    let field = Vector3::new(18.0, 1.0, 45.0);
+    let mut q = UnitQuaternion::from_euler_angles(0.1, -0.05, 0.4);
+    let mut seed = 7u64;
+    let mut noise = move || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    };
+    let samples: Vec<ImuSample> = (0..6000)
+        .map(|k| {
+            let t = k as f64 * dt;
+            // Out and back along the same path, so the cycle closes on its first attitude.
+            let turn = |t: f64| Vector3::new(0.8 * (3.0 * t).sin(), 0.5 * (2.0 * t).cos(), 0.6);
+            let omega = if k < 1000 {
+                turn(t)
+            } else if k < 2000 {
+                -turn((1999 - k) as f64 * dt)
+            } else {
+                Vector3::zeros()
+            };
+            q *= UnitQuaternion::from_scaled_axis(omega * dt);
+            let inv = q.inverse();
+            let n3 = |s: f64, f: &mut dyn FnMut() -> f64| Vector3::new(f(), f(), f()) * s;
+            ImuSample {
+                gyro_rad_s: omega + Vector3::new(0.002, -0.001, 0.003) + n3(0.01, &mut noise),
+                accel_m_s2: inv * Vector3::new(0.0, 0.0, -9.81) + n3(0.1, &mut noise),
+                mag: Some(inv * field + n3(0.5, &mut noise)),
+            }
+        })
+        .collect();
+    let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+    for s in samples.iter().cycle().take(20_000) {
+        est.update(s, dt);
+    }
+    assert!(
+        est.converged(),
+        "the bench estimator did not converge: sigma {:?} bias sigma {:?}",
+        est.attitude_sigma_rad(),
+        est.bias_sigma_rad_s()
+    );
+    let mut k = 0;
+    assert_no_allocation("estimator", || est.update(&samples[0], dt));
+    c.bench_function("estimator/update_1khz", |b| {
+        b.iter(|| {
+            k = (k + 1) % samples.len();
+            black_box(est.update(black_box(&samples[k]), dt))
+        })
+    });
+}
+
+criterion_group!(
+    benches,
+    bench_care,
+    bench_schur,
+    bench_tick,
+    bench_ekf,
+    bench_estimator_1khz
+);
 criterion_main!(benches);
