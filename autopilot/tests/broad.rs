@@ -215,7 +215,10 @@ fn broad_leave_one_out() {
         })
         .collect();
     let names: Vec<&str> = LOO_GRID.iter().map(|(n, _)| *n).collect();
-    println!("held-out trial: chosen {} -> held-out total RMSE", names.join(", "));
+    println!(
+        "held-out trial: chosen {} -> held-out total RMSE",
+        names.join(", ")
+    );
     let mut held_out = vec![];
     for (k, trial) in trials.iter().enumerate() {
         let others = |r: &(Vec<f64>, Vec<f64>)| {

@@ -24,9 +24,19 @@
 //! - External acceleration: the accelerometer is low-passed in a gyro-propagated (almost
 //!   inertial) frame, where gravity is constant and a bounded-velocity motion averages out,
 //!   and the tilt update is skipped when the filtered norm still departs from g.
-//! - Magnetic disturbance: the field norm and dip are tracked; the heading update is skipped
-//!   while they depart from the learned reference, and a new field that stays consistent is
-//!   adopted after a while. With `mag: None` heading follows the gyro alone.
+//! - Magnetic disturbance (as VQF, Laidig & Seel 2023): the field norm and dip are tracked;
+//!   the heading update is skipped while they depart from the learned reference, and a new
+//!   field that stays consistent is adopted once it has persisted for MAG_NEW_FIELD_S of
+//!   turning: at rest a magnet carried along looks as steady as a new place.
+//!   With `mag: None` heading follows the gyro alone.
+//! - Field trust: in motion the heading noise (EKF_HEAD_NOISE) is large, because the body
+//!   crosses an uneven indoor field and tilt errors reach heading times tan(dip); at rest the
+//!   tilt is exact and the field cannot change, so the smaller EKF_HEAD_REST applies, and the
+//!   heading variance is held at the field's own direction error (3°) or more, so a long rest
+//!   keeps taking out the heading error carried from motion instead of growing sure of it.
+//! - Rest: detected from gyro and accelerometer spread (EKF_REST_*); the gyro then reads its
+//!   bias on all three axes (zero-rate update with the measured scatter as noise), so heading
+//!   does not drift however long the rest.
 //!
 //! - Over-confidence: a tilt or heading residual that persists far beyond what the covariance
 //!   explains (a corrupted first reading, a gyro glitch) widens the covariance to match.
@@ -629,9 +639,9 @@ impl AttitudeEstimator {
         self.mag_used = false;
         if let Some(m) = mag {
             let m_ned = self.q * m;
-            let usable =
-                self.mag_monitor
-                    .update(&m_ned, mag_dt, self.rate.norm(), &self.cfg);
+            let usable = self
+                .mag_monitor
+                .update(&m_ned, mag_dt, self.rate.norm(), &self.cfg);
             let horizontal = m_ned.x.hypot(m_ned.y);
             // Levelling the field needs the tilt: a tilt error reaches heading times tan(dip).
             let tilt_known =
@@ -1205,6 +1215,97 @@ mod tests {
         });
         println!("unnoticed 20° magnet: worst heading {heading:.2}°");
         assert!(heading < 3.0, "unnoticed magnet: {heading}°");
+    }
+
+    #[test]
+    fn long_rests_with_a_gyro_bias_do_not_turn_the_heading() {
+        // Motion and rests in turn, a 0.5 °/s z bias (and some on x and y) unknown at start
+        // and no magnetometer: only the rests can find the bias, and they must hold heading.
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.1, -0.1, 0.3));
+        sim.gyro_bias = Vector3::new(0.004, -0.003, 0.0087);
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        let no_mag = |s: &mut Sim, omega: Vector3<f64>| {
+            s.step(omega, Vector3::zeros(), Vector3::zeros(), false)
+        };
+        run(&mut est, &mut sim, 10.0, |s, _| no_mag(s, Vector3::zeros()));
+        let bias_err = (est.gyro_bias() - sim.gyro_bias).amax();
+        let mut worst_drift: f64 = 0.0;
+        for _ in 0..3 {
+            run(&mut est, &mut sim, 5.0, |s, t| {
+                no_mag(s, Vector3::new(0.4 * (t).sin(), 0.3, 0.5 * (0.7 * t).cos()))
+            });
+            // A minute at rest: the heading at its start must hold to the end.
+            run(&mut est, &mut sim, 3.0, |s, _| no_mag(s, Vector3::zeros()));
+            let start = errors_deg(&est.attitude(), &sim.q).1;
+            let (_, worst) = run(&mut est, &mut sim, 60.0, |s, _| no_mag(s, Vector3::zeros()));
+            assert!(est.at_rest());
+            worst_drift = worst_drift.max(worst - start);
+        }
+        println!(
+            "rests with bias: bias error after 10 s {bias_err:.1e} rad/s, worst heading drift in a 60 s rest {worst_drift:.3}°"
+        );
+        assert!(bias_err < 2e-4, "bias error {bias_err} rad/s after 10 s");
+        // 0.5 °/s unseen would turn 30° in a minute.
+        assert!(worst_drift < 0.05, "heading drifted {worst_drift}° at rest");
+    }
+
+    #[test]
+    fn a_rest_takes_out_the_heading_error_carried_from_motion() {
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.05, 0.1, 1.0));
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 20.0, |s, _| s.still());
+        // 20 s of turning with a 0.3 °/s bias that appears with the motion: the distrusted
+        // field in motion leaves a few degrees of heading error.
+        sim.gyro_bias = Vector3::new(0.0, 0.0, 0.005);
+        run(&mut est, &mut sim, 20.0, |s, t| {
+            s.step(
+                Vector3::new(0.3 * t.sin(), 0.2, 0.4),
+                Vector3::zeros(),
+                Vector3::zeros(),
+                true,
+            )
+        });
+        let carried = errors_deg(&est.attitude(), &sim.q).1;
+        run(&mut est, &mut sim, 20.0, |s, _| s.still());
+        let after = errors_deg(&est.attitude(), &sim.q).1;
+        println!("heading error carried into a rest {carried:.2}°, after 20 s of rest {after:.2}°");
+        assert!(
+            carried > 2.0,
+            "only {carried}°: the test does not exercise the rest"
+        );
+        assert!(
+            after < 0.3 * carried && after < 1.0,
+            "after 20 s at rest {after}°"
+        );
+    }
+
+    #[test]
+    fn a_magnet_carried_along_is_not_taken_for_the_field() {
+        // A magnet fixed to the body (hard iron): at rest its field is as steady as a new
+        // place's, but only turning can tell them apart, so it must not be adopted.
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.1, 0.0, 0.5));
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 20.0, |s, _| s.still());
+        let magnet_body = Vector3::new(12.0, -8.0, 5.0);
+        let with_magnet = |s: &mut Sim, omega: Vector3<f64>| {
+            let extra = s.q * magnet_body;
+            s.step(omega, Vector3::zeros(), extra, true)
+        };
+        let (_, rest_worst) = run(&mut est, &mut sim, 60.0, |s, _| {
+            with_magnet(s, Vector3::zeros())
+        });
+        assert!(!est.mag_used(), "a carried magnet was adopted at rest");
+        // Then turning with it: norm and dip change with the attitude, so it stays rejected.
+        let (_, turn_worst) = run(&mut est, &mut sim, 30.0, |s, t| {
+            with_magnet(s, Vector3::new(0.3 * t.sin(), 0.2 * t.cos(), 0.5))
+        });
+        println!(
+            "carried magnet: worst heading at rest {rest_worst:.2}°, turning {turn_worst:.2}°"
+        );
+        assert!(
+            rest_worst < 1.0 && turn_worst < 2.0,
+            "{rest_worst}°, {turn_worst}°"
+        );
     }
 
     #[test]
