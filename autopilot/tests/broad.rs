@@ -1,6 +1,9 @@
 //! The attitude estimator on the BROAD trials in `shared/data/broad` (eight; real IMU data
 //! with optical truth), with the default configuration: one fixed parameter set for every
-//! trial. The goal is causal VQF's 3.4° mean total RMSE; the test asserts Madgwick's 6.4°.
+//! trial. The tests assert the README's figures (each within [`MARGIN_DEG`]): per trial and
+//! the mean with the defaults, and per trial and the mean of the leave-one-out choice; and
+//! compare with causal VQF's per-trial figures that `scripts/broad_vqf.py` wrote to
+//! `docs/broad_vqf.csv`.
 //!
 //! `cargo test --release -p autopilot --test broad -- --nocapture` prints the figures.
 
@@ -12,6 +15,35 @@ use std::path::{Path, PathBuf};
 
 /// Madgwick's mean total RMSE on these trials (β = 0.12), degrees.
 const MADGWICK_MEAN_DEG: f64 = 6.4;
+
+/// How far a run may be above the README's figure, degrees.
+const MARGIN_DEG: f64 = 0.05;
+
+/// The README's total RMSE per trial with the defaults, degrees, in file-name order.
+const CLAIM_TOTAL_DEG: [f64; 8] = [2.80, 3.56, 0.52, 0.92, 3.82, 1.41, 2.03, 1.54];
+/// ... and their mean.
+const CLAIM_MEAN_DEG: f64 = 2.08;
+/// The README's held-out total RMSE per trial under leave-one-out, degrees.
+const CLAIM_LOO_DEG: [f64; 8] = [3.16, 3.57, 0.54, 0.92, 3.91, 1.41, 2.06, 2.26];
+/// ... and their mean.
+const CLAIM_LOO_MEAN_DEG: f64 = 2.23;
+/// The goal: the mean held-out score at least this far below causal VQF's.
+const BEAT_VQF_BY: f64 = 0.25;
+
+/// Causal VQF's total RMSE per trial (name, degrees), from `docs/broad_vqf.csv`.
+fn vqf_totals() -> Vec<(String, f64)> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/broad_vqf.csv");
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{}: {e} (run scripts/broad_vqf.py)", path.display()));
+    text.lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].to_string(), f[1].parse().unwrap())
+        })
+        .collect()
+}
 
 struct Trial {
     name: String,
@@ -117,6 +149,24 @@ fn broad_mean_total_rmse_beats_madgwick() {
         "mean total RMSE {:.2}° ≥ {MADGWICK_MEAN_DEG}°",
         m.total_deg
     );
+    assert_eq!(
+        errors.len(),
+        CLAIM_TOTAL_DEG.len(),
+        "the README has eight trials"
+    );
+    for ((t, e), claim) in trials.iter().zip(&errors).zip(CLAIM_TOTAL_DEG) {
+        assert!(
+            e.total_deg <= claim + MARGIN_DEG,
+            "{}: {:.3}° > README {claim}° + {MARGIN_DEG}°",
+            t.name,
+            e.total_deg
+        );
+    }
+    assert!(
+        m.total_deg <= CLAIM_MEAN_DEG + MARGIN_DEG,
+        "mean {:.3}° > README {CLAIM_MEAN_DEG}° + {MARGIN_DEG}°",
+        m.total_deg
+    );
 }
 
 /// Parameter sweep used to choose the defaults; not part of the normal run. Set
@@ -185,9 +235,9 @@ const LOO_GRID: [(&str, &[f64]); 3] = [
 ];
 
 /// Leave-one-out parameter choice: for each trial, the grid point with the best mean on the
-/// other seven, and that choice's score on the held-out trial. About 40 s on 2 cores.
+/// other seven, and that choice's score on the held-out trial, against causal VQF's on the
+/// same trial. About 15 s on 2 cores (36 grid points × 8 trials).
 #[test]
-#[ignore]
 fn broad_leave_one_out() {
     let trials = load_trials();
     let mut points: Vec<Vec<f64>> = vec![vec![]];
@@ -215,8 +265,9 @@ fn broad_leave_one_out() {
         })
         .collect();
     let names: Vec<&str> = LOO_GRID.iter().map(|(n, _)| *n).collect();
+    let vqf = vqf_totals();
     println!(
-        "held-out trial: chosen {} -> held-out total RMSE",
+        "held-out trial: chosen {} -> held-out total RMSE (causal VQF)",
         names.join(", ")
     );
     let mut held_out = vec![];
@@ -233,16 +284,45 @@ fn broad_leave_one_out() {
             .min_by(|a, b| others(a).total_cmp(&others(b)))
             .unwrap();
         held_out.push(best.1[k]);
-        println!("{:<40} {:?} -> {:.2}", trial.name, best.0, best.1[k]);
+        let (vqf_name, vqf_deg) = &vqf[k];
+        assert_eq!(
+            vqf_name, &trial.name,
+            "docs/broad_vqf.csv is for other trials"
+        );
+        println!(
+            "{:<40} {:?} -> {:.2} ({vqf_deg:.2})",
+            trial.name, best.0, best.1[k]
+        );
+        assert!(
+            best.1[k] <= CLAIM_LOO_DEG[k] + MARGIN_DEG,
+            "{}: held-out {:.3}° > README {}° + {MARGIN_DEG}°",
+            trial.name,
+            best.1[k],
+            CLAIM_LOO_DEG[k]
+        );
     }
     let defaults: Vec<f64> = names
         .iter()
         .map(|n| params::ParamSet::default().get(n))
         .collect();
-    println!(
-        "mean held-out {:.3}; defaults {defaults:?}",
-        held_out.iter().sum::<f64>() / held_out.len() as f64
+    let m = held_out.iter().sum::<f64>() / held_out.len() as f64;
+    let vqf_mean = vqf.iter().map(|(_, v)| v).sum::<f64>() / vqf.len() as f64;
+    println!("mean held-out {m:.3} (causal VQF {vqf_mean:.3}); defaults {defaults:?}");
+    assert!(
+        m <= CLAIM_LOO_MEAN_DEG + MARGIN_DEG,
+        "mean held-out {m:.3}° > README {CLAIM_LOO_MEAN_DEG}° + {MARGIN_DEG}°"
     );
+    assert!(
+        m <= (1.0 - BEAT_VQF_BY) * vqf_mean,
+        "mean held-out {m:.3}° is not {BEAT_VQF_BY} below causal VQF's {vqf_mean:.3}°"
+    );
+    // The README explains the one trial where causal VQF does better.
+    let behind = held_out
+        .iter()
+        .zip(&vqf)
+        .filter(|(ours, (_, v))| *ours > v)
+        .count();
+    assert!(behind <= 1, "{behind} trials behind causal VQF");
 }
 
 /// Writes `t, signed heading error (deg), inclination error (deg), mag used, at rest, bias
