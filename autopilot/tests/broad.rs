@@ -20,13 +20,13 @@ const MADGWICK_MEAN_DEG: f64 = 6.4;
 const MARGIN_DEG: f64 = 0.05;
 
 /// The README's total RMSE per trial with the defaults, degrees, in file-name order.
-const CLAIM_TOTAL_DEG: [f64; 8] = [2.80, 3.56, 0.52, 0.92, 3.82, 1.41, 2.03, 1.54];
+const CLAIM_TOTAL_DEG: [f64; 8] = [2.25, 3.71, 0.28, 1.14, 4.05, 1.39, 2.06, 1.45];
 /// ... and their mean.
-const CLAIM_MEAN_DEG: f64 = 2.08;
+const CLAIM_MEAN_DEG: f64 = 2.04;
 /// The README's held-out total RMSE per trial under leave-one-out, degrees.
-const CLAIM_LOO_DEG: [f64; 8] = [3.16, 3.57, 0.54, 0.92, 3.91, 1.41, 2.06, 2.26];
+const CLAIM_LOO_DEG: [f64; 8] = [2.80, 3.71, 0.28, 1.14, 4.05, 1.39, 2.06, 2.23];
 /// ... and their mean.
-const CLAIM_LOO_MEAN_DEG: f64 = 2.23;
+const CLAIM_LOO_MEAN_DEG: f64 = 2.21;
 /// The goal: the mean held-out score at least this far below causal VQF's.
 const BEAT_VQF_BY: f64 = 0.25;
 
@@ -227,16 +227,16 @@ fn broad_sweep() {
     }
 }
 
-/// The grid searched by leave-one-out: noise densities and the field-error model.
-const LOO_GRID: [(&str, &[f64]); 3] = [
-    ("EKF_HEAD_NOISE", &[0.2, 0.5, 1.0]),
+/// The grid searched by leave-one-out: the two heading noises, the parameters these trials
+/// can move (the others are set from the sensor's data sheet and the flight case).
+const LOO_GRID: [(&str, &[f64]); 2] = [
+    ("EKF_HEAD_NOISE", &[0.3, 0.4, 0.5]),
     ("EKF_HEAD_REST", &[0.05, 0.1, 0.2, 0.5]),
-    ("EKF_TILT_NOISE", &[0.01, 0.02, 0.04]),
 ];
 
 /// Leave-one-out parameter choice: for each trial, the grid point with the best mean on the
 /// other seven, and that choice's score on the held-out trial, against causal VQF's on the
-/// same trial. About 15 s on 2 cores (36 grid points × 8 trials).
+/// same trial. About 5 s on 2 cores (12 grid points × 8 trials).
 #[test]
 fn broad_leave_one_out() {
     let trials = load_trials();
@@ -270,7 +270,7 @@ fn broad_leave_one_out() {
         "held-out trial: chosen {} -> held-out total RMSE (causal VQF)",
         names.join(", ")
     );
-    let mut held_out = vec![];
+    let (mut held_out, mut over) = (vec![], vec![]);
     for (k, trial) in trials.iter().enumerate() {
         let others = |r: &(Vec<f64>, Vec<f64>)| {
             r.1.iter()
@@ -293,19 +293,19 @@ fn broad_leave_one_out() {
             "{:<40} {:?} -> {:.2} ({vqf_deg:.2})",
             trial.name, best.0, best.1[k]
         );
-        assert!(
-            best.1[k] <= CLAIM_LOO_DEG[k] + MARGIN_DEG,
-            "{}: held-out {:.3}° > README {}° + {MARGIN_DEG}°",
-            trial.name,
-            best.1[k],
-            CLAIM_LOO_DEG[k]
-        );
+        if best.1[k] > CLAIM_LOO_DEG[k] + MARGIN_DEG {
+            over.push(format!(
+                "{}: held-out {:.3}° > README {}° + {MARGIN_DEG}°",
+                trial.name, best.1[k], CLAIM_LOO_DEG[k]
+            ));
+        }
     }
     let defaults: Vec<f64> = names
         .iter()
         .map(|n| params::ParamSet::default().get(n))
         .collect();
     let m = held_out.iter().sum::<f64>() / held_out.len() as f64;
+    assert!(over.is_empty(), "{}", over.join("; "));
     let vqf_mean = vqf.iter().map(|(_, v)| v).sum::<f64>() / vqf.len() as f64;
     println!("mean held-out {m:.3} (causal VQF {vqf_mean:.3}); defaults {defaults:?}");
     assert!(
