@@ -20,13 +20,13 @@ const MADGWICK_MEAN_DEG: f64 = 6.4;
 const MARGIN_DEG: f64 = 0.05;
 
 /// The README's total RMSE per trial with the defaults, degrees, in file-name order.
-const CLAIM_TOTAL_DEG: [f64; 8] = [2.25, 3.71, 0.28, 1.14, 4.05, 1.39, 2.06, 1.45];
+const CLAIM_TOTAL_DEG: [f64; 8] = [2.25, 3.71, 0.28, 1.14, 4.05, 1.39, 2.03, 1.48];
 /// ... and their mean.
 const CLAIM_MEAN_DEG: f64 = 2.04;
 /// The README's held-out total RMSE per trial under leave-one-out, degrees.
-const CLAIM_LOO_DEG: [f64; 8] = [2.80, 3.71, 0.28, 1.14, 4.05, 1.39, 2.06, 2.23];
+const CLAIM_LOO_DEG: [f64; 8] = [2.80, 3.71, 0.28, 1.14, 4.05, 1.39, 2.03, 2.32];
 /// ... and their mean.
-const CLAIM_LOO_MEAN_DEG: f64 = 2.21;
+const CLAIM_LOO_MEAN_DEG: f64 = 2.22;
 /// The goal: the mean held-out score at least this far below causal VQF's.
 const BEAT_VQF_BY: f64 = 0.25;
 

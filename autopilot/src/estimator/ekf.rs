@@ -84,6 +84,10 @@ const MAG_NEW_FIELD_S: f64 = 20.0;
 const MAG_FIRST_FIELD_S: f64 = 5.0;
 /// Time constant with which the provisional reference follows the field, s.
 const MAG_FIRST_REF_TAU_S: f64 = 1.0;
+/// Time a field must agree with the reference again after a disturbance before it is used,
+/// s: a magnet carried along a turning body lines up with the Earth field only in passing
+/// (well under a second at 20°/s), while an Earth field that is back stays back.
+const MAG_CLEAR_S: f64 = 2.0;
 /// A candidate field gathers time only while the body turns faster than this, rad/s (20°/s,
 /// VQF's magNewMinGyr): a magnet carried along keeps norm and dip fixed until the body turns.
 const MAG_NEW_MIN_RATE_RAD_S: f64 = 0.349;
@@ -294,7 +298,8 @@ struct MagMonitor {
     disturbed: bool,
     /// Whether a reference has been confirmed, other than the start-up reading.
     confirmed: bool,
-    /// Time the field has agreed with the reference, s.
+    /// Time the field has agreed with the reference, s (since start-up, then since the last
+    /// disturbance).
     undisturbed_s: f64,
 }
 
@@ -362,8 +367,10 @@ impl MagMonitor {
             self.ref_norm = Some(ref_norm + a * (n_now - ref_norm));
             self.ref_dip_rad += a * (dip_now - self.ref_dip_rad);
             self.candidate_s = 0.0;
-            return true;
+            self.undisturbed_s += dt_s;
+            return self.undisturbed_s >= MAG_CLEAR_S;
         }
+        self.undisturbed_s = 0.0;
         // A disturbed field that stays the same is a new place, not a passing magnet.
         if self.candidate_s == 0.0
             || off(n_now, dip_now, self.candidate_norm, self.candidate_dip_rad)
@@ -381,6 +388,7 @@ impl MagMonitor {
                 self.ref_dip_rad = self.candidate_dip_rad;
                 self.candidate_s = 0.0;
                 self.disturbed = false;
+                self.undisturbed_s = MAG_CLEAR_S;
                 return true;
             }
         }
@@ -1303,7 +1311,7 @@ mod tests {
             "carried magnet: worst heading at rest {rest_worst:.2}°, turning {turn_worst:.2}°"
         );
         assert!(
-            rest_worst < 1.0 && turn_worst < 2.0,
+            rest_worst < 1.0 && turn_worst < 1.0,
             "{rest_worst}°, {turn_worst}°"
         );
     }
