@@ -678,22 +678,21 @@ impl AttitudeEstimator {
             }
         }
 
-        // Zero-rate update: at rest the gyro reads its bias.
-        if gyro_ok && accel_ok && dt > 0.0 {
-            if self.at_rest {
-                // The gyro's own scatter at rest is its noise; the samples are independent.
-                let floor = REST_GYRO_NOISE_FLOOR * REST_GYRO_NOISE_FLOOR / dt;
-                let var = self.rest.gyro_var.value().unwrap_or_default();
-                for i in 0..3 {
-                    let residual = imu.gyro_rad_s[i] - self.bias[i];
-                    self.scalar_update(
-                        3 + i,
-                        residual,
-                        var[i].max(floor),
-                        &mut dx_att,
-                        &mut dx_bias,
-                    );
-                }
+        // Zero-rate update: at rest (found only with good gyro, accel and dt) the gyro reads
+        // its bias.
+        if self.at_rest {
+            // The gyro's own scatter at rest is its noise; the samples are independent.
+            let floor = REST_GYRO_NOISE_FLOOR * REST_GYRO_NOISE_FLOOR / dt;
+            let var = self.rest.gyro_var.value().unwrap_or_default();
+            for i in 0..3 {
+                let residual = imu.gyro_rad_s[i] - self.bias[i];
+                self.scalar_update(
+                    3 + i,
+                    residual,
+                    var[i].max(floor),
+                    &mut dx_att,
+                    &mut dx_bias,
+                );
             }
         }
         self.inject(&mut dx_att, &mut dx_bias);
