@@ -24,9 +24,19 @@
 //! - External acceleration: the accelerometer is low-passed in a gyro-propagated (almost
 //!   inertial) frame, where gravity is constant and a bounded-velocity motion averages out,
 //!   and the tilt update is skipped when the filtered norm still departs from g.
-//! - Magnetic disturbance: the field norm and dip are tracked; the heading update is skipped
-//!   while they depart from the learned reference, and a new field that stays consistent is
-//!   adopted after a while. With `mag: None` heading follows the gyro alone.
+//! - Magnetic disturbance (as VQF, Laidig & Seel 2023): the field norm and dip are tracked;
+//!   the heading update is skipped while they depart from the learned reference, and a new
+//!   field that stays consistent is adopted once it has persisted for MAG_NEW_FIELD_S of
+//!   turning: at rest a magnet carried along looks as steady as a new place.
+//!   With `mag: None` heading follows the gyro alone.
+//! - Field trust: in motion the heading noise (EKF_HEAD_NOISE) is large, because the body
+//!   crosses an uneven indoor field and tilt errors reach heading times tan(dip); at rest the
+//!   tilt is exact and the field cannot change, so the smaller EKF_HEAD_REST applies, and the
+//!   heading variance is held at the field's own direction error (3°) or more, so a long rest
+//!   keeps taking out the heading error carried from motion instead of growing sure of it.
+//! - Rest: detected from gyro and accelerometer spread (EKF_REST_*); the gyro then reads its
+//!   bias on all three axes (zero-rate update with the measured scatter as noise), so heading
+//!   does not drift however long the rest.
 //!
 //! - Over-confidence: a tilt or heading residual that persists far beyond what the covariance
 //!   explains (a corrupted first reading, a gyro glitch) widens the covariance to match.
@@ -74,6 +84,16 @@ const MAG_NEW_FIELD_S: f64 = 20.0;
 const MAG_FIRST_FIELD_S: f64 = 5.0;
 /// Time constant with which the provisional reference follows the field, s.
 const MAG_FIRST_REF_TAU_S: f64 = 1.0;
+/// Time a field must agree with the reference again after a disturbance before it is used,
+/// s: a magnet carried along a turning body lines up with the Earth field only in passing
+/// (well under a second at 20°/s), while an Earth field that is back stays back.
+const MAG_CLEAR_S: f64 = 2.0;
+/// A candidate field gathers time only while the body turns faster than this, rad/s (20°/s,
+/// VQF's magNewMinGyr): a magnet carried along keeps norm and dip fixed until the body turns.
+const MAG_NEW_MIN_RATE_RAD_S: f64 = 0.349;
+/// Direction error of an indoor field at one spot, rad (3°): at rest the same error is read
+/// again and again, so no amount of averaging makes heading surer than this.
+const MAG_FIELD_SIGMA_RAD: f64 = 0.052;
 /// Heading is not updated while the tilt is less certain than this, rad (3°).
 const HEADING_MAX_TILT_SIGMA_RAD: f64 = 0.052;
 /// Time constant of the heading divergence guard's average, s.
@@ -103,8 +123,12 @@ pub struct AttitudeEstimatorConfig {
     pub bias_noise: f64,
     /// Tilt measurement noise density of the filtered accelerometer, rad·√s (EKF_TILT_NOISE).
     pub tilt_noise: f64,
-    /// Heading measurement noise density of the magnetometer, rad·√s (EKF_HEAD_NOISE).
+    /// Heading measurement noise density of the magnetometer in motion, rad·√s
+    /// (EKF_HEAD_NOISE).
     pub heading_noise: f64,
+    /// ... and at rest, rad·√s (EKF_HEAD_REST): the tilt is then exact and the field does
+    /// not change, so heading follows the magnetometer faster.
+    pub heading_noise_rest: f64,
     /// Time constant of the accelerometer low-pass in the gyro-propagated frame that averages
     /// out external acceleration, s (EKF_ACC_TAU); 0 disables it.
     pub acc_tau_s: f64,
@@ -139,6 +163,7 @@ impl AttitudeEstimatorConfig {
             bias_noise: p.get("EKF_BIAS_NOISE"),
             tilt_noise: p.get("EKF_TILT_NOISE"),
             heading_noise: p.get("EKF_HEAD_NOISE"),
+            heading_noise_rest: p.get("EKF_HEAD_REST"),
             acc_tau_s: p.get("EKF_ACC_TAU"),
             acc_gate_m_s2: p.get("EKF_ACC_GATE"),
             mag_norm_tol: p.get("EKF_MAG_NORM_TOL"),
@@ -243,6 +268,7 @@ impl RestDetector {
         gyro: &Vector3<f64>,
         accel: &Vector3<f64>,
         bias: &Vector3<f64>,
+        bias_tol_rad_s: f64,
         dt_s: f64,
         cfg: &AttitudeEstimatorConfig,
     ) -> bool {
@@ -251,7 +277,7 @@ impl RestDetector {
         self.gyro_var
             .update((gyro - gm).component_mul(&(gyro - gm)), dt_s);
         let still = (gyro - gm).norm() < cfg.rest_gyro_rad_s
-            && (gm - bias).norm() < cfg.rest_gyro_rad_s
+            && (gm - bias).norm() < bias_tol_rad_s
             && gm.amax() < MAX_BIAS_RAD_S
             && (accel - am).norm() < cfg.rest_accel_m_s2;
         self.rest_s = if still { self.rest_s + dt_s } else { 0.0 };
@@ -272,7 +298,8 @@ struct MagMonitor {
     disturbed: bool,
     /// Whether a reference has been confirmed, other than the start-up reading.
     confirmed: bool,
-    /// Time the field has agreed with the reference, s.
+    /// Time the field has agreed with the reference, s (since start-up, then since the last
+    /// disturbance).
     undisturbed_s: f64,
 }
 
@@ -293,8 +320,15 @@ impl MagMonitor {
         }
     }
 
-    /// Feeds the field in NED (levelled by the current tilt); returns true if it is usable.
-    fn update(&mut self, m_ned: &Vector3<f64>, dt_s: f64, cfg: &AttitudeEstimatorConfig) -> bool {
+    /// Feeds the field in NED (levelled by the current tilt) and the body rate (rad/s);
+    /// returns true if the field is usable.
+    fn update(
+        &mut self,
+        m_ned: &Vector3<f64>,
+        dt_s: f64,
+        rate_rad_s: f64,
+        cfg: &AttitudeEstimatorConfig,
+    ) -> bool {
         let n = m_ned.norm();
         if n.is_nan() || n <= 0.0 {
             return false;
@@ -333,8 +367,10 @@ impl MagMonitor {
             self.ref_norm = Some(ref_norm + a * (n_now - ref_norm));
             self.ref_dip_rad += a * (dip_now - self.ref_dip_rad);
             self.candidate_s = 0.0;
-            return true;
+            self.undisturbed_s += dt_s;
+            return self.undisturbed_s >= MAG_CLEAR_S;
         }
+        self.undisturbed_s = 0.0;
         // A disturbed field that stays the same is a new place, not a passing magnet.
         if self.candidate_s == 0.0
             || off(n_now, dip_now, self.candidate_norm, self.candidate_dip_rad)
@@ -343,12 +379,16 @@ impl MagMonitor {
             self.candidate_dip_rad = dip_now;
             self.candidate_s = dt_s;
         } else {
-            self.candidate_s += dt_s;
+            // Only turning proves the field is the place's and not a magnet carried along.
+            if rate_rad_s >= MAG_NEW_MIN_RATE_RAD_S {
+                self.candidate_s += dt_s;
+            }
             if self.candidate_s >= MAG_NEW_FIELD_S {
                 self.ref_norm = Some(self.candidate_norm);
                 self.ref_dip_rad = self.candidate_dip_rad;
                 self.candidate_s = 0.0;
                 self.disturbed = false;
+                self.undisturbed_s = MAG_CLEAR_S;
                 return true;
             }
         }
@@ -556,6 +596,22 @@ impl AttitudeEstimator {
         let mut dx_att = Vector3::zeros();
         let mut dx_bias = Vector3::zeros();
 
+        // Rest first: it sets how far the magnetometer is trusted.
+        self.at_rest = false;
+        if gyro_ok && accel_ok && dt > 0.0 {
+            // The bias test allows for the bias's own uncertainty, so a bias larger than the
+            // rest threshold can still be found at the first rest.
+            let bias_tol = self.cfg.rest_gyro_rad_s + 3.0 * self.bias_sigma_rad_s().amax();
+            self.at_rest = self.rest.update(
+                &imu.gyro_rad_s,
+                &imu.accel_m_s2,
+                &self.bias,
+                bias_tol,
+                dt,
+                &self.cfg,
+            );
+        }
+
         // Tilt: the FQA's down axis, mapped by the prediction, should be NED down.
         self.tilt_used = false;
         if let Some(a) = accel {
@@ -591,7 +647,9 @@ impl AttitudeEstimator {
         self.mag_used = false;
         if let Some(m) = mag {
             let m_ned = self.q * m;
-            let usable = self.mag_monitor.update(&m_ned, mag_dt, &self.cfg);
+            let usable = self
+                .mag_monitor
+                .update(&m_ned, mag_dt, self.rate.norm(), &self.cfg);
             let horizontal = m_ned.x.hypot(m_ned.y);
             // Levelling the field needs the tilt: a tilt error reaches heading times tan(dip).
             let tilt_known =
@@ -610,33 +668,31 @@ impl AttitudeEstimator {
                 if self.p_aa[(2, 2)].sqrt() > HEADING_RESET_SIGMA_RAD {
                     self.reset_heading(residual);
                 } else {
-                    let var = self.cfg.heading_noise * self.cfg.heading_noise / mag_dt;
+                    let var = self.heading_noise_density2() / mag_dt;
                     self.scalar_update(2, residual, var, &mut dx_att, &mut dx_bias);
+                    if self.at_rest {
+                        self.p_aa[(2, 2)] = self.p_aa[(2, 2)].max(MAG_FIELD_SIGMA_RAD.powi(2));
+                    }
                 }
                 self.mag_used = true;
             }
         }
 
-        // Zero-rate update: at rest the gyro reads its bias.
-        self.at_rest = false;
-        if gyro_ok && accel_ok && dt > 0.0 {
-            self.at_rest =
-                self.rest
-                    .update(&imu.gyro_rad_s, &imu.accel_m_s2, &self.bias, dt, &self.cfg);
-            if self.at_rest {
-                // The gyro's own scatter at rest is its noise; the samples are independent.
-                let floor = REST_GYRO_NOISE_FLOOR * REST_GYRO_NOISE_FLOOR / dt;
-                let var = self.rest.gyro_var.value().unwrap_or_default();
-                for i in 0..3 {
-                    let residual = imu.gyro_rad_s[i] - self.bias[i];
-                    self.scalar_update(
-                        3 + i,
-                        residual,
-                        var[i].max(floor),
-                        &mut dx_att,
-                        &mut dx_bias,
-                    );
-                }
+        // Zero-rate update: at rest (found only with good gyro, accel and dt) the gyro reads
+        // its bias.
+        if self.at_rest {
+            // The gyro's own scatter at rest is its noise; the samples are independent.
+            let floor = REST_GYRO_NOISE_FLOOR * REST_GYRO_NOISE_FLOOR / dt;
+            let var = self.rest.gyro_var.value().unwrap_or_default();
+            for i in 0..3 {
+                let residual = imu.gyro_rad_s[i] - self.bias[i];
+                self.scalar_update(
+                    3 + i,
+                    residual,
+                    var[i].max(floor),
+                    &mut dx_att,
+                    &mut dx_bias,
+                );
             }
         }
         self.inject(&mut dx_att, &mut dx_bias);
@@ -645,6 +701,18 @@ impl AttitudeEstimator {
             self.last_fqa = fqa::fqa(&a, &m).map(|q| fqa::same_hemisphere(&q, &self.q));
         }
         self.q
+    }
+
+    /// Squared heading noise density of the magnetometer, rad²·s. At rest the tilt is exact
+    /// and the field cannot change, so the field is trusted more than in motion, where the
+    /// body crosses an uneven field and tilt errors reach heading times tan(dip).
+    fn heading_noise_density2(&self) -> f64 {
+        let d = if self.at_rest {
+            self.cfg.heading_noise_rest
+        } else {
+            self.cfg.heading_noise
+        };
+        d * d
     }
 
     fn initialize(&mut self, accel: &Vector3<f64>, mag: Option<&Vector3<f64>>) {
@@ -1154,6 +1222,97 @@ mod tests {
         });
         println!("unnoticed 20° magnet: worst heading {heading:.2}°");
         assert!(heading < 3.0, "unnoticed magnet: {heading}°");
+    }
+
+    #[test]
+    fn long_rests_with_a_gyro_bias_do_not_turn_the_heading() {
+        // Motion and rests in turn, a 0.5 °/s z bias (and some on x and y) unknown at start
+        // and no magnetometer: only the rests can find the bias, and they must hold heading.
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.1, -0.1, 0.3));
+        sim.gyro_bias = Vector3::new(0.004, -0.003, 0.0087);
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        let no_mag = |s: &mut Sim, omega: Vector3<f64>| {
+            s.step(omega, Vector3::zeros(), Vector3::zeros(), false)
+        };
+        run(&mut est, &mut sim, 10.0, |s, _| no_mag(s, Vector3::zeros()));
+        let bias_err = (est.gyro_bias() - sim.gyro_bias).amax();
+        let mut worst_drift: f64 = 0.0;
+        for _ in 0..3 {
+            run(&mut est, &mut sim, 5.0, |s, t| {
+                no_mag(s, Vector3::new(0.4 * (t).sin(), 0.3, 0.5 * (0.7 * t).cos()))
+            });
+            // A minute at rest: the heading at its start must hold to the end.
+            run(&mut est, &mut sim, 3.0, |s, _| no_mag(s, Vector3::zeros()));
+            let start = errors_deg(&est.attitude(), &sim.q).1;
+            let (_, worst) = run(&mut est, &mut sim, 60.0, |s, _| no_mag(s, Vector3::zeros()));
+            assert!(est.at_rest());
+            worst_drift = worst_drift.max(worst - start);
+        }
+        println!(
+            "rests with bias: bias error after 10 s {bias_err:.1e} rad/s, worst heading drift in a 60 s rest {worst_drift:.3}°"
+        );
+        assert!(bias_err < 2e-4, "bias error {bias_err} rad/s after 10 s");
+        // 0.5 °/s unseen would turn 30° in a minute.
+        assert!(worst_drift < 0.05, "heading drifted {worst_drift}° at rest");
+    }
+
+    #[test]
+    fn a_rest_takes_out_the_heading_error_carried_from_motion() {
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.05, 0.1, 1.0));
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 20.0, |s, _| s.still());
+        // 20 s of turning with a 0.3 °/s bias that appears with the motion: the distrusted
+        // field in motion leaves a few degrees of heading error.
+        sim.gyro_bias = Vector3::new(0.0, 0.0, 0.005);
+        run(&mut est, &mut sim, 20.0, |s, t| {
+            s.step(
+                Vector3::new(0.3 * t.sin(), 0.2, 0.4),
+                Vector3::zeros(),
+                Vector3::zeros(),
+                true,
+            )
+        });
+        let carried = errors_deg(&est.attitude(), &sim.q).1;
+        run(&mut est, &mut sim, 20.0, |s, _| s.still());
+        let after = errors_deg(&est.attitude(), &sim.q).1;
+        println!("heading error carried into a rest {carried:.2}°, after 20 s of rest {after:.2}°");
+        assert!(
+            carried > 2.0,
+            "only {carried}°: the test does not exercise the rest"
+        );
+        assert!(
+            after < 0.3 * carried && after < 1.0,
+            "after 20 s at rest {after}°"
+        );
+    }
+
+    #[test]
+    fn a_magnet_carried_along_is_not_taken_for_the_field() {
+        // A magnet fixed to the body (hard iron): at rest its field is as steady as a new
+        // place's, but only turning can tell them apart, so it must not be adopted.
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.1, 0.0, 0.5));
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        run(&mut est, &mut sim, 20.0, |s, _| s.still());
+        let magnet_body = Vector3::new(12.0, -8.0, 5.0);
+        let with_magnet = |s: &mut Sim, omega: Vector3<f64>| {
+            let extra = s.q * magnet_body;
+            s.step(omega, Vector3::zeros(), extra, true)
+        };
+        let (_, rest_worst) = run(&mut est, &mut sim, 60.0, |s, _| {
+            with_magnet(s, Vector3::zeros())
+        });
+        assert!(!est.mag_used(), "a carried magnet was adopted at rest");
+        // Then turning with it: norm and dip change with the attitude, so it stays rejected.
+        let (_, turn_worst) = run(&mut est, &mut sim, 30.0, |s, t| {
+            with_magnet(s, Vector3::new(0.3 * t.sin(), 0.2 * t.cos(), 0.5))
+        });
+        println!(
+            "carried magnet: worst heading at rest {rest_worst:.2}°, turning {turn_worst:.2}°"
+        );
+        assert!(
+            rest_worst < 1.0 && turn_worst < 1.0,
+            "{rest_worst}°, {turn_worst}°"
+        );
     }
 
     #[test]
