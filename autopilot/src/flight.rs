@@ -105,6 +105,9 @@ pub enum Event {
     /// A stage produced a NaN or infinite value in flight: its state was reset, the tick
     /// flew zero torque at hover thrust, and the vehicle is landing.
     NonFiniteLanding(Stage),
+    /// The control loop did not tick for this long (ms), wall clock: the watchdog cut the
+    /// motors.
+    LoopStalled(u32),
 }
 
 /// Which ground timer disarmed the vehicle.
@@ -737,6 +740,18 @@ impl FlightCore {
         self.runner = None;
         self.offboard = None;
         self.push(Event::Disarmed);
+    }
+
+    /// The loop's watchdog fired (the Pi's watchdog thread, or SITL's wall-clock check):
+    /// cut the motors under KillReason::Watchdog and say for how long the loop stood
+    /// still, when known. It stays disarmed until someone arms it again.
+    pub fn watchdog_kill(&mut self, stalled_s: Option<f64>) {
+        if self.armed {
+            if let Some(s) = stalled_s {
+                self.push(Event::LoopStalled((s * 1e3).min(u32::MAX as f64) as u32));
+            }
+            self.kill(KillReason::Watchdog);
+        }
     }
 
     fn kill(&mut self, reason: KillReason) {

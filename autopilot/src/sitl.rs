@@ -106,6 +106,10 @@ struct Pending {
     rc: Option<RcInput>,
 }
 
+/// The SITL's watchdog timeout, s: LOOP_WDOG_T (50 ms) is for the Pi's real-time loop; a
+/// desktop without an RT kernel can pause either process for tens of ms under load.
+pub const SITL_WATCHDOG_S: f64 = 0.5;
+
 pub fn run(opts: SitlOptions) -> Result<()> {
     let (params, warning) = params::load_or_default(&opts.params_path);
     let mut core = FlightCore::new(opts.vehicle.clone(), params)
@@ -130,6 +134,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let mut seq = 0u8;
     let mut pending = Pending::default();
     let mut home: Option<GeoOrigin> = None;
+    let mut last_tick_wall: Option<std::time::Instant> = None;
 
     loop {
         let (_, msg) = match reader.read_any_message::<MavMessage>() {
@@ -202,6 +207,15 @@ pub fn run(opts: SitlOptions) -> Result<()> {
                     port.services.lidar_range_m = Some(r);
                 }
                 let now_us = s.time_usec;
+                // The watchdog on the wall clock: a loop that stood still (SIGSTOP, a hung
+                // thread) comes back disarmed and says so, as on the Pi.
+                let wall = std::time::Instant::now();
+                if let Some(gap) = last_tick_wall.map(|t| wall.duration_since(t).as_secs_f64()) {
+                    if gap > SITL_WATCHDOG_S.max(core.params().get("LOOP_WDOG_T")) {
+                        core.watchdog_kill(Some(gap));
+                    }
+                }
+                last_tick_wall = Some(wall);
                 let act = core.step(&sensors, now_us);
                 write_msg(&mut writer, &actuator_message(&act, now_us), &mut seq)
                     .context("simulator link")?;

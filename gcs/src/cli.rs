@@ -9,7 +9,7 @@ use crate::services::command::result_name;
 use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
 use crate::session::Session;
-use crate::signals::{shutdown_signal, terminate_signal, unless_interrupted};
+use crate::signals::{shutdown_signal, terminate_signal, Interrupts};
 use crate::sitl::Sitl;
 use crate::vehicle::{Prearm, VehicleState};
 use autopilot::link::protocol::GeoOrigin;
@@ -399,8 +399,10 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
         }
         _ => {}
     }
+    // Made before connecting, so that no Ctrl-C of a `fly` is lost between two waits.
+    let mut interrupts = Interrupts::new();
     let connected = if matches!(cmd, Cmd::Fly { .. }) {
-        match unless_interrupted(connect(cli, out, sitl)).await {
+        match interrupts.unless(connect(cli, out, sitl)).await {
             Some(c) => c,
             None => {
                 eprintln!("gcs: interrupted before connecting; nothing was sent");
@@ -423,7 +425,9 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
         Cmd::Land => command(&mut s, out, CommandService::land(target)).await,
         Cmd::Param(p) => param(&mut s, out, target, p).await,
         Cmd::Mission(m) => mission(&mut s, out, target, m).await,
-        Cmd::Fly { file, timeout } => fly(&mut s, out, target, file, *timeout).await,
+        Cmd::Fly { file, timeout } => {
+            fly(&mut s, out, target, file, *timeout, &mut interrupts).await
+        }
     }
 }
 
@@ -924,10 +928,27 @@ fn fly_interrupted_on_ground(s: &Session) -> u8 {
     exit::INTERRUPTED
 }
 
-async fn fly(s: &mut Session, out: &Out, target: Target, file: &Path, timeout_s: f64) -> u8 {
-    match unless_interrupted(fly_start(s, out, target, file, timeout_s)).await {
+async fn fly(
+    s: &mut Session,
+    out: &Out,
+    target: Target,
+    file: &Path,
+    timeout_s: f64,
+    interrupts: &mut Interrupts,
+) -> u8 {
+    match interrupts
+        .unless(fly_start(s, out, target, file, timeout_s))
+        .await
+    {
         Some(Ok((m, ground_alt_m))) => {
-            fly_follow(s, out, target, file, timeout_s, &m, ground_alt_m).await
+            let flight = Flight {
+                target,
+                file,
+                timeout_s,
+                mission: &m,
+                ground_alt_m,
+            };
+            fly_follow(s, out, &flight, interrupts).await
         }
         Some(Err(code)) => code,
         None => fly_interrupted_on_ground(s),
@@ -972,15 +993,23 @@ async fn fly_start(
 
 /// Follows the flight to its landing. The first Ctrl-C commands Hold; the second exits and
 /// leaves the vehicle as it is.
-async fn fly_follow(
-    s: &mut Session,
-    out: &Out,
+/// What `fly` follows once the mission has started.
+struct Flight<'a> {
     target: Target,
-    file: &Path,
+    file: &'a Path,
     timeout_s: f64,
-    m: &Mission,
+    mission: &'a Mission,
     ground_alt_m: Option<f64>,
-) -> u8 {
+}
+
+async fn fly_follow(s: &mut Session, out: &Out, f: &Flight<'_>, interrupts: &mut Interrupts) -> u8 {
+    let Flight {
+        target,
+        file,
+        timeout_s,
+        mission: m,
+        ground_alt_m,
+    } = *f;
     let fail_json = || Json::obj([("file", Json::from(file.display().to_string()))]);
     let start = s.now_us();
     let mut held = false;
@@ -990,7 +1019,7 @@ async fn fly_follow(
     let mut last_item = usize::MAX;
     loop {
         let now = s.now_us();
-        let Some(inbound) = unless_interrupted(s.recv(Duration::from_millis(50))).await else {
+        let Some(inbound) = interrupts.unless(s.recv(Duration::from_millis(50))).await else {
             if tty {
                 eprintln!();
             }
@@ -1013,7 +1042,7 @@ async fn fly_follow(
                 autopilot::link::protocol::px4::MAIN_AUTO,
                 autopilot::link::protocol::px4::AUTO_LOITER,
             );
-            let answer = match unless_interrupted(s.run(&mut hold.clone())).await {
+            let answer = match interrupts.unless(s.run(&mut hold.clone())).await {
                 Some(Ok(r)) => r.summary(),
                 Some(Err(e)) => e.to_string(),
                 None => {

@@ -17,11 +17,46 @@ pub async fn terminate_signal() {
     std::future::pending::<()>().await;
 }
 
-/// Runs `f` unless Ctrl-C comes first.
-pub async fn unless_interrupted<T>(f: impl std::future::Future<Output = T>) -> Option<T> {
-    tokio::select! {
-        v = f => Some(v),
-        _ = tokio::signal::ctrl_c() => None,
+/// Ctrl-C presses from the moment this is made. One that comes while nobody is waiting is
+/// kept for the next wait: a fresh `ctrl_c()` per wait would miss it.
+pub struct Interrupts {
+    #[cfg(unix)]
+    sigint: Option<tokio::signal::unix::Signal>,
+}
+
+impl Interrupts {
+    pub fn new() -> Self {
+        Interrupts {
+            #[cfg(unix)]
+            sigint: tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt()).ok(),
+        }
+    }
+
+    /// The next Ctrl-C.
+    pub async fn next(&mut self) {
+        #[cfg(unix)]
+        match &mut self.sigint {
+            Some(s) => {
+                s.recv().await;
+            }
+            None => std::future::pending::<()>().await,
+        }
+        #[cfg(not(unix))]
+        let _ = tokio::signal::ctrl_c().await;
+    }
+
+    /// Runs `f` unless Ctrl-C comes first.
+    pub async fn unless<T>(&mut self, f: impl std::future::Future<Output = T>) -> Option<T> {
+        tokio::select! {
+            v = f => Some(v),
+            _ = self.next() => None,
+        }
+    }
+}
+
+impl Default for Interrupts {
+    fn default() -> Self {
+        Self::new()
     }
 }
 

@@ -73,6 +73,10 @@ struct Cli {
     duration: Option<f64>,
 }
 
+/// Real ESCs stop when their signal stops; these do after this much wall time without an
+/// actuator answer, so a stalled autopilot's motors are off within 0.1 s.
+const ESC_TIMEOUT: Duration = Duration::from_millis(80);
+
 #[derive(Clone, Copy, Debug)]
 enum Speed {
     Factor(f64),
@@ -265,7 +269,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     );
     let mut writer = stream.try_clone()?;
     writer.set_nodelay(true)?;
-    stream.set_read_timeout(Some(Duration::from_millis(100)))?;
+    stream.set_read_timeout(Some(ESC_TIMEOUT))?;
     // Poll briefly before blocking: the lockstep ping-pong is faster than a core wake-up.
     let spin = autopilot::link::spin::SpinReader::new(stream, Duration::from_micros(500))?;
     let mut reader = MavlinkReader::new(BufReader::new(spin));
@@ -275,6 +279,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let mut hold_err = 0.0f64;
     let (mut was_airborne, mut touchdown, mut last_vz) = (false, None::<f64>, 0.0);
     let mut esc_timeouts = 0u64;
+    // Wall time of the last actuator answer, and whether the ESCs have timed out since.
+    let mut last_answer = Instant::now();
+    let mut escs_off = false;
 
     loop {
         let t_s = sim.time_s();
@@ -314,11 +321,30 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
         };
         match pw {
-            Some(pw) => sim.set_motor_pw_us(pw),
+            Some(pw) => {
+                if escs_off {
+                    eprintln!(
+                        "sim-bridge: t={:.3} s: the autopilot answered again after {:.3} s of wall time",
+                        sim.time_s(),
+                        last_answer.elapsed().as_secs_f64()
+                    );
+                    escs_off = false;
+                }
+                last_answer = Instant::now();
+                sim.set_motor_pw_us(pw)
+            }
             None => {
-                // No answer in 100 ms of wall time: the ESCs time out and stop, as real ones do.
+                // No answer in time: the ESCs time out and stop, as real ones do.
                 esc_timeouts += 1;
                 sim.set_motor_pw_us([1000.0; 4]);
+                if !escs_off {
+                    eprintln!(
+                        "sim-bridge: t={:.3} s: no actuator answer for {:.3} s of wall time: ESCs timed out, motors off",
+                        sim.time_s(),
+                        last_answer.elapsed().as_secs_f64()
+                    );
+                    escs_off = true;
+                }
             }
         }
         sim.advance(step_s);
@@ -355,7 +381,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let wall = wall0.elapsed().as_secs_f64();
     let sim_s = sim.time_s();
     if esc_timeouts > 0 {
-        eprintln!("sim-bridge: {esc_timeouts} steps had no actuator answer within 100 ms");
+        eprintln!(
+            "sim-bridge: {esc_timeouts} steps had no actuator answer within {} ms",
+            ESC_TIMEOUT.as_millis()
+        );
     }
     if let Some(client) = client {
         let result = client

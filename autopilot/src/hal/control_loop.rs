@@ -170,7 +170,7 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
         if tripped {
             self.health.set(Health::WATCHDOG);
             if self.core.telemetry().armed {
-                let _ = self.core.command(Command::Kill, now_us);
+                self.core.watchdog_kill(None);
             }
         }
 

@@ -808,6 +808,11 @@ impl Services {
                 "Failsafe: ground station lost, landing",
                 out,
             ),
+            Event::LoopStalled(ms) => self.statustext(
+                MAV_SEVERITY_CRITICAL,
+                &format!("Control loop stalled for {:.2} s", ms as f64 * 1e-3),
+                out,
+            ),
             Event::GcsRegained => {
                 self.statustext(MAV_SEVERITY_INFO, "Ground station regained", out)
             }
