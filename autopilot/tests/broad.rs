@@ -227,6 +227,152 @@ fn broad_sweep() {
     }
 }
 
+/// The README's mean total RMSE over the trials with rests spliced in: rests with the field
+/// where the body stops, and with the opening rest's field, degrees.
+const CLAIM_BREAKS_LOCAL_DEG: f64 = 2.10;
+const CLAIM_BREAKS_TABLE_DEG: f64 = 1.90;
+/// ... and per trial (this run's figures; the README quotes the first trial's table value).
+const CLAIM_BREAKS_LOCAL_PER_DEG: [f64; 8] = [2.26, 3.45, 1.20, 1.12, 3.77, 1.60, 1.93, 1.42];
+const CLAIM_BREAKS_TABLE_PER_DEG: [f64; 8] = [2.13, 3.51, 0.29, 1.08, 3.78, 1.19, 1.92, 1.28];
+
+/// Motion between spliced rests, s, and each rest's length, s.
+const BREAK_EVERY_S: f64 = 20.0;
+const BREAK_S: f64 = 20.0;
+/// A rest is spliced in only where the body turns slower than this (50 ms mean), rad/s.
+const BREAK_SLOW_RAD_S: f64 = 0.2;
+
+/// The trial with a rest of BREAK_S spliced in after every BREAK_EVERY_S of motion, at the
+/// next slow moment, as `scripts/broad_breaks.py` builds them: the gyro replays the opening
+/// rest (its bias and noise), the accelerometer replays it turned by the truth from the
+/// opening rest's attitude to the splice point's, and the magnetometer either holds its
+/// 50 ms mean at the splice point plus the opening rest's noise (`table = false`) or
+/// replays the opening rest turned the same way (`table = true`). The rests are scored
+/// with the splice point's truth.
+fn with_breaks(trial: &Trial, table: bool) -> (Vec<ImuRow>, Vec<TruthRow>) {
+    use nalgebra::{UnitQuaternion, Vector3};
+    let (imu, truth) = (&trial.imu, &trial.truth);
+    let n = imu.len();
+    let dt = (imu[n - 1].t_s - imu[0].t_s) / (n - 1) as f64;
+    let first = truth.iter().position(|t| t.moving).unwrap();
+    let last = truth.iter().rposition(|t| t.moving).unwrap();
+    let finite = |t: &TruthRow| t.q.coords.iter().all(|v| v.is_finite());
+    let rest = &imu[(2.0 / dt) as usize..first - (1.0 / dt) as usize];
+    let rest_truth = &truth[(2.0 / dt) as usize..first - (1.0 / dt) as usize];
+    let q0 = rest_truth
+        .iter()
+        .filter(|t| finite(t))
+        .fold(nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0), |a, t| {
+            a + t.q
+        });
+    let r0 = UnitQuaternion::from_quaternion(q0);
+    let mean_mag = rest
+        .iter()
+        .map(|r| r.imu.mag.unwrap())
+        .sum::<Vector3<f64>>()
+        / rest.len() as f64;
+    let win = (0.05 / dt) as usize;
+    let slow = |i: usize| {
+        let (a, b) = (i.saturating_sub(win), (i + win).min(n - 1));
+        let mean_rate = imu[a..=b]
+            .iter()
+            .map(|r| r.imu.gyro_rad_s.norm())
+            .sum::<f64>()
+            / (b - a + 1) as f64;
+        mean_rate < BREAK_SLOW_RAD_S
+    };
+    let n_rest = (BREAK_S / dt) as usize;
+    let (mut out_imu, mut out_truth) = (vec![], vec![]);
+    let mut next_break = truth[first].t_s + BREAK_EVERY_S;
+    for i in 0..n {
+        if i > first && i < last && imu[i].t_s >= next_break && slow(i) && finite(&truth[i]) {
+            next_break = imu[i].t_s + BREAK_EVERY_S;
+            let turn = UnitQuaternion::from_quaternion(truth[i].q).inverse() * r0;
+            let local = imu[i - win..=i + win]
+                .iter()
+                .map(|r| r.imu.mag.unwrap())
+                .sum::<Vector3<f64>>()
+                / (2 * win + 1) as f64;
+            for k in 0..n_rest {
+                let r = &rest[k % rest.len()].imu;
+                let m = r.mag.unwrap();
+                out_imu.push(autopilot::ImuSample {
+                    gyro_rad_s: r.gyro_rad_s,
+                    accel_m_s2: turn * r.accel_m_s2,
+                    mag: Some(if table {
+                        turn * m
+                    } else {
+                        local + m - mean_mag
+                    }),
+                });
+                out_truth.push(truth[i]);
+            }
+        }
+        out_imu.push(imu[i].imu);
+        out_truth.push(truth[i]);
+    }
+    let rows = out_imu
+        .into_iter()
+        .enumerate()
+        .map(|(k, imu)| ImuRow {
+            t_s: k as f64 * dt,
+            imu,
+        })
+        .collect();
+    (rows, out_truth)
+}
+
+/// The trials with long rests (the shared eight have none): the mean must be the README's.
+/// Causal VQF's figures on the same data come from `scripts/broad_vqf.py`'s twin,
+/// `scripts/broad_breaks.py`.
+#[test]
+fn broad_with_breaks() {
+    let trials = load_trials();
+    for (table, claim, per_claim) in [
+        (false, CLAIM_BREAKS_LOCAL_DEG, CLAIM_BREAKS_LOCAL_PER_DEG),
+        (true, CLAIM_BREAKS_TABLE_DEG, CLAIM_BREAKS_TABLE_PER_DEG),
+    ] {
+        let totals: Vec<f64> = std::thread::scope(|s| {
+            let handles: Vec<_> = trials
+                .chunks(trials.len().div_ceil(2))
+                .map(|c| {
+                    s.spawn(move || {
+                        c.iter()
+                            .map(|t| {
+                                let (imu, truth) = with_breaks(t, table);
+                                let cfg = AttitudeEstimatorConfig::default();
+                                broad_errors(&replay(cfg, &imu), &truth).unwrap().total_deg
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .flat_map(|h| h.join().unwrap())
+                .collect()
+        });
+        let m = totals.iter().sum::<f64>() / totals.len() as f64;
+        let per: Vec<String> = totals.iter().map(|v| format!("{v:.2}")).collect();
+        let kind = if table {
+            "opening-rest field"
+        } else {
+            "local field"
+        };
+        println!("with breaks ({kind}): mean {m:.3} | {}", per.join(" "));
+        assert!(
+            m <= claim + MARGIN_DEG,
+            "with breaks ({kind}): mean {m:.3}° > README {claim}° + {MARGIN_DEG}°"
+        );
+        for ((t, v), c) in trials.iter().zip(&totals).zip(per_claim) {
+            assert!(
+                *v <= c + MARGIN_DEG,
+                "{} with breaks ({kind}): {v:.3}° > {c}° + {MARGIN_DEG}°",
+                t.name
+            );
+        }
+    }
+}
+
 /// The grid searched by leave-one-out: the two heading noises, the parameters these trials
 /// can move (the others are set from the sensor's data sheet and the flight case).
 const LOO_GRID: [(&str, &[f64]); 2] = [
