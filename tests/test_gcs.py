@@ -2,6 +2,7 @@
 and the terminal UI driven in a real terminal through tmux."""
 
 import json
+import os
 import shutil
 import subprocess
 import time
@@ -10,6 +11,10 @@ import pytest
 from pymavlink import mavutil
 
 from sitl import BIN, ROOT
+
+# A tmux server of our own: another tmux on this machine (another test run, in another
+# network namespace) must not host our sessions.
+TMUX = ["tmux", "-L", f"quadpilot-test-{os.getpid()}"]
 
 GCS = str(BIN / "gcs")
 
@@ -102,12 +107,12 @@ def test_fly_seed_mission_and_read_its_tlog(sitl, tmp_path):
 def test_tui_arms_and_opens_the_parameter_screen(sitl, tmp_path):
     sitl(speedup="2", params_text=LINGER)
     session = "gcs-test"
-    subprocess.run(["tmux", "kill-session", "-t", session], capture_output=True)
-    subprocess.run(["tmux", "new-session", "-d", "-s", session, "-x", "80", "-y", "24",
+    subprocess.run([*TMUX, "kill-session", "-t", session], capture_output=True)
+    subprocess.run([*TMUX, "new-session", "-d", "-s", session, "-x", "80", "-y", "24",
                     f"{GCS} --logs {tmp_path}"], check=True)
 
     def screen():
-        return subprocess.run(["tmux", "capture-pane", "-p", "-t", session], capture_output=True, text=True).stdout
+        return subprocess.run([*TMUX, "capture-pane", "-p", "-t", session], capture_output=True, text=True).stdout
 
     def wait_for(text, timeout=30):
         deadline = time.time() + timeout
@@ -119,7 +124,7 @@ def test_tui_arms_and_opens_the_parameter_screen(sitl, tmp_path):
         raise AssertionError(f"{text!r} never shown:\n{screen()}")
 
     def keys(*k):
-        subprocess.run(["tmux", "send-keys", "-t", session, *k], check=True)
+        subprocess.run([*TMUX, "send-keys", "-t", session, *k], check=True)
 
     try:
         wait_for("DISARMED")
@@ -135,7 +140,7 @@ def test_tui_arms_and_opens_the_parameter_screen(sitl, tmp_path):
         keys("q")
         time.sleep(1)
     finally:
-        subprocess.run(["tmux", "kill-session", "-t", session], capture_output=True)
+        subprocess.run([*TMUX, "kill-session", "-t", session], capture_output=True)
 
 
 def test_ctrl_c_during_fly_commands_hold_and_a_second_exits_leaving_it(sitl):

@@ -3,6 +3,7 @@
 Every step is checked on the screen and from a second, independent MAVLink client
 (pymavlink on 14540), never from the TUI's own state alone."""
 
+import os
 import random
 import shutil
 import subprocess
@@ -13,6 +14,10 @@ import pytest
 from pymavlink import mavutil
 
 from sitl import BIN, ROOT
+
+# A tmux server of our own: another tmux on this machine (another test run, in another
+# network namespace) must not host our sessions.
+TMUX = ["tmux", "-L", f"quadpilot-test-{os.getpid()}"]
 
 GCS = str(BIN / "gcs")
 mavlink = mavutil.mavlink
@@ -85,12 +90,12 @@ class Person:
 
     def __init__(self, session, cwd, rng):
         self.session, self.rng = session, rng
-        subprocess.run(["tmux", "kill-session", "-t", session], capture_output=True)
-        subprocess.run(["tmux", "new-session", "-d", "-s", session, "-x", "100", "-y", "30", "-c", str(cwd),
+        subprocess.run([*TMUX, "kill-session", "-t", session], capture_output=True)
+        subprocess.run([*TMUX, "new-session", "-d", "-s", session, "-x", "100", "-y", "30", "-c", str(cwd),
                         f"{GCS} --sitl --logs {cwd}/logs; sleep 30"], check=True)
 
     def screen(self):
-        return subprocess.run(["tmux", "capture-pane", "-p", "-t", self.session],
+        return subprocess.run([*TMUX, "capture-pane", "-p", "-t", self.session],
                               capture_output=True, text=True).stdout
 
     def wait_for(self, text, timeout=30):
@@ -106,17 +111,17 @@ class Person:
         """Each key after a pause of 1.5-3 s, as a person reads the screen then acts."""
         for k in keys:
             time.sleep(self.rng.uniform(1.5, 3.0))
-            subprocess.run(["tmux", "send-keys", "-t", self.session, k], check=True)
+            subprocess.run([*TMUX, "send-keys", "-t", self.session, k], check=True)
 
     def type(self, text):
         """A word typed into a prompt, at typing speed."""
         time.sleep(self.rng.uniform(1.5, 3.0))
         for c in text:
-            subprocess.run(["tmux", "send-keys", "-t", self.session, "-l", c], check=True)
+            subprocess.run([*TMUX, "send-keys", "-t", self.session, "-l", c], check=True)
             time.sleep(0.12)
 
     def close(self):
-        subprocess.run(["tmux", "kill-session", "-t", self.session], capture_output=True)
+        subprocess.run([*TMUX, "kill-session", "-t", self.session], capture_output=True)
 
 
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is installed by .ci/run")
@@ -171,7 +176,7 @@ def test_a_person_flies_the_main_job_from_the_tui(tmp_path):
         person.wait_for("ATT_LQR_R", 5)
         person.press("Enter")
         for _ in range(4):
-            subprocess.run(["tmux", "send-keys", "-t", person.session, "BSpace"], check=True)
+            subprocess.run([*TMUX, "send-keys", "-t", person.session, "BSpace"], check=True)
         person.type("0.2")
         person.press("Enter")
         person.wait_for("ATT_LQR_R = 0.2 (confirmed", 10)
