@@ -2,6 +2,7 @@
 
 pub mod port;
 pub mod protocol;
+pub mod raw;
 pub mod services;
 pub mod spin;
 pub mod udp;

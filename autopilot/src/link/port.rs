@@ -44,14 +44,20 @@ impl MavlinkPort {
     pub fn service(&mut self, core: &mut FlightCore, now_us: u64) {
         let wall_us = self.wall0.elapsed().as_micros() as u64;
         while let Ok(inb) = self.link.inbound.try_recv() {
-            self.services.handle(
-                core,
-                &inb.header,
-                &inb.message,
-                now_us,
-                wall_us,
-                &mut self.out,
-            );
+            match inb {
+                udp::Inbound::Message(header, message) => {
+                    self.services
+                        .handle(core, &header, &message, now_us, wall_us, &mut self.out)
+                }
+                udp::Inbound::Unparsed(header, u) => {
+                    if let Some(ack) =
+                        self.services
+                            .handle_unparsed(&header, &u, wall_us, &mut self.out)
+                    {
+                        let _ = self.link.outbound.try_send(udp::Outgoing::CommandAck(ack));
+                    }
+                }
+            }
         }
         self.services.poll(core, now_us, wall_us, &mut self.out);
         if self.services.take_effects().params_changed {
@@ -61,7 +67,7 @@ impl MavlinkPort {
         }
         for m in self.out.drain(..) {
             // A full queue drops telemetry rather than stall the control loop.
-            let _ = self.link.outbound.try_send(m);
+            let _ = self.link.outbound.try_send(m.into());
         }
     }
 }

@@ -12,6 +12,7 @@
 #![allow(deprecated)]
 
 use super::protocol::{self, GeoOrigin, ItemRefusal, ModeRequest, FORCE_ARM_DISARM};
+use super::raw::{ItemProblem, RawCommandAck, Unparsed};
 use crate::flight::{Command, Event, FlightCore, LandedState, Refusal, SetParamError};
 use crate::mission::{Mission, PositionTarget, MAX_ITEMS};
 use mavlink::dialects::common::*;
@@ -354,6 +355,70 @@ impl Services {
                 out.push(mission_ack(result, from, c.mission_type));
             }
             _ => {}
+        }
+    }
+
+    /// A CRC-valid frame the dialect could not parse. A command with an id common.xml lacks
+    /// is answered MAV_RESULT_UNSUPPORTED (returned: the ack needs hand encoding); a
+    /// mission item with an unknown frame, command or type cancels the upload with
+    /// MAV_MISSION_UNSUPPORTED_FRAME, MAV_MISSION_UNSUPPORTED or MAV_MISSION_INVALID.
+    pub fn handle_unparsed(
+        &mut self,
+        header: &MavHeader,
+        u: &Unparsed,
+        _wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> Option<RawCommandAck> {
+        let from = (header.system_id as u8, header.component_id);
+        match *u {
+            Unparsed::Command {
+                command,
+                target_system,
+                ..
+            } if header_target_ok(target_system) => Some(RawCommandAck {
+                command,
+                result: MavResult::MAV_RESULT_UNSUPPORTED,
+                target_system: from.0,
+                target_component: from.1,
+            }),
+            Unparsed::MissionItem {
+                seq,
+                target_system,
+                problem,
+                ..
+            } if header_target_ok(target_system) => {
+                let up = self.upload.as_ref()?;
+                if seq != up.items.len() as u16 {
+                    return None;
+                }
+                self.upload = None;
+                let (result, why) = match problem {
+                    ItemProblem::Frame(f) => (
+                        MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+                        format!("unknown frame {f}"),
+                    ),
+                    ItemProblem::Command(c) => (
+                        MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                        format!("unknown command {c}"),
+                    ),
+                    ItemProblem::Other => (
+                        MavMissionResult::MAV_MISSION_INVALID,
+                        "unknown mission type".to_string(),
+                    ),
+                };
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_ERROR,
+                    &format!("Mission refused: item {seq}: {why}"),
+                    out,
+                );
+                out.push(mission_ack(
+                    result,
+                    from,
+                    MavMissionType::MAV_MISSION_TYPE_MISSION,
+                ));
+                None
+            }
+            _ => None,
         }
     }
 

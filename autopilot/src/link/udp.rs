@@ -2,8 +2,9 @@
 //! pushing to a default peer and answering any peer that writes to it. Runs on its own
 //! tokio runtime thread; the control loop talks to it through channels and never waits.
 
+use super::raw::{self, RawCommandAck, Received};
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MavHeader, MavlinkReader};
+use mavlink::MavHeader;
 use std::net::SocketAddr;
 use std::sync::mpsc;
 use std::time::Duration;
@@ -16,16 +17,27 @@ pub struct Endpoint {
     pub push_to: Option<SocketAddr>,
 }
 
-/// A message received from a peer.
-pub struct Inbound {
-    pub header: MavHeader,
-    pub message: MavMessage,
+/// A frame received from a peer: parsed, or recovered from its bytes.
+pub type Inbound = Received;
+
+/// What the control loop sends.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Outgoing {
+    Message(MavMessage),
+    /// A COMMAND_ACK for a command id the dialect lacks, encoded by hand.
+    CommandAck(RawCommandAck),
+}
+
+impl From<MavMessage> for Outgoing {
+    fn from(m: MavMessage) -> Self {
+        Outgoing::Message(m)
+    }
 }
 
 /// Handle for the control loop.
 pub struct Link {
     pub inbound: mpsc::Receiver<Inbound>,
-    pub outbound: tokio::sync::mpsc::Sender<MavMessage>,
+    pub outbound: tokio::sync::mpsc::Sender<Outgoing>,
     /// Datagrams that held no valid MAVLink frame (garbage, truncated, bad CRC).
     pub rejected: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
@@ -38,20 +50,22 @@ const PEER_TIMEOUT: Duration = Duration::from_secs(10);
 /// Outbound messages waiting to be sent; beyond this, telemetry is dropped, not queued.
 const OUTBOUND_QUEUE: usize = 4096;
 
-/// Every complete, CRC-valid frame in one datagram; garbage between frames is skipped.
+/// Every complete, CRC-valid frame in one datagram that the common dialect parses;
+/// garbage between frames is skipped, and so is a frame that does not parse.
 pub fn parse_datagram(bytes: &[u8]) -> Vec<(MavHeader, MavMessage)> {
-    let mut reader = MavlinkReader::new(bytes);
-    let mut out = Vec::new();
-    while let Ok(m) = reader.read_any_message::<MavMessage>() {
-        out.push(m);
-    }
-    out
+    raw::parse_frames(bytes)
+        .into_iter()
+        .filter_map(|r| match r {
+            Received::Message(h, m) => Some((h, m)),
+            Received::Unparsed(..) => None,
+        })
+        .collect()
 }
 
 /// Starts the link thread on `endpoints`; fails at once if a port cannot be bound.
 pub fn start(endpoints: Vec<Endpoint>) -> anyhow::Result<Link> {
     let (in_tx, in_rx) = mpsc::channel();
-    let (out_tx, mut out_rx) = tokio::sync::mpsc::channel::<MavMessage>(OUTBOUND_QUEUE);
+    let (out_tx, mut out_rx) = tokio::sync::mpsc::channel::<Outgoing>(OUTBOUND_QUEUE);
     let rejected = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let rejected_count = rejected.clone();
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -84,7 +98,7 @@ pub fn start(endpoints: Vec<Endpoint>) -> anyhow::Result<Link> {
                             let Ok((n, from)) = sock.recv_from(&mut buf).await else {
                                 continue;
                             };
-                            let frames = parse_datagram(&buf[..n]);
+                            let frames = raw::parse_frames(&buf[..n]);
                             if frames.is_empty() {
                                 rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                                 continue;
@@ -96,8 +110,8 @@ pub fn start(endpoints: Vec<Endpoint>) -> anyhow::Result<Link> {
                                     None => p.push((from, std::time::Instant::now())),
                                 }
                             }
-                            for (header, message) in frames {
-                                if in_tx.send(Inbound { header, message }).is_err() {
+                            for frame in frames {
+                                if in_tx.send(frame).is_err() {
                                     return;
                                 }
                             }
@@ -114,8 +128,15 @@ pub fn start(endpoints: Vec<Endpoint>) -> anyhow::Result<Link> {
                         sequence,
                     };
                     sequence = sequence.wrapping_add(1);
-                    if mavlink::write_v2_msg(&mut frame, header, &msg).is_err() {
-                        continue;
+                    match &msg {
+                        Outgoing::Message(m) => {
+                            if mavlink::write_v2_msg(&mut frame, header, m).is_err() {
+                                continue;
+                            }
+                        }
+                        Outgoing::CommandAck(ack) => {
+                            frame.extend(raw::encode_command_ack(header, ack));
+                        }
                     }
                     for (i, (sock, push_to)) in sockets.iter().enumerate() {
                         let mut targets: Vec<SocketAddr> = {
