@@ -1,6 +1,7 @@
 //! The attitude estimator on the BROAD trials in `shared/data/broad` (eight; real IMU data
 //! with optical truth), with the default configuration: one fixed parameter set for every
-//! trial. The goal is causal VQF's 3.4° mean total RMSE; the test asserts Madgwick's 6.4°.
+//! trial. The goal was causal VQF's 3.4° mean total RMSE; the test asserts the README's
+//! 2.11° mean (1.92° heading, 0.80° inclination) within 0.02° (platform rounding).
 //!
 //! `cargo test --release -p autopilot --test broad -- --nocapture` prints the figures.
 
@@ -10,8 +11,10 @@ use autopilot::estimator::metrics::{
 use autopilot::estimator::{replay, AttitudeEstimator, AttitudeEstimatorConfig};
 use std::path::{Path, PathBuf};
 
-/// Madgwick's mean total RMSE on these trials (β = 0.12), degrees.
-const MADGWICK_MEAN_DEG: f64 = 6.4;
+/// The README's means over the eight trials, degrees: total, heading, inclination.
+const README_MEAN_DEG: [f64; 3] = [2.11, 1.92, 0.80];
+/// Margin on the README figures, degrees: they are printed to 0.01°.
+const README_MARGIN_DEG: f64 = 0.02;
 
 struct Trial {
     name: String,
@@ -94,7 +97,7 @@ fn mean(errors: &[BroadErrors]) -> BroadErrors {
 }
 
 #[test]
-fn broad_mean_total_rmse_beats_madgwick() {
+fn broad_mean_total_rmse_is_the_readme_figure() {
     let trials = load_trials();
     let errors = run_all(&trials, AttitudeEstimatorConfig::default());
     println!(
@@ -112,11 +115,16 @@ fn broad_mean_total_rmse_beats_madgwick() {
         "{:<40} {:>8.2} {:>8.2} {:>8.2}",
         "mean", m.total_deg, m.heading_deg, m.inclination_deg
     );
-    assert!(
-        m.total_deg < MADGWICK_MEAN_DEG,
-        "mean total RMSE {:.2}° ≥ {MADGWICK_MEAN_DEG}°",
-        m.total_deg
-    );
+    for (got, want, what) in [
+        (m.total_deg, README_MEAN_DEG[0], "total"),
+        (m.heading_deg, README_MEAN_DEG[1], "heading"),
+        (m.inclination_deg, README_MEAN_DEG[2], "inclination"),
+    ] {
+        assert!(
+            got <= want + README_MARGIN_DEG,
+            "mean {what} RMSE {got:.3}° > README {want}° + {README_MARGIN_DEG}°"
+        );
+    }
 }
 
 /// Parameter sweep used to choose the defaults; not part of the normal run. Set

@@ -395,7 +395,8 @@ mod tests {
              norm err {vi_norm_err:.2e}; RK4: |ΔL|/L max {rk_l_err:.2e}, ΔE/E {rk_e_at_10s:.2e} \
              at 10 s, {rk_e_end:.2e} at 100 s"
         );
-        assert!(vi_l_err < 1e-9, "VI momentum error {vi_l_err:e}");
+        // README: "angular momentum to 1e-12"; margin 2x for platform rounding.
+        assert!(vi_l_err < 2e-12, "VI momentum error {vi_l_err:e}");
         assert!(vi_e_err < 2e-3, "VI energy error {vi_e_err:e}");
         assert!(
             vi_norm_err < 1e-12,

@@ -28,17 +28,31 @@ fn hover_60_s_holds_attitude_and_altitude() {
     );
 }
 
+/// Peak beyond the commanded step, % of the step (not beyond the settled value, which
+/// may sit below the command and hide an overshoot of the command).
+fn overshoot_of_command_pct(response: &[(f64, f64)], step: f64) -> f64 {
+    let peak = response
+        .iter()
+        .map(|p| p.1)
+        .fold(f64::NEG_INFINITY, f64::max);
+    ((peak - step) / step * 100.0).max(0.0)
+}
+
 fn check_pitch_step(yaw_deg: f64) {
     let p = ex::pitch_step(yaw_deg, 10.0, 12);
+    let over_cmd = overshoot_of_command_pct(&p.response, 10.0);
     println!(
-        "pitch step at yaw {yaw_deg}: rise {:.3} s, overshoot {:.2} %, final {:.3}",
+        "pitch step at yaw {yaw_deg}: rise {:.3} s, overshoot {:.2} % of settled, {over_cmd:.2} % of command, final {:.3}",
         p.rise_s, p.overshoot_pct, p.final_fraction
     );
-    assert!(p.rise_s <= 0.3, "rise {:.3} s", p.rise_s);
-    assert!(p.overshoot_pct <= 5.0, "overshoot {:.2} %", p.overshoot_pct);
-    // The residual is the estimator's tilt error, not the controller's.
+    // README: rise 0.18–0.19 s; margin 0.02 s.
+    assert!(p.rise_s <= 0.21, "rise {:.3} s", p.rise_s);
+    // README: overshoot 0.2–0.3 %; margin 0.2 %, against the command and the settled value.
+    assert!(over_cmd <= 0.5, "overshoot of the command {over_cmd:.2} %");
+    assert!(p.overshoot_pct <= 0.5, "overshoot {:.2} %", p.overshoot_pct);
+    // README: settles at 98.2–98.9 % (the estimator's tilt error); margin 0.5 %.
     assert!(
-        (p.final_fraction - 1.0).abs() < 0.1,
+        (0.977..=0.994).contains(&p.final_fraction),
         "settled at {:.3} of the step",
         p.final_fraction
     );
@@ -98,8 +112,9 @@ fn check_position_step(yaw_deg: f64) {
         "position step at yaw {yaw_deg}: north rise {:.2} s overshoot {:.2} %, up rise {:.2} s overshoot {:.2} %, max tilt {:.1} deg",
         p.north.rise_s, p.north.overshoot_pct, p.up.rise_s, p.up.overshoot_pct, p.max_tilt_deg
     );
+    // README: N 0.2–0.4 %, up ≤ 0.15 %; margin 0.2 % and 0.15 %.
     assert!(
-        p.north.overshoot_pct < 3.0 && p.up.overshoot_pct < 3.0,
+        p.north.overshoot_pct < 0.6 && p.up.overshoot_pct < 0.3,
         "overshoot with noise"
     );
     assert!(p.north.rise_s < 4.0 && p.up.rise_s < 4.0);
@@ -131,18 +146,21 @@ fn yaw_control_at_any_heading() {
             "yaw to {yaw}: final error {:.2} deg, settle {:.2} s, max tilt {:.2} deg",
             y.final_error_deg, y.settle_s, y.max_tilt_deg
         );
+        // README: error ≤ 0.3° (measured ≤ 0.08°); the claim itself is the bound.
         assert!(
-            y.final_error_deg < 2.0,
+            y.final_error_deg <= 0.3,
             "yaw {yaw}: error {:.2} deg",
             y.final_error_deg
         );
         // The report's controller rang in roll/pitch when yawed; here tilt stays small.
+        // README: tilt ≤ 1.1°; margin 0.1°.
         assert!(
-            y.max_tilt_deg < 3.0,
+            y.max_tilt_deg < 1.2,
             "yaw {yaw}: tilt {:.2} deg",
             y.max_tilt_deg
         );
-        assert!(y.settle_s < 8.0, "yaw {yaw}: settle {:.2} s", y.settle_s);
+        // README: settled in 2.9 / 4.7 / 4.9 s; margin 0.5 s.
+        assert!(y.settle_s < 5.4, "yaw {yaw}: settle {:.2} s", y.settle_s);
     }
 }
 
@@ -153,9 +171,11 @@ fn gust_of_2_m_s_is_rejected() {
         "gust: max deviation {:.3} m, after 5 s {:.3} m, max tilt {:.1} deg",
         g.max_deviation_m, g.final_deviation_m, g.max_tilt_deg
     );
-    assert!(g.max_deviation_m < 0.3, "blown {:.3} m", g.max_deviation_m);
+    // README: max drift 8.3 cm (seed 1; 7.9 cm here); margin 2 cm.
+    assert!(g.max_deviation_m < 0.10, "blown {:.3} m", g.max_deviation_m);
+    // README: 0.4 cm after 5 s at seed 1 and 2.4 cm at this seed, "≤ 3 cm" asserted.
     assert!(
-        g.final_deviation_m < 0.05,
+        g.final_deviation_m < 0.03,
         "did not return: {:.3} m",
         g.final_deviation_m
     );

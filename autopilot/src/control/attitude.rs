@@ -4,10 +4,13 @@
 //! vehicle has yawed and made its controller ring or fail at large yaw. Here the state is
 //! the body-frame error quaternion q_e = q_ref* ⊗ q (sign chosen so w ≥ 0) and the rate
 //! error, so the problem the Riccati solver sees depends only on the error, never on the
-//! heading. At ω = 0 the linearization at any q_e is an orthogonal change of coordinates of
-//! the one at identity, so the law reduces to τ = −K_q·vec(q_e) − K_ω·ω_e, the classic
-//! almost-globally stable quaternion feedback; at ω ≠ 0 the re-solve adds the gyroscopic
-//! and kinematic coupling terms.
+//! heading. At ω = 0 the linearization at any q_e is an orthogonal change of coordinates
+//! T = diag(L(q_e), I₃) of the one at identity (L(q) is left multiplication by q). The gain
+//! is then the rotated hover gain K_hover·Tᵀ only when the weights are invariant under T,
+//! i.e. the quaternion block of Q is a multiple of I: ATT_LQR_Q_YAW = 1. With any other
+//! yaw scale (the default is 0.25) the re-solved gain at a tilted error differs from the
+//! rotated hover gain, so the re-solve is not replaceable by a rotation. At ω ≠ 0 the
+//! re-solve also adds the gyroscopic and kinematic coupling terms.
 
 use super::care::{lqr, CareError};
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3, Vector4};
@@ -656,5 +659,52 @@ mod envelope {
             assert_eq!(c.stale_ticks(), 0, "{p}");
         }
         assert_eq!(c.solve_failures(), 0);
+    }
+}
+
+#[cfg(test)]
+mod rotation_claim {
+    use super::*;
+
+    /// Left multiplication by q = (w, x, y, z): q ⊗ p = L(q)·p.
+    fn left(q: &Vector4<f64>) -> SMatrix<f64, 4, 4> {
+        let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
+        SMatrix::<f64, 4, 4>::new(w, -x, -y, -z, x, w, -z, y, y, z, w, -x, z, -y, x, w)
+    }
+
+    /// max |K(q_e) − K_hover·Tᵀ| / max |K_hover| at ω = 0 for a 40° error.
+    fn rotated_gain_error(q_yaw_scale: f64) -> f64 {
+        let inertia = Vector3::new(0.081, 0.081, 0.142);
+        let w = AttitudeWeights {
+            q_ang: 40.0,
+            q_rate: 0.05,
+            q_yaw_scale,
+            r: 0.1,
+        };
+        let (q_mat, r_mat) = weight_matrices(&w);
+        let k0 = hover_gain(&inertia, &q_mat, &r_mat).unwrap();
+        let q = UnitQuaternion::from_euler_angles(0.4, -0.5, 0.3);
+        let q_e = error_quaternion(&q, &UnitQuaternion::identity());
+        let (a, b) = linearize(&q_e, &Vector3::zeros(), &inertia);
+        let mut t = SMatrix::<f64, 7, 7>::identity();
+        t.fixed_view_mut::<4, 4>(0, 0).copy_from(&left(&q_e));
+        // The linearization really is the hover one in the coordinates T.
+        let (a0, b0) = linearize(
+            &Vector4::new(1.0, 0.0, 0.0, 0.0),
+            &Vector3::zeros(),
+            &inertia,
+        );
+        assert!((a - t * a0 * t.transpose()).amax() < 1e-12);
+        assert!((b - t * b0).amax() < 1e-12);
+        let (k, _) = lqr::<7, 4, 14>(&a, &b, &q_mat, &r_mat).unwrap();
+        (k - k0 * t.transpose()).amax() / k0.amax()
+    }
+
+    #[test]
+    fn gain_is_the_rotated_hover_gain_only_with_uniform_quaternion_weights() {
+        let uniform = rotated_gain_error(1.0);
+        let default = rotated_gain_error(0.25);
+        assert!(uniform < 1e-9, "Q_YAW = 1: {uniform:e}");
+        assert!(default > 1e-2, "Q_YAW = 0.25 should differ: {default:e}");
     }
 }
