@@ -1,0 +1,190 @@
+"""The SITL flown through a lossy link: 30 % of the datagrams dropped both ways, 5 %
+duplicated, 5 % reordered (tests/lossy_proxy.py). A ground station that retries as the
+MAVLink protocols intend (pymavlink here) must still download and set parameters, upload
+and download a mission, arm, take off and land."""
+
+import math
+import time
+
+import pytest
+
+from lossy_proxy import LossyProxy
+from mav import mavlink, recv
+from pymavlink import mavutil
+
+CLIENT_PORT = 14650
+
+
+@pytest.fixture
+def lossy(sitl):
+    sitl(speedup="1")
+    proxy = LossyProxy(CLIENT_PORT)
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{CLIENT_PORT}", source_system=255, source_component=190)
+    assert m.wait_heartbeat(timeout=30) is not None, "no heartbeat through the proxy"
+    m.target_system, m.target_component = 1, 1
+    yield m, proxy
+    print("proxy:", proxy.stats)
+    proxy.close()
+
+
+def assert_really_lossy(proxy):
+    """The proxy did drop about 30 % each way (the uplink carries only tens of datagrams,
+    so its fraction is checked loosely)."""
+    down, up = proxy.stats["down"], proxy.stats["up"]
+    assert down["in"] > 500 and 0.25 < proxy.loss_fraction("down") < 0.35, proxy.stats
+    assert up["dropped"] > 0 and 0.1 < proxy.loss_fraction("up") < 0.5, proxy.stats
+    assert down["duplicated"] > 0 and down["reordered"] > 0, proxy.stats
+
+
+def command_retrying(m, cmd, *params, attempts=12, timeout=1.0):
+    """COMMAND_LONG resent with rising confirmation until its COMMAND_ACK arrives."""
+    p = list(params) + [float("nan")] * (7 - len(params))
+    for attempt in range(attempts):
+        m.mav.command_long_send(1, 1, cmd, attempt % 256, *p)
+        try:
+            ack = recv(m, "COMMAND_ACK", timeout, cond=lambda a: a.command == cmd)
+            return ack.result, attempt
+        except AssertionError:
+            continue
+    raise AssertionError(f"no COMMAND_ACK for {cmd} in {attempts} attempts")
+
+
+def download_params(m, deadline_s=90):
+    """PARAM_REQUEST_LIST, then PARAM_REQUEST_READ by index for every gap (as QGC does)."""
+    m.mav.param_request_list_send(1, 1)
+    seen, count = {}, None
+    deadline = time.time() + deadline_s
+    quiet_since = time.time()
+    while time.time() < deadline:
+        try:
+            p = recv(m, "PARAM_VALUE", 0.5)
+            count = p.param_count
+            seen[p.param_index] = p.param_value
+            quiet_since = time.time()
+        except AssertionError:
+            pass
+        if count is not None and len(seen) == count:
+            return seen, count
+        if time.time() - quiet_since > 0.5 and count is not None:
+            for i in sorted(set(range(count)) - set(seen))[:10]:
+                m.mav.param_request_read_send(1, 1, b"", i)
+            quiet_since = time.time()
+        elif count is None and time.time() - quiet_since > 2:
+            m.mav.param_request_list_send(1, 1)
+            quiet_since = time.time()
+    raise AssertionError(f"parameter download incomplete: {len(seen)} of {count}")
+
+
+def set_param_retrying(m, name, value, attempts=12):
+    for _ in range(attempts):
+        m.mav.param_set_send(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+        try:
+            p = recv(m, "PARAM_VALUE", 1.0, cond=lambda p: p.param_id == name)
+        except AssertionError:
+            continue
+        if abs(p.param_value - value) < 1e-6:
+            return p
+    raise AssertionError(f"{name} never echoed as {value}")
+
+
+def upload_mission_retrying(m, items, attempts=8):
+    """Mission upload as MAVSDK does it on a bad link: a lost request is answered by
+    resending the last item, a lost final MISSION_ACK by reading the mission back."""
+    for _ in range(attempts):
+        m.mav.mission_count_send(1, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION)
+        last, quiet = None, 0
+        while quiet < 3:
+            try:
+                msg = recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 1.0)
+            except AssertionError:
+                quiet += 1
+                if last == len(items) - 1 and quiet >= 2:
+                    # Every item went out; the ACK may be what was lost.
+                    if [it.command for it in download_mission_retrying(m)] == [c[0] for c in items]:
+                        return
+                    break
+                if last is not None:
+                    send_item(m, items, last)
+                continue
+            quiet = 0
+            if msg.get_type() == "MISSION_ACK":
+                if msg.type == mavlink.MAV_MISSION_ACCEPTED:
+                    return
+                break
+            if msg.seq < len(items):
+                last = msg.seq
+                send_item(m, items, msg.seq)
+    raise AssertionError("mission upload did not complete")
+
+
+def send_item(m, items, seq):
+    cmd, frame, p1, p2, p3, p4, x, y, z = items[seq]
+    m.mav.mission_item_int_send(1, 1, seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z,
+                                mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+def download_mission_retrying(m, attempts=12):
+    count = None
+    for _ in range(attempts):
+        m.mav.mission_request_list_send(1, 1, mavlink.MAV_MISSION_TYPE_MISSION)
+        try:
+            count = recv(m, "MISSION_COUNT", 1.0).count
+            break
+        except AssertionError:
+            continue
+    assert count is not None, "no MISSION_COUNT"
+    items = {}
+    for seq in range(count):
+        for _ in range(attempts):
+            m.mav.mission_request_int_send(1, 1, seq, mavlink.MAV_MISSION_TYPE_MISSION)
+            try:
+                items[seq] = recv(m, "MISSION_ITEM_INT", 1.0, cond=lambda it: it.seq == seq)
+                break
+            except AssertionError:
+                continue
+        assert seq in items, f"item {seq} never arrived"
+    m.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_MISSION)
+    return [items[i] for i in range(count)]
+
+
+MISSION = [
+    (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_FRAME_LOCAL_NED, 0, 0, 0, float("nan"), 0, 0, -0.6),
+    (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_LOCAL_NED, 1.0, 0, 0, float("nan"), 5000, 0, -0.6),
+    (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_FRAME_MISSION, 0, 0, 0, float("nan"), 0, 0, 0),
+]
+
+
+def test_parameters_and_missions_survive_a_lossy_link(lossy):
+    m, proxy = lossy
+    values, count = download_params(m)
+    assert count > 50 and len(values) == count
+    assert set_param_retrying(m, "MIS_TAKEOFF_ALT", 0.8).param_value == pytest.approx(0.8)
+    upload_mission_retrying(m, MISSION)
+    got = download_mission_retrying(m)
+    assert [it.command for it in got] == [c[0] for c in MISSION]
+    assert got[1].x == 5000 and got[1].z == pytest.approx(-0.6)
+    assert_really_lossy(proxy)
+
+
+def test_arm_take_off_and_land_through_a_lossy_link(lossy):
+    m, proxy = lossy
+    set_param_retrying(m, "MIS_TAKEOFF_ALT", 1.0)
+    # Arming waits for the estimator; keep asking until the vehicle accepts.
+    deadline = time.time() + 60
+    while True:
+        result, _ = command_retrying(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            break
+        assert time.time() < deadline, f"arming refused: {result}"
+        time.sleep(0.5)
+    result, attempt = command_retrying(m, mavlink.MAV_CMD_NAV_TAKEOFF)
+    # A retry whose first copy got through is told "already flying": the take-off happened.
+    assert result == mavlink.MAV_RESULT_ACCEPTED or (attempt > 0 and result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+    pos = recv(m, "LOCAL_POSITION_NED", 30, cond=lambda p: -p.z > 0.95)
+    assert not math.isnan(pos.z)
+    result, attempt = command_retrying(m, mavlink.MAV_CMD_NAV_LAND)
+    assert result == mavlink.MAV_RESULT_ACCEPTED or attempt > 0
+    hb = recv(m, "HEARTBEAT", 60, cond=lambda h: h.get_srcComponent() == 1
+              and not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb is not None
+    assert_really_lossy(proxy)
