@@ -81,7 +81,7 @@ pub enum SetParamError {
     Unsolvable {
         name: String,
         value: f64,
-        source: WeightsError,
+        source: Box<WeightsError>,
     },
 }
 
@@ -463,7 +463,7 @@ impl FlightCore {
             return Err(SetParamError::Unsolvable {
                 name: name.to_string(),
                 value,
-                source,
+                source: Box::new(source),
             });
         }
         Ok(old)

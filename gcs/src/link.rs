@@ -250,15 +250,13 @@ mod tests {
     }
 
     async fn next_message(link: &mut Link) -> MavHeader {
-        loop {
-            let ev = tokio::time::timeout(Duration::from_secs(5), link.rx.recv())
-                .await
-                .expect("a message within 5 s")
-                .expect("link alive");
-            match ev {
-                LinkEvent::Message(h, _) => return h,
-                LinkEvent::Closed(why) => panic!("a tcpout link must not close: {why}"),
-            }
+        let ev = tokio::time::timeout(Duration::from_secs(5), link.rx.recv())
+            .await
+            .expect("a message within 5 s")
+            .expect("link alive");
+        match ev {
+            LinkEvent::Message(h, _) => h,
+            LinkEvent::Closed(why) => panic!("a tcpout link must not close: {why}"),
         }
     }
 

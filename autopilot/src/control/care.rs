@@ -260,7 +260,8 @@ fn stabilizing_solution<const N: usize, const N2: usize>(
         };
         let next = s + (x + x.transpose()) * 0.5;
         let (next_res, next_rel) = riccati_residual(a, gs, qs, &next);
-        if !(next_rel < relative) {
+        // Stop when a step no longer helps (NaN included).
+        if next_rel.is_nan() || next_rel >= relative {
             break;
         }
         (s, residual, relative) = (next, next_res, next_rel);
@@ -353,6 +354,8 @@ fn lyapunov_solve<const N: usize>(
 }
 
 /// Gaussian elimination with partial pivoting on the leading `n ≤ 4` rows of `m`.
+// Row k and row i are read and written together: indices say it plainest.
+#[allow(clippy::needless_range_loop)]
 fn small_solve(m: &mut [[f64; 4]; 4], b: &mut [f64; 4], n: usize) -> Option<[f64; 4]> {
     let scale = m.iter().flatten().fold(0.0_f64, |a, v| a.max(v.abs()));
     for k in 0..n {

@@ -44,6 +44,8 @@ pub enum ItemProblem {
 }
 
 /// One CRC-valid frame: parsed, or recovered from its bytes.
+// Messages are nearly all the frames; boxing each would cost an allocation apiece.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Received {
     Message(MavHeader, MavMessage),

@@ -21,6 +21,8 @@ pub struct Endpoint {
 pub type Inbound = Received;
 
 /// What the control loop sends.
+// Messages are nearly all of it; boxing each would cost an allocation apiece.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Outgoing {
     Message(MavMessage),
