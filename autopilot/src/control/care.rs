@@ -38,8 +38,10 @@ pub const IMAG_AXIS_TOL: f64 = 1.5e-7;
 /// Floor of the axis test near `λ = 0`, in units of `ε·‖Z‖_F`.
 const ZERO_FLOOR: f64 = 100.0;
 
-/// Relative residuals above this are refined by Newton steps before they are judged.
-pub const REFINE_TOL: f64 = 1e-13;
+/// Relative residuals above this (marginal: within three orders of [`RESIDUAL_TOL`]) are
+/// refined by Newton steps before they are judged. The attitude problem solves to ~1e-13,
+/// so a lower threshold would refine every tick (6.6 µs → 14 µs per solve, measured).
+pub const REFINE_TOL: f64 = 1e-11;
 
 /// Newton steps tried at most when refining.
 const REFINE_STEPS: usize = 4;
