@@ -38,8 +38,10 @@ pub const IMAG_AXIS_TOL: f64 = 1.5e-7;
 /// Floor of the axis test near `λ = 0`, in units of `ε·‖Z‖_F`.
 const ZERO_FLOOR: f64 = 100.0;
 
-/// Relative residuals above this are refined by Newton steps before they are judged.
-pub const REFINE_TOL: f64 = 1e-13;
+/// Relative residuals above this (marginal: within three orders of [`RESIDUAL_TOL`]) are
+/// refined by Newton steps before they are judged. The attitude problem solves to ~1e-13,
+/// so a lower threshold would refine every tick (6.6 µs → 14 µs per solve, measured).
+pub const REFINE_TOL: f64 = 1e-11;
 
 /// Newton steps tried at most when refining.
 const REFINE_STEPS: usize = 4;
@@ -260,7 +262,8 @@ fn stabilizing_solution<const N: usize, const N2: usize>(
         };
         let next = s + (x + x.transpose()) * 0.5;
         let (next_res, next_rel) = riccati_residual(a, gs, qs, &next);
-        if !(next_rel < relative) {
+        // Stop when a step no longer helps (NaN included).
+        if next_rel.is_nan() || next_rel >= relative {
             break;
         }
         (s, residual, relative) = (next, next_res, next_rel);
@@ -353,6 +356,8 @@ fn lyapunov_solve<const N: usize>(
 }
 
 /// Gaussian elimination with partial pivoting on the leading `n ≤ 4` rows of `m`.
+// Row k and row i are read and written together: indices say it plainest.
+#[allow(clippy::needless_range_loop)]
 fn small_solve(m: &mut [[f64; 4]; 4], b: &mut [f64; 4], n: usize) -> Option<[f64; 4]> {
     let scale = m.iter().flatten().fold(0.0_f64, |a, v| a.max(v.abs()));
     for k in 0..n {
