@@ -905,7 +905,7 @@ fn item_name(m: &Mission, seq: usize) -> &'static str {
         Some(MissionItem::Takeoff { .. }) => "takeoff",
         Some(MissionItem::Hold { .. }) => "hold",
         Some(MissionItem::Waypoint { .. }) => "waypoint",
-        Some(MissionItem::Land) => "land",
+        Some(MissionItem::Land | MissionItem::LandAt { .. }) => "land",
         None => "done",
     }
 }

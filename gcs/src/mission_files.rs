@@ -113,13 +113,15 @@ mod tests {
         let [MissionItem::Takeoff { alt_m }, MissionItem::Hold {
             duration_s: 2.0,
             at: Some(at),
-        }, MissionItem::Land] = *plan.mission.items()
+        }, MissionItem::LandAt { ne_m: Some(land) }] = *plan.mission.items()
         else {
             panic!("{:?}", plan.mission)
         };
         // Heights travel as f32, as they do on the link.
         assert_eq!(alt_m, 0.4f32 as f64);
         assert!(at.ne_m.unwrap().norm() < 1e-9 && at.down_m == -alt_m);
+        // ... and land at home's point, where the vehicle took off.
+        assert!(land.norm() < 1e-9);
         assert_eq!(
             toml.mission.items(),
             &[

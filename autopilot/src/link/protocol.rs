@@ -252,6 +252,18 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
                 MissionItem::Land => {
                     item(seq, MavCmd::MAV_CMD_NAV_LAND, MavFrame::MAV_FRAME_MISSION)
                 }
+                MissionItem::LandAt { ne_m: None } => item(
+                    seq,
+                    MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                    MavFrame::MAV_FRAME_MISSION,
+                ),
+                MissionItem::LandAt { ne_m: Some(ne) } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_LAND, local);
+                    m.param4 = f32::NAN;
+                    m.x = (ne.x * 1e4).round() as i32;
+                    m.y = (ne.y * 1e4).round() as i32;
+                    m
+                }
             }
         })
         .collect()
@@ -394,7 +406,14 @@ pub fn item_from_mavlink(
                 at: loiter_at(m, home)?,
             })
         }
+        // A location (x, y not 0 = "here") is flown to before the descent.
+        MavCmd::MAV_CMD_NAV_LAND if positional && (m.x != 0 || m.y != 0) => {
+            Ok(MissionItem::LandAt {
+                ne_m: Some(item_position(m, home)?.xy()),
+            })
+        }
         MavCmd::MAV_CMD_NAV_LAND => Ok(MissionItem::Land),
+        MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => Ok(MissionItem::LandAt { ne_m: None }),
         _ => Err(refuse(
             MavMissionResult::MAV_MISSION_UNSUPPORTED,
             UNSUPPORTED_COMMAND,
@@ -527,6 +546,49 @@ mod tests {
             (ned_m - Vector3::new(10.0, 5.0, -3.0)).norm() < 0.02,
             "{ned_m}"
         );
+    }
+
+    #[test]
+    fn land_with_a_location_and_rtl_convert() {
+        let home = GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        };
+        let mut land = item(
+            0,
+            MavCmd::MAV_CMD_NAV_LAND,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        );
+        let (lat, lon, _) = home.to_global(&Vector3::new(-3.0, 4.0, 0.0));
+        (land.x, land.y) = ((lat * 1e7).round() as i32, (lon * 1e7).round() as i32);
+        let MissionItem::LandAt { ne_m: Some(ne) } = item_from_mavlink(&land, Some(&home)).unwrap()
+        else {
+            panic!()
+        };
+        assert!(
+            (ne - nalgebra::Vector2::new(-3.0, 4.0)).norm() < 0.02,
+            "{ne}"
+        );
+        (land.x, land.y) = (0, 0);
+        assert_eq!(item_from_mavlink(&land, Some(&home)), Ok(MissionItem::Land));
+        let rtl = item(
+            1,
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            MavFrame::MAV_FRAME_MISSION,
+        );
+        assert_eq!(
+            item_from_mavlink(&rtl, None),
+            Ok(MissionItem::LandAt { ne_m: None })
+        );
+        let m = Mission::new(vec![
+            MissionItem::LandAt { ne_m: None },
+            MissionItem::LandAt {
+                ne_m: Some(nalgebra::Vector2::new(1.5, -2.0)),
+            },
+        ])
+        .unwrap();
+        assert_eq!(items_to_mission(&mission_to_items(&m), None), Ok(m));
     }
 
     #[test]

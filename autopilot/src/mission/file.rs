@@ -2,7 +2,7 @@
 //!
 //! ```toml
 //! [[items]]
-//! kind = "takeoff"    # takeoff | hold | waypoint | land
+//! kind = "takeoff"    # takeoff | hold | waypoint | land | rtl
 //! alt_m = 0.4
 //! [[items]]
 //! kind = "hold"
@@ -17,8 +17,10 @@
 //! yaw_deg = 90.0      # optional
 //! # z_from_home = true   optional, as for hold
 //! [[items]]
-//! kind = "land"
+//! kind = "land"       # ne_m = [1.0, 0.0] optional: fly level there first
 //! ```
+//!
+//! `rtl` flies level back over home (the take-off point) and lands.
 //!
 //! Errors name the line of the offending item and the problem.
 
@@ -52,7 +54,13 @@ enum FileItem {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         acceptance_m: Option<f64>,
     },
-    Land,
+    Land {
+        /// Fly level to this north, east point first, m.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        ne_m: Option<[f64; 2]>,
+    },
+    /// Return to home (the take-off point) at the altitude flown, and land there.
+    Rtl,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -159,7 +167,11 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionFileError> {
                 hold_s,
                 acceptance_m,
             },
-            FileItem::Land => MissionItem::Land,
+            FileItem::Land { ne_m: None } => MissionItem::Land,
+            FileItem::Land { ne_m: Some(ne) } => MissionItem::LandAt {
+                ne_m: Some(ne.into()),
+            },
+            FileItem::Rtl => MissionItem::LandAt { ne_m: None },
         });
     }
     Mission::new(items).map_err(|e| match e {
@@ -197,7 +209,11 @@ pub fn to_toml(mission: &Mission) -> String {
                 hold_s,
                 acceptance_m,
             },
-            MissionItem::Land => FileItem::Land,
+            MissionItem::Land => FileItem::Land { ne_m: None },
+            MissionItem::LandAt { ne_m: Some(ne) } => FileItem::Land {
+                ne_m: Some(ne.into()),
+            },
+            MissionItem::LandAt { ne_m: None } => FileItem::Rtl,
         })
         .collect();
     toml::to_string(&FileMission { items }).expect("a mission always serializes")

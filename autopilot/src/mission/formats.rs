@@ -256,7 +256,8 @@ pub fn check(
 }
 
 /// The commands [`protocol::item_from_mavlink`] accepts, for messages.
-pub const FLOWN_COMMANDS: &str = "NAV_WAYPOINT 16, NAV_LOITER_TIME 19, NAV_LAND 21, NAV_TAKEOFF 22";
+pub const FLOWN_COMMANDS: &str =
+    "NAV_WAYPOINT 16, NAV_LOITER_TIME 19, NAV_RETURN_TO_LAUNCH 20, NAV_LAND 21, NAV_TAKEOFF 22";
 
 /// `NAV_WAYPOINT` for `MAV_CMD_NAV_WAYPOINT`.
 pub fn command_name(c: MavCmd) -> String {

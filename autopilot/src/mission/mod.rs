@@ -54,6 +54,10 @@ pub enum MissionItem {
     },
     /// Descend at the landing speed until the vehicle reports touchdown.
     Land,
+    /// Fly level to `ne_m` (north, east of the origin, m), or to home (the take-off point)
+    /// when `None`, then land there: MAV_CMD_NAV_LAND with a location, and
+    /// MAV_CMD_NAV_RETURN_TO_LAUNCH (at the altitude it is flying; no return altitude).
+    LandAt { ne_m: Option<Vector2<f64>> },
 }
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -136,6 +140,11 @@ impl Mission {
                     if acceptance_m.is_some_and(|a| !(a.is_finite() && a > 0.0)) {
                         return bad("acceptance radius must be positive");
                     }
+                }
+                MissionItem::LandAt { ne_m: Some(ne) }
+                    if !(ne.iter().all(|v| v.is_finite()) && ne.norm() <= 1000.0) =>
+                {
+                    return bad("landing point must be finite and within 1000 m of home")
                 }
                 _ => {}
             }
@@ -394,12 +403,27 @@ impl MissionRunner {
                 let speed = self.leg_speed(horizontal, vertical);
                 Phase::Moving(leg(ned_m, speed, yaw_rad.unwrap_or(from.yaw_rad)))
             }
-            MissionItem::Land => {
-                // Aim 1 m below the ground: touchdown, not the setpoint, ends the descent.
-                let to = Vector3::new(from.pos_ned_m.x, from.pos_ned_m.y, self.home_ned_m.z + 1.0);
-                Phase::Landing(leg(to, self.cfg.land_speed_m_s, from.yaw_rad))
+            MissionItem::Land => self.landing(from, now_us),
+            MissionItem::LandAt { ne_m } => {
+                let ne = ne_m.unwrap_or(self.home_ned_m.xy());
+                let to = Vector3::new(ne.x, ne.y, from.pos_ned_m.z);
+                Phase::Moving(leg(to, self.cfg.cruise_speed_m_s, from.yaw_rad))
             }
         };
+    }
+
+    /// The descent from `from` straight down until touchdown.
+    fn landing(&self, from: PositionTarget, now_us: u64) -> Phase {
+        // Aim 1 m below the ground: touchdown, not the setpoint, ends the descent.
+        let to = Vector3::new(from.pos_ned_m.x, from.pos_ned_m.y, self.home_ned_m.z + 1.0);
+        Phase::Landing(Leg {
+            from: from.pos_ned_m,
+            to,
+            speed_m_s: self.cfg.land_speed_m_s,
+            t0_us: now_us,
+            yaw_from: from.yaw_rad,
+            yaw_to: from.yaw_rad,
+        })
     }
 
     /// Speed of a leg with these horizontal and vertical extents, m/s.
@@ -432,7 +456,11 @@ impl MissionRunner {
                     } => (nav.pos_ned_m - leg.to).norm() <= r,
                     _ => (nav.pos_ned_m - leg.to).norm() <= self.cfg.acceptance_m,
                 };
-                if done && arrived {
+                let over_landing_point =
+                    matches!(self.mission.items()[self.index], MissionItem::LandAt { .. });
+                if done && arrived && over_landing_point {
+                    self.phase = self.landing(target, now_us);
+                } else if done && arrived {
                     let (hold_s, is_hold) = match self.mission.items()[self.index] {
                         MissionItem::Waypoint { hold_s, .. } => (hold_s, false),
                         MissionItem::Hold { duration_s, .. } => (duration_s, true),
@@ -660,6 +688,62 @@ mod tests {
                 duration_s: 1.0,
                 at: Some(far)
             }]),
+            Err(MissionError::BadItem { index: 0, .. })
+        ));
+    }
+
+    #[test]
+    fn rtl_and_located_landings_fly_level_then_descend() {
+        let m = Mission::new(vec![
+            MissionItem::Takeoff { alt_m: 1.0 },
+            MissionItem::Waypoint {
+                ned_m: Vector3::new(2.0, 1.0, -1.0),
+                z_from_home: false,
+                yaw_rad: None,
+                hold_s: 0.0,
+                acceptance_m: None,
+            },
+            MissionItem::LandAt { ne_m: None },
+        ])
+        .unwrap();
+        let home = Vector3::new(0.3, -0.2, 0.0);
+        let mut nav = ground();
+        nav.pos_ned_m = home;
+        let mut r = MissionRunner::start(m, cfg(), &nav, home, 0);
+        let (mut t, mut landing_from) = (0u64, None);
+        loop {
+            let st = r.update(&nav, t);
+            nav.pos_ned_m = st.target.pos_ned_m;
+            nav.landed = nav.pos_ned_m.z >= 0.0;
+            if st.landing && landing_from.is_none() {
+                landing_from = Some(nav.pos_ned_m);
+            }
+            if st.current == 2 && !st.landing && !st.finished {
+                assert!(
+                    (nav.pos_ned_m.z + 1.0).abs() < 1e-9,
+                    "level: {}",
+                    nav.pos_ned_m
+                );
+            }
+            if st.finished {
+                break;
+            }
+            t += 10_000;
+            assert!(t < 60_000_000);
+        }
+        // Back over the take-off point, at the height flown, before descending; down there.
+        let p = landing_from.unwrap();
+        assert!(
+            (p - Vector3::new(0.3, -0.2, -1.0)).norm() < 0.05 + 1e-9,
+            "{p}"
+        );
+        assert!((nav.pos_ned_m.xy() - home.xy()).norm() < 0.05 + 1e-9);
+
+        let far = MissionItem::LandAt {
+            ne_m: Some(Vector2::new(0.0, 1500.0)),
+        };
+        assert!(matches!(
+            Mission::new(vec![far]),
             Err(MissionError::BadItem { index: 0, .. })
         ));
     }

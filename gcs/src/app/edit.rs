@@ -1,13 +1,13 @@
 //! The one-line text form of a mission item, for the mission editor's prompt:
 //! `takeoff ALT_M` · `hold S [at N E D [home] | alt ALT_M]` ·
-//! `waypoint N E D [yaw DEG] [hold S] [acc M] [home]` · `land`
+//! `waypoint N E D [yaw DEG] [hold S] [acc M] [home]` · `land [at N E]` · `rtl`
 //! (N, E, D in metres, NED: D is negative above the ground; `home` measures D from the
 //! take-off point, as global-frame altitudes are, instead of the local origin).
 
 use autopilot::mission::{HoldAt, Mission, MissionError, MissionItem};
 
 pub const HINT: &str =
-    "takeoff 0.4 | hold 2 [at 1 0 -1 | alt 1] | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land";
+    "takeoff 0.4 | hold 2 [at 1 0 -1 | alt 1] | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land [at 1 0] | rtl";
 
 fn num(tok: Option<&str>, what: &str) -> Result<f64, String> {
     let t = tok.ok_or_else(|| format!("{what} is missing"))?;
@@ -56,7 +56,14 @@ pub fn parse_item(text: &str) -> Result<MissionItem, String> {
             };
             MissionItem::Hold { duration_s, at }
         }
-        "land" | "l" => MissionItem::Land,
+        "land" | "l" => match toks.next() {
+            None => MissionItem::Land,
+            Some("at") => MissionItem::LandAt {
+                ne_m: Some([num(toks.next(), "north")?, num(toks.next(), "east")?].into()),
+            },
+            Some(other) => return Err(format!("unexpected '{other}' (land [at N E])")),
+        },
+        "rtl" | "r" => MissionItem::LandAt { ne_m: None },
         "waypoint" | "wp" | "w" => {
             let n = num(toks.next(), "north")?;
             let e = num(toks.next(), "east")?;
@@ -120,6 +127,8 @@ pub fn format_item(item: &MissionItem) -> String {
             }) => format!("hold {duration_s} alt {}", -down_m),
         },
         MissionItem::Land => "land".into(),
+        MissionItem::LandAt { ne_m: None } => "rtl".into(),
+        MissionItem::LandAt { ne_m: Some(ne) } => format!("land at {} {}", ne.x, ne.y),
         MissionItem::Waypoint {
             ned_m,
             z_from_home,
@@ -166,6 +175,10 @@ pub fn describe(item: &MissionItem) -> String {
             }
         },
         MissionItem::Land => "land".into(),
+        MissionItem::LandAt { ne_m: None } => "return home and land".into(),
+        MissionItem::LandAt { ne_m: Some(ne) } => {
+            format!("land at N {:.2} E {:.2}", ne.x, ne.y)
+        }
         MissionItem::Waypoint {
             ned_m,
             yaw_rad,
@@ -190,6 +203,25 @@ pub fn describe(item: &MissionItem) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn hold_and_land_locations_round_trip_through_the_text_form() {
+        for text in [
+            "hold 2 at 1 0 -1",
+            "hold 2 at 1 0 -1 home",
+            "hold 3 alt 1.2",
+            "waypoint 1 2 -1.5 home yaw 90",
+            "land at 1.5 -2",
+            "rtl",
+        ] {
+            let item = parse_item(text).unwrap();
+            assert_eq!(parse_item(&format_item(&item)).unwrap(), item, "{text}");
+        }
+        assert_eq!(parse_item("rtl"), Ok(MissionItem::LandAt { ne_m: None }));
+        assert!(parse_item("hold 2 at 1 0 -1 there")
+            .unwrap_err()
+            .contains("unexpected 'there'"));
+    }
 
     #[test]
     fn items_round_trip_through_text() {
