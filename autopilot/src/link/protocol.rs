@@ -558,7 +558,7 @@ mod tests {
         let mut land = item(
             0,
             MavCmd::MAV_CMD_NAV_LAND,
-            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
         );
         let (lat, lon, _) = home.to_global(&Vector3::new(-3.0, 4.0, 0.0));
         (land.x, land.y) = ((lat * 1e7).round() as i32, (lon * 1e7).round() as i32);
