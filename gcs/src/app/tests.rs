@@ -714,3 +714,50 @@ fn a_wide_param_screen_shows_docs_in_the_table() {
         "{s}"
     );
 }
+
+#[test]
+fn mission_screen_loads_and_saves_plan_and_wpl_files() {
+    let mut h = Harness::connected();
+    h.keys("m");
+    let plan = include_str!("../../../missions/seed-hover.plan").to_string();
+    update(
+        &mut h.m,
+        Message::FileRead {
+            purpose: FilePurpose::MissionLoad,
+            path: "missions/seed-hover.plan".into(),
+            result: Ok(plan),
+        },
+    );
+    assert_eq!(h.m.mission.items.len(), 3, "{}", h.m.mission.status);
+    let save = |h: &mut Harness, name: &str| {
+        h.keys("w");
+        for _ in 0..h.m.mission.path.len() + 40 {
+            h.press(KeyCode::Backspace);
+        }
+        h.keys(name);
+        h.press(KeyCode::Enter)
+    };
+    // A .plan needs the vehicle's home for its plannedHomePosition.
+    assert!(save(&mut h, "out.plan").is_empty());
+    h.vehicle(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        latitude: 473_977_420,
+        longitude: 85_455_940,
+        altitude: 488_000,
+        ..HOME_POSITION_DATA::DEFAULT
+    }));
+    for name in ["out.plan", "out.waypoints"] {
+        let fx = save(&mut h, name);
+        let [Effect::WriteFile { path, contents }] = &fx[..] else {
+            panic!("{name}: {fx:?} {}", h.m.mission.status)
+        };
+        assert_eq!(path, name);
+        let back = crate::mission_files::load(contents, name, h.m.vehicle.home.as_ref()).unwrap();
+        assert_eq!(back.mission.len(), 3);
+        assert!(back
+            .wire
+            .items
+            .iter()
+            .take(2)
+            .all(|i| autopilot::mission::formats::is_global(i.frame)));
+    }
+}
