@@ -12,7 +12,7 @@ use crate::session::Session;
 use crate::sitl::Sitl;
 use crate::vehicle::{Prearm, VehicleState};
 use autopilot::link::protocol::GeoOrigin;
-use autopilot::mission::formats::is_global;
+use autopilot::mission::formats::{is_global, Format};
 use autopilot::mission::{Mission, MissionItem};
 use clap::{Parser, Subcommand};
 use params::ParamSet;
@@ -868,7 +868,10 @@ async fn mission(s: &mut Session, out: &Out, target: Target, cmd: &MissionCmd) -
                     Json::obj([("count", Json::from(0.0))]),
                 );
             }
-            if s.vehicle.home.is_none() {
+            // A vehicle without a position source never has a home: wait only if needed.
+            let needs_home = mission_files::format_for(file) == Ok(Format::Plan)
+                || items.iter().any(|m| is_global(m.frame));
+            if needs_home && s.vehicle.home.is_none() {
                 s.settle(Duration::from_secs_f64(HOME_WAIT_S), |v| v.home.is_some())
                     .await;
             }

@@ -338,7 +338,10 @@ impl Services {
                     MavMissionResult::MAV_MISSION_ACCEPTED
                 } else {
                     match core.command(Command::ClearMission, now_us) {
-                        Ok(()) => MavMissionResult::MAV_MISSION_ACCEPTED,
+                        Ok(()) => {
+                            self.uploaded = None;
+                            MavMissionResult::MAV_MISSION_ACCEPTED
+                        }
                         Err(r) => {
                             self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &r.to_string(), out);
                             MavMissionResult::MAV_MISSION_DENIED
@@ -404,7 +407,10 @@ impl Services {
         }
         if c.count == 0 {
             let result = match core.command(Command::ClearMission, 0) {
-                Ok(()) => MavMissionResult::MAV_MISSION_ACCEPTED,
+                Ok(()) => {
+                    self.uploaded = None;
+                    MavMissionResult::MAV_MISSION_ACCEPTED
+                }
                 Err(_) => MavMissionResult::MAV_MISSION_DENIED,
             };
             out.push(mission_ack(result, from, c.mission_type));
