@@ -35,6 +35,15 @@ pub fn load(
     })
 }
 
+/// What the vehicle will fly from a file's `text` (for the TUI's editor, in local NED).
+pub fn read(
+    text: &str,
+    origin: &str,
+    home: Option<&GeoOrigin>,
+) -> Result<Mission, MissionFileError> {
+    load(text, origin, home).map(|l| l.mission)
+}
+
 /// The format `path`'s extension names, or a message listing the ones known.
 pub fn format_for(path: &Path) -> Result<Format, String> {
     Format::from_path(path).ok_or_else(|| {

@@ -5,6 +5,7 @@
 
 use super::edit;
 use super::model::*;
+use crate::mission_files;
 use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
 use crate::vehicle::LinkState;
@@ -556,7 +557,7 @@ fn submit(m: &mut Model, purpose: Input, text: &str, fx: &mut Vec<Effect>) -> Re
             let mission = Mission::new(m.mission.items.clone()).map_err(|e| e.to_string())?;
             m.mission.path = text.trim().to_string();
             // The extension picks the format: .toml, .plan, .waypoints/.txt.
-            let contents = crate::mission_files::mission_text(
+            let contents = mission_files::mission_text(
                 std::path::Path::new(&m.mission.path),
                 &mission,
                 m.vehicle.home.as_ref(),
@@ -619,22 +620,19 @@ fn file_read(m: &mut Model, purpose: FilePurpose, path: &str, result: Result<Str
         }
     };
     match purpose {
-        FilePurpose::MissionLoad => {
-            match crate::mission_files::load(&text, path, m.vehicle.home.as_ref())
-                .map(|l| l.mission)
-            {
-                Ok(mission) => {
-                    m.mission.items = mission.items().to_vec();
-                    m.mission.selected = 0;
-                    m.mission.touched = true;
-                    m.mission.status = format!("loaded {} items from {path}", mission.len());
-                }
-                Err(e) => {
-                    m.mission.status = e.to_string();
-                    m.log(Level::Error, e.to_string());
-                }
+        FilePurpose::MissionLoad => match mission_files::read(&text, path, m.vehicle.home.as_ref())
+        {
+            Ok(mission) => {
+                m.mission.items = mission.items().to_vec();
+                m.mission.selected = 0;
+                m.mission.touched = true;
+                m.mission.status = format!("loaded {} items from {path}", mission.len());
             }
-        }
+            Err(e) => {
+                m.mission.status = e.to_string();
+                m.log(Level::Error, e.to_string());
+            }
+        },
         FilePurpose::ParamLoad | FilePurpose::ParamDiff => {
             let parsed = ParamSet::from_toml(&text)
                 .map_err(|e| format!("{path}: {e}"))
