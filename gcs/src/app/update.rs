@@ -899,7 +899,7 @@ fn finish(m: &mut Model, o: Outcome, then_takeoff: bool, fx: &mut Vec<Effect>) {
                 }
                 Ok(items) => {
                     m.mission.vehicle_count = Some(items.len() as u16);
-                    match items_to_mission(&items, None) {
+                    match items_to_mission(&items, m.vehicle.home.as_ref()) {
                         Ok(mission) => {
                             m.mission.items = mission.items().to_vec();
                             m.mission.selected = 0;
