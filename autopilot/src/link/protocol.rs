@@ -273,11 +273,11 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
 pub const UNSUPPORTED_COMMAND: &str = "command not supported in missions";
 
 /// Why an uploaded item cannot be flown, as the MISSION_ACK type to answer with.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ItemRefusal {
     pub seq: u16,
     pub result: MavMissionResult,
-    pub why: &'static str,
+    pub why: std::borrow::Cow<'static, str>,
 }
 
 /// Position of an item's x, y, z in local NED, for the frames the vehicle flies.
@@ -285,10 +285,10 @@ fn item_position(
     m: &MISSION_ITEM_INT_DATA,
     home: Option<&GeoOrigin>,
 ) -> Result<Vector3<f64>, ItemRefusal> {
-    let refuse = |result, why| ItemRefusal {
+    let refuse = |result, why: &'static str| ItemRefusal {
         seq: m.seq,
         result,
-        why,
+        why: why.into(),
     };
     #[allow(deprecated)]
     match m.frame {
@@ -350,10 +350,10 @@ pub fn item_from_mavlink(
     m: &MISSION_ITEM_INT_DATA,
     home: Option<&GeoOrigin>,
 ) -> Result<MissionItem, ItemRefusal> {
-    let refuse = |result, why| ItemRefusal {
+    let refuse = |result, why: &'static str| ItemRefusal {
         seq: m.seq,
         result,
-        why,
+        why: why.into(),
     };
     let positional = m.frame != MavFrame::MAV_FRAME_MISSION;
     match m.command {
@@ -439,10 +439,14 @@ pub fn items_to_mission(
             crate::mission::MissionError::TooLong { .. } => MavMissionResult::MAV_MISSION_NO_SPACE,
             _ => MavMissionResult::MAV_MISSION_INVALID,
         };
+        let why = match e {
+            crate::mission::MissionError::BadItem { why, .. } => why,
+            other => other.to_string(),
+        };
         ItemRefusal {
             seq,
             result,
-            why: "the mission fails its checks",
+            why: why.into(),
         }
     })
 }
