@@ -311,11 +311,13 @@ def test_sim_bridge_flies_qgc_files_headless(tmp_path):
 
 
 def test_seed_mission_flies_the_same_from_all_three_formats(sitl):
-    runs = {}
+    runs, params = {}, None
     for ext in ("toml", "plan", "waypoints"):
-        s = sitl(speedup="10")
+        # The first run calibrates; the others start from its parameter file.
+        s = sitl(speedup="max", params_text=params)
         out = gcs("--json", "fly", str(ROOT / "missions" / f"seed-hover.{ext}"), timeout=180)
         s.stop()
+        params = s.params.read_text()
         assert out.returncode == 0, (ext, out.stdout, out.stderr[-2000:])
         f = json.loads(out.stdout.strip().splitlines()[-1])
         runs[ext] = (f["max_hold_alt_error_m"], f["touchdown_speed_m_s"], f["max_height_m"])
