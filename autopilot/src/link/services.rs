@@ -1208,5 +1208,36 @@ mod mission_tests {
             MavMissionResult::MAV_MISSION_UNSUPPORTED
         );
         assert_eq!(download(&mut s, &mut core, 4)[1].frame, rel);
+
+        // A refusal by the mission's checks says which check, in the STATUSTEXT.
+        let mut far = items.clone();
+        far[1].x = lat + 200_000; // 2.2 km north
+        let mut out = vec![];
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: 4,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        });
+        s.handle(&mut core, &gcs(), &count, 0, 0, &mut out);
+        for it in &far {
+            let msg = MavMessage::MISSION_ITEM_INT(it.clone());
+            s.handle(&mut core, &gcs(), &msg, 0, 0, &mut out);
+        }
+        let text: String = out
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => {
+                    Some(String::from_utf8_lossy(&t.text.to_vec()).into_owned())
+                }
+                _ => None,
+            })
+            .collect();
+        assert!(
+            text.contains("item 1: waypoint must be finite and within 1000 m"),
+            "{text}"
+        );
+        assert_eq!(download(&mut s, &mut core, 4)[1].x, items[1].x);
     }
 }
