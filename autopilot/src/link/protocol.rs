@@ -252,6 +252,18 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
                 MissionItem::Land => {
                     item(seq, MavCmd::MAV_CMD_NAV_LAND, MavFrame::MAV_FRAME_MISSION)
                 }
+                MissionItem::LandAt { ne_m: None } => item(
+                    seq,
+                    MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                    MavFrame::MAV_FRAME_MISSION,
+                ),
+                MissionItem::LandAt { ne_m: Some(ne) } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_LAND, local);
+                    m.param4 = f32::NAN;
+                    m.x = (ne.x * 1e4).round() as i32;
+                    m.y = (ne.y * 1e4).round() as i32;
+                    m
+                }
             }
         })
         .collect()
@@ -261,11 +273,11 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
 pub const UNSUPPORTED_COMMAND: &str = "command not supported in missions";
 
 /// Why an uploaded item cannot be flown, as the MISSION_ACK type to answer with.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ItemRefusal {
     pub seq: u16,
     pub result: MavMissionResult,
-    pub why: &'static str,
+    pub why: std::borrow::Cow<'static, str>,
 }
 
 /// Position of an item's x, y, z in local NED, for the frames the vehicle flies.
@@ -273,10 +285,10 @@ fn item_position(
     m: &MISSION_ITEM_INT_DATA,
     home: Option<&GeoOrigin>,
 ) -> Result<Vector3<f64>, ItemRefusal> {
-    let refuse = |result, why| ItemRefusal {
+    let refuse = |result, why: &'static str| ItemRefusal {
         seq: m.seq,
         result,
-        why,
+        why: why.into(),
     };
     #[allow(deprecated)]
     match m.frame {
@@ -338,10 +350,10 @@ pub fn item_from_mavlink(
     m: &MISSION_ITEM_INT_DATA,
     home: Option<&GeoOrigin>,
 ) -> Result<MissionItem, ItemRefusal> {
-    let refuse = |result, why| ItemRefusal {
+    let refuse = |result, why: &'static str| ItemRefusal {
         seq: m.seq,
         result,
-        why,
+        why: why.into(),
     };
     let positional = m.frame != MavFrame::MAV_FRAME_MISSION;
     match m.command {
@@ -394,7 +406,14 @@ pub fn item_from_mavlink(
                 at: loiter_at(m, home)?,
             })
         }
+        // A location (x, y not 0 = "here") is flown to before the descent.
+        MavCmd::MAV_CMD_NAV_LAND if positional && (m.x != 0 || m.y != 0) => {
+            Ok(MissionItem::LandAt {
+                ne_m: Some(item_position(m, home)?.xy()),
+            })
+        }
         MavCmd::MAV_CMD_NAV_LAND => Ok(MissionItem::Land),
+        MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => Ok(MissionItem::LandAt { ne_m: None }),
         _ => Err(refuse(
             MavMissionResult::MAV_MISSION_UNSUPPORTED,
             UNSUPPORTED_COMMAND,
@@ -420,10 +439,14 @@ pub fn items_to_mission(
             crate::mission::MissionError::TooLong { .. } => MavMissionResult::MAV_MISSION_NO_SPACE,
             _ => MavMissionResult::MAV_MISSION_INVALID,
         };
+        let why = match e {
+            crate::mission::MissionError::BadItem { why, .. } => why,
+            other => other.to_string(),
+        };
         ItemRefusal {
             seq,
             result,
-            why: "the mission fails its checks",
+            why: why.into(),
         }
     })
 }
@@ -527,6 +550,49 @@ mod tests {
             (ned_m - Vector3::new(10.0, 5.0, -3.0)).norm() < 0.02,
             "{ned_m}"
         );
+    }
+
+    #[test]
+    fn land_with_a_location_and_rtl_convert() {
+        let home = GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        };
+        let mut land = item(
+            0,
+            MavCmd::MAV_CMD_NAV_LAND,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        );
+        let (lat, lon, _) = home.to_global(&Vector3::new(-3.0, 4.0, 0.0));
+        (land.x, land.y) = ((lat * 1e7).round() as i32, (lon * 1e7).round() as i32);
+        let MissionItem::LandAt { ne_m: Some(ne) } = item_from_mavlink(&land, Some(&home)).unwrap()
+        else {
+            panic!()
+        };
+        assert!(
+            (ne - nalgebra::Vector2::new(-3.0, 4.0)).norm() < 0.02,
+            "{ne}"
+        );
+        (land.x, land.y) = (0, 0);
+        assert_eq!(item_from_mavlink(&land, Some(&home)), Ok(MissionItem::Land));
+        let rtl = item(
+            1,
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            MavFrame::MAV_FRAME_MISSION,
+        );
+        assert_eq!(
+            item_from_mavlink(&rtl, None),
+            Ok(MissionItem::LandAt { ne_m: None })
+        );
+        let m = Mission::new(vec![
+            MissionItem::LandAt { ne_m: None },
+            MissionItem::LandAt {
+                ne_m: Some(nalgebra::Vector2::new(1.5, -2.0)),
+            },
+        ])
+        .unwrap();
+        assert_eq!(items_to_mission(&mission_to_items(&m), None), Ok(m));
     }
 
     #[test]
