@@ -5,8 +5,12 @@
 
 use super::loop_stats::LoopStats;
 use super::rt::Ticker;
-use super::{HalError, Health, ImuSource, Motors, Mounting, RangeSource, RcSource};
+use super::{
+    HalError, Health, ImuSource, Motors, Mounting, NoPosition, PositionSource, RangeSource,
+    RcSource,
+};
 use crate::flight::{Command, FlightCore};
+use crate::link::protocol::GeoOrigin;
 use crate::types::{Actuators, Sensors};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -34,6 +38,10 @@ pub struct LoopStatus<'a> {
     pub actuators: Actuators,
     /// The pulses actually written, µs.
     pub motor_pw_us: [f64; 4],
+    /// The range finder's last reading, m (DISTANCE_SENSOR on every target).
+    pub lidar_range_m: Option<f64>,
+    /// The position source's geodetic origin (home), once known.
+    pub origin: Option<GeoOrigin>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -70,8 +78,12 @@ pub struct FlightLoop<I, R, L, M> {
     health: Health,
     heartbeat: Arc<AtomicU64>,
     watchdog: Arc<AtomicBool>,
+    /// How long the loop stood still when the watchdog fired, ms (0: not known).
+    stalled_ms: Arc<AtomicU64>,
     motor_fail_since_us: Option<u64>,
     last_pw_us: [f64; 4],
+    position: Box<dyn PositionSource>,
+    last_range_m: Option<f64>,
 }
 
 impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M> {
@@ -97,9 +109,22 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             health: Health::default(),
             heartbeat: Arc::new(AtomicU64::new(0)),
             watchdog: Arc::new(AtomicBool::new(false)),
+            stalled_ms: Arc::new(AtomicU64::new(0)),
             motor_fail_since_us: None,
             last_pw_us: [Actuators::OFF_US; 4],
+            position: Box::new(NoPosition),
+            last_range_m: None,
         }
+    }
+
+    /// A position source (boxed once at start-up; nothing allocates per tick).
+    pub fn set_position_source(&mut self, source: Box<dyn PositionSource>) {
+        self.position = source;
+    }
+
+    /// Where a watchdog that knows it records how long the loop stood still, ms.
+    pub fn set_stall_duration(&mut self, stalled_ms: Arc<AtomicU64>) {
+        self.stalled_ms = stalled_ms;
     }
 
     /// The counter the watchdog watches: +1 per tick.
@@ -158,6 +183,10 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
         }
         let rc = self.rc.sample(now_us);
         let lidar_range_m = self.lidar.range_m(now_us);
+        if lidar_range_m.is_some() {
+            self.last_range_m = lidar_range_m;
+        }
+        let position = self.position.fix(now_us);
         // These two follow the present state; the error flags latch.
         self.health.flags &= !(Health::RC_LOST | Health::LIDAR_LOST);
         if self.rc.lost_mask(now_us) != 0 {
@@ -170,7 +199,8 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
         if tripped {
             self.health.set(Health::WATCHDOG);
             if self.core.telemetry().armed {
-                self.core.watchdog_kill(None);
+                let ms = self.stalled_ms.load(Ordering::Acquire);
+                self.core.watchdog_kill((ms > 0).then(|| ms as f64 * 1e-3));
             }
         }
 
@@ -178,7 +208,7 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             &Sensors {
                 imu,
                 lidar_range_m,
-                position: None,
+                position,
                 rc,
             },
             now_us,
@@ -244,6 +274,8 @@ where
             health: fl.health,
             actuators: act,
             motor_pw_us: fl.last_pw_us,
+            lidar_range_m: fl.last_range_m,
+            origin: fl.position.origin(),
         };
         link.after_step(&mut fl.core, &status, now);
         let work_us = ticker.now_us().saturating_sub(now);

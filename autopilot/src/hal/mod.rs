@@ -21,6 +21,7 @@ pub mod pi;
 pub mod pinmap;
 pub mod pulse;
 pub mod rt;
+pub mod sim;
 
 pub use control_loop::{FlightLoop, LinkPort, NoLink};
 pub use failsafe::{MotorGuard, SharedMotors, Watchdog};
@@ -29,7 +30,7 @@ pub use mount::Mounting;
 pub use pinmap::PinMap;
 pub use pulse::{PulseDecoder, RcDecoder};
 
-use crate::types::{Actuators, ImuSample, RcInput};
+use crate::types::{Actuators, ImuSample, PositionFix, RcInput};
 
 /// A hardware failure, with enough context to find the part: the bus, the address and
 /// what was being done.
@@ -141,6 +142,25 @@ pub trait RcSource {
 pub trait RangeSource {
     fn range_m(&mut self, now_us: u64) -> Option<f64>;
     fn lost(&self, now_us: u64) -> bool;
+}
+
+/// A position and velocity source in the local NED frame (GPS in SITL today; vision, flow
+/// and GPS on the Pi with the position issue): `Some` when a new fix arrived.
+pub trait PositionSource {
+    fn fix(&mut self, now_us: u64) -> Option<PositionFix>;
+    /// The geodetic origin of the local frame (home), once known.
+    fn origin(&self) -> Option<crate::link::protocol::GeoOrigin> {
+        None
+    }
+}
+
+/// No position source (the Pi until the position issue lands).
+pub struct NoPosition;
+
+impl PositionSource for NoPosition {
+    fn fix(&mut self, _now_us: u64) -> Option<PositionFix> {
+        None
+    }
 }
 
 /// The four ESC outputs. The choice of hardware (PCA9685, software PWM) sits behind it.

@@ -20,6 +20,8 @@ pub struct MavlinkPort {
     persist: Option<std::sync::mpsc::SyncSender<String>>,
     wall0: Instant,
     next_stats_us: u64,
+    /// Hardware fault flags already announced.
+    hal_flags_reported: u32,
 }
 
 impl MavlinkPort {
@@ -32,6 +34,7 @@ impl MavlinkPort {
             persist: params_path.map(persistence_thread),
             wall0: Instant::now(),
             next_stats_us: LOOP_STATS_PERIOD_US,
+            hal_flags_reported: 0,
         })
     }
 
@@ -80,6 +83,22 @@ impl LinkPort for MavlinkPort {
             let line = status.stats.status_text(&mut text).to_string();
             self.services
                 .statustext(MavSeverity::MAV_SEVERITY_INFO, &line, &mut self.out);
+        }
+        // What the hardware layer knows reaches the services: no side channels.
+        if let Some(origin) = status.origin {
+            if self.services.home().is_none() {
+                self.services.set_home(origin);
+            }
+        }
+        self.services.lidar_range_m = status.lidar_range_m;
+        self.services.hal_health = Some(status.health);
+        let new_faults = status.health.flags & !self.hal_flags_reported;
+        if new_faults != 0 {
+            self.hal_flags_reported |= new_faults;
+            if let Some(text) = super::services::hal_fault_text(new_faults) {
+                self.services
+                    .statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &text, &mut self.out);
+            }
         }
         self.service(core, now_us);
     }

@@ -105,6 +105,8 @@ pub struct Services {
     pub motor_pw_us: [f64; 4],
     /// Last LIDAR range, m (DISTANCE_SENSOR).
     pub lidar_range_m: Option<f64>,
+    /// The hardware layer's health, from the flight loop (SYS_STATUS health bits).
+    pub hal_health: Option<crate::hal::Health>,
 }
 
 impl Default for Services {
@@ -164,6 +166,7 @@ impl Services {
             effects: Effects::default(),
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
+            hal_health: None,
         }
     }
 
@@ -905,7 +908,7 @@ impl Services {
         let (roll, pitch, yaw) = t.attitude.euler_angles();
         Some(match id {
             0 => heartbeat(core),
-            1 => sys_status(core, now_us),
+            1 => sys_status(core, self.hal_health, now_us),
             24 => {
                 let home = self.home?;
                 let (lat, lon, rel) = home.to_global(&t.pos_ned_m);
@@ -1119,7 +1122,7 @@ pub fn heartbeat(core: &FlightCore) -> MavMessage {
     })
 }
 
-fn sys_status(core: &FlightCore, now_us: u64) -> MavMessage {
+fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -> MavMessage {
     use MavSysStatusSensor as S;
     let ages = core.ages(now_us);
     let fresh = |a: Option<f64>, limit: f64| a.is_some_and(|a| a <= limit);
@@ -1158,6 +1161,9 @@ fn sys_status(core: &FlightCore, now_us: u64) -> MavMessage {
     if core.prearm_failures(now_us).is_empty() {
         health |= S::MAV_SYS_STATUS_PREARM_CHECK;
     }
+    if let Some(h) = hal {
+        health &= !hal_unhealthy(h);
+    }
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
         onboard_control_sensors_present: present,
         onboard_control_sensors_enabled: present,
@@ -1168,6 +1174,47 @@ fn sys_status(core: &FlightCore, now_us: u64) -> MavMessage {
         battery_remaining: -1,
         ..SYS_STATUS_DATA::DEFAULT
     })
+}
+
+/// The SYS_STATUS sensors a hardware fault makes unhealthy.
+pub fn hal_unhealthy(h: crate::hal::Health) -> MavSysStatusSensor {
+    use crate::hal::Health as H;
+    use MavSysStatusSensor as S;
+    let mut bad = S::empty();
+    if h.has(H::IMU_BUS) {
+        bad |= S::MAV_SYS_STATUS_SENSOR_3D_GYRO | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
+    }
+    if h.has(H::MAG) {
+        bad |= S::MAV_SYS_STATUS_SENSOR_3D_MAG;
+    }
+    if h.has(H::RC_LOST) {
+        bad |= S::MAV_SYS_STATUS_SENSOR_RC_RECEIVER;
+    }
+    if h.has(H::LIDAR_LOST) {
+        bad |= S::MAV_SYS_STATUS_SENSOR_LASER_POSITION;
+    }
+    if h.has(H::MOTOR_OUTPUT) || h.has(H::WATCHDOG) {
+        bad |= S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
+    }
+    bad
+}
+
+/// A STATUSTEXT for latched hardware faults that have just appeared (`new` = flags not seen
+/// before). Receiver and LIDAR loss have their own failsafe messages; overruns are in the
+/// loop statistics sent every 5 s.
+pub fn hal_fault_text(new: u32) -> Option<String> {
+    use crate::hal::Health as H;
+    let names: Vec<&str> = [
+        (H::IMU_BUS, "IMU read failed"),
+        (H::MAG, "magnetometer read failed"),
+        (H::MOTOR_OUTPUT, "motor write failed"),
+        (H::WATCHDOG, "watchdog cut the motors"),
+    ]
+    .iter()
+    .filter(|(f, _)| new & f != 0)
+    .map(|(_, n)| *n)
+    .collect();
+    (!names.is_empty()).then(|| format!("HAL: {}", names.join(", ")))
 }
 
 pub fn autopilot_version() -> MavMessage {
@@ -1197,6 +1244,32 @@ fn protocol_version() -> MavMessage {
 
 #[cfg(test)]
 mod mission_tests {
+
+    #[test]
+    fn hardware_faults_clear_their_sys_status_health_bits_and_are_announced_once() {
+        use crate::hal::Health as H;
+        use MavSysStatusSensor as S;
+        let mut h = H::default();
+        assert!(hal_unhealthy(h).is_empty());
+        h.set(H::IMU_BUS);
+        h.set(H::WATCHDOG);
+        let bad = hal_unhealthy(h);
+        assert_eq!(
+            bad,
+            S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        );
+        assert_eq!(
+            hal_fault_text(H::IMU_BUS | H::WATCHDOG).as_deref(),
+            Some("HAL: IMU read failed, watchdog cut the motors")
+        );
+        // Receiver and LIDAR loss speak through their failsafes, overruns through the stats.
+        assert_eq!(
+            hal_fault_text(H::RC_LOST | H::LIDAR_LOST | H::OVERRUN),
+            None
+        );
+    }
     use super::*;
     use crate::link::protocol::GeoOrigin;
     use crate::mission::MissionItem;
