@@ -3,6 +3,7 @@ duplicated, 5 % reordered (tests/lossy_proxy.py). A ground station that retries 
 MAVLink protocols intend (pymavlink here) must still download and set parameters, upload
 and download a mission, arm, take off and land."""
 
+import asyncio
 import math
 import time
 
@@ -188,3 +189,96 @@ def test_arm_take_off_and_land_through_a_lossy_link(lossy):
               and not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     assert hb is not None
     assert_really_lossy(proxy)
+
+
+async def retrying(what, call, attempts=10):
+    """A MAVSDK call retried as a user (or QGC) would on a bad link."""
+    last = None
+    for _ in range(attempts):
+        try:
+            return await call()
+        except Exception as e:  # MAVSDK raises a plugin-specific error per call
+            last = e
+            await asyncio.sleep(0.3)
+    raise AssertionError(f"{what} failed {attempts} times: {last}")
+
+
+async def mavsdk_through_proxy():
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    async def until(aiter, cond, timeout):
+        async def first():
+            async for v in aiter:
+                if cond(v):
+                    return v
+        return await asyncio.wait_for(first(), timeout)
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://0.0.0.0:{MAVSDK_PORT}")
+        system = await mavsdk.first_autopilot(timeout_s=30.0)
+        assert system is not None
+        action, telemetry = ActionAsync(system), TelemetryAsync(system)
+        param, mission = ParamAsync(system), MissionRawAsync(system)
+        await until(telemetry.subscribe_health(), lambda h: h.is_armable, 60)
+
+        await retrying("set ATT_LQR_Q_RATE", lambda: param.set_param_float("ATT_LQR_Q_RATE", 0.06))
+        got = await retrying("get ATT_LQR_Q_RATE", lambda: param.get_param_float("ATT_LQR_Q_RATE"))
+        assert got == pytest.approx(0.06)
+        everything = await retrying("get all params", param.get_all_params)
+        assert len(everything.float_params) + len(everything.int_params) > 50
+
+        items = [MissionItem(seq=i, frame=frame, command=cmd, current=int(i == 0), autocontinue=1,
+                             param1=p1, param2=p2, param3=p3, param4=p4, x=x, y=y, z=z,
+                             mission_type=0)
+                 for i, (cmd, frame, p1, p2, p3, p4, x, y, z) in enumerate(MISSION)]
+        await retrying("mission upload", lambda: mission.upload_mission(items))
+        down = await retrying("mission download", mission.download_mission)
+        assert [it.command for it in down] == [c[0] for c in MISSION]
+
+        await retrying("set take-off altitude", lambda: action.set_takeoff_altitude(1.0))
+        await retrying("arm", action.arm)
+        await until(telemetry.subscribe_armed(), lambda a: a, 20)
+
+        async def state(aiter):
+            return await until(aiter, lambda v: True, 5)
+
+        # A retry after a lost ACK is refused ("already flying", "landing"): then the state,
+        # not the ACK, says whether the command was carried out.
+        async def take_off():
+            try:
+                await action.takeoff()
+            except Exception:
+                if not await state(telemetry.subscribe_in_air()):
+                    raise
+
+        async def land():
+            try:
+                await action.land()
+            except Exception:
+                if str(await state(telemetry.subscribe_flight_mode())) != "LAND":
+                    raise
+
+        await retrying("take off", take_off)
+        await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 0.95, 60)
+        await retrying("land", land)
+        await until(telemetry.subscribe_armed(), lambda a: not a, 90)
+
+
+MAVSDK_PORT = 14640
+
+
+def test_mavsdk_through_a_lossy_link(sitl):
+    sitl(speedup="1")
+    # The vehicle's offboard endpoint: 14580, pushing to 14540.
+    proxy = LossyProxy(MAVSDK_PORT, vehicle_port=14580, listen_port=14540, proxy_port=14641, seed=2)
+    try:
+        asyncio.run(asyncio.wait_for(mavsdk_through_proxy(), 300))
+        assert_really_lossy(proxy)
+    finally:
+        print("proxy:", proxy.stats)
+        proxy.close()
