@@ -282,3 +282,42 @@ def test_mavsdk_through_a_lossy_link(sitl):
     finally:
         print("proxy:", proxy.stats)
         proxy.close()
+
+
+GCS_PORT = 14650
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "gcs gives up at 30 % loss: 'param list: parameter list (2 missing: #1, #21): no answer "
+    "from the vehicle after 6 attempts' (PARAM_GAP_ROUNDS / PARAM_RETRIES in gcs/src/services "
+    "are sized for a clean link); not strict: the loss pattern depends on timing"))
+def test_gcs_through_a_lossy_link(sitl, tmp_path):
+    import subprocess
+
+    from sitl import BIN, ROOT
+
+    sitl(speedup="1")
+    proxy = LossyProxy(GCS_PORT, seed=3)
+    conn = ["--connect", f"udpin:127.0.0.1:{GCS_PORT}"]
+
+    def gcs(*args, timeout=120):
+        out = subprocess.run([str(BIN / "gcs"), *args, *conn], capture_output=True, text=True, timeout=timeout)
+        assert out.returncode == 0, (args, out.stdout, out.stderr)
+        return out.stdout
+
+    try:
+        listing = gcs("param", "list")
+        assert "ATT_LQR_R" in listing and "MIS_TAKEOFF_ALT" in listing
+        gcs("param", "set", "MIS_TAKEOFF_ALT", "0.8")
+        assert "0.8" in gcs("param", "get", "MIS_TAKEOFF_ALT")
+        gcs("mission", "upload", str(ROOT / "missions" / "seed-hover.toml"))
+        down = tmp_path / "down.toml"
+        gcs("mission", "download", str(down))
+        assert "takeoff" in down.read_text()
+        gcs("arm")
+        gcs("takeoff", "1.0")
+        gcs("land")
+        assert_really_lossy(proxy)
+    finally:
+        print("proxy:", proxy.stats)
+        proxy.close()
