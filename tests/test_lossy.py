@@ -321,3 +321,36 @@ def test_gcs_through_a_lossy_link(sitl, tmp_path):
     finally:
         print("proxy:", proxy.stats)
         proxy.close()
+
+
+@pytest.mark.skipif(__import__("shutil").which("tmux") is None, reason="tmux is installed by .ci/run")
+def test_tui_shows_the_link_loss(sitl, tmp_path):
+    import re
+    import subprocess
+
+    from sitl import BIN
+
+    sitl(speedup="1")
+    proxy = LossyProxy(GCS_PORT, seed=4)
+    tmux = ["tmux", "-L", "lossy-test"]
+    session = "gcs-lossy"
+    subprocess.run([*tmux, "new-session", "-d", "-s", session, "-x", "100", "-y", "24",
+                    f"{BIN / 'gcs'} --logs {tmp_path} --connect udpin:127.0.0.1:{GCS_PORT}"], check=True)
+    try:
+        losses = []
+        deadline = time.time() + 40
+        while time.time() < deadline and len(losses) < 10:
+            pane = subprocess.run([*tmux, "capture-pane", "-p", "-t", session],
+                                  capture_output=True, text=True).stdout
+            m = re.search(r"LINK OK .* loss ([0-9.]+)%", pane)
+            if m:
+                losses.append(float(m.group(1)))
+            time.sleep(1.0)
+        assert len(losses) >= 5, pane
+        # The header's loss is the downlink's, from MAVLink sequence gaps: about 30 %.
+        late = losses[-1]
+        print("TUI loss readings:", losses, "proxy:", proxy.stats["down"])
+        assert 20.0 < late < 40.0, losses
+    finally:
+        subprocess.run([*tmux, "kill-server"], capture_output=True)
+        proxy.close()
