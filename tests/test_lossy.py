@@ -25,6 +25,7 @@ def lossy(sitl):
     m.target_system, m.target_component = 1, 1
     yield m, proxy
     print("proxy:", proxy.stats)
+    m.close()
     proxy.close()
 
 
@@ -284,7 +285,9 @@ def test_mavsdk_through_a_lossy_link(sitl):
         proxy.close()
 
 
-GCS_PORT = 14650
+# Each test its own client port, so a socket a finished test still holds cannot collide.
+GCS_PORT = 14670
+TUI_PORT = 14660
 
 
 @pytest.mark.xfail(strict=False, reason=(
@@ -331,11 +334,11 @@ def test_tui_shows_the_link_loss(sitl, tmp_path):
     from sitl import BIN
 
     sitl(speedup="1")
-    proxy = LossyProxy(GCS_PORT, seed=4)
+    proxy = LossyProxy(TUI_PORT, seed=4)
     tmux = ["tmux", "-L", "lossy-test"]
     session = "gcs-lossy"
     subprocess.run([*tmux, "new-session", "-d", "-s", session, "-x", "100", "-y", "24",
-                    f"{BIN / 'gcs'} --logs {tmp_path} --connect udpin:127.0.0.1:{GCS_PORT}"], check=True)
+                    f"{BIN / 'gcs'} --logs {tmp_path} --connect udpin:127.0.0.1:{TUI_PORT}"], check=True)
     try:
         losses = []
         deadline = time.time() + 40
