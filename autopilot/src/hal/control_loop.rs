@@ -200,7 +200,8 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             self.health.set(Health::WATCHDOG);
             if self.core.telemetry().armed {
                 let ms = self.stalled_ms.load(Ordering::Acquire);
-                self.core.watchdog_kill((ms > 0).then(|| ms as f64 * 1e-3));
+                self.core
+                    .watchdog_kill((ms > 0).then_some(ms as f64 * 1e-3));
             }
         }
 

@@ -291,8 +291,8 @@ impl RangeSource for SimRange {
 
     fn lost(&self, now_us: u64) -> bool {
         let st = self.shared.borrow();
-        !st.last_lidar_us
-            .is_some_and(|t| now_us.saturating_sub(t) <= self.loss_us)
+        st.last_lidar_us
+            .is_none_or(|t| now_us.saturating_sub(t) > self.loss_us)
     }
 }
 
