@@ -74,6 +74,7 @@ pub async fn run(cfg: Config) -> anyhow::Result<()> {
                 Some(LinkEvent::Closed(why)) => { link_open = false; (Message::LinkClosed(why), true) }
                 None => { link_open = false; (Message::LinkClosed("link tasks stopped".into()), true) }
             },
+            Some(text) = link.status.recv() => (Message::LinkStatus(text), true),
             _ = frame.tick() => (Message::Tick { now_us: now_us() }, true),
             _ = &mut shutdown => (Message::Quit, false),
         };

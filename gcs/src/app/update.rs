@@ -27,6 +27,8 @@ pub enum Message {
         now_us: u64,
     },
     LinkClosed(String),
+    /// The link itself reports (a TCP link lost and reconnecting, or back).
+    LinkStatus(String),
     Tick {
         now_us: u64,
     },
@@ -73,6 +75,14 @@ pub fn update(m: &mut Model, msg: Message) -> Vec<Effect> {
             mavlink_in(m, &header, &msg, &mut fx);
         }
         Message::LinkClosed(why) => m.log(Level::Error, format!("Link closed: {why}")),
+        Message::LinkStatus(text) => {
+            let level = if text.contains("reconnected") {
+                Level::Info
+            } else {
+                Level::Warn
+            };
+            m.log(level, text)
+        }
         Message::Tick { now_us } => {
             m.now_us = m.now_us.max(now_us);
             tick(m, &mut fx);

@@ -33,7 +33,7 @@ pub const PARAM_TIMEOUT_US: u64 = 1_000_000;
 pub const PARAM_RETRIES: u32 = 3;
 /// Silence after which a parameter download counts the stream as stopped, µs.
 pub const PARAM_GAP_WAIT_US: u64 = 500_000;
-/// Rounds of gap re-requests before a download gives up.
+/// Rounds of gap re-requests in a row that fill no gap before a download gives up.
 pub const PARAM_GAP_ROUNDS: u32 = 5;
 /// Missing indices asked for per round, so a big gap does not flood the link.
 pub const PARAM_GAP_BATCH: usize = 16;

@@ -70,6 +70,8 @@ pub struct ParamDownload {
     last_rx_us: u64,
     list_requests: u32,
     gap_rounds: u32,
+    /// Indices missing when the last gap round was sent.
+    missing_before_round: Option<usize>,
 }
 
 impl ParamDownload {
@@ -81,6 +83,7 @@ impl ParamDownload {
             last_rx_us: 0,
             list_requests: 0,
             gap_rounds: 0,
+            missing_before_round: None,
         }
     }
 
@@ -169,6 +172,12 @@ impl Service for ParamDownload {
             return None;
         }
         let missing = self.missing();
+        // Count only rounds that brought nothing back: on a lossy link every round still
+        // fills some gaps, and giving up then would throw away a download that is working.
+        if self.missing_before_round.is_some_and(|m| missing.len() < m) {
+            self.gap_rounds = 0;
+        }
+        self.missing_before_round = Some(missing.len());
         if self.gap_rounds >= PARAM_GAP_ROUNDS {
             let names: Vec<String> = missing.iter().take(8).map(|i| format!("#{i}")).collect();
             return Some(Err(ServiceError::Timeout {
