@@ -14,7 +14,7 @@ from sitl import BIN, ROOT
 
 # A tmux server of our own: another tmux on this machine (another test run, in another
 # network namespace) must not host our sessions.
-TMUX = ["tmux", "-L", f"quadpilot-test-{os.getpid()}"]
+TMUX = ["tmux", "-L", f"quadpilot-gcs-{os.getpid()}"]
 
 GCS = str(BIN / "gcs")
 
