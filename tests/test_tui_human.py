@@ -95,12 +95,11 @@ class Person:
     def start(self):
         subprocess.run([*TMUX, "kill-session", "-t", self.session], capture_output=True)
         subprocess.run([*TMUX, "new-session", "-d", "-s", self.session, "-x", "100", "-y", "30",
-                        "-c", str(self.cwd), f"{GCS} --sitl --logs {self.cwd}/logs; sleep 30"], check=True)
+                        "-c", str(self.cwd), f"{GCS} --sitl --logs {self.cwd}/logs; sleep 300"], check=True)
 
     def start_seen(self):
-        """Waits for the TUI's first frame. One full run here showed a pane still blank after
-        60 s (not reproduced in eight runs since): then it says so and the person starts it
-        once more, as one would in front of a blank terminal."""
+        """Waits for the TUI's first frame; a pane still blank after 20 s is said, and the
+        person starts it once more, as one would in front of a blank terminal."""
         deadline = time.time() + 20
         while time.time() < deadline:
             if self.screen().strip():
