@@ -1,0 +1,348 @@
+//! The command microservice: COMMAND_LONG and COMMAND_INT, each answered by one
+//! COMMAND_ACK. A refusal also goes out as STATUSTEXT with the reason.
+
+use super::telemetry::{autopilot_version, protocol_version};
+use super::{header_target_ok, Services};
+use crate::flight::{Command, FlightCore, Refusal};
+use crate::link::protocol::{self, ModeRequest, FORCE_ARM_DISARM};
+use crate::link::raw::RawCommandAck;
+use crate::mission::PositionTarget;
+use mavlink::dialects::common::*;
+use mavlink::MessageData;
+
+fn cmd_ack(command: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result,
+        progress: 0,
+        result_param2: 0,
+        target_system: to.0,
+        target_component: to.1,
+    })
+}
+
+/// The answer to a command id the dialect does not know (hand-encoded by the glue).
+pub(super) fn unsupported_ack(command: u16, to: (u8, u8)) -> RawCommandAck {
+    RawCommandAck {
+        command,
+        result: MavResult::MAV_RESULT_UNSUPPORTED,
+        target_system: to.0,
+        target_component: to.1,
+    }
+}
+
+impl Services {
+    /// COMMAND_LONG and COMMAND_INT addressed to us; every one gets a COMMAND_ACK.
+    pub(super) fn handle_command(
+        &mut self,
+        core: &mut FlightCore,
+        msg: &MavMessage,
+        from: (u8, u8),
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> bool {
+        match msg {
+            MavMessage::COMMAND_LONG(c) if header_target_ok(c.target_system) => {
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ];
+                let result = self.command(core, c.command, p, None, now_us, out);
+                out.push(cmd_ack(c.command, result, from));
+                true
+            }
+            MavMessage::COMMAND_INT(c) if header_target_ok(c.target_system) => {
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                ];
+                let result = self.command(core, c.command, p, Some(c), now_us, out);
+                out.push(cmd_ack(c.command, result, from));
+                true
+            }
+            _ => false,
+        }
+    }
+
+    fn refusal(&mut self, r: &Refusal, out: &mut Vec<MavMessage>) -> MavResult {
+        self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &r.to_string(), out);
+        match r {
+            Refusal::Denied(_) => MavResult::MAV_RESULT_DENIED,
+            Refusal::NotNow(_) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        }
+    }
+
+    pub(super) fn run(
+        &mut self,
+        core: &mut FlightCore,
+        cmd: Command,
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> MavResult {
+        match core.command(cmd, now_us) {
+            Ok(()) => MavResult::MAV_RESULT_ACCEPTED,
+            Err(r) => self.refusal(&r, out),
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn command(
+        &mut self,
+        core: &mut FlightCore,
+        command: MavCmd,
+        p: [f32; 7],
+        int: Option<&COMMAND_INT_DATA>,
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> MavResult {
+        use MavCmd::*;
+        match command {
+            MAV_CMD_COMPONENT_ARM_DISARM => {
+                if p[0] >= 0.5 {
+                    self.run(core, Command::Arm, now_us, out)
+                } else if p[1] == FORCE_ARM_DISARM {
+                    self.run(core, Command::Kill, now_us, out)
+                } else {
+                    self.run(core, Command::Disarm, now_us, out)
+                }
+            }
+            MAV_CMD_NAV_TAKEOFF => {
+                // param7 is an altitude above mean sea level (PX4); NaN means MIS_TAKEOFF_ALT.
+                let alt = match (p[6].is_finite(), self.home) {
+                    (true, Some(home)) => Some(p[6] as f64 - home.alt_m).filter(|a| *a > 0.0),
+                    _ => None,
+                };
+                self.run(core, Command::Takeoff { alt_m: alt }, now_us, out)
+            }
+            MAV_CMD_NAV_LAND => self.run(core, Command::Land, now_us, out),
+            MAV_CMD_MISSION_START => self.run(core, Command::StartMission, now_us, out),
+            MAV_CMD_DO_SET_MODE => {
+                let (main, sub) = (p[1] as u8, p[2] as u8);
+                match protocol::mode_request(main, sub) {
+                    None => {
+                        let name = protocol::mode_name(protocol::px4::custom_mode(main, sub));
+                        self.statustext(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("Mode {name} is not supported"),
+                            out,
+                        );
+                        MavResult::MAV_RESULT_DENIED
+                    }
+                    Some(req) => {
+                        let cmd = match req {
+                            ModeRequest::Hold => Command::Hold,
+                            ModeRequest::Mission => Command::StartMission,
+                            ModeRequest::Land => Command::Land,
+                            ModeRequest::Takeoff => Command::Takeoff { alt_m: None },
+                        };
+                        // Hold on the ground is where the vehicle already is.
+                        if req == ModeRequest::Hold && core.telemetry().landed {
+                            return MavResult::MAV_RESULT_ACCEPTED;
+                        }
+                        self.run(core, cmd, now_us, out)
+                    }
+                }
+            }
+            MAV_CMD_DO_REPOSITION => {
+                let Some(c) = int else {
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "DO_REPOSITION needs COMMAND_INT",
+                        out,
+                    );
+                    return MavResult::MAV_RESULT_COMMAND_INT_ONLY;
+                };
+                let Some(home) = self.home else {
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Reposition denied: home not known",
+                        out,
+                    );
+                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                };
+                let here = core.telemetry().target;
+                let mut pos = home.to_ned(c.x as f64 * 1e-7, c.y as f64 * 1e-7, 0.0);
+                pos.z = if c.z.is_finite() {
+                    home.alt_m - c.z as f64
+                } else {
+                    here.pos_ned_m.z
+                };
+                if c.x == 0 && c.y == 0 {
+                    pos.x = here.pos_ned_m.x;
+                    pos.y = here.pos_ned_m.y;
+                }
+                let yaw = if c.param4.is_finite() {
+                    (c.param4 as f64).to_radians()
+                } else {
+                    here.yaw_rad
+                };
+                self.run(
+                    core,
+                    Command::Reposition(PositionTarget::hold(pos, yaw)),
+                    now_us,
+                    out,
+                )
+            }
+            MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                out.push(autopilot_version());
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MAV_CMD_REQUEST_PROTOCOL_VERSION => {
+                out.push(protocol_version());
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MAV_CMD_GET_HOME_POSITION => {
+                match self.stream_message(core, HOME_POSITION_DATA::ID, now_us) {
+                    Some(m) => {
+                        out.push(m);
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    None => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                }
+            }
+            MAV_CMD_REQUEST_MESSAGE => {
+                let id = p[0] as u32;
+                let msg = match id {
+                    AUTOPILOT_VERSION_DATA::ID => Some(autopilot_version()),
+                    PROTOCOL_VERSION_DATA::ID => Some(protocol_version()),
+                    _ => self.stream_message(core, id, now_us),
+                };
+                match msg {
+                    Some(m) => {
+                        out.push(m);
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    None if self.tele.is_stream(id) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    None => MavResult::MAV_RESULT_UNSUPPORTED,
+                }
+            }
+            MAV_CMD_SET_MESSAGE_INTERVAL => match self.tele.set_interval(p[0] as u32, p[1], now_us)
+            {
+                None => MavResult::MAV_RESULT_UNSUPPORTED,
+                Some(false) => MavResult::MAV_RESULT_DENIED,
+                Some(true) => MavResult::MAV_RESULT_ACCEPTED,
+            },
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::MavHeader;
+
+    fn core() -> FlightCore {
+        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
+    }
+
+    fn send(s: &mut Services, c: &mut FlightCore, cmd: COMMAND_LONG_DATA) -> Vec<MavMessage> {
+        let gcs = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        let mut out = vec![];
+        s.handle(c, &gcs, &MavMessage::COMMAND_LONG(cmd), 0, 0, &mut out);
+        out
+    }
+
+    fn acks(out: &[MavMessage]) -> Vec<(MavCmd, MavResult, u8)> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) => Some((a.command, a.result, a.target_system)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_command_to_us_gets_one_ack_and_others_get_none() {
+        let (mut s, mut c) = (Services::new(), core());
+        let unhandled = COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_DO_SET_SERVO,
+            target_system: 1,
+            ..COMMAND_LONG_DATA::DEFAULT
+        };
+        let out = send(&mut s, &mut c, unhandled.clone());
+        assert_eq!(
+            acks(&out),
+            [(
+                MavCmd::MAV_CMD_DO_SET_SERVO,
+                MavResult::MAV_RESULT_UNSUPPORTED,
+                255
+            )]
+        );
+        let other_vehicle = COMMAND_LONG_DATA {
+            target_system: 7,
+            ..unhandled
+        };
+        assert!(send(&mut s, &mut c, other_vehicle).is_empty());
+    }
+
+    #[test]
+    fn request_message_answers_the_message_then_accepts() {
+        let (mut s, mut c) = (Services::new(), core());
+        let out = send(
+            &mut s,
+            &mut c,
+            COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                param1: AUTOPILOT_VERSION_DATA::ID as f32,
+                target_system: 1,
+                ..COMMAND_LONG_DATA::DEFAULT
+            },
+        );
+        assert!(matches!(out[0], MavMessage::AUTOPILOT_VERSION(_)));
+        assert_eq!(acks(&out)[0].1, MavResult::MAV_RESULT_ACCEPTED);
+        // A message that is neither a stream nor answerable is unsupported.
+        let out = send(
+            &mut s,
+            &mut c,
+            COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                param1: 9999.0,
+                target_system: 1,
+                ..COMMAND_LONG_DATA::DEFAULT
+            },
+        );
+        assert_eq!(acks(&out)[0].1, MavResult::MAV_RESULT_UNSUPPORTED);
+    }
+
+    #[test]
+    fn set_message_interval_changes_a_stream_rate() {
+        let (mut s, mut c) = (Services::new(), core());
+        let out = send(
+            &mut s,
+            &mut c,
+            COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                param1: ATTITUDE_DATA::ID as f32,
+                param2: 100_000.0,
+                target_system: 1,
+                ..COMMAND_LONG_DATA::DEFAULT
+            },
+        );
+        assert_eq!(acks(&out)[0].1, MavResult::MAV_RESULT_ACCEPTED);
+        let mut out = vec![];
+        // 2 s of vehicle time polled at 1 kHz: 10 Hz gives 20 ATTITUDEs (25 Hz would give 50).
+        for ms in 0..2000u64 {
+            s.poll(&mut c, ms * 1000, ms * 1000, &mut out);
+        }
+        let n = out
+            .iter()
+            .filter(|m| matches!(m, MavMessage::ATTITUDE(_)))
+            .count();
+        assert_eq!(n, 20);
+        let bad = send(
+            &mut s,
+            &mut c,
+            COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                param1: 9999.0,
+                param2: 100_000.0,
+                target_system: 1,
+                ..COMMAND_LONG_DATA::DEFAULT
+            },
+        );
+        assert_eq!(acks(&bad)[0].1, MavResult::MAV_RESULT_UNSUPPORTED);
+    }
+}

@@ -1,0 +1,547 @@
+//! The mission microservice: upload (MISSION_COUNT, then MISSION_REQUEST_INT for each
+//! item, resent on a timeout), download, clear, and the MISSION_ACK errors for items the
+//! vehicle cannot fly.
+
+use super::{header_target_ok, Services};
+use crate::flight::{Command, FlightCore};
+use crate::link::protocol::{self, ItemRefusal};
+use crate::link::raw::ItemProblem;
+use crate::mission::{Mission, MAX_ITEMS};
+use mavlink::dialects::common::*;
+
+/// Mission protocol timing (MAVLink mission service): a request unanswered this long is
+/// sent again, at most this many times.
+pub const MISSION_TIMEOUT_US: u64 = 1_500_000;
+pub const MISSION_RETRIES: u32 = 5;
+
+#[derive(Clone, Debug)]
+struct Upload {
+    count: u16,
+    items: Vec<MISSION_ITEM_INT_DATA>,
+    partner: (u8, u8),
+    last_request_wall_us: u64,
+    retries: u32,
+}
+
+#[derive(Debug, Default)]
+pub(super) struct State {
+    upload: Option<Upload>,
+    /// The last accepted upload as received, with the mission made from it: a download
+    /// returns these items (frames, commands, params, x/y/z) while that mission is loaded.
+    uploaded: Option<(Mission, Vec<MISSION_ITEM_INT_DATA>)>,
+}
+
+fn mission_ack(result: MavMissionResult, to: (u8, u8), mission_type: MavMissionType) -> MavMessage {
+    MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+        target_system: to.0,
+        target_component: to.1,
+        mavtype: result,
+        mission_type,
+        opaque_id: 0,
+    })
+}
+
+fn request_item(seq: u16, to: (u8, u8)) -> MavMessage {
+    MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+        seq,
+        target_system: to.0,
+        target_component: to.1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+    })
+}
+
+impl Services {
+    pub(super) fn handle_mission(
+        &mut self,
+        core: &mut FlightCore,
+        msg: &MavMessage,
+        from: (u8, u8),
+        now_us: u64,
+        wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> bool {
+        match msg {
+            MavMessage::MISSION_COUNT(c) if header_target_ok(c.target_system) => {
+                self.mission_count(core, c, from, wall_us, out);
+                true
+            }
+            MavMessage::MISSION_ITEM_INT(item) if header_target_ok(item.target_system) => {
+                self.mission_item(core, item, from, now_us, wall_us, out);
+                true
+            }
+            // The float item is deprecated: ask for the INT form of the same item.
+            MavMessage::MISSION_ITEM(item)
+                if header_target_ok(item.target_system) && self.mission.upload.is_some() =>
+            {
+                out.push(request_item(item.seq, from));
+                true
+            }
+            MavMessage::MISSION_REQUEST_LIST(r) if header_target_ok(r.target_system) => {
+                let count = if r.mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
+                    core.mission().map_or(0, |m| m.len() as u16)
+                } else {
+                    0
+                };
+                out.push(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                    count,
+                    target_system: from.0,
+                    target_component: from.1,
+                    mission_type: r.mission_type,
+                    opaque_id: 0,
+                }));
+                true
+            }
+            MavMessage::MISSION_REQUEST_INT(r) if header_target_ok(r.target_system) => {
+                self.send_item(core, r.seq, r.mission_type, from, out);
+                true
+            }
+            MavMessage::MISSION_REQUEST(r) if header_target_ok(r.target_system) => {
+                self.send_item(core, r.seq, r.mission_type, from, out);
+                true
+            }
+            MavMessage::MISSION_CLEAR_ALL(c) if header_target_ok(c.target_system) => {
+                let result = if c.mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION
+                    && c.mission_type != MavMissionType::MAV_MISSION_TYPE_ALL
+                {
+                    MavMissionResult::MAV_MISSION_ACCEPTED
+                } else {
+                    match core.command(Command::ClearMission, now_us) {
+                        Ok(()) => {
+                            self.mission.uploaded = None;
+                            MavMissionResult::MAV_MISSION_ACCEPTED
+                        }
+                        Err(r) => {
+                            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &r.to_string(), out);
+                            MavMissionResult::MAV_MISSION_DENIED
+                        }
+                    }
+                };
+                out.push(mission_ack(result, from, c.mission_type));
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// An item the dialect could not parse cancels the upload it belongs to.
+    pub(super) fn mission_item_unparsed(
+        &mut self,
+        seq: u16,
+        problem: ItemProblem,
+        from: (u8, u8),
+        out: &mut Vec<MavMessage>,
+    ) {
+        let Some(up) = self.mission.upload.as_ref() else {
+            return;
+        };
+        if seq != up.items.len() as u16 {
+            return;
+        }
+        self.mission.upload = None;
+        let (result, why) = match problem {
+            ItemProblem::Frame(f) => (
+                MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+                format!("unknown frame {f}"),
+            ),
+            ItemProblem::Command(c) => (
+                MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                format!("unknown command {c}"),
+            ),
+            ItemProblem::Other => (
+                MavMissionResult::MAV_MISSION_INVALID,
+                "unknown mission type".to_string(),
+            ),
+        };
+        self.statustext(
+            MavSeverity::MAV_SEVERITY_ERROR,
+            &format!("Mission refused: item {seq}: {why}"),
+            out,
+        );
+        out.push(mission_ack(
+            result,
+            from,
+            MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ));
+    }
+
+    /// Resends an unanswered item request; cancels the upload after the last retry.
+    pub(super) fn poll_mission(&mut self, wall_us: u64, out: &mut Vec<MavMessage>) {
+        let mut cancelled = None;
+        if let Some(up) = self.mission.upload.as_mut() {
+            if wall_us.saturating_sub(up.last_request_wall_us) >= MISSION_TIMEOUT_US {
+                if up.retries >= MISSION_RETRIES {
+                    cancelled = Some(up.partner);
+                } else {
+                    up.retries += 1;
+                    up.last_request_wall_us = wall_us;
+                    out.push(request_item(up.items.len() as u16, up.partner));
+                }
+            }
+        }
+        if let Some(partner) = cancelled {
+            self.mission.upload = None;
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Mission upload timed out; the old mission stays",
+                out,
+            );
+            out.push(mission_ack(
+                MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+                partner,
+                MavMissionType::MAV_MISSION_TYPE_MISSION,
+            ));
+        }
+    }
+
+    fn send_item(
+        &mut self,
+        core: &FlightCore,
+        seq: u16,
+        mission_type: MavMissionType,
+        to: (u8, u8),
+        out: &mut Vec<MavMessage>,
+    ) {
+        let converted;
+        let items = match (core.mission(), &self.mission.uploaded) {
+            (Some(m), Some((up, items))) if m == up => items.as_slice(),
+            (m, _) => {
+                // Loaded some other way (TOML through sim-bridge, a take-off command).
+                converted = m.map(protocol::mission_to_items).unwrap_or_default();
+                converted.as_slice()
+            }
+        };
+        match items.get(seq as usize) {
+            Some(item) if mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION => {
+                let mut item = item.clone();
+                item.target_system = to.0;
+                item.target_component = to.1;
+                item.current = (seq as usize == core.telemetry().mission_current) as u8;
+                out.push(MavMessage::MISSION_ITEM_INT(item));
+            }
+            _ => out.push(mission_ack(
+                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+                to,
+                mission_type,
+            )),
+        }
+    }
+
+    fn mission_count(
+        &mut self,
+        core: &mut FlightCore,
+        c: &MISSION_COUNT_DATA,
+        from: (u8, u8),
+        wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) {
+        if c.mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
+            // No geofence or rally points: an empty list is fine, anything else is not.
+            let result = if c.count == 0 {
+                MavMissionResult::MAV_MISSION_ACCEPTED
+            } else {
+                MavMissionResult::MAV_MISSION_UNSUPPORTED
+            };
+            out.push(mission_ack(result, from, c.mission_type));
+            return;
+        }
+        if c.count == 0 {
+            let result = match core.command(Command::ClearMission, 0) {
+                Ok(()) => {
+                    self.mission.uploaded = None;
+                    MavMissionResult::MAV_MISSION_ACCEPTED
+                }
+                Err(_) => MavMissionResult::MAV_MISSION_DENIED,
+            };
+            out.push(mission_ack(result, from, c.mission_type));
+            return;
+        }
+        if c.count as usize > MAX_ITEMS {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_ERROR,
+                &format!(
+                    "Mission refused: {} items, at most {MAX_ITEMS} fit",
+                    c.count
+                ),
+                out,
+            );
+            out.push(mission_ack(
+                MavMissionResult::MAV_MISSION_NO_SPACE,
+                from,
+                c.mission_type,
+            ));
+            return;
+        }
+        self.mission.upload = Some(Upload {
+            count: c.count,
+            items: Vec::with_capacity(c.count as usize),
+            partner: from,
+            last_request_wall_us: wall_us,
+            retries: 0,
+        });
+        out.push(request_item(0, from));
+    }
+
+    fn mission_item(
+        &mut self,
+        core: &mut FlightCore,
+        item: &MISSION_ITEM_INT_DATA,
+        from: (u8, u8),
+        now_us: u64,
+        wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) {
+        let Some(up) = self.mission.upload.as_mut() else {
+            return;
+        };
+        let expected = up.items.len() as u16;
+        if item.seq != expected {
+            // Out of order: drop it and ask again for the one we need.
+            up.last_request_wall_us = wall_us;
+            out.push(request_item(expected, up.partner));
+            return;
+        }
+        up.items.push(item.clone());
+        up.last_request_wall_us = wall_us;
+        up.retries = 0;
+        if up.items.len() < up.count as usize {
+            out.push(request_item(up.items.len() as u16, up.partner));
+            return;
+        }
+        let up = self.mission.upload.take().expect("checked above");
+        let result = match protocol::items_to_mission(&up.items, self.home.as_ref()) {
+            Ok(mission) => {
+                let result = self.store_mission(core, mission.clone(), now_us, out);
+                if result == MavMissionResult::MAV_MISSION_ACCEPTED {
+                    self.mission.uploaded = Some((mission, up.items));
+                }
+                result
+            }
+            Err(ItemRefusal { seq, result, why }) => {
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_ERROR,
+                    &format!("Mission refused: item {seq}: {why}"),
+                    out,
+                );
+                result
+            }
+        };
+        out.push(mission_ack(
+            result,
+            from,
+            MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ));
+    }
+
+    fn store_mission(
+        &mut self,
+        core: &mut FlightCore,
+        mission: Mission,
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> MavMissionResult {
+        match core.command(Command::SetMission(mission), now_us) {
+            Ok(()) => MavMissionResult::MAV_MISSION_ACCEPTED,
+            Err(r) => {
+                self.statustext(MavSeverity::MAV_SEVERITY_ERROR, &r.to_string(), out);
+                MavMissionResult::MAV_MISSION_DENIED
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+
+    use super::*;
+    use crate::link::protocol::GeoOrigin;
+    use crate::link::services::Services;
+    use crate::mission::MissionItem;
+    use mavlink::MavHeader;
+
+    const HOME: GeoOrigin = GeoOrigin {
+        lat_deg: 47.397742,
+        lon_deg: 8.545594,
+        alt_m: 488.0,
+    };
+
+    fn gcs() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        }
+    }
+
+    fn item(
+        seq: u16,
+        command: MavCmd,
+        frame: MavFrame,
+        x: i32,
+        y: i32,
+        z: f32,
+    ) -> MISSION_ITEM_INT_DATA {
+        MISSION_ITEM_INT_DATA {
+            seq,
+            command,
+            frame,
+            x,
+            y,
+            z,
+            target_system: 1,
+            target_component: 1,
+            autocontinue: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            ..MISSION_ITEM_INT_DATA::DEFAULT
+        }
+    }
+
+    fn upload(
+        s: &mut Services,
+        core: &mut FlightCore,
+        items: &[MISSION_ITEM_INT_DATA],
+    ) -> MavMissionResult {
+        let mut out = vec![];
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: items.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        });
+        s.handle(core, &gcs(), &count, 0, 0, &mut out);
+        for it in items {
+            s.handle(
+                core,
+                &gcs(),
+                &MavMessage::MISSION_ITEM_INT(it.clone()),
+                0,
+                0,
+                &mut out,
+            );
+        }
+        out.iter()
+            .find_map(|m| match m {
+                MavMessage::MISSION_ACK(a) => Some(a.mavtype),
+                _ => None,
+            })
+            .expect("an ACK")
+    }
+
+    fn download(s: &mut Services, core: &mut FlightCore, n: u16) -> Vec<MISSION_ITEM_INT_DATA> {
+        (0..n)
+            .map(|seq| {
+                let mut out = vec![];
+                let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                    seq,
+                    target_system: 1,
+                    target_component: 1,
+                    mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                });
+                s.handle(core, &gcs(), &req, 0, 0, &mut out);
+                match out.pop() {
+                    Some(MavMessage::MISSION_ITEM_INT(i)) => i,
+                    other => panic!("{other:?}"),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn uploaded_items_download_as_received() {
+        let mut core =
+            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut s = Services::new();
+        s.set_home(HOME);
+        let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
+        let (lat, lon) = ((HOME.lat_deg * 1e7) as i32, (HOME.lon_deg * 1e7) as i32);
+        let mut wp = item(
+            1,
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            rel,
+            lat + 99,
+            lon - 50,
+            1.5,
+        );
+        wp.param4 = f32::NAN;
+        wp.param2 = 0.25;
+        let mut loiter = item(2, MavCmd::MAV_CMD_NAV_LOITER_TIME, rel, lat + 99, lon, 1.2);
+        loiter.param1 = 3.0;
+        let items = vec![
+            item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, rel, 0, 0, 1.0),
+            wp,
+            loiter,
+            item(
+                3,
+                MavCmd::MAV_CMD_NAV_LAND,
+                MavFrame::MAV_FRAME_MISSION,
+                0,
+                0,
+                0.0,
+            ),
+        ];
+        assert_eq!(
+            upload(&mut s, &mut core, &items),
+            MavMissionResult::MAV_MISSION_ACCEPTED
+        );
+        let back = download(&mut s, &mut core, 4);
+        for (a, b) in items.iter().zip(&back) {
+            assert_eq!(
+                (a.seq, a.frame, a.command, a.x, a.y, a.autocontinue),
+                (b.seq, b.frame, b.command, b.x, b.y, b.autocontinue)
+            );
+            for (p, q) in [a.param1, a.param2, a.param3, a.param4, a.z]
+                .iter()
+                .zip([b.param1, b.param2, b.param3, b.param4, b.z])
+            {
+                assert!(p.to_bits() == q.to_bits(), "{a:?} vs {b:?}");
+            }
+        }
+        // The loiter flies to its point: 99e-7° of latitude north, 1.2 m up.
+        let MissionItem::Hold { at: Some(at), .. } = core.mission().unwrap().items()[2] else {
+            panic!()
+        };
+        let ne = at.ne_m.unwrap();
+        assert!((ne.x - 1.1008).abs() < 1e-3 && ne.y.abs() < 1e-9, "{ne}");
+        assert!((at.down_m + 1.2).abs() < 1e-6);
+
+        // A refused upload keeps the mission, and its items as received.
+        let mut bad = items.clone();
+        bad[1].command = MavCmd::MAV_CMD_DO_SET_SERVO;
+        assert_eq!(
+            upload(&mut s, &mut core, &bad),
+            MavMissionResult::MAV_MISSION_UNSUPPORTED
+        );
+        assert_eq!(download(&mut s, &mut core, 4)[1].frame, rel);
+
+        // A refusal by the mission's checks says which check, in the STATUSTEXT.
+        let mut far = items.clone();
+        far[1].x = lat + 200_000; // 2.2 km north
+        let mut out = vec![];
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: 4,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        });
+        s.handle(&mut core, &gcs(), &count, 0, 0, &mut out);
+        for it in &far {
+            let msg = MavMessage::MISSION_ITEM_INT(it.clone());
+            s.handle(&mut core, &gcs(), &msg, 0, 0, &mut out);
+        }
+        let text: String = out
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => {
+                    Some(String::from_utf8_lossy(&t.text.to_vec()).into_owned())
+                }
+                _ => None,
+            })
+            .collect();
+        assert!(
+            text.contains("item 1: waypoint must be finite and within 1000 m"),
+            "{text}"
+        );
+        assert_eq!(download(&mut s, &mut core, 4)[1].x, items[1].x);
+    }
+}

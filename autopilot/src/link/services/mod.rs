@@ -1,0 +1,181 @@
+//! The vehicle's MAVLink microservices as a pure engine: messages and times in, messages
+//! out. One file per microservice: [`telemetry`] (heartbeat, streams, flight events),
+//! [`command`] (COMMAND_LONG/COMMAND_INT with COMMAND_ACK), [`param`] (the parameter
+//! protocol) and [`mission`] (mission upload and download). The link glue owns the sockets
+//! and the clocks and calls [`Services::handle`] and [`Services::poll`].
+//!
+//! Two clocks come in: `now_us`, the vehicle's (simulated time in SITL), which paces the
+//! telemetry so that a log has the same density at any speed-up; and `wall_us`, which
+//! paces protocol timeouts and the ground-station loss timer, since the peers run on it.
+
+// Clients still send the superseded commands and messages (MAVSDK asks for capabilities with
+// MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES first), so they are answered on purpose.
+#![allow(deprecated)]
+
+pub mod command;
+pub mod mission;
+pub mod param;
+pub mod telemetry;
+
+pub use mission::{MISSION_RETRIES, MISSION_TIMEOUT_US};
+pub use telemetry::{autopilot_version, hal_fault_text, hal_unhealthy, heartbeat};
+
+use super::protocol::{self, GeoOrigin};
+use super::raw::{RawCommandAck, Unparsed};
+use crate::flight::FlightCore;
+use mavlink::dialects::common::*;
+use mavlink::MavHeader;
+
+/// What the services noticed that the glue must act on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Effects {
+    /// A parameter changed: persist the table.
+    pub params_changed: bool,
+}
+
+pub struct Services {
+    tele: telemetry::State,
+    param: param::State,
+    mission: mission::State,
+    home: Option<GeoOrigin>,
+    statustext_id: u16,
+    effects: Effects,
+    /// Motor pulses last output, µs (SERVO_OUTPUT_RAW).
+    pub motor_pw_us: [f64; 4],
+    /// Last LIDAR range, m (DISTANCE_SENSOR).
+    pub lidar_range_m: Option<f64>,
+    /// The hardware layer's health, from the flight loop (SYS_STATUS health bits).
+    pub hal_health: Option<crate::hal::Health>,
+}
+
+impl Default for Services {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// A message addressed to us, or broadcast.
+fn header_target_ok(target_system: u8) -> bool {
+    target_system == 0 || target_system == protocol::VEHICLE_SYSTEM_ID
+}
+
+impl Services {
+    pub fn new() -> Self {
+        Services {
+            tele: telemetry::State::new(),
+            param: param::State::default(),
+            mission: mission::State::default(),
+            home: None,
+            statustext_id: 0,
+            effects: Effects::default(),
+            motor_pw_us: [1000.0; 4],
+            lidar_range_m: None,
+            hal_health: None,
+        }
+    }
+
+    /// The local frame's origin on the globe, once a position source has given it.
+    pub fn set_home(&mut self, home: GeoOrigin) {
+        self.home = Some(home);
+    }
+
+    pub fn home(&self) -> Option<GeoOrigin> {
+        self.home
+    }
+
+    /// Effects since the last call.
+    pub fn take_effects(&mut self) -> Effects {
+        std::mem::take(&mut self.effects)
+    }
+
+    /// STATUSTEXT, split into 50-character chunks as MAVLink 2 allows.
+    pub fn statustext(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<MavMessage>) {
+        let bytes = text.as_bytes();
+        let chunks = bytes.len().div_ceil(50).max(1);
+        let id = if chunks > 1 {
+            self.statustext_id = self.statustext_id.wrapping_add(1).max(1);
+            self.statustext_id
+        } else {
+            0
+        };
+        for (i, chunk) in bytes.chunks(50).enumerate().take(chunks) {
+            let mut buf = [0u8; 50];
+            buf[..chunk.len()].copy_from_slice(chunk);
+            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: buf.into(),
+                id,
+                chunk_seq: i as u8,
+            }));
+        }
+        if bytes.is_empty() {
+            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: [0u8; 50].into(),
+                id: 0,
+                chunk_seq: 0,
+            }));
+        }
+    }
+
+    /// Handles one inbound message: each microservice takes the messages that are its own.
+    pub fn handle(
+        &mut self,
+        core: &mut FlightCore,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now_us: u64,
+        wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) {
+        let from = (header.system_id as u8, header.component_id);
+        let _ = self.handle_telemetry(msg, wall_us)
+            || self.handle_command(core, msg, from, now_us, out)
+            || self.handle_param(core, msg, out)
+            || self.handle_mission(core, msg, from, now_us, wall_us, out);
+    }
+
+    /// A CRC-valid frame the dialect could not parse. A command with an id common.xml lacks
+    /// is answered MAV_RESULT_UNSUPPORTED (returned: the ack needs hand encoding); a
+    /// mission item with an unknown frame, command or type cancels the upload with
+    /// MAV_MISSION_UNSUPPORTED_FRAME, MAV_MISSION_UNSUPPORTED or MAV_MISSION_INVALID.
+    pub fn handle_unparsed(
+        &mut self,
+        header: &MavHeader,
+        u: &Unparsed,
+        _wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> Option<RawCommandAck> {
+        let from = (header.system_id as u8, header.component_id);
+        match *u {
+            Unparsed::Command {
+                command,
+                target_system,
+                ..
+            } if header_target_ok(target_system) => Some(command::unsupported_ack(command, from)),
+            Unparsed::MissionItem {
+                seq,
+                target_system,
+                problem,
+                ..
+            } if header_target_ok(target_system) => {
+                self.mission_item_unparsed(seq, problem, from, out);
+                None
+            }
+            _ => None,
+        }
+    }
+
+    /// Streams, queued parameters, mission timeouts, flight events and the GCS-loss timer.
+    pub fn poll(
+        &mut self,
+        core: &mut FlightCore,
+        now_us: u64,
+        wall_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) {
+        self.poll_telemetry(core, now_us, wall_us, out);
+        self.poll_params(core, out);
+        self.poll_mission(wall_us, out);
+    }
+}
