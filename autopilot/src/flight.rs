@@ -15,6 +15,7 @@ use crate::safety::finite::{self, Stage};
 use crate::safety::{autoarm_failure, KillReason, SafetyConfig, SourceAges};
 use crate::types::{Actuators, Sensors};
 use nalgebra::{UnitQuaternion, Vector3};
+use params::Param;
 use params::{ParamError, ParamSet, Vehicle, GRAVITY_M_S2};
 
 /// What the vehicle is doing; the link maps these onto PX4's custom modes.
@@ -217,45 +218,45 @@ pub struct FlightCore {
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
     AttitudeWeights {
-        q_ang: p.get("ATT_LQR_Q_ANG"),
-        q_rate: p.get("ATT_LQR_Q_RATE"),
-        q_yaw_scale: p.get("ATT_LQR_Q_YAW"),
-        r: p.get("ATT_LQR_R"),
+        q_ang: p.get(params::Param::ATT_LQR_Q_ANG),
+        q_rate: p.get(params::Param::ATT_LQR_Q_RATE),
+        q_yaw_scale: p.get(params::Param::ATT_LQR_Q_YAW),
+        r: p.get(params::Param::ATT_LQR_R),
     }
 }
 
 fn attitude_integrator(p: &ParamSet) -> AttitudeIntegrator {
     AttitudeIntegrator {
-        gain: p.get("ATT_I_GAIN"),
-        limit_n_m: p.get("ATT_I_LIM"),
+        gain: p.get(params::Param::ATT_I_GAIN),
+        limit_n_m: p.get(params::Param::ATT_I_LIM),
     }
 }
 
 fn position_weights(p: &ParamSet) -> PositionWeights {
     PositionWeights {
-        q_pos: p.get("POS_LQR_Q_POS"),
-        q_vel: p.get("POS_LQR_Q_VEL"),
-        r: p.get("POS_LQR_R"),
+        q_pos: p.get(params::Param::POS_LQR_Q_POS),
+        q_vel: p.get(params::Param::POS_LQR_Q_VEL),
+        r: p.get(params::Param::POS_LQR_R),
     }
 }
 
 fn position_limits(p: &ParamSet) -> PositionLimits {
     PositionLimits {
-        max_tilt_rad: p.get("POS_MAX_TILT").to_radians(),
-        max_acc_z_m_s2: p.get("POS_MAX_ACC_Z"),
-        i_gain: p.get("POS_I_GAIN"),
+        max_tilt_rad: p.get(params::Param::POS_MAX_TILT).to_radians(),
+        max_acc_z_m_s2: p.get(params::Param::POS_MAX_ACC_Z),
+        i_gain: p.get(params::Param::POS_I_GAIN),
     }
 }
 
 fn mission_config(p: &ParamSet) -> MissionConfig {
     MissionConfig {
-        climb_speed_m_s: p.get("MIS_CLIMB_SPEED"),
-        land_speed_m_s: p.get("MIS_LAND_SPEED"),
-        cruise_speed_m_s: p.get("MIS_CRUISE_SPEED"),
+        climb_speed_m_s: p.get(params::Param::MIS_CLIMB_SPEED),
+        land_speed_m_s: p.get(params::Param::MIS_LAND_SPEED),
+        cruise_speed_m_s: p.get(params::Param::MIS_CRUISE_SPEED),
         accel_m_s2: 1.0,
-        acceptance_m: p.get("MIS_ACC_RAD"),
-        takeoff_tolerance_m: p.get("MIS_TKO_ACC"),
-        yaw_rate_rad_s: p.get("MIS_YAW_RATE").to_radians(),
+        acceptance_m: p.get(params::Param::MIS_ACC_RAD),
+        takeoff_tolerance_m: p.get(params::Param::MIS_TKO_ACC),
+        yaw_rate_rad_s: p.get(params::Param::MIS_YAW_RATE).to_radians(),
     }
 }
 
@@ -276,13 +277,13 @@ struct TickParams {
 
 fn tick_params(p: &ParamSet) -> TickParams {
     TickParams {
-        idle_pw_us: p.get("MOT_PW_IDLE"),
-        gcs_loss_s: p.get("GCS_LOSS_T"),
-        yaw_rate_rad_s: p.get("MIS_YAW_RATE").to_radians(),
-        yaw_acc_rad_s2: p.get("MIS_YAW_ACC").to_radians(),
-        use_thrust_scale: p.get("MPC_USE_HTE") != 0.0,
-        disarm_prflt_us: delay_us(p.get("COM_DISARM_PRFLT")),
-        disarm_land_us: delay_us(p.get("COM_DISARM_LAND")),
+        idle_pw_us: p.get(params::Param::MOT_PW_IDLE),
+        gcs_loss_s: p.get(params::Param::GCS_LOSS_T),
+        yaw_rate_rad_s: p.get(params::Param::MIS_YAW_RATE).to_radians(),
+        yaw_acc_rad_s2: p.get(params::Param::MIS_YAW_ACC).to_radians(),
+        use_thrust_scale: p.get(params::Param::MPC_USE_HTE) != 0.0,
+        disarm_prflt_us: delay_us(p.get(params::Param::COM_DISARM_PRFLT)),
+        disarm_land_us: delay_us(p.get(params::Param::COM_DISARM_LAND)),
     }
 }
 
@@ -293,10 +294,10 @@ fn delay_us(s: f64) -> Option<u64> {
 
 fn safety_config(p: &ParamSet) -> SafetyConfig {
     SafetyConfig {
-        rc_loss_s: p.get("RC_LOSS_T"),
-        imu_loss_s: p.get("IMU_LOSS_T"),
-        lidar_loss_s: p.get("LIDAR_LOSS_T"),
-        rc_required: p.get("COM_RC_REQ") != 0.0,
+        rc_loss_s: p.get(params::Param::RC_LOSS_T),
+        imu_loss_s: p.get(params::Param::IMU_LOSS_T),
+        lidar_loss_s: p.get(params::Param::LIDAR_LOSS_T),
+        rc_required: p.get(params::Param::COM_RC_REQ) != 0.0,
     }
 }
 
@@ -493,14 +494,16 @@ impl FlightCore {
 
     /// Sets a parameter and applies it at once: new LQR weights re-solve the gains. A value
     /// out of range, or weights that leave the Riccati equation unsolvable, change nothing.
-    pub fn set_param(&mut self, name: &str, value: f64) -> Result<f64, SetParamError> {
-        let old = self.params.set(name, value)?;
+    pub fn set_param(&mut self, param: Param, value: f64) -> Result<f64, SetParamError> {
+        let old = self.params.set(param, value)?;
         if let Err(source) = self.apply_params() {
-            self.params.set(name, old).expect("the old value was valid");
+            self.params
+                .set(param, old)
+                .expect("the old value was valid");
             self.apply_params()
                 .expect("the old parameters solved before");
             return Err(SetParamError::Unsolvable {
-                name: name.to_string(),
+                name: param.name().to_string(),
                 value,
                 source: Box::new(source),
             });
@@ -616,7 +619,7 @@ impl FlightCore {
                 if !self.landed {
                     return Err(Refusal::NotNow("Takeoff denied: already flying".into()));
                 }
-                let alt_m = alt_m.unwrap_or(self.params.get("MIS_TAKEOFF_ALT"));
+                let alt_m = alt_m.unwrap_or(self.params.get(params::Param::MIS_TAKEOFF_ALT));
                 let mission = Mission::new(vec![
                     MissionItem::Takeoff { alt_m },
                     MissionItem::Hold {

@@ -25,60 +25,60 @@ pub struct NavigatorConfig {
 
 /// Accelerometer offsets from samples taken at rest on a level surface: the mean minus
 /// the specific force a level, still body feels, (0, 0, −g). Returns CAL_ACC_* values.
-pub fn level_calibration(samples: &[Vector3<f64>]) -> Option<[(&'static str, f64); 3]> {
+pub fn level_calibration(samples: &[Vector3<f64>]) -> Option<[(params::Param, f64); 3]> {
     if samples.is_empty() {
         return None;
     }
     let mean = samples.iter().sum::<Vector3<f64>>() / samples.len() as f64;
     let off = mean - Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
     Some([
-        ("CAL_ACC_XOFF", off.x),
-        ("CAL_ACC_YOFF", off.y),
-        ("CAL_ACC_ZOFF", off.z),
+        (params::Param::CAL_ACC_XOFF, off.x),
+        (params::Param::CAL_ACC_YOFF, off.y),
+        (params::Param::CAL_ACC_ZOFF, off.z),
     ])
 }
 
 /// The CAL_MAG_* parameters as a calibration.
 pub fn mag_calibration(p: &ParamSet) -> MagCalibration {
     let (xy, xz, yz) = (
-        p.get("CAL_MAG_XY"),
-        p.get("CAL_MAG_XZ"),
-        p.get("CAL_MAG_YZ"),
+        p.get(params::Param::CAL_MAG_XY),
+        p.get(params::Param::CAL_MAG_XZ),
+        p.get(params::Param::CAL_MAG_YZ),
     );
     MagCalibration {
         hard_iron: Vector3::new(
-            p.get("CAL_MAG_XOFF"),
-            p.get("CAL_MAG_YOFF"),
-            p.get("CAL_MAG_ZOFF"),
+            p.get(params::Param::CAL_MAG_XOFF),
+            p.get(params::Param::CAL_MAG_YOFF),
+            p.get(params::Param::CAL_MAG_ZOFF),
         ),
         soft_iron: Matrix3::new(
-            p.get("CAL_MAG_XX"),
+            p.get(params::Param::CAL_MAG_XX),
             xy,
             xz, //
             xy,
-            p.get("CAL_MAG_YY"),
+            p.get(params::Param::CAL_MAG_YY),
             yz, //
             xz,
             yz,
-            p.get("CAL_MAG_ZZ"),
+            p.get(params::Param::CAL_MAG_ZZ),
         ),
         ..MagCalibration::identity()
     }
 }
 
 /// The parameter values that store `cal`.
-pub fn mag_calibration_params(cal: &MagCalibration) -> [(&'static str, f64); 9] {
+pub fn mag_calibration_params(cal: &MagCalibration) -> [(params::Param, f64); 9] {
     let (o, s) = (cal.hard_iron, cal.soft_iron);
     [
-        ("CAL_MAG_XOFF", o.x),
-        ("CAL_MAG_YOFF", o.y),
-        ("CAL_MAG_ZOFF", o.z),
-        ("CAL_MAG_XX", s[(0, 0)]),
-        ("CAL_MAG_YY", s[(1, 1)]),
-        ("CAL_MAG_ZZ", s[(2, 2)]),
-        ("CAL_MAG_XY", 0.5 * (s[(0, 1)] + s[(1, 0)])),
-        ("CAL_MAG_XZ", 0.5 * (s[(0, 2)] + s[(2, 0)])),
-        ("CAL_MAG_YZ", 0.5 * (s[(1, 2)] + s[(2, 1)])),
+        (params::Param::CAL_MAG_XOFF, o.x),
+        (params::Param::CAL_MAG_YOFF, o.y),
+        (params::Param::CAL_MAG_ZOFF, o.z),
+        (params::Param::CAL_MAG_XX, s[(0, 0)]),
+        (params::Param::CAL_MAG_YY, s[(1, 1)]),
+        (params::Param::CAL_MAG_ZZ, s[(2, 2)]),
+        (params::Param::CAL_MAG_XY, 0.5 * (s[(0, 1)] + s[(1, 0)])),
+        (params::Param::CAL_MAG_XZ, 0.5 * (s[(0, 2)] + s[(2, 0)])),
+        (params::Param::CAL_MAG_YZ, 0.5 * (s[(1, 2)] + s[(2, 1)])),
     ]
 }
 
@@ -87,13 +87,13 @@ impl NavigatorConfig {
         NavigatorConfig {
             attitude: AttitudeEstimatorConfig::from_params(p),
             altitude: AltitudeConfig::from_params(p),
-            position_sigma_m: p.get("NAV_POS_NOISE"),
-            velocity_sigma_m_s: p.get("NAV_VEL_NOISE"),
+            position_sigma_m: p.get(params::Param::NAV_POS_NOISE),
+            velocity_sigma_m_s: p.get(params::Param::NAV_VEL_NOISE),
             mag_calibration: mag_calibration(p),
             accel_offset_m_s2: Vector3::new(
-                p.get("CAL_ACC_XOFF"),
-                p.get("CAL_ACC_YOFF"),
-                p.get("CAL_ACC_ZOFF"),
+                p.get(params::Param::CAL_ACC_XOFF),
+                p.get(params::Param::CAL_ACC_YOFF),
+                p.get(params::Param::CAL_ACC_ZOFF),
             ),
         }
     }

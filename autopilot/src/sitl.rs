@@ -104,8 +104,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let board = SimBoard::new(
         BufReader::with_capacity(1 << 16, spin),
         writer,
-        p.get("RC_LOSS_T"),
-        p.get("LIDAR_LOSS_T"),
+        p.get(params::Param::RC_LOSS_T),
+        p.get(params::Param::LIDAR_LOSS_T),
     );
     let SimBoard {
         mut ticker,
@@ -119,7 +119,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let loop_cfg = LoopConfig {
         rate_hz: 1000.0,
         mag_rate_hz: 1000.0,
-        motor_fail_s: core.params().get("LOOP_WDOG_T"),
+        motor_fail_s: core.params().get(params::Param::LOOP_WDOG_T),
     };
     let mut fl = FlightLoop::new(core, imu, rc, lidar, motors, Mounting::default(), loop_cfg);
     fl.set_position_source(Box::new(position));

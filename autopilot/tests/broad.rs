@@ -195,7 +195,7 @@ fn broad_sweep() {
         let mut set = params::ParamSet::default();
         let mut label = String::new();
         for (k, (name, values)) in axes.iter().enumerate() {
-            set.set(name, values[index[k]]).unwrap();
+            set.set_by_name(name, values[index[k]]).unwrap();
             label.push_str(&format!("{name}={} ", values[index[k]]));
         }
         let errors = run_all(&trials, AttitudeEstimatorConfig::from_params(&set));
@@ -404,7 +404,7 @@ fn broad_leave_one_out() {
         .map(|p| {
             let mut set = params::ParamSet::default();
             for ((name, _), v) in LOO_GRID.iter().zip(&p) {
-                set.set(name, *v).unwrap();
+                set.set_by_name(name, *v).unwrap();
             }
             let errors = run_all(&trials, AttitudeEstimatorConfig::from_params(&set));
             (p, errors.iter().map(|e| e.total_deg).collect())
@@ -448,7 +448,7 @@ fn broad_leave_one_out() {
     }
     let defaults: Vec<f64> = names
         .iter()
-        .map(|n| params::ParamSet::default().get(n))
+        .map(|n| params::ParamSet::default().try_get(n).unwrap())
         .collect();
     let m = held_out.iter().sum::<f64>() / held_out.len() as f64;
     assert!(over.is_empty(), "{}", over.join("; "));
@@ -488,7 +488,7 @@ fn broad_dump() {
             .filter(|s| !s.is_empty())
         {
             let (k, v) = kv.split_once('=').unwrap();
-            set.set(k, v.parse().unwrap()).unwrap();
+            set.set_by_name(k, v.parse().unwrap()).unwrap();
         }
         let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::from_params(&set));
         let mut text = String::from("t,head,incl,mag,rest,bx,by,bz,moving,rate,sh\n");

@@ -116,7 +116,9 @@ fn takeoff_needs_arming_and_idle_disarms_itself() {
 #[test]
 fn zero_disarm_delays_never_disarm() {
     let mut b = Bench::new();
-    b.core.set_param("COM_DISARM_PRFLT", 0.0).unwrap();
+    b.core
+        .set_param(params::Param::COM_DISARM_PRFLT, 0.0)
+        .unwrap();
     b.run(4.0);
     b.cmd(Command::Arm).unwrap();
     b.run(30.0);
@@ -276,13 +278,15 @@ fn weights_without_a_stabilizing_solution_are_refused_and_gains_kept() {
     let before = *b.core.attitude_controller().gain();
     let err = b
         .core
-        .set_param("ATT_LQR_Q_YAW", 0.0)
+        .set_param(params::Param::ATT_LQR_Q_YAW, 0.0)
         .unwrap_err()
         .to_string();
     assert!(err.contains("imaginary axis"), "{err}");
-    assert_eq!(b.core.params().get("ATT_LQR_Q_YAW"), 0.25);
+    assert_eq!(b.core.params().get(params::Param::ATT_LQR_Q_YAW), 0.25);
     assert_eq!(*b.core.attitude_controller().gain(), before);
     // An accepted change re-solves at once.
-    b.core.set_param("ATT_LQR_Q_ANG", 160.0).unwrap();
+    b.core
+        .set_param(params::Param::ATT_LQR_Q_ANG, 160.0)
+        .unwrap();
     assert!(b.core.attitude_controller().gain()[(0, 1)] > 1.9 * before[(0, 1)]);
 }

@@ -89,7 +89,7 @@ impl World {
         prop_assert!(finite(&t.pos_ned_m) && finite(&t.vel_ned_m_s) && finite(&t.torque_n_m));
         prop_assert!(t.thrust_n.is_finite());
         for def in params::TABLE {
-            let v = self.core.params().get(def.name);
+            let v = self.core.params().try_get(def.name).unwrap();
             prop_assert!(
                 v.is_finite() && v >= def.min && v <= def.max,
                 "{} = {v} outside {}..{}",

@@ -336,10 +336,7 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
             )
         }
         Cmd::Takeoff { alt_m: Some(a) } => {
-            if let Err(e) = params::def("MIS_TAKEOFF_ALT")
-                .expect("in the table")
-                .check(*a)
-            {
+            if let Err(e) = params::Param::MIS_TAKEOFF_ALT.def().check(*a) {
                 return out.fail(
                     exit::REFUSED,
                     format!("take-off altitude: {e}"),
@@ -630,7 +627,11 @@ fn param_file(path: &Path) -> Result<Vec<(String, f64)>, String> {
     let table: toml::Table = text
         .parse()
         .map_err(|e: toml::de::Error| format!("{}: {e}", path.display()))?;
-    Ok(table.keys().map(|k| (k.clone(), set.get(k))).collect())
+    // from_toml checked every key against the table.
+    Ok(table
+        .keys()
+        .filter_map(|k| Some((k.clone(), set.try_get(k).ok()?)))
+        .collect())
 }
 
 /// (name, vehicle value, file value) where they differ; `None` for a name the vehicle lacks.
@@ -696,7 +697,7 @@ async fn param(s: &mut Session, out: &Out, target: Target, cmd: &ParamCmd) -> u8
             };
             let mut set = ParamSet::default();
             for p in &all {
-                if let Err(e) = set.set(&p.name, p.value) {
+                if let Err(e) = set.set_by_name(&p.name, p.value) {
                     eprintln!("gcs: not saved: {e}");
                 }
             }

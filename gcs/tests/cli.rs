@@ -159,11 +159,18 @@ async fn param_set_is_confirmed_and_get_reads_it_back() {
         r.stdout.trim(),
         "ATT_LQR_R = 0.2 (confirmed by the vehicle)"
     );
-    assert_eq!(v.state.lock().unwrap().params.get("ATT_LQR_R") as f32, 0.2);
+    assert_eq!(
+        v.state.lock().unwrap().params.get(params::Param::ATT_LQR_R) as f32,
+        0.2
+    );
     let r = against(&v, &["param", "set", "COM_RC_REQ", "0"]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert_eq!(
-        v.state.lock().unwrap().params.get("COM_RC_REQ"),
+        v.state
+            .lock()
+            .unwrap()
+            .params
+            .get(params::Param::COM_RC_REQ),
         0.0,
         "an INT32 travels bytewise"
     );
@@ -211,9 +218,20 @@ async fn param_list_fills_gaps_and_save_load_diff_round_trip() {
     let r = against(&v, &["param", "load", wanted.to_str().unwrap()]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert!(r.stdout.contains("2 changed"), "{}", r.stdout);
-    assert_eq!(v.state.lock().unwrap().params.get("POS_LQR_Q_VEL"), 12.0);
     assert_eq!(
-        v.state.lock().unwrap().params.get("ATT_LQR_Q_ANG"),
+        v.state
+            .lock()
+            .unwrap()
+            .params
+            .get(params::Param::POS_LQR_Q_VEL),
+        12.0
+    );
+    assert_eq!(
+        v.state
+            .lock()
+            .unwrap()
+            .params
+            .get(params::Param::ATT_LQR_Q_ANG),
         40.0,
         "names not in the file are left alone"
     );

@@ -52,6 +52,40 @@ pub enum ParamError {
     File { line: usize, message: String },
 }
 
+/// A typed handle on one row of [`TABLE`], such as `Param::ATT_LQR_R`. Only the table
+/// makes them, so a handle always names a parameter that exists:
+///
+/// ```
+/// assert_eq!(params::Param::ATT_LQR_R.name(), "ATT_LQR_R");
+/// ```
+///
+/// and a misspelt name does not compile:
+///
+/// ```compile_fail
+/// let _ = params::Param::ATT_LQR_RR;
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Param(usize);
+
+impl Param {
+    /// The handle for a name that arrives at run time (MAVLink, parameter files).
+    pub fn by_name(name: &str) -> Option<Param> {
+        index_of(name).map(Param)
+    }
+
+    pub fn index(self) -> usize {
+        self.0
+    }
+
+    pub fn def(self) -> &'static ParamDef {
+        &TABLE[self.0]
+    }
+
+    pub fn name(self) -> &'static str {
+        TABLE[self.0].name
+    }
+}
+
 /// Index of a parameter in [`TABLE`] by name.
 pub fn index_of(name: &str) -> Option<usize> {
     TABLE.iter().position(|p| p.name == name)
@@ -111,10 +145,9 @@ impl ParamSet {
         self.values.is_empty()
     }
 
-    /// Value by name; panics on a name missing from the table, which is a programming error.
-    pub fn get(&self, name: &str) -> f64 {
-        let i = index_of(name).unwrap_or_else(|| panic!("parameter {name} is not in the table"));
-        self.values[i]
+    /// The value of a parameter.
+    pub fn get(&self, p: Param) -> f64 {
+        self.values[p.0]
     }
 
     pub fn get_index(&self, index: usize) -> Option<(&'static ParamDef, f64)> {
@@ -128,10 +161,15 @@ impl ParamSet {
     }
 
     /// Sets a value after checking it; returns the old value. A refused value changes nothing.
-    pub fn set(&mut self, name: &str, value: f64) -> Result<f64, ParamError> {
-        let i = index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
-        let checked = TABLE[i].check(value)?;
-        Ok(std::mem::replace(&mut self.values[i], checked))
+    pub fn set(&mut self, p: Param, value: f64) -> Result<f64, ParamError> {
+        let checked = p.def().check(value)?;
+        Ok(std::mem::replace(&mut self.values[p.0], checked))
+    }
+
+    /// [`ParamSet::set`] for a name that arrives at run time.
+    pub fn set_by_name(&mut self, name: &str, value: f64) -> Result<f64, ParamError> {
+        let p = Param::by_name(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
+        self.set(p, value)
     }
 
     /// Values that differ from the defaults, by name, as they are saved.
@@ -184,10 +222,11 @@ impl ParamSet {
                     })
                 }
             };
-            set.set(name, number).map_err(|e| ParamError::File {
-                line,
-                message: e.to_string(),
-            })?;
+            set.set_by_name(name, number)
+                .map_err(|e| ParamError::File {
+                    line,
+                    message: e.to_string(),
+                })?;
         }
         Ok(set)
     }
@@ -200,6 +239,16 @@ fn line_of(text: &str, byte: usize) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_handle_names_its_own_row() {
+        for (i, def) in TABLE.iter().enumerate() {
+            let p = Param::by_name(def.name).unwrap();
+            assert_eq!((p.index(), p.name()), (i, def.name));
+        }
+        assert_eq!(Param::LOOP_WDOG_T.index(), TABLE.len() - 1);
+        assert_eq!(Param::by_name("NO_SUCH"), None);
+    }
 
     #[test]
     fn names_fit_mavlink_and_are_unique() {
@@ -222,32 +271,32 @@ mod tests {
     #[test]
     fn refused_values_keep_the_old_one() {
         let mut set = ParamSet::default();
-        let old = set.get("ATT_LQR_R");
+        let old = set.get(Param::ATT_LQR_R);
         assert!(matches!(
-            set.set("ATT_LQR_R", -5.0),
+            set.set(Param::ATT_LQR_R, -5.0),
             Err(ParamError::OutOfRange { .. })
         ));
         assert!(matches!(
-            set.set("ATT_LQR_R", f64::NAN),
+            set.set(Param::ATT_LQR_R, f64::NAN),
             Err(ParamError::NotFinite { .. })
         ));
         assert!(matches!(
-            set.set("ATT_LQR_R", f64::INFINITY),
+            set.set(Param::ATT_LQR_R, f64::INFINITY),
             Err(ParamError::NotFinite { .. })
         ));
         assert!(matches!(
-            set.set("NO_SUCH", 1.0),
+            set.set_by_name("NO_SUCH", 1.0),
             Err(ParamError::Unknown(_))
         ));
-        assert_eq!(set.get("ATT_LQR_R"), old);
-        assert_eq!(set.set("ATT_LQR_R", 0.5), Ok(old));
-        assert_eq!(set.get("ATT_LQR_R"), 0.5);
+        assert_eq!(set.get(Param::ATT_LQR_R), old);
+        assert_eq!(set.set(Param::ATT_LQR_R, 0.5), Ok(old));
+        assert_eq!(set.get(Param::ATT_LQR_R), 0.5);
     }
 
     #[test]
     fn toml_round_trip_and_bad_line_named() {
         let mut set = ParamSet::default();
-        set.set("MIS_TAKEOFF_ALT", 1.5).unwrap();
+        set.set(Param::MIS_TAKEOFF_ALT, 1.5).unwrap();
         let back = ParamSet::from_toml(&set.to_toml()).unwrap();
         assert_eq!(back, set);
         let err = ParamSet::from_toml("MIS_TAKEOFF_ALT = 1.0\nATT_LQR_R = -1\n").unwrap_err();

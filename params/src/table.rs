@@ -1,7 +1,7 @@
 //! The parameter table. Names follow PX4 where PX4 has the same idea (MIS_TAKEOFF_ALT,
 //! which MAVSDK writes), so existing tools find them.
 
-use crate::{ParamDef, ParamKind::*};
+use crate::{Param, ParamDef, ParamKind::*};
 
 const fn real(
     name: &'static str,
@@ -41,95 +41,114 @@ const fn int(
     }
 }
 
-pub static TABLE: &[ParamDef] = &[
+/// Declares the table once: the rows of [`TABLE`] and, for each, a typed handle
+/// `Param::NAME`, so a misspelt name is a compile error (PX4's DEFINE_PARAMETERS).
+macro_rules! table {
+    ($($kind:ident($name:ident, $($arg:expr),* $(,)?)),* $(,)?) => {
+        #[allow(non_camel_case_types, clippy::upper_case_acronyms)]
+        #[repr(usize)]
+        enum Row {
+            $($name),*
+        }
+
+        pub static TABLE: &[ParamDef] = &[$($kind(stringify!($name), $($arg),*)),*];
+
+        #[allow(missing_docs)]
+        impl Param {
+            $(pub const $name: Param = Param(Row::$name as usize);)*
+        }
+    };
+}
+
+table! {
     // Attitude LQR. The state is the body-frame error quaternion (w, x, y, z) and the rate
     // error; Q = diag(Q_ANG·I4, Q_RATE·I3), R = R·I4 (three torques and the virtual input).
-    real("ATT_LQR_Q_ANG", 40.0, 0.001, 1.0e6, "1", "Attitude LQR weight on each error-quaternion component (the report's 100·CᵀC)."),
-    real("ATT_LQR_Q_RATE", 0.1, 0.0, 1.0e4, "1", "Attitude LQR weight on each body-rate error component. 0.1 keeps a 10° step under 1 % overshoot over the rotor lags (20–60 ms), inertias and thrust errors the report's flight leaves open; 0.05 overshoots 9 % at a 60 ms lag."),
-    real("ATT_LQR_R", 0.1, 0.0001, 1.0e3, "1", "Attitude LQR weight on each torque input (report: 0.1 in simulation, 0.2 in flight)."),
-    real("ATT_LQR_Q_YAW", 0.25, 0.0, 10.0, "1", "Scale of the yaw (z) error-quaternion weight relative to ATT_LQR_Q_ANG; yaw authority is small."),
-    real("ATT_I_GAIN", 0.3, 0.0, 10.0, "N·m/(rad·s)", "Attitude integrator gain on the roll/pitch/yaw error."),
-    real("ATT_I_LIM", 0.15, 0.0, 2.0, "N·m", "Attitude integrator limit per axis."),
+    real(ATT_LQR_Q_ANG, 40.0, 0.001, 1.0e6, "1", "Attitude LQR weight on each error-quaternion component (the report's 100·CᵀC)."),
+    real(ATT_LQR_Q_RATE, 0.1, 0.0, 1.0e4, "1", "Attitude LQR weight on each body-rate error component. 0.1 keeps a 10° step under 1 % overshoot over the rotor lags (20–60 ms), inertias and thrust errors the report's flight leaves open; 0.05 overshoots 9 % at a 60 ms lag."),
+    real(ATT_LQR_R, 0.1, 0.0001, 1.0e3, "1", "Attitude LQR weight on each torque input (report: 0.1 in simulation, 0.2 in flight)."),
+    real(ATT_LQR_Q_YAW, 0.25, 0.0, 10.0, "1", "Scale of the yaw (z) error-quaternion weight relative to ATT_LQR_Q_ANG; yaw authority is small."),
+    real(ATT_I_GAIN, 0.3, 0.0, 10.0, "N·m/(rad·s)", "Attitude integrator gain on the roll/pitch/yaw error."),
+    real(ATT_I_LIM, 0.15, 0.0, 2.0, "N·m", "Attitude integrator limit per axis."),
     // Position LQR on a double integrator per axis; output is acceleration.
-    real("POS_LQR_Q_POS", 9.0, 0.001, 1.0e4, "1", "Position LQR weight on position error (each axis)."),
-    real("POS_LQR_Q_VEL", 10.0, 0.0, 1.0e4, "1", "Position LQR weight on velocity error (each axis); raise it for less overshoot."),
-    real("POS_LQR_R", 1.0, 0.0001, 1.0e3, "1", "Position LQR weight on each force input."),
-    real("POS_I_GAIN", 0.5, 0.0, 10.0, "1/s", "Position integrator gain (per axis), on the LQR's acceleration output."),
-    real("POS_MAX_TILT", 25.0, 5.0, 60.0, "deg", "Largest tilt the position controller asks for."),
-    real("POS_MAX_ACC_Z", 4.0, 0.5, 10.0, "m/s²", "Largest vertical acceleration the position controller asks for."),
-    int("MPC_USE_HTE", 1.0, 0.0, 1.0, "bool", "Learn in flight how much thrust the rotors really give (battery sag, propellers) from the accelerometer, and scale the motor commands by it (PX4 MPC_USE_HTE). 0 trusts the vehicle file's thrust slope."),
+    real(POS_LQR_Q_POS, 9.0, 0.001, 1.0e4, "1", "Position LQR weight on position error (each axis)."),
+    real(POS_LQR_Q_VEL, 10.0, 0.0, 1.0e4, "1", "Position LQR weight on velocity error (each axis); raise it for less overshoot."),
+    real(POS_LQR_R, 1.0, 0.0001, 1.0e3, "1", "Position LQR weight on each force input."),
+    real(POS_I_GAIN, 0.5, 0.0, 10.0, "1/s", "Position integrator gain (per axis), on the LQR's acceleration output."),
+    real(POS_MAX_TILT, 25.0, 5.0, 60.0, "deg", "Largest tilt the position controller asks for."),
+    real(POS_MAX_ACC_Z, 4.0, 0.5, 10.0, "m/s²", "Largest vertical acceleration the position controller asks for."),
+    int(MPC_USE_HTE, 1.0, 0.0, 1.0, "bool", "Learn in flight how much thrust the rotors really give (battery sag, propellers) from the accelerometer, and scale the motor commands by it (PX4 MPC_USE_HTE). 0 trusts the vehicle file's thrust slope."),
     // Missions.
-    real("MIS_TAKEOFF_ALT", 0.4, 0.1, 50.0, "m", "Take-off altitude when the command gives none (MAVSDK writes this)."),
-    real("MIS_CLIMB_SPEED", 0.5, 0.05, 3.0, "m/s", "Climb speed on take-off and between waypoints."),
-    real("MIS_LAND_SPEED", 0.2, 0.05, 1.0, "m/s", "Descent speed on landing; touchdown is at or below it."),
-    real("MIS_CRUISE_SPEED", 0.5, 0.05, 5.0, "m/s", "Horizontal speed between waypoints."),
-    real("MIS_ACC_RAD", 0.05, 0.01, 10.0, "m", "Default waypoint acceptance radius."),
-    real("MIS_TKO_ACC", 0.02, 0.005, 1.0, "m", "A take-off is complete when the altitude is within this of its target (the report's 2 cm)."),
-    real("MIS_YAW_RATE", 45.0, 5.0, 180.0, "deg/s", "Largest yaw rate of the setpoint (missions, hold, offboard): a heading step is slewed at this rate."),
-    real("MIS_YAW_ACC", 30.0, 5.0, 360.0, "deg/s²", "Largest yaw acceleration of the setpoint; keep it below the vehicle's yaw authority (about 50 deg/s² for the Phantom)."),
+    real(MIS_TAKEOFF_ALT, 0.4, 0.1, 50.0, "m", "Take-off altitude when the command gives none (MAVSDK writes this)."),
+    real(MIS_CLIMB_SPEED, 0.5, 0.05, 3.0, "m/s", "Climb speed on take-off and between waypoints."),
+    real(MIS_LAND_SPEED, 0.2, 0.05, 1.0, "m/s", "Descent speed on landing; touchdown is at or below it."),
+    real(MIS_CRUISE_SPEED, 0.5, 0.05, 5.0, "m/s", "Horizontal speed between waypoints."),
+    real(MIS_ACC_RAD, 0.05, 0.01, 10.0, "m", "Default waypoint acceptance radius."),
+    real(MIS_TKO_ACC, 0.02, 0.005, 1.0, "m", "A take-off is complete when the altitude is within this of its target (the report's 2 cm)."),
+    real(MIS_YAW_RATE, 45.0, 5.0, 180.0, "deg/s", "Largest yaw rate of the setpoint (missions, hold, offboard): a heading step is slewed at this rate."),
+    real(MIS_YAW_ACC, 30.0, 5.0, 360.0, "deg/s²", "Largest yaw acceleration of the setpoint; keep it below the vehicle's yaw authority (about 50 deg/s² for the Phantom)."),
     // Safety: the report's ARM/AUTOARM rules.
-    real("RC_LOSS_T", 0.5, 0.05, 5.0, "s", "Receiver loss timeout: no valid pulses this long cuts the motors (PX4 COM_RC_LOSS_T)."),
-    real("IMU_LOSS_T", 0.05, 0.005, 1.0, "s", "IMU loss timeout: no sample this long cuts the motors."),
-    real("LIDAR_LOSS_T", 0.1, 0.01, 2.0, "s", "LIDAR loss timeout: no range this long cuts the motors."),
-    real("GCS_LOSS_T", 5.0, 1.0, 60.0, "s", "Ground-station loss timeout, counted after the first heartbeat; it lands the vehicle."),
-    int("COM_RC_REQ", 1.0, 0.0, 1.0, "bool", "Require the receiver: motors run only with the switch at ARM (report rule). 0 for RC-less scripts."),
-    real("COM_DISARM_PRFLT", 10.0, 0.0, 60.0, "s", "Disarm an armed vehicle that has not taken off this long after arming (PX4 COM_DISARM_PRFLT); 0 never."),
-    real("COM_DISARM_LAND", 2.0, 0.0, 20.0, "s", "Disarm this long after a detected landing (PX4 COM_DISARM_LAND); 0 never."),
-    real("MOT_PW_IDLE", 1080.0, 1000.0, 1300.0, "us", "ESC pulse while armed at idle, so rotors keep spinning and respond at once."),
+    real(RC_LOSS_T, 0.5, 0.05, 5.0, "s", "Receiver loss timeout: no valid pulses this long cuts the motors (PX4 COM_RC_LOSS_T)."),
+    real(IMU_LOSS_T, 0.05, 0.005, 1.0, "s", "IMU loss timeout: no sample this long cuts the motors."),
+    real(LIDAR_LOSS_T, 0.1, 0.01, 2.0, "s", "LIDAR loss timeout: no range this long cuts the motors."),
+    real(GCS_LOSS_T, 5.0, 1.0, 60.0, "s", "Ground-station loss timeout, counted after the first heartbeat; it lands the vehicle."),
+    int(COM_RC_REQ, 1.0, 0.0, 1.0, "bool", "Require the receiver: motors run only with the switch at ARM (report rule). 0 for RC-less scripts."),
+    real(COM_DISARM_PRFLT, 10.0, 0.0, 60.0, "s", "Disarm an armed vehicle that has not taken off this long after arming (PX4 COM_DISARM_PRFLT); 0 never."),
+    real(COM_DISARM_LAND, 2.0, 0.0, 20.0, "s", "Disarm this long after a detected landing (PX4 COM_DISARM_LAND); 0 never."),
+    real(MOT_PW_IDLE, 1080.0, 1000.0, 1300.0, "us", "ESC pulse while armed at idle, so rotors keep spinning and respond at once."),
     // Accelerometer calibration: subtracted from every sample (PX4 CAL_ACC0_*OFF).
-    real("CAL_ACC_XOFF", 0.0, -5.0, 5.0, "m/s²", "Accelerometer offset, body x; a 0.05 m/s² offset alone tilts the estimate 0.3°."),
-    real("CAL_ACC_YOFF", 0.0, -5.0, 5.0, "m/s²", "Accelerometer offset, body y."),
-    real("CAL_ACC_ZOFF", 0.0, -5.0, 5.0, "m/s²", "Accelerometer offset, body z."),
+    real(CAL_ACC_XOFF, 0.0, -5.0, 5.0, "m/s²", "Accelerometer offset, body x; a 0.05 m/s² offset alone tilts the estimate 0.3°."),
+    real(CAL_ACC_YOFF, 0.0, -5.0, 5.0, "m/s²", "Accelerometer offset, body y."),
+    real(CAL_ACC_ZOFF, 0.0, -5.0, 5.0, "m/s²", "Accelerometer offset, body z."),
     // Magnetometer calibration (report eqs. 31-32): m_cal = S·(m_raw − offset), S symmetric.
     // `autopilot` fits these with estimator::magcal from a rotation of the vehicle.
-    real("CAL_MAG_XOFF", 0.0, -1.0e4, 1.0e4, "sensor", "Magnetometer hard-iron offset, body x, in the sensor's unit."),
-    real("CAL_MAG_YOFF", 0.0, -1.0e4, 1.0e4, "sensor", "Magnetometer hard-iron offset, body y."),
-    real("CAL_MAG_ZOFF", 0.0, -1.0e4, 1.0e4, "sensor", "Magnetometer hard-iron offset, body z."),
-    real("CAL_MAG_XX", 1.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, row x column x."),
-    real("CAL_MAG_YY", 1.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, row y column y."),
-    real("CAL_MAG_ZZ", 1.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, row z column z."),
-    real("CAL_MAG_XY", 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, x-y (symmetric)."),
-    real("CAL_MAG_XZ", 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, x-z (symmetric)."),
-    real("CAL_MAG_YZ", 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, y-z (symmetric)."),
+    real(CAL_MAG_XOFF, 0.0, -1.0e4, 1.0e4, "sensor", "Magnetometer hard-iron offset, body x, in the sensor's unit."),
+    real(CAL_MAG_YOFF, 0.0, -1.0e4, 1.0e4, "sensor", "Magnetometer hard-iron offset, body y."),
+    real(CAL_MAG_ZOFF, 0.0, -1.0e4, 1.0e4, "sensor", "Magnetometer hard-iron offset, body z."),
+    real(CAL_MAG_XX, 1.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, row x column x."),
+    real(CAL_MAG_YY, 1.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, row y column y."),
+    real(CAL_MAG_ZZ, 1.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, row z column z."),
+    real(CAL_MAG_XY, 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, x-y (symmetric)."),
+    real(CAL_MAG_XZ, 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, x-z (symmetric)."),
+    real(CAL_MAG_YZ, 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, y-z (symmetric)."),
     // Navigation: north/east from a position fix fused with the accelerometer.
-    real("NAV_POS_NOISE", 0.03, 0.001, 50.0, "m", "One-sigma noise of the position fix (simulator, motion capture or GPS)."),
-    real("NAV_VEL_NOISE", 0.03, 0.001, 10.0, "m/s", "One-sigma noise of the velocity fix."),
+    real(NAV_POS_NOISE, 0.03, 0.001, 50.0, "m", "One-sigma noise of the position fix (simulator, motion capture or GPS)."),
+    real(NAV_VEL_NOISE, 0.03, 0.001, 10.0, "m/s", "One-sigma noise of the velocity fix."),
     // Estimation. Cut-offs are the report's (section 6.4).
-    real("IMU_ACC_CUTOFF", 30.0, 1.0, 500.0, "Hz", "Accelerometer and magnetometer low-pass cut-off before the FQA, applied in the gyro-propagated frame so it adds no attitude lag (report: 30 Hz)."),
-    real("ALT_LPF_CUTOFF", 1.0, 0.05, 100.0, "Hz", "Report altitude filter: low-pass cut-off on the LIDAR altitude (report: 1 Hz)."),
-    real("VZ_LPF_CUTOFF", 1.5, 0.05, 100.0, "Hz", "Report altitude filter: low-pass cut-off on the differentiated climb rate (report: 1.5 Hz)."),
-    int("ALT_EST_MODE", 0.0, 0.0, 1.0, "enum", "Altitude estimator: 0 Kalman filter fusing the accelerometer, 1 the report's two low-pass filters."),
-    real("ALT_MAX_TILT", 40.0, 0.0, 80.0, "deg", "LIDAR readings are ignored while body z is further than this from the vertical."),
-    real("ALT_MAX_RANGE", 40.0, 0.1, 200.0, "m", "LIDAR readings beyond this range are ignored (LIDAR-Lite v3: 40 m)."),
-    real("ALT_LIDAR_NOISE", 0.02, 0.001, 1.0, "m", "Altitude Kalman filter: one-sigma LIDAR noise (LIDAR-Lite v3: ±2.5 cm)."),
-    real("ALT_ACC_NOISE", 0.05, 0.001, 5.0, "m/s²/√Hz", "Altitude Kalman filter: vertical accelerometer noise density, rotor vibration included."),
-    real("ALT_BIAS_NOISE", 0.01, 0.0, 1.0, "m/s²/√s", "Altitude Kalman filter: vertical accelerometer bias random walk."),
-    real("EKF_GYRO_NOISE", 0.002, 0.00001, 0.1, "rad/√s", "EKF gyro angle random walk in flight (white rate noise density, rotor vibration included); with EKF_TILT_NOISE it sets the tilt time constant at low rates."),
-    real("EKF_GYRO_SCALE", 0.005, 0.0, 0.2, "1", "EKF gyro rate error as a fraction of the rate (scale factor, misalignment); extra process noise with a 1 s correlation."),
-    real("EKF_BIAS_NOISE", 0.00003, 0.0, 0.1, "rad/s/√s", "EKF gyro-bias random walk."),
-    real("EKF_TILT_NOISE", 0.02, 0.0001, 10.0, "rad·√s", "EKF noise density of the tilt measured by the filtered accelerometer (FQA elevation and roll): ~0.01 rad of residual motion correlated over ~2 s."),
-    real("EKF_HEAD_NOISE", 0.4, 0.0001, 10.0, "rad·√s", "EKF noise density of the heading measured by the magnetometer in motion (FQA azimuth): indoor field errors of ~3° that persist for ~30 s, 0.052·√(2·30 s)."),
-    real("EKF_HEAD_REST", 0.1, 0.0001, 10.0, "rad·√s", "EKF noise density of the magnetometer heading at rest, where the tilt is exact and the field cannot change; heading variance is then held at (3°)² or more, so a 3° error carried out of motion is taken out in ~5 s."),
-    real("EKF_ACC_TAU", 2.0, 0.0, 30.0, "s", "Time constant of the accelerometer low-pass in the gyro-propagated frame, which averages out external acceleration; 0 disables it."),
-    real("EKF_ACC_GATE", 1.0, 0.05, 20.0, "m/s²", "EKF skips the tilt update while the filtered specific force departs from g by more than this."),
-    real("EKF_MAG_NORM_TOL", 0.1, 0.01, 1.0, "1", "EKF skips the heading update while the field norm departs from its reference by more than this fraction."),
-    real("EKF_MAG_DIP_TOL", 10.0, 0.5, 90.0, "deg", "EKF skips the heading update while the field dip departs from its reference by more than this."),
-    real("EKF_REST_GYRO", 2.0, 0.05, 20.0, "deg/s", "Rest detection: largest gyro deviation from its 0.5 s mean, and of that mean from the bias; at rest the gyro reads its bias."),
-    real("EKF_REST_ACC", 0.5, 0.01, 10.0, "m/s²", "Rest detection: largest accelerometer spread about its 0.5 s mean."),
+    real(IMU_ACC_CUTOFF, 30.0, 1.0, 500.0, "Hz", "Accelerometer and magnetometer low-pass cut-off before the FQA, applied in the gyro-propagated frame so it adds no attitude lag (report: 30 Hz)."),
+    real(ALT_LPF_CUTOFF, 1.0, 0.05, 100.0, "Hz", "Report altitude filter: low-pass cut-off on the LIDAR altitude (report: 1 Hz)."),
+    real(VZ_LPF_CUTOFF, 1.5, 0.05, 100.0, "Hz", "Report altitude filter: low-pass cut-off on the differentiated climb rate (report: 1.5 Hz)."),
+    int(ALT_EST_MODE, 0.0, 0.0, 1.0, "enum", "Altitude estimator: 0 Kalman filter fusing the accelerometer, 1 the report's two low-pass filters."),
+    real(ALT_MAX_TILT, 40.0, 0.0, 80.0, "deg", "LIDAR readings are ignored while body z is further than this from the vertical."),
+    real(ALT_MAX_RANGE, 40.0, 0.1, 200.0, "m", "LIDAR readings beyond this range are ignored (LIDAR-Lite v3: 40 m)."),
+    real(ALT_LIDAR_NOISE, 0.02, 0.001, 1.0, "m", "Altitude Kalman filter: one-sigma LIDAR noise (LIDAR-Lite v3: ±2.5 cm)."),
+    real(ALT_ACC_NOISE, 0.05, 0.001, 5.0, "m/s²/√Hz", "Altitude Kalman filter: vertical accelerometer noise density, rotor vibration included."),
+    real(ALT_BIAS_NOISE, 0.01, 0.0, 1.0, "m/s²/√s", "Altitude Kalman filter: vertical accelerometer bias random walk."),
+    real(EKF_GYRO_NOISE, 0.002, 0.00001, 0.1, "rad/√s", "EKF gyro angle random walk in flight (white rate noise density, rotor vibration included); with EKF_TILT_NOISE it sets the tilt time constant at low rates."),
+    real(EKF_GYRO_SCALE, 0.005, 0.0, 0.2, "1", "EKF gyro rate error as a fraction of the rate (scale factor, misalignment); extra process noise with a 1 s correlation."),
+    real(EKF_BIAS_NOISE, 0.00003, 0.0, 0.1, "rad/s/√s", "EKF gyro-bias random walk."),
+    real(EKF_TILT_NOISE, 0.02, 0.0001, 10.0, "rad·√s", "EKF noise density of the tilt measured by the filtered accelerometer (FQA elevation and roll): ~0.01 rad of residual motion correlated over ~2 s."),
+    real(EKF_HEAD_NOISE, 0.4, 0.0001, 10.0, "rad·√s", "EKF noise density of the heading measured by the magnetometer in motion (FQA azimuth): indoor field errors of ~3° that persist for ~30 s, 0.052·√(2·30 s)."),
+    real(EKF_HEAD_REST, 0.1, 0.0001, 10.0, "rad·√s", "EKF noise density of the magnetometer heading at rest, where the tilt is exact and the field cannot change; heading variance is then held at (3°)² or more, so a 3° error carried out of motion is taken out in ~5 s."),
+    real(EKF_ACC_TAU, 2.0, 0.0, 30.0, "s", "Time constant of the accelerometer low-pass in the gyro-propagated frame, which averages out external acceleration; 0 disables it."),
+    real(EKF_ACC_GATE, 1.0, 0.05, 20.0, "m/s²", "EKF skips the tilt update while the filtered specific force departs from g by more than this."),
+    real(EKF_MAG_NORM_TOL, 0.1, 0.01, 1.0, "1", "EKF skips the heading update while the field norm departs from its reference by more than this fraction."),
+    real(EKF_MAG_DIP_TOL, 10.0, 0.5, 90.0, "deg", "EKF skips the heading update while the field dip departs from its reference by more than this."),
+    real(EKF_REST_GYRO, 2.0, 0.05, 20.0, "deg/s", "Rest detection: largest gyro deviation from its 0.5 s mean, and of that mean from the bias; at rest the gyro reads its bias."),
+    real(EKF_REST_ACC, 0.5, 0.01, 10.0, "m/s²", "Rest detection: largest accelerometer spread about its 0.5 s mean."),
     // Raspberry Pi backend (autopilot --hal pi): MPU-9250 set-up, sensor mounting, buses,
     // ESC board and the control loop's timing. See autopilot/src/hal/.
-    int("IMU_GYRO_RANGE", 1000.0, 250.0, 2000.0, "deg/s", "MPU-9250 gyro full scale: 250, 500, 1000 or 2000 (report: 250, the reset default; a flip exceeds it)."),
-    int("IMU_DLPF_CFG", 1.0, 0.0, 6.0, "enum", "MPU-9250 DLPF_CFG and A_DLPFCFG: gyro bandwidth/delay 0 250 Hz/0.97 ms (8 kHz, report), 1 184 Hz/2.9 ms, 2 92 Hz/3.9 ms, 3 41 Hz/5.9 ms, 4 20 Hz/9.9 ms, 5 10 Hz/17.9 ms, 6 5 Hz/33.5 ms."),
-    real("SENS_QS_W", 1.0, -1.0, 1.0, "1", "Sensor mounting q_static (report eq. 56), w: maps body vectors into the sensor frame, applied to gyro/accel/mag before estimation. The report measured [0.57444037, -0.8178944, 0.01441685, 0.02727644]."),
-    real("SENS_QS_X", 0.0, -1.0, 1.0, "1", "Sensor mounting q_static, x (see SENS_QS_W)."),
-    real("SENS_QS_Y", 0.0, -1.0, 1.0, "1", "Sensor mounting q_static, y (see SENS_QS_W)."),
-    real("SENS_QS_Z", 0.0, -1.0, 1.0, "1", "Sensor mounting q_static, z (see SENS_QS_W)."),
-    int("SENS_REST_N", 500.0, 0.0, 5000.0, "samples", "IMU samples (1 ms apart) averaged at start-up for the gyro offset; the vehicle must be still. 0 skips it."),
-    int("SENS_REST_ACC", 0.0, 0.0, 1.0, "bool", "1: also remove the accelerometer offset at start-up, assuming the vehicle stands level (the report's routine); 0: leave it to CAL_ACC_*."),
-    real("PI_SPI_REG_HZ", 1.0e6, 1.0e5, 1.0e6, "Hz", "SPI clock for MPU-9250 register access (datasheet limit 1 MHz)."),
-    real("PI_SPI_DATA_HZ", 1.0e7, 1.0e6, 2.0e7, "Hz", "SPI clock for MPU-9250 sensor-data reads (datasheet limit 20 MHz; long jumper wires may need less)."),
-    real("PI_PCA_OSC_HZ", 25.0e6, 2.0e7, 3.0e7, "Hz", "PCA9685 oscillator as measured: old value x 1000 / (measured width of the 1000 us off pulse, us). Chips vary by several percent."),
-    int("PI_RT_PRIO", 80.0, 0.0, 98.0, "1", "SCHED_FIFO priority of the control thread (the watchdog gets one more); 0 keeps the normal scheduler."),
-    int("LOOP_RATE_HZ", 0.0, 0.0, 2000.0, "Hz", "Control loop rate on the Pi; 0 picks 1000 Hz with the IMU on SPI and 400 Hz on I2C at 400 kHz."),
-    real("LOOP_WDOG_T", 0.05, 0.005, 1.0, "s", "Watchdog: the motors are cut when the control loop has not ticked, or the motors have not taken a write, for this long."),
-];
+    int(IMU_GYRO_RANGE, 1000.0, 250.0, 2000.0, "deg/s", "MPU-9250 gyro full scale: 250, 500, 1000 or 2000 (report: 250, the reset default; a flip exceeds it)."),
+    int(IMU_DLPF_CFG, 1.0, 0.0, 6.0, "enum", "MPU-9250 DLPF_CFG and A_DLPFCFG: gyro bandwidth/delay 0 250 Hz/0.97 ms (8 kHz, report), 1 184 Hz/2.9 ms, 2 92 Hz/3.9 ms, 3 41 Hz/5.9 ms, 4 20 Hz/9.9 ms, 5 10 Hz/17.9 ms, 6 5 Hz/33.5 ms."),
+    real(SENS_QS_W, 1.0, -1.0, 1.0, "1", "Sensor mounting q_static (report eq. 56), w: maps body vectors into the sensor frame, applied to gyro/accel/mag before estimation. The report measured [0.57444037, -0.8178944, 0.01441685, 0.02727644]."),
+    real(SENS_QS_X, 0.0, -1.0, 1.0, "1", "Sensor mounting q_static, x (see SENS_QS_W)."),
+    real(SENS_QS_Y, 0.0, -1.0, 1.0, "1", "Sensor mounting q_static, y (see SENS_QS_W)."),
+    real(SENS_QS_Z, 0.0, -1.0, 1.0, "1", "Sensor mounting q_static, z (see SENS_QS_W)."),
+    int(SENS_REST_N, 500.0, 0.0, 5000.0, "samples", "IMU samples (1 ms apart) averaged at start-up for the gyro offset; the vehicle must be still. 0 skips it."),
+    int(SENS_REST_ACC, 0.0, 0.0, 1.0, "bool", "1: also remove the accelerometer offset at start-up, assuming the vehicle stands level (the report's routine); 0: leave it to CAL_ACC_*."),
+    real(PI_SPI_REG_HZ, 1.0e6, 1.0e5, 1.0e6, "Hz", "SPI clock for MPU-9250 register access (datasheet limit 1 MHz)."),
+    real(PI_SPI_DATA_HZ, 1.0e7, 1.0e6, 2.0e7, "Hz", "SPI clock for MPU-9250 sensor-data reads (datasheet limit 20 MHz; long jumper wires may need less)."),
+    real(PI_PCA_OSC_HZ, 25.0e6, 2.0e7, 3.0e7, "Hz", "PCA9685 oscillator as measured: old value x 1000 / (measured width of the 1000 us off pulse, us). Chips vary by several percent."),
+    int(PI_RT_PRIO, 80.0, 0.0, 98.0, "1", "SCHED_FIFO priority of the control thread (the watchdog gets one more); 0 keeps the normal scheduler."),
+    int(LOOP_RATE_HZ, 0.0, 0.0, 2000.0, "Hz", "Control loop rate on the Pi; 0 picks 1000 Hz with the IMU on SPI and 400 Hz on I2C at 400 kHz."),
+    real(LOOP_WDOG_T, 0.05, 0.005, 1.0, "s", "Watchdog: the motors are cut when the control loop has not ticked, or the motors have not taken a write, for this long."),
+}

@@ -184,7 +184,7 @@ pub fn calibrate_magnetometer(vehicle: &Vehicle, seed: u64) -> Result<MagCalibra
 }
 
 /// Accelerometer level calibration: 2 s at rest on level ground.
-pub fn level_calibrate(vehicle: &Vehicle, seed: u64) -> [(&'static str, f64); 3] {
+pub fn level_calibrate(vehicle: &Vehicle, seed: u64) -> [(params::Param, f64); 3] {
     let mut sim = Sim::new(
         vehicle,
         SimConfig {

@@ -280,9 +280,9 @@ const THRUST_SCALE: [f64; 2] = [0.88, 1.12];
 fn worst_default_overshoot(lags_s: &[f64]) -> f64 {
     let d = params::ParamSet::default();
     let (q_ang, q_rate, r) = (
-        d.get("ATT_LQR_Q_ANG"),
-        d.get("ATT_LQR_Q_RATE"),
-        d.get("ATT_LQR_R"),
+        d.get(params::Param::ATT_LQR_Q_ANG),
+        d.get(params::Param::ATT_LQR_Q_RATE),
+        d.get(params::Param::ATT_LQR_R),
     );
     let mut worst = 0.0f64;
     for j in INERTIA_SCALE {

@@ -20,7 +20,7 @@ fn take_off_to_1_m(thrust_factor: f64, use_hte: bool, seed: u64) -> Flight {
     plant.motor.thrust_slope_n_per_ms *= thrust_factor;
     let mut params = ParamSet::default();
     params
-        .set("MPC_USE_HTE", if use_hte { 1.0 } else { 0.0 })
+        .set(params::Param::MPC_USE_HTE, if use_hte { 1.0 } else { 0.0 })
         .unwrap();
     let cfg = SimConfig {
         seed,

@@ -248,18 +248,18 @@ impl AltitudeConfig {
     /// Reads the ALT_ and VZ_ rows of the parameter table.
     pub fn from_params(p: &params::ParamSet) -> Self {
         AltitudeConfig {
-            mode: if p.get("ALT_EST_MODE") == 1.0 {
+            mode: if p.get(params::Param::ALT_EST_MODE) == 1.0 {
                 AltitudeMode::Report
             } else {
                 AltitudeMode::Kalman
             },
-            alt_cutoff_hz: p.get("ALT_LPF_CUTOFF"),
-            climb_cutoff_hz: p.get("VZ_LPF_CUTOFF"),
-            max_tilt_rad: p.get("ALT_MAX_TILT").to_radians(),
-            max_range_m: p.get("ALT_MAX_RANGE"),
-            lidar_noise_m: p.get("ALT_LIDAR_NOISE"),
-            accel_noise: p.get("ALT_ACC_NOISE"),
-            bias_noise: p.get("ALT_BIAS_NOISE"),
+            alt_cutoff_hz: p.get(params::Param::ALT_LPF_CUTOFF),
+            climb_cutoff_hz: p.get(params::Param::VZ_LPF_CUTOFF),
+            max_tilt_rad: p.get(params::Param::ALT_MAX_TILT).to_radians(),
+            max_range_m: p.get(params::Param::ALT_MAX_RANGE),
+            lidar_noise_m: p.get(params::Param::ALT_LIDAR_NOISE),
+            accel_noise: p.get(params::Param::ALT_ACC_NOISE),
+            bias_noise: p.get(params::Param::ALT_BIAS_NOISE),
         }
     }
 }

@@ -157,19 +157,19 @@ impl AttitudeEstimatorConfig {
     /// Reads the IMU_ and EKF_ rows of the parameter table.
     pub fn from_params(p: &params::ParamSet) -> Self {
         AttitudeEstimatorConfig {
-            imu_cutoff_hz: p.get("IMU_ACC_CUTOFF"),
-            gyro_noise: p.get("EKF_GYRO_NOISE"),
-            gyro_scale_noise: p.get("EKF_GYRO_SCALE"),
-            bias_noise: p.get("EKF_BIAS_NOISE"),
-            tilt_noise: p.get("EKF_TILT_NOISE"),
-            heading_noise: p.get("EKF_HEAD_NOISE"),
-            heading_noise_rest: p.get("EKF_HEAD_REST"),
-            acc_tau_s: p.get("EKF_ACC_TAU"),
-            acc_gate_m_s2: p.get("EKF_ACC_GATE"),
-            mag_norm_tol: p.get("EKF_MAG_NORM_TOL"),
-            mag_dip_tol_rad: p.get("EKF_MAG_DIP_TOL").to_radians(),
-            rest_gyro_rad_s: p.get("EKF_REST_GYRO").to_radians(),
-            rest_accel_m_s2: p.get("EKF_REST_ACC"),
+            imu_cutoff_hz: p.get(params::Param::IMU_ACC_CUTOFF),
+            gyro_noise: p.get(params::Param::EKF_GYRO_NOISE),
+            gyro_scale_noise: p.get(params::Param::EKF_GYRO_SCALE),
+            bias_noise: p.get(params::Param::EKF_BIAS_NOISE),
+            tilt_noise: p.get(params::Param::EKF_TILT_NOISE),
+            heading_noise: p.get(params::Param::EKF_HEAD_NOISE),
+            heading_noise_rest: p.get(params::Param::EKF_HEAD_REST),
+            acc_tau_s: p.get(params::Param::EKF_ACC_TAU),
+            acc_gate_m_s2: p.get(params::Param::EKF_ACC_GATE),
+            mag_norm_tol: p.get(params::Param::EKF_MAG_NORM_TOL),
+            mag_dip_tol_rad: p.get(params::Param::EKF_MAG_DIP_TOL).to_radians(),
+            rest_gyro_rad_s: p.get(params::Param::EKF_REST_GYRO).to_radians(),
+            rest_accel_m_s2: p.get(params::Param::EKF_REST_ACC),
         }
     }
 }
@@ -989,7 +989,7 @@ mod tests {
             AttitudeEstimatorConfig::from_params(&params::ParamSet::default())
         );
         let mut set = params::ParamSet::default();
-        set.set("EKF_MAG_DIP_TOL", 5.0).unwrap();
+        set.set(params::Param::EKF_MAG_DIP_TOL, 5.0).unwrap();
         assert!(
             (AttitudeEstimatorConfig::from_params(&set).mag_dip_tol_rad - 5f64.to_radians()).abs()
                 < 1e-12

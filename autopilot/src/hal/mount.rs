@@ -57,10 +57,10 @@ impl Mounting {
     /// From SENS_QS_W, SENS_QS_X, SENS_QS_Y, SENS_QS_Z.
     pub fn from_params(p: &ParamSet) -> Result<Self, HalError> {
         Self::from_wxyz([
-            p.get("SENS_QS_W"),
-            p.get("SENS_QS_X"),
-            p.get("SENS_QS_Y"),
-            p.get("SENS_QS_Z"),
+            p.get(params::Param::SENS_QS_W),
+            p.get(params::Param::SENS_QS_X),
+            p.get(params::Param::SENS_QS_Y),
+            p.get(params::Param::SENS_QS_Z),
         ])
     }
 

@@ -64,10 +64,10 @@ impl Mpu9250Config {
     pub fn from_params(p: &ParamSet, mounting: &super::Mounting) -> Self {
         let level = Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
         Mpu9250Config {
-            gyro_range_deg_s: p.get("IMU_GYRO_RANGE") as u16,
-            dlpf_cfg: p.get("IMU_DLPF_CFG") as u8,
-            rest_samples: p.get("SENS_REST_N") as u32,
-            rest_accel_reference: (p.get("SENS_REST_ACC") != 0.0)
+            gyro_range_deg_s: p.get(params::Param::IMU_GYRO_RANGE) as u16,
+            dlpf_cfg: p.get(params::Param::IMU_DLPF_CFG) as u8,
+            rest_samples: p.get(params::Param::SENS_REST_N) as u32,
+            rest_accel_reference: (p.get(params::Param::SENS_REST_ACC) != 0.0)
                 .then(|| mounting.body_to_sensor(&level)),
         }
     }

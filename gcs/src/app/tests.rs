@@ -254,7 +254,10 @@ fn param_edit_is_range_checked_then_confirmed_or_refused() {
     let mut h = Harness::connected();
     h.keys("p/ATT_LQR_R");
     h.press(KeyCode::Enter);
-    assert_eq!(h.m.params.selected_index(), params::index_of("ATT_LQR_R"));
+    assert_eq!(
+        h.m.params.selected_index(),
+        Some(params::Param::ATT_LQR_R.index())
+    );
     h.vehicle(param_value("ATT_LQR_R", 0.1));
     h.press(KeyCode::Enter);
     assert!(
@@ -277,7 +280,7 @@ fn param_edit_is_range_checked_then_confirmed_or_refused() {
     h.keys("0.2");
     let fx = h.press(KeyCode::Enter);
     assert!(matches!(&sent(&fx)[..], [MavMessage::PARAM_SET(p)] if p.param_value == 0.2));
-    assert!(h.m.params.pending(params::index_of("ATT_LQR_R").unwrap()));
+    assert!(h.m.params.pending(params::Param::ATT_LQR_R.index()));
     h.vehicle(param_value("ATT_LQR_R", 0.2));
     assert_eq!(
         h.m.params.status,
@@ -908,7 +911,7 @@ fn parameter_columns_show_whole_units_at_80_columns() {
     let mut h = Harness::connected();
     h.keys("p/ATT_I_GAIN");
     h.press(KeyCode::Enter);
-    let unit = params::def("ATT_I_GAIN").unwrap().unit;
+    let unit = params::Param::ATT_I_GAIN.def().unit;
     let mut term = Terminal::new(TestBackend::new(80, 24)).unwrap();
     term.draw(|f| view(&h.m, f)).unwrap();
     let buf = term.backend().buffer().clone();

@@ -211,8 +211,8 @@ fn takeoff_alt(text: &str) -> Result<Option<f64>, String> {
     let alt: f64 = text
         .parse()
         .map_err(|_| format!("'{text}' is not a number"))?;
-    params::def("MIS_TAKEOFF_ALT")
-        .expect("in the table")
+    params::Param::MIS_TAKEOFF_ALT
+        .def()
         .check(alt)
         .map_err(|e| e.to_string())?;
     Ok(Some(alt))
@@ -719,7 +719,8 @@ fn submit(m: &mut Model, purpose: Input, text: &str, fx: &mut Vec<Effect>) -> Re
             let mut set = ParamSet::default();
             for (i, v) in m.params.values.iter().enumerate() {
                 let v = v.ok_or("not every parameter is known yet: download them first (r)")?;
-                set.set(TABLE[i].name, v).map_err(|e| e.to_string())?;
+                set.set_by_name(TABLE[i].name, v)
+                    .map_err(|e| e.to_string())?;
             }
             m.params.path = text.trim().to_string();
             fx.push(Effect::WriteFile {
@@ -766,7 +767,7 @@ fn file_read(m: &mut Model, purpose: FilePurpose, path: &str, result: Result<Str
                         text.parse().map_err(|e: toml::de::Error| e.to_string())?;
                     Ok(table
                         .keys()
-                        .map(|k| (k.clone(), set.get(k)))
+                        .filter_map(|k| Some((k.clone(), set.try_get(k).ok()?)))
                         .collect::<Vec<_>>())
                 });
             let wanted = match parsed {

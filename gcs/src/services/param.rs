@@ -534,7 +534,7 @@ mod tests {
 
     #[test]
     fn ints_are_bytewise_and_set_is_confirmed_by_param_value() {
-        let i = params::index_of("COM_RC_REQ").unwrap();
+        let i = params::Param::COM_RC_REQ.index();
         let mut set = ParamSetService::new(VEHICLE, "COM_RC_REQ", 0.0, type_of("COM_RC_REQ"));
         let mut out = Vec::new();
         set.start(0, &mut out);
@@ -552,7 +552,7 @@ mod tests {
 
     #[test]
     fn refused_set_reports_reason_and_kept_value() {
-        let i = params::index_of("ATT_LQR_R").unwrap();
+        let i = params::Param::ATT_LQR_R.index();
         let mut set = ParamSetService::new(VEHICLE, "ATT_LQR_R", -5.0, type_of("ATT_LQR_R"));
         set.start(0, &mut Vec::new());
         set.status_text(
@@ -570,7 +570,7 @@ mod tests {
 
     #[test]
     fn a_stale_value_waits_for_the_answer_then_counts_as_kept() {
-        let i = params::index_of("ATT_LQR_R").unwrap();
+        let i = params::Param::ATT_LQR_R.index();
         let mut set = ParamSetService::new(VEHICLE, "ATT_LQR_R", 0.2, type_of("ATT_LQR_R"));
         set.start(0, &mut Vec::new());
         assert!(

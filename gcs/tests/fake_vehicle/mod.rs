@@ -323,7 +323,7 @@ fn respond(
             if let Some(i) = params::index_of(&name) {
                 if let Err(e) = g
                     .params
-                    .set(&name, decode_param(p.param_type, p.param_value))
+                    .set_by_name(&name, decode_param(p.param_type, p.param_value))
                 {
                     out.push(statustext(
                         MavSeverity::MAV_SEVERITY_ERROR,

@@ -6,7 +6,7 @@
 use crate::experiments::ClosedLoop;
 use autopilot::flight::{Command, Setpoint};
 use nalgebra::UnitQuaternion;
-use params::{ParamSet, Vehicle};
+use params::{Param, ParamSet, Vehicle};
 
 use super::controller::{ErrorForm, Linearization, ReportControllerConfig};
 use super::estimator::ReportEstimatorConfig;
@@ -134,10 +134,10 @@ pub fn shipped_core_step(
 ) -> (Response, Response) {
     let mut params = ParamSet::default();
     for (name, v) in [
-        ("ATT_LQR_Q_ANG", q_ang),
-        ("ATT_LQR_Q_RATE", q_rate),
-        ("ATT_LQR_R", r),
-        ("ATT_LQR_Q_YAW", 1.0),
+        (Param::ATT_LQR_Q_ANG, q_ang),
+        (Param::ATT_LQR_Q_RATE, q_rate),
+        (Param::ATT_LQR_R, r),
+        (Param::ATT_LQR_Q_YAW, 1.0),
     ] {
         params.set(name, v).expect("weights within range");
     }

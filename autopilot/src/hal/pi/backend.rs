@@ -45,7 +45,7 @@ fn open_motors(gpio: &Gpio, cfg: &PiConfig) -> Result<Box<dyn Motors + Send>> {
             let pca_cfg = Pca9685Config {
                 address: *address,
                 channels: *channels,
-                oscillator_hz: cfg.params.get("PI_PCA_OSC_HZ"),
+                oscillator_hz: cfg.params.get(params::Param::PI_PCA_OSC_HZ),
                 frame_hz: cfg.vehicle.motor.esc_rate_hz,
             };
             let pca = Pca9685Motors::start(
@@ -84,12 +84,12 @@ fn open_imu(cfg: &PiConfig) -> Result<Box<dyn ImuSource + Send>> {
             let regs = PiSpiDevice::open(
                 w.spi_bus,
                 w.chip_select,
-                cfg.params.get("PI_SPI_REG_HZ") as u32,
+                cfg.params.get(params::Param::PI_SPI_REG_HZ) as u32,
             )?;
             let data = PiSpiDevice::open(
                 w.spi_bus,
                 w.chip_select,
-                cfg.params.get("PI_SPI_DATA_HZ") as u32,
+                cfg.params.get(params::Param::PI_SPI_DATA_HZ) as u32,
             )?;
             Box::new(Mpu9250::start(
                 SpiImuBus::new(regs, name).with_data_device(data),
@@ -110,8 +110,8 @@ pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> R
     install_stop_signals()?;
 
     let imu = open_imu(&cfg)?;
-    let rc = SharedRc::new(cfg.params.get("RC_LOSS_T"));
-    let lidar = SharedLidar::new(cfg.params.get("LIDAR_LOSS_T"));
+    let rc = SharedRc::new(cfg.params.get(params::Param::RC_LOSS_T));
+    let lidar = SharedLidar::new(cfg.params.get(params::Param::LIDAR_LOSS_T));
     const RC_NAMES: [&str; 5] = [
         "RC roll",
         "RC pitch",
@@ -134,11 +134,11 @@ pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> R
         .map_err(|e| anyhow!("the parameters give no stabilising controller: {e}"))?;
     let loop_cfg = LoopConfig {
         rate_hz: cfg.rate_hz,
-        motor_fail_s: cfg.params.get("LOOP_WDOG_T"),
+        motor_fail_s: cfg.params.get(params::Param::LOOP_WDOG_T),
         ..LoopConfig::default()
     };
-    let priority = cfg.params.get("PI_RT_PRIO") as i32;
-    let watchdog_timeout = Duration::from_secs_f64(cfg.params.get("LOOP_WDOG_T"));
+    let priority = cfg.params.get(params::Param::PI_RT_PRIO) as i32;
+    let watchdog_timeout = Duration::from_secs_f64(cfg.params.get(params::Param::LOOP_WDOG_T));
     let mounting = cfg.mounting;
     let loop_motors = motors.clone();
     eprintln!(

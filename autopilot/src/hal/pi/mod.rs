@@ -108,7 +108,9 @@ fn loop_rate(
     bus: ImuBusKind,
     warnings: &mut Vec<String>,
 ) -> Result<f64> {
-    let wanted = opts.loop_rate_hz.unwrap_or(params.get("LOOP_RATE_HZ"));
+    let wanted = opts
+        .loop_rate_hz
+        .unwrap_or(params.get(params::Param::LOOP_RATE_HZ));
     let rate = if wanted == 0.0 {
         match bus {
             ImuBusKind::Spi => 1000.0,

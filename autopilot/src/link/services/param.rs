@@ -50,7 +50,7 @@ impl Services {
             }
             MavMessage::PARAM_SET(s) if header_target_ok(s.target_system) => {
                 let name = protocol::param_name(&s.param_id);
-                let Some(index) = params::index_of(&name) else {
+                let Some(param) = params::Param::by_name(&name) else {
                     self.statustext(
                         MavSeverity::MAV_SEVERITY_WARNING,
                         &format!("Param set refused: no parameter {name}"),
@@ -59,7 +59,7 @@ impl Services {
                     return true;
                 };
                 let value = protocol::decode_param(s.param_type, s.param_value);
-                match core.set_param(&name, value) {
+                match core.set_param(param, value) {
                     Ok(_) => self.effects.params_changed = true,
                     Err(e) => {
                         let why = match &e {
@@ -74,7 +74,7 @@ impl Services {
                     }
                 }
                 // Accepted or refused, the answer is the value now in force.
-                out.push(param_value(core, index));
+                out.push(param_value(core, param.index()));
                 true
             }
             _ => false,
@@ -155,7 +155,7 @@ mod tests {
     #[test]
     fn an_out_of_range_set_is_refused_by_name_and_answered_with_the_old_value() {
         let (mut s, mut c) = (Services::new(), core());
-        let before = c.params().get("ATT_LQR_R");
+        let before = c.params().get(params::Param::ATT_LQR_R);
         let mut out = vec![];
         let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
             param_value: 1.0e9,
@@ -177,7 +177,7 @@ mod tests {
             .collect();
         assert!(text.contains("ATT_LQR_R"), "{text}");
         assert!(!s.take_effects().params_changed);
-        assert_eq!(c.params().get("ATT_LQR_R"), before);
+        assert_eq!(c.params().get(params::Param::ATT_LQR_R), before);
     }
 
     #[test]
@@ -192,7 +192,7 @@ mod tests {
             param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
         });
         s.handle(&mut c, &GCS, &set, 0, 0, &mut out);
-        assert!((c.params().get("ATT_LQR_R") - 0.2).abs() < 1e-6);
+        assert!((c.params().get(params::Param::ATT_LQR_R) - 0.2).abs() < 1e-6);
         assert!(s.take_effects().params_changed);
         assert!((values(&out)[0].param_value - 0.2).abs() < 1e-6);
     }

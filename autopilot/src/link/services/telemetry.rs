@@ -177,7 +177,7 @@ impl Services {
         match e {
             Event::Armed => {
                 // Say when the ground timer will disarm, so nobody is surprised by it.
-                let prflt_s = core.params().get("COM_DISARM_PRFLT");
+                let prflt_s = core.params().get(params::Param::COM_DISARM_PRFLT);
                 let text = if prflt_s > 0.0 {
                     format!("Armed: disarms in {prflt_s:.0} s unless it takes off")
                 } else {
@@ -189,11 +189,11 @@ impl Services {
                 let text = match why {
                     AutoDisarm::Preflight => format!(
                         "Auto-disarm: no take-off within {:.0} s of arming (COM_DISARM_PRFLT)",
-                        core.params().get("COM_DISARM_PRFLT")
+                        core.params().get(params::Param::COM_DISARM_PRFLT)
                     ),
                     AutoDisarm::Landed => format!(
                         "Auto-disarm: landed for {:.1} s (COM_DISARM_LAND)",
-                        core.params().get("COM_DISARM_LAND")
+                        core.params().get(params::Param::COM_DISARM_LAND)
                     ),
                 };
                 self.statustext(MAV_SEVERITY_INFO, &text, out)
@@ -466,15 +466,15 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
         present |= S::MAV_SYS_STATUS_SENSOR_GPS;
     }
     let mut health = S::empty();
-    if fresh(ages.imu_s, p.get("IMU_LOSS_T")) {
+    if fresh(ages.imu_s, p.get(params::Param::IMU_LOSS_T)) {
         health |= S::MAV_SYS_STATUS_SENSOR_3D_GYRO
             | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | S::MAV_SYS_STATUS_SENSOR_3D_MAG;
     }
-    if fresh(ages.lidar_s, p.get("LIDAR_LOSS_T")) {
+    if fresh(ages.lidar_s, p.get(params::Param::LIDAR_LOSS_T)) {
         health |= S::MAV_SYS_STATUS_SENSOR_LASER_POSITION;
     }
-    if fresh(ages.rc_s, p.get("RC_LOSS_T")) {
+    if fresh(ages.rc_s, p.get(params::Param::RC_LOSS_T)) {
         health |= S::MAV_SYS_STATUS_SENSOR_RC_RECEIVER;
     }
     if t.estimator_converged {
