@@ -85,6 +85,39 @@ pub enum SetParamError {
         value: f64,
         source: Box<WeightsError>,
     },
+    #[error(
+        "{0} refused: another attitude weight changed while it was being checked; send it again"
+    )]
+    Stale(&'static str),
+}
+
+/// The parameters whose change re-validates the attitude LQR over its flight envelope.
+pub const ATTITUDE_WEIGHTS: [Param; 4] = [
+    Param::ATT_LQR_Q_ANG,
+    Param::ATT_LQR_Q_RATE,
+    Param::ATT_LQR_Q_YAW,
+    Param::ATT_LQR_R,
+];
+
+/// An attitude-weight change's flight-envelope check, made by
+/// [`FlightCore::begin_set_param`]. [`ParamCheck::run`] is pure and takes milliseconds, so
+/// the link runs it off the control thread.
+#[derive(Clone, Debug)]
+pub struct ParamCheck {
+    pub param: Param,
+    pub value: f64,
+    inertia_kg_m2: Vector3<f64>,
+    weights: AttitudeWeights,
+    verdict: Option<Result<(), WeightsError>>,
+}
+
+impl ParamCheck {
+    pub fn run(&mut self) {
+        self.verdict = Some(crate::control::attitude::validate_envelope(
+            &self.inertia_kg_m2,
+            &self.weights,
+        ));
+    }
 }
 
 /// Things that happened during a tick, for STATUSTEXT and mission messages.
@@ -511,13 +544,77 @@ impl FlightCore {
         Ok(old)
     }
 
+    /// The first half of [`FlightCore::set_param`] for a caller on the control thread: the
+    /// cheap range check now, and, for an attitude LQR weight, the flight-envelope check (a
+    /// few hundred Riccati solves) as a [`ParamCheck`] to run on another thread and hand to
+    /// [`FlightCore::finish_set_param`]. `Ok(None)`: nothing costly to check, so call
+    /// `set_param`.
+    pub fn begin_set_param(
+        &self,
+        param: Param,
+        value: f64,
+    ) -> Result<Option<ParamCheck>, SetParamError> {
+        param.def().check(value)?;
+        if !ATTITUDE_WEIGHTS.contains(&param) {
+            return Ok(None);
+        }
+        let mut candidate = self.params.clone();
+        candidate.set(param, value)?;
+        Ok(Some(ParamCheck {
+            param,
+            value,
+            inertia_kg_m2: Vector3::from(self.vehicle.inertia_kg_m2),
+            weights: attitude_weights(&candidate),
+            verdict: None,
+        }))
+    }
+
+    /// Applies a change whose [`ParamCheck::run`] has run: refused if the check failed, or
+    /// if the attitude weights changed since it began (then begin again).
+    pub fn finish_set_param(&mut self, check: &ParamCheck) -> Result<f64, SetParamError> {
+        let unsolvable = |source: WeightsError| SetParamError::Unsolvable {
+            name: check.param.name().to_string(),
+            value: check.value,
+            source: Box::new(source),
+        };
+        match check.verdict {
+            Some(Ok(())) => {}
+            Some(Err(e)) => return Err(unsolvable(e)),
+            None => panic!("finish_set_param before ParamCheck::run"),
+        }
+        let mut candidate = self.params.clone();
+        candidate.set(check.param, check.value)?;
+        if attitude_weights(&candidate) != check.weights {
+            return Err(SetParamError::Stale(check.param.name()));
+        }
+        let old = self.params.set(check.param, check.value)?;
+        if let Err(source) = self.apply_params_checked(true) {
+            self.params
+                .set(check.param, old)
+                .expect("the old value was valid");
+            self.apply_params()
+                .expect("the old parameters solved before");
+            return Err(unsolvable(source));
+        }
+        Ok(old)
+    }
+
     fn apply_params(&mut self) -> Result<(), WeightsError> {
+        self.apply_params_checked(false)
+    }
+
+    /// `envelope_checked`: the attitude weights already passed `validate_envelope`.
+    fn apply_params_checked(&mut self, envelope_checked: bool) -> Result<(), WeightsError> {
         let p = &self.params;
         // Solve both before committing either, so a refusal leaves both loops untouched.
         let att = attitude_weights(p);
         let pos = position_weights(p);
         crate::control::position::axis_gains(self.vehicle.mass_kg, &pos)?;
-        self.att_ctl.set_weights(att)?;
+        if envelope_checked {
+            self.att_ctl.set_weights_envelope_checked(att)?;
+        } else {
+            self.att_ctl.set_weights(att)?;
+        }
         self.pos_ctl.set_weights(pos)?;
         self.att_ctl.set_integrator(attitude_integrator(p));
         self.pos_ctl.set_limits(position_limits(p));

@@ -236,6 +236,15 @@ impl AttitudeLqr {
     /// or at any point of the validation grid is refused and the old weights and gains stay.
     pub fn set_weights(&mut self, weights: AttitudeWeights) -> Result<(), WeightsError> {
         validate_envelope(&self.inertia_kg_m2, &weights)?;
+        self.set_weights_envelope_checked(weights)
+    }
+
+    /// [`AttitudeLqr::set_weights`] for weights that already passed [`validate_envelope`]
+    /// (off the control thread): only the hover solve.
+    pub fn set_weights_envelope_checked(
+        &mut self,
+        weights: AttitudeWeights,
+    ) -> Result<(), WeightsError> {
         let (q_mat, r_mat) = weight_matrices(&weights);
         let gain = hover_gain(&self.inertia_kg_m2, &q_mat, &r_mat)?;
         self.weights = weights;

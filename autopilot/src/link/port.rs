@@ -4,7 +4,7 @@
 
 use super::services::Services;
 use super::udp::{self, Endpoint, Link};
-use crate::flight::FlightCore;
+use crate::flight::{FlightCore, ParamCheck};
 use crate::hal::control_loop::{LinkPort, LoopStatus};
 use mavlink::dialects::common::{MavMessage, MavSeverity};
 use std::path::PathBuf;
@@ -18,6 +18,7 @@ pub struct MavlinkPort {
     pub services: Services,
     out: Vec<MavMessage>,
     persist: Option<std::sync::mpsc::SyncSender<String>>,
+    checker: ParamChecker,
     wall0: Instant,
     next_stats_us: u64,
     /// Hardware fault flags already announced.
@@ -27,11 +28,14 @@ pub struct MavlinkPort {
 impl MavlinkPort {
     /// Binds the endpoints; `params_path` receives every accepted parameter change.
     pub fn start(endpoints: Vec<Endpoint>, params_path: Option<PathBuf>) -> anyhow::Result<Self> {
+        let mut services = Services::new();
+        services.offload_param_checks(true);
         Ok(MavlinkPort {
             link: udp::start(endpoints)?,
-            services: Services::new(),
+            services,
             out: Vec::with_capacity(256),
             persist: params_path.map(persistence_thread),
+            checker: ParamChecker::start(),
             wall0: Instant::now(),
             next_stats_us: LOOP_STATS_PERIOD_US,
             hal_flags_reported: 0,
@@ -61,6 +65,13 @@ impl MavlinkPort {
                     }
                 }
             }
+        }
+        // Attitude-weight changes are checked over the flight envelope on their own thread.
+        if let Ok(done) = self.checker.done.try_recv() {
+            self.services.finish_param_check(core, &done, &mut self.out);
+        }
+        if let Some(check) = self.services.next_param_check(core, &mut self.out) {
+            self.checker.send(check);
         }
         self.services.poll(core, now_us, wall_us, &mut self.out);
         if self.services.take_effects().params_changed {
@@ -101,6 +112,38 @@ impl LinkPort for MavlinkPort {
             }
         }
         self.service(core, now_us);
+    }
+}
+
+/// Runs [`ParamCheck`]s (milliseconds of Riccati solves each) off the control thread.
+struct ParamChecker {
+    todo: std::sync::mpsc::SyncSender<ParamCheck>,
+    done: std::sync::mpsc::Receiver<ParamCheck>,
+}
+
+impl ParamChecker {
+    fn start() -> Self {
+        // The services hand out one check at a time, so one slot each way never blocks.
+        let (todo, rx) = std::sync::mpsc::sync_channel::<ParamCheck>(1);
+        let (tx, done) = std::sync::mpsc::sync_channel::<ParamCheck>(1);
+        std::thread::Builder::new()
+            .name("param-check".into())
+            .spawn(move || {
+                while let Ok(mut check) = rx.recv() {
+                    check.run();
+                    if tx.send(check).is_err() {
+                        break;
+                    }
+                }
+            })
+            .expect("spawn the parameter checker");
+        ParamChecker { todo, done }
+    }
+
+    fn send(&self, check: ParamCheck) {
+        self.todo
+            .try_send(check)
+            .expect("one check at a time: the slot is free");
     }
 }
 

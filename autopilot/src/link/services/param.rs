@@ -1,20 +1,33 @@
 //! The parameter microservice: PARAM_REQUEST_LIST streams the whole table a few values
 //! per poll, PARAM_REQUEST_READ answers one, and PARAM_SET answers with the value in force,
 //! refused or not (the table in `params/` holds names, ranges and docs).
+//!
+//! An attitude LQR weight is checked over the whole flight envelope, a few hundred Riccati
+//! solves (milliseconds; more than a control period on the Pi). With
+//! [`Services::offload_param_checks`] that check leaves the control thread: the change
+//! waits in a queue, the glue runs [`ParamCheck::run`] elsewhere, and the PARAM_VALUE
+//! answers when [`Services::finish_param_check`] applies it.
 
 use super::{header_target_ok, Services};
-use crate::flight::{FlightCore, SetParamError};
+use crate::flight::{FlightCore, ParamCheck, SetParamError};
 use crate::link::protocol;
 use mavlink::dialects::common::*;
-use params::TABLE;
+use params::{Param, TABLE};
+use std::collections::VecDeque;
 
 /// PARAM_VALUEs sent per poll while streaming the whole table.
 const PARAMS_PER_POLL: usize = 8;
+/// Attitude-weight changes that may wait for their check; more are refused as busy.
+const MAX_QUEUED_CHECKS: usize = 16;
 
 #[derive(Debug, Default)]
 pub(super) struct State {
     /// Next table index to stream after PARAM_REQUEST_LIST.
     cursor: Option<usize>,
+    offload: bool,
+    /// Changes waiting for their envelope check, oldest first, and whether one is out.
+    queue: VecDeque<(Param, f64)>,
+    checking: bool,
 }
 
 impl Services {
@@ -59,19 +72,33 @@ impl Services {
                     return true;
                 };
                 let value = protocol::decode_param(s.param_type, s.param_value);
+                if self.param.offload {
+                    match core.begin_set_param(param, value) {
+                        Ok(None) => {}
+                        Ok(Some(_)) if self.param.queue.len() < MAX_QUEUED_CHECKS => {
+                            // Answered when its check has run.
+                            self.param.queue.push_back((param, value));
+                            return true;
+                        }
+                        Ok(Some(_)) => {
+                            self.statustext(
+                                MavSeverity::MAV_SEVERITY_ERROR,
+                                &format!("Param set refused: {} busy, try again", param.name()),
+                                out,
+                            );
+                            out.push(param_value(core, param.index()));
+                            return true;
+                        }
+                        Err(e) => {
+                            self.param_refused(&e, out);
+                            out.push(param_value(core, param.index()));
+                            return true;
+                        }
+                    }
+                }
                 match core.set_param(param, value) {
                     Ok(_) => self.effects.params_changed = true,
-                    Err(e) => {
-                        let why = match &e {
-                            SetParamError::Param(p) => p.to_string(),
-                            other => other.to_string(),
-                        };
-                        self.statustext(
-                            MavSeverity::MAV_SEVERITY_ERROR,
-                            &format!("Param set refused: {why}"),
-                            out,
-                        );
-                    }
+                    Err(e) => self.param_refused(&e, out),
                 }
                 // Accepted or refused, the answer is the value now in force.
                 out.push(param_value(core, param.index()));
@@ -79,6 +106,68 @@ impl Services {
             }
             _ => false,
         }
+    }
+
+    fn param_refused(&mut self, e: &SetParamError, out: &mut Vec<MavMessage>) {
+        let why = match e {
+            SetParamError::Param(p) => p.to_string(),
+            other => other.to_string(),
+        };
+        self.statustext(
+            MavSeverity::MAV_SEVERITY_ERROR,
+            &format!("Param set refused: {why}"),
+            out,
+        );
+    }
+
+    /// The glue on the control thread calls this: attitude-weight changes then wait for
+    /// [`Services::next_param_check`] instead of being checked inside the tick.
+    pub fn offload_param_checks(&mut self, on: bool) {
+        self.param.offload = on;
+    }
+
+    /// The next queued change's envelope check, to run off the control thread; one at a
+    /// time, so each check sees the weights the previous change left.
+    pub fn next_param_check(
+        &mut self,
+        core: &FlightCore,
+        out: &mut Vec<MavMessage>,
+    ) -> Option<ParamCheck> {
+        while !self.param.checking {
+            let (param, value) = self.param.queue.pop_front()?;
+            match core.begin_set_param(param, value) {
+                Ok(Some(check)) => {
+                    self.param.checking = true;
+                    return Some(check);
+                }
+                Ok(None) => unreachable!("only attitude weights are queued"),
+                Err(e) => {
+                    self.param_refused(&e, out);
+                    out.push(param_value(core, param.index()));
+                }
+            }
+        }
+        None
+    }
+
+    /// Applies (or refuses) a change whose check has run, and answers its PARAM_VALUE.
+    pub fn finish_param_check(
+        &mut self,
+        core: &mut FlightCore,
+        check: &ParamCheck,
+        out: &mut Vec<MavMessage>,
+    ) {
+        self.param.checking = false;
+        match core.finish_set_param(check) {
+            Ok(_) => self.effects.params_changed = true,
+            Err(SetParamError::Stale(_)) => {
+                // The weights moved under it: check it again against the new ones.
+                self.param.queue.push_front((check.param, check.value));
+                return;
+            }
+            Err(e) => self.param_refused(&e, out),
+        }
+        out.push(param_value(core, check.param.index()));
     }
 
     /// The next few values of a table download.
@@ -195,5 +284,130 @@ mod tests {
         assert!((c.params().get(params::Param::ATT_LQR_R) - 0.2).abs() < 1e-6);
         assert!(s.take_effects().params_changed);
         assert!((values(&out)[0].param_value - 0.2).abs() < 1e-6);
+    }
+
+    fn set_msg(param: Param, value: f32) -> MavMessage {
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: protocol::param_id(param.name()),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        })
+    }
+
+    #[test]
+    fn offloaded_weight_changes_answer_after_their_check_in_order() {
+        let (mut s, mut c) = (Services::new(), core());
+        s.offload_param_checks(true);
+        let mut out = vec![];
+        s.handle(
+            &mut c,
+            &GCS,
+            &set_msg(Param::ATT_LQR_R, 0.2),
+            0,
+            0,
+            &mut out,
+        );
+        s.handle(
+            &mut c,
+            &GCS,
+            &set_msg(Param::ATT_LQR_Q_ANG, 80.0),
+            0,
+            0,
+            &mut out,
+        );
+        // Nothing is applied or answered inside the tick.
+        assert!(values(&out).is_empty());
+        assert_eq!(c.params().get(Param::ATT_LQR_R), 0.1);
+        let mut first = s.next_param_check(&c, &mut out).expect("a check");
+        assert_eq!(first.param, Param::ATT_LQR_R);
+        // One at a time: the second waits until the first is applied.
+        assert!(s.next_param_check(&c, &mut out).is_none());
+        first.run();
+        s.finish_param_check(&mut c, &first, &mut out);
+        assert!((c.params().get(Param::ATT_LQR_R) - 0.2).abs() < 1e-6);
+        assert!(s.take_effects().params_changed);
+        let mut second = s.next_param_check(&c, &mut out).expect("the second check");
+        second.run();
+        s.finish_param_check(&mut c, &second, &mut out);
+        assert_eq!(c.params().get(Param::ATT_LQR_Q_ANG), 80.0);
+        let v = values(&out);
+        assert_eq!(v.len(), 2);
+        assert_eq!(protocol::param_name(&v[0].param_id), "ATT_LQR_R");
+        assert_eq!(v[1].param_value, 80.0);
+    }
+
+    #[test]
+    fn offloaded_changes_out_of_range_are_refused_at_once_and_cheap_ones_apply_at_once() {
+        let (mut s, mut c) = (Services::new(), core());
+        s.offload_param_checks(true);
+        let mut out = vec![];
+        s.handle(
+            &mut c,
+            &GCS,
+            &set_msg(Param::ATT_LQR_R, 1.0e9),
+            0,
+            0,
+            &mut out,
+        );
+        assert_eq!(values(&out).len(), 1);
+        assert!(s.next_param_check(&c, &mut out).is_none());
+        out.clear();
+        s.handle(
+            &mut c,
+            &GCS,
+            &set_msg(Param::MIS_TAKEOFF_ALT, 1.5),
+            0,
+            0,
+            &mut out,
+        );
+        assert_eq!(values(&out)[0].param_value, 1.5);
+        assert_eq!(c.params().get(Param::MIS_TAKEOFF_ALT), 1.5);
+    }
+
+    #[test]
+    fn an_offloaded_change_that_fails_in_flight_is_refused_and_the_old_weights_stay() {
+        // Weights that solve at hover and fail at a flight point of this vehicle.
+        let vehicle = params::Vehicle {
+            inertia_kg_m2: [
+                0.0010526768920833221,
+                0.00010415626547421935,
+                0.9354071672124552,
+            ],
+            ..params::Vehicle::default()
+        };
+        let mut set = params::ParamSet::default();
+        set.set(Param::ATT_LQR_Q_YAW, 1.0).unwrap();
+        let mut c = FlightCore::new(vehicle, set).unwrap();
+        let mut s = Services::new();
+        s.offload_param_checks(true);
+        let mut out = vec![];
+        let mut check = None;
+        for (p, v) in [
+            (Param::ATT_LQR_R, 825.4615),
+            (Param::ATT_LQR_Q_YAW, 0.22565608),
+            (Param::ATT_LQR_Q_RATE, 0.0),
+            (Param::ATT_LQR_Q_ANG, 0.008891272),
+        ] {
+            s.handle(&mut c, &GCS, &set_msg(p, v), 0, 0, &mut out);
+            let mut k = s.next_param_check(&c, &mut out).expect("a check");
+            k.run();
+            s.finish_param_check(&mut c, &k, &mut out);
+            check = Some(k);
+        }
+        let last = check.unwrap();
+        assert_eq!(last.param, Param::ATT_LQR_Q_ANG);
+        let text: String = out
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
+                _ => None,
+            })
+            .collect();
+        assert!(text.contains("ATT_LQR_Q_ANG"), "{text}");
+        assert!(text.contains("in flight"), "{text}");
+        assert_eq!(c.params().get(Param::ATT_LQR_Q_ANG), 40.0);
+        assert_eq!(values(&out).last().unwrap().param_value, 40.0);
     }
 }
