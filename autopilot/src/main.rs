@@ -38,19 +38,31 @@ struct FlyArgs {
     /// Hardware backend.
     #[arg(long, value_enum)]
     hal: Option<Hal>,
-    /// Simulator address (`--hal sim`), rust-mavlink style.
+    /// Simulator address (`--hal sim`): tcpout:HOST:PORT (sim-bridge serves TCP 4560).
     #[arg(long, default_value = "tcpout:127.0.0.1:4560", value_name = "ADDR")]
     sim: String,
-    /// Ground-station link: local port and where it pushes (PX4: 18570 → 14550).
-    #[arg(long, default_value = "udpin:0.0.0.0:18570", value_name = "ADDR")]
-    gcs_bind: String,
+    /// Ground-station link, rust-mavlink syntax: udpout:HOST:PORT (push there, PX4's
+    /// 18570 → 14550), udpin:, udpbcast:, tcpin:, tcpout:HOST:PORT or serial:PATH:BAUD.
     #[arg(long, default_value = "udpout:127.0.0.1:14550", value_name = "ADDR")]
     gcs: String,
-    /// API link (MAVSDK): local port and where it pushes (PX4: 14580 → 14540).
-    #[arg(long, default_value = "udpin:0.0.0.0:14580", value_name = "ADDR")]
-    api_bind: String,
+    /// Local port of a udpout:/udpbcast: ground-station link [default: udpin:0.0.0.0:18570].
+    #[arg(long, value_name = "ADDR")]
+    gcs_bind: Option<String>,
+    /// API link (MAVSDK), same syntax (PX4: 14580 → 14540).
     #[arg(long, default_value = "udpout:127.0.0.1:14540", value_name = "ADDR")]
     api: String,
+    /// Local port of a udpout:/udpbcast: API link [default: udpin:0.0.0.0:14580].
+    #[arg(long, value_name = "ADDR")]
+    api_bind: Option<String>,
+    /// Mark a link secure (`gcs` or `api`; repeatable): SETUP_SIGNING is obeyed on it from
+    /// a serial port or this machine (loopback), and refused everywhere else.
+    #[arg(long, value_name = "LINK", value_parser = ["gcs", "api"])]
+    secure_link: Vec<String>,
+    /// MAVLink 2 signing key file (`autopilot signing setup` writes it). If it exists,
+    /// every frame sent is signed and unsigned ones are refused (except HEARTBEAT and
+    /// RADIO_STATUS).
+    #[arg(long, default_value = "autopilot-signing.toml", value_name = "FILE")]
+    signing_key: PathBuf,
     /// Parameter file: loaded at start; accepted changes are saved to it atomically.
     #[arg(long, default_value = "autopilot-params.toml", value_name = "FILE")]
     params: PathBuf,
@@ -62,14 +74,46 @@ struct FlyArgs {
     pins: PathBuf,
 }
 
-/// The socket address in a rust-mavlink address (`udpin:`, `udpout:`, `tcpout:`...).
-fn socket_addr(addr: &str) -> Result<std::net::SocketAddr> {
-    let rest = addr.split_once(':').map(|(_, r)| r).unwrap_or(addr);
-    use std::net::ToSocketAddrs;
-    rest.to_socket_addrs()
-        .with_context(|| format!("bad address {addr:?} (expected e.g. udpin:0.0.0.0:18570)"))?
-        .next()
-        .with_context(|| format!("address {addr:?} resolves to nothing"))
+/// The simulator link: a TCP lockstep stream, so only `tcpout:` makes sense.
+fn sim_addr(addr: &str) -> Result<std::net::SocketAddr> {
+    use autopilot::link::transport::Address;
+    match Address::parse(addr).map_err(|e| anyhow::anyhow!("--sim: {e}"))? {
+        Address::TcpOut(hostport) => {
+            use std::net::ToSocketAddrs;
+            hostport
+                .to_socket_addrs()
+                .with_context(|| format!("--sim {addr}: cannot resolve"))?
+                .next()
+                .with_context(|| format!("--sim {addr}: resolves to nothing"))
+        }
+        other => bail!(
+            "--sim {addr}: scheme {}: is not supported for the simulator link, which is sim-bridge's TCP lockstep stream: use tcpout:HOST:PORT (default tcpout:127.0.0.1:4560)",
+            other.scheme()
+        ),
+    }
+}
+
+fn links(args: &FlyArgs) -> Result<Vec<autopilot::link::transport::LinkSpec>> {
+    use autopilot::link::transport::LinkSpec;
+    let secure = |name: &str| args.secure_link.iter().any(|l| l == name);
+    Ok(vec![
+        LinkSpec::from_cli(
+            "gcs",
+            &args.gcs,
+            args.gcs_bind.as_deref(),
+            "udpin:0.0.0.0:18570",
+            secure("gcs"),
+        )
+        .map_err(anyhow::Error::msg)?,
+        LinkSpec::from_cli(
+            "api",
+            &args.api,
+            args.api_bind.as_deref(),
+            "udpin:0.0.0.0:14580",
+            secure("api"),
+        )
+        .map_err(anyhow::Error::msg)?,
+    ])
 }
 
 fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
@@ -77,25 +121,17 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
         Some(p) => params::Vehicle::load(p)?,
         None => params::Vehicle::default(),
     };
-    let endpoints = vec![
-        autopilot::link::udp::Endpoint {
-            bind: socket_addr(&args.gcs_bind)?,
-            push_to: Some(socket_addr(&args.gcs)?),
-        },
-        autopilot::link::udp::Endpoint {
-            bind: socket_addr(&args.api_bind)?,
-            push_to: Some(socket_addr(&args.api)?),
-        },
-    ];
+    let links = links(args)?;
     match hal {
         Hal::Sim => autopilot::sitl::run(autopilot::sitl::SitlOptions {
-            sim: socket_addr(&args.sim)?,
-            endpoints,
+            sim: sim_addr(&args.sim)?,
+            links,
+            signing_key: Some(args.signing_key.clone()),
             params_path: args.params.clone(),
             vehicle,
             connect_timeout: std::time::Duration::from_secs(3),
         }),
-        Hal::Pi => fly_pi(args, endpoints, vehicle),
+        Hal::Pi => fly_pi(args, links, vehicle),
     }
 }
 
@@ -103,13 +139,16 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
 /// it checks the configuration and says to rebuild.
 fn fly_pi(
     args: &FlyArgs,
-    endpoints: Vec<autopilot::link::udp::Endpoint>,
+    links: Vec<autopilot::link::transport::LinkSpec>,
     _vehicle: params::Vehicle,
 ) -> Result<()> {
     let mut opts = autopilot::hal::pi::PiOptions::from_cli(&args.params, &args.gcs);
     opts.pin_map = args.pins.clone();
     opts.vehicle = args.vehicle.clone();
-    let port = autopilot::link::port::MavlinkPort::start(endpoints, Some(args.params.clone()))?;
+    let signing = autopilot::link::transport::SigningShared::load(Some(args.signing_key.clone()))
+        .map_err(anyhow::Error::msg)?;
+    let port =
+        autopilot::link::port::MavlinkPort::start(links, signing, Some(args.params.clone()))?;
     autopilot::hal::pi::run_with_link(opts, port)
 }
 
@@ -123,6 +162,29 @@ enum Command {
         pins: PathBuf,
         #[arg(long, value_name = "FILE")]
         params: Option<PathBuf>,
+    },
+    /// MAVLink 2 signing key management (local only: the key never crosses a link).
+    #[command(subcommand)]
+    Signing(SigningCmd),
+}
+
+#[derive(Subcommand, Debug)]
+enum SigningCmd {
+    /// Write a new key file (mode 0600, atomically). With --passphrase the key is
+    /// SHA-256 of it, as MAVProxy's `signing key PASSPHRASE` makes it; with --random it
+    /// is 32 random bytes, printed once in hex for the ground station.
+    Setup {
+        #[arg(long, default_value = "autopilot-signing.toml", value_name = "FILE")]
+        key_file: PathBuf,
+        #[arg(
+            long,
+            value_name = "P",
+            conflicts_with = "random",
+            required_unless_present = "random"
+        )]
+        passphrase: Option<String>,
+        #[arg(long)]
+        random: bool,
     },
 }
 
@@ -148,6 +210,14 @@ fn main() -> ExitCode {
         (Some(Command::PiMotorsOff { pins, params }), _) => {
             autopilot::hal::pi::motors_off(&pins, params.as_deref())
         }
+        (
+            Some(Command::Signing(SigningCmd::Setup {
+                key_file,
+                passphrase,
+                random,
+            })),
+            _,
+        ) => signing_setup(&key_file, passphrase.as_deref(), random),
         (None, Some(hal)) => fly(&cli.fly, hal),
         (None, None) => Err(anyhow::anyhow!(
             "nothing to do: give --hal sim|pi to fly, or a subcommand (see --help)"
@@ -160,6 +230,36 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn signing_setup(key_file: &Path, passphrase: Option<&str>, random: bool) -> Result<()> {
+    use autopilot::link::signing::{timestamp_now, Key, KeyFile};
+    let key = match (passphrase, random) {
+        (Some(""), _) => bail!("--passphrase is empty"),
+        (Some(p), false) => Key::from_passphrase(p),
+        (None, true) => {
+            use std::io::Read;
+            let mut k = [0u8; 32];
+            std::fs::File::open("/dev/urandom")
+                .and_then(|mut f| f.read_exact(&mut k))
+                .context("cannot read /dev/urandom for a random key")?;
+            Key(k)
+        }
+        _ => bail!("give --passphrase P or --random"),
+    };
+    // A new key must not restart the timestamp behind the old one's.
+    let old = KeyFile::load(key_file)
+        .map_err(anyhow::Error::msg)
+        .unwrap_or(None);
+    let timestamp = timestamp_now().max(old.map_or(0, |f| f.timestamp + 1));
+    KeyFile { key, timestamp }
+        .save(key_file)
+        .with_context(|| format!("cannot write {}", key_file.display()))?;
+    println!("signing key written to {} (mode 0600)", key_file.display());
+    if random {
+        println!("key (give it to the ground station): {}", key.to_hex());
+    }
+    Ok(())
 }
 
 fn read(path: &Path) -> Result<String> {

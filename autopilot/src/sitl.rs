@@ -11,7 +11,7 @@ use crate::hal::rt::{Ticker, Wake};
 use crate::hal::sim::{actuator_message, SimBoard, SimTicker};
 use crate::hal::{FlightLoop, LoopStats, Mounting};
 use crate::link::port::MavlinkPort;
-use crate::link::udp::Endpoint;
+use crate::link::transport::{LinkSpec, SigningShared};
 use crate::types::Actuators;
 use anyhow::{Context, Result};
 use mavlink::dialects::common::*;
@@ -26,7 +26,9 @@ use std::time::{Duration, Instant};
 pub struct SitlOptions {
     /// Where the simulator listens (PX4: TCP 4560).
     pub sim: SocketAddr,
-    pub endpoints: Vec<Endpoint>,
+    pub links: Vec<LinkSpec>,
+    /// Signing key file (none: signing off, SETUP_SIGNING cannot turn it on).
+    pub signing_key: Option<PathBuf>,
     /// Parameter file: loaded at start, every accepted change saved atomically.
     pub params_path: PathBuf,
     pub vehicle: params::Vehicle,
@@ -84,7 +86,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let (params, warning) = params::load_or_default(&opts.params_path);
     let core = FlightCore::new(opts.vehicle.clone(), params)
         .map_err(|e| anyhow::anyhow!("the parameter file's weights do not solve: {e}"))?;
-    let mut port = MavlinkPort::start(opts.endpoints.clone(), Some(opts.params_path.clone()))?;
+    let signing = SigningShared::load(opts.signing_key.clone()).map_err(anyhow::Error::msg)?;
+    let mut port = MavlinkPort::start(opts.links.clone(), signing, Some(opts.params_path.clone()))?;
     if let Some(w) = &warning {
         eprintln!("autopilot: warning: {w}");
         port.warn(w);

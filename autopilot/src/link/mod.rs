@@ -4,5 +4,7 @@ pub mod port;
 pub mod protocol;
 pub mod raw;
 pub mod services;
+pub mod signing;
 pub mod spin;
+pub mod transport;
 pub mod udp;

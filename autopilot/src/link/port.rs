@@ -3,7 +3,8 @@
 //! Shared by `--hal sim` and `--hal pi`; it never blocks the loop.
 
 use super::services::Services;
-use super::udp::{self, Endpoint, Link};
+use super::transport::{self, LinkSpec, SigningShared};
+use super::udp::{self, Link};
 use crate::flight::FlightCore;
 use crate::hal::control_loop::{LinkPort, LoopStatus};
 use mavlink::dialects::common::{MavMessage, MavSeverity};
@@ -22,19 +23,37 @@ pub struct MavlinkPort {
     next_stats_us: u64,
     /// Hardware fault flags already announced.
     hal_flags_reported: u32,
+    /// Signing refusals already announced, and when (wall µs), for the rate limit.
+    refusals_reported: u64,
+    refusals_reported_wall_us: u64,
+    next_refusal_counter_wall_us: u64,
 }
 
+/// Signing refusals are announced at most this often (STATUSTEXT), wall µs.
+const REFUSAL_TEXT_PERIOD_US: u64 = 5_000_000;
+/// The refusal counter (NAMED_VALUE_INT "SIGN_REJ") goes out this often, wall µs.
+const REFUSAL_COUNTER_PERIOD_US: u64 = 1_000_000;
+/// The counter's name, as a GCS shows it (MAVProxy, QGC's MAVLink inspector).
+pub const REFUSAL_COUNTER_NAME: &str = "SIGN_REJ";
+
 impl MavlinkPort {
-    /// Binds the endpoints; `params_path` receives every accepted parameter change.
-    pub fn start(endpoints: Vec<Endpoint>, params_path: Option<PathBuf>) -> anyhow::Result<Self> {
+    /// Opens the links; `params_path` receives every accepted parameter change.
+    pub fn start(
+        links: Vec<LinkSpec>,
+        signing: SigningShared,
+        params_path: Option<PathBuf>,
+    ) -> anyhow::Result<Self> {
         Ok(MavlinkPort {
-            link: udp::start(endpoints)?,
+            link: transport::start(links, signing)?,
             services: Services::new(),
             out: Vec::with_capacity(256),
             persist: params_path.map(persistence_thread),
             wall0: Instant::now(),
             next_stats_us: LOOP_STATS_PERIOD_US,
             hal_flags_reported: 0,
+            refusals_reported: 0,
+            refusals_reported_wall_us: 0,
+            next_refusal_counter_wall_us: 0,
         })
     }
 
@@ -62,6 +81,7 @@ impl MavlinkPort {
                 }
             }
         }
+        self.signing_reports(wall_us);
         self.services.poll(core, now_us, wall_us, &mut self.out);
         if self.services.take_effects().params_changed {
             if let Some(p) = &self.persist {
@@ -71,6 +91,59 @@ impl MavlinkPort {
         for m in self.out.drain(..) {
             // A full queue drops telemetry rather than stall the control loop.
             let _ = self.link.outbound.try_send(m.into());
+        }
+    }
+}
+
+impl MavlinkPort {
+    /// Link notices as STATUSTEXT; signing refusals counted on NAMED_VALUE_INT
+    /// "SIGN_REJ" (1 Hz while signing is on) and told in a STATUSTEXT at most every 5 s.
+    fn signing_reports(&mut self, wall_us: u64) {
+        while let Ok(n) = self.link.notices.try_recv() {
+            let severity = match n.severity {
+                0..=2 => MavSeverity::MAV_SEVERITY_CRITICAL,
+                3 => MavSeverity::MAV_SEVERITY_ERROR,
+                4 => MavSeverity::MAV_SEVERITY_WARNING,
+                5 => MavSeverity::MAV_SEVERITY_NOTICE,
+                _ => MavSeverity::MAV_SEVERITY_INFO,
+            };
+            self.services.statustext(severity, &n.text, &mut self.out);
+        }
+        let (on, refused, last) = {
+            let s = self.link.signing.lock().expect("signing state");
+            (s.signing.is_some(), s.refused, s.last_refusal)
+        };
+        if (on || refused > 0) && wall_us >= self.next_refusal_counter_wall_us {
+            self.next_refusal_counter_wall_us = wall_us + REFUSAL_COUNTER_PERIOD_US;
+            let mut name = [0u8; 10];
+            name[..REFUSAL_COUNTER_NAME.len()].copy_from_slice(REFUSAL_COUNTER_NAME.as_bytes());
+            self.out.push(MavMessage::NAMED_VALUE_INT(
+                mavlink::dialects::common::NAMED_VALUE_INT_DATA {
+                    time_boot_ms: (wall_us / 1000) as u32,
+                    name: name.into(),
+                    value: refused.min(i32::MAX as u64) as i32,
+                },
+            ));
+        }
+        if refused > self.refusals_reported
+            && (self.refusals_reported == 0
+                || wall_us >= self.refusals_reported_wall_us + REFUSAL_TEXT_PERIOD_US)
+        {
+            let new = refused - self.refusals_reported;
+            self.refusals_reported = refused;
+            self.refusals_reported_wall_us = wall_us;
+            let detail = last.map_or(String::new(), |(why, id, sys, _)| {
+                let name = <MavMessage as mavlink::Message>::default_message_from_id(id)
+                    .map(|m| mavlink::Message::message_name(&m).to_string())
+                    .unwrap_or_else(|| format!("id {id}"));
+                format!(": {} {name} from {sys}", why.text())
+            });
+            let text = format!(
+                "Signing refused {new} msg{}{detail}",
+                if new == 1 { "" } else { "s" }
+            );
+            self.services
+                .statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, &mut self.out);
         }
     }
 }

@@ -67,21 +67,22 @@ pub fn parse_frames(bytes: &[u8]) -> Vec<Received> {
     let mut reader = mavlink::MavlinkReader::new(bytes);
     let mut out = Vec::new();
     while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
-        let header = MavHeader {
-            system_id: raw.system_id(),
-            component_id: raw.component_id(),
-            sequence: raw.sequence(),
-        };
-        match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-            Ok(m) => out.push(Received::Message(header, m)),
-            Err(_) => {
-                if let Some(u) = recover(&raw) {
-                    out.push(Received::Unparsed(header, u));
-                }
-            }
-        }
+        out.extend(decode(&raw));
     }
     out
+}
+
+/// One CRC-valid frame parsed, or recovered from its bytes; `None` if neither.
+pub fn decode(raw: &MAVLinkMessageRaw) -> Option<Received> {
+    let header = MavHeader {
+        system_id: raw.system_id(),
+        component_id: raw.component_id(),
+        sequence: raw.sequence(),
+    };
+    match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+        Ok(m) => Some(Received::Message(header, m)),
+        Err(_) => recover(raw).map(|u| Received::Unparsed(header, u)),
+    }
 }
 
 /// The payload zero-extended to `len` (MAVLink 2 drops trailing zero bytes).

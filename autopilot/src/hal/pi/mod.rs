@@ -86,19 +86,12 @@ pub struct PiConfig {
     pub warnings: Vec<String>,
 }
 
-/// Checks a ground-station address: `udpout:`, `udpin:`, `udpbcast:`, `tcpout:` or
-/// `tcpin:` followed by `HOST:PORT`.
+/// Checks a ground-station address: any scheme of [`crate::link::transport::Address`]
+/// (`udpout:`, `udpin:`, `udpbcast:`, `tcpout:`, `tcpin:`, `serial:PATH:BAUD`).
 pub fn check_gcs_address(address: &str) -> Result<()> {
-    let rest = ["udpout:", "udpin:", "udpbcast:", "tcpout:", "tcpin:"]
-        .iter()
-        .find_map(|p| address.strip_prefix(p));
-    let ok = rest
-        .and_then(|r| r.rsplit_once(':'))
-        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
-    if !ok {
-        bail!("ground station address {address:?}: expected udpout:HOST:PORT (or udpin:, tcpout:, tcpin:), e.g. udpout:192.168.1.10:14550");
-    }
-    Ok(())
+    crate::link::transport::Address::parse(address)
+        .map(|_| ())
+        .map_err(|e| anyhow::anyhow!("ground station address: {e}"))
 }
 
 /// The loop rate: the option, else LOOP_RATE_HZ, else by bus.
@@ -276,6 +269,7 @@ mod tests {
     fn bad_addresses_and_files_are_named() {
         check_gcs_address("udpout:192.168.1.10:14550").unwrap();
         check_gcs_address("tcpout:localhost:5760").unwrap();
+        check_gcs_address("serial:/dev/ttyAMA0:57600").unwrap();
         for bad in [
             "192.168.1.10:14550",
             "udpout:host",
