@@ -61,6 +61,10 @@ pub struct Cli {
     /// Print results as one JSON object per line on stdout.
     #[arg(long, global = true)]
     pub json: bool,
+    /// MAVLink 2 signing key file (as `autopilot signing setup` writes it): everything
+    /// sent is signed, and only frames signed with it (or HEARTBEAT, RADIO_STATUS) are read.
+    #[arg(long, value_name = "FILE", global = true)]
+    pub signing_key: Option<PathBuf>,
     /// Seconds to wait for the vehicle's first heartbeat [default: 5, 60 with --sitl].
     #[arg(long, value_name = "S", global = true)]
     pub wait: Option<f64>,
@@ -176,6 +180,12 @@ pub fn main() -> ExitCode {
 }
 
 pub async fn run(cli: Cli) -> u8 {
+    if let Some(path) = &cli.signing_key {
+        if let Err(e) = crate::link::use_signing_key(path) {
+            eprintln!("gcs: {e}");
+            return exit::USAGE;
+        }
+    }
     let mut sitl = None;
     if cli.sitl {
         match Sitl::start(&cli.logs) {

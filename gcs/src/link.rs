@@ -8,16 +8,23 @@
 //! reconnects by itself, retrying every 0.25 s doubling to 2 s, and says so on
 //! [`Link::status`]: "Link lost: …; reconnecting to …" and "Link reconnected to … after
 //! N s". Messages sent while it is down are dropped, as on a radio link.
+//!
+//! With a signing key ([`use_signing_key`], `gcs --signing-key FILE`) every frame we send
+//! is MAVLink 2 signed and a received frame is read only if it verifies (or is HEARTBEAT
+//! or RADIO_STATUS), with the vehicle's own policy (`autopilot::link::signing`);
+//! refusals are counted and said on [`Link::status`].
 
 use crate::tlog::{unix_now_us, TlogWriter};
 use anyhow::Context;
 use autopilot::link::protocol::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
+use autopilot::link::signing::{self, Key, KeyFile, Signing};
 use mavlink::dialects::common::*;
 use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
@@ -34,6 +41,28 @@ type SharedTlog = Arc<Mutex<TlogWriter<BufWriter<File>>>>;
 
 type Conn = Arc<mavlink::AsyncConnection<MavMessage>>;
 
+/// The key every link of this process signs with. Process-wide because every entry point
+/// (TUI, subcommands, SITL) opens its link through [`Link::open`].
+static SIGNING_KEY: OnceLock<Key> = OnceLock::new();
+
+/// Reads the signing key file; links opened afterwards sign and verify with it.
+pub fn use_signing_key(path: &Path) -> anyhow::Result<()> {
+    let file = KeyFile::load(path)
+        .map_err(anyhow::Error::msg)?
+        .ok_or_else(|| anyhow::anyhow!("signing key file {} does not exist (write it with `autopilot signing setup --key-file FILE`)", path.display()))?;
+    if file.key.is_zero() {
+        anyhow::bail!(
+            "signing key file {}: the key is all zeros (signing off)",
+            path.display()
+        );
+    }
+    let _ = SIGNING_KEY.set(file.key);
+    Ok(())
+}
+
+/// Refusals are said on the status channel at most this often.
+const REFUSAL_REPORT_PERIOD: Duration = Duration::from_secs(5);
+
 /// First and longest wait between reconnection attempts.
 const RECONNECT_FIRST: Duration = Duration::from_millis(250);
 const RECONNECT_MAX: Duration = Duration::from_secs(2);
@@ -45,7 +74,11 @@ pub struct Link {
     pub status: mpsc::UnboundedReceiver<String>,
     tasks: Vec<JoinHandle<()>>,
     tlog: Option<SharedTlog>,
+    /// Frames refused by signing (unsigned, bad signature, replayed) since the link opened.
+    pub refused: Arc<AtomicU64>,
 }
+
+type SharedSigning = Option<Arc<Mutex<Signing>>>;
 
 /// Our HEARTBEAT: a ground station, not an autopilot (QGC's).
 pub fn gcs_heartbeat() -> MavMessage {
@@ -81,9 +114,15 @@ impl Link {
             }
             None => None,
         };
+        // The vehicle's address syntax and refusals: `file:` and the like are not links.
+        autopilot::link::transport::Address::parse(address).map_err(anyhow::Error::msg)?;
         let conn = connect(address)
             .await
             .with_context(|| format!("cannot open {address}"))?;
+        let signing: SharedSigning = SIGNING_KEY
+            .get()
+            .map(|k| Arc::new(Mutex::new(Signing::new(*k, signing::timestamp_now()))));
+        let refused = Arc::new(AtomicU64::new(0));
         let reconnects = address.starts_with("tcpout:");
         let current: Arc<tokio::sync::RwLock<Option<Conn>>> =
             Arc::new(tokio::sync::RwLock::new(Some(conn.clone())));
@@ -93,10 +132,17 @@ impl Link {
         let mut tasks = Vec::new();
 
         let (log, cur, address) = (tlog.clone(), current.clone(), address.to_string());
+        let (rx_signing, rx_refused) = (signing.clone(), refused.clone());
         tasks.push(tokio::spawn(async move {
             let mut c = conn;
+            let verify = Verify {
+                signing: rx_signing,
+                refused: rx_refused,
+                status: status_tx.clone(),
+                reported: Mutex::new((0, None)),
+            };
             loop {
-                let why = match receive(&c, &log, &ev_tx).await {
+                let why = match receive(&c, &log, &ev_tx, &verify).await {
                     Ok(()) => return,
                     Err(why) => why,
                 };
@@ -128,7 +174,7 @@ impl Link {
             }
         }));
 
-        let (cur, log) = (current.clone(), tlog.clone());
+        let (cur, log, tx_signing) = (current.clone(), tlog.clone(), signing.clone());
         tasks.push(tokio::spawn(async move {
             let mut seq: u8 = 0;
             while let Some(msg) = out_rx.recv().await {
@@ -143,6 +189,17 @@ impl Link {
                     sequence: seq,
                 };
                 raw.serialize_message(header, &msg);
+                if let Some(s) = &tx_signing {
+                    let signed = s.lock().expect("signing state").sign(
+                        raw.raw_bytes(),
+                        0,
+                        signing::timestamp_now(),
+                    );
+                    match signed {
+                        Some(r) => raw = r,
+                        None => continue,
+                    }
+                }
                 // Ok(0) is a udpin link that has heard no peer yet: nothing went out.
                 if let Ok(n) = c.send_raw(&MAVLinkMessageRaw::V2(raw)).await {
                     if n > 0 {
@@ -173,6 +230,7 @@ impl Link {
             status,
             tasks,
             tlog,
+            refused,
         })
     }
 
@@ -188,11 +246,57 @@ async fn connect(address: &str) -> std::io::Result<Conn> {
     Ok(Arc::new(conn))
 }
 
+/// The receive side's signing check and its refusal reports.
+struct Verify {
+    signing: SharedSigning,
+    refused: Arc<AtomicU64>,
+    status: mpsc::UnboundedSender<String>,
+    /// Refusals already reported, and when.
+    reported: Mutex<(u64, Option<std::time::Instant>)>,
+}
+
+impl Verify {
+    /// Whether a received frame may be read.
+    fn admit(&self, raw: &MAVLinkMessageRaw) -> bool {
+        let Some(s) = &self.signing else {
+            return true;
+        };
+        let why = match s
+            .lock()
+            .expect("signing state")
+            .verify(raw, signing::timestamp_now())
+        {
+            Ok(()) => return true,
+            Err(signing::Refusal::Unsigned | signing::Refusal::Mavlink1)
+                if signing::unsigned_allowed(raw.message_id()) =>
+            {
+                return true
+            }
+            Err(why) => why,
+        };
+        let total = self.refused.fetch_add(1, Ordering::Relaxed) + 1;
+        let mut r = self.reported.lock().expect("refusal reports");
+        if r.1.is_none_or(|t| t.elapsed() >= REFUSAL_REPORT_PERIOD) {
+            let _ = self.status.send(format!(
+                "Signing: refused {} frame(s), last {} message {} from {}/{}",
+                total - r.0,
+                why.text(),
+                raw.message_id(),
+                raw.system_id(),
+                raw.component_id()
+            ));
+            *r = (total, Some(std::time::Instant::now()));
+        }
+        false
+    }
+}
+
 /// Receives until the transport fails (`Err(why)`) or nobody listens any more (`Ok`).
 async fn receive(
     c: &Conn,
     log: &Option<SharedTlog>,
     ev_tx: &mpsc::UnboundedSender<LinkEvent>,
+    verify: &Verify,
 ) -> Result<(), String> {
     loop {
         let raw = c.recv_raw().await.map_err(|e| e.to_string())?;
@@ -201,6 +305,9 @@ async fn receive(
             MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
         };
         log_frame(log, frame);
+        if !verify.admit(&raw) {
+            continue;
+        }
         let header = MavHeader {
             system_id: raw.system_id(),
             component_id: raw.component_id(),

@@ -138,10 +138,8 @@ impl MavlinkPort {
                     .unwrap_or_else(|| format!("id {id}"));
                 format!(": {} {name} from {sys}", why.text())
             });
-            let text = format!(
-                "Signing refused {new} msg{}{detail}",
-                if new == 1 { "" } else { "s" }
-            );
+            // "Signing refused 1: unsigned COMMAND_LONG from 255": one STATUSTEXT.
+            let text = format!("Signing refused {new}{detail}");
             self.services
                 .statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, &mut self.out);
         }

@@ -103,14 +103,15 @@ pub enum Refusal {
 }
 
 impl Refusal {
+    /// A word or two: it goes in a 50-character STATUSTEXT with the message name.
     pub fn text(&self) -> &'static str {
         match self {
             Refusal::Unsigned => "unsigned",
-            Refusal::Mavlink1 => "MAVLink 1",
-            Refusal::BadSignature => "bad signature",
+            Refusal::Mavlink1 => "MAVLink1",
+            Refusal::BadSignature => "bad sig",
             Refusal::Replayed => "replayed",
-            Refusal::StaleStream => "stale timestamp",
-            Refusal::InsecureSetup => "SETUP_SIGNING on an insecure link",
+            Refusal::StaleStream => "stale",
+            Refusal::InsecureSetup => "insecure setup",
         }
     }
 }

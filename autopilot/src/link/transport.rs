@@ -234,8 +234,8 @@ pub struct SigningShared {
 }
 
 impl SigningShared {
-    /// Loads the key file (if any). Our timestamp starts at the stored one plus one save
-    /// period (what may have been used after the last save), or the clock if later.
+    /// Loads the key file (if any). Our timestamp starts at the stored one (a bound on
+    /// every timestamp used before, see [`SigningShared::save`]), or the clock if later.
     pub fn load(key_file: Option<PathBuf>) -> Result<SigningShared, String> {
         let mut s = SigningShared {
             key_file: key_file.clone(),
@@ -243,7 +243,7 @@ impl SigningShared {
         };
         if let Some(path) = &key_file {
             if let Some(f) = KeyFile::load(path)? {
-                let start = (f.timestamp + SAVE_PERIOD_TS).max(signing::timestamp_now());
+                let start = (f.timestamp + 1).max(signing::timestamp_now());
                 s.signing = (!f.key.is_zero()).then(|| Signing::new(f.key, start));
                 s.saved_timestamp = f.timestamp;
             }
@@ -251,21 +251,26 @@ impl SigningShared {
         Ok(s)
     }
 
-    /// Writes the key and timestamp if the timestamp moved since the last write.
-    pub fn save(&mut self) -> Result<(), String> {
+    /// Writes the key file with our timestamp plus `ahead` (10 µs units). While running,
+    /// `ahead` is one save period: the file then bounds every timestamp used until the
+    /// next save, so a crash (or a Pi whose clock restarts in the past) never signs
+    /// backwards. At exit `ahead` is 0: the exact last timestamp, so quick restarts do not
+    /// push the clock ahead. Skipped when nothing moved.
+    pub fn save(&mut self, ahead: u64) -> Result<(), String> {
         let (Some(path), Some(s)) = (&self.key_file, &self.signing) else {
             return Ok(());
         };
-        if s.timestamp() <= self.saved_timestamp {
+        let bound = s.timestamp() + ahead;
+        if bound == self.saved_timestamp || (ahead > 0 && bound < self.saved_timestamp) {
             return Ok(());
         }
         let f = KeyFile {
             key: s.key(),
-            timestamp: s.timestamp(),
+            timestamp: bound,
         };
         f.save(path)
             .map_err(|e| format!("cannot save signing key file {}: {e}", path.display()))?;
-        self.saved_timestamp = f.timestamp;
+        self.saved_timestamp = bound;
         Ok(())
     }
 
@@ -277,7 +282,7 @@ impl SigningShared {
 
 /// The key file is rewritten this often while the timestamp moves, wall time.
 pub const SAVE_PERIOD: Duration = Duration::from_secs(10);
-const SAVE_PERIOD_TS: u64 = 10 * 100_000;
+pub const SAVE_PERIOD_TS: u64 = 10 * 100_000;
 
 /// Handle for the control loop.
 pub struct Link {
@@ -294,7 +299,7 @@ impl Drop for Link {
     fn drop(&mut self) {
         // At exit: the timestamp must not go back at the next start.
         if let Ok(mut s) = self.signing.lock() {
-            if let Err(e) = s.save() {
+            if let Err(e) = s.save(0) {
                 eprintln!("autopilot: {e}");
             }
         }
@@ -538,9 +543,15 @@ pub fn start(specs: Vec<LinkSpec>, signing: SigningShared) -> anyhow::Result<Lin
                 }
                 tokio::spawn(async move {
                     let mut tick = tokio::time::interval(SAVE_PERIOD);
+                    // The first tick is immediate; a restart within a period keeps the file.
+                    tick.tick().await;
                     loop {
                         tick.tick().await;
-                        if let Err(e) = signing_saver.lock().expect("signing state").save() {
+                        let saved = signing_saver
+                            .lock()
+                            .expect("signing state")
+                            .save(SAVE_PERIOD_TS);
+                        if let Err(e) = saved {
                             eprintln!("autopilot: {e}");
                         }
                     }
@@ -1048,9 +1059,20 @@ mod tests {
         assert!(s.timestamp() >= now);
         let f = KeyFile::load(&path).unwrap().unwrap();
         assert_eq!(f.key, Key([7; 32]));
-        // A restart starts ahead of the saved timestamp by one save period.
+        // While running the file is a period ahead; at exit it is exact; a restart starts
+        // after whichever was written last.
+        let used = shared.signing.as_ref().unwrap().timestamp();
+        shared.save(SAVE_PERIOD_TS).unwrap();
+        assert_eq!(
+            KeyFile::load(&path).unwrap().unwrap().timestamp,
+            used + SAVE_PERIOD_TS
+        );
         let reloaded = SigningShared::load(Some(path.clone())).unwrap();
-        assert!(reloaded.signing.unwrap().timestamp() >= f.timestamp + SAVE_PERIOD_TS);
+        assert!(reloaded.signing.unwrap().timestamp() > used + SAVE_PERIOD_TS);
+        shared.save(0).unwrap();
+        assert_eq!(KeyFile::load(&path).unwrap().unwrap().timestamp, used);
+        let reloaded = SigningShared::load(Some(path.clone())).unwrap();
+        assert!(reloaded.signing.unwrap().timestamp() > used);
         // A zero key turns signing off and removes the file.
         let Admission::Provision(d) = admit(
             &mut shared,
