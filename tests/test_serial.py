@@ -102,6 +102,43 @@ def test_pymavlink_flies_the_autopilot_over_a_serial_link(sitl):
         wire.close()
 
 
+def test_gcs_binary_over_a_serial_link(sitl):
+    wire = PtyWire()
+    try:
+        sitl(speedup="5", extra=[f"--autopilot-arg=--gcs=serial:{wire.a_path}:57600"])
+        out = subprocess.run([str(BIN / "gcs"), "--connect", f"serial:{wire.b_path}:57600", "status", "--json",
+                              "--wait", "30"], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, (out.stdout, out.stderr)
+        assert '"armed":false' in out.stdout.replace(" ", ""), out.stdout
+    finally:
+        wire.close()
+
+
+def test_tcpin_and_udpbcast_links():
+    from sitl import Sitl
+    s = Sitl(speedup="5", extra=["--autopilot-arg=--gcs=tcpin:127.0.0.1:5791",
+                                 "--autopilot-arg=--api=udpbcast:127.255.255.255:14541"])
+    try:
+        deadline = time.time() + 20
+        while True:
+            try:
+                m = mavutil.mavlink_connection("tcp:127.0.0.1:5791", source_system=255, source_component=190)
+                break
+            except OSError:
+                assert time.time() < deadline, s.log_text()
+                time.sleep(0.3)
+        assert m.wait_heartbeat(timeout=20) is not None, s.log_text()
+        m.target_system, m.target_component = 1, 1
+        assert param_value(m, "RC_LOSS_T").param_value > 0
+        m.close()
+        b = mavutil.mavlink_connection("udpin:0.0.0.0:14541", source_system=255, source_component=190)
+        hb = b.wait_heartbeat(timeout=20)
+        assert hb is not None and hb.get_srcSystem() == 1, s.log_text()
+        b.close()
+    finally:
+        s.stop()
+
+
 def test_tcpout_link_is_tcp_and_reconnects():
     """The vehicle dials a TCP ground station (the old bug: tcpout: became UDP)."""
     listener = socket.socket()

@@ -244,3 +244,32 @@ def test_signing_setup_cli_refuses_bad_input():
     out = subprocess.run([str(BIN / "autopilot"), "--hal", "sim", "--signing-key", str(d / "bad.toml"),
                           "--params", str(d / "p.toml")], capture_output=True, text=True, timeout=10)
     assert out.returncode != 0 and "bad.toml" in out.stderr and "64 hex digits" in out.stderr, out.stderr
+
+
+def test_gcs_signing_key_arms_and_an_unsigned_gcs_is_refused(sitl):
+    d = Path(tempfile.mkdtemp(prefix="signing-gcs-"))
+    key_file = d / "signing.toml"
+    key = setup_key(key_file)
+    sitl(speedup="5", extra=[f"--autopilot-arg=--signing-key={key_file}"])
+    watch = client("udpin:0.0.0.0:14540", key)
+    wait_armable(watch)
+    gcs = str(BIN / "gcs")
+    # Without the key the gcs hears the (signed) heartbeats but its arm is refused.
+    out = subprocess.run([gcs, "arm", "--wait", "10"], capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0, out
+    stays_disarmed(watch)
+    # With it, the arm is obeyed.
+    out = subprocess.run([gcs, "--signing-key", str(key_file), "arm", "--wait", "10"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, (out.stdout, out.stderr)
+    recv(watch, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1 and h.base_mode & ARMED)
+    out = subprocess.run([gcs, "--signing-key", str(key_file), "disarm"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, (out.stdout, out.stderr)
+    recv(watch, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1 and not h.base_mode & ARMED)
+    # A gcs with another key reads nothing from the vehicle: no vehicle, and says why.
+    other = d / "other.toml"
+    setup_key(other, "another passphrase")
+    out = subprocess.run([gcs, "--signing-key", str(other), "status", "--wait", "3"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0, (out.stdout, out.stderr)
+    watch.close()
