@@ -53,6 +53,7 @@ class PtyWire:
             tty.setraw(fd)
         self.a_path, self.b_path = os.ttyname(self.a_slave), os.ttyname(self.b_slave)
         self.bytes = {"a->b": 0, "b->a": 0}
+        self.first_byte_time = None
         self.stop = False
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -67,6 +68,8 @@ class PtyWire:
                 except OSError:
                     continue  # the other end has not opened its tty yet
                 dest, name = pairs[fd]
+                if self.first_byte_time is None:
+                    self.first_byte_time = time.time()
                 os.write(dest, data)
                 self.bytes[name] += len(data)
 
@@ -95,7 +98,9 @@ def test_pymavlink_flies_the_autopilot_over_a_serial_link(sitl):
         result, _ = command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0)
         assert result == mavlink.MAV_RESULT_ACCEPTED
         recv(m, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1 and not h.base_mode & flag)
-        print(f"serial bytes: vehicle->client {wire.bytes['a->b']}, client->vehicle {wire.bytes['b->a']}")
+        elapsed = time.time() - wire.first_byte_time
+        print(f"serial bytes: vehicle->client {wire.bytes['a->b']} in {elapsed:.1f} s "
+              f"({wire.bytes['a->b'] / elapsed:.0f} B/s), client->vehicle {wire.bytes['b->a']}")
         assert wire.bytes["b->a"] > 0 and wire.bytes["a->b"] > 1000
         m.close()
     finally:

@@ -374,6 +374,56 @@ mod tests {
             .expect("link alive")
     }
 
+    fn raw(bytes: &[u8]) -> MAVLinkMessageRaw {
+        mavlink::MavlinkReader::new(bytes)
+            .read_any_raw_message::<MavMessage>()
+            .unwrap()
+    }
+
+    #[test]
+    fn with_a_key_only_signed_frames_and_heartbeats_are_read_and_refusals_are_told() {
+        let key = Key::from_passphrase("k");
+        let now = signing::timestamp_now();
+        let (status_tx, mut status) = mpsc::unbounded_channel();
+        let verify = Verify {
+            signing: Some(Arc::new(Mutex::new(Signing::new(key, now)))),
+            refused: Arc::new(AtomicU64::new(0)),
+            status: status_tx,
+            reported: Mutex::new((0, None)),
+        };
+        let ack = {
+            let mut v = Vec::new();
+            let msg = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA::DEFAULT);
+            mavlink::write_v2_msg(&mut v, MavHeader::default(), &msg).unwrap();
+            v
+        };
+        assert!(
+            verify.admit(&raw(&vehicle_heartbeat())),
+            "HEARTBEAT may come unsigned"
+        );
+        assert!(
+            !verify.admit(&raw(&ack)),
+            "an unsigned COMMAND_ACK is not read"
+        );
+        let mut vehicle = Signing::new(key, now);
+        let signed = vehicle.sign(&ack, 0, now).unwrap();
+        assert!(verify.admit(&raw(signed.raw_bytes())));
+        assert!(
+            !verify.admit(&raw(signed.raw_bytes())),
+            "a replay is not read"
+        );
+        let mut wrong = Signing::new(Key::from_passphrase("other"), now);
+        assert!(!verify.admit(&raw(wrong.sign(&ack, 0, now + 10).unwrap().raw_bytes())));
+        assert_eq!(verify.refused.load(Ordering::Relaxed), 3);
+        // Told once at the first refusal, then at most every 5 s.
+        let told = status.try_recv().unwrap();
+        assert!(
+            told.starts_with("Signing: refused 1 frame(s), last unsigned message 77"),
+            "{told}"
+        );
+        assert!(status.try_recv().is_err());
+    }
+
     #[tokio::test(flavor = "current_thread")]
     async fn tcp_link_reconnects_by_itself_and_says_so() {
         let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
