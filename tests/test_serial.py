@@ -42,6 +42,14 @@ def test_unsupported_schemes_and_missing_devices_are_refused_at_start():
     assert "--gcs-bind" in err and "only to udpout:/udpbcast:" in err, err
 
 
+def test_gcs_refuses_what_is_not_a_link():
+    for address, says in [("file:/tmp/x.tlog", 'scheme "file"'), ("127.0.0.1:14550", "no scheme"),
+                          ("serial:/dev/ttyNOPE0:57600", "serial device /dev/ttyNOPE0 does not exist")]:
+        out = subprocess.run([str(BIN / "gcs"), "--connect", address, "status", "--wait", "1"],
+                             capture_output=True, text=True, timeout=10)
+        assert out.returncode == 2 and says in out.stderr, (address, out.stderr)
+
+
 class PtyWire:
     """Two pty pairs joined master to master: a null-modem cable between two serial
     device paths, so both ends open a real tty (termios, baud) as they would a UART."""

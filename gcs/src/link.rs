@@ -115,7 +115,13 @@ impl Link {
             None => None,
         };
         // The vehicle's address syntax and refusals: `file:` and the like are not links.
-        autopilot::link::transport::Address::parse(address).map_err(anyhow::Error::msg)?;
+        let parsed =
+            autopilot::link::transport::Address::parse(address).map_err(anyhow::Error::msg)?;
+        if let autopilot::link::transport::Address::Serial { path, .. } = &parsed {
+            if !path.exists() {
+                anyhow::bail!("serial device {} does not exist", path.display());
+            }
+        }
         let conn = connect(address)
             .await
             .with_context(|| format!("cannot open {address}"))?;

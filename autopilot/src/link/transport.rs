@@ -243,6 +243,15 @@ impl SigningShared {
         };
         if let Some(path) = &key_file {
             if let Some(f) = KeyFile::load(path)? {
+                use std::os::unix::fs::PermissionsExt;
+                let mode = std::fs::metadata(path).map_or(0, |m| m.permissions().mode());
+                if mode & 0o077 != 0 {
+                    eprintln!(
+                        "autopilot: warning: signing key file {} is readable by others (mode {:o}): chmod 600 it",
+                        path.display(),
+                        mode & 0o777
+                    );
+                }
                 let start = (f.timestamp + 1).max(signing::timestamp_now());
                 s.signing = (!f.key.is_zero()).then(|| Signing::new(f.key, start));
                 s.saved_timestamp = f.timestamp;
@@ -329,6 +338,8 @@ pub enum Admission {
     Accept,
     /// A SETUP_SIGNING on a secure link: the transport applies it.
     Provision(SETUP_SIGNING_DATA),
+    /// Not for us (a SETUP_SIGNING to another system): dropped.
+    Ignore,
     Refuse(Refusal),
 }
 
@@ -349,8 +360,14 @@ pub fn admit(
             return Admission::Refuse(Refusal::InsecureSetup);
         }
         return match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-            Ok(MavMessage::SETUP_SIGNING(d)) => Admission::Provision(d),
-            _ => Admission::Refuse(Refusal::InsecureSetup),
+            Ok(MavMessage::SETUP_SIGNING(d))
+                if d.target_system == 0
+                    || d.target_system == super::protocol::VEHICLE_SYSTEM_ID =>
+            {
+                Admission::Provision(d)
+            }
+            // Another vehicle's key on a shared link is none of ours.
+            _ => Admission::Ignore,
         };
     }
     let Some(s) = shared.signing.as_mut() else {
@@ -490,7 +507,7 @@ impl Rx {
                 });
                 true
             }
-            Admission::Refuse(_) => true,
+            Admission::Refuse(_) | Admission::Ignore => true,
         }
     }
 
@@ -544,6 +561,8 @@ pub fn start(specs: Vec<LinkSpec>, signing: SigningShared) -> anyhow::Result<Lin
                 tokio::spawn(async move {
                     let mut tick = tokio::time::interval(SAVE_PERIOD);
                     // The first tick is immediate; a restart within a period keeps the file.
+                    // The write (with its fsync) holds the link thread for its duration,
+                    // never the control loop, which only try-sends to it.
                     tick.tick().await;
                     loop {
                         tick.tick().await;
@@ -1073,6 +1092,17 @@ mod tests {
         assert_eq!(KeyFile::load(&path).unwrap().unwrap().timestamp, used);
         let reloaded = SigningShared::load(Some(path.clone())).unwrap();
         assert!(reloaded.signing.unwrap().timestamp() > used);
+        // A SETUP_SIGNING for another system is not ours to obey.
+        let mut other = SETUP_SIGNING_DATA {
+            target_system: 7,
+            ..SETUP_SIGNING_DATA::DEFAULT
+        };
+        other.secret_key = [9; 32];
+        let msg = raw(&frame(&MavMessage::SETUP_SIGNING(other)));
+        assert_eq!(
+            admit(&mut shared, &msg, true, LOCAL, now),
+            Admission::Ignore
+        );
         // A zero key turns signing off and removes the file.
         let Admission::Provision(d) = admit(
             &mut shared,
