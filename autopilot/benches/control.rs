@@ -8,7 +8,7 @@ use std::hint::black_box;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use autopilot::control::attitude::linearize;
-use autopilot::control::care::lqr;
+use autopilot::control::care::{lqr, lqr_warm};
 use autopilot::control::schur::RealSchur;
 use autopilot::flight::{Command, FlightCore};
 use autopilot::{ImuSample, PositionFix, Sensors};
@@ -101,6 +101,32 @@ fn bench_care(c: &mut Criterion) {
             })
         });
     }
+    // The fast path's re-solve: Newton–Kleinman from the solution at a point two default
+    // reuse radii away (0.01 of quaternion, 0.2 rad/s), as after a quick move.
+    // With the shipped weights (ATT_LQR_Q_ANG 40, Q_YAW 0.25, Q_RATE 0.1, R 0.1).
+    let q = SMatrix::<f64, 7, 7>::from_diagonal(&SMatrix::<f64, 7, 1>::from_column_slice(&[
+        40.0, 40.0, 40.0, 10.0, 0.1, 0.1, 0.1,
+    ]));
+    let (a, b, _, r) = attitude_problem_tilted();
+    let half_angle = 20f64.to_radians();
+    let axis = Vector3::new(1.0, 2.0, 3.0).normalize() * half_angle.sin();
+    let q_near = Vector4::new(half_angle.cos(), axis.x + 0.01, axis.y, axis.z).normalize();
+    let (an, bn, _, _) = attitude_problem_at(q_near, Vector3::new(0.5 + 0.2, -0.3, 0.2));
+    let (_, s_near) = lqr::<7, 4, 14>(&an, &bn, &q, &r).expect("solves");
+    assert_no_allocation("warm", || lqr_warm::<7, 4>(&a, &b, &q, &r, &s_near, 3))
+        .expect("warm start converges");
+    group.bench_function("attitude_warm", |bench| {
+        bench.iter(|| {
+            lqr_warm::<7, 4>(
+                black_box(&a),
+                black_box(&b),
+                black_box(&q),
+                black_box(&r),
+                black_box(&s_near),
+                3,
+            )
+        })
+    });
     group.finish();
 }
 
@@ -145,9 +171,18 @@ fn hover_sensors(i: u64) -> Sensors {
 
 /// One whole control tick in flight: EKF, altitude and position filters, mission
 /// setpoint, position LQR, attitude relinearization and Riccati re-solve, safety, mixer.
+/// `tick/full` flies the defaults (ATT_LQR_SOLVE = 1, the fast path); `tick/full_exact`
+/// the exact re-solve every tick (ATT_LQR_SOLVE = 0), as before issue 16.
 fn bench_tick(c: &mut Criterion) {
-    let mut core = FlightCore::new(params::Vehicle::default(), params::ParamSet::default())
-        .expect("defaults solve");
+    for (name, solve) in [("tick/full", 1.0), ("tick/full_exact", 0.0)] {
+        bench_tick_with(c, name, solve);
+    }
+}
+
+fn bench_tick_with(c: &mut Criterion, name: &str, solve: f64) {
+    let mut params = params::ParamSet::default();
+    params.set("ATT_LQR_SOLVE", solve).expect("in range");
+    let mut core = FlightCore::new(params::Vehicle::default(), params).expect("defaults solve");
     let mut i = 0u64;
     let tick = |core: &mut FlightCore, i: &mut u64| {
         *i += 1;
@@ -163,10 +198,8 @@ fn bench_tick(c: &mut Criterion) {
     for _ in 0..100 {
         tick(&mut core, &mut i);
     }
-    assert_no_allocation("tick", || tick(&mut core, &mut i));
-    c.bench_function("tick/full", |b| {
-        b.iter(|| black_box(tick(&mut core, &mut i)))
-    });
+    assert_no_allocation(name, || tick(&mut core, &mut i));
+    c.bench_function(name, |b| b.iter(|| black_box(tick(&mut core, &mut i))));
 }
 
 /// One attitude EKF update (FQA measurement, prediction, tilt and heading updates) on a

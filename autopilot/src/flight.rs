@@ -340,6 +340,8 @@ impl FlightCore {
             attitude_integrator(&params),
         )
         .map_err(|e| e.source)?;
+        let mut att_ctl = att_ctl;
+        att_ctl.set_solve(crate::control::attitude::SolveConfig::from_params(&params)); // issue 16
         let pos_ctl = PositionLqr::new(
             vehicle.mass_kg,
             position_weights(&params),
@@ -517,6 +519,8 @@ impl FlightCore {
         self.att_ctl.set_weights(att)?;
         self.pos_ctl.set_weights(pos)?;
         self.att_ctl.set_integrator(attitude_integrator(p));
+        self.att_ctl
+            .set_solve(crate::control::attitude::SolveConfig::from_params(p)); // issue 16
         self.pos_ctl.set_limits(position_limits(p));
         self.safety = safety_config(p);
         self.tick = tick_params(p);

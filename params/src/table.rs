@@ -48,6 +48,9 @@ pub static TABLE: &[ParamDef] = &[
     real("ATT_LQR_Q_RATE", 0.1, 0.0, 1.0e4, "1", "Attitude LQR weight on each body-rate error component. 0.1 keeps a 10° step under 1 % overshoot over the rotor lags (20–60 ms), inertias and thrust errors the report's flight leaves open; 0.05 overshoots 9 % at a 60 ms lag."),
     real("ATT_LQR_R", 0.1, 0.0001, 1.0e3, "1", "Attitude LQR weight on each torque input (report: 0.1 in simulation, 0.2 in flight)."),
     real("ATT_LQR_Q_YAW", 0.25, 0.0, 10.0, "1", "Scale of the yaw (z) error-quaternion weight relative to ATT_LQR_Q_ANG; yaw authority is small."),
+    int("ATT_LQR_SOLVE", 1.0, 0.0, 1.0, "enum", "How the attitude gain follows the relinearization point: 0 the exact ordered-Schur re-solve every tick; 1 keep the gain while the error quaternion and body rate stay within ATT_LQR_REUSE_Q / ATT_LQR_REUSE_W of the point it was solved at, else re-solve by warm-started Newton–Kleinman (exact solve if that fails)."),
+    real("ATT_LQR_REUSE_Q", 0.005, 0.0, 0.1, "1", "ATT_LQR_SOLVE = 1: distance of the error quaternion (w, x, y, z) from the solved point within which the gain is kept (0.005 ≈ 0.57°); with ATT_LQR_REUSE_W at the defaults the kept gain is within 1 % of the exact re-solve's."),
+    real("ATT_LQR_REUSE_W", 0.1, 0.0, 2.0, "rad/s", "ATT_LQR_SOLVE = 1: distance of the body rate from the solved point within which the gain is kept."),
     real("ATT_I_GAIN", 0.3, 0.0, 10.0, "N·m/(rad·s)", "Attitude integrator gain on the roll/pitch/yaw error."),
     real("ATT_I_LIM", 0.15, 0.0, 2.0, "N·m", "Attitude integrator limit per axis."),
     // Position LQR on a double integrator per axis; output is acceleration.

@@ -38,10 +38,23 @@ fn physics_1s(c: &mut Criterion) {
 
 /// One simulated second of the whole closed loop in hover: physics, sensors and the
 /// autopilot's full tick (EKF, navigation, mission, LQR re-solve, mixer) at 1 kHz.
+/// `sim/closed_loop_1s` flies the defaults (ATT_LQR_SOLVE = 1); `sim/closed_loop_1s_exact`
+/// re-solves exactly every tick (ATT_LQR_SOLVE = 0), as before issue 16.
 fn closed_loop_1s(c: &mut Criterion) {
-    let mut hovering = ClosedLoop::on_ground(0.0, 7);
+    for (name, solve) in [
+        ("sim/closed_loop_1s", 1.0),
+        ("sim/closed_loop_1s_exact", 0.0),
+    ] {
+        closed_loop_1s_with(c, name, solve);
+    }
+}
+
+fn closed_loop_1s_with(c: &mut Criterion, name: &str, solve: f64) {
+    let mut params = params::ParamSet::default();
+    params.set("ATT_LQR_SOLVE", solve).expect("in range");
+    let mut hovering = ClosedLoop::with(params::Vehicle::default(), params, 0.0, 7);
     hovering.take_off_and_settle(1.0, 1.0);
-    c.bench_function("sim/closed_loop_1s", |b| {
+    c.bench_function(name, |b| {
         b.iter(|| {
             // Continue the same flight: every iteration is another second of hover.
             hovering.run(1.0, |s| {

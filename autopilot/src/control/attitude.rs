@@ -11,6 +11,14 @@
 //! yaw scale (the default is 0.25) the re-solved gain at a tilted error differs from the
 //! rotated hover gain, so the re-solve is not replaceable by a rotation. At ω ≠ 0 the
 //! re-solve also adds the gyroscopic and kinematic coupling terms.
+//!
+//! How the gain follows the linearization point is [`SolveMode`] (ATT_LQR_SOLVE): the exact
+//! ordered-Schur re-solve every tick, or the fast path, which keeps the gain while the point
+//! (q_e, ω) stays within [`SolveConfig::reuse_q`] / [`SolveConfig::reuse_rate_rad_s`] of
+//! the point it was solved at and re-solves exactly when it leaves them. Tests in
+//! `fast_solve` bound the kept gain's error against the exact re-solve over the
+//! validation grid. (Warm-started Newton–Kleinman, [`super::care::lqr_warm`], was measured
+//! as the re-solve and is not cheaper: each step factors the closed loop afresh.)
 
 use super::care::{lqr, CareError};
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3, Vector4};
@@ -38,6 +46,75 @@ pub struct AttitudeIntegrator {
 }
 
 pub type Gain = SMatrix<f64, 4, 7>;
+
+/// Riccati solution of the attitude problem (7×7).
+#[cfg(test)]
+type Riccati = SMatrix<f64, 7, 7>;
+
+/// How the relinearized gain is computed each tick (parameter ATT_LQR_SOLVE).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SolveMode {
+    /// 0: the ordered-Schur re-solve at every tick's linearization point.
+    Exact,
+    /// 1: keep the gain while the point moves less than the reuse bounds, else the exact
+    /// re-solve at the new point.
+    Fast,
+}
+
+/// Solver settings of the attitude loop (parameters ATT_LQR_SOLVE, ATT_LQR_REUSE_Q,
+/// ATT_LQR_REUSE_W).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolveConfig {
+    pub mode: SolveMode,
+    /// Largest Euclidean distance of the error quaternion (w, x, y, z) from the point the
+    /// gain was solved at for which it is kept (dimensionless; 0.005 ≈ 0.57° of rotation).
+    pub reuse_q: f64,
+    /// Largest distance of the body rate from the solved point's for which the gain is
+    /// kept, rad/s.
+    pub reuse_rate_rad_s: f64,
+}
+
+impl SolveConfig {
+    /// The exact re-solve every tick.
+    pub const EXACT: SolveConfig = SolveConfig {
+        mode: SolveMode::Exact,
+        reuse_q: 0.0,
+        reuse_rate_rad_s: 0.0,
+    };
+    /// ATT_LQR_SOLVE (0 exact, anything else fast), ATT_LQR_REUSE_Q, ATT_LQR_REUSE_W.
+    pub fn from_params(p: &params::ParamSet) -> SolveConfig {
+        SolveConfig {
+            mode: if p.get("ATT_LQR_SOLVE") == 0.0 {
+                SolveMode::Exact
+            } else {
+                SolveMode::Fast
+            },
+            reuse_q: p.get("ATT_LQR_REUSE_Q"),
+            reuse_rate_rad_s: p.get("ATT_LQR_REUSE_W"),
+        }
+    }
+
+    /// The fast path with the table's default bounds.
+    pub const FAST: SolveConfig = SolveConfig {
+        mode: SolveMode::Fast,
+        reuse_q: DEFAULT_REUSE_Q,
+        reuse_rate_rad_s: DEFAULT_REUSE_RATE_RAD_S,
+    };
+}
+
+/// Default of ATT_LQR_REUSE_Q (see `fast_solve::reused_gain_error_is_bounded_over_the_grid`).
+pub const DEFAULT_REUSE_Q: f64 = 0.005;
+/// Default of ATT_LQR_REUSE_W, rad/s.
+pub const DEFAULT_REUSE_RATE_RAD_S: f64 = 0.1;
+
+/// How the gains of the ticks so far were obtained.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SolveStats {
+    /// Ordered-Schur solves (every tick in [`SolveMode::Exact`]).
+    pub exact: u64,
+    /// Ticks flown on the gain of a point within the reuse bounds.
+    pub reused: u64,
+}
 
 /// Largest body rate of the validation grid, rad/s (about 290 °/s; the position loop's
 /// tilt limit keeps flown rates far below).
@@ -158,6 +235,11 @@ pub struct AttitudeLqr {
     non_finite_inputs: u64,
     /// Consecutive ticks flown on a kept gain because the re-solve failed.
     stale_ticks: u64,
+    solve: SolveConfig,
+    /// The linearization point the gain was last solved at: q_e (w, x, y, z), ω rad/s.
+    solved_q_e: Vector4<f64>,
+    solved_rate_rad_s: Vector3<f64>,
+    stats: SolveStats,
 }
 
 /// Error quaternion q_ref* ⊗ q in the hemisphere w ≥ 0, as (w, x, y, z).
@@ -229,7 +311,31 @@ impl AttitudeLqr {
             solve_failures: 0,
             non_finite_inputs: 0,
             stale_ticks: 0,
+            solve: SolveConfig::EXACT,
+            solved_q_e: HOVER_Q_E,
+            solved_rate_rad_s: Vector3::zeros(),
+            stats: SolveStats::default(),
         })
+    }
+
+    /// Chooses how the gain follows the linearization point; takes effect next tick.
+    /// Negative or non-finite bounds are read as 0 (re-solve whenever the point moves).
+    pub fn set_solve(&mut self, solve: SolveConfig) {
+        let clean = |v: f64| if v.is_finite() { v.max(0.0) } else { 0.0 };
+        self.solve = SolveConfig {
+            mode: solve.mode,
+            reuse_q: clean(solve.reuse_q),
+            reuse_rate_rad_s: clean(solve.reuse_rate_rad_s),
+        };
+    }
+
+    pub fn solve_config(&self) -> SolveConfig {
+        self.solve
+    }
+
+    /// How the gains flown so far were obtained.
+    pub fn solve_stats(&self) -> SolveStats {
+        self.stats
     }
 
     /// Changes the weights live. A set that leaves the Riccati equation unsolvable at hover
@@ -242,6 +348,9 @@ impl AttitudeLqr {
         self.q_mat = q_mat;
         self.r_mat = r_mat;
         self.gain = gain;
+        // The kept point belongs to the old weights: restart from hover's.
+        self.solved_q_e = HOVER_Q_E;
+        self.solved_rate_rad_s = Vector3::zeros();
         Ok(())
     }
 
@@ -270,7 +379,8 @@ impl AttitudeLqr {
         self.solve_failures
     }
 
-    /// Consecutive ticks since the gain in use was solved (0: solved this tick).
+    /// Consecutive ticks since the gain in use was solved (0: solved this tick, or kept
+    /// within the fast path's reuse bounds).
     pub fn stale_ticks(&self) -> u64 {
         self.stale_ticks
     }
@@ -304,19 +414,7 @@ impl AttitudeLqr {
             self.non_finite_inputs += 1;
             return Vector3::repeat(f64::NAN);
         }
-        let (a, b) = linearize(&q_e, rate_rad_s, &self.inertia_kg_m2);
-        match lqr::<7, 4, 14>(&a, &b, &self.q_mat, &self.r_mat) {
-            Ok((k, _)) => {
-                self.gain = k;
-                self.stale_ticks = 0;
-            }
-            // Fallback: fly the last gain that solved (the hover gain at worst, which
-            // set_weights solved), counted and reported by the link.
-            Err(_) => {
-                self.solve_failures += 1;
-                self.stale_ticks += 1;
-            }
-        }
+        self.relinearize(&q_e, rate_rad_s);
         let mut x = SMatrix::<f64, 7, 1>::zeros();
         x[0] = q_e[0] - 1.0;
         x.fixed_view_mut::<3, 1>(1, 0)
@@ -337,6 +435,42 @@ impl AttitudeLqr {
         Vector3::new(u[0], u[1], u[2]) + self.integral_n_m
     }
 }
+
+impl AttitudeLqr {
+    /// Brings `self.gain` to the linearization point (q_e, ω) as [`SolveMode`] says.
+    fn relinearize(&mut self, q_e: &Vector4<f64>, rate_rad_s: &Vector3<f64>) {
+        let fast = self.solve.mode == SolveMode::Fast;
+        if fast
+            && (q_e - self.solved_q_e).norm() <= self.solve.reuse_q
+            && (rate_rad_s - self.solved_rate_rad_s).norm() <= self.solve.reuse_rate_rad_s
+        {
+            // Within the bounds the gain error is bounded (tests `fast_solve`): no solve.
+            self.stats.reused += 1;
+            self.stale_ticks = 0;
+            return;
+        }
+        let (a, b) = linearize(q_e, rate_rad_s, &self.inertia_kg_m2);
+        self.stats.exact += 1;
+        let solved = lqr::<7, 4, 14>(&a, &b, &self.q_mat, &self.r_mat);
+        match solved {
+            Ok((k, _)) => {
+                self.gain = k;
+                self.solved_q_e = *q_e;
+                self.solved_rate_rad_s = *rate_rad_s;
+                self.stale_ticks = 0;
+            }
+            // Fallback: fly the last gain that solved (the hover gain at worst, which
+            // set_weights solved), counted and reported by the link.
+            Err(_) => {
+                self.solve_failures += 1;
+                self.stale_ticks += 1;
+            }
+        }
+    }
+}
+
+/// The hover linearization point: zero error quaternion.
+const HOVER_Q_E: Vector4<f64> = Vector4::new(1.0, 0.0, 0.0, 0.0);
 
 fn weight_matrices(w: &AttitudeWeights) -> (SMatrix<f64, 7, 7>, SMatrix<f64, 4, 4>) {
     let diag = SMatrix::<f64, 7, 1>::from_column_slice(&[
@@ -359,11 +493,7 @@ fn hover_gain(
     q_mat: &SMatrix<f64, 7, 7>,
     r_mat: &SMatrix<f64, 4, 4>,
 ) -> Result<Gain, CareError> {
-    let (a, b) = linearize(
-        &Vector4::new(1.0, 0.0, 0.0, 0.0),
-        &Vector3::zeros(),
-        inertia,
-    );
+    let (a, b) = linearize(&HOVER_Q_E, &Vector3::zeros(), inertia);
     lqr::<7, 4, 14>(&a, &b, q_mat, r_mat).map(|(k, _)| k)
 }
 
@@ -706,5 +836,261 @@ mod rotation_claim {
         let default = rotated_gain_error(0.25);
         assert!(uniform < 1e-9, "Q_YAW = 1: {uniform:e}");
         assert!(default > 1e-2, "Q_YAW = 0.25 should differ: {default:e}");
+    }
+}
+
+#[cfg(test)]
+mod fast_solve {
+    use super::*;
+
+    const INERTIA: [f64; 3] = [0.081, 0.081, 0.142];
+
+    /// The defaults and the corners of the tuning ranges `sim-bridge tune` sweeps by default.
+    fn weight_sets() -> Vec<AttitudeWeights> {
+        let mut v = vec![AttitudeWeights {
+            q_ang: 40.0,
+            q_rate: 0.1,
+            q_yaw_scale: 0.25,
+            r: 0.1,
+        }];
+        for q_ang in [5.0, 400.0] {
+            for q_rate in [0.01, 2.0] {
+                v.push(AttitudeWeights {
+                    q_ang,
+                    q_rate,
+                    q_yaw_scale: 0.25,
+                    r: 0.1,
+                });
+            }
+        }
+        v
+    }
+
+    fn exact(w: &AttitudeWeights, q_e: &Vector4<f64>, rate: &Vector3<f64>) -> (Gain, Riccati) {
+        let (q_mat, r_mat) = weight_matrices(w);
+        let (a, b) = linearize(q_e, rate, &Vector3::from(INERTIA));
+        lqr::<7, 4, 14>(&a, &b, &q_mat, &r_mat).unwrap()
+    }
+
+    fn grid() -> Vec<(Vector4<f64>, Vector3<f64>)> {
+        envelope_points()
+            .map(|p| {
+                let axis = nalgebra::Unit::new_normalize(Vector3::from(p.axis));
+                let q = UnitQuaternion::from_axis_angle(&axis, p.error_deg.to_radians());
+                (
+                    error_quaternion(&q, &UnitQuaternion::identity()),
+                    Vector3::from(p.rate_rad_s),
+                )
+            })
+            .collect()
+    }
+
+    /// Points at distance ≤ (dq, dw) of (q_e, ω): each quaternion axis and each rate axis
+    /// both ways, and the eight rate corners with the quaternion moved along x.
+    fn neighbours(
+        q_e: &Vector4<f64>,
+        rate: &Vector3<f64>,
+        dq: f64,
+        dw: f64,
+    ) -> Vec<(Vector4<f64>, Vector3<f64>)> {
+        let mut out = Vec::new();
+        for k in 0..4 {
+            for sgn in [-1.0, 1.0] {
+                let mut d = Vector4::zeros();
+                d[k] = sgn * dq;
+                let moved = (q_e + d).normalize();
+                // Keep w ≥ 0 as error_quaternion does, and the distance within dq.
+                let moved = if moved[0] < 0.0 { -moved } else { moved };
+                if (moved - q_e).norm() <= dq * (1.0 + 1e-12) {
+                    out.push((moved, *rate));
+                }
+            }
+        }
+        for k in 0..3 {
+            for sgn in [-1.0, 1.0] {
+                let mut d = Vector3::zeros();
+                d[k] = sgn * dw;
+                out.push((*q_e, rate + d));
+            }
+        }
+        let c = dw / 3f64.sqrt();
+        let qx = (q_e + Vector4::new(0.0, dq / 2.0, 0.0, 0.0)).normalize();
+        for sx in [-c, c] {
+            for sy in [-c, c] {
+                for sz in [-c, c] {
+                    out.push((qx, rate + Vector3::new(sx, sy, sz)));
+                }
+            }
+        }
+        out
+    }
+
+    fn rel(k: &Gain, exact: &Gain) -> f64 {
+        (k - exact).norm() / exact.norm()
+    }
+
+    /// Largest ‖K_kept − K_exact‖_F / ‖K_exact‖_F over the grid, for moves within the
+    /// default reuse bounds (what the fast path flies without solving).
+    fn worst_reuse_error(w: &AttitudeWeights) -> f64 {
+        worst_error_at(w, DEFAULT_REUSE_Q, DEFAULT_REUSE_RATE_RAD_S)
+    }
+
+    fn worst_error_at(w: &AttitudeWeights, dq: f64, dw: f64) -> f64 {
+        let mut worst = 0.0_f64;
+        for (q_e, rate) in grid() {
+            let (k0, _) = exact(w, &q_e, &rate);
+            for (q1, w1) in neighbours(&q_e, &rate, dq, dw) {
+                let (k1, _) = exact(w, &q1, &w1);
+                worst = worst.max(rel(&k0, &k1));
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn reused_gain_error_is_bounded_over_the_grid() {
+        // Measured: 0.76 % at the defaults, 4.8 % at Q_ANG 5 / Q_RATE 2 (the most
+        // rate-sensitive corner: heavy rate damping on a soft attitude weight).
+        let sets = weight_sets();
+        let default = worst_reuse_error(&sets[0]);
+        assert!(default < 0.01, "defaults: {default:.3e}");
+        for w in &sets[1..] {
+            let e = worst_reuse_error(w);
+            assert!(e < 0.05, "{w:?}: {e:.3e}");
+        }
+        // The error is linear in the move: twice the bounds, about twice the error, so
+        // the bounds, not luck, set it.
+        let twice = worst_error_at(
+            &sets[0],
+            2.0 * DEFAULT_REUSE_Q,
+            2.0 * DEFAULT_REUSE_RATE_RAD_S,
+        );
+        assert!(
+            twice > 1.7 * default && twice < 2.3 * default,
+            "{twice:.3e} vs {default:.3e}"
+        );
+    }
+
+    #[test]
+    fn warm_start_agrees_with_the_exact_solve_over_the_grid() {
+        // The measured alternative to the exact re-solve (not used by the tick: no cheaper).
+        // Moves of four reuse radii from every grid point: Newton–Kleinman from the
+        // point's own solution converges within WARM_STEPS to the exact gain.
+        const WARM_STEPS: usize = 3;
+        let w = weight_sets()[0];
+        let (q_mat, r_mat) = weight_matrices(&w);
+        let inertia = Vector3::from(INERTIA);
+        let (mut worst, mut most_steps, mut n) = (0.0_f64, 0, 0);
+        for (q_e, rate) in grid() {
+            let (_, s0) = exact(&w, &q_e, &rate);
+            for (q1, w1) in neighbours(
+                &q_e,
+                &rate,
+                4.0 * DEFAULT_REUSE_Q,
+                4.0 * DEFAULT_REUSE_RATE_RAD_S,
+            ) {
+                let (k1, _) = exact(&w, &q1, &w1);
+                let (a, b) = linearize(&q1, &w1, &inertia);
+                let (k, _, steps) =
+                    crate::control::care::lqr_warm::<7, 4>(&a, &b, &q_mat, &r_mat, &s0, WARM_STEPS)
+                        .unwrap_or_else(|e| panic!("{q1} {w1}: {e}"));
+                worst = worst.max(rel(&k, &k1));
+                most_steps = most_steps.max(steps);
+                n += 1;
+            }
+        }
+        assert!(n > 3000, "{n}");
+        assert!(worst < 1e-9, "warm vs exact: {worst:.3e}");
+        assert!((1..=WARM_STEPS).contains(&most_steps), "{most_steps}");
+    }
+
+    fn controller(w: AttitudeWeights, solve: SolveConfig) -> AttitudeLqr {
+        let mut c = AttitudeLqr::new(
+            Vector3::from(INERTIA),
+            w,
+            AttitudeIntegrator {
+                gain: 0.0,
+                limit_n_m: 0.1,
+            },
+        )
+        .unwrap();
+        c.set_solve(solve);
+        c
+    }
+
+    /// An attitude and rate history that sweeps 0–120° of error and rates up to 3 rad/s,
+    /// smoothly (a flown trajectory, 1 ms ticks), with two setpoint jumps of 30°.
+    fn flight(i: usize) -> (UnitQuaternion<f64>, Vector3<f64>, UnitQuaternion<f64>) {
+        let t = i as f64 * 0.001;
+        let angle = 1.05 * (1.0 - (0.7 * t).cos());
+        let axis =
+            nalgebra::Unit::new_normalize(Vector3::new((0.3 * t).cos(), (0.5 * t).sin(), 0.4));
+        let q = UnitQuaternion::from_axis_angle(&axis, angle);
+        let rate = Vector3::new(
+            3.0 * (1.3 * t).sin(),
+            2.0 * (0.9 * t).cos(),
+            (0.4 * t).sin(),
+        );
+        let q_ref = if (1500..3000).contains(&i) {
+            UnitQuaternion::from_euler_angles(0.0, 30f64.to_radians(), 0.0)
+        } else {
+            UnitQuaternion::identity()
+        };
+        (q, rate, q_ref)
+    }
+
+    #[test]
+    fn fast_controller_flies_within_the_bound_of_the_exact_one() {
+        let w = weight_sets()[0];
+        let mut fast = controller(w, SolveConfig::FAST);
+        let mut exact = controller(w, SolveConfig::EXACT);
+        let z = Vector3::zeros();
+        let ticks = 6000;
+        let (mut worst_gain, mut worst_torque) = (0.0_f64, 0.0_f64);
+        for i in 0..ticks {
+            let (q, rate, q_ref) = flight(i);
+            let tf = fast.update(&q, &rate, &q_ref, &z, 0.001, false);
+            let te = exact.update(&q, &rate, &q_ref, &z, 0.001, false);
+            worst_gain = worst_gain.max(rel(fast.gain(), exact.gain()));
+            worst_torque = worst_torque.max((tf - te).norm() / te.norm().max(1e-3));
+        }
+        let (f, e) = (fast.solve_stats(), exact.solve_stats());
+        assert_eq!(e.exact, ticks as u64);
+        assert_eq!(e.reused, 0);
+        assert_eq!(f.exact + f.reused, ticks as u64);
+        // Measured: 410 solves in 6000 ticks of fast motion.
+        assert!(f.reused > 10 * f.exact, "{f:?}");
+        assert_eq!(fast.solve_failures(), 0);
+        assert!(worst_gain < 0.01, "gain {worst_gain:.3e}");
+        assert!(worst_torque < 0.01, "torque {worst_torque:.3e}");
+    }
+
+    #[test]
+    fn a_jump_far_outside_the_bounds_is_solved_to_the_exact_gain() {
+        let w = weight_sets()[0];
+        let mut fast = controller(w, SolveConfig::FAST);
+        let mut exact = controller(w, SolveConfig::EXACT);
+        let z = Vector3::zeros();
+        let id = UnitQuaternion::identity();
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 179f64.to_radians());
+        let rate = Vector3::new(0.0, 0.0, 5.0);
+        fast.update(&q, &rate, &id, &z, 0.001, false);
+        exact.update(&q, &rate, &id, &z, 0.001, false);
+        assert!(rel(fast.gain(), exact.gain()) < 1e-9);
+        // Back at hover, the next tick re-solves (it is far from 179°) to the hover gain.
+        fast.update(&id, &z, &id, &z, 0.001, false);
+        let (q_mat, r_mat) = weight_matrices(&w);
+        let k0 = hover_gain(&Vector3::from(INERTIA), &q_mat, &r_mat).unwrap();
+        assert!(rel(fast.gain(), &k0) < 1e-9);
+        assert_eq!(fast.solve_stats().reused, 0);
+    }
+
+    #[test]
+    fn solve_parameters_are_read_from_the_table() {
+        let mut p = params::ParamSet::default();
+        assert_eq!(SolveConfig::from_params(&p), SolveConfig::FAST);
+        p.set("ATT_LQR_SOLVE", 0.0).unwrap();
+        assert_eq!(SolveConfig::from_params(&p).mode, SolveMode::Exact);
+        assert!(p.set("ATT_LQR_REUSE_Q", -1.0).is_err());
     }
 }

@@ -196,6 +196,72 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
     Ok((k, s))
 }
 
+/// Relative residual a warm-started solve must reach to be accepted ([`lqr_warm`]); the
+/// exact solve reaches ~1e-13 on the attitude problem, and [`REFINE_TOL`] is its own target.
+pub const WARM_TOL: f64 = REFINE_TOL;
+
+/// LQR gain and Riccati solution by Newton–Kleinman steps from a nearby solution `s0`
+/// (e.g. the previous tick's, for a slightly moved linearization point): each step is one
+/// Lyapunov solve on the N×N closed loop `A − G S` instead of the 2N×2N Hamiltonian's
+/// ordered Schur form. Takes at most `max_steps` steps and returns how many it took.
+///
+/// Accepted only with a relative residual ≤ [`WARM_TOL`] and a closed loop verified
+/// Hurwitz exactly as [`lqr`] verifies it; otherwise an error, and the caller re-solves
+/// with [`lqr`]. Newton–Kleinman converges (quadratically) from any stabilizing `s0`, so a
+/// refusal means `s0` was too far away, not that the problem has no solution. Does not
+/// allocate.
+///
+/// Not used by the attitude tick: each step factors the 7×7 closed loop afresh, and the
+/// three steps a move of two reuse radii needs cost about as much as the exact solve
+/// (bench `care/attitude_warm` against `care/attitude_tilted`).
+pub fn lqr_warm<const N: usize, const M: usize>(
+    a: &SMatrix<f64, N, N>,
+    b: &SMatrix<f64, N, M>,
+    q: &SMatrix<f64, N, N>,
+    r: &SMatrix<f64, M, M>,
+    s0: &SMatrix<f64, N, N>,
+    max_steps: usize,
+) -> Result<(SMatrix<f64, M, N>, SMatrix<f64, N, N>, usize), CareError> {
+    check_finite(a, "A")?;
+    check_finite(b, "B")?;
+    check_finite(q, "Q")?;
+    check_finite(r, "R")?;
+    check_finite(s0, "S0")?;
+    let q = symmetrized(q).map_err(|asymmetry| CareError::QNotSymmetric { asymmetry })?;
+    let r = symmetrized(r).map_err(|asymmetry| CareError::RNotSymmetric { asymmetry })?;
+    let chol = Cholesky::new(r).ok_or(CareError::RNotPositiveDefinite)?;
+    let w = chol
+        .l_dirty()
+        .solve_lower_triangular(&b.transpose())
+        .ok_or(CareError::RNotPositiveDefinite)?;
+    let g = w.tr_mul(&w);
+    let g = (g + g.transpose()) * 0.5;
+    let mut s = *s0;
+    let (mut residual, mut relative) = riccati_residual(a, &g, &q, &s);
+    let mut steps = 0;
+    while relative > WARM_TOL && steps < max_steps {
+        steps += 1;
+        let x = lyapunov_solve(&(a - g * s), &(-residual)).ok_or(CareError::ResidualTooLarge {
+            relative,
+            tolerance: WARM_TOL,
+        })?;
+        s += (x + x.transpose()) * 0.5;
+        (residual, relative) = riccati_residual(a, &g, &q, &s);
+    }
+    if relative.is_nan() || relative > WARM_TOL {
+        return Err(CareError::ResidualTooLarge {
+            relative,
+            tolerance: WARM_TOL,
+        });
+    }
+    check_closed_loop(&(a - g * s), &s)?;
+    let k = chol
+        .l_dirty()
+        .tr_solve_lower_triangular(&(w * s))
+        .ok_or(CareError::RNotPositiveDefinite)?;
+    Ok((k, s, steps))
+}
+
 /// An accuracy failure (residual, reordering) of a Hamiltonian that has an eigenvalue
 /// within `IMAG_AXIS_TOL·‖Z‖_F` of the axis is blamed on that eigenvalue: a defective axis
 /// eigenvalue splits by up to `√ε·‖Z‖` whatever its size, so the relative test of
