@@ -143,6 +143,53 @@ impl ClosedLoop {
     }
 }
 
+/// Who flies an experiment: the physics' vehicle (`plant`), the flight core's vehicle file
+/// (`model`) and parameters, and the seed of the sensor noise and turbulence. The
+/// experiments' plain functions fly [`Setup::nominal`]; `sim-bridge tune` flies perturbed
+/// plants and other weights through the `*_in` variants.
+#[derive(Clone, Debug)]
+pub struct Setup {
+    pub plant: Vehicle,
+    pub model: Vehicle,
+    pub params: ParamSet,
+    pub seed: u64,
+    /// Sensor noise and vibration on (the experiments' default).
+    pub noise: bool,
+}
+
+impl Setup {
+    /// The shipped vehicle as both plant and model, default parameters, noise on.
+    pub fn nominal(seed: u64) -> Self {
+        Setup {
+            plant: Vehicle::default(),
+            model: Vehicle::default(),
+            params: ParamSet::default(),
+            seed,
+            noise: true,
+        }
+    }
+
+    /// On the ground at the origin facing `yaw_deg`, calibrated as [`ClosedLoop::with`].
+    pub fn closed_loop(&self, yaw_deg: f64) -> ClosedLoop {
+        ClosedLoop::with_plant(
+            self.plant.clone(),
+            self.model.clone(),
+            self.params.clone(),
+            yaw_deg,
+            SimConfig {
+                seed: self.seed,
+                noise: self.noise,
+                ..SimConfig::default()
+            },
+        )
+    }
+}
+
+/// Largest pulse over the four motors, µs.
+fn peak_pulse_us(pw: &[f64; 4]) -> f64 {
+    pw.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+}
+
 /// The calibration dance: the vehicle turned through 300 attitudes spread over the sphere,
 /// one magnetometer sample at each, fitted with the report's ellipsoid method.
 pub fn calibrate_magnetometer(vehicle: &Vehicle, seed: u64) -> Result<MagCalibration, MagCalError> {
@@ -223,7 +270,12 @@ pub struct HoverFigures {
 
 /// Hover at 1 m for `seconds`.
 pub fn hover(seconds: f64, seed: u64) -> HoverFigures {
-    let mut cl = ClosedLoop::on_ground(0.0, seed);
+    hover_in(&Setup::nominal(seed), seconds)
+}
+
+/// [`hover`] flown by `setup`.
+pub fn hover_in(setup: &Setup, seconds: f64) -> HoverFigures {
+    let mut cl = setup.closed_loop(0.0);
     cl.take_off_and_settle(1.0, 3.0);
     let hold = cl.core.telemetry().target.pos_ned_m;
     let (mut tilt, mut alt, mut horiz, mut trace) = (vec![], vec![], vec![], vec![]);
@@ -251,6 +303,8 @@ pub struct StepFigures {
     pub overshoot_pct: f64,
     /// The settled value as a fraction of the step.
     pub final_fraction: f64,
+    /// Largest motor pulse over the window, µs (1000 off … 2000 full).
+    pub peak_pw_us: f64,
     /// (t since step, response) pairs.
     pub response: Vec<(f64, f64)>,
 }
@@ -275,6 +329,7 @@ fn step_figures(response: Vec<(f64, f64)>, step: f64) -> StepFigures {
         // as `final_fraction`) is not counted as overshoot.
         overshoot_pct: ((peak - settled) / step * 100.0).max(0.0),
         final_fraction: settled / step,
+        peak_pw_us: f64::NAN,
         response,
     }
 }
@@ -282,7 +337,12 @@ fn step_figures(response: Vec<(f64, f64)>, step: f64) -> StepFigures {
 /// A 10° pitch-up step from hover at heading `yaw_deg`, attitude held directly with
 /// altitude control (the report's fig. 17 experiment).
 pub fn pitch_step(yaw_deg: f64, step_deg: f64, seed: u64) -> StepFigures {
-    let mut cl = ClosedLoop::on_ground(yaw_deg, seed);
+    pitch_step_in(&Setup::nominal(seed), yaw_deg, step_deg)
+}
+
+/// [`pitch_step`] flown by `setup`.
+pub fn pitch_step_in(setup: &Setup, yaw_deg: f64, step_deg: f64) -> StepFigures {
+    let mut cl = setup.closed_loop(yaw_deg);
     cl.take_off_and_settle(1.0, 2.0);
     let yaw = yaw_deg.to_radians();
     let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
@@ -293,13 +353,18 @@ pub fn pitch_step(yaw_deg: f64, step_deg: f64, seed: u64) -> StepFigures {
         alt_m,
     }));
     let mut response = vec![];
+    let mut peak = f64::NEG_INFINITY;
     let t0 = cl.sim.time_s();
     cl.run(1.5, |s| {
         // Pitch in the heading frame, so the figure means the same at any yaw.
         let rel = heading.inverse() * s.truth.attitude;
         response.push((s.t_s - t0, rel.euler_angles().1.to_degrees()));
+        peak = peak.max(peak_pulse_us(&s.motor_pw_us));
     });
-    step_figures(response, step_deg)
+    StepFigures {
+        peak_pw_us: peak,
+        ..step_figures(response, step_deg)
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -312,12 +377,18 @@ pub struct PositionStepFigures {
 /// From hover, a step of the position setpoint to 1 m north and 1 m up (report fig. 15).
 /// `noise = false` turns off sensor noise and vibration to show the controller's own shape.
 pub fn position_step(yaw_deg: f64, seed: u64, noise: bool) -> PositionStepFigures {
-    let cfg = SimConfig {
-        seed,
-        noise,
-        ..SimConfig::default()
-    };
-    let mut cl = ClosedLoop::with_config(Vehicle::default(), ParamSet::default(), yaw_deg, cfg);
+    position_step_in(
+        &Setup {
+            noise,
+            ..Setup::nominal(seed)
+        },
+        yaw_deg,
+    )
+}
+
+/// [`position_step`] flown by `setup`.
+pub fn position_step_in(setup: &Setup, yaw_deg: f64) -> PositionStepFigures {
+    let mut cl = setup.closed_loop(yaw_deg);
     cl.take_off_and_settle(1.0, 2.0);
     let target = cl.core.telemetry().target;
     // Measured from the old setpoint, so a hover offset before the step is not counted.
@@ -329,15 +400,23 @@ pub fn position_step(yaw_deg: f64, seed: u64, noise: bool) -> PositionStepFigure
     ))));
     let t0 = cl.sim.time_s();
     let (mut north, mut up, mut max_tilt) = (vec![], vec![], 0.0f64);
+    let mut peak = f64::NEG_INFINITY;
     cl.run(8.0, |s| {
         let d = s.truth.pos_ned_m - start;
         north.push((s.t_s - t0, d.x));
         up.push((s.t_s - t0, -d.z));
         max_tilt = max_tilt.max(tilt_rad(&s.truth.attitude).to_degrees());
+        peak = peak.max(peak_pulse_us(&s.motor_pw_us));
     });
     PositionStepFigures {
-        north: step_figures(north, 1.0),
-        up: step_figures(up, 1.0),
+        north: StepFigures {
+            peak_pw_us: peak,
+            ..step_figures(north, 1.0)
+        },
+        up: StepFigures {
+            peak_pw_us: peak,
+            ..step_figures(up, 1.0)
+        },
         max_tilt_deg: max_tilt,
     }
 }
@@ -354,7 +433,12 @@ pub struct YawFigures {
 
 /// From hover facing north, a heading step straight to `yaw_deg` (no setpoint ramp).
 pub fn yaw_step(yaw_deg: f64, seed: u64) -> YawFigures {
-    let mut cl = ClosedLoop::on_ground(0.0, seed);
+    yaw_step_in(&Setup::nominal(seed), yaw_deg)
+}
+
+/// [`yaw_step`] flown by `setup`.
+pub fn yaw_step_in(setup: &Setup, yaw_deg: f64) -> YawFigures {
+    let mut cl = setup.closed_loop(0.0);
     cl.take_off_and_settle(1.0, 2.0);
     let target = cl.core.telemetry().target;
     let goal = yaw_deg.to_radians();
@@ -453,7 +537,12 @@ pub struct GustFigures {
 
 /// A 1−cos gust of `peak_m_s` from the north-east lasting 2 s, while hovering at 1 m.
 pub fn gust(peak_m_s: f64, seed: u64) -> GustFigures {
-    let mut cl = ClosedLoop::on_ground(0.0, seed);
+    gust_in(&Setup::nominal(seed), peak_m_s)
+}
+
+/// [`gust`] flown by `setup`.
+pub fn gust_in(setup: &Setup, peak_m_s: f64) -> GustFigures {
+    let mut cl = setup.closed_loop(0.0);
     cl.take_off_and_settle(1.0, 2.0);
     let hold = cl.core.telemetry().target.pos_ned_m;
     let start = cl.sim.time_s();

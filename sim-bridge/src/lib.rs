@@ -19,6 +19,7 @@
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
 pub mod experiments;
+pub mod tune;
 pub mod motor;
 pub mod report;
 pub mod rigid_body;

@@ -71,6 +71,13 @@ struct Cli {
     /// Stop after this much simulated time, s.
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum Command {
+    Tune(sim_bridge::tune::TuneArgs),
 }
 
 /// Real ESCs stop when their signal stops; these do after this much wall time without an
@@ -173,6 +180,10 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
+    if let Some(Command::Tune(args)) = &cli.command {
+        sim_bridge::tune::main(args).map_err(|e| anyhow::anyhow!(e))?;
+        return Ok(ExitCode::SUCCESS);
+    }
     let speed = parse_speed(&cli.speedup)?;
     if !(cli.rate_hz.is_finite() && (50.0..=4000.0).contains(&cli.rate_hz)) {
         bail!("--rate-hz must be within 50..=4000, not {}", cli.rate_hz);
