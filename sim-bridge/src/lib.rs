@@ -19,12 +19,12 @@
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
 pub mod experiments;
-pub mod tune;
 pub mod motor;
 pub mod report;
 pub mod rigid_body;
 pub mod scenario;
 pub mod sensors;
+pub mod tune;
 pub mod wind;
 
 pub use motor::Motors;

@@ -10,9 +10,7 @@
 //! figure. The pure parts (sampling, draws, aggregation, Pareto front, choice, files) are
 //! here and tested; [`run_sweep`] only adds the threads and the progress callback.
 
-use crate::experiments::{
-    gust_in, hover_in, pitch_step_in, position_step_in, yaw_step_in, Setup,
-};
+use crate::experiments::{gust_in, hover_in, pitch_step_in, position_step_in, yaw_step_in, Setup};
 use params::{ParamSet, Vehicle};
 use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
@@ -48,8 +46,7 @@ impl Axis {
             .iter()
             .find(|p| p.name == name)
             .ok_or_else(|| format!("--axis {spec}: no parameter named {name}"))?;
-        if !TUNABLE_PREFIXES.iter().any(|p| name.starts_with(p)) || NOT_WEIGHTS.contains(&name)
-        {
+        if !TUNABLE_PREFIXES.iter().any(|p| name.starts_with(p)) || NOT_WEIGHTS.contains(&name) {
             return Err(format!(
                 "--axis {spec}: {name} is not an LQR weight (ATT_LQR_Q_*, ATT_LQR_R, POS_LQR_*)"
             ));
@@ -59,7 +56,9 @@ impl Axis {
             Some(r) => {
                 let parts: Vec<&str> = r.split(':').collect();
                 if !(2..=3).contains(&parts.len()) {
-                    return Err(format!("--axis {spec}: the range must be MIN:MAX or MIN:MAX:log|lin"));
+                    return Err(format!(
+                        "--axis {spec}: the range must be MIN:MAX or MIN:MAX:log|lin"
+                    ));
                 }
                 let num = |s: &str| {
                     s.trim()
@@ -68,7 +67,11 @@ impl Axis {
                         .filter(|v| v.is_finite())
                         .ok_or_else(|| format!("--axis {spec}: {s:?} is not a number"))
                 };
-                (num(parts[0])?, num(parts[1])?, parts.get(2).map(|s| s.trim()))
+                (
+                    num(parts[0])?,
+                    num(parts[1])?,
+                    parts.get(2).map(|s| s.trim()),
+                )
             }
         };
         if min > max {
@@ -124,7 +127,13 @@ pub fn sample_points(axes: &[Axis], sampling: Sampling) -> Vec<Vec<f64>> {
     match sampling {
         Sampling::Grid { per_axis } => {
             let n = per_axis.max(1);
-            let frac = |i: usize| if n == 1 { 0.5 } else { i as f64 / (n - 1) as f64 };
+            let frac = |i: usize| {
+                if n == 1 {
+                    0.5
+                } else {
+                    i as f64 / (n - 1) as f64
+                }
+            };
             let total = n.pow(axes.len() as u32);
             (0..total)
                 .map(|mut k| {
@@ -240,7 +249,8 @@ pub struct ExperimentSet {
 }
 
 impl ExperimentSet {
-    pub const ALL_NAMES: [&'static str; 6] = ["pitch", "position", "yaw90", "yaw170", "gust", "hover"];
+    pub const ALL_NAMES: [&'static str; 6] =
+        ["pitch", "position", "yaw90", "yaw170", "gust", "hover"];
 
     /// All six, the hover 60 s (the report's experiments).
     pub fn all() -> Self {
@@ -524,15 +534,19 @@ pub fn aggregate(n_points: usize, points: &[Vec<f64>], runs: &[Run]) -> Vec<Poin
 /// pitch overshoot, pitch rise, hover tilt RMS, peak motor pulse.
 pub const OBJECTIVES: [usize; 4] = [0, 1, 10, 2];
 
-fn objectives(row: &PointRow) -> Option<Vec<f64>> {
-    let v: Vec<f64> = OBJECTIVES.iter().map(|&k| row.worst[k]).collect();
+fn objectives(row: &PointRow, flown: &[usize]) -> Option<Vec<f64>> {
+    let v: Vec<f64> = flown.iter().map(|&k| row.worst[k]).collect();
     (row.complete() && v.iter().all(|x| !x.is_nan())).then_some(v)
 }
 
 /// Marks the complete points that no other complete point beats on every objective (and
-/// strictly on one). Objectives not flown (NaN) exclude the row from the front.
+/// strictly on one). Objectives of experiments not flown (NaN in every row) are left out.
 pub fn mark_pareto(rows: &mut [PointRow]) {
-    let objs: Vec<Option<Vec<f64>>> = rows.iter().map(objectives).collect();
+    let flown: Vec<usize> = OBJECTIVES
+        .into_iter()
+        .filter(|&k| rows.iter().any(|r| !r.worst[k].is_nan()))
+        .collect();
+    let objs: Vec<Option<Vec<f64>>> = rows.iter().map(|r| objectives(r, &flown)).collect();
     for i in 0..rows.len() {
         let Some(a) = &objs[i] else { continue };
         let dominated = objs.iter().enumerate().any(|(j, b)| {
@@ -600,8 +614,14 @@ pub fn run_sweep(sweep: &Sweep, progress: impl Fn() + Sync) -> Outcome {
         .par_iter()
         .map(|&(p, d)| {
             let draw = sweep.draws[d];
-            let result = setup_for(&sweep.base, &sweep.vehicle, &sweep.axes, &sweep.points[p], &draw)
-                .and_then(|setup| fly(&setup, &sweep.experiments));
+            let result = setup_for(
+                &sweep.base,
+                &sweep.vehicle,
+                &sweep.axes,
+                &sweep.points[p],
+                &draw,
+            )
+            .and_then(|setup| fly(&setup, &sweep.experiments));
             progress();
             Run {
                 point: p,
@@ -697,7 +717,12 @@ pub fn runs_csv(sweep: &Sweep, out: &Outcome) -> String {
         let _ = write!(
             s,
             ",{},{},{},{},{},{}",
-            d.seed, d.mass_scale, d.inertia_scale[0], d.inertia_scale[1], d.inertia_scale[2], d.motor_lag_s
+            d.seed,
+            d.mass_scale,
+            d.inertia_scale[0],
+            d.inertia_scale[1],
+            d.inertia_scale[2],
+            d.motor_lag_s
         );
         let (vals, fail) = match &r.result {
             Ok(f) => (f.values(), String::new()),
@@ -763,11 +788,7 @@ pub fn chosen_params_toml(sweep: &Sweep, out: &Outcome) -> Option<String> {
         "# Chosen by `sim-bridge tune`: worst case over the draws, pitch overshoot < 5 %, hover\n\
          # tilt RMS < 0.5°, fastest pitch rise on the Pareto front. Upload: gcs param load FILE\n",
     );
-    let _ = writeln!(
-        s,
-        "# worst: pitch overshoot {:.2} %, rise {:.3} s, hover tilt RMS {:.3}°, peak pulse {:.0} µs",
-        row.worst[0], row.worst[1], row.worst[10], row.worst[2]
-    );
+    let _ = writeln!(s, "# worst over the draws: {}", summary(row));
     for (a, v) in sweep.axes.iter().zip(&row.values) {
         let _ = writeln!(s, "{} = {:?}", a.name, *v as f32 as f64);
     }
@@ -791,7 +812,11 @@ pub mod plots {
 
     /// A perceptually even blue→yellow ramp (viridis's ends and middle).
     fn ramp(u: f64) -> RGBColor {
-        let stops = [(68.0, 1.0, 84.0), (33.0, 145.0, 140.0), (253.0, 231.0, 37.0)];
+        let stops = [
+            (68.0, 1.0, 84.0),
+            (33.0, 145.0, 140.0),
+            (253.0, 231.0, 37.0),
+        ];
         let u = u.clamp(0.0, 1.0) * 2.0;
         let (a, b, t) = if u < 1.0 {
             (stops[0], stops[1], u)
@@ -873,7 +898,10 @@ pub mod plots {
             let (nx, ny) = (distinct(x), distinct(y));
             let grid_like = nx * ny <= out.rows.len() && nx > 1 && ny > 1;
             let (hw, hh) = if grid_like {
-                ((x1 - x0) / (nx - 1) as f64 / 2.0, (y1 - y0) / (ny - 1) as f64 / 2.0)
+                (
+                    (x1 - x0) / (nx - 1) as f64 / 2.0,
+                    (y1 - y0) / (ny - 1) as f64 / 2.0,
+                )
             } else {
                 ((x1 - x0) / 60.0, (y1 - y0) / 60.0)
             };
@@ -881,7 +909,11 @@ pub mod plots {
             let mut cells: Vec<((f64, f64), f64, bool)> = Vec::new();
             for r in &out.rows {
                 let at = (coord(sweep, x, r.values[x]), coord(sweep, y, r.values[y]));
-                let v = if r.complete() { r.worst[figure] } else { f64::NAN };
+                let v = if r.complete() {
+                    r.worst[figure]
+                } else {
+                    f64::NAN
+                };
                 match cells.iter_mut().find(|c| c.0 == at) {
                     Some(c) => {
                         if !v.is_nan() && (c.1.is_nan() || v < c.1) {
@@ -901,10 +933,7 @@ pub mod plots {
                     } else {
                         RGBColor(190, 190, 190)
                     };
-                    Rectangle::new(
-                        [(cx - hw, cy - hh), (cx + hw, cy + hh)],
-                        color.filled(),
-                    )
+                    Rectangle::new([(cx - hw, cy - hh), (cx + hw, cy + hh)], color.filled())
                 }))
                 .map_err(|e| e.to_string())?;
             if let Some(c) = out.chosen {
@@ -958,7 +987,10 @@ pub mod plots {
                 }
             };
             let mut chart = ChartBuilder::on(&root)
-                .caption("Pareto front: pitch step, worst over the draws", ("sans-serif", 18))
+                .caption(
+                    "Pareto front: pitch step, worst over the draws",
+                    ("sans-serif", 18),
+                )
                 .margin(12)
                 .x_label_area_size(40)
                 .y_label_area_size(56)
@@ -991,7 +1023,11 @@ pub mod plots {
             if let Some(c) = out.chosen {
                 if let Some(p) = pts.iter().find(|p| p.3 == c) {
                     chart
-                        .draw_series(std::iter::once(Circle::new((p.0, p.1), 8, BLACK.stroke_width(2))))
+                        .draw_series(std::iter::once(Circle::new(
+                            (p.0, p.1),
+                            8,
+                            BLACK.stroke_width(2),
+                        )))
                         .map_err(|e| e.to_string())?
                         .label("chosen")
                         .legend(|(x, y)| Circle::new((x, y), 6, BLACK.stroke_width(2)));
@@ -1044,7 +1080,10 @@ pub fn write_outputs(
     if sweep.axes.len() >= 2 {
         for (stem, fig, title) in HEAT_MAPS {
             if out.rows.iter().any(|r| r.worst[fig].is_finite()) {
-                put(&format!("{stem}.svg"), &plots::heat_map(sweep, out, fig, title, x, y)?)?;
+                put(
+                    &format!("{stem}.svg"),
+                    &plots::heat_map(sweep, out, fig, title, x, y)?,
+                )?;
             }
         }
     }
@@ -1124,7 +1163,10 @@ mod tests {
         let n = 50;
         let pts = sample_points(&axes, Sampling::LatinHypercube { points: n, seed: 3 });
         assert_eq!(pts.len(), n);
-        let mut a: Vec<usize> = pts.iter().map(|p| (p[0] / 10.0 * n as f64) as usize).collect();
+        let mut a: Vec<usize> = pts
+            .iter()
+            .map(|p| (p[0] / 10.0 * n as f64) as usize)
+            .collect();
         let mut b: Vec<usize> = pts
             .iter()
             .map(|p| (p[1].log10() / 3.0 * n as f64) as usize)
@@ -1134,8 +1176,14 @@ mod tests {
         assert_eq!(a, (0..n).collect::<Vec<_>>());
         assert_eq!(b, (0..n).collect::<Vec<_>>());
         // Reproducible from its seed, different with another.
-        assert_eq!(pts, sample_points(&axes, Sampling::LatinHypercube { points: n, seed: 3 }));
-        assert_ne!(pts, sample_points(&axes, Sampling::LatinHypercube { points: n, seed: 4 }));
+        assert_eq!(
+            pts,
+            sample_points(&axes, Sampling::LatinHypercube { points: n, seed: 3 })
+        );
+        assert_ne!(
+            pts,
+            sample_points(&axes, Sampling::LatinHypercube { points: n, seed: 4 })
+        );
     }
 
     #[test]
@@ -1167,12 +1215,14 @@ mod tests {
                 inertia_scale: [1.0; 3],
                 motor_lag_s: 0.03,
             },
-            result: r.map(|v| {
-                let mut f = Figures::NONE;
-                f.pitch_overshoot_pct = v[0];
-                f.pitch_rise_s = v[1];
-                f
-            }).map_err(String::from),
+            result: r
+                .map(|v| {
+                    let mut f = Figures::NONE;
+                    f.pitch_overshoot_pct = v[0];
+                    f.pitch_rise_s = v[1];
+                    f
+                })
+                .map_err(String::from),
         };
         let runs = vec![
             mk(0, 1, Ok(fig(1.0, 0.2, 0.0, 0.0))),
@@ -1296,7 +1346,11 @@ pub struct TuneArgs {
     #[arg(long)]
     pub no_uncertainty: bool,
     /// Experiments to fly: comma-separated from pitch, position, yaw90, yaw170, gust, hover.
-    #[arg(long, default_value = "pitch,position,yaw90,yaw170,gust,hover", value_name = "LIST")]
+    #[arg(
+        long,
+        default_value = "pitch,position,yaw90,yaw170,gust,hover",
+        value_name = "LIST"
+    )]
     pub experiments: String,
     /// Length of the hover experiment, s (the report's is 60).
     #[arg(long, default_value_t = 60.0, value_name = "S")]
@@ -1362,7 +1416,11 @@ pub fn sweep_from_args(args: &TuneArgs) -> Result<Sweep, String> {
     };
     match n_points.and_then(|n| n.checked_mul(args.seeds)) {
         Some(n) if n <= MAX_RUNS => {}
-        _ => return Err(format!("the sweep asks for more than {MAX_RUNS} runs; use fewer points or seeds")),
+        _ => {
+            return Err(format!(
+                "the sweep asks for more than {MAX_RUNS} runs; use fewer points or seeds"
+            ))
+        }
     }
     let experiments = ExperimentSet::parse(&args.experiments, args.hover_s)?;
     let base = match &args.params {
@@ -1389,7 +1447,12 @@ pub fn sweep_from_args(args: &TuneArgs) -> Result<Sweep, String> {
     })
 }
 
-fn axis_index(sweep: &Sweep, name: &Option<String>, default: usize, flag: &str) -> Result<usize, String> {
+fn axis_index(
+    sweep: &Sweep,
+    name: &Option<String>,
+    default: usize,
+    flag: &str,
+) -> Result<usize, String> {
     match name {
         None => Ok(default.min(sweep.axes.len().saturating_sub(1))),
         Some(n) => sweep
@@ -1398,6 +1461,21 @@ fn axis_index(sweep: &Sweep, name: &Option<String>, default: usize, flag: &str) 
             .position(|a| &a.name == n)
             .ok_or_else(|| format!("{flag} {n}: not one of the swept axes")),
     }
+}
+
+/// The chosen point's worst-case objectives that were flown, as text.
+fn summary(r: &PointRow) -> String {
+    let parts: Vec<String> = [
+        (0, "pitch overshoot", "%", 2),
+        (1, "rise", "s", 3),
+        (10, "hover tilt RMS", "°", 3),
+        (2, "peak pulse", "µs", 0),
+    ]
+    .into_iter()
+    .filter(|(k, ..)| !r.worst[*k].is_nan())
+    .map(|(k, name, unit, digits)| format!("{name} {:.*} {unit}", digits, r.worst[k]))
+    .collect();
+    parts.join(", ")
 }
 
 /// Runs the subcommand: builds the sweep, flies it with a progress bar, writes the files,
@@ -1458,11 +1536,9 @@ pub fn main(args: &TuneArgs) -> Result<(), String> {
                 .map(|(a, v)| format!("{} = {v:.4}", a.name))
                 .collect();
             println!(
-                "chosen point {c}: {}; worst pitch overshoot {:.2} %, rise {:.3} s, hover tilt RMS {:.3}°",
+                "chosen point {c}: {}; worst over the draws: {}",
                 weights.join(", "),
-                r.worst[0],
-                r.worst[1],
-                r.worst[10]
+                summary(r)
             );
         }
         None => println!("no point completed every run: nothing chosen"),
