@@ -571,7 +571,7 @@ pub fn choose(rows: &[PointRow]) -> Option<usize> {
     let ok = |r: &&PointRow| {
         r.pareto
             && r.worst[0] < CHOICE_MAX_OVERSHOOT_PCT
-            && !(r.worst[10] >= CHOICE_MAX_HOVER_TILT_RMS_DEG)
+            && (r.worst[10].is_nan() || r.worst[10] < CHOICE_MAX_HOVER_TILT_RMS_DEG)
     };
     let by = |k: usize| move |a: &&PointRow, b: &&PointRow| a.worst[k].total_cmp(&b.worst[k]);
     rows.iter()
@@ -963,6 +963,9 @@ pub mod plots {
         Ok(svg)
     }
 
+    /// (rise s, overshoot %, on the Pareto front, point index).
+    type Dot = (f64, f64, bool, usize);
+
     /// Worst pitch rise against worst pitch overshoot for every complete point, the Pareto
     /// front (over the four objectives) in red, the chosen point circled.
     pub fn pareto(out: &Outcome) -> Result<String, String> {
@@ -970,13 +973,13 @@ pub mod plots {
         {
             let root = SVGBackend::with_string(&mut svg, (640, 480)).into_drawing_area();
             root.fill(&WHITE).map_err(|e| e.to_string())?;
-            let pts: Vec<(f64, f64, bool, usize)> = out
+            let pts: Vec<Dot> = out
                 .rows
                 .iter()
                 .filter(|r| r.complete() && r.worst[0].is_finite() && r.worst[1].is_finite())
                 .map(|r| (r.worst[1], r.worst[0], r.pareto, r.index))
                 .collect();
-            let span = |f: &dyn Fn(&(f64, f64, bool, usize)) -> f64| {
+            let span = |f: &dyn Fn(&Dot) -> f64| {
                 let lo = pts.iter().map(f).fold(f64::INFINITY, f64::min);
                 let hi = pts.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
                 if lo.is_finite() {
@@ -1396,7 +1399,7 @@ pub fn sweep_from_args(args: &TuneArgs) -> Result<Sweep, String> {
         }
     }
     let sampling = match (args.grid, args.lhs) {
-        (_, Some(n)) if n == 0 => return Err("--lhs must be at least 1".into()),
+        (_, Some(0)) => return Err("--lhs must be at least 1".into()),
         (_, Some(n)) => Sampling::LatinHypercube {
             points: n,
             seed: args.sample_seed,
