@@ -1160,7 +1160,7 @@ mod tests {
     #[test]
     fn latin_hypercube_puts_one_point_in_each_stratum_of_each_axis() {
         let axes = [
-            Axis::parse("ATT_LQR_Q_ANG=0:10:lin").unwrap(),
+            Axis::parse("ATT_LQR_Q_YAW=0:10:lin").unwrap(),
             Axis::parse("POS_LQR_Q_POS=1:1000:log").unwrap(),
         ];
         let n = 50;
