@@ -559,19 +559,36 @@ pub fn mark_pareto(rows: &mut [PointRow]) {
     }
 }
 
-/// Limits the chosen point must meet, worst case over the draws (the README's goals).
-pub const CHOICE_MAX_OVERSHOOT_PCT: f64 = 5.0;
-pub const CHOICE_MAX_HOVER_TILT_RMS_DEG: f64 = 0.5;
+/// Limits the chosen point must meet, worst case over the draws. The defaults are the
+/// README's goals (overshoot ≤ 5 %, hover attitude RMS < 0.5°) and no pulse limit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limits {
+    pub max_overshoot_pct: f64,
+    pub max_hover_tilt_rms_deg: f64,
+    /// Largest motor pulse allowed in the pitch step, µs (2000 is full throttle).
+    pub max_peak_pw_us: f64,
+}
 
-/// The chosen point: among complete Pareto points whose worst pitch overshoot is under
-/// [`CHOICE_MAX_OVERSHOOT_PCT`] and worst hover tilt RMS (when flown) under
-/// [`CHOICE_MAX_HOVER_TILT_RMS_DEG`], the fastest worst-case pitch rise; if none qualifies,
-/// the complete point with the least worst overshoot. `None` if no point completed.
-pub fn choose(rows: &[PointRow]) -> Option<usize> {
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_overshoot_pct: 5.0,
+            max_hover_tilt_rms_deg: 0.5,
+            max_peak_pw_us: f64::INFINITY,
+        }
+    }
+}
+
+/// The chosen point: among complete Pareto points within `limits` (a figure not flown
+/// does not limit), the fastest worst-case pitch rise; if none qualifies, the complete
+/// point with the least worst overshoot. `None` if no point completed.
+pub fn choose(rows: &[PointRow], limits: &Limits) -> Option<usize> {
+    let within = |v: f64, max: f64| v.is_nan() || v <= max;
     let ok = |r: &&PointRow| {
         r.pareto
-            && r.worst[0] < CHOICE_MAX_OVERSHOOT_PCT
-            && (r.worst[10].is_nan() || r.worst[10] < CHOICE_MAX_HOVER_TILT_RMS_DEG)
+            && within(r.worst[0], limits.max_overshoot_pct)
+            && within(r.worst[10], limits.max_hover_tilt_rms_deg)
+            && within(r.worst[2], limits.max_peak_pw_us)
     };
     let by = |k: usize| move |a: &&PointRow, b: &&PointRow| a.worst[k].total_cmp(&b.worst[k]);
     rows.iter()
@@ -595,6 +612,7 @@ pub struct Sweep {
     pub experiments: ExperimentSet,
     pub base: ParamSet,
     pub vehicle: Vehicle,
+    pub limits: Limits,
 }
 
 /// The sweep's results.
@@ -632,7 +650,7 @@ pub fn run_sweep(sweep: &Sweep, progress: impl Fn() + Sync) -> Outcome {
         .collect();
     let mut rows = aggregate(sweep.points.len(), &sweep.points, &runs);
     mark_pareto(&mut rows);
-    let chosen = choose(&rows);
+    let chosen = choose(&rows, &sweep.limits);
     Outcome { runs, rows, chosen }
 }
 
@@ -784,15 +802,30 @@ pub fn to_json(sweep: &Sweep, out: &Outcome) -> serde_json::Value {
 /// for the swept weights only, so nothing else on the vehicle changes.
 pub fn chosen_params_toml(sweep: &Sweep, out: &Outcome) -> Option<String> {
     let row = &out.rows[out.chosen?];
-    let mut s = String::from(
-        "# Chosen by `sim-bridge tune`: worst case over the draws, pitch overshoot < 5 %, hover\n\
-         # tilt RMS < 0.5°, fastest pitch rise on the Pareto front. Upload: gcs param load FILE\n",
+    let l = &sweep.limits;
+    let mut s = format!(
+        "# Chosen by `sim-bridge tune`: fastest worst-case pitch rise on the Pareto front with,\n\
+         # worst case over {} draws, pitch overshoot ≤ {} %, hover tilt RMS ≤ {}°, peak pulse ≤ {} µs.\n\
+         # Weights rounded to 4 significant digits. Upload: gcs param load FILE\n",
+        sweep.draws.len(),
+        l.max_overshoot_pct,
+        l.max_hover_tilt_rms_deg,
+        l.max_peak_pw_us
     );
     let _ = writeln!(s, "# worst over the draws: {}", summary(row));
     for (a, v) in sweep.axes.iter().zip(&row.values) {
-        let _ = writeln!(s, "{} = {:?}", a.name, *v as f32 as f64);
+        let _ = writeln!(s, "{} = {:?}", a.name, round_significant(*v, 4));
     }
     Some(s)
+}
+
+/// `v` rounded to `digits` significant digits (a weight needs no more; the table is f32).
+pub fn round_significant(v: f64, digits: i32) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let scale = 10f64.powi(digits - 1 - v.abs().log10().floor() as i32);
+    (v * scale).round() / scale
 }
 
 /// Writes `text` to `path` atomically (a temporary file beside it, then a rename).
@@ -857,8 +890,9 @@ pub mod plots {
     ) -> Result<String, String> {
         let mut svg = String::new();
         {
-            let root = SVGBackend::with_string(&mut svg, (640, 520)).into_drawing_area();
+            let root = SVGBackend::with_string(&mut svg, (700, 570)).into_drawing_area();
             root.fill(&WHITE).map_err(|e| e.to_string())?;
+            let (main, bar) = root.split_horizontally(600);
             let (xa, ya) = (&sweep.axes[x], &sweep.axes[y]);
             let (x0, x1) = (coord(sweep, x, xa.min), coord(sweep, x, xa.max));
             let (y0, y1) = (coord(sweep, y, ya.min), coord(sweep, y, ya.max));
@@ -873,12 +907,16 @@ pub mod plots {
                 .collect();
             let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let mut chart = ChartBuilder::on(&root)
-                .caption(title, ("sans-serif", 18))
+            let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+            let mut chart = ChartBuilder::on(&main)
+                .caption(
+                    format!("{title}, worst over {} draws", sweep.draws.len()),
+                    ("sans-serif", 17),
+                )
                 .margin(12)
-                .x_label_area_size(40)
-                .y_label_area_size(56)
-                .right_y_label_area_size(10)
+                .margin_bottom(30)
+                .x_label_area_size(50)
+                .y_label_area_size(60)
                 .build_cartesian_2d((x0 - px)..(x1 + px), (y0 - py)..(y1 + py))
                 .map_err(|e| e.to_string())?;
             chart
@@ -906,7 +944,7 @@ pub mod plots {
                 ((x1 - x0) / 60.0, (y1 - y0) / 60.0)
             };
             // Best over the other axes at each (x, y).
-            let mut cells: Vec<((f64, f64), f64, bool)> = Vec::new();
+            let mut cells: Vec<((f64, f64), f64)> = Vec::new();
             for r in &out.rows {
                 let at = (coord(sweep, x, r.values[x]), coord(sweep, y, r.values[y]));
                 let v = if r.complete() {
@@ -919,45 +957,76 @@ pub mod plots {
                         if !v.is_nan() && (c.1.is_nan() || v < c.1) {
                             c.1 = v;
                         }
-                        c.2 |= r.pareto;
                     }
-                    None => cells.push((at, v, r.pareto)),
+                    None => cells.push((at, v)),
                 }
             }
+            let shade = |v: f64| {
+                if v.is_finite() && hi > lo {
+                    ramp((v - lo) / (hi - lo))
+                } else if v == f64::INFINITY {
+                    ramp(1.0)
+                } else if v.is_finite() {
+                    ramp(0.5)
+                } else {
+                    RGBColor(190, 190, 190)
+                }
+            };
             chart
-                .draw_series(cells.iter().map(|((cx, cy), v, _)| {
-                    let color = if v.is_finite() && hi > lo {
-                        ramp((v - lo) / (hi - lo))
-                    } else if v.is_finite() {
-                        ramp(0.5)
-                    } else {
-                        RGBColor(190, 190, 190)
-                    };
-                    Rectangle::new([(cx - hw, cy - hh), (cx + hw, cy + hh)], color.filled())
+                .draw_series(cells.iter().map(|((cx, cy), v)| {
+                    Rectangle::new([(cx - hw, cy - hh), (cx + hw, cy + hh)], shade(*v).filled())
                 }))
                 .map_err(|e| e.to_string())?;
+            // The base parameters (the defaults unless --params), where they fall in range.
+            let base = (
+                coord(sweep, x, sweep.base.get(&xa.name)),
+                coord(sweep, y, sweep.base.get(&ya.name)),
+            );
+            if (x0..=x1).contains(&base.0) && (y0..=y1).contains(&base.1) {
+                chart
+                    .draw_series(std::iter::once(Cross::new(base, 6, WHITE.stroke_width(2))))
+                    .map_err(|e| e.to_string())?;
+            }
             if let Some(c) = out.chosen {
                 let r = &out.rows[c];
                 let at = (coord(sweep, x, r.values[x]), coord(sweep, y, r.values[y]));
                 chart
-                    .draw_series(std::iter::once(Circle::new(at, 6, RED.stroke_width(2))))
-                    .map_err(|e| e.to_string())?
-                    .label("chosen")
-                    .legend(|(px, py)| Circle::new((px, py), 5, RED.stroke_width(2)));
+                    .draw_series(std::iter::once(Circle::new(at, 7, RED.stroke_width(2))))
+                    .map_err(|e| e.to_string())?;
             }
-            // The colour scale, as text: plotters draws no colour bar.
-            root.draw_text(
-                &format!("dark {lo:.3} … yellow {hi:.3} (worst over the draws); grey: failed"),
-                &("sans-serif", 13).into_text_style(&root),
-                (70, 500),
+            main.draw_text(
+                "red ○ chosen point, white × base parameters, grey: a run failed",
+                &("sans-serif", 12).into_text_style(&main),
+                (70, 552),
             )
             .map_err(|e| e.to_string())?;
-            chart
-                .configure_series_labels()
-                .border_style(BLACK)
-                .background_style(WHITE.mix(0.8))
-                .draw()
+            // The colour bar.
+            let mut scale = ChartBuilder::on(&bar)
+                .margin_top(44)
+                .margin_bottom(92)
+                .margin_left(8)
+                .margin_right(52)
+                .build_cartesian_2d(0.0..1.0, lo..hi.max(lo + 1e-9))
                 .map_err(|e| e.to_string())?;
+            let steps = 64;
+            scale
+                .draw_series((0..steps).map(|i| {
+                    let (a, b) = (i as f64 / steps as f64, (i + 1) as f64 / steps as f64);
+                    let (va, vb) = (lo + a * (hi - lo), lo + b * (hi - lo));
+                    Rectangle::new([(0.0, va), (1.0, vb)], ramp((a + b) / 2.0).filled())
+                }))
+                .map_err(|e| e.to_string())?;
+            // Its labels, placed by hand beside the bar.
+            for i in 0..=4 {
+                let v = lo + (hi - lo) * i as f64 / 4.0;
+                let (px, py) = scale.backend_coord(&(1.0, v));
+                root.draw_text(
+                    &format!("{v:.3}"),
+                    &("sans-serif", 12).into_text_style(&root),
+                    (px + 4, py - 6),
+                )
+                .map_err(|e| e.to_string())?;
+            }
             root.present().map_err(|e| e.to_string())?;
         }
         Ok(svg)
@@ -1256,12 +1325,19 @@ mod tests {
         mark_pareto(&mut rows);
         let front: Vec<usize> = rows.iter().filter(|r| r.pareto).map(|r| r.index).collect();
         assert_eq!(front, vec![1, 2, 3, 4]);
-        assert_eq!(choose(&rows), Some(1));
+        assert_eq!(choose(&rows, &Limits::default()), Some(1));
+        // A pulse limit takes out the points that reach it.
+        rows[1].worst[2] = 2000.0;
+        let pulse = Limits {
+            max_peak_pw_us: 1950.0,
+            ..Limits::default()
+        };
+        assert_eq!(choose(&rows, &pulse), Some(3));
         // Nothing within the limits: the least overshoot.
         for r in rows.iter_mut() {
             r.worst[0] += 10.0;
         }
-        assert_eq!(choose(&rows), Some(3));
+        assert_eq!(choose(&rows, &Limits::default()), Some(3));
     }
 
     #[test]
@@ -1277,6 +1353,7 @@ mod tests {
             experiments: ExperimentSet::all(),
             base: ParamSet::default(),
             vehicle: Vehicle::default(),
+            limits: Limits::default(),
         };
         let mut rows = vec![row(0, fig(1.0, 0.2, 1500.0, 0.3))];
         rows[0].values = vec![12.5, 3.0];
@@ -1288,6 +1365,8 @@ mod tests {
         let text = chosen_params_toml(&sweep, &out).unwrap();
         let set = ParamSet::from_toml(&text).unwrap();
         assert_eq!(set.get("ATT_LQR_Q_ANG"), 12.5);
+        assert_eq!(round_significant(151.06056, 4), 151.1);
+        assert_eq!(round_significant(0.0105361, 4), 0.01054);
         assert_eq!(set.get("POS_LQR_Q_VEL"), 3.0);
         assert_eq!(set.get("ATT_LQR_R"), ParamSet::default().get("ATT_LQR_R"));
         let table: toml::Table = text.parse().unwrap();
@@ -1322,8 +1401,8 @@ every figure, pareto, chosen), runs.csv (one row per point and draw), tune.json 
 heat maps over the first two axes (overshoot.svg, rise.svg, hover_rms.svg, effort.svg; worst \
 case over the draws), pareto.svg, and chosen-params.toml: the chosen point's weights as a \
 parameter file for `gcs param load`. The choice: among Pareto points (worst pitch overshoot, \
-worst pitch rise, worst hover tilt RMS, worst peak motor pulse) with worst overshoot < 5 % and \
-worst hover tilt RMS < 0.5°, the fastest worst-case rise.\n\n\
+worst pitch rise, worst hover tilt RMS, worst peak motor pulse) within --max-overshoot, \
+--max-hover-rms and --max-pulse-us, the fastest worst-case rise.\n\n\
 Example (the README's map):\n  sim-bridge tune --axis ATT_LQR_Q_ANG=5:400 --axis ATT_LQR_Q_RATE=0.01:2 --grid 12 \
 --seeds 4 --experiments pitch,hover --hover-s 10 --out docs/tune"
 )]
@@ -1371,6 +1450,16 @@ pub struct TuneArgs {
     /// Worker threads; default: one per core.
     #[arg(long, value_name = "N")]
     pub jobs: Option<usize>,
+    /// The chosen point's worst pitch overshoot may not exceed this, %.
+    #[arg(long, default_value_t = 5.0, value_name = "PCT")]
+    pub max_overshoot: f64,
+    /// The chosen point's worst hover tilt RMS may not exceed this, deg.
+    #[arg(long, default_value_t = 0.5, value_name = "DEG")]
+    pub max_hover_rms: f64,
+    /// The chosen point's worst motor pulse in the pitch step may not exceed this, µs
+    /// (2000 is full throttle); default: no limit.
+    #[arg(long, value_name = "US")]
+    pub max_pulse_us: Option<f64>,
     /// Axes of the heat maps, by name; default: the first two.
     #[arg(long, value_name = "NAME")]
     pub x: Option<String>,
@@ -1438,6 +1527,18 @@ pub fn sweep_from_args(args: &TuneArgs) -> Result<Sweep, String> {
         None => Vehicle::default(),
         Some(p) => Vehicle::load(p).map_err(|e| e.to_string())?,
     };
+    let limit = |v: f64, flag: &str| {
+        if v.is_nan() || v < 0.0 {
+            Err(format!("{flag} must be a non-negative number, not {v}"))
+        } else {
+            Ok(v)
+        }
+    };
+    let limits = Limits {
+        max_overshoot_pct: limit(args.max_overshoot, "--max-overshoot")?,
+        max_hover_tilt_rms_deg: limit(args.max_hover_rms, "--max-hover-rms")?,
+        max_peak_pw_us: limit(args.max_pulse_us.unwrap_or(f64::INFINITY), "--max-pulse-us")?,
+    };
     let points = sample_points(&axes, sampling);
     let draws = draws(args.seeds, !args.no_uncertainty, &vehicle);
     Ok(Sweep {
@@ -1447,6 +1548,7 @@ pub fn sweep_from_args(args: &TuneArgs) -> Result<Sweep, String> {
         experiments,
         base,
         vehicle,
+        limits,
     })
 }
 

@@ -48,6 +48,7 @@ fn a_small_sweep_matches_direct_runs_of_the_same_experiments() {
         experiments: ExperimentSet::parse("pitch,hover", 2.0).unwrap(),
         base: ParamSet::default(),
         vehicle: vehicle.clone(),
+        limits: tune::Limits::default(),
     };
     let out = run_sweep(&sweep, || {});
     let dir = std::env::temp_dir().join(format!("quadpilot-tune-test-{}", std::process::id()));
