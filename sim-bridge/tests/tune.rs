@@ -169,7 +169,7 @@ fn the_fast_solve_changes_the_experiments_less_than_their_seed_noise() {
     use rayon::prelude::*;
     // Noise: the spread of each figure over three seeds with the exact re-solve. The fast
     // path flown with the same seeds must stay within 5 % of it of the exact figure, per
-    // seed (measured: at most 2 %, e.g. yaw tilt 1.0309° vs 1.0313°, spread 0.42°).
+    // seed (measured: at most 0.2 %, e.g. yaw tilt 1.0309° vs 1.0313°, spread 0.42°).
     let seeds = [1u64, 2, 3];
     let runs: Vec<(f64, u64, HashMap<&str, f64>)> = [0.0, 1.0]
         .into_par_iter()
