@@ -121,9 +121,10 @@ fn a_small_sweep_matches_direct_runs_of_the_same_experiments() {
     assert_eq!(chosen.len(), 1);
     let text = std::fs::read_to_string(dir.join("chosen-params.toml")).unwrap();
     let set = ParamSet::from_toml(&text).unwrap();
+    // Written to 4 significant digits (and held as f32 by the table).
     assert_eq!(
         set.get("ATT_LQR_Q_ANG") as f32,
-        field(&header, chosen[0], "ATT_LQR_Q_ANG") as f32
+        tune::round_significant(field(&header, chosen[0], "ATT_LQR_Q_ANG"), 4) as f32
     );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("tune.json")).unwrap()).unwrap();
