@@ -24,6 +24,7 @@ pub mod report;
 pub mod rigid_body;
 pub mod scenario;
 pub mod sensors;
+pub mod tune;
 pub mod wind;
 
 pub use motor::Motors;
