@@ -158,7 +158,7 @@ def test_pymavlink_signed_flies_and_unsigned_replayed_and_wrong_key_are_refused(
     again.close()
 
 
-def test_mavproxy_sets_the_key_over_a_secure_link_and_flies_signed(sitl):
+def test_mavproxy_signing_setup_over_a_secure_link_and_signing_key(sitl):
     d = Path(tempfile.mkdtemp(prefix="signing-mp-"))
     key_file = d / "signing.toml"
     sitl(speedup="1", extra=[f"--autopilot-arg=--signing-key={key_file}", "--autopilot-arg=--secure-link=gcs"])
@@ -170,57 +170,81 @@ def test_mavproxy_sets_the_key_over_a_secure_link_and_flies_signed(sitl):
     assert not key_file.exists()
     wait_armable(api)
 
-    state = tempfile.mkdtemp(prefix="mavproxy-")
-    out = open(Path(state) / "out.txt", "w")
-    proc = subprocess.Popen(
-        [str(VENV_BIN / "mavproxy.py"), "--master=udpin:0.0.0.0:14550", "--state-basedir", state,
-         "--target-system=1", "--target-component=1", "--source-system=255",
-         "--default-modules=cmdlong,param,mode,arm,misc,signing"],
-        stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, text=True, cwd=state,
-        env={**os.environ, "PYTHONUNBUFFERED": "1", "MAVLINK20": "1"})
-
-    def send(line):
-        proc.stdin.write(line + "\n")
-        proc.stdin.flush()
-
-    def output():
-        out.flush()
-        return (Path(state) / "out.txt").read_text()
-
-    def wait_for(pattern, timeout=20):
-        deadline = time.time() + timeout
-        while not re.search(pattern, output()):
-            assert time.time() < deadline, output()[-3000:]
-            time.sleep(0.2)
-
+    watch = None
+    first = MavProxy()
     try:
-        wait_for(r"Received \d+ parameters|online system 1", 30)
-        send(f"signing setup {PASSPHRASE}")
-        wait_for("Setup signing key")
+        first.wait_for(r"Received \d+ parameters|online system 1", 30)
+        first.send(f"signing setup {PASSPHRASE}")
+        first.wait_for("Setup signing key")
         deadline = time.time() + 10
         while not key_file.exists():
-            assert time.time() < deadline, output()[-3000:]
+            assert time.time() < deadline, first.output()[-3000:]
             time.sleep(0.2)
         assert stored(key_file)[0] == key_of(PASSPHRASE)
         assert stat.S_IMODE(os.stat(key_file).st_mode) == 0o600
-        # A second client with the key set locally (pymavlink) watches; the unsigned one
-        # now hears only refusals of its own frames.
+        # A second client with the key set locally (pymavlink) watches.
+        api.close()
         watch = client("udpin:0.0.0.0:14540", key_of(PASSPHRASE))
         hb = recv(watch, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1 and h._signed)
         assert not hb.base_mode & ARMED
-        send("arm throttle")
+        first.send("arm throttle")
         recv(watch, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and h.base_mode & ARMED)
-        send("disarm")
+        first.send("disarm")
         recv(watch, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and not h.base_mode & ARMED)
-        watch.close()
     finally:
-        proc.terminate()
+        first.stop()
+    # A fresh MAVProxy without the key cannot arm; after `signing key` (local only) it can.
+    second = MavProxy()
+    try:
+        second.wait_for(r"Detected vehicle 1:1|online system 1", 30)
+        second.send("arm throttle")
+        stays_disarmed(watch, 3)
+        second.send(f"signing key {PASSPHRASE}")
+        second.wait_for("Setup signing key")
+        second.send("arm throttle")
+        recv(watch, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and h.base_mode & ARMED)
+        second.send("disarm")
+        recv(watch, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and not h.base_mode & ARMED)
+    finally:
+        second.stop()
+        watch.close()
+
+
+class MavProxy:
+    """MAVProxy on the ground-station port, driven through its standard input."""
+
+    def __init__(self):
+        self.state = tempfile.mkdtemp(prefix="mavproxy-")
+        self.out = open(Path(self.state) / "out.txt", "w")
+        self.proc = subprocess.Popen(
+            [str(VENV_BIN / "mavproxy.py"), "--master=udpin:0.0.0.0:14550", "--state-basedir", self.state,
+             "--target-system=1", "--target-component=1", "--source-system=255",
+             "--default-modules=cmdlong,param,mode,arm,misc,signing"],
+            stdin=subprocess.PIPE, stdout=self.out, stderr=subprocess.STDOUT, text=True, cwd=self.state,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", "MAVLINK20": "1"})
+
+    def send(self, line):
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def output(self):
+        self.out.flush()
+        return (Path(self.state) / "out.txt").read_text()
+
+    def wait_for(self, pattern, timeout=20):
+        deadline = time.time() + timeout
+        while not re.search(pattern, self.output()):
+            assert time.time() < deadline, self.output()[-3000:]
+            time.sleep(0.2)
+
+    def stop(self):
+        self.proc.terminate()
         try:
-            proc.wait(timeout=5)
+            self.proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
-            proc.kill()
-        out.close()
-        api.close()
+            self.proc.kill()
+            self.proc.wait()
+        self.out.close()
 
 
 def test_signing_setup_cli_refuses_bad_input():
