@@ -474,7 +474,12 @@ struct Rx {
 struct LinkCtx {
     name: String,
     secure: bool,
+    /// When a refused SETUP_SIGNING was last told: a flood of them must not flood STATUSTEXT.
+    setup_refusal_told: Mutex<Option<Instant>>,
 }
+
+/// A refused SETUP_SIGNING is told at most this often per link (all are counted).
+const SETUP_REFUSAL_TEXT_PERIOD: Duration = Duration::from_secs(5);
 
 impl Rx {
     /// Admits one frame and passes it on; `false` once the control loop has gone.
@@ -501,10 +506,14 @@ impl Rx {
                 true
             }
             Admission::Refuse(Refusal::InsecureSetup) => {
-                let _ = self.notices.send(Notice {
-                    severity: 4,
-                    text: format!("SETUP_SIGNING refused: {} link not secure", link.name),
-                });
+                let mut told = link.setup_refusal_told.lock().expect("refusal time");
+                if told.is_none_or(|t| t.elapsed() >= SETUP_REFUSAL_TEXT_PERIOD) {
+                    *told = Some(Instant::now());
+                    let _ = self.notices.send(Notice {
+                        severity: 4,
+                        text: format!("SETUP_SIGNING refused: {} link not secure", link.name),
+                    });
+                }
                 true
             }
             Admission::Refuse(_) | Admission::Ignore => true,
@@ -555,6 +564,7 @@ pub fn start(specs: Vec<LinkSpec>, signing: SigningShared) -> anyhow::Result<Lin
                     let ctx = Arc::new(LinkCtx {
                         name: spec.name.clone(),
                         secure: spec.secure,
+                        setup_refusal_told: Mutex::new(None),
                     });
                     sinks.push(spawn_link(o, ctx, rx.clone(), rejected_count.clone()));
                 }
