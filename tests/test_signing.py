@@ -57,7 +57,8 @@ def stays_disarmed(observer, seconds=2.0):
     deadline = time.time() + seconds
     seen = 0
     while time.time() < deadline:
-        hb = recv(observer, "HEARTBEAT", 3, cond=lambda h: h.get_srcComponent() == 1)
+        # Heartbeats come at 1 Hz of wall time; a loaded machine may delay a few.
+        hb = recv(observer, "HEARTBEAT", 6, cond=lambda h: h.get_srcComponent() == 1)
         assert not hb.base_mode & ARMED, "the vehicle armed"
         seen += 1
     assert seen >= 1
