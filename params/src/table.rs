@@ -132,4 +132,8 @@ pub static TABLE: &[ParamDef] = &[
     int("PI_RT_PRIO", 80.0, 0.0, 98.0, "1", "SCHED_FIFO priority of the control thread (the watchdog gets one more); 0 keeps the normal scheduler."),
     int("LOOP_RATE_HZ", 0.0, 0.0, 2000.0, "Hz", "Control loop rate on the Pi; 0 picks 1000 Hz with the IMU on SPI and 400 Hz on I2C at 400 kHz."),
     real("LOOP_WDOG_T", 0.05, 0.005, 1.0, "s", "Watchdog: the motors are cut when the control loop has not ticked, or the motors have not taken a write, for this long."),
+    // Flight log (ULog, autopilot/src/log/); the folder is the --log-dir flag (default ./logs).
+    int("SDLOG_MODE", 0.0, -1.0, 1.0, "enum", "When the vehicle writes a ULog flight log (PX4 SDLOG_MODE): 0 from arming until disarming, one file per flight; 1 from boot until the autopilot stops; -1 never."),
+    real("SDLOG_RATE", 100.0, 0.0, 2000.0, "Hz", "Rate of the fast log topics (IMU, attitude, rates, setpoints, motors, loop timing); position, estimator, LQR and RC go at a quarter of it. 0 logs every control tick (for tuning: ~330 kB/s at 1 kHz)."),
+    int("SDLOG_MAX_MB", 1024.0, 1.0, 1048576.0, "MB", "Size limit of the log folder: the oldest logs are deleted to stay under it, and a log that alone reaches it stops with a warning."),
 ];

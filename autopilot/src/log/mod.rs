@@ -1,0 +1,10 @@
+//! The flight log: PX4 ULog files written on the vehicle. [`ulog`] encodes the messages
+//! (pure), [`ring`] is the preallocated buffer between the control thread and the writer,
+//! [`logger`] taps the flight loop each tick, and [`writer`] puts the bytes in files.
+
+pub mod logger;
+pub mod ring;
+pub mod ulog;
+pub mod writer;
+
+pub use logger::{FlightLogger, LogConfig, TextTap, TickInput};
