@@ -11,6 +11,7 @@ use super::{
 };
 use crate::flight::{Command, FlightCore};
 use crate::link::protocol::GeoOrigin;
+use crate::log::{FlightLogger, TickInput};
 use crate::types::{Actuators, Sensors};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -84,6 +85,8 @@ pub struct FlightLoop<I, R, L, M> {
     last_pw_us: [f64; 4],
     position: Box<dyn PositionSource>,
     last_range_m: Option<f64>,
+    /// The flight log's tap (crate::log): records every tick after the step.
+    log: Option<FlightLogger>,
 }
 
 impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M> {
@@ -114,7 +117,22 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             last_pw_us: [Actuators::OFF_US; 4],
             position: Box::new(NoPosition),
             last_range_m: None,
+            log: None,
         }
+    }
+
+    /// The flight logger (started once; its writer thread runs beside the loop).
+    pub fn set_logger(&mut self, logger: FlightLogger) {
+        self.log = Some(logger);
+    }
+
+    pub fn logger_mut(&mut self) -> Option<&mut FlightLogger> {
+        self.log.as_mut()
+    }
+
+    /// Ends the log and waits until its writer has put every byte on disk.
+    pub fn finish_log(&mut self) {
+        self.log = None;
     }
 
     /// A position source (boxed once at start-up; nothing allocates per tick).
@@ -205,15 +223,15 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             }
         }
 
-        let act = self.core.step(
-            &Sensors {
-                imu,
-                lidar_range_m,
-                position,
-                rc,
-            },
-            now_us,
-        );
+        let sensors = Sensors {
+            imu,
+            lidar_range_m,
+            position,
+            rc,
+        };
+        // The estimate before the step: the log's innovations compare measurements with it.
+        let prior = self.log.as_ref().map(|_| *self.core.telemetry());
+        let act = self.core.step(&sensors, now_us);
 
         let pw = if act.armed && !tripped {
             act.motor_pw_us
@@ -235,6 +253,18 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
                     return Err(e);
                 }
             }
+        }
+        if let (Some(log), Some(prior)) = (&mut self.log, &prior) {
+            log.record(
+                &self.core,
+                &TickInput {
+                    now_us,
+                    sensors: &sensors,
+                    prior,
+                    motor_pw_us: self.last_pw_us,
+                    health: self.health,
+                },
+            );
         }
         self.tick += 1;
         self.heartbeat.fetch_add(1, Ordering::Release);
@@ -283,10 +313,12 @@ where
         if work_us + wake.late_us > ticker.period_us() {
             fl.health.set(Health::OVERRUN);
         }
-        stats.record(
-            work_us.min(u64::from(u32::MAX)) as u32,
-            wake.late_us.min(u64::from(u32::MAX)) as u32,
-        );
+        let work_us = work_us.min(u64::from(u32::MAX)) as u32;
+        let late_us = wake.late_us.min(u64::from(u32::MAX)) as u32;
+        stats.record(work_us, late_us);
+        if let Some(log) = &mut fl.log {
+            log.record_loop_time(work_us, late_us);
+        }
     };
     fl.motors.off();
     result

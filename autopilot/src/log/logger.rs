@@ -103,6 +103,27 @@ impl TextTap {
     }
 }
 
+/// The logger's end of the STATUSTEXT queue.
+pub struct TextSource {
+    ring: Consumer,
+}
+
+/// The STATUSTEXT queue between the link's services and the logger (same thread; the
+/// queue keeps them apart so each owns its end).
+pub fn text_channel() -> (TextTap, TextSource) {
+    let (p, c) = ring::ring(TEXT_RING_BYTES);
+    (TextTap { ring: p }, TextSource { ring: c })
+}
+
+/// What the logger needs that the link side makes before the flight loop starts.
+pub struct LogSetup {
+    pub config: LogConfig,
+    pub text: TextSource,
+    /// Shared with log download (which must not erase the file being written).
+    pub shared: Arc<WriterShared>,
+    pub warn: Box<dyn Fn(&str) + Send>,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum State {
     Off,
@@ -152,14 +173,13 @@ pub struct FlightLogger {
     writer: Option<std::thread::JoinHandle<()>>,
     pub shared: Arc<WriterShared>,
     text: Consumer,
-    text_tap: Option<TextTap>,
     hardware: &'static str,
     state: State,
     /// SDLOG_MODE: -1 off, 0 from arming to disarming, 1 from boot.
     mode: i32,
     fast_period_us: u64,
     next_fast_us: u64,
-    next_slow_us: u64,
+    fast_records: u64,
     next_status_us: u64,
     /// Since when ticks have been lost to a full ring.
     dropout_since_us: Option<u64>,
@@ -179,32 +199,60 @@ pub struct FlightLogger {
 }
 
 impl FlightLogger {
-    /// Starts the writer thread; `warn` gets the writer's disk warnings (it runs on the
-    /// writer thread: send them as STATUSTEXT from there).
-    pub fn start(cfg: LogConfig, core: &FlightCore, warn: Box<dyn Fn(&str) + Send>) -> Self {
-        let (producer, consumer) = ring::ring(cfg.ring_bytes);
-        let (text_p, text_c) = ring::ring(TEXT_RING_BYTES);
+    /// Starts the writer thread. The setup's `warn` gets the writer's disk warnings (on
+    /// the writer thread: send them as STATUSTEXT from there).
+    pub fn start(setup: LogSetup, core: &FlightCore) -> Self {
+        let LogSetup {
+            config,
+            text,
+            shared,
+            warn,
+        } = setup;
+        let (producer, consumer) = ring::ring(config.ring_bytes);
         let (cmds, rx) = std::sync::mpsc::sync_channel(16);
-        let p = core.params();
-        let shared = Arc::new(WriterShared::new(max_bytes(p.get("SDLOG_MAX_MB"))));
-        let writer = Writer::new(cfg.dir.clone(), shared.clone(), warn);
+        shared.max_bytes.store(
+            max_bytes(core.params().get("SDLOG_MAX_MB")),
+            Ordering::Relaxed,
+        );
+        let writer = Writer::new(config.dir.clone(), shared.clone(), warn);
         let handle = std::thread::Builder::new()
             .name("log-writer".into())
             .spawn(move || writer.run(consumer, rx))
             .expect("spawn the log writer");
+        Self::with_parts(
+            producer,
+            cmds,
+            Some(handle),
+            shared,
+            text,
+            config.hardware,
+            core,
+        )
+    }
+
+    /// A logger on a given ring and command queue (tests drain them by hand).
+    fn with_parts(
+        producer: Producer,
+        cmds: SyncSender<WriterCmd>,
+        writer: Option<std::thread::JoinHandle<()>>,
+        shared: Arc<WriterShared>,
+        text: TextSource,
+        hardware: &'static str,
+        core: &FlightCore,
+    ) -> Self {
+        let p = core.params();
         FlightLogger {
             ring: producer,
             cmds,
-            writer: Some(handle),
+            writer,
             shared,
-            text: text_c,
-            text_tap: Some(TextTap { ring: text_p }),
-            hardware: cfg.hardware,
+            text: text.ring,
+            hardware,
             state: State::Off,
             mode: p.get("SDLOG_MODE") as i32,
             fast_period_us: fast_period_us(p.get("SDLOG_RATE")),
             next_fast_us: 0,
-            next_slow_us: 0,
+            fast_records: 0,
             next_status_us: 0,
             dropout_since_us: None,
             dropouts: 0,
@@ -221,11 +269,6 @@ impl FlightLogger {
             late_us_max: 0,
             timed_ticks: 0,
         }
-    }
-
-    /// The STATUSTEXT tap, for the link's services (once).
-    pub fn take_text_tap(&mut self) -> Option<TextTap> {
-        self.text_tap.take()
     }
 
     pub fn is_logging(&self) -> bool {
@@ -280,7 +323,7 @@ impl FlightLogger {
         }
         self.state = State::Logging;
         self.next_fast_us = now_us;
-        self.next_slow_us = now_us;
+        self.fast_records = 0;
         self.next_status_us = now_us;
         self.last_status = None;
         self.dropout_since_us = None;
@@ -430,7 +473,8 @@ impl FlightLogger {
         let mut buf = [0u8; TICK_BUF];
         let mut len = 0usize;
         let fast = now >= self.next_fast_us;
-        let slow = fast && now >= self.next_slow_us;
+        // Every SLOW_DIVIDER-th fast record, so SDLOG_RATE 0 divides the tick rate too.
+        let slow = fast && self.fast_records.is_multiple_of(SLOW_DIVIDER);
         let tel = core.telemetry();
         if fast {
             self.next_fast_us = self
@@ -439,8 +483,10 @@ impl FlightLogger {
                 + self.fast_period_us;
             len += self.fast_topics(&mut buf[len..], core, input);
         }
+        if fast {
+            self.fast_records += 1;
+        }
         if slow {
-            self.next_slow_us = now + self.fast_period_us * SLOW_DIVIDER - self.fast_period_us / 2;
             len += self.slow_topics(&mut buf[len..], core, input);
         }
         let status = (
@@ -732,3 +778,6 @@ fn kill_code(k: &crate::safety::KillReason) -> u8 {
         NonFinite => 7,
     }
 }
+
+#[cfg(test)]
+mod tests;

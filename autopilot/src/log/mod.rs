@@ -7,4 +7,5 @@ pub mod ring;
 pub mod ulog;
 pub mod writer;
 
-pub use logger::{FlightLogger, LogConfig, TextTap, TickInput};
+pub use logger::{text_channel, FlightLogger, LogConfig, LogSetup, TextSource, TextTap, TickInput};
+pub use writer::WriterShared;
