@@ -60,6 +60,9 @@ struct FlyArgs {
     /// GPIO pin map (`--hal pi`).
     #[arg(long, default_value = "params/pi-pins.toml", value_name = "FILE")]
     pins: PathBuf,
+    /// Flight logs (ULog) go here; SDLOG_MODE says when, SDLOG_MAX_MB how much.
+    #[arg(long, default_value = "logs", value_name = "DIR")]
+    log_dir: PathBuf,
 }
 
 /// The socket address in a rust-mavlink address (`udpin:`, `udpout:`, `tcpout:`...).
@@ -94,6 +97,7 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
             params_path: args.params.clone(),
             vehicle,
             connect_timeout: std::time::Duration::from_secs(3),
+            log_dir: args.log_dir.clone(),
         }),
         Hal::Pi => fly_pi(args, endpoints, vehicle),
     }
@@ -109,8 +113,9 @@ fn fly_pi(
     let mut opts = autopilot::hal::pi::PiOptions::from_cli(&args.params, &args.gcs);
     opts.pin_map = args.pins.clone();
     opts.vehicle = args.vehicle.clone();
-    let port = autopilot::link::port::MavlinkPort::start(endpoints, Some(args.params.clone()))?;
-    autopilot::hal::pi::run_with_link(opts, port)
+    let mut port = autopilot::link::port::MavlinkPort::start(endpoints, Some(args.params.clone()))?;
+    let log = autopilot::link::log_transfer::attach(&mut port, args.log_dir.clone(), "RPI3");
+    autopilot::hal::pi::run_with_link_and_log(opts, port, log)
 }
 
 #[derive(Subcommand, Debug)]

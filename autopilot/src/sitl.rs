@@ -32,6 +32,8 @@ pub struct SitlOptions {
     pub vehicle: params::Vehicle,
     /// Give up if the simulator does not accept within this long.
     pub connect_timeout: Duration,
+    /// The flight log folder (`--log-dir`).
+    pub log_dir: PathBuf,
 }
 
 /// How long a lockstep read polls before it blocks.
@@ -89,6 +91,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         eprintln!("autopilot: warning: {w}");
         port.warn(w);
     }
+    let log = crate::link::log_transfer::attach(&mut port, opts.log_dir.clone(), "SITL");
 
     let stream = connect(opts.sim, opts.connect_timeout)?;
     stream.set_nodelay(true)?;
@@ -125,6 +128,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     fl.set_position_source(Box::new(position));
     fl.set_watchdog_flag(ticker.watchdog_flag());
     fl.set_stall_duration(ticker.stalled_ms());
+    let logger = crate::log::FlightLogger::start(log, fl.core());
+    fl.set_logger(logger);
     let mut stats = LoopStats::new(1000);
     let closed = std::cell::Cell::new(false);
     let result = {
@@ -136,6 +141,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
             closed.get()
         })
     };
+    // The log's last bytes reach the disk before the process ends.
+    fl.finish_log();
     let mut text = [0u8; 50];
     eprintln!("autopilot: {}", stats.status_text(&mut text));
     match ticker.closed() {

@@ -71,6 +71,9 @@ struct Cli {
     /// Stop after this much simulated time, s.
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
+    /// Where the autopilot writes its flight logs (ULog); their paths are printed at the end.
+    #[arg(long, default_value = "logs", value_name = "DIR")]
+    log_dir: PathBuf,
 }
 
 /// Real ESCs stop when their signal stops; these do after this much wall time without an
@@ -111,16 +114,46 @@ fn parse_home(s: &str) -> Result<autopilot::link::protocol::GeoOrigin> {
     }
 }
 
-/// Kills the autopilot when the simulator exits, however it exits.
+/// Stops the autopilot when the simulator exits, however it exits.
 struct ChildGuard(Option<Child>);
+
+/// How long the autopilot may take to finish its log after the simulator socket closes.
+const CHILD_EXIT_WAIT: Duration = Duration::from_secs(3);
 
 impl Drop for ChildGuard {
     fn drop(&mut self) {
         if let Some(mut c) = self.0.take() {
+            // The socket is closed by now: the autopilot ends its log and exits by itself.
+            let t0 = Instant::now();
+            while t0.elapsed() < CHILD_EXIT_WAIT {
+                if let Ok(Some(_)) = c.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
             let _ = c.kill();
             let _ = c.wait();
         }
     }
+}
+
+/// The flight logs written since `since`, oldest first.
+fn new_logs(dir: &std::path::Path, since: std::time::SystemTime) -> Vec<PathBuf> {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "ulg"))
+        .filter(|e| {
+            e.metadata()
+                .and_then(|m| m.modified())
+                .is_ok_and(|t| t >= since)
+        })
+        .map(|e| e.path())
+        .collect();
+    v.sort();
+    v
 }
 
 fn write_msg(
@@ -203,9 +236,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let vehicle = params::Vehicle::default();
     ensure_calibrated_params(&cli.params, &vehicle, cli.seed)?;
 
+    let started = std::time::SystemTime::now();
     let listener = TcpListener::bind(("0.0.0.0", cli.port))
         .with_context(|| format!("cannot listen on TCP {}", cli.port))?;
-    let _child = if cli.no_autopilot {
+    let child_guard = if cli.no_autopilot {
         eprintln!("sim-bridge: waiting for an autopilot on TCP {}", cli.port);
         ChildGuard(None)
     } else {
@@ -218,6 +252,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             .arg("sim")
             .arg(format!("--sim=tcpout:127.0.0.1:{}", cli.port))
             .arg(format!("--params={}", cli.params.display()))
+            .arg(format!("--log-dir={}", cli.log_dir.display()))
             .args(&cli.autopilot_args)
             .spawn()
             .with_context(|| {
@@ -380,6 +415,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
     let wall = wall0.elapsed().as_secs_f64();
     let sim_s = sim.time_s();
+    // Closing the socket ends the autopilot, which finishes its log before it exits.
+    drop(reader);
+    drop(writer);
+    drop(child_guard);
+    for log in new_logs(&cli.log_dir, started) {
+        println!("flight log: {}", log.display());
+    }
     if esc_timeouts > 0 {
         eprintln!(
             "sim-bridge: {esc_timeouts} steps had no actuator answer within {} ms",

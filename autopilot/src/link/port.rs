@@ -38,6 +38,12 @@ impl MavlinkPort {
         })
     }
 
+    /// The link's send queue, for threads off the control loop (log download, disk
+    /// warnings: link/log_transfer.rs).
+    pub fn outbound(&self) -> tokio::sync::mpsc::Sender<udp::Outgoing> {
+        self.link.outbound.clone()
+    }
+
     pub fn warn(&mut self, text: &str) {
         self.services
             .statustext(MavSeverity::MAV_SEVERITY_WARNING, text, &mut self.out);

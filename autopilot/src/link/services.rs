@@ -107,6 +107,10 @@ pub struct Services {
     pub lidar_range_m: Option<f64>,
     /// The hardware layer's health, from the flight loop (SYS_STATUS health bits).
     pub hal_health: Option<crate::hal::Health>,
+    // --- log hooks (link/log_transfer.rs): STATUSTEXT into the flight log, and LOG_*
+    // requests forwarded to the log server thread.
+    pub log_text: Option<crate::log::TextTap>,
+    pub log_requests: Option<std::sync::mpsc::SyncSender<super::log_transfer::LogRequest>>,
 }
 
 impl Default for Services {
@@ -167,6 +171,8 @@ impl Services {
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
             hal_health: None,
+            log_text: None,
+            log_requests: None,
         }
     }
 
@@ -186,6 +192,9 @@ impl Services {
 
     /// STATUSTEXT, split into 50-character chunks as MAVLink 2 allows.
     pub fn statustext(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<MavMessage>) {
+        if let Some(tap) = &mut self.log_text {
+            tap.push(severity as u8, text); // log hook
+        }
         let bytes = text.as_bytes();
         let chunks = bytes.len().div_ceil(50).max(1);
         let id = if chunks > 1 {
@@ -249,6 +258,12 @@ impl Services {
         match msg {
             MavMessage::HEARTBEAT(hb) if hb.mavtype == MavType::MAV_TYPE_GCS => {
                 self.last_gcs_heartbeat_wall_us = Some(wall_us);
+            }
+            // log hook: the log protocol runs on its own thread (link/log_transfer.rs).
+            m if super::log_transfer::is_log_request(m) => {
+                if let Some(tx) = &self.log_requests {
+                    super::log_transfer::forward(tx, from, m);
+                }
             }
             MavMessage::COMMAND_LONG(c) if header_target_ok(c.target_system) => {
                 let p = [

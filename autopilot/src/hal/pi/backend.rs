@@ -100,7 +100,11 @@ fn open_imu(cfg: &PiConfig) -> Result<Box<dyn ImuSource + Send>> {
     })
 }
 
-pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> Result<()> {
+pub(super) fn run<K: LinkPort + Send + 'static>(
+    cfg: PiConfig,
+    mut link: K,
+    log: Option<crate::log::LogSetup>,
+) -> Result<()> {
     let gpio = open_gpio()?;
     // Motors first: the ESCs see 1 ms before anything else can fail, and from here every
     // way out passes the guard.
@@ -169,6 +173,10 @@ pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> R
                     (priority + 1).min(99),
                 );
                 fl.set_watchdog_flag(watchdog.tripped_flag());
+                if let Some(setup) = log {
+                    let logger = crate::log::FlightLogger::start(setup, fl.core());
+                    fl.set_logger(logger);
+                }
                 let mut timer = PeriodicTimer::new(loop_cfg.rate_hz);
                 let mut stats = LoopStats::new((1e6 / loop_cfg.rate_hz) as u32);
                 let result = run_loop(
@@ -179,6 +187,8 @@ pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> R
                     &failsafe::stop_requested,
                 );
                 drop(watchdog);
+                // The log's last bytes reach the disk before the process ends.
+                fl.finish_log();
                 let mut text = [0u8; 50];
                 eprintln!("autopilot: {}", stats.status_text(&mut text));
                 result.map_err(anyhow::Error::from)

@@ -175,26 +175,39 @@ pub fn prepare(opts: &PiOptions) -> Result<PiConfig> {
 pub fn run(opts: PiOptions) -> Result<()> {
     let cfg = prepare(&opts)?;
     eprintln!("autopilot: warning: no MAVLink link attached (ground station {}): the vehicle cannot be armed", cfg.gcs);
-    launch(cfg, NoLink)
+    launch(cfg, NoLink, None)
 }
 
 /// [`run`] with a ground link: `link` runs on the control thread, once before and once
 /// after every step, and must never block.
 pub fn run_with_link<K: LinkPort + Send + 'static>(opts: PiOptions, link: K) -> Result<()> {
-    launch(prepare(&opts)?, link)
+    launch(prepare(&opts)?, link, None)
 }
 
-fn launch<K: LinkPort + Send + 'static>(cfg: PiConfig, link: K) -> Result<()> {
+/// [`run_with_link`] with the flight log (`crate::link::log_transfer::attach`).
+pub fn run_with_link_and_log<K: LinkPort + Send + 'static>(
+    opts: PiOptions,
+    link: K,
+    log: crate::log::LogSetup,
+) -> Result<()> {
+    launch(prepare(&opts)?, link, Some(log))
+}
+
+fn launch<K: LinkPort + Send + 'static>(
+    cfg: PiConfig,
+    link: K,
+    log: Option<crate::log::LogSetup>,
+) -> Result<()> {
     for w in &cfg.warnings {
         eprintln!("autopilot: warning: {w}");
     }
     #[cfg(feature = "pi")]
     {
-        backend::run(cfg, link)
+        backend::run(cfg, link, log)
     }
     #[cfg(not(feature = "pi"))]
     {
-        let _ = (cfg, link);
+        let _ = (cfg, link, log);
         bail!("this autopilot was built without the Raspberry Pi backend: rebuild with `cargo build --release -p autopilot --features pi`")
     }
 }
