@@ -10,6 +10,7 @@ pub mod cli;
 pub mod fly;
 pub mod json;
 pub mod link;
+pub mod log_services;
 pub mod mission_files;
 pub mod services;
 pub mod session;

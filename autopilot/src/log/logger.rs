@@ -34,6 +34,9 @@ pub const TOPICS: &[(&str, &str)] = &[
     ("input_rc", "uint64_t timestamp;uint64_t timestamp_last_signal;uint32_t channel_count;bool rc_failsafe;bool rc_lost;uint16_t[18] values;"),
     ("vehicle_status", "uint64_t timestamp;uint64_t armed_time;uint8_t nav_state;uint8_t arming_state;bool failsafe;bool gcs_connection_lost;bool landed;uint8_t kill_reason;uint32_t hal_health_flags;"),
     ("logger_status", "uint64_t timestamp;float total_written_kb;uint32_t dropouts;uint32_t buffer_used_bytes;uint32_t buffer_size_bytes;"),
+    // The LQR's body-rate reference: the setpoint's heading rate, ψ̇ between two ticks of
+    // q_ref, in the body axes of q_ref (as FlightCore feeds it forward).
+    ("vehicle_rates_setpoint", "uint64_t timestamp;float roll;float pitch;float yaw;float[3] thrust_body;"),
 ];
 
 const SENSOR_COMBINED: u16 = 0;
@@ -51,6 +54,7 @@ const LQR_STATUS: u16 = 11;
 const INPUT_RC: u16 = 12;
 const VEHICLE_STATUS: u16 = 13;
 const LOGGER_STATUS: u16 = 14;
+const RATES_SETPOINT: u16 = 15;
 
 /// PX4's vehicle_status.nav_state for our modes (on the ground PX4 reports AUTO_LOITER).
 pub fn nav_state(mode: Mode) -> u8 {
@@ -556,6 +560,17 @@ impl FlightLogger {
             .f32s(&[qr.w as f32, qr.i as f32, qr.j as f32, qr.k as f32])
             .f32s(&[0.0, 0.0, (-tel.thrust_n / max_thrust_n) as f32]);
         e.end_msg(at);
+        let dt_s = now.saturating_sub(input.prior.time_us) as f64 * 1e-6;
+        let d_yaw = wrap_pi(yaw - input.prior.q_ref.euler_angles().2);
+        let yaw_rate = if dt_s > 0.0 { d_yaw / dt_s } else { 0.0 };
+        let rate_ref = tel.q_ref.inverse() * nalgebra::Vector3::new(0.0, 0.0, yaw_rate);
+        let at = e.begin(ulog::kind::DATA);
+        e.u16(RATES_SETPOINT).u64(now).f32s(&v3(&rate_ref)).f32s(&[
+            0.0,
+            0.0,
+            (-tel.thrust_n / max_thrust_n) as f32,
+        ]);
+        e.end_msg(at);
         let mut out = [0f32; 16];
         for (o, pw) in out.iter_mut().zip(input.motor_pw_us) {
             *o = pw as f32;
@@ -730,6 +745,11 @@ impl Drop for FlightLogger {
             let _ = h.join();
         }
     }
+}
+
+/// An angle in [-π, π), rad.
+fn wrap_pi(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 fn v3(v: &nalgebra::Vector3<f64>) -> [f32; 3] {
