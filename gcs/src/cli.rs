@@ -102,6 +102,17 @@ pub enum Cmd {
         #[arg(long, value_name = "S", default_value_t = 300.0)]
         timeout: f64,
     },
+    /// Flight logs on the vehicle (ULog): list, download, erase.
+    #[command(subcommand)]
+    Log(crate::log_cli::LogCmd),
+    /// SVG plots of a ULog file: attitude and rates vs setpoints, altitude and position,
+    /// motors, estimator innovations, loop timing.
+    Plot {
+        file: PathBuf,
+        /// Folder for the SVGs [default: LOG_plots beside the log].
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -241,7 +252,7 @@ pub struct Out {
 }
 
 impl Out {
-    fn ok(&self, human: impl AsRef<str>, json: Json) -> u8 {
+    pub(crate) fn ok(&self, human: impl AsRef<str>, json: Json) -> u8 {
         if self.json {
             println!("{json}");
         } else {
@@ -250,7 +261,7 @@ impl Out {
         exit::OK
     }
 
-    fn fail(&self, code: u8, human: impl AsRef<str>, mut json: Json) -> u8 {
+    pub(crate) fn fail(&self, code: u8, human: impl AsRef<str>, mut json: Json) -> u8 {
         eprintln!("gcs: {}", human.as_ref());
         if self.json {
             if let Json::Obj(fields) = &mut json {
@@ -262,7 +273,7 @@ impl Out {
         code
     }
 
-    fn service_error(&self, what: &str, e: &ServiceError) -> u8 {
+    pub(crate) fn service_error(&self, what: &str, e: &ServiceError) -> u8 {
         let code = match e {
             ServiceError::Timeout { .. } => exit::NO_ANSWER,
             _ => exit::REFUSED,
@@ -328,6 +339,12 @@ async fn connect(cli: &Cli, out: &Out, sitl: Option<&mut Sitl>) -> Result<(Sessi
 async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) -> u8 {
     // Checks that need no vehicle come first, so a bad file or value fails fast.
     match cmd {
+        Cmd::Plot { file, out: dir } => return crate::log_cli::plot(out, file, dir.as_deref()),
+        Cmd::Log(l) => {
+            if let Err(e) = l.check() {
+                return out.fail(exit::USAGE, e, Json::obj([("command", Json::from("log"))]));
+            }
+        }
         Cmd::Kill { yes: false } => {
             return out.fail(
                 exit::USAGE,
@@ -428,6 +445,8 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
         Cmd::Fly { file, timeout } => {
             fly(&mut s, out, target, file, *timeout, &mut interrupts).await
         }
+        Cmd::Log(l) => crate::log_cli::run(&mut s, out, target, l).await,
+        Cmd::Plot { .. } => unreachable!("plotted before connecting"),
     }
 }
 
