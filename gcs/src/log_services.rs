@@ -16,6 +16,8 @@ pub const LOG_GAP_WAIT_US: u64 = 300_000;
 pub const LOG_RETRIES: u32 = 10;
 /// Chunks asked for per gap request: a big gap is filled a piece at a time.
 pub const LOG_GAP_BATCH: u32 = 512;
+/// Gap requests sent per round (the vehicle queues up to 64).
+pub const LOG_GAP_RUNS: usize = 32;
 
 /// One log on the vehicle, as LOG_ENTRY gives it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -195,17 +197,26 @@ impl LogDownload {
         }))
     }
 
-    /// The first run of missing chunks, at most LOG_GAP_BATCH long: (offset, bytes).
-    fn first_gap(&self) -> Option<(u32, u32)> {
-        let first = self.have.iter().position(|h| !h)?;
-        let run = self.have[first..]
-            .iter()
-            .take(LOG_GAP_BATCH as usize)
-            .take_while(|h| !**h)
-            .count();
-        let ofs = first * CHUNK;
-        let len = (run * CHUNK).min(self.bytes.len() - ofs);
-        Some((ofs as u32, len as u32))
+    /// The first runs of missing chunks, each at most LOG_GAP_BATCH long: (offset, bytes).
+    fn gaps(&self, max_runs: usize) -> Vec<(u32, u32)> {
+        let mut runs = Vec::new();
+        let mut i = 0;
+        while i < self.have.len() && runs.len() < max_runs {
+            if self.have[i] {
+                i += 1;
+                continue;
+            }
+            let run = self.have[i..]
+                .iter()
+                .take(LOG_GAP_BATCH as usize)
+                .take_while(|h| !**h)
+                .count();
+            let ofs = i * CHUNK;
+            let len = (run * CHUNK).min(self.bytes.len() - ofs);
+            runs.push((ofs as u32, len as u32));
+            i += run;
+        }
+        runs
     }
 }
 
@@ -265,13 +276,16 @@ impl Service for LogDownload {
                 reason: None,
             }));
         }
-        let Some((ofs, len)) = self.first_gap() else {
+        let gaps = self.gaps(LOG_GAP_RUNS);
+        if gaps.is_empty() {
             return self.finish(out);
-        };
+        }
         self.idle_requests += 1;
-        self.gap_requests += 1;
+        self.gap_requests += gaps.len() as u32;
         self.last_rx_us = now_us;
-        out.push(self.request(ofs, len));
+        for (ofs, len) in gaps {
+            out.push(self.request(ofs, len));
+        }
         None
     }
 }

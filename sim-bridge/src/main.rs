@@ -74,7 +74,14 @@ struct Cli {
     /// Where the autopilot writes its flight logs (ULog); their paths are printed at the end.
     #[arg(long, default_value = "logs", value_name = "DIR")]
     log_dir: PathBuf,
+    /// Write the true state to this CSV every 10 ms of simulated time:
+    /// `t_us,qw,qx,qy,qz,n_m,e_m,d_m` (body→NED), to check a flight log against.
+    #[arg(long, value_name = "FILE")]
+    truth: Option<PathBuf>,
 }
+
+/// Simulated time between two rows of `--truth`, µs.
+const TRUTH_PERIOD_US: u64 = 10_000;
 
 /// Real ESCs stop when their signal stops; these do after this much wall time without an
 /// actuator answer, so a stalled autopilot's motors are off within 0.1 s.
@@ -237,6 +244,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
     ensure_calibrated_params(&cli.params, &vehicle, cli.seed)?;
 
     let started = std::time::SystemTime::now();
+    let mut truth_csv = match &cli.truth {
+        Some(p) => {
+            let f = std::fs::File::create(p)
+                .with_context(|| format!("cannot create {}", p.display()))?;
+            let mut w = std::io::BufWriter::new(f);
+            writeln!(w, "t_us,qw,qx,qy,qz,n_m,e_m,d_m")?;
+            Some(w)
+        }
+        None => None,
+    };
+    let mut next_truth_us = 0u64;
     let listener = TcpListener::bind(("0.0.0.0", cli.port))
         .with_context(|| format!("cannot listen on TCP {}", cli.port))?;
     let child_guard = if cli.no_autopilot {
@@ -385,6 +403,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
         sim.advance(step_s);
 
         let truth = sim.truth();
+        if let Some(w) = &mut truth_csv {
+            if sim.time_us() >= next_truth_us {
+                next_truth_us = sim.time_us() + TRUTH_PERIOD_US;
+                let (q, p) = (truth.attitude.quaternion(), truth.pos_ned_m);
+                writeln!(
+                    w,
+                    "{},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4}",
+                    sim.time_us(),
+                    q.w,
+                    q.i,
+                    q.j,
+                    q.k,
+                    p.x,
+                    p.y,
+                    p.z
+                )
+                .context("writing the truth file")?;
+            }
+        }
         if let Some(alt) = hold_alt {
             if hold_active.load(Ordering::Relaxed) {
                 hold_err = hold_err.max((-truth.pos_ned_m.z - alt).abs());
@@ -415,6 +452,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
     let wall = wall0.elapsed().as_secs_f64();
     let sim_s = sim.time_s();
+    if let Some(mut w) = truth_csv.take() {
+        w.flush().context("writing the truth file")?;
+    }
     // Closing the socket ends the autopilot, which finishes its log before it exits.
     drop(reader);
     drop(writer);

@@ -52,11 +52,16 @@ struct Transfer {
 /// A request forwarded from the control thread: sender (system, component) and message.
 pub type LogRequest = ((u8, u8), MavMessage);
 
+/// Ranged requests queued at most (a client that lost many pieces asks for several at
+/// once); beyond this a request is dropped and the client asks again.
+pub const MAX_QUEUED: usize = 64;
+
 #[derive(Debug, Default)]
 pub struct LogServer {
     entries: Vec<LogInfo>,
     listed: bool,
-    transfer: Option<Transfer>,
+    /// The request being served first, then the ranges asked for after it.
+    transfers: std::collections::VecDeque<Transfer>,
 }
 
 fn ours(target_system: u8) -> bool {
@@ -70,7 +75,7 @@ impl LogServer {
 
     /// Whether LOG_DATA is going out (the glue polls faster then).
     pub fn busy(&self) -> bool {
-        self.transfer.is_some()
+        !self.transfers.is_empty()
     }
 
     fn entry(&self, id: u16) -> LogInfo {
@@ -88,7 +93,7 @@ impl LogServer {
             MavMessage::LOG_REQUEST_LIST(r) if ours(r.target_system) => {
                 self.entries = store.list();
                 self.listed = true;
-                self.transfer = None;
+                self.transfers.clear();
                 let n = self.entries.len().min(u16::MAX as usize) as u16;
                 if n == 0 {
                     // PX4 and ArduPilot both answer an empty folder with one empty entry.
@@ -122,23 +127,29 @@ impl LogServer {
                 if r.id == 0 || r.id as usize > self.entries.len() {
                     // No such log: an empty LOG_DATA ends the client's wait at once.
                     out.push(log_data(r.id, r.ofs, &[]));
-                    self.transfer = None;
                     return;
                 }
                 let end = (r.count != TO_END).then(|| r.ofs.saturating_add(r.count));
-                self.transfer = Some(Transfer {
+                let t = Transfer {
                     id: r.id,
                     ofs: r.ofs,
                     end,
-                });
+                };
+                // "To the end" starts a download afresh; a range fills a gap after the rest.
+                if end.is_none() {
+                    self.transfers.clear();
+                }
+                if self.transfers.len() < MAX_QUEUED && !self.transfers.contains(&t) {
+                    self.transfers.push_back(t);
+                }
             }
             MavMessage::LOG_ERASE(r) if ours(r.target_system) => {
                 store.erase_all();
                 self.entries = store.list();
-                self.transfer = None;
+                self.transfers.clear();
             }
             MavMessage::LOG_REQUEST_END(r) if ours(r.target_system) => {
-                self.transfer = None;
+                self.transfers.clear();
             }
             _ => {}
         }
@@ -153,7 +164,7 @@ impl LogServer {
     ) -> usize {
         let mut sent = 0;
         while sent < budget {
-            let Some(t) = self.transfer.as_mut() else {
+            let Some(t) = self.transfers.front_mut() else {
                 break;
             };
             let want = match t.end {
@@ -161,8 +172,8 @@ impl LogServer {
                 None => CHUNK,
             };
             if want == 0 {
-                self.transfer = None;
-                break;
+                self.transfers.pop_front();
+                continue;
             }
             let mut buf = [0u8; CHUNK];
             let n = match store.read(t.id as usize - 1, t.ofs, &mut buf[..want]) {
@@ -175,7 +186,7 @@ impl LogServer {
             t.ofs += n as u32;
             // A short chunk, or the empty one after a file of whole chunks, is the end.
             if n < CHUNK {
-                self.transfer = None;
+                self.transfers.pop_front();
             }
         }
         sent
@@ -518,6 +529,25 @@ mod tests {
         s.handle(&request(2, 960, TO_END), &mut store, &mut out);
         s.poll(&mut store, 100, &mut out);
         assert_eq!(chunks(&out), vec![(2, 960, log[960..].to_vec())]);
+    }
+
+    #[test]
+    fn gap_requests_queue_and_a_new_download_clears_them() {
+        let log = bytes(2000);
+        let mut store = Mem(vec![log.clone()]);
+        let mut s = LogServer::new();
+        let mut out = Vec::new();
+        for ofs in [180, 900, 1800, 900] {
+            s.handle(&request(1, ofs, 90), &mut store, &mut out);
+        }
+        s.poll(&mut store, 100, &mut out);
+        let got: Vec<u32> = chunks(&out).iter().map(|c| c.1).collect();
+        assert_eq!(got, vec![180, 900, 1800], "each gap once, in order");
+        out.clear();
+        s.handle(&request(1, 90, 90), &mut store, &mut out);
+        s.handle(&request(1, 0, TO_END), &mut store, &mut out);
+        s.poll(&mut store, 1, &mut out);
+        assert_eq!(chunks(&out)[0].1, 0, "a whole download starts afresh");
     }
 
     #[test]

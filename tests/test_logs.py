@@ -1,0 +1,210 @@
+"""Flight logs (ULog) end to end: written by the autopilot in SITL, read by pyulog and
+checked against the simulator's truth, listed and downloaded byte-identical by MAVProxy,
+downloaded by `gcs log download` through a link that drops 20 % of datagrams, and a long
+flight at 1 kHz logged without a dropout."""
+
+import math
+import os
+import re
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from lossy_proxy import LossyProxy
+from mav import arm, connect, mavlink, recv, wait_armable
+from sitl import BIN, ROOT
+
+VENV_BIN = ROOT / ".venv" / "bin"
+TOPICS = ["sensor_combined", "vehicle_attitude", "vehicle_angular_velocity", "vehicle_attitude_setpoint",
+          "vehicle_rates_setpoint", "actuator_outputs", "vehicle_local_position",
+          "vehicle_local_position_setpoint", "estimator_innovations", "estimator_sensor_bias",
+          "input_rc", "vehicle_status", "control_wrench", "lqr_status", "loop_timing", "logger_status"]
+
+
+def fly_mission(tmp, mission, timeout=600):
+    """sim-bridge --mission at max speed in `tmp`; returns (log path, truth rows, stdout, wall s)."""
+    t0 = time.time()
+    out = subprocess.run([str(BIN / "sim-bridge"), "--mission", str(mission), "--speedup", "max",
+                          "--params", str(tmp / "params.toml"), "--truth", str(tmp / "truth.csv")],
+                         cwd=tmp, capture_output=True, text=True, timeout=timeout)
+    wall = time.time() - t0
+    assert out.returncode == 0, out.stdout + out.stderr
+    logs = re.findall(r"^flight log: (.+)$", out.stdout, re.M)
+    assert len(logs) == 1, out.stdout + out.stderr
+    rows = [list(map(float, line.split(","))) for line in (tmp / "truth.csv").read_text().splitlines()[1:]]
+    return tmp / logs[0], rows, out.stdout, wall
+
+
+def angle_deg(q1, q2):
+    dot = abs(sum(a * b for a, b in zip(q1, q2)))
+    return math.degrees(2 * math.acos(min(1.0, dot)))
+
+
+def test_pyulog_reads_a_sitl_flight_and_its_attitude_matches_the_truth(tmp_path):
+    from pyulog import ULog
+
+    log_path, truth, _, _ = fly_mission(tmp_path, ROOT / "missions" / "seed-hover.toml")
+    info = subprocess.run([str(VENV_BIN / "ulog_info"), str(log_path)], capture_output=True, text=True, timeout=60)
+    assert info.returncode == 0, info.stderr
+    for topic in TOPICS:
+        assert re.search(rf"^ {topic} \(0, \d+\)\s+\d+", info.stdout, re.M), (topic, info.stdout)
+    assert "No Dropouts" in info.stdout
+    assert "sys_name: quadpilot" in info.stdout
+
+    ulog = ULog(str(log_path))
+    assert ulog.dropouts == []
+    assert ulog.initial_parameters["SDLOG_MODE"] == 0
+    assert abs(ulog.initial_parameters["ATT_LQR_R"] - 0.1) < 1e-6
+    texts = [m.message for m in ulog.logged_messages]
+    assert any("Takeoff detected" in t for t in texts), texts
+    att = ulog.get_dataset("vehicle_attitude").data
+    t_log = att["timestamp"]
+    q_log = [att[f"q[{i}]"] for i in range(4)]
+    # Logged from arming to disarming, at the default 100 Hz.
+    duration_s = (t_log[-1] - t_log[0]) * 1e-6
+    assert 6.0 < duration_s < 15.0, duration_s
+    assert 95 < len(t_log) / duration_s < 105
+
+    # The truth every 10 ms against the logged estimate at the nearest time (≤ 5 ms off).
+    errors = []
+    j = 0
+    for row in truth:
+        t_us = row[0]
+        if t_us < t_log[0] or t_us > t_log[-1]:
+            continue
+        while j + 1 < len(t_log) and abs(t_log[j + 1] - t_us) <= abs(t_log[j] - t_us):
+            j += 1
+        assert abs(t_log[j] - t_us) <= 5_000
+        errors.append(angle_deg(row[1:5], [q_log[i][j] for i in range(4)]))
+    assert len(errors) > 500
+    rms = math.sqrt(sum(e * e for e in errors) / len(errors))
+    print(f"attitude error over {len(errors)} truth rows: rms {rms:.2f} deg, max {max(errors):.2f} deg")
+    # The estimator's SITL error (README, SITL section) is well under a degree in tilt and
+    # a few degrees in heading; the log must carry that estimate, not something else.
+    assert rms < 3.0 and max(errors) < 6.0, (rms, max(errors))
+
+
+def arm_and_disarm(api, seconds):
+    """One logging session (SDLOG_MODE 0: from arming to disarming)."""
+    wait_armable(api)
+    arm(api)
+    time.sleep(seconds)
+    api.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert recv(api, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1
+                and not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    time.sleep(0.5)
+
+
+GCS_PORT = 14671
+
+
+def test_mavproxy_and_gcs_download_the_log_byte_identical(sitl, tmp_path):
+    s = sitl(speedup="1")
+    api = connect("udpin:0.0.0.0:14540")
+    arm_and_disarm(api, 3.0)
+    logs = sorted((s.dir / "logs").glob("*.ulg"))
+    assert len(logs) == 1, s.log_text()
+    original = logs[0].read_bytes()
+    assert len(original) > 50_000
+
+    state = tempfile.mkdtemp(prefix="mavproxy-")
+    out = open(Path(state) / "out.txt", "w")
+    proc = subprocess.Popen(
+        [str(VENV_BIN / "mavproxy.py"), "--master=udpin:0.0.0.0:14550", "--state-basedir", state,
+         "--target-system=1", "--target-component=1", "--source-system=255", "--default-modules=log"],
+        stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, text=True, cwd=state,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def output():
+        out.flush()
+        return (Path(state) / "out.txt").read_text()
+
+    def send(line):
+        proc.stdin.write(line + "\n")
+        proc.stdin.flush()
+
+    try:
+        deadline = time.time() + 20
+        while "log list" not in output() or not re.search(r"Log 1 ", output()):
+            assert time.time() < deadline, output()[-3000:]
+            if "log list" not in output():
+                time.sleep(2)
+                send("log list")
+            time.sleep(0.3)
+        m = re.search(r"Log 1\s+numLogs 1\s+lastLog 1\s+size (\d+)", output())
+        assert m and int(m.group(1)) == len(original), output()[-2000:]
+        send("log download 1 mavproxy.ulg")
+        deadline = time.time() + 60
+        while "Finished downloading" not in output():
+            assert time.time() < deadline, output()[-3000:]
+            time.sleep(0.3)
+        got = (Path(state) / "mavproxy.ulg").read_bytes()
+        assert got == original, (len(got), len(original))
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        out.close()
+
+    # The gcs through a proxy that drops a fifth of the datagrams each way.
+    proxy = LossyProxy(GCS_PORT, drop=0.20, dup=0.0, reorder=0.0, seed=5)
+    try:
+        dest = tmp_path / "gcs.ulg"
+        r = subprocess.run([str(BIN / "gcs"), "--connect", f"udpin:127.0.0.1:{GCS_PORT}", "--json",
+                            "log", "download", "latest", "-o", str(dest)],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, (r.stdout, r.stderr)
+        assert dest.read_bytes() == original
+        assert '"gap_requests"' in r.stdout
+        down = proxy.loss_fraction("down")
+        assert 0.17 < down < 0.23, proxy.stats
+        print("gcs through 20 % loss:", r.stdout.strip(), proxy.stats)
+    finally:
+        proxy.close()
+
+    # Erase: the vehicle's only log goes; the list is then empty.
+    r = subprocess.run([str(BIN / "gcs"), "--json", "log", "erase"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    assert list((s.dir / "logs").glob("*.ulg")) == []
+    r = subprocess.run([str(BIN / "gcs"), "log", "list"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.startswith("0 log(s)"), r.stdout
+
+
+LONG_FLIGHT = """# Ten minutes of hold at 1 kHz: the logger must keep up on two cores.
+[[items]]
+kind = "takeoff"
+alt_m = 1.0
+
+[[items]]
+kind = "hold"
+duration_s = 600.0
+
+[[items]]
+kind = "land"
+"""
+
+
+@pytest.mark.skipif(os.environ.get("QUADPILOT_LONG") != "1",
+                    reason="a 10-minute simulated flight; run with QUADPILOT_LONG=1")
+def test_a_ten_minute_flight_at_1khz_logs_without_dropouts(tmp_path):
+    from pyulog import ULog
+
+    mission = tmp_path / "long.toml"
+    mission.write_text(LONG_FLIGHT)
+    (tmp_path / "params.toml").write_text("SDLOG_RATE = 0\n")
+    log_path, _, stdout, wall = fly_mission(tmp_path, mission, timeout=3600)
+    ulog = ULog(str(log_path), ["vehicle_attitude", "logger_status"])
+    assert ulog.dropouts == []
+    att = ulog.get_dataset("vehicle_attitude").data["timestamp"]
+    duration_s = (att[-1] - att[0]) * 1e-6
+    assert duration_s > 600
+    # Every tick logged: 1000 records per second of flight.
+    assert abs(len(att) / duration_s - 1000) < 1, len(att) / duration_s
+    size = log_path.stat().st_size
+    print(f"10-minute flight: wall {wall:.1f} s, log {size / 1e6:.1f} MB, "
+          f"{size / duration_s / 1e3:.0f} kB/s of flight; {stdout.strip()}")
