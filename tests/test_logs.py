@@ -87,11 +87,15 @@ def test_pyulog_reads_a_sitl_flight_and_its_attitude_matches_the_truth(tmp_path)
     assert rms < 3.0 and max(errors) < 6.0, (rms, max(errors))
 
 
-def arm_and_disarm(api, seconds):
-    """One logging session (SDLOG_MODE 0: from arming to disarming)."""
+def arm_and_disarm(api, log_dir, min_bytes):
+    """One logging session (SDLOG_MODE 0: from arming to disarming) of at least
+    `min_bytes` (a loaded machine runs the SITL slower than real time)."""
     wait_armable(api)
     arm(api)
-    time.sleep(seconds)
+    deadline = time.time() + 60
+    while sum(p.stat().st_size for p in log_dir.glob("*.ulg")) < min_bytes:
+        assert time.time() < deadline, list(log_dir.glob("*"))
+        time.sleep(0.2)
     api.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
     assert recv(api, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1
                 and not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
@@ -102,9 +106,10 @@ GCS_PORT = 14671
 
 
 def test_mavproxy_and_gcs_download_the_log_byte_identical(sitl, tmp_path):
-    s = sitl(speedup="1")
+    # Armed on the ground until the log is big enough: no preflight auto-disarm.
+    s = sitl(speedup="1", params_text="COM_DISARM_PRFLT = 0.0\n")
     api = connect("udpin:0.0.0.0:14540")
-    arm_and_disarm(api, 3.0)
+    arm_and_disarm(api, s.dir / "logs", 60_000)
     logs = sorted((s.dir / "logs").glob("*.ulg"))
     assert len(logs) == 1, s.log_text()
     original = logs[0].read_bytes()
@@ -152,7 +157,15 @@ def test_mavproxy_and_gcs_download_the_log_byte_identical(sitl, tmp_path):
         out.close()
 
     # The gcs through a proxy that drops a fifth of the datagrams each way.
-    proxy = LossyProxy(GCS_PORT, drop=0.20, dup=0.0, reorder=0.0, seed=5)
+    proxy = None
+    deadline = time.time() + 10
+    while proxy is None:
+        try:
+            proxy = LossyProxy(GCS_PORT, drop=0.20, dup=0.0, reorder=0.0, seed=5)
+        except OSError:
+            # MAVProxy's socket on 14550 may outlive its process by a moment.
+            assert time.time() < deadline, "port 14550 stays taken after MAVProxy exited"
+            time.sleep(0.2)
     try:
         dest = tmp_path / "gcs.ulg"
         r = subprocess.run([str(BIN / "gcs"), "--connect", f"udpin:127.0.0.1:{GCS_PORT}", "--json",
