@@ -134,6 +134,6 @@ pub static TABLE: &[ParamDef] = &[
     real("LOOP_WDOG_T", 0.05, 0.005, 1.0, "s", "Watchdog: the motors are cut when the control loop has not ticked, or the motors have not taken a write, for this long."),
     // Flight log (ULog, autopilot/src/log/); the folder is the --log-dir flag (default ./logs).
     int("SDLOG_MODE", 0.0, -1.0, 1.0, "enum", "When the vehicle writes a ULog flight log (PX4 SDLOG_MODE): 0 from arming until disarming, one file per flight; 1 from boot until the autopilot stops; -1 never."),
-    real("SDLOG_RATE", 100.0, 0.0, 2000.0, "Hz", "Rate of the fast log topics (IMU, attitude, rates, setpoints, motors, loop timing); position, estimator, LQR and RC go at a quarter of it. 0 logs every control tick (for tuning: ~330 kB/s at 1 kHz)."),
+    real("SDLOG_RATE", 100.0, 0.0, 2000.0, "Hz", "Rate of the fast log topics (IMU, attitude, rates, setpoints, motors, loop timing); position, estimator, LQR and RC go at a quarter of it. 0 logs every control tick (for tuning: ~460 kB/s at 1 kHz; ~47 kB/s at the default)."),
     int("SDLOG_MAX_MB", 1024.0, 1.0, 1048576.0, "MB", "Size limit of the log folder: the oldest logs are deleted to stay under it, and a log that alone reaches it stops with a warning."),
 ];

@@ -128,6 +128,14 @@ pub struct LogSetup {
     pub warn: Box<dyn Fn(&str) + Send>,
 }
 
+/// [`FlightLogger::detached`]: the logger and the ring's far end.
+#[doc(hidden)]
+pub struct Detached {
+    pub logger: FlightLogger,
+    pub ring: Consumer,
+    _cmds: std::sync::mpsc::Receiver<WriterCmd>,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum State {
     Off,
@@ -232,6 +240,20 @@ impl FlightLogger {
             config.hardware,
             core,
         )
+    }
+
+    /// A logger without a writer thread whose ring the caller drains (benchmarks).
+    #[doc(hidden)]
+    pub fn detached(core: &FlightCore, ring_bytes: usize) -> Detached {
+        let (producer, ring) = ring::ring(ring_bytes);
+        let (tx, cmds) = std::sync::mpsc::sync_channel(1 << 20);
+        let (_, text) = text_channel();
+        let shared = Arc::new(WriterShared::new(u64::MAX));
+        Detached {
+            logger: Self::with_parts(producer, tx, None, shared, text, "BENCH", core),
+            ring,
+            _cmds: cmds,
+        }
     }
 
     /// A logger on a given ring and command queue (tests drain them by hand).
