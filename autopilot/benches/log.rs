@@ -127,10 +127,17 @@ fn bench_record(c: &mut Criterion) {
             rig.record();
         }
         rig.drain();
-        assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), before, "{name} allocated");
+        assert_eq!(
+            ALLOCATIONS.load(Ordering::Relaxed),
+            before,
+            "{name} allocated"
+        );
         assert_eq!(rig.d.logger.dropouts, 0);
         let per_s = (rig.bytes - bytes0) as f64 / ((rig.t_us - t0) as f64 * 1e-6);
-        eprintln!("{name}: {:.0} bytes per second of flight at 1 kHz ticks", per_s);
+        eprintln!(
+            "{name}: {:.0} bytes per second of flight at 1 kHz ticks",
+            per_s
+        );
         c.bench_function(name, |b| {
             b.iter_custom(|iters| {
                 let mut total = Duration::ZERO;

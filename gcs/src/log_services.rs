@@ -249,7 +249,7 @@ impl Service for LogDownload {
         let ofs = d.ofs as usize;
         let n = d.count as usize;
         // Only whole chunks at chunk boundaries count: the map is per chunk.
-        if ofs % CHUNK == 0 && n > 0 && ofs + n <= self.bytes.len() {
+        if ofs.is_multiple_of(CHUNK) && n > 0 && ofs + n <= self.bytes.len() {
             let i = ofs / CHUNK;
             let expect = CHUNK.min(self.bytes.len() - ofs);
             if n == expect && !self.have[i] {
@@ -259,9 +259,10 @@ impl Service for LogDownload {
                 self.idle_requests = 0;
             }
         }
-        (self.received == self.have.len())
-            .then(|| ())
-            .and_then(|_| self.finish(out))
+        if self.received == self.have.len() {
+            return self.finish(out);
+        }
+        None
     }
 
     fn poll(&mut self, now_us: u64, out: &mut Vec<MavMessage>) -> Option<Self::Output> {
@@ -409,7 +410,7 @@ mod tests {
     fn a_download_finishes_through_20_percent_loss() {
         let mut store = Mem(vec![log(50_000)]);
         // Every fifth message either way is lost.
-        let lossy = |i: usize| i % 5 == 0;
+        let lossy = |i: usize| i.is_multiple_of(5);
         let (list, _) = run(&mut LogList::new(VEHICLE), &mut store, lossy);
         let entry = list.unwrap()[0];
         let mut dl = LogDownload::new(VEHICLE, entry);

@@ -128,7 +128,10 @@ fn key_value(p: &[u8]) -> Option<(String, String, &[u8])> {
     Some((ty.to_string(), name.to_string(), &p[1 + n..]))
 }
 
-fn layout(fields: &str) -> Result<(BTreeMap<String, (Ty, usize)>, usize), String> {
+/// Field name → (type, byte offset), and the record's size.
+type Layout = (BTreeMap<String, (Ty, usize)>, usize);
+
+fn layout(fields: &str) -> Result<Layout, String> {
     let mut map = BTreeMap::new();
     let mut off = 0;
     for f in fields.split(';').filter(|f| !f.is_empty()) {

@@ -92,9 +92,8 @@ fn euler_deg(t: &Topic, prefix: &str) -> [Vec<(f64, f64)>; 3] {
         .map(|i| t.series(&format!("{prefix}[{i}]")))
         .collect();
     let mut out: [Vec<(f64, f64)>; 3] = Default::default();
-    for k in 0..q[0].len() {
-        let (w, x, y, z) = (q[0][k].1, q[1][k].1, q[2][k].1, q[3][k].1);
-        let time = q[0][k].0;
+    for (k, &(time, w)) in q[0].iter().enumerate() {
+        let (x, y, z) = (q[1][k].1, q[2][k].1, q[3][k].1);
         let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
         let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
         let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));

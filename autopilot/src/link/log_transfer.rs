@@ -176,11 +176,10 @@ impl LogServer {
                 continue;
             }
             let mut buf = [0u8; CHUNK];
-            let n = match store.read(t.id as usize - 1, t.ofs, &mut buf[..want]) {
-                Ok(n) => n,
-                // A log deleted under the transfer ends it as if it ended here.
-                Err(_) => 0,
-            };
+            // A log deleted under the transfer ends it as if it ended here.
+            let n: usize = store
+                .read(t.id as usize - 1, t.ofs, &mut buf[..want])
+                .unwrap_or_default();
             out.push(log_data(t.id, t.ofs, &buf[..n]));
             sent += 1;
             t.ofs += n as u32;

@@ -369,7 +369,6 @@ mod tests {
         tx.send(WriterCmd::Open { at: 44 }).unwrap();
         push(b"second");
         drop(tx);
-        drop(push);
         t.join().unwrap();
         let logs = list_logs(&d);
         assert_eq!(logs.len(), 2);
