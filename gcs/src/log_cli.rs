@@ -291,3 +291,23 @@ pub fn plot(out: &Out, file: &Path, dir: Option<&Path>) -> u8 {
         Err(e) => fail(exit::REFUSED, e),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn download_ids_are_checked_before_connecting() {
+        let dl = |id: &str| {
+            LogCmd::Download {
+                id: id.into(),
+                output: None,
+            }
+            .check()
+        };
+        assert!(dl("1").is_ok() && dl("latest").is_ok());
+        for bad in ["0", "-1", "first", "70000"] {
+            assert!(dl(bad).unwrap_err().contains("gcs log list"), "{bad}");
+        }
+    }
+}

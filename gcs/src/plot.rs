@@ -298,3 +298,76 @@ pub fn default_dir(log: &Path) -> PathBuf {
         .map_or("log".into(), |s| s.to_string_lossy().into_owned());
     log.with_file_name(format!("{stem}_plots"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use autopilot::log::ulog;
+
+    /// A log with attitude (a 10° roll ramp) and its setpoint, as the vehicle writes them.
+    fn attitude_log() -> Vec<u8> {
+        let mut v = ulog::file_header(0).to_vec();
+        let mut b = [0u8; 512];
+        let mut put =
+            |r: Result<usize, ulog::TooLong>, b: &[u8]| v.extend_from_slice(&b[..r.unwrap()]);
+        put(ulog::flag_bits(&mut b), &b);
+        put(
+            ulog::format(&mut b, "vehicle_attitude:uint64_t timestamp;float[4] q;"),
+            &b,
+        );
+        put(
+            ulog::format(
+                &mut b,
+                "vehicle_attitude_setpoint:uint64_t timestamp;float[4] q_d;",
+            ),
+            &b,
+        );
+        put(ulog::add_logged(&mut b, 0, 0, "vehicle_attitude"), &b);
+        put(
+            ulog::add_logged(&mut b, 0, 1, "vehicle_attitude_setpoint"),
+            &b,
+        );
+        for i in 0..100u64 {
+            let half = (i as f64 * 0.1f64).to_radians() / 2.0;
+            for id in [0u16, 1] {
+                put(
+                    ulog::data(&mut b, id, |e| {
+                        e.u64(i * 10_000)
+                            .f32s(&[half.cos() as f32, half.sin() as f32, 0.0, 0.0]);
+                    }),
+                    &b,
+                );
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn attitude_plot_has_both_lines_in_degrees() {
+        let log = crate::log_ulog::parse(&attitude_log()).unwrap();
+        let roll = euler_deg(log.topic("vehicle_attitude").unwrap(), "q")[0].clone();
+        assert!((roll[99].1 - 9.9).abs() < 1e-3, "{:?}", roll[99]);
+        let dir = std::env::temp_dir().join(format!("gcs-plot-{}", std::process::id()));
+        let files = plot(&log, &dir).unwrap();
+        assert_eq!(
+            files,
+            vec![dir.join("attitude.svg")],
+            "only what the log has"
+        );
+        let svg = std::fs::read_to_string(&files[0]).unwrap();
+        assert!(svg.contains("roll estimate") && svg.contains("roll setpoint"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_log_without_plottable_topics_writes_nothing() {
+        let log = crate::log_ulog::parse(&ulog::file_header(0)).unwrap();
+        let dir = std::env::temp_dir().join(format!("gcs-plot-empty-{}", std::process::id()));
+        assert!(plot(&log, &dir).unwrap().is_empty());
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(
+            default_dir(Path::new("logs/a.ulg")),
+            Path::new("logs/a_plots")
+        );
+    }
+}
