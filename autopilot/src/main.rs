@@ -72,6 +72,9 @@ struct FlyArgs {
     /// GPIO pin map (`--hal pi`).
     #[arg(long, default_value = "params/pi-pins.toml", value_name = "FILE")]
     pins: PathBuf,
+    /// Flight logs (ULog) go here; SDLOG_MODE says when, SDLOG_MAX_MB how much.
+    #[arg(long, default_value = "logs", value_name = "DIR")]
+    log_dir: PathBuf,
 }
 
 /// The simulator link: a TCP lockstep stream, so only `tcpout:` makes sense.
@@ -130,6 +133,7 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
             params_path: args.params.clone(),
             vehicle,
             connect_timeout: std::time::Duration::from_secs(3),
+            log_dir: args.log_dir.clone(),
         }),
         Hal::Pi => fly_pi(args, links, vehicle),
     }
@@ -147,9 +151,10 @@ fn fly_pi(
     opts.vehicle = args.vehicle.clone();
     let signing = autopilot::link::transport::SigningShared::load(Some(args.signing_key.clone()))
         .map_err(anyhow::Error::msg)?;
-    let port =
+    let mut port =
         autopilot::link::port::MavlinkPort::start(links, signing, Some(args.params.clone()))?;
-    autopilot::hal::pi::run_with_link(opts, port)
+    let log = autopilot::link::log_transfer::attach(&mut port, args.log_dir.clone(), "RPI3");
+    autopilot::hal::pi::run_with_link_and_log(opts, port, log)
 }
 
 #[derive(Subcommand, Debug)]

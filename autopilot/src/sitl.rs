@@ -34,6 +34,8 @@ pub struct SitlOptions {
     pub vehicle: params::Vehicle,
     /// Give up if the simulator does not accept within this long.
     pub connect_timeout: Duration,
+    /// The flight log folder (`--log-dir`).
+    pub log_dir: PathBuf,
 }
 
 /// How long a lockstep read polls before it blocks.
@@ -92,6 +94,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         eprintln!("autopilot: warning: {w}");
         port.warn(w);
     }
+    let log = crate::link::log_transfer::attach(&mut port, opts.log_dir.clone(), "SITL");
 
     let stream = connect(opts.sim, opts.connect_timeout)?;
     stream.set_nodelay(true)?;
@@ -128,6 +131,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     fl.set_position_source(Box::new(position));
     fl.set_watchdog_flag(ticker.watchdog_flag());
     fl.set_stall_duration(ticker.stalled_ms());
+    let logger = crate::log::FlightLogger::start(log, fl.core());
+    fl.set_logger(logger);
     let mut stats = LoopStats::new(1000);
     let closed = std::cell::Cell::new(false);
     let result = {
@@ -139,6 +144,8 @@ pub fn run(opts: SitlOptions) -> Result<()> {
             closed.get()
         })
     };
+    // The log's last bytes reach the disk before the process ends.
+    fl.finish_log();
     let mut text = [0u8; 50];
     eprintln!("autopilot: {}", stats.status_text(&mut text));
     match ticker.closed() {

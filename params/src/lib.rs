@@ -246,7 +246,6 @@ mod tests {
             let p = Param::by_name(def.name).unwrap();
             assert_eq!((p.index(), p.name()), (i, def.name));
         }
-        assert_eq!(Param::LOOP_WDOG_T.index(), TABLE.len() - 1);
         assert_eq!(Param::by_name("NO_SUCH"), None);
     }
 

@@ -46,6 +46,10 @@ pub struct Services {
     pub lidar_range_m: Option<f64>,
     /// The hardware layer's health, from the flight loop (SYS_STATUS health bits).
     pub hal_health: Option<crate::hal::Health>,
+    /// STATUSTEXT into the flight log.
+    pub log_text: Option<crate::log::TextTap>,
+    /// LOG_* requests, forwarded to the log server thread (link/log_transfer.rs).
+    pub log_requests: Option<std::sync::mpsc::SyncSender<super::log_transfer::LogRequest>>,
 }
 
 impl Default for Services {
@@ -71,6 +75,8 @@ impl Services {
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
             hal_health: None,
+            log_text: None,
+            log_requests: None,
         }
     }
 
@@ -90,6 +96,9 @@ impl Services {
 
     /// STATUSTEXT, split into 50-character chunks as MAVLink 2 allows.
     pub fn statustext(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<MavMessage>) {
+        if let Some(tap) = &mut self.log_text {
+            tap.push(severity as u8, text);
+        }
         let bytes = text.as_bytes();
         let chunks = bytes.len().div_ceil(50).max(1);
         let id = if chunks > 1 {
@@ -129,6 +138,13 @@ impl Services {
         out: &mut Vec<MavMessage>,
     ) {
         let from = (header.system_id as u8, header.component_id);
+        // The log protocol runs on its own thread, so file reads never hold the loop.
+        if super::log_transfer::is_log_request(msg) {
+            if let Some(tx) = &self.log_requests {
+                super::log_transfer::forward(tx, from, msg);
+            }
+            return;
+        }
         let _ = self.handle_telemetry(msg, wall_us)
             || self.handle_command(core, msg, from, now_us, out)
             || self.handle_param(core, msg, out)
