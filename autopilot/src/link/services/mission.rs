@@ -9,10 +9,9 @@ use crate::link::raw::ItemProblem;
 use crate::mission::{Mission, MAX_ITEMS};
 use mavlink::dialects::common::*;
 
-/// Mission protocol timing (MAVLink mission service): a request unanswered this long is
-/// sent again, at most this many times.
-pub const MISSION_TIMEOUT_US: u64 = 1_500_000;
-pub const MISSION_RETRIES: u32 = 5;
+/// Mission protocol timing (MAVLink mission service), the same table the clients use: a
+/// request unanswered this long is sent again, at most this many times.
+pub use crate::link::protocol::timing::{MISSION_RETRIES, MISSION_TIMEOUT_US};
 
 #[derive(Clone, Debug)]
 struct Upload {

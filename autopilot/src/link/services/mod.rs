@@ -38,7 +38,7 @@ pub struct Services {
     param: param::State,
     mission: mission::State,
     home: Option<GeoOrigin>,
-    statustext_id: u16,
+    statustext: protocol::StatusTextWriter,
     effects: Effects,
     /// Motor pulses last output, µs (SERVO_OUTPUT_RAW).
     pub motor_pw_us: [f64; 4],
@@ -56,7 +56,7 @@ impl Default for Services {
 
 /// A message addressed to us, or broadcast.
 fn header_target_ok(target_system: u8) -> bool {
-    target_system == 0 || target_system == protocol::VEHICLE_SYSTEM_ID
+    protocol::for_vehicle(target_system)
 }
 
 impl Services {
@@ -66,7 +66,7 @@ impl Services {
             param: param::State::default(),
             mission: mission::State::default(),
             home: None,
-            statustext_id: 0,
+            statustext: protocol::StatusTextWriter::default(),
             effects: Effects::default(),
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
@@ -90,32 +90,7 @@ impl Services {
 
     /// STATUSTEXT, split into 50-character chunks as MAVLink 2 allows.
     pub fn statustext(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<MavMessage>) {
-        let bytes = text.as_bytes();
-        let chunks = bytes.len().div_ceil(50).max(1);
-        let id = if chunks > 1 {
-            self.statustext_id = self.statustext_id.wrapping_add(1).max(1);
-            self.statustext_id
-        } else {
-            0
-        };
-        for (i, chunk) in bytes.chunks(50).enumerate().take(chunks) {
-            let mut buf = [0u8; 50];
-            buf[..chunk.len()].copy_from_slice(chunk);
-            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-                severity,
-                text: buf.into(),
-                id,
-                chunk_seq: i as u8,
-            }));
-        }
-        if bytes.is_empty() {
-            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-                severity,
-                text: [0u8; 50].into(),
-                id: 0,
-                chunk_seq: 0,
-            }));
-        }
+        self.statustext.write(severity, text, out);
     }
 
     /// Handles one inbound message: each microservice takes the messages that are its own.

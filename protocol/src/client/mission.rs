@@ -71,7 +71,7 @@ pub struct MissionUpload {
 }
 
 impl MissionUpload {
-    /// Items as `autopilot::link::protocol::mission_to_items` makes them.
+    /// Items as `crate::mission_to_items` makes them.
     pub fn new(target: Target, mut items: Vec<MISSION_ITEM_INT_DATA>) -> Self {
         for (i, it) in items.iter_mut().enumerate() {
             it.seq = i as u16;
@@ -416,8 +416,8 @@ impl Service for MissionClear {
 mod tests {
     use super::super::testing::*;
     use super::*;
-    use autopilot::link::protocol::mission_to_items;
-    use autopilot::mission::file::parse;
+    use crate::mission_to_items;
+    use crate::mission::file::parse;
 
     fn seed_items() -> Vec<MISSION_ITEM_INT_DATA> {
         let m = parse(include_str!("../../../missions/seed-hover.toml"), "seed").unwrap();

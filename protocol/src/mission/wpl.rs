@@ -9,7 +9,7 @@
 
 use super::file::MissionFileError;
 use super::formats::{error_at, f32_value, file_xy, item_from_numbers, Place, WireMission};
-use crate::link::protocol::GeoOrigin;
+use crate::GeoOrigin;
 use mavlink::dialects::common::MISSION_ITEM_INT_DATA;
 
 const HEADER: &str = "QGC WPL 110";

@@ -10,7 +10,7 @@ use super::file::MissionFileError;
 use super::formats::{
     error_at, f32_value, file_xy, is_global, item_from_numbers, Place, WireMission,
 };
-use crate::link::protocol::GeoOrigin;
+use crate::GeoOrigin;
 use mavlink::dialects::common::MISSION_ITEM_INT_DATA;
 use serde_json::{json, Map, Value};
 

@@ -9,7 +9,8 @@
 
 use super::file::MissionFileError;
 use super::{Mission, MissionError};
-use crate::link::protocol::{self, GeoOrigin};
+use crate as protocol;
+use crate::GeoOrigin;
 use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionType, MISSION_ITEM_INT_DATA};
 use num_traits::FromPrimitive;
 

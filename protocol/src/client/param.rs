@@ -1,13 +1,13 @@
 //! The parameter protocol, client side: download the whole table (PARAM_REQUEST_LIST, then
 //! PARAM_REQUEST_READ for the indices missing once the stream stops), read one by name, and
 //! set one (PARAM_SET, confirmed by the PARAM_VALUE the vehicle answers with). Values use
-//! PX4's bytewise encoding (`autopilot::link::protocol::{encode_param, decode_param}`).
+//! PX4's bytewise encoding (`crate::{encode_param, decode_param}`).
 
 use super::{
     is_reason, Service, ServiceError, Target, PARAM_GAP_BATCH, PARAM_GAP_ROUNDS, PARAM_GAP_WAIT_US,
     PARAM_RETRIES, PARAM_TIMEOUT_US,
 };
-use autopilot::link::protocol::{decode_param, encode_param, param_id, param_name, param_type};
+use crate::{decode_param, encode_param, param_id, param_name, param_type};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use params::ParamKind;

@@ -6,7 +6,7 @@ use super::{
     for_us, Service, ServiceError, Target, COMMAND_IN_PROGRESS_TIMEOUT_US, COMMAND_RETRIES,
     COMMAND_TIMEOUT_US,
 };
-use autopilot::link::protocol::FORCE_ARM_DISARM;
+use crate::FORCE_ARM_DISARM;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA};
 use mavlink::MavHeader;
 

@@ -1,0 +1,30 @@
+//! The MAVLink conventions the vehicle (`autopilot`) and its clients (`gcs`, `sim-bridge`)
+//! share, in one place so that the two ends cannot drift apart: identity and target checks,
+//! PX4 mode encoding, parameter encoding, missions (items, checks, file formats and
+//! MISSION_ITEM_INT conversion), the microservices' timeouts and retries, STATUSTEXT
+//! chunking, refusal codes and event ids, the ground station's heartbeat, and the client
+//! microservices as pure state machines ([`client`]).
+//!
+//! Pure: no sockets, no clocks, no flight code. A client needs nothing of the flight stack.
+
+pub mod client;
+pub mod codes;
+pub mod geo;
+pub mod heartbeat;
+pub mod ids;
+pub mod mission;
+pub mod mode;
+pub mod param;
+pub mod statustext;
+pub mod timing;
+
+pub use codes::{EventId, EventWriter, KillCause, RefusalReason};
+pub use geo::GeoOrigin;
+pub use heartbeat::gcs_heartbeat;
+pub use ids::*;
+pub use mission::items::{
+    item_from_mavlink, items_to_mission, mission_to_items, ItemRefusal, UNSUPPORTED_COMMAND,
+};
+pub use mode::{mode_name, mode_request, px4, ModeRequest};
+pub use param::{decode_param, encode_param, param_id, param_name, param_type};
+pub use statustext::{StatusTextJoiner, StatusTextWriter};

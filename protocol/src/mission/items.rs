@@ -1,0 +1,411 @@
+//! Mission items to and from MISSION_ITEM_INT, and why an uploaded item is refused.
+
+use super::{HoldAt, Mission, MissionError, MissionItem};
+use crate::geo::GeoOrigin;
+use crate::ids::{VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID};
+use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionResult, MavMissionType, MISSION_ITEM_INT_DATA};
+use nalgebra::Vector3;
+
+fn item(seq: u16, command: MavCmd, frame: MavFrame) -> MISSION_ITEM_INT_DATA {
+    MISSION_ITEM_INT_DATA {
+        seq,
+        command,
+        frame,
+        target_system: VEHICLE_SYSTEM_ID,
+        target_component: VEHICLE_COMPONENT_ID,
+        autocontinue: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ..MISSION_ITEM_INT_DATA::DEFAULT
+    }
+}
+
+/// A mission as MISSION_ITEM_INT, in MAV_FRAME_LOCAL_NED (x, y in 1e-4 m).
+pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
+    mission
+        .items()
+        .iter()
+        .enumerate()
+        .map(|(i, it)| {
+            let seq = i as u16;
+            let local = MavFrame::MAV_FRAME_LOCAL_NED;
+            match *it {
+                MissionItem::Takeoff { alt_m } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_TAKEOFF, local);
+                    m.param4 = f32::NAN;
+                    m.z = -alt_m as f32;
+                    m
+                }
+                MissionItem::Hold { duration_s, at } => {
+                    let frame = if at.is_some() {
+                        local
+                    } else {
+                        MavFrame::MAV_FRAME_MISSION
+                    };
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_LOITER_TIME, frame);
+                    m.param1 = duration_s as f32;
+                    if let Some(at) = at {
+                        // x = y = 0 is "here" (see `item_from_mavlink`).
+                        if let Some(ne) = at.ne_m {
+                            m.x = (ne.x * 1e4).round() as i32;
+                            m.y = (ne.y * 1e4).round() as i32;
+                        }
+                        m.z = at.down_m as f32;
+                    }
+                    m
+                }
+                // LOCAL_NED has no "above home": such heights go as from the origin.
+                MissionItem::Waypoint {
+                    ned_m,
+                    yaw_rad,
+                    hold_s,
+                    acceptance_m,
+                    ..
+                } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_WAYPOINT, local);
+                    m.param1 = hold_s as f32;
+                    m.param2 = acceptance_m.unwrap_or(0.0) as f32;
+                    m.param4 = yaw_rad.map_or(f32::NAN, |y| y.to_degrees() as f32);
+                    m.x = (ned_m.x * 1e4).round() as i32;
+                    m.y = (ned_m.y * 1e4).round() as i32;
+                    m.z = ned_m.z as f32;
+                    m
+                }
+                MissionItem::Land => {
+                    item(seq, MavCmd::MAV_CMD_NAV_LAND, MavFrame::MAV_FRAME_MISSION)
+                }
+                MissionItem::LandAt { ne_m: None } => item(
+                    seq,
+                    MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                    MavFrame::MAV_FRAME_MISSION,
+                ),
+                MissionItem::LandAt { ne_m: Some(ne) } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_LAND, local);
+                    m.param4 = f32::NAN;
+                    m.x = (ne.x * 1e4).round() as i32;
+                    m.y = (ne.y * 1e4).round() as i32;
+                    m
+                }
+            }
+        })
+        .collect()
+}
+
+/// The refusal of a command the vehicle does not fly in missions.
+pub const UNSUPPORTED_COMMAND: &str = "command not supported in missions";
+
+/// Why an uploaded item cannot be flown, as the MISSION_ACK type to answer with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ItemRefusal {
+    pub seq: u16,
+    pub result: MavMissionResult,
+    pub why: std::borrow::Cow<'static, str>,
+}
+
+/// Position of an item's x, y, z in local NED, for the frames the vehicle flies.
+fn item_position(
+    m: &MISSION_ITEM_INT_DATA,
+    home: Option<&GeoOrigin>,
+) -> Result<Vector3<f64>, ItemRefusal> {
+    let refuse = |result, why: &'static str| ItemRefusal {
+        seq: m.seq,
+        result,
+        why: why.into(),
+    };
+    #[allow(deprecated)]
+    match m.frame {
+        MavFrame::MAV_FRAME_LOCAL_NED => Ok(Vector3::new(
+            m.x as f64 * 1e-4,
+            m.y as f64 * 1e-4,
+            m.z as f64,
+        )),
+        MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
+            let home = home.ok_or(refuse(
+                MavMissionResult::MAV_MISSION_DENIED,
+                "global frame but home is not known yet",
+            ))?;
+            Ok(home.to_ned(m.x as f64 * 1e-7, m.y as f64 * 1e-7, m.z as f64))
+        }
+        _ => Err(refuse(
+            MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+            "frame not supported (use LOCAL_NED or GLOBAL_RELATIVE_ALT)",
+        )),
+    }
+}
+
+/// Global frames give altitudes above home (the take-off point), local NED from its origin.
+fn z_from_home(frame: MavFrame) -> bool {
+    frame != MavFrame::MAV_FRAME_LOCAL_NED
+}
+
+/// Where a NAV_LOITER_TIME item holds. x = y = 0 means over the point where the item
+/// starts (MAVLink's "0 = here"), at altitude z; x = y = z = 0 and `MAV_FRAME_MISSION`
+/// mean in place.
+fn loiter_at(
+    m: &MISSION_ITEM_INT_DATA,
+    home: Option<&GeoOrigin>,
+) -> Result<Option<HoldAt>, ItemRefusal> {
+    if m.frame == MavFrame::MAV_FRAME_MISSION || (m.x == 0 && m.y == 0 && m.z == 0.0) {
+        return Ok(None);
+    }
+    if m.x == 0 && m.y == 0 {
+        // Only the altitude: checks the frame, and needs no home.
+        let down_m = item_position(m, Some(&GeoOrigin::ZERO))?.z;
+        return Ok(Some(HoldAt {
+            ne_m: None,
+            down_m,
+            z_from_home: z_from_home(m.frame),
+        }));
+    }
+    let p = item_position(m, home)?;
+    Ok(Some(HoldAt {
+        ne_m: Some(p.xy()),
+        down_m: p.z,
+        z_from_home: z_from_home(m.frame),
+    }))
+}
+
+/// One uploaded MISSION_ITEM_INT as a mission item. Take-off and land items ignore their
+/// horizontal position (they act where the vehicle is); `MAV_FRAME_MISSION` is accepted
+/// for them and for loiter-time items, which otherwise fly to their location first.
+pub fn item_from_mavlink(
+    m: &MISSION_ITEM_INT_DATA,
+    home: Option<&GeoOrigin>,
+) -> Result<MissionItem, ItemRefusal> {
+    let refuse = |result, why: &'static str| ItemRefusal {
+        seq: m.seq,
+        result,
+        why: why.into(),
+    };
+    let positional = m.frame != MavFrame::MAV_FRAME_MISSION;
+    match m.command {
+        MavCmd::MAV_CMD_NAV_TAKEOFF => {
+            let alt = if positional {
+                -item_position(m, home)?.z
+            } else {
+                m.z as f64
+            };
+            if !(alt.is_finite() && alt > 0.0) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM7,
+                    "take-off altitude must be above 0",
+                ));
+            }
+            Ok(MissionItem::Takeoff { alt_m: alt })
+        }
+        MavCmd::MAV_CMD_NAV_WAYPOINT => {
+            if !positional {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+                    "a waypoint needs a position frame",
+                ));
+            }
+            let ned_m = item_position(m, home)?;
+            let hold_s = if m.param1.is_finite() {
+                m.param1.max(0.0) as f64
+            } else {
+                0.0
+            };
+            let acceptance_m = (m.param2.is_finite() && m.param2 > 0.0).then_some(m.param2 as f64);
+            let yaw_rad = m.param4.is_finite().then(|| (m.param4 as f64).to_radians());
+            Ok(MissionItem::Waypoint {
+                ned_m,
+                z_from_home: z_from_home(m.frame),
+                yaw_rad,
+                hold_s,
+                acceptance_m,
+            })
+        }
+        MavCmd::MAV_CMD_NAV_LOITER_TIME => {
+            if !(m.param1.is_finite() && m.param1 >= 0.0) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                    "loiter time must be 0 s or more",
+                ));
+            }
+            Ok(MissionItem::Hold {
+                duration_s: m.param1 as f64,
+                at: loiter_at(m, home)?,
+            })
+        }
+        // A location (x, y not 0 = "here") is flown to before the descent.
+        MavCmd::MAV_CMD_NAV_LAND if positional && (m.x != 0 || m.y != 0) => {
+            Ok(MissionItem::LandAt {
+                ne_m: Some(item_position(m, home)?.xy()),
+            })
+        }
+        MavCmd::MAV_CMD_NAV_LAND => Ok(MissionItem::Land),
+        MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => Ok(MissionItem::LandAt { ne_m: None }),
+        _ => Err(refuse(
+            MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            UNSUPPORTED_COMMAND,
+        )),
+    }
+}
+
+/// A whole uploaded list as a checked mission; the first refusal wins.
+pub fn items_to_mission(
+    items: &[MISSION_ITEM_INT_DATA],
+    home: Option<&GeoOrigin>,
+) -> Result<Mission, ItemRefusal> {
+    let parsed = items
+        .iter()
+        .map(|m| item_from_mavlink(m, home))
+        .collect::<Result<Vec<_>, _>>()?;
+    Mission::new(parsed).map_err(|e| {
+        let seq = match e {
+            MissionError::BadItem { index, .. } => index as u16,
+            _ => 0,
+        };
+        let result = match e {
+            MissionError::TooLong { .. } => MavMissionResult::MAV_MISSION_NO_SPACE,
+            _ => MavMissionResult::MAV_MISSION_INVALID,
+        };
+        let why = match e {
+            MissionError::BadItem { why, .. } => why,
+            other => other.to_string(),
+        };
+        ItemRefusal {
+            seq,
+            result,
+            why: why.into(),
+        }
+    })
+}
+
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mission_round_trips_through_mavlink() {
+        let m = Mission::new(vec![
+            MissionItem::Takeoff { alt_m: 0.4 },
+            MissionItem::Hold {
+                duration_s: 2.0,
+                at: None,
+            },
+            MissionItem::Waypoint {
+                ned_m: Vector3::new(1.0, -2.0, -1.5),
+                z_from_home: false,
+                yaw_rad: Some(0.5),
+                hold_s: 1.0,
+                acceptance_m: Some(0.2),
+            },
+            MissionItem::Land,
+        ])
+        .unwrap();
+        let items = mission_to_items(&m);
+        let back = items_to_mission(&items, None).unwrap();
+        let MissionItem::Waypoint { ned_m, yaw_rad, .. } = back.items()[2] else {
+            panic!()
+        };
+        assert!((ned_m - Vector3::new(1.0, -2.0, -1.5)).norm() < 1e-6);
+        assert!((yaw_rad.unwrap() - 0.5).abs() < 1e-6);
+        assert_eq!(
+            back.items()[0],
+            MissionItem::Takeoff {
+                alt_m: 0.4000000059604645
+            }
+        );
+    }
+
+    #[test]
+    fn global_items_need_home_and_convert() {
+        let home = GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        };
+        let mut wp = item(
+            0,
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        );
+        let (lat, lon, _) = home.to_global(&Vector3::new(10.0, 5.0, 0.0));
+        wp.x = (lat * 1e7).round() as i32;
+        wp.y = (lon * 1e7).round() as i32;
+        wp.z = 3.0;
+        assert_eq!(
+            item_from_mavlink(&wp, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_DENIED
+        );
+        let MissionItem::Waypoint { ned_m, .. } = item_from_mavlink(&wp, Some(&home)).unwrap()
+        else {
+            panic!()
+        };
+        assert!(
+            (ned_m - Vector3::new(10.0, 5.0, -3.0)).norm() < 0.02,
+            "{ned_m}"
+        );
+    }
+
+    #[test]
+    fn land_with_a_location_and_rtl_convert() {
+        let home = GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        };
+        let mut land = item(
+            0,
+            MavCmd::MAV_CMD_NAV_LAND,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        );
+        let (lat, lon, _) = home.to_global(&Vector3::new(-3.0, 4.0, 0.0));
+        (land.x, land.y) = ((lat * 1e7).round() as i32, (lon * 1e7).round() as i32);
+        let MissionItem::LandAt { ne_m: Some(ne) } = item_from_mavlink(&land, Some(&home)).unwrap()
+        else {
+            panic!()
+        };
+        assert!(
+            (ne - nalgebra::Vector2::new(-3.0, 4.0)).norm() < 0.02,
+            "{ne}"
+        );
+        (land.x, land.y) = (0, 0);
+        assert_eq!(item_from_mavlink(&land, Some(&home)), Ok(MissionItem::Land));
+        let rtl = item(
+            1,
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            MavFrame::MAV_FRAME_MISSION,
+        );
+        assert_eq!(
+            item_from_mavlink(&rtl, None),
+            Ok(MissionItem::LandAt { ne_m: None })
+        );
+        let m = Mission::new(vec![
+            MissionItem::LandAt { ne_m: None },
+            MissionItem::LandAt {
+                ne_m: Some(nalgebra::Vector2::new(1.5, -2.0)),
+            },
+        ])
+        .unwrap();
+        assert_eq!(items_to_mission(&mission_to_items(&m), None), Ok(m));
+    }
+
+    #[test]
+    fn unflyable_items_are_refused_with_the_right_code() {
+        let mut m = item(3, MavCmd::MAV_CMD_DO_SET_SERVO, MavFrame::MAV_FRAME_MISSION);
+        assert_eq!(
+            item_from_mavlink(&m, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_UNSUPPORTED
+        );
+        m.command = MavCmd::MAV_CMD_NAV_WAYPOINT;
+        m.frame = MavFrame::MAV_FRAME_BODY_FRD;
+        let e = item_from_mavlink(&m, None).unwrap_err();
+        assert_eq!(
+            (e.seq, e.result),
+            (3, MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME)
+        );
+        let mut t = item(
+            0,
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            MavFrame::MAV_FRAME_LOCAL_NED,
+        );
+        t.z = 1.0;
+        assert_eq!(
+            item_from_mavlink(&t, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_INVALID_PARAM7
+        );
+    }
+}
