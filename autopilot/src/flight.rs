@@ -74,6 +74,29 @@ pub enum Refusal {
     NotNow(String),
 }
 
+impl Refusal {
+    /// The shared refusal code for COMMAND_ACK.result_param2 (`link_protocol::codes`), from
+    /// the texts written in [`FlightCore::command`]; `refusal_codes_cover_every_refusal`
+    /// pins the two together.
+    pub fn code(&self) -> crate::link::protocol::RefusalReason {
+        use crate::link::protocol::RefusalReason as R;
+        let (Refusal::Denied(t) | Refusal::NotNow(t)) = self;
+        let why = t.split_once(": ").map_or("", |(_, why)| why);
+        match why {
+            _ if t.starts_with("Command denied") => R::BadParameter,
+            _ if t.starts_with("Arming denied") => R::PrearmFailed,
+            "disarmed" => R::Disarmed,
+            "not flying" => R::NotFlying,
+            "mission running" => R::MissionRunning,
+            "no mission" => R::NoMission,
+            _ if why.starts_with("in flight") || why == "already flying" => R::InFlight,
+            _ if why.ends_with("item 0 is not a take-off") => R::FirstItemNotTakeoff,
+            _ if t.starts_with("Takeoff denied") => R::BadParameter,
+            _ => R::Other,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum SetParamError {
     #[error(transparent)]

@@ -12,9 +12,10 @@ use crate::session::Session;
 use crate::signals::{shutdown_signal, terminate_signal, Interrupts};
 use crate::sitl::Sitl;
 use crate::vehicle::{Prearm, VehicleState};
-use autopilot::link::protocol::GeoOrigin;
-use autopilot::mission::formats::{is_global, Format};
-use autopilot::mission::{Mission, MissionItem};
+use link_protocol::codes::EventId;
+use link_protocol::GeoOrigin;
+use link_protocol::mission::formats::{is_global, Format};
+use link_protocol::mission::{Mission, MissionItem};
 use clap::{Parser, Subcommand};
 use params::ParamSet;
 use std::io::{IsTerminal, Write};
@@ -1042,8 +1043,8 @@ async fn fly_follow(s: &mut Session, out: &Out, f: &Flight<'_>, interrupts: &mut
             held = true;
             let hold = CommandService::set_mode(
                 target,
-                autopilot::link::protocol::px4::MAIN_AUTO,
-                autopilot::link::protocol::px4::AUTO_LOITER,
+                link_protocol::px4::MAIN_AUTO,
+                link_protocol::px4::AUTO_LOITER,
             );
             let answer = match interrupts.unless(s.run(&mut hold.clone())).await {
                 Some(Ok(r)) => r.summary(),
@@ -1066,12 +1067,12 @@ async fn fly_follow(s: &mut Session, out: &Out, f: &Flight<'_>, interrupts: &mut
                     eprint!("\r\x1b[K");
                 }
                 eprintln!("vehicle: {}", t.text);
-                if t.text.to_ascii_lowercase().starts_with("motors cut") {
-                    return out.fail(
-                        exit::REFUSED,
-                        format!("flight aborted: {}", t.text),
-                        fail_json(),
-                    );
+            }
+            // The code decides; the STATUSTEXT before it gives the words.
+            if let mavlink::dialects::common::MavMessage::EVENT(e) = &inb.msg {
+                if EventId::from_id(e.id) == Some(EventId::MotorsCut) {
+                    let why = s.vehicle.kill_text.clone().unwrap_or_else(|| "motors cut".into());
+                    return out.fail(exit::REFUSED, format!("flight aborted: {why}"), fail_json());
                 }
             }
         }

@@ -3,7 +3,7 @@
 //! vehicle state after each message, with the time.
 
 use crate::vehicle::VehicleState;
-use autopilot::mission::{Mission, MissionItem};
+use link_protocol::mission::{Mission, MissionItem};
 use mavlink::dialects::common::{MavLandedState, MavMessage};
 use std::collections::VecDeque;
 
@@ -191,7 +191,7 @@ pub fn progress_bar(done: usize, total: usize, width: usize) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use autopilot::link::protocol::px4;
+    use link_protocol::px4;
     use mavlink::dialects::common::*;
     use mavlink::MavHeader;
 
@@ -254,7 +254,7 @@ mod tests {
     #[test]
     fn seed_flight_figures() {
         let mission =
-            autopilot::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
+            link_protocol::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
                 .unwrap();
         let mut s = Sim {
             v: VehicleState::new(),
@@ -307,7 +307,7 @@ mod tests {
     #[test]
     fn disarmed_on_the_ground_before_flying_is_not_finished() {
         let mission =
-            autopilot::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
+            link_protocol::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
                 .unwrap();
         let mut s = Sim {
             v: VehicleState::new(),

@@ -11,7 +11,8 @@ pub mod fly;
 pub mod json;
 pub mod link;
 pub mod mission_files;
-pub mod services;
+/// The client microservices, shared with sim-bridge's headless mission runner.
+pub use link_protocol::client as services;
 pub mod session;
 pub mod signals;
 pub mod sitl;

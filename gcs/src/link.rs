@@ -11,7 +11,7 @@
 
 use crate::tlog::{unix_now_us, TlogWriter};
 use anyhow::Context;
-use autopilot::link::protocol::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
+use link_protocol::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use mavlink::dialects::common::*;
 use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message};
 use std::fs::File;
@@ -47,17 +47,8 @@ pub struct Link {
     tlog: Option<SharedTlog>,
 }
 
-/// Our HEARTBEAT: a ground station, not an autopilot (QGC's).
-pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
+/// Our HEARTBEAT: a ground station, not an autopilot (QGC's); shared with sim-bridge.
+pub use link_protocol::gcs_heartbeat;
 
 fn log_frame(tlog: &Option<SharedTlog>, frame: &[u8]) {
     if let Some(t) = tlog {

@@ -2,10 +2,10 @@
 //! QGroundControl `.plan`, `QGC WPL 110`): read by content, written by extension. Pure:
 //! text in, text out; the callers read and write the files.
 
-use autopilot::link::protocol::{mission_to_items, GeoOrigin};
-use autopilot::mission::file::MissionFileError;
-use autopilot::mission::formats::{self, Format, WireMission};
-use autopilot::mission::Mission;
+use link_protocol::{mission_to_items, GeoOrigin};
+use link_protocol::mission::file::MissionFileError;
+use link_protocol::mission::formats::{self, Format, WireMission};
+use link_protocol::mission::Mission;
 use std::path::Path;
 
 /// A read and checked mission file.
@@ -90,7 +90,7 @@ pub fn home_offset_m(file: Option<&GeoOrigin>, vehicle: Option<&GeoOrigin>) -> O
 #[cfg(test)]
 mod tests {
     use super::*;
-    use autopilot::mission::MissionItem;
+    use link_protocol::mission::MissionItem;
 
     const HOME: GeoOrigin = GeoOrigin {
         lat_deg: 47.397742,

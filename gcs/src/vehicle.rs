@@ -2,7 +2,8 @@
 //! link (heartbeat age, packet loss from sequence numbers), mode, arming, health and
 //! telemetry. Pure: the caller passes the time.
 
-use autopilot::link::protocol;
+use link_protocol::codes::{EventId, RefusalReason};
+use link_protocol::{self as protocol, heartbeat, StatusTextJoiner};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use std::collections::{HashMap, VecDeque};
@@ -10,7 +11,7 @@ use std::collections::{HashMap, VecDeque};
 use crate::services::Target;
 
 /// No heartbeat this long and the link counts as lost, µs (MAVSDK drops a link after 3 s).
-pub const LINK_TIMEOUT_US: u64 = 3_000_000;
+pub use link_protocol::timing::LINK_TIMEOUT_US;
 /// RC_CHANNELS chan5 above this is the switch at ARM, µs.
 pub const RC_ARM_THRESHOLD_US: u16 = 1400;
 /// Packets over which the loss percentage is computed.
@@ -70,33 +71,6 @@ impl LinkStats {
     }
 }
 
-/// Joins STATUSTEXT chunks (MAVLink 2: same `id`, a short chunk ends the text).
-#[derive(Clone, Debug, Default)]
-struct TextJoiner {
-    id: u16,
-    parts: String,
-}
-
-impl TextJoiner {
-    fn push(&mut self, st: &STATUSTEXT_DATA) -> Option<String> {
-        let bytes: &[u8; 50] = &st.text;
-        let end = bytes.iter().position(|b| *b == 0);
-        let chunk = String::from_utf8_lossy(&bytes[..end.unwrap_or(50)]).into_owned();
-        if st.id == 0 {
-            return Some(chunk);
-        }
-        if st.id != self.id || st.chunk_seq == 0 {
-            self.id = st.id;
-            self.parts.clear();
-        }
-        self.parts.push_str(&chunk);
-        end.map(|_| {
-            self.id = 0;
-            std::mem::take(&mut self.parts)
-        })
-    }
-}
-
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Prearm {
     Unknown,
@@ -123,13 +97,19 @@ pub struct VehicleState {
     /// HOME_POSITION altitude above mean sea level, m (NAV_TAKEOFF's param7 is AMSL).
     pub home_alt_amsl_m: Option<f64>,
     /// HOME_POSITION on the globe: the origin of global-frame mission items.
-    pub home: Option<autopilot::link::protocol::GeoOrigin>,
-    /// The last pre-arm or arming refusal the vehicle gave.
+    pub home: Option<link_protocol::GeoOrigin>,
+    /// The last arming refusal for failing pre-arm checks (COMMAND_ACK result_param2
+    /// PrearmFailed), in the words of the STATUSTEXT that came with it.
     pub prearm_text: Option<String>,
-    /// The last failsafe announcement, cleared when the vehicle says it is over.
+    /// The last failsafe (a failsafe EVENT), cleared by EventId::GcsRegained.
     pub failsafe_text: Option<String>,
-    /// The last "Motors cut" announcement, cleared on arming.
+    /// The last motor cut (EventId::MotorsCut), cleared on arming.
     pub kill_text: Option<String>,
+    /// The last complete STATUSTEXT: the vehicle sends its words right before the code
+    /// (COMMAND_ACK or EVENT) that they explain.
+    pub last_text: Option<String>,
+    /// The last event the vehicle announced.
+    pub last_event: Option<EventId>,
     /// The vehicle's clock (time_boot_ms of its telemetry), ms: the ground timers run on it,
     /// so a countdown is right at any SITL speed-up.
     pub vehicle_time_ms: Option<u32>,
@@ -139,7 +119,7 @@ pub struct VehicleState {
     pub flown_since_arm: bool,
     /// Vehicle time at which the landed state last became ON_GROUND, ms.
     pub on_ground_since_ms: Option<u32>,
-    joiner: TextJoiner,
+    joiner: StatusTextJoiner,
 }
 
 /// Which ground timer will disarm the vehicle, and in how long.
@@ -172,9 +152,7 @@ impl VehicleState {
     ) -> Option<StatusText> {
         if self.system_id.is_none() {
             if let MavMessage::HEARTBEAT(hb) = msg {
-                if hb.mavtype != MavType::MAV_TYPE_GCS
-                    && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
-                {
+                if heartbeat::is_vehicle(hb) {
                     self.system_id = Some(header.system_id as u8);
                     self.component_id = header.component_id;
                 }
@@ -236,15 +214,19 @@ impl VehicleState {
             MavMessage::MISSION_ITEM_REACHED(r) => self.mission_reached = Some(r.seq),
             MavMessage::HOME_POSITION(h) => {
                 self.home_alt_amsl_m = Some(h.altitude as f64 * 1e-3);
-                self.home = Some(autopilot::link::protocol::GeoOrigin {
+                self.home = Some(link_protocol::GeoOrigin {
                     lat_deg: h.latitude as f64 * 1e-7,
                     lon_deg: h.longitude as f64 * 1e-7,
                     alt_m: h.altitude as f64 * 1e-3,
                 });
             }
+            MavMessage::COMMAND_ACK(a) if protocol::for_gcs(a.target_system) => {
+                self.command_ack(a)
+            }
+            MavMessage::EVENT(e) => self.event(e),
             MavMessage::STATUSTEXT(st) => {
                 let text = self.joiner.push(st)?;
-                self.classify(&text);
+                self.last_text = Some(text.clone());
                 return Some(StatusText {
                     severity: st.severity,
                     text,
@@ -255,20 +237,37 @@ impl VehicleState {
         None
     }
 
-    fn classify(&mut self, text: &str) {
-        let lower = text.to_ascii_lowercase();
-        if lower.starts_with("arming denied")
-            || lower.contains("preflight")
-            || lower.contains("prearm")
-            || lower.contains("pre-arm")
+    /// Decides on the refusal code; the words are only shown.
+    fn command_ack(&mut self, a: &COMMAND_ACK_DATA) {
+        let refused = matches!(
+            a.result,
+            MavResult::MAV_RESULT_DENIED | MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+        );
+        if a.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+            && refused
+            && RefusalReason::from_code(a.result_param2) == Some(RefusalReason::PrearmFailed)
         {
-            self.prearm_text = Some(text.to_string());
-        } else if lower.starts_with("failsafe") {
-            self.failsafe_text = Some(text.to_string());
-        } else if lower.contains("regained") {
-            self.failsafe_text = None;
-        } else if lower.starts_with("motors cut") {
-            self.kill_text = Some(text.to_string());
+            self.prearm_text = Some(
+                self.last_text
+                    .clone()
+                    .unwrap_or_else(|| "Arming denied: pre-arm checks failing".into()),
+            );
+        }
+    }
+
+    /// Decides on the event id; the words are only shown.
+    fn event(&mut self, e: &EVENT_DATA) {
+        let Some(id) = EventId::from_id(e.id) else {
+            return;
+        };
+        self.last_event = Some(id);
+        let words = |fallback: &str| self.last_text.clone().unwrap_or_else(|| fallback.into());
+        match id {
+            EventId::FailsafeGcsLost => self.failsafe_text = Some(words("Failsafe: ground station lost")),
+            EventId::FailsafeNonFinite => self.failsafe_text = Some(words("Failsafe: non-finite values")),
+            EventId::GcsRegained => self.failsafe_text = None,
+            EventId::MotorsCut => self.kill_text = Some(words("Motors cut")),
+            _ => {}
         }
     }
 
@@ -483,7 +482,7 @@ mod tests {
     }
 
     #[test]
-    fn statustext_chunks_join_and_classify() {
+    fn statustext_chunks_join_and_codes_classify() {
         let mut v = VehicleState::new();
         v.handle(&hdr(1, 1, 0), &vehicle_heartbeat(false, 0), 0);
         let long = "Arming denied: RC switch not at ARM, attitude estimator not converged";
@@ -491,15 +490,39 @@ mod tests {
         assert_eq!(v.handle(&hdr(1, 1, 1), &text(7, 0, a), 1), None);
         let t = v.handle(&hdr(1, 1, 2), &text(7, 1, b), 2).unwrap();
         assert_eq!(t.text, long);
+        assert_eq!(v.prearm_text, None, "words alone decide nothing");
+        let ack = |param2: i32| {
+            MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                result_param2: param2,
+                target_system: protocol::GCS_SYSTEM_ID,
+                ..COMMAND_ACK_DATA::DEFAULT
+            })
+        };
+        v.handle(&hdr(1, 1, 3), &ack(RefusalReason::Disarmed.code()), 3);
+        assert_eq!(v.prearm_text, None, "another refusal is not a pre-arm failure");
+        v.handle(&hdr(1, 1, 4), &ack(RefusalReason::PrearmFailed.code()), 4);
         assert_eq!(v.prearm_text.as_deref(), Some(long));
-        v.handle(
-            &hdr(1, 1, 3),
-            &text(0, 0, "Failsafe: ground station lost, landing"),
-            3,
-        );
-        assert!(v.failsafe().unwrap().contains("ground station lost"));
-        v.handle(&hdr(1, 1, 4), &text(0, 0, "Ground station regained"), 4);
+        let event = |id: EventId| {
+            MavMessage::EVENT(EVENT_DATA {
+                id: id.id(),
+                ..EVENT_DATA::DEFAULT
+            })
+        };
+        // Reworded: the code still decides.
+        v.handle(&hdr(1, 1, 5), &text(0, 0, "GCS link lost: landing now"), 5);
         assert_eq!(v.failsafe(), None);
+        v.handle(&hdr(1, 1, 6), &event(EventId::FailsafeGcsLost), 6);
+        assert_eq!(v.failsafe().as_deref(), Some("GCS link lost: landing now"));
+        v.handle(&hdr(1, 1, 7), &text(0, 0, "Failsafe over"), 7);
+        v.handle(&hdr(1, 1, 8), &event(EventId::GcsRegained), 8);
+        assert_eq!(v.failsafe(), None);
+        v.handle(&hdr(1, 1, 9), &text(0, 0, "Motors cut: RC switch at KILL"), 9);
+        assert_eq!(v.kill_text, None);
+        v.handle(&hdr(1, 1, 10), &event(EventId::MotorsCut), 10);
+        assert_eq!(v.kill_text.as_deref(), Some("Motors cut: RC switch at KILL"));
+        assert_eq!(v.last_event, Some(EventId::MotorsCut));
     }
 
     #[test]

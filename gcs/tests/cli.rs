@@ -230,7 +230,7 @@ async fn mission_upload_of_the_seed_mission_and_download_back() {
         "uploaded 3 items from ../missions/seed-hover.toml (TOML)"
     );
     let seed =
-        autopilot::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
+        link_protocol::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
             .unwrap();
     let stored = v.state.lock().unwrap().mission.clone().expect("stored");
     assert_eq!(stored.len(), 3);
@@ -252,7 +252,7 @@ async fn mission_upload_of_the_seed_mission_and_download_back() {
     let r = against(&v, &["mission", "download", out.to_str().unwrap()]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     let back =
-        autopilot::mission::file::parse(&std::fs::read_to_string(&out).unwrap(), "back").unwrap();
+        link_protocol::mission::file::parse(&std::fs::read_to_string(&out).unwrap(), "back").unwrap();
     assert_eq!(back.len(), 3);
     let _ = std::fs::remove_file(&out);
     let r = against(&v, &["mission", "clear"]).await;

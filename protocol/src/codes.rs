@@ -86,12 +86,10 @@ pub enum EventId {
     GcsRegained = 10,
     /// The control loop stalled; arguments 0..4: the stall, ms (u32 little-endian).
     LoopStalled = 11,
-    /// A hardware fault (HAL health) was raised; the STATUSTEXT names it.
-    HardwareFault = 12,
 }
 
 impl EventId {
-    pub const ALL: [EventId; 12] = [
+    pub const ALL: [EventId; 11] = [
         EventId::Armed,
         EventId::Disarmed,
         EventId::AutoDisarmed,
@@ -103,7 +101,6 @@ impl EventId {
         EventId::FailsafeNonFinite,
         EventId::GcsRegained,
         EventId::LoopStalled,
-        EventId::HardwareFault,
     ];
 
     /// The value of EVENT.id.
@@ -214,7 +211,7 @@ mod tests {
         assert_eq!(EventId::MotorsCut.id(), 0x5100_0004);
         assert_eq!(EventId::FailsafeGcsLost.id(), 0x5100_0008);
         assert_eq!(EventId::GcsRegained.id(), 0x5100_000a);
-        assert_eq!(EventId::HardwareFault.id(), 0x5100_000c);
+        assert_eq!(EventId::LoopStalled.id(), 0x5100_000b);
         for (i, e) in EventId::ALL.iter().enumerate() {
             assert_eq!(e.id() & 0xff_ffff, i as u32 + 1);
             assert_eq!(EventId::from_id(e.id()), Some(*e));

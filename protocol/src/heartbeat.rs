@@ -2,14 +2,19 @@
 //! so the vehicle's ground-station-loss failsafe sees a ground station and no peer takes it
 //! for a vehicle.
 
-use mavlink::dialects::common::{MavAutopilot, MavMessage, MavType, HEARTBEAT_DATA};
+use mavlink::dialects::common::{
+    MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
+};
 
 /// The HEARTBEAT a ground station sends every [`crate::timing::GCS_HEARTBEAT_PERIOD_US`].
 pub fn gcs_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
         mavtype: MavType::MAV_TYPE_GCS,
         autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        ..HEARTBEAT_DATA::DEFAULT
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
     })
 }
 

@@ -4,7 +4,7 @@
 //! (N, E, D in metres, NED: D is negative above the ground; `home` measures D from the
 //! take-off point, as global-frame altitudes are, instead of the local origin).
 
-use autopilot::mission::{HoldAt, Mission, MissionError, MissionItem};
+use link_protocol::mission::{HoldAt, Mission, MissionError, MissionItem};
 
 pub const HINT: &str =
     "takeoff 0.4 | hold 2 [at 1 0 -1 | alt 1] | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land [at 1 0] | rtl";

@@ -5,7 +5,7 @@ use crate::services::{
     CommandService, MissionClear, MissionDownload, MissionUpload, ParamDownload, ParamSetService,
 };
 use crate::vehicle::{LinkState, VehicleState};
-use autopilot::mission::MissionItem;
+use link_protocol::mission::MissionItem;
 use mavlink::dialects::common::MavSeverity;
 use std::collections::VecDeque;
 

@@ -3,7 +3,7 @@
 use super::model::*;
 use super::update::*;
 use super::view::view;
-use autopilot::link::protocol::{encode_param, param_id, param_type, px4};
+use link_protocol::{encode_param, param_id, param_type, px4};
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
@@ -443,7 +443,7 @@ fn mission_load_save_and_start() {
     };
     assert_eq!(path, "out.toml");
     assert_eq!(
-        autopilot::mission::file::parse(contents, "out")
+        link_protocol::mission::file::parse(contents, "out")
             .unwrap()
             .len(),
         3
@@ -549,7 +549,7 @@ fn flying() -> Harness {
     }));
     h.vehicle(text(MavSeverity::MAV_SEVERITY_INFO, "Takeoff detected"));
     let seed =
-        autopilot::mission::file::parse(include_str!("../../../missions/seed-hover.toml"), "seed")
+        link_protocol::mission::file::parse(include_str!("../../../missions/seed-hover.toml"), "seed")
             .unwrap();
     h.m.mission.items = seed.items().to_vec();
     h
@@ -966,6 +966,6 @@ fn mission_screen_loads_and_saves_plan_and_wpl_files() {
             .items
             .iter()
             .take(2)
-            .all(|i| autopilot::mission::formats::is_global(i.frame)));
+            .all(|i| link_protocol::mission::formats::is_global(i.frame)));
     }
 }

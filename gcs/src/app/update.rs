@@ -9,8 +9,8 @@ use crate::mission_files;
 use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
 use crate::vehicle::LinkState;
-use autopilot::link::protocol::{items_to_mission, mission_to_items, param_name};
-use autopilot::mission::{Mission, MissionError};
+use link_protocol::{items_to_mission, mission_to_items, param_name};
+use link_protocol::mission::{Mission, MissionError};
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use mavlink::dialects::common::{MavCmd, MavMessage};
 use mavlink::MavHeader;
@@ -1101,7 +1101,7 @@ fn finish(m: &mut Model, o: Outcome, then_takeoff: bool, fx: &mut Vec<Effect>) {
 
 /// Why a mission cannot be uploaded, for the list's marker: the item at fault.
 pub fn mission_problem(
-    items: &[autopilot::mission::MissionItem],
+    items: &[link_protocol::mission::MissionItem],
 ) -> Option<(Option<usize>, String)> {
     match Mission::new(items.to_vec()) {
         Ok(_) => None,

@@ -3,11 +3,11 @@
 //! bytewise PARAM_VALUE with count/index, missions in MAV_FRAME_LOCAL_NED) and streams a
 //! little telemetry to whoever wrote to it last.
 
-use autopilot::link::protocol::{
+use link_protocol::{
     self, decode_param, encode_param, items_to_mission, mission_to_items, param_id, param_name,
     param_type,
 };
-use autopilot::mission::{Mission, MissionItem};
+use link_protocol::mission::{Mission, MissionItem};
 use mavlink::dialects::common::*;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use params::{ParamSet, TABLE};

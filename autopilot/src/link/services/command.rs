@@ -4,18 +4,28 @@
 use super::telemetry::{autopilot_version, protocol_version};
 use super::{header_target_ok, Services};
 use crate::flight::{Command, FlightCore, Refusal};
-use crate::link::protocol::{self, ModeRequest, FORCE_ARM_DISARM};
+use crate::link::protocol::{self, ModeRequest, RefusalReason, FORCE_ARM_DISARM};
 use crate::link::raw::RawCommandAck;
 use crate::mission::PositionTarget;
 use mavlink::dialects::common::*;
 use mavlink::MessageData;
 
-fn cmd_ack(command: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
+/// COMMAND_ACK; a refusal carries its code in result_param2 (0 otherwise).
+fn cmd_ack(
+    command: MavCmd,
+    result: MavResult,
+    why: Option<RefusalReason>,
+    to: (u8, u8),
+) -> MavMessage {
+    let refused = matches!(
+        result,
+        MavResult::MAV_RESULT_DENIED | MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+    );
     MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
         command,
         result,
         progress: 0,
-        result_param2: 0,
+        result_param2: why.filter(|_| refused).map_or(0, RefusalReason::code),
         target_system: to.0,
         target_component: to.1,
     })
@@ -46,16 +56,18 @@ impl Services {
                 let p = [
                     c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
                 ];
+                self.refusal = None;
                 let result = self.command(core, c.command, p, None, now_us, out);
-                out.push(cmd_ack(c.command, result, from));
+                out.push(cmd_ack(c.command, result, self.refusal.take(), from));
                 true
             }
             MavMessage::COMMAND_INT(c) if header_target_ok(c.target_system) => {
                 let p = [
                     c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
                 ];
+                self.refusal = None;
                 let result = self.command(core, c.command, p, Some(c), now_us, out);
-                out.push(cmd_ack(c.command, result, from));
+                out.push(cmd_ack(c.command, result, self.refusal.take(), from));
                 true
             }
             _ => false,
@@ -64,6 +76,7 @@ impl Services {
 
     fn refusal(&mut self, r: &Refusal, out: &mut Vec<MavMessage>) -> MavResult {
         self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &r.to_string(), out);
+        self.refusal = Some(r.code());
         match r {
             Refusal::Denied(_) => MavResult::MAV_RESULT_DENIED,
             Refusal::NotNow(_) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
@@ -124,6 +137,7 @@ impl Services {
                             &format!("Mode {name} is not supported"),
                             out,
                         );
+                        self.refusal = Some(RefusalReason::UnsupportedMode);
                         MavResult::MAV_RESULT_DENIED
                     }
                     Some(req) => {
@@ -156,6 +170,7 @@ impl Services {
                         "Reposition denied: home not known",
                         out,
                     );
+                    self.refusal = Some(RefusalReason::Other);
                     return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
                 };
                 let here = core.telemetry().target;
@@ -252,6 +267,98 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    fn param2(out: &[MavMessage]) -> Vec<(MavResult, i32)> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) => Some((a.result, a.result_param2)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn long(command: MavCmd, param1: f32) -> COMMAND_LONG_DATA {
+        COMMAND_LONG_DATA {
+            command,
+            param1,
+            param3: f32::NAN,
+            param7: f32::NAN,
+            target_system: 1,
+            ..COMMAND_LONG_DATA::DEFAULT
+        }
+    }
+
+    #[test]
+    fn refusals_carry_their_code_in_result_param2() {
+        use MavResult::*;
+        use RefusalReason as R;
+        let (mut s, mut c) = (Services::new(), core());
+        let arm = long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0);
+        // Fresh out of boot the estimator has not converged: pre-arm checks fail.
+        assert_eq!(
+            param2(&send(&mut s, &mut c, arm)),
+            [(MAV_RESULT_TEMPORARILY_REJECTED, 3)]
+        );
+        let cases = [
+            (long(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0), R::Disarmed),
+            (long(MavCmd::MAV_CMD_NAV_LAND, 0.0), R::NotFlying),
+            (long(MavCmd::MAV_CMD_MISSION_START, 0.0), R::NoMission),
+        ];
+        for (cmd, why) in cases {
+            let out = send(&mut s, &mut c, cmd.clone());
+            let got = param2(&out)[0];
+            assert_ne!(got.0, MAV_RESULT_ACCEPTED, "{:?}", cmd.command);
+            assert_eq!(R::from_code(got.1), Some(why), "{:?}", cmd.command);
+        }
+        let manual = COMMAND_LONG_DATA {
+            param2: protocol::px4::MAIN_MANUAL as f32,
+            ..long(MavCmd::MAV_CMD_DO_SET_MODE, 1.0)
+        };
+        assert_eq!(
+            param2(&send(&mut s, &mut c, manual)),
+            [(MAV_RESULT_DENIED, R::UnsupportedMode.code())]
+        );
+        // An accepted command carries no reason.
+        let version = long(MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0);
+        assert_eq!(param2(&send(&mut s, &mut c, version)), [(MAV_RESULT_ACCEPTED, 0)]);
+    }
+
+    #[test]
+    fn refusal_codes_cover_every_refusal() {
+        use RefusalReason as R;
+        // Every text `FlightCore::command` refuses with, and its code.
+        let texts = [
+            ("Command denied: altitude not finite", R::BadParameter),
+            ("Arming denied: RC switch not at ARM", R::PrearmFailed),
+            ("Disarm denied: in flight (use kill)", R::InFlight),
+            ("Takeoff denied: disarmed", R::Disarmed),
+            ("Takeoff denied: already flying", R::InFlight),
+            ("Takeoff denied: item 0: take-off altitude must be in (0, 100] m", R::BadParameter),
+            ("Land denied: not flying", R::NotFlying),
+            ("Hold denied: not flying", R::NotFlying),
+            ("Mission clear denied: mission running", R::MissionRunning),
+            ("Reposition denied: not flying", R::NotFlying),
+            ("Mission upload denied: mission running", R::MissionRunning),
+            ("Mission start denied: no mission", R::NoMission),
+            ("Mission start denied: disarmed", R::Disarmed),
+            (
+                "Mission start denied: on the ground and item 0 is not a take-off",
+                R::FirstItemNotTakeoff,
+            ),
+            ("Offboard denied: disarmed", R::Disarmed),
+        ];
+        for (t, why) in texts {
+            assert_eq!(Refusal::NotNow(t.into()).code(), why, "{t}");
+            assert_eq!(Refusal::Denied(t.into()).code(), why, "{t}");
+        }
+        assert_eq!(Refusal::Denied("Something new".into()).code(), R::Other);
+        // The texts above are the ones flight.rs writes.
+        let src = include_str!("../../flight.rs");
+        for (t, _) in texts.iter().filter(|(t, _)| !t.contains("altitude") && !t.contains("RC")) {
+            let head = t.split(": item").next().unwrap();
+            assert!(src.contains(head), "flight.rs no longer says {head:?}");
+        }
     }
 
     #[test]

@@ -39,6 +39,9 @@ pub struct Services {
     mission: mission::State,
     home: Option<GeoOrigin>,
     statustext: protocol::StatusTextWriter,
+    events: protocol::EventWriter,
+    /// Why the command being answered was refused (COMMAND_ACK.result_param2).
+    refusal: Option<protocol::RefusalReason>,
     effects: Effects,
     /// Motor pulses last output, µs (SERVO_OUTPUT_RAW).
     pub motor_pw_us: [f64; 4],
@@ -67,6 +70,8 @@ impl Services {
             mission: mission::State::default(),
             home: None,
             statustext: protocol::StatusTextWriter::default(),
+            events: protocol::EventWriter::default(),
+            refusal: None,
             effects: Effects::default(),
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
@@ -91,6 +96,20 @@ impl Services {
     /// STATUSTEXT, split into 50-character chunks as MAVLink 2 allows.
     pub fn statustext(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<MavMessage>) {
         self.statustext.write(severity, text, out);
+    }
+
+    /// STATUSTEXT for people, then the EVENT with the code a program decides on.
+    pub fn announce(
+        &mut self,
+        severity: MavSeverity,
+        text: &str,
+        event: protocol::EventId,
+        args: &[u8],
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) {
+        self.statustext.write(severity, text, out);
+        out.push(self.events.event(event, severity, (now_us / 1000) as u32, args));
     }
 
     /// Handles one inbound message: each microservice takes the messages that are its own.

@@ -5,6 +5,7 @@
 use super::Services;
 use crate::flight::{AutoDisarm, Event, FlightCore, LandedState};
 use crate::link::protocol;
+use crate::safety::KillReason;
 use mavlink::dialects::common::*;
 use mavlink::MessageData;
 use nalgebra::Vector3;
@@ -125,7 +126,7 @@ impl Services {
                 e,
                 Event::Armed | Event::Disarmed | Event::TookOff | Event::Landed
             );
-            self.event(core, e, out);
+            self.event(core, e, now_us, out);
         }
         // Clients time arming and landing from the heartbeat and EXTENDED_SYS_STATE (the
         // ground station's auto-disarm countdown): send both at once, not up to 1 s late.
@@ -172,7 +173,9 @@ impl Services {
         }
     }
 
-    fn event(&mut self, core: &FlightCore, e: Event, out: &mut Vec<MavMessage>) {
+    /// A flight event: STATUSTEXT in words, then EVENT with its code (`link_protocol::codes`).
+    fn event(&mut self, core: &FlightCore, e: Event, now_us: u64, out: &mut Vec<MavMessage>) {
+        use protocol::EventId as Id;
         use MavSeverity::*;
         match e {
             Event::Armed => {
@@ -183,54 +186,90 @@ impl Services {
                 } else {
                     "Armed".to_string()
                 };
-                self.statustext(MAV_SEVERITY_INFO, &text, out)
+                self.announce(MAV_SEVERITY_INFO, &text, Id::Armed, &[], now_us, out)
             }
             Event::AutoDisarmed(why) => {
-                let text = match why {
-                    AutoDisarm::Preflight => format!(
-                        "Auto-disarm: no take-off within {:.0} s of arming (COM_DISARM_PRFLT)",
-                        core.params().get("COM_DISARM_PRFLT")
+                let (text, arg) = match why {
+                    AutoDisarm::Preflight => (
+                        format!(
+                            "Auto-disarm: no take-off within {:.0} s of arming (COM_DISARM_PRFLT)",
+                            core.params().get("COM_DISARM_PRFLT")
+                        ),
+                        0,
                     ),
-                    AutoDisarm::Landed => format!(
-                        "Auto-disarm: landed for {:.1} s (COM_DISARM_LAND)",
-                        core.params().get("COM_DISARM_LAND")
+                    AutoDisarm::Landed => (
+                        format!(
+                            "Auto-disarm: landed for {:.1} s (COM_DISARM_LAND)",
+                            core.params().get("COM_DISARM_LAND")
+                        ),
+                        1,
                     ),
                 };
-                self.statustext(MAV_SEVERITY_INFO, &text, out)
+                self.announce(MAV_SEVERITY_INFO, &text, Id::AutoDisarmed, &[arg], now_us, out)
             }
-            Event::Disarmed => self.statustext(MAV_SEVERITY_INFO, "Disarmed", out),
-            Event::Killed(reason) => self.statustext(
+            Event::Disarmed => {
+                self.announce(MAV_SEVERITY_INFO, "Disarmed", Id::Disarmed, &[], now_us, out)
+            }
+            Event::Killed(reason) => self.announce(
                 MAV_SEVERITY_EMERGENCY,
                 &format!("Motors cut: {}", reason.as_str()),
+                Id::MotorsCut,
+                &[kill_cause(reason) as u8],
+                now_us,
                 out,
             ),
-            Event::TookOff => self.statustext(MAV_SEVERITY_INFO, "Takeoff detected", out),
-            Event::Landed => self.statustext(MAV_SEVERITY_INFO, "Landing detected", out),
+            Event::TookOff => {
+                self.announce(MAV_SEVERITY_INFO, "Takeoff detected", Id::TookOff, &[], now_us, out)
+            }
+            Event::Landed => {
+                self.announce(MAV_SEVERITY_INFO, "Landing detected", Id::Landed, &[], now_us, out)
+            }
             Event::MissionItemReached(i) => {
                 out.push(MavMessage::MISSION_ITEM_REACHED(
                     MISSION_ITEM_REACHED_DATA { seq: i as u16 },
                 ));
             }
-            Event::MissionFinished => self.statustext(MAV_SEVERITY_INFO, "Mission finished", out),
-            Event::GcsLostLanding => self.statustext(
+            Event::MissionFinished => self.announce(
+                MAV_SEVERITY_INFO,
+                "Mission finished",
+                Id::MissionFinished,
+                &[],
+                now_us,
+                out,
+            ),
+            Event::GcsLostLanding => self.announce(
                 MAV_SEVERITY_CRITICAL,
                 "Failsafe: ground station lost, landing",
+                Id::FailsafeGcsLost,
+                &[],
+                now_us,
                 out,
             ),
-            Event::LoopStalled(ms) => self.statustext(
+            Event::LoopStalled(ms) => self.announce(
                 MAV_SEVERITY_CRITICAL,
                 &format!("Control loop stalled for {:.2} s", ms as f64 * 1e-3),
+                Id::LoopStalled,
+                &ms.to_le_bytes(),
+                now_us,
                 out,
             ),
-            Event::GcsRegained => {
-                self.statustext(MAV_SEVERITY_INFO, "Ground station regained", out)
-            }
-            Event::NonFiniteLanding(stage) => self.statustext(
+            Event::GcsRegained => self.announce(
+                MAV_SEVERITY_INFO,
+                "Ground station regained",
+                Id::GcsRegained,
+                &[],
+                now_us,
+                out,
+            ),
+            Event::NonFiniteLanding(stage) => self.announce(
                 MAV_SEVERITY_CRITICAL,
                 &format!(
                     "Failsafe: non-finite {}, state reset, landing",
                     stage.as_str()
                 ),
+                Id::FailsafeNonFinite,
+                &[],
+                now_us,
                 out,
             ),
         }
@@ -420,6 +459,20 @@ impl Services {
     }
 }
 
+/// The shared code of a kill reason (argument 0 of EventId::MotorsCut).
+pub fn kill_cause(reason: KillReason) -> protocol::KillCause {
+    use protocol::KillCause as K;
+    match reason {
+        KillReason::RcSwitch => K::RcSwitch,
+        KillReason::RcLost => K::RcLost,
+        KillReason::ImuLost => K::ImuLost,
+        KillReason::LidarLost => K::LidarLost,
+        KillReason::Commanded => K::Commanded,
+        KillReason::Watchdog => K::Watchdog,
+        KillReason::NonFinite => K::NonFinite,
+    }
+}
+
 pub fn heartbeat(core: &FlightCore) -> MavMessage {
     let t = core.telemetry();
     let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -571,6 +624,50 @@ pub(super) fn protocol_version() -> MavMessage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn flight_events_go_out_as_words_then_code() {
+        use protocol::{EventId, KillCause};
+        let core =
+            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut s = Services::new();
+        let mut out = Vec::new();
+        s.event(&core, Event::Killed(KillReason::RcSwitch), 2_500_000, &mut out);
+        s.event(&core, Event::GcsLostLanding, 3_000_000, &mut out);
+        s.event(&core, Event::LoopStalled(250), 3_100_000, &mut out);
+        let kinds: Vec<_> = out
+            .iter()
+            .map(|m| match m {
+                MavMessage::STATUSTEXT(_) => "text",
+                MavMessage::EVENT(_) => "event",
+                _ => "other",
+            })
+            .collect();
+        assert_eq!(kinds, ["text", "event", "text", "event", "text", "event"]);
+        let MavMessage::EVENT(e) = &out[1] else { panic!() };
+        assert_eq!(e.id, EventId::MotorsCut.id());
+        assert_eq!(e.id, 0x5100_0004, "the id table is pinned on this side too");
+        assert_eq!(KillCause::from_code(e.arguments[0]), Some(KillCause::RcSwitch));
+        assert_eq!((e.event_time_boot_ms, e.sequence), (2500, 0));
+        let MavMessage::EVENT(e) = &out[3] else { panic!() };
+        assert_eq!((e.id, e.sequence), (0x5100_0008, 1));
+        let MavMessage::EVENT(e) = &out[5] else { panic!() };
+        assert_eq!(EventId::from_id(e.id), Some(EventId::LoopStalled));
+        assert_eq!(u32::from_le_bytes(e.arguments[..4].try_into().unwrap()), 250);
+        // Every kill reason has a code of its own.
+        let all = [
+            KillReason::RcSwitch,
+            KillReason::RcLost,
+            KillReason::ImuLost,
+            KillReason::LidarLost,
+            KillReason::Commanded,
+            KillReason::Watchdog,
+            KillReason::NonFinite,
+        ];
+        let mut codes: Vec<u8> = all.iter().map(|r| kill_cause(*r) as u8).collect();
+        codes.dedup();
+        assert_eq!(codes, [1, 2, 3, 4, 5, 6, 7]);
+    }
 
     #[test]
     fn hardware_faults_clear_their_sys_status_health_bits_and_are_announced_once() {
