@@ -17,6 +17,7 @@ pub mod mode;
 pub mod param;
 pub mod statustext;
 pub mod timing;
+pub mod wire;
 
 pub use codes::{EventId, EventWriter, KillCause, RefusalReason};
 pub use geo::GeoOrigin;

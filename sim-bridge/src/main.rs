@@ -93,7 +93,7 @@ fn parse_speed(s: &str) -> Result<Speed> {
     }
 }
 
-fn parse_home(s: &str) -> Result<autopilot::link::protocol::GeoOrigin> {
+fn parse_home(s: &str) -> Result<link_protocol::GeoOrigin> {
     let v: Vec<f64> = s
         .split(',')
         .map(|x| x.trim().parse::<f64>())
@@ -101,7 +101,7 @@ fn parse_home(s: &str) -> Result<autopilot::link::protocol::GeoOrigin> {
         .with_context(|| format!("--home {s:?}"))?;
     match v.as_slice() {
         [lat, lon, alt] if lat.abs() <= 90.0 && lon.abs() <= 180.0 => {
-            Ok(autopilot::link::protocol::GeoOrigin {
+            Ok(link_protocol::GeoOrigin {
                 lat_deg: *lat,
                 lon_deg: *lon,
                 alt_m: *alt,
@@ -194,8 +194,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let origin = p.display().to_string();
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("cannot read {origin}"))?;
-            let (wire, _) = autopilot::mission::formats::parse(&text, &origin)?;
-            let m = autopilot::mission::formats::check(&wire, Some(&home), &origin)?;
+            let (wire, _) = link_protocol::mission::formats::parse(&text, &origin)?;
+            let m = link_protocol::mission::formats::check(&wire, Some(&home), &origin)?;
             Some((m, wire.items))
         }
         None => None,
@@ -417,7 +417,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
 fn hil_messages(
     s: &autopilot::Sensors,
     time_usec: u64,
-    home: &autopilot::link::protocol::GeoOrigin,
+    home: &link_protocol::GeoOrigin,
     out: &mut Vec<MavMessage>,
 ) {
     if let Some(rc) = s.rc {

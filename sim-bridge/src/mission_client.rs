@@ -1,11 +1,19 @@
 //! The headless ground station behind `sim-bridge --mission`: over MAVLink UDP to the
 //! autopilot's ground-station port it uploads the mission, arms, starts it and waits for
-//! the landing and disarm, as a pilot with QGroundControl would.
+//! the landing and disarm, as a pilot with QGroundControl would. The conversation is the
+//! ground station's own: the client microservices of `link_protocol::client` (the same
+//! state machines `gcs` runs), driven here over a blocking socket.
 
-use autopilot::link::protocol::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
-use autopilot::mission::{Mission, MissionItem};
+use link_protocol::client::{CommandService, MissionUpload, Service, Target};
+use link_protocol::codes::RefusalReason;
+use link_protocol::mission::{Mission, MissionItem};
+use link_protocol::timing::GCS_HEARTBEAT_PERIOD_US;
+use link_protocol::{
+    gcs_heartbeat, heartbeat, wire, StatusTextJoiner, GCS_COMPONENT_ID, GCS_SYSTEM_ID,
+};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
+use std::collections::VecDeque;
 use std::net::UdpSocket;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -14,6 +22,8 @@ use std::time::{Duration, Instant};
 
 /// The autopilot's ground-station port (PX4 SITL layout).
 const VEHICLE: &str = "127.0.0.1:18570";
+/// Arming is retried this long while the pre-arm checks fail (the estimator settling).
+const ARM_PATIENCE: Duration = Duration::from_secs(30);
 
 /// Altitude the first hold item holds: that of the take-off or waypoint before it.
 pub fn hold_altitude(m: &Mission) -> Option<f64> {
@@ -31,13 +41,29 @@ pub fn hold_altitude(m: &Mission) -> Option<f64> {
     })
 }
 
+/// One message from the vehicle, with the STATUSTEXT it completed.
+struct Inbound {
+    header: MavHeader,
+    msg: MavMessage,
+    text: Option<(MavSeverity, String)>,
+}
+
 struct Client {
     sock: UdpSocket,
     seq: u8,
-    last_hb: Instant,
+    clock: Instant,
+    last_hb_us: Option<u64>,
+    joiner: StatusTextJoiner,
+    /// Messages parsed from a datagram and not yet handed out.
+    pending: VecDeque<(MavHeader, MavMessage)>,
+    target: Option<Target>,
 }
 
 impl Client {
+    fn now_us(&self) -> u64 {
+        self.clock.elapsed().as_micros() as u64
+    }
+
     fn send(&mut self, msg: &MavMessage) {
         let mut buf = Vec::with_capacity(300);
         let h = MavHeader {
@@ -51,116 +77,96 @@ impl Client {
         }
     }
 
-    /// Next message from the vehicle, keeping our own heartbeat going.
-    fn recv(&mut self, until: Instant) -> Option<MavMessage> {
+    fn send_all(&mut self, out: &mut Vec<MavMessage>) {
+        for m in std::mem::take(out) {
+            self.send(&m);
+        }
+    }
+
+    /// Next message from the vehicle before `until`, keeping our own heartbeat going.
+    fn recv(&mut self, until: Instant) -> Option<Inbound> {
         let mut buf = [0u8; 2048];
         loop {
-            if self.last_hb.elapsed() >= Duration::from_secs(1) {
-                self.last_hb = Instant::now();
-                self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                    mavtype: MavType::MAV_TYPE_GCS,
-                    autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                    ..HEARTBEAT_DATA::DEFAULT
-                }));
+            let now = self.now_us();
+            if self
+                .last_hb_us
+                .is_none_or(|t| now.saturating_sub(t) >= GCS_HEARTBEAT_PERIOD_US)
+            {
+                self.last_hb_us = Some(now);
+                self.send(&gcs_heartbeat());
+            }
+            if let Some((header, msg)) = self.pending.pop_front() {
+                if let MavMessage::HEARTBEAT(hb) = &msg {
+                    if self.target.is_none() && heartbeat::is_vehicle(hb) {
+                        self.target = Some(Target {
+                            system: header.system_id as u8,
+                            component: header.component_id,
+                        });
+                    }
+                }
+                let text = match &msg {
+                    MavMessage::STATUSTEXT(st) => self.joiner.push(st).map(|t| (st.severity, t)),
+                    _ => None,
+                };
+                return Some(Inbound { header, msg, text });
             }
             if Instant::now() >= until {
                 return None;
             }
             if let Ok(n) = self.sock.recv(&mut buf) {
-                if let Some((_, m)) = autopilot::link::udp::parse_datagram(&buf[..n])
-                    .into_iter()
-                    .next()
-                {
-                    return Some(m);
-                }
+                self.pending.extend(wire::parse_datagram(&buf[..n]));
             }
         }
     }
 
-    fn command(&mut self, command: MavCmd, p1: f32, p2: f32) -> Result<(), String> {
-        for attempt in 0..10u8 {
-            self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: p1,
-                param2: p2,
-                param3: f32::NAN,
-                param4: f32::NAN,
-                param5: f32::NAN,
-                param6: f32::NAN,
-                param7: f32::NAN,
-                command,
-                target_system: 1,
-                target_component: 1,
-                confirmation: attempt,
-            }));
-            let until = Instant::now() + Duration::from_secs(1);
-            let mut last_text = String::new();
-            while let Some(m) = self.recv(until) {
-                match m {
-                    MavMessage::STATUSTEXT(t) => last_text = text_of(&t),
-                    MavMessage::COMMAND_ACK(a) if a.command == command => {
-                        if a.result == MavResult::MAV_RESULT_ACCEPTED {
-                            return Ok(());
-                        }
-                        if attempt == 9 {
-                            return Err(format!(
-                                "{command:?} refused ({:?}): {last_text}",
-                                a.result
-                            ));
-                        }
-                        // Not ready yet (estimator settling): try again shortly.
-                        std::thread::sleep(Duration::from_millis(500));
-                        break;
-                    }
-                    _ => {}
-                }
-            }
-        }
-        Err(format!("{command:?}: no answer"))
-    }
-
-    fn upload(&mut self, items: &[MISSION_ITEM_INT_DATA]) -> Result<(), String> {
-        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: items.len() as u16,
-            target_system: 1,
-            target_component: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-            opaque_id: 0,
-        });
-        self.send(&count);
-        let deadline = Instant::now() + Duration::from_secs(20);
-        let mut last = Instant::now();
+    /// Runs one client service to its outcome (services have their own timeouts).
+    fn run<S: Service>(&mut self, svc: &mut S) -> S::Output {
+        let mut out = Vec::new();
+        svc.start(self.now_us(), &mut out);
+        self.send_all(&mut out);
         loop {
-            let m = self.recv(Instant::now() + Duration::from_millis(300));
-            match m {
-                Some(MavMessage::MISSION_REQUEST_INT(r)) => {
-                    last = Instant::now();
-                    let Some(item) = items.get(r.seq as usize) else {
-                        return Err(format!("vehicle asked for item {}", r.seq));
-                    };
-                    self.send(&MavMessage::MISSION_ITEM_INT(item.clone()));
+            if let Some(inb) = self.recv(Instant::now() + Duration::from_millis(20)) {
+                if let Some((severity, text)) = &inb.text {
+                    eprintln!("vehicle: {text}");
+                    svc.status_text(*severity, text);
                 }
-                Some(MavMessage::MISSION_ACK(a)) => {
-                    return if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED {
-                        Ok(())
-                    } else {
-                        Err(format!("mission refused: {:?}", a.mavtype))
-                    };
+                let done = svc.handle(&inb.header, &inb.msg, self.now_us(), &mut out);
+                self.send_all(&mut out);
+                if let Some(r) = done {
+                    return r;
                 }
-                _ if Instant::now() > deadline => return Err("mission upload timed out".into()),
-                _ if last.elapsed() > Duration::from_millis(1500) => {
-                    last = Instant::now();
-                    self.send(&count);
-                }
-                _ => {}
+            }
+            let done = svc.poll(self.now_us(), &mut out);
+            self.send_all(&mut out);
+            if let Some(r) = done {
+                return r;
             }
         }
     }
-}
 
-fn text_of(t: &STATUSTEXT_DATA) -> String {
-    let bytes: [u8; 50] = t.text.into();
-    let end = bytes.iter().position(|b| *b == 0).unwrap_or(50);
-    String::from_utf8_lossy(&bytes[..end]).into_owned()
+    /// A command that must be accepted; `retry_while` refusals are tried again after 0.5 s
+    /// until `patience` has passed.
+    fn command(
+        &mut self,
+        make: impl Fn() -> CommandService,
+        retry_while: Option<RefusalReason>,
+        patience: Duration,
+    ) -> Result<(), String> {
+        let give_up = Instant::now() + patience;
+        loop {
+            let reply = self.run(&mut make()).map_err(|e| e.to_string())?;
+            if reply.accepted() {
+                return Ok(());
+            }
+            if reply.refusal.is_none() || reply.refusal != retry_while || Instant::now() >= give_up
+            {
+                return Err(reply.summary());
+            }
+            // Not ready yet (estimator settling): try again shortly.
+            let until = Instant::now() + Duration::from_millis(500);
+            while self.recv(until).is_some() {}
+        }
+    }
 }
 
 /// Starts the client thread; it sets `done` when the vehicle has landed and disarmed,
@@ -190,16 +196,21 @@ fn fly(
     let mut c = Client {
         sock,
         seq: 0,
-        last_hb: Instant::now() - Duration::from_secs(2),
+        clock: Instant::now(),
+        last_hb_us: None,
+        joiner: StatusTextJoiner::default(),
+        pending: VecDeque::new(),
+        target: None,
     };
     let start = Instant::now();
     // Wait for the vehicle, then for its pre-arm checks (the estimator converging).
-    let mut seen = false;
     while start.elapsed() < Duration::from_secs(60) {
         match c.recv(Instant::now() + Duration::from_millis(200)) {
-            Some(MavMessage::HEARTBEAT(_)) => seen = true,
-            Some(MavMessage::SYS_STATUS(s))
-                if s.onboard_control_sensors_health
+            Some(Inbound {
+                msg: MavMessage::SYS_STATUS(s),
+                ..
+            }) if c.target.is_some()
+                && s.onboard_control_sensors_health
                     .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK) =>
             {
                 break
@@ -207,12 +218,22 @@ fn fly(
             _ => {}
         }
     }
-    if !seen {
+    let Some(target) = c.target else {
         return Err("no heartbeat from the autopilot on UDP 18570".into());
-    }
-    c.upload(items)?;
-    c.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)?;
-    c.command(MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0)?;
+    };
+    c.run(&mut MissionUpload::new(target, items.to_vec()))
+        .map_err(|e| e.to_string())?;
+    let patience = ARM_PATIENCE;
+    c.command(
+        || CommandService::arm(target),
+        Some(RefusalReason::PrearmFailed),
+        patience,
+    )?;
+    c.command(
+        || CommandService::mission_start(target, Some(items.len() as u16)),
+        None,
+        Duration::ZERO,
+    )?;
     let holds: Vec<u16> = mission
         .items()
         .iter()
@@ -223,21 +244,30 @@ fn fly(
     let mut last_reached = None;
     let deadline = Instant::now() + Duration::from_secs(600);
     while Instant::now() < deadline {
-        match c.recv(Instant::now() + Duration::from_millis(200)) {
-            Some(MavMessage::MISSION_CURRENT(m)) => {
+        let Some(inb) = c.recv(Instant::now() + Duration::from_millis(200)) else {
+            continue;
+        };
+        if let Some((_, text)) = &inb.text {
+            eprintln!("vehicle: {text}");
+        }
+        if inb.header.system_id != target.system as u32 {
+            continue;
+        }
+        match inb.msg {
+            MavMessage::MISSION_CURRENT(m) => {
                 hold_active.store(holds.contains(&m.seq), Ordering::Relaxed)
             }
-            Some(MavMessage::MISSION_ITEM_REACHED(r)) => {
+            MavMessage::MISSION_ITEM_REACHED(r) => {
                 last_reached = Some(r.seq);
                 if holds.contains(&r.seq) {
                     hold_active.store(false, Ordering::Relaxed);
                 }
             }
-            Some(MavMessage::STATUSTEXT(t)) => eprintln!("vehicle: {}", text_of(&t)),
-            Some(MavMessage::HEARTBEAT(h))
-                if !h
-                    .base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) =>
+            MavMessage::HEARTBEAT(h)
+                if inb.header.component_id == target.component
+                    && !h
+                        .base_mode
+                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) =>
             {
                 let last = mission.len() as u16 - 1;
                 return if last_reached == Some(last) {
@@ -250,4 +280,22 @@ fn fly(
         }
     }
     Err("the mission did not finish within 600 s".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hold_altitude_is_that_of_the_item_before_the_hold() {
+        let m = link_protocol::mission::file::parse(
+            include_str!("../../missions/seed-hover.toml"),
+            "seed",
+        )
+        .unwrap();
+        let MissionItem::Takeoff { alt_m } = m.items()[0] else {
+            panic!("the seed mission starts with a take-off")
+        };
+        assert_eq!(hold_altitude(&m), Some(alt_m));
+    }
 }

@@ -6,6 +6,7 @@ use super::{
     for_us, Service, ServiceError, Target, COMMAND_IN_PROGRESS_TIMEOUT_US, COMMAND_RETRIES,
     COMMAND_TIMEOUT_US,
 };
+use crate::codes::RefusalReason;
 use crate::FORCE_ARM_DISARM;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA};
 use mavlink::MavHeader;
@@ -16,8 +17,10 @@ pub struct CommandReply {
     pub label: &'static str,
     pub command: MavCmd,
     pub result: MavResult,
-    /// The STATUSTEXT that came with a refusal.
+    /// The STATUSTEXT that came with a refusal: for people.
     pub reason: Option<String>,
+    /// The refusal's code (COMMAND_ACK.result_param2): for programs.
+    pub refusal: Option<RefusalReason>,
     pub attempts: u32,
 }
 
@@ -193,16 +196,17 @@ impl Service for CommandService {
             self.deadline_us = now_us + COMMAND_IN_PROGRESS_TIMEOUT_US;
             return None;
         }
-        let reason = if ack.result == MavResult::MAV_RESULT_ACCEPTED {
-            None
-        } else {
-            self.reason.take()
-        };
+        let accepted = ack.result == MavResult::MAV_RESULT_ACCEPTED;
+        let reason = if accepted { None } else { self.reason.take() };
+        let refusal = (!accepted)
+            .then(|| RefusalReason::from_code(ack.result_param2))
+            .flatten();
         Some(Ok(CommandReply {
             label: self.label,
             command: self.cmd.command,
             result: ack.result,
             reason,
+            refusal,
             attempts: self.attempts,
         }))
     }
@@ -296,6 +300,22 @@ mod tests {
             reply.summary(),
             "arm: TEMPORARILY_REJECTED: Arming denied: RC switch not at ARM"
         );
+        assert_eq!(reply.refusal, None, "no code given");
+    }
+
+    #[test]
+    fn refusal_code_comes_from_result_param2() {
+        let mut c = CommandService::arm(VEHICLE);
+        c.start(0, &mut Vec::new());
+        let refused = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+            result_param2: 3,
+            target_system: 255,
+            ..COMMAND_ACK_DATA::DEFAULT
+        });
+        let reply = feed(&mut c, refused, 10).1.unwrap().unwrap();
+        assert_eq!(reply.refusal, Some(RefusalReason::PrearmFailed));
     }
 
     #[test]
