@@ -1,8 +1,9 @@
-//! The subcommands, run as the real binary against a fake vehicle on a local UDP port.
+//! The subcommands, run as the real binary against the real vehicle (the autopilot's
+//! services and flight core on sim-bridge's physics, in-process) on a local UDP port.
 
-mod fake_vehicle;
+mod vehicle;
 
-use fake_vehicle::{FakeConfig, FakeVehicle};
+use vehicle::{RealVehicle, Setup};
 use mavlink::dialects::common::*;
 use std::time::{Duration, Instant};
 
@@ -29,7 +30,7 @@ async fn gcs(args: &[&str]) -> Run {
     }
 }
 
-async fn against(v: &FakeVehicle, args: &[&str]) -> Run {
+async fn against(v: &RealVehicle, args: &[&str]) -> Run {
     let addr = v.address();
     let mut all = vec!["--connect", addr.as_str()];
     all.extend_from_slice(args);
@@ -38,7 +39,7 @@ async fn against(v: &FakeVehicle, args: &[&str]) -> Run {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn status_says_disarmed_with_mode_and_link() {
-    let v = FakeVehicle::start(FakeConfig::default()).await;
+    let v = RealVehicle::start(Setup::default());
     let r = against(&v, &["status"]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert!(
@@ -65,18 +66,17 @@ async fn status_says_disarmed_with_mode_and_link() {
             |m| matches!(m, MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_GCS)
         ) >= 2
     );
-    let (h, _) = v.state.lock().unwrap().received[0].clone();
+    let (h, _) = v.received()[0].clone();
     assert_eq!((h.system_id, h.component_id), (255, 190));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn arm_refused_prints_the_reason_and_fails() {
-    let why = "Arming denied: RC switch not at ARM";
-    let v = FakeVehicle::start(FakeConfig {
-        arm_refusal: Some(why),
+    let why = "Arming denied: RC throttle not low";
+    let v = RealVehicle::start(Setup {
+        throttle_up: true,
         ..Default::default()
-    })
-    .await;
+    });
     let r = against(&v, &["arm"]).await;
     assert_eq!(r.code, 1, "stdout {} stderr {}", r.stdout, r.stderr);
     assert!(
@@ -96,11 +96,10 @@ async fn arm_refused_prints_the_reason_and_fails() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn arm_accepted_after_a_lost_command() {
-    let v = FakeVehicle::start(FakeConfig {
-        ignore_commands: 1,
+    let v = RealVehicle::start(Setup {
+        lose_commands: 1,
         ..Default::default()
-    })
-    .await;
+    });
     let r = against(&v, &["--json", "arm"]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert!(
@@ -109,10 +108,7 @@ async fn arm_accepted_after_a_lost_command() {
         r.stdout
     );
     let confirmations: Vec<u8> = v
-        .state
-        .lock()
-        .unwrap()
-        .received
+        .received()
         .iter()
         .filter_map(|(_, m)| match m {
             MavMessage::COMMAND_LONG(c) => Some(c.confirmation),
@@ -120,12 +116,12 @@ async fn arm_accepted_after_a_lost_command() {
         })
         .collect();
     assert_eq!(confirmations, vec![0, 1]);
-    assert!(v.state.lock().unwrap().armed);
+    assert!(v.core(|c| c.telemetry().armed));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn param_set_out_of_range_is_refused_before_sending() {
-    let v = FakeVehicle::start(FakeConfig::default()).await;
+    let v = RealVehicle::start(Setup::default());
     let r = against(&v, &["param", "set", "ATT_LQR_R", "-5"]).await;
     assert_eq!(r.code, 1);
     assert!(
@@ -152,18 +148,18 @@ async fn param_set_out_of_range_is_refused_before_sending() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn param_set_is_confirmed_and_get_reads_it_back() {
-    let v = FakeVehicle::start(FakeConfig::default()).await;
+    let v = RealVehicle::start(Setup::default());
     let r = against(&v, &["param", "set", "ATT_LQR_R", "0.2"]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert_eq!(
         r.stdout.trim(),
         "ATT_LQR_R = 0.2 (confirmed by the vehicle)"
     );
-    assert_eq!(v.state.lock().unwrap().params.get("ATT_LQR_R") as f32, 0.2);
+    assert_eq!(v.core(|c| c.params().get("ATT_LQR_R")) as f32, 0.2);
     let r = against(&v, &["param", "set", "COM_RC_REQ", "0"]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert_eq!(
-        v.state.lock().unwrap().params.get("COM_RC_REQ"),
+        v.core(|c| c.params().get("COM_RC_REQ")),
         0.0,
         "an INT32 travels bytewise"
     );
@@ -173,17 +169,19 @@ async fn param_set_is_confirmed_and_get_reads_it_back() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn param_list_fills_gaps_and_save_load_diff_round_trip() {
-    let v = FakeVehicle::start(FakeConfig {
-        skip_in_list: vec![2, 5, 40],
+    let v = RealVehicle::start(Setup {
+        lose_param_values: vec![2, 5, 40],
         ..Default::default()
-    })
-    .await;
+    });
     let r = against(&v, &["param", "list"]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert_eq!(r.stdout.lines().count(), params::TABLE.len());
+    // Lost on the first pass and re-requested; `*` marks a value off its default (the
+    // vehicle's magnetometer calibration).
     assert!(
         r.stdout
-            .contains(&format!(" {} = ", params::TABLE[40].name)),
+            .lines()
+            .any(|l| l[1..].starts_with(&format!("{} = ", params::TABLE[40].name))),
         "{}",
         r.stdout
     );
@@ -211,9 +209,9 @@ async fn param_list_fills_gaps_and_save_load_diff_round_trip() {
     let r = against(&v, &["param", "load", wanted.to_str().unwrap()]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert!(r.stdout.contains("2 changed"), "{}", r.stdout);
-    assert_eq!(v.state.lock().unwrap().params.get("POS_LQR_Q_VEL"), 12.0);
+    assert_eq!(v.core(|c| c.params().get("POS_LQR_Q_VEL")), 12.0);
     assert_eq!(
-        v.state.lock().unwrap().params.get("ATT_LQR_Q_ANG"),
+        v.core(|c| c.params().get("ATT_LQR_Q_ANG")),
         40.0,
         "names not in the file are left alone"
     );
@@ -222,7 +220,7 @@ async fn param_list_fills_gaps_and_save_load_diff_round_trip() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn mission_upload_of_the_seed_mission_and_download_back() {
-    let v = FakeVehicle::start(FakeConfig::default()).await;
+    let v = RealVehicle::start(Setup::default());
     let r = against(&v, &["mission", "upload", "../missions/seed-hover.toml"]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert_eq!(
@@ -232,14 +230,11 @@ async fn mission_upload_of_the_seed_mission_and_download_back() {
     let seed =
         link_protocol::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
             .unwrap();
-    let stored = v.state.lock().unwrap().mission.clone().expect("stored");
+    let stored = v.core(|c| c.mission().cloned()).expect("stored");
     assert_eq!(stored.len(), 3);
     assert_eq!(stored.items()[1], seed.items()[1]);
     let frames: Vec<MavFrame> = v
-        .state
-        .lock()
-        .unwrap()
-        .received
+        .received()
         .iter()
         .filter_map(|(_, m)| match m {
             MavMessage::MISSION_ITEM_INT(i) => Some(i.frame),
@@ -257,7 +252,7 @@ async fn mission_upload_of_the_seed_mission_and_download_back() {
     let _ = std::fs::remove_file(&out);
     let r = against(&v, &["mission", "clear"]).await;
     assert_eq!((r.code, r.stdout.trim()), (0, "mission cleared"));
-    assert!(v.state.lock().unwrap().mission.is_none());
+    assert!(v.core(|c| c.mission().is_none()));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -300,7 +295,7 @@ async fn no_vehicle_is_reported_within_five_seconds() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tlog_records_both_directions() {
-    let v = FakeVehicle::start(FakeConfig::default()).await;
+    let v = RealVehicle::start(Setup::default());
     let path = std::env::temp_dir().join(format!("gcs-{}.tlog", std::process::id()));
     let r = against(&v, &["--tlog", path.to_str().unwrap(), "status"]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
@@ -336,7 +331,7 @@ async fn tlog_records_both_directions() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fly_uploads_arms_starts_and_reports_the_flight() {
-    let v = FakeVehicle::start(FakeConfig::default()).await;
+    let v = RealVehicle::start(Setup::default());
     let r = against(
         &v,
         &[
@@ -364,33 +359,29 @@ async fn fly_uploads_arms_starts_and_reports_the_flight() {
             .parse()
             .unwrap()
     };
-    assert!(
-        (field("max_hold_alt_error_m") - 0.01).abs() < 0.002,
-        "{}",
-        r.stdout
-    );
-    assert!(
-        (field("touchdown_speed_m_s") - 0.2).abs() < 0.01,
-        "{}",
-        r.stdout
-    );
-    assert!((4.0..9.0).contains(&field("duration_s")), "{}", r.stdout);
+    // The real flight, measured by the ground station: the 0.4 m hold within 4 cm (SITL
+    // measures 1.2 cm, this in-process run 2.5 cm), touchdown at MIS_LAND_SPEED (0.2 m/s)
+    // within 0.03, and take-off to touchdown in 3.5 to 6 s of vehicle time (4.0 s here).
+    let hold_err = field("max_hold_alt_error_m");
+    assert!((0.0..0.04).contains(&hold_err), "{}", r.stdout);
+    assert!((field("touchdown_speed_m_s") - 0.2).abs() < 0.03, "{}", r.stdout);
+    assert!((3.5..6.0).contains(&field("duration_s")), "{}", r.stdout);
+    assert!((field("max_height_m") - 0.4).abs() < 0.04, "{}", r.stdout);
     assert!(
         r.stderr.contains("3/3 land"),
         "progress is shown on stderr: {}",
         r.stderr
     );
-    assert!(!v.state.lock().unwrap().armed);
+    assert!(!v.core(|c| c.telemetry().armed));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fly_stops_at_a_refused_arm_with_the_reason() {
-    let why = "Arming denied: attitude estimator not converged";
-    let v = FakeVehicle::start(FakeConfig {
-        arm_refusal: Some(why),
+    let why = "Arming denied: RC throttle not low";
+    let v = RealVehicle::start(Setup {
+        throttle_up: true,
         ..Default::default()
-    })
-    .await;
+    });
     let r = against(
         &v,
         &["fly", "../missions/seed-hover.toml", "--timeout", "30"],
@@ -399,23 +390,7 @@ async fn fly_stops_at_a_refused_arm_with_the_reason() {
     assert_eq!(r.code, 1, "{}", r.stdout);
     assert!(r.stderr.contains(why), "{}", r.stderr);
     assert!(
-        v.state.lock().unwrap().mission.is_some(),
+        v.core(|c| c.mission().is_some()),
         "uploaded before arming"
     );
-}
-
-/// Not a test: a fake vehicle for trying the TUI by hand, on the vehicle's own port.
-/// `cargo test -p gcs --test cli -- --ignored serve_fake_vehicle --nocapture`, then
-/// `gcs --connect udpout:127.0.0.1:18570` (GCS_FAKE_PORT and GCS_FAKE_SECS change it).
-#[tokio::test]
-#[ignore]
-async fn serve_fake_vehicle() {
-    let port = std::env::var("GCS_FAKE_PORT").unwrap_or_else(|_| "18570".into());
-    let secs: u64 = std::env::var("GCS_FAKE_SECS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(120);
-    let _v = FakeVehicle::start_at(FakeConfig::default(), &format!("127.0.0.1:{port}")).await;
-    println!("fake vehicle on udp 127.0.0.1:{port} for {secs} s");
-    tokio::time::sleep(Duration::from_secs(secs)).await;
 }
