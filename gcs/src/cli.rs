@@ -12,11 +12,11 @@ use crate::session::Session;
 use crate::signals::{shutdown_signal, terminate_signal, Interrupts};
 use crate::sitl::Sitl;
 use crate::vehicle::{Prearm, VehicleState};
+use clap::{Parser, Subcommand};
 use link_protocol::codes::EventId;
-use link_protocol::GeoOrigin;
 use link_protocol::mission::formats::{is_global, Format};
 use link_protocol::mission::{Mission, MissionItem};
-use clap::{Parser, Subcommand};
+use link_protocol::GeoOrigin;
 use params::ParamSet;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -1071,7 +1071,11 @@ async fn fly_follow(s: &mut Session, out: &Out, f: &Flight<'_>, interrupts: &mut
             // The code decides; the STATUSTEXT before it gives the words.
             if let mavlink::dialects::common::MavMessage::EVENT(e) = &inb.msg {
                 if EventId::from_id(e.id) == Some(EventId::MotorsCut) {
-                    let why = s.vehicle.kill_text.clone().unwrap_or_else(|| "motors cut".into());
+                    let why = s
+                        .vehicle
+                        .kill_text
+                        .clone()
+                        .unwrap_or_else(|| "motors cut".into());
                     return out.fail(exit::REFUSED, format!("flight aborted: {why}"), fail_json());
                 }
             }

@@ -253,9 +253,11 @@ mod tests {
 
     #[test]
     fn seed_flight_figures() {
-        let mission =
-            link_protocol::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
-                .unwrap();
+        let mission = link_protocol::mission::file::parse(
+            include_str!("../../missions/seed-hover.toml"),
+            "seed",
+        )
+        .unwrap();
         let mut s = Sim {
             v: VehicleState::new(),
             rec: FlightRecorder::new(&mission, 0),
@@ -306,9 +308,11 @@ mod tests {
 
     #[test]
     fn disarmed_on_the_ground_before_flying_is_not_finished() {
-        let mission =
-            link_protocol::mission::file::parse(include_str!("../../missions/seed-hover.toml"), "seed")
-                .unwrap();
+        let mission = link_protocol::mission::file::parse(
+            include_str!("../../missions/seed-hover.toml"),
+            "seed",
+        )
+        .unwrap();
         let mut s = Sim {
             v: VehicleState::new(),
             rec: FlightRecorder::new(&mission, 0),

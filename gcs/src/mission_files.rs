@@ -2,10 +2,10 @@
 //! QGroundControl `.plan`, `QGC WPL 110`): read by content, written by extension. Pure:
 //! text in, text out; the callers read and write the files.
 
-use link_protocol::{mission_to_items, GeoOrigin};
 use link_protocol::mission::file::MissionFileError;
 use link_protocol::mission::formats::{self, Format, WireMission};
 use link_protocol::mission::Mission;
+use link_protocol::{mission_to_items, GeoOrigin};
 use std::path::Path;
 
 /// A read and checked mission file.

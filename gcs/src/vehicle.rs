@@ -220,9 +220,7 @@ impl VehicleState {
                     alt_m: h.altitude as f64 * 1e-3,
                 });
             }
-            MavMessage::COMMAND_ACK(a) if protocol::for_gcs(a.target_system) => {
-                self.command_ack(a)
-            }
+            MavMessage::COMMAND_ACK(a) if protocol::for_gcs(a.target_system) => self.command_ack(a),
             MavMessage::EVENT(e) => self.event(e),
             MavMessage::STATUSTEXT(st) => {
                 let text = self.joiner.push(st)?;
@@ -263,8 +261,12 @@ impl VehicleState {
         self.last_event = Some(id);
         let words = |fallback: &str| self.last_text.clone().unwrap_or_else(|| fallback.into());
         match id {
-            EventId::FailsafeGcsLost => self.failsafe_text = Some(words("Failsafe: ground station lost")),
-            EventId::FailsafeNonFinite => self.failsafe_text = Some(words("Failsafe: non-finite values")),
+            EventId::FailsafeGcsLost => {
+                self.failsafe_text = Some(words("Failsafe: ground station lost"))
+            }
+            EventId::FailsafeNonFinite => {
+                self.failsafe_text = Some(words("Failsafe: non-finite values"))
+            }
             EventId::GcsRegained => self.failsafe_text = None,
             EventId::MotorsCut => self.kill_text = Some(words("Motors cut")),
             _ => {}
@@ -501,7 +503,10 @@ mod tests {
             })
         };
         v.handle(&hdr(1, 1, 3), &ack(RefusalReason::Disarmed.code()), 3);
-        assert_eq!(v.prearm_text, None, "another refusal is not a pre-arm failure");
+        assert_eq!(
+            v.prearm_text, None,
+            "another refusal is not a pre-arm failure"
+        );
         v.handle(&hdr(1, 1, 4), &ack(RefusalReason::PrearmFailed.code()), 4);
         assert_eq!(v.prearm_text.as_deref(), Some(long));
         let event = |id: EventId| {
@@ -518,10 +523,17 @@ mod tests {
         v.handle(&hdr(1, 1, 7), &text(0, 0, "Failsafe over"), 7);
         v.handle(&hdr(1, 1, 8), &event(EventId::GcsRegained), 8);
         assert_eq!(v.failsafe(), None);
-        v.handle(&hdr(1, 1, 9), &text(0, 0, "Motors cut: RC switch at KILL"), 9);
+        v.handle(
+            &hdr(1, 1, 9),
+            &text(0, 0, "Motors cut: RC switch at KILL"),
+            9,
+        );
         assert_eq!(v.kill_text, None);
         v.handle(&hdr(1, 1, 10), &event(EventId::MotorsCut), 10);
-        assert_eq!(v.kill_text.as_deref(), Some("Motors cut: RC switch at KILL"));
+        assert_eq!(
+            v.kill_text.as_deref(),
+            Some("Motors cut: RC switch at KILL")
+        );
         assert_eq!(v.last_event, Some(EventId::MotorsCut));
     }
 

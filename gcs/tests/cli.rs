@@ -3,9 +3,9 @@
 
 mod vehicle;
 
-use vehicle::{RealVehicle, Setup};
 use mavlink::dialects::common::*;
 use std::time::{Duration, Instant};
+use vehicle::{RealVehicle, Setup};
 
 struct Run {
     code: i32,
@@ -246,8 +246,8 @@ async fn mission_upload_of_the_seed_mission_and_download_back() {
     let out = std::env::temp_dir().join(format!("gcs-mission-{}.toml", std::process::id()));
     let r = against(&v, &["mission", "download", out.to_str().unwrap()]).await;
     assert_eq!(r.code, 0, "{}", r.stderr);
-    let back =
-        link_protocol::mission::file::parse(&std::fs::read_to_string(&out).unwrap(), "back").unwrap();
+    let back = link_protocol::mission::file::parse(&std::fs::read_to_string(&out).unwrap(), "back")
+        .unwrap();
     assert_eq!(back.len(), 3);
     let _ = std::fs::remove_file(&out);
     let r = against(&v, &["mission", "clear"]).await;
@@ -364,7 +364,11 @@ async fn fly_uploads_arms_starts_and_reports_the_flight() {
     // within 0.03, and take-off to touchdown in 3.5 to 6 s of vehicle time (4.0 s here).
     let hold_err = field("max_hold_alt_error_m");
     assert!((0.0..0.04).contains(&hold_err), "{}", r.stdout);
-    assert!((field("touchdown_speed_m_s") - 0.2).abs() < 0.03, "{}", r.stdout);
+    assert!(
+        (field("touchdown_speed_m_s") - 0.2).abs() < 0.03,
+        "{}",
+        r.stdout
+    );
     assert!((3.5..6.0).contains(&field("duration_s")), "{}", r.stdout);
     assert!((field("max_height_m") - 0.4).abs() < 0.04, "{}", r.stdout);
     assert!(
@@ -389,8 +393,5 @@ async fn fly_stops_at_a_refused_arm_with_the_reason() {
     .await;
     assert_eq!(r.code, 1, "{}", r.stdout);
     assert!(r.stderr.contains(why), "{}", r.stderr);
-    assert!(
-        v.core(|c| c.mission().is_some()),
-        "uploaded before arming"
-    );
+    assert!(v.core(|c| c.mission().is_some()), "uploaded before arming");
 }

@@ -239,7 +239,10 @@ mod tests {
         assert_eq!((a.sequence, b.sequence), (0, 1));
         assert_eq!(a.log_levels, 0x66, "INFO is PX4's Log::Info (6)");
         assert_eq!(b.log_levels, 0x22, "CRITICAL is Log::Critical (2)");
-        assert_eq!((b.event_time_boot_ms, &b.arguments[..4]), (2000, &[250, 0, 0, 0][..]));
+        assert_eq!(
+            (b.event_time_boot_ms, &b.arguments[..4]),
+            (2000, &[250, 0, 0, 0][..])
+        );
         assert_eq!(w.next_sequence(), 2);
     }
 }

@@ -84,9 +84,18 @@ mod tests {
         assert_eq!(mission, 0x0404_0000);
         assert_eq!(px4::split(mission), (px4::MAIN_AUTO, px4::AUTO_MISSION));
         assert_eq!(mode_name(mission), "Mission");
-        assert_eq!(mode_name(px4::custom_mode(px4::MAIN_AUTO, px4::AUTO_LOITER)), "Hold");
-        assert_eq!(mode_name(px4::custom_mode(px4::MAIN_OFFBOARD, 0)), "Offboard");
-        assert_eq!(mode_request(px4::MAIN_AUTO, px4::AUTO_MISSION), Some(ModeRequest::Mission));
+        assert_eq!(
+            mode_name(px4::custom_mode(px4::MAIN_AUTO, px4::AUTO_LOITER)),
+            "Hold"
+        );
+        assert_eq!(
+            mode_name(px4::custom_mode(px4::MAIN_OFFBOARD, 0)),
+            "Offboard"
+        );
+        assert_eq!(
+            mode_request(px4::MAIN_AUTO, px4::AUTO_MISSION),
+            Some(ModeRequest::Mission)
+        );
         assert_eq!(mode_request(px4::MAIN_POSCTL, 0), Some(ModeRequest::Hold));
         assert_eq!(mode_request(px4::MAIN_MANUAL, 0), None);
     }

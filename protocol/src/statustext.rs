@@ -102,7 +102,10 @@ mod tests {
         w.write(MavSeverity::MAV_SEVERITY_INFO, "Armed", &mut out);
         let t = texts(&out);
         assert_eq!((t.len(), t[0].id, t[0].chunk_seq), (1, 0, 0));
-        assert_eq!(StatusTextJoiner::default().push(t[0]).as_deref(), Some("Armed"));
+        assert_eq!(
+            StatusTextJoiner::default().push(t[0]).as_deref(),
+            Some("Armed")
+        );
     }
 
     #[test]
@@ -115,7 +118,10 @@ mod tests {
         w.write(MavSeverity::MAV_SEVERITY_CRITICAL, long, &mut out);
         let t = texts(&out);
         assert_eq!(t.len(), 4);
-        assert_eq!((t[0].id, t[0].chunk_seq, t[1].id, t[1].chunk_seq), (1, 0, 1, 1));
+        assert_eq!(
+            (t[0].id, t[0].chunk_seq, t[1].id, t[1].chunk_seq),
+            (1, 0, 1, 1)
+        );
         assert_eq!(t[2].id, 2, "each long text gets its own id");
         let mut j = StatusTextJoiner::default();
         assert_eq!(j.push(t[0]), None);

@@ -3,8 +3,8 @@
 use super::model::*;
 use super::update::*;
 use super::view::view;
-use link_protocol::{encode_param, param_id, param_type, px4};
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use link_protocol::{encode_param, param_id, param_type, px4};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use ratatui::backend::TestBackend;
@@ -548,9 +548,11 @@ fn flying() -> Harness {
         ..EXTENDED_SYS_STATE_DATA::DEFAULT
     }));
     h.vehicle(text(MavSeverity::MAV_SEVERITY_INFO, "Takeoff detected"));
-    let seed =
-        link_protocol::mission::file::parse(include_str!("../../../missions/seed-hover.toml"), "seed")
-            .unwrap();
+    let seed = link_protocol::mission::file::parse(
+        include_str!("../../../missions/seed-hover.toml"),
+        "seed",
+    )
+    .unwrap();
     h.m.mission.items = seed.items().to_vec();
     h
 }

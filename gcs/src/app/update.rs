@@ -9,9 +9,9 @@ use crate::mission_files;
 use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
 use crate::vehicle::LinkState;
-use link_protocol::{items_to_mission, mission_to_items, param_name};
-use link_protocol::mission::{Mission, MissionError};
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use link_protocol::mission::{Mission, MissionError};
+use link_protocol::{items_to_mission, mission_to_items, param_name};
 use mavlink::dialects::common::{MavCmd, MavMessage};
 use mavlink::MavHeader;
 use params::{ParamSet, TABLE};
@@ -93,14 +93,9 @@ pub fn update(m: &mut Model, msg: Message) -> Vec<Effect> {
             result,
         } => file_read(m, purpose, &path, result),
         Message::FileWritten { path, result } => {
-            let text = match result {
-                Ok(()) => format!("saved {path}"),
-                Err(e) => format!("cannot write {path}: {e}"),
-            };
-            let level = if text.starts_with("saved") {
-                Level::Info
-            } else {
-                Level::Error
+            let (level, text) = match result {
+                Ok(()) => (Level::Info, format!("saved {path}")),
+                Err(e) => (Level::Error, format!("cannot write {path}: {e}")),
             };
             match m.screen {
                 Screen::Params => m.params.status = text.clone(),

@@ -156,7 +156,11 @@ fn serve(
         drop(guard);
         for m in out.drain(..) {
             if let MavMessage::PARAM_VALUE(p) = &m {
-                if let Some(i) = setup.lose_param_values.iter().position(|i| *i == p.param_index) {
+                if let Some(i) = setup
+                    .lose_param_values
+                    .iter()
+                    .position(|i| *i == p.param_index)
+                {
                     setup.lose_param_values.remove(i);
                     continue;
                 }

@@ -416,8 +416,8 @@ impl Service for MissionClear {
 mod tests {
     use super::super::testing::*;
     use super::*;
-    use crate::mission_to_items;
     use crate::mission::file::parse;
+    use crate::mission_to_items;
 
     fn seed_items() -> Vec<MISSION_ITEM_INT_DATA> {
         let m = parse(include_str!("../../../missions/seed-hover.toml"), "seed").unwrap();

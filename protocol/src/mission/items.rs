@@ -3,7 +3,9 @@
 use super::{HoldAt, Mission, MissionError, MissionItem};
 use crate::geo::GeoOrigin;
 use crate::ids::{VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID};
-use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionResult, MavMissionType, MISSION_ITEM_INT_DATA};
+use mavlink::dialects::common::{
+    MavCmd, MavFrame, MavMissionResult, MavMissionType, MISSION_ITEM_INT_DATA,
+};
 use nalgebra::Vector3;
 
 fn item(seq: u16, command: MavCmd, frame: MavFrame) -> MISSION_ITEM_INT_DATA {
@@ -271,7 +273,6 @@ pub fn items_to_mission(
         }
     })
 }
-
 
 #[cfg(test)]
 mod tests {

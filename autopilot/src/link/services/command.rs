@@ -321,7 +321,10 @@ mod tests {
         );
         // An accepted command carries no reason.
         let version = long(MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0);
-        assert_eq!(param2(&send(&mut s, &mut c, version)), [(MAV_RESULT_ACCEPTED, 0)]);
+        assert_eq!(
+            param2(&send(&mut s, &mut c, version)),
+            [(MAV_RESULT_ACCEPTED, 0)]
+        );
     }
 
     #[test]
@@ -334,7 +337,10 @@ mod tests {
             ("Disarm denied: in flight (use kill)", R::InFlight),
             ("Takeoff denied: disarmed", R::Disarmed),
             ("Takeoff denied: already flying", R::InFlight),
-            ("Takeoff denied: item 0: take-off altitude must be in (0, 100] m", R::BadParameter),
+            (
+                "Takeoff denied: item 0: take-off altitude must be in (0, 100] m",
+                R::BadParameter,
+            ),
             ("Land denied: not flying", R::NotFlying),
             ("Hold denied: not flying", R::NotFlying),
             ("Mission clear denied: mission running", R::MissionRunning),
@@ -355,7 +361,10 @@ mod tests {
         assert_eq!(Refusal::Denied("Something new".into()).code(), R::Other);
         // The texts above are the ones flight.rs writes.
         let src = include_str!("../../flight.rs");
-        for (t, _) in texts.iter().filter(|(t, _)| !t.contains("altitude") && !t.contains("RC")) {
+        for (t, _) in texts
+            .iter()
+            .filter(|(t, _)| !t.contains("altitude") && !t.contains("RC"))
+        {
             let head = t.split(": item").next().unwrap();
             assert!(src.contains(head), "flight.rs no longer says {head:?}");
         }

@@ -109,7 +109,10 @@ impl Services {
         out: &mut Vec<MavMessage>,
     ) {
         self.statustext.write(severity, text, out);
-        out.push(self.events.event(event, severity, (now_us / 1000) as u32, args));
+        out.push(
+            self.events
+                .event(event, severity, (now_us / 1000) as u32, args),
+        );
     }
 
     /// Handles one inbound message: each microservice takes the messages that are its own.

@@ -205,11 +205,23 @@ impl Services {
                         1,
                     ),
                 };
-                self.announce(MAV_SEVERITY_INFO, &text, Id::AutoDisarmed, &[arg], now_us, out)
+                self.announce(
+                    MAV_SEVERITY_INFO,
+                    &text,
+                    Id::AutoDisarmed,
+                    &[arg],
+                    now_us,
+                    out,
+                )
             }
-            Event::Disarmed => {
-                self.announce(MAV_SEVERITY_INFO, "Disarmed", Id::Disarmed, &[], now_us, out)
-            }
+            Event::Disarmed => self.announce(
+                MAV_SEVERITY_INFO,
+                "Disarmed",
+                Id::Disarmed,
+                &[],
+                now_us,
+                out,
+            ),
             Event::Killed(reason) => self.announce(
                 MAV_SEVERITY_EMERGENCY,
                 &format!("Motors cut: {}", reason.as_str()),
@@ -218,12 +230,22 @@ impl Services {
                 now_us,
                 out,
             ),
-            Event::TookOff => {
-                self.announce(MAV_SEVERITY_INFO, "Takeoff detected", Id::TookOff, &[], now_us, out)
-            }
-            Event::Landed => {
-                self.announce(MAV_SEVERITY_INFO, "Landing detected", Id::Landed, &[], now_us, out)
-            }
+            Event::TookOff => self.announce(
+                MAV_SEVERITY_INFO,
+                "Takeoff detected",
+                Id::TookOff,
+                &[],
+                now_us,
+                out,
+            ),
+            Event::Landed => self.announce(
+                MAV_SEVERITY_INFO,
+                "Landing detected",
+                Id::Landed,
+                &[],
+                now_us,
+                out,
+            ),
             Event::MissionItemReached(i) => {
                 out.push(MavMessage::MISSION_ITEM_REACHED(
                     MISSION_ITEM_REACHED_DATA { seq: i as u16 },
@@ -632,7 +654,12 @@ mod tests {
             FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
         let mut s = Services::new();
         let mut out = Vec::new();
-        s.event(&core, Event::Killed(KillReason::RcSwitch), 2_500_000, &mut out);
+        s.event(
+            &core,
+            Event::Killed(KillReason::RcSwitch),
+            2_500_000,
+            &mut out,
+        );
         s.event(&core, Event::GcsLostLanding, 3_000_000, &mut out);
         s.event(&core, Event::LoopStalled(250), 3_100_000, &mut out);
         let kinds: Vec<_> = out
@@ -644,16 +671,28 @@ mod tests {
             })
             .collect();
         assert_eq!(kinds, ["text", "event", "text", "event", "text", "event"]);
-        let MavMessage::EVENT(e) = &out[1] else { panic!() };
+        let MavMessage::EVENT(e) = &out[1] else {
+            panic!()
+        };
         assert_eq!(e.id, EventId::MotorsCut.id());
         assert_eq!(e.id, 0x5100_0004, "the id table is pinned on this side too");
-        assert_eq!(KillCause::from_code(e.arguments[0]), Some(KillCause::RcSwitch));
+        assert_eq!(
+            KillCause::from_code(e.arguments[0]),
+            Some(KillCause::RcSwitch)
+        );
         assert_eq!((e.event_time_boot_ms, e.sequence), (2500, 0));
-        let MavMessage::EVENT(e) = &out[3] else { panic!() };
+        let MavMessage::EVENT(e) = &out[3] else {
+            panic!()
+        };
         assert_eq!((e.id, e.sequence), (0x5100_0008, 1));
-        let MavMessage::EVENT(e) = &out[5] else { panic!() };
+        let MavMessage::EVENT(e) = &out[5] else {
+            panic!()
+        };
         assert_eq!(EventId::from_id(e.id), Some(EventId::LoopStalled));
-        assert_eq!(u32::from_le_bytes(e.arguments[..4].try_into().unwrap()), 250);
+        assert_eq!(
+            u32::from_le_bytes(e.arguments[..4].try_into().unwrap()),
+            250
+        );
         // Every kill reason has a code of its own.
         let all = [
             KillReason::RcSwitch,
