@@ -8,7 +8,10 @@
 //! Both tables are append-only: a number, once given, keeps its meaning. The unit tests
 //! pin every number, here and on both sides of the link.
 
-use mavlink::dialects::common::{MavMessage, MavSeverity, EVENT_DATA};
+use mavlink::dialects::common::{
+    MavEventErrorReason, MavMessage, MavSeverity, EVENT_DATA, REQUEST_EVENT_DATA,
+    RESPONSE_EVENT_ERROR_DATA,
+};
 
 /// Why a command was refused, in COMMAND_ACK.result_param2 (0 with no refusal).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -186,6 +189,19 @@ impl EventWriter {
     pub fn next_sequence(&self) -> u16 {
         self.sequence
     }
+
+    /// The answer to REQUEST_EVENT (a receiver saw a gap in the sequence): no event is kept
+    /// for resending (the STATUSTEXT carried the words already), so every request gets
+    /// RESPONSE_EVENT_ERROR UNAVAILABLE, as PX4 answers for events it no longer holds.
+    pub fn answer(&self, req: &REQUEST_EVENT_DATA, to: (u8, u8)) -> MavMessage {
+        MavMessage::RESPONSE_EVENT_ERROR(RESPONSE_EVENT_ERROR_DATA {
+            sequence: req.first_sequence,
+            sequence_oldest_available: self.sequence,
+            target_system: to.0,
+            target_component: to.1,
+            reason: MavEventErrorReason::MAV_EVENT_ERROR_REASON_UNAVAILABLE,
+        })
+    }
 }
 
 #[cfg(test)]
@@ -244,5 +260,17 @@ mod tests {
             (2000, &[250, 0, 0, 0][..])
         );
         assert_eq!(w.next_sequence(), 2);
+        let req = REQUEST_EVENT_DATA {
+            first_sequence: 0,
+            last_sequence: 1,
+            ..REQUEST_EVENT_DATA::DEFAULT
+        };
+        let MavMessage::RESPONSE_EVENT_ERROR(r) = w.answer(&req, (255, 190)) else {
+            panic!()
+        };
+        assert_eq!(
+            (r.sequence, r.sequence_oldest_available, r.target_system),
+            (0, 2, 255)
+        );
     }
 }

@@ -13,6 +13,7 @@
 #![allow(deprecated)]
 
 pub mod command;
+pub mod events;
 pub mod mission;
 pub mod param;
 pub mod telemetry;
@@ -129,7 +130,9 @@ impl Services {
         let _ = self.handle_telemetry(msg, wall_us)
             || self.handle_command(core, msg, from, now_us, out)
             || self.handle_param(core, msg, out)
-            || self.handle_mission(core, msg, from, now_us, wall_us, out);
+            || self.handle_mission(core, msg, from, now_us, wall_us, out)
+            // protocol crate: the events interface (events.rs)
+            || self.handle_events(msg, from, out);
     }
 
     /// A CRC-valid frame the dialect could not parse. A command with an id common.xml lacks
