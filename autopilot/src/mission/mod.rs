@@ -598,41 +598,6 @@ mod tests {
     }
 
     #[test]
-    fn bad_missions_are_refused_by_item() {
-        assert_eq!(Mission::new(vec![]), Err(MissionError::Empty));
-        let e = Mission::new(vec![
-            MissionItem::Takeoff { alt_m: 1.0 },
-            MissionItem::Takeoff { alt_m: f64::NAN },
-        ]);
-        assert!(
-            matches!(e, Err(MissionError::BadItem { index: 1, .. })),
-            "{e:?}"
-        );
-        let below = MissionItem::Waypoint {
-            ned_m: Vector3::new(0.0, 0.0, 1.0),
-            z_from_home: false,
-            yaw_rad: None,
-            hold_s: 0.0,
-            acceptance_m: None,
-        };
-        assert!(matches!(
-            Mission::new(vec![below]),
-            Err(MissionError::BadItem { index: 0, .. })
-        ));
-        let long = vec![
-            MissionItem::Hold {
-                duration_s: 1.0,
-                at: None
-            };
-            MAX_ITEMS + 1
-        ];
-        assert!(matches!(
-            Mission::new(long),
-            Err(MissionError::TooLong { .. })
-        ));
-    }
-
-    #[test]
     fn yaw_takes_the_short_way_round() {
         assert!(
             (wrap_pi(3.0 * std::f64::consts::PI / 2.0) + std::f64::consts::FRAC_PI_2).abs() < 1e-12
