@@ -15,7 +15,8 @@ pub mod log_services;
 pub mod log_ulog;
 pub mod mission_files;
 pub mod plot;
-pub mod services;
+/// The client microservices, shared with sim-bridge's headless mission runner.
+pub use link_protocol::client as services;
 pub mod session;
 pub mod signals;
 pub mod sitl;

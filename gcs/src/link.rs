@@ -11,13 +11,13 @@
 //!
 //! With a signing key ([`use_signing_key`], `gcs --signing-key FILE`) every frame we send
 //! is MAVLink 2 signed and a received frame is read only if it verifies (or is HEARTBEAT
-//! or RADIO_STATUS), with the vehicle's own policy (`autopilot::link::signing`);
+//! or RADIO_STATUS), with the vehicle's own policy (`link_protocol::signing`);
 //! refusals are counted and said on [`Link::status`].
 
 use crate::tlog::{unix_now_us, TlogWriter};
 use anyhow::Context;
-use autopilot::link::protocol::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
-use autopilot::link::signing::{self, Key, KeyFile, Signing};
+use link_protocol::signing::{self, Key, KeyFile, Signing};
+use link_protocol::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use mavlink::dialects::common::*;
 use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message};
 use std::fs::File;
@@ -80,17 +80,8 @@ pub struct Link {
 
 type SharedSigning = Option<Arc<Mutex<Signing>>>;
 
-/// Our HEARTBEAT: a ground station, not an autopilot (QGC's).
-pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
+/// Our HEARTBEAT: a ground station, not an autopilot (QGC's); shared with sim-bridge.
+pub use link_protocol::gcs_heartbeat;
 
 fn log_frame(tlog: &Option<SharedTlog>, frame: &[u8]) {
     if let Some(t) = tlog {
@@ -115,9 +106,8 @@ impl Link {
             None => None,
         };
         // The vehicle's address syntax and refusals: `file:` and the like are not links.
-        let parsed =
-            autopilot::link::transport::Address::parse(address).map_err(anyhow::Error::msg)?;
-        if let autopilot::link::transport::Address::Serial { path, .. } = &parsed {
+        let parsed = link_protocol::address::Address::parse(address).map_err(anyhow::Error::msg)?;
+        if let link_protocol::address::Address::Serial { path, .. } = &parsed {
             if !path.exists() {
                 anyhow::bail!("serial device {} does not exist", path.display());
             }

@@ -304,15 +304,15 @@ pub fn utc_text(secs: u32) -> String {
     if secs == 0 {
         return "-".into();
     }
-    let (y, mo, d, h, mi, s) = autopilot::log::writer::utc(u64::from(secs));
+    let (y, mo, d, h, mi, s) = link_protocol::time::utc(u64::from(secs));
     format!("{y:04}-{mo:02}-{d:02} {h:02}:{mi:02}:{s:02}")
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::services::testing::*;
     use autopilot::link::log_transfer::{log_data, LogInfo, LogServer, LogStore};
+    use link_protocol::client::testing::*;
 
     /// The vehicle's server over logs in memory.
     struct Mem(Vec<Vec<u8>>);

@@ -5,7 +5,7 @@ pub mod port;
 pub mod protocol;
 pub mod raw;
 pub mod services;
-pub mod signing;
+pub use link_protocol::signing;
 pub mod spin;
 pub mod transport;
 pub mod udp;

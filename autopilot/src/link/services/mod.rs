@@ -13,6 +13,7 @@
 #![allow(deprecated)]
 
 pub mod command;
+pub mod events;
 pub mod mission;
 pub mod param;
 pub mod telemetry;
@@ -38,7 +39,10 @@ pub struct Services {
     param: param::State,
     mission: mission::State,
     home: Option<GeoOrigin>,
-    statustext_id: u16,
+    statustext: protocol::StatusTextWriter,
+    events: protocol::EventWriter,
+    /// Why the command being answered was refused (COMMAND_ACK.result_param2).
+    refusal: Option<protocol::RefusalReason>,
     effects: Effects,
     /// Motor pulses last output, µs (SERVO_OUTPUT_RAW).
     pub motor_pw_us: [f64; 4],
@@ -60,7 +64,7 @@ impl Default for Services {
 
 /// A message addressed to us, or broadcast.
 fn header_target_ok(target_system: u8) -> bool {
-    target_system == 0 || target_system == protocol::VEHICLE_SYSTEM_ID
+    protocol::for_vehicle(target_system)
 }
 
 impl Services {
@@ -70,7 +74,9 @@ impl Services {
             param: param::State::default(),
             mission: mission::State::default(),
             home: None,
-            statustext_id: 0,
+            statustext: protocol::StatusTextWriter::default(),
+            events: protocol::EventWriter::default(),
+            refusal: None,
             effects: Effects::default(),
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
@@ -99,32 +105,24 @@ impl Services {
         if let Some(tap) = &mut self.log_text {
             tap.push(severity as u8, text);
         }
-        let bytes = text.as_bytes();
-        let chunks = bytes.len().div_ceil(50).max(1);
-        let id = if chunks > 1 {
-            self.statustext_id = self.statustext_id.wrapping_add(1).max(1);
-            self.statustext_id
-        } else {
-            0
-        };
-        for (i, chunk) in bytes.chunks(50).enumerate().take(chunks) {
-            let mut buf = [0u8; 50];
-            buf[..chunk.len()].copy_from_slice(chunk);
-            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-                severity,
-                text: buf.into(),
-                id,
-                chunk_seq: i as u8,
-            }));
-        }
-        if bytes.is_empty() {
-            out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-                severity,
-                text: [0u8; 50].into(),
-                id: 0,
-                chunk_seq: 0,
-            }));
-        }
+        self.statustext.write(severity, text, out);
+    }
+
+    /// STATUSTEXT for people, then the EVENT with the code a program decides on.
+    pub fn announce(
+        &mut self,
+        severity: MavSeverity,
+        text: &str,
+        event: protocol::EventId,
+        args: &[u8],
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) {
+        self.statustext(severity, text, out);
+        out.push(
+            self.events
+                .event(event, severity, (now_us / 1000) as u32, args),
+        );
     }
 
     /// Handles one inbound message: each microservice takes the messages that are its own.
@@ -148,7 +146,9 @@ impl Services {
         let _ = self.handle_telemetry(msg, wall_us)
             || self.handle_command(core, msg, from, now_us, out)
             || self.handle_param(core, msg, out)
-            || self.handle_mission(core, msg, from, now_us, wall_us, out);
+            || self.handle_mission(core, msg, from, now_us, wall_us, out)
+            // protocol crate: the events interface (events.rs)
+            || self.handle_events(msg, from, out);
     }
 
     /// A CRC-valid frame the dialect could not parse. A command with an id common.xml lacks

@@ -1,12 +1,13 @@
 //! The MAVLink client microservices as pure state machines: each is started, fed the
 //! vehicle's messages and the time, and polled; it returns the messages to send and, once,
 //! its outcome. The same machines drive the TUI (through `update`) and the subcommands
-//! (through `session`), and are tested here without sockets or clocks.
+//! (through `session`), and sim-bridge's headless mission runner; they are tested here
+//! without sockets or clocks.
 //!
-//! Timing follows the MAVLink service specs (see MAVLINK-NOTES.md): commands 1 s (MAVSDK's
-//! 0.5 s, doubled for a slow SITL) and 3 retries with `confirmation` incremented; missions
-//! 1.5 s per request and 5 retries; parameters re-request missing indices once the stream
-//! stops.
+//! Timing ([`crate::timing`]) follows the MAVLink service specs (see MAVLINK-NOTES.md):
+//! commands 1 s (MAVSDK's 0.5 s, doubled for a slow SITL) and 3 retries with `confirmation`
+//! incremented; missions 1.5 s per request and 5 retries; parameters re-request missing
+//! indices once the stream stops.
 
 pub mod command;
 pub mod mission;
@@ -19,24 +20,7 @@ pub use param::{ParamDownload, ParamGet, ParamSetReply, ParamSetService, ParamVa
 use mavlink::dialects::common::{MavMessage, MavMissionResult, MavSeverity};
 use mavlink::MavHeader;
 
-/// A command unanswered this long is sent again, µs.
-pub const COMMAND_TIMEOUT_US: u64 = 1_000_000;
-/// Resends of an unanswered command (after the first send).
-pub const COMMAND_RETRIES: u32 = 3;
-/// How long a command that answered IN_PROGRESS may take before its final result, µs.
-pub const COMMAND_IN_PROGRESS_TIMEOUT_US: u64 = 10_000_000;
-/// Mission protocol: a request unanswered this long is sent again, µs.
-pub const MISSION_TIMEOUT_US: u64 = 1_500_000;
-pub const MISSION_RETRIES: u32 = 5;
-/// Parameter protocol: PARAM_SET/PARAM_REQUEST_READ timeout, µs, and resends.
-pub const PARAM_TIMEOUT_US: u64 = 1_000_000;
-pub const PARAM_RETRIES: u32 = 3;
-/// Silence after which a parameter download counts the stream as stopped, µs.
-pub const PARAM_GAP_WAIT_US: u64 = 500_000;
-/// Rounds of gap re-requests in a row that fill no gap before a download gives up.
-pub const PARAM_GAP_ROUNDS: u32 = 5;
-/// Missing indices asked for per round, so a big gap does not flood the link.
-pub const PARAM_GAP_BATCH: usize = 16;
+pub use crate::timing::*;
 
 /// The vehicle a service talks to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -54,7 +38,7 @@ impl Target {
 
 /// Whether a message addressed to `target_system` is meant for us (0 is broadcast).
 pub fn for_us(target_system: u8) -> bool {
-    target_system == 0 || target_system == autopilot::link::protocol::GCS_SYSTEM_ID
+    crate::ids::for_gcs(target_system)
 }
 
 /// Severity at or above which a STATUSTEXT explains a refusal.
@@ -139,8 +123,9 @@ pub trait Service {
     }
 }
 
-#[cfg(test)]
-pub(crate) mod testing {
+/// Helpers for testing a client service against scripted vehicle messages (also used by
+/// the ground station's own services' tests).
+pub mod testing {
     use super::*;
 
     pub const VEHICLE: Target = Target {
