@@ -7,14 +7,16 @@ use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
 use crate::control::position::{PositionLimits, PositionLqr, PositionWeights};
 use crate::control::thrust_scale::ThrustScale;
+use crate::link::protocol::{fltmode_request, ModeRequest};
+use crate::manual::{slew2, switch_position, tilt_attitude, ManualConfig, Sticks};
 use crate::mission::{
     Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget,
 };
 use crate::nav::{Navigator, NavigatorConfig};
 use crate::safety::finite::{self, Stage};
 use crate::safety::{autoarm_failure, KillReason, SafetyConfig, SourceAges};
-use crate::types::{Actuators, Sensors};
-use nalgebra::{UnitQuaternion, Vector3};
+use crate::types::{Actuators, RcInput, Sensors};
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use params::{ParamError, ParamSet, Vehicle, GRAVITY_M_S2};
 
 /// What the vehicle is doing; the link maps these onto PX4's custom modes.
@@ -29,7 +31,113 @@ pub enum Mode {
     Land,
     /// An external setpoint (tests, PX4 OFFBOARD).
     Offboard,
+    /// Return to launch: climb to RTL_RETURN_ALT, fly home, land (PX4 AUTO.RTL).
+    Rtl,
+    /// Sticks set tilt and yaw rate, the throttle collective thrust (PX4 STABILIZED).
+    Stabilized,
+    /// As Stabilized, with the LIDAR holding height and the throttle setting a climb rate
+    /// (PX4 ALTCTL).
+    Altitude,
+    /// Sticks set horizontal velocity and climb rate; released, it brakes and holds
+    /// (PX4 POSCTL). Needs a position source.
+    Position,
 }
+
+impl Mode {
+    /// Flown by the pilot's sticks.
+    pub fn is_manual(self) -> bool {
+        matches!(self, Mode::Stabilized | Mode::Altitude | Mode::Position)
+    }
+}
+
+/// Where the sticks come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StickSource {
+    /// The receiver (a live transmitter wins).
+    Rc,
+    /// MANUAL_CONTROL from a ground station or API.
+    Gcs,
+}
+
+/// What a failsafe does (NAV_RCL_ACT, NAV_DLL_ACT; PX4's numbering).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FailsafeAction {
+    /// Nothing (0), or nothing needed.
+    None,
+    /// Hold where it is (1); lands without a position source.
+    Hold,
+    /// Return to launch (2); lands in place without a position source.
+    Return,
+    /// Land in place (3).
+    Land,
+    /// Cut the motors (5, "terminate"): the report's rule.
+    Kill,
+}
+
+impl FailsafeAction {
+    /// PX4's NAV_*_ACT value; values without a meaning here land.
+    pub fn from_param(v: f64) -> Self {
+        match v as i32 {
+            0 => FailsafeAction::None,
+            1 => FailsafeAction::Hold,
+            2 => FailsafeAction::Return,
+            5 => FailsafeAction::Kill,
+            _ => FailsafeAction::Land,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FailsafeAction::None => "no action",
+            FailsafeAction::Hold => "holding",
+            FailsafeAction::Return => "returning",
+            FailsafeAction::Land => "landing",
+            FailsafeAction::Kill => "motors cut",
+        }
+    }
+}
+
+/// How a manual mode sets the collective thrust.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Vertical {
+    /// Straight from the throttle stick, N (Stabilized).
+    Thrust(f64),
+    /// Hold `z_sp_m` (NED down, m) moving at `climb_m_s` (up positive) (Altitude).
+    Climb { z_sp_m: f64, climb_m_s: f64 },
+}
+
+/// The manual modes' own setpoint state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct ManualState {
+    /// Heading setpoint, rad.
+    yaw_rad: f64,
+    /// Height setpoint, NED down, m.
+    z_sp_m: f64,
+    /// Position mode's horizontal position and velocity setpoints, NED.
+    pos_sp_ne_m: Vector2<f64>,
+    vel_sp_ne_m_s: Vector2<f64>,
+}
+
+impl ManualState {
+    fn at(nav: &NavState) -> Self {
+        ManualState {
+            yaw_rad: nav.yaw_rad,
+            z_sp_m: nav.pos_ned_m.z,
+            pos_sp_ne_m: nav.pos_ned_m.xy(),
+            vel_sp_ne_m_s: nav.vel_ned_m_s.xy(),
+        }
+    }
+}
+
+/// The height setpoint stays this close to the vehicle, m: a climb the rotors cannot
+/// follow does not wind up a jump for later.
+const Z_LEASH_M: f64 = 0.5;
+/// Position mode's horizontal setpoint stays this close to the vehicle, m.
+const XY_LEASH_M: f64 = 1.0;
+/// The heading setpoint leads the heading by at most this, rad.
+const YAW_LEAD_RAD: f64 = 0.5;
+/// Throttle at or below this is "low" for arming and stays idle on the ground (0..1).
+const THROTTLE_LOW: f64 = 0.1;
 
 /// An external setpoint.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -39,6 +147,12 @@ pub enum Setpoint {
     AttitudeAltitude {
         q_ref: UnitQuaternion<f64>,
         alt_m: f64,
+    },
+    /// Stabilized and Altitude: an attitude and yaw rate from the sticks, and the thrust.
+    Manual {
+        q_ref: UnitQuaternion<f64>,
+        yaw_rate_rad_s: f64,
+        vertical: Vertical,
     },
 }
 
@@ -61,6 +175,8 @@ pub enum Command {
     Reposition(PositionTarget),
     StartMission,
     Offboard(Setpoint),
+    /// A mode by PX4's encoding (DO_SET_MODE, the mode switch, RETURN_TO_LAUNCH).
+    Mode(ModeRequest),
 }
 
 /// Why a command was refused; the text goes into STATUSTEXT and COMMAND_ACK.
@@ -99,8 +215,21 @@ pub enum Event {
     AutoDisarmed(AutoDisarm),
     MissionItemReached(usize),
     MissionFinished,
-    /// The ground station went quiet for GCS_LOSS_T in flight: landing.
-    GcsLostLanding,
+    /// The ground station went quiet for GCS_LOSS_T in flight; NAV_DLL_ACT's action (none
+    /// when a pilot flies a manual mode on a live transmitter).
+    GcsLost(FailsafeAction),
+    /// The stick source changed (None: no sticks).
+    StickSource(Option<StickSource>),
+    /// A manual mode lost its sticks in flight: NAV_RCL_ACT's action.
+    PilotLost(FailsafeAction),
+    /// The sticks moved in an automatic mode: the pilot took over in this mode.
+    StickOverride(Mode),
+    /// Position mode without a valid position source: flying Altitude instead.
+    PositionFallback,
+    /// Return to launch without a position source: landing where it is.
+    RtlLandingInPlace,
+    /// The mode switch asked for a mode that was refused.
+    SwitchRefused(ModeRequest),
     GcsRegained,
     /// A stage produced a NaN or infinite value in flight: its state was reset, the tick
     /// flew zero torque at hover thrust, and the vehicle is landing.
@@ -163,6 +292,10 @@ pub struct Telemetry {
     pub att_solve_failures: u64,
     /// Age of the attitude gain in use, s: 0 while every tick re-solves.
     pub att_gain_age_s: f64,
+    /// Where the sticks come from this tick, if anywhere.
+    pub stick_source: Option<StickSource>,
+    /// The pilot's sticks this tick.
+    pub sticks: Option<Sticks>,
 }
 
 const EVENT_CAPACITY: usize = 32;
@@ -213,6 +346,21 @@ pub struct FlightCore {
     non_finite_since_us: Option<u64>,
     /// When the attitude gain in use was solved, µs.
     att_gain_since_us: u64,
+    manual_cfg: ManualConfig,
+    man: ManualState,
+    /// The sticks of the source in use this tick.
+    sticks: Option<Sticks>,
+    stick_source: Option<StickSource>,
+    /// The last MANUAL_CONTROL sticks and their wall-clock age, s (from the link).
+    gcs_sticks: Option<Sticks>,
+    gcs_sticks_age_s: Option<f64>,
+    /// The automatic mode and the sticks when it began: an override compares with these.
+    override_base: Option<(Mode, Sticks)>,
+    /// The mode switch's last position (1..3).
+    switch_pos: Option<u8>,
+    last_fix_us: Option<u64>,
+    /// A manual mode lost its sticks and NAV_RCL_ACT acted; cleared when sticks return.
+    pilot_failsafe: bool,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -256,6 +404,7 @@ fn mission_config(p: &ParamSet) -> MissionConfig {
         acceptance_m: p.get("MIS_ACC_RAD"),
         takeoff_tolerance_m: p.get("MIS_TKO_ACC"),
         yaw_rate_rad_s: p.get("MIS_YAW_RATE").to_radians(),
+        rtl_return_alt_m: p.get("RTL_RETURN_ALT"),
     }
 }
 
@@ -272,6 +421,23 @@ struct TickParams {
     /// Ground auto-disarm delays; `None` when the parameter is 0 (never).
     disarm_prflt_us: Option<u64>,
     disarm_land_us: Option<u64>,
+    /// COM_RC_IN_MODE: 0 receiver only, 1 MANUAL_CONTROL only, 2 both (receiver wins).
+    rc_in_mode: u8,
+    /// MANUAL_CONTROL loss timeout, s (MAN_LOSS_T), wall clock.
+    man_loss_s: f64,
+    /// Manual modes' action on losing their sticks (NAV_RCL_ACT).
+    rcl_act: FailsafeAction,
+    /// Action on ground-station loss (NAV_DLL_ACT).
+    dll_act: FailsafeAction,
+    /// Mode switch channel, 1-based (RC_MAP_FLTMODE); 0 none.
+    fltmode_ch: usize,
+    /// COM_FLTMODE1..3.
+    fltmodes: [i32; 3],
+    /// COM_RC_OVERRIDE bits: 1 automatic modes, 2 offboard.
+    override_auto: bool,
+    override_offboard: bool,
+    /// A position fix older than this is no position source, s (COM_POS_FS_DELAY).
+    pos_loss_s: f64,
 }
 
 fn tick_params(p: &ParamSet) -> TickParams {
@@ -283,6 +449,22 @@ fn tick_params(p: &ParamSet) -> TickParams {
         use_thrust_scale: p.get("MPC_USE_HTE") != 0.0,
         disarm_prflt_us: delay_us(p.get("COM_DISARM_PRFLT")),
         disarm_land_us: delay_us(p.get("COM_DISARM_LAND")),
+        rc_in_mode: p.get("COM_RC_IN_MODE") as u8,
+        man_loss_s: p.get("MAN_LOSS_T"),
+        rcl_act: FailsafeAction::from_param(p.get("NAV_RCL_ACT")),
+        dll_act: FailsafeAction::from_param(p.get("NAV_DLL_ACT")),
+        // Channels 1-5 are the sticks and the arm switch: a switch there is no mode switch.
+        fltmode_ch: Some(p.get("RC_MAP_FLTMODE") as usize)
+            .filter(|c| *c > RcInput::SWITCH + 1)
+            .unwrap_or(0),
+        fltmodes: [
+            p.get("COM_FLTMODE1") as i32,
+            p.get("COM_FLTMODE2") as i32,
+            p.get("COM_FLTMODE3") as i32,
+        ],
+        override_auto: (p.get("COM_RC_OVERRIDE") as u32) & 1 != 0,
+        override_offboard: (p.get("COM_RC_OVERRIDE") as u32) & 2 != 0,
+        pos_loss_s: p.get("COM_POS_FS_DELAY"),
     }
 }
 
@@ -297,6 +479,7 @@ fn safety_config(p: &ParamSet) -> SafetyConfig {
         imu_loss_s: p.get("IMU_LOSS_T"),
         lidar_loss_s: p.get("LIDAR_LOSS_T"),
         rc_required: p.get("COM_RC_REQ") != 0.0,
+        rc_loss_kills: true,
     }
 }
 
@@ -317,6 +500,21 @@ fn setpoint_problem(sp: &Setpoint) -> Option<&'static str> {
         Setpoint::Position(t) => finite::position_target_problem(t),
         Setpoint::AttitudeAltitude { q_ref, alt_m } => {
             finite::attitude_target_problem(q_ref, *alt_m)
+        }
+        Setpoint::Manual {
+            q_ref,
+            yaw_rate_rad_s,
+            vertical,
+        } => {
+            let (a, b) = match *vertical {
+                Vertical::Thrust(n) => (n, 0.0),
+                Vertical::Climb { z_sp_m, climb_m_s } => (z_sp_m, climb_m_s),
+            };
+            if !(yaw_rate_rad_s.is_finite() && a.is_finite() && b.is_finite()) {
+                Some("manual setpoint is NaN or infinite")
+            } else {
+                finite::attitude_target_problem(q_ref, 0.0)
+            }
         }
     }
 }
@@ -375,9 +573,12 @@ impl FlightCore {
             rejected_samples: 0,
             att_solve_failures: 0,
             att_gain_age_s: 0.0,
+            stick_source: None,
+            sticks: None,
         };
         Ok(FlightCore {
             safety: safety_config(&params),
+            manual_cfg: ManualConfig::from_params(&params),
             tick,
             vehicle,
             params,
@@ -411,6 +612,20 @@ impl FlightCore {
             tel,
             non_finite_since_us: None,
             att_gain_since_us: 0,
+            man: ManualState {
+                yaw_rad: 0.0,
+                z_sp_m: 0.0,
+                pos_sp_ne_m: Vector2::zeros(),
+                vel_sp_ne_m_s: Vector2::zeros(),
+            },
+            sticks: None,
+            stick_source: None,
+            gcs_sticks: None,
+            gcs_sticks_age_s: None,
+            override_base: None,
+            switch_pos: None,
+            last_fix_us: None,
+            pilot_failsafe: false,
         })
     }
 
@@ -449,6 +664,13 @@ impl FlightCore {
             (true, _) => LandedState::OnGround,
             (false, Mode::Takeoff) => LandedState::Takeoff,
             (false, Mode::Land) => LandedState::Landing,
+            (false, Mode::Rtl)
+                if self.runner.as_ref().is_some_and(|r| {
+                    r.current() + 1 >= r.mission().len() && self.tel.target.vel_ned_m_s.z > 0.0
+                }) =>
+            {
+                LandedState::Landing
+            }
             (false, _) => LandedState::InAir,
         }
     }
@@ -460,11 +682,14 @@ impl FlightCore {
         let lost = age_s.is_some_and(|a| a > self.tick.gcs_loss_s);
         if lost && !self.gcs_failsafe && self.armed && !self.landed {
             self.gcs_failsafe = true;
-            if self.mode != Mode::Land {
-                let mission = Mission::new(vec![MissionItem::Land]).expect("a land item is valid");
-                self.start_runner(mission, Mode::Land, now_us);
-            }
-            self.push(Event::GcsLostLanding);
+            // A pilot flying a manual mode on a live transmitter needs no ground station.
+            let pilot_flies = self.mode.is_manual() && self.stick_source == Some(StickSource::Rc);
+            let action = if pilot_flies {
+                FailsafeAction::None
+            } else {
+                self.failsafe(self.tick.dll_act, KillReason::Commanded, now_us)
+            };
+            self.push(Event::GcsLost(action));
         } else if !lost && self.gcs_failsafe {
             self.gcs_failsafe = false;
             self.push(Event::GcsRegained);
@@ -473,6 +698,289 @@ impl FlightCore {
 
     pub fn gcs_failsafe(&self) -> bool {
         self.gcs_failsafe
+    }
+
+    /// MANUAL_CONTROL arrived (the link calls this on every message).
+    pub fn set_manual_control(&mut self, sticks: Sticks) {
+        self.gcs_sticks = Some(sticks.clamped());
+    }
+
+    /// Wall-clock age of the last MANUAL_CONTROL, s, measured by the link as the heartbeat's
+    /// is; older than MAN_LOSS_T it no longer counts as a stick source.
+    pub fn set_manual_control_age(&mut self, age_s: Option<f64>) {
+        self.gcs_sticks_age_s = age_s;
+    }
+
+    /// Whether a position fix arrived within COM_POS_FS_DELAY.
+    pub fn position_source_ok(&self, now_us: u64) -> bool {
+        self.nav.position_valid()
+            && self
+                .last_fix_us
+                .is_some_and(|t| now_us.saturating_sub(t) as f64 * 1e-6 <= self.tick.pos_loss_s)
+    }
+
+    /// Runs a failsafe action; returns what it did (a return or hold without a position
+    /// source lands).
+    fn failsafe(&mut self, action: FailsafeAction, kill: KillReason, now_us: u64) -> FailsafeAction {
+        let positioned = self.position_source_ok(now_us);
+        match action {
+            FailsafeAction::None => FailsafeAction::None,
+            FailsafeAction::Kill => {
+                self.kill(kill);
+                FailsafeAction::Kill
+            }
+            FailsafeAction::Hold if positioned => {
+                self.hold_target =
+                    PositionTarget::hold(self.nav.pos_ned_m(), yaw_of(&self.nav.attitude()));
+                self.runner = None;
+                self.offboard = None;
+                self.mode = Mode::Hold;
+                FailsafeAction::Hold
+            }
+            FailsafeAction::Return if positioned => {
+                if self.mode != Mode::Rtl {
+                    self.start_rtl(now_us);
+                }
+                FailsafeAction::Return
+            }
+            _ => {
+                if self.mode != Mode::Land {
+                    self.start_land(now_us);
+                }
+                FailsafeAction::Land
+            }
+        }
+    }
+
+    fn start_land(&mut self, now_us: u64) {
+        let mission = Mission::new(vec![MissionItem::Land]).expect("a land item is valid");
+        self.start_runner(mission, Mode::Land, now_us);
+    }
+
+    fn start_rtl(&mut self, now_us: u64) {
+        let mission =
+            Mission::new(vec![MissionItem::LandAt { ne_m: None }]).expect("an RTL item is valid");
+        self.start_runner(mission, Mode::Rtl, now_us);
+    }
+
+    /// Enters a manual mode from wherever the vehicle is: setpoints start at the vehicle,
+    /// the horizontal velocity setpoint at its velocity so Position brakes smoothly.
+    fn enter_manual(&mut self, mode: Mode) {
+        self.man = ManualState::at(&self.nav_state());
+        self.runner = None;
+        self.offboard = None;
+        self.override_base = None;
+        self.mode = mode;
+    }
+
+    /// DO_SET_MODE, the mode switch and RETURN_TO_LAUNCH.
+    fn request_mode(&mut self, req: ModeRequest, now_us: u64) -> Result<(), Refusal> {
+        let manual = match req {
+            ModeRequest::Hold => {
+                // Hold on the ground is where the vehicle already is (PX4 reports Hold).
+                if (!self.armed || self.landed) && self.runner.is_none() {
+                    if self.mode.is_manual() {
+                        self.mode = Mode::Idle;
+                    }
+                    return Ok(());
+                }
+                return self.command(Command::Hold, now_us);
+            }
+            ModeRequest::Mission => return self.command(Command::StartMission, now_us),
+            ModeRequest::Land => return self.command(Command::Land, now_us),
+            ModeRequest::Takeoff => return self.command(Command::Takeoff { alt_m: None }, now_us),
+            ModeRequest::Return => {
+                if !self.armed || self.landed {
+                    return Err(Refusal::NotNow("Return denied: not flying".into()));
+                }
+                if !self.position_source_ok(now_us) {
+                    if self.mode != Mode::Land {
+                        self.start_land(now_us);
+                    }
+                    self.push(Event::RtlLandingInPlace);
+                } else if self.mode != Mode::Rtl {
+                    self.start_rtl(now_us);
+                }
+                return Ok(());
+            }
+            ModeRequest::Stabilized => Mode::Stabilized,
+            ModeRequest::Altitude => Mode::Altitude,
+            ModeRequest::Position => Mode::Position,
+        };
+        if manual == Mode::Position && !self.position_source_ok(now_us) {
+            return Err(Refusal::NotNow(
+                "Position mode denied: no position source (Altitude flies without one)".into(),
+            ));
+        }
+        if self.mode != manual {
+            self.enter_manual(manual);
+        }
+        Ok(())
+    }
+
+    /// Stick source, mode switch, stick override, Position's fallback and the manual
+    /// modes' stick-loss failsafe, before the setpoint is made.
+    fn update_pilot(&mut self, now_us: u64) {
+        let age = |t: Option<u64>| t.map(|t| now_us.saturating_sub(t) as f64 * 1e-6);
+        let rc_live = self.tick.rc_in_mode != 1
+            && age(self.last_rc_us).is_some_and(|a| a <= self.safety.rc_loss_s);
+        let gcs_live = self.tick.rc_in_mode != 0
+            && self.gcs_sticks.is_some()
+            && self.gcs_sticks_age_s.is_some_and(|a| a <= self.tick.man_loss_s);
+        let (source, sticks) = match (rc_live, gcs_live) {
+            (true, _) => (Some(StickSource::Rc), self.last_rc.map(|rc| Sticks::from_rc(&rc))),
+            (false, true) => (Some(StickSource::Gcs), self.gcs_sticks),
+            _ => (None, None),
+        };
+        if source != self.stick_source {
+            self.stick_source = source;
+            self.override_base = None;
+            self.push(Event::StickSource(source));
+        }
+        self.sticks = sticks;
+
+        // The mode switch acts when it moves (PX4), so DO_SET_MODE still works around it.
+        let switch = self
+            .last_rc
+            .filter(|_| rc_live && self.tick.fltmode_ch != 0)
+            .and_then(|rc| rc.channel_us(self.tick.fltmode_ch))
+            .map(switch_position);
+        if let Some(pos) = switch {
+            if self.switch_pos != Some(pos) {
+                self.switch_pos = Some(pos);
+                if let Some(mut req) = fltmode_request(self.tick.fltmodes[usize::from(pos) - 1]) {
+                    if req == ModeRequest::Position && !self.position_source_ok(now_us) {
+                        req = ModeRequest::Altitude;
+                        self.push(Event::PositionFallback);
+                    }
+                    if self.request_mode(req, now_us).is_err() {
+                        self.push(Event::SwitchRefused(req));
+                    }
+                }
+            }
+        }
+
+        if self.mode == Mode::Position && !self.position_source_ok(now_us) {
+            self.enter_manual(Mode::Altitude);
+            self.push(Event::PositionFallback);
+        }
+
+        // Stick override of the automatic modes (COM_RC_OVERRIDE).
+        let overridable = match self.mode {
+            Mode::Hold | Mode::Mission | Mode::Takeoff | Mode::Rtl | Mode::Land => {
+                self.tick.override_auto
+            }
+            Mode::Offboard => self.tick.override_offboard,
+            _ => false,
+        };
+        if overridable && self.armed && !self.landed {
+            if let Some(s) = sticks {
+                match self.override_base {
+                    Some((m, base)) if m == self.mode => {
+                        if self.manual_cfg.overrides(&s, &base) {
+                            let to = if self.position_source_ok(now_us) {
+                                Mode::Position
+                            } else {
+                                Mode::Altitude
+                            };
+                            self.enter_manual(to);
+                            self.push(Event::StickOverride(to));
+                        }
+                    }
+                    _ => self.override_base = Some((self.mode, s)),
+                }
+            }
+        } else if !overridable {
+            self.override_base = None;
+        }
+
+        // A manual mode in flight without sticks: NAV_RCL_ACT.
+        if sticks.is_some() {
+            self.pilot_failsafe = false;
+        } else if self.mode.is_manual() && self.armed && !self.landed && !self.pilot_failsafe {
+            self.pilot_failsafe = true;
+            let kill = if self.safety.rc_required {
+                KillReason::RcLost
+            } else {
+                KillReason::ManualControlLost
+            };
+            let action = self.failsafe(self.tick.rcl_act, kill, now_us);
+            self.push(Event::PilotLost(action));
+        }
+    }
+
+    /// The manual modes' setpoint from the sticks.
+    fn manual_setpoint(&mut self, nav: &NavState, dt_s: f64) -> Option<Setpoint> {
+        let s = self.sticks.unwrap_or(Sticks::CENTRED);
+        let c = self.manual_cfg;
+        let climb = c.climb_rate_m_s(&s);
+        if self.landed {
+            // On the ground: idle until the pilot asks to go up, setpoints at the vehicle.
+            self.man = ManualState::at(nav);
+            let up = match self.mode {
+                Mode::Stabilized => s.throttle > THROTTLE_LOW,
+                _ => climb > 0.0,
+            };
+            if !up {
+                return None;
+            }
+        }
+        let yaw_rate = c.yaw_rate_rad_s(&s);
+        let lead = wrap_pi(self.man.yaw_rad + yaw_rate * dt_s - nav.yaw_rad)
+            .clamp(-YAW_LEAD_RAD, YAW_LEAD_RAD);
+        self.man.yaw_rad = wrap_pi(nav.yaw_rad + lead);
+        if self.mode != Mode::Stabilized {
+            let z = self.man.z_sp_m - climb * dt_s;
+            self.man.z_sp_m = z.clamp(nav.pos_ned_m.z - Z_LEASH_M, nav.pos_ned_m.z + Z_LEASH_M);
+        }
+        match self.mode {
+            Mode::Stabilized => {
+                let hover_n = self.vehicle.mass_kg * GRAVITY_M_S2;
+                let max_n = 4.0 * self.mixer.max_rotor_thrust_n();
+                Some(Setpoint::Manual {
+                    q_ref: tilt_attitude(&c.tilt_rad(&s), self.man.yaw_rad),
+                    yaw_rate_rad_s: yaw_rate,
+                    vertical: Vertical::Thrust(c.stabilized_thrust_n(&s, hover_n, max_n)),
+                })
+            }
+            Mode::Altitude => Some(Setpoint::Manual {
+                q_ref: tilt_attitude(&c.tilt_rad(&s), self.man.yaw_rad),
+                yaw_rate_rad_s: yaw_rate,
+                vertical: Vertical::Climb {
+                    z_sp_m: self.man.z_sp_m,
+                    climb_m_s: climb,
+                },
+            }),
+            _ => {
+                let wanted = c.velocity_ned_m_s(&s, self.man.yaw_rad);
+                let v = slew2(&self.man.vel_sp_ne_m_s, &wanted, c.acc_hor_m_s2 * dt_s);
+                let acc = (v - self.man.vel_sp_ne_m_s) / dt_s;
+                self.man.vel_sp_ne_m_s = v;
+                let here = nav.pos_ned_m.xy();
+                let mut p = self.man.pos_sp_ne_m + v * dt_s;
+                let off = p - here;
+                if off.norm() > XY_LEASH_M {
+                    p = here + off * (XY_LEASH_M / off.norm());
+                }
+                self.man.pos_sp_ne_m = p;
+                Some(Setpoint::Position(PositionTarget {
+                    pos_ned_m: Vector3::new(p.x, p.y, self.man.z_sp_m),
+                    vel_ned_m_s: Vector3::new(v.x, v.y, -climb),
+                    acc_ned_m_s2: Vector3::new(acc.x, acc.y, 0.0),
+                    yaw_rad: self.man.yaw_rad,
+                }))
+            }
+        }
+    }
+
+    /// The pilot asks to descend: lets the land detector end a manual flight.
+    fn pilot_descending(&self) -> bool {
+        let s = self.sticks.unwrap_or(Sticks::CENTRED);
+        match self.mode {
+            Mode::Stabilized => s.throttle < 0.5 - 0.5 * self.manual_cfg.deadzone,
+            Mode::Altitude | Mode::Position => self.manual_cfg.climb_rate_m_s(&s) < 0.0,
+            _ => false,
+        }
     }
 
     pub fn attitude_controller(&self) -> &AttitudeLqr {
@@ -520,6 +1028,7 @@ impl FlightCore {
         self.pos_ctl.set_limits(position_limits(p));
         self.safety = safety_config(p);
         self.tick = tick_params(p);
+        self.manual_cfg = ManualConfig::from_params(p);
         self.nav.set_config(NavigatorConfig::from_params(p));
         self.mixer = Mixer::new(&self.vehicle, self.tick.idle_pw_us);
         if let Some(r) = self.runner.as_mut() {
@@ -560,6 +1069,18 @@ impl FlightCore {
                 .is_some_and(|rc| rc.channels_us[crate::types::RcInput::THROTTLE] > 1100)
         {
             out.push("RC throttle not low");
+        }
+        if self.mode.is_manual() {
+            match self.sticks {
+                None => out.push("no stick input for a manual mode (RC or MANUAL_CONTROL)"),
+                Some(s) if s.throttle > THROTTLE_LOW => {
+                    out.push("throttle not low (a manual mode arms with the throttle down)")
+                }
+                Some(_) => {}
+            }
+            if self.mode == Mode::Position && !self.position_source_ok(now_us) {
+                out.push("no position source for Position mode");
+            }
         }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");
@@ -688,6 +1209,7 @@ impl FlightCore {
                 self.start_runner(m, Mode::Mission, now_us);
                 Ok(())
             }
+            Command::Mode(req) => self.request_mode(req, now_us),
             Command::Offboard(sp) => {
                 if !self.armed {
                     return Err(Refusal::NotNow("Offboard denied: disarmed".into()));
@@ -728,7 +1250,12 @@ impl FlightCore {
         self.landed = true;
         self.landed_since_us = Some(now_us);
         self.flown_since_arm = false;
-        self.mode = Mode::Idle;
+        // Home is where it arms (PX4); a take-off from an automatic mode sets it again.
+        self.home_ned_m = self.nav.pos_ned_m();
+        // A manual mode chosen on the ground is flown; anything else waits at idle.
+        if !self.mode.is_manual() {
+            self.mode = Mode::Idle;
+        }
         self.att_ctl.reset_integrator();
         self.pos_ctl.reset_integrator();
         self.push(Event::Armed);
@@ -736,7 +1263,10 @@ impl FlightCore {
 
     fn disarm(&mut self) {
         self.armed = false;
-        self.mode = Mode::Idle;
+        if !self.mode.is_manual() {
+            self.mode = Mode::Idle;
+        }
+        self.pilot_failsafe = false;
         self.runner = None;
         self.offboard = None;
         self.push(Event::Disarmed);
@@ -786,6 +1316,9 @@ impl FlightCore {
         if sensors.lidar_range_m.is_some() {
             self.last_lidar_us = Some(now_us);
         }
+        if sensors.position.is_some() {
+            self.last_fix_us = Some(now_us);
+        }
         if let Some(rc) = &sensors.rc {
             self.last_rc_us = Some(now_us);
             self.rc_switch_armed = rc.switch_armed();
@@ -796,7 +1329,6 @@ impl FlightCore {
             non_finite = Some(Stage::Estimator);
             self.nav = Navigator::new(NavigatorConfig::from_params(&self.params));
         }
-        let nav = self.nav_state();
         self.thrust_scale.update(
             self.last_thrust_cmd_n,
             self.nav.specific_force_body_m_s2().z,
@@ -806,8 +1338,10 @@ impl FlightCore {
             self.tel.mixer_saturated,
         );
 
-        // Mission or setpoint.
-        let mut setpoint = self.setpoint(&nav, now_us);
+        // Pilot, then mission or setpoint.
+        self.update_pilot(now_us);
+        let nav = self.nav_state();
+        let mut setpoint = self.setpoint(&nav, now_us, dt_s);
         if setpoint.is_some_and(|sp| setpoint_problem(&sp).is_some()) {
             non_finite = non_finite.or(Some(Stage::Setpoint));
             self.runner = None;
@@ -857,6 +1391,38 @@ impl FlightCore {
                 t.pos_ned_m.z = -alt_m;
                 (thrust, torque, q_ref, t)
             }
+            Some(Setpoint::Manual {
+                q_ref,
+                yaw_rate_rad_s,
+                vertical,
+            }) => {
+                // The heading slew belongs to the position path; start it afresh from here.
+                self.yaw_sp_rad = None;
+                let yaw_rate_ref = q_ref.inverse() * Vector3::new(0.0, 0.0, yaw_rate_rad_s);
+                let torque =
+                    self.att_ctl
+                        .update(&q, &rate, &q_ref, &yaw_rate_ref, dt_s, airborne);
+                let mut t = PositionTarget::hold(nav.pos_ned_m, yaw_of(&q_ref));
+                let thrust = match vertical {
+                    Vertical::Thrust(n) => n,
+                    Vertical::Climb { z_sp_m, climb_m_s } => {
+                        let z_err = Vector3::new(0.0, 0.0, nav.pos_ned_m.z - z_sp_m);
+                        let vz_err = Vector3::new(0.0, 0.0, nav.vel_ned_m_s.z + climb_m_s);
+                        let acc = self.pos_ctl.accel_command(
+                            &z_err,
+                            &vz_err,
+                            &Vector3::zeros(),
+                            dt_s,
+                            airborne,
+                        );
+                        t.pos_ned_m.z = z_sp_m;
+                        t.vel_ned_m_s.z = -climb_m_s;
+                        let body_down_z = (q * Vector3::z()).z.max(0.5);
+                        self.vehicle.mass_kg * (GRAVITY_M_S2 - acc.z) / body_down_z
+                    }
+                };
+                (thrust, torque, q_ref, t)
+            }
         };
 
         // Guard the controller outputs before mixing: reset the integrators they may have
@@ -881,9 +1447,13 @@ impl FlightCore {
             self.att_gain_since_us = now_us;
         }
 
-        // Safety last: it can always force the motors off.
+        // Safety last: it can always force the motors off. Receiver loss in a manual mode
+        // (or its failsafe) is NAV_RCL_ACT's to handle unless that is terminate.
         if self.armed {
-            if let Some(reason) = autoarm_failure(&self.safety, &self.ages(now_us)) {
+            let mut safety = self.safety;
+            safety.rc_loss_kills = self.tick.rcl_act == FailsafeAction::Kill
+                || !(self.mode.is_manual() || self.pilot_failsafe);
+            if let Some(reason) = autoarm_failure(&safety, &self.ages(now_us)) {
                 self.kill(reason);
             }
         }
@@ -941,6 +1511,8 @@ impl FlightCore {
             rejected_samples,
             att_solve_failures: self.att_ctl.solve_failures(),
             att_gain_age_s: now_us.saturating_sub(self.att_gain_since_us) as f64 * 1e-6,
+            stick_source: self.stick_source,
+            sticks: self.sticks,
         };
         act
     }
@@ -980,15 +1552,16 @@ impl FlightCore {
         }
     }
 
-    fn setpoint(&mut self, nav: &NavState, now_us: u64) -> Option<Setpoint> {
+    fn setpoint(&mut self, nav: &NavState, now_us: u64, dt_s: f64) -> Option<Setpoint> {
         if !self.armed {
             return None;
         }
         match self.mode {
             Mode::Idle => None,
+            Mode::Stabilized | Mode::Altitude | Mode::Position => self.manual_setpoint(nav, dt_s),
             Mode::Hold => Some(Setpoint::Position(self.hold_target)),
             Mode::Offboard => self.offboard,
-            Mode::Takeoff | Mode::Mission | Mode::Land => {
+            Mode::Takeoff | Mode::Mission | Mode::Land | Mode::Rtl => {
                 let runner = self.runner.as_mut()?;
                 let st = runner.update(nav, now_us);
                 if let Some(i) = st.reached {
@@ -1073,7 +1646,8 @@ impl FlightCore {
             || self
                 .runner
                 .as_ref()
-                .is_some_and(|_| self.mode == Mode::Mission);
+                .is_some_and(|_| matches!(self.mode, Mode::Mission | Mode::Rtl))
+            || self.pilot_descending();
         if contact && descending {
             let since = *self.touchdown_since_us.get_or_insert(now_us);
             if now_us.saturating_sub(since) >= 300_000 {
@@ -1105,9 +1679,7 @@ mod non_finite_tests {
             }),
             lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
             position: i.is_multiple_of(100).then(PositionFix::default),
-            rc: Some(RcInput {
-                channels_us: [1500, 1500, 1500, 1000, 2000],
-            }),
+            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
         }
     }
 

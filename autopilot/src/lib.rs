@@ -6,6 +6,7 @@ pub mod estimator;
 pub mod flight;
 pub mod hal;
 pub mod link;
+pub mod manual;
 pub mod mission;
 pub mod nav;
 pub mod safety;

@@ -21,10 +21,12 @@ pub struct PositionFix {
     pub vel_ned_m_s: Vector3<f64>,
 }
 
-/// Receiver channels as pulse widths, µs: roll, pitch, yaw, throttle, arm/kill switch.
+/// Receiver channels as pulse widths, µs: roll, pitch, yaw, throttle, arm/kill switch,
+/// then up to three more (a mode switch, RC_MAP_FLTMODE). 0 means the channel carries no
+/// pulse (the Pi's receiver wires five).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RcInput {
-    pub channels_us: [u16; 5],
+    pub channels_us: [u16; RcInput::COUNT],
 }
 
 impl RcInput {
@@ -33,10 +35,25 @@ impl RcInput {
     pub const YAW: usize = 2;
     pub const THROTTLE: usize = 3;
     pub const SWITCH: usize = 4;
+    /// Channels carried; HIL_RC_INPUTS_RAW and RC_CHANNELS carry more, the rest are unused.
+    pub const COUNT: usize = 8;
+
+    /// The five wired channels, the others without a pulse.
+    pub const fn five(c: [u16; 5]) -> Self {
+        RcInput {
+            channels_us: [c[0], c[1], c[2], c[3], c[4], 0, 0, 0],
+        }
+    }
 
     /// The report's rule: the switch reads ARM above 1.4 ms.
     pub fn switch_armed(&self) -> bool {
         self.channels_us[Self::SWITCH] > 1400
+    }
+
+    /// Channel `n` (1-based, as RC_MAP_* count them) if it carries a plausible pulse.
+    pub fn channel_us(&self, n: usize) -> Option<u16> {
+        let w = *self.channels_us.get(n.checked_sub(1)?)?;
+        (800..=2200).contains(&w).then_some(w)
     }
 }
 

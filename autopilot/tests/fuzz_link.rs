@@ -51,9 +51,7 @@ impl World {
             }),
             lidar_range_m: i.is_multiple_of(10).then_some(0.0),
             position: Some(PositionFix::default()),
-            rc: Some(RcInput {
-                channels_us: [1500, 1500, 1500, 1000, 2000],
-            }),
+            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
         }
     }
 

@@ -87,9 +87,7 @@ fn ticks(first: u64, n: u64, failing: bool) -> Vec<T> {
 struct ArmedRc;
 impl RcSource for ArmedRc {
     fn sample(&mut self, now_us: u64) -> Option<RcInput> {
-        (now_us % 20_000 < PERIOD_US).then_some(RcInput {
-            channels_us: [1500, 1500, 1500, 1000, 2000],
-        })
+        (now_us % 20_000 < PERIOD_US).then_some(RcInput::five([1500, 1500, 1500, 1000, 2000]))
     }
     fn lost_mask(&self, _: u64) -> u8 {
         0

@@ -210,9 +210,10 @@ impl Sim {
         self.motors.thrust_n()
     }
 
-    /// The transmitter's channels, µs: roll, pitch, yaw, throttle, switch. Defaults to
-    /// sticks centred (1500), throttle low (1000), switch at ARM (2000).
-    pub fn set_rc_channels_us(&mut self, channels_us: [u16; 5]) {
+    /// The transmitter's channels, µs: roll, pitch, yaw, throttle, switch, mode switch
+    /// (6), two unused. Defaults to sticks centred (1500), throttle low (1000), switch at
+    /// ARM (2000), no pulse on 6–8.
+    pub fn set_rc_channels_us(&mut self, channels_us: [u16; autopilot::RcInput::COUNT]) {
         self.sensors.rc_channels_us = channels_us;
     }
 
@@ -289,7 +290,7 @@ mod tests {
     fn rc_defaults_to_armed_and_the_kill_switch_disarms() {
         let mut sim = Sim::new(&Vehicle::default(), SimConfig::default());
         let rc = sim.sensors().rc.unwrap();
-        assert_eq!(rc.channels_us, [1500, 1500, 1500, 1000, 2000]);
+        assert_eq!(rc, autopilot::RcInput::five([1500, 1500, 1500, 1000, 2000]));
         assert!(rc.switch_armed());
         sim.faults_mut().rc_kill = true;
         sim.advance(0.02);
@@ -297,11 +298,11 @@ mod tests {
         assert_eq!(rc.channels_us[autopilot::RcInput::SWITCH], 1000);
         assert!(!rc.switch_armed());
         sim.faults_mut().rc_kill = false;
-        sim.set_rc_channels_us([1600, 1400, 1500, 1300, 2000]);
+        sim.set_rc_channels_us(autopilot::RcInput::five([1600, 1400, 1500, 1300, 2000]).channels_us);
         sim.advance(0.02);
         assert_eq!(
-            sim.sensors().rc.unwrap().channels_us,
-            [1600, 1400, 1500, 1300, 2000]
+            sim.sensors().rc.unwrap(),
+            autopilot::RcInput::five([1600, 1400, 1500, 1300, 2000])
         );
     }
 

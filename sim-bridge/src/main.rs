@@ -429,6 +429,9 @@ fn hil_messages(
             chan3_raw: c[2],
             chan4_raw: c[3],
             chan5_raw: c[4],
+            chan6_raw: c[5],
+            chan7_raw: c[6],
+            chan8_raw: c[7],
             rssi: 255,
             ..HIL_RC_INPUTS_RAW_DATA::DEFAULT
         }));

@@ -17,7 +17,7 @@ use rand_distr::StandardNormal;
 pub const RC_RATE_HZ: f64 = 50.0;
 
 /// The transmitter at rest: sticks centred, throttle low, switch at ARM.
-pub const RC_DEFAULT_CHANNELS_US: [u16; 5] = [1500, 1500, 1500, 1000, 2000];
+pub const RC_DEFAULT_CHANNELS_US: [u16; RcInput::COUNT] = RcInput::five([1500, 1500, 1500, 1000, 2000]).channels_us;
 
 /// Channel 5 in the kill position, µs.
 pub const RC_SWITCH_KILL_US: u16 = 1000;
@@ -300,7 +300,7 @@ pub struct SensorSuite {
     pub lidar: Lidar,
     pub position: PositionSource,
     /// The transmitter's channels, µs: roll, pitch, yaw, throttle, switch.
-    pub rc_channels_us: [u16; 5],
+    pub rc_channels_us: [u16; RcInput::COUNT],
     imu_clock: Schedule,
     mag_clock: Schedule,
     lidar_clock: Schedule,

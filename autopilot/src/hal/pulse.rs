@@ -173,9 +173,7 @@ impl RcFrame {
     pub fn complete(&mut self) -> Option<RcInput> {
         (self.updated == 0x1f).then(|| {
             self.updated = 0;
-            RcInput {
-                channels_us: self.widths_us,
-            }
+            RcInput::five(self.widths_us)
         })
     }
 }
@@ -421,7 +419,7 @@ mod tests {
         rc.edge(4, true, 6_000);
         rc.edge(4, false, 7_900);
         let frame = rc.sample(8_000).unwrap();
-        assert_eq!(frame.channels_us, [1500, 1600, 1400, 1000, 1900]);
+        assert_eq!(frame, RcInput::five([1500, 1600, 1400, 1000, 1900]));
         assert!(frame.switch_armed());
         assert_eq!(rc.sample(9_000), None, "nothing new");
         assert_eq!(rc.lost_mask(9_000), 0);
@@ -452,8 +450,8 @@ mod tests {
             .collect();
         handles.into_iter().for_each(|h| h.join().unwrap());
         assert_eq!(
-            rc.sample(3_000).unwrap().channels_us,
-            [1000, 1100, 1200, 1300, 1400]
+            rc.sample(3_000).unwrap(),
+            RcInput::five([1000, 1100, 1200, 1300, 1400])
         );
         assert_eq!(rc.lost_mask(3_000), 0);
 
@@ -473,13 +471,9 @@ mod tests {
         assert!((stick_angle_rad(1000) + 10f64.to_radians()).abs() < 1e-12);
         assert!((stick_angle_rad(2100) - 10f64.to_radians()).abs() < 1e-12);
         assert_eq!(throttle_fraction(1500), 0.5);
-        assert!(!RcInput {
-            channels_us: [1500, 1500, 1500, 1000, 1400]
-        }
+        assert!(!RcInput::five([1500, 1500, 1500, 1000, 1400])
         .switch_armed());
-        assert!(RcInput {
-            channels_us: [1500, 1500, 1500, 1000, 1401]
-        }
+        assert!(RcInput::five([1500, 1500, 1500, 1000, 1401])
         .switch_armed());
     }
 }

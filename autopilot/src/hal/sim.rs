@@ -143,6 +143,9 @@ impl SimTicker {
                         r.chan3_raw,
                         r.chan4_raw,
                         r.chan5_raw,
+                        r.chan6_raw,
+                        r.chan7_raw,
+                        r.chan8_raw,
                     ],
                 });
                 None

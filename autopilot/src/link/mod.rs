@@ -1,5 +1,6 @@
 //! MAVLink endpoints and microservices (heartbeat, command, parameter, mission).
 
+pub mod manual_control;
 pub mod port;
 pub mod protocol;
 pub mod raw;

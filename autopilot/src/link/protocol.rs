@@ -57,33 +57,99 @@ pub fn custom_mode(mode: Mode) -> u32 {
         Mode::Takeoff => custom_mode(MAIN_AUTO, AUTO_TAKEOFF),
         Mode::Mission => custom_mode(MAIN_AUTO, AUTO_MISSION),
         Mode::Land => custom_mode(MAIN_AUTO, AUTO_LAND),
+        Mode::Rtl => custom_mode(MAIN_AUTO, AUTO_RTL),
         Mode::Offboard => custom_mode(MAIN_OFFBOARD, 0),
+        Mode::Stabilized => custom_mode(MAIN_STABILIZED, 0),
+        Mode::Altitude => custom_mode(MAIN_ALTCTL, 0),
+        Mode::Position => custom_mode(MAIN_POSCTL, 0),
     }
 }
 
-/// What a requested PX4 mode (DO_SET_MODE param2/param3, or a custom mode) asks for.
+/// What a requested PX4 mode (DO_SET_MODE param2/param3, a custom mode, or the RC mode
+/// switch) asks for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ModeRequest {
     Hold,
     Mission,
     Land,
     Takeoff,
+    /// AUTO.RTL, MAV_CMD_NAV_RETURN_TO_LAUNCH.
+    Return,
+    /// PX4 STABILIZED (7): sticks set tilt and yaw rate, throttle sets thrust.
+    Stabilized,
+    /// PX4 ALTCTL (2): as Stabilized, with the throttle stick setting a climb rate.
+    Altitude,
+    /// PX4 POSCTL (3): sticks set horizontal velocity and climb rate.
+    Position,
 }
 
 /// The request behind a PX4 (main, sub) pair; `None` for modes this vehicle cannot fly
-/// (manual, stabilized, acro, offboard without a setpoint stream, RTL).
+/// (MANUAL without stabilisation, ACRO, OFFBOARD without a setpoint stream).
 pub fn mode_request(main: u8, sub: u8) -> Option<ModeRequest> {
     use px4::*;
     match (main, sub) {
-        (MAIN_AUTO, AUTO_LOITER) | (MAIN_AUTO, AUTO_READY) | (MAIN_POSCTL, _) => {
-            Some(ModeRequest::Hold)
-        }
+        (MAIN_AUTO, AUTO_LOITER) | (MAIN_AUTO, AUTO_READY) => Some(ModeRequest::Hold),
         (MAIN_AUTO, AUTO_MISSION) => Some(ModeRequest::Mission),
         (MAIN_AUTO, AUTO_LAND) => Some(ModeRequest::Land),
         (MAIN_AUTO, AUTO_TAKEOFF) => Some(ModeRequest::Takeoff),
+        (MAIN_AUTO, AUTO_RTL) => Some(ModeRequest::Return),
+        (MAIN_STABILIZED, _) => Some(ModeRequest::Stabilized),
+        (MAIN_ALTCTL, _) => Some(ModeRequest::Altitude),
+        (MAIN_POSCTL, _) => Some(ModeRequest::Position),
         _ => None,
     }
 }
+
+/// The mode a COM_FLTMODE1..3 value selects, in PX4's numbering of that parameter
+/// (`commander_params.yaml`): 1 Altitude, 2 Position, 3 Mission, 4 Hold, 5 Return,
+/// 8 Stabilized, 10 Takeoff, 11 Land; −1 (unassigned) and the modes this vehicle does
+/// not fly (0 Manual, 6 Acro, 7 Offboard, ...) select nothing.
+pub fn fltmode_request(value: i32) -> Option<ModeRequest> {
+    Some(match value {
+        1 => ModeRequest::Altitude,
+        2 => ModeRequest::Position,
+        3 => ModeRequest::Mission,
+        4 => ModeRequest::Hold,
+        5 => ModeRequest::Return,
+        8 => ModeRequest::Stabilized,
+        10 => ModeRequest::Takeoff,
+        11 => ModeRequest::Land,
+        _ => return None,
+    })
+}
+
+/// The custom mode a request flies, for its name in STATUSTEXT.
+pub fn request_custom_mode(req: ModeRequest) -> u32 {
+    use px4::*;
+    match req {
+        ModeRequest::Hold => custom_mode(MAIN_AUTO, AUTO_LOITER),
+        ModeRequest::Mission => custom_mode(MAIN_AUTO, AUTO_MISSION),
+        ModeRequest::Land => custom_mode(MAIN_AUTO, AUTO_LAND),
+        ModeRequest::Takeoff => custom_mode(MAIN_AUTO, AUTO_TAKEOFF),
+        ModeRequest::Return => custom_mode(MAIN_AUTO, AUTO_RTL),
+        ModeRequest::Stabilized => custom_mode(MAIN_STABILIZED, 0),
+        ModeRequest::Altitude => custom_mode(MAIN_ALTCTL, 0),
+        ModeRequest::Position => custom_mode(MAIN_POSCTL, 0),
+    }
+}
+
+/// The request a mode name stands for (`gcs mode NAME`; QGC's names, any case).
+pub fn mode_by_name(name: &str) -> Option<ModeRequest> {
+    Some(match name.to_ascii_lowercase().as_str() {
+        "hold" | "loiter" => ModeRequest::Hold,
+        "mission" => ModeRequest::Mission,
+        "land" => ModeRequest::Land,
+        "takeoff" => ModeRequest::Takeoff,
+        "return" | "rtl" => ModeRequest::Return,
+        "stabilized" | "stab" => ModeRequest::Stabilized,
+        "altitude" | "altctl" | "alt" => ModeRequest::Altitude,
+        "position" | "posctl" | "pos" => ModeRequest::Position,
+        _ => return None,
+    })
+}
+
+/// The mode names `mode_by_name` knows, for help and errors.
+pub const MODE_NAMES: &str = "hold, mission, land, takeoff, return, stabilized, altitude, position";
 
 /// The name QGC shows for a custom mode.
 pub fn mode_name(custom: u32) -> &'static str {
@@ -468,6 +534,29 @@ mod tests {
             Some(ModeRequest::Mission)
         );
         assert_eq!(mode_request(px4::MAIN_MANUAL, 0), None);
+        assert_eq!(mode_request(px4::MAIN_ACRO, 0), None);
+        // Each manual mode and RTL round-trips through its own number.
+        for (mode, req) in [
+            (Mode::Stabilized, ModeRequest::Stabilized),
+            (Mode::Altitude, ModeRequest::Altitude),
+            (Mode::Position, ModeRequest::Position),
+            (Mode::Rtl, ModeRequest::Return),
+        ] {
+            let (main, sub) = px4::split(custom_mode(mode));
+            assert_eq!(mode_request(main, sub), Some(req));
+            assert_eq!(request_custom_mode(req), custom_mode(mode));
+        }
+        assert_eq!(px4::split(custom_mode(Mode::Stabilized)), (7, 0));
+        assert_eq!(px4::split(custom_mode(Mode::Altitude)), (2, 0));
+        assert_eq!(px4::split(custom_mode(Mode::Position)), (3, 0));
+        assert_eq!(mode_name(custom_mode(Mode::Rtl)), "Return");
+        assert_eq!(fltmode_request(8), Some(ModeRequest::Stabilized));
+        assert_eq!(fltmode_request(2), Some(ModeRequest::Position));
+        assert_eq!(fltmode_request(-1), None);
+        assert_eq!(fltmode_request(0), None);
+        assert_eq!(mode_by_name("Position"), Some(ModeRequest::Position));
+        assert_eq!(mode_by_name("RTL"), Some(ModeRequest::Return));
+        assert_eq!(mode_by_name("acro"), None);
     }
 
     #[test]

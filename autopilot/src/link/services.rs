@@ -12,6 +12,7 @@
 #![allow(deprecated)]
 
 use super::protocol::{self, GeoOrigin, ItemRefusal, ModeRequest, FORCE_ARM_DISARM};
+use super::manual_control; // manual
 use super::raw::{ItemProblem, RawCommandAck, Unparsed};
 use crate::flight::{AutoDisarm, Command, Event, FlightCore, LandedState, Refusal, SetParamError};
 use crate::mission::{Mission, PositionTarget, MAX_ITEMS};
@@ -107,6 +108,8 @@ pub struct Services {
     pub lidar_range_m: Option<f64>,
     /// The hardware layer's health, from the flight loop (SYS_STATUS health bits).
     pub hal_health: Option<crate::hal::Health>,
+    /// manual: MANUAL_CONTROL's arrival time.
+    manual_control: manual_control::ManualControlLink,
 }
 
 impl Default for Services {
@@ -167,6 +170,7 @@ impl Services {
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
             hal_health: None,
+            manual_control: Default::default(),
         }
     }
 
@@ -249,6 +253,10 @@ impl Services {
         match msg {
             MavMessage::HEARTBEAT(hb) if hb.mavtype == MavType::MAV_TYPE_GCS => {
                 self.last_gcs_heartbeat_wall_us = Some(wall_us);
+            }
+            // manual: MANUAL_CONTROL (link/manual_control.rs).
+            MavMessage::MANUAL_CONTROL(m) if header_target_ok(m.target) => {
+                self.manual_control.handle(core, m, wall_us);
             }
             MavMessage::COMMAND_LONG(c) if header_target_ok(c.target_system) => {
                 let p = [
@@ -617,6 +625,13 @@ impl Services {
                 self.run(core, Command::Takeoff { alt_m: alt }, now_us, out)
             }
             MAV_CMD_NAV_LAND => self.run(core, Command::Land, now_us, out),
+            // manual: return to launch (link/manual_control.rs).
+            MAV_CMD_NAV_RETURN_TO_LAUNCH => self.run(
+                core,
+                manual_control::mode_command(ModeRequest::Return),
+                now_us,
+                out,
+            ),
             MAV_CMD_MISSION_START => self.run(core, Command::StartMission, now_us, out),
             MAV_CMD_DO_SET_MODE => {
                 let (main, sub) = (p[1] as u8, p[2] as u8);
@@ -630,19 +645,8 @@ impl Services {
                         );
                         MavResult::MAV_RESULT_DENIED
                     }
-                    Some(req) => {
-                        let cmd = match req {
-                            ModeRequest::Hold => Command::Hold,
-                            ModeRequest::Mission => Command::StartMission,
-                            ModeRequest::Land => Command::Land,
-                            ModeRequest::Takeoff => Command::Takeoff { alt_m: None },
-                        };
-                        // Hold on the ground is where the vehicle already is.
-                        if req == ModeRequest::Hold && core.telemetry().landed {
-                            return MavResult::MAV_RESULT_ACCEPTED;
-                        }
-                        self.run(core, cmd, now_us, out)
-                    }
+                    // manual: every mode request goes to the core (link/manual_control.rs).
+                    Some(req) => self.run(core, manual_control::mode_command(req), now_us, out),
                 }
             }
             MAV_CMD_DO_REPOSITION => {
@@ -748,6 +752,7 @@ impl Services {
             .last_gcs_heartbeat_wall_us
             .map(|t| wall_us.saturating_sub(t) as f64 * 1e-6);
         core.set_gcs_heartbeat_age(gcs_age, now_us);
+        self.manual_control.poll(core, wall_us); // manual
         let events: Vec<Event> = core.drain_events().collect();
         let mut arming_changed = false;
         for e in events {
@@ -877,11 +882,18 @@ impl Services {
                 ));
             }
             Event::MissionFinished => self.statustext(MAV_SEVERITY_INFO, "Mission finished", out),
-            Event::GcsLostLanding => self.statustext(
-                MAV_SEVERITY_CRITICAL,
-                "Failsafe: ground station lost, landing",
-                out,
-            ),
+            // manual: the manual-flight events' texts (link/manual_control.rs).
+            Event::GcsLost(_)
+            | Event::StickSource(_)
+            | Event::PilotLost(_)
+            | Event::StickOverride(_)
+            | Event::PositionFallback
+            | Event::RtlLandingInPlace
+            | Event::SwitchRefused(_) => {
+                if let Some((sev, text)) = manual_control::event_text(&e) {
+                    self.statustext(sev, &text, out);
+                }
+            }
             Event::LoopStalled(ms) => self.statustext(
                 MAV_SEVERITY_CRITICAL,
                 &format!("Control loop stalled for {:.2} s", ms as f64 * 1e-3),
@@ -1010,7 +1022,10 @@ impl Services {
                     chan3_raw: c[2],
                     chan4_raw: c[3],
                     chan5_raw: c[4],
-                    chancount: 5,
+                    chan6_raw: c[5],
+                    chan7_raw: c[6],
+                    chan8_raw: c[7],
+                    chancount: c.iter().filter(|w| **w != 0).count() as u8,
                     rssi: 255,
                     ..RC_CHANNELS_DATA::DEFAULT
                 })

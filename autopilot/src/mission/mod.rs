@@ -54,9 +54,10 @@ pub enum MissionItem {
     },
     /// Descend at the landing speed until the vehicle reports touchdown.
     Land,
-    /// Fly level to `ne_m` (north, east of the origin, m), or to home (the take-off point)
-    /// when `None`, then land there: MAV_CMD_NAV_LAND with a location, and
-    /// MAV_CMD_NAV_RETURN_TO_LAUNCH (at the altitude it is flying; no return altitude).
+    /// Fly level to `ne_m` (north, east of the origin, m), then land there
+    /// (MAV_CMD_NAV_LAND with a location); or, when `None`, return to launch
+    /// (MAV_CMD_NAV_RETURN_TO_LAUNCH): climb straight up to RTL_RETURN_ALT above home if
+    /// lower, fly level to home (the take-off point), land.
     LandAt { ne_m: Option<Vector2<f64>> },
 }
 
@@ -176,6 +177,8 @@ pub struct MissionConfig {
     /// A take-off is reached when the altitude is this close, m (the report's 2 cm).
     pub takeoff_tolerance_m: f64,
     pub yaw_rate_rad_s: f64,
+    /// A return to launch first climbs to this height above home if lower, m (RTL_RETURN_ALT).
+    pub rtl_return_alt_m: f64,
 }
 
 /// The setpoint handed to the position controller.
@@ -307,6 +310,8 @@ enum Phase {
     },
     /// Descending below the ground until touchdown is reported.
     Landing(Leg),
+    /// A return to launch climbing to its return altitude before it flies home.
+    Climbing(Leg),
     Finished(PositionTarget),
 }
 
@@ -404,6 +409,13 @@ impl MissionRunner {
                 Phase::Moving(leg(ned_m, speed, yaw_rad.unwrap_or(from.yaw_rad)))
             }
             MissionItem::Land => self.landing(from, now_us),
+            MissionItem::LandAt { ne_m: None }
+                if from.pos_ned_m.z > self.home_ned_m.z - self.cfg.rtl_return_alt_m + 1e-6 =>
+            {
+                let mut to = from.pos_ned_m;
+                to.z = self.home_ned_m.z - self.cfg.rtl_return_alt_m;
+                Phase::Climbing(leg(to, self.cfg.climb_speed_m_s, from.yaw_rad))
+            }
             MissionItem::LandAt { ne_m } => {
                 let ne = ne_m.unwrap_or(self.home_ned_m.xy());
                 let to = Vector3::new(ne.x, ne.y, from.pos_ned_m.z);
@@ -499,6 +511,21 @@ impl MissionRunner {
                 }
                 target
             }
+            Phase::Climbing(leg) => {
+                let (target, done) = leg.target(now_us, a, yr);
+                if done && (nav.pos_ned_m - leg.to).norm() <= self.cfg.acceptance_m {
+                    let home = Vector3::new(self.home_ned_m.x, self.home_ned_m.y, leg.to.z);
+                    self.phase = Phase::Moving(Leg {
+                        from: target.pos_ned_m,
+                        to: home,
+                        speed_m_s: self.cfg.cruise_speed_m_s,
+                        t0_us: now_us,
+                        yaw_from: target.yaw_rad,
+                        yaw_to: target.yaw_rad,
+                    });
+                }
+                target
+            }
             Phase::Finished(target) => target,
         };
         MissionStatus {
@@ -524,6 +551,7 @@ mod tests {
             acceptance_m: 0.05,
             takeoff_tolerance_m: 0.02,
             yaw_rate_rad_s: 1.0,
+            rtl_return_alt_m: 0.5,
         }
     }
 
@@ -746,6 +774,54 @@ mod tests {
             Mission::new(vec![far]),
             Err(MissionError::BadItem { index: 0, .. })
         ));
+    }
+
+    #[test]
+    fn rtl_climbs_to_the_return_altitude_first_then_flies_home_and_lands() {
+        let cfg = MissionConfig {
+            rtl_return_alt_m: 2.0,
+            ..cfg()
+        };
+        let home = Vector3::new(0.0, 0.0, 0.0);
+        // 3 m north, 0.5 m up: below the 2 m return altitude.
+        let mut nav = ground();
+        nav.pos_ned_m = Vector3::new(3.0, 0.0, -0.5);
+        nav.landed = false;
+        let m = Mission::new(vec![MissionItem::LandAt { ne_m: None }]).unwrap();
+        let mut r = MissionRunner::start(m, cfg, &nav, home, 0);
+        let (mut t, mut top, mut landing_from) = (0u64, f64::INFINITY, None);
+        loop {
+            let st = r.update(&nav, t);
+            let prev = nav.pos_ned_m;
+            nav.pos_ned_m = st.target.pos_ned_m;
+            nav.landed = nav.pos_ned_m.z >= 0.0;
+            top = top.min(nav.pos_ned_m.z);
+            // It never moves toward home below the return altitude.
+            if (nav.pos_ned_m.xy() - prev.xy()).norm() > 1e-9 && !st.landing {
+                assert!((nav.pos_ned_m.z + 2.0).abs() < 1e-6, "{}", nav.pos_ned_m);
+            }
+            if st.landing && landing_from.is_none() {
+                landing_from = Some(nav.pos_ned_m);
+            }
+            if st.finished {
+                break;
+            }
+            t += 10_000;
+            assert!(t < 60_000_000);
+        }
+        assert!((top + 2.0).abs() < 1e-6, "{top}");
+        let p = landing_from.unwrap();
+        assert!(p.xy().norm() < 0.05 + 1e-9, "{p}");
+        assert!(nav.pos_ned_m.xy().norm() < 0.05 + 1e-9);
+        // Above the return altitude it comes home at the height it flies.
+        let mut nav = ground();
+        nav.pos_ned_m = Vector3::new(3.0, 0.0, -2.5);
+        nav.landed = false;
+        let m = Mission::new(vec![MissionItem::LandAt { ne_m: None }]).unwrap();
+        let mut r = MissionRunner::start(m, cfg, &nav, home, 0);
+        let st = r.update(&nav, 500_000);
+        assert!((st.target.pos_ned_m.z + 2.5).abs() < 1e-9);
+        assert!(st.target.pos_ned_m.x < 3.0);
     }
 
     #[test]

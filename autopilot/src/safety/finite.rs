@@ -159,9 +159,7 @@ mod tests {
             }),
             lidar_range_m: Some(1.2),
             position: Some(PositionFix::default()),
-            rc: Some(RcInput {
-                channels_us: [1500; 5],
-            }),
+            rc: Some(RcInput::five([1500; 5])),
         }
     }
 

@@ -10,6 +10,8 @@ pub enum KillReason {
     RcSwitch,
     /// No valid receiver pulses for RC_LOSS_T.
     RcLost,
+    /// The stick source of a manual mode went quiet and NAV_RCL_ACT is 5 (terminate).
+    ManualControlLost,
     ImuLost,
     LidarLost,
     /// Force-disarm command (MAVLink param2 = 21196).
@@ -26,6 +28,7 @@ impl KillReason {
         match self {
             KillReason::RcSwitch => "RC switch at KILL",
             KillReason::RcLost => "RC receiver lost",
+            KillReason::ManualControlLost => "manual control lost (NAV_RCL_ACT terminate)",
             KillReason::ImuLost => "IMU stopped answering",
             KillReason::LidarLost => "LIDAR stopped answering",
             KillReason::Commanded => "emergency kill commanded",
@@ -43,6 +46,9 @@ pub struct SafetyConfig {
     pub lidar_loss_s: f64,
     /// Fly without a receiver (SITL scripts); the switch rule then does not apply.
     pub rc_required: bool,
+    /// Receiver loss cuts the motors (the report's rule). The flight core clears it while a
+    /// manual mode's NAV_RCL_ACT failsafe (land, return) handles the loss instead.
+    pub rc_loss_kills: bool,
 }
 
 /// Age of the last good sample of each source, s; `None` if never seen.
@@ -66,8 +72,10 @@ pub fn autoarm_failure(cfg: &SafetyConfig, ages: &SourceAges) -> Option<KillReas
     }
     if cfg.rc_required {
         if stale(ages.rc_s, cfg.rc_loss_s) {
-            return Some(KillReason::RcLost);
+            // A lost receiver's switch cannot be read: its last frame said ARM.
+            return cfg.rc_loss_kills.then_some(KillReason::RcLost);
         }
+        // The kill switch always wins, in every mode and failsafe.
         if !ages.rc_switch_armed {
             return Some(KillReason::RcSwitch);
         }
@@ -84,6 +92,7 @@ mod tests {
         imu_loss_s: 0.05,
         lidar_loss_s: 0.1,
         rc_required: true,
+        rc_loss_kills: true,
     };
 
     fn healthy() -> SourceAges {
@@ -146,6 +155,24 @@ mod tests {
                     ..healthy()
                 }
             ),
+            Some(KillReason::RcSwitch)
+        );
+        // With a failsafe handling receiver loss it does not cut; the switch still does.
+        let handled = SafetyConfig {
+            rc_loss_kills: false,
+            ..CFG
+        };
+        let lost = SourceAges {
+            rc_s: Some(0.6),
+            ..healthy()
+        };
+        assert_eq!(autoarm_failure(&handled, &lost), None);
+        let killed = SourceAges {
+            rc_switch_armed: false,
+            ..healthy()
+        };
+        assert_eq!(
+            autoarm_failure(&handled, &killed),
             Some(KillReason::RcSwitch)
         );
         let no_rc = SafetyConfig {
