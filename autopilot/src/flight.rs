@@ -102,8 +102,13 @@ impl FailsafeAction {
 pub enum Vertical {
     /// Straight from the throttle stick, N (Stabilized).
     Thrust(f64),
-    /// Hold `z_sp_m` (NED down, m) moving at `climb_m_s` (up positive) (Altitude).
-    Climb { z_sp_m: f64, climb_m_s: f64 },
+    /// Hold `z_sp_m` (NED down, m) moving at `climb_m_s` and accelerating at
+    /// `climb_acc_m_s2` (both up positive) (Altitude).
+    Climb {
+        z_sp_m: f64,
+        climb_m_s: f64,
+        climb_acc_m_s2: f64,
+    },
 }
 
 /// The manual modes' own setpoint state.
@@ -116,6 +121,8 @@ struct ManualState {
     /// Position mode's horizontal position and velocity setpoints, NED.
     pos_sp_ne_m: Vector2<f64>,
     vel_sp_ne_m_s: Vector2<f64>,
+    /// Climb-rate setpoint after the acceleration limits, m/s, up positive.
+    climb_m_s: f64,
 }
 
 impl ManualState {
@@ -125,6 +132,7 @@ impl ManualState {
             z_sp_m: nav.pos_ned_m.z,
             pos_sp_ne_m: nav.pos_ned_m.xy(),
             vel_sp_ne_m_s: nav.vel_ned_m_s.xy(),
+            climb_m_s: -nav.vel_ned_m_s.z,
         }
     }
 }
@@ -508,7 +516,11 @@ fn setpoint_problem(sp: &Setpoint) -> Option<&'static str> {
         } => {
             let (a, b) = match *vertical {
                 Vertical::Thrust(n) => (n, 0.0),
-                Vertical::Climb { z_sp_m, climb_m_s } => (z_sp_m, climb_m_s),
+                Vertical::Climb {
+                    z_sp_m,
+                    climb_m_s,
+                    climb_acc_m_s2,
+                } => (z_sp_m, climb_m_s + climb_acc_m_s2),
             };
             if !(yaw_rate_rad_s.is_finite() && a.is_finite() && b.is_finite()) {
                 Some("manual setpoint is NaN or infinite")
@@ -617,6 +629,7 @@ impl FlightCore {
                 z_sp_m: 0.0,
                 pos_sp_ne_m: Vector2::zeros(),
                 vel_sp_ne_m_s: Vector2::zeros(),
+                climb_m_s: 0.0,
             },
             sticks: None,
             stick_source: None,
@@ -929,7 +942,18 @@ impl FlightCore {
         let lead = wrap_pi(self.man.yaw_rad + yaw_rate * dt_s - nav.yaw_rad)
             .clamp(-YAW_LEAD_RAD, YAW_LEAD_RAD);
         self.man.yaw_rad = wrap_pi(nav.yaw_rad + lead);
+        let mut climb_acc = 0.0;
         if self.mode != Mode::Stabilized {
+            // The climb setpoint speeds up and brakes within MPC_ACC_UP_MAX / _DOWN_MAX, so
+            // the height loop tracks it instead of lagging and catching up.
+            let dv = if climb > self.man.climb_m_s {
+                c.acc_up_m_s2
+            } else {
+                c.acc_down_m_s2
+            } * dt_s;
+            let climb = self.man.climb_m_s + (climb - self.man.climb_m_s).clamp(-dv, dv);
+            climb_acc = (climb - self.man.climb_m_s) / dt_s;
+            self.man.climb_m_s = climb;
             let z = self.man.z_sp_m - climb * dt_s;
             self.man.z_sp_m = z.clamp(nav.pos_ned_m.z - Z_LEASH_M, nav.pos_ned_m.z + Z_LEASH_M);
         }
@@ -948,7 +972,8 @@ impl FlightCore {
                 yaw_rate_rad_s: yaw_rate,
                 vertical: Vertical::Climb {
                     z_sp_m: self.man.z_sp_m,
-                    climb_m_s: climb,
+                    climb_m_s: self.man.climb_m_s,
+                    climb_acc_m_s2: climb_acc,
                 },
             }),
             _ => {
@@ -965,8 +990,8 @@ impl FlightCore {
                 self.man.pos_sp_ne_m = p;
                 Some(Setpoint::Position(PositionTarget {
                     pos_ned_m: Vector3::new(p.x, p.y, self.man.z_sp_m),
-                    vel_ned_m_s: Vector3::new(v.x, v.y, -climb),
-                    acc_ned_m_s2: Vector3::new(acc.x, acc.y, 0.0),
+                    vel_ned_m_s: Vector3::new(v.x, v.y, -self.man.climb_m_s),
+                    acc_ned_m_s2: Vector3::new(acc.x, acc.y, -climb_acc),
                     yaw_rad: self.man.yaw_rad,
                 }))
             }
@@ -1405,13 +1430,17 @@ impl FlightCore {
                 let mut t = PositionTarget::hold(nav.pos_ned_m, yaw_of(&q_ref));
                 let thrust = match vertical {
                     Vertical::Thrust(n) => n,
-                    Vertical::Climb { z_sp_m, climb_m_s } => {
+                    Vertical::Climb {
+                        z_sp_m,
+                        climb_m_s,
+                        climb_acc_m_s2,
+                    } => {
                         let z_err = Vector3::new(0.0, 0.0, nav.pos_ned_m.z - z_sp_m);
                         let vz_err = Vector3::new(0.0, 0.0, nav.vel_ned_m_s.z + climb_m_s);
                         let acc = self.pos_ctl.accel_command(
                             &z_err,
                             &vz_err,
-                            &Vector3::zeros(),
+                            &Vector3::new(0.0, 0.0, -climb_acc_m_s2),
                             dt_s,
                             airborne,
                         );

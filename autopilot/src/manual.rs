@@ -126,6 +126,10 @@ pub struct ManualConfig {
     pub vel_max_m_s: f64,
     /// Horizontal acceleration and braking of the Position setpoint, m/s² (MPC_ACC_HOR).
     pub acc_hor_m_s2: f64,
+    /// Largest change of the climb-rate setpoint toward up / down, m/s²
+    /// (MPC_ACC_UP_MAX, MPC_ACC_DOWN_MAX).
+    pub acc_up_m_s2: f64,
+    pub acc_down_m_s2: f64,
     /// Lowest collective thrust in Stabilized, fraction of the rotors' full thrust
     /// (MPC_MANTHR_MIN).
     pub thrust_min_frac: f64,
@@ -146,6 +150,8 @@ impl ManualConfig {
             descent_max_m_s: p.get("MPC_Z_VEL_MAX_DN"),
             vel_max_m_s: p.get("MPC_VEL_MANUAL"),
             acc_hor_m_s2: p.get("MPC_ACC_HOR"),
+            acc_up_m_s2: p.get("MPC_ACC_UP_MAX"),
+            acc_down_m_s2: p.get("MPC_ACC_DOWN_MAX"),
             thrust_min_frac: p.get("MPC_MANTHR_MIN"),
             override_deflection: p.get("COM_RC_STICK_OV") / 100.0,
         }

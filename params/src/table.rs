@@ -86,6 +86,8 @@ pub static TABLE: &[ParamDef] = &[
     real("MPC_Z_VEL_MAX_DN", 0.5, 0.1, 2.0, "m/s", "Descent rate at low throttle in Altitude and Position (PX4 MPC_Z_VEL_MAX_DN)."),
     real("MPC_VEL_MANUAL", 2.0, 0.1, 10.0, "m/s", "Horizontal speed at full stick in Position (PX4 MPC_VEL_MANUAL)."),
     real("MPC_ACC_HOR", 2.0, 0.5, 10.0, "m/s²", "Acceleration and braking of Position's velocity setpoint: released at 1 m/s it stops in about 0.25 m plus the loop's lag (PX4 MPC_ACC_HOR)."),
+    real("MPC_ACC_UP_MAX", 2.0, 0.5, 8.0, "m/s²", "Largest change of the climb-rate setpoint toward up in Altitude and Position (PX4 MPC_ACC_UP_MAX)."),
+    real("MPC_ACC_DOWN_MAX", 2.0, 0.5, 8.0, "m/s²", "Largest change of the climb-rate setpoint toward down in Altitude and Position (PX4 MPC_ACC_DOWN_MAX)."),
     real("MPC_MANTHR_MIN", 0.08, 0.0, 0.5, "1", "Lowest collective thrust in Stabilized, fraction of the rotors' full thrust; the throttle curve passes hover at the stick's centre (PX4 MPC_MANTHR_MIN, MPC_THR_CURVE 0)."),
     int("RC_MAP_FLTMODE", 6.0, 0.0, 8.0, "channel", "Receiver channel of the 3-position mode switch (PX4 RC_MAP_FLTMODE); 0 or 1-5 (the sticks and arm switch) for none. The switch acts when it moves."),
     int("COM_FLTMODE1", 8.0, -1.0, 11.0, "mode", "Mode of switch position 1 (below 1333 us), PX4's numbering: 1 Altitude, 2 Position, 3 Mission, 4 Hold, 5 Return, 8 Stabilized, 10 Takeoff, 11 Land, -1 none (PX4 COM_FLTMODE1)."),
