@@ -1754,3 +1754,7 @@ mod non_finite_tests {
         assert!(c.telemetry().target.pos_ned_m.iter().all(|v| v.is_finite()));
     }
 }
+
+#[cfg(test)]
+#[path = "flight_manual_tests.rs"]
+mod manual_tests;

@@ -1,0 +1,194 @@
+//! Mode selection and arming in the manual modes, case by case, without physics.
+
+use super::*;
+use crate::types::{ImuSample, PositionFix, RcInput};
+
+/// A still, level vehicle on the ground; `rc` is the receiver frame (every 20 ms) and
+/// `fix` whether position fixes arrive (every 100 ms).
+fn sensors(t_us: u64, rc: Option<RcInput>, fix: bool) -> Sensors {
+    let i = t_us / 1000;
+    Sensors {
+        imu: Some(ImuSample {
+            gyro_rad_s: Vector3::zeros(),
+            accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+            mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+        }),
+        lidar_range_m: i.is_multiple_of(10).then_some(0.0),
+        position: (fix && i.is_multiple_of(100)).then(PositionFix::default),
+        rc: rc.filter(|_| i.is_multiple_of(20)),
+    }
+}
+
+struct Bench {
+    core: FlightCore,
+    t_us: u64,
+    rc: Option<RcInput>,
+    fix: bool,
+}
+
+impl Bench {
+    fn new(params: &[(&str, f64)]) -> Self {
+        let mut p = ParamSet::default();
+        for (n, v) in params {
+            p.set(n, *v).unwrap();
+        }
+        let mut b = Bench {
+            core: FlightCore::new(Vehicle::default(), p).unwrap(),
+            t_us: 0,
+            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
+            fix: true,
+        };
+        b.run(4.0);
+        b
+    }
+
+    fn run(&mut self, s: f64) {
+        for _ in 0..(s * 1000.0) as u64 {
+            self.t_us += 1000;
+            let sn = sensors(self.t_us, self.rc, self.fix);
+            self.core.step(&sn, self.t_us);
+        }
+    }
+
+    fn cmd(&mut self, c: Command) -> Result<(), Refusal> {
+        self.core.command(c, self.t_us)
+    }
+}
+
+fn rc(throttle_us: u16, mode_us: u16) -> RcInput {
+    let mut r = RcInput::five([1500, 1500, 1500, throttle_us, 2000]);
+    r.channels_us[5] = mode_us;
+    r
+}
+
+#[test]
+fn arming_in_a_manual_mode_needs_the_throttle_low_and_says_so() {
+    // MANUAL_CONTROL only, no receiver: the manual-mode rule, not the receiver's.
+    let mut b = Bench::new(&[("COM_RC_REQ", 0.0)]);
+    b.rc = None;
+    b.core.set_manual_control(Sticks {
+        throttle: 0.8,
+        ..Sticks::CENTRED
+    });
+    b.core.set_manual_control_age(Some(0.0));
+    b.run(0.6);
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Gcs));
+    b.cmd(Command::Mode(ModeRequest::Altitude)).unwrap();
+    b.run(0.01);
+    assert_eq!(b.core.telemetry().mode, Mode::Altitude);
+    let e = b.cmd(Command::Arm).unwrap_err();
+    assert_eq!(
+        e,
+        Refusal::NotNow(
+            "Arming denied: throttle not low (a manual mode arms with the throttle down)".into()
+        )
+    );
+    b.core.set_manual_control(Sticks {
+        throttle: 0.0,
+        ..Sticks::CENTRED
+    });
+    b.run(0.01);
+    b.cmd(Command::Arm).unwrap();
+    b.run(0.01);
+    // Armed in Altitude it stays in Altitude, idle on the ground until the stick goes up.
+    assert_eq!(b.core.telemetry().mode, Mode::Altitude);
+    assert!(b.core.telemetry().motor_pw_us.iter().all(|p| *p < 1100.0));
+    // Without any stick source a manual mode does not arm.
+    b.cmd(Command::Disarm).unwrap();
+    b.core.set_manual_control_age(Some(5.0));
+    b.run(0.01);
+    let e = b.cmd(Command::Arm).unwrap_err().to_string();
+    assert!(e.contains("no stick input for a manual mode"), "{e}");
+}
+
+#[test]
+fn position_mode_needs_a_position_source_and_altitude_does_not() {
+    let mut b = Bench::new(&[]);
+    b.fix = false;
+    b.run(1.5);
+    let e = b.cmd(Command::Mode(ModeRequest::Position)).unwrap_err();
+    assert!(e.to_string().contains("no position source"), "{e}");
+    b.cmd(Command::Mode(ModeRequest::Altitude)).unwrap();
+    b.fix = true;
+    b.run(0.2);
+    b.cmd(Command::Mode(ModeRequest::Position)).unwrap();
+    b.run(0.01);
+    assert_eq!(b.core.telemetry().mode, Mode::Position);
+    // Losing the fixes drops Position to Altitude, and says so.
+    b.core.drain_events().for_each(drop);
+    b.fix = false;
+    b.run(1.2);
+    assert_eq!(b.core.telemetry().mode, Mode::Altitude);
+    assert!(b.core.drain_events().any(|e| e == Event::PositionFallback));
+    // Return without a position source is refused on the ground, never flown elsewhere.
+    assert!(b.cmd(Command::Mode(ModeRequest::Return)).is_err());
+}
+
+#[test]
+fn the_mode_switch_selects_on_movement_and_do_set_mode_still_works() {
+    let mut b = Bench::new(&[]);
+    b.rc = Some(rc(1000, 1000));
+    b.run(0.1);
+    // COM_FLTMODE1 = 8: Stabilized.
+    assert_eq!(b.core.telemetry().mode, Mode::Stabilized);
+    b.rc = Some(rc(1000, 1500));
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().mode, Mode::Altitude);
+    // DO_SET_MODE Hold on the ground; the switch has not moved, so it stays.
+    b.cmd(Command::Mode(ModeRequest::Hold)).unwrap();
+    b.run(0.5);
+    assert_eq!(b.core.telemetry().mode, Mode::Idle);
+    b.rc = Some(rc(1000, 2000));
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().mode, Mode::Position);
+    // Position without a source from the switch flies Altitude and says so.
+    b.rc = Some(rc(1000, 1000));
+    b.run(0.1);
+    b.fix = false;
+    b.run(1.2);
+    b.core.drain_events().for_each(drop);
+    b.rc = Some(rc(1000, 2000));
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().mode, Mode::Altitude);
+    assert!(b.core.drain_events().any(|e| e == Event::PositionFallback));
+    // RC_MAP_FLTMODE 0: no switch.
+    b.core.set_param("RC_MAP_FLTMODE", 0.0).unwrap();
+    b.rc = Some(rc(1000, 1000));
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().mode, Mode::Altitude);
+}
+
+#[test]
+fn a_live_transmitter_wins_over_manual_control_and_each_change_is_announced() {
+    let mut b = Bench::new(&[("COM_RC_REQ", 0.0)]);
+    b.core.set_manual_control(Sticks {
+        roll: 0.7,
+        ..Sticks::CENTRED
+    });
+    b.core.set_manual_control_age(Some(0.0));
+    b.core.drain_events().for_each(drop);
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Rc));
+    assert_eq!(b.core.telemetry().sticks.unwrap().roll, 0.0);
+    b.rc = None;
+    b.run(0.6);
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Gcs));
+    assert_eq!(b.core.telemetry().sticks.unwrap().roll, 0.7);
+    let ev: Vec<_> = b.core.drain_events().collect();
+    assert!(ev.contains(&Event::StickSource(Some(StickSource::Gcs))), "{ev:?}");
+    // COM_RC_IN_MODE 0: the receiver only.
+    b.core.set_param("COM_RC_IN_MODE", 0.0).unwrap();
+    b.run(0.01);
+    assert_eq!(b.core.telemetry().stick_source, None);
+}
+
+#[test]
+fn failsafe_actions_read_px4_numbers() {
+    assert_eq!(FailsafeAction::from_param(0.0), FailsafeAction::None);
+    assert_eq!(FailsafeAction::from_param(1.0), FailsafeAction::Hold);
+    assert_eq!(FailsafeAction::from_param(2.0), FailsafeAction::Return);
+    assert_eq!(FailsafeAction::from_param(3.0), FailsafeAction::Land);
+    assert_eq!(FailsafeAction::from_param(4.0), FailsafeAction::Land);
+    assert_eq!(FailsafeAction::from_param(5.0), FailsafeAction::Kill);
+}
+
