@@ -217,6 +217,11 @@ impl Sim {
         self.sensors.rc_channels_us = channels_us;
     }
 
+    /// The transmitter's channels as set, µs.
+    pub fn rc_channels_us(&self) -> [u16; autopilot::RcInput::COUNT] {
+        self.sensors.rc_channels_us
+    }
+
     /// The sensor models, to read their current biases.
     pub fn sensor_models(&self) -> &SensorSuite {
         &self.sensors

@@ -8,9 +8,14 @@
 //! ```
 //!
 //! Commands: `rc kill`, `rc arm`, `rc lost`, `rc restored`, `imu lost`, `imu restored`,
-//! `lidar lost`, `lidar restored`, `gps lost`, `gps restored`, `wind N E D` (m/s).
+//! `lidar lost`, `lidar restored`, `gps lost`, `gps restored`, `wind N E D` (m/s),
+//! `rc sticks ROLL PITCH THROTTLE YAW` (each −1..1: roll right, pitch forward, throttle
+//! −1 low, 0 centre, 1 full, yaw right; sent as 1000–2000 µs pulses on channels 1–4) and
+//! `rc mode N` (the mode switch on channel 6 at position 1, 2 or 3: 1000, 1500, 2000 µs).
+//! Both travel in HIL_RC_INPUTS_RAW as a real receiver's frames do.
 
 use crate::Sim;
+use autopilot::RcInput;
 use nalgebra::Vector3;
 use serde::Deserialize;
 
@@ -28,10 +33,17 @@ pub enum Fault {
     GpsRestored,
     /// Steady wind, NED, m/s.
     Wind(Vector3<f64>),
+    /// Stick positions, each −1..1: roll, pitch, throttle, yaw.
+    RcSticks([f64; 4]),
+    /// Mode switch position 1..3.
+    RcMode(u8),
 }
 
+/// The mode switch's channel in the simulated receiver (RC_MAP_FLTMODE's default), 1-based.
+pub const RC_MODE_CHANNEL: usize = 6;
+
 pub const COMMANDS: &str =
-    "rc kill | rc arm | rc lost | rc restored | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D";
+    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D";
 
 /// One command line; the error says what was expected.
 pub fn parse_fault(line: &str) -> Result<Fault, String> {
@@ -47,6 +59,24 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
         ["lidar", "restored"] => Fault::LidarRestored,
         ["gps", "lost"] => Fault::GpsLost,
         ["gps", "restored"] => Fault::GpsRestored,
+        ["rc", "sticks", r, p, t, y] => {
+            let v: Result<Vec<f64>, _> = [r, p, t, y].iter().map(|s| s.parse::<f64>()).collect();
+            match v {
+                Ok(v) if v.iter().all(|x| x.is_finite() && x.abs() <= 1.0) => {
+                    Fault::RcSticks([v[0], v[1], v[2], v[3]])
+                }
+                _ => {
+                    return Err(format!(
+                        "rc sticks takes ROLL PITCH THROTTLE YAW, four numbers within -1..1, got {:?}",
+                        &words[2..]
+                    ))
+                }
+            }
+        }
+        ["rc", "mode", n] => match n.parse::<u8>() {
+            Ok(n @ 1..=3) => Fault::RcMode(n),
+            _ => return Err(format!("rc mode takes a switch position 1, 2 or 3, got {n:?}")),
+        },
         ["wind", n, e, d] => {
             let v: Result<Vec<f64>, _> = [n, e, d].iter().map(|s| s.parse::<f64>()).collect();
             match v {
@@ -84,6 +114,20 @@ impl Fault {
             Fault::GpsLost => f.position_lost = true,
             Fault::GpsRestored => f.position_lost = false,
             Fault::Wind(v) => sim.wind_mut().steady_ned_m_s = v,
+            Fault::RcSticks([roll, pitch, throttle, yaw]) => {
+                let us = |v: f64| (1500.0 + 500.0 * v).round() as u16;
+                let mut c = sim.rc_channels_us();
+                c[RcInput::ROLL] = us(roll);
+                c[RcInput::PITCH] = us(pitch);
+                c[RcInput::THROTTLE] = us(throttle);
+                c[RcInput::YAW] = us(yaw);
+                sim.set_rc_channels_us(c);
+            }
+            Fault::RcMode(n) => {
+                let mut c = sim.rc_channels_us();
+                c[RC_MODE_CHANNEL - 1] = autopilot::manual::switch_pulse_us(n);
+                sim.set_rc_channels_us(c);
+            }
         }
     }
 }
@@ -176,6 +220,16 @@ mod tests {
         assert!(parse_fault("rc explode")
             .unwrap_err()
             .contains("expected one of"));
+        assert_eq!(
+            parse_fault("rc sticks 0.5 0 -1 0"),
+            Ok(Fault::RcSticks([0.5, 0.0, -1.0, 0.0]))
+        );
+        assert!(parse_fault("rc sticks 0.5 0 1.5 0")
+            .unwrap_err()
+            .contains("within -1..1"));
+        assert!(parse_fault("rc sticks 0.5 0 0").is_err());
+        assert_eq!(parse_fault("rc mode 2"), Ok(Fault::RcMode(2)));
+        assert!(parse_fault("rc mode 4").unwrap_err().contains("1, 2 or 3"));
     }
 
     #[test]
@@ -207,5 +261,13 @@ mod tests {
         assert!(sim.sensors().imu.is_some());
         Fault::Wind(Vector3::new(3.0, 0.0, 0.0)).apply(&mut sim);
         assert_eq!(sim.wind_ned_m_s(), Vector3::new(3.0, 0.0, 0.0));
+        parse_fault("rc sticks 0.5 -1 0 1").unwrap().apply(&mut sim);
+        parse_fault("rc mode 3").unwrap().apply(&mut sim);
+        sim.advance(0.02);
+        let rc = sim.sensors().rc.unwrap();
+        assert_eq!(&rc.channels_us[..6], &[1750, 1000, 2000, 1500, 2000, 2000]);
+        // The receiver's sticks read back as the console typed them.
+        let st = autopilot::manual::Sticks::from_rc(&rc);
+        assert_eq!((st.roll, st.pitch, st.yaw, st.throttle), (0.5, -1.0, 1.0, 0.5));
     }
 }
