@@ -253,7 +253,7 @@ def test_rc_loss_in_a_manual_mode_lands_and_the_kill_switch_still_wins(sitl):
     climb_to(m, sticks, 0.8)
     s.fault("rc lost")
     text = recv(m, "STATUSTEXT", 10, cond=lambda t: "manual control lost" in t.text or "Motors cut" in t.text)
-    assert text.text == "Failsafe: manual control lost, landing (NAV_RCL_ACT)", text.text
+    assert text.text == "Failsafe: manual control lost, landing", text.text
     wait_mode(m, AUTO, AUTO_LAND)
     assert is_armed(vehicle_hb(m)), "NAV_RCL_ACT 3 lands; it does not cut"
     # The receiver comes back with the switch at KILL: the switch wins over the failsafe.
@@ -290,7 +290,7 @@ def test_manual_control_from_pymavlink_and_its_loss_lands(sitl):
         time.sleep(0.5)
         stick["send"] = False  # the ground station's sticks go quiet (its heartbeat does not)
         text = recv(m, "STATUSTEXT", 10, cond=lambda t: "manual control lost" in t.text or "Motors cut" in t.text)
-        assert text.text == "Failsafe: manual control lost, landing (NAV_RCL_ACT)", text.text
+        assert text.text == "Failsafe: manual control lost, landing", text.text
         wait_mode(m, AUTO, AUTO_LAND)
         msg = recv(m, "STATUSTEXT", 40, cond=lambda t: "Landing detected" in t.text or "Motors cut" in t.text)
         assert msg.text == "Landing detected", msg.text

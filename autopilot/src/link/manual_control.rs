@@ -66,7 +66,7 @@ pub fn event_text(e: &Event) -> Option<(MavSeverity, String)> {
         ),
         Event::PilotLost(a) => (
             MAV_SEVERITY_CRITICAL,
-            format!("Failsafe: manual control lost, {} (NAV_RCL_ACT)", a.as_str()),
+            format!("Failsafe: manual control lost, {}", a.as_str()),
         ),
         Event::StickOverride(m) => (
             MAV_SEVERITY_WARNING,
@@ -139,7 +139,7 @@ mod tests {
         );
         assert_eq!(
             event_text(&Event::PilotLost(FailsafeAction::Land)).unwrap().1,
-            "Failsafe: manual control lost, landing (NAV_RCL_ACT)"
+            "Failsafe: manual control lost, landing"
         );
         assert_eq!(
             event_text(&Event::GcsLost(FailsafeAction::Land)).unwrap().1,
