@@ -304,13 +304,14 @@ async def mavsdk_square_and_stop():
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as mavsdk:
         await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
         system = await mavsdk.first_autopilot(timeout_s=30.0)
         assert system is not None
+        print("mavsdk: connected", flush=True)
         action, telemetry = ActionAsync(system), TelemetryAsync(system)
         manual, param = ManualControlAsync(system), ParamAsync(system)
         stick = {"x": 0.0, "y": 0.0, "z": 0.5}
@@ -326,39 +327,52 @@ async def mavsdk_square_and_stop():
                 pos["n"], pos["e"] = pv.position.north_m, pv.position.east_m
                 pos["v"] = math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s)
 
-        tasks = [asyncio.ensure_future(send()), asyncio.ensure_future(watch())]
+        async def heading():
+            async for a in telemetry.subscribe_attitude_euler():
+                pos["yaw"] = math.radians(a.yaw_deg)
+
+        tasks = [asyncio.ensure_future(f()) for f in (send, watch, heading)]
         try:
             async for h in telemetry.subscribe_health():
                 if h.is_armable and h.is_local_position_ok:
                     break
+            print("mavsdk: armable", flush=True)
             await action.set_takeoff_altitude(1.0)
             await action.arm()
             await action.takeoff()
             async for p in telemetry.subscribe_position():
                 if p.relative_altitude_m > 0.95:
                     break
+            print("mavsdk: took off", flush=True)
             await asyncio.sleep(2.0)
             await manual.start_position_control()
             async for fm in telemetry.subscribe_flight_mode():
-                if str(fm).endswith("POSCTL"):
+                if fm == FlightMode.POSCTL:
                     break
+            print("mavsdk: in Position", flush=True)
             await asyncio.sleep(1.0)
             start = (pos["n"], pos["e"])
-            # A pilot flying a 1 m square by eye: stick toward each corner, less as it nears.
+            # A pilot flying a 1 m square by eye, gently (full stick 0.5 m/s): stick toward
+            # each corner, less as it nears.
+            await param.set_param_float("MPC_VEL_MANUAL", 0.5)
             corners = [(1, 0), (1, 1), (0, 1), (0, 0)]
             for cn, ce in corners:
                 goal = (start[0] + cn, start[1] + ce)
+                t_leg = time.time()
                 while True:
                     dn, de = goal[0] - pos["n"], goal[1] - pos["e"]
                     d = math.hypot(dn, de)
-                    if d < 0.03 and pos["v"] < 0.05:
+                    if d < 0.04 and pos["v"] < 0.05:
                         break
-                    # Stick in the heading frame (yaw stays 0: north forward, east right);
-                    # at least 0.3 so the deadzone and expo leave it a speed.
-                    k = min(1.0, 0.3 + 0.7 * d) / max(d, 1e-6) if d > 0.03 else 0.0
-                    stick["x"], stick["y"] = dn * k, de * k
+                    assert time.time() - t_leg < 60, f"corner {cn} {ce} not reached: {d:.3f} m off"
+                    # Stick in the heading frame (forward, right), at least 0.35 so the deadzone
+                    # and expo leave it a speed, less as it nears the corner.
+                    k = min(1.0, 0.35 + d) / max(d, 1e-6) if d > 0.03 else 0.0
+                    c, sn = math.cos(pos["yaw"]), math.sin(pos["yaw"])
+                    stick["x"], stick["y"] = (dn * c + de * sn) * k, (-dn * sn + de * c) * k
                     await asyncio.sleep(0.05)
                 stick["x"] = stick["y"] = 0.0
+                print(f"mavsdk: corner {cn} {ce}: at {pos['n'] - start[0]:.3f} {pos['e'] - start[1]:.3f}", flush=True)
                 await asyncio.sleep(0.5)
             await asyncio.sleep(1.0)
             back = math.hypot(pos["n"] - start[0], pos["e"] - start[1])
@@ -367,13 +381,17 @@ async def mavsdk_square_and_stop():
             stick["x"] = 1.0
             while pos["v"] < 0.98:
                 await asyncio.sleep(0.02)
-            released = (pos["n"], pos["e"])
+            await asyncio.sleep(1.5)  # 3 s simulated at full stick: steady at 1 m/s
+            v_release = pos["v"]
+            # Released now, not at the sender's next 50 ms tick: the figure is the vehicle's.
             stick["x"] = 0.0
+            await manual.set_manual_control_input(0.0, 0.0, 0.5, 0.0)
+            released = (pos["n"], pos["e"])
             far = 0.0
             for _ in range(60):
                 far = max(far, math.hypot(pos["n"] - released[0], pos["e"] - released[1]))
                 await asyncio.sleep(0.05)
-            return back, far
+            return back, far, v_release
         finally:
             for t in tasks:
                 t.cancel()
@@ -382,7 +400,8 @@ async def mavsdk_square_and_stop():
 def test_mavsdk_manual_control_flies_a_square_and_stops(sitl):
     s = sitl(speedup="2", params_text=params(COM_RC_REQ=0))
     s.fault("rc lost")
-    back, far = asyncio.run(asyncio.wait_for(mavsdk_square_and_stop(), 240))
-    print(f"mavsdk square: back within {back:.3f} m of the start; released at 1 m/s, stopped in {far:.3f} m")
+    back, far, v = asyncio.run(asyncio.wait_for(mavsdk_square_and_stop(), 240))
+    print(f"mavsdk square: back within {back:.3f} m of the start; released at {v:.2f} m/s, stopped in {far:.3f} m")
+    assert abs(v - 1.0) < 0.1, v
     assert back <= 0.10, back
     assert far <= 0.5, far
