@@ -89,6 +89,11 @@ pub enum Cmd {
     },
     /// Land where the vehicle is.
     Land,
+    /// Switch the flight mode (DO_SET_MODE, PX4 encoding): hold, mission, land, takeoff,
+    /// return, stabilized, altitude, position. Exit 0 once the vehicle accepts it.
+    Mode { name: String },
+    /// Return to launch: climb to RTL_RETURN_ALT, fly home, land (MAV_CMD_NAV_RETURN_TO_LAUNCH).
+    Rtl,
     /// Parameters: list, get, set, save, load, diff.
     #[command(subcommand)]
     Param(ParamCmd),
@@ -386,6 +391,16 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
                 );
             }
         }
+        Cmd::Mode { name } if autopilot::link::protocol::mode_by_name(name).is_none() => {
+            return out.fail(
+                exit::USAGE,
+                format!(
+                    "unknown mode {name:?}; expected one of: {}",
+                    autopilot::link::protocol::MODE_NAMES
+                ),
+                Json::obj([("command", Json::from("mode"))]),
+            );
+        }
         Cmd::Param(ParamCmd::Load { file } | ParamCmd::Diff { file }) => {
             if let Err(e) = read_text(file).and_then(|t| {
                 ParamSet::from_toml(&t).map_err(|e| format!("{}: {e}", file.display()))
@@ -423,6 +438,11 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
         Cmd::Kill { .. } => command(&mut s, out, CommandService::kill(target)).await,
         Cmd::Takeoff { alt_m } => takeoff(&mut s, out, target, *alt_m).await,
         Cmd::Land => command(&mut s, out, CommandService::land(target)).await,
+        Cmd::Mode { name } => {
+            let req = autopilot::link::protocol::mode_by_name(name).expect("checked above");
+            command(&mut s, out, CommandService::mode(target, req)).await
+        }
+        Cmd::Rtl => command(&mut s, out, CommandService::rtl(target)).await,
         Cmd::Param(p) => param(&mut s, out, target, p).await,
         Cmd::Mission(m) => mission(&mut s, out, target, m).await,
         Cmd::Fly { file, timeout } => {

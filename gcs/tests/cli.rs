@@ -419,3 +419,39 @@ async fn serve_fake_vehicle() {
     println!("fake vehicle on udp 127.0.0.1:{port} for {secs} s");
     tokio::time::sleep(Duration::from_secs(secs)).await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mode_and_rtl_send_px4_commands_and_a_bad_mode_is_refused_before_connecting() {
+    let v = FakeVehicle::start(FakeConfig::default()).await;
+    let r = against(&v, &["--json", "mode", "Position"]).await;
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r.stdout.contains(r#""ok":true"#), "{}", r.stdout);
+    let sent = v.count_received(|m| {
+        matches!(m, MavMessage::COMMAND_LONG(c)
+            if c.command == MavCmd::MAV_CMD_DO_SET_MODE
+                && c.param1 == 1.0 && c.param2 == 3.0 && c.param3 == 0.0)
+    });
+    assert_eq!(sent, 1, "one DO_SET_MODE POSCTL (1, 3, 0)");
+    let r = against(&v, &["mode", "stabilized"]).await;
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(
+        v.count_received(|m| matches!(m, MavMessage::COMMAND_LONG(c)
+            if c.command == MavCmd::MAV_CMD_DO_SET_MODE && c.param2 == 7.0)),
+        1
+    );
+    let r = against(&v, &["rtl"]).await;
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(
+        v.count_received(|m| matches!(m, MavMessage::COMMAND_LONG(c)
+            if c.command == MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)),
+        1
+    );
+    let before = v.count_received(|_| true);
+    let r = against(&v, &["--json", "mode", "acro"]).await;
+    assert_eq!(r.code, 64, "{}", r.stderr);
+    assert!(r.stderr.contains("unknown mode \"acro\"") && r.stderr.contains("position"), "{}", r.stderr);
+    assert!(r.stdout.contains(r#""ok":false"#), "{}", r.stdout);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let after = v.count_received(|m| matches!(m, MavMessage::COMMAND_LONG(_)));
+    assert!(after <= before, "nothing sent for a bad mode");
+}

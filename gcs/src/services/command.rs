@@ -123,6 +123,18 @@ impl CommandService {
         Self::new("land", target, MavCmd::MAV_CMD_NAV_LAND, [NAN; 7])
     }
 
+    /// DO_SET_MODE for a mode by request (`gcs mode NAME`), PX4's encoding.
+    pub fn mode(target: Target, req: autopilot::link::protocol::ModeRequest) -> Self {
+        use autopilot::link::protocol::{px4, request_custom_mode};
+        let (main, sub) = px4::split(request_custom_mode(req));
+        Self::set_mode(target, main, sub)
+    }
+
+    /// MAV_CMD_NAV_RETURN_TO_LAUNCH.
+    pub fn rtl(target: Target) -> Self {
+        Self::new("rtl", target, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [NAN; 7])
+    }
+
     /// MISSION_START over the whole mission (`count` items, if known).
     pub fn mission_start(target: Target, count: Option<u16>) -> Self {
         let last = count.map_or(NAN, |c| c.saturating_sub(1) as f32);
