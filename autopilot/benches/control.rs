@@ -137,7 +137,9 @@ fn hover_sensors(i: u64) -> Sensors {
             pos_ned_m: Vector3::new(0.0, 0.0, -1.0),
             vel_ned_m_s: Vector3::zeros(),
         }),
-        rc: i.is_multiple_of(20).then_some(autopilot::RcInput::five([1500, 1500, 1500, 1000, 2000])),
+        rc: i
+            .is_multiple_of(20)
+            .then_some(autopilot::RcInput::five([1500, 1500, 1500, 1000, 2000])),
     }
 }
 

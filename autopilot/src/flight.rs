@@ -734,7 +734,12 @@ impl FlightCore {
 
     /// Runs a failsafe action; returns what it did (a return or hold without a position
     /// source lands).
-    fn failsafe(&mut self, action: FailsafeAction, kill: KillReason, now_us: u64) -> FailsafeAction {
+    fn failsafe(
+        &mut self,
+        action: FailsafeAction,
+        kill: KillReason,
+        now_us: u64,
+    ) -> FailsafeAction {
         let positioned = self.position_source_ok(now_us);
         match action {
             FailsafeAction::None => FailsafeAction::None,
@@ -839,9 +844,14 @@ impl FlightCore {
             && age(self.last_rc_us).is_some_and(|a| a <= self.safety.rc_loss_s);
         let gcs_live = self.tick.rc_in_mode != 0
             && self.gcs_sticks.is_some()
-            && self.gcs_sticks_age_s.is_some_and(|a| a <= self.tick.man_loss_s);
+            && self
+                .gcs_sticks_age_s
+                .is_some_and(|a| a <= self.tick.man_loss_s);
         let (source, sticks) = match (rc_live, gcs_live) {
-            (true, _) => (Some(StickSource::Rc), self.last_rc.map(|rc| Sticks::from_rc(&rc))),
+            (true, _) => (
+                Some(StickSource::Rc),
+                self.last_rc.map(|rc| Sticks::from_rc(&rc)),
+            ),
             (false, true) => (Some(StickSource::Gcs), self.gcs_sticks),
             _ => (None, None),
         };
@@ -1424,9 +1434,9 @@ impl FlightCore {
                 // The heading slew belongs to the position path; start it afresh from here.
                 self.yaw_sp_rad = None;
                 let yaw_rate_ref = q_ref.inverse() * Vector3::new(0.0, 0.0, yaw_rate_rad_s);
-                let torque =
-                    self.att_ctl
-                        .update(&q, &rate, &q_ref, &yaw_rate_ref, dt_s, airborne);
+                let torque = self
+                    .att_ctl
+                    .update(&q, &rate, &q_ref, &yaw_rate_ref, dt_s, airborne);
                 let mut t = PositionTarget::hold(nav.pos_ned_m, yaw_of(&q_ref));
                 let thrust = match vertical {
                     Vertical::Thrust(n) => n,

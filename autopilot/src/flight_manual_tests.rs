@@ -175,7 +175,10 @@ fn a_live_transmitter_wins_over_manual_control_and_each_change_is_announced() {
     assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Gcs));
     assert_eq!(b.core.telemetry().sticks.unwrap().roll, 0.7);
     let ev: Vec<_> = b.core.drain_events().collect();
-    assert!(ev.contains(&Event::StickSource(Some(StickSource::Gcs))), "{ev:?}");
+    assert!(
+        ev.contains(&Event::StickSource(Some(StickSource::Gcs))),
+        "{ev:?}"
+    );
     // COM_RC_IN_MODE 0: the receiver only.
     b.core.set_param("COM_RC_IN_MODE", 0.0).unwrap();
     b.run(0.01);
@@ -191,4 +194,3 @@ fn failsafe_actions_read_px4_numbers() {
     assert_eq!(FailsafeAction::from_param(4.0), FailsafeAction::Land);
     assert_eq!(FailsafeAction::from_param(5.0), FailsafeAction::Kill);
 }
-

@@ -392,10 +392,7 @@ mod tests {
         };
         let v = c.velocity_ned_m_s(&right, std::f64::consts::FRAC_PI_2);
         assert!((v.x + c.vel_max_m_s).abs() < 1e-12);
-        assert_eq!(
-            c.velocity_ned_m_s(&Sticks::CENTRED, 1.0),
-            Vector2::zeros()
-        );
+        assert_eq!(c.velocity_ned_m_s(&Sticks::CENTRED, 1.0), Vector2::zeros());
         let corner = Sticks {
             roll: 1.0,
             pitch: 1.0,

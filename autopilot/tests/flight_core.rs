@@ -43,7 +43,7 @@ impl Bench {
             rc: self
                 .rc
                 .filter(|_| i.is_multiple_of(20))
-                .map(|channels_us| RcInput::five(channels_us)),
+                .map(RcInput::five),
         }
     }
 

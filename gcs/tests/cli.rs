@@ -449,7 +449,11 @@ async fn mode_and_rtl_send_px4_commands_and_a_bad_mode_is_refused_before_connect
     let before = v.count_received(|_| true);
     let r = against(&v, &["--json", "mode", "acro"]).await;
     assert_eq!(r.code, 64, "{}", r.stderr);
-    assert!(r.stderr.contains("unknown mode \"acro\"") && r.stderr.contains("position"), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("unknown mode \"acro\"") && r.stderr.contains("position"),
+        "{}",
+        r.stderr
+    );
     assert!(r.stdout.contains(r#""ok":false"#), "{}", r.stdout);
     tokio::time::sleep(Duration::from_millis(200)).await;
     let after = v.count_received(|m| matches!(m, MavMessage::COMMAND_LONG(_)));

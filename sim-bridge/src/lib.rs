@@ -303,7 +303,9 @@ mod tests {
         assert_eq!(rc.channels_us[autopilot::RcInput::SWITCH], 1000);
         assert!(!rc.switch_armed());
         sim.faults_mut().rc_kill = false;
-        sim.set_rc_channels_us(autopilot::RcInput::five([1600, 1400, 1500, 1300, 2000]).channels_us);
+        sim.set_rc_channels_us(
+            autopilot::RcInput::five([1600, 1400, 1500, 1300, 2000]).channels_us,
+        );
         sim.advance(0.02);
         assert_eq!(
             sim.sensors().rc.unwrap(),

@@ -65,17 +65,19 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
                 Ok(v) if v.iter().all(|x| x.is_finite() && x.abs() <= 1.0) => {
                     Fault::RcSticks([v[0], v[1], v[2], v[3]])
                 }
-                _ => {
-                    return Err(format!(
-                        "rc sticks takes ROLL PITCH THROTTLE YAW, four numbers within -1..1, got {:?}",
-                        &words[2..]
-                    ))
-                }
+                _ => return Err(format!(
+                    "rc sticks takes ROLL PITCH THROTTLE YAW, four numbers within -1..1, got {:?}",
+                    &words[2..]
+                )),
             }
         }
         ["rc", "mode", n] => match n.parse::<u8>() {
             Ok(n @ 1..=3) => Fault::RcMode(n),
-            _ => return Err(format!("rc mode takes a switch position 1, 2 or 3, got {n:?}")),
+            _ => {
+                return Err(format!(
+                    "rc mode takes a switch position 1, 2 or 3, got {n:?}"
+                ))
+            }
         },
         ["wind", n, e, d] => {
             let v: Result<Vec<f64>, _> = [n, e, d].iter().map(|s| s.parse::<f64>()).collect();
@@ -268,6 +270,9 @@ mod tests {
         assert_eq!(&rc.channels_us[..6], &[1750, 1000, 2000, 1500, 2000, 2000]);
         // The receiver's sticks read back as the console typed them.
         let st = autopilot::manual::Sticks::from_rc(&rc);
-        assert_eq!((st.roll, st.pitch, st.yaw, st.throttle), (0.5, -1.0, 1.0, 0.5));
+        assert_eq!(
+            (st.roll, st.pitch, st.yaw, st.throttle),
+            (0.5, -1.0, 1.0, 0.5)
+        );
     }
 }

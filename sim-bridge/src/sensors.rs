@@ -17,7 +17,8 @@ use rand_distr::StandardNormal;
 pub const RC_RATE_HZ: f64 = 50.0;
 
 /// The transmitter at rest: sticks centred, throttle low, switch at ARM.
-pub const RC_DEFAULT_CHANNELS_US: [u16; RcInput::COUNT] = RcInput::five([1500, 1500, 1500, 1000, 2000]).channels_us;
+pub const RC_DEFAULT_CHANNELS_US: [u16; RcInput::COUNT] =
+    RcInput::five([1500, 1500, 1500, 1000, 2000]).channels_us;
 
 /// Channel 5 in the kill position, µs.
 pub const RC_SWITCH_KILL_US: u16 = 1000;

@@ -11,7 +11,14 @@ use sim_bridge::experiments::ClosedLoop;
 /// Roll, pitch, yaw −1..1, throttle 0..1 as receiver pulses, switch at ARM.
 fn sticks_us(roll: f64, pitch: f64, yaw: f64, throttle: f64) -> [u16; RcInput::COUNT] {
     let c = |v: f64| (1500.0 + 500.0 * v).round() as u16;
-    RcInput::five([c(roll), c(pitch), c(yaw), (1000.0 + 1000.0 * throttle) as u16, 2000]).channels_us
+    RcInput::five([
+        c(roll),
+        c(pitch),
+        c(yaw),
+        (1000.0 + 1000.0 * throttle) as u16,
+        2000,
+    ])
+    .channels_us
 }
 
 /// Hovering at 1 m in Hold, sticks centred (the pilot raised the throttle to its centre
@@ -53,19 +60,34 @@ fn stabilized_half_roll_stick_gives_half_the_tilt_fast_without_overshoot_and_cen
     cl.sim.set_rc_channels_us(sticks_us(0.5, 0.0, 0.0, 0.5));
     let t0 = cl.sim.time_s();
     let mut resp = vec![];
-    cl.run(1.0, |s| resp.push((s.t_s - t0, roll_deg(&s.truth.attitude))));
+    cl.run(1.0, |s| {
+        resp.push((s.t_s - t0, roll_deg(&s.truth.attitude)))
+    });
     let peak = resp.iter().map(|p| p.1).fold(f64::MIN, f64::max);
-    let t90 = resp.iter().find(|p| p.1 >= 0.9 * want).map(|p| p.0).unwrap();
+    let t90 = resp
+        .iter()
+        .find(|p| p.1 >= 0.9 * want)
+        .map(|p| p.0)
+        .unwrap();
     let settled = resp[resp.len() - 200..].iter().map(|p| p.1).sum::<f64>() / 200.0;
     let overshoot_pct = ((peak - want) / want * 100.0).max(0.0);
     // Centre: it levels.
     cl.sim.set_rc_channels_us(sticks_us(0.0, 0.0, 0.0, 0.5));
     let t1 = cl.sim.time_s();
     let mut back = vec![];
-    cl.run(1.0, |s| back.push((s.t_s - t1, roll_deg(&s.truth.attitude))));
-    let level_t = back.iter().find(|p| p.1.abs() <= 0.1 * want).map(|p| p.0).unwrap();
+    cl.run(1.0, |s| {
+        back.push((s.t_s - t1, roll_deg(&s.truth.attitude)))
+    });
+    let level_t = back
+        .iter()
+        .find(|p| p.1.abs() <= 0.1 * want)
+        .map(|p| p.0)
+        .unwrap();
     let undershoot = back.iter().map(|p| p.1).fold(f64::MAX, f64::min);
-    let final_roll = back[back.len() - 200..].iter().map(|p| p.1.abs()).fold(0.0, f64::max);
+    let final_roll = back[back.len() - 200..]
+        .iter()
+        .map(|p| p.1.abs())
+        .fold(0.0, f64::max);
     println!(
         "stabilized: 0.5 roll -> {want:.1} deg: 90 % at {t90:.3} s (from the stick), peak {peak:.2} deg ({overshoot_pct:.2} % over), settled {settled:.2} deg; centred: within 10 % in {level_t:.3} s, beyond level {:.2} deg, last 0.2 s |roll| <= {final_roll:.2} deg",
         (-undershoot).max(0.0)
@@ -74,9 +96,15 @@ fn stabilized_half_roll_stick_gives_half_the_tilt_fast_without_overshoot_and_cen
     // < 1 % overshoot; asserted: the 0.3 s and 5 %.
     assert!(t90 <= 0.3, "90 % of the tilt at {t90:.3} s");
     assert!(overshoot_pct < 5.0, "overshoot {overshoot_pct:.2} %");
-    assert!((settled - want).abs() < 0.05 * want, "settled at {settled:.2} deg");
+    assert!(
+        (settled - want).abs() < 0.05 * want,
+        "settled at {settled:.2} deg"
+    );
     assert!(level_t <= 0.3, "levelled to 10 % in {level_t:.3} s");
-    assert!(-undershoot < 0.05 * want, "swung {undershoot:.2} deg past level");
+    assert!(
+        -undershoot < 0.05 * want,
+        "swung {undershoot:.2} deg past level"
+    );
     assert!(final_roll < 0.5, "still rolled {final_roll:.2} deg");
 }
 
@@ -87,7 +115,9 @@ fn altitude_centred_throttle_holds_and_full_throttle_climbs_at_the_configured_ra
     cl.run(1.0, |_| {});
     let z0 = cl.sim.truth().pos_ned_m.z;
     let mut worst: f64 = 0.0;
-    cl.run(20.0, |s| worst = worst.max((s.truth.pos_ned_m.z - z0).abs()));
+    cl.run(20.0, |s| {
+        worst = worst.max((s.truth.pos_ned_m.z - z0).abs())
+    });
     let climb_max = cl.core.params().get("MPC_Z_VEL_MAX_UP");
     cl.sim.set_rc_channels_us(sticks_us(0.0, 0.0, 0.0, 1.0));
     cl.run(1.0, |_| {});
@@ -104,7 +134,10 @@ fn altitude_centred_throttle_holds_and_full_throttle_climbs_at_the_configured_ra
     // README: 0.3-0.4 cm; asserted: the 2 cm.
     assert!(worst < 0.02, "held within {:.3} m", worst);
     // README: 1.00 m/s from 1 s to 2.5 s of full throttle; margin 5 %.
-    assert!((rate - climb_max).abs() < 0.05 * climb_max, "climbed {rate:.3} m/s");
+    assert!(
+        (rate - climb_max).abs() < 0.05 * climb_max,
+        "climbed {rate:.3} m/s"
+    );
 }
 
 #[test]
@@ -118,10 +151,14 @@ fn position_release_at_1_m_s_stops_within_half_a_metre_and_holds() {
     let p_release = cl.sim.truth().pos_ned_m;
     cl.sim.set_rc_channels_us(sticks_us(0.0, 0.0, 0.0, 0.5));
     let mut farthest: f64 = 0.0;
-    cl.run(4.0, |s| farthest = farthest.max((s.truth.pos_ned_m - p_release).xy().norm()));
+    cl.run(4.0, |s| {
+        farthest = farthest.max((s.truth.pos_ned_m - p_release).xy().norm())
+    });
     let p_rest = cl.sim.truth().pos_ned_m;
     let mut drift: f64 = 0.0;
-    cl.run(1.0, |s| drift = drift.max((s.truth.pos_ned_m - p_rest).xy().norm()));
+    cl.run(1.0, |s| {
+        drift = drift.max((s.truth.pos_ned_m - p_rest).xy().norm())
+    });
     let p_end = cl.sim.truth().pos_ned_m;
     let rest = (p_rest - p_release).xy().norm();
     let z_dev = (p_end.z - p_release.z).abs();
@@ -185,7 +222,10 @@ fn receiver_loss_in_a_manual_mode_lands_by_default_and_the_kill_switch_still_cut
         events.contains(&Event::PilotLost(autopilot::flight::FailsafeAction::Land)),
         "{events:?}"
     );
-    assert!(cl.core.telemetry().armed, "NAV_RCL_ACT 3 lands, it does not cut");
+    assert!(
+        cl.core.telemetry().armed,
+        "NAV_RCL_ACT 3 lands, it does not cut"
+    );
     assert_eq!(cl.core.telemetry().mode, Mode::Land);
     // The receiver comes back with the switch at KILL: the switch wins over the failsafe.
     cl.sim.faults_mut().rc_lost = false;
@@ -206,4 +246,3 @@ fn receiver_loss_in_a_manual_mode_lands_by_default_and_the_kill_switch_still_cut
     cl.run(1.0, |_| {});
     assert!(!cl.core.telemetry().armed);
 }
-

@@ -471,9 +471,7 @@ mod tests {
         assert!((stick_angle_rad(1000) + 10f64.to_radians()).abs() < 1e-12);
         assert!((stick_angle_rad(2100) - 10f64.to_radians()).abs() < 1e-12);
         assert_eq!(throttle_fraction(1500), 0.5);
-        assert!(!RcInput::five([1500, 1500, 1500, 1000, 1400])
-        .switch_armed());
-        assert!(RcInput::five([1500, 1500, 1500, 1000, 1401])
-        .switch_armed());
+        assert!(!RcInput::five([1500, 1500, 1500, 1000, 1400]).switch_armed());
+        assert!(RcInput::five([1500, 1500, 1500, 1000, 1401]).switch_armed());
     }
 }

@@ -134,11 +134,15 @@ mod tests {
     #[test]
     fn texts_name_the_source_and_the_action() {
         assert_eq!(
-            event_text(&Event::StickSource(Some(StickSource::Rc))).unwrap().1,
+            event_text(&Event::StickSource(Some(StickSource::Rc)))
+                .unwrap()
+                .1,
             "Manual control: RC transmitter"
         );
         assert_eq!(
-            event_text(&Event::PilotLost(FailsafeAction::Land)).unwrap().1,
+            event_text(&Event::PilotLost(FailsafeAction::Land))
+                .unwrap()
+                .1,
             "Failsafe: manual control lost, landing"
         );
         assert_eq!(

@@ -11,8 +11,8 @@
 // MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES first), so they are answered on purpose.
 #![allow(deprecated)]
 
-use super::protocol::{self, GeoOrigin, ItemRefusal, ModeRequest, FORCE_ARM_DISARM};
 use super::manual_control; // manual
+use super::protocol::{self, GeoOrigin, ItemRefusal, ModeRequest, FORCE_ARM_DISARM};
 use super::raw::{ItemProblem, RawCommandAck, Unparsed};
 use crate::flight::{AutoDisarm, Command, Event, FlightCore, LandedState, Refusal, SetParamError};
 use crate::mission::{Mission, PositionTarget, MAX_ITEMS};

@@ -132,7 +132,12 @@ impl CommandService {
 
     /// MAV_CMD_NAV_RETURN_TO_LAUNCH.
     pub fn rtl(target: Target) -> Self {
-        Self::new("rtl", target, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [NAN; 7])
+        Self::new(
+            "rtl",
+            target,
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            [NAN; 7],
+        )
     }
 
     /// MISSION_START over the whole mission (`count` items, if known).
