@@ -40,10 +40,7 @@ impl Bench {
             }),
             lidar_range_m: (self.lidar && i.is_multiple_of(10)).then_some(0.0),
             position: i.is_multiple_of(100).then(PositionFix::default),
-            rc: self
-                .rc
-                .filter(|_| i.is_multiple_of(20))
-                .map(RcInput::five),
+            rc: self.rc.filter(|_| i.is_multiple_of(20)).map(RcInput::five),
         }
     }
 

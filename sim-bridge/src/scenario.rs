@@ -65,10 +65,12 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
                 Ok(v) if v.iter().all(|x| x.is_finite() && x.abs() <= 1.0) => {
                     Fault::RcSticks([v[0], v[1], v[2], v[3]])
                 }
-                _ => return Err(format!(
+                _ => {
+                    return Err(format!(
                     "rc sticks takes ROLL PITCH THROTTLE YAW, four numbers within -1..1, got {:?}",
                     &words[2..]
-                )),
+                ))
+                }
             }
         }
         ["rc", "mode", n] => match n.parse::<u8>() {
