@@ -69,9 +69,13 @@ fn arming_waits_for_the_estimator_and_names_the_reason() {
     b.cmd(Command::Arm).unwrap();
     b.run(0.001);
     assert!(b.core.telemetry().armed);
+    // The receiver became the stick source on its first frame; then the arming.
     assert_eq!(
         b.core.drain_events().collect::<Vec<_>>(),
-        vec![Event::Armed]
+        vec![
+            Event::StickSource(Some(autopilot::flight::StickSource::Rc)),
+            Event::Armed
+        ]
     );
 }
 
