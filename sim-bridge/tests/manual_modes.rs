@@ -92,8 +92,8 @@ fn stabilized_half_roll_stick_gives_half_the_tilt_fast_without_overshoot_and_cen
         "stabilized: 0.5 roll -> {want:.1} deg: 90 % at {t90:.3} s (from the stick), peak {peak:.2} deg ({overshoot_pct:.2} % over), settled {settled:.2} deg; centred: within 10 % in {level_t:.3} s, beyond level {:.2} deg, last 0.2 s |roll| <= {final_roll:.2} deg",
         (-undershoot).max(0.0)
     );
-    // README: 90 % in 0.26 s counted from the stick (20 ms receiver frames included),
-    // < 1 % overshoot; asserted: the 0.3 s and 5 %.
+    // README: 90 % in 0.28 s counted from the stick (20 ms receiver frames included),
+    // no overshoot; asserted: the 0.3 s and 5 %.
     assert!(t90 <= 0.3, "90 % of the tilt at {t90:.3} s");
     assert!(overshoot_pct < 5.0, "overshoot {overshoot_pct:.2} %");
     assert!(
@@ -131,7 +131,7 @@ fn altitude_centred_throttle_holds_and_full_throttle_climbs_at_the_configured_ra
         "altitude: centred 20 s max error {:.2} cm; full throttle climbs {rate:.3} m/s (MPC_Z_VEL_MAX_UP {climb_max})",
         worst * 100.0
     );
-    // README: 0.3-0.4 cm; asserted: the 2 cm.
+    // README: 1.2 cm; asserted: the 2 cm.
     assert!(worst < 0.02, "held within {:.3} m", worst);
     // README: 1.00 m/s from 1 s to 2.5 s of full throttle; margin 5 %.
     assert!(
