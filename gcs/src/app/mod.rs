@@ -4,6 +4,7 @@
 //! terminal up.
 
 pub mod edit;
+pub mod manual;
 pub mod model;
 pub mod runtime;
 pub mod terminal;

@@ -18,6 +18,8 @@ pub enum Screen {
     Main,
     Mission,
     Params,
+    /// Manual flight: keys are sticks sent as MANUAL_CONTROL (see `app::manual`).
+    Manual,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -228,6 +230,8 @@ pub struct Model {
     /// The link state last seen, to announce changes.
     pub link_state: LinkState,
     pub quit: bool,
+    /// The manual-flight pad's sticks.
+    pub pad: super::manual::Pad,
 }
 
 impl Model {
@@ -239,6 +243,7 @@ impl Model {
             now_us: 0,
             vehicle: VehicleState::new(),
             screen: Screen::Main,
+            pad: Default::default(),
             overlay: None,
             interrupted: None,
             after_arm: None,

@@ -272,6 +272,9 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
         overlay_key(m, ov, k, fx);
         return;
     }
+    if m.screen == Screen::Manual && manual_key(m, k.code, fx) {
+        return;
+    }
     match k.code {
         KeyCode::Char('q') => {
             if m.vehicle.armed() == Some(true) {
@@ -309,6 +312,14 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
                 error: None,
             });
         }
+        KeyCode::Char('j') => {
+            m.screen = Screen::Manual;
+            m.pad = Default::default();
+            m.log(
+                Level::Info,
+                "Manual flight: sending MANUAL_CONTROL at 20 Hz (Esc or j leaves)",
+            );
+        }
         KeyCode::Char('m') => {
             m.screen = if m.screen == Screen::Mission {
                 Screen::Main
@@ -327,7 +338,7 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
             m.screen = match m.screen {
                 Screen::Main => Screen::Mission,
                 Screen::Mission => Screen::Params,
-                Screen::Params => Screen::Main,
+                Screen::Params | Screen::Manual => Screen::Main,
             }
         }
         KeyCode::Esc if m.screen == Screen::Params && !m.params.filter.is_empty() => {
@@ -338,7 +349,7 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
         _ => match m.screen {
             Screen::Mission => mission_key(m, k, fx),
             Screen::Params => params_key(m, k, fx),
-            Screen::Main => {}
+            Screen::Main | Screen::Manual => {}
         },
     }
 }
@@ -877,7 +888,34 @@ fn mavlink_in(m: &mut Model, header: &MavHeader, msg: &MavMessage, fx: &mut Vec<
     step_services(m, fx, |s, out, now| s.handle(header, msg, now, out));
 }
 
+/// The manual-flight screen's own keys: sticks, 1/2/3 for the manual modes, `j` to leave.
+fn manual_key(m: &mut Model, code: KeyCode, fx: &mut Vec<Effect>) -> bool {
+    use autopilot::link::protocol::ModeRequest;
+    if m.pad.key(code, m.now_us) {
+        return true;
+    }
+    let req = match code {
+        KeyCode::Char('1') => ModeRequest::Stabilized,
+        KeyCode::Char('2') => ModeRequest::Altitude,
+        KeyCode::Char('3') => ModeRequest::Position,
+        KeyCode::Char('j') => {
+            m.screen = Screen::Main;
+            return true;
+        }
+        _ => return false,
+    };
+    if let Some(t) = target_or_log(m) {
+        start_command(m, CommandService::mode(t, req), fx);
+    }
+    true
+}
+
 fn tick(m: &mut Model, fx: &mut Vec<Effect>) {
+    if m.screen == Screen::Manual {
+        if let Some(msg) = m.vehicle.target().and_then(|t| m.pad.poll(m.now_us, t)) {
+            fx.push(Effect::Send(msg));
+        }
+    }
     let state = m.vehicle.link_state(m.now_us);
     if state != m.link_state {
         match (m.link_state, state) {

@@ -16,7 +16,9 @@ use ratatui::widgets::{
 use ratatui::Frame;
 
 pub const HELP_MAIN: &str =
-    "a arm  d disarm  t takeoff  l land  k KILL  m mission  p params  ? help  q quit";
+    "a arm  d disarm  t takeoff  l land  k KILL  j manual  m mission  p params  ? help  q quit";
+pub const HELP_MANUAL: &str =
+    "↑↓ pitch  ←→ roll  w/s throttle  z/c yaw  1 stab 2 alt 3 pos  a arm  k KILL  Esc/j leave";
 pub const HELP_MISSION: &str =
     "↑↓ select  i insert  e edit  x del  o load  w save  u upload  g get  s start  c clear  a arm  k KILL";
 pub const HELP_PARAMS: &str =
@@ -64,11 +66,13 @@ pub fn view(m: &Model, f: &mut Frame) {
         Screen::Main => draw_main(m, f, body),
         Screen::Mission => draw_mission(m, f, body),
         Screen::Params => draw_params(m, f, body),
+        Screen::Manual => draw_manual(m, f, body),
     }
     let help = match m.screen {
         Screen::Main => HELP_MAIN,
         Screen::Mission => HELP_MISSION,
         Screen::Params => HELP_PARAMS,
+        Screen::Manual => HELP_MANUAL,
     };
     f.render_widget(
         Paragraph::new(Line::from(help).style(Style::default().add_modifier(Modifier::REVERSED))),
@@ -784,4 +788,38 @@ fn input_text(m: &Model, purpose: Input) -> (String, String) {
         Input::ParamSave => ("Save parameters to".into(), "TOML, NAME = value".into()),
         Input::ParamDiff => ("Diff parameters with".into(), "TOML, NAME = value".into()),
     }
+}
+
+/// The manual-flight screen: the sticks being sent, the mode, and the vehicle's state.
+fn draw_manual(m: &Model, f: &mut Frame, area: Rect) {
+    use super::manual::bar;
+    let s = m.pad.sticks(m.now_us);
+    let v = &m.vehicle;
+    let mode = v.mode_name().unwrap_or("Unknown");
+    let alt = v
+        .alt_m()
+        .map_or("—".to_string(), |a| format!("{:.2} m", crate::tidy(a, 2)));
+    let lines = vec![
+        Line::from(format!("MANUAL_CONTROL at 20 Hz   mode {mode}   alt {alt}")),
+        Line::from(""),
+        Line::from(format!("roll     ←→  [{}] {:+.1}", bar(s.roll, 21), s.roll)),
+        Line::from(format!(
+            "pitch    ↑↓  [{}] {:+.1}",
+            bar(s.pitch, 21),
+            s.pitch
+        )),
+        Line::from(format!(
+            "throttle w/s [{}] {:+.1}",
+            bar(s.throttle, 21),
+            s.throttle
+        )),
+        Line::from(format!("yaw      z/c [{}] {:+.1}", bar(s.yaw, 21), s.yaw)),
+        Line::from(""),
+        Line::from("A key deflects its stick by half; it centres 0.6 s after the key's last press"),
+        Line::from("(terminals send no key release). Centred throttle holds height."),
+    ];
+    f.render_widget(
+        Paragraph::new(lines).block(Block::bordered().title(" Manual flight ")),
+        area,
+    );
 }
