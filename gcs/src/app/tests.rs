@@ -969,3 +969,64 @@ fn mission_screen_loads_and_saves_plan_and_wpl_files() {
             .all(|i| autopilot::mission::formats::is_global(i.frame)));
     }
 }
+
+#[test]
+fn manual_screen_sends_the_sticks_at_20_hz_and_a_released_key_centres() {
+    let mut h = Harness::connected();
+    let t0 = h.m.now_us + 1_000_000;
+    h.at(t0);
+    assert!(h.press(KeyCode::Char('j')).is_empty());
+    assert_eq!(h.m.screen, Screen::Manual);
+    h.press(KeyCode::Up);
+    h.press(KeyCode::Char('w'));
+    let mc = |fx: &[Effect]| -> Vec<MANUAL_CONTROL_DATA> {
+        sent(fx)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::MANUAL_CONTROL(d) => Some(d),
+                _ => None,
+            })
+            .collect()
+    };
+    let first = mc(&h.at(t0 + 50_000));
+    assert_eq!(first.len(), 1);
+    assert_eq!((first[0].x, first[0].z, first[0].y), (500, 750, 0));
+    // The runtime's 50 ms frames: one message per frame, none in between.
+    assert!(mc(&h.at(t0 + 60_000)).is_empty());
+    assert_eq!(mc(&h.at(t0 + 100_000)).len(), 1);
+    // No press for 0.6 s: centred (z 500 holds height).
+    let later = mc(&h.at(t0 + 700_000));
+    assert_eq!((later[0].x, later[0].z), (0, 500));
+    // `3` asks for Position with DO_SET_MODE (1, 3, 0).
+    let c = command_long(&h.press(KeyCode::Char('3')));
+    assert_eq!(c.command, MavCmd::MAV_CMD_DO_SET_MODE);
+    assert_eq!((c.param1, c.param2, c.param3), (1.0, 3.0, 0.0));
+    // Leaving stops the stream; `k` still asks to kill from the manual screen.
+    h.press(KeyCode::Esc);
+    assert_eq!(h.m.screen, Screen::Main);
+    assert!(mc(&h.at(t0 + 800_000)).is_empty());
+    h.press(KeyCode::Char('j'));
+    h.press(KeyCode::Char('k'));
+    assert!(matches!(
+        h.m.overlay,
+        Some(Overlay::Confirm {
+            action: Action::Kill,
+            ..
+        })
+    ));
+    // The screen shows the sticks.
+    let mut term = Terminal::new(TestBackend::new(100, 30)).unwrap();
+    h.m.overlay = None;
+    term.draw(|f| view(&h.m, f)).unwrap();
+    let text: String = term
+        .backend()
+        .buffer()
+        .content()
+        .iter()
+        .map(|c| c.symbol())
+        .collect();
+    assert!(
+        text.contains("Manual flight") && text.contains("throttle w/s"),
+        "{text}"
+    );
+}
