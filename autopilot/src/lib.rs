@@ -7,6 +7,7 @@ pub mod flight;
 pub mod hal;
 pub mod link;
 pub mod log;
+pub mod manual;
 pub mod mission;
 pub mod nav;
 pub mod safety;

@@ -40,10 +40,7 @@ impl Bench {
             }),
             lidar_range_m: (self.lidar && i.is_multiple_of(10)).then_some(0.0),
             position: i.is_multiple_of(100).then(PositionFix::default),
-            rc: self
-                .rc
-                .filter(|_| i.is_multiple_of(20))
-                .map(|channels_us| RcInput { channels_us }),
+            rc: self.rc.filter(|_| i.is_multiple_of(20)).map(RcInput::five),
         }
     }
 
@@ -72,9 +69,13 @@ fn arming_waits_for_the_estimator_and_names_the_reason() {
     b.cmd(Command::Arm).unwrap();
     b.run(0.001);
     assert!(b.core.telemetry().armed);
+    // The receiver became the stick source on its first frame; then the arming.
     assert_eq!(
         b.core.drain_events().collect::<Vec<_>>(),
-        vec![Event::Armed]
+        vec![
+            Event::StickSource(Some(autopilot::flight::StickSource::Rc)),
+            Event::Armed
+        ]
     );
 }
 

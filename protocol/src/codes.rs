@@ -89,10 +89,14 @@ pub enum EventId {
     GcsRegained = 10,
     /// The control loop stalled; arguments 0..4: the stall, ms (u32 little-endian).
     LoopStalled = 11,
+    /// Failsafe: the sticks in use (receiver or MANUAL_CONTROL) went quiet in a manual mode.
+    FailsafePilotLost = 12,
+    /// The pilot moved the sticks in an automatic mode and took over (COM_RC_OVERRIDE).
+    StickOverride = 13,
 }
 
 impl EventId {
-    pub const ALL: [EventId; 11] = [
+    pub const ALL: [EventId; 13] = [
         EventId::Armed,
         EventId::Disarmed,
         EventId::AutoDisarmed,
@@ -104,6 +108,8 @@ impl EventId {
         EventId::FailsafeNonFinite,
         EventId::GcsRegained,
         EventId::LoopStalled,
+        EventId::FailsafePilotLost,
+        EventId::StickOverride,
     ];
 
     /// The value of EVENT.id.
@@ -118,7 +124,10 @@ impl EventId {
 
     /// A failsafe that lands the vehicle.
     pub fn is_failsafe(self) -> bool {
-        matches!(self, EventId::FailsafeGcsLost | EventId::FailsafeNonFinite)
+        matches!(
+            self,
+            EventId::FailsafeGcsLost | EventId::FailsafeNonFinite | EventId::FailsafePilotLost
+        )
     }
 }
 
@@ -133,10 +142,12 @@ pub enum KillCause {
     Commanded = 5,
     Watchdog = 6,
     NonFinite = 7,
+    /// A manual mode's sticks went quiet with NAV_RCL_ACT = terminate.
+    ManualControlLost = 8,
 }
 
 impl KillCause {
-    pub const ALL: [KillCause; 7] = [
+    pub const ALL: [KillCause; 8] = [
         KillCause::RcSwitch,
         KillCause::RcLost,
         KillCause::ImuLost,
@@ -144,6 +155,7 @@ impl KillCause {
         KillCause::Commanded,
         KillCause::Watchdog,
         KillCause::NonFinite,
+        KillCause::ManualControlLost,
     ];
 
     pub fn from_code(code: u8) -> Option<Self> {
@@ -228,6 +240,7 @@ mod tests {
         assert_eq!(EventId::FailsafeGcsLost.id(), 0x5100_0008);
         assert_eq!(EventId::GcsRegained.id(), 0x5100_000a);
         assert_eq!(EventId::LoopStalled.id(), 0x5100_000b);
+        assert_eq!(EventId::StickOverride.id(), 0x5100_000d);
         for (i, e) in EventId::ALL.iter().enumerate() {
             assert_eq!(e.id() & 0xff_ffff, i as u32 + 1);
             assert_eq!(EventId::from_id(e.id()), Some(*e));
@@ -236,7 +249,7 @@ mod tests {
         assert_eq!(EventId::from_id(0x0100_0001), None);
         assert_eq!(EventId::from_id(1), None);
         let causes: Vec<u8> = KillCause::ALL.iter().map(|k| *k as u8).collect();
-        assert_eq!(causes, (1..=7).collect::<Vec<_>>());
+        assert_eq!(causes, (1..=8).collect::<Vec<_>>());
     }
 
     #[test]

@@ -29,6 +29,9 @@ pub use ids::*;
 pub use mission::items::{
     item_from_mavlink, items_to_mission, mission_to_items, ItemRefusal, UNSUPPORTED_COMMAND,
 };
-pub use mode::{mode_name, mode_request, px4, ModeRequest};
+pub use mode::{
+    fltmode_request, mode_by_name, mode_name, mode_request, px4, request_custom_mode, ModeRequest,
+    MODE_NAMES,
+};
 pub use param::{decode_param, encode_param, param_id, param_name, param_type};
 pub use statustext::{StatusTextJoiner, StatusTextWriter};

@@ -1,6 +1,7 @@
 //! MAVLink endpoints and microservices (heartbeat, command, parameter, mission).
 
 pub mod log_transfer;
+pub mod manual_control;
 pub mod port;
 pub mod protocol;
 pub mod raw;

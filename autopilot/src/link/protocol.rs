@@ -16,7 +16,11 @@ pub fn custom_mode(mode: Mode) -> u32 {
         Mode::Takeoff => custom_mode(MAIN_AUTO, AUTO_TAKEOFF),
         Mode::Mission => custom_mode(MAIN_AUTO, AUTO_MISSION),
         Mode::Land => custom_mode(MAIN_AUTO, AUTO_LAND),
+        Mode::Rtl => custom_mode(MAIN_AUTO, AUTO_RTL),
         Mode::Offboard => custom_mode(MAIN_OFFBOARD, 0),
+        Mode::Stabilized => custom_mode(MAIN_STABILIZED, 0),
+        Mode::Altitude => custom_mode(MAIN_ALTCTL, 0),
+        Mode::Position => custom_mode(MAIN_POSCTL, 0),
     }
 }
 
@@ -37,5 +41,20 @@ mod tests {
             Some(ModeRequest::Mission)
         );
         assert_eq!(mode_request(px4::MAIN_MANUAL, 0), None);
+        // Each manual mode and RTL round-trips through its own number.
+        for (mode, req) in [
+            (Mode::Stabilized, ModeRequest::Stabilized),
+            (Mode::Altitude, ModeRequest::Altitude),
+            (Mode::Position, ModeRequest::Position),
+            (Mode::Rtl, ModeRequest::Return),
+        ] {
+            let (main, sub) = px4::split(custom_mode(mode));
+            assert_eq!(mode_request(main, sub), Some(req));
+            assert_eq!(request_custom_mode(req), custom_mode(mode));
+        }
+        assert_eq!(px4::split(custom_mode(Mode::Stabilized)), (7, 0));
+        assert_eq!(px4::split(custom_mode(Mode::Altitude)), (2, 0));
+        assert_eq!(px4::split(custom_mode(Mode::Position)), (3, 0));
+        assert_eq!(mode_name(custom_mode(Mode::Rtl)), "Return");
     }
 }

@@ -764,8 +764,8 @@ async fn send_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::net::IpAddr;
     use mavlink::dialects::common::*;
+    use std::net::IpAddr;
 
     #[test]
     fn every_rust_mavlink_scheme_parses_and_others_are_refused_by_name() {

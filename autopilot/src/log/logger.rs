@@ -64,6 +64,10 @@ pub fn nav_state(mode: Mode) -> u8 {
         Mode::Takeoff => 17,
         Mode::Land => 18,
         Mode::Offboard => 14,
+        Mode::Rtl => 5,
+        Mode::Stabilized => 15,
+        Mode::Altitude => 1,
+        Mode::Position => 2,
     }
 }
 
@@ -807,7 +811,7 @@ fn sw_release() -> u32 {
         | 0xFF
 }
 
-/// vehicle_status.kill_reason: 0 none, then KillReason in declaration order.
+/// vehicle_status.kill_reason: 0 none, else the shared KillCause number.
 fn kill_code(k: &crate::safety::KillReason) -> u8 {
     use crate::safety::KillReason::*;
     match k {
@@ -818,6 +822,7 @@ fn kill_code(k: &crate::safety::KillReason) -> u8 {
         Commanded => 5,
         Watchdog => 6,
         NonFinite => 7,
+        ManualControlLost => 8,
     }
 }
 

@@ -24,6 +24,8 @@ pub struct MissionConfig {
     /// A take-off is reached when the altitude is this close, m (the report's 2 cm).
     pub takeoff_tolerance_m: f64,
     pub yaw_rate_rad_s: f64,
+    /// A return to launch first climbs to this height above home if lower, m (RTL_RETURN_ALT).
+    pub rtl_return_alt_m: f64,
 }
 
 /// The setpoint handed to the position controller.
@@ -155,6 +157,8 @@ enum Phase {
     },
     /// Descending below the ground until touchdown is reported.
     Landing(Leg),
+    /// A return to launch climbing to its return altitude before it flies home.
+    Climbing(Leg),
     Finished(PositionTarget),
 }
 
@@ -252,6 +256,13 @@ impl MissionRunner {
                 Phase::Moving(leg(ned_m, speed, yaw_rad.unwrap_or(from.yaw_rad)))
             }
             MissionItem::Land => self.landing(from, now_us),
+            MissionItem::LandAt { ne_m: None }
+                if from.pos_ned_m.z > self.home_ned_m.z - self.cfg.rtl_return_alt_m + 1e-6 =>
+            {
+                let mut to = from.pos_ned_m;
+                to.z = self.home_ned_m.z - self.cfg.rtl_return_alt_m;
+                Phase::Climbing(leg(to, self.cfg.climb_speed_m_s, from.yaw_rad))
+            }
             MissionItem::LandAt { ne_m } => {
                 let ne = ne_m.unwrap_or(self.home_ned_m.xy());
                 let to = Vector3::new(ne.x, ne.y, from.pos_ned_m.z);
@@ -347,6 +358,21 @@ impl MissionRunner {
                 }
                 target
             }
+            Phase::Climbing(leg) => {
+                let (target, done) = leg.target(now_us, a, yr);
+                if done && (nav.pos_ned_m - leg.to).norm() <= self.cfg.acceptance_m {
+                    let home = Vector3::new(self.home_ned_m.x, self.home_ned_m.y, leg.to.z);
+                    self.phase = Phase::Moving(Leg {
+                        from: target.pos_ned_m,
+                        to: home,
+                        speed_m_s: self.cfg.cruise_speed_m_s,
+                        t0_us: now_us,
+                        yaw_from: target.yaw_rad,
+                        yaw_to: target.yaw_rad,
+                    });
+                }
+                target
+            }
             Phase::Finished(target) => target,
         };
         MissionStatus {
@@ -373,6 +399,7 @@ mod tests {
             acceptance_m: 0.05,
             takeoff_tolerance_m: 0.02,
             yaw_rate_rad_s: 1.0,
+            rtl_return_alt_m: 0.5,
         }
     }
 

@@ -51,9 +51,10 @@ pub enum MissionItem {
     },
     /// Descend at the landing speed until the vehicle reports touchdown.
     Land,
-    /// Fly level to `ne_m` (north, east of the origin, m), or to home (the take-off point)
-    /// when `None`, then land there: MAV_CMD_NAV_LAND with a location, and
-    /// MAV_CMD_NAV_RETURN_TO_LAUNCH (at the altitude it is flying; no return altitude).
+    /// Fly level to `ne_m` (north, east of the origin, m), then land there
+    /// (MAV_CMD_NAV_LAND with a location); or, when `None`, return to launch
+    /// (MAV_CMD_NAV_RETURN_TO_LAUNCH): climb straight up to RTL_RETURN_ALT above home if
+    /// lower, fly level to home (the take-off point), land.
     LandAt { ne_m: Option<Vector2<f64>> },
 }
 

@@ -4,6 +4,7 @@
 use super::telemetry::{autopilot_version, protocol_version};
 use super::{header_target_ok, Services};
 use crate::flight::{Command, FlightCore, Refusal};
+use crate::link::manual_control;
 use crate::link::protocol::{self, ModeRequest, RefusalReason, FORCE_ARM_DISARM};
 use crate::link::raw::RawCommandAck;
 use crate::mission::PositionTarget;
@@ -126,6 +127,12 @@ impl Services {
                 self.run(core, Command::Takeoff { alt_m: alt }, now_us, out)
             }
             MAV_CMD_NAV_LAND => self.run(core, Command::Land, now_us, out),
+            MAV_CMD_NAV_RETURN_TO_LAUNCH => self.run(
+                core,
+                manual_control::mode_command(ModeRequest::Return),
+                now_us,
+                out,
+            ),
             MAV_CMD_MISSION_START => self.run(core, Command::StartMission, now_us, out),
             MAV_CMD_DO_SET_MODE => {
                 let (main, sub) = (p[1] as u8, p[2] as u8);
@@ -140,19 +147,8 @@ impl Services {
                         self.refusal = Some(RefusalReason::UnsupportedMode);
                         MavResult::MAV_RESULT_DENIED
                     }
-                    Some(req) => {
-                        let cmd = match req {
-                            ModeRequest::Hold => Command::Hold,
-                            ModeRequest::Mission => Command::StartMission,
-                            ModeRequest::Land => Command::Land,
-                            ModeRequest::Takeoff => Command::Takeoff { alt_m: None },
-                        };
-                        // Hold on the ground is where the vehicle already is.
-                        if req == ModeRequest::Hold && core.telemetry().landed {
-                            return MavResult::MAV_RESULT_ACCEPTED;
-                        }
-                        self.run(core, cmd, now_us, out)
-                    }
+                    // The core decides every mode request (Hold on the ground included).
+                    Some(req) => self.run(core, manual_control::mode_command(req), now_us, out),
                 }
             }
             MAV_CMD_DO_REPOSITION => {

@@ -52,6 +52,8 @@ pub struct Services {
     pub hal_health: Option<crate::hal::Health>,
     /// STATUSTEXT into the flight log.
     pub log_text: Option<crate::log::TextTap>,
+    /// MANUAL_CONTROL from a ground station, with its own loss timer.
+    manual_control: super::manual_control::ManualControlLink,
     /// LOG_* requests, forwarded to the log server thread (link/log_transfer.rs).
     pub log_requests: Option<std::sync::mpsc::SyncSender<super::log_transfer::LogRequest>>,
 }
@@ -81,6 +83,7 @@ impl Services {
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
             hal_health: None,
+            manual_control: Default::default(),
             log_text: None,
             log_requests: None,
         }
@@ -140,6 +143,12 @@ impl Services {
         if super::log_transfer::is_log_request(msg) {
             if let Some(tx) = &self.log_requests {
                 super::log_transfer::forward(tx, from, msg);
+            }
+            return;
+        }
+        if let MavMessage::MANUAL_CONTROL(m) = msg {
+            if header_target_ok(m.target) {
+                self.manual_control.handle(core, m, wall_us);
             }
             return;
         }

@@ -3,7 +3,8 @@
 //! timer, and the messages built from the core's telemetry.
 
 use super::Services;
-use crate::flight::{AutoDisarm, Event, FlightCore, LandedState};
+use crate::flight::{AutoDisarm, Event, FailsafeAction, FlightCore, LandedState};
+use crate::link::manual_control;
 use crate::link::protocol;
 use crate::safety::KillReason;
 use mavlink::dialects::common::*;
@@ -119,6 +120,7 @@ impl Services {
             .last_gcs_heartbeat_wall_us
             .map(|t| wall_us.saturating_sub(t) as f64 * 1e-6);
         core.set_gcs_heartbeat_age(gcs_age, now_us);
+        self.manual_control.poll(core, wall_us);
         let events: Vec<Event> = core.drain_events().collect();
         let mut arming_changed = false;
         for e in events {
@@ -259,14 +261,28 @@ impl Services {
                 now_us,
                 out,
             ),
-            Event::GcsLostLanding => self.announce(
-                MAV_SEVERITY_CRITICAL,
-                "Failsafe: ground station lost, landing",
-                Id::FailsafeGcsLost,
-                &[],
-                now_us,
-                out,
-            ),
+            // The manual-flight events' words are in link/manual_control.rs.
+            Event::GcsLost(_)
+            | Event::PilotLost(_)
+            | Event::StickOverride(_)
+            | Event::StickSource(_)
+            | Event::PositionFallback
+            | Event::RtlLandingInPlace
+            | Event::SwitchRefused(_) => {
+                let Some((sev, text)) = manual_control::event_text(&e) else {
+                    return;
+                };
+                let id = match e {
+                    Event::GcsLost(a) if a != FailsafeAction::None => Some(Id::FailsafeGcsLost),
+                    Event::PilotLost(_) => Some(Id::FailsafePilotLost),
+                    Event::StickOverride(_) => Some(Id::StickOverride),
+                    _ => None,
+                };
+                match id {
+                    Some(id) => self.announce(sev, &text, id, &[], now_us, out),
+                    None => self.statustext(sev, &text, out),
+                }
+            }
             Event::LoopStalled(ms) => self.announce(
                 MAV_SEVERITY_CRITICAL,
                 &format!("Control loop stalled for {:.2} s", ms as f64 * 1e-3),
@@ -407,7 +423,10 @@ impl Services {
                     chan3_raw: c[2],
                     chan4_raw: c[3],
                     chan5_raw: c[4],
-                    chancount: 5,
+                    chan6_raw: c[5],
+                    chan7_raw: c[6],
+                    chan8_raw: c[7],
+                    chancount: c.iter().filter(|w| **w != 0).count() as u8,
                     rssi: 255,
                     ..RC_CHANNELS_DATA::DEFAULT
                 })
@@ -492,6 +511,7 @@ pub fn kill_cause(reason: KillReason) -> protocol::KillCause {
         KillReason::Commanded => K::Commanded,
         KillReason::Watchdog => K::Watchdog,
         KillReason::NonFinite => K::NonFinite,
+        KillReason::ManualControlLost => K::ManualControlLost,
     }
 }
 
@@ -660,7 +680,12 @@ mod tests {
             2_500_000,
             &mut out,
         );
-        s.event(&core, Event::GcsLostLanding, 3_000_000, &mut out);
+        s.event(
+            &core,
+            Event::GcsLost(FailsafeAction::Land),
+            3_000_000,
+            &mut out,
+        );
         s.event(&core, Event::LoopStalled(250), 3_100_000, &mut out);
         let kinds: Vec<_> = out
             .iter()

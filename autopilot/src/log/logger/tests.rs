@@ -31,9 +31,9 @@ fn sensors(t_us: u64) -> Sensors {
             pos_ned_m: Vector3::new(0.2, -0.1, 0.0),
             vel_ned_m_s: Vector3::zeros(),
         }),
-        rc: i.is_multiple_of(20).then_some(RcInput {
-            channels_us: [1500, 1500, 1500, 1000, 2000],
-        }),
+        rc: i
+            .is_multiple_of(20)
+            .then_some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
     }
 }
 
