@@ -694,13 +694,15 @@ impl FlightLogger {
             self.last_rc_us.or(input.sensors.rc.map(|_| now)),
         ) {
             let mut values = [0u16; 18];
-            values[..5].copy_from_slice(&rc.channels_us);
+            let n = rc.channels_us.len();
+            values[..n].copy_from_slice(&rc.channels_us);
+            let count = rc.channels_us.iter().filter(|w| **w != 0).count() as u32;
             let lost = input.health.flags & Health::RC_LOST != 0;
             let at = e.begin(ulog::kind::DATA);
             e.u16(INPUT_RC)
                 .u64(now)
                 .u64(last)
-                .u32(5)
+                .u32(count)
                 .bool(lost)
                 .bool(lost);
             for v in values {
