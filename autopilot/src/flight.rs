@@ -2,6 +2,7 @@
 //! sense → estimate → mission/setpoint → control → safety → mix → output.
 //! The same `FlightCore::step` runs on the Pi, in SITL and in the in-process tests.
 
+use crate::battery::{BatteryConfig, BatteryEstimator, BatteryLevel, BatterySample, BatteryState};
 use crate::control::attitude::{AttitudeIntegrator, AttitudeLqr, AttitudeWeights, WeightsError};
 use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
@@ -142,6 +143,9 @@ pub enum Event {
     /// The control loop did not tick for this long (ms), wall clock: the watchdog cut the
     /// motors.
     LoopStalled(u32),
+    /// The battery estimate fell to this level (Low warns; Critical and Emergency land a
+    /// flying vehicle).
+    Battery(BatteryLevel),
 }
 
 /// Which ground timer disarmed the vehicle.
@@ -247,6 +251,7 @@ pub struct FlightCore {
     non_finite_since_us: Option<u64>,
     /// When the attitude gain in use was solved, µs.
     att_gain_since_us: u64,
+    battery: BatteryEstimator,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -380,6 +385,7 @@ impl FlightCore {
             position_limits(&params),
         )?;
         let tick = tick_params(&params);
+        let battery = BatteryEstimator::new(BatteryConfig::from_params(&params));
         let mixer = Mixer::new(&vehicle, tick.idle_pw_us);
         let nav = Navigator::new(NavigatorConfig::from_params(&params));
         let hold = PositionTarget::hold(Vector3::zeros(), 0.0);
@@ -445,6 +451,7 @@ impl FlightCore {
             tel,
             non_finite_since_us: None,
             att_gain_since_us: 0,
+            battery,
         })
     }
 
@@ -503,6 +510,26 @@ impl FlightCore {
             self.gcs_failsafe = false;
             self.push(Event::GcsRegained);
         }
+    }
+
+    /// A power-monitor reading (the loop passes each one before the step). Critical and
+    /// Emergency land a flying vehicle; both land where it is until the return-to-launch
+    /// of the manual-modes work gives Critical somewhere better to go.
+    pub fn battery_sample(&mut self, sample: &BatterySample, now_us: u64) {
+        let Some(level) = self.battery.update(sample, now_us) else {
+            return;
+        };
+        self.push(Event::Battery(level));
+        let flying = self.armed && !self.landed;
+        if level >= BatteryLevel::Critical && flying && self.mode != Mode::Land {
+            let mission = Mission::new(vec![MissionItem::Land]).expect("a land item is valid");
+            self.start_runner(mission, Mode::Land, now_us);
+        }
+    }
+
+    /// The battery estimate, once a power-monitor reading has arrived.
+    pub fn battery(&self) -> Option<&BatteryState> {
+        self.battery.state()
     }
 
     pub fn gcs_failsafe(&self) -> bool {
@@ -621,6 +648,7 @@ impl FlightCore {
         self.safety = safety_config(p);
         self.tick = tick_params(p);
         self.nav.set_config(NavigatorConfig::from_params(p));
+        self.battery.set_config(BatteryConfig::from_params(p));
         self.mixer = Mixer::new(&self.vehicle, self.tick.idle_pw_us);
         if let Some(r) = self.runner.as_mut() {
             r.set_config(mission_config(p));
@@ -660,6 +688,9 @@ impl FlightCore {
                 .is_some_and(|rc| rc.channels_us[crate::types::RcInput::THROTTLE] > 1100)
         {
             out.push("RC throttle not low");
+        }
+        if self.battery.level() >= BatteryLevel::Critical {
+            out.push("battery critical");
         }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");

@@ -1,6 +1,7 @@
 //! The flight stack. Estimation, control, safety and missions are pure: they take numbers
 //! and time and return numbers. I/O lives in `link` and `hal`.
 
+pub mod battery;
 pub mod control;
 pub mod estimator;
 pub mod flight;

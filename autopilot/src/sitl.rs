@@ -113,6 +113,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         rc,
         lidar,
         position,
+        battery,
         motors,
     } = board;
     // The same loop as on the Pi: the simulator is one more board.
@@ -123,6 +124,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     };
     let mut fl = FlightLoop::new(core, imu, rc, lidar, motors, Mounting::default(), loop_cfg);
     fl.set_position_source(Box::new(position));
+    fl.set_battery_source(Box::new(battery));
     fl.set_watchdog_flag(ticker.watchdog_flag());
     fl.set_stall_duration(ticker.stalled_ms());
     let mut stats = LoopStats::new(1000);

@@ -18,6 +18,59 @@ pub struct Vehicle {
     pub motor: Motor,
     pub drag: Drag,
     pub sensors: Sensors,
+    /// The flight battery, for the simulator's power model.
+    #[serde(default)]
+    pub battery: Battery,
+}
+
+/// A LiPo pack: open-circuit voltage from the state of charge, sag through an internal
+/// resistance, and the current the motors draw.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Battery {
+    /// Cells in series.
+    pub cells: u32,
+    pub capacity_mah: f64,
+    /// Internal resistance of the whole pack, Ω.
+    pub internal_r_ohm: f64,
+    /// Open-circuit cell voltage, V, at the states of charge in `ocv_soc` (ascending).
+    pub ocv_cell_v: Vec<f64>,
+    pub ocv_soc: Vec<f64>,
+    /// Current of one motor at full throttle, A; it scales with throttle^1.5 (shaft power
+    /// ∝ ω³ with ω² ∝ throttle).
+    pub motor_full_a: f64,
+    /// Current of the avionics, A.
+    pub avionics_a: f64,
+    /// Pack voltage under load at which `motor.thrust_slope_n_per_ms` holds, V; rotor speed
+    /// scales with the pack voltage, so thrust with its square.
+    pub thrust_ref_v: f64,
+}
+
+impl Default for Battery {
+    /// A 3S 2200 mAh LiPo (the Phantom 1's pack): 25 mΩ, 10 A per motor at full throttle.
+    fn default() -> Self {
+        Battery {
+            cells: 3,
+            capacity_mah: 2200.0,
+            internal_r_ohm: 0.025,
+            ocv_soc: vec![0.0, 0.05, 0.10, 0.20, 0.50, 0.80, 1.0],
+            ocv_cell_v: vec![3.30, 3.50, 3.60, 3.70, 3.82, 3.98, 4.20],
+            motor_full_a: 10.0,
+            avionics_a: 0.5,
+            thrust_ref_v: 12.35,
+        }
+    }
+}
+
+impl Battery {
+    /// Open-circuit pack voltage at a state of charge (0..1), V.
+    pub fn ocv_v(&self, soc: f64) -> f64 {
+        let (x, y) = (&self.ocv_soc, &self.ocv_cell_v);
+        let s = soc.clamp(x[0], x[x.len() - 1]);
+        let i = x.windows(2).position(|w| s <= w[1]).unwrap_or(x.len() - 2);
+        let t = (s - x[i]) / (x[i + 1] - x[i]);
+        (y[i] + t * (y[i + 1] - y[i])) * f64::from(self.cells)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -174,6 +227,33 @@ impl Vehicle {
                 });
             }
         }
+        let b = &self.battery;
+        let curve_ok = b.ocv_soc.len() >= 2
+            && b.ocv_soc.len() == b.ocv_cell_v.len()
+            && b.ocv_soc.windows(2).all(|w| w[1] > w[0])
+            && b.ocv_cell_v.iter().all(|v| v.is_finite() && *v > 0.0);
+        if !curve_ok {
+            return Err(VehicleError::Invalid {
+                path: origin.to_string(),
+                field: "battery.ocv_soc",
+                value: b.ocv_soc.len() as f64,
+                why: "needs two or more ascending states of charge, one positive voltage each",
+            });
+        }
+        for (field, value) in [
+            ("battery.capacity_mah", b.capacity_mah),
+            ("battery.thrust_ref_v", b.thrust_ref_v),
+            ("battery.cells", f64::from(b.cells)),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(VehicleError::Invalid {
+                    path: origin.to_string(),
+                    field,
+                    value,
+                    why: "must be a positive number",
+                });
+            }
+        }
         if self.motor.pw_max_ms.partial_cmp(&self.motor.pw_min_ms)
             != Some(std::cmp::Ordering::Greater)
         {
@@ -234,6 +314,22 @@ mod tests {
         let hover = v.hover_pw_ms();
         assert!((hover - 1.428).abs() < 0.002, "hover at {hover} ms");
         assert!((v.max_total_thrust_n() / (v.mass_kg * crate::GRAVITY_M_S2) - 2.336).abs() < 0.01);
+    }
+
+    #[test]
+    fn battery_curve_interpolates_and_a_bad_curve_is_refused() {
+        let b = Vehicle::default().battery;
+        assert!((b.ocv_v(1.0) - 12.6).abs() < 1e-9);
+        assert!((b.ocv_v(0.35) - 3 as f64 * 3.76).abs() < 1e-9);
+        assert!((b.ocv_v(-1.0) - 9.9).abs() < 1e-9);
+        let text = DEFAULT_VEHICLE_TOML.replace(
+            "ocv_soc = [0.0, 0.05, 0.10, 0.20, 0.50, 0.80, 1.0]",
+            "ocv_soc = [0.0, 0.05, 0.10, 0.20, 0.50, 0.50, 1.0]",
+        );
+        let err = Vehicle::from_toml_str(&text, "test.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("battery.ocv_soc"), "{err}");
     }
 
     #[test]

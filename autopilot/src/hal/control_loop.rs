@@ -6,8 +6,8 @@
 use super::loop_stats::LoopStats;
 use super::rt::Ticker;
 use super::{
-    HalError, Health, ImuSource, Motors, Mounting, NoPosition, PositionSource, RangeSource,
-    RcSource,
+    BatterySource, HalError, Health, ImuSource, Motors, Mounting, NoBattery, NoPosition,
+    PositionSource, RangeSource, RcSource,
 };
 use crate::flight::{Command, FlightCore};
 use crate::link::protocol::GeoOrigin;
@@ -83,6 +83,7 @@ pub struct FlightLoop<I, R, L, M> {
     motor_fail_since_us: Option<u64>,
     last_pw_us: [f64; 4],
     position: Box<dyn PositionSource>,
+    battery: Box<dyn BatterySource>,
     last_range_m: Option<f64>,
 }
 
@@ -113,6 +114,7 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             motor_fail_since_us: None,
             last_pw_us: [Actuators::OFF_US; 4],
             position: Box::new(NoPosition),
+            battery: Box::new(NoBattery),
             last_range_m: None,
         }
     }
@@ -120,6 +122,11 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
     /// A position source (boxed once at start-up; nothing allocates per tick).
     pub fn set_position_source(&mut self, source: Box<dyn PositionSource>) {
         self.position = source;
+    }
+
+    /// A power monitor (boxed once at start-up).
+    pub fn set_battery_source(&mut self, source: Box<dyn BatterySource>) {
+        self.battery = source;
     }
 
     /// Where a watchdog that knows it records how long the loop stood still, ms.
@@ -187,6 +194,9 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             self.last_range_m = lidar_range_m;
         }
         let position = self.position.fix(now_us);
+        if let Some(b) = self.battery.reading(now_us) {
+            self.core.battery_sample(&b, now_us);
+        }
         // These two follow the present state; the error flags latch.
         self.health.flags &= !(Health::RC_LOST | Health::LIDAR_LOST);
         if self.rc.lost_mask(now_us) != 0 {

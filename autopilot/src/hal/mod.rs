@@ -12,6 +12,7 @@
 pub mod bus;
 pub mod control_loop;
 pub mod failsafe;
+pub mod ina219;
 pub mod loop_stats;
 pub mod mount;
 pub mod mpu9250;
@@ -150,6 +151,21 @@ pub trait PositionSource {
     fn fix(&mut self, now_us: u64) -> Option<PositionFix>;
     /// The geodetic origin of the local frame (home), once known.
     fn origin(&self) -> Option<crate::link::protocol::GeoOrigin> {
+        None
+    }
+}
+
+/// The battery's power monitor (an INA219 on the Pi, the simulator's pack in SITL):
+/// `Some` when a new reading arrived. The flight core estimates the charge from them.
+pub trait BatterySource {
+    fn reading(&mut self, now_us: u64) -> Option<crate::battery::BatterySample>;
+}
+
+/// No power monitor: the battery is not watched (and reported unknown).
+pub struct NoBattery;
+
+impl BatterySource for NoBattery {
+    fn reading(&mut self, _now_us: u64) -> Option<crate::battery::BatterySample> {
         None
     }
 }

@@ -108,6 +108,21 @@ pub struct PinMap {
     pub rc: RcWiring,
     pub lidar: LidarWiring,
     pub motors: MotorWiring,
+    /// The battery's INA219 power monitor; without it the battery is not watched.
+    #[serde(default)]
+    pub battery: Option<BatteryWiring>,
+}
+
+/// An INA219 on I²C with the pack current through an external shunt.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BatteryWiring {
+    #[serde(default = "default_i2c_bus")]
+    pub i2c_bus: u8,
+    /// 0x40..0x4F by the A0/A1 jumpers; 0x41 (A0 to VS+) keeps clear of a PCA9685 at 0x40.
+    pub address: u8,
+    /// The current shunt, Ω.
+    pub shunt_ohm: f64,
 }
 
 /// Everything wrong with a pin map, each problem on its own.
@@ -268,6 +283,31 @@ impl PinMap {
                 }
             }
         }
+        if let Some(b) = &self.battery {
+            i2c(b.i2c_bus, "INA219", &mut uses, problems);
+            if !(0x40..=0x4F).contains(&b.address) {
+                problems.push(format!(
+                    "INA219 address {:#04x}: it answers at 0x40..0x4F",
+                    b.address
+                ));
+            }
+            if let MotorWiring::Pca9685 {
+                i2c_bus, address, ..
+            } = &self.motors
+            {
+                if *i2c_bus == b.i2c_bus && *address == b.address {
+                    problems.push(format!(
+                        "INA219 address {address:#04x} is the PCA9685's on I2C bus {i2c_bus}: move the INA219's A0 jumper (0x41)"
+                    ));
+                }
+            }
+            if !(b.shunt_ohm.is_finite() && b.shunt_ohm > 0.0) {
+                problems.push(format!(
+                    "INA219 shunt_ohm = {}: it must be a positive resistance",
+                    b.shunt_ohm
+                ));
+            }
+        }
         uses
     }
 
@@ -371,6 +411,17 @@ mod tests {
                 ..
             }
         ));
+        assert_eq!(map.battery.as_ref().map(|b| b.address), Some(0x41));
+        let mut clash = map.clone();
+        clash.battery.as_mut().unwrap().address = 0x40;
+        let err = clash
+            .validate("INA219 on the PCA9685")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("INA219 address 0x40 is the PCA9685's"),
+            "{err}"
+        );
         // Switching the example's IMU to SPI0 CE0 must still be a valid map.
         let mut spi = map.clone();
         spi.imu.bus = ImuBusKind::Spi;

@@ -11,7 +11,8 @@
 //! live on the control thread.
 
 use super::rt::{Ticker, Wake};
-use super::{HalError, ImuSource, Motors, PositionSource, RangeSource, RcSource};
+use super::{BatterySource, HalError, ImuSource, Motors, PositionSource, RangeSource, RcSource};
+use crate::battery::BatterySample;
 use crate::link::protocol::GeoOrigin;
 use crate::types::{Actuators, ImuSample, PositionFix, RcInput};
 use mavlink::dialects::common::*;
@@ -40,6 +41,8 @@ struct SimState {
     rc: Option<RcInput>,
     last_rc_us: Option<u64>,
     fix: Option<PositionFix>,
+    /// The simulated power monitor's last reading (BATTERY_STATUS over the socket).
+    battery: Option<BatterySample>,
     /// The first good fix: the local frame's origin, and home.
     origin: Option<GeoOrigin>,
     /// The simulator closed the socket (or it failed): the loop should stop.
@@ -55,6 +58,7 @@ pub struct SimBoard {
     pub rc: SimRc,
     pub lidar: SimRange,
     pub position: SimPosition,
+    pub battery: SimBattery,
     pub motors: SimMotors,
 }
 
@@ -88,6 +92,7 @@ impl SimBoard {
                 loss_us: (lidar_loss_s * 1e6) as u64,
             },
             position: SimPosition(shared.clone()),
+            battery: SimBattery(shared.clone()),
             motors: SimMotors {
                 writer,
                 shared,
@@ -162,6 +167,11 @@ impl SimTicker {
                     pos_ned_m: origin.to_ned(lat, lon, alt - origin.alt_m),
                     vel_ned_m_s: Vector3::new(g.vn as f64, g.ve as f64, g.vd as f64) * 0.01,
                 });
+                None
+            }
+            // The simulator's power monitor: voltage and current only, as an INA219 gives.
+            MavMessage::BATTERY_STATUS(b) => {
+                st.battery = crate::link::services::battery::from_sim_reading(&b);
                 None
             }
             MavMessage::HIL_SENSOR(s) => {
@@ -306,6 +316,15 @@ impl PositionSource for SimPosition {
 
     fn origin(&self) -> Option<GeoOrigin> {
         self.0.borrow().origin
+    }
+}
+
+/// BATTERY_STATUS from the simulator's pack model.
+pub struct SimBattery(Shared);
+
+impl BatterySource for SimBattery {
+    fn reading(&mut self, _now_us: u64) -> Option<BatterySample> {
+        self.0.borrow_mut().battery.take()
     }
 }
 

@@ -6,14 +6,15 @@ use crate::flight::FlightCore;
 use crate::hal::bus::{I2cImuBus, SpiImuBus};
 use crate::hal::control_loop::{run_loop, LoopConfig};
 use crate::hal::failsafe::{self, install_panic_hook, install_stop_signals};
+use crate::hal::ina219::{Ina219, Ina219Config};
 use crate::hal::mpu9250::{Mpu9250, Mpu9250Config};
 use crate::hal::pca9685::{Pca9685Config, Pca9685Motors};
 use crate::hal::pinmap::{ImuBusKind, MotorWiring};
 use crate::hal::pulse::{SharedLidar, SharedRc};
 use crate::hal::rt::{self, PeriodicTimer};
 use crate::hal::{
-    FlightLoop, ImuSource, LinkPort, LoopStats, MotorGuard, Motors, SharedMotors, StdDelay,
-    Watchdog,
+    BatterySource, FlightLoop, ImuSource, LinkPort, LoopStats, MotorGuard, Motors, SharedMotors,
+    StdDelay, Watchdog,
 };
 use anyhow::{anyhow, Context, Result};
 use rppal::gpio::Gpio;
@@ -130,6 +131,7 @@ pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> R
         lidar.pulse(),
     )?);
 
+    let battery = open_battery(&cfg)?;
     let core = FlightCore::new(cfg.vehicle.clone(), cfg.params.clone())
         .map_err(|e| anyhow!("the parameters give no stabilising controller: {e}"))?;
     let loop_cfg = LoopConfig {
@@ -169,6 +171,10 @@ pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> R
                     (priority + 1).min(99),
                 );
                 fl.set_watchdog_flag(watchdog.tripped_flag());
+                // bring-up (issue 10): the INA219, if the pin map has one.
+                if let Some(b) = battery {
+                    fl.set_battery_source(b);
+                }
                 let mut timer = PeriodicTimer::new(loop_cfg.rate_hz);
                 let mut stats = LoopStats::new((1e6 / loop_cfg.rate_hz) as u32);
                 let result = run_loop(
@@ -189,6 +195,24 @@ pub(super) fn run<K: LinkPort + Send + 'static>(cfg: PiConfig, mut link: K) -> R
     drop(inputs);
     drop(guard);
     result
+}
+
+/// The INA219 on the pack lead, when the pin map lists one.
+fn open_battery(cfg: &PiConfig) -> Result<Option<Box<dyn BatterySource + Send>>> {
+    let Some(b) = &cfg.pins.battery else {
+        eprintln!("autopilot: no [battery] in the pin map: the battery is not watched");
+        return Ok(None);
+    };
+    let ina = Ina219::start(
+        PiI2c::open(b.i2c_bus)?,
+        format!("I2C bus {}", b.i2c_bus),
+        Ina219Config {
+            address: b.address,
+            shunt_ohm: b.shunt_ohm,
+            ..Ina219Config::default()
+        },
+    )?;
+    Ok(Some(Box::new(ina)))
 }
 
 pub(super) fn motors_off(cfg: &PiConfig) -> Result<()> {

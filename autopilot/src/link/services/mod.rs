@@ -12,6 +12,7 @@
 // MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES first), so they are answered on purpose.
 #![allow(deprecated)]
 
+pub mod battery;
 pub mod command;
 pub mod mission;
 pub mod param;

@@ -28,7 +28,7 @@ const fn stream(id: u32, hz: u64) -> Stream {
 }
 
 /// The streams, with PX4-like default rates.
-const STREAMS: [Stream; 16] = [
+const STREAMS: [Stream; 17] = [
     stream(HEARTBEAT_DATA::ID, 1),
     stream(SYS_STATUS_DATA::ID, 2),
     stream(GPS_RAW_INT_DATA::ID, 2),
@@ -45,13 +45,14 @@ const STREAMS: [Stream; 16] = [
     stream(EXTENDED_SYS_STATE_DATA::ID, 2),
     stream(NAMED_VALUE_FLOAT_DATA::ID, 1), // "LQR_AGE": age of the attitude gain in use, s
     stream(NAMED_VALUE_INT_DATA::ID, 1),   // "LQR_FAIL": attitude re-solve failures since boot
+    stream(BATTERY_STATUS_DATA::ID, 1),    // bring-up (issue 10): once the monitor reports
 ];
 
 /// Least wall time between two "attitude re-solve failed" STATUSTEXTs, µs.
 const LQR_WARN_INTERVAL_US: u64 = 5_000_000;
 
 pub(super) struct State {
-    pub(super) streams: [Stream; 16],
+    pub(super) streams: [Stream; 17],
     pub(super) last_gcs_heartbeat_wall_us: Option<u64>,
     pub(super) last_heartbeat_wall_us: u64,
     last_mission_current: Option<u16>,
@@ -225,6 +226,11 @@ impl Services {
             Event::GcsRegained => {
                 self.statustext(MAV_SEVERITY_INFO, "Ground station regained", out)
             }
+            // bring-up (issue 10): battery failsafe events.
+            Event::Battery(level) => {
+                let (sev, text) = super::battery::level_text(level, core.battery());
+                self.statustext(sev, &text, out)
+            }
             Event::NonFiniteLanding(stage) => self.statustext(
                 MAV_SEVERITY_CRITICAL,
                 &format!(
@@ -243,6 +249,8 @@ impl Services {
         Some(match id {
             HEARTBEAT_DATA::ID => heartbeat(core),
             SYS_STATUS_DATA::ID => sys_status(core, self.hal_health, now_us),
+            // bring-up (issue 10): battery.
+            BATTERY_STATUS_DATA::ID => super::battery::battery_status(core.battery()?),
             GPS_RAW_INT_DATA::ID => {
                 let home = self.home?;
                 let (lat, lon, rel) = home.to_global(&t.pos_ned_m);
@@ -490,14 +498,17 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
     if let Some(h) = hal {
         health &= !hal_unhealthy(h);
     }
+    // bring-up (issue 10): battery.
+    let (voltage_battery, current_battery, battery_remaining) =
+        super::battery::sys_status_fields(core.battery());
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
         onboard_control_sensors_present: present,
         onboard_control_sensors_enabled: present,
         onboard_control_sensors_health: health,
         load: 0,
-        voltage_battery: u16::MAX,
-        current_battery: -1,
-        battery_remaining: -1,
+        voltage_battery,
+        current_battery,
+        battery_remaining,
         ..SYS_STATUS_DATA::DEFAULT
     })
 }
