@@ -18,6 +18,7 @@
 //!
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
+pub mod battery;
 pub mod experiments;
 pub mod motor;
 pub mod report;
@@ -45,6 +46,11 @@ pub struct SimConfig {
     pub sensor_offsets: bool,
     /// Seed of every random draw (sensor noise, turbulence).
     pub seed: u64,
+    /// The pack's voltage reaches the rotors: thrust falls as it sags and drains. Off (the
+    /// default, so the in-process experiments fly the plant the vehicle file fits), the
+    /// rotors give the fitted thrust at any charge; the battery still drains and reports.
+    /// The SITL binary turns it on.
+    pub battery_sag: bool,
 }
 
 impl Default for SimConfig {
@@ -55,6 +61,7 @@ impl Default for SimConfig {
             noise: true,
             sensor_offsets: true,
             seed: 1,
+            battery_sag: false,
         }
     }
 }
@@ -71,6 +78,10 @@ pub struct Sim {
     wind: Wind,
     sensors: SensorSuite,
     faults: Faults,
+    battery: battery::Battery,
+    /// When the power monitor's next reading is due, ns.
+    next_battery_ns: u64,
+    battery_sag: bool,
 }
 
 impl Sim {
@@ -92,6 +103,9 @@ impl Sim {
             wind: Wind::calm(cfg.seed ^ 0x5749_4e44),
             sensors: SensorSuite::new(vehicle, errors, cfg.seed),
             faults: Faults::default(),
+            battery: battery::Battery::new(&vehicle.battery),
+            next_battery_ns: 0,
+            battery_sag: cfg.battery_sag,
         }
     }
 
@@ -125,6 +139,10 @@ impl Sim {
             let wind_start = self.wind.velocity_ned_m_s(t0 as f64 * 1e-9);
             let wrench_start = self.wrench;
             self.motors.step(t0, h_s);
+            self.battery.step(self.motors.throttle(), h_s);
+            if self.battery_sag {
+                self.motors.set_omega_scale(self.battery.omega_scale());
+            }
             self.wind.step(h_s);
             self.wrench = self.motors.wrench();
             let wind_end = self.wind.velocity_ned_m_s(t1 as f64 * 1e-9);
@@ -147,6 +165,26 @@ impl Sim {
             rotor_spin: self.motors.spin(),
         };
         self.sensors.sample(self.time_ns, &truth, &self.faults)
+    }
+
+    /// The power monitor's reading when one is due (at [`battery::READING_HZ`]), else
+    /// `None`; like [`Sim::sensors`], call it once per tick.
+    pub fn battery_reading(&mut self) -> Option<autopilot::battery::BatterySample> {
+        if self.time_ns < self.next_battery_ns {
+            return None;
+        }
+        let period_ns = (1e9 / battery::READING_HZ) as u64;
+        self.next_battery_ns = (self.time_ns / period_ns + 1) * period_ns;
+        Some(self.battery.reading())
+    }
+
+    /// The battery model (state of charge, voltage, current).
+    pub fn battery(&self) -> &battery::Battery {
+        &self.battery
+    }
+
+    pub fn battery_mut(&mut self) -> &mut battery::Battery {
+        &mut self.battery
     }
 
     /// Simulation time, s.
@@ -226,6 +264,51 @@ impl Sim {
 mod tests {
     use super::*;
     use params::Vehicle;
+
+    #[test]
+    fn the_power_monitor_reads_at_50_hz_and_a_drained_pack_loses_thrust_with_sag_on() {
+        let v = Vehicle::default();
+        let hover = 1000.0 * v.hover_pw_ms();
+        let thrust_at = |sag: bool, soc: f64| {
+            let mut sim = Sim::new(
+                &v,
+                SimConfig {
+                    noise: false,
+                    battery_sag: sag,
+                    ..SimConfig::default()
+                },
+            );
+            sim.battery_mut().set_soc(soc);
+            sim.set_state(crate::RigidBodyState::hovering_at(5.0));
+            sim.set_motors_steady([hover; 4]);
+            let mut readings = 0;
+            for _ in 0..1000 {
+                readings += sim.battery_reading().is_some() as u32;
+                sim.set_motor_pw_us([hover; 4]);
+                sim.advance(0.001);
+            }
+            let r = sim.battery().reading();
+            (sim.motor_thrust_n().iter().sum::<f64>(), readings, r)
+        };
+        let weight = v.mass_kg * params::GRAVITY_M_S2;
+        let (full, readings, r) = thrust_at(true, 1.0);
+        assert_eq!(readings, 50);
+        assert!((r.current_a - 11.70).abs() < 0.05, "{}", r.current_a);
+        assert!((full / weight - 1.0).abs() < 0.01, "{}", full / weight);
+        let (drained, _, r) = thrust_at(true, 0.10);
+        assert!(
+            (r.voltage_v - (10.8 - 0.29)).abs() < 0.02,
+            "{}",
+            r.voltage_v
+        );
+        assert!(
+            (drained / weight - 0.724).abs() < 0.005,
+            "{}",
+            drained / weight
+        );
+        let (off, _, _) = thrust_at(false, 0.10);
+        assert!((off / weight - 1.0).abs() < 1e-3, "{}", off / weight);
+    }
 
     #[test]
     fn sensors_arrive_at_their_rates() {

@@ -264,6 +264,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         &vehicle,
         SimConfig {
             seed: cli.seed,
+            // SITL flies the 3S pack: thrust falls as it sags and drains.
+            battery_sag: true,
             ..SimConfig::default()
         },
     );
@@ -293,6 +295,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
         let time_usec = sim.time_us();
         out.clear();
         hil_messages(&s, time_usec, &home, &mut out);
+        // The power monitor, as BATTERY_STATUS with voltage and current only (an INA219's
+        // reading; the autopilot estimates the charge itself).
+        if let Some(b) = sim.battery_reading() {
+            out.push(autopilot::link::services::battery::sim_reading(&b));
+        }
         for m in &out {
             write_msg(&mut writer, m, &mut seq, &mut buf).context("autopilot link")?;
         }

@@ -38,6 +38,8 @@ pub struct Motors {
     phase_rad: [f64; 4],
     /// exp(−h/τ) for the last step length, cached because h rarely changes.
     lag_cache: (f64, f64),
+    /// Rotor speed relative to the vehicle file's, from the pack voltage (1: as fitted).
+    omega_scale: f64,
 }
 
 impl Motors {
@@ -63,7 +65,29 @@ impl Motors {
             omega_rad_s: [0.0; 4],
             phase_rad: INITIAL_PHASE_RAD,
             lag_cache: (f64::NAN, 0.0),
+            omega_scale: 1.0,
         }
+    }
+
+    /// The supply's effect on rotor speed: pack voltage over the voltage the thrust slope
+    /// was fitted at. Non-finite or negative values are taken as 0 (no supply).
+    pub fn set_omega_scale(&mut self, scale: f64) {
+        self.omega_scale = if scale.is_finite() {
+            scale.max(0.0)
+        } else {
+            0.0
+        };
+    }
+
+    /// Throttle of each ESC, 0..1, from its latched pulse.
+    pub fn throttle(&self) -> [f64; 4] {
+        self.latched_pw_us.map(|pw| {
+            if pw.is_finite() {
+                ((pw - self.pw_min_us) / (self.pw_max_us - self.pw_min_us)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            }
+        })
     }
 
     /// Sets the pulse widths the ESCs will latch at their next update instant, µs.
@@ -105,7 +129,7 @@ impl Motors {
         }
         let blend = self.lag_cache.1;
         for i in 0..4 {
-            let target = self.steady_omega_rad_s(self.latched_pw_us[i]);
+            let target = self.steady_omega_rad_s(self.latched_pw_us[i]) * self.omega_scale;
             let before = self.omega_rad_s[i];
             let after = before + (target - before) * blend;
             self.omega_rad_s[i] = after;

@@ -8,7 +8,8 @@
 //! ```
 //!
 //! Commands: `rc kill`, `rc arm`, `rc lost`, `rc restored`, `imu lost`, `imu restored`,
-//! `lidar lost`, `lidar restored`, `gps lost`, `gps restored`, `wind N E D` (m/s).
+//! `lidar lost`, `lidar restored`, `gps lost`, `gps restored`, `wind N E D` (m/s),
+//! `battery PCT` (the pack's state of charge, 0-100 %).
 
 use crate::Sim;
 use nalgebra::Vector3;
@@ -28,10 +29,12 @@ pub enum Fault {
     GpsRestored,
     /// Steady wind, NED, m/s.
     Wind(Vector3<f64>),
+    /// The pack's state of charge, 0..1 (a pack that drained faster than modelled).
+    Battery(f64),
 }
 
 pub const COMMANDS: &str =
-    "rc kill | rc arm | rc lost | rc restored | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D";
+    "rc kill | rc arm | rc lost | rc restored | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D | battery PCT";
 
 /// One command line; the error says what was expected.
 pub fn parse_fault(line: &str) -> Result<Fault, String> {
@@ -47,6 +50,14 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
         ["lidar", "restored"] => Fault::LidarRestored,
         ["gps", "lost"] => Fault::GpsLost,
         ["gps", "restored"] => Fault::GpsRestored,
+        ["battery", pct] => match pct.trim_end_matches('%').parse::<f64>() {
+            Ok(p) if (0.0..=100.0).contains(&p) => Fault::Battery(p / 100.0),
+            _ => {
+                return Err(format!(
+                    "battery takes a state of charge in percent, 0 to 100, got {pct:?}"
+                ))
+            }
+        },
         ["wind", n, e, d] => {
             let v: Result<Vec<f64>, _> = [n, e, d].iter().map(|s| s.parse::<f64>()).collect();
             match v {
@@ -84,6 +95,7 @@ impl Fault {
             Fault::GpsLost => f.position_lost = true,
             Fault::GpsRestored => f.position_lost = false,
             Fault::Wind(v) => sim.wind_mut().steady_ned_m_s = v,
+            Fault::Battery(soc) => sim.battery_mut().set_soc(soc),
         }
     }
 }
@@ -173,6 +185,11 @@ mod tests {
         assert!(parse_fault("wind 2 x 0")
             .unwrap_err()
             .contains("three numbers"));
+        assert_eq!(parse_fault("battery 14"), Ok(Fault::Battery(0.14)));
+        assert_eq!(parse_fault("battery 6%"), Ok(Fault::Battery(0.06)));
+        for bad in ["battery 101", "battery -1", "battery x", "battery NaN"] {
+            assert!(parse_fault(bad).unwrap_err().contains("0 to 100"), "{bad}");
+        }
         assert!(parse_fault("rc explode")
             .unwrap_err()
             .contains("expected one of"));
