@@ -6,9 +6,10 @@
 //! charge) less the sag through the internal resistance `R`. A take-off punch draws four
 //! times the hover current and sags a 3S pack by a volt, which read naively is a third of
 //! the charge gone. So the estimate adds `R·I` back. `R` comes from BAT_R_INTERNAL or, at
-//! -1, from the readings themselves: the voltage and current deviations from their slow
-//! means (E drifts over minutes, the load changes over fractions of a second) are
-//! regressed against each other, `R = −cov(ΔI, ΔV) / var(ΔI)`.
+//! -1, from the readings themselves: the changes of voltage and current from one reading
+//! to the next (E moves by microvolts in 20 ms, the load by amperes) are regressed against
+//! each other, `R = −Σ ΔI·ΔV / Σ ΔI²` over the last minute. A voltage step at a steady
+//! current (a connector, a cell failing) has ΔI ≈ 0 and barely moves it.
 
 use params::{Param, ParamSet};
 
@@ -98,12 +99,11 @@ pub struct BatteryState {
 /// Prior pack resistance before the readings have shown enough load change, Ω per cell
 /// (a healthy LiPo: 5–10 mΩ per cell).
 const PRIOR_R_PER_CELL_OHM: f64 = 0.008;
-/// The slow means that the deviations are taken from, s.
-const MEAN_TAU_S: f64 = 10.0;
-/// The memory of the deviation covariances, s.
+/// The memory of the regression sums, s.
 const COV_TAU_S: f64 = 60.0;
-/// The current deviations must reach this variance before `R` is trusted, A².
-const MIN_CURRENT_VAR_A2: f64 = 0.25;
+/// The current changes must reach this mean square before `R` is trusted, A² (a take-off
+/// is hundreds of times more).
+const MIN_CURRENT_VAR_A2: f64 = 2e-3;
 /// Largest plausible pack resistance, Ω; beyond it the regression is noise.
 const MAX_R_OHM: f64 = 0.2;
 /// Low-pass of the compensated voltage, s: noise and what the compensation misses.
@@ -115,8 +115,8 @@ const MAX_GAP_S: f64 = 1.0;
 pub struct BatteryEstimator {
     cfg: BatteryConfig,
     last_us: Option<u64>,
-    mean_v: f64,
-    mean_i: f64,
+    /// The previous reading, for the changes.
+    last: BatterySample,
     cov_iv: f64,
     var_i: f64,
     filtered_v: f64,
@@ -130,8 +130,7 @@ impl BatteryEstimator {
         BatteryEstimator {
             cfg,
             last_us: None,
-            mean_v: 0.0,
-            mean_i: 0.0,
+            last: BatterySample::default(),
             cov_iv: 0.0,
             var_i: 0.0,
             filtered_v: 0.0,
@@ -185,22 +184,18 @@ impl BatteryEstimator {
             Some(dt) if dt <= MAX_GAP_S => Some(dt),
             _ => None,
         };
+        let last = std::mem::replace(&mut self.last, *s);
         let Some(dt) = fresh else {
-            // First reading (or after a drop-out): the means start here.
-            self.mean_v = s.voltage_v;
-            self.mean_i = s.current_a;
+            // First reading (or after a drop-out): the changes start from here.
             let comp = s.voltage_v + self.internal_r_ohm() * s.current_a;
             self.filtered_v = comp;
             return self.finish(s, comp, 0.0);
         };
-        // Deviations from the slow means, regressed into R.
-        let a_mean = 1.0 - (-dt / MEAN_TAU_S).exp();
+        // Changes since the last reading, regressed into R.
         let a_cov = 1.0 - (-dt / COV_TAU_S).exp();
-        let (dv, di) = (s.voltage_v - self.mean_v, s.current_a - self.mean_i);
+        let (dv, di) = (s.voltage_v - last.voltage_v, s.current_a - last.current_a);
         self.cov_iv += a_cov * (di * dv - self.cov_iv);
         self.var_i += a_cov * (di * di - self.var_i);
-        self.mean_v += a_mean * dv;
-        self.mean_i += a_mean * di;
 
         let comp = s.voltage_v + self.internal_r_ohm() * s.current_a;
         self.filtered_v += (1.0 - (-dt / VOLTAGE_TAU_S).exp()) * (comp - self.filtered_v);
@@ -413,6 +408,33 @@ mod tests {
         );
         assert_eq!(st.remaining, 0.0);
         assert_eq!(st.level, BatteryLevel::Emergency);
+    }
+
+    #[test]
+    fn a_voltage_step_at_a_steady_current_leaves_the_resistance_alone() {
+        let mut est = BatteryEstimator::new(cfg());
+        fly(&mut est, 0.5, 20.0);
+        let before = est.internal_r_ohm();
+        // The pack loses 0.6 V at 12 A (a cell going soft): a change of E, not of R.
+        let mut t = 20 * 1_000_000;
+        for k in 0..500 {
+            t += 20_000;
+            let v = 3.0 * (3.5 + 0.55 * 0.45) - 0.045 * 12.0 - if k > 10 { 0.6 } else { 0.0 };
+            est.update(
+                &BatterySample {
+                    voltage_v: v,
+                    current_a: 12.0,
+                },
+                t,
+            );
+        }
+        let after = est.internal_r_ohm();
+        assert!((after - before).abs() < 1e-3, "R {before} -> {after} Ω");
+        let rested = est.state().unwrap().compensated_v;
+        assert!(
+            (rested - (3.0 * (3.5 + 0.55 * 0.45) - 0.6)).abs() < 0.02,
+            "{rested}"
+        );
     }
 
     #[test]

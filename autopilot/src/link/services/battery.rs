@@ -62,7 +62,8 @@ pub fn sys_status_fields(s: Option<&BatteryState>) -> (u16, i16, i8) {
     }
 }
 
-/// The STATUSTEXT for a new battery level: severity and text, naming the failsafe.
+/// The STATUSTEXT for a new battery level: severity and text, naming the failsafe; each
+/// fits one 50-character STATUSTEXT.
 pub fn level_text(level: BatteryLevel, s: Option<&BatteryState>) -> (MavSeverity, String) {
     let (pct, v) = s.map_or((-1, f64::NAN), |s| (percent(s.remaining), s.compensated_v));
     match level {
@@ -73,11 +74,11 @@ pub fn level_text(level: BatteryLevel, s: Option<&BatteryState>) -> (MavSeverity
         ),
         BatteryLevel::Critical => (
             MavSeverity::MAV_SEVERITY_CRITICAL,
-            format!("Failsafe: battery critical: {pct} % ({v:.2} V rested), landing"),
+            format!("Failsafe: battery critical {pct} %, landing"),
         ),
         BatteryLevel::Emergency => (
             MavSeverity::MAV_SEVERITY_EMERGENCY,
-            format!("Failsafe: battery emergency: {pct} % ({v:.2} V rested), landing now"),
+            format!("Failsafe: battery emergency {pct} %, landing now"),
         ),
     }
 }
@@ -144,10 +145,20 @@ mod tests {
         assert_eq!(sys_status_fields(None), (u16::MAX, -1, -1));
         let (sev, text) = level_text(BatteryLevel::Critical, Some(&s));
         assert_eq!(sev, MavSeverity::MAV_SEVERITY_CRITICAL);
-        assert_eq!(
-            text,
-            "Failsafe: battery critical: 14 % (11.70 V rested), landing"
-        );
+        assert_eq!(text, "Failsafe: battery critical 14 %, landing");
+        let s = BatteryState {
+            remaining: 1.0,
+            compensated_v: 123.456,
+            ..s
+        };
+        for level in [
+            BatteryLevel::Low,
+            BatteryLevel::Critical,
+            BatteryLevel::Emergency,
+        ] {
+            let (_, text) = level_text(level, Some(&s));
+            assert!(text.len() <= 50, "{text}: {} characters", text.len());
+        }
     }
 
     #[test]
