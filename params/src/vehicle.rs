@@ -320,7 +320,7 @@ mod tests {
     fn battery_curve_interpolates_and_a_bad_curve_is_refused() {
         let b = Vehicle::default().battery;
         assert!((b.ocv_v(1.0) - 12.6).abs() < 1e-9);
-        assert!((b.ocv_v(0.35) - 3 as f64 * 3.76).abs() < 1e-9);
+        assert!((b.ocv_v(0.35) - 3.0 * 3.76).abs() < 1e-9);
         assert!((b.ocv_v(-1.0) - 9.9).abs() < 1e-9);
         let text = DEFAULT_VEHICLE_TOML.replace(
             "ocv_soc = [0.0, 0.05, 0.10, 0.20, 0.50, 0.80, 1.0]",
