@@ -37,7 +37,7 @@ def wait_remaining(m, lo, hi, timeout=20):
 
 
 def test_a_battery_drained_in_flight_warns_then_lands_without_a_false_trigger_at_take_off(sitl):
-    s = sitl()
+    s = sitl(speedup="10")
     m = connect()
     try:
         s.fault("battery 20")
@@ -51,7 +51,8 @@ def test_a_battery_drained_in_flight_warns_then_lands_without_a_false_trigger_at
 
         # The climb: the current jumps, the pack sags, the estimate must not fall with it.
         texts, status = collect(m, 40, until=lambda p: p.get_type() == "LOCAL_POSITION_NED" and -p.z > 2.8)
-        texts2, status2 = collect(m, 3)
+        # Half a second of wall time (5 s simulated) for a late warning to show.
+        texts2, status2 = collect(m, 0.5)
         texts += texts2
         status += status2
         peak = max(status, key=lambda b: b.current_battery)
@@ -105,7 +106,7 @@ def test_a_battery_drained_in_flight_warns_then_lands_without_a_false_trigger_at
 
 
 def test_a_critical_battery_refuses_arming_and_sys_status_carries_it(sitl):
-    s = sitl()
+    s = sitl(speedup="10")
     m = connect()
     try:
         wait_armable(m)
