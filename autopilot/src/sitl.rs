@@ -119,6 +119,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         rc,
         lidar,
         position,
+        battery,
         motors,
     } = board;
     // The same loop as on the Pi: the simulator is one more board.
@@ -129,6 +130,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     };
     let mut fl = FlightLoop::new(core, imu, rc, lidar, motors, Mounting::default(), loop_cfg);
     fl.set_position_source(Box::new(position));
+    fl.set_battery_source(Box::new(battery));
     fl.set_watchdog_flag(ticker.watchdog_flag());
     fl.set_stall_duration(ticker.stalled_ms());
     let logger = crate::log::FlightLogger::start(log, fl.core());

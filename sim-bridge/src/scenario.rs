@@ -13,6 +13,7 @@
 //! −1 low, 0 centre, 1 full, yaw right; sent as 1000–2000 µs pulses on channels 1–4) and
 //! `rc mode N` (the mode switch on channel 6 at position 1, 2 or 3: 1000, 1500, 2000 µs).
 //! Both travel in HIL_RC_INPUTS_RAW as a real receiver's frames do.
+//! `battery PCT` (the pack's state of charge, 0-100 %).
 
 use crate::Sim;
 use autopilot::RcInput;
@@ -37,13 +38,15 @@ pub enum Fault {
     RcSticks([f64; 4]),
     /// Mode switch position 1..3.
     RcMode(u8),
+    /// The pack's state of charge, 0..1 (a pack that drained faster than modelled).
+    Battery(f64),
 }
 
 /// The mode switch's channel in the simulated receiver (RC_MAP_FLTMODE's default), 1-based.
 pub const RC_MODE_CHANNEL: usize = 6;
 
 pub const COMMANDS: &str =
-    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D";
+    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D | battery PCT";
 
 /// One command line; the error says what was expected.
 pub fn parse_fault(line: &str) -> Result<Fault, String> {
@@ -78,6 +81,14 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
             _ => {
                 return Err(format!(
                     "rc mode takes a switch position 1, 2 or 3, got {n:?}"
+                ))
+            }
+        },
+        ["battery", pct] => match pct.trim_end_matches('%').parse::<f64>() {
+            Ok(p) if (0.0..=100.0).contains(&p) => Fault::Battery(p / 100.0),
+            _ => {
+                return Err(format!(
+                    "battery takes a state of charge in percent, 0 to 100, got {pct:?}"
                 ))
             }
         },
@@ -132,6 +143,7 @@ impl Fault {
                 c[RC_MODE_CHANNEL - 1] = autopilot::manual::switch_pulse_us(n);
                 sim.set_rc_channels_us(c);
             }
+            Fault::Battery(soc) => sim.battery_mut().set_soc(soc),
         }
     }
 }
@@ -221,6 +233,11 @@ mod tests {
         assert!(parse_fault("wind 2 x 0")
             .unwrap_err()
             .contains("three numbers"));
+        assert_eq!(parse_fault("battery 14"), Ok(Fault::Battery(0.14)));
+        assert_eq!(parse_fault("battery 6%"), Ok(Fault::Battery(0.06)));
+        for bad in ["battery 101", "battery -1", "battery x", "battery NaN"] {
+            assert!(parse_fault(bad).unwrap_err().contains("0 to 100"), "{bad}");
+        }
         assert!(parse_fault("rc explode")
             .unwrap_err()
             .contains("expected one of"));
