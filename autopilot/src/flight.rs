@@ -488,6 +488,8 @@ struct TickParams {
     yaw_acc_rad_s2: f64,
     /// Scale motor commands by the learned thrust scale (MPC_USE_HTE).
     use_thrust_scale: bool,
+    /// MC_BAT_SCALE_EN: scale the motor commands for the pack's voltage.
+    battery_scale: bool,
     /// Ground auto-disarm delays; `None` when the parameter is 0 (never).
     disarm_prflt_us: Option<u64>,
     disarm_land_us: Option<u64>,
@@ -517,6 +519,7 @@ fn tick_params(p: &ParamSet) -> TickParams {
         yaw_rate_rad_s: p.get(params::Param::MIS_YAW_RATE).to_radians(),
         yaw_acc_rad_s2: p.get(params::Param::MIS_YAW_ACC).to_radians(),
         use_thrust_scale: p.get(params::Param::MPC_USE_HTE) != 0.0,
+        battery_scale: p.get(params::Param::MC_BAT_SCALE_EN) != 0.0,
         disarm_prflt_us: delay_us(p.get(params::Param::COM_DISARM_PRFLT)),
         disarm_land_us: delay_us(p.get(params::Param::COM_DISARM_LAND)),
         rc_in_mode: p.get(params::Param::COM_RC_IN_MODE) as u8,
@@ -1120,6 +1123,20 @@ impl FlightCore {
         }
     }
 
+    /// Rotor thrust at the measured pack voltage relative to the vehicle file's
+    /// (`battery.thrust_ref_v`): thrust goes with the square of the voltage. 1 without a
+    /// power monitor or with MC_BAT_SCALE_EN off; bounded so a bad reading cannot run away.
+    fn voltage_thrust_scale(&self) -> f64 {
+        match self.battery.state() {
+            Some(b) if self.tick.battery_scale && b.voltage_v.is_finite() && b.voltage_v > 0.0 => {
+                (b.voltage_v / self.vehicle.battery.thrust_ref_v)
+                    .powi(2)
+                    .clamp(0.5, 1.5)
+            }
+            _ => 1.0,
+        }
+    }
+
     /// Sets a parameter and applies it at once: new LQR weights re-solve the gains. A value
     /// out of range, or weights that leave the Riccati equation unsolvable, change nothing.
     pub fn set_param(&mut self, param: Param, value: f64) -> Result<f64, SetParamError> {
@@ -1663,13 +1680,17 @@ impl FlightCore {
             act.armed = true;
             if setpoint.is_some() {
                 // Thrust and torques both come from the rotors' thrust: both get the scale.
-                let scale = if self.tick.use_thrust_scale {
+                let learned = if self.tick.use_thrust_scale {
                     self.thrust_scale.scale()
                 } else {
                     1.0
                 };
+                let volts = self.voltage_thrust_scale();
+                let scale = learned * volts;
                 let cmd_n = thrust_n / scale;
-                self.last_thrust_cmd_n = cmd_n;
+                // The learner sees what the rotors should give at this voltage, so it
+                // learns only what the voltage does not explain.
+                self.last_thrust_cmd_n = cmd_n * volts;
                 let out = self.mixer.mix(cmd_n, &(torque / scale));
                 act.motor_pw_us = out.pw_us;
                 saturated = out.saturated;

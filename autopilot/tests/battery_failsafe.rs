@@ -43,7 +43,9 @@ impl Bench {
                 }),
                 lidar_range_m: i.is_multiple_of(10).then_some(0.0),
                 position: i.is_multiple_of(100).then(PositionFix::default),
-                rc: i.is_multiple_of(20).then_some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
+                rc: i
+                    .is_multiple_of(20)
+                    .then_some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
             };
             self.core.step(&s, self.t_us);
         }

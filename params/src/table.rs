@@ -80,6 +80,7 @@ table! {
     real(POS_MAX_TILT, 25.0, 5.0, 60.0, "deg", "Largest tilt the position controller asks for."),
     real(POS_MAX_ACC_Z, 4.0, 0.5, 10.0, "m/s²", "Largest vertical acceleration the position controller asks for."),
     int(MPC_USE_HTE, 1.0, 0.0, 1.0, "bool", "Learn in flight how much thrust the rotors really give (battery sag, propellers) from the accelerometer, and scale the motor commands by it (PX4 MPC_USE_HTE). 0 trusts the vehicle file's thrust slope."),
+    int(MC_BAT_SCALE_EN, 1.0, 0.0, 1.0, "bool", "Scale the motor commands by (battery.thrust_ref_v / measured pack voltage)² (PX4 MC_BAT_SCALE_EN): rotor thrust falls with the square of the voltage, and a take-off punch sags the pack faster than MPC_USE_HTE learns. Needs a power monitor; without one nothing changes."),
     // Missions.
     real(MIS_TAKEOFF_ALT, 0.4, 0.1, 50.0, "m", "Take-off altitude when the command gives none (MAVSDK writes this)."),
     real(MIS_CLIMB_SPEED, 0.5, 0.05, 3.0, "m/s", "Climb speed on take-off and between waypoints."),
