@@ -290,11 +290,6 @@ GCS_PORT = 14670
 TUI_PORT = 14660
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "at 30 % loss each way a request/answer pair gets through 49 % of the time: the gcs's "
-    "commands (3 resends) then fail about 7 % of the time each, so one of this test's "
-    "steps fails in some runs (parameter downloads now keep going while rounds fill gaps); "
-    "not strict: the loss pattern depends on timing"))
 def test_gcs_through_a_lossy_link(sitl, tmp_path):
     import subprocess
 

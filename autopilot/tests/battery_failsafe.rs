@@ -56,6 +56,14 @@ fn pack_at(remaining: f64) -> f64 {
     3.0 * (3.5 + 0.55 * remaining)
 }
 
+/// The battery and arming events, without the stick-source notice the receiver gives.
+fn battery_and_arming(b: &mut Bench) -> Vec<Event> {
+    b.core
+        .drain_events()
+        .filter(|e| !matches!(e, Event::StickSource(_)))
+        .collect()
+}
+
 #[test]
 fn a_critical_pack_refuses_arming_by_name() {
     let mut b = Bench::new(pack_at(0.06));
@@ -66,7 +74,7 @@ fn a_critical_pack_refuses_arming_by_name() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("battery critical"), "{err}");
-    let events: Vec<_> = b.core.drain_events().collect();
+    let events = battery_and_arming(&mut b);
     assert_eq!(events, vec![Event::Battery(BatteryLevel::Critical)]);
     let st = b.core.battery().unwrap();
     assert!((st.remaining - 0.06).abs() < 0.01, "{}", st.remaining);
@@ -77,7 +85,7 @@ fn a_low_pack_warns_once_and_still_arms() {
     let mut b = Bench::new(pack_at(0.12));
     b.run(4.0);
     b.core.command(Command::Arm, b.t_us).unwrap();
-    let events: Vec<_> = b.core.drain_events().collect();
+    let events = battery_and_arming(&mut b);
     assert_eq!(
         events,
         vec![Event::Battery(BatteryLevel::Low), Event::Armed]
@@ -89,9 +97,6 @@ fn a_healthy_pack_says_nothing() {
     let mut b = Bench::new(pack_at(0.8));
     b.run(4.0);
     b.core.command(Command::Arm, b.t_us).unwrap();
-    assert_eq!(
-        b.core.drain_events().collect::<Vec<_>>(),
-        vec![Event::Armed]
-    );
+    assert_eq!(battery_and_arming(&mut b), vec![Event::Armed]);
     assert_eq!(b.core.battery().unwrap().level, BatteryLevel::Ok);
 }

@@ -257,7 +257,8 @@ fn mission_upload_retries_then_gives_up_keeping_the_old_mission() {
     assert!(matches!(out.last(), Some(MavMessage::MISSION_REQUEST_INT(r)) if r.seq == 0));
     let mut requests = 0;
     let mut cancelled = false;
-    for k in 1..=8u64 {
+    let retries = autopilot::link::services::MISSION_RETRIES as u64;
+    for k in 1..=retries + 3 {
         out.clear();
         s.poll(&mut b.core, k * 1000, k * 1_600_000, &mut out);
         requests += out
@@ -268,7 +269,7 @@ fn mission_upload_retries_then_gives_up_keeping_the_old_mission() {
             matches!(m, MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_OPERATION_CANCELLED)
         });
     }
-    assert_eq!(requests, 5, "five retries");
+    assert_eq!(requests as u64, retries, "every retry, then it gives up");
     assert!(cancelled);
     assert!(b.core.mission().is_none());
 }

@@ -200,11 +200,15 @@ fn commands_are_resent_on_ticks_and_time_out() {
     assert_eq!(c.command, MavCmd::MAV_CMD_NAV_LAND);
     assert!(sent(&h.at(500_000)).is_empty());
     assert_eq!(command_long(&h.at(1_000_000)).confirmation, 1);
-    h.at(2_000_000);
-    h.at(3_000_000);
-    h.at(4_000_000);
+    let retries = link_protocol::timing::COMMAND_RETRIES as u64;
+    for k in 2..=retries + 1 {
+        h.at(k * 1_000_000);
+    }
     assert!(
-        h.log_has("land: no answer from the vehicle after 4 attempts"),
+        h.log_has(&format!(
+            "land: no answer from the vehicle after {} attempts",
+            retries + 1
+        )),
         "{:?}",
         h.m.log
     );

@@ -272,24 +272,24 @@ mod tests {
     }
 
     #[test]
-    fn retries_three_times_with_confirmation_then_times_out() {
+    fn retries_with_confirmation_then_times_out() {
         let mut c = CommandService::arm(VEHICLE);
         let mut out = Vec::new();
         c.start(0, &mut out);
         assert_eq!(sent_confirmation(&out), 0);
         assert!(
-            poll_at(&mut c, 999_999).0.is_empty(),
+            poll_at(&mut c, COMMAND_TIMEOUT_US - 1).0.is_empty(),
             "no resend before the timeout"
         );
-        for (i, t) in [1_000_000u64, 2_000_000, 3_000_000].iter().enumerate() {
-            let (out, done) = poll_at(&mut c, *t);
+        for i in 1..=COMMAND_RETRIES {
+            let (out, done) = poll_at(&mut c, i as u64 * COMMAND_TIMEOUT_US);
             assert!(done.is_none());
-            assert_eq!(sent_confirmation(&out), i as u8 + 1);
+            assert_eq!(sent_confirmation(&out), i as u8);
         }
-        let (out, done) = poll_at(&mut c, 4_000_000);
+        let (out, done) = poll_at(&mut c, (COMMAND_RETRIES as u64 + 1) * COMMAND_TIMEOUT_US);
         assert!(out.is_empty());
         assert!(
-            matches!(done, Some(Err(ServiceError::Timeout { attempts: 4, .. }))),
+            matches!(done, Some(Err(ServiceError::Timeout { attempts, .. })) if attempts == COMMAND_RETRIES + 1),
             "{done:?}"
         );
     }

@@ -603,7 +603,7 @@ mod tests {
         }
         assert!(matches!(
             poll_at(&mut set, t + PARAM_TIMEOUT_US).1,
-            Some(Err(ServiceError::Timeout { attempts: 4, .. }))
+            Some(Err(ServiceError::Timeout { attempts, .. })) if attempts == PARAM_RETRIES + 1
         ));
 
         let mut get = ParamGet::new(VEHICLE, "NO_SUCH");

@@ -42,37 +42,95 @@ pub(super) fn unsupported_ack(command: u16, to: (u8, u8)) -> RawCommandAck {
     }
 }
 
+/// A resend (`confirmation` > 0) of the last command, this soon after it, is answered
+/// with the first ACK and not run again, µs: its ACK was lost, and running a take-off
+/// twice would refuse the second ("already flying") though the first worked.
+const RESEND_WINDOW_US: u64 =
+    protocol::timing::COMMAND_TIMEOUT_US * (protocol::timing::COMMAND_RETRIES as u64 + 2);
+
+/// The last state-changing command and the ACK it got.
+#[derive(Clone, Debug)]
+pub(super) struct LastCommand {
+    from: (u8, u8),
+    command: MavCmd,
+    params: [u32; 7],
+    ack: MavMessage,
+    wall_us: u64,
+}
+
+/// Commands that change the vehicle's state; requests for messages are simply answered again.
+fn changes_state(command: MavCmd) -> bool {
+    use MavCmd::*;
+    matches!(
+        command,
+        MAV_CMD_COMPONENT_ARM_DISARM
+            | MAV_CMD_NAV_TAKEOFF
+            | MAV_CMD_NAV_LAND
+            | MAV_CMD_NAV_RETURN_TO_LAUNCH
+            | MAV_CMD_MISSION_START
+            | MAV_CMD_DO_SET_MODE
+            | MAV_CMD_DO_REPOSITION
+    )
+}
+
 impl Services {
     /// COMMAND_LONG and COMMAND_INT addressed to us; every one gets a COMMAND_ACK.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn handle_command(
         &mut self,
         core: &mut FlightCore,
         msg: &MavMessage,
         from: (u8, u8),
         now_us: u64,
+        wall_us: u64,
         out: &mut Vec<MavMessage>,
     ) -> bool {
-        match msg {
-            MavMessage::COMMAND_LONG(c) if header_target_ok(c.target_system) => {
-                let p = [
+        let (command, p, confirmation, int) = match msg {
+            MavMessage::COMMAND_LONG(c) if header_target_ok(c.target_system) => (
+                c.command,
+                [
                     c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
-                ];
-                self.refusal = None;
-                let result = self.command(core, c.command, p, None, now_us, out);
-                out.push(cmd_ack(c.command, result, self.refusal.take(), from));
-                true
-            }
-            MavMessage::COMMAND_INT(c) if header_target_ok(c.target_system) => {
-                let p = [
+                ],
+                c.confirmation,
+                None,
+            ),
+            MavMessage::COMMAND_INT(c) if header_target_ok(c.target_system) => (
+                c.command,
+                [
                     c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
-                ];
-                self.refusal = None;
-                let result = self.command(core, c.command, p, Some(c), now_us, out);
-                out.push(cmd_ack(c.command, result, self.refusal.take(), from));
-                true
+                ],
+                0,
+                Some(c),
+            ),
+            _ => return false,
+        };
+        let params = p.map(f32::to_bits);
+        if confirmation > 0 {
+            if let Some(last) = &self.last_command {
+                if last.from == from
+                    && last.command == command
+                    && last.params == params
+                    && wall_us.saturating_sub(last.wall_us) < RESEND_WINDOW_US
+                {
+                    out.push(last.ack.clone());
+                    return true;
+                }
             }
-            _ => false,
         }
+        self.refusal = None;
+        let result = self.command(core, command, p, int, now_us, out);
+        let ack = cmd_ack(command, result, self.refusal.take(), from);
+        if changes_state(command) {
+            self.last_command = Some(LastCommand {
+                from,
+                command,
+                params,
+                ack: ack.clone(),
+                wall_us,
+            });
+        }
+        out.push(ack);
+        true
     }
 
     fn refusal(&mut self, r: &Refusal, out: &mut Vec<MavMessage>) -> MavResult {
@@ -364,6 +422,39 @@ mod tests {
             let head = t.split(": item").next().unwrap();
             assert!(src.contains(head), "flight.rs no longer says {head:?}");
         }
+    }
+
+    #[test]
+    fn a_resend_of_a_command_it_ran_gets_the_first_ack_and_does_not_run_again() {
+        let (mut s, mut c) = (Services::new(), core());
+        let land = COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_NAV_LAND,
+            target_system: 1,
+            ..COMMAND_LONG_DATA::DEFAULT
+        };
+        // On the ground a land is refused: the first answer is kept.
+        let first = acks(&send(&mut s, &mut c, land.clone()));
+        assert_eq!(first[0].1, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+        let resend = COMMAND_LONG_DATA {
+            confirmation: 1,
+            ..land.clone()
+        };
+        let out = send(&mut s, &mut c, resend);
+        // The same ACK, and no second refusal text: it did not run again.
+        assert_eq!(acks(&out), first);
+        assert!(!out.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(_))));
+        // A new request (confirmation 0) runs again.
+        let out = send(&mut s, &mut c, land);
+        assert!(out.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(_))));
+        // Other parameters are another command.
+        let arm = COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            param1: 0.0,
+            confirmation: 1,
+            target_system: 1,
+            ..COMMAND_LONG_DATA::DEFAULT
+        };
+        assert_eq!(acks(&send(&mut s, &mut c, arm)).len(), 1);
     }
 
     #[test]

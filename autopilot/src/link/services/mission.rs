@@ -28,6 +28,8 @@ pub(super) struct State {
     /// The last accepted upload as received, with the mission made from it: a download
     /// returns these items (frames, commands, params, x/y/z) while that mission is loaded.
     uploaded: Option<(Mission, Vec<MISSION_ITEM_INT_DATA>)>,
+    /// How the last upload ended: (sender, its last item's seq, the MISSION_ACK result).
+    last_ack: Option<((u8, u8), u16, MavMissionResult)>,
 }
 
 fn mission_ack(result: MavMissionResult, to: (u8, u8), mission_type: MavMissionType) -> MavMessage {
@@ -270,6 +272,7 @@ impl Services {
             ));
             return;
         }
+        self.mission.last_ack = None;
         self.mission.upload = Some(Upload {
             count: c.count,
             items: Vec::with_capacity(c.count as usize),
@@ -290,6 +293,17 @@ impl Services {
         out: &mut Vec<MavMessage>,
     ) {
         let Some(up) = self.mission.upload.as_mut() else {
+            // The last item again after the upload ended: its MISSION_ACK was lost, so the
+            // sender is still waiting for it. Answer it again (the mission protocol's rule).
+            if let Some((partner, seq, result)) = self.mission.last_ack {
+                if partner == from && seq == item.seq {
+                    out.push(mission_ack(
+                        result,
+                        from,
+                        MavMissionType::MAV_MISSION_TYPE_MISSION,
+                    ));
+                }
+            }
             return;
         };
         let expected = up.items.len() as u16;
@@ -324,6 +338,7 @@ impl Services {
                 result
             }
         };
+        self.mission.last_ack = Some((from, item.seq, result));
         out.push(mission_ack(
             result,
             from,
@@ -443,6 +458,50 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    #[test]
+    fn the_last_item_sent_again_after_a_lost_ack_is_acked_again() {
+        let mut core =
+            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut s = Services::new();
+        s.set_home(HOME);
+        let items = [
+            item(
+                0,
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                0,
+                0,
+                1.0,
+            ),
+            item(
+                1,
+                MavCmd::MAV_CMD_NAV_LAND,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                0,
+                0,
+                0.0,
+            ),
+        ];
+        assert_eq!(
+            upload(&mut s, &mut core, &items),
+            MavMissionResult::MAV_MISSION_ACCEPTED
+        );
+        let again = |s: &mut Services, core: &mut FlightCore, seq: usize| {
+            let mut out = vec![];
+            let m = MavMessage::MISSION_ITEM_INT(items[seq].clone());
+            s.handle(core, &gcs(), &m, 0, 0, &mut out);
+            out
+        };
+        // The ACK went missing: the sender resends the last item and gets the same ACK.
+        let out = again(&mut s, &mut core, 1);
+        assert!(matches!(
+            out.as_slice(),
+            [MavMessage::MISSION_ACK(a)] if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED
+        ));
+        // An earlier item is no resend of the last: nothing.
+        assert!(again(&mut s, &mut core, 0).is_empty());
     }
 
     #[test]

@@ -44,6 +44,8 @@ pub struct Services {
     events: protocol::EventWriter,
     /// Why the command being answered was refused (COMMAND_ACK.result_param2).
     refusal: Option<protocol::RefusalReason>,
+    /// The last state-changing command, to answer its resends (command.rs).
+    last_command: Option<command::LastCommand>,
     effects: Effects,
     /// Motor pulses last output, µs (SERVO_OUTPUT_RAW).
     pub motor_pw_us: [f64; 4],
@@ -80,6 +82,7 @@ impl Services {
             statustext: protocol::StatusTextWriter::default(),
             events: protocol::EventWriter::default(),
             refusal: None,
+            last_command: None,
             effects: Effects::default(),
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
@@ -154,7 +157,7 @@ impl Services {
             return;
         }
         let _ = self.handle_telemetry(msg, wall_us)
-            || self.handle_command(core, msg, from, now_us, out)
+            || self.handle_command(core, msg, from, now_us, wall_us, out)
             || self.handle_param(core, msg, out)
             || self.handle_mission(core, msg, from, now_us, wall_us, out)
             // protocol crate: the events interface (events.rs)
