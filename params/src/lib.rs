@@ -311,7 +311,21 @@ mod tests {
 /// Writes `contents` so that a crash leaves either the old file or the new one, never a
 /// half-written one: a temporary file beside it, fsync, rename over, fsync the folder.
 pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<()> {
+    write_atomic_with_mode(path, contents, None)
+}
+
+/// [`write_atomic`] for secrets: the file is created mode 0600 (a signing key).
+pub fn write_atomic_private(path: &std::path::Path, contents: &[u8]) -> std::io::Result<()> {
+    write_atomic_with_mode(path, contents, Some(0o600))
+}
+
+fn write_atomic_with_mode(
+    path: &std::path::Path,
+    contents: &[u8],
+    mode: Option<u32>,
+) -> std::io::Result<()> {
     use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => std::path::PathBuf::from("."),
@@ -322,7 +336,12 @@ pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<
         .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let written = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
+        let mut open = std::fs::OpenOptions::new();
+        open.write(true).create(true).truncate(true);
+        if let Some(mode) = mode {
+            open.mode(mode);
+        }
+        let mut f = open.open(&tmp)?;
         f.write_all(contents)?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)
