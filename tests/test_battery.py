@@ -36,7 +36,7 @@ def wait_remaining(m, lo, hi, timeout=20):
     return recv(m, "BATTERY_STATUS", timeout, cond=lambda b: lo <= b.battery_remaining <= hi)
 
 
-def test_a_battery_drained_in_flight_warns_then_lands_without_a_false_trigger_at_take_off(sitl):
+def test_a_battery_drained_in_flight_warns_then_returns_and_lands_without_a_false_trigger_at_take_off(sitl):
     s = sitl(speedup="10")
     m = connect()
     try:
@@ -97,7 +97,11 @@ def test_a_battery_drained_in_flight_warns_then_lands_without_a_false_trigger_at
         assert t_crit - t_low > 2000
         assert min(alts) > 2.5, min(alts)
         assert crit.severity == mavlink.MAV_SEVERITY_CRITICAL
-        assert crit.text.startswith("Failsafe: battery critical") and crit.text.endswith("landing"), crit.text
+        # COM_LOW_BAT_ACT 3 (default) with a position fix: return to launch, seen in the
+        # vehicle's heartbeat as PX4's AUTO.RTL (main 4, sub 5).
+        assert crit.text == f"Failsafe: battery critical {crit.text.split()[3]} %, returning", crit.text
+        recv(m, "HEARTBEAT", 10, cond=lambda h: h.get_srcComponent() == 1
+             and (h.custom_mode >> 16) & 0xFF == 4 and h.custom_mode >> 24 == 5)
         recv(m, "STATUSTEXT", 60, cond=lambda t: "Landing detected" in t.text)
         pos = recv(m, "LOCAL_POSITION_NED", 5)
         assert -pos.z < 0.3, pos

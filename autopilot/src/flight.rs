@@ -76,6 +76,29 @@ pub enum FailsafeAction {
     Kill,
 }
 
+/// What a critical battery does in flight (COM_LOW_BAT_ACT; PX4's numbering). An
+/// emergency battery always lands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LowBatteryAction {
+    /// Warn only (0).
+    Warn,
+    /// Land where it is (2).
+    Land,
+    /// Return to launch where a position source allows, else land (3; 1 is PX4's retired
+    /// "return" and means the same).
+    Return,
+}
+
+impl LowBatteryAction {
+    pub fn from_param(v: f64) -> Self {
+        match v as i32 {
+            0 => LowBatteryAction::Warn,
+            2 => LowBatteryAction::Land,
+            _ => LowBatteryAction::Return,
+        }
+    }
+}
+
 impl FailsafeAction {
     /// PX4's NAV_*_ACT value; values without a meaning here land.
     pub fn from_param(v: f64) -> Self {
@@ -303,9 +326,9 @@ pub enum Event {
     /// The control loop did not tick for this long (ms), wall clock: the watchdog cut the
     /// motors.
     LoopStalled(u32),
-    /// The battery estimate fell to this level (Low warns; Critical and Emergency land a
-    /// flying vehicle).
-    Battery(BatteryLevel),
+    /// The battery estimate fell to this level, and what the vehicle did about it: Low
+    /// warns; Critical runs COM_LOW_BAT_ACT in flight; Emergency lands at once.
+    Battery(BatteryLevel, FailsafeAction),
 }
 
 /// Which ground timer disarmed the vehicle.
@@ -501,6 +524,8 @@ struct TickParams {
     rcl_act: FailsafeAction,
     /// Action on ground-station loss (NAV_DLL_ACT).
     dll_act: FailsafeAction,
+    /// Action at a critical battery in flight (COM_LOW_BAT_ACT).
+    low_bat_act: LowBatteryAction,
     /// Mode switch channel, 1-based (RC_MAP_FLTMODE); 0 none.
     fltmode_ch: usize,
     /// COM_FLTMODE1..3.
@@ -526,6 +551,7 @@ fn tick_params(p: &ParamSet) -> TickParams {
         man_loss_s: p.get(params::Param::MAN_LOSS_T),
         rcl_act: FailsafeAction::from_param(p.get(params::Param::NAV_RCL_ACT)),
         dll_act: FailsafeAction::from_param(p.get(params::Param::NAV_DLL_ACT)),
+        low_bat_act: LowBatteryAction::from_param(p.get(params::Param::COM_LOW_BAT_ACT)),
         // Channels 1-5 are the sticks and the arm switch: a switch there is no mode switch.
         fltmode_ch: Some(p.get(params::Param::RC_MAP_FLTMODE) as usize)
             .filter(|c| *c > RcInput::SWITCH + 1)
@@ -778,19 +804,33 @@ impl FlightCore {
         }
     }
 
-    /// A power-monitor reading (the loop passes each one before the step). Critical and
-    /// Emergency land a flying vehicle; both land where it is until the return-to-launch
-    /// of the manual-modes work gives Critical somewhere better to go.
+    /// A power-monitor reading (the loop passes each one before the step). In flight,
+    /// Critical runs COM_LOW_BAT_ACT (return where a position source allows, else land)
+    /// and Emergency lands where the vehicle is.
     pub fn battery_sample(&mut self, sample: &BatterySample, now_us: u64) {
         let Some(level) = self.battery.update(sample, now_us) else {
             return;
         };
-        self.push(Event::Battery(level));
         let flying = self.armed && !self.landed;
-        if level >= BatteryLevel::Critical && flying && self.mode != Mode::Land {
-            let mission = Mission::new(vec![MissionItem::Land]).expect("a land item is valid");
-            self.start_runner(mission, Mode::Land, now_us);
-        }
+        let action = match level {
+            _ if !flying => FailsafeAction::None,
+            BatteryLevel::Ok | BatteryLevel::Low => FailsafeAction::None,
+            BatteryLevel::Critical => match self.tick.low_bat_act {
+                LowBatteryAction::Warn => FailsafeAction::None,
+                // Already going down: a return would climb again on a nearly empty pack.
+                _ if self.mode == Mode::Land => FailsafeAction::Land,
+                LowBatteryAction::Land => {
+                    self.failsafe(FailsafeAction::Land, KillReason::Commanded, now_us)
+                }
+                LowBatteryAction::Return => {
+                    self.failsafe(FailsafeAction::Return, KillReason::Commanded, now_us)
+                }
+            },
+            BatteryLevel::Emergency => {
+                self.failsafe(FailsafeAction::Land, KillReason::Commanded, now_us)
+            }
+        };
+        self.push(Event::Battery(level, action));
     }
 
     /// The battery estimate, once a power-monitor reading has arrived.

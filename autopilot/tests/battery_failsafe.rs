@@ -2,7 +2,7 @@
 //! warns, and the levels come out as events (synthetic sensors of a vehicle at rest).
 
 use autopilot::battery::{BatteryLevel, BatterySample};
-use autopilot::flight::{Command, Event, FlightCore};
+use autopilot::flight::{Command, Event, FailsafeAction, FlightCore};
 use autopilot::{ImuSample, PositionFix, RcInput, Sensors};
 use nalgebra::Vector3;
 
@@ -75,7 +75,10 @@ fn a_critical_pack_refuses_arming_by_name() {
         .to_string();
     assert!(err.contains("battery critical"), "{err}");
     let events = battery_and_arming(&mut b);
-    assert_eq!(events, vec![Event::Battery(BatteryLevel::Critical)]);
+    assert_eq!(
+        events,
+        vec![Event::Battery(BatteryLevel::Critical, FailsafeAction::None)]
+    );
     let st = b.core.battery().unwrap();
     assert!((st.remaining - 0.06).abs() < 0.01, "{}", st.remaining);
 }
@@ -88,7 +91,10 @@ fn a_low_pack_warns_once_and_still_arms() {
     let events = battery_and_arming(&mut b);
     assert_eq!(
         events,
-        vec![Event::Battery(BatteryLevel::Low), Event::Armed]
+        vec![
+            Event::Battery(BatteryLevel::Low, FailsafeAction::None),
+            Event::Armed
+        ]
     );
 }
 

@@ -104,6 +104,7 @@ table! {
     real(BAT_LOW_THR, 0.15, 0.12, 0.5, "1", "Remaining charge at which the vehicle warns (PX4 BAT_LOW_THR)."),
     real(BAT_CRIT_THR, 0.07, 0.05, 0.25, "1", "Remaining charge at which arming is refused and a flying vehicle lands (PX4 BAT_CRIT_THR)."),
     real(BAT_EMERGEN_THR, 0.05, 0.03, 0.1, "1", "Remaining charge at which the vehicle lands at once wherever it is (PX4 BAT_EMERGEN_THR)."),
+    int(COM_LOW_BAT_ACT, 3.0, 0.0, 3.0, "enum", "A critical battery (BAT_CRIT_THR) in flight: 0 warn only, 2 land, 3 (or 1) return to launch where a position source allows, else land (PX4 COM_LOW_BAT_ACT). An emergency battery always lands."),
     int(COM_RC_REQ, 1.0, 0.0, 1.0, "bool", "Require the receiver: motors run only with the switch at ARM (report rule). 0 for RC-less scripts."),
     real(COM_DISARM_PRFLT, 10.0, 0.0, 60.0, "s", "Disarm an armed vehicle that has not taken off this long after arming (PX4 COM_DISARM_PRFLT); 0 never."),
     real(COM_DISARM_LAND, 2.0, 0.0, 20.0, "s", "Disarm this long after a detected landing (PX4 COM_DISARM_LAND); 0 never."),

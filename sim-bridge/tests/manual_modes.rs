@@ -131,8 +131,8 @@ fn altitude_centred_throttle_holds_and_full_throttle_climbs_at_the_configured_ra
         "altitude: centred 20 s max error {:.2} cm; full throttle climbs {rate:.3} m/s (MPC_Z_VEL_MAX_UP {climb_max})",
         worst * 100.0
     );
-    // README: 1.2 cm; asserted: the issue's 2 cm.
-    assert!(worst < 0.02, "held within {:.3} m", worst);
+    // README: 1.2 cm (the issue: 2 cm); asserted with a 0.4 cm margin.
+    assert!(worst < 0.016, "held within {:.3} m", worst);
     // README: 1.00 m/s from 1 s to 2.5 s of full throttle; margin 5 %.
     assert!(
         (rate - climb_max).abs() < 0.05 * climb_max,
@@ -169,8 +169,8 @@ fn position_release_at_1_m_s_stops_within_half_a_metre_and_holds() {
         v.x
     );
     assert!((v.x - 1.0).abs() < 0.05 && v.y.abs() < 0.05, "flew {v}");
-    // README: 0.33 m; asserted: the issue's 0.5 m.
-    assert!(farthest < 0.5, "stopped in {farthest:.3} m");
+    // README: 0.33 m (the issue: 0.5 m); asserted with a 0.07 m margin.
+    assert!(farthest < 0.4, "stopped in {farthest:.3} m");
     // README: 4-5 s after the release it moves < 1 cm; margin 1 cm.
     assert!(drift < 0.02, "drifted {drift:.3} m after stopping");
     assert!(z_dev < 0.03, "height changed {z_dev:.3} m");
@@ -209,8 +209,8 @@ fn rtl_from_3_m_climbs_comes_home_and_lands_within_10_cm() {
     );
     assert!((away - home).xy().norm() > 2.9);
     assert!((top - ret_alt).abs() < 0.05, "climbed to {top:.2} m");
-    // README: 1-2 cm; asserted: the issue's 10 cm.
-    assert!(miss < 0.1, "landed {miss:.3} m from home");
+    // README: 1.2 cm (the issue: 10 cm); asserted with a 1.8 cm margin.
+    assert!(miss < 0.03, "landed {miss:.3} m from home");
 }
 
 #[test]
@@ -249,4 +249,115 @@ fn receiver_loss_in_a_manual_mode_lands_by_default_and_the_kill_switch_still_cut
     cl.sim.faults_mut().rc_lost = true;
     cl.run(1.0, |_| {});
     assert!(!cl.core.telemetry().armed);
+}
+
+/// Feeds the autopilot power-monitor readings of a 3S pack at `remaining` (the estimator's
+/// linear 3.5..4.05 V/cell), 50 Hz, while flying `seconds`.
+fn fly_on_pack(cl: &mut ClosedLoop, remaining: f64, seconds: f64) -> Vec<Event> {
+    let reading = autopilot::battery::BatterySample {
+        voltage_v: 3.0 * (3.5 + 0.55 * remaining),
+        current_a: 0.0,
+    };
+    let mut events = Vec::new();
+    for _ in 0..(seconds / 0.02).round() as usize {
+        let now = cl.now_us();
+        cl.core.battery_sample(&reading, now);
+        cl.run(0.02, |_| {});
+        events.extend(cl.core.drain_events());
+    }
+    events
+}
+
+/// Flies 3 m north of home in Position mode and releases the sticks.
+fn three_m_out(seed: u64) -> ClosedLoop {
+    let mut cl = hovering(seed);
+    cl.core
+        .set_param(params::Param::MPC_VEL_MANUAL, 1.0)
+        .unwrap();
+    cl.sim.set_rc_channels_us(sticks_us(0.0, 1.0, 0.0, 0.5));
+    cl.run(3.0, |_| {});
+    cl.sim.set_rc_channels_us(sticks_us(0.0, 0.0, 0.0, 0.5));
+    cl.run(3.0, |_| {});
+    assert!(cl.sim.truth().pos_ned_m.xy().norm() > 2.9);
+    cl.core.drain_events().for_each(drop);
+    cl
+}
+
+#[test]
+fn a_critical_battery_returns_home_by_default_and_an_emergency_one_lands_where_it_is() {
+    use autopilot::battery::BatteryLevel;
+    use autopilot::flight::FailsafeAction;
+    let mut cl = three_m_out(26);
+    let events = fly_on_pack(&mut cl, 0.06, 1.0);
+    assert!(
+        events.contains(&Event::Battery(
+            BatteryLevel::Critical,
+            FailsafeAction::Return
+        )),
+        "{events:?}"
+    );
+    assert_eq!(cl.core.telemetry().mode, Mode::Rtl);
+    // On its way home the pack reaches Emergency: it lands at once, short of home.
+    let events = fly_on_pack(&mut cl, 0.06, 1.0);
+    assert_eq!(cl.core.telemetry().mode, Mode::Rtl, "{events:?}");
+    let at = cl.sim.truth().pos_ned_m;
+    let events = fly_on_pack(&mut cl, 0.04, 1.0);
+    assert!(
+        events.contains(&Event::Battery(
+            BatteryLevel::Emergency,
+            FailsafeAction::Land
+        )),
+        "{events:?}"
+    );
+    assert_eq!(cl.core.telemetry().mode, Mode::Land);
+    let mut waited = 0.0;
+    while cl.core.telemetry().armed {
+        cl.run(0.1, |_| {});
+        waited += 0.1;
+        assert!(waited < 30.0, "no landing; at {}", cl.sim.truth().pos_ned_m);
+    }
+    let end = cl.sim.truth().pos_ned_m;
+    println!(
+        "battery: critical at 3 m out returned; emergency at {:.2} m from home landed {:.2} m from there",
+        at.xy().norm(),
+        (end - at).xy().norm()
+    );
+    assert!(end.xy().norm() > 0.5, "it went home instead: {end}");
+    assert!(
+        (end - at).xy().norm() < 0.5,
+        "landed at {end}, emergency at {at}"
+    );
+}
+
+#[test]
+fn com_low_bat_act_2_lands_in_place_and_0_only_warns() {
+    use autopilot::battery::BatteryLevel;
+    use autopilot::flight::FailsafeAction;
+    let mut cl = three_m_out(27);
+    cl.core
+        .set_param(params::Param::COM_LOW_BAT_ACT, 0.0)
+        .unwrap();
+    let events = fly_on_pack(&mut cl, 0.06, 1.0);
+    assert!(
+        events.contains(&Event::Battery(
+            BatteryLevel::Critical,
+            FailsafeAction::None
+        )),
+        "{events:?}"
+    );
+    assert_eq!(cl.core.telemetry().mode, Mode::Position);
+
+    let mut cl = three_m_out(28);
+    cl.core
+        .set_param(params::Param::COM_LOW_BAT_ACT, 2.0)
+        .unwrap();
+    let events = fly_on_pack(&mut cl, 0.06, 1.0);
+    assert!(
+        events.contains(&Event::Battery(
+            BatteryLevel::Critical,
+            FailsafeAction::Land
+        )),
+        "{events:?}"
+    );
+    assert_eq!(cl.core.telemetry().mode, Mode::Land);
 }

@@ -3,6 +3,7 @@
 //! (BATTERY_STATUS with only voltage and current), used by sim-bridge and the sim HAL.
 
 use crate::battery::{BatteryLevel, BatterySample, BatteryState};
+use crate::flight::FailsafeAction;
 use mavlink::dialects::common::*;
 
 /// MAVLink's charge state for a level.
@@ -62,23 +63,36 @@ pub fn sys_status_fields(s: Option<&BatteryState>) -> (u16, i16, i8) {
     }
 }
 
-/// The STATUSTEXT for a new battery level: severity and text, naming the failsafe; each
+/// The STATUSTEXT for a new battery level and the action taken: severity and text; each
 /// fits one 50-character STATUSTEXT.
-pub fn level_text(level: BatteryLevel, s: Option<&BatteryState>) -> (MavSeverity, String) {
+pub fn level_text(
+    level: BatteryLevel,
+    action: FailsafeAction,
+    s: Option<&BatteryState>,
+) -> (MavSeverity, String) {
     let (pct, v) = s.map_or((-1, f64::NAN), |s| (percent(s.remaining), s.compensated_v));
+    let acting = action != FailsafeAction::None;
     match level {
         BatteryLevel::Ok => (MavSeverity::MAV_SEVERITY_INFO, "Battery ok".into()),
         BatteryLevel::Low => (
             MavSeverity::MAV_SEVERITY_WARNING,
             format!("Battery low: {pct} % ({v:.2} V rested), land soon"),
         ),
+        BatteryLevel::Critical if acting => (
+            MavSeverity::MAV_SEVERITY_CRITICAL,
+            format!("Failsafe: battery critical {pct} %, {}", action.as_str()),
+        ),
         BatteryLevel::Critical => (
             MavSeverity::MAV_SEVERITY_CRITICAL,
-            format!("Failsafe: battery critical {pct} %, landing"),
+            format!("Battery critical: {pct} %, land now"),
+        ),
+        BatteryLevel::Emergency if acting => (
+            MavSeverity::MAV_SEVERITY_EMERGENCY,
+            format!("Failsafe: battery emergency {pct} %, landing now"),
         ),
         BatteryLevel::Emergency => (
             MavSeverity::MAV_SEVERITY_EMERGENCY,
-            format!("Failsafe: battery emergency {pct} %, landing now"),
+            format!("Battery emergency: {pct} %, do not fly"),
         ),
     }
 }
@@ -143,9 +157,13 @@ mod tests {
         );
         assert_eq!(sys_status_fields(Some(&s)), (11423, 1235, 14));
         assert_eq!(sys_status_fields(None), (u16::MAX, -1, -1));
-        let (sev, text) = level_text(BatteryLevel::Critical, Some(&s));
+        let (sev, text) = level_text(BatteryLevel::Critical, FailsafeAction::Land, Some(&s));
         assert_eq!(sev, MavSeverity::MAV_SEVERITY_CRITICAL);
         assert_eq!(text, "Failsafe: battery critical 14 %, landing");
+        let (_, text) = level_text(BatteryLevel::Critical, FailsafeAction::Return, Some(&s));
+        assert_eq!(text, "Failsafe: battery critical 14 %, returning");
+        let (_, text) = level_text(BatteryLevel::Critical, FailsafeAction::None, Some(&s));
+        assert_eq!(text, "Battery critical: 14 %, land now");
         let s = BatteryState {
             remaining: 1.0,
             compensated_v: 123.456,
@@ -156,7 +174,11 @@ mod tests {
             BatteryLevel::Critical,
             BatteryLevel::Emergency,
         ] {
-            let (_, text) = level_text(level, Some(&s));
+            for action in [FailsafeAction::None, FailsafeAction::Return] {
+                let (_, text) = level_text(level, action, Some(&s));
+                assert!(text.len() <= 50, "{text}: {} characters", text.len());
+            }
+            let (_, text) = level_text(level, FailsafeAction::Land, Some(&s));
             assert!(text.len() <= 50, "{text}: {} characters", text.len());
         }
     }

@@ -301,8 +301,8 @@ impl Services {
                 out,
             ),
             // Battery failsafe events.
-            Event::Battery(level) => {
-                let (sev, text) = super::battery::level_text(level, core.battery());
+            Event::Battery(level, action) => {
+                let (sev, text) = super::battery::level_text(level, action, core.battery());
                 self.statustext(sev, &text, out)
             }
             Event::NonFiniteLanding(stage) => self.announce(
