@@ -5,6 +5,7 @@ Every step is checked on the screen and from a second, independent MAVLink clien
 
 import os
 import random
+import re
 import shutil
 import subprocess
 import threading
@@ -207,8 +208,23 @@ def test_a_person_flies_the_main_job_from_the_tui(tmp_path):
         obs.m.mav.param_request_read_send(1, 1, b"ATT_LQR_R", -1)
         obs.wait("ATT_LQR_R = 0.2", lambda o: abs(o.params.get("ATT_LQR_R", 0) - 0.2) < 1e-6, 5)
 
+        # The flight logs: L lists the vehicle's ULogs (one per arming, newest selected),
+        # Enter downloads it, g plots it; pyulog reads the file the TUI wrote.
+        person.press("Escape", "L")
+        person.wait_for("Flight logs on the vehicle:", 15)
+        screen = person.wait_for(" log(s) on the vehicle", 15)
+        person.press("Enter")
+        screen = person.wait_for("saved log_", 60)
+        name = re.search(r"saved (log_\d+_[\d-]+\.ulg)", screen).group(1)
+        person.press("g")
+        person.wait_for("plot(s) of", 60)
+        from pyulog import ULog
+        ulog = ULog(str(tmp_path / name), ["vehicle_attitude"])
+        assert len(ulog.get_dataset("vehicle_attitude").data["timestamp"]) > 100
+        assert list((tmp_path / name.replace(".ulg", "_plots")).glob("*.svg")), list(tmp_path.iterdir())
+
         # Quit: the TUI stops the SITL it started.
-        person.press("q")
+        person.press("Escape", "q")
         time.sleep(3)
         with obs.lock:
             obs.armed = None

@@ -149,10 +149,9 @@ async fn download(
             Json::obj([("id", Json::from(id))]),
         );
     };
-    let path = output.map(Path::to_path_buf).unwrap_or_else(|| {
-        let start = utc_text(entry.time_utc).replace([' ', ':'], "-");
-        PathBuf::from(format!("log_{}_{start}.ulg", entry.id))
-    });
+    let path = output
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from(crate::log_services::default_file_name(&entry)));
     let mut dl = LogDownload::new(target, entry);
     let t0 = Instant::now();
     let bar = std::io::stderr().is_terminal() && !out.json;

@@ -299,6 +299,12 @@ pub fn erase(target: Target) -> MavMessage {
     })
 }
 
+/// `log_ID_YYYY-MM-DD-HH-MM-SS.ulg`: where `gcs log download` and the TUI save a log.
+pub fn default_file_name(entry: &LogEntry) -> String {
+    let start = utc_text(entry.time_utc).replace([' ', ':'], "-");
+    format!("log_{}_{start}.ulg", entry.id)
+}
+
 /// `2026-12-15 05:40:16` for a LOG_ENTRY time (UTC), `-` when unknown.
 pub fn utc_text(secs: u32) -> String {
     if secs == 0 {

@@ -242,11 +242,32 @@ fn fly(
         .map(|(i, _)| i as u16)
         .collect();
     let mut last_reached = None;
-    let deadline = Instant::now() + Duration::from_secs(600);
-    while Instant::now() < deadline {
+    // Simulated time, from the vehicle's own telemetry: a slow machine or speed-up 1 only
+    // stretches the wall time, and a stalled simulation is told apart from a long mission.
+    let budget_s = flight_budget_s(mission);
+    let mut sim_s = 0.0_f64;
+    let mut progressed = Instant::now();
+    loop {
+        if sim_s > budget_s {
+            return Err(format!(
+                "the mission did not finish within {budget_s:.0} s of simulated flight"
+            ));
+        }
+        if progressed.elapsed() > STALL {
+            return Err(format!(
+                "the vehicle's clock stood still for {} s: the simulation stalled at {sim_s:.1} s",
+                STALL.as_secs()
+            ));
+        }
         let Some(inb) = c.recv(Instant::now() + Duration::from_millis(200)) else {
             continue;
         };
+        if let Some(t) = time_boot_s(&inb.msg) {
+            if t > sim_s {
+                sim_s = t;
+                progressed = Instant::now();
+            }
+        }
         if let Some((_, text)) = &inb.text {
             eprintln!("vehicle: {text}");
         }
@@ -279,12 +300,57 @@ fn fly(
             _ => {}
         }
     }
-    Err("the mission did not finish within 600 s".into())
+}
+
+/// Wall time without the vehicle's clock moving after which the run is called stalled.
+const STALL: Duration = Duration::from_secs(60);
+
+/// Simulated seconds a mission may take: its holds twice over, 30 s an item for the rest
+/// (climbs, legs, landings), and two minutes for start-up and the pre-arm checks.
+pub fn flight_budget_s(mission: &Mission) -> f64 {
+    let per_item: f64 = mission
+        .items()
+        .iter()
+        .map(|it| match it {
+            MissionItem::Hold { duration_s, .. } => 2.0 * duration_s + 30.0,
+            _ => 30.0,
+        })
+        .sum();
+    120.0 + per_item
+}
+
+/// The vehicle's boot time a telemetry message carries, s.
+fn time_boot_s(msg: &MavMessage) -> Option<f64> {
+    let ms = match msg {
+        MavMessage::ATTITUDE(m) => m.time_boot_ms,
+        MavMessage::LOCAL_POSITION_NED(m) => m.time_boot_ms,
+        MavMessage::GLOBAL_POSITION_INT(m) => m.time_boot_ms,
+        MavMessage::SYSTEM_TIME(m) => m.time_boot_ms,
+        _ => return None,
+    };
+    Some(f64::from(ms) * 1e-3)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_flight_budget_grows_with_the_holds() {
+        let short =
+            Mission::new(vec![MissionItem::Takeoff { alt_m: 1.0 }, MissionItem::Land]).unwrap();
+        assert_eq!(flight_budget_s(&short), 180.0);
+        let long = Mission::new(vec![
+            MissionItem::Takeoff { alt_m: 1.0 },
+            MissionItem::Hold {
+                duration_s: 600.0,
+                at: None,
+            },
+            MissionItem::Land,
+        ])
+        .unwrap();
+        assert_eq!(flight_budget_s(&long), 120.0 + 30.0 + 1230.0 + 30.0);
+    }
 
     #[test]
     fn hold_altitude_is_that_of_the_item_before_the_hold() {

@@ -1,6 +1,7 @@
 //! The TUI's model: everything the screens show, and the services in flight. Changed only
 //! by `update`.
 
+use crate::log_services::{LogDownload, LogEntry, LogList};
 use crate::services::{
     CommandService, MissionClear, MissionDownload, MissionUpload, ParamDownload, ParamSetService,
 };
@@ -20,6 +21,8 @@ pub enum Screen {
     Params,
     /// Manual flight: keys are sticks sent as MANUAL_CONTROL (see `app::manual`).
     Manual,
+    /// The vehicle's flight logs (ULog): list, download, plot, erase.
+    Logs,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -83,6 +86,8 @@ pub enum Action {
     Quit,
     MissionClear,
     ApplyParams(Vec<(String, f64)>),
+    /// LOG_ERASE: every log on the vehicle but the one being written.
+    LogErase,
 }
 
 /// What a text prompt is for.
@@ -129,6 +134,47 @@ pub enum MissionJob {
     Upload(MissionUpload),
     Download(MissionDownload),
     Clear(MissionClear),
+}
+
+/// The log protocol in flight on the log screen (one at a time, as the vehicle serves one).
+pub enum LogJob {
+    List(LogList),
+    Download {
+        svc: LogDownload,
+        /// Where the bytes go, and when the download began (for the rate).
+        path: String,
+        started_us: u64,
+    },
+}
+
+pub struct LogPane {
+    /// The vehicle's logs as last listed.
+    pub entries: Vec<LogEntry>,
+    pub selected: usize,
+    pub job: Option<LogJob>,
+    pub status: String,
+    /// The last log downloaded, which `g` plots.
+    pub downloaded: Option<String>,
+    /// A plot of `downloaded` is being drawn.
+    pub plotting: bool,
+    /// The plot files of the last plot.
+    pub plots: Vec<String>,
+}
+
+impl LogPane {
+    /// Bytes so far and in all, and the rate in kB/s, of the download in flight.
+    pub fn progress(&self, now_us: u64) -> Option<(usize, usize, f64)> {
+        match &self.job {
+            Some(LogJob::Download {
+                svc, started_us, ..
+            }) => {
+                let (got, total) = svc.progress();
+                let s = now_us.saturating_sub(*started_us) as f64 * 1e-6;
+                Some((got, total, got as f64 / s.max(1e-3) / 1000.0))
+            }
+            _ => None,
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -232,6 +278,7 @@ pub struct Model {
     pub quit: bool,
     /// The manual-flight pad's sticks.
     pub pad: super::manual::Pad,
+    pub logs: LogPane,
 }
 
 impl Model {
@@ -267,6 +314,15 @@ impl Model {
                 selected: 0,
                 status: String::new(),
                 path: "params.toml".into(),
+            },
+            logs: LogPane {
+                entries: Vec::new(),
+                selected: 0,
+                job: None,
+                status: String::new(),
+                downloaded: None,
+                plotting: false,
+                plots: Vec::new(),
             },
             link_state: LinkState::Waiting,
             quit: false,

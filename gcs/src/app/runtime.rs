@@ -61,6 +61,7 @@ pub async fn run(cfg: Config) -> anyhow::Result<()> {
         let line = format!("SITL started; its output is in {s}");
         model.log(super::model::Level::Info, line);
     }
+    let (plot_tx, mut plot_rx) = mpsc::unbounded_channel();
     let mut frame = tokio::time::interval(FRAME);
     frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let shutdown = crate::signals::shutdown_signal();
@@ -76,6 +77,7 @@ pub async fn run(cfg: Config) -> anyhow::Result<()> {
             },
             Some(text) = link.status.recv() => (Message::LinkStatus(text), true),
             _ = frame.tick() => (Message::Tick { now_us: now_us() }, true),
+            Some(done) = plot_rx.recv() => (done, true),
             _ = &mut shutdown => (Message::Quit, false),
         };
         let mut queue = VecDeque::from([msg]);
@@ -92,8 +94,23 @@ pub async fn run(cfg: Config) -> anyhow::Result<()> {
                         });
                     }
                     Effect::WriteFile { path, contents } => {
-                        let result = std::fs::write(&path, contents).map_err(|e| e.to_string());
+                        let result =
+                            params::write_atomic(std::path::Path::new(&path), contents.as_bytes())
+                                .map_err(|e| e.to_string());
                         queue.push_back(Message::FileWritten { path, result });
+                    }
+                    Effect::WriteBytes { path, bytes } => {
+                        let result = params::write_atomic(std::path::Path::new(&path), &bytes)
+                            .map_err(|e| e.to_string());
+                        queue.push_back(Message::FileWritten { path, result });
+                    }
+                    Effect::Plot { log } => {
+                        // A long log takes seconds to plot: off the loop, answered by channel.
+                        let tx = plot_tx.clone();
+                        tokio::task::spawn_blocking(move || {
+                            let result = plot_file(&log);
+                            let _ = tx.send(Message::Plotted { log, result });
+                        });
                     }
                     Effect::Quit => {}
                 }
@@ -110,4 +127,16 @@ pub async fn run(cfg: Config) -> anyhow::Result<()> {
     drop(guard);
     let _ = input.join();
     Ok(())
+}
+
+/// `gcs plot LOG` into its default folder: the SVG files written.
+fn plot_file(log: &str) -> Result<Vec<String>, String> {
+    let path = std::path::Path::new(log);
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read it: {e}"))?;
+    let ulog = crate::log_ulog::parse(&bytes)?;
+    let files = crate::plot::plot(&ulog, &crate::plot::default_dir(path))?;
+    if files.is_empty() {
+        return Err("no topic to plot".into());
+    }
+    Ok(files.iter().map(|f| f.display().to_string()).collect())
 }

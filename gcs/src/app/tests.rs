@@ -1039,3 +1039,137 @@ fn manual_screen_sends_the_sticks_at_20_hz_and_a_released_key_centres() {
         "{text}"
     );
 }
+
+/// The vehicle's log server over logs in memory, for the log screen.
+struct MemLogs(Vec<Vec<u8>>);
+
+impl autopilot::link::log_transfer::LogStore for MemLogs {
+    fn list(&mut self) -> Vec<autopilot::link::log_transfer::LogInfo> {
+        self.0
+            .iter()
+            .map(|l| autopilot::link::log_transfer::LogInfo {
+                size: l.len() as u32,
+                time_utc: 1_797_313_216,
+            })
+            .collect()
+    }
+    fn read(&mut self, index: usize, ofs: u32, buf: &mut [u8]) -> std::io::Result<usize> {
+        let l = &self.0[index];
+        let from = (ofs as usize).min(l.len());
+        let n = buf.len().min(l.len() - from);
+        buf[..n].copy_from_slice(&l[from..from + n]);
+        Ok(n)
+    }
+    fn erase_all(&mut self) -> usize {
+        let n = self.0.len();
+        self.0.clear();
+        n
+    }
+}
+
+/// Runs the vehicle's log server against what the TUI sent, every 4th LOG_DATA lost, ticking
+/// 20 ms at a time, until the log screen's transfer ends (at most 60 s of ticks); returns
+/// every effect on the way.
+fn serve_logs(
+    h: &mut Harness,
+    server: &mut autopilot::link::log_transfer::LogServer,
+    store: &mut MemLogs,
+    mut fx: Vec<Effect>,
+) -> Vec<Effect> {
+    let mut all = Vec::new();
+    let mut n = 0usize;
+    for _ in 0..3000 {
+        let mut replies = Vec::new();
+        for m in sent(&fx) {
+            server.handle(&m, store, &mut replies);
+        }
+        all.append(&mut fx);
+        if h.m.logs.job.is_none() {
+            return all;
+        }
+        server.poll(store, 40, &mut replies);
+        for r in replies {
+            n += 1;
+            if matches!(r, MavMessage::LOG_DATA(_)) && n.is_multiple_of(4) {
+                continue;
+            }
+            fx.extend(h.vehicle(r));
+        }
+        let now = h.m.now_us + 20_000;
+        h.m.now_us = now;
+        fx.extend(h.at(now));
+    }
+    panic!("the log transfer never finished: {}", h.m.logs.status);
+}
+
+#[test]
+fn log_screen_lists_downloads_through_loss_plots_and_erases() {
+    let mut h = Harness::connected();
+    let logs: Vec<Vec<u8>> = [700usize, 23_456]
+        .iter()
+        .map(|&n| (0..n).map(|i| (i * 7 % 253) as u8).collect())
+        .collect();
+    let mut store = MemLogs(logs.clone());
+    let mut server = autopilot::link::log_transfer::LogServer::new();
+
+    // L opens the screen and lists; the newest log is selected.
+    let fx = h.press(KeyCode::Char('L'));
+    assert_eq!(h.m.screen, Screen::Logs);
+    assert!(sent(&fx)
+        .iter()
+        .any(|m| matches!(m, MavMessage::LOG_REQUEST_LIST(_))));
+    serve_logs(&mut h, &mut server, &mut store, fx);
+    assert_eq!(h.m.logs.entries.len(), 2, "{}", h.m.logs.status);
+    assert_eq!(h.m.logs.selected, 1);
+    let s = screen(&h.m, 80, 24);
+    assert!(s.contains("Flight logs on the vehicle: 2"), "{s}");
+    assert!(
+        s.contains("23456") && s.contains("2026-12-15 05:40:16"),
+        "{s}"
+    );
+
+    // Enter downloads the selected log: a gauge while it runs, the exact bytes at the end.
+    let fx = h.press(KeyCode::Enter);
+    assert!(h.m.logs.progress(h.m.now_us).is_some());
+    assert!(screen(&h.m, 80, 24).contains("kB/s"));
+    let fx = serve_logs(&mut h, &mut server, &mut store, fx);
+    let Some(Effect::WriteBytes { path, bytes }) = fx
+        .into_iter()
+        .find(|e| matches!(e, Effect::WriteBytes { .. }))
+    else {
+        unreachable!()
+    };
+    assert_eq!(path, "log_2_2026-12-15-05-40-16.ulg");
+    assert!(bytes == logs[1], "{} bytes, not the vehicle's", bytes.len());
+    update(
+        &mut h.m,
+        Message::FileWritten {
+            path: path.clone(),
+            result: Ok(()),
+        },
+    );
+    assert_eq!(h.m.logs.status, format!("saved {path}"));
+
+    // g plots it off the UI thread; the files come back in a message.
+    let fx = h.press(KeyCode::Char('g'));
+    assert_eq!(fx, vec![Effect::Plot { log: path.clone() }]);
+    assert!(h.press(KeyCode::Char('g')).is_empty(), "one plot at a time");
+    update(
+        &mut h.m,
+        Message::Plotted {
+            log: path.clone(),
+            result: Ok(vec!["x_plots/attitude.svg".into()]),
+        },
+    );
+    assert!(screen(&h.m, 80, 24).contains("attitude.svg"));
+
+    // e asks, y erases and lists again: the vehicle has none left.
+    assert!(h.press(KeyCode::Char('e')).is_empty());
+    let fx = h.press(KeyCode::Char('y'));
+    assert!(sent(&fx)
+        .iter()
+        .any(|m| matches!(m, MavMessage::LOG_ERASE(_))));
+    serve_logs(&mut h, &mut server, &mut store, fx);
+    assert!(h.m.logs.entries.is_empty());
+    assert_eq!(h.m.logs.status, "0 log(s) on the vehicle");
+}

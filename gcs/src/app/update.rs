@@ -5,6 +5,7 @@
 
 use super::edit;
 use super::model::*;
+use crate::log_services::{Downloaded, LogDownload, LogEntry, LogList};
 use crate::mission_files;
 use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
@@ -41,6 +42,11 @@ pub enum Message {
         path: String,
         result: Result<(), String>,
     },
+    /// A plot of a downloaded log finished: the SVG files, or why not.
+    Plotted {
+        log: String,
+        result: Result<Vec<String>, String>,
+    },
     /// Ctrl-C or SIGTERM from outside the terminal.
     Quit,
 }
@@ -57,8 +63,23 @@ pub enum FilePurpose {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Effect {
     Send(MavMessage),
-    ReadFile { path: String, purpose: FilePurpose },
-    WriteFile { path: String, contents: String },
+    ReadFile {
+        path: String,
+        purpose: FilePurpose,
+    },
+    WriteFile {
+        path: String,
+        contents: String,
+    },
+    /// A downloaded log, written atomically.
+    WriteBytes {
+        path: String,
+        bytes: Vec<u8>,
+    },
+    /// `gcs plot` of a log file, off the UI thread; answers with `Message::Plotted`.
+    Plot {
+        log: String,
+    },
     Quit,
 }
 
@@ -97,10 +118,30 @@ pub fn update(m: &mut Model, msg: Message) -> Vec<Effect> {
                 Ok(()) => (Level::Info, format!("saved {path}")),
                 Err(e) => (Level::Error, format!("cannot write {path}: {e}")),
             };
-            match m.screen {
-                Screen::Params => m.params.status = text.clone(),
-                _ => m.mission.status = text.clone(),
+            if m.logs.downloaded.as_deref() == Some(path.as_str()) {
+                m.logs.status = text.clone();
+                if level == Level::Error {
+                    m.logs.downloaded = None;
+                }
+            } else if m.screen == Screen::Params {
+                m.params.status = text.clone();
+            } else {
+                m.mission.status = text.clone();
             }
+            m.log(level, text);
+        }
+        Message::Plotted { log, result } => {
+            m.logs.plotting = false;
+            let (level, text) = match result {
+                Ok(files) => {
+                    let dir = crate::plot::default_dir(std::path::Path::new(&log));
+                    let text = format!("{} plot(s) of {log} in {}", files.len(), dir.display());
+                    m.logs.plots = files;
+                    (Level::Info, text)
+                }
+                Err(e) => (Level::Error, format!("cannot plot {log}: {e}")),
+            };
+            m.logs.status = text.clone();
             m.log(level, text);
         }
         Message::Quit => {
@@ -329,13 +370,19 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
                 Screen::Params
             }
         }
-        KeyCode::Tab => {
-            m.screen = match m.screen {
-                Screen::Main => Screen::Mission,
-                Screen::Mission => Screen::Params,
-                Screen::Params | Screen::Manual => Screen::Main,
+        KeyCode::Char('L') => {
+            if m.screen == Screen::Logs {
+                m.screen = Screen::Main;
+            } else {
+                enter_logs(m, fx);
             }
         }
+        KeyCode::Tab => match m.screen {
+            Screen::Main => m.screen = Screen::Mission,
+            Screen::Mission => m.screen = Screen::Params,
+            Screen::Params => enter_logs(m, fx),
+            Screen::Logs | Screen::Manual => m.screen = Screen::Main,
+        },
         KeyCode::Esc if m.screen == Screen::Params && !m.params.filter.is_empty() => {
             m.params.filter.clear();
             m.params.selected = 0;
@@ -344,8 +391,75 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
         _ => match m.screen {
             Screen::Mission => mission_key(m, k, fx),
             Screen::Params => params_key(m, k, fx),
+            Screen::Logs => logs_key(m, k, fx),
             Screen::Main | Screen::Manual => {}
         },
+    }
+}
+
+/// The log screen lists the vehicle's logs the first time it opens.
+fn enter_logs(m: &mut Model, fx: &mut Vec<Effect>) {
+    m.screen = Screen::Logs;
+    if m.logs.entries.is_empty() && m.logs.job.is_none() {
+        start_log_list(m, fx);
+    }
+}
+
+fn start_log_list(m: &mut Model, fx: &mut Vec<Effect>) {
+    let Some(t) = target_or_log(m) else {
+        m.logs.status = "no vehicle yet".into();
+        return;
+    };
+    let mut svc = LogList::new(t);
+    let mut out = Vec::new();
+    svc.start(m.now_us, &mut out);
+    sends(out, fx);
+    m.logs.job = Some(LogJob::List(svc));
+    m.logs.status = "listing the vehicle's logs".into();
+}
+
+fn logs_key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
+    let n = m.logs.entries.len();
+    if move_selection(&mut m.logs.selected, n, k.code) {
+        return;
+    }
+    let busy = m.logs.job.is_some();
+    match k.code {
+        _ if busy && matches!(k.code, KeyCode::Enter | KeyCode::Char('r' | 'e')) => {
+            m.logs.status = "busy: one log transfer at a time".into();
+        }
+        KeyCode::Char('r') => start_log_list(m, fx),
+        KeyCode::Enter if n > 0 => {
+            let Some(t) = target_or_log(m) else { return };
+            let entry = m.logs.entries[m.logs.selected.min(n - 1)];
+            let path = crate::log_services::default_file_name(&entry);
+            let mut svc = LogDownload::new(t, entry);
+            let mut out = Vec::new();
+            svc.start(m.now_us, &mut out);
+            sends(out, fx);
+            m.logs.status = format!("downloading log {} to {path}", entry.id);
+            m.logs.job = Some(LogJob::Download {
+                svc,
+                path,
+                started_us: m.now_us,
+            });
+        }
+        KeyCode::Char('e') if n > 0 => {
+            m.overlay = Some(Overlay::Confirm {
+                action: Action::LogErase,
+                question: format!("Erase the {n} log(s) on the vehicle? y/n"),
+            });
+        }
+        KeyCode::Char('g') => match (&m.logs.downloaded, m.logs.plotting) {
+            (_, true) => m.logs.status = "already plotting".into(),
+            (Some(log), false) => {
+                m.logs.plotting = true;
+                m.logs.status = format!("plotting {log}");
+                fx.push(Effect::Plot { log: log.clone() });
+            }
+            (None, false) => m.logs.status = "download a log first (Enter)".into(),
+        },
+        _ => {}
     }
 }
 
@@ -600,6 +714,16 @@ fn confirmed(m: &mut Model, action: Action, fx: &mut Vec<Effect>) {
         Action::ApplyParams(changes) => {
             for (name, value) in changes {
                 start_param_set(m, &name, value, false, fx);
+            }
+        }
+        Action::LogErase => {
+            if let Some(t) = target_or_log(m) {
+                // LOG_ERASE has no answer: the list afterwards shows what went.
+                fx.push(Effect::Send(crate::log_services::erase(t)));
+                m.logs.entries.clear();
+                m.logs.selected = 0;
+                start_log_list(m, fx);
+                m.logs.status = "erased; listing again".into();
             }
         }
     }
@@ -954,6 +1078,18 @@ fn step_services(
             done.push(o);
         }
     }
+    if let Some(job) = &mut m.logs.job {
+        let o = match job {
+            LogJob::List(s) => step(s, &mut out, now),
+            LogJob::Download { svc, .. } => step(svc, &mut out, now),
+        };
+        if let Some(o) = o {
+            if let Some(LogJob::Download { path, .. }) = m.logs.job.take() {
+                m.logs.downloaded = Some(path);
+            }
+            done.push(o);
+        }
+    }
     if let Some(dl) = &mut m.params.download {
         if let Some(o) = step(dl, &mut out, now) {
             m.params.download = None;
@@ -987,6 +1123,8 @@ enum Outcome {
     Clear(Result<(), ServiceError>),
     Params(Result<Vec<ParamValue>, ServiceError>),
     Set(Result<ParamSetReply, ServiceError>),
+    LogList(Result<Vec<LogEntry>, ServiceError>),
+    LogData(Result<Downloaded, ServiceError>),
 }
 
 trait Step {
@@ -1024,6 +1162,8 @@ step_as!(MissionDownload, Download);
 step_as!(MissionClear, Clear);
 step_as!(ParamDownload, Params);
 step_as!(ParamSetService, Set);
+step_as!(LogList, LogList);
+step_as!(LogDownload, LogData);
 
 fn finish(m: &mut Model, o: Outcome, then_takeoff: bool, fx: &mut Vec<Effect>) {
     match o {
@@ -1128,6 +1268,30 @@ fn finish(m: &mut Model, o: Outcome, then_takeoff: bool, fx: &mut Vec<Effect>) {
         }
         Outcome::Set(Err(e)) => {
             m.params.status = e.to_string();
+            m.log(Level::Error, e.to_string());
+        }
+        Outcome::LogList(Ok(entries)) => {
+            m.logs.status = format!("{} log(s) on the vehicle", entries.len());
+            m.logs.selected = entries.len().saturating_sub(1);
+            m.logs.entries = entries;
+        }
+        Outcome::LogData(Ok(d)) => {
+            // The path stays in `downloaded`; the write's result comes back as FileWritten.
+            let path = m.logs.downloaded.clone().unwrap_or_default();
+            m.logs.status = format!(
+                "log {}: {} bytes ({} gap requests), writing {path}",
+                d.id,
+                d.bytes.len(),
+                d.gap_requests
+            );
+            fx.push(Effect::WriteBytes {
+                path,
+                bytes: d.bytes,
+            });
+        }
+        Outcome::LogList(Err(e)) | Outcome::LogData(Err(e)) => {
+            m.logs.downloaded = None;
+            m.logs.status = e.to_string();
             m.log(Level::Error, e.to_string());
         }
     }

@@ -16,11 +16,13 @@ use ratatui::widgets::{
 use ratatui::Frame;
 
 pub const HELP_MAIN: &str =
-    "a arm  d disarm  t takeoff  l land  k KILL  j manual  m mission  p params  ? help  q quit";
+    "a arm  d disarm  t takeoff  l land  k KILL  j manual  m mission  p params  L logs  ? help  q quit";
 pub const HELP_MANUAL: &str =
     "↑↓ pitch  ←→ roll  w/s throttle  z/c yaw  1 stab 2 alt 3 pos  a arm  k KILL  Esc/j leave";
 pub const HELP_MISSION: &str =
     "↑↓ select  i insert  e edit  x del  o load  w save  u upload  g get  s start  c clear  a arm  k KILL";
+pub const HELP_LOGS: &str =
+    "↑↓ select  Enter download  g plot  r refresh  e erase  L/Esc back  k KILL";
 pub const HELP_PARAMS: &str =
     "↑↓ select  / search  Enter edit  r refresh  o load  w save  f diff  Esc back  k KILL";
 
@@ -42,6 +44,9 @@ pub const HELP_TEXT: &[&str] = &[
     " ↑↓ PgUp PgDn select  / search  Enter edit: range-checked here, then",
     " confirmed by the vehicle   r download all   o load (diff, y sends)",
     " w save   f diff with a file   The charts keep running on every screen.",
+    "Log screen (L): the vehicle's ULog flight logs",
+    " ↑↓ select  Enter download (to log_ID_DATE.ulg, resumes through loss)",
+    " g plot the downloaded log (SVGs beside it)  r list again  e erase (asks y)",
     "Armed on the ground, the header counts down to the vehicle's own disarm",
     " (COM_DISARM_PRFLT before take-off, COM_DISARM_LAND after a landing).",
 ];
@@ -67,12 +72,14 @@ pub fn view(m: &Model, f: &mut Frame) {
         Screen::Mission => draw_mission(m, f, body),
         Screen::Params => draw_params(m, f, body),
         Screen::Manual => draw_manual(m, f, body),
+        Screen::Logs => draw_logs(m, f, body),
     }
     let help = match m.screen {
         Screen::Main => HELP_MAIN,
         Screen::Mission => HELP_MISSION,
         Screen::Params => HELP_PARAMS,
         Screen::Manual => HELP_MANUAL,
+        Screen::Logs => HELP_LOGS,
     };
     f.render_widget(
         Paragraph::new(Line::from(help).style(Style::default().add_modifier(Modifier::REVERSED))),
@@ -822,4 +829,69 @@ fn draw_manual(m: &Model, f: &mut Frame, area: Rect) {
         Paragraph::new(lines).block(Block::bordered().title(" Manual flight ")),
         area,
     );
+}
+
+fn draw_logs(m: &Model, f: &mut Frame, area: Rect) {
+    use crate::log_services::utc_text;
+    let [list, status] = Layout::vertical([Constraint::Min(5), Constraint::Length(7)]).areas(area);
+    let rows: Vec<Row> = m
+        .logs
+        .entries
+        .iter()
+        .map(|e| {
+            Row::new(vec![
+                format!("{:>4}", e.id),
+                format!("{:>12}", e.size),
+                utc_text(e.time_utc),
+            ])
+        })
+        .collect();
+    let title = format!(" Flight logs on the vehicle: {} ", m.logs.entries.len());
+    let table = Table::new(
+        rows,
+        [
+            Constraint::Length(5),
+            Constraint::Length(13),
+            Constraint::Min(19),
+        ],
+    )
+    .header(Row::new(vec!["  id", "       bytes", "start (UTC)"]).style(Style::default().bold()))
+    .block(Block::bordered().title(title))
+    .row_highlight_style(Style::default().add_modifier(Modifier::REVERSED));
+    let mut state = TableState::default()
+        .with_selected((!m.logs.entries.is_empty()).then_some(m.logs.selected));
+    f.render_stateful_widget(table, list, &mut state);
+
+    let block = Block::bordered().title("Status");
+    let inner = block.inner(status);
+    f.render_widget(block, status);
+    let [text, gauge] = Layout::vertical([Constraint::Min(1), Constraint::Length(1)]).areas(inner);
+    let mut lines = vec![Line::from(m.logs.status.clone())];
+    if let Some(d) = &m.logs.downloaded {
+        lines.push(Line::from(format!("downloaded: {d}   (g plots it)")));
+    }
+    if !m.logs.plots.is_empty() {
+        let names: Vec<&str> = m
+            .logs
+            .plots
+            .iter()
+            .map(|p| p.rsplit('/').next().unwrap_or(p))
+            .collect();
+        lines.push(Line::from(format!("plots: {}", names.join(", "))));
+    }
+    f.render_widget(Paragraph::new(lines).wrap(Wrap { trim: true }), text);
+    if let Some((got, total, rate)) = m.logs.progress(m.now_us) {
+        let ratio = if total == 0 {
+            1.0
+        } else {
+            got as f64 / total as f64
+        };
+        f.render_widget(
+            Gauge::default()
+                .ratio(ratio.clamp(0.0, 1.0))
+                .label(format!("{got}/{total} bytes  {rate:.0} kB/s"))
+                .gauge_style(Style::default().fg(Color::Blue)),
+            gauge,
+        );
+    }
 }
