@@ -24,11 +24,11 @@ TOPICS = ["sensor_combined", "vehicle_attitude", "vehicle_angular_velocity", "ve
           "input_rc", "vehicle_status", "control_wrench", "lqr_status", "loop_timing", "logger_status"]
 
 
-def fly_mission(tmp, mission, timeout=600):
+def fly_mission(tmp, mission, timeout=600, extra=()):
     """sim-bridge --mission at max speed in `tmp`; returns (log path, truth rows, stdout, wall s)."""
     t0 = time.time()
     out = subprocess.run([str(BIN / "sim-bridge"), "--mission", str(mission), "--speedup", "max",
-                          "--params", str(tmp / "params.toml"), "--truth", str(tmp / "truth.csv")],
+                          "--params", str(tmp / "params.toml"), "--truth", str(tmp / "truth.csv"), *extra],
                          cwd=tmp, capture_output=True, text=True, timeout=timeout)
     wall = time.time() - t0
     assert out.returncode == 0, out.stdout + out.stderr
@@ -210,7 +210,11 @@ def test_a_ten_minute_flight_at_1khz_logs_without_dropouts(tmp_path):
     mission = tmp_path / "long.toml"
     mission.write_text(LONG_FLIGHT)
     (tmp_path / "params.toml").write_text("SDLOG_RATE = 0\n")
-    log_path, _, stdout, wall = fly_mission(tmp_path, mission, timeout=3600)
+    # One 2200 mAh pack hovers about 6 minutes (the battery failsafe lands it at ~490 s):
+    # a fresh pack every 150 s, before the first reaches Low.
+    swaps = tmp_path / "swaps.toml"
+    swaps.write_text("".join(f'[[events]]\nat_s = {t}.0\ndo = "battery 100"\n\n' for t in (150, 300, 450)))
+    log_path, _, stdout, wall = fly_mission(tmp_path, mission, timeout=3600, extra=("--scenario", str(swaps)))
     ulog = ULog(str(log_path), ["vehicle_attitude", "logger_status"])
     assert ulog.dropouts == []
     att = ulog.get_dataset("vehicle_attitude").data["timestamp"]

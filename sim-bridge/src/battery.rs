@@ -37,7 +37,11 @@ impl Battery {
     pub fn load_a(&self, throttle: [f64; 4]) -> f64 {
         let motors: f64 = throttle
             .iter()
-            .map(|t| self.model.motor_full_a * t.clamp(0.0, 1.0).powf(1.5))
+            .map(|t| {
+                let t = t.clamp(0.0, 1.0);
+                // t^1.5 as t·√t: powf was a tenth of the simulator's time.
+                self.model.motor_full_a * t * t.sqrt()
+            })
             .sum();
         motors + self.model.avionics_a
     }

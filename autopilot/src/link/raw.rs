@@ -64,7 +64,7 @@ pub struct RawCommandAck {
 /// Every CRC-valid frame in `bytes`, in order; garbage between frames is skipped and a
 /// frame that fails to parse does not hide the ones after it.
 pub fn parse_frames(bytes: &[u8]) -> Vec<Received> {
-    let mut reader = mavlink::MavlinkReader::new(bytes);
+    let mut reader = link_protocol::wire::datagram_reader(bytes);
     let mut out = Vec::new();
     while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
         out.extend(decode(&raw));

@@ -542,7 +542,7 @@ fn spawn_link(o: Opened, ctx: Arc<LinkCtx>, rx: Rx, rejected: Arc<AtomicU64>) ->
                     let Ok((n, from)) = sock.recv_from(&mut buf).await else {
                         continue;
                     };
-                    let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+                    let mut reader = link_protocol::wire::datagram_reader(&buf[..n]);
                     let mut any = false;
                     while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
                         any = true;
