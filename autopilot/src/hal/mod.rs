@@ -12,14 +12,17 @@
 pub mod bus;
 pub mod control_loop;
 pub mod failsafe;
+pub mod flow;
 pub mod ina219;
 pub mod loop_stats;
+pub mod mailbox;
 pub mod mount;
 pub mod mpu9250;
 pub mod mpu9250_regs;
 pub mod pca9685;
 pub mod pi;
 pub mod pinmap;
+pub mod pmw3901;
 pub mod pulse;
 pub mod rt;
 pub mod sim;
