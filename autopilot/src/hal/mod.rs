@@ -13,6 +13,7 @@ pub mod bus;
 pub mod control_loop;
 pub mod failsafe;
 pub mod flow;
+pub mod gps;
 pub mod ina219;
 pub mod loop_stats;
 pub mod mailbox;
