@@ -14,6 +14,7 @@ pub mod control_loop;
 pub mod failsafe;
 pub mod flow;
 pub mod gps;
+pub mod gps_local;
 pub mod ina219;
 pub mod loop_stats;
 pub mod mailbox;
