@@ -111,7 +111,77 @@ pub struct PinMap {
     /// The battery's INA219 power monitor; without it the battery is not watched.
     #[serde(default)]
     pub battery: Option<BatteryWiring>,
+    /// A PMW3901 optical flow sensor on SPI; without it there is no flow.
+    #[serde(default)]
+    pub flow: Option<FlowWiring>,
+    /// A GPS receiver on a serial port; without it there is no GPS.
+    #[serde(default)]
+    pub gps: Option<GpsWiring>,
 }
+
+fn default_flow_clock_hz() -> u32 {
+    2_000_000
+}
+fn default_rad_per_count() -> f64 {
+    super::pmw3901::RAD_PER_COUNT
+}
+fn default_gps_device() -> String {
+    "/dev/serial0".into()
+}
+fn default_gps_baud() -> u32 {
+    115_200
+}
+fn default_gps_rate_hz() -> f64 {
+    5.0
+}
+
+/// A PMW3901 on SPI (mode 3, at most 2 MHz).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlowWiring {
+    /// SPI bus 0 or 1 (`/dev/spidevB.C`).
+    #[serde(default)]
+    pub spi_bus: u8,
+    #[serde(default)]
+    pub chip_select: u8,
+    #[serde(default = "default_flow_clock_hz")]
+    pub clock_hz: u32,
+    /// The sensor's yaw relative to the body, degrees: 0, 90, 180 or 270.
+    #[serde(default)]
+    pub yaw_deg: i32,
+    /// Flow per motion count, rad (1/500 after PX4; depends on the lens).
+    #[serde(default = "default_rad_per_count")]
+    pub rad_per_count: f64,
+}
+
+/// A GPS receiver (u-blox UBX, or any NMEA one) on a serial port.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GpsWiring {
+    /// `/dev/serial0` is the header's UART (GPIO 14 TXD, 15 RXD); a USB receiver is
+    /// `/dev/ttyACM0`.
+    #[serde(default = "default_gps_device")]
+    pub device: String,
+    /// The baud rate a u-blox receiver is switched to (and an NMEA-only one must send at).
+    #[serde(default = "default_gps_baud")]
+    pub baud: u32,
+    /// Solutions per second, 1 to 20.
+    #[serde(default = "default_gps_rate_hz")]
+    pub rate_hz: f64,
+}
+
+impl GpsWiring {
+    /// Whether the device is the header's UART (so GPIO 14 and 15 are taken).
+    pub fn on_header_uart(&self) -> bool {
+        matches!(
+            self.device.as_str(),
+            "/dev/serial0" | "/dev/ttyAMA0" | "/dev/ttyS0"
+        )
+    }
+}
+
+/// Baud rates a u-blox receiver's UART supports.
+pub const GPS_BAUDS: [u32; 8] = [4800, 9600, 19200, 38400, 57600, 115_200, 230_400, 460_800];
 
 /// An INA219 on I²C with the pack current through an external shunt.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -209,6 +279,25 @@ impl PinMap {
             None => problems.push(format!("I2C bus {bus} ({who}) is not on a Raspberry Pi 3's header (use 1, or 0 with dtparam=i2c_vc=on)")),
         }
         };
+        // The bus lines are shared; each device's chip select is its own.
+        let spi = |bus: u8,
+                   cs: u8,
+                   who: &str,
+                   uses: &mut Vec<(u8, String, Owner)>,
+                   problems: &mut Vec<String>| match spi_pins(bus, cs) {
+            Ok(pins) => {
+                let n = pins.len();
+                uses.extend(pins.into_iter().enumerate().map(|(i, (p, name))| {
+                    let owner = if i + 1 == n {
+                        Owner::Device
+                    } else {
+                        Owner::Bus(format!("spi{bus}"))
+                    };
+                    (p, format!("{name} ({who})"), owner)
+                }))
+            }
+            Err(e) => problems.push(format!("{e} ({who})")),
+        };
         match self.imu.bus {
             ImuBusKind::I2c => {
                 i2c(self.imu.i2c_bus, "IMU", &mut uses, problems);
@@ -219,16 +308,13 @@ impl PinMap {
                     ));
                 }
             }
-            ImuBusKind::Spi => match spi_pins(self.imu.spi_bus, self.imu.chip_select) {
-                Ok(pins) => uses.extend(pins.into_iter().map(|(p, n)| {
-                    (
-                        p,
-                        format!("{n} (IMU)"),
-                        Owner::Bus(format!("spi{}", self.imu.spi_bus)),
-                    )
-                })),
-                Err(e) => problems.push(e),
-            },
+            ImuBusKind::Spi => spi(
+                self.imu.spi_bus,
+                self.imu.chip_select,
+                "IMU",
+                &mut uses,
+                problems,
+            ),
         }
         uses.extend(
             self.rc
@@ -306,6 +392,42 @@ impl PinMap {
                     "INA219 shunt_ohm = {}: it must be a positive resistance",
                     b.shunt_ohm
                 ));
+            }
+        }
+        if let Some(f) = &self.flow {
+            spi(f.spi_bus, f.chip_select, "PMW3901 flow", &mut uses, problems);
+            if f.yaw_deg.rem_euclid(90) != 0 {
+                problems.push(format!(
+                    "flow yaw_deg = {}: use 0, 90, 180 or 270",
+                    f.yaw_deg
+                ));
+            }
+            if !(f.rad_per_count.is_finite() && f.rad_per_count > 0.0) {
+                problems.push(format!(
+                    "flow rad_per_count = {}: it must be positive",
+                    f.rad_per_count
+                ));
+            }
+            if !(10_000..=2_000_000).contains(&f.clock_hz) {
+                problems.push(format!(
+                    "flow clock_hz = {}: the PMW3901 takes up to 2 MHz",
+                    f.clock_hz
+                ));
+            }
+        }
+        if let Some(g) = &self.gps {
+            if g.on_header_uart() {
+                uses.push((14, format!("UART TXD (GPS on {})", g.device), Owner::Device));
+                uses.push((15, format!("UART RXD (GPS on {})", g.device), Owner::Device));
+            }
+            if !GPS_BAUDS.contains(&g.baud) {
+                problems.push(format!(
+                    "GPS baud = {}: use one of {GPS_BAUDS:?}",
+                    g.baud
+                ));
+            }
+            if !(g.rate_hz.is_finite() && (1.0..=20.0).contains(&g.rate_hz)) {
+                problems.push(format!("GPS rate_hz = {}: use 1 to 20", g.rate_hz));
             }
         }
         uses
@@ -422,10 +544,64 @@ mod tests {
             err.contains("INA219 address 0x40 is the PCA9685's"),
             "{err}"
         );
-        // Switching the example's IMU to SPI0 CE0 must still be a valid map.
+        // The example's IMU on SPI0 CE0 takes the flow sensor's chip select...
         let mut spi = map.clone();
         spi.imu.bus = ImuBusKind::Spi;
-        spi.validate("example on SPI").unwrap();
+        let err = spi.validate("example on SPI").unwrap_err().to_string();
+        assert!(
+            err.contains("GPIO 8 is used twice: SPI0 CE0 (IMU) and SPI0 CE0 (PMW3901 flow)"),
+            "{err}"
+        );
+        // ...which moves to SPI1, sharing nothing but the rule.
+        spi.flow.as_mut().unwrap().spi_bus = 1;
+        spi.flow.as_mut().unwrap().chip_select = 2;
+        spi.validate("example on SPI, flow on SPI1").unwrap();
+    }
+
+    #[test]
+    fn flow_and_gps_entries_are_checked() {
+        let map = PinMap::from_toml(
+            include_str!("../../../params/pi-pins.toml"),
+            "params/pi-pins.toml",
+        )
+        .unwrap();
+        let flow = map.flow.clone().unwrap();
+        assert_eq!((flow.spi_bus, flow.chip_select, flow.clock_hz), (0, 0, 2_000_000));
+        assert_eq!(flow.rad_per_count, 0.002);
+        let gps = map.gps.clone().unwrap();
+        assert_eq!((gps.device.as_str(), gps.baud, gps.rate_hz), ("/dev/serial0", 115_200, 5.0));
+        assert!(gps.on_header_uart());
+
+        let mut bad = map.clone();
+        bad.flow.as_mut().unwrap().chip_select = 1;
+        bad.flow.as_mut().unwrap().yaw_deg = 45;
+        bad.gps.as_mut().unwrap().baud = 100_000;
+        bad.gps.as_mut().unwrap().rate_hz = 50.0;
+        let err = bad.validate("t").unwrap_err().to_string();
+        assert!(
+            err.contains("GPIO 7 is used twice: LIDAR and SPI0 CE1 (PMW3901 flow)"),
+            "{err}"
+        );
+        assert!(err.contains("flow yaw_deg = 45"), "{err}");
+        assert!(err.contains("GPS baud = 100000"), "{err}");
+        assert!(err.contains("GPS rate_hz = 50: use 1 to 20"), "{err}");
+
+        // The header UART's pins are the GPS's; a USB receiver takes none.
+        let mut clash = map.clone();
+        clash.lidar.pin = 15;
+        let err = clash.validate("t").unwrap_err().to_string();
+        assert!(
+            err.contains("GPIO 15 is used twice: LIDAR and UART RXD (GPS on /dev/serial0)"),
+            "{err}"
+        );
+        clash.gps.as_mut().unwrap().device = "/dev/ttyACM0".into();
+        clash.validate("t").unwrap();
+
+        // Both are optional.
+        let mut none = map.clone();
+        none.flow = None;
+        none.gps = None;
+        none.validate("t").unwrap();
     }
 
     #[test]

@@ -248,12 +248,25 @@ mod tests {
         assert_eq!(cfg.bus, ImuBusKind::I2c);
         assert_eq!(cfg.rate_hz, 400.0);
         assert!(cfg.warnings.is_empty());
-        let spi = prepare(&PiOptions {
+        // `--bus spi` over the example: the IMU takes the flow sensor's chip select.
+        let err = prepare(&PiOptions {
             bus: Some(ImuBusKind::Spi),
             ..example()
         })
-        .unwrap();
-        assert_eq!(spi.rate_hz, 1000.0);
+        .unwrap_err();
+        assert!(format!("{err:#}").contains("SPI0 CE0 (PMW3901 flow)"), "{err:#}");
+        let text = std::fs::read_to_string(example().pin_map).unwrap();
+        let (head, tail) = text.split_at(text.find("[flow]").unwrap());
+        let no_flow = format!("{head}{}", &tail[tail.find("[gps]").unwrap()..]);
+        let path = std::env::temp_dir().join(format!("pins-no-flow-{}.toml", std::process::id()));
+        std::fs::write(&path, no_flow).unwrap();
+        let spi = prepare(&PiOptions {
+            bus: Some(ImuBusKind::Spi),
+            pin_map: path.clone(),
+            ..example()
+        });
+        let _ = std::fs::remove_file(&path);
+        assert_eq!(spi.unwrap().rate_hz, 1000.0);
         let fast = prepare(&PiOptions {
             loop_rate_hz: Some(1000.0),
             ..example()
