@@ -3,6 +3,7 @@
 //! hardware traits, so the whole path (driver → safety → motors) runs in tests without a
 //! Pi.
 
+use super::flow::{FlowSample, FlowSource, NoFlow};
 use super::loop_stats::LoopStats;
 use super::rt::Ticker;
 use super::{
@@ -85,6 +86,10 @@ pub struct FlightLoop<I, R, L, M> {
     last_pw_us: [f64; 4],
     position: Box<dyn PositionSource>,
     battery: Box<dyn BatterySource>,
+    /// The optical flow sensor, and its newest window, kept for the horizontal estimator
+    /// (issue 12) until the flight core takes flow in `Sensors`.
+    flow: Box<dyn FlowSource>,
+    last_flow: Option<FlowSample>,
     last_range_m: Option<f64>,
     /// The flight log's tap (crate::log): records every tick after the step.
     log: Option<FlightLogger>,
@@ -118,6 +123,8 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             last_pw_us: [Actuators::OFF_US; 4],
             position: Box::new(NoPosition),
             battery: Box::new(NoBattery),
+            flow: Box::new(NoFlow),
+            last_flow: None,
             last_range_m: None,
             log: None,
         }
@@ -140,6 +147,16 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
     /// A position source (boxed once at start-up; nothing allocates per tick).
     pub fn set_position_source(&mut self, source: Box<dyn PositionSource>) {
         self.position = source;
+    }
+
+    /// An optical flow sensor (boxed once at start-up).
+    pub fn set_flow_source(&mut self, source: Box<dyn FlowSource>) {
+        self.flow = source;
+    }
+
+    /// The newest optical flow window, if any has arrived.
+    pub fn last_flow(&self) -> Option<FlowSample> {
+        self.last_flow
     }
 
     /// A power monitor (boxed once at start-up).
@@ -212,6 +229,9 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             self.last_range_m = lidar_range_m;
         }
         let position = self.position.fix(now_us);
+        if let Some(f) = self.flow.sample(now_us) {
+            self.last_flow = Some(f);
+        }
         if let Some(b) = self.battery.reading(now_us) {
             self.core.battery_sample(&b, now_us);
         }

@@ -25,6 +25,7 @@ pub mod pca9685;
 pub mod pi;
 pub mod pinmap;
 pub mod pmw3901;
+pub mod poller;
 pub mod pulse;
 pub mod rt;
 pub mod sim;

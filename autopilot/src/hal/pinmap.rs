@@ -395,7 +395,13 @@ impl PinMap {
             }
         }
         if let Some(f) = &self.flow {
-            spi(f.spi_bus, f.chip_select, "PMW3901 flow", &mut uses, problems);
+            spi(
+                f.spi_bus,
+                f.chip_select,
+                "PMW3901 flow",
+                &mut uses,
+                problems,
+            );
             if f.yaw_deg.rem_euclid(90) != 0 {
                 problems.push(format!(
                     "flow yaw_deg = {}: use 0, 90, 180 or 270",
@@ -421,10 +427,7 @@ impl PinMap {
                 uses.push((15, format!("UART RXD (GPS on {})", g.device), Owner::Device));
             }
             if !GPS_BAUDS.contains(&g.baud) {
-                problems.push(format!(
-                    "GPS baud = {}: use one of {GPS_BAUDS:?}",
-                    g.baud
-                ));
+                problems.push(format!("GPS baud = {}: use one of {GPS_BAUDS:?}", g.baud));
             }
             if !(g.rate_hz.is_finite() && (1.0..=20.0).contains(&g.rate_hz)) {
                 problems.push(format!("GPS rate_hz = {}: use 1 to 20", g.rate_hz));
@@ -566,10 +569,16 @@ mod tests {
         )
         .unwrap();
         let flow = map.flow.clone().unwrap();
-        assert_eq!((flow.spi_bus, flow.chip_select, flow.clock_hz), (0, 0, 2_000_000));
+        assert_eq!(
+            (flow.spi_bus, flow.chip_select, flow.clock_hz),
+            (0, 0, 2_000_000)
+        );
         assert_eq!(flow.rad_per_count, 0.002);
         let gps = map.gps.clone().unwrap();
-        assert_eq!((gps.device.as_str(), gps.baud, gps.rate_hz), ("/dev/serial0", 115_200, 5.0));
+        assert_eq!(
+            (gps.device.as_str(), gps.baud, gps.rate_hz),
+            ("/dev/serial0", 115_200, 5.0)
+        );
         assert!(gps.on_header_uart());
 
         let mut bad = map.clone();

@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 mod backend;
 #[cfg(feature = "pi")]
 pub mod glue;
+pub mod sources;
 
 /// What the command line sets for `autopilot --hal pi`.
 #[derive(Clone, Debug, PartialEq)]
@@ -144,6 +145,18 @@ pub fn prepare(opts: &PiOptions) -> Result<PiConfig> {
         pins.validate(&format!("{} with the IMU on {bus}", opts.pin_map.display()))?;
     }
     check_gcs_address(&opts.gcs)?;
+    if let (Some(gps), Ok(crate::link::transport::Address::Serial { path, .. })) =
+        (&pins.gps, crate::link::transport::Address::parse(&opts.gcs))
+    {
+        if path.as_path() == Path::new(&gps.device) {
+            bail!(
+                "the ground station ({}) and the GPS ([gps] in {}) are both on {}: give one of them another port",
+                opts.gcs,
+                opts.pin_map.display(),
+                path.display()
+            );
+        }
+    }
     let mounting = Mounting::from_params(&params)?;
     let mut warnings = Vec::new();
     let bus = pins.imu.bus;
@@ -254,7 +267,10 @@ mod tests {
             ..example()
         })
         .unwrap_err();
-        assert!(format!("{err:#}").contains("SPI0 CE0 (PMW3901 flow)"), "{err:#}");
+        assert!(
+            format!("{err:#}").contains("SPI0 CE0 (PMW3901 flow)"),
+            "{err:#}"
+        );
         let text = std::fs::read_to_string(example().pin_map).unwrap();
         let (head, tail) = text.split_at(text.find("[flow]").unwrap());
         let no_flow = format!("{head}{}", &tail[tail.find("[gps]").unwrap()..]);
@@ -306,6 +322,15 @@ mod tests {
         ] {
             assert!(check_gcs_address(bad).is_err(), "{bad}");
         }
+        let err = prepare(&PiOptions {
+            gcs: "serial:/dev/serial0:57600".into(),
+            ..example()
+        })
+        .unwrap_err();
+        assert!(
+            format!("{err:#}").contains("and the GPS ([gps] in"),
+            "{err:#}"
+        );
         let err = prepare(&PiOptions {
             pin_map: "/nonexistent/pins.toml".into(),
             ..example()
