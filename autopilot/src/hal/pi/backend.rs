@@ -1,11 +1,17 @@
 //! Opens the Pi's hardware in a safe order and runs the flight process.
 
-use super::glue::{capture_edges, PcaBoard, PiI2c, PiSpiDevice, SoftPwmMotors};
+use super::glue::{capture_edges, PcaBoard, PiI2c, PiSpiDevice, PiUart, SoftPwmMotors};
+use super::sources::{self, Running};
 use super::PiConfig;
 use crate::flight::FlightCore;
 use crate::hal::bus::{I2cImuBus, SpiImuBus};
 use crate::hal::control_loop::{run_loop, LoopConfig};
 use crate::hal::failsafe::{self, install_panic_hook, install_stop_signals};
+use crate::hal::flow::FlowSample;
+use crate::hal::gps::GpsSample;
+use crate::hal::gps_local::{GpsGate, GpsPosition};
+use crate::hal::mailbox::Mailbox;
+use crate::hal::poller::Poller;
 use crate::hal::ina219::{Ina219, Ina219Config};
 use crate::hal::mpu9250::{Mpu9250, Mpu9250Config};
 use crate::hal::pca9685::{Pca9685Config, Pca9685Motors};
@@ -136,6 +142,9 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
     )?);
 
     let battery = open_battery(&cfg)?;
+    // Optional: a missing one is a warning and the vehicle flies without it.
+    let (flow_poller, flow) = split(open_flow(&cfg));
+    let (gps_poller, gps) = split(open_gps(&cfg));
     let core = FlightCore::new(cfg.vehicle.clone(), cfg.params.clone())
         .map_err(|e| anyhow!("the parameters give no stabilising controller: {e}"))?;
     let loop_cfg = LoopConfig {
@@ -183,6 +192,13 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
                 if let Some(b) = battery {
                     fl.set_battery_source(b);
                 }
+                if let Some(f) = flow {
+                    fl.set_flow_source(Box::new(f));
+                }
+                // GPS feeds today's Navigator as local NED fixes, home at the first good one.
+                if let Some(g) = gps {
+                    fl.set_position_source(Box::new(GpsPosition::new(g, GpsGate::default())));
+                }
                 let mut timer = PeriodicTimer::new(loop_cfg.rate_hz);
                 let mut stats = LoopStats::new((1e6 / loop_cfg.rate_hz) as u32);
                 let result = run_loop(
@@ -203,8 +219,63 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
         .join()
         .unwrap_or_else(|_| Err(anyhow!("the control thread panicked; the motors were cut")));
     drop(inputs);
+    drop((flow_poller, gps_poller));
     drop(guard);
     result
+}
+
+/// The poller stays with the main thread; the samples go to the control thread.
+fn split<T>(r: Option<Running<T>>) -> (Option<Poller>, Option<Mailbox<T>>) {
+    match r {
+        Some(Running { poller, samples }) => (Some(poller), Some(samples)),
+        None => (None, None),
+    }
+}
+
+/// The PMW3901, when the pin map lists one and it answers.
+fn open_flow(cfg: &PiConfig) -> Option<Running<FlowSample>> {
+    let Some(w) = &cfg.pins.flow else {
+        eprintln!("autopilot: no [flow] in the pin map: no optical flow");
+        return None;
+    };
+    let spi =
+        PiSpiDevice::open_mode(w.spi_bus, w.chip_select, w.clock_hz, rppal::spi::Mode::Mode3);
+    match sources::start_flow(spi, w, &mut StdDelay, rt::monotonic_us) {
+        Ok(r) => {
+            eprintln!(
+                "autopilot: optical flow: PMW3901 on SPI{} CE{}",
+                w.spi_bus, w.chip_select
+            );
+            Some(r)
+        }
+        Err(e) => {
+            eprintln!("autopilot: warning: {e}");
+            None
+        }
+    }
+}
+
+/// The GPS, when the pin map lists one and its port opens; silence is warned later.
+fn open_gps(cfg: &PiConfig) -> Option<Running<GpsSample>> {
+    let Some(w) = &cfg.pins.gps else {
+        eprintln!("autopilot: no [gps] in the pin map: no GPS");
+        return None;
+    };
+    let port = PiUart::open(&w.device, w.baud);
+    let warn: fn(&str) = |m| eprintln!("autopilot: warning: {m}");
+    match sources::start_gps(port, w, &mut StdDelay, rt::monotonic_us, warn) {
+        Ok(r) => {
+            eprintln!(
+                "autopilot: GPS on {} at {} baud, {} Hz",
+                w.device, w.baud, w.rate_hz
+            );
+            Some(r)
+        }
+        Err(e) => {
+            eprintln!("autopilot: warning: {e}");
+            None
+        }
+    }
 }
 
 /// The INA219 on the pack lead, when the pin map lists one.

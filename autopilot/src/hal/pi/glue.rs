@@ -105,7 +105,17 @@ pub struct PiSpiDevice {
 impl PiSpiDevice {
     /// MPU-9250: SPI mode 0 (or 3), MSB first.
     pub fn open(bus: u8, chip_select: u8, clock_hz: u32) -> Result<Self, HalError> {
-        use rppal::spi::{Bus, Mode, SlaveSelect, Spi};
+        Self::open_mode(bus, chip_select, clock_hz, rppal::spi::Mode::Mode0)
+    }
+
+    /// A chip select in another SPI mode (the PMW3901 is mode 3).
+    pub fn open_mode(
+        bus: u8,
+        chip_select: u8,
+        clock_hz: u32,
+        mode: rppal::spi::Mode,
+    ) -> Result<Self, HalError> {
+        use rppal::spi::{Bus, SlaveSelect, Spi};
         let b = match bus {
             0 => Bus::Spi0,
             1 => Bus::Spi1,
@@ -125,7 +135,7 @@ impl PiSpiDevice {
                 )))
             }
         };
-        let spi = Spi::new(b, ss, clock_hz, Mode::Mode0)
+        let spi = Spi::new(b, ss, clock_hz, mode)
             .map_err(|e| HalError::Config(format!("cannot open SPI{bus} CE{chip_select} (/dev/spidev{bus}.{chip_select}): {e}; enable it with dtparam=spi=on")))?;
         Ok(PiSpiDevice { spi, clock_hz })
     }
@@ -152,6 +162,26 @@ impl SpiDevice for PiSpiDevice {
                     Segment::with_settings(None, Some(w), hz, 0, 8, false),
                     Segment::with_settings(Some(r), None, hz, 0, 8, false),
                 ])
+                .map_err(err),
+            // The PMW3901's register access: a pause after the address or the write, with
+            // the chip select held (spidev's per-transfer delay).
+            [SpiOperation::Write(w), SpiOperation::DelayNs(ns), SpiOperation::Read(r)] => self
+                .spi
+                .transfer_segments(&[
+                    Segment::with_settings(None, Some(w), hz, delay_us(*ns), 8, false),
+                    Segment::with_settings(Some(r), None, hz, 0, 8, false),
+                ])
+                .map_err(err),
+            [SpiOperation::Write(w), SpiOperation::DelayNs(ns)] => self
+                .spi
+                .transfer_segments(&[Segment::with_settings(
+                    None,
+                    Some(w),
+                    hz,
+                    delay_us(*ns),
+                    8,
+                    false,
+                )])
                 .map_err(err),
             ops => {
                 let mut segments = Vec::with_capacity(ops.len());
@@ -194,6 +224,67 @@ impl SpiDevice for PiSpiDevice {
                 self.spi.transfer_segments(&segments).map_err(err)
             }
         }
+    }
+}
+
+/// A pause in ns as spidev's delay in whole µs, rounded up.
+fn delay_us(ns: u32) -> u16 {
+    ns.div_ceil(1000).min(u32::from(u16::MAX)) as u16
+}
+
+/// A serial port (`/dev/serial0`, `/dev/ttyACM0`) for the GPS, 8N1, reads waiting at most
+/// 100 ms.
+pub struct PiUart {
+    uart: rppal::uart::Uart,
+    device: String,
+}
+
+impl PiUart {
+    pub fn open(device: &str, baud: u32) -> Result<Self, HalError> {
+        let mut uart = rppal::uart::Uart::with_path(device, baud, rppal::uart::Parity::None, 8, 1)
+            .map_err(|e| {
+                HalError::Config(format!(
+                    "cannot open {device}: {e}; for the header UART enable it (enable_uart=1, dtoverlay=disable-bt on a Pi 3) and turn the serial console off"
+                ))
+            })?;
+        uart.set_read_mode(0, Duration::from_millis(100))
+            .and_then(|_| uart.set_write_mode(true))
+            .map_err(|e| HalError::Config(format!("{device}: cannot set its read mode: {e}")))?;
+        Ok(PiUart {
+            uart,
+            device: device.to_string(),
+        })
+    }
+
+    fn bus_err(&self, op: &str, e: impl std::fmt::Display) -> HalError {
+        HalError::Bus {
+            device: "GPS",
+            bus: self.device.clone(),
+            op: op.into(),
+            detail: e.to_string(),
+        }
+    }
+}
+
+impl crate::hal::gps::GpsPort for PiUart {
+    fn set_baud(&mut self, baud: u32) -> Result<(), HalError> {
+        // What was written at the old rate leaves at the old rate.
+        self.uart.drain().map_err(|e| self.bus_err("drain", e))?;
+        self.uart
+            .set_baud_rate(baud)
+            .map_err(|e| self.bus_err(&format!("set {baud} baud"), e))
+    }
+
+    fn write_all(&mut self, mut bytes: &[u8]) -> Result<(), HalError> {
+        while !bytes.is_empty() {
+            let n = self.uart.write(bytes).map_err(|e| self.bus_err("write", e))?;
+            bytes = &bytes[n..];
+        }
+        Ok(())
+    }
+
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, HalError> {
+        self.uart.read(buf).map_err(|e| self.bus_err("read", e))
     }
 }
 
