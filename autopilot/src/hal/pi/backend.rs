@@ -10,12 +10,12 @@ use crate::hal::failsafe::{self, install_panic_hook, install_stop_signals};
 use crate::hal::flow::FlowSample;
 use crate::hal::gps::GpsSample;
 use crate::hal::gps_local::{GpsGate, GpsPosition};
-use crate::hal::mailbox::Mailbox;
-use crate::hal::poller::Poller;
 use crate::hal::ina219::{Ina219, Ina219Config};
+use crate::hal::mailbox::Mailbox;
 use crate::hal::mpu9250::{Mpu9250, Mpu9250Config};
 use crate::hal::pca9685::{Pca9685Config, Pca9685Motors};
 use crate::hal::pinmap::{ImuBusKind, MotorWiring};
+use crate::hal::poller::Poller;
 use crate::hal::pulse::{SharedLidar, SharedRc};
 use crate::hal::rt::{self, PeriodicTimer};
 use crate::hal::{
@@ -238,8 +238,12 @@ fn open_flow(cfg: &PiConfig) -> Option<Running<FlowSample>> {
         eprintln!("autopilot: no [flow] in the pin map: no optical flow");
         return None;
     };
-    let spi =
-        PiSpiDevice::open_mode(w.spi_bus, w.chip_select, w.clock_hz, rppal::spi::Mode::Mode3);
+    let spi = PiSpiDevice::open_mode(
+        w.spi_bus,
+        w.chip_select,
+        w.clock_hz,
+        rppal::spi::Mode::Mode3,
+    );
     match sources::start_flow(spi, w, &mut StdDelay, rt::monotonic_us) {
         Ok(r) => {
             eprintln!(

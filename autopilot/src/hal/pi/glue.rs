@@ -277,7 +277,13 @@ impl crate::hal::gps::GpsPort for PiUart {
 
     fn write_all(&mut self, mut bytes: &[u8]) -> Result<(), HalError> {
         while !bytes.is_empty() {
-            let n = self.uart.write(bytes).map_err(|e| self.bus_err("write", e))?;
+            let n = self
+                .uart
+                .write(bytes)
+                .map_err(|e| self.bus_err("write", e))?;
+            if n == 0 {
+                return Err(self.bus_err("write", "the port took no bytes"));
+            }
             bytes = &bytes[n..];
         }
         Ok(())
