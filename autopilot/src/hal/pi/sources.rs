@@ -7,7 +7,7 @@
 //! Generic over the bus and port, so it builds and is tested without the `pi` feature; the
 //! backend passes rppal's.
 
-use crate::hal::flow::{FlowSample, FlowSource};
+use crate::hal::flow::{FlowSample, FlowSource as _};
 use crate::hal::gps::{GpsConfig, GpsPort, GpsReceiver, GpsSample};
 use crate::hal::mailbox::Mailbox;
 use crate::hal::pinmap::{FlowWiring, GpsWiring};
@@ -103,12 +103,6 @@ pub fn start_gps<P: GpsPort + Send + 'static>(
     })
     .map_err(|e| format!("GPS: cannot start its thread: {e}{without}"))?;
     Ok(Running { poller, samples })
-}
-
-impl FlowSource for Running<FlowSample> {
-    fn sample(&mut self, _now_us: u64) -> Option<FlowSample> {
-        self.samples.take()
-    }
 }
 
 #[cfg(test)]
