@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 mod backend;
 #[cfg(feature = "pi")]
 pub mod glue;
+pub mod sources;
 
 /// What the command line sets for `autopilot --hal pi`.
 #[derive(Clone, Debug, PartialEq)]
@@ -144,6 +145,18 @@ pub fn prepare(opts: &PiOptions) -> Result<PiConfig> {
         pins.validate(&format!("{} with the IMU on {bus}", opts.pin_map.display()))?;
     }
     check_gcs_address(&opts.gcs)?;
+    if let (Some(gps), Ok(crate::link::transport::Address::Serial { path, .. })) =
+        (&pins.gps, crate::link::transport::Address::parse(&opts.gcs))
+    {
+        if path.as_path() == Path::new(&gps.device) {
+            bail!(
+                "the ground station ({}) and the GPS ([gps] in {}) are both on {}: give one of them another port",
+                opts.gcs,
+                opts.pin_map.display(),
+                path.display()
+            );
+        }
+    }
     let mounting = Mounting::from_params(&params)?;
     let mut warnings = Vec::new();
     let bus = pins.imu.bus;
@@ -248,12 +261,28 @@ mod tests {
         assert_eq!(cfg.bus, ImuBusKind::I2c);
         assert_eq!(cfg.rate_hz, 400.0);
         assert!(cfg.warnings.is_empty());
-        let spi = prepare(&PiOptions {
+        // `--bus spi` over the example: the IMU takes the flow sensor's chip select.
+        let err = prepare(&PiOptions {
             bus: Some(ImuBusKind::Spi),
             ..example()
         })
-        .unwrap();
-        assert_eq!(spi.rate_hz, 1000.0);
+        .unwrap_err();
+        assert!(
+            format!("{err:#}").contains("SPI0 CE0 (PMW3901 flow)"),
+            "{err:#}"
+        );
+        let text = std::fs::read_to_string(example().pin_map).unwrap();
+        let (head, tail) = text.split_at(text.find("[flow]").unwrap());
+        let no_flow = format!("{head}{}", &tail[tail.find("[gps]").unwrap()..]);
+        let path = std::env::temp_dir().join(format!("pins-no-flow-{}.toml", std::process::id()));
+        std::fs::write(&path, no_flow).unwrap();
+        let spi = prepare(&PiOptions {
+            bus: Some(ImuBusKind::Spi),
+            pin_map: path.clone(),
+            ..example()
+        });
+        let _ = std::fs::remove_file(&path);
+        assert_eq!(spi.unwrap().rate_hz, 1000.0);
         let fast = prepare(&PiOptions {
             loop_rate_hz: Some(1000.0),
             ..example()
@@ -293,6 +322,15 @@ mod tests {
         ] {
             assert!(check_gcs_address(bad).is_err(), "{bad}");
         }
+        let err = prepare(&PiOptions {
+            gcs: "serial:/dev/serial0:57600".into(),
+            ..example()
+        })
+        .unwrap_err();
+        assert!(
+            format!("{err:#}").contains("and the GPS ([gps] in"),
+            "{err:#}"
+        );
         let err = prepare(&PiOptions {
             pin_map: "/nonexistent/pins.toml".into(),
             ..example()
