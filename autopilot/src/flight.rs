@@ -431,6 +431,11 @@ pub struct FlightCore {
     /// A manual mode lost its sticks and NAV_RCL_ACT acted; cleared when sticks return.
     pilot_failsafe: bool,
     battery: BatteryEstimator,
+    /// RC set-up (rcmotor): calibration and mapping, the receiver's frame before it.
+    rc_cfg: crate::rc::RcConfig,
+    last_rc_raw: Option<crate::types::RcInput>,
+    /// Motor test or ESC calibration output while disarmed (motor_test.rs).
+    bench: Option<crate::motor_test::Bench>,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -661,7 +666,6 @@ impl FlightCore {
             manual_cfg: ManualConfig::from_params(&params),
             tick,
             vehicle,
-            params,
             mixer,
             nav,
             att_ctl,
@@ -708,6 +712,10 @@ impl FlightCore {
             last_fix_us: None,
             pilot_failsafe: false,
             battery,
+            rc_cfg: crate::rc::RcConfig::from_params(&params),
+            last_rc_raw: None,
+            bench: None,
+            params,
         })
     }
 
@@ -729,6 +737,11 @@ impl FlightCore {
 
     pub fn last_rc(&self) -> Option<crate::types::RcInput> {
         self.last_rc
+    }
+
+    /// The receiver's last frame as it came, before calibration and mapping.
+    pub fn last_rc_raw(&self) -> Option<crate::types::RcInput> {
+        self.last_rc_raw
     }
 
     /// Whether a position fix has started the horizontal filter.
@@ -1237,6 +1250,7 @@ impl FlightCore {
         self.manual_cfg = ManualConfig::from_params(p);
         self.nav.set_config(NavigatorConfig::from_params(p));
         self.battery.set_config(BatteryConfig::from_params(p));
+        self.rc_cfg = crate::rc::RcConfig::from_params(p);
         self.mixer = Mixer::new(&self.vehicle, self.tick.idle_pw_us);
         if let Some(r) = self.runner.as_mut() {
             r.set_config(mission_config(p));
@@ -1292,6 +1306,9 @@ impl FlightCore {
         if self.battery.level() >= BatteryLevel::Critical {
             out.push("battery critical");
         }
+        if self.safety.rc_required || self.last_rc.is_some() {
+            out.extend(self.rc_cfg.prearm_problem());
+        }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");
         }
@@ -1308,6 +1325,10 @@ impl FlightCore {
     pub fn command(&mut self, cmd: Command, now_us: u64) -> Result<(), Refusal> {
         if let Some(problem) = command_problem(&cmd) {
             return Err(Refusal::Denied(format!("Command denied: {problem}")));
+        }
+        // An arming request or a kill ends a motor test or an ESC calibration's output.
+        if matches!(cmd, Command::Arm | Command::Kill) {
+            self.bench = None;
         }
         match cmd {
             Command::Arm => {
@@ -1529,7 +1550,10 @@ impl FlightCore {
         if sensors.position.is_some() {
             self.last_fix_us = Some(now_us);
         }
-        if let Some(rc) = &sensors.rc {
+        if let Some(raw) = &sensors.rc {
+            // Calibration and mapping first: everything after reads the normalised frame.
+            self.last_rc_raw = Some(*raw);
+            let rc = &self.rc_cfg.normalise(raw);
             self.last_rc_us = Some(now_us);
             self.rc_switch_armed = rc.switch_armed();
             self.last_rc = Some(*rc);
@@ -1697,6 +1721,9 @@ impl FlightCore {
             } else {
                 act.motor_pw_us = [self.tick.idle_pw_us; 4];
             }
+        } else if let Some(pw) = self.bench_pulses(now_us) {
+            act.armed = true;
+            act.motor_pw_us = pw;
         }
         self.detect_landing(thrust_n, setpoint.is_some(), now_us);
 
@@ -1947,3 +1974,7 @@ mod non_finite_tests {
 #[cfg(test)]
 #[path = "flight_manual_tests.rs"]
 mod manual_tests;
+
+// Motor test and ESC calibration output (rcmotor): FlightCore methods in their own file.
+#[path = "flight_bench.rs"]
+mod bench;

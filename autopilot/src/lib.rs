@@ -10,6 +10,8 @@ pub mod link;
 pub mod log;
 pub mod manual;
 pub mod mission;
+pub mod rc;
+pub mod motor_test;
 pub mod nav;
 pub mod safety;
 pub mod sitl;

@@ -1,0 +1,162 @@
+//! The flight core's bench output: the motor test and the ESC calibration's pulses go out
+//! through `step`'s Actuators while disarmed, so every backend (the Pi's PCA9685, SITL's
+//! HIL_ACTUATOR_CONTROLS) puts them out the same way.
+
+use super::{FlightCore, Refusal};
+use crate::motor_test::{Bench, MotorTest};
+
+impl FlightCore {
+    /// Why bench output may not start now, or `None`.
+    fn bench_refusal(&self, what: &str) -> Option<Refusal> {
+        if self.armed {
+            return Some(Refusal::NotNow(format!("{what} denied: armed")));
+        }
+        if self.safety.rc_required && self.rc_switch_armed {
+            return Some(Refusal::NotNow(format!("{what} denied: RC switch at ARM")));
+        }
+        None
+    }
+
+    /// MAV_CMD_DO_MOTOR_TEST: spins `test`'s motors in turn, each for its time capped at
+    /// COM_MOT_TEST_T. Disarmed only, and not with the RC switch at ARM.
+    pub fn start_motor_test(&mut self, test: MotorTest, now_us: u64) -> Result<(), Refusal> {
+        if let Some(p) = test.problem(4) {
+            return Err(Refusal::Denied(format!("Command denied: {p}")));
+        }
+        if let Some(r) = self.bench_refusal("Motor test") {
+            return Err(r);
+        }
+        let cap_s = self.params.get(params::Param::COM_MOT_TEST_T);
+        self.bench = Some(Bench::motor_test(test, cap_s, now_us));
+        Ok(())
+    }
+
+    /// Puts `pw_us` out until `until_us` unless renewed (the ESC calibration's sequencer
+    /// renews it as it runs). Same conditions as the motor test.
+    pub fn bench_lease(&mut self, pw_us: [f64; 4], until_us: u64) -> Result<(), Refusal> {
+        if let Some(r) = self.bench_refusal("ESC calibration") {
+            self.bench = None;
+            return Err(r);
+        }
+        self.bench = Some(Bench::Lease { pw_us, until_us });
+        Ok(())
+    }
+
+    /// Ends any bench output now.
+    pub fn stop_bench(&mut self) {
+        self.bench = None;
+    }
+
+    /// The bench output in progress, if any.
+    pub fn bench(&self) -> Option<&Bench> {
+        self.bench.as_ref()
+    }
+
+    /// This tick's bench pulses; ends the bench output when it is over or no longer allowed.
+    pub(super) fn bench_pulses(&mut self, now_us: u64) -> Option<[f64; 4]> {
+        let b = self.bench?;
+        let allowed = self.bench_refusal("").is_none();
+        match b.pulses(now_us) {
+            Some(pw) if allowed => Some(pw),
+            _ => {
+                self.bench = None;
+                None
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::flight::{Command, FlightCore, Refusal};
+    use crate::motor_test::MotorTest;
+    use crate::types::{ImuSample, RcInput, Sensors};
+    use nalgebra::Vector3;
+
+    fn sensors(switch_us: u16) -> Sensors {
+        Sensors {
+            imu: Some(ImuSample {
+                gyro_rad_s: Vector3::zeros(),
+                accel_m_s2: Vector3::new(0.0, 0.0, -9.81),
+                mag: Some(Vector3::new(0.2, 0.0, 0.4)),
+            }),
+            lidar_range_m: Some(0.05),
+            position: None,
+            rc: Some(RcInput::five([1500, 1500, 1500, 1000, switch_us])),
+        }
+    }
+
+    fn test(motor: usize, pct: f64, s: f64) -> MotorTest {
+        MotorTest {
+            first: motor,
+            count: 1,
+            throttle_pct: pct,
+            each_s: s,
+        }
+    }
+
+    fn core() -> FlightCore {
+        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
+    }
+
+    #[test]
+    fn a_motor_test_spins_the_named_motor_then_stops_by_itself() {
+        let mut c = core();
+        let mut t = 0u64;
+        for _ in 0..100 {
+            c.step(&sensors(1000), t);
+            t += 1000;
+        }
+        c.start_motor_test(test(2, 20.0, 0.5), t).unwrap();
+        let a = c.step(&sensors(1000), t);
+        assert!(a.armed);
+        assert_eq!(a.motor_pw_us, [1000.0, 1200.0, 1000.0, 1000.0]);
+        assert!(!c.telemetry().armed, "the vehicle itself stays disarmed");
+        t += 499_000;
+        assert_eq!(c.step(&sensors(1000), t).motor_pw_us[1], 1200.0);
+        t += 1000;
+        let a = c.step(&sensors(1000), t);
+        assert!(!a.armed);
+        assert_eq!(a.motor_pw_us, [1000.0; 4]);
+        assert!(c.bench().is_none());
+    }
+
+    #[test]
+    fn refused_armed_or_at_arm_and_stopped_by_the_switch_an_arm_request_or_a_kill() {
+        let mut c = core();
+        c.step(&sensors(2000), 0);
+        assert_eq!(
+            c.start_motor_test(test(1, 10.0, 2.0), 1000),
+            Err(Refusal::NotNow("Motor test denied: RC switch at ARM".into()))
+        );
+        assert_eq!(
+            c.start_motor_test(test(7, 10.0, 2.0), 1000),
+            Err(Refusal::Denied(
+                "Command denied: motor test instance 7 not in 1..4".into()
+            ))
+        );
+        c.step(&sensors(1000), 2000);
+        c.start_motor_test(test(1, 10.0, 2.0), 3000).unwrap();
+        assert!(c.step(&sensors(1000), 4000).armed);
+        // The switch moves to ARM: the test ends at once.
+        assert!(!c.step(&sensors(2000), 5000).armed);
+        assert!(c.bench().is_none());
+        // An arming request ends it (even a refused one), as does a kill.
+        for cmd in [Command::Arm, Command::Kill] {
+            c.step(&sensors(1000), 6000);
+            c.start_motor_test(test(4, 10.0, 2.0), 7000).unwrap();
+            let _ = c.command(cmd, 8000);
+            assert!(!c.step(&sensors(1000), 9000).armed);
+        }
+    }
+
+    #[test]
+    fn the_duration_is_capped_by_com_mot_test_t() {
+        let mut c = core();
+        c.set_param(params::Param::COM_MOT_TEST_T, 1.0).unwrap();
+        c.step(&sensors(1000), 0);
+        c.start_motor_test(test(3, 10.0, 30.0), 0).unwrap();
+        assert!(c.step(&sensors(1000), 999_000).armed);
+        assert!(!c.step(&sensors(1000), 1_000_000).armed);
+    }
+}
