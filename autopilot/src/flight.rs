@@ -212,6 +212,8 @@ impl Refusal {
             _ if t.starts_with("Command denied") => R::BadParameter,
             _ if t.starts_with("Arming denied") => R::PrearmFailed,
             "disarmed" => R::Disarmed,
+            "armed" => R::Armed,
+            "RC switch at ARM" => R::RcSwitchAtArm,
             "not flying" => R::NotFlying,
             "mission running" => R::MissionRunning,
             "no mission" => R::NoMission,
@@ -436,6 +438,8 @@ pub struct FlightCore {
     last_rc_raw: Option<crate::types::RcInput>,
     /// Motor test or ESC calibration output while disarmed (motor_test.rs).
     bench: Option<crate::motor_test::Bench>,
+    /// The power monitor's last reading: when, and the pack voltage, V.
+    pack_seen: Option<(u64, f64)>,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -715,6 +719,7 @@ impl FlightCore {
             rc_cfg: crate::rc::RcConfig::from_params(&params),
             last_rc_raw: None,
             bench: None,
+            pack_seen: None,
             params,
         })
     }
@@ -795,6 +800,12 @@ impl FlightCore {
     /// Emergency land a flying vehicle; both land where it is until the return-to-launch
     /// of the manual-modes work gives Critical somewhere better to go.
     pub fn battery_sample(&mut self, sample: &BatterySample, now_us: u64) {
+        self.pack_seen = Some((now_us, sample.voltage_v));
+        // No pack on the monitor (a Pi powered apart, the ESC calibration's disconnected
+        // battery): nothing to estimate, and no empty-battery failsafe.
+        if sample.voltage_v < crate::esc_cal::CONNECTED_V {
+            return;
+        }
         let Some(level) = self.battery.update(sample, now_us) else {
             return;
         };
@@ -1308,6 +1319,9 @@ impl FlightCore {
         }
         if self.safety.rc_required || self.last_rc.is_some() {
             out.extend(self.rc_cfg.prearm_problem());
+        }
+        if self.power_monitor_stale(now_us) {
+            out.push("power monitor stale (no reading for BAT_STALE_T)");
         }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");

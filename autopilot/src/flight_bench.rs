@@ -6,6 +6,18 @@ use super::{FlightCore, Refusal};
 use crate::motor_test::{Bench, MotorTest};
 
 impl FlightCore {
+    /// Whether the power monitor has given readings and then stopped for BAT_STALE_T.
+    pub fn power_monitor_stale(&self, now_us: u64) -> bool {
+        let stale_us = (self.params.get(params::Param::BAT_STALE_T) * 1e6) as u64;
+        self.pack_seen
+            .is_some_and(|(t, _)| now_us.saturating_sub(t) > stale_us)
+    }
+
+    /// The pack voltage on the power monitor, V (0 with no pack); `None` before any reading.
+    pub fn pack_voltage_v(&self) -> Option<f64> {
+        self.pack_seen.map(|(_, v)| v)
+    }
+
     /// Why bench output may not start now, or `None`.
     fn bench_refusal(&self, what: &str) -> Option<Refusal> {
         if self.armed {
@@ -127,7 +139,9 @@ mod tests {
         c.step(&sensors(2000), 0);
         assert_eq!(
             c.start_motor_test(test(1, 10.0, 2.0), 1000),
-            Err(Refusal::NotNow("Motor test denied: RC switch at ARM".into()))
+            Err(Refusal::NotNow(
+                "Motor test denied: RC switch at ARM".into()
+            ))
         );
         assert_eq!(
             c.start_motor_test(test(7, 10.0, 2.0), 1000),
@@ -148,6 +162,38 @@ mod tests {
             let _ = c.command(cmd, 8000);
             assert!(!c.step(&sensors(1000), 9000).armed);
         }
+    }
+
+    #[test]
+    fn a_power_monitor_that_stops_is_stale_and_refuses_arming() {
+        use crate::battery::BatterySample;
+        let mut c = core();
+        assert!(
+            !c.power_monitor_stale(10_000_000),
+            "never seen: no monitor, not stale"
+        );
+        let pack = BatterySample {
+            voltage_v: 12.3,
+            current_a: 0.5,
+        };
+        c.battery_sample(&pack, 0);
+        assert!(!c.power_monitor_stale(1_000_000));
+        assert!(c.power_monitor_stale(1_000_001));
+        assert!(c
+            .prearm_failures(1_000_001)
+            .contains(&"power monitor stale (no reading for BAT_STALE_T)"));
+        c.battery_sample(&pack, 1_100_000);
+        assert!(!c.power_monitor_stale(1_200_000));
+        // A disconnected pack reads 0 V: seen, but not an empty battery.
+        c.battery_sample(
+            &BatterySample {
+                voltage_v: 0.0,
+                current_a: 0.0,
+            },
+            1_300_000,
+        );
+        assert_eq!(c.pack_voltage_v(), Some(0.0));
+        assert!(!c.prearm_failures(1_300_000).contains(&"battery critical"));
     }
 
     #[test]

@@ -3,6 +3,7 @@
 
 pub mod battery;
 pub mod control;
+pub mod esc_cal;
 pub mod estimator;
 pub mod flight;
 pub mod hal;
@@ -10,9 +11,9 @@ pub mod link;
 pub mod log;
 pub mod manual;
 pub mod mission;
-pub mod rc;
 pub mod motor_test;
 pub mod nav;
+pub mod rc;
 pub mod safety;
 pub mod sitl;
 pub mod types;

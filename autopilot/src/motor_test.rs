@@ -40,10 +40,7 @@ impl MotorTest {
             ));
         }
         if !(self.each_s.is_finite() && self.each_s > 0.0) {
-            return Some(format!(
-                "motor test timeout {} s not positive",
-                self.each_s
-            ));
+            return Some(format!("motor test timeout {} s not positive", self.each_s));
         }
         None
     }

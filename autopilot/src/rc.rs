@@ -112,14 +112,54 @@ pub fn problem_text(ch: usize, p: Problem) -> &'static str {
 /// The parameters of channel `ch` (1-based): MIN, TRIM, MAX, REV.
 pub fn channel_params(ch: usize) -> [Param; 4] {
     const P: [[Param; 4]; CHANNELS] = [
-        [Param::RC1_MIN, Param::RC1_TRIM, Param::RC1_MAX, Param::RC1_REV],
-        [Param::RC2_MIN, Param::RC2_TRIM, Param::RC2_MAX, Param::RC2_REV],
-        [Param::RC3_MIN, Param::RC3_TRIM, Param::RC3_MAX, Param::RC3_REV],
-        [Param::RC4_MIN, Param::RC4_TRIM, Param::RC4_MAX, Param::RC4_REV],
-        [Param::RC5_MIN, Param::RC5_TRIM, Param::RC5_MAX, Param::RC5_REV],
-        [Param::RC6_MIN, Param::RC6_TRIM, Param::RC6_MAX, Param::RC6_REV],
-        [Param::RC7_MIN, Param::RC7_TRIM, Param::RC7_MAX, Param::RC7_REV],
-        [Param::RC8_MIN, Param::RC8_TRIM, Param::RC8_MAX, Param::RC8_REV],
+        [
+            Param::RC1_MIN,
+            Param::RC1_TRIM,
+            Param::RC1_MAX,
+            Param::RC1_REV,
+        ],
+        [
+            Param::RC2_MIN,
+            Param::RC2_TRIM,
+            Param::RC2_MAX,
+            Param::RC2_REV,
+        ],
+        [
+            Param::RC3_MIN,
+            Param::RC3_TRIM,
+            Param::RC3_MAX,
+            Param::RC3_REV,
+        ],
+        [
+            Param::RC4_MIN,
+            Param::RC4_TRIM,
+            Param::RC4_MAX,
+            Param::RC4_REV,
+        ],
+        [
+            Param::RC5_MIN,
+            Param::RC5_TRIM,
+            Param::RC5_MAX,
+            Param::RC5_REV,
+        ],
+        [
+            Param::RC6_MIN,
+            Param::RC6_TRIM,
+            Param::RC6_MAX,
+            Param::RC6_REV,
+        ],
+        [
+            Param::RC7_MIN,
+            Param::RC7_TRIM,
+            Param::RC7_MAX,
+            Param::RC7_REV,
+        ],
+        [
+            Param::RC8_MIN,
+            Param::RC8_TRIM,
+            Param::RC8_MAX,
+            Param::RC8_REV,
+        ],
     ];
     P[ch.clamp(1, CHANNELS) - 1]
 }
@@ -214,11 +254,8 @@ impl RcConfig {
                 return Some(problem_text(ch, Problem::MappedTwice));
             }
         }
-        used.iter().find_map(|&ch| {
-            self.channels[ch - 1]
-                .problem()
-                .map(|p| problem_text(ch, p))
-        })
+        used.iter()
+            .find_map(|&ch| self.channels[ch - 1].problem().map(|p| problem_text(ch, p)))
     }
 }
 
@@ -279,11 +316,13 @@ impl RcCalibration {
     /// Takes one raw receiver frame (or none) at `now_us`.
     pub fn update(&mut self, raw: Option<&RcInput>, now_us: u64) -> RcCalStatus {
         if now_us.saturating_sub(self.started_us) > self.timeout_us {
-            return RcCalStatus::Failed(if self.sticks().iter().all(|c| self.travel(*c) >= SWEEP_US) {
-                "timeout: sticks not centred and held still"
-            } else {
-                "timeout: sticks not moved to their extremes"
-            });
+            return RcCalStatus::Failed(
+                if self.sticks().iter().all(|c| self.travel(*c) >= SWEEP_US) {
+                    "timeout: sticks not centred and held still"
+                } else {
+                    "timeout: sticks not moved to their extremes"
+                },
+            );
         }
         let Some(raw) = raw else {
             return RcCalStatus::Running(self.last_progress);
@@ -370,7 +409,13 @@ mod tests {
     #[test]
     fn defaults_are_the_identity_on_the_nominal_range() {
         let cfg = RcConfig::from_params(&ParamSet::default());
-        assert_eq!(cfg, RcConfig { fltmode: 6, ..RcConfig::default() });
+        assert_eq!(
+            cfg,
+            RcConfig {
+                fltmode: 6,
+                ..RcConfig::default()
+            }
+        );
         let raw = frame([1000, 1250, 1750, 2000, 1400, 1666, 0, 1500]);
         assert_eq!(cfg.normalise(&raw), raw);
         // No pulse and implausible pulses pass as they are.
@@ -484,7 +529,11 @@ mod tests {
         let mut c = RcCalibration::start(&cfg, 60.0, 0);
         let mut t = 0;
         // Centred at the start: nothing swept yet.
-        let s = feed(&mut c, &[[1510, 1490, 1505, 1020, 1050, 1500, 0, 0]; 10], &mut t);
+        let s = feed(
+            &mut c,
+            &[[1510, 1490, 1505, 1020, 1050, 1500, 0, 0]; 10],
+            &mut t,
+        );
         assert_eq!(s, RcCalStatus::Running(0));
         // Sweep each stick (1080..1930 roll, 1070..1940 pitch, 1060..1920 yaw, throttle
         // 1020..1950), flick the switch.
@@ -500,7 +549,11 @@ mod tests {
             panic!("{s:?}")
         };
         assert!((60..80).contains(&p), "{p}");
-        let s = feed(&mut c, &[[1510, 1490, 1920, 1950, 1050, 1500, 0, 0]], &mut t);
+        let s = feed(
+            &mut c,
+            &[[1510, 1490, 1920, 1950, 1050, 1500, 0, 0]],
+            &mut t,
+        );
         assert_eq!(s, RcCalStatus::Running(80));
         // Held centred (throttle low) for a second: done.
         let centre = [1512, 1495, 1488, 1022, 1050, 1500, 0, 0];
@@ -539,7 +592,10 @@ mod tests {
     fn a_calibration_without_a_sweep_times_out_naming_why() {
         let mut c = RcCalibration::start(&RcConfig::default(), 10.0, 1_000_000);
         let f = frame([1500, 1500, 1500, 1000, 1000, 0, 0, 0]);
-        assert!(matches!(c.update(Some(&f), 5_000_000), RcCalStatus::Running(_)));
+        assert!(matches!(
+            c.update(Some(&f), 5_000_000),
+            RcCalStatus::Running(_)
+        ));
         assert_eq!(c.update(None, 8_000_000), RcCalStatus::Running(0));
         assert_eq!(
             c.update(Some(&f), 11_000_001),

@@ -37,10 +37,14 @@ pub enum RefusalReason {
     FirstItemNotTakeoff = 9,
     /// A mode this vehicle cannot fly.
     UnsupportedMode = 10,
+    /// Needs a disarmed vehicle (motor test, calibrations).
+    Armed = 11,
+    /// Not with the transmitter's switch at ARM (motor test, ESC calibration).
+    RcSwitchAtArm = 12,
 }
 
 impl RefusalReason {
-    pub const ALL: [RefusalReason; 10] = [
+    pub const ALL: [RefusalReason; 12] = [
         RefusalReason::Other,
         RefusalReason::BadParameter,
         RefusalReason::PrearmFailed,
@@ -51,6 +55,8 @@ impl RefusalReason {
         RefusalReason::NoMission,
         RefusalReason::FirstItemNotTakeoff,
         RefusalReason::UnsupportedMode,
+        RefusalReason::Armed,
+        RefusalReason::RcSwitchAtArm,
     ];
 
     /// The value of COMMAND_ACK.result_param2.
@@ -223,9 +229,11 @@ mod tests {
     #[test]
     fn refusal_codes_are_pinned() {
         let codes: Vec<i32> = RefusalReason::ALL.iter().map(|r| r.code()).collect();
-        assert_eq!(codes, (1..=10).collect::<Vec<_>>());
+        assert_eq!(codes, (1..=12).collect::<Vec<_>>());
         assert_eq!(RefusalReason::PrearmFailed.code(), 3);
         assert_eq!(RefusalReason::UnsupportedMode.code(), 10);
+        assert_eq!(RefusalReason::Armed.code(), 11);
+        assert_eq!(RefusalReason::RcSwitchAtArm.code(), 12);
         for r in RefusalReason::ALL {
             assert_eq!(RefusalReason::from_code(r.code()), Some(r));
         }

@@ -118,7 +118,7 @@ impl Services {
             }
         }
         self.refusal = None;
-        let result = self.command(core, command, p, int, now_us, out);
+        let result = self.command(core, command, p, int, from, now_us, out);
         let ack = cmd_ack(command, result, self.refusal.take(), from);
         if changes_state(command) {
             self.last_command = Some(LastCommand {
@@ -133,7 +133,7 @@ impl Services {
         true
     }
 
-    fn refusal(&mut self, r: &Refusal, out: &mut Vec<MavMessage>) -> MavResult {
+    pub(super) fn refusal(&mut self, r: &Refusal, out: &mut Vec<MavMessage>) -> MavResult {
         self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &r.to_string(), out);
         self.refusal = Some(r.code());
         match r {
@@ -162,6 +162,7 @@ impl Services {
         command: MavCmd,
         p: [f32; 7],
         int: Option<&COMMAND_INT_DATA>,
+        from: (u8, u8),
         now_us: u64,
         out: &mut Vec<MavMessage>,
     ) -> MavResult {
@@ -289,6 +290,11 @@ impl Services {
                 Some(false) => MavResult::MAV_RESULT_DENIED,
                 Some(true) => MavResult::MAV_RESULT_ACCEPTED,
             },
+            // rcmotor: motor test, and the RC / ESC calibrations (bench_cal.rs).
+            MAV_CMD_DO_MOTOR_TEST => self.motor_test_command(core, p, now_us, out),
+            MAV_CMD_PREFLIGHT_CALIBRATION => self
+                .bench_calibration_command(core, p, from, now_us, out)
+                .unwrap_or(MavResult::MAV_RESULT_UNSUPPORTED),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         }
     }

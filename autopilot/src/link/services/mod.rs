@@ -13,6 +13,7 @@
 #![allow(deprecated)]
 
 pub mod battery;
+pub mod bench_cal;
 pub mod command;
 pub mod events;
 pub mod mission;
@@ -59,6 +60,8 @@ pub struct Services {
     manual_control: super::manual_control::ManualControlLink,
     /// LOG_* requests, forwarded to the log server thread (link/log_transfer.rs).
     pub log_requests: Option<std::sync::mpsc::SyncSender<super::log_transfer::LogRequest>>,
+    /// RC and ESC calibration in progress (bench_cal.rs).
+    bench_cal: bench_cal::State,
 }
 
 impl Default for Services {
@@ -90,6 +93,7 @@ impl Services {
             manual_control: Default::default(),
             log_text: None,
             log_requests: None,
+            bench_cal: Default::default(),
         }
     }
 
@@ -206,5 +210,6 @@ impl Services {
         self.poll_telemetry(core, now_us, wall_us, out);
         self.poll_params(core, out);
         self.poll_mission(wall_us, out);
+        self.poll_bench_cal(core, now_us, out);
     }
 }
