@@ -18,6 +18,8 @@ pub struct Battery {
     soc: f64,
     current_a: f64,
     voltage_v: f64,
+    /// Plugged in (the `battery disconnect` / `battery connect` lines; ESC calibration).
+    connected: bool,
 }
 
 impl Battery {
@@ -28,6 +30,7 @@ impl Battery {
             soc: 1.0,
             current_a: 0.0,
             voltage_v: 0.0,
+            connected: true,
         };
         b.voltage_v = b.model.ocv_v(b.soc);
         b
@@ -44,6 +47,11 @@ impl Battery {
 
     /// Draws the current for `throttle` over `h_s` seconds.
     pub fn step(&mut self, throttle: [f64; 4], h_s: f64) {
+        if !self.connected {
+            // Unplugged: the monitor reads 0 V, and the ESCs (and so the rotors) have no power.
+            (self.current_a, self.voltage_v) = (0.0, 0.0);
+            return;
+        }
         self.current_a = self.load_a(throttle);
         self.soc =
             (self.soc - self.current_a * h_s / 3600.0 / (self.model.capacity_mah * 1e-3)).max(0.0);
@@ -56,6 +64,20 @@ impl Battery {
         self.soc = soc.clamp(0.0, 1.0);
         self.voltage_v =
             (self.model.ocv_v(self.soc) - self.current_a * self.model.internal_r_ohm).max(0.0);
+    }
+
+    /// Plugs the pack in or out.
+    pub fn set_connected(&mut self, connected: bool) {
+        self.connected = connected;
+        if connected {
+            self.set_soc(self.soc);
+        } else {
+            (self.current_a, self.voltage_v) = (0.0, 0.0);
+        }
+    }
+
+    pub fn connected(&self) -> bool {
+        self.connected
     }
 
     pub fn soc(&self) -> f64 {

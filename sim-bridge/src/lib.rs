@@ -19,6 +19,7 @@
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
 pub mod battery;
+pub mod rotor_log;
 pub mod experiments;
 pub mod motor;
 pub mod report;
@@ -242,6 +243,11 @@ impl Sim {
     /// Rotor speeds, rad/s, motors 1..4.
     pub fn motor_omega_rad_s(&self) -> [f64; 4] {
         self.motors.omega_rad_s()
+    }
+
+    /// Spin directions, +1 clockwise seen from above, motors 1..4 (the vehicle file's).
+    pub fn motor_spin(&self) -> [f64; 4] {
+        self.motors.spin()
     }
 
     /// Rotor thrusts, N, motors 1..4.

@@ -348,6 +348,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
     // Wall time of the last actuator answer, and whether the ESCs have timed out since.
     let mut last_answer = Instant::now();
     let mut escs_off = false;
+    // Rotor and ESC truth for the log (rotor_log.rs): motor test and ESC calibration tests.
+    let mut rotor_log = sim_bridge::rotor_log::RotorLog::default();
+    let mut rotor_lines = Vec::new();
 
     loop {
         let t_s = sim.time_s();
@@ -402,7 +405,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     escs_off = false;
                 }
                 last_answer = Instant::now();
-                sim.set_motor_pw_us(pw)
+                let powered = sim.battery().connected();
+                sim.set_motor_pw_us(rotor_log.escs(pw, powered, &mut rotor_lines))
             }
             None => {
                 // No answer in time: the ESCs time out and stop, as real ones do.
@@ -419,6 +423,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
         }
         sim.advance(step_s);
+        rotor_log.rotors(sim.motor_omega_rad_s(), sim.motor_spin(), &mut rotor_lines);
+        for l in rotor_lines.drain(..) {
+            eprintln!("sim-bridge: t={:.3} s: {l}", sim.time_s());
+        }
 
         let truth = sim.truth();
         if let Some(w) = &mut truth_csv {

@@ -13,7 +13,8 @@
 //! −1 low, 0 centre, 1 full, yaw right; sent as 1000–2000 µs pulses on channels 1–4) and
 //! `rc mode N` (the mode switch on channel 6 at position 1, 2 or 3: 1000, 1500, 2000 µs).
 //! Both travel in HIL_RC_INPUTS_RAW as a real receiver's frames do.
-//! `battery PCT` (the pack's state of charge, 0-100 %).
+//! `battery PCT` (the pack's state of charge, 0-100 %); `battery disconnect` and
+//! `battery connect` unplug and plug the pack (the ESC calibration's steps).
 
 use crate::Sim;
 use autopilot::RcInput;
@@ -40,13 +41,15 @@ pub enum Fault {
     RcMode(u8),
     /// The pack's state of charge, 0..1 (a pack that drained faster than modelled).
     Battery(f64),
+    /// The pack plugged in (true) or out: `battery connect` / `battery disconnect`.
+    BatteryConnected(bool),
 }
 
 /// The mode switch's channel in the simulated receiver (RC_MAP_FLTMODE's default), 1-based.
 pub const RC_MODE_CHANNEL: usize = 6;
 
 pub const COMMANDS: &str =
-    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D | battery PCT";
+    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D | battery PCT | battery connect | battery disconnect";
 
 /// One command line; the error says what was expected.
 pub fn parse_fault(line: &str) -> Result<Fault, String> {
@@ -84,6 +87,8 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
                 ))
             }
         },
+        ["battery", "connect"] => Fault::BatteryConnected(true),
+        ["battery", "disconnect"] => Fault::BatteryConnected(false),
         ["battery", pct] => match pct.trim_end_matches('%').parse::<f64>() {
             Ok(p) if (0.0..=100.0).contains(&p) => Fault::Battery(p / 100.0),
             _ => {
@@ -144,6 +149,7 @@ impl Fault {
                 sim.set_rc_channels_us(c);
             }
             Fault::Battery(soc) => sim.battery_mut().set_soc(soc),
+            Fault::BatteryConnected(c) => sim.battery_mut().set_connected(c),
         }
     }
 }

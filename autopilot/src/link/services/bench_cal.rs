@@ -96,6 +96,8 @@ impl Services {
             ));
             return self.refusal(&r, out);
         }
+        // Unset (NaN, as MAVSDK sends) count and order are 0: one motor, default order.
+        let p = p.map(|v| if v.is_nan() { 0.0 } else { v });
         // Every order numbers the motors as the report does: 1 front-left, 2 rear-left,
         // 3 rear-right, 4 front-right (sequence and board order are the same outputs here).
         if !matches!(p[5] as i32, 0..=2) || p[5] != (p[5] as i32) as f32 {
