@@ -115,6 +115,26 @@ pub enum Cmd {
     /// Flight logs on the vehicle (ULog): list, download, erase.
     #[command(subcommand)]
     Log(crate::log_cli::LogCmd),
+    /// Spin motor MOTOR (1 front-left, 2 rear-left, 3 rear-right, 4 front-right) at PERCENT
+    /// throttle (MAV_CMD_DO_MOTOR_TEST): disarmed, the RC switch at KILL, propellers off.
+    MotorTest {
+        motor: u8,
+        percent: f64,
+        /// How long, s (the vehicle caps it at COM_MOT_TEST_T).
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// Skip the props-off confirmation.
+        #[arg(long)]
+        yes: bool,
+    },
+    /// Bench calibrations over PREFLIGHT_CALIBRATION, followed through PX4's [cal] lines:
+    /// esc (maximum then minimum pulse; connect the battery when told), rc (sweep the sticks).
+    Calibrate {
+        what: crate::bench::BenchCal,
+        /// Skip the props-off confirmation (esc).
+        #[arg(long)]
+        yes: bool,
+    },
     /// SVG plots of a ULog file: attitude and rates vs setpoints, altitude and position,
     /// motors, estimator innovations, loop timing.
     Plot {
@@ -361,6 +381,26 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
                 return out.fail(exit::USAGE, e, Json::obj([("command", Json::from("log"))]));
             }
         }
+        // rcmotor: bench commands check their numbers and ask props-off before connecting.
+        Cmd::MotorTest {
+            motor,
+            percent,
+            seconds,
+            yes,
+        } => {
+            if let Err(e) = crate::bench::check_motor_test(*motor, *percent, *seconds) {
+                let json = Json::obj([("command", Json::from("motor-test"))]);
+                return out.fail(exit::USAGE, e, json);
+            }
+            if let Err(code) = crate::bench::confirm(out, "motor-test", *yes) {
+                return code;
+            }
+        }
+        Cmd::Calibrate { what, yes } if *what == crate::bench::BenchCal::Esc => {
+            if let Err(code) = crate::bench::confirm(out, "calibrate esc", *yes) {
+                return code;
+            }
+        }
         Cmd::Kill { yes: false } => {
             return out.fail(
                 exit::USAGE,
@@ -474,6 +514,13 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
             fly(&mut s, out, target, file, *timeout, &mut interrupts).await
         }
         Cmd::Log(l) => crate::log_cli::run(&mut s, out, target, l).await,
+        Cmd::MotorTest {
+            motor,
+            percent,
+            seconds,
+            ..
+        } => crate::bench::motor_test(&mut s, out, target, *motor, *percent, *seconds).await,
+        Cmd::Calibrate { what, .. } => crate::bench::calibrate(&mut s, out, target, *what).await,
         Cmd::Plot { .. } => unreachable!("plotted before connecting"),
     }
 }
