@@ -6,6 +6,7 @@ to the parameter file); pre-arm names an implausible channel; RC_CHANNELS shows 
 values; the ESC calibration's maximum-then-minimum sequence reaches the simulated ESCs
 in order with PX4's [cal] messages."""
 
+import json
 import re
 import time
 import tomllib
@@ -225,3 +226,60 @@ def test_esc_calibration_sends_maximum_then_minimum_to_the_escs(sitl):
     ], escs
     # The ESCs calibrating never spun a rotor.
     assert rotor_lines(s) == [], rotor_lines(s)
+
+
+GCS = str(Path(__import__("sitl").BIN) / "gcs")
+
+
+def gcs(*args, timeout=120):
+    import subprocess
+    return subprocess.run([GCS, *args], capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def test_gcs_motor_test_json_confirmation_and_refusal_codes(sitl):
+    s = sitl(speedup="5")
+    # pymavlink on the API port: the gcs binds 14550 itself.
+    m = connect("udpin:0.0.0.0:14540")
+    wait_armable(m)
+    # No terminal to ask on and no --yes: refused before anything is sent.
+    out = gcs("motor-test", "2", "20")
+    assert out.returncode == 1 and "--yes" in out.stderr, out
+    out = gcs("motor-test", "5", "20", "--yes")
+    assert out.returncode == 64 and "motor 5 is not 1..4" in out.stderr, out
+    # The switch at ARM: refused, with its code.
+    out = gcs("motor-test", "2", "20", "--yes", "--json")
+    j = json.loads(out.stdout.strip().splitlines()[-1])
+    assert out.returncode == 1 and j["ok"] is False and j["refusal_code"] == 12, (out, j)
+    s.fault("rc kill")
+    s.fault_time("RcKill")
+    time.sleep(0.5)
+    start = len(rotor_lines(s))
+    out = gcs("motor-test", "2", "20", "--seconds", "1", "--yes", "--json")
+    j = json.loads(out.stdout.strip().splitlines()[-1])
+    assert out.returncode == 0, out
+    assert j == {"ok": True, "command": "motor-test", "motor": 2, "percent": 20, "seconds": 1,
+                 "result": "ACCEPTED", "reason": None, "refusal_code": None}, j
+    t_on, on = wait_rotor_line(s, start)
+    t_off, off = wait_rotor_line(s, start + 1)
+    assert on.startswith("2 ccw ") and off == "none" and 0.9 < t_off - t_on < 1.15, (on, off, t_on, t_off)
+
+
+def test_gcs_calibrate_esc_json(sitl):
+    s = sitl(speedup="5")
+    # pymavlink on the API port: the gcs binds 14550 itself.
+    m = connect("udpin:0.0.0.0:14540")
+    wait_armable(m)
+    s.fault("rc kill")
+    s.fault("battery disconnect")
+    s.fault_time("BatteryConnected(false)")
+    time.sleep(1.0)
+    import subprocess
+    p = subprocess.Popen([GCS, "calibrate", "esc", "--yes", "--json"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    time.sleep(3.0)
+    s.fault("battery connect")
+    stdout, stderr = p.communicate(timeout=60)
+    j = json.loads(stdout.strip().splitlines()[-1])
+    assert p.returncode == 0 and j["ok"] is True and j["calibration"] == "esc", (stdout, stderr)
+    assert j["messages"][0] == "[cal] calibration started: 2 esc", j
+    assert j["messages"][-1] == "[cal] calibration done: esc", j

@@ -3,6 +3,7 @@
 //! `view(&Model, &mut Frame)`; `runtime` executes the effects and `terminal` sets the
 //! terminal up.
 
+pub mod battery;
 pub mod edit;
 pub mod manual;
 pub mod model;

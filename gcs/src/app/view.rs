@@ -138,6 +138,8 @@ fn draw_header(m: &Model, f: &mut Frame, area: Rect) {
         Span::raw(rc),
         Span::raw(v.landed_name()),
     ];
+    // rcmotor: the battery, coloured by level (app/battery.rs).
+    line1.extend(super::battery::header_span(m));
     if let Some(c) = m.auto_disarm() {
         let why = if c.after_landing {
             "landed"
