@@ -168,6 +168,15 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         params: Option<PathBuf>,
     },
+    /// ESC range calibration on the Pi backend: maximum pulse, connect the battery, minimum
+    /// pulse, with a props-off confirmation and the steps on screen. Run it with the flight
+    /// controller stopped.
+    EscCalibrate {
+        #[arg(long, default_value = "params/pi-pins.toml", value_name = "FILE")]
+        pins: PathBuf,
+        #[arg(long, value_name = "FILE")]
+        params: Option<PathBuf>,
+    },
     /// MAVLink 2 signing key management (local only: the key never crosses a link).
     #[command(subcommand)]
     Signing(SigningCmd),
@@ -214,6 +223,9 @@ fn main() -> ExitCode {
         (Some(Command::Estimate(args)), _) => estimate(&args),
         (Some(Command::PiMotorsOff { pins, params }), _) => {
             autopilot::hal::pi::motors_off(&pins, params.as_deref())
+        }
+        (Some(Command::EscCalibrate { pins, params }), _) => {
+            autopilot::hal::pi::esc_calibrate(&pins, params.as_deref())
         }
         (
             Some(Command::Signing(SigningCmd::Setup {

@@ -43,7 +43,9 @@ impl BenchCal {
 /// The motor test's numbers, checked before anything is sent.
 pub fn check_motor_test(motor: u8, percent: f64, seconds: f64) -> Result<(), String> {
     if !(1..=4).contains(&motor) {
-        return Err(format!("motor {motor} is not 1..4 (1 front-left, 2 rear-left, 3 rear-right, 4 front-right)"));
+        return Err(format!(
+            "motor {motor} is not 1..4 (1 front-left, 2 rear-left, 3 rear-right, 4 front-right)"
+        ));
     }
     if !(percent.is_finite() && (0.0..=100.0).contains(&percent)) {
         return Err(format!("throttle {percent} % is not 0..100"));
@@ -65,7 +67,9 @@ fn props_off(what: &str, yes: bool) -> Result<(), String> {
         return Ok(());
     }
     if !std::io::stdin().is_terminal() {
-        return Err(format!("{what} spins motors: take the propellers off and add --yes (no terminal to ask on)"));
+        return Err(format!(
+            "{what} spins motors: take the propellers off and add --yes (no terminal to ask on)"
+        ));
     }
     eprint!("{what} spins motors. Propellers off? [y/N] ");
     let _ = std::io::stderr().flush();
@@ -86,7 +90,15 @@ pub async fn motor_test(
     percent: f64,
     seconds: f64,
 ) -> u8 {
-    let p = [motor as f32, 0.0, percent as f32, seconds as f32, 0.0, 0.0, 0.0];
+    let p = [
+        motor as f32,
+        0.0,
+        percent as f32,
+        seconds as f32,
+        0.0,
+        0.0,
+        0.0,
+    ];
     let mut svc = CommandService::new("motor-test", target, MavCmd::MAV_CMD_DO_MOTOR_TEST, p);
     let fields = |result: String, reason: Option<String>, code: Option<i32>| {
         Json::obj([
@@ -96,7 +108,10 @@ pub async fn motor_test(
             ("seconds", Json::from(seconds)),
             ("result", Json::from(result)),
             ("reason", reason.map_or(Json::Null, Json::from)),
-            ("refusal_code", code.map_or(Json::Null, |c| Json::from(f64::from(c)))),
+            (
+                "refusal_code",
+                code.map_or(Json::Null, |c| Json::from(f64::from(c))),
+            ),
         ])
     };
     match s.run(&mut svc).await {
@@ -204,7 +219,9 @@ pub async fn calibrate(s: &mut Session, out: &Out, target: Target, which: BenchC
                 let why = texts
                     .iter()
                     .rev()
-                    .find(|t| t.contains("failed") || t.contains("denied") || t.contains("cancelled"))
+                    .find(|t| {
+                        t.contains("failed") || t.contains("denied") || t.contains("cancelled")
+                    })
                     .cloned()
                     .unwrap_or_default();
                 return out.fail(
@@ -240,13 +257,8 @@ pub fn progress_of(text: &str) -> Option<u8> {
 
 /// The confirmation step for both subcommands; `Err` is the exit code, already reported.
 pub fn confirm(out: &Out, what: &str, yes: bool) -> Result<(), u8> {
-    props_off(what, yes).map_err(|e| {
-        out.fail(
-            exit::REFUSED,
-            e,
-            Json::obj([("command", Json::from(what))]),
-        )
-    })
+    props_off(what, yes)
+        .map_err(|e| out.fail(exit::REFUSED, e, Json::obj([("command", Json::from(what))])))
 }
 
 #[cfg(test)]
@@ -256,10 +268,16 @@ mod tests {
     #[test]
     fn motor_test_numbers_are_checked_before_sending() {
         assert!(check_motor_test(1, 20.0, 2.0).is_ok());
-        assert!(check_motor_test(0, 20.0, 2.0).unwrap_err().contains("motor 0 is not 1..4"));
+        assert!(check_motor_test(0, 20.0, 2.0)
+            .unwrap_err()
+            .contains("motor 0 is not 1..4"));
         assert!(check_motor_test(5, 20.0, 2.0).is_err());
-        assert!(check_motor_test(2, 101.0, 2.0).unwrap_err().contains("101 %"));
-        assert!(check_motor_test(2, 10.0, 0.0).unwrap_err().contains("--seconds"));
+        assert!(check_motor_test(2, 101.0, 2.0)
+            .unwrap_err()
+            .contains("101 %"));
+        assert!(check_motor_test(2, 10.0, 0.0)
+            .unwrap_err()
+            .contains("--seconds"));
         assert!(check_motor_test(2, 10.0, 31.0).is_err());
     }
 

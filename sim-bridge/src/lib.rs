@@ -19,11 +19,11 @@
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
 pub mod battery;
-pub mod rotor_log;
 pub mod experiments;
 pub mod motor;
 pub mod report;
 pub mod rigid_body;
+pub mod rotor_log;
 pub mod scenario;
 pub mod sensors;
 pub mod tune;

@@ -11,6 +11,7 @@
 
 pub mod bus;
 pub mod control_loop;
+pub mod esc_cal_cli;
 pub mod failsafe;
 pub mod ina219;
 pub mod loop_stats;

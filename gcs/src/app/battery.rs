@@ -115,7 +115,10 @@ mod tests {
         assert_eq!(colour(8).fg, Some(Color::Yellow));
         assert_eq!(colour(7).fg, Some(Color::Red));
         assert_eq!(colour(5).bg, Some(Color::Red));
-        assert_eq!(span(&sys(11_740, 54), &T).unwrap().content, " BAT 11.74 V 54 % ");
+        assert_eq!(
+            span(&sys(11_740, 54), &T).unwrap().content,
+            " BAT 11.74 V 54 % "
+        );
         // No power monitor: nothing shown; voltage alone is shown uncoloured by level.
         assert_eq!(span(&sys(u16::MAX, -1), &T), None);
         assert_eq!(span(&sys(12_000, -1), &T).unwrap().content, " BAT 12.00 V ");
@@ -135,7 +138,9 @@ mod tests {
         t.draw(|f| super::super::view(&m, f)).unwrap();
         let buf = t.backend().buffer();
         let row: String = (0..140).map(|x| buf[(x, 0)].symbol()).collect();
-        let x = row.find(" BAT 11.10 V 12 % ").unwrap_or_else(|| panic!("{row}")) as u16;
+        let x = row
+            .find(" BAT 11.10 V 12 % ")
+            .unwrap_or_else(|| panic!("{row}")) as u16;
         assert_eq!(buf[(x + 2, 0)].fg, Color::Green);
     }
 }

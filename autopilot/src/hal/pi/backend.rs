@@ -225,6 +225,21 @@ fn open_battery(cfg: &PiConfig) -> Result<Option<Box<dyn BatterySource + Send>>>
     Ok(Some(Box::new(ina)))
 }
 
+pub(super) fn esc_calibrate(cfg: &PiConfig) -> Result<()> {
+    let gpio = open_gpio()?;
+    let mut m = open_motors(&gpio, cfg)?;
+    let esc = crate::esc_cal::EscCalConfig::from_params(&cfg.params);
+    let t0 = std::time::Instant::now();
+    crate::hal::esc_cal_cli::run(
+        &mut m,
+        esc,
+        &mut std::io::stdin().lock(),
+        &mut std::io::stdout(),
+        &mut || t0.elapsed().as_micros() as u64,
+        &mut std::thread::sleep,
+    )
+}
+
 pub(super) fn motors_off(cfg: &PiConfig) -> Result<()> {
     let gpio = open_gpio()?;
     let mut m = open_motors(&gpio, cfg)?;

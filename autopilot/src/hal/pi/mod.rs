@@ -228,6 +228,26 @@ pub fn motors_off(pin_map: &Path, params: Option<&Path>) -> Result<()> {
     }
 }
 
+/// `autopilot esc-calibrate`: the ESC range calibration at the console (esc_cal_cli.rs),
+/// on the motors the pin map wires. Timings from CAL_ESC_HIGH_T / CAL_ESC_LOW_T.
+pub fn esc_calibrate(pin_map: &Path, params: Option<&Path>) -> Result<()> {
+    let opts = PiOptions {
+        pin_map: pin_map.to_path_buf(),
+        params: params.map(Path::to_path_buf),
+        ..PiOptions::default()
+    };
+    let cfg = prepare(&opts)?;
+    #[cfg(feature = "pi")]
+    {
+        backend::esc_calibrate(&cfg)
+    }
+    #[cfg(not(feature = "pi"))]
+    {
+        let _ = cfg;
+        bail!("this autopilot was built without the Raspberry Pi backend: rebuild with `--features pi`")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
