@@ -238,7 +238,7 @@ mod tests {
             assert_eq!(RefusalReason::from_code(r.code()), Some(r));
         }
         assert_eq!(RefusalReason::from_code(0), None);
-        assert_eq!(RefusalReason::from_code(11), None);
+        assert_eq!(RefusalReason::from_code(13), None);
     }
 
     #[test]
