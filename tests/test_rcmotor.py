@@ -6,6 +6,7 @@ to the parameter file); pre-arm names an implausible channel; RC_CHANNELS shows 
 values; the ESC calibration's maximum-then-minimum sequence reaches the simulated ESCs
 in order with PX4's [cal] messages."""
 
+import gc
 import json
 import re
 import time
@@ -238,8 +239,11 @@ def gcs(*args, timeout=120):
 
 def test_gcs_motor_test_json_confirmation_and_refusal_codes(sitl):
     s = sitl(speedup="5")
-    # pymavlink on the API port: the gcs binds 14550 itself.
+    # pymavlink on the API port: the gcs binds 14550 itself. pymavlink keeps its last
+    # connection in mavutil.mavfile_global; now that it is this one, the collector can
+    # free an earlier test's socket on 14550.
     m = connect("udpin:0.0.0.0:14540")
+    gc.collect()
     wait_armable(m)
     # No terminal to ask on and no --yes: refused before anything is sent.
     out = gcs("motor-test", "2", "20")
@@ -266,8 +270,11 @@ def test_gcs_motor_test_json_confirmation_and_refusal_codes(sitl):
 
 def test_gcs_calibrate_esc_json(sitl):
     s = sitl(speedup="5")
-    # pymavlink on the API port: the gcs binds 14550 itself.
+    # pymavlink on the API port: the gcs binds 14550 itself. pymavlink keeps its last
+    # connection in mavutil.mavfile_global; now that it is this one, the collector can
+    # free an earlier test's socket on 14550.
     m = connect("udpin:0.0.0.0:14540")
+    gc.collect()
     wait_armable(m)
     s.fault("rc kill")
     s.fault("battery disconnect")
