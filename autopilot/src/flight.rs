@@ -235,6 +235,8 @@ impl Refusal {
             _ if t.starts_with("Command denied") => R::BadParameter,
             _ if t.starts_with("Arming denied") => R::PrearmFailed,
             "disarmed" => R::Disarmed,
+            "armed" => R::Armed,
+            "RC switch at ARM" => R::RcSwitchAtArm,
             "not flying" => R::NotFlying,
             "mission running" => R::MissionRunning,
             "no mission" => R::NoMission,
@@ -454,6 +456,13 @@ pub struct FlightCore {
     /// A manual mode lost its sticks and NAV_RCL_ACT acted; cleared when sticks return.
     pilot_failsafe: bool,
     battery: BatteryEstimator,
+    /// RC set-up (rcmotor): calibration and mapping, the receiver's frame before it.
+    rc_cfg: crate::rc::RcConfig,
+    last_rc_raw: Option<crate::types::RcInput>,
+    /// Motor test or ESC calibration output while disarmed (motor_test.rs).
+    bench: Option<crate::motor_test::Bench>,
+    /// The power monitor's last reading: when, and the pack voltage, V.
+    pack_seen: Option<(u64, f64)>,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -687,7 +696,6 @@ impl FlightCore {
             manual_cfg: ManualConfig::from_params(&params),
             tick,
             vehicle,
-            params,
             mixer,
             nav,
             att_ctl,
@@ -734,6 +742,11 @@ impl FlightCore {
             last_fix_us: None,
             pilot_failsafe: false,
             battery,
+            rc_cfg: crate::rc::RcConfig::from_params(&params),
+            last_rc_raw: None,
+            bench: None,
+            pack_seen: None,
+            params,
         })
     }
 
@@ -755,6 +768,11 @@ impl FlightCore {
 
     pub fn last_rc(&self) -> Option<crate::types::RcInput> {
         self.last_rc
+    }
+
+    /// The receiver's last frame as it came, before calibration and mapping.
+    pub fn last_rc_raw(&self) -> Option<crate::types::RcInput> {
+        self.last_rc_raw
     }
 
     /// Whether a position fix has started the horizontal filter.
@@ -808,6 +826,12 @@ impl FlightCore {
     /// Critical runs COM_LOW_BAT_ACT (return where a position source allows, else land)
     /// and Emergency lands where the vehicle is.
     pub fn battery_sample(&mut self, sample: &BatterySample, now_us: u64) {
+        self.pack_seen = Some((now_us, sample.voltage_v));
+        // No pack on the monitor (a Pi powered apart, the ESC calibration's disconnected
+        // battery): nothing to estimate, and no empty-battery failsafe.
+        if sample.voltage_v < crate::esc_cal::CONNECTED_V {
+            return;
+        }
         let Some(level) = self.battery.update(sample, now_us) else {
             return;
         };
@@ -1277,6 +1301,7 @@ impl FlightCore {
         self.manual_cfg = ManualConfig::from_params(p);
         self.nav.set_config(NavigatorConfig::from_params(p));
         self.battery.set_config(BatteryConfig::from_params(p));
+        self.rc_cfg = crate::rc::RcConfig::from_params(p);
         self.mixer = Mixer::new(&self.vehicle, self.tick.idle_pw_us);
         if let Some(r) = self.runner.as_mut() {
             r.set_config(mission_config(p));
@@ -1332,6 +1357,12 @@ impl FlightCore {
         if self.battery.level() >= BatteryLevel::Critical {
             out.push("battery critical");
         }
+        if self.safety.rc_required || self.last_rc.is_some() {
+            out.extend(self.rc_cfg.prearm_problem());
+        }
+        if self.power_monitor_stale(now_us) {
+            out.push("power monitor stale (no reading for BAT_STALE_T)");
+        }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");
         }
@@ -1348,6 +1379,10 @@ impl FlightCore {
     pub fn command(&mut self, cmd: Command, now_us: u64) -> Result<(), Refusal> {
         if let Some(problem) = command_problem(&cmd) {
             return Err(Refusal::Denied(format!("Command denied: {problem}")));
+        }
+        // An arming request or a kill ends a motor test or an ESC calibration's output.
+        if matches!(cmd, Command::Arm | Command::Kill) {
+            self.bench = None;
         }
         match cmd {
             Command::Arm => {
@@ -1569,7 +1604,10 @@ impl FlightCore {
         if sensors.position.is_some() {
             self.last_fix_us = Some(now_us);
         }
-        if let Some(rc) = &sensors.rc {
+        if let Some(raw) = &sensors.rc {
+            // Calibration and mapping first: everything after reads the normalised frame.
+            self.last_rc_raw = Some(*raw);
+            let rc = &self.rc_cfg.normalise(raw);
             self.last_rc_us = Some(now_us);
             self.rc_switch_armed = rc.switch_armed();
             self.last_rc = Some(*rc);
@@ -1737,6 +1775,9 @@ impl FlightCore {
             } else {
                 act.motor_pw_us = [self.tick.idle_pw_us; 4];
             }
+        } else if let Some(pw) = self.bench_pulses(now_us) {
+            act.armed = true;
+            act.motor_pw_us = pw;
         }
         self.detect_landing(thrust_n, setpoint.is_some(), now_us);
 
@@ -1987,3 +2028,7 @@ mod non_finite_tests {
 #[cfg(test)]
 #[path = "flight_manual_tests.rs"]
 mod manual_tests;
+
+// Motor test and ESC calibration output (rcmotor): FlightCore methods in their own file.
+#[path = "flight_bench.rs"]
+mod bench;

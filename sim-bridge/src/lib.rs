@@ -23,6 +23,7 @@ pub mod experiments;
 pub mod motor;
 pub mod report;
 pub mod rigid_body;
+pub mod rotor_log;
 pub mod scenario;
 pub mod sensors;
 pub mod tune;
@@ -242,6 +243,11 @@ impl Sim {
     /// Rotor speeds, rad/s, motors 1..4.
     pub fn motor_omega_rad_s(&self) -> [f64; 4] {
         self.motors.omega_rad_s()
+    }
+
+    /// Spin directions, +1 clockwise seen from above, motors 1..4 (the vehicle file's).
+    pub fn motor_spin(&self) -> [f64; 4] {
+        self.motors.spin()
     }
 
     /// Rotor thrusts, N, motors 1..4.
