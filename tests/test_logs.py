@@ -24,10 +24,11 @@ TOPICS = ["sensor_combined", "vehicle_attitude", "vehicle_angular_velocity", "ve
           "input_rc", "vehicle_status", "control_wrench", "lqr_status", "loop_timing", "logger_status"]
 
 
-def fly_mission(tmp, mission, timeout=600, extra=()):
-    """sim-bridge --mission at max speed in `tmp`; returns (log path, truth rows, stdout, wall s)."""
+def fly_mission(tmp, mission, timeout=600, extra=(), speedup="max"):
+    """sim-bridge --mission in `tmp` (lockstep, as fast as it goes unless `speedup` says);
+    returns (log path, truth rows, stdout, wall s)."""
     t0 = time.time()
-    out = subprocess.run([str(BIN / "sim-bridge"), "--mission", str(mission), "--speedup", "max",
+    out = subprocess.run([str(BIN / "sim-bridge"), "--mission", str(mission), "--speedup", speedup,
                           "--params", str(tmp / "params.toml"), "--truth", str(tmp / "truth.csv"), *extra],
                          cwd=tmp, capture_output=True, text=True, timeout=timeout)
     wall = time.time() - t0
@@ -202,19 +203,21 @@ kind = "land"
 """
 
 
-@pytest.mark.skipif(os.environ.get("QUADPILOT_LONG") != "1",
-                    reason="a 10-minute simulated flight; run with QUADPILOT_LONG=1")
 def test_a_ten_minute_flight_at_1khz_logs_without_dropouts(tmp_path):
+    """Ten minutes of flight at 1 kHz, logged every tick, at up to 10x real time (ten times
+    the data rate of a real flight, 4.6 MB/s to disk): no dropout."""
     from pyulog import ULog
 
     mission = tmp_path / "long.toml"
     mission.write_text(LONG_FLIGHT)
-    (tmp_path / "params.toml").write_text("SDLOG_RATE = 0\n")
     # One 2200 mAh pack hovers about 6 minutes (the battery failsafe lands it at ~490 s):
-    # a fresh pack every 150 s, before the first reaches Low.
+    # the scenario refills it every 150 s, before it reaches Low. The vehicle cannot know
+    # of a swap in flight, so its charge count is turned off (BAT_CAPACITY -1: voltage only).
+    (tmp_path / "params.toml").write_text("SDLOG_RATE = 0\nBAT_CAPACITY = -1.0\n")
     swaps = tmp_path / "swaps.toml"
     swaps.write_text("".join(f'[[events]]\nat_s = {t}.0\ndo = "battery 100"\n\n' for t in (150, 300, 450)))
-    log_path, _, stdout, wall = fly_mission(tmp_path, mission, timeout=3600, extra=("--scenario", str(swaps)))
+    log_path, _, stdout, wall = fly_mission(tmp_path, mission, timeout=3600, extra=("--scenario", str(swaps)),
+                                            speedup="10")
     ulog = ULog(str(log_path), ["vehicle_attitude", "logger_status"])
     assert ulog.dropouts == []
     att = ulog.get_dataset("vehicle_attitude").data["timestamp"]
