@@ -13,6 +13,7 @@ use crate::manual::{slew2, switch_position, tilt_attitude, ManualConfig, Sticks}
 use crate::mission::{
     Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget,
 };
+use crate::estimator::sources::{FlowSample, VisionSample};
 use crate::nav::{Navigator, NavigatorConfig};
 use crate::safety::finite::{self, Stage};
 use crate::safety::{autoarm_failure, KillReason, SafetyConfig, SourceAges};
@@ -294,6 +295,13 @@ pub enum Event {
     PositionFallback,
     /// Return to launch without a position source: landing where it is.
     RtlLandingInPlace,
+    /// An automatic mode lost its horizontal position in flight (what is missing): flying
+    /// level at its height, landing after COM_POS_LAND_T.
+    PositionLost(&'static str),
+    /// COM_POS_LAND_T ran out without a position source: landing.
+    PositionLossLanding,
+    /// The horizontal position is back after a loss.
+    PositionRegained,
     /// The mode switch asked for a mode that was refused.
     SwitchRefused(ModeRequest),
     GcsRegained,
@@ -371,6 +379,29 @@ const EVENT_CAPACITY: usize = 32;
 /// Consecutive non-finite ticks for this long cut the motors, s: landing on zero torque
 /// is only safe for a moment.
 pub const NONFINITE_KILL_S: f64 = 0.25;
+/// Vision and flow samples held between two ticks (each source sends at most one or two).
+const PENDING_SLOTS: usize = 4;
+
+/// Puts `v` in the first free slot, or over the oldest arrival.
+fn push_slot<T: Copy>(slots: &mut [Option<(T, u64)>], v: (T, u64)) {
+    let i = slots.iter().position(|s| s.is_none()).unwrap_or_else(|| {
+        (0..slots.len())
+            .min_by_key(|&i| slots[i].map_or(0, |s| s.1))
+            .unwrap_or(0)
+    });
+    slots[i] = Some(v);
+}
+
+/// Whether a mission flies anywhere horizontally (waypoints, a hold or landing at a point,
+/// return to launch): without a position source only take-off, hold-here and land fly.
+fn needs_horizontal_position(m: &Mission) -> bool {
+    m.items().iter().any(|i| {
+        matches!(
+            i,
+            MissionItem::Waypoint { .. } | MissionItem::Hold { at: Some(_), .. } | MissionItem::LandAt { .. }
+        )
+    })
+}
 
 pub struct FlightCore {
     vehicle: Vehicle,
@@ -427,7 +458,12 @@ pub struct FlightCore {
     override_base: Option<(Mode, Sticks)>,
     /// The mode switch's last position (1..3).
     switch_pos: Option<u8>,
-    last_fix_us: Option<u64>,
+    /// Vision and flow samples from the link (arrival µs), fused at the next step; fixed
+    /// slots so nothing allocates.
+    pending_vision: [Option<(VisionSample, u64)>; PENDING_SLOTS],
+    pending_flow: [Option<(FlowSample, u64)>; PENDING_SLOTS],
+    /// Since when an automatic mode in flight has had no position source, µs.
+    pos_lost_since_us: Option<u64>,
     /// A manual mode lost its sticks and NAV_RCL_ACT acted; cleared when sticks return.
     pilot_failsafe: bool,
     battery: BatteryEstimator,
@@ -510,6 +546,8 @@ struct TickParams {
     override_offboard: bool,
     /// A position fix older than this is no position source, s (COM_POS_FS_DELAY).
     pos_loss_s: f64,
+    /// Level flight without a position source lasts this long before landing, µs.
+    pos_land_us: u64,
 }
 
 fn tick_params(p: &ParamSet) -> TickParams {
@@ -538,6 +576,7 @@ fn tick_params(p: &ParamSet) -> TickParams {
         override_auto: (p.get(params::Param::COM_RC_OVERRIDE) as u32) & 1 != 0,
         override_offboard: (p.get(params::Param::COM_RC_OVERRIDE) as u32) & 2 != 0,
         pos_loss_s: p.get(params::Param::COM_POS_FS_DELAY),
+        pos_land_us: (p.get(params::Param::COM_POS_LAND_T) * 1e6) as u64,
     }
 }
 
@@ -705,7 +744,9 @@ impl FlightCore {
             gcs_sticks_age_s: None,
             override_base: None,
             switch_pos: None,
-            last_fix_us: None,
+            pending_vision: [None; PENDING_SLOTS],
+            pending_flow: [None; PENDING_SLOTS],
+            pos_lost_since_us: None,
             pilot_failsafe: false,
             battery,
         })
@@ -813,12 +854,34 @@ impl FlightCore {
         self.gcs_sticks_age_s = age_s;
     }
 
-    /// Whether a position fix arrived within COM_POS_FS_DELAY.
+    /// Whether a horizontal source was fused within COM_POS_FS_DELAY.
     pub fn position_source_ok(&self, now_us: u64) -> bool {
-        self.nav.position_valid()
-            && self
-                .last_fix_us
-                .is_some_and(|t| now_us.saturating_sub(t) as f64 * 1e-6 <= self.tick.pos_loss_s)
+        self.nav.position_ok(now_us, self.tick.pos_loss_s)
+    }
+
+    /// What is missing for a horizontal position ("vision lost", ...), `None` when good.
+    pub fn position_problem(&self, now_us: u64) -> Option<&'static str> {
+        self.nav.position_problem(now_us, self.tick.pos_loss_s)
+    }
+
+    /// The horizontal sources' state (SYS_STATUS, the log).
+    pub fn position_sources(&self) -> &crate::nav::SourcesStatus {
+        self.nav.sources()
+    }
+
+    pub fn position_source_config(&self) -> &crate::estimator::sources::SourceConfig {
+        self.nav.source_config()
+    }
+
+    /// A vision / motion-capture sample from the link, fused at the next step. Arrival is
+    /// `now_us` (the vehicle clock); when the slots are full the oldest is dropped.
+    pub fn vision_sample(&mut self, s: VisionSample, now_us: u64) {
+        push_slot(&mut self.pending_vision, (s, now_us));
+    }
+
+    /// An optical-flow sample (OPTICAL_FLOW_RAD or the PMW3901), fused at the next step.
+    pub fn flow_sample(&mut self, s: FlowSample, now_us: u64) {
+        push_slot(&mut self.pending_flow, (s, now_us));
     }
 
     /// Runs a failsafe action; returns what it did (a return or hold without a position
@@ -857,6 +920,46 @@ impl FlightCore {
                 FailsafeAction::Land
             }
         }
+    }
+
+    fn no_position_refusal(&self, what: &str, now_us: u64) -> Refusal {
+        Refusal::NotNow(format!(
+            "{what} denied: no position source: {}",
+            self.position_problem(now_us).unwrap_or("none")
+        ))
+    }
+
+    /// An automatic mode in flight without a horizontal position flies its setpoint's
+    /// vertical part level (no fly-away on a stale estimate), and lands after
+    /// COM_POS_LAND_T (crate::position_loss).
+    fn without_position(&mut self, sp: Option<Setpoint>, now_us: u64) -> Option<Setpoint> {
+        let flying = self.armed && !self.landed && !self.mode.is_manual();
+        let Some(Setpoint::Position(t)) = sp.filter(|_| flying) else {
+            if !flying {
+                self.pos_lost_since_us = None;
+            }
+            return sp;
+        };
+        if self.position_source_ok(now_us) {
+            if self.pos_lost_since_us.take().is_some() {
+                self.push(Event::PositionRegained);
+            }
+            return sp;
+        }
+        let since = match self.pos_lost_since_us {
+            Some(t) => t,
+            None => {
+                self.pos_lost_since_us = Some(now_us);
+                let why = self.position_problem(now_us).unwrap_or("none");
+                self.push(Event::PositionLost(why));
+                now_us
+            }
+        };
+        if self.mode != Mode::Land && now_us.saturating_sub(since) >= self.tick.pos_land_us {
+            self.start_land(now_us);
+            self.push(Event::PositionLossLanding);
+        }
+        Some(crate::position_loss::level_setpoint(&t))
     }
 
     fn start_land(&mut self, now_us: u64) {
@@ -915,9 +1018,10 @@ impl FlightCore {
             ModeRequest::Position => Mode::Position,
         };
         if manual == Mode::Position && !self.position_source_ok(now_us) {
-            return Err(Refusal::NotNow(
-                "Position mode denied: no position source (Altitude flies without one)".into(),
-            ));
+            return Err(Refusal::NotNow(format!(
+                "Position mode denied: no position source: {} (Altitude flies without one)",
+                self.position_problem(now_us).unwrap_or("none")
+            )));
         }
         if self.mode != manual {
             self.enter_manual(manual);
@@ -1287,6 +1391,9 @@ impl FlightCore {
             }
             if self.mode == Mode::Position && !self.position_source_ok(now_us) {
                 out.push("no position source for Position mode");
+                if let Some(p) = self.position_problem(now_us) {
+                    out.push(p);
+                }
             }
         }
         if self.battery.level() >= BatteryLevel::Critical {
@@ -1371,6 +1478,9 @@ impl FlightCore {
                 if !self.armed || self.landed {
                     return Err(Refusal::NotNow("Hold denied: not flying".into()));
                 }
+                if !self.position_source_ok(now_us) {
+                    return Err(self.no_position_refusal("Hold", now_us));
+                }
                 self.hold_target =
                     PositionTarget::hold(self.nav.pos_ned_m(), yaw_of(&self.nav.attitude()));
                 self.runner = None;
@@ -1389,6 +1499,9 @@ impl FlightCore {
             Command::Reposition(target) => {
                 if !self.armed || self.landed {
                     return Err(Refusal::NotNow("Reposition denied: not flying".into()));
+                }
+                if !self.position_source_ok(now_us) {
+                    return Err(self.no_position_refusal("Reposition", now_us));
                 }
                 self.hold_target = target;
                 self.runner = None;
@@ -1415,6 +1528,9 @@ impl FlightCore {
                     return Err(Refusal::Denied(
                         "Mission start denied: on the ground and item 0 is not a take-off".into(),
                     ));
+                }
+                if needs_horizontal_position(&m) && !self.position_source_ok(now_us) {
+                    return Err(self.no_position_refusal("Mission start", now_us));
                 }
                 self.start_runner(m, Mode::Mission, now_us);
                 Ok(())
@@ -1519,15 +1635,23 @@ impl FlightCore {
             sensors.lidar_range_m,
             sensors.position.as_ref(),
             dt_s,
+            now_us,
         );
+        for slot in self.pending_vision.iter_mut() {
+            if let Some((v, at)) = slot.take() {
+                self.nav.vision(&v, at);
+            }
+        }
+        for slot in self.pending_flow.iter_mut() {
+            if let Some((f, at)) = slot.take() {
+                self.nav.flow(&f, at);
+            }
+        }
         if sensors.imu.is_some() {
             self.last_imu_us = Some(now_us);
         }
         if sensors.lidar_range_m.is_some() {
             self.last_lidar_us = Some(now_us);
-        }
-        if sensors.position.is_some() {
-            self.last_fix_us = Some(now_us);
         }
         if let Some(rc) = &sensors.rc {
             self.last_rc_us = Some(now_us);
@@ -1552,6 +1676,7 @@ impl FlightCore {
         self.update_pilot(now_us);
         let nav = self.nav_state();
         let mut setpoint = self.setpoint(&nav, now_us, dt_s);
+        setpoint = self.without_position(setpoint, now_us);
         if setpoint.is_some_and(|sp| setpoint_problem(&sp).is_some()) {
             non_finite = non_finite.or(Some(Stage::Setpoint));
             self.runner = None;

@@ -11,6 +11,7 @@ pub mod log;
 pub mod manual;
 pub mod mission;
 pub mod nav;
+pub mod position_loss;
 pub mod safety;
 pub mod sitl;
 pub mod types;

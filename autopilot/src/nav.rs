@@ -1,22 +1,30 @@
 //! The navigation state the controllers use: attitude from the quaternion EKF, altitude
 //! from the tilt-compensated LIDAR fused with the accelerometer, and north/east from a
 //! position fix fused the same way.
+//!
+//! North/east come from one [`HorizontalEstimator`] fed by every horizontal source
+//! (vision / motion capture, GPS, optical flow; estimator/sources.rs), each at its delay.
+//! The first absolute source (vision or GPS) defines the local frame; a second absolute
+//! source is anchored to the estimate when it first arrives, so it does not jump. Flow
+//! alone starts a relative frame at (0, 0), which the first absolute source then moves.
 
-use crate::estimator::altitude::{AltitudeConfig, AltitudeEstimate, AltitudeEstimator, AxisKf};
+use crate::estimator::altitude::{AltitudeConfig, AltitudeEstimate, AltitudeEstimator};
+use crate::estimator::horizontal::{Fusion, HorizontalConfig, HorizontalEstimator, Measurement};
+use crate::estimator::sources::{
+    self, FlowSample, SampleProblem, SourceConfig, SourceStatus, VisionSample,
+};
 use crate::estimator::magcal::MagCalibration;
 use crate::estimator::{AttitudeEstimator, AttitudeEstimatorConfig};
 use crate::types::{ImuSample, PositionFix};
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
 use params::{ParamSet, GRAVITY_M_S2};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NavigatorConfig {
     pub attitude: AttitudeEstimatorConfig,
     pub altitude: AltitudeConfig,
-    /// Position fix noise, m (1σ) (NAV_POS_NOISE).
-    pub position_sigma_m: f64,
-    /// Velocity fix noise, m/s (1σ) (NAV_VEL_NOISE).
-    pub velocity_sigma_m_s: f64,
+    /// The horizontal sources' selection, delays, noise and gates (EKF2_*).
+    pub sources: SourceConfig,
     /// Hard- and soft-iron correction applied to every magnetometer sample (CAL_MAG_*).
     pub mag_calibration: MagCalibration,
     /// Subtracted from every accelerometer sample, m/s² (CAL_ACC_*OFF).
@@ -87,8 +95,7 @@ impl NavigatorConfig {
         NavigatorConfig {
             attitude: AttitudeEstimatorConfig::from_params(p),
             altitude: AltitudeConfig::from_params(p),
-            position_sigma_m: p.get(params::Param::NAV_POS_NOISE),
-            velocity_sigma_m_s: p.get(params::Param::NAV_VEL_NOISE),
+            sources: SourceConfig::from_params(p),
             mag_calibration: mag_calibration(p),
             accel_offset_m_s2: Vector3::new(
                 p.get(params::Param::CAL_ACC_XOFF),
@@ -99,17 +106,44 @@ impl NavigatorConfig {
     }
 }
 
+/// Which source defined the local frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameOrigin {
+    Vision,
+    Gps,
+    /// Flow only: a relative frame starting at (0, 0).
+    Flow,
+}
+
+/// The horizontal sources as the navigator sees them.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SourcesStatus {
+    pub vision: SourceStatus,
+    pub gps: SourceStatus,
+    pub flow: SourceStatus,
+}
+
 pub struct Navigator {
     cfg: NavigatorConfig,
     attitude: AttitudeEstimator,
     altitude: AltitudeEstimator,
     alt: AltitudeEstimate,
-    /// North and east, started by the first fix.
-    horizontal: Option<[AxisKf; 2]>,
+    horizontal: HorizontalEstimator,
+    frame: Option<FrameOrigin>,
+    status: SourcesStatus,
+    /// The vision frame's heading onto the vehicle's, rad (`None` until a yaw arrives).
+    vision_yaw_offset_rad: Option<f64>,
+    /// Added to a source's (rotated) position so it agrees with the frame, m.
+    vision_anchor_ne_m: Option<Vector2<f64>>,
+    gps_anchor_ne_m: Option<Vector2<f64>>,
+    /// The last LIDAR range, m, for the flow's height.
+    last_range_m: Option<f64>,
     /// Horizontal acceleration measured by differencing the fix velocity, low-passed, NED.
     fix_accel_ned_m_s2: Vector3<f64>,
     /// The previous fix's velocity and the time since it, s.
     last_fix: Option<(Vector3<f64>, f64)>,
+    /// A measured horizontal velocity this tick (GPS, vision, flow), NED.
+    tick_fix_vel: Option<Vector3<f64>>,
     /// The last calibrated accelerometer reading (specific force), body FRD, m/s².
     specific_force_body_m_s2: Vector3<f64>,
 }
@@ -119,6 +153,16 @@ pub struct Navigator {
 const FIX_ACCEL_TAU_S: f64 = 0.3;
 /// Without a fix for this long the fix-derived acceleration is dropped, s.
 const FIX_ACCEL_STALE_S: f64 = 0.5;
+/// Vision yaw keeps the magnetometer out for this long after the last vision heading, µs.
+const VISION_YAW_HOLD_US: u64 = 1_000_000;
+
+fn horizontal_config(a: &AltitudeConfig) -> HorizontalConfig {
+    HorizontalConfig {
+        accel_noise: a.accel_noise,
+        bias_noise: a.bias_noise,
+        ..HorizontalConfig::default()
+    }
+}
 
 impl Navigator {
     pub fn new(cfg: NavigatorConfig) -> Self {
@@ -126,9 +170,16 @@ impl Navigator {
             attitude: AttitudeEstimator::new(cfg.attitude),
             altitude: AltitudeEstimator::new(cfg.altitude),
             alt: AltitudeEstimate::default(),
-            horizontal: None,
+            horizontal: HorizontalEstimator::new(horizontal_config(&cfg.altitude)),
+            frame: None,
+            status: SourcesStatus::default(),
+            vision_yaw_offset_rad: None,
+            vision_anchor_ne_m: None,
+            gps_anchor_ne_m: None,
+            last_range_m: None,
             fix_accel_ned_m_s2: Vector3::zeros(),
             last_fix: None,
+            tick_fix_vel: None,
             specific_force_body_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
             cfg,
         }
@@ -137,27 +188,36 @@ impl Navigator {
     pub fn set_config(&mut self, cfg: NavigatorConfig) {
         self.attitude.set_config(cfg.attitude);
         self.altitude.set_config(cfg.altitude);
-        if let Some(h) = self.horizontal.as_mut() {
-            h.iter_mut()
-                .for_each(|kf| kf.set_noise(cfg.altitude.accel_noise, cfg.altitude.bias_noise));
-        }
+        self.horizontal.set_config(horizontal_config(&cfg.altitude));
         self.cfg = cfg;
     }
 
-    /// One tick of estimation from whatever arrived; without an IMU sample the filters
-    /// coast on their velocities.
+    /// One tick of estimation from whatever arrived at `now_us`; without an IMU sample the
+    /// filters coast on their velocities. `fix` is the GPS (HIL_GPS in SITL) with its
+    /// receiver's quality when known.
     pub fn update(
         &mut self,
         imu: Option<&ImuSample>,
         lidar_range_m: Option<f64>,
         fix: Option<&PositionFix>,
         dt_s: f64,
+        now_us: u64,
     ) {
+        let vision_heading = self.cfg.sources.vision_yaw()
+            && self
+                .status
+                .vision
+                .last_fused_us
+                .is_some_and(|t| now_us.saturating_sub(t) < VISION_YAW_HOLD_US);
         let accel_body = match imu {
             Some(imu) => {
                 let mut imu = *imu;
                 imu.accel_m_s2 -= self.cfg.accel_offset_m_s2;
                 imu.mag = imu.mag.map(|m| self.cfg.mag_calibration.apply(&m));
+                if vision_heading {
+                    // Vision heading replaces the magnetometer (EKF2_EV_CTRL bit 3).
+                    imu.mag = None;
+                }
                 let corrected = imu.accel_m_s2;
                 // A multirotor's accelerometer sees thrust, not gravity, while it accelerates:
                 // remove the acceleration the position fixes show before the tilt update.
@@ -171,29 +231,242 @@ impl Navigator {
         self.specific_force_body_m_s2 = accel_body;
         let q = self.attitude.attitude();
         self.alt = self.altitude.update(&accel_body, &q, lidar_range_m, dt_s);
-        let acc_ned = q * accel_body + Vector3::new(0.0, 0.0, GRAVITY_M_S2);
-        if let Some([n, e]) = self.horizontal.as_mut() {
-            n.predict(acc_ned.x, dt_s);
-            e.predict(acc_ned.y, dt_s);
+        if lidar_range_m.is_some() {
+            self.last_range_m = lidar_range_m;
         }
-        self.track_fix_accel(fix.map(|f| f.vel_ned_m_s), dt_s);
+        let acc_ned = q * accel_body + Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+        self.horizontal.predict(acc_ned.xy(), dt_s, now_us);
         if let Some(fix) = fix {
-            let (ps, vs) = (self.cfg.position_sigma_m, self.cfg.velocity_sigma_m_s);
-            let a = &self.cfg.altitude;
-            let axes = self.horizontal.get_or_insert_with(|| {
-                [
-                    AxisKf::new(fix.pos_ned_m.x, ps, vs, 0.5, a.accel_noise, a.bias_noise),
-                    AxisKf::new(fix.pos_ned_m.y, ps, vs, 0.5, a.accel_noise, a.bias_noise),
-                ]
-            });
-            for (kf, (p, v)) in axes.iter_mut().zip([
-                (fix.pos_ned_m.x, fix.vel_ned_m_s.x),
-                (fix.pos_ned_m.y, fix.vel_ned_m_s.y),
-            ]) {
-                kf.update_position(p, ps);
-                kf.update_velocity(v, vs);
+            self.gps(fix, now_us);
+        }
+        let v = self.tick_fix_vel.take();
+        self.track_fix_accel(v, dt_s);
+    }
+
+    /// Starts or anchors an absolute source's frame; returns the anchor to add to it.
+    fn absolute_anchor(&mut self, origin: FrameOrigin, first: Vector2<f64>, now_us: u64) -> Vector2<f64> {
+        let anchor = match origin {
+            FrameOrigin::Vision => self.vision_anchor_ne_m,
+            _ => self.gps_anchor_ne_m,
+        };
+        if let Some(a) = anchor {
+            return a;
+        }
+        let a = match self.frame {
+            None => {
+                let sigma = match origin {
+                    FrameOrigin::Vision => self.cfg.sources.evp_noise_m,
+                    _ => self.cfg.sources.gps_p_noise_m,
+                };
+                self.horizontal.start(first, sigma, now_us);
+                self.frame = Some(origin);
+                Vector2::zeros()
+            }
+            // A relative (flow) frame moves onto the first absolute source.
+            Some(FrameOrigin::Flow) => {
+                self.horizontal
+                    .shift_position(first - self.horizontal.pos_ne_m());
+                self.frame = Some(origin);
+                Vector2::zeros()
+            }
+            Some(_) => self.horizontal.pos_ne_m() - first,
+        };
+        match origin {
+            FrameOrigin::Vision => self.vision_anchor_ne_m = Some(a),
+            _ => self.gps_anchor_ne_m = Some(a),
+        }
+        a
+    }
+
+    fn fuse_into(
+        &mut self,
+        which: FrameOrigin,
+        ms: &[Option<Measurement>],
+        now_us: u64,
+    ) -> Option<SampleProblem> {
+        let mut any = false;
+        let mut rejected = None;
+        for m in ms.iter().flatten() {
+            match self.horizontal.fuse(m) {
+                Fusion::Fused => any = true,
+                Fusion::Rejected(s) => rejected = Some(s),
+                _ => {}
             }
         }
+        let st = match which {
+            FrameOrigin::Vision => &mut self.status.vision,
+            FrameOrigin::Gps => &mut self.status.gps,
+            FrameOrigin::Flow => &mut self.status.flow,
+        };
+        if any {
+            st.fused += 1;
+            st.last_fused_us = Some(now_us);
+            st.last_problem = None;
+            None
+        } else {
+            st.rejected += 1;
+            let p = rejected.map(SampleProblem::Innovation);
+            st.last_problem = p;
+            p
+        }
+    }
+
+    fn gps(&mut self, fix: &PositionFix, now_us: u64) {
+        self.status.gps.last_sample_us = Some(now_us);
+        let cfg = self.cfg.sources;
+        let res = sources::gps_measurements(
+            &cfg,
+            &fix.pos_ned_m,
+            &fix.vel_ned_m_s,
+            fix.quality.as_ref(),
+            now_us,
+        );
+        let mut ms = match res {
+            Ok(ms) => ms,
+            Err(p) => {
+                self.status.gps.last_problem = Some(p);
+                return;
+            }
+        };
+        let anchor = self.absolute_anchor(FrameOrigin::Gps, fix.pos_ned_m.xy(), now_us);
+        if let Some(m) = ms[0].as_mut() {
+            m.value += anchor;
+        }
+        if self.fuse_into(FrameOrigin::Gps, &ms, now_us).is_none() && ms[1].is_some() {
+            self.tick_fix_vel = Some(Vector3::new(fix.vel_ned_m_s.x, fix.vel_ned_m_s.y, 0.0));
+        }
+    }
+
+    /// A vision / motion-capture sample that arrived at `arrival_us` (vehicle clock).
+    pub fn vision(&mut self, s: &VisionSample, arrival_us: u64) {
+        self.status.vision.last_sample_us = Some(arrival_us);
+        let cfg = self.cfg.sources;
+        let use_yaw = cfg.vision_yaw();
+        if let (Some(yaw), true) = (s.yaw_rad, use_yaw) {
+            let sigma = s
+                .yaw_var_rad2
+                .filter(|v| v.is_finite() && *v >= 0.0)
+                .map_or(0.0, f64::sqrt)
+                .max(cfg.eva_noise_rad);
+            self.attitude.heading_update(yaw, sigma);
+        }
+        let offset = if use_yaw {
+            0.0
+        } else {
+            match (self.vision_yaw_offset_rad, s.yaw_rad) {
+                (Some(o), _) => o,
+                (None, Some(yaw)) if self.attitude.converged() => {
+                    let o = sources::vision_yaw_offset(yaw_of(&self.attitude.attitude()), yaw);
+                    self.vision_yaw_offset_rad = Some(o);
+                    o
+                }
+                // No heading yet to align with: the frames are taken as aligned meanwhile.
+                _ => 0.0,
+            }
+        };
+        let first = sources::rotate_yaw(s.pos_m.xy(), offset);
+        let res = sources::vision_measurements(&cfg, s, offset, Vector2::zeros(), arrival_us);
+        let mut ms = match res {
+            Ok(ms) => ms,
+            Err(p) => {
+                self.status.vision.last_problem = Some(p);
+                self.status.vision.rejected += 1;
+                return;
+            }
+        };
+        if ms[0].is_some() || self.frame.is_some() {
+            let anchor = self.absolute_anchor(FrameOrigin::Vision, first, arrival_us);
+            if let Some(m) = ms[0].as_mut() {
+                m.value += anchor;
+            }
+        }
+        if self.fuse_into(FrameOrigin::Vision, &ms, arrival_us).is_none() {
+            if let Some(v) = ms[1] {
+                self.tick_fix_vel = Some(Vector3::new(v.value.x, v.value.y, 0.0));
+            }
+        }
+    }
+
+    /// An optical-flow sample that arrived at `arrival_us` (vehicle clock).
+    pub fn flow(&mut self, s: &FlowSample, arrival_us: u64) {
+        self.status.flow.last_sample_us = Some(arrival_us);
+        let cfg = self.cfg.sources;
+        let dt = s.integration_time_us as f64 * 1e-6;
+        let gyro = self.attitude.rate_rad_s().xy() * dt;
+        let q = self.attitude.attitude();
+        let m = match sources::flow_measurement(&cfg, s, gyro, self.last_range_m, &q, arrival_us)
+        {
+            Ok(m) => m,
+            Err(p) => {
+                self.status.flow.last_problem = Some(p);
+                self.status.flow.rejected += 1;
+                return;
+            }
+        };
+        if self.frame.is_none() {
+            self.horizontal.start(Vector2::zeros(), 0.01, arrival_us);
+            self.frame = Some(FrameOrigin::Flow);
+        }
+        if self.fuse_into(FrameOrigin::Flow, &[Some(m)], arrival_us).is_none() {
+            self.tick_fix_vel = Some(Vector3::new(m.value.x, m.value.y, 0.0));
+        }
+    }
+
+    /// The sources' state.
+    pub fn sources(&self) -> &SourcesStatus {
+        &self.status
+    }
+
+    pub fn source_config(&self) -> &SourceConfig {
+        &self.cfg.sources
+    }
+
+    /// Which source defined the local frame.
+    pub fn frame_origin(&self) -> Option<FrameOrigin> {
+        self.frame
+    }
+
+    /// Whether a horizontal source was fused within `timeout_s` of `now_us`.
+    pub fn position_ok(&self, now_us: u64, timeout_s: f64) -> bool {
+        let s = &self.status;
+        self.horizontal.started()
+            && (s.vision.healthy(now_us, timeout_s)
+                || s.gps.healthy(now_us, timeout_s)
+                || s.flow.healthy(now_us, timeout_s))
+    }
+
+    /// What is missing for a horizontal position, named for a STATUSTEXT: "vision lost",
+    /// "no vision, GPS or flow", ...; `None` when the position is good.
+    pub fn position_problem(&self, now_us: u64, timeout_s: f64) -> Option<&'static str> {
+        if self.position_ok(now_us, timeout_s) {
+            return None;
+        }
+        let c = &self.cfg.sources;
+        let s = &self.status;
+        let lost = |st: &SourceStatus| st.last_fused_us.is_some() || st.last_sample_us.is_some();
+        Some(if c.vision_enabled() && lost(&s.vision) {
+            if s.vision.present(now_us, timeout_s) {
+                "vision rejected"
+            } else {
+                "vision lost"
+            }
+        } else if c.gps_enabled() && lost(&s.gps) {
+            if s.gps.present(now_us, timeout_s) {
+                "GPS fix not good enough"
+            } else {
+                "GPS lost"
+            }
+        } else if c.of_enabled && lost(&s.flow) {
+            if s.flow.present(now_us, timeout_s) {
+                "flow rejected (quality or height)"
+            } else {
+                "flow lost"
+            }
+        } else if !(c.vision_enabled() || c.gps_enabled() || c.of_enabled) {
+            "every source disabled (EKF2_EV_CTRL, EKF2_GPS_CTRL, EKF2_OF_CTRL)"
+        } else {
+            "no vision, GPS or flow"
+        })
     }
 
     fn track_fix_accel(&mut self, fix_vel: Option<Vector3<f64>>, dt_s: f64) {
@@ -244,9 +517,9 @@ impl Navigator {
         self.alt.valid
     }
 
-    /// Whether a position fix has started the horizontal filter.
+    /// Whether a source has started the horizontal filter.
     pub fn position_valid(&self) -> bool {
-        self.horizontal.is_some()
+        self.horizontal.started()
     }
 
     /// Height above the ground, m.
@@ -255,18 +528,22 @@ impl Navigator {
     }
 
     pub fn pos_ned_m(&self) -> Vector3<f64> {
-        let (n, e) = self
-            .horizontal
-            .as_ref()
-            .map_or((0.0, 0.0), |[n, e]| (n.pos, e.pos));
-        Vector3::new(n, e, -self.alt.alt_m)
+        let p = self.horizontal.pos_ne_m();
+        Vector3::new(p.x, p.y, -self.alt.alt_m)
     }
 
     pub fn vel_ned_m_s(&self) -> Vector3<f64> {
-        let (n, e) = self
-            .horizontal
-            .as_ref()
-            .map_or((0.0, 0.0), |[n, e]| (n.vel, e.vel));
-        Vector3::new(n, e, -self.alt.climb_m_s)
+        let v = self.horizontal.vel_ne_m_s();
+        Vector3::new(v.x, v.y, -self.alt.climb_m_s)
     }
+
+    /// One-sigma horizontal position uncertainty, m.
+    pub fn pos_sigma_m(&self) -> f64 {
+        self.horizontal.pos_sigma_m()
+    }
+}
+
+/// Heading of a body→NED attitude, rad.
+fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
+    q.euler_angles().2
 }

@@ -19,6 +19,9 @@ pub struct ImuSample {
 pub struct PositionFix {
     pub pos_ned_m: Vector3<f64>,
     pub vel_ned_m_s: Vector3<f64>,
+    /// The receiver's fix type, satellites and accuracy (a GPS); `None` when the source
+    /// gives none, and then it is not checked.
+    pub quality: Option<crate::estimator::sources::GpsQuality>,
 }
 
 /// Receiver channels as pulse widths, µs: roll, pitch, yaw, throttle, arm/kill switch,

@@ -285,6 +285,7 @@ impl PositionSource {
         let mut fix = PositionFix {
             pos_ned_m: truth.state.pos_ned_m,
             vel_ned_m_s: truth.state.vel_ned_m_s,
+            quality: None,
         };
         if self.noise {
             fix.pos_ned_m += gaussian3(&mut self.rng) * self.pos_noise_m;

@@ -703,6 +703,26 @@ impl AttitudeEstimator {
         self.q
     }
 
+    /// An external heading (vision, motion capture), rad about NED down, one sigma
+    /// `sigma_rad`: used instead of the magnetometer with EKF2_EV_CTRL bit 3. A heading
+    /// far off (or not yet known) is reset outright, as a first magnetometer reading is.
+    pub fn heading_update(&mut self, yaw_rad: f64, sigma_rad: f64) {
+        if !(self.initialized && yaw_rad.is_finite() && sigma_rad > 0.0) {
+            return;
+        }
+        let (_, _, yaw) = self.q.euler_angles();
+        let residual = (yaw_rad - yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        if self.p_aa[(2, 2)].sqrt() > HEADING_RESET_SIGMA_RAD || residual.abs() > 0.5 {
+            self.reset_heading(residual);
+            self.p_aa[(2, 2)] = sigma_rad * sigma_rad;
+            return;
+        }
+        let (mut dx_att, mut dx_bias) = (Vector3::zeros(), Vector3::zeros());
+        self.scalar_update(2, residual, sigma_rad * sigma_rad, &mut dx_att, &mut dx_bias);
+        self.inject(&mut dx_att, &mut dx_bias);
+    }
+
     /// Squared heading noise density of the magnetometer, rad²·s. At rest the tilt is exact
     /// and the field cannot change, so the field is trusted more than in motion, where the
     /// body crosses an uneven field and tilt errors reach heading times tan(dip).

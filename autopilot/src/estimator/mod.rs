@@ -6,14 +6,18 @@
 //! - [`ekf`]: the quaternion EKF (eqs. 24–30) with bias and disturbance handling.
 //! - [`magcal`]: ellipsoid magnetometer calibration (eqs. 31–32).
 //! - [`altitude`]: tilt-compensated LIDAR altitude, the report's filter and a Kalman filter.
+//! - [`horizontal`]: north/east position and velocity with delayed-measurement fusion.
+//! - [`sources`]: vision, GPS and optical flow samples as measurements.
 //! - [`metrics`]: the BROAD error metric and the replay CSV formats.
 
 pub mod altitude;
 pub mod ekf;
 pub mod fqa;
+pub mod horizontal;
 pub mod lowpass;
 pub mod magcal;
 pub mod metrics;
+pub mod sources;
 
 pub use altitude::{AltitudeConfig, AltitudeEstimate, AltitudeEstimator, AltitudeMode, AxisKf};
 pub use ekf::{AttitudeEstimator, AttitudeEstimatorConfig};

@@ -11,6 +11,7 @@
 //! live on the control thread.
 
 use super::rt::{Ticker, Wake};
+use crate::estimator::sources::GpsQuality;
 use super::{BatterySource, HalError, ImuSource, Motors, PositionSource, RangeSource, RcSource};
 use crate::battery::BatterySample;
 use crate::link::protocol::GeoOrigin;
@@ -166,9 +167,17 @@ impl SimTicker {
                     lon_deg: lon,
                     alt_m: alt,
                 });
+                // eph/epv are cm, u16::MAX when unknown.
+                let acc_m = |v: u16| if v == u16::MAX { f64::INFINITY } else { v as f64 * 0.01 };
                 st.fix = Some(PositionFix {
                     pos_ned_m: origin.to_ned(lat, lon, alt - origin.alt_m),
                     vel_ned_m_s: Vector3::new(g.vn as f64, g.ve as f64, g.vd as f64) * 0.01,
+                    quality: Some(GpsQuality {
+                        fix_type: g.fix_type,
+                        satellites: g.satellites_visible,
+                        eph_m: acc_m(g.eph),
+                        epv_m: acc_m(g.epv),
+                    }),
                 });
                 None
             }

@@ -17,6 +17,7 @@ pub mod command;
 pub mod events;
 pub mod mission;
 pub mod param;
+pub mod position;
 pub mod telemetry;
 
 pub use mission::{MISSION_RETRIES, MISSION_TIMEOUT_US};
@@ -148,6 +149,10 @@ impl Services {
             if let Some(tx) = &self.log_requests {
                 super::log_transfer::forward(tx, from, msg);
             }
+            return;
+        }
+        // Vision, motion capture and flow from a companion (position.rs).
+        if position::handle(core, msg, now_us) {
             return;
         }
         if let MavMessage::MANUAL_CONTROL(m) = msg {

@@ -300,6 +300,11 @@ impl Services {
                 now_us,
                 out,
             ),
+            Event::PositionLost(_) | Event::PositionLossLanding | Event::PositionRegained => {
+                if let Some((sev, text)) = super::position::event_text(&e) {
+                    self.statustext(sev, &text, out);
+                }
+            }
             // Battery failsafe events.
             Event::Battery(level) => {
                 let (sev, text) = super::battery::level_text(level, core.battery());
@@ -565,10 +570,11 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
         | S::MAV_SYS_STATUS_AHRS
         | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         | S::MAV_SYS_STATUS_PREARM_CHECK;
-    if core.position_valid() {
-        present |= S::MAV_SYS_STATUS_SENSOR_GPS;
-    }
-    let mut health = S::empty();
+    // Vision, GPS and flow: present once seen, enabled by EKF2_*_CTRL, healthy while fused.
+    let [pos_present, pos_enabled, pos_health] = super::position::sensor_bits(core, now_us);
+    present |= pos_present;
+    let enabled = present | pos_enabled;
+    let mut health = pos_health;
     if fresh(ages.imu_s, p.get(params::Param::IMU_LOSS_T)) {
         health |= S::MAV_SYS_STATUS_SENSOR_3D_GYRO
             | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -583,9 +589,6 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
     if t.estimator_converged {
         health |= S::MAV_SYS_STATUS_AHRS;
     }
-    if core.position_valid() {
-        health |= S::MAV_SYS_STATUS_SENSOR_GPS;
-    }
     health |= S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
     if core.prearm_failures(now_us).is_empty() {
         health |= S::MAV_SYS_STATUS_PREARM_CHECK;
@@ -598,7 +601,7 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
         super::battery::sys_status_fields(core.battery());
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
         onboard_control_sensors_present: present,
-        onboard_control_sensors_enabled: present,
+        onboard_control_sensors_enabled: enabled,
         onboard_control_sensors_health: health,
         load: 0,
         voltage_battery,

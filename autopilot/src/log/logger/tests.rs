@@ -30,6 +30,7 @@ fn sensors(t_us: u64) -> Sensors {
         position: i.is_multiple_of(100).then(|| PositionFix {
             pos_ned_m: Vector3::new(0.2, -0.1, 0.0),
             vel_ned_m_s: Vector3::zeros(),
+            quality: None,
         }),
         rc: i
             .is_multiple_of(20)
