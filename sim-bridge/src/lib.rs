@@ -19,6 +19,7 @@
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
 pub mod battery;
+pub mod companion;
 pub mod experiments;
 pub mod motor;
 pub mod report;

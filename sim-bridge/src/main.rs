@@ -78,6 +78,9 @@ struct Cli {
     /// `t_us,qw,qx,qy,qz,n_m,e_m,d_m` (body→NED), to check a flight log against.
     #[arg(long, value_name = "FILE")]
     truth: Option<PathBuf>,
+    /// Horizontal position sources (`--position gps,vision,flow,none`) and their models.
+    #[command(flatten)]
+    sources: sim_bridge::companion::SourceArgs,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -239,6 +242,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         None => Scenario::default(),
     };
     let home = parse_home(&cli.home)?;
+    let mut companion = sim_bridge::companion::Companion::new(&cli.sources, cli.seed)
+        .map_err(|e| anyhow::anyhow!(e))?;
     // Any of the three formats (TOML, .plan, WPL 110), checked against the SITL's home.
     let mission = match &cli.mission {
         Some(p) => {
@@ -355,8 +360,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             eprintln!("sim-bridge: t={t_s:.3} s: {f:?}");
             f.apply(&mut sim);
         }
-        let s = sim.sensors();
+        let mut s = sim.sensors();
         let time_usec = sim.time_us();
+        s.position = companion.step(time_usec, sim.truth(), sim.faults(), s.position);
         out.clear();
         hil_messages(&s, time_usec, &home, &mut out);
         // The power monitor, as BATTERY_STATUS with voltage and current only (an INA219's

@@ -8,7 +8,8 @@
 //! ```
 //!
 //! Commands: `rc kill`, `rc arm`, `rc lost`, `rc restored`, `imu lost`, `imu restored`,
-//! `lidar lost`, `lidar restored`, `gps lost`, `gps restored`, `wind N E D` (m/s),
+//! `lidar lost`, `lidar restored`, `gps lost`, `gps restored`, `vision lost`,
+//! `vision restored`, `flow lost`, `flow restored` (the companion's sources, `--position`), `wind N E D` (m/s),
 //! `rc sticks ROLL PITCH THROTTLE YAW` (each −1..1: roll right, pitch forward, throttle
 //! −1 low, 0 centre, 1 full, yaw right; sent as 1000–2000 µs pulses on channels 1–4) and
 //! `rc mode N` (the mode switch on channel 6 at position 1, 2 or 3: 1000, 1500, 2000 µs).
@@ -32,6 +33,10 @@ pub enum Fault {
     LidarRestored,
     GpsLost,
     GpsRestored,
+    VisionLost,
+    VisionRestored,
+    FlowLost,
+    FlowRestored,
     /// Steady wind, NED, m/s.
     Wind(Vector3<f64>),
     /// Stick positions, each −1..1: roll, pitch, throttle, yaw.
@@ -46,7 +51,7 @@ pub enum Fault {
 pub const RC_MODE_CHANNEL: usize = 6;
 
 pub const COMMANDS: &str =
-    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D | battery PCT";
+    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | vision lost | vision restored | flow lost | flow restored | wind N E D | battery PCT";
 
 /// One command line; the error says what was expected.
 pub fn parse_fault(line: &str) -> Result<Fault, String> {
@@ -62,6 +67,10 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
         ["lidar", "restored"] => Fault::LidarRestored,
         ["gps", "lost"] => Fault::GpsLost,
         ["gps", "restored"] => Fault::GpsRestored,
+        ["vision", "lost"] => Fault::VisionLost,
+        ["vision", "restored"] => Fault::VisionRestored,
+        ["flow", "lost"] => Fault::FlowLost,
+        ["flow", "restored"] => Fault::FlowRestored,
         ["rc", "sticks", r, p, t, y] => {
             let v: Result<Vec<f64>, _> = [r, p, t, y].iter().map(|s| s.parse::<f64>()).collect();
             match v {
@@ -128,6 +137,10 @@ impl Fault {
             Fault::LidarRestored => f.lidar_lost = false,
             Fault::GpsLost => f.position_lost = true,
             Fault::GpsRestored => f.position_lost = false,
+            Fault::VisionLost => f.vision_lost = true,
+            Fault::VisionRestored => f.vision_lost = false,
+            Fault::FlowLost => f.flow_lost = true,
+            Fault::FlowRestored => f.flow_lost = false,
             Fault::Wind(v) => sim.wind_mut().steady_ned_m_s = v,
             Fault::RcSticks([roll, pitch, throttle, yaw]) => {
                 let us = |v: f64| (1500.0 + 500.0 * v).round() as u16;

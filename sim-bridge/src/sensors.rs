@@ -30,6 +30,9 @@ pub struct Faults {
     pub imu_lost: bool,
     pub lidar_lost: bool,
     pub position_lost: bool,
+    /// The companion's vision and flow (`vision lost`, `flow lost`).
+    pub vision_lost: bool,
+    pub flow_lost: bool,
     pub rc_lost: bool,
     /// The pilot flips the arm/kill switch (channel 5) to kill, 1000 µs.
     pub rc_kill: bool,

@@ -1,0 +1,196 @@
+"""Horizontal position sources in SITL (`sim-bridge --position`): vision over the vehicle's
+MAVLink port, optical flow, GPS over HIL_GPS, and none. Truth from sim-bridge --truth."""
+
+import math
+import time
+
+from mav import arm, command, connect, mavlink, recv, set_param, upload_mission, wait_armable
+
+POSCTL = 3
+HOVER_S = 60.0
+
+
+def start(sitl, tmp_path, position, extra=(), speedup="5"):
+    truth = tmp_path / "truth.csv"
+    s = sitl(speedup=speedup, extra=["--position", position, "--truth", str(truth), *extra])
+    m = connect()
+    return s, m, truth
+
+
+def truth_rows(path):
+    """(t_s, n, e, d) every 10 ms of simulated time."""
+    rows = []
+    for line in path.read_text().splitlines()[1:]:
+        v = line.split(",")
+        if len(v) == 8:
+            rows.append((int(v[0]) * 1e-6, float(v[5]), float(v[6]), float(v[7])))
+    return rows
+
+
+def vehicle_time_s(m, timeout=10.0):
+    return recv(m, "LOCAL_POSITION_NED", timeout).time_boot_ms * 1e-3
+
+
+def take_off(m, alt=1.0):
+    set_param(m, "MIS_TAKEOFF_ALT", alt)
+    arm(m)
+    result, texts = command(m, mavlink.MAV_CMD_NAV_TAKEOFF)
+    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    p = recv(m, "LOCAL_POSITION_NED", 60, cond=lambda p: -p.z > alt - 0.05)
+    return p.time_boot_ms * 1e-3
+
+
+def hover(m, seconds):
+    """Waits `seconds` of vehicle time after now; returns (t0, t1)."""
+    t0 = vehicle_time_s(m)
+    recv(m, "LOCAL_POSITION_NED", seconds * 2 + 60, cond=lambda p: p.time_boot_ms * 1e-3 >= t0 + seconds)
+    return t0, t0 + seconds
+
+
+def wait_truth(path, t_s, timeout=30.0):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        rows = truth_rows(path)
+        if rows and rows[-1][0] >= t_s:
+            return rows
+        time.sleep(0.2)
+    raise AssertionError(f"truth never reached t = {t_s}")
+
+
+def horizontal_stats(rows, t0, t1):
+    """RMS about the mean, and the largest distance from the first row, m."""
+    w = [r for r in rows if t0 <= r[0] <= t1]
+    assert len(w) > 100, len(w)
+    mn = sum(r[1] for r in w) / len(w)
+    me = sum(r[2] for r in w) / len(w)
+    rms = math.sqrt(sum((r[1] - mn) ** 2 + (r[2] - me) ** 2 for r in w) / len(w))
+    n0, e0 = w[0][1], w[0][2]
+    drift = max(math.hypot(r[1] - n0, r[2] - e0) for r in w)
+    return rms, drift
+
+
+def test_vision_hover_60s_rms_under_2_cm(sitl, tmp_path):
+    s, m, truth = start(sitl, tmp_path, "vision")
+    take_off(m)
+    # Let the take-off transient settle, then hover a minute.
+    hover(m, 3.0)
+    t0, t1 = hover(m, HOVER_S)
+    rms, drift = horizontal_stats(wait_truth(truth, t1), t0, t1)
+    print(f"vision hover {HOVER_S:.0f} s: horizontal RMS {rms * 100:.2f} cm, largest excursion {drift * 100:.2f} cm")
+    assert rms < 0.02, rms
+    assert drift < 0.06, drift
+    # SYS_STATUS: vision present, enabled and healthy; GPS enabled but not present.
+    st = recv(m, "SYS_STATUS", 5)
+    bit = mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+    assert st.onboard_control_sensors_present & bit and st.onboard_control_sensors_health & bit
+    assert not st.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+
+
+def test_flow_hover_60s_drift_under_20_cm(sitl, tmp_path):
+    s, m, truth = start(sitl, tmp_path, "flow")
+    take_off(m)
+    hover(m, 3.0)
+    t0, t1 = hover(m, HOVER_S)
+    rms, drift = horizontal_stats(wait_truth(truth, t1), t0, t1)
+    print(f"flow hover {HOVER_S:.0f} s: drift {drift * 100:.1f} cm, RMS {rms * 100:.2f} cm")
+    assert drift < 0.20, drift
+    st = recv(m, "SYS_STATUS", 5)
+    bit = mavlink.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW
+    assert st.onboard_control_sensors_health & bit
+
+
+def test_gps_hover_60s_within_1_m(sitl, tmp_path):
+    s, m, truth = start(sitl, tmp_path, "gps")
+    take_off(m)
+    hover(m, 3.0)
+    t0, t1 = hover(m, HOVER_S)
+    rows = wait_truth(truth, t1)
+    rms, drift = horizontal_stats(rows, t0, t1)
+    # Within 1 m of where it took off, for the whole minute.
+    w = [r for r in rows if t0 <= r[0] <= t1]
+    worst = max(math.hypot(r[1], r[2]) for r in w)
+    print(f"gps hover {HOVER_S:.0f} s: largest distance from take-off {worst:.3f} m, RMS {rms:.3f} m")
+    assert worst < 1.0, worst
+    st = recv(m, "SYS_STATUS", 5)
+    assert st.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+
+
+def test_no_source_refuses_position_mode_and_horizontal_missions(sitl, tmp_path):
+    s, m, truth = start(sitl, tmp_path, "none")
+    wait_armable(m)
+    result, texts = command(m, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, POSCTL, 0)
+    assert result != mavlink.MAV_RESULT_ACCEPTED
+    assert any("no position source" in t for t in texts), texts
+    items = [
+        (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_FRAME_LOCAL_NED, 0, 0, 0, float("nan"), 0, 0, -1.0),
+        (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_LOCAL_NED, 0, 0, 0, float("nan"), 20000, 0, -1.0),
+        (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_FRAME_MISSION, 0, 0, 0, float("nan"), 0, 0, 0),
+    ]
+    assert upload_mission(m, items) == mavlink.MAV_MISSION_ACCEPTED
+    arm(m)
+    result, texts = command(m, mavlink.MAV_CMD_MISSION_START, 0, 0)
+    assert result != mavlink.MAV_RESULT_ACCEPTED
+    assert any("no position source" in t for t in texts), texts
+    print("refusals:", texts)
+
+
+def test_vision_lost_in_flight_holds_level_then_lands(sitl, tmp_path):
+    s, m, truth = start(sitl, tmp_path, "vision")
+    set_param(m, "COM_POS_LAND_T", 5.0)
+    take_off(m)
+    hover(m, 3.0)
+    s.fault("vision lost")
+    t_lost = s.fault_time("VisionLost")
+    text = recv(m, "STATUSTEXT", 20, cond=lambda t: "no position source" in t.text)
+    assert "vision lost" in text.text, text.text
+    recv(m, "STATUSTEXT", 30, cond=lambda t: "COM_POS_LAND_T" in t.text)
+    hb = recv(m, "HEARTBEAT", 60, cond=lambda h: h.get_srcComponent() == 1 and not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    t_end = vehicle_time_s(m)
+    rows = wait_truth(truth, t_end)
+    w = [r for r in rows if r[0] >= t_lost]
+    n0, e0 = w[0][1], w[0][2]
+    drift = max(math.hypot(r[1] - n0, r[2] - e0) for r in w)
+    landed = -w[-1][3]
+    print(f"vision lost: drift until disarmed {drift:.3f} m over {w[-1][0] - t_lost:.1f} s, final height {landed:.3f} m")
+    assert drift < 1.0, drift
+    assert landed < 0.1
+
+
+def step_error(sitl, tmp_path, delay_ms):
+    """A 1 m step north with 50 ms vision latency; the estimator told EKF2_EV_DELAY =
+    `delay_ms`. Returns (largest |estimate - truth| north during the step, overshoot), m."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    s, m, truth = start(sitl, tmp_path, "vision", extra=["--vision-latency-ms", "50"])
+    set_param(m, "EKF2_EV_DELAY", float(delay_ms))
+    take_off(m)
+    hover(m, 3.0)
+    start_n = recv(m, "LOCAL_POSITION_NED", 5).x
+    items = [
+        (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_LOCAL_NED, 4.0, 0, 0, float("nan"), int((start_n + 1.0) * 1e4), 0, -1.0),
+        (mavlink.MAV_CMD_NAV_LOITER_TIME, mavlink.MAV_FRAME_MISSION, 4.0, 0, 0, 0, 0, 0, 0),
+    ]
+    assert upload_mission(m, items) == mavlink.MAV_MISSION_ACCEPTED
+    result, texts = command(m, mavlink.MAV_CMD_MISSION_START, 0, 0)
+    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    est = []
+    t_start = vehicle_time_s(m)
+    while True:
+        p = recv(m, "LOCAL_POSITION_NED", 10)
+        est.append((p.time_boot_ms * 1e-3, p.x))
+        if est[-1][0] > t_start + 8.0:
+            break
+    rows = wait_truth(truth, est[-1][0])
+    by_t = {round(r[0], 2): r[1] for r in rows}
+    errs = [abs(x - by_t[round(t, 2)]) for t, x in est if round(t, 2) in by_t]
+    assert len(errs) > 20, len(errs)
+    overshoot = max(r[1] for r in rows if r[0] >= t_start) - (start_n + 1.0)
+    s.stop()
+    return max(errs), overshoot
+
+
+def test_delay_compensation_improves_a_1_m_step(sitl, tmp_path):
+    on_err, on_over = step_error(sitl, tmp_path / "on", 50)
+    off_err, off_over = step_error(sitl, tmp_path / "off", 0)
+    print(f"1 m step, 50 ms vision latency: EKF2_EV_DELAY=50 largest estimate error {on_err * 100:.1f} cm, "
+          f"overshoot {on_over * 100:.1f} cm; EKF2_EV_DELAY=0 {off_err * 100:.1f} cm, overshoot {off_over * 100:.1f} cm")
+    assert off_err > 1.5 * on_err, (on_err, off_err)
