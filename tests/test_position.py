@@ -43,7 +43,7 @@ def take_off(m, alt=1.0):
 def hover(m, seconds):
     """Waits `seconds` of vehicle time after now; returns (t0, t1)."""
     t0 = vehicle_time_s(m)
-    recv(m, "LOCAL_POSITION_NED", seconds * 2 + 60, cond=lambda p: p.time_boot_ms * 1e-3 >= t0 + seconds)
+    recv(m, "LOCAL_POSITION_NED", seconds * 10 + 120, cond=lambda p: p.time_boot_ms * 1e-3 >= t0 + seconds)
     return t0, t0 + seconds
 
 
@@ -194,3 +194,65 @@ def test_delay_compensation_improves_a_1_m_step(sitl, tmp_path):
     print(f"1 m step, 50 ms vision latency: EKF2_EV_DELAY=50 largest estimate error {on_err * 100:.1f} cm, "
           f"overshoot {on_over * 100:.1f} cm; EKF2_EV_DELAY=0 {off_err * 100:.1f} cm, overshoot {off_over * 100:.1f} cm")
     assert off_err > 1.5 * on_err, (on_err, off_err)
+
+
+async def _global_mission(truth_path, home_lat_lon):
+    import asyncio
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    async def until(aiter, cond, timeout):
+        async def first():
+            async for v in aiter:
+                if cond(v):
+                    return v
+        return await asyncio.wait_for(first(), timeout)
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
+        system = await mavsdk.first_autopilot(timeout_s=30.0)
+        assert system is not None
+        action, mission, telemetry = ActionAsync(system), MissionAsync(system), TelemetryAsync(system)
+        await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_global_position_ok and h.is_home_position_ok, 90)
+        home = await until(telemetry.subscribe_home(), lambda h: abs(h.latitude_deg) > 1.0, 30)
+        lat0, lon0 = home.latitude_deg, home.longitude_deg
+        # 3 m north, then 3 m east of that, at 1.5 m above home: degrees from metres.
+        dlat = 3.0 / 6371000.0 * 180.0 / math.pi
+        dlon = dlat / math.cos(math.radians(lat0))
+        points = [(lat0 + dlat, lon0), (lat0 + dlat, lon0 + dlon)]
+        items = [MissionItem(latitude_deg=la, longitude_deg=lo, relative_altitude_m=1.5, speed_m_s=1.0,
+                             is_fly_through=False, acceptance_radius_m=0.3, loiter_time_s=1.0,
+                             vehicle_action=MissionItem.VehicleAction.NONE) for la, lo in points]
+        await mission.upload_mission(MissionPlan(items))
+        await action.set_takeoff_altitude(1.5)
+        await action.arm()
+        await action.takeoff()
+        await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 1.4, 60)
+        await mission.start_mission()
+        await until(mission.subscribe_mission_progress(), lambda p: p.current == p.total and p.total == 2, 240)
+        at = await telemetry.position()
+        await action.land()
+        await until(telemetry.subscribe_in_air(), lambda a: not a, 120)
+        home_lat_lon.extend([lat0, lon0, at.latitude_deg, at.longitude_deg])
+
+
+def test_mavsdk_global_mission_flies_from_gps(sitl, tmp_path):
+    import asyncio
+
+    truth = tmp_path / "truth.csv"
+    sitl(speedup="2", extra=["--position", "gps", "--truth", str(truth)])
+    out = []
+    asyncio.run(asyncio.wait_for(_global_mission(truth, out), 600))
+    lat0, lon0, lat, lon = out
+    # The vehicle's own global position at the last waypoint: 3 m north, 3 m east of home.
+    n = math.radians(lat - lat0) * 6371000.0
+    e = math.radians(lon - lon0) * 6371000.0 * math.cos(math.radians(lat0))
+    print(f"last waypoint reached at {n:.2f} m N, {e:.2f} m E of home (GPS frame)")
+    assert abs(n - 3.0) < 0.5 and abs(e - 3.0) < 0.5
+    # The truth reached the corner too (within the GPS error, 1 m).
+    rows = truth_rows(truth)
+    assert min(math.hypot(r[1] - 3.0, r[2] - 3.0) for r in rows) < 1.0

@@ -8,12 +8,12 @@ use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
 use crate::control::position::{PositionLimits, PositionLqr, PositionWeights};
 use crate::control::thrust_scale::ThrustScale;
+use crate::estimator::sources::{FlowSample, VisionSample};
 use crate::link::protocol::{fltmode_request, ModeRequest};
 use crate::manual::{slew2, switch_position, tilt_attitude, ManualConfig, Sticks};
 use crate::mission::{
     Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget,
 };
-use crate::estimator::sources::{FlowSample, VisionSample};
 use crate::nav::{Navigator, NavigatorConfig};
 use crate::safety::finite::{self, Stage};
 use crate::safety::{autoarm_failure, KillReason, SafetyConfig, SourceAges};
@@ -398,7 +398,9 @@ fn needs_horizontal_position(m: &Mission) -> bool {
     m.items().iter().any(|i| {
         matches!(
             i,
-            MissionItem::Waypoint { .. } | MissionItem::Hold { at: Some(_), .. } | MissionItem::LandAt { .. }
+            MissionItem::Waypoint { .. }
+                | MissionItem::Hold { at: Some(_), .. }
+                | MissionItem::LandAt { .. }
         )
     })
 }
@@ -867,6 +869,11 @@ impl FlightCore {
     /// The horizontal sources' state (SYS_STATUS, the log).
     pub fn position_sources(&self) -> &crate::nav::SourcesStatus {
         self.nav.sources()
+    }
+
+    /// The last GPS fix as received (GPS_RAW_INT).
+    pub fn last_gps_fix(&self) -> Option<&crate::types::PositionFix> {
+        self.nav.last_gps()
     }
 
     pub fn position_source_config(&self) -> &crate::estimator::sources::SourceConfig {

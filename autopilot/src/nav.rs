@@ -10,10 +10,10 @@
 
 use crate::estimator::altitude::{AltitudeConfig, AltitudeEstimate, AltitudeEstimator};
 use crate::estimator::horizontal::{Fusion, HorizontalConfig, HorizontalEstimator, Measurement};
+use crate::estimator::magcal::MagCalibration;
 use crate::estimator::sources::{
     self, FlowSample, SampleProblem, SourceConfig, SourceStatus, VisionSample,
 };
-use crate::estimator::magcal::MagCalibration;
 use crate::estimator::{AttitudeEstimator, AttitudeEstimatorConfig};
 use crate::types::{ImuSample, PositionFix};
 use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
@@ -136,6 +136,8 @@ pub struct Navigator {
     /// Added to a source's (rotated) position so it agrees with the frame, m.
     vision_anchor_ne_m: Option<Vector2<f64>>,
     gps_anchor_ne_m: Option<Vector2<f64>>,
+    /// The last GPS fix as received (GPS_RAW_INT).
+    last_gps: Option<PositionFix>,
     /// The last LIDAR range, m, for the flow's height.
     last_range_m: Option<f64>,
     /// Horizontal acceleration measured by differencing the fix velocity, low-passed, NED.
@@ -176,6 +178,7 @@ impl Navigator {
             vision_yaw_offset_rad: None,
             vision_anchor_ne_m: None,
             gps_anchor_ne_m: None,
+            last_gps: None,
             last_range_m: None,
             fix_accel_ned_m_s2: Vector3::zeros(),
             last_fix: None,
@@ -244,7 +247,12 @@ impl Navigator {
     }
 
     /// Starts or anchors an absolute source's frame; returns the anchor to add to it.
-    fn absolute_anchor(&mut self, origin: FrameOrigin, first: Vector2<f64>, now_us: u64) -> Vector2<f64> {
+    fn absolute_anchor(
+        &mut self,
+        origin: FrameOrigin,
+        first: Vector2<f64>,
+        now_us: u64,
+    ) -> Vector2<f64> {
         let anchor = match origin {
             FrameOrigin::Vision => self.vision_anchor_ne_m,
             _ => self.gps_anchor_ne_m,
@@ -313,6 +321,7 @@ impl Navigator {
 
     fn gps(&mut self, fix: &PositionFix, now_us: u64) {
         self.status.gps.last_sample_us = Some(now_us);
+        self.last_gps = Some(*fix);
         let cfg = self.cfg.sources;
         let res = sources::gps_measurements(
             &cfg,
@@ -380,7 +389,10 @@ impl Navigator {
                 m.value += anchor;
             }
         }
-        if self.fuse_into(FrameOrigin::Vision, &ms, arrival_us).is_none() {
+        if self
+            .fuse_into(FrameOrigin::Vision, &ms, arrival_us)
+            .is_none()
+        {
             if let Some(v) = ms[1] {
                 self.tick_fix_vel = Some(Vector3::new(v.value.x, v.value.y, 0.0));
             }
@@ -394,8 +406,7 @@ impl Navigator {
         let dt = s.integration_time_us as f64 * 1e-6;
         let gyro = self.attitude.rate_rad_s().xy() * dt;
         let q = self.attitude.attitude();
-        let m = match sources::flow_measurement(&cfg, s, gyro, self.last_range_m, &q, arrival_us)
-        {
+        let m = match sources::flow_measurement(&cfg, s, gyro, self.last_range_m, &q, arrival_us) {
             Ok(m) => m,
             Err(p) => {
                 self.status.flow.last_problem = Some(p);
@@ -407,9 +418,17 @@ impl Navigator {
             self.horizontal.start(Vector2::zeros(), 0.01, arrival_us);
             self.frame = Some(FrameOrigin::Flow);
         }
-        if self.fuse_into(FrameOrigin::Flow, &[Some(m)], arrival_us).is_none() {
+        if self
+            .fuse_into(FrameOrigin::Flow, &[Some(m)], arrival_us)
+            .is_none()
+        {
             self.tick_fix_vel = Some(Vector3::new(m.value.x, m.value.y, 0.0));
         }
+    }
+
+    /// The last GPS fix as received, local NED of the home origin.
+    pub fn last_gps(&self) -> Option<&PositionFix> {
+        self.last_gps.as_ref()
     }
 
     /// The sources' state.

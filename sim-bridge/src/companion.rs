@@ -416,10 +416,12 @@ mod tests {
     #[test]
     fn outbox_releases_in_time_order() {
         let mut o = Outbox::default();
-        let hb = |n: u32| MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: n,
-            ..HEARTBEAT_DATA::DEFAULT
-        });
+        let hb = |n: u32| {
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: n,
+                ..HEARTBEAT_DATA::DEFAULT
+            })
+        };
         o.push(50, hb(2));
         o.push(20, hb(1));
         let mut out = Vec::new();
@@ -494,7 +496,10 @@ mod tests {
         // The first fix (taken at 0) leaves at 110 ms, at the next step at or after it.
         assert_eq!(got[0].0, 110_000);
         // Drift: bounded, and slow (consecutive fixes within centimetres).
-        let max = got.iter().map(|(_, f)| f.pos_ned_m.xy().norm()).fold(0.0, f64::max);
+        let max = got
+            .iter()
+            .map(|(_, f)| f.pos_ned_m.xy().norm())
+            .fold(0.0, f64::max);
         assert!(max > 0.02 && max < 1.5, "{max}");
         let step = got
             .windows(2)

@@ -353,6 +353,7 @@ mod tests {
             position_lost: true,
             rc_lost: true,
             rc_kill: false,
+            ..Faults::default()
         };
         for _ in 0..200 {
             assert_eq!(sim.sensors(), autopilot::Sensors::default());

@@ -719,7 +719,13 @@ impl AttitudeEstimator {
             return;
         }
         let (mut dx_att, mut dx_bias) = (Vector3::zeros(), Vector3::zeros());
-        self.scalar_update(2, residual, sigma_rad * sigma_rad, &mut dx_att, &mut dx_bias);
+        self.scalar_update(
+            2,
+            residual,
+            sigma_rad * sigma_rad,
+            &mut dx_att,
+            &mut dx_bias,
+        );
         self.inject(&mut dx_att, &mut dx_bias);
     }
 

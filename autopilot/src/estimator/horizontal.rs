@@ -139,7 +139,7 @@ fn nis(a: &Axis, i: usize, z: f64, var: f64) -> f64 {
 
 fn update_axis(a: &mut Axis, i: usize, z: f64, var: f64) {
     let s = a.p[(i, i)] + var;
-    if !(s > 0.0) {
+    if s.is_nan() || s <= 0.0 {
         return;
     }
     let nu = z - a.x[i];
@@ -203,7 +203,11 @@ impl HorizontalEstimator {
     /// One tick: propagates by `dt_s` to `now_us` with the NED horizontal acceleration
     /// (bias included), m/s².
     pub fn predict(&mut self, accel_ne_m_s2: Vector2<f64>, dt_s: f64, now_us: u64) {
-        if self.len == 0 || !(dt_s > 0.0) || !accel_ne_m_s2.iter().all(|v| v.is_finite()) {
+        if self.len == 0
+            || dt_s.is_nan()
+            || dt_s <= 0.0
+            || !accel_ne_m_s2.iter().all(|v| v.is_finite())
+        {
             return;
         }
         let mut axes = self.ring[self.head].axes;
@@ -382,7 +386,11 @@ mod tests {
             if k % 20 == 0 {
                 let tm = t - delay_s;
                 if tm >= 0.0 {
-                    let when = if compensate { (tm * 1e6) as u64 } else { k * 1000 };
+                    let when = if compensate {
+                        (tm * 1e6) as u64
+                    } else {
+                        k * 1000
+                    };
                     est.fuse(&Measurement {
                         gate_sigmas: 1e9,
                         ..pos(when, 0.5 * tm * tm, 0.0, 0.01)
@@ -433,7 +441,10 @@ mod tests {
         }
         // 600 ticks later the start has left the 512-tick history.
         assert_eq!(est.fuse(&pos(1_000_000, 0.0, 0.0, 0.1)), Fusion::TooOld);
-        assert_eq!(est.fuse(&pos(1_500_000, f64::NAN, 0.0, 0.1)), Fusion::Invalid);
+        assert_eq!(
+            est.fuse(&pos(1_500_000, f64::NAN, 0.0, 0.1)),
+            Fusion::Invalid
+        );
         assert_eq!(est.fuse(&pos(1_500_000, 0.0, 0.0, 0.0)), Fusion::Invalid);
     }
 
@@ -462,7 +473,11 @@ mod tests {
             gate_sigmas: 1e9,
             ..pos(260_000, 3.0, 0.0, 1.0)
         });
-        assert!((est.pos_ne_m().x - 2.0).abs() < 0.02, "{}", est.pos_ne_m().x);
+        assert!(
+            (est.pos_ne_m().x - 2.0).abs() < 0.02,
+            "{}",
+            est.pos_ne_m().x
+        );
     }
 
     #[test]

@@ -199,7 +199,9 @@ pub fn vision_measurements(
         }
     }
     let time_us = arrival_us.saturating_sub(cfg.ev_delay_us);
-    let pos_var = reported.unwrap_or(0.0).max(cfg.evp_noise_m * cfg.evp_noise_m);
+    let pos_var = reported
+        .unwrap_or(0.0)
+        .max(cfg.evp_noise_m * cfg.evp_noise_m);
     let pos = (cfg.ev_ctrl & CTRL_HPOS != 0).then(|| Measurement {
         time_us,
         observed: Observed::Position,
@@ -274,10 +276,10 @@ pub fn gps_check(cfg: &SourceConfig, q: &GpsQuality) -> Result<(), SampleProblem
     if cfg.gps_check & 1 != 0 && q.satellites < cfg.req_nsats {
         return Err(SampleProblem::TooFewSatellites(q.satellites));
     }
-    if cfg.gps_check & 4 != 0 && !(q.eph_m <= cfg.req_eph_m) {
+    if cfg.gps_check & 4 != 0 && (q.eph_m.is_nan() || q.eph_m > cfg.req_eph_m) {
         return Err(SampleProblem::EphTooLarge(q.eph_m));
     }
-    if cfg.gps_check & 8 != 0 && !(q.epv_m <= cfg.req_epv_m) {
+    if cfg.gps_check & 8 != 0 && (q.epv_m.is_nan() || q.epv_m > cfg.req_epv_m) {
         return Err(SampleProblem::EpvTooLarge(q.epv_m));
     }
     Ok(())
@@ -415,8 +417,8 @@ mod tests {
         let v = flow_velocity_body(&flow(-0.005, 0.0, 0.0, 0.0), Vector2::zeros(), 1.0).unwrap();
         assert!((v - Vector2::new(0.0, 0.5)).norm() < 1e-12, "{v}");
         // Pure rotation seen equally by flow and gyro is no velocity.
-        let v = flow_velocity_body(&flow(0.003, -0.002, 0.003, -0.002), Vector2::zeros(), 1.5)
-            .unwrap();
+        let v =
+            flow_velocity_body(&flow(0.003, -0.002, 0.003, -0.002), Vector2::zeros(), 1.5).unwrap();
         assert!(v.norm() < 1e-12);
         // Without the sensor's gyro the vehicle's is used.
         let v = flow_velocity_body(
@@ -459,9 +461,20 @@ mod tests {
         ));
         // Heading east: body forward is east. Fused 20 ms + half the 10 ms interval ago.
         let east = UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2);
-        let m = flow_measurement(&c, &flow(0.0, 0.005, 0.0, 0.0), Vector2::zeros(), Some(2.0), &east, 100_000)
-            .unwrap();
-        assert!((m.value - Vector2::new(0.0, 1.0)).norm() < 1e-9, "{}", m.value);
+        let m = flow_measurement(
+            &c,
+            &flow(0.0, 0.005, 0.0, 0.0),
+            Vector2::zeros(),
+            Some(2.0),
+            &east,
+            100_000,
+        )
+        .unwrap();
+        assert!(
+            (m.value - Vector2::new(0.0, 1.0)).norm() < 1e-9,
+            "{}",
+            m.value
+        );
         assert_eq!(m.time_us, 100_000 - 20_000 - 5_000);
     }
 
@@ -484,8 +497,16 @@ mod tests {
         };
         let [p, v] = vision_measurements(&c, &s, off, Vector2::new(10.0, 0.0), 50_000).unwrap();
         let (p, v) = (p.unwrap(), v.unwrap());
-        assert!((p.value - Vector2::new(10.0, 1.0)).norm() < 1e-12, "{}", p.value);
-        assert!((v.value - Vector2::new(-2.0, 0.0)).norm() < 1e-12, "{}", v.value);
+        assert!(
+            (p.value - Vector2::new(10.0, 1.0)).norm() < 1e-12,
+            "{}",
+            p.value
+        );
+        assert!(
+            (v.value - Vector2::new(-2.0, 0.0)).norm() < 1e-12,
+            "{}",
+            v.value
+        );
         assert_eq!(p.time_us, 50_000 - 30_000);
         assert!((p.var.x - 0.02f64.powi(2)).abs() < 1e-15);
     }
@@ -536,12 +557,20 @@ mod tests {
             gps_check(&c, &q)
         };
         assert_eq!(bad(|q| q.fix_type = 2), Err(SampleProblem::NoFix(2)));
-        assert_eq!(bad(|q| q.satellites = 4), Err(SampleProblem::TooFewSatellites(4)));
+        assert_eq!(
+            bad(|q| q.satellites = 4),
+            Err(SampleProblem::TooFewSatellites(4))
+        );
         assert_eq!(bad(|q| q.eph_m = 5.0), Err(SampleProblem::EphTooLarge(5.0)));
         assert_eq!(bad(|q| q.epv_m = 9.0), Err(SampleProblem::EpvTooLarge(9.0)));
-        let [p, v] =
-            gps_measurements(&c, &Vector3::new(1.0, 2.0, 0.0), &Vector3::zeros(), Some(&good), 200_000)
-                .unwrap();
+        let [p, v] = gps_measurements(
+            &c,
+            &Vector3::new(1.0, 2.0, 0.0),
+            &Vector3::zeros(),
+            Some(&good),
+            200_000,
+        )
+        .unwrap();
         // The noise floor (0.5 m) wins over a better eph.
         assert!((p.unwrap().var.x - 0.25).abs() < 1e-12);
         assert_eq!(v.unwrap().time_us, 200_000 - 110_000);

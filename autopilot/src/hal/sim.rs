@@ -11,9 +11,9 @@
 //! live on the control thread.
 
 use super::rt::{Ticker, Wake};
-use crate::estimator::sources::GpsQuality;
 use super::{BatterySource, HalError, ImuSource, Motors, PositionSource, RangeSource, RcSource};
 use crate::battery::BatterySample;
+use crate::estimator::sources::GpsQuality;
 use crate::link::protocol::GeoOrigin;
 use crate::types::{Actuators, ImuSample, PositionFix, RcInput};
 use mavlink::dialects::common::*;
@@ -156,7 +156,12 @@ impl SimTicker {
                 });
                 None
             }
-            MavMessage::HIL_GPS(g) if g.fix_type >= 3 => {
+            // Home comes from the first good fix (PX4's defaults: a 3D fix, 6 satellites,
+            // eph within 3 m); later fixes go through the estimator's EKF2_GPS_CHECK.
+            MavMessage::HIL_GPS(g)
+                if st.origin.is_some()
+                    || (g.fix_type >= 3 && g.satellites_visible >= 6 && g.eph <= 300) =>
+            {
                 let (lat, lon, alt) = (
                     g.lat as f64 * 1e-7,
                     g.lon as f64 * 1e-7,
@@ -168,7 +173,13 @@ impl SimTicker {
                     alt_m: alt,
                 });
                 // eph/epv are cm, u16::MAX when unknown.
-                let acc_m = |v: u16| if v == u16::MAX { f64::INFINITY } else { v as f64 * 0.01 };
+                let acc_m = |v: u16| {
+                    if v == u16::MAX {
+                        f64::INFINITY
+                    } else {
+                        v as f64 * 0.01
+                    }
+                };
                 st.fix = Some(PositionFix {
                     pos_ned_m: origin.to_ned(lat, lon, alt - origin.alt_m),
                     vel_ned_m_s: Vector3::new(g.vn as f64, g.ve as f64, g.vd as f64) * 0.01,

@@ -92,6 +92,48 @@ pub fn flow_sample(f: &OPTICAL_FLOW_RAD_DATA) -> FlowSample {
     }
 }
 
+/// GPS_RAW_INT from the last fix as received (local NED of `home`) and its quality.
+pub fn gps_raw_int(
+    fix: &crate::types::PositionFix,
+    home: crate::link::protocol::GeoOrigin,
+    now_us: u64,
+) -> MavMessage {
+    let (lat, lon, rel) = home.to_global(&fix.pos_ned_m);
+    let cm = |m: f64| {
+        if m.is_finite() {
+            (m * 100.0).round().clamp(0.0, 65534.0) as u16
+        } else {
+            u16::MAX
+        }
+    };
+    let (fix_type, sats, eph, epv) = match fix.quality {
+        Some(q) => (q.fix_type, q.satellites, cm(q.eph_m), cm(q.epv_m)),
+        None => (3, u8::MAX, u16::MAX, u16::MAX),
+    };
+    let fix_type = match fix_type {
+        0 => GpsFixType::GPS_FIX_TYPE_NO_GPS,
+        1 => GpsFixType::GPS_FIX_TYPE_NO_FIX,
+        2 => GpsFixType::GPS_FIX_TYPE_2D_FIX,
+        3 => GpsFixType::GPS_FIX_TYPE_3D_FIX,
+        4 => GpsFixType::GPS_FIX_TYPE_DGPS,
+        5 => GpsFixType::GPS_FIX_TYPE_RTK_FLOAT,
+        _ => GpsFixType::GPS_FIX_TYPE_RTK_FIXED,
+    };
+    MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+        time_usec: now_us,
+        lat: (lat * 1e7) as i32,
+        lon: (lon * 1e7) as i32,
+        alt: ((home.alt_m + rel) * 1000.0) as i32,
+        eph,
+        epv,
+        vel: (fix.vel_ned_m_s.xy().norm() * 100.0) as u16,
+        cog: u16::MAX,
+        fix_type,
+        satellites_visible: sats,
+        ..GPS_RAW_INT_DATA::DEFAULT
+    })
+}
+
 /// Hands a position-source message to the core; false for any other message.
 pub fn handle(core: &mut FlightCore, msg: &MavMessage, now_us: u64) -> bool {
     if let Some(v) = vision_sample(msg) {
@@ -131,9 +173,17 @@ pub fn sensor_bits(core: &FlightCore, now_us: u64) -> [MavSysStatusSensor; 3] {
     let timeout = core.params().get(params::Param::COM_POS_FS_DELAY);
     let mut bits = [S::empty(); 3];
     for (status, enabled, bit) in [
-        (&st.vision, c.vision_enabled(), S::MAV_SYS_STATUS_SENSOR_VISION_POSITION),
+        (
+            &st.vision,
+            c.vision_enabled(),
+            S::MAV_SYS_STATUS_SENSOR_VISION_POSITION,
+        ),
         (&st.gps, c.gps_enabled(), S::MAV_SYS_STATUS_SENSOR_GPS),
-        (&st.flow, c.of_enabled, S::MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW),
+        (
+            &st.flow,
+            c.of_enabled,
+            S::MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW,
+        ),
     ] {
         if status.last_sample_us.is_some() {
             bits[0] |= bit;

@@ -333,22 +333,9 @@ impl Services {
             SYS_STATUS_DATA::ID => sys_status(core, self.hal_health, now_us),
             // bring-up (issue 10): battery.
             BATTERY_STATUS_DATA::ID => super::battery::battery_status(core.battery()?),
+            // The receiver's own fix and figures, not the estimate (position.rs).
             GPS_RAW_INT_DATA::ID => {
-                let home = self.home?;
-                let (lat, lon, rel) = home.to_global(&t.pos_ned_m);
-                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                    time_usec: now_us,
-                    lat: (lat * 1e7) as i32,
-                    lon: (lon * 1e7) as i32,
-                    alt: ((home.alt_m + rel) * 1000.0) as i32,
-                    eph: 50,
-                    epv: 80,
-                    vel: (t.vel_ned_m_s.xy().norm() * 100.0) as u16,
-                    cog: u16::MAX,
-                    fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                    satellites_visible: 12,
-                    ..GPS_RAW_INT_DATA::DEFAULT
-                })
+                super::position::gps_raw_int(core.last_gps_fix()?, self.home?, now_us)
             }
             ATTITUDE_DATA::ID => MavMessage::ATTITUDE(ATTITUDE_DATA {
                 time_boot_ms,
