@@ -224,8 +224,9 @@ async def _global_mission(truth_path, home_lat_lon):
         dlat = 3.0 / 6371000.0 * 180.0 / math.pi
         dlon = dlat / math.cos(math.radians(lat0))
         points = [(lat0 + dlat, lon0), (lat0 + dlat, lon0 + dlon)]
-        items = [MissionItem(latitude_deg=la, longitude_deg=lo, relative_altitude_m=1.5, speed_m_s=1.0,
-                             is_fly_through=False, acceptance_radius_m=0.3, loiter_time_s=1.0,
+        items = [MissionItem(latitude_deg=la, longitude_deg=lo, relative_altitude_m=1.5,
+                             is_fly_through=False, acceptance_radius_m=0.3,
+                             camera_action=MissionItem.CameraAction.NONE,
                              vehicle_action=MissionItem.VehicleAction.NONE) for la, lo in points]
         await mission.upload_mission(MissionPlan(items))
         await action.set_takeoff_altitude(1.5)

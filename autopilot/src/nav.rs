@@ -566,3 +566,124 @@ impl Navigator {
 fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
     q.euler_angles().2
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimator::sources::{FlowSample, VisionSample};
+
+    const IMU: ImuSample = ImuSample {
+        gyro_rad_s: Vector3::new(0.0, 0.0, 0.0),
+        accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+        mag: None,
+    };
+
+    fn nav() -> Navigator {
+        Navigator::new(NavigatorConfig::from_params(&ParamSet::default()))
+    }
+
+    fn vision_at(n: f64, e: f64) -> VisionSample {
+        VisionSample {
+            pos_m: Vector3::new(n, e, -1.0),
+            vel_m_s: None,
+            yaw_rad: None,
+            pos_var_m2: None,
+            vel_var_m2_s2: None,
+            yaw_var_rad2: None,
+            quality: None,
+        }
+    }
+
+    #[test]
+    fn vision_starts_the_frame_and_a_later_gps_is_anchored_to_it() {
+        let mut n = nav();
+        assert_eq!(n.position_problem(0, 1.0), Some("no vision, GPS or flow"));
+        let mut t = 0;
+        for k in 0..2000u64 {
+            t = k * 1000;
+            n.update(Some(&IMU), Some(1.0), None, 0.001, t);
+            if k % 20 == 0 {
+                n.vision(&vision_at(2.0, 1.0), t);
+            }
+        }
+        assert_eq!(n.frame_origin(), Some(FrameOrigin::Vision));
+        assert!((n.pos_ned_m().xy() - Vector2::new(2.0, 1.0)).norm() < 0.01);
+        // A GPS whose frame is 100 m away is anchored: no jump.
+        let fix = PositionFix {
+            pos_ned_m: Vector3::new(102.0, -50.0, 0.0),
+            ..PositionFix::default()
+        };
+        for k in 0..500u64 {
+            t += 1000;
+            n.update(
+                Some(&IMU),
+                Some(1.0),
+                (k % 100 == 0).then_some(&fix),
+                0.001,
+                t,
+            );
+        }
+        assert!((n.pos_ned_m().xy() - Vector2::new(2.0, 1.0)).norm() < 0.01);
+        assert!(n.position_ok(t, 1.0));
+        // Vision stops: after COM_POS_FS_DELAY with GPS gone too, it is named.
+        t += 2_000_000;
+        n.update(Some(&IMU), Some(1.0), None, 0.001, t);
+        assert_eq!(n.position_problem(t, 1.0), Some("vision lost"));
+    }
+
+    #[test]
+    fn flow_alone_starts_a_relative_frame_and_tracks_velocity() {
+        let mut n = nav();
+        // Moving forward (north) at 0.5 m/s at 1 m: 5 mrad of +y flow per 10 ms.
+        let s = FlowSample {
+            integration_time_us: 10_000,
+            integrated_x_rad: 0.0,
+            integrated_y_rad: 0.005,
+            integrated_xgyro_rad: f64::NAN,
+            integrated_ygyro_rad: f64::NAN,
+            quality: 255,
+            distance_m: -1.0,
+        };
+        for k in 0..3000u64 {
+            let t = k * 1000;
+            n.update(Some(&IMU), Some(1.0), None, 0.001, t);
+            if k % 10 == 0 {
+                n.flow(&s, t);
+            }
+        }
+        assert_eq!(n.frame_origin(), Some(FrameOrigin::Flow));
+        assert!(
+            (n.vel_ned_m_s().x - 0.5).abs() < 0.05,
+            "{}",
+            n.vel_ned_m_s()
+        );
+        assert!(n.vel_ned_m_s().y.abs() < 0.05);
+    }
+
+    #[test]
+    fn vision_heading_is_aligned_to_the_vehicle() {
+        let mut n = nav();
+        // Settle the attitude (no magnetometer: heading 0, relative).
+        for k in 0..3000u64 {
+            n.update(Some(&IMU), Some(1.0), None, 0.001, k * 1000);
+        }
+        let yaw0 = n.attitude().euler_angles().2;
+        // The vision frame is turned 90°: its x is the vehicle's east, its yaw reads −90°.
+        let mut s = vision_at(0.0, 0.0);
+        s.yaw_rad = Some(yaw0 - std::f64::consts::FRAC_PI_2);
+        let mut t = 3_000_000;
+        n.vision(&s, t);
+        // Then it walks 1 m along vision y in 2 s, which is 1 m south: (x_v, y_v) turned
+        // by +90° is (−y_v, x_v).
+        for k in 1..=3000u64 {
+            t += 1000;
+            n.update(Some(&IMU), Some(1.0), None, 0.001, t);
+            if k % 20 == 0 {
+                s.pos_m = Vector3::new(0.0, (k as f64 / 2000.0).min(1.0), -1.0);
+                n.vision(&s, t);
+            }
+        }
+        let p = n.pos_ned_m().xy();
+        assert!((p - Vector2::new(-1.0, 0.0)).norm() < 0.05, "{p}");
+    }
+}
