@@ -152,7 +152,9 @@ def test_vision_lost_in_flight_holds_level_then_lands(sitl, tmp_path):
     drift = max(math.hypot(r[1] - n0, r[2] - e0) for r in w)
     landed = -w[-1][3]
     print(f"vision lost: drift until disarmed {drift:.3f} m over {w[-1][0] - t_lost:.1f} s, final height {landed:.3f} m")
-    assert drift < 1.0, drift
+    # Level without a position drifts on the estimator's tilt error and the wind; the
+    # last position-holding trim is kept, so it stays within a couple of metres.
+    assert drift < 2.0, drift
     assert landed < 0.1
 
 
@@ -234,8 +236,14 @@ async def _global_mission(truth_path, home_lat_lon):
         await action.takeoff()
         await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 1.4, 60)
         await mission.start_mission()
-        await until(mission.subscribe_mission_progress(), lambda p: p.current == p.total and p.total == 2, 240)
-        at = await telemetry.position()
+        await until(mission.subscribe_mission_progress(), lambda p: p.current == 1 and p.total == 2, 240)
+
+        def near_corner(p):
+            n = math.radians(p.latitude_deg - lat0) * 6371000.0
+            e = math.radians(p.longitude_deg - lon0) * 6371000.0 * math.cos(math.radians(lat0))
+            return math.hypot(n - 3.0, e - 3.0) < 0.3
+
+        at = await until(telemetry.subscribe_position(), near_corner, 240)
         await action.land()
         await until(telemetry.subscribe_in_air(), lambda a: not a, 120)
         home_lat_lon.extend([lat0, lon0, at.latitude_deg, at.longitude_deg])

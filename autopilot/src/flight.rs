@@ -466,6 +466,8 @@ pub struct FlightCore {
     pending_flow: [Option<(FlowSample, u64)>; PENDING_SLOTS],
     /// Since when an automatic mode in flight has had no position source, µs.
     pos_lost_since_us: Option<u64>,
+    /// Roll and pitch the position controller held on average, rad (position_loss.rs).
+    trim_tilt_rad: [f64; 2],
     /// A manual mode lost its sticks and NAV_RCL_ACT acted; cleared when sticks return.
     pilot_failsafe: bool,
     battery: BatteryEstimator,
@@ -749,6 +751,7 @@ impl FlightCore {
             pending_vision: [None; PENDING_SLOTS],
             pending_flow: [None; PENDING_SLOTS],
             pos_lost_since_us: None,
+            trim_tilt_rad: [0.0; 2],
             pilot_failsafe: false,
             battery,
         })
@@ -966,7 +969,7 @@ impl FlightCore {
             self.start_land(now_us);
             self.push(Event::PositionLossLanding);
         }
-        Some(crate::position_loss::level_setpoint(&t))
+        Some(crate::position_loss::level_setpoint(&t, self.trim_tilt_rad))
     }
 
     fn start_land(&mut self, now_us: u64) {
@@ -1770,6 +1773,12 @@ impl FlightCore {
                 (thrust, torque, q_ref, t)
             }
         };
+
+        if airborne && matches!(setpoint, Some(Setpoint::Position(_))) {
+            crate::position_loss::update_trim(&mut self.trim_tilt_rad, &q_ref, dt_s);
+        } else if !airborne {
+            self.trim_tilt_rad = [0.0; 2];
+        }
 
         // Guard the controller outputs before mixing: reset the integrators they may have
         // stored and fly this tick level-neutral at hover thrust.

@@ -1,15 +1,34 @@
 //! What an automatic mode flies when its horizontal position is lost in flight: the
-//! setpoint's vertical part, level, heading held (PX4's altitude-only fallback). The
-//! timer that lands after COM_POS_LAND_T is in `FlightCore::without_position`.
+//! setpoint's vertical part, heading held, at the trim tilt the position controller
+//! needed while it still had a position (level, plus what the estimator's tilt error
+//! and a steady wind required; PX4's altitude-only fallback flies level). The timer that
+//! lands after COM_POS_LAND_T is in `FlightCore::without_position`.
 
 use crate::flight::{Setpoint, Vertical};
 use crate::mission::PositionTarget;
 use nalgebra::UnitQuaternion;
 
-/// Level at the target's heading, holding (or following) its height and climb rate.
-pub fn level_setpoint(t: &PositionTarget) -> Setpoint {
+/// Time constant of the trim tilt's average, s: long beside the position loop's swings.
+pub const TRIM_TAU_S: f64 = 2.0;
+/// The trim is never more than this, rad (5°): a trim is small by definition.
+pub const TRIM_MAX_RAD: f64 = 0.087;
+
+/// Averages the attitude setpoint's roll and pitch while the position holds, rad.
+pub fn update_trim(trim: &mut [f64; 2], q_ref: &UnitQuaternion<f64>, dt_s: f64) {
+    let (r, p, _) = q_ref.euler_angles();
+    let a = (dt_s / TRIM_TAU_S).clamp(0.0, 1.0);
+    for (t, v) in trim.iter_mut().zip([r, p]) {
+        if v.is_finite() {
+            *t = (*t + a * (v - *t)).clamp(-TRIM_MAX_RAD, TRIM_MAX_RAD);
+        }
+    }
+}
+
+/// At the trim tilt and the target's heading, holding (or following) its height and
+/// climb rate.
+pub fn level_setpoint(t: &PositionTarget, trim: [f64; 2]) -> Setpoint {
     Setpoint::Manual {
-        q_ref: UnitQuaternion::from_euler_angles(0.0, 0.0, t.yaw_rad),
+        q_ref: UnitQuaternion::from_euler_angles(trim[0], trim[1], t.yaw_rad),
         yaw_rate_rad_s: 0.0,
         vertical: Vertical::Climb {
             z_sp_m: t.pos_ned_m.z,
@@ -28,7 +47,7 @@ mod tests {
     fn keeps_the_vertical_and_the_heading_drops_the_horizontal() {
         let mut t = PositionTarget::hold(Vector3::new(5.0, -3.0, -2.0), 0.7);
         t.vel_ned_m_s = Vector3::new(1.0, 1.0, 0.3);
-        match level_setpoint(&t) {
+        match level_setpoint(&t, [0.0; 2]) {
             Setpoint::Manual {
                 q_ref,
                 yaw_rate_rad_s,
@@ -45,5 +64,23 @@ mod tests {
             }
             s => panic!("{s:?}"),
         }
+    }
+
+    #[test]
+    fn the_trim_follows_the_average_tilt_within_its_limit() {
+        let mut trim = [0.0; 2];
+        let q = UnitQuaternion::from_euler_angles(0.02, -0.01, 1.0);
+        for _ in 0..20_000 {
+            update_trim(&mut trim, &q, 0.001);
+        }
+        assert!(
+            (trim[0] - 0.02).abs() < 1e-4 && (trim[1] + 0.01).abs() < 1e-4,
+            "{trim:?}"
+        );
+        let steep = UnitQuaternion::from_euler_angles(0.5, 0.0, 0.0);
+        for _ in 0..20_000 {
+            update_trim(&mut trim, &steep, 0.001);
+        }
+        assert_eq!(trim[0], TRIM_MAX_RAD);
     }
 }
