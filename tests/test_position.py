@@ -100,7 +100,8 @@ def test_flow_hover_60s_drift_under_20_cm(sitl, tmp_path):
 
 
 def test_gps_hover_60s_within_1_m(sitl, tmp_path):
-    s, m, truth = start(sitl, tmp_path, "gps")
+    # A real receiver's wander: 0.5 m Gauss-Markov over 60 s, 110 ms late.
+    s, m, truth = start(sitl, tmp_path, "gps", extra=["--gps-drift-m", "0.5"])
     take_off(m)
     hover(m, 3.0)
     t0, t1 = hover(m, HOVER_S)
@@ -253,7 +254,7 @@ def test_mavsdk_global_mission_flies_from_gps(sitl, tmp_path):
     import asyncio
 
     truth = tmp_path / "truth.csv"
-    sitl(speedup="2", extra=["--position", "gps", "--truth", str(truth)])
+    sitl(speedup="2", extra=["--position", "gps", "--gps-drift-m", "0.3", "--truth", str(truth)])
     out = []
     asyncio.run(asyncio.wait_for(_global_mission(truth, out), 600))
     lat0, lon0, lat, lon = out

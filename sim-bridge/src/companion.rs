@@ -38,8 +38,9 @@ pub struct SourceArgs {
     /// GPS latency, ms.
     #[arg(long, default_value_t = 110.0, value_name = "MS")]
     pub gps_latency_ms: f64,
-    /// GPS slow drift (first-order Gauss-Markov), one sigma, m.
-    #[arg(long, default_value_t = 0.3, value_name = "M")]
+    /// GPS slow drift (first-order Gauss-Markov), one sigma, m; e.g. 0.5 for a real
+    /// receiver's wander. Off by default so the other SITL tests keep their cm-level hold.
+    #[arg(long, default_value_t = 0.0, value_name = "M")]
     pub gps_drift_m: f64,
     /// Correlation time of the GPS drift, s.
     #[arg(long, default_value_t = 60.0, value_name = "S")]
