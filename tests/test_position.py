@@ -18,12 +18,15 @@ def start(sitl, tmp_path, position, extra=(), speedup="5"):
 
 
 def truth_rows(path):
-    """(t_s, n, e, d) every 10 ms of simulated time."""
+    """(t_s, n, e, d) every 10 ms of simulated time; a last line still being written is
+    skipped."""
     rows = []
     for line in path.read_text().splitlines()[1:]:
         v = line.split(",")
-        if len(v) == 8:
+        try:
             rows.append((int(v[0]) * 1e-6, float(v[5]), float(v[6]), float(v[7])))
+        except (ValueError, IndexError):
+            continue
     return rows
 
 
