@@ -19,6 +19,7 @@
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
 pub mod battery;
+pub mod companion;
 pub mod experiments;
 pub mod motor;
 pub mod report;
@@ -358,6 +359,7 @@ mod tests {
             position_lost: true,
             rc_lost: true,
             rc_kill: false,
+            ..Faults::default()
         };
         for _ in 0..200 {
             assert_eq!(sim.sensors(), autopilot::Sensors::default());

@@ -30,6 +30,9 @@ pub struct Faults {
     pub imu_lost: bool,
     pub lidar_lost: bool,
     pub position_lost: bool,
+    /// The companion's vision and flow (`vision lost`, `flow lost`).
+    pub vision_lost: bool,
+    pub flow_lost: bool,
     pub rc_lost: bool,
     /// The pilot flips the arm/kill switch (channel 5) to kill, 1000 µs.
     pub rc_kill: bool,
@@ -285,6 +288,7 @@ impl PositionSource {
         let mut fix = PositionFix {
             pos_ned_m: truth.state.pos_ned_m,
             vel_ned_m_s: truth.state.vel_ned_m_s,
+            quality: None,
         };
         if self.noise {
             fix.pos_ned_m += gaussian3(&mut self.rng) * self.pos_noise_m;

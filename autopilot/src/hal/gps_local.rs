@@ -144,6 +144,14 @@ impl GpsLocalFrame {
         Some(PositionFix {
             pos_ned_m,
             vel_ned_m_s,
+            // The receiver's own figures, for the estimator's EKF2_REQ_* gate and GPS_RAW_INT.
+            // NMEA gives no accuracy, only a DOP: times a 5 m range error it stands in.
+            quality: Some(crate::estimator::sources::GpsQuality {
+                fix_type: s.fix.mavlink(),
+                satellites: s.satellites,
+                eph_m: s.h_acc_m.or(s.dop.map(|d| d * 5.0)).unwrap_or(f64::INFINITY),
+                epv_m: s.v_acc_m.or(s.dop.map(|d| d * 5.0)).unwrap_or(f64::INFINITY),
+            }),
         })
     }
 }

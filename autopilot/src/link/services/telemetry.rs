@@ -300,6 +300,11 @@ impl Services {
                 now_us,
                 out,
             ),
+            Event::PositionLost(_) | Event::PositionLossLanding | Event::PositionRegained => {
+                if let Some((sev, text)) = super::position::event_text(&e) {
+                    self.statustext(sev, &text, out);
+                }
+            }
             // Battery failsafe events.
             Event::Battery(level, action) => {
                 let (sev, text) = super::battery::level_text(level, action, core.battery());
@@ -328,22 +333,9 @@ impl Services {
             SYS_STATUS_DATA::ID => sys_status(core, self.hal_health, now_us),
             // bring-up (issue 10): battery.
             BATTERY_STATUS_DATA::ID => super::battery::battery_status(core.battery()?),
+            // The receiver's own fix and figures, not the estimate (position.rs).
             GPS_RAW_INT_DATA::ID => {
-                let home = self.home?;
-                let (lat, lon, rel) = home.to_global(&t.pos_ned_m);
-                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                    time_usec: now_us,
-                    lat: (lat * 1e7) as i32,
-                    lon: (lon * 1e7) as i32,
-                    alt: ((home.alt_m + rel) * 1000.0) as i32,
-                    eph: 50,
-                    epv: 80,
-                    vel: (t.vel_ned_m_s.xy().norm() * 100.0) as u16,
-                    cog: u16::MAX,
-                    fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                    satellites_visible: 12,
-                    ..GPS_RAW_INT_DATA::DEFAULT
-                })
+                super::position::gps_raw_int(core.last_gps_fix()?, self.home?, now_us)
             }
             ATTITUDE_DATA::ID => MavMessage::ATTITUDE(ATTITUDE_DATA {
                 time_boot_ms,
@@ -565,10 +557,11 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
         | S::MAV_SYS_STATUS_AHRS
         | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         | S::MAV_SYS_STATUS_PREARM_CHECK;
-    if core.position_valid() {
-        present |= S::MAV_SYS_STATUS_SENSOR_GPS;
-    }
-    let mut health = S::empty();
+    // Vision, GPS and flow: present once seen, enabled by EKF2_*_CTRL, healthy while fused.
+    let [pos_present, pos_enabled, pos_health] = super::position::sensor_bits(core, now_us);
+    present |= pos_present;
+    let enabled = present | pos_enabled;
+    let mut health = pos_health;
     if fresh(ages.imu_s, p.get(params::Param::IMU_LOSS_T)) {
         health |= S::MAV_SYS_STATUS_SENSOR_3D_GYRO
             | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -583,9 +576,6 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
     if t.estimator_converged {
         health |= S::MAV_SYS_STATUS_AHRS;
     }
-    if core.position_valid() {
-        health |= S::MAV_SYS_STATUS_SENSOR_GPS;
-    }
     health |= S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
     if core.prearm_failures(now_us).is_empty() {
         health |= S::MAV_SYS_STATUS_PREARM_CHECK;
@@ -598,7 +588,7 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
         super::battery::sys_status_fields(core.battery());
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
         onboard_control_sensors_present: present,
-        onboard_control_sensors_enabled: present,
+        onboard_control_sensors_enabled: enabled,
         onboard_control_sensors_health: health,
         load: 0,
         voltage_battery,
