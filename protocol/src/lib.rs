@@ -8,6 +8,7 @@
 //! Pure: no sockets, no clocks, no flight code. A client needs nothing of the flight stack.
 
 pub mod address;
+pub mod calibration;
 pub mod client;
 pub mod codes;
 pub mod geo;
@@ -22,6 +23,7 @@ pub mod time;
 pub mod timing;
 pub mod wire;
 
+pub use calibration::{calibration_request, CalFailure, CalKind, CalMessage, CalRequest, Side};
 pub use codes::{EventId, EventWriter, KillCause, RefusalReason};
 pub use geo::GeoOrigin;
 pub use heartbeat::gcs_heartbeat;
