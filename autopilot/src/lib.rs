@@ -2,6 +2,7 @@
 //! and time and return numbers. I/O lives in `link` and `hal`.
 
 pub mod battery;
+pub mod calibration;
 pub mod control;
 pub mod estimator;
 pub mod flight;

@@ -148,6 +148,17 @@ table! {
     real(CAL_MAG_XY, 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, x-y (symmetric)."),
     real(CAL_MAG_XZ, 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, x-z (symmetric)."),
     real(CAL_MAG_YZ, 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, y-z (symmetric)."),
+    // Sensor calibration (MAV_CMD_PREFLIGHT_CALIBRATION; autopilot/src/calibration/). An _ID of
+    // 0 means never calibrated, and pre-arm refuses (PX4 CAL_GYRO0_ID, CAL_ACC0_ID, CAL_MAG0_ID).
+    int(CAL_GYRO_ID, 0.0, 0.0, 16777215.0, "id", "Gyro calibration: the device that was calibrated; 0 never calibrated (pre-arm refuses)."),
+    int(CAL_ACC_ID, 0.0, 0.0, 16777215.0, "id", "Accelerometer calibration (six orientations): the device calibrated; 0 never calibrated (pre-arm refuses)."),
+    int(CAL_MAG_ID, 0.0, 0.0, 16777215.0, "id", "Magnetometer calibration (ellipsoid fit over a rotation): the device calibrated; 0 never calibrated (pre-arm refuses)."),
+    real(CAL_GYRO_XOFF, 0.0, -0.5, 0.5, "rad/s", "Gyro offset, sensor x, subtracted from every sample (PX4 CAL_GYRO0_XOFF)."),
+    real(CAL_GYRO_YOFF, 0.0, -0.5, 0.5, "rad/s", "Gyro offset, sensor y."),
+    real(CAL_GYRO_ZOFF, 0.0, -0.5, 0.5, "rad/s", "Gyro offset, sensor z."),
+    real(SENS_BOARD_X_OFF, 0.0, -30.0, 30.0, "deg", "IMU board roll relative to the airframe, removed from gyro, accelerometer and magnetometer (PX4 SENS_BOARD_X_OFF); set by the level calibration."),
+    real(SENS_BOARD_Y_OFF, 0.0, -30.0, 30.0, "deg", "IMU board pitch relative to the airframe (PX4 SENS_BOARD_Y_OFF); set by the level calibration."),
+    real(CAL_TIMEOUT, 60.0, 5.0, 600.0, "s", "A calibration not finished in this long fails with a timeout (the old values are kept)."),
     // Navigation: north/east from a position fix fused with the accelerometer.
     real(NAV_POS_NOISE, 0.03, 0.001, 50.0, "m", "One-sigma noise of the position fix (simulator, motion capture or GPS)."),
     real(NAV_VEL_NOISE, 0.03, 0.001, 10.0, "m/s", "One-sigma noise of the velocity fix."),
