@@ -3,6 +3,7 @@
 //! The same `FlightCore::step` runs on the Pi, in SITL and in the in-process tests.
 
 use crate::battery::{BatteryConfig, BatteryEstimator, BatteryLevel, BatterySample, BatteryState};
+use crate::calibration::{CalConfig, CalFailure, CalKind, CalValues, Calibration};
 use crate::control::attitude::{AttitudeIntegrator, AttitudeLqr, AttitudeWeights, WeightsError};
 use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
@@ -431,6 +432,10 @@ pub struct FlightCore {
     /// A manual mode lost its sticks and NAV_RCL_ACT acted; cleared when sticks return.
     pilot_failsafe: bool,
     battery: BatteryEstimator,
+    /// The sensor calibration running, fed every tick (calibration/).
+    calibration: Option<Calibration>,
+    /// Pre-arm refuses sensors never calibrated (CAL_*_ID = 0); the vehicle binaries set it.
+    calibration_required: bool,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -708,6 +713,8 @@ impl FlightCore {
             last_fix_us: None,
             pilot_failsafe: false,
             battery,
+            calibration: None,
+            calibration_required: false,
         })
     }
 
@@ -1107,6 +1114,74 @@ impl FlightCore {
         }
     }
 
+    /// Starts a sensor calibration (MAV_CMD_PREFLIGHT_CALIBRATION): refused while armed or
+    /// while another runs. Its buffers are allocated here, not in the tick.
+    pub fn start_calibration(&mut self, kind: CalKind) -> Result<(), Refusal> {
+        if self.armed {
+            return Err(Refusal::NotNow("Calibration denied: armed".into()));
+        }
+        if let Some(c) = &self.calibration {
+            return Err(Refusal::NotNow(format!(
+                "Calibration denied: {} calibration running",
+                c.kind()
+            )));
+        }
+        self.calibration = Some(Calibration::new(kind, CalConfig::from_params(&self.params)));
+        Ok(())
+    }
+
+    /// Cancels the running calibration, keeping every old value; which one it was.
+    pub fn cancel_calibration(&mut self) -> Option<CalKind> {
+        self.calibration.take().map(|c| c.kind())
+    }
+
+    /// The running calibration (its progress events), if any.
+    pub fn calibration_mut(&mut self) -> Option<&mut Calibration> {
+        self.calibration.as_mut()
+    }
+
+    /// Pre-arm refuses a sensor whose CAL_*_ID is 0 (the vehicle binaries turn this on;
+    /// in-process tests fly the table's defaults).
+    pub fn set_calibration_required(&mut self, required: bool) {
+        self.calibration_required = required;
+    }
+
+    /// Once the running calibration has ended: fits (the mag's ellipsoid), checks, and on
+    /// success writes its CAL_* values together (all or none). Call it outside the tick.
+    pub fn finish_calibration(&mut self) -> Option<(CalKind, Result<CalValues, CalFailure>)> {
+        let result = self.calibration.as_ref()?.finish()?;
+        let kind = self.calibration.take()?.kind();
+        let result = result.and_then(|values| {
+            self.set_params(values.as_slice())
+                .map(|()| values)
+                .map_err(|_| CalFailure::OutOfRange(kind))
+        });
+        Some((kind, result))
+    }
+
+    /// Sets several parameters at once, applied together; any refusal changes none.
+    pub fn set_params(&mut self, values: &[(Param, f64)]) -> Result<(), SetParamError> {
+        let old = self.params.clone();
+        for (p, v) in values {
+            if let Err(e) = self.params.set(*p, *v) {
+                self.params = old;
+                return Err(e.into());
+            }
+        }
+        if let Err(source) = self.apply_params() {
+            let name = values.first().map_or("", |(p, _)| p.name()).to_string();
+            self.params = old;
+            self.apply_params()
+                .expect("the old parameters solved before");
+            return Err(SetParamError::Unsolvable {
+                name,
+                value: values.first().map_or(0.0, |(_, v)| *v),
+                source: Box::new(source),
+            });
+        }
+        Ok(())
+    }
+
     pub fn attitude_controller(&self) -> &AttitudeLqr {
         &self.att_ctl
     }
@@ -1291,6 +1366,17 @@ impl FlightCore {
         }
         if self.battery.level() >= BatteryLevel::Critical {
             out.push("battery critical");
+        }
+        if let Some(c) = &self.calibration {
+            out.push(match c.kind() {
+                CalKind::Gyro => "gyro calibration running",
+                CalKind::Mag => "magnetometer calibration running",
+                CalKind::Accel => "accelerometer calibration running",
+                CalKind::Level => "level calibration running",
+            });
+        }
+        if self.calibration_required {
+            out.extend(crate::calibration::uncalibrated(&self.params));
         }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");
@@ -1505,6 +1591,9 @@ impl FlightCore {
     pub fn step(&mut self, sensors: &Sensors, now_us: u64) -> Actuators {
         let (clean, rejected) = finite::sanitize(sensors);
         let sensors = &clean;
+        if let Some(c) = self.calibration.as_mut() {
+            c.feed(sensors.imu.as_ref(), now_us);
+        }
         let rejected_samples = self.tel.rejected_samples + u64::from(rejected.count());
         let mut non_finite: Option<Stage> = None;
         let dt_s = match self.last_us {

@@ -21,6 +21,10 @@ pub struct NavigatorConfig {
     pub mag_calibration: MagCalibration,
     /// Subtracted from every accelerometer sample, m/s² (CAL_ACC_*OFF).
     pub accel_offset_m_s2: Vector3<f64>,
+    /// Subtracted from every gyro sample, rad/s (CAL_GYRO_*OFF).
+    pub gyro_offset_rad_s: Vector3<f64>,
+    /// The IMU board's tilt on the airframe (SENS_BOARD_X_OFF/_Y_OFF): body = R · sensor.
+    pub board_rotation: nalgebra::Rotation3<f64>,
 }
 
 /// Accelerometer offsets from samples taken at rest on a level surface: the mean minus
@@ -95,6 +99,15 @@ impl NavigatorConfig {
                 p.get(params::Param::CAL_ACC_YOFF),
                 p.get(params::Param::CAL_ACC_ZOFF),
             ),
+            gyro_offset_rad_s: Vector3::new(
+                p.get(params::Param::CAL_GYRO_XOFF),
+                p.get(params::Param::CAL_GYRO_YOFF),
+                p.get(params::Param::CAL_GYRO_ZOFF),
+            ),
+            board_rotation: crate::calibration::level::board_rotation(
+                p.get(params::Param::SENS_BOARD_X_OFF),
+                p.get(params::Param::SENS_BOARD_Y_OFF),
+            ),
         }
     }
 }
@@ -156,8 +169,11 @@ impl Navigator {
         let accel_body = match imu {
             Some(imu) => {
                 let mut imu = *imu;
-                imu.accel_m_s2 -= self.cfg.accel_offset_m_s2;
-                imu.mag = imu.mag.map(|m| self.cfg.mag_calibration.apply(&m));
+                // Offsets and iron are the sensor's own (sensor frame); then the board's tilt.
+                let board = &self.cfg.board_rotation;
+                imu.accel_m_s2 = board * (imu.accel_m_s2 - self.cfg.accel_offset_m_s2);
+                imu.gyro_rad_s = board * (imu.gyro_rad_s - self.cfg.gyro_offset_rad_s);
+                imu.mag = imu.mag.map(|m| board * self.cfg.mag_calibration.apply(&m));
                 let corrected = imu.accel_m_s2;
                 // A multirotor's accelerometer sees thrust, not gravity, while it accelerates:
                 // remove the acceleration the position fixes show before the tilt update.

@@ -86,8 +86,10 @@ fn connect(addr: SocketAddr, timeout: Duration) -> Result<TcpStream> {
 
 pub fn run(opts: SitlOptions) -> Result<()> {
     let (params, warning) = params::load_or_default(&opts.params_path);
-    let core = FlightCore::new(opts.vehicle.clone(), params)
+    let mut core = FlightCore::new(opts.vehicle.clone(), params)
         .map_err(|e| anyhow::anyhow!("the parameter file's weights do not solve: {e}"))?;
+    // As on the Pi: sensors never calibrated are named at pre-arm.
+    core.set_calibration_required(true);
     let signing = SigningShared::load(opts.signing_key.clone()).map_err(anyhow::Error::msg)?;
     let mut port = MavlinkPort::start(opts.links.clone(), signing, Some(opts.params_path.clone()))?;
     if let Some(w) = &warning {

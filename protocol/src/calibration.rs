@@ -177,7 +177,9 @@ impl CalMessage {
                 format!("[cal] calibration started: {CAL_PROTOCOL_VERSION} {k}")
             }
             CalMessage::Progress(n) => format!("[cal] progress <{n}>"),
-            CalMessage::OrientationDetected(s) => format!("[cal] {} orientation detected", s.name()),
+            CalMessage::OrientationDetected(s) => {
+                format!("[cal] {} orientation detected", s.name())
+            }
             CalMessage::SideDone(s) => {
                 format!("[cal] {} side done, rotate to a different side", s.name())
             }
@@ -316,10 +318,18 @@ mod tests {
         for (m, text) in cases {
             assert_eq!(m.text(), text);
             assert_eq!(CalMessage::parse(text), Some(m.clone()), "{text}");
-            assert_eq!(m.is_final(), text.contains("calibration d") || text.contains("failed") || text.contains("cancelled"));
+            assert_eq!(
+                m.is_final(),
+                text.contains("calibration d")
+                    || text.contains("failed")
+                    || text.contains("cancelled")
+            );
         }
         for k in CalKind::ALL {
-            assert_eq!(CalMessage::parse(&CalMessage::Started(k).text()), Some(CalMessage::Started(k)));
+            assert_eq!(
+                CalMessage::parse(&CalMessage::Started(k).text()),
+                Some(CalMessage::Started(k))
+            );
         }
         for s in Side::ALL {
             assert_eq!(
@@ -350,7 +360,10 @@ mod tests {
     #[test]
     fn command_encoding_round_trips_and_all_zero_cancels() {
         for k in CalKind::ALL {
-            assert_eq!(calibration_request(k.command_params()), CalRequest::Start(k));
+            assert_eq!(
+                calibration_request(k.command_params()),
+                CalRequest::Start(k)
+            );
         }
         assert_eq!(calibration_request([0.0; 7]), CalRequest::Cancel);
         assert_eq!(calibration_request([f32::NAN; 7]), CalRequest::Cancel);
@@ -379,7 +392,10 @@ mod tests {
             need_pct: 85.0,
         }
         .to_string();
-        assert!(t.contains("coverage 12%") || t.contains("coverage 13%"), "{t}");
+        assert!(
+            t.contains("coverage 12%") || t.contains("coverage 13%"),
+            "{t}"
+        );
         let t = CalFailure::BadResidual {
             residual_pct: 7.25,
             max_pct: 5.0,

@@ -90,7 +90,10 @@ impl AccelCal {
         for (axis, (a, b)) in pairs.into_iter().enumerate() {
             off[axis] = 0.5 * (mean(a)?[axis] + mean(b)?[axis]);
         }
-        if off.iter().any(|v| !v.is_finite() || v.abs() > MAX_OFFSET_M_S2) {
+        if off
+            .iter()
+            .any(|v| !v.is_finite() || v.abs() > MAX_OFFSET_M_S2)
+        {
             return Err(CalFailure::OutOfRange(CalKind::Accel));
         }
         Ok(CalValues::from([
@@ -124,7 +127,15 @@ mod tests {
         let offset = Vector3::new(0.05, -0.04, 0.08);
         let mut a = AccelCal::new();
         let mut texts = vec![];
-        let order = [Side::Down, Side::Front, Side::Down, Side::Up, Side::Left, Side::Back, Side::Right];
+        let order = [
+            Side::Down,
+            Side::Front,
+            Side::Down,
+            Side::Up,
+            Side::Left,
+            Side::Back,
+            Side::Right,
+        ];
         let mut step = Step::Running;
         for side in order {
             // Turning over: 0.3 s of motion between sides.

@@ -90,6 +90,10 @@ mod tests {
         }
         assert!(n >= GYRO_SAMPLES as usize);
         let v = g.result().unwrap();
-        assert!((v.as_slice()[0].1 - 0.02).abs() < 1e-9, "{:?}", v.as_slice()[0]);
+        assert!(
+            (v.as_slice()[0].1 - 0.02).abs() < 1e-9,
+            "{:?}",
+            v.as_slice()[0]
+        );
     }
 }

@@ -88,7 +88,11 @@ impl MagCal {
         let span = (self.hi - self.lo).norm();
         if let Some(last) = self.samples.last() {
             // Relative to the field too, so the noise of a still vehicle is no step.
-            let scale = if span.is_finite() { span.max(m.norm()) } else { m.norm() };
+            let scale = if span.is_finite() {
+                span.max(m.norm())
+            } else {
+                m.norm()
+            };
             if (m - last).norm() < MIN_STEP * scale {
                 return Step::Running;
             }
@@ -238,19 +242,29 @@ mod tests {
             let heading = (-b.y).atan2(b.x);
             let err = (heading - yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
                 - std::f64::consts::PI;
-            assert!(err.abs().to_degrees() < 0.5, "yaw {k}0°: {}°", err.to_degrees());
+            assert!(
+                err.abs().to_degrees() < 0.5,
+                "yaw {k}0°: {}°",
+                err.to_degrees()
+            );
         }
     }
 
     #[test]
     fn a_vehicle_turned_only_about_yaw_is_refused_for_coverage() {
         let mut m = MagCal::new();
-        for s in readings(|t| UnitQuaternion::from_euler_angles(0.0, 0.0, 0.8 * t), 60.0) {
+        for s in readings(
+            |t| UnitQuaternion::from_euler_angles(0.0, 0.0, 0.8 * t),
+            60.0,
+        ) {
             assert_eq!(m.feed(&s), Step::Running);
         }
         assert!(!m.enough());
         match m.result() {
-            Err(CalFailure::PoorCoverage { coverage_pct, need_pct }) => {
+            Err(CalFailure::PoorCoverage {
+                coverage_pct,
+                need_pct,
+            }) => {
                 assert!(coverage_pct <= 50.0 && need_pct == 85.0, "{coverage_pct}")
             }
             other => panic!("{other:?}"),
@@ -275,7 +289,10 @@ mod tests {
             *s *= 1.0 + 0.3 * noise(i * 7 + 3);
         }
         match fit_checked(&samples, 1.0) {
-            Err(CalFailure::BadResidual { residual_pct, max_pct }) => {
+            Err(CalFailure::BadResidual {
+                residual_pct,
+                max_pct,
+            }) => {
                 assert!(residual_pct > max_pct, "{residual_pct}")
             }
             other => panic!("{other:?}"),
@@ -294,6 +311,9 @@ mod tests {
             let phi = golden * i as f64;
             counts[sector(&Vector3::new(r * phi.cos(), r * phi.sin(), z))] += 1;
         }
-        assert!(counts.iter().all(|c| (*c as f64 - 1000.0).abs() < 20.0), "{counts:?}");
+        assert!(
+            counts.iter().all(|c| (*c as f64 - 1000.0).abs() < 20.0),
+            "{counts:?}"
+        );
     }
 }

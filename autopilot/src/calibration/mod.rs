@@ -259,8 +259,14 @@ impl Calibration {
 pub fn uncalibrated(p: &ParamSet) -> impl Iterator<Item = &'static str> + '_ {
     [
         (Param::CAL_GYRO_ID, "Preflight Fail: Gyro not calibrated"),
-        (Param::CAL_ACC_ID, "Preflight Fail: Accelerometer not calibrated"),
-        (Param::CAL_MAG_ID, "Preflight Fail: Magnetometer not calibrated"),
+        (
+            Param::CAL_ACC_ID,
+            "Preflight Fail: Accelerometer not calibrated",
+        ),
+        (
+            Param::CAL_MAG_ID,
+            "Preflight Fail: Magnetometer not calibrated",
+        ),
     ]
     .into_iter()
     .filter(|(id, _)| p.get(*id) == 0.0)
@@ -313,10 +319,7 @@ mod tests {
         for ms in 0..=10_001u64 {
             c.feed(None, ms * 1000);
         }
-        assert_eq!(
-            c.finish(),
-            Some(Err(CalFailure::NoSamples(CalKind::Accel)))
-        );
+        assert_eq!(c.finish(), Some(Err(CalFailure::NoSamples(CalKind::Accel))));
         // Held level the whole time: one side of six, then the timeout.
         let mut c = Calibration::new(CalKind::Accel, CalConfig::from_params(&p));
         for ms in 0..=10_001u64 {

@@ -136,8 +136,10 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
     )?);
 
     let battery = open_battery(&cfg)?;
-    let core = FlightCore::new(cfg.vehicle.clone(), cfg.params.clone())
+    let mut core = FlightCore::new(cfg.vehicle.clone(), cfg.params.clone())
         .map_err(|e| anyhow!("the parameters give no stabilising controller: {e}"))?;
+    // A new vehicle names every sensor it has not calibrated at pre-arm.
+    core.set_calibration_required(true);
     let loop_cfg = LoopConfig {
         rate_hz: cfg.rate_hz,
         motor_fail_s: cfg.params.get(params::Param::LOOP_WDOG_T),

@@ -70,6 +70,7 @@ fn changes_state(command: MavCmd) -> bool {
             | MAV_CMD_MISSION_START
             | MAV_CMD_DO_SET_MODE
             | MAV_CMD_DO_REPOSITION
+            | MAV_CMD_PREFLIGHT_CALIBRATION
     )
 }
 
@@ -118,7 +119,12 @@ impl Services {
             }
         }
         self.refusal = None;
-        let result = self.command(core, command, p, int, now_us, out);
+        let result = if command == MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION {
+            // Answered IN_PROGRESS, then a final ACK (calibration.rs).
+            self.preflight_calibration(core, p, from, out)
+        } else {
+            self.command(core, command, p, int, now_us, out)
+        };
         let ack = cmd_ack(command, result, self.refusal.take(), from);
         if changes_state(command) {
             self.last_command = Some(LastCommand {
@@ -133,7 +139,7 @@ impl Services {
         true
     }
 
-    fn refusal(&mut self, r: &Refusal, out: &mut Vec<MavMessage>) -> MavResult {
+    pub(super) fn refusal(&mut self, r: &Refusal, out: &mut Vec<MavMessage>) -> MavResult {
         self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &r.to_string(), out);
         self.refusal = Some(r.code());
         match r {

@@ -13,6 +13,7 @@
 #![allow(deprecated)]
 
 pub mod battery;
+pub mod calibration;
 pub mod command;
 pub mod events;
 pub mod mission;
@@ -46,6 +47,8 @@ pub struct Services {
     refusal: Option<protocol::RefusalReason>,
     /// The last state-changing command, to answer its resends (command.rs).
     last_command: Option<command::LastCommand>,
+    /// The sensor calibration being answered (calibration.rs).
+    cal: calibration::State,
     effects: Effects,
     /// Motor pulses last output, µs (SERVO_OUTPUT_RAW).
     pub motor_pw_us: [f64; 4],
@@ -83,6 +86,7 @@ impl Services {
             events: protocol::EventWriter::default(),
             refusal: None,
             last_command: None,
+            cal: Default::default(),
             effects: Effects::default(),
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
@@ -206,5 +210,6 @@ impl Services {
         self.poll_telemetry(core, now_us, wall_us, out);
         self.poll_params(core, out);
         self.poll_mission(wall_us, out);
+        self.poll_calibration(core, out);
     }
 }

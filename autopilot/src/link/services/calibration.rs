@@ -1,0 +1,276 @@
+//! MAV_CMD_PREFLIGHT_CALIBRATION: starts or cancels a sensor calibration in the core,
+//! answers COMMAND_ACK IN_PROGRESS, turns the core's progress into PX4's `[cal]` STATUSTEXT
+//! (link_protocol::calibration), and ends with the final COMMAND_ACK (ACCEPTED, FAILED or
+//! CANCELLED) to whoever asked. A success marks the parameters changed, so the link writes
+//! the table atomically; a failure or cancel leaves every old value in place.
+
+use super::Services;
+use crate::calibration::CalEvent;
+use crate::flight::FlightCore;
+use crate::link::protocol::{calibration_request, CalKind, CalMessage, CalRequest};
+use mavlink::dialects::common::*;
+
+/// The calibration being answered: its kind and who asked (system, component).
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct State {
+    pending: Option<(CalKind, (u8, u8))>,
+}
+
+fn final_ack(result: MavResult, to: (u8, u8)) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command: MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
+        result,
+        progress: 100,
+        result_param2: 0,
+        target_system: to.0,
+        target_component: to.1,
+    })
+}
+
+impl Services {
+    fn cal_text(&mut self, severity: MavSeverity, m: CalMessage, out: &mut Vec<MavMessage>) {
+        self.statustext(severity, &m.text(), out);
+    }
+
+    /// The command itself; the return value is its first COMMAND_ACK's result.
+    pub(super) fn preflight_calibration(
+        &mut self,
+        core: &mut FlightCore,
+        p: [f32; 7],
+        from: (u8, u8),
+        out: &mut Vec<MavMessage>,
+    ) -> MavResult {
+        match calibration_request(p) {
+            CalRequest::Cancel => {
+                if core.cancel_calibration().is_some() {
+                    self.cal_text(MavSeverity::MAV_SEVERITY_INFO, CalMessage::Cancelled, out);
+                    if let Some((_, to)) = self.cal.pending.take() {
+                        out.push(final_ack(MavResult::MAV_RESULT_CANCELLED, to));
+                    }
+                }
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            CalRequest::Unsupported => {
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "Calibration denied: not supported (gyro, mag, accel or level, one at a time)",
+                    out,
+                );
+                MavResult::MAV_RESULT_UNSUPPORTED
+            }
+            CalRequest::Start(kind) => match core.start_calibration(kind) {
+                Err(r) => self.refusal(&r, out),
+                Ok(()) => {
+                    self.cal.pending = Some((kind, from));
+                    self.cal_text(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        CalMessage::Started(kind),
+                        out,
+                    );
+                    MavResult::MAV_RESULT_IN_PROGRESS
+                }
+            },
+        }
+    }
+
+    /// Progress texts, and the outcome once the calibration has ended.
+    pub(super) fn poll_calibration(&mut self, core: &mut FlightCore, out: &mut Vec<MavMessage>) {
+        let mut events = [None; 16];
+        if let Some(c) = core.calibration_mut() {
+            for slot in events.iter_mut() {
+                match c.pop_event() {
+                    Some(e) => *slot = Some(e),
+                    None => break,
+                }
+            }
+        }
+        for e in events.into_iter().flatten() {
+            let m = match e {
+                CalEvent::Progress(n) => CalMessage::Progress(n),
+                CalEvent::OrientationDetected(s) => CalMessage::OrientationDetected(s),
+                CalEvent::SideDone(s) => CalMessage::SideDone(s),
+            };
+            self.cal_text(MavSeverity::MAV_SEVERITY_INFO, m, out);
+        }
+        let Some((kind, result)) = core.finish_calibration() else {
+            return;
+        };
+        let to = self.cal.pending.take().map(|(_, to)| to);
+        let ack = match result {
+            Ok(_) => {
+                self.effects.params_changed = true;
+                self.cal_text(MavSeverity::MAV_SEVERITY_INFO, CalMessage::Done(kind), out);
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            Err(why) => {
+                self.cal_text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    CalMessage::Failed(why.to_string()),
+                    out,
+                );
+                MavResult::MAV_RESULT_FAILED
+            }
+        };
+        if let Some(to) = to {
+            out.push(final_ack(ack, to));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::types::{ImuSample, Sensors};
+    use mavlink::MavHeader;
+    use nalgebra::Vector3;
+    use params::Param;
+
+    fn core() -> FlightCore {
+        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
+    }
+
+    fn send(s: &mut Services, c: &mut FlightCore, p: [f32; 7]) -> Vec<MavMessage> {
+        let gcs = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        let cmd = COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            target_system: 1,
+            ..COMMAND_LONG_DATA::DEFAULT
+        };
+        let mut out = vec![];
+        s.handle(c, &gcs, &MavMessage::COMMAND_LONG(cmd), 0, 0, &mut out);
+        out
+    }
+
+    fn texts(out: &[MavMessage]) -> Vec<String> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(
+                    String::from_utf8_lossy(&t.text[..])
+                        .trim_end_matches('\0')
+                        .to_string(),
+                ),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn acks(out: &[MavMessage]) -> Vec<(MavResult, u8)> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) => Some((a.result, a.target_system)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Ticks the core at 1 kHz still and level with a gyro bias, polling the services.
+    fn run(s: &mut Services, c: &mut FlightCore, from_ms: u64, ms: u64) -> Vec<MavMessage> {
+        let imu = ImuSample {
+            gyro_rad_s: Vector3::new(0.0043, 0.0185, -0.0064),
+            accel_m_s2: Vector3::new(0.0, 0.0, -9.80665),
+            mag: Some(Vector3::new(0.5, 0.0, 0.866)),
+        };
+        let mut out = vec![];
+        for t in from_ms..from_ms + ms {
+            let sensors = Sensors {
+                imu: Some(imu),
+                ..Sensors::default()
+            };
+            c.step(&sensors, t * 1000);
+            s.poll(c, t * 1000, t * 1000, &mut out);
+        }
+        out
+    }
+
+    #[test]
+    fn a_gyro_calibration_answers_in_progress_then_done_and_writes_the_offsets() {
+        let (mut s, mut c) = (Services::new(), core());
+        let out = send(&mut s, &mut c, CalKind::Gyro.command_params());
+        assert_eq!(acks(&out), [(MavResult::MAV_RESULT_IN_PROGRESS, 255)]);
+        assert_eq!(texts(&out), ["[cal] calibration started: 2 gyro"]);
+        // A second one while it runs is refused.
+        let out = send(&mut s, &mut c, CalKind::Mag.command_params());
+        assert_eq!(acks(&out)[0].0, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+        assert_eq!(
+            texts(&out),
+            ["Calibration denied: gyro calibration running"]
+        );
+        let out = run(&mut s, &mut c, 0, 3000);
+        let t = texts(&out);
+        assert_eq!(t.first().map(String::as_str), Some("[cal] progress <0>"));
+        assert!(t.contains(&"[cal] progress <50>".to_string()), "{t:?}");
+        assert_eq!(
+            t.last().map(String::as_str),
+            Some("[cal] calibration done: gyro")
+        );
+        assert_eq!(acks(&out), [(MavResult::MAV_RESULT_ACCEPTED, 255)]);
+        assert!(s.take_effects().params_changed);
+        assert!((c.params().get(Param::CAL_GYRO_YOFF) - 0.0185).abs() < 1e-9);
+        assert_ne!(c.params().get(Param::CAL_GYRO_ID), 0.0);
+    }
+
+    #[test]
+    fn a_cancel_keeps_the_old_values_and_acks_cancelled() {
+        let (mut s, mut c) = (Services::new(), core());
+        c.set_param(Param::CAL_MAG_XOFF, 0.25).unwrap();
+        send(&mut s, &mut c, CalKind::Mag.command_params());
+        run(&mut s, &mut c, 0, 500);
+        let out = send(&mut s, &mut c, [0.0; 7]);
+        assert_eq!(texts(&out), ["[cal] calibration cancelled"]);
+        assert_eq!(
+            acks(&out),
+            [
+                (MavResult::MAV_RESULT_CANCELLED, 255),
+                (MavResult::MAV_RESULT_ACCEPTED, 255)
+            ]
+        );
+        let out = run(&mut s, &mut c, 500, 100);
+        assert!(texts(&out).is_empty());
+        assert!(!s.take_effects().params_changed);
+        assert_eq!(c.params().get(Param::CAL_MAG_XOFF), 0.25);
+        assert_eq!(c.params().get(Param::CAL_MAG_ID), 0.0);
+    }
+
+    #[test]
+    fn a_still_vehicle_fails_the_mag_calibration_for_coverage_at_the_timeout() {
+        let (mut s, mut c) = (Services::new(), core());
+        c.set_param(Param::CAL_TIMEOUT, 5.0).unwrap();
+        send(&mut s, &mut c, CalKind::Mag.command_params());
+        let out = run(&mut s, &mut c, 0, 5200);
+        // The failure is longer than one STATUSTEXT: two chunks of one id.
+        let t = texts(&out).concat();
+        assert!(
+            t.ends_with("[cal] calibration failed: mag poor coverage 0% (need 85%), rotate more"),
+            "{t:?}"
+        );
+        assert_eq!(acks(&out), [(MavResult::MAV_RESULT_FAILED, 255)]);
+        assert_eq!(c.params().get(Param::CAL_MAG_ID), 0.0);
+    }
+
+    #[test]
+    fn pre_arm_names_uncalibrated_sensors_when_required() {
+        let mut c = core();
+        assert!(!c
+            .prearm_failures(0)
+            .iter()
+            .any(|f| f.contains("not calibrated")));
+        c.set_calibration_required(true);
+        let f = c.prearm_failures(0);
+        assert!(
+            f.contains(&"Preflight Fail: Magnetometer not calibrated"),
+            "{f:?}"
+        );
+        assert!(f.contains(&"Preflight Fail: Gyro not calibrated"), "{f:?}");
+    }
+}
