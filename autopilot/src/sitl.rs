@@ -101,6 +101,20 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let stream = connect(opts.sim, opts.connect_timeout)?;
     stream.set_nodelay(true)?;
     let _ = SIM_SOCKET.set(Mutex::new(stream.try_clone()?));
+    // The simulator turns the vehicle for a calibration when it sees the `[cal]` texts.
+    let mut text_seq = 0u8;
+    port.services.text_mirror = Some(Box::new(move |severity, text| {
+        if !text.starts_with(link_protocol::calibration::CAL_PREFIX) {
+            return;
+        }
+        let mut out = Vec::with_capacity(2);
+        link_protocol::StatusTextWriter::default().write(severity, text, &mut out);
+        if let Some(Ok(mut s)) = SIM_SOCKET.get().map(|m| m.lock()) {
+            for m in &out {
+                let _ = write_msg(&mut s, m, &mut text_seq);
+            }
+        }
+    }));
     let previous_hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
         motors_off_now();

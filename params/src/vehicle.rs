@@ -143,6 +143,11 @@ pub struct Sensors {
     /// from the vertical, degrees.
     #[serde(default = "default_lidar_max_tilt_deg")]
     pub lidar_max_tilt_deg: f64,
+    /// The IMU board's mounting tilt on the airframe, roll and pitch, degrees (the level
+    /// calibration finds it): sensor = R(roll, pitch, 0)ᵀ · body for gyro, accelerometer
+    /// and magnetometer.
+    #[serde(default)]
+    pub imu_tilt_deg: [f64; 2],
 }
 
 // Defaults for fields added after the first vehicle files, so those still load.

@@ -19,6 +19,7 @@
 //! Frames: world NED (ground at z = 0, altitude = −z), body FRD, attitude body→NED.
 
 pub mod battery;
+pub mod cal_dance;
 pub mod experiments;
 pub mod motor;
 pub mod report;
@@ -83,6 +84,10 @@ pub struct Sim {
     /// When the power monitor's next reading is due, ns.
     next_battery_ns: u64,
     battery_sag: bool,
+    /// A calibration's hand motions, while they run (cal_dance.rs).
+    dance: Option<cal_dance::Dance>,
+    /// A calibration's start starts the dance (`cal dance auto|off`).
+    dance_auto: bool,
 }
 
 impl Sim {
@@ -107,6 +112,8 @@ impl Sim {
             battery: battery::Battery::new(&vehicle.battery),
             next_battery_ns: 0,
             battery_sag: cfg.battery_sag,
+            dance: None,
+            dance_auto: true,
         }
     }
 
@@ -150,6 +157,45 @@ impl Sim {
             self.body
                 .step(h_s, &wrench_start, &self.wrench, &wind_start, &wind_end);
             self.time_ns = t1;
+        }
+        self.follow_dance();
+    }
+
+    /// Starts turning the vehicle through a calibration's motions (on the ground,
+    /// disarmed: the rotors must be off, else it is ignored).
+    pub fn start_dance(&mut self, kind: cal_dance::DanceKind) {
+        if self.on_ground() {
+            let d = cal_dance::Dance::new(kind, self.time_s(), &self.truth().attitude);
+            self.dance = Some(d);
+            self.follow_dance();
+        }
+    }
+
+    /// Ends the dance: the vehicle is put back down level, facing where it faced.
+    pub fn stop_dance(&mut self) {
+        if let Some(d) = self.dance.take() {
+            self.body.turn_on_ground(d.home_attitude(), Vector3::zeros());
+        }
+    }
+
+    pub fn set_dance_auto(&mut self, on: bool) {
+        self.dance_auto = on;
+    }
+
+    /// Whether a calibration's start should start the dance.
+    pub fn dance_auto(&self) -> bool {
+        self.dance_auto
+    }
+
+    pub fn dance(&self) -> Option<cal_dance::DanceKind> {
+        self.dance.map(|d| d.kind)
+    }
+
+    fn follow_dance(&mut self) {
+        let Some(d) = self.dance else { return };
+        match d.pose(self.time_s()) {
+            Some((q, rate)) if self.body.on_ground() => self.body.turn_on_ground(q, rate),
+            _ => self.stop_dance(),
         }
     }
 

@@ -41,10 +41,20 @@ struct Cli {
     /// The autopilot binary; default: `autopilot` next to this one.
     #[arg(long, value_name = "PATH")]
     autopilot: Option<PathBuf>,
-    /// Parameter file handed to the autopilot. Created with this vehicle's sensor
-    /// calibration (magnetometer ellipsoid fit, accelerometer level) when missing.
+    /// Parameter file handed to the autopilot. Unless `--uncalibrated`, the sensors it has
+    /// never calibrated (CAL_*_ID = 0) get this vehicle's factory calibration
+    /// (magnetometer ellipsoid fit, accelerometer level), so a new SITL arms at once.
     #[arg(long, default_value = "sitl-params.toml", value_name = "FILE")]
     params: PathBuf,
+    /// Start raw, as a new vehicle: no factory calibration is written, pre-arm names the
+    /// uncalibrated sensors, and `gcs calibrate ...` (or QGC) calibrates them.
+    #[arg(long)]
+    uncalibrated: bool,
+    /// Vehicle file (params/vehicle.toml's format): airframe, motors and the simulated
+    /// sensors' errors (gyro/accel bias, hard/soft iron, `imu_tilt_deg`). Also handed to
+    /// the autopilot.
+    #[arg(long, value_name = "FILE")]
+    vehicle: Option<PathBuf>,
     /// Fly this mission headless (TOML, QGC .plan or QGC WPL 110; see missions/) and exit
     /// when it is done.
     #[arg(long, value_name = "FILE")]
@@ -187,21 +197,41 @@ fn write_msg(
     stream.write_all(buf)
 }
 
+/// The factory calibration of the sensors the file has never calibrated (CAL_*_ID = 0).
+/// A file that does not parse is left for the autopilot to set aside.
 fn ensure_calibrated_params(
     path: &std::path::Path,
     vehicle: &params::Vehicle,
     seed: u64,
 ) -> Result<()> {
-    if path.exists() {
+    use params::Param;
+    let mut set = match std::fs::read_to_string(path) {
+        Ok(text) => match params::ParamSet::from_toml(&text) {
+            Ok(set) => set,
+            Err(_) => return Ok(()),
+        },
+        Err(_) => params::ParamSet::default(),
+    };
+    let id = autopilot::calibration::DEVICE_ID;
+    let mut values = Vec::new();
+    if set.get(Param::CAL_MAG_ID) == 0.0 {
+        let cal = calibrate_magnetometer(vehicle, seed)
+            .map_err(|e| anyhow::anyhow!("magnetometer calibration: {e}"))?;
+        values.extend(autopilot::nav::mag_calibration_params(&cal));
+        values.push((Param::CAL_MAG_ID, id));
+    }
+    if set.get(Param::CAL_ACC_ID) == 0.0 {
+        values.extend(level_calibrate(vehicle, seed));
+        values.push((Param::CAL_ACC_ID, id));
+    }
+    // The EKF estimates the simulated gyro's bias in flight; the factory leaves it zero.
+    if set.get(Param::CAL_GYRO_ID) == 0.0 {
+        values.push((Param::CAL_GYRO_ID, id));
+    }
+    if values.is_empty() {
         return Ok(());
     }
-    let mut set = params::ParamSet::default();
-    let cal = calibrate_magnetometer(vehicle, seed)
-        .map_err(|e| anyhow::anyhow!("magnetometer calibration: {e}"))?;
-    for (name, value) in autopilot::nav::mag_calibration_params(&cal)
-        .into_iter()
-        .chain(level_calibrate(vehicle, seed))
-    {
+    for (name, value) in values {
         set.set(name, value)
             .map_err(|e| anyhow::anyhow!("calibration: {e}"))?;
     }
@@ -251,8 +281,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         None => None,
     };
-    let vehicle = params::Vehicle::default();
-    ensure_calibrated_params(&cli.params, &vehicle, cli.seed)?;
+    let vehicle = match &cli.vehicle {
+        Some(p) => params::Vehicle::load(p)?,
+        None => params::Vehicle::default(),
+    };
+    if !cli.uncalibrated {
+        ensure_calibrated_params(&cli.params, &vehicle, cli.seed)?;
+    }
 
     let started = std::time::SystemTime::now();
     let mut truth_csv = match &cli.truth {
@@ -282,6 +317,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             .arg(format!("--sim=tcpout:127.0.0.1:{}", cli.port))
             .arg(format!("--params={}", cli.params.display()))
             .arg(format!("--log-dir={}", cli.log_dir.display()))
+            .args(cli.vehicle.iter().map(|v| format!("--vehicle={}", v.display())))
             .args(&cli.autopilot_args)
             .spawn()
             .with_context(|| {
@@ -374,6 +410,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     break Some(std::array::from_fn::<f64, 4, _>(|i| {
                         1000.0 + 1000.0 * a.controls[i].clamp(0.0, 1.0) as f64
                     }));
+                }
+                Ok((_, MavMessage::STATUSTEXT(t))) => {
+                    follow_calibration(&mut sim, &t);
+                    continue;
                 }
                 Ok(_) => continue,
                 Err(mavlink::error::MessageReadError::Io(e))
@@ -511,6 +551,36 @@ fn run(cli: Cli) -> Result<ExitCode> {
         sim_s / wall
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The autopilot's `[cal]` texts (it mirrors them onto this socket): a mag or accel
+/// calibration's start turns the vehicle through its motions, its end puts it down.
+fn follow_calibration(sim: &mut Sim, t: &STATUSTEXT_DATA) {
+    use link_protocol::calibration::{CalKind, CalMessage};
+    use sim_bridge::cal_dance::DanceKind;
+    let text = String::from_utf8_lossy(&t.text[..]);
+    let Some(m) = CalMessage::parse(&text) else {
+        return;
+    };
+    let t_s = sim.time_s();
+    match m {
+        CalMessage::Started(kind) if sim.dance_auto() => {
+            let dance = match kind {
+                CalKind::Mag => Some(DanceKind::Mag),
+                CalKind::Accel => Some(DanceKind::Accel),
+                CalKind::Gyro | CalKind::Level => None,
+            };
+            if let Some(d) = dance {
+                eprintln!("sim-bridge: t={t_s:.3} s: cal dance {d:?}");
+                sim.start_dance(d);
+            }
+        }
+        m if m.is_final() && sim.dance().is_some() => {
+            eprintln!("sim-bridge: t={t_s:.3} s: cal dance ends ({})", m.text());
+            sim.stop_dance();
+        }
+        _ => {}
+    }
 }
 
 /// The HIL messages for one step's sensor samples.

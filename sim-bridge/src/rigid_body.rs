@@ -221,6 +221,15 @@ impl RigidBody {
         self.on_ground
     }
 
+    /// Turns a body resting on the ground to `attitude` at `rate_rad_s` (body), as a hand
+    /// holding it does: the ground keeps it in place. Ignored in the air.
+    pub fn turn_on_ground(&mut self, attitude: UnitQuaternion<f64>, rate_rad_s: Vector3<f64>) {
+        if self.on_ground {
+            self.state.attitude = attitude;
+            self.state.rate_rad_s = rate_rad_s;
+        }
+    }
+
     pub fn mass_kg(&self) -> f64 {
         self.mass_kg
     }

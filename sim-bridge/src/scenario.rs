@@ -40,13 +40,20 @@ pub enum Fault {
     RcMode(u8),
     /// The pack's state of charge, 0..1 (a pack that drained faster than modelled).
     Battery(f64),
+    /// `cal dance [mag|accel]`: turn the vehicle through a calibration's motions.
+    CalDance(crate::cal_dance::DanceKind),
+    /// `cal dance stop`: put it down.
+    CalDanceStop,
+    /// `cal dance auto|off`: whether a calibration's start (its `[cal]` text) starts the
+    /// dance by itself (default auto; off leaves a calibration without motion).
+    CalDanceAuto(bool),
 }
 
 /// The mode switch's channel in the simulated receiver (RC_MAP_FLTMODE's default), 1-based.
 pub const RC_MODE_CHANNEL: usize = 6;
 
 pub const COMMANDS: &str =
-    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D | battery PCT";
+    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | wind N E D | battery PCT | cal dance [mag|accel|stop|auto|off]";
 
 /// One command line; the error says what was expected.
 pub fn parse_fault(line: &str) -> Result<Fault, String> {
@@ -84,6 +91,11 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
                 ))
             }
         },
+        ["cal", "dance"] | ["cal", "dance", "mag"] => Fault::CalDance(crate::cal_dance::DanceKind::Mag),
+        ["cal", "dance", "accel"] => Fault::CalDance(crate::cal_dance::DanceKind::Accel),
+        ["cal", "dance", "stop"] => Fault::CalDanceStop,
+        ["cal", "dance", "auto"] => Fault::CalDanceAuto(true),
+        ["cal", "dance", "off"] => Fault::CalDanceAuto(false),
         ["battery", pct] => match pct.trim_end_matches('%').parse::<f64>() {
             Ok(p) if (0.0..=100.0).contains(&p) => Fault::Battery(p / 100.0),
             _ => {
@@ -144,6 +156,9 @@ impl Fault {
                 sim.set_rc_channels_us(c);
             }
             Fault::Battery(soc) => sim.battery_mut().set_soc(soc),
+            Fault::CalDance(kind) => sim.start_dance(kind),
+            Fault::CalDanceStop => sim.stop_dance(),
+            Fault::CalDanceAuto(on) => sim.set_dance_auto(on),
         }
     }
 }

@@ -8,7 +8,7 @@
 use crate::motor::period_ns;
 use crate::rigid_body::RigidBodyState;
 use autopilot::{ImuSample, PositionFix, RcInput};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
@@ -112,6 +112,8 @@ pub struct Imu {
     omega_max_rad_s: f64,
     gyro_bias_rad_s: Vector3<f64>,
     accel_bias_m_s2: Vector3<f64>,
+    /// Body → sensor: the board's mounting tilt (vehicle file `imu_tilt_deg`).
+    body_to_sensor: Rotation3<f64>,
     last_sample_ns: Option<u64>,
     noise: bool,
     rng: StdRng,
@@ -149,6 +151,12 @@ impl Imu {
             omega_max_rad_s: vehicle.motor.omega_max_rad_s,
             gyro_bias_rad_s: gyro_bias,
             accel_bias_m_s2: accel_bias,
+            body_to_sensor: Rotation3::from_euler_angles(
+                s.imu_tilt_deg[0].to_radians(),
+                s.imu_tilt_deg[1].to_radians(),
+                0.0,
+            )
+            .inverse(),
             last_sample_ns: None,
             noise: errors.noise,
             rng: StdRng::seed_from_u64(seed),
@@ -177,8 +185,9 @@ impl Imu {
             self.gyro_bias_rad_s += gaussian3(&mut self.rng) * (self.gyro_walk * root_dt);
             self.accel_bias_m_s2 += gaussian3(&mut self.rng) * (self.accel_walk * root_dt);
         }
-        let to_body = truth.state.attitude.inverse();
-        let mut gyro = truth.state.rate_rad_s + self.gyro_bias_rad_s;
+        // The board sees the body's vectors turned by its mounting.
+        let to_body = self.body_to_sensor * truth.state.attitude.inverse().to_rotation_matrix();
+        let mut gyro = self.body_to_sensor * truth.state.rate_rad_s + self.gyro_bias_rad_s;
         let mut accel = to_body * truth.specific_force_ned_m_s2 + self.accel_bias_m_s2;
         if self.noise {
             gyro += gaussian3(&mut self.rng) * self.gyro_noise_rad_s;

@@ -58,6 +58,8 @@ pub struct Services {
     pub hal_health: Option<crate::hal::Health>,
     /// STATUSTEXT into the flight log.
     pub log_text: Option<crate::log::TextTap>,
+    /// Every STATUSTEXT also goes here (SITL mirrors the `[cal]` ones to the simulator).
+    pub text_mirror: Option<Box<dyn FnMut(MavSeverity, &str) + Send>>,
     /// MANUAL_CONTROL from a ground station, with its own loss timer.
     manual_control: super::manual_control::ManualControlLink,
     /// LOG_* requests, forwarded to the log server thread (link/log_transfer.rs).
@@ -93,6 +95,7 @@ impl Services {
             hal_health: None,
             manual_control: Default::default(),
             log_text: None,
+            text_mirror: None,
             log_requests: None,
         }
     }
@@ -115,6 +118,9 @@ impl Services {
     pub fn statustext(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<MavMessage>) {
         if let Some(tap) = &mut self.log_text {
             tap.push(severity as u8, text);
+        }
+        if let Some(mirror) = &mut self.text_mirror {
+            mirror(severity, text);
         }
         self.statustext.write(severity, text, out);
     }
