@@ -101,7 +101,11 @@ mod tests {
 
     #[test]
     fn the_accel_dance_rests_on_each_side_as_px4_names_it() {
-        let d = Dance::new(DanceKind::Accel, 10.0, &UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0));
+        let d = Dance::new(
+            DanceKind::Accel,
+            10.0,
+            &UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0),
+        );
         for (k, side) in SIDES.into_iter().enumerate() {
             let t = 10.0 + k as f64 * 5.0 + 3.0;
             let (q, rate) = d.pose(t).unwrap();

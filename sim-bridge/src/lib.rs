@@ -174,7 +174,8 @@ impl Sim {
     /// Ends the dance: the vehicle is put back down level, facing where it faced.
     pub fn stop_dance(&mut self) {
         if let Some(d) = self.dance.take() {
-            self.body.turn_on_ground(d.home_attitude(), Vector3::zeros());
+            self.body
+                .turn_on_ground(d.home_attitude(), Vector3::zeros());
         }
     }
 

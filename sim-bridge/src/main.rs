@@ -317,7 +317,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             .arg(format!("--sim=tcpout:127.0.0.1:{}", cli.port))
             .arg(format!("--params={}", cli.params.display()))
             .arg(format!("--log-dir={}", cli.log_dir.display()))
-            .args(cli.vehicle.iter().map(|v| format!("--vehicle={}", v.display())))
+            .args(
+                cli.vehicle
+                    .iter()
+                    .map(|v| format!("--vehicle={}", v.display())),
+            )
             .args(&cli.autopilot_args)
             .spawn()
             .with_context(|| {

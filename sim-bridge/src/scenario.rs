@@ -91,7 +91,9 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
                 ))
             }
         },
-        ["cal", "dance"] | ["cal", "dance", "mag"] => Fault::CalDance(crate::cal_dance::DanceKind::Mag),
+        ["cal", "dance"] | ["cal", "dance", "mag"] => {
+            Fault::CalDance(crate::cal_dance::DanceKind::Mag)
+        }
         ["cal", "dance", "accel"] => Fault::CalDance(crate::cal_dance::DanceKind::Accel),
         ["cal", "dance", "stop"] => Fault::CalDanceStop,
         ["cal", "dance", "auto"] => Fault::CalDanceAuto(true),

@@ -9,10 +9,12 @@
 //! incremented; missions 1.5 s per request and 5 retries; parameters re-request missing
 //! indices once the stream stops.
 
+pub mod calibration;
 pub mod command;
 pub mod mission;
 pub mod param;
 
+pub use calibration::{CalOutcome, CalProgress, CalibrationService};
 pub use command::{CommandReply, CommandService};
 pub use mission::{MissionClear, MissionDownload, MissionUpload};
 pub use param::{ParamDownload, ParamGet, ParamSetReply, ParamSetService, ParamValue};
