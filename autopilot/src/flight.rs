@@ -369,6 +369,8 @@ pub struct Telemetry {
 }
 
 const EVENT_CAPACITY: usize = 32;
+/// Still IMU samples (0.5 s at 1 kHz) before the filter restarts after a calibration.
+const NAV_RESET_STILL_TICKS: u32 = 500;
 /// Consecutive non-finite ticks for this long cut the motors, s: landing on zero torque
 /// is only safe for a moment.
 pub const NONFINITE_KILL_S: f64 = 0.25;
@@ -436,6 +438,8 @@ pub struct FlightCore {
     calibration: Option<Calibration>,
     /// Pre-arm refuses sensors never calibrated (CAL_*_ID = 0); the vehicle binaries set it.
     calibration_required: bool,
+    /// After a mag or accel calibration: still ticks counted towards restarting the filter.
+    nav_reset_still_ticks: Option<u32>,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -715,6 +719,7 @@ impl FlightCore {
             battery,
             calibration: None,
             calibration_required: false,
+            nav_reset_still_ticks: None,
         })
     }
 
@@ -1156,7 +1161,36 @@ impl FlightCore {
                 .map(|()| values)
                 .map_err(|_| CalFailure::OutOfRange(kind))
         });
+        if result.is_ok() && matches!(kind, CalKind::Mag | CalKind::Accel) {
+            // The filter learned its field reference (norm, dip) from the old corrections
+            // and has been turned over by hand: it starts again, from the corrected sensors,
+            // once the vehicle is put down and still (PX4 resets its EKF too).
+            self.nav_reset_still_ticks = Some(0);
+        }
         Some((kind, result))
+    }
+
+    /// Restarts the navigation filter after NAV_RESET_STILL_TICKS still samples (raw gyro
+    /// within 0.05 rad/s of its calibrated offset), disarmed only.
+    fn nav_reset_when_still(&mut self, imu: Option<&crate::types::ImuSample>) {
+        let (Some(n), Some(imu)) = (self.nav_reset_still_ticks, imu) else {
+            return;
+        };
+        let off = nalgebra::Vector3::new(
+            self.params.get(Param::CAL_GYRO_XOFF),
+            self.params.get(Param::CAL_GYRO_YOFF),
+            self.params.get(Param::CAL_GYRO_ZOFF),
+        );
+        let still = (imu.gyro_rad_s - off).norm() < 0.05;
+        let n = if still { n + 1 } else { 0 };
+        if self.armed {
+            self.nav_reset_still_ticks = None;
+        } else if n >= NAV_RESET_STILL_TICKS {
+            self.nav = Navigator::new(NavigatorConfig::from_params(&self.params));
+            self.nav_reset_still_ticks = None;
+        } else {
+            self.nav_reset_still_ticks = Some(n);
+        }
     }
 
     /// Sets several parameters at once, applied together; any refusal changes none.
@@ -1594,6 +1628,7 @@ impl FlightCore {
         if let Some(c) = self.calibration.as_mut() {
             c.feed(sensors.imu.as_ref(), now_us);
         }
+        self.nav_reset_when_still(sensors.imu.as_ref());
         let rejected_samples = self.tel.rejected_samples + u64::from(rejected.count());
         let mut non_finite: Option<Stage> = None;
         let dt_s = match self.last_us {

@@ -112,6 +112,15 @@ pub enum Cmd {
         #[arg(long, value_name = "S", default_value_t = 300.0)]
         timeout: f64,
     },
+    /// Calibrate a sensor on the vehicle: gyro, level, accel (six orientations) or mag
+    /// (rotate it), with a progress bar; `cancel` stops the one running. Exit 0 when done,
+    /// 1 refused, 3 no answer, 4 failed (the vehicle's reason is printed), 5 cancelled.
+    Calibrate {
+        what: String,
+        /// Give up (and cancel it) after this many seconds.
+        #[arg(long, value_name = "S", default_value_t = 600.0)]
+        timeout: f64,
+    },
     /// Flight logs on the vehicle (ULog): list, download, erase.
     #[command(subcommand)]
     Log(crate::log_cli::LogCmd),
@@ -416,6 +425,13 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
                 );
             }
         }
+        Cmd::Calibrate { what, .. } if crate::calibrate::parse(what).is_none() => {
+            return out.fail(
+                exit::USAGE,
+                format!("calibrate takes {}, not {what:?}", crate::calibrate::NAMES),
+                Json::obj([("command", Json::from("calibrate"))]),
+            );
+        }
         Cmd::Mode { name } if link_protocol::mode_by_name(name).is_none() => {
             return out.fail(
                 exit::USAGE,
@@ -474,6 +490,10 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
             fly(&mut s, out, target, file, *timeout, &mut interrupts).await
         }
         Cmd::Log(l) => crate::log_cli::run(&mut s, out, target, l).await,
+        Cmd::Calibrate { what, timeout } => {
+            let what = crate::calibrate::parse(what).expect("checked above");
+            crate::calibrate::run(&mut s, out, target, what, *timeout).await
+        }
         Cmd::Plot { .. } => unreachable!("plotted before connecting"),
     }
 }

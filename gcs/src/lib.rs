@@ -6,6 +6,7 @@
 //! processes and clocks.
 
 pub mod app;
+pub mod calibrate;
 pub mod cli;
 pub mod fly;
 pub mod json;
