@@ -54,7 +54,10 @@ def truth_yaw(path):
     """t_us -> yaw (deg) from sim-bridge's --truth CSV."""
     rows = {}
     for line in path.read_text().splitlines()[1:]:
-        t, qw, qx, qy, qz = (float(v) for v in line.split(",")[:5])
+        fields = line.split(",")
+        if len(fields) < 8:
+            continue  # the last row, cut short when the SITL stopped
+        t, qw, qx, qy, qz = (float(v) for v in fields[:5])
         rows[int(t) // 10_000] = math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
     return rows
 

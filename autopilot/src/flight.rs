@@ -1161,10 +1161,11 @@ impl FlightCore {
                 .map(|()| values)
                 .map_err(|_| CalFailure::OutOfRange(kind))
         });
-        if result.is_ok() && matches!(kind, CalKind::Mag | CalKind::Accel) {
-            // The filter learned its field reference (norm, dip) from the old corrections
-            // and has been turned over by hand: it starts again, from the corrected sensors,
-            // once the vehicle is put down and still (PX4 resets its EKF too).
+        if result.is_ok() && kind != CalKind::Gyro {
+            // The filter learned its field reference (norm, dip) and tilt from the old
+            // corrections (and a mag or accel calibration turned it over by hand): it starts
+            // again from the corrected sensors once the vehicle is still (PX4 resets its EKF
+            // too); left alone it takes tens of seconds to walk a 3° level change out.
             self.nav_reset_still_ticks = Some(0);
         }
         Some((kind, result))

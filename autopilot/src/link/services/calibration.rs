@@ -259,6 +259,39 @@ mod tests {
     }
 
     #[test]
+    fn a_level_calibration_levels_the_estimate_of_a_tilted_board() {
+        let (mut s, mut c) = (Services::new(), core());
+        let mount = crate::calibration::level::board_rotation(2.1213, 2.1213);
+        let imu = ImuSample {
+            gyro_rad_s: Vector3::new(0.0043, 0.0185, -0.0064),
+            accel_m_s2: mount.inverse() * Vector3::new(0.0, 0.0, -9.80665)
+                + Vector3::new(0.05, -0.04, 0.08),
+            mag: Some(mount.inverse() * Vector3::new(0.5, 0.0, 0.866)),
+        };
+        let tilt = |c: &FlightCore| (c.telemetry().attitude * Vector3::z()).z.acos().to_degrees();
+        let mut out = vec![];
+        let mut t = 0;
+        let mut tick = |s: &mut Services, c: &mut FlightCore, ms: u64| {
+            for _ in 0..ms {
+                let sensors = Sensors {
+                    imu: Some(imu),
+                    ..Sensors::default()
+                };
+                c.step(&sensors, t * 1000);
+                s.poll(c, t * 1000, t * 1000, &mut out);
+                t += 1;
+            }
+        };
+        tick(&mut s, &mut c, 20_000);
+        let before = tilt(&c);
+        assert!(before > 2.5, "{before}");
+        send(&mut s, &mut c, CalKind::Level.command_params());
+        tick(&mut s, &mut c, 20_000);
+        let after = tilt(&c);
+        assert!(after < 0.2, "before {before} after {after}: {:?}", c.params().get(Param::SENS_BOARD_X_OFF));
+    }
+
+    #[test]
     fn pre_arm_names_uncalibrated_sensors_when_required() {
         let mut c = core();
         assert!(!c
