@@ -63,6 +63,9 @@ def truth_yaw(path):
 
 
 def attitudes(m, seconds):
+    """ATTITUDE for `seconds`, from now: what queued up on the socket before is dropped."""
+    while m.recv_match(blocking=False) is not None:
+        pass
     out = []
     deadline = time.time() + seconds
     while time.time() < deadline:
@@ -186,6 +189,8 @@ def test_level_calibration_removes_a_3_degree_mounting_tilt(sitl, tmp_path):
         print(f"tilt at rest before level calibration: {before:.2f} deg (truth: level)")
         # The mounting plus the accelerometer bias (0.05, -0.04 m/s²: ~0.3°), which level also takes out.
         assert 2.5 < before < 4.5, before
+        # PX4's bring-up order: gyro, then level.
+        assert calibrate("gyro")["ok"]
         r = calibrate("level")
         print("level", r["values"])
         assert r["messages"][-1] == "[cal] calibration done: level"
@@ -193,7 +198,8 @@ def test_level_calibration_removes_a_3_degree_mounting_tilt(sitl, tmp_path):
         time.sleep(3.0)
         att = attitudes(m, 1.0)
         after = max(tilt(a) for a in att)
-        print(f"tilt at rest after: max {after:.3f} deg over {len(att)} ATTITUDE")
+        mean = sum(tilt(a) for a in att) / len(att)
+        print(f"tilt at rest after: max {after:.3f} deg, mean {mean:.3f} deg over {len(att)} ATTITUDE")
         assert after < 0.2, after
         assert abs(param_value(m, "SENS_BOARD_X_OFF").param_value - r["values"]["SENS_BOARD_X_OFF"]) < 1e-6
     finally:
