@@ -88,18 +88,13 @@ pub async fn run(s: &mut Session, out: &Out, target: Target, what: What, timeout
             if let Some(t) = &inb.text {
                 svc.status_text(t.severity, &t.text);
                 // Orientation prompts for people, as QGC shows them.
-                if !out.json {
-                    match CalMessage::parse(&t.text) {
-                        Some(
-                            m @ (CalMessage::OrientationDetected(_) | CalMessage::SideDone(_)),
-                        ) => {
-                            if tty {
-                                eprint!("\r\x1b[K");
-                            }
-                            eprintln!("gcs: {}", m.text());
-                        }
-                        _ => {}
+                if let Some(m @ (CalMessage::OrientationDetected(_) | CalMessage::SideDone(_))) =
+                    CalMessage::parse(&t.text).filter(|_| !out.json)
+                {
+                    if tty {
+                        eprint!("\r\x1b[K");
                     }
+                    eprintln!("gcs: {}", m.text());
                 }
             }
             let done = svc.handle(&inb.header, &inb.msg, inb.now_us, &mut msgs);
@@ -119,7 +114,7 @@ pub async fn run(s: &mut Session, out: &Out, target: Target, what: What, timeout
             if tty {
                 eprint!("\r\x1b[K{kind} {}", bar(p));
                 let _ = std::io::stderr().flush();
-            } else if p % 20 == 0 {
+            } else if p.is_multiple_of(20) {
                 eprintln!("{kind} {}", bar(p));
             }
         }

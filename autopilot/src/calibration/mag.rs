@@ -101,7 +101,7 @@ impl MagCal {
         self.lo = self.lo.inf(&m);
         self.hi = self.hi.sup(&m);
         // Recounting every 20 readings is enough for a progress bar (≤ 4000 bins each).
-        if self.samples.len() % 20 == 0 {
+        if self.samples.len().is_multiple_of(20) {
             self.coverage = coverage(&self.samples, &self.lo, &self.hi);
             self.best = self.best.max(self.coverage);
         }
@@ -166,7 +166,8 @@ pub fn fit_checked(samples: &[Vector3<f64>], coverage: f64) -> Result<MagCalibra
         MagCalError::NotFinite { .. } | MagCalError::NotEllipsoid => CalFailure::BadFit,
     })?;
     let residual_pct = 100.0 * cal.residual_rms / cal.field_strength;
-    if !(residual_pct <= MAX_RESIDUAL_PCT) {
+    // NaN fails too.
+    if residual_pct.is_nan() || residual_pct > MAX_RESIDUAL_PCT {
         return Err(CalFailure::BadResidual {
             residual_pct,
             max_pct: MAX_RESIDUAL_PCT,

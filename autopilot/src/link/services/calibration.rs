@@ -268,7 +268,12 @@ mod tests {
                 + Vector3::new(0.05, -0.04, 0.08),
             mag: Some(mount.inverse() * Vector3::new(0.5, 0.0, 0.866)),
         };
-        let tilt = |c: &FlightCore| (c.telemetry().attitude * Vector3::z()).z.acos().to_degrees();
+        let tilt = |c: &FlightCore| {
+            (c.telemetry().attitude * Vector3::z())
+                .z
+                .acos()
+                .to_degrees()
+        };
         let mut out = vec![];
         let mut t = 0;
         let mut tick = |s: &mut Services, c: &mut FlightCore, ms: u64| {
@@ -288,7 +293,11 @@ mod tests {
         send(&mut s, &mut c, CalKind::Level.command_params());
         tick(&mut s, &mut c, 20_000);
         let after = tilt(&c);
-        assert!(after < 0.2, "before {before} after {after}: {:?}", c.params().get(Param::SENS_BOARD_X_OFF));
+        assert!(
+            after < 0.2,
+            "before {before} after {after}: {:?}",
+            c.params().get(Param::SENS_BOARD_X_OFF)
+        );
     }
 
     #[test]

@@ -29,6 +29,9 @@ use crate::flight::FlightCore;
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 
+/// A copy of every STATUSTEXT (severity, text) for another consumer.
+pub type TextMirror = Box<dyn FnMut(MavSeverity, &str) + Send>;
+
 /// What the services noticed that the glue must act on.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Effects {
@@ -59,7 +62,7 @@ pub struct Services {
     /// STATUSTEXT into the flight log.
     pub log_text: Option<crate::log::TextTap>,
     /// Every STATUSTEXT also goes here (SITL mirrors the `[cal]` ones to the simulator).
-    pub text_mirror: Option<Box<dyn FnMut(MavSeverity, &str) + Send>>,
+    pub text_mirror: Option<TextMirror>,
     /// MANUAL_CONTROL from a ground station, with its own loss timer.
     manual_control: super::manual_control::ManualControlLink,
     /// LOG_* requests, forwarded to the log server thread (link/log_transfer.rs).
