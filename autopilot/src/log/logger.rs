@@ -116,6 +116,9 @@ pub struct TextSource {
     ring: Consumer,
 }
 
+/// Free ring bytes, beyond the record, before logging resumes after a dropout.
+const RESUME_HEADROOM_BYTES: usize = 1024;
+
 /// The STATUSTEXT queue between the link's services and the logger (same thread; the
 /// queue keeps them apart so each owns its end).
 pub fn text_channel() -> (TextTap, TextSource) {
@@ -452,12 +455,15 @@ impl FlightLogger {
         }
     }
 
-    /// Pushes `bytes`, preceded by a DROPOUT if ticks were lost since the last push.
+    /// Pushes `bytes`, preceded by a DROPOUT if ticks were lost since the last push (once
+    /// RESUME_HEADROOM_BYTES more than that is free).
     fn push_with_dropout(&mut self, bytes: &[u8], now_us: u64) -> bool {
         if let Some(since) = self.dropout_since_us {
             let mut d = [0u8; 8];
             let n = ulog::dropout(&mut d, now_us.saturating_sub(since).div_ceil(1000)).unwrap_or(0);
-            if self.ring.free() < n + bytes.len() {
+            // Resume with some room to spare: a small record squeezed into the last bytes
+            // would end the episode only for the next tick to start another.
+            if self.ring.free() < n + bytes.len() + RESUME_HEADROOM_BYTES {
                 return false;
             }
             self.ring.push(&d[..n]);
