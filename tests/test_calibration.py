@@ -210,17 +210,19 @@ def test_pre_arm_names_the_uncalibrated_sensors(sitl):
     sitl(speedup="10", extra=["--uncalibrated"])
     m = connect(PYMAVLINK)
     try:
+        names = [f"Preflight Fail: {s} not calibrated" for s in ("Gyro", "Accelerometer", "Magnetometer")]
         deadline = time.time() + 30
         while True:
             result, texts = command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)
             assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED, (result, texts)
-            if not any("not converged" in t for t in texts) or time.time() > deadline:
+            # One STATUSTEXT in 50-character chunks of one id (other texts may come between,
+            # and a loaded link may drop one: ask again).
+            text = "".join(t for t in texts if not t.startswith("loop "))
+            if all(n in text for n in names) or time.time() > deadline:
                 break
             time.sleep(0.5)
-        # One STATUSTEXT in 50-character chunks of one id.
-        text = "".join(texts)
         print(text)
-        for sensor in ("Gyro", "Accelerometer", "Magnetometer"):
-            assert f"Preflight Fail: {sensor} not calibrated" in text, texts
+        for n in names:
+            assert n in text, texts
     finally:
         m.close()
