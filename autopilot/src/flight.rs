@@ -3,6 +3,7 @@
 //! The same `FlightCore::step` runs on the Pi, in SITL and in the in-process tests.
 
 use crate::battery::{BatteryConfig, BatteryEstimator, BatteryLevel, BatterySample, BatteryState};
+use crate::calibration::{CalConfig, CalFailure, CalKind, CalValues, Calibration};
 use crate::control::attitude::{AttitudeIntegrator, AttitudeLqr, AttitudeWeights, WeightsError};
 use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
@@ -401,6 +402,8 @@ pub struct Telemetry {
 }
 
 const EVENT_CAPACITY: usize = 32;
+/// Still IMU samples (0.5 s at 1 kHz) before the filter restarts after a calibration.
+const NAV_RESET_STILL_TICKS: u32 = 500;
 /// Consecutive non-finite ticks for this long cut the motors, s: landing on zero torque
 /// is only safe for a moment.
 pub const NONFINITE_KILL_S: f64 = 0.25;
@@ -503,6 +506,12 @@ pub struct FlightCore {
     bench: Option<crate::motor_test::Bench>,
     /// The power monitor's last reading: when, and the pack voltage, V.
     pack_seen: Option<(u64, f64)>,
+    /// The sensor calibration running, fed every tick (calibration/).
+    calibration: Option<Calibration>,
+    /// Pre-arm refuses sensors never calibrated (CAL_*_ID = 0); the vehicle binaries set it.
+    calibration_required: bool,
+    /// After a mag or accel calibration: still ticks counted towards restarting the filter.
+    nav_reset_still_ticks: Option<u32>,
 }
 
 fn attitude_weights(p: &ParamSet) -> AttitudeWeights {
@@ -793,6 +802,9 @@ impl FlightCore {
             bench: None,
             pack_seen: None,
             params,
+            calibration: None,
+            calibration_required: false,
+            nav_reset_still_ticks: None,
         })
     }
 
@@ -1285,6 +1297,104 @@ impl FlightCore {
         }
     }
 
+    /// Starts a sensor calibration (MAV_CMD_PREFLIGHT_CALIBRATION): refused while armed or
+    /// while another runs. Its buffers are allocated here, not in the tick.
+    pub fn start_calibration(&mut self, kind: CalKind) -> Result<(), Refusal> {
+        if self.armed {
+            return Err(Refusal::NotNow("Calibration denied: armed".into()));
+        }
+        if let Some(c) = &self.calibration {
+            return Err(Refusal::NotNow(format!(
+                "Calibration denied: {} calibration running",
+                c.kind()
+            )));
+        }
+        self.calibration = Some(Calibration::new(kind, CalConfig::from_params(&self.params)));
+        Ok(())
+    }
+
+    /// Cancels the running calibration, keeping every old value; which one it was.
+    pub fn cancel_calibration(&mut self) -> Option<CalKind> {
+        self.calibration.take().map(|c| c.kind())
+    }
+
+    /// The running calibration (its progress events), if any.
+    pub fn calibration_mut(&mut self) -> Option<&mut Calibration> {
+        self.calibration.as_mut()
+    }
+
+    /// Pre-arm refuses a sensor whose CAL_*_ID is 0 (the vehicle binaries turn this on;
+    /// in-process tests fly the table's defaults).
+    pub fn set_calibration_required(&mut self, required: bool) {
+        self.calibration_required = required;
+    }
+
+    /// Once the running calibration has ended: fits (the mag's ellipsoid), checks, and on
+    /// success writes its CAL_* values together (all or none). Call it outside the tick.
+    pub fn finish_calibration(&mut self) -> Option<(CalKind, Result<CalValues, CalFailure>)> {
+        let result = self.calibration.as_ref()?.finish()?;
+        let kind = self.calibration.take()?.kind();
+        let result = result.and_then(|values| {
+            self.set_params(values.as_slice())
+                .map(|()| values)
+                .map_err(|_| CalFailure::OutOfRange(kind))
+        });
+        if result.is_ok() && kind != CalKind::Gyro {
+            // The filter learned its field reference (norm, dip) and tilt from the old
+            // corrections (and a mag or accel calibration turned it over by hand): it starts
+            // again from the corrected sensors once the vehicle is still (PX4 resets its EKF
+            // too); left alone it takes tens of seconds to walk a 3° level change out.
+            self.nav_reset_still_ticks = Some(0);
+        }
+        Some((kind, result))
+    }
+
+    /// Restarts the navigation filter after NAV_RESET_STILL_TICKS still samples (raw gyro
+    /// within 0.05 rad/s of its calibrated offset), disarmed only.
+    fn nav_reset_when_still(&mut self, imu: Option<&crate::types::ImuSample>) {
+        let (Some(n), Some(imu)) = (self.nav_reset_still_ticks, imu) else {
+            return;
+        };
+        let off = nalgebra::Vector3::new(
+            self.params.get(Param::CAL_GYRO_XOFF),
+            self.params.get(Param::CAL_GYRO_YOFF),
+            self.params.get(Param::CAL_GYRO_ZOFF),
+        );
+        let still = (imu.gyro_rad_s - off).norm() < 0.05;
+        let n = if still { n + 1 } else { 0 };
+        if self.armed {
+            self.nav_reset_still_ticks = None;
+        } else if n >= NAV_RESET_STILL_TICKS {
+            self.nav = Navigator::new(NavigatorConfig::from_params(&self.params));
+            self.nav_reset_still_ticks = None;
+        } else {
+            self.nav_reset_still_ticks = Some(n);
+        }
+    }
+
+    /// Sets several parameters at once, applied together; any refusal changes none.
+    pub fn set_params(&mut self, values: &[(Param, f64)]) -> Result<(), SetParamError> {
+        let old = self.params.clone();
+        for (p, v) in values {
+            if let Err(e) = self.params.set(*p, *v) {
+                self.params = old;
+                return Err(e.into());
+            }
+        }
+        if let Err(source) = self.apply_params() {
+            let name = values.first().map_or("", |(p, _)| p.name()).to_string();
+            self.params = old;
+            self.apply_params()
+                .expect("the old parameters solved before");
+            return Err(SetParamError::Unsolvable {
+                name,
+                value: values.first().map_or(0.0, |(_, v)| *v),
+                source: Box::new(source),
+            });
+        }
+        Ok(())
+    }
+
     pub fn attitude_controller(&self) -> &AttitudeLqr {
         &self.att_ctl
     }
@@ -1479,6 +1589,17 @@ impl FlightCore {
         }
         if self.power_monitor_stale(now_us) {
             out.push("power monitor stale (no reading for BAT_STALE_T)");
+        }
+        if let Some(c) = &self.calibration {
+            out.push(match c.kind() {
+                CalKind::Gyro => "gyro calibration running",
+                CalKind::Mag => "magnetometer calibration running",
+                CalKind::Accel => "accelerometer calibration running",
+                CalKind::Level => "level calibration running",
+            });
+        }
+        if self.calibration_required {
+            out.extend(crate::calibration::uncalibrated(&self.params));
         }
         if !self.nav.converged() {
             out.push("attitude estimator not converged");
@@ -1706,6 +1827,10 @@ impl FlightCore {
     pub fn step(&mut self, sensors: &Sensors, now_us: u64) -> Actuators {
         let (clean, rejected) = finite::sanitize(sensors);
         let sensors = &clean;
+        if let Some(c) = self.calibration.as_mut() {
+            c.feed(sensors.imu.as_ref(), now_us);
+        }
+        self.nav_reset_when_still(sensors.imu.as_ref());
         let rejected_samples = self.tel.rejected_samples + u64::from(rejected.count());
         let mut non_finite: Option<Stage> = None;
         let dt_s = match self.last_us {

@@ -112,6 +112,20 @@ pub enum Cmd {
         #[arg(long, value_name = "S", default_value_t = 300.0)]
         timeout: f64,
     },
+    /// Calibrate on the vehicle: gyro, level, accel (six orientations) or mag (rotate it);
+    /// esc (maximum then minimum pulse; connect the battery when told) or rc (sweep the
+    /// sticks), followed through PX4's [cal] lines with a progress bar; `cancel` stops the
+    /// one running. Exit 0 when done, 1 refused, 3 no answer, 4 failed (the vehicle's
+    /// reason is printed), 5 cancelled.
+    Calibrate {
+        what: String,
+        /// Give up (and cancel it) after this many seconds (sensor calibrations).
+        #[arg(long, value_name = "S", default_value_t = 600.0)]
+        timeout: f64,
+        /// Skip the props-off confirmation (esc).
+        #[arg(long)]
+        yes: bool,
+    },
     /// Flight logs on the vehicle (ULog): list, download, erase.
     #[command(subcommand)]
     Log(crate::log_cli::LogCmd),
@@ -124,14 +138,6 @@ pub enum Cmd {
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
         /// Skip the props-off confirmation.
-        #[arg(long)]
-        yes: bool,
-    },
-    /// Bench calibrations over PREFLIGHT_CALIBRATION, followed through PX4's [cal] lines:
-    /// esc (maximum then minimum pulse; connect the battery when told), rc (sweep the sticks).
-    Calibrate {
-        what: crate::bench::BenchCal,
-        /// Skip the props-off confirmation (esc).
         #[arg(long)]
         yes: bool,
     },
@@ -396,7 +402,9 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
                 return code;
             }
         }
-        Cmd::Calibrate { what, yes } if *what == crate::bench::BenchCal::Esc => {
+        Cmd::Calibrate { what, yes, .. }
+            if bench_cal(what) == Some(crate::bench::BenchCal::Esc) =>
+        {
             if let Err(code) = crate::bench::confirm(out, "calibrate esc", *yes) {
                 return code;
             }
@@ -455,6 +463,18 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
                     Json::obj([("file", Json::from(file.display().to_string()))]),
                 );
             }
+        }
+        Cmd::Calibrate { what, .. }
+            if crate::calibrate::parse(what).is_none() && bench_cal(what).is_none() =>
+        {
+            return out.fail(
+                exit::USAGE,
+                format!(
+                    "calibrate takes {}, esc or rc, not {what:?}",
+                    crate::calibrate::NAMES
+                ),
+                Json::obj([("command", Json::from("calibrate"))]),
+            );
         }
         Cmd::Mode { name } if link_protocol::mode_by_name(name).is_none() => {
             return out.fail(
@@ -520,7 +540,13 @@ async fn subcommand(cli: &Cli, cmd: &Cmd, out: &Out, sitl: Option<&mut Sitl>) ->
             seconds,
             ..
         } => crate::bench::motor_test(&mut s, out, target, *motor, *percent, *seconds).await,
-        Cmd::Calibrate { what, .. } => crate::bench::calibrate(&mut s, out, target, *what).await,
+        Cmd::Calibrate { what, timeout, .. } => match bench_cal(what) {
+            Some(b) => crate::bench::calibrate(&mut s, out, target, b).await,
+            None => {
+                let what = crate::calibrate::parse(what).expect("checked above");
+                crate::calibrate::run(&mut s, out, target, what, *timeout).await
+            }
+        },
         Cmd::Plot { .. } => unreachable!("plotted before connecting"),
     }
 }
@@ -1254,6 +1280,11 @@ async fn fly_follow(s: &mut Session, out: &Out, f: &Flight<'_>, interrupts: &mut
             ("max_height_m", Json::from(f.max_height_m)),
         ]),
     )
+}
+
+/// `esc` or `rc`: the bench calibrations (bench.rs); the sensor ones are calibrate.rs's.
+fn bench_cal(what: &str) -> Option<crate::bench::BenchCal> {
+    <crate::bench::BenchCal as clap::ValueEnum>::from_str(what, false).ok()
 }
 
 #[cfg(test)]

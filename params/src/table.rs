@@ -178,6 +178,17 @@ table! {
     real(SENS_FLOW_MAXHGT, 4.0, 0.5, 100.0, "m", "Above this height the flow is not used (PX4 SENS_FLOW_MAXHGT; PMW3901 about 4 m)."),
     real(SENS_FLOW_MAXR, 2.5, 0.1, 20.0, "rad/s", "Flow rates above this are not used: the sensor saturates (PX4 SENS_FLOW_MAXR)."),
     real(COM_POS_LAND_T, 10.0, 0.0, 300.0, "s", "After the position source is lost in an automatic mode (Hold, Mission, Return, Offboard) the vehicle flies level at its height for this long, then lands (PX4 holds altitude, then lands). 0 lands at once."),
+    // Sensor calibration (MAV_CMD_PREFLIGHT_CALIBRATION; autopilot/src/calibration/). An _ID of
+    // 0 means never calibrated, and pre-arm refuses (PX4 CAL_GYRO0_ID, CAL_ACC0_ID, CAL_MAG0_ID).
+    int(CAL_GYRO_ID, 0.0, 0.0, 16777215.0, "id", "Gyro calibration: the device that was calibrated; 0 never calibrated (pre-arm refuses)."),
+    int(CAL_ACC_ID, 0.0, 0.0, 16777215.0, "id", "Accelerometer calibration (six orientations): the device calibrated; 0 never calibrated (pre-arm refuses)."),
+    int(CAL_MAG_ID, 0.0, 0.0, 16777215.0, "id", "Magnetometer calibration (ellipsoid fit over a rotation): the device calibrated; 0 never calibrated (pre-arm refuses)."),
+    real(CAL_GYRO_XOFF, 0.0, -0.5, 0.5, "rad/s", "Gyro offset, sensor x, subtracted from every sample (PX4 CAL_GYRO0_XOFF)."),
+    real(CAL_GYRO_YOFF, 0.0, -0.5, 0.5, "rad/s", "Gyro offset, sensor y."),
+    real(CAL_GYRO_ZOFF, 0.0, -0.5, 0.5, "rad/s", "Gyro offset, sensor z."),
+    real(SENS_BOARD_X_OFF, 0.0, -30.0, 30.0, "deg", "IMU board roll relative to the airframe, removed from gyro, accelerometer and magnetometer (PX4 SENS_BOARD_X_OFF); set by the level calibration."),
+    real(SENS_BOARD_Y_OFF, 0.0, -30.0, 30.0, "deg", "IMU board pitch relative to the airframe (PX4 SENS_BOARD_Y_OFF); set by the level calibration."),
+    real(CAL_TIMEOUT, 60.0, 5.0, 600.0, "s", "A calibration not finished in this long fails with a timeout (the old values are kept)."),
     // Estimation. Cut-offs are the report's (section 6.4).
     real(IMU_ACC_CUTOFF, 30.0, 1.0, 500.0, "Hz", "Accelerometer and magnetometer low-pass cut-off before the FQA, applied in the gyro-propagated frame so it adds no attitude lag (report: 30 Hz)."),
     real(ALT_LPF_CUTOFF, 1.0, 0.05, 100.0, "Hz", "Report altitude filter: low-pass cut-off on the LIDAR altitude (report: 1 Hz)."),

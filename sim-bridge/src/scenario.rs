@@ -48,13 +48,20 @@ pub enum Fault {
     Battery(f64),
     /// The pack plugged in (true) or out: `battery connect` / `battery disconnect`.
     BatteryConnected(bool),
+    /// `cal dance [mag|accel]`: turn the vehicle through a calibration's motions.
+    CalDance(crate::cal_dance::DanceKind),
+    /// `cal dance stop`: put it down.
+    CalDanceStop,
+    /// `cal dance auto|off`: whether a calibration's start (its `[cal]` text) starts the
+    /// dance by itself (default auto; off leaves a calibration without motion).
+    CalDanceAuto(bool),
 }
 
 /// The mode switch's channel in the simulated receiver (RC_MAP_FLTMODE's default), 1-based.
 pub const RC_MODE_CHANNEL: usize = 6;
 
 pub const COMMANDS: &str =
-    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | vision lost | vision restored | flow lost | flow restored | wind N E D | battery PCT | battery connect | battery disconnect";
+    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | vision lost | vision restored | flow lost | flow restored | wind N E D | battery PCT | battery connect | battery disconnect | cal dance [mag|accel|stop|auto|off]";
 
 /// One command line; the error says what was expected.
 pub fn parse_fault(line: &str) -> Result<Fault, String> {
@@ -98,6 +105,13 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
         },
         ["battery", "connect"] => Fault::BatteryConnected(true),
         ["battery", "disconnect"] => Fault::BatteryConnected(false),
+        ["cal", "dance"] | ["cal", "dance", "mag"] => {
+            Fault::CalDance(crate::cal_dance::DanceKind::Mag)
+        }
+        ["cal", "dance", "accel"] => Fault::CalDance(crate::cal_dance::DanceKind::Accel),
+        ["cal", "dance", "stop"] => Fault::CalDanceStop,
+        ["cal", "dance", "auto"] => Fault::CalDanceAuto(true),
+        ["cal", "dance", "off"] => Fault::CalDanceAuto(false),
         ["battery", pct] => match pct.trim_end_matches('%').parse::<f64>() {
             Ok(p) if (0.0..=100.0).contains(&p) => Fault::Battery(p / 100.0),
             _ => {
@@ -163,6 +177,9 @@ impl Fault {
             }
             Fault::Battery(soc) => sim.battery_mut().set_soc(soc),
             Fault::BatteryConnected(c) => sim.battery_mut().set_connected(c),
+            Fault::CalDance(kind) => sim.start_dance(kind),
+            Fault::CalDanceStop => sim.stop_dance(),
+            Fault::CalDanceAuto(on) => sim.set_dance_auto(on),
         }
     }
 }

@@ -86,8 +86,8 @@ pub struct FlightLoop<I, R, L, M> {
     last_pw_us: [f64; 4],
     position: Box<dyn PositionSource>,
     battery: Box<dyn BatterySource>,
-    /// The optical flow sensor, and its newest window, kept for the horizontal estimator
-    /// (issue 12) until the flight core takes flow in `Sensors`.
+    /// The optical flow sensor; each new window goes to the horizontal estimator, and the
+    /// newest is kept for telemetry and tests.
     flow: Box<dyn FlowSource>,
     last_flow: Option<FlowSample>,
     last_range_m: Option<f64>,
@@ -231,6 +231,7 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
         let position = self.position.fix(now_us);
         if let Some(f) = self.flow.sample(now_us) {
             self.last_flow = Some(f);
+            self.core.flow_sample(flow_for_estimator(&f), now_us);
         }
         if let Some(b) = self.battery.reading(now_us) {
             self.core.battery_sample(&b, now_us);
@@ -352,4 +353,18 @@ where
     };
     fl.motors.off();
     result
+}
+
+/// A flow sensor's window as the horizontal estimator takes it: a PMW3901 has no gyro
+/// (NaN: the estimator uses the vehicle's) and no range (negative: the LIDAR's).
+fn flow_for_estimator(f: &FlowSample) -> crate::estimator::sources::FlowSample {
+    crate::estimator::sources::FlowSample {
+        integration_time_us: f.integration_time_us,
+        integrated_x_rad: f.integrated_x_rad,
+        integrated_y_rad: f.integrated_y_rad,
+        integrated_xgyro_rad: f64::NAN,
+        integrated_ygyro_rad: f64::NAN,
+        quality: f.quality,
+        distance_m: f.distance_m.unwrap_or(-1.0),
+    }
 }

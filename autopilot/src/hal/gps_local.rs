@@ -149,8 +149,14 @@ impl GpsLocalFrame {
             quality: Some(crate::estimator::sources::GpsQuality {
                 fix_type: s.fix.mavlink(),
                 satellites: s.satellites,
-                eph_m: s.h_acc_m.or(s.dop.map(|d| d * 5.0)).unwrap_or(f64::INFINITY),
-                epv_m: s.v_acc_m.or(s.dop.map(|d| d * 5.0)).unwrap_or(f64::INFINITY),
+                eph_m: s
+                    .h_acc_m
+                    .or(s.dop.map(|d| d * 5.0))
+                    .unwrap_or(f64::INFINITY),
+                epv_m: s
+                    .v_acc_m
+                    .or(s.dop.map(|d| d * 5.0))
+                    .unwrap_or(f64::INFINITY),
             }),
         })
     }

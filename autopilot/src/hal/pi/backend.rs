@@ -145,8 +145,10 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
     // Optional: a missing one is a warning and the vehicle flies without it.
     let (flow_poller, flow) = split(open_flow(&cfg));
     let (gps_poller, gps) = split(open_gps(&cfg));
-    let core = FlightCore::new(cfg.vehicle.clone(), cfg.params.clone())
+    let mut core = FlightCore::new(cfg.vehicle.clone(), cfg.params.clone())
         .map_err(|e| anyhow!("the parameters give no stabilising controller: {e}"))?;
+    // A new vehicle names every sensor it has not calibrated at pre-arm.
+    core.set_calibration_required(true);
     let loop_cfg = LoopConfig {
         rate_hz: cfg.rate_hz,
         motor_fail_s: cfg.params.get(params::Param::LOOP_WDOG_T),

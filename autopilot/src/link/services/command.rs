@@ -70,6 +70,7 @@ fn changes_state(command: MavCmd) -> bool {
             | MAV_CMD_MISSION_START
             | MAV_CMD_DO_SET_MODE
             | MAV_CMD_DO_REPOSITION
+            | MAV_CMD_PREFLIGHT_CALIBRATION
     )
 }
 
@@ -118,7 +119,24 @@ impl Services {
             }
         }
         self.refusal = None;
-        let result = self.command(core, command, p, int, from, now_us, out);
+        let result = match (command, super::bench_cal::bench_calibration(&p)) {
+            (MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION, Some(super::bench_cal::BenchCal::Cancel)) => {
+                // All zeros cancels whichever runs: a sensor calibration or an RC/ESC one.
+                let sensor = self.preflight_calibration(core, p, from, out);
+                let bench = self.command(core, command, p, int, from, now_us, out);
+                if sensor == MavResult::MAV_RESULT_ACCEPTED {
+                    sensor
+                } else {
+                    bench
+                }
+            }
+            // Gyro, mag, accel and level (calibration.rs): IN_PROGRESS, then a final ACK.
+            (MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION, None) => {
+                self.preflight_calibration(core, p, from, out)
+            }
+            // RC and ESC (bench_cal.rs) and every other command.
+            _ => self.command(core, command, p, int, from, now_us, out),
+        };
         let ack = cmd_ack(command, result, self.refusal.take(), from);
         if changes_state(command) {
             self.last_command = Some(LastCommand {

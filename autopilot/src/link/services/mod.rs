@@ -14,6 +14,7 @@
 
 pub mod battery;
 pub mod bench_cal;
+pub mod calibration;
 pub mod command;
 pub mod events;
 pub mod mission;
@@ -29,6 +30,9 @@ use super::raw::{RawCommandAck, Unparsed};
 use crate::flight::FlightCore;
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
+
+/// A copy of every STATUSTEXT (severity, text) for another consumer.
+pub type TextMirror = Box<dyn FnMut(MavSeverity, &str) + Send>;
 
 /// What the services noticed that the glue must act on.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -48,6 +52,8 @@ pub struct Services {
     refusal: Option<protocol::RefusalReason>,
     /// The last state-changing command, to answer its resends (command.rs).
     last_command: Option<command::LastCommand>,
+    /// The sensor calibration being answered (calibration.rs).
+    cal: calibration::State,
     effects: Effects,
     /// Motor pulses last output, µs (SERVO_OUTPUT_RAW).
     pub motor_pw_us: [f64; 4],
@@ -57,6 +63,8 @@ pub struct Services {
     pub hal_health: Option<crate::hal::Health>,
     /// STATUSTEXT into the flight log.
     pub log_text: Option<crate::log::TextTap>,
+    /// Every STATUSTEXT also goes here (SITL mirrors the `[cal]` ones to the simulator).
+    pub text_mirror: Option<TextMirror>,
     /// MANUAL_CONTROL from a ground station, with its own loss timer.
     manual_control: super::manual_control::ManualControlLink,
     /// LOG_* requests, forwarded to the log server thread (link/log_transfer.rs).
@@ -87,12 +95,14 @@ impl Services {
             events: protocol::EventWriter::default(),
             refusal: None,
             last_command: None,
+            cal: Default::default(),
             effects: Effects::default(),
             motor_pw_us: [1000.0; 4],
             lidar_range_m: None,
             hal_health: None,
             manual_control: Default::default(),
             log_text: None,
+            text_mirror: None,
             log_requests: None,
             bench_cal: Default::default(),
         }
@@ -116,6 +126,9 @@ impl Services {
     pub fn statustext(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<MavMessage>) {
         if let Some(tap) = &mut self.log_text {
             tap.push(severity as u8, text);
+        }
+        if let Some(mirror) = &mut self.text_mirror {
+            mirror(severity, text);
         }
         self.statustext.write(severity, text, out);
     }
@@ -216,5 +229,6 @@ impl Services {
         self.poll_params(core, out);
         self.poll_mission(wall_us, out);
         self.poll_bench_cal(core, now_us, out);
+        self.poll_calibration(core, out);
     }
 }
