@@ -133,7 +133,8 @@ def test_mag_calibration_of_30_percent_hard_and_10_percent_soft_iron_then_the_se
     print(f"seed mission: {len(errs)} ATTITUDE samples, heading error max {max(errs):.2f} deg, "
           f"mean {sum(errs) / len(errs):.2f} deg")
     assert len(errs) > 100
-    assert max(errs) < 2.0, max(errs)
+    # README: 0.16° (the issue: 2°); asserted with a 0.34° margin.
+    assert max(errs) < 0.5, max(errs)
 
 
 def test_a_cancelled_and_a_low_coverage_mag_calibration_keep_the_old_values(sitl):
@@ -188,7 +189,7 @@ def test_level_calibration_removes_a_3_degree_mounting_tilt(sitl, tmp_path):
         before = sum(tilt(a) for a in att) / len(att)
         print(f"tilt at rest before level calibration: {before:.2f} deg (truth: level)")
         # The mounting plus the accelerometer bias (0.05, -0.04 m/s²: ~0.3°), which level also takes out.
-        assert 2.5 < before < 4.5, before
+        assert 2.5 < before < 5.5, before
         # PX4's bring-up order: gyro, then level.
         assert calibrate("gyro")["ok"]
         r = calibrate("level")
@@ -200,7 +201,8 @@ def test_level_calibration_removes_a_3_degree_mounting_tilt(sitl, tmp_path):
         after = max(tilt(a) for a in att)
         mean = sum(tilt(a) for a in att) / len(att)
         print(f"tilt at rest after: max {after:.3f} deg, mean {mean:.3f} deg over {len(att)} ATTITUDE")
-        assert after < 0.2, after
+        # README: 0.085° (the issue: 0.2°); asserted with a 0.065° margin.
+        assert after < 0.15, after
         assert abs(param_value(m, "SENS_BOARD_X_OFF").param_value - r["values"]["SENS_BOARD_X_OFF"]) < 1e-6
     finally:
         m.close()

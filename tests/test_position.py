@@ -80,7 +80,8 @@ def test_vision_hover_60s_rms_under_2_cm(sitl, tmp_path):
     t0, t1 = hover(m, HOVER_S)
     rms, drift = horizontal_stats(wait_truth(truth, t1), t0, t1)
     print(f"vision hover {HOVER_S:.0f} s: horizontal RMS {rms * 100:.2f} cm, largest excursion {drift * 100:.2f} cm")
-    assert rms < 0.02, rms
+    # README: 1.15 cm RMS in two runs (the issue: 2 cm); asserted with a 0.45 cm margin.
+    assert rms < 0.016, rms
     assert drift < 0.06, drift
     # SYS_STATUS: vision present, enabled and healthy; GPS enabled but not present.
     st = recv(m, "SYS_STATUS", 5)
@@ -96,7 +97,8 @@ def test_flow_hover_60s_drift_under_20_cm(sitl, tmp_path):
     t0, t1 = hover(m, HOVER_S)
     rms, drift = horizontal_stats(wait_truth(truth, t1), t0, t1)
     print(f"flow hover {HOVER_S:.0f} s: drift {drift * 100:.1f} cm, RMS {rms * 100:.2f} cm")
-    assert drift < 0.20, drift
+    # README: 3.9-5.0 cm in two runs (the issue: 20 cm); asserted with a 3 cm margin.
+    assert drift < 0.08, drift
     st = recv(m, "SYS_STATUS", 5)
     bit = mavlink.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW
     assert st.onboard_control_sensors_health & bit
@@ -199,7 +201,9 @@ def test_delay_compensation_improves_a_1_m_step(sitl, tmp_path):
     off_err, off_over = step_error(sitl, tmp_path / "off", 0)
     print(f"1 m step, 50 ms vision latency: EKF2_EV_DELAY=50 largest estimate error {on_err * 100:.1f} cm, "
           f"overshoot {on_over * 100:.1f} cm; EKF2_EV_DELAY=0 {off_err * 100:.1f} cm, overshoot {off_over * 100:.1f} cm")
-    assert off_err > 1.5 * on_err, (on_err, off_err)
+    # README: 0.4-0.5 cm with the delay compensated, 3.9-5.3 cm without, in two runs.
+    assert on_err < 0.015, on_err
+    assert off_err > 2.5 * on_err and off_err > 0.025, (on_err, off_err)
 
 
 async def _global_mission(truth_path, home_lat_lon):

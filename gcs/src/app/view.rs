@@ -34,7 +34,7 @@ pub const HELP_TEXT: &[&str] = &[
     " a arm (asks y)   d disarm   l land   q quit (asks when armed)",
     " t take off: asks the altitude (Enter alone = MIS_TAKEOFF_ALT); when",
     "   disarmed, one y arms, waits for the ACK, then takes off",
-    " m mission   p parameters   Tab next   Esc main   ? this help",
+    " m mission   p parameters   L flight logs   Tab next   Esc main   ? help",
     "Mission screen",
     " ↑↓ select  i insert  e/Enter edit  x delete  o load  w save (TOML file)",
     " u upload  g download  c clear (asks y)  s start: when disarmed, one y",
