@@ -333,31 +333,19 @@ fn a_critical_battery_returns_home_by_default_and_an_emergency_one_lands_where_i
 fn com_low_bat_act_2_lands_in_place_and_0_only_warns() {
     use autopilot::battery::BatteryLevel;
     use autopilot::flight::FailsafeAction;
-    let mut cl = three_m_out(27);
-    cl.core
-        .set_param(params::Param::COM_LOW_BAT_ACT, 0.0)
-        .unwrap();
-    let events = fly_on_pack(&mut cl, 0.06, 1.0);
-    assert!(
-        events.contains(&Event::Battery(
-            BatteryLevel::Critical,
-            FailsafeAction::None
-        )),
-        "{events:?}"
-    );
-    assert_eq!(cl.core.telemetry().mode, Mode::Position);
-
-    let mut cl = three_m_out(28);
-    cl.core
-        .set_param(params::Param::COM_LOW_BAT_ACT, 2.0)
-        .unwrap();
-    let events = fly_on_pack(&mut cl, 0.06, 1.0);
-    assert!(
-        events.contains(&Event::Battery(
-            BatteryLevel::Critical,
-            FailsafeAction::Land
-        )),
-        "{events:?}"
-    );
-    assert_eq!(cl.core.telemetry().mode, Mode::Land);
+    for (act, seed, action, mode) in [
+        (0.0, 27, FailsafeAction::None, Mode::Position),
+        (2.0, 28, FailsafeAction::Land, Mode::Land),
+    ] {
+        let mut cl = three_m_out(seed);
+        cl.core
+            .set_param(params::Param::COM_LOW_BAT_ACT, act)
+            .unwrap();
+        let events = fly_on_pack(&mut cl, 0.06, 1.0);
+        assert!(
+            events.contains(&Event::Battery(BatteryLevel::Critical, action)),
+            "COM_LOW_BAT_ACT {act}: {events:?}"
+        );
+        assert_eq!(cl.core.telemetry().mode, mode, "COM_LOW_BAT_ACT {act}");
+    }
 }

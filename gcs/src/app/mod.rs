@@ -8,6 +8,7 @@ pub mod edit;
 pub mod manual;
 pub mod model;
 pub mod runtime;
+pub mod setup;
 pub mod terminal;
 pub mod update;
 pub mod view;

@@ -23,6 +23,8 @@ pub enum Screen {
     Manual,
     /// The vehicle's flight logs (ULog): list, download, plot, erase.
     Logs,
+    /// Bring-up: the calibrations with their progress (see `app::setup`).
+    Setup,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -88,6 +90,8 @@ pub enum Action {
     ApplyParams(Vec<(String, f64)>),
     /// LOG_ERASE: every log on the vehicle but the one being written.
     LogErase,
+    /// PREFLIGHT_CALIBRATION of this calibration (`app::setup::CALS`), after props-off.
+    Calibrate(&'static str),
 }
 
 /// What a text prompt is for.
@@ -279,6 +283,7 @@ pub struct Model {
     /// The manual-flight pad's sticks.
     pub pad: super::manual::Pad,
     pub logs: LogPane,
+    pub setup: super::setup::SetupPane,
 }
 
 impl Model {
@@ -324,6 +329,7 @@ impl Model {
                 plotting: false,
                 plots: Vec::new(),
             },
+            setup: Default::default(),
             link_state: LinkState::Waiting,
             quit: false,
         }

@@ -650,14 +650,12 @@ fn param_screen_shows_table_docs_and_charts() {
     h.vehicle(param_value("ATT_LQR_Q_ANG", 40.0));
     h.keys("p");
     let s = screen(&h.m, 80, 24);
-    for want in [
-        "ATT_LQR_Q_ANG",
-        "40",
-        "0.001..1e6",
-        "r+5.6°",
-        "0.39 m",
-        "/ search",
-    ] {
+    // The range is a column where it fits, else in the panel below for the selected row.
+    assert!(
+        s.contains("0.001..1e6") || s.contains("ATT_LQR_Q_ANG 0.001 .. 1e6"),
+        "no range shown\n{s}"
+    );
+    for want in ["ATT_LQR_Q_ANG", "40", "r+5.6°", "0.39 m", "/ search"] {
         assert!(s.contains(want), "missing {want:?}\n{s}");
     }
     assert!(
@@ -1172,4 +1170,48 @@ fn log_screen_lists_downloads_through_loss_plots_and_erases() {
     serve_logs(&mut h, &mut server, &mut store, fx);
     assert!(h.m.logs.entries.is_empty());
     assert_eq!(h.m.logs.status, "0 log(s) on the vehicle");
+}
+
+#[test]
+fn setup_screen_starts_calibrations_confirms_esc_and_follows_the_cal_texts() {
+    let mut h = Harness::connected();
+    h.press(KeyCode::Char('S'));
+    assert_eq!(h.m.screen, Screen::Setup);
+    // 4: the magnetometer, PREFLIGHT_CALIBRATION param2 = 1.
+    let fx = h.press(KeyCode::Char('4'));
+    let c = command_long(&fx);
+    assert_eq!(c.command, MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION);
+    assert_eq!(
+        [c.param1, c.param2, c.param5, c.param7],
+        [0.0, 1.0, 0.0, 0.0]
+    );
+    h.vehicle(text(
+        MavSeverity::MAV_SEVERITY_INFO,
+        "[cal] calibration started: 2 mag",
+    ));
+    h.vehicle(text(MavSeverity::MAV_SEVERITY_INFO, "[cal] progress <65>"));
+    let s = screen(&h.m, 80, 24);
+    assert!(s.contains("65 % running"), "{s}");
+    h.vehicle(text(
+        MavSeverity::MAV_SEVERITY_INFO,
+        "[cal] calibration done: mag",
+    ));
+    assert!(screen(&h.m, 80, 24).contains("100 % done"));
+    h.vehicle(ack(
+        MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
+        MavResult::MAV_RESULT_ACCEPTED,
+    ));
+    // 6: ESC asks first; n sends nothing, y sends param7 = 1.
+    assert!(sent(&h.press(KeyCode::Char('6'))).is_empty());
+    assert!(matches!(h.m.overlay, Some(Overlay::Confirm { .. })));
+    assert!(sent(&h.press(KeyCode::Char('n'))).is_empty());
+    h.press(KeyCode::Char('6'));
+    let c = command_long(&h.press(KeyCode::Char('y')));
+    assert_eq!(c.param7, 1.0);
+    // x cancels: all zeros.
+    let c = command_long(&h.press(KeyCode::Char('x')));
+    assert_eq!(
+        [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7],
+        [0.0; 7]
+    );
 }

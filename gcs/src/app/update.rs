@@ -167,9 +167,9 @@ fn target_or_log(m: &mut Model) -> Option<Target> {
 /// Sends a command; false when an earlier one of the same kind is still unanswered.
 fn start_command(m: &mut Model, mut svc: CommandService, fx: &mut Vec<Effect>) -> bool {
     if let Some(i) = m.commands.iter().position(|c| c.command() == svc.command()) {
-        // One ACK cannot be told from another: a kill replaces a pending (dis)arm,
-        // anything else waits for the first to finish.
-        if svc.label() == "kill" {
+        // One ACK cannot be told from another: a kill replaces a pending (dis)arm, a
+        // cancel a calibration waiting for its final ACK; anything else waits its turn.
+        if matches!(svc.label(), "kill" | "cancel calibration") {
             m.commands.remove(i);
         } else {
             let busy = m.commands[i].label();
@@ -377,11 +377,19 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
                 enter_logs(m, fx);
             }
         }
+        KeyCode::Char('S') => {
+            m.screen = if m.screen == Screen::Setup {
+                Screen::Main
+            } else {
+                Screen::Setup
+            }
+        }
         KeyCode::Tab => match m.screen {
             Screen::Main => m.screen = Screen::Mission,
             Screen::Mission => m.screen = Screen::Params,
             Screen::Params => enter_logs(m, fx),
-            Screen::Logs | Screen::Manual => m.screen = Screen::Main,
+            Screen::Logs => m.screen = Screen::Setup,
+            Screen::Setup | Screen::Manual => m.screen = Screen::Main,
         },
         KeyCode::Esc if m.screen == Screen::Params && !m.params.filter.is_empty() => {
             m.params.filter.clear();
@@ -392,8 +400,45 @@ fn key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
             Screen::Mission => mission_key(m, k, fx),
             Screen::Params => params_key(m, k, fx),
             Screen::Logs => logs_key(m, k, fx),
+            Screen::Setup => setup_key(m, k, fx),
             Screen::Main | Screen::Manual => {}
         },
+    }
+}
+
+/// Set-up screen: a digit starts that calibration (ESC after a props-off `y`), `x` cancels.
+fn setup_key(m: &mut Model, k: KeyEvent, fx: &mut Vec<Effect>) {
+    use super::setup::CALS;
+    match k.code {
+        KeyCode::Char('x') => start_calibration(m, "cancel", fx),
+        KeyCode::Char(c) => {
+            let Some(&(name, _, what)) = CALS.iter().find(|(_, key, _)| *key == c) else {
+                return;
+            };
+            if name == "esc" {
+                m.overlay = Some(Overlay::Confirm {
+                    action: Action::Calibrate(name),
+                    question: "ESC calibration: propellers OFF and battery UNPLUGGED? y/n".into(),
+                });
+            } else {
+                m.log(Level::Info, format!("Calibrating: {what}"));
+                start_calibration(m, name, fx);
+            }
+        }
+        _ => {}
+    }
+}
+
+fn start_calibration(m: &mut Model, name: &'static str, fx: &mut Vec<Effect>) {
+    if let Some(t) = target_or_log(m) {
+        let p = super::setup::command_params(name);
+        let label = if name == "cancel" {
+            "cancel calibration"
+        } else {
+            "calibrate"
+        };
+        let svc = CommandService::new(label, t, MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION, p);
+        start_command(m, svc, fx);
     }
 }
 
@@ -716,6 +761,7 @@ fn confirmed(m: &mut Model, action: Action, fx: &mut Vec<Effect>) {
                 start_param_set(m, &name, value, false, fx);
             }
         }
+        Action::Calibrate(name) => start_calibration(m, name, fx),
         Action::LogErase => {
             if let Some(t) = target_or_log(m) {
                 // LOG_ERASE has no answer: the list afterwards shows what went.
@@ -992,6 +1038,7 @@ fn mavlink_in(m: &mut Model, header: &MavHeader, msg: &MavMessage, fx: &mut Vec<
     }
     if let Some(st) = &text {
         m.log(Level::of(st.severity), st.text.clone());
+        m.setup.take(&st.text);
         for c in &mut m.commands {
             c.status_text(st.severity, &st.text);
         }

@@ -23,6 +23,8 @@ pub const HELP_MISSION: &str =
     "↑↓ select  i insert  e edit  x del  o load  w save  u upload  g get  s start  c clear  a arm  k KILL";
 pub const HELP_LOGS: &str =
     "↑↓ select  Enter download  g plot  r refresh  e erase  L/Esc back  k KILL";
+pub const HELP_SETUP: &str =
+    "1 gyro 2 accel 3 level 4 mag 5 rc 6 esc  x cancel  S/Esc back  k KILL";
 pub const HELP_PARAMS: &str =
     "↑↓ select  / search  Enter edit  r refresh  o load  w save  f diff  Esc back  k KILL";
 
@@ -34,7 +36,7 @@ pub const HELP_TEXT: &[&str] = &[
     " a arm (asks y)   d disarm   l land   q quit (asks when armed)",
     " t take off: asks the altitude (Enter alone = MIS_TAKEOFF_ALT); when",
     "   disarmed, one y arms, waits for the ACK, then takes off",
-    " m mission   p parameters   L flight logs   Tab next   Esc main   ? help",
+    " m mission  p parameters  L flight logs  S set-up  Tab next  Esc main",
     "Mission screen",
     " ↑↓ select  i insert  e/Enter edit  x delete  o load  w save (TOML file)",
     " u upload  g download  c clear (asks y)  s start: when disarmed, one y",
@@ -44,6 +46,8 @@ pub const HELP_TEXT: &[&str] = &[
     " ↑↓ PgUp PgDn select  / search  Enter edit: range-checked here, then",
     " confirmed by the vehicle   r download all   o load (diff, y sends)",
     " w save   f diff with a file   The charts keep running on every screen.",
+    "Set-up screen (S): calibrations in bring-up order, PX4's [cal] progress",
+    " 1 gyro 2 accel 3 level 4 mag 5 rc 6 esc (asks y: props off)  x cancel",
     "Log screen (L): the vehicle's ULog flight logs",
     " ↑↓ select  Enter download (to log_ID_DATE.ulg, resumes through loss)",
     " g plot the downloaded log (SVGs beside it)  r list again  e erase (asks y)",
@@ -73,6 +77,7 @@ pub fn view(m: &Model, f: &mut Frame) {
         Screen::Params => draw_params(m, f, body),
         Screen::Manual => draw_manual(m, f, body),
         Screen::Logs => draw_logs(m, f, body),
+        Screen::Setup => draw_setup(m, f, body),
     }
     let help = match m.screen {
         Screen::Main => HELP_MAIN,
@@ -80,6 +85,7 @@ pub fn view(m: &Model, f: &mut Frame) {
         Screen::Params => HELP_PARAMS,
         Screen::Manual => HELP_MANUAL,
         Screen::Logs => HELP_LOGS,
+        Screen::Setup => HELP_SETUP,
     };
     f.render_widget(
         Paragraph::new(Line::from(help).style(Style::default().add_modifier(Modifier::REVERSED))),
@@ -896,4 +902,48 @@ fn draw_logs(m: &Model, f: &mut Frame, area: Rect) {
             gauge,
         );
     }
+}
+
+fn draw_setup(m: &Model, f: &mut Frame, area: Rect) {
+    use super::setup::CALS;
+    let block = Block::bordered().title(" Set-up: calibrations (disarmed, props off) ");
+    let inner = block.inner(area);
+    f.render_widget(block, area);
+    let mut rows = vec![Constraint::Length(1); CALS.len()];
+    rows.push(Constraint::Length(1));
+    rows.push(Constraint::Min(0));
+    let areas = Layout::vertical(rows).split(inner);
+    for (i, (_, key, what)) in CALS.iter().enumerate() {
+        let r = &m.setup.rows[i];
+        let [label, gauge] =
+            Layout::horizontal([Constraint::Length(44), Constraint::Min(10)]).areas(areas[i]);
+        f.render_widget(Paragraph::new(format!("{key} {what}")), label);
+        let colour = match r.status.as_str() {
+            "done" => Color::Green,
+            s if s.starts_with("failed") || s == "cancelled" => Color::Red,
+            _ => Color::Blue,
+        };
+        let text = if r.status.is_empty() {
+            String::new()
+        } else {
+            format!("{} % {}", r.progress, r.status)
+        };
+        f.render_widget(
+            Gauge::default()
+                .ratio(f64::from(r.progress.min(100)) / 100.0)
+                .label(text)
+                .gauge_style(Style::default().fg(colour)),
+            gauge,
+        );
+    }
+    let lines: Vec<Line> = m
+        .setup
+        .messages
+        .iter()
+        .map(|t| Line::from(t.clone()))
+        .collect();
+    f.render_widget(
+        Paragraph::new(lines).wrap(Wrap { trim: true }),
+        areas[CALS.len() + 1],
+    );
 }
