@@ -139,15 +139,22 @@ fn nav_pvt_bytes_become_the_navigators_local_position() {
     // 0.0001° of latitude north of home: 11.12 m on GeoOrigin's 6371 km sphere.
     let north_m = 6_371_000.0 * 1e-4_f64.to_radians();
     let mut t = 0u64;
-    // 5 Hz solutions: 10 s at home, then 20 s 0.0001° north, 2 m higher.
-    for epoch in 0..150u32 {
-        let (lat, h_msl) = if epoch < 50 {
-            (HOME_LAT_E7, 488_000)
-        } else {
-            (HOME_LAT_E7 + 1000, 490_000)
+    // 5 Hz solutions: 10 s at home, a 16 s walk 0.0001° north (0.69 m/s; the estimator's
+    // innovation gate rightly refuses an 11 m jump from a vehicle the IMU says is still),
+    // then 14 s there, 2 m higher.
+    let walk_mm_s = (north_m / 16.0 * 1000.0).round() as i32;
+    for epoch in 0..200u32 {
+        let (lat, h_msl, v_n) = match epoch {
+            0..50 => (HOME_LAT_E7, 488_000, 0),
+            50..130 => (
+                HOME_LAT_E7 + ((epoch - 50) as f64 * 1000.0 / 80.0).round() as i32,
+                488_000,
+                walk_mm_s,
+            ),
+            _ => (HOME_LAT_E7 + 1000, 490_000, 0),
         };
         // Split mid-frame, as a UART read would.
-        let frame = nav_pvt(epoch * 200, lat, HOME_LON_E7, h_msl, [0, 0, 0]);
+        let frame = nav_pvt(epoch * 200, lat, HOME_LON_E7, h_msl, [v_n, 0, 0]);
         let (a, b) = frame.split_at(37);
         uart.0.lock().unwrap().extend([a.to_vec(), b.to_vec()]);
         for _ in 0..80 {
@@ -170,6 +177,6 @@ fn nav_pvt_bytes_become_the_navigators_local_position() {
         tel.pos_ned_m.x
     );
     assert!(tel.pos_ned_m.y.abs() < 0.5, "east {}", tel.pos_ned_m.y);
-    assert_eq!(rx.stats().ubx_pvt, 150);
+    assert_eq!(rx.stats().ubx_pvt, 200);
     assert_eq!(rx.stats().rejected, 0);
 }
