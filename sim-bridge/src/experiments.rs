@@ -79,6 +79,23 @@ impl ClosedLoop {
                 .set(name, value)
                 .expect("calibration within the parameter ranges");
         }
+        // The in-process position sensor is the vehicle file's: motion-capture grade and
+        // on time (SITL's GPS is late and noisier, and the EKF2_GPS_* defaults say so).
+        for (name, value) in [
+            (params::Param::EKF2_GPS_DELAY, 0.0),
+            (
+                params::Param::EKF2_GPS_P_NOISE,
+                vehicle.sensors.position_noise_m,
+            ),
+            (
+                params::Param::EKF2_GPS_V_NOISE,
+                vehicle.sensors.velocity_noise_m_s,
+            ),
+        ] {
+            params
+                .set(name, value)
+                .expect("the vehicle file's sensor noise within the parameter ranges");
+        }
         let mut sim = Sim::new(&vehicle, cfg);
         let state = RigidBodyState {
             attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
