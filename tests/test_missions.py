@@ -117,6 +117,9 @@ def test_global_mission_downloads_identical_and_its_loiter_is_flown_there(sitl, 
         item(2, rel, mavlink.MAV_CMD_NAV_LOITER_TIME, (3.0, 0, 0, 0), lat + north, lon, 1.2),
         item(3, mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_NAV_LAND, (0, 0, 0, NAN)),
     ]
+    # A global mission needs home, which the vehicle takes from its first good GPS fix:
+    # a script waits for HOME_POSITION before it uploads one.
+    recv(m, "HOME_POSITION", 30)
     assert upload_int(m, sent) == mavlink.MAV_MISSION_ACCEPTED
     assert_items_equal(sent, download_int(m))
 
