@@ -315,13 +315,13 @@ pub fn utc_text(secs: u32) -> String {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use autopilot::link::log_transfer::{log_data, LogInfo, LogServer, LogStore};
     use link_protocol::client::testing::*;
 
     /// The vehicle's server over logs in memory.
-    struct Mem(Vec<Vec<u8>>);
+    pub(crate) struct Mem(pub(crate) Vec<Vec<u8>>);
     impl LogStore for Mem {
         fn list(&mut self) -> Vec<LogInfo> {
             self.0

@@ -1038,32 +1038,7 @@ fn manual_screen_sends_the_sticks_at_20_hz_and_a_released_key_centres() {
     );
 }
 
-/// The vehicle's log server over logs in memory, for the log screen.
-struct MemLogs(Vec<Vec<u8>>);
-
-impl autopilot::link::log_transfer::LogStore for MemLogs {
-    fn list(&mut self) -> Vec<autopilot::link::log_transfer::LogInfo> {
-        self.0
-            .iter()
-            .map(|l| autopilot::link::log_transfer::LogInfo {
-                size: l.len() as u32,
-                time_utc: 1_797_313_216,
-            })
-            .collect()
-    }
-    fn read(&mut self, index: usize, ofs: u32, buf: &mut [u8]) -> std::io::Result<usize> {
-        let l = &self.0[index];
-        let from = (ofs as usize).min(l.len());
-        let n = buf.len().min(l.len() - from);
-        buf[..n].copy_from_slice(&l[from..from + n]);
-        Ok(n)
-    }
-    fn erase_all(&mut self) -> usize {
-        let n = self.0.len();
-        self.0.clear();
-        n
-    }
-}
+use crate::log_services::tests::Mem as MemLogs;
 
 /// Runs the vehicle's log server against what the TUI sent, every 4th LOG_DATA lost, ticking
 /// 20 ms at a time, until the log screen's transfer ends (at most 60 s of ticks); returns
