@@ -1,6 +1,7 @@
 import gc
 
 import pytest
+from pymavlink import mavutil
 
 from sitl import Sitl
 
@@ -20,9 +21,26 @@ def sitl():
 
 
 @pytest.fixture(autouse=True)
-def free_leaked_sockets():
-    """pymavlink connections sit in reference cycles: until the collector runs, a finished
-    test's socket stays bound (with SO_REUSEADDR, so other pymavlink sockets still bind,
-    but the gcs does not: "cannot open udpin:0.0.0.0:14550: Address already in use")."""
+def close_mavlink_connections(monkeypatch):
+    """Closes every pymavlink connection the test opened. They sit in reference cycles, and a
+    failed test's traceback keeps its locals alive: its socket stays bound to 14550 with
+    SO_REUSEADDR, so the next test's socket binds too but the kernel hands the vehicle's
+    datagrams to the dead one (the next test sees no COMMAND_ACK), and the gcs cannot
+    bind at all ("Address already in use")."""
+    opened = []
+    real = mavutil.mavlink_connection
+
+    def tracked(*args, **kw):
+        conn = real(*args, **kw)
+        opened.append(conn)
+        return conn
+
+    monkeypatch.setattr(mavutil, "mavlink_connection", tracked)
     yield
+    for conn in opened:
+        try:
+            conn.close()
+        except OSError:
+            pass
+    opened.clear()
     gc.collect()

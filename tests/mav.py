@@ -1,14 +1,41 @@
 """pymavlink helpers shared by the tests: connect, wait for messages, run commands."""
 
+import socket
 import time
 
 from pymavlink import mavutil
 
 mavlink = mavutil.mavlink
+# Linux's value; Python's socket module does not name it.
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+
+
+RCVBUF = 16 << 20
+
+
+def big_receive_buffer(m):
+    """A test that sleeps without reading lets the telemetry queue up: at --speedup 5 it
+    fills Linux's default 208 kB receive buffer in under a second, and the kernel then drops
+    what comes next, such as the COMMAND_ACK the test is about to wait for. 16 MB holds
+    about 15 s of it (SO_RCVBUFFORCE when root, else up to net.core.rmem_max)."""
+    sock = getattr(m, "port", None)
+    if not isinstance(sock, socket.socket):
+        return
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, RCVBUF)
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
+
+
+def drain(m):
+    """Drops what queued before now, so that what follows a command answers it."""
+    while m.recv_match(blocking=False) is not None:
+        pass
 
 
 def connect(address="udpin:0.0.0.0:14550", timeout=20.0):
     m = mavutil.mavlink_connection(address, source_system=255, source_component=190)
+    big_receive_buffer(m)
     hb = m.wait_heartbeat(timeout=timeout)
     assert hb is not None, f"no heartbeat on {address}"
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
@@ -44,6 +71,7 @@ def command(m, cmd, *params, timeout=3.0, seen=None):
     Other messages that arrive meanwhile are appended to `seen` when given."""
     p = list(params) + [float("nan")] * (7 - len(params))
     texts = []
+    drain(m)
     for attempt in range(3):
         m.mav.command_long_send(1, 1, cmd, attempt, *p)
         deadline = time.time() + timeout

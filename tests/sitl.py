@@ -29,6 +29,8 @@ class Sitl:
             stderr=subprocess.STDOUT,
             text=True,
             cwd=self.dir,
+            # Its own process group, so that stop() can wait for the autopilot it starts.
+            start_new_session=True,
         )
 
     def fault(self, line):
@@ -58,4 +60,31 @@ class Sitl:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        # The autopilot ends its log and exits when sim-bridge's socket closes. Until it has,
+        # it still sends to 14550, and the next test's commands would answer to it.
+        stop_group(self.proc.pid)
         self.log.close()
+
+
+def group_alive(pgid):
+    """Whether a process other than a zombie is left in process group `pgid`."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            return True
+    return False
+
+
+def stop_group(pgid, timeout=5.0):
+    """Waits for the group to exit by itself, then kills what is left."""
+    deadline = time.time() + timeout
+    while group_alive(pgid) and time.time() < deadline:
+        time.sleep(0.05)
+    if group_alive(pgid):
+        try:
+            os.killpg(pgid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

@@ -13,7 +13,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from mav import command, connect, mavlink, param_value, recv, set_param, wait_armable
+from mav import command, connect, drain, mavlink, param_value, recv, set_param, wait_armable
 
 ROOT = Path(__file__).resolve().parent.parent
 SPIN = tomllib.loads((ROOT / "params" / "vehicle.toml").read_text())["motor"]["spin"]
@@ -22,6 +22,7 @@ SPIN = tomllib.loads((ROOT / "params" / "vehicle.toml").read_text())["motor"]["s
 def ack(m, cmd, *params, timeout=5.0):
     """COMMAND_LONG (unused params 0); the first COMMAND_ACK: (result, result_param2, texts)."""
     p = list(params) + [0.0] * (7 - len(params))
+    drain(m)
     m.mav.command_long_send(1, 1, cmd, 0, *p)
     texts = []
     deadline = time.time() + timeout
@@ -105,9 +106,17 @@ def test_motor_test_refused_armed_and_capped_by_com_mot_test_t(sitl):
     assert 1.9 < t_off - t_on < 2.15, (t_on, t_off)
 
 
-def sticks(s, r, p, t, y, hold_s=0.4):
+def sticks(s, m, r, p, t, y, hold_s=0.4):
+    """Holds the sticks there, reading the vehicle meanwhile as a ground station does: what
+    it says (and the calibration's final ACK) while we hold is returned, not left to queue."""
     s.fault(f"rc sticks {r} {p} {t} {y}")
-    time.sleep(hold_s)
+    said = []
+    deadline = time.time() + hold_s
+    while time.time() < deadline:
+        msg = m.recv_match(type=["STATUSTEXT", "COMMAND_ACK"], blocking=True, timeout=0.05)
+        if msg is not None:
+            said.append(msg)
+    return said
 
 
 def test_rc_calibration_records_the_swept_ranges_and_saves_them(sitl):
@@ -119,13 +128,14 @@ def test_rc_calibration_records_the_swept_ranges_and_saves_them(sitl):
     assert "[cal] calibration started: 2 rc" in texts, texts
     # The pilot's sweep: each stick to 0.8 of its travel either way (1100..1900 us), the
     # throttle from low to 0.9 (1000..1950 us), then all centred, throttle low.
+    said = []
     for r, p, t, y in [(-0.8, 0, -1, 0), (0.8, 0, -1, 0), (0, -0.8, -1, 0), (0, 0.8, -1, 0),
                        (0, 0, -1, -0.8), (0, 0, -1, 0.8), (0, 0, 0.9, 0), (0, 0, -1, 0)]:
-        sticks(s, r, p, t, y)
+        said += sticks(s, m, r, p, t, y)
     texts, final = [], None
     deadline = time.time() + 20
     while final is None and time.time() < deadline:
-        msg = recv(m, ["STATUSTEXT", "COMMAND_ACK"], 20)
+        msg = said.pop(0) if said else recv(m, ["STATUSTEXT", "COMMAND_ACK"], 20)
         if msg.get_type() == "STATUSTEXT":
             texts.append(msg.text)
         elif msg.command == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:

@@ -9,7 +9,7 @@ use crate::services::command::result_name;
 use crate::services::param::{fmt_value, same_value, type_of};
 use crate::services::*;
 use crate::session::Session;
-use crate::signals::{shutdown_signal, terminate_signal, Interrupts};
+use crate::signals::{hangup_signal, shutdown_signal, terminate_signal, Interrupts};
 use crate::sitl::Sitl;
 use crate::vehicle::{Prearm, VehicleState};
 use clap::{Parser, Subcommand};
@@ -259,11 +259,18 @@ pub async fn run(cli: Cli) -> u8 {
                 tlog,
                 sitl_log: sitl.as_ref().map(|s| s.log_path.clone()),
             };
-            match crate::app::runtime::run(cfg).await {
-                Ok(()) => exit::OK,
-                Err(e) => {
-                    eprintln!("gcs: {e:#}");
-                    exit::NO_VEHICLE
+            tokio::select! {
+                r = crate::app::runtime::run(cfg) => match r {
+                    Ok(()) => exit::OK,
+                    Err(e) => {
+                        eprintln!("gcs: {e:#}");
+                        exit::NO_VEHICLE
+                    }
+                },
+                _ = hangup_signal() => {
+                    crate::app::terminal::restore();
+                    eprintln!("gcs: terminal closed or terminated; stopping");
+                    exit::INTERRUPTED
                 }
             }
         }

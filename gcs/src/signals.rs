@@ -17,6 +17,30 @@ pub async fn terminate_signal() {
     std::future::pending::<()>().await;
 }
 
+/// Resolves on SIGHUP or SIGTERM: the TUI's terminal closed (tmux kill-session, a closed
+/// ssh window) or a service manager stopping it. The TUI then quits as if `q` were pressed,
+/// so the SITL it started is stopped rather than orphaned.
+pub async fn hangup_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match (
+            signal(SignalKind::hangup()),
+            signal(SignalKind::terminate()),
+        ) {
+            (Ok(mut hup), Ok(mut term)) => {
+                tokio::select! {
+                    _ = hup.recv() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            _ => std::future::pending::<()>().await,
+        }
+    }
+    #[cfg(not(unix))]
+    std::future::pending::<()>().await;
+}
+
 /// Ctrl-C presses from the moment this is made. One that comes while nobody is waiting is
 /// kept for the next wait: a fresh `ctrl_c()` per wait would miss it.
 pub struct Interrupts {

@@ -23,8 +23,10 @@ pub const PARAM_TIMEOUT_US: u64 = 1_000_000;
 pub const PARAM_RETRIES: u32 = 6;
 /// Silence after which a parameter download counts the stream as stopped, µs.
 pub const PARAM_GAP_WAIT_US: u64 = 500_000;
-/// Rounds of gap re-requests in a row that fill no gap before a download gives up.
-pub const PARAM_GAP_ROUNDS: u32 = 5;
+/// Rounds of gap re-requests in a row that fill no gap before a download gives up (twelve:
+/// the last missing index still crosses a link that loses 30 % each way 99.97 % of the
+/// time; with five, one CI run lost index 127).
+pub const PARAM_GAP_ROUNDS: u32 = 12;
 /// Missing indices asked for per round, so a big gap does not flood the link.
 pub const PARAM_GAP_BATCH: usize = 16;
 /// The ground station's heartbeat period, µs (MAVLink's 1 Hz).
