@@ -31,7 +31,8 @@ class Observer:
 
     def __init__(self):
         self.m = mavutil.mavlink_connection("udpin:0.0.0.0:14540", source_system=254, source_component=191)
-        self.lock = threading.Lock()
+        # Re-entrant: a wait condition may call a method that locks too.
+        self.lock = threading.RLock()
         self.armed = None
         self.custom_mode = None
         self.alt_m = 0.0
@@ -40,6 +41,7 @@ class Observer:
         self.params = {}
         self.mission_count = None
         self.texts = []
+        self.prearm_ok = None
         self.stop = False
         self.thread = threading.Thread(target=self.run, daemon=True)
         self.thread.start()
@@ -66,6 +68,9 @@ class Observer:
                     self.mission_count = msg.count
                 elif t == "STATUSTEXT":
                     self.texts.append(msg.text)
+                elif t == "SYS_STATUS":
+                    self.prearm_ok = bool(msg.onboard_control_sensors_health
+                                          & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
 
     def wait(self, what, cond, timeout):
         deadline = time.time() + timeout
@@ -75,7 +80,7 @@ class Observer:
                     return
             time.sleep(0.1)
         raise AssertionError(f"the vehicle never showed {what} (armed={self.armed}, "
-                             f"mode={self.custom_mode}, alt={self.alt_m:.2f})")
+                             f"mode={self.custom_mode}, alt={self.alt_m:.2f}; it said {[t for t in self.texts if not t.startswith('loop ')][-8:]})")
 
     def main_sub(self):
         return ((self.custom_mode or 0) >> 16) & 0xFF, ((self.custom_mode or 0) >> 24) & 0xFF
@@ -89,14 +94,16 @@ class Observer:
 class Person:
     """tmux as a terminal, with a person's pauses between keys."""
 
-    def __init__(self, session, cwd, rng):
+    def __init__(self, session, cwd, rng, command=None):
         self.session, self.rng, self.cwd = session, rng, cwd
+        # The README's main job unless told otherwise.
+        self.command = command or f"{GCS} --sitl --logs {cwd}/logs"
         self.start()
 
     def start(self):
         subprocess.run([*TMUX, "kill-session", "-t", self.session], capture_output=True)
         subprocess.run([*TMUX, "new-session", "-d", "-s", self.session, "-x", "100", "-y", "30",
-                        "-c", str(self.cwd), f"{GCS} --sitl --logs {self.cwd}/logs; sleep 300"], check=True)
+                        "-c", str(self.cwd), f"{self.command}; sleep 300"], check=True)
 
     def start_seen(self):
         """Waits for the TUI's first frame; a pane still blank after 20 s is said, and the
