@@ -38,7 +38,8 @@ struct FlyArgs {
     /// Hardware backend.
     #[arg(long, value_enum)]
     hal: Option<Hal>,
-    /// Simulator address (`--hal sim`): tcpout:HOST:PORT (sim-bridge serves TCP 4560).
+    /// Simulator address (`--hal sim`): tcpout:HOST:PORT (sim-bridge serves TCP 4560), or
+    /// shm:PATH, the shared-memory lockstep file sim-bridge makes for an autopilot it starts.
     #[arg(long, default_value = "tcpout:127.0.0.1:4560", value_name = "ADDR")]
     sim: String,
     /// Ground-station link, rust-mavlink syntax: udpout:HOST:PORT (push there, PX4's
@@ -77,9 +78,17 @@ struct FlyArgs {
     log_dir: PathBuf,
 }
 
-/// The simulator link: a TCP lockstep stream, so only `tcpout:` makes sense.
-fn sim_addr(addr: &str) -> Result<std::net::SocketAddr> {
+/// The simulator link: sim-bridge's lockstep stream, over TCP (`tcpout:`) or the shared
+/// memory file sim-bridge made for the autopilot it started (`shm:PATH`).
+fn sim_addr(addr: &str) -> Result<autopilot::sitl::SimAddr> {
     use autopilot::link::transport::Address;
+    use autopilot::sitl::SimAddr;
+    if let Some(path) = addr.strip_prefix("shm:") {
+        if path.is_empty() {
+            bail!("--sim {addr}: no path: use shm:PATH (the file sim-bridge made)");
+        }
+        return Ok(SimAddr::Shm(path.into()));
+    }
     match Address::parse(addr).map_err(|e| anyhow::anyhow!("--sim: {e}"))? {
         Address::TcpOut(hostport) => {
             use std::net::ToSocketAddrs;
@@ -88,9 +97,10 @@ fn sim_addr(addr: &str) -> Result<std::net::SocketAddr> {
                 .with_context(|| format!("--sim {addr}: cannot resolve"))?
                 .next()
                 .with_context(|| format!("--sim {addr}: resolves to nothing"))
+                .map(SimAddr::Tcp)
         }
         other => bail!(
-            "--sim {addr}: scheme {}: is not supported for the simulator link, which is sim-bridge's TCP lockstep stream: use tcpout:HOST:PORT (default tcpout:127.0.0.1:4560)",
+            "--sim {addr}: scheme {}: is not supported for the simulator link, which is sim-bridge's lockstep stream: use tcpout:HOST:PORT (default tcpout:127.0.0.1:4560) or shm:PATH",
             other.scheme()
         ),
     }

@@ -1,4 +1,5 @@
-//! `autopilot --hal sim`: the flight process against the simulator over TCP, in lockstep
+//! `autopilot --hal sim`: the flight process against the simulator over TCP or shared
+//! memory (`link::shm`, when sim-bridge started it), in lockstep
 //! with PX4's simulator messages (HIL_SENSOR, HIL_GPS, HIL_RC_INPUTS_RAW and
 //! DISTANCE_SENSOR in; HIL_ACTUATOR_CONTROLS out), and the ground-station link over UDP.
 //! Each HIL_SENSOR is one control tick. The simulator is one more HAL board
@@ -11,21 +12,31 @@ use crate::hal::rt::{Ticker, Wake};
 use crate::hal::sim::{actuator_message, SimBoard, SimTicker};
 use crate::hal::{FlightLoop, LoopStats, Mounting};
 use crate::link::port::MavlinkPort;
+use crate::link::shm::ShmLink;
 use crate::link::transport::{LinkSpec, SigningShared};
 use crate::types::Actuators;
 use anyhow::{Context, Result};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
-use std::io::{BufReader, Write};
+use std::io::{BufRead, BufReader, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::PathBuf;
-use std::sync::{Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
+
+/// Where the simulator's lockstep stream is.
+#[derive(Clone, Debug)]
+pub enum SimAddr {
+    /// sim-bridge's TCP port (PX4: 4560): an autopilot started by hand, or under qemu.
+    Tcp(SocketAddr),
+    /// The shared-memory file sim-bridge made for the autopilot it started.
+    Shm(PathBuf),
+}
 
 #[derive(Clone, Debug)]
 pub struct SitlOptions {
-    /// Where the simulator listens (PX4: TCP 4560).
-    pub sim: SocketAddr,
+    /// Where the simulator is.
+    pub sim: SimAddr,
     pub links: Vec<LinkSpec>,
     /// Signing key file (none: signing off, SETUP_SIGNING cannot turn it on).
     pub signing_key: Option<PathBuf>,
@@ -41,10 +52,30 @@ pub struct SitlOptions {
 /// How long a lockstep read polls before it blocks.
 const LOCKSTEP_SPIN: Duration = Duration::from_micros(500);
 
-/// The simulator socket, for the panic hook's motors-off message.
-static SIM_SOCKET: OnceLock<Mutex<TcpStream>> = OnceLock::new();
+/// The simulator link's writing end, shared by the motors, the `[cal]` mirror and the
+/// panic hook's motors-off message.
+type SimTx = Arc<Mutex<Box<dyn Write + Send>>>;
+static SIM_TX: OnceLock<SimTx> = OnceLock::new();
 
-fn write_msg(stream: &mut TcpStream, msg: &MavMessage, seq: &mut u8) -> std::io::Result<()> {
+/// Writes through the shared lock, a whole frame at a time.
+struct SharedWriter(SimTx);
+
+impl Write for SharedWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).write(buf)
+    }
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        self.0
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .write_all(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).flush()
+    }
+}
+
+fn write_msg(stream: &mut impl Write, msg: &MavMessage, seq: &mut u8) -> std::io::Result<()> {
     let mut frame = Vec::with_capacity(96);
     let header = MavHeader {
         system_id: 1,
@@ -59,12 +90,10 @@ fn write_msg(stream: &mut TcpStream, msg: &MavMessage, seq: &mut u8) -> std::io:
 
 /// Motors off on the simulator link; used by the panic hook.
 fn motors_off_now() {
-    if let Some(s) = SIM_SOCKET.get() {
-        if let Ok(mut s) = s.lock() {
-            let mut seq = 0;
-            let off = actuator_message([Actuators::OFF_US; 4], 0);
-            let _ = write_msg(&mut s, &off, &mut seq);
-        }
+    if let Some(tx) = SIM_TX.get() {
+        let mut seq = 0;
+        let off = actuator_message([Actuators::OFF_US; 4], 0);
+        let _ = write_msg(&mut SharedWriter(tx.clone()), &off, &mut seq);
     }
 }
 
@@ -84,6 +113,42 @@ fn connect(addr: SocketAddr, timeout: Duration) -> Result<TcpStream> {
     }
 }
 
+/// The lockstep stream's reading end, its writing end, and the shared-memory link (to mark
+/// closed when we stop).
+type SimStream = (Box<dyn BufRead>, Box<dyn Write + Send>, Option<ShmLink>);
+
+fn open_sim(addr: &SimAddr, timeout: Duration) -> Result<SimStream> {
+    match addr {
+        SimAddr::Tcp(a) => {
+            let stream = connect(*a, timeout)?;
+            stream.set_nodelay(true)?;
+            let writer = stream.try_clone()?;
+            let spin = crate::link::spin::SpinReader::new(stream, LOCKSTEP_SPIN)?;
+            Ok((
+                Box::new(BufReader::with_capacity(1 << 16, spin)),
+                Box::new(writer),
+                None,
+            ))
+        }
+        SimAddr::Shm(path) => {
+            let link = ShmLink::open(path).with_context(|| {
+                format!(
+                    "cannot open the simulator's lockstep file {} (sim-bridge makes it for the autopilot it starts)",
+                    path.display()
+                )
+            })?;
+            Ok((
+                Box::new(BufReader::with_capacity(
+                    1 << 16,
+                    link.reader(LOCKSTEP_SPIN, None),
+                )),
+                Box::new(link.writer()),
+                Some(link),
+            ))
+        }
+    }
+}
+
 pub fn run(opts: SitlOptions) -> Result<()> {
     let (params, warning) = params::load_or_default(&opts.params_path);
     let mut core = FlightCore::new(opts.vehicle.clone(), params)
@@ -98,9 +163,9 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     }
     let log = crate::link::log_transfer::attach(&mut port, opts.log_dir.clone(), "SITL");
 
-    let stream = connect(opts.sim, opts.connect_timeout)?;
-    stream.set_nodelay(true)?;
-    let _ = SIM_SOCKET.set(Mutex::new(stream.try_clone()?));
+    let (reader, writer, shm) = open_sim(&opts.sim, opts.connect_timeout)?;
+    let tx: SimTx = Arc::new(Mutex::new(writer));
+    let _ = SIM_TX.set(tx.clone());
     // The simulator turns the vehicle for a calibration when it sees the `[cal]` texts.
     let mut text_seq = 0u8;
     port.services.text_mirror = Some(Box::new(move |severity, text| {
@@ -109,9 +174,10 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         }
         let mut out = Vec::with_capacity(2);
         link_protocol::StatusTextWriter::default().write(severity, text, &mut out);
-        if let Some(Ok(mut s)) = SIM_SOCKET.get().map(|m| m.lock()) {
+        if let Some(tx) = SIM_TX.get() {
+            let mut w = SharedWriter(tx.clone());
             for m in &out {
-                let _ = write_msg(&mut s, m, &mut text_seq);
+                let _ = write_msg(&mut w, m, &mut text_seq);
             }
         }
     }));
@@ -120,12 +186,10 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         motors_off_now();
         previous_hook(info);
     }));
-    let writer = stream.try_clone()?;
-    let spin = crate::link::spin::SpinReader::new(stream, LOCKSTEP_SPIN)?;
     let p = core.params();
     let board = SimBoard::new(
-        BufReader::with_capacity(1 << 16, spin),
-        writer,
+        reader,
+        Box::new(SharedWriter(tx)),
         p.get(params::Param::RC_LOSS_T),
         p.get(params::Param::LIDAR_LOSS_T),
     );
@@ -164,6 +228,9 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     };
     // The log's last bytes reach the disk before the process ends.
     fl.finish_log();
+    if let Some(link) = &shm {
+        link.close();
+    }
     let mut text = [0u8; 50];
     eprintln!("autopilot: {}", stats.status_text(&mut text));
     match ticker.closed() {

@@ -22,6 +22,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+enum Lockstep {
+    Shm,
+    Tcp,
+}
+
 #[derive(Parser, Debug)]
 #[command(
     name = "sim-bridge",
@@ -32,9 +38,14 @@ struct Cli {
     /// Real-time factor: a number (1 = real time) or `max` (lockstep as fast as possible).
     #[arg(long, default_value = "1")]
     speedup: String,
-    /// TCP port the autopilot connects to.
+    /// TCP port the autopilot connects to (with `--no-autopilot` or `--lockstep tcp`).
     #[arg(long, default_value_t = 4560)]
     port: u16,
+    /// The lockstep stream to the autopilot this starts: shared memory (a file in /dev/shm,
+    /// removed once both sides have it open; no syscalls per step) or TCP, as an
+    /// autopilot started by hand (`--no-autopilot`) always uses.
+    #[arg(long, value_enum, default_value = "shm")]
+    lockstep: Lockstep,
     /// Do not start the autopilot; wait for one to connect (hardware in the loop).
     #[arg(long)]
     no_autopilot: bool,
@@ -183,21 +194,38 @@ fn new_logs(dir: &std::path::Path, since: std::time::SystemTime) -> Vec<PathBuf>
     v
 }
 
-fn write_msg(
-    stream: &mut impl Write,
-    msg: &MavMessage,
-    seq: &mut u8,
-    buf: &mut Vec<u8>,
-) -> std::io::Result<()> {
-    buf.clear();
+/// Appends one frame to `buf`: a step's frames go out in one write.
+fn encode_msg(msg: &MavMessage, seq: &mut u8, buf: &mut Vec<u8>) -> std::io::Result<()> {
     let header = MavHeader {
         system_id: 1,
         component_id: 51,
         sequence: *seq,
     };
     *seq = seq.wrapping_add(1);
-    mavlink::write_v2_msg(buf, header, msg).map_err(|e| std::io::Error::other(e.to_string()))?;
-    stream.write_all(buf)
+    mavlink::write_v2_msg(buf, header, msg)
+        .map(|_| ())
+        .map_err(|e| std::io::Error::other(e.to_string()))
+}
+
+/// Where the shared-memory lockstep file goes: RAM (/dev/shm) where there is one.
+fn lockstep_path() -> PathBuf {
+    let dir = PathBuf::from("/dev/shm");
+    let dir = if dir.is_dir() {
+        dir
+    } else {
+        std::env::temp_dir()
+    };
+    dir.join(format!("quadpilot-lockstep-{}", std::process::id()))
+}
+
+/// Marks the shared-memory stream closed however we leave: the autopilot's read then ends
+/// and it finishes its log, as when a socket closes.
+struct CloseOnDrop(autopilot::link::shm::ShmLink);
+
+impl Drop for CloseOnDrop {
+    fn drop(&mut self) {
+        self.0.close();
+    }
 }
 
 /// The factory calibration of the sensors the file has never calibrated (CAL_*_ID = 0).
@@ -306,9 +334,22 @@ fn run(cli: Cli) -> Result<ExitCode> {
         None => None,
     };
     let mut next_truth_us = 0u64;
-    let listener = TcpListener::bind(("0.0.0.0", cli.port))
-        .with_context(|| format!("cannot listen on TCP {}", cli.port))?;
-    let child_guard = if cli.no_autopilot {
+    let shm = if cli.no_autopilot || cli.lockstep == Lockstep::Tcp {
+        None
+    } else {
+        let path = lockstep_path();
+        let link = autopilot::link::shm::ShmLink::create(&path)
+            .with_context(|| format!("cannot create the lockstep file {}", path.display()))?;
+        Some((link, path))
+    };
+    let listener = match shm {
+        Some(_) => None,
+        None => Some(
+            TcpListener::bind(("0.0.0.0", cli.port))
+                .with_context(|| format!("cannot listen on TCP {}", cli.port))?,
+        ),
+    };
+    let mut child_guard = if cli.no_autopilot {
         eprintln!("sim-bridge: waiting for an autopilot on TCP {}", cli.port);
         ChildGuard(None)
     } else {
@@ -316,10 +357,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Some(p) => p.clone(),
             None => std::env::current_exe()?.with_file_name("autopilot"),
         };
+        let sim_arg = match &shm {
+            Some((_, path)) => format!("--sim=shm:{}", path.display()),
+            None => format!("--sim=tcpout:127.0.0.1:{}", cli.port),
+        };
         let child = std::process::Command::new(&exe)
             .arg("--hal")
             .arg("sim")
-            .arg(format!("--sim=tcpout:127.0.0.1:{}", cli.port))
+            .arg(sim_arg)
             .arg(format!("--params={}", cli.params.display()))
             .arg(format!("--log-dir={}", cli.log_dir.display()))
             .args(
@@ -337,9 +382,58 @@ fn run(cli: Cli) -> Result<ExitCode> {
             })?;
         ChildGuard(Some(child))
     };
-    let (stream, _) = listener.accept().context("accepting the autopilot")?;
-    stream.set_nodelay(true)?;
-    eprintln!("sim-bridge: autopilot connected; speed-up {}", cli.speedup);
+    // Poll briefly before blocking: the lockstep ping-pong is faster than a core wake-up.
+    let spin_for = Duration::from_micros(500);
+    let (reader, mut writer): (Box<dyn BufRead>, Box<dyn Write>) = match &shm {
+        Some((link, path)) => {
+            let t0 = Instant::now();
+            while !link.peer_attached() {
+                if let Some(status) = child_guard
+                    .0
+                    .as_mut()
+                    .and_then(|c| c.try_wait().ok().flatten())
+                {
+                    bail!(
+                        "the autopilot exited before it opened {} ({status})",
+                        path.display()
+                    );
+                }
+                if t0.elapsed() > Duration::from_secs(20) {
+                    bail!("the autopilot did not open {} within 20 s", path.display());
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            // Both sides have it mapped: nothing is left behind, however we exit.
+            let _ = std::fs::remove_file(path);
+            (
+                Box::new(BufReader::new(link.reader(spin_for, Some(ESC_TIMEOUT)))),
+                Box::new(link.writer()),
+            )
+        }
+        None => {
+            let (stream, _) = listener
+                .as_ref()
+                .expect("TCP lockstep has a listener")
+                .accept()
+                .context("accepting the autopilot")?;
+            stream.set_nodelay(true)?;
+            let writer = stream.try_clone()?;
+            stream.set_read_timeout(Some(ESC_TIMEOUT))?;
+            let spin = autopilot::link::spin::SpinReader::new(stream, spin_for)?;
+            (Box::new(BufReader::new(spin)), Box::new(writer))
+        }
+    };
+    // Declared after the child guard, so dropped before it: the autopilot sees the end.
+    let _close_shm = shm.as_ref().map(|(link, _)| CloseOnDrop(link.clone()));
+    eprintln!(
+        "sim-bridge: autopilot connected ({}); speed-up {}",
+        if shm.is_some() {
+            "shared memory"
+        } else {
+            "TCP"
+        },
+        cli.speedup
+    );
 
     // Faults typed on standard input.
     let (fault_tx, fault_rx) = mpsc::channel::<Fault>();
@@ -361,9 +455,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
     });
 
     let done = Arc::new(AtomicBool::new(false));
-    let hold_active = Arc::new(AtomicBool::new(false));
+    let windows = Arc::new(std::sync::Mutex::new(mission_client::HoldWindows::default()));
     let client = mission.as_ref().map(|(m, items)| {
-        mission_client::start(m.clone(), items.clone(), done.clone(), hold_active.clone())
+        mission_client::start(m.clone(), items.clone(), done.clone(), windows.clone())
     });
     let hold_alt = mission
         .as_ref()
@@ -378,16 +472,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
             ..SimConfig::default()
         },
     );
-    let mut writer = stream.try_clone()?;
-    writer.set_nodelay(true)?;
-    stream.set_read_timeout(Some(ESC_TIMEOUT))?;
-    // Poll briefly before blocking: the lockstep ping-pong is faster than a core wake-up.
-    let spin = autopilot::link::spin::SpinReader::new(stream, Duration::from_micros(500))?;
-    let mut reader = MavlinkReader::new(BufReader::new(spin));
+    let mut reader = MavlinkReader::new(reader);
     let (mut seq, mut buf) = (0u8, Vec::with_capacity(300));
     let wall0 = Instant::now();
     let mut out = Vec::with_capacity(1024);
-    let mut hold_err = 0.0f64;
+    // (sim time s, altitude error m) while airborne: the hold error is taken over the
+    // client's hold windows once the flight is over.
+    let mut alt_err: Vec<(f64, f64)> = Vec::new();
     let (mut was_airborne, mut touchdown, mut last_vz) = (false, None::<f64>, 0.0);
     let mut esc_timeouts = 0u64;
     // Wall time of the last actuator answer, and whether the ESCs have timed out since.
@@ -413,9 +504,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
         if let Some(b) = sim.battery_reading() {
             out.push(autopilot::link::services::battery::sim_reading(&b));
         }
+        buf.clear();
         for m in &out {
-            write_msg(&mut writer, m, &mut seq, &mut buf).context("autopilot link")?;
+            encode_msg(m, &mut seq, &mut buf).context("autopilot link")?;
         }
+        writer.write_all(&buf).context("autopilot link")?;
         // Lockstep: wait for the answer to this step's sensors.
         let pw = loop {
             match reader.read_any_message::<MavMessage>() {
@@ -499,8 +592,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
         }
         if let Some(alt) = hold_alt {
-            if hold_active.load(Ordering::Relaxed) {
-                hold_err = hold_err.max((-truth.pos_ned_m.z - alt).abs());
+            if !sim.on_ground() {
+                alt_err.push((sim.time_s(), (-truth.pos_ned_m.z - alt).abs()));
             }
         }
         let on_ground = sim.on_ground();
@@ -528,12 +621,20 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
     let wall = wall0.elapsed().as_secs_f64();
     let sim_s = sim.time_s();
+    let hold_err = {
+        let w = windows.lock().unwrap_or_else(|p| p.into_inner());
+        alt_err
+            .iter()
+            .filter(|(t, _)| w.contains(*t))
+            .fold(0.0f64, |m, (_, e)| m.max(*e))
+    };
     if let Some(mut w) = truth_csv.take() {
         w.flush().context("writing the truth file")?;
     }
-    // Closing the socket ends the autopilot, which finishes its log before it exits.
+    // Closing the stream ends the autopilot, which finishes its log before it exits.
     drop(reader);
     drop(writer);
+    drop(_close_shm);
     drop(child_guard);
     for log in new_logs(&cli.log_dir, started) {
         println!("flight log: {}", log.display());

@@ -16,7 +16,7 @@ use mavlink::MavHeader;
 use std::collections::VecDeque;
 use std::net::UdpSocket;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -169,17 +169,62 @@ impl Client {
     }
 }
 
+/// The hold items' windows in the vehicle's time (s), from its telemetry stamps. Each opens
+/// at the first stamp after MISSION_CURRENT names a hold and closes at the last stamp before
+/// its MISSION_ITEM_REACHED, so it lies inside the hold however far this client's wall
+/// clock lags a fast simulation (a flag set as messages arrive let the descent after the
+/// hold into the hold error: 0.03-0.06 m at 150x real time, against 0.012 m).
+#[derive(Clone, Debug, Default)]
+pub struct HoldWindows {
+    pub spans: Vec<(f64, f64)>,
+    /// The hold item being flown, once MISSION_CURRENT named it.
+    current: Option<u16>,
+    /// Its window opens at the next stamp.
+    pending: bool,
+}
+
+impl HoldWindows {
+    pub fn contains(&self, t_s: f64) -> bool {
+        self.spans.iter().any(|&(a, b)| t_s >= a && t_s <= b)
+    }
+
+    fn stamp(&mut self, t_s: f64) {
+        if self.pending {
+            self.spans.push((t_s, f64::INFINITY));
+            self.pending = false;
+        }
+    }
+
+    fn current(&mut self, seq: u16, is_hold: bool, now_s: f64) {
+        if is_hold && self.current != Some(seq) {
+            self.close(now_s);
+            self.current = Some(seq);
+            self.pending = true;
+        } else if !is_hold {
+            self.close(now_s);
+        }
+    }
+
+    fn close(&mut self, last_stamp_s: f64) {
+        if let Some(span) = self.spans.last_mut().filter(|s| s.1.is_infinite()) {
+            span.1 = last_stamp_s;
+        }
+        self.current = None;
+        self.pending = false;
+    }
+}
+
 /// Starts the client thread; it sets `done` when the vehicle has landed and disarmed,
-/// and `hold_active` while a hold item is being flown. `items` are uploaded as they are
+/// and keeps `windows` of the hold items flown. `items` are uploaded as they are
 /// (a file's frames kept); `mission` is what the vehicle makes of them.
 pub fn start(
     mission: Mission,
     items: Vec<MISSION_ITEM_INT_DATA>,
     done: Arc<AtomicBool>,
-    hold_active: Arc<AtomicBool>,
+    windows: Arc<Mutex<HoldWindows>>,
 ) -> JoinHandle<Result<(), String>> {
     std::thread::spawn(move || {
-        let result = fly(&mission, &items, &hold_active);
+        let result = fly(&mission, &items, &windows);
         done.store(true, Ordering::Relaxed);
         result
     })
@@ -188,7 +233,7 @@ pub fn start(
 fn fly(
     mission: &Mission,
     items: &[MISSION_ITEM_INT_DATA],
-    hold_active: &AtomicBool,
+    windows: &Mutex<HoldWindows>,
 ) -> Result<(), String> {
     let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
     sock.set_read_timeout(Some(Duration::from_millis(50)))
@@ -267,6 +312,7 @@ fn fly(
                 sim_s = t;
                 progressed = Instant::now();
             }
+            windows.lock().unwrap_or_else(|p| p.into_inner()).stamp(t);
         }
         if let Some((_, text)) = &inb.text {
             eprintln!("vehicle: {text}");
@@ -275,13 +321,17 @@ fn fly(
             continue;
         }
         match inb.msg {
-            MavMessage::MISSION_CURRENT(m) => {
-                hold_active.store(holds.contains(&m.seq), Ordering::Relaxed)
-            }
+            MavMessage::MISSION_CURRENT(m) => windows
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .current(m.seq, holds.contains(&m.seq), sim_s),
             MavMessage::MISSION_ITEM_REACHED(r) => {
                 last_reached = Some(r.seq);
                 if holds.contains(&r.seq) {
-                    hold_active.store(false, Ordering::Relaxed);
+                    windows
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .close(sim_s);
                 }
             }
             MavMessage::HEARTBEAT(h)

@@ -581,7 +581,9 @@ impl Default for Limits {
 
 /// The chosen point: among complete Pareto points within `limits` (a figure not flown
 /// does not limit), the fastest worst-case pitch rise; if none qualifies, the complete
-/// point with the least worst overshoot. `None` if no point completed.
+/// point with the least worst overshoot; without a pitch step (`--experiments hover`), the
+/// complete point with the steadiest worst-case hover within the pulse limit. `None` if no
+/// point completed, or neither the pitch step nor the hover was flown.
 pub fn choose(rows: &[PointRow], limits: &Limits) -> Option<usize> {
     let within = |v: f64, max: f64| v.is_nan() || v <= max;
     let ok = |r: &&PointRow| {
@@ -599,6 +601,12 @@ pub fn choose(rows: &[PointRow], limits: &Limits) -> Option<usize> {
             rows.iter()
                 .filter(|r| r.complete() && !r.worst[0].is_nan())
                 .min_by(by(0))
+        })
+        .or_else(|| {
+            rows.iter()
+                .filter(|r| r.complete() && r.worst[0].is_nan() && r.worst[10].is_finite())
+                .filter(|r| within(r.worst[2], limits.max_peak_pw_us))
+                .min_by(by(10))
         })
         .map(|r| r.index)
 }
@@ -1346,6 +1354,16 @@ mod tests {
             r.worst[0] += 10.0;
         }
         assert_eq!(choose(&rows, &Limits::default()), Some(3));
+        // Only the hover flown: the steadiest hover; nothing to rank by, nothing chosen.
+        let mut hover: Vec<PointRow> = (0..3)
+            .map(|i| row(i, fig(f64::NAN, f64::NAN, 1500.0, [0.4, 0.2, 0.3][i])))
+            .collect();
+        mark_pareto(&mut hover);
+        assert_eq!(choose(&hover, &Limits::default()), Some(1));
+        for r in hover.iter_mut() {
+            r.worst[10] = f64::NAN;
+        }
+        assert_eq!(choose(&hover, &Limits::default()), None);
     }
 
     #[test]
@@ -1657,6 +1675,9 @@ pub fn main(args: &TuneArgs) -> Result<(), String> {
                 summary(r)
             );
         }
+        None if out.rows.iter().any(PointRow::complete) => println!(
+            "nothing chosen: the choice ranks by the pitch step or the hover, and neither was flown"
+        ),
         None => println!("no point completed every run: nothing chosen"),
     }
     Ok(())

@@ -21,7 +21,6 @@ use mavlink::{MavHeader, MavlinkReader};
 use nalgebra::Vector3;
 use std::cell::RefCell;
 use std::io::{BufRead, Write};
-use std::net::TcpStream;
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -68,7 +67,7 @@ impl SimBoard {
     /// `lidar_loss_s` decide when the sources count as lost (RC_LOSS_T, LIDAR_LOSS_T).
     pub fn new<R: BufRead + 'static>(
         reader: R,
-        writer: TcpStream,
+        writer: Box<dyn Write>,
         rc_loss_s: f64,
         lidar_loss_s: f64,
     ) -> Self {
@@ -353,7 +352,7 @@ impl BatterySource for SimBattery {
 
 /// HIL_ACTUATOR_CONTROLS: each pulse as 0..1 of the 1-2 ms range.
 pub struct SimMotors {
-    writer: TcpStream,
+    writer: Box<dyn Write>,
     shared: Shared,
     seq: u8,
     /// Reused for every frame: nothing allocates in the tick.
@@ -403,7 +402,7 @@ impl Motors for SimMotors {
     fn write_us(&mut self, pw_us: [f64; 4]) -> Result<(), HalError> {
         self.send(pw_us).map_err(|e| HalError::Bus {
             device: "simulator ESCs",
-            bus: "sim-bridge TCP".into(),
+            bus: "sim-bridge lockstep".into(),
             op: "HIL_ACTUATOR_CONTROLS".into(),
             detail: e.to_string(),
         })

@@ -7,6 +7,7 @@ pub mod protocol;
 pub mod raw;
 pub mod services;
 pub use link_protocol::signing;
+pub mod shm;
 pub mod spin;
 pub mod transport;
 pub mod udp;
