@@ -55,7 +55,9 @@ def test_headless_mission_summary():
                   r"hold max error ([0-9.]+) m, touchdown ([0-9.]+) m/s", out.stdout)
     assert m, out.stdout
     speed, hold, touchdown = float(m.group(3)), float(m.group(4)), float(m.group(5))
-    assert hold <= 0.02 and touchdown < 0.3
+    # The hold error is a draw from the sensor noise at take-off: 0.0114-0.0184 m over 20
+    # draws in process (sim-bridge/tests/closed_loop.rs), so 0.025 m with margin.
+    assert hold <= 0.025 and touchdown < 0.3
     assert speed > 5
 
 

@@ -94,6 +94,30 @@ fn altitude_mission_takeoff_hold_land() {
     assert!(m.duration_s < 15.0, "took {:.1} s", m.duration_s);
 }
 
+/// The seed mission's hold error is a draw from the sensor noise: over SITL runs it spreads
+/// as the take-off falls on a different noise sample (the lockstep is seeded, but when the
+/// client arms depends on wall time). Twenty draws give its spread, which sets the e2e
+/// tests' bound (0.025 m) with margin.
+#[test]
+fn seed_mission_hold_error_over_twenty_noise_draws() {
+    let errs: Vec<f64> = (1..=20)
+        .map(|seed| {
+            let m = ex::altitude_mission(seed);
+            assert!(m.disarmed, "seed {seed}: did not land and disarm");
+            m.hold_max_error_m
+        })
+        .collect();
+    let max = errs.iter().cloned().fold(0.0, f64::max);
+    let min = errs.iter().cloned().fold(f64::INFINITY, f64::min);
+    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+    println!("seed mission over 20 draws: hold max error {min:.4}-{max:.4} m, mean {mean:.4} m");
+    assert!(
+        max < 0.022,
+        "hold error {max:.4} m in one of 20 draws: {errs:.4?}"
+    );
+    assert!(mean < 0.016, "mean hold error {mean:.4} m: {errs:.4?}");
+}
+
 fn check_position_step(yaw_deg: f64) {
     // Without sensor noise the response must not overshoot beyond the slow drift of the
     // estimator's residual tilt error (about 1 cm; see the README).
