@@ -23,10 +23,9 @@ def sitl():
 @pytest.fixture(autouse=True)
 def close_mavlink_connections(monkeypatch):
     """Closes every pymavlink connection the test opened. They sit in reference cycles, and a
-    failed test's traceback keeps its locals alive: its socket stays bound to 14550 with
-    SO_REUSEADDR, so the next test's socket binds too but the kernel hands the vehicle's
-    datagrams to the dead one (the next test sees no COMMAND_ACK), and the gcs cannot
-    bind at all ("Address already in use")."""
+    failed test's traceback keeps its locals alive: its socket stays bound to 14550 (with
+    SO_REUSEADDR, so other pymavlink sockets still bind, but the gcs does not: "cannot open
+    udpin:0.0.0.0:14550: Address already in use")."""
     opened = []
     real = mavutil.mavlink_connection
 

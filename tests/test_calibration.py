@@ -9,7 +9,7 @@ import re
 import subprocess
 import time
 
-from mav import SEED_MISSION, arm, command, connect, mavlink, param_value, recv, upload_mission, wait_armable
+from mav import SEED_MISSION, arm, command, connect, drain, mavlink, param_value, recv, upload_mission, wait_armable
 from sitl import BIN, ROOT
 
 GCS = str(BIN / "gcs")
@@ -64,8 +64,7 @@ def truth_yaw(path):
 
 def attitudes(m, seconds):
     """ATTITUDE for `seconds`, from now: what queued up on the socket before is dropped."""
-    while m.recv_match(blocking=False) is not None:
-        pass
+    drain(m)
     out = []
     deadline = time.time() + seconds
     while time.time() < deadline:

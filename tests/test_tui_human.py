@@ -241,3 +241,24 @@ def test_a_person_flies_the_main_job_from_the_tui(tmp_path):
     finally:
         person.close()
         obs.close()
+
+
+@pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is installed by .ci/run")
+def test_closing_the_terminal_stops_the_sitl_it_started(tmp_path):
+    """A person closes the terminal (tmux kill-session sends SIGHUP) instead of pressing q:
+    the gcs still stops its SITL, which otherwise goes on flying without a ground station."""
+    obs = Observer()
+    person = Person("gcs-hangup", tmp_path, random.Random(9))
+    try:
+        person.start_seen()
+        person.wait_for("DISARMED", 60)
+        obs.wait("the SITL's heartbeat", lambda o: o.armed is not None, 20)
+        person.close()
+        time.sleep(3)
+        with obs.lock:
+            obs.armed = None
+        time.sleep(4)
+        assert obs.armed is None, "the SITL still sends heartbeats after its terminal closed"
+    finally:
+        person.close()
+        obs.close()

@@ -88,13 +88,18 @@ fn write_msg(stream: &mut impl Write, msg: &MavMessage, seq: &mut u8) -> std::io
     stream.write_all(&frame)
 }
 
-/// Motors off on the simulator link; used by the panic hook.
+/// Motors off on the simulator link; used by the panic hook. `try_lock`: the panicking
+/// thread may be the one holding the writer (the motors write through it every tick).
 fn motors_off_now() {
-    if let Some(tx) = SIM_TX.get() {
-        let mut seq = 0;
-        let off = actuator_message([Actuators::OFF_US; 4], 0);
-        let _ = write_msg(&mut SharedWriter(tx.clone()), &off, &mut seq);
-    }
+    let Some(tx) = SIM_TX.get() else { return };
+    let mut w = match tx.try_lock() {
+        Ok(w) => w,
+        Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),
+        Err(std::sync::TryLockError::WouldBlock) => return,
+    };
+    let mut seq = 0;
+    let off = actuator_message([Actuators::OFF_US; 4], 0);
+    let _ = write_msg(&mut *w, &off, &mut seq);
 }
 
 fn connect(addr: SocketAddr, timeout: Duration) -> Result<TcpStream> {

@@ -218,6 +218,15 @@ fn lockstep_path() -> PathBuf {
     dir.join(format!("quadpilot-lockstep-{}", std::process::id()))
 }
 
+/// Removes the lockstep file if we leave before the autopilot has it open.
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// Marks the shared-memory stream closed however we leave: the autopilot's read then ends
 /// and it finishes its log, as when a socket closes.
 struct CloseOnDrop(autopilot::link::shm::ShmLink);
@@ -340,7 +349,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         let path = lockstep_path();
         let link = autopilot::link::shm::ShmLink::create(&path)
             .with_context(|| format!("cannot create the lockstep file {}", path.display()))?;
-        Some((link, path))
+        Some((link, RemoveOnDrop(path)))
     };
     let listener = match shm {
         Some(_) => None,
@@ -358,7 +367,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             None => std::env::current_exe()?.with_file_name("autopilot"),
         };
         let sim_arg = match &shm {
-            Some((_, path)) => format!("--sim=shm:{}", path.display()),
+            Some((_, path)) => format!("--sim=shm:{}", path.0.display()),
             None => format!("--sim=tcpout:127.0.0.1:{}", cli.port),
         };
         let child = std::process::Command::new(&exe)
@@ -385,7 +394,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
     // Poll briefly before blocking: the lockstep ping-pong is faster than a core wake-up.
     let spin_for = Duration::from_micros(500);
     let (reader, mut writer): (Box<dyn BufRead>, Box<dyn Write>) = match &shm {
-        Some((link, path)) => {
+        Some((link, file)) => {
+            let path = &file.0;
             let t0 = Instant::now();
             while !link.peer_attached() {
                 if let Some(status) = child_guard

@@ -173,7 +173,8 @@ impl Client {
 /// at the first stamp after MISSION_CURRENT names a hold and closes at the last stamp before
 /// its MISSION_ITEM_REACHED, so it lies inside the hold however far this client's wall
 /// clock lags a fast simulation (a flag set as messages arrive let the descent after the
-/// hold into the hold error: 0.03-0.06 m at 150x real time, against 0.012 m).
+/// hold into the hold error: 0.03-0.06 m in three of eight runs at 40-160x real time,
+/// against 0.012-0.015 m).
 #[derive(Clone, Debug, Default)]
 pub struct HoldWindows {
     pub spans: Vec<(f64, f64)>,
@@ -384,6 +385,29 @@ fn time_boot_s(msg: &MavMessage) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_hold_window_lies_between_the_stamps_around_its_messages() {
+        let mut w = HoldWindows::default();
+        w.stamp(1.0);
+        // MISSION_CURRENT names the hold (item 1) after the stamp 1.0: it opens at the next
+        // stamp, and the repeats of MISSION_CURRENT do not reopen it.
+        w.current(1, true, 1.0);
+        w.stamp(1.2);
+        w.current(1, true, 1.2);
+        w.stamp(3.1);
+        // MISSION_ITEM_REACHED after the stamp 3.1: it closes there.
+        w.close(3.1);
+        w.current(2, false, 3.1);
+        w.stamp(3.3);
+        assert_eq!(w.spans, vec![(1.2, 3.1)]);
+        assert!(!w.contains(1.1) && w.contains(1.2) && w.contains(3.1) && !w.contains(3.2));
+        // A second hold gets a window of its own.
+        w.current(3, true, 3.3);
+        w.stamp(5.0);
+        w.current(4, false, 7.0);
+        assert_eq!(w.spans, vec![(1.2, 3.1), (5.0, 7.0)]);
+    }
 
     #[test]
     fn the_flight_budget_grows_with_the_holds() {

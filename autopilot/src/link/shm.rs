@@ -1,6 +1,7 @@
 //! The SITL lockstep stream through shared memory: two single-producer, single-consumer
 //! byte rings in one mapped file, one each way. Over loopback TCP each lockstep step cost
-//! four to six syscalls and about three quarters of both processes' CPU time in the kernel;
+//! four to six syscalls, and two thirds to three quarters of both processes' CPU time was
+//! the kernel's;
 //! here a step is a few cache-line transfers. The bytes are the same MAVLink frames as over
 //! TCP, so the readers and writers above do not change.
 //!
