@@ -391,8 +391,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             })?;
         ChildGuard(Some(child))
     };
-    // Poll briefly before blocking: the lockstep ping-pong is faster than a core wake-up.
-    let spin_for = Duration::from_micros(500);
+    // Poll before blocking: the answer to a step is due in microseconds, and a core that
+    // sleeps here takes up to a timer tick (1 ms) to wake. Spinning past that keeps one
+    // late step from making both sides sleep step after step (measured: 43x -> 150x).
+    let spin_for = Duration::from_millis(5);
     let (reader, mut writer): (Box<dyn BufRead>, Box<dyn Write>) = match &shm {
         Some((link, file)) => {
             let path = &file.0;

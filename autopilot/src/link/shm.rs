@@ -5,6 +5,11 @@
 //! here a step is a few cache-line transfers. The bytes are the same MAVLink frames as over
 //! TCP, so the readers and writers above do not change.
 //!
+//! A reader spins for a while, then sleeps on a shared futex that its writer wakes: a
+//! timed nap lasts a whole timer tick (1 ms) on a kernel without high-resolution timers,
+//! and a woken core can take as long, so the side that waits for an answer it knows is
+//! due (sim-bridge) spins past that.
+//!
 //! The side that creates the file ([`ShmLink::create`], sim-bridge) reads ring 1 and writes
 //! ring 0; the side that opens it ([`ShmLink::open`], the autopilot) reads ring 0 and writes
 //! ring 1. Either side marks its ring closed when its link drops, and a reader also sees the
@@ -18,15 +23,17 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use rustix::thread::futex;
+
 /// Bytes per ring: a step's frames are under 300 bytes, so this is room for a burst.
 const RING: usize = 1 << 16;
 /// One ring's counters, each on a cache line of its own (the two sides write them).
 const HEADER: usize = 192;
 const FILE_LEN: usize = 64 + 2 * (HEADER + RING);
-const MAGIC: u64 = 0x5150_4c4f_434b_0001; // "QPLOCK" v1
+const MAGIC: u64 = 0x5150_4c4f_434b_0002; // "QPLOCK" v2: the reader's futex word
 /// How often a waiting side checks that its peer still runs.
 const PEER_CHECK: Duration = Duration::from_millis(20);
-/// The pause between polls once the spin is over: short against the 1 ms tick.
+/// A writer's pause while its ring is full (the reader is a whole ring behind: rare).
 const NAP: Duration = Duration::from_micros(20);
 
 struct Region {
@@ -63,6 +70,10 @@ impl Region {
     }
     fn closed(&self, ring: usize) -> &AtomicU32 {
         self.u32_at(Self::ring_base(ring) + 128)
+    }
+    /// 1 while the ring's reader sleeps on it (a futex word): the writer then wakes it.
+    fn sleeping(&self, ring: usize) -> &AtomicU32 {
+        self.u32_at(Self::ring_base(ring) + 132)
     }
     fn data(&self, ring: usize) -> *mut u8 {
         // SAFETY: in bounds of the mapping.
@@ -169,13 +180,14 @@ impl ShmLink {
         true
     }
 
-    /// This side's reader: polls for `spin`, then naps between polls; `timeout` (none:
+    /// This side's reader: polls for `spin`, then sleeps until the writer wakes it; `timeout` (none:
     /// for ever) ends a read with `TimedOut`, as a socket read timeout does.
     pub fn reader(&self, spin: Duration, timeout: Option<Duration>) -> ShmReader {
         ShmReader {
             link: self.clone(),
             spin,
             timeout,
+            peer_check: PEER_CHECK,
         }
     }
 
@@ -201,13 +213,46 @@ impl ShmLink {
         self.region
             .closed(self.tx_ring())
             .store(1, Ordering::Release);
+        wake_reader(&self.region, self.tx_ring());
     }
+}
+
+/// Wakes `ring`'s reader if it sleeps. The fence pairs with the reader's: either it sees
+/// what was published before it sleeps, or we see it sleeping.
+fn wake_reader(r: &Region, ring: usize) {
+    std::sync::atomic::fence(Ordering::SeqCst);
+    // A load first: the usual case (the reader spinning) then writes nothing it shares.
+    let word = r.sleeping(ring);
+    if word.load(Ordering::SeqCst) != 0 && word.swap(0, Ordering::SeqCst) != 0 {
+        // The word lives in a mapping both processes share: not a private futex.
+        let _ = futex::wake(word, futex::Flags::empty(), 1);
+    }
+}
+
+/// Sleeps on `ring` until its writer wakes it or `limit` passes, unless data or the end
+/// came in meanwhile.
+fn sleep_on(r: &Region, ring: usize, tail: u64, limit: Duration) {
+    let word = r.sleeping(ring);
+    word.store(1, Ordering::SeqCst);
+    std::sync::atomic::fence(Ordering::SeqCst);
+    if r.head(ring).load(Ordering::Acquire) == tail && r.closed(ring).load(Ordering::Acquire) == 0 {
+        let ts = futex::Timespec {
+            tv_sec: limit.as_secs() as _,
+            tv_nsec: limit.subsec_nanos() as _,
+        };
+        // Returns at once if the writer cleared the word first; EINTR and timeouts just
+        // send the caller round its loop again.
+        let _ = futex::wait(word, futex::Flags::empty(), 1, Some(&ts));
+    }
+    word.store(0, Ordering::Relaxed);
 }
 
 pub struct ShmReader {
     link: ShmLink,
     spin: Duration,
     timeout: Option<Duration>,
+    /// How often a sleeping read wakes on its own to check the peer.
+    peer_check: Duration,
 }
 
 impl Read for ShmReader {
@@ -218,7 +263,7 @@ impl Read for ShmReader {
         let r = &self.link.region;
         let ring = self.link.rx_ring();
         let start = Instant::now();
-        let mut next_check = PEER_CHECK;
+        let mut next_check = self.peer_check;
         loop {
             let head = r.head(ring).load(Ordering::Acquire);
             let tail = r.tail(ring).load(Ordering::Relaxed);
@@ -243,7 +288,7 @@ impl Read for ShmReader {
                 ));
             }
             if waited >= next_check {
-                next_check = waited + PEER_CHECK;
+                next_check = waited + self.peer_check;
                 if self.link.peer_gone() {
                     return Ok(0);
                 }
@@ -251,7 +296,11 @@ impl Read for ShmReader {
             if waited < self.spin {
                 std::hint::spin_loop();
             } else {
-                std::thread::sleep(NAP);
+                let until_check = next_check.saturating_sub(waited);
+                let limit = self
+                    .timeout
+                    .map_or(until_check, |t| until_check.min(t.saturating_sub(waited)));
+                sleep_on(r, ring, tail, limit.max(Duration::from_micros(1)));
             }
         }
     }
@@ -280,6 +329,7 @@ impl Write for ShmWriter {
                 // SAFETY: bytes [at, at + n) are free: the reader's tail has passed them.
                 unsafe { std::ptr::copy_nonoverlapping(buf.as_ptr(), r.data(ring).add(at), n) };
                 r.head(ring).store(head + n as u64, Ordering::Release);
+                wake_reader(r, ring);
                 return Ok(n);
             }
             // Full: the reader is behind. Wait for it, unless it has gone.
@@ -375,6 +425,49 @@ mod tests {
         writer.join().unwrap();
         assert_eq!(all.len(), RING * 2 + 5);
         assert!(all.iter().all(|&x| x == 7));
+        std::fs::remove_file(path).unwrap();
+    }
+
+    /// Starts a read that sleeps at once and checks its peer only every minute, and
+    /// waits until it sleeps: only the writer's wake can end it soon.
+    fn sleeping_read(link: &ShmLink) -> std::thread::JoinHandle<usize> {
+        let mut r = link.reader(Duration::ZERO, None);
+        r.peer_check = Duration::from_secs(60);
+        let word = link.region.sleeping(link.rx_ring()) as *const AtomicU32 as usize;
+        let read = std::thread::spawn(move || {
+            let mut buf = [0u8; 8];
+            r.read(&mut buf).unwrap()
+        });
+        let t0 = Instant::now();
+        // SAFETY: the word lives in the mapping, which `link` keeps alive.
+        let word = unsafe { &*(word as *const AtomicU32) };
+        while word.load(Ordering::SeqCst) == 0 {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the read never slept"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        read
+    }
+
+    #[test]
+    fn a_sleeping_reader_is_woken_by_the_write_and_by_the_close() {
+        let (a, b, path) = pair("wake");
+        let read = sleeping_read(&a);
+        let t0 = Instant::now();
+        b.writer().write_all(b"hi").unwrap();
+        assert_eq!(read.join().unwrap(), 2);
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "woken by the write, not by the minute's peer check: {:?}",
+            t0.elapsed()
+        );
+        let read = sleeping_read(&a);
+        let t0 = Instant::now();
+        b.close();
+        assert_eq!(read.join().unwrap(), 0, "closed: end of stream");
+        assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
         std::fs::remove_file(path).unwrap();
     }
 
