@@ -1,0 +1,65 @@
+//! The SITL in lockstep, both processes: `sim-bridge --mission missions/seed-hover.toml
+//! --speedup max` (the report's altitude mission, through shared memory). Each sample is
+//! the run's own wall time, excluding process start-up, scaled to 10 s of simulated flight:
+//! 100 ms here is 100x real time. Needs the autopilot built beside sim-bridge
+//! (`cargo build --release -p autopilot`).
+
+use criterion::{criterion_group, criterion_main, Criterion, SamplingMode};
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+/// One seed mission: (simulated s, wall s) from its summary line.
+fn seed_mission(sim_bridge: &Path, mission: &Path) -> (f64, f64) {
+    let out = Command::new(sim_bridge)
+        .args(["--speedup", "max", "--mission"])
+        .arg(mission)
+        .output()
+        .expect("run sim-bridge");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("mission complete:"))
+        .unwrap_or_else(|| {
+            panic!(
+                "no summary line: {text}{}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    // "mission complete: sim 10.87 s, wall 0.25 s, ..."
+    let field = |name: &str| -> f64 {
+        let rest = &line[line.find(name).expect(name) + name.len()..];
+        rest.split_whitespace().next().unwrap().parse().unwrap()
+    };
+    (field("sim "), field("wall "))
+}
+
+fn sitl(c: &mut Criterion) {
+    let sim_bridge = Path::new(env!("CARGO_BIN_EXE_sim-bridge"));
+    let autopilot = sim_bridge.with_file_name("autopilot");
+    assert!(
+        autopilot.exists(),
+        "{} is missing: cargo build --release -p autopilot first",
+        autopilot.display()
+    );
+    let mission = Path::new(env!("CARGO_MANIFEST_DIR")).join("../missions/seed-hover.toml");
+    let mut group = c.benchmark_group("sitl");
+    group
+        .sample_size(10)
+        .sampling_mode(SamplingMode::Flat)
+        .measurement_time(Duration::from_secs(3));
+    group.bench_function("seed_mission_per_10s", |b| {
+        b.iter_custom(|iters| {
+            (0..iters)
+                .map(|_| {
+                    let (sim_s, wall_s) = seed_mission(sim_bridge, &mission);
+                    Duration::from_secs_f64(wall_s * 10.0 / sim_s)
+                })
+                .sum()
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, sitl);
+criterion_main!(benches);
