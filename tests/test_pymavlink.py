@@ -8,6 +8,8 @@ import socket
 import subprocess
 import time
 
+import pytest
+
 from mav import (SEED_MISSION, arm, armed, command, connect, mavlink, param_value, recv, set_param,
                  upload_mission, wait_armable)
 from sitl import BIN, ROOT
@@ -134,6 +136,26 @@ def test_commands_identity_and_refusals(sitl):
     assert result == mavlink.MAV_RESULT_UNSUPPORTED
     result, _ = command(m, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 200000)
     assert result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_timesync_is_answered_on_the_vehicle_clock(sitl):
+    """A client's TIMESYNC request comes back with its own stamp and the vehicle's clock in
+    ns, between the time_boot_ms of the ATTITUDE messages around it."""
+    sitl(speedup="2")
+    m = connect()
+    recv(m, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1)
+    before = recv(m, "ATTITUDE", 5).time_boot_ms
+    stamp = time.time_ns()
+    m.mav.timesync_send(0, stamp)
+    reply = recv(m, "TIMESYNC", 5, cond=lambda t: t.ts1 == stamp)
+    after = recv(m, "ATTITUDE", 5).time_boot_ms
+    assert reply.tc1 > 0
+    # ATTITUDE is stamped in whole ms of the same clock: allow that rounding.
+    assert before - 1 <= reply.tc1 / 1e6 <= after + 1, (before, reply.tc1, after)
+    # A reply from someone else (tc1 set) is not answered.
+    m.mav.timesync_send(5, stamp + 1)
+    with pytest.raises(AssertionError):
+        recv(m, "TIMESYNC", 1.5, cond=lambda t: t.ts1 == stamp + 1)
 
 
 def test_parameters_refused_kept_and_saved(sitl):

@@ -179,6 +179,7 @@ impl Services {
             return;
         }
         let _ = self.handle_telemetry(msg, wall_us)
+            || self.handle_timesync(msg, from, now_us, out)
             || self.handle_command(core, msg, from, now_us, wall_us, out)
             || self.handle_param(core, msg, out)
             || self.handle_mission(core, msg, from, now_us, wall_us, out)

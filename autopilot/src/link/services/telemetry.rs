@@ -108,6 +108,31 @@ impl Services {
         }
     }
 
+    /// TIMESYNC: a request (tc1 = 0) for this vehicle is answered with the vehicle's clock
+    /// in ns and the requester's ts1 mirrored, as PX4 and ArduPilot answer, so MAVSDK,
+    /// MAVROS and QGC can map their clocks onto the vehicle's. Replies from others are not
+    /// ours to answer.
+    pub(super) fn handle_timesync(
+        &self,
+        msg: &MavMessage,
+        from: (u8, u8),
+        now_us: u64,
+        out: &mut Vec<MavMessage>,
+    ) -> bool {
+        let MavMessage::TIMESYNC(t) = msg else {
+            return false;
+        };
+        if t.tc1 == 0 && super::header_target_ok(t.target_system) {
+            out.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: (now_us as i64).saturating_mul(1000),
+                ts1: t.ts1,
+                target_system: from.0,
+                target_component: from.1,
+            }));
+        }
+        true
+    }
+
     /// Flight events, the GCS-loss timer and the streams.
     pub(super) fn poll_telemetry(
         &mut self,
@@ -667,6 +692,38 @@ pub(super) fn protocol_version() -> MavMessage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_timesync_request_is_answered_with_the_vehicle_clock_and_its_own_stamp() {
+        let mut core =
+            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut s = Services::new();
+        let mut out = Vec::new();
+        let gcs = mavlink::MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        let request = |tc1, target_system| {
+            MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1,
+                ts1: 1_234_567_890,
+                target_system,
+                target_component: 0,
+            })
+        };
+        s.handle(&mut core, &gcs, &request(0, 0), 2_500_000, 0, &mut out);
+        let [MavMessage::TIMESYNC(r)] = &out[..] else {
+            panic!("{out:?}")
+        };
+        assert_eq!((r.tc1, r.ts1), (2_500_000_000, 1_234_567_890));
+        assert_eq!((r.target_system, r.target_component), (255, 190));
+        // Another component's reply, and a request for another vehicle: no answer.
+        out.clear();
+        s.handle(&mut core, &gcs, &request(77, 0), 2_500_000, 0, &mut out);
+        s.handle(&mut core, &gcs, &request(0, 9), 2_500_000, 0, &mut out);
+        assert!(out.is_empty(), "{out:?}");
+    }
 
     #[test]
     fn flight_events_go_out_as_words_then_code() {
