@@ -145,7 +145,8 @@ fn open_sim(addr: &SimAddr, timeout: Duration) -> Result<SimStream> {
             Ok((
                 Box::new(BufReader::with_capacity(
                     1 << 16,
-                    link.reader(LOCKSTEP_SPIN, None),
+                    // Shrinks while sim-bridge paces itself (at 1x the waits outlast it).
+                    link.reader(LOCKSTEP_SPIN, None).adaptive(),
                 )),
                 Box::new(link.writer()),
                 Some(link),

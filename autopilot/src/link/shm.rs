@@ -33,6 +33,8 @@ const FILE_LEN: usize = 64 + 2 * (HEADER + RING);
 const MAGIC: u64 = 0x5150_4c4f_434b_0002; // "QPLOCK" v2: the reader's futex word
 /// How often a waiting side checks that its peer still runs.
 const PEER_CHECK: Duration = Duration::from_millis(20);
+/// The least a reader's spin shrinks to while its waits keep ending asleep.
+pub const MIN_SPIN: Duration = Duration::from_micros(20);
 /// A writer's pause while its ring is full (the reader is a whole ring behind: rare).
 const NAP: Duration = Duration::from_micros(20);
 
@@ -180,12 +182,15 @@ impl ShmLink {
         true
     }
 
-    /// This side's reader: polls for `spin`, then sleeps until the writer wakes it; `timeout` (none:
-    /// for ever) ends a read with `TimedOut`, as a socket read timeout does.
+    /// This side's reader: polls for `spin`, then sleeps until the writer wakes it;
+    /// `timeout` (none: for ever) ends a read with `TimedOut`, as a socket read timeout
+    /// does.
     pub fn reader(&self, spin: Duration, timeout: Option<Duration>) -> ShmReader {
         ShmReader {
             link: self.clone(),
             spin,
+            spin_now: spin,
+            adaptive: false,
             timeout,
             peer_check: PEER_CHECK,
         }
@@ -250,9 +255,37 @@ fn sleep_on(r: &Region, ring: usize, tail: u64, limit: Duration) {
 pub struct ShmReader {
     link: ShmLink,
     spin: Duration,
+    /// The spin of the next wait: halved after each wait that ended asleep, if adaptive.
+    spin_now: Duration,
+    adaptive: bool,
     timeout: Option<Duration>,
     /// How often a sleeping read wakes on its own to check the peer.
     peer_check: Duration,
+}
+
+impl ShmReader {
+    /// While its waits keep ending asleep (a simulator pacing itself at real time, where
+    /// spinning only burns a core) the spin shrinks, down to [`MIN_SPIN`]; the first wait
+    /// that ends within the spin restores it. For the side whose peer may pace itself
+    /// (the autopilot): a side waiting for an answer that is due must keep its spin, or
+    /// both sides could end up asleep step after step.
+    pub fn adaptive(mut self) -> Self {
+        self.adaptive = true;
+        self
+    }
+
+    /// A read that slept halves the next spin; one that waited and got its data within
+    /// the spin restores it; one that found data at once changes nothing.
+    fn after_wait(&mut self, waited_at_all: bool, slept: bool) {
+        if !self.adaptive {
+            return;
+        }
+        if slept {
+            self.spin_now = (self.spin_now / 2).max(MIN_SPIN.min(self.spin));
+        } else if waited_at_all {
+            self.spin_now = self.spin;
+        }
+    }
 }
 
 impl Read for ShmReader {
@@ -264,6 +297,7 @@ impl Read for ShmReader {
         let ring = self.link.rx_ring();
         let start = Instant::now();
         let mut next_check = self.peer_check;
+        let (mut waited_at_all, mut slept) = (false, false);
         loop {
             let head = r.head(ring).load(Ordering::Acquire);
             let tail = r.tail(ring).load(Ordering::Relaxed);
@@ -275,11 +309,13 @@ impl Read for ShmReader {
                 // Release store of head, and it does not reuse them before our tail moves.
                 unsafe { std::ptr::copy_nonoverlapping(r.data(ring).add(at), buf.as_mut_ptr(), n) };
                 r.tail(ring).store(tail + n as u64, Ordering::Release);
+                self.after_wait(waited_at_all, slept);
                 return Ok(n);
             }
             if r.closed(ring).load(Ordering::Acquire) != 0 {
                 return Ok(0);
             }
+            waited_at_all = true;
             let waited = start.elapsed();
             if self.timeout.is_some_and(|t| waited >= t) {
                 return Err(io::Error::new(
@@ -293,9 +329,10 @@ impl Read for ShmReader {
                     return Ok(0);
                 }
             }
-            if waited < self.spin {
+            if waited < self.spin_now {
                 std::hint::spin_loop();
             } else {
+                slept = true;
                 let until_check = next_check.saturating_sub(waited);
                 let limit = self
                     .timeout
@@ -468,6 +505,42 @@ mod tests {
         b.close();
         assert_eq!(read.join().unwrap(), 0, "closed: end of stream");
         assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
+        std::fs::remove_file(path).unwrap();
+    }
+
+    #[test]
+    fn the_spin_shrinks_while_waits_end_asleep_and_comes_back_when_one_does_not() {
+        let (a, b, path) = pair("adaptive");
+        let spin = Duration::from_micros(400);
+        let mut r = a.reader(spin, Some(Duration::from_secs(5))).adaptive();
+        // A peer that writes 3 ms apart, as a simulator pacing itself does: every wait
+        // outlasts the spin and ends asleep.
+        let paced = std::thread::spawn(move || {
+            let mut w = b.writer();
+            for _ in 0..10 {
+                std::thread::sleep(Duration::from_millis(3));
+                w.write_all(b"x").unwrap();
+            }
+        });
+        let mut spins = vec![r.spin_now];
+        for _ in 0..10 {
+            assert_eq!(r.read(&mut [0u8; 4]).unwrap(), 1);
+            spins.push(r.spin_now);
+        }
+        paced.join().unwrap();
+        assert!(spins.windows(2).all(|p| p[1] <= p[0]), "{spins:?}");
+        assert_eq!(*spins.last().unwrap(), MIN_SPIN, "{spins:?}");
+        // Data already there changes nothing; a wait that ends within the spin restores it.
+        r.after_wait(false, false);
+        assert_eq!(r.spin_now, MIN_SPIN);
+        r.after_wait(true, false);
+        assert_eq!(r.spin_now, spin);
+        r.after_wait(true, true);
+        assert_eq!(r.spin_now, spin / 2);
+        // Not adaptive (sim-bridge's side): the spin stays.
+        let mut fixed = a.reader(spin, None);
+        fixed.after_wait(true, true);
+        assert_eq!(fixed.spin_now, spin);
         std::fs::remove_file(path).unwrap();
     }
 
