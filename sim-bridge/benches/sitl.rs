@@ -9,8 +9,9 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-/// One seed mission: (simulated s, wall s) from its summary line.
-fn seed_mission(sim_bridge: &Path, mission: &Path) -> (f64, f64) {
+/// One seed mission's speed, × real time, from its summary line. The speed, not the wall
+/// time: the line gives the wall time to 1 ms, a seventieth of a 70 ms run.
+fn seed_mission(sim_bridge: &Path, mission: &Path) -> f64 {
     let out = Command::new(sim_bridge)
         .args(["--speedup", "max", "--mission"])
         .arg(mission)
@@ -26,12 +27,14 @@ fn seed_mission(sim_bridge: &Path, mission: &Path) -> (f64, f64) {
                 String::from_utf8_lossy(&out.stderr)
             )
         });
-    // "mission complete: sim 10.87 s, wall 0.25 s, ..."
-    let field = |name: &str| -> f64 {
-        let rest = &line[line.find(name).expect(name) + name.len()..];
-        rest.split_whitespace().next().unwrap().parse().unwrap()
-    };
-    (field("sim "), field("wall "))
+    // "mission complete: sim 10.87 s, wall 0.07 s, 155.3x real time, ..."
+    let speed = line
+        .split(", ")
+        .find_map(|f| f.strip_suffix("x real time"))
+        .unwrap_or_else(|| panic!("no speed in: {line}"));
+    speed
+        .parse()
+        .unwrap_or_else(|e| panic!("speed {speed:?} in {line:?}: {e}"))
 }
 
 fn sitl(c: &mut Criterion) {
@@ -51,10 +54,7 @@ fn sitl(c: &mut Criterion) {
     group.bench_function("seed_mission_per_10s", |b| {
         b.iter_custom(|iters| {
             (0..iters)
-                .map(|_| {
-                    let (sim_s, wall_s) = seed_mission(sim_bridge, &mission);
-                    Duration::from_secs_f64(wall_s * 10.0 / sim_s)
-                })
+                .map(|_| Duration::from_secs_f64(10.0 / seed_mission(sim_bridge, &mission)))
                 .sum()
         })
     });

@@ -664,7 +664,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         match result {
             Ok(()) => {
                 println!(
-                    "mission complete: sim {sim_s:.2} s, wall {wall:.2} s, {:.1}x real time, hold max error {:.4} m, touchdown {:.3} m/s",
+                    "mission complete: sim {sim_s:.2} s, wall {wall:.3} s, {:.1}x real time, hold max error {:.4} m, touchdown {:.3} m/s",
                     sim_s / wall,
                     hold_err,
                     touchdown.unwrap_or(f64::NAN).abs()
@@ -678,7 +678,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
     }
     println!(
-        "stopped: sim {sim_s:.2} s, wall {wall:.2} s, {:.1}x real time",
+        "stopped: sim {sim_s:.2} s, wall {wall:.3} s, {:.1}x real time",
         sim_s / wall
     );
     Ok(ExitCode::SUCCESS)
