@@ -271,3 +271,50 @@ def test_mavsdk_global_mission_flies_from_gps(sitl, tmp_path):
     # The truth reached the corner too (within the GPS error, 1 m).
     rows = truth_rows(truth)
     assert min(math.hypot(r[1] - 3.0, r[2] - 3.0) for r in rows) < 1.0
+
+
+EST = mavlink.ESTIMATOR_ATTITUDE
+HORIZ = mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_POS_HORIZ_REL
+VERT = mavlink.ESTIMATOR_VELOCITY_VERT | mavlink.ESTIMATOR_POS_VERT_ABS | mavlink.ESTIMATOR_POS_VERT_AGL
+
+
+def estimator_status(m, cond=lambda e: True, timeout=20):
+    return recv(m, "ESTIMATOR_STATUS", timeout, cond=cond)
+
+
+def test_estimator_status_names_what_the_estimate_rests_on(sitl, tmp_path):
+    """ESTIMATOR_STATUS, as QGC's estimator page reads it: with GPS in a hover, every
+    horizontal and vertical flag and the test ratios of real measurements inside their gates;
+    with vision, a relative position only; with no source, the constant-position mode."""
+    s, m, truth = start(sitl, tmp_path, "gps")
+    take_off(m)
+    hover(m, 3)
+    e = estimator_status(m)
+    print("gps hover:", e)
+    want = EST | HORIZ | VERT | mavlink.ESTIMATOR_POS_HORIZ_ABS
+    assert e.flags & want == want, hex(e.flags)
+    assert not e.flags & (mavlink.ESTIMATOR_CONST_POS_MODE | mavlink.ESTIMATOR_GPS_GLITCH), hex(e.flags)
+    # Measured innovations of noisy sensors: above 0, inside the gate (1).
+    for name in ("vel_ratio", "pos_horiz_ratio", "hagl_ratio"):
+        assert 0 < getattr(e, name) < 1, (name, e)
+    assert 0 < e.pos_horiz_accuracy < 1.0 and 0 < e.pos_vert_accuracy < 0.2, e
+    t = [estimator_status(m).time_usec for _ in range(3)]
+    assert 0.5e6 < (t[2] - t[0]) / 2 < 1.5e6, t  # 1 Hz of vehicle time
+    s.stop()
+    m.close()
+
+    s, m, truth = start(sitl, tmp_path, "vision")
+    wait_armable(m)
+    e = estimator_status(m, cond=lambda e: e.flags & HORIZ)
+    print("vision:", e)
+    assert e.flags & EST and not e.flags & mavlink.ESTIMATOR_POS_HORIZ_ABS, hex(e.flags)
+    assert 0 < e.pos_horiz_ratio < 1, e
+    s.stop()
+    m.close()
+
+    s, m, truth = start(sitl, tmp_path, "none")
+    wait_armable(m)
+    e = estimator_status(m, cond=lambda e: e.flags & EST)
+    print("no source:", e)
+    assert e.flags & mavlink.ESTIMATOR_CONST_POS_MODE and not e.flags & HORIZ, hex(e.flags)
+    assert math.isnan(e.pos_horiz_accuracy) and e.pos_horiz_ratio == 0, e

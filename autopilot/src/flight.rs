@@ -945,6 +945,12 @@ impl FlightCore {
         self.nav.position_problem(now_us, self.tick.pos_loss_s)
     }
 
+    /// The estimator's flags, test ratios and uncertainties (ESTIMATOR_STATUS), a source
+    /// counting as lost after COM_POS_FS_DELAY as for the position failsafe.
+    pub fn estimator_health(&self, now_us: u64) -> crate::nav::EstimatorHealth {
+        self.nav.health(now_us, self.tick.pos_loss_s)
+    }
+
     /// The horizontal sources' state (SYS_STATUS, the log).
     pub fn position_sources(&self) -> &crate::nav::SourcesStatus {
         self.nav.sources()

@@ -9,7 +9,9 @@
 //! alone starts a relative frame at (0, 0), which the first absolute source then moves.
 
 use crate::estimator::altitude::{AltitudeConfig, AltitudeEstimate, AltitudeEstimator};
-use crate::estimator::horizontal::{Fusion, HorizontalConfig, HorizontalEstimator, Measurement};
+use crate::estimator::horizontal::{
+    Fusion, HorizontalConfig, HorizontalEstimator, Measurement, Observed,
+};
 use crate::estimator::magcal::MagCalibration;
 use crate::estimator::sources::{
     self, FlowSample, SampleProblem, SourceConfig, SourceStatus, VisionSample,
@@ -136,6 +138,47 @@ pub struct SourcesStatus {
     pub flow: SourceStatus,
 }
 
+/// One innovation test ratio, ν²/(gate²·S) (above 1 the gate rejects), and its time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TestRatio {
+    pub value: f64,
+    pub time_us: u64,
+}
+
+/// The last test ratio of each kind of measurement (PX4's innovation test ratios).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TestRatios {
+    /// Horizontal velocity: GPS, vision or flow.
+    pub horiz_vel: Option<TestRatio>,
+    /// Horizontal position: GPS or vision.
+    pub horiz_pos: Option<TestRatio>,
+    /// The LIDAR's height above ground, which is also the height source.
+    pub range: Option<TestRatio>,
+}
+
+/// The estimator's state as ESTIMATOR_STATUS reports it; the link maps it to the flags.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EstimatorHealth {
+    pub attitude: bool,
+    /// A horizontal source fused within the timeout: velocity and relative position good.
+    pub horiz: bool,
+    /// And it is the GPS: position good in absolute terms.
+    pub horiz_abs: bool,
+    /// A range fused within the timeout: height, climb rate and height above ground good.
+    pub vert: bool,
+    /// Attitude but no horizontal source: the position is held constant, not measured.
+    pub const_pos: bool,
+    /// The GPS's last position, within the timeout, failed its innovation gate.
+    pub gps_glitch: bool,
+    /// Test ratios of measurements within the timeout (0 without one).
+    pub vel_ratio: f64,
+    pub pos_horiz_ratio: f64,
+    pub hagl_ratio: f64,
+    /// One-sigma uncertainties, m (NaN before the filter has started).
+    pub pos_horiz_sigma_m: f64,
+    pub pos_vert_sigma_m: f64,
+}
+
 pub struct Navigator {
     cfg: NavigatorConfig,
     attitude: AttitudeEstimator,
@@ -161,6 +204,11 @@ pub struct Navigator {
     tick_fix_vel: Option<Vector3<f64>>,
     /// The last calibrated accelerometer reading (specific force), body FRD, m/s².
     specific_force_body_m_s2: Vector3<f64>,
+    ratios: TestRatios,
+    /// The GPS position's own last test ratio: above 1 is a glitch.
+    gps_pos_ratio: Option<TestRatio>,
+    /// When a range last passed its gate, µs.
+    last_range_fused_us: Option<u64>,
 }
 
 /// Time constant of the fix-derived acceleration, s: long enough to average the fix's
@@ -197,6 +245,9 @@ impl Navigator {
             last_fix: None,
             tick_fix_vel: None,
             specific_force_body_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+            ratios: TestRatios::default(),
+            gps_pos_ratio: None,
+            last_range_fused_us: None,
             cfg,
         }
     }
@@ -252,6 +303,15 @@ impl Navigator {
         self.alt = self.altitude.update(&accel_body, &q, lidar_range_m, dt_s);
         if lidar_range_m.is_some() {
             self.last_range_m = lidar_range_m;
+        }
+        if let Some(value) = self.altitude.range_test_ratio() {
+            self.ratios.range = Some(TestRatio {
+                value,
+                time_us: now_us,
+            });
+            if value <= 1.0 {
+                self.last_range_fused_us = Some(now_us);
+            }
         }
         let acc_ned = q * accel_body + Vector3::new(0.0, 0.0, GRAVITY_M_S2);
         self.horizontal.predict(acc_ned.xy(), dt_s, now_us);
@@ -311,10 +371,27 @@ impl Navigator {
         let mut any = false;
         let mut rejected = None;
         for m in ms.iter().flatten() {
-            match self.horizontal.fuse(m) {
-                Fusion::Fused => any = true,
-                Fusion::Rejected(s) => rejected = Some(s),
-                _ => {}
+            let sigmas = match self.horizontal.fuse(m) {
+                Fusion::Fused(s) => {
+                    any = true;
+                    s
+                }
+                Fusion::Rejected(s) => {
+                    rejected = Some(s);
+                    s
+                }
+                _ => continue,
+            };
+            let r = Some(TestRatio {
+                value: (sigmas / m.gate_sigmas).powi(2),
+                time_us: now_us,
+            });
+            match m.observed {
+                Observed::Position => self.ratios.horiz_pos = r,
+                Observed::Velocity => self.ratios.horiz_vel = r,
+            }
+            if matches!(which, FrameOrigin::Gps) && m.observed == Observed::Position {
+                self.gps_pos_ratio = r;
             }
         }
         let st = match which {
@@ -502,6 +579,38 @@ impl Navigator {
         } else {
             "no vision, GPS or flow"
         })
+    }
+
+    /// The last innovation test ratios.
+    pub fn test_ratios(&self) -> &TestRatios {
+        &self.ratios
+    }
+
+    /// The estimator's health at `now_us`, counting a source as lost after `timeout_s`
+    /// (COM_POS_FS_DELAY), as ESTIMATOR_STATUS reports it.
+    pub fn health(&self, now_us: u64, timeout_s: f64) -> EstimatorHealth {
+        let fresh = |t: u64| now_us.saturating_sub(t) as f64 * 1e-6 <= timeout_s;
+        let ratio = |r: Option<TestRatio>| r.filter(|r| fresh(r.time_us)).map_or(0.0, |r| r.value);
+        let attitude = self.converged();
+        let horiz = self.position_ok(now_us, timeout_s);
+        let gps = &self.status.gps;
+        EstimatorHealth {
+            attitude,
+            horiz,
+            horiz_abs: horiz && gps.healthy(now_us, timeout_s),
+            vert: self.alt.valid && self.last_range_fused_us.is_some_and(fresh),
+            const_pos: attitude && !horiz,
+            gps_glitch: ratio(self.gps_pos_ratio) > 1.0,
+            vel_ratio: ratio(self.ratios.horiz_vel),
+            pos_horiz_ratio: ratio(self.ratios.horiz_pos),
+            hagl_ratio: ratio(self.ratios.range),
+            pos_horiz_sigma_m: if self.horizontal.started() {
+                self.horizontal.pos_sigma_m()
+            } else {
+                f64::NAN
+            },
+            pos_vert_sigma_m: self.altitude.pos_sigma_m().unwrap_or(f64::NAN),
+        }
     }
 
     fn track_fix_accel(&mut self, fix_vel: Option<Vector3<f64>>, dt_s: f64) {
@@ -701,5 +810,70 @@ mod tests {
         }
         let p = n.pos_ned_m().xy();
         assert!((p - Vector2::new(-1.0, 0.0)).norm() < 0.05, "{p}");
+    }
+    #[test]
+    fn health_follows_the_sources_gates_and_timeouts() {
+        let mut n = nav();
+        let h = n.health(0, 1.0);
+        assert!(!(h.attitude || h.horiz || h.vert || h.const_pos || h.gps_glitch));
+        assert!(h.pos_horiz_sigma_m.is_nan() && h.pos_vert_sigma_m.is_nan());
+        let mut t = 0;
+        for k in 0..3000u64 {
+            t = k * 1000;
+            n.update(Some(&IMU), Some(1.0), None, 0.001, t);
+            if k % 20 == 0 {
+                n.vision(&vision_at(2.0, 1.0), t);
+            }
+        }
+        let h = n.health(t, 1.0);
+        assert!(h.attitude && h.horiz && h.vert, "{h:?}");
+        assert!(!(h.horiz_abs || h.const_pos || h.gps_glitch), "{h:?}");
+        // Consistent measurements sit well inside their gates; vision gave no velocity.
+        assert!((0.0..0.1).contains(&h.pos_horiz_ratio), "{h:?}");
+        assert!((0.0..0.1).contains(&h.hagl_ratio), "{h:?}");
+        assert_eq!(h.vel_ratio, 0.0);
+        assert!(
+            h.pos_horiz_sigma_m < 0.1 && h.pos_vert_sigma_m < 0.1,
+            "{h:?}"
+        );
+        // GPS fused beside vision: absolute.
+        let fix = |n_m: f64| PositionFix {
+            pos_ned_m: Vector3::new(n_m, -50.0, 0.0),
+            ..PositionFix::default()
+        };
+        for k in 0..300u64 {
+            t += 1000;
+            n.update(
+                Some(&IMU),
+                Some(1.0),
+                (k % 100 == 0).then_some(&fix(102.0)),
+                0.001,
+                t,
+            );
+        }
+        let h = n.health(t, 1.0);
+        assert!(h.horiz_abs && !h.gps_glitch, "{h:?}");
+        // A GPS jump of 40 m fails its gate: a glitch, with a ratio above 1.
+        t += 1000;
+        n.update(Some(&IMU), Some(1.0), Some(&fix(142.0)), 0.001, t);
+        let h = n.health(t, 1.0);
+        assert!(h.gps_glitch && h.pos_horiz_ratio > 1.0, "{h:?}");
+        // A range 2 m off fails the height gate; the last good one is still recent.
+        t += 1000;
+        n.update(Some(&IMU), Some(3.0), None, 0.001, t);
+        let h = n.health(t, 1.0);
+        assert!(h.hagl_ratio > 1.0 && h.vert, "{h:?}");
+        // Everything stops: after the timeout nothing is current and the position is held.
+        for _ in 0..1500 {
+            t += 1000;
+            n.update(Some(&IMU), None, None, 0.001, t);
+        }
+        let h = n.health(t, 1.0);
+        assert!(h.attitude && h.const_pos, "{h:?}");
+        assert!(!(h.horiz || h.horiz_abs || h.vert || h.gps_glitch), "{h:?}");
+        assert_eq!(
+            (h.vel_ratio, h.pos_horiz_ratio, h.hagl_ratio),
+            (0.0, 0.0, 0.0)
+        );
     }
 }

@@ -281,6 +281,8 @@ pub struct AltitudeEstimator {
     report: ReportAltitudeFilter,
     rejected_s: f64,
     last_lidar_alt_m: Option<f64>,
+    /// This update's range test ratio, ν²/(gate²·S): above 1 rejected (`None` without one).
+    range_test_ratio: Option<f64>,
 }
 
 impl AltitudeEstimator {
@@ -291,6 +293,7 @@ impl AltitudeEstimator {
             report: ReportAltitudeFilter::new(cfg.alt_cutoff_hz, cfg.climb_cutoff_hz),
             rejected_s: 0.0,
             last_lidar_alt_m: None,
+            range_test_ratio: None,
         }
     }
 
@@ -322,6 +325,7 @@ impl AltitudeEstimator {
         // Upward acceleration: −(R(q)·a + g)_down.
         let climb_accel = -((attitude * accel_body_m_s2).z + G_M_S2);
         let cfg = self.cfg;
+        self.range_test_ratio = None;
         match (self.kf.as_mut(), alt) {
             (None, Some(z)) => {
                 self.kf = Some(AxisKf::new(
@@ -337,6 +341,8 @@ impl AltitudeEstimator {
                 kf.predict(climb_accel, dt);
                 if let Some(z) = alt {
                     let (innovation, s) = kf.innovation(0, z, cfg.lidar_noise_m);
+                    let ratio = innovation * innovation / (OUTLIER_SIGMAS * OUTLIER_SIGMAS * s);
+                    self.range_test_ratio = ratio.is_finite().then_some(ratio);
                     if innovation * innovation <= OUTLIER_SIGMAS * OUTLIER_SIGMAS * s {
                         kf.update_position(z, cfg.lidar_noise_m);
                         self.rejected_s = 0.0;
@@ -354,6 +360,17 @@ impl AltitudeEstimator {
             (None, None) => {}
         }
         self.estimate_from(report)
+    }
+
+    /// The last update's range innovation test ratio (PX4's hagl test ratio), if it
+    /// fused or rejected a range.
+    pub fn range_test_ratio(&self) -> Option<f64> {
+        self.range_test_ratio
+    }
+
+    /// One-sigma uncertainty of the Kalman altitude, m (`None` before the first range).
+    pub fn pos_sigma_m(&self) -> Option<f64> {
+        self.kf.as_ref().map(AxisKf::pos_sigma)
     }
 
     fn estimate_from(&self, report: (f64, f64)) -> AltitudeEstimate {

@@ -51,7 +51,8 @@ pub struct Measurement {
 /// What became of a measurement.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Fusion {
-    Fused,
+    /// Fused: its largest normalised innovation, sigmas (the gate's test ratio's root).
+    Fused(f64),
     /// Its innovation was beyond the gate: the largest normalised innovation, sigmas.
     Rejected(f64),
     /// Older than the history.
@@ -265,8 +266,9 @@ impl HorizontalEstimator {
         self.log_next = (self.log_next + 1) % LOG_LEN;
         // Re-propagate the ticks since, with the measurements that belong to each (the
         // log's entries after tick k, in time order, walked beside the ticks).
+        let sigmas = worst.sqrt();
         if back == 0 {
-            return Fusion::Fused;
+            return Fusion::Fused(sigmas);
         }
         let after_us = self.ring[self.index(back - 1)].time_us;
         let mut order = [0u8; LOG_LEN];
@@ -305,7 +307,7 @@ impl HorizontalEstimator {
             }
             self.ring[j].axes = axes;
         }
-        Fusion::Fused
+        Fusion::Fused(sigmas)
     }
 
     fn now(&self) -> &[Axis; 2] {
@@ -420,7 +422,8 @@ mod tests {
         for k in 1..=100u64 {
             est.predict(Vector2::zeros(), 0.001, k * 1000);
             if k % 10 == 0 {
-                assert_eq!(est.fuse(&pos(k * 1000, 1.0, 2.0, 0.01)), Fusion::Fused);
+                let f = est.fuse(&pos(k * 1000, 1.0, 2.0, 0.01));
+                assert_eq!(f, Fusion::Fused(0.0));
             }
         }
         let before = est.pos_ne_m();
@@ -499,5 +502,17 @@ mod tests {
         }
         assert!((est.accel_bias_ne_m_s2().x - 0.2).abs() < 0.02);
         assert!(est.vel_ne_m_s().norm() < 0.01);
+    }
+    #[test]
+    fn a_fused_measurement_reports_its_normalised_innovation() {
+        let mut est = HorizontalEstimator::new(HorizontalConfig::default());
+        est.start(Vector2::new(1.0, 2.0), 0.01, 0);
+        est.predict(Vector2::zeros(), 0.001, 1000);
+        // 3 cm north, against S = P + R on that axis.
+        let expected = 0.03 / (est.pos_sigma_m().powi(2) + 0.01f64.powi(2)).sqrt();
+        match est.fuse(&pos(1000, 1.03, 2.0, 0.01)) {
+            Fusion::Fused(s) => assert!((s - expected).abs() < 1e-9 && s > 1.0, "{s} {expected}"),
+            f => panic!("{f:?}"),
+        }
     }
 }

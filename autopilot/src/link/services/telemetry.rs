@@ -30,7 +30,7 @@ const fn stream(id: u32, hz: u64) -> Stream {
 }
 
 /// The streams, with PX4-like default rates.
-const STREAMS: [Stream; 17] = [
+const STREAMS: [Stream; 18] = [
     stream(HEARTBEAT_DATA::ID, 1),
     stream(SYS_STATUS_DATA::ID, 2),
     stream(GPS_RAW_INT_DATA::ID, 2),
@@ -48,13 +48,14 @@ const STREAMS: [Stream; 17] = [
     stream(NAMED_VALUE_FLOAT_DATA::ID, 1), // "LQR_AGE": age of the attitude gain in use, s
     stream(NAMED_VALUE_INT_DATA::ID, 1),   // "LQR_FAIL": attitude re-solve failures since boot
     stream(BATTERY_STATUS_DATA::ID, 1),    // bring-up (issue 10): once the monitor reports
+    stream(ESTIMATOR_STATUS_DATA::ID, 1),  // QGC's estimator page, pymavlink's EKF checks
 ];
 
 /// Least wall time between two "attitude re-solve failed" STATUSTEXTs, µs.
 const LQR_WARN_INTERVAL_US: u64 = 5_000_000;
 
 pub(super) struct State {
-    pub(super) streams: [Stream; 17],
+    pub(super) streams: [Stream; 18],
     pub(super) last_gcs_heartbeat_wall_us: Option<u64>,
     pub(super) last_heartbeat_wall_us: u64,
     last_mission_current: Option<u16>,
@@ -358,6 +359,7 @@ impl Services {
             SYS_STATUS_DATA::ID => sys_status(core, self.hal_health, now_us),
             // bring-up (issue 10): battery.
             BATTERY_STATUS_DATA::ID => super::battery::battery_status(core.battery()?),
+            ESTIMATOR_STATUS_DATA::ID => estimator_status(&core.estimator_health(now_us), now_us),
             // The receiver's own fix and figures, not the estimate (position.rs).
             GPS_RAW_INT_DATA::ID => {
                 super::position::gps_raw_int(core.last_gps_fix()?, self.home?, now_us)
@@ -526,6 +528,42 @@ impl Services {
 }
 
 /// The shared code of a kill reason (argument 0 of EventId::MotorsCut).
+/// ESTIMATOR_STATUS from the navigator's health. The range finder is the height source,
+/// so its test ratio is both the vertical position's and the height above ground's; the
+/// attitude EKF fuses FQA's quaternion through no gate, so there is no magnetometer ratio,
+/// and no airspeed: both are 0, as PX4 sends for a check it does not run.
+pub fn estimator_status(h: &crate::nav::EstimatorHealth, now_us: u64) -> MavMessage {
+    use EstimatorStatusFlags as F;
+    let mut flags = F::empty();
+    for (on, f) in [
+        (h.attitude, F::ESTIMATOR_ATTITUDE),
+        (h.horiz, F::ESTIMATOR_VELOCITY_HORIZ),
+        (h.horiz, F::ESTIMATOR_POS_HORIZ_REL),
+        (h.horiz, F::ESTIMATOR_PRED_POS_HORIZ_REL),
+        (h.horiz_abs, F::ESTIMATOR_POS_HORIZ_ABS),
+        (h.horiz_abs, F::ESTIMATOR_PRED_POS_HORIZ_ABS),
+        (h.vert, F::ESTIMATOR_VELOCITY_VERT),
+        (h.vert, F::ESTIMATOR_POS_VERT_ABS),
+        (h.vert, F::ESTIMATOR_POS_VERT_AGL),
+        (h.const_pos, F::ESTIMATOR_CONST_POS_MODE),
+        (h.gps_glitch, F::ESTIMATOR_GPS_GLITCH),
+    ] {
+        flags.set(f, on);
+    }
+    MavMessage::ESTIMATOR_STATUS(ESTIMATOR_STATUS_DATA {
+        time_usec: now_us,
+        vel_ratio: h.vel_ratio as f32,
+        pos_horiz_ratio: h.pos_horiz_ratio as f32,
+        pos_vert_ratio: h.hagl_ratio as f32,
+        mag_ratio: 0.0,
+        hagl_ratio: h.hagl_ratio as f32,
+        tas_ratio: 0.0,
+        pos_horiz_accuracy: h.pos_horiz_sigma_m as f32,
+        pos_vert_accuracy: h.pos_vert_sigma_m as f32,
+        flags,
+    })
+}
+
 pub fn kill_cause(reason: KillReason) -> protocol::KillCause {
     use protocol::KillCause as K;
     match reason {
