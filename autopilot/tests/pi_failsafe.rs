@@ -122,14 +122,17 @@ fn the_watchdog_cuts_the_motors_when_the_heartbeat_stops() {
     let heartbeat = Arc::new(AtomicU64::new(0));
     let dog = Watchdog::spawn(heartbeat.clone(), Duration::from_millis(50), motors.clone());
     // A loop beating every millisecond for 150 ms: no cut.
+    let mut stalled = Instant::now();
     for _ in 0..150 {
         heartbeat.fetch_add(1, Ordering::Release);
+        // The stall starts at the last beat, not after the sleep (a loaded machine can
+        // oversleep by milliseconds).
+        stalled = Instant::now();
         std::thread::sleep(Duration::from_millis(1));
     }
     assert_eq!(rec.offs(), 0);
     assert!(!dog.tripped());
     // The loop stalls.
-    let stalled = Instant::now();
     while rec.offs() == 0 && stalled.elapsed() < Duration::from_secs(2) {
         std::thread::sleep(Duration::from_millis(1));
     }

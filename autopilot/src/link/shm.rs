@@ -515,20 +515,23 @@ mod tests {
         let mut r = a.reader(spin, Some(Duration::from_secs(5))).adaptive();
         // A peer that writes 3 ms apart, as a simulator pacing itself does: every wait
         // outlasts the spin and ends asleep.
+        const WRITES: usize = 30;
         let paced = std::thread::spawn(move || {
             let mut w = b.writer();
-            for _ in 0..10 {
+            for _ in 0..WRITES {
                 std::thread::sleep(Duration::from_millis(3));
                 w.write_all(b"x").unwrap();
             }
         });
-        let mut spins = vec![r.spin_now];
-        for _ in 0..10 {
-            assert_eq!(r.read(&mut [0u8; 4]).unwrap(), 1);
+        // Five halvings take 400 µs to the floor. A loaded machine can preempt the reader
+        // (two writes in one read) or the writer, so only the end is asserted; the rule
+        // itself is checked step by step below.
+        let (mut spins, mut got) = (vec![r.spin_now], 0);
+        while got < WRITES {
+            got += r.read(&mut [0u8; 4]).unwrap();
             spins.push(r.spin_now);
         }
         paced.join().unwrap();
-        assert!(spins.windows(2).all(|p| p[1] <= p[0]), "{spins:?}");
         assert_eq!(*spins.last().unwrap(), MIN_SPIN, "{spins:?}");
         // Data already there changes nothing; a wait that ends within the spin restores it.
         r.after_wait(false, false);
