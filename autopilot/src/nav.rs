@@ -140,20 +140,20 @@ pub struct SourcesStatus {
 
 /// One innovation test ratio, ν²/(gate²·S) (above 1 the gate rejects), and its time.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TestRatio {
-    pub value: f64,
-    pub time_us: u64,
+struct TestRatio {
+    value: f64,
+    time_us: u64,
 }
 
 /// The last test ratio of each kind of measurement (PX4's innovation test ratios).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct TestRatios {
+struct TestRatios {
     /// Horizontal velocity: GPS, vision or flow.
-    pub horiz_vel: Option<TestRatio>,
+    horiz_vel: Option<TestRatio>,
     /// Horizontal position: GPS or vision.
-    pub horiz_pos: Option<TestRatio>,
+    horiz_pos: Option<TestRatio>,
     /// The LIDAR's height above ground, which is also the height source.
-    pub range: Option<TestRatio>,
+    range: Option<TestRatio>,
 }
 
 /// The estimator's state as ESTIMATOR_STATUS reports it; the link maps it to the flags.
@@ -581,11 +581,6 @@ impl Navigator {
         })
     }
 
-    /// The last innovation test ratios.
-    pub fn test_ratios(&self) -> &TestRatios {
-        &self.ratios
-    }
-
     /// The estimator's health at `now_us`, counting a source as lost after `timeout_s`
     /// (COM_POS_FS_DELAY), as ESTIMATOR_STATUS reports it.
     pub fn health(&self, now_us: u64, timeout_s: f64) -> EstimatorHealth {
@@ -811,6 +806,7 @@ mod tests {
         let p = n.pos_ned_m().xy();
         assert!((p - Vector2::new(-1.0, 0.0)).norm() < 0.05, "{p}");
     }
+
     #[test]
     fn health_follows_the_sources_gates_and_timeouts() {
         let mut n = nav();

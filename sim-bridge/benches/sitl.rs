@@ -11,10 +11,12 @@ use std::time::Duration;
 
 /// One seed mission's speed, × real time, from its summary line. The speed, not the wall
 /// time: the line gives the wall time to 1 ms, a seventieth of a 70 ms run.
-fn seed_mission(sim_bridge: &Path, mission: &Path) -> f64 {
+fn seed_mission(sim_bridge: &Path, mission: &Path, log_dir: &Path) -> f64 {
     let out = Command::new(sim_bridge)
         .args(["--speedup", "max", "--mission"])
         .arg(mission)
+        .arg("--log-dir")
+        .arg(log_dir)
         .output()
         .expect("run sim-bridge");
     let text = String::from_utf8_lossy(&out.stdout);
@@ -46,6 +48,8 @@ fn sitl(c: &mut Criterion) {
         autopilot.display()
     );
     let mission = Path::new(env!("CARGO_MANIFEST_DIR")).join("../missions/seed-hover.toml");
+    // Each run's flight log (~0.4 MB) goes here, not into the checkout, and is removed.
+    let log_dir = std::env::temp_dir().join(format!("sitl-bench-logs-{}", std::process::id()));
     let mut group = c.benchmark_group("sitl");
     group
         .sample_size(10)
@@ -54,7 +58,11 @@ fn sitl(c: &mut Criterion) {
     group.bench_function("seed_mission_per_10s", |b| {
         b.iter_custom(|iters| {
             (0..iters)
-                .map(|_| Duration::from_secs_f64(10.0 / seed_mission(sim_bridge, &mission)))
+                .map(|_| {
+                    let speed = seed_mission(sim_bridge, &mission, &log_dir);
+                    let _ = std::fs::remove_dir_all(&log_dir);
+                    Duration::from_secs_f64(10.0 / speed)
+                })
                 .sum()
         })
     });

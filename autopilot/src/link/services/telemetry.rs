@@ -48,7 +48,7 @@ const STREAMS: [Stream; 18] = [
     stream(NAMED_VALUE_FLOAT_DATA::ID, 1), // "LQR_AGE": age of the attitude gain in use, s
     stream(NAMED_VALUE_INT_DATA::ID, 1),   // "LQR_FAIL": attitude re-solve failures since boot
     stream(BATTERY_STATUS_DATA::ID, 1),    // bring-up (issue 10): once the monitor reports
-    stream(ESTIMATOR_STATUS_DATA::ID, 1),  // QGC's estimator page, pymavlink's EKF checks
+    stream(ESTIMATOR_STATUS_DATA::ID, 1),  // the estimate's health, as PX4 streams it
 ];
 
 /// Least wall time between two "attitude re-solve failed" STATUSTEXTs, µs.
@@ -527,7 +527,6 @@ impl Services {
     }
 }
 
-/// The shared code of a kill reason (argument 0 of EventId::MotorsCut).
 /// ESTIMATOR_STATUS from the navigator's health. The range finder is the height source,
 /// so its test ratio is both the vertical position's and the height above ground's; the
 /// attitude EKF fuses FQA's quaternion through no gate, so there is no magnetometer ratio,
@@ -564,6 +563,7 @@ pub fn estimator_status(h: &crate::nav::EstimatorHealth, now_us: u64) -> MavMess
     })
 }
 
+/// The shared code of a kill reason (argument 0 of EventId::MotorsCut).
 pub fn kill_cause(reason: KillReason) -> protocol::KillCause {
     use protocol::KillCause as K;
     match reason {
