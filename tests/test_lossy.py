@@ -309,6 +309,11 @@ def test_gcs_through_a_lossy_link(sitl, tmp_path):
         assert "ATT_LQR_R" in listing and "MIS_TAKEOFF_ALT" in listing
         gcs("param", "set", "MIS_TAKEOFF_ALT", "0.8")
         assert "0.8" in gcs("param", "get", "MIS_TAKEOFF_ALT")
+        # Through 30 % loss each way, a fresh gcs process's heartbeat wait and resends took
+        # more than the 10 s default between `arm` and `takeoff` once in CI, and the vehicle
+        # disarmed as PX4 would ("Takeoff denied: disarmed"). That is tested elsewhere;
+        # here the link is under test.
+        gcs("param", "set", "COM_DISARM_PRFLT", "60")
         gcs("mission", "upload", str(ROOT / "missions" / "seed-hover.toml"))
         down = tmp_path / "down.toml"
         gcs("mission", "download", str(down))
