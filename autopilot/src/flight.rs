@@ -10,7 +10,6 @@ use crate::control::mixer::Mixer;
 use crate::control::position::{PositionLimits, PositionLqr, PositionWeights};
 use crate::control::thrust_scale::ThrustScale;
 use crate::estimator::sources::{FlowSample, VisionSample};
-use crate::link::protocol::{fltmode_request, ModeRequest};
 use crate::manual::{slew2, switch_position, tilt_attitude, ManualConfig, Sticks};
 use crate::mission::{
     Mission, MissionConfig, MissionItem, MissionRunner, NavState, PositionTarget,
@@ -19,6 +18,7 @@ use crate::nav::{Navigator, NavigatorConfig};
 use crate::safety::finite::{self, Stage};
 use crate::safety::{autoarm_failure, KillReason, SafetyConfig, SourceAges};
 use crate::types::{Actuators, RcInput, Sensors};
+use link_protocol::{fltmode_request, ModeRequest};
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use params::Param;
 use params::{ParamError, ParamSet, Vehicle, GRAVITY_M_S2};
@@ -229,8 +229,8 @@ impl Refusal {
     /// The shared refusal code for COMMAND_ACK.result_param2 (`link_protocol::codes`), from
     /// the texts written in [`FlightCore::command`]; `refusal_codes_cover_every_refusal`
     /// pins the two together.
-    pub fn code(&self) -> crate::link::protocol::RefusalReason {
-        use crate::link::protocol::RefusalReason as R;
+    pub fn code(&self) -> link_protocol::RefusalReason {
+        use link_protocol::RefusalReason as R;
         let (Refusal::Denied(t) | Refusal::NotNow(t)) = self;
         let why = t.split_once(": ").map_or("", |(_, why)| why);
         match why {

@@ -260,7 +260,7 @@ fn main() -> ExitCode {
 }
 
 fn signing_setup(key_file: &Path, passphrase: Option<&str>, random: bool) -> Result<()> {
-    use autopilot::link::signing::{timestamp_now, Key, KeyFile};
+    use link_protocol::signing::{timestamp_now, Key, KeyFile};
     let key = match (passphrase, random) {
         (Some(""), _) => bail!("--passphrase is empty"),
         (Some(p), false) => Key::from_passphrase(p),

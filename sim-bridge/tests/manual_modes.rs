@@ -3,8 +3,8 @@
 //! its margin (`cargo test --release -p sim-bridge --test manual_modes -- --nocapture`).
 
 use autopilot::flight::{Command, Event, Mode, StickSource};
-use autopilot::link::protocol::ModeRequest;
 use autopilot::RcInput;
+use link_protocol::ModeRequest;
 use nalgebra::{UnitQuaternion, Vector3};
 use sim_bridge::experiments::ClosedLoop;
 

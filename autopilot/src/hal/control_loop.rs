@@ -11,9 +11,9 @@ use super::{
     PositionSource, RangeSource, RcSource,
 };
 use crate::flight::{Command, FlightCore};
-use crate::link::protocol::GeoOrigin;
 use crate::log::{FlightLogger, TickInput};
 use crate::types::{Actuators, Sensors};
+use link_protocol::GeoOrigin;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 

@@ -5,8 +5,8 @@
 
 use super::gps::{GpsSample, GpsSource};
 use super::PositionSource;
-use crate::link::protocol::GeoOrigin;
 use crate::types::PositionFix;
+use link_protocol::GeoOrigin;
 
 /// The quality a solution needs to be used, after PX4's EKF2_REQ_* checks (their
 /// defaults here). A bound on an accuracy the receiver does not send (NMEA) is skipped;

@@ -157,7 +157,7 @@ pub trait RangeSource {
 pub trait PositionSource {
     fn fix(&mut self, now_us: u64) -> Option<PositionFix>;
     /// The geodetic origin of the local frame (home), once known.
-    fn origin(&self) -> Option<crate::link::protocol::GeoOrigin> {
+    fn origin(&self) -> Option<link_protocol::GeoOrigin> {
         None
     }
 }

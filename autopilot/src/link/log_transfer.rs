@@ -65,7 +65,7 @@ pub struct LogServer {
 }
 
 fn ours(target_system: u8) -> bool {
-    target_system == 0 || target_system == super::protocol::VEHICLE_SYSTEM_ID
+    target_system == 0 || target_system == link_protocol::VEHICLE_SYSTEM_ID
 }
 
 impl LogServer {

@@ -4,8 +4,8 @@
 //! heartbeat is: in SITL the vehicle's clock runs faster than the sender's.
 
 use crate::flight::{Command, Event, FailsafeAction, FlightCore, StickSource};
-use crate::link::protocol::{self, ModeRequest};
 use crate::manual::Sticks;
+use link_protocol::{self as protocol, ModeRequest};
 use mavlink::dialects::common::{MavSeverity, MANUAL_CONTROL_DATA};
 
 /// The link's side of MANUAL_CONTROL: when the last one came, wall clock.
@@ -72,7 +72,7 @@ pub fn event_text(e: &Event) -> Option<(MavSeverity, String)> {
             MAV_SEVERITY_WARNING,
             format!(
                 "Pilot took over: {}",
-                protocol::mode_name(protocol::custom_mode(m))
+                protocol::mode_name(crate::link::px4_mode::custom_mode(m))
             ),
         ),
         Event::PositionFallback => (

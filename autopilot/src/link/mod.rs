@@ -3,10 +3,9 @@
 pub mod log_transfer;
 pub mod manual_control;
 pub mod port;
-pub mod protocol;
+pub mod px4_mode;
 pub mod raw;
 pub mod services;
-pub use link_protocol::signing;
 pub mod shm;
 pub mod spin;
 pub mod transport;

@@ -7,7 +7,7 @@
 //! parsed; every frame sent is signed per link when a key is set.
 
 use super::raw::{self, RawCommandAck, Received};
-use super::signing::{self, Key, KeyFile, Refusal, Signing};
+use link_protocol::signing::{self, Key, KeyFile, Refusal, Signing};
 use mavlink::dialects::common::{MavMessage, SETUP_SIGNING_DATA};
 use mavlink::{MAVLinkMessageRaw, MavHeader, Message, MessageData};
 use std::net::SocketAddr;
@@ -244,8 +244,7 @@ pub fn admit(
         }
         return match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
             Ok(MavMessage::SETUP_SIGNING(d))
-                if d.target_system == 0
-                    || d.target_system == super::protocol::VEHICLE_SYSTEM_ID =>
+                if d.target_system == 0 || d.target_system == link_protocol::VEHICLE_SYSTEM_ID =>
             {
                 Admission::Provision(d)
             }
@@ -705,8 +704,8 @@ async fn send_loop(
     while let Some(msg) = out_rx.recv().await {
         frame.clear();
         let header = MavHeader {
-            system_id: super::protocol::VEHICLE_SYSTEM_ID as u32,
-            component_id: super::protocol::VEHICLE_COMPONENT_ID,
+            system_id: link_protocol::VEHICLE_SYSTEM_ID as u32,
+            component_id: link_protocol::VEHICLE_COMPONENT_ID,
             sequence,
         };
         sequence = sequence.wrapping_add(1);

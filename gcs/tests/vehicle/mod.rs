@@ -6,8 +6,8 @@
 //! The link can lose chosen messages (`Link`), to exercise the ground station's retries.
 
 use autopilot::flight::FlightCore;
-use autopilot::link::protocol::{wire, GeoOrigin};
 use autopilot::link::services::Services;
+use link_protocol::{wire, GeoOrigin};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use sim_bridge::experiments::{ClosedLoop, GROUND_SETTLE_S, TICK_S};

@@ -7,9 +7,9 @@
 use super::Services;
 use crate::esc_cal::{EscCalConfig, EscCalibration, EscUpdate};
 use crate::flight::{FlightCore, Refusal};
-use crate::link::protocol::RefusalReason;
 use crate::motor_test::MotorTest;
 use crate::rc::{RcCalStatus, RcCalibration, RcConfig};
+use link_protocol::RefusalReason;
 use mavlink::dialects::common::*;
 
 /// A calibration in progress, with whom to answer.

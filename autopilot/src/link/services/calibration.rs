@@ -7,7 +7,7 @@
 use super::Services;
 use crate::calibration::CalEvent;
 use crate::flight::FlightCore;
-use crate::link::protocol::{calibration_request, CalKind, CalMessage, CalRequest};
+use link_protocol::{calibration_request, CalKind, CalMessage, CalRequest};
 use mavlink::dialects::common::*;
 
 /// The calibration being answered: its kind and who asked (system, component).

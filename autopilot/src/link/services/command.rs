@@ -5,9 +5,9 @@ use super::telemetry::{autopilot_version, protocol_version};
 use super::{header_target_ok, Services};
 use crate::flight::{Command, FlightCore, Refusal};
 use crate::link::manual_control;
-use crate::link::protocol::{self, ModeRequest, RefusalReason, FORCE_ARM_DISARM};
 use crate::link::raw::RawCommandAck;
 use crate::mission::PositionTarget;
+use link_protocol::{self as protocol, ModeRequest, RefusalReason, FORCE_ARM_DISARM};
 use mavlink::dialects::common::*;
 use mavlink::MessageData;
 

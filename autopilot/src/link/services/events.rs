@@ -38,7 +38,7 @@ mod tests {
         s.announce(
             MavSeverity::MAV_SEVERITY_INFO,
             "Armed",
-            crate::link::protocol::EventId::Armed,
+            link_protocol::EventId::Armed,
             &[],
             0,
             &mut out,

@@ -4,14 +4,14 @@
 
 use super::{header_target_ok, Services};
 use crate::flight::{Command, FlightCore};
-use crate::link::protocol::{self, ItemRefusal};
 use crate::link::raw::ItemProblem;
 use crate::mission::{Mission, MAX_ITEMS};
+use link_protocol::{self as protocol, ItemRefusal};
 use mavlink::dialects::common::*;
 
 /// Mission protocol timing (MAVLink mission service), the same table the clients use: a
 /// request unanswered this long is sent again, at most this many times.
-pub use crate::link::protocol::timing::{MISSION_RETRIES, MISSION_TIMEOUT_US};
+pub use link_protocol::timing::{MISSION_RETRIES, MISSION_TIMEOUT_US};
 
 #[derive(Clone, Debug)]
 struct Upload {
@@ -367,9 +367,9 @@ impl Services {
 mod tests {
 
     use super::*;
-    use crate::link::protocol::GeoOrigin;
     use crate::link::services::Services;
     use crate::mission::MissionItem;
+    use link_protocol::GeoOrigin;
     use mavlink::MavHeader;
 
     const HOME: GeoOrigin = GeoOrigin {

@@ -25,9 +25,9 @@ pub mod telemetry;
 pub use mission::{MISSION_RETRIES, MISSION_TIMEOUT_US};
 pub use telemetry::{autopilot_version, hal_fault_text, hal_unhealthy, heartbeat};
 
-use super::protocol::{self, GeoOrigin};
 use super::raw::{RawCommandAck, Unparsed};
 use crate::flight::FlightCore;
+use link_protocol::{self as protocol, GeoOrigin};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 

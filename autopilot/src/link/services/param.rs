@@ -10,7 +10,7 @@
 
 use super::{header_target_ok, Services};
 use crate::flight::{FlightCore, ParamCheck, SetParamError};
-use crate::link::protocol;
+use link_protocol as protocol;
 use mavlink::dialects::common::*;
 use params::{Param, TABLE};
 use std::collections::VecDeque;

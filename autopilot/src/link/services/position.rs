@@ -95,7 +95,7 @@ pub fn flow_sample(f: &OPTICAL_FLOW_RAD_DATA) -> FlowSample {
 /// GPS_RAW_INT from the last fix as received (local NED of `home`) and its quality.
 pub fn gps_raw_int(
     fix: &crate::types::PositionFix,
-    home: crate::link::protocol::GeoOrigin,
+    home: link_protocol::GeoOrigin,
     now_us: u64,
 ) -> MavMessage {
     let (lat, lon, rel) = home.to_global(&fix.pos_ned_m);

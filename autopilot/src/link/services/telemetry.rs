@@ -5,8 +5,8 @@
 use super::Services;
 use crate::flight::{AutoDisarm, Event, FailsafeAction, FlightCore, LandedState};
 use crate::link::manual_control;
-use crate::link::protocol;
 use crate::safety::KillReason;
+use link_protocol as protocol;
 use mavlink::dialects::common::*;
 use mavlink::MessageData;
 use nalgebra::Vector3;
@@ -597,7 +597,7 @@ pub fn heartbeat(core: &FlightCore) -> MavMessage {
         (false, _, _) => MavState::MAV_STATE_STANDBY,
     };
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: protocol::custom_mode(t.mode),
+        custom_mode: crate::link::px4_mode::custom_mode(t.mode),
         mavtype: MavType::MAV_TYPE_QUADROTOR,
         autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
         base_mode: base,

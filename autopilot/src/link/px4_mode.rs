@@ -1,11 +1,8 @@
-//! The vehicle's MAVLink conventions. They live in the `link-protocol` crate, shared with the
-//! ground station and sim-bridge; this module re-exports them so that
-//! `autopilot::link::protocol::...` paths keep working, and adds the one mapping that needs
-//! the flight stack: the flight mode as a PX4 custom mode.
-
-pub use link_protocol::*;
+//! The flight mode as a PX4 custom mode: the one MAVLink mapping that needs the flight
+//! stack (the rest of the conventions live in the `link-protocol` crate).
 
 use crate::flight::Mode;
+use link_protocol::px4;
 
 /// The PX4 custom mode that describes `mode`. On the ground the vehicle reports
 /// AUTO.LOITER ("Hold"), as PX4 does after boot.
@@ -27,6 +24,7 @@ pub fn custom_mode(mode: Mode) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use link_protocol::{mode_name, mode_request, request_custom_mode, ModeRequest};
 
     #[test]
     fn px4_modes_round_trip() {
