@@ -14,7 +14,6 @@ pub mod manual;
 pub mod mission;
 pub mod motor_test;
 pub mod nav;
-pub mod position_loss;
 pub mod rc;
 pub mod safety;
 pub mod sitl;

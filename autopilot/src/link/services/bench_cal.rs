@@ -10,6 +10,7 @@ use crate::flight::{FlightCore, Refusal};
 use crate::motor_test::MotorTest;
 use crate::rc::{RcCalStatus, RcCalibration, RcConfig};
 use link_protocol::RefusalReason;
+use link_protocol::RefusalReason as R;
 use mavlink::dialects::common::*;
 
 /// A calibration in progress, with whom to answer.
@@ -90,8 +91,7 @@ impl Services {
                 3 => "MOTOR_TEST_COMPASS_CAL",
                 _ => "unknown",
             };
-            let r = Refusal::Denied(format!(
-                "Command denied: motor test throttle type {} ({name}) not supported, only MOTOR_TEST_THROTTLE_PERCENT",
+            let r = Refusal::denied(R::BadParameter, format!("Command denied: motor test throttle type {} ({name}) not supported, only MOTOR_TEST_THROTTLE_PERCENT",
                 p[1]
             ));
             return self.refusal(&r, out);
@@ -101,18 +101,20 @@ impl Services {
         // Every order numbers the motors as the report does: 1 front-left, 2 rear-left,
         // 3 rear-right, 4 front-right (sequence and board order are the same outputs here).
         if !matches!(p[5] as i32, 0..=2) || p[5] != (p[5] as i32) as f32 {
-            let r = Refusal::Denied(format!(
-                "Command denied: motor test order {} not MOTOR_TEST_ORDER_DEFAULT, _SEQUENCE or _BOARD",
+            let r = Refusal::denied(R::BadParameter, format!("Command denied: motor test order {} not MOTOR_TEST_ORDER_DEFAULT, _SEQUENCE or _BOARD",
                 p[5]
             ));
             return self.refusal(&r, out);
         }
         let whole = |v: f32| v.is_finite() && v == v.trunc() && v >= 0.0;
         if !whole(p[0]) || !whole(p[4]) {
-            let r = Refusal::Denied(format!(
-                "Command denied: motor test instance {} / count {} not whole numbers",
-                p[0], p[4]
-            ));
+            let r = Refusal::denied(
+                R::BadParameter,
+                format!(
+                    "Command denied: motor test instance {} / count {} not whole numbers",
+                    p[0], p[4]
+                ),
+            );
             return self.refusal(&r, out);
         }
         let test = MotorTest {

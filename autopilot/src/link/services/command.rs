@@ -3,7 +3,7 @@
 
 use super::telemetry::{autopilot_version, protocol_version};
 use super::{header_target_ok, Services};
-use crate::flight::{Command, FlightCore, Refusal};
+use crate::flight::{Command, FlightCore, Refusal, RefusalKind};
 use crate::link::manual_control;
 use crate::link::raw::RawCommandAck;
 use crate::mission::PositionTarget;
@@ -154,9 +154,9 @@ impl Services {
     pub(super) fn refusal(&mut self, r: &Refusal, out: &mut Vec<MavMessage>) -> MavResult {
         self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &r.to_string(), out);
         self.refusal = Some(r.code());
-        match r {
-            Refusal::Denied(_) => MavResult::MAV_RESULT_DENIED,
-            Refusal::NotNow(_) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        match r.kind {
+            RefusalKind::Denied => MavResult::MAV_RESULT_DENIED,
+            RefusalKind::NotNow => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
         }
     }
 
@@ -403,49 +403,6 @@ mod tests {
             param2(&send(&mut s, &mut c, version)),
             [(MAV_RESULT_ACCEPTED, 0)]
         );
-    }
-
-    #[test]
-    fn refusal_codes_cover_every_refusal() {
-        use RefusalReason as R;
-        // Every text `FlightCore::command` refuses with, and its code.
-        let texts = [
-            ("Command denied: altitude not finite", R::BadParameter),
-            ("Arming denied: RC switch not at ARM", R::PrearmFailed),
-            ("Disarm denied: in flight (use kill)", R::InFlight),
-            ("Takeoff denied: disarmed", R::Disarmed),
-            ("Takeoff denied: already flying", R::InFlight),
-            (
-                "Takeoff denied: item 0: take-off altitude must be in (0, 100] m",
-                R::BadParameter,
-            ),
-            ("Land denied: not flying", R::NotFlying),
-            ("Hold denied: not flying", R::NotFlying),
-            ("Mission clear denied: mission running", R::MissionRunning),
-            ("Reposition denied: not flying", R::NotFlying),
-            ("Mission upload denied: mission running", R::MissionRunning),
-            ("Mission start denied: no mission", R::NoMission),
-            ("Mission start denied: disarmed", R::Disarmed),
-            (
-                "Mission start denied: on the ground and item 0 is not a take-off",
-                R::FirstItemNotTakeoff,
-            ),
-            ("Offboard denied: disarmed", R::Disarmed),
-        ];
-        for (t, why) in texts {
-            assert_eq!(Refusal::NotNow(t.into()).code(), why, "{t}");
-            assert_eq!(Refusal::Denied(t.into()).code(), why, "{t}");
-        }
-        assert_eq!(Refusal::Denied("Something new".into()).code(), R::Other);
-        // The texts above are the ones flight.rs writes.
-        let src = include_str!("../../flight.rs");
-        for (t, _) in texts
-            .iter()
-            .filter(|(t, _)| !t.contains("altitude") && !t.contains("RC"))
-        {
-            let head = t.split(": item").next().unwrap();
-            assert!(src.contains(head), "flight.rs no longer says {head:?}");
-        }
     }
 
     #[test]

@@ -1,7 +1,11 @@
 //! Mode selection and arming in the manual modes, case by case, without physics.
 
-use super::*;
-use crate::types::{ImuSample, PositionFix, RcInput};
+use crate::flight::*;
+use crate::manual::Sticks;
+use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+use link_protocol::{ModeRequest, RefusalReason};
+use nalgebra::Vector3;
+use params::{ParamSet, Vehicle, GRAVITY_M_S2};
 
 /// A still, level vehicle on the ground; `rc` is the receiver frame (every 20 ms) and
 /// `fix` whether position fixes arrive (every 100 ms).
@@ -79,8 +83,9 @@ fn arming_in_a_manual_mode_needs_the_throttle_low_and_says_so() {
     let e = b.cmd(Command::Arm).unwrap_err();
     assert_eq!(
         e,
-        Refusal::NotNow(
-            "Arming denied: throttle not low (a manual mode arms with the throttle down)".into()
+        Refusal::not_now(
+            RefusalReason::PrearmFailed,
+            "Arming denied: throttle not low (a manual mode arms with the throttle down)"
         )
     );
     b.core.set_manual_control(Sticks {

@@ -1,14 +1,22 @@
-//! The flight core's bench output: the motor test and the ESC calibration's pulses go out
+//! Bring-up on the core: sensor calibration fed by the tick, and the bench output: the motor test and the ESC calibration's pulses go out
 //! through `step`'s Actuators while disarmed, so every backend (the Pi's PCA9685, SITL's
 //! HIL_ACTUATOR_CONTROLS) puts them out the same way.
 
-use super::{FlightCore, Refusal};
+use super::types::Refusal;
+use super::FlightCore;
+use crate::calibration::{CalConfig, CalFailure, CalKind, CalValues, Calibration};
 use crate::motor_test::{Bench, MotorTest};
+use crate::types::ImuSample;
+use link_protocol::RefusalReason as R;
+use params::Param;
+
+/// Still IMU samples (0.5 s at 1 kHz) before the filter restarts after a calibration.
+const NAV_RESET_STILL_TICKS: u32 = 500;
 
 impl FlightCore {
     /// Whether the power monitor has given readings and then stopped for BAT_STALE_T.
     pub fn power_monitor_stale(&self, now_us: u64) -> bool {
-        let stale_us = (self.params.get(params::Param::BAT_STALE_T) * 1e6) as u64;
+        let stale_us = (self.params.get(Param::BAT_STALE_T) * 1e6) as u64;
         self.pack_seen
             .is_some_and(|(t, _)| now_us.saturating_sub(t) > stale_us)
     }
@@ -21,10 +29,13 @@ impl FlightCore {
     /// Why bench output may not start now, or `None`.
     fn bench_refusal(&self, what: &str) -> Option<Refusal> {
         if self.armed {
-            return Some(Refusal::NotNow(format!("{what} denied: armed")));
+            return Some(Refusal::not_now(R::Armed, format!("{what} denied: armed")));
         }
-        if self.safety.rc_required && self.rc_switch_armed {
-            return Some(Refusal::NotNow(format!("{what} denied: RC switch at ARM")));
+        if self.safety.rc_required && self.sense.rc_switch_armed {
+            return Some(Refusal::not_now(
+                R::RcSwitchAtArm,
+                format!("{what} denied: RC switch at ARM"),
+            ));
         }
         None
     }
@@ -33,12 +44,15 @@ impl FlightCore {
     /// COM_MOT_TEST_T. Disarmed only, and not with the RC switch at ARM.
     pub fn start_motor_test(&mut self, test: MotorTest, now_us: u64) -> Result<(), Refusal> {
         if let Some(p) = test.problem(4) {
-            return Err(Refusal::Denied(format!("Command denied: {p}")));
+            return Err(Refusal::denied(
+                R::BadParameter,
+                format!("Command denied: {p}"),
+            ));
         }
         if let Some(r) = self.bench_refusal("Motor test") {
             return Err(r);
         }
-        let cap_s = self.params.get(params::Param::COM_MOT_TEST_T);
+        let cap_s = self.params.get(Param::COM_MOT_TEST_T);
         self.bench = Some(Bench::motor_test(test, cap_s, now_us));
         Ok(())
     }
@@ -78,10 +92,89 @@ impl FlightCore {
     }
 }
 
+impl FlightCore {
+    /// Starts a sensor calibration (MAV_CMD_PREFLIGHT_CALIBRATION): refused while armed or
+    /// while another runs. Its buffers are allocated here, not in the tick.
+    pub fn start_calibration(&mut self, kind: CalKind) -> Result<(), Refusal> {
+        if self.armed {
+            return Err(Refusal::not_now(R::Armed, "Calibration denied: armed"));
+        }
+        if let Some(c) = &self.calibration {
+            return Err(Refusal::not_now(
+                R::Other,
+                format!("Calibration denied: {} calibration running", c.kind()),
+            ));
+        }
+        self.calibration = Some(Calibration::new(kind, CalConfig::from_params(&self.params)));
+        Ok(())
+    }
+
+    /// Cancels the running calibration, keeping every old value; which one it was.
+    pub fn cancel_calibration(&mut self) -> Option<CalKind> {
+        self.calibration.take().map(|c| c.kind())
+    }
+
+    /// The running calibration (its progress events), if any.
+    pub fn calibration_mut(&mut self) -> Option<&mut Calibration> {
+        self.calibration.as_mut()
+    }
+
+    /// Pre-arm refuses a sensor whose CAL_*_ID is 0 (the vehicle binaries turn this on;
+    /// in-process tests fly the table's defaults).
+    pub fn set_calibration_required(&mut self, required: bool) {
+        self.calibration_required = required;
+    }
+
+    /// Once the running calibration has ended: fits (the mag's ellipsoid), checks, and on
+    /// success writes its CAL_* values together (all or none). Call it outside the tick.
+    pub fn finish_calibration(&mut self) -> Option<(CalKind, Result<CalValues, CalFailure>)> {
+        let result = self.calibration.as_ref()?.finish()?;
+        let kind = self.calibration.take()?.kind();
+        let result = result.and_then(|values| {
+            self.set_params(values.as_slice())
+                .map(|()| values)
+                .map_err(|_| CalFailure::OutOfRange(kind))
+        });
+        if result.is_ok() && kind != CalKind::Gyro {
+            // The filter learned its field reference (norm, dip) and tilt from the old
+            // corrections (and a mag or accel calibration turned it over by hand): it starts
+            // again from the corrected sensors once the vehicle is still (PX4 resets its EKF
+            // too); left alone it takes tens of seconds to walk a 3° level change out.
+            self.nav_reset_still_ticks = Some(0);
+        }
+        Some((kind, result))
+    }
+
+    /// Restarts the navigation filter after NAV_RESET_STILL_TICKS still samples (raw gyro
+    /// within 0.05 rad/s of its calibrated offset), disarmed only.
+    pub(super) fn nav_reset_when_still(&mut self, imu: Option<&ImuSample>) {
+        let (Some(n), Some(imu)) = (self.nav_reset_still_ticks, imu) else {
+            return;
+        };
+        let off = nalgebra::Vector3::new(
+            self.params.get(Param::CAL_GYRO_XOFF),
+            self.params.get(Param::CAL_GYRO_YOFF),
+            self.params.get(Param::CAL_GYRO_ZOFF),
+        );
+        let still = (imu.gyro_rad_s - off).norm() < 0.05;
+        let n = if still { n + 1 } else { 0 };
+        if self.armed {
+            self.nav_reset_still_ticks = None;
+        } else if n >= NAV_RESET_STILL_TICKS {
+            self.sense.reset_nav(&self.params);
+            self.nav_reset_still_ticks = None;
+        } else {
+            self.nav_reset_still_ticks = Some(n);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use crate::flight::{Command, FlightCore, Refusal};
     use crate::motor_test::MotorTest;
+    use link_protocol::RefusalReason as R;
+    use params::Param;
     use crate::types::{ImuSample, RcInput, Sensors};
     use nalgebra::Vector3;
 
@@ -139,14 +232,16 @@ mod tests {
         c.step(&sensors(2000), 0);
         assert_eq!(
             c.start_motor_test(test(1, 10.0, 2.0), 1000),
-            Err(Refusal::NotNow(
-                "Motor test denied: RC switch at ARM".into()
+            Err(Refusal::not_now(
+                R::RcSwitchAtArm,
+                "Motor test denied: RC switch at ARM"
             ))
         );
         assert_eq!(
             c.start_motor_test(test(7, 10.0, 2.0), 1000),
-            Err(Refusal::Denied(
-                "Command denied: motor test instance 7 not in 1..4".into()
+            Err(Refusal::denied(
+                R::BadParameter,
+                "Command denied: motor test instance 7 not in 1..4"
             ))
         );
         c.step(&sensors(1000), 2000);
@@ -199,7 +294,7 @@ mod tests {
     #[test]
     fn the_duration_is_capped_by_com_mot_test_t() {
         let mut c = core();
-        c.set_param(params::Param::COM_MOT_TEST_T, 1.0).unwrap();
+        c.set_param(Param::COM_MOT_TEST_T, 1.0).unwrap();
         c.step(&sensors(1000), 0);
         c.start_motor_test(test(3, 10.0, 30.0), 0).unwrap();
         assert!(c.step(&sensors(1000), 999_000).armed);

@@ -1,0 +1,216 @@
+//! The core as a whole, case by case: what no single stage can show.
+
+#[path = "manual_tests.rs"]
+mod manual;
+
+mod non_finite {
+    use crate::flight::*;
+    use crate::mission::PositionTarget;
+    use crate::safety::finite::Stage;
+    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+    use nalgebra::Vector3;
+    use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+
+    fn sensors(t_us: u64, lidar_m: f64) -> Sensors {
+        let i = t_us / 1000;
+        Sensors {
+            imu: Some(ImuSample {
+                gyro_rad_s: Vector3::zeros(),
+                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+            }),
+            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
+            position: i.is_multiple_of(100).then(PositionFix::default),
+            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
+        }
+    }
+
+    /// A setpoint that got past the command checks (a runner bug, memory corruption) is
+    /// caught before control: the named failsafe lands, and pulses stay finite.
+    #[test]
+    fn non_finite_setpoint_in_flight_is_the_named_landing_failsafe() {
+        let mut c = FlightCore::new(Vehicle::default(), ParamSet::default()).unwrap();
+        let mut t = 0u64;
+        let mut lidar = 0.0;
+        let step = |c: &mut FlightCore, t: &mut u64, lidar: f64| {
+            *t += 1000;
+            let act = c.step(&sensors(*t, lidar), *t);
+            assert!(act.motor_pw_us.iter().all(|p| p.is_finite()), "{act:?}");
+        };
+        for _ in 0..4000 {
+            step(&mut c, &mut t, 0.0);
+        }
+        c.command(Command::Arm, t).unwrap();
+        c.command(Command::Takeoff { alt_m: Some(1.0) }, t).unwrap();
+        for _ in 0..3000 {
+            lidar = f64::min(lidar + 0.001, 1.0);
+            step(&mut c, &mut t, lidar);
+        }
+        assert!(!c.land.landed);
+        c.drain_events().for_each(drop);
+        let mut bad = PositionTarget::hold(Vector3::zeros(), 0.0);
+        bad.pos_ned_m.z = f64::NAN;
+        c.offboard = Some(Setpoint::Position(bad));
+        c.mode = Mode::Offboard;
+        step(&mut c, &mut t, lidar);
+        let events: Vec<_> = c.drain_events().collect();
+        assert_eq!(events, vec![Event::NonFiniteLanding(Stage::Setpoint)]);
+        assert_eq!(c.telemetry().mode, Mode::Land);
+        assert_eq!(c.telemetry().last_non_finite, Some(Stage::Setpoint));
+        assert_eq!(c.telemetry().non_finite_ticks, 1);
+        assert!(c.telemetry().armed);
+        // The land runner's setpoints are clean: no more non-finite ticks.
+        for _ in 0..100 {
+            step(&mut c, &mut t, lidar);
+        }
+        assert_eq!(c.telemetry().non_finite_ticks, 1);
+        assert!(c.telemetry().target.pos_ned_m.iter().all(|v| v.is_finite()));
+    }
+}
+
+/// Each refusal carries its code from where it is decided; the link sends that code as
+/// COMMAND_ACK.result_param2, and nothing reads it back from the text.
+mod refusal_codes {
+    use crate::flight::*;
+    use crate::mission::{Mission, MissionItem};
+    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+    use link_protocol::RefusalReason as R;
+    use nalgebra::Vector3;
+    use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+
+    fn sensors(t_us: u64, lidar_m: f64) -> Sensors {
+        let i = t_us / 1000;
+        Sensors {
+            imu: Some(ImuSample {
+                gyro_rad_s: Vector3::zeros(),
+                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+            }),
+            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
+            position: i.is_multiple_of(100).then(PositionFix::default),
+            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
+        }
+    }
+
+    fn refused(c: &mut FlightCore, cmd: Command, t: u64) -> (RefusalKind, R, String) {
+        let e = c.command(cmd.clone(), t).expect_err(&format!("{cmd:?}"));
+        (e.kind, e.code(), e.text)
+    }
+
+    #[test]
+    fn every_refusal_of_the_commander_carries_its_code() {
+        use RefusalKind::{Denied, NotNow};
+        let mut c = FlightCore::new(Vehicle::default(), ParamSet::default()).unwrap();
+        let mut t = 0u64;
+        let waypoints = Mission::new(vec![MissionItem::Waypoint {
+            ned_m: Vector3::new(1.0, 0.0, -1.0),
+            z_from_home: true,
+            yaw_rad: None,
+            hold_s: 0.0,
+            acceptance_m: None,
+        }])
+        .unwrap();
+        let hold = PositionTarget::hold(Vector3::zeros(), 0.0);
+        let nan_takeoff = Command::Takeoff {
+            alt_m: Some(f64::NAN),
+        };
+        // At once, before the estimator has converged.
+        assert_eq!(refused(&mut c, Command::Arm, t).1, R::PrearmFailed);
+        for _ in 0..4000 {
+            t += 1000;
+            c.step(&sensors(t, 0.0), t);
+        }
+        let disarmed = [
+            (
+                nan_takeoff.clone(),
+                Denied,
+                R::BadParameter,
+                "Command denied:",
+            ),
+            (
+                Command::Takeoff { alt_m: None },
+                NotNow,
+                R::Disarmed,
+                "Takeoff denied: disarmed",
+            ),
+            (
+                Command::Land,
+                NotNow,
+                R::NotFlying,
+                "Land denied: not flying",
+            ),
+            (
+                Command::Hold,
+                NotNow,
+                R::NotFlying,
+                "Hold denied: not flying",
+            ),
+            (
+                Command::Reposition(hold),
+                NotNow,
+                R::NotFlying,
+                "Reposition denied: not flying",
+            ),
+            (
+                Command::StartMission,
+                Denied,
+                R::NoMission,
+                "Mission start denied: no mission",
+            ),
+            (
+                Command::Offboard(Setpoint::Position(hold)),
+                NotNow,
+                R::Disarmed,
+                "Offboard denied: disarmed",
+            ),
+        ];
+        for (cmd, kind, code, text) in disarmed {
+            let got = refused(&mut c, cmd, t);
+            assert_eq!((got.0, got.1), (kind, code), "{}", got.2);
+            assert!(got.2.starts_with(text), "{}", got.2);
+        }
+        c.command(Command::SetMission(waypoints.clone()), t)
+            .unwrap();
+        let got = refused(&mut c, Command::StartMission, t);
+        assert_eq!((got.0, got.1), (NotNow, R::Disarmed), "{}", got.2);
+        c.command(Command::Arm, t).unwrap();
+        let got = refused(&mut c, Command::StartMission, t);
+        assert_eq!(
+            (got.0, got.1),
+            (Denied, R::FirstItemNotTakeoff),
+            "{}",
+            got.2
+        );
+        let too_high = Command::Takeoff { alt_m: Some(500.0) };
+        assert_eq!(refused(&mut c, too_high, t).1, R::BadParameter);
+
+        // In flight, on a take-off mission.
+        let mission = Mission::new(vec![
+            MissionItem::Takeoff { alt_m: 1.0 },
+            MissionItem::Hold {
+                duration_s: 30.0,
+                at: None,
+            },
+        ])
+        .unwrap();
+        c.command(Command::SetMission(mission), t).unwrap();
+        c.command(Command::StartMission, t).unwrap();
+        let mut lidar = 0.0;
+        for _ in 0..3000 {
+            t += 1000;
+            lidar = f64::min(lidar + 0.001, 1.0);
+            c.step(&sensors(t, lidar), t);
+        }
+        assert!(!c.telemetry().landed, "{:?}", c.telemetry());
+        let flying = [
+            (Command::Takeoff { alt_m: None }, NotNow, R::InFlight),
+            (Command::Disarm, Denied, R::InFlight),
+            (Command::ClearMission, NotNow, R::MissionRunning),
+            (Command::SetMission(waypoints), NotNow, R::MissionRunning),
+        ];
+        for (cmd, kind, code) in flying {
+            let got = refused(&mut c, cmd, t);
+            assert_eq!((got.0, got.1), (kind, code), "{}", got.2);
+        }
+    }
+}
