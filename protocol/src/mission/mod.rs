@@ -6,6 +6,7 @@ pub mod file;
 pub mod formats;
 pub mod items;
 pub mod plan;
+mod wire_mission;
 pub mod wpl;
 
 use nalgebra::{Vector2, Vector3};

@@ -7,7 +7,7 @@
 //! plan without the fence its author drew would lose it silently.
 
 use super::file::MissionFileError;
-use super::formats::{
+use super::wire_mission::{
     error_at, f32_value, file_xy, is_global, item_from_numbers, Place, WireMission,
 };
 use crate::GeoOrigin;

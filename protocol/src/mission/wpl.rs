@@ -8,7 +8,7 @@
 //! NAV_WAYPOINT is read as that home, not as an item (this vehicle flies no AMSL items).
 
 use super::file::MissionFileError;
-use super::formats::{error_at, f32_value, file_xy, item_from_numbers, Place, WireMission};
+use super::wire_mission::{error_at, f32_value, file_xy, item_from_numbers, Place, WireMission};
 use crate::GeoOrigin;
 use mavlink::dialects::common::MISSION_ITEM_INT_DATA;
 
