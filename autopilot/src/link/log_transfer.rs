@@ -8,13 +8,14 @@
 //! download` resume over a lossy link.
 
 use super::port::MavlinkPort;
+use super::services::LogRequest;
 use super::udp::Outgoing;
 use crate::log::{text_channel, LogConfig, LogSetup, WriterShared};
 use mavlink::dialects::common::*;
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -48,9 +49,6 @@ struct Transfer {
     /// One past the last byte asked for; `None`: to the end of the file.
     end: Option<u32>,
 }
-
-/// A request forwarded from the control thread: sender (system, component) and message.
-pub type LogRequest = ((u8, u8), MavMessage);
 
 /// Ranged requests queued at most (a client that lost many pieces asks for several at
 /// once); beyond this a request is dropped and the client asks again.
@@ -377,23 +375,6 @@ pub fn attach(port: &mut MavlinkPort, dir: PathBuf, hardware: &'static str) -> L
         shared,
         warn,
     }
-}
-
-/// Forwards a log request from the control thread; never waits (a full queue drops it,
-/// and the client asks again).
-pub fn forward(tx: &SyncSender<LogRequest>, from: (u8, u8), msg: &MavMessage) {
-    let _ = tx.try_send((from, msg.clone()));
-}
-
-/// Whether a message belongs to the log protocol.
-pub fn is_log_request(msg: &MavMessage) -> bool {
-    matches!(
-        msg,
-        MavMessage::LOG_REQUEST_LIST(_)
-            | MavMessage::LOG_REQUEST_DATA(_)
-            | MavMessage::LOG_ERASE(_)
-            | MavMessage::LOG_REQUEST_END(_)
-    )
 }
 
 #[cfg(test)]

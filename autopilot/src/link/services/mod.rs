@@ -34,6 +34,21 @@ use mavlink::MavHeader;
 /// A copy of every STATUSTEXT (severity, text) for another consumer.
 pub type TextMirror = Box<dyn FnMut(MavSeverity, &str) + Send>;
 
+/// A LOG_* request forwarded to the log server thread (link/log_transfer.rs): sender
+/// (system, component) and message.
+pub type LogRequest = ((u8, u8), MavMessage);
+
+/// Whether a message belongs to the log protocol, which runs on the log server's thread.
+fn is_log_request(msg: &MavMessage) -> bool {
+    matches!(
+        msg,
+        MavMessage::LOG_REQUEST_LIST(_)
+            | MavMessage::LOG_REQUEST_DATA(_)
+            | MavMessage::LOG_ERASE(_)
+            | MavMessage::LOG_REQUEST_END(_)
+    )
+}
+
 /// What the services noticed that the glue must act on.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Effects {
@@ -68,7 +83,7 @@ pub struct Services {
     /// MANUAL_CONTROL from a ground station, with its own loss timer.
     manual_control: super::manual_control::ManualControlLink,
     /// LOG_* requests, forwarded to the log server thread (link/log_transfer.rs).
-    pub log_requests: Option<std::sync::mpsc::SyncSender<super::log_transfer::LogRequest>>,
+    pub log_requests: Option<std::sync::mpsc::SyncSender<LogRequest>>,
     /// RC and ESC calibration in progress (bench_cal.rs).
     bench_cal: bench_cal::State,
 }
@@ -162,9 +177,10 @@ impl Services {
     ) {
         let from = (header.system_id as u8, header.component_id);
         // The log protocol runs on its own thread, so file reads never hold the loop.
-        if super::log_transfer::is_log_request(msg) {
+        if is_log_request(msg) {
             if let Some(tx) = &self.log_requests {
-                super::log_transfer::forward(tx, from, msg);
+                // Never waits: a full queue drops the request, and the client asks again.
+                let _ = tx.try_send((from, msg.clone()));
             }
             return;
         }
