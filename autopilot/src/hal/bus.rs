@@ -11,51 +11,58 @@
 //!   ST1..ST2 into EXT_SENS_DATA every sample).
 
 use super::mpu9250_regs::{ak, reg};
-use super::HalError;
+use super::Error;
 use embedded_hal::delay::DelayNs;
 use embedded_hal::i2c::I2c;
 use embedded_hal::spi::{Operation, SpiDevice};
 
 /// Register access to the MPU-9250 and its AK8963.
 pub trait ImuBus {
+    /// The bus's own error (`I2c::Error`, `SpiDevice::Error`), kept in [`Error::Bus`].
+    type Error: core::fmt::Debug;
     /// Where the MPU-9250 is, for error messages ("I2C bus 1 address 0x68").
     fn mpu_location(&self) -> String;
     /// Where the AK8963 is reached.
     fn mag_location(&self) -> String;
-    fn write(&mut self, reg: u8, value: u8) -> Result<(), HalError>;
-    fn read(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), HalError>;
+    fn write(&mut self, reg: u8, value: u8) -> Result<(), Error<Self::Error>>;
+    fn read(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), Error<Self::Error>>;
     /// A sensor-data burst; SPI clocks these faster than register access.
-    fn read_data(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), HalError> {
+    fn read_data(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), Error<Self::Error>> {
         self.read(reg, buf)
     }
     /// Right after the reset: SPI disables the MPU-9250's I²C slave interface.
-    fn after_reset(&mut self) -> Result<(), HalError> {
+    fn after_reset(&mut self) -> Result<(), Error<Self::Error>> {
         Ok(())
     }
     /// Makes the AK8963 reachable: I²C opens the bypass (INT_PIN_CFG |= 0x02); SPI starts
     /// the MPU-9250's I²C master.
-    fn mag_enable(&mut self, delay: &mut dyn DelayNs) -> Result<(), HalError>;
-    fn mag_write(&mut self, reg: u8, value: u8, delay: &mut dyn DelayNs) -> Result<(), HalError>;
+    fn mag_enable(&mut self, delay: &mut dyn DelayNs) -> Result<(), Error<Self::Error>>;
+    fn mag_write(
+        &mut self,
+        reg: u8,
+        value: u8,
+        delay: &mut dyn DelayNs,
+    ) -> Result<(), Error<Self::Error>>;
     fn mag_read(
         &mut self,
         reg: u8,
         buf: &mut [u8],
         delay: &mut dyn DelayNs,
-    ) -> Result<(), HalError>;
+    ) -> Result<(), Error<Self::Error>>;
     /// After the AK8963 is configured: SPI points slave 0 at ST1..ST2.
-    fn mag_stream_start(&mut self) -> Result<(), HalError> {
+    fn mag_stream_start(&mut self) -> Result<(), Error<Self::Error>> {
         Ok(())
     }
     /// The latest ST1, HXL..HZH, ST2 (8 bytes).
-    fn mag_stream_read(&mut self, buf: &mut [u8; 8]) -> Result<(), HalError>;
+    fn mag_stream_read(&mut self, buf: &mut [u8; 8]) -> Result<(), Error<Self::Error>>;
 }
 
-fn bus_error(device: &'static str, bus: String, op: String, e: impl core::fmt::Debug) -> HalError {
-    HalError::Bus {
+fn bus_error<E>(device: &'static str, bus: String, op: String, error: E) -> Error<E> {
+    Error::Bus {
         device,
         bus,
         op,
-        detail: format!("{e:?}"),
+        error,
     }
 }
 
@@ -80,16 +87,18 @@ impl<I: I2c> I2cImuBus<I> {
         self.i2c
     }
 
-    fn mpu_err(&self, op: String, e: impl core::fmt::Debug) -> HalError {
+    fn mpu_err(&self, op: String, e: I::Error) -> Error<I::Error> {
         bus_error("MPU-9250", self.mpu_location(), op, e)
     }
 
-    fn mag_err(&self, op: String, e: impl core::fmt::Debug) -> HalError {
+    fn mag_err(&self, op: String, e: I::Error) -> Error<I::Error> {
         bus_error("AK8963", self.mag_location(), op, e)
     }
 }
 
 impl<I: I2c> ImuBus for I2cImuBus<I> {
+    type Error = I::Error;
+
     fn mpu_location(&self) -> String {
         format!("{} address {:#04x}", self.bus_name, self.mpu_address)
     }
@@ -102,14 +111,14 @@ impl<I: I2c> ImuBus for I2cImuBus<I> {
         )
     }
 
-    fn write(&mut self, reg: u8, value: u8) -> Result<(), HalError> {
+    fn write(&mut self, reg: u8, value: u8) -> Result<(), Error<Self::Error>> {
         let addr = self.mpu_address;
         self.i2c
             .write(addr, &[reg, value])
             .map_err(|e| self.mpu_err(format!("write {value:#04x} to register {reg:#04x}"), e))
     }
 
-    fn read(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), HalError> {
+    fn read(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), Error<Self::Error>> {
         let addr = self.mpu_address;
         let n = buf.len();
         self.i2c
@@ -117,14 +126,19 @@ impl<I: I2c> ImuBus for I2cImuBus<I> {
             .map_err(|e| self.mpu_err(format!("read {n} bytes from register {reg:#04x}"), e))
     }
 
-    fn mag_enable(&mut self, _delay: &mut dyn DelayNs) -> Result<(), HalError> {
+    fn mag_enable(&mut self, _delay: &mut dyn DelayNs) -> Result<(), Error<Self::Error>> {
         // The report's sequence: read INT_PIN_CFG, set BYPASS_EN, write it back.
         let mut cfg = [0u8];
         self.read(reg::INT_PIN_CFG, &mut cfg)?;
         self.write(reg::INT_PIN_CFG, cfg[0] | reg::BYPASS_EN)
     }
 
-    fn mag_write(&mut self, reg: u8, value: u8, _delay: &mut dyn DelayNs) -> Result<(), HalError> {
+    fn mag_write(
+        &mut self,
+        reg: u8,
+        value: u8,
+        _delay: &mut dyn DelayNs,
+    ) -> Result<(), Error<Self::Error>> {
         self.i2c
             .write(ak::ADDRESS, &[reg, value])
             .map_err(|e| self.mag_err(format!("write {value:#04x} to register {reg:#04x}"), e))
@@ -135,14 +149,14 @@ impl<I: I2c> ImuBus for I2cImuBus<I> {
         reg: u8,
         buf: &mut [u8],
         _delay: &mut dyn DelayNs,
-    ) -> Result<(), HalError> {
+    ) -> Result<(), Error<Self::Error>> {
         let n = buf.len();
         self.i2c
             .write_read(ak::ADDRESS, &[reg], buf)
             .map_err(|e| self.mag_err(format!("read {n} bytes from register {reg:#04x}"), e))
     }
 
-    fn mag_stream_read(&mut self, buf: &mut [u8; 8]) -> Result<(), HalError> {
+    fn mag_stream_read(&mut self, buf: &mut [u8; 8]) -> Result<(), Error<Self::Error>> {
         self.i2c
             .write_read(ak::ADDRESS, &[ak::ST1], buf)
             .map_err(|e| self.mag_err("read ST1..ST2".into(), e))
@@ -177,7 +191,7 @@ impl<D: SpiDevice> SpiImuBus<D> {
         self
     }
 
-    fn err(&self, op: String, e: impl core::fmt::Debug) -> HalError {
+    fn err(&self, op: String, e: D::Error) -> Error<D::Error> {
         bus_error("MPU-9250", self.mpu_location(), op, e)
     }
 
@@ -188,7 +202,7 @@ impl<D: SpiDevice> SpiImuBus<D> {
         reg: u8,
         out: Option<u8>,
         delay: &mut dyn DelayNs,
-    ) -> Result<u8, HalError> {
+    ) -> Result<u8, Error<D::Error>> {
         self.write(reg::I2C_SLV4_ADDR, address)?;
         self.write(reg::I2C_SLV4_REG, reg)?;
         if let Some(v) = out {
@@ -200,12 +214,12 @@ impl<D: SpiDevice> SpiImuBus<D> {
             let mut status = [0u8];
             self.read(reg::I2C_MST_STATUS, &mut status)?;
             if status[0] & reg::I2C_SLV4_NACK != 0 {
-                return Err(bus_error(
-                    "AK8963",
-                    self.mag_location(),
-                    format!("register {reg:#04x}"),
-                    "no acknowledge (I2C_SLV4_NACK)",
-                ));
+                return Err(Error::Relay {
+                    device: "AK8963",
+                    bus: self.mag_location(),
+                    op: format!("register {reg:#04x}"),
+                    why: "no acknowledge (I2C_SLV4_NACK)",
+                });
             }
             if status[0] & reg::I2C_SLV4_DONE != 0 {
                 let mut di = [0u8];
@@ -213,16 +227,18 @@ impl<D: SpiDevice> SpiImuBus<D> {
                 return Ok(di[0]);
             }
         }
-        Err(bus_error(
-            "AK8963",
-            self.mag_location(),
-            format!("register {reg:#04x}"),
-            "I2C master timeout (I2C_SLV4_DONE never set)",
-        ))
+        Err(Error::Relay {
+            device: "AK8963",
+            bus: self.mag_location(),
+            op: format!("register {reg:#04x}"),
+            why: "I2C master timeout (I2C_SLV4_DONE never set)",
+        })
     }
 }
 
 impl<D: SpiDevice> ImuBus for SpiImuBus<D> {
+    type Error = D::Error;
+
     fn mpu_location(&self) -> String {
         self.bus_name.clone()
     }
@@ -235,13 +251,13 @@ impl<D: SpiDevice> ImuBus for SpiImuBus<D> {
         )
     }
 
-    fn write(&mut self, reg: u8, value: u8) -> Result<(), HalError> {
+    fn write(&mut self, reg: u8, value: u8) -> Result<(), Error<Self::Error>> {
         self.registers
             .transaction(&mut [Operation::Write(&[reg & 0x7f, value])])
             .map_err(|e| self.err(format!("write {value:#04x} to register {reg:#04x}"), e))
     }
 
-    fn read(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), HalError> {
+    fn read(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), Error<Self::Error>> {
         let n = buf.len();
         self.registers
             .transaction(&mut [
@@ -251,7 +267,7 @@ impl<D: SpiDevice> ImuBus for SpiImuBus<D> {
             .map_err(|e| self.err(format!("read {n} bytes from register {reg:#04x}"), e))
     }
 
-    fn read_data(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), HalError> {
+    fn read_data(&mut self, reg: u8, buf: &mut [u8]) -> Result<(), Error<Self::Error>> {
         let n = buf.len();
         let Some(dev) = self.data.as_mut() else {
             return self.read(reg, buf);
@@ -263,19 +279,24 @@ impl<D: SpiDevice> ImuBus for SpiImuBus<D> {
         r.map_err(|e| self.err(format!("read {n} bytes from register {reg:#04x}"), e))
     }
 
-    fn after_reset(&mut self) -> Result<(), HalError> {
+    fn after_reset(&mut self) -> Result<(), Error<Self::Error>> {
         // Without this the chip may take SPI traffic for I²C and drop into I²C mode.
         self.write(reg::USER_CTRL, reg::I2C_IF_DIS)
     }
 
-    fn mag_enable(&mut self, delay: &mut dyn DelayNs) -> Result<(), HalError> {
+    fn mag_enable(&mut self, delay: &mut dyn DelayNs) -> Result<(), Error<Self::Error>> {
         self.write(reg::USER_CTRL, reg::I2C_IF_DIS | reg::I2C_MST_EN)?;
         self.write(reg::I2C_MST_CTRL, reg::I2C_MST_400KHZ)?;
         delay.delay_ms(1);
         Ok(())
     }
 
-    fn mag_write(&mut self, reg: u8, value: u8, delay: &mut dyn DelayNs) -> Result<(), HalError> {
+    fn mag_write(
+        &mut self,
+        reg: u8,
+        value: u8,
+        delay: &mut dyn DelayNs,
+    ) -> Result<(), Error<Self::Error>> {
         self.slv4(ak::ADDRESS, reg, Some(value), delay).map(|_| ())
     }
 
@@ -284,20 +305,20 @@ impl<D: SpiDevice> ImuBus for SpiImuBus<D> {
         reg: u8,
         buf: &mut [u8],
         delay: &mut dyn DelayNs,
-    ) -> Result<(), HalError> {
+    ) -> Result<(), Error<Self::Error>> {
         for (i, b) in buf.iter_mut().enumerate() {
             *b = self.slv4(ak::ADDRESS | reg::I2C_READ, reg + i as u8, None, delay)?;
         }
         Ok(())
     }
 
-    fn mag_stream_start(&mut self) -> Result<(), HalError> {
+    fn mag_stream_start(&mut self) -> Result<(), Error<Self::Error>> {
         self.write(reg::I2C_SLV0_ADDR, ak::ADDRESS | reg::I2C_READ)?;
         self.write(reg::I2C_SLV0_REG, ak::ST1)?;
         self.write(reg::I2C_SLV0_CTRL, reg::I2C_SLV_EN | 8)
     }
 
-    fn mag_stream_read(&mut self, buf: &mut [u8; 8]) -> Result<(), HalError> {
+    fn mag_stream_read(&mut self, buf: &mut [u8; 8]) -> Result<(), Error<Self::Error>> {
         self.read_data(reg::EXT_SENS_DATA_00, buf)
     }
 }

@@ -14,7 +14,7 @@
 //! pack current goes through an external shunt (a 0.5 mΩ one reads to 160 A at the
 //! ±80 mV range used here, in 20 mA steps).
 
-use super::{BatterySource, HalError};
+use super::{BatterySource, Error};
 use crate::battery::BatterySample;
 use embedded_hal::i2c::I2c;
 
@@ -66,9 +66,13 @@ pub struct Ina219<I> {
 impl<I: I2c> Ina219<I> {
     /// Resets the chip, checks that it came back with the INA219's power-on CONFIG (so a
     /// different chip at the address is named, not misread), and starts conversions.
-    pub fn start(i2c: I, bus_name: impl Into<String>, cfg: Ina219Config) -> Result<Self, HalError> {
+    pub fn start(
+        i2c: I,
+        bus_name: impl Into<String>,
+        cfg: Ina219Config,
+    ) -> Result<Self, Error<I::Error>> {
         if !(cfg.shunt_ohm.is_finite() && cfg.shunt_ohm > 0.0) {
-            return Err(HalError::Config(format!(
+            return Err(Error::Config(format!(
                 "INA219 shunt of {} Ω: it must be a positive resistance",
                 cfg.shunt_ohm
             )));
@@ -83,7 +87,7 @@ impl<I: I2c> Ina219<I> {
         m.write(reg::CONFIG, reg::RESET, "CONFIG reset")?;
         let por = m.read(reg::CONFIG, "CONFIG read")?;
         if por != reg::CONFIG_POR {
-            return Err(HalError::WrongChip {
+            return Err(Error::WrongChip {
                 device: "INA219",
                 bus: m.location(),
                 register: "CONFIG after reset (high byte)",
@@ -100,22 +104,22 @@ impl<I: I2c> Ina219<I> {
         format!("{} address {:#04x}", self.bus_name, self.cfg.address)
     }
 
-    fn bus_err(&self, op: &str, e: impl core::fmt::Debug) -> HalError {
-        HalError::Bus {
+    fn bus_err(&self, op: &str, error: I::Error) -> Error<I::Error> {
+        Error::Bus {
             device: "INA219",
             bus: self.location(),
             op: op.into(),
-            detail: format!("{e:?}"),
+            error,
         }
     }
 
-    fn write(&mut self, register: u8, value: u16, op: &str) -> Result<(), HalError> {
+    fn write(&mut self, register: u8, value: u16, op: &str) -> Result<(), Error<I::Error>> {
         let [hi, lo] = value.to_be_bytes();
         let r = self.i2c.write(self.cfg.address, &[register, hi, lo]);
         r.map_err(|e| self.bus_err(op, e))
     }
 
-    fn read(&mut self, register: u8, op: &str) -> Result<u16, HalError> {
+    fn read(&mut self, register: u8, op: &str) -> Result<u16, Error<I::Error>> {
         let mut buf = [0u8; 2];
         let r = self.i2c.write_read(self.cfg.address, &[register], &mut buf);
         r.map_err(|e| self.bus_err(op, e))?;
@@ -123,10 +127,10 @@ impl<I: I2c> Ina219<I> {
     }
 
     /// One reading: the bus (pack) voltage and the current through the shunt.
-    pub fn measure(&mut self) -> Result<BatterySample, HalError> {
+    pub fn measure(&mut self) -> Result<BatterySample, Error<I::Error>> {
         let bus = self.read(reg::BUS_V, "bus voltage read")?;
         if bus & reg::BUS_OVF != 0 {
-            return Err(HalError::Data(format!(
+            return Err(Error::Data(format!(
                 "INA219 on {}: the shunt voltage is beyond ±{} mV ({:.0} A through {} Ω): use a smaller shunt",
                 self.location(),
                 SHUNT_RANGE_V * 1e3,

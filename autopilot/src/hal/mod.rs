@@ -41,16 +41,27 @@ pub use pulse::{PulseDecoder, RcDecoder};
 use crate::types::{Actuators, ImuSample, PositionFix, RcInput};
 
 /// A hardware failure, with enough context to find the part: the bus, the address and
-/// what was being done.
+/// what was being done. `E` is the bus's own error (the driver's `I2c::Error` or
+/// `SpiDevice::Error`), kept so a caller can match on its kind, as eldruin's drivers do;
+/// [`HalError`] carries it as text, for the traits the loop holds as `dyn`.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum HalError {
+pub enum Error<E> {
     /// A transfer failed (NACK, arbitration loss, I/O error).
-    #[error("{device} on {bus}: {op} failed: {detail}")]
+    #[error("{device} on {bus}: {op} failed: {error:?}")]
     Bus {
         device: &'static str,
         bus: String,
         op: String,
-        detail: String,
+        error: E,
+    },
+    /// A transfer the chip's own I²C master made for us failed (the AK8963 behind the
+    /// MPU-9250 on SPI): the bus to us worked, so there is no `E`.
+    #[error("{device} on {bus}: {op} failed: {why:?}")]
+    Relay {
+        device: &'static str,
+        bus: String,
+        op: String,
+        why: &'static str,
     },
     /// The chip at that address is not the one we drive.
     #[error(
@@ -70,6 +81,108 @@ pub enum HalError {
     /// A setting the hardware cannot do.
     #[error("{0}")]
     Config(String),
+}
+
+/// A driver error whose bus error is text: what the backend-independent traits
+/// ([`ImuSource`], [`Motors`], [`BatterySource`]) return.
+pub type HalError = Error<BusText>;
+
+/// A bus error as the text its `Debug` gave; it prints as that text, so an erased error
+/// reads exactly as the typed one did.
+#[derive(Clone, PartialEq, Eq)]
+pub struct BusText(pub String);
+
+impl core::fmt::Debug for BusText {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// A check that touches no bus (a setting out of range) fails with this.
+pub type ConfigError = Error<core::convert::Infallible>;
+
+impl ConfigError {
+    /// The same failure as any driver's error, which has a bus error it can never hold.
+    pub fn widen<E>(self) -> Error<E> {
+        match self {
+            Error::Bus { error, .. } => match error {},
+            Error::Relay {
+                device,
+                bus,
+                op,
+                why,
+            } => Error::Relay {
+                device,
+                bus,
+                op,
+                why,
+            },
+            Error::WrongChip {
+                device,
+                bus,
+                register,
+                found,
+                expected,
+                hint,
+            } => Error::WrongChip {
+                device,
+                bus,
+                register,
+                found,
+                expected,
+                hint,
+            },
+            Error::Data(s) => Error::Data(s),
+            Error::Config(s) => Error::Config(s),
+        }
+    }
+}
+
+impl<E: core::fmt::Debug> Error<E> {
+    /// The same failure with the bus error as text, for the `dyn` traits.
+    pub fn erase(self) -> HalError {
+        match self {
+            Error::Bus {
+                device,
+                bus,
+                op,
+                error,
+            } => Error::Bus {
+                device,
+                bus,
+                op,
+                error: BusText(format!("{error:?}")),
+            },
+            Error::Relay {
+                device,
+                bus,
+                op,
+                why,
+            } => Error::Relay {
+                device,
+                bus,
+                op,
+                why,
+            },
+            Error::WrongChip {
+                device,
+                bus,
+                register,
+                found,
+                expected,
+                hint,
+            } => Error::WrongChip {
+                device,
+                bus,
+                register,
+                found,
+                expected,
+                hint,
+            },
+            Error::Data(s) => Error::Data(s),
+            Error::Config(s) => Error::Config(s),
+        }
+    }
 }
 
 /// Which sensors or outputs misbehaved, for SYS_STATUS and STATUSTEXT. RC_LOST and

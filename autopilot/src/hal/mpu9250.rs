@@ -20,7 +20,7 @@
 //! The sensor-to-body rotation (q_static) is applied afterwards by [`super::Mounting`].
 
 use super::bus::ImuBus;
-use super::{HalError, ImuSource};
+use super::{ConfigError, Error, HalError, ImuSource};
 use crate::types::ImuSample;
 use embedded_hal::delay::DelayNs;
 use nalgebra::Vector3;
@@ -73,14 +73,14 @@ impl Mpu9250Config {
     }
 
     /// GYRO_CONFIG FS_SEL bits and the scale, rad/s per LSB.
-    pub fn gyro_setting(&self) -> Result<(u8, f64), HalError> {
+    pub fn gyro_setting(&self) -> Result<(u8, f64), ConfigError> {
         let fs_sel = match self.gyro_range_deg_s {
             250 => 0,
             500 => 1,
             1000 => 2,
             2000 => 3,
             other => {
-                return Err(HalError::Config(format!(
+                return Err(Error::Config(format!(
                     "IMU_GYRO_RANGE = {other}: the MPU-9250 has 250, 500, 1000 or 2000 deg/s"
                 )))
             }
@@ -148,6 +148,9 @@ pub struct Mpu9250<B> {
     temp_c: f64,
 }
 
+/// Accel (m/s²), gyro (rad/s), temperature (°C).
+type Burst = (Vector3<f64>, Vector3<f64>, f64);
+
 impl<B: ImuBus> Mpu9250<B> {
     /// Runs the start-up sequence and the rest measurement. Errors name the bus and the
     /// address of the chip that failed.
@@ -155,10 +158,10 @@ impl<B: ImuBus> Mpu9250<B> {
         mut bus: B,
         cfg: &Mpu9250Config,
         delay: &mut impl DelayNs,
-    ) -> Result<Self, HalError> {
-        let (gyro_fs_bits, gyro_scale) = cfg.gyro_setting()?;
+    ) -> Result<Self, Error<B::Error>> {
+        let (gyro_fs_bits, gyro_scale) = cfg.gyro_setting().map_err(Error::widen)?;
         if cfg.dlpf_cfg > 6 {
-            return Err(HalError::Config(format!(
+            return Err(Error::Config(format!(
                 "IMU_DLPF_CFG = {}: 0..6",
                 cfg.dlpf_cfg
             )));
@@ -167,7 +170,7 @@ impl<B: ImuBus> Mpu9250<B> {
         let mut who = [0u8];
         bus.read(reg::WHO_AM_I, &mut who)?;
         if who[0] != reg::WHO_AM_I_MPU9250 && who[0] != reg::WHO_AM_I_MPU9255 {
-            return Err(HalError::WrongChip {
+            return Err(Error::WrongChip {
                 device: "MPU-9250",
                 bus: bus.mpu_location(),
                 register: "WHO_AM_I (0x75)",
@@ -202,7 +205,7 @@ impl<B: ImuBus> Mpu9250<B> {
         let mut wia = [0u8];
         bus.mag_read(ak::WIA, &mut wia, delay)?;
         if wia[0] != ak::WIA_VALUE {
-            return Err(HalError::WrongChip {
+            return Err(Error::WrongChip {
                 device: "AK8963",
                 bus: bus.mag_location(),
                 register: "WIA (0x00)",
@@ -244,7 +247,7 @@ impl<B: ImuBus> Mpu9250<B> {
         &mut self,
         cfg: &Mpu9250Config,
         delay: &mut impl DelayNs,
-    ) -> Result<(), HalError> {
+    ) -> Result<(), Error<B::Error>> {
         let n = cfg.rest_samples;
         if n == 0 {
             return Ok(());
@@ -266,13 +269,13 @@ impl<B: ImuBus> Mpu9250<B> {
         let mean_a = sum_a / f64::from(n);
         let spread = (max_g - min_g).amax();
         if spread > REST_GYRO_SPREAD_RAD_S {
-            return Err(HalError::Data(format!(
+            return Err(Error::Data(format!(
                 "MPU-9250 on {}: moved during the start-up offset measurement (gyro spread {spread:.3} rad/s over {n} samples); keep the vehicle still",
                 self.bus.mpu_location()
             )));
         }
         if (mean_a.norm() - GRAVITY_M_S2).abs() > 0.1 * GRAVITY_M_S2 {
-            return Err(HalError::Data(format!(
+            return Err(Error::Data(format!(
                 "MPU-9250 on {}: accelerometer at rest reads {:.2} m/s², expected about {GRAVITY_M_S2:.2}",
                 self.bus.mpu_location(),
                 mean_a.norm()
@@ -282,7 +285,7 @@ impl<B: ImuBus> Mpu9250<B> {
         if let Some(reference) = cfg.rest_accel_reference {
             let offset = mean_a - reference;
             if offset.norm() > REST_ACCEL_MAX_OFFSET_M_S2 {
-                return Err(HalError::Data(format!(
+                return Err(Error::Data(format!(
                     "MPU-9250 on {}: accelerometer at rest reads ({:.2}, {:.2}, {:.2}) m/s², expected ({:.2}, {:.2}, {:.2}) from SENS_QS_*: the vehicle is not level or q_static is wrong",
                     self.bus.mpu_location(),
                     mean_a.x, mean_a.y, mean_a.z, reference.x, reference.y, reference.z
@@ -293,7 +296,7 @@ impl<B: ImuBus> Mpu9250<B> {
         Ok(())
     }
 
-    fn read_burst(&mut self) -> Result<(Vector3<f64>, Vector3<f64>, f64), HalError> {
+    fn read_burst(&mut self) -> Result<Burst, Error<B::Error>> {
         let mut raw = [0u8; 14];
         self.bus.read_data(reg::ACCEL_XOUT_H, &mut raw)?;
         Ok(convert_burst(&raw, self.gyro_rad_s_per_lsb))
@@ -301,13 +304,13 @@ impl<B: ImuBus> Mpu9250<B> {
 
     /// The field, µT, sensor frame; `None` when nothing new arrived since the last read.
     /// An overflow (ST2 HOFL) is an error: the sample is invalid.
-    pub fn read_mag(&mut self) -> Result<Option<Vector3<f64>>, HalError> {
+    pub fn read_mag(&mut self) -> Result<Option<Vector3<f64>>, Error<B::Error>> {
         let mut block = [0u8; 8];
         self.bus.mag_stream_read(&mut block)?;
         let (st1, st2) = (block[0], block[7]);
         let data: [u8; 6] = block[1..7].try_into().expect("six bytes");
         if st2 & ak::HOFL != 0 {
-            return Err(HalError::Data(format!(
+            return Err(Error::Data(format!(
                 "AK8963 on {}: magnetic sensor overflow (ST2 HOFL)",
                 self.bus.mag_location()
             )));
@@ -346,7 +349,7 @@ impl<B: ImuBus> Mpu9250<B> {
 
 impl<B: ImuBus> ImuSource for Mpu9250<B> {
     fn sample(&mut self, with_mag: bool) -> Result<ImuSample, HalError> {
-        let (accel, gyro, temp_c) = self.read_burst()?;
+        let (accel, gyro, temp_c) = self.read_burst().map_err(Error::erase)?;
         self.temp_c = temp_c;
         let mag = if with_mag {
             self.read_mag().unwrap_or_else(|_| {

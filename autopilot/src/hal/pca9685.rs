@@ -32,7 +32,7 @@
 //! Outputs change at the end of a PWM cycle after the I²C STOP (MODE2 OCH = 0), so the
 //! four motors change together and a pulse is never cut short.
 
-use super::{esc_clamp_us, HalError, Motors};
+use super::{esc_clamp_us, ConfigError, Error, HalError, Motors};
 use crate::types::Actuators;
 use embedded_hal::delay::DelayNs;
 use embedded_hal::i2c::I2c;
@@ -74,10 +74,10 @@ impl Default for Pca9685Config {
 }
 
 /// PRE_SCALE for a frame rate (datasheet eq. 1), and the period it really gives, µs.
-pub fn prescale(oscillator_hz: f64, frame_hz: f64) -> Result<(u8, f64), HalError> {
+pub fn prescale(oscillator_hz: f64, frame_hz: f64) -> Result<(u8, f64), ConfigError> {
     let p = (oscillator_hz / (4096.0 * frame_hz)).round() - 1.0;
     if !(3.0..=255.0).contains(&p) {
-        return Err(HalError::Config(format!(
+        return Err(Error::Config(format!(
             "PCA9685 cannot make {frame_hz} Hz from a {oscillator_hz} Hz oscillator"
         )));
     }
@@ -100,13 +100,13 @@ impl<I: I2c> Pca9685Motors<I> {
         bus_name: impl Into<String>,
         cfg: Pca9685Config,
         delay: &mut impl DelayNs,
-    ) -> Result<Self, HalError> {
+    ) -> Result<Self, Error<I::Error>> {
         if let Some(c) = cfg.channels.iter().find(|c| **c > 15) {
-            return Err(HalError::Config(format!(
+            return Err(Error::Config(format!(
                 "PCA9685 channel {c} does not exist (0..15)"
             )));
         }
-        let (pre, period_us) = prescale(cfg.oscillator_hz, cfg.frame_hz)?;
+        let (pre, period_us) = prescale(cfg.oscillator_hz, cfg.frame_hz).map_err(Error::widen)?;
         let mut m = Pca9685Motors {
             i2c,
             bus_name: bus_name.into(),
@@ -150,22 +150,21 @@ impl<I: I2c> Pca9685Motors<I> {
         [reg::ALL_LED_ON_L, 0, 0, off[0], off[1]]
     }
 
-    fn write(&mut self, bytes: &[u8], what: &str) -> Result<(), HalError> {
+    fn write(&mut self, bytes: &[u8], what: &str) -> Result<(), Error<I::Error>> {
         let address = self.cfg.address;
-        self.i2c.write(address, bytes).map_err(|e| {
+        self.i2c.write(address, bytes).map_err(|error| {
             self.errors += 1;
-            HalError::Bus {
+            Error::Bus {
                 device: "PCA9685",
                 bus: format!("{} address {address:#04x}", self.bus_name),
                 op: format!("write {what}"),
-                detail: format!("{e:?}"),
+                error,
             }
         })
     }
-}
 
-impl<I: I2c> Motors for Pca9685Motors<I> {
-    fn write_us(&mut self, pw_us: [f64; 4]) -> Result<(), HalError> {
+    /// Sets the four pulse widths, µs; a failure keeps the I²C error's type.
+    pub fn set_pulses_us(&mut self, pw_us: [f64; 4]) -> Result<(), Error<I::Error>> {
         let ch = self.cfg.channels;
         let counts = pw_us.map(|p| self.counts(p));
         if ch.windows(2).all(|w| w[1] == w[0] + 1) {
@@ -186,6 +185,12 @@ impl<I: I2c> Motors for Pca9685Motors<I> {
             }
             Ok(())
         }
+    }
+}
+
+impl<I: I2c> Motors for Pca9685Motors<I> {
+    fn write_us(&mut self, pw_us: [f64; 4]) -> Result<(), HalError> {
+        self.set_pulses_us(pw_us).map_err(Error::erase)
     }
 
     fn off(&mut self) {

@@ -20,7 +20,7 @@
 //! comparing the flow with the gyro.
 
 use super::flow::{FlowAccumulator, FlowAccumulatorConfig, FlowSample, FlowSource, MotionCounts};
-use super::HalError;
+use super::Error;
 use embedded_hal::delay::DelayNs;
 use embedded_hal::spi::{Operation, SpiDevice};
 
@@ -191,15 +191,15 @@ impl<D: SpiDevice> Pmw3901<D> {
         bus_name: impl Into<String>,
         cfg: Pmw3901Config,
         delay: &mut impl DelayNs,
-    ) -> Result<Self, HalError> {
+    ) -> Result<Self, Error<D::Error>> {
         if !(cfg.rad_per_count.is_finite() && cfg.rad_per_count > 0.0) {
-            return Err(HalError::Config(format!(
+            return Err(Error::Config(format!(
                 "PMW3901 scale of {} rad per count: it must be positive",
                 cfg.rad_per_count
             )));
         }
         if cfg.yaw_deg.rem_euclid(90) != 0 {
-            return Err(HalError::Config(format!(
+            return Err(Error::Config(format!(
                 "PMW3901 yaw of {}°: use 0, 90, 180 or 270",
                 cfg.yaw_deg
             )));
@@ -244,8 +244,13 @@ impl<D: SpiDevice> Pmw3901<D> {
         Ok(s)
     }
 
-    fn wrong_chip(&self, register: &'static str, found: u8, expected: &'static str) -> HalError {
-        HalError::WrongChip {
+    fn wrong_chip(
+        &self,
+        register: &'static str,
+        found: u8,
+        expected: &'static str,
+    ) -> Error<D::Error> {
+        Error::WrongChip {
             device: "PMW3901 optical flow sensor",
             bus: self.bus_name.clone(),
             register,
@@ -259,16 +264,16 @@ impl<D: SpiDevice> Pmw3901<D> {
         }
     }
 
-    fn bus_err(&self, op: String, e: impl core::fmt::Debug) -> HalError {
-        HalError::Bus {
+    fn bus_err(&self, op: String, error: D::Error) -> Error<D::Error> {
+        Error::Bus {
             device: "PMW3901",
             bus: self.bus_name.clone(),
             op,
-            detail: format!("{e:?}"),
+            error,
         }
     }
 
-    fn write(&mut self, register: u8, value: u8) -> Result<(), HalError> {
+    fn write(&mut self, register: u8, value: u8) -> Result<(), Error<D::Error>> {
         let r = self.spi.transaction(&mut [
             Operation::Write(&[register | reg::WRITE, value]),
             Operation::DelayNs(WRITE_GAP_NS),
@@ -276,7 +281,7 @@ impl<D: SpiDevice> Pmw3901<D> {
         r.map_err(|e| self.bus_err(format!("write {value:#04x} to register {register:#04x}"), e))
     }
 
-    fn read(&mut self, register: u8) -> Result<u8, HalError> {
+    fn read(&mut self, register: u8) -> Result<u8, Error<D::Error>> {
         let mut buf = [0u8];
         let r = self.spi.transaction(&mut [
             Operation::Write(&[register & !reg::WRITE]),
@@ -288,7 +293,7 @@ impl<D: SpiDevice> Pmw3901<D> {
     }
 
     /// One Motion_Burst: the counts since the previous read.
-    pub fn read_motion(&mut self) -> Result<MotionCounts, HalError> {
+    pub fn read_motion(&mut self) -> Result<MotionCounts, Error<D::Error>> {
         let mut buf = [0u8; 12];
         let r = self.spi.transaction(&mut [
             Operation::Write(&[reg::MOTION_BURST]),

@@ -11,7 +11,9 @@
 //! live on the control thread.
 
 use super::rt::{Ticker, Wake};
-use super::{BatterySource, HalError, ImuSource, Motors, PositionSource, RangeSource, RcSource};
+use super::{
+    BatterySource, BusText, HalError, ImuSource, Motors, PositionSource, RangeSource, RcSource,
+};
 use crate::battery::BatterySample;
 use crate::estimator::sources::GpsQuality;
 use crate::types::{Actuators, ImuSample, PositionFix, RcInput};
@@ -404,7 +406,7 @@ impl Motors for SimMotors {
             device: "simulator ESCs",
             bus: "sim-bridge lockstep".into(),
             op: "HIL_ACTUATOR_CONTROLS".into(),
-            detail: e.to_string(),
+            error: BusText(e.to_string()),
         })
     }
 

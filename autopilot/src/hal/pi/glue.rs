@@ -4,7 +4,7 @@
 
 use crate::hal::pca9685::Pca9685Motors;
 use crate::hal::pulse::{feed, SharedPulse};
-use crate::hal::{esc_clamp_us, HalError, Motors};
+use crate::hal::{esc_clamp_us, BusText, HalError, Motors};
 use crate::types::Actuators;
 use embedded_hal::i2c::{
     ErrorKind as I2cErrorKind, ErrorType as I2cErrorType, I2c, Operation as I2cOperation,
@@ -261,7 +261,7 @@ impl PiUart {
             device: "GPS",
             bus: self.device.clone(),
             op: op.into(),
-            detail: e.to_string(),
+            error: BusText(e.to_string()),
         }
     }
 }
@@ -384,7 +384,7 @@ impl Motors for SoftPwmMotors {
                     device: "soft PWM",
                     bus: format!("GPIO {n}"),
                     op: "set pulse width".into(),
-                    detail: e.to_string(),
+                    error: BusText(e.to_string()),
                 })?;
         }
         Ok(())

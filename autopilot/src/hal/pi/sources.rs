@@ -13,7 +13,7 @@ use crate::hal::mailbox::Mailbox;
 use crate::hal::pinmap::{FlowWiring, GpsWiring};
 use crate::hal::pmw3901::{Pmw3901, Pmw3901Config};
 use crate::hal::poller::Poller;
-use crate::hal::HalError;
+use crate::hal::{Error, HalError};
 use embedded_hal::delay::DelayNs;
 use embedded_hal::spi::SpiDevice;
 use std::time::Duration;
@@ -46,7 +46,7 @@ pub fn start_flow<D: SpiDevice + Send + 'static>(
         ..Pmw3901Config::default()
     };
     let mut sensor = spi
-        .and_then(|spi| Pmw3901::start(spi, bus, cfg, delay))
+        .and_then(|spi| Pmw3901::start(spi, bus, cfg, delay).map_err(Error::erase))
         .map_err(|e| format!("{e}{without}"))?;
     let samples = Mailbox::new();
     let out = samples.clone();
