@@ -294,4 +294,39 @@ mod tests {
         assert!(err.contains("PCA9685 on I2C bus 1 address 0x40"), "{err}");
         i2c.done();
     }
+
+    #[test]
+    fn a_bus_error_keeps_its_kind_and_its_message() {
+        let nack = ErrorKind::NoAcknowledge(embedded_hal::i2c::NoAcknowledgeSource::Address);
+        let mut ex = startup();
+        ex.push(
+            T::write(
+                0x40,
+                vec![
+                    0x06, 0, 0, 0x83, 0x06, 0, 0, 0x83, 0x06, 0, 0, 0x83, 0x06, 0, 0, 0x83, 0x06,
+                ],
+            )
+            .with_error(nack),
+        );
+        let mut i2c = Mock::new(&ex);
+        let mut m = Pca9685Motors::start(
+            i2c.clone(),
+            "I2C bus 1",
+            Pca9685Config::default(),
+            &mut NoopDelay::new(),
+        )
+        .unwrap();
+        let err = m.set_pulses_us([1000.0; 4]).unwrap_err();
+        // The caller can tell a missing board (NACK) from a disturbed bus.
+        assert!(
+            matches!(err, Error::Bus { error, .. } if error == nack),
+            "{err:?}"
+        );
+        assert_eq!(
+            err.clone().erase().to_string(),
+            err.to_string(),
+            "erasing the type keeps the text"
+        );
+        i2c.done();
+    }
 }
