@@ -152,6 +152,18 @@ class ImportCycles(unittest.TestCase):
         self.assertIn("      d.rs:1: use crate::e::inner::helper\n", r.stdout)
         self.assertEqual(r.returncode, 1)
 
+    def test_a_name_a_facade_re_exports_leads_to_its_file(self):
+        # d.rs names m::X, which m/mod.rs re-exports from m/x.rs; m/x.rs uses d.rs.
+        files = dict(FIXTURE)
+        files["fix/src/d.rs"] = FIXTURE["fix/src/d.rs"] + "pub fn h(_: crate::m::X) {}\n"
+        files["fix/src/m/x.rs"] = FIXTURE["fix/src/m/x.rs"] + "use crate::d::D;\n"
+        with tempfile.TemporaryDirectory() as root:
+            write_tree(root, files)
+            r = run(root)
+        self.assertIn("fix: import circle: d.rs -> m/x.rs -> d.rs\n"
+                      "      d.rs:7: crate::m::X\n"
+                      "      m/x.rs:3: use crate::d::D\n", r.stdout)
+
 
 if __name__ == "__main__":
     unittest.main()
