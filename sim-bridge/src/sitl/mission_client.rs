@@ -429,7 +429,7 @@ mod tests {
     #[test]
     fn hold_altitude_is_that_of_the_item_before_the_hold() {
         let m = link_protocol::mission::file::parse(
-            include_str!("../../missions/seed-hover.toml"),
+            include_str!("../../../missions/seed-hover.toml"),
             "seed",
         )
         .unwrap();
