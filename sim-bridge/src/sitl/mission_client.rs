@@ -60,6 +60,22 @@ struct Client {
 }
 
 impl Client {
+    /// A client on an ephemeral local UDP port, polling every 50 ms.
+    fn bind() -> Result<Client, String> {
+        let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
+        sock.set_read_timeout(Some(Duration::from_millis(50)))
+            .map_err(|e| e.to_string())?;
+        Ok(Client {
+            sock,
+            seq: 0,
+            clock: Instant::now(),
+            last_hb_us: None,
+            joiner: StatusTextJoiner::default(),
+            pending: VecDeque::new(),
+            target: None,
+        })
+    }
+
     fn now_us(&self) -> u64 {
         self.clock.elapsed().as_micros() as u64
     }
@@ -236,20 +252,28 @@ fn fly(
     items: &[MISSION_ITEM_INT_DATA],
     windows: &Mutex<HoldWindows>,
 ) -> Result<(), String> {
-    let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
-    sock.set_read_timeout(Some(Duration::from_millis(50)))
+    let mut c = Client::bind()?;
+    let target = wait_for_prearm(&mut c)?;
+    c.run(&mut MissionUpload::new(target, items.to_vec()))
         .map_err(|e| e.to_string())?;
-    let mut c = Client {
-        sock,
-        seq: 0,
-        clock: Instant::now(),
-        last_hb_us: None,
-        joiner: StatusTextJoiner::default(),
-        pending: VecDeque::new(),
-        target: None,
-    };
+    let patience = ARM_PATIENCE;
+    c.command(
+        || CommandService::arm(target),
+        Some(RefusalReason::PrearmFailed),
+        patience,
+    )?;
+    c.command(
+        || CommandService::mission_start(target, Some(items.len() as u16)),
+        None,
+        Duration::ZERO,
+    )?;
+    follow(&mut c, target, mission, windows)
+}
+
+/// Waits (60 s at most) for the vehicle, then for its pre-arm checks (the estimator
+/// converging); the vehicle heard from is the target.
+fn wait_for_prearm(c: &mut Client) -> Result<Target, String> {
     let start = Instant::now();
-    // Wait for the vehicle, then for its pre-arm checks (the estimator converging).
     while start.elapsed() < Duration::from_secs(60) {
         match c.recv(Instant::now() + Duration::from_millis(200)) {
             Some(Inbound {
@@ -264,22 +288,18 @@ fn fly(
             _ => {}
         }
     }
-    let Some(target) = c.target else {
-        return Err("no heartbeat from the autopilot on UDP 18570".into());
-    };
-    c.run(&mut MissionUpload::new(target, items.to_vec()))
-        .map_err(|e| e.to_string())?;
-    let patience = ARM_PATIENCE;
-    c.command(
-        || CommandService::arm(target),
-        Some(RefusalReason::PrearmFailed),
-        patience,
-    )?;
-    c.command(
-        || CommandService::mission_start(target, Some(items.len() as u16)),
-        None,
-        Duration::ZERO,
-    )?;
+    c.target
+        .ok_or_else(|| "no heartbeat from the autopilot on UDP 18570".into())
+}
+
+/// Follows the started mission to the disarm, stamping the hold windows; `Ok` if the last
+/// item was reached first.
+fn follow(
+    c: &mut Client,
+    target: Target,
+    mission: &Mission,
+    windows: &Mutex<HoldWindows>,
+) -> Result<(), String> {
     let holds: Vec<u16> = mission
         .items()
         .iter()
