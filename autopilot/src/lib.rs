@@ -1,10 +1,8 @@
 //! The flight stack. Estimation, control, safety and missions are pure: they take numbers
 //! and time and return numbers. I/O lives in `link` and `hal`.
 
-pub mod battery;
-pub mod calibration;
+pub mod bringup;
 pub mod control;
-pub mod esc_cal;
 pub mod estimator;
 pub mod flight;
 pub mod hal;
@@ -12,11 +10,9 @@ pub mod link;
 pub mod log;
 pub mod manual;
 pub mod mission;
-pub mod motor_test;
 pub mod nav;
-pub mod rc;
 pub mod safety;
 pub mod sitl;
 pub mod types;
 
-pub use types::*;
+pub use types::{Actuators, ImuSample, PositionFix, RcInput, Sensors};

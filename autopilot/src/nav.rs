@@ -113,7 +113,7 @@ impl NavigatorConfig {
                 p.get(params::Param::CAL_GYRO_YOFF),
                 p.get(params::Param::CAL_GYRO_ZOFF),
             ),
-            board_rotation: crate::calibration::level::board_rotation(
+            board_rotation: crate::bringup::calibration::level::board_rotation(
                 p.get(params::Param::SENS_BOARD_X_OFF),
                 p.get(params::Param::SENS_BOARD_Y_OFF),
             ),

@@ -1,7 +1,7 @@
 //! The battery through FlightCore: a critical pack refuses arming by name, a low one only
 //! warns, and the levels come out as events (synthetic sensors of a vehicle at rest).
 
-use autopilot::battery::{BatteryLevel, BatterySample};
+use autopilot::bringup::battery::{BatteryLevel, BatterySample};
 use autopilot::flight::{Command, Event, FailsafeAction, FlightCore};
 use autopilot::{ImuSample, PositionFix, RcInput, Sensors};
 use nalgebra::Vector3;

@@ -27,7 +27,10 @@ pub use calibration::{calibration_request, CalFailure, CalKind, CalMessage, CalR
 pub use codes::{EventId, EventWriter, KillCause, RefusalReason};
 pub use geo::GeoOrigin;
 pub use heartbeat::gcs_heartbeat;
-pub use ids::*;
+pub use ids::{
+    for_gcs, for_vehicle, FORCE_ARM_DISARM, GCS_COMPONENT_ID, GCS_SYSTEM_ID, VEHICLE_COMPONENT_ID,
+    VEHICLE_SYSTEM_ID,
+};
 pub use mission::items::{
     item_from_mavlink, items_to_mission, mission_to_items, ItemRefusal, UNSUPPORTED_COMMAND,
 };

@@ -6,7 +6,7 @@
 //! Current model: each motor draws `motor_full_a · throttle^1.5` (shaft power ∝ ω³ and
 //! ω² ∝ throttle), plus the avionics.
 
-use autopilot::battery::BatterySample;
+use autopilot::bringup::battery::BatterySample;
 
 /// The power monitor's sample rate, Hz (an INA219 averaging 16 samples makes ~58 Hz).
 pub const READING_HZ: f64 = 50.0;

@@ -4,7 +4,7 @@
 //! incommensurate rates, which sweeps the body-frame field over the whole sphere. Accel:
 //! the six sides PX4 asks for, each turned to in 1.5 s and held still 3.5 s.
 
-use autopilot::calibration::Side;
+use autopilot::bringup::calibration::Side;
 use nalgebra::{UnitQuaternion, Vector3};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -111,7 +111,7 @@ mod tests {
             let (q, rate) = d.pose(t).unwrap();
             assert!(rate.norm() < 1e-6, "{side:?} {rate}");
             let f = q.inverse() * Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
-            assert_eq!(autopilot::calibration::accel::detect_side(&f), Some(side));
+            assert_eq!(autopilot::bringup::calibration::accel::detect_side(&f), Some(side));
         }
         assert!(d.pose(10.0 + 30.5).is_none());
     }

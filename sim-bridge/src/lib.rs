@@ -219,7 +219,7 @@ impl Sim {
 
     /// The power monitor's reading when one is due (at [`battery::READING_HZ`]), else
     /// `None`; like [`Sim::sensors`], call it once per tick.
-    pub fn battery_reading(&mut self) -> Option<autopilot::battery::BatterySample> {
+    pub fn battery_reading(&mut self) -> Option<autopilot::bringup::battery::BatterySample> {
         if self.time_ns < self.next_battery_ns {
             return None;
         }

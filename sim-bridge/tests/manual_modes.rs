@@ -254,7 +254,7 @@ fn receiver_loss_in_a_manual_mode_lands_by_default_and_the_kill_switch_still_cut
 /// Feeds the autopilot power-monitor readings of a 3S pack at `remaining` (the estimator's
 /// linear 3.5..4.05 V/cell), 50 Hz, while flying `seconds`.
 fn fly_on_pack(cl: &mut ClosedLoop, remaining: f64, seconds: f64) -> Vec<Event> {
-    let reading = autopilot::battery::BatterySample {
+    let reading = autopilot::bringup::battery::BatterySample {
         voltage_v: 3.0 * (3.5 + 0.55 * remaining),
         current_a: 0.0,
     };
@@ -285,7 +285,7 @@ fn three_m_out(seed: u64) -> ClosedLoop {
 
 #[test]
 fn a_critical_battery_returns_home_by_default_and_an_emergency_one_lands_where_it_is() {
-    use autopilot::battery::BatteryLevel;
+    use autopilot::bringup::battery::BatteryLevel;
     use autopilot::flight::FailsafeAction;
     let mut cl = three_m_out(26);
     let events = fly_on_pack(&mut cl, 0.06, 1.0);
@@ -331,7 +331,7 @@ fn a_critical_battery_returns_home_by_default_and_an_emergency_one_lands_where_i
 
 #[test]
 fn com_low_bat_act_2_lands_in_place_and_0_only_warns() {
-    use autopilot::battery::BatteryLevel;
+    use autopilot::bringup::battery::BatteryLevel;
     use autopilot::flight::FailsafeAction;
     for (act, seed, action, mode) in [
         (0.0, 27, FailsafeAction::None, Mode::Position),

@@ -4,8 +4,8 @@
 
 use super::types::Refusal;
 use super::FlightCore;
-use crate::calibration::{CalConfig, CalFailure, CalKind, CalValues, Calibration};
-use crate::motor_test::{Bench, MotorTest};
+use crate::bringup::calibration::{CalConfig, CalFailure, CalKind, CalValues, Calibration};
+use crate::bringup::motor_test::{Bench, MotorTest};
 use crate::types::ImuSample;
 use link_protocol::RefusalReason as R;
 use params::Param;
@@ -172,7 +172,7 @@ impl FlightCore {
 #[cfg(test)]
 mod tests {
     use crate::flight::{Command, FlightCore, Refusal};
-    use crate::motor_test::MotorTest;
+    use crate::bringup::motor_test::MotorTest;
     use link_protocol::RefusalReason as R;
     use params::Param;
     use crate::types::{ImuSample, RcInput, Sensors};
@@ -261,7 +261,7 @@ mod tests {
 
     #[test]
     fn a_power_monitor_that_stops_is_stale_and_refuses_arming() {
-        use crate::battery::BatterySample;
+        use crate::bringup::battery::BatterySample;
         let mut c = core();
         assert!(
             !c.power_monitor_stale(10_000_000),

@@ -10,8 +10,8 @@ use super::types::{
     StickSource,
 };
 use super::FlightCore;
-use crate::battery::{BatteryLevel, BatterySample};
-use crate::calibration::CalKind;
+use crate::bringup::battery::{BatteryLevel, BatterySample};
+use crate::bringup::calibration::CalKind;
 use crate::mission::{Mission, MissionItem, MissionRunner, NavState, PositionTarget};
 use crate::safety::finite::Stage;
 use crate::safety::{autoarm_failure, KillReason};
@@ -78,7 +78,7 @@ impl FlightCore {
         self.pack_seen = Some((now_us, sample.voltage_v));
         // No pack on the monitor (a Pi powered apart, the ESC calibration's disconnected
         // battery): nothing to estimate, and no empty-battery failsafe.
-        if sample.voltage_v < crate::esc_cal::CONNECTED_V {
+        if sample.voltage_v < crate::bringup::esc_cal::CONNECTED_V {
             return;
         }
         let Some(level) = self.battery.update(sample, now_us) else {
@@ -342,7 +342,7 @@ impl FlightCore {
             });
         }
         if self.calibration_required {
-            out.extend(crate::calibration::uncalibrated(&self.params));
+            out.extend(crate::bringup::calibration::uncalibrated(&self.params));
         }
         if !self.sense.nav.converged() {
             out.push("attitude estimator not converged");

@@ -4,7 +4,7 @@
 
 use super::config::TickParams;
 use super::types::{yaw_of, Setpoint, Vertical};
-use crate::battery::BatteryState;
+use crate::bringup::battery::BatteryState;
 use crate::control::attitude::AttitudeLqr;
 use crate::control::mixer::Mixer;
 use crate::control::position::PositionLqr;

@@ -30,8 +30,8 @@ pub use types::{
     RefusalKind, SetParamError, Setpoint, StickSource, Telemetry, Vertical,
 };
 
-use crate::battery::{BatteryConfig, BatteryEstimator, BatteryState};
-use crate::calibration::Calibration;
+use crate::bringup::battery::{BatteryConfig, BatteryEstimator, BatteryState};
+use crate::bringup::calibration::Calibration;
 use crate::control::attitude::{AttitudeLqr, SolveConfig};
 use crate::control::care::CareError;
 use crate::control::mixer::Mixer;
@@ -39,7 +39,7 @@ use crate::control::position::PositionLqr;
 use crate::estimator::sources::{FlowSample, SourceConfig, VisionSample};
 use crate::manual::{ManualConfig, Sticks};
 use crate::mission::{Mission, MissionRunner, NavState, PositionTarget};
-use crate::motor_test::Bench;
+use crate::bringup::motor_test::Bench;
 use crate::nav::{EstimatorHealth, SourcesStatus};
 use crate::safety::finite::{self, Stage};
 use crate::safety::{SafetyConfig, SourceAges};

@@ -3,7 +3,7 @@
 
 use crate::estimator::sources::{FlowSample, VisionSample};
 use crate::nav::{Navigator, NavigatorConfig};
-use crate::rc::RcConfig;
+use crate::bringup::rc::RcConfig;
 use crate::safety::finite::{self, Stage};
 use crate::safety::SourceAges;
 use crate::types::{RcInput, Sensors};

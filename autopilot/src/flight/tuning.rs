@@ -8,12 +8,12 @@ use super::config::{
 };
 use super::types::SetParamError;
 use super::FlightCore;
-use crate::battery::BatteryConfig;
+use crate::bringup::battery::BatteryConfig;
 use crate::control::attitude::{SolveConfig, WeightsError};
 use crate::control::mixer::Mixer;
 use crate::manual::ManualConfig;
 use crate::nav::NavigatorConfig;
-use crate::rc::RcConfig;
+use crate::bringup::rc::RcConfig;
 use nalgebra::Vector3;
 use params::Param;
 

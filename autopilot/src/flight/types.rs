@@ -1,7 +1,7 @@
 //! The flight core's vocabulary: modes, setpoints, commands, refusals (with their codes),
 //! events and the telemetry snapshot. Everything else in `flight/` builds on these.
 
-use crate::battery::BatteryLevel;
+use crate::bringup::battery::BatteryLevel;
 use crate::control::attitude::WeightsError;
 use crate::manual::Sticks;
 use crate::mission::{Mission, PositionTarget};

@@ -1,10 +1,10 @@
 //! `autopilot esc-calibrate`: the ESC calibration at the Pi's console, over any [`Motors`]
 //! (the Pi's PCA9685 or GPIO PWM; a fake in the tests). The pure sequencer
-//! (`crate::esc_cal`) runs the steps; the user confirms props-off and the battery at the
+//! (`crate::bringup::esc_cal`) runs the steps; the user confirms props-off and the battery at the
 //! prompt, since the Pi runs on its own supply while the flight battery is unplugged.
 
 use super::Motors;
-use crate::esc_cal::{EscCalConfig, EscCalibration, Phase};
+use crate::bringup::esc_cal::{EscCalConfig, EscCalibration, Phase};
 use anyhow::{bail, Context, Result};
 use std::io::{BufRead, Write};
 use std::time::Duration;

@@ -15,7 +15,7 @@
 //! ±80 mV range used here, in 20 mA steps).
 
 use super::{BatterySource, Error};
-use crate::battery::BatterySample;
+use crate::bringup::battery::BatterySample;
 use embedded_hal::i2c::I2c;
 
 pub mod reg {

@@ -278,14 +278,14 @@ pub trait PositionSource {
 /// The battery's power monitor (an INA219 on the Pi, the simulator's pack in SITL):
 /// `Some` when a new reading arrived. The flight core estimates the charge from them.
 pub trait BatterySource {
-    fn reading(&mut self, now_us: u64) -> Option<crate::battery::BatterySample>;
+    fn reading(&mut self, now_us: u64) -> Option<crate::bringup::battery::BatterySample>;
 }
 
 /// No power monitor: the battery is not watched (and reported unknown).
 pub struct NoBattery;
 
 impl BatterySource for NoBattery {
-    fn reading(&mut self, _now_us: u64) -> Option<crate::battery::BatterySample> {
+    fn reading(&mut self, _now_us: u64) -> Option<crate::bringup::battery::BatterySample> {
         None
     }
 }

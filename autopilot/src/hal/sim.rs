@@ -14,7 +14,7 @@ use super::rt::{Ticker, Wake};
 use super::{
     BatterySource, BusText, HalError, ImuSource, Motors, PositionSource, RangeSource, RcSource,
 };
-use crate::battery::BatterySample;
+use crate::bringup::battery::BatterySample;
 use crate::estimator::sources::GpsQuality;
 use crate::types::{Actuators, ImuSample, PositionFix, RcInput};
 use link_protocol::GeoOrigin;

@@ -3,7 +3,8 @@
 //! COMMAND_ACK. Its state (progress, sides, messages) is what the progress bar and the TUI's
 //! set-up screen show.
 
-use super::{for_us, Service, ServiceError, Target, COMMAND_RETRIES, COMMAND_TIMEOUT_US};
+use super::{for_us, Service, ServiceError, Target};
+use crate::timing::{COMMAND_RETRIES, COMMAND_TIMEOUT_US};
 use crate::calibration::{CalKind, CalMessage, Side};
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity, COMMAND_LONG_DATA};
 use mavlink::MavHeader;

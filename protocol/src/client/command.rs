@@ -2,10 +2,8 @@
 //! `confirmation` incremented, wait out IN_PROGRESS, and keep the vehicle's STATUSTEXT as
 //! the reason of a refusal.
 
-use super::{
-    for_us, Service, ServiceError, Target, COMMAND_IN_PROGRESS_TIMEOUT_US, COMMAND_RETRIES,
-    COMMAND_TIMEOUT_US,
-};
+use super::{for_us, Service, ServiceError, Target};
+use crate::timing::{COMMAND_IN_PROGRESS_TIMEOUT_US, COMMAND_RETRIES, COMMAND_TIMEOUT_US};
 use crate::codes::RefusalReason;
 use crate::FORCE_ARM_DISARM;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA};

@@ -2,7 +2,8 @@
 //! MISSION_ITEM_INT … → MISSION_ACK), download (MISSION_REQUEST_LIST → MISSION_COUNT →
 //! MISSION_REQUEST_INT … → MISSION_ACK from us) and clear (MISSION_CLEAR_ALL → MISSION_ACK).
 
-use super::{for_us, Service, ServiceError, Target, MISSION_RETRIES, MISSION_TIMEOUT_US};
+use super::{for_us, Service, ServiceError, Target};
+use crate::timing::{MISSION_RETRIES, MISSION_TIMEOUT_US};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 

@@ -22,8 +22,6 @@ pub use param::{ParamDownload, ParamGet, ParamSetReply, ParamSetService, ParamVa
 use mavlink::dialects::common::{MavMessage, MavMissionResult, MavSeverity};
 use mavlink::MavHeader;
 
-pub use crate::timing::*;
-
 /// The vehicle a service talks to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Target {

@@ -3,10 +3,8 @@
 //! set one (PARAM_SET, confirmed by the PARAM_VALUE the vehicle answers with). Values use
 //! PX4's bytewise encoding (`crate::{encode_param, decode_param}`).
 
-use super::{
-    is_reason, Service, ServiceError, Target, PARAM_GAP_BATCH, PARAM_GAP_ROUNDS, PARAM_GAP_WAIT_US,
-    PARAM_RETRIES, PARAM_TIMEOUT_US,
-};
+use super::{is_reason, Service, ServiceError, Target};
+use crate::timing::{PARAM_GAP_BATCH, PARAM_GAP_ROUNDS, PARAM_GAP_WAIT_US, PARAM_RETRIES, PARAM_TIMEOUT_US};
 use crate::{decode_param, encode_param, param_id, param_name, param_type};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;

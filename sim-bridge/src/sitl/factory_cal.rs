@@ -18,7 +18,7 @@ pub fn ensure_calibrated_params(
         },
         Err(_) => params::ParamSet::default(),
     };
-    let id = autopilot::calibration::DEVICE_ID;
+    let id = autopilot::bringup::calibration::DEVICE_ID;
     let mut values = Vec::new();
     if set.get(Param::CAL_MAG_ID) == 0.0 {
         let cal = calibrate_magnetometer(vehicle, seed)

@@ -305,7 +305,7 @@ fn open_battery(cfg: &PiConfig) -> Result<Option<Box<dyn BatterySource + Send>>>
 pub(super) fn esc_calibrate(cfg: &PiConfig) -> Result<()> {
     let gpio = open_gpio()?;
     let mut m = open_motors(&gpio, cfg)?;
-    let esc = crate::esc_cal::EscCalConfig::from_params(&cfg.params);
+    let esc = crate::bringup::esc_cal::EscCalConfig::from_params(&cfg.params);
     let t0 = std::time::Instant::now();
     crate::hal::esc_cal_cli::run(
         &mut m,

@@ -2,7 +2,7 @@
 //! the failsafe STATUSTEXTs. Also the sim socket's encoding of a power-monitor reading
 //! (BATTERY_STATUS with only voltage and current), used by sim-bridge and the sim HAL.
 
-use crate::battery::{BatteryLevel, BatterySample, BatteryState};
+use crate::bringup::battery::{BatteryLevel, BatterySample, BatteryState};
 use crate::flight::FailsafeAction;
 use mavlink::dialects::common::*;
 

@@ -2,13 +2,13 @@
 //! ESC (param7 = 1) calibrations of MAV_CMD_PREFLIGHT_CALIBRATION with PX4's `[cal]`
 //! STATUSTEXT protocol. A calibration answers IN_PROGRESS, then a second COMMAND_ACK with
 //! the result (ACCEPTED, FAILED or CANCELLED); all-zero parameters cancel it.
-//! The state machines are pure (`crate::rc`, `crate::esc_cal`); this is their glue.
+//! The state machines are pure (`crate::bringup::rc`, `crate::bringup::esc_cal`); this is their glue.
 
 use super::Services;
-use crate::esc_cal::{EscCalConfig, EscCalibration, EscUpdate};
+use crate::bringup::esc_cal::{EscCalConfig, EscCalibration, EscUpdate};
 use crate::flight::{FlightCore, Refusal};
-use crate::motor_test::MotorTest;
-use crate::rc::{RcCalStatus, RcCalibration, RcConfig};
+use crate::bringup::motor_test::MotorTest;
+use crate::bringup::rc::{RcCalStatus, RcCalibration, RcConfig};
 use link_protocol::RefusalReason;
 use link_protocol::RefusalReason as R;
 use mavlink::dialects::common::*;
@@ -47,7 +47,7 @@ fn final_ack(result: MavResult, to: (u8, u8)) -> MavMessage {
 /// Whether the power monitor sees a connected pack; `None` without a power monitor.
 fn battery_connected(core: &FlightCore) -> Option<bool> {
     core.pack_voltage_v()
-        .map(|v| v > crate::esc_cal::CONNECTED_V)
+        .map(|v| v > crate::bringup::esc_cal::CONNECTED_V)
 }
 
 /// Which of ours a PREFLIGHT_CALIBRATION asks for.
@@ -525,7 +525,7 @@ mod tests {
 
     #[test]
     fn esc_calibration_puts_maximum_then_minimum_out() {
-        use crate::battery::BatterySample;
+        use crate::bringup::battery::BatterySample;
         use MavResult::*;
         let (mut s, mut c) = (Services::new(), core());
         let pack = |v: f64| BatterySample {

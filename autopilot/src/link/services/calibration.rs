@@ -5,7 +5,7 @@
 //! the table atomically; a failure or cancel leaves every old value in place.
 
 use super::Services;
-use crate::calibration::CalEvent;
+use crate::bringup::calibration::CalEvent;
 use crate::flight::FlightCore;
 use link_protocol::{calibration_request, CalKind, CalMessage, CalRequest};
 use mavlink::dialects::common::*;
@@ -261,7 +261,7 @@ mod tests {
     #[test]
     fn a_level_calibration_levels_the_estimate_of_a_tilted_board() {
         let (mut s, mut c) = (Services::new(), core());
-        let mount = crate::calibration::level::board_rotation(2.1213, 2.1213);
+        let mount = crate::bringup::calibration::level::board_rotation(2.1213, 2.1213);
         let imu = ImuSample {
             gyro_rad_s: Vector3::new(0.0043, 0.0185, -0.0064),
             accel_m_s2: mount.inverse() * Vector3::new(0.0, 0.0, -9.80665)
