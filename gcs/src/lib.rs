@@ -6,13 +6,10 @@
 //! processes and clocks.
 
 pub mod app;
-pub mod bench;
-pub mod calibrate;
 pub mod cli;
 pub mod fly;
 pub mod json;
 pub mod link;
-pub mod log_cli;
 pub mod log_services;
 pub mod log_ulog;
 pub mod mission_files;

@@ -3,7 +3,7 @@
 //! through PX4's `[cal]` STATUSTEXT lines to the final COMMAND_ACK). Both spin or power
 //! motors, so they ask for a props-off confirmation (`--yes` skips it).
 
-use crate::cli::{exit, Out};
+use super::out::{exit, Out};
 use crate::json::Json;
 use crate::services::command::result_name;
 use crate::services::{CommandService, Target};
@@ -139,22 +139,7 @@ const CAL_WAIT_S: f64 = 700.0;
 const START_RESEND_S: f64 = 1.0;
 
 pub async fn calibrate(s: &mut Session, out: &Out, target: Target, which: BenchCal) -> u8 {
-    let p = which.params();
-    let cmd = |confirmation: u8| {
-        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command: MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
-            target_system: target.system,
-            target_component: target.component,
-            confirmation,
-        })
-    };
+    let cmd = |confirmation: u8| calibration_command(target, which.params(), confirmation);
     let name = which.name();
     let started = Instant::now();
     let mut sent_at: Option<Instant> = None;
@@ -162,18 +147,8 @@ pub async fn calibrate(s: &mut Session, out: &Out, target: Target, which: BenchC
     let mut answered = false;
     let mut texts: Vec<String> = Vec::new();
     let mut last_progress = 0u8;
-    let json = |result: &str, texts: &[String], progress: u8| {
-        Json::obj([
-            ("command", Json::from("calibrate")),
-            ("calibration", Json::from(name)),
-            ("result", Json::from(result)),
-            ("progress", Json::from(f64::from(progress))),
-            (
-                "messages",
-                Json::Arr(texts.iter().map(|t| Json::from(t.as_str())).collect()),
-            ),
-        ])
-    };
+    let json =
+        |result: &str, texts: &[String], progress: u8| cal_json(name, result, texts, progress);
     while started.elapsed().as_secs_f64() < CAL_WAIT_S {
         if !answered && sent_at.is_none_or(|t| t.elapsed().as_secs_f64() > START_RESEND_S) {
             if attempts >= 4 {
@@ -216,14 +191,7 @@ pub async fn calibrate(s: &mut Session, out: &Out, target: Target, which: BenchC
                 )
             }
             r => {
-                let why = texts
-                    .iter()
-                    .rev()
-                    .find(|t| {
-                        t.contains("failed") || t.contains("denied") || t.contains("cancelled")
-                    })
-                    .cloned()
-                    .unwrap_or_default();
+                let why = failure_text(&texts);
                 return out.fail(
                     exit::REFUSED,
                     format!("calibrate {name}: {}: {why}", result_name(r)),
@@ -237,6 +205,47 @@ pub async fn calibrate(s: &mut Session, out: &Out, target: Target, which: BenchC
         format!("calibrate {name}: no final answer within {CAL_WAIT_S} s"),
         json("NO_ANSWER", &texts, last_progress),
     )
+}
+
+/// PREFLIGHT_CALIBRATION with the bench calibration's parameters, attempt `confirmation`.
+fn calibration_command(target: Target, p: [f32; 7], confirmation: u8) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command: MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
+        target_system: target.system,
+        target_component: target.component,
+        confirmation,
+    })
+}
+
+/// A bench calibration's result as JSON, with the `[cal]` lines seen.
+fn cal_json(name: &str, result: &str, texts: &[String], progress: u8) -> Json {
+    Json::obj([
+        ("command", Json::from("calibrate")),
+        ("calibration", Json::from(name)),
+        ("result", Json::from(result)),
+        ("progress", Json::from(f64::from(progress))),
+        (
+            "messages",
+            Json::Arr(texts.iter().map(|t| Json::from(t.as_str())).collect()),
+        ),
+    ])
+}
+
+/// The vehicle's words for a failure: its last line that says failed, denied or cancelled.
+fn failure_text(texts: &[String]) -> String {
+    texts
+        .iter()
+        .rev()
+        .find(|t| t.contains("failed") || t.contains("denied") || t.contains("cancelled"))
+        .cloned()
+        .unwrap_or_default()
 }
 
 /// A successful result's JSON: `"ok": true` first, as `Out::fail` puts `false`.

@@ -1,7 +1,7 @@
 //! `gcs log list|download|erase` and `gcs plot`: the log services driven over a session,
 //! with a progress bar on a terminal and one line (or JSON object) of result.
 
-use crate::cli::{exit, Out};
+use super::out::{exit, Out};
 use crate::json::Json;
 use crate::log_services::{erase, utc_text, LogDownload, LogEntry, LogList};
 use crate::services::{Service, ServiceError, Target};

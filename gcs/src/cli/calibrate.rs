@@ -3,7 +3,7 @@
 //! object with the result and the new CAL_* values) and exits 0 only when it is done.
 //! The set-up steps to come (`esc`, `rc`) are one more [`What`] each.
 
-use crate::cli::{exit, Out};
+use super::out::{exit, Out};
 use crate::json::Json;
 use crate::services::calibration::{calibration_params, CalOutcome, CalibrationService};
 use crate::services::command::result_name;
@@ -71,6 +71,32 @@ pub async fn run(s: &mut Session, out: &Out, target: Target, what: What, timeout
         }
     };
     let mut svc = CalibrationService::new(target, kind);
+    let result = follow(s, out, &mut svc, target, kind, timeout_s).await;
+    let o = match result {
+        Ok(o) => o,
+        Err(e) => {
+            return out.fail(
+                exit::NO_ANSWER,
+                e,
+                Json::obj([
+                    ("command", Json::from("calibrate")),
+                    ("calibration", Json::from(kind.name())),
+                ]),
+            )
+        }
+    };
+    report(s, out, target, kind, &svc, o).await
+}
+
+/// Drives the calibration to its outcome, showing the prompts and a progress bar.
+async fn follow(
+    s: &mut Session,
+    out: &Out,
+    svc: &mut CalibrationService,
+    target: Target,
+    kind: CalKind,
+    timeout_s: f64,
+) -> Result<CalOutcome, String> {
     let tty = std::io::stderr().is_terminal() && !out.json;
     let deadline = Instant::now() + Duration::from_secs_f64(timeout_s);
     let mut msgs = Vec::new();
@@ -122,19 +148,18 @@ pub async fn run(s: &mut Session, out: &Out, target: Target, what: What, timeout
     if tty && shown.is_some() {
         eprintln!();
     }
-    let o = match result {
-        Ok(o) => o,
-        Err(e) => {
-            return out.fail(
-                exit::NO_ANSWER,
-                e,
-                Json::obj([
-                    ("command", Json::from("calibrate")),
-                    ("calibration", Json::from(kind.name())),
-                ]),
-            )
-        }
-    };
+    result
+}
+
+/// The outcome said, and on success the values it wrote, read back from the vehicle.
+async fn report(
+    s: &mut Session,
+    out: &Out,
+    target: Target,
+    kind: CalKind,
+    svc: &CalibrationService,
+    o: CalOutcome,
+) -> u8 {
     let mut json = vec![
         ("command".to_string(), Json::from("calibrate")),
         ("calibration".to_string(), Json::from(kind.name())),
