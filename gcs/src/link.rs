@@ -6,8 +6,8 @@
 //!
 //! A `tcpout:` link whose connection drops (the vehicle restarted, the network went away)
 //! reconnects by itself, retrying every 0.25 s doubling to 2 s, and says so on
-//! [`Link::status`]: "Link lost: …; reconnecting to …" and "Link reconnected to … after
-//! N s". Messages sent while it is down are dropped, as on a radio link.
+//! [`Link::status`] as a [`LinkStatus`] (lost, reconnected); the words are the TUI's.
+//! Messages sent while it is down are dropped, as on a radio link.
 //!
 //! With a signing key ([`use_signing_key`], `gcs --signing-key FILE`) every frame we send
 //! is MAVLink 2 signed and a received frame is read only if it verifies (or is HEARTBEAT
@@ -35,6 +35,23 @@ pub enum LinkEvent {
     Message(MavHeader, MavMessage),
     /// The transport failed for good (a closed TCP connection); UDP never ends.
     Closed(String),
+}
+
+/// What the link reports about itself. A code, not words: the TUI words it where it is shown.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LinkStatus {
+    /// A `tcpout:` connection dropped (`why`), and the link is reconnecting to `address`.
+    Lost { address: String, why: String },
+    /// Connected again to `address`, after `down_s` seconds down.
+    Reconnected { address: String, down_s: f64 },
+    /// `frames` refused by signing since the last report; the last one's reason and origin.
+    SigningRefused {
+        frames: u64,
+        last: signing::Refusal,
+        message_id: u32,
+        system_id: u32,
+        component_id: u8,
+    },
 }
 
 type SharedTlog = Arc<Mutex<TlogWriter<BufWriter<File>>>>;
@@ -70,8 +87,8 @@ const RECONNECT_MAX: Duration = Duration::from_secs(2);
 pub struct Link {
     tx: mpsc::UnboundedSender<MavMessage>,
     pub rx: mpsc::UnboundedReceiver<LinkEvent>,
-    /// Human-readable link state changes (lost, reconnected), for the log.
-    pub status: mpsc::UnboundedReceiver<String>,
+    /// Link state changes (lost, reconnected) and signing refusals, for the log.
+    pub status: mpsc::UnboundedReceiver<LinkStatus>,
     tasks: Vec<JoinHandle<()>>,
     tlog: Option<SharedTlog>,
     /// Frames refused by signing (unsigned, bad signature, replayed) since the link opened.
@@ -147,10 +164,11 @@ impl Link {
                     return;
                 }
                 *cur.write().await = None;
-                if status_tx
-                    .send(format!("Link lost: {why}; reconnecting to {address}"))
-                    .is_err()
-                {
+                let lost = LinkStatus::Lost {
+                    address: address.clone(),
+                    why,
+                };
+                if status_tx.send(lost).is_err() {
                     return;
                 }
                 let down = std::time::Instant::now();
@@ -163,10 +181,10 @@ impl Link {
                     }
                 };
                 *cur.write().await = Some(c.clone());
-                let _ = status_tx.send(format!(
-                    "Link reconnected to {address} after {:.1} s",
-                    down.elapsed().as_secs_f64()
-                ));
+                let _ = status_tx.send(LinkStatus::Reconnected {
+                    address: address.clone(),
+                    down_s: down.elapsed().as_secs_f64(),
+                });
             }
         }));
 
@@ -246,7 +264,7 @@ async fn connect(address: &str) -> std::io::Result<Conn> {
 struct Verify {
     signing: SharedSigning,
     refused: Arc<AtomicU64>,
-    status: mpsc::UnboundedSender<String>,
+    status: mpsc::UnboundedSender<LinkStatus>,
     /// Refusals already reported, and when.
     reported: Mutex<(u64, Option<std::time::Instant>)>,
 }
@@ -273,14 +291,13 @@ impl Verify {
         let total = self.refused.fetch_add(1, Ordering::Relaxed) + 1;
         let mut r = self.reported.lock().expect("refusal reports");
         if r.1.is_none_or(|t| t.elapsed() >= REFUSAL_REPORT_PERIOD) {
-            let _ = self.status.send(format!(
-                "Signing: refused {} frame(s), last {} message {} from {}/{}",
-                total - r.0,
-                why.text(),
-                raw.message_id(),
-                raw.system_id(),
-                raw.component_id()
-            ));
+            let _ = self.status.send(LinkStatus::SigningRefused {
+                frames: total - r.0,
+                last: why,
+                message_id: raw.message_id(),
+                system_id: raw.system_id(),
+                component_id: raw.component_id(),
+            });
             *r = (total, Some(std::time::Instant::now()));
         }
         false
@@ -334,6 +351,7 @@ impl Drop for Link {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::app::update::link::status_text;
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     use tokio::net::TcpListener;
 
@@ -363,7 +381,7 @@ mod tests {
         }
     }
 
-    async fn next_status(link: &mut Link) -> String {
+    async fn next_status(link: &mut Link) -> LinkStatus {
         tokio::time::timeout(Duration::from_secs(5), link.status.recv())
             .await
             .expect("a status within 5 s")
@@ -413,6 +431,16 @@ mod tests {
         assert_eq!(verify.refused.load(Ordering::Relaxed), 3);
         // Told once at the first refusal, then at most every 5 s.
         let told = status.try_recv().unwrap();
+        assert!(matches!(
+            told,
+            LinkStatus::SigningRefused {
+                frames: 1,
+                last: signing::Refusal::Unsigned,
+                message_id: 77,
+                ..
+            }
+        ));
+        let told = status_text(&told);
         assert!(
             told.starts_with("Signing: refused 1 frame(s), last unsigned message 77"),
             "{told}"
@@ -433,6 +461,10 @@ mod tests {
         drop(sock);
         let lost = next_status(&mut link).await;
         assert!(
+            matches!(&lost, LinkStatus::Lost { address, .. } if address.ends_with(&addr.to_string()))
+        );
+        let lost = status_text(&lost);
+        assert!(
             lost.starts_with("Link lost") && lost.contains(&addr.to_string()),
             "{lost}"
         );
@@ -443,6 +475,8 @@ mod tests {
             .expect("reconnected within 5 s")
             .unwrap();
         let back = next_status(&mut link).await;
+        assert!(matches!(back, LinkStatus::Reconnected { .. }));
+        let back = status_text(&back);
         assert!(back.starts_with("Link reconnected to"), "{back}");
         sock.write_all(&vehicle_heartbeat()).await.unwrap();
         assert_eq!(next_message(&mut link).await.system_id, 1);

@@ -2,7 +2,7 @@
 //! charge, coloured green / yellow / red against the vehicle's BAT_LOW_THR, BAT_CRIT_THR
 //! and BAT_EMERGEN_THR (their defaults until the parameters have been read).
 
-use super::Model;
+use super::model::Model;
 use mavlink::dialects::common::SYS_STATUS_DATA;
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::Span;

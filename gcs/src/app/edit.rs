@@ -200,6 +200,15 @@ pub fn describe(item: &MissionItem) -> String {
     }
 }
 
+/// Why a mission cannot be uploaded, for the list's marker: the item at fault.
+pub fn mission_problem(items: &[MissionItem]) -> Option<(Option<usize>, String)> {
+    match Mission::new(items.to_vec()) {
+        Ok(_) => None,
+        Err(MissionError::BadItem { index, why }) => Some((Some(index), why)),
+        Err(e) => Some((None, e.to_string())),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

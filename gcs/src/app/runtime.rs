@@ -2,9 +2,10 @@
 //! `Message`s, runs `update`, executes its effects and draws. The loop never waits on the
 //! network: the link's tasks feed a channel, and a 20 Hz tick redraws.
 
+use super::message::{Effect, Message};
 use super::model::Model;
 use super::terminal;
-use super::update::{update, Effect, Message};
+use super::update::update;
 use super::view::view;
 use crate::link::{Link, LinkEvent};
 use crossterm::event::{self, Event, KeyEventKind};
@@ -75,7 +76,7 @@ pub async fn run(cfg: Config) -> anyhow::Result<()> {
                 Some(LinkEvent::Closed(why)) => { link_open = false; (Message::LinkClosed(why), true) }
                 None => { link_open = false; (Message::LinkClosed("link tasks stopped".into()), true) }
             },
-            Some(text) = link.status.recv() => (Message::LinkStatus(text), true),
+            Some(status) = link.status.recv() => (Message::LinkStatus(status), true),
             _ = frame.tick() => (Message::Tick { now_us: now_us() }, true),
             Some(done) = plot_rx.recv() => (done, true),
             _ = &mut shutdown => (Message::Quit, false),

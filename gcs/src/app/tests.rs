@@ -1,7 +1,8 @@
 //! `update` without a terminal, and the screens on ratatui's TestBackend.
 
+use super::message::*;
 use super::model::*;
-use super::update::*;
+use super::update::update;
 use super::view::view;
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use link_protocol::{encode_param, param_id, param_type, px4};
@@ -363,6 +364,53 @@ fn link_loss_is_announced_and_recovers() {
     h.vehicle(heartbeat(false));
     h.at(5_050_000);
     assert!(h.log_has("Link regained"));
+}
+
+#[test]
+fn link_status_is_a_code_worded_in_the_log_with_its_level() {
+    use crate::link::LinkStatus;
+    let mut h = Harness::connected();
+    let last = |h: &Harness| h.m.log.back().map(|l| (l.level, l.text.clone())).unwrap();
+    let address = "tcpout:127.0.0.1:5760".to_string();
+    let lost = LinkStatus::Lost {
+        address: address.clone(),
+        why: "connection reset".into(),
+    };
+    assert!(update(&mut h.m, Message::LinkStatus(lost)).is_empty());
+    assert_eq!(
+        last(&h),
+        (
+            Level::Warn,
+            "Link lost: connection reset; reconnecting to tcpout:127.0.0.1:5760".into()
+        )
+    );
+    let back = LinkStatus::Reconnected {
+        address,
+        down_s: 1.54,
+    };
+    update(&mut h.m, Message::LinkStatus(back));
+    assert_eq!(
+        last(&h),
+        (
+            Level::Info,
+            "Link reconnected to tcpout:127.0.0.1:5760 after 1.5 s".into()
+        )
+    );
+    let refused = LinkStatus::SigningRefused {
+        frames: 3,
+        last: link_protocol::signing::Refusal::BadSignature,
+        message_id: 76,
+        system_id: 1,
+        component_id: 1,
+    };
+    update(&mut h.m, Message::LinkStatus(refused));
+    let (level, text) = last(&h);
+    assert_eq!(level, Level::Warn);
+    assert!(
+        text.starts_with("Signing: refused 3 frame(s), last "),
+        "{text}"
+    );
+    assert!(text.ends_with(" message 76 from 1/1"), "{text}");
 }
 
 #[test]

@@ -3,7 +3,6 @@
 
 use super::edit;
 use super::model::*;
-use super::update::mission_problem;
 use crate::services::param::fmt_value;
 use crate::vehicle::{LinkState, Prearm};
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -475,7 +474,7 @@ fn draw_mission(m: &Model, f: &mut Frame, area: Rect) {
     let [left, side] =
         Layout::horizontal([Constraint::Min(40), Constraint::Length(side_width(area))]).areas(area);
     let [list, status] = Layout::vertical([Constraint::Min(5), Constraint::Length(5)]).areas(left);
-    let problem = mission_problem(&m.mission.items);
+    let problem = edit::mission_problem(&m.mission.items);
     let current = m.vehicle.mission_current.as_ref().map(|c| c.seq as usize);
     let rows: Vec<Row> = m
         .mission
