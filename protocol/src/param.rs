@@ -33,6 +33,25 @@ pub fn decode_param(param_type: MavParamType, raw: f32) -> f64 {
     }
 }
 
+/// Whether a PARAM_SET of `sent` type may set a parameter of `kind`. A REAL32 parameter
+/// takes only REAL32: an integer type is a client's mistake (MAVSDK's `set_param_int` on a
+/// float expects WRONG_TYPE, and PX4 refuses it). An INT32 parameter takes INT32, and also
+/// REAL32, since pymavlink's `param_set_send` sends every value as REAL32 and scripts rely
+/// on it (the value itself must still be whole: the table checks that).
+pub fn set_type_ok(kind: ParamKind, sent: MavParamType) -> bool {
+    use MavParamType::*;
+    match kind {
+        ParamKind::Real32 => sent == MAV_PARAM_TYPE_REAL32,
+        ParamKind::Int32 => matches!(sent, MAV_PARAM_TYPE_INT32 | MAV_PARAM_TYPE_REAL32),
+    }
+}
+
+/// `MAV_PARAM_TYPE_REAL32` as `REAL32`, for messages.
+pub fn type_name(t: MavParamType) -> String {
+    let s = format!("{t:?}");
+    s.strip_prefix("MAV_PARAM_TYPE_").unwrap_or(&s).to_string()
+}
+
 /// A NUL-padded 16-character param_id.
 pub fn param_id(name: &str) -> mavlink::types::CharArray<16> {
     name.into()
@@ -50,6 +69,29 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_set_must_carry_a_type_the_parameter_can_take() {
+        use MavParamType::*;
+        assert!(set_type_ok(ParamKind::Real32, MAV_PARAM_TYPE_REAL32));
+        for t in [
+            MAV_PARAM_TYPE_INT32,
+            MAV_PARAM_TYPE_UINT8,
+            MAV_PARAM_TYPE_REAL64,
+        ] {
+            assert!(!set_type_ok(ParamKind::Real32, t), "{t:?}");
+        }
+        // INT32, and pymavlink's REAL32.
+        assert!(set_type_ok(ParamKind::Int32, MAV_PARAM_TYPE_INT32));
+        assert!(set_type_ok(ParamKind::Int32, MAV_PARAM_TYPE_REAL32));
+        for t in [
+            MAV_PARAM_TYPE_UINT8,
+            MAV_PARAM_TYPE_INT16,
+            MAV_PARAM_TYPE_UINT32,
+        ] {
+            assert!(!set_type_ok(ParamKind::Int32, t), "{t:?}");
+        }
+    }
+
+    #[test]
     fn params_are_bytewise_encoded() {
         let raw = encode_param(ParamKind::Int32, 1.0);
         assert_eq!(raw.to_bits(), 1);
@@ -62,6 +104,7 @@ mod tests {
             0.25
         );
         assert_eq!(param_name(&param_id("ATT_LQR_R")), "ATT_LQR_R");
+        assert_eq!(type_name(MavParamType::MAV_PARAM_TYPE_INT32), "INT32");
         assert_eq!(
             param_name(&param_id("SIXTEEN_CHARS_AB")),
             "SIXTEEN_CHARS_AB"

@@ -1,6 +1,7 @@
 //! Mission items to and from MISSION_ITEM_INT, and why an uploaded item is refused.
 
 use super::{HoldAt, Mission, MissionError, MissionItem};
+use crate::frame::{self, FrameError, FrameKind};
 use crate::geo::GeoOrigin;
 use crate::ids::{VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID};
 use mavlink::dialects::common::{
@@ -103,40 +104,64 @@ pub struct ItemRefusal {
     pub why: std::borrow::Cow<'static, str>,
 }
 
-/// Position of an item's x, y, z in local NED, for the frames the vehicle flies.
+/// The frames missions fly. An item is flown later, from wherever the vehicle then is, so
+/// frames measured from the vehicle mean nothing at upload; MSL altitudes stay refused as
+/// before (the `.waypoints` reader relies on it for ArduPilot's home row).
+const MISSION_FRAMES: &str = "missions use LOCAL_NED or GLOBAL_RELATIVE_ALT";
+
+/// Position of an item's x, y, z in local NED, through the one frame conversion
+/// ([`crate::frame`]); above-home heights are from the origin, resolved in flight.
 fn item_position(
     m: &MISSION_ITEM_INT_DATA,
     home: Option<&GeoOrigin>,
 ) -> Result<Vector3<f64>, ItemRefusal> {
-    let refuse = |result, why: &'static str| ItemRefusal {
+    let refuse = |result, why: String| ItemRefusal {
         seq: m.seq,
         result,
         why: why.into(),
     };
-    #[allow(deprecated)]
-    match m.frame {
-        MavFrame::MAV_FRAME_LOCAL_NED => Ok(Vector3::new(
-            m.x as f64 * 1e-4,
-            m.y as f64 * 1e-4,
-            m.z as f64,
-        )),
-        MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
-            let home = home.ok_or(refuse(
-                MavMissionResult::MAV_MISSION_DENIED,
-                "global frame but home is not known yet",
-            ))?;
-            Ok(home.to_ned(m.x as f64 * 1e-7, m.y as f64 * 1e-7, m.z as f64))
-        }
-        _ => Err(refuse(
+    let unsupported = |why: String| {
+        refuse(
             MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
-            "frame not supported (use LOCAL_NED or GLOBAL_RELATIVE_ALT)",
-        )),
+            format!("frame not supported: {why}"),
+        )
+    };
+    let kind = FrameKind::of(m.frame).map_err(|e| unsupported(e.to_string()))?;
+    if !is_mission_frame(m.frame) {
+        return Err(unsupported(format!("{:?}: {MISSION_FRAMES}", m.frame)));
     }
+    let (x, y) = kind.int_xy(m.x, m.y);
+    frame::to_local_ned(
+        m.frame,
+        x,
+        y,
+        m.z as f64,
+        &frame::Reference::fixed(home.copied()),
+    )
+    .map_err(|e| match e {
+        FrameError::NoHome(_) => refuse(
+            MavMissionResult::MAV_MISSION_DENIED,
+            "global frame but home is not known yet".into(),
+        ),
+        other => unsupported(other.to_string()),
+    })
+}
+
+/// LOCAL_NED and GLOBAL_RELATIVE_ALT(_INT); BODY_NED converts as LOCAL_NED but is not
+/// a name planners use, so it stays refused as before.
+#[allow(deprecated)]
+fn is_mission_frame(frame: MavFrame) -> bool {
+    matches!(
+        frame,
+        MavFrame::MAV_FRAME_LOCAL_NED
+            | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+            | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    )
 }
 
 /// Global frames give altitudes above home (the take-off point), local NED from its origin.
 fn z_from_home(frame: MavFrame) -> bool {
-    frame != MavFrame::MAV_FRAME_LOCAL_NED
+    FrameKind::of(frame) == Ok(FrameKind::GlobalAboveHome)
 }
 
 /// Where a NAV_LOITER_TIME item holds. x = y = 0 means over the point where the item
@@ -382,6 +407,56 @@ mod tests {
         ])
         .unwrap();
         assert_eq!(items_to_mission(&mission_to_items(&m), None), Ok(m));
+    }
+
+    #[test]
+    #[allow(deprecated)]
+    fn refused_frames_name_the_item_and_the_frame() {
+        let home = GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        };
+        for (frame, why) in [
+            (
+                MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+                "frame not supported: MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: no terrain source",
+            ),
+            (
+                MavFrame::MAV_FRAME_GLOBAL,
+                "frame not supported: MAV_FRAME_GLOBAL: missions use LOCAL_NED or GLOBAL_RELATIVE_ALT",
+            ),
+            (
+                MavFrame::MAV_FRAME_LOCAL_OFFSET_NED,
+                "frame not supported: MAV_FRAME_LOCAL_OFFSET_NED: missions use LOCAL_NED or GLOBAL_RELATIVE_ALT",
+            ),
+            (
+                MavFrame::MAV_FRAME_LOCAL_ENU,
+                "frame not supported: MAV_FRAME_LOCAL_ENU: frame not supported",
+            ),
+        ] {
+            let mut wp = item(4, MavCmd::MAV_CMD_NAV_WAYPOINT, frame);
+            (wp.x, wp.y, wp.z) = (473_977_420, 85_455_940, 3.0);
+            let e = item_from_mavlink(&wp, Some(&home)).unwrap_err();
+            assert_eq!(
+                (e.seq, e.result, e.why.as_ref()),
+                (4, MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME, why)
+            );
+        }
+        // Above home, through the same conversion: z = 3 is 3 m up.
+        let mut wp = item(
+            0,
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        );
+        (wp.x, wp.y, wp.z) = (473_977_420, 85_455_940, 3.0);
+        let MissionItem::Waypoint {
+            ned_m, z_from_home, ..
+        } = item_from_mavlink(&wp, Some(&home)).unwrap()
+        else {
+            panic!()
+        };
+        assert!(z_from_home && (ned_m - Vector3::new(0.0, 0.0, -3.0)).norm() < 1e-6);
     }
 
     #[test]

@@ -7,6 +7,7 @@ use crate::flight::{Command, FlightCore, Refusal};
 use crate::link::manual_control;
 use crate::link::raw::RawCommandAck;
 use crate::mission::PositionTarget;
+use link_protocol::frame::{self, FrameError};
 use link_protocol::{self as protocol, ModeRequest, RefusalReason, FORCE_ARM_DISARM};
 use mavlink::dialects::common::*;
 use mavlink::MessageData;
@@ -160,6 +161,43 @@ impl Services {
         }
     }
 
+    /// What the MAV_FRAMEs of an arriving position are measured from, now.
+    fn frame_reference(&self, core: &FlightCore) -> frame::Reference {
+        let t = core.telemetry();
+        frame::Reference {
+            origin: self.home,
+            home_ned_m: core.home_ned_m(),
+            pos_ned_m: t.pos_ned_m,
+            yaw_rad: t.attitude.euler_angles().2,
+        }
+    }
+
+    /// A position in a frame the vehicle cannot fly is refused before the core sees it, so
+    /// the vehicle keeps doing what it did: DENIED, or TEMPORARILY_REJECTED until home is
+    /// known. (A frame number the dialect lacks never parses: the glue answers UNSUPPORTED.)
+    fn frame_refused(
+        &mut self,
+        what: &str,
+        e: &FrameError,
+        out: &mut Vec<MavMessage>,
+    ) -> MavResult {
+        self.statustext(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("{what} denied: {e}"),
+            out,
+        );
+        match e {
+            FrameError::NoHome(_) => {
+                self.refusal = Some(RefusalReason::Other);
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+            }
+            _ => {
+                self.refusal = Some(RefusalReason::BadParameter);
+                MavResult::MAV_RESULT_DENIED
+            }
+        }
+    }
+
     pub(super) fn run(
         &mut self,
         core: &mut FlightCore,
@@ -196,10 +234,15 @@ impl Services {
                 }
             }
             MAV_CMD_NAV_TAKEOFF => {
-                // param7 is an altitude above mean sea level (PX4); NaN means MIS_TAKEOFF_ALT.
-                let alt = match (p[6].is_finite(), self.home) {
-                    (true, Some(home)) => Some(p[6] as f64 - home.alt_m).filter(|a| *a > 0.0),
-                    _ => None,
+                // COMMAND_LONG's param7 is an altitude above mean sea level (PX4), COMMAND_INT's
+                // z one in its frame; NaN (or unknown home) means MIS_TAKEOFF_ALT.
+                let frame = int.map_or(MavFrame::MAV_FRAME_GLOBAL, |c| c.frame);
+                let r = self.frame_reference(core);
+                let alt = match frame::to_local_ned(frame, f64::NAN, f64::NAN, p[6] as f64, &r) {
+                    _ if !p[6].is_finite() => None,
+                    Ok(target) => Some(r.home_ned_m.z - target.z).filter(|a| *a > 0.0),
+                    Err(FrameError::NoHome(_)) => None,
+                    Err(e) => return self.frame_refused("Takeoff", &e, out),
                 };
                 self.run(core, Command::Takeoff { alt_m: alt }, now_us, out)
             }
@@ -237,26 +280,20 @@ impl Services {
                     );
                     return MavResult::MAV_RESULT_COMMAND_INT_ONLY;
                 };
-                let Some(home) = self.home else {
-                    self.statustext(
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "Reposition denied: home not known",
-                        out,
-                    );
-                    self.refusal = Some(RefusalReason::Other);
-                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-                };
+                // x = y = 0 keeps the current setpoint's north and east, NaN z its height.
                 let here = core.telemetry().target;
-                let mut pos = home.to_ned(c.x as f64 * 1e-7, c.y as f64 * 1e-7, 0.0);
-                pos.z = if c.z.is_finite() {
-                    home.alt_m - c.z as f64
-                } else {
-                    here.pos_ned_m.z
+                let r = self.frame_reference(core);
+                let pos = match frame::command_int_position(
+                    c.frame,
+                    c.x,
+                    c.y,
+                    c.z,
+                    &here.pos_ned_m,
+                    &r,
+                ) {
+                    Ok(pos) => pos,
+                    Err(e) => return self.frame_refused("Reposition", &e, out),
                 };
-                if c.x == 0 && c.y == 0 {
-                    pos.x = here.pos_ned_m.x;
-                    pos.y = here.pos_ned_m.y;
-                }
                 let yaw = if c.param4.is_finite() {
                     (c.param4 as f64).to_radians()
                 } else {
@@ -445,6 +482,56 @@ mod tests {
         {
             let head = t.split(": item").next().unwrap();
             assert!(src.contains(head), "flight.rs no longer says {head:?}");
+        }
+    }
+
+    #[test]
+    fn a_position_in_a_frame_the_vehicle_cannot_fly_is_denied_by_name() {
+        let (mut s, mut c) = (Services::new(), core());
+        s.set_home(protocol::GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        });
+        let gcs = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        let terrain = |command| COMMAND_INT_DATA {
+            command,
+            frame: MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+            param4: f32::NAN,
+            z: 3.0,
+            target_system: 1,
+            ..COMMAND_INT_DATA::DEFAULT
+        };
+        for (command, what) in [
+            (MavCmd::MAV_CMD_DO_REPOSITION, "Reposition"),
+            (MavCmd::MAV_CMD_NAV_TAKEOFF, "Takeoff"),
+        ] {
+            let mut out = vec![];
+            let msg = MavMessage::COMMAND_INT(terrain(command));
+            s.handle(&mut c, &gcs, &msg, 0, 0, &mut out);
+            assert_eq!(
+                param2(&out),
+                [(
+                    MavResult::MAV_RESULT_DENIED,
+                    RefusalReason::BadParameter.code()
+                )]
+            );
+            // STATUSTEXT chunks of 50 characters, joined.
+            let text: String = out
+                .iter()
+                .filter_map(|m| match m {
+                    MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(
+                text,
+                format!("{what} denied: MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: no terrain source")
+            );
         }
     }
 

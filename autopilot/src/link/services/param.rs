@@ -71,6 +71,21 @@ impl Services {
                     );
                     return true;
                 };
+                let kind = params::TABLE[param.index()].kind;
+                if !protocol::set_type_ok(kind, s.param_type) {
+                    // Read in the wrong type the bits are another number: change nothing.
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_ERROR,
+                        &format!(
+                            "Param set refused: {name} is {}, not {}",
+                            protocol::param::type_name(protocol::param_type(kind)),
+                            protocol::param::type_name(s.param_type)
+                        ),
+                        out,
+                    );
+                    out.push(param_value(core, param.index()));
+                    return true;
+                }
                 let value = protocol::decode_param(s.param_type, s.param_value);
                 if self.param.offload {
                     match core.begin_set_param(param, value) {
@@ -284,6 +299,63 @@ mod tests {
         assert!((c.params().get(params::Param::ATT_LQR_R) - 0.2).abs() < 1e-6);
         assert!(s.take_effects().params_changed);
         assert!((values(&out)[0].param_value - 0.2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_set_of_the_wrong_type_is_refused_and_answered_with_the_old_value_and_real_type() {
+        let (mut s, mut c) = (Services::new(), core());
+        let before = c.params().get(Param::ATT_LQR_R);
+        let mut out = vec![];
+        // MAVSDK's set_param_int on a float: INT32 bits of 1.
+        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: f32::from_bits(1),
+            target_system: 1,
+            target_component: 1,
+            param_id: protocol::param_id("ATT_LQR_R"),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        });
+        s.handle(&mut c, &GCS, &set, 0, 0, &mut out);
+        let v = values(&out);
+        assert_eq!(v.len(), 1);
+        assert_eq!(
+            (v[0].param_value, v[0].param_type),
+            (before as f32, MavParamType::MAV_PARAM_TYPE_REAL32)
+        );
+        let text: String = out
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(text, "Param set refused: ATT_LQR_R is REAL32, not INT32");
+        assert!(!s.take_effects().params_changed);
+        assert_eq!(c.params().get(Param::ATT_LQR_R), before);
+        // An INT32 parameter takes INT32 and pymavlink's REAL32, not a UINT8.
+        for (t, raw, want) in [
+            (
+                MavParamType::MAV_PARAM_TYPE_INT32,
+                f32::from_bits(-1i32 as u32),
+                -1.0,
+            ),
+            (MavParamType::MAV_PARAM_TYPE_REAL32, 1.0, 1.0),
+            (MavParamType::MAV_PARAM_TYPE_UINT8, f32::from_bits(0), 1.0),
+        ] {
+            let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_value: raw,
+                target_system: 1,
+                target_component: 1,
+                param_id: protocol::param_id("RC3_REV"),
+                param_type: t,
+            });
+            out.clear();
+            s.handle(&mut c, &GCS, &set, 0, 0, &mut out);
+            assert_eq!(c.params().get(Param::RC3_REV), want, "{t:?}");
+            assert_eq!(
+                values(&out)[0].param_type,
+                MavParamType::MAV_PARAM_TYPE_INT32
+            );
+        }
     }
 
     fn set_msg(param: Param, value: f32) -> MavMessage {
