@@ -1,11 +1,17 @@
 """Positions in every MAV_FRAME a user script sends (issue 30): DO_REPOSITION as COMMAND_INT
 in the global frames climbs to the altitude the frame means, a terrain frame is refused by
 name and the vehicle stays, a mission item in a refused frame is refused by item and frame,
-and a PARAM_SET of the wrong type changes nothing. Checked from what the vehicle reports."""
+and a PARAM_SET of the wrong type changes nothing (pymavlink, and MAVSDK's WRONG_TYPE).
+Checked from what the vehicle reports."""
 
+import asyncio
 import math
 import struct
 import time
+
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 
 from mav import arm, command, connect, mavlink, recv, set_param, wait_armable
 
@@ -205,3 +211,20 @@ def test_param_set_of_the_wrong_type_is_refused_and_the_old_value_answered(sitl)
     m.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
     now = recv(m, "PARAM_VALUE", 5, cond=lambda p: p.param_id == "MIS_TAKEOFF_ALT")
     assert now.param_value == 1.25
+
+
+def test_mavsdk_set_param_int_on_a_float_parameter_gets_wrong_type_and_changes_nothing(sitl):
+    async def run():
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
+            system = await mavsdk.first_autopilot(timeout_s=30.0)
+            assert system is not None, "MAVSDK found no autopilot on 14540"
+            param = ParamAsync(system)
+            with pytest.raises(ParamError) as refused:
+                await param.set_param_int("MIS_TAKEOFF_ALT", 5)
+            assert refused.value.result.name == "WRONG_TYPE", refused.value
+            assert await param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(0.4)
+
+    sitl(speedup="1")
+    asyncio.run(asyncio.wait_for(run(), 60))
