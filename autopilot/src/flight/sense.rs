@@ -1,9 +1,9 @@
 //! Sense and estimate: the sanitized sensors into the navigation filter, the receiver
 //! frame through its calibration, and each source's last arrival for the safety checks.
 
+use crate::bringup::rc::RcConfig;
 use crate::estimator::sources::{FlowSample, VisionSample};
 use crate::nav::{Navigator, NavigatorConfig};
-use crate::rc::RcConfig;
 use crate::safety::finite::{self, Stage};
 use crate::safety::SourceAges;
 use crate::types::{RcInput, Sensors};
