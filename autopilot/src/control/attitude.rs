@@ -16,8 +16,9 @@
 //! ordered-Schur re-solve every tick, or the fast path, which keeps the gain while the point
 //! (q_e, ω) stays within [`SolveConfig::reuse_q`] / [`SolveConfig::reuse_rate_rad_s`] of
 //! the point it was solved at and re-solves exactly when it leaves them. Tests in
-//! `fast_solve` bound the kept gain's error against the exact re-solve over the
-//! validation grid. (Warm-started Newton–Kleinman, [`super::care::lqr_warm`], was measured
+//! `reuse_error` bound the kept gain's error against the exact re-solve over the whole
+//! accepted region (every attitude error, both bounds at once in every direction, rates to
+//! the gyro's range). (Warm-started Newton–Kleinman, [`super::care::lqr_warm`], was measured
 //! as the re-solve and is not cheaper: each step factors the closed loop afresh.)
 
 use super::care::{lqr, CareError};
@@ -67,7 +68,7 @@ pub enum SolveMode {
 pub struct SolveConfig {
     pub mode: SolveMode,
     /// Largest Euclidean distance of the error quaternion (w, x, y, z) from the point the
-    /// gain was solved at for which it is kept (dimensionless; 0.005 ≈ 0.57° of rotation).
+    /// gain was solved at for which it is kept (dimensionless; 0.0045 ≈ 0.52° of rotation).
     pub reuse_q: f64,
     /// Largest distance of the body rate from the solved point's for which the gain is
     /// kept, rad/s.
@@ -102,10 +103,12 @@ impl SolveConfig {
     };
 }
 
-/// Default of ATT_LQR_REUSE_Q (see `fast_solve::reused_gain_error_is_bounded_over_the_grid`).
-pub const DEFAULT_REUSE_Q: f64 = 0.005;
+/// Default of ATT_LQR_REUSE_Q: with the rate default, the kept gain's worst error over the
+/// whole accepted region is 0.92 % at the default weights (`reuse_error` measures it); the
+/// error near 180° grows with the quaternion bound fastest, the solve count with the rate's.
+pub const DEFAULT_REUSE_Q: f64 = 0.0045;
 /// Default of ATT_LQR_REUSE_W, rad/s.
-pub const DEFAULT_REUSE_RATE_RAD_S: f64 = 0.1;
+pub const DEFAULT_REUSE_RATE_RAD_S: f64 = 0.05;
 
 /// How the gains of the ticks so far were obtained.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -481,7 +484,7 @@ impl AttitudeLqr {
 /// The hover linearization point: zero error quaternion.
 const HOVER_Q_E: Vector4<f64> = Vector4::new(1.0, 0.0, 0.0, 0.0);
 
-fn weight_matrices(w: &AttitudeWeights) -> (SMatrix<f64, 7, 7>, SMatrix<f64, 4, 4>) {
+pub(crate) fn weight_matrices(w: &AttitudeWeights) -> (SMatrix<f64, 7, 7>, SMatrix<f64, 4, 4>) {
     let diag = SMatrix::<f64, 7, 1>::from_column_slice(&[
         w.q_ang,
         w.q_ang,
@@ -958,8 +961,7 @@ mod fast_solve {
 
     #[test]
     fn reused_gain_error_is_bounded_over_the_grid() {
-        // Measured: 0.76 % at the defaults, 4.8 % at Q_ANG 5 / Q_RATE 2 (the most
-        // rate-sensitive corner: heavy rate damping on a soft attitude weight).
+        // On this grid and these moves (not the whole region: `reuse_error` searches that).
         let sets = weight_sets();
         let default = worst_reuse_error(&sets[0]);
         assert!(default < 0.01, "defaults: {default:.3e}");
@@ -1093,6 +1095,24 @@ mod fast_solve {
         let k0 = hover_gain(&Vector3::from(INERTIA), &q_mat, &r_mat).unwrap();
         assert!(rel(fast.gain(), &k0) < 1e-9);
         assert_eq!(fast.solve_stats().reused, 0);
+    }
+
+    #[test]
+    fn a_weight_change_drops_the_kept_point() {
+        // The kept point belongs to the old weights' gain: after a change the same point
+        // must be re-solved with the new weights, not flown on the new hover gain.
+        let w = weight_sets()[0];
+        let mut fast = controller(w, SolveConfig::FAST);
+        let z = Vector3::zeros();
+        let id = UnitQuaternion::identity();
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 179f64.to_radians());
+        fast.update(&q, &z, &id, &z, 0.001, false);
+        let stiffer = AttitudeWeights { q_ang: 160.0, ..w };
+        fast.set_weights(stiffer).unwrap();
+        fast.update(&q, &z, &id, &z, 0.001, false);
+        let q_e = error_quaternion(&q, &id);
+        let (k, _) = exact(&stiffer, &q_e, &z);
+        assert!(rel(fast.gain(), &k) < 1e-9, "{:.3e}", rel(fast.gain(), &k));
     }
 
     #[test]

@@ -9,7 +9,7 @@
 //!    with negative real part lead ([`schur`](super::schur));
 //! 3. the leading `N` columns `[U11; U21]` of `U` span the stable invariant subspace, which
 //!    is the graph of `S`: `S = U21 U11⁻¹`;
-//! 4. verify: relative residual small and `A − G S` Hurwitz.
+//! 4. verify: residual small relative to the problem's scale and `A − G S` Hurwitz.
 //!
 //! Before step 1, `Q` and `G` are scaled by a common factor `c` and `1/c` so that
 //! `‖cQ‖_F = ‖G/c‖_F`: the solution scales by `c` and the gain not at all, but the
@@ -46,9 +46,19 @@ pub const REFINE_TOL: f64 = 1e-11;
 /// Newton steps tried at most when refining.
 const REFINE_STEPS: usize = 4;
 
-/// Largest accepted `‖AᵀS + SA − SGS + Q‖_F / (2‖AᵀS‖_F + ‖SGS‖_F + ‖Q‖_F)`. A backward
-/// stable solve gives about `ε·cond(U11)`; above this `U11` was too ill-conditioned to trust.
+/// Largest accepted `‖AᵀS + SA − SGS + Q‖_F / (‖Q‖_F + 2‖A‖_F‖S‖_F + ‖S‖_F²‖G‖_F)`
+/// ([`problem_residual`]): the residual against the size the problem gives its terms (the
+/// norm products bound the rounding of forming them), so a large, near-uncontrollable `S`
+/// is judged by its own scale and not refused by the cancellation inside `SGS`.
 pub const RESIDUAL_TOL: f64 = 1e-8;
+
+/// A `U11` whose smallest LU pivot (‖U11‖₂ ≤ 1) is at most this is not a graph to working
+/// precision: `S`'s error grows as ε/pivot (5e-6 here, measured on `refusals`' family).
+const SINGULAR_PIVOT: f64 = 1e-10;
+
+/// Between [`SINGULAR_PIVOT`] and this (√ε) a failed residual or closed-loop check is the
+/// missing graph, not accuracy, and is named so.
+const GRAPH_PIVOT_TOL: f64 = 1.5e-8;
 
 /// Largest accepted relative asymmetry `max|X − Xᵀ| / max|X|` of `Q` and `R`.
 pub const SYMMETRY_TOL: f64 = 1e-10;
@@ -81,9 +91,9 @@ pub enum CareError {
     /// The stable invariant subspace does not have dimension `N`.
     #[error("no stabilizing solution exists: Hamiltonian has {found} stable eigenvalues, expected {expected}")]
     StableSubspaceDimension { found: usize, expected: usize },
-    /// `U11` is singular: the stable subspace is not the graph of any `S`, which happens when
-    /// `(A, B)` is not stabilizable (an unstable mode has no input).
-    #[error("no stabilizing solution exists: U11 is singular (smallest LU pivot {min_pivot:.3e}), (A, B) is not stabilizable")]
+    /// `U11` is singular to working precision: the stable subspace is not the graph of any
+    /// `S`, which happens when `(A, B)` is not stabilizable (an unstable mode has no input).
+    #[error("no stabilizing solution exists: U11 is singular (smallest LU pivot {min_pivot:.3e}), the stable subspace is not a graph: (A, B) is not stabilizable to working precision")]
     SingularU11 { min_pivot: f64 },
     /// The Hessenberg QR iteration did not converge.
     #[error("ill-conditioned: Schur iteration did not converge (rows 0..={row} after {iterations} iterations)")]
@@ -271,7 +281,13 @@ fn blame_axis<const N2: usize>(
     eigenvalues: &[Complex<f64>; N2],
     z_norm: f64,
 ) -> CareError {
-    if !e.is_ill_conditioned() {
+    // Every failure after the spectrum test, accuracy or graph, is blamed on an axis mode.
+    let after_spectrum = e.is_ill_conditioned()
+        || matches!(
+            e,
+            CareError::SingularU11 { .. } | CareError::ClosedLoopNotHurwitz { .. }
+        );
+    if !after_spectrum {
         return e;
     }
     let tolerance = IMAG_AXIS_TOL * z_norm;
@@ -310,7 +326,7 @@ fn stabilizing_solution<const N: usize, const N2: usize>(
     let u21t = schur.u.fixed_view::<N, N>(N, 0).transpose();
     let (s, min_pivot) = lu_solve(u11t, u21t);
     // ‖U11‖₂ ≤ 1 (U is orthogonal), so an absolute pivot threshold is meaningful.
-    if min_pivot.is_nan() || min_pivot <= N as f64 * EPS {
+    if min_pivot.is_nan() || min_pivot <= SINGULAR_PIVOT {
         return Err(CareError::SingularU11 { min_pivot });
     }
     let mut s = (s + s.transpose()) * 0.5;
@@ -336,18 +352,25 @@ fn stabilizing_solution<const N: usize, const N2: usize>(
     }
     let g_s = gs * s;
     // NaN must fail too, hence the explicit test.
-    if relative.is_nan() || relative > RESIDUAL_TOL {
-        return Err(CareError::ResidualTooLarge {
+    let relative = problem_residual(a, gs, qs, &s, &residual);
+    let checked = if relative.is_nan() || relative > RESIDUAL_TOL {
+        Err(CareError::ResidualTooLarge {
             relative,
             tolerance: RESIDUAL_TOL,
-        });
+        })
+    } else {
+        check_closed_loop(&(a - g_s), &s)
+    };
+    match checked {
+        // A failed check on a numerically singular U11 is the missing graph, not accuracy.
+        Err(_) if min_pivot <= GRAPH_PIVOT_TOL => Err(CareError::SingularU11 { min_pivot }),
+        Err(e) => Err(e),
+        Ok(()) => Ok(s),
     }
-
-    check_closed_loop(&(a - g_s), &s)?;
-    Ok(s)
 }
 
-/// `R(S) = AᵀS + SA − SGS + Q` and `‖R‖_F / (2‖AᵀS‖_F + ‖SGS‖_F + ‖Q‖_F)`.
+/// `R(S) = AᵀS + SA − SGS + Q` and `‖R‖_F / (2‖AᵀS‖_F + ‖SGS‖_F + ‖Q‖_F)`, the target of
+/// the Newton refinement (the computed terms' size, so it refines to full accuracy).
 fn riccati_residual<const N: usize>(
     a: &SMatrix<f64, N, N>,
     g: &SMatrix<f64, N, N>,
@@ -360,6 +383,24 @@ fn riccati_residual<const N: usize>(
     let scale = 2.0 * at_s.norm() + s_g_s.norm() + q.norm();
     let norm = residual.norm();
     (residual, if scale > 0.0 { norm / scale } else { norm })
+}
+
+/// `‖R(S)‖_F / (‖Q‖_F + 2‖A‖_F‖S‖_F + ‖S‖_F²‖G‖_F)`, judged against [`RESIDUAL_TOL`].
+fn problem_residual<const N: usize>(
+    a: &SMatrix<f64, N, N>,
+    g: &SMatrix<f64, N, N>,
+    q: &SMatrix<f64, N, N>,
+    s: &SMatrix<f64, N, N>,
+    residual: &SMatrix<f64, N, N>,
+) -> f64 {
+    let s_norm = s.norm();
+    let scale = q.norm() + 2.0 * a.norm() * s_norm + s_norm * s_norm * g.norm();
+    let norm = residual.norm();
+    if scale > 0.0 {
+        norm / scale
+    } else {
+        norm
+    }
 }
 
 /// Solves `FᵀX + XF = C` (Bartels–Stewart): `F = U T Uᵀ` in real Schur form, then the
@@ -1057,13 +1098,9 @@ mod tests {
             &Matrix1::new(1.0),
         )
         .unwrap_err();
+        assert!(matches!(err, CareError::SingularU11 { .. }), "{err}");
         assert!(
-            matches!(
-                err,
-                CareError::SingularU11 { .. }
-                    | CareError::ResidualTooLarge { .. }
-                    | CareError::ClosedLoopNotHurwitz { .. }
-            ),
+            err.to_string().starts_with("no stabilizing solution"),
             "{err}"
         );
     }
@@ -1401,5 +1438,75 @@ mod robustness {
             fails.join("\n")
         );
         eprintln!("worst relative error vs Newton–Kleinman: {worst:e}");
+    }
+}
+
+#[cfg(test)]
+mod refusals {
+    use super::*;
+    use nalgebra::{Matrix3, Vector3};
+
+    /// A rotation of R³ so the solver sees a coupled problem.
+    fn rotation() -> Matrix3<f64> {
+        *nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1).matrix()
+    }
+
+    /// Three decoupled scalar problems (a_i, b_i; q = r = 1), rotated: S is known in closed
+    /// form, s_i = (a_i + √(a_i² + b_i²)) / b_i².
+    fn decoupled(
+        a: [f64; 3],
+        b: [f64; 3],
+    ) -> (Matrix3<f64>, Matrix3<f64>, Matrix3<f64>, Matrix3<f64>) {
+        let v = rotation();
+        let s = Matrix3::from_diagonal(&Vector3::from_fn(|i, _| {
+            (a[i] + (a[i] * a[i] + b[i] * b[i]).sqrt()) / (b[i] * b[i])
+        }));
+        let am = v * Matrix3::from_diagonal(&Vector3::from(a)) * v.transpose();
+        let bm = v * Matrix3::from_diagonal(&Vector3::from(b));
+        (am, bm, v * s * v.transpose(), v)
+    }
+
+    #[test]
+    fn an_uncontrollable_undamped_oscillator_unweighted_has_no_stabilizing_solution() {
+        // Modes ±j with no input and Q zero on them: the Hamiltonian keeps ±j exactly.
+        let a = Matrix3::new(0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0);
+        let b = Vector3::new(0.0, 0.0, 1.0);
+        let q = Matrix3::from_diagonal(&Vector3::new(0.0, 0.0, 1.0));
+        let err = lqr::<3, 1, 6>(&a, &b, &q, &nalgebra::Matrix1::new(1.0)).unwrap_err();
+        let CareError::ImaginaryAxisEigenvalue { im, .. } = err else {
+            panic!("{err}");
+        };
+        assert!((im.abs() - 1.0).abs() < 1e-6, "{err}");
+        assert!(
+            err.to_string().starts_with("no stabilizing solution"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_near_uncontrollable_unstable_mode_solves_and_an_uncontrollable_one_is_named() {
+        let (q, r) = (Matrix3::identity(), Matrix3::identity());
+        // δ = 3e-5: S ~ 2/δ² = 2e9. Against the terms' size the exact S's residual is
+        // 3.9e-8, so the old fixed 1e-8 refused it ("ill-conditioned: 7.5e-8").
+        let (a, b, s_true, _) = decoupled([1.0, -2.0, 0.5], [3e-5, 1.0, 2.0]);
+        let (_, terms_residual) = riccati_residual(&a, &(b * b.transpose()), &q, &s_true);
+        assert!(terms_residual > RESIDUAL_TOL, "{terms_residual:e}");
+        let (_, s) = lqr::<3, 3, 6>(&a, &b, &q, &r).unwrap_or_else(|e| panic!("{e}"));
+        // Measured 4.1e-7: within the ε/pivot the graph test allows (5e-6).
+        let err = (s - s_true).norm() / s_true.norm();
+        assert!(err < 5e-6, "{err:e}");
+        // δ = 1e-6 (pivot 5e-13): S would be 6e-4 wrong; refused as no graph, as is δ = 0.
+        for delta in [1e-6_f64, 0.0] {
+            let (a, b, _, _) = decoupled([1.0, -2.0, 0.5], [delta.max(1e-300), 1.0, 2.0]);
+            let b = if delta == 0.0 {
+                rotation() * Matrix3::from_diagonal(&Vector3::new(0.0, 1.0, 2.0))
+            } else {
+                b
+            };
+            let e = lqr::<3, 3, 6>(&a, &b, &q, &r).unwrap_err();
+            assert!(matches!(e, CareError::SingularU11 { .. }), "{delta}: {e}");
+            assert!(e.to_string().starts_with("no stabilizing solution"), "{e}");
+            assert!(!e.is_ill_conditioned());
+        }
     }
 }

@@ -4,5 +4,7 @@ pub mod attitude;
 pub mod care;
 pub mod mixer;
 pub mod position;
+#[cfg(test)]
+pub(crate) mod reuse_error;
 pub mod schur;
 pub mod thrust_scale;
