@@ -65,7 +65,11 @@ fn loop_ends_on(signal: libc::c_int) {
     while written() <= MIN_TICKS && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(5));
     }
-    assert!(written() > MIN_TICKS, "the loop wrote {} pulses in 30 s", written());
+    assert!(
+        written() > MIN_TICKS,
+        "the loop wrote {} pulses in 30 s",
+        written()
+    );
     // SAFETY: sending a signal to our own process; the handler only sets a flag.
     assert_eq!(unsafe { libc::kill(libc::getpid(), signal) }, 0);
     let ticks = control.join().expect("no panic").expect("clean exit");
