@@ -148,6 +148,36 @@ impl Side {
     }
 }
 
+/// PX4's side order (`detect_orientation_return`: tail down, nose down, left, right, upside
+/// down, level), which its "pending" list follows.
+pub const PX4_SIDE_ORDER: [Side; 6] = [
+    Side::Back,
+    Side::Front,
+    Side::Left,
+    Side::Right,
+    Side::Up,
+    Side::Down,
+];
+
+/// Index of `side` in [`PX4_SIDE_ORDER`].
+pub fn px4_side_index(side: Side) -> usize {
+    PX4_SIDE_ORDER.iter().position(|s| *s == side).unwrap_or(0)
+}
+
+/// PX4's prompt between accelerometer sides (`calibration_routines.cpp`), after the list.
+pub const HOLD_STILL_TEXT: &str = "[cal] hold vehicle still on a pending side";
+
+/// `[cal] pending: back front left right up down`: the sides not yet done, `done` indexed
+/// by [`PX4_SIDE_ORDER`]. Informational: [`CalMessage::parse`] gives `None` for it.
+pub fn pending_text(done: &[bool; 6]) -> String {
+    let mut t = String::from("[cal] pending:");
+    for (side, _) in PX4_SIDE_ORDER.iter().zip(done).filter(|(_, d)| !**d) {
+        t.push(' ');
+        t.push_str(side.name());
+    }
+    t
+}
+
 /// One `[cal]` STATUSTEXT.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum CalMessage {
@@ -337,6 +367,20 @@ mod tests {
                 Some(CalMessage::SideDone(s))
             );
         }
+    }
+
+    #[test]
+    fn the_pending_list_is_px4s_and_carries_no_state() {
+        let mut done = [false; 6];
+        assert_eq!(
+            pending_text(&done),
+            "[cal] pending: back front left right up down"
+        );
+        done[px4_side_index(Side::Down)] = true;
+        done[px4_side_index(Side::Front)] = true;
+        assert_eq!(pending_text(&done), "[cal] pending: back left right up");
+        assert_eq!(CalMessage::parse(&pending_text(&done)), None);
+        assert_eq!(CalMessage::parse(HOLD_STILL_TEXT), None);
     }
 
     #[test]

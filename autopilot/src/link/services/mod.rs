@@ -230,6 +230,6 @@ impl Services {
         self.poll_params(core, out);
         self.poll_mission(wall_us, out);
         self.poll_bench_cal(core, now_us, out);
-        self.poll_calibration(core, out);
+        self.poll_calibration(core, wall_us, out);
     }
 }

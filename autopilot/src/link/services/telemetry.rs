@@ -646,6 +646,7 @@ fn sys_status(core: &FlightCore, hal: Option<crate::hal::Health>, now_us: u64) -
     if let Some(h) = hal {
         health &= !hal_unhealthy(h);
     }
+    health &= !super::calibration::uncalibrated_bits(p);
     // bring-up (issue 10): battery.
     let (voltage_battery, current_battery, battery_remaining) =
         super::battery::sys_status_fields(core.battery());
