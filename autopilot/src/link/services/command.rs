@@ -299,13 +299,28 @@ impl Services {
                         MavResult::MAV_RESULT_ACCEPTED
                     }
                     None if self.tele.is_stream(id) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                    None => MavResult::MAV_RESULT_UNSUPPORTED,
+                    None => self.message_refused(
+                        "REQUEST_MESSAGE",
+                        id,
+                        MavResult::MAV_RESULT_UNSUPPORTED,
+                        out,
+                    ),
                 }
             }
             MAV_CMD_SET_MESSAGE_INTERVAL => match self.tele.set_interval(p[0] as u32, p[1], now_us)
             {
-                None => MavResult::MAV_RESULT_UNSUPPORTED,
-                Some(false) => MavResult::MAV_RESULT_DENIED,
+                None => self.message_refused(
+                    "SET_MESSAGE_INTERVAL",
+                    p[0] as u32,
+                    MavResult::MAV_RESULT_UNSUPPORTED,
+                    out,
+                ),
+                Some(false) => self.message_refused(
+                    "SET_MESSAGE_INTERVAL",
+                    p[0] as u32,
+                    MavResult::MAV_RESULT_DENIED,
+                    out,
+                ),
                 Some(true) => MavResult::MAV_RESULT_ACCEPTED,
             },
             // rcmotor: motor test, and the RC / ESC calibrations (bench_cal.rs).

@@ -18,6 +18,7 @@ pub mod calibration;
 pub mod command;
 pub mod events;
 pub mod mission;
+pub mod odometry;
 pub mod param;
 pub mod position;
 pub mod telemetry;

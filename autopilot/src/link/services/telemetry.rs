@@ -30,7 +30,7 @@ const fn stream(id: u32, hz: u64) -> Stream {
 }
 
 /// The streams, with PX4-like default rates.
-const STREAMS: [Stream; 18] = [
+const STREAMS: [Stream; 20] = [
     stream(HEARTBEAT_DATA::ID, 1),
     stream(SYS_STATUS_DATA::ID, 2),
     stream(GPS_RAW_INT_DATA::ID, 2),
@@ -49,13 +49,25 @@ const STREAMS: [Stream; 18] = [
     stream(NAMED_VALUE_INT_DATA::ID, 1),   // "LQR_FAIL": attitude re-solve failures since boot
     stream(BATTERY_STATUS_DATA::ID, 1),    // bring-up (issue 10): once the monitor reports
     stream(ESTIMATOR_STATUS_DATA::ID, 1),  // the estimate's health, as PX4 streams it
+    stream(ALTITUDE_DATA::ID, 1),          // PX4's normal-mode rate (odometry.rs)
+    off(ODOMETRY_DATA::ID),                // on request only, as in PX4's normal mode
 ];
+
+/// A stream that is off until SET_MESSAGE_INTERVAL asks for it.
+const fn off(id: u32) -> Stream {
+    Stream {
+        id,
+        interval_us: 0,
+        default_us: 0,
+        next_us: 0,
+    }
+}
 
 /// Least wall time between two "attitude re-solve failed" STATUSTEXTs, µs.
 const LQR_WARN_INTERVAL_US: u64 = 5_000_000;
 
 pub(super) struct State {
-    pub(super) streams: [Stream; 18],
+    pub(super) streams: [Stream; 20],
     pub(super) last_gcs_heartbeat_wall_us: Option<u64>,
     pub(super) last_heartbeat_wall_us: u64,
     last_mission_current: Option<u16>,
@@ -98,6 +110,24 @@ impl State {
 }
 
 impl Services {
+    /// A REQUEST_MESSAGE or SET_MESSAGE_INTERVAL refused, named in a STATUSTEXT so a
+    /// person sees which message and why (the ack alone says neither).
+    pub(super) fn message_refused(
+        &mut self,
+        command: &str,
+        id: u32,
+        result: MavResult,
+        out: &mut Vec<MavMessage>,
+    ) -> MavResult {
+        let why = match result {
+            MavResult::MAV_RESULT_DENIED => "DENIED: the interval is not a number",
+            _ => "UNSUPPORTED: not a message this vehicle streams",
+        };
+        let text = format!("{command} {id}: {why}");
+        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, out);
+        result
+    }
+
     /// The ground station's heartbeat restarts its loss timer.
     pub(super) fn handle_telemetry(&mut self, msg: &MavMessage, wall_us: u64) -> bool {
         match msg {
@@ -522,7 +552,7 @@ impl Services {
                     },
                 })
             }
-            _ => return None,
+            _ => return self.odometry_message(core, id, now_us),
         })
     }
 }
