@@ -63,5 +63,6 @@ async def calibrate_with_mavsdk():
 
 
 def test_mavsdk_calibrates_accelerometer_and_magnetometer_of_a_new_vehicle(sitl):
-    sitl(speedup="5", params_text="COM_DISARM_PRFLT = 0.0\n", extra=["--uncalibrated"])
+    # Speed-up 2: the accel and mag calibrations take longer than MAVSDK's 10 s in wall time.
+    sitl(speedup="2", params_text="COM_DISARM_PRFLT = 0.0\n", extra=["--uncalibrated"])
     asyncio.run(asyncio.wait_for(calibrate_with_mavsdk(), 240))
