@@ -18,6 +18,7 @@ pub mod calibration;
 pub mod command;
 pub mod events;
 pub mod mission;
+pub mod odometry;
 pub mod param;
 pub mod position;
 pub mod telemetry;
@@ -246,6 +247,6 @@ impl Services {
         self.poll_params(core, out);
         self.poll_mission(wall_us, out);
         self.poll_bench_cal(core, now_us, out);
-        self.poll_calibration(core, out);
+        self.poll_calibration(core, wall_us, out);
     }
 }
