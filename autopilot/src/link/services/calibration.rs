@@ -366,9 +366,9 @@ mod tests {
             | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | S::MAV_SYS_STATUS_SENSOR_3D_MAG;
         assert_eq!(uncalibrated_bits(&p), all);
-        p.set(Param::CAL_GYRO_ID, crate::calibration::DEVICE_ID)
+        p.set(Param::CAL_GYRO_ID, crate::bringup::calibration::DEVICE_ID)
             .unwrap();
-        p.set(Param::CAL_ACC_ID, crate::calibration::DEVICE_ID)
+        p.set(Param::CAL_ACC_ID, crate::bringup::calibration::DEVICE_ID)
             .unwrap();
         assert_eq!(uncalibrated_bits(&p), S::MAV_SYS_STATUS_SENSOR_3D_MAG);
     }
