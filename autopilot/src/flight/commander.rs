@@ -543,6 +543,7 @@ impl FlightCore {
     fn arm(&mut self, now_us: u64) {
         self.armed = true;
         self.ctl.restart_yaw_slew();
+        self.ctl.arm();
         self.land.armed(now_us);
         // Home is where it arms (PX4); a take-off from an automatic mode sets it again.
         self.home_ned_m = self.sense.nav.pos_ned_m();

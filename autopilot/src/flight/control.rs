@@ -8,7 +8,7 @@ use crate::bringup::battery::BatteryState;
 use crate::control::attitude::AttitudeLqr;
 use crate::control::mixer::Mixer;
 use crate::control::position::PositionLqr;
-use crate::control::thrust_scale::ThrustScale;
+use crate::control::thrust_scale::{Freeze, LearnGate, Outcome, ThrustSample, ThrustScale};
 use crate::mission::PositionTarget;
 use crate::safety::finite::{self, Stage};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -56,6 +56,19 @@ pub struct Control {
     last_thrust_cmd_n: f64,
     /// When the attitude gain in use was solved, µs.
     att_gain_since_us: u64,
+    /// Last tick's learner was out of its band: the alarm is raised when it starts.
+    scale_out_of_band: bool,
+    /// The drop freeze was announced (it lasts until the next arming).
+    scale_drop_said: bool,
+}
+
+/// What the thrust-scale learner needs the core to act on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ScaleAlarm {
+    /// The ratio asked for this scale, outside the band: the named failsafe.
+    OutOfBand(f64),
+    /// A drop faster than a battery sags: frozen (a motor fault suspected).
+    Dropped,
 }
 
 impl Control {
@@ -68,6 +81,8 @@ impl Control {
             yaw_sp_rad: None,
             last_thrust_cmd_n: 0.0,
             att_gain_since_us: 0,
+            scale_out_of_band: false,
+            scale_drop_said: false,
         }
     }
 
@@ -81,23 +96,50 @@ impl Control {
         self.pos.reset_integrator();
     }
 
-    /// Learns the thrust scale from last tick's command and this tick's specific force.
+    /// Starts the thrust scale afresh at arming: a scale learned on a bad flight must
+    /// not start the next take-off at the wrong thrust.
+    pub fn arm(&mut self) {
+        self.thrust_scale.arm(None);
+        self.scale_out_of_band = false;
+        self.scale_drop_said = false;
+    }
+
+    /// Learns the thrust scale from last tick's command and this tick's specific force,
+    /// only in flight (take-off detected, no landing since) and unsaturated; an alarm the
+    /// first tick it is raised.
     pub fn learn_thrust_scale(
         &mut self,
         specific_force_z_m_s2: f64,
         mass_kg: f64,
         dt_s: f64,
-        airborne: bool,
+        in_flight: bool,
         saturated: bool,
-    ) {
-        self.thrust_scale.update(
-            self.last_thrust_cmd_n,
-            specific_force_z_m_s2,
+    ) -> Option<ScaleAlarm> {
+        let sample = ThrustSample {
+            commanded_n: self.last_thrust_cmd_n,
+            specific_force_z_body_m_s2: specific_force_z_m_s2,
             mass_kg,
             dt_s,
-            airborne,
+        };
+        let gate = LearnGate {
+            in_flight,
             saturated,
+            killed: false,
+            motor_fault: false,
+        };
+        let outcome = self.thrust_scale.learn(&sample, &gate);
+        let was_out = std::mem::replace(
+            &mut self.scale_out_of_band,
+            matches!(outcome, Outcome::OutOfBand { .. }),
         );
+        match outcome {
+            Outcome::OutOfBand { wanted } if !was_out => Some(ScaleAlarm::OutOfBand(wanted)),
+            Outcome::Frozen(Freeze::ThrustDropped) if !self.scale_drop_said => {
+                self.scale_drop_said = true;
+                Some(ScaleAlarm::Dropped)
+            }
+            _ => None,
+        }
     }
 
     /// The thrust, torques and targets that fly `setpoint`; with none, zero at the

@@ -45,7 +45,7 @@ use crate::safety::finite::{self, Stage};
 use crate::safety::{SafetyConfig, SourceAges};
 use crate::types::{Actuators, PositionFix, RcInput, Sensors};
 use config::TickParams;
-use control::{Control, ControlInput, ControlOutput, Mixed};
+use control::{Control, ControlInput, ControlOutput, Mixed, ScaleAlarm};
 use guard::{NonFiniteGuard, PositionLoss};
 use land::{LandDetector, LandEvent, LandInput};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -163,7 +163,9 @@ impl FlightCore {
         let airborne = self.armed && !self.land.landed;
         let force_z = self.sense.nav.specific_force_body_m_s2().z;
         let saturated = self.tel.mixer_saturated;
-        (self.ctl).learn_thrust_scale(force_z, self.vehicle.mass_kg, dt_s, airborne, saturated);
+        let mass_kg = self.vehicle.mass_kg;
+        let alarm = (self.ctl).learn_thrust_scale(force_z, mass_kg, dt_s, airborne, saturated);
+        self.thrust_scale_alarm(alarm, now_us);
 
         // Setpoint: the pilot, then the commander's mode, then the guards on it.
         self.update_pilot(now_us);
@@ -327,6 +329,20 @@ impl FlightCore {
             att_gain_age_s: self.ctl.attitude_gain_age_s(self.last_us.unwrap_or(0)),
             stick_source: self.pilot.stick_source,
             sticks: self.pilot.sticks,
+        }
+    }
+
+    /// The thrust scale out of its band is the named failsafe: land. A drop is announced.
+    fn thrust_scale_alarm(&mut self, alarm: Option<ScaleAlarm>, now_us: u64) {
+        match alarm {
+            None => {}
+            Some(ScaleAlarm::OutOfBand(wanted)) => {
+                self.push(Event::ThrustScaleOutOfBand(wanted));
+                if self.mode != Mode::Land {
+                    self.start_land(now_us);
+                }
+            }
+            Some(ScaleAlarm::Dropped) => self.push(Event::ThrustDropped),
         }
     }
 

@@ -267,6 +267,12 @@ pub enum Event {
     /// The control loop did not tick for this long (ms), wall clock: the watchdog cut the
     /// motors.
     LoopStalled(u32),
+    /// The learned thrust scale asked for this ratio, outside its band: the named
+    /// failsafe lands (a rotor, a prop or the thrust model is badly off).
+    ThrustScaleOutOfBand(f64),
+    /// The rotors' thrust fell away from the learned scale faster than a battery sags:
+    /// the learner froze at its value from before the drop.
+    ThrustDropped,
     /// The battery estimate fell to this level, and what the vehicle did about it: Low
     /// warns; Critical runs COM_LOW_BAT_ACT in flight; Emergency lands at once.
     Battery(BatteryLevel, FailsafeAction),

@@ -366,6 +366,16 @@ impl Services {
                 let (sev, text) = super::battery::level_text(level, action, core.battery());
                 self.statustext(sev, &text, out)
             }
+            Event::ThrustScaleOutOfBand(wanted) => self.statustext(
+                MAV_SEVERITY_CRITICAL,
+                &format!("Failsafe: thrust scale out of band (measured {wanted:.2} of commanded), landing"),
+                out,
+            ),
+            Event::ThrustDropped => self.statustext(
+                MAV_SEVERITY_CRITICAL,
+                "Thrust fell away from the command: motor fault suspected, thrust scale frozen",
+                out,
+            ),
             Event::NonFiniteLanding(stage) => self.announce(
                 MAV_SEVERITY_CRITICAL,
                 &format!(
