@@ -347,16 +347,16 @@ mod tests {
     }
 
     #[test]
-    fn default_bounds_at_the_tuning_corners_stay_within_five_percent() {
-        // Bound 5 % as `fast_solve` asserts on its grid; measured worst 2.8 % at Q_ANG 5 /
-        // Q_RATE 2.
+    fn default_bounds_at_the_tuning_corners_stay_within_three_percent() {
+        // Measured worst 2.76 % at Q_ANG 5 / Q_RATE 2 (the others ≤ 1.02 %); the bound is the
+        // claim plus 0.24 points for the search's sampling, which a denser run left unchanged.
         for (q_ang, q_rate) in [(5.0, 0.01), (5.0, 2.0), (400.0, 0.01), (400.0, 2.0)] {
             let e = measure(
                 &weights(q_ang, q_rate),
                 DEFAULT_REUSE_Q,
                 DEFAULT_REUSE_RATE_RAD_S,
             );
-            assert!(e < 0.05, "{q_ang} {q_rate}: {e:.4e}");
+            assert!(e < 0.03, "{q_ang} {q_rate}: {e:.4e}");
         }
     }
 }

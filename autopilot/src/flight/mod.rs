@@ -54,6 +54,8 @@ use pilot::Pilot;
 use sense::Sensing;
 use types::yaw_of;
 
+/// The thrust scale learns only this far above the ground, m (the range finder's height).
+const LEARN_MIN_ALT_M: f64 = 0.1;
 /// Events held between two drains; a link that stops draining cannot grow the memory.
 const EVENT_CAPACITY: usize = 32;
 
@@ -160,12 +162,7 @@ impl FlightCore {
 
         // Navigate.
         let mut non_finite = self.sense.update(&clean, dt_s, now_us, &self.params);
-        let airborne = self.armed && !self.land.landed;
-        let force_z = self.sense.nav.specific_force_body_m_s2().z;
-        let saturated = self.tel.mixer_saturated;
-        let mass_kg = self.vehicle.mass_kg;
-        let alarm = (self.ctl).learn_thrust_scale(force_z, mass_kg, dt_s, airborne, saturated);
-        self.thrust_scale_alarm(alarm, now_us);
+        self.learn_thrust_scale(dt_s, now_us);
 
         // Setpoint: the pilot, then the commander's mode, then the guards on it.
         self.update_pilot(now_us);
@@ -330,6 +327,19 @@ impl FlightCore {
             stick_source: self.pilot.stick_source,
             sticks: self.pilot.sticks,
         }
+    }
+
+    /// The thrust scale learns from last tick's command and this tick's specific force.
+    fn learn_thrust_scale(&mut self, dt_s: f64, now_us: u64) {
+        // In flight, and clear of the ground by the range finder: a touchdown the land
+        // detector missed (it looks only in descending modes) must not teach g/command.
+        let alt_m = self.sense.nav.alt_m();
+        let airborne = self.armed && !self.land.landed && alt_m > LEARN_MIN_ALT_M;
+        let force_z = self.sense.nav.specific_force_body_m_s2().z;
+        let saturated = self.tel.mixer_saturated;
+        let mass_kg = self.vehicle.mass_kg;
+        let alarm = (self.ctl).learn_thrust_scale(force_z, mass_kg, dt_s, airborne, saturated);
+        self.thrust_scale_alarm(alarm, now_us);
     }
 
     /// The thrust scale out of its band is the named failsafe: land. A drop is announced.

@@ -214,3 +214,82 @@ mod refusal_codes {
         }
     }
 }
+
+/// The thrust scale learns only clear of the ground: a touchdown the land detector
+/// misses (in Stabilized it looks for a throttle below the deadzone) must not teach it
+/// g per command, the audit's walk from 1 to 1.11 at 0.9 × hover.
+mod thrust_scale_on_the_ground {
+    use crate::flight::*;
+    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+    use link_protocol::ModeRequest;
+    use nalgebra::Vector3;
+    use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+
+    fn sensors(t_us: u64, lidar_m: f64, throttle_us: u16) -> Sensors {
+        let i = t_us / 1000;
+        Sensors {
+            imu: Some(ImuSample {
+                gyro_rad_s: Vector3::zeros(),
+                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+            }),
+            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
+            position: i.is_multiple_of(100).then(PositionFix::default),
+            rc: Some(RcInput::five([1500, 1500, 1500, throttle_us, 2000])),
+        }
+    }
+
+    #[test]
+    fn a_missed_touchdown_in_stabilized_leaves_the_scale_where_it_was() {
+        let mut c = FlightCore::new(Vehicle::default(), ParamSet::default()).unwrap();
+        let mut t = 0u64;
+        let mut run = |c: &mut FlightCore, ms: u32, lidar: &mut dyn FnMut() -> f64, thr: u16| {
+            for _ in 0..ms {
+                t += 1000;
+                let l = lidar();
+                c.step(&sensors(t, l, thr), t);
+            }
+            t
+        };
+        run(&mut c, 4000, &mut || 0.0, 1000);
+        let t0 = run(&mut c, 1, &mut || 0.0, 1000);
+        c.command(Command::Mode(ModeRequest::Stabilized), t0)
+            .unwrap();
+        c.command(Command::Arm, t0).unwrap();
+        // Up on the throttle: the range finder climbs to 1 m and take-off is detected.
+        let mut up = 0.0;
+        run(
+            &mut c,
+            1500,
+            &mut || {
+                up = f64::min(up + 0.001, 1.0);
+                up
+            },
+            1600,
+        );
+        assert!(!c.telemetry().landed, "{:?}", c.telemetry());
+        // Set down at 0.46 throttle, above the deadzone: about 0.93 × hover, in the
+        // learning band, and not "descending", so the detector keeps it airborne.
+        let mut down = 1.0;
+        run(
+            &mut c,
+            2000,
+            &mut || {
+                down = f64::max(down - 0.0005, 0.0);
+                down
+            },
+            1460,
+        );
+        run(&mut c, 1000, &mut || 0.0, 1460);
+        assert!(c.telemetry().alt_m < 0.05, "{}", c.telemetry().alt_m);
+        assert!(
+            !c.telemetry().landed,
+            "the detector missed it, as in the audit"
+        );
+        let before = c.telemetry().thrust_scale;
+        run(&mut c, 5000, &mut || 0.0, 1460);
+        let after = c.telemetry().thrust_scale;
+        assert!(c.telemetry().armed && !c.telemetry().landed);
+        assert!((after - before).abs() < 1e-9, "{before} -> {after}");
+    }
+}
