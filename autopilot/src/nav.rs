@@ -680,6 +680,13 @@ impl Navigator {
     pub fn pos_sigma_m(&self) -> f64 {
         self.horizontal.pos_sigma_m()
     }
+
+    /// Test-only fault injection: moves the horizontal state by `d_ne_m` unchecked, as a
+    /// corrupted or diverged filter would be, past every input check.
+    #[cfg(test)]
+    pub(crate) fn inject_position_fault(&mut self, d_ne_m: Vector2<f64>) {
+        self.horizontal.shift_position(d_ne_m);
+    }
 }
 
 /// Heading of a body→NED attitude, rad.

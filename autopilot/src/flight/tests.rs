@@ -214,3 +214,109 @@ mod refusal_codes {
         }
     }
 }
+
+/// Faults past `finite::sanitize` (a diverged or corrupted filter state): each guard of the
+/// core is the one that catches its fault, so removing any of them fails a test here.
+mod guards {
+    use crate::flight::*;
+    use crate::safety::finite::Stage;
+    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+    use nalgebra::{Vector2, Vector3};
+    use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+
+    fn sensors(t_us: u64, lidar_m: f64) -> Sensors {
+        let i = t_us / 1000;
+        Sensors {
+            imu: Some(ImuSample {
+                gyro_rad_s: Vector3::zeros(),
+                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+            }),
+            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
+            position: i.is_multiple_of(100).then(PositionFix::default),
+            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
+        }
+    }
+
+    /// Armed and holding at 1 m (the LIDAR ramped as a take-off would read it); µs now.
+    fn holding() -> (FlightCore, u64) {
+        let mut c = FlightCore::new(Vehicle::default(), ParamSet::default()).unwrap();
+        let mut t = 0u64;
+        for _ in 0..4000 {
+            t += 1000;
+            c.step(&sensors(t, 0.0), t);
+        }
+        c.command(Command::Arm, t).unwrap();
+        c.command(Command::Takeoff { alt_m: Some(1.0) }, t).unwrap();
+        let mut lidar = 0.0;
+        for _ in 0..3000 {
+            t += 1000;
+            lidar = f64::min(lidar + 0.001, 1.0);
+            c.step(&sensors(t, lidar), t);
+        }
+        assert!(!c.land.landed && c.telemetry().armed);
+        assert_eq!(c.telemetry().non_finite_ticks, 0);
+        c.drain_events().for_each(drop);
+        (c, t)
+    }
+
+    fn finite_pulses(act: &crate::types::Actuators) -> bool {
+        act.motor_pw_us.iter().all(|p| p.is_finite())
+    }
+
+    /// A NaN in the filter's state never leaves it by itself: `Sensing::nav_finite` must see
+    /// it and start the filter again, and name the estimator as the stage.
+    #[test]
+    fn a_poisoned_navigator_is_restarted_and_named_the_estimator() {
+        let (mut c, mut t) = holding();
+        c.sense
+            .nav
+            .inject_position_fault(Vector2::new(f64::NAN, 0.0));
+        assert!(c.sense.nav.pos_ned_m().x.is_nan(), "the fault is injected");
+        t += 1000;
+        let act = c.step(&sensors(t, 1.0), t);
+        assert!(finite_pulses(&act), "{act:?}");
+        // The restarted filter has no position until the next fix: that is reported too.
+        let events: Vec<_> = c.drain_events().collect();
+        let named: Vec<_> = events
+            .iter()
+            .filter(|e| matches!(e, Event::NonFiniteLanding(_)))
+            .collect();
+        assert_eq!(
+            named,
+            [&Event::NonFiniteLanding(Stage::Estimator)],
+            "{events:?}"
+        );
+        assert_eq!(c.telemetry().last_non_finite, Some(Stage::Estimator));
+        // Started again: finite from this tick on, and the later ticks are clean.
+        for _ in 0..200 {
+            assert!(c.sense.nav.pos_ned_m().iter().all(|v| v.is_finite()));
+            t += 1000;
+            let act = c.step(&sensors(t, 1.0), t);
+            assert!(finite_pulses(&act), "{act:?}");
+        }
+        assert_eq!(c.telemetry().non_finite_ticks, 1);
+    }
+
+    /// A finite but diverged state (the largest position a float holds) passes the
+    /// navigator's check and every input check, and overflows in the position loop: only
+    /// `Control::guard_output` stands between that and the mixer.
+    #[test]
+    fn a_diverged_navigator_overflowing_the_controllers_is_caught_before_the_mixer() {
+        let (mut c, mut t) = holding();
+        c.sense
+            .nav
+            .inject_position_fault(Vector2::new(f64::MAX, 0.0));
+        assert!(c.sense.nav.pos_ned_m().iter().all(|v| v.is_finite()));
+        t += 1000;
+        let act = c.step(&sensors(t, 1.0), t);
+        assert!(finite_pulses(&act), "{act:?}");
+        let events: Vec<_> = c.drain_events().collect();
+        assert_eq!(events, vec![Event::NonFiniteLanding(Stage::Torque)]);
+        assert_eq!(c.telemetry().last_non_finite, Some(Stage::Torque));
+        assert_eq!(c.telemetry().mode, Mode::Land);
+        // Level-neutral at hover: the four pulses equal.
+        let pw = act.motor_pw_us;
+        assert!(pw.iter().all(|p| (p - pw[0]).abs() < 1e-9), "{pw:?}");
+    }
+}
