@@ -21,7 +21,8 @@ VENV_BIN = ROOT / ".venv" / "bin"
 TOPICS = ["sensor_combined", "vehicle_attitude", "vehicle_angular_velocity", "vehicle_attitude_setpoint",
           "vehicle_rates_setpoint", "actuator_outputs", "vehicle_local_position",
           "vehicle_local_position_setpoint", "estimator_innovations", "estimator_sensor_bias",
-          "input_rc", "vehicle_status", "control_wrench", "lqr_status", "loop_timing", "logger_status"]
+          "input_rc", "vehicle_status", "control_wrench", "lqr_status", "loop_timing", "logger_status",
+          "battery_status"]
 
 
 def fly_mission(tmp, mission, timeout=600, extra=(), speedup="max"):
@@ -61,6 +62,14 @@ def test_pyulog_reads_a_sitl_flight_and_its_attitude_matches_the_truth(tmp_path)
     assert abs(ulog.initial_parameters["ATT_LQR_R"] - 0.1) < 1e-6
     texts = [m.message for m in ulog.logged_messages]
     assert any("Takeoff detected" in t for t in texts), texts
+    # The simulated 3S pack, under PX4's battery_status field names.
+    bat = ulog.get_dataset("battery_status").data
+    assert all(9.0 < v < 12.7 for v in bat["voltage_v"]), bat["voltage_v"]
+    assert max(bat["current_a"]) > 1.0, max(bat["current_a"])
+    assert all(0.0 < r <= 1.0 for r in bat["remaining"]), bat["remaining"]
+    mah = bat["discharged_mah"]
+    assert all(b >= a for a, b in zip(mah, mah[1:])) and mah[-1] > mah[0], (mah[0], mah[-1])
+    assert set(bat["cell_count"]) == {3} and set(bat["connected"]) == {1}
     att = ulog.get_dataset("vehicle_attitude").data
     t_log = att["timestamp"]
     q_log = [att[f"q[{i}]"] for i in range(4)]
@@ -104,6 +113,47 @@ def arm_and_disarm(api, log_dir, min_bytes):
 
 
 GCS_PORT = 14671
+
+
+def test_a_log_rate_set_just_before_arming_applies_to_that_flight(sitl):
+    """SDLOG_RATE 0 sent and the vehicle armed at once, in one burst: that flight is logged
+    every tick (1 kHz), not at the 100 Hz the logger had before."""
+    from pyulog import ULog
+
+    s = sitl(speedup="1", params_text="COM_DISARM_PRFLT = 0.0\n")
+    api = connect("udpin:0.0.0.0:14540")
+    wait_armable(api)
+    api.mav.param_set_send(1, 1, b"SDLOG_RATE", 0.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    api.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert recv(api, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1
+                and h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    arm_and_disarm_armed(api, s.dir / "logs", 400_000)
+    logs = sorted((s.dir / "logs").glob("*.ulg"))
+    assert len(logs) == 1, s.log_text()
+    ulog = ULog(str(logs[0]), ["vehicle_attitude"])
+    t = ulog.get_dataset("vehicle_attitude").data["timestamp"]
+    duration_s = (t[-1] - t[0]) * 1e-6
+    rate_hz = len(t) / duration_s
+    print(f"SDLOG_RATE 0 set with the arming: {len(t)} attitude records over {duration_s:.2f} s, {rate_hz:.0f} Hz")
+    assert ulog.initial_parameters["SDLOG_RATE"] == 0
+    assert abs(rate_hz - 1000) < 5, rate_hz
+
+
+def arm_and_disarm_armed(api, log_dir, min_bytes):
+    """Waits (armed) for `min_bytes` of log, then disarms and waits for the disarmed heartbeat."""
+    deadline = time.time() + 60
+    while sum(p.stat().st_size for p in log_dir.glob("*.ulg")) < min_bytes:
+        assert time.time() < deadline, list(log_dir.glob("*"))
+        time.sleep(0.2)
+    api.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert recv(api, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1
+                and not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    # The writer closes the file after the disarming tick: wait for its size to settle.
+    last, deadline = -1, time.time() + 10
+    while (size := sum(p.stat().st_size for p in log_dir.glob("*.ulg"))) != last:
+        assert time.time() < deadline
+        last = size
+        time.sleep(0.3)
 
 
 def test_mavproxy_and_gcs_download_the_log_byte_identical(sitl, tmp_path):

@@ -173,10 +173,10 @@ impl FlightCore {
 mod tests {
     use crate::flight::{Command, FlightCore, Refusal};
     use crate::motor_test::MotorTest;
-    use link_protocol::RefusalReason as R;
-    use params::Param;
     use crate::types::{ImuSample, RcInput, Sensors};
+    use link_protocol::RefusalReason as R;
     use nalgebra::Vector3;
+    use params::Param;
 
     fn sensors(switch_us: u16) -> Sensors {
         Sensors {

@@ -37,6 +37,8 @@ pub const TOPICS: &[(&str, &str)] = &[
     // The LQR's body-rate reference: the setpoint's heading rate, ψ̇ between two ticks of
     // q_ref, in the body axes of q_ref (as FlightCore feeds it forward).
     ("vehicle_rates_setpoint", "uint64_t timestamp;float roll;float pitch;float yaw;float[3] thrust_body;"),
+    // PX4's battery_status names; PX4's internal_resistance_estimate is per cell.
+    ("battery_status", "uint64_t timestamp;bool connected;float voltage_v;float current_a;float discharged_mah;float remaining;float temperature;float internal_resistance_estimate;float ocv_estimate;uint16_t capacity;uint8_t cell_count;uint8_t source;uint8_t warning;"),
 ];
 
 const SENSOR_COMBINED: u16 = 0;
@@ -55,6 +57,7 @@ const INPUT_RC: u16 = 12;
 const VEHICLE_STATUS: u16 = 13;
 const LOGGER_STATUS: u16 = 14;
 const RATES_SETPOINT: u16 = 15;
+const BATTERY_STATUS: u16 = 16;
 
 /// PX4's vehicle_status.nav_state for our modes (on the ground PX4 reports AUTO_LOITER).
 pub fn nav_state(mode: Mode) -> u8 {
@@ -319,6 +322,7 @@ impl FlightLogger {
     pub fn record(&mut self, core: &FlightCore, input: &TickInput<'_>) {
         let tel = core.telemetry();
         let now = input.now_us;
+        self.own_params(core.params());
         self.track_params(core);
         if tel.armed && !input.prior.armed {
             self.armed_since_us = now;
@@ -425,6 +429,17 @@ impl FlightLogger {
         self.state = State::Off;
     }
 
+    /// The logger's own parameters, read every tick: a change just before arming must
+    /// apply to the flight it precedes, not wait for the sweep of `track_params`.
+    fn own_params(&mut self, p: &params::ParamSet) {
+        self.mode = p.get(params::Param::SDLOG_MODE) as i32;
+        self.fast_period_us = fast_period_us(p.get(params::Param::SDLOG_RATE));
+        let max = max_bytes(p.get(params::Param::SDLOG_MAX_MB));
+        if self.shared.max_bytes.load(Ordering::Relaxed) != max {
+            self.shared.max_bytes.store(max, Ordering::Relaxed);
+        }
+    }
+
     /// Logs in-flight parameter changes; a few parameters per tick.
     fn track_params(&mut self, core: &FlightCore) {
         let p = core.params();
@@ -436,12 +451,6 @@ impl FlightLogger {
             };
             if v == self.params[i] {
                 continue;
-            }
-            match def.name {
-                "SDLOG_MODE" => self.mode = v as i32,
-                "SDLOG_RATE" => self.fast_period_us = fast_period_us(v),
-                "SDLOG_MAX_MB" => self.shared.max_bytes.store(max_bytes(v), Ordering::Relaxed),
-                _ => {}
             }
             if self.state == State::Logging {
                 let mut buf = [0u8; 128];
@@ -716,6 +725,27 @@ impl FlightLogger {
             }
             e.end_msg(at);
         }
+        if let Some(b) = core.battery() {
+            let p = core.params();
+            let cells = p.get(params::Param::BAT_N_CELLS).max(1.0);
+            let capacity = p.get(params::Param::BAT_CAPACITY).max(0.0) as u16;
+            let at = e.begin(ulog::kind::DATA);
+            e.u16(BATTERY_STATUS)
+                .u64(now)
+                .bool(true)
+                .f32(b.voltage_v as f32)
+                .f32(b.current_a as f32)
+                .f32(b.consumed_mah as f32)
+                .f32(b.remaining as f32)
+                .f32(f32::NAN)
+                .f32((b.internal_r_ohm / cells) as f32)
+                .f32(b.compensated_v as f32)
+                .u16(capacity)
+                .u8(cells as u8)
+                .u8(0)
+                .u8(battery_warning(b.level));
+            e.end_msg(at);
+        }
         e.finish().unwrap_or(0)
     }
 
@@ -794,6 +824,17 @@ fn param_value(kind: ParamKind, v: f64) -> ParamValue {
     match kind {
         ParamKind::Int32 => ParamValue::Int(v as i32),
         ParamKind::Real32 => ParamValue::Float(v as f32),
+    }
+}
+
+/// PX4's battery_status.warning: NONE 0, LOW 1, CRITICAL 2, EMERGENCY 3.
+fn battery_warning(level: crate::battery::BatteryLevel) -> u8 {
+    use crate::battery::BatteryLevel::*;
+    match level {
+        Ok => 0,
+        Low => 1,
+        Critical => 2,
+        Emergency => 3,
     }
 }
 

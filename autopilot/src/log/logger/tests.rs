@@ -319,3 +319,87 @@ fn a_full_ring_loses_ticks_counts_them_and_writes_a_dropout() {
     assert_eq!(u64::from(ms), (rig.t_us - full_at) / 1000, "{ms} ms");
     assert!(msgs.iter().filter(|(t, _)| *t == kind::DROPOUT).count() == 1);
 }
+
+/// SDLOG_RATE set on the arming tick (after the step's parameter sweep has passed it) is
+/// the rate of that flight: every tick, not the default 100 Hz.
+#[test]
+fn a_rate_set_just_before_arming_applies_to_the_flight_it_precedes() {
+    let mut rig = Rig::new(&[], 1 << 20);
+    rig.run(3000);
+    rig.core.set_param(params::Param::SDLOG_RATE, 0.0).unwrap();
+    rig.core.command(Command::Arm, rig.t_us).unwrap();
+    rig.run(500);
+    rig.core.command(Command::Disarm, rig.t_us).unwrap();
+    rig.run(10);
+    rig.drain();
+    let msgs = messages(&rig.bytes);
+    let att = data_of(&msgs, VEHICLE_ATTITUDE).len();
+    // 500 armed ticks and the disarming one, each logged.
+    assert!(
+        (500..=502).contains(&att),
+        "{att} attitude records in 0.5 s"
+    );
+    // And the other way: back to 10 Hz, set and armed at once, the next flight.
+    rig.core.set_param(params::Param::SDLOG_RATE, 10.0).unwrap();
+    rig.core.command(Command::Arm, rig.t_us).unwrap();
+    let before = rig.bytes.len();
+    rig.run(1000);
+    rig.core.command(Command::Disarm, rig.t_us).unwrap();
+    rig.run(10);
+    rig.drain();
+    // The second session starts with its own header.
+    let msgs = messages(&rig.bytes[before..]);
+    let att = data_of(&msgs, VEHICLE_ATTITUDE).len();
+    assert!(
+        (10..=12).contains(&att),
+        "{att} attitude records in 1 s at 10 Hz"
+    );
+}
+
+/// The power monitor's readings are logged as PX4's battery_status, whose field names
+/// pyulog and Flight Review read.
+#[test]
+fn battery_readings_are_logged_as_px4_battery_status() {
+    let mut rig = Rig::new(&[("SDLOG_MODE", 1.0), ("SDLOG_RATE", 0.0)], 1 << 20);
+    let reading = crate::battery::BatterySample {
+        voltage_v: 11.7,
+        current_a: 8.0,
+    };
+    for _ in 0..40 {
+        let now = rig.t_us;
+        rig.core.battery_sample(&reading, now);
+        rig.run(20);
+    }
+    let state = *rig.core.battery().expect("the monitor's state");
+    rig.log = None;
+    rig.drain();
+    let msgs = messages(&rig.bytes);
+    let (_, fields) = TOPICS[BATTERY_STATUS as usize];
+    assert_eq!(TOPICS[BATTERY_STATUS as usize].0, "battery_status");
+    for name in [
+        "voltage_v",
+        "current_a",
+        "discharged_mah",
+        "remaining",
+        "warning",
+    ] {
+        assert!(fields.contains(&format!(" {name};")), "{name}");
+    }
+    let recs = data_of(&msgs, BATTERY_STATUS);
+    // Logged with the slow topics: a quarter of the 800 ticks from the first reading.
+    assert!((195..=201).contains(&recs.len()), "{} records", recs.len());
+    let last = recs.last().unwrap();
+    assert_eq!(last.len(), record_len(fields));
+    assert_eq!(last[8], 1, "connected");
+    assert_eq!(f32_at(last, 9), 11.7, "voltage_v");
+    assert_eq!(f32_at(last, 13), 8.0, "current_a");
+    assert_eq!(
+        f32_at(last, 17),
+        state.consumed_mah as f32,
+        "discharged_mah"
+    );
+    assert!(state.consumed_mah > 0.0);
+    assert_eq!(f32_at(last, 21), state.remaining as f32, "remaining");
+    assert_eq!(last[last.len() - 3], 3, "cell_count");
+    assert_eq!(last[last.len() - 1], 0, "warning: none at 3.9 V per cell");
+}
