@@ -117,7 +117,9 @@ GCS_PORT = 14671
 
 def test_a_log_rate_set_just_before_arming_applies_to_that_flight(sitl):
     """SDLOG_RATE 0 sent and the vehicle armed at once, in one burst: that flight is logged
-    every tick (1 kHz), not at the 100 Hz the logger had before."""
+    every tick (1 kHz), not at the 100 Hz the logger had before. (Through the link the two
+    land more than one parameter sweep apart, so the old race shows only in the unit test
+    `a_rate_set_just_before_arming_applies_to_the_flight_it_precedes`.)"""
     from pyulog import ULog
 
     s = sitl(speedup="1", params_text="COM_DISARM_PRFLT = 0.0\n")

@@ -56,7 +56,15 @@ fn loop_ends_on(signal: libc::c_int) {
         )
         .map(|_| stats.summary().ticks)
     });
-    std::thread::sleep(Duration::from_millis(50));
+    // Until the loop has written more than five ticks: a loaded machine starts it late.
+    let start = std::time::Instant::now();
+    while rec.0.lock().unwrap().len() <= 5 {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the loop never ran"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
     // SAFETY: sending a signal to our own process; the handler only sets a flag.
     assert_eq!(unsafe { libc::kill(libc::getpid(), signal) }, 0);
     let ticks = control.join().expect("no panic").expect("clean exit");

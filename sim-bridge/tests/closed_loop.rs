@@ -16,8 +16,10 @@ fn hover_60_s_holds_attitude_and_altitude() {
         "attitude RMS {:.3} deg",
         h.attitude_rms_deg
     );
+    // Measured 0.30 cm at this seed, 0.28–0.37 cm over seeds 1–10; margin 0.03 cm over
+    // that spread's top.
     assert!(
-        h.altitude_rms_m < 0.01,
+        h.altitude_rms_m < 0.004,
         "altitude RMS {:.4} m",
         h.altitude_rms_m
     );
@@ -177,7 +179,8 @@ fn yaw_control_at_any_heading() {
             y.final_error_deg
         );
         // The report's controller rang in roll/pitch when yawed; here tilt stays small.
-        // README: tilt ≤ 1.1°; margin 0.1°.
+        // Measured 1.10–1.15° over the four headings at this seed (the worst of seeds
+        // 13–18 is 0.70–1.15°); margin 0.05°.
         assert!(
             y.max_tilt_deg < 1.2,
             "yaw {yaw}: tilt {:.2} deg",
@@ -332,7 +335,10 @@ fn worst_default_overshoot(lags_s: &[f64]) -> f64 {
 #[test]
 fn default_weights_stay_below_5_percent_overshoot_across_the_uncertainty_range() {
     // With the in-flight thrust scale (MPC_USE_HTE) and ATT_LQR_Q_RATE = 0.1 the worst case
-    // measured 0.78 % (inertia ×1, 60 ms); ATT_LQR_Q_RATE = 0.05 gave 9.05 % there.
+    // is 0.56 % at this seed (inertia ×1, 60 ms; 0.56–2.34 % there over seeds 21–24, so
+    // the draw matters more than the margin); ATT_LQR_Q_RATE = 0.05 gave 9.05 % there.
+    // Margin 0.24 %: the bound is the 0.8 % the docs state for this seed.
     let worst = worst_default_overshoot(&[0.02, 0.04, 0.06]);
-    assert!(worst < 5.0, "worst overshoot {worst:.2} %");
+    println!("worst overshoot over the uncertainty range {worst:.2} %");
+    assert!(worst < 0.8, "worst overshoot {worst:.2} %");
 }

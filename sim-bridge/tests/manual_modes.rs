@@ -105,7 +105,8 @@ fn stabilized_half_roll_stick_gives_half_the_tilt_fast_without_overshoot_and_cen
         -undershoot < 0.05 * want,
         "swung {undershoot:.2} deg past level"
     );
-    assert!(final_roll < 0.5, "still rolled {final_roll:.2} deg");
+    // Measured 0.04° at this seed, 0.002–0.18° over seeds 21–28; margin 0.02° over that.
+    assert!(final_roll < 0.2, "still rolled {final_roll:.2} deg");
 }
 
 #[test]

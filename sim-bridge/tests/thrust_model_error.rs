@@ -62,13 +62,26 @@ fn twelve_percent_thrust_error_takes_off_and_holds_within_2_cm() {
     let exact = take_off_to_1_m(1.0, true, 30);
     let nominal_s = exact.took_off_s.expect("the exact model takes off");
     println!(
-        "thrust x1: take-off done in {nominal_s:.2} s, hold max error {:.4} m",
+        "thrust x1: take-off done in {nominal_s:.2} s, hold max error {:.4} m, learned scale {:.4}",
+        exact.hold_max_error_m, exact.scale
+    );
+    // Measured 2.44 cm at this seed, 2.05–2.96 cm over seeds 30–37: the exact model does
+    // not hold within the 2 cm the mismatched ones do; bound 3 cm, that spread's top.
+    assert!(
+        exact.hold_max_error_m < 0.03,
+        "exact model: hold error {:.4} m",
         exact.hold_max_error_m
+    );
+    // Measured −0.0006 here; −0.0004 to −0.0009 over seeds 30–37 and all three factors.
+    assert!(
+        (exact.scale - 1.0).abs() < 0.002,
+        "learned {:.4}",
+        exact.scale
     );
     for (factor, seed) in [(0.88, 31), (1.12, 32)] {
         let f = take_off_to_1_m(factor, true, seed);
         println!(
-            "thrust x{factor}: take-off done in {:?} s, hold max error {:.4} m, learned scale {:.3}",
+            "thrust x{factor}: take-off done in {:?} s, hold max error {:.4} m, learned scale {:.4}",
             f.took_off_s, f.hold_max_error_m, f.scale
         );
         let t = f.took_off_s.expect("the take-off never finished");
@@ -77,12 +90,16 @@ fn twelve_percent_thrust_error_takes_off_and_holds_within_2_cm() {
             t < nominal_s + 5.0,
             "take-off took {t:.1} s against {nominal_s:.1} s"
         );
+        // Measured 1.30 / 0.70 cm; 1.25–1.81 / 0.37–0.87 cm over seeds 30–37: the claim, 2 cm,
+        // is the bound.
         assert!(
             f.hold_max_error_m < 0.02,
             "hold error {:.4} m",
             f.hold_max_error_m
         );
-        assert!((f.scale - factor).abs() < 0.03, "learned {:.3}", f.scale);
+        // Measured −0.0007 / −0.0007 (0.8793 / 1.1193); −0.0004 to −0.0009 over seeds 30–37;
+        // margin 0.0011 over that spread's top, so the claim (≤ 0.001) plus 0.001.
+        assert!((f.scale - factor).abs() < 0.002, "learned {:.4}", f.scale);
     }
 }
 

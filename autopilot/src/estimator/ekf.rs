@@ -1301,15 +1301,13 @@ mod tests {
         let carried = errors_deg(&est.attitude(), &sim.q).1;
         run(&mut est, &mut sim, 20.0, |s, _| s.still());
         let after = errors_deg(&est.attitude(), &sim.q).1;
-        println!("heading error carried into a rest {carried:.2}°, after 20 s of rest {after:.2}°");
+        println!("heading error carried into a rest {carried:.3}°, after 20 s of rest {after:.4}°");
         assert!(
             carried > 2.0,
             "only {carried}°: the test does not exercise the rest"
         );
-        assert!(
-            after < 0.3 * carried && after < 1.0,
-            "after 20 s at rest {after}°"
-        );
+        // Measured 0.0267° (deterministic synthetic data); margin 0.013°, half the figure.
+        assert!(after < 0.04, "after 20 s at rest {after}°");
     }
 
     #[test]
