@@ -164,7 +164,9 @@ def test_arming_altitude_hold_climb_and_a_stabilized_roll_step(sitl):
           f"centred: within 1 deg in {levelled:.3f} s, |roll| after 0.6 s <= {final:.2f} deg")
     assert t90 <= 0.3, t90
     assert peak < want * 1.05, peak
-    assert levelled <= 0.3 and final < 0.5, (levelled, final)
+    # Final: 0.04-0.05 deg measured; bound 0.2 deg, the in-process seed spread's top
+    # (0.002-0.18 deg over seeds 21-28) plus 0.02 deg.
+    assert levelled <= 0.3 and final < 0.2, (levelled, final)
 
     # Low throttle lands it; it disarms on the ground (COM_DISARM_LAND).
     sticks.set(throttle=-1.0)

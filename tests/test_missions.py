@@ -327,10 +327,11 @@ def test_seed_mission_flies_the_same_from_all_three_formats(sitl):
     print("gcs fly: max hold altitude error m, touchdown m/s, max height m:", runs)
     # gcs fly's figures are of the vehicle's estimate (LOCAL_POSITION_NED). On a quiet machine
     # the three runs agree within 1 cm (hold error 2.0-2.4 cm, height 0.40-0.41 m); under
-    # load the SITL slows and a run can overshoot to 0.44-0.48 m, so the bounds here are
-    # what a wrong conversion would break (a hold at another altitude, a missed landing).
+    # load the SITL slows and a run can overshoot to 0.44-0.48 m, so the height and spread
+    # bounds are what a wrong conversion would break (a hold elsewhere, a missed landing).
+    # Hold error: 1.8-3.9 cm over 12 runs at load 3-12; margin 1.1 cm over that top.
     for hold, touchdown, height in runs.values():
-        assert hold <= 0.08 and touchdown < 0.3 and abs(height - 0.4) < 0.08, runs
+        assert hold <= 0.05 and touchdown < 0.3 and abs(height - 0.4) < 0.08, runs
     for k, spread in enumerate((0.06, 0.05, 0.08)):
         v = [r[k] for r in runs.values()]
         assert max(v) - min(v) < spread, (k, runs)

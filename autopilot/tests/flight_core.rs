@@ -1,7 +1,7 @@
 //! FlightCore commands, pre-arm checks and failsafes case by case, on synthetic sensors
 //! of a vehicle at rest (level, still, 0 m up) with a receiver at ARM.
 
-use autopilot::flight::{Command, Event, FlightCore, Mode, Refusal};
+use autopilot::flight::{Command, Event, FlightCore, Mode, Refusal, RefusalKind};
 use autopilot::link::services::Services;
 use autopilot::safety::KillReason;
 use autopilot::{ImuSample, PositionFix, RcInput, Sensors};
@@ -101,7 +101,10 @@ fn takeoff_needs_arming_and_idle_disarms_itself() {
     b.run(4.0);
     assert!(matches!(
         b.cmd(Command::Takeoff { alt_m: None }),
-        Err(Refusal::NotNow(_))
+        Err(Refusal {
+            kind: RefusalKind::NotNow,
+            ..
+        })
     ));
     b.cmd(Command::Arm).unwrap();
     let pw = b.run(0.5);

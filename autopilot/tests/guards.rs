@@ -41,7 +41,6 @@ fn a_non_finite_input_leaves_the_attitude_controller_as_if_it_never_came() {
     }
     let wound = seen.update(&q, &z, &q_ref, &z, dt, true);
     twin.update(&q, &z, &q_ref, &z, dt, true);
-    let stats = seen.solve_stats();
     let nan_q = UnitQuaternion::new_unchecked(Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
     let bad_inputs = [
         (nan_q, z),
@@ -69,6 +68,11 @@ fn a_non_finite_input_leaves_the_attitude_controller_as_if_it_never_came() {
         );
     }
     assert_eq!(seen.solve_failures(), 0, "a NaN reached the solver");
+    assert_eq!(
+        seen.solve_stats(),
+        twin.solve_stats(),
+        "a NaN reached the kept gain"
+    );
     assert!(wound.x.abs() > 0.0);
     assert_eq!(seen.non_finite_inputs(), 3);
 }

@@ -3,7 +3,7 @@
 //! The vehicle is on synthetic sensors that read a still hover at 1 m (LIDAR 1 m, IMU at
 //! rest), after a take-off the LIDAR ramp made it detect.
 
-use autopilot::flight::{Command, FlightCore, Mode, Refusal, Setpoint};
+use autopilot::flight::{Command, FlightCore, Mode, RefusalKind, Setpoint};
 use autopilot::mission::PositionTarget;
 use autopilot::safety::KillReason;
 use autopilot::{ImuSample, PositionFix, RcInput, Sensors};
@@ -203,7 +203,7 @@ proptest! {
             }),
         };
         let err = b.core.command(cmd, b.t_us).unwrap_err();
-        prop_assert!(matches!(err, Refusal::Denied(_)), "{err}");
+        prop_assert!(err.kind == RefusalKind::Denied, "{err}");
         b.run(0.5);
         prop_assert_eq!(b.core.telemetry().mode, Mode::Hold);
         prop_assert_eq!(b.core.telemetry().target, before);

@@ -10,7 +10,10 @@ use autopilot::hal::rt::PeriodicTimer;
 use autopilot::hal::{HalError, LoopStats, MotorGuard, Motors, Mounting, NoLink, SharedMotors};
 use common::{NoLidar, NoRc, StillImu};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// Ticks the loop must have run before the signal, so the stop ends a running loop.
+const MIN_TICKS: usize = 5;
 
 #[derive(Clone, Default)]
 struct Recorder(Arc<Mutex<Vec<Option<[f64; 4]>>>>);
@@ -56,19 +59,21 @@ fn loop_ends_on(signal: libc::c_int) {
         )
         .map(|_| stats.summary().ticks)
     });
-    // Until the loop has written more than five ticks: a loaded machine starts it late.
-    let start = std::time::Instant::now();
-    while rec.0.lock().unwrap().len() <= 5 {
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "the loop never ran"
-        );
-        std::thread::sleep(Duration::from_millis(1));
+    // Wait for the ticks themselves, not a fixed time: under load 50 ms gave 0 ticks.
+    let written = || rec.0.lock().unwrap().iter().flatten().count();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while written() <= MIN_TICKS && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(5));
     }
+    assert!(
+        written() > MIN_TICKS,
+        "the loop wrote {} pulses in 30 s",
+        written()
+    );
     // SAFETY: sending a signal to our own process; the handler only sets a flag.
     assert_eq!(unsafe { libc::kill(libc::getpid(), signal) }, 0);
     let ticks = control.join().expect("no panic").expect("clean exit");
-    assert!(ticks > 5, "{ticks}");
+    assert!(ticks > MIN_TICKS as u64, "{ticks}");
     assert!(failsafe::stop_requested());
     assert_eq!(
         *rec.0.lock().unwrap().last().unwrap(),

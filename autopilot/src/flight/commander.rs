@@ -665,7 +665,7 @@ impl FlightCore {
         sp: Option<Setpoint>,
         nav: &NavState,
     ) -> (Option<Setpoint>, Option<Stage>) {
-        if !sp.is_some_and(|sp| guard::setpoint_problem(&sp).is_some()) {
+        if sp.is_none_or(|sp| guard::setpoint_problem(&sp).is_none()) {
             return (sp, None);
         }
         self.runner = None;

@@ -743,7 +743,8 @@ impl FlightLogger {
                 .u16(capacity)
                 .u8(cells as u8)
                 .u8(0)
-                .u8(battery_warning(b.level));
+                // PX4's warning: NONE 0, LOW 1, CRITICAL 2, EMERGENCY 3, BatteryLevel's order.
+                .u8(b.level as u8);
             e.end_msg(at);
         }
         e.finish().unwrap_or(0)
@@ -824,17 +825,6 @@ fn param_value(kind: ParamKind, v: f64) -> ParamValue {
     match kind {
         ParamKind::Int32 => ParamValue::Int(v as i32),
         ParamKind::Real32 => ParamValue::Float(v as f32),
-    }
-}
-
-/// PX4's battery_status.warning: NONE 0, LOW 1, CRITICAL 2, EMERGENCY 3.
-fn battery_warning(level: crate::battery::BatteryLevel) -> u8 {
-    use crate::battery::BatteryLevel::*;
-    match level {
-        Ok => 0,
-        Low => 1,
-        Critical => 2,
-        Emergency => 3,
     }
 }
 
