@@ -3,26 +3,34 @@
 #[path = "manual_tests.rs"]
 mod manual;
 
+/// A still, level vehicle: IMU every tick, range and magnetometer every 10 ms, a GPS fix
+/// every 100 ms, the receiver at `throttle_us` with the arm switch up.
+fn still(t_us: u64, lidar_m: f64, throttle_us: u16) -> crate::types::Sensors {
+    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+    use nalgebra::Vector3;
+    let i = t_us / 1000;
+    Sensors {
+        imu: Some(ImuSample {
+            gyro_rad_s: Vector3::zeros(),
+            accel_m_s2: Vector3::new(0.0, 0.0, -params::GRAVITY_M_S2),
+            mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+        }),
+        lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
+        position: i.is_multiple_of(100).then(PositionFix::default),
+        rc: Some(RcInput::five([1500, 1500, 1500, throttle_us, 2000])),
+    }
+}
+
 mod non_finite {
     use crate::flight::*;
     use crate::mission::PositionTarget;
     use crate::safety::finite::Stage;
-    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+    use crate::types::Sensors;
     use nalgebra::Vector3;
-    use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+    use params::{ParamSet, Vehicle};
 
     fn sensors(t_us: u64, lidar_m: f64) -> Sensors {
-        let i = t_us / 1000;
-        Sensors {
-            imu: Some(ImuSample {
-                gyro_rad_s: Vector3::zeros(),
-                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
-                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
-            }),
-            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
-            position: i.is_multiple_of(100).then(PositionFix::default),
-            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
-        }
+        super::still(t_us, lidar_m, 1000)
     }
 
     /// A setpoint that got past the command checks (a runner bug, memory corruption) is
@@ -73,23 +81,13 @@ mod non_finite {
 mod refusal_codes {
     use crate::flight::*;
     use crate::mission::{Mission, MissionItem};
-    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+    use crate::types::Sensors;
     use link_protocol::RefusalReason as R;
     use nalgebra::Vector3;
-    use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+    use params::{ParamSet, Vehicle};
 
     fn sensors(t_us: u64, lidar_m: f64) -> Sensors {
-        let i = t_us / 1000;
-        Sensors {
-            imu: Some(ImuSample {
-                gyro_rad_s: Vector3::zeros(),
-                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
-                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
-            }),
-            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
-            position: i.is_multiple_of(100).then(PositionFix::default),
-            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
-        }
+        super::still(t_us, lidar_m, 1000)
     }
 
     fn refused(c: &mut FlightCore, cmd: Command, t: u64) -> (RefusalKind, R, String) {
@@ -220,23 +218,13 @@ mod refusal_codes {
 /// g per command, the audit's walk from 1 to 1.11 at 0.9 × hover.
 mod thrust_scale_on_the_ground {
     use crate::flight::*;
-    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
+    use crate::types::Sensors;
     use link_protocol::ModeRequest;
-    use nalgebra::Vector3;
-    use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+
+    use params::{ParamSet, Vehicle};
 
     fn sensors(t_us: u64, lidar_m: f64, throttle_us: u16) -> Sensors {
-        let i = t_us / 1000;
-        Sensors {
-            imu: Some(ImuSample {
-                gyro_rad_s: Vector3::zeros(),
-                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
-                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
-            }),
-            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
-            position: i.is_multiple_of(100).then(PositionFix::default),
-            rc: Some(RcInput::five([1500, 1500, 1500, throttle_us, 2000])),
-        }
+        super::still(t_us, lidar_m, throttle_us)
     }
 
     #[test]
@@ -299,22 +287,12 @@ mod thrust_scale_on_the_ground {
 mod guards {
     use crate::flight::*;
     use crate::safety::finite::Stage;
-    use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
-    use nalgebra::{Vector2, Vector3};
-    use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+    use crate::types::Sensors;
+    use nalgebra::Vector2;
+    use params::{ParamSet, Vehicle};
 
     fn sensors(t_us: u64, lidar_m: f64) -> Sensors {
-        let i = t_us / 1000;
-        Sensors {
-            imu: Some(ImuSample {
-                gyro_rad_s: Vector3::zeros(),
-                accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
-                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
-            }),
-            lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
-            position: i.is_multiple_of(100).then(PositionFix::default),
-            rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
-        }
+        super::still(t_us, lidar_m, 1000)
     }
 
     /// Armed and holding at 1 m (the LIDAR ramped as a take-off would read it); µs now.

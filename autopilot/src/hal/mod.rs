@@ -101,11 +101,21 @@ impl core::fmt::Debug for BusText {
 /// A check that touches no bus (a setting out of range) fails with this.
 pub type ConfigError = Error<core::convert::Infallible>;
 
-impl ConfigError {
-    /// The same failure as any driver's error, which has a bus error it can never hold.
-    pub fn widen<E>(self) -> Error<E> {
+impl<E> Error<E> {
+    /// The same failure with the bus error turned by `f`; every other variant as it is.
+    fn map_bus<F>(self, f: impl FnOnce(E) -> F) -> Error<F> {
         match self {
-            Error::Bus { error, .. } => match error {},
+            Error::Bus {
+                device,
+                bus,
+                op,
+                error,
+            } => Error::Bus {
+                device,
+                bus,
+                op,
+                error: f(error),
+            },
             Error::Relay {
                 device,
                 bus,
@@ -138,50 +148,17 @@ impl ConfigError {
     }
 }
 
+impl ConfigError {
+    /// The same failure as any driver's error, which has a bus error it can never hold.
+    pub fn widen<E>(self) -> Error<E> {
+        self.map_bus(|never| match never {})
+    }
+}
+
 impl<E: core::fmt::Debug> Error<E> {
     /// The same failure with the bus error as text, for the `dyn` traits.
     pub fn erase(self) -> HalError {
-        match self {
-            Error::Bus {
-                device,
-                bus,
-                op,
-                error,
-            } => Error::Bus {
-                device,
-                bus,
-                op,
-                error: BusText(format!("{error:?}")),
-            },
-            Error::Relay {
-                device,
-                bus,
-                op,
-                why,
-            } => Error::Relay {
-                device,
-                bus,
-                op,
-                why,
-            },
-            Error::WrongChip {
-                device,
-                bus,
-                register,
-                found,
-                expected,
-                hint,
-            } => Error::WrongChip {
-                device,
-                bus,
-                register,
-                found,
-                expected,
-                hint,
-            },
-            Error::Data(s) => Error::Data(s),
-            Error::Config(s) => Error::Config(s),
-        }
+        self.map_bus(|error| BusText(format!("{error:?}")))
     }
 }
 
