@@ -176,7 +176,8 @@ impl FlightCore {
         let input = self.control_input(dt_s);
         let mut out = self.ctl.run(setpoint.as_ref(), &input, &self.tick);
         let position_sp = matches!(setpoint, Some(Setpoint::Position(_)));
-        (self.pos_loss).track_trim(input.airborne, position_sp, &out.q_ref, dt_s);
+        self.pos_loss
+            .track_trim(input.airborne, position_sp, &out.q_ref, dt_s);
 
         // Guard the controller outputs before mixing, then the named failsafe.
         let hover_n = self.hover_thrust_n();
@@ -338,7 +339,9 @@ impl FlightCore {
         let force_z = self.sense.nav.specific_force_body_m_s2().z;
         let saturated = self.tel.mixer_saturated;
         let mass_kg = self.vehicle.mass_kg;
-        let alarm = (self.ctl).learn_thrust_scale(force_z, mass_kg, dt_s, airborne, saturated);
+        let alarm = self
+            .ctl
+            .learn_thrust_scale(force_z, mass_kg, dt_s, airborne, saturated);
         self.thrust_scale_alarm(alarm, now_us);
     }
 
