@@ -312,8 +312,14 @@ impl Read for ShmReader {
                 self.after_wait(waited_at_all, slept);
                 return Ok(n);
             }
+            // The writer publishes its last bytes before it closes (or dies): a close seen
+            // after an empty look must look once more, or those bytes are lost.
+            let drained = || r.head(ring).load(Ordering::Acquire) == tail;
             if r.closed(ring).load(Ordering::Acquire) != 0 {
-                return Ok(0);
+                if drained() {
+                    return Ok(0);
+                }
+                continue;
             }
             waited_at_all = true;
             let waited = start.elapsed();
@@ -325,7 +331,7 @@ impl Read for ShmReader {
             }
             if waited >= next_check {
                 next_check = waited + self.peer_check;
-                if self.link.peer_gone() {
+                if self.link.peer_gone() && drained() {
                     return Ok(0);
                 }
             }
