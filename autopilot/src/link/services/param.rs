@@ -226,6 +226,27 @@ mod tests {
         FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
     }
 
+    /// A PARAM_SET for this vehicle, `raw` sent as the wire carries it for `ty`.
+    fn set_typed(param: Param, raw: f32, ty: MavParamType) -> MavMessage {
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: raw,
+            target_system: 1,
+            target_component: 1,
+            param_id: protocol::param_id(param.name()),
+            param_type: ty,
+        })
+    }
+
+    /// Every STATUSTEXT in `out`, joined.
+    fn texts(out: &[MavMessage]) -> String {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
+                _ => None,
+            })
+            .collect()
+    }
+
     fn values(out: &[MavMessage]) -> Vec<PARAM_VALUE_DATA> {
         out.iter()
             .filter_map(|m| match m {
@@ -261,24 +282,12 @@ mod tests {
         let (mut s, mut c) = (Services::new(), core());
         let before = c.params().get(params::Param::ATT_LQR_R);
         let mut out = vec![];
-        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: 1.0e9,
-            target_system: 1,
-            target_component: 1,
-            param_id: protocol::param_id("ATT_LQR_R"),
-            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-        });
+        let set = set_typed(Param::ATT_LQR_R, 1.0e9, MavParamType::MAV_PARAM_TYPE_REAL32);
         s.handle(&mut c, &GCS, &set, 0, 0, &mut out);
         let v = values(&out);
         assert_eq!(v.len(), 1);
         assert_eq!(v[0].param_value, before as f32);
-        let text: String = out
-            .iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
-                _ => None,
-            })
-            .collect();
+        let text = texts(&out);
         assert!(text.contains("ATT_LQR_R"), "{text}");
         assert!(!s.take_effects().params_changed);
         assert_eq!(c.params().get(params::Param::ATT_LQR_R), before);
@@ -288,13 +297,7 @@ mod tests {
     fn a_good_set_changes_the_value_and_asks_the_glue_to_persist() {
         let (mut s, mut c) = (Services::new(), core());
         let mut out = vec![];
-        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: 0.2,
-            target_system: 1,
-            target_component: 1,
-            param_id: protocol::param_id("ATT_LQR_R"),
-            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-        });
+        let set = set_typed(Param::ATT_LQR_R, 0.2, MavParamType::MAV_PARAM_TYPE_REAL32);
         s.handle(&mut c, &GCS, &set, 0, 0, &mut out);
         assert!((c.params().get(params::Param::ATT_LQR_R) - 0.2).abs() < 1e-6);
         assert!(s.take_effects().params_changed);
@@ -307,13 +310,11 @@ mod tests {
         let before = c.params().get(Param::ATT_LQR_R);
         let mut out = vec![];
         // MAVSDK's set_param_int on a float: INT32 bits of 1.
-        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: f32::from_bits(1),
-            target_system: 1,
-            target_component: 1,
-            param_id: protocol::param_id("ATT_LQR_R"),
-            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
-        });
+        let set = set_typed(
+            Param::ATT_LQR_R,
+            f32::from_bits(1),
+            MavParamType::MAV_PARAM_TYPE_INT32,
+        );
         s.handle(&mut c, &GCS, &set, 0, 0, &mut out);
         let v = values(&out);
         assert_eq!(v.len(), 1);
@@ -321,13 +322,7 @@ mod tests {
             (v[0].param_value, v[0].param_type),
             (before as f32, MavParamType::MAV_PARAM_TYPE_REAL32)
         );
-        let text: String = out
-            .iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
-                _ => None,
-            })
-            .collect();
+        let text = texts(&out);
         assert_eq!(text, "Param set refused: ATT_LQR_R is REAL32, not INT32");
         assert!(!s.take_effects().params_changed);
         assert_eq!(c.params().get(Param::ATT_LQR_R), before);
@@ -341,13 +336,7 @@ mod tests {
             (MavParamType::MAV_PARAM_TYPE_REAL32, 1.0, 1.0),
             (MavParamType::MAV_PARAM_TYPE_UINT8, f32::from_bits(0), 1.0),
         ] {
-            let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
-                param_value: raw,
-                target_system: 1,
-                target_component: 1,
-                param_id: protocol::param_id("RC3_REV"),
-                param_type: t,
-            });
+            let set = set_typed(Param::RC3_REV, raw, t);
             out.clear();
             s.handle(&mut c, &GCS, &set, 0, 0, &mut out);
             assert_eq!(c.params().get(Param::RC3_REV), want, "{t:?}");
@@ -359,13 +348,7 @@ mod tests {
     }
 
     fn set_msg(param: Param, value: f32) -> MavMessage {
-        MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: value,
-            target_system: 1,
-            target_component: 1,
-            param_id: protocol::param_id(param.name()),
-            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-        })
+        set_typed(param, value, MavParamType::MAV_PARAM_TYPE_REAL32)
     }
 
     #[test]
@@ -470,13 +453,7 @@ mod tests {
         }
         let last = check.unwrap();
         assert_eq!(last.param, Param::ATT_LQR_Q_ANG);
-        let text: String = out
-            .iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
-                _ => None,
-            })
-            .collect();
+        let text = texts(&out);
         assert!(text.contains("ATT_LQR_Q_ANG"), "{text}");
         assert!(text.contains("in flight"), "{text}");
         assert_eq!(c.params().get(Param::ATT_LQR_Q_ANG), 40.0);
