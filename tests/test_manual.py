@@ -301,7 +301,7 @@ def test_manual_control_from_pymavlink_and_its_loss_lands(sitl):
         th.join()
 
 
-async def mavsdk_square_and_stop():
+async def mavsdk_square_and_stop(s):
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
@@ -326,14 +326,20 @@ async def mavsdk_square_and_stop():
 
         async def watch():
             async for pv in telemetry.subscribe_position_velocity_ned():
-                pos["n"], pos["e"] = pv.position.north_m, pv.position.east_m
+                pos["n"], pos["e"], pos["d"] = pv.position.north_m, pv.position.east_m, pv.position.down_m
                 pos["v"] = math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s)
 
         async def heading():
             async for a in telemetry.subscribe_attitude_euler():
                 pos["yaw"] = math.radians(a.yaw_deg)
 
-        tasks = [asyncio.ensure_future(f()) for f in (send, watch, heading)]
+        texts = []
+
+        async def statustext():
+            async for t in telemetry.subscribe_status_text():
+                texts.append(t.text)
+
+        tasks = [asyncio.ensure_future(f()) for f in (send, watch, heading, statustext)]
         try:
             async for h in telemetry.subscribe_health():
                 if h.is_armable and h.is_local_position_ok:
@@ -393,17 +399,38 @@ async def mavsdk_square_and_stop():
             for _ in range(60):
                 far = max(far, math.hypot(pos["n"] - released[0], pos["e"] - released[1]))
                 await asyncio.sleep(0.05)
-            return back, far, v_release
+            # Altitude mode from the same sticks: z 0.8 climbs, centred holds.
+            await manual.start_altitude_control()
+            async for fm in telemetry.subscribe_flight_mode():
+                if fm == FlightMode.ALTCTL:
+                    break
+            d0 = pos["d"]
+            stick["z"] = 0.8
+            await asyncio.sleep(2.0)
+            stick["z"] = 0.5
+            await asyncio.sleep(1.0)
+            climbed = d0 - pos["d"]
+            print(f"mavsdk: Altitude, z 0.8 for 2 s climbed {climbed:.2f} m", flush=True)
+            # The simulated transmitter's kill switch still cuts, whoever has the sticks.
+            s.fault("rc kill")
+            async for armed in telemetry.subscribe_armed():
+                if not armed:
+                    break
+            resting = [t for t in texts if t.startswith("Manual control: RC transmitter ignored")]
+            return back, far, v_release, climbed, resting
         finally:
             for t in tasks:
                 t.cancel()
 
 
-def test_mavsdk_manual_control_flies_a_square_and_stops(sitl):
-    s = sitl(speedup="2", params_text=params(COM_RC_REQ=0))
-    s.fault("rc lost")
-    back, far, v = asyncio.run(asyncio.wait_for(mavsdk_square_and_stop(), 240))
+def test_mavsdk_manual_control_flies_the_default_sitl_and_the_transmitter_still_kills(sitl):
+    # No parameter changed and the simulated transmitter on, resting: MANUAL_CONTROL flies.
+    s = sitl(speedup="2")
+    back, far, v, climbed, resting = asyncio.run(asyncio.wait_for(mavsdk_square_and_stop(s), 240))
     print(f"mavsdk square: back within {back:.3f} m of the start; released at {v:.2f} m/s, stopped in {far:.3f} m")
     assert abs(v - 1.0) < 0.1, v
     assert back <= 0.10, back
     assert far <= 0.5, far
+    # MPC_Z_VEL_MAX_UP 1 m/s at z 0.8 (60 % of full climb, less the expo): 0.3 m in 2 s at least.
+    assert climbed >= 0.3, climbed
+    assert resting and "its sticks rest" in resting[0], resting

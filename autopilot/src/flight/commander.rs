@@ -4,7 +4,7 @@
 
 use super::config::mission_config;
 use super::guard::{self, command_problem, NonFiniteAction};
-use super::pilot::THROTTLE_LOW;
+use super::pilot::{Sources, THROTTLE_LOW};
 use super::types::{
     yaw_of, Command, Event, FailsafeAction, LandedState, LowBatteryAction, Mode, Refusal, Setpoint,
     StickSource,
@@ -229,15 +229,23 @@ impl FlightCore {
     /// Stick source, mode switch, stick override, Position's fallback and the manual
     /// modes' stick-loss failsafe, before the setpoint is made.
     pub(super) fn update_pilot(&mut self, now_us: u64) {
-        let rc_live = self.tick.rc_in_mode != 1
-            && self
-                .sense
-                .last_rc_us
-                .is_some_and(|t| now_us.saturating_sub(t) as f64 * 1e-6 <= self.safety.rc_loss_s);
-        let gcs_live = self
+        let rc_fresh = self
+            .sense
+            .last_rc_us
+            .is_some_and(|t| now_us.saturating_sub(t) as f64 * 1e-6 <= self.safety.rc_loss_s);
+        let rc_live = self.tick.rc_in_mode != 1 && rc_fresh;
+        let sources = Sources {
+            rc_fresh,
+            gcs_fresh: self.pilot.gcs_fresh(self.tick.man_loss_s),
+            rc_in_mode: self.tick.rc_in_mode,
+            manual_flying: self.mode.is_manual() && self.armed && !self.land.landed,
+        };
+        for e in self
             .pilot
-            .gcs_live(self.tick.rc_in_mode, self.tick.man_loss_s);
-        if let Some(e) = self.pilot.select(self.sense.last_rc, rc_live, gcs_live) {
+            .select(self.sense.last_rc, sources)
+            .into_iter()
+            .flatten()
+        {
             self.push(e);
         }
         let moved = self

@@ -99,7 +99,8 @@ pub struct TickParams {
     /// Ground auto-disarm delays; `None` when the parameter is 0 (never).
     pub disarm_prflt_us: Option<u64>,
     pub disarm_land_us: Option<u64>,
-    /// COM_RC_IN_MODE: 0 receiver only, 1 MANUAL_CONTROL only, 2 both (receiver wins).
+    /// COM_RC_IN_MODE: 0 receiver only, 1 MANUAL_CONTROL only, 2 both (a resting receiver
+    /// yields), 3 both (the first keeps them).
     pub rc_in_mode: u8,
     /// MANUAL_CONTROL loss timeout, s (MAN_LOSS_T), wall clock.
     pub man_loss_s: f64,

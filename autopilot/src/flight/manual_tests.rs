@@ -166,32 +166,136 @@ fn the_mode_switch_selects_on_movement_and_do_set_mode_still_works() {
 }
 
 #[test]
-fn a_live_transmitter_wins_over_manual_control_and_each_change_is_announced() {
+fn manual_control_flies_while_the_receiver_rests_and_each_change_is_announced() {
     let mut b = Bench::new(&[("COM_RC_REQ", 0.0)]);
-    b.core.set_manual_control(Sticks {
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Rc));
+    b.core.drain_events().for_each(drop);
+    let gcs = Sticks {
         roll: 0.7,
         ..Sticks::CENTRED
-    });
+    };
+    b.core.set_manual_control(gcs);
     b.core.set_manual_control_age(Some(0.0));
-    b.core.drain_events().for_each(drop);
     b.run(0.1);
-    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Rc));
-    assert_eq!(b.core.telemetry().sticks.unwrap().roll, 0.0);
-    b.rc = None;
-    b.run(0.6);
+    // The receiver rests (sticks centred, throttle low): MANUAL_CONTROL flies.
     assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Gcs));
     assert_eq!(b.core.telemetry().sticks.unwrap().roll, 0.7);
     let ev: Vec<_> = b.core.drain_events().collect();
     assert!(
-        ev.contains(&Event::StickSource(Some(StickSource::Gcs))),
+        ev.contains(&Event::StickSource(Some(StickSource::Gcs)))
+            && ev.contains(&Event::SticksIgnored(
+                StickSource::Rc,
+                IgnoredWhy::ReceiverResting
+            )),
         "{ev:?}"
     );
+    // A stick moved less than COM_RC_STICK_OV (30 % of half the travel) leaves it so.
+    b.rc.as_mut().unwrap().channels_us[0] = 1640;
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Gcs));
+    // More, and the transmitter takes the sticks back, and keeps them when it rests again.
+    b.rc.as_mut().unwrap().channels_us[0] = 1700;
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Rc));
+    let ev: Vec<_> = b.core.drain_events().collect();
+    assert!(
+        ev.contains(&Event::SticksIgnored(
+            StickSource::Gcs,
+            IgnoredWhy::ReceiverMoved
+        )),
+        "{ev:?}"
+    );
+    b.rc.as_mut().unwrap().channels_us[0] = 1500;
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Rc));
+    assert_eq!(b.core.telemetry().sticks.unwrap().roll, 0.0);
+    // MANUAL_CONTROL stops (MAN_LOSS_T) and comes back: it flies again while the receiver rests.
+    b.core.set_manual_control_age(Some(10.0));
+    b.run(0.1);
+    b.core.set_manual_control_age(Some(0.0));
+    b.run(0.1);
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Gcs));
+    // No receiver: MANUAL_CONTROL alone, nothing ignored.
+    b.rc = None;
+    b.run(0.6);
+    assert_eq!(b.core.telemetry().stick_source, Some(StickSource::Gcs));
     // COM_RC_IN_MODE 0: the receiver only.
     b.core
         .set_param(params::Param::COM_RC_IN_MODE, 0.0)
         .unwrap();
     b.run(0.01);
     assert_eq!(b.core.telemetry().stick_source, None);
+}
+
+#[test]
+fn stick_source_rules_by_com_rc_in_mode() {
+    use crate::flight::pilot::{Pilot, Sources};
+    let p = ParamSet::default();
+    let cfg = crate::manual::ManualConfig::from_params(&p);
+    let rc = Some(RcInput::five([1500, 1500, 1500, 1000, 2000]));
+    let both = |mode, flying| Sources {
+        rc_fresh: true,
+        gcs_fresh: true,
+        rc_in_mode: mode,
+        manual_flying: flying,
+    };
+    let fresh = |pilot: &mut Pilot| {
+        pilot.gcs_sticks = Some(Sticks::CENTRED);
+        pilot.gcs_sticks_age_s = Some(0.0);
+    };
+    // A receiver flying a manual mode when MANUAL_CONTROL comes keeps the sticks.
+    let mut pilot = Pilot::new(cfg);
+    fresh(&mut pilot);
+    pilot.select(
+        rc,
+        Sources {
+            gcs_fresh: false,
+            ..both(2, true)
+        },
+    );
+    let ev = pilot.select(rc, both(2, true));
+    assert_eq!(pilot.stick_source, Some(StickSource::Rc));
+    assert_eq!(
+        ev[1],
+        Some(Event::SticksIgnored(
+            StickSource::Gcs,
+            IgnoredWhy::ReceiverFlying
+        ))
+    );
+    // COM_RC_IN_MODE 1: MANUAL_CONTROL only, the receiver named as ignored.
+    let mut pilot = Pilot::new(cfg);
+    fresh(&mut pilot);
+    let ev = pilot.select(rc, both(1, false));
+    assert_eq!(pilot.stick_source, Some(StickSource::Gcs));
+    assert_eq!(
+        ev[1],
+        Some(Event::SticksIgnored(
+            StickSource::Rc,
+            IgnoredWhy::ManualControlOnly
+        ))
+    );
+    // COM_RC_IN_MODE 3: the first keeps them, whichever it was.
+    for first_rc in [true, false] {
+        let mut pilot = Pilot::new(cfg);
+        fresh(&mut pilot);
+        let alone = Sources {
+            rc_fresh: first_rc,
+            gcs_fresh: !first_rc,
+            ..both(3, false)
+        };
+        pilot.select(rc, alone);
+        let ev = pilot.select(rc, both(3, false));
+        let (kept, other) = if first_rc {
+            (StickSource::Rc, StickSource::Gcs)
+        } else {
+            (StickSource::Gcs, StickSource::Rc)
+        };
+        assert_eq!(pilot.stick_source, Some(kept));
+        assert_eq!(
+            ev[1],
+            Some(Event::SticksIgnored(other, IgnoredWhy::KeptFirst))
+        );
+    }
 }
 
 #[test]

@@ -26,8 +26,8 @@ mod tests;
 pub use config::{ParamCheck, ATTITUDE_WEIGHTS};
 pub use guard::NONFINITE_KILL_S;
 pub use types::{
-    AutoDisarm, Command, Event, FailsafeAction, LandedState, LowBatteryAction, Mode, Refusal,
-    RefusalKind, SetParamError, Setpoint, StickSource, Telemetry, Vertical,
+    AutoDisarm, Command, Event, FailsafeAction, IgnoredWhy, LandedState, LowBatteryAction, Mode,
+    Refusal, RefusalKind, SetParamError, Setpoint, StickSource, Telemetry, Vertical,
 };
 
 use crate::bringup::battery::{BatteryConfig, BatteryEstimator, BatteryState};

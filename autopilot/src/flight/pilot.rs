@@ -1,7 +1,7 @@
 //! The pilot: where the sticks come from (receiver or MANUAL_CONTROL), the mode switch,
 //! the stick override of the automatic modes, and the manual modes' setpoints.
 
-use super::types::{wrap_pi, Event, Mode, Setpoint, StickSource, Vertical};
+use super::types::{wrap_pi, Event, IgnoredWhy, Mode, Setpoint, StickSource, Vertical};
 use crate::manual::{slew2, switch_position, tilt_attitude, ManualConfig, Sticks};
 use crate::mission::{NavState, PositionTarget};
 use crate::types::RcInput;
@@ -58,6 +58,21 @@ pub struct Pilot {
     switch_pos: Option<u8>,
     /// A manual mode lost its sticks and NAV_RCL_ACT acted; cleared when sticks return.
     pub failsafe: bool,
+    /// Both sources live: the receiver's sticks when MANUAL_CONTROL came, and why the
+    /// receiver keeps them, if it does (moved since, or flying a manual mode then).
+    rest: Option<(Sticks, Option<IgnoredWhy>)>,
+    /// The live source not flown, and why (announced when it changes).
+    ignored: Option<(StickSource, IgnoredWhy)>,
+}
+
+/// What decides the stick source: which sources are live, COM_RC_IN_MODE, the flight.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sources {
+    pub rc_fresh: bool,
+    pub gcs_fresh: bool,
+    pub rc_in_mode: u8,
+    /// In a manual mode, armed and in the air.
+    pub manual_flying: bool,
 }
 
 impl Pilot {
@@ -78,31 +93,78 @@ impl Pilot {
             override_base: None,
             switch_pos: None,
             failsafe: false,
+            rest: None,
+            ignored: None,
         }
     }
 
-    /// Whether MANUAL_CONTROL counts as a stick source: allowed by COM_RC_IN_MODE (not 0)
-    /// and younger than MAN_LOSS_T.
-    pub fn gcs_live(&self, rc_in_mode: u8, man_loss_s: f64) -> bool {
-        rc_in_mode != 0
-            && self.gcs_sticks.is_some()
-            && self.gcs_sticks_age_s.is_some_and(|a| a <= man_loss_s)
+    /// Whether MANUAL_CONTROL is younger than MAN_LOSS_T.
+    pub fn gcs_fresh(&self, man_loss_s: f64) -> bool {
+        self.gcs_sticks.is_some() && self.gcs_sticks_age_s.is_some_and(|a| a <= man_loss_s)
     }
 
-    /// Picks this tick's stick source (a live receiver wins); the event when it changed.
-    pub fn select(&mut self, rc: Option<RcInput>, rc_live: bool, gcs_live: bool) -> Option<Event> {
-        let (source, sticks) = match (rc_live, gcs_live) {
-            (true, _) => (Some(StickSource::Rc), rc.map(|rc| Sticks::from_rc(&rc))),
-            (false, true) => (Some(StickSource::Gcs), self.gcs_sticks),
-            _ => (None, None),
+    /// Picks this tick's stick source; the events when it, or the source ignored, changed.
+    ///
+    /// COM_RC_IN_MODE 2 (the default) lets MANUAL_CONTROL fly while the receiver's sticks
+    /// rest where they were when it came: a simulator's or a parked transmitter then does not
+    /// hold the vehicle's throttle low against a script. A stick moved more than
+    /// COM_RC_STICK_OV takes the receiver back until MANUAL_CONTROL stops; a receiver flying
+    /// a manual mode keeps the sticks. The kill switch is read whatever the source.
+    pub fn select(&mut self, rc: Option<RcInput>, src: Sources) -> [Option<Event>; 2] {
+        use IgnoredWhy::*;
+        use StickSource::{Gcs, Rc};
+        let rc_sticks = rc.filter(|_| src.rc_fresh).map(|rc| Sticks::from_rc(&rc));
+        let both = rc_sticks.is_some() && src.gcs_fresh;
+        if !both {
+            self.rest = None;
+        }
+        let (source, ignored) = match src.rc_in_mode {
+            0 => (
+                rc_sticks.map(|_| Rc),
+                src.gcs_fresh.then_some((Gcs, ReceiverOnly)),
+            ),
+            1 => (
+                src.gcs_fresh.then_some(Gcs),
+                rc_sticks.map(|_| (Rc, ManualControlOnly)),
+            ),
+            _ if !both => (rc_sticks.map(|_| Rc).or(src.gcs_fresh.then_some(Gcs)), None),
+            3 => {
+                let first = self.stick_source.unwrap_or(Rc);
+                let other = if first == Rc { Gcs } else { Rc };
+                (Some(first), Some((other, KeptFirst)))
+            }
+            _ => {
+                let s = rc_sticks.unwrap_or(Sticks::CENTRED);
+                let flying = src.manual_flying && self.stick_source == Some(Rc);
+                let (base, mut kept) = *self
+                    .rest
+                    .get_or_insert((s, flying.then_some(ReceiverFlying)));
+                if kept.is_none() && s.moved_from(&base) > self.cfg.override_deflection {
+                    kept = Some(ReceiverMoved);
+                }
+                self.rest = Some((base, kept));
+                match kept {
+                    Some(why) => (Some(Rc), Some((Gcs, why))),
+                    None => (Some(Gcs), Some((Rc, ReceiverResting))),
+                }
+            }
         };
-        self.sticks = sticks;
-        if source == self.stick_source {
-            return None;
+        self.sticks = match source {
+            Some(Rc) => rc_sticks,
+            Some(Gcs) => self.gcs_sticks,
+            None => None,
+        };
+        let mut out = [None, None];
+        if source != self.stick_source {
+            self.stick_source = source;
+            self.override_base = None;
+            out[0] = Some(Event::StickSource(source));
         }
-        self.stick_source = source;
-        self.override_base = None;
-        Some(Event::StickSource(source))
+        if ignored != self.ignored {
+            self.ignored = ignored;
+            out[1] = ignored.map(|(s, why)| Event::SticksIgnored(s, why));
+        }
+        out
     }
 
     /// The mode switch's new position (1..3) when it moved: it acts when it moves (PX4),

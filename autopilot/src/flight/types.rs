@@ -45,10 +45,27 @@ impl Mode {
 /// Where the sticks come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StickSource {
-    /// The receiver (a live transmitter wins).
+    /// The receiver.
     Rc,
     /// MANUAL_CONTROL from a ground station or API.
     Gcs,
+}
+
+/// Why a live stick source is not the one flown (said in a STATUSTEXT).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum IgnoredWhy {
+    /// COM_RC_IN_MODE 0: the receiver only.
+    ReceiverOnly,
+    /// COM_RC_IN_MODE 1: MANUAL_CONTROL only.
+    ManualControlOnly,
+    /// The receiver's sticks rest where they were when MANUAL_CONTROL came: it flies.
+    ReceiverResting,
+    /// The receiver's sticks moved since MANUAL_CONTROL came: the pilot has them.
+    ReceiverMoved,
+    /// The receiver was flying a manual mode when MANUAL_CONTROL came.
+    ReceiverFlying,
+    /// COM_RC_IN_MODE 3: the source that came first keeps the sticks.
+    KeptFirst,
 }
 
 /// What a failsafe does (NAV_RCL_ACT, NAV_DLL_ACT; PX4's numbering).
@@ -243,6 +260,8 @@ pub enum Event {
     GcsLost(FailsafeAction),
     /// The stick source changed (None: no sticks).
     StickSource(Option<StickSource>),
+    /// A live stick source is not flown, and why.
+    SticksIgnored(StickSource, IgnoredWhy),
     /// A manual mode lost its sticks in flight: NAV_RCL_ACT's action.
     PilotLost(FailsafeAction),
     /// The sticks moved in an automatic mode: the pilot took over in this mode.

@@ -3,7 +3,7 @@
 //! RETURN_TO_LAUNCH). Its loss is timed on the wall clock, as the ground station's
 //! heartbeat is: in SITL the vehicle's clock runs faster than the sender's.
 
-use crate::flight::{Command, Event, FailsafeAction, FlightCore, StickSource};
+use crate::flight::{Command, Event, FailsafeAction, FlightCore, IgnoredWhy, StickSource};
 use crate::manual::Sticks;
 use link_protocol::{self as protocol, ModeRequest};
 use mavlink::dialects::common::{MavSeverity, MANUAL_CONTROL_DATA};
@@ -43,6 +43,17 @@ fn source_name(s: Option<StickSource>) -> &'static str {
     }
 }
 
+fn ignored_why(why: IgnoredWhy) -> &'static str {
+    match why {
+        IgnoredWhy::ReceiverOnly => "COM_RC_IN_MODE 0 (receiver only)",
+        IgnoredWhy::ManualControlOnly => "COM_RC_IN_MODE 1 (MANUAL_CONTROL only)",
+        IgnoredWhy::ReceiverResting => "its sticks rest (move one to take over)",
+        IgnoredWhy::ReceiverMoved => "the transmitter's sticks moved",
+        IgnoredWhy::ReceiverFlying => "the transmitter is flying a manual mode",
+        IgnoredWhy::KeptFirst => "COM_RC_IN_MODE 3 (the first source keeps the sticks)",
+    }
+}
+
 /// STATUSTEXT for the manual-flight events; `None` for the others.
 pub fn event_text(e: &Event) -> Option<(MavSeverity, String)> {
     use MavSeverity::*;
@@ -63,6 +74,14 @@ pub fn event_text(e: &Event) -> Option<(MavSeverity, String)> {
         Event::StickSource(s) => (
             MAV_SEVERITY_INFO,
             format!("Manual control: {}", source_name(s)),
+        ),
+        Event::SticksIgnored(s, why) => (
+            MAV_SEVERITY_INFO,
+            format!(
+                "Manual control: {} ignored: {}",
+                source_name(Some(s)),
+                ignored_why(why)
+            ),
         ),
         Event::PilotLost(a) => (
             MAV_SEVERITY_CRITICAL,

@@ -323,6 +323,7 @@ impl Services {
             | Event::PilotLost(_)
             | Event::StickOverride(_)
             | Event::StickSource(_)
+            | Event::SticksIgnored(..)
             | Event::PositionFallback
             | Event::RtlLandingInPlace
             | Event::SwitchRefused(_) => {
