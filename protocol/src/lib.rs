@@ -37,8 +37,8 @@ pub use mission::items::{
     item_from_mavlink, items_to_mission, mission_to_items, ItemRefusal, UNSUPPORTED_COMMAND,
 };
 pub use mode::{
-    fltmode_request, mode_by_name, mode_name, mode_request, px4, request_custom_mode, ModeRequest,
-    MODE_NAMES,
+    base_mode_request, fltmode_request, mode_by_name, mode_name, mode_request, px4,
+    request_custom_mode, ModeRequest, MODE_NAMES,
 };
 pub use param::{decode_param, encode_param, param_id, param_name, param_type, set_type_ok};
 pub use statustext::{StatusTextJoiner, StatusTextWriter};

@@ -65,6 +65,25 @@ pub fn mode_request(main: u8, sub: u8) -> Option<ModeRequest> {
     }
 }
 
+/// The request behind a DO_SET_MODE whose base mode lacks MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+/// as PX4's commander reads it: AUTO is Mission; MANUAL_INPUT with GUIDED is Position, with
+/// STABILIZE Stabilized. MAVProxy's `mode 4` sends this form.
+pub fn base_mode_request(base_mode: u8) -> Option<ModeRequest> {
+    const MANUAL_INPUT: u8 = 64;
+    const STABILIZE: u8 = 16;
+    const GUIDED: u8 = 8;
+    const AUTO: u8 = 4;
+    if base_mode & AUTO != 0 {
+        Some(ModeRequest::Mission)
+    } else if base_mode & MANUAL_INPUT != 0 && base_mode & GUIDED != 0 {
+        Some(ModeRequest::Position)
+    } else if base_mode & MANUAL_INPUT != 0 && base_mode & STABILIZE != 0 {
+        Some(ModeRequest::Stabilized)
+    } else {
+        None
+    }
+}
+
 /// The mode a COM_FLTMODE1..3 value selects, in PX4's numbering of that parameter
 /// (`commander_params.yaml`): 1 Altitude, 2 Position, 3 Mission, 4 Hold, 5 Return,
 /// 8 Stabilized, 10 Takeoff, 11 Land; −1 (unassigned) and the modes this vehicle does
@@ -139,6 +158,17 @@ pub fn mode_name(custom: u32) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn base_modes_without_the_custom_flag_read_as_px4_reads_them() {
+        assert_eq!(base_mode_request(4), Some(ModeRequest::Mission));
+        assert_eq!(base_mode_request(64 | 8), Some(ModeRequest::Position));
+        assert_eq!(base_mode_request(64 | 16 | 8), Some(ModeRequest::Position));
+        assert_eq!(base_mode_request(64 | 16), Some(ModeRequest::Stabilized));
+        // MANUAL (no stabilisation) and nothing at all are not flown.
+        assert_eq!(base_mode_request(64), None);
+        assert_eq!(base_mode_request(0), None);
+    }
 
     #[test]
     fn px4_modes_encode_split_and_name() {

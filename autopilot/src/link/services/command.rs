@@ -255,10 +255,20 @@ impl Services {
             ),
             MAV_CMD_MISSION_START => self.run(core, Command::StartMission, now_us, out),
             MAV_CMD_DO_SET_MODE => {
-                let (main, sub) = (p[1] as u8, p[2] as u8);
-                match protocol::mode_request(main, sub) {
+                let (base, main, sub) = (p[0] as u8, p[1] as u8, p[2] as u8);
+                let custom = base & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() != 0;
+                let req = if custom {
+                    protocol::mode_request(main, sub)
+                } else {
+                    protocol::base_mode_request(base)
+                };
+                match req {
                     None => {
-                        let name = protocol::mode_name(protocol::px4::custom_mode(main, sub));
+                        let name = if custom {
+                            protocol::mode_name(protocol::px4::custom_mode(main, sub)).to_string()
+                        } else {
+                            format!("of base mode {base}")
+                        };
                         self.statustext(
                             MavSeverity::MAV_SEVERITY_WARNING,
                             &format!("Mode {name} is not supported"),
