@@ -606,6 +606,12 @@ impl FlightCore {
                 self.pilot
                     .setpoint(self.mode, self.land.landed, nav, dt_s, hover_n, max_n)
             }
+            // Held into the ground until the detector said landed: on the ground, idle
+            // (COM_DISARM_LAND disarms, and a take-off is accepted again).
+            Mode::Hold if self.land.landed => {
+                self.mode = Mode::Idle;
+                None
+            }
             Mode::Hold => Some(Setpoint::Position(self.hold_target)),
             Mode::Offboard => self.offboard,
             Mode::Takeoff | Mode::Mission | Mode::Land | Mode::Rtl => {

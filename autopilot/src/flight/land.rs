@@ -5,6 +5,9 @@ use super::types::AutoDisarm;
 
 /// Ground contact for this long, descending, is a landing, µs.
 const TOUCHDOWN_US: u64 = 300_000;
+/// A position setpoint this far below the vehicle asks it down, m: above the hold's own
+/// error, so hovering never reads as a descent.
+pub const SETPOINT_BELOW_M: f64 = 0.2;
 
 /// What the land detector reads this tick.
 #[derive(Clone, Copy, Debug)]

@@ -189,7 +189,9 @@ impl FlightCore {
 
         // Mix and output.
         let (act, mixed) = self.mix(&out, setpoint.is_some(), now_us);
-        self.detect_landing(out.thrust_n, setpoint.is_some(), now_us);
+        let sp_below = matches!(setpoint, Some(Setpoint::Position(t))
+            if t.pos_ned_m.z > nav.pos_ned_m.z + land::SETPOINT_BELOW_M);
+        self.detect_landing(out.thrust_n, setpoint.is_some(), sp_below, now_us);
 
         // Telemetry.
         self.tel = self.snapshot(
@@ -256,8 +258,17 @@ impl FlightCore {
         (act, false)
     }
 
-    fn detect_landing(&mut self, thrust_n: f64, flying_setpoint: bool, now_us: u64) {
+    /// `sp_below`: a position setpoint under the vehicle (a hold or reposition aimed into
+    /// the ground) asks it down as a landing does.
+    fn detect_landing(
+        &mut self,
+        thrust_n: f64,
+        flying_setpoint: bool,
+        sp_below: bool,
+        now_us: u64,
+    ) {
         let descending = matches!(self.mode, Mode::Land)
+            || sp_below
             || (self.runner.is_some() && matches!(self.mode, Mode::Mission | Mode::Rtl))
             || self.pilot.descending(self.mode);
         let input = LandInput {
