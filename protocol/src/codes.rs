@@ -41,10 +41,12 @@ pub enum RefusalReason {
     Armed = 11,
     /// Not with the transmitter's switch at ARM (motor test, ESC calibration).
     RcSwitchAtArm = 12,
+    /// Offboard needs a setpoint stream (faster than 2 Hz, the last within COM_OF_LOSS_T).
+    NoSetpointStream = 13,
 }
 
 impl RefusalReason {
-    pub const ALL: [RefusalReason; 12] = [
+    pub const ALL: [RefusalReason; 13] = [
         RefusalReason::Other,
         RefusalReason::BadParameter,
         RefusalReason::PrearmFailed,
@@ -57,6 +59,7 @@ impl RefusalReason {
         RefusalReason::UnsupportedMode,
         RefusalReason::Armed,
         RefusalReason::RcSwitchAtArm,
+        RefusalReason::NoSetpointStream,
     ];
 
     /// The value of COMMAND_ACK.result_param2.
@@ -229,16 +232,17 @@ mod tests {
     #[test]
     fn refusal_codes_are_pinned() {
         let codes: Vec<i32> = RefusalReason::ALL.iter().map(|r| r.code()).collect();
-        assert_eq!(codes, (1..=12).collect::<Vec<_>>());
+        assert_eq!(codes, (1..=13).collect::<Vec<_>>());
         assert_eq!(RefusalReason::PrearmFailed.code(), 3);
         assert_eq!(RefusalReason::UnsupportedMode.code(), 10);
         assert_eq!(RefusalReason::Armed.code(), 11);
         assert_eq!(RefusalReason::RcSwitchAtArm.code(), 12);
+        assert_eq!(RefusalReason::NoSetpointStream.code(), 13);
         for r in RefusalReason::ALL {
             assert_eq!(RefusalReason::from_code(r.code()), Some(r));
         }
         assert_eq!(RefusalReason::from_code(0), None);
-        assert_eq!(RefusalReason::from_code(13), None);
+        assert_eq!(RefusalReason::from_code(14), None);
     }
 
     #[test]

@@ -13,7 +13,8 @@
 //!   the vehicle, turned by its heading only (a tilted "forward" would aim into the ground).
 //!
 //! `GLOBAL_TERRAIN_ALT` (and `_INT`) need a terrain source, which the vehicle lacks; every
-//! other frame is refused by name.
+//! other frame is refused by name. Velocities and accelerations ([`vector_to_local_ned`])
+//! turn with the heading in the body frames, BODY_NED included (PX4's reading of it).
 
 use crate::geo::GeoOrigin;
 use mavlink::dialects::common::{
@@ -147,6 +148,25 @@ pub fn to_local_ned(
             r.pos_ned_m + Vector3::new(c * x - s * y, s * x + c * y, z)
         }
     })
+}
+
+/// A velocity or acceleration given in `frame`, in local NED axes: the body frames
+/// (BODY_NED, as MAVSDK's `set_velocity_body` sends it, BODY_FRD, BODY_OFFSET_NED) are
+/// turned by the heading, as PX4 turns them; the local and global frames' are NED already.
+/// NaN components stay NaN (in a body frame a NaN x or y makes north and east NaN).
+#[allow(deprecated)]
+pub fn vector_to_local_ned(
+    frame: MavFrame,
+    v: Vector3<f64>,
+    r: &Reference,
+) -> Result<Vector3<f64>, FrameError> {
+    let kind = FrameKind::of(frame)?;
+    let body = frame == MavFrame::MAV_FRAME_BODY_NED || kind == FrameKind::BodyFrd;
+    if !body {
+        return Ok(v);
+    }
+    let (s, c) = r.yaw_rad.sin_cos();
+    Ok(Vector3::new(c * v.x - s * v.y, s * v.x + c * v.y, v.z))
 }
 
 /// A position command's target (COMMAND_INT x, y, z, as DO_REPOSITION sends it): x = y = 0
@@ -364,6 +384,33 @@ mod tests {
         };
         let p = to_local_ned(MAV_FRAME_BODY_FRD, 1.0, 0.0, 0.0, &r).unwrap();
         close(p, Vector3::new(0.75f64.sqrt(), 0.5, 0.0), 1e-12);
+    }
+
+    #[test]
+    fn velocities_turn_in_the_body_frames_and_stay_ned_elsewhere() {
+        let r = hovering(); // heading east
+        let v = Vector3::new(1.0, 0.5, -0.2);
+        for f in [
+            MAV_FRAME_LOCAL_NED,
+            MAV_FRAME_LOCAL_OFFSET_NED,
+            MAV_FRAME_GLOBAL_INT,
+            MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        ] {
+            close(vector_to_local_ned(f, v, &r).unwrap(), v, 1e-12);
+        }
+        // Forward is east, right is south.
+        for f in [
+            MAV_FRAME_BODY_NED,
+            MAV_FRAME_BODY_FRD,
+            MAV_FRAME_BODY_OFFSET_NED,
+        ] {
+            let got = vector_to_local_ned(f, v, &r).unwrap();
+            close(got, Vector3::new(-0.5, 1.0, -0.2), 1e-12);
+        }
+        assert_eq!(
+            vector_to_local_ned(MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, v, &r),
+            Err(FrameError::NoTerrain(MAV_FRAME_GLOBAL_TERRAIN_ALT_INT))
+        );
     }
 
     #[test]

@@ -18,6 +18,7 @@ pub mod ids;
 pub mod mission;
 pub mod mode;
 pub mod param;
+pub mod setpoint;
 pub mod signing;
 pub mod statustext;
 pub mod time;

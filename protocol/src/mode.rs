@@ -46,10 +46,13 @@ pub enum ModeRequest {
     Altitude,
     /// PX4 POSCTL (3): sticks set horizontal velocity and climb rate.
     Position,
+    /// PX4 OFFBOARD (6): an external setpoint stream (the vehicle checks the stream).
+    Offboard,
 }
 
 /// The request behind a PX4 (main, sub) pair; `None` for modes this vehicle cannot fly
-/// (MANUAL without stabilisation, ACRO, OFFBOARD without a setpoint stream).
+/// (MANUAL without stabilisation, ACRO). OFFBOARD is a request; the vehicle refuses it
+/// without a setpoint stream.
 pub fn mode_request(main: u8, sub: u8) -> Option<ModeRequest> {
     use px4::*;
     match (main, sub) {
@@ -61,6 +64,7 @@ pub fn mode_request(main: u8, sub: u8) -> Option<ModeRequest> {
         (MAIN_STABILIZED, _) => Some(ModeRequest::Stabilized),
         (MAIN_ALTCTL, _) => Some(ModeRequest::Altitude),
         (MAIN_POSCTL, _) => Some(ModeRequest::Position),
+        (MAIN_OFFBOARD, _) => Some(ModeRequest::Offboard),
         _ => None,
     }
 }
@@ -95,6 +99,7 @@ pub fn request_custom_mode(req: ModeRequest) -> u32 {
         ModeRequest::Stabilized => custom_mode(MAIN_STABILIZED, 0),
         ModeRequest::Altitude => custom_mode(MAIN_ALTCTL, 0),
         ModeRequest::Position => custom_mode(MAIN_POSCTL, 0),
+        ModeRequest::Offboard => custom_mode(MAIN_OFFBOARD, 0),
     }
 }
 
@@ -109,12 +114,14 @@ pub fn mode_by_name(name: &str) -> Option<ModeRequest> {
         "stabilized" | "stab" => ModeRequest::Stabilized,
         "altitude" | "altctl" | "alt" => ModeRequest::Altitude,
         "position" | "posctl" | "pos" => ModeRequest::Position,
+        "offboard" => ModeRequest::Offboard,
         _ => return None,
     })
 }
 
 /// The mode names `mode_by_name` knows, for help and errors.
-pub const MODE_NAMES: &str = "hold, mission, land, takeoff, return, stabilized, altitude, position";
+pub const MODE_NAMES: &str =
+    "hold, mission, land, takeoff, return, stabilized, altitude, position, offboard";
 
 /// The name QGC shows for a custom mode.
 pub fn mode_name(custom: u32) -> &'static str {
@@ -165,6 +172,15 @@ mod tests {
         );
         assert_eq!(mode_request(px4::MAIN_MANUAL, 0), None);
         assert_eq!(mode_request(px4::MAIN_ACRO, 0), None);
+        assert_eq!(
+            mode_request(px4::MAIN_OFFBOARD, 0),
+            Some(ModeRequest::Offboard)
+        );
+        assert_eq!(
+            request_custom_mode(ModeRequest::Offboard),
+            px4::custom_mode(px4::MAIN_OFFBOARD, 0)
+        );
+        assert_eq!(mode_by_name("offboard"), Some(ModeRequest::Offboard));
         assert_eq!(fltmode_request(8), Some(ModeRequest::Stabilized));
         assert_eq!(fltmode_request(2), Some(ModeRequest::Position));
         assert_eq!(fltmode_request(-1), None);

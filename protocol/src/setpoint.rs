@@ -1,0 +1,495 @@
+//! Offboard setpoints as they arrive (SET_POSITION_TARGET_LOCAL_NED, _GLOBAL_INT and
+//! SET_ATTITUDE_TARGET), their type masks decoded as PX4 reads them, into the local NED
+//! frame through [`crate::frame`]'s one conversion.
+//!
+//! Per axis, an ignored field is NaN, as PX4's `trajectory_setpoint` has it: position
+//! only, velocity only, position with velocity (and acceleration feed-forward), velocity
+//! with a height (position z only), and yaw or yaw rate. What this vehicle cannot fly is
+//! refused by name: an axis with only an acceleration, a force (FORCE_SET), body rates
+//! without an attitude, an attitude without a thrust.
+//!
+//! Velocities and accelerations in the body frames (BODY_NED, as MAVSDK's
+//! `set_velocity_body` sends it, BODY_FRD and BODY_OFFSET_NED) are turned by the heading,
+//! as PX4 does; in the local frames they are NED. A yaw in BODY_FRD / BODY_OFFSET_NED is
+//! from the vehicle's heading; in the other frames it is from north.
+
+use crate::frame::{self, FrameError, FrameKind, Reference};
+use mavlink::dialects::common::{
+    AttitudeTargetTypemask as A, MavFrame, PositionTargetTypemask as P, SET_ATTITUDE_TARGET_DATA,
+    SET_POSITION_TARGET_GLOBAL_INT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+/// A position / velocity / acceleration target in local NED; NaN components are not given.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TargetSetpoint {
+    /// m, NED.
+    pub pos_ned_m: Vector3<f64>,
+    /// m/s, NED.
+    pub vel_ned_m_s: Vector3<f64>,
+    /// m/s², NED: a feed-forward beside a position or velocity on the same axis.
+    pub acc_ned_m_s2: Vector3<f64>,
+    /// Heading, rad from north; `None` when ignored.
+    pub yaw_rad: Option<f64>,
+    /// Heading rate, rad/s; `None` when ignored.
+    pub yaw_rate_rad_s: Option<f64>,
+}
+
+impl TargetSetpoint {
+    /// Whether flying it needs a horizontal position estimate (a horizontal position or
+    /// velocity: a height alone flies on the range finder).
+    pub fn needs_position(&self) -> bool {
+        (0..2).any(|i| !self.pos_ned_m[i].is_nan() || !self.vel_ned_m_s[i].is_nan())
+    }
+}
+
+/// SET_ATTITUDE_TARGET as flown: attitude and collective thrust.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttitudeSetpoint {
+    /// Body to NED.
+    pub q: UnitQuaternion<f64>,
+    /// Collective thrust, 0..1 of the rotors' full thrust.
+    pub thrust: f64,
+    /// Body yaw rate feed-forward, rad/s (0 when ignored).
+    pub yaw_rate_rad_s: f64,
+}
+
+/// Why a setpoint cannot be flown; the text names what was sent.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum SetpointError {
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    #[error("acceleration-only setpoints are not supported (give a position or velocity on each axis with an acceleration)")]
+    AccelerationOnly,
+    #[error("force setpoints (FORCE_SET) are not supported")]
+    Force,
+    #[error("the type mask ignores every position, velocity and yaw field")]
+    Empty,
+    #[error("a field is infinite")]
+    NotFinite,
+    #[error("body-rate setpoints (ATTITUDE_IGNORE) are not supported")]
+    BodyRatesOnly,
+    #[error("an attitude without a thrust (THROTTLE_IGNORE) is not supported")]
+    NoThrust,
+    #[error("the attitude quaternion is not a rotation")]
+    BadQuaternion,
+}
+
+const POS: [P; 3] = [
+    P::POSITION_TARGET_TYPEMASK_X_IGNORE,
+    P::POSITION_TARGET_TYPEMASK_Y_IGNORE,
+    P::POSITION_TARGET_TYPEMASK_Z_IGNORE,
+];
+const VEL: [P; 3] = [
+    P::POSITION_TARGET_TYPEMASK_VX_IGNORE,
+    P::POSITION_TARGET_TYPEMASK_VY_IGNORE,
+    P::POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+];
+const ACC: [P; 3] = [
+    P::POSITION_TARGET_TYPEMASK_AX_IGNORE,
+    P::POSITION_TARGET_TYPEMASK_AY_IGNORE,
+    P::POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+];
+
+/// `v` with the axes `bits` ignores set to NaN.
+fn unmasked(mask: P, bits: &[P; 3], v: [f32; 3]) -> Vector3<f64> {
+    Vector3::from_fn(|i, _| {
+        if mask.contains(bits[i]) {
+            f64::NAN
+        } else {
+            v[i] as f64
+        }
+    })
+}
+
+/// The fields a type mask keeps, in the sender's frame: (velocity, acceleration, yaw,
+/// yaw rate); refuses what cannot be flown. Positions are decoded by `frame`.
+#[allow(clippy::type_complexity)]
+fn decode(
+    mask: P,
+    vel: [f32; 3],
+    acc: [f32; 3],
+    yaw: f32,
+    yaw_rate: f32,
+) -> Result<(Vector3<f64>, Vector3<f64>, Option<f64>, Option<f64>), SetpointError> {
+    if mask.contains(P::POSITION_TARGET_TYPEMASK_FORCE_SET) {
+        return Err(SetpointError::Force);
+    }
+    let vel = unmasked(mask, &VEL, vel);
+    let acc = unmasked(mask, &ACC, acc);
+    for i in 0..3 {
+        let pos_or_vel = !mask.contains(POS[i]) || !vel[i].is_nan();
+        if !acc[i].is_nan() && !pos_or_vel {
+            return Err(SetpointError::AccelerationOnly);
+        }
+    }
+    let yaw = (!mask.contains(P::POSITION_TARGET_TYPEMASK_YAW_IGNORE)).then_some(yaw as f64);
+    let yaw_rate =
+        (!mask.contains(P::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)).then_some(yaw_rate as f64);
+    let all_pos = POS.iter().fold(P::empty(), |a, b| a | *b);
+    let all_vel = VEL.iter().fold(P::empty(), |a, b| a | *b);
+    if mask.contains(all_pos | all_vel) && yaw.is_none() && yaw_rate.is_none() {
+        return Err(SetpointError::Empty);
+    }
+    Ok((vel, acc, yaw, yaw_rate))
+}
+
+/// Finite where given (NaN is "not given"; an infinity is refused).
+fn check(t: TargetSetpoint) -> Result<TargetSetpoint, SetpointError> {
+    let vectors = [t.pos_ned_m, t.vel_ned_m_s, t.acc_ned_m_s2];
+    let numbers = vectors.iter().flat_map(|v| v.iter().copied());
+    let scalars = [t.yaw_rad, t.yaw_rate_rad_s].into_iter().flatten();
+    if numbers.chain(scalars).any(f64::is_infinite) {
+        return Err(SetpointError::NotFinite);
+    }
+    Ok(t)
+}
+
+/// The yaw in `frame` from north: from the vehicle's heading in the body-offset frames.
+fn yaw_from_north(frame: MavFrame, yaw: Option<f64>, r: &Reference) -> Option<f64> {
+    let relative = FrameKind::of(frame) == Ok(FrameKind::BodyFrd);
+    yaw.map(|y| if relative { y + r.yaw_rad } else { y })
+}
+
+/// SET_POSITION_TARGET_LOCAL_NED in local NED.
+pub fn local_target(
+    m: &SET_POSITION_TARGET_LOCAL_NED_DATA,
+    r: &Reference,
+) -> Result<TargetSetpoint, SetpointError> {
+    let (vel, acc, yaw, yaw_rate) = decode(
+        m.type_mask,
+        [m.vx, m.vy, m.vz],
+        [m.afx, m.afy, m.afz],
+        m.yaw,
+        m.yaw_rate,
+    )?;
+    let f = m.coordinate_frame;
+    check(TargetSetpoint {
+        pos_ned_m: frame::local_target_position(m, r)?,
+        vel_ned_m_s: frame::vector_to_local_ned(f, vel, r)?,
+        acc_ned_m_s2: frame::vector_to_local_ned(f, acc, r)?,
+        yaw_rad: yaw_from_north(f, yaw, r),
+        yaw_rate_rad_s: yaw_rate,
+    })
+}
+
+/// SET_POSITION_TARGET_GLOBAL_INT in local NED (its velocities are NED).
+pub fn global_target(
+    m: &SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    r: &Reference,
+) -> Result<TargetSetpoint, SetpointError> {
+    let (vel, acc, yaw, yaw_rate) = decode(
+        m.type_mask,
+        [m.vx, m.vy, m.vz],
+        [m.afx, m.afy, m.afz],
+        m.yaw,
+        m.yaw_rate,
+    )?;
+    let f = m.coordinate_frame;
+    // A velocity-only global setpoint needs no home: only positions are on the globe.
+    let all_pos = POS.iter().fold(P::empty(), |a, b| a | *b);
+    let pos = if m.type_mask.contains(all_pos) {
+        FrameKind::of(f)?;
+        Vector3::repeat(f64::NAN)
+    } else {
+        frame::global_target_position(m, r)?
+    };
+    check(TargetSetpoint {
+        pos_ned_m: pos,
+        vel_ned_m_s: frame::vector_to_local_ned(f, vel, r)?,
+        acc_ned_m_s2: frame::vector_to_local_ned(f, acc, r)?,
+        yaw_rad: yaw,
+        yaw_rate_rad_s: yaw_rate,
+    })
+}
+
+/// SET_ATTITUDE_TARGET: an attitude and a thrust (THRUST_BODY_SET: the body thrust's
+/// upward part, −z); body roll and pitch rates beside an attitude are ignored, as PX4
+/// ignores them, and the body yaw rate is a feed-forward.
+pub fn attitude_target(m: &SET_ATTITUDE_TARGET_DATA) -> Result<AttitudeSetpoint, SetpointError> {
+    if m.type_mask
+        .contains(A::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    {
+        return Err(SetpointError::BodyRatesOnly);
+    }
+    let thrust = if m
+        .type_mask
+        .contains(A::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
+    {
+        -m.thrust_body[2] as f64
+    } else if m
+        .type_mask
+        .contains(A::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+    {
+        return Err(SetpointError::NoThrust);
+    } else {
+        m.thrust as f64
+    };
+    let yaw_rate = if m
+        .type_mask
+        .contains(A::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+    {
+        0.0
+    } else {
+        m.body_yaw_rate as f64
+    };
+    let [w, x, y, z] = m.q.map(|v| v as f64);
+    let q = Quaternion::new(w, x, y, z);
+    let norm = q.norm();
+    if !norm.is_finite() || (norm - 1.0).abs() > 0.1 {
+        return Err(SetpointError::BadQuaternion);
+    }
+    if !thrust.is_finite() || !yaw_rate.is_finite() {
+        return Err(SetpointError::NotFinite);
+    }
+    Ok(AttitudeSetpoint {
+        q: UnitQuaternion::from_quaternion(q),
+        thrust: thrust.clamp(0.0, 1.0),
+        yaw_rate_rad_s: yaw_rate,
+    })
+}
+
+#[cfg(test)]
+#[allow(deprecated)]
+mod tests {
+    use super::*;
+    use crate::geo::GeoOrigin;
+    use MavFrame::*;
+
+    const HOME: GeoOrigin = GeoOrigin {
+        lat_deg: 47.397742,
+        lon_deg: 8.545594,
+        alt_m: 488.0,
+    };
+
+    /// Hovering 2 m up, 4 m north and 1 m west of the origin, heading east.
+    fn hovering() -> Reference {
+        Reference {
+            origin: Some(HOME),
+            home_ned_m: Vector3::zeros(),
+            pos_ned_m: Vector3::new(4.0, -1.0, -2.0),
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+        }
+    }
+
+    fn local(frame: MavFrame, bits: u16) -> SET_POSITION_TARGET_LOCAL_NED_DATA {
+        SET_POSITION_TARGET_LOCAL_NED_DATA {
+            coordinate_frame: frame,
+            type_mask: P::from_bits_truncate(bits),
+            x: 1.0,
+            y: 2.0,
+            z: -3.0,
+            vx: 0.5,
+            vy: -0.5,
+            vz: 0.25,
+            afx: 0.1,
+            afy: 0.2,
+            afz: 0.3,
+            yaw: 0.7,
+            yaw_rate: 0.2,
+            target_system: 1,
+            ..SET_POSITION_TARGET_LOCAL_NED_DATA::DEFAULT
+        }
+    }
+
+    fn given(v: &Vector3<f64>) -> [bool; 3] {
+        [!v.x.is_nan(), !v.y.is_nan(), !v.z.is_nan()]
+    }
+
+    /// Every one of the 2^12 type masks: a field is given exactly when its ignore bit is
+    /// clear, and a mask is refused exactly for a force, an axis with only an
+    /// acceleration, or nothing to fly.
+    #[test]
+    fn every_type_mask_decodes_to_the_fields_it_keeps_or_is_refused_by_name() {
+        let r = hovering();
+        let mut accepted = 0;
+        for bits in 0u16..4096 {
+            let mask = P::from_bits_truncate(bits);
+            let got = local_target(&local(MAV_FRAME_LOCAL_NED, bits), &r);
+            let ign = |b: P| mask.contains(b);
+            let acc_only = (0..3).any(|i| !ign(ACC[i]) && ign(POS[i]) && ign(VEL[i]));
+            let empty = POS.iter().chain(&VEL).all(|b| ign(*b))
+                && ign(P::POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+                && ign(P::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE);
+            let want_err = if ign(P::POSITION_TARGET_TYPEMASK_FORCE_SET) {
+                Some(SetpointError::Force)
+            } else if acc_only {
+                Some(SetpointError::AccelerationOnly)
+            } else if empty {
+                Some(SetpointError::Empty)
+            } else {
+                None
+            };
+            match (got, want_err) {
+                (Err(e), Some(w)) => assert_eq!(e, w, "mask {bits:#06x}"),
+                (Ok(t), None) => {
+                    accepted += 1;
+                    assert_eq!(given(&t.pos_ned_m), POS.map(|b| !ign(b)), "{bits:#x}");
+                    assert_eq!(given(&t.vel_ned_m_s), VEL.map(|b| !ign(b)), "{bits:#x}");
+                    assert_eq!(given(&t.acc_ned_m_s2), ACC.map(|b| !ign(b)), "{bits:#x}");
+                    let yaw = !ign(P::POSITION_TARGET_TYPEMASK_YAW_IGNORE);
+                    let rate = !ign(P::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE);
+                    assert_eq!(t.yaw_rad, yaw.then_some(0.7f32 as f64), "{bits:#x}");
+                    assert_eq!(t.yaw_rate_rad_s, rate.then_some(0.2f32 as f64));
+                    for i in 0..3 {
+                        if given(&t.pos_ned_m)[i] {
+                            assert_eq!(t.pos_ned_m[i], [1.0, 2.0, -3.0][i]);
+                        }
+                    }
+                }
+                (got, want) => panic!("mask {bits:#06x}: got {got:?}, wanted {want:?}"),
+            }
+        }
+        // 4096 masks; half set FORCE_SET. Of the 2048 others, the acceleration-only and
+        // empty ones are refused: count them independently of the loop above.
+        let per_axis_ok = 8 - 1; // (pos, vel, acc) ignore bits: all but "acc only"
+        let axes_ok = per_axis_ok * per_axis_ok * per_axis_ok;
+        // Axes with nothing at all (all three bits set) on every axis, yaw and rate off.
+        assert_eq!(accepted, axes_ok * 4 - 1);
+    }
+
+    #[test]
+    fn the_masks_mavsdk_sends_decode_as_meant() {
+        let r = hovering();
+        // set_position_ned: position and yaw.
+        let t = local_target(&local(MAV_FRAME_LOCAL_NED, 0x09F8), &r).unwrap();
+        assert_eq!(t.pos_ned_m, Vector3::new(1.0, 2.0, -3.0));
+        assert!(t.vel_ned_m_s.iter().all(|v| v.is_nan()));
+        assert_eq!((t.yaw_rad.is_some(), t.yaw_rate_rad_s), (true, None));
+        assert!(t.needs_position());
+        // set_velocity_ned: velocity and yaw.
+        let t = local_target(&local(MAV_FRAME_LOCAL_NED, 0x09C7), &r).unwrap();
+        assert!(t.pos_ned_m.iter().all(|v| v.is_nan()));
+        assert_eq!(t.vel_ned_m_s, Vector3::new(0.5, -0.5, 0.25));
+        // Velocity with a height: position z only.
+        let t = local_target(&local(MAV_FRAME_LOCAL_NED, 0b1101_1110_0011), &r).unwrap();
+        assert_eq!(given(&t.pos_ned_m), [false, false, true]);
+        assert_eq!(given(&t.vel_ned_m_s), [true, true, false]);
+        // A height alone needs no horizontal position.
+        let t = local_target(&local(MAV_FRAME_LOCAL_NED, 0b1101_1111_1011), &r).unwrap();
+        assert!(!t.needs_position());
+        // Acceleration only: refused by name.
+        let e = local_target(&local(MAV_FRAME_LOCAL_NED, 0b1100_0011_1111), &r).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "acceleration-only setpoints are not supported (give a position or velocity on each axis with an acceleration)"
+        );
+    }
+
+    #[test]
+    fn velocities_turn_with_the_heading_in_the_body_frames_only() {
+        let r = hovering(); // heading east: forward is east, right is south
+        let vel_only = 0b1101_1100_0111;
+        for (frame, want) in [
+            (MAV_FRAME_LOCAL_NED, Vector3::new(0.5, -0.5, 0.25)),
+            (MAV_FRAME_LOCAL_OFFSET_NED, Vector3::new(0.5, -0.5, 0.25)),
+            (MAV_FRAME_BODY_NED, Vector3::new(0.5, 0.5, 0.25)),
+            (MAV_FRAME_BODY_FRD, Vector3::new(0.5, 0.5, 0.25)),
+            (MAV_FRAME_BODY_OFFSET_NED, Vector3::new(0.5, 0.5, 0.25)),
+        ] {
+            let t = local_target(&local(frame, vel_only), &r).unwrap();
+            assert!(
+                (t.vel_ned_m_s - want).norm() < 1e-6,
+                "{frame:?}: {}",
+                t.vel_ned_m_s
+            );
+        }
+        // Positions: BODY_NED is LOCAL_NED's (common.xml), BODY_FRD from the vehicle.
+        let pos_only = 0b1101_1111_1000;
+        let t = local_target(&local(MAV_FRAME_BODY_NED, pos_only), &r).unwrap();
+        assert_eq!(t.pos_ned_m, Vector3::new(1.0, 2.0, -3.0));
+        let t = local_target(&local(MAV_FRAME_LOCAL_OFFSET_NED, pos_only), &r).unwrap();
+        assert!((t.pos_ned_m - Vector3::new(5.0, 1.0, -5.0)).norm() < 1e-9);
+        let t = local_target(&local(MAV_FRAME_BODY_FRD, pos_only), &r).unwrap();
+        assert!((t.pos_ned_m - Vector3::new(2.0, 0.0, -5.0)).norm() < 1e-9);
+        // A body frame's yaw is from the heading; a local frame's from north.
+        let pos_yaw = 0b1001_1111_1000;
+        let t = local_target(&local(MAV_FRAME_BODY_FRD, pos_yaw), &r).unwrap();
+        assert!((t.yaw_rad.unwrap() - (0.7f32 as f64 + r.yaw_rad)).abs() < 1e-9);
+        let t = local_target(&local(MAV_FRAME_BODY_NED, pos_yaw), &r).unwrap();
+        assert_eq!(t.yaw_rad, Some(0.7f32 as f64));
+        // A global frame is not one of this message's.
+        let e = local_target(&local(MAV_FRAME_GLOBAL_INT, pos_only), &r).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "MAV_FRAME_GLOBAL_INT: not a frame of SET_POSITION_TARGET_LOCAL_NED"
+        );
+        let e = local_target(&local(MAV_FRAME_LOCAL_ENU, pos_only), &r).unwrap_err();
+        assert_eq!(e.to_string(), "MAV_FRAME_LOCAL_ENU: frame not supported");
+    }
+
+    #[test]
+    fn global_setpoints_in_both_altitude_frames_and_velocity_without_home() {
+        let r = hovering();
+        let (lat, lon, _) = HOME.to_global(&Vector3::new(3.0, -4.0, 0.0));
+        let global = |frame, alt, bits| SET_POSITION_TARGET_GLOBAL_INT_DATA {
+            coordinate_frame: frame,
+            type_mask: P::from_bits_truncate(bits),
+            lat_int: (lat * 1e7).round() as i32,
+            lon_int: (lon * 1e7).round() as i32,
+            alt,
+            vx: 1.0,
+            target_system: 1,
+            ..SET_POSITION_TARGET_GLOBAL_INT_DATA::DEFAULT
+        };
+        let pos_only = 0b1101_1111_1000;
+        let t = global_target(
+            &global(MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3.0, pos_only),
+            &r,
+        );
+        assert!((t.unwrap().pos_ned_m - Vector3::new(3.0, -4.0, -3.0)).norm() < 0.02);
+        let t = global_target(&global(MAV_FRAME_GLOBAL_INT, 491.0, pos_only), &r);
+        assert!((t.unwrap().pos_ned_m - Vector3::new(3.0, -4.0, -3.0)).norm() < 0.02);
+        let no_home = Reference::fixed(None);
+        let e = global_target(&global(MAV_FRAME_GLOBAL_INT, 491.0, pos_only), &no_home);
+        assert_eq!(
+            e.unwrap_err().to_string(),
+            "MAV_FRAME_GLOBAL_INT: home position not known yet"
+        );
+        // Velocity only: NED, and no home needed.
+        let vel_only = 0b1101_1100_0111;
+        let t = global_target(&global(MAV_FRAME_GLOBAL_INT, 0.0, vel_only), &no_home).unwrap();
+        assert_eq!(t.vel_ned_m_s, Vector3::new(1.0, 0.0, 0.0));
+        let e = global_target(&global(MAV_FRAME_LOCAL_NED, 3.0, pos_only), &r).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "MAV_FRAME_LOCAL_NED: not a frame of SET_POSITION_TARGET_GLOBAL_INT"
+        );
+    }
+
+    #[test]
+    fn attitude_targets_need_an_attitude_and_a_thrust() {
+        let q = UnitQuaternion::from_euler_angles(0.1, -0.05, 1.0);
+        let c = q.into_inner();
+        let m = |bits: u8| SET_ATTITUDE_TARGET_DATA {
+            q: [c.w as f32, c.i as f32, c.j as f32, c.k as f32],
+            thrust: 0.6,
+            body_yaw_rate: 0.3,
+            thrust_body: [0.0, 0.0, -0.4],
+            type_mask: A::from_bits_truncate(bits),
+            target_system: 1,
+            ..SET_ATTITUDE_TARGET_DATA::DEFAULT
+        };
+        // MAVSDK's set_attitude: body rates ignored.
+        let a = attitude_target(&m(0b0000_0111)).unwrap();
+        assert!(a.q.angle_to(&q) < 1e-6);
+        assert_eq!((a.thrust, a.yaw_rate_rad_s), (0.6f32 as f64, 0.0));
+        // The yaw rate as a feed-forward; the 3-D body thrust's upward part.
+        let a = attitude_target(&m(0b0010_0011)).unwrap();
+        assert_eq!(a.yaw_rate_rad_s, 0.3f32 as f64);
+        assert_eq!(a.thrust, 0.4f32 as f64);
+        assert_eq!(
+            attitude_target(&m(0b1000_0000)).unwrap_err().to_string(),
+            "body-rate setpoints (ATTITUDE_IGNORE) are not supported"
+        );
+        assert_eq!(
+            attitude_target(&m(0b0100_0111)),
+            Err(SetpointError::NoThrust)
+        );
+        let zero_q = SET_ATTITUDE_TARGET_DATA {
+            q: [0.0; 4],
+            ..m(7)
+        };
+        assert_eq!(attitude_target(&zero_q), Err(SetpointError::BadQuaternion));
+    }
+}
