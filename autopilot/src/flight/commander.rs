@@ -127,7 +127,7 @@ impl FlightCore {
                     yaw_of(&self.sense.nav.attitude()),
                 );
                 self.runner = None;
-                self.offboard = None;
+                self.offboard.stop();
                 self.mode = Mode::Hold;
                 FailsafeAction::Hold
             }
@@ -169,11 +169,11 @@ impl FlightCore {
 
     /// Enters a manual mode from wherever the vehicle is: setpoints start at the vehicle,
     /// the horizontal velocity setpoint at its velocity so Position brakes smoothly.
-    fn enter_manual(&mut self, mode: Mode) {
+    pub(super) fn enter_manual(&mut self, mode: Mode) {
         let nav = self.nav_state();
         self.pilot.enter(&nav);
         self.runner = None;
-        self.offboard = None;
+        self.offboard.stop();
         self.mode = mode;
     }
 
@@ -183,7 +183,7 @@ impl FlightCore {
             ModeRequest::Hold => {
                 // Hold on the ground is where the vehicle already is (PX4 reports Hold).
                 if (!self.armed || self.land.landed) && self.runner.is_none() {
-                    if self.mode.is_manual() {
+                    if self.mode.is_manual() || self.mode == Mode::Offboard {
                         self.mode = Mode::Idle;
                     }
                     return Ok(());
@@ -210,6 +210,7 @@ impl FlightCore {
             ModeRequest::Stabilized => Mode::Stabilized,
             ModeRequest::Altitude => Mode::Altitude,
             ModeRequest::Position => Mode::Position,
+            ModeRequest::Offboard => return self.start_offboard(now_us),
         };
         if manual == Mode::Position && !self.position_source_ok(now_us) {
             return Err(Refusal::not_now(
@@ -510,7 +511,7 @@ impl FlightCore {
                 if !self.armed {
                     return Err(Refusal::not_now(R::Disarmed, "Offboard denied: disarmed"));
                 }
-                self.offboard = Some(sp);
+                self.offboard.set_internal(sp);
                 self.runner = None;
                 self.mode = Mode::Offboard;
                 Ok(())
@@ -536,7 +537,7 @@ impl FlightCore {
             self.home_ned_m,
             now_us,
         ));
-        self.offboard = None;
+        self.offboard.stop();
         self.mode = mode;
     }
 
@@ -547,8 +548,9 @@ impl FlightCore {
         self.land.armed(now_us);
         // Home is where it arms (PX4); a take-off from an automatic mode sets it again.
         self.home_ned_m = self.sense.nav.pos_ned_m();
-        // A manual mode chosen on the ground is flown; anything else waits at idle.
-        if !self.mode.is_manual() {
+        // A manual mode or Offboard chosen on the ground is flown (PX4 arms into
+        // Offboard); anything else waits at idle.
+        if !(self.mode.is_manual() || self.mode == Mode::Offboard) {
             self.mode = Mode::Idle;
         }
         self.ctl.reset_integrators();
@@ -562,7 +564,7 @@ impl FlightCore {
         }
         self.pilot.failsafe = false;
         self.runner = None;
-        self.offboard = None;
+        self.offboard.stop();
         self.push(Event::Disarmed);
     }
 
@@ -599,7 +601,10 @@ impl FlightCore {
                     .setpoint(self.mode, self.land.landed, nav, dt_s, hover_n, max_n)
             }
             Mode::Hold => Some(Setpoint::Position(self.hold_target)),
-            Mode::Offboard => self.offboard,
+            Mode::Offboard => {
+                let max_n = self.max_thrust_n();
+                self.offboard.setpoint(nav, dt_s, max_n)
+            }
             Mode::Takeoff | Mode::Mission | Mode::Land | Mode::Rtl => {
                 let runner = self.runner.as_mut()?;
                 let st = runner.update(nav, now_us);
@@ -670,7 +675,7 @@ impl FlightCore {
             return (sp, None);
         }
         self.runner = None;
-        self.offboard = None;
+        self.offboard.stop();
         self.hold_target = PositionTarget::hold(nav.pos_ned_m, nav.yaw_rad);
         self.mode = Mode::Hold;
         (

@@ -1,7 +1,7 @@
 //! The parameters the flight core reads, resolved once per change into plain structs:
 //! a lookup by name every tick would scan the table in the control loop.
 
-use super::types::{FailsafeAction, LowBatteryAction};
+use super::types::{FailsafeAction, LowBatteryAction, OffboardLossAction};
 use crate::control::attitude::{AttitudeIntegrator, AttitudeWeights, WeightsError};
 use crate::control::position::{PositionLimits, PositionWeights};
 use crate::mission::MissionConfig;
@@ -120,6 +120,10 @@ pub struct TickParams {
     pub pos_loss_s: f64,
     /// Level flight without a position source lasts this long before landing, µs.
     pub pos_land_us: u64,
+    /// Offboard setpoints older than this are lost, s, wall clock (COM_OF_LOSS_T).
+    pub of_loss_s: f64,
+    /// What Offboard does when they are (COM_OBL_RC_ACT).
+    pub obl_act: OffboardLossAction,
 }
 
 pub fn tick_params(p: &ParamSet) -> TickParams {
@@ -150,6 +154,8 @@ pub fn tick_params(p: &ParamSet) -> TickParams {
         override_offboard: (p.get(Param::COM_RC_OVERRIDE) as u32) & 2 != 0,
         pos_loss_s: p.get(Param::COM_POS_FS_DELAY),
         pos_land_us: (p.get(Param::COM_POS_LAND_T) * 1e6) as u64,
+        of_loss_s: p.get(Param::COM_OF_LOSS_T),
+        obl_act: OffboardLossAction::from_param(p.get(Param::COM_OBL_RC_ACT)),
     }
 }
 

@@ -5,7 +5,8 @@
 //! `FlightCore` is the facade the link and the loops use. Each stage lives in its own
 //! module with its own state: `sense` (the estimator and the sources' ages), `pilot`
 //! (sticks and manual setpoints), `control` (controllers, mixer, thrust scale), `land`
-//! (land detector, auto-disarm), `guard` (non-finite and position-loss handling). The
+//! (land detector, auto-disarm), `guard` (non-finite and position-loss handling),
+//! `offboard` (the offboard setpoint stream, its gate and loss). The
 //! decisions that read the whole vehicle are `commander` (modes, arming, missions,
 //! failsafes), `tuning` (parameter changes) and `bringup` (calibration, bench output).
 
@@ -15,6 +16,7 @@ pub mod config;
 mod control;
 mod guard;
 mod land;
+mod offboard;
 mod pilot;
 mod sense;
 mod tuning;
@@ -25,9 +27,11 @@ mod tests;
 
 pub use config::{ParamCheck, ATTITUDE_WEIGHTS};
 pub use guard::NONFINITE_KILL_S;
+pub use offboard::OffboardSetpoint;
 pub use types::{
-    AutoDisarm, Command, Event, FailsafeAction, LandedState, LowBatteryAction, Mode, Refusal,
-    RefusalKind, SetParamError, Setpoint, StickSource, Telemetry, Vertical,
+    AutoDisarm, Command, Event, FailsafeAction, LandedState, LowBatteryAction, Mode,
+    OffboardLossAction, Refusal, RefusalKind, SetParamError, Setpoint, StickSource, Telemetry,
+    Vertical,
 };
 
 use crate::bringup::battery::{BatteryConfig, BatteryEstimator, BatteryState};
@@ -49,6 +53,7 @@ use control::{Control, ControlInput, ControlOutput, Mixed, ScaleAlarm};
 use guard::{NonFiniteGuard, PositionLoss};
 use land::{LandDetector, LandEvent, LandInput};
 use nalgebra::{UnitQuaternion, Vector3};
+use offboard::Offboard;
 use params::{ParamSet, Vehicle, GRAVITY_M_S2};
 use pilot::Pilot;
 use sense::Sensing;
@@ -75,7 +80,8 @@ pub struct FlightCore {
     armed: bool,
     mission: Option<Mission>,
     runner: Option<MissionRunner>,
-    offboard: Option<Setpoint>,
+    /// Offboard's stream and what it flies (offboard.rs).
+    offboard: Offboard,
     home_ned_m: Vector3<f64>,
     hold_target: PositionTarget,
     /// Wall-clock age of the last ground-station heartbeat, s; `None` until one is seen.
@@ -133,7 +139,7 @@ impl FlightCore {
             armed: false,
             mission: None,
             runner: None,
-            offboard: None,
+            offboard: Offboard::default(),
             home_ned_m: Vector3::zeros(),
             hold_target: hold,
             gcs_age_s: None,
@@ -166,6 +172,7 @@ impl FlightCore {
 
         // Setpoint: the pilot, then the commander's mode, then the guards on it.
         self.update_pilot(now_us);
+        self.offboard_loss(now_us);
         let nav = self.nav_state();
         let setpoint = self.setpoint(&nav, now_us, dt_s);
         let setpoint = self.without_position(setpoint, now_us);

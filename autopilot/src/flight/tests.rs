@@ -3,6 +3,9 @@
 #[path = "manual_tests.rs"]
 mod manual;
 
+#[path = "offboard_tests.rs"]
+mod offboard;
+
 /// A still, level vehicle: IMU every tick, range and magnetometer every 10 ms, a GPS fix
 /// every 100 ms, the receiver at `throttle_us` with the arm switch up.
 fn still(t_us: u64, lidar_m: f64, throttle_us: u16) -> crate::types::Sensors {
@@ -58,7 +61,7 @@ mod non_finite {
         c.drain_events().for_each(drop);
         let mut bad = PositionTarget::hold(Vector3::zeros(), 0.0);
         bad.pos_ned_m.z = f64::NAN;
-        c.offboard = Some(Setpoint::Position(bad));
+        c.offboard.set_internal(Setpoint::Position(bad));
         c.mode = Mode::Offboard;
         step(&mut c, &mut t, lidar);
         let events: Vec<_> = c.drain_events().collect();
@@ -160,6 +163,12 @@ mod refusal_codes {
                 NotNow,
                 R::Disarmed,
                 "Offboard denied: disarmed",
+            ),
+            (
+                Command::Mode(link_protocol::ModeRequest::Offboard),
+                NotNow,
+                R::NoSetpointStream,
+                "Offboard denied: no setpoint stream",
             ),
         ];
         for (cmd, kind, code, text) in disarmed {

@@ -66,6 +66,49 @@ pub enum FailsafeAction {
     Kill,
 }
 
+/// What losing the offboard setpoint stream does (COM_OBL_RC_ACT; PX4's numbering).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OffboardLossAction {
+    /// Position mode (0); Altitude without a position source. Needs sticks.
+    Position,
+    /// Altitude mode (1). Needs sticks.
+    Altitude,
+    /// Stabilized (2, PX4's "Manual"). Needs sticks.
+    Stabilized,
+    /// Return to launch (3).
+    Return,
+    /// Land in place (4).
+    Land,
+    /// Hold where it is (5).
+    Hold,
+}
+
+impl OffboardLossAction {
+    /// PX4's COM_OBL_RC_ACT value; the values this vehicle lacks (6 terminate, 7 disarm)
+    /// land.
+    pub fn from_param(v: f64) -> Self {
+        match v as i32 {
+            0 => OffboardLossAction::Position,
+            1 => OffboardLossAction::Altitude,
+            2 => OffboardLossAction::Stabilized,
+            3 => OffboardLossAction::Return,
+            5 => OffboardLossAction::Hold,
+            _ => OffboardLossAction::Land,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            OffboardLossAction::Position => "Position",
+            OffboardLossAction::Altitude => "Altitude",
+            OffboardLossAction::Stabilized => "Stabilized",
+            OffboardLossAction::Return => "Return",
+            OffboardLossAction::Land => "Land",
+            OffboardLossAction::Hold => "Hold",
+        }
+    }
+}
+
 /// What a critical battery does in flight (COM_LOW_BAT_ACT; PX4's numbering). An
 /// emergency battery always lands.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -258,6 +301,9 @@ pub enum Event {
     PositionLossLanding,
     /// The horizontal position is back after a loss.
     PositionRegained,
+    /// Offboard lost its setpoint stream for COM_OF_LOSS_T: COM_OBL_RC_ACT's action as
+    /// set, and the mode the vehicle flies now.
+    OffboardLost(OffboardLossAction, Mode),
     /// The mode switch asked for a mode that was refused.
     SwitchRefused(ModeRequest),
     GcsRegained,

@@ -162,7 +162,7 @@ impl Services {
     }
 
     /// What the MAV_FRAMEs of an arriving position are measured from, now.
-    fn frame_reference(&self, core: &FlightCore) -> frame::Reference {
+    pub(super) fn frame_reference(&self, core: &FlightCore) -> frame::Reference {
         let t = core.telemetry();
         frame::Reference {
             origin: self.home,

@@ -1,6 +1,7 @@
 //! The vehicle's MAVLink microservices as a pure engine: messages and times in, messages
 //! out. One file per microservice: [`telemetry`] (heartbeat, streams, flight events),
-//! [`command`] (COMMAND_LONG/COMMAND_INT with COMMAND_ACK), [`param`] (the parameter
+//! [`command`] (COMMAND_LONG/COMMAND_INT with COMMAND_ACK), [`offboard`] (the offboard
+//! setpoints), [`param`] (the parameter
 //! protocol) and [`mission`] (mission upload and download). The link glue owns the sockets
 //! and the clocks and calls [`Services::handle`] and [`Services::poll`].
 //!
@@ -19,6 +20,7 @@ pub mod command;
 pub mod events;
 pub mod mission;
 pub mod odometry;
+pub mod offboard;
 pub mod param;
 pub mod position;
 pub mod telemetry;
@@ -87,6 +89,8 @@ pub struct Services {
     pub log_requests: Option<std::sync::mpsc::SyncSender<LogRequest>>,
     /// RC and ESC calibration in progress (bench_cal.rs).
     bench_cal: bench_cal::State,
+    /// The offboard setpoints' refusal texts (offboard.rs).
+    offboard: offboard::State,
 }
 
 impl Default for Services {
@@ -121,6 +125,7 @@ impl Services {
             text_mirror: None,
             log_requests: None,
             bench_cal: Default::default(),
+            offboard: Default::default(),
         }
     }
 
@@ -198,6 +203,7 @@ impl Services {
         let _ = self.handle_telemetry(msg, wall_us)
             || self.handle_timesync(msg, from, now_us, out)
             || self.handle_command(core, msg, from, now_us, wall_us, out)
+            || self.handle_offboard(core, msg, wall_us, out)
             || self.handle_param(core, msg, out)
             || self.handle_mission(core, msg, from, now_us, wall_us, out)
             // protocol crate: the events interface (events.rs)
@@ -243,6 +249,7 @@ impl Services {
         wall_us: u64,
         out: &mut Vec<MavMessage>,
     ) {
+        self.poll_offboard(core, wall_us);
         self.poll_telemetry(core, now_us, wall_us, out);
         self.poll_params(core, out);
         self.poll_mission(wall_us, out);

@@ -30,7 +30,7 @@ const fn stream(id: u32, hz: u64) -> Stream {
 }
 
 /// The streams, with PX4-like default rates.
-const STREAMS: [Stream; 20] = [
+const STREAMS: [Stream; 21] = [
     stream(HEARTBEAT_DATA::ID, 1),
     stream(SYS_STATUS_DATA::ID, 2),
     stream(GPS_RAW_INT_DATA::ID, 2),
@@ -51,6 +51,7 @@ const STREAMS: [Stream; 20] = [
     stream(ESTIMATOR_STATUS_DATA::ID, 1),  // the estimate's health, as PX4 streams it
     stream(ALTITUDE_DATA::ID, 1),          // PX4's normal-mode rate (odometry.rs)
     off(ODOMETRY_DATA::ID),                // on request only, as in PX4's normal mode
+    stream(ATTITUDE_TARGET_DATA::ID, 10),  // while Offboard flies an attitude (offboard.rs)
 ];
 
 /// A stream that is off until SET_MESSAGE_INTERVAL asks for it.
@@ -67,7 +68,7 @@ const fn off(id: u32) -> Stream {
 const LQR_WARN_INTERVAL_US: u64 = 5_000_000;
 
 pub(super) struct State {
-    pub(super) streams: [Stream; 20],
+    pub(super) streams: [Stream; 21],
     pub(super) last_gcs_heartbeat_wall_us: Option<u64>,
     pub(super) last_heartbeat_wall_us: u64,
     last_mission_current: Option<u16>,
@@ -356,6 +357,11 @@ impl Services {
                 now_us,
                 out,
             ),
+            Event::OffboardLost(..) => {
+                if let Some((sev, text)) = super::offboard::event_text(core, &e) {
+                    self.statustext(sev, &text, out);
+                }
+            }
             Event::PositionLost(_) | Event::PositionLossLanding | Event::PositionRegained => {
                 if let Some((sev, text)) = super::position::event_text(&e) {
                     self.statustext(sev, &text, out);
@@ -507,7 +513,11 @@ impl Services {
                     vx: t.target.vel_ned_m_s.x as f32,
                     vy: t.target.vel_ned_m_s.y as f32,
                     vz: t.target.vel_ned_m_s.z as f32,
+                    afx: t.target.acc_ned_m_s2.x as f32,
+                    afy: t.target.acc_ned_m_s2.y as f32,
+                    afz: t.target.acc_ned_m_s2.z as f32,
                     yaw: t.target.yaw_rad as f32,
+                    type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
                     coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
                     ..POSITION_TARGET_LOCAL_NED_DATA::DEFAULT
                 })
@@ -562,6 +572,7 @@ impl Services {
                     },
                 })
             }
+            ATTITUDE_TARGET_DATA::ID => super::offboard::attitude_target(core, time_boot_ms)?,
             _ => return self.odometry_message(core, id, now_us),
         })
     }
