@@ -209,16 +209,36 @@ mod tests {
         );
         // Setpoints for another system are not ours: still no stream.
         let mut out = vec![];
+        let global = |target_system| {
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
+                target_system,
+                coordinate_frame: MavFrame::MAV_FRAME_GLOBAL_INT,
+                type_mask: PositionTargetTypemask::from_bits_truncate(0x09C7),
+                ..SET_POSITION_TARGET_GLOBAL_INT_DATA::DEFAULT
+            })
+        };
+        let attitude = |target_system| {
+            MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                target_system,
+                q: [1.0, 0.0, 0.0, 0.0],
+                thrust: 0.5,
+                type_mask: AttitudeTargetTypemask::from_bits_truncate(7),
+                ..SET_ATTITUDE_TARGET_DATA::DEFAULT
+            })
+        };
         for k in 0..12u64 {
-            s.handle(
-                &mut c,
-                &API,
-                &position_ned(7, 0x09F8),
-                0,
-                k * 50_000,
-                &mut out,
-            );
+            for msg in [position_ned(7, 0x09F8), global(7), attitude(7)] {
+                s.handle(&mut c, &API, &msg, 0, k * 50_000, &mut out);
+            }
         }
+        assert_eq!(c.offboard_stream(), None);
+        // Each kind, to us, makes a stream.
+        for msg in [global(1), attitude(1)] {
+            let mut c = core();
+            s.handle(&mut c, &API, &msg, 0, 0, &mut out);
+            assert!(c.offboard_stream().is_some(), "{msg:?}");
+        }
+        assert!(out.is_empty(), "{out:?}");
         let out = set_mode_offboard(&mut s, &mut c, 600_000);
         assert_eq!(ack(&out).1, RefusalReason::NoSetpointStream.code());
         // 12 at 20 Hz to us: the stream is there, and the refusal is now the estimate.
