@@ -85,7 +85,8 @@ pub enum Cmd {
     /// Land where the vehicle is.
     Land,
     /// Switch the flight mode (DO_SET_MODE, PX4 encoding): hold, mission, land, takeoff,
-    /// return, stabilized, altitude, position. Exit 0 once the vehicle accepts it.
+    /// return, stabilized, altitude, position, offboard (only while a companion streams
+    /// setpoints). Exit 0 once the vehicle accepts it.
     Mode { name: String },
     /// Return to launch: climb to RTL_RETURN_ALT, fly home, land (MAV_CMD_NAV_RETURN_TO_LAUNCH).
     Rtl,

@@ -1,0 +1,253 @@
+"""Offboard (PX4 OFFBOARD, main mode 6) flown with unmodified MAVSDK-Python 4: a position
+square and a velocity square, each corner checked from an independent pymavlink client on
+14550; the stream's loss (COM_OF_LOSS_T, COM_OBL_RC_ACT) from a pymavlink companion; and
+the refusals with their reasons."""
+
+import asyncio
+import math
+import threading
+import time
+
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import (
+    OffboardAsync,
+    OffboardError,
+    OffboardResult,
+    PositionNedYaw,
+    VelocityNedYaw,
+)
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from pymavlink import mavutil
+
+from mav import arm, command, connect, drain, mavlink, recv, set_param, wait_armable
+
+OFFBOARD, POSCTL = 6, 3
+ALT_M = 2.5
+# A corner of the position square counts as reached within this, m, of the setpoint (and
+# nearly still, under 0.2 m/s), within 20 s...
+POSITION_TOL_M = 0.25
+# ...and 3 s later it is within this, m.
+SETTLED_TOL_M = 0.15
+# A velocity leg of 4 s at 0.5 m/s ends within this of its 2 m corner, m (both the start
+# and the stop lag the setpoint by about the same distance, so they nearly cancel).
+VELOCITY_TOL_M = 0.5
+
+
+def main_mode(hb):
+    return (hb.custom_mode >> 16) & 0xFF
+
+
+def heartbeat_mode(m, main, timeout):
+    return recv(m, "HEARTBEAT", timeout, cond=lambda h: h.get_srcComponent() == 1 and main_mode(h) == main)
+
+
+def local_position(m, timeout=5.0):
+    """The vehicle's next LOCAL_POSITION_NED after now."""
+    drain(m)
+    return recv(m, "LOCAL_POSITION_NED", timeout)
+
+
+def wait_near(m, n, e, d, tol, timeout):
+    """Until LOCAL_POSITION_NED is within `tol` of (n, e, d) and nearly still; the position."""
+    def near(p):
+        err = math.dist((p.x, p.y, p.z), (n, e, d))
+        return err < tol and math.hypot(p.vx, p.vy) < 0.2
+    drain(m)
+    return recv(m, "LOCAL_POSITION_NED", timeout, cond=near)
+
+
+def statustext(m, start, timeout):
+    """The whole STATUSTEXT (MAVLink 2 chunks of 50, joined by id) whose first chunk starts
+    with `start`."""
+    first = recv(m, "STATUSTEXT", timeout, cond=lambda t: t.text.startswith(start))
+    text, chunk = first.text, first
+    while len(chunk.text) == 50 and first.id != 0:
+        chunk = recv(m, "STATUSTEXT", 2, cond=lambda t: t.id == first.id)
+        text += chunk.text
+    return text
+
+
+async def until(aiter, cond, timeout):
+    async def first():
+        async for v in aiter:
+            if cond(v):
+                return v
+    return await asyncio.wait_for(first(), timeout)
+
+
+async def squares(m):
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
+        system = await mavsdk.first_autopilot(timeout_s=30.0)
+        assert system is not None, "MAVSDK found no autopilot on 14540"
+        action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+        await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 60)
+
+        # No setpoint yet: MAVSDK refuses on its own side, as with PX4.
+        with pytest.raises(OffboardError) as e:
+            await offboard.start()
+        assert e.value.result == OffboardResult.NO_SETPOINT_SET
+
+        await action.set_takeoff_altitude(ALT_M)
+        await action.arm()
+        await action.takeoff()
+        await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALT_M - 0.1, 60)
+        start = await asyncio.to_thread(local_position, m)
+        n0, e0 = start.x, start.y
+
+        await offboard.set_position_ned(PositionNedYaw(n0, e0, -ALT_M, 0.0))
+        await offboard.start()
+        await asyncio.to_thread(heartbeat_mode, m, OFFBOARD, 5)
+        assert await offboard.is_active()
+
+        # Position square, 2 m sides at 2.5 m.
+        for dn, de in [(2, 0), (2, 2), (0, 2), (0, 0)]:
+            target = (n0 + dn, e0 + de, -ALT_M)
+            await offboard.set_position_ned(PositionNedYaw(*target, 0.0))
+            p = await asyncio.to_thread(wait_near, m, *target, POSITION_TOL_M, 20)
+            await asyncio.sleep(3.0)
+            q = await asyncio.to_thread(local_position, m)
+            settled = math.dist((q.x, q.y, q.z), target)
+            print(f"position corner {dn, de}: reached {math.dist((p.x, p.y, p.z), target):.3f} m,"
+                  f" 3 s later {settled:.3f} m")
+            assert settled < SETTLED_TOL_M, (target, q)
+
+        # Velocity square: 0.5 m/s for 4 s per side, then stop.
+        corner = (n0, e0)
+        for vn, ve in [(0.5, 0), (0, 0.5), (-0.5, 0), (0, -0.5)]:
+            await offboard.set_velocity_ned(VelocityNedYaw(vn, ve, 0.0, 0.0))
+            await asyncio.sleep(2.5)
+            mid = await asyncio.to_thread(local_position, m)
+            speed = (mid.vx * vn + mid.vy * ve) / 0.5
+            assert speed == pytest.approx(0.5, abs=0.15), (vn, ve, mid)
+            assert mid.z == pytest.approx(-ALT_M, abs=0.3), mid
+            await asyncio.sleep(1.5)
+            await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+            corner = (corner[0] + 4 * vn, corner[1] + 4 * ve)
+            await asyncio.sleep(2.5)
+            p = await asyncio.to_thread(local_position, m)
+            err = math.hypot(p.x - corner[0], p.y - corner[1])
+            print(f"velocity corner {corner}: speed mid-leg {speed:.3f} m/s, error {err:.3f} m")
+            assert err < VELOCITY_TOL_M, (corner, p)
+            assert math.hypot(p.vx, p.vy) < 0.2, p
+
+        # stop() puts the vehicle in Hold (AUTO.LOITER), as with PX4.
+        await offboard.stop()
+        hb = await asyncio.to_thread(heartbeat_mode, m, 4, 5)
+        assert (hb.custom_mode >> 24) & 0xFF == 3
+        await action.land()
+        await until(telemetry.subscribe_armed(), lambda a: not a, 90)
+
+
+def test_mavsdk_offboard_flies_a_position_and_a_velocity_square(sitl):
+    sitl(speedup="1")
+    m = connect()
+    asyncio.run(asyncio.wait_for(squares(m), 300))
+
+
+class Companion:
+    """A companion computer: SET_POSITION_TARGET_LOCAL_NED at 20 Hz from its own socket to
+    the API port, until stopped. `last_sent` is the wall time of the last setpoint."""
+
+    def __init__(self, n, e, d):
+        self.link = mavutil.mavlink_connection("udpout:127.0.0.1:14580", source_system=245, source_component=191)
+        self.target = (n, e, d)
+        self.last_sent = None
+        self.running = True
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self):
+        # Position and yaw only (MAVSDK's set_position_ned mask).
+        mask = 0x09F8
+        while self.running:
+            self.link.mav.set_position_target_local_ned_send(
+                0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, *self.target, 0, 0, 0, 0, 0, 0, 0, 0)
+            self.last_sent = time.time()
+            time.sleep(0.05)
+
+    def stop(self):
+        self.running = False
+        self.thread.join()
+        return self.last_sent
+
+
+def test_a_lost_setpoint_stream_runs_com_obl_rc_act_after_com_of_loss_t(sitl):
+    s = sitl(speedup="1")
+    m = connect()
+    set_param(m, "MIS_TAKEOFF_ALT", 2.0)
+    arm(m)
+    result, texts = command(m, mavlink.MAV_CMD_NAV_TAKEOFF)
+    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    p = recv(m, "LOCAL_POSITION_NED", 60, cond=lambda p: -p.z > 1.9)
+    companion = Companion(p.x, p.y, -2.0)
+    time.sleep(0.5)
+    result, texts = command(m, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, OFFBOARD, 0)
+    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    heartbeat_mode(m, OFFBOARD, 5)
+    # The pilot centres the sticks, ready for Position (they do not override Offboard:
+    # COM_RC_OVERRIDE bit 1 is clear).
+    s.fault("rc sticks 0 0 0 0")
+    time.sleep(2.0)
+    assert main_mode(recv(m, "HEARTBEAT", 3, cond=lambda h: h.get_srcComponent() == 1)) == OFFBOARD
+    drain(m)
+    last = companion.stop()
+    # COM_OF_LOSS_T is 1 s (PX4's default) and COM_OBL_RC_ACT 0: Position on the simulated
+    # receiver's sticks. The STATUSTEXT goes out the tick it happens.
+    text = statustext(m, "Failsafe: offboard setpoints lost", 5)
+    after_s = time.time() - last
+    print(f"loss failsafe {after_s:.2f} s after the last setpoint: {text}")
+    assert 0.95 <= after_s <= 1.5, after_s
+    assert text == "Failsafe: offboard setpoints lost for 1.0 s (COM_OF_LOSS_T), Position"
+    heartbeat_mode(m, POSCTL, 3)
+    # Position mode with centred sticks holds where it was.
+    p = local_position(m)
+    assert p.z == pytest.approx(-2.0, abs=0.3), p
+
+
+async def refused_without_an_estimate(m):
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
+        system = await mavsdk.first_autopilot(timeout_s=30.0)
+        assert system is not None, "MAVSDK found no autopilot on 14540"
+        offboard = OffboardAsync(system)
+        with pytest.raises(OffboardError) as e:
+            await offboard.start()
+        assert e.value.result == OffboardResult.NO_SETPOINT_SET
+        # MAVSDK streams the setpoint at 20 Hz; the vehicle has no horizontal source.
+        await offboard.set_position_ned(PositionNedYaw(0.0, 0.0, -1.0, 0.0))
+        await asyncio.sleep(0.5)
+        with pytest.raises(OffboardError) as e:
+            await offboard.start()
+        assert e.value.result == OffboardResult.COMMAND_DENIED, e.value
+        text = await asyncio.to_thread(statustext, m, "Offboard denied", 5)
+        assert text.startswith("Offboard denied: no position estimate: "), text
+
+
+def test_offboard_is_refused_without_a_stream_and_without_a_position_estimate(sitl):
+    sitl(speedup="1", extra=["--position", "none"])
+    m = connect()
+    wait_armable(m)
+    # No setpoint stream: refused, the reason in result_param2 (NoSetpointStream = 13) and
+    # in words.
+    drain(m)
+    p = [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, OFFBOARD, 0, 0, 0, 0, 0]
+    m.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, *p)
+    seen = []
+
+    def ack_for_set_mode(msg):
+        seen.append(msg)
+        return msg.get_type() == "COMMAND_ACK" and msg.command == mavlink.MAV_CMD_DO_SET_MODE
+    ack = recv(m, ["COMMAND_ACK", "STATUSTEXT"], 5, cond=ack_for_set_mode)
+    assert (ack.result, ack.result_param2) == (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, 13)
+    text = "".join(t.text for t in seen if t.get_type() == "STATUSTEXT")
+    assert text == "Offboard denied: no setpoint stream (send setpoints faster than 2 Hz first)", text
+    # MAVSDK's offboard.start(): with no setpoint, and with a stream but no estimate.
+    drain(m)
+    asyncio.run(asyncio.wait_for(refused_without_an_estimate(m), 120))
+    hb = recv(m, "HEARTBEAT", 3, cond=lambda h: h.get_srcComponent() == 1)
+    assert main_mode(hb) != OFFBOARD
