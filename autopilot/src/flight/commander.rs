@@ -12,7 +12,10 @@ use super::types::{
 use super::FlightCore;
 use crate::bringup::battery::{BatteryLevel, BatterySample};
 use crate::bringup::calibration::CalKind;
-use crate::mission::{Mission, MissionItem, MissionRunner, NavState, PositionTarget};
+use crate::mission::{
+    yaw_turn, Mission, MissionItem, MissionProgress, MissionRunner, MissionState, NavState,
+    PositionTarget, SpeedChange, StartAt, MAX_SPEED_M_S,
+};
 use crate::safety::finite::Stage;
 use crate::safety::{autoarm_failure, KillReason};
 use link_protocol::{fltmode_request, ModeRequest, RefusalReason as R};
@@ -453,6 +456,7 @@ impl FlightCore {
                     ));
                 }
                 self.mission = None;
+                self.progress = MissionProgress::default();
                 Ok(())
             }
             Command::Reposition(target) => {
@@ -468,6 +472,20 @@ impl FlightCore {
                 self.hold_target = target;
                 self.runner = None;
                 self.mode = Mode::Hold;
+                // After a DO_CHANGE_SPEED the move is flown as a leg at that speed; without
+                // one the position loop flies the step, as before.
+                if self.speeds.cruise_m_s.is_some() {
+                    let leg = Mission::new(vec![MissionItem::Waypoint {
+                        ned_m: target.pos_ned_m,
+                        z_from_home: false,
+                        yaw_rad: Some(target.yaw_rad),
+                        hold_s: 0.0,
+                        acceptance_m: None,
+                    }]);
+                    if let Ok(leg) = leg {
+                        self.start_runner_at(leg, self.start_speeds(), Mode::Hold, now_us);
+                    }
+                }
                 Ok(())
             }
             Command::SetMission(m) => {
@@ -478,6 +496,7 @@ impl FlightCore {
                     ));
                 }
                 self.mission = Some(m);
+                self.progress = MissionProgress::default();
                 Ok(())
             }
             Command::StartMission => {
@@ -493,17 +512,112 @@ impl FlightCore {
                         "Mission start denied: disarmed",
                     ));
                 }
-                if self.land.landed && !matches!(m.items()[0], MissionItem::Takeoff { .. }) {
-                    return Err(Refusal::denied(
-                        R::FirstItemNotTakeoff,
-                        "Mission start denied: on the ground and item 0 is not a take-off",
-                    ));
+                // Already flying it: a second start (MAVSDK resends) changes nothing.
+                if self.mode == Mode::Mission && self.runner.is_some() {
+                    return Ok(());
                 }
+                // A paused mission resumes its item; a finished one starts again.
+                let index = match self.progress.state {
+                    MissionState::Paused | MissionState::NotStarted => {
+                        self.progress.current.min(m.len() - 1)
+                    }
+                    MissionState::Active | MissionState::Complete => 0,
+                };
+                let takeoff_alt_m = if self.land.landed {
+                    Some(self.mission_takeoff(&m, index)?)
+                } else {
+                    None
+                };
                 if needs_horizontal_position(&m) && !self.position_source_ok(now_us) {
                     return Err(self.no_position_refusal("Mission start", now_us));
                 }
-                self.start_runner(m, Mode::Mission, now_us);
+                let mut at = self.start_speeds();
+                at.index = index;
+                at.speeds = at.speeds.at_item(&m, index);
+                at.takeoff_alt_m = takeoff_alt_m.flatten();
+                if let Some(alt_m) = at.takeoff_alt_m {
+                    self.push(Event::MissionTakeoff {
+                        alt_m,
+                        before: index,
+                    });
+                }
+                self.start_runner_at(m, at, Mode::Mission, now_us);
+                self.progress = MissionProgress {
+                    current: index,
+                    state: MissionState::Active,
+                };
                 Ok(())
+            }
+            Command::ChangeSpeed { speed_type, speed } => {
+                if let SpeedChange::Set(v) = speed {
+                    if !(v.is_finite() && v > 0.0 && v <= MAX_SPEED_M_S) {
+                        return Err(Refusal::denied(
+                            R::BadParameter,
+                            format!(
+                                "Speed change denied: {v} m/s is outside (0, {MAX_SPEED_M_S}] (-1 no change, -2 default)"
+                            ),
+                        ));
+                    }
+                }
+                self.speeds.apply(speed_type, speed);
+                if let Some(r) = self.runner.as_mut() {
+                    r.set_speed(speed_type, speed);
+                }
+                Ok(())
+            }
+            Command::Yaw {
+                angle_rad,
+                rate_rad_s,
+                direction,
+                relative,
+            } => {
+                if !self.armed || self.land.landed {
+                    return Err(Refusal::not_now(R::NotFlying, "Yaw denied: not flying"));
+                }
+                if !matches!(self.mode, Mode::Hold | Mode::Mission) {
+                    return Err(Refusal::not_now(
+                        R::Other,
+                        format!(
+                            "Yaw denied: turns only in Hold or Mission (now {:?})",
+                            self.mode
+                        ),
+                    ));
+                }
+                let rate = rate_rad_s.unwrap_or(mission_config(&self.params).yaw_rate_rad_s);
+                let heading = self.tel.target.yaw_rad;
+                let delta = yaw_turn(heading, angle_rad, direction, relative);
+                match self.runner.as_mut() {
+                    Some(r) => r.command_turn(heading, delta, rate, now_us),
+                    None => {
+                        let turn = Mission::new(vec![MissionItem::Yaw {
+                            angle_rad: delta,
+                            rate_rad_s: Some(rate),
+                            direction,
+                            relative: true,
+                        }])
+                        .map_err(|e| {
+                            Refusal::denied(R::BadParameter, format!("Yaw denied: {e}"))
+                        })?;
+                        self.start_runner(turn, Mode::Hold, now_us);
+                    }
+                }
+                Ok(())
+            }
+            Command::PauseContinue { resume: false } => match self.mode {
+                Mode::Hold if self.armed && !self.land.landed => Ok(()),
+                _ => self.command(Command::Hold, now_us),
+            },
+            Command::PauseContinue { resume: true } => {
+                if self.mode == Mode::Mission {
+                    return Ok(());
+                }
+                if self.progress.state != MissionState::Paused || self.mode != Mode::Hold {
+                    return Err(Refusal::not_now(
+                        R::Other,
+                        "Continue denied: no mission paused in Hold",
+                    ));
+                }
+                self.command(Command::StartMission, now_us)
             }
             Command::Mode(req) => self.request_mode(req, now_us),
             Command::Offboard(sp) => {
@@ -518,7 +632,53 @@ impl FlightCore {
         }
     }
 
+    /// The automatic take-off before item `index` of a mission started on the ground:
+    /// `None` when that item is a take-off; the altitude (the first waypoint's, at least
+    /// MIS_TAKEOFF_ALT) when it is a waypoint after any speed changes; else refused.
+    fn mission_takeoff(&self, m: &Mission, index: usize) -> Result<Option<f64>, Refusal> {
+        let first = m.items()[index..]
+            .iter()
+            .position(|i| !matches!(i, MissionItem::ChangeSpeed { .. }))
+            .map(|k| (index + k, m.items()[index + k]));
+        match first {
+            _ if matches!(m.items()[index], MissionItem::Takeoff { .. }) => Ok(None),
+            Some((
+                _,
+                MissionItem::Waypoint {
+                    ned_m, z_from_home, ..
+                },
+            )) => {
+                let ground_z = self.sense.nav.pos_ned_m().z;
+                let above_home = if z_from_home {
+                    -ned_m.z
+                } else {
+                    ground_z - ned_m.z
+                };
+                Ok(Some(above_home.max(self.params.get(Param::MIS_TAKEOFF_ALT))))
+            }
+            _ => Err(Refusal::denied(
+                R::FirstItemNotTakeoff,
+                format!(
+                    "Mission start denied: on the ground and item {index} is neither a take-off nor a waypoint"
+                ),
+            )),
+        }
+    }
+
+    /// A mission runner's start with the commanded speeds.
+    fn start_speeds(&self) -> StartAt {
+        StartAt {
+            speeds: self.speeds,
+            ..StartAt::default()
+        }
+    }
+
     pub(super) fn start_runner(&mut self, mission: Mission, mode: Mode, now_us: u64) {
+        let at = self.start_speeds();
+        self.start_runner_at(mission, at, mode, now_us);
+    }
+
+    fn start_runner_at(&mut self, mission: Mission, at: StartAt, mode: Mode, now_us: u64) {
         let nav = self.nav_state();
         if self.land.landed {
             self.home_ned_m = nav.pos_ned_m;
@@ -529,8 +689,9 @@ impl FlightCore {
             from.pos_ned_m = self.tel.target.pos_ned_m;
             from.yaw_rad = self.tel.target.yaw_rad;
         }
-        self.runner = Some(MissionRunner::start(
+        self.runner = Some(MissionRunner::start_at(
             mission,
+            at,
             mission_config(&self.params),
             &from,
             self.home_ned_m,
@@ -587,6 +748,12 @@ impl FlightCore {
     }
 
     pub(super) fn setpoint(&mut self, nav: &NavState, now_us: u64, dt_s: f64) -> Option<Setpoint> {
+        // Left mid-mission by any path (Hold, a mode change, a failsafe, disarm): paused.
+        if self.progress.state == MissionState::Active
+            && (self.mode != Mode::Mission || self.runner.is_none())
+        {
+            self.progress.state = MissionState::Paused;
+        }
         if !self.armed {
             return None;
         }
@@ -598,18 +765,40 @@ impl FlightCore {
                 self.pilot
                     .setpoint(self.mode, self.land.landed, nav, dt_s, hover_n, max_n)
             }
-            Mode::Hold => Some(Setpoint::Position(self.hold_target)),
+            // A reposition at a commanded speed or a turn in place runs as a runner in Hold.
+            Mode::Hold => match self.runner.as_mut() {
+                None => Some(Setpoint::Position(self.hold_target)),
+                Some(runner) => {
+                    let st = runner.update(nav, now_us);
+                    if st.finished {
+                        self.hold_target = st.target;
+                        self.runner = None;
+                    }
+                    Some(Setpoint::Position(st.target))
+                }
+            },
             Mode::Offboard => self.offboard,
             Mode::Takeoff | Mode::Mission | Mode::Land | Mode::Rtl => {
                 let runner = self.runner.as_mut()?;
                 let st = runner.update(nav, now_us);
-                if let Some(i) = st.reached {
-                    if self.mode == Mode::Mission {
-                        self.push(Event::MissionItemReached(i));
-                    }
+                // MAVSDK counts a mission with a return to launch as finished at the item
+                // before it and hears no reached for it (PX4 changes to RTL there).
+                let rtl = |i: usize| {
+                    matches!(
+                        runner.mission().items()[i],
+                        MissionItem::LandAt { ne_m: None }
+                    )
+                };
+                let mission = self.mode == Mode::Mission;
+                if mission {
+                    self.progress.current = st.current;
+                }
+                if let Some(i) = st.reached.filter(|i| mission && !rtl(*i)) {
+                    self.push(Event::MissionItemReached(i));
                 }
                 if st.finished {
-                    if self.mode == Mode::Mission {
+                    if mission {
+                        self.progress.state = MissionState::Complete;
                         self.push(Event::MissionFinished);
                     }
                     self.runner = None;

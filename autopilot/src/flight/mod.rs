@@ -39,7 +39,9 @@ use crate::control::mixer::Mixer;
 use crate::control::position::PositionLqr;
 use crate::estimator::sources::{FlowSample, SourceConfig, VisionSample};
 use crate::manual::{ManualConfig, Sticks};
-use crate::mission::{Mission, MissionRunner, NavState, PositionTarget};
+use crate::mission::{
+    Mission, MissionProgress, MissionRunner, MissionState, NavState, PositionTarget, Speeds,
+};
 use crate::nav::{EstimatorHealth, SourcesStatus};
 use crate::safety::finite::{self, Stage};
 use crate::safety::{SafetyConfig, SourceAges};
@@ -74,7 +76,11 @@ pub struct FlightCore {
     mode: Mode,
     armed: bool,
     mission: Option<Mission>,
+    /// The stored mission's item and state (resumed after a pause).
+    progress: MissionProgress,
     runner: Option<MissionRunner>,
+    /// Speeds set by the DO_CHANGE_SPEED command: repositions and missions fly them.
+    speeds: Speeds,
     offboard: Option<Setpoint>,
     home_ned_m: Vector3<f64>,
     hold_target: PositionTarget,
@@ -132,7 +138,9 @@ impl FlightCore {
             mode: Mode::Idle,
             armed: false,
             mission: None,
+            progress: MissionProgress::default(),
             runner: None,
+            speeds: Speeds::default(),
             offboard: None,
             home_ned_m: Vector3::zeros(),
             hold_target: hold,
@@ -311,10 +319,8 @@ impl FlightCore {
             torque_n_m: out.torque_n_m,
             q_ref: out.q_ref,
             target: out.target,
-            mission_current: self
-                .runner
-                .as_ref()
-                .map_or(self.tel.mission_current, |r| r.current()),
+            mission_current: self.progress.current,
+            mission_state: self.progress.state,
             last_kill: self.tel.last_kill,
             estimator_converged: self.sense.nav.converged(),
             gyro_bias_rad_s: self.sense.nav.gyro_bias(),
@@ -398,6 +404,11 @@ impl FlightCore {
 
     pub fn mission(&self) -> Option<&Mission> {
         self.mission.as_ref()
+    }
+
+    /// The stored mission's current item and state (MISSION_CURRENT).
+    pub fn mission_progress(&self) -> MissionProgress {
+        self.progress
     }
 
     pub fn attitude_controller(&self) -> &AttitudeLqr {
@@ -511,6 +522,7 @@ impl Telemetry {
             q_ref: UnitQuaternion::identity(),
             target,
             mission_current: 0,
+            mission_state: MissionState::NotStarted,
             last_kill: None,
             estimator_converged: false,
             gyro_bias_rad_s: Vector3::zeros(),

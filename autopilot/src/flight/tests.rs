@@ -172,12 +172,17 @@ mod refusal_codes {
         let got = refused(&mut c, Command::StartMission, t);
         assert_eq!((got.0, got.1), (NotNow, R::Disarmed), "{}", got.2);
         c.command(Command::Arm, t).unwrap();
+        // A waypoint first takes off by itself (mission_commands below); a delay cannot.
+        let delay_first = Mission::new(vec![MissionItem::Delay { delay_s: 1.0 }]).unwrap();
+        c.command(Command::SetMission(delay_first), t).unwrap();
         let got = refused(&mut c, Command::StartMission, t);
         assert_eq!(
-            (got.0, got.1),
-            (Denied, R::FirstItemNotTakeoff),
-            "{}",
-            got.2
+            (got.0, got.1, got.2.as_str()),
+            (
+                Denied,
+                R::FirstItemNotTakeoff,
+                "Mission start denied: on the ground and item 0 is neither a take-off nor a waypoint"
+            ),
         );
         let too_high = Command::Takeoff { alt_m: Some(500.0) };
         assert_eq!(refused(&mut c, too_high, t).1, R::BadParameter);
@@ -375,5 +380,301 @@ mod guards {
         // Level-neutral at hover: the four pulses equal.
         let pw = act.motor_pw_us;
         assert!(pw.iter().all(|p| (p - pw[0]).abs() < 1e-9), "{pw:?}");
+    }
+}
+
+/// Missions as PX4 flies them for MAVSDK: the take-off before a waypoint, pause and resume,
+/// and the DO_CHANGE_SPEED and CONDITION_YAW commands.
+mod mission_commands {
+    use crate::flight::*;
+    use crate::mission::{
+        Mission, MissionItem, MissionProgress, MissionState, PositionTarget, SpeedChange,
+        YawDirection,
+    };
+    use link_protocol::{ModeRequest, RefusalReason as R};
+    use nalgebra::Vector3;
+    use params::{ParamSet, Vehicle};
+
+    struct Sim {
+        c: FlightCore,
+        t: u64,
+        lidar: f64,
+    }
+
+    impl Sim {
+        /// Converged at rest on the ground, disarmed.
+        fn new() -> Self {
+            let mut s = Sim {
+                c: FlightCore::new(Vehicle::default(), ParamSet::default()).unwrap(),
+                t: 0,
+                lidar: 0.0,
+            };
+            s.run(4000, 0.0);
+            s
+        }
+
+        /// `ms` ticks with the range finder moving toward `to_m` at 1 m/s.
+        fn run(&mut self, ms: u32, to_m: f64) {
+            for _ in 0..ms {
+                self.t += 1000;
+                self.lidar += (to_m - self.lidar).clamp(-0.001, 0.001);
+                self.c.step(&super::still(self.t, self.lidar, 1000), self.t);
+            }
+        }
+
+        fn cmd(&mut self, cmd: Command) -> Result<(), Refusal> {
+            self.c.command(cmd, self.t)
+        }
+
+        /// Armed and 1 m up after a take-off command, holding.
+        fn airborne() -> Self {
+            let mut s = Sim::new();
+            s.cmd(Command::Arm).unwrap();
+            s.cmd(Command::Takeoff { alt_m: Some(1.0) }).unwrap();
+            s.run(3000, 1.0);
+            assert!(!s.c.telemetry().landed);
+            s.cmd(Command::Hold).unwrap();
+            s.c.drain_events().for_each(drop);
+            s
+        }
+    }
+
+    fn waypoint(n: f64, e: f64, up: f64) -> MissionItem {
+        MissionItem::Waypoint {
+            ned_m: Vector3::new(n, e, -up),
+            z_from_home: true,
+            yaw_rad: None,
+            hold_s: 0.0,
+            acceptance_m: None,
+        }
+    }
+
+    #[test]
+    fn a_waypoint_mission_on_the_ground_takes_off_to_it_first_and_says_so() {
+        let mut s = Sim::new();
+        let m = Mission::new(vec![waypoint(2.0, 0.0, 1.5), waypoint(0.0, 0.0, 1.5)]).unwrap();
+        s.cmd(Command::SetMission(m)).unwrap();
+        let e = s.cmd(Command::StartMission).unwrap_err();
+        assert_eq!(
+            (e.code(), e.text.as_str()),
+            (R::Disarmed, "Mission start denied: disarmed")
+        );
+        s.cmd(Command::Arm).unwrap();
+        s.c.drain_events().for_each(drop);
+        s.cmd(Command::StartMission).unwrap();
+        let events: Vec<_> = s.c.drain_events().collect();
+        assert_eq!(
+            events,
+            vec![Event::MissionTakeoff {
+                alt_m: 1.5,
+                before: 0
+            }]
+        );
+        s.run(500, 0.5);
+        let t = s.c.telemetry();
+        assert_eq!(
+            (t.mode, t.mission_current, t.mission_state),
+            (Mode::Mission, 0, MissionState::Active)
+        );
+        // Straight up over the take-off point, 0.5 m/s (MIS_CLIMB_SPEED).
+        assert!(
+            t.target.pos_ned_m.xy().norm() < 1e-9,
+            "{}",
+            t.target.pos_ned_m
+        );
+        assert!(t.target.pos_ned_m.z < -0.1, "{}", t.target.pos_ned_m);
+
+        // Below MIS_TAKEOFF_ALT (0.4 m) it climbs to MIS_TAKEOFF_ALT.
+        let mut s = Sim::new();
+        let low = Mission::new(vec![waypoint(1.0, 0.0, 0.2)]).unwrap();
+        s.cmd(Command::SetMission(low)).unwrap();
+        s.cmd(Command::Arm).unwrap();
+        s.c.drain_events().for_each(drop);
+        s.cmd(Command::StartMission).unwrap();
+        let alt = match s.c.drain_events().next() {
+            Some(Event::MissionTakeoff { alt_m, .. }) => alt_m,
+            other => panic!("{other:?}"),
+        };
+        assert!((alt - 0.4).abs() < 1e-6, "{alt}");
+    }
+
+    fn paused_mission() -> (Sim, Mission) {
+        let mut s = Sim::airborne();
+        let m = Mission::new(vec![
+            MissionItem::ChangeSpeed {
+                speed_type: 1,
+                speed: SpeedChange::Set(1.0),
+            },
+            MissionItem::Delay { delay_s: 30.0 },
+            waypoint(0.0, 0.0, 1.0),
+        ])
+        .unwrap();
+        s.cmd(Command::SetMission(m.clone())).unwrap();
+        s.cmd(Command::StartMission).unwrap();
+        s.run(100, 1.0);
+        let reached: Vec<_> = s.c.drain_events().collect();
+        assert_eq!(reached, vec![Event::MissionItemReached(0)]);
+        assert_eq!(
+            s.c.mission_progress(),
+            MissionProgress {
+                current: 1,
+                state: MissionState::Active
+            }
+        );
+        (s, m)
+    }
+
+    #[test]
+    fn hold_pauses_the_mission_and_a_start_resumes_its_item() {
+        let (mut s, _) = paused_mission();
+        s.cmd(Command::Mode(ModeRequest::Hold)).unwrap();
+        s.run(10, 1.0);
+        assert_eq!(s.c.mission_progress().state, MissionState::Paused);
+        assert_eq!(s.c.telemetry().mission_current, 1);
+        s.run(1000, 1.0);
+        s.cmd(Command::Mode(ModeRequest::Mission)).unwrap();
+        s.run(100, 1.0);
+        // Item 1 again, not 0: no second reached for the speed item.
+        assert_eq!(
+            s.c.mission_progress(),
+            MissionProgress {
+                current: 1,
+                state: MissionState::Active
+            }
+        );
+        assert_eq!(s.c.drain_events().count(), 0);
+        // A start while flying it changes nothing.
+        s.cmd(Command::StartMission).unwrap();
+        assert_eq!(s.c.mission_progress().current, 1);
+    }
+
+    #[test]
+    fn pause_continue_pauses_in_place_and_continues_the_item() {
+        let (mut s, _) = paused_mission();
+        let here = s.c.telemetry().target.pos_ned_m;
+        s.cmd(Command::PauseContinue { resume: false }).unwrap();
+        s.run(10, 1.0);
+        let t = s.c.telemetry();
+        assert_eq!(
+            (t.mode, t.mission_state),
+            (Mode::Hold, MissionState::Paused)
+        );
+        assert!(
+            (t.target.pos_ned_m.xy() - here.xy()).norm() < 0.05,
+            "{}",
+            t.target.pos_ned_m
+        );
+        s.cmd(Command::PauseContinue { resume: true }).unwrap();
+        s.run(10, 1.0);
+        let t = s.c.telemetry();
+        assert_eq!(
+            (t.mode, t.mission_current, t.mission_state),
+            (Mode::Mission, 1, MissionState::Active)
+        );
+        // Nothing paused: continue is refused, with the reason.
+        s.cmd(Command::Hold).unwrap();
+        s.cmd(Command::ClearMission).unwrap();
+        let e = s.cmd(Command::PauseContinue { resume: true }).unwrap_err();
+        assert_eq!(e.text, "Continue denied: no mission paused in Hold");
+    }
+
+    #[test]
+    fn a_changed_speed_flies_the_reposition_as_a_leg_at_that_speed() {
+        let mut s = Sim::airborne();
+        let start = s.c.telemetry().target.pos_ned_m;
+        let goal = start + Vector3::new(4.0, 0.0, 0.0);
+        // Without a speed the reposition is a step, as before.
+        s.cmd(Command::Reposition(PositionTarget::hold(goal, 0.0)))
+            .unwrap();
+        s.run(10, 1.0);
+        assert!((s.c.telemetry().target.pos_ned_m - goal).norm() < 1e-9);
+        s.cmd(Command::Reposition(PositionTarget::hold(start, 0.0)))
+            .unwrap();
+        s.run(10, 1.0);
+        let e = s
+            .cmd(Command::ChangeSpeed {
+                speed_type: 1,
+                speed: SpeedChange::Set(20.0),
+            })
+            .unwrap_err();
+        assert_eq!(
+            (e.code(), e.text.as_str()),
+            (
+                R::BadParameter,
+                "Speed change denied: 20 m/s is outside (0, 10] (-1 no change, -2 default)"
+            )
+        );
+        s.cmd(Command::ChangeSpeed {
+            speed_type: 1,
+            speed: SpeedChange::Set(1.5),
+        })
+        .unwrap();
+        s.cmd(Command::Reposition(PositionTarget::hold(goal, 0.0)))
+            .unwrap();
+        // 1 m/s² to 1.5 m/s: 1.5 s, 1.125 m; then 1.5 m/s.
+        s.run(2500, 1.0);
+        let t = s.c.telemetry();
+        assert_eq!(t.mode, Mode::Hold);
+        let flown = (t.target.pos_ned_m - start).x;
+        assert!((flown - 2.625).abs() < 0.01, "{flown}");
+        assert!(
+            (t.target.vel_ned_m_s.x - 1.5).abs() < 1e-9,
+            "{}",
+            t.target.vel_ned_m_s
+        );
+        // Back to the default: the next reposition is a step again.
+        s.cmd(Command::ChangeSpeed {
+            speed_type: 1,
+            speed: SpeedChange::Default,
+        })
+        .unwrap();
+        s.cmd(Command::Reposition(PositionTarget::hold(start, 0.0)))
+            .unwrap();
+        s.run(10, 1.0);
+        assert!((s.c.telemetry().target.pos_ned_m - start).norm() < 1e-9);
+    }
+
+    #[test]
+    fn condition_yaw_turns_in_place_at_its_rate_in_hold() {
+        let mut s = Sim::new();
+        let yaw = Command::Yaw {
+            angle_rad: 90f64.to_radians(),
+            rate_rad_s: Some(30f64.to_radians()),
+            direction: YawDirection::Shortest,
+            relative: false,
+        };
+        let e = s.cmd(yaw.clone()).unwrap_err();
+        assert_eq!(
+            (e.code(), e.text.as_str()),
+            (R::NotFlying, "Yaw denied: not flying")
+        );
+        let mut s = Sim::airborne();
+        let here = s.c.telemetry().target;
+        s.cmd(yaw).unwrap();
+        // The setpoint turns at 30 deg/s; the flown heading follows within MIS_YAW_ACC
+        // (30 deg/s², so 0.5 s behind): 45 deg after 2 s, 90 after 4 s.
+        s.run(2000, 1.0);
+        let t = s.c.telemetry();
+        assert_eq!(t.mode, Mode::Hold);
+        let turned = (t.target.yaw_rad - here.yaw_rad).to_degrees();
+        assert!((turned - 45.0).abs() < 1.0, "{turned}");
+        assert!((t.target.pos_ned_m - here.pos_ned_m).norm() < 1e-9);
+        s.run(2500, 1.0);
+        let turned = (s.c.telemetry().target.yaw_rad - here.yaw_rad).to_degrees();
+        assert!((turned - 90.0).abs() < 0.5, "{turned}");
+        // Not in a manual mode.
+        s.cmd(Command::Mode(ModeRequest::Altitude)).unwrap();
+        let e = s
+            .cmd(Command::Yaw {
+                angle_rad: 0.0,
+                rate_rad_s: None,
+                direction: YawDirection::Shortest,
+                relative: true,
+            })
+            .unwrap_err();
+        assert_eq!(
+            e.text,
+            "Yaw denied: turns only in Hold or Mission (now Altitude)"
+        );
     }
 }

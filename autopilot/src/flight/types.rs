@@ -4,7 +4,7 @@
 use crate::bringup::battery::BatteryLevel;
 use crate::control::attitude::WeightsError;
 use crate::manual::Sticks;
-use crate::mission::{Mission, PositionTarget};
+use crate::mission::{Mission, MissionState, PositionTarget, SpeedChange, YawDirection};
 use crate::safety::finite::Stage;
 use crate::safety::KillReason;
 use link_protocol::{ModeRequest, RefusalReason};
@@ -164,6 +164,23 @@ pub enum Command {
     Offboard(Setpoint),
     /// A mode by PX4's encoding (DO_SET_MODE, the mode switch, RETURN_TO_LAUNCH).
     Mode(ModeRequest),
+    /// MAV_CMD_DO_CHANGE_SPEED: SPEED_TYPE (0 air, 1 ground, 2 climb, 3 descent) and speed.
+    ChangeSpeed {
+        speed_type: u8,
+        speed: SpeedChange,
+    },
+    /// MAV_CMD_CONDITION_YAW: turn in place to a heading (or by an angle) at a rate
+    /// (`None`: MIS_YAW_RATE), rad and rad/s.
+    Yaw {
+        angle_rad: f64,
+        rate_rad_s: Option<f64>,
+        direction: YawDirection,
+        relative: bool,
+    },
+    /// MAV_CMD_DO_PAUSE_CONTINUE: pause (hold where it is) or continue the mission.
+    PauseContinue {
+        resume: bool,
+    },
 }
 
 /// Whether a refused command can never run in this state, or may run later.
@@ -238,6 +255,12 @@ pub enum Event {
     AutoDisarmed(AutoDisarm),
     MissionItemReached(usize),
     MissionFinished,
+    /// A mission started on the ground at a waypoint: taking off to `alt_m` above home
+    /// before item `before`.
+    MissionTakeoff {
+        alt_m: f64,
+        before: usize,
+    },
     /// The ground station went quiet for GCS_LOSS_T in flight; NAV_DLL_ACT's action (none
     /// when a pilot flies a manual mode on a live transmitter).
     GcsLost(FailsafeAction),
@@ -315,6 +338,7 @@ pub struct Telemetry {
     pub q_ref: UnitQuaternion<f64>,
     pub target: PositionTarget,
     pub mission_current: usize,
+    pub mission_state: MissionState,
     pub last_kill: Option<KillReason>,
     pub estimator_converged: bool,
     pub gyro_bias_rad_s: Vector3<f64>,

@@ -8,10 +8,89 @@
 
 // The data types and file formats live in the protocol crate, shared with the ground station.
 pub use link_protocol::mission::{
-    file, formats, plan, wpl, HoldAt, Mission, MissionError, MissionItem, MAX_ITEMS,
+    file, formats, plan, wpl, yaw_turn, HoldAt, Mission, MissionError, MissionItem, SpeedChange,
+    YawDirection, MAX_ITEMS, MAX_SPEED_M_S, SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT,
 };
 
 use nalgebra::Vector3;
+
+/// A turn in place is reached when the heading is this close to its end, rad (5°).
+pub const YAW_ACCEPT_RAD: f64 = 0.087;
+
+/// Where a mission is, as MISSION_CURRENT reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MissionState {
+    /// Loaded, not flown yet (or started again from the beginning).
+    NotStarted,
+    /// Being flown in Mission mode.
+    Active,
+    /// Left mid-mission (Hold, another mode, a failsafe): a start resumes `current`.
+    Paused,
+    /// The last item is done.
+    Complete,
+}
+
+/// The stored mission's progress: the item flown or to resume, and the state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MissionProgress {
+    pub current: usize,
+    pub state: MissionState,
+}
+
+impl Default for MissionProgress {
+    fn default() -> Self {
+        MissionProgress {
+            current: 0,
+            state: MissionState::NotStarted,
+        }
+    }
+}
+
+/// Speeds set by DO_CHANGE_SPEED (mission items or the command), m/s; `None` flies the
+/// MIS_* default.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Speeds {
+    pub cruise_m_s: Option<f64>,
+    pub climb_m_s: Option<f64>,
+    pub descent_m_s: Option<f64>,
+}
+
+impl Speeds {
+    /// A DO_CHANGE_SPEED of SPEED_TYPE `speed_type` (0 air and 1 ground both set the
+    /// horizontal speed: there is no airspeed sensor).
+    pub fn apply(&mut self, speed_type: u8, change: SpeedChange) {
+        let slot = match speed_type {
+            SPEED_TYPE_CLIMB => &mut self.climb_m_s,
+            SPEED_TYPE_DESCENT => &mut self.descent_m_s,
+            _ => &mut self.cruise_m_s,
+        };
+        match change {
+            SpeedChange::Keep => {}
+            SpeedChange::Default => *slot = None,
+            SpeedChange::Set(v) => *slot = Some(v.min(MAX_SPEED_M_S)),
+        }
+    }
+
+    /// The speeds in force at item `index`: `self` changed by the speed items before it,
+    /// so a resumed mission flies what it would have flown.
+    pub fn at_item(mut self, mission: &Mission, index: usize) -> Self {
+        for item in mission.items().iter().take(index) {
+            if let MissionItem::ChangeSpeed { speed_type, speed } = *item {
+                self.apply(speed_type, speed);
+            }
+        }
+        self
+    }
+}
+
+/// How a mission starts: at which item, after which automatic take-off, at which speeds.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StartAt {
+    pub index: usize,
+    /// On the ground with a waypoint first: climb straight up this high above home first.
+    pub takeoff_alt_m: Option<f64>,
+    pub speeds: Speeds,
+}
 
 /// Speeds and tolerances (parameters MIS_*).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -146,6 +225,31 @@ fn wrap_pi(a: f64) -> f64 {
     }
 }
 
+/// A turn in place (CONDITION_YAW) started at `t0_us`: `delta_rad` signed, at `rate_rad_s`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Turn {
+    pub yaw_from: f64,
+    pub delta_rad: f64,
+    pub rate_rad_s: f64,
+    pub t0_us: u64,
+}
+
+impl Turn {
+    /// The heading at `now_us`, and whether the turn is done.
+    fn at(&self, now_us: u64) -> (f64, bool) {
+        let t = now_us.saturating_sub(self.t0_us) as f64 * 1e-6;
+        let done = (self.rate_rad_s * t).min(self.delta_rad.abs());
+        (
+            wrap_pi(self.yaw_from + done * self.delta_rad.signum()),
+            done >= self.delta_rad.abs(),
+        )
+    }
+
+    fn end(&self) -> f64 {
+        wrap_pi(self.yaw_from + self.delta_rad)
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Phase {
     /// Flying the leg toward the item's target.
@@ -159,6 +263,16 @@ enum Phase {
     Landing(Leg),
     /// A return to launch climbing to its return altitude before it flies home.
     Climbing(Leg),
+    /// The automatic take-off of a mission started on the ground at a waypoint.
+    TakingOff(Leg),
+    /// Turning in place at `target`'s position (CONDITION_YAW).
+    Turning {
+        target: PositionTarget,
+        turn: Turn,
+    },
+    /// An item done as it is entered (DO_CHANGE_SPEED, DO_JUMP): reached on the next
+    /// tick, so each tick reports at most one item.
+    Done(PositionTarget),
     Finished(PositionTarget),
 }
 
@@ -171,6 +285,12 @@ pub struct MissionRunner {
     cfg: MissionConfig,
     /// Where the take-off started: altitudes are above it.
     home_ned_m: Vector3<f64>,
+    speeds: Speeds,
+    /// Jumps made so far by each DO_JUMP item (fixed size: the tick does not allocate).
+    jumps_done: [u16; MAX_ITEMS],
+    /// A CONDITION_YAW command's turn, flown over the current item's heading until the
+    /// next item.
+    yaw_override: Option<Turn>,
 }
 
 impl MissionRunner {
@@ -182,20 +302,76 @@ impl MissionRunner {
         home_ned_m: Vector3<f64>,
         now_us: u64,
     ) -> Self {
+        Self::start_at(mission, StartAt::default(), cfg, nav, home_ned_m, now_us)
+    }
+
+    /// Starts `mission` at `at.index`, after an automatic take-off when asked.
+    pub fn start_at(
+        mission: Mission,
+        at: StartAt,
+        cfg: MissionConfig,
+        nav: &NavState,
+        home_ned_m: Vector3<f64>,
+        now_us: u64,
+    ) -> Self {
         let hold = PositionTarget::hold(nav.pos_ned_m, nav.yaw_rad);
         let mut runner = MissionRunner {
             mission,
-            index: 0,
+            index: at.index,
             phase: Phase::Finished(hold),
             cfg,
             home_ned_m,
+            speeds: at.speeds,
+            jumps_done: [0; MAX_ITEMS],
+            yaw_override: None,
         };
-        runner.enter(0, hold, now_us);
+        match at.takeoff_alt_m {
+            Some(alt_m) => {
+                let to = Vector3::new(hold.pos_ned_m.x, hold.pos_ned_m.y, home_ned_m.z - alt_m);
+                runner.phase = Phase::TakingOff(Leg {
+                    from: hold.pos_ned_m,
+                    to,
+                    speed_m_s: runner.climb_speed(),
+                    t0_us: now_us,
+                    yaw_from: hold.yaw_rad,
+                    yaw_to: hold.yaw_rad,
+                });
+            }
+            None => runner.enter(at.index, hold, now_us),
+        }
         runner
     }
 
     pub fn set_config(&mut self, cfg: MissionConfig) {
         self.cfg = cfg;
+    }
+
+    /// A DO_CHANGE_SPEED command: the legs started from now on fly at it.
+    pub fn set_speed(&mut self, speed_type: u8, change: SpeedChange) {
+        self.speeds.apply(speed_type, change);
+    }
+
+    pub fn speeds(&self) -> Speeds {
+        self.speeds
+    }
+
+    /// A CONDITION_YAW command: turn by `delta_rad` from the heading now at `rate_rad_s`,
+    /// over the current item (its position is still flown).
+    pub fn command_turn(&mut self, heading_now: f64, delta_rad: f64, rate_rad_s: f64, now_us: u64) {
+        self.yaw_override = Some(Turn {
+            yaw_from: heading_now,
+            delta_rad,
+            rate_rad_s,
+            t0_us: now_us,
+        });
+    }
+
+    fn climb_speed(&self) -> f64 {
+        self.speeds.climb_m_s.unwrap_or(self.cfg.climb_speed_m_s)
+    }
+
+    fn cruise_speed(&self) -> f64 {
+        self.speeds.cruise_m_s.unwrap_or(self.cfg.cruise_speed_m_s)
     }
 
     pub fn current(&self) -> usize {
@@ -206,8 +382,12 @@ impl MissionRunner {
         &self.mission
     }
 
-    fn enter(&mut self, index: usize, from: PositionTarget, now_us: u64) {
+    fn enter(&mut self, index: usize, mut from: PositionTarget, now_us: u64) {
         self.index = index;
+        // A commanded turn's heading carries on into the next item.
+        if let Some(turn) = self.yaw_override.take() {
+            from.yaw_rad = turn.at(now_us).0;
+        }
         let Some(item) = self.mission.items().get(index).copied() else {
             self.phase = Phase::Finished(PositionTarget::hold(from.pos_ned_m, from.yaw_rad));
             return;
@@ -227,14 +407,40 @@ impl MissionRunner {
                     from.pos_ned_m.y,
                     self.home_ned_m.z - alt_m,
                 );
-                Phase::Moving(leg(to, self.cfg.climb_speed_m_s, from.yaw_rad))
+                Phase::Moving(leg(to, self.climb_speed(), from.yaw_rad))
             }
-            MissionItem::Hold { at: Some(at), .. } => {
+            MissionItem::Hold { at: Some(at), .. }
+            | MissionItem::LoiterUnlimited { at: Some(at) } => {
                 let to = at.resolve(&from.pos_ned_m, &self.home_ned_m);
-                let horizontal = (to - from.pos_ned_m).xy().norm();
-                let vertical = (to.z - from.pos_ned_m.z).abs();
-                Phase::Moving(leg(to, self.leg_speed(horizontal, vertical), from.yaw_rad))
+                Phase::Moving(leg(to, self.leg_speed(&from.pos_ned_m, &to), from.yaw_rad))
             }
+            MissionItem::LoiterUnlimited { at: None } => Phase::Holding {
+                target: PositionTarget::hold(from.pos_ned_m, from.yaw_rad),
+                until_us: u64::MAX,
+            },
+            MissionItem::Delay { delay_s } => Phase::Holding {
+                target: PositionTarget::hold(from.pos_ned_m, from.yaw_rad),
+                until_us: now_us + (delay_s * 1e6) as u64,
+            },
+            MissionItem::ChangeSpeed { speed_type, speed } => {
+                self.speeds.apply(speed_type, speed);
+                Phase::Done(from)
+            }
+            MissionItem::Jump { .. } => Phase::Done(from),
+            MissionItem::Yaw {
+                angle_rad,
+                rate_rad_s,
+                direction,
+                relative,
+            } => Phase::Turning {
+                target: PositionTarget::hold(from.pos_ned_m, from.yaw_rad),
+                turn: Turn {
+                    yaw_from: from.yaw_rad,
+                    delta_rad: yaw_turn(from.yaw_rad, angle_rad, direction, relative),
+                    rate_rad_s: rate_rad_s.unwrap_or(self.cfg.yaw_rate_rad_s),
+                    t0_us: now_us,
+                },
+            },
             MissionItem::Hold {
                 duration_s,
                 at: None,
@@ -250,9 +456,7 @@ impl MissionRunner {
             } => {
                 let base = if z_from_home { self.home_ned_m.z } else { 0.0 };
                 let ned_m = Vector3::new(ned_m.x, ned_m.y, base + ned_m.z);
-                let horizontal = (ned_m - from.pos_ned_m).xy().norm();
-                let vertical = (ned_m.z - from.pos_ned_m.z).abs();
-                let speed = self.leg_speed(horizontal, vertical);
+                let speed = self.leg_speed(&from.pos_ned_m, &ned_m);
                 Phase::Moving(leg(ned_m, speed, yaw_rad.unwrap_or(from.yaw_rad)))
             }
             MissionItem::Land => self.landing(from, now_us),
@@ -261,12 +465,12 @@ impl MissionRunner {
             {
                 let mut to = from.pos_ned_m;
                 to.z = self.home_ned_m.z - self.cfg.rtl_return_alt_m;
-                Phase::Climbing(leg(to, self.cfg.climb_speed_m_s, from.yaw_rad))
+                Phase::Climbing(leg(to, self.climb_speed(), from.yaw_rad))
             }
             MissionItem::LandAt { ne_m } => {
                 let ne = ne_m.unwrap_or(self.home_ned_m.xy());
                 let to = Vector3::new(ne.x, ne.y, from.pos_ned_m.z);
-                Phase::Moving(leg(to, self.cfg.cruise_speed_m_s, from.yaw_rad))
+                Phase::Moving(leg(to, self.cruise_speed(), from.yaw_rad))
             }
         };
     }
@@ -285,18 +489,38 @@ impl MissionRunner {
         })
     }
 
-    /// Speed of a leg with these horizontal and vertical extents, m/s.
-    fn leg_speed(&self, horizontal_m: f64, vertical_m: f64) -> f64 {
+    /// Speed of a straight leg from `from` to `to`, m/s.
+    fn leg_speed(&self, from: &Vector3<f64>, to: &Vector3<f64>) -> f64 {
+        let horizontal_m = (to - from).xy().norm();
+        let vertical_m = (to.z - from.z).abs();
+        let cruise = self.cruise_speed();
+        // Down is +z: a descent flies the descent speed when one was set.
+        let vertical_speed = match self.speeds.descent_m_s {
+            Some(v) if to.z > from.z => v,
+            _ => self.climb_speed(),
+        };
         // The slower of cruise and climb speed sets the pace of a slanted leg.
         if vertical_m > 1e-6 && horizontal_m > 1e-6 {
             let len = (horizontal_m * horizontal_m + vertical_m * vertical_m).sqrt();
-            (self.cfg.cruise_speed_m_s * len / horizontal_m)
-                .min(self.cfg.climb_speed_m_s * len / vertical_m)
+            (cruise * len / horizontal_m).min(vertical_speed * len / vertical_m)
         } else if vertical_m > 1e-6 {
-            self.cfg.climb_speed_m_s
+            vertical_speed
         } else {
-            self.cfg.cruise_speed_m_s
+            cruise
         }
+    }
+
+    /// After item `index` is done: the item after it, or a DO_JUMP's target while it has
+    /// repeats left.
+    fn next_index(&mut self) -> usize {
+        if let Some(MissionItem::Jump { target, repeat }) = self.mission.items().get(self.index) {
+            let done = &mut self.jumps_done[self.index];
+            if *done < *repeat {
+                *done += 1;
+                return *target;
+            }
+        }
+        self.index + 1
     }
 
     pub fn update(&mut self, nav: &NavState, now_us: u64) -> MissionStatus {
@@ -323,6 +547,7 @@ impl MissionRunner {
                     let (hold_s, is_hold) = match self.mission.items()[self.index] {
                         MissionItem::Waypoint { hold_s, .. } => (hold_s, false),
                         MissionItem::Hold { duration_s, .. } => (duration_s, true),
+                        MissionItem::LoiterUnlimited { .. } => (f64::INFINITY, true),
                         _ => (0.0, false),
                     };
                     // A located hold is reached when its time is up, as one in place.
@@ -330,10 +555,12 @@ impl MissionRunner {
                         reached = Some(self.index);
                     }
                     if is_hold || hold_s > 0.0 {
-                        self.phase = Phase::Holding {
-                            target,
-                            until_us: now_us + (hold_s * 1e6) as u64,
+                        let until_us = if hold_s.is_finite() {
+                            now_us + (hold_s * 1e6) as u64
+                        } else {
+                            u64::MAX
                         };
+                        self.phase = Phase::Holding { target, until_us };
                     } else {
                         self.enter(self.index + 1, target, now_us);
                     }
@@ -342,11 +569,36 @@ impl MissionRunner {
             }
             Phase::Holding { target, until_us } => {
                 if now_us >= until_us {
-                    if matches!(self.mission.items()[self.index], MissionItem::Hold { .. }) {
+                    if matches!(
+                        self.mission.items()[self.index],
+                        MissionItem::Hold { .. } | MissionItem::Delay { .. }
+                    ) {
                         reached = Some(self.index);
                     }
                     self.enter(self.index + 1, target, now_us);
                 }
+                target
+            }
+            Phase::TakingOff(leg) => {
+                let (target, done) = leg.target(now_us, a, yr);
+                if done && (nav.pos_ned_m.z - leg.to.z).abs() <= self.cfg.takeoff_tolerance_m {
+                    self.enter(self.index, target, now_us);
+                }
+                target
+            }
+            Phase::Turning { mut target, turn } => {
+                let (yaw, done) = turn.at(now_us);
+                target.yaw_rad = yaw;
+                if done && wrap_pi(nav.yaw_rad - turn.end()).abs() <= YAW_ACCEPT_RAD {
+                    reached = Some(self.index);
+                    self.enter(self.index + 1, target, now_us);
+                }
+                target
+            }
+            Phase::Done(target) => {
+                reached = Some(self.index);
+                let next = self.next_index();
+                self.enter(next, target, now_us);
                 target
             }
             Phase::Landing(leg) => {
@@ -365,7 +617,7 @@ impl MissionRunner {
                     self.phase = Phase::Moving(Leg {
                         from: target.pos_ned_m,
                         to: home,
-                        speed_m_s: self.cfg.cruise_speed_m_s,
+                        speed_m_s: self.cruise_speed(),
                         t0_us: now_us,
                         yaw_from: target.yaw_rad,
                         yaw_to: target.yaw_rad,
@@ -375,6 +627,10 @@ impl MissionRunner {
             }
             Phase::Finished(target) => target,
         };
+        let mut target = target;
+        if let Some(turn) = self.yaw_override {
+            target.yaw_rad = turn.at(now_us).0;
+        }
         MissionStatus {
             target,
             current: self.index.min(self.mission.len().saturating_sub(1)),
@@ -386,262 +642,4 @@ impl MissionRunner {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::Vector2;
-
-    fn cfg() -> MissionConfig {
-        MissionConfig {
-            climb_speed_m_s: 0.5,
-            land_speed_m_s: 0.2,
-            cruise_speed_m_s: 0.5,
-            accel_m_s2: 1.0,
-            acceptance_m: 0.05,
-            takeoff_tolerance_m: 0.02,
-            yaw_rate_rad_s: 1.0,
-            rtl_return_alt_m: 0.5,
-        }
-    }
-
-    fn ground() -> NavState {
-        NavState {
-            pos_ned_m: Vector3::zeros(),
-            vel_ned_m_s: Vector3::zeros(),
-            yaw_rad: 0.0,
-            landed: true,
-        }
-    }
-
-    #[test]
-    fn trapezoid_reaches_distance_with_bounded_speed() {
-        let mut prev = 0.0;
-        for i in 0..=400 {
-            let (s, v, _) = trapezoid(1.0, 0.5, 1.0, i as f64 * 0.01);
-            assert!(s >= prev - 1e-12 && v <= 0.5 + 1e-12);
-            prev = s;
-        }
-        assert_eq!(trapezoid(1.0, 0.5, 1.0, 2.5), (1.0, 0.0, 0.0));
-        // Short move: triangular profile, peak below v_max.
-        let (_, v, _) = trapezoid(0.04, 0.5, 1.0, 0.2);
-        assert!((v - 0.2).abs() < 1e-12);
-        // 0.4 m at 0.5 m/s and 1 m/s²: 0.5 s ramps plus 0.3 s cruise.
-        assert_eq!(trapezoid(0.4, 0.5, 1.0, 1.3).0, 0.4);
-        assert!(trapezoid(0.4, 0.5, 1.0, 1.29).0 < 0.4);
-    }
-
-    #[test]
-    fn takeoff_hold_land_sequence() {
-        let m = Mission::new(vec![
-            MissionItem::Takeoff { alt_m: 0.4 },
-            MissionItem::Hold {
-                duration_s: 2.0,
-                at: None,
-            },
-            MissionItem::Land,
-        ])
-        .unwrap();
-        let mut nav = ground();
-        let mut r = MissionRunner::start(m, cfg(), &nav, Vector3::zeros(), 0);
-        let mut reached = vec![];
-        let mut t = 0u64;
-        let mut finished_at = None;
-        while t < 20_000_000 {
-            let st = r.update(&nav, t);
-            // A perfect follower.
-            nav.pos_ned_m = st.target.pos_ned_m;
-            nav.landed = nav.pos_ned_m.z >= 0.0;
-            if let Some(i) = st.reached {
-                reached.push((i, t));
-            }
-            if st.finished {
-                finished_at = Some(t);
-                break;
-            }
-            assert!(
-                st.target.pos_ned_m.z >= -0.4 - 1e-12,
-                "no overshoot of the set altitude"
-            );
-            assert!(st.target.vel_ned_m_s.z <= 0.2 + 1e-12 || st.current == 0);
-            t += 10_000;
-        }
-        assert_eq!(
-            reached.iter().map(|r| r.0).collect::<Vec<_>>(),
-            vec![0, 1, 2]
-        );
-        // Take-off 1.3 s, hold 2 s, land 0.4 m at 0.2 m/s with 0.2 s ramps: ≈ 2.2 s.
-        let hold_time = (reached[1].1 - reached[0].1) as f64 * 1e-6;
-        assert!((hold_time - 2.0).abs() < 0.011, "{hold_time}");
-        assert!(finished_at.unwrap() < 6_000_000);
-    }
-
-    #[test]
-    fn waypoint_turns_yaw_and_waits_for_acceptance() {
-        let m = Mission::new(vec![MissionItem::Waypoint {
-            ned_m: Vector3::new(1.0, 0.0, -1.0),
-            z_from_home: false,
-            yaw_rad: Some(std::f64::consts::FRAC_PI_2),
-            hold_s: 0.0,
-            acceptance_m: Some(0.1),
-        }])
-        .unwrap();
-        let mut nav = ground();
-        nav.landed = false;
-        let mut r = MissionRunner::start(m, cfg(), &nav, Vector3::zeros(), 0);
-        // The vehicle is stuck at the start: the item must not complete.
-        for t in (0..10_000_000).step_by(10_000) {
-            assert!(r.update(&nav, t).reached.is_none());
-        }
-        let st = r.update(&nav, 10_000_000);
-        assert!((st.target.yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
-        nav.pos_ned_m = Vector3::new(0.95, 0.0, -1.0);
-        assert_eq!(r.update(&nav, 10_010_000).reached, Some(0));
-    }
-
-    #[test]
-    fn located_hold_flies_there_then_holds() {
-        let at = HoldAt {
-            ne_m: Some(Vector2::new(1.1, 0.0)),
-            down_m: -1.2,
-            z_from_home: false,
-        };
-        let m = Mission::new(vec![
-            MissionItem::Takeoff { alt_m: 0.5 },
-            MissionItem::Hold {
-                duration_s: 2.0,
-                at: Some(at),
-            },
-            MissionItem::Hold {
-                duration_s: 1.0,
-                at: Some(HoldAt {
-                    ne_m: None,
-                    down_m: -0.8,
-                    z_from_home: true,
-                }),
-            },
-        ])
-        .unwrap();
-        // The take-off point is 5 cm below the local origin.
-        let home = Vector3::new(0.0, 0.0, 0.05);
-        let mut nav = ground();
-        nav.pos_ned_m = home;
-        let mut r = MissionRunner::start(m, cfg(), &nav, home, 0);
-        let (mut t, mut reached) = (0u64, vec![]);
-        let mut arrived_at = None;
-        while t < 30_000_000 {
-            let st = r.update(&nav, t);
-            nav.pos_ned_m = st.target.pos_ned_m;
-            if let Some(i) = st.reached {
-                reached.push((i, t, nav.pos_ned_m));
-            }
-            let point = Vector3::new(1.1, 0.0, -1.2);
-            if st.current == 1 && arrived_at.is_none() && (nav.pos_ned_m - point).norm() < 1e-9 {
-                arrived_at = Some(t);
-            }
-            if st.finished {
-                break;
-            }
-            t += 10_000;
-        }
-        assert_eq!(reached.len(), 3, "{reached:?}");
-        // Item 1 is reached 2 s after arriving at its point, and held there.
-        let (_, t1, p1) = reached[1];
-        assert!((p1 - Vector3::new(1.1, 0.0, -1.2)).norm() < 1e-9, "{p1}");
-        let held_s = (t1 - arrived_at.unwrap()) as f64 * 1e-6;
-        assert!((held_s - 2.0).abs() < 0.011, "{held_s}");
-        // Item 2 descends straight down to 0.8 m above home, over the same point.
-        assert!(
-            (reached[2].2 - Vector3::new(1.1, 0.0, -0.75)).norm() < 1e-9,
-            "{}",
-            reached[2].2
-        );
-        let far = HoldAt {
-            ne_m: Some(Vector2::new(2000.0, 0.0)),
-            down_m: -1.0,
-            z_from_home: false,
-        };
-        assert!(matches!(
-            Mission::new(vec![MissionItem::Hold {
-                duration_s: 1.0,
-                at: Some(far)
-            }]),
-            Err(MissionError::BadItem { index: 0, .. })
-        ));
-    }
-
-    #[test]
-    fn rtl_and_located_landings_fly_level_then_descend() {
-        let m = Mission::new(vec![
-            MissionItem::Takeoff { alt_m: 1.0 },
-            MissionItem::Waypoint {
-                ned_m: Vector3::new(2.0, 1.0, -1.0),
-                z_from_home: false,
-                yaw_rad: None,
-                hold_s: 0.0,
-                acceptance_m: None,
-            },
-            MissionItem::LandAt { ne_m: None },
-        ])
-        .unwrap();
-        let home = Vector3::new(0.3, -0.2, 0.0);
-        let mut nav = ground();
-        nav.pos_ned_m = home;
-        let mut r = MissionRunner::start(m, cfg(), &nav, home, 0);
-        let (mut t, mut landing_from) = (0u64, None);
-        loop {
-            let st = r.update(&nav, t);
-            nav.pos_ned_m = st.target.pos_ned_m;
-            nav.landed = nav.pos_ned_m.z >= 0.0;
-            if st.landing && landing_from.is_none() {
-                landing_from = Some(nav.pos_ned_m);
-            }
-            if st.current == 2 && !st.landing && !st.finished {
-                assert!(
-                    (nav.pos_ned_m.z + 1.0).abs() < 1e-9,
-                    "level: {}",
-                    nav.pos_ned_m
-                );
-            }
-            if st.finished {
-                break;
-            }
-            t += 10_000;
-            assert!(t < 60_000_000);
-        }
-        // Back over the take-off point, at the height flown, before descending; down there.
-        let p = landing_from.unwrap();
-        assert!(
-            (p - Vector3::new(0.3, -0.2, -1.0)).norm() < 0.05 + 1e-9,
-            "{p}"
-        );
-        assert!((nav.pos_ned_m.xy() - home.xy()).norm() < 0.05 + 1e-9);
-
-        let far = MissionItem::LandAt {
-            ne_m: Some(Vector2::new(0.0, 1500.0)),
-        };
-        assert!(matches!(
-            Mission::new(vec![far]),
-            Err(MissionError::BadItem { index: 0, .. })
-        ));
-    }
-
-    #[test]
-    fn yaw_takes_the_short_way_round() {
-        assert!(
-            (wrap_pi(3.0 * std::f64::consts::PI / 2.0) + std::f64::consts::FRAC_PI_2).abs() < 1e-12
-        );
-        let leg = Leg {
-            from: Vector3::zeros(),
-            to: Vector3::zeros(),
-            speed_m_s: 1.0,
-            t0_us: 0,
-            yaw_from: 170f64.to_radians(),
-            yaw_to: -170f64.to_radians(),
-        };
-        let (t, _) = leg.target(100_000, 1.0, 1.0);
-        assert!(
-            t.yaw_rad > 170f64.to_radians() || t.yaw_rad < -170f64.to_radians(),
-            "{}",
-            t.yaw_rad
-        );
-    }
-}
+mod tests;

@@ -1,13 +1,18 @@
 //! The one-line text form of a mission item, for the mission editor's prompt:
 //! `takeoff ALT_M` · `hold S [at N E D [home] | alt ALT_M]` ·
-//! `waypoint N E D [yaw DEG] [hold S] [acc M] [home]` · `land [at N E]` · `rtl`
+//! `waypoint N E D [yaw DEG] [hold S] [acc M] [home]` · `land [at N E]` · `rtl` ·
+//! `speed M_S [climb|descent]` (-1 no change, -2 default) · `delay S` · `loiter` ·
+//! `yaw DEG [rate DEG_S] [cw|ccw] [rel]` · `jump ITEM TIMES`
 //! (N, E, D in metres, NED: D is negative above the ground; `home` measures D from the
 //! take-off point, as global-frame altitudes are, instead of the local origin).
 
-use link_protocol::mission::{HoldAt, Mission, MissionError, MissionItem};
+use link_protocol::mission::{
+    HoldAt, Mission, MissionError, MissionItem, SpeedChange, YawDirection, SPEED_TYPE_CLIMB,
+    SPEED_TYPE_DESCENT,
+};
 
 pub const HINT: &str =
-    "takeoff 0.4 | hold 2 [at 1 0 -1 | alt 1] | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land [at 1 0] | rtl";
+    "takeoff 0.4 | hold 2 [at 1 0 -1 | alt 1] | waypoint 1 0 -1 [yaw 90] [hold 1] [acc 0.1] | land [at 1 0] | rtl | speed 1 | delay 2 | loiter | yaw 90 [rate 20] [cw|ccw] [rel] | jump 1 2";
 
 fn num(tok: Option<&str>, what: &str) -> Result<f64, String> {
     let t = tok.ok_or_else(|| format!("{what} is missing"))?;
@@ -91,11 +96,59 @@ pub fn parse_item(text: &str) -> Result<MissionItem, String> {
                 acceptance_m,
             }
         }
+        "speed" => {
+            let speed = SpeedChange::from_param(num(toks.next(), "speed")?);
+            let speed_type = match toks.next() {
+                None => 1,
+                Some("climb") => SPEED_TYPE_CLIMB,
+                Some("descent") => SPEED_TYPE_DESCENT,
+                Some(other) => return Err(format!("unexpected '{other}' (climb, descent)")),
+            };
+            MissionItem::ChangeSpeed { speed_type, speed }
+        }
+        "delay" => MissionItem::Delay {
+            delay_s: num(toks.next(), "delay")?,
+        },
+        "loiter" => MissionItem::LoiterUnlimited { at: None },
+        "yaw" => {
+            let angle_rad = num(toks.next(), "yaw")?.to_radians();
+            let (mut rate_rad_s, mut direction, mut relative) =
+                (None, YawDirection::Shortest, false);
+            while let Some(key) = toks.next() {
+                match key {
+                    "rate" => rate_rad_s = Some(num(toks.next(), "rate")?.to_radians()),
+                    "cw" => direction = YawDirection::Clockwise,
+                    "ccw" => direction = YawDirection::CounterClockwise,
+                    "rel" => relative = true,
+                    other => {
+                        return Err(format!("unknown yaw option '{other}' (rate, cw, ccw, rel)"))
+                    }
+                }
+            }
+            MissionItem::Yaw {
+                angle_rad,
+                rate_rad_s,
+                direction,
+                relative,
+            }
+        }
+        "jump" => {
+            let target = num(toks.next(), "target item")?;
+            let repeat = num(toks.next(), "repeat count")?;
+            if !(target >= 0.0 && target.fract() == 0.0 && repeat >= 0.0 && repeat.fract() == 0.0) {
+                return Err("jump takes an item number and a repeat count".into());
+            }
+            // The target is checked against the whole mission when it is saved or sent.
+            return Ok(MissionItem::Jump {
+                target: target as usize,
+                repeat: repeat.min(f64::from(u16::MAX)) as u16,
+            });
+        }
         other => return Err(format!("unknown item '{other}'; write one of: {HINT}")),
     };
     if let Some(extra) = toks
         .next()
-        .filter(|_| !matches!(item, MissionItem::Waypoint { .. }))
+        .filter(|_| !matches!(item, MissionItem::Waypoint { .. } | MissionItem::Yaw { .. }))
     {
         return Err(format!("unexpected '{extra}'"));
     }
@@ -151,6 +204,38 @@ pub fn format_item(item: &MissionItem) -> String {
             }
             s
         }
+        MissionItem::ChangeSpeed { speed_type, speed } => format!(
+            "speed {}{}",
+            speed.to_param(),
+            match speed_type {
+                SPEED_TYPE_CLIMB => " climb",
+                SPEED_TYPE_DESCENT => " descent",
+                _ => "",
+            }
+        ),
+        MissionItem::Delay { delay_s } => format!("delay {delay_s}"),
+        MissionItem::LoiterUnlimited { .. } => "loiter".into(),
+        MissionItem::Yaw {
+            angle_rad,
+            rate_rad_s,
+            direction,
+            relative,
+        } => {
+            let mut s = format!("yaw {}", (angle_rad.to_degrees() * 1e6).round() / 1e6);
+            if let Some(r) = rate_rad_s {
+                s.push_str(&format!(" rate {}", (r.to_degrees() * 1e6).round() / 1e6));
+            }
+            s.push_str(match direction {
+                YawDirection::Shortest => "",
+                YawDirection::Clockwise => " cw",
+                YawDirection::CounterClockwise => " ccw",
+            });
+            if relative {
+                s.push_str(" rel");
+            }
+            s
+        }
+        MissionItem::Jump { target, repeat } => format!("jump {target} {repeat}"),
     }
 }
 
@@ -197,6 +282,22 @@ pub fn describe(item: &MissionItem) -> String {
             }
             s
         }
+        MissionItem::ChangeSpeed { speed, .. } => match speed {
+            SpeedChange::Keep => "speed unchanged".into(),
+            SpeedChange::Default => "speed back to default".into(),
+            SpeedChange::Set(v) => format!("speed {v:.1} m/s"),
+        },
+        MissionItem::Delay { delay_s } => format!("wait {delay_s:.1} s"),
+        MissionItem::LoiterUnlimited { .. } => "hold until the mode changes".into(),
+        MissionItem::Yaw {
+            angle_rad,
+            relative,
+            ..
+        } => {
+            let what = if relative { "turn by" } else { "turn to" };
+            format!("{what} {:.0}°", angle_rad.to_degrees())
+        }
+        MissionItem::Jump { target, repeat } => format!("jump to item {target}, {repeat} times"),
     }
 }
 
@@ -240,6 +341,12 @@ mod tests {
             "land",
             "waypoint 1 -2 -1.5 yaw 90 hold 1 acc 0.2",
             "waypoint 0 0 -1",
+            "speed 2.5",
+            "speed -2 climb",
+            "delay 3",
+            "loiter",
+            "yaw 90 rate 20 ccw rel",
+            "jump 1 2",
         ] {
             let item = parse_item(text).unwrap();
             assert_eq!(format_item(&item), text);

@@ -22,6 +22,11 @@ fn item_name(m: &Mission, seq: usize) -> &'static str {
         Some(MissionItem::Hold { .. }) => "hold",
         Some(MissionItem::Waypoint { .. }) => "waypoint",
         Some(MissionItem::Land | MissionItem::LandAt { .. }) => "land",
+        Some(MissionItem::ChangeSpeed { .. }) => "speed",
+        Some(MissionItem::Delay { .. }) => "delay",
+        Some(MissionItem::LoiterUnlimited { .. }) => "loiter",
+        Some(MissionItem::Yaw { .. }) => "yaw",
+        Some(MissionItem::Jump { .. }) => "jump",
         None => "done",
     }
 }

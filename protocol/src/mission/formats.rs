@@ -123,7 +123,11 @@ pub fn globalize(items: &[MISSION_ITEM_INT_DATA], home: &GeoOrigin) -> Vec<MISSI
             let frame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
             g.frame = frame;
             g.z = -m.z;
-            let here = m.command == MavCmd::MAV_CMD_NAV_LOITER_TIME && m.x == 0 && m.y == 0;
+            let loiter = matches!(
+                m.command,
+                MavCmd::MAV_CMD_NAV_LOITER_TIME | MavCmd::MAV_CMD_NAV_LOITER_UNLIM
+            );
+            let here = loiter && m.x == 0 && m.y == 0;
             if !here {
                 let ned = nalgebra::Vector3::new(m.x as f64 * 1e-4, m.y as f64 * 1e-4, 0.0);
                 let (lat, lon, _) = home.to_global(&ned);
@@ -204,8 +208,9 @@ pub fn check(
 }
 
 /// The commands [`protocol::item_from_mavlink`] accepts, for messages.
-pub const FLOWN_COMMANDS: &str =
-    "NAV_WAYPOINT 16, NAV_LOITER_TIME 19, NAV_RETURN_TO_LAUNCH 20, NAV_LAND 21, NAV_TAKEOFF 22";
+pub const FLOWN_COMMANDS: &str = "NAV_WAYPOINT 16, NAV_LOITER_UNLIM 17, NAV_LOITER_TIME 19, \
+NAV_RETURN_TO_LAUNCH 20, NAV_LAND 21, NAV_TAKEOFF 22, NAV_DELAY 93, CONDITION_YAW 115, \
+DO_JUMP 177, DO_CHANGE_SPEED 178";
 
 /// `NAV_WAYPOINT` for `MAV_CMD_NAV_WAYPOINT`.
 pub fn command_name(c: MavCmd) -> String {

@@ -1,6 +1,6 @@
 //! Mission items to and from MISSION_ITEM_INT, and why an uploaded item is refused.
 
-use super::{HoldAt, Mission, MissionError, MissionItem};
+use super::{HoldAt, Mission, MissionError, MissionItem, SpeedChange, YawDirection};
 use crate::frame::{self, FrameError, FrameKind};
 use crate::geo::GeoOrigin;
 use crate::ids::{VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID};
@@ -31,6 +31,7 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
         .map(|(i, it)| {
             let seq = i as u16;
             let local = MavFrame::MAV_FRAME_LOCAL_NED;
+            let mission_frame = MavFrame::MAV_FRAME_MISSION;
             match *it {
                 MissionItem::Takeoff { alt_m } => {
                     let mut m = item(seq, MavCmd::MAV_CMD_NAV_TAKEOFF, local);
@@ -86,6 +87,53 @@ pub fn mission_to_items(mission: &Mission) -> Vec<MISSION_ITEM_INT_DATA> {
                     m.param4 = f32::NAN;
                     m.x = (ne.x * 1e4).round() as i32;
                     m.y = (ne.y * 1e4).round() as i32;
+                    m
+                }
+                MissionItem::ChangeSpeed { speed_type, speed } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_DO_CHANGE_SPEED, mission_frame);
+                    m.param1 = f32::from(speed_type);
+                    m.param2 = speed.to_param() as f32;
+                    // No throttle change, absolute speed (as MAVSDK writes it).
+                    m.param3 = -1.0;
+                    m.z = f32::NAN;
+                    m
+                }
+                MissionItem::Delay { delay_s } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_DELAY, mission_frame);
+                    m.param1 = delay_s as f32;
+                    (m.param2, m.param3, m.param4) = (-1.0, -1.0, -1.0);
+                    m
+                }
+                MissionItem::LoiterUnlimited { at } => {
+                    let frame = if at.is_some() { local } else { mission_frame };
+                    let mut m = item(seq, MavCmd::MAV_CMD_NAV_LOITER_UNLIM, frame);
+                    m.param4 = f32::NAN;
+                    if let Some(at) = at {
+                        if let Some(ne) = at.ne_m {
+                            m.x = (ne.x * 1e4).round() as i32;
+                            m.y = (ne.y * 1e4).round() as i32;
+                        }
+                        m.z = at.down_m as f32;
+                    }
+                    m
+                }
+                MissionItem::Yaw {
+                    angle_rad,
+                    rate_rad_s,
+                    direction,
+                    relative,
+                } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_CONDITION_YAW, mission_frame);
+                    m.param1 = angle_rad.to_degrees() as f32;
+                    m.param2 = rate_rad_s.map_or(0.0, |r| r.to_degrees() as f32);
+                    m.param3 = direction.to_param() as f32;
+                    m.param4 = f32::from(u8::from(relative));
+                    m
+                }
+                MissionItem::Jump { target, repeat } => {
+                    let mut m = item(seq, MavCmd::MAV_CMD_DO_JUMP, mission_frame);
+                    m.param1 = target as f32;
+                    m.param2 = f32::from(repeat);
                     m
                 }
             }
@@ -262,6 +310,105 @@ pub fn item_from_mavlink(
         }
         MavCmd::MAV_CMD_NAV_LAND => Ok(MissionItem::Land),
         MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => Ok(MissionItem::LandAt { ne_m: None }),
+        MavCmd::MAV_CMD_DO_CHANGE_SPEED => {
+            if !m.param2.is_finite() {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM2,
+                    "speed is NaN (-1 is no change, -2 the default)",
+                ));
+            }
+            let speed_type = if m.param1.is_finite() && (0.0..=3.0).contains(&m.param1) {
+                m.param1 as u8
+            } else {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                    "speed type must be 0 (air), 1 (ground), 2 (climb) or 3 (descent)",
+                ));
+            };
+            let speed = SpeedChange::from_param(m.param2 as f64);
+            if matches!(speed, SpeedChange::Set(v) if !(v > 0.0 && v <= super::MAX_SPEED_M_S)) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM2,
+                    "speed must be in (0, 10] m/s, or -1 (no change) or -2 (default)",
+                ));
+            }
+            Ok(MissionItem::ChangeSpeed { speed_type, speed })
+        }
+        MavCmd::MAV_CMD_NAV_DELAY => {
+            // param2..4 are a time of day (hour, minute, second), -1 when unused.
+            let time_of_day = [m.param2, m.param3, m.param4]
+                .iter()
+                .any(|v| v.is_finite() && *v >= 0.0);
+            if time_of_day || !(m.param1.is_finite() && m.param1 >= 0.0) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                    "delay must be param1 seconds (a time of day in param2..4 is not supported)",
+                ));
+            }
+            Ok(MissionItem::Delay {
+                delay_s: m.param1 as f64,
+            })
+        }
+        MavCmd::MAV_CMD_NAV_LOITER_UNLIM => Ok(MissionItem::LoiterUnlimited {
+            at: loiter_at(m, home)?,
+        }),
+        MavCmd::MAV_CMD_CONDITION_YAW => {
+            if !(m.param1.is_finite() && m.param1.abs() <= 360.0) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                    "yaw angle must be within 360 deg",
+                ));
+            }
+            // NaN or 0 is the default rate; a negative one means nothing.
+            let rate = (m.param2.is_finite() && m.param2 != 0.0).then_some(m.param2 as f64);
+            if rate.is_some_and(|r| r < 0.0) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM2,
+                    "yaw rate must be 0 (default) or positive",
+                ));
+            }
+            let direction = if m.param3.is_finite() {
+                YawDirection::from_param(m.param3 as f64)
+            } else {
+                Some(YawDirection::Shortest)
+            };
+            let Some(direction) = direction else {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM3,
+                    "yaw direction must be -1, 0 or 1",
+                ));
+            };
+            Ok(MissionItem::Yaw {
+                angle_rad: (m.param1 as f64).to_radians(),
+                rate_rad_s: rate.map(f64::to_radians),
+                direction,
+                relative: m.param4 == 1.0,
+            })
+        }
+        MavCmd::MAV_CMD_DO_JUMP => {
+            if !(m.param1.is_finite() && m.param1 >= 0.0 && m.param1.fract() == 0.0) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                    "jump target must be an item number",
+                ));
+            }
+            if !(m.param2.is_finite() && m.param2 >= 0.0 && m.param2.fract() == 0.0) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM2,
+                    "jump repeat count must be 0 or more (-1, forever, is not supported)",
+                ));
+            }
+            if m.param2 > f32::from(super::MAX_JUMP_REPEAT) {
+                return Err(refuse(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM2,
+                    "jump repeat count must be at most 1000",
+                ));
+            }
+            Ok(MissionItem::Jump {
+                target: m.param1 as usize,
+                repeat: m.param2 as u16,
+            })
+        }
         _ => Err(refuse(
             MavMissionResult::MAV_MISSION_UNSUPPORTED,
             UNSUPPORTED_COMMAND,
@@ -483,5 +630,169 @@ mod tests {
             item_from_mavlink(&t, None).unwrap_err().result,
             MavMissionResult::MAV_MISSION_INVALID_PARAM7
         );
+    }
+
+    #[test]
+    fn mavsdk_speed_delay_and_rtl_items_convert() {
+        // As MAVSDK's Mission plugin writes them (mission_impl.cpp).
+        let mut speed = item(
+            1,
+            MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+            MavFrame::MAV_FRAME_MISSION,
+        );
+        (speed.param1, speed.param2, speed.param3, speed.z) = (1.0, 2.5, -1.0, f32::NAN);
+        assert_eq!(
+            item_from_mavlink(&speed, None),
+            Ok(MissionItem::ChangeSpeed {
+                speed_type: 1,
+                speed: SpeedChange::Set(2.5)
+            })
+        );
+        let mut delay = item(2, MavCmd::MAV_CMD_NAV_DELAY, MavFrame::MAV_FRAME_MISSION);
+        (delay.param1, delay.param2, delay.param3, delay.param4) = (3.0, -1.0, -1.0, -1.0);
+        assert_eq!(
+            item_from_mavlink(&delay, None),
+            Ok(MissionItem::Delay { delay_s: 3.0 })
+        );
+        // A time of day is refused by name.
+        delay.param2 = 14.0;
+        let e = item_from_mavlink(&delay, None).unwrap_err();
+        assert_eq!(
+            (e.seq, e.result, e.why.as_ref()),
+            (
+                2,
+                MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                "delay must be param1 seconds (a time of day in param2..4 is not supported)"
+            )
+        );
+        // -1 (no change) and -2 (default) are kept apart; 20 m/s is refused.
+        speed.param2 = -1.0;
+        assert!(matches!(
+            item_from_mavlink(&speed, None),
+            Ok(MissionItem::ChangeSpeed {
+                speed: SpeedChange::Keep,
+                ..
+            })
+        ));
+        speed.param2 = 20.0;
+        assert_eq!(
+            item_from_mavlink(&speed, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_INVALID_PARAM2
+        );
+        speed.param1 = 7.0;
+        assert_eq!(
+            item_from_mavlink(&speed, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_INVALID_PARAM1
+        );
+    }
+
+    #[test]
+    fn yaw_jump_and_loiter_items_convert_and_round_trip() {
+        let mut jump = item(0, MavCmd::MAV_CMD_DO_JUMP, MavFrame::MAV_FRAME_MISSION);
+        (jump.param1, jump.param2) = (0.0, -1.0);
+        let e = item_from_mavlink(&jump, None).unwrap_err();
+        assert_eq!(
+            e.why,
+            "jump repeat count must be 0 or more (-1, forever, is not supported)"
+        );
+        let mut yaw = item(
+            0,
+            MavCmd::MAV_CMD_CONDITION_YAW,
+            MavFrame::MAV_FRAME_MISSION,
+        );
+        (yaw.param1, yaw.param2, yaw.param3, yaw.param4) = (90.0, 0.0, 1.0, 1.0);
+        assert_eq!(
+            item_from_mavlink(&yaw, None),
+            Ok(MissionItem::Yaw {
+                angle_rad: 90f64.to_radians(),
+                rate_rad_s: None,
+                direction: YawDirection::Clockwise,
+                relative: true,
+            })
+        );
+        yaw.param3 = 2.0;
+        assert_eq!(
+            item_from_mavlink(&yaw, None).unwrap_err().result,
+            MavMissionResult::MAV_MISSION_INVALID_PARAM3
+        );
+        let m = Mission::new(vec![
+            MissionItem::Takeoff { alt_m: 1.0 },
+            MissionItem::ChangeSpeed {
+                speed_type: 2,
+                speed: SpeedChange::Default,
+            },
+            MissionItem::Yaw {
+                angle_rad: -0.5,
+                rate_rad_s: Some(0.25),
+                direction: YawDirection::CounterClockwise,
+                relative: false,
+            },
+            MissionItem::Delay { delay_s: 1.5 },
+            MissionItem::LoiterUnlimited { at: None },
+            MissionItem::LoiterUnlimited {
+                at: Some(HoldAt {
+                    ne_m: Some(nalgebra::Vector2::new(1.0, 2.0)),
+                    down_m: -1.5,
+                    z_from_home: false,
+                }),
+            },
+            MissionItem::Jump {
+                target: 2,
+                repeat: 3,
+            },
+        ])
+        .unwrap();
+        let back = items_to_mission(&mission_to_items(&m), None).unwrap();
+        for (a, b) in m.items().iter().zip(back.items()) {
+            match (a, b) {
+                (
+                    MissionItem::Yaw {
+                        angle_rad: x,
+                        rate_rad_s: Some(r),
+                        ..
+                    },
+                    MissionItem::Yaw {
+                        angle_rad: y,
+                        rate_rad_s: Some(s),
+                        ..
+                    },
+                ) => assert!((x - y).abs() < 1e-6 && (r - s).abs() < 1e-6),
+                _ => assert_eq!(a, b),
+            }
+        }
+        // A jump past the end is refused naming the item.
+        let mut items = mission_to_items(&m);
+        items[6].param1 = 7.0;
+        let e = items_to_mission(&items, None).unwrap_err();
+        assert_eq!(
+            (e.seq, e.why.as_ref()),
+            (6, "jump target 7 is past the last item (6)")
+        );
+    }
+
+    #[test]
+    fn yaw_turns_go_the_way_they_are_told() {
+        use super::super::yaw_turn;
+        use YawDirection::*;
+        let d = f64::to_radians;
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
+        assert!(close(
+            yaw_turn(d(170.0), d(-170.0), Shortest, false),
+            d(20.0)
+        ));
+        assert!(close(
+            yaw_turn(d(170.0), d(-170.0), CounterClockwise, false),
+            d(-340.0)
+        ));
+        assert!(close(
+            yaw_turn(d(10.0), d(350.0), Clockwise, false),
+            d(340.0)
+        ));
+        assert!(close(yaw_turn(d(10.0), d(10.0), Clockwise, false), 0.0));
+        assert!(close(
+            yaw_turn(d(10.0), d(30.0), CounterClockwise, true),
+            d(-30.0)
+        ));
+        assert!(close(yaw_turn(d(10.0), d(-30.0), Shortest, true), d(-30.0)));
     }
 }

@@ -57,6 +57,132 @@ pub enum MissionItem {
     /// (MAV_CMD_NAV_RETURN_TO_LAUNCH): climb straight up to RTL_RETURN_ALT above home if
     /// lower, fly level to home (the take-off point), land.
     LandAt { ne_m: Option<Vector2<f64>> },
+    /// MAV_CMD_DO_CHANGE_SPEED: the speed of the legs after it. `speed_type` is MAVLink's
+    /// SPEED_TYPE as sent (0 air, 1 ground: both set the horizontal speed; 2 climb,
+    /// 3 descent), kept so a download gives back what was uploaded.
+    ChangeSpeed { speed_type: u8, speed: SpeedChange },
+    /// MAV_CMD_NAV_DELAY: hold where the vehicle is for `delay_s`.
+    Delay { delay_s: f64 },
+    /// MAV_CMD_NAV_LOITER_UNLIM: hold forever (until the mode changes), at `at` once there,
+    /// or where the item starts.
+    LoiterUnlimited { at: Option<HoldAt> },
+    /// MAV_CMD_CONDITION_YAW: turn in place to a heading (or by an angle when `relative`)
+    /// at `rate_rad_s` (`None`: MIS_YAW_RATE).
+    Yaw {
+        angle_rad: f64,
+        rate_rad_s: Option<f64>,
+        direction: YawDirection,
+        relative: bool,
+    },
+    /// MAV_CMD_DO_JUMP: go on at item `target`, `repeat` times, then go on past it.
+    Jump { target: usize, repeat: u16 },
+}
+
+/// What a DO_CHANGE_SPEED does to the speed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SpeedChange {
+    /// -1: no change.
+    Keep,
+    /// -2 (or 0): back to the default (the MIS_* parameter).
+    Default,
+    /// This speed, m/s.
+    Set(f64),
+}
+
+impl SpeedChange {
+    /// MAVLink's param2 (-1 no change, -2 default; 0 is read as default too, as MAVSDK and
+    /// QGC leave it when the speed is cleared).
+    pub fn from_param(v: f64) -> Self {
+        if v == -1.0 {
+            SpeedChange::Keep
+        } else if v == -2.0 || v == 0.0 {
+            SpeedChange::Default
+        } else {
+            SpeedChange::Set(v)
+        }
+    }
+
+    pub fn to_param(self) -> f64 {
+        match self {
+            SpeedChange::Keep => -1.0,
+            SpeedChange::Default => -2.0,
+            SpeedChange::Set(v) => v,
+        }
+    }
+}
+
+/// SPEED_TYPE 2 and 3 set the climb and descent speed; 0 and 1 (and anything else a
+/// planner sends) the horizontal speed.
+pub const SPEED_TYPE_CLIMB: u8 = 2;
+pub const SPEED_TYPE_DESCENT: u8 = 3;
+
+/// Fastest speed a mission or a DO_CHANGE_SPEED may ask for, m/s.
+pub const MAX_SPEED_M_S: f64 = 10.0;
+
+/// Most repeats a DO_JUMP may ask for (PX4 has no bound; a bound keeps a mission finite).
+pub const MAX_JUMP_REPEAT: u16 = 1000;
+
+/// Which way CONDITION_YAW turns (its param3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum YawDirection {
+    /// 0: the short way round (relative turns: the angle's sign).
+    Shortest,
+    /// 1: clockwise seen from above (heading increasing).
+    Clockwise,
+    /// -1: counter-clockwise.
+    CounterClockwise,
+}
+
+impl YawDirection {
+    pub fn from_param(v: f64) -> Option<Self> {
+        match v {
+            _ if v == 0.0 => Some(YawDirection::Shortest),
+            _ if v == 1.0 => Some(YawDirection::Clockwise),
+            _ if v == -1.0 => Some(YawDirection::CounterClockwise),
+            _ => None,
+        }
+    }
+
+    pub fn to_param(self) -> f64 {
+        match self {
+            YawDirection::Shortest => 0.0,
+            YawDirection::Clockwise => 1.0,
+            YawDirection::CounterClockwise => -1.0,
+        }
+    }
+}
+
+/// The signed turn, rad, from heading `from_rad` for a CONDITION_YAW of `angle_rad`.
+pub fn yaw_turn(from_rad: f64, angle_rad: f64, direction: YawDirection, relative: bool) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    if relative {
+        return match direction {
+            YawDirection::Shortest => angle_rad,
+            YawDirection::Clockwise => angle_rad.abs(),
+            YawDirection::CounterClockwise => -angle_rad.abs(),
+        };
+    }
+    let cw = (angle_rad - from_rad).rem_euclid(TAU);
+    match direction {
+        YawDirection::Clockwise => cw,
+        YawDirection::CounterClockwise if cw > 0.0 => cw - TAU,
+        YawDirection::CounterClockwise => 0.0,
+        YawDirection::Shortest if cw > PI => cw - TAU,
+        YawDirection::Shortest => cw,
+    }
+}
+
+/// Why a hold point cannot be flown, if it cannot.
+fn hold_point_problem(at: &HoldAt) -> Option<&'static str> {
+    let ne = at.ne_m.unwrap_or_else(Vector2::zeros);
+    let p = Vector3::new(ne.x, ne.y, at.down_m);
+    if !p.iter().all(|v| v.is_finite()) || p.norm() > 1000.0 {
+        return Some("hold point must be finite and within 1000 m of home");
+    }
+    if at.down_m > 0.0 {
+        return Some("hold point is below the ground (z down must be <= 0)");
+    }
+    None
 }
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -106,15 +232,50 @@ impl Mission {
                     if !(duration_s.is_finite() && (0.0..=3600.0).contains(&duration_s)) {
                         return bad("hold duration must be in [0, 3600] s");
                     }
-                    if let Some(at) = at {
-                        let ne = at.ne_m.unwrap_or_else(Vector2::zeros);
-                        let p = Vector3::new(ne.x, ne.y, at.down_m);
-                        if !p.iter().all(|v| v.is_finite()) || p.norm() > 1000.0 {
-                            return bad("hold point must be finite and within 1000 m of home");
-                        }
-                        if at.down_m > 0.0 {
-                            return bad("hold point is below the ground (z down must be <= 0)");
-                        }
+                    if let Some(why) = at.as_ref().and_then(hold_point_problem) {
+                        return bad(why);
+                    }
+                }
+                MissionItem::LoiterUnlimited { at: Some(at) } => {
+                    if let Some(why) = hold_point_problem(&at) {
+                        return bad(why);
+                    }
+                }
+                MissionItem::ChangeSpeed {
+                    speed: SpeedChange::Set(v),
+                    ..
+                } if !(v.is_finite() && v > 0.0 && v <= MAX_SPEED_M_S) => {
+                    return bad("speed must be in (0, 10] m/s, or -1 (no change) or -2 (default)")
+                }
+                MissionItem::Delay { delay_s }
+                    if !(delay_s.is_finite() && (0.0..=3600.0).contains(&delay_s)) =>
+                {
+                    return bad("delay must be in [0, 3600] s")
+                }
+                MissionItem::Yaw {
+                    angle_rad,
+                    rate_rad_s,
+                    ..
+                } => {
+                    if !(angle_rad.is_finite() && angle_rad.abs() <= std::f64::consts::TAU) {
+                        return bad("yaw angle must be finite and within 360 deg");
+                    }
+                    if rate_rad_s.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
+                        return bad("yaw rate must be positive (0 means the default)");
+                    }
+                }
+                MissionItem::Jump { target, repeat } => {
+                    if target >= items.len() {
+                        return Err(MissionError::BadItem {
+                            index,
+                            why: format!(
+                                "jump target {target} is past the last item ({})",
+                                items.len() - 1
+                            ),
+                        });
+                    }
+                    if repeat > MAX_JUMP_REPEAT {
+                        return bad("jump repeat count must be at most 1000");
                     }
                 }
                 MissionItem::Waypoint {

@@ -364,7 +364,7 @@ mod tests {
         );
         assert_eq!(
             edit(r#""command": 16,"#, r#""command": 183,"#),
-            "p.plan: mission.items[1]: item 1: DO_SET_SERVO (183) is not a command this vehicle flies; it flies NAV_WAYPOINT 16, NAV_LOITER_TIME 19, NAV_RETURN_TO_LAUNCH 20, NAV_LAND 21, NAV_TAKEOFF 22"
+            format!("p.plan: mission.items[1]: item 1: DO_SET_SERVO (183) is not a command this vehicle flies; it flies {}", crate::mission::formats::FLOWN_COMMANDS)
         );
         assert!(edit(r#""doJumpId": 2, "frame": 3,"#, r#""doJumpId": 2, "frame": 10,"#)
             .starts_with("p.plan: mission.items[1]: item 1: NAV_WAYPOINT in MAV_FRAME_GLOBAL_TERRAIN_ALT (10): frame not supported"));

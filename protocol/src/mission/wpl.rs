@@ -193,7 +193,7 @@ mod tests {
         );
         assert_eq!(
             e(&format!("{h}0\t0\t3\t183\t0\t0\t0\t0\t0\t0\t1\t1\n")),
-            "f.txt:2: item 0: DO_SET_SERVO (183) is not a command this vehicle flies; it flies NAV_WAYPOINT 16, NAV_LOITER_TIME 19, NAV_RETURN_TO_LAUNCH 20, NAV_LAND 21, NAV_TAKEOFF 22"
+            format!("f.txt:2: item 0: DO_SET_SERVO (183) is not a command this vehicle flies; it flies {}", crate::mission::formats::FLOWN_COMMANDS)
         );
         assert!(e(&format!(
             "{h}0\t0\t3\t22\t0\t0\t0\t0\t0\t0\t1\t1\n1\t0\t0\t16\t0\t0\t0\t0\t47.3\t8.5\t500\t1\n"

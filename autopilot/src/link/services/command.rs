@@ -6,7 +6,7 @@ use super::{header_target_ok, Services};
 use crate::flight::{Command, FlightCore, Refusal, RefusalKind};
 use crate::link::manual_control;
 use crate::link::raw::RawCommandAck;
-use crate::mission::PositionTarget;
+use crate::mission::{PositionTarget, SpeedChange, YawDirection};
 use link_protocol::frame::{self, FrameError};
 use link_protocol::{self as protocol, ModeRequest, RefusalReason, FORCE_ARM_DISARM};
 use mavlink::dialects::common::*;
@@ -72,6 +72,9 @@ fn changes_state(command: MavCmd) -> bool {
             | MAV_CMD_DO_SET_MODE
             | MAV_CMD_DO_REPOSITION
             | MAV_CMD_PREFLIGHT_CALIBRATION
+            | MAV_CMD_DO_CHANGE_SPEED
+            | MAV_CMD_CONDITION_YAW
+            | MAV_CMD_DO_PAUSE_CONTINUE
     )
 }
 
@@ -198,6 +201,12 @@ impl Services {
         }
     }
 
+    /// A command whose parameters mean nothing: DENIED, with the reason.
+    fn bad_parameter(&mut self, what: &str, why: &str, out: &mut Vec<MavMessage>) -> MavResult {
+        let r = Refusal::denied(RefusalReason::BadParameter, format!("{what} denied: {why}"));
+        self.refusal(&r, out)
+    }
+
     pub(super) fn run(
         &mut self,
         core: &mut FlightCore,
@@ -306,6 +315,24 @@ impl Services {
                     out,
                 )
             }
+            MAV_CMD_DO_CHANGE_SPEED => match change_speed(&p) {
+                Ok(cmd) => self.run(core, cmd, now_us, out),
+                Err(why) => self.bad_parameter("Speed change", why, out),
+            },
+            MAV_CMD_CONDITION_YAW => match condition_yaw(&p) {
+                Ok(cmd) => self.run(core, cmd, now_us, out),
+                Err(why) => self.bad_parameter("Yaw", why, out),
+            },
+            // param1: 0 pauses (holds where it is), 1 continues the paused mission.
+            MAV_CMD_DO_PAUSE_CONTINUE => match p[0] {
+                0.0 => self.run(core, Command::PauseContinue { resume: false }, now_us, out),
+                1.0 => self.run(core, Command::PauseContinue { resume: true }, now_us, out),
+                _ => self.bad_parameter(
+                    "Pause/continue",
+                    "param1 must be 0 (pause) or 1 (continue)",
+                    out,
+                ),
+            },
             MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 out.push(autopilot_version());
                 MavResult::MAV_RESULT_ACCEPTED
@@ -368,6 +395,44 @@ impl Services {
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         }
     }
+}
+
+/// MAV_CMD_DO_CHANGE_SPEED as PX4 reads it: param1 SPEED_TYPE (NaN: ground speed), param2
+/// the speed, m/s (-1 no change, -2 default); the throttle (param3) is not used.
+fn change_speed(p: &[f32; 7]) -> Result<Command, &'static str> {
+    let speed_type = if p[0].is_finite() { p[0] } else { 1.0 };
+    if !(0.0..=3.0).contains(&speed_type) || speed_type.fract() != 0.0 {
+        return Err("param1 (speed type) must be 0 air, 1 ground, 2 climb or 3 descent");
+    }
+    if !p[1].is_finite() {
+        return Err("param2 (speed) is NaN; -1 is no change, -2 the default");
+    }
+    Ok(Command::ChangeSpeed {
+        speed_type: speed_type as u8,
+        speed: SpeedChange::from_param(p[1] as f64),
+    })
+}
+
+/// MAV_CMD_CONDITION_YAW: param1 heading or angle, deg; param2 rate, deg/s (0: MIS_YAW_RATE);
+/// param3 direction (-1 counter-clockwise, 1 clockwise, 0 the short way); param4 1 relative.
+fn condition_yaw(p: &[f32; 7]) -> Result<Command, &'static str> {
+    if !(p[0].is_finite() && p[0].abs() <= 360.0) {
+        return Err("param1 (angle) must be within 360 deg");
+    }
+    if !(p[1].is_nan() || p[1] >= 0.0) || p[1].is_infinite() {
+        return Err("param2 (rate) must be 0 (default) or a positive deg/s");
+    }
+    let direction = if p[2].is_finite() {
+        YawDirection::from_param(p[2] as f64).ok_or("param3 (direction) must be -1, 0 or 1")?
+    } else {
+        YawDirection::Shortest
+    };
+    Ok(Command::Yaw {
+        angle_rad: (p[0] as f64).to_radians(),
+        rate_rad_s: (p[1].is_finite() && p[1] > 0.0).then(|| (p[1] as f64).to_radians()),
+        direction,
+        relative: p[3] == 1.0,
+    })
 }
 
 #[cfg(test)]
@@ -630,5 +695,119 @@ mod tests {
             },
         );
         assert_eq!(acks(&bad)[0].1, MavResult::MAV_RESULT_UNSUPPORTED);
+    }
+
+    fn texts(out: &[MavMessage]) -> String {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn change_speed_yaw_and_pause_are_answered_and_bad_parameters_named() {
+        use MavResult::*;
+        let (mut s, mut c) = (Services::new(), core());
+        let cmd = |command, p: [f32; 4]| COMMAND_LONG_DATA {
+            command,
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            target_system: 1,
+            ..COMMAND_LONG_DATA::DEFAULT
+        };
+        // As MAVSDK's Action.set_current_speed sends it: ground speed 2 m/s, no throttle.
+        let speed = cmd(MavCmd::MAV_CMD_DO_CHANGE_SPEED, [1.0, 2.0, -1.0, 0.0]);
+        assert_eq!(acks(&send(&mut s, &mut c, speed))[0].1, MAV_RESULT_ACCEPTED);
+        for (p, why) in [
+            (
+                [1.0, 12.0, -1.0, 0.0],
+                "Speed change denied: 12 m/s is outside (0, 10] (-1 no change, -2 default)",
+            ),
+            (
+                [5.0, 2.0, -1.0, 0.0],
+                "Speed change denied: param1 (speed type) must be 0 air, 1 ground, 2 climb or 3 descent",
+            ),
+            (
+                [1.0, f32::NAN, -1.0, 0.0],
+                "Speed change denied: param2 (speed) is NaN; -1 is no change, -2 the default",
+            ),
+        ] {
+            let out = send(&mut s, &mut c, cmd(MavCmd::MAV_CMD_DO_CHANGE_SPEED, p));
+            assert_eq!(
+                param2(&out),
+                [(MAV_RESULT_DENIED, RefusalReason::BadParameter.code())]
+            );
+            assert_eq!(texts(&out), why);
+        }
+        // On the ground a turn and a pause are refused for now, with the reason.
+        let yaw = cmd(MavCmd::MAV_CMD_CONDITION_YAW, [90.0, 20.0, 1.0, 0.0]);
+        let out = send(&mut s, &mut c, yaw);
+        assert_eq!(
+            param2(&out),
+            [(
+                MAV_RESULT_TEMPORARILY_REJECTED,
+                RefusalReason::NotFlying.code()
+            )]
+        );
+        assert_eq!(texts(&out), "Yaw denied: not flying");
+        let bad_yaw = cmd(MavCmd::MAV_CMD_CONDITION_YAW, [90.0, 20.0, 3.0, 0.0]);
+        let out = send(&mut s, &mut c, bad_yaw);
+        assert_eq!(acks(&out)[0].1, MAV_RESULT_DENIED);
+        assert_eq!(
+            texts(&out),
+            "Yaw denied: param3 (direction) must be -1, 0 or 1"
+        );
+        let pause = cmd(MavCmd::MAV_CMD_DO_PAUSE_CONTINUE, [0.0, 0.0, 0.0, 0.0]);
+        let out = send(&mut s, &mut c, pause);
+        assert_eq!(acks(&out)[0].1, MAV_RESULT_TEMPORARILY_REJECTED);
+        assert_eq!(texts(&out), "Hold denied: not flying");
+        let resume = cmd(MavCmd::MAV_CMD_DO_PAUSE_CONTINUE, [1.0, 0.0, 0.0, 0.0]);
+        let out = send(&mut s, &mut c, resume);
+        assert_eq!(texts(&out), "Continue denied: no mission paused in Hold");
+        let odd = cmd(MavCmd::MAV_CMD_DO_PAUSE_CONTINUE, [2.0, 0.0, 0.0, 0.0]);
+        let out = send(&mut s, &mut c, odd);
+        assert_eq!(acks(&out)[0].1, MAV_RESULT_DENIED);
+        assert_eq!(
+            texts(&out),
+            "Pause/continue denied: param1 must be 0 (pause) or 1 (continue)"
+        );
+        // All three are state changes: a resend within the window gets the first answer.
+        for command in [
+            MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+            MavCmd::MAV_CMD_CONDITION_YAW,
+            MavCmd::MAV_CMD_DO_PAUSE_CONTINUE,
+        ] {
+            assert!(changes_state(command), "{command:?}");
+        }
+    }
+
+    #[test]
+    fn mission_current_carries_total_state_and_mode() {
+        use crate::mission::{Mission, MissionItem};
+        let (mut s, mut c) = (Services::new(), core());
+        let current = |s: &mut Services, c: &mut FlightCore| match s.stream_message(
+            c,
+            MISSION_CURRENT_DATA::ID,
+            0,
+        ) {
+            Some(MavMessage::MISSION_CURRENT(m)) => {
+                (m.seq, m.total, m.mission_state, m.mission_mode)
+            }
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(
+            current(&mut s, &mut c),
+            (0, u16::MAX, MissionState::MISSION_STATE_NO_MISSION, 2)
+        );
+        let m = Mission::new(vec![MissionItem::Takeoff { alt_m: 1.0 }, MissionItem::Land]).unwrap();
+        c.command(Command::SetMission(m), 0).unwrap();
+        assert_eq!(
+            current(&mut s, &mut c),
+            (0, 2, MissionState::MISSION_STATE_NOT_STARTED, 2)
+        );
     }
 }

@@ -70,7 +70,7 @@ pub(super) struct State {
     pub(super) streams: [Stream; 20],
     pub(super) last_gcs_heartbeat_wall_us: Option<u64>,
     pub(super) last_heartbeat_wall_us: u64,
-    last_mission_current: Option<u16>,
+    last_mission_current: Option<(u16, crate::mission::MissionState)>,
     /// Attitude re-solve failures already announced, and when the last warning went.
     lqr_failures_reported: u64,
     lqr_warned_wall_us: Option<u64>,
@@ -207,7 +207,9 @@ impl Services {
             self.tele.lqr_warned_wall_us = Some(wall_us);
             self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, out);
         }
-        let current = core.telemetry().mission_current as u16;
+        // Sent at once when the item or the state changes (MAVSDK follows it).
+        let p = core.mission_progress();
+        let current = (p.current as u16, p.state);
         if self.tele.last_mission_current != Some(current) && core.mission().is_some() {
             self.tele.last_mission_current = Some(current);
             if let Some(m) = self.stream_message(core, MISSION_CURRENT_DATA::ID, now_us) {
@@ -310,6 +312,11 @@ impl Services {
                     MISSION_ITEM_REACHED_DATA { seq: i as u16 },
                 ));
             }
+            Event::MissionTakeoff { alt_m, before } => self.statustext(
+                MAV_SEVERITY_INFO,
+                &format!("Mission: taking off to {alt_m:.1} m before item {before}"),
+                out,
+            ),
             Event::MissionFinished => self.announce(
                 MAV_SEVERITY_INFO,
                 "Mission finished",
@@ -467,16 +474,32 @@ impl Services {
                 })
             }
             MISSION_CURRENT_DATA::ID => {
-                let total = core.mission().map_or(0, |m| m.len() as u16);
-                let state = match (total, t.mode) {
-                    (0, _) => MissionState::MISSION_STATE_NO_MISSION,
-                    (_, crate::flight::Mode::Mission) => MissionState::MISSION_STATE_ACTIVE,
-                    _ => MissionState::MISSION_STATE_NOT_STARTED,
+                use crate::mission::MissionState as S;
+                let progress = core.mission_progress();
+                // `total` is UINT16_MAX without a mission, as the message defines.
+                let (total, state) = match core.mission() {
+                    None => (u16::MAX, MissionState::MISSION_STATE_NO_MISSION),
+                    Some(m) => (
+                        m.len() as u16,
+                        match progress.state {
+                            S::NotStarted => MissionState::MISSION_STATE_NOT_STARTED,
+                            S::Active => MissionState::MISSION_STATE_ACTIVE,
+                            S::Paused => MissionState::MISSION_STATE_PAUSED,
+                            S::Complete => MissionState::MISSION_STATE_COMPLETE,
+                        },
+                    ),
+                };
+                // 1: in Mission mode, 2: suspended (another mode).
+                let mission_mode = if t.mode == crate::flight::Mode::Mission {
+                    1
+                } else {
+                    2
                 };
                 MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
-                    seq: t.mission_current as u16,
+                    seq: progress.current as u16,
                     total,
                     mission_state: state,
+                    mission_mode,
                     ..MISSION_CURRENT_DATA::DEFAULT
                 })
             }
