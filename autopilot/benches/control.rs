@@ -284,12 +284,89 @@ fn bench_estimator_1khz(c: &mut Criterion) {
     });
 }
 
+/// The mission runner's tick through every kind of item (automatic take-off, speed
+/// change, turn in place, delay, jump, waypoint, loiter), followed perfectly at 1 kHz: the
+/// whole flight must not allocate. `mission/update` times one tick of a leg.
+fn bench_mission_runner(c: &mut Criterion) {
+    use autopilot::mission::*;
+    let waypoint = |n: f64| MissionItem::Waypoint {
+        ned_m: Vector3::new(n, 0.0, -1.0),
+        z_from_home: false,
+        yaw_rad: None,
+        hold_s: 0.5,
+        acceptance_m: None,
+    };
+    let mission = Mission::new(vec![
+        waypoint(1.0),
+        MissionItem::ChangeSpeed {
+            speed_type: 1,
+            speed: SpeedChange::Set(1.0),
+        },
+        MissionItem::Yaw {
+            angle_rad: 1.0,
+            rate_rad_s: None,
+            direction: YawDirection::Clockwise,
+            relative: true,
+        },
+        MissionItem::Delay { delay_s: 0.5 },
+        MissionItem::Jump {
+            target: 0,
+            repeat: 1,
+        },
+        waypoint(3.0),
+        MissionItem::LoiterUnlimited { at: None },
+    ])
+    .expect("valid");
+    let cfg = MissionConfig {
+        climb_speed_m_s: 0.5,
+        land_speed_m_s: 0.2,
+        cruise_speed_m_s: 0.5,
+        accel_m_s2: 1.0,
+        acceptance_m: 0.05,
+        takeoff_tolerance_m: 0.02,
+        yaw_rate_rad_s: 1.0,
+        rtl_return_alt_m: 1.0,
+    };
+    let mut nav = NavState {
+        pos_ned_m: Vector3::zeros(),
+        vel_ned_m_s: Vector3::zeros(),
+        yaw_rad: 0.0,
+        landed: true,
+    };
+    let at = StartAt {
+        takeoff_alt_m: Some(1.0),
+        ..StartAt::default()
+    };
+    let mut runner = MissionRunner::start_at(mission, at, cfg, &nav, Vector3::zeros(), 0);
+    let mut t = 0u64;
+    let reached = assert_no_allocation("mission/flight", || {
+        let mut reached = 0;
+        for _ in 0..120_000 {
+            t += 1000;
+            let st = runner.update(&nav, t);
+            nav.pos_ned_m = st.target.pos_ned_m;
+            nav.yaw_rad = st.target.yaw_rad;
+            reached += usize::from(st.reached.is_some());
+        }
+        reached
+    });
+    // Items 0..5 twice (the jump), then 5 once; the loiter holds.
+    assert_eq!(reached, 11, "the flight stopped short");
+    c.bench_function("mission/update", |b| {
+        b.iter(|| {
+            t += 1000;
+            black_box(runner.update(black_box(&nav), t))
+        })
+    });
+}
+
 criterion_group!(
     benches,
     bench_care,
     bench_schur,
     bench_tick,
     bench_ekf,
-    bench_estimator_1khz
+    bench_estimator_1khz,
+    bench_mission_runner
 );
 criterion_main!(benches);
