@@ -366,7 +366,16 @@ mod tests {
         assert!(parse_item("takeoff x")
             .unwrap_err()
             .contains("not a number"));
-        assert!(parse_item("jump 3").unwrap_err().contains("unknown item"));
+        assert!(parse_item("flip 3").unwrap_err().contains("unknown item"));
+        assert!(parse_item("jump 3")
+            .unwrap_err()
+            .contains("repeat count is missing"));
+        assert!(parse_item("speed 11")
+            .unwrap_err()
+            .contains("speed must be in (0, 10]"));
+        assert!(parse_item("yaw 90 fast")
+            .unwrap_err()
+            .contains("unknown yaw option"));
         assert!(parse_item("land now").unwrap_err().contains("unexpected"));
         assert!(parse_item("").is_err());
     }
