@@ -603,6 +603,37 @@ impl FlightCore {
                 }
                 Ok(())
             }
+            Command::SetMissionCurrent(seq) => {
+                let Some(m) = self.mission.clone() else {
+                    return Err(Refusal::denied(
+                        R::NoMission,
+                        "Set current denied: no mission",
+                    ));
+                };
+                if seq >= m.len() {
+                    return Err(Refusal::denied(
+                        R::BadParameter,
+                        format!(
+                            "Set current denied: item {seq} is past the last ({})",
+                            m.len() - 1
+                        ),
+                    ));
+                }
+                if self.mode == Mode::Mission && self.runner.is_some() {
+                    let mut at = self.start_speeds();
+                    at.index = seq;
+                    at.speeds = at.speeds.at_item(&m, seq);
+                    self.start_runner_at(m, at, Mode::Mission, now_us);
+                    self.progress.current = seq;
+                } else {
+                    // The next start begins there.
+                    self.progress = MissionProgress {
+                        current: seq,
+                        state: MissionState::NotStarted,
+                    };
+                }
+                Ok(())
+            }
             Command::PauseContinue { resume: false } => match self.mode {
                 Mode::Hold if self.armed && !self.land.landed => Ok(()),
                 _ => self.command(Command::Hold, now_us),

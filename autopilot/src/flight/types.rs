@@ -181,6 +181,8 @@ pub enum Command {
     PauseContinue {
         resume: bool,
     },
+    /// MISSION_SET_CURRENT: fly item `seq` next (at once when flying the mission).
+    SetMissionCurrent(usize),
 }
 
 /// Whether a refused command can never run in this state, or may run later.

@@ -75,6 +75,7 @@ fn changes_state(command: MavCmd) -> bool {
             | MAV_CMD_DO_CHANGE_SPEED
             | MAV_CMD_CONDITION_YAW
             | MAV_CMD_DO_PAUSE_CONTINUE
+            | MAV_CMD_DO_SET_MISSION_CURRENT
     )
 }
 
@@ -323,6 +324,14 @@ impl Services {
                 Ok(cmd) => self.run(core, cmd, now_us, out),
                 Err(why) => self.bad_parameter("Yaw", why, out),
             },
+            // param1 the item; PX4 takes -1 as "no change", which there is nothing to do for.
+            MAV_CMD_DO_SET_MISSION_CURRENT if p[0] == -1.0 => MavResult::MAV_RESULT_ACCEPTED,
+            MAV_CMD_DO_SET_MISSION_CURRENT if p[0] >= 0.0 && p[0].fract() == 0.0 => {
+                self.run(core, Command::SetMissionCurrent(p[0] as usize), now_us, out)
+            }
+            MAV_CMD_DO_SET_MISSION_CURRENT => {
+                self.bad_parameter("Set current", "param1 must be an item number", out)
+            }
             // param1: 0 pauses (holds where it is), 1 continues the paused mission.
             MAV_CMD_DO_PAUSE_CONTINUE => match p[0] {
                 0.0 => self.run(core, Command::PauseContinue { resume: false }, now_us, out),
@@ -768,6 +777,10 @@ mod tests {
         let resume = cmd(MavCmd::MAV_CMD_DO_PAUSE_CONTINUE, [1.0, 0.0, 0.0, 0.0]);
         let out = send(&mut s, &mut c, resume);
         assert_eq!(texts(&out), "Continue denied: no mission paused in Hold");
+        let set = cmd(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT, [1.0, 0.0, 0.0, 0.0]);
+        let out = send(&mut s, &mut c, set);
+        assert_eq!(acks(&out)[0].1, MAV_RESULT_DENIED);
+        assert_eq!(texts(&out), "Set current denied: no mission");
         let odd = cmd(MavCmd::MAV_CMD_DO_PAUSE_CONTINUE, [2.0, 0.0, 0.0, 0.0]);
         let out = send(&mut s, &mut c, odd);
         assert_eq!(acks(&out)[0].1, MAV_RESULT_DENIED);

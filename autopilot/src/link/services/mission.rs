@@ -8,6 +8,7 @@ use crate::link::raw::ItemProblem;
 use crate::mission::{Mission, MAX_ITEMS};
 use link_protocol::{self as protocol, ItemRefusal};
 use mavlink::dialects::common::*;
+use mavlink::MessageData;
 
 /// Mission protocol timing (MAVLink mission service), the same table the clients use: a
 /// request unanswered this long is sent again, at most this many times.
@@ -98,6 +99,18 @@ impl Services {
             }
             MavMessage::MISSION_REQUEST(r) if header_target_ok(r.target_system) => {
                 self.send_item(core, r.seq, r.mission_type, from, out);
+                true
+            }
+            // Answered with MISSION_CURRENT (the mission protocol's reply), or a STATUSTEXT.
+            MavMessage::MISSION_SET_CURRENT(c) if header_target_ok(c.target_system) => {
+                match core.command(Command::SetMissionCurrent(c.seq.into()), now_us) {
+                    Ok(()) => {
+                        out.extend(self.stream_message(core, MISSION_CURRENT_DATA::ID, now_us))
+                    }
+                    Err(r) => {
+                        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &r.to_string(), out)
+                    }
+                }
                 true
             }
             MavMessage::MISSION_CLEAR_ALL(c) if header_target_ok(c.target_system) => {
@@ -601,5 +614,58 @@ mod tests {
             "{text}"
         );
         assert_eq!(download(&mut s, &mut core, 4)[1].x, items[1].x);
+    }
+
+    #[test]
+    fn mission_set_current_sets_the_item_a_start_begins_at() {
+        let mut core =
+            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut s = Services::new();
+        let local = MavFrame::MAV_FRAME_LOCAL_NED;
+        let items = [
+            item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, local, 0, 0, -1.0),
+            item(1, MavCmd::MAV_CMD_NAV_WAYPOINT, local, 10_000, 0, -1.0),
+            item(
+                2,
+                MavCmd::MAV_CMD_NAV_LAND,
+                MavFrame::MAV_FRAME_MISSION,
+                0,
+                0,
+                0.0,
+            ),
+        ];
+        assert_eq!(
+            upload(&mut s, &mut core, &items),
+            MavMissionResult::MAV_MISSION_ACCEPTED
+        );
+        let set = |seq| {
+            MavMessage::MISSION_SET_CURRENT(MISSION_SET_CURRENT_DATA {
+                seq,
+                target_system: 1,
+                target_component: 1,
+            })
+        };
+        let mut out = vec![];
+        s.handle(&mut core, &gcs(), &set(1), 0, 0, &mut out);
+        let current: Vec<_> = out
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::MISSION_CURRENT(c) => Some((c.seq, c.mission_state)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(current, [(1, MissionState::MISSION_STATE_NOT_STARTED)]);
+        assert_eq!(core.mission_progress().current, 1);
+        let mut out = vec![];
+        s.handle(&mut core, &gcs(), &set(5), 0, 0, &mut out);
+        let text: String = out
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(text, "Set current denied: item 5 is past the last (2)");
+        assert_eq!(core.mission_progress().current, 1);
     }
 }
