@@ -43,7 +43,9 @@ use crate::control::mixer::Mixer;
 use crate::control::position::PositionLqr;
 use crate::estimator::sources::{FlowSample, SourceConfig, VisionSample};
 use crate::manual::{ManualConfig, Sticks};
-use crate::mission::{Mission, MissionRunner, NavState, PositionTarget};
+use crate::mission::{
+    Mission, MissionProgress, MissionRunner, MissionState, NavState, PositionTarget, Speeds,
+};
 use crate::nav::{EstimatorHealth, SourcesStatus};
 use crate::safety::finite::{self, Stage};
 use crate::safety::{SafetyConfig, SourceAges};
@@ -79,9 +81,13 @@ pub struct FlightCore {
     mode: Mode,
     armed: bool,
     mission: Option<Mission>,
+    /// The stored mission's item and state (resumed after a pause).
+    progress: MissionProgress,
     runner: Option<MissionRunner>,
     /// Offboard's stream and what it flies (offboard.rs).
     offboard: Offboard,
+    /// Speeds set by the DO_CHANGE_SPEED command: repositions and missions fly them.
+    speeds: Speeds,
     home_ned_m: Vector3<f64>,
     hold_target: PositionTarget,
     /// Wall-clock age of the last ground-station heartbeat, s; `None` until one is seen.
@@ -138,8 +144,10 @@ impl FlightCore {
             mode: Mode::Idle,
             armed: false,
             mission: None,
+            progress: MissionProgress::default(),
             runner: None,
             offboard: Offboard::default(),
+            speeds: Speeds::default(),
             home_ned_m: Vector3::zeros(),
             hold_target: hold,
             gcs_age_s: None,
@@ -329,10 +337,8 @@ impl FlightCore {
             torque_n_m: out.torque_n_m,
             q_ref: out.q_ref,
             target: out.target,
-            mission_current: self
-                .runner
-                .as_ref()
-                .map_or(self.tel.mission_current, |r| r.current()),
+            mission_current: self.progress.current,
+            mission_state: self.progress.state,
             last_kill: self.tel.last_kill,
             estimator_converged: self.sense.nav.converged(),
             gyro_bias_rad_s: self.sense.nav.gyro_bias(),
@@ -416,6 +422,11 @@ impl FlightCore {
 
     pub fn mission(&self) -> Option<&Mission> {
         self.mission.as_ref()
+    }
+
+    /// The stored mission's current item and state (MISSION_CURRENT).
+    pub fn mission_progress(&self) -> MissionProgress {
+        self.progress
     }
 
     pub fn attitude_controller(&self) -> &AttitudeLqr {
@@ -529,6 +540,7 @@ impl Telemetry {
             q_ref: UnitQuaternion::identity(),
             target,
             mission_current: 0,
+            mission_state: MissionState::NotStarted,
             last_kill: None,
             estimator_converged: false,
             gyro_bias_rad_s: Vector3::zeros(),
