@@ -3,9 +3,7 @@
 //!
 //! Run one with `cargo bench -p autopilot --bench control -- care/attitude`.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use autopilot::control::attitude::linearize;
 use autopilot::control::care::{lqr, lqr_warm};
@@ -15,33 +13,8 @@ use autopilot::{ImuSample, PositionFix, Sensors};
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{SMatrix, Vector3, Vector4};
 
-/// Counts heap allocations, so the benches can assert the control path makes none.
-struct CountingAllocator;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
-
-/// Panics if `f` allocates: the 1 kHz loop must not touch the heap.
-fn assert_no_allocation<T>(what: &str, f: impl FnOnce() -> T) -> T {
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    let out = f();
-    let after = ALLOCATIONS.load(Ordering::Relaxed);
-    assert_eq!(after, before, "{what} allocated {} times", after - before);
-    out
-}
+mod common;
+use common::assert_no_allocation;
 
 const INERTIA_KG_M2: [f64; 3] = [0.081, 0.081, 0.142];
 

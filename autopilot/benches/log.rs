@@ -6,9 +6,7 @@
 //!
 //! `cargo bench -p autopilot --bench log`
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use autopilot::flight::{FlightCore, Telemetry};
@@ -19,24 +17,8 @@ use autopilot::{ImuSample, PositionFix, RcInput, Sensors};
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 
-/// Counts heap allocations, so the bench can assert the tap makes none.
-struct CountingAllocator;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
+mod common;
+use common::assert_no_allocation;
 
 /// Ticks per timed batch (the ring holds them all at SDLOG_RATE 0).
 const BATCH: u64 = 1000;
@@ -120,18 +102,14 @@ fn bench_record(c: &mut Criterion) {
         // The definitions are written at the first record; measure the steady state.
         rig.record();
         rig.drain();
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
         let bytes0 = rig.bytes;
         let t0 = rig.t_us;
-        for _ in 0..BATCH {
-            rig.record();
-        }
-        rig.drain();
-        assert_eq!(
-            ALLOCATIONS.load(Ordering::Relaxed),
-            before,
-            "{name} allocated"
-        );
+        assert_no_allocation(name, || {
+            for _ in 0..BATCH {
+                rig.record();
+            }
+            rig.drain();
+        });
         assert_eq!(rig.d.logger.dropouts, 0);
         let per_s = (rig.bytes - bytes0) as f64 / ((rig.t_us - t0) as f64 * 1e-6);
         eprintln!(

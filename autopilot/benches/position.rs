@@ -3,9 +3,7 @@
 //!
 //! Run one with `cargo bench -p autopilot --bench position -- position/vision`.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use autopilot::estimator::sources::{FlowSample, VisionSample};
 use autopilot::nav::{Navigator, NavigatorConfig};
@@ -13,23 +11,8 @@ use autopilot::{ImuSample, PositionFix};
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 
-struct CountingAllocator;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
+mod common;
+use common::assert_no_allocation;
 
 const IMU: ImuSample = ImuSample {
     gyro_rad_s: Vector3::new(0.0, 0.0, 0.0),
@@ -88,13 +71,7 @@ fn warmed() -> (Navigator, u64) {
 fn bench(c: &mut Criterion, name: &str, mut f: impl FnMut(&mut Navigator, u64)) {
     let (mut nav, mut t) = warmed();
     t += 1000;
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    f(&mut nav, t);
-    assert_eq!(
-        ALLOCATIONS.load(Ordering::Relaxed),
-        before,
-        "{name} allocated"
-    );
+    assert_no_allocation(name, || f(&mut nav, t));
     c.bench_function(name, |b| {
         b.iter(|| {
             t += 1000;
