@@ -15,6 +15,8 @@ use autopilot::flight::FlightCore;
 use autopilot::link::raw::{self, Received};
 use autopilot::link::services::Services;
 use autopilot::{ImuSample, PositionFix, RcInput, Sensors};
+use link_protocol::client::command::command_long;
+use link_protocol::client::Target;
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, Message};
 use nalgebra::Vector3;
@@ -214,19 +216,11 @@ fn bytes_of(w: &mut World, i: &Input) -> Vec<u8> {
                     ..COMMAND_INT_DATA::DEFAULT
                 })
             } else {
-                MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                    command,
-                    param1: p[0],
-                    param2: p[1],
-                    param3: p[2],
-                    param4: p[3],
-                    param5: p[4],
-                    param6: p[5],
-                    param7: p[6],
-                    target_system,
-                    target_component: 1,
-                    confirmation: 0,
-                })
+                let target = Target {
+                    system: target_system,
+                    component: 1,
+                };
+                MavMessage::COMMAND_LONG(command_long(target, command, *p))
             };
             w.frame_of(&msg)
         }

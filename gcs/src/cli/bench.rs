@@ -5,7 +5,7 @@
 
 use super::out::{exit, Out};
 use crate::json::Json;
-use crate::services::command::result_name;
+use crate::services::command::{command_long, result_name};
 use crate::services::{CommandService, Target};
 use crate::session::Session;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA};
@@ -210,17 +210,8 @@ pub async fn calibrate(s: &mut Session, out: &Out, target: Target, which: BenchC
 /// PREFLIGHT_CALIBRATION with the bench calibration's parameters, attempt `confirmation`.
 fn calibration_command(target: Target, p: [f32; 7], confirmation: u8) -> MavMessage {
     MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p[0],
-        param2: p[1],
-        param3: p[2],
-        param4: p[3],
-        param5: p[4],
-        param6: p[5],
-        param7: p[6],
-        command: MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
-        target_system: target.system,
-        target_component: target.component,
         confirmation,
+        ..command_long(target, MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION, p)
     })
 }
 

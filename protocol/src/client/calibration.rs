@@ -3,6 +3,7 @@
 //! COMMAND_ACK. Its state (progress, sides, messages) is what the progress bar and the TUI's
 //! set-up screen show.
 
+use super::command::command_long;
 use super::{for_us, Service, ServiceError, Target};
 use crate::calibration::{CalKind, CalMessage, Side};
 use crate::timing::{COMMAND_RETRIES, COMMAND_TIMEOUT_US};
@@ -108,22 +109,13 @@ pub struct CalibrationService {
 
 impl CalibrationService {
     pub fn new(target: Target, kind: CalKind) -> Self {
-        let p = kind.command_params();
         CalibrationService {
             kind,
-            cmd: COMMAND_LONG_DATA {
-                param1: p[0],
-                param2: p[1],
-                param3: p[2],
-                param4: p[3],
-                param5: p[4],
-                param6: p[5],
-                param7: p[6],
-                command: MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
-                target_system: target.system,
-                target_component: target.component,
-                confirmation: 0,
-            },
+            cmd: command_long(
+                target,
+                MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
+                kind.command_params(),
+            ),
             attempts: 0,
             deadline_us: 0,
             running: false,

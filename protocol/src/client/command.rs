@@ -56,25 +56,30 @@ pub struct CommandService {
     pub progress: Option<u8>,
 }
 
+/// COMMAND_LONG `command` to `target` with parameters 1 to 7 from `p`, first attempt
+/// (`confirmation` 0); unused parameters should be NaN (PX4's convention).
+pub fn command_long(target: Target, command: MavCmd, p: [f32; 7]) -> COMMAND_LONG_DATA {
+    COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command,
+        target_system: target.system,
+        target_component: target.component,
+        confirmation: 0,
+    }
+}
+
 impl CommandService {
     /// A COMMAND_LONG; unused parameters should be NaN (PX4's convention).
     pub fn new(label: &'static str, target: Target, command: MavCmd, p: [f32; 7]) -> Self {
-        let cmd = COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: target.system,
-            target_component: target.component,
-            confirmation: 0,
-        };
         CommandService {
             label,
-            cmd,
+            cmd: command_long(target, command, p),
             deadline_us: 0,
             attempts: 0,
             reason: None,

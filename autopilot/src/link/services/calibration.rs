@@ -195,6 +195,8 @@ impl Services {
 mod tests {
     use super::*;
     use crate::types::{ImuSample, Sensors};
+    use link_protocol::client::command::command_long;
+    use link_protocol::client::Target;
     use mavlink::MavHeader;
     use nalgebra::Vector3;
     use params::Param;
@@ -209,18 +211,11 @@ mod tests {
             component_id: 190,
             sequence: 0,
         };
-        let cmd = COMMAND_LONG_DATA {
-            command: MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION,
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            target_system: 1,
-            ..COMMAND_LONG_DATA::DEFAULT
+        let vehicle = Target {
+            system: 1,
+            component: 0,
         };
+        let cmd = command_long(vehicle, MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION, p);
         let mut out = vec![];
         s.handle(c, &gcs, &MavMessage::COMMAND_LONG(cmd), 0, 0, &mut out);
         out
