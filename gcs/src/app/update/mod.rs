@@ -17,7 +17,7 @@ mod widgets;
 use super::message::{Effect, FilePurpose, Message};
 use super::model::*;
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
-use services::{step_services, Outcome};
+use services::{step_services, Input, Outcome};
 
 pub fn update(m: &mut Model, msg: Message) -> Vec<Effect> {
     let mut fx = Vec::new();
@@ -30,8 +30,7 @@ pub fn update(m: &mut Model, msg: Message) -> Vec<Effect> {
         } => {
             m.now_us = m.now_us.max(now_us);
             if link::mavlink_in(m, &header, &msg, &mut fx) {
-                let done =
-                    step_services(m, &mut fx, |s, out, now| s.handle(&header, &msg, now, out));
+                let done = step_services(m, &mut fx, Input::Message(&header, &msg));
                 finish_all(m, done, &mut fx);
             }
         }
@@ -40,7 +39,7 @@ pub fn update(m: &mut Model, msg: Message) -> Vec<Effect> {
         Message::Tick { now_us } => {
             m.now_us = m.now_us.max(now_us);
             link::tick(m, &mut fx);
-            let done = step_services(m, &mut fx, |s, out, now| s.poll(now, out));
+            let done = step_services(m, &mut fx, Input::Tick);
             finish_all(m, done, &mut fx);
         }
         Message::FileRead {

@@ -3,7 +3,7 @@
 
 use crate::app::message::Effect;
 use crate::app::model::*;
-use crate::log_services::{Downloaded, LogDownload, LogEntry, LogList};
+use crate::log_services::{Downloaded, LogEntry};
 use crate::services::*;
 use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
@@ -47,29 +47,30 @@ pub(super) fn start_command(m: &mut Model, mut svc: CommandService, fx: &mut Vec
     true
 }
 
-/// One step of every service in flight, through `step` (a message or a poll); finished
+/// One step of every service in flight on `input` (a message or a poll); finished
 /// services leave, and their outcomes come back (with the job's "then take off") for
 /// `update` to hand to their screens.
 pub(super) fn step_services(
     m: &mut Model,
     fx: &mut Vec<Effect>,
-    step: impl Fn(&mut dyn Step, &mut Vec<MavMessage>, u64) -> Option<Outcome>,
+    input: Input,
 ) -> Vec<(Outcome, bool)> {
     let now = m.now_us;
     let mut out = Vec::new();
     let mut done = Vec::new();
-    m.commands.retain_mut(|c| match step(c, &mut out, now) {
-        Some(o) => {
-            done.push(o);
-            false
-        }
-        None => true,
-    });
+    m.commands
+        .retain_mut(|c| match c.step(&input, now, &mut out) {
+            Some(o) => {
+                done.push(o);
+                false
+            }
+            None => true,
+        });
     if let Some(job) = &mut m.mission.job {
         let o = match job {
-            MissionJob::Upload(s) => step(s, &mut out, now),
-            MissionJob::Download(s) => step(s, &mut out, now),
-            MissionJob::Clear(s) => step(s, &mut out, now),
+            MissionJob::Upload(s) => s.step(&input, now, &mut out),
+            MissionJob::Download(s) => s.step(&input, now, &mut out),
+            MissionJob::Clear(s) => s.step(&input, now, &mut out),
         };
         if let Some(o) = o {
             m.mission.job = None;
@@ -78,8 +79,8 @@ pub(super) fn step_services(
     }
     if let Some(job) = &mut m.logs.job {
         let o = match job {
-            LogJob::List(s) => step(s, &mut out, now),
-            LogJob::Download { svc, .. } => step(svc, &mut out, now),
+            LogJob::List(s) => s.step(&input, now, &mut out),
+            LogJob::Download { svc, .. } => svc.step(&input, now, &mut out),
         };
         if let Some(o) = o {
             if let Some(LogJob::Download { path, .. }) = m.logs.job.take() {
@@ -89,7 +90,7 @@ pub(super) fn step_services(
         }
     }
     if let Some(dl) = &mut m.params.download {
-        if let Some(o) = step(dl, &mut out, now) {
+        if let Some(o) = dl.step(&input, now, &mut out) {
             m.params.download = None;
             done.push(o);
         }
@@ -97,7 +98,7 @@ pub(super) fn step_services(
     let mut finished_sets = Vec::new();
     m.params
         .sets
-        .retain_mut(|j| match step(&mut j.svc, &mut out, now) {
+        .retain_mut(|j| match j.svc.step(&input, now, &mut out) {
             Some(o) => {
                 finished_sets.push((j.then_takeoff, o));
                 false
@@ -114,8 +115,46 @@ pub(super) fn step_services(
     finished
 }
 
-/// Outcomes of the different services, so that one loop can step them all.
-pub(super) enum Outcome {
+/// What steps the services: a message from the vehicle or a tick of the clock.
+pub(super) enum Input<'a> {
+    Message(&'a MavHeader, &'a MavMessage),
+    Tick,
+}
+
+/// Any service, seen by the one loop that steps them all: its output comes back as an
+/// [`Outcome`].
+pub(super) trait Step {
+    fn step(&mut self, input: &Input, now_us: u64, out: &mut Vec<MavMessage>) -> Option<Outcome>;
+}
+
+impl<S: Service> Step for S
+where
+    S::Output: Into<Outcome>,
+{
+    fn step(&mut self, input: &Input, now_us: u64, out: &mut Vec<MavMessage>) -> Option<Outcome> {
+        match *input {
+            Input::Message(header, msg) => self.handle(header, msg, now_us, out),
+            Input::Tick => self.poll(now_us, out),
+        }
+        .map(Into::into)
+    }
+}
+
+/// Outcomes of the different services, so that one loop can step them all: each service's
+/// output is its own variant, and converts into it.
+macro_rules! outcomes {
+    ($($variant:ident($t:ty)),* $(,)?) => {
+        pub(super) enum Outcome {
+            $($variant($t),)*
+        }
+        $(impl From<$t> for Outcome {
+            fn from(r: $t) -> Self {
+                Outcome::$variant(r)
+            }
+        })*
+    };
+}
+outcomes!(
     Command(Result<CommandReply, ServiceError>),
     Upload(Result<u16, ServiceError>),
     Download(Result<Vec<mavlink::dialects::common::MISSION_ITEM_INT_DATA>, ServiceError>),
@@ -124,42 +163,4 @@ pub(super) enum Outcome {
     Set(Result<ParamSetReply, ServiceError>),
     LogList(Result<Vec<LogEntry>, ServiceError>),
     LogData(Result<Downloaded, ServiceError>),
-}
-
-pub(super) trait Step {
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        out: &mut Vec<MavMessage>,
-    ) -> Option<Outcome>;
-    fn poll(&mut self, now_us: u64, out: &mut Vec<MavMessage>) -> Option<Outcome>;
-}
-
-macro_rules! step_as {
-    ($t:ty, $variant:ident) => {
-        impl Step for $t {
-            fn handle(
-                &mut self,
-                header: &MavHeader,
-                msg: &MavMessage,
-                now_us: u64,
-                out: &mut Vec<MavMessage>,
-            ) -> Option<Outcome> {
-                Service::handle(self, header, msg, now_us, out).map(Outcome::$variant)
-            }
-            fn poll(&mut self, now_us: u64, out: &mut Vec<MavMessage>) -> Option<Outcome> {
-                Service::poll(self, now_us, out).map(Outcome::$variant)
-            }
-        }
-    };
-}
-step_as!(CommandService, Command);
-step_as!(MissionUpload, Upload);
-step_as!(MissionDownload, Download);
-step_as!(MissionClear, Clear);
-step_as!(ParamDownload, Params);
-step_as!(ParamSetService, Set);
-step_as!(LogList, LogList);
-step_as!(LogDownload, LogData);
+);
