@@ -136,28 +136,8 @@ pub fn unix_now_us() -> u64 {
 
 /// `YYYYmmdd-HHMMSS` in UTC (no time-zone database is needed for UTC).
 pub fn utc_stamp(unix_s: u64) -> String {
-    let (y, m, d) = civil_from_days((unix_s / 86_400) as i64);
-    let s = unix_s % 86_400;
-    format!(
-        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
-        s / 3600,
-        s / 60 % 60,
-        s % 60
-    )
-}
-
-/// (year, month, day) of a day count since 1970-01-01 (Howard Hinnant's algorithm).
-fn civil_from_days(z: i64) -> (i64, u32, u32) {
-    let z = z + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
-    let y = yoe + era * 400 + if m <= 2 { 1 } else { 0 };
-    (y, m, d)
+    let (y, m, d, h, mi, s) = link_protocol::time::utc(unix_s);
+    format!("{y:04}{m:02}{d:02}-{h:02}{mi:02}{s:02}")
 }
 
 /// `DIR/YYYYmmdd-HHMMSS.EXT` for a session starting now.
