@@ -107,56 +107,21 @@ mod tests {
     #[test]
     fn each_rule_case_by_case() {
         assert_eq!(autoarm_failure(&CFG, &healthy()), None);
-        assert_eq!(
-            autoarm_failure(
-                &CFG,
-                &SourceAges {
-                    imu_s: Some(0.051),
-                    ..healthy()
-                }
-            ),
-            Some(KillReason::ImuLost)
-        );
-        assert_eq!(
-            autoarm_failure(
-                &CFG,
-                &SourceAges {
-                    imu_s: None,
-                    ..healthy()
-                }
-            ),
-            Some(KillReason::ImuLost)
-        );
-        assert_eq!(
-            autoarm_failure(
-                &CFG,
-                &SourceAges {
-                    lidar_s: Some(0.2),
-                    ..healthy()
-                }
-            ),
-            Some(KillReason::LidarLost)
-        );
-        assert_eq!(
-            autoarm_failure(
-                &CFG,
-                &SourceAges {
-                    rc_s: Some(0.6),
-                    ..healthy()
-                }
-            ),
-            Some(KillReason::RcLost)
-        );
-        assert_eq!(
-            autoarm_failure(
-                &CFG,
-                &SourceAges {
-                    rc_switch_armed: false,
-                    ..healthy()
-                }
-            ),
-            Some(KillReason::RcSwitch)
-        );
+        // Healthy but for one source.
+        let but = |f: fn(&mut SourceAges)| {
+            let mut a = healthy();
+            f(&mut a);
+            a
+        };
+        for (ages, want) in [
+            (but(|a| a.imu_s = Some(0.051)), KillReason::ImuLost),
+            (but(|a| a.imu_s = None), KillReason::ImuLost),
+            (but(|a| a.lidar_s = Some(0.2)), KillReason::LidarLost),
+            (but(|a| a.rc_s = Some(0.6)), KillReason::RcLost),
+            (but(|a| a.rc_switch_armed = false), KillReason::RcSwitch),
+        ] {
+            assert_eq!(autoarm_failure(&CFG, &ages), Some(want), "{ages:?}");
+        }
         // With a failsafe handling receiver loss it does not cut; the switch still does.
         let handled = SafetyConfig {
             rc_loss_kills: false,
