@@ -9,6 +9,8 @@ use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
 
+mod common;
+
 struct Bench {
     core: FlightCore,
     t_us: u64,
@@ -249,13 +251,7 @@ fn mission_upload_retries_then_gives_up_keeping_the_old_mission() {
     let mut b = Bench::new();
     let mut s = Services::new();
     let mut out = vec![];
-    let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: 2,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        opaque_id: 0,
-    });
+    let count = common::mission_count(2);
     s.handle(&mut b.core, &hdr(), &count, 0, 0, &mut out);
     assert!(matches!(out.last(), Some(MavMessage::MISSION_REQUEST_INT(r)) if r.seq == 0));
     let mut requests = 0;

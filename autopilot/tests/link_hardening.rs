@@ -46,6 +46,8 @@ fn attitude_gain_age_and_solve_failures_are_streamed_at_1_hz() {
 use autopilot::link::raw::{self, Received, Unparsed};
 use mavlink::{MavHeader, MessageData};
 
+mod common;
+
 fn gcs() -> MavHeader {
     MavHeader {
         system_id: 255,
@@ -171,13 +173,7 @@ fn mission_item_with_unknown_frame_gets_unsupported_frame_and_cancels_the_upload
     let mut c = core();
     let mut s = Services::new();
     let mut out = vec![];
-    let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: 2,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        opaque_id: 0,
-    });
+    let count = common::mission_count(2);
     s.handle(&mut c, &gcs(), &count, 0, 0, &mut out);
     assert!(matches!(out.last(), Some(MavMessage::MISSION_REQUEST_INT(r)) if r.seq == 0));
     for (problem, want) in [

@@ -77,8 +77,8 @@ impl Bench {
         }
     }
 
-    /// Converged, armed, and hovering at 1 m in position hold.
-    fn hovering() -> Self {
+    /// Converged and armed, on the ground.
+    fn armed() -> Self {
         let core =
             FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
         let mut b = Bench {
@@ -88,6 +88,12 @@ impl Bench {
         };
         b.run(4.0);
         b.core.command(Command::Arm, b.t_us).unwrap();
+        b
+    }
+
+    /// Converged, armed, and hovering at 1 m in position hold.
+    fn hovering() -> Self {
+        let mut b = Self::armed();
         b.core
             .command(Command::Takeoff { alt_m: Some(1.0) }, b.t_us)
             .unwrap();
@@ -213,14 +219,7 @@ proptest! {
 
 #[test]
 fn take_off_altitude_nan_is_refused() {
-    let core = FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
-    let mut b = Bench {
-        core,
-        t_us: 0,
-        lidar_m: 0.0,
-    };
-    b.run(4.0);
-    b.core.command(Command::Arm, b.t_us).unwrap();
+    let mut b = Bench::armed();
     for alt in [f64::NAN, f64::INFINITY] {
         let err = b
             .core

@@ -9,15 +9,17 @@ use autopilot::hal::control_loop::{FlightLoop, LoopConfig};
 use autopilot::hal::gps::{GpsConfig, GpsPort, GpsReceiver, GpsSample};
 use autopilot::hal::gps_local::{GpsGate, GpsPosition};
 use autopilot::hal::mailbox::Mailbox;
-use autopilot::hal::{HalError, ImuSource, Motors, Mounting, RangeSource, RcSource};
+use autopilot::hal::{HalError, ImuSource, Motors, Mounting, RcSource};
 use autopilot::{ImuSample, RcInput};
 use embedded_hal_mock::eh1::delay::NoopDelay;
 use nalgebra::Vector3;
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 
+mod common;
+use common::{GroundLidar, PERIOD_US};
+
 const RATE_HZ: f64 = 400.0;
-const PERIOD_US: u64 = 2500;
 const HOME_LAT_E7: i32 = 473_977_418;
 const HOME_LON_E7: i32 = 85_455_938;
 
@@ -93,16 +95,6 @@ impl RcSource for NoRc {
     }
     fn lost_mask(&self, _: u64) -> u8 {
         0
-    }
-}
-
-struct GroundLidar;
-impl RangeSource for GroundLidar {
-    fn range_m(&mut self, now_us: u64) -> Option<f64> {
-        (now_us % 10_000 < PERIOD_US).then_some(0.05)
-    }
-    fn lost(&self, _: u64) -> bool {
-        false
     }
 }
 

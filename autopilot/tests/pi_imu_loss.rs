@@ -7,7 +7,7 @@ use autopilot::flight::{Command, FlightCore};
 use autopilot::hal::bus::I2cImuBus;
 use autopilot::hal::control_loop::{FlightLoop, LoopConfig};
 use autopilot::hal::mpu9250::{Mpu9250, Mpu9250Config};
-use autopilot::hal::{HalError, Health, Motors, Mounting, RangeSource, RcSource};
+use autopilot::hal::{HalError, Health, Motors, Mounting, RcSource};
 use autopilot::RcInput;
 use embedded_hal::i2c::ErrorKind;
 use embedded_hal_mock::eh1::delay::NoopDelay;
@@ -15,10 +15,12 @@ use embedded_hal_mock::eh1::i2c::{Mock, Transaction as T};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
+mod common;
+use common::{GroundLidar, PERIOD_US};
+
 const MPU: u8 = 0x68;
 const AK: u8 = 0x0C;
 const RATE_HZ: f64 = 400.0;
-const PERIOD_US: u64 = 2500;
 
 fn w(reg: u8, v: u8) -> T {
     T::write(MPU, vec![reg, v])
@@ -91,17 +93,6 @@ impl RcSource for ArmedRc {
     }
     fn lost_mask(&self, _: u64) -> u8 {
         0
-    }
-}
-
-/// The LIDAR on the ground, a reading every 10 ms.
-struct GroundLidar;
-impl RangeSource for GroundLidar {
-    fn range_m(&mut self, now_us: u64) -> Option<f64> {
-        (now_us % 10_000 < PERIOD_US).then_some(0.05)
-    }
-    fn lost(&self, _: u64) -> bool {
-        false
     }
 }
 

@@ -1,8 +1,14 @@
-//! Sensor stand-ins shared by the Pi-backend loop tests.
+//! Sensor stand-ins and messages shared by the integration tests.
+// Each test crate compiles this module and uses only part of it.
+#![allow(dead_code)]
 
 use autopilot::hal::{HalError, ImuSource, RangeSource, RcSource};
 use autopilot::{ImuSample, RcInput};
+use mavlink::dialects::common::{MavMessage, MavMissionType, MISSION_COUNT_DATA};
 use nalgebra::Vector3;
+
+/// The Pi-backend loop tests' tick at 400 Hz, µs.
+pub const PERIOD_US: u64 = 2500;
 
 /// A level vehicle at rest.
 pub struct StillImu;
@@ -36,4 +42,26 @@ impl RangeSource for NoLidar {
     fn lost(&self, _: u64) -> bool {
         true
     }
+}
+
+/// The LIDAR on the ground, a reading every 10 ms.
+pub struct GroundLidar;
+impl RangeSource for GroundLidar {
+    fn range_m(&mut self, now_us: u64) -> Option<f64> {
+        (now_us % 10_000 < PERIOD_US).then_some(0.05)
+    }
+    fn lost(&self, _: u64) -> bool {
+        false
+    }
+}
+
+/// The start of a mission upload of `count` items to the vehicle.
+pub fn mission_count(count: u16) -> MavMessage {
+    MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    })
 }
