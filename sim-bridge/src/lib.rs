@@ -57,6 +57,16 @@ pub struct SimConfig {
     pub battery_sag: bool,
 }
 
+impl SimConfig {
+    /// The default without sensor noise: for runs whose numbers must be exact.
+    pub fn noiseless() -> Self {
+        SimConfig {
+            noise: false,
+            ..Default::default()
+        }
+    }
+}
+
 impl Default for SimConfig {
     /// 0.5 ms step (it divides the 2.5 ms ESC period), noise and offsets on, seed 1.
     fn default() -> Self {
@@ -334,9 +344,8 @@ mod tests {
             let mut sim = Sim::new(
                 &v,
                 SimConfig {
-                    noise: false,
                     battery_sag: sag,
-                    ..SimConfig::default()
+                    ..SimConfig::noiseless()
                 },
             );
             sim.battery_mut().set_soc(soc);
@@ -458,9 +467,8 @@ mod tests {
         let mut sim = Sim::new(
             &v,
             SimConfig {
-                noise: false,
                 sensor_offsets: false,
-                ..Default::default()
+                ..SimConfig::noiseless()
             },
         );
         for _ in 0..3000 {
@@ -482,13 +490,7 @@ mod tests {
     #[test]
     fn full_throttle_takes_off_and_cutting_it_lands() {
         let v = Vehicle::default();
-        let mut sim = Sim::new(
-            &v,
-            SimConfig {
-                noise: false,
-                ..Default::default()
-            },
-        );
+        let mut sim = Sim::new(&v, SimConfig::noiseless());
         sim.set_motor_pw_us([1600.0; 4]);
         sim.advance(1.0);
         assert!(!sim.on_ground());

@@ -238,13 +238,7 @@ mod tests {
         );
         assert!(w.torque_body_n_m.y.abs() < 1e-12 && w.torque_body_n_m.z.abs() < 1e-12);
         // And in the full sim the right wing goes down.
-        let mut sim = Sim::new(
-            &v,
-            SimConfig {
-                noise: false,
-                ..Default::default()
-            },
-        );
+        let mut sim = Sim::new(&v, SimConfig::noiseless());
         sim.set_state(crate::RigidBodyState::hovering_at(10.0));
         let h = hover_us(&v);
         sim.set_motors_steady([h + 20.0, h + 20.0, h - 20.0, h - 20.0]);
@@ -264,13 +258,7 @@ mod tests {
             w.torque_body_n_m.y > 0.0 && w.torque_body_n_m.x.abs() < 1e-12,
             "{w:?}"
         );
-        let mut sim = Sim::new(
-            &v,
-            SimConfig {
-                noise: false,
-                ..Default::default()
-            },
-        );
+        let mut sim = Sim::new(&v, SimConfig::noiseless());
         sim.set_state(crate::RigidBodyState::hovering_at(10.0));
         let h = hover_us(&v);
         sim.set_motors_steady([h + 20.0, h - 20.0, h - 20.0, h + 20.0]);
@@ -305,13 +293,7 @@ mod tests {
     #[test]
     fn lag_reaches_63_percent_at_the_time_constant() {
         let v = Vehicle::default();
-        let mut sim = Sim::new(
-            &v,
-            SimConfig {
-                noise: false,
-                ..Default::default()
-            },
-        );
+        let mut sim = Sim::new(&v, SimConfig::noiseless());
         sim.set_motor_pw_us([2000.0; 4]);
         let target = v.motor.omega_max_rad_s;
         let mut t63 = None;
@@ -332,13 +314,7 @@ mod tests {
     #[test]
     fn esc_holds_its_pulse_until_the_next_update() {
         let v = Vehicle::default();
-        let mut sim = Sim::new(
-            &v,
-            SimConfig {
-                noise: false,
-                ..Default::default()
-            },
-        );
+        let mut sim = Sim::new(&v, SimConfig::noiseless());
         sim.set_motor_pw_us([OFF; 4]);
         sim.advance(0.001); // the t = 0 instant latched the off pulse
         sim.set_motor_pw_us([1800.0; 4]);
@@ -358,13 +334,7 @@ mod tests {
     #[test]
     fn hover_pulse_holds_altitude_within_a_millimetre() {
         let v = Vehicle::default();
-        let mut sim = Sim::new(
-            &v,
-            SimConfig {
-                noise: false,
-                ..Default::default()
-            },
-        );
+        let mut sim = Sim::new(&v, SimConfig::noiseless());
         sim.set_state(crate::RigidBodyState::hovering_at(5.0));
         let h = hover_us(&v);
         sim.set_motors_steady([h; 4]);

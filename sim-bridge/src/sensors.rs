@@ -400,6 +400,10 @@ mod tests {
         noise: false,
         offsets: false,
     };
+    const BIASED: SensorErrors = SensorErrors {
+        noise: false,
+        offsets: true,
+    };
 
     fn resting() -> SensorTruth {
         SensorTruth {
@@ -474,14 +478,7 @@ mod tests {
     #[test]
     fn accelerometer_at_rest_reads_minus_g_plus_bias() {
         let v = Vehicle::default();
-        let mut imu = Imu::new(
-            &v,
-            SensorErrors {
-                noise: false,
-                offsets: true,
-            },
-            1,
-        );
+        let mut imu = Imu::new(&v, BIASED, 1);
         let s = imu.sample(0, &resting(), true);
         let expected =
             Vector3::new(0.0, 0.0, -GRAVITY_M_S2) + Vector3::from(v.sensors.accel_bias_m_s2);
@@ -511,14 +508,7 @@ mod tests {
         let m = clean.sample(0, &truth, true).mag.unwrap();
         assert!((m - field_body).norm() < 1e-12, "clean {m:?}");
 
-        let mut distorted = Imu::new(
-            &v,
-            SensorErrors {
-                noise: false,
-                offsets: true,
-            },
-            1,
-        );
+        let mut distorted = Imu::new(&v, BIASED, 1);
         let m = distorted.sample(0, &truth, true).mag.unwrap();
         let soft = v.sensors.mag_soft_iron;
         let hard = v.sensors.mag_hard_iron;

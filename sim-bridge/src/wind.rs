@@ -128,13 +128,7 @@ mod tests {
     #[test]
     fn drag_peaks_at_the_gusts_middle() {
         let v = params::Vehicle::default();
-        let mut sim = Sim::new(
-            &v,
-            SimConfig {
-                noise: false,
-                ..Default::default()
-            },
-        );
+        let mut sim = Sim::new(&v, SimConfig::noiseless());
         sim.set_state(RigidBodyState::hovering_at(20.0));
         let hover = [v.hover_pw_ms() * 1000.0; 4];
         sim.set_motors_steady(hover);
