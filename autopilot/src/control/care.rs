@@ -23,7 +23,7 @@
 //! is uncontrollable) are refused with a [`CareError`] instead of returning a wrong `S`.
 //! Everything is fixed-size and on the stack, so it can run in the control loop.
 
-use nalgebra::{Cholesky, Complex, SMatrix};
+use nalgebra::{Cholesky, Complex, Const, SMatrix};
 
 use super::schur::{self, RealSchur, SchurError};
 
@@ -155,26 +155,13 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
     r: &SMatrix<f64, M, M>,
 ) -> Result<(SMatrix<f64, M, N>, SMatrix<f64, N, N>), CareError> {
     const { assert!(N2 == 2 * N, "the Hamiltonian order N2 must equal 2·N") };
-    check_finite(a, "A")?;
-    check_finite(b, "B")?;
-    check_finite(q, "Q")?;
-    check_finite(r, "R")?;
-    let q = symmetrized(q).map_err(|asymmetry| CareError::QNotSymmetric { asymmetry })?;
-    let r = symmetrized(r).map_err(|asymmetry| CareError::RNotSymmetric { asymmetry })?;
-
-    let chol = Cholesky::new(r).ok_or(CareError::RNotPositiveDefinite)?;
+    let (q, chol) = checked_inputs(a, b, q, r, None)?;
     let l_diag = chol.l_dirty().diagonal();
     let (l_min, l_max) = (l_diag.min(), l_diag.max());
     if l_min * l_min <= M as f64 * EPS * l_max * l_max {
         return Err(CareError::RNotPositiveDefinite);
     }
-    // G = WᵀW with W = L⁻¹Bᵀ (R = LLᵀ): symmetric positive semidefinite by construction.
-    let w = chol
-        .l_dirty()
-        .solve_lower_triangular(&b.transpose())
-        .ok_or(CareError::RNotPositiveDefinite)?;
-    let g = w.tr_mul(&w);
-    let g = (g + g.transpose()) * 0.5;
+    let (w, g) = input_gram(&chol, b)?;
     // Common scaling: Q → cQ, R → cR leaves K unchanged and makes S → cS; balances Z.
     let (g_norm, q_norm) = (g.norm(), q.norm());
     let c = if g_norm > 0.0 && q_norm > 0.0 {
@@ -198,12 +185,7 @@ pub fn lqr<const N: usize, const M: usize, const N2: usize>(
         .map_err(|e| blame_axis::<N2>(e, &eigenvalues, z_norm))?;
     // Undo the scaling: S of the scaled problem is c·S.
     let s = s / c;
-    // K = R⁻¹BᵀS = L⁻ᵀ(W S).
-    let k = chol
-        .l_dirty()
-        .tr_solve_lower_triangular(&(w * s))
-        .ok_or(CareError::RNotPositiveDefinite)?;
-    Ok((k, s))
+    Ok((gain(&chol, &w, &s)?, s))
 }
 
 /// Relative residual a warm-started solve must reach to be accepted ([`lqr_warm`]); the
@@ -232,20 +214,8 @@ pub fn lqr_warm<const N: usize, const M: usize>(
     s0: &SMatrix<f64, N, N>,
     max_steps: usize,
 ) -> Result<(SMatrix<f64, M, N>, SMatrix<f64, N, N>, usize), CareError> {
-    check_finite(a, "A")?;
-    check_finite(b, "B")?;
-    check_finite(q, "Q")?;
-    check_finite(r, "R")?;
-    check_finite(s0, "S0")?;
-    let q = symmetrized(q).map_err(|asymmetry| CareError::QNotSymmetric { asymmetry })?;
-    let r = symmetrized(r).map_err(|asymmetry| CareError::RNotSymmetric { asymmetry })?;
-    let chol = Cholesky::new(r).ok_or(CareError::RNotPositiveDefinite)?;
-    let w = chol
-        .l_dirty()
-        .solve_lower_triangular(&b.transpose())
-        .ok_or(CareError::RNotPositiveDefinite)?;
-    let g = w.tr_mul(&w);
-    let g = (g + g.transpose()) * 0.5;
+    let (q, chol) = checked_inputs(a, b, q, r, Some(s0))?;
+    let (w, g) = input_gram(&chol, b)?;
     let mut s = *s0;
     let (mut residual, mut relative) = riccati_residual(a, &g, &q, &s);
     let mut steps = 0;
@@ -265,11 +235,53 @@ pub fn lqr_warm<const N: usize, const M: usize>(
         });
     }
     check_closed_loop(&(a - g * s), &s)?;
-    let k = chol
+    Ok((gain(&chol, &w, &s)?, s, steps))
+}
+
+/// Checks a problem's inputs, in this order: A, B, Q, R (and a warm start's S0) finite,
+/// Q and R symmetric; returns the symmetrized Q and R = LLᵀ.
+fn checked_inputs<const N: usize, const M: usize>(
+    a: &SMatrix<f64, N, N>,
+    b: &SMatrix<f64, N, M>,
+    q: &SMatrix<f64, N, N>,
+    r: &SMatrix<f64, M, M>,
+    s0: Option<&SMatrix<f64, N, N>>,
+) -> Result<(SMatrix<f64, N, N>, Cholesky<f64, Const<M>>), CareError> {
+    check_finite(a, "A")?;
+    check_finite(b, "B")?;
+    check_finite(q, "Q")?;
+    check_finite(r, "R")?;
+    if let Some(s0) = s0 {
+        check_finite(s0, "S0")?;
+    }
+    let q = symmetrized(q).map_err(|asymmetry| CareError::QNotSymmetric { asymmetry })?;
+    let r = symmetrized(r).map_err(|asymmetry| CareError::RNotSymmetric { asymmetry })?;
+    let chol = Cholesky::new(r).ok_or(CareError::RNotPositiveDefinite)?;
+    Ok((q, chol))
+}
+
+/// W = L⁻¹Bᵀ (R = LLᵀ) and G = WᵀW: symmetric positive semidefinite by construction.
+fn input_gram<const N: usize, const M: usize>(
+    chol: &Cholesky<f64, Const<M>>,
+    b: &SMatrix<f64, N, M>,
+) -> Result<(SMatrix<f64, M, N>, SMatrix<f64, N, N>), CareError> {
+    let w = chol
         .l_dirty()
-        .tr_solve_lower_triangular(&(w * s))
+        .solve_lower_triangular(&b.transpose())
         .ok_or(CareError::RNotPositiveDefinite)?;
-    Ok((k, s, steps))
+    let g = w.tr_mul(&w);
+    Ok((w, (g + g.transpose()) * 0.5))
+}
+
+/// K = R⁻¹BᵀS = L⁻ᵀ(W S).
+fn gain<const N: usize, const M: usize>(
+    chol: &Cholesky<f64, Const<M>>,
+    w: &SMatrix<f64, M, N>,
+    s: &SMatrix<f64, N, N>,
+) -> Result<SMatrix<f64, M, N>, CareError> {
+    chol.l_dirty()
+        .tr_solve_lower_triangular(&(w * s))
+        .ok_or(CareError::RNotPositiveDefinite)
 }
 
 /// An accuracy failure (residual, reordering) of a Hamiltonian that has an eigenvalue
@@ -639,7 +651,8 @@ fn lyapunov_certificate<const N: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{DMatrix, DVector, Matrix1, Matrix2, SMatrix, Vector2};
+    use crate::control::test_support::{kleinman, Lcg};
+    use nalgebra::{DMatrix, Matrix1, Matrix2, SMatrix, Vector2};
 
     /// Residual relative to the size of the terms, computed independently of the solver.
     fn relative_residual<const N: usize, const M: usize>(
@@ -711,59 +724,6 @@ mod tests {
             SMatrix::identity() * 100.0,
             SMatrix::identity() * 0.1,
         )
-    }
-
-    /// Solves AᵀP + PA + W = 0 through the N²×N² Kronecker system.
-    fn lyapunov<const N: usize>(
-        a: &SMatrix<f64, N, N>,
-        w: &SMatrix<f64, N, N>,
-    ) -> SMatrix<f64, N, N> {
-        let at = DMatrix::from_fn(N, N, |i, j| a[(j, i)]);
-        let eye = DMatrix::<f64>::identity(N, N);
-        let op = eye.kronecker(&at) + at.kronecker(&eye);
-        let rhs = -DVector::from_iterator(N * N, w.iter().copied());
-        let p = op.lu().solve(&rhs).expect("Lyapunov operator singular");
-        SMatrix::from_iterator(p.iter().copied())
-    }
-
-    /// Kleinman's Newton iteration from a stabilizing gain: an independent CARE solver.
-    fn kleinman<const N: usize, const M: usize>(
-        a: &SMatrix<f64, N, N>,
-        b: &SMatrix<f64, N, M>,
-        q: &SMatrix<f64, N, N>,
-        r: &SMatrix<f64, M, M>,
-        k0: SMatrix<f64, M, N>,
-    ) -> SMatrix<f64, N, N> {
-        let r_inv = r.try_inverse().unwrap();
-        let mut k = k0;
-        let mut p = SMatrix::<f64, N, N>::zeros();
-        for _ in 0..60 {
-            let ak = a - b * k;
-            let next = lyapunov(&ak, &(q + k.transpose() * r * k));
-            let next = (next + next.transpose()) * 0.5;
-            let step = (next - p).amax();
-            p = next;
-            k = r_inv * b.transpose() * p;
-            if step <= 1e-15 * p.amax() {
-                break;
-            }
-        }
-        p
-    }
-
-    /// Fixed-seed 64-bit LCG (Knuth's MMIX constants), uniform in [−1, 1).
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-        }
-        fn matrix<const R: usize, const C: usize>(&mut self) -> SMatrix<f64, R, C> {
-            SMatrix::from_fn(|_, _| self.next())
-        }
     }
 
     #[test]
@@ -1183,67 +1143,8 @@ mod tests {
 #[cfg(test)]
 mod robustness {
     use super::*;
-    use nalgebra::{DMatrix, DVector};
-
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-        }
-        fn matrix<const R: usize, const C: usize>(&mut self) -> SMatrix<f64, R, C> {
-            SMatrix::from_fn(|_, _| self.next())
-        }
-        /// Random orthogonal matrix (QR of a random one).
-        fn orthogonal<const K: usize>(&mut self) -> SMatrix<f64, K, K> {
-            let m = DMatrix::from_fn(K, K, |_, _| self.next());
-            let q = m.qr().q();
-            SMatrix::from_fn(|i, j| q[(i, j)])
-        }
-    }
-
-    /// Solves AᵀP + PA + W = 0 through the N²×N² Kronecker system.
-    fn lyapunov<const N: usize>(
-        a: &SMatrix<f64, N, N>,
-        w: &SMatrix<f64, N, N>,
-    ) -> SMatrix<f64, N, N> {
-        let at = DMatrix::from_fn(N, N, |i, j| a[(j, i)]);
-        let eye = DMatrix::<f64>::identity(N, N);
-        let op = eye.kronecker(&at) + at.kronecker(&eye);
-        let rhs = -DVector::from_iterator(N * N, w.iter().copied());
-        let p = op.lu().solve(&rhs).expect("Lyapunov operator singular");
-        SMatrix::from_iterator(p.iter().copied())
-    }
-
-    /// Kleinman's iteration from the stabilizing gain `k0`.
-    fn kleinman<const N: usize, const M: usize>(
-        a: &SMatrix<f64, N, N>,
-        b: &SMatrix<f64, N, M>,
-        q: &SMatrix<f64, N, N>,
-        r: &SMatrix<f64, M, M>,
-        k0: SMatrix<f64, M, N>,
-    ) -> SMatrix<f64, N, N> {
-        let r_dyn = DMatrix::from_column_slice(M, M, r.as_slice());
-        let chol = r_dyn.cholesky().expect("R positive definite");
-        let mut k = k0;
-        let mut p = SMatrix::<f64, N, N>::zeros();
-        for _ in 0..100 {
-            let next = lyapunov(&(a - b * k), &(q + k.transpose() * r * k));
-            let next = (next + next.transpose()) * 0.5;
-            let step = (next - p).amax();
-            p = next;
-            let btp = DMatrix::from_column_slice(M, N, (b.transpose() * p).as_slice());
-            let kd = chol.solve(&btp);
-            k = SMatrix::from_column_slice(kd.as_slice());
-            if step <= 1e-14 * p.amax() {
-                break;
-            }
-        }
-        p
-    }
+    use crate::control::test_support::{kleinman, lyapunov, Lcg};
+    use nalgebra::DMatrix;
 
     /// A stabilizable random problem: A = F + B·K0 with F Hurwitz, so K0 stabilizes it;
     /// R with condition number `r_cond` (random orientation) and Q = q_scale·(CᵀC + 0.01 I).

@@ -7,4 +7,6 @@ pub mod position;
 #[cfg(test)]
 pub(crate) mod reuse_error;
 pub mod schur;
+#[cfg(test)]
+mod test_support;
 pub mod thrust_scale;

@@ -923,22 +923,8 @@ fn solve_small_sylvester<const ND: usize, const NX: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::test_support::Lcg;
     use nalgebra::DMatrix;
-
-    /// Fixed-seed 64-bit LCG (Knuth's MMIX constants), uniform in [−1, 1).
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-        }
-        fn matrix<const N: usize>(&mut self) -> SMatrix<f64, N, N> {
-            SMatrix::from_fn(|_, _| self.next())
-        }
-    }
 
     /// Checks `Uᵀ A U = T`, `UᵀU = I`, and that `T` is quasi-triangular with standardized
     /// 2×2 blocks (equal diagonal, off-diagonals of opposite sign).
