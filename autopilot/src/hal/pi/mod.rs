@@ -224,26 +224,25 @@ fn launch<K: LinkPort + Send + 'static>(
 /// flight process ends in any way, SIGKILL included (the PCA9685 would otherwise keep the
 /// last pulse).
 pub fn motors_off(pin_map: &Path, params: Option<&Path>) -> Result<()> {
-    let opts = PiOptions {
-        pin_map: pin_map.to_path_buf(),
-        params: params.map(Path::to_path_buf),
-        ..PiOptions::default()
-    };
-    let cfg = prepare(&opts)?;
-    #[cfg(feature = "pi")]
-    {
-        backend::motors_off(&cfg)
-    }
-    #[cfg(not(feature = "pi"))]
-    {
-        let _ = cfg;
-        bail!("this autopilot was built without the Raspberry Pi backend: rebuild with `--features pi`")
-    }
+    bench_tool(BenchTool::MotorsOff, pin_map, params)
 }
 
 /// `autopilot esc-calibrate`: the ESC range calibration at the console (esc_cal_cli.rs),
 /// on the motors the pin map wires. Timings from CAL_ESC_HIGH_T / CAL_ESC_LOW_T.
 pub fn esc_calibrate(pin_map: &Path, params: Option<&Path>) -> Result<()> {
+    bench_tool(BenchTool::EscCalibrate, pin_map, params)
+}
+
+/// The one-shot tools that drive the motors without flying.
+#[derive(Clone, Copy, Debug)]
+enum BenchTool {
+    MotorsOff,
+    EscCalibrate,
+}
+
+/// Runs `tool` on the motors of `pin_map` with the parameters of `params`; both tools load
+/// the same files and need the Pi backend.
+fn bench_tool(tool: BenchTool, pin_map: &Path, params: Option<&Path>) -> Result<()> {
     let opts = PiOptions {
         pin_map: pin_map.to_path_buf(),
         params: params.map(Path::to_path_buf),
@@ -252,11 +251,14 @@ pub fn esc_calibrate(pin_map: &Path, params: Option<&Path>) -> Result<()> {
     let cfg = prepare(&opts)?;
     #[cfg(feature = "pi")]
     {
-        backend::esc_calibrate(&cfg)
+        match tool {
+            BenchTool::MotorsOff => backend::motors_off(&cfg),
+            BenchTool::EscCalibrate => backend::esc_calibrate(&cfg),
+        }
     }
     #[cfg(not(feature = "pi"))]
     {
-        let _ = cfg;
+        let _ = (cfg, tool);
         bail!("this autopilot was built without the Raspberry Pi backend: rebuild with `--features pi`")
     }
 }
