@@ -517,21 +517,22 @@ mod tests {
         Vector3::new(0.081, 0.081, 0.142)
     }
 
+    /// The report's weights.
+    pub(super) const WEIGHTS: AttitudeWeights = AttitudeWeights {
+        q_ang: 40.0,
+        q_rate: 0.05,
+        q_yaw_scale: 1.0,
+        r: 0.1,
+    };
+
+    /// The report's vehicle and weights with this integrator.
+    pub(super) fn with_integrator(gain: f64, limit_n_m: f64) -> AttitudeLqr {
+        let integrator = AttitudeIntegrator { gain, limit_n_m };
+        AttitudeLqr::new(report_inertia(), WEIGHTS, integrator).unwrap()
+    }
+
     fn defaults() -> AttitudeLqr {
-        AttitudeLqr::new(
-            report_inertia(),
-            AttitudeWeights {
-                q_ang: 40.0,
-                q_rate: 0.05,
-                q_yaw_scale: 1.0,
-                r: 0.1,
-            },
-            AttitudeIntegrator {
-                gain: 0.0,
-                limit_n_m: 0.1,
-            },
-        )
-        .unwrap()
+        with_integrator(0.0, 0.1)
     }
 
     #[test]
@@ -597,12 +598,7 @@ mod tests {
     fn refused_weights_keep_old_gains() {
         let mut c = defaults();
         let before = *c.gain();
-        let bad = AttitudeWeights {
-            q_ang: 40.0,
-            q_rate: 0.05,
-            q_yaw_scale: 1.0,
-            r: -1.0,
-        };
+        let bad = AttitudeWeights { r: -1.0, ..WEIGHTS };
         assert!(c.set_weights(bad).is_err());
         assert_eq!(*c.gain(), before);
         assert_eq!(c.weights().r, 0.1);
@@ -628,20 +624,7 @@ mod tests {
 
     #[test]
     fn integrator_removes_a_constant_disturbance_direction() {
-        let mut c = AttitudeLqr::new(
-            report_inertia(),
-            AttitudeWeights {
-                q_ang: 40.0,
-                q_rate: 0.05,
-                q_yaw_scale: 1.0,
-                r: 0.1,
-            },
-            AttitudeIntegrator {
-                gain: 0.5,
-                limit_n_m: 0.05,
-            },
-        )
-        .unwrap();
+        let mut c = with_integrator(0.5, 0.05);
         let q = UnitQuaternion::from_euler_angles(0.0, 0.02, 0.0);
         let id = UnitQuaternion::identity();
         let mut tau = Vector3::zeros();
@@ -668,20 +651,7 @@ mod non_finite {
 
     #[test]
     fn one_nan_attitude_does_not_poison_later_torques() {
-        let mut c = AttitudeLqr::new(
-            Vector3::new(0.081, 0.081, 0.142),
-            AttitudeWeights {
-                q_ang: 40.0,
-                q_rate: 0.05,
-                q_yaw_scale: 1.0,
-                r: 0.1,
-            },
-            AttitudeIntegrator {
-                gain: 0.5,
-                limit_n_m: 0.05,
-            },
-        )
-        .unwrap();
+        let mut c = super::tests::with_integrator(0.5, 0.05);
         let id = UnitQuaternion::identity();
         let bad = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
         let z = Vector3::zeros();
@@ -739,12 +709,7 @@ mod envelope {
         };
         let (q_mat, r_mat) = weight_matrices(&bad);
         assert!(hover_gain(&inertia, &q_mat, &r_mat).is_ok());
-        let good = AttitudeWeights {
-            q_ang: 40.0,
-            q_rate: 0.05,
-            q_yaw_scale: 1.0,
-            r: 0.1,
-        };
+        let good = super::tests::WEIGHTS;
         let integ = AttitudeIntegrator {
             gain: 0.0,
             limit_n_m: 0.1,
@@ -1050,11 +1015,19 @@ mod fast_solve {
         (q, rate, q_ref)
     }
 
+    /// The first weight set, and a fast and an exact controller on it.
+    fn fast_and_exact() -> (AttitudeWeights, AttitudeLqr, AttitudeLqr) {
+        let w = weight_sets()[0];
+        (
+            w,
+            controller(w, SolveConfig::FAST),
+            controller(w, SolveConfig::EXACT),
+        )
+    }
+
     #[test]
     fn fast_controller_flies_within_the_bound_of_the_exact_one() {
-        let w = weight_sets()[0];
-        let mut fast = controller(w, SolveConfig::FAST);
-        let mut exact = controller(w, SolveConfig::EXACT);
+        let (_, mut fast, mut exact) = fast_and_exact();
         let z = Vector3::zeros();
         let ticks = 6000;
         let (mut worst_gain, mut worst_torque) = (0.0_f64, 0.0_f64);
@@ -1079,9 +1052,7 @@ mod fast_solve {
 
     #[test]
     fn a_jump_far_outside_the_bounds_is_solved_to_the_exact_gain() {
-        let w = weight_sets()[0];
-        let mut fast = controller(w, SolveConfig::FAST);
-        let mut exact = controller(w, SolveConfig::EXACT);
+        let (w, mut fast, mut exact) = fast_and_exact();
         let z = Vector3::zeros();
         let id = UnitQuaternion::identity();
         let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 179f64.to_radians());

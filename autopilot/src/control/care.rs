@@ -678,6 +678,24 @@ mod tests {
             .fold(f64::NEG_INFINITY, f64::max)
     }
 
+    /// Asserts `(k, s)` solves the problem: relative residual ≤ 1e-9, A − BK Hurwitz.
+    fn assert_solves<const N: usize, const M: usize>(
+        a: &SMatrix<f64, N, N>,
+        b: &SMatrix<f64, N, M>,
+        q: &SMatrix<f64, N, N>,
+        r: &SMatrix<f64, M, M>,
+        k: &SMatrix<f64, M, N>,
+        s: &SMatrix<f64, N, N>,
+        what: &str,
+    ) {
+        let residual = relative_residual(a, b, q, r, s);
+        assert!(residual <= 1e-9, "{what}: relative residual {residual:e}");
+        assert!(
+            spectral_abscissa(&(a - b * k)) < 0.0,
+            "{what}: closed loop not Hurwitz"
+        );
+    }
+
     fn assert_close<const R: usize, const C: usize>(
         got: &SMatrix<f64, R, C>,
         want: &SMatrix<f64, R, C>,
@@ -914,15 +932,7 @@ mod tests {
             let (a, b) = attitude_at(quat, rate);
             let (k, s) = lqr::<7, 4, 14>(&a, &b, &q, &r)
                 .unwrap_or_else(|e| panic!("case {case} q={quat:?} ω={rate:?}: {e}"));
-            let residual = relative_residual(&a, &b, &q, &r, &s);
-            assert!(
-                residual <= 1e-9,
-                "case {case}: relative residual {residual:e}"
-            );
-            assert!(
-                spectral_abscissa(&(a - b * k)) < 0.0,
-                "case {case}: closed loop not Hurwitz"
-            );
+            assert_solves(&a, &b, &q, &r, &k, &s, &format!("case {case}"));
         }
     }
 
@@ -973,15 +983,7 @@ mod tests {
             let (k, s) =
                 lqr::<6, 2, 12>(&a, &b, &q, &r).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
 
-            let residual = relative_residual(&a, &b, &q, &r, &s);
-            assert!(
-                residual <= 1e-9,
-                "seed {seed}: relative residual {residual:e}"
-            );
-            assert!(
-                spectral_abscissa(&(a - b * k)) < 0.0,
-                "seed {seed}: closed loop not Hurwitz"
-            );
+            assert_solves(&a, &b, &q, &r, &k, &s, &format!("seed {seed}"));
             assert!(
                 s.symmetric_eigenvalues().min() > 0.0,
                 "seed {seed}: S not positive definite"
