@@ -409,50 +409,47 @@ mod tests {
         s.release().done();
     }
 
-    #[test]
-    fn a_missing_sensor_is_named_with_the_bus() {
+    /// Asserts the start-up's refusal, when the chip on `bus` answers the power-up reset
+    /// with these Product_ID and Inverse_Product_ID values, says each of `says`.
+    fn assert_start_refused(bus: &'static str, product_id: u8, inverse_id: u8, says: &[&str]) {
         let mut t = write_t(0x3A, 0x5A);
-        t.extend(read_t(0x00, 0x00));
-        t.extend(read_t(0x5F, 0x00));
+        t.extend(read_t(0x00, product_id));
+        t.extend(read_t(0x5F, inverse_id));
         let mut mock = Mock::new(&t);
-        let err = Pmw3901::start(
-            mock.clone(),
-            "SPI0 CE0",
-            Pmw3901Config::default(),
-            &mut NoopDelay,
-        )
-        .err()
-        .unwrap()
-        .to_string();
-        assert!(
-            err.contains("PMW3901 optical flow sensor not found on SPI0 CE0: Product_ID (0x00) read 0x00, expected 0x49"),
-            "{err}"
-        );
-        assert!(err.contains("nothing answered"), "{err}");
+        let err = Pmw3901::start(mock.clone(), bus, Pmw3901Config::default(), &mut NoopDelay)
+            .err()
+            .unwrap()
+            .to_string();
+        for part in says {
+            assert!(err.contains(part), "{err}");
+        }
         mock.done();
     }
 
     #[test]
-    fn another_chip_is_named_by_its_inverse_id() {
-        let mut t = write_t(0x3A, 0x5A);
-        t.extend(read_t(0x00, 0x49));
-        t.extend(read_t(0x5F, 0x12));
-        let mut mock = Mock::new(&t);
-        let err = Pmw3901::start(
-            mock.clone(),
-            "SPI1 CE2",
-            Pmw3901Config::default(),
-            &mut NoopDelay,
-        )
-        .err()
-        .unwrap()
-        .to_string();
-        assert!(
-            err.contains("Inverse_Product_ID (0x5F) read 0x12, expected 0xb6"),
-            "{err}"
+    fn a_missing_sensor_is_named_with_the_bus() {
+        assert_start_refused(
+            "SPI0 CE0",
+            0x00,
+            0x00,
+            &[
+                "PMW3901 optical flow sensor not found on SPI0 CE0: Product_ID (0x00) read 0x00, expected 0x49",
+                "nothing answered",
+            ],
         );
-        assert!(err.contains("another chip"), "{err}");
-        mock.done();
+    }
+
+    #[test]
+    fn another_chip_is_named_by_its_inverse_id() {
+        assert_start_refused(
+            "SPI1 CE2",
+            0x49,
+            0x12,
+            &[
+                "Inverse_Product_ID (0x5F) read 0x12, expected 0xb6",
+                "another chip",
+            ],
+        );
     }
 
     #[test]

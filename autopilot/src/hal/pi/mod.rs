@@ -344,23 +344,19 @@ mod tests {
         ] {
             assert!(check_gcs_address(bad).is_err(), "{bad}");
         }
-        let err = prepare(&PiOptions {
+        let refused = |opts: PiOptions, says: &str| {
+            let err = format!("{:#}", prepare(&opts).unwrap_err());
+            assert!(err.contains(says), "{err}");
+        };
+        let serial_gcs = PiOptions {
             gcs: "serial:/dev/serial0:57600".into(),
             ..example()
-        })
-        .unwrap_err();
-        assert!(
-            format!("{err:#}").contains("and the GPS ([gps] in"),
-            "{err:#}"
-        );
-        let err = prepare(&PiOptions {
+        };
+        refused(serial_gcs, "and the GPS ([gps] in");
+        let missing_pins = PiOptions {
             pin_map: "/nonexistent/pins.toml".into(),
             ..example()
-        })
-        .unwrap_err();
-        assert!(
-            format!("{err:#}").contains("/nonexistent/pins.toml"),
-            "{err:#}"
-        );
+        };
+        refused(missing_pins, "/nonexistent/pins.toml");
     }
 }
