@@ -380,6 +380,28 @@ mod tests {
     use embedded_hal_mock::eh1::i2c::{Mock as I2cMock, Transaction as I2cT};
     use embedded_hal_mock::eh1::spi::{Mock as SpiMock, Transaction as SpiT};
 
+    /// The driver started on the mocked I²C bus 1, the MPU at 0x68.
+    fn started(i2c: &I2cMock, c: &Mpu9250Config) -> Mpu9250<I2cImuBus<I2cMock>> {
+        Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
+            c,
+            &mut NoopDelay::new(),
+        )
+        .unwrap()
+    }
+
+    /// Why the driver refused to start on the mocked I²C bus 1, the MPU at `address`.
+    fn refusal(i2c: &I2cMock, address: u8, c: &Mpu9250Config) -> String {
+        Mpu9250::start(
+            I2cImuBus::new(i2c.clone(), "I2C bus 1", address),
+            c,
+            &mut NoopDelay::new(),
+        )
+        .err()
+        .unwrap()
+        .to_string()
+    }
+
     const MPU: u8 = 0x68;
 
     fn w(reg: u8, v: u8) -> I2cT {
@@ -439,12 +461,7 @@ mod tests {
         // Gyro bias of 10 LSB on chip x (sensor x) at ±1000 deg/s.
         ex.extend((0..4).map(|_| r(0x3B, level_burst([10, 0, 0]))));
         let mut i2c = I2cMock::new(&ex);
-        let imu = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &cfg(4),
-            &mut NoopDelay::new(),
-        )
-        .unwrap();
+        let imu = started(&i2c, &cfg(4));
         let expect = 10.0 * 1000f64.to_radians() / 32768.0;
         assert!((imu.gyro_offset_rad_s() - Vector3::new(expect, 0.0, 0.0)).norm() < 1e-12);
         assert_eq!(imu.accel_offset_m_s2(), Vector3::zeros());
@@ -503,12 +520,7 @@ mod tests {
         ex.extend([r(0x3B, level_burst([10, 0, 0])), mag(0x01, 201, 0x18)]); // overflow
         ex.push(r(0x3B, level_burst([10, 0, 0])));
         let mut i2c = I2cMock::new(&ex);
-        let mut imu = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &cfg(1),
-            &mut NoopDelay::new(),
-        )
-        .unwrap();
+        let mut imu = started(&i2c, &cfg(1));
         let s = imu.sample(true).unwrap();
         assert!(s.gyro_rad_s.norm() < 1e-12);
         assert!((s.accel_m_s2 - Vector3::new(0.0, 0.0, -GRAVITY_M_S2)).norm() < 1e-9);
@@ -524,14 +536,7 @@ mod tests {
     #[test]
     fn wrong_who_am_i_names_bus_and_address() {
         let mut i2c = I2cMock::new(&[I2cT::write_read(0x69, vec![0x75], vec![0x70])]);
-        let err = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", 0x69),
-            &cfg(0),
-            &mut NoopDelay::new(),
-        )
-        .err()
-        .unwrap();
-        let text = err.to_string();
+        let text = refusal(&i2c, 0x69, &cfg(0));
         assert!(text.contains("I2C bus 1 address 0x69"), "{text}");
         assert!(
             text.contains("0x70") && text.contains("0x71") && text.contains("MPU-6500"),
@@ -546,14 +551,7 @@ mod tests {
         ex.truncate(12);
         ex.push(mr(0x00, vec![0xFF]));
         let mut i2c = I2cMock::new(&ex);
-        let err = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &cfg(0),
-            &mut NoopDelay::new(),
-        )
-        .err()
-        .unwrap();
-        let text = err.to_string();
+        let text = refusal(&i2c, MPU, &cfg(0));
         assert!(
             text.contains("AK8963")
                 && text.contains("I2C bus 1 address 0x0c")
@@ -568,14 +566,7 @@ mod tests {
         let mut i2c = I2cMock::new(&[I2cT::write_read(MPU, vec![0x75], vec![0]).with_error(
             ErrorKind::NoAcknowledge(embedded_hal::i2c::NoAcknowledgeSource::Address),
         )]);
-        let err = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &cfg(0),
-            &mut NoopDelay::new(),
-        )
-        .err()
-        .unwrap();
-        let text = err.to_string();
+        let text = refusal(&i2c, MPU, &cfg(0));
         assert!(
             text.contains("I2C bus 1 address 0x68") && text.contains("NoAcknowledge"),
             "{text}"
@@ -586,12 +577,7 @@ mod tests {
         ex.push(r(0x3B, level_burst([0; 3])).with_error(ErrorKind::Bus));
         ex.push(r(0x3B, level_burst([0; 3])));
         let mut i2c = I2cMock::new(&ex);
-        let mut imu = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &cfg(0),
-            &mut NoopDelay::new(),
-        )
-        .unwrap();
+        let mut imu = started(&i2c, &cfg(0));
         assert!(matches!(imu.sample(false), Err(HalError::Bus { .. })));
         assert!(
             imu.sample(false).is_ok(),
@@ -606,17 +592,8 @@ mod tests {
         ex.push(r(0x3B, level_burst([0, 0, 0])));
         ex.push(r(0x3B, level_burst([0, 500, 0]))); // 15 deg/s
         let mut i2c = I2cMock::new(&ex);
-        let err = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &cfg(2),
-            &mut NoopDelay::new(),
-        )
-        .err()
-        .unwrap();
-        assert!(
-            err.to_string().contains("moved during the start-up"),
-            "{err}"
-        );
+        let err = refusal(&i2c, MPU, &cfg(2));
+        assert!(err.contains("moved during the start-up"), "{err}");
         i2c.done();
     }
 
@@ -631,12 +608,7 @@ mod tests {
             rest_accel_reference: Some(reference),
             ..cfg(2)
         };
-        let imu = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &c,
-            &mut NoopDelay::new(),
-        )
-        .unwrap();
+        let imu = started(&i2c, &c);
         assert!((imu.accel_offset_m_s2() - Vector3::new(-0.1, 0.0, 0.0)).norm() < 1e-9);
         i2c.done();
 
@@ -646,14 +618,8 @@ mod tests {
             rest_accel_reference: Some(Vector3::new(GRAVITY_M_S2, 0.0, 0.0)),
             ..cfg(2)
         };
-        let err = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &c,
-            &mut NoopDelay::new(),
-        )
-        .err()
-        .unwrap();
-        assert!(err.to_string().contains("q_static is wrong"), "{err}");
+        let err = refusal(&i2c, MPU, &c);
+        assert!(err.contains("q_static is wrong"), "{err}");
         i2c.done();
     }
 
@@ -664,14 +630,8 @@ mod tests {
             ..cfg(0)
         };
         let mut i2c = I2cMock::new(&[]);
-        let err = Mpu9250::start(
-            I2cImuBus::new(i2c.clone(), "I2C bus 1", MPU),
-            &c,
-            &mut NoopDelay::new(),
-        )
-        .err()
-        .unwrap();
-        assert!(err.to_string().contains("IMU_GYRO_RANGE = 300"));
+        let err = refusal(&i2c, MPU, &c);
+        assert!(err.contains("IMU_GYRO_RANGE = 300"));
         i2c.done();
     }
 
