@@ -1,20 +1,24 @@
 //! Gyro offsets: the mean rate over GYRO_SAMPLES while still; motion restarts the mean.
 
-use super::still::Still;
+use super::still::StillMean;
 use super::{CalFailure, CalValues, Step, DEVICE_ID};
 use crate::types::ImuSample;
-use nalgebra::Vector3;
 use params::Param;
 
 /// Samples averaged (2 s at 1 kHz): the mean of noise 0.003 rad/s is then 7e-5 rad/s.
 pub const GYRO_SAMPLES: u32 = 2000;
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct GyroCal {
-    still: Still,
-    sum: Vector3<f64>,
-    n: u32,
-    moved: bool,
+    mean: StillMean,
+}
+
+impl Default for GyroCal {
+    fn default() -> Self {
+        GyroCal {
+            mean: StillMean::new(GYRO_SAMPLES),
+        }
+    }
 }
 
 impl GyroCal {
@@ -23,32 +27,19 @@ impl GyroCal {
     }
 
     pub fn feed(&mut self, imu: &ImuSample) -> Step {
-        if !self.still.update(imu) {
-            // PX4 restarts on motion ("motion, retrying"); the timeout ends a vehicle that never stops.
-            self.moved |= self.n > 0;
-            self.sum = Vector3::zeros();
-            self.n = 0;
-            return Step::Running;
-        }
-        self.sum += imu.gyro_rad_s;
-        self.n += 1;
-        if self.n >= GYRO_SAMPLES {
-            Step::Collected
-        } else {
-            Step::Running
-        }
+        self.mean.feed(imu, imu.gyro_rad_s)
     }
 
     pub fn moved(&self) -> bool {
-        self.moved
+        self.mean.moved()
     }
 
     pub fn progress(&self) -> u8 {
-        (self.n * 100 / GYRO_SAMPLES).min(100) as u8
+        self.mean.progress()
     }
 
     pub fn result(&self) -> Result<CalValues, CalFailure> {
-        let m = self.sum / self.n.max(1) as f64;
+        let m = self.mean.mean();
         if m.iter().any(|v| v.abs() > 0.5) {
             return Err(CalFailure::OutOfRange(super::CalKind::Gyro));
         }
@@ -64,6 +55,7 @@ impl GyroCal {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
 
     #[test]
     fn motion_restarts_the_average() {

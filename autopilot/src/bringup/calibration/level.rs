@@ -3,7 +3,7 @@
 //! SENS_BOARD_X_OFF / _Y_OFF (roll, pitch, degrees), which the navigator turns back out of
 //! every sample: body = R(roll, pitch, 0) · sensor.
 
-use super::still::Still;
+use super::still::StillMean;
 use super::{CalFailure, CalValues, Step};
 use crate::types::ImuSample;
 use nalgebra::{Rotation3, Vector3};
@@ -16,11 +16,8 @@ pub const LEVEL_MAX_TILT_DEG: f64 = 20.0;
 
 #[derive(Clone, Debug)]
 pub struct LevelCal {
-    still: Still,
+    mean: StillMean,
     accel_offset: Vector3<f64>,
-    sum: Vector3<f64>,
-    n: u32,
-    moved: bool,
 }
 
 /// The board rotation (roll, pitch; rad) that maps a sensor-frame specific force `f` at
@@ -39,40 +36,25 @@ pub fn board_rotation(roll_deg: f64, pitch_deg: f64) -> Rotation3<f64> {
 impl LevelCal {
     pub fn new(accel_offset: Vector3<f64>) -> Self {
         LevelCal {
-            still: Still::default(),
+            mean: StillMean::new(LEVEL_SAMPLES),
             accel_offset,
-            sum: Vector3::zeros(),
-            n: 0,
-            moved: false,
         }
     }
 
     pub fn feed(&mut self, imu: &ImuSample) -> Step {
-        if !self.still.update(imu) {
-            self.moved |= self.n > 0;
-            self.sum = Vector3::zeros();
-            self.n = 0;
-            return Step::Running;
-        }
-        self.sum += imu.accel_m_s2 - self.accel_offset;
-        self.n += 1;
-        if self.n >= LEVEL_SAMPLES {
-            Step::Collected
-        } else {
-            Step::Running
-        }
+        self.mean.feed(imu, imu.accel_m_s2 - self.accel_offset)
     }
 
     pub fn moved(&self) -> bool {
-        self.moved
+        self.mean.moved()
     }
 
     pub fn progress(&self) -> u8 {
-        (self.n * 100 / LEVEL_SAMPLES).min(100) as u8
+        self.mean.progress()
     }
 
     pub fn result(&self) -> Result<CalValues, CalFailure> {
-        let f = self.sum / self.n.max(1) as f64;
+        let f = self.mean.mean();
         let (roll, pitch) = board_tilt(&f);
         let tilt_deg = (f.z / f.norm()).clamp(-1.0, 1.0).acos().to_degrees();
         let tilt_deg = 180.0 - tilt_deg;

@@ -1,6 +1,7 @@
 //! Rest detection for the calibrations that need the vehicle still: low-passed deviation of
 //! the gyro and accelerometer from their own low-passed means.
 
+use super::Step;
 use crate::types::ImuSample;
 use nalgebra::Vector3;
 
@@ -48,5 +49,58 @@ impl Still {
     /// The low-passed specific force, body, m/s².
     pub fn accel_mean(&self) -> Vector3<f64> {
         self.accel_mean
+    }
+}
+
+/// The mean of a vector over `samples` samples taken while still: motion restarts it (PX4's
+/// "motion, retrying") and is remembered, so a vehicle that never stops can be told apart.
+#[derive(Clone, Copy, Debug)]
+pub struct StillMean {
+    still: Still,
+    sum: Vector3<f64>,
+    n: u32,
+    samples: u32,
+    moved: bool,
+}
+
+impl StillMean {
+    pub fn new(samples: u32) -> Self {
+        StillMean {
+            still: Still::default(),
+            sum: Vector3::zeros(),
+            n: 0,
+            samples,
+            moved: false,
+        }
+    }
+
+    /// Judges `imu` for motion and adds `value` to the mean while still.
+    pub fn feed(&mut self, imu: &ImuSample, value: Vector3<f64>) -> Step {
+        if !self.still.update(imu) {
+            self.moved |= self.n > 0;
+            self.sum = Vector3::zeros();
+            self.n = 0;
+            return Step::Running;
+        }
+        self.sum += value;
+        self.n += 1;
+        if self.n >= self.samples {
+            Step::Collected
+        } else {
+            Step::Running
+        }
+    }
+
+    /// Whether motion restarted a mean that had begun.
+    pub fn moved(&self) -> bool {
+        self.moved
+    }
+
+    pub fn progress(&self) -> u8 {
+        (self.n * 100 / self.samples).min(100) as u8
+    }
+
+    pub fn mean(&self) -> Vector3<f64> {
+        self.sum / self.n.max(1) as f64
     }
 }
