@@ -313,6 +313,13 @@ impl Vehicle {
 mod tests {
     use super::*;
 
+    /// Why the vehicle file `text` is refused.
+    fn refusal(text: &str) -> String {
+        Vehicle::from_toml_str(text, "test.toml")
+            .unwrap_err()
+            .to_string()
+    }
+
     #[test]
     fn shipped_vehicle_hovers_near_report_pulse() {
         let v = Vehicle::default();
@@ -331,18 +338,14 @@ mod tests {
             "ocv_soc = [0.0, 0.05, 0.10, 0.20, 0.50, 0.80, 1.0]",
             "ocv_soc = [0.0, 0.05, 0.10, 0.20, 0.50, 0.50, 1.0]",
         );
-        let err = Vehicle::from_toml_str(&text, "test.toml")
-            .unwrap_err()
-            .to_string();
+        let err = refusal(&text);
         assert!(err.contains("battery.ocv_soc"), "{err}");
     }
 
     #[test]
     fn vehicle_too_heavy_to_lift_is_refused() {
         let text = DEFAULT_VEHICLE_TOML.replace("mass_kg = 1.0", "mass_kg = 3.0");
-        let err = Vehicle::from_toml_str(&text, "test.toml")
-            .unwrap_err()
-            .to_string();
+        let err = refusal(&text);
         assert!(err.contains("cannot lift"), "{err}");
     }
 
@@ -366,9 +369,7 @@ mod tests {
     #[test]
     fn unknown_field_is_named() {
         let text = format!("{DEFAULT_VEHICLE_TOML}\nmass_lb = 2.2\n");
-        let err = Vehicle::from_toml_str(&text, "test.toml")
-            .unwrap_err()
-            .to_string();
+        let err = refusal(&text);
         assert!(err.contains("mass_lb"), "{err}");
     }
 }
