@@ -351,27 +351,24 @@ mod tests {
         set_typed(param, value, MavParamType::MAV_PARAM_TYPE_REAL32)
     }
 
+    /// The ground station sets `param` to `value` at t = 0.
+    fn send_set(
+        s: &mut Services,
+        c: &mut FlightCore,
+        param: Param,
+        value: f32,
+        out: &mut Vec<MavMessage>,
+    ) {
+        s.handle(c, &GCS, &set_msg(param, value), 0, 0, out);
+    }
+
     #[test]
     fn offloaded_weight_changes_answer_after_their_check_in_order() {
         let (mut s, mut c) = (Services::new(), core());
         s.offload_param_checks(true);
         let mut out = vec![];
-        s.handle(
-            &mut c,
-            &GCS,
-            &set_msg(Param::ATT_LQR_R, 0.2),
-            0,
-            0,
-            &mut out,
-        );
-        s.handle(
-            &mut c,
-            &GCS,
-            &set_msg(Param::ATT_LQR_Q_ANG, 80.0),
-            0,
-            0,
-            &mut out,
-        );
+        send_set(&mut s, &mut c, Param::ATT_LQR_R, 0.2, &mut out);
+        send_set(&mut s, &mut c, Param::ATT_LQR_Q_ANG, 80.0, &mut out);
         // Nothing is applied or answered inside the tick.
         assert!(values(&out).is_empty());
         assert_eq!(c.params().get(Param::ATT_LQR_R), 0.1);
@@ -398,25 +395,11 @@ mod tests {
         let (mut s, mut c) = (Services::new(), core());
         s.offload_param_checks(true);
         let mut out = vec![];
-        s.handle(
-            &mut c,
-            &GCS,
-            &set_msg(Param::ATT_LQR_R, 1.0e9),
-            0,
-            0,
-            &mut out,
-        );
+        send_set(&mut s, &mut c, Param::ATT_LQR_R, 1.0e9, &mut out);
         assert_eq!(values(&out).len(), 1);
         assert!(s.next_param_check(&c, &mut out).is_none());
         out.clear();
-        s.handle(
-            &mut c,
-            &GCS,
-            &set_msg(Param::MIS_TAKEOFF_ALT, 1.5),
-            0,
-            0,
-            &mut out,
-        );
+        send_set(&mut s, &mut c, Param::MIS_TAKEOFF_ALT, 1.5, &mut out);
         assert_eq!(values(&out)[0].param_value, 1.5);
         assert_eq!(c.params().get(Param::MIS_TAKEOFF_ALT), 1.5);
     }
