@@ -104,32 +104,51 @@ fn ms_us(ms: f64) -> u64 {
     (ms * 1e3).round().max(0.0) as u64
 }
 
-/// Vision / motion capture: the true position and heading with white noise.
-pub struct VisionModel {
+/// When a periodic companion sensor samples, and when its samples arrive.
+struct Cadence {
     period_us: u64,
     latency_us: u64,
-    noise_m: f64,
     next_us: u64,
+}
+
+impl Cadence {
+    fn new(period_us: u64, latency_us: u64) -> Self {
+        Cadence {
+            period_us,
+            latency_us,
+            next_us: 0,
+        }
+    }
+
+    /// When a sample taken at `now_us` arrives, if one is due; schedules the next.
+    fn due(&mut self, now_us: u64) -> Option<u64> {
+        if now_us < self.next_us {
+            return None;
+        }
+        self.next_us = now_us + self.period_us;
+        Some(now_us + self.latency_us)
+    }
+}
+
+/// Vision / motion capture: the true position and heading with white noise.
+pub struct VisionModel {
+    cadence: Cadence,
+    noise_m: f64,
     rng: StdRng,
 }
 
 impl VisionModel {
     pub fn new(rate_hz: f64, latency_ms: f64, noise_m: f64, seed: u64) -> Self {
         VisionModel {
-            period_us: (1e6 / rate_hz.clamp(1.0, 1000.0)) as u64,
-            latency_us: ms_us(latency_ms),
+            cadence: Cadence::new((1e6 / rate_hz.clamp(1.0, 1000.0)) as u64, ms_us(latency_ms)),
             noise_m,
-            next_us: 0,
             rng: StdRng::seed_from_u64(seed),
         }
     }
 
     /// A sample due at `now_us`, if one is, and when it arrives.
     pub fn sample(&mut self, now_us: u64, truth: &RigidBodyState) -> Option<(u64, MavMessage)> {
-        if now_us < self.next_us {
-            return None;
-        }
-        self.next_us = now_us + self.period_us;
+        let arrives_us = self.cadence.due(now_us)?;
         let mut n = || -> f64 { self.rng.sample(StandardNormal) };
         let p = truth.pos_ned_m;
         let (roll, pitch, yaw) = truth.attitude.euler_angles();
@@ -152,7 +171,7 @@ impl VisionModel {
             covariance,
             reset_counter: 0,
         });
-        Some((now_us + self.latency_us, msg))
+        Some((arrives_us, msg))
     }
 }
 
@@ -166,10 +185,8 @@ pub fn flow_quality(texture: f64, height_m: f64) -> u8 {
 /// Optical flow: the true body velocity over the range, plus the body rotation, with
 /// noise that grows as the quality falls.
 pub struct FlowModel {
-    period_us: u64,
-    latency_us: u64,
+    cadence: Cadence,
     texture: f64,
-    next_us: u64,
     rng: StdRng,
 }
 
@@ -179,20 +196,15 @@ const FLOW_NOISE_RAD_S: f64 = 0.02;
 impl FlowModel {
     pub fn new(texture: f64, seed: u64) -> Self {
         FlowModel {
-            period_us: 10_000,
-            latency_us: 15_000,
+            cadence: Cadence::new(10_000, 15_000),
             texture,
-            next_us: 0,
             rng: StdRng::seed_from_u64(seed),
         }
     }
 
     pub fn sample(&mut self, now_us: u64, truth: &RigidBodyState) -> Option<(u64, MavMessage)> {
-        if now_us < self.next_us {
-            return None;
-        }
-        self.next_us = now_us + self.period_us;
-        let dt = self.period_us as f64 * 1e-6;
+        let arrives_us = self.cadence.due(now_us)?;
+        let dt = self.cadence.period_us as f64 * 1e-6;
         let v_body = truth.attitude.inverse() * truth.vel_ned_m_s;
         let cos_tilt = (truth.attitude * Vector3::z()).z;
         let height = (-truth.pos_ned_m.z).max(0.0);
@@ -211,7 +223,7 @@ impl FlowModel {
         let flow = Vector2::new(w.x - v_body.y / r + n(), w.y + v_body.x / r + n()) * dt;
         let msg = MavMessage::OPTICAL_FLOW_RAD(OPTICAL_FLOW_RAD_DATA {
             time_usec: now_us,
-            integration_time_us: self.period_us as u32,
+            integration_time_us: self.cadence.period_us as u32,
             integrated_x: flow.x as f32,
             integrated_y: flow.y as f32,
             // A PMW3901 has no gyro: the autopilot uses its own.
@@ -224,7 +236,7 @@ impl FlowModel {
             sensor_id: 0,
             quality,
         });
-        Some((now_us + self.latency_us, msg))
+        Some((arrives_us, msg))
     }
 }
 

@@ -37,14 +37,7 @@ impl ExperimentSet {
 
     /// Parses a comma-separated list of [`Self::ALL_NAMES`]; the hover lasts `hover_s`.
     pub fn parse(list: &str, hover_s: f64) -> Result<Self, String> {
-        let mut set = ExperimentSet {
-            pitch: false,
-            position: false,
-            yaw90: false,
-            yaw170: false,
-            gust: false,
-            hover_s: None,
-        };
+        let mut set = Self::parse_empty();
         for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
             match name {
                 "pitch" => set.pitch = true,
