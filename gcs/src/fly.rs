@@ -202,6 +202,20 @@ mod tests {
     }
 
     impl Sim {
+        /// A recorder of the seed hover mission, nothing heard yet.
+        fn seed_hover() -> Self {
+            let mission = link_protocol::mission::file::parse(
+                include_str!("../../missions/seed-hover.toml"),
+                "seed",
+            )
+            .unwrap();
+            Sim {
+                v: VehicleState::new(),
+                rec: FlightRecorder::new(&mission, 0),
+                seq: 0,
+            }
+        }
+
         fn feed(&mut self, msg: MavMessage, t: u64) {
             self.seq = self.seq.wrapping_add(1);
             let h = MavHeader {
@@ -253,16 +267,7 @@ mod tests {
 
     #[test]
     fn seed_flight_figures() {
-        let mission = link_protocol::mission::file::parse(
-            include_str!("../../missions/seed-hover.toml"),
-            "seed",
-        )
-        .unwrap();
-        let mut s = Sim {
-            v: VehicleState::new(),
-            rec: FlightRecorder::new(&mission, 0),
-            seq: 0,
-        };
+        let mut s = Sim::seed_hover();
         s.feed(hb(true), 0);
         s.feed(pos(0.01, 0.0), 10_000);
         s.feed(current(0), 20_000);
@@ -308,16 +313,7 @@ mod tests {
 
     #[test]
     fn disarmed_on_the_ground_before_flying_is_not_finished() {
-        let mission = link_protocol::mission::file::parse(
-            include_str!("../../missions/seed-hover.toml"),
-            "seed",
-        )
-        .unwrap();
-        let mut s = Sim {
-            v: VehicleState::new(),
-            rec: FlightRecorder::new(&mission, 0),
-            seq: 0,
-        };
+        let mut s = Sim::seed_hover();
         s.feed(hb(false), 0);
         s.feed(landed(MavLandedState::MAV_LANDED_STATE_ON_GROUND), 1);
         s.feed(pos(0.0, 0.0), 2);
