@@ -120,30 +120,25 @@ mod tests {
     #[test]
     fn requests_out_of_range_are_named() {
         assert_eq!(test(1, 1, 10.0, 2.0).problem(4), None);
-        assert_eq!(
-            test(5, 1, 10.0, 2.0).problem(4).unwrap(),
-            "motor test instance 5 not in 1..4"
-        );
-        assert_eq!(
-            test(0, 1, 10.0, 2.0).problem(4).unwrap(),
-            "motor test instance 0 not in 1..4"
-        );
-        assert_eq!(
-            test(3, 3, 10.0, 2.0).problem(4).unwrap(),
-            "motor test count 3 from motor 3 passes motor 4"
-        );
-        assert_eq!(
-            test(1, 1, 120.0, 2.0).problem(4).unwrap(),
-            "motor test throttle 120 % not in 0..100"
-        );
-        assert_eq!(
-            test(1, 1, f64::NAN, 2.0).problem(4).unwrap(),
-            "motor test throttle NaN % not in 0..100"
-        );
-        assert_eq!(
-            test(1, 1, 10.0, 0.0).problem(4).unwrap(),
-            "motor test timeout 0 s not positive"
-        );
+        for (req, problem) in [
+            (test(5, 1, 10.0, 2.0), "motor test instance 5 not in 1..4"),
+            (test(0, 1, 10.0, 2.0), "motor test instance 0 not in 1..4"),
+            (
+                test(3, 3, 10.0, 2.0),
+                "motor test count 3 from motor 3 passes motor 4",
+            ),
+            (
+                test(1, 1, 120.0, 2.0),
+                "motor test throttle 120 % not in 0..100",
+            ),
+            (
+                test(1, 1, f64::NAN, 2.0),
+                "motor test throttle NaN % not in 0..100",
+            ),
+            (test(1, 1, 10.0, 0.0), "motor test timeout 0 s not positive"),
+        ] {
+            assert_eq!(req.problem(4).unwrap(), problem);
+        }
     }
 
     #[test]

@@ -209,6 +209,12 @@ mod tests {
     use embedded_hal_mock::eh1::delay::NoopDelay;
     use embedded_hal_mock::eh1::i2c::{Mock, Transaction as T};
 
+    /// The board started on the mocked I²C bus 1 with the default wiring.
+    fn started(i2c: &Mock) -> Pca9685Motors<Mock> {
+        let cfg = Pca9685Config::default();
+        Pca9685Motors::start(i2c.clone(), "I2C bus 1", cfg, &mut NoopDelay::new()).unwrap()
+    }
+
     #[test]
     fn prescale_and_resolution_at_400_hz() {
         let (pre, period) = prescale(25.0e6, 400.0).unwrap();
@@ -234,13 +240,7 @@ mod tests {
     #[test]
     fn start_puts_the_off_pulse_out_before_waking() {
         let mut i2c = Mock::new(&startup());
-        let m = Pca9685Motors::start(
-            i2c.clone(),
-            "I2C bus 1",
-            Pca9685Config::default(),
-            &mut NoopDelay::new(),
-        )
-        .unwrap();
+        let m = started(&i2c);
         assert_eq!(m.counts(1000.0), 1667);
         assert_eq!(m.counts(2000.0), 3333);
         assert_eq!(m.counts(2500.0), 3333, "clamped to full");
@@ -261,13 +261,7 @@ mod tests {
         ex.push(T::write(0x40, vec![0xFA, 0, 0, 0x83, 0x06]).with_error(ErrorKind::Bus));
         ex.push(T::write(0x40, vec![0xFA, 0, 0, 0x83, 0x06]));
         let mut i2c = Mock::new(&ex);
-        let mut m = Pca9685Motors::start(
-            i2c.clone(),
-            "I2C bus 1",
-            Pca9685Config::default(),
-            &mut NoopDelay::new(),
-        )
-        .unwrap();
+        let mut m = started(&i2c);
         m.write_us([1000.0, 1500.0, 2000.0, 1200.0]).unwrap();
         m.off();
         assert_eq!(m.errors(), 1);
@@ -309,13 +303,7 @@ mod tests {
             .with_error(nack),
         );
         let mut i2c = Mock::new(&ex);
-        let mut m = Pca9685Motors::start(
-            i2c.clone(),
-            "I2C bus 1",
-            Pca9685Config::default(),
-            &mut NoopDelay::new(),
-        )
-        .unwrap();
+        let mut m = started(&i2c);
         let err = m.set_pulses_us([1000.0; 4]).unwrap_err();
         // The caller can tell a missing board (NACK) from a disturbed bus.
         assert!(
