@@ -134,27 +134,14 @@ mod tests {
         let j = Matrix3::from_diagonal(&Vector3::new(0.081, 0.081, 0.142));
         let ji = j.try_inverse().unwrap();
         let tau = Vector3::new(0.0, 1.0, 0.0);
-        let (q, w) = algorithm1_step(
-            &UnitQuaternion::identity(),
-            &Vector3::zeros(),
-            &j,
-            &ji,
-            0.001,
-            &tau,
-        );
+        // At rest and level.
+        let (q0, w0) = (UnitQuaternion::identity(), Vector3::zeros());
+        let (q, w) = algorithm1_step(&q0, &w0, &j, &ji, 0.001, &tau);
         assert!(w.norm() < 1e-12, "{w}");
         let pitch = q.euler_angles().1;
         assert!((pitch + 1e-6 / 0.081).abs() < 1e-9, "{pitch}");
         // The variational step spins it up by hτ/J and pitches it by +h²τ/(2J).
-        let s = variational_attitude_step(
-            &UnitQuaternion::identity(),
-            &Vector3::zeros(),
-            &j,
-            &ji,
-            0.001,
-            &tau,
-            &tau,
-        );
+        let s = variational_attitude_step(&q0, &w0, &j, &ji, 0.001, &tau, &tau);
         assert!((s.rate_rad_s.y - 0.001 / 0.081).abs() < 1e-9);
         assert!((s.attitude.euler_angles().1 - 0.5e-6 / 0.081).abs() < 1e-9);
     }
