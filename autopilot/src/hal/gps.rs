@@ -389,22 +389,15 @@ fn nmea_sentence(epoch: &mut NmeaEpoch, data: &[u8], now_us: u64) -> Result<Opti
         _ => (Vector3::zeros(), false),
     };
     Ok(Some(GpsSample {
-        timestamp_us: now_us,
         fix,
         lat_e7: (lat * 1e7).round() as i32,
         lon_e7: (lon * 1e7).round() as i32,
         alt_msl_mm: alt.map_or(0, |a| (f64::from(a) * 1e3).round() as i32),
         vel_ned_m_s: vel_ned,
         vel_valid,
-        vel_down_valid: false,
-        h_acc_m: None,
-        v_acc_m: None,
-        s_acc_m_s: None,
-        dop: hdop.map(f64::from),
-        satellites: sats.min(255) as u8,
-        time_of_week_ms: None,
         utc_us,
-        protocol: GpsProtocol::Nmea,
+        // What NMEA does not carry is as in a solution without a fix.
+        ..no_fix_nmea(now_us, sats, hdop)
     }))
 }
 
@@ -488,7 +481,6 @@ pub fn baud_messages(baud: u32) -> Vec<Vec<u8>> {
         CfgPrtUartBuilder, DataBits, InProtoMask, OutProtoMask, Parity, StopBits, UartMode,
         UartPortId,
     };
-    use ublox::packets::cfg_val::{CfgLayerSet, CfgValSetBuilder};
     let prt = CfgPrtUartBuilder {
         portid: UartPortId::Uart1,
         reserved0: 0,
@@ -501,20 +493,27 @@ pub fn baud_messages(baud: u32) -> Vec<Vec<u8>> {
         reserved5: 0,
     }
     .into_packet_bytes();
+    let valset = ram_valset(&[
+        CfgVal::Uart1Baudrate(baud),
+        CfgVal::Uart1InProtUbx(true),
+        CfgVal::Uart1OutProtUbx(true),
+        CfgVal::Uart1OutProtNmea(true),
+    ]);
+    vec![prt.to_vec(), valset]
+}
+
+/// UBX-CFG-VALSET of `cfg_data` in RAM (the receiver's running configuration).
+fn ram_valset(cfg_data: &[ublox::cfg_val::CfgVal]) -> Vec<u8> {
+    use ublox::packets::cfg_val::{CfgLayerSet, CfgValSetBuilder};
     let mut valset = Vec::new();
     CfgValSetBuilder {
         version: 0,
         layers: CfgLayerSet::RAM,
         reserved1: 0,
-        cfg_data: &[
-            CfgVal::Uart1Baudrate(baud),
-            CfgVal::Uart1InProtUbx(true),
-            CfgVal::Uart1OutProtUbx(true),
-            CfgVal::Uart1OutProtNmea(true),
-        ],
+        cfg_data,
     }
     .extend_to(&mut valset);
-    vec![prt.to_vec(), valset]
+    valset
 }
 
 /// Messages that set the solution rate and turn NAV-PVT on, once per solution, on the
@@ -523,7 +522,6 @@ pub fn rate_messages(rate_hz: f64) -> Vec<Vec<u8>> {
     use ublox::cfg_val::CfgVal;
     use ublox::packets::cfg_msg::CfgMsgSinglePortBuilder;
     use ublox::packets::cfg_rate::{AlignmentToReferenceTime, CfgRateBuilder};
-    use ublox::packets::cfg_val::{CfgLayerSet, CfgValSetBuilder};
     let period_ms = (1000.0 / rate_hz).round().clamp(25.0, 1000.0) as u16;
     let rate = CfgRateBuilder {
         measure_rate_ms: period_ms,
@@ -533,14 +531,7 @@ pub fn rate_messages(rate_hz: f64) -> Vec<Vec<u8>> {
     .into_packet_bytes();
     let msg = CfgMsgSinglePortBuilder::set_rate_for::<ublox::packets::nav_pvt::proto23::NavPvt>(1)
         .into_packet_bytes();
-    let mut valset = Vec::new();
-    CfgValSetBuilder {
-        version: 0,
-        layers: CfgLayerSet::RAM,
-        reserved1: 0,
-        cfg_data: &[CfgVal::RateMeas(period_ms), CfgVal::MsgOutUbxNavPvtUart1(1)],
-    }
-    .extend_to(&mut valset);
+    let valset = ram_valset(&[CfgVal::RateMeas(period_ms), CfgVal::MsgOutUbxNavPvtUart1(1)]);
     vec![rate.to_vec(), msg.to_vec(), valset]
 }
 
