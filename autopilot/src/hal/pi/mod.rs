@@ -224,26 +224,25 @@ fn launch<K: LinkPort + Send + 'static>(
 /// flight process ends in any way, SIGKILL included (the PCA9685 would otherwise keep the
 /// last pulse).
 pub fn motors_off(pin_map: &Path, params: Option<&Path>) -> Result<()> {
-    let opts = PiOptions {
-        pin_map: pin_map.to_path_buf(),
-        params: params.map(Path::to_path_buf),
-        ..PiOptions::default()
-    };
-    let cfg = prepare(&opts)?;
-    #[cfg(feature = "pi")]
-    {
-        backend::motors_off(&cfg)
-    }
-    #[cfg(not(feature = "pi"))]
-    {
-        let _ = cfg;
-        bail!("this autopilot was built without the Raspberry Pi backend: rebuild with `--features pi`")
-    }
+    bench_tool(BenchTool::MotorsOff, pin_map, params)
 }
 
 /// `autopilot esc-calibrate`: the ESC range calibration at the console (esc_cal_cli.rs),
 /// on the motors the pin map wires. Timings from CAL_ESC_HIGH_T / CAL_ESC_LOW_T.
 pub fn esc_calibrate(pin_map: &Path, params: Option<&Path>) -> Result<()> {
+    bench_tool(BenchTool::EscCalibrate, pin_map, params)
+}
+
+/// The one-shot tools that drive the motors without flying.
+#[derive(Clone, Copy, Debug)]
+enum BenchTool {
+    MotorsOff,
+    EscCalibrate,
+}
+
+/// Runs `tool` on the motors of `pin_map` with the parameters of `params`; both tools load
+/// the same files and need the Pi backend.
+fn bench_tool(tool: BenchTool, pin_map: &Path, params: Option<&Path>) -> Result<()> {
     let opts = PiOptions {
         pin_map: pin_map.to_path_buf(),
         params: params.map(Path::to_path_buf),
@@ -252,11 +251,14 @@ pub fn esc_calibrate(pin_map: &Path, params: Option<&Path>) -> Result<()> {
     let cfg = prepare(&opts)?;
     #[cfg(feature = "pi")]
     {
-        backend::esc_calibrate(&cfg)
+        match tool {
+            BenchTool::MotorsOff => backend::motors_off(&cfg),
+            BenchTool::EscCalibrate => backend::esc_calibrate(&cfg),
+        }
     }
     #[cfg(not(feature = "pi"))]
     {
-        let _ = cfg;
+        let _ = (cfg, tool);
         bail!("this autopilot was built without the Raspberry Pi backend: rebuild with `--features pi`")
     }
 }
@@ -342,23 +344,19 @@ mod tests {
         ] {
             assert!(check_gcs_address(bad).is_err(), "{bad}");
         }
-        let err = prepare(&PiOptions {
+        let refused = |opts: PiOptions, says: &str| {
+            let err = format!("{:#}", prepare(&opts).unwrap_err());
+            assert!(err.contains(says), "{err}");
+        };
+        let serial_gcs = PiOptions {
             gcs: "serial:/dev/serial0:57600".into(),
             ..example()
-        })
-        .unwrap_err();
-        assert!(
-            format!("{err:#}").contains("and the GPS ([gps] in"),
-            "{err:#}"
-        );
-        let err = prepare(&PiOptions {
+        };
+        refused(serial_gcs, "and the GPS ([gps] in");
+        let missing_pins = PiOptions {
             pin_map: "/nonexistent/pins.toml".into(),
             ..example()
-        })
-        .unwrap_err();
-        assert!(
-            format!("{err:#}").contains("/nonexistent/pins.toml"),
-            "{err:#}"
-        );
+        };
+        refused(missing_pins, "/nonexistent/pins.toml");
     }
 }
