@@ -10,10 +10,10 @@ import struct
 import time
 
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 
 from mav import arm, command, connect, mavlink, recv, set_param, wait_armable
+from mavsdk_client import vehicle
 
 # A setpoint this close is reached; below this height the vehicle is going for the ground.
 TOLERANCE_M = 0.15
@@ -215,11 +215,7 @@ def test_param_set_of_the_wrong_type_is_refused_and_the_old_value_answered(sitl)
 
 def test_mavsdk_set_param_int_on_a_float_parameter_gets_wrong_type_and_changes_nothing(sitl):
     async def run():
-        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(config) as mavsdk:
-            await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-            system = await mavsdk.first_autopilot(timeout_s=30.0)
-            assert system is not None, "MAVSDK found no autopilot on 14540"
+        async with vehicle() as system:
             param = ParamAsync(system)
             with pytest.raises(ParamError) as refused:
                 await param.set_param_int("MIS_TAKEOFF_ALT", 5)

@@ -102,14 +102,7 @@ def arm_and_disarm(api, log_dir, min_bytes):
     `min_bytes` (a loaded machine runs the SITL slower than real time)."""
     wait_armable(api)
     arm(api)
-    deadline = time.time() + 60
-    while sum(p.stat().st_size for p in log_dir.glob("*.ulg")) < min_bytes:
-        assert time.time() < deadline, list(log_dir.glob("*"))
-        time.sleep(0.2)
-    api.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
-    assert recv(api, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1
-                and not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
-    time.sleep(0.5)
+    arm_and_disarm_armed(api, log_dir, min_bytes)
 
 
 GCS_PORT = 14671

@@ -12,6 +12,7 @@ import pytest
 from lossy_proxy import LossyProxy
 from mav import mavlink, recv
 from pymavlink import mavutil
+from mavsdk_client import until, vehicle
 
 CLIENT_PORT = 14650
 
@@ -205,24 +206,12 @@ async def retrying(what, call, attempts=10):
 
 
 async def mavsdk_through_proxy():
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    async def until(aiter, cond, timeout):
-        async def first():
-            async for v in aiter:
-                if cond(v):
-                    return v
-        return await asyncio.wait_for(first(), timeout)
-
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection(f"udpin://0.0.0.0:{MAVSDK_PORT}")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None
+    async with vehicle(MAVSDK_PORT) as system:
         action, telemetry = ActionAsync(system), TelemetryAsync(system)
         param, mission = ParamAsync(system), MissionRawAsync(system)
         await until(telemetry.subscribe_health(), lambda h: h.is_armable, 60)

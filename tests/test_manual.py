@@ -11,6 +11,7 @@ import threading
 import time
 
 from mav import arm, command, connect, mavlink, recv, set_param, upload_mission, wait_armable
+from mavsdk_client import vehicle
 
 # PX4 main modes and AUTO sub-modes (custom_mode = main << 16 | sub << 24).
 ALTCTL, POSCTL, AUTO, STABILIZED = 2, 3, 4, 7
@@ -69,6 +70,18 @@ def at_sim_time(m, t_s, timeout=30):
     """The first LOCAL_POSITION_NED at or after simulated time `t_s` (older ones queued in
     the socket are read past, so a wall-clock sleep never stands in for simulated time)."""
     return recv(m, "LOCAL_POSITION_NED", timeout, cond=lambda p: p.time_boot_ms * 1e-3 >= t_s)
+
+
+def roll_after(m, t0, span_s=1.0):
+    """(t since `t0`, roll in degrees) from ATTITUDE over `span_s` of simulated time."""
+    out = []
+    while True:
+        a = recv(m, "ATTITUDE", 5)
+        t = a.time_boot_ms * 1e-3 - t0
+        if t >= 0:
+            out.append((t, math.degrees(a.roll)))
+        if t > span_s:
+            return out
 
 
 def climb_to(m, sticks, alt, settle_s=3.0):
@@ -136,24 +149,8 @@ def test_arming_altitude_hold_climb_and_a_stabilized_roll_step(sitl):
     assert result == mavlink.MAV_RESULT_ACCEPTED, texts
     wait_mode(m, STABILIZED)
     want = 10.0
-    t_roll = sticks.set(roll=0.5)
-    resp = []
-    while True:
-        a = recv(m, "ATTITUDE", 5)
-        t = a.time_boot_ms * 1e-3 - t_roll
-        if t >= 0:
-            resp.append((t, math.degrees(a.roll)))
-        if t > 1.0:
-            break
-    t_level = sticks.set(roll=0.0)
-    back = []
-    while True:
-        a = recv(m, "ATTITUDE", 5)
-        t = a.time_boot_ms * 1e-3 - t_level
-        if t >= 0:
-            back.append((t, math.degrees(a.roll)))
-        if t > 1.0:
-            break
+    resp = roll_after(m, sticks.set(roll=0.5))
+    back = roll_after(m, sticks.set(roll=0.0))
     result, texts = set_mode(m, ALTCTL)
     assert result == mavlink.MAV_RESULT_ACCEPTED, texts
     t90 = next(t for t, r in resp if r >= 0.9 * want)
@@ -302,17 +299,12 @@ def test_manual_control_from_pymavlink_and_its_loss_lands(sitl):
 
 
 async def mavsdk_square_and_stop(s):
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None
+    async with vehicle() as system:
         print("mavsdk: connected", flush=True)
         action, telemetry = ActionAsync(system), TelemetryAsync(system)
         manual, param = ManualControlAsync(system), ParamAsync(system)

@@ -4,26 +4,14 @@ telemetry health, param get/set."""
 import asyncio
 
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
-
-async def until(aiter, cond, timeout):
-    async def first():
-        async for v in aiter:
-            if cond(v):
-                return v
-    return await asyncio.wait_for(first(), timeout)
+from mavsdk_client import until, vehicle
 
 
 async def fly():
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None, "MAVSDK found no autopilot on 14540"
+    async with vehicle() as system:
         action, telemetry, param = ActionAsync(system), TelemetryAsync(system), ParamAsync(system)
 
         health = await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 60)

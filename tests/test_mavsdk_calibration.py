@@ -6,11 +6,10 @@ progress reaching 1.0, and health then says calibrated."""
 import asyncio
 import time
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.calibration import CalibrationAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk_client import until, vehicle
 
-from test_mavsdk import until
 
 
 async def calibrate(name, run):
@@ -29,11 +28,7 @@ async def calibrate(name, run):
 
 
 async def calibrate_with_mavsdk():
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None, "MAVSDK found no autopilot on 14540"
+    async with vehicle() as system:
         telemetry, cal = TelemetryAsync(system), CalibrationAsync(system)
 
         health = await until(telemetry.subscribe_health(), lambda h: True, 20)

@@ -10,10 +10,10 @@ import threading
 import time
 
 from mav import connect, gcs_heartbeat, mavlink
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk_client import until, vehicle
 
 EARTH_R_M = 6371000.0
 # North, east (m from home), altitude above home (m), speed after the item (m/s), loiter (s).
@@ -89,14 +89,6 @@ def global_of(home, n, e):
     return lat, lon
 
 
-async def until(aiter, cond, timeout):
-    async def first():
-        async for v in aiter:
-            if cond(v):
-                return v
-    return await asyncio.wait_for(first(), timeout)
-
-
 async def poll(fn, timeout, every=0.2):
     deadline = time.time() + timeout
     while time.time() < deadline:
@@ -108,11 +100,7 @@ async def poll(fn, timeout, every=0.2):
 
 
 async def fly(rec):
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None, "MAVSDK found no autopilot on 14540"
+    async with vehicle() as system:
         action, mission, telemetry = ActionAsync(system), MissionAsync(system), TelemetryAsync(system)
         await until(telemetry.subscribe_health(),
                     lambda h: h.is_armable and h.is_global_position_ok and h.is_home_position_ok, 90)

@@ -9,7 +9,6 @@ import threading
 import time
 
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import (
     OffboardAsync,
@@ -22,6 +21,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink import mavutil
 
 from mav import arm, command, connect, drain, mavlink, recv, set_param, wait_armable
+from mavsdk_client import until, vehicle
 
 OFFBOARD, POSCTL = 6, 3
 ALT_M = 2.5
@@ -69,20 +69,8 @@ def statustext(m, start, timeout):
     return text
 
 
-async def until(aiter, cond, timeout):
-    async def first():
-        async for v in aiter:
-            if cond(v):
-                return v
-    return await asyncio.wait_for(first(), timeout)
-
-
 async def squares(m):
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None, "MAVSDK found no autopilot on 14540"
+    async with vehicle() as system:
         action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
         await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 60)
 
@@ -209,11 +197,7 @@ def test_a_lost_setpoint_stream_runs_com_obl_rc_act_after_com_of_loss_t(sitl):
 
 
 async def refused_without_an_estimate(m):
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None, "MAVSDK found no autopilot on 14540"
+    async with vehicle() as system:
         offboard = OffboardAsync(system)
         with pytest.raises(OffboardError) as e:
             await offboard.start()

@@ -5,22 +5,17 @@ a message it cannot send."""
 import asyncio
 import math
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.telemetry import FlightMode, LandedState
 
 from mav import command, connect, mavlink
-from test_mavsdk import until
+from mavsdk_client import until, vehicle
 
 WITHIN_S = 5
 
 
 async def topics():
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None, "MAVSDK found no autopilot on 14540"
+    async with vehicle() as system:
         t = TelemetryAsync(system)
         got = {}
 

@@ -5,6 +5,7 @@ import math
 import time
 
 from mav import arm, command, connect, mavlink, recv, set_param, upload_mission, wait_armable
+from mavsdk_client import until, vehicle
 
 POSCTL = 3
 HOVER_S = 60.0
@@ -207,23 +208,11 @@ def test_delay_compensation_improves_a_1_m_step(sitl, tmp_path):
 async def _global_mission(truth_path, home_lat_lon):
     import asyncio
 
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    async def until(aiter, cond, timeout):
-        async def first():
-            async for v in aiter:
-                if cond(v):
-                    return v
-        return await asyncio.wait_for(first(), timeout)
-
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection("udpin://0.0.0.0:14540")
-        system = await mavsdk.first_autopilot(timeout_s=30.0)
-        assert system is not None
+    async with vehicle() as system:
         action, mission, telemetry = ActionAsync(system), MissionAsync(system), TelemetryAsync(system)
         await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_global_position_ok and h.is_home_position_ok, 90)
         home = await until(telemetry.subscribe_home(), lambda h: abs(h.latitude_deg) > 1.0, 30)

@@ -290,16 +290,7 @@ fn bench_mission_runner(c: &mut Criterion) {
         MissionItem::LoiterUnlimited { at: None },
     ])
     .expect("valid");
-    let cfg = MissionConfig {
-        climb_speed_m_s: 0.5,
-        land_speed_m_s: 0.2,
-        cruise_speed_m_s: 0.5,
-        accel_m_s2: 1.0,
-        acceptance_m: 0.05,
-        takeoff_tolerance_m: 0.02,
-        yaw_rate_rad_s: 1.0,
-        rtl_return_alt_m: 1.0,
-    };
+    let cfg = MissionConfig::SLOW;
     let mut nav = NavState {
         pos_ned_m: Vector3::zeros(),
         vel_ned_m_s: Vector3::zeros(),

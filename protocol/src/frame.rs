@@ -252,18 +252,19 @@ pub fn global_target_position(
 
 #[cfg(test)]
 #[allow(deprecated)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use MavFrame::*;
 
-    const HOME: GeoOrigin = GeoOrigin {
+    /// sim-bridge's default home; the setpoint tests share it.
+    pub(crate) const HOME: GeoOrigin = GeoOrigin {
         lat_deg: 47.397742,
         lon_deg: 8.545594,
         alt_m: 488.0,
     };
 
     /// Hovering 2 m up, 4 m north and 1 m west of the origin, heading east.
-    fn hovering() -> Reference {
+    pub(crate) fn hovering() -> Reference {
         Reference {
             origin: Some(HOME),
             home_ned_m: Vector3::zeros(),

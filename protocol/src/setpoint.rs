@@ -151,26 +151,54 @@ fn yaw_from_north(frame: MavFrame, yaw: Option<f64>, r: &Reference) -> Option<f6
     yaw.map(|y| if relative { y + r.yaw_rad } else { y })
 }
 
+/// The fields both position-target messages carry, as decoded from their type mask.
+struct TargetFields {
+    type_mask: P,
+    frame: MavFrame,
+    vel: [f32; 3],
+    acc: [f32; 3],
+    yaw: f32,
+    yaw_rate: f32,
+}
+
+/// The two messages name these fields alike; a macro, as they are two types.
+macro_rules! target_fields {
+    ($m:expr) => {
+        TargetFields {
+            type_mask: $m.type_mask,
+            frame: $m.coordinate_frame,
+            vel: [$m.vx, $m.vy, $m.vz],
+            acc: [$m.afx, $m.afy, $m.afz],
+            yaw: $m.yaw,
+            yaw_rate: $m.yaw_rate,
+        }
+    };
+}
+
+/// A position target in local NED: the mask decoded first (its refusals win), then the
+/// position `pos` gives, then velocity and acceleration turned into NED.
+fn target(
+    t: TargetFields,
+    r: &Reference,
+    pos: impl FnOnce() -> Result<Vector3<f64>, SetpointError>,
+) -> Result<TargetSetpoint, SetpointError> {
+    let (vel, acc, yaw, yaw_rate) = decode(t.type_mask, t.vel, t.acc, t.yaw, t.yaw_rate)?;
+    check(TargetSetpoint {
+        pos_ned_m: pos()?,
+        vel_ned_m_s: frame::vector_to_local_ned(t.frame, vel, r)?,
+        acc_ned_m_s2: frame::vector_to_local_ned(t.frame, acc, r)?,
+        yaw_rad: yaw_from_north(t.frame, yaw, r),
+        yaw_rate_rad_s: yaw_rate,
+    })
+}
+
 /// SET_POSITION_TARGET_LOCAL_NED in local NED.
 pub fn local_target(
     m: &SET_POSITION_TARGET_LOCAL_NED_DATA,
     r: &Reference,
 ) -> Result<TargetSetpoint, SetpointError> {
-    let (vel, acc, yaw, yaw_rate) = decode(
-        m.type_mask,
-        [m.vx, m.vy, m.vz],
-        [m.afx, m.afy, m.afz],
-        m.yaw,
-        m.yaw_rate,
-    )?;
-    let f = m.coordinate_frame;
-    check(TargetSetpoint {
-        pos_ned_m: frame::local_target_position(m, r)?,
-        vel_ned_m_s: frame::vector_to_local_ned(f, vel, r)?,
-        acc_ned_m_s2: frame::vector_to_local_ned(f, acc, r)?,
-        yaw_rad: yaw_from_north(f, yaw, r),
-        yaw_rate_rad_s: yaw_rate,
-    })
+    let fields = target_fields!(m);
+    target(fields, r, || Ok(frame::local_target_position(m, r)?))
 }
 
 /// SET_POSITION_TARGET_GLOBAL_INT in local NED (its velocities are NED).
@@ -178,28 +206,16 @@ pub fn global_target(
     m: &SET_POSITION_TARGET_GLOBAL_INT_DATA,
     r: &Reference,
 ) -> Result<TargetSetpoint, SetpointError> {
-    let (vel, acc, yaw, yaw_rate) = decode(
-        m.type_mask,
-        [m.vx, m.vy, m.vz],
-        [m.afx, m.afy, m.afz],
-        m.yaw,
-        m.yaw_rate,
-    )?;
-    let f = m.coordinate_frame;
+    let fields = target_fields!(m);
     // A velocity-only global setpoint needs no home: only positions are on the globe.
     let all_pos = POS.iter().fold(P::empty(), |a, b| a | *b);
-    let pos = if m.type_mask.contains(all_pos) {
-        FrameKind::of(f)?;
-        Vector3::repeat(f64::NAN)
-    } else {
-        frame::global_target_position(m, r)?
-    };
-    check(TargetSetpoint {
-        pos_ned_m: pos,
-        vel_ned_m_s: frame::vector_to_local_ned(f, vel, r)?,
-        acc_ned_m_s2: frame::vector_to_local_ned(f, acc, r)?,
-        yaw_rad: yaw,
-        yaw_rate_rad_s: yaw_rate,
+    target(fields, r, || {
+        if m.type_mask.contains(all_pos) {
+            FrameKind::of(m.coordinate_frame)?;
+            Ok(Vector3::repeat(f64::NAN))
+        } else {
+            Ok(frame::global_target_position(m, r)?)
+        }
     })
 }
 
@@ -253,24 +269,8 @@ pub fn attitude_target(m: &SET_ATTITUDE_TARGET_DATA) -> Result<AttitudeSetpoint,
 #[allow(deprecated)]
 mod tests {
     use super::*;
-    use crate::geo::GeoOrigin;
+    use crate::frame::tests::{hovering, HOME};
     use MavFrame::*;
-
-    const HOME: GeoOrigin = GeoOrigin {
-        lat_deg: 47.397742,
-        lon_deg: 8.545594,
-        alt_m: 488.0,
-    };
-
-    /// Hovering 2 m up, 4 m north and 1 m west of the origin, heading east.
-    fn hovering() -> Reference {
-        Reference {
-            origin: Some(HOME),
-            home_ned_m: Vector3::zeros(),
-            pos_ned_m: Vector3::new(4.0, -1.0, -2.0),
-            yaw_rad: std::f64::consts::FRAC_PI_2,
-        }
-    }
 
     fn local(frame: MavFrame, bits: u16) -> SET_POSITION_TARGET_LOCAL_NED_DATA {
         SET_POSITION_TARGET_LOCAL_NED_DATA {

@@ -5,7 +5,7 @@ use crate::manual::Sticks;
 use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
 use link_protocol::{ModeRequest, RefusalReason};
 use nalgebra::Vector3;
-use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+use params::{ParamSet, GRAVITY_M_S2};
 
 /// A still, level vehicle on the ground; `rc` is the receiver frame (every 20 ms) and
 /// `fix` whether position fixes arrive (every 100 ms).
@@ -32,12 +32,8 @@ struct Bench {
 
 impl Bench {
     fn new(params: &[(&str, f64)]) -> Self {
-        let mut p = ParamSet::default();
-        for (n, v) in params {
-            p.set_by_name(n, *v).unwrap();
-        }
         let mut b = Bench {
-            core: FlightCore::new(Vehicle::default(), p).unwrap(),
+            core: super::core_with(params),
             t_us: 0,
             rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),
             fix: true,

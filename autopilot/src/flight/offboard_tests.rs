@@ -6,7 +6,7 @@ use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
 use link_protocol::setpoint::{AttitudeSetpoint, TargetSetpoint};
 use link_protocol::{ModeRequest, RefusalReason as R};
 use nalgebra::{UnitQuaternion, Vector3};
-use params::{ParamSet, Vehicle, GRAVITY_M_S2};
+use params::GRAVITY_M_S2;
 
 struct Bench {
     core: FlightCore,
@@ -30,12 +30,8 @@ fn hold_at(z: f64) -> OffboardSetpoint {
 
 impl Bench {
     fn new(params: &[(&str, f64)]) -> Self {
-        let mut p = ParamSet::default();
-        for (n, v) in params {
-            p.set_by_name(n, *v).unwrap();
-        }
         let mut b = Bench {
-            core: FlightCore::new(Vehicle::default(), p).unwrap(),
+            core: super::core_with(params),
             t_us: 0,
             lidar_m: 0.0,
             rc: true,

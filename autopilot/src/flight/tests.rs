@@ -6,6 +6,15 @@ mod manual;
 #[path = "offboard_tests.rs"]
 mod offboard;
 
+/// A core with the default vehicle and these parameters set by name.
+fn core_with(params: &[(&str, f64)]) -> crate::flight::FlightCore {
+    let mut p = params::ParamSet::default();
+    for (n, v) in params {
+        p.set_by_name(n, *v).unwrap();
+    }
+    crate::flight::FlightCore::new(params::Vehicle::default(), p).unwrap()
+}
+
 /// A still, level vehicle: IMU every tick, range and magnetometer every 10 ms, a GPS fix
 /// every 100 ms, the receiver at `throttle_us` with the arm switch up.
 fn still(t_us: u64, lidar_m: f64, throttle_us: u16) -> crate::types::Sensors {

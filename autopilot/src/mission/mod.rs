@@ -107,6 +107,21 @@ pub struct MissionConfig {
     pub rtl_return_alt_m: f64,
 }
 
+impl MissionConfig {
+    /// A slow, tight profile (0.5 m/s, 1 m/s², 5 cm acceptance, 2 cm take-off tolerance)
+    /// that the sequencer's tests and its benchmark fly.
+    pub const SLOW: MissionConfig = MissionConfig {
+        climb_speed_m_s: 0.5,
+        land_speed_m_s: 0.2,
+        cruise_speed_m_s: 0.5,
+        accel_m_s2: 1.0,
+        acceptance_m: 0.05,
+        takeoff_tolerance_m: 0.02,
+        yaw_rate_rad_s: 1.0,
+        rtl_return_alt_m: 1.0,
+    };
+}
+
 /// The setpoint handed to the position controller.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PositionTarget {

@@ -3,14 +3,8 @@ use nalgebra::Vector2;
 
 fn cfg() -> MissionConfig {
     MissionConfig {
-        climb_speed_m_s: 0.5,
-        land_speed_m_s: 0.2,
-        cruise_speed_m_s: 0.5,
-        accel_m_s2: 1.0,
-        acceptance_m: 0.05,
-        takeoff_tolerance_m: 0.02,
-        yaw_rate_rad_s: 1.0,
         rtl_return_alt_m: 0.5,
+        ..MissionConfig::SLOW
     }
 }
 

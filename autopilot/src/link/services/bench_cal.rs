@@ -384,14 +384,7 @@ mod tests {
             .collect()
     }
 
-    fn texts(out: &[MavMessage]) -> Vec<String> {
-        out.iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
-                _ => None,
-            })
-            .collect()
-    }
+    use crate::link::services::test_support::texts;
 
     fn motor_test(motor: f32, kind: f32, pct: f32, s: f32) -> COMMAND_LONG_DATA {
         COMMAND_LONG_DATA {

@@ -577,13 +577,7 @@ mod tests {
                 )]
             );
             // STATUSTEXT chunks of 50 characters, joined.
-            let text: String = out
-                .iter()
-                .filter_map(|m| match m {
-                    MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
-                    _ => None,
-                })
-                .collect();
+            let text = crate::link::services::test_support::joined_text(&out);
             assert_eq!(
                 text,
                 format!("{what} denied: MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: no terrain source")
@@ -716,14 +710,7 @@ mod tests {
         assert_eq!(acks(&bad)[0].1, MavResult::MAV_RESULT_UNSUPPORTED);
     }
 
-    fn texts(out: &[MavMessage]) -> String {
-        out.iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
-                _ => None,
-            })
-            .collect()
-    }
+    use crate::link::services::test_support::joined_text as texts;
 
     #[test]
     fn change_speed_yaw_and_pause_are_answered_and_bad_parameters_named() {

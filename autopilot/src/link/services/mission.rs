@@ -399,6 +399,18 @@ mod tests {
         }
     }
 
+    /// A land item in place.
+    fn land(seq: u16) -> MISSION_ITEM_INT_DATA {
+        item(
+            seq,
+            MavCmd::MAV_CMD_NAV_LAND,
+            MavFrame::MAV_FRAME_MISSION,
+            0,
+            0,
+            0.0,
+        )
+    }
+
     fn item(
         seq: u16,
         command: MavCmd,
@@ -541,14 +553,7 @@ mod tests {
             item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, rel, 0, 0, 1.0),
             wp,
             loiter,
-            item(
-                3,
-                MavCmd::MAV_CMD_NAV_LAND,
-                MavFrame::MAV_FRAME_MISSION,
-                0,
-                0,
-                0.0,
-            ),
+            land(3),
         ];
         assert_eq!(
             upload(&mut s, &mut core, &items),
@@ -625,14 +630,7 @@ mod tests {
         let items = [
             item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, local, 0, 0, -1.0),
             item(1, MavCmd::MAV_CMD_NAV_WAYPOINT, local, 10_000, 0, -1.0),
-            item(
-                2,
-                MavCmd::MAV_CMD_NAV_LAND,
-                MavFrame::MAV_FRAME_MISSION,
-                0,
-                0,
-                0.0,
-            ),
+            land(2),
         ];
         assert_eq!(
             upload(&mut s, &mut core, &items),
@@ -658,13 +656,7 @@ mod tests {
         assert_eq!(core.mission_progress().current, 1);
         let mut out = vec![];
         s.handle(&mut core, &gcs(), &set(5), 0, 0, &mut out);
-        let text: String = out
-            .iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
-                _ => None,
-            })
-            .collect();
+        let text = crate::link::services::test_support::joined_text(&out);
         assert_eq!(text, "Set current denied: item 5 is past the last (2)");
         assert_eq!(core.mission_progress().current, 1);
     }

@@ -257,3 +257,24 @@ impl Services {
         self.poll_calibration(core, wall_us, out);
     }
 }
+
+/// What the services' tests read back from their output.
+#[cfg(test)]
+pub(crate) mod test_support {
+    use mavlink::dialects::common::MavMessage;
+
+    /// The STATUSTEXTs in `out`, one string each.
+    pub fn texts(out: &[MavMessage]) -> Vec<String> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The STATUSTEXTs in `out` joined: a long text comes in 50-character chunks.
+    pub fn joined_text(out: &[MavMessage]) -> String {
+        texts(out).concat()
+    }
+}

@@ -161,14 +161,7 @@ mod tests {
         })
     }
 
-    fn texts(out: &[MavMessage]) -> Vec<String> {
-        out.iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
-                _ => None,
-            })
-            .collect()
-    }
+    use crate::link::services::test_support::texts;
 
     fn set_mode_offboard(s: &mut Services, c: &mut FlightCore, wall_us: u64) -> Vec<MavMessage> {
         let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {

@@ -238,14 +238,7 @@ mod tests {
     }
 
     /// Every STATUSTEXT in `out`, joined.
-    fn texts(out: &[MavMessage]) -> String {
-        out.iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
-                _ => None,
-            })
-            .collect()
-    }
+    use crate::link::services::test_support::joined_text as texts;
 
     fn values(out: &[MavMessage]) -> Vec<PARAM_VALUE_DATA> {
         out.iter()
