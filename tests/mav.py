@@ -102,6 +102,16 @@ def arm(m):
     assert result == mavlink.MAV_RESULT_ACCEPTED, (result, texts)
 
 
+def take_off_to(m, alt):
+    """Arms and takes off to `alt` m (MIS_TAKEOFF_ALT); the first LOCAL_POSITION_NED within
+    0.1 m of it."""
+    set_param(m, "MIS_TAKEOFF_ALT", alt)
+    arm(m)
+    result, texts = command(m, mavlink.MAV_CMD_NAV_TAKEOFF)
+    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    return recv(m, "LOCAL_POSITION_NED", 60, cond=lambda p: -p.z > alt - 0.1)
+
+
 def upload_mission(m, items):
     """Mission upload protocol: items are (command, frame, p1, p2, p3, p4, x, y, z)."""
     m.mav.mission_count_send(1, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION)

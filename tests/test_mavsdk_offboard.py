@@ -20,7 +20,7 @@ from mavsdk.asyncio.plugins.offboard import (
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink import mavutil
 
-from mav import arm, command, connect, drain, mavlink, recv, set_param, wait_armable
+from mav import command, connect, drain, mavlink, recv, take_off_to, wait_armable
 from mavsdk_client import until, vehicle
 
 OFFBOARD, POSCTL = 6, 3
@@ -166,11 +166,7 @@ class Companion:
 def test_a_lost_setpoint_stream_runs_com_obl_rc_act_after_com_of_loss_t(sitl):
     s = sitl(speedup="1")
     m = connect()
-    set_param(m, "MIS_TAKEOFF_ALT", 2.0)
-    arm(m)
-    result, texts = command(m, mavlink.MAV_CMD_NAV_TAKEOFF)
-    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
-    p = recv(m, "LOCAL_POSITION_NED", 60, cond=lambda p: -p.z > 1.9)
+    p = take_off_to(m, 2.0)
     companion = Companion(p.x, p.y, -2.0)
     time.sleep(0.5)
     result, texts = command(m, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, OFFBOARD, 0)

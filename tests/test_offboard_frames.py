@@ -13,7 +13,7 @@ import time
 
 from pymavlink import mavutil
 
-from mav import arm, command, connect, mavlink, recv, set_param
+from mav import command, connect, mavlink, recv, take_off_to
 
 OFFBOARD = 6
 # Position and yaw (MAVSDK's set_position_ned mask).
@@ -83,11 +83,7 @@ def fly_to(m, state, goal, timeout=40.0):
 def test_offboard_position_setpoints_go_where_their_frame_says(sitl):
     sitl(speedup="2")
     m = connect()
-    set_param(m, "MIS_TAKEOFF_ALT", 2.0)
-    arm(m)
-    result, texts = command(m, mavlink.MAV_CMD_NAV_TAKEOFF)
-    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
-    p = recv(m, "LOCAL_POSITION_NED", 60, cond=lambda p: -p.z > 1.9)
+    p = take_off_to(m, 2.0)
     state = {"pos": (p.x, p.y, -2.0), "yaw": 0.0}
     companion = Companion(state)
     try:
