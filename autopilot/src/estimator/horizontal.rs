@@ -116,20 +116,26 @@ fn predict_axis(a: &mut Axis, accel: f64, dt: f64, cfg: &HorizontalConfig) {
     let acc = accel - a.x.z;
     a.x.x += a.x.y * dt + 0.5 * acc * dt * dt;
     a.x.y += acc * dt;
-    let f = Matrix3::new(1.0, dt, -0.5 * dt * dt, 0.0, 1.0, -dt, 0.0, 0.0, 1.0);
-    let qa = cfg.accel_noise * cfg.accel_noise;
-    let q = Matrix3::new(
-        qa * dt * dt * dt / 3.0,
-        qa * dt * dt / 2.0,
-        0.0,
-        qa * dt * dt / 2.0,
-        qa * dt,
-        0.0,
-        0.0,
-        0.0,
-        cfg.bias_noise * cfg.bias_noise * dt,
+    // F P Fᵀ + Q written out for F = [1 dt −dt²/2; 0 1 −dt; 0 0 1] on the symmetric P: it
+    // runs for every replayed tick of a delayed fusion, where the general product was 12 %
+    // of the control tick.
+    let h = 0.5 * dt * dt;
+    let p = &a.p;
+    let (p00, p01, p02) = (p[(0, 0)], p[(0, 1)], p[(0, 2)]);
+    let (p11, p12, p22) = (p[(1, 1)], p[(1, 2)], p[(2, 2)]);
+    // Rows of F P.
+    let (a00, a01, a02) = (
+        p00 + dt * p01 - h * p02,
+        p01 + dt * p11 - h * p12,
+        p02 + dt * p12 - h * p22,
     );
-    a.p = f * a.p * f.transpose() + q;
+    let (a11, a12) = (p11 - dt * p12, p12 - dt * p22);
+    let qa = cfg.accel_noise * cfg.accel_noise;
+    let n00 = a00 + dt * a01 - h * a02 + qa * dt * dt * dt / 3.0;
+    let n01 = a01 - dt * a02 + qa * h;
+    let n11 = a11 - dt * a12 + qa * dt;
+    let n22 = p22 + cfg.bias_noise * cfg.bias_noise * dt;
+    a.p = Matrix3::new(n00, n01, a02, n01, n11, a12, a02, a12, n22);
 }
 
 /// The normalised innovation squared of observing state `i` as `z` with variance `var`.
@@ -364,6 +370,36 @@ impl HorizontalEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_written_out_prediction_is_f_p_f_transpose_plus_q() {
+        let cfg = HorizontalConfig::default();
+        let m = Matrix3::new(0.3, -0.1, 0.05, 0.2, 0.7, -0.02, 0.01, 0.03, 0.09);
+        let p0 = m * m.transpose() + Matrix3::identity() * 0.01;
+        for dt in [0.001, 0.004, 0.1] {
+            let mut a = Axis {
+                x: Vector3::new(1.0, -0.5, 0.02),
+                p: p0,
+            };
+            predict_axis(&mut a, 0.3, dt, &cfg);
+            let f = Matrix3::new(1.0, dt, -0.5 * dt * dt, 0.0, 1.0, -dt, 0.0, 0.0, 1.0);
+            let qa = cfg.accel_noise * cfg.accel_noise;
+            let q = Matrix3::new(
+                qa * dt.powi(3) / 3.0,
+                qa * dt * dt / 2.0,
+                0.0,
+                qa * dt * dt / 2.0,
+                qa * dt,
+                0.0,
+                0.0,
+                0.0,
+                cfg.bias_noise * cfg.bias_noise * dt,
+            );
+            let want = f * p0 * f.transpose() + q;
+            assert!((a.p - want).amax() < 1e-15, "dt {dt}: {} vs {want}", a.p);
+            assert_eq!(a.p, a.p.transpose());
+        }
+    }
 
     fn pos(t_us: u64, n: f64, e: f64, sigma: f64) -> Measurement {
         Measurement {

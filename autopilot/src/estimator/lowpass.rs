@@ -25,11 +25,24 @@ pub fn alpha(cutoff_hz: f64, dt_s: f64) -> f64 {
 
 /// First-order low-pass filter over `f64` or `Vector3<f64>` (anything that can be scaled
 /// and added). The first sample initialises the state, so there is no start-up transient.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug)]
 pub struct LowPass<T> {
     cutoff_hz: f64,
     state: Option<T>,
+    /// The last step and its `α`: the loop's step rarely changes, and the two divisions of
+    /// `alpha` in each of the estimator's dozen filters were a tenth of its tick.
+    memo: (f64, f64),
 }
+
+/// Equal filters have the same cut-off and state; the memo is only a cache.
+impl<T: PartialEq> PartialEq for LowPass<T> {
+    fn eq(&self, other: &Self) -> bool {
+        self.cutoff_hz == other.cutoff_hz && self.state == other.state
+    }
+}
+
+/// No step equals NaN, so the first update computes `α`.
+const NO_MEMO: (f64, f64) = (f64::NAN, 0.0);
 
 impl<T> LowPass<T>
 where
@@ -40,6 +53,7 @@ where
         LowPass {
             cutoff_hz,
             state: None,
+            memo: NO_MEMO,
         }
     }
 
@@ -48,6 +62,7 @@ where
         LowPass {
             cutoff_hz,
             state: Some(initial),
+            memo: NO_MEMO,
         }
     }
 
@@ -58,11 +73,15 @@ where
     /// Changes the cut-off and keeps the state (live parameter changes).
     pub fn set_cutoff_hz(&mut self, cutoff_hz: f64) {
         self.cutoff_hz = cutoff_hz;
+        self.memo = NO_MEMO;
     }
 
     /// Filters one sample taken `dt_s` seconds after the previous one; returns `â_t`.
     pub fn update(&mut self, input: T, dt_s: f64) -> T {
-        self.update_with_alpha(input, alpha(self.cutoff_hz, dt_s))
+        if dt_s != self.memo.0 {
+            self.memo = (dt_s, alpha(self.cutoff_hz, dt_s));
+        }
+        self.update_with_alpha(input, self.memo.1)
     }
 
     /// Filters one sample with an explicit smoothing factor `alpha` ∈ (0, 1] instead of the
@@ -97,6 +116,27 @@ mod tests {
     use super::*;
     use core::f64::consts::PI;
     use nalgebra::Vector3;
+
+    #[test]
+    fn the_remembered_alpha_follows_the_step_and_the_cutoff() {
+        let mut lp = LowPass::with_state(5.0, 0.0);
+        let fresh = |cut: f64, prev: f64, dt: f64| prev * (1.0 - alpha(cut, dt)) + alpha(cut, dt);
+        let mut want = 0.0;
+        for (cut, dt) in [
+            (5.0, 0.01),
+            (5.0, 0.01),
+            (5.0, 0.002),
+            (20.0, 0.002),
+            (20.0, 0.0),
+        ] {
+            if cut != lp.cutoff_hz() {
+                lp.set_cutoff_hz(cut);
+            }
+            want = fresh(cut, want, dt);
+            assert_eq!(lp.update(1.0, dt), want, "cut-off {cut} Hz, step {dt} s");
+        }
+        assert_eq!(lp, LowPass::with_state(20.0, want));
+    }
 
     #[test]
     fn alpha_is_dimensionally_sane() {
