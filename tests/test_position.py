@@ -165,6 +165,34 @@ def test_vision_lost_in_flight_holds_level_then_lands(sitl, tmp_path):
     assert landed < 0.1
 
 
+def test_vision_frame_is_aligned_within_6_mm_at_3_m(sitl, tmp_path):
+    """Without EKF2_EV_CTRL's yaw bit the vision frame is turned onto the vehicle's heading.
+    Turned by one sample's yaw (0.6° of noise) the estimate held 2 m north and 2 m east was
+    2.8 cm off the truth; averaged over 50 samples it is 0.37 cm off (seed 1), asserted
+    below 0.6 cm."""
+    s, m, truth = start(sitl, tmp_path, "vision")
+    take_off(m)
+    items = [
+        (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_LOCAL_NED, 0, 0.05, 0, float("nan"), 20000, 20000, -1.0),
+        (mavlink.MAV_CMD_NAV_LOITER_TIME, mavlink.MAV_FRAME_MISSION, 6.0, 0, 0, 0, 0, 0, 0),
+    ]
+    assert upload_mission(m, items) == mavlink.MAV_MISSION_ACCEPTED
+    result, texts = command(m, mavlink.MAV_CMD_MISSION_START, 0, 0)
+    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    recv(m, "MISSION_ITEM_REACHED", 60, cond=lambda r: r.seq == 0)
+    t0, t1 = hover(m, 1.0)
+    est = []
+    while not est or est[-1][0] < t1 + 4.0:
+        p = recv(m, "LOCAL_POSITION_NED", 10)
+        est.append((p.time_boot_ms * 1e-3, p.x, p.y))
+    by_t = {round(r[0], 2): r for r in wait_truth(truth, est[-1][0])}
+    d = [(x - by_t[round(t, 2)][1], y - by_t[round(t, 2)][2]) for t, x, y in est if round(t, 2) in by_t]
+    assert len(d) > 20, len(d)
+    mean = (sum(v[0] for v in d) / len(d), sum(v[1] for v in d) / len(d))
+    print(f"vision at (2, 2) m: estimate - truth mean ({mean[0] * 100:.2f}, {mean[1] * 100:.2f}) cm over {len(d)} samples")
+    assert math.hypot(*mean) < 0.006, mean
+
+
 def step_error(sitl, tmp_path, delay_ms):
     """A 1 m step north with 50 ms vision latency; the estimator told EKF2_EV_DELAY =
     `delay_ms`. Returns (largest |estimate - truth| north during the step, overshoot), m."""

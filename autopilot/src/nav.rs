@@ -188,7 +188,7 @@ pub struct Navigator {
     frame: Option<FrameOrigin>,
     status: SourcesStatus,
     /// The vision frame's heading onto the vehicle's, rad (`None` until a yaw arrives).
-    vision_yaw_offset_rad: Option<f64>,
+    vision_yaw: sources::VisionYawAlign,
     /// Added to a source's (rotated) position so it agrees with the frame, m.
     vision_anchor_ne_m: Option<Vector2<f64>>,
     gps_anchor_ne_m: Option<Vector2<f64>>,
@@ -236,7 +236,7 @@ impl Navigator {
             horizontal: HorizontalEstimator::new(horizontal_config(&cfg.altitude)),
             frame: None,
             status: SourcesStatus::default(),
-            vision_yaw_offset_rad: None,
+            vision_yaw: sources::VisionYawAlign::default(),
             vision_anchor_ne_m: None,
             gps_anchor_ne_m: None,
             last_gps: None,
@@ -455,15 +455,12 @@ impl Navigator {
         let offset = if use_yaw {
             0.0
         } else {
-            match (self.vision_yaw_offset_rad, s.yaw_rad) {
-                (Some(o), _) => o,
-                (None, Some(yaw)) if self.attitude.converged() => {
-                    let o = sources::vision_yaw_offset(yaw_of(&self.attitude.attitude()), yaw);
-                    self.vision_yaw_offset_rad = Some(o);
-                    o
+            match s.yaw_rad {
+                Some(yaw) if !self.vision_yaw.fixed() && self.attitude.converged() => {
+                    self.vision_yaw.add(yaw_of(&self.attitude.attitude()), yaw)
                 }
                 // No heading yet to align with: the frames are taken as aligned meanwhile.
-                _ => 0.0,
+                _ => self.vision_yaw.offset().unwrap_or(0.0),
             }
         };
         let first = sources::rotate_yaw(s.pos_m.xy(), offset);

@@ -153,7 +153,7 @@ table! {
     real(CAL_MAG_YZ, 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, y-z (symmetric)."),
     // Horizontal position sources (autopilot/src/estimator/horizontal.rs, sources.rs):
     // external vision / motion capture, GPS and optical flow, each fused at its own delay.
-    int(EKF2_EV_CTRL, 5.0, 0.0, 15.0, "bitmask", "External vision (VISION_POSITION_ESTIMATE, ODOMETRY, ATT_POS_MOCAP) use (PX4 EKF2_EV_CTRL): bit 0 horizontal position, bit 2 velocity (ODOMETRY), bit 3 yaw (replaces the magnetometer; the vision frame is then the heading reference). Bit 1 (vertical) is not used: height stays on the LIDAR. Without bit 3 the vision frame is rotated onto the vehicle's heading at the first yaw-carrying sample."),
+    int(EKF2_EV_CTRL, 5.0, 0.0, 15.0, "bitmask", "External vision (VISION_POSITION_ESTIMATE, ODOMETRY, ATT_POS_MOCAP) use (PX4 EKF2_EV_CTRL): bit 0 horizontal position, bit 2 velocity (ODOMETRY), bit 3 yaw (replaces the magnetometer; the vision frame is then the heading reference). Bit 1 (vertical) is not used: height stays on the LIDAR. Without bit 3 the vision frame is rotated onto the vehicle's heading by the mean offset of its first 50 yaw-carrying samples."),
     real(EKF2_EV_DELAY, 30.0, 0.0, 300.0, "ms", "Vision measurement delay: a sample is fused at its arrival minus this (PX4 EKF2_EV_DELAY). 0 fuses it as if current (no delay compensation)."),
     real(EKF2_EVP_NOISE, 0.02, 0.001, 10.0, "m", "Vision position noise floor, one sigma; a larger reported covariance is used when given (PX4 EKF2_EVP_NOISE)."),
     real(EKF2_EVV_NOISE, 0.05, 0.001, 10.0, "m/s", "Vision velocity noise floor, one sigma (PX4 EKF2_EVV_NOISE)."),

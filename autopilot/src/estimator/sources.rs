@@ -161,6 +161,40 @@ pub fn vision_yaw_offset(vehicle_yaw_rad: f64, vision_yaw_rad: f64) -> f64 {
     wrap_pi(vehicle_yaw_rad - vision_yaw_rad)
 }
 
+/// Samples the vision frame's heading offset is averaged over before it is fixed.
+pub const VISION_ALIGN_SAMPLES: u32 = 50;
+
+/// The vision frame's heading offset (without EKF2_EV_CTRL bit 3) as the circular mean of
+/// its first [`VISION_ALIGN_SAMPLES`] samples: one sample's yaw noise (0.6° for a typical
+/// tracker) rotates every position by it, 1 cm per metre from the origin, for the flight.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct VisionYawAlign {
+    sum: Vector2<f64>,
+    n: u32,
+}
+
+impl VisionYawAlign {
+    /// Adds a sample's offset and returns the offset to use now (the mean so far).
+    pub fn add(&mut self, vehicle_yaw_rad: f64, vision_yaw_rad: f64) -> f64 {
+        let o = vision_yaw_offset(vehicle_yaw_rad, vision_yaw_rad);
+        if self.n < VISION_ALIGN_SAMPLES && o.is_finite() {
+            self.sum += Vector2::new(o.cos(), o.sin());
+            self.n += 1;
+        }
+        self.offset().unwrap_or(0.0)
+    }
+
+    /// The mean offset, once any sample has been taken.
+    pub fn offset(&self) -> Option<f64> {
+        (self.n > 0).then(|| self.sum.y.atan2(self.sum.x))
+    }
+
+    /// Whether the offset is fixed (enough samples).
+    pub fn fixed(&self) -> bool {
+        self.n >= VISION_ALIGN_SAMPLES
+    }
+}
+
 pub fn wrap_pi(a: f64) -> f64 {
     let w = (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI);
     w - std::f64::consts::PI
@@ -476,6 +510,34 @@ mod tests {
             m.value
         );
         assert_eq!(m.time_us, 100_000 - 20_000 - 5_000);
+    }
+
+    #[test]
+    fn the_vision_heading_offset_is_the_mean_of_its_first_samples_across_the_wrap() {
+        // The true offset is 179.5°; each sample's vision yaw carries 0.6° of noise (a
+        // deterministic spread standing in for it) and some samples wrap past ±180°.
+        let truth = 179.5f64.to_radians();
+        let mut align = VisionYawAlign::default();
+        let mut first = None;
+        for k in 0..VISION_ALIGN_SAMPLES {
+            let noise = 0.0105 * (k as f64 * 2.399 + 1.0).sin() * 2f64.sqrt();
+            let o = align.add(wrap_pi(truth + 0.3), wrap_pi(0.3 - noise));
+            first.get_or_insert(o);
+            assert_eq!(align.fixed(), k + 1 == VISION_ALIGN_SAMPLES);
+        }
+        let err = |o: f64| wrap_pi(o - truth).abs();
+        let mean = align.offset().unwrap();
+        assert!(
+            err(mean) < 0.0015,
+            "mean {:.4}° off",
+            err(mean).to_degrees()
+        );
+        assert!(
+            err(first.unwrap()) > 3.0 * err(mean),
+            "one sample is as good as the mean"
+        );
+        // Fixed: a later sample, however far off, changes nothing.
+        assert_eq!(align.add(0.0, 1.0), mean);
     }
 
     #[test]
