@@ -193,6 +193,49 @@ def test_vision_frame_is_aligned_within_6_mm_at_3_m(sitl, tmp_path):
     assert math.hypot(*mean) < 0.006, mean
 
 
+def leg_overshoots(truth, reached, legs):
+    """Overshoot along each leg, m: the truth's furthest point along it, from the leg's
+    start until 4 s after its waypoint was reached, less the leg's length."""
+    rows = wait_truth(truth, reached[legs[-1][3]] + 4.0)
+    out = []
+    for a, b, i0, i1 in legs:
+        d = (b[0] - a[0], b[1] - a[1])
+        length = math.hypot(*d)
+        u = (d[0] / length, d[1] / length)
+        w = [r for r in rows if reached[i0] <= r[0] <= reached[i1] + 4.0]
+        out.append(max((r[1] - a[0]) * u[0] + (r[2] - a[1]) * u[1] for r in w) - length)
+    return out
+
+
+def test_vision_legs_overshoot_under_1_cm_north_and_3_cm_while_turning(sitl, tmp_path):
+    """The issue's legs with vision: 1 m north at yaw 0, then (1, 1) turning to 170°, then
+    home turning to -90°. Measured 0.34-0.52, 2.21-2.39 and 1.86-2.30 cm over four runs
+    (with the planned acceleration taken out of the tilt update; 1.8-2.3, 4.6-5.8 and
+    4.8-5.5 cm before). The turning legs' goal is 1 cm: not met yet."""
+    s, m, truth = start(sitl, tmp_path, "vision")
+    nan = float("nan")
+    L = mavlink.MAV_FRAME_LOCAL_NED
+    wp = lambda n, e, yaw: (mavlink.MAV_CMD_NAV_WAYPOINT, L, 4, 0.02, 0, yaw, int(n * 1e4), int(e * 1e4), -1.0)
+    items = [(mavlink.MAV_CMD_NAV_TAKEOFF, L, 0, 0, 0, nan, 0, 0, -1.0),
+             (mavlink.MAV_CMD_NAV_WAYPOINT, L, 3, 0.02, 0, 0, 0, 0, -1.0),
+             wp(1, 0, 0), wp(1, 1, 170), wp(0, 0, -90),
+             (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_FRAME_MISSION, 0, 0, 0, nan, 0, 0, 0)]
+    assert upload_mission(m, items) == mavlink.MAV_MISSION_ACCEPTED
+    arm(m)
+    result, texts = command(m, mavlink.MAV_CMD_MISSION_START, 0, 0)
+    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    reached = {}
+    while 4 not in reached:
+        r = recv(m, "MISSION_ITEM_REACHED", 120)
+        reached[r.seq] = vehicle_time_s(m)
+    hover(m, 4.0)
+    legs = [((0, 0), (1, 0), 1, 2), ((1, 0), (1, 1), 2, 3), ((1, 1), (0, 0), 3, 4)]
+    over = leg_overshoots(truth, reached, legs)
+    print("vision legs overshoot: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
+    assert over[0] < 0.010, over
+    assert max(over[1:]) < 0.030, over
+
+
 def step_error(sitl, tmp_path, delay_ms):
     """A 1 m step north with 50 ms vision latency; the estimator told EKF2_EV_DELAY =
     `delay_ms`. Returns (largest |estimate - truth| north during the step, overshoot), m."""

@@ -198,6 +198,8 @@ pub struct Navigator {
     last_range_m: Option<f64>,
     /// Horizontal acceleration measured by differencing the fix velocity, low-passed, NED.
     fix_accel_ned_m_s2: Vector3<f64>,
+    /// The position controller's planned acceleration, NED m/s² (`expect_accel`).
+    planned_accel_ned_m_s2: Vector3<f64>,
     /// The previous fix's velocity and the time since it, s.
     last_fix: Option<(Vector3<f64>, f64)>,
     /// A measured horizontal velocity this tick (GPS, vision, flow), NED.
@@ -242,6 +244,7 @@ impl Navigator {
             last_gps: None,
             last_range_m: None,
             fix_accel_ned_m_s2: Vector3::zeros(),
+            planned_accel_ned_m_s2: Vector3::zeros(),
             last_fix: None,
             tick_fix_vel: None,
             specific_force_body_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
@@ -291,7 +294,7 @@ impl Navigator {
                 let corrected = imu.accel_m_s2;
                 // A multirotor's accelerometer sees thrust, not gravity, while it accelerates:
                 // remove the acceleration the position fixes show before the tilt update.
-                imu.accel_m_s2 -= self.attitude.attitude().inverse() * self.fix_accel_ned_m_s2;
+                imu.accel_m_s2 -= self.attitude.attitude().inverse() * self.linear_accel_ned();
                 self.attitude.update(&imu, dt_s);
                 corrected
             }
@@ -605,6 +608,26 @@ impl Navigator {
         }
     }
 
+    /// The acceleration the position controller plans next (its trajectory's feed-forward,
+    /// NED m/s²), or `None` outside a position setpoint. A source without velocity
+    /// (VISION_POSITION_ESTIMATE) gives no acceleration of its own, and its positions
+    /// differenced twice are too noisy to take gravity from.
+    pub fn expect_accel(&mut self, accel_ned_m_s2: Option<Vector3<f64>>) {
+        self.planned_accel_ned_m_s2 = accel_ned_m_s2
+            .filter(|a| a.iter().all(|v| v.is_finite()))
+            .map_or(Vector3::zeros(), |a| Vector3::new(a.x, a.y, 0.0));
+    }
+
+    /// The vehicle's horizontal acceleration that the tilt update removes from the
+    /// accelerometer: the fixes' when they carry velocity, else the planned one.
+    fn linear_accel_ned(&self) -> Vector3<f64> {
+        if self.last_fix.is_some() {
+            self.fix_accel_ned_m_s2
+        } else {
+            self.planned_accel_ned_m_s2
+        }
+    }
+
     fn track_fix_accel(&mut self, fix_vel: Option<Vector3<f64>>, dt_s: f64) {
         match (fix_vel, self.last_fix.as_mut()) {
             (Some(v), Some((prev, age_s))) => {
@@ -716,6 +739,48 @@ mod tests {
             yaw_var_rad2: None,
             quality: None,
         }
+    }
+
+    /// Pitch error, deg, after a level rest and then 3 s of a 1 m/s² push north, flown as
+    /// a multirotor flies it: pitched down 5.8°, its accelerometer reading only thrust.
+    fn pitch_error_after_a_move(planned: Option<Vector3<f64>>) -> f64 {
+        let mut n = nav();
+        let a = 1.0;
+        let f = (GRAVITY_M_S2 * GRAVITY_M_S2 + a * a).sqrt();
+        let pitch = -(a / GRAVITY_M_S2).atan();
+        let mut t = 0;
+        for k in 0..3000u64 {
+            t = k * 1000;
+            n.update(Some(&IMU), Some(1.0), None, 0.001, t);
+        }
+        for k in 0..3000u64 {
+            t += 1000;
+            // Tilting over the first 0.1 s, then holding the tilt.
+            let rate = if k < 100 { pitch / 0.1 } else { 0.0 };
+            let imu = ImuSample {
+                gyro_rad_s: Vector3::new(0.0, rate, 0.0),
+                accel_m_s2: Vector3::new(0.0, 0.0, -f),
+                mag: None,
+            };
+            n.expect_accel(planned);
+            n.update(Some(&imu), Some(1.0), None, 0.001, t);
+        }
+        (n.attitude().euler_angles().1 - pitch).to_degrees()
+    }
+
+    #[test]
+    fn a_planned_acceleration_keeps_the_tilt_while_the_vehicle_accelerates() {
+        let without = pitch_error_after_a_move(None);
+        let with = pitch_error_after_a_move(Some(Vector3::new(1.0, 0.0, 0.0)));
+        assert!(
+            with.abs() < 0.1,
+            "with the planned acceleration: {with:.3}°"
+        );
+        assert!(
+            without.abs() > 10.0 * with.abs(),
+            "without it: {without:.3}° against {with:.3}°"
+        );
+        println!("3 s at 1 m/s²: pitch error {without:.3}° without, {with:.4}° with");
     }
 
     #[test]

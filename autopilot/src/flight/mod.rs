@@ -193,6 +193,8 @@ impl FlightCore {
         let position_sp = matches!(setpoint, Some(Setpoint::Position(_)));
         self.pos_loss
             .track_trim(input.airborne, position_sp, &out.q_ref, dt_s);
+        let planned = (position_sp && input.airborne).then_some(out.target.acc_ned_m_s2);
+        self.sense.nav.expect_accel(planned);
 
         // Guard the controller outputs before mixing, then the named failsafe.
         let hover_n = self.hover_thrust_n();
