@@ -135,6 +135,10 @@ table! {
     int(NAV_RCL_ACT, 3.0, 1.0, 5.0, "enum", "A manual mode in flight that loses its sticks (receiver for RC_LOSS_T, MANUAL_CONTROL for MAN_LOSS_T): 1 hold, 2 return, 3 land, 5 terminate (cut the motors, the report's rule). Hold and return land without a position source. The automatic modes keep the report's rule: with COM_RC_REQ, receiver loss cuts."),
     int(NAV_DLL_ACT, 3.0, 0.0, 3.0, "enum", "Ground-station loss (GCS_LOSS_T) in flight: 0 nothing, 1 hold, 2 return, 3 land (PX4 NAV_DLL_ACT). Nothing while a pilot flies a manual mode on a live receiver."),
     real(RTL_RETURN_ALT, 2.0, 0.3, 50.0, "m", "Return to launch first climbs to this height above home if lower, then flies home and lands (PX4 RTL_RETURN_ALT)."),
+    // Geofence (docs/geofence.md): the uploaded fence, and these limits around home.
+    int(GF_ACTION, 2.0, 0.0, 5.0, "enum", "What a geofence breach, or a breach predicted at the current velocity and braking, does: 0 nothing, 1 warn, 2 hold, 3 return, 4 terminate (motors off), 5 land (PX4 GF_ACTION). Hold and return land without a position source."),
+    real(GF_MAX_HOR_DIST, 0.0, 0.0, 10000.0, "m", "Largest horizontal distance from home, a circular inclusion fence around it; 0 off (PX4 GF_MAX_HOR_DIST)."),
+    real(GF_MAX_VER_DIST, 0.0, 0.0, 1000.0, "m", "Largest height above home; 0 off (PX4 GF_MAX_VER_DIST)."),
     real(COM_POS_FS_DELAY, 1.0, 0.1, 10.0, "s", "A position fix older than this is no position source: Position falls back to Altitude, Return lands in place (PX4 COM_POS_FS_DELAY)."),
     // Accelerometer calibration: subtracted from every sample (PX4 CAL_ACC0_*OFF).
     real(CAL_ACC_XOFF, 0.0, -5.0, 5.0, "m/s²", "Accelerometer offset, body x; a 0.05 m/s² offset alone tilts the estimate 0.3°."),

@@ -9,23 +9,32 @@ use mavlink::MavHeader;
 
 const MISSION: MavMissionType = MavMissionType::MAV_MISSION_TYPE_MISSION;
 
-fn ack(target: Target, result: MavMissionResult) -> MavMessage {
+fn ack(target: Target, result: MavMissionResult, mission_type: MavMissionType) -> MavMessage {
     MavMessage::MISSION_ACK(MISSION_ACK_DATA {
         target_system: target.system,
         target_component: target.component,
         mavtype: result,
-        mission_type: MISSION,
+        mission_type,
         opaque_id: 0,
     })
 }
 
-fn request(target: Target, seq: u16) -> MavMessage {
+fn request(target: Target, seq: u16, mission_type: MavMissionType) -> MavMessage {
     MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
         seq,
         target_system: target.system,
         target_component: target.component,
-        mission_type: MISSION,
+        mission_type,
     })
+}
+
+/// The list a transfer moves, in messages: "mission", "geofence", "rally points".
+fn list_name(t: MavMissionType) -> &'static str {
+    match t {
+        MavMissionType::MAV_MISSION_TYPE_FENCE => "geofence",
+        MavMissionType::MAV_MISSION_TYPE_RALLY => "rally",
+        _ => "mission",
+    }
 }
 
 /// Timeout bookkeeping shared by the three machines.
@@ -65,6 +74,7 @@ impl Retry {
 #[derive(Clone, Debug)]
 pub struct MissionUpload {
     target: Target,
+    mission_type: MavMissionType,
     items: Vec<MISSION_ITEM_INT_DATA>,
     retry: Retry,
     last_requested: Option<u16>,
@@ -82,11 +92,21 @@ impl MissionUpload {
         }
         MissionUpload {
             target,
+            mission_type: MISSION,
             items,
             retry: Retry::new(),
             last_requested: None,
             reason: None,
         }
+    }
+
+    /// The same transfer for the geofence or the rally points (the items' types too).
+    pub fn of_type(mut self, mission_type: MavMissionType) -> Self {
+        self.mission_type = mission_type;
+        for it in &mut self.items {
+            it.mission_type = mission_type;
+        }
+        self
     }
 
     pub fn count(&self) -> u16 {
@@ -103,7 +123,7 @@ impl MissionUpload {
             count: self.count(),
             target_system: self.target.system,
             target_component: self.target.component,
-            mission_type: MISSION,
+            mission_type: self.mission_type,
             opaque_id: 0,
         })
     }
@@ -141,16 +161,18 @@ impl Service for MissionUpload {
         #[allow(deprecated)]
         let seq = match msg {
             MavMessage::MISSION_REQUEST_INT(r)
-                if for_us(r.target_system) && r.mission_type == MISSION =>
+                if for_us(r.target_system) && r.mission_type == self.mission_type =>
             {
                 r.seq
             }
             MavMessage::MISSION_REQUEST(r)
-                if for_us(r.target_system) && r.mission_type == MISSION =>
+                if for_us(r.target_system) && r.mission_type == self.mission_type =>
             {
                 r.seq
             }
-            MavMessage::MISSION_ACK(a) if for_us(a.target_system) && a.mission_type == MISSION => {
+            MavMessage::MISSION_ACK(a)
+                if for_us(a.target_system) && a.mission_type == self.mission_type =>
+            {
                 if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED {
                     let complete =
                         self.items.is_empty() || self.last_requested == Some(self.count() - 1);
@@ -169,6 +191,7 @@ impl Service for MissionUpload {
             out.push(ack(
                 self.target,
                 MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+                self.mission_type,
             ));
             return Some(Err(ServiceError::Protocol(format!(
                 "the vehicle asked for item {seq} of {}",
@@ -188,9 +211,10 @@ impl Service for MissionUpload {
                 None
             }
             false => {
+                let list = list_name(self.mission_type);
                 let what = match self.last_requested {
-                    None => "mission upload (MISSION_COUNT)".to_string(),
-                    Some(s) => format!("mission upload after item {s}"),
+                    None => format!("{list} upload (MISSION_COUNT)"),
+                    Some(s) => format!("{list} upload after item {s}"),
                 };
                 Some(Err(ServiceError::Timeout {
                     what,
@@ -209,6 +233,7 @@ impl Service for MissionUpload {
 #[derive(Clone, Debug)]
 pub struct MissionDownload {
     target: Target,
+    mission_type: MavMissionType,
     count: Option<u16>,
     items: Vec<MISSION_ITEM_INT_DATA>,
     retry: Retry,
@@ -219,11 +244,18 @@ impl MissionDownload {
     pub fn new(target: Target) -> Self {
         MissionDownload {
             target,
+            mission_type: MISSION,
             count: None,
             items: Vec::new(),
             retry: Retry::new(),
             reason: None,
         }
+    }
+
+    /// The same transfer for the geofence or the rally points.
+    pub fn of_type(mut self, mission_type: MavMissionType) -> Self {
+        self.mission_type = mission_type;
+        self
     }
 
     /// (received, total) once the count is known.
@@ -235,7 +267,7 @@ impl MissionDownload {
         MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
             target_system: self.target.system,
             target_component: self.target.component,
-            mission_type: MISSION,
+            mission_type: self.mission_type,
         })
     }
 
@@ -246,10 +278,18 @@ impl MissionDownload {
     ) -> Option<<Self as Service>::Output> {
         self.retry.answered(now_us);
         if self.items.len() as u16 == self.count.unwrap_or(0) {
-            out.push(ack(self.target, MavMissionResult::MAV_MISSION_ACCEPTED));
+            out.push(ack(
+                self.target,
+                MavMissionResult::MAV_MISSION_ACCEPTED,
+                self.mission_type,
+            ));
             return Some(Ok(std::mem::take(&mut self.items)));
         }
-        out.push(request(self.target, self.items.len() as u16));
+        out.push(request(
+            self.target,
+            self.items.len() as u16,
+            self.mission_type,
+        ));
         None
     }
 }
@@ -274,25 +314,33 @@ impl Service for MissionDownload {
         }
         match msg {
             MavMessage::MISSION_COUNT(c)
-                if for_us(c.target_system) && c.mission_type == MISSION && self.count.is_none() =>
+                if for_us(c.target_system)
+                    && c.mission_type == self.mission_type
+                    && self.count.is_none() =>
             {
                 self.count = Some(c.count);
                 self.next(now_us, out)
             }
             MavMessage::MISSION_ITEM_INT(it)
                 if for_us(it.target_system)
-                    && it.mission_type == MISSION
+                    && it.mission_type == self.mission_type
                     && self.count.is_some() =>
             {
                 if it.seq as usize != self.items.len() {
                     // Out of order: drop it and ask again for the one we need.
-                    out.push(request(self.target, self.items.len() as u16));
+                    out.push(request(
+                        self.target,
+                        self.items.len() as u16,
+                        self.mission_type,
+                    ));
                     return None;
                 }
                 self.items.push(it.clone());
                 self.next(now_us, out)
             }
-            MavMessage::MISSION_ACK(a) if for_us(a.target_system) && a.mission_type == MISSION => {
+            MavMessage::MISSION_ACK(a)
+                if for_us(a.target_system) && a.mission_type == self.mission_type =>
+            {
                 if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED {
                     return None;
                 }
@@ -312,14 +360,19 @@ impl Service for MissionDownload {
             true => {
                 match self.count {
                     None => out.push(self.list_msg()),
-                    Some(_) => out.push(request(self.target, self.items.len() as u16)),
+                    Some(_) => out.push(request(
+                        self.target,
+                        self.items.len() as u16,
+                        self.mission_type,
+                    )),
                 }
                 None
             }
             false => {
+                let list = list_name(self.mission_type);
                 let what = match self.count {
-                    None => "mission download (MISSION_COUNT)".to_string(),
-                    Some(_) => format!("mission download at item {}", self.items.len()),
+                    None => format!("{list} download (MISSION_COUNT)"),
+                    Some(_) => format!("{list} download at item {}", self.items.len()),
                 };
                 Some(Err(ServiceError::Timeout {
                     what,
@@ -432,6 +485,7 @@ mod tests {
                 component: 190,
             },
             seq,
+            MISSION,
         )
     }
 
@@ -442,6 +496,7 @@ mod tests {
                 component: 190,
             },
             result,
+            MISSION,
         )
     }
 

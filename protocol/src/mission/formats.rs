@@ -13,7 +13,7 @@ use super::wire_mission::error_at;
 pub use super::wire_mission::{
     f32_value, file_xy, is_global, is_local, item_from_numbers, Place, WireMission,
 };
-use super::{Mission, MissionError};
+use super::{fence, Mission, MissionError};
 use crate as protocol;
 use crate::GeoOrigin;
 use mavlink::dialects::common::{MavCmd, MavFrame, MISSION_ITEM_INT_DATA};
@@ -74,6 +74,8 @@ pub fn parse(text: &str, origin: &str) -> Result<(WireMission, Format), MissionF
                 places,
                 home: None,
                 list_place: None,
+                fence: Vec::new(),
+                rally: Vec::new(),
             }
         }
     };
@@ -87,13 +89,24 @@ pub fn write(
     wire: &WireMission,
     home: Option<&GeoOrigin>,
 ) -> Result<String, String> {
+    if format != Format::Plan && !(wire.fence.is_empty() && wire.rally.is_empty()) {
+        return Err(format!(
+            "{} files hold no geofence or rally points: download to a .plan to keep them",
+            format.name()
+        ));
+    }
     match format {
         Format::Wpl => Ok(super::wpl::write(&wire.items)),
         Format::Plan => {
             let home = home.or(wire.home.as_ref()).ok_or(
                 "the vehicle's home is not known yet, and a .plan needs it (plannedHomePosition)",
             )?;
-            Ok(super::plan::write(&wire.items, home))
+            Ok(super::plan::write_plan(
+                &wire.items,
+                &wire.fence,
+                &wire.rally,
+                home,
+            ))
         }
         Format::Toml => {
             let m = protocol::items_to_mission(&wire.items, home).map_err(|r| {
@@ -169,6 +182,7 @@ pub fn check(
         }
     };
     let place = |i: usize| wire.places.get(i);
+    check_fence(wire, home, origin)?;
     let mut items = Vec::with_capacity(wire.items.len());
     for (i, m) in wire.items.iter().enumerate() {
         let item = protocol::item_from_mavlink(m, Some(home)).map_err(|r| {
@@ -205,6 +219,22 @@ pub fn check(
         ),
         other => error_at(origin, None, other.to_string()),
     })
+}
+
+/// Refuses a fence or rally list the vehicle would refuse, naming the section and item.
+fn check_fence(wire: &WireMission, home: &GeoOrigin, origin: &str) -> Result<(), MissionFileError> {
+    let at = |section: &str, what: &str, r: protocol::ItemRefusal| {
+        error_at(
+            origin,
+            Some(&Place::Path(section.into())),
+            format!("{what} {}: {}", r.seq, r.why),
+        )
+    };
+    fence::fence_from_items(&wire.fence, Some(home))
+        .map_err(|r| at("geoFence", "fence item", r))?;
+    fence::rally_from_items(&wire.rally, Some(home))
+        .map_err(|r| at("rallyPoints", "rally point", r))?;
+    Ok(())
 }
 
 /// The commands [`protocol::item_from_mavlink`] accepts, for messages.

@@ -2,6 +2,7 @@
 //! (`.toml`, QGC `.plan`, QGC WPL `.waypoints`) and MISSION_ITEM_INT conversion. The
 //! executor that flies them is the autopilot's (`autopilot::mission::MissionRunner`).
 
+pub mod fence;
 pub mod file;
 pub mod formats;
 pub mod items;

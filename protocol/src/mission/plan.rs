@@ -3,15 +3,15 @@
 //! `firmwareType`. Simple items (`"type": "SimpleItem"`) carry `command`, `frame`,
 //! `params` (7 numbers, `null` for NaN; params 5–6 are degrees in global frames) and
 //! `autoContinue`. Complex items (surveys, corridor and structure scans) are refused by
-//! name, as are geofences and rally points, which this vehicle has no use for: flying a
-//! plan without the fence its author drew would lose it silently.
+//! name. `geoFence` (circles, polygons, `breachReturn`) and `rallyPoints` are read into
+//! fence and rally items as QGroundControl uploads them, and written back from them.
 
 use super::file::MissionFileError;
 use super::wire_mission::{
     error_at, f32_value, file_xy, is_global, item_from_numbers, Place, WireMission,
 };
 use crate::GeoOrigin;
-use mavlink::dialects::common::MISSION_ITEM_INT_DATA;
+use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionType, MISSION_ITEM_INT_DATA};
 use serde_json::{json, Map, Value};
 
 /// MAV_AUTOPILOT_PX4 and MAV_TYPE_QUADROTOR, as QGC records the vehicle.
@@ -77,10 +77,6 @@ fn kind(v: &Value) -> &'static str {
     }
 }
 
-fn non_empty(v: Option<&Value>) -> bool {
-    v.and_then(Value::as_array).is_some_and(|a| !a.is_empty())
-}
-
 pub fn parse(text: &str, origin: &str) -> Result<WireMission, MissionFileError> {
     let c = Ctx { origin };
     let root: Value = serde_json::from_str(text).map_err(|e| {
@@ -105,24 +101,6 @@ pub fn parse(text: &str, origin: &str) -> Result<WireMission, MissionFileError> 
             "version",
             format!("plan file version {version} is not read (QGroundControl writes 1)"),
         ));
-    }
-    if let Some(fence) = root.get("geoFence").and_then(Value::as_object) {
-        for key in ["polygons", "circles", "polygon"] {
-            if non_empty(fence.get(key)) {
-                return Err(c.err(
-                    &format!("geoFence.{key}"),
-                    "this vehicle has no geofence: remove the fence from the plan to fly it without one",
-                ));
-            }
-        }
-    }
-    if let Some(rally) = root.get("rallyPoints").and_then(Value::as_object) {
-        if non_empty(rally.get("points")) {
-            return Err(c.err(
-                "rallyPoints.points",
-                "this vehicle has no rally points: remove them from the plan",
-            ));
-        }
     }
     let mission = c.object(c.get(root, "", "mission")?, "mission")?;
     let mversion = c.number(c.get(mission, "mission", "version")?, "mission.version")?;
@@ -168,6 +146,8 @@ pub fn parse(text: &str, origin: &str) -> Result<WireMission, MissionFileError> 
         places: Vec::with_capacity(items.len()),
         home: Some(home),
         list_place: Some(Place::Path(items_path.into())),
+        fence: Vec::new(),
+        rally: Vec::new(),
     };
     for (i, v) in items.iter().enumerate() {
         let path = format!("{items_path}[{i}]");
@@ -221,7 +201,250 @@ pub fn parse(text: &str, origin: &str) -> Result<WireMission, MissionFileError> 
         wire.items.push(item);
         wire.places.push(Place::Path(path));
     }
+    if let Some(fence) = root.get("geoFence") {
+        wire.fence = read_fence(&c, c.object(fence, "geoFence")?)?;
+    }
+    if let Some(rally) = root.get("rallyPoints") {
+        wire.rally = read_rally(&c, c.object(rally, "rallyPoints")?)?;
+    }
     Ok(wire)
+}
+
+/// A fence or rally item at `lat`, `lon` (degrees) in `frame`.
+fn geo_item(
+    command: MavCmd,
+    frame: MavFrame,
+    mission_type: MavMissionType,
+    lat_lon: [f64; 2],
+) -> MISSION_ITEM_INT_DATA {
+    MISSION_ITEM_INT_DATA {
+        command,
+        frame,
+        mission_type,
+        autocontinue: 1,
+        x: (lat_lon[0] * 1e7).round() as i32,
+        y: (lat_lon[1] * 1e7).round() as i32,
+        ..MISSION_ITEM_INT_DATA::DEFAULT
+    }
+}
+
+/// `n` numbers at `path`, latitude and longitude in range.
+fn coordinates<const N: usize>(
+    c: &Ctx,
+    v: &Value,
+    path: &str,
+) -> Result<[f64; N], MissionFileError> {
+    let Value::Array(a) = v else {
+        return Err(c.err(
+            path,
+            format!(
+                "expected [latitude, longitude{}], found {}",
+                if N == 3 { ", altitude" } else { "" },
+                kind(v)
+            ),
+        ));
+    };
+    if a.len() != N {
+        return Err(c.err(path, format!("expected {N} numbers, found {}", a.len())));
+    }
+    let mut out = [0.0; N];
+    for (i, x) in a.iter().enumerate() {
+        out[i] = c.number(x, &format!("{path}[{i}]"))?;
+    }
+    if out[0].abs() > 90.0 || out[1].abs() > 180.0 {
+        return Err(c.err(
+            path,
+            format!("coordinate out of range: {}, {}", out[0], out[1]),
+        ));
+    }
+    Ok(out)
+}
+
+fn inclusion(c: &Ctx, obj: &Map<String, Value>, path: &str) -> Result<bool, MissionFileError> {
+    match c.get(obj, path, "inclusion")? {
+        Value::Bool(b) => Ok(*b),
+        other => Err(c.err(
+            &join(path, "inclusion"),
+            format!("expected true or false, found {other}"),
+        )),
+    }
+}
+
+/// QGC's `geoFence` (version 2) as fence items, in the order QGC uploads them: polygons,
+/// circles, then the breach return point.
+fn read_fence(
+    c: &Ctx,
+    fence: &Map<String, Value>,
+) -> Result<Vec<MISSION_ITEM_INT_DATA>, MissionFileError> {
+    use MavCmd::*;
+    let mut items = Vec::new();
+    #[allow(deprecated)]
+    let global = MavFrame::MAV_FRAME_GLOBAL;
+    let fence_type = MavMissionType::MAV_MISSION_TYPE_FENCE;
+    let list = |key: &str| -> Result<Vec<Value>, MissionFileError> {
+        match fence.get(key) {
+            None => Ok(Vec::new()),
+            Some(Value::Array(a)) => Ok(a.clone()),
+            Some(other) => Err(c.err(
+                &format!("geoFence.{key}"),
+                format!("expected an array, found {}", kind(other)),
+            )),
+        }
+    };
+    for (i, p) in list("polygons")?.iter().enumerate() {
+        let path = format!("geoFence.polygons[{i}]");
+        let obj = c.object(p, &path)?;
+        let command = if inclusion(c, obj, &path)? {
+            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+        } else {
+            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+        };
+        let vpath = join(&path, "polygon");
+        let Value::Array(vertices) = c.get(obj, &path, "polygon")? else {
+            return Err(c.err(&vpath, "expected an array of [latitude, longitude]"));
+        };
+        if vertices.len() < 3 {
+            return Err(c.err(
+                &vpath,
+                format!(
+                    "a polygon needs at least 3 vertices, found {}",
+                    vertices.len()
+                ),
+            ));
+        }
+        for (k, v) in vertices.iter().enumerate() {
+            let ll = coordinates::<2>(c, v, &format!("{vpath}[{k}]"))?;
+            let mut it = geo_item(command, global, fence_type, ll);
+            it.param1 = vertices.len() as f32;
+            items.push(it);
+        }
+    }
+    for (i, p) in list("circles")?.iter().enumerate() {
+        let path = format!("geoFence.circles[{i}]");
+        let obj = c.object(p, &path)?;
+        let command = if inclusion(c, obj, &path)? {
+            MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
+        } else {
+            MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+        };
+        let cpath = join(&path, "circle");
+        let circle = c.object(c.get(obj, &path, "circle")?, &cpath)?;
+        let ll = coordinates::<2>(c, c.get(circle, &cpath, "center")?, &join(&cpath, "center"))?;
+        let radius = c.number(c.get(circle, &cpath, "radius")?, &join(&cpath, "radius"))?;
+        let mut it = geo_item(command, global, fence_type, ll);
+        it.param1 = radius as f32;
+        items.push(it);
+    }
+    if let Some(r) = fence.get("breachReturn") {
+        let p = coordinates::<3>(c, r, "geoFence.breachReturn")?;
+        #[allow(deprecated)]
+        let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+        let mut it = geo_item(
+            MAV_CMD_NAV_FENCE_RETURN_POINT,
+            rel,
+            fence_type,
+            [p[0], p[1]],
+        );
+        it.z = p[2] as f32;
+        items.push(it);
+    }
+    for (i, it) in items.iter_mut().enumerate() {
+        it.seq = i as u16;
+    }
+    Ok(items)
+}
+
+/// QGC's `rallyPoints` (version 2): [latitude, longitude, altitude above home] each.
+fn read_rally(
+    c: &Ctx,
+    rally: &Map<String, Value>,
+) -> Result<Vec<MISSION_ITEM_INT_DATA>, MissionFileError> {
+    let points = match rally.get("points") {
+        None => return Ok(Vec::new()),
+        Some(Value::Array(a)) => a,
+        Some(other) => {
+            return Err(c.err(
+                "rallyPoints.points",
+                format!("expected an array, found {}", kind(other)),
+            ))
+        }
+    };
+    #[allow(deprecated)]
+    let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let p = coordinates::<3>(c, v, &format!("rallyPoints.points[{i}]"))?;
+            let mut it = geo_item(
+                MavCmd::MAV_CMD_NAV_RALLY_POINT,
+                rel,
+                MavMissionType::MAV_MISSION_TYPE_RALLY,
+                [p[0], p[1]],
+            );
+            it.seq = i as u16;
+            it.z = p[2] as f32;
+            Ok(it)
+        })
+        .collect()
+}
+
+/// Fence items as QGC's `geoFence` object: polygons (consecutive vertex runs), circles and
+/// the breach return point.
+fn fence_json(fence: &[MISSION_ITEM_INT_DATA]) -> Value {
+    use MavCmd::*;
+    let (mut polygons, mut circles, mut ret) = (vec![], vec![], None);
+    let mut i = 0;
+    while i < fence.len() {
+        let m = &fence[i];
+        let (lat, lon) = file_xy(m);
+        match m.command {
+            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            | MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION => {
+                let n = (m.param1.max(1.0) as usize).min(fence.len() - i);
+                let vertices: Vec<Value> = fence[i..i + n]
+                    .iter()
+                    .map(|v| {
+                        let (a, b) = file_xy(v);
+                        json!([a, b])
+                    })
+                    .collect();
+                polygons.push(json!({
+                    "inclusion": m.command == MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                    "polygon": vertices,
+                    "version": 1,
+                }));
+                i += n;
+                continue;
+            }
+            MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION | MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION => circles
+                .push(json!({
+                    "circle": { "center": [lat, lon], "radius": number(m.param1) },
+                    "inclusion": m.command == MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                    "version": 1,
+                })),
+            _ => ret = Some(json!([lat, lon, number(m.z)])),
+        }
+        i += 1;
+    }
+    let mut obj = json!({ "circles": circles, "polygons": polygons, "version": 2 });
+    if let Some(r) = ret {
+        obj.as_object_mut()
+            .expect("an object")
+            .insert("breachReturn".into(), r);
+    }
+    obj
+}
+
+fn rally_json(rally: &[MISSION_ITEM_INT_DATA]) -> Value {
+    let points: Vec<Value> = rally
+        .iter()
+        .map(|m| {
+            let (lat, lon) = file_xy(m);
+            json!([lat, lon, number(m.z)])
+        })
+        .collect();
+    json!({ "points": points, "version": 2 })
 }
 
 fn number(v: f32) -> Value {
@@ -234,6 +457,16 @@ fn number(v: f32) -> Value {
 
 /// The items as a QGroundControl plan, with `home` as its planned home.
 pub fn write(items: &[MISSION_ITEM_INT_DATA], home: &GeoOrigin) -> String {
+    write_plan(items, &[], &[], home)
+}
+
+/// The mission, fence and rally items as a QGroundControl plan, `home` its planned home.
+pub fn write_plan(
+    items: &[MISSION_ITEM_INT_DATA],
+    fence: &[MISSION_ITEM_INT_DATA],
+    rally: &[MISSION_ITEM_INT_DATA],
+    home: &GeoOrigin,
+) -> String {
     let items: Vec<Value> = items
         .iter()
         .enumerate()
@@ -261,8 +494,8 @@ pub fn write(items: &[MISSION_ITEM_INT_DATA], home: &GeoOrigin) -> String {
         "fileType": "Plan",
         "groundStation": "quadpilot gcs",
         "version": 1,
-        "geoFence": { "circles": [], "polygons": [], "version": 2 },
-        "rallyPoints": { "points": [], "version": 2 },
+        "geoFence": fence_json(fence),
+        "rallyPoints": rally_json(rally),
         "mission": {
             "version": 2,
             "firmwareType": FIRMWARE_PX4,
@@ -411,12 +644,75 @@ mod tests {
             ),
             "p.plan: mission.plannedHomePosition: missing field"
         );
-        assert!(edit(
-            r#""polygons": []"#,
-            r#""polygons": [{"polygon": [[1, 2]]}]"#
-        )
-        .starts_with("p.plan: geoFence.polygons: this vehicle has no geofence"));
+        assert_eq!(
+            edit(
+                r#""polygons": []"#,
+                r#""polygons": [{"inclusion": true, "polygon": [[1, 2]]}]"#
+            ),
+            "p.plan: geoFence.polygons[0].polygon: a polygon needs at least 3 vertices, found 1"
+        );
         assert!(e("{ \"fileType\": \"Plan\",\n  \"version\": 1,\n  oops }")
             .starts_with("p.plan:3: not valid JSON"));
+    }
+
+    #[test]
+    fn a_fence_and_rally_points_read_as_qgc_uploads_them_and_write_back_exactly() {
+        let fenced = QGC
+            .replace(
+                r#""geoFence": { "circles": [], "polygons": [], "version": 2 },"#,
+                r#""geoFence": { "circles": [ { "circle": { "center": [47.3977, 8.5456], "radius": 5.5 }, "inclusion": true, "version": 1 } ],
+                  "polygons": [ { "inclusion": false, "polygon": [[47.39775, 8.5455], [47.39776, 8.5455], [47.39776, 8.5456]], "version": 1 } ],
+                  "breachReturn": [47.39774, 8.54559, 2.5], "version": 2 },"#,
+            )
+            .replace(
+                r#""rallyPoints": { "points": [], "version": 2 },"#,
+                r#""rallyPoints": { "points": [[47.3978, 8.5457, 1.5], [47.3976, 8.5455, 3]], "version": 2 },"#,
+            );
+        let w = parse(&fenced, "f.plan").unwrap();
+        use MavCmd::*;
+        let cmds: Vec<_> = w
+            .fence
+            .iter()
+            .map(|m| (m.seq, m.command, m.param1))
+            .collect();
+        let v = MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION;
+        assert_eq!(
+            cmds,
+            [
+                (0, v, 3.0),
+                (1, v, 3.0),
+                (2, v, 3.0),
+                (3, MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 5.5),
+                (4, MAV_CMD_NAV_FENCE_RETURN_POINT, 0.0)
+            ]
+        );
+        assert_eq!((w.fence[3].x, w.fence[3].y), (473977000, 85456000));
+        assert_eq!(w.rally.len(), 2);
+        assert_eq!((w.rally[1].x, w.rally[1].z), (473976000, 3.0));
+        assert!(w
+            .fence
+            .iter()
+            .all(|m| m.mission_type == MavMissionType::MAV_MISSION_TYPE_FENCE));
+        let text = write_plan(&w.items, &w.fence, &w.rally, &w.home.unwrap());
+        let again = parse(&text, "again.plan").unwrap();
+        assert_eq!(format!("{:?}", again.fence), format!("{:?}", w.fence));
+        assert_eq!(format!("{:?}", again.rally), format!("{:?}", w.rally));
+        assert_eq!(
+            write_plan(
+                &again.items,
+                &again.fence,
+                &again.rally,
+                &again.home.unwrap()
+            ),
+            text
+        );
+        // A fence item the vehicle would refuse is named before anything is sent.
+        let bad = fenced.replace(r#""radius": 5.5"#, r#""radius": -1"#);
+        let e = check(&parse(&bad, "b.plan").unwrap(), None, "b.plan").unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("b.plan: geoFence: fence item 3: circle radius -1 m"),
+            "{e}"
+        );
     }
 }

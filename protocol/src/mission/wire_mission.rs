@@ -28,6 +28,10 @@ pub struct WireMission {
     pub home: Option<GeoOrigin>,
     /// Where the item list itself is, for "empty".
     pub list_place: Option<Place>,
+    /// The geofence's items (mission_type FENCE), as stated; only a `.plan` holds them.
+    pub fence: Vec<MISSION_ITEM_INT_DATA>,
+    /// The rally points (mission_type RALLY), as stated; only a `.plan` holds them.
+    pub rally: Vec<MISSION_ITEM_INT_DATA>,
 }
 
 impl WireMission {
@@ -38,6 +42,8 @@ impl WireMission {
             places: Vec::new(),
             home,
             list_place: None,
+            fence: Vec::new(),
+            rally: Vec::new(),
         }
     }
 }

@@ -31,6 +31,8 @@ pub fn parse(text: &str, origin: &str) -> Result<WireMission, MissionFileError> 
         places: Vec::new(),
         home: None,
         list_place: Some(Place::Line(first_no)),
+        fence: Vec::new(),
+        rally: Vec::new(),
     };
     for (no, line) in lines {
         if line.is_empty() || line.starts_with('#') {
