@@ -153,10 +153,12 @@ pub enum KillCause {
     NonFinite = 7,
     /// A manual mode's sticks went quiet with NAV_RCL_ACT = terminate.
     ManualControlLost = 8,
+    /// A geofence breach with GF_ACTION = terminate.
+    Geofence = 9,
 }
 
 impl KillCause {
-    pub const ALL: [KillCause; 8] = [
+    pub const ALL: [KillCause; 9] = [
         KillCause::RcSwitch,
         KillCause::RcLost,
         KillCause::ImuLost,
@@ -165,6 +167,7 @@ impl KillCause {
         KillCause::Watchdog,
         KillCause::NonFinite,
         KillCause::ManualControlLost,
+        KillCause::Geofence,
     ];
 
     pub fn from_code(code: u8) -> Option<Self> {

@@ -22,6 +22,9 @@ use link_protocol::{fltmode_request, ModeRequest, RefusalReason as R};
 use nalgebra::Vector3;
 use params::Param;
 
+/// The pre-arm failure of a vehicle outside its geofence (the refusal adds which boundary).
+const FENCE_PREARM: &str = "outside the geofence";
+
 /// Whether a mission flies anywhere horizontally (waypoints, a hold or landing at a point,
 /// return to launch): without a position source only take-off, hold-here and land fly.
 fn needs_horizontal_position(m: &Mission) -> bool {
@@ -165,8 +168,10 @@ impl FlightCore {
     }
 
     fn start_rtl(&mut self, now_us: u64) {
+        // The nearest rally point when nearer than home: flown to level, landed at.
+        let ne_m = self.return_rally();
         let mission =
-            Mission::new(vec![MissionItem::LandAt { ne_m: None }]).expect("an RTL item is valid");
+            Mission::new(vec![MissionItem::LandAt { ne_m }]).expect("an RTL item is valid");
         self.start_runner(mission, Mode::Rtl, now_us);
     }
 
@@ -339,6 +344,9 @@ impl FlightCore {
         if self.battery.level() >= BatteryLevel::Critical {
             out.push("battery critical");
         }
+        if self.fence_arm_breach(now_us).is_some() {
+            out.push(FENCE_PREARM);
+        }
         if self.safety.rc_required || self.sense.last_rc.is_some() {
             out.extend(self.sense.rc_cfg.prearm_problem());
         }
@@ -387,10 +395,12 @@ impl FlightCore {
                 }
                 let failures = self.prearm_failures(now_us);
                 if !failures.is_empty() {
-                    return Err(Refusal::not_now(
-                        R::PrearmFailed,
-                        format!("Arming denied: {}", failures.join(", ")),
-                    ));
+                    let mut text = format!("Arming denied: {}", failures.join(", "));
+                    if let Some(b) = self.fence_arm_breach(now_us) {
+                        // The pre-arm list is static text: the boundary is named here.
+                        text = text.replacen(FENCE_PREARM, &format!("{FENCE_PREARM}: {b}"), 1);
+                    }
+                    return Err(Refusal::not_now(R::PrearmFailed, text));
                 }
                 self.arm(now_us);
                 Ok(())
@@ -506,6 +516,14 @@ impl FlightCore {
                 }
                 self.mission = Some(m);
                 self.progress = MissionProgress::default();
+                Ok(())
+            }
+            Command::SetFence(f) => {
+                self.fences.set_fence(f);
+                Ok(())
+            }
+            Command::SetRally(r) => {
+                self.fences.rally = r;
                 Ok(())
             }
             Command::StartMission => {

@@ -5,6 +5,7 @@ use super::types::{FailsafeAction, LowBatteryAction, OffboardLossAction};
 use crate::control::attitude::{AttitudeIntegrator, AttitudeWeights, WeightsError};
 use crate::control::position::{PositionLimits, PositionWeights};
 use crate::mission::MissionConfig;
+use crate::safety::geofence::FenceConfig;
 use crate::safety::SafetyConfig;
 use crate::types::RcInput;
 use nalgebra::Vector3;
@@ -125,6 +126,8 @@ pub struct TickParams {
     pub of_loss_s: f64,
     /// What Offboard does when they are (COM_OBL_RC_ACT).
     pub obl_act: OffboardLossAction,
+    /// GF_ACTION and the limits around home.
+    pub fence: FenceConfig,
 }
 
 pub fn tick_params(p: &ParamSet) -> TickParams {
@@ -157,6 +160,7 @@ pub fn tick_params(p: &ParamSet) -> TickParams {
         pos_land_us: (p.get(Param::COM_POS_LAND_T) * 1e6) as u64,
         of_loss_s: p.get(Param::COM_OF_LOSS_T),
         obl_act: OffboardLossAction::from_param(p.get(Param::COM_OBL_RC_ACT)),
+        fence: FenceConfig::from_params(p),
     }
 }
 

@@ -6,7 +6,8 @@
 //! module with its own state: `sense` (the estimator and the sources' ages), `pilot`
 //! (sticks and manual setpoints), `control` (controllers, mixer, thrust scale), `land`
 //! (land detector, auto-disarm), `guard` (non-finite and position-loss handling),
-//! `offboard` (the offboard setpoint stream, its gate and loss). The
+//! `offboard` (the offboard setpoint stream, its gate and loss), `fence` (the geofence's
+//! stick limit and breach action, rally points). The
 //! decisions that read the whole vehicle are `commander` (modes, arming, missions,
 //! failsafes), `tuning` (parameter changes) and `bringup` (calibration, bench output).
 
@@ -14,6 +15,7 @@ mod bringup;
 mod commander;
 pub mod config;
 mod control;
+mod fence;
 mod guard;
 mod land;
 mod offboard;
@@ -86,6 +88,8 @@ pub struct FlightCore {
     runner: Option<MissionRunner>,
     /// Offboard's stream and what it flies (offboard.rs).
     offboard: Offboard,
+    /// The geofence, rally points and breach episode (fence.rs).
+    fences: fence::FenceState,
     /// Speeds set by the DO_CHANGE_SPEED command: repositions and missions fly them.
     speeds: Speeds,
     home_ned_m: Vector3<f64>,
@@ -147,6 +151,7 @@ impl FlightCore {
             progress: MissionProgress::default(),
             runner: None,
             offboard: Offboard::default(),
+            fences: fence::FenceState::default(),
             speeds: Speeds::default(),
             home_ned_m: Vector3::zeros(),
             hold_target: hold,
@@ -183,6 +188,7 @@ impl FlightCore {
         self.offboard_loss(now_us);
         let nav = self.nav_state();
         let setpoint = self.setpoint(&nav, now_us, dt_s);
+        let setpoint = self.fence_setpoint(setpoint, &nav, now_us);
         let setpoint = self.without_position(setpoint, now_us);
         let (setpoint, bad_setpoint) = self.guard_setpoint(setpoint, &nav);
         non_finite = non_finite.or(bad_setpoint);

@@ -236,6 +236,15 @@ impl Pilot {
         }
     }
 
+    /// Position mode's setpoint after the geofence's limit: the stick state follows it, so
+    /// a release does not spring back out.
+    pub fn fence_limited(&mut self, t: &PositionTarget) {
+        self.man.pos_sp_ne_m = t.pos_ned_m.xy();
+        self.man.vel_sp_ne_m_s = t.vel_ned_m_s.xy();
+        self.man.z_sp_m = t.pos_ned_m.z;
+        self.man.climb_m_s = -t.vel_ned_m_s.z;
+    }
+
     /// The manual modes' setpoint from the sticks.
     pub fn setpoint(
         &mut self,

@@ -6,6 +6,9 @@ mod manual;
 #[path = "offboard_tests.rs"]
 mod offboard;
 
+#[path = "fence_tests.rs"]
+mod fence;
+
 /// A core with the default vehicle and these parameters set by name.
 fn core_with(params: &[(&str, f64)]) -> crate::flight::FlightCore {
     let mut p = params::ParamSet::default();

@@ -6,7 +6,9 @@ use crate::control::attitude::WeightsError;
 use crate::manual::Sticks;
 use crate::mission::{Mission, MissionState, PositionTarget, SpeedChange, YawDirection};
 use crate::safety::finite::Stage;
+use crate::safety::geofence::{Breach, FenceAction, Geofence};
 use crate::safety::KillReason;
+use link_protocol::mission::fence::RallyPoint;
 use link_protocol::{ModeRequest, RefusalReason};
 use nalgebra::{UnitQuaternion, Vector3};
 use params::ParamError;
@@ -217,6 +219,10 @@ pub enum Command {
     Hold,
     /// Replace the stored mission (not while flying it).
     SetMission(Mission),
+    /// Replace the geofence (an empty one clears it).
+    SetFence(Geofence),
+    /// Replace the rally points.
+    SetRally(Vec<RallyPoint>),
     ClearMission,
     /// Fly to and hold a point (MAV_CMD_DO_REPOSITION).
     Reposition(PositionTarget),
@@ -363,6 +369,18 @@ pub enum Event {
     /// The rotors' thrust fell away from the learned scale faster than a battery sags:
     /// the learner froze at its value from before the drop.
     ThrustDropped,
+    /// A geofence breach, or one predicted at the current velocity and braking: GF_ACTION
+    /// as set, and what the vehicle did (a hold or return without position lands).
+    FenceBreach {
+        breach: Breach,
+        action: FenceAction,
+        did: FailsafeAction,
+    },
+    /// Flying with a horizontal fence but no position estimate: only the height limit is
+    /// checked until it is back (PX4 checks the fence only with position data).
+    FenceUnchecked,
+    /// A return flies to this rally point (0-based), nearer than home.
+    ReturnToRally(usize),
     /// The battery estimate fell to this level, and what the vehicle did about it: Low
     /// warns; Critical runs COM_LOW_BAT_ACT in flight; Emergency lands at once.
     Battery(BatteryLevel, FailsafeAction),

@@ -19,6 +19,8 @@ pub struct MavlinkPort {
     pub services: Services,
     out: Vec<MavMessage>,
     persist: Option<std::sync::mpsc::SyncSender<String>>,
+    /// The geofence and rally lists' writer, beside the parameter file.
+    persist_fence: Option<std::sync::mpsc::SyncSender<String>>,
     checker: ParamChecker,
     wall0: Instant,
     next_stats_us: u64,
@@ -46,11 +48,25 @@ impl MavlinkPort {
     ) -> anyhow::Result<Self> {
         let mut services = Services::new();
         services.offload_param_checks(true);
+        let fence_path = params_path.as_deref().map(fence_file);
+        let mut out = Vec::with_capacity(256);
+        if let Some(text) = fence_path
+            .as_ref()
+            .and_then(|p| std::fs::read_to_string(p).ok())
+        {
+            if let Err(e) = services.restore_lists(&text) {
+                let path = fence_path.as_ref().expect("read above").display();
+                let text = format!("Geofence file {path} not restored: {e}");
+                eprintln!("autopilot: {text}");
+                services.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, &mut out);
+            }
+        }
         Ok(MavlinkPort {
             link: transport::start(links, signing)?,
             services,
-            out: Vec::with_capacity(256),
-            persist: params_path.map(persistence_thread),
+            out,
+            persist_fence: fence_path.map(|p| persistence_thread(p, "geofence")),
+            persist: params_path.map(|p| persistence_thread(p, "params")),
             checker: ParamChecker::start(),
             wall0: Instant::now(),
             next_stats_us: LOOP_STATS_PERIOD_US,
@@ -100,9 +116,15 @@ impl MavlinkPort {
         }
         self.signing_reports(wall_us);
         self.services.poll(core, now_us, wall_us, &mut self.out);
-        if self.services.take_effects().params_changed {
+        let effects = self.services.take_effects();
+        if effects.params_changed {
             if let Some(p) = &self.persist {
                 let _ = p.try_send(core.params().to_toml());
+            }
+        }
+        if effects.fence_changed {
+            if let Some(p) = &self.persist_fence {
+                let _ = p.try_send(self.services.lists_text());
             }
         }
         for m in self.out.drain(..) {
@@ -225,10 +247,17 @@ impl ParamChecker {
 }
 
 /// Saves the parameter table off the control thread, newest first, atomically.
-fn persistence_thread(path: PathBuf) -> std::sync::mpsc::SyncSender<String> {
+/// The geofence and rally lists are kept beside the parameter file: `params.fence.json`.
+pub fn fence_file(params_path: &std::path::Path) -> PathBuf {
+    params_path.with_extension("fence.json")
+}
+
+/// Writes the newest text it is sent to `path`, atomically, off the control thread.
+fn persistence_thread(path: PathBuf, what: &str) -> std::sync::mpsc::SyncSender<String> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<String>(4);
+    let what = what.to_string();
     std::thread::Builder::new()
-        .name("params".into())
+        .name(what.clone())
         .spawn(move || {
             while let Ok(mut text) = rx.recv() {
                 // Only the newest table matters.
@@ -236,13 +265,10 @@ fn persistence_thread(path: PathBuf) -> std::sync::mpsc::SyncSender<String> {
                     text = newer;
                 }
                 if let Err(e) = params::write_atomic(&path, text.as_bytes()) {
-                    eprintln!(
-                        "autopilot: cannot save parameters to {}: {e}",
-                        path.display()
-                    );
+                    eprintln!("autopilot: cannot save {what} to {}: {e}", path.display());
                 }
             }
         })
-        .expect("spawn the parameter writer");
+        .expect("spawn a file writer");
     tx
 }

@@ -862,6 +862,7 @@ fn kill_code(k: &crate::safety::KillReason) -> u8 {
         Watchdog => 6,
         NonFinite => 7,
         ManualControlLost => 8,
+        Geofence => 9,
     }
 }
 

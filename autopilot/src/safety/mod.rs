@@ -2,6 +2,7 @@
 //! flags. Safety runs last in the tick and can always force the motors off.
 
 pub mod finite;
+pub mod geofence;
 
 /// Why the motors were cut.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -18,6 +19,8 @@ pub enum KillReason {
     Commanded,
     /// The control thread stalled or panicked.
     Watchdog,
+    /// A geofence breach with GF_ACTION 4 (terminate).
+    Geofence,
     /// A stage kept producing NaN or infinite values (see [`finite`]) for NONFINITE_KILL_S,
     /// or did so while armed on the ground.
     NonFinite,
@@ -34,6 +37,7 @@ impl KillReason {
             KillReason::Commanded => "emergency kill commanded",
             KillReason::Watchdog => "control loop watchdog",
             KillReason::NonFinite => "non-finite values in the control loop",
+            KillReason::Geofence => "geofence breach (GF_ACTION terminate)",
         }
     }
 }

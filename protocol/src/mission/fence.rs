@@ -273,6 +273,89 @@ pub fn rally_from_items(
         .collect()
 }
 
+/// One stored item's numbers: frame, command, param1-4, x, y, z (NaN as null).
+fn item_json(m: &MISSION_ITEM_INT_DATA) -> serde_json::Value {
+    let f = |v: f32| {
+        if v.is_finite() {
+            serde_json::json!(super::formats::f32_value(v))
+        } else {
+            serde_json::Value::Null
+        }
+    };
+    serde_json::json!([
+        m.frame as u32,
+        m.command as u32,
+        f(m.param1),
+        f(m.param2),
+        f(m.param3),
+        f(m.param4),
+        m.x,
+        m.y,
+        f(m.z)
+    ])
+}
+
+/// The stored fence and rally lists as the vehicle keeps them across restarts: each item's
+/// frame, command, params and x/y/z exactly as uploaded.
+pub fn lists_to_json(fence: &[MISSION_ITEM_INT_DATA], rally: &[MISSION_ITEM_INT_DATA]) -> String {
+    let v = serde_json::json!({
+        "fence": fence.iter().map(item_json).collect::<Vec<_>>(),
+        "rally": rally.iter().map(item_json).collect::<Vec<_>>(),
+    });
+    let mut s = serde_json::to_string_pretty(&v).expect("numbers always serialize");
+    s.push('\n');
+    s
+}
+
+type Lists = (Vec<MISSION_ITEM_INT_DATA>, Vec<MISSION_ITEM_INT_DATA>);
+
+/// [`lists_to_json`]'s text back as (fence, rally) items; the error names the problem.
+pub fn lists_from_json(text: &str) -> Result<Lists, String> {
+    use mavlink::dialects::common::{MavFrame, MavMissionType};
+    use num_traits::FromPrimitive;
+    let v: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format!("not valid JSON: {e}"))?;
+    let list = |key: &str, mission_type| -> Result<Vec<MISSION_ITEM_INT_DATA>, String> {
+        let Some(a) = v.get(key).and_then(|a| a.as_array()) else {
+            return Err(format!("{key}: expected an array of items"));
+        };
+        a.iter()
+            .enumerate()
+            .map(|(i, it)| {
+                let bad =
+                    || format!("{key}[{i}]: expected [frame, command, p1, p2, p3, p4, x, y, z]");
+                let n = it.as_array().filter(|n| n.len() == 9).ok_or_else(bad)?;
+                let num = |k: usize| -> Result<f64, String> {
+                    match &n[k] {
+                        serde_json::Value::Null => Ok(f64::NAN),
+                        x => x.as_f64().ok_or_else(bad),
+                    }
+                };
+                let int = |k: usize| n[k].as_i64().ok_or_else(bad);
+                Ok(MISSION_ITEM_INT_DATA {
+                    seq: i as u16,
+                    frame: MavFrame::from_i64(int(0)?).ok_or_else(bad)?,
+                    command: MavCmd::from_i64(int(1)?).ok_or_else(bad)?,
+                    param1: num(2)? as f32,
+                    param2: num(3)? as f32,
+                    param3: num(4)? as f32,
+                    param4: num(5)? as f32,
+                    x: i32::try_from(int(6)?).map_err(|_| bad())?,
+                    y: i32::try_from(int(7)?).map_err(|_| bad())?,
+                    z: num(8)? as f32,
+                    autocontinue: 1,
+                    mission_type,
+                    ..MISSION_ITEM_INT_DATA::DEFAULT
+                })
+            })
+            .collect()
+    };
+    Ok((
+        list("fence", MavMissionType::MAV_MISSION_TYPE_FENCE)?,
+        list("rally", MavMissionType::MAV_MISSION_TYPE_RALLY)?,
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -377,6 +460,25 @@ mod tests {
             0.0,
         )];
         assert_eq!(fence_from_items(&far, Some(&HOME)).unwrap_err().seq, 3);
+    }
+
+    #[test]
+    fn stored_lists_read_back_exactly() {
+        let mut c = item(0, MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 5.1, 1.0, 2.0);
+        c.param2 = f32::NAN;
+        c.frame = MavFrame::MAV_FRAME_LOCAL_NED;
+        let mut r = item(0, MavCmd::MAV_CMD_NAV_RALLY_POINT, 0.0, 3.0, -4.0);
+        r.mission_type = MavMissionType::MAV_MISSION_TYPE_RALLY;
+        r.z = 2.3;
+        let text = lists_to_json(&[c.clone()], &[r.clone()]);
+        let (f, ra) = lists_from_json(&text).unwrap();
+        c.autocontinue = 1;
+        r.autocontinue = 1;
+        assert_eq!(format!("{:?}", f), format!("{:?}", [c]));
+        assert_eq!(format!("{:?}", ra), format!("{:?}", [r]));
+        assert!(lists_from_json("{\"fence\": [[1]], \"rally\": []}")
+            .unwrap_err()
+            .starts_with("fence[0]: expected"));
     }
 
     #[test]

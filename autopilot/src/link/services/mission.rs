@@ -1,6 +1,7 @@
 //! The mission microservice: upload (MISSION_COUNT, then MISSION_REQUEST_INT for each
 //! item, resent on a timeout), download, clear, and the MISSION_ACK errors for items the
-//! vehicle cannot fly.
+//! vehicle cannot fly, for the three lists: the mission, the geofence and the rally
+//! points (what the last two become is `fence.rs`).
 
 use super::{header_target_ok, Services};
 use crate::flight::{Command, FlightCore};
@@ -14,8 +15,11 @@ use mavlink::MessageData;
 /// request unanswered this long is sent again, at most this many times.
 pub use link_protocol::timing::{MISSION_RETRIES, MISSION_TIMEOUT_US};
 
+const MISSION: MavMissionType = MavMissionType::MAV_MISSION_TYPE_MISSION;
+
 #[derive(Clone, Debug)]
 struct Upload {
+    mission_type: MavMissionType,
     count: u16,
     items: Vec<MISSION_ITEM_INT_DATA>,
     partner: (u8, u8),
@@ -29,8 +33,9 @@ pub(super) struct State {
     /// The last accepted upload as received, with the mission made from it: a download
     /// returns these items (frames, commands, params, x/y/z) while that mission is loaded.
     uploaded: Option<(Mission, Vec<MISSION_ITEM_INT_DATA>)>,
-    /// How the last upload ended: (sender, its last item's seq, the MISSION_ACK result).
-    last_ack: Option<((u8, u8), u16, MavMissionResult)>,
+    /// How the last upload ended: (sender, its last item's seq, the MISSION_ACK result,
+    /// the list).
+    last_ack: Option<((u8, u8), u16, MavMissionResult, MavMissionType)>,
 }
 
 fn mission_ack(result: MavMissionResult, to: (u8, u8), mission_type: MavMissionType) -> MavMessage {
@@ -43,13 +48,22 @@ fn mission_ack(result: MavMissionResult, to: (u8, u8), mission_type: MavMissionT
     })
 }
 
-fn request_item(seq: u16, to: (u8, u8)) -> MavMessage {
+fn request_item(seq: u16, to: (u8, u8), mission_type: MavMissionType) -> MavMessage {
     MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
         seq,
         target_system: to.0,
         target_component: to.1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        mission_type,
     })
+}
+
+/// The list's name at the start of a STATUSTEXT.
+pub(super) fn list_title(t: MavMissionType) -> &'static str {
+    match t {
+        MavMissionType::MAV_MISSION_TYPE_FENCE => "Geofence",
+        MavMissionType::MAV_MISSION_TYPE_RALLY => "Rally points",
+        _ => "Mission",
+    }
 }
 
 impl Services {
@@ -75,14 +89,14 @@ impl Services {
             MavMessage::MISSION_ITEM(item)
                 if header_target_ok(item.target_system) && self.mission.upload.is_some() =>
             {
-                out.push(request_item(item.seq, from));
+                out.push(request_item(item.seq, from, item.mission_type));
                 true
             }
             MavMessage::MISSION_REQUEST_LIST(r) if header_target_ok(r.target_system) => {
-                let count = if r.mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
+                let count = if r.mission_type == MISSION {
                     core.mission().map_or(0, |m| m.len() as u16)
                 } else {
-                    0
+                    self.fence_list(r.mission_type).len() as u16
                 };
                 out.push(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
                     count,
@@ -114,7 +128,10 @@ impl Services {
                 true
             }
             MavMessage::MISSION_CLEAR_ALL(c) if header_target_ok(c.target_system) => {
-                let result = if c.mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION
+                if c.mission_type != MISSION {
+                    self.clear_fence_lists(core, c.mission_type, now_us);
+                }
+                let result = if c.mission_type != MISSION
                     && c.mission_type != MavMissionType::MAV_MISSION_TYPE_ALL
                 {
                     MavMissionResult::MAV_MISSION_ACCEPTED
@@ -151,6 +168,7 @@ impl Services {
         if seq != up.items.len() as u16 {
             return;
         }
+        let mission_type = up.mission_type;
         self.mission.upload = None;
         let (result, why) = match problem {
             ItemProblem::Frame(f) => (
@@ -168,14 +186,10 @@ impl Services {
         };
         self.statustext(
             MavSeverity::MAV_SEVERITY_ERROR,
-            &format!("Mission refused: item {seq}: {why}"),
+            &format!("{} refused: item {seq}: {why}", list_title(mission_type)),
             out,
         );
-        out.push(mission_ack(
-            result,
-            from,
-            MavMissionType::MAV_MISSION_TYPE_MISSION,
-        ));
+        out.push(mission_ack(result, from, mission_type));
     }
 
     /// Resends an unanswered item request; cancels the upload after the last retry.
@@ -184,25 +198,30 @@ impl Services {
         if let Some(up) = self.mission.upload.as_mut() {
             if wall_us.saturating_sub(up.last_request_wall_us) >= MISSION_TIMEOUT_US {
                 if up.retries >= MISSION_RETRIES {
-                    cancelled = Some(up.partner);
+                    cancelled = Some((up.partner, up.mission_type));
                 } else {
                     up.retries += 1;
                     up.last_request_wall_us = wall_us;
-                    out.push(request_item(up.items.len() as u16, up.partner));
+                    out.push(request_item(
+                        up.items.len() as u16,
+                        up.partner,
+                        up.mission_type,
+                    ));
                 }
             }
         }
-        if let Some(partner) = cancelled {
+        if let Some((partner, mission_type)) = cancelled {
             self.mission.upload = None;
+            let title = list_title(mission_type);
             self.statustext(
                 MavSeverity::MAV_SEVERITY_WARNING,
-                "Mission upload timed out; the old mission stays",
+                &format!("{title} upload timed out; the old one stays"),
                 out,
             );
             out.push(mission_ack(
                 MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
                 partner,
-                MavMissionType::MAV_MISSION_TYPE_MISSION,
+                mission_type,
             ));
         }
     }
@@ -217,6 +236,7 @@ impl Services {
     ) {
         let converted;
         let items = match (core.mission(), &self.mission.uploaded) {
+            _ if mission_type != MISSION => self.fence_list(mission_type),
             (Some(m), Some((up, items))) if m == up => items.as_slice(),
             (m, _) => {
                 // Loaded some other way (TOML through sim-bridge, a take-off command).
@@ -225,11 +245,14 @@ impl Services {
             }
         };
         match items.get(seq as usize) {
-            Some(item) if mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION => {
+            Some(item) if mission_type != MavMissionType::MAV_MISSION_TYPE_ALL => {
                 let mut item = item.clone();
                 item.target_system = to.0;
                 item.target_component = to.1;
-                item.current = (seq as usize == core.telemetry().mission_current) as u8;
+                item.mission_type = mission_type;
+                item.current = (mission_type == MISSION
+                    && seq as usize == core.telemetry().mission_current)
+                    as u8;
                 out.push(MavMessage::MISSION_ITEM_INT(item));
             }
             _ => out.push(mission_ack(
@@ -248,9 +271,11 @@ impl Services {
         wall_us: u64,
         out: &mut Vec<MavMessage>,
     ) {
-        if c.mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
-            // No geofence or rally points: an empty list is fine, anything else is not.
+        let fence_list = c.mission_type != MISSION;
+        if fence_list && (c.count == 0 || c.mission_type == MavMissionType::MAV_MISSION_TYPE_ALL) {
+            // An empty geofence or rally list clears it; ALL is no list to upload.
             let result = if c.count == 0 {
+                self.clear_fence_lists(core, c.mission_type, 0);
                 MavMissionResult::MAV_MISSION_ACCEPTED
             } else {
                 MavMissionResult::MAV_MISSION_UNSUPPORTED
@@ -269,11 +294,17 @@ impl Services {
             out.push(mission_ack(result, from, c.mission_type));
             return;
         }
-        if c.count as usize > MAX_ITEMS {
+        let max = match c.mission_type {
+            MavMissionType::MAV_MISSION_TYPE_FENCE => protocol::mission::fence::MAX_FENCE_ITEMS,
+            MavMissionType::MAV_MISSION_TYPE_RALLY => protocol::mission::fence::MAX_RALLY_POINTS,
+            _ => MAX_ITEMS,
+        };
+        if c.count as usize > max {
             self.statustext(
                 MavSeverity::MAV_SEVERITY_ERROR,
                 &format!(
-                    "Mission refused: {} items, at most {MAX_ITEMS} fit",
+                    "{} refused: {} items, at most {max} fit",
+                    list_title(c.mission_type),
                     c.count
                 ),
                 out,
@@ -287,13 +318,14 @@ impl Services {
         }
         self.mission.last_ack = None;
         self.mission.upload = Some(Upload {
+            mission_type: c.mission_type,
             count: c.count,
             items: Vec::with_capacity(c.count as usize),
             partner: from,
             last_request_wall_us: wall_us,
             retries: 0,
         });
-        out.push(request_item(0, from));
+        out.push(request_item(0, from, c.mission_type));
     }
 
     fn mission_item(
@@ -308,32 +340,38 @@ impl Services {
         let Some(up) = self.mission.upload.as_mut() else {
             // The last item again after the upload ended: its MISSION_ACK was lost, so the
             // sender is still waiting for it. Answer it again (the mission protocol's rule).
-            if let Some((partner, seq, result)) = self.mission.last_ack {
-                if partner == from && seq == item.seq {
-                    out.push(mission_ack(
-                        result,
-                        from,
-                        MavMissionType::MAV_MISSION_TYPE_MISSION,
-                    ));
+            if let Some((partner, seq, result, mission_type)) = self.mission.last_ack {
+                if partner == from && seq == item.seq && mission_type == item.mission_type {
+                    out.push(mission_ack(result, from, mission_type));
                 }
             }
             return;
         };
         let expected = up.items.len() as u16;
-        if item.seq != expected {
-            // Out of order: drop it and ask again for the one we need.
+        if item.seq != expected || item.mission_type != up.mission_type {
+            // Out of order, or of another list: drop it and ask again for the one we need.
             up.last_request_wall_us = wall_us;
-            out.push(request_item(expected, up.partner));
+            out.push(request_item(expected, up.partner, up.mission_type));
             return;
         }
         up.items.push(item.clone());
         up.last_request_wall_us = wall_us;
         up.retries = 0;
         if up.items.len() < up.count as usize {
-            out.push(request_item(up.items.len() as u16, up.partner));
+            out.push(request_item(
+                up.items.len() as u16,
+                up.partner,
+                up.mission_type,
+            ));
             return;
         }
         let up = self.mission.upload.take().expect("checked above");
+        if up.mission_type != MISSION {
+            let result = self.store_fence_list(core, up.mission_type, up.items, now_us, out);
+            self.mission.last_ack = Some((from, item.seq, result, up.mission_type));
+            out.push(mission_ack(result, from, up.mission_type));
+            return;
+        }
         let result = match protocol::items_to_mission(&up.items, self.home.as_ref()) {
             Ok(mission) => {
                 let result = self.store_mission(core, mission.clone(), now_us, out);
@@ -351,12 +389,8 @@ impl Services {
                 result
             }
         };
-        self.mission.last_ack = Some((from, item.seq, result));
-        out.push(mission_ack(
-            result,
-            from,
-            MavMissionType::MAV_MISSION_TYPE_MISSION,
-        ));
+        self.mission.last_ack = Some((from, item.seq, result, MISSION));
+        out.push(mission_ack(result, from, MISSION));
     }
 
     fn store_mission(

@@ -2,7 +2,8 @@
 //! out. One file per microservice: [`telemetry`] (heartbeat, streams, flight events),
 //! [`command`] (COMMAND_LONG/COMMAND_INT with COMMAND_ACK), [`offboard`] (the offboard
 //! setpoints), [`param`] (the parameter
-//! protocol) and [`mission`] (mission upload and download). The link glue owns the sockets
+//! protocol), [`mission`] (mission upload and download) and [`fence`] (the geofence and
+//! rally lists it carries). The link glue owns the sockets
 //! and the clocks and calls [`Services::handle`] and [`Services::poll`].
 //!
 //! Two clocks come in: `now_us`, the vehicle's (simulated time in SITL), which paces the
@@ -18,6 +19,7 @@ pub mod bench_cal;
 pub mod calibration;
 pub mod command;
 pub mod events;
+pub mod fence;
 pub mod mission;
 pub mod odometry;
 pub mod offboard;
@@ -57,12 +59,16 @@ fn is_log_request(msg: &MavMessage) -> bool {
 pub struct Effects {
     /// A parameter changed: persist the table.
     pub params_changed: bool,
+    /// The geofence or rally points changed: persist them (`lists_text`).
+    pub fence_changed: bool,
 }
 
 pub struct Services {
     tele: telemetry::State,
     param: param::State,
     mission: mission::State,
+    /// The geofence and rally lists (fence.rs).
+    fence: fence::State,
     home: Option<GeoOrigin>,
     statustext: protocol::StatusTextWriter,
     events: protocol::EventWriter,
@@ -110,6 +116,7 @@ impl Services {
             tele: telemetry::State::new(),
             param: param::State::default(),
             mission: mission::State::default(),
+            fence: fence::State::default(),
             home: None,
             statustext: protocol::StatusTextWriter::default(),
             events: protocol::EventWriter::default(),
@@ -253,6 +260,7 @@ impl Services {
         self.poll_telemetry(core, now_us, wall_us, out);
         self.poll_params(core, out);
         self.poll_mission(wall_us, out);
+        self.poll_restored_lists(core, now_us, out);
         self.poll_bench_cal(core, now_us, out);
         self.poll_calibration(core, wall_us, out);
     }

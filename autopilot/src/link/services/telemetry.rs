@@ -370,6 +370,11 @@ impl Services {
                     self.statustext(sev, &text, out);
                 }
             }
+            Event::FenceBreach { .. } | Event::FenceUnchecked | Event::ReturnToRally(_) => {
+                if let Some((sev, text)) = super::fence::event_text(&e) {
+                    self.statustext(sev, &text, out);
+                }
+            }
             Event::PositionLost(_) | Event::PositionLossLanding | Event::PositionRegained => {
                 if let Some((sev, text)) = super::position::event_text(&e) {
                     self.statustext(sev, &text, out);
@@ -650,6 +655,7 @@ pub fn kill_cause(reason: KillReason) -> protocol::KillCause {
         KillReason::Watchdog => K::Watchdog,
         KillReason::NonFinite => K::NonFinite,
         KillReason::ManualControlLost => K::ManualControlLost,
+        KillReason::Geofence => K::Geofence,
     }
 }
 
