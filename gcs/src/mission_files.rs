@@ -6,6 +6,7 @@ use link_protocol::mission::file::MissionFileError;
 use link_protocol::mission::formats::{self, Format, WireMission};
 use link_protocol::mission::Mission;
 use link_protocol::{mission_to_items, GeoOrigin};
+use mavlink::dialects::common::MISSION_ITEM_INT_DATA;
 use std::path::Path;
 
 /// A read and checked mission file.
@@ -54,14 +55,19 @@ pub fn format_for(path: &Path) -> Result<Format, String> {
     })
 }
 
-/// The vehicle's items, exactly as downloaded, in the format `path` names.
+/// The vehicle's mission, geofence and rally items, exactly as downloaded, in the format
+/// `path` names (only a `.plan` holds the last two).
 pub fn download_text(
     path: &Path,
-    items: Vec<mavlink::dialects::common::MISSION_ITEM_INT_DATA>,
+    items: Vec<MISSION_ITEM_INT_DATA>,
+    fence: Vec<MISSION_ITEM_INT_DATA>,
+    rally: Vec<MISSION_ITEM_INT_DATA>,
     home: Option<&GeoOrigin>,
 ) -> Result<String, String> {
     let format = format_for(path)?;
-    formats::write(format, &WireMission::from_items(items, None), home)
+    let mut wire = WireMission::from_items(items, None);
+    (wire.fence, wire.rally) = (fence, rally);
+    formats::write(format, &wire, home)
 }
 
 /// A mission edited in local NED (the TUI's), in the format `path` names. `.plan` and

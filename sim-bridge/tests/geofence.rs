@@ -29,7 +29,14 @@ fn circle() -> Geofence {
 
 fn sticks_us(pitch: f64, throttle: f64) -> [u16; RcInput::COUNT] {
     let c = |v: f64| (1500.0 + 500.0 * v).round() as u16;
-    RcInput::five([1500, c(pitch), 1500, (1000.0 + 1000.0 * throttle) as u16, 2000]).channels_us
+    RcInput::five([
+        1500,
+        c(pitch),
+        1500,
+        (1000.0 + 1000.0 * throttle) as u16,
+        2000,
+    ])
+    .channels_us
 }
 
 /// Hovering 1 m up in Hold with the fence set.
@@ -83,7 +90,10 @@ fn a_reposition_beyond_the_fence_holds_at_it_named() {
     );
     assert_eq!(cl.core.telemetry().mode, Mode::Hold);
     assert!(out_m <= RADIUS_M + 0.5, "flew {out_m:.2} m out");
-    assert!(top_m_s > 1.0, "it never flew toward the goal: {top_m_s:.2} m/s");
+    assert!(
+        top_m_s > 1.0,
+        "it never flew toward the goal: {top_m_s:.2} m/s"
+    );
 }
 
 #[test]

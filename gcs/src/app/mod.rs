@@ -5,6 +5,7 @@
 
 pub mod battery;
 pub mod edit;
+pub mod fence_view;
 pub mod manual;
 pub mod message;
 pub mod model;

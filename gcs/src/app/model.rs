@@ -7,7 +7,7 @@ use crate::services::{
 };
 use crate::vehicle::{LinkState, VehicleState};
 use link_protocol::mission::MissionItem;
-use mavlink::dialects::common::MavSeverity;
+use mavlink::dialects::common::{MavMissionType, MavSeverity, MISSION_ITEM_INT_DATA};
 use std::collections::VecDeque;
 
 /// The charts show this much history, s.
@@ -201,6 +201,11 @@ pub struct MissionPane {
     pub touched: bool,
     /// Items the vehicle holds, when known.
     pub vehicle_count: Option<u16>,
+    /// The vehicle's geofence and rally items, as last downloaded.
+    pub fence: Vec<MISSION_ITEM_INT_DATA>,
+    pub rally: Vec<MISSION_ITEM_INT_DATA>,
+    /// The list the download in flight fetches: the mission, then the fence and rally.
+    pub download_type: MavMissionType,
 }
 
 #[derive(Clone, Debug)]
@@ -310,6 +315,9 @@ impl Model {
                 path: "missions/seed-hover.toml".into(),
                 touched: false,
                 vehicle_count: None,
+                fence: Vec::new(),
+                rally: Vec::new(),
+                download_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
             },
             params: ParamPane {
                 values: vec![None; params::TABLE.len()],

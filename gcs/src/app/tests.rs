@@ -34,12 +34,22 @@ impl Harness {
         assert!(sent(&fx)
             .iter()
             .any(|m| matches!(m, MavMessage::MISSION_REQUEST_LIST(_))));
-        // The vehicle has no mission yet and sends no parameters: drop those jobs.
-        h.vehicle(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: 0,
-            target_system: 255,
-            ..MISSION_COUNT_DATA::DEFAULT
-        }));
+        // The vehicle has no mission, geofence or rally points yet and sends no
+        // parameters: drop those jobs. The three lists come one after the other.
+        for t in [
+            MavMissionType::MAV_MISSION_TYPE_MISSION,
+            MavMissionType::MAV_MISSION_TYPE_FENCE,
+            MavMissionType::MAV_MISSION_TYPE_RALLY,
+        ] {
+            assert_eq!(h.m.mission.download_type, t);
+            h.vehicle(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                count: 0,
+                target_system: 255,
+                mission_type: t,
+                ..MISSION_COUNT_DATA::DEFAULT
+            }));
+        }
+        assert!(h.m.mission.job.is_none());
         h.m.params.download = None;
         h
     }
@@ -1237,4 +1247,59 @@ fn setup_screen_starts_calibrations_confirms_esc_and_follows_the_cal_texts() {
         [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7],
         [0.0; 7]
     );
+}
+
+#[test]
+fn mission_screen_shows_the_vehicles_geofence_and_rally_points() {
+    let mut h = Harness::new();
+    h.vehicle(heartbeat(false));
+    let home = link_protocol::GeoOrigin {
+        lat_deg: 47.397742,
+        lon_deg: 8.545594,
+        alt_m: 488.0,
+    };
+    h.m.vehicle.home = Some(home);
+    let geo = |seq, command, t, p1: f32, z: f32| {
+        MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {
+            seq,
+            command,
+            param1: p1,
+            frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            x: 473977420 + 180,
+            y: 85455940,
+            z,
+            target_system: 255,
+            mission_type: t,
+            ..MISSION_ITEM_INT_DATA::DEFAULT
+        })
+    };
+    let count = |t, count| {
+        MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count,
+            target_system: 255,
+            mission_type: t,
+            ..MISSION_COUNT_DATA::DEFAULT
+        })
+    };
+    let (fence, rally) = (
+        MavMissionType::MAV_MISSION_TYPE_FENCE,
+        MavMissionType::MAV_MISSION_TYPE_RALLY,
+    );
+    h.vehicle(count(MavMissionType::MAV_MISSION_TYPE_MISSION, 0));
+    // The fence is asked for next, then the rally points.
+    let fx = h.vehicle(count(fence, 1));
+    assert!(matches!(&sent(&fx)[..], [MavMessage::MISSION_REQUEST_INT(r)] if r.mission_type == fence));
+    h.vehicle(geo(0, MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, fence, 5.0, 0.0));
+    h.vehicle(count(rally, 1));
+    h.vehicle(geo(0, MavCmd::MAV_CMD_NAV_RALLY_POINT, rally, 0.0, 2.0));
+    assert!(h.m.mission.job.is_none());
+    h.keys("m");
+    let s = screen(&h.m, 100, 30);
+    for want in [
+        "Geofence and rally points",
+        "inclusion circle 1: radius 5.0 m at 2.0 m N 0.0 m E of home",
+        "rally point 1: 2.0 m N 0.0 m E of home at 2.0 m",
+    ] {
+        assert!(s.contains(want), "missing {want:?}\n{s}");
+    }
 }

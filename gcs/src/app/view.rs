@@ -473,7 +473,22 @@ fn side_width(area: Rect) -> u16 {
 fn draw_mission(m: &Model, f: &mut Frame, area: Rect) {
     let [left, side] =
         Layout::horizontal([Constraint::Min(40), Constraint::Length(side_width(area))]).areas(area);
-    let [list, status] = Layout::vertical([Constraint::Min(5), Constraint::Length(5)]).areas(left);
+    let fence = crate::app::fence_view::fence_lines(
+        &m.mission.fence,
+        &m.mission.rally,
+        m.vehicle.home.as_ref(),
+    );
+    let [list, fence_area, status] = Layout::vertical([
+        Constraint::Min(5),
+        Constraint::Length(fence.len() as u16 + 2),
+        Constraint::Length(5),
+    ])
+    .areas(left);
+    let fence: Vec<Line> = fence.into_iter().map(Line::from).collect();
+    f.render_widget(
+        Paragraph::new(fence).block(Block::bordered().title("Geofence and rally points")),
+        fence_area,
+    );
     let problem = edit::mission_problem(&m.mission.items);
     let current = m.vehicle.mission_current.as_ref().map(|c| c.seq as usize);
     let rows: Vec<Row> = m

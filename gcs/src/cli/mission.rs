@@ -10,6 +10,7 @@ use crate::session::Session;
 use clap::Subcommand;
 use link_protocol::mission::formats::{is_global, Format};
 use link_protocol::GeoOrigin;
+use mavlink::dialects::common::MavMissionType;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -93,24 +94,50 @@ pub(crate) async fn upload(
         .run(&mut up)
         .await
         .map_err(|e| out.service_error("mission upload", &e))?;
+    // A plan is the whole of it, as QGroundControl sends one: its fence and rally points
+    // replace the vehicle's (an empty section clears them).
+    if loaded.format == Format::Plan {
+        for (t, items, what) in [
+            (FENCE, &loaded.wire.fence, "geofence upload"),
+            (RALLY, &loaded.wire.rally, "rally upload"),
+        ] {
+            let mut up = MissionUpload::new(target, items.clone()).of_type(t);
+            s.run(&mut up)
+                .await
+                .map_err(|e| out.service_error(what, &e))?;
+        }
+    }
     Ok((loaded, n))
 }
+
+const FENCE: MavMissionType = MavMissionType::MAV_MISSION_TYPE_FENCE;
+const RALLY: MavMissionType = MavMissionType::MAV_MISSION_TYPE_RALLY;
 
 pub(crate) async fn run(s: &mut Session, out: &Out, target: Target, cmd: &MissionCmd) -> u8 {
     match cmd {
         MissionCmd::Upload { file } => match upload(s, out, target, file).await {
-            Ok((loaded, n)) => out.ok(
-                format!(
-                    "uploaded {n} items from {} ({})",
-                    file.display(),
-                    loaded.format.name()
-                ),
-                Json::obj([
-                    ("ok", Json::from(true)),
-                    ("count", Json::from(n as f64)),
-                    ("format", Json::from(loaded.format.name())),
-                ]),
-            ),
+            Ok((loaded, n)) => {
+                let (f, r) = (loaded.wire.fence.len(), loaded.wire.rally.len());
+                let extra = if loaded.format == Format::Plan {
+                    format!(", {f} geofence items and {r} rally points")
+                } else {
+                    String::new()
+                };
+                out.ok(
+                    format!(
+                        "uploaded {n} items{extra} from {} ({})",
+                        file.display(),
+                        loaded.format.name()
+                    ),
+                    Json::obj([
+                        ("ok", Json::from(true)),
+                        ("count", Json::from(n as f64)),
+                        ("fence_count", Json::from(f as f64)),
+                        ("rally_count", Json::from(r as f64)),
+                        ("format", Json::from(loaded.format.name())),
+                    ]),
+                )
+            }
             Err(c) => c,
         },
         MissionCmd::Download { file } => download(s, out, target, file).await,
@@ -125,12 +152,25 @@ pub(crate) async fn run(s: &mut Session, out: &Out, target: Target, cmd: &Missio
     }
 }
 
-/// Downloads the vehicle's mission into `file`, in the format its extension names.
+/// Downloads the vehicle's mission into `file`, in the format its extension names; a
+/// `.plan` gets the geofence and rally points too.
 async fn download(s: &mut Session, out: &Out, target: Target, file: &Path) -> u8 {
     let items = match s.run(&mut MissionDownload::new(target)).await {
         Ok(i) => i,
         Err(e) => return out.service_error("mission download", &e),
     };
+    let (mut fence, mut rally) = (vec![], vec![]);
+    if mission_files::format_for(file) == Ok(Format::Plan) {
+        for (t, list, what) in [
+            (FENCE, &mut fence, "geofence download"),
+            (RALLY, &mut rally, "rally download"),
+        ] {
+            match s.run(&mut MissionDownload::new(target).of_type(t)).await {
+                Ok(i) => *list = i,
+                Err(e) => return out.service_error(what, &e),
+            }
+        }
+    }
     if items.is_empty() {
         return out.fail(
             exit::REFUSED,
@@ -146,14 +186,24 @@ async fn download(s: &mut Session, out: &Out, target: Target, file: &Path) -> u8
             .await;
     }
     let n = items.len();
-    let text = match mission_files::download_text(file, items, s.vehicle.home.as_ref()) {
-        Ok(t) => t,
-        Err(e) => return out.fail(exit::REFUSED, e, Json::Obj(vec![])),
-    };
+    let (f, r) = (fence.len(), rally.len());
+    let text =
+        match mission_files::download_text(file, items, fence, rally, s.vehicle.home.as_ref()) {
+            Ok(t) => t,
+            Err(e) => return out.fail(exit::REFUSED, e, Json::Obj(vec![])),
+        };
     match params::write_atomic(file, text.as_bytes()) {
         Ok(()) => out.ok(
-            format!("downloaded {n} items to {}", file.display()),
-            Json::obj([("ok", Json::from(true)), ("count", Json::from(n as f64))]),
+            format!(
+                "downloaded {n} items, {f} geofence items and {r} rally points to {}",
+                file.display()
+            ),
+            Json::obj([
+                ("ok", Json::from(true)),
+                ("count", Json::from(n as f64)),
+                ("fence_count", Json::from(f as f64)),
+                ("rally_count", Json::from(r as f64)),
+            ]),
         ),
         Err(e) => out.fail(
             exit::REFUSED,

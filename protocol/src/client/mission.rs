@@ -258,6 +258,11 @@ impl MissionDownload {
         self
     }
 
+    /// The list it fetches.
+    pub fn mission_type(&self) -> MavMissionType {
+        self.mission_type
+    }
+
     /// (received, total) once the count is known.
     pub fn progress(&self) -> Option<(u16, u16)> {
         self.count.map(|c| (self.items.len() as u16, c))

@@ -11,7 +11,7 @@ use crate::services::*;
 use crossterm::event::{KeyCode, KeyEvent};
 use link_protocol::mission::Mission;
 use link_protocol::{items_to_mission, mission_to_items};
-use mavlink::dialects::common::MISSION_ITEM_INT_DATA;
+use mavlink::dialects::common::{MavMissionType, MISSION_ITEM_INT_DATA};
 
 pub(super) fn start_mission_job(
     m: &mut Model,
@@ -26,7 +26,10 @@ pub(super) fn start_mission_job(
     let mut out = Vec::new();
     match &mut job {
         MissionJob::Upload(s) => s.start(m.now_us, &mut out),
-        MissionJob::Download(s) => s.start(m.now_us, &mut out),
+        MissionJob::Download(s) => {
+            m.mission.download_type = s.mission_type();
+            s.start(m.now_us, &mut out)
+        }
         MissionJob::Clear(s) => s.start(m.now_us, &mut out),
     }
     sends(out, fx);
@@ -196,8 +199,46 @@ pub(super) fn upload_done(m: &mut Model, r: Result<u16, ServiceError>) {
     m.log(level, text);
 }
 
-/// The vehicle's mission downloaded: into the editor, if it can be edited here.
-pub(super) fn download_done(m: &mut Model, r: Result<Vec<MISSION_ITEM_INT_DATA>, ServiceError>) {
+/// A list downloaded: the mission into the editor (if it can be edited here), then the
+/// geofence and the rally points, fetched after it, for the screen to show.
+pub(super) fn download_done(
+    m: &mut Model,
+    r: Result<Vec<MISSION_ITEM_INT_DATA>, ServiceError>,
+    fx: &mut Vec<Effect>,
+) {
+    let next = match m.mission.download_type {
+        MavMissionType::MAV_MISSION_TYPE_MISSION => Some(MavMissionType::MAV_MISSION_TYPE_FENCE),
+        MavMissionType::MAV_MISSION_TYPE_FENCE => Some(MavMissionType::MAV_MISSION_TYPE_RALLY),
+        _ => None,
+    };
+    if m.mission.download_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
+        match r {
+            Ok(items) if m.mission.download_type == MavMissionType::MAV_MISSION_TYPE_FENCE => {
+                m.mission.fence = items
+            }
+            Ok(items) => m.mission.rally = items,
+            Err(e) => m.log(
+                Level::Error,
+                format!("geofence or rally download failed: {e}"),
+            ),
+        }
+    } else {
+        mission_downloaded(m, r);
+    }
+    if let (Some(t), Some(target)) = (next, m.vehicle.target()) {
+        let what = m.mission.status.clone();
+        start_mission_job(
+            m,
+            MissionJob::Download(MissionDownload::new(target).of_type(t)),
+            "downloading",
+            fx,
+        );
+        // The mission's outcome stays on the status line while the rest comes.
+        m.mission.status = what;
+    }
+}
+
+fn mission_downloaded(m: &mut Model, r: Result<Vec<MISSION_ITEM_INT_DATA>, ServiceError>) {
     let text = match r {
         Ok(items) if items.is_empty() => {
             m.mission.vehicle_count = Some(0);

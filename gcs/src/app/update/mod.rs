@@ -162,7 +162,7 @@ fn finish_all(m: &mut Model, done: Vec<(Outcome, bool)>, fx: &mut Vec<Effect>) {
             Outcome::Command(Ok(r)) => flight::command_done(m, r, fx),
             Outcome::Command(Err(e)) => flight::command_failed(m, e, fx),
             Outcome::Upload(r) => mission::upload_done(m, r),
-            Outcome::Download(r) => mission::download_done(m, r),
+            Outcome::Download(r) => mission::download_done(m, r, fx),
             Outcome::Clear(r) => mission::clear_done(m, r),
             Outcome::Params(r) => params::download_done(m, r),
             Outcome::Set(r) => params::set_done(m, r, then_takeoff, fx),
