@@ -262,6 +262,31 @@ async fn mission_upload_of_the_seed_mission_and_download_back() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plan_with_a_fence_and_rally_points_uploads_and_downloads_whole() {
+    let v = RealVehicle::start(Setup::default());
+    let plan = "../missions/fenced-hover.plan";
+    let r = against(&v, &["mission", "upload", plan]).await;
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(
+        r.stdout.trim(),
+        format!("uploaded 3 items, 6 geofence items and 2 rally points from {plan} (QGC plan)")
+    );
+    let areas: Vec<String> = v.core(|c| c.fence().plan().areas.iter().map(|a| a.to_string()).collect());
+    assert_eq!(areas, ["exclusion polygon 1", "inclusion circle 1"]);
+    assert_eq!(v.core(|c| c.rally().len()), 2);
+    let out = std::env::temp_dir().join(format!("gcs-fenced-{}.plan", std::process::id()));
+    let r = against(&v, &["mission", "download", out.to_str().unwrap()]).await;
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let back = std::fs::read_to_string(&out).unwrap();
+    let _ = std::fs::remove_file(&out);
+    let want = link_protocol::mission::plan::parse(&std::fs::read_to_string(plan).unwrap(), "want").unwrap();
+    let got = link_protocol::mission::plan::parse(&back, "back").unwrap();
+    assert_eq!(format!("{:?}", got.fence), format!("{:?}", want.fence));
+    assert_eq!(format!("{:?}", got.rally), format!("{:?}", want.rally));
+    assert_eq!(got.items.len(), 3);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_mission_file_fails_with_its_line() {
     let path = std::env::temp_dir().join(format!("gcs-bad-{}.toml", std::process::id()));
     std::fs::write(&path, "[[items]]\nkind = \"takeoff\"\nalt_m = 0.4\n[[items]]\nkind = \"hold\"\nduration_s = -1.0\n").unwrap();
