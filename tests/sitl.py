@@ -15,13 +15,14 @@ BIN = Path(os.environ.get("SITL_BIN_DIR", ROOT / "target" / "release"))
 class Sitl:
     """One SITL run with its own parameter file; faults go to its standard input."""
 
-    def __init__(self, speedup="5", extra=(), params_text=None):
-        self.dir = Path(tempfile.mkdtemp(prefix="sitl-"))
+    def __init__(self, speedup="5", extra=(), params_text=None, dir=None):
+        # `dir`: a stopped run's directory, to start again with the files it left.
+        self.dir = Path(dir) if dir is not None else Path(tempfile.mkdtemp(prefix="sitl-"))
         self.params = self.dir / "params.toml"
         if params_text is not None:
             self.params.write_text(params_text)
         self.log_path = self.dir / "sim-bridge.log"
-        self.log = open(self.log_path, "w")
+        self.log = open(self.log_path, "a")
         self.proc = subprocess.Popen(
             [str(BIN / "sim-bridge"), "--speedup", str(speedup), "--params", str(self.params), *extra],
             stdin=subprocess.PIPE,
