@@ -271,7 +271,14 @@ async fn a_plan_with_a_fence_and_rally_points_uploads_and_downloads_whole() {
         r.stdout.trim(),
         format!("uploaded 3 items, 6 geofence items and 2 rally points from {plan} (QGC plan)")
     );
-    let areas: Vec<String> = v.core(|c| c.fence().plan().areas.iter().map(|a| a.to_string()).collect());
+    let areas: Vec<String> = v.core(|c| {
+        c.fence()
+            .plan()
+            .areas
+            .iter()
+            .map(|a| a.to_string())
+            .collect()
+    });
     assert_eq!(areas, ["exclusion polygon 1", "inclusion circle 1"]);
     assert_eq!(v.core(|c| c.rally().len()), 2);
     let out = std::env::temp_dir().join(format!("gcs-fenced-{}.plan", std::process::id()));
@@ -279,7 +286,8 @@ async fn a_plan_with_a_fence_and_rally_points_uploads_and_downloads_whole() {
     assert_eq!(r.code, 0, "{}", r.stderr);
     let back = std::fs::read_to_string(&out).unwrap();
     let _ = std::fs::remove_file(&out);
-    let want = link_protocol::mission::plan::parse(&std::fs::read_to_string(plan).unwrap(), "want").unwrap();
+    let want = link_protocol::mission::plan::parse(&std::fs::read_to_string(plan).unwrap(), "want")
+        .unwrap();
     let got = link_protocol::mission::plan::parse(&back, "back").unwrap();
     assert_eq!(format!("{:?}", got.fence), format!("{:?}", want.fence));
     assert_eq!(format!("{:?}", got.rally), format!("{:?}", want.rally));

@@ -1250,6 +1250,7 @@ fn setup_screen_starts_calibrations_confirms_esc_and_follows_the_cal_texts() {
 }
 
 #[test]
+#[allow(deprecated)]
 fn mission_screen_shows_the_vehicles_geofence_and_rally_points() {
     let mut h = Harness::new();
     h.vehicle(heartbeat(false));
@@ -1288,8 +1289,16 @@ fn mission_screen_shows_the_vehicles_geofence_and_rally_points() {
     h.vehicle(count(MavMissionType::MAV_MISSION_TYPE_MISSION, 0));
     // The fence is asked for next, then the rally points.
     let fx = h.vehicle(count(fence, 1));
-    assert!(matches!(&sent(&fx)[..], [MavMessage::MISSION_REQUEST_INT(r)] if r.mission_type == fence));
-    h.vehicle(geo(0, MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, fence, 5.0, 0.0));
+    assert!(
+        matches!(&sent(&fx)[..], [MavMessage::MISSION_REQUEST_INT(r)] if r.mission_type == fence)
+    );
+    h.vehicle(geo(
+        0,
+        MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+        fence,
+        5.0,
+        0.0,
+    ));
     h.vehicle(count(rally, 1));
     h.vehicle(geo(0, MavCmd::MAV_CMD_NAV_RALLY_POINT, rally, 0.0, 2.0));
     assert!(h.m.mission.job.is_none());
