@@ -264,7 +264,7 @@ mod tests {
         assert_eq!(EventId::from_id(0x0100_0001), None);
         assert_eq!(EventId::from_id(1), None);
         let causes: Vec<u8> = KillCause::ALL.iter().map(|k| *k as u8).collect();
-        assert_eq!(causes, (1..=8).collect::<Vec<_>>());
+        assert_eq!(causes, (1..=9).collect::<Vec<_>>());
     }
 
     #[test]
