@@ -153,10 +153,12 @@ pub enum KillCause {
     NonFinite = 7,
     /// A manual mode's sticks went quiet with NAV_RCL_ACT = terminate.
     ManualControlLost = 8,
+    /// A geofence breach with GF_ACTION = terminate.
+    Geofence = 9,
 }
 
 impl KillCause {
-    pub const ALL: [KillCause; 8] = [
+    pub const ALL: [KillCause; 9] = [
         KillCause::RcSwitch,
         KillCause::RcLost,
         KillCause::ImuLost,
@@ -165,6 +167,7 @@ impl KillCause {
         KillCause::Watchdog,
         KillCause::NonFinite,
         KillCause::ManualControlLost,
+        KillCause::Geofence,
     ];
 
     pub fn from_code(code: u8) -> Option<Self> {
@@ -261,7 +264,7 @@ mod tests {
         assert_eq!(EventId::from_id(0x0100_0001), None);
         assert_eq!(EventId::from_id(1), None);
         let causes: Vec<u8> = KillCause::ALL.iter().map(|k| *k as u8).collect();
-        assert_eq!(causes, (1..=8).collect::<Vec<_>>());
+        assert_eq!(causes, (1..=9).collect::<Vec<_>>());
     }
 
     #[test]
