@@ -196,11 +196,7 @@ impl FlightCore {
         // Control.
         let input = self.control_input(dt_s);
         let mut out = self.ctl.run(setpoint.as_ref(), &input, &self.tick);
-        let position_sp = matches!(setpoint, Some(Setpoint::Position(_)));
-        self.pos_loss
-            .track_trim(input.airborne, position_sp, &out.q_ref, dt_s);
-        let planned = (position_sp && input.airborne).then_some(out.target.acc_ned_m_s2);
-        self.sense.nav.expect_accel(planned);
+        self.after_control(setpoint.as_ref(), &input, &out);
 
         // Guard the controller outputs before mixing, then the named failsafe.
         let hover_n = self.hover_thrust_n();
@@ -227,6 +223,21 @@ impl FlightCore {
             rejected_samples,
         );
         act
+    }
+
+    /// What the control output tells the rest of the core: the position-holding trim that a
+    /// position loss keeps, and the planned acceleration the attitude filter takes out.
+    fn after_control(
+        &mut self,
+        setpoint: Option<&Setpoint>,
+        input: &ControlInput,
+        out: &ControlOutput,
+    ) {
+        let position_sp = matches!(setpoint, Some(Setpoint::Position(_)));
+        self.pos_loss
+            .track_trim(input.airborne, position_sp, &out.q_ref, input.dt_s);
+        let planned = (position_sp && input.airborne).then_some(out.target.acc_ned_m_s2);
+        self.sense.nav.expect_accel(planned);
     }
 
     /// The tick's time step, s, bounded so a stall or a repeated stamp cannot blow up the
