@@ -42,8 +42,10 @@ def test_no_vehicle_is_reported_quickly():
     assert "no vehicle" in (out.stdout + out.stderr).lower(), out
 
 
-# A landed, armed vehicle disarms after COM_DISARM_LAND; keep it armed long enough to look.
-LINGER = "COM_DISARM_LAND = 20.0\n"
+# A landed, armed vehicle disarms after COM_DISARM_LAND, and one that never took off after
+# COM_DISARM_PRFLT (10 s: two seconds of a loaded machine at speed-up 5 between `arm` and
+# `status`); keep it armed long enough to look.
+LINGER = "COM_DISARM_LAND = 20.0\nCOM_DISARM_PRFLT = 60.0\n"
 
 
 def test_every_subcommand(sitl, tmp_path):
