@@ -76,6 +76,9 @@ struct FlyArgs {
     /// Flight logs (ULog) go here; SDLOG_MODE says when, SDLOG_MAX_MB how much.
     #[arg(long, default_value = "logs", value_name = "DIR")]
     log_dir: PathBuf,
+    /// MAVLink system id, 1..=254 (PX4's MAV_SYS_ID; `sim-bridge --instance N` gives N + 1).
+    #[arg(long, default_value_t = 1, value_name = "ID")]
+    sysid: u8,
 }
 
 /// The simulator link: sim-bridge's lockstep stream, over TCP (`tcpout:`) or the shared
@@ -134,6 +137,8 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
         Some(p) => params::Vehicle::load(p)?,
         None => params::Vehicle::default(),
     };
+    autopilot::link::identity::set_system_id(args.sysid)
+        .map_err(|e| anyhow::anyhow!("--sysid: {e}"))?;
     let links = links(args)?;
     match hal {
         Hal::Sim => autopilot::sitl::run(autopilot::sitl::SitlOptions {

@@ -32,14 +32,20 @@ fn run(cli: Cli) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     let checked = options::check(&cli)?;
+    let inst = &checked.instance;
+    if let Some(dir) = inst.params.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
+    }
     if !cli.uncalibrated {
-        factory_cal::ensure_calibrated_params(&cli.params, &checked.vehicle, cli.seed)?;
+        factory_cal::ensure_calibrated_params(&inst.params, &checked.vehicle, cli.seed)?;
     }
     let started = std::time::SystemTime::now();
     let mut truth = cli.truth.as_deref().map(TruthCsv::create).transpose()?;
-    let mut link = launch::start(&cli)?;
+    let mut link = launch::start(&cli, inst)?;
+    let log_dir = inst.log_dir.clone();
     let faults = stdin_faults();
-    let mission = MissionRun::start(checked.mission.as_ref());
+    let mission = MissionRun::start(checked.mission.as_ref(), inst.layout.gcs_local);
     let mut sim = step_loop::new_sim(&checked.vehicle, cli.seed);
     let inputs = StepInputs {
         scenario: checked.scenario,
@@ -55,5 +61,5 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let Some(flight) = step_loop::fly(&mut sim, &mut link, inputs)? else {
         return Ok(ExitCode::FAILURE);
     };
-    summary::finish(flight, mission, truth, link, &cli.log_dir, started)
+    summary::finish(flight, mission, truth, link, &log_dir, started)
 }

@@ -63,7 +63,7 @@ pub struct LogServer {
 }
 
 fn ours(target_system: u8) -> bool {
-    target_system == 0 || target_system == link_protocol::VEHICLE_SYSTEM_ID
+    super::identity::for_us(target_system)
 }
 
 impl LogServer {

@@ -1,5 +1,6 @@
 //! MAVLink endpoints and microservices (heartbeat, command, parameter, mission).
 
+pub mod identity;
 pub mod log_transfer;
 pub mod manual_control;
 pub mod port;

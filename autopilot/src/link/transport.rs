@@ -704,7 +704,7 @@ async fn send_loop(
     while let Some(msg) = out_rx.recv().await {
         frame.clear();
         let header = MavHeader {
-            system_id: link_protocol::VEHICLE_SYSTEM_ID as u32,
+            system_id: super::identity::system_id() as u32,
             component_id: link_protocol::VEHICLE_COMPONENT_ID,
             sequence,
         };

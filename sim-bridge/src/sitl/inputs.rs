@@ -44,12 +44,22 @@ pub struct MissionRun {
 }
 
 impl MissionRun {
-    /// Starts the client thread on `mission` (the checked mission and its items).
-    pub fn start(mission: Option<&(Mission, Vec<MISSION_ITEM_INT_DATA>)>) -> MissionRun {
+    /// Starts the client thread on `mission` (the checked mission and its items), talking
+    /// to the vehicle's ground-station UDP port `vehicle_port`.
+    pub fn start(
+        mission: Option<&(Mission, Vec<MISSION_ITEM_INT_DATA>)>,
+        vehicle_port: u16,
+    ) -> MissionRun {
         let done = Arc::new(AtomicBool::new(false));
         let windows = Arc::new(Mutex::new(HoldWindows::default()));
         let client = mission.map(|(m, items)| {
-            mission_client::start(m.clone(), items.clone(), done.clone(), windows.clone())
+            mission_client::start(
+                m.clone(),
+                items.clone(),
+                vehicle_port,
+                done.clone(),
+                windows.clone(),
+            )
         });
         MissionRun {
             client,

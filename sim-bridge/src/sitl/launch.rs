@@ -1,7 +1,7 @@
 //! The autopilot started beside the simulator (unless `--no-autopilot`) and the lockstep
 //! stream to it: shared memory, or TCP as an autopilot started by hand always uses.
 
-use super::options::{Cli, Lockstep};
+use super::options::{Cli, Instance, Lockstep};
 use anyhow::{bail, Context, Result};
 use autopilot::link::shm::ShmLink;
 use mavlink::MavlinkReader;
@@ -75,11 +75,11 @@ pub struct AutopilotLink {
 }
 
 /// Opens the lockstep stream, starts the autopilot on it and waits until it is connected.
-pub fn start(cli: &Cli) -> Result<AutopilotLink> {
+pub fn start(cli: &Cli, inst: &Instance) -> Result<AutopilotLink> {
     let shm = if cli.no_autopilot || cli.lockstep == Lockstep::Tcp {
         None
     } else {
-        let path = lockstep_path();
+        let path = lockstep_path(inst.layout.instance);
         let link = ShmLink::create(&path)
             .with_context(|| format!("cannot create the lockstep file {}", path.display()))?;
         Some((link, RemoveOnDrop(path)))
@@ -87,15 +87,19 @@ pub fn start(cli: &Cli) -> Result<AutopilotLink> {
     let listener = match shm {
         Some(_) => None,
         None => Some(
-            TcpListener::bind(("0.0.0.0", cli.port))
-                .with_context(|| format!("cannot listen on TCP {}", cli.port))?,
+            TcpListener::bind(("0.0.0.0", inst.port))
+                .with_context(|| format!("cannot listen on TCP {}", inst.port))?,
         ),
     };
     let mut child = if cli.no_autopilot {
-        eprintln!("sim-bridge: waiting for an autopilot on TCP {}", cli.port);
+        eprintln!("sim-bridge: waiting for an autopilot on TCP {}", inst.port);
         ChildGuard(None)
     } else {
-        ChildGuard(Some(spawn_autopilot(cli, shm.as_ref().map(|(_, f)| &f.0))?))
+        ChildGuard(Some(spawn_autopilot(
+            cli,
+            inst,
+            shm.as_ref().map(|(_, f)| &f.0),
+        )?))
     };
     let (reader, writer) = match (&shm, &listener) {
         (Some((link, file)), _) => attach_shm(link, &file.0, &mut child)?,
@@ -103,8 +107,15 @@ pub fn start(cli: &Cli) -> Result<AutopilotLink> {
         (None, None) => unreachable!("TCP lockstep has a listener"),
     };
     let close_shm = shm.as_ref().map(|(link, _)| CloseOnDrop(link.clone()));
+    let l = &inst.layout;
     eprintln!(
-        "sim-bridge: autopilot connected ({}); speed-up {}",
+        "sim-bridge: instance {} (system id {}, UDP {} -> {}, {} -> {}): autopilot connected ({}); speed-up {}",
+        l.instance,
+        l.system_id,
+        l.gcs_local,
+        l.gcs_remote,
+        l.api_local,
+        l.api_remote,
         if shm.is_some() {
             "shared memory"
         } else {
@@ -123,37 +134,42 @@ pub fn start(cli: &Cli) -> Result<AutopilotLink> {
 }
 
 /// Where the shared-memory lockstep file goes: RAM (/dev/shm) where there is one.
-fn lockstep_path() -> PathBuf {
+fn lockstep_path(instance: u16) -> PathBuf {
     let dir = PathBuf::from("/dev/shm");
     let dir = if dir.is_dir() {
         dir
     } else {
         std::env::temp_dir()
     };
-    dir.join(format!("quadpilot-lockstep-{}", std::process::id()))
+    dir.join(format!(
+        "quadpilot-lockstep-{instance}-{}",
+        std::process::id()
+    ))
 }
 
-/// Starts `autopilot --hal sim` on the shared-memory file `shm`, else on TCP `--port`.
-fn spawn_autopilot(cli: &Cli, shm: Option<&PathBuf>) -> Result<Child> {
+/// Starts `autopilot --hal sim` on the shared-memory file `shm`, else on TCP `--port`, with
+/// the instance's id and ports unless `--autopilot-arg` sets them.
+fn spawn_autopilot(cli: &Cli, inst: &Instance, shm: Option<&PathBuf>) -> Result<Child> {
     let exe = match &cli.autopilot {
         Some(p) => p.clone(),
         None => std::env::current_exe()?.with_file_name("autopilot"),
     };
     let sim_arg = match shm {
         Some(path) => format!("--sim=shm:{}", path.display()),
-        None => format!("--sim=tcpout:127.0.0.1:{}", cli.port),
+        None => format!("--sim=tcpout:127.0.0.1:{}", inst.port),
     };
     std::process::Command::new(&exe)
         .arg("--hal")
         .arg("sim")
         .arg(sim_arg)
-        .arg(format!("--params={}", cli.params.display()))
-        .arg(format!("--log-dir={}", cli.log_dir.display()))
+        .arg(format!("--params={}", inst.params.display()))
+        .arg(format!("--log-dir={}", inst.log_dir.display()))
         .args(
             cli.vehicle
                 .iter()
                 .map(|v| format!("--vehicle={}", v.display())),
         )
+        .args(inst.layout.autopilot_args_beside(&cli.autopilot_args))
         .args(&cli.autopilot_args)
         .spawn()
         .with_context(|| {

@@ -20,8 +20,6 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// The autopilot's ground-station port (PX4 SITL layout).
-const VEHICLE: &str = "127.0.0.1:18570";
 /// Arming is retried this long while the pre-arm checks fail (the estimator settling).
 const ARM_PATIENCE: Duration = Duration::from_secs(30);
 
@@ -57,11 +55,13 @@ struct Client {
     /// Messages parsed from a datagram and not yet handed out.
     pending: VecDeque<(MavHeader, MavMessage)>,
     target: Option<Target>,
+    /// The vehicle's ground-station port (18570 + instance).
+    vehicle: std::net::SocketAddr,
 }
 
 impl Client {
     /// A client on an ephemeral local UDP port, polling every 50 ms.
-    fn bind() -> Result<Client, String> {
+    fn bind(vehicle_port: u16) -> Result<Client, String> {
         let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
         sock.set_read_timeout(Some(Duration::from_millis(50)))
             .map_err(|e| e.to_string())?;
@@ -73,6 +73,7 @@ impl Client {
             joiner: StatusTextJoiner::default(),
             pending: VecDeque::new(),
             target: None,
+            vehicle: std::net::SocketAddr::from(([127, 0, 0, 1], vehicle_port)),
         })
     }
 
@@ -89,7 +90,7 @@ impl Client {
         };
         self.seq = self.seq.wrapping_add(1);
         if mavlink::write_v2_msg(&mut buf, h, msg).is_ok() {
-            let _ = self.sock.send_to(&buf, VEHICLE);
+            let _ = self.sock.send_to(&buf, self.vehicle);
         }
     }
 
@@ -237,11 +238,12 @@ impl HoldWindows {
 pub fn start(
     mission: Mission,
     items: Vec<MISSION_ITEM_INT_DATA>,
+    vehicle_port: u16,
     done: Arc<AtomicBool>,
     windows: Arc<Mutex<HoldWindows>>,
 ) -> JoinHandle<Result<(), String>> {
     std::thread::spawn(move || {
-        let result = fly(&mission, &items, &windows);
+        let result = fly(&mission, &items, vehicle_port, &windows);
         done.store(true, Ordering::Relaxed);
         result
     })
@@ -250,9 +252,10 @@ pub fn start(
 fn fly(
     mission: &Mission,
     items: &[MISSION_ITEM_INT_DATA],
+    vehicle_port: u16,
     windows: &Mutex<HoldWindows>,
 ) -> Result<(), String> {
-    let mut c = Client::bind()?;
+    let mut c = Client::bind(vehicle_port)?;
     let target = wait_for_prearm(&mut c)?;
     c.run(&mut MissionUpload::new(target, items.to_vec()))
         .map_err(|e| e.to_string())?;
@@ -289,7 +292,7 @@ fn wait_for_prearm(c: &mut Client) -> Result<Target, String> {
         }
     }
     c.target
-        .ok_or_else(|| "no heartbeat from the autopilot on UDP 18570".into())
+        .ok_or_else(|| format!("no heartbeat from the autopilot on UDP {}", c.vehicle.port()))
 }
 
 /// Follows the started mission to the disarm, stamping the hold windows; `Ok` if the last

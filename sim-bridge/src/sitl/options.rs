@@ -5,6 +5,7 @@ use clap::Parser;
 use link_protocol::mission::Mission;
 use mavlink::dialects::common::MISSION_ITEM_INT_DATA;
 use sim_bridge::companion::Companion;
+use super::instance::Layout;
 use sim_bridge::scenario::Scenario;
 use std::path::PathBuf;
 
@@ -24,9 +25,19 @@ pub struct Cli {
     /// Real-time factor: a number (1 = real time) or `max` (lockstep as fast as possible).
     #[arg(long, default_value = "1")]
     pub speedup: String,
-    /// TCP port the autopilot connects to (with `--no-autopilot` or `--lockstep tcp`).
-    #[arg(long, default_value_t = 4560)]
-    pub port: u16,
+    /// Which vehicle of several on this machine, PX4's `-i N`: system id N + 1, ground
+    /// port 18570 + N pushing to `--gcs-port`, API port 14580 + N pushing to 14540 + N,
+    /// lockstep TCP 4560 + N, and (N > 0) its own `instance_N/` parameter file and logs.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub instance: u16,
+    /// UDP port on 127.0.0.1 the vehicle pushes its ground link to; every instance shares
+    /// it, so one ground station hears them all.
+    #[arg(long, default_value_t = super::instance::GCS_PORT, value_name = "PORT")]
+    pub gcs_port: u16,
+    /// TCP port the autopilot connects to (with `--no-autopilot` or `--lockstep tcp`)
+    /// [default: 4560 + instance].
+    #[arg(long)]
+    pub port: Option<u16>,
     /// The lockstep stream to the autopilot this starts: shared memory (a file in /dev/shm,
     /// removed once both sides have it open; no syscalls per step) or TCP, as an
     /// autopilot started by hand (`--no-autopilot`) always uses.
@@ -41,8 +52,9 @@ pub struct Cli {
     /// Parameter file handed to the autopilot. Unless `--uncalibrated`, the sensors it has
     /// never calibrated (CAL_*_ID = 0) get this vehicle's factory calibration
     /// (magnetometer ellipsoid fit, accelerometer level), so a new SITL arms at once.
-    #[arg(long, default_value = "sitl-params.toml", value_name = "FILE")]
-    pub params: PathBuf,
+    /// [default: sitl-params.toml; instance_N/sitl-params.toml for instance N > 0]
+    #[arg(long, value_name = "FILE")]
+    pub params: Option<PathBuf>,
     /// Start raw, as a new vehicle: no factory calibration is written, pre-arm names the
     /// uncalibrated sensors, and `gcs calibrate ...` (or QGC) calibrates them.
     #[arg(long)]
@@ -78,9 +90,10 @@ pub struct Cli {
     /// Stop after this much simulated time, s.
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
-    /// Where the autopilot writes its flight logs (ULog); their paths are printed at the end.
-    #[arg(long, default_value = "logs", value_name = "DIR")]
-    pub log_dir: PathBuf,
+    /// Where the autopilot writes its flight logs (ULog); their paths are printed at the end
+    /// [default: logs; instance_N/logs for instance N > 0].
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
     /// Write the true state to this CSV every 10 ms of simulated time:
     /// `t_us,qw,qx,qy,qz,n_m,e_m,d_m` (body→NED), to check a flight log against.
     #[arg(long, value_name = "FILE")]
@@ -134,8 +147,33 @@ pub fn parse_home(s: &str) -> Result<link_protocol::GeoOrigin> {
     }
 }
 
+/// This instance's ports and files: the layout, with what the command line gave instead.
+#[derive(Clone, Debug)]
+pub struct Instance {
+    pub layout: Layout,
+    pub params: PathBuf,
+    pub log_dir: PathBuf,
+    /// The lockstep TCP port.
+    pub port: u16,
+}
+
+/// `--instance` and the options it gives defaults to.
+pub fn instance(cli: &Cli) -> Result<Instance> {
+    let layout = Layout::new(cli.instance, cli.gcs_port).map_err(anyhow::Error::msg)?;
+    Ok(Instance {
+        params: cli
+            .params
+            .clone()
+            .unwrap_or_else(|| layout.own_path("sitl-params.toml")),
+        log_dir: cli.log_dir.clone().unwrap_or_else(|| layout.own_path("logs")),
+        port: cli.port.unwrap_or(layout.lockstep_tcp),
+        layout,
+    })
+}
+
 /// The options and files, checked: what the flight needs before it starts.
 pub struct Checked {
+    pub instance: Instance,
     pub speed: Speed,
     /// One lockstep step, s.
     pub step_s: f64,
@@ -149,6 +187,7 @@ pub struct Checked {
 
 /// Parses and checks every option and file, so bad ones fail before anything flies.
 pub fn check(cli: &Cli) -> Result<Checked> {
+    let instance = instance(cli)?;
     let speed = parse_speed(&cli.speedup)?;
     if !(cli.rate_hz.is_finite() && (50.0..=4000.0).contains(&cli.rate_hz)) {
         bail!("--rate-hz must be within 50..=4000, not {}", cli.rate_hz);
@@ -172,6 +211,7 @@ pub fn check(cli: &Cli) -> Result<Checked> {
         None => params::Vehicle::default(),
     };
     Ok(Checked {
+        instance,
         speed,
         step_s: 1.0 / cli.rate_hz,
         scenario,

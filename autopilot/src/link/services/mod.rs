@@ -101,7 +101,7 @@ impl Default for Services {
 
 /// A message addressed to us, or broadcast.
 fn header_target_ok(target_system: u8) -> bool {
-    protocol::for_vehicle(target_system)
+    crate::link::identity::for_us(target_system)
 }
 
 impl Services {
