@@ -1,9 +1,34 @@
+import ctypes
 import gc
+import os
+import subprocess
+import tempfile
 
 import pytest
 from pymavlink import mavutil
 
 from sitl import Sitl
+
+CLONE_NEWNET = 0x40000000
+
+
+def own_network_namespace():
+    """Under pytest-xdist (`-n 2`) each worker gets a network namespace of its own, loopback
+    only, as the whole run gets from `unshare -n`: every test keeps PX4's fixed ports
+    (14550, 14540, 18570, 4560) and the instances it starts never meet another worker's.
+    tmux's server socket is a file, so each worker gets its own tmux folder too."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if worker is None:
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.unshare(CLONE_NEWNET) != 0:
+        raise RuntimeError(f"pytest -n: cannot make worker {worker} its own network namespace "
+                           f"({os.strerror(ctypes.get_errno())}): run as root, or without -n")
+    subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
+    os.environ["TMUX_TMPDIR"] = tempfile.mkdtemp(prefix=f"tmux-{worker}-")
+
+
+own_network_namespace()
 
 
 @pytest.fixture

@@ -33,13 +33,14 @@ def drain(m):
         pass
 
 
-def connect(address="udpin:0.0.0.0:14550", timeout=20.0):
+def connect(address="udpin:0.0.0.0:14550", timeout=20.0, sysid=1):
+    """A pymavlink client whose commands go to vehicle `sysid` (instance sysid - 1)."""
     m = mavutil.mavlink_connection(address, source_system=255, source_component=190)
     big_receive_buffer(m)
     hb = m.wait_heartbeat(timeout=timeout)
     assert hb is not None, f"no heartbeat on {address}"
-    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
-    m.target_system, m.target_component = 1, 1
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (sysid, 1)
+    m.target_system, m.target_component = sysid, 1
     return m
 
 
@@ -73,7 +74,7 @@ def command(m, cmd, *params, timeout=3.0, seen=None):
     texts = []
     drain(m)
     for attempt in range(3):
-        m.mav.command_long_send(1, 1, cmd, attempt, *p)
+        m.mav.command_long_send(m.target_system, m.target_component, cmd, attempt, *p)
         deadline = time.time() + timeout
         while time.time() < deadline:
             msg = m.recv_match(blocking=True, timeout=0.2)
@@ -114,13 +115,13 @@ def take_off_to(m, alt):
 
 def upload_mission(m, items):
     """Mission upload protocol: items are (command, frame, p1, p2, p3, p4, x, y, z)."""
-    m.mav.mission_count_send(1, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION)
+    m.mav.mission_count_send(m.target_system, m.target_component, len(items), mavlink.MAV_MISSION_TYPE_MISSION)
     while True:
         msg = recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 5.0)
         if msg.get_type() == "MISSION_ACK":
             return msg.type
         cmd, frame, p1, p2, p3, p4, x, y, z = items[msg.seq]
-        m.mav.mission_item_int_send(1, 1, msg.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z, mavlink.MAV_MISSION_TYPE_MISSION)
+        m.mav.mission_item_int_send(m.target_system, m.target_component, msg.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z, mavlink.MAV_MISSION_TYPE_MISSION)
 
 
 SEED_MISSION = [
@@ -132,7 +133,7 @@ SEED_MISSION = [
 
 def param_value(m, name, timeout=5.0):
     for _ in range(3):
-        m.mav.param_request_read_send(1, 1, name.encode(), -1)
+        m.mav.param_request_read_send(m.target_system, m.target_component, name.encode(), -1)
         try:
             return recv(m, "PARAM_VALUE", timeout / 3, cond=lambda p: p.param_id == name)
         except AssertionError:
@@ -142,7 +143,7 @@ def param_value(m, name, timeout=5.0):
 
 def set_param(m, name, value, timeout=5.0):
     """PARAM_SET; returns (the PARAM_VALUE answer, STATUSTEXTs that came with it)."""
-    m.mav.param_set_send(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+    m.mav.param_set_send(m.target_system, m.target_component, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
     texts = []
     while True:
         msg = recv(m, ["PARAM_VALUE", "STATUSTEXT"], timeout)

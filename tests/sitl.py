@@ -15,7 +15,8 @@ BIN = Path(os.environ.get("SITL_BIN_DIR", ROOT / "target" / "release"))
 class Sitl:
     """One SITL run with its own parameter file; faults go to its standard input."""
 
-    def __init__(self, speedup="5", extra=(), params_text=None):
+    def __init__(self, speedup="5", extra=(), params_text=None, instance=0):
+        self.instance = instance
         self.dir = Path(tempfile.mkdtemp(prefix="sitl-"))
         self.params = self.dir / "params.toml"
         if params_text is not None:
@@ -23,7 +24,8 @@ class Sitl:
         self.log_path = self.dir / "sim-bridge.log"
         self.log = open(self.log_path, "w")
         self.proc = subprocess.Popen(
-            [str(BIN / "sim-bridge"), "--speedup", str(speedup), "--params", str(self.params), *extra],
+            [str(BIN / "sim-bridge"), "--instance", str(instance), "--speedup", str(speedup),
+             "--params", str(self.params), *extra],
             stdin=subprocess.PIPE,
             stdout=self.log,
             stderr=subprocess.STDOUT,
@@ -32,6 +34,10 @@ class Sitl:
             # Its own process group, so that stop() can wait for the autopilot it starts.
             start_new_session=True,
         )
+
+    def ports(self):
+        """This instance's layout (PX4's `-i N`): system id and the UDP ports to listen on."""
+        return ports(self.instance)
 
     def fault(self, line):
         """Types a fault command on sim-bridge's standard input."""
@@ -64,6 +70,13 @@ class Sitl:
         # it still sends to 14550, and the next test's commands would answer to it.
         stop_group(self.proc.pid)
         self.log.close()
+
+
+def ports(instance=0):
+    """PX4's multi-vehicle layout: system id N + 1; the vehicle's ports 18570 + N (ground,
+    pushing to 14550, shared by all) and 14580 + N (API, pushing to 14540 + N)."""
+    return {"sysid": instance + 1, "gcs": 14550, "api": 14540 + instance,
+            "vehicle_gcs": 18570 + instance, "vehicle_api": 14580 + instance}
 
 
 def group_alive(pgid):
