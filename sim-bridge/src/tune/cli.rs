@@ -3,9 +3,10 @@
 
 use super::choice::{Limits, PointRow};
 use super::flight::ExperimentSet;
-use super::report::{summary, write_outputs};
+use super::report::{runs_csv, summary, write_atomic, write_outputs};
 use super::sample::{draws, sample_points, Axis, Sampling};
-use super::sweep::{run_sweep, Outcome, Sweep};
+use super::shard::{merge, shard_json, Shard, SHARD_FILE};
+use super::sweep::{fly_points, outcome, Outcome, Sweep};
 use params::{ParamSet, Vehicle};
 
 /// `sim-bridge tune`: sweep the LQR weights over the report's experiments.
@@ -26,10 +27,16 @@ case over the draws), pareto.svg, and chosen-params.toml: the chosen point's wei
 parameter file for `gcs param load`. The choice: among Pareto points (worst pitch overshoot, \
 worst pitch rise, worst hover tilt RMS, worst peak motor pulse) within --max-overshoot, \
 --max-hover-rms and --max-pulse-us, the fastest worst-case rise.\n\n\
+On a batch cluster, --shard K/N flies only the K-th of N slices of the points and writes \
+runs.csv and shard.json; `sim-bridge tune merge DIR... --out DIR` joins the shards into the \
+files one run writes (see docs/sitl.md).\n\n\
 Example (the README's map):\n  sim-bridge tune --axis ATT_LQR_Q_ANG=5:400 --axis ATT_LQR_Q_RATE=0.01:2 --grid 12 \
 --seeds 4 --experiments pitch,hover --hover-s 10 --out docs/tune"
 )]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct TuneArgs {
+    #[command(subcommand)]
+    pub command: Option<TuneCommand>,
     /// A swept weight: NAME (the parameter table's range), NAME=MIN:MAX or
     /// NAME=MIN:MAX:log|lin (log by default when MIN > 0 and MAX ≥ 10·MIN). Repeat for
     /// more axes. Default: ATT_LQR_Q_ANG=5:400 and ATT_LQR_Q_RATE=0.01:2.
@@ -88,6 +95,23 @@ pub struct TuneArgs {
     pub x: Option<String>,
     #[arg(long, value_name = "NAME")]
     pub y: Option<String>,
+    /// Fly only shard K of N (K/N, 1-based: the K-th of N contiguous slices of the points)
+    /// and write its runs.csv and shard.json for `tune merge`. With N alone, K comes from
+    /// SLURM_ARRAY_TASK_ID (counted from SLURM_ARRAY_TASK_MIN) or JOB_COMPLETION_INDEX + 1.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<String>,
+}
+
+#[derive(clap::Subcommand, Debug, Clone)]
+pub enum TuneCommand {
+    /// Join the shards' runs (folders written by `tune --shard`) into the files one run
+    /// writes: the same points.csv, runs.csv, choice, heat maps and Pareto plot.
+    Merge {
+        #[arg(required = true, value_name = "DIR")]
+        shards: Vec<std::path::PathBuf>,
+        #[arg(long, default_value = "tune-out", value_name = "DIR")]
+        out: std::path::PathBuf,
+    },
 }
 
 /// Largest number of runs one sweep may ask for (points × draws), so a typo in --grid
@@ -214,13 +238,25 @@ fn axis_index(
 /// Runs the subcommand: builds the sweep, flies it with a progress bar, writes the files,
 /// prints one summary line per file and the chosen point.
 pub fn main(args: &TuneArgs) -> Result<(), String> {
+    if let Some(TuneCommand::Merge { shards, out }) = &args.command {
+        return merge_main(shards, out);
+    }
+    let shard = args
+        .shard
+        .as_deref()
+        .map(|s| Shard::parse(s, |name| std::env::var(name).ok()))
+        .transpose()?;
     let sweep = sweep_from_args(args)?;
     let x = axis_index(&sweep, &args.x, 0, "--x")?;
     let y = axis_index(&sweep, &args.y, 1, "--y")?;
     if sweep.axes.len() >= 2 && x == y {
         return Err("--x and --y name the same axis".into());
     }
-    let total = sweep.points.len() * sweep.draws.len();
+    let share = match shard {
+        Some(s) => s.share(sweep.points.len()),
+        None => 0..sweep.points.len(),
+    };
+    let total = share.len() * sweep.draws.len();
     let bar = progress_bar(total)?;
     let pool = thread_pool(args.jobs)?;
     // Failed flights are results of the sweep (their message is in the table), so their
@@ -228,17 +264,81 @@ pub fn main(args: &TuneArgs) -> Result<(), String> {
     let hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
     let started = std::time::Instant::now();
-    let out = pool.install(|| run_sweep(&sweep, || bar.inc(1)));
+    let runs = pool.install(|| fly_points(&sweep, share.clone(), || bar.inc(1)));
     std::panic::set_hook(hook);
     bar.finish_and_clear();
     let elapsed = started.elapsed().as_secs_f64();
-    let written = write_outputs(&args.out, &sweep, &out, x, y)?;
-    let failed = out.runs.iter().filter(|r| r.result.is_err()).count();
+    let failed = runs.iter().filter(|r| r.result.is_err()).count();
+    let points = match shard {
+        Some(s) => format!(
+            "shard {}/{}: points {}..{} of {}",
+            s.k,
+            s.n,
+            share.start,
+            share.end,
+            sweep.points.len()
+        ),
+        None => format!("{} points", sweep.points.len()),
+    };
     println!(
-        "tune: {} points × {} draws = {total} runs on {} threads in {elapsed:.1} s ({failed} failed)",
-        sweep.points.len(),
+        "tune: {points} × {} draws = {total} runs on {} threads in {elapsed:.1} s ({failed} failed)",
         sweep.draws.len(),
         pool.current_num_threads()
+    );
+    if let Some(s) = shard {
+        for p in write_shard(&args.out, &sweep, s, x, y, runs)? {
+            println!("wrote {}", p.display());
+        }
+        println!("merge the shards with: sim-bridge tune merge DIR... --out DIR");
+        return Ok(());
+    }
+    let out = outcome(&sweep, runs);
+    let written = write_outputs(&args.out, &sweep, &out, x, y)?;
+    for p in &written {
+        println!("wrote {}", p.display());
+    }
+    println!("{}", choice_line(&sweep, &out));
+    Ok(())
+}
+
+/// A shard's files: its runs.csv and shard.json (its runs with the sweep's definition).
+fn write_shard(
+    dir: &std::path::Path,
+    sweep: &Sweep,
+    shard: Shard,
+    x: usize,
+    y: usize,
+    runs: Vec<super::choice::Run>,
+) -> Result<Vec<std::path::PathBuf>, String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let doc = shard_json(sweep, shard, x, y, &runs);
+    let partial = Outcome {
+        runs,
+        rows: Vec::new(),
+        chosen: None,
+    };
+    let mut written = Vec::new();
+    for (name, text) in [
+        ("runs.csv", runs_csv(sweep, &partial)),
+        (SHARD_FILE, serde_json::to_string(&doc).map_err(|e| e.to_string())?),
+    ] {
+        let p = dir.join(name);
+        write_atomic(&p, &text).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+        written.push(p);
+    }
+    Ok(written)
+}
+
+/// `tune merge`: the shards joined, and the files one run writes.
+fn merge_main(shards: &[std::path::PathBuf], out_dir: &std::path::Path) -> Result<(), String> {
+    let (sweep, out, x, y) = merge(shards)?;
+    let written = write_outputs(out_dir, &sweep, &out, x, y)?;
+    println!(
+        "tune merge: {} shards, {} points × {} draws = {} runs",
+        shards.len(),
+        sweep.points.len(),
+        sweep.draws.len(),
+        out.runs.len()
     );
     for p in &written {
         println!("wrote {}", p.display());

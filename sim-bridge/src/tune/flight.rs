@@ -126,6 +126,24 @@ impl Figures {
         hover_alt_rms_m: f64::NAN,
     };
 
+    /// The inverse of [`Self::values`].
+    pub fn from_values(v: [f64; 12]) -> Figures {
+        Figures {
+            pitch_overshoot_pct: v[0],
+            pitch_rise_s: v[1],
+            pitch_peak_pw_us: v[2],
+            pos_north_overshoot_pct: v[3],
+            pos_north_rise_s: v[4],
+            pos_up_overshoot_pct: v[5],
+            yaw90_settle_s: v[6],
+            yaw170_settle_s: v[7],
+            yaw_max_tilt_deg: v[8],
+            gust_max_dev_m: v[9],
+            hover_tilt_rms_deg: v[10],
+            hover_alt_rms_m: v[11],
+        }
+    }
+
     pub fn values(&self) -> [f64; 12] {
         [
             self.pitch_overshoot_pct,

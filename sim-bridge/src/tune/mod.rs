@@ -13,8 +13,9 @@
 //!
 //! Layers, each using only those above it: `sample` (axes, grid / Latin hypercube,
 //! Monte-Carlo draws) → `flight` (one run's experiments and figures) → `choice`
-//! (aggregation, Pareto front, the chosen point) → `sweep` (the parallel run) → `plots`
-//! and `report` (the files) → `cli` (the subcommand).
+//! (aggregation, Pareto front, the chosen point) → `sweep` (the parallel run) → `shard`
+//! (a slice of the points, and the merge of the slices) → `plots` and `report` (the
+//! files) → `cli` (the subcommand).
 
 mod choice;
 mod cli;
@@ -22,6 +23,7 @@ mod flight;
 pub mod plots;
 mod report;
 mod sample;
+mod shard;
 mod sweep;
 #[cfg(test)]
 mod tests;
@@ -37,4 +39,5 @@ pub use sample::{
     draws, sample_points, Axis, Draw, Sampling, INERTIA_SPREAD, MASS_SPREAD, MOTOR_LAG_RANGE_S,
     TUNABLE_PREFIXES,
 };
-pub use sweep::{run_sweep, Outcome, Sweep};
+pub use shard::{merge, shard_json, Shard, SHARD_FILE};
+pub use sweep::{fly_points, outcome, run_sweep, Outcome, Sweep};

@@ -28,10 +28,20 @@ pub struct Outcome {
 
 /// Flies every (point, draw) pair on rayon's pool, calling `progress` after each run.
 pub fn run_sweep(sweep: &Sweep, progress: impl Fn() + Sync) -> Outcome {
-    let pairs: Vec<(usize, usize)> = (0..sweep.points.len())
+    outcome(sweep, fly_points(sweep, 0..sweep.points.len(), progress))
+}
+
+/// Flies the points `share` (indices into `sweep.points`) by every draw, point by point
+/// and draw by draw in order, on rayon's pool.
+pub fn fly_points(
+    sweep: &Sweep,
+    share: std::ops::Range<usize>,
+    progress: impl Fn() + Sync,
+) -> Vec<Run> {
+    let pairs: Vec<(usize, usize)> = share
         .flat_map(|p| (0..sweep.draws.len()).map(move |d| (p, d)))
         .collect();
-    let runs: Vec<Run> = pairs
+    pairs
         .par_iter()
         .map(|&(p, d)| {
             let draw = sweep.draws[d];
@@ -50,7 +60,11 @@ pub fn run_sweep(sweep: &Sweep, progress: impl Fn() + Sync) -> Outcome {
                 result,
             }
         })
-        .collect();
+        .collect()
+}
+
+/// The outcome of every point's runs (in point, then draw order): rows, front, choice.
+pub fn outcome(sweep: &Sweep, runs: Vec<Run>) -> Outcome {
     let mut rows = aggregate(sweep.points.len(), &sweep.points, &runs);
     mark_pareto(&mut rows);
     let chosen = choose(&rows, &sweep.limits);
