@@ -3,15 +3,17 @@ API port with its own system id, both heard by one ground station on 14550, and 
 commanded on its own without moving the other."""
 
 import asyncio
+import json
+import subprocess
 import time
 
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink import mavutil
 
-from mav import big_receive_buffer, connect, gcs_heartbeat, mavlink, take_off_to, wait_armable
+from mav import big_receive_buffer, connect, gcs_heartbeat, mavlink, recv, take_off_to, wait_armable
 from mavsdk_client import until, vehicle
-from sitl import ports
+from sitl import BIN, ports
 
 
 def ground_station():
@@ -112,3 +114,36 @@ def test_mavsdk_connects_to_each_instance_on_its_own_port(sitl):
     seen = watch(gs, 3)
     assert seen[1]["armed"] and seen[1]["up_m"] > 0.9, seen
     assert seen[2]["armed"] and seen[2]["up_m"] > 0.9, seen
+
+
+def gcs(*args, wait="20"):
+    return subprocess.run([str(BIN / "gcs"), "--wait", wait, *args], capture_output=True, text=True, timeout=60)
+
+
+def test_gcs_on_14550_lists_both_and_commands_the_one_picked(sitl):
+    # The gcs binds 14550 itself; pymavlink watches each vehicle on its API port.
+    sitl(instance=0, speedup="2"), sitl(instance=1, speedup="2")
+    api1 = connect("udpin:0.0.0.0:14540", sysid=1)
+    api2 = connect("udpin:0.0.0.0:14541", sysid=2)
+    status = gcs("--json", "status")
+    assert status.returncode == 0, status
+    heard = json.loads(status.stdout.splitlines()[-1])
+    # Without --sysid: the first vehicle heard, among those heard so far.
+    assert heard["system_id"] in heard["systems_heard"] and set(heard["systems_heard"]) <= {1, 2}, heard
+    for sysid in (2, 1):
+        picked = json.loads(gcs("--json", "--sysid", str(sysid), "status").stdout.splitlines()[-1])
+        assert picked["system_id"] == sysid and sysid in picked["systems_heard"], picked
+    # Waiting out --wait for a system that is not there, it names those it heard.
+    absent = gcs("--sysid", "7", "status", wait="2")
+    assert absent.returncode != 0 and "no system 7 heartbeat" in absent.stderr + absent.stdout, absent
+    assert "heard systems 1, 2" in absent.stderr + absent.stdout, absent
+
+    wait_armable(api2)
+    armed = gcs("--sysid", "2", "arm")
+    assert armed.returncode == 0, armed
+    took_off = gcs("--sysid", "2", "takeoff", "1.0")
+    assert took_off.returncode == 0, took_off
+    recv(api2, "LOCAL_POSITION_NED", 60, cond=lambda p: -p.z > 0.9)
+    hb = recv(api1, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1)
+    assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert abs(recv(api1, "LOCAL_POSITION_NED", 5).z) < 0.1

@@ -1,7 +1,7 @@
 //! The ground station: a ratatui TUI (`app`) and scriptable subcommands (`cli`) over the
 //! same pure pieces: `vehicle` (what we know of the vehicle), `services` (command, mission
 //! and parameter protocols as state machines), `tlog` (logs), `fly` (flight figures) and
-//! `mission_files` (TOML, .plan, WPL 110). `link`, `session`, `sitl`, `signals` and
+//! `mission_files` (TOML, .plan, WPL 110). `link` (with `udp_peers`), `session`, `sitl`, `signals` and
 //! `app::runtime` are the only parts that touch sockets,
 //! processes and clocks.
 
@@ -20,6 +20,7 @@ pub mod session;
 pub mod signals;
 pub mod sitl;
 pub mod tlog;
+pub mod udp_peers;
 pub mod vehicle;
 
 /// `v` with a magnitude that rounds to zero at `decimals` places made exactly 0, so that

@@ -56,7 +56,32 @@ pub enum LinkStatus {
 
 type SharedTlog = Arc<Mutex<TlogWriter<BufWriter<File>>>>;
 
-type Conn = Arc<mavlink::AsyncConnection<MavMessage>>;
+/// The transport: rust-mavlink's, or for `udpin:` our own that answers every vehicle heard.
+#[derive(Clone)]
+enum Conn {
+    Mav(Arc<mavlink::AsyncConnection<MavMessage>>),
+    Peers(Arc<crate::udp_peers::UdpPeers>),
+}
+
+impl Conn {
+    async fn recv_raw(&self) -> Result<MAVLinkMessageRaw, String> {
+        match self {
+            Conn::Mav(c) => c.recv_raw().await.map_err(|e| e.to_string()),
+            Conn::Peers(p) => p.recv_raw().await.map_err(|e| e.to_string()),
+        }
+    }
+
+    /// Bytes sent; 0 when there is no peer yet.
+    async fn send_raw(&self, raw: &MAVLinkV2MessageRaw) -> Result<usize, String> {
+        match self {
+            Conn::Mav(c) => c
+                .send_raw(&MAVLinkMessageRaw::V2(*raw))
+                .await
+                .map_err(|e| e.to_string()),
+            Conn::Peers(p) => p.send(raw.raw_bytes()).await.map_err(|e| e.to_string()),
+        }
+    }
+}
 
 /// The key every link of this process signs with. Process-wide because every entry point
 /// (TUI, subcommands, SITL) opens its link through [`Link::open`].
@@ -215,7 +240,7 @@ impl Link {
                     }
                 }
                 // Ok(0) is a udpin link that has heard no peer yet: nothing went out.
-                if let Ok(n) = c.send_raw(&MAVLinkMessageRaw::V2(raw)).await {
+                if let Ok(n) = c.send_raw(&raw).await {
                     if n > 0 {
                         log_frame(&log, raw.raw_bytes());
                         seq = seq.wrapping_add(1);
@@ -255,9 +280,16 @@ impl Link {
 }
 
 async fn connect(address: &str) -> std::io::Result<Conn> {
+    if let Ok(link_protocol::address::Address::UdpIn(at)) =
+        link_protocol::address::Address::parse(address)
+    {
+        return Ok(Conn::Peers(Arc::new(
+            crate::udp_peers::UdpPeers::bind(at).await?,
+        )));
+    }
     let mut conn = mavlink::connect_async::<MavMessage>(address).await?;
     conn.set_allow_recv_any_version(true);
-    Ok(Arc::new(conn))
+    Ok(Conn::Mav(Arc::new(conn)))
 }
 
 /// The receive side's signing check and its refusal reports.
@@ -312,7 +344,7 @@ async fn receive(
     verify: &Verify,
 ) -> Result<(), String> {
     loop {
-        let raw = c.recv_raw().await.map_err(|e| e.to_string())?;
+        let raw = c.recv_raw().await?;
         let frame = match &raw {
             MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
             MAVLinkMessageRaw::V2(m) => m.raw_bytes(),

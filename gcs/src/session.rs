@@ -10,10 +10,23 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, thiserror::Error)]
-#[error("no vehicle heartbeat on {address} within {secs} s")]
+#[error("no {} heartbeat on {address} within {secs} s{}", wanted.map_or("vehicle".to_string(), |w| format!("system {w}")), others(heard))]
 pub struct NoVehicle {
     pub address: String,
     pub secs: f64,
+    /// The system id asked for (`--sysid`), if one was.
+    pub wanted: Option<u8>,
+    /// The vehicles heard instead.
+    pub heard: Vec<u8>,
+}
+
+fn others(heard: &[u8]) -> String {
+    if heard.is_empty() {
+        String::new()
+    } else {
+        let ids: Vec<String> = heard.iter().map(u8::to_string).collect();
+        format!(" (heard systems {}: pick one with --sysid)", ids.join(", "))
+    }
 }
 
 /// One message as the session saw it.
@@ -102,6 +115,8 @@ impl Session {
         Err(NoVehicle {
             address: self.address.clone(),
             secs: wait.as_secs_f64(),
+            wanted: self.vehicle.wanted,
+            heard: self.vehicle.heard.iter().copied().collect(),
         })
     }
 

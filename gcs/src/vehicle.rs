@@ -80,7 +80,12 @@ pub enum Prearm {
 
 #[derive(Clone, Debug, Default)]
 pub struct VehicleState {
+    /// The vehicle followed and commanded: `wanted`, else the first one heard.
     pub system_id: Option<u8>,
+    /// The system id to follow (`--sysid`); `None` takes the first vehicle heard.
+    pub wanted: Option<u8>,
+    /// Every vehicle's system id heard on the link (several SITL instances share 14550).
+    pub heard: std::collections::BTreeSet<u8>,
     pub component_id: u8,
     pub last_heartbeat_us: Option<u64>,
     pub heartbeat: Option<HEARTBEAT_DATA>,
@@ -135,6 +140,29 @@ impl VehicleState {
         Self::default()
     }
 
+    /// Follows vehicle `system` only (`None`: the first heard).
+    pub fn following(system: Option<u8>) -> Self {
+        VehicleState {
+            wanted: system,
+            ..Self::default()
+        }
+    }
+
+    /// A fresh state that follows the next vehicle heard after this one, keeping the list.
+    pub fn next_vehicle(&self) -> Option<Self> {
+        let current = self.system_id?;
+        let next = self
+            .heard
+            .range(current.saturating_add(1)..)
+            .next()
+            .or_else(|| self.heard.iter().next())
+            .copied()?;
+        (next != current).then(|| VehicleState {
+            heard: self.heard.clone(),
+            ..Self::following(Some(next))
+        })
+    }
+
     /// The vehicle to address, once its heartbeat has been seen.
     pub fn target(&self) -> Option<Target> {
         self.system_id.map(|system| Target {
@@ -150,10 +178,12 @@ impl VehicleState {
         msg: &MavMessage,
         now_us: u64,
     ) -> Option<StatusText> {
-        if self.system_id.is_none() {
-            if let MavMessage::HEARTBEAT(hb) = msg {
-                if heartbeat::is_vehicle(hb) {
-                    self.system_id = Some(header.system_id as u8);
+        if let MavMessage::HEARTBEAT(hb) = msg {
+            if heartbeat::is_vehicle(hb) {
+                let system = header.system_id as u8;
+                self.heard.insert(system);
+                if self.system_id.is_none() && self.wanted.is_none_or(|w| w == system) {
+                    self.system_id = Some(system);
                     self.component_id = header.component_id;
                 }
             }
@@ -427,6 +457,33 @@ mod tests {
             id,
             chunk_seq,
         })
+    }
+
+    #[test]
+    fn follows_the_wanted_vehicle_lists_them_all_and_steps_to_the_next() {
+        let mut v = VehicleState::following(Some(2));
+        v.handle(&hdr(1, 1, 0), &vehicle_heartbeat(false, 0), 0);
+        assert_eq!(v.system_id, None, "system 1 is not the one asked for");
+        v.handle(&hdr(3, 1, 0), &vehicle_heartbeat(false, 0), 1);
+        v.handle(&hdr(2, 1, 0), &vehicle_heartbeat(true, 0), 2);
+        assert_eq!(v.target().map(|t| t.system), Some(2));
+        assert_eq!(v.armed(), Some(true));
+        // Another vehicle's state does not leak into the one followed.
+        v.handle(&hdr(1, 1, 1), &vehicle_heartbeat(false, 0), 3);
+        assert_eq!(v.armed(), Some(true));
+        assert_eq!(v.heard.iter().copied().collect::<Vec<_>>(), [1, 2, 3]);
+        let next = v.next_vehicle().unwrap();
+        assert_eq!(
+            (next.wanted, next.system_id, next.heard.len()),
+            (Some(3), None, 3)
+        );
+        let mut last = VehicleState::following(Some(3));
+        last.handle(&hdr(3, 1, 0), &vehicle_heartbeat(false, 0), 0);
+        last.heard.insert(1);
+        assert_eq!(last.next_vehicle().unwrap().wanted, Some(1), "wraps around");
+        let mut alone = VehicleState::new();
+        alone.handle(&hdr(1, 1, 0), &vehicle_heartbeat(false, 0), 0);
+        assert!(alone.next_vehicle().is_none());
     }
 
     #[test]

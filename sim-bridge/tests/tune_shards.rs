@@ -34,7 +34,12 @@ fn tune(args: &[&str], env: &[(&str, &str)]) -> String {
 
 fn sweep_into(dir: &Path, extra: &[&str], env: &[(&str, &str)]) -> String {
     let d = dir.to_str().unwrap();
-    let args: Vec<&str> = SWEEP.iter().copied().chain(extra.iter().copied()).chain(["--out", d]).collect();
+    let args: Vec<&str> = SWEEP
+        .iter()
+        .copied()
+        .chain(extra.iter().copied())
+        .chain(["--out", d])
+        .collect();
     tune(&args, env)
 }
 
@@ -45,18 +50,47 @@ fn read(p: PathBuf) -> String {
 #[test]
 fn two_shards_merged_give_one_runs_files() {
     let root = std::env::temp_dir().join(format!("quadpilot-shards-{}", std::process::id()));
-    let (one, s1, s2, merged) = (root.join("one"), root.join("s1"), root.join("s2"), root.join("merged"));
+    let (one, s1, s2, merged) = (
+        root.join("one"),
+        root.join("s1"),
+        root.join("s2"),
+        root.join("merged"),
+    );
     sweep_into(&one, &[], &[]);
     let said = sweep_into(&s1, &["--shard", "1/2"], &[]);
     assert!(said.contains("shard 1/2: points 0..2 of 5"), "{said}");
     // K from Kubernetes' 0-based index.
     let said = sweep_into(&s2, &["--shard", "2"], &[("JOB_COMPLETION_INDEX", "1")]);
     assert!(said.contains("shard 2/2: points 2..5 of 5"), "{said}");
-    assert!(!s1.join("points.csv").exists(), "a shard makes no choice of its own");
+    assert!(
+        !s1.join("points.csv").exists(),
+        "a shard makes no choice of its own"
+    );
     // Merge in either order.
-    tune(&["tune", "merge", s2.to_str().unwrap(), s1.to_str().unwrap(), "--out", merged.to_str().unwrap()], &[]);
-    for name in ["points.csv", "runs.csv", "tune.json", "pareto.svg", "overshoot.svg", "chosen-params.toml"] {
-        assert_eq!(read(one.join(name)), read(merged.join(name)), "{name} differs");
+    tune(
+        &[
+            "tune",
+            "merge",
+            s2.to_str().unwrap(),
+            s1.to_str().unwrap(),
+            "--out",
+            merged.to_str().unwrap(),
+        ],
+        &[],
+    );
+    for name in [
+        "points.csv",
+        "runs.csv",
+        "tune.json",
+        "pareto.svg",
+        "overshoot.svg",
+        "chosen-params.toml",
+    ] {
+        assert_eq!(
+            read(one.join(name)),
+            read(merged.join(name)),
+            "{name} differs"
+        );
     }
     assert_eq!(read(merged.join("points.csv")).lines().count(), 6);
     let _ = std::fs::remove_dir_all(&root);
@@ -67,17 +101,29 @@ fn merge_refuses_a_missing_or_repeated_shard() {
     let root = std::env::temp_dir().join(format!("quadpilot-shards-bad-{}", std::process::id()));
     let s1 = root.join("s1");
     // K from Slurm's array index, counted from the array's first index.
-    let said = sweep_into(&s1, &["--shard", "3"], &[("SLURM_ARRAY_TASK_ID", "10"), ("SLURM_ARRAY_TASK_MIN", "10")]);
+    let said = sweep_into(
+        &s1,
+        &["--shard", "3"],
+        &[
+            ("SLURM_ARRAY_TASK_ID", "10"),
+            ("SLURM_ARRAY_TASK_MIN", "10"),
+        ],
+    );
     assert!(said.contains("shard 1/3"), "{said}");
     let merge = |dirs: &[&Path]| {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_sim-bridge"));
-        cmd.args(["tune", "merge"]).args(dirs).args(["--out", root.join("m").to_str().unwrap()]);
+        cmd.args(["tune", "merge"])
+            .args(dirs)
+            .args(["--out", root.join("m").to_str().unwrap()]);
         let out = cmd.output().unwrap();
         assert!(!out.status.success());
         String::from_utf8_lossy(&out.stderr).into_owned()
     };
     assert!(merge(&[&s1]).contains("shard 2/3 is missing"));
     assert!(merge(&[&s1, &s1]).contains("shard 1/3 is given twice"));
-    assert!(!root.join("m").exists(), "nothing is written from a refused merge");
+    assert!(
+        !root.join("m").exists(),
+        "nothing is written from a refused merge"
+    );
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -18,6 +18,8 @@ use tokio::sync::mpsc;
 
 pub struct Config {
     pub address: String,
+    /// The vehicle to follow first (`--sysid`); `None`: the first heard.
+    pub sysid: Option<u8>,
     pub tlog: PathBuf,
     pub sitl_log: Option<PathBuf>,
 }
@@ -54,6 +56,7 @@ pub async fn run(cfg: Config) -> anyhow::Result<()> {
         Some(cfg.tlog.display().to_string()),
         cfg.sitl_log.map(|p| p.display().to_string()),
     );
+    model.vehicle = crate::vehicle::VehicleState::following(cfg.sysid);
     model.log(
         super::model::Level::Info,
         format!("Recording to {}", cfg.tlog.display()),

@@ -36,6 +36,7 @@ pub const HELP_TEXT: &[&str] = &[
     " t take off: asks the altitude (Enter alone = MIS_TAKEOFF_ALT); when",
     "   disarmed, one y arms, waits for the ACK, then takes off",
     " m mission  p parameters  L flight logs  S set-up  Tab next  Esc main",
+    " v next vehicle, when several push to this port (header: sys N of those heard)",
     "Mission screen",
     " ↑↓ select  i insert  e/Enter edit  x delete  o load  w save (TOML file)",
     " u upload  g download  c clear (asks y)  s start: when disarmed, one y",
@@ -53,6 +54,15 @@ pub const HELP_TEXT: &[&str] = &[
     "Armed on the ground, the header counts down to the vehicle's own disarm",
     " (COM_DISARM_PRFLT before take-off, COM_DISARM_LAND after a landing).",
 ];
+
+/// ` of 1,2,3` when several vehicles push to this port (`v` steps through them).
+fn others_heard(v: &crate::vehicle::VehicleState) -> String {
+    if v.heard.len() < 2 {
+        return String::new();
+    }
+    let ids: Vec<String> = v.heard.iter().map(u8::to_string).collect();
+    format!(" of {}", ids.join(","))
+}
 
 fn level_style(l: Level) -> Style {
     match l {
@@ -114,8 +124,9 @@ fn draw_header(m: &Model, f: &mut Frame, area: Rect) {
         ),
         LinkState::Up => Span::styled(
             format!(
-                " LINK OK sys {} hb {:.1}s loss {:.1}% ",
+                " LINK OK sys {}{} hb {:.1}s loss {:.1}% ",
                 v.system_id.unwrap_or(0),
+                others_heard(v),
                 v.heartbeat_age_s(m.now_us).unwrap_or(0.0),
                 v.link.loss_pct()
             ),

@@ -105,12 +105,18 @@ pub(crate) async fn status(s: &mut Session, out: &Out) -> u8 {
         v.system_id.unwrap_or(0),
         v.link.loss_pct()
     ));
+    let heard: Vec<String> = v.heard.iter().map(u8::to_string).collect();
+    human.push_str(&format!("  vehicles heard {}", heard.join(",")));
     let json = Json::obj([
         ("ok", Json::from(true)),
         ("armed", Json::from(armed)),
         ("state", Json::from(state)),
         ("mode", Json::from(mode)),
         ("system_id", Json::from(v.system_id.map(|s| s as f64))),
+        (
+            "systems_heard",
+            Json::Arr(v.heard.iter().map(|&s| Json::from(s as f64)).collect()),
+        ),
         ("landed_state", Json::from(v.landed_name())),
         ("alt_m", Json::from(v.alt_m())),
         ("vz_m_s", Json::from(v.vz_m_s())),

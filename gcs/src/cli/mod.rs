@@ -56,6 +56,10 @@ pub struct Cli {
     /// sent is signed, and only frames signed with it (or HEARTBEAT, RADIO_STATUS) are read.
     #[arg(long, value_name = "FILE", global = true)]
     pub signing_key: Option<PathBuf>,
+    /// The vehicle to command, by MAVLink system id, when several push to this port (SITL
+    /// instance N is N + 1) [default: the first heard]. `status` lists those heard.
+    #[arg(long, value_name = "ID", global = true, value_parser = clap::value_parser!(u8).range(1..=254))]
+    pub sysid: Option<u8>,
     /// Seconds to wait for the vehicle's first heartbeat [default: 5, 60 with --sitl].
     #[arg(long, value_name = "S", global = true)]
     pub wait: Option<f64>,
@@ -204,6 +208,7 @@ pub async fn run(cli: Cli) -> u8 {
                 .unwrap_or_else(|| crate::tlog::session_path(&cli.logs, "tlog"));
             let cfg = crate::app::runtime::Config {
                 address: cli.connect.clone(),
+                sysid: cli.sysid,
                 tlog,
                 sitl_log: sitl.as_ref().map(|s| s.log_path.clone()),
             };
@@ -254,6 +259,7 @@ async fn connect(cli: &Cli, out: &Out, sitl: Option<&mut Sitl>) -> Result<(Sessi
             ))
         }
     };
+    s.vehicle = crate::vehicle::VehicleState::following(cli.sysid);
     let wait = cli.wait.unwrap_or(if cli.sitl { 60.0 } else { 5.0 });
     match s.wait_vehicle(Duration::from_secs_f64(wait.max(0.0))).await {
         Ok(t) => Ok((s, t)),

@@ -73,9 +73,11 @@ impl Layout {
 
 /// Whether the user's `--autopilot-arg`s already set `flag` (as `--flag=V` or `--flag V`).
 fn user_sets(user_args: &[String], flag: &str) -> bool {
-    user_args
-        .iter()
-        .any(|a| a == flag || a.strip_prefix(flag).is_some_and(|rest| rest.starts_with('=')))
+    user_args.iter().any(|a| {
+        a == flag
+            || a.strip_prefix(flag)
+                .is_some_and(|rest| rest.starts_with('='))
+    })
 }
 
 impl Layout {
@@ -102,7 +104,14 @@ mod tests {
     fn instance_zero_is_px4s_single_vehicle_layout() {
         let l = Layout::new(0, GCS_PORT).unwrap();
         assert_eq!(
-            (l.system_id, l.gcs_local, l.gcs_remote, l.api_local, l.api_remote, l.lockstep_tcp),
+            (
+                l.system_id,
+                l.gcs_local,
+                l.gcs_remote,
+                l.api_local,
+                l.api_remote,
+                l.lockstep_tcp
+            ),
             (1, 18570, 14550, 14580, 14540, 4560)
         );
         assert_eq!(l.own_path("logs"), PathBuf::from("logs"));
@@ -112,7 +121,14 @@ mod tests {
     fn instance_n_shifts_every_port_but_the_ground_stations() {
         let l = Layout::new(3, GCS_PORT).unwrap();
         assert_eq!(
-            (l.system_id, l.gcs_local, l.gcs_remote, l.api_local, l.api_remote, l.lockstep_tcp),
+            (
+                l.system_id,
+                l.gcs_local,
+                l.gcs_remote,
+                l.api_local,
+                l.api_remote,
+                l.lockstep_tcp
+            ),
             (4, 18573, 14550, 14583, 14543, 4563)
         );
         assert_eq!(
@@ -139,10 +155,17 @@ mod tests {
     #[test]
     fn the_users_autopilot_args_win() {
         let l = Layout::new(1, GCS_PORT).unwrap();
-        let user = vec!["--gcs=tcpout:10.0.0.2:5760".to_string(), "--sysid".into(), "7".into()];
+        let user = vec![
+            "--gcs=tcpout:10.0.0.2:5760".to_string(),
+            "--sysid".into(),
+            "7".into(),
+        ];
         assert_eq!(
             l.autopilot_args_beside(&user),
-            ["--api=udpout:127.0.0.1:14541", "--api-bind=udpin:0.0.0.0:14581"]
+            [
+                "--api=udpout:127.0.0.1:14541",
+                "--api-bind=udpin:0.0.0.0:14581"
+            ]
         );
         let bind_only = vec!["--api-bind=udpin:0.0.0.0:15000".to_string()];
         let args = l.autopilot_args_beside(&bind_only);

@@ -291,8 +291,12 @@ fn wait_for_prearm(c: &mut Client) -> Result<Target, String> {
             _ => {}
         }
     }
-    c.target
-        .ok_or_else(|| format!("no heartbeat from the autopilot on UDP {}", c.vehicle.port()))
+    c.target.ok_or_else(|| {
+        format!(
+            "no heartbeat from the autopilot on UDP {}",
+            c.vehicle.port()
+        )
+    })
 }
 
 /// Follows the started mission to the disarm, stamping the hold windows; `Ok` if the last

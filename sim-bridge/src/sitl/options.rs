@@ -1,11 +1,11 @@
 //! The command line, and the options and files it names checked before anything flies.
 
+use super::instance::Layout;
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use link_protocol::mission::Mission;
 use mavlink::dialects::common::MISSION_ITEM_INT_DATA;
 use sim_bridge::companion::Companion;
-use super::instance::Layout;
 use sim_bridge::scenario::Scenario;
 use std::path::PathBuf;
 
@@ -165,7 +165,10 @@ pub fn instance(cli: &Cli) -> Result<Instance> {
             .params
             .clone()
             .unwrap_or_else(|| layout.own_path("sitl-params.toml")),
-        log_dir: cli.log_dir.clone().unwrap_or_else(|| layout.own_path("logs")),
+        log_dir: cli
+            .log_dir
+            .clone()
+            .unwrap_or_else(|| layout.own_path("logs")),
         port: cli.port.unwrap_or(layout.lockstep_tcp),
         layout,
     })

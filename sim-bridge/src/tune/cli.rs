@@ -320,7 +320,10 @@ fn write_shard(
     let mut written = Vec::new();
     for (name, text) in [
         ("runs.csv", runs_csv(sweep, &partial)),
-        (SHARD_FILE, serde_json::to_string(&doc).map_err(|e| e.to_string())?),
+        (
+            SHARD_FILE,
+            serde_json::to_string(&doc).map_err(|e| e.to_string())?,
+        ),
     ] {
         let p = dir.join(name);
         write_atomic(&p, &text).map_err(|e| format!("cannot write {}: {e}", p.display()))?;

@@ -27,7 +27,9 @@ impl Shard {
     /// `K/N`, or `N` with K from the batch engine: Slurm's array index (counted from
     /// SLURM_ARRAY_TASK_MIN) or Kubernetes' 0-based JOB_COMPLETION_INDEX.
     pub fn parse(spec: &str, env: impl Fn(&str) -> Option<String>) -> Result<Shard, String> {
-        let bad = || format!("--shard {spec:?}: write K/N (1 <= K <= N), or N with K from SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX");
+        let bad = || {
+            format!("--shard {spec:?}: write K/N (1 <= K <= N), or N with K from SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX")
+        };
         let (k, n) = match spec.split_once('/') {
             Some((k, n)) => (
                 Some(k.trim().parse::<usize>().map_err(|_| bad())?),
@@ -42,7 +44,9 @@ impl Shard {
             })?,
         };
         if n == 0 || k == 0 || k > n {
-            return Err(format!("--shard {k}/{n}: K must be within 1..=N and N at least 1"));
+            return Err(format!(
+                "--shard {k}/{n}: K must be within 1..=N and N at least 1"
+            ));
         }
         Ok(Shard { k, n })
     }
@@ -224,7 +228,9 @@ fn runs_from_json(v: &Value, sweep: &Sweep) -> Result<Vec<(usize, usize, Run)>, 
             let point = r["point"].as_u64().ok_or("run without a point")? as usize;
             let draw = r["draw"].as_u64().ok_or("run without a draw")? as usize;
             if point >= sweep.points.len() || draw >= sweep.draws.len() {
-                return Err(format!("run of point {point}, draw {draw}: not in the sweep"));
+                return Err(format!(
+                    "run of point {point}, draw {draw}: not in the sweep"
+                ));
             }
             let result = match (&r["figures"], &r["failure"]) {
                 (Value::Array(f), _) if f.len() == 12 => {
@@ -235,7 +241,11 @@ fn runs_from_json(v: &Value, sweep: &Sweep) -> Result<Vec<(usize, usize, Run)>, 
                     Ok(Figures::from_values(vals))
                 }
                 (_, Value::String(why)) => Err(why.clone()),
-                _ => return Err(format!("run of point {point}: neither figures nor a failure")),
+                _ => {
+                    return Err(format!(
+                        "run of point {point}: neither figures nor a failure"
+                    ))
+                }
             };
             Ok((
                 point,
@@ -259,14 +269,21 @@ pub fn merge(dirs: &[PathBuf]) -> Result<(Sweep, Outcome, usize, usize), String>
     let mut docs = Vec::new();
     for dir in dirs {
         let path = dir.join(SHARD_FILE);
-        let text = std::fs::read_to_string(&path)
-            .map_err(|e| format!("cannot read {}: {e} (is it a `tune --shard` output?)", path.display()))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            format!(
+                "cannot read {}: {e} (is it a `tune --shard` output?)",
+                path.display()
+            )
+        })?;
         let doc: Value =
             serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
         if doc["format"] != FORMAT {
             return Err(format!("{}: not a {FORMAT} file", path.display()));
         }
-        let (k, n) = match doc["shard"].as_array().map(|a| (a[0].as_u64(), a[1].as_u64())) {
+        let (k, n) = match doc["shard"]
+            .as_array()
+            .map(|a| (a[0].as_u64(), a[1].as_u64()))
+        {
             Some((Some(k), Some(n))) if k >= 1 && k <= n => (k as usize, n as usize),
             _ => return Err(format!("{}: no shard K/N", path.display())),
         };
@@ -316,7 +333,10 @@ pub fn merge(dirs: &[PathBuf]) -> Result<(Sweep, Outcome, usize, usize), String>
     }
     // One run's order: point by point, draw by draw.
     runs.sort_by_key(|(p, d, _)| (*p, *d));
-    if let Some(w) = runs.windows(2).find(|w| (w[0].0, w[0].1) == (w[1].0, w[1].1)) {
+    if let Some(w) = runs
+        .windows(2)
+        .find(|w| (w[0].0, w[0].1) == (w[1].0, w[1].1))
+    {
         return Err(format!(
             "point {}, draw {} is in two shards",
             w[0].0, w[0].1
@@ -373,7 +393,9 @@ mod tests {
         let k8s = env(&[("JOB_COMPLETION_INDEX", "4")]);
         assert!(Shard::parse("4", &k8s).unwrap_err().contains("5/4"));
         let bad = env(&[("SLURM_ARRAY_TASK_ID", "x")]);
-        assert!(Shard::parse("4", &bad).unwrap_err().contains("SLURM_ARRAY_TASK_ID"));
+        assert!(Shard::parse("4", &bad)
+            .unwrap_err()
+            .contains("SLURM_ARRAY_TASK_ID"));
     }
 
     #[test]
@@ -394,9 +416,19 @@ mod tests {
 
     #[test]
     fn numbers_survive_the_file_exactly() {
-        for v in [0.1 + 0.2, f64::NAN, f64::INFINITY, -f64::INFINITY, 1e-300, 44.721359549995796] {
+        for v in [
+            0.1 + 0.2,
+            f64::NAN,
+            f64::INFINITY,
+            -f64::INFINITY,
+            1e-300,
+            44.721359549995796,
+        ] {
             let back = read_exact(&exact(v), "v").unwrap();
-            assert!(back.to_bits() == v.to_bits() || (v.is_nan() && back.is_nan()), "{v}");
+            assert!(
+                back.to_bits() == v.to_bits() || (v.is_nan() && back.is_nan()),
+                "{v}"
+            );
         }
     }
 }

@@ -37,6 +37,18 @@ pub(super) fn key(m: &mut Model, code: KeyCode, fx: &mut Vec<Effect>) -> bool {
                 error: None,
             });
         }
+        KeyCode::Char('v') => match m.vehicle.next_vehicle() {
+            Some(next) => {
+                let id = next.wanted.unwrap_or(0);
+                m.vehicle = next;
+                m.history = Default::default();
+                m.log(
+                    Level::Info,
+                    format!("Now following and commanding system {id}"),
+                );
+            }
+            None => m.log(Level::Warn, "No other vehicle heard on this link"),
+        },
         KeyCode::Char('j') => {
             m.screen = Screen::Manual;
             m.pad = Default::default();
