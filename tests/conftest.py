@@ -31,6 +31,12 @@ def own_network_namespace():
 own_network_namespace()
 
 
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "serial: asserts a speed-up, so scripts/test runs it after the parallel "
+        "workers, alone on the cores")
+
+
 @pytest.fixture
 def sitl():
     runs = []

@@ -45,6 +45,7 @@ def test_seed_mission_holds_within_2_cm(sitl):
     assert err <= 0.02
 
 
+@pytest.mark.serial
 def test_headless_mission_summary():
     out = subprocess.run(
         [str(BIN / "sim-bridge"), "--mission", str(ROOT / "missions" / "seed-hover.toml"), "--speedup", "max",

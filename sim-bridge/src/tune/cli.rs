@@ -107,8 +107,10 @@ pub enum TuneCommand {
     /// Join the shards' runs (folders written by `tune --shard`) into the files one run
     /// writes: the same points.csv, runs.csv, choice, heat maps and Pareto plot.
     Merge {
+        /// The shards' output folders, all N of them, in any order.
         #[arg(required = true, value_name = "DIR")]
         shards: Vec<std::path::PathBuf>,
+        /// Output directory.
         #[arg(long, default_value = "tune-out", value_name = "DIR")]
         out: std::path::PathBuf,
     },
