@@ -98,11 +98,7 @@ mod tests {
     use super::*;
     use link_protocol::mission::MissionItem;
 
-    const HOME: GeoOrigin = GeoOrigin {
-        lat_deg: 47.397742,
-        lon_deg: 8.545594,
-        alt_m: 488.0,
-    };
+    const HOME: GeoOrigin = GeoOrigin::PX4_SITL_HOME;
 
     #[test]
     fn the_seed_mission_is_the_same_in_all_three_formats() {

@@ -257,11 +257,7 @@ pub(crate) mod tests {
     use MavFrame::*;
 
     /// sim-bridge's default home; the setpoint tests share it.
-    pub(crate) const HOME: GeoOrigin = GeoOrigin {
-        lat_deg: 47.397742,
-        lon_deg: 8.545594,
-        alt_m: 488.0,
-    };
+    pub(crate) const HOME: GeoOrigin = GeoOrigin::PX4_SITL_HOME;
 
     /// Hovering 2 m up, 4 m north and 1 m west of the origin, heading east.
     pub(crate) fn hovering() -> Reference {

@@ -12,6 +12,15 @@ pub struct GeoOrigin {
     pub alt_m: f64,
 }
 
+impl GeoOrigin {
+    /// PX4's SITL home (Zürich, 488 m above sea level), also sim-bridge's default `--home`.
+    pub const PX4_SITL_HOME: GeoOrigin = GeoOrigin {
+        lat_deg: 47.397742,
+        lon_deg: 8.545594,
+        alt_m: 488.0,
+    };
+}
+
 const EARTH_RADIUS_M: f64 = 6_371_000.0;
 
 impl GeoOrigin {

@@ -96,21 +96,9 @@ impl AxisKf {
         let a = accel - self.accel_bias;
         self.pos += self.vel * dt + 0.5 * a * dt * dt;
         self.vel += a * dt;
-        let f = Matrix3::new(1.0, dt, -0.5 * dt * dt, 0.0, 1.0, -dt, 0.0, 0.0, 1.0);
         // Continuous white acceleration integrated over the step.
-        let qa = self.accel_noise * self.accel_noise;
-        let q = Matrix3::new(
-            qa * dt * dt * dt / 3.0,
-            qa * dt * dt / 2.0,
-            0.0,
-            qa * dt * dt / 2.0,
-            qa * dt,
-            0.0,
-            0.0,
-            0.0,
-            self.bias_noise * self.bias_noise * dt,
-        );
-        self.p = f * self.p * f.transpose() + q;
+        self.p =
+            super::horizontal::predict_covariance(&self.p, dt, self.accel_noise, self.bias_noise);
     }
 
     /// Corrects with a position measurement `z` of one-sigma `sigma`; returns the innovation.

@@ -116,11 +116,21 @@ fn predict_axis(a: &mut Axis, accel: f64, dt: f64, cfg: &HorizontalConfig) {
     let acc = accel - a.x.z;
     a.x.x += a.x.y * dt + 0.5 * acc * dt * dt;
     a.x.y += acc * dt;
-    // F P Fᵀ + Q written out for F = [1 dt −dt²/2; 0 1 −dt; 0 0 1] on the symmetric P: it
-    // runs for every replayed tick of a delayed fusion, where the general product was 12 %
-    // of the control tick.
+    a.p = predict_covariance(&a.p, dt, cfg.accel_noise, cfg.bias_noise);
+}
+
+/// `F P Fᵀ + Q` of a position, velocity, accelerometer-bias axis over `dt` s, with
+/// F = [1 dt −dt²/2; 0 1 −dt; 0 0 1] and white acceleration `accel_noise` (m/s²/√Hz) and
+/// bias walk `bias_noise` (m/s²/√s), written out on the symmetric P: it runs for every
+/// replayed tick of a delayed fusion, where the general product was 12 % of the control
+/// tick. The altitude filter's axis is the same model.
+pub(super) fn predict_covariance(
+    p: &Matrix3<f64>,
+    dt: f64,
+    accel_noise: f64,
+    bias_noise: f64,
+) -> Matrix3<f64> {
     let h = 0.5 * dt * dt;
-    let p = &a.p;
     let (p00, p01, p02) = (p[(0, 0)], p[(0, 1)], p[(0, 2)]);
     let (p11, p12, p22) = (p[(1, 1)], p[(1, 2)], p[(2, 2)]);
     // Rows of F P.
@@ -130,12 +140,12 @@ fn predict_axis(a: &mut Axis, accel: f64, dt: f64, cfg: &HorizontalConfig) {
         p02 + dt * p12 - h * p22,
     );
     let (a11, a12) = (p11 - dt * p12, p12 - dt * p22);
-    let qa = cfg.accel_noise * cfg.accel_noise;
+    let qa = accel_noise * accel_noise;
     let n00 = a00 + dt * a01 - h * a02 + qa * dt * dt * dt / 3.0;
     let n01 = a01 - dt * a02 + qa * h;
     let n11 = a11 - dt * a12 + qa * dt;
-    let n22 = p22 + cfg.bias_noise * cfg.bias_noise * dt;
-    a.p = Matrix3::new(n00, n01, a02, n01, n11, a12, a02, a12, n22);
+    let n22 = p22 + bias_noise * bias_noise * dt;
+    Matrix3::new(n00, n01, a02, n01, n11, a12, a02, a12, n22)
 }
 
 /// The normalised innovation squared of observing state `i` as `z` with variance `var`.

@@ -42,6 +42,16 @@ impl Sim {
         self.c.command(cmd, self.t)
     }
 
+    /// An exclusion circle of 2 m 0.5 m north of the vehicle: it is inside, breaching.
+    fn exclusion_around_it(&mut self) {
+        self.cmd(Command::SetFence(fence(
+            AreaKind::Exclusion,
+            (0.5, 0.0),
+            2.0,
+        )))
+        .unwrap();
+    }
+
     fn airborne(params: &[(&str, f64)]) -> Self {
         let mut s = Sim::new(params);
         s.cmd(Command::Arm).unwrap();
@@ -124,12 +134,7 @@ fn a_breach_runs_gf_action_once_and_names_the_fence() {
         let mut s = Sim::airborne(&[("GF_ACTION", action)]);
         s.cmd(Command::Mode(link_protocol::ModeRequest::Position))
             .ok();
-        s.cmd(Command::SetFence(fence(
-            AreaKind::Exclusion,
-            (0.5, 0.0),
-            2.0,
-        )))
-        .unwrap();
+        s.exclusion_around_it();
         s.run(200, 1.0);
         let events: Vec<_> = s.c.drain_events().collect();
         assert_eq!(
@@ -141,12 +146,7 @@ fn a_breach_runs_gf_action_once_and_names_the_fence() {
     }
     // Terminate cuts the motors, with the geofence as the reason.
     let mut s = Sim::airborne(&[("GF_ACTION", 4.0)]);
-    s.cmd(Command::SetFence(fence(
-        AreaKind::Exclusion,
-        (0.5, 0.0),
-        2.0,
-    )))
-    .unwrap();
+    s.exclusion_around_it();
     s.run(10, 1.0);
     assert!(!s.c.telemetry().armed);
     assert_eq!(
@@ -155,12 +155,7 @@ fn a_breach_runs_gf_action_once_and_names_the_fence() {
     );
     // Warn says so and flies on.
     let mut s = Sim::airborne(&[("GF_ACTION", 1.0)]);
-    s.cmd(Command::SetFence(fence(
-        AreaKind::Exclusion,
-        (0.5, 0.0),
-        2.0,
-    )))
-    .unwrap();
+    s.exclusion_around_it();
     s.run(10, 1.0);
     let events: Vec<_> = s.c.drain_events().collect();
     assert_eq!(breaches(&events).len(), 1);
@@ -176,12 +171,7 @@ fn without_a_position_estimate_only_the_height_is_checked_and_that_is_said() {
     s.run(1500, 1.0);
     s.c.drain_events().for_each(drop);
     // An exclusion circle around the vehicle is not checked without a position, and said.
-    s.cmd(Command::SetFence(fence(
-        AreaKind::Exclusion,
-        (0.5, 0.0),
-        2.0,
-    )))
-    .unwrap();
+    s.exclusion_around_it();
     s.run(100, 1.0);
     let events: Vec<_> = s.c.drain_events().collect();
     assert_eq!(breaches(&events), [], "{events:?}");

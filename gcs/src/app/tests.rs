@@ -1254,11 +1254,7 @@ fn setup_screen_starts_calibrations_confirms_esc_and_follows_the_cal_texts() {
 fn mission_screen_shows_the_vehicles_geofence_and_rally_points() {
     let mut h = Harness::new();
     h.vehicle(heartbeat(false));
-    let home = link_protocol::GeoOrigin {
-        lat_deg: 47.397742,
-        lon_deg: 8.545594,
-        alt_m: 488.0,
-    };
+    let home = link_protocol::GeoOrigin::PX4_SITL_HOME;
     h.m.vehicle.home = Some(home);
     let geo = |seq, command, t, p1: f32, z: f32| {
         MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {

@@ -21,11 +21,7 @@ use std::time::{Duration, Instant};
 /// wall-clock protocol timers of both ends behave as on a real link.
 const SPEEDUP: f64 = 2.0;
 /// The SITL home (PX4's Zürich field), for global-frame items and NAV_TAKEOFF's AMSL.
-const HOME: GeoOrigin = GeoOrigin {
-    lat_deg: 47.397742,
-    lon_deg: 8.545594,
-    alt_m: 488.0,
-};
+const HOME: GeoOrigin = GeoOrigin::PX4_SITL_HOME;
 
 #[derive(Clone, Default)]
 pub struct Setup {

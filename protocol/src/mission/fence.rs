@@ -361,11 +361,7 @@ mod tests {
     use super::*;
     use mavlink::dialects::common::{MavFrame, MavMissionType};
 
-    const HOME: GeoOrigin = GeoOrigin {
-        lat_deg: 47.397742,
-        lon_deg: 8.545594,
-        alt_m: 488.0,
-    };
+    const HOME: GeoOrigin = GeoOrigin::PX4_SITL_HOME;
 
     fn item(
         seq: u16,

@@ -272,11 +272,7 @@ mod tests {
     #[test]
     fn local_missions_globalize_to_the_same_points() {
         use crate::mission::{HoldAt, MissionItem};
-        let home = GeoOrigin {
-            lat_deg: 47.397742,
-            lon_deg: 8.545594,
-            alt_m: 488.0,
-        };
+        let home = GeoOrigin::PX4_SITL_HOME;
         let m = Mission::new(vec![
             MissionItem::Takeoff { alt_m: 1.0 },
             MissionItem::Waypoint {

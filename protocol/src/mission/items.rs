@@ -485,11 +485,7 @@ mod tests {
 
     #[test]
     fn global_items_need_home_and_convert() {
-        let home = GeoOrigin {
-            lat_deg: 47.397742,
-            lon_deg: 8.545594,
-            alt_m: 488.0,
-        };
+        let home = GeoOrigin::PX4_SITL_HOME;
         let mut wp = item(
             0,
             MavCmd::MAV_CMD_NAV_WAYPOINT,
@@ -515,11 +511,7 @@ mod tests {
 
     #[test]
     fn land_with_a_location_and_rtl_convert() {
-        let home = GeoOrigin {
-            lat_deg: 47.397742,
-            lon_deg: 8.545594,
-            alt_m: 488.0,
-        };
+        let home = GeoOrigin::PX4_SITL_HOME;
         let mut land = item(
             0,
             MavCmd::MAV_CMD_NAV_LAND,
@@ -559,11 +551,7 @@ mod tests {
     #[test]
     #[allow(deprecated)]
     fn refused_frames_name_the_item_and_the_frame() {
-        let home = GeoOrigin {
-            lat_deg: 47.397742,
-            lon_deg: 8.545594,
-            alt_m: 488.0,
-        };
+        let home = GeoOrigin::PX4_SITL_HOME;
         for (frame, why) in [
             (
                 MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,

@@ -100,37 +100,29 @@ impl Layout {
 mod tests {
     use super::*;
 
+    /// System id, then the ground, API and lockstep ports.
+    fn numbers(l: &Layout) -> (u8, u16, u16, u16, u16, u16) {
+        (
+            l.system_id,
+            l.gcs_local,
+            l.gcs_remote,
+            l.api_local,
+            l.api_remote,
+            l.lockstep_tcp,
+        )
+    }
+
     #[test]
     fn instance_zero_is_px4s_single_vehicle_layout() {
         let l = Layout::new(0, GCS_PORT).unwrap();
-        assert_eq!(
-            (
-                l.system_id,
-                l.gcs_local,
-                l.gcs_remote,
-                l.api_local,
-                l.api_remote,
-                l.lockstep_tcp
-            ),
-            (1, 18570, 14550, 14580, 14540, 4560)
-        );
+        assert_eq!(numbers(&l), (1, 18570, 14550, 14580, 14540, 4560));
         assert_eq!(l.own_path("logs"), PathBuf::from("logs"));
     }
 
     #[test]
     fn instance_n_shifts_every_port_but_the_ground_stations() {
         let l = Layout::new(3, GCS_PORT).unwrap();
-        assert_eq!(
-            (
-                l.system_id,
-                l.gcs_local,
-                l.gcs_remote,
-                l.api_local,
-                l.api_remote,
-                l.lockstep_tcp
-            ),
-            (4, 18573, 14550, 14583, 14543, 4563)
-        );
+        assert_eq!(numbers(&l), (4, 18573, 14550, 14583, 14543, 4563));
         assert_eq!(
             l.own_path("sitl-params.toml"),
             PathBuf::from("instance_3/sitl-params.toml")

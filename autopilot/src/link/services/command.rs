@@ -544,11 +544,7 @@ mod tests {
     #[test]
     fn a_position_in_a_frame_the_vehicle_cannot_fly_is_denied_by_name() {
         let (mut s, mut c) = (Services::new(), core());
-        s.set_home(protocol::GeoOrigin {
-            lat_deg: 47.397742,
-            lon_deg: 8.545594,
-            alt_m: 488.0,
-        });
+        s.set_home(protocol::GeoOrigin::PX4_SITL_HOME);
         let gcs = MavHeader {
             system_id: 255,
             component_id: 190,

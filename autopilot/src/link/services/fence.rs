@@ -173,26 +173,13 @@ pub fn event_text(e: &Event) -> Option<(MavSeverity, String)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::services::test_support::joined_text;
+    use crate::link::services::test_support::{gcs, joined_text, upload};
     use link_protocol::GeoOrigin;
-    use mavlink::MavHeader;
     use nalgebra::Vector3;
 
-    const HOME: GeoOrigin = GeoOrigin {
-        lat_deg: 47.397742,
-        lon_deg: 8.545594,
-        alt_m: 488.0,
-    };
+    const HOME: GeoOrigin = GeoOrigin::PX4_SITL_HOME;
     const FENCE: MavMissionType = MavMissionType::MAV_MISSION_TYPE_FENCE;
     const RALLY: MavMissionType = MavMissionType::MAV_MISSION_TYPE_RALLY;
-
-    fn gcs() -> MavHeader {
-        MavHeader {
-            system_id: 255,
-            component_id: 190,
-            sequence: 0,
-        }
-    }
 
     fn geo_item(
         seq: u16,
@@ -217,42 +204,6 @@ mod tests {
             mission_type: t,
             ..MISSION_ITEM_INT_DATA::DEFAULT
         }
-    }
-
-    fn upload(
-        s: &mut Services,
-        core: &mut FlightCore,
-        t: MavMissionType,
-        items: &[MISSION_ITEM_INT_DATA],
-    ) -> (MavMissionResult, Vec<MavMessage>) {
-        let mut out = vec![];
-        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: items.len() as u16,
-            target_system: 1,
-            target_component: 1,
-            mission_type: t,
-            opaque_id: 0,
-        });
-        s.handle(core, &gcs(), &count, 0, 0, &mut out);
-        for it in items {
-            s.handle(
-                core,
-                &gcs(),
-                &MavMessage::MISSION_ITEM_INT(it.clone()),
-                0,
-                0,
-                &mut out,
-            );
-        }
-        let ack = out
-            .iter()
-            .find_map(|m| match m {
-                MavMessage::MISSION_ACK(a) => Some((a.mavtype, a.mission_type)),
-                _ => None,
-            })
-            .expect("an ACK");
-        assert_eq!(ack.1, t);
-        (ack.0, out)
     }
 
     fn download(

@@ -414,24 +414,12 @@ impl Services {
 mod tests {
 
     use super::*;
-    use crate::link::services::Services;
+    use crate::link::services::{test_support, Services};
     use crate::mission::MissionItem;
     use link_protocol::GeoOrigin;
-    use mavlink::MavHeader;
+    use test_support::gcs;
 
-    const HOME: GeoOrigin = GeoOrigin {
-        lat_deg: 47.397742,
-        lon_deg: 8.545594,
-        alt_m: 488.0,
-    };
-
-    fn gcs() -> MavHeader {
-        MavHeader {
-            system_id: 255,
-            component_id: 190,
-            sequence: 0,
-        }
-    }
+    const HOME: GeoOrigin = GeoOrigin::PX4_SITL_HOME;
 
     /// A land item in place.
     fn land(seq: u16) -> MISSION_ITEM_INT_DATA {
@@ -473,31 +461,7 @@ mod tests {
         core: &mut FlightCore,
         items: &[MISSION_ITEM_INT_DATA],
     ) -> MavMissionResult {
-        let mut out = vec![];
-        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: items.len() as u16,
-            target_system: 1,
-            target_component: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-            opaque_id: 0,
-        });
-        s.handle(core, &gcs(), &count, 0, 0, &mut out);
-        for it in items {
-            s.handle(
-                core,
-                &gcs(),
-                &MavMessage::MISSION_ITEM_INT(it.clone()),
-                0,
-                0,
-                &mut out,
-            );
-        }
-        out.iter()
-            .find_map(|m| match m {
-                MavMessage::MISSION_ACK(a) => Some(a.mavtype),
-                _ => None,
-            })
-            .expect("an ACK")
+        test_support::upload(s, core, MavMissionType::MAV_MISSION_TYPE_MISSION, items).0
     }
 
     fn download(s: &mut Services, core: &mut FlightCore, n: u16) -> Vec<MISSION_ITEM_INT_DATA> {

@@ -269,7 +269,59 @@ impl Services {
 /// What the services' tests read back from their output.
 #[cfg(test)]
 pub(crate) mod test_support {
-    use mavlink::dialects::common::MavMessage;
+    use super::Services;
+    use crate::flight::FlightCore;
+    use mavlink::dialects::common::{
+        MavMessage, MavMissionResult, MavMissionType, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
+    };
+    use mavlink::MavHeader;
+
+    /// The ground station the services' tests speak as.
+    pub fn gcs() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        }
+    }
+
+    /// Uploads `items` as list `t` (MISSION_COUNT, then each MISSION_ITEM_INT); the ACK's
+    /// result, and everything the services sent.
+    pub fn upload(
+        s: &mut Services,
+        core: &mut FlightCore,
+        t: MavMissionType,
+        items: &[MISSION_ITEM_INT_DATA],
+    ) -> (MavMissionResult, Vec<MavMessage>) {
+        let mut out = vec![];
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: items.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: t,
+            opaque_id: 0,
+        });
+        s.handle(core, &gcs(), &count, 0, 0, &mut out);
+        for it in items {
+            s.handle(
+                core,
+                &gcs(),
+                &MavMessage::MISSION_ITEM_INT(it.clone()),
+                0,
+                0,
+                &mut out,
+            );
+        }
+        let ack = out
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::MISSION_ACK(a) => Some((a.mavtype, a.mission_type)),
+                _ => None,
+            })
+            .expect("an ACK");
+        assert_eq!(ack.1, t);
+        (ack.0, out)
+    }
 
     /// The STATUSTEXTs in `out`, one string each.
     pub fn texts(out: &[MavMessage]) -> Vec<String> {
