@@ -31,11 +31,13 @@ def lossy(sitl):
 
 
 def assert_really_lossy(proxy):
-    """The proxy did drop about 30 % each way (the uplink carries only tens of datagrams,
-    so its fraction is checked loosely)."""
+    """The proxy did drop about 30 % each way. The uplink carries only tens of datagrams,
+    so its fraction is checked within four binomial sigmas of 30 % (19 of 35, 0.54, was
+    seen once: 3.1 sigmas)."""
     down, up = proxy.stats["down"], proxy.stats["up"]
     assert down["in"] > 500 and 0.25 < proxy.loss_fraction("down") < 0.35, proxy.stats
-    assert up["dropped"] > 0 and 0.1 < proxy.loss_fraction("up") < 0.5, proxy.stats
+    four_sigmas = 4 * math.sqrt(0.3 * 0.7 / max(up["in"], 1))
+    assert up["dropped"] > 0 and abs(proxy.loss_fraction("up") - 0.3) < four_sigmas, proxy.stats
     assert down["duplicated"] > 0 and down["reordered"] > 0, proxy.stats
 
 

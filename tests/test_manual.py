@@ -92,13 +92,19 @@ def climb_to(m, sticks, alt, settle_s=3.0):
     return at_sim_time(m, t + settle_s)
 
 
-def test_arming_altitude_hold_climb_and_a_stabilized_roll_step(sitl):
+def in_altitude_mode(sitl):
+    """A 5x SITL in Altitude mode once its pre-arm checks pass, and its sticks."""
     s = sitl(speedup="5")
     m = connect()
     sticks = Sticks(s)
     wait_armable(m)
     result, texts = set_mode(m, ALTCTL)
     assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    return s, m, sticks
+
+
+def test_arming_altitude_hold_climb_and_a_stabilized_roll_step(sitl):
+    s, m, sticks = in_altitude_mode(sitl)
     wait_mode(m, ALTCTL)
     # Throttle up: arming is refused and the reason named.
     sticks.set(throttle=0.4)
@@ -242,12 +248,7 @@ def test_rtl_from_3_m_away_comes_home_and_lands_within_10_cm(sitl):
 
 
 def test_rc_loss_in_a_manual_mode_lands_and_the_kill_switch_still_wins(sitl):
-    s = sitl(speedup="5")
-    m = connect()
-    sticks = Sticks(s)
-    wait_armable(m)
-    result, texts = set_mode(m, ALTCTL)
-    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    s, m, sticks = in_altitude_mode(sitl)
     arm(m)
     climb_to(m, sticks, 0.8)
     s.fault("rc lost")

@@ -73,13 +73,18 @@ def horizontal_stats(rows, t0, t1):
     return rms, drift
 
 
-def test_vision_hover_60s_rms_under_2_cm(sitl, tmp_path):
-    s, m, truth = start(sitl, tmp_path, "vision")
+def hover_a_minute(sitl, tmp_path, position):
+    """Takes off with `position` as the source, lets the take-off settle, hovers HOVER_S;
+    the truth's (RMS, largest excursion) over the hover, and the link."""
+    s, m, truth = start(sitl, tmp_path, position)
     take_off(m)
-    # Let the take-off transient settle, then hover a minute.
     hover(m, 3.0)
     t0, t1 = hover(m, HOVER_S)
-    rms, drift = horizontal_stats(wait_truth(truth, t1), t0, t1)
+    return (*horizontal_stats(wait_truth(truth, t1), t0, t1), m)
+
+
+def test_vision_hover_60s_rms_under_2_cm(sitl, tmp_path):
+    rms, drift, m = hover_a_minute(sitl, tmp_path, "vision")
     print(f"vision hover {HOVER_S:.0f} s: horizontal RMS {rms * 100:.2f} cm, largest excursion {drift * 100:.2f} cm")
     # README: 1.15 cm RMS in two runs (the issue: 2 cm); asserted with a 0.45 cm margin.
     assert rms < 0.016, rms
@@ -92,11 +97,7 @@ def test_vision_hover_60s_rms_under_2_cm(sitl, tmp_path):
 
 
 def test_flow_hover_60s_drift_under_20_cm(sitl, tmp_path):
-    s, m, truth = start(sitl, tmp_path, "flow")
-    take_off(m)
-    hover(m, 3.0)
-    t0, t1 = hover(m, HOVER_S)
-    rms, drift = horizontal_stats(wait_truth(truth, t1), t0, t1)
+    rms, drift, m = hover_a_minute(sitl, tmp_path, "flow")
     print(f"flow hover {HOVER_S:.0f} s: drift {drift * 100:.1f} cm, RMS {rms * 100:.2f} cm")
     # README: 3.9-5.0 cm in two runs (the issue: 20 cm); asserted with a 3 cm margin.
     assert drift < 0.08, drift
@@ -342,6 +343,15 @@ def estimator_status(m, cond=lambda e: True, timeout=20):
     return recv(m, "ESTIMATOR_STATUS", timeout, cond=cond)
 
 
+def status_on_the_ground(sitl, tmp_path, position, cond):
+    """The first ESTIMATOR_STATUS meeting `cond` once a SITL with `position` is armable."""
+    s, m, truth = start(sitl, tmp_path, position)
+    wait_armable(m)
+    e = estimator_status(m, cond=cond)
+    print(f"{position}:", e)
+    return s, m, e
+
+
 def test_estimator_status_names_what_the_estimate_rests_on(sitl, tmp_path):
     """ESTIMATOR_STATUS, as QGC's estimator page reads it: with GPS in a hover, every
     horizontal and vertical flag and the test ratios of real measurements inside their gates;
@@ -363,18 +373,12 @@ def test_estimator_status_names_what_the_estimate_rests_on(sitl, tmp_path):
     s.stop()
     m.close()
 
-    s, m, truth = start(sitl, tmp_path, "vision")
-    wait_armable(m)
-    e = estimator_status(m, cond=lambda e: e.flags & HORIZ)
-    print("vision:", e)
+    s, m, e = status_on_the_ground(sitl, tmp_path, "vision", lambda e: e.flags & HORIZ)
     assert e.flags & EST and not e.flags & mavlink.ESTIMATOR_POS_HORIZ_ABS, hex(e.flags)
     assert 0 < e.pos_horiz_ratio < 1, e
     s.stop()
     m.close()
 
-    s, m, truth = start(sitl, tmp_path, "none")
-    wait_armable(m)
-    e = estimator_status(m, cond=lambda e: e.flags & EST)
-    print("no source:", e)
+    s, m, e = status_on_the_ground(sitl, tmp_path, "none", lambda e: e.flags & EST)
     assert e.flags & mavlink.ESTIMATOR_CONST_POS_MODE and not e.flags & HORIZ, hex(e.flags)
     assert math.isnan(e.pos_horiz_accuracy) and e.pos_horiz_ratio == 0, e

@@ -215,38 +215,30 @@ def motors_cut_after(s, m, fault, limit_s, reason):
     assert 0 <= delay <= limit_s + 0.1 + 0.11, delay  # + one SERVO_OUTPUT_RAW period
 
 
-def test_failsafe_rc_lost_kills(sitl):
+def fault_in_flight(sitl, fault):
+    """A 2x SITL flying after a take-off, then `fault` typed on its console."""
     s = sitl(speedup="2")
     m = connect()
     take_off(m)
-    s.fault("rc lost")
-    motors_cut_after(s, m, "RcLost", 0.5, "RC receiver lost")
+    s.fault(fault)
+    return s, m
+
+
+@pytest.mark.parametrize("fault, name, limit_s, reason", [
+    ("rc lost", "RcLost", 0.5, "RC receiver lost"),
+    ("imu lost", "ImuLost", 0.05, "IMU stopped answering"),
+    ("lidar lost", "LidarLost", 0.1, "LIDAR stopped answering"),
+])
+def test_failsafe_sensor_lost_kills(sitl, fault, name, limit_s, reason):
+    s, m = fault_in_flight(sitl, fault)
+    motors_cut_after(s, m, name, limit_s, reason)
 
 
 def test_failsafe_rc_switch_kills(sitl):
-    s = sitl(speedup="2")
-    m = connect()
-    take_off(m)
-    s.fault("rc kill")
+    s, m = fault_in_flight(sitl, "rc kill")
     motors_cut_after(s, m, "RcKill", 0.0, "RC switch at KILL")
     result, texts = command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)
     assert result != mavlink.MAV_RESULT_ACCEPTED and any("KILL" in t for t in texts), texts
-
-
-def test_failsafe_imu_lost_kills(sitl):
-    s = sitl(speedup="2")
-    m = connect()
-    take_off(m)
-    s.fault("imu lost")
-    motors_cut_after(s, m, "ImuLost", 0.05, "IMU stopped answering")
-
-
-def test_failsafe_lidar_lost_kills(sitl):
-    s = sitl(speedup="2")
-    m = connect()
-    take_off(m)
-    s.fault("lidar lost")
-    motors_cut_after(s, m, "LidarLost", 0.1, "LIDAR stopped answering")
 
 
 def test_failsafe_gcs_lost_lands_instead_of_cutting(sitl):

@@ -79,12 +79,18 @@ def test_motor_test_spins_exactly_the_named_motor_in_its_direction_then_stops(si
         print(f"motor {motor}: {on}, for {t_off - t_on:.3f} s")
 
 
-def test_motor_test_refused_armed_and_capped_by_com_mot_test_t(sitl):
+def armed_on_the_ground(sitl):
+    """A 5x SITL armed on the ground once its pre-arm checks pass."""
     s = sitl(speedup="5")
     m = connect()
     wait_armable(m)
     result, texts = command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)
     assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    return s, m
+
+
+def test_motor_test_refused_armed_and_capped_by_com_mot_test_t(sitl):
+    s, m = armed_on_the_ground(sitl)
     result, why, texts = ack(m, mavlink.MAV_CMD_DO_MOTOR_TEST, 2, 0, 20, 1.0)
     assert (result, why) == (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, 11), texts
     command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0)
@@ -162,11 +168,7 @@ def test_rc_calibration_records_the_swept_ranges_and_saves_them(sitl):
 
 
 def test_rc_calibration_refused_armed_and_cancelled(sitl):
-    s = sitl(speedup="5")
-    m = connect()
-    wait_armable(m)
-    result, texts = command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)
-    assert result == mavlink.MAV_RESULT_ACCEPTED, texts
+    s, m = armed_on_the_ground(sitl)
     result, why, texts = ack(m, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 1)
     assert (result, why) == (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, 11), texts
     command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0)

@@ -52,6 +52,14 @@ def client(address, key=None):
     return m
 
 
+def arms_and_disarms(proxy, observer):
+    """MAVProxy `proxy` arms and disarms the vehicle, as `observer` sees it."""
+    proxy.send("arm throttle")
+    recv(observer, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and h.base_mode & ARMED)
+    proxy.send("disarm")
+    recv(observer, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and not h.base_mode & ARMED)
+
+
 def stays_disarmed(observer, seconds=2.0):
     """Every vehicle heartbeat for `seconds` says disarmed."""
     deadline = time.time() + seconds
@@ -188,10 +196,7 @@ def test_mavproxy_signing_setup_over_a_secure_link_and_signing_key(sitl):
         watch = client("udpin:0.0.0.0:14540", key_of(PASSPHRASE))
         hb = recv(watch, "HEARTBEAT", 5, cond=lambda h: h.get_srcComponent() == 1 and h._signed)
         assert not hb.base_mode & ARMED
-        first.send("arm throttle")
-        recv(watch, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and h.base_mode & ARMED)
-        first.send("disarm")
-        recv(watch, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and not h.base_mode & ARMED)
+        arms_and_disarms(first, watch)
     finally:
         first.stop()
     # A fresh MAVProxy without the key cannot arm; after `signing key` (local only) it can.
@@ -202,10 +207,7 @@ def test_mavproxy_signing_setup_over_a_secure_link_and_signing_key(sitl):
         stays_disarmed(watch, 3)
         second.send(f"signing key {PASSPHRASE}")
         second.wait_for("Setup signing key")
-        second.send("arm throttle")
-        recv(watch, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and h.base_mode & ARMED)
-        second.send("disarm")
-        recv(watch, "HEARTBEAT", 15, cond=lambda h: h.get_srcComponent() == 1 and not h.base_mode & ARMED)
+        arms_and_disarms(second, watch)
     finally:
         second.stop()
         watch.close()

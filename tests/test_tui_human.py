@@ -233,14 +233,19 @@ def test_a_person_flies_the_main_job_from_the_tui(tmp_path):
 
         # Quit: the TUI stops the SITL it started.
         person.press("Escape", "q")
-        time.sleep(3)
-        with obs.lock:
-            obs.armed = None
-        time.sleep(4)
-        assert obs.armed is None, "the SITL still sends heartbeats after quitting"
+        assert_no_more_heartbeats(obs, "after quitting")
     finally:
         person.close()
         obs.close()
+
+
+def assert_no_more_heartbeats(obs, when):
+    """The SITL has stopped: 3 s for it to go, then 4 s without a heartbeat."""
+    time.sleep(3)
+    with obs.lock:
+        obs.armed = None
+    time.sleep(4)
+    assert obs.armed is None, f"the SITL still sends heartbeats {when}"
 
 
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is installed by .ci/run")
@@ -254,11 +259,7 @@ def test_closing_the_terminal_stops_the_sitl_it_started(tmp_path):
         person.wait_for("DISARMED", 60)
         obs.wait("the SITL's heartbeat", lambda o: o.armed is not None, 20)
         person.close()
-        time.sleep(3)
-        with obs.lock:
-            obs.armed = None
-        time.sleep(4)
-        assert obs.armed is None, "the SITL still sends heartbeats after its terminal closed"
+        assert_no_more_heartbeats(obs, "after its terminal closed")
     finally:
         person.close()
         obs.close()

@@ -42,6 +42,14 @@ fn hovering(seed: u64) -> ClosedLoop {
     cl
 }
 
+/// Hovering (seed `seed`), switched to `mode`, `settle_s` later.
+fn hovering_in(seed: u64, mode: ModeRequest, settle_s: f64) -> ClosedLoop {
+    let mut cl = hovering(seed);
+    set_mode(&mut cl, mode);
+    cl.run(settle_s, |_| {});
+    cl
+}
+
 fn set_mode(cl: &mut ClosedLoop, req: ModeRequest) {
     cl.command(Command::Mode(req));
 }
@@ -52,9 +60,7 @@ fn roll_deg(q: &UnitQuaternion<f64>) -> f64 {
 
 #[test]
 fn stabilized_half_roll_stick_gives_half_the_tilt_fast_without_overshoot_and_centring_levels() {
-    let mut cl = hovering(21);
-    set_mode(&mut cl, ModeRequest::Stabilized);
-    cl.run(0.5, |_| {});
+    let mut cl = hovering_in(21, ModeRequest::Stabilized, 0.5);
     let tilt_max = cl.core.params().get(params::Param::MPC_MAN_TILT_MAX);
     let want = 0.5 * tilt_max;
     cl.sim.set_rc_channels_us(sticks_us(0.5, 0.0, 0.0, 0.5));
@@ -111,9 +117,7 @@ fn stabilized_half_roll_stick_gives_half_the_tilt_fast_without_overshoot_and_cen
 
 #[test]
 fn altitude_centred_throttle_holds_and_full_throttle_climbs_at_the_configured_rate() {
-    let mut cl = hovering(22);
-    set_mode(&mut cl, ModeRequest::Altitude);
-    cl.run(1.0, |_| {});
+    let mut cl = hovering_in(22, ModeRequest::Altitude, 1.0);
     let z0 = cl.sim.truth().pos_ned_m.z;
     let mut worst: f64 = 0.0;
     cl.run(20.0, |s| {
@@ -216,9 +220,7 @@ fn rtl_from_3_m_climbs_comes_home_and_lands_within_10_cm() {
 
 #[test]
 fn receiver_loss_in_a_manual_mode_lands_by_default_and_the_kill_switch_still_cuts() {
-    let mut cl = hovering(25);
-    set_mode(&mut cl, ModeRequest::Altitude);
-    cl.run(0.5, |_| {});
+    let mut cl = hovering_in(25, ModeRequest::Altitude, 0.5);
     cl.core.drain_events().for_each(drop);
     cl.sim.faults_mut().rc_lost = true;
     cl.run(1.0, |_| {});
@@ -290,26 +292,20 @@ fn a_critical_battery_returns_home_by_default_and_an_emergency_one_lands_where_i
     use autopilot::flight::FailsafeAction;
     let mut cl = three_m_out(26);
     let events = fly_on_pack(&mut cl, 0.06, 1.0);
-    assert!(
-        events.contains(&Event::Battery(
-            BatteryLevel::Critical,
-            FailsafeAction::Return
-        )),
-        "{events:?}"
-    );
+    let said = |events: &[Event], level, action| {
+        assert!(
+            events.contains(&Event::Battery(level, action)),
+            "{events:?}"
+        )
+    };
+    said(&events, BatteryLevel::Critical, FailsafeAction::Return);
     assert_eq!(cl.core.telemetry().mode, Mode::Rtl);
     // On its way home the pack reaches Emergency: it lands at once, short of home.
     let events = fly_on_pack(&mut cl, 0.06, 1.0);
     assert_eq!(cl.core.telemetry().mode, Mode::Rtl, "{events:?}");
     let at = cl.sim.truth().pos_ned_m;
     let events = fly_on_pack(&mut cl, 0.04, 1.0);
-    assert!(
-        events.contains(&Event::Battery(
-            BatteryLevel::Emergency,
-            FailsafeAction::Land
-        )),
-        "{events:?}"
-    );
+    said(&events, BatteryLevel::Emergency, FailsafeAction::Land);
     assert_eq!(cl.core.telemetry().mode, Mode::Land);
     let mut waited = 0.0;
     while cl.core.telemetry().armed {
