@@ -258,7 +258,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("autopilot: error: {e:#}");
+            autopilot::say!("autopilot: error: {e:#}");
             ExitCode::FAILURE
         }
     }

@@ -164,7 +164,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let signing = SigningShared::load(opts.signing_key.clone()).map_err(anyhow::Error::msg)?;
     let mut port = MavlinkPort::start(opts.links.clone(), signing, Some(opts.params_path.clone()))?;
     if let Some(w) = &warning {
-        eprintln!("autopilot: warning: {w}");
+        crate::say!("autopilot: warning: {w}");
         port.warn(w);
     }
     let log = crate::link::log_transfer::attach(&mut port, opts.log_dir.clone(), "SITL");
@@ -238,9 +238,9 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         link.close();
     }
     let mut text = [0u8; 50];
-    eprintln!("autopilot: {}", stats.status_text(&mut text));
+    crate::say!("autopilot: {}", stats.status_text(&mut text));
     match ticker.closed() {
-        Some(why) => eprintln!("autopilot: {why}"),
+        Some(why) => crate::say!("autopilot: {why}"),
         None => result?,
     }
     Ok(())

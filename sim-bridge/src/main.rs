@@ -19,7 +19,7 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("sim-bridge: error: {e:#}");
+            autopilot::say!("sim-bridge: error: {e:#}");
             ExitCode::FAILURE
         }
     }

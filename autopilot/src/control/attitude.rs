@@ -1039,7 +1039,7 @@ mod fast_solve {
             worst_torque = worst_torque.max((tf - te).norm() / te.norm().max(1e-3));
         }
         let (f, e) = (fast.solve_stats(), exact.solve_stats());
-        eprintln!("fast: {f:?}, worst gain {worst_gain:.3e}, torque {worst_torque:.3e}");
+        crate::say!("fast: {f:?}, worst gain {worst_gain:.3e}, torque {worst_torque:.3e}");
         assert_eq!(e.exact, ticks as u64);
         assert_eq!(e.reused, 0);
         assert_eq!(f.exact + f.reused, ticks as u64);

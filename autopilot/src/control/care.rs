@@ -1205,7 +1205,7 @@ mod robustness {
             let g = b * r.try_inverse().unwrap() * b.transpose();
             let (_, ours) = riccati_residual(&a, &g, &q, &s);
             let (_, theirs) = riccati_residual(&a, &g, &q, &reference);
-            eprintln!("n={N} seed={seed} cond(R)={r_cond:e}: err {err:e} residual ours {ours:e} reference {theirs:e}");
+            crate::say!("n={N} seed={seed} cond(R)={r_cond:e}: err {err:e} residual ours {ours:e} reference {theirs:e}");
         }
         Ok(err)
     }
@@ -1340,7 +1340,7 @@ mod robustness {
             fails.len(),
             fails.join("\n")
         );
-        eprintln!("worst relative error vs Newton–Kleinman: {worst:e}");
+        crate::say!("worst relative error vs Newton–Kleinman: {worst:e}");
     }
 }
 

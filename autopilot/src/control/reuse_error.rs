@@ -316,7 +316,7 @@ mod tests {
     fn measure(w: &AttitudeWeights, dq: f64, dw: f64) -> f64 {
         let wst = worst_case(w, dq, dw, GYRO_RANGE_RAD_S, 10, 8, 3);
         let angle = 2.0 * wst.solved.q_e[0].clamp(-1.0, 1.0).acos().to_degrees();
-        eprintln!(
+        crate::say!(
             "{w:?} dq {dq} dw {dw}: {:.3} % solved at {angle:.1}°, rate {:.3?}, tick q_e {:.4?}",
             100.0 * wst.error,
             wst.solved.rate.as_slice(),

@@ -142,7 +142,7 @@ impl Watchdog {
             .name("watchdog".into())
             .spawn(move || {
                 if let Some(w) = super::rt::set_fifo(priority) {
-                    eprintln!("autopilot: warning: watchdog: {w}");
+                    crate::say!("autopilot: warning: watchdog: {w}");
                 }
                 let mut last = heartbeat.load(Ordering::Acquire);
                 let mut last_change = Instant::now();

@@ -357,7 +357,7 @@ pub fn attach(port: &mut MavlinkPort, dir: PathBuf, hardware: &'static str) -> L
         .expect("spawn the log server");
     let next_id = std::sync::atomic::AtomicU16::new(0x4000);
     let warn = Box::new(move |text: &str| {
-        eprintln!("autopilot: warning: {text}");
+        crate::say!("autopilot: warning: {text}");
         let id = next_id
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
             .max(1);

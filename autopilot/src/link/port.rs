@@ -57,7 +57,7 @@ impl MavlinkPort {
             if let Err(e) = services.restore_lists(&text) {
                 let path = fence_path.as_ref().expect("read above").display();
                 let text = format!("Geofence file {path} not restored: {e}");
-                eprintln!("autopilot: {text}");
+                crate::say!("autopilot: {text}");
                 services.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, &mut out);
             }
         }
@@ -265,7 +265,7 @@ fn persistence_thread(path: PathBuf, what: &str) -> std::sync::mpsc::SyncSender<
                     text = newer;
                 }
                 if let Err(e) = params::write_atomic(&path, text.as_bytes()) {
-                    eprintln!("autopilot: cannot save {what} to {}: {e}", path.display());
+                    crate::say!("autopilot: cannot save {what} to {}: {e}", path.display());
                 }
             }
         })

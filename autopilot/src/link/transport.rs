@@ -129,7 +129,7 @@ impl SigningShared {
                 use std::os::unix::fs::PermissionsExt;
                 let mode = std::fs::metadata(path).map_or(0, |m| m.permissions().mode());
                 if mode & 0o077 != 0 {
-                    eprintln!(
+                    crate::say!(
                         "autopilot: warning: signing key file {} is readable by others (mode {:o}): chmod 600 it",
                         path.display(),
                         mode & 0o777
@@ -192,7 +192,7 @@ impl Drop for Link {
         // At exit: the timestamp must not go back at the next start.
         if let Ok(mut s) = self.signing.lock() {
             if let Err(e) = s.save(0) {
-                eprintln!("autopilot: {e}");
+                crate::say!("autopilot: {e}");
             }
         }
     }
@@ -383,7 +383,7 @@ impl Rx {
                     &link.name,
                     now,
                 );
-                eprintln!("autopilot: {}", notice.text);
+                crate::say!("autopilot: {}", notice.text);
                 let _ = self.notices.send(notice);
                 true
             }
@@ -403,7 +403,7 @@ impl Rx {
     }
 
     fn notice(&self, severity: u8, text: String) {
-        eprintln!("autopilot: {text}");
+        crate::say!("autopilot: {text}");
         let _ = self.notices.send(Notice { severity, text });
     }
 }
@@ -463,7 +463,7 @@ pub fn start(specs: Vec<LinkSpec>, signing: SigningShared) -> anyhow::Result<Lin
                             .expect("signing state")
                             .save(SAVE_PERIOD_TS);
                         if let Err(e) = saved {
-                            eprintln!("autopilot: {e}");
+                            crate::say!("autopilot: {e}");
                         }
                     }
                 });
@@ -619,7 +619,7 @@ fn spawn_link(o: Opened, ctx: Arc<LinkCtx>, rx: Rx, rejected: Arc<AtomicU64>) ->
                         }
                         Err(e) => {
                             if !said_waiting {
-                                eprintln!(
+                                crate::say!(
                                     "autopilot: {} link: no ground station at tcpout:{address} yet ({e}); retrying",
                                     ctx.name
                                 );

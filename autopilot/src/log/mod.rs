@@ -4,6 +4,7 @@
 
 pub mod logger;
 pub mod ring;
+pub mod stderr;
 pub mod ulog;
 pub mod writer;
 

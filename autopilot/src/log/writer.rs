@@ -158,7 +158,7 @@ impl Writer {
         let path = new_log_path(&self.dir, SystemTime::now());
         match File::create(&path) {
             Ok(f) => {
-                eprintln!("autopilot: logging to {}", path.display());
+                crate::say!("autopilot: logging to {}", path.display());
                 *self.shared.current.lock().expect("log state") = Some(path.clone());
                 self.file = Some(Open {
                     path,

@@ -26,7 +26,7 @@ pub fn stdin_faults() -> mpsc::Receiver<Fault> {
                         return;
                     }
                 }
-                Err(e) => eprintln!("sim-bridge: {e}"),
+                Err(e) => autopilot::say!("sim-bridge: {e}"),
             }
         }
     });

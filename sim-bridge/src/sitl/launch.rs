@@ -92,7 +92,7 @@ pub fn start(cli: &Cli, inst: &Instance) -> Result<AutopilotLink> {
         ),
     };
     let mut child = if cli.no_autopilot {
-        eprintln!("sim-bridge: waiting for an autopilot on TCP {}", inst.port);
+        autopilot::say!("sim-bridge: waiting for an autopilot on TCP {}", inst.port);
         ChildGuard(None)
     } else {
         ChildGuard(Some(spawn_autopilot(
@@ -108,7 +108,7 @@ pub fn start(cli: &Cli, inst: &Instance) -> Result<AutopilotLink> {
     };
     let close_shm = shm.as_ref().map(|(link, _)| CloseOnDrop(link.clone()));
     let l = &inst.layout;
-    eprintln!(
+    autopilot::say!(
         "sim-bridge: instance {} (system id {}, UDP {} -> {}, {} -> {}): autopilot connected ({}); speed-up {}",
         l.instance,
         l.system_id,

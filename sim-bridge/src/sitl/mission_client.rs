@@ -144,7 +144,7 @@ impl Client {
         loop {
             if let Some(inb) = self.recv(Instant::now() + Duration::from_millis(20)) {
                 if let Some((severity, text)) = &inb.text {
-                    eprintln!("vehicle: {text}");
+                    autopilot::say!("vehicle: {text}");
                     svc.status_text(*severity, text);
                 }
                 let done = svc.handle(&inb.header, &inb.msg, self.now_us(), &mut out);
@@ -343,7 +343,7 @@ fn follow(
             windows.lock().unwrap_or_else(|p| p.into_inner()).stamp(t);
         }
         if let Some((_, text)) = &inb.text {
-            eprintln!("vehicle: {text}");
+            autopilot::say!("vehicle: {text}");
         }
         if inb.header.system_id != target.system as u32 {
             continue;

@@ -86,7 +86,7 @@ pub fn fly(
         sim.advance(inputs.step_s);
         rotor_log.rotors(sim.motor_omega_rad_s(), sim.motor_spin(), &mut rotor_lines);
         for l in rotor_lines.drain(..) {
-            eprintln!("sim-bridge: t={:.3} s: {l}", sim.time_s());
+            autopilot::say!("sim-bridge: t={:.3} s: {l}", sim.time_s());
         }
         if let Some(w) = inputs.truth.as_deref_mut() {
             w.record(sim)?;
@@ -120,7 +120,7 @@ fn pw_off() -> [f64; 4] {
 fn apply_faults(sim: &mut Sim, scenario: &mut Scenario, typed: &Receiver<Fault>) {
     let t_s = sim.time_s();
     for f in scenario.due(t_s).into_iter().chain(typed.try_iter()) {
-        eprintln!("sim-bridge: t={t_s:.3} s: {f:?}");
+        autopilot::say!("sim-bridge: t={t_s:.3} s: {f:?}");
         f.apply(sim);
     }
 }
@@ -195,7 +195,7 @@ fn await_answer(sim: &mut Sim, link: &mut AutopilotLink) -> Answer {
                 return Answer::Late
             }
             Err(mavlink::error::MessageReadError::Io(e)) => {
-                eprintln!("sim-bridge: autopilot link closed: {e}");
+                autopilot::say!("sim-bridge: autopilot link closed: {e}");
                 return Answer::Closed;
             }
             Err(_) => continue,
@@ -227,7 +227,7 @@ impl Escs {
         match answer {
             Some(pw) => {
                 if self.off {
-                    eprintln!(
+                    autopilot::say!(
                         "sim-bridge: t={:.3} s: the autopilot answered again after {:.3} s of wall time",
                         sim.time_s(),
                         self.last_answer.elapsed().as_secs_f64()
@@ -240,7 +240,7 @@ impl Escs {
             None => {
                 self.timeouts += 1;
                 if !self.off {
-                    eprintln!(
+                    autopilot::say!(
                         "sim-bridge: t={:.3} s: no actuator answer for {:.3} s of wall time: ESCs timed out, motors off",
                         sim.time_s(),
                         self.last_answer.elapsed().as_secs_f64()
@@ -304,12 +304,12 @@ fn follow_calibration(sim: &mut Sim, t: &STATUSTEXT_DATA) {
                 CalKind::Gyro | CalKind::Level => None,
             };
             if let Some(d) = dance {
-                eprintln!("sim-bridge: t={t_s:.3} s: cal dance {d:?}");
+                autopilot::say!("sim-bridge: t={t_s:.3} s: cal dance {d:?}");
                 sim.start_dance(d);
             }
         }
         m if m.is_final() && sim.dance().is_some() => {
-            eprintln!("sim-bridge: t={t_s:.3} s: cal dance ends ({})", m.text());
+            autopilot::say!("sim-bridge: t={t_s:.3} s: cal dance ends ({})", m.text());
             sim.stop_dance();
         }
         _ => {}

@@ -35,7 +35,7 @@ pub fn finish(
         println!("flight log: {}", log.display());
     }
     if flight.esc_timeouts > 0 {
-        eprintln!(
+        autopilot::say!(
             "sim-bridge: {} steps had no actuator answer within {} ms",
             flight.esc_timeouts,
             ESC_TIMEOUT.as_millis()

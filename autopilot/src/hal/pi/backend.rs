@@ -64,7 +64,7 @@ fn open_motors(gpio: &Gpio, cfg: &PiConfig) -> Result<Box<dyn Motors + Send>> {
             Ok(Box::new(PcaBoard { pca, oe }))
         }
         MotorWiring::Gpio { pins } => {
-            eprintln!("autopilot: warning: motors on software-timed PWM: expect tens of µs of jitter and 4 busy threads (a PCA9685 is recommended)");
+            crate::say!("autopilot: warning: motors on software-timed PWM: expect tens of µs of jitter and 4 busy threads (a PCA9685 is recommended)");
             Ok(Box::new(SoftPwmMotors::open(gpio, *pins)?))
         }
     }
@@ -78,7 +78,7 @@ fn open_imu(cfg: &PiConfig) -> Result<Box<dyn ImuSource + Send>> {
         ImuBusKind::I2c => {
             let i2c = PiI2c::open(w.i2c_bus)?;
             if let Some(hz) = i2c.clock_hz() {
-                eprintln!("autopilot: I2C bus {} at {} kHz", w.i2c_bus, hz / 1000);
+                crate::say!("autopilot: I2C bus {} at {} kHz", w.i2c_bus, hz / 1000);
             }
             Box::new(Mpu9250::start(
                 I2cImuBus::new(i2c, format!("I2C bus {}", w.i2c_bus), w.address),
@@ -158,9 +158,11 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
     let watchdog_timeout = Duration::from_secs_f64(cfg.params.get(params::Param::LOOP_WDOG_T));
     let mounting = cfg.mounting;
     let loop_motors = motors.clone();
-    eprintln!(
+    crate::say!(
         "autopilot: flying at {} Hz, IMU on {}, ground station {}",
-        cfg.rate_hz, cfg.bus, cfg.gcs
+        cfg.rate_hz,
+        cfg.bus,
+        cfg.gcs
     );
 
     let control =
@@ -168,7 +170,7 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
             .name("flight".into())
             .spawn(move || -> Result<()> {
                 for w in rt::make_realtime(priority) {
-                    eprintln!("autopilot: warning: {w}");
+                    crate::say!("autopilot: warning: {w}");
                 }
                 let mut fl = FlightLoop::new(
                     core,
@@ -214,7 +216,7 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
                 // The log's last bytes reach the disk before the process ends.
                 fl.finish_log();
                 let mut text = [0u8; 50];
-                eprintln!("autopilot: {}", stats.status_text(&mut text));
+                crate::say!("autopilot: {}", stats.status_text(&mut text));
                 result.map_err(anyhow::Error::from)
             })?;
     let result = control
@@ -237,7 +239,7 @@ fn split<T>(r: Option<Running<T>>) -> (Option<Poller>, Option<Mailbox<T>>) {
 /// The PMW3901, when the pin map lists one and it answers.
 fn open_flow(cfg: &PiConfig) -> Option<Running<FlowSample>> {
     let Some(w) = &cfg.pins.flow else {
-        eprintln!("autopilot: no [flow] in the pin map: no optical flow");
+        crate::say!("autopilot: no [flow] in the pin map: no optical flow");
         return None;
     };
     let spi = PiSpiDevice::open_mode(
@@ -248,14 +250,15 @@ fn open_flow(cfg: &PiConfig) -> Option<Running<FlowSample>> {
     );
     match sources::start_flow(spi, w, &mut StdDelay, rt::monotonic_us) {
         Ok(r) => {
-            eprintln!(
+            crate::say!(
                 "autopilot: optical flow: PMW3901 on SPI{} CE{}",
-                w.spi_bus, w.chip_select
+                w.spi_bus,
+                w.chip_select
             );
             Some(r)
         }
         Err(e) => {
-            eprintln!("autopilot: warning: {e}");
+            crate::say!("autopilot: warning: {e}");
             None
         }
     }
@@ -264,21 +267,23 @@ fn open_flow(cfg: &PiConfig) -> Option<Running<FlowSample>> {
 /// The GPS, when the pin map lists one and its port opens; silence is warned later.
 fn open_gps(cfg: &PiConfig) -> Option<Running<GpsSample>> {
     let Some(w) = &cfg.pins.gps else {
-        eprintln!("autopilot: no [gps] in the pin map: no GPS");
+        crate::say!("autopilot: no [gps] in the pin map: no GPS");
         return None;
     };
     let port = PiUart::open(&w.device, w.baud);
-    let warn: fn(&str) = |m| eprintln!("autopilot: warning: {m}");
+    let warn: fn(&str) = |m| crate::say!("autopilot: warning: {m}");
     match sources::start_gps(port, w, &mut StdDelay, rt::monotonic_us, warn) {
         Ok(r) => {
-            eprintln!(
+            crate::say!(
                 "autopilot: GPS on {} at {} baud, {} Hz",
-                w.device, w.baud, w.rate_hz
+                w.device,
+                w.baud,
+                w.rate_hz
             );
             Some(r)
         }
         Err(e) => {
-            eprintln!("autopilot: warning: {e}");
+            crate::say!("autopilot: warning: {e}");
             None
         }
     }
@@ -287,7 +292,7 @@ fn open_gps(cfg: &PiConfig) -> Option<Running<GpsSample>> {
 /// The INA219 on the pack lead, when the pin map lists one.
 fn open_battery(cfg: &PiConfig) -> Result<Option<Box<dyn BatterySource + Send>>> {
     let Some(b) = &cfg.pins.battery else {
-        eprintln!("autopilot: no [battery] in the pin map: the battery is not watched");
+        crate::say!("autopilot: no [battery] in the pin map: the battery is not watched");
         return Ok(None);
     };
     let ina = Ina219::start(

@@ -182,7 +182,7 @@ pub fn prepare(opts: &PiOptions) -> Result<PiConfig> {
 /// calls [`run_with_link`].
 pub fn run(opts: PiOptions) -> Result<()> {
     let cfg = prepare(&opts)?;
-    eprintln!("autopilot: warning: no MAVLink link attached (ground station {}): the vehicle cannot be armed", cfg.gcs);
+    crate::say!("autopilot: warning: no MAVLink link attached (ground station {}): the vehicle cannot be armed", cfg.gcs);
     launch(cfg, NoLink, None)
 }
 
@@ -207,7 +207,7 @@ fn launch<K: LinkPort + Send + 'static>(
     log: Option<crate::log::LogSetup>,
 ) -> Result<()> {
     for w in &cfg.warnings {
-        eprintln!("autopilot: warning: {w}");
+        crate::say!("autopilot: warning: {w}");
     }
     #[cfg(feature = "pi")]
     {
