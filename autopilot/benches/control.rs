@@ -126,11 +126,7 @@ fn bench_schur(c: &mut Criterion) {
 fn hover_sensors(i: u64) -> Sensors {
     let mag = i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866));
     Sensors {
-        imu: Some(ImuSample {
-            gyro_rad_s: Vector3::zeros(),
-            accel_m_s2: Vector3::new(0.0, 0.0, -9.80665),
-            mag,
-        }),
+        imu: Some(ImuSample::level(mag)),
         lidar_range_m: i.is_multiple_of(10).then_some(1.0),
         position: i.is_multiple_of(100).then(|| PositionFix {
             pos_ned_m: Vector3::new(0.0, 0.0, -1.0),

@@ -14,6 +14,17 @@ pub struct ImuSample {
     pub mag: Option<Vector3<f64>>,
 }
 
+impl ImuSample {
+    /// What a level IMU at rest reads: no rate, 1 g up, and `mag` (tests' and benches' still vehicle).
+    pub fn level(mag: Option<Vector3<f64>>) -> Self {
+        ImuSample {
+            gyro_rad_s: Vector3::zeros(),
+            accel_m_s2: Vector3::new(0.0, 0.0, -params::GRAVITY_M_S2),
+            mag,
+        }
+    }
+}
+
 /// A position fix in the local NED frame (a GPS, motion capture or the simulator).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PositionFix {

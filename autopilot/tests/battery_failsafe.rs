@@ -36,11 +36,9 @@ impl Bench {
                 self.core.battery_sample(&b, self.t_us);
             }
             let s = Sensors {
-                imu: Some(ImuSample {
-                    gyro_rad_s: Vector3::zeros(),
-                    accel_m_s2: Vector3::new(0.0, 0.0, -params::GRAVITY_M_S2),
-                    mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
-                }),
+                imu: Some(ImuSample::level(
+                    i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+                )),
                 lidar_range_m: i.is_multiple_of(10).then_some(0.0),
                 position: i.is_multiple_of(100).then(PositionFix::default),
                 rc: i

@@ -35,10 +35,8 @@ impl Bench {
     fn sensors(&self) -> Sensors {
         let i = self.t_us / 1000;
         Sensors {
-            imu: self.imu.then(|| ImuSample {
-                gyro_rad_s: Vector3::zeros(),
-                accel_m_s2: Vector3::new(0.0, 0.0, -params::GRAVITY_M_S2),
-                mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+            imu: self.imu.then(|| {
+                ImuSample::level(i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)))
             }),
             lidar_range_m: (self.lidar && i.is_multiple_of(10)).then_some(0.0),
             position: i.is_multiple_of(100).then(PositionFix::default),

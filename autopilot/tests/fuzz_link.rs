@@ -46,11 +46,7 @@ impl World {
     fn sensors(&self) -> Sensors {
         let i = self.t_us / 1000;
         Sensors {
-            imu: Some(ImuSample {
-                gyro_rad_s: Vector3::zeros(),
-                accel_m_s2: Vector3::new(0.0, 0.0, -params::GRAVITY_M_S2),
-                mag: Some(Vector3::new(0.5, 0.0, 0.866)),
-            }),
+            imu: Some(ImuSample::level(Some(Vector3::new(0.5, 0.0, 0.866)))),
             lidar_range_m: i.is_multiple_of(10).then_some(0.0),
             position: Some(PositionFix::default()),
             rc: Some(RcInput::five([1500, 1500, 1500, 1000, 2000])),

@@ -208,7 +208,8 @@ impl Vehicle {
     }
 
     fn validate(&self, origin: &str) -> Result<(), VehicleError> {
-        let positive: [(&'static str, f64); 9] = [
+        let b = &self.battery;
+        let positive: [(&'static str, f64); 12] = [
             ("mass_kg", self.mass_kg),
             ("inertia_kg_m2[0]", self.inertia_kg_m2[0]),
             ("inertia_kg_m2[1]", self.inertia_kg_m2[1]),
@@ -221,6 +222,9 @@ impl Vehicle {
             ("motor.omega_max_rad_s", self.motor.omega_max_rad_s),
             ("motor.time_constant_s", self.motor.time_constant_s),
             ("sensors.imu_rate_hz", self.sensors.imu_rate_hz),
+            ("battery.capacity_mah", b.capacity_mah),
+            ("battery.thrust_ref_v", b.thrust_ref_v),
+            ("battery.cells", f64::from(b.cells)),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -232,7 +236,6 @@ impl Vehicle {
                 });
             }
         }
-        let b = &self.battery;
         let curve_ok = b.ocv_soc.len() >= 2
             && b.ocv_soc.len() == b.ocv_cell_v.len()
             && b.ocv_soc.windows(2).all(|w| w[1] > w[0])
@@ -244,20 +247,6 @@ impl Vehicle {
                 value: b.ocv_soc.len() as f64,
                 why: "needs two or more ascending states of charge, one positive voltage each",
             });
-        }
-        for (field, value) in [
-            ("battery.capacity_mah", b.capacity_mah),
-            ("battery.thrust_ref_v", b.thrust_ref_v),
-            ("battery.cells", f64::from(b.cells)),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(VehicleError::Invalid {
-                    path: origin.to_string(),
-                    field,
-                    value,
-                    why: "must be a positive number",
-                });
-            }
         }
         if self.motor.pw_max_ms.partial_cmp(&self.motor.pw_min_ms)
             != Some(std::cmp::Ordering::Greater)

@@ -17,14 +17,8 @@ pub enum DanceKind {
 pub const MAG_DANCE_S: f64 = 90.0;
 const SIDE_TURN_S: f64 = 1.5;
 const SIDE_HOLD_S: f64 = 3.5;
-const SIDES: [Side; 6] = [
-    Side::Down,
-    Side::Up,
-    Side::Front,
-    Side::Back,
-    Side::Left,
-    Side::Right,
-];
+/// The sides in the order the dance shows them.
+const SIDES: [Side; 6] = Side::ALL;
 
 /// The attitude resting on `side` (yaw 0), body→NED.
 pub fn side_attitude(side: Side) -> UnitQuaternion<f64> {

@@ -53,15 +53,7 @@ fn fenced(seed: u64, params: &[(params::Param, f64)]) -> ClosedLoop {
 }
 
 fn breaches(events: &[Event]) -> Vec<(String, bool, FailsafeAction)> {
-    events
-        .iter()
-        .filter_map(|e| match e {
-            Event::FenceBreach { breach, did, .. } => {
-                Some((breach.boundary.to_string(), breach.predicted, *did))
-            }
-            _ => None,
-        })
-        .collect()
+    events.iter().filter_map(Event::fence_breach).collect()
 }
 
 #[test]

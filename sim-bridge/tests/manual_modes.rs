@@ -183,15 +183,8 @@ fn position_release_at_1_m_s_stops_within_half_a_metre_and_holds() {
 
 #[test]
 fn rtl_from_3_m_climbs_comes_home_and_lands_within_10_cm() {
-    let mut cl = hovering(24);
+    let mut cl = three_m_out(24);
     let home = Vector3::zeros();
-    cl.core
-        .set_param(params::Param::MPC_VEL_MANUAL, 1.0)
-        .unwrap();
-    cl.sim.set_rc_channels_us(sticks_us(0.0, 1.0, 0.0, 0.5));
-    cl.run(3.0, |_| {});
-    cl.sim.set_rc_channels_us(sticks_us(0.0, 0.0, 0.0, 0.5));
-    cl.run(3.0, |_| {});
     let away = cl.sim.truth().pos_ned_m;
     set_mode(&mut cl, ModeRequest::Return);
     cl.run(0.01, |_| {});

@@ -170,7 +170,7 @@ impl FlightCore {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use crate::bringup::motor_test::MotorTest;
     use crate::flight::{Command, FlightCore, Refusal};
     use crate::types::{ImuSample, RcInput, Sensors};
@@ -178,17 +178,18 @@ mod tests {
     use nalgebra::Vector3;
     use params::Param;
 
-    fn sensors(switch_us: u16) -> Sensors {
+    /// Level on the ground, sticks centred, throttle down, with the receiver's five channels.
+    pub(crate) fn on_the_ground(rc: [u16; 5]) -> Sensors {
         Sensors {
-            imu: Some(ImuSample {
-                gyro_rad_s: Vector3::zeros(),
-                accel_m_s2: Vector3::new(0.0, 0.0, -9.81),
-                mag: Some(Vector3::new(0.2, 0.0, 0.4)),
-            }),
+            imu: Some(ImuSample::level(Some(Vector3::new(0.2, 0.0, 0.4)))),
             lidar_range_m: Some(0.05),
             position: None,
-            rc: Some(RcInput::five([1500, 1500, 1500, 1000, switch_us])),
+            rc: Some(RcInput::five(rc)),
         }
+    }
+
+    fn sensors(switch_us: u16) -> Sensors {
+        on_the_ground([1500, 1500, 1500, 1000, switch_us])
     }
 
     fn test(motor: usize, pct: f64, s: f64) -> MotorTest {

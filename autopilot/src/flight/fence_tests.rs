@@ -79,15 +79,7 @@ fn fence(kind: AreaKind, at: (f64, f64), radius_m: f64) -> Geofence {
 }
 
 fn breaches(events: &[Event]) -> Vec<(String, bool, FailsafeAction)> {
-    events
-        .iter()
-        .filter_map(|e| match e {
-            Event::FenceBreach { breach, did, .. } => {
-                Some((breach.boundary.to_string(), breach.predicted, *did))
-            }
-            _ => None,
-        })
-        .collect()
+    events.iter().filter_map(Event::fence_breach).collect()
 }
 
 #[test]

@@ -5,18 +5,16 @@ use crate::manual::Sticks;
 use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
 use link_protocol::{ModeRequest, RefusalReason};
 use nalgebra::Vector3;
-use params::{ParamSet, GRAVITY_M_S2};
+use params::ParamSet;
 
 /// A still, level vehicle on the ground; `rc` is the receiver frame (every 20 ms) and
 /// `fix` whether position fixes arrive (every 100 ms).
 fn sensors(t_us: u64, rc: Option<RcInput>, fix: bool) -> Sensors {
     let i = t_us / 1000;
     Sensors {
-        imu: Some(ImuSample {
-            gyro_rad_s: Vector3::zeros(),
-            accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
-            mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
-        }),
+        imu: Some(ImuSample::level(
+            i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+        )),
         lidar_range_m: i.is_multiple_of(10).then_some(0.0),
         position: (fix && i.is_multiple_of(100)).then(PositionFix::default),
         rc: rc.filter(|_| i.is_multiple_of(20)),

@@ -11,7 +11,7 @@
 //! decisions that read the whole vehicle are `commander` (modes, arming, missions,
 //! failsafes), `tuning` (parameter changes) and `bringup` (calibration, bench output).
 
-mod bringup;
+pub(crate) mod bringup;
 mod commander;
 pub mod config;
 mod control;

@@ -6,7 +6,6 @@ use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
 use link_protocol::setpoint::{AttitudeSetpoint, TargetSetpoint};
 use link_protocol::{ModeRequest, RefusalReason as R};
 use nalgebra::{UnitQuaternion, Vector3};
-use params::GRAVITY_M_S2;
 
 struct Bench {
     core: FlightCore,
@@ -53,11 +52,9 @@ impl Bench {
             }
             self.core.set_offboard_clock(self.t_us);
             let sensors = Sensors {
-                imu: Some(ImuSample {
-                    gyro_rad_s: Vector3::zeros(),
-                    accel_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
-                    mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
-                }),
+                imu: Some(ImuSample::level(
+                    i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+                )),
                 lidar_range_m: i.is_multiple_of(10).then_some(self.lidar_m),
                 position: (self.fix && i.is_multiple_of(100)).then(PositionFix::default),
                 rc: (self.rc && i.is_multiple_of(20))

@@ -25,11 +25,9 @@ fn still(t_us: u64, lidar_m: f64, throttle_us: u16) -> crate::types::Sensors {
     use nalgebra::Vector3;
     let i = t_us / 1000;
     Sensors {
-        imu: Some(ImuSample {
-            gyro_rad_s: Vector3::zeros(),
-            accel_m_s2: Vector3::new(0.0, 0.0, -params::GRAVITY_M_S2),
-            mag: i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
-        }),
+        imu: Some(ImuSample::level(
+            i.is_multiple_of(10).then(|| Vector3::new(0.5, 0.0, 0.866)),
+        )),
         lidar_range_m: i.is_multiple_of(10).then_some(lidar_m),
         position: i.is_multiple_of(100).then(PositionFix::default),
         rc: Some(RcInput::five([1500, 1500, 1500, throttle_us, 2000])),

@@ -386,6 +386,18 @@ pub enum Event {
     Battery(BatteryLevel, FailsafeAction),
 }
 
+impl Event {
+    /// A fence breach as (boundary, predicted, what was done), the fields a test or log names.
+    pub fn fence_breach(&self) -> Option<(String, bool, FailsafeAction)> {
+        match self {
+            Event::FenceBreach { breach, did, .. } => {
+                Some((breach.boundary.to_string(), breach.predicted, *did))
+            }
+            _ => None,
+        }
+    }
+}
+
 /// Which ground timer disarmed the vehicle.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AutoDisarm {

@@ -5,7 +5,6 @@
 use autopilot::hal::{HalError, ImuSource, RangeSource, RcSource};
 use autopilot::{ImuSample, RcInput};
 use mavlink::dialects::common::{MavMessage, MavMissionType, MISSION_COUNT_DATA};
-use nalgebra::Vector3;
 
 /// The Pi-backend loop tests' tick at 400 Hz, µs.
 pub const PERIOD_US: u64 = 2500;
@@ -14,11 +13,7 @@ pub const PERIOD_US: u64 = 2500;
 pub struct StillImu;
 impl ImuSource for StillImu {
     fn sample(&mut self, _: bool) -> Result<ImuSample, HalError> {
-        Ok(ImuSample {
-            gyro_rad_s: Vector3::zeros(),
-            accel_m_s2: Vector3::new(0.0, 0.0, -9.80665),
-            mag: None,
-        })
+        Ok(ImuSample::level(None))
     }
 }
 

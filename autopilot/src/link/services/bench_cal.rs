@@ -342,22 +342,8 @@ impl Services {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::types::{ImuSample, RcInput, Sensors};
+    use crate::flight::bringup::tests::on_the_ground as sensors;
     use mavlink::MavHeader;
-    use nalgebra::Vector3;
-
-    fn sensors(rc: [u16; 5]) -> Sensors {
-        Sensors {
-            imu: Some(ImuSample {
-                gyro_rad_s: Vector3::zeros(),
-                accel_m_s2: Vector3::new(0.0, 0.0, -9.81),
-                mag: Some(Vector3::new(0.2, 0.0, 0.4)),
-            }),
-            lidar_range_m: Some(0.05),
-            position: None,
-            rc: Some(RcInput::five(rc)),
-        }
-    }
 
     fn send(
         s: &mut Services,
@@ -408,9 +394,7 @@ mod tests {
         }
     }
 
-    fn core() -> FlightCore {
-        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
-    }
+    use crate::link::services::test_support::core;
 
     #[test]
     fn motor_test_refusals_carry_their_codes() {

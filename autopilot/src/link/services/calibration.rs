@@ -201,9 +201,7 @@ mod tests {
     use nalgebra::Vector3;
     use params::Param;
 
-    fn core() -> FlightCore {
-        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
-    }
+    use crate::link::services::test_support::core;
 
     fn send(s: &mut Services, c: &mut FlightCore, p: [f32; 7]) -> Vec<MavMessage> {
         let gcs = MavHeader {

@@ -459,9 +459,7 @@ mod tests {
     use super::*;
     use mavlink::MavHeader;
 
-    fn core() -> FlightCore {
-        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
-    }
+    use crate::link::services::test_support::core;
 
     fn send(s: &mut Services, c: &mut FlightCore, cmd: COMMAND_LONG_DATA) -> Vec<MavMessage> {
         let gcs = MavHeader {

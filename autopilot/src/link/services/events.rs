@@ -25,14 +25,12 @@ impl Services {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::flight::FlightCore;
     use mavlink::dialects::common::{MavSeverity, REQUEST_EVENT_DATA};
     use mavlink::MavHeader;
 
     #[test]
     fn a_request_for_a_missed_event_is_answered_unavailable() {
-        let mut core =
-            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut core = crate::link::services::test_support::core();
         let mut s = Services::new();
         let mut out = Vec::new();
         s.announce(

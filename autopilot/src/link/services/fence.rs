@@ -173,7 +173,7 @@ pub fn event_text(e: &Event) -> Option<(MavSeverity, String)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::services::test_support::{gcs, joined_text, upload};
+    use crate::link::services::test_support::{download, gcs, joined_text, same, upload};
     use link_protocol::GeoOrigin;
     use nalgebra::Vector3;
 
@@ -202,64 +202,15 @@ mod tests {
             target_system: 1,
             target_component: 1,
             mission_type: t,
+            autocontinue: 1, // as QGC sends every item
             ..MISSION_ITEM_INT_DATA::DEFAULT
-        }
-    }
-
-    fn download(
-        s: &mut Services,
-        core: &mut FlightCore,
-        t: MavMissionType,
-    ) -> Vec<MISSION_ITEM_INT_DATA> {
-        let mut out = vec![];
-        let list = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
-            target_system: 1,
-            target_component: 1,
-            mission_type: t,
-        });
-        s.handle(core, &gcs(), &list, 0, 0, &mut out);
-        let Some(MavMessage::MISSION_COUNT(c)) = out.pop() else {
-            panic!("no count")
-        };
-        (0..c.count)
-            .map(|seq| {
-                let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
-                    seq,
-                    target_system: 1,
-                    target_component: 1,
-                    mission_type: t,
-                });
-                s.handle(core, &gcs(), &req, 0, 0, &mut out);
-                match out.pop() {
-                    Some(MavMessage::MISSION_ITEM_INT(i)) => i,
-                    other => panic!("{other:?}"),
-                }
-            })
-            .collect()
-    }
-
-    fn same(a: &[MISSION_ITEM_INT_DATA], b: &[MISSION_ITEM_INT_DATA]) {
-        assert_eq!(a.len(), b.len());
-        for (a, b) in a.iter().zip(b) {
-            assert_eq!(
-                (a.seq, a.frame, a.command, a.x, a.y, a.mission_type),
-                (b.seq, b.frame, b.command, b.x, b.y, b.mission_type)
-            );
-            for (p, q) in [a.param1, a.param2, a.param3, a.param4, a.z]
-                .iter()
-                .zip([b.param1, b.param2, b.param3, b.param4, b.z])
-            {
-                assert!(p.to_bits() == q.to_bits(), "{a:?} vs {b:?}");
-            }
         }
     }
 
     #[test]
     fn a_fence_and_rally_points_upload_download_exactly_replace_whole_and_persist() {
-        let mut core =
-            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
-        let mut s = Services::new();
-        s.set_home(HOME);
+        let mut core = crate::link::services::test_support::core();
+        let mut s = crate::link::services::test_support::services_at(HOME);
         let circle = geo_item(
             0,
             MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
@@ -318,8 +269,7 @@ mod tests {
 
         // Across a restart: the file's lists come back once home is known.
         let text = s.lists_text();
-        let mut core2 =
-            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut core2 = crate::link::services::test_support::core();
         let mut s2 = Services::new();
         s2.restore_lists(&text).unwrap();
         let mut out = vec![];

@@ -419,6 +419,10 @@ mod tests {
     use link_protocol::GeoOrigin;
     use test_support::gcs;
 
+    fn download(s: &mut Services, core: &mut FlightCore) -> Vec<MISSION_ITEM_INT_DATA> {
+        test_support::download(s, core, MavMissionType::MAV_MISSION_TYPE_MISSION)
+    }
+
     const HOME: GeoOrigin = GeoOrigin::PX4_SITL_HOME;
 
     /// A land item in place.
@@ -464,31 +468,10 @@ mod tests {
         test_support::upload(s, core, MavMissionType::MAV_MISSION_TYPE_MISSION, items).0
     }
 
-    fn download(s: &mut Services, core: &mut FlightCore, n: u16) -> Vec<MISSION_ITEM_INT_DATA> {
-        (0..n)
-            .map(|seq| {
-                let mut out = vec![];
-                let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
-                    seq,
-                    target_system: 1,
-                    target_component: 1,
-                    mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-                });
-                s.handle(core, &gcs(), &req, 0, 0, &mut out);
-                match out.pop() {
-                    Some(MavMessage::MISSION_ITEM_INT(i)) => i,
-                    other => panic!("{other:?}"),
-                }
-            })
-            .collect()
-    }
-
     #[test]
     fn the_last_item_sent_again_after_a_lost_ack_is_acked_again() {
-        let mut core =
-            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
-        let mut s = Services::new();
-        s.set_home(HOME);
+        let mut core = crate::link::services::test_support::core();
+        let mut s = crate::link::services::test_support::services_at(HOME);
         let items = [
             item(
                 0,
@@ -529,10 +512,8 @@ mod tests {
 
     #[test]
     fn uploaded_items_download_as_received() {
-        let mut core =
-            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
-        let mut s = Services::new();
-        s.set_home(HOME);
+        let mut core = crate::link::services::test_support::core();
+        let mut s = crate::link::services::test_support::services_at(HOME);
         let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
         let (lat, lon) = ((HOME.lat_deg * 1e7) as i32, (HOME.lon_deg * 1e7) as i32);
         let mut wp = item(
@@ -557,19 +538,7 @@ mod tests {
             upload(&mut s, &mut core, &items),
             MavMissionResult::MAV_MISSION_ACCEPTED
         );
-        let back = download(&mut s, &mut core, 4);
-        for (a, b) in items.iter().zip(&back) {
-            assert_eq!(
-                (a.seq, a.frame, a.command, a.x, a.y, a.autocontinue),
-                (b.seq, b.frame, b.command, b.x, b.y, b.autocontinue)
-            );
-            for (p, q) in [a.param1, a.param2, a.param3, a.param4, a.z]
-                .iter()
-                .zip([b.param1, b.param2, b.param3, b.param4, b.z])
-            {
-                assert!(p.to_bits() == q.to_bits(), "{a:?} vs {b:?}");
-            }
-        }
+        test_support::same(&download(&mut s, &mut core), &items);
         // The loiter flies to its point: 99e-7° of latitude north, 1.2 m up.
         let MissionItem::Hold { at: Some(at), .. } = core.mission().unwrap().items()[2] else {
             panic!()
@@ -585,7 +554,7 @@ mod tests {
             upload(&mut s, &mut core, &bad),
             MavMissionResult::MAV_MISSION_UNSUPPORTED
         );
-        assert_eq!(download(&mut s, &mut core, 4)[1].frame, rel);
+        assert_eq!(download(&mut s, &mut core)[1].frame, rel);
 
         // A refusal by the mission's checks says which check, in the STATUSTEXT.
         let mut far = items.clone();
@@ -616,13 +585,12 @@ mod tests {
             text.contains("item 1: waypoint must be finite and within 1000 m"),
             "{text}"
         );
-        assert_eq!(download(&mut s, &mut core, 4)[1].x, items[1].x);
+        assert_eq!(download(&mut s, &mut core)[1].x, items[1].x);
     }
 
     #[test]
     fn mission_set_current_sets_the_item_a_start_begins_at() {
-        let mut core =
-            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut core = crate::link::services::test_support::core();
         let mut s = Services::new();
         let local = MavFrame::MAV_FRAME_LOCAL_NED;
         let items = [

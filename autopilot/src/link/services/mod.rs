@@ -273,8 +273,21 @@ pub(crate) mod test_support {
     use crate::flight::FlightCore;
     use mavlink::dialects::common::{
         MavMessage, MavMissionResult, MavMissionType, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
+        MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA,
     };
     use mavlink::MavHeader;
+
+    /// A vehicle with the shipped vehicle file and parameters.
+    pub fn core() -> FlightCore {
+        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
+    }
+
+    /// The services of a vehicle whose home is `home`.
+    pub fn services_at(home: link_protocol::GeoOrigin) -> Services {
+        let mut s = Services::new();
+        s.set_home(home);
+        s
+    }
 
     /// The ground station the services' tests speak as.
     pub fn gcs() -> MavHeader {
@@ -321,6 +334,72 @@ pub(crate) mod test_support {
             .expect("an ACK");
         assert_eq!(ack.1, t);
         (ack.0, out)
+    }
+
+    /// Downloads list `t` as a ground station does (MISSION_REQUEST_LIST, then each item).
+    pub fn download(
+        s: &mut Services,
+        core: &mut FlightCore,
+        t: MavMissionType,
+    ) -> Vec<MISSION_ITEM_INT_DATA> {
+        let mut out = vec![];
+        let list = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: t,
+        });
+        s.handle(core, &gcs(), &list, 0, 0, &mut out);
+        let Some(MavMessage::MISSION_COUNT(c)) = out.pop() else {
+            panic!("no count")
+        };
+        (0..c.count)
+            .map(|seq| {
+                let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                    seq,
+                    target_system: 1,
+                    target_component: 1,
+                    mission_type: t,
+                });
+                s.handle(core, &gcs(), &req, 0, 0, &mut out);
+                match out.pop() {
+                    Some(MavMessage::MISSION_ITEM_INT(i)) => i,
+                    other => panic!("{other:?}"),
+                }
+            })
+            .collect()
+    }
+
+    /// Asserts two lists are the same item for item, each parameter to the bit.
+    pub fn same(a: &[MISSION_ITEM_INT_DATA], b: &[MISSION_ITEM_INT_DATA]) {
+        assert_eq!(a.len(), b.len());
+        for (a, b) in a.iter().zip(b) {
+            assert_eq!(
+                (
+                    a.seq,
+                    a.frame,
+                    a.command,
+                    a.x,
+                    a.y,
+                    a.mission_type,
+                    a.autocontinue
+                ),
+                (
+                    b.seq,
+                    b.frame,
+                    b.command,
+                    b.x,
+                    b.y,
+                    b.mission_type,
+                    b.autocontinue
+                )
+            );
+            for (p, q) in [a.param1, a.param2, a.param3, a.param4, a.z]
+                .iter()
+                .zip([b.param1, b.param2, b.param3, b.param4, b.z])
+            {
+                assert!(p.to_bits() == q.to_bits(), "{a:?} vs {b:?}");
+            }
+        }
     }
 
     /// The STATUSTEXTs in `out`, one string each.

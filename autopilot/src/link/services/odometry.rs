@@ -78,9 +78,7 @@ mod tests {
     use super::*;
     use link_protocol::GeoOrigin;
 
-    fn core() -> FlightCore {
-        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
-    }
+    use crate::link::services::test_support::core;
 
     #[test]
     fn odometry_is_ned_with_body_velocity_and_unknown_covariances() {

@@ -147,9 +147,7 @@ mod tests {
         sequence: 0,
     };
 
-    fn core() -> FlightCore {
-        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
-    }
+    use crate::link::services::test_support::core;
 
     fn position_ned(target_system: u8, bits: u16) -> MavMessage {
         MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {

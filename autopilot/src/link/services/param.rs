@@ -222,9 +222,7 @@ mod tests {
         sequence: 0,
     };
 
-    fn core() -> FlightCore {
-        FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap()
-    }
+    use crate::link::services::test_support::core;
 
     /// A PARAM_SET for this vehicle, `raw` sent as the wire carries it for `ty`.
     fn set_typed(param: Param, raw: f32, ty: MavParamType) -> MavMessage {

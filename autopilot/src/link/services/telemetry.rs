@@ -815,8 +815,7 @@ mod tests {
 
     #[test]
     fn a_timesync_request_is_answered_with_the_vehicle_clock_and_its_own_stamp() {
-        let mut core =
-            FlightCore::new(params::Vehicle::default(), params::ParamSet::default()).unwrap();
+        let mut core = crate::link::services::test_support::core();
         let mut s = Services::new();
         let mut out = Vec::new();
         let gcs = mavlink::MavHeader {
