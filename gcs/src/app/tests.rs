@@ -5,6 +5,7 @@ use super::model::*;
 use super::update::update;
 use super::view::view;
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use link_protocol::client::testing::command_ack as ack;
 use link_protocol::{encode_param, param_id, param_type, px4};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
@@ -123,16 +124,6 @@ fn command_long(fx: &[Effect]) -> COMMAND_LONG_DATA {
         [MavMessage::COMMAND_LONG(c)] => c.clone(),
         other => panic!("expected one COMMAND_LONG, got {other:?}"),
     }
-}
-
-fn ack(command: MavCmd, result: MavResult) -> MavMessage {
-    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-        command,
-        result,
-        target_system: 255,
-        target_component: 190,
-        ..COMMAND_ACK_DATA::DEFAULT
-    })
 }
 
 fn text(severity: MavSeverity, s: &str) -> MavMessage {

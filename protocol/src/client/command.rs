@@ -253,19 +253,10 @@ impl Service for CommandService {
 
 #[cfg(test)]
 mod tests {
+    use super::super::testing::command_ack as ack;
     use super::super::testing::*;
     use super::*;
     use mavlink::dialects::common::{MavSeverity, COMMAND_ACK_DATA};
-
-    fn ack(command: MavCmd, result: MavResult) -> MavMessage {
-        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command,
-            result,
-            target_system: 255,
-            target_component: 190,
-            ..COMMAND_ACK_DATA::DEFAULT
-        })
-    }
 
     fn sent_confirmation(out: &[MavMessage]) -> u8 {
         match out {

@@ -157,4 +157,18 @@ pub mod testing {
         let r = s.handle(&from_vehicle(), &msg, t, &mut out);
         (out, r)
     }
+
+    /// The vehicle's COMMAND_ACK of `command` to the ground station (255, 190).
+    pub fn command_ack(
+        command: mavlink::dialects::common::MavCmd,
+        result: mavlink::dialects::common::MavResult,
+    ) -> MavMessage {
+        MavMessage::COMMAND_ACK(mavlink::dialects::common::COMMAND_ACK_DATA {
+            command,
+            result,
+            target_system: 255,
+            target_component: 190,
+            ..mavlink::dialects::common::COMMAND_ACK_DATA::DEFAULT
+        })
+    }
 }

@@ -343,6 +343,7 @@ impl Services {
 mod tests {
     use super::*;
     use crate::flight::bringup::tests::on_the_ground as sensors;
+    use crate::link::services::test_support::core;
     use mavlink::MavHeader;
 
     fn send(
@@ -393,8 +394,6 @@ mod tests {
             ..COMMAND_LONG_DATA::DEFAULT
         }
     }
-
-    use crate::link::services::test_support::core;
 
     #[test]
     fn motor_test_refusals_carry_their_codes() {

@@ -194,14 +194,13 @@ impl Services {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::link::services::test_support::core;
     use crate::types::{ImuSample, Sensors};
     use link_protocol::client::command::command_long;
     use link_protocol::client::Target;
     use mavlink::MavHeader;
     use nalgebra::Vector3;
     use params::Param;
-
-    use crate::link::services::test_support::core;
 
     fn send(s: &mut Services, c: &mut FlightCore, p: [f32; 7]) -> Vec<MavMessage> {
         let gcs = MavHeader {

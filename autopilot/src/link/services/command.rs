@@ -457,9 +457,8 @@ fn condition_yaw(p: &[f32; 7]) -> Result<Command, &'static str> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::MavHeader;
-
     use crate::link::services::test_support::core;
+    use mavlink::MavHeader;
 
     fn send(s: &mut Services, c: &mut FlightCore, cmd: COMMAND_LONG_DATA) -> Vec<MavMessage> {
         let gcs = MavHeader {

@@ -76,9 +76,8 @@ fn odometry(core: &FlightCore, now_us: u64) -> MavMessage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use link_protocol::GeoOrigin;
-
     use crate::link::services::test_support::core;
+    use link_protocol::GeoOrigin;
 
     #[test]
     fn odometry_is_ned_with_body_velocity_and_unknown_covariances() {

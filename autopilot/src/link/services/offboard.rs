@@ -138,6 +138,7 @@ pub fn attitude_target(core: &FlightCore, time_boot_ms: u32) -> Option<MavMessag
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::link::services::test_support::core;
     use link_protocol::{px4, RefusalReason};
     use mavlink::MavHeader;
 
@@ -146,8 +147,6 @@ mod tests {
         component_id: 190,
         sequence: 0,
     };
-
-    use crate::link::services::test_support::core;
 
     fn position_ned(target_system: u8, bits: u16) -> MavMessage {
         MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {

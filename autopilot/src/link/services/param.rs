@@ -214,6 +214,7 @@ fn param_value(core: &FlightCore, index: usize) -> MavMessage {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::link::services::test_support::core;
     use mavlink::MavHeader;
 
     const GCS: MavHeader = MavHeader {
@@ -221,8 +222,6 @@ mod tests {
         component_id: 190,
         sequence: 0,
     };
-
-    use crate::link::services::test_support::core;
 
     /// A PARAM_SET for this vehicle, `raw` sent as the wire carries it for `ty`.
     fn set_typed(param: Param, raw: f32, ty: MavParamType) -> MavMessage {
