@@ -115,11 +115,7 @@ impl Service for LogList {
             return None;
         }
         if self.requests >= LOG_RETRIES {
-            return Some(Err(ServiceError::Timeout {
-                what: "log list".into(),
-                attempts: self.requests,
-                reason: None,
-            }));
+            return ServiceError::timed_out("log list", self.requests, &mut None);
         }
         self.requests += 1;
         self.last_rx_us = now_us;
@@ -271,11 +267,11 @@ impl Service for LogDownload {
         }
         if self.idle_requests >= LOG_RETRIES {
             out.push(self.end());
-            return Some(Err(ServiceError::Timeout {
-                what: format!("log {} download", self.entry.id),
-                attempts: self.idle_requests,
-                reason: None,
-            }));
+            return ServiceError::timed_out(
+                format!("log {} download", self.entry.id),
+                self.idle_requests,
+                &mut None,
+            );
         }
         let gaps = self.gaps(LOG_GAP_RUNS);
         if gaps.is_empty() {

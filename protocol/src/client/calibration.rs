@@ -211,11 +211,11 @@ impl Service for CalibrationService {
             self.send(now_us, out);
             return None;
         }
-        Some(Err(ServiceError::Timeout {
-            what: format!("calibrate {}", self.kind),
-            attempts: self.attempts,
-            reason: self.reason.take(),
-        }))
+        ServiceError::timed_out(
+            format!("calibrate {}", self.kind),
+            self.attempts,
+            &mut self.reason,
+        )
     }
 
     fn status_text(&mut self, severity: MavSeverity, text: &str) {

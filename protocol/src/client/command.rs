@@ -239,11 +239,7 @@ impl Service for CommandService {
             self.send(now_us, out);
             return None;
         }
-        Some(Err(ServiceError::Timeout {
-            what: self.label.to_string(),
-            attempts: self.attempts,
-            reason: self.reason.take(),
-        }))
+        ServiceError::timed_out(self.label.to_string(), self.attempts, &mut self.reason)
     }
 
     fn reason_slot(&mut self) -> Option<&mut Option<String>> {

@@ -216,11 +216,7 @@ impl Service for MissionUpload {
                     None => format!("{list} upload (MISSION_COUNT)"),
                     Some(s) => format!("{list} upload after item {s}"),
                 };
-                Some(Err(ServiceError::Timeout {
-                    what,
-                    attempts: MISSION_RETRIES + 1,
-                    reason: self.reason.take(),
-                }))
+                ServiceError::timed_out(what, MISSION_RETRIES + 1, &mut self.reason)
             }
         }
     }
@@ -379,11 +375,7 @@ impl Service for MissionDownload {
                     None => format!("{list} download (MISSION_COUNT)"),
                     Some(_) => format!("{list} download at item {}", self.items.len()),
                 };
-                Some(Err(ServiceError::Timeout {
-                    what,
-                    attempts: MISSION_RETRIES + 1,
-                    reason: self.reason.take(),
-                }))
+                ServiceError::timed_out(what, MISSION_RETRIES + 1, &mut self.reason)
             }
         }
     }
@@ -458,11 +450,9 @@ impl Service for MissionClear {
                 out.push(self.msg());
                 None
             }
-            false => Some(Err(ServiceError::Timeout {
-                what: "mission clear".into(),
-                attempts: MISSION_RETRIES + 1,
-                reason: self.reason.take(),
-            })),
+            false => {
+                ServiceError::timed_out("mission clear", MISSION_RETRIES + 1, &mut self.reason)
+            }
         }
     }
 

@@ -67,6 +67,22 @@ pub enum ServiceError {
     Protocol(String),
 }
 
+impl ServiceError {
+    /// A service that gave up after `attempts`, with the vehicle's last reason, as a
+    /// service's finished output.
+    pub fn timed_out<T>(
+        what: impl Into<String>,
+        attempts: u32,
+        reason: &mut Option<String>,
+    ) -> Option<Result<T, ServiceError>> {
+        Some(Err(ServiceError::Timeout {
+            what: what.into(),
+            attempts,
+            reason: reason.take(),
+        }))
+    }
+}
+
 fn because(reason: &Option<String>) -> String {
     reason
         .as_ref()

@@ -159,11 +159,7 @@ impl Service for ParamDownload {
                 return None;
             }
             if self.list_requests > PARAM_RETRIES {
-                return Some(Err(ServiceError::Timeout {
-                    what: "parameter list".into(),
-                    attempts: self.list_requests,
-                    reason: None,
-                }));
+                return ServiceError::timed_out("parameter list", self.list_requests, &mut None);
             }
             self.list(now_us, out);
             return None;
@@ -180,15 +176,15 @@ impl Service for ParamDownload {
         self.missing_before_round = Some(missing.len());
         if self.gap_rounds >= PARAM_GAP_ROUNDS {
             let names: Vec<String> = missing.iter().take(8).map(|i| format!("#{i}")).collect();
-            return Some(Err(ServiceError::Timeout {
-                what: format!(
+            return ServiceError::timed_out(
+                format!(
                     "parameter list ({} missing: {})",
                     missing.len(),
                     names.join(", ")
                 ),
-                attempts: self.gap_rounds + 1,
-                reason: None,
-            }));
+                self.gap_rounds + 1,
+                &mut None,
+            );
         }
         self.gap_rounds += 1;
         self.last_rx_us = now_us;
@@ -270,11 +266,11 @@ impl Service for ParamGet {
             self.send(now_us, out);
             return None;
         }
-        Some(Err(ServiceError::Timeout {
-            what: format!("read {}", self.name),
-            attempts: self.attempts,
-            reason: self.reason.take(),
-        }))
+        ServiceError::timed_out(
+            format!("read {}", self.name),
+            self.attempts,
+            &mut self.reason,
+        )
     }
 
     fn status_text(&mut self, severity: MavSeverity, text: &str) {
@@ -429,11 +425,11 @@ impl Service for ParamSetService {
             self.send(now_us, out);
             return None;
         }
-        Some(Err(ServiceError::Timeout {
-            what: format!("set {}", self.name),
-            attempts: self.attempts,
-            reason: self.reason.take(),
-        }))
+        ServiceError::timed_out(
+            format!("set {}", self.name),
+            self.attempts,
+            &mut self.reason,
+        )
     }
 
     fn reason_slot(&mut self) -> Option<&mut Option<String>> {
