@@ -28,6 +28,9 @@
 //!   the heading update is skipped while they depart from the learned reference, and a new
 //!   field that stays consistent is adopted once it has persisted for MAG_NEW_FIELD_S of
 //!   turning: at rest a magnet carried along looks as steady as a new place.
+//! - A magnet carried along (`carried`): while the field is rejected and the body turns,
+//!   its body-frame offset is learned, and the reading less it is used once it matches the
+//!   reference norm and dip; the gyro alone drifts (about 0.1 °/s at 200 °/s on BROAD).
 //!   With `mag: None` heading follows the gyro alone.
 //! - Field trust: in motion the heading noise (EKF_HEAD_NOISE) is large, because the body
 //!   crosses an uneven indoor field and tilt errors reach heading times tan(dip); at rest the
@@ -46,6 +49,7 @@
 //! Noises are densities, so the tuning does not depend on the IMU rate; at low rates the
 //! tilt and heading time constants are about `σ_tilt/σ_g` and `σ_head/σ_g`.
 
+use super::carried::{CarriedMagnet, FieldReference};
 use super::fqa;
 use super::lowpass::LowPass;
 use crate::types::ImuSample;
@@ -320,6 +324,17 @@ impl MagMonitor {
         }
     }
 
+    /// The confirmed reference field, if any (the start-up reading is not one).
+    fn reference(&self, cfg: &AttitudeEstimatorConfig) -> Option<FieldReference> {
+        let norm = self.ref_norm.filter(|_| self.confirmed)?;
+        Some(FieldReference {
+            norm,
+            dip_rad: self.ref_dip_rad,
+            norm_tol: cfg.mag_norm_tol,
+            dip_tol_rad: cfg.mag_dip_tol_rad,
+        })
+    }
+
     /// Feeds the field in NED (levelled by the current tilt) and the body rate (rad/s);
     /// returns true if the field is usable.
     fn update(
@@ -416,6 +431,8 @@ pub struct AttitudeEstimator {
     mag_filter: FrameFilter,
     rest: RestDetector,
     mag_monitor: MagMonitor,
+    /// The offset of a magnet carried along, learned while the field is rejected.
+    carried: CarriedMagnet,
     rate: Vector3<f64>,
     at_rest: bool,
     mag_used: bool,
@@ -446,6 +463,7 @@ impl AttitudeEstimator {
             mag_filter: FrameFilter::new(cfg.imu_cutoff_hz, 0.0),
             rest: RestDetector::new(),
             mag_monitor: MagMonitor::new(),
+            carried: CarriedMagnet::new(),
             rate: Vector3::zeros(),
             at_rest: false,
             mag_used: false,
@@ -646,10 +664,24 @@ impl AttitudeEstimator {
         // Heading: the horizontal field, levelled by the filter's tilt, should point north.
         self.mag_used = false;
         if let Some(m) = mag {
-            let m_ned = self.q * m;
-            let usable = self
+            let mut m_ned = self.q * m;
+            let mut usable = self
                 .mag_monitor
                 .update(&m_ned, mag_dt, self.rate.norm(), &self.cfg);
+            // A magnet carried along: the reading less its learned body-frame offset.
+            match (usable, self.mag_monitor.reference(&self.cfg)) {
+                (false, Some(reference)) => {
+                    let turning = !self.at_rest && self.rate.norm() >= MAG_NEW_MIN_RATE_RAD_S;
+                    if let Some(c) = self
+                        .carried
+                        .update(&m, &self.q, &reference, turning, mag_dt)
+                    {
+                        m_ned = c;
+                        usable = true;
+                    }
+                }
+                _ => self.carried.clear(),
+            }
             let horizontal = m_ned.x.hypot(m_ned.y);
             // Levelling the field needs the tilt: a tilt error reaches heading times tan(dip).
             let tilt_known =
@@ -913,6 +945,8 @@ mod tests {
     struct Sim {
         q: UnitQuaternion<f64>,
         gyro_bias: Vector3<f64>,
+        /// Gyro scale-factor error, 1: the gyro reads `(1 + gyro_scale)·ω`.
+        gyro_scale: f64,
         field_ned: Vector3<f64>,
         rng: Lcg,
     }
@@ -922,6 +956,7 @@ mod tests {
             Sim {
                 q,
                 gyro_bias: Vector3::zeros(),
+                gyro_scale: 0.0,
                 field_ned: Vector3::new(18.0, 0.0, 45.0),
                 rng: Lcg(11),
             }
@@ -940,7 +975,9 @@ mod tests {
             let inv = self.q.inverse();
             let f_ned = accel_ned - Vector3::new(0.0, 0.0, G_M_S2);
             ImuSample {
-                gyro_rad_s: omega + self.gyro_bias + self.rng.vec(1e-4 / DT.sqrt()),
+                gyro_rad_s: omega * (1.0 + self.gyro_scale)
+                    + self.gyro_bias
+                    + self.rng.vec(1e-4 / DT.sqrt()),
                 accel_m_s2: inv * f_ned + self.rng.vec(0.05),
                 mag: with_mag.then(|| inv * (self.field_ned + mag_extra_ned) + self.rng.vec(0.3)),
             }
@@ -1336,6 +1373,35 @@ mod tests {
         assert!(
             rest_worst < 1.0 && turn_worst < 1.0,
             "{rest_worst}°, {turn_worst}°"
+        );
+    }
+
+    #[test]
+    fn a_magnet_carried_along_is_taken_out_while_turning() {
+        // A gyro reading 0.5 % high turns heading ~0.2 °/s at 0.8 rad/s while the field is
+        // rejected; the carried magnet's learned offset gives the field back, so heading ends
+        // as it does in the same run without the magnet.
+        let heading_after = |magnet_body: Vector3<f64>| {
+            let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.1, 0.0, 0.5));
+            sim.gyro_scale = 0.005;
+            let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+            run(&mut est, &mut sim, 20.0, |s, _| s.still());
+            run(&mut est, &mut sim, 120.0, |s, t| {
+                let extra = s.q * magnet_body;
+                let omega = Vector3::new(0.3 * t.sin(), 0.2 * t.cos(), 0.8);
+                s.step(omega, Vector3::zeros(), extra, true)
+            });
+            (errors_deg(&est.attitude(), &sim.q).1, est.mag_used())
+        };
+        let (clean, _) = heading_after(Vector3::zeros());
+        let (carried, used) = heading_after(Vector3::new(12.0, -8.0, 5.0));
+        println!(
+            "after 120 s of turning: heading {carried:.2}° with the magnet, {clean:.2}° without"
+        );
+        assert!(used, "the corrected field is not used");
+        assert!(
+            (carried - clean).abs() < 0.5,
+            "{carried:.2}° against {clean:.2}°"
         );
     }
 

@@ -4,6 +4,7 @@
 //! - [`lowpass`]: the report's first-order low-pass (eqs. 57–58).
 //! - [`fqa`]: the Factored Quaternion Algorithm (eqs. 19–23) in NED/FRD.
 //! - [`ekf`]: the quaternion EKF (eqs. 24–30) with bias and disturbance handling.
+//! - [`carried`]: the field of a magnet carried along, learned and taken out.
 //! - [`magcal`]: ellipsoid magnetometer calibration (eqs. 31–32).
 //! - [`altitude`]: tilt-compensated LIDAR altitude, the report's filter and a Kalman filter.
 //! - [`horizontal`]: north/east position and velocity with delayed-measurement fusion.
@@ -11,6 +12,7 @@
 //! - [`metrics`]: the BROAD error metric and the replay CSV formats.
 
 pub mod altitude;
+pub mod carried;
 pub mod ekf;
 pub mod fqa;
 pub mod horizontal;
