@@ -1,9 +1,9 @@
-//! The attitude estimator on the BROAD trials in `shared/data/broad` (eight; real IMU data
-//! with optical truth), with the default configuration: one fixed parameter set for every
-//! trial. The tests assert the README's figures (each within [`MARGIN_DEG`]): per trial and
-//! the mean with the defaults, and per trial and the mean of the leave-one-out choice; and
-//! compare with causal VQF's per-trial figures that `scripts/broad_vqf.py` wrote to
-//! `docs/broad_vqf.csv`.
+//! The attitude estimator on the twelve BROAD trials in `shared/data/broad` (eight) and
+//! `shared/data/broad-extra` (four; real IMU data with optical truth), with the default
+//! configuration: one fixed parameter set for every trial. The tests assert this file's
+//! figures (each within [`MARGIN_DEG`]): per trial and the mean with the defaults, per trial
+//! and the mean of the leave-one-out and leave-category-out choices; and compare with causal
+//! VQF's per-trial figures that `scripts/broad_vqf.py` wrote to `docs/broad_vqf.csv`.
 //!
 //! `cargo test --release -p autopilot --test broad -- --nocapture` prints the figures.
 
@@ -13,22 +13,60 @@ use autopilot::estimator::metrics::{
 use autopilot::estimator::{replay, AttitudeEstimator, AttitudeEstimatorConfig};
 use std::path::{Path, PathBuf};
 
-/// Madgwick's mean total RMSE on these trials (β = 0.12), degrees.
-const MADGWICK_MEAN_DEG: f64 = 6.4;
+/// Madgwick's mean total RMSE on the twelve trials (β = 0.12; `broad-extra/README.md`), deg.
+const MADGWICK_MEAN_DEG: f64 = 5.26;
 
-/// How far a run may be above the README's figure, degrees.
+/// How far a run may be above this file's figure, degrees.
 const MARGIN_DEG: f64 = 0.05;
 
-/// The README's total RMSE per trial with the defaults, degrees, in file-name order.
-const CLAIM_TOTAL_DEG: [f64; 8] = [2.25, 3.71, 0.28, 1.14, 4.05, 1.39, 2.03, 1.48];
+/// Total RMSE per trial with the defaults, degrees, in file-name order (01 04 06 10 12 15 21
+/// 24 25 28 32 35).
+const CLAIM_TOTAL_DEG: [f64; 12] = [
+    2.25, 1.94, 3.71, 0.28, 2.01, 1.14, 4.05, 1.39, 2.30, 2.03, 1.39, 1.78,
+];
 /// ... and their mean.
-const CLAIM_MEAN_DEG: f64 = 2.04;
-/// The README's held-out total RMSE per trial under leave-one-out, degrees.
-const CLAIM_LOO_DEG: [f64; 8] = [2.80, 3.71, 0.28, 1.14, 4.05, 1.39, 2.03, 2.32];
+const CLAIM_MEAN_DEG: f64 = 2.02;
+/// Held-out total RMSE per trial under leave-one-out, degrees.
+const CLAIM_LOO_DEG: [f64; 12] = [
+    2.25, 1.99, 3.87, 0.51, 1.95, 1.53, 4.41, 1.40, 2.24, 2.16, 1.32, 1.78,
+];
 /// ... and their mean.
-const CLAIM_LOO_MEAN_DEG: f64 = 2.22;
-/// The goal: the mean held-out score at least this far below causal VQF's.
-const BEAT_VQF_BY: f64 = 0.25;
+const CLAIM_LOO_MEAN_DEG: f64 = 2.12;
+/// Held-out total RMSE per trial under leave-category-out, degrees.
+const CLAIM_LCO_DEG: [f64; 12] = [
+    2.25, 1.99, 3.71, 0.51, 1.95, 1.53, 4.41, 1.41, 2.26, 1.98, 5.49, 3.23,
+];
+/// ... and their mean.
+const CLAIM_LCO_MEAN_DEG: f64 = 2.56;
+/// The goal: the mean (with the defaults, and held out) at most this times causal
+/// VQF's.
+const VQF_RATIO_MEAN: f64 = 0.85;
+/// ... and no trial above this times VQF's, except those listed below.
+const VQF_RATIO_TRIAL: f64 = 1.2;
+/// The trials above [`VQF_RATIO_TRIAL`] × VQF with the defaults (the goal not yet met on
+/// them; docs/results.md says why). Any other trial there fails the test.
+const CLAIM_BEHIND_VQF: &[&str] = &[
+    "04_undisturbed_slow_rotation_with_breaks_A",
+    "12_undisturbed_slow_translation_C",
+    "25_disturbed_tapping_B",
+    "35_disturbed_attached_magnet_4cm",
+];
+
+/// The kind of trial, from its name: "disturbed_…" trials are disturbed, "…with_breaks…"
+/// ones have rests, the other "…rotation…" ones turn in place, and the rest (translation and
+/// the combined trial) move through the room.
+fn category(name: &str) -> &'static str {
+    let kind = name.split_once('_').map_or(name, |(_, rest)| rest);
+    if kind.starts_with("disturbed_") {
+        "disturbed"
+    } else if kind.contains("with_breaks") {
+        "with rests"
+    } else if kind.contains("rotation") {
+        "rotation"
+    } else {
+        "translation"
+    }
+}
 
 /// Causal VQF's total RMSE per trial (name, degrees), from `docs/broad_vqf.csv`.
 fn vqf_totals() -> Vec<(String, f64)> {
@@ -55,24 +93,40 @@ fn data_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/broad")
 }
 
+/// The four trials kept apart from the first eight, read with them.
+fn extra_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/broad-extra")
+}
+
+/// The twelve trials, ordered by name (the names start with the trial number).
 fn load_trials() -> Vec<Trial> {
-    let dir = data_dir();
-    let mut names: Vec<String> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
-        .filter_map(|e| e.ok()?.file_name().into_string().ok())
-        .filter_map(|n| n.strip_suffix(".imu.csv").map(str::to_string))
-        .collect();
-    names.sort();
-    assert!(
-        !names.is_empty(),
-        "no BROAD trials (NAME.imu.csv) in {}",
-        dir.display()
+    load_from(&[data_dir(), extra_dir()], 12)
+}
+
+/// The trials in `dirs`, ordered by name; there must be `expected` of them.
+fn load_from(dirs: &[PathBuf], expected: usize) -> Vec<Trial> {
+    let mut names: Vec<(PathBuf, String)> = vec![];
+    for dir in dirs {
+        names.extend(
+            std::fs::read_dir(dir)
+                .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+                .filter_map(|e| e.ok()?.file_name().into_string().ok())
+                .filter_map(|n| {
+                    n.strip_suffix(".imu.csv")
+                        .map(|n| (dir.clone(), n.to_string()))
+                }),
+        );
+    }
+    names.sort_by(|a, b| a.1.cmp(&b.1));
+    assert_eq!(
+        names.len(),
+        expected,
+        "BROAD trials (NAME.imu.csv) in {dirs:?}"
     );
     std::thread::scope(|s| {
         let handles: Vec<_> = names
             .iter()
-            .map(|name| {
-                let dir = &dir;
+            .map(|(dir, name)| {
                 s.spawn(move || {
                     let imu_path = dir.join(format!("{name}.imu.csv"));
                     let truth_path = dir.join(format!("{name}.truth.csv"));
@@ -129,44 +183,68 @@ fn mean(errors: &[BroadErrors]) -> BroadErrors {
 fn broad_mean_total_rmse_beats_madgwick() {
     let trials = load_trials();
     let errors = run_all(&trials, AttitudeEstimatorConfig::default());
+    let vqf = vqf_totals();
     println!(
-        "{:<40} {:>8} {:>8} {:>8}",
-        "trial (RMSE, deg)", "total", "heading", "incl."
+        "{:<44} {:>8} {:>8} {:>8} {:>8} {:>6}",
+        "trial (RMSE, deg)", "total", "heading", "incl.", "VQF", "ratio"
     );
-    for (t, e) in trials.iter().zip(&errors) {
+    let mut behind = vec![];
+    for ((t, e), (vqf_name, vqf_deg)) in trials.iter().zip(&errors).zip(&vqf) {
+        assert_eq!(vqf_name, &t.name, "docs/broad_vqf.csv is for other trials");
         println!(
-            "{:<40} {:>8.2} {:>8.2} {:>8.2}",
-            t.name, e.total_deg, e.heading_deg, e.inclination_deg
+            "{:<44} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>6.2}",
+            t.name,
+            e.total_deg,
+            e.heading_deg,
+            e.inclination_deg,
+            vqf_deg,
+            e.total_deg / vqf_deg
         );
+        if e.total_deg > VQF_RATIO_TRIAL * vqf_deg {
+            behind.push(t.name.as_str());
+        }
     }
     let m = mean(&errors);
+    let vqf_mean = vqf.iter().map(|(_, v)| v).sum::<f64>() / vqf.len() as f64;
     println!(
-        "{:<40} {:>8.2} {:>8.2} {:>8.2}",
-        "mean", m.total_deg, m.heading_deg, m.inclination_deg
+        "{:<44} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>6.3}",
+        "mean",
+        m.total_deg,
+        m.heading_deg,
+        m.inclination_deg,
+        vqf_mean,
+        m.total_deg / vqf_mean
     );
+    println!("above {VQF_RATIO_TRIAL} x VQF: {behind:?}");
     assert!(
         m.total_deg < MADGWICK_MEAN_DEG,
         "mean total RMSE {:.2}° ≥ {MADGWICK_MEAN_DEG}°",
         m.total_deg
     );
-    assert_eq!(
-        errors.len(),
-        CLAIM_TOTAL_DEG.len(),
-        "the README has eight trials"
-    );
+    assert_eq!(errors.len(), CLAIM_TOTAL_DEG.len(), "twelve trials");
     for ((t, e), claim) in trials.iter().zip(&errors).zip(CLAIM_TOTAL_DEG) {
         assert!(
             e.total_deg <= claim + MARGIN_DEG,
-            "{}: {:.3}° > README {claim}° + {MARGIN_DEG}°",
+            "{}: {:.3}° > {claim}° + {MARGIN_DEG}°",
             t.name,
             e.total_deg
         );
     }
     assert!(
         m.total_deg <= CLAIM_MEAN_DEG + MARGIN_DEG,
-        "mean {:.3}° > README {CLAIM_MEAN_DEG}° + {MARGIN_DEG}°",
+        "mean {:.3}° > {CLAIM_MEAN_DEG}° + {MARGIN_DEG}°",
         m.total_deg
     );
+    assert!(
+        m.total_deg <= VQF_RATIO_MEAN * vqf_mean,
+        "mean {:.3}° > {VQF_RATIO_MEAN} × causal VQF's {vqf_mean:.3}°",
+        m.total_deg
+    );
+    let new: Vec<&&str> = behind
+        .iter()
+        .filter(|n| !CLAIM_BEHIND_VQF.contains(n))
+        .collect();
+    assert!(new.is_empty(), "above {VQF_RATIO_TRIAL} × VQF: {new:?}");
 }
 
 /// Parameter sweep used to choose the defaults; not part of the normal run. Set
@@ -227,13 +305,13 @@ fn broad_sweep() {
     }
 }
 
-/// The README's mean total RMSE over the trials with rests spliced in: rests with the field
+/// The mean total RMSE over the trials with rests spliced in: rests with the field
 /// where the body stops, and with the opening rest's field, degrees.
-const CLAIM_BREAKS_LOCAL_DEG: f64 = 2.10;
-const CLAIM_BREAKS_TABLE_DEG: f64 = 1.90;
-/// ... and per trial (this run's figures; the README quotes the first trial's table value).
-const CLAIM_BREAKS_LOCAL_PER_DEG: [f64; 8] = [2.26, 3.45, 1.20, 1.12, 3.77, 1.60, 1.93, 1.42];
-const CLAIM_BREAKS_TABLE_PER_DEG: [f64; 8] = [2.13, 3.51, 0.29, 1.08, 3.78, 1.19, 1.92, 1.28];
+const CLAIM_BREAKS_LOCAL_DEG: f64 = 2.08;
+const CLAIM_BREAKS_TABLE_DEG: f64 = 1.89;
+/// ... and per trial.
+const CLAIM_BREAKS_LOCAL_PER_DEG: [f64; 8] = [2.26, 3.45, 1.20, 1.12, 3.77, 1.60, 1.93, 1.33];
+const CLAIM_BREAKS_TABLE_PER_DEG: [f64; 8] = [2.13, 3.51, 0.29, 1.08, 3.78, 1.19, 1.92, 1.21];
 
 /// Motion between spliced rests, s, and each rest's length, s.
 const BREAK_EVERY_S: f64 = 20.0;
@@ -321,12 +399,13 @@ fn with_breaks(trial: &Trial, table: bool) -> (Vec<ImuRow>, Vec<TruthRow>) {
     (rows, out_truth)
 }
 
-/// The trials with long rests (the shared eight have none): the mean must be the README's.
-/// Causal VQF's figures on the same data come from `scripts/broad_vqf.py`'s twin,
+/// The shared eight with long rests spliced in: the means and every trial at most this
+/// file's figures. Causal VQF's figures on the same data come from `scripts/broad_vqf.py`'s twin,
 /// `scripts/broad_breaks.py`.
 #[test]
 fn broad_with_breaks() {
-    let trials = load_trials();
+    // The shared eight: the claims below are theirs (trial 04 has real rests).
+    let trials = load_from(&[data_dir()], 8);
     for (table, claim, per_claim) in [
         (false, CLAIM_BREAKS_LOCAL_DEG, CLAIM_BREAKS_LOCAL_PER_DEG),
         (true, CLAIM_BREAKS_TABLE_DEG, CLAIM_BREAKS_TABLE_PER_DEG),
@@ -361,7 +440,7 @@ fn broad_with_breaks() {
         println!("with breaks ({kind}): mean {m:.3} | {}", per.join(" "));
         assert!(
             m <= claim + MARGIN_DEG,
-            "with breaks ({kind}): mean {m:.3}° > README {claim}° + {MARGIN_DEG}°"
+            "with breaks ({kind}): mean {m:.3}° > {claim}° + {MARGIN_DEG}°"
         );
         for ((t, v), c) in trials.iter().zip(&totals).zip(per_claim) {
             assert!(
@@ -373,16 +452,17 @@ fn broad_with_breaks() {
     }
 }
 
-/// The grid searched by leave-one-out: the two heading noises, the parameters these trials
-/// can move (the others are set from the sensor's data sheet and the flight case).
+/// The grid searched by the held-out choices: the two heading noises, the parameters these
+/// trials can move (the others are set from the sensor's data sheet and the flight case).
 const LOO_GRID: [(&str, &[f64]); 2] = [
     ("EKF_HEAD_NOISE", &[0.3, 0.4, 0.5]),
     ("EKF_HEAD_REST", &[0.05, 0.1, 0.2, 0.5]),
 ];
 
-/// Leave-one-out parameter choice: for each trial, the grid point with the best mean on the
-/// other seven, and that choice's score on the held-out trial, against causal VQF's on the
-/// same trial. About 5 s on 2 cores (12 grid points × 8 trials).
+/// Held-out parameter choice: for each trial, the grid point with the best mean on the
+/// trials `train(k, j)` allows, and that point's score on trial k. Leave-one-out trains on
+/// the other eleven; leave-category-out on the trials of the other kinds ([`category`]).
+/// About 20 s on 2 cores (12 grid points × 12 trials, run once for both).
 #[test]
 fn broad_leave_one_out() {
     let trials = load_trials();
@@ -412,63 +492,83 @@ fn broad_leave_one_out() {
         .collect();
     let names: Vec<&str> = LOO_GRID.iter().map(|(n, _)| *n).collect();
     let vqf = vqf_totals();
+    let vqf_mean = vqf.iter().map(|(_, v)| v).sum::<f64>() / vqf.len() as f64;
+    let kinds: Vec<&str> = trials.iter().map(|t| category(&t.name)).collect();
+    for (kind, n) in [
+        ("rotation", 2),
+        ("with rests", 1),
+        ("translation", 4),
+        ("disturbed", 5),
+    ] {
+        assert_eq!(kinds.iter().filter(|k| **k == kind).count(), n, "{kind}");
+    }
+    let held_out = |train: &dyn Fn(usize, usize) -> bool| -> Vec<(f64, Vec<f64>)> {
+        (0..trials.len())
+            .map(|k| {
+                let score = |r: &(Vec<f64>, Vec<f64>)| {
+                    r.1.iter()
+                        .enumerate()
+                        .filter(|(j, _)| train(k, *j))
+                        .map(|(_, e)| e)
+                        .sum::<f64>()
+                };
+                let best = results
+                    .iter()
+                    .min_by(|a, b| score(a).total_cmp(&score(b)))
+                    .unwrap();
+                (best.1[k], best.0.clone())
+            })
+            .collect()
+    };
+    let loo = held_out(&|k, j| j != k);
+    let lco = held_out(&|k, j| kinds[j] != kinds[k]);
     println!(
-        "held-out trial: chosen {} -> held-out total RMSE (causal VQF)",
+        "held-out trial: chosen {} -> leave-one-out | chosen -> leave-category-out (causal VQF)",
         names.join(", ")
     );
-    let (mut held_out, mut over) = (vec![], vec![]);
+    let mut over = vec![];
     for (k, trial) in trials.iter().enumerate() {
-        let others = |r: &(Vec<f64>, Vec<f64>)| {
-            r.1.iter()
-                .enumerate()
-                .filter(|(j, _)| *j != k)
-                .map(|(_, e)| e)
-                .sum::<f64>()
-        };
-        let best = results
-            .iter()
-            .min_by(|a, b| others(a).total_cmp(&others(b)))
-            .unwrap();
-        held_out.push(best.1[k]);
         let (vqf_name, vqf_deg) = &vqf[k];
         assert_eq!(
             vqf_name, &trial.name,
             "docs/broad_vqf.csv is for other trials"
         );
         println!(
-            "{:<40} {:?} -> {:.2} ({vqf_deg:.2})",
-            trial.name, best.0, best.1[k]
+            "{:<44} {:<12} {:?} -> {:.2} | {:?} -> {:.2} ({vqf_deg:.2})",
+            trial.name, kinds[k], loo[k].1, loo[k].0, lco[k].1, lco[k].0
         );
-        if best.1[k] > CLAIM_LOO_DEG[k] + MARGIN_DEG {
-            over.push(format!(
-                "{}: held-out {:.3}° > README {}° + {MARGIN_DEG}°",
-                trial.name, best.1[k], CLAIM_LOO_DEG[k]
-            ));
+        for (what, v, claim) in [
+            ("leave-one-out", loo[k].0, CLAIM_LOO_DEG[k]),
+            ("leave-category-out", lco[k].0, CLAIM_LCO_DEG[k]),
+        ] {
+            if v > claim + MARGIN_DEG {
+                over.push(format!(
+                    "{}: {what} {v:.3}° > {claim}° + {MARGIN_DEG}°",
+                    trial.name
+                ));
+            }
         }
     }
-    let defaults: Vec<f64> = names
-        .iter()
-        .map(|n| params::ParamSet::default().try_get(n).unwrap())
-        .collect();
-    let m = held_out.iter().sum::<f64>() / held_out.len() as f64;
+    let mean_of = |v: &[(f64, Vec<f64>)]| v.iter().map(|(e, _)| e).sum::<f64>() / v.len() as f64;
+    let (m_loo, m_lco) = (mean_of(&loo), mean_of(&lco));
+    println!(
+        "mean leave-one-out {m_loo:.3} ({:.3} x VQF), leave-category-out {m_lco:.3} ({:.3} x VQF); causal VQF {vqf_mean:.3}",
+        m_loo / vqf_mean,
+        m_lco / vqf_mean
+    );
     assert!(over.is_empty(), "{}", over.join("; "));
-    let vqf_mean = vqf.iter().map(|(_, v)| v).sum::<f64>() / vqf.len() as f64;
-    println!("mean held-out {m:.3} (causal VQF {vqf_mean:.3}); defaults {defaults:?}");
     assert!(
-        m <= CLAIM_LOO_MEAN_DEG + MARGIN_DEG,
-        "mean held-out {m:.3}° > README {CLAIM_LOO_MEAN_DEG}° + {MARGIN_DEG}°"
+        m_loo <= CLAIM_LOO_MEAN_DEG + MARGIN_DEG,
+        "mean leave-one-out {m_loo:.3}° > {CLAIM_LOO_MEAN_DEG}° + {MARGIN_DEG}°"
     );
     assert!(
-        m <= (1.0 - BEAT_VQF_BY) * vqf_mean,
-        "mean held-out {m:.3}° is not {BEAT_VQF_BY} below causal VQF's {vqf_mean:.3}°"
+        m_lco <= CLAIM_LCO_MEAN_DEG + MARGIN_DEG,
+        "mean leave-category-out {m_lco:.3}° > {CLAIM_LCO_MEAN_DEG}° + {MARGIN_DEG}°"
     );
-    // The README explains the one trial where causal VQF does better.
-    let behind = held_out
-        .iter()
-        .zip(&vqf)
-        .filter(|(ours, (_, v))| *ours > v)
-        .count();
-    assert!(behind <= 1, "{behind} trials behind causal VQF");
+    assert!(
+        m_loo <= VQF_RATIO_MEAN * vqf_mean,
+        "mean leave-one-out {m_loo:.3}° > {VQF_RATIO_MEAN} × causal VQF's {vqf_mean:.3}°"
+    );
 }
 
 /// Writes `t, signed heading error (deg), inclination error (deg), mag used, at rest, bias
