@@ -85,17 +85,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(PathBuf::from)
         .ok_or("usage: broad_plots OUT_DIR")?;
     std::fs::create_dir_all(&dir)?;
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/broad");
-    let mut names: Vec<String> = std::fs::read_dir(&data)
-        .map_err(|e| format!("{}: {e}", data.display()))?
-        .filter_map(|e| e.ok()?.file_name().into_string().ok())
-        .filter_map(|n| n.strip_suffix(".imu.csv").map(str::to_string))
-        .collect();
-    names.sort();
-    for name in &names {
-        plot_trial(&data, name, &dir)?;
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    let mut count = 0;
+    // The shared eight and the four kept apart from them.
+    for data in [shared.join("broad"), shared.join("broad-extra")] {
+        let mut names: Vec<String> = std::fs::read_dir(&data)
+            .map_err(|e| format!("{}: {e}", data.display()))?
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .filter_map(|n| n.strip_suffix(".imu.csv").map(str::to_string))
+            .collect();
+        names.sort();
+        for name in &names {
+            plot_trial(&data, name, &dir)?;
+        }
+        count += names.len();
     }
-    println!("{} trials plotted into {}", names.len(), dir.display());
+    println!("{count} trials plotted into {}", dir.display());
     Ok(())
 }
 
