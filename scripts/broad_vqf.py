@@ -9,7 +9,9 @@ Writes
 - docs/broad_vqf.csv: trial,total_deg,heading_deg,inclination_deg (read by the broad test);
 - target/broad_vqf/NAME.csv: t,total_deg,heading_deg,inclination_deg per row (for the plots).
 
-Usage: .venv/bin/python scripts/broad_vqf.py [DATA_DIR]   (default ../shared/data/broad)
+Usage: PYTHON scripts/broad_vqf.py [DATA_DIR ...]
+(default ../shared/data/broad and ../shared/data/broad-extra, the twelve the test reads;
+PYTHON has numpy and vqf, e.g. a venv with `pip install numpy vqf==2.1.2`)
 """
 import os
 import sys
@@ -73,15 +75,17 @@ def run_trial(imu_path, truth_path):
 
 
 def main():
-    data = sys.argv[1] if len(sys.argv) > 1 else os.path.join(ROOT, "..", "shared", "data", "broad")
-    names = sorted(f[: -len(".imu.csv")] for f in os.listdir(data) if f.endswith(".imu.csv"))
+    shared = os.path.join(ROOT, "..", "shared", "data")
+    dirs = sys.argv[1:] or [os.path.join(shared, "broad"), os.path.join(shared, "broad-extra")]
+    names = sorted((f[: -len(".imu.csv")], d) for d in dirs for f in os.listdir(d)
+                   if f.endswith(".imu.csv"))
     if not names:
-        raise SystemExit(f"no NAME.imu.csv in {data}")
+        raise SystemExit(f"no NAME.imu.csv in {dirs}")
     series_dir = os.path.join(ROOT, "target", "broad_vqf")
     os.makedirs(series_dir, exist_ok=True)
     rows = []
     print(f"{'trial (causal VQF RMSE, deg)':<40} {'total':>8} {'heading':>8} {'incl.':>8}")
-    for name in names:
+    for name, data in names:
         t, err, rmse = run_trial(os.path.join(data, name + ".imu.csv"),
                                  os.path.join(data, name + ".truth.csv"))
         rows.append((name, *rmse))
