@@ -16,10 +16,16 @@ from mavsdk_client import until, vehicle
 
 CLIENT_PORT = 14650
 
+# At 30 % loss, five heartbeats in a row (the default 5 s GCS_LOSS_T) go missing with
+# probability 0.3^5 = 0.24 % each second: once in a few runs the ground-station-loss
+# failsafe landed the vehicle mid-test, as it should. 15 s makes that 1e-8, as a pilot
+# would set it on a link known to be this bad.
+LOSSY_LINK_PARAMS = "GCS_LOSS_T = 15.0\n"
+
 
 @pytest.fixture
 def lossy(sitl):
-    sitl(speedup="1")
+    sitl(speedup="1", params_text=LOSSY_LINK_PARAMS)
     proxy = LossyProxy(CLIENT_PORT)
     m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{CLIENT_PORT}", source_system=255, source_component=190)
     assert m.wait_heartbeat(timeout=30) is not None, "no heartbeat through the proxy"
@@ -265,7 +271,7 @@ MAVSDK_PORT = 14640
 
 
 def test_mavsdk_through_a_lossy_link(sitl):
-    sitl(speedup="1")
+    sitl(speedup="1", params_text=LOSSY_LINK_PARAMS)
     # The vehicle's offboard endpoint: 14580, pushing to 14540.
     proxy = LossyProxy(MAVSDK_PORT, vehicle_port=14580, listen_port=14540, proxy_port=14641, seed=2)
     try:
@@ -286,7 +292,7 @@ def test_gcs_through_a_lossy_link(sitl, tmp_path):
 
     from sitl import BIN, ROOT
 
-    sitl(speedup="1")
+    sitl(speedup="1", params_text=LOSSY_LINK_PARAMS)
     proxy = LossyProxy(GCS_PORT, seed=3)
     conn = ["--connect", f"udpin:127.0.0.1:{GCS_PORT}"]
 
@@ -325,7 +331,7 @@ def test_tui_shows_the_link_loss(sitl, tmp_path):
 
     from sitl import BIN
 
-    sitl(speedup="1")
+    sitl(speedup="1", params_text=LOSSY_LINK_PARAMS)
     proxy = LossyProxy(TUI_PORT, seed=4)
     tmux = ["tmux", "-L", "lossy-test"]
     session = "gcs-lossy"
