@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 mod backend;
 #[cfg(feature = "pi")]
 pub mod glue;
+pub mod emu;
 pub mod sources;
 
 /// What the command line sets for `autopilot --hal pi`.
