@@ -32,6 +32,12 @@ enum Hal {
     Pi,
 }
 
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum SimBoardKind {
+    Sim,
+    Pi,
+}
+
 /// Fly: the control loop on the chosen hardware and the MAVLink link.
 #[derive(Args, Debug)]
 struct FlyArgs {
@@ -70,9 +76,13 @@ struct FlyArgs {
     /// Vehicle file (airframe, motors); default: the report's Phantom 1.
     #[arg(long, value_name = "FILE")]
     vehicle: Option<PathBuf>,
-    /// GPIO pin map (`--hal pi`).
+    /// GPIO pin map (`--hal pi`, and `--hal sim --board pi`).
     #[arg(long, default_value = "params/pi-pins.toml", value_name = "FILE")]
     pins: PathBuf,
+    /// The board the simulator drives (`--hal sim`): `sim` (HIL numbers straight into the
+    /// flight core) or `pi` (the Pi backend's drivers on emulated chips, `--pins`' wiring).
+    #[arg(long, value_enum, default_value = "sim")]
+    board: SimBoardKind,
     /// Flight logs (ULog) go here; SDLOG_MODE says when, SDLOG_MAX_MB how much.
     #[arg(long, default_value = "logs", value_name = "DIR")]
     log_dir: PathBuf,
@@ -149,6 +159,12 @@ fn fly(args: &FlyArgs, hal: Hal) -> Result<()> {
             vehicle,
             connect_timeout: std::time::Duration::from_secs(3),
             log_dir: args.log_dir.clone(),
+            board: match args.board {
+                SimBoardKind::Sim => autopilot::sitl::SitlBoard::Sim,
+                SimBoardKind::Pi => {
+                    autopilot::sitl::SitlBoard::Pi(autopilot::hal::PinMap::load(&args.pins)?)
+                }
+            },
         }),
         Hal::Pi => fly_pi(args, links, vehicle),
     }

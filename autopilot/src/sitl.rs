@@ -47,6 +47,18 @@ pub struct SitlOptions {
     pub connect_timeout: Duration,
     /// The flight log folder (`--log-dir`).
     pub log_dir: PathBuf,
+    /// Which board the simulator drives.
+    pub board: SitlBoard,
+}
+
+/// The board flown in SITL.
+#[derive(Clone, Debug)]
+pub enum SitlBoard {
+    /// HIL_SENSOR's numbers straight into `Sensors` ([`crate::hal::sim`]).
+    Sim,
+    /// The Pi backend's drivers on emulated chips wired as this pin map says
+    /// ([`crate::hal::pi::sitl`]).
+    Pi(crate::hal::PinMap),
 }
 
 /// How long a lockstep read polls before it blocks.
@@ -195,10 +207,18 @@ pub fn run(opts: SitlOptions) -> Result<()> {
     let p = core.params();
     let board = SimBoard::new(
         reader,
-        Box::new(SharedWriter(tx)),
+        Box::new(SharedWriter(tx.clone())),
         p.get(params::Param::RC_LOSS_T),
         p.get(params::Param::LIDAR_LOSS_T),
     );
+    if let SitlBoard::Pi(pins) = &opts.board {
+        let result =
+            crate::hal::pi::sitl::fly(board, Box::new(SharedWriter(tx)), core, &mut port, log, pins);
+        if let Some(link) = &shm {
+            link.close();
+        }
+        return result;
+    }
     let SimBoard {
         mut ticker,
         imu,
@@ -207,6 +227,7 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         position,
         battery,
         motors,
+        board_faults: _,
     } = board;
     // The same loop as on the Pi: the simulator is one more board.
     let loop_cfg = LoopConfig {

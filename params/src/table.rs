@@ -226,6 +226,7 @@ table! {
     real(SENS_QS_Y, 0.0, -1.0, 1.0, "1", "Sensor mounting q_static, y (see SENS_QS_W)."),
     real(SENS_QS_Z, 0.0, -1.0, 1.0, "1", "Sensor mounting q_static, z (see SENS_QS_W)."),
     int(SENS_REST_N, 500.0, 0.0, 5000.0, "samples", "IMU samples (1 ms apart) averaged at start-up for the gyro offset; the vehicle must be still. 0 skips it."),
+    real(SENS_LIDAR_OFF, 0.0, 0.0, 0.5, "m", "The Pi's LIDAR-Lite: the range it reads standing on flat ground (its height above the skids), subtracted from every reading so the height is 0 on the ground. Mount it at least 2 cm up: shorter pulses (< 20 us) are refused as noise."),
     int(SENS_REST_ACC, 0.0, 0.0, 1.0, "bool", "1: also remove the accelerometer offset at start-up, assuming the vehicle stands level (the report's routine); 0: leave it to CAL_ACC_*."),
     real(PI_SPI_REG_HZ, 1.0e6, 1.0e5, 1.0e6, "Hz", "SPI clock for MPU-9250 register access (datasheet limit 1 MHz)."),
     real(PI_SPI_DATA_HZ, 1.0e7, 1.0e6, 2.0e7, "Hz", "SPI clock for MPU-9250 sensor-data reads (datasheet limit 20 MHz; long jumper wires may need less)."),

@@ -38,7 +38,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
     }
     if !cli.uncalibrated {
-        factory_cal::ensure_calibrated_params(&inst.params, &checked.vehicle, cli.seed)?;
+        factory_cal::ensure_calibrated_params(
+            &inst.params,
+            &checked.vehicle,
+            cli.seed,
+            cli.board == options::Board::Pi,
+        )?;
     }
     let started = std::time::SystemTime::now();
     let mut truth = cli.truth.as_deref().map(TruthCsv::create).transpose()?;

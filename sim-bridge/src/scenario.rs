@@ -16,8 +16,11 @@
 //! Both travel in HIL_RC_INPUTS_RAW as a real receiver's frames do.
 //! `battery PCT` (the pack's state of charge, 0-100 %); `battery disconnect` and
 //! `battery connect` unplug and plug the pack (the ESC calibration's steps).
+//! On the `pi` board (`--board pi`), faults of the emulated chips: `bus imu nack`,
+//! `bus imu stuck`, `bus pwm nack`, `bus power nack` and `lidar silent`.
 
 use crate::Sim;
+pub use autopilot::hal::pi::emu::BoardFault;
 use autopilot::RcInput;
 use nalgebra::Vector3;
 use serde::Deserialize;
@@ -55,13 +58,15 @@ pub enum Fault {
     /// `cal dance auto|off`: whether a calibration's start (its `[cal]` text) starts the
     /// dance by itself (default auto; off leaves a calibration without motion).
     CalDanceAuto(bool),
+    /// A fault of the `pi` board's emulated chips, sent to the autopilot that runs them.
+    Board(BoardFault),
 }
 
 /// The mode switch's channel in the simulated receiver (RC_MAP_FLTMODE's default), 1-based.
 pub const RC_MODE_CHANNEL: usize = 6;
 
 pub const COMMANDS: &str =
-    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | vision lost | vision restored | flow lost | flow restored | wind N E D | battery PCT | battery connect | battery disconnect | cal dance [mag|accel|stop|auto|off]";
+    "rc kill | rc arm | rc lost | rc restored | rc sticks ROLL PITCH THROTTLE YAW | rc mode 1|2|3 | imu lost | imu restored | lidar lost | lidar restored | gps lost | gps restored | vision lost | vision restored | flow lost | flow restored | wind N E D | battery PCT | battery connect | battery disconnect | cal dance [mag|accel|stop|auto|off] | bus imu nack | bus imu stuck | bus pwm nack | bus power nack | lidar silent";
 
 /// One command line; the error says what was expected.
 pub fn parse_fault(line: &str) -> Result<Fault, String> {
@@ -81,6 +86,11 @@ pub fn parse_fault(line: &str) -> Result<Fault, String> {
         ["vision", "restored"] => Fault::VisionRestored,
         ["flow", "lost"] => Fault::FlowLost,
         ["flow", "restored"] => Fault::FlowRestored,
+        ["bus", "imu", "nack"] => Fault::Board(BoardFault::ImuNack),
+        ["bus", "imu", "stuck"] => Fault::Board(BoardFault::ImuStuck),
+        ["bus", "pwm", "nack"] => Fault::Board(BoardFault::PwmNack),
+        ["bus", "power", "nack"] => Fault::Board(BoardFault::PowerNack),
+        ["lidar", "silent"] => Fault::Board(BoardFault::LidarSilent),
         ["rc", "sticks", r, p, t, y] => {
             let v: Result<Vec<f64>, _> = [r, p, t, y].iter().map(|s| s.parse::<f64>()).collect();
             match v {
@@ -180,6 +190,8 @@ impl Fault {
             Fault::CalDance(kind) => sim.start_dance(kind),
             Fault::CalDanceStop => sim.stop_dance(),
             Fault::CalDanceAuto(on) => sim.set_dance_auto(on),
+            // The chips are in the autopilot's process: the step loop sends it the fault.
+            Fault::Board(_) => {}
         }
     }
 }
@@ -261,6 +273,15 @@ mod tests {
             "gps restored",
         ] {
             assert!(parse_fault(c).is_ok(), "{c}");
+        }
+        for (c, f) in [
+            ("bus imu nack", BoardFault::ImuNack),
+            ("bus imu stuck", BoardFault::ImuStuck),
+            ("bus pwm nack", BoardFault::PwmNack),
+            ("bus power nack", BoardFault::PowerNack),
+            ("lidar silent", BoardFault::LidarSilent),
+        ] {
+            assert_eq!(parse_fault(c), Ok(Fault::Board(f)), "{c}");
         }
         assert_eq!(
             parse_fault("wind 2 0 -0.5"),

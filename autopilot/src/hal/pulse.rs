@@ -285,6 +285,8 @@ pub struct SharedLidar {
     pulse: SharedPulse,
     loss_us: u64,
     lost: bool,
+    /// The reading on the ground, m (SENS_LIDAR_OFF), taken off every range.
+    offset_m: f64,
 }
 
 impl SharedLidar {
@@ -294,7 +296,14 @@ impl SharedLidar {
             pulse: Arc::new(Mutex::new(PulseDecoder::lidar())),
             loss_us: (loss_s * 1e6) as u64,
             lost: true,
+            offset_m: 0.0,
         }
+    }
+
+    /// Ranges less the reading on the ground, `offset_m` (SENS_LIDAR_OFF).
+    pub fn with_offset(mut self, offset_m: f64) -> Self {
+        self.offset_m = offset_m;
+        self
     }
 
     pub fn pulse(&self) -> SharedPulse {
@@ -312,7 +321,7 @@ impl RangeSource for SharedLidar {
         let mut d = self.pulse.try_lock().ok()?;
         let width = d.take(now_us);
         self.lost = d.lost(now_us, self.loss_us);
-        width.map(lidar_range_m)
+        width.map(|w| lidar_range_m(w) - self.offset_m)
     }
 
     fn lost(&self, _now_us: u64) -> bool {
@@ -462,6 +471,12 @@ mod tests {
         assert!(!lidar.lost(2_000));
         assert_eq!(lidar.range_m(200_000), None);
         assert!(lidar.lost(200_000));
+
+        // Mounted 5 cm up: a 5 cm pulse is the ground, height 0.
+        let mut lidar = SharedLidar::new(0.1).with_offset(0.05);
+        feed(&lidar.pulse(), true, 0, false);
+        feed(&lidar.pulse(), false, 450, false);
+        assert!((lidar.range_m(1_000).unwrap() - 0.4).abs() < 1e-12);
     }
 
     #[test]

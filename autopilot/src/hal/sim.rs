@@ -49,6 +49,8 @@ struct SimState {
     origin: Option<GeoOrigin>,
     /// The simulator closed the socket (or it failed): the loop should stop.
     closed: Option<String>,
+    /// Emulated-board faults (DEBUG `ind`, `hal::pi::emu::BoardFault` codes), bit per code.
+    board_faults: u32,
 }
 
 type Shared = Rc<RefCell<SimState>>;
@@ -62,6 +64,7 @@ pub struct SimBoard {
     pub position: SimPosition,
     pub battery: SimBattery,
     pub motors: SimMotors,
+    pub board_faults: SimBoardFaults,
 }
 
 impl SimBoard {
@@ -95,6 +98,7 @@ impl SimBoard {
             },
             position: SimPosition(shared.clone()),
             battery: SimBattery(shared.clone()),
+            board_faults: SimBoardFaults(shared.clone()),
             motors: SimMotors {
                 writer,
                 shared,
@@ -196,6 +200,10 @@ impl SimTicker {
             // The simulator's power monitor: voltage and current only, as an INA219 gives.
             MavMessage::BATTERY_STATUS(b) => {
                 st.battery = crate::link::services::battery::from_sim_reading(&b);
+                None
+            }
+            MavMessage::DEBUG(d) => {
+                st.board_faults |= 1u32.checked_shl(u32::from(d.ind)).unwrap_or(0);
                 None
             }
             MavMessage::HIL_SENSOR(s) => {
@@ -349,6 +357,16 @@ pub struct SimBattery(Shared);
 impl BatterySource for SimBattery {
     fn reading(&mut self, _now_us: u64) -> Option<BatterySample> {
         self.0.borrow_mut().battery.take()
+    }
+}
+
+/// The emulated board's faults the simulator asked for (the `pi` board in SITL).
+pub struct SimBoardFaults(Shared);
+
+impl SimBoardFaults {
+    /// The fault codes received since the last call, bit `code` set for each.
+    pub fn take(&mut self) -> u32 {
+        std::mem::take(&mut self.0.borrow_mut().board_faults)
     }
 }
 

@@ -9,6 +9,7 @@ pub fn ensure_calibrated_params(
     path: &std::path::Path,
     vehicle: &params::Vehicle,
     seed: u64,
+    pi_board: bool,
 ) -> Result<()> {
     use params::Param;
     let mut set = match std::fs::read_to_string(path) {
@@ -33,6 +34,10 @@ pub fn ensure_calibrated_params(
     // The EKF estimates the simulated gyro's bias in flight; the factory leaves it zero.
     if set.get(Param::CAL_GYRO_ID) == 0.0 {
         values.push((Param::CAL_GYRO_ID, id));
+    }
+    // The `pi` board's LIDAR-Lite sits above the skids; its ground reading is taken off.
+    if pi_board && set.get(Param::SENS_LIDAR_OFF) == 0.0 {
+        values.push((Param::SENS_LIDAR_OFF, autopilot::hal::pi::sitl::LIDAR_MOUNT_M));
     }
     if values.is_empty() {
         return Ok(());

@@ -1,7 +1,7 @@
 //! The autopilot started beside the simulator (unless `--no-autopilot`) and the lockstep
 //! stream to it: shared memory, or TCP as an autopilot started by hand always uses.
 
-use super::options::{Cli, Instance, Lockstep};
+use super::options::{Board, Cli, Instance, Lockstep};
 use anyhow::{bail, Context, Result};
 use autopilot::link::shm::ShmLink;
 use mavlink::MavlinkReader;
@@ -169,6 +169,7 @@ fn spawn_autopilot(cli: &Cli, inst: &Instance, shm: Option<&PathBuf>) -> Result<
                 .iter()
                 .map(|v| format!("--vehicle={}", v.display())),
         )
+        .args(board_args(cli))
         .args(inst.layout.autopilot_args_beside(&cli.autopilot_args))
         .args(&cli.autopilot_args)
         .spawn()
@@ -178,6 +179,23 @@ fn spawn_autopilot(cli: &Cli, inst: &Instance, shm: Option<&PathBuf>) -> Result<
                 exe.display()
             )
         })
+}
+
+/// The SITL pin map of the `pi` board, beside this crate.
+pub const PI_SITL_PINS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../params/pi-pins-sitl.toml");
+
+/// `--board pi`: the autopilot's board and its pin map (unless `--autopilot-arg` gives one).
+fn board_args(cli: &Cli) -> Vec<String> {
+    match cli.board {
+        Board::Sim => Vec::new(),
+        Board::Pi => {
+            let mut v = vec!["--board=pi".to_string()];
+            if !cli.autopilot_args.iter().any(|a| a.starts_with("--pins")) {
+                v.push(format!("--pins={PI_SITL_PINS}"));
+            }
+            v
+        }
+    }
 }
 
 /// The stream's two ends.

@@ -15,6 +15,16 @@ pub enum Lockstep {
     Tcp,
 }
 
+/// The board the autopilot flies in SITL.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+pub enum Board {
+    /// HIL numbers straight into the flight core.
+    Sim,
+    /// The Pi backend's drivers, pulse decoders, watchdog and loop on emulated chips
+    /// (MPU-9250 + AK8963, PCA9685 with OE, INA219, PWM edges): docs/pi-board-sitl.md.
+    Pi,
+}
+
 #[derive(Parser, Debug)]
 #[command(
     name = "sim-bridge",
@@ -43,6 +53,10 @@ pub struct Cli {
     /// autopilot started by hand (`--no-autopilot`) always uses.
     #[arg(long, value_enum, default_value = "shm")]
     pub lockstep: Lockstep,
+    /// The autopilot's board: `sim`, or `pi` (the Pi backend on emulated chips, wired as
+    /// params/pi-pins-sitl.toml unless `--autopilot-arg=--pins=FILE`).
+    #[arg(long, value_enum, default_value = "sim")]
+    pub board: Board,
     /// Do not start the autopilot; wait for one to connect (hardware in the loop).
     #[arg(long)]
     pub no_autopilot: bool,

@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use mavlink::dialects::common::*;
 use sim_bridge::companion::Companion;
 use sim_bridge::rotor_log::RotorLog;
-use sim_bridge::scenario::{Fault, Scenario};
+use sim_bridge::scenario::{BoardFault, Fault, Scenario};
 use sim_bridge::{Sim, SimConfig};
 use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
@@ -70,7 +70,7 @@ pub fn fly(
     let (mut rotor_log, mut rotor_lines) = (RotorLog::default(), Vec::new());
     let wall0 = Instant::now();
     loop {
-        apply_faults(sim, &mut inputs.scenario, &inputs.faults);
+        apply_faults(sim, &mut inputs.scenario, &inputs.faults, &mut tx.board_faults);
         tx.send_sensors(sim, &mut inputs.companion, &inputs.home, &mut link.writer)?;
         let answer = match await_answer(sim, link) {
             Answer::Pulses(pw) => Some(pw),
@@ -116,11 +116,20 @@ fn pw_off() -> [f64; 4] {
     [1000.0; 4]
 }
 
-/// Applies the scenario's faults due now and those typed on standard input.
-fn apply_faults(sim: &mut Sim, scenario: &mut Scenario, typed: &Receiver<Fault>) {
+/// Applies the scenario's faults due now and those typed on standard input; the emulated
+/// board's go to `board` for the autopilot.
+fn apply_faults(
+    sim: &mut Sim,
+    scenario: &mut Scenario,
+    typed: &Receiver<Fault>,
+    board: &mut Vec<BoardFault>,
+) {
     let t_s = sim.time_s();
     for f in scenario.due(t_s).into_iter().chain(typed.try_iter()) {
         autopilot::say!("sim-bridge: t={t_s:.3} s: {f:?}");
+        if let Fault::Board(b) = f {
+            board.push(b);
+        }
         f.apply(sim);
     }
 }
@@ -131,6 +140,8 @@ struct Sender {
     seq: u8,
     out: Vec<MavMessage>,
     buf: Vec<u8>,
+    /// Emulated-board faults for the next step (the `pi` board runs the chips).
+    board_faults: Vec<BoardFault>,
 }
 
 impl Sender {
@@ -152,6 +163,14 @@ impl Sender {
         if let Some(b) = sim.battery_reading() {
             self.out
                 .push(autopilot::link::services::battery::sim_reading(&b));
+        }
+        // Each as DEBUG with its code: the `pi` board's chips take them; `sim` ignores them.
+        for f in self.board_faults.drain(..) {
+            self.out.push(MavMessage::DEBUG(DEBUG_DATA {
+                time_boot_ms: (time_usec / 1000) as u32,
+                ind: f.code(),
+                value: 1.0,
+            }));
         }
         self.buf.clear();
         for m in &self.out {

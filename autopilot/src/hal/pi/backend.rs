@@ -1,6 +1,7 @@
 //! Opens the Pi's hardware in a safe order and runs the flight process.
 
-use super::glue::{capture_edges, PcaBoard, PiI2c, PiSpiDevice, PiUart, SoftPwmMotors};
+use super::glue::{capture_edges, PiI2c, PiOutput, PiSpiDevice, PiUart, SoftPwmMotors};
+use super::pca_board::PcaBoard;
 use super::sources::{self, Running};
 use super::PiConfig;
 use crate::flight::FlightCore;
@@ -42,11 +43,11 @@ fn open_motors(gpio: &Gpio, cfg: &PiConfig) -> Result<Box<dyn Motors + Send>> {
             oe_pin,
         } => {
             let oe = match oe_pin {
-                Some(p) => Some(
+                Some(p) => Some(PiOutput(
                     gpio.get(*p)
                         .with_context(|| format!("GPIO {p} (PCA9685 OE)"))?
                         .into_output_low(),
-                ),
+                )),
                 None => None,
             };
             let pca_cfg = Pca9685Config {
@@ -122,7 +123,8 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
 
     let imu = open_imu(&cfg)?;
     let rc = SharedRc::new(cfg.params.get(params::Param::RC_LOSS_T));
-    let lidar = SharedLidar::new(cfg.params.get(params::Param::LIDAR_LOSS_T));
+    let lidar = SharedLidar::new(cfg.params.get(params::Param::LIDAR_LOSS_T))
+        .with_offset(cfg.params.get(params::Param::SENS_LIDAR_OFF));
     const RC_NAMES: [&str; 5] = [
         "RC roll",
         "RC pitch",

@@ -2,7 +2,6 @@
 //! capture into the pulse decoders, and the two motor outputs. Only this and `backend`
 //! need the `pi` feature.
 
-use crate::hal::pca9685::Pca9685Motors;
 use crate::hal::pulse::{feed, SharedPulse};
 use crate::hal::{esc_clamp_us, BusText, HalError, Motors};
 use crate::types::Actuators;
@@ -325,27 +324,22 @@ pub fn capture_edges(
     Ok(input)
 }
 
-/// A PCA9685 with an optional OE line: when the off pulse cannot be written over I²C,
-/// OE goes high and every output stops (the ESCs then see no signal and stop).
-pub struct PcaBoard {
-    pub pca: Pca9685Motors<PiI2c>,
-    pub oe: Option<OutputPin>,
+/// An rppal output pin as embedded-hal 1.0's `OutputPin` (rppal's own needs its `hal`
+/// feature), for the PCA9685's OE line.
+pub struct PiOutput(pub OutputPin);
+
+impl embedded_hal::digital::ErrorType for PiOutput {
+    type Error = core::convert::Infallible;
 }
 
-impl Motors for PcaBoard {
-    fn write_us(&mut self, pw_us: [f64; 4]) -> Result<(), HalError> {
-        self.pca.write_us(pw_us)
+impl embedded_hal::digital::OutputPin for PiOutput {
+    fn set_low(&mut self) -> Result<(), Self::Error> {
+        self.0.set_low();
+        Ok(())
     }
-
-    fn off(&mut self) {
-        let before = self.pca.errors();
-        self.pca.off();
-        // Two failed writes in `off` (it retries once): fall back to the OE line.
-        if self.pca.errors() >= before + 2 {
-            if let Some(oe) = self.oe.as_mut() {
-                oe.set_high();
-            }
-        }
+    fn set_high(&mut self) -> Result<(), Self::Error> {
+        self.0.set_high();
+        Ok(())
     }
 }
 

@@ -22,7 +22,10 @@ mod backend;
 #[cfg(feature = "pi")]
 pub mod glue;
 pub mod emu;
+pub mod pca_board;
+pub mod sitl;
 pub mod sources;
+pub mod watch;
 
 /// What the command line sets for `autopilot --hal pi`.
 #[derive(Clone, Debug, PartialEq)]
