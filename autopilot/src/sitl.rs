@@ -212,8 +212,14 @@ pub fn run(opts: SitlOptions) -> Result<()> {
         p.get(params::Param::LIDAR_LOSS_T),
     );
     if let SitlBoard::Pi(pins) = &opts.board {
-        let result =
-            crate::hal::pi::sitl::fly(board, Box::new(SharedWriter(tx)), core, &mut port, log, pins);
+        let result = crate::hal::pi::sitl::fly(
+            board,
+            Box::new(SharedWriter(tx)),
+            core,
+            &mut port,
+            log,
+            pins,
+        );
         if let Some(link) = &shm {
             link.close();
         }

@@ -37,7 +37,10 @@ pub fn ensure_calibrated_params(
     }
     // The `pi` board's LIDAR-Lite sits above the skids; its ground reading is taken off.
     if pi_board && set.get(Param::SENS_LIDAR_OFF) == 0.0 {
-        values.push((Param::SENS_LIDAR_OFF, autopilot::hal::pi::sitl::LIDAR_MOUNT_M));
+        values.push((
+            Param::SENS_LIDAR_OFF,
+            autopilot::hal::pi::sitl::LIDAR_MOUNT_M,
+        ));
     }
     if values.is_empty() {
         return Ok(());

@@ -70,7 +70,12 @@ pub fn fly(
     let (mut rotor_log, mut rotor_lines) = (RotorLog::default(), Vec::new());
     let wall0 = Instant::now();
     loop {
-        apply_faults(sim, &mut inputs.scenario, &inputs.faults, &mut tx.board_faults);
+        apply_faults(
+            sim,
+            &mut inputs.scenario,
+            &inputs.faults,
+            &mut tx.board_faults,
+        );
         tx.send_sensors(sim, &mut inputs.companion, &inputs.home, &mut link.writer)?;
         let answer = match await_answer(sim, link) {
             Answer::Pulses(pw) => Some(pw),

@@ -3,6 +3,7 @@
 use super::glue::{capture_edges, PiI2c, PiOutput, PiSpiDevice, PiUart, SoftPwmMotors};
 use super::pca_board::PcaBoard;
 use super::sources::{self, Running};
+use super::watch::FrozenGuard;
 use super::PiConfig;
 use crate::flight::FlightCore;
 use crate::hal::bus::{I2cImuBus, SpiImuBus};
@@ -81,11 +82,14 @@ fn open_imu(cfg: &PiConfig) -> Result<Box<dyn ImuSource + Send>> {
             if let Some(hz) = i2c.clock_hz() {
                 crate::say!("autopilot: I2C bus {} at {} kHz", w.i2c_bus, hz / 1000);
             }
-            Box::new(Mpu9250::start(
-                I2cImuBus::new(i2c, format!("I2C bus {}", w.i2c_bus), w.address),
-                &imu_cfg,
-                &mut delay,
-            )?)
+            Box::new(FrozenGuard::new(
+                Mpu9250::start(
+                    I2cImuBus::new(i2c, format!("I2C bus {}", w.i2c_bus), w.address),
+                    &imu_cfg,
+                    &mut delay,
+                )?,
+                "MPU-9250",
+            ))
         }
         ImuBusKind::Spi => {
             let name = format!("SPI{} CE{}", w.spi_bus, w.chip_select);
@@ -99,11 +103,14 @@ fn open_imu(cfg: &PiConfig) -> Result<Box<dyn ImuSource + Send>> {
                 w.chip_select,
                 cfg.params.get(params::Param::PI_SPI_DATA_HZ) as u32,
             )?;
-            Box::new(Mpu9250::start(
-                SpiImuBus::new(regs, name).with_data_device(data),
-                &imu_cfg,
-                &mut delay,
-            )?)
+            Box::new(FrozenGuard::new(
+                Mpu9250::start(
+                    SpiImuBus::new(regs, name).with_data_device(data),
+                    &imu_cfg,
+                    &mut delay,
+                )?,
+                "MPU-9250",
+            ))
         }
     })
 }

@@ -19,9 +19,9 @@ use std::path::{Path, PathBuf};
 
 #[cfg(feature = "pi")]
 mod backend;
+pub mod emu;
 #[cfg(feature = "pi")]
 pub mod glue;
-pub mod emu;
 pub mod pca_board;
 pub mod sitl;
 pub mod sources;

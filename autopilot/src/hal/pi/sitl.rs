@@ -124,8 +124,10 @@ impl PiTicker {
         }
         let m = self.mounting;
         if let Ok(s) = self.imu.sample(false) {
-            c.mpu
-                .set_motion(m.body_to_sensor(&s.accel_m_s2), m.body_to_sensor(&s.gyro_rad_s));
+            c.mpu.set_motion(
+                m.body_to_sensor(&s.accel_m_s2),
+                m.body_to_sensor(&s.gyro_rad_s),
+            );
             if let Some(b) = s.mag {
                 c.mpu.ak.set_field(m.body_to_sensor(&b) * UT_PER_GAUSS);
             }
@@ -146,7 +148,10 @@ impl PiTicker {
         }
         if let Some(r) = self.lidar.range_m(now_us) {
             if !self.lidar_silent {
-                if let Some((rise, fall)) = self.lidar_line.pulse(now_us, (r + LIDAR_MOUNT_M) * LIDAR_US_PER_M) {
+                if let Some((rise, fall)) = self
+                    .lidar_line
+                    .pulse(now_us, (r + LIDAR_MOUNT_M) * LIDAR_US_PER_M)
+                {
                     feed(&self.lidar_pulse, true, rise, false);
                     feed(&self.lidar_pulse, false, fall, false);
                 }
@@ -164,7 +169,8 @@ impl Ticker for PiTicker {
     fn wait(&mut self) -> Wake {
         self.answer();
         let w = self.sim.wait();
-        self.closed.set(self.closed.get() || self.sim.closed().is_some());
+        self.closed
+            .set(self.closed.get() || self.sim.closed().is_some());
         self.now_us = w.now_us;
         self.feed(w.now_us);
         self.answer_due = true;
@@ -262,12 +268,14 @@ impl PartWatch {
                     .map(|k| format!("PCA9685 at {:#04x}: {}", a.pca, i2c_kind_text(k))),
                 Part::PwmOffThroughOe => (self.oe.is_high() && self.log.failed(a.pca).is_some())
                     .then(|| "PCA9685: no ACK, outputs off through OE".to_string()),
-                Part::Lidar => (self.lidar_seen && health.has(Health::LIDAR_LOST)).then(|| {
-                    format!("LIDAR-Lite on GPIO {}: no PWM edges", self.lidar_pin)
-                }),
+                Part::Lidar => (self.lidar_seen && health.has(Health::LIDAR_LOST))
+                    .then(|| format!("LIDAR-Lite on GPIO {}: no PWM edges", self.lidar_pin)),
                 Part::PowerBus => a.ina.and_then(|ina| {
                     self.log.failed(ina).map(|k| {
-                        format!("INA219 at {ina:#04x}: {}, battery unmeasured", i2c_kind_text(k))
+                        format!(
+                            "INA219 at {ina:#04x}: {}, battery unmeasured",
+                            i2c_kind_text(k)
+                        )
                     })
                 }),
             };
@@ -408,8 +416,13 @@ pub fn fly(
         oscillator_hz: params.get(params::Param::PI_PCA_OSC_HZ),
         frame_hz: core.vehicle().motor.esc_rate_hz,
     };
-    let pca = Pca9685Motors::start(i2c(), bus_name.clone(), pca_cfg, &mut LockstepDelay(&mut ticker))
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pca = Pca9685Motors::start(
+        i2c(),
+        bus_name.clone(),
+        pca_cfg,
+        &mut LockstepDelay(&mut ticker),
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
     let motors = SharedMotors::new(PcaBoard {
         pca,
         oe: Some(oe.clone()),
@@ -433,7 +446,8 @@ pub fn fly(
                 shunt_ohm: b.shunt_ohm,
                 ..Ina219Config::default()
             };
-            let ina = Ina219::start(i2c(), bus_name.clone(), cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let ina =
+                Ina219::start(i2c(), bus_name.clone(), cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
             Some(Box::new(ina))
         }
         None => None,
@@ -477,7 +491,9 @@ pub fn fly(
         },
     };
     let mut stats = LoopStats::new(ticker.period_us() as u32);
-    let result = run_loop(&mut fl, &mut link, &mut ticker, &mut stats, &|| closed.get());
+    let result = run_loop(&mut fl, &mut link, &mut ticker, &mut stats, &|| {
+        closed.get()
+    });
     drop(watchdog);
     // What the end of the loop did (OE) reaches the ESCs and the ground station.
     ticker.finish();

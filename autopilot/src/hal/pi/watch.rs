@@ -48,16 +48,35 @@ impl<I: ErrorType> ErrorType for WatchedI2c<I> {
     type Error = I::Error;
 }
 
+impl<I: I2c> WatchedI2c<I> {
+    fn seen<T>(&self, address: u8, r: Result<T, I::Error>) -> Result<T, I::Error> {
+        use embedded_hal::i2c::Error as _;
+        r.inspect_err(|e| self.log.record(address, e.kind()))
+    }
+}
+
+// Every method forwarded: a bus's own `write_read` (one ioctl with a repeated start on the
+// Pi) stays what the driver gets.
 impl<I: I2c> I2c for WatchedI2c<I> {
     fn transaction(
         &mut self,
         address: u8,
         operations: &mut [Operation<'_>],
     ) -> Result<(), Self::Error> {
-        use embedded_hal::i2c::Error as _;
-        self.inner.transaction(address, operations).inspect_err(|e| {
-            self.log.record(address, e.kind());
-        })
+        let r = self.inner.transaction(address, operations);
+        self.seen(address, r)
+    }
+    fn write(&mut self, address: u8, bytes: &[u8]) -> Result<(), Self::Error> {
+        let r = self.inner.write(address, bytes);
+        self.seen(address, r)
+    }
+    fn read(&mut self, address: u8, buf: &mut [u8]) -> Result<(), Self::Error> {
+        let r = self.inner.read(address, buf);
+        self.seen(address, r)
+    }
+    fn write_read(&mut self, address: u8, bytes: &[u8], buf: &mut [u8]) -> Result<(), Self::Error> {
+        let r = self.inner.write_read(address, bytes, buf);
+        self.seen(address, r)
     }
 }
 

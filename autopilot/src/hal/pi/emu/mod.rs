@@ -81,7 +81,9 @@ impl Chips {
             addresses,
             mpu: mpu9250::Mpu9250Model::default(),
             pca: pca9685::Pca9685Model::default(),
-            ina: addresses.ina.map(|_| ina219::Ina219Model::new(ina_shunt_ohm)),
+            ina: addresses
+                .ina
+                .map(|_| ina219::Ina219Model::new(ina_shunt_ohm)),
             now_ns: 0,
         }
     }
@@ -226,7 +228,6 @@ impl embedded_hal::delay::DelayNs for EmuClockDelay {
         self.0.lock().unwrap_or_else(|p| p.into_inner()).now_ns += u64::from(ns);
     }
 }
-
 
 #[cfg(test)]
 mod tests;

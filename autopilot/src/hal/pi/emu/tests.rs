@@ -61,7 +61,11 @@ fn the_mpu9250_driver_reads_one_g_on_z_at_rest_and_the_rates_and_field_given() {
     let s = m.sample(true).unwrap();
     // ±1000 °/s: 32.8 LSB per °/s.
     let gyro_lsb = 1000f64.to_radians() / 32768.0;
-    assert!((s.gyro_rad_s - rate).amax() <= gyro_lsb, "{:?}", s.gyro_rad_s);
+    assert!(
+        (s.gyro_rad_s - rate).amax() <= gyro_lsb,
+        "{:?}",
+        s.gyro_rad_s
+    );
     assert!((s.accel_m_s2 - Vector3::new(3.0, -2.0, -9.0)).amax() <= lsb);
     let mag = s.mag.expect("DRDY was set");
     // 0.15 µT per LSB before the factory adjustment (up to 1.5x).
@@ -74,11 +78,10 @@ fn the_mpu9250_driver_reads_one_g_on_z_at_rest_and_the_rates_and_field_given() {
 fn the_accelerometer_saturates_at_its_full_scale() {
     let chips = board();
     let mut m = imu(&chips);
-    chips
-        .lock()
-        .unwrap()
-        .mpu
-        .set_motion(Vector3::new(0.0, 0.0, -3.0 * GRAVITY_M_S2), Vector3::zeros());
+    chips.lock().unwrap().mpu.set_motion(
+        Vector3::new(0.0, 0.0, -3.0 * GRAVITY_M_S2),
+        Vector3::zeros(),
+    );
     let z = m.sample(false).unwrap().accel_m_s2.z;
     // −(−32768 LSB) on chip z is +32767 · g/16384 … sensor z = −2 g.
     assert!((z + 2.0 * GRAVITY_M_S2).abs() < 1e-3, "{z}");
@@ -90,7 +93,9 @@ fn the_mpu9250_refuses_the_bus_for_100_ms_after_a_reset() {
     let mut i2c = EmuI2c::new(chips.clone());
     i2c.write(0x68, &[reg::PWR_MGMT_1, reg::H_RESET]).unwrap();
     let mut who = [0u8];
-    let e = i2c.write_read(0x68, &[reg::WHO_AM_I], &mut who).unwrap_err();
+    let e = i2c
+        .write_read(0x68, &[reg::WHO_AM_I], &mut who)
+        .unwrap_err();
     assert_eq!(e.0, ErrorKind::NoAcknowledge(NoAcknowledgeSource::Address));
     chips.lock().unwrap().now_ns += mpu9250::RESET_BUSY_NS;
     i2c.write_read(0x68, &[reg::WHO_AM_I], &mut who).unwrap();
