@@ -512,3 +512,70 @@ pub fn fly(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use embedded_hal::i2c::NoAcknowledgeSource;
+
+    fn watch() -> PartWatch {
+        PartWatch {
+            log: BusLog::default(),
+            addresses: Addresses {
+                mpu: 0x68,
+                pca: 0x40,
+                ina: Some(0x41),
+            },
+            lidar_pin: 7,
+            frozen: Arc::new(AtomicBool::new(false)),
+            oe: EmuPin::default(),
+            said: 0,
+            lidar_seen: false,
+        }
+    }
+
+    #[test]
+    fn each_failure_is_named_once_by_its_part() {
+        let nack = ErrorKind::NoAcknowledge(NoAcknowledgeSource::Address);
+        let mut w = watch();
+        let ok = Health::default();
+        let mut lost = Health::default();
+        lost.set(Health::LIDAR_LOST);
+        // A LIDAR that never answered is pre-arm's business, not a failure to announce.
+        assert_eq!(w.next_text(lost), None);
+        assert_eq!(w.next_text(ok), None);
+        w.log.record(0x68, nack);
+        w.log.record(0x41, ErrorKind::Other);
+        assert_eq!(
+            w.next_text(ok).as_deref(),
+            Some("IMU MPU-9250 at 0x68: I2C NACK")
+        );
+        assert_eq!(
+            w.next_text(ok).as_deref(),
+            Some("INA219 at 0x41: I2C error, battery unmeasured")
+        );
+        assert_eq!(w.next_text(ok), None, "once each");
+        w.frozen.store(true, Ordering::Release);
+        assert_eq!(
+            w.next_text(ok).as_deref(),
+            Some("IMU MPU-9250 at 0x68: data stuck")
+        );
+        assert_eq!(
+            w.next_text(lost).as_deref(),
+            Some("LIDAR-Lite on GPIO 7: no PWM edges")
+        );
+        w.log.record(0x40, nack);
+        assert_eq!(
+            w.next_text(ok).as_deref(),
+            Some("PCA9685 at 0x40: I2C NACK")
+        );
+        assert_eq!(w.next_text(ok), None, "OE still low");
+        let mut oe = w.oe.clone();
+        embedded_hal::digital::OutputPin::set_high(&mut oe).unwrap();
+        assert_eq!(
+            w.next_text(ok).as_deref(),
+            Some("PCA9685: no ACK, outputs off through OE")
+        );
+        assert_eq!(w.next_text(ok), None);
+    }
+}
