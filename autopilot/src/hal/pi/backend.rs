@@ -1,7 +1,9 @@
 //! Opens the Pi's hardware in a safe order and runs the flight process.
 
-use super::glue::{capture_edges, PcaBoard, PiI2c, PiSpiDevice, PiUart, SoftPwmMotors};
+use super::glue::{capture_edges, PiI2c, PiOutput, PiSpiDevice, PiUart, SoftPwmMotors};
+use super::pca_board::PcaBoard;
 use super::sources::{self, Running};
+use super::watch::FrozenGuard;
 use super::PiConfig;
 use crate::flight::FlightCore;
 use crate::hal::bus::{I2cImuBus, SpiImuBus};
@@ -42,11 +44,11 @@ fn open_motors(gpio: &Gpio, cfg: &PiConfig) -> Result<Box<dyn Motors + Send>> {
             oe_pin,
         } => {
             let oe = match oe_pin {
-                Some(p) => Some(
+                Some(p) => Some(PiOutput(
                     gpio.get(*p)
                         .with_context(|| format!("GPIO {p} (PCA9685 OE)"))?
                         .into_output_low(),
-                ),
+                )),
                 None => None,
             };
             let pca_cfg = Pca9685Config {
@@ -80,11 +82,14 @@ fn open_imu(cfg: &PiConfig) -> Result<Box<dyn ImuSource + Send>> {
             if let Some(hz) = i2c.clock_hz() {
                 crate::say!("autopilot: I2C bus {} at {} kHz", w.i2c_bus, hz / 1000);
             }
-            Box::new(Mpu9250::start(
-                I2cImuBus::new(i2c, format!("I2C bus {}", w.i2c_bus), w.address),
-                &imu_cfg,
-                &mut delay,
-            )?)
+            Box::new(FrozenGuard::new(
+                Mpu9250::start(
+                    I2cImuBus::new(i2c, format!("I2C bus {}", w.i2c_bus), w.address),
+                    &imu_cfg,
+                    &mut delay,
+                )?,
+                "MPU-9250",
+            ))
         }
         ImuBusKind::Spi => {
             let name = format!("SPI{} CE{}", w.spi_bus, w.chip_select);
@@ -98,11 +103,14 @@ fn open_imu(cfg: &PiConfig) -> Result<Box<dyn ImuSource + Send>> {
                 w.chip_select,
                 cfg.params.get(params::Param::PI_SPI_DATA_HZ) as u32,
             )?;
-            Box::new(Mpu9250::start(
-                SpiImuBus::new(regs, name).with_data_device(data),
-                &imu_cfg,
-                &mut delay,
-            )?)
+            Box::new(FrozenGuard::new(
+                Mpu9250::start(
+                    SpiImuBus::new(regs, name).with_data_device(data),
+                    &imu_cfg,
+                    &mut delay,
+                )?,
+                "MPU-9250",
+            ))
         }
     })
 }
@@ -122,7 +130,8 @@ pub(super) fn run<K: LinkPort + Send + 'static>(
 
     let imu = open_imu(&cfg)?;
     let rc = SharedRc::new(cfg.params.get(params::Param::RC_LOSS_T));
-    let lidar = SharedLidar::new(cfg.params.get(params::Param::LIDAR_LOSS_T));
+    let lidar = SharedLidar::new(cfg.params.get(params::Param::LIDAR_LOSS_T))
+        .with_offset(cfg.params.get(params::Param::SENS_LIDAR_OFF));
     const RC_NAMES: [&str; 5] = [
         "RC roll",
         "RC pitch",

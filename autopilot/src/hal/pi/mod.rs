@@ -19,9 +19,13 @@ use std::path::{Path, PathBuf};
 
 #[cfg(feature = "pi")]
 mod backend;
+pub mod emu;
 #[cfg(feature = "pi")]
 pub mod glue;
+pub mod pca_board;
+pub mod sitl;
 pub mod sources;
+pub mod watch;
 
 /// What the command line sets for `autopilot --hal pi`.
 #[derive(Clone, Debug, PartialEq)]
