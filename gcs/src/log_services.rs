@@ -4,9 +4,8 @@
 //! the data stops it asks for the first missing run again, so it finishes over a link that
 //! drops datagrams and never asks twice for what arrived.
 
-use crate::services::{Service, ServiceError, Target};
+use crate::services::{Incoming, Service, ServiceError, Target};
 use mavlink::dialects::common::*;
-use mavlink::MavHeader;
 
 /// Bytes per LOG_DATA.
 pub const CHUNK: usize = 90;
@@ -81,13 +80,8 @@ impl Service for LogList {
         out.push(list_request(self.target, 0, u16::MAX));
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        _out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, _out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg, now_us) = (rx.header, rx.msg, rx.now_us);
         let MavMessage::LOG_ENTRY(e) = msg else {
             return None;
         };
@@ -225,13 +219,8 @@ impl Service for LogDownload {
         out.push(self.request(0, self.entry.size));
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg, now_us) = (rx.header, rx.msg, rx.now_us);
         let MavMessage::LOG_DATA(d) = msg else {
             return None;
         };
@@ -385,7 +374,17 @@ pub(crate) mod tests {
         t: u64,
         out: &mut Vec<MavMessage>,
     ) -> ((), Option<S::Output>) {
-        ((), s.handle(&from_vehicle(), &msg, t, out))
+        (
+            (),
+            s.handle(
+                Incoming {
+                    header: &from_vehicle(),
+                    msg: &msg,
+                    now_us: t,
+                },
+                out,
+            ),
+        )
     }
 
     fn log(n: usize) -> Vec<u8> {
@@ -453,16 +452,44 @@ pub(crate) mod tests {
         let mut out = Vec::new();
         dl.start(0, &mut out);
         assert!(dl
-            .handle(&from_vehicle(), &log_data(4, 0, &[1; 90]), 1, &mut out)
+            .handle(
+                Incoming {
+                    header: &from_vehicle(),
+                    msg: &log_data(4, 0, &[1; 90]),
+                    now_us: 1
+                },
+                &mut out
+            )
             .is_none());
         assert!(dl
-            .handle(&from_vehicle(), &log_data(3, 45, &[1; 55]), 1, &mut out)
+            .handle(
+                Incoming {
+                    header: &from_vehicle(),
+                    msg: &log_data(3, 45, &[1; 55]),
+                    now_us: 1
+                },
+                &mut out
+            )
             .is_none());
         assert_eq!(dl.progress(), (0, 100));
         assert!(dl
-            .handle(&from_vehicle(), &log_data(3, 90, &[2; 10]), 1, &mut out)
+            .handle(
+                Incoming {
+                    header: &from_vehicle(),
+                    msg: &log_data(3, 90, &[2; 10]),
+                    now_us: 1
+                },
+                &mut out
+            )
             .is_none());
-        let done = dl.handle(&from_vehicle(), &log_data(3, 0, &[3; 90]), 1, &mut out);
+        let done = dl.handle(
+            Incoming {
+                header: &from_vehicle(),
+                msg: &log_data(3, 0, &[3; 90]),
+                now_us: 1,
+            },
+            &mut out,
+        );
         let bytes = done.unwrap().unwrap().bytes;
         assert_eq!(&bytes[..90], &[3; 90]);
         assert_eq!(&bytes[90..], &[2; 10]);

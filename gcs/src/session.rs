@@ -38,6 +38,17 @@ pub struct Inbound {
     pub now_us: u64,
 }
 
+impl Inbound {
+    /// The message as a service takes it.
+    pub fn rx(&self) -> crate::services::Incoming<'_> {
+        crate::services::Incoming {
+            header: &self.header,
+            msg: &self.msg,
+            now_us: self.now_us,
+        }
+    }
+}
+
 pub struct Session {
     link: Link,
     pub address: String,
@@ -141,7 +152,7 @@ impl Session {
                 if let Some(t) = &inb.text {
                     svc.status_text(t.severity, &t.text);
                 }
-                let done = svc.handle(&inb.header, &inb.msg, inb.now_us, &mut out);
+                let done = svc.handle(inb.rx(), &mut out);
                 self.send(out.drain(..));
                 if let Some(r) = done {
                     return r;

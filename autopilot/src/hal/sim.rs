@@ -102,8 +102,7 @@ impl SimBoard {
             motors: SimMotors {
                 writer,
                 shared,
-                seq: 0,
-                frame: Vec::with_capacity(128),
+                frames: ActuatorFrames::default(),
             },
         }
     }
@@ -374,14 +373,28 @@ impl SimBoardFaults {
 pub struct SimMotors {
     writer: Box<dyn Write>,
     shared: Shared,
+    frames: ActuatorFrames,
+}
+
+/// The step's answer as one MAVLink 2 frame from (1, 1), in a buffer reused for every
+/// frame: nothing allocates in the tick.
+pub struct ActuatorFrames {
     seq: u8,
-    /// Reused for every frame: nothing allocates in the tick.
     frame: Vec<u8>,
 }
 
-impl SimMotors {
-    fn send(&mut self, pw_us: [f64; 4]) -> std::io::Result<()> {
-        let time_usec = self.shared.borrow().now_us;
+impl Default for ActuatorFrames {
+    fn default() -> Self {
+        ActuatorFrames {
+            seq: 0,
+            frame: Vec::with_capacity(128),
+        }
+    }
+}
+
+impl ActuatorFrames {
+    /// The pulses as [`actuator_message`], encoded.
+    pub fn encode(&mut self, pw_us: [f64; 4], time_usec: u64) -> std::io::Result<&[u8]> {
         let msg = actuator_message(pw_us, time_usec);
         let header = MavHeader {
             system_id: 1,
@@ -392,7 +405,15 @@ impl SimMotors {
         self.frame.clear();
         mavlink::write_v2_msg(&mut self.frame, header, &msg)
             .map_err(|e| std::io::Error::other(e.to_string()))?;
-        self.writer.write_all(&self.frame)
+        Ok(&self.frame)
+    }
+}
+
+impl SimMotors {
+    fn send(&mut self, pw_us: [f64; 4]) -> std::io::Result<()> {
+        let time_usec = self.shared.borrow().now_us;
+        let frame = self.frames.encode(pw_us, time_usec)?;
+        self.writer.write_all(frame)
     }
 }
 

@@ -123,7 +123,7 @@ async fn follow(
                     eprintln!("gcs: {}", m.text());
                 }
             }
-            let done = svc.handle(&inb.header, &inb.msg, inb.now_us, &mut msgs);
+            let done = svc.handle(inb.rx(), &mut msgs);
             s.send(msgs.drain(..));
             if let Some(r) = done {
                 break r.map_err(|e| e.to_string());

@@ -216,7 +216,7 @@ async fn drive(
     let mut next_bar = Instant::now();
     loop {
         if let Some(inb) = s.recv(Duration::from_millis(20)).await {
-            let done = svc.handle(&inb.header, &inb.msg, inb.now_us, &mut out);
+            let done = svc.handle(inb.rx(), &mut out);
             s.send(out.drain(..));
             if let Some(r) = done {
                 progress(svc);

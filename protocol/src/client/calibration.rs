@@ -4,11 +4,10 @@
 //! set-up screen show.
 
 use super::command::command_long;
-use super::{for_us, Service, ServiceError, Target};
+use super::{for_us, Incoming, Service, ServiceError, Target};
 use crate::calibration::{CalKind, CalMessage, Side};
 use crate::timing::{COMMAND_RETRIES, COMMAND_TIMEOUT_US};
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity, COMMAND_LONG_DATA};
-use mavlink::MavHeader;
 
 /// With no `[cal]` text or ACK for this long while a calibration runs, the vehicle is gone, µs.
 pub const CALIBRATION_SILENCE_US: u64 = 15_000_000;
@@ -164,13 +163,8 @@ impl Service for CalibrationService {
         self.send(now_us, out);
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        _out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, _out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg, now_us) = (rx.header, rx.msg, rx.now_us);
         if header.system_id != self.cmd.target_system as u32 {
             return None;
         }
@@ -268,9 +262,11 @@ mod tests {
         assert_eq!((c.param5, c.param1, c.param2), (1.0, 0.0, 0.0));
         assert_eq!(
             s.handle(
-                &from_vehicle(),
-                &ack(MavResult::MAV_RESULT_IN_PROGRESS),
-                10,
+                Incoming {
+                    header: &from_vehicle(),
+                    msg: &ack(MavResult::MAV_RESULT_IN_PROGRESS),
+                    now_us: 10
+                },
                 &mut out
             ),
             None
@@ -295,9 +291,11 @@ mod tests {
         );
         let r = s
             .handle(
-                &from_vehicle(),
-                &ack(MavResult::MAV_RESULT_FAILED),
-                20,
+                Incoming {
+                    header: &from_vehicle(),
+                    msg: &ack(MavResult::MAV_RESULT_FAILED),
+                    now_us: 20,
+                },
                 &mut out,
             )
             .unwrap()
@@ -317,9 +315,11 @@ mod tests {
         );
         let r = s
             .handle(
-                &from_vehicle(),
-                &ack(MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
-                10,
+                Incoming {
+                    header: &from_vehicle(),
+                    msg: &ack(MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
+                    now_us: 10,
+                },
                 &mut out,
             )
             .unwrap()
@@ -328,9 +328,11 @@ mod tests {
         let mut s = CalibrationService::new(VEHICLE, CalKind::Mag);
         s.start(0, &mut out);
         s.handle(
-            &from_vehicle(),
-            &ack(MavResult::MAV_RESULT_IN_PROGRESS),
-            10,
+            Incoming {
+                header: &from_vehicle(),
+                msg: &ack(MavResult::MAV_RESULT_IN_PROGRESS),
+                now_us: 10,
+            },
             &mut out,
         );
         assert!(s.poll(CALIBRATION_SILENCE_US, &mut out).is_none());

@@ -2,12 +2,11 @@
 //! `confirmation` incremented, wait out IN_PROGRESS, and keep the vehicle's STATUSTEXT as
 //! the reason of a refusal.
 
-use super::{for_us, Service, ServiceError, Target};
+use super::{for_us, Incoming, Service, ServiceError, Target};
 use crate::codes::RefusalReason;
 use crate::timing::{COMMAND_IN_PROGRESS_TIMEOUT_US, COMMAND_RETRIES, COMMAND_TIMEOUT_US};
 use crate::FORCE_ARM_DISARM;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA};
-use mavlink::MavHeader;
 
 /// The vehicle's final answer to a command.
 #[derive(Clone, Debug, PartialEq)]
@@ -194,13 +193,8 @@ impl Service for CommandService {
         self.send(now_us, out);
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        _out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, _out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg, now_us) = (rx.header, rx.msg, rx.now_us);
         if header.system_id != self.cmd.target_system as u32 {
             return None;
         }
@@ -336,7 +330,7 @@ mod tests {
         )
         .1
         .is_none());
-        let other = MavHeader {
+        let other = mavlink::MavHeader {
             system_id: 7,
             component_id: 1,
             sequence: 0,
@@ -344,9 +338,11 @@ mod tests {
         let mut out = Vec::new();
         assert!(c
             .handle(
-                &other,
-                &ack(MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_ACCEPTED),
-                2,
+                Incoming {
+                    header: &other,
+                    msg: &ack(MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_ACCEPTED),
+                    now_us: 2
+                },
                 &mut out
             )
             .is_none());

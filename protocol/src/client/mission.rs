@@ -2,10 +2,9 @@
 //! MISSION_ITEM_INT … → MISSION_ACK), download (MISSION_REQUEST_LIST → MISSION_COUNT →
 //! MISSION_REQUEST_INT … → MISSION_ACK from us) and clear (MISSION_CLEAR_ALL → MISSION_ACK).
 
-use super::{for_us, Service, ServiceError, Target};
+use super::{for_us, Incoming, Service, ServiceError, Target};
 use crate::timing::{MISSION_RETRIES, MISSION_TIMEOUT_US};
 use mavlink::dialects::common::*;
-use mavlink::MavHeader;
 
 const MISSION: MavMissionType = MavMissionType::MAV_MISSION_TYPE_MISSION;
 
@@ -148,13 +147,8 @@ impl Service for MissionUpload {
         out.push(self.count_msg());
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg, now_us) = (rx.header, rx.msg, rx.now_us);
         if !self.target.sent(header) {
             return None;
         }
@@ -303,13 +297,8 @@ impl Service for MissionDownload {
         out.push(self.list_msg());
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg, now_us) = (rx.header, rx.msg, rx.now_us);
         if !self.target.sent(header) {
             return None;
         }
@@ -418,13 +407,8 @@ impl Service for MissionClear {
         out.push(self.msg());
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        _now_us: u64,
-        _out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, _out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg) = (rx.header, rx.msg);
         match msg {
             MavMessage::MISSION_ACK(a)
                 if self.target.sent(header)

@@ -109,19 +109,21 @@ pub fn mission_result_name(r: MavMissionResult) -> String {
         .to_string()
 }
 
+/// One message from the link: who sent it, what it is, and when it came, µs.
+#[derive(Clone, Copy, Debug)]
+pub struct Incoming<'a> {
+    pub header: &'a MavHeader,
+    pub msg: &'a MavMessage,
+    pub now_us: u64,
+}
+
 /// The state machine shape shared by every service.
 pub trait Service {
     type Output;
     /// Sends the first request.
     fn start(&mut self, now_us: u64, out: &mut Vec<MavMessage>);
     /// One inbound message (any sender); `Some` once the service is finished.
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output>;
+    fn handle(&mut self, rx: Incoming<'_>, out: &mut Vec<MavMessage>) -> Option<Self::Output>;
     /// Timeouts and retries; `Some` once the service is finished.
     fn poll(&mut self, now_us: u64, out: &mut Vec<MavMessage>) -> Option<Self::Output>;
     /// Where the service keeps the vehicle's latest reason, if it reports one.
@@ -170,7 +172,14 @@ pub mod testing {
         t: u64,
     ) -> (Vec<MavMessage>, Option<S::Output>) {
         let mut out = Vec::new();
-        let r = s.handle(&from_vehicle(), &msg, t, &mut out);
+        let r = s.handle(
+            Incoming {
+                header: &from_vehicle(),
+                msg: &msg,
+                now_us: t,
+            },
+            &mut out,
+        );
         (out, r)
     }
 

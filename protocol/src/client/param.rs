@@ -3,13 +3,12 @@
 //! set one (PARAM_SET, confirmed by the PARAM_VALUE the vehicle answers with). Values use
 //! PX4's bytewise encoding (`crate::{encode_param, decode_param}`).
 
-use super::{is_reason, Service, ServiceError, Target};
+use super::{is_reason, Incoming, Service, ServiceError, Target};
 use crate::timing::{
     PARAM_GAP_BATCH, PARAM_GAP_ROUNDS, PARAM_GAP_WAIT_US, PARAM_RETRIES, PARAM_TIMEOUT_US,
 };
 use crate::{decode_param, encode_param, param_id, param_name, param_type};
 use mavlink::dialects::common::*;
-use mavlink::MavHeader;
 use params::ParamKind;
 
 /// One parameter as the vehicle reported it.
@@ -124,13 +123,8 @@ impl Service for ParamDownload {
         self.list(now_us, out);
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        now_us: u64,
-        _out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, _out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg, now_us) = (rx.header, rx.msg, rx.now_us);
         let MavMessage::PARAM_VALUE(v) = msg else {
             return None;
         };
@@ -240,13 +234,8 @@ impl Service for ParamGet {
         self.send(now_us, out);
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        _now_us: u64,
-        _out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, _out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg) = (rx.header, rx.msg);
         match msg {
             MavMessage::PARAM_VALUE(v)
                 if self.target.sent(header) && param_name(&v.param_id) == self.name =>
@@ -387,13 +376,8 @@ impl Service for ParamSetService {
         self.send(now_us, out);
     }
 
-    fn handle(
-        &mut self,
-        header: &MavHeader,
-        msg: &MavMessage,
-        _now_us: u64,
-        _out: &mut Vec<MavMessage>,
-    ) -> Option<Self::Output> {
+    fn handle(&mut self, rx: Incoming<'_>, _out: &mut Vec<MavMessage>) -> Option<Self::Output> {
+        let (header, msg) = (rx.header, rx.msg);
         let MavMessage::PARAM_VALUE(v) = msg else {
             return None;
         };

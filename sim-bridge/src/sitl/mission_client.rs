@@ -4,7 +4,7 @@
 //! ground station's own: the client microservices of `link_protocol::client` (the same
 //! state machines `gcs` runs), driven here over a blocking socket.
 
-use link_protocol::client::{CommandService, MissionUpload, Service, Target};
+use link_protocol::client::{CommandService, Incoming, MissionUpload, Service, Target};
 use link_protocol::codes::RefusalReason;
 use link_protocol::mission::{Mission, MissionItem};
 use link_protocol::timing::GCS_HEARTBEAT_PERIOD_US;
@@ -147,7 +147,12 @@ impl Client {
                     autopilot::say!("vehicle: {text}");
                     svc.status_text(*severity, text);
                 }
-                let done = svc.handle(&inb.header, &inb.msg, self.now_us(), &mut out);
+                let rx = Incoming {
+                    header: &inb.header,
+                    msg: &inb.msg,
+                    now_us: self.now_us(),
+                };
+                let done = svc.handle(rx, &mut out);
                 self.send_all(&mut out);
                 if let Some(r) = done {
                     return r;

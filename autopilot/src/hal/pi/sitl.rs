@@ -23,7 +23,7 @@ use crate::hal::pinmap::{ImuBusKind, MotorWiring, PinMap};
 use crate::hal::pulse::{feed, SharedLidar, SharedPulse, SharedRc, LIDAR_US_PER_M};
 use crate::hal::rt::{Ticker, Wake};
 use crate::hal::sim::{
-    actuator_message, SimBattery, SimBoard, SimBoardFaults, SimImu, SimRange, SimRc, SimTicker,
+    ActuatorFrames, SimBattery, SimBoard, SimBoardFaults, SimImu, SimRange, SimRc, SimTicker,
     SITL_WATCHDOG_S,
 };
 use crate::hal::{
@@ -35,7 +35,6 @@ use crate::types::{Actuators, ImuSample};
 use anyhow::{bail, Result};
 use embedded_hal::delay::DelayNs;
 use embedded_hal::i2c::ErrorKind;
-use mavlink::MavHeader;
 use std::cell::Cell;
 use std::io::Write;
 use std::rc::Rc;
@@ -66,8 +65,7 @@ pub struct PiTicker {
     battery: SimBattery,
     faults: SimBoardFaults,
     writer: Box<dyn Write>,
-    seq: u8,
-    frame: Vec<u8>,
+    frames: ActuatorFrames,
     chips: SharedChips,
     oe: EmuPin,
     channels: [u8; 4],
@@ -95,17 +93,11 @@ impl PiTicker {
             emu::esc_pulses_us(&c, self.channels, &self.oe)
         }
         .map(|p| p.unwrap_or(Actuators::OFF_US));
-        let msg = actuator_message(pw, self.now_us);
-        let header = MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: self.seq,
+        let sent = match self.frames.encode(pw, self.now_us) {
+            Ok(frame) => self.writer.write_all(frame),
+            Err(e) => Err(e),
         };
-        self.seq = self.seq.wrapping_add(1);
-        self.frame.clear();
-        if mavlink::write_v2_msg(&mut self.frame, header, &msg).is_err()
-            || self.writer.write_all(&self.frame).is_err()
-        {
+        if sent.is_err() {
             self.closed.set(true);
         }
     }
@@ -390,8 +382,7 @@ pub fn fly(
         battery: sim_battery,
         faults: board_faults,
         writer,
-        seq: 0,
-        frame: Vec::with_capacity(128),
+        frames: ActuatorFrames::default(),
         chips: chips.clone(),
         oe: oe.clone(),
         channels,
@@ -541,41 +532,32 @@ mod tests {
         let ok = Health::default();
         let mut lost = Health::default();
         lost.set(Health::LIDAR_LOST);
+        // Every text due now, in order; then nothing more (each is said once).
+        let said = |w: &mut PartWatch, h: Health| -> Vec<String> {
+            std::iter::from_fn(|| w.next_text(h)).collect()
+        };
         // A LIDAR that never answered is pre-arm's business, not a failure to announce.
-        assert_eq!(w.next_text(lost), None);
-        assert_eq!(w.next_text(ok), None);
+        assert!(said(&mut w, lost).is_empty() && said(&mut w, ok).is_empty());
         w.log.record(0x68, nack);
         w.log.record(0x41, ErrorKind::Other);
         assert_eq!(
-            w.next_text(ok).as_deref(),
-            Some("IMU MPU-9250 at 0x68: I2C NACK")
+            said(&mut w, ok),
+            [
+                "IMU MPU-9250 at 0x68: I2C NACK",
+                "INA219 at 0x41: I2C error, battery unmeasured"
+            ]
         );
-        assert_eq!(
-            w.next_text(ok).as_deref(),
-            Some("INA219 at 0x41: I2C error, battery unmeasured")
-        );
-        assert_eq!(w.next_text(ok), None, "once each");
         w.frozen.store(true, Ordering::Release);
-        assert_eq!(
-            w.next_text(ok).as_deref(),
-            Some("IMU MPU-9250 at 0x68: data stuck")
-        );
-        assert_eq!(
-            w.next_text(lost).as_deref(),
-            Some("LIDAR-Lite on GPIO 7: no PWM edges")
-        );
+        assert_eq!(said(&mut w, ok), ["IMU MPU-9250 at 0x68: data stuck"]);
+        assert_eq!(said(&mut w, lost), ["LIDAR-Lite on GPIO 7: no PWM edges"]);
         w.log.record(0x40, nack);
-        assert_eq!(
-            w.next_text(ok).as_deref(),
-            Some("PCA9685 at 0x40: I2C NACK")
-        );
-        assert_eq!(w.next_text(ok), None, "OE still low");
+        // OE still low: only the NACK.
+        assert_eq!(said(&mut w, ok), ["PCA9685 at 0x40: I2C NACK"]);
         let mut oe = w.oe.clone();
         embedded_hal::digital::OutputPin::set_high(&mut oe).unwrap();
         assert_eq!(
-            w.next_text(ok).as_deref(),
-            Some("PCA9685: no ACK, outputs off through OE")
+            said(&mut w, ok),
+            ["PCA9685: no ACK, outputs off through OE"]
         );
-        assert_eq!(w.next_text(ok), None);
     }
 }

@@ -133,7 +133,14 @@ where
 {
     fn step(&mut self, input: &Input, now_us: u64, out: &mut Vec<MavMessage>) -> Option<Outcome> {
         match *input {
-            Input::Message(header, msg) => self.handle(header, msg, now_us, out),
+            Input::Message(header, msg) => self.handle(
+                Incoming {
+                    header,
+                    msg,
+                    now_us,
+                },
+                out,
+            ),
             Input::Tick => self.poll(now_us, out),
         }
         .map(Into::into)
