@@ -22,35 +22,30 @@ const MARGIN_DEG: f64 = 0.05;
 /// Total RMSE per trial with the defaults, degrees, in file-name order (01 04 06 10 12 15 21
 /// 24 25 28 32 35).
 const CLAIM_TOTAL_DEG: [f64; 12] = [
-    2.25, 1.94, 3.71, 0.28, 2.01, 1.14, 4.05, 1.39, 2.30, 2.03, 1.39, 1.78,
+    1.40, 1.25, 3.88, 1.33, 1.62, 2.29, 4.28, 1.37, 1.82, 2.24, 1.36, 0.89,
 ];
 /// ... and their mean.
-const CLAIM_MEAN_DEG: f64 = 2.02;
+const CLAIM_MEAN_DEG: f64 = 1.98;
 /// Held-out total RMSE per trial under leave-one-out, degrees.
 const CLAIM_LOO_DEG: [f64; 12] = [
-    2.25, 1.99, 3.87, 0.51, 1.95, 1.53, 4.41, 1.40, 2.24, 2.16, 1.32, 1.78,
+    1.17, 1.59, 3.75, 1.07, 1.75, 2.01, 4.05, 1.31, 2.04, 2.09, 1.29, 1.27,
 ];
 /// ... and their mean.
-const CLAIM_LOO_MEAN_DEG: f64 = 2.12;
+const CLAIM_LOO_MEAN_DEG: f64 = 1.95;
 /// Held-out total RMSE per trial under leave-category-out, degrees.
 const CLAIM_LCO_DEG: [f64; 12] = [
-    2.25, 1.99, 3.71, 0.51, 1.95, 1.53, 4.41, 1.41, 2.26, 1.98, 5.49, 3.23,
+    1.17, 1.59, 3.75, 1.24, 1.63, 2.15, 4.28, 1.31, 2.04, 2.09, 1.29, 1.27,
 ];
 /// ... and their mean.
-const CLAIM_LCO_MEAN_DEG: f64 = 2.56;
+const CLAIM_LCO_MEAN_DEG: f64 = 1.98;
 /// The goal: the mean (with the defaults, and held out) at most this times causal
 /// VQF's.
 const VQF_RATIO_MEAN: f64 = 0.85;
 /// ... and no trial above this times VQF's, except those listed below.
 const VQF_RATIO_TRIAL: f64 = 1.2;
-/// The trials above [`VQF_RATIO_TRIAL`] × VQF with the defaults (the goal not yet met on
-/// them; docs/results.md says why). Any other trial there fails the test.
-const CLAIM_BEHIND_VQF: &[&str] = &[
-    "04_undisturbed_slow_rotation_with_breaks_A",
-    "12_undisturbed_slow_translation_C",
-    "25_disturbed_tapping_B",
-    "35_disturbed_attached_magnet_4cm",
-];
+/// The trials above [`VQF_RATIO_TRIAL`] × VQF with the defaults (none: the goal is met on
+/// every trial). Any other trial there fails the test.
+const CLAIM_BEHIND_VQF: &[&str] = &[];
 
 /// The kind of trial, from its name: "disturbed_…" trials are disturbed, "…with_breaks…"
 /// ones have rests, the other "…rotation…" ones turn in place, and the rest (translation and
@@ -307,11 +302,11 @@ fn broad_sweep() {
 
 /// The mean total RMSE over the trials with rests spliced in: rests with the field
 /// where the body stops, and with the opening rest's field, degrees.
-const CLAIM_BREAKS_LOCAL_DEG: f64 = 2.08;
-const CLAIM_BREAKS_TABLE_DEG: f64 = 1.89;
+const CLAIM_BREAKS_LOCAL_DEG: f64 = 2.20;
+const CLAIM_BREAKS_TABLE_DEG: f64 = 2.10;
 /// ... and per trial.
-const CLAIM_BREAKS_LOCAL_PER_DEG: [f64; 8] = [2.26, 3.45, 1.20, 1.12, 3.77, 1.60, 1.93, 1.33];
-const CLAIM_BREAKS_TABLE_PER_DEG: [f64; 8] = [2.13, 3.51, 0.29, 1.08, 3.78, 1.19, 1.92, 1.21];
+const CLAIM_BREAKS_LOCAL_PER_DEG: [f64; 8] = [1.46, 3.60, 1.56, 2.15, 3.98, 1.48, 2.12, 1.23];
+const CLAIM_BREAKS_TABLE_PER_DEG: [f64; 8] = [1.32, 3.67, 1.01, 2.12, 3.98, 1.22, 2.13, 1.32];
 
 /// Motion between spliced rests, s, and each rest's length, s.
 const BREAK_EVERY_S: f64 = 20.0;
@@ -452,11 +447,13 @@ fn broad_with_breaks() {
     }
 }
 
-/// The grid searched by the held-out choices: the two heading noises, the parameters these
-/// trials can move (the others are set from the sensor's data sheet and the flight case).
-const LOO_GRID: [(&str, &[f64]); 2] = [
-    ("EKF_HEAD_NOISE", &[0.3, 0.4, 0.5]),
-    ("EKF_HEAD_REST", &[0.05, 0.1, 0.2, 0.5]),
+/// The grid searched by the held-out choices: the steady-field mechanism's trust and two of
+/// its tolerances, which every kind of trial informs (each has steady and uneven stretches);
+/// the other parameters are set from the sensor's data sheet and the flight case.
+const LOO_GRID: [(&str, &[f64]); 3] = [
+    ("EKF_HEAD_STEADY", &[0.07, 0.1, 0.14]),
+    ("EKF_STEADY_NORM", &[0.015, 0.02]),
+    ("EKF_STEADY_DIP", &[1.0, 1.5]),
 ];
 
 /// Held-out parameter choice: for each trial, the grid point with the best mean on the

@@ -52,6 +52,7 @@
 use super::carried::{CarriedMagnet, FieldReference};
 use super::fqa;
 use super::lowpass::LowPass;
+use super::steady::{SteadyField, SteadyTolerance};
 use crate::types::ImuSample;
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
@@ -133,6 +134,10 @@ pub struct AttitudeEstimatorConfig {
     /// ... and at rest, rad·√s (EKF_HEAD_REST): the tilt is then exact and the field does
     /// not change, so heading follows the magnetometer faster.
     pub heading_noise_rest: f64,
+    /// ... and in motion while the field is steady, rad·√s (EKF_HEAD_STEADY).
+    pub heading_noise_steady: f64,
+    /// What counts as a steady field (EKF_STEADY_NORM, EKF_STEADY_DIP, EKF_STEADY_HEAD).
+    pub steady: SteadyTolerance,
     /// Time constant of the accelerometer low-pass in the gyro-propagated frame that averages
     /// out external acceleration, s (EKF_ACC_TAU); 0 disables it.
     pub acc_tau_s: f64,
@@ -168,6 +173,12 @@ impl AttitudeEstimatorConfig {
             tilt_noise: p.get(params::Param::EKF_TILT_NOISE),
             heading_noise: p.get(params::Param::EKF_HEAD_NOISE),
             heading_noise_rest: p.get(params::Param::EKF_HEAD_REST),
+            heading_noise_steady: p.get(params::Param::EKF_HEAD_STEADY),
+            steady: SteadyTolerance {
+                norm: p.get(params::Param::EKF_STEADY_NORM),
+                dip_rad: p.get(params::Param::EKF_STEADY_DIP).to_radians(),
+                heading_rad: p.get(params::Param::EKF_STEADY_HEAD).to_radians(),
+            },
             acc_tau_s: p.get(params::Param::EKF_ACC_TAU),
             acc_gate_m_s2: p.get(params::Param::EKF_ACC_GATE),
             mag_norm_tol: p.get(params::Param::EKF_MAG_NORM_TOL),
@@ -433,6 +444,9 @@ pub struct AttitudeEstimator {
     mag_monitor: MagMonitor,
     /// The offset of a magnet carried along, learned while the field is rejected.
     carried: CarriedMagnet,
+    /// Whether the field in motion is steady enough to follow closely.
+    steady: SteadyField,
+    field_score: f64,
     rate: Vector3<f64>,
     at_rest: bool,
     mag_used: bool,
@@ -464,6 +478,8 @@ impl AttitudeEstimator {
             rest: RestDetector::new(),
             mag_monitor: MagMonitor::new(),
             carried: CarriedMagnet::new(),
+            steady: SteadyField::new(),
+            field_score: f64::INFINITY,
             rate: Vector3::zeros(),
             at_rest: false,
             mag_used: false,
@@ -688,6 +704,20 @@ impl AttitudeEstimator {
                 self.p_aa[(0, 0)].max(self.p_aa[(1, 1)]) < HEADING_MAX_TILT_SIGMA_RAD.powi(2);
             if usable && tilt_known && horizontal > 0.017 * m_ned.norm() && mag_dt > 0.0 {
                 let residual = -m_ned.y.atan2(m_ned.x);
+                self.field_score = match self.mag_monitor.reference(&self.cfg) {
+                    Some(r) => {
+                        let n = m_ned.norm();
+                        let dip = (m_ned.z / n).clamp(-1.0, 1.0).asin();
+                        self.steady.update(
+                            n / r.norm - 1.0,
+                            dip - r.dip_rad,
+                            residual,
+                            mag_dt,
+                            &self.cfg.steady,
+                        )
+                    }
+                    None => f64::INFINITY,
+                };
                 // As for tilt: a heading residual that persists far beyond P widens P.
                 let persistent = self.heading_guard.update(residual, mag_dt);
                 let expected = self.p_aa[(2, 2)]
@@ -707,6 +737,9 @@ impl AttitudeEstimator {
                     }
                 }
                 self.mag_used = true;
+            } else {
+                self.steady.clear();
+                self.field_score = f64::INFINITY;
             }
         }
 
@@ -768,7 +801,8 @@ impl AttitudeEstimator {
         let d = if self.at_rest {
             self.cfg.heading_noise_rest
         } else {
-            self.cfg.heading_noise
+            // The further the field departs from steady, the less it is trusted.
+            (self.cfg.heading_noise_steady * self.field_score.max(1.0)).min(self.cfg.heading_noise)
         };
         d * d
     }
@@ -1402,6 +1436,81 @@ mod tests {
         assert!(
             (carried - clean).abs() < 0.5,
             "{carried:.2}° against {clean:.2}°"
+        );
+    }
+
+    /// Turns for 120 s (0.8 rad/s about down, wobbling) with a gyro scale error `scale`, in
+    /// the field plus `uneven(t)` (NED); returns the heading RMS error over the last 60 s, deg.
+    fn turning_heading_rms(
+        cfg: AttitudeEstimatorConfig,
+        scale: f64,
+        uneven: impl Fn(f64) -> Vector3<f64>,
+    ) -> f64 {
+        let mut sim = Sim::new(UnitQuaternion::from_euler_angles(0.1, 0.0, 0.5));
+        sim.gyro_scale = scale;
+        let mut est = AttitudeEstimator::new(cfg);
+        run(&mut est, &mut sim, 20.0, |s, _| s.still());
+        let (mut sum, mut n) = (0.0, 0);
+        for k in 0..(120.0 * RATE_HZ) as usize {
+            let t = k as f64 * DT;
+            let omega = Vector3::new(0.3 * t.sin(), 0.2 * t.cos(), 0.8);
+            let imu = sim.step(omega, Vector3::zeros(), uneven(t), true);
+            let q = est.update(&imu, DT);
+            if t >= 60.0 {
+                sum += errors_deg(&q, &sim.q).1.powi(2);
+                n += 1;
+            }
+        }
+        (sum / n as f64).sqrt()
+    }
+
+    #[test]
+    fn a_steady_field_takes_out_a_gyro_scale_error() {
+        // The clean field is steady, so heading follows it closely instead of lagging the
+        // gyro's drift; with the steady trust removed (EKF_HEAD_STEADY = EKF_HEAD_NOISE) it lags.
+        let cfg = AttitudeEstimatorConfig::default();
+        let steady = turning_heading_rms(cfg, 0.005, |_| Vector3::zeros());
+        let without = turning_heading_rms(
+            AttitudeEstimatorConfig {
+                heading_noise_steady: cfg.heading_noise,
+                ..cfg
+            },
+            0.005,
+            |_| Vector3::zeros(),
+        );
+        println!(
+            "heading RMS over the last 60 s: {steady:.2}° steady trust, {without:.2}° without"
+        );
+        assert!(steady < 0.6 * without, "{steady:.2}° against {without:.2}°");
+    }
+
+    #[test]
+    fn an_uneven_field_is_not_followed_closely() {
+        // Crossing an uneven field: 3 units (6 % of the field) swinging with a 40 s period,
+        // which turns the field's heading by ±9° and changes its norm. The steadiness score
+        // keeps the slow in-motion trust; trusting it as steady (EKF_HEAD_NOISE =
+        // EKF_HEAD_STEADY) lets heading follow the swing.
+        let uneven = |t: f64| {
+            let w = t * std::f64::consts::TAU / 40.0;
+            Vector3::new(3.0 * w.cos(), 3.0 * w.sin(), 1.5 * w.sin())
+        };
+        let cfg = AttitudeEstimatorConfig::default();
+        let scored = turning_heading_rms(cfg, 0.0, uneven);
+        let trusting = turning_heading_rms(
+            AttitudeEstimatorConfig {
+                heading_noise: cfg.heading_noise_steady,
+                ..cfg
+            },
+            0.0,
+            uneven,
+        );
+        println!(
+            "heading RMS over the last 60 s: {scored:.2}° scored, {trusting:.2}° trusted as steady"
+        );
+        // Deterministic data (seeded noise): the margin is two thirds of the measured 0.23°.
+        assert!(
+            scored < trusting - 0.15,
+            "{scored:.2}° against {trusting:.2}°"
         );
     }
 

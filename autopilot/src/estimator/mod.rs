@@ -5,6 +5,7 @@
 //! - [`fqa`]: the Factored Quaternion Algorithm (eqs. 19–23) in NED/FRD.
 //! - [`ekf`]: the quaternion EKF (eqs. 24–30) with bias and disturbance handling.
 //! - [`carried`]: the field of a magnet carried along, learned and taken out.
+//! - [`steady`]: evidence that the field in motion is the Earth's, to follow it closely.
 //! - [`magcal`]: ellipsoid magnetometer calibration (eqs. 31–32).
 //! - [`altitude`]: tilt-compensated LIDAR altitude, the report's filter and a Kalman filter.
 //! - [`horizontal`]: north/east position and velocity with delayed-measurement fusion.
@@ -20,6 +21,7 @@ pub mod lowpass;
 pub mod magcal;
 pub mod metrics;
 pub mod sources;
+pub mod steady;
 
 pub use altitude::{AltitudeConfig, AltitudeEstimate, AltitudeEstimator, AltitudeMode, AxisKf};
 pub use ekf::{AttitudeEstimator, AttitudeEstimatorConfig};
