@@ -32,8 +32,11 @@
 //!   its body-frame offset is learned, and the reading less it is used once it matches the
 //!   reference norm and dip; the gyro alone drifts (about 0.1 °/s at 200 °/s on BROAD).
 //!   With `mag: None` heading follows the gyro alone.
-//! - Field trust: in motion the heading noise (EKF_HEAD_NOISE) is large, because the body
-//!   crosses an uneven indoor field and tilt errors reach heading times tan(dip); at rest the
+//! - Field trust: in motion the heading noise is EKF_HEAD_STEADY scaled by the field's
+//!   steadiness score (`steady`: norm, dip and heading-residual wander against their
+//!   tolerances), at most EKF_HEAD_NOISE, large because the body may cross an uneven indoor
+//!   field and tilt errors reach heading times tan(dip); a steady field lets heading follow
+//!   it out of a gyro scale error. At rest the
 //!   tilt is exact and the field cannot change, so the smaller EKF_HEAD_REST applies, and the
 //!   heading variance is held at the field's own direction error (3°) or more, so a long rest
 //!   keeps taking out the heading error carried from motion instead of growing sure of it.
