@@ -16,16 +16,16 @@ from mavsdk_client import until, vehicle
 
 CLIENT_PORT = 14650
 
-# At 30 % loss, five heartbeats in a row (the default 5 s GCS_LOSS_T) go missing with
-# probability 0.3^5 = 0.24 % each second: once in a few runs the ground-station-loss
-# failsafe landed the vehicle mid-test, as it should. 15 s makes that 1e-8, as a pilot
-# would set it on a link known to be this bad.
+# At 30 % loss, five of MAVSDK's 1 Hz heartbeats in a row (the default 5 s GCS_LOSS_T) go
+# missing with probability 0.3^5 = 0.24 % each second: once, the ground-station-loss
+# failsafe landed the vehicle mid-flight in the MAVSDK test, as it should. 15 s makes that
+# 1e-8, as a pilot would set it on a link known to be this bad.
 LOSSY_LINK_PARAMS = "GCS_LOSS_T = 15.0\n"
 
 
 @pytest.fixture
 def lossy(sitl):
-    sitl(speedup="1", params_text=LOSSY_LINK_PARAMS)
+    sitl(speedup="1")
     proxy = LossyProxy(CLIENT_PORT)
     m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{CLIENT_PORT}", source_system=255, source_component=190)
     assert m.wait_heartbeat(timeout=30) is not None, "no heartbeat through the proxy"
@@ -292,7 +292,7 @@ def test_gcs_through_a_lossy_link(sitl, tmp_path):
 
     from sitl import BIN, ROOT
 
-    sitl(speedup="1", params_text=LOSSY_LINK_PARAMS)
+    sitl(speedup="1")
     proxy = LossyProxy(GCS_PORT, seed=3)
     conn = ["--connect", f"udpin:127.0.0.1:{GCS_PORT}"]
 
@@ -331,7 +331,7 @@ def test_tui_shows_the_link_loss(sitl, tmp_path):
 
     from sitl import BIN
 
-    sitl(speedup="1", params_text=LOSSY_LINK_PARAMS)
+    sitl(speedup="1")
     proxy = LossyProxy(TUI_PORT, seed=4)
     tmux = ["tmux", "-L", "lossy-test"]
     session = "gcs-lossy"
