@@ -296,8 +296,20 @@ def test_gcs_through_a_lossy_link(sitl, tmp_path):
     proxy = LossyProxy(GCS_PORT, seed=3)
     conn = ["--connect", f"udpin:127.0.0.1:{GCS_PORT}"]
 
+    gave_up = []
+
     def gcs(*args, timeout=120):
+        # Each command gives up after 7-9 attempts, about 1 % of the time through 30 % loss
+        # each way (protocol/src/timing.rs); nine commands made the test fail about one run
+        # in ten. A user who reads "no answer from the vehicle" types the command again: so
+        # does the test, once, and counts it. A take-off whose ACK was lost is refused when
+        # typed again ("already flying"): then the vehicle's state says it flew.
         out = subprocess.run([str(BIN / "gcs"), *args, *conn], capture_output=True, text=True, timeout=timeout)
+        if out.returncode == 3 and "no answer from the vehicle" in out.stderr:
+            gave_up.append((args, out.stderr.strip()))
+            out = subprocess.run([str(BIN / "gcs"), *args, *conn], capture_output=True, text=True, timeout=timeout)
+            if args[0] == "takeoff" and "already flying" in out.stderr:
+                return out.stdout
         assert out.returncode == 0, (args, out.stdout, out.stderr)
         return out.stdout
 
@@ -318,6 +330,8 @@ def test_gcs_through_a_lossy_link(sitl, tmp_path):
         gcs("arm")
         gcs("takeoff", "1.0")
         gcs("land")
+        print("commands typed again:", gave_up)
+        assert len(gave_up) <= 1, gave_up
         assert_really_lossy(proxy)
     finally:
         print("proxy:", proxy.stats)
