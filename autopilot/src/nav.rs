@@ -705,7 +705,13 @@ impl Navigator {
     /// corrupted or diverged filter would be, past every input check.
     #[cfg(test)]
     pub(crate) fn inject_position_fault(&mut self, d_ne_m: Vector2<f64>) {
-        self.horizontal.shift_position(d_ne_m);
+        self.horizontal.shift(Observed::Position, d_ne_m);
+    }
+
+    /// As [`Self::inject_position_fault`], on the velocity, m/s.
+    #[cfg(test)]
+    pub(crate) fn inject_velocity_fault(&mut self, d_ne_m_s: Vector2<f64>) {
+        self.horizontal.shift(Observed::Velocity, d_ne_m_s);
     }
 }
 

@@ -116,7 +116,23 @@ impl PositionLqr {
         {
             return Vector3::repeat(f64::NAN);
         }
-        let lqr_acc = -(self.k_pos * pos_err_m + self.k_vel * vel_err_m_s) / self.mass_kg;
+        // u = −k_p·e − k_v·ė = k_v·(v_p − ė): the loop flies the velocity the position error
+        // asks for, v_p = −(k_p/k_v)·e, and brakes from it at (k_p/k_v)·v. Bounding v_p so
+        // that braking needs at most half the acceleration the limits allow keeps a far
+        // setpoint's approach within them; saturated, a stiff loop would overshoot a step.
+        let lim = &self.limits;
+        let ratio = self.k_pos / self.k_vel;
+        let v_max_h = 0.5 * GRAVITY_M_S2 * lim.max_tilt_rad.tan() / ratio;
+        let v_max_z = 0.5 * lim.max_acc_z_m_s2 / ratio;
+        let mut v_p = -ratio * pos_err_m;
+        // hypot: a huge but finite error keeps its direction instead of overflowing to 0.
+        let n = v_p.x.hypot(v_p.y);
+        if n > v_max_h {
+            v_p.x *= v_max_h / n;
+            v_p.y *= v_max_h / n;
+        }
+        v_p.z = v_p.z.clamp(-v_max_z, v_max_z);
+        let lqr_acc = self.k_vel * (v_p - vel_err_m_s) / self.mass_kg;
         // Integrate only when settled: the tail of a step must not wind it up into overshoot.
         if integrate
             && self.limits.i_gain > 0.0
@@ -252,6 +268,56 @@ mod tests {
                 "yaw {yaw_deg}: {got_yaw}"
             );
         }
+    }
+
+    #[test]
+    fn a_stiff_loop_approaches_a_far_step_within_the_limits_without_overshoot() {
+        // The stiff weights of params/mocap.toml: a 1 m error alone would ask 7 m/s², past
+        // the 25° tilt's 4.6 m/s²; saturated, that flew 53 % past a 1 m step in process.
+        let mut c = PositionLqr::new(
+            1.0,
+            PositionWeights {
+                q_pos: 49.0,
+                q_vel: 30.0,
+                r: 1.0,
+            },
+            ctl().limits,
+        )
+        .unwrap();
+        let tilt_acc = GRAVITY_M_S2 * 25f64.to_radians().tan();
+        // Far away it asks for the speed it can brake from at half the limits: k_p/k_v is
+        // 7/6.63, so 2.16 m/s level and 1.89 m/s vertically.
+        let (kp, kv) = c.gains();
+        let far = c.accel_command(
+            &Vector3::new(-100.0, 0.0, 100.0),
+            &Vector3::new(0.5 * tilt_acc * kv / kp, 0.0, -2.0 * kv / kp),
+            &Vector3::zeros(),
+            0.001,
+            false,
+        );
+        assert!(far.norm() < 1e-9, "{far}");
+        // A double integrator under the tilt and vertical limits, 1 m north and 1 m up.
+        let (mut p, mut v) = (Vector3::zeros(), Vector3::<f64>::zeros());
+        let goal = Vector3::new(1.0, 0.0, -1.0);
+        let (mut peak_n, mut peak_up) = (0.0f64, 0.0f64);
+        for _ in 0..10_000 {
+            let mut a = c.accel_command(&(p - goal), &v, &Vector3::zeros(), 0.001, false);
+            let h = a.xy().norm();
+            if h > tilt_acc {
+                a.x *= tilt_acc / h;
+                a.y *= tilt_acc / h;
+            }
+            a.z = a.z.clamp(-4.0, 4.0);
+            v += a * 0.001;
+            p += v * 0.001;
+            peak_n = peak_n.max(p.x);
+            peak_up = peak_up.max(-p.z);
+        }
+        assert!(
+            peak_n < 1.001 && peak_up < 1.001,
+            "peaks {peak_n} {peak_up}"
+        );
+        assert!((p - goal).norm() < 1e-3, "{p}");
     }
 
     #[test]

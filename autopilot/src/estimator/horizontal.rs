@@ -368,10 +368,15 @@ impl HorizontalEstimator {
 
     /// Shifts the position (a source's frame was re-anchored), m.
     pub fn shift_position(&mut self, d_ne_m: Vector2<f64>) {
+        self.shift(Observed::Position, d_ne_m);
+    }
+
+    /// Shifts one state, north and east, over the whole history (m or m/s).
+    pub(crate) fn shift(&mut self, what: Observed, d_ne: Vector2<f64>) {
         for b in 0..self.len {
             let j = self.index(b);
             for a in 0..2 {
-                self.ring[j].axes[a].x.x += d_ne_m[a];
+                self.ring[j].axes[a].x[what.index()] += d_ne[a];
             }
         }
     }

@@ -78,6 +78,7 @@ pub fn mission_config(p: &ParamSet) -> MissionConfig {
         land_speed_m_s: p.get(Param::MIS_LAND_SPEED),
         cruise_speed_m_s: p.get(Param::MIS_CRUISE_SPEED),
         accel_m_s2: 1.0,
+        jerk_m_s3: p.get(Param::MPC_JERK_AUTO),
         acceptance_m: p.get(Param::MIS_ACC_RAD),
         takeoff_tolerance_m: p.get(Param::MIS_TKO_ACC),
         yaw_rate_rad_s: p.get(Param::MIS_YAW_RATE).to_radians(),

@@ -379,16 +379,17 @@ mod guards {
         assert_eq!(c.telemetry().non_finite_ticks, 1);
     }
 
-    /// A finite but diverged state (the largest position a float holds) passes the
+    /// A finite but diverged state (the largest velocity a float holds) passes the
     /// navigator's check and every input check, and overflows in the position loop: only
-    /// `Control::guard_output` stands between that and the mixer.
+    /// `Control::guard_output` stands between that and the mixer. (The largest position
+    /// no longer overflows: the position term is bounded, see the next test.)
     #[test]
     fn a_diverged_navigator_overflowing_the_controllers_is_caught_before_the_mixer() {
         let (mut c, mut t) = holding();
         c.sense
             .nav
-            .inject_position_fault(Vector2::new(f64::MAX, 0.0));
-        assert!(c.sense.nav.pos_ned_m().iter().all(|v| v.is_finite()));
+            .inject_velocity_fault(Vector2::new(f64::MAX, 0.0));
+        assert!(c.sense.nav.vel_ned_m_s().iter().all(|v| v.is_finite()));
         t += 1000;
         let act = c.step(&sensors(t, 1.0), t);
         assert!(finite_pulses(&act), "{act:?}");
@@ -399,6 +400,23 @@ mod guards {
         // Level-neutral at hover: the four pulses equal.
         let pw = act.motor_pw_us;
         assert!(pw.iter().all(|p| (p - pw[0]).abs() < 1e-9), "{pw:?}");
+    }
+
+    /// The largest position a float holds is a bounded position term, toward the setpoint.
+    #[test]
+    fn a_diverged_position_asks_a_bounded_tilt_toward_the_setpoint() {
+        let (mut c, mut t) = holding();
+        c.sense
+            .nav
+            .inject_position_fault(Vector2::new(f64::MAX, 0.0));
+        t += 1000;
+        let act = c.step(&sensors(t, 1.0), t);
+        assert!(finite_pulses(&act), "{act:?}");
+        let q_ref = c.telemetry().q_ref;
+        let lean = q_ref * -Vector3::z();
+        // Leaning back south, no further than the 25° tilt limit.
+        assert!(lean.x < -0.01, "{lean}");
+        assert!(lean.z < -(25f64.to_radians().cos()) + 1e-9, "{lean}");
     }
 }
 
@@ -630,12 +648,13 @@ mod mission_commands {
         .unwrap();
         s.cmd(Command::Reposition(PositionTarget::hold(goal, 0.0)))
             .unwrap();
-        // 1 m/s² to 1.5 m/s: 1.5 s, 1.125 m; then 1.5 m/s.
+        // 1 m/s² to 1.5 m/s: 1.5 s, 1.125 m; then 1.5 m/s. The acceleration ramps in over
+        // 0.5 s (MPC_JERK_AUTO 2), which puts the leg a quarter second behind: 2.625 − 0.375.
         s.run(2500, 1.0);
         let t = s.c.telemetry();
         assert_eq!(t.mode, Mode::Hold);
         let flown = (t.target.pos_ned_m - start).x;
-        assert!((flown - 2.625).abs() < 0.01, "{flown}");
+        assert!((flown - 2.25).abs() < 0.01, "{flown}");
         assert!(
             (t.target.vel_ned_m_s.x - 1.5).abs() < 1e-9,
             "{}",

@@ -4,7 +4,8 @@
 //!
 //! Every move is a straight line flown on a trapezoidal velocity profile, so the setpoint
 //! itself never steps: with the overdamped position loop this gives take-offs and landings
-//! without overshoot.
+//! without overshoot. A move with a horizontal part has its acceleration ramped as well
+//! (MPC_JERK_AUTO), because the thrust has to be tilted to follow it.
 
 // The data types and file formats live in the protocol crate, shared with the ground station.
 pub use link_protocol::mission::{
@@ -99,6 +100,9 @@ pub struct MissionConfig {
     pub land_speed_m_s: f64,
     pub cruise_speed_m_s: f64,
     pub accel_m_s2: f64,
+    /// Jerk of horizontal legs, m/s³ (MPC_JERK_AUTO): their acceleration ramps over
+    /// `accel_m_s2 / jerk_m_s3`; 0 steps it.
+    pub jerk_m_s3: f64,
     pub acceptance_m: f64,
     /// A take-off is reached when the altitude is this close, m (the report's 2 cm).
     pub takeoff_tolerance_m: f64,
@@ -115,6 +119,7 @@ impl MissionConfig {
         land_speed_m_s: 0.2,
         cruise_speed_m_s: 0.5,
         accel_m_s2: 1.0,
+        jerk_m_s3: 2.0,
         acceptance_m: 0.05,
         takeoff_tolerance_m: 0.02,
         yaw_rate_rad_s: 1.0,
@@ -193,6 +198,78 @@ pub fn trapezoid(dist_m: f64, v_max: f64, a_max: f64, t_s: f64) -> (f64, f64, f6
     }
 }
 
+/// The trapezoid's timing: (acceleration time, peak speed, cruise time, total time).
+fn trapezoid_times(dist_m: f64, v_max: f64, a_max: f64) -> (f64, f64, f64, f64) {
+    let t_acc = v_max / a_max;
+    let (t_acc, v_peak) = if a_max * t_acc * t_acc > dist_m {
+        let t = (dist_m / a_max).sqrt();
+        (t, a_max * t)
+    } else {
+        (t_acc, v_max)
+    };
+    let t_cruise = (dist_m - a_max * t_acc * t_acc) / v_peak;
+    (t_acc, v_peak, t_cruise, 2.0 * t_acc + t_cruise)
+}
+
+/// The time integral of [`trapezoid`]'s distance from 0 to `t_s`, m·s.
+fn trapezoid_integral(dist_m: f64, v_max: f64, a_max: f64, t_s: f64) -> f64 {
+    if dist_m <= 0.0 || t_s <= 0.0 {
+        return 0.0;
+    }
+    let (t_acc, v_peak, t_cruise, t_total) = trapezoid_times(dist_m, v_max, a_max);
+    let d_acc = 0.5 * a_max * t_acc * t_acc;
+    let s_acc = |t: f64| a_max * t * t * t / 6.0;
+    let s_cruise = |t: f64| s_acc(t_acc) + d_acc * (t - t_acc) + 0.5 * v_peak * (t - t_acc).powi(2);
+    let t_dec = t_acc + t_cruise;
+    let s_dec = |t: f64| {
+        let r = t_total - t;
+        s_cruise(t_dec) + dist_m * (t - t_dec) - a_max / 6.0 * (t_acc.powi(3) - r.powi(3))
+    };
+    if t_s < t_acc {
+        s_acc(t_s)
+    } else if t_s < t_dec {
+        s_cruise(t_s)
+    } else if t_s < t_total {
+        s_dec(t_s)
+    } else {
+        s_dec(t_total) + dist_m * (t_s - t_total)
+    }
+}
+
+/// [`trapezoid`] averaged over the last `window_s`: the same distance with the
+/// acceleration ramped over `window_s` (jerk a_max / window_s), so the tilt is asked to
+/// change at a rate the attitude loop can follow. Ends `window_s` later than the trapezoid.
+pub fn smooth_trapezoid(
+    dist_m: f64,
+    v_max: f64,
+    a_max: f64,
+    window_s: f64,
+    t_s: f64,
+) -> (f64, f64, f64) {
+    if window_s <= 0.0 {
+        return trapezoid(dist_m, v_max, a_max, t_s);
+    }
+    let (_, _, _, t_total) = if dist_m > 0.0 {
+        trapezoid_times(dist_m, v_max, a_max)
+    } else {
+        (0.0, 0.0, 0.0, 0.0)
+    };
+    if t_s >= t_total + window_s {
+        return (dist_m.max(0.0), 0.0, 0.0);
+    }
+    let now = trapezoid(dist_m, v_max, a_max, t_s);
+    let then = trapezoid(dist_m, v_max, a_max, t_s - window_s);
+    let then = if t_s - window_s < 0.0 {
+        (0.0, 0.0, 0.0)
+    } else {
+        then
+    };
+    let s = (trapezoid_integral(dist_m, v_max, a_max, t_s)
+        - trapezoid_integral(dist_m, v_max, a_max, t_s - window_s))
+        / window_s;
+    (s, (now.0 - then.0) / window_s, (now.1 - then.1) / window_s)
+}
+
 /// A straight move from `from` to `to` started at `t0`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Leg {
@@ -205,7 +282,7 @@ struct Leg {
 }
 
 impl Leg {
-    fn target(&self, now_us: u64, accel: f64, yaw_rate: f64) -> (PositionTarget, bool) {
+    fn target(&self, now_us: u64, accel: f64, jerk: f64, yaw_rate: f64) -> (PositionTarget, bool) {
         let t = now_us.saturating_sub(self.t0_us) as f64 * 1e-6;
         let delta = self.to - self.from;
         let dist = delta.norm();
@@ -214,7 +291,15 @@ impl Leg {
         } else {
             Vector3::zeros()
         };
-        let (s, v, a) = trapezoid(dist, self.speed_m_s, accel, t);
+        // A horizontal move needs the thrust tilted, which the attitude loop does in about
+        // 0.1 s: a stepped acceleration would leave the vehicle late into each phase and
+        // carry it past the end. A vertical one is thrust alone and keeps the steps.
+        let window_s = if delta.xy().norm() > 1e-6 && jerk > 0.0 {
+            accel / jerk
+        } else {
+            0.0
+        };
+        let (s, v, a) = smooth_trapezoid(dist, self.speed_m_s, accel, window_s, t);
         let dyaw = wrap_pi(self.yaw_to - self.yaw_from);
         let yaw_done = (yaw_rate * t).min(dyaw.abs());
         let yaw = wrap_pi(self.yaw_from + yaw_done * dyaw.signum());
@@ -540,10 +625,14 @@ impl MissionRunner {
 
     pub fn update(&mut self, nav: &NavState, now_us: u64) -> MissionStatus {
         let mut reached = None;
-        let (a, yr) = (self.cfg.accel_m_s2, self.cfg.yaw_rate_rad_s);
+        let (a, j, yr) = (
+            self.cfg.accel_m_s2,
+            self.cfg.jerk_m_s3,
+            self.cfg.yaw_rate_rad_s,
+        );
         let target = match self.phase {
             Phase::Moving(leg) => {
-                let (target, done) = leg.target(now_us, a, yr);
+                let (target, done) = leg.target(now_us, a, j, yr);
                 let arrived = match self.mission.items()[self.index] {
                     MissionItem::Takeoff { .. } => {
                         (nav.pos_ned_m.z - leg.to.z).abs() <= self.cfg.takeoff_tolerance_m
@@ -595,7 +684,7 @@ impl MissionRunner {
                 target
             }
             Phase::TakingOff(leg) => {
-                let (target, done) = leg.target(now_us, a, yr);
+                let (target, done) = leg.target(now_us, a, j, yr);
                 if done && (nav.pos_ned_m.z - leg.to.z).abs() <= self.cfg.takeoff_tolerance_m {
                     self.enter(self.index, target, now_us);
                 }
@@ -617,7 +706,7 @@ impl MissionRunner {
                 target
             }
             Phase::Landing(leg) => {
-                let (mut target, _) = leg.target(now_us, a, yr);
+                let (mut target, _) = leg.target(now_us, a, j, yr);
                 if nav.landed {
                     reached = Some(self.index);
                     target = PositionTarget::hold(nav.pos_ned_m, nav.yaw_rad);
@@ -626,7 +715,7 @@ impl MissionRunner {
                 target
             }
             Phase::Climbing(leg) => {
-                let (target, done) = leg.target(now_us, a, yr);
+                let (target, done) = leg.target(now_us, a, j, yr);
                 if done && (nav.pos_ned_m - leg.to).norm() <= self.cfg.acceptance_m {
                     let home = Vector3::new(self.home_ned_m.x, self.home_ned_m.y, leg.to.z);
                     self.phase = Phase::Moving(Leg {

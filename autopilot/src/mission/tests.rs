@@ -35,6 +35,79 @@ fn trapezoid_reaches_distance_with_bounded_speed() {
 }
 
 #[test]
+fn smoothed_profile_is_consistent_and_jerk_limited() {
+    // 1 m at 0.5 m/s and 1 m/s², acceleration ramped over 0.5 s (jerk 2 m/s³); a 4 cm
+    // move (triangular) too. Speed is the slope of distance and acceleration the slope of
+    // speed; both start and end at rest, and the move ends 0.5 s after the trapezoid.
+    for (dist, t_end) in [(1.0, 2.5 + 0.5), (0.04, 0.4 + 0.5)] {
+        let dt = 1e-3;
+        let at = |t: f64| smooth_trapezoid(dist, 0.5, 1.0, 0.5, t);
+        let mut prev = at(0.0);
+        assert_eq!(prev, (0.0, 0.0, 0.0));
+        for i in 1..=((t_end + 0.5) / dt) as usize {
+            let t = i as f64 * dt;
+            let now = at(t);
+            assert!(
+                ((now.0 - prev.0) / dt - 0.5 * (now.1 + prev.1)).abs() < 1e-6,
+                "{dist} m at {t} s: speed"
+            );
+            assert!(
+                ((now.1 - prev.1) / dt - 0.5 * (now.2 + prev.2)).abs() < 1e-6,
+                "{dist} m at {t} s: acceleration"
+            );
+            assert!(
+                (now.2 - prev.2).abs() <= 2.0 * dt + 1e-9,
+                "{dist} m at {t} s: jerk"
+            );
+            assert!(now.1 <= 0.5 + 1e-12 && now.2.abs() <= 1.0 + 1e-12);
+            assert!(now.0 >= prev.0 - 1e-12 && now.0 <= dist + 1e-12);
+            prev = now;
+        }
+        assert_eq!(at(t_end), (dist, 0.0, 0.0));
+        assert!(at(t_end - 0.01).0 < dist);
+    }
+    // No window: the trapezoid itself.
+    assert_eq!(
+        smooth_trapezoid(1.0, 0.5, 1.0, 0.0, 0.7),
+        trapezoid(1.0, 0.5, 1.0, 0.7)
+    );
+}
+
+#[test]
+fn horizontal_legs_ramp_their_acceleration_and_vertical_ones_step_it() {
+    let leg = |to: Vector3<f64>| Leg {
+        from: Vector3::new(0.0, 0.0, -1.0),
+        to,
+        speed_m_s: 0.5,
+        t0_us: 0,
+        yaw_from: 0.0,
+        yaw_to: 0.0,
+    };
+    let east = leg(Vector3::new(0.0, 1.0, -1.0));
+    let up = leg(Vector3::new(0.0, 0.0, -2.0));
+    // 10 ms in: the horizontal leg's acceleration has ramped to 0.02 m/s², the climb's is 1.
+    let (t, _) = east.target(10_000, 1.0, 2.0, 1.0);
+    assert!(
+        (t.acc_ned_m_s2.y - 0.02).abs() < 1e-9,
+        "{:?}",
+        t.acc_ned_m_s2
+    );
+    let (t, _) = up.target(10_000, 1.0, 2.0, 1.0);
+    assert!(
+        (t.acc_ned_m_s2.z + 1.0).abs() < 1e-9,
+        "{:?}",
+        t.acc_ned_m_s2
+    );
+    // The horizontal leg ends 0.5 s after the trapezoid would have (2.5 s), the climb on it.
+    assert!(!east.target(2_900_000, 1.0, 2.0, 1.0).1);
+    assert!(east.target(3_000_000, 1.0, 2.0, 1.0).1);
+    assert!(up.target(2_500_000, 1.0, 2.0, 1.0).1);
+    // Jerk 0 steps it as before.
+    let (t, _) = east.target(10_000, 1.0, 0.0, 1.0);
+    assert!((t.acc_ned_m_s2.y - 1.0).abs() < 1e-9);
+}
+
+#[test]
 fn takeoff_hold_land_sequence() {
     let m = Mission::new(vec![
         MissionItem::Takeoff { alt_m: 0.4 },
@@ -242,7 +315,7 @@ fn yaw_takes_the_short_way_round() {
         yaw_from: 170f64.to_radians(),
         yaw_to: -170f64.to_radians(),
     };
-    let (t, _) = leg.target(100_000, 1.0, 1.0);
+    let (t, _) = leg.target(100_000, 1.0, 2.0, 1.0);
     assert!(
         t.yaw_rad > 170f64.to_radians() || t.yaw_rad < -170f64.to_radians(),
         "{}",
