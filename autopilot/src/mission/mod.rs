@@ -175,16 +175,8 @@ pub fn trapezoid(dist_m: f64, v_max: f64, a_max: f64, t_s: f64) -> (f64, f64, f6
     if dist_m <= 0.0 {
         return (0.0, 0.0, 0.0);
     }
-    let t_acc = v_max / a_max;
-    let (t_acc, v_peak) = if a_max * t_acc * t_acc > dist_m {
-        let t = (dist_m / a_max).sqrt();
-        (t, a_max * t)
-    } else {
-        (t_acc, v_max)
-    };
+    let (t_acc, v_peak, t_cruise, t_total) = trapezoid_times(dist_m, v_max, a_max);
     let d_acc = 0.5 * a_max * t_acc * t_acc;
-    let t_cruise = (dist_m - 2.0 * d_acc) / v_peak;
-    let t_total = 2.0 * t_acc + t_cruise;
     let t = t_s.max(0.0);
     if t < t_acc {
         (0.5 * a_max * t * t, a_max * t, a_max)
