@@ -88,7 +88,7 @@ table! {
     real(MIS_CRUISE_SPEED, 0.5, 0.05, 5.0, "m/s", "Horizontal speed between waypoints."),
     real(MIS_ACC_RAD, 0.05, 0.01, 10.0, "m", "Default waypoint acceptance radius."),
     real(MIS_TKO_ACC, 0.02, 0.005, 1.0, "m", "A take-off is complete when the altitude is within this of its target (the report's 2 cm)."),
-    real(MPC_JERK_AUTO, 2.0, 0.5, 100.0, "m/s³", "Jerk of horizontal mission, take-off-to-waypoint and offboard-position legs: their 1 m/s² acceleration ramps in over 1 / this s, which the attitude loop can follow (a step left the vehicle late and carried it past the end); vertical legs step it (PX4 MPC_JERK_AUTO)."),
+    real(MPC_JERK_AUTO, 2.0, 0.5, 100.0, "m/s³", "Jerk of horizontal legs (mission waypoints, returns, repositions at a set speed): their 1 m/s² acceleration ramps in over 1 / this s, which the attitude loop can follow (a step left the vehicle late and carried it past the end); vertical legs (take-off, landing) step it (PX4 MPC_JERK_AUTO)."),
     real(MIS_YAW_RATE, 45.0, 5.0, 180.0, "deg/s", "Largest yaw rate of the setpoint (missions, hold, offboard): a heading step is slewed at this rate."),
     real(MIS_YAW_ACC, 30.0, 5.0, 360.0, "deg/s²", "Largest yaw acceleration of the setpoint; keep it below the vehicle's yaw authority (about 50 deg/s² for the Phantom)."),
     // Safety: the report's ARM/AUTOARM rules.

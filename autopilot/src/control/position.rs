@@ -318,6 +318,27 @@ mod tests {
             "peaks {peak_n} {peak_up}"
         );
         assert!((p - goal).norm() < 1e-3, "{p}");
+        // And from 20 m away, at its bounded speed.
+        let (mut p, mut v) = (Vector3::zeros(), Vector3::<f64>::zeros());
+        let goal = Vector3::new(20.0, 0.0, 0.0);
+        let (mut peak, mut top) = (0.0f64, 0.0f64);
+        for _ in 0..30_000 {
+            let mut a = c.accel_command(&(p - goal), &v, &Vector3::zeros(), 0.001, false);
+            let h = a.xy().norm();
+            if h > tilt_acc {
+                a.x *= tilt_acc / h;
+                a.y *= tilt_acc / h;
+            }
+            v += a * 0.001;
+            p += v * 0.001;
+            peak = peak.max(p.x);
+            top = top.max(v.x);
+        }
+        assert!(peak < 20.001 && (p - goal).norm() < 1e-3, "{peak} {p}");
+        assert!(
+            (top - 0.5 * tilt_acc * kv / kp).abs() < 0.01,
+            "top speed {top}"
+        );
     }
 
     #[test]
