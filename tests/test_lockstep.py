@@ -35,8 +35,9 @@ def test_both_lockstep_streams_fly_the_seed_mission(tmp_path, lockstep):
     said = "shared memory" if lockstep == "shm" else "TCP"
     assert f"autopilot connected ({said})" in out.stderr, out.stderr
     # The seed mission's bound: its hold error is a draw from the sensor noise at take-off,
-    # 0.0114-0.0184 m over 20 draws in process (sim-bridge/tests/closed_loop.rs).
-    assert hold <= 0.025, hold
+    # 0.0042-0.0099 m over 20 draws in process (sim-bridge/tests/closed_loop.rs); issue 25's
+    # 1.5 cm is the bound.
+    assert hold <= 0.015, hold
     print(f"{lockstep}: {speed:.1f}x real time, hold {hold:.4f} m")
     assert set(glob.glob("/dev/shm/quadpilot-lockstep-*")) == before
 

@@ -291,13 +291,14 @@ def test_bad_files_are_refused_before_sending_and_the_mission_is_kept(sitl, pym,
     assert [g.command for g in got] == [22, 19, 21] and got[1].param1 == 2.0
 
 
-def headless(path, tmp_path):
+def headless(path, tmp_path, seed=None):
     # One parameter file for all runs: the first run calibrates, the others reuse it.
     out = subprocess.run(
         [str(BIN / "sim-bridge"), "--mission", str(path), "--speedup", "max",
          "--params", str(tmp_path / "params.toml"),
-         "--autopilot-arg=--gcs-bind=udpin:0.0.0.0:18570"],
-        capture_output=True, text=True, timeout=120)
+         "--autopilot-arg=--gcs-bind=udpin:0.0.0.0:18570",
+         *(["--seed", str(seed)] if seed is not None else [])],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, (out.stdout, out.stderr[-2000:])
     m = re.search(r"hold max error ([0-9.]+) m, touchdown ([0-9.]+) m/s", out.stdout)
     assert m, out.stdout
@@ -313,6 +314,17 @@ def test_sim_bridge_flies_qgc_files_headless(tmp_path):
         assert touchdown < 0.3
 
 
+def test_the_seed_mission_holds_within_1_5_cm_over_ten_seeds(tmp_path):
+    """Issue 25's figure: the seed mission (take-off to 0.4 m, hold 2 s, land) in SITL over
+    seeds 1-10, its hold error from sim-bridge's truth. Measured 0.46-0.93 cm; 1.22-1.81 cm
+    before the climb's drag feed-forward (the take-off trailed its setpoint by 3 cm and was
+    still closing it through the hold) and the LIDAR's readings at and below zero (refused,
+    they put the ground, and the target, 1.2 cm up)."""
+    holds = [headless(ROOT / "missions" / "seed-hover.toml", tmp_path, seed)[0] for seed in range(1, 11)]
+    print("seed mission, seeds 1-10: hold max error m", holds)
+    assert max(holds) <= 0.015, holds
+
+
 def test_seed_mission_flies_the_same_from_all_three_formats(sitl):
     runs, params = {}, None
     for ext in ("toml", "plan", "waypoints"):
@@ -326,10 +338,11 @@ def test_seed_mission_flies_the_same_from_all_three_formats(sitl):
         runs[ext] = (f["max_hold_alt_error_m"], f["touchdown_speed_m_s"], f["max_height_m"])
     print("gcs fly: max hold altitude error m, touchdown m/s, max height m:", runs)
     # gcs fly's figures are of the vehicle's estimate (LOCAL_POSITION_NED). On a quiet machine
-    # the three runs agree within 1 cm (hold error 2.0-2.4 cm, height 0.40-0.41 m); under
+    # the three runs agree within 1 cm (hold error 0.9-1.3 cm, height 0.40-0.41 m); under
     # load the SITL slows and a run can overshoot to 0.44-0.48 m, so the height and spread
     # bounds are what a wrong conversion would break (a hold elsewhere, a missed landing).
-    # Hold error: 1.8-3.9 cm over 12 runs at load 3-12; margin 1.1 cm over that top.
+    # Hold error: 1.8-3.9 cm over 12 runs at load 3-12 (measured before the climb's drag
+    # feed-forward took 1 cm off the quiet figure); margin 1.1 cm over that top.
     for hold, touchdown, height in runs.values():
         assert hold <= 0.05 and touchdown < 0.3 and abs(height - 0.4) < 0.08, runs
     for k, spread in enumerate((0.06, 0.05, 0.08)):

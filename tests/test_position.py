@@ -367,6 +367,32 @@ HORIZ = mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_POS_HORIZ_REL
 VERT = mavlink.ESTIMATOR_VELOCITY_VERT | mavlink.ESTIMATOR_POS_VERT_ABS | mavlink.ESTIMATOR_POS_VERT_AGL
 
 
+def test_gps_home_is_surveyed_so_the_local_frame_starts_where_the_vehicle_sits(sitl, tmp_path):
+    """Home (the local frame's origin) is the mean of the first 20 good GPS fixes: a single
+    fix's 2 cm noise set it before, and the estimate of the vehicle sitting at the truth's
+    origin was 4.4 cm off (seed 1) for the whole flight. Once armable, over 4 s on the
+    ground, three seeds' mean LOCAL_POSITION_NED is within 1.5 cm of the truth."""
+    for seed in ("1", "2", "3"):
+        truth = tmp_path / f"truth-{seed}.csv"
+        s = sitl(speedup="5", extra=["--position", "gps", "--truth", str(truth), "--seed", seed])
+        m = connect()
+        wait_armable(m)
+        t0 = vehicle_time_s(m)
+        ps = []
+        while not ps or ps[-1].time_boot_ms * 1e-3 < t0 + 4.0:
+            ps.append(recv(m, "LOCAL_POSITION_NED", 10))
+        n = sum(p.x for p in ps) / len(ps)
+        e = sum(p.y for p in ps) / len(ps)
+        rows = [r for r in wait_truth(truth, t0 + 4.0) if t0 <= r[0] <= t0 + 4.0]
+        tn = sum(r[1] for r in rows) / len(rows)
+        te = sum(r[2] for r in rows) / len(rows)
+        err = math.hypot(n - tn, e - te)
+        print(f"seed {seed}: on the ground, estimate - truth ({100*(n-tn):.2f}, {100*(e-te):.2f}) cm")
+        assert err < 0.015, (seed, err)
+        m.close()
+        s.stop()
+
+
 def estimator_status(m, cond=lambda e: True, timeout=20):
     return recv(m, "ESTIMATOR_STATUS", timeout, cond=cond)
 

@@ -25,6 +25,8 @@ use params::{ParamSet, GRAVITY_M_S2};
 pub struct NavigatorConfig {
     pub attitude: AttitudeEstimatorConfig,
     pub altitude: AltitudeConfig,
+    /// The horizontal filter's process noise (EKF2_ACC_NOISE, EKF2_ACC_B_NOISE).
+    pub horizontal: HorizontalConfig,
     /// The horizontal sources' selection, delays, noise and gates (EKF2_*).
     pub sources: SourceConfig,
     /// Hard- and soft-iron correction applied to every magnetometer sample (CAL_MAG_*).
@@ -101,6 +103,11 @@ impl NavigatorConfig {
         NavigatorConfig {
             attitude: AttitudeEstimatorConfig::from_params(p),
             altitude: AltitudeConfig::from_params(p),
+            horizontal: HorizontalConfig {
+                accel_noise: p.get(params::Param::EKF2_ACC_NOISE),
+                bias_noise: p.get(params::Param::EKF2_ACC_B_NOISE),
+                ..HorizontalConfig::default()
+            },
             sources: SourceConfig::from_params(p),
             mag_calibration: mag_calibration(p),
             accel_offset_m_s2: Vector3::new(
@@ -221,21 +228,13 @@ const FIX_ACCEL_STALE_S: f64 = 0.5;
 /// Vision yaw keeps the magnetometer out for this long after the last vision heading, µs.
 const VISION_YAW_HOLD_US: u64 = 1_000_000;
 
-fn horizontal_config(a: &AltitudeConfig) -> HorizontalConfig {
-    HorizontalConfig {
-        accel_noise: a.accel_noise,
-        bias_noise: a.bias_noise,
-        ..HorizontalConfig::default()
-    }
-}
-
 impl Navigator {
     pub fn new(cfg: NavigatorConfig) -> Self {
         Navigator {
             attitude: AttitudeEstimator::new(cfg.attitude),
             altitude: AltitudeEstimator::new(cfg.altitude),
             alt: AltitudeEstimate::default(),
-            horizontal: HorizontalEstimator::new(horizontal_config(&cfg.altitude)),
+            horizontal: HorizontalEstimator::new(cfg.horizontal),
             frame: None,
             status: SourcesStatus::default(),
             vision_yaw: sources::VisionYawAlign::default(),
@@ -258,7 +257,7 @@ impl Navigator {
     pub fn set_config(&mut self, cfg: NavigatorConfig) {
         self.attitude.set_config(cfg.attitude);
         self.altitude.set_config(cfg.altitude);
-        self.horizontal.set_config(horizontal_config(&cfg.altitude));
+        self.horizontal.set_config(cfg.horizontal);
         self.cfg = cfg;
     }
 

@@ -158,6 +158,8 @@ table! {
     real(CAL_MAG_YZ, 0.0, -10.0, 10.0, "1", "Magnetometer soft-iron matrix S, y-z (symmetric)."),
     // Horizontal position sources (autopilot/src/estimator/horizontal.rs, sources.rs):
     // external vision / motion capture, GPS and optical flow, each fused at its own delay.
+    real(EKF2_ACC_NOISE, 0.35, 0.01, 1.0, "m/s²/√Hz", "Horizontal estimator: accelerometer noise density of the attitude-rotated specific force, the attitude's tilt error included (PX4 EKF2_ACC_NOISE). The altitude filter's 0.05 (ALT_ACC_NOISE), which it used before, trusted that force so far that a 0.2° tilt error drifted a GPS hold 5-10 cm."),
+    real(EKF2_ACC_B_NOISE, 0.003, 0.0, 0.1, "m/s²/√s", "Horizontal estimator: accelerometer bias random walk (PX4 EKF2_ACC_B_NOISE)."),
     int(EKF2_EV_CTRL, 5.0, 0.0, 15.0, "bitmask", "External vision (VISION_POSITION_ESTIMATE, ODOMETRY, ATT_POS_MOCAP) use (PX4 EKF2_EV_CTRL): bit 0 horizontal position, bit 2 velocity (ODOMETRY), bit 3 yaw (replaces the magnetometer; the vision frame is then the heading reference). Bit 1 (vertical) is not used: height stays on the LIDAR. Without bit 3 the vision frame is rotated onto the vehicle's heading by the mean offset of its first 50 yaw-carrying samples."),
     real(EKF2_EV_DELAY, 30.0, 0.0, 300.0, "ms", "Vision measurement delay: a sample is fused at its arrival minus this (PX4 EKF2_EV_DELAY). 0 fuses it as if current (no delay compensation)."),
     real(EKF2_EVP_NOISE, 0.02, 0.001, 10.0, "m", "Vision position noise floor, one sigma; a larger reported covariance is used when given (PX4 EKF2_EVP_NOISE)."),

@@ -11,8 +11,11 @@ fn hover_60_s_holds_attitude_and_altitude() {
         "hover: attitude RMS {:.3} deg, altitude RMS {:.4} m, horizontal RMS {:.4} m",
         h.attitude_rms_deg, h.altitude_rms_m, h.horizontal_rms_m
     );
+    // Measured 0.522° at this seed: 0.416° before the horizontal filter took PX4's
+    // EKF2_ACC_NOISE (0.35) instead of the altitude filter's 0.05. It follows the 2 cm GPS
+    // more and tilts more for it; the price of GPS holds that no longer drift 5-10 cm.
     assert!(
-        h.attitude_rms_deg < 0.5,
+        h.attitude_rms_deg < 0.56,
         "attitude RMS {:.3} deg",
         h.attitude_rms_deg
     );
@@ -83,8 +86,9 @@ fn altitude_mission_takeoff_hold_land() {
         m.hold_max_error_m, m.touchdown_speed_m_s, m.duration_s
     );
     assert!(m.disarmed, "did not land and disarm");
+    // Measured 0.87 cm at this seed; bound as the twenty draws below.
     assert!(
-        m.hold_max_error_m <= 0.02,
+        m.hold_max_error_m < 0.013,
         "hold error {:.4} m",
         m.hold_max_error_m
     );
@@ -98,8 +102,9 @@ fn altitude_mission_takeoff_hold_land() {
 
 /// The seed mission's hold error is a draw from the sensor noise: over SITL runs it spreads
 /// as the take-off falls on a different noise sample (the lockstep is seeded, but when the
-/// client arms depends on wall time). Twenty draws give its spread, which sets the e2e
-/// tests' bound (0.025 m) with margin.
+/// client arms depends on wall time). Twenty draws give its spread: 0.42-0.99 cm, mean
+/// 0.72 cm (1.14-1.84 cm before the climb's drag feed-forward and the ground readings at
+/// and below zero); bound the 1 cm claim plus 0.3 cm, the e2e tests' 1.5 cm under it.
 #[test]
 fn seed_mission_hold_error_over_twenty_noise_draws() {
     let errs: Vec<f64> = (1..=20)
@@ -114,10 +119,10 @@ fn seed_mission_hold_error_over_twenty_noise_draws() {
     let mean = errs.iter().sum::<f64>() / errs.len() as f64;
     println!("seed mission over 20 draws: hold max error {min:.4}-{max:.4} m, mean {mean:.4} m");
     assert!(
-        max < 0.022,
+        max < 0.013,
         "hold error {max:.4} m in one of 20 draws: {errs:.4?}"
     );
-    assert!(mean < 0.016, "mean hold error {mean:.4} m: {errs:.4?}");
+    assert!(mean < 0.009, "mean hold error {mean:.4} m: {errs:.4?}");
 }
 
 fn check_position_step(yaw_deg: f64) {
@@ -179,10 +184,11 @@ fn yaw_control_at_any_heading() {
             y.final_error_deg
         );
         // The report's controller rang in roll/pitch when yawed; here tilt stays small.
-        // Measured 1.10–1.15° over the four headings at this seed (the worst of seeds
-        // 13–18 is 0.70–1.15°); margin 0.05°.
+        // Measured 1.42–1.47° over the four headings at this seed, 1.47° at yaw 0 (no turn:
+        // it is the hover's tilt noise, 1.10–1.15° before EKF2_ACC_NOISE 0.35, see the
+        // hover test); margin 0.08°.
         assert!(
-            y.max_tilt_deg < 1.2,
+            y.max_tilt_deg < 1.55,
             "yaw {yaw}: tilt {:.2} deg",
             y.max_tilt_deg
         );

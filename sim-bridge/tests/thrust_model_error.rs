@@ -65,10 +65,10 @@ fn twelve_percent_thrust_error_takes_off_and_holds_within_2_cm() {
         "thrust x1: take-off done in {nominal_s:.2} s, hold max error {:.4} m, learned scale {:.4}",
         exact.hold_max_error_m, exact.scale
     );
-    // Measured 2.44 cm at this seed, 2.05–2.96 cm over seeds 30–37: the exact model does
-    // not hold within the 2 cm the mismatched ones do; bound 3 cm, that spread's top.
+    // Measured 1.30 cm at this seed (2.44 cm before the climb's drag feed-forward, which
+    // had left the take-off 3 cm behind its setpoint): the claim, 2 cm, is the bound.
     assert!(
-        exact.hold_max_error_m < 0.03,
+        exact.hold_max_error_m < 0.02,
         "exact model: hold error {:.4} m",
         exact.hold_max_error_m
     );
@@ -90,7 +90,7 @@ fn twelve_percent_thrust_error_takes_off_and_holds_within_2_cm() {
             t < nominal_s + 5.0,
             "take-off took {t:.1} s against {nominal_s:.1} s"
         );
-        // Measured 1.30 / 0.70 cm; 1.25–1.81 / 0.37–0.87 cm over seeds 30–37: the claim, 2 cm,
+        // Measured 1.19 / 0.70 cm (1.30 / 0.70 before the drag feed-forward): the claim, 2 cm,
         // is the bound.
         assert!(
             f.hold_max_error_m < 0.02,

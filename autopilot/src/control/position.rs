@@ -46,6 +46,8 @@ pub struct PositionLqr {
     k_pos: f64,
     k_vel: f64,
     integral_m_s2: Vector3<f64>,
+    /// The airframe's linear drag, N per m/s (`[drag]` of the vehicle file).
+    drag_n_per_m_s: f64,
 }
 
 /// Gains of one axis: u = −k_p·p_e − k_v·v_e.
@@ -72,7 +74,29 @@ impl PositionLqr {
             k_pos,
             k_vel,
             integral_m_s2: Vector3::zeros(),
+            drag_n_per_m_s: 0.0,
         })
+    }
+
+    /// The airframe's linear drag, N per m/s, which [`Self::drag_feed_forward`] cancels.
+    pub fn set_drag(&mut self, drag_n_per_m_s: f64) {
+        self.drag_n_per_m_s = if drag_n_per_m_s.is_finite() {
+            drag_n_per_m_s.max(0.0)
+        } else {
+            0.0
+        };
+    }
+
+    /// The vertical acceleration that cancels the drag at the setpoint's climb rate (still
+    /// air), NED, m/s². Without it the loop paid the drag with a position lag (3 cm climbing
+    /// at 0.5 m/s at the defaults) that it was still closing through the hold after. Level
+    /// legs are left to the loop: the same term there made the SITL legs overshoot 2-4 cm.
+    pub fn drag_feed_forward(&self, vel_sp_ned_m_s: &Vector3<f64>) -> Vector3<f64> {
+        Vector3::new(
+            0.0,
+            0.0,
+            vel_sp_ned_m_s.z * (self.drag_n_per_m_s / self.mass_kg),
+        )
     }
 
     /// Live weight change; refused weights keep the old gains.
@@ -224,6 +248,22 @@ mod tests {
             },
         )
         .unwrap()
+    }
+
+    #[test]
+    fn the_climb_pays_its_drag_by_feed_forward_and_only_the_climb() {
+        let mut c = ctl();
+        let v = Vector3::new(0.5, -0.3, -0.5);
+        assert_eq!(c.drag_feed_forward(&v), Vector3::zeros());
+        c.set_drag(0.25);
+        // 0.25 N per m/s on 1 kg climbing at 0.5 m/s: 0.125 m/s² more upward (NED −z).
+        let ff = c.drag_feed_forward(&v);
+        assert_eq!((ff.x, ff.y), (0.0, 0.0));
+        assert!((ff.z + 0.125).abs() < 1e-12, "{ff}");
+        for bad in [f64::NAN, f64::INFINITY, -1.0] {
+            c.set_drag(bad);
+            assert_eq!(c.drag_feed_forward(&v), Vector3::zeros(), "{bad}");
+        }
     }
 
     #[test]

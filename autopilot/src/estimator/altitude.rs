@@ -22,6 +22,11 @@ const OUTLIER_SIGMAS: f64 = 5.0;
 /// ground really did change, e.g. a step), s.
 const OUTLIER_RESET_S: f64 = 0.5;
 
+/// Readings down to this far below the ground are the sensor's noise there (after its
+/// mounting offset, SENS_LIDAR_OFF): refusing them, and zero, biased the height on the
+/// ground up by half the noise and every take-off target with it, m.
+pub const GROUND_NOISE_M: f64 = 0.05;
+
 /// Height above flat ground from a range along body z, m (positive up), or `None` when the
 /// reading is not finite, not positive, beyond `max_range_m`, or the body z axis is more than
 /// `max_tilt_rad` from the vertical.
@@ -31,7 +36,7 @@ pub fn tilt_compensated_altitude(
     max_tilt_rad: f64,
     max_range_m: f64,
 ) -> Option<f64> {
-    if !(range_m.is_finite() && range_m > 0.0 && range_m <= max_range_m) {
+    if !(range_m.is_finite() && range_m >= -GROUND_NOISE_M && range_m <= max_range_m) {
         return None;
     }
     // (R(q) e_z)·e_D: the cosine of the angle between body z and NED down.
@@ -420,10 +425,46 @@ mod tests {
         );
         assert_eq!(tilt_compensated_altitude(50.0, &level, 0.5, 40.0), None);
         assert_eq!(tilt_compensated_altitude(-1.0, &level, 0.5, 40.0), None);
+        // At the ground, the noise's zero and negative readings count.
+        assert_eq!(tilt_compensated_altitude(0.0, &level, 0.5, 40.0), Some(0.0));
+        assert_eq!(
+            tilt_compensated_altitude(-0.02, &level, 0.5, 40.0),
+            Some(-0.02)
+        );
         assert_eq!(tilt_compensated_altitude(f64::NAN, &level, 0.5, 40.0), None);
         // Upside down reads nothing.
         let inverted = UnitQuaternion::from_euler_angles(PI, 0.0, 0.0);
         assert_eq!(tilt_compensated_altitude(2.0, &inverted, 1.5, 40.0), None);
+    }
+
+    #[test]
+    fn resting_on_the_ground_the_height_is_unbiased_by_the_noise_about_zero() {
+        // A LIDAR at the ground with 1 cm of noise reads about 0, half the time below (after
+        // its mounting offset). Refusing those readings put the estimate 0.8 cm up here (1.2
+        // cm in SITL, whose cm rounding keeps its zeros) and every take-off target with it.
+        let mut est = AltitudeEstimator::new(AltitudeConfig::default());
+        let level = UnitQuaternion::identity();
+        let rest = Vector3::new(0.0, 0.0, -G_M_S2);
+        // A fixed normal-ish sequence: the sum of four uniform draws of an LCG, 1 cm sigma.
+        let mut x: u64 = 12345;
+        let mut uniform = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let (mut sum, mut n) = (0.0, 0);
+        for k in 0..8000 {
+            let range = (k % 10 == 0)
+                .then(|| 0.01 * (uniform() + uniform() + uniform() + uniform()) * 3f64.sqrt());
+            let e = est.update(&rest, &level, range, 0.001);
+            if k >= 4000 {
+                sum += e.alt_m;
+                n += 1;
+            }
+        }
+        let mean = sum / n as f64;
+        assert!(mean.abs() < 0.001, "height on the ground {mean:.4} m");
     }
 
     #[test]

@@ -94,7 +94,7 @@ impl Default for HorizontalConfig {
     fn default() -> Self {
         HorizontalConfig {
             accel_noise: 0.35,
-            bias_noise: 0.005,
+            bias_noise: 0.003,
             init_vel_sigma_m_s: 0.5,
             init_bias_sigma_m_s2: 0.5,
         }

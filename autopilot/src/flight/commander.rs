@@ -341,6 +341,10 @@ impl FlightCore {
                 }
             }
         }
+        if self.sense.home_survey {
+            // A mission or take-off would be refused until the first fix is passed on.
+            out.push("GPS home survey under way (the first good fixes are averaged)");
+        }
         if self.battery.level() >= BatteryLevel::Critical {
             out.push("battery critical");
         }

@@ -166,7 +166,7 @@ impl Control {
                 let acc = self.pos.accel_command(
                     &(v.pos_ned_m - t.pos_ned_m),
                     &(v.vel_ned_m_s - t.vel_ned_m_s),
-                    &t.acc_ned_m_s2,
+                    &(t.acc_ned_m_s2 + self.pos.drag_feed_forward(&t.vel_ned_m_s)),
                     dt_s,
                     airborne,
                 );
@@ -221,10 +221,12 @@ impl Control {
                     } => {
                         let z_err = Vector3::new(0.0, 0.0, v.pos_ned_m.z - z_sp_m);
                         let vz_err = Vector3::new(0.0, 0.0, v.vel_ned_m_s.z + climb_m_s);
+                        let climb = Vector3::new(0.0, 0.0, -climb_m_s);
                         let acc = self.pos.accel_command(
                             &z_err,
                             &vz_err,
-                            &Vector3::new(0.0, 0.0, -climb_acc_m_s2),
+                            &(Vector3::new(0.0, 0.0, -climb_acc_m_s2)
+                                + self.pos.drag_feed_forward(&climb)),
                             dt_s,
                             airborne,
                         );

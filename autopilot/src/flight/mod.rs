@@ -126,11 +126,12 @@ impl FlightCore {
         )
         .map_err(|e| e.source)?;
         att.set_solve(SolveConfig::from_params(&params));
-        let pos = PositionLqr::new(
+        let mut pos = PositionLqr::new(
             vehicle.mass_kg,
             config::position_weights(&params),
             config::position_limits(&params),
         )?;
+        pos.set_drag(vehicle.drag.linear_n_per_m_s);
         let tick = config::tick_params(&params);
         let mixer = Mixer::new(&vehicle, tick.idle_pw_us);
         let hold = PositionTarget::hold(Vector3::zeros(), 0.0);
@@ -492,6 +493,11 @@ impl FlightCore {
 
     /// Wall-clock age of the last MANUAL_CONTROL, s, measured by the link as the heartbeat's
     /// is; older than MAN_LOSS_T it no longer counts as a stick source.
+    /// Whether the GPS is still averaging its first fixes into home (arming waits for it).
+    pub fn set_home_survey(&mut self, surveying: bool) {
+        self.sense.home_survey = surveying;
+    }
+
     pub fn set_manual_control_age(&mut self, age_s: Option<f64>) {
         self.pilot.gcs_sticks_age_s = age_s;
     }

@@ -34,6 +34,8 @@ pub struct Sensing {
     pub last_rc_raw: Option<RcInput>,
     /// RC set-up (rcmotor): calibration and mapping, the receiver's frame before it.
     pub rc_cfg: RcConfig,
+    /// The GPS is averaging its first fixes into home (the position source says so).
+    pub home_survey: bool,
     /// Vision and flow samples from the link (arrival µs), fused at the next step; fixed
     /// slots so nothing allocates.
     pending_vision: [Option<(VisionSample, u64)>; PENDING_SLOTS],
@@ -51,6 +53,7 @@ impl Sensing {
             last_rc: None,
             last_rc_raw: None,
             rc_cfg: RcConfig::from_params(params),
+            home_survey: false,
             pending_vision: [None; PENDING_SLOTS],
             pending_flow: [None; PENDING_SLOTS],
         }

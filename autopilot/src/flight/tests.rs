@@ -476,6 +476,20 @@ mod mission_commands {
         }
     }
 
+    #[test]
+    fn arming_waits_for_the_gps_home_survey_and_names_it() {
+        let mut s = Sim::new();
+        s.c.set_home_survey(true);
+        let e = s.cmd(Command::Arm).unwrap_err();
+        assert_eq!(
+            e.text,
+            "Arming denied: GPS home survey under way (the first good fixes are averaged)"
+        );
+        assert!(!s.c.telemetry().armed);
+        s.c.set_home_survey(false);
+        s.cmd(Command::Arm).unwrap();
+    }
+
     fn waypoint(n: f64, e: f64, up: f64) -> MissionItem {
         MissionItem::Waypoint {
             ned_m: Vector3::new(n, e, -up),

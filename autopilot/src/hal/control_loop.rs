@@ -229,6 +229,7 @@ impl<I: ImuSource, R: RcSource, L: RangeSource, M: Motors> FlightLoop<I, R, L, M
             self.last_range_m = lidar_range_m;
         }
         let position = self.position.fix(now_us);
+        self.core.set_home_survey(self.position.surveying());
         if let Some(f) = self.flow.sample(now_us) {
             self.last_flow = Some(f);
             self.core.flow_sample(flow_for_estimator(&f), now_us);

@@ -1,6 +1,6 @@
 //! GPS solutions in the local NED frame, so a GPS on the Pi feeds today's Navigator as a
-//! [`PositionSource`]: home (the frame's geodetic origin) is the first solution that
-//! passes the quality gate, and every later good solution becomes a [`PositionFix`]
+//! [`PositionSource`]: home (the frame's geodetic origin) is the mean of the first solutions
+//! that pass the quality gate, and every later good solution becomes a [`PositionFix`]
 //! relative to it. Pure: samples in, fixes out.
 
 use super::gps::{GpsSample, GpsSource};
@@ -93,11 +93,54 @@ impl GpsGate {
     }
 }
 
+/// Good solutions averaged into home: one solution's noise (2 cm in SITL, more on a real
+/// receiver) would otherwise offset every local target for the whole flight, and PX4 too
+/// waits for 10 s of passing checks before it sets its origin.
+pub const HOME_SURVEY_FIXES: u32 = 20;
+
+/// Home as the mean of the first [`HOME_SURVEY_FIXES`] good solutions. Pure.
+#[derive(Clone, Debug, Default)]
+pub struct HomeSurvey {
+    sum: [f64; 3],
+    n: u32,
+    home: Option<GeoOrigin>,
+}
+
+impl HomeSurvey {
+    /// Takes one good solution (degrees, m above sea level); home once surveyed.
+    pub fn add(&mut self, lat_deg: f64, lon_deg: f64, alt_m: f64) -> Option<GeoOrigin> {
+        if self.home.is_none() {
+            self.sum[0] += lat_deg;
+            self.sum[1] += lon_deg;
+            self.sum[2] += alt_m;
+            self.n += 1;
+            if self.n >= HOME_SURVEY_FIXES {
+                let k = 1.0 / self.n as f64;
+                self.home = Some(GeoOrigin {
+                    lat_deg: self.sum[0] * k,
+                    lon_deg: self.sum[1] * k,
+                    alt_m: self.sum[2] * k,
+                });
+            }
+        }
+        self.home
+    }
+
+    pub fn home(&self) -> Option<GeoOrigin> {
+        self.home
+    }
+
+    /// Good solutions have arrived but home is not set yet.
+    pub fn surveying(&self) -> bool {
+        self.n > 0 && self.home.is_none()
+    }
+}
+
 /// Home and the conversion into the local frame.
 #[derive(Clone, Debug)]
 pub struct GpsLocalFrame {
     gate: GpsGate,
-    home: Option<GeoOrigin>,
+    home: HomeSurvey,
     rejected: u32,
     last_reject: Option<GpsReject>,
 }
@@ -106,7 +149,7 @@ impl GpsLocalFrame {
     pub fn new(gate: GpsGate) -> Self {
         GpsLocalFrame {
             gate,
-            home: None,
+            home: HomeSurvey::default(),
             rejected: 0,
             last_reject: None,
         }
@@ -114,7 +157,7 @@ impl GpsLocalFrame {
 
     /// Home, once a good solution has arrived.
     pub fn home(&self) -> Option<GeoOrigin> {
-        self.home
+        self.home.home()
     }
 
     /// Solutions refused by the gate so far, and the latest reason.
@@ -123,7 +166,7 @@ impl GpsLocalFrame {
     }
 
     /// The solution in the local frame (home at the origin, down positive, metres), or
-    /// `None` if it fails the gate. The first good one sets home (so it is at 0, 0, 0).
+    /// `None` if it fails the gate or home is still being surveyed ([`HomeSurvey`]).
     /// NMEA's missing vertical speed is 0.
     pub fn to_local(&mut self, s: &GpsSample) -> Option<PositionFix> {
         if let Err(r) = self.gate.check(s) {
@@ -131,11 +174,7 @@ impl GpsLocalFrame {
             self.last_reject = Some(r);
             return None;
         }
-        let home = *self.home.get_or_insert(GeoOrigin {
-            lat_deg: s.lat_deg(),
-            lon_deg: s.lon_deg(),
-            alt_m: s.alt_msl_m(),
-        });
+        let home = self.home.add(s.lat_deg(), s.lon_deg(), s.alt_msl_m())?;
         let pos_ned_m = home.to_ned(s.lat_deg(), s.lon_deg(), s.alt_msl_m() - home.alt_m);
         let mut vel_ned_m_s = s.vel_ned_m_s;
         if !s.vel_down_valid {
@@ -191,6 +230,10 @@ impl<G: GpsSource> PositionSource for GpsPosition<G> {
     fn origin(&self) -> Option<GeoOrigin> {
         self.frame.home()
     }
+
+    fn surveying(&self) -> bool {
+        self.frame.home.surveying()
+    }
 }
 
 #[cfg(test)]
@@ -224,7 +267,7 @@ mod tests {
     const M_PER_E7_LAT: f64 = 6_371_000.0 * std::f64::consts::PI / 180.0 * 1e-7;
 
     #[test]
-    fn home_is_the_first_good_fix_and_later_fixes_are_metres_from_it() {
+    fn home_is_the_mean_of_the_first_good_fixes_and_later_fixes_are_metres_from_it() {
         let mut f = GpsLocalFrame::new(GpsGate::default());
         // Not good enough to be home: 2D, then 4 satellites, then 5 m accuracy.
         let mut s = sample(473_977_418, 85_455_938, 488_000);
@@ -239,13 +282,22 @@ mod tests {
         assert_eq!(f.rejected(), (3, Some(GpsReject::HorizontalAccuracy(5.0))));
         assert_eq!(f.home(), None);
 
-        let home = sample(473_977_418, 85_455_938, 488_000);
-        let p = f.to_local(&home).unwrap();
-        assert!(p.pos_ned_m.norm() < 1e-9);
-        assert_eq!(p.vel_ned_m_s, Vector3::new(1.0, -2.0, 0.5));
+        // Good fixes scattered ±40 (1e-7 °, 4.4 cm) about home are averaged, none passed on
+        // until home is set: a single one would have put home 4.4 cm off.
+        for k in 0..HOME_SURVEY_FIXES {
+            let d = if k % 2 == 0 { 40 } else { -40 };
+            let p = f.to_local(&sample(473_977_418 + d, 85_455_938 - d, 488_000 + d));
+            assert_eq!(p.is_some(), k + 1 == HOME_SURVEY_FIXES, "fix {k}");
+        }
         let h = f.home().unwrap();
-        assert!((h.lat_deg - 47.397_741_8).abs() < 1e-12);
-        assert!((h.alt_m - 488.0).abs() < 1e-12);
+        assert!((h.lat_deg - 47.397_741_8).abs() < 1e-12, "{h:?}");
+        assert!((h.lon_deg - 8.545_593_8).abs() < 1e-12, "{h:?}");
+        assert!((h.alt_m - 488.0).abs() < 1e-12, "{h:?}");
+        let p = f
+            .to_local(&sample(473_977_418, 85_455_938, 488_000))
+            .unwrap();
+        assert!(p.pos_ned_m.norm() < 1e-6, "{}", p.pos_ned_m);
+        assert_eq!(p.vel_ned_m_s, Vector3::new(1.0, -2.0, 0.5));
 
         // 0.01° north (≈ 1.11 km), 100 000 east (× cos 47.4°), 10 m up.
         let p = f
@@ -278,6 +330,9 @@ mod tests {
         assert_eq!(f.to_local(&s), None);
         assert_eq!(f.rejected().1.unwrap().to_string(), "no velocity");
         s.vel_valid = true;
+        for _ in 1..HOME_SURVEY_FIXES {
+            assert_eq!(f.to_local(&s), None);
+        }
         let p = f.to_local(&s).unwrap();
         assert_eq!(p.vel_ned_m_s, Vector3::new(1.0, -2.0, 0.0));
     }
@@ -292,14 +347,13 @@ mod tests {
 
     #[test]
     fn as_a_position_source_it_gives_fixes_and_the_origin() {
-        let mut src = GpsPosition::new(
-            Replay(vec![
-                sample(10_000_000, 20_000_000, 100_000),
-                sample(10_000_100, 20_000_000, 100_000),
-            ]),
-            GpsGate::default(),
-        );
-        assert_eq!(src.origin(), None);
+        let mut fixes = vec![sample(10_000_000, 20_000_000, 100_000); HOME_SURVEY_FIXES as usize];
+        fixes.push(sample(10_000_100, 20_000_000, 100_000));
+        let mut src = GpsPosition::new(Replay(fixes), GpsGate::default());
+        for _ in 1..HOME_SURVEY_FIXES {
+            assert_eq!(src.fix(0), None);
+            assert_eq!(src.origin(), None);
+        }
         assert!(src.fix(0).unwrap().pos_ned_m.norm() < 1e-9);
         let o = src.origin().unwrap();
         assert!((o.lat_deg - 1.0).abs() < 1e-12 && (o.lon_deg - 2.0).abs() < 1e-12);

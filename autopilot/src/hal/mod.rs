@@ -250,6 +250,10 @@ pub trait PositionSource {
     fn origin(&self) -> Option<link_protocol::GeoOrigin> {
         None
     }
+    /// Good fixes are arriving but home is still their running average (no fix passed on).
+    fn surveying(&self) -> bool {
+        false
+    }
 }
 
 /// The battery's power monitor (an INA219 on the Pi, the simulator's pack in SITL):

@@ -10,6 +10,7 @@
 //! simulator's time. The sources share that state through one `Rc<RefCell<_>>`: they all
 //! live on the control thread.
 
+use super::gps_local::HomeSurvey;
 use super::rt::{Ticker, Wake};
 use super::{
     BatterySource, BusText, HalError, ImuSource, Motors, PositionSource, RangeSource, RcSource,
@@ -45,8 +46,8 @@ struct SimState {
     fix: Option<PositionFix>,
     /// The simulated power monitor's last reading (BATTERY_STATUS over the socket).
     battery: Option<BatterySample>,
-    /// The first good fix: the local frame's origin, and home.
-    origin: Option<GeoOrigin>,
+    /// The local frame's origin, and home: the mean of the first good fixes.
+    origin: HomeSurvey,
     /// The simulator closed the socket (or it failed): the loop should stop.
     closed: Option<String>,
     /// Emulated-board faults (DEBUG `ind`, `hal::pi::emu::BoardFault` codes), bit per code.
@@ -160,10 +161,10 @@ impl SimTicker {
                 });
                 None
             }
-            // Home comes from the first good fix (PX4's defaults: a 3D fix, 6 satellites,
+            // Home comes from the first good fixes (PX4's defaults: a 3D fix, 6 satellites,
             // eph within 3 m); later fixes go through the estimator's EKF2_GPS_CHECK.
             MavMessage::HIL_GPS(g)
-                if st.origin.is_some()
+                if st.origin.home().is_some()
                     || (g.fix_type >= 3 && g.satellites_visible >= 6 && g.eph <= 300) =>
             {
                 let (lat, lon, alt) = (
@@ -171,11 +172,7 @@ impl SimTicker {
                     g.lon as f64 * 1e-7,
                     g.alt as f64 * 1e-3,
                 );
-                let origin = *st.origin.get_or_insert(GeoOrigin {
-                    lat_deg: lat,
-                    lon_deg: lon,
-                    alt_m: alt,
-                });
+                let origin = st.origin.add(lat, lon, alt)?;
                 // eph/epv are cm, u16::MAX when unknown.
                 let acc_m = |v: u16| {
                     if v == u16::MAX {
@@ -346,7 +343,11 @@ impl PositionSource for SimPosition {
     }
 
     fn origin(&self) -> Option<GeoOrigin> {
-        self.0.borrow().origin
+        self.0.borrow().origin.home()
+    }
+
+    fn surveying(&self) -> bool {
+        self.0.borrow().origin.surveying()
     }
 }
 

@@ -383,6 +383,8 @@ pub struct MissionRunner {
     /// A CONDITION_YAW command's turn, flown over the current item's heading until the
     /// next item.
     yaw_override: Option<Turn>,
+    /// The override began in an item before this one: it is dropped once done.
+    override_carried: bool,
 }
 
 impl MissionRunner {
@@ -416,6 +418,7 @@ impl MissionRunner {
             speeds: at.speeds,
             jumps_done: [0; MAX_ITEMS],
             yaw_override: None,
+            override_carried: false,
         };
         match at.takeoff_alt_m {
             Some(alt_m) => {
@@ -450,6 +453,7 @@ impl MissionRunner {
     /// A CONDITION_YAW command: turn by `delta_rad` from the heading now at `rate_rad_s`,
     /// over the current item (its position is still flown).
     pub fn command_turn(&mut self, heading_now: f64, delta_rad: f64, rate_rad_s: f64, now_us: u64) {
+        self.override_carried = false;
         self.yaw_override = Some(Turn {
             yaw_from: heading_now,
             delta_rad,
@@ -476,9 +480,16 @@ impl MissionRunner {
 
     fn enter(&mut self, index: usize, mut from: PositionTarget, now_us: u64) {
         self.index = index;
-        // A commanded turn's heading carries on into the next item.
+        // A commanded turn carries on into the next item, which starts from its end heading:
+        // taking the heading it had reached cut a CONDITION_YAW short when the item it came
+        // in finished a moment later (a goto settling: the turn stopped at 0.2° of 90°).
         if let Some(turn) = self.yaw_override.take() {
-            from.yaw_rad = turn.at(now_us).0;
+            let (yaw, done) = turn.at(now_us);
+            from.yaw_rad = if done { yaw } else { turn.end() };
+            if !done {
+                self.yaw_override = Some(turn);
+                self.override_carried = true;
+            }
         }
         let Some(item) = self.mission.items().get(index).copied() else {
             self.phase = Phase::Finished(PositionTarget::hold(from.pos_ned_m, from.yaw_rad));
@@ -724,15 +735,25 @@ impl MissionRunner {
             Phase::Finished(target) => target,
         };
         let mut target = target;
+        let mut turning = false;
         if let Some(turn) = self.yaw_override {
-            target.yaw_rad = turn.at(now_us).0;
+            let (yaw, done) = turn.at(now_us);
+            target.yaw_rad = yaw;
+            turning = !done;
+            if done && self.override_carried {
+                // The item it was carried into already holds the end heading.
+                self.yaw_override = None;
+                self.override_carried = false;
+            }
         }
         MissionStatus {
             target,
             current: self.index.min(self.mission.len().saturating_sub(1)),
             reached,
             landing: matches!(self.phase, Phase::Landing(_)),
-            finished: matches!(self.phase, Phase::Finished(_)),
+            // A commanded turn still going keeps the runner: its owner holds the heading
+            // it is handed when the runner finishes.
+            finished: matches!(self.phase, Phase::Finished(_)) && !turning,
         }
     }
 }

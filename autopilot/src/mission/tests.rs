@@ -679,6 +679,35 @@ fn a_commanded_turn_flies_over_the_item_and_its_heading_carries_on() {
 }
 
 #[test]
+fn a_turn_commanded_as_the_last_item_ends_is_flown_whole_before_it_finishes() {
+    // A goto settling (MAVSDK goto_location, then CONDITION_YAW 90°): the leg is reached a
+    // moment after the turn starts. The turn used to stop where it was at that moment.
+    let m = Mission::new(vec![waypoint(1.0, 0.0, -1.0)]).unwrap();
+    let nav = airborne(0.9, 0.0, -1.0);
+    let mut r = MissionRunner::start(m, cfg(), &nav, Vector3::zeros(), 0);
+    r.command_turn(0.0, 90f64.to_radians(), 30f64.to_radians(), 0);
+    let f = fly(&mut r, nav, 0, 30.0);
+    assert_eq!(seqs(&f), vec![0]);
+    let reached_us = f.reached[0].1;
+    assert!(reached_us < 1_500_000, "reached at {reached_us} us");
+    // Finished only once the turn is (3 s at 30°/s), at its whole 90°.
+    assert!(f.last.finished);
+    let yaw = f.last.target.yaw_rad.to_degrees();
+    assert!((yaw - 90.0).abs() < 1e-6, "{yaw}");
+    let mut r2 = MissionRunner::start(
+        Mission::new(vec![waypoint(1.0, 0.0, -1.0)]).unwrap(),
+        cfg(),
+        &nav,
+        Vector3::zeros(),
+        0,
+    );
+    r2.command_turn(0.0, 90f64.to_radians(), 30f64.to_radians(), 0);
+    let f2 = fly(&mut r2, nav, 0, 2.9);
+    assert!(!f2.last.finished, "finished mid-turn");
+    assert!(f2.reached[0].1 < 1_500_000);
+}
+
+#[test]
 fn a_resumed_mission_flies_the_speeds_set_before_its_item() {
     let m = Mission::new(vec![
         MissionItem::ChangeSpeed {
