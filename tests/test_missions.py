@@ -316,7 +316,7 @@ def test_sim_bridge_flies_qgc_files_headless(tmp_path):
 
 def test_the_seed_mission_holds_within_1_5_cm_over_ten_seeds(tmp_path):
     """Issue 25's figure: the seed mission (take-off to 0.4 m, hold 2 s, land) in SITL over
-    seeds 1-10, its hold error from sim-bridge's truth. Measured 0.46-0.93 cm; 1.22-1.81 cm
+    seeds 1-10, its hold error from sim-bridge's truth. Measured 0.46-1.06 cm over three runs; 1.22-1.81 cm
     before the climb's drag feed-forward (the take-off trailed its setpoint by 3 cm and was
     still closing it through the hold) and the LIDAR's readings at and below zero (refused,
     they put the ground, and the target, 1.2 cm up)."""

@@ -27,8 +27,8 @@ def test_the_seed_mission_flies_on_the_pi_board(tmp_path):
     assert m, out.stdout + out.stderr
     hold, touchdown = float(m.group(1)), float(m.group(2))
     print(f"pi board: hold {hold:.4f} m, touchdown {touchdown:.3f} m/s")
-    # Seeds 1-10 measured 0.63-1.06 cm (1.29-2.23 cm before the climb's drag feed-forward
-    # and the ground readings at and below zero); the sim board's 1.5 cm is the bound.
+    # Seeds 1-10 measured 0.54-1.06 cm over two runs (1.29-2.23 cm before the climb's drag
+    # feed-forward and the ground readings at and below zero); the sim board's 1.5 cm bounds it.
     assert hold <= 0.015, hold
     assert touchdown < 0.3, touchdown
     # The LIDAR-Lite's ground reading is taken off (its pulses under 2 cm would be noise).
