@@ -25,7 +25,7 @@ const OUTLIER_RESET_S: f64 = 0.5;
 /// Readings down to this far below the ground are the sensor's noise there (after its
 /// mounting offset, SENS_LIDAR_OFF): refusing them, and zero, biased the height on the
 /// ground up by half the noise and every take-off target with it, m.
-pub const GROUND_NOISE_M: f64 = 0.05;
+const GROUND_NOISE_M: f64 = 0.05;
 
 /// Height above flat ground from a range along body z, m (positive up), or `None` when the
 /// reading is not finite, not positive, beyond `max_range_m`, or the body z axis is more than
