@@ -303,9 +303,14 @@ def test_gcs_through_a_lossy_link(sitl, tmp_path):
         # each way (protocol/src/timing.rs); nine commands made the test fail about one run
         # in ten. A user who reads "no answer from the vehicle" types the command again: so
         # does the test, once, and counts it. A take-off whose ACK was lost is refused when
-        # typed again ("already flying"): then the vehicle's state says it flew.
+        # typed again ("already flying"): then the vehicle's state says it flew. The 1 Hz
+        # heartbeat is lost five times running 0.3 % of the time, and the fresh process
+        # then says "no vehicle heartbeat ... within 5 s" (seen once in ten runs): the user
+        # types that command again too.
         out = subprocess.run([str(BIN / "gcs"), *args, *conn], capture_output=True, text=True, timeout=timeout)
-        if out.returncode == 3 and "no answer from the vehicle" in out.stderr:
+        lost = (out.returncode == 3 and "no answer from the vehicle" in out.stderr) or (
+            out.returncode == 2 and "no vehicle heartbeat" in out.stderr)
+        if lost:
             gave_up.append((args, out.stderr.strip()))
             out = subprocess.run([str(BIN / "gcs"), *args, *conn], capture_output=True, text=True, timeout=timeout)
             if args[0] == "takeoff" and "already flying" in out.stderr:

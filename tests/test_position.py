@@ -237,10 +237,11 @@ def fly_the_issue_legs(sitl, tmp_path, tuning=()):
 
 
 def test_vision_legs_overshoot_under_1_cm_north_and_2_5_cm_while_turning(sitl, tmp_path):
-    """Default parameters. Measured 0.37, 1.57 and 1.74 cm (seed 1, three runs alike); over
-    sim seeds 1-6 -1.08-0.46, 0.58-3.28 and -0.21-3.48 cm. Before the legs' acceleration
-    was ramped (MPC_JERK_AUTO) 0.34-0.52, 2.21-2.39 and 1.86-2.30 cm at seed 1. The
-    turning legs' 1 cm goal is met only with the motion-capture tuning (next test)."""
+    """Default parameters. Measured -0.17, 1.14 and 1.78 cm (seed 1); over sim seeds 1-3
+    -1.18-0.13, 0.55-1.14 and 0.57-2.77 cm. Before the integrator stopped winding up on a
+    moving setpoint -0.14, 1.37 and 2.09 cm at seed 1; before the legs' acceleration was
+    ramped (MPC_JERK_AUTO) 0.34-0.52, 2.21-2.39 and 1.86-2.30 cm. The turning legs' 1 cm
+    goal is not met at the defaults."""
     over = fly_the_issue_legs(sitl, tmp_path)
     print("vision legs overshoot: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
     assert over[0] < 0.010, over

@@ -38,6 +38,10 @@ pub struct ThrustSetpoint {
     pub accel_ned_m_s2: Vector3<f64>,
 }
 
+/// A setpoint slower than this, m/s, and accelerating less, m/s², holds still.
+const SETPOINT_STILL_M_S: f64 = 0.01;
+const SETPOINT_STILL_M_S2: f64 = 0.01;
+
 pub struct PositionLqr {
     mass_kg: f64,
     weights: PositionWeights,
@@ -169,6 +173,26 @@ impl PositionLqr {
         lqr_acc + self.integral_m_s2 + accel_ff_m_s2
     }
 
+    /// Acceleration command, NED, m/s², tracking a setpoint that moves at `vel_sp_m_s` and
+    /// `acc_sp_m_s2` (its feed-forward, with the climb's drag). The integrator learns only
+    /// while the setpoint holds still, and keeps its value through a move: a moving
+    /// setpoint is tracked within the integrator's 5 cm window, so it wound up on the
+    /// tracking lag and carried each 1 m SITL leg about 1 cm past its end.
+    pub fn track(
+        &mut self,
+        pos_err_m: &Vector3<f64>,
+        vel_err_m_s: &Vector3<f64>,
+        vel_sp_m_s: &Vector3<f64>,
+        acc_sp_m_s2: &Vector3<f64>,
+        dt_s: f64,
+        integrate: bool,
+    ) -> Vector3<f64> {
+        let holding =
+            vel_sp_m_s.norm() < SETPOINT_STILL_M_S && acc_sp_m_s2.norm() < SETPOINT_STILL_M_S2;
+        let ff = acc_sp_m_s2 + self.drag_feed_forward(vel_sp_m_s);
+        self.accel_command(pos_err_m, vel_err_m_s, &ff, dt_s, integrate && holding)
+    }
+
     /// Thrust vector for an acceleration command, with tilt and vertical limits, turned
     /// into a reference attitude with heading `yaw_rad` and a collective thrust.
     pub fn thrust_setpoint(
@@ -264,6 +288,39 @@ mod tests {
             c.set_drag(bad);
             assert_eq!(c.drag_feed_forward(&v), Vector3::zeros(), "{bad}");
         }
+    }
+
+    #[test]
+    fn the_integrator_learns_while_the_setpoint_holds_and_keeps_its_value_through_a_move() {
+        let mut c = ctl();
+        c.set_limits(PositionLimits {
+            i_gain: 0.5,
+            ..c.limits
+        });
+        // 3 cm behind a setpoint moving north at 0.5 m/s: inside the integrator's window.
+        let lag = Vector3::new(-0.03, 0.0, 0.0);
+        let (v_sp, still) = (Vector3::new(0.5, 0.0, 0.0), Vector3::zeros());
+        let z = Vector3::zeros();
+        let first = c.track(&lag, &z, &v_sp, &z, 0.001, true);
+        for _ in 0..2000 {
+            c.track(&lag, &z, &v_sp, &z, 0.001, true);
+        }
+        let moving = c.track(&lag, &z, &v_sp, &z, 0.001, true);
+        assert!(
+            (moving - first).norm() < 1e-12,
+            "wound up in a move: {first} → {moving}"
+        );
+        let first = c.track(&lag, &z, &still, &z, 0.001, true);
+        for _ in 0..2000 {
+            c.track(&lag, &z, &still, &z, 0.001, true);
+        }
+        let held = c.track(&lag, &z, &still, &z, 0.001, true);
+        // i_gain · 3 cm · 2 s of integration.
+        let expect = c.limits.i_gain * 0.03 * 2.0;
+        assert!(
+            ((held - first).x - expect).abs() < 0.05 * expect,
+            "held: {first} → {held}, expected +{expect} north"
+        );
     }
 
     #[test]

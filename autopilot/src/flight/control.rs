@@ -163,10 +163,11 @@ impl Control {
                 // the small yaw authority, lag, and overshoot.
                 let (yaw_sp, yaw_rate) = self.slew_yaw(t.yaw_rad, yaw_of(&q), dt_s, tick);
                 t.yaw_rad = yaw_sp;
-                let acc = self.pos.accel_command(
+                let acc = self.pos.track(
                     &(v.pos_ned_m - t.pos_ned_m),
                     &(v.vel_ned_m_s - t.vel_ned_m_s),
-                    &(t.acc_ned_m_s2 + self.pos.drag_feed_forward(&t.vel_ned_m_s)),
+                    &t.vel_ned_m_s,
+                    &t.acc_ned_m_s2,
                     dt_s,
                     airborne,
                 );
