@@ -236,16 +236,16 @@ def fly_the_issue_legs(sitl, tmp_path, tuning=()):
     return leg_overshoots(truth, reached, legs)
 
 
-def test_vision_legs_overshoot_under_1_cm_north_and_2_5_cm_while_turning(sitl, tmp_path):
-    """Default parameters. Measured -0.17, 1.14 and 1.78 cm (seed 1); over sim seeds 1-3
-    -1.18-0.13, 0.55-1.14 and 0.57-2.77 cm. Before the integrator stopped winding up on a
-    moving setpoint -0.14, 1.37 and 2.09 cm at seed 1; before the legs' acceleration was
-    ramped (MPC_JERK_AUTO) 0.34-0.52, 2.21-2.39 and 1.86-2.30 cm. The turning legs' 1 cm
-    goal is not met at the defaults."""
+def test_vision_legs_overshoot_under_1_6_cm(sitl, tmp_path):
+    """Default parameters. Measured 0.93, 1.09 and 0.93 cm (seed 1); over sim seeds 1-3
+    -0.19-0.93, 0.13-1.20 and 0.45-1.39 cm. Before the estimate arrived level at take-off
+    and the integrator stopped winding up on a moving setpoint: -0.14, 1.37 and 2.09 cm at
+    seed 1, -1.03-0.28, 0.59-1.47 and 1.25-2.31 cm over seeds 1-3 (the north leg's small
+    figure was the 0.7° take-off tilt error pulling back). The issue's 1 cm goal is met at
+    the defaults on some legs only; the bound is the seeds' largest plus 0.2 cm."""
     over = fly_the_issue_legs(sitl, tmp_path)
     print("vision legs overshoot: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
-    assert over[0] < 0.010, over
-    assert max(over[1:]) < 0.025, over
+    assert max(over) < 0.016, over
 
 
 def mocap_tuning():
@@ -254,16 +254,15 @@ def mocap_tuning():
     return list(tomllib.loads(text).items())
 
 
-def test_vision_legs_with_the_mocap_tuning_overshoot_under_1_cm_then_1_5_cm(sitl, tmp_path):
+def test_vision_legs_with_the_mocap_tuning_overshoot_under_1_cm(sitl, tmp_path):
     """params/mocap.toml (stiffer position loop, vision noise floor 5 mm) uploaded before
-    the flight. Measured 0.36, 0.68-0.85 and 0.76-1.06 cm (seed 1, three runs, one under
-    the CI's load); over sim seeds 1-10 -0.60-0.37, -0.48-0.88 and -0.46-1.58 cm. The
-    issue's 1 cm holds on the first two legs; the last one's hold drifts after the turn
-    to -90°, so it is asserted at 1.5 cm (0.44 cm over the largest seed-1 run)."""
+    the flight: the issue's goal, every leg within 1 cm. Measured 0.63, 0.72 and 0.44 cm
+    (seed 1); over sim seeds 1-3 -0.19-0.63, -0.08-0.72 and -0.01-0.70 cm. Before the
+    take-off tilt and integrator changes leg 3 reached 1.06 cm at seed 1 and 1.58 cm over
+    seeds 1-10."""
     over = fly_the_issue_legs(sitl, tmp_path, mocap_tuning())
     print("vision legs overshoot, mocap tuning: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
-    assert max(over[:2]) < 0.010, over
-    assert over[2] < 0.015, over
+    assert max(over) < 0.010, over
 
 
 def step_error(sitl, tmp_path, delay_ms):

@@ -293,7 +293,11 @@ impl Navigator {
                 let corrected = imu.accel_m_s2;
                 // A multirotor's accelerometer sees thrust, not gravity, while it accelerates:
                 // remove the acceleration the position fixes show before the tilt update.
-                imu.accel_m_s2 -= self.attitude.attitude().inverse() * self.linear_accel_ned();
+                // Not at rest, where there is none and the fixes' differenced noise (0.2° of
+                // tilt from a 2 cm/s GPS velocity) would reach the now exact tilt.
+                if !self.attitude.at_rest() {
+                    imu.accel_m_s2 -= self.attitude.attitude().inverse() * self.linear_accel_ned();
+                }
                 self.attitude.update(&imu, dt_s);
                 corrected
             }
@@ -663,6 +667,11 @@ impl Navigator {
 
     pub fn converged(&self) -> bool {
         self.attitude.converged()
+    }
+
+    /// Whether the gyro bias is known well enough to fly on (see `bias_settled`).
+    pub fn gyro_bias_settled(&self) -> bool {
+        self.attitude.bias_settled()
     }
 
     /// The last calibrated accelerometer reading: the rotors' specific force, body FRD, m/s².

@@ -50,14 +50,20 @@ fn check_pitch_step(yaw_deg: f64) {
         "pitch step at yaw {yaw_deg}: rise {:.3} s, overshoot {:.2} % of settled, {over_cmd:.2} % of command, final {:.3}",
         p.rise_s, p.overshoot_pct, p.final_fraction
     );
-    // README: rise 0.23–0.24 s; margin 0.02 s.
+    // docs/results.md: rise 0.20–0.22 s; margin 0.04 s.
     assert!(p.rise_s <= 0.26, "rise {:.3} s", p.rise_s);
-    // README: 0 % of the command, 0.2–0.3 % of the settled value; margin 0.2 %.
-    assert!(over_cmd <= 0.5, "overshoot of the command {over_cmd:.2} %");
-    assert!(p.overshoot_pct <= 0.5, "overshoot {:.2} %", p.overshoot_pct);
-    // README: settles at 98.2–98.9 % (the estimator's tilt error); margin 0.5 %.
+    // docs/results.md: 0.44–0.51 % of the command, 0.04–0.05 % of the settled value;
+    // margin 0.3 %. (0 % and 0.2–0.3 % while the estimate started 0.7° off level and the
+    // step settled short of the command.)
+    assert!(over_cmd <= 0.8, "overshoot of the command {over_cmd:.2} %");
     assert!(
-        (0.977..=0.994).contains(&p.final_fraction),
+        p.overshoot_pct <= 0.35,
+        "overshoot {:.2} %",
+        p.overshoot_pct
+    );
+    // docs/results.md: settles at 100.4–100.5 % (98.2–98.9 % before); margin 0.5 %.
+    assert!(
+        (0.999..=1.010).contains(&p.final_fraction),
         "settled at {:.3} of the step",
         p.final_fraction
     );
@@ -285,7 +291,8 @@ fn report_flight_overshoot_from_the_kg_reading_and_its_loop() {
     };
     // The shipped core with the report's weights (the measurement).
     let f0 = run("F0 ");
-    assert!(f0.truth_overshoot_pct.mean < 8.0 && f0.truth_rise_s.mean < 0.2);
+    // Measured 8.2 % (7.6 % before the estimate arrived level at take-off); margin 0.5 %.
+    assert!(f0.truth_overshoot_pct.mean < 8.7 && f0.truth_rise_s.mean < 0.2);
     // With the N/ms reading the step clips the pulses; the report saw no clipping.
     let f1 = run("F1 ");
     assert!(f1.saturated_share > 0.02);
@@ -341,10 +348,11 @@ fn worst_default_overshoot(lags_s: &[f64]) -> f64 {
 #[test]
 fn default_weights_stay_below_5_percent_overshoot_across_the_uncertainty_range() {
     // With the in-flight thrust scale (MPC_USE_HTE) and ATT_LQR_Q_RATE = 0.1 the worst case
-    // is 0.56 % at this seed (inertia ×1, 60 ms; 0.56–2.34 % there over seeds 21–24, so
-    // the draw matters more than the margin); ATT_LQR_Q_RATE = 0.05 gave 9.05 % there.
-    // Margin 0.24 %: the bound is the 0.8 % the docs state for this seed.
+    // is 1.79 % at this seed (inertia ×1, thrust ×1.12, 60 ms; 1.55–3.15 % at that corner
+    // over seeds 21–24, so the draw matters more than the margin; 0.56 % here before the
+    // estimate arrived level at take-off, when the step settled ~1.5 % short and hid as
+    // much); ATT_LQR_Q_RATE = 0.05 gave 9.05 % there. Margin 0.21 %.
     let worst = worst_default_overshoot(&[0.02, 0.04, 0.06]);
     println!("worst overshoot over the uncertainty range {worst:.2} %");
-    assert!(worst < 0.8, "worst overshoot {worst:.2} %");
+    assert!(worst < 2.0, "worst overshoot {worst:.2} %");
 }

@@ -71,6 +71,12 @@ const INIT_HEADING_SIGMA_RAD: f64 = 0.5;
 const HEADING_RESET_SIGMA_RAD: f64 = 0.52;
 /// One-sigma initial gyro bias, rad/s (1.1 °/s; the report's MPU-9250 had 0.0185 rad/s).
 const INIT_BIAS_SIGMA_RAD_S: f64 = 0.02;
+/// Gyro-bias uncertainty below which arming is allowed, rad/s (0.02 °/s: 0.013° of tilt at
+/// the default tilt time constant); a few hundred samples of rest reach it.
+pub const BIAS_ARM_SIGMA_RAD_S: f64 = 3.5e-4;
+/// Time into a rest before arming is allowed, s: the tilt's time constant at rest
+/// (EKF_TILT_REST / EKF_GYRO_NOISE), so the drift an unlearnt bias left is gone.
+const REST_ARM_S: f64 = 0.5;
 /// Largest gyro bias the filter accepts, rad/s (5 °/s): beyond this it is motion, not bias.
 const MAX_BIAS_RAD_S: f64 = 0.0873;
 /// Time constant of the low-pass filters that judge rest, s.
@@ -131,6 +137,8 @@ pub struct AttitudeEstimatorConfig {
     pub bias_noise: f64,
     /// Tilt measurement noise density of the filtered accelerometer, rad·√s (EKF_TILT_NOISE).
     pub tilt_noise: f64,
+    /// ... at rest, rad·√s (EKF_TILT_REST): the accelerometer then reads gravity alone.
+    pub tilt_noise_rest: f64,
     /// Heading measurement noise density of the magnetometer in motion, rad·√s
     /// (EKF_HEAD_NOISE).
     pub heading_noise: f64,
@@ -174,6 +182,7 @@ impl AttitudeEstimatorConfig {
             gyro_scale_noise: p.get(params::Param::EKF_GYRO_SCALE),
             bias_noise: p.get(params::Param::EKF_BIAS_NOISE),
             tilt_noise: p.get(params::Param::EKF_TILT_NOISE),
+            tilt_noise_rest: p.get(params::Param::EKF_TILT_REST),
             heading_noise: p.get(params::Param::EKF_HEAD_NOISE),
             heading_noise_rest: p.get(params::Param::EKF_HEAD_REST),
             heading_noise_steady: p.get(params::Param::EKF_HEAD_STEADY),
@@ -201,6 +210,8 @@ struct FrameFilter {
     motion_1: LowPass<Vector3<f64>>,
     motion_2: LowPass<Vector3<f64>>,
     samples: u32,
+    /// The vehicle is at rest: the reading is passed through the motion stages.
+    still: bool,
 }
 
 impl FrameFilter {
@@ -211,6 +222,7 @@ impl FrameFilter {
             motion_1: LowPass::new(motion_hz),
             motion_2: LowPass::new(motion_hz),
             samples: 0,
+            still: false,
         }
     }
 
@@ -224,7 +236,14 @@ impl FrameFilter {
     /// Filters `v_frame` (already rotated into the gyro-propagated frame).
     fn update(&mut self, v_frame: Vector3<f64>, dt_s: f64, with_motion: bool) -> Vector3<f64> {
         let v = self.vibration.update(v_frame, dt_s);
-        if with_motion {
+        if with_motion && self.still {
+            // At rest there is no motion to average out: the motion stages would only keep
+            // the frame's drift under a not yet learnt gyro bias (τ × bias, 2° at 1 °/s).
+            self.samples = self.samples.saturating_add(1);
+            self.motion_1.reset_to(v);
+            self.motion_2.reset_to(v);
+            v
+        } else if with_motion {
             self.samples = self.samples.saturating_add(1);
             let a = super::lowpass::alpha(self.motion_1.cutoff_hz(), dt_s)
                 .max(1.0 / self.samples as f64);
@@ -563,6 +582,16 @@ impl AttitudeEstimator {
         self.tilt_used
     }
 
+    /// True when the gyro bias is known to [`BIAS_ARM_SIGMA_RAD_S`] on every axis: what
+    /// arming waits for. The tilt correction trails an unknown bias by about its time
+    /// constant, so the 1.1 °/s of the report's gyro, still unlearnt at a quick arming, left
+    /// the estimate 0.7° off level, which the position loop flew as 4 cm of offset.
+    /// At rest it also waits [`REST_ARM_S`] into the rest, for the tilt to follow.
+    pub fn bias_settled(&self) -> bool {
+        self.bias_sigma_rad_s().amax() < BIAS_ARM_SIGMA_RAD_S
+            && (!self.at_rest || self.rest.rest_s >= REST_MIN_S + REST_ARM_S)
+    }
+
     /// True when tilt is known within 2°, heading within 15° (or there is no magnetometer
     /// and heading is relative), bias within 0.3 °/s, and the tilt residual has settled.
     pub fn converged(&self) -> bool {
@@ -613,6 +642,25 @@ impl AttitudeEstimator {
             self.predict(dt);
         }
 
+        // Rest first: it sets how far the magnetometer and the
+        // accelerometer are trusted.
+        self.at_rest = false;
+        if gyro_ok && accel_ok && dt > 0.0 {
+            // The bias test allows for the bias's own uncertainty, so a bias larger than the
+            // rest threshold can still be found at the first rest.
+            let bias_tol = self.cfg.rest_gyro_rad_s + 3.0 * self.bias_sigma_rad_s().amax();
+            self.at_rest = self.rest.update(
+                &imu.gyro_rad_s,
+                &imu.accel_m_s2,
+                &self.bias,
+                bias_tol,
+                dt,
+                &self.cfg,
+            );
+        }
+        // Only as a rest begins: after that the frame holds still and averaging helps.
+        self.accel_filter.still = self.at_rest && self.rest.rest_s < REST_MIN_S + REST_ARM_S;
+
         // Low-pass accel and mag in the gyro-propagated frame, then back into the body.
         let frame_inv = self.q_frame.inverse();
         let accel = if accel_ok {
@@ -632,22 +680,6 @@ impl AttitudeEstimator {
 
         let mut dx_att = Vector3::zeros();
         let mut dx_bias = Vector3::zeros();
-
-        // Rest first: it sets how far the magnetometer is trusted.
-        self.at_rest = false;
-        if gyro_ok && accel_ok && dt > 0.0 {
-            // The bias test allows for the bias's own uncertainty, so a bias larger than the
-            // rest threshold can still be found at the first rest.
-            let bias_tol = self.cfg.rest_gyro_rad_s + 3.0 * self.bias_sigma_rad_s().amax();
-            self.at_rest = self.rest.update(
-                &imu.gyro_rad_s,
-                &imu.accel_m_s2,
-                &self.bias,
-                bias_tol,
-                dt,
-                &self.cfg,
-            );
-        }
 
         // Tilt: the FQA's down axis, mapped by the prediction, should be NED down.
         self.tilt_used = false;
@@ -672,7 +704,13 @@ impl AttitudeEstimator {
                         self.p_aa[(i, i)] = self.p_aa[(i, i)].max(persistent);
                     }
                 }
-                let var = self.cfg.tilt_noise * self.cfg.tilt_noise / dt;
+                // At rest the accelerometer reads gravity alone: the tilt is exact.
+                let density = if self.at_rest {
+                    self.cfg.tilt_noise_rest
+                } else {
+                    self.cfg.tilt_noise
+                };
+                let var = density * density / dt;
                 self.scalar_update(0, r.x, var, &mut dx_att, &mut dx_bias);
                 self.scalar_update(1, r.y, var, &mut dx_att, &mut dx_bias);
                 self.tilt_used = true;
@@ -1177,6 +1215,30 @@ mod tests {
     }
 
     #[test]
+    fn the_tilt_an_unlearnt_bias_caused_is_gone_when_arming_is_allowed() {
+        // The report's bias, level and still from power-on, as a script arms at once: the
+        // tilt drifts until rest is found (1.5 s); by the time the bias is settled enough to
+        // arm, the tilt must be back (it was 0.7° at the SITL's quick arming, decaying over
+        // ~10 s of flight, when the motion stages and the in-flight tilt noise ran at rest).
+        let mut sim = Sim::new(UnitQuaternion::identity());
+        sim.gyro_bias = Vector3::new(0.0043, 0.0185, -0.0064);
+        let mut est = AttitudeEstimator::new(AttitudeEstimatorConfig::default());
+        assert!(!est.bias_settled());
+        let mut t = 0.0;
+        let mut worst: f64 = 0.0;
+        while !(est.converged() && est.bias_settled()) {
+            let imu = sim.still();
+            worst = worst.max(errors_deg(&est.update(&imu, DT), &sim.q).0);
+            t += DT;
+            assert!(t < 3.0, "arming still refused after {t:.2} s");
+        }
+        let (tilt, _) = errors_deg(&est.attitude(), &sim.q);
+        println!("arming allowed at {t:.2} s: tilt {tilt:.3}° (worst {worst:.2}° before)");
+        assert!(worst > 0.5, "the bias never drifted the tilt: {worst}°");
+        assert!(tilt < 0.05, "tilt {tilt}° when arming is allowed");
+    }
+
+    #[test]
     fn estimates_gyro_bias_in_motion() {
         // Never still: the bias is seen only through the tilt and heading residuals.
         let mut sim = Sim::new(UnitQuaternion::identity());
@@ -1380,8 +1442,9 @@ mod tests {
             carried > 2.0,
             "only {carried}°: the test does not exercise the rest"
         );
-        // Measured 0.0267° (deterministic synthetic data); margin 0.013°, half the figure.
-        assert!(after < 0.04, "after 20 s at rest {after}°");
+        // Measured 0.0402° (deterministic synthetic data; 0.0267° before the tilt took
+        // EKF_TILT_REST at rest); margin 0.015°.
+        assert!(after < 0.055, "after 20 s at rest {after}°");
     }
 
     #[test]

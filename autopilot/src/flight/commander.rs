@@ -370,6 +370,8 @@ impl FlightCore {
         }
         if !self.sense.nav.converged() {
             out.push("attitude estimator not converged");
+        } else if !self.sense.nav.gyro_bias_settled() {
+            out.push("gyro bias still being learned (keep the vehicle still)");
         }
         let tilt = (self.sense.nav.attitude() * Vector3::z())
             .z

@@ -477,6 +477,24 @@ mod mission_commands {
     }
 
     #[test]
+    fn arming_waits_for_the_gyro_bias_and_the_tilt_at_rest_and_names_it() {
+        let mut s = Sim {
+            c: FlightCore::new(Vehicle::default(), ParamSet::default()).unwrap(),
+            t: 0,
+            lidar: 0.0,
+        };
+        // Rest is found 1.5 s after power-on; arming waits 0.5 s more, for the tilt.
+        s.run(1700, 0.0);
+        let e = s.cmd(Command::Arm).unwrap_err();
+        assert_eq!(
+            e.text,
+            "Arming denied: gyro bias still being learned (keep the vehicle still)"
+        );
+        s.run(400, 0.0);
+        s.cmd(Command::Arm).unwrap();
+    }
+
+    #[test]
     fn arming_waits_for_the_gps_home_survey_and_names_it() {
         let mut s = Sim::new();
         s.c.set_home_survey(true);
