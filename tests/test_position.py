@@ -236,16 +236,16 @@ def fly_the_issue_legs(sitl, tmp_path, tuning=()):
     return leg_overshoots(truth, reached, legs)
 
 
-def test_vision_legs_overshoot_under_1_6_cm(sitl, tmp_path):
-    """Default parameters. Measured 0.93, 1.09 and 0.93 cm (seed 1); over sim seeds 1-3
-    -0.19-0.93, 0.13-1.20 and 0.45-1.39 cm. Before the estimate arrived level at take-off
-    and the integrator stopped winding up on a moving setpoint: -0.14, 1.37 and 2.09 cm at
-    seed 1, -1.03-0.28, 0.59-1.47 and 1.25-2.31 cm over seeds 1-3 (the north leg's small
-    figure was the 0.7° take-off tilt error pulling back). The issue's 1 cm goal is met at
-    the defaults on some legs only; the bound is the seeds' largest plus 0.2 cm."""
+def test_vision_legs_overshoot_under_1_2_cm(sitl, tmp_path):
+    """Default parameters. Measured 0.73-0.74, 0.93-0.96 and 0.32-0.33 cm (seed 1, three
+    runs); over sim seeds 1-3 -0.04-0.74, 0.16-0.96 and 0.32-0.59 cm: the issue's 1 cm.
+    Asserted at 1.2 cm, 0.24 cm over the largest, for the CI's load (the noise draw
+    depends on when the client arms). Before the estimate arrived level at take-off, the
+    integrator stopped winding up on a moving setpoint and the tilt trusted the plan:
+    -0.14, 1.37 and 2.09 cm at seed 1."""
     over = fly_the_issue_legs(sitl, tmp_path)
     print("vision legs overshoot: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
-    assert max(over) < 0.016, over
+    assert max(over) < 0.012, over
 
 
 def mocap_tuning():
@@ -256,10 +256,10 @@ def mocap_tuning():
 
 def test_vision_legs_with_the_mocap_tuning_overshoot_under_1_cm(sitl, tmp_path):
     """params/mocap.toml (stiffer position loop, vision noise floor 5 mm) uploaded before
-    the flight: the issue's goal, every leg within 1 cm. Measured 0.63, 0.72 and 0.44 cm
-    (seed 1); over sim seeds 1-3 -0.19-0.63, -0.08-0.72 and -0.01-0.70 cm. Before the
-    take-off tilt and integrator changes leg 3 reached 1.06 cm at seed 1 and 1.58 cm over
-    seeds 1-10."""
+    the flight: the issue's goal, every leg within 1 cm. Measured 0.44, 0.67 and 0.18 cm
+    (seed 1); over sim seeds 1-3 0.07-0.44, 0.17-0.67 and 0.18-0.35 cm. Before the
+    take-off tilt, integrator and planned-tilt changes leg 3 reached 1.06 cm at seed 1 and
+    1.58 cm over seeds 1-10."""
     over = fly_the_issue_legs(sitl, tmp_path, mocap_tuning())
     print("vision legs overshoot, mocap tuning: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
     assert max(over) < 0.010, over

@@ -207,6 +207,8 @@ pub struct Navigator {
     fix_accel_ned_m_s2: Vector3<f64>,
     /// The position controller's planned acceleration, NED m/s² (`expect_accel`).
     planned_accel_ned_m_s2: Vector3<f64>,
+    /// A position setpoint gave [`Self::expect_accel`] its acceleration this tick.
+    planned_active: bool,
     /// The previous fix's velocity and the time since it, s.
     last_fix: Option<(Vector3<f64>, f64)>,
     /// A measured horizontal velocity this tick (GPS, vision, flow), NED.
@@ -244,6 +246,7 @@ impl Navigator {
             last_range_m: None,
             fix_accel_ned_m_s2: Vector3::zeros(),
             planned_accel_ned_m_s2: Vector3::zeros(),
+            planned_active: false,
             last_fix: None,
             tick_fix_vel: None,
             specific_force_body_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
@@ -295,6 +298,8 @@ impl Navigator {
                 // remove the acceleration the position fixes show before the tilt update.
                 // Not at rest, where there is none and the fixes' differenced noise (0.2° of
                 // tilt from a 2 cm/s GPS velocity) would reach the now exact tilt.
+                self.attitude
+                    .set_motion_planned(self.planned_active && self.last_fix.is_none());
                 if !self.attitude.at_rest() {
                     imu.accel_m_s2 -= self.attitude.attitude().inverse() * self.linear_accel_ned();
                 }
@@ -616,9 +621,10 @@ impl Navigator {
     /// (VISION_POSITION_ESTIMATE) gives no acceleration of its own, and its positions
     /// differenced twice are too noisy to take gravity from.
     pub fn expect_accel(&mut self, accel_ned_m_s2: Option<Vector3<f64>>) {
-        self.planned_accel_ned_m_s2 = accel_ned_m_s2
-            .filter(|a| a.iter().all(|v| v.is_finite()))
-            .map_or(Vector3::zeros(), |a| Vector3::new(a.x, a.y, 0.0));
+        let planned = accel_ned_m_s2.filter(|a| a.iter().all(|v| v.is_finite()));
+        self.planned_active = planned.is_some();
+        self.planned_accel_ned_m_s2 =
+            planned.map_or(Vector3::zeros(), |a| Vector3::new(a.x, a.y, 0.0));
     }
 
     /// The vehicle's horizontal acceleration that the tilt update removes from the
@@ -795,6 +801,28 @@ mod tests {
             "without it: {without:.3}° against {with:.3}°"
         );
         println!("3 s at 1 m/s²: pitch error {without:.3}° without, {with:.4}° with");
+    }
+
+    #[test]
+    fn the_tilt_trusts_the_plan_under_a_setpoint_without_fix_velocities() {
+        let mut n = nav();
+        let mut t = 0;
+        let mut tick =
+            |n: &mut Navigator, plan: Option<Vector3<f64>>, fix: Option<&PositionFix>| {
+                for _ in 0..100 {
+                    t += 1000;
+                    n.expect_accel(plan);
+                    n.update(Some(&IMU), Some(1.0), fix, 0.001, t);
+                }
+                n.attitude.motion_planned()
+            };
+        // Vision (no velocity) under a position setpoint: the plan is the motion.
+        assert!(tick(&mut n, Some(Vector3::zeros()), None));
+        // No setpoint (manual flight): the motion is unknown.
+        assert!(!tick(&mut n, None, None));
+        // Fixes with velocity: their differenced acceleration is taken off instead.
+        let fix = PositionFix::default();
+        assert!(!tick(&mut n, Some(Vector3::zeros()), Some(&fix)));
     }
 
     #[test]
