@@ -545,9 +545,9 @@ impl AttitudeEstimator {
     /// Whether the acceleration taken off the accelerometer is the trajectory's planned one
     /// (see [`AttitudeEstimatorConfig::tilt_noise_planned`]): what is left of the motion is
     /// then the tracking error, so the tilt averages less and trusts more. In SITL with
-    /// vision the in-flight tilt error, regrowing from the gyro's bias walk, fell from
-    /// 0.1–0.15° to 0.03–0.06°. Fixes with velocity give a differenced acceleration whose
-    /// noise the default averaging is for.
+    /// vision the in-flight tilt error, regrowing from the gyro's bias walk, held 0.1–0.15°;
+    /// now it averages 0.06° (seed 1). Fixes with velocity give a differenced acceleration
+    /// whose noise the default averaging is for.
     pub fn set_motion_planned(&mut self, planned: bool) {
         if planned != self.motion_planned {
             self.motion_planned = planned;
