@@ -55,6 +55,7 @@
 use super::carried::{CarriedMagnet, FieldReference};
 use super::fqa;
 use super::lowpass::LowPass;
+use super::rest::{RestDetector, DETECTOR_TAU_S, MAX_BIAS_RAD_S, REST_MIN_S};
 use super::steady::{SteadyField, SteadyTolerance};
 use crate::types::ImuSample;
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
@@ -77,18 +78,12 @@ pub const BIAS_ARM_SIGMA_RAD_S: f64 = 3.5e-4;
 /// Time into a rest before arming is allowed, s: the tilt's time constant at rest
 /// (EKF_TILT_REST / EKF_GYRO_NOISE), so the drift an unlearnt bias left is gone.
 const REST_ARM_S: f64 = 0.5;
-/// Largest gyro bias the filter accepts, rad/s (5 °/s): beyond this it is motion, not bias.
-const MAX_BIAS_RAD_S: f64 = 0.0873;
-/// Time constant of the low-pass filters that judge rest, s.
-const DETECTOR_TAU_S: f64 = 0.5;
 /// Time constant of the low-pass filters on the field norm and dip, s: short, so a magnet
 /// is caught within a few samples, yet it halves the magnetometer's noise.
 const MAG_DETECT_TAU_S: f64 = 0.05;
 /// Floor of the gyro noise assumed at rest, rad/√s, should the measured scatter be zero
 /// (a quantised gyro can read the same value for a while).
 const REST_GYRO_NOISE_FLOOR: f64 = 1e-5;
-/// Time the rest conditions must hold before the gyro is taken as bias, s.
-const REST_MIN_S: f64 = 1.5;
 /// Time constant with which the reference field norm and dip follow an undisturbed field, s.
 const MAG_REF_TAU_S: f64 = 20.0;
 /// Time a disturbed but self-consistent field must persist before it becomes the reference, s.
@@ -282,51 +277,6 @@ fn motion_cutoff_hz(tau_s: f64) -> f64 {
 /// Cut-off of the divergence guard's average: a time constant of twice EKF_ACC_TAU.
 fn guard_cutoff_hz(acc_tau_s: f64) -> f64 {
     1.0 / (2.0 * core::f64::consts::PI * 2.0 * acc_tau_s.max(DETECTOR_TAU_S))
-}
-
-/// Decides rest from the spread of gyro and accelerometer about their recent means, and
-/// measures the gyro's scatter, which is the noise of the zero-rate update.
-#[derive(Clone, Copy, Debug)]
-struct RestDetector {
-    gyro_mean: LowPass<Vector3<f64>>,
-    accel_mean: LowPass<Vector3<f64>>,
-    /// Per-axis variance of the gyro about its mean, (rad/s)².
-    gyro_var: LowPass<Vector3<f64>>,
-    rest_s: f64,
-}
-
-impl RestDetector {
-    fn new() -> Self {
-        let hz = 1.0 / (2.0 * core::f64::consts::PI * DETECTOR_TAU_S);
-        RestDetector {
-            gyro_mean: LowPass::new(hz),
-            accel_mean: LowPass::new(hz),
-            gyro_var: LowPass::new(hz),
-            rest_s: 0.0,
-        }
-    }
-
-    /// True once the vehicle has been still for [`REST_MIN_S`].
-    fn update(
-        &mut self,
-        gyro: &Vector3<f64>,
-        accel: &Vector3<f64>,
-        bias: &Vector3<f64>,
-        bias_tol_rad_s: f64,
-        dt_s: f64,
-        cfg: &AttitudeEstimatorConfig,
-    ) -> bool {
-        let gm = self.gyro_mean.update(*gyro, dt_s);
-        let am = self.accel_mean.update(*accel, dt_s);
-        self.gyro_var
-            .update((gyro - gm).component_mul(&(gyro - gm)), dt_s);
-        let still = (gyro - gm).norm() < cfg.rest_gyro_rad_s
-            && (gm - bias).norm() < bias_tol_rad_s
-            && gm.amax() < MAX_BIAS_RAD_S
-            && (accel - am).norm() < cfg.rest_accel_m_s2;
-        self.rest_s = if still { self.rest_s + dt_s } else { 0.0 };
-        self.rest_s >= REST_MIN_S
-    }
 }
 
 /// Tracks the Earth field's norm and dip and flags readings that depart from them.
@@ -691,7 +641,7 @@ impl AttitudeEstimator {
                 &self.bias,
                 bias_tol,
                 dt,
-                &self.cfg,
+                (self.cfg.rest_gyro_rad_s, self.cfg.rest_accel_m_s2),
             );
         }
         // Only as a rest begins: after that the frame holds still and averaging helps.

@@ -20,6 +20,7 @@ pub mod horizontal;
 pub mod lowpass;
 pub mod magcal;
 pub mod metrics;
+mod rest;
 pub mod sources;
 pub mod steady;
 
