@@ -294,12 +294,12 @@ impl Navigator {
                     imu.mag = None;
                 }
                 let corrected = imu.accel_m_s2;
+                self.attitude
+                    .set_motion_planned(self.planned_active && self.last_fix.is_none());
                 // A multirotor's accelerometer sees thrust, not gravity, while it accelerates:
                 // remove the acceleration the position fixes show before the tilt update.
                 // Not at rest, where there is none and the fixes' differenced noise (0.2° of
                 // tilt from a 2 cm/s GPS velocity) would reach the now exact tilt.
-                self.attitude
-                    .set_motion_planned(self.planned_active && self.last_fix.is_none());
                 if !self.attitude.at_rest() {
                     imu.accel_m_s2 -= self.attitude.attitude().inverse() * self.linear_accel_ned();
                 }
