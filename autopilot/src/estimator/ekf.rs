@@ -74,7 +74,7 @@ const HEADING_RESET_SIGMA_RAD: f64 = 0.52;
 const INIT_BIAS_SIGMA_RAD_S: f64 = 0.02;
 /// Gyro-bias uncertainty below which arming is allowed, rad/s (0.02 °/s: 0.013° of tilt at
 /// the default tilt time constant); a few hundred samples of rest reach it.
-pub const BIAS_ARM_SIGMA_RAD_S: f64 = 3.5e-4;
+const BIAS_ARM_SIGMA_RAD_S: f64 = 3.5e-4;
 /// Time into a rest before arming is allowed, s: the tilt's time constant at rest
 /// (EKF_TILT_REST / EKF_GYRO_NOISE), so the drift an unlearnt bias left is gone.
 const REST_ARM_S: f64 = 0.5;
@@ -212,7 +212,7 @@ struct FrameFilter {
     motion_1: LowPass<Vector3<f64>>,
     motion_2: LowPass<Vector3<f64>>,
     samples: u32,
-    /// The vehicle is at rest: the reading is passed through the motion stages.
+    /// A rest has begun: the motion stages follow the reading instead of averaging it.
     still: bool,
 }
 
