@@ -178,6 +178,13 @@ def test_parameters_refused_kept_and_saved(sitl):
     # solution, so the vehicle refuses it and keeps its gains.
     echo, texts = set_param(m, "ATT_LQR_Q_YAW", 0.0)
     assert echo.param_value == 0.25 and any("imaginary axis" in t or "refused" in t for t in texts), (echo, texts)
+    # A documented bound, as a REAL32 carries it (0.1 arrives as 0.10000000149), is taken;
+    # the next float past it is not.
+    echo, texts = set_param(m, "EKF2_ACC_B_NOISE", 0.1)
+    assert echo.param_value == 0.10000000149011612 and not texts, (echo, texts)
+    echo, texts = set_param(m, "EKF2_ACC_B_NOISE", 0.10000001)
+    assert echo.param_value == 0.10000000149011612, echo
+    assert any("refused" in t and "EKF2_ACC_B_NOISE" in t for t in texts), texts
     echo, texts = set_param(m, "ATT_LQR_R", 0.2)
     assert abs(echo.param_value - 0.2) < 1e-6 and not texts
     deadline = time.time() + 5

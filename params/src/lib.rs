@@ -110,7 +110,10 @@ impl ParamDef {
                 value,
             });
         }
-        if value < self.min || value > self.max {
+        // Bounds hold at the wire's REAL32 precision: a client that sends a documented bound
+        // sends its nearest f32 (0.1 arrives as 0.10000000149), which is that bound.
+        let v32 = value as f32;
+        if v32 < self.min as f32 || v32 > self.max as f32 {
             return Err(ParamError::OutOfRange {
                 name: self.name,
                 value,
@@ -118,7 +121,7 @@ impl ParamDef {
                 max: self.max,
             });
         }
-        Ok(value)
+        Ok(value.clamp(self.min, self.max))
     }
 }
 
@@ -290,6 +293,27 @@ mod tests {
         assert_eq!(set.get(Param::ATT_LQR_R), old);
         assert_eq!(set.set(Param::ATT_LQR_R, 0.5), Ok(old));
         assert_eq!(set.get(Param::ATT_LQR_R), 0.5);
+    }
+
+    #[test]
+    fn a_bound_sent_as_real32_is_that_bound() {
+        let mut set = ParamSet::default();
+        // EKF2_ACC_B_NOISE's maximum 0.1 and EKF_GYRO_NOISE's minimum 1e-5 as MAVLink carries them.
+        let max = 0.1f32 as f64;
+        assert!(max > 0.1);
+        assert_eq!(set.set(Param::EKF2_ACC_B_NOISE, max).map(|_| ()), Ok(()));
+        assert_eq!(set.get(Param::EKF2_ACC_B_NOISE), 0.1);
+        let min = 1e-5f32 as f64;
+        assert!(min < 1e-5);
+        assert_eq!(set.set(Param::EKF_GYRO_NOISE, min).map(|_| ()), Ok(()));
+        assert_eq!(set.get(Param::EKF_GYRO_NOISE), 1e-5);
+        // One f32 step past the bound is still refused.
+        let past = f32::from_bits(0.1f32.to_bits() + 1) as f64;
+        assert!(matches!(
+            set.set(Param::EKF2_ACC_B_NOISE, past),
+            Err(ParamError::OutOfRange { .. })
+        ));
+        assert_eq!(set.get(Param::EKF2_ACC_B_NOISE), 0.1);
     }
 
     #[test]
