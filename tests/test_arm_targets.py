@@ -73,5 +73,7 @@ def test_aarch64_autopilot_flies_the_seed_mission_under_qemu(tmp_path):
                   r"hold max error ([0-9.]+) m, touchdown ([0-9.]+) m/s", out)
     assert m, out[-3000:]
     hold, touchdown = float(m.group(4)), float(m.group(5))
-    # The same goals as the x86 SITL flight of the same mission (test_headless_mission_summary).
-    assert hold <= 0.025 and touchdown < 0.3, m.group(0)
+    # Measured 0.65-0.73 cm, touchdown 0.21 m/s over four runs at 9.5-9.9x real time: the x86
+    # flight's figures, the lockstep keeping the physics the same. Issue 25's 1.5 cm, as the
+    # x86 lockstep test asserts (test_both_lockstep_streams_fly_the_seed_mission).
+    assert hold <= 0.015 and touchdown < 0.3, m.group(0)

@@ -393,6 +393,34 @@ def test_gps_home_is_surveyed_so_the_local_frame_starts_where_the_vehicle_sits(s
         s.stop()
 
 
+def test_the_sitl_receiver_reports_its_accuracy_and_an_rtk_tuning_takes_effect(sitl, tmp_path):
+    """Each HIL_GPS fix carries the receiver model's accuracy (2 cm), so a user who tunes
+    for an RTK-grade receiver gets that weighting. The SITL said 30 cm whatever its noise,
+    which floored the weighting at 0.3 m and made EKF2_GPS_P_NOISE below it do nothing.
+    Seen from a client: GPS_RAW_INT's eph, and ESTIMATOR_STATUS's horizontal accuracy on
+    the ground, 13.5 cm at the defaults' 0.5 m floor and 2.04 cm with 2 cm weights (asserted
+    > 10 and < 3 cm)."""
+    s, m, truth = start(sitl, tmp_path, "gps")
+    wait_armable(m)
+    raw = recv(m, "GPS_RAW_INT", 10)
+    assert raw.eph == 2 and raw.fix_type == mavlink.GPS_FIX_TYPE_3D_FIX, raw
+    # The filter's sigma settles within 2 s of armable (18 -> 13.5 cm); read through them.
+    t0 = time.time()
+    while time.time() < t0 + 3:
+        before = estimator_status(m).pos_horiz_accuracy
+    assert before > 0.10, before
+    for name in ("EKF2_GPS_P_NOISE", "EKF2_GPS_V_NOISE"):
+        echo, texts = set_param(m, name, 0.02)
+        assert abs(echo.param_value - 0.02) < 1e-6, echo
+        assert not any("refused" in t for t in texts), texts
+    deadline = time.time() + 10
+    after = before
+    while time.time() < deadline and after >= 0.03:
+        after = estimator_status(m).pos_horiz_accuracy
+    print(f"horizontal accuracy {before:.4f} m at the defaults, {after:.4f} m with 2 cm weights")
+    assert after < 0.03, (before, after)
+
+
 def estimator_status(m, cond=lambda e: True, timeout=20):
     return recv(m, "ESTIMATOR_STATUS", timeout, cond=cond)
 

@@ -9,6 +9,7 @@
 //! the instant they are due to leave; [`Outbox`] holds them until then.
 
 use crate::rigid_body::RigidBodyState;
+use autopilot::estimator::sources::GpsQuality;
 use autopilot::PositionFix;
 use mavlink::dialects::common::*;
 use nalgebra::{Vector2, Vector3};
@@ -241,9 +242,12 @@ impl FlowModel {
 }
 
 /// GPS: the sensor model's fix plus a first-order Gauss-Markov drift, held back by the
-/// receiver's latency.
+/// receiver's latency. Each fix reports its accuracy (eph/epv) as a receiver does: the
+/// white noise and the drift together, one sigma per axis.
 pub struct GpsModel {
     latency_us: u64,
+    /// One-sigma accuracy reported with each fix, m.
+    accuracy_m: f64,
     drift_sigma_m: f64,
     tau_s: f64,
     drift_m: Vector2<f64>,
@@ -253,9 +257,17 @@ pub struct GpsModel {
 }
 
 impl GpsModel {
-    pub fn new(latency_ms: f64, drift_sigma_m: f64, tau_s: f64, seed: u64) -> Self {
+    /// `white_sigma_m`: the position sensor's own noise (the vehicle file's).
+    pub fn new(
+        latency_ms: f64,
+        white_sigma_m: f64,
+        drift_sigma_m: f64,
+        tau_s: f64,
+        seed: u64,
+    ) -> Self {
         GpsModel {
             latency_us: ms_us(latency_ms),
+            accuracy_m: white_sigma_m.hypot(drift_sigma_m),
             drift_sigma_m,
             tau_s: tau_s.max(1e-3),
             drift_m: Vector2::zeros(),
@@ -287,6 +299,12 @@ impl GpsModel {
             self.drift_m = self.drift_m * a + w * k;
             f.pos_ned_m.x += self.drift_m.x;
             f.pos_ned_m.y += self.drift_m.y;
+            f.quality = Some(GpsQuality {
+                fix_type: 3,
+                satellites: 12,
+                eph_m: self.accuracy_m,
+                epv_m: self.accuracy_m,
+            });
             self.queue.push_back((now_us + self.latency_us, f));
         }
         let mut out = None;
@@ -315,7 +333,8 @@ pub struct Companion {
 const COMPANION_COMPONENT: u8 = 197;
 
 impl Companion {
-    pub fn new(args: &SourceArgs, seed: u64) -> Result<Self, String> {
+    /// `gps_noise_m`: the vehicle file's position-sensor noise, which the GPS carries.
+    pub fn new(args: &SourceArgs, seed: u64, gps_noise_m: f64) -> Result<Self, String> {
         let sel = Selection::parse(&args.position)?;
         if !(30.0..=120.0).contains(&args.vision_rate_hz) {
             return Err(format!(
@@ -346,6 +365,7 @@ impl Companion {
             flow: FlowModel::new(args.flow_texture, sub(12)),
             gps: GpsModel::new(
                 args.gps_latency_ms,
+                gps_noise_m,
                 args.gps_drift_m,
                 args.gps_drift_tau_s,
                 sub(13),
@@ -496,7 +516,7 @@ mod tests {
 
     #[test]
     fn gps_is_late_and_drifts_slowly() {
-        let mut g = GpsModel::new(110.0, 0.3, 60.0, 3);
+        let mut g = GpsModel::new(110.0, 0.02, 0.3, 60.0, 3);
         let fix = PositionFix::default();
         let mut got = Vec::new();
         for k in 0..6000u64 {
@@ -519,5 +539,9 @@ mod tests {
             .map(|w| (w[1].1.pos_ned_m - w[0].1.pos_ned_m).norm())
             .fold(0.0, f64::max);
         assert!(step < 0.1, "{step}");
+        // Each fix says how good it is: the white noise and the drift, one sigma.
+        let q = got[0].1.quality.expect("a fix reports its accuracy");
+        assert!((q.eph_m - 0.02f64.hypot(0.3)).abs() < 1e-12, "{q:?}");
+        assert_eq!((q.fix_type, q.epv_m), (3, q.eph_m));
     }
 }

@@ -68,7 +68,9 @@ fn distance_sensor(range_m: f64, time_usec: u64) -> MavMessage {
     })
 }
 
-/// A 3D fix: the NED position as latitude, longitude and altitude from `home`.
+/// A 3D fix: the NED position as latitude, longitude and altitude from `home`, with the
+/// receiver's quality: eph/epv in cm (PX4 reads them so), fix type and satellites; a fix
+/// without one says "unknown" (UINT16_MAX), not a made-up accuracy.
 fn hil_gps(
     fix: &autopilot::PositionFix,
     time_usec: u64,
@@ -76,20 +78,22 @@ fn hil_gps(
 ) -> MavMessage {
     let (lat, lon, rel) = home.to_global(&fix.pos_ned_m);
     let v: Vector3<f64> = fix.vel_ned_m_s * 100.0;
+    // At least 1 cm: 0 would read as a perfect fix.
+    let cm = |m: f64| (m * 100.0).round().clamp(1.0, 65534.0) as u16;
     MavMessage::HIL_GPS(HIL_GPS_DATA {
         time_usec,
         lat: (lat * 1e7).round() as i32,
         lon: (lon * 1e7).round() as i32,
         alt: ((home.alt_m + rel) * 1000.0).round() as i32,
-        eph: 30,
-        epv: 40,
+        eph: fix.quality.map_or(u16::MAX, |q| cm(q.eph_m)),
+        epv: fix.quality.map_or(u16::MAX, |q| cm(q.epv_m)),
         vel: (v.xy().norm()).round() as u16,
         vn: v.x.round() as i16,
         ve: v.y.round() as i16,
         vd: v.z.round() as i16,
         cog: u16::MAX,
-        fix_type: 3,
-        satellites_visible: 12,
+        fix_type: fix.quality.map_or(3, |q| q.fix_type),
+        satellites_visible: fix.quality.map_or(12, |q| q.satellites),
         ..HIL_GPS_DATA::DEFAULT
     })
 }

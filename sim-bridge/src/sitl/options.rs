@@ -218,14 +218,15 @@ pub fn check(cli: &Cli) -> Result<Checked> {
         None => Scenario::default(),
     };
     let home = parse_home(&cli.home)?;
-    let companion = Companion::new(&cli.sources, cli.seed).map_err(|e| anyhow::anyhow!(e))?;
-    let mission = match &cli.mission {
-        Some(p) => Some(load_mission(p, &home)?),
-        None => None,
-    };
     let vehicle = match &cli.vehicle {
         Some(p) => params::Vehicle::load(p)?,
         None => params::Vehicle::default(),
+    };
+    let companion = Companion::new(&cli.sources, cli.seed, vehicle.sensors.position_noise_m)
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let mission = match &cli.mission {
+        Some(p) => Some(load_mission(p, &home)?),
+        None => None,
     };
     Ok(Checked {
         instance,
