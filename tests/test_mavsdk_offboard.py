@@ -11,6 +11,7 @@ import time
 import pytest
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import (
+    AccelerationNed,
     OffboardAsync,
     OffboardError,
     OffboardResult,
@@ -134,6 +135,57 @@ def test_mavsdk_offboard_flies_a_position_and_a_velocity_square(sitl):
     sitl(speedup="1")
     m = connect()
     asyncio.run(asyncio.wait_for(squares(m), 300))
+
+
+async def accelerations(m):
+    async with vehicle() as system:
+        action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+        await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 60)
+        await action.set_takeoff_altitude(ALT_M)
+        await action.arm()
+        await action.takeoff()
+        await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALT_M - 0.1, 60)
+        await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        await offboard.start()
+        await asyncio.to_thread(heartbeat_mode, m, OFFBOARD, 5)
+        await asyncio.sleep(2.0)
+        # 0.5 m/s² north for 2 s, then as long back: the velocity, seen from pymavlink,
+        # climbs by the acceleration and comes back to rest; east stays at rest. Measured
+        # 0.49-0.51 then -0.51 to -0.53 m/s², back to -0.01 to -0.05 m/s (open-loop, before
+        # the acceleration was integrated into a target, 0.38 and a 0.3 m sink).
+        samples = []
+        for a in (0.5, -0.5):
+            await offboard.set_acceleration_ned(AccelerationNed(a, 0.0, 0.0))
+            samples.append(await asyncio.to_thread(local_position, m))
+            await asyncio.sleep(2.0)
+        samples.append(await asyncio.to_thread(local_position, m))
+        await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        s0, s1, s2 = samples
+        up = (s1.vx - s0.vx) / ((s1.time_boot_ms - s0.time_boot_ms) * 1e-3)
+        down = (s2.vx - s1.vx) / ((s2.time_boot_ms - s1.time_boot_ms) * 1e-3)
+        print(f"acceleration north: {up:.3f} then {down:.3f} m/s²; velocity {s0.vx:.3f}, {s1.vx:.3f},"
+              f" {s2.vx:.3f} m/s; east {s2.vy:.3f} m/s; height {-s0.z:.3f}, {-s1.z:.3f}, {-s2.z:.3f} m,"
+              f" down {s0.vz:.3f}, {s1.vz:.3f}, {s2.vz:.3f} m/s")
+        assert up == pytest.approx(0.5, abs=0.1), samples
+        assert down == pytest.approx(-0.5, abs=0.1), samples
+        assert abs(s2.vx) < 0.15 and abs(s2.vy) < 0.15, s2
+        # Down is an acceleration of zero too: the vertical velocity the vehicle had is kept
+        # (2.8-6.3 cm/s measured), not a height.
+        assert abs(s2.vz) < 0.1 and abs(s2.z - s0.z) < 0.3, (s0, s2)
+        await asyncio.sleep(3.0)
+        p = await asyncio.to_thread(local_position, m)
+        assert math.hypot(p.vx, p.vy) < 0.15, p
+        await action.land()
+        await until(telemetry.subscribe_armed(), lambda a: not a, 90)
+
+
+def test_mavsdk_offboard_flies_an_acceleration(sitl):
+    """MAVSDK's set_acceleration_ned (every position and velocity ignored): integrated
+    into a velocity and a position target from the vehicle's own, so the loop makes it
+    good; zero holds the velocity reached."""
+    sitl(speedup="1")
+    m = connect()
+    asyncio.run(asyncio.wait_for(accelerations(m), 200))
 
 
 class Companion:

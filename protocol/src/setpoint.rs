@@ -36,10 +36,15 @@ pub struct TargetSetpoint {
 }
 
 impl TargetSetpoint {
-    /// Whether flying it needs a horizontal position estimate (a horizontal position or
-    /// velocity: a height alone flies on the range finder).
+    /// Whether flying it needs a horizontal position estimate (a horizontal position,
+    /// velocity or acceleration, which is flown from the estimated velocity: a height alone
+    /// flies on the range finder).
     pub fn needs_position(&self) -> bool {
-        (0..2).any(|i| !self.pos_ned_m[i].is_nan() || !self.vel_ned_m_s[i].is_nan())
+        (0..2).any(|i| {
+            !self.pos_ned_m[i].is_nan()
+                || !self.vel_ned_m_s[i].is_nan()
+                || !self.acc_ned_m_s2[i].is_nan()
+        })
     }
 }
 
@@ -59,11 +64,9 @@ pub struct AttitudeSetpoint {
 pub enum SetpointError {
     #[error(transparent)]
     Frame(#[from] FrameError),
-    #[error("acceleration-only setpoints are not supported (give a position or velocity on each axis with an acceleration)")]
-    AccelerationOnly,
     #[error("force setpoints (FORCE_SET) are not supported")]
     Force,
-    #[error("the type mask ignores every position, velocity and yaw field")]
+    #[error("the type mask ignores every position, velocity, acceleration and yaw field")]
     Empty,
     #[error("a field is infinite")]
     NotFinite,
@@ -117,18 +120,13 @@ fn decode(
     }
     let vel = unmasked(mask, &VEL, vel);
     let acc = unmasked(mask, &ACC, acc);
-    for i in 0..3 {
-        let pos_or_vel = !mask.contains(POS[i]) || !vel[i].is_nan();
-        if !acc[i].is_nan() && !pos_or_vel {
-            return Err(SetpointError::AccelerationOnly);
-        }
-    }
     let yaw = (!mask.contains(P::POSITION_TARGET_TYPEMASK_YAW_IGNORE)).then_some(yaw as f64);
     let yaw_rate =
         (!mask.contains(P::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)).then_some(yaw_rate as f64);
     let all_pos = POS.iter().fold(P::empty(), |a, b| a | *b);
     let all_vel = VEL.iter().fold(P::empty(), |a, b| a | *b);
-    if mask.contains(all_pos | all_vel) && yaw.is_none() && yaw_rate.is_none() {
+    let all_acc = ACC.iter().fold(P::empty(), |a, b| a | *b);
+    if mask.contains(all_pos | all_vel | all_acc) && yaw.is_none() && yaw_rate.is_none() {
         return Err(SetpointError::Empty);
     }
     Ok((vel, acc, yaw, yaw_rate))
@@ -297,8 +295,7 @@ mod tests {
     }
 
     /// Every one of the 2^12 type masks: a field is given exactly when its ignore bit is
-    /// clear, and a mask is refused exactly for a force, an axis with only an
-    /// acceleration, or nothing to fly.
+    /// clear, and a mask is refused exactly for a force or nothing to fly.
     #[test]
     fn every_type_mask_decodes_to_the_fields_it_keeps_or_is_refused_by_name() {
         let r = hovering();
@@ -307,14 +304,11 @@ mod tests {
             let mask = P::from_bits_truncate(bits);
             let got = local_target(&local(MAV_FRAME_LOCAL_NED, bits), &r);
             let ign = |b: P| mask.contains(b);
-            let acc_only = (0..3).any(|i| !ign(ACC[i]) && ign(POS[i]) && ign(VEL[i]));
-            let empty = POS.iter().chain(&VEL).all(|b| ign(*b))
+            let empty = POS.iter().chain(&VEL).chain(&ACC).all(|b| ign(*b))
                 && ign(P::POSITION_TARGET_TYPEMASK_YAW_IGNORE)
                 && ign(P::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE);
             let want_err = if ign(P::POSITION_TARGET_TYPEMASK_FORCE_SET) {
                 Some(SetpointError::Force)
-            } else if acc_only {
-                Some(SetpointError::AccelerationOnly)
             } else if empty {
                 Some(SetpointError::Empty)
             } else {
@@ -340,12 +334,10 @@ mod tests {
                 (got, want) => panic!("mask {bits:#06x}: got {got:?}, wanted {want:?}"),
             }
         }
-        // 4096 masks; half set FORCE_SET. Of the 2048 others, the acceleration-only and
-        // empty ones are refused: count them independently of the loop above.
-        let per_axis_ok = 8 - 1; // (pos, vel, acc) ignore bits: all but "acc only"
-        let axes_ok = per_axis_ok * per_axis_ok * per_axis_ok;
-        // Axes with nothing at all (all three bits set) on every axis, yaw and rate off.
-        assert_eq!(accepted, axes_ok * 4 - 1);
+        // 4096 masks; half set FORCE_SET. Of the 2048 others only the empty one is refused
+        // (every position, velocity and acceleration bit set, yaw and rate off): 8 ignore
+        // combinations per axis, three axes, four yaw / rate combinations, less that one.
+        assert_eq!(accepted, 8 * 8 * 8 * 4 - 1);
     }
 
     #[test]
@@ -368,11 +360,20 @@ mod tests {
         // A height alone needs no horizontal position.
         let t = local_target(&local(MAV_FRAME_LOCAL_NED, 0b1101_1111_1011), &r).unwrap();
         assert!(!t.needs_position());
-        // Acceleration only: refused by name.
-        let e = local_target(&local(MAV_FRAME_LOCAL_NED, 0b1100_0011_1111), &r).unwrap_err();
+        // set_acceleration_ned: acceleration only, flown from the velocity estimate.
+        let t = local_target(&local(MAV_FRAME_LOCAL_NED, 0b1100_0011_1111), &r).unwrap();
+        assert_eq!(given(&t.pos_ned_m), [false; 3]);
+        assert_eq!(given(&t.vel_ned_m_s), [false; 3]);
+        assert_eq!(
+            t.acc_ned_m_s2,
+            Vector3::new(0.1f32 as f64, 0.2f32 as f64, 0.3f32 as f64)
+        );
+        assert!(t.needs_position());
+        // A force is still refused by name.
+        let e = local_target(&local(MAV_FRAME_LOCAL_NED, 0b1110_0011_1111), &r).unwrap_err();
         assert_eq!(
             e.to_string(),
-            "acceleration-only setpoints are not supported (give a position or velocity on each axis with an acceleration)"
+            "force setpoints (FORCE_SET) are not supported"
         );
     }
 

@@ -9,7 +9,8 @@
 //! a velocity of zero holds the point where it stopped instead of drifting, and the
 //! target is kept within a leash of the vehicle so a velocity it cannot follow does not
 //! wind up a jump for later. An axis with a position flies it (with the velocity and
-//! acceleration as feed-forward); an axis with neither keeps its last target.
+//! acceleration as feed-forward); an axis with an acceleration alone integrates it into a
+//! velocity and a position target; an axis with none keeps its last target.
 //!
 //! Arrival and loss are timed on the wall clock, as MANUAL_CONTROL's are: the sender runs
 //! on it, and in SITL the vehicle's clock may run faster.
@@ -28,6 +29,8 @@ use nalgebra::Vector3;
 pub const MIN_RATE_HZ: f64 = 2.0;
 /// The moving target stays this close to the vehicle, m (per axis).
 const LEASH_M: f64 = 1.0;
+/// An acceleration's velocity target stays this close to the vehicle's velocity, m/s.
+const LEASH_M_S: f64 = 1.0;
 /// A yaw-rate setpoint's heading leads the heading by at most this, rad.
 const YAW_LEAD_RAD: f64 = 0.5;
 /// Weight of the newest interval in the stream's mean interval.
@@ -66,6 +69,9 @@ pub struct Offboard {
     internal: Option<Setpoint>,
     /// The target flown last tick: velocity axes move it, held axes keep it.
     pos_sp_ned_m: Vector3<f64>,
+    /// The velocity an acceleration-alone axis has reached; NaN where the axis flew
+    /// something else last tick.
+    vel_sp_ned_m_s: Vector3<f64>,
     yaw_sp_rad: f64,
 }
 
@@ -77,6 +83,7 @@ impl Default for Offboard {
             wall_us: 0,
             internal: None,
             pos_sp_ned_m: Vector3::zeros(),
+            vel_sp_ned_m_s: Vector3::repeat(f64::NAN),
             yaw_sp_rad: 0.0,
         }
     }
@@ -138,6 +145,7 @@ impl Offboard {
     pub fn start(&mut self, from: &PositionTarget) {
         self.internal = None;
         self.pos_sp_ned_m = from.pos_ned_m;
+        self.vel_sp_ned_m_s = Vector3::repeat(f64::NAN);
         self.yaw_sp_rad = from.yaw_rad;
     }
 
@@ -166,6 +174,7 @@ impl Offboard {
             OffboardSetpoint::Attitude(a) => {
                 // The next position setpoint starts from where the vehicle is.
                 self.pos_sp_ned_m = nav.pos_ned_m;
+                self.vel_sp_ned_m_s = Vector3::repeat(f64::NAN);
                 self.yaw_sp_rad = nav.yaw_rad;
                 Some(Setpoint::Manual {
                     q_ref: a.q,
@@ -180,17 +189,34 @@ impl Offboard {
     fn fly_target(&mut self, t: &TargetSetpoint, nav: &NavState, dt_s: f64) -> PositionTarget {
         let or0 = |v: f64| if v.is_nan() { 0.0 } else { v };
         let mut out = PositionTarget::hold(self.pos_sp_ned_m, self.yaw_sp_rad);
+        let mut vel_sp = Vector3::repeat(f64::NAN);
         for i in 0..3 {
             let (p, v, a) = (t.pos_ned_m[i], t.vel_ned_m_s[i], t.acc_ned_m_s2[i]);
+            out.vel_ned_m_s[i] = or0(v);
+            out.acc_ned_m_s2[i] = or0(a);
             if !p.is_nan() {
                 out.pos_ned_m[i] = p;
             } else if !v.is_nan() {
                 let here = nav.pos_ned_m[i];
                 out.pos_ned_m[i] =
                     (self.pos_sp_ned_m[i] + v * dt_s).clamp(here - LEASH_M, here + LEASH_M);
+            } else if !a.is_nan() {
+                // Acceleration alone (MAVSDK's set_acceleration_ned): integrated into a
+                // velocity and a position target, from the vehicle's own when it starts, so
+                // the loop makes the acceleration good against the drag and the thrust
+                // model (open-loop, 0.5 m/s² came out 0.38 and the height sank 0.3 m) and
+                // zero holds the velocity reached. Both stay within a leash of the vehicle.
+                let (p0, v0) = if self.vel_sp_ned_m_s[i].is_nan() {
+                    (nav.pos_ned_m[i], nav.vel_ned_m_s[i])
+                } else {
+                    (self.pos_sp_ned_m[i], self.vel_sp_ned_m_s[i])
+                };
+                let (here, moving) = (nav.pos_ned_m[i], nav.vel_ned_m_s[i]);
+                let v = (v0 + a * dt_s).clamp(moving - LEASH_M_S, moving + LEASH_M_S);
+                out.pos_ned_m[i] = (p0 + v * dt_s).clamp(here - LEASH_M, here + LEASH_M);
+                out.vel_ned_m_s[i] = v;
+                vel_sp[i] = v;
             }
-            out.vel_ned_m_s[i] = or0(v);
-            out.acc_ned_m_s2[i] = or0(a);
         }
         self.yaw_sp_rad = match (t.yaw_rad, t.yaw_rate_rad_s) {
             (Some(y), _) => wrap_pi(y),
@@ -203,6 +229,7 @@ impl Offboard {
         };
         out.yaw_rad = self.yaw_sp_rad;
         self.pos_sp_ned_m = out.pos_ned_m;
+        self.vel_sp_ned_m_s = vel_sp;
         out
     }
 }
@@ -444,6 +471,63 @@ mod tests {
         }
         let t = position(o.setpoint(&nav(here.pos_ned_m, 1.0), 0.1, 20.0));
         assert!((t.yaw_rad - 1.5).abs() < 1e-12, "{}", t.yaw_rad);
+    }
+
+    #[test]
+    fn an_acceleration_alone_is_integrated_from_where_the_vehicle_is_and_how_it_moves() {
+        let mut o = Offboard::default();
+        o.start(&PositionTarget::hold(Vector3::new(0.0, 0.0, -2.0), 0.4));
+        // x and y an acceleration alone, z a height.
+        o.receive(
+            OffboardSetpoint::Target(TargetSetpoint {
+                pos_ned_m: Vector3::new(N, N, -2.0),
+                vel_ned_m_s: Vector3::repeat(N),
+                acc_ned_m_s2: Vector3::new(0.5, -0.2, N),
+                yaw_rad: None,
+                yaw_rate_rad_s: None,
+            }),
+            0,
+            1.0,
+        );
+        assert!(o.last().unwrap().needs_position());
+        let mut here = nav(Vector3::new(0.3, -0.1, -2.1), 0.4);
+        here.vel_ned_m_s = Vector3::new(0.8, -0.3, 0.05);
+        // The first tick starts from the vehicle's position and velocity, not the old target.
+        let t = position(o.setpoint(&here, 0.1, 20.0));
+        let v1 = Vector3::new(0.85, -0.32, 0.0);
+        assert!((t.vel_ned_m_s - v1).norm() < 1e-12, "{:?}", t.vel_ned_m_s);
+        let p1 = Vector3::new(0.3 + 0.085, -0.1 - 0.032, -2.0);
+        assert!((t.pos_ned_m - p1).norm() < 1e-12, "{:?}", t.pos_ned_m);
+        assert_eq!(t.acc_ned_m_s2, Vector3::new(0.5, -0.2, 0.0));
+        assert_eq!(t.yaw_rad, 0.4);
+        // Then from its own target: the velocity climbs by the acceleration...
+        let t = position(o.setpoint(&here, 0.1, 20.0));
+        assert!((t.vel_ned_m_s.x - 0.9).abs() < 1e-12 && (t.vel_ned_m_s.y + 0.34).abs() < 1e-12);
+        // ...but no further than 1 m/s from the vehicle's, nor the target 1 m from it.
+        for _ in 0..100 {
+            o.setpoint(&here, 0.1, 20.0);
+        }
+        let t = position(o.setpoint(&here, 0.1, 20.0));
+        assert!((t.vel_ned_m_s.x - 1.8).abs() < 1e-12, "{:?}", t.vel_ned_m_s);
+        assert!((t.pos_ned_m.x - 1.3).abs() < 1e-12, "{:?}", t.pos_ned_m);
+        // A velocity next starts from where the acceleration's target was.
+        o.receive(target([N, N, -2.0], [0.0, 0.0, N]), 0, 1.0);
+        let t = position(o.setpoint(&here, 0.1, 20.0));
+        assert!((t.pos_ned_m.x - 1.3).abs() < 1e-12);
+        // Back to an acceleration: it starts again from the vehicle.
+        o.receive(
+            OffboardSetpoint::Target(TargetSetpoint {
+                pos_ned_m: Vector3::repeat(N),
+                vel_ned_m_s: Vector3::repeat(N),
+                acc_ned_m_s2: Vector3::zeros(),
+                yaw_rad: None,
+                yaw_rate_rad_s: None,
+            }),
+            0,
+            1.0,
+        );
+        let t = position(o.setpoint(&here, 0.1, 20.0));
+        assert!((t.vel_ned_m_s - here.vel_ned_m_s).norm() < 1e-12);
     }
 
     #[test]

@@ -259,15 +259,15 @@ mod tests {
     #[test]
     fn a_setpoint_it_cannot_fly_is_refused_by_name_once_per_reason_and_interval() {
         let (mut s, mut c) = (Services::new(), core());
-        let accel_only = position_ned(1, 0b1100_0011_1111);
+        let force = position_ned(1, 0b1110_0011_1111);
         let mut out = vec![];
         for k in 0..20u64 {
-            s.handle(&mut c, &API, &accel_only, 0, k * 50_000, &mut out);
+            s.handle(&mut c, &API, &force, 0, k * 50_000, &mut out);
         }
         // Once in 1 s of 20 Hz (STATUSTEXT in 50-character chunks).
         assert_eq!(
             texts(&out).concat(),
-            "SET_POSITION_TARGET_LOCAL_NED refused: acceleration-only setpoints are not supported (give a position or velocity on each axis with an acceleration)"
+            "SET_POSITION_TARGET_LOCAL_NED refused: force setpoints (FORCE_SET) are not supported"
         );
         assert_eq!(c.offboard_stream(), None, "a refused setpoint is no stream");
         // Another reason is said at once; the same one again after 5 s.
@@ -278,14 +278,14 @@ mod tests {
             ..SET_ATTITUDE_TARGET_DATA::DEFAULT
         });
         s.handle(&mut c, &API, &rates, 0, 1_000_000, &mut out);
-        s.handle(&mut c, &API, &accel_only, 0, 1_100_000, &mut out);
-        s.handle(&mut c, &API, &accel_only, 0, 6_200_000, &mut out);
+        s.handle(&mut c, &API, &force, 0, 1_100_000, &mut out);
+        s.handle(&mut c, &API, &force, 0, 6_200_000, &mut out);
         assert_eq!(
             texts(&out).concat(),
             [
                 "SET_ATTITUDE_TARGET refused: body-rate setpoints (ATTITUDE_IGNORE) are not supported",
-                "SET_POSITION_TARGET_LOCAL_NED refused: acceleration-only setpoints are not supported (give a position or velocity on each axis with an acceleration)",
-                "SET_POSITION_TARGET_LOCAL_NED refused: acceleration-only setpoints are not supported (give a position or velocity on each axis with an acceleration)",
+                "SET_POSITION_TARGET_LOCAL_NED refused: force setpoints (FORCE_SET) are not supported",
+                "SET_POSITION_TARGET_LOCAL_NED refused: force setpoints (FORCE_SET) are not supported",
             ]
             .concat()
         );
