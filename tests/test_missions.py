@@ -156,9 +156,11 @@ def test_global_mission_downloads_identical_and_its_loiter_is_flown_there(sitl, 
     err = max(math.dist(v, point) for v in local)
     print(f"loiter: {len(local)} LOCAL_POSITION_NED samples, max distance from {point} {err:.3f} m;",
           f"home z {home.z:.4f} m; first, last:", local[0], local[-1])
-    # Held 3-5 cm from the point (the position loop converging after the 1.4 m leg); the
-    # defect this guards against held 1.4 m away, where the waypoint left it.
-    assert err < 0.08
+    # Held 1.7-1.9 cm from the point (six runs at load average 1-4; 4.8-5.0 cm before issue
+    # 25's integrator and level take-off): the position loop converging after the 1.4 m leg.
+    # Asserted at 4 cm; the defect this guards against held 1.4 m away, where the waypoint
+    # left it.
+    assert err < 0.04
     for la, lo, alt_mm in glob:
         assert abs((la - (lat + north)) * LAT_UNIT_M) < 0.08 and abs((lo - lon) * LAT_UNIT_M) < 0.08
         assert abs(alt_mm - home.altitude - 1200) < 50, (alt_mm, home.altitude)
@@ -341,8 +343,10 @@ def test_seed_mission_flies_the_same_from_all_three_formats(sitl):
     # the three runs agree within 1 cm (hold error 0.9-1.3 cm, height 0.40-0.41 m); under
     # load the SITL slows and a run can overshoot to 0.44-0.48 m, so the height and spread
     # bounds are what a wrong conversion would break (a hold elsewhere, a missed landing).
-    # Hold error: 1.8-3.9 cm over 12 runs at load 3-12 (measured before the climb's drag
-    # feed-forward took 1 cm off the quiet figure); margin 1.1 cm over that top.
+    # Hold error: 0.77-1.37 cm over six runs at load average 1-4 (issue 25's last stop);
+    # 1.8-3.9 cm over 12 runs at load 3-12 before the climb's drag feed-forward, the
+    # integrator and the level take-off, a load not re-measured since: the 5 cm bound keeps
+    # 1.1 cm over that top.
     for hold, touchdown, height in runs.values():
         assert hold <= 0.05 and touchdown < 0.3 and abs(height - 0.4) < 0.08, runs
     for k, spread in enumerate((0.06, 0.05, 0.08)):
