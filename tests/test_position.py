@@ -209,11 +209,11 @@ def leg_overshoots(truth, reached, legs):
     return out
 
 
-def fly_the_issue_legs(sitl, tmp_path, tuning=()):
-    """The issue's legs with vision: 1 m north at yaw 0, then (1, 1) turning to 170°, then
-    home turning to -90°; `tuning` (name, value) pairs are uploaded first, as a user
-    tuning from a ground station would. Returns each leg's overshoot from the truth, m."""
-    s, m, truth = start(sitl, tmp_path, "vision")
+def fly_the_issue_legs(sitl, tmp_path, tuning=(), position="vision", extra=()):
+    """The issue's legs: 1 m north at yaw 0, then (1, 1) turning to 170°, then home turning
+    to -90°; `tuning` (name, value) pairs are uploaded first, as a user tuning from a
+    ground station would. Returns each leg's overshoot from the truth, m."""
+    s, m, truth = start(sitl, tmp_path, position, extra=extra)
     for name, value in tuning:
         set_param(m, name, value)
     nan = float("nan")
@@ -246,6 +246,18 @@ def test_vision_legs_overshoot_under_1_2_cm(sitl, tmp_path):
     over = fly_the_issue_legs(sitl, tmp_path)
     print("vision legs overshoot: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
     assert max(over) < 0.012, over
+
+
+def test_gps_legs_overshoot_under_4_cm(sitl, tmp_path):
+    """Default parameters and the default GPS (2 cm of noise, 110 ms late), sim seed 6, the
+    worst of seeds 1-6. Measured 3.06-3.48 cm on its worst leg over six runs (seeds 1-6, one
+    run each: 0.76-3.22 cm);
+    4.81-4.97 cm before the tilt update took the plan's acceleration, corrected by the
+    fixes, in place of the fixes' own, 0.4 s late. Asserted at 4 cm: the change, not the
+    issue's 2 cm, which the gyro's bias walk still keeps out of reach (docs/position.md)."""
+    over = fly_the_issue_legs(sitl, tmp_path, position="gps", extra=["--seed", "6"])
+    print("GPS legs overshoot, seed 6: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
+    assert max(over) < 0.040, over
 
 
 def mocap_tuning():

@@ -13,6 +13,7 @@ use crate::estimator::horizontal::{
     Fusion, HorizontalConfig, HorizontalEstimator, Measurement, Observed,
 };
 use crate::estimator::magcal::MagCalibration;
+use crate::estimator::motion::MotionAccel;
 use crate::estimator::sources::{
     self, FlowSample, SampleProblem, SourceConfig, SourceStatus, VisionSample,
 };
@@ -203,16 +204,11 @@ pub struct Navigator {
     last_gps: Option<PositionFix>,
     /// The last LIDAR range, m, for the flow's height.
     last_range_m: Option<f64>,
-    /// Horizontal acceleration measured by differencing the fix velocity, low-passed, NED.
-    fix_accel_ned_m_s2: Vector3<f64>,
-    /// The position controller's planned acceleration, NED m/s² (`expect_accel`).
-    planned_accel_ned_m_s2: Vector3<f64>,
-    /// A position setpoint gave [`Self::expect_accel`] its acceleration this tick.
-    planned_active: bool,
-    /// The previous fix's velocity and the time since it, s.
-    last_fix: Option<(Vector3<f64>, f64)>,
-    /// A measured horizontal velocity this tick (GPS, vision, flow), NED.
-    tick_fix_vel: Option<Vector3<f64>>,
+    /// The horizontal acceleration the tilt update takes off: the plan's and the fixes'.
+    motion: MotionAccel,
+    /// A measured horizontal velocity this tick (GPS, vision, flow), NE, and when it was
+    /// measured, µs.
+    tick_fix_vel: Option<(Vector2<f64>, u64)>,
     /// The last calibrated accelerometer reading (specific force), body FRD, m/s².
     specific_force_body_m_s2: Vector3<f64>,
     ratios: TestRatios,
@@ -222,11 +218,6 @@ pub struct Navigator {
     last_range_fused_us: Option<u64>,
 }
 
-/// Time constant of the fix-derived acceleration, s: long enough to average the fix's
-/// velocity noise, short beside the EKF's 2 s accelerometer filter.
-const FIX_ACCEL_TAU_S: f64 = 0.3;
-/// Without a fix for this long the fix-derived acceleration is dropped, s.
-const FIX_ACCEL_STALE_S: f64 = 0.5;
 /// Vision yaw keeps the magnetometer out for this long after the last vision heading, µs.
 const VISION_YAW_HOLD_US: u64 = 1_000_000;
 
@@ -244,10 +235,7 @@ impl Navigator {
             gps_anchor_ne_m: None,
             last_gps: None,
             last_range_m: None,
-            fix_accel_ned_m_s2: Vector3::zeros(),
-            planned_accel_ned_m_s2: Vector3::zeros(),
-            planned_active: false,
-            last_fix: None,
+            motion: MotionAccel::new(),
             tick_fix_vel: None,
             specific_force_body_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
             ratios: TestRatios::default(),
@@ -294,14 +282,15 @@ impl Navigator {
                     imu.mag = None;
                 }
                 let corrected = imu.accel_m_s2;
-                self.attitude
-                    .set_motion_planned(self.planned_active && self.last_fix.is_none());
+                self.attitude.set_motion_planned(self.motion.planned());
                 // A multirotor's accelerometer sees thrust, not gravity, while it accelerates:
-                // remove the acceleration the position fixes show before the tilt update.
+                // remove its acceleration (the plan's and the fixes', see `motion`) first.
                 // Not at rest, where there is none and the fixes' differenced noise (0.2° of
                 // tilt from a 2 cm/s GPS velocity) would reach the now exact tilt.
                 if !self.attitude.at_rest() {
-                    imu.accel_m_s2 -= self.attitude.attitude().inverse() * self.linear_accel_ned();
+                    let a = self.motion.accel_ne_m_s2();
+                    imu.accel_m_s2 -=
+                        self.attitude.attitude().inverse() * Vector3::new(a.x, a.y, 0.0);
                 }
                 self.attitude.update(&imu, dt_s);
                 corrected
@@ -330,7 +319,7 @@ impl Navigator {
             self.gps(fix, now_us);
         }
         let v = self.tick_fix_vel.take();
-        self.track_fix_accel(v, dt_s);
+        self.motion.tick(v, dt_s, now_us);
     }
 
     /// Starts or anchors an absolute source's frame; returns the anchor to add to it.
@@ -445,8 +434,10 @@ impl Navigator {
         if let Some(m) = ms[0].as_mut() {
             m.value += anchor;
         }
-        if self.fuse_into(FrameOrigin::Gps, &ms, now_us).is_none() && ms[1].is_some() {
-            self.tick_fix_vel = Some(Vector3::new(fix.vel_ned_m_s.x, fix.vel_ned_m_s.y, 0.0));
+        if self.fuse_into(FrameOrigin::Gps, &ms, now_us).is_none() {
+            if let Some(v) = ms[1] {
+                self.tick_fix_vel = Some((v.value, v.time_us));
+            }
         }
     }
 
@@ -495,7 +486,7 @@ impl Navigator {
             .is_none()
         {
             if let Some(v) = ms[1] {
-                self.tick_fix_vel = Some(Vector3::new(v.value.x, v.value.y, 0.0));
+                self.tick_fix_vel = Some((v.value, v.time_us));
             }
         }
     }
@@ -523,7 +514,7 @@ impl Navigator {
             .fuse_into(FrameOrigin::Flow, &[Some(m)], arrival_us)
             .is_none()
         {
-            self.tick_fix_vel = Some(Vector3::new(m.value.x, m.value.y, 0.0));
+            self.tick_fix_vel = Some((m.value, m.time_us));
         }
     }
 
@@ -621,42 +612,7 @@ impl Navigator {
     /// (VISION_POSITION_ESTIMATE) gives no acceleration of its own, and its positions
     /// differenced twice are too noisy to take gravity from.
     pub fn expect_accel(&mut self, accel_ned_m_s2: Option<Vector3<f64>>) {
-        let planned = accel_ned_m_s2.filter(|a| a.iter().all(|v| v.is_finite()));
-        self.planned_active = planned.is_some();
-        self.planned_accel_ned_m_s2 =
-            planned.map_or(Vector3::zeros(), |a| Vector3::new(a.x, a.y, 0.0));
-    }
-
-    /// The vehicle's horizontal acceleration that the tilt update removes from the
-    /// accelerometer: the fixes' when they carry velocity, else the planned one.
-    fn linear_accel_ned(&self) -> Vector3<f64> {
-        if self.last_fix.is_some() {
-            self.fix_accel_ned_m_s2
-        } else {
-            self.planned_accel_ned_m_s2
-        }
-    }
-
-    fn track_fix_accel(&mut self, fix_vel: Option<Vector3<f64>>, dt_s: f64) {
-        match (fix_vel, self.last_fix.as_mut()) {
-            (Some(v), Some((prev, age_s))) => {
-                let age = *age_s + dt_s;
-                let raw = (v - *prev) / age;
-                let alpha = age / (FIX_ACCEL_TAU_S + age);
-                let h = Vector3::new(raw.x, raw.y, 0.0);
-                self.fix_accel_ned_m_s2 += alpha * (h - self.fix_accel_ned_m_s2);
-                self.last_fix = Some((v, 0.0));
-            }
-            (Some(v), None) => self.last_fix = Some((v, 0.0)),
-            (None, Some((_, age_s))) => {
-                *age_s += dt_s;
-                if *age_s > FIX_ACCEL_STALE_S {
-                    self.last_fix = None;
-                    self.fix_accel_ned_m_s2 = Vector3::zeros();
-                }
-            }
-            (None, None) => {}
-        }
+        self.motion.set_plan(accel_ned_m_s2.map(|a| a.xy()));
     }
 
     pub fn attitude(&self) -> UnitQuaternion<f64> {
@@ -804,7 +760,7 @@ mod tests {
     }
 
     #[test]
-    fn the_tilt_trusts_the_plan_under_a_setpoint_without_fix_velocities() {
+    fn the_tilt_trusts_the_plan_under_a_setpoint() {
         let mut n = nav();
         let mut t = 0;
         let mut tick =
@@ -820,9 +776,12 @@ mod tests {
         assert!(tick(&mut n, Some(Vector3::zeros()), None));
         // No setpoint (manual flight): the motion is unknown.
         assert!(!tick(&mut n, None, None));
-        // Fixes with velocity: their differenced acceleration is taken off instead.
+        // Fixes with velocity under a setpoint: the plan, corrected by what the fixes saw
+        // it miss, is on time.
         let fix = PositionFix::default();
-        assert!(!tick(&mut n, Some(Vector3::zeros()), Some(&fix)));
+        assert!(tick(&mut n, Some(Vector3::zeros()), Some(&fix)));
+        // Fixes without a setpoint: their late, differenced acceleration alone.
+        assert!(!tick(&mut n, None, Some(&fix)));
     }
 
     #[test]

@@ -348,11 +348,13 @@ fn worst_default_overshoot(lags_s: &[f64]) -> f64 {
 #[test]
 fn default_weights_stay_below_5_percent_overshoot_across_the_uncertainty_range() {
     // With the in-flight thrust scale (MPC_USE_HTE) and ATT_LQR_Q_RATE = 0.1 the worst case
-    // is 1.79 % at this seed (inertia ×1, thrust ×1.12, 60 ms; 1.55–3.15 % at that corner
-    // over seeds 21–24, so the draw matters more than the margin; 0.56 % here before the
-    // estimate arrived level at take-off, when the step settled ~1.5 % short and hid as
-    // much); ATT_LQR_Q_RATE = 0.05 gave 9.05 % there. Margin 0.21 %.
+    // is 2.63 % at this seed (inertia ×1, thrust ×1.12, 60 ms; 2.48–3.30 % over seeds
+    // 21–24, so the draw matters more than the margin). It was 1.79 % (1.55–3.15 %) before
+    // the hover ahead of the step took the plan's acceleration and trusted its tilt more
+    // (estimator/motion.rs), which the step starts from; 0.56 % before the estimate
+    // arrived level at take-off, when the step settled ~1.5 % short and hid as much.
+    // ATT_LQR_Q_RATE = 0.05 gave 9.05 % there. Margin 0.37 %.
     let worst = worst_default_overshoot(&[0.02, 0.04, 0.06]);
     println!("worst overshoot over the uncertainty range {worst:.2} %");
-    assert!(worst < 2.0, "worst overshoot {worst:.2} %");
+    assert!(worst < 3.0, "worst overshoot {worst:.2} %");
 }

@@ -496,8 +496,9 @@ impl AttitudeEstimator {
     /// (see [`AttitudeEstimatorConfig::tilt_noise_planned`]): what is left of the motion is
     /// then the tracking error, so the tilt averages less and trusts more. In SITL with
     /// vision the in-flight tilt error, regrowing from the gyro's bias walk, held 0.1–0.15°;
-    /// now it averages 0.06° (seed 1). Fixes with velocity give a differenced acceleration
-    /// whose noise the default averaging is for.
+    /// now it averages 0.06° (seed 1). With fixes the plan is corrected by what they saw
+    /// it miss ([`crate::estimator::motion`]); without a setpoint the fixes' differenced
+    /// acceleration alone is taken off, whose noise and lag the default averaging is for.
     pub fn set_motion_planned(&mut self, planned: bool) {
         if planned != self.motion_planned {
             self.motion_planned = planned;

@@ -10,6 +10,7 @@
 //! - [`altitude`]: tilt-compensated LIDAR altitude, the report's filter and a Kalman filter.
 //! - [`horizontal`]: north/east position and velocity with delayed-measurement fusion.
 //! - [`sources`]: vision, GPS and optical flow samples as measurements.
+//! - [`motion`]: the acceleration the tilt update takes off, from the plan and the fixes.
 //! - [`metrics`]: the BROAD error metric and the replay CSV formats.
 
 pub mod altitude;
@@ -20,6 +21,7 @@ pub mod horizontal;
 pub mod lowpass;
 pub mod magcal;
 pub mod metrics;
+pub mod motion;
 mod rest;
 pub mod sources;
 pub mod steady;
