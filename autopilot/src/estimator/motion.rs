@@ -17,9 +17,9 @@ use nalgebra::Vector2;
 
 /// Time constant of the fix-derived acceleration, s: long enough to average the fix's
 /// velocity noise, short beside the EKF's 2 s accelerometer filter.
-pub const FIX_ACCEL_TAU_S: f64 = 0.3;
+const FIX_ACCEL_TAU_S: f64 = 0.3;
 /// Without a fix for this long the fix-derived acceleration is dropped, s.
-pub const FIX_ACCEL_STALE_S: f64 = 0.5;
+const FIX_ACCEL_STALE_S: f64 = 0.5;
 /// Ticks of the plan's history: 1.0 s at 1 kHz, 2.6 s at the Pi's 400 Hz; covers the
 /// largest source delay (300 ms) plus the stale limit.
 const PLAN_HISTORY: usize = 1024;
@@ -89,6 +89,8 @@ impl MotionAccel {
     /// Advances `dt_s` to `now_us`, with a fix velocity measured at `measured_us` if one
     /// was fused this tick.
     pub fn tick(&mut self, fix: Option<(Vector2<f64>, u64)>, dt_s: f64, now_us: u64) {
+        // A non-finite step would stay in the running integral for good.
+        let dt_s = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
         let plan = self.plan.unwrap_or_else(Vector2::zeros);
         let prev = if self.len > 0 {
             self.plan_vel[self.head].1
@@ -253,5 +255,12 @@ mod tests {
         m.set_plan(Some(Vector2::new(f64::NAN, 0.0)));
         assert!(!m.planned(), "a non-finite plan is no plan");
         assert_eq!(m.accel_ne_m_s2(), Vector2::zeros());
+        // A NaN tick leaves the plan's history finite: a later delayed match still works.
+        m.set_plan(Some(Vector2::new(0.2, 0.0)));
+        m.tick(None, f64::NAN, 700_000);
+        assert!(m
+            .plan_vel
+            .iter()
+            .all(|(_, v)| v.iter().all(|x| x.is_finite())));
     }
 }
