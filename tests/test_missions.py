@@ -156,7 +156,7 @@ def test_global_mission_downloads_identical_and_its_loiter_is_flown_there(sitl, 
     err = max(math.dist(v, point) for v in local)
     print(f"loiter: {len(local)} LOCAL_POSITION_NED samples, max distance from {point} {err:.3f} m;",
           f"home z {home.z:.4f} m; first, last:", local[0], local[-1])
-    # Held 1.7-1.9 cm from the point (six runs at load average 1-4; 4.8-5.0 cm before issue
+    # Held 1.6-1.9 cm from the point (seven runs at load average 1-4; 4.8-5.0 cm before issue
     # 25's integrator and level take-off): the position loop converging after the 1.4 m leg.
     # Asserted at 4 cm; the defect this guards against held 1.4 m away, where the waypoint
     # left it.

@@ -87,9 +87,10 @@ def hover_a_minute(sitl, tmp_path, position):
 def test_vision_hover_60s_rms_under_2_cm(sitl, tmp_path):
     rms, drift, m = hover_a_minute(sitl, tmp_path, "vision")
     print(f"vision hover {HOVER_S:.0f} s: horizontal RMS {rms * 100:.2f} cm, largest excursion {drift * 100:.2f} cm")
-    # README: 1.15 cm RMS in two runs (the issue: 2 cm); asserted with a 0.45 cm margin.
-    assert rms < 0.016, rms
-    assert drift < 0.06, drift
+    # 0.47 cm RMS, largest excursion 0.98-1.00 cm, in three runs (the issue: 2 cm; 1.15 and
+    # 2.2-2.4 cm when last measured, stops before); asserted with a 0.33 / 1 cm margin.
+    assert rms < 0.008, rms
+    assert drift < 0.02, drift
     # SYS_STATUS: vision present, enabled and healthy; GPS enabled but not present.
     st = recv(m, "SYS_STATUS", 5)
     bit = mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
@@ -100,7 +101,7 @@ def test_vision_hover_60s_rms_under_2_cm(sitl, tmp_path):
 def test_flow_hover_60s_drift_under_20_cm(sitl, tmp_path):
     rms, drift, m = hover_a_minute(sitl, tmp_path, "flow")
     print(f"flow hover {HOVER_S:.0f} s: drift {drift * 100:.1f} cm, RMS {rms * 100:.2f} cm")
-    # README: 3.9-5.0 cm in two runs (the issue: 20 cm); asserted with a 3 cm margin.
+    # 4.3-5.1 cm in two runs (3.9-5.0 before; the issue: 20 cm); asserted with a 2.9 cm margin.
     assert drift < 0.08, drift
     st = recv(m, "SYS_STATUS", 5)
     bit = mavlink.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW
@@ -251,9 +252,8 @@ def test_vision_legs_overshoot_under_1_2_cm(sitl, tmp_path):
 def test_gps_legs_overshoot_under_4_cm(sitl, tmp_path):
     """Default parameters and the default GPS (2 cm of noise, 110 ms late), sim seed 6, the
     worst of seeds 1-6. Measured 3.06-3.48 cm on its worst leg over six runs (seeds 1-6, one
-    run each: 0.76-3.22 cm);
-    4.81-4.97 cm before the tilt update took the plan's acceleration, corrected by the
-    fixes, in place of the fixes' own, 0.4 s late. Asserted at 4 cm: the change, not the
+    run each: 0.76-3.22 cm); 4.81-4.97 cm before the tilt update took the plan's
+    acceleration, corrected by the fixes, in place of the fixes' own, 0.4 s late. Asserted at 4 cm: the change, not the
     issue's 2 cm, which the gyro's bias walk still keeps out of reach (docs/position.md)."""
     over = fly_the_issue_legs(sitl, tmp_path, position="gps", extra=["--seed", "6"])
     print("GPS legs overshoot, seed 6: " + ", ".join(f"{o * 100:.2f} cm" for o in over))

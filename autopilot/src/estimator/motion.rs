@@ -81,11 +81,6 @@ impl MotionAccel {
         self.plan.is_some() && (self.last_fix.is_none() || self.matched)
     }
 
-    /// Whether fix velocities are arriving.
-    pub fn has_fixes(&self) -> bool {
-        self.last_fix.is_some()
-    }
-
     /// Advances `dt_s` to `now_us`, with a fix velocity measured at `measured_us` if one
     /// was fused this tick.
     pub fn tick(&mut self, fix: Option<(Vector2<f64>, u64)>, dt_s: f64, now_us: u64) {
@@ -244,14 +239,17 @@ mod tests {
         let mut m = MotionAccel::new();
         m.set_plan(Some(Vector2::new(0.5, 0.0)));
         m.tick(None, 1e-3, 1000);
-        assert!(m.planned() && !m.has_fixes());
+        assert!(m.planned() && m.last_fix.is_none());
         assert_eq!(m.accel_ne_m_s2(), Vector2::new(0.5, 0.0));
         m.tick(Some((Vector2::zeros(), 1000)), 1e-3, 2000);
-        assert!(m.planned() && m.has_fixes());
+        assert!(m.planned() && m.last_fix.is_some());
         for k in 0..600u64 {
             m.tick(None, 1e-3, 3000 + k * 1000);
         }
-        assert!(m.planned() && !m.has_fixes(), "a fix 0.6 s old is stale");
+        assert!(
+            m.planned() && m.last_fix.is_none(),
+            "a fix 0.6 s old is stale"
+        );
         m.set_plan(Some(Vector2::new(f64::NAN, 0.0)));
         assert!(!m.planned(), "a non-finite plan is no plan");
         assert_eq!(m.accel_ne_m_s2(), Vector2::zeros());
