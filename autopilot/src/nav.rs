@@ -314,7 +314,10 @@ impl Navigator {
             }
         }
         let acc_ned = q * accel_body + Vector3::new(0.0, 0.0, GRAVITY_M_S2);
-        self.horizontal.predict(acc_ned.xy(), dt_s, now_us);
+        // The body's turn about NED down, from the gyro: the filter's bias turns with it.
+        let yaw_step_rad = (q * self.attitude.rate_rad_s()).z * dt_s;
+        self.horizontal
+            .predict(acc_ned.xy(), yaw_step_rad, dt_s, now_us);
         if let Some(fix) = fix {
             self.gps(fix, now_us);
         }
@@ -613,6 +616,13 @@ impl Navigator {
     /// differenced twice are too noisy to take gravity from.
     pub fn expect_accel(&mut self, accel_ned_m_s2: Option<Vector3<f64>>) {
         self.motion.set_plan(accel_ned_m_s2.map(|a| a.xy()));
+    }
+
+    /// The horizontal filter's accelerometer bias, NED, m/s²: what the attitude-rotated
+    /// accelerometer reads beyond the acceleration the fixes show (mostly the estimate's
+    /// tilt error times g).
+    pub fn accel_bias_ne_m_s2(&self) -> Vector2<f64> {
+        self.horizontal.accel_bias_ne_m_s2()
     }
 
     pub fn attitude(&self) -> UnitQuaternion<f64> {

@@ -2,8 +2,10 @@
 //! accelerometer, corrected by delayed measurements (vision, GPS, optical flow).
 //!
 //! Each axis is a three-state Kalman filter (the axes share no state: the input is already
-//! in NED). Every tick's state and covariance go into a fixed ring ([`HISTORY_LEN`] ticks),
-//! with the tick's input. A measurement taken `d` seconds ago is fused into the state of
+//! in NED). The bias turns with the vehicle's heading: what it stands for (the estimate's
+//! tilt error from the gyro's bias, the accelerometer's own bias) is fixed to the body.
+//! Every tick's state and covariance go into a fixed ring ([`HISTORY_LEN`] ticks), with
+//! the tick's input. A measurement taken `d` seconds ago is fused into the state of
 //! that time, then the ticks since are re-propagated from their stored inputs, re-applying
 //! the measurements already fused in that span (kept in a short log), so a slow GPS fix
 //! does not undo a faster vision fix. Nothing allocates after [`HorizontalEstimator::new`].
@@ -75,6 +77,8 @@ struct Tick {
     time_us: u64,
     accel_ne_m_s2: Vector2<f64>,
     dt_s: f64,
+    /// How far the vehicle turned about NED down over the tick, rad.
+    yaw_step_rad: f64,
     /// The state after this tick's prediction and the measurements that belong to it.
     axes: [Axis; 2],
 }
@@ -148,6 +152,19 @@ pub(super) fn predict_covariance(
     Matrix3::new(n00, n01, a02, n01, n11, a12, a02, a12, n22)
 }
 
+/// Turns the NED bias with the body by `yaw_step_rad`. Only the mean turns: the axes keep
+/// no cross-covariance, and both axes' bias variances are alike under the sources we fuse
+/// (the same noise north and east), so turning the variances would change nothing.
+fn turn_bias(axes: &mut [Axis; 2], yaw_step_rad: f64) {
+    if yaw_step_rad == 0.0 {
+        return;
+    }
+    let (s, c) = yaw_step_rad.sin_cos();
+    let (n, e) = (axes[0].x.z, axes[1].x.z);
+    axes[0].x.z = c * n - s * e;
+    axes[1].x.z = s * n + c * e;
+}
+
 /// The normalised innovation squared of observing state `i` as `z` with variance `var`.
 fn nis(a: &Axis, i: usize, z: f64, var: f64) -> f64 {
     let nu = z - a.x[i];
@@ -212,18 +229,26 @@ impl HorizontalEstimator {
             time_us: now_us,
             accel_ne_m_s2: Vector2::zeros(),
             dt_s: 0.0,
+            yaw_step_rad: 0.0,
             axes: [axis(pos_ne_m.x), axis(pos_ne_m.y)],
         };
         self.log = [None; LOG_LEN];
     }
 
     /// One tick: propagates by `dt_s` to `now_us` with the NED horizontal acceleration
-    /// (bias included), m/s².
-    pub fn predict(&mut self, accel_ne_m_s2: Vector2<f64>, dt_s: f64, now_us: u64) {
+    /// (bias included), m/s², while the vehicle turned `yaw_step_rad` about down.
+    pub fn predict(
+        &mut self,
+        accel_ne_m_s2: Vector2<f64>,
+        yaw_step_rad: f64,
+        dt_s: f64,
+        now_us: u64,
+    ) {
         if self.len == 0
             || dt_s.is_nan()
             || dt_s <= 0.0
             || !accel_ne_m_s2.iter().all(|v| v.is_finite())
+            || !yaw_step_rad.is_finite()
         {
             return;
         }
@@ -231,12 +256,14 @@ impl HorizontalEstimator {
         for (i, a) in axes.iter_mut().enumerate() {
             predict_axis(a, accel_ne_m_s2[i], dt_s, &self.cfg);
         }
+        turn_bias(&mut axes, yaw_step_rad);
         self.head = (self.head + 1) % HISTORY_LEN;
         self.len = (self.len + 1).min(HISTORY_LEN);
         self.ring[self.head] = Tick {
             time_us: now_us,
             accel_ne_m_s2,
             dt_s,
+            yaw_step_rad,
             axes,
         };
     }
@@ -307,6 +334,7 @@ impl HorizontalEstimator {
             for (a, axis) in axes.iter_mut().enumerate() {
                 predict_axis(axis, acc[a], dt, &self.cfg);
             }
+            turn_bias(&mut axes, self.ring[j].yaw_step_rad);
             while next < n {
                 let Some(l) = self.log[order[next] as usize] else {
                     next += 1;
@@ -435,7 +463,7 @@ mod tests {
         let mut worst = 0.0f64;
         for k in 1..=2000u64 {
             let t = k as f64 * dt;
-            est.predict(Vector2::new(1.0, 0.0), dt, k * 1000);
+            est.predict(Vector2::new(1.0, 0.0), 0.0, dt, k * 1000);
             if k % 20 == 0 {
                 let tm = t - delay_s;
                 if tm >= 0.0 {
@@ -471,7 +499,7 @@ mod tests {
         let mut est = HorizontalEstimator::new(HorizontalConfig::default());
         est.start(Vector2::new(1.0, 2.0), 0.01, 0);
         for k in 1..=100u64 {
-            est.predict(Vector2::zeros(), 0.001, k * 1000);
+            est.predict(Vector2::zeros(), 0.0, 0.001, k * 1000);
             if k % 10 == 0 {
                 let f = est.fuse(&pos(k * 1000, 1.0, 2.0, 0.01));
                 assert_eq!(f, Fusion::Fused(0.0));
@@ -491,7 +519,7 @@ mod tests {
         assert_eq!(est.fuse(&pos(0, 0.0, 0.0, 0.1)), Fusion::NotStarted);
         est.start(Vector2::zeros(), 0.1, 1_000_000);
         for k in 1..=600u64 {
-            est.predict(Vector2::zeros(), 0.001, 1_000_000 + k * 1000);
+            est.predict(Vector2::zeros(), 0.0, 0.001, 1_000_000 + k * 1000);
         }
         // 600 ticks later the start has left the 512-tick history.
         assert_eq!(est.fuse(&pos(1_000_000, 0.0, 0.0, 0.1)), Fusion::TooOld);
@@ -509,7 +537,7 @@ mod tests {
         let mut est = HorizontalEstimator::new(HorizontalConfig::default());
         est.start(Vector2::new(0.0, 0.0), 1.0, 0);
         for k in 1..=400u64 {
-            est.predict(Vector2::zeros(), 0.001, k * 1000);
+            est.predict(Vector2::zeros(), 0.0, 0.001, k * 1000);
             if k % 10 == 0 && k >= 10 {
                 est.fuse(&Measurement {
                     gate_sigmas: 1e9,
@@ -540,7 +568,7 @@ mod tests {
         est.start(Vector2::zeros(), 0.01, 0);
         // At rest, the accelerometer reads +0.2 m/s² north (a bias); velocity says 0.
         for k in 1..=20_000u64 {
-            est.predict(Vector2::new(0.2, 0.0), 0.001, k * 1000);
+            est.predict(Vector2::new(0.2, 0.0), 0.0, 0.001, k * 1000);
             if k % 10 == 0 {
                 est.fuse(&Measurement {
                     time_us: k * 1000,
@@ -554,11 +582,53 @@ mod tests {
         assert!((est.accel_bias_ne_m_s2().x - 0.2).abs() < 0.02);
         assert!(est.vel_ne_m_s().norm() < 0.01);
     }
+    /// The bias of `velocity_fusion_converges_and_learns_the_bias`, then a 90° turn in 1 s
+    /// with the velocity fused 0.1 s late (each fusion replays the turn's ticks); `turn`
+    /// false: the filter is not told of the turn. Returns (bias, velocity) at the end.
+    fn learn_then_turn(turn: bool) -> (Vector2<f64>, Vector2<f64>) {
+        let mut est = HorizontalEstimator::new(HorizontalConfig::default());
+        est.start(Vector2::zeros(), 0.01, 0);
+        let zero_vel = |t_us: u64| Measurement {
+            time_us: t_us,
+            observed: Observed::Velocity,
+            value: Vector2::zeros(),
+            var: Vector2::repeat(0.05 * 0.05),
+            gate_sigmas: 5.0,
+        };
+        let (dt, rate) = (0.001, std::f64::consts::FRAC_PI_2);
+        for k in 1..=21_000u64 {
+            let yaw = rate * (k.saturating_sub(20_000) as f64 * dt);
+            // The bias is the body's: north at heading 0, east at 90°.
+            let bias = 0.2 * Vector2::new(yaw.cos(), yaw.sin());
+            let step = if turn && k > 20_000 { rate * dt } else { 0.0 };
+            est.predict(bias, step, dt, k * 1000);
+            if k % 10 == 0 && k > 100 {
+                est.fuse(&zero_vel((k - 100) * 1000));
+            }
+        }
+        (est.accel_bias_ne_m_s2(), est.vel_ne_m_s())
+    }
+
+    #[test]
+    fn the_bias_turns_with_the_heading_through_a_delayed_fusion() {
+        let (bias, vel) = learn_then_turn(true);
+        assert!(
+            (bias - Vector2::new(0.0, 0.2)).norm() < 0.01 && vel.norm() < 0.005,
+            "turned: bias {bias}, velocity {vel}"
+        );
+        // Not told: the north bias is still mostly north, and the velocity drifts east.
+        let (bias, vel) = learn_then_turn(false);
+        assert!(
+            (bias - Vector2::new(0.0, 0.2)).norm() > 0.1 && vel.norm() > 0.02,
+            "unturned: bias {bias}, velocity {vel}"
+        );
+    }
+
     #[test]
     fn a_fused_measurement_reports_its_normalised_innovation() {
         let mut est = HorizontalEstimator::new(HorizontalConfig::default());
         est.start(Vector2::new(1.0, 2.0), 0.01, 0);
-        est.predict(Vector2::zeros(), 0.001, 1000);
+        est.predict(Vector2::zeros(), 0.0, 0.001, 1000);
         // 3 cm north, against S = P + R on that axis.
         let expected = 0.03 / (est.pos_sigma_m().powi(2) + 0.01f64.powi(2)).sqrt();
         match est.fuse(&pos(1000, 1.03, 2.0, 0.01)) {
