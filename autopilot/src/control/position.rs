@@ -38,9 +38,11 @@ pub struct ThrustSetpoint {
     pub accel_ned_m_s2: Vector3<f64>,
 }
 
-/// A setpoint slower than this, m/s, and accelerating less, m/s², holds still.
+/// A setpoint slower than this, m/s, accelerating less, m/s², and turning slower, rad/s
+/// (0.6 °/s), holds still.
 const SETPOINT_STILL_M_S: f64 = 0.01;
 const SETPOINT_STILL_M_S2: f64 = 0.01;
+const SETPOINT_STILL_RAD_S: f64 = 0.01;
 
 pub struct PositionLqr {
     mass_kg: f64,
@@ -174,21 +176,28 @@ impl PositionLqr {
     }
 
     /// Acceleration command, NED, m/s², tracking a setpoint that moves at `vel_sp_m_s` and
-    /// `acc_sp_m_s2` (its feed-forward, with the climb's drag). The integrator learns only
-    /// while the setpoint holds still, and keeps its value through a move: a moving
-    /// setpoint is tracked within the integrator's 5 cm window, so it wound up on the
-    /// tracking lag and carried each 1 m SITL leg about 1 cm past its end.
+    /// `acc_sp_m_s2` (its feed-forward, with the climb's drag) and turns at
+    /// `yaw_rate_sp_rad_s`. The integrator learns only while the setpoint holds still, and
+    /// keeps its value through a move: a moving setpoint is tracked within the integrator's
+    /// 5 cm window, so it wound up on the tracking lag and carried each 1 m SITL leg about
+    /// 1 cm past its end. Nor while the heading turns: the tilt error the gyro's bias
+    /// leaves is fixed to the body, so it turns in NED, and the integrator wound up on that
+    /// transient (SITL, GPS, seed 6: the leg turning to 170° overshot 2.54 cm with it
+    /// learning through the turn, 1.69-1.99 cm without).
+    #[allow(clippy::too_many_arguments)]
     pub fn track(
         &mut self,
         pos_err_m: &Vector3<f64>,
         vel_err_m_s: &Vector3<f64>,
         vel_sp_m_s: &Vector3<f64>,
         acc_sp_m_s2: &Vector3<f64>,
+        yaw_rate_sp_rad_s: f64,
         dt_s: f64,
         integrate: bool,
     ) -> Vector3<f64> {
-        let holding =
-            vel_sp_m_s.norm() < SETPOINT_STILL_M_S && acc_sp_m_s2.norm() < SETPOINT_STILL_M_S2;
+        let holding = vel_sp_m_s.norm() < SETPOINT_STILL_M_S
+            && acc_sp_m_s2.norm() < SETPOINT_STILL_M_S2
+            && yaw_rate_sp_rad_s.abs() < SETPOINT_STILL_RAD_S;
         let ff = acc_sp_m_s2 + self.drag_feed_forward(vel_sp_m_s);
         self.accel_command(pos_err_m, vel_err_m_s, &ff, dt_s, integrate && holding)
     }
@@ -291,7 +300,7 @@ mod tests {
     }
 
     #[test]
-    fn the_integrator_learns_while_the_setpoint_holds_and_keeps_its_value_through_a_move() {
+    fn the_integrator_learns_while_the_setpoint_holds_and_keeps_its_value_through_a_move_or_turn() {
         let mut c = ctl();
         c.set_limits(PositionLimits {
             i_gain: 0.5,
@@ -301,25 +310,35 @@ mod tests {
         let lag = Vector3::new(-0.03, 0.0, 0.0);
         let (v_sp, still) = (Vector3::new(0.5, 0.0, 0.0), Vector3::zeros());
         let z = Vector3::zeros();
-        let first = c.track(&lag, &z, &v_sp, &z, 0.001, true);
+        let first = c.track(&lag, &z, &v_sp, &z, 0.0, 0.001, true);
         for _ in 0..2000 {
-            c.track(&lag, &z, &v_sp, &z, 0.001, true);
+            c.track(&lag, &z, &v_sp, &z, 0.0, 0.001, true);
         }
-        let moving = c.track(&lag, &z, &v_sp, &z, 0.001, true);
+        let moving = c.track(&lag, &z, &v_sp, &z, 0.0, 0.001, true);
         assert!(
             (moving - first).norm() < 1e-12,
             "wound up in a move: {first} → {moving}"
         );
-        let first = c.track(&lag, &z, &still, &z, 0.001, true);
+        let first = c.track(&lag, &z, &still, &z, 0.0, 0.001, true);
         for _ in 0..2000 {
-            c.track(&lag, &z, &still, &z, 0.001, true);
+            c.track(&lag, &z, &still, &z, 0.0, 0.001, true);
         }
-        let held = c.track(&lag, &z, &still, &z, 0.001, true);
+        let held = c.track(&lag, &z, &still, &z, 0.0, 0.001, true);
         // i_gain · 3 cm · 2 s of integration.
         let expect = c.limits.i_gain * 0.03 * 2.0;
         assert!(
             ((held - first).x - expect).abs() < 0.05 * expect,
             "held: {first} → {held}, expected +{expect} north"
+        );
+        // Held still but turning at 40 °/s: kept, as through a move.
+        let turn = 40f64.to_radians();
+        for _ in 0..2000 {
+            c.track(&lag, &z, &still, &z, turn, 0.001, true);
+        }
+        let turned = c.track(&lag, &z, &still, &z, turn, 0.001, true);
+        assert!(
+            (turned - held).norm() < 0.01 * expect,
+            "wound up in a turn: {held} → {turned}"
         );
     }
 

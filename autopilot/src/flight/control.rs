@@ -11,7 +11,7 @@ use crate::control::position::PositionLqr;
 use crate::control::thrust_scale::{Freeze, LearnGate, Outcome, ThrustSample, ThrustScale};
 use crate::mission::PositionTarget;
 use crate::safety::finite::{self, Stage};
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use params::GRAVITY_M_S2;
 
 /// What the control stage reads of the vehicle this tick.
@@ -24,6 +24,8 @@ pub struct ControlInput {
     pub dt_s: f64,
     pub airborne: bool,
     pub mass_kg: f64,
+    /// The horizontal filter's accelerometer bias, NED, m/s² (`Navigator::accel_bias_ne_m_s2`).
+    pub accel_bias_ne_m_s2: Vector2<f64>,
     /// The target flown last tick: kept while there is no setpoint.
     pub last_target: PositionTarget,
 }
@@ -168,9 +170,15 @@ impl Control {
                     &(v.vel_ned_m_s - t.vel_ned_m_s),
                     &t.vel_ned_m_s,
                     &t.acc_ned_m_s2,
+                    yaw_rate,
                     dt_s,
                     airborne,
                 );
+                // The acceleration the estimate would show beyond the true one: asked for on
+                // top, the true one is the command's (the bias turns with the heading, which
+                // the integrator's NED value cannot).
+                let b = v.accel_bias_ne_m_s2;
+                let acc = acc + Vector3::new(b.x, b.y, 0.0);
                 let ts = self.pos.thrust_setpoint(&acc, t.yaw_rad, &q);
                 let yaw_rate_ref = ts.q_ref.inverse() * Vector3::new(0.0, 0.0, yaw_rate);
                 let torque = self

@@ -262,6 +262,7 @@ impl FlightCore {
             dt_s,
             airborne: self.armed && !self.land.landed,
             mass_kg: self.vehicle.mass_kg,
+            accel_bias_ne_m_s2: nav.accel_bias_ne_m_s2(),
             last_target: self.tel.target,
         }
     }

@@ -748,3 +748,42 @@ mod mission_commands {
         );
     }
 }
+
+/// The horizontal filter's accelerometer bias (the estimate's tilt error times g, mostly)
+/// is asked for on top of the position loop's command: 0.0981 m/s² north tilts the thrust
+/// 0.01 rad further north, so that the true acceleration is the command's.
+#[test]
+fn the_horizontal_filters_bias_is_asked_for_on_top_of_the_command() {
+    use super::control::ControlInput;
+    use super::types::Setpoint;
+    use crate::mission::PositionTarget;
+    use nalgebra::{UnitQuaternion, Vector2, Vector3};
+    let mut c = core_with(&[]);
+    let hold = PositionTarget::hold(Vector3::zeros(), 0.0);
+    let mut input = ControlInput {
+        attitude: UnitQuaternion::identity(),
+        rate_rad_s: Vector3::zeros(),
+        pos_ned_m: Vector3::zeros(),
+        vel_ned_m_s: Vector3::zeros(),
+        dt_s: 0.001,
+        airborne: true,
+        mass_kg: c.vehicle.mass_kg,
+        accel_bias_ne_m_s2: Vector2::zeros(),
+        last_target: hold,
+    };
+    let thrust_axis = |c: &mut crate::flight::FlightCore, input: &ControlInput| {
+        let tick = c.tick;
+        c.ctl
+            .run(Some(&Setpoint::Position(hold)), input, &tick)
+            .q_ref
+            * -Vector3::z()
+    };
+    let level = thrust_axis(&mut c, &input);
+    input.accel_bias_ne_m_s2 = Vector2::new(0.0981, 0.0);
+    let tilted = thrust_axis(&mut c, &input);
+    assert!(level.xy().norm() < 1e-9, "{level}");
+    assert!(
+        (tilted.x - 0.01).abs() < 1e-4 && tilted.y.abs() < 1e-9,
+        "{tilted}"
+    );
+}
