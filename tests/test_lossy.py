@@ -336,7 +336,9 @@ def test_gcs_through_a_lossy_link(sitl, tmp_path):
         gcs("takeoff", "1.0")
         gcs("land")
         print("commands typed again:", gave_up)
-        assert len(gave_up) <= 1, gave_up
+        # About 0.1 retypes a run (one run in ten needed one): two in a run came once in
+        # ~200 (Poisson), seen in a local run; three would be one in ~6,000.
+        assert len(gave_up) <= 2, gave_up
         assert_really_lossy(proxy)
     finally:
         print("proxy:", proxy.stats)
