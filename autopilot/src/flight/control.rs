@@ -30,6 +30,22 @@ pub struct ControlInput {
     pub last_target: PositionTarget,
 }
 
+/// The most of the horizontal filter's bias asked for on top of the command, m/s² (PX4's
+/// EKF2_ABL_LIM default, 2.3° of tilt): a bias learned from a bad fix cannot tilt it far.
+const BIAS_FEED_FORWARD_LIMIT_M_S2: f64 = 0.4;
+
+/// The filter's bias as fed forward: limited in length, and none if it is not finite.
+fn bias_feed_forward(b: Vector2<f64>) -> Vector2<f64> {
+    let n = b.norm();
+    if !n.is_finite() {
+        Vector2::zeros()
+    } else if n > BIAS_FEED_FORWARD_LIMIT_M_S2 {
+        b * (BIAS_FEED_FORWARD_LIMIT_M_S2 / n)
+    } else {
+        b
+    }
+}
+
 /// The controllers' output before mixing.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ControlOutput {
@@ -177,7 +193,7 @@ impl Control {
                 // The acceleration the estimate would show beyond the true one: asked for on
                 // top, the true one is the command's (the bias turns with the heading, which
                 // the integrator's NED value cannot).
-                let b = v.accel_bias_ne_m_s2;
+                let b = bias_feed_forward(v.accel_bias_ne_m_s2);
                 let acc = acc + Vector3::new(b.x, b.y, 0.0);
                 let ts = self.pos.thrust_setpoint(&acc, t.yaw_rad, &q);
                 let yaw_rate_ref = ts.q_ref.inverse() * Vector3::new(0.0, 0.0, yaw_rate);

@@ -751,7 +751,7 @@ mod mission_commands {
 
 /// The horizontal filter's accelerometer bias (the estimate's tilt error times g, mostly)
 /// is asked for on top of the position loop's command: 0.0981 m/s² north tilts the thrust
-/// 0.01 rad further north, so that the true acceleration is the command's.
+/// 0.01 rad further north, so that the true acceleration is the command's, up to a limit.
 #[test]
 fn the_horizontal_filters_bias_is_asked_for_on_top_of_the_command() {
     use super::control::ControlInput;
@@ -786,4 +786,15 @@ fn the_horizontal_filters_bias_is_asked_for_on_top_of_the_command() {
         (tilted.x - 0.01).abs() < 1e-4 && tilted.y.abs() < 1e-9,
         "{tilted}"
     );
+    // A bias learned from a bad fix is fed forward only up to 0.4 m/s² (0.0408 rad), in
+    // its own direction; a non-finite one not at all.
+    input.accel_bias_ne_m_s2 = Vector2::new(0.0, -3.0);
+    let limited = thrust_axis(&mut c, &input);
+    assert!(
+        (limited.y + 0.4 / 9.81).abs() < 1e-3 && limited.x.abs() < 1e-9,
+        "{limited}"
+    );
+    input.accel_bias_ne_m_s2 = Vector2::new(f64::NAN, 0.0);
+    let ignored = thrust_axis(&mut c, &input);
+    assert!(ignored.xy().norm() < 1e-9, "{ignored}");
 }
