@@ -238,9 +238,9 @@ def fly_the_issue_legs(sitl, tmp_path, tuning=(), position="vision", extra=()):
 
 
 def test_vision_legs_overshoot_under_1_2_cm(sitl, tmp_path):
-    """Default parameters. Measured 0.70, 0.30-0.45 and 0.34-0.35 cm (seed 1, three runs);
-    over sim seeds 1-3, one run each, 0.16-0.71, -0.32-0.22 and 0.14-0.42 cm: the issue's
-    1 cm. Asserted at 1.2 cm for the CI's load (the noise draw depends on when the client
+    """Default parameters. Measured 0.70-0.71, 0.27-0.35 and 0.32-0.35 cm (seed 1, four
+    runs); over sim seeds 1-3, one run each, 0.18-0.71, -0.32-0.27 and 0.14-0.51 cm: the
+    issue's 1 cm. Asserted at 1.2 cm for the CI's load (the noise draw depends on when the client
     arms). 0.73-0.74, 0.93-0.96 and 0.32-0.33 cm before the horizontal bias turned with the
     heading and was fed forward; -0.14, 1.37 and 2.09 cm at seed 1 before the estimate
     arrived level at take-off, the integrator stopped winding up on a moving setpoint and
@@ -252,12 +252,12 @@ def test_vision_legs_overshoot_under_1_2_cm(sitl, tmp_path):
 
 def test_gps_legs_overshoot_under_2_5_cm(sitl, tmp_path):
     """Default parameters and the default GPS (2 cm of noise, 110 ms late), sim seed 6.
-    Measured 1.78-2.07 cm on its worst leg over five runs; 3.06-3.48 cm before the
+    Measured 1.70-2.07 cm on its worst leg over eight runs; 3.06-3.48 cm before the
     horizontal filter's bias turned with the heading and was fed forward, and the
     integrator stopped learning while the heading turns (4.81-4.97 cm before the tilt
     update took the plan's acceleration). Seeds 1-6 at the defaults: 0.55-3.08 cm, the
     worst seed 3's last leg, where the estimate itself is 1.5 cm off (docs/position.md):
-    params/rtk.toml, below, takes it to 2.26-2.35 cm."""
+    params/rtk.toml, below, takes it to 2.05-2.35 cm."""
     over = fly_the_issue_legs(sitl, tmp_path, position="gps", extra=["--seed", "6"])
     print("GPS legs overshoot, seed 6: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
     assert max(over) < 0.025, over
@@ -272,8 +272,9 @@ def tuning(name):
 def test_gps_legs_with_the_rtk_tuning_overshoot_under_2_7_cm(sitl, tmp_path):
     """params/rtk.toml (the GPS noise floors of a 2 cm receiver) uploaded before the
     flight, sim seed 3, the worst seed at the defaults (2.79-3.08 cm there). Measured
-    2.26-2.35 cm over three runs (2.05 cm in a fourth); seeds 1-6, one run each: 1.72,
-    1.54, 2.05, 1.96, 0.92 and 1.71 cm. The issue's 2 cm is missed by up to 0.35 cm.
+    2.05-2.35 cm over five runs; seeds 1-6, two runs each: 1.69-1.72, 1.54-1.73,
+    2.05-2.21, 1.96-2.29, 0.92-0.99 and 1.68-1.71 cm. The issue's 2 cm is missed by up to
+    0.35 cm.
     Asserted at 2.7 cm: the tuning's effect held, with a margin for the CI's load."""
     over = fly_the_issue_legs(sitl, tmp_path, tuning("rtk.toml"), position="gps", extra=["--seed", "3"])
     print("GPS legs overshoot, rtk tuning, seed 3: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
@@ -286,8 +287,8 @@ def mocap_tuning():
 
 def test_vision_legs_with_the_mocap_tuning_overshoot_under_1_cm(sitl, tmp_path):
     """params/mocap.toml (stiffer position loop, vision noise floor 5 mm) uploaded before
-    the flight: the issue's goal, every leg within 1 cm. Measured 0.33-0.37, 0.36-0.49 and
-    0.05-0.08 cm (seed 1, three runs); 0.44, 0.67 and 0.18 cm before the horizontal bias
+    the flight: the issue's goal, every leg within 1 cm. Measured 0.23-0.25, 0.36-0.45 and
+    -0.01-0.01 cm (seed 1, three runs); 0.44, 0.67 and 0.18 cm before the horizontal bias
     was fed forward. Before the take-off tilt, integrator and planned-tilt changes leg 3
     reached 1.06 cm at seed 1 and 1.58 cm over seeds 1-10."""
     over = fly_the_issue_legs(sitl, tmp_path, mocap_tuning())
