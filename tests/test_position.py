@@ -281,6 +281,33 @@ def test_gps_legs_with_the_rtk_tuning_overshoot_under_2_7_cm(sitl, tmp_path):
     assert max(over) < 0.027, over
 
 
+def exact_receiver(tmp_path):
+    """params/vehicle.toml with the position source's noise at zero: a receiver whose fixes
+    are the truth, still 10 Hz and 110 ms late."""
+    text = (Path(__file__).resolve().parent.parent / "params" / "vehicle.toml").read_text()
+    zeroed = ("position_noise_m", "velocity_noise_m_s")
+    lines = [f"{line.split('=')[0].strip()} = 0.0" if line.split("=")[0].strip() in zeroed else line
+             for line in text.splitlines()]
+    assert sum(line.split("=")[0].strip() in zeroed for line in lines) == 2, "vehicle.toml's noise lines moved"
+    path = tmp_path / "exact-receiver.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_gps_legs_with_exact_fixes_overshoot_under_1_cm(sitl, tmp_path):
+    """Seed 3 (the worst at the defaults, 2.79-3.08 cm) with the receiver's noise at zero
+    and the fixes weighted at 2 cm and 2 cm/s: what the GPS path itself costs (10 Hz, 110 ms
+    late, fused at its time and re-propagated). Measured 0.15-0.70 cm on the worst leg over
+    16 runs; 0.25-0.99 cm over seeds 1-6, one or two runs; 4.4 cm with EKF2_GPS_DELAY 0
+    (the delay not compensated). So the rest of the GPS figure is the receiver's 2 cm and
+    2 cm/s of noise (docs/position.md). Asserted at the vision goal, 1 cm."""
+    tune = [("EKF2_GPS_P_NOISE", 0.02), ("EKF2_GPS_V_NOISE", 0.02)]
+    over = fly_the_issue_legs(sitl, tmp_path, tune, position="gps",
+                              extra=["--seed", "3", "--vehicle", str(exact_receiver(tmp_path))])
+    print("GPS legs overshoot, exact fixes, seed 3: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
+    assert max(over) < 0.01, over
+
+
 def mocap_tuning():
     return tuning("mocap.toml")
 

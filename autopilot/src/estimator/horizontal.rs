@@ -624,6 +624,68 @@ mod tests {
         );
     }
 
+    /// At rest for 300 s: the SITL's receiver (10 Hz, 110 ms late, white noise of
+    /// `pos_noise_m` and `vel_noise_m_s`) weighted at the default floors (0.5 m, 0.3 m/s),
+    /// and an accelerometer reading a 0.05 m/s² bias with 0.04 m/s² of noise at 1 kHz. Over
+    /// the last 225 s: the position error's RMS and the mean over 4 s windows (a mission
+    /// leg's hold) of its largest magnitude, m.
+    fn gps_noise_at_rest(pos_noise_m: f64, vel_noise_m_s: f64) -> (f64, f64) {
+        use rand::{rngs::StdRng, SeedableRng};
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = StdRng::seed_from_u64(7);
+        let mut w = move || -> f64 { StandardNormal.sample(&mut rng) };
+        let mut est = HorizontalEstimator::new(HorizontalConfig::default());
+        est.start(Vector2::zeros(), 0.5, 0);
+        let fix = |t_us, observed, n: f64, e: f64, sigma: f64| Measurement {
+            time_us: t_us,
+            observed,
+            value: Vector2::new(n, e),
+            var: Vector2::repeat(sigma * sigma),
+            gate_sigmas: 5.0,
+        };
+        let mut err = Vec::new();
+        for k in 1..=300_000u64 {
+            let accel = Vector2::new(0.05 + 0.04 * w(), -0.03 + 0.04 * w());
+            est.predict(accel, 0.0, 0.001, k * 1000);
+            if k % 100 == 0 && k >= 110 {
+                let t = (k - 110) * 1000;
+                let (pn, pe) = (pos_noise_m * w(), pos_noise_m * w());
+                let (vn, ve) = (vel_noise_m_s * w(), vel_noise_m_s * w());
+                est.fuse(&fix(t, Observed::Position, pn, pe, 0.5));
+                est.fuse(&fix(t, Observed::Velocity, vn, ve, 0.3));
+                if k > 75_000 {
+                    err.push(est.pos_ne_m().x);
+                }
+            }
+        }
+        let rms = (err.iter().map(|e| e * e).sum::<f64>() / err.len() as f64).sqrt();
+        let windows: Vec<f64> = err
+            .chunks_exact(40)
+            .map(|c| c.iter().fold(0.0f64, |m, e| m.max(e.abs())))
+            .collect();
+        (rms, windows.iter().sum::<f64>() / windows.len() as f64)
+    }
+
+    #[test]
+    fn the_receivers_noise_is_what_moves_the_estimate_at_rest() {
+        // The SITL's 2 cm and 2 cm/s, the floor under the GPS legs at the defaults
+        // (docs/position.md). Measured 0.67 cm RMS and 1.25 cm of 4 s maxima here; 0.65-0.72
+        // and 1.23-1.32 cm over noise seeds 1-8.
+        let (rms, hold) = gps_noise_at_rest(0.02, 0.02);
+        assert!(rms < 0.008 && hold < 0.0145, "RMS {rms}, 4 s max {hold}");
+        assert!(rms > 0.004, "RMS {rms}: the noise should show");
+        // Velocity noise alone 0.59 cm RMS, position noise alone 0.35 cm; exact fixes leave
+        // 0.008 cm (the accelerometer's noise against the learned bias).
+        let (rms_vel, _) = gps_noise_at_rest(0.0, 0.02);
+        let (rms_pos, _) = gps_noise_at_rest(0.02, 0.0);
+        let (rms_exact, hold_exact) = gps_noise_at_rest(0.0, 0.0);
+        assert!(rms_vel > rms_pos, "velocity {rms_vel}, position {rms_pos}");
+        assert!(
+            rms_exact < 0.0005 && hold_exact < 0.001,
+            "exact: {rms_exact}, {hold_exact}"
+        );
+    }
+
     #[test]
     fn a_fused_measurement_reports_its_normalised_innovation() {
         let mut est = HorizontalEstimator::new(HorizontalConfig::default());
