@@ -12,6 +12,7 @@ import pytest
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import (
     AccelerationNed,
+    AttitudeRate,
     OffboardAsync,
     OffboardError,
     OffboardResult,
@@ -186,6 +187,111 @@ def test_mavsdk_offboard_flies_an_acceleration(sitl):
     sitl(speedup="1")
     m = connect()
     asyncio.run(asyncio.wait_for(accelerations(m), 200))
+
+
+# params/vehicle.toml: mass_kg 1.0 against four rotors of 5.73 N at full pulse.
+HOVER_THRUST = 9.81 * 1.0 / (4 * 5.73)
+
+
+class Watcher:
+    """The pymavlink client's latest ATTITUDE and LOCAL_POSITION_NED, read in a thread
+    while MAVSDK flies."""
+
+    def __init__(self, m):
+        self.m, self.latest, self.running = m, {}, True
+        drain(m)
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+        until_s = time.time() + 5
+        while len(self.latest) < 2 and time.time() < until_s:
+            time.sleep(0.05)
+
+    def run(self):
+        while self.running:
+            msg = self.m.recv_match(type=["ATTITUDE", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
+            if msg is not None:
+                self.latest[msg.get_type()] = msg
+
+    def stop(self):
+        self.running = False
+        self.thread.join()
+
+
+async def fly_rates(offboard, w, roll_deg_s, pitch_deg_s, yaw_deg_s, seconds, alt_m):
+    """MAVSDK's set_attitude_rate at 20 Hz for `seconds`, the thrust from the script's own
+    height loop (as a rate-mode user has one); the ATTITUDE samples seen meanwhile."""
+    seen = []
+    end = time.time() + seconds
+    while time.time() < end:
+        a, p = w.latest["ATTITUDE"], w.latest["LOCAL_POSITION_NED"]
+        seen.append(a)
+        level = max(math.cos(a.roll) * math.cos(a.pitch), 0.7)
+        thrust = (HOVER_THRUST + 0.1 * (p.z + alt_m) + 0.1 * p.vz) / level
+        await offboard.set_attitude_rate(AttitudeRate(roll_deg_s, pitch_deg_s, yaw_deg_s, thrust))
+        await asyncio.sleep(0.05)
+    return seen
+
+
+async def rates(m):
+    async with vehicle() as system:
+        action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+        await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 60)
+        await action.set_takeoff_altitude(ALT_M)
+        await action.arm()
+        await action.takeoff()
+        await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALT_M - 0.1, 60)
+        await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, HOVER_THRUST))
+        await offboard.start()
+        await asyncio.to_thread(heartbeat_mode, m, OFFBOARD, 5)
+        w = await asyncio.to_thread(Watcher, m)
+        try:
+            await fly_rates(offboard, w, 0, 0, 0, 1.0, ALT_M)
+            # 30°/s of yaw for 3 s: a quarter turn, level. The yaw's torque is the rotors'
+            # drag, so the start lags and the stop runs on a few degrees before it settles.
+            yaw0 = w.latest["ATTITUDE"].yaw
+            turn = await fly_rates(offboard, w, 0, 0, 30, 3.0, ALT_M)
+            after = await fly_rates(offboard, w, 0, 0, 0, 2.0, ALT_M)
+            a = w.latest["ATTITUDE"]
+            heading = lambda s: math.degrees(math.remainder(s.yaw - yaw0, 2 * math.pi))
+            turned, peak = heading(a), max(heading(s) for s in after)
+            rate = sum(s.yawspeed for s in turn[30:]) / len(turn[30:])
+            tilt = max(math.degrees(max(abs(s.roll), abs(s.pitch))) for s in turn + after)
+            print(f"yaw at 30°/s for 3 s: {math.degrees(rate):.2f}°/s over the last 1.5 s, turned {turned:.1f}°"
+                  f" (up to {peak:.1f}°), tilt up to {tilt:.2f}°, now {math.degrees(a.yawspeed):.2f}°/s")
+            assert math.degrees(rate) == pytest.approx(30, abs=1.0), rate
+            assert turned == pytest.approx(90, abs=4), turned
+            assert tilt < 3.0 and abs(math.degrees(a.yawspeed)) < 2.0, (tilt, a)
+            # 20°/s of roll for 0.5 s, held, then back: the body rolls 10° and levels again.
+            await fly_rates(offboard, w, 20, 0, 0, 0.5, ALT_M)
+            await fly_rates(offboard, w, 0, 0, 0, 1.0, ALT_M)
+            rolled = math.degrees(w.latest["ATTITUDE"].roll)
+            await fly_rates(offboard, w, -20, 0, 0, 0.5, ALT_M)
+            await fly_rates(offboard, w, 0, 0, 0, 1.0, ALT_M)
+            a, p = w.latest["ATTITUDE"], w.latest["LOCAL_POSITION_NED"]
+            print(f"roll at 20°/s for 0.5 s: {rolled:.2f}°, back {math.degrees(a.roll):.2f}°; height {-p.z:.2f} m")
+            assert rolled == pytest.approx(10, abs=1.0), rolled
+            assert abs(math.degrees(a.roll)) < 1.0 and abs(math.degrees(a.pitch)) < 1.0, a
+            assert p.z == pytest.approx(-ALT_M, abs=0.4), p
+        finally:
+            w.stop()
+        # A position setpoint takes over from where the vehicle is; stop() holds.
+        await offboard.set_position_ned(PositionNedYaw(p.x, p.y, -ALT_M, math.degrees(a.yaw)))
+        await asyncio.sleep(3.0)
+        await offboard.stop()
+        await action.land()
+        await until(telemetry.subscribe_armed(), lambda armed: not armed, 90)
+
+
+def test_mavsdk_offboard_flies_body_rates(sitl):
+    """MAVSDK's set_attitude_rate (SET_ATTITUDE_TARGET with the attitude ignored): a yaw
+    rate turns the heading at it, a roll rate (in the body, after the turn) tilts the body
+    by its integral and holds there, each seen from an independent pymavlink client.
+    Measured, two runs: 30.16-30.17°/s, turned 90.4-91.8° (running on to 96.2-97.6° before
+    it settles: the stop's deceleration), tilt 0.29-0.30°; rolled 9.99-10.02°, back to
+    -0.14 to -0.16°, the height 2.51 m on the script's own thrust loop."""
+    sitl(speedup="1")
+    m = connect()
+    asyncio.run(asyncio.wait_for(rates(m), 200))
 
 
 class Companion:

@@ -5,8 +5,8 @@
 //! Per axis, an ignored field is NaN, as PX4's `trajectory_setpoint` has it: position
 //! only, velocity only, position with velocity (and acceleration feed-forward), velocity
 //! with a height (position z only), and yaw or yaw rate. What this vehicle cannot fly is
-//! refused by name: an axis with only an acceleration, a force (FORCE_SET), body rates
-//! without an attitude, an attitude without a thrust.
+//! refused by name: an axis with only an acceleration, a force (FORCE_SET), an attitude
+//! target with neither an attitude nor a body rate, or without a thrust.
 //!
 //! Velocities and accelerations in the body frames (BODY_NED, as MAVSDK's
 //! `set_velocity_body` sends it, BODY_FRD and BODY_OFFSET_NED) are turned by the heading,
@@ -59,6 +59,23 @@ pub struct AttitudeSetpoint {
     pub yaw_rate_rad_s: f64,
 }
 
+/// SET_ATTITUDE_TARGET with ATTITUDE_IGNORE (MAVSDK's `set_attitude_rate`): body rates
+/// and collective thrust; a rate whose IGNORE bit is set is 0.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RateSetpoint {
+    /// Body roll, pitch and yaw rates, rad/s (FRD).
+    pub rate_rad_s: Vector3<f64>,
+    /// Collective thrust, 0..1 of the rotors' full thrust.
+    pub thrust: f64,
+}
+
+/// What a SET_ATTITUDE_TARGET asks for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum AttitudeTarget {
+    Attitude(AttitudeSetpoint),
+    Rates(RateSetpoint),
+}
+
 /// Why a setpoint cannot be flown; the text names what was sent.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum SetpointError {
@@ -70,8 +87,8 @@ pub enum SetpointError {
     Empty,
     #[error("a field is infinite")]
     NotFinite,
-    #[error("body-rate setpoints (ATTITUDE_IGNORE) are not supported")]
-    BodyRatesOnly,
+    #[error("the type mask ignores the attitude and every body rate")]
+    NoAttitudeOrRates,
     #[error("an attitude without a thrust (THROTTLE_IGNORE) is not supported")]
     NoThrust,
     #[error("the attitude quaternion is not a rotation")]
@@ -219,13 +236,9 @@ pub fn global_target(
 
 /// SET_ATTITUDE_TARGET: an attitude and a thrust (THRUST_BODY_SET: the body thrust's
 /// upward part, −z); body roll and pitch rates beside an attitude are ignored, as PX4
-/// ignores them, and the body yaw rate is a feed-forward.
-pub fn attitude_target(m: &SET_ATTITUDE_TARGET_DATA) -> Result<AttitudeSetpoint, SetpointError> {
-    if m.type_mask
-        .contains(A::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-    {
-        return Err(SetpointError::BodyRatesOnly);
-    }
+/// ignores them, and the body yaw rate is a feed-forward. With the attitude ignored, the
+/// body rates and the thrust (a rate setpoint, as PX4's offboard rate control).
+pub fn attitude_target(m: &SET_ATTITUDE_TARGET_DATA) -> Result<AttitudeTarget, SetpointError> {
     let thrust = if m
         .type_mask
         .contains(A::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
@@ -239,28 +252,59 @@ pub fn attitude_target(m: &SET_ATTITUDE_TARGET_DATA) -> Result<AttitudeSetpoint,
     } else {
         m.thrust as f64
     };
-    let yaw_rate = if m
-        .type_mask
-        .contains(A::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
-    {
-        0.0
-    } else {
-        m.body_yaw_rate as f64
+    let rate = |bit: A, v: f32| {
+        if m.type_mask.contains(bit) {
+            0.0
+        } else {
+            v as f64
+        }
     };
+    let yaw_rate = rate(
+        A::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+        m.body_yaw_rate,
+    );
+    if !thrust.is_finite() || !yaw_rate.is_finite() {
+        return Err(SetpointError::NotFinite);
+    }
+    if m.type_mask
+        .contains(A::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    {
+        let ignored = A::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | A::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | A::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE;
+        if m.type_mask.contains(ignored) {
+            return Err(SetpointError::NoAttitudeOrRates);
+        }
+        let rate_rad_s = Vector3::new(
+            rate(
+                A::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
+                m.body_roll_rate,
+            ),
+            rate(
+                A::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+                m.body_pitch_rate,
+            ),
+            yaw_rate,
+        );
+        if !rate_rad_s.iter().all(|v| v.is_finite()) {
+            return Err(SetpointError::NotFinite);
+        }
+        return Ok(AttitudeTarget::Rates(RateSetpoint {
+            rate_rad_s,
+            thrust: thrust.clamp(0.0, 1.0),
+        }));
+    }
     let [w, x, y, z] = m.q.map(|v| v as f64);
     let q = Quaternion::new(w, x, y, z);
     let norm = q.norm();
     if !norm.is_finite() || (norm - 1.0).abs() > 0.1 {
         return Err(SetpointError::BadQuaternion);
     }
-    if !thrust.is_finite() || !yaw_rate.is_finite() {
-        return Err(SetpointError::NotFinite);
-    }
-    Ok(AttitudeSetpoint {
+    Ok(AttitudeTarget::Attitude(AttitudeSetpoint {
         q: UnitQuaternion::from_quaternion(q),
         thrust: thrust.clamp(0.0, 1.0),
         yaw_rate_rad_s: yaw_rate,
-    })
+    }))
 }
 
 #[cfg(test)]
@@ -459,34 +503,59 @@ mod tests {
     }
 
     #[test]
-    fn attitude_targets_need_an_attitude_and_a_thrust() {
+    fn attitude_targets_need_an_attitude_or_rates_and_a_thrust() {
         let q = UnitQuaternion::from_euler_angles(0.1, -0.05, 1.0);
         let c = q.into_inner();
         let m = |bits: u8| SET_ATTITUDE_TARGET_DATA {
             q: [c.w as f32, c.i as f32, c.j as f32, c.k as f32],
             thrust: 0.6,
+            body_roll_rate: 0.5,
+            body_pitch_rate: -0.25,
             body_yaw_rate: 0.3,
             thrust_body: [0.0, 0.0, -0.4],
             type_mask: A::from_bits_truncate(bits),
             target_system: 1,
             ..SET_ATTITUDE_TARGET_DATA::DEFAULT
         };
+        let attitude = |bits| match attitude_target(&m(bits)) {
+            Ok(AttitudeTarget::Attitude(a)) => a,
+            other => panic!("{bits:#b}: {other:?}"),
+        };
         // MAVSDK's set_attitude: body rates ignored.
-        let a = attitude_target(&m(0b0000_0111)).unwrap();
+        let a = attitude(0b0000_0111);
         assert!(a.q.angle_to(&q) < 1e-6);
         assert_eq!((a.thrust, a.yaw_rate_rad_s), (0.6f32 as f64, 0.0));
         // The yaw rate as a feed-forward; the 3-D body thrust's upward part.
-        let a = attitude_target(&m(0b0010_0011)).unwrap();
+        let a = attitude(0b0010_0011);
         assert_eq!(a.yaw_rate_rad_s, 0.3f32 as f64);
         assert_eq!(a.thrust, 0.4f32 as f64);
+        // MAVSDK's set_attitude_rate: the attitude ignored, every rate and the thrust given.
+        let rates = |bits| match attitude_target(&m(bits)) {
+            Ok(AttitudeTarget::Rates(r)) => r,
+            other => panic!("{bits:#b}: {other:?}"),
+        };
+        let r = rates(0b1000_0000);
+        let want = Vector3::new(0.5, -0.25f32 as f64, 0.3f32 as f64);
+        assert_eq!((r.rate_rad_s, r.thrust), (want, 0.6f32 as f64));
+        // An ignored rate is zero; all three ignored is nothing to fly.
+        assert_eq!(rates(0b1000_0010).rate_rad_s.y, 0.0);
         assert_eq!(
-            attitude_target(&m(0b1000_0000)).unwrap_err().to_string(),
-            "body-rate setpoints (ATTITUDE_IGNORE) are not supported"
+            attitude_target(&m(0b1000_0111)).unwrap_err().to_string(),
+            "the type mask ignores the attitude and every body rate"
+        );
+        assert_eq!(
+            attitude_target(&m(0b1100_0000)),
+            Err(SetpointError::NoThrust)
         );
         assert_eq!(
             attitude_target(&m(0b0100_0111)),
             Err(SetpointError::NoThrust)
         );
+        let nan_rate = SET_ATTITUDE_TARGET_DATA {
+            body_roll_rate: f32::NAN,
+            ..m(0b1000_0000)
+        };
+        assert_eq!(attitude_target(&nan_rate), Err(SetpointError::NotFinite));
         let zero_q = SET_ATTITUDE_TARGET_DATA {
             q: [0.0; 4],
             ..m(7)

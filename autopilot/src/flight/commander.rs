@@ -851,7 +851,8 @@ impl FlightCore {
             },
             Mode::Offboard => {
                 let max_n = self.max_thrust_n();
-                self.offboard.setpoint(nav, dt_s, max_n)
+                let attitude = self.sense.nav.attitude();
+                self.offboard.setpoint(nav, &attitude, dt_s, max_n)
             }
             Mode::Takeoff | Mode::Mission | Mode::Land | Mode::Rtl => {
                 let runner = self.runner.as_mut()?;

@@ -12,6 +12,12 @@
 //! acceleration as feed-forward); an axis with an acceleration alone integrates it into a
 //! velocity and a position target; an axis with none keeps its last target.
 //!
+//! Body rates (MAVSDK's `set_attitude_rate`) are flown as an attitude: a reference
+//! integrated from the rates, starting at the vehicle's attitude and kept within
+//! [`RATE_LEAD_RAD`] of it, so the attitude LQR tracks the rates (steady state: the
+//! commanded rates, the reference a constant lag ahead) and a rate the vehicle cannot
+//! follow does not wind up a flip for later.
+//!
 //! Arrival and loss are timed on the wall clock, as MANUAL_CONTROL's are: the sender runs
 //! on it, and in SITL the vehicle's clock may run faster.
 
@@ -21,9 +27,9 @@ use super::types::{
 use super::FlightCore;
 use crate::mission::{NavState, PositionTarget};
 use crate::safety::KillReason;
-use link_protocol::setpoint::{AttitudeSetpoint, TargetSetpoint};
+use link_protocol::setpoint::{AttitudeSetpoint, RateSetpoint, TargetSetpoint};
 use link_protocol::RefusalReason as R;
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 
 /// A stream slower than this cannot start Offboard, Hz (PX4's documented requirement).
 pub const MIN_RATE_HZ: f64 = 2.0;
@@ -33,6 +39,11 @@ const LEASH_M: f64 = 1.0;
 const LEASH_M_S: f64 = 1.0;
 /// A yaw-rate setpoint's heading leads the heading by at most this, rad.
 const YAW_LEAD_RAD: f64 = 0.5;
+/// A rate setpoint's reference attitude leads the vehicle's by at most this, rad.
+pub const RATE_LEAD_RAD: f64 = 0.1;
+/// Largest body rate a rate setpoint flies, rad/s (220°/s, PX4's MC_ROLLRATE_MAX default;
+/// within the attitude LQR's validated 290°/s).
+pub const MAX_RATE_RAD_S: f64 = 3.84;
 /// Weight of the newest interval in the stream's mean interval.
 const RATE_SMOOTHING: f64 = 0.3;
 
@@ -43,6 +54,8 @@ pub enum OffboardSetpoint {
     Target(TargetSetpoint),
     /// SET_ATTITUDE_TARGET.
     Attitude(AttitudeSetpoint),
+    /// SET_ATTITUDE_TARGET with the attitude ignored: body rates.
+    Rates(RateSetpoint),
 }
 
 impl OffboardSetpoint {
@@ -50,7 +63,7 @@ impl OffboardSetpoint {
     pub fn needs_position(&self) -> bool {
         match self {
             OffboardSetpoint::Target(t) => t.needs_position(),
-            OffboardSetpoint::Attitude(_) => false,
+            OffboardSetpoint::Attitude(_) | OffboardSetpoint::Rates(_) => false,
         }
     }
 }
@@ -73,6 +86,9 @@ pub struct Offboard {
     /// something else last tick.
     vel_sp_ned_m_s: Vector3<f64>,
     yaw_sp_rad: f64,
+    /// A rate setpoint's reference attitude (body to NED); `None` when the last tick flew
+    /// something else, so the next rates start from the vehicle.
+    rate_ref: Option<UnitQuaternion<f64>>,
 }
 
 impl Default for Offboard {
@@ -85,6 +101,7 @@ impl Default for Offboard {
             pos_sp_ned_m: Vector3::zeros(),
             vel_sp_ned_m_s: Vector3::repeat(f64::NAN),
             yaw_sp_rad: 0.0,
+            rate_ref: None,
         }
     }
 }
@@ -147,6 +164,7 @@ impl Offboard {
         self.pos_sp_ned_m = from.pos_ned_m;
         self.vel_sp_ned_m_s = Vector3::repeat(f64::NAN);
         self.yaw_sp_rad = from.yaw_rad;
+        self.rate_ref = None;
     }
 
     /// Flies `sp` from inside the vehicle instead of the stream.
@@ -164,26 +182,71 @@ impl Offboard {
         self.internal = None;
     }
 
-    /// This tick's setpoint; `max_thrust_n` scales an attitude setpoint's 0..1 thrust.
-    /// No allocation: everything is on the stack.
-    pub fn setpoint(&mut self, nav: &NavState, dt_s: f64, max_thrust_n: f64) -> Option<Setpoint> {
+    /// This tick's setpoint, the vehicle at `attitude` (body to NED); `max_thrust_n` scales
+    /// an attitude or rate setpoint's 0..1 thrust. No allocation: everything is on the
+    /// stack.
+    pub fn setpoint(
+        &mut self,
+        nav: &NavState,
+        attitude: &UnitQuaternion<f64>,
+        dt_s: f64,
+        max_thrust_n: f64,
+    ) -> Option<Setpoint> {
         if let Some(sp) = self.internal {
             return Some(sp);
         }
-        match self.last()? {
-            OffboardSetpoint::Attitude(a) => {
-                // The next position setpoint starts from where the vehicle is.
-                self.pos_sp_ned_m = nav.pos_ned_m;
-                self.vel_sp_ned_m_s = Vector3::repeat(f64::NAN);
-                self.yaw_sp_rad = nav.yaw_rad;
+        let sp = self.last()?;
+        if !matches!(sp, OffboardSetpoint::Target(_)) {
+            // The next position setpoint starts from where the vehicle is.
+            self.pos_sp_ned_m = nav.pos_ned_m;
+            self.vel_sp_ned_m_s = Vector3::repeat(f64::NAN);
+            self.yaw_sp_rad = nav.yaw_rad;
+        }
+        if !matches!(sp, OffboardSetpoint::Rates(_)) {
+            self.rate_ref = None;
+        }
+        match sp {
+            OffboardSetpoint::Attitude(a) => Some(Setpoint::Manual {
+                q_ref: a.q,
+                yaw_rate_rad_s: a.yaw_rate_rad_s,
+                vertical: Vertical::Thrust(a.thrust * max_thrust_n),
+            }),
+            OffboardSetpoint::Rates(r) => {
+                let (q_ref, yaw_rate_rad_s) = self.fly_rates(&r, attitude, dt_s);
                 Some(Setpoint::Manual {
-                    q_ref: a.q,
-                    yaw_rate_rad_s: a.yaw_rate_rad_s,
-                    vertical: Vertical::Thrust(a.thrust * max_thrust_n),
+                    q_ref,
+                    yaw_rate_rad_s,
+                    vertical: Vertical::Thrust(r.thrust * max_thrust_n),
                 })
             }
             OffboardSetpoint::Target(t) => Some(Setpoint::Position(self.fly_target(&t, nav, dt_s))),
         }
+    }
+
+    /// The rate setpoint's reference attitude this tick, and its heading rate (NED down,
+    /// rad/s: the LQR's feed-forward as the manual modes give it).
+    fn fly_rates(
+        &mut self,
+        r: &RateSetpoint,
+        attitude: &UnitQuaternion<f64>,
+        dt_s: f64,
+    ) -> (UnitQuaternion<f64>, f64) {
+        let rate = r
+            .rate_rad_s
+            .map(|w| w.clamp(-MAX_RATE_RAD_S, MAX_RATE_RAD_S));
+        let from = self.rate_ref.unwrap_or(*attitude);
+        let q = from * UnitQuaternion::from_scaled_axis(rate * dt_s.max(0.0));
+        // Within the leash of the vehicle: slerp back onto it when the vehicle lags.
+        let lead = attitude.angle_to(&q);
+        let q = if lead > RATE_LEAD_RAD {
+            attitude
+                .try_slerp(&q, RATE_LEAD_RAD / lead, 1e-9)
+                .unwrap_or(*attitude)
+        } else {
+            q
+        };
+        self.rate_ref = Some(q);
+        (q, (q * rate).z)
     }
 
     fn fly_target(&mut self, t: &TargetSetpoint, nav: &NavState, dt_s: f64) -> PositionTarget {
@@ -255,7 +318,10 @@ impl FlightCore {
     pub fn offboard_flies_attitude(&self) -> bool {
         let attitude = match (self.offboard.internal, self.offboard.last()) {
             (Some(sp), _) => !matches!(sp, Setpoint::Position(_)),
-            (None, sp) => matches!(sp, Some(OffboardSetpoint::Attitude(_))),
+            (None, sp) => matches!(
+                sp,
+                Some(OffboardSetpoint::Attitude(_) | OffboardSetpoint::Rates(_))
+            ),
         };
         self.mode == Mode::Offboard && self.armed && attitude
     }
@@ -414,19 +480,24 @@ mod tests {
         o.start(&PositionTarget::hold(Vector3::new(1.0, 2.0, -2.5), 0.3));
         o.receive(target([N, N, N], [1.0, -0.5, 0.0]), 0, 1.0);
         let here = nav(Vector3::new(1.0, 2.0, -2.5), 0.3);
-        let mut t = position(o.setpoint(&here, 0.1, 20.0));
+        let mut t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.1, 20.0));
         assert!((t.pos_ned_m - Vector3::new(1.1, 1.95, -2.5)).norm() < 1e-12);
         assert_eq!(t.vel_ned_m_s, Vector3::new(1.0, -0.5, 0.0));
         assert_eq!(t.acc_ned_m_s2, Vector3::zeros());
         assert_eq!(t.yaw_rad, 0.3, "no yaw given: the heading is kept");
         // A vehicle that does not follow: the target stops a leash ahead of it.
         for _ in 0..100 {
-            t = position(o.setpoint(&here, 0.1, 20.0));
+            t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.1, 20.0));
         }
         assert!((t.pos_ned_m.x - 2.0).abs() < 1e-12 && (t.pos_ned_m.y - 1.0).abs() < 1e-12);
         // Velocity with a height: z flies the position, x and y the velocity.
         o.receive(target([N, N, -3.0], [0.5, 0.0, N]), 0, 1.0);
-        let t = position(o.setpoint(&nav(Vector3::new(2.0, 1.0, -2.5), 0.3), 0.1, 20.0));
+        let t = position(o.setpoint(
+            &nav(Vector3::new(2.0, 1.0, -2.5), 0.3),
+            &UnitQuaternion::identity(),
+            0.1,
+            20.0,
+        ));
         assert_eq!(t.pos_ned_m.z, -3.0);
         assert_eq!(t.vel_ned_m_s.z, 0.0);
         assert!((t.pos_ned_m.x - 2.05).abs() < 1e-12);
@@ -439,7 +510,7 @@ mod tests {
         let here = nav(Vector3::new(0.0, 0.0, -1.0), 0.0);
         // Position only.
         o.receive(target([2.0, 0.0, -2.5], [N; 3]), 0, 1.0);
-        let t = position(o.setpoint(&here, 0.01, 20.0));
+        let t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.01, 20.0));
         assert_eq!(t.pos_ned_m, Vector3::new(2.0, 0.0, -2.5));
         assert_eq!(t.vel_ned_m_s, Vector3::zeros());
         // Position, velocity and acceleration feed-forward, yaw.
@@ -451,25 +522,40 @@ mod tests {
             yaw_rate_rad_s: None,
         };
         o.receive(OffboardSetpoint::Target(full), 0, 1.0);
-        let t = position(o.setpoint(&here, 0.01, 20.0));
+        let t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.01, 20.0));
         assert_eq!(t.pos_ned_m, full.pos_ned_m);
         assert_eq!(t.vel_ned_m_s, full.vel_ned_m_s);
         assert_eq!(t.acc_ned_m_s2, full.acc_ned_m_s2);
         assert_eq!(t.yaw_rad, 1.0);
         // z alone: x and y keep their last target.
         o.receive(target([N, N, -4.0], [N; 3]), 0, 1.0);
-        let t = position(o.setpoint(&here, 0.01, 20.0));
+        let t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.01, 20.0));
         assert_eq!(t.pos_ned_m, Vector3::new(3.0, 1.0, -4.0));
         // Yaw rate: the heading setpoint turns at it, leading the heading by at most 0.5 rad.
         full.yaw_rad = None;
         full.yaw_rate_rad_s = Some(1.0);
         o.receive(OffboardSetpoint::Target(full), 0, 1.0);
-        let t = position(o.setpoint(&nav(here.pos_ned_m, 1.0), 0.1, 20.0));
+        let t = position(o.setpoint(
+            &nav(here.pos_ned_m, 1.0),
+            &UnitQuaternion::identity(),
+            0.1,
+            20.0,
+        ));
         assert!((t.yaw_rad - 1.1).abs() < 1e-12, "{}", t.yaw_rad);
         for _ in 0..50 {
-            o.setpoint(&nav(here.pos_ned_m, 1.0), 0.1, 20.0);
+            o.setpoint(
+                &nav(here.pos_ned_m, 1.0),
+                &UnitQuaternion::identity(),
+                0.1,
+                20.0,
+            );
         }
-        let t = position(o.setpoint(&nav(here.pos_ned_m, 1.0), 0.1, 20.0));
+        let t = position(o.setpoint(
+            &nav(here.pos_ned_m, 1.0),
+            &UnitQuaternion::identity(),
+            0.1,
+            20.0,
+        ));
         assert!((t.yaw_rad - 1.5).abs() < 1e-12, "{}", t.yaw_rad);
     }
 
@@ -493,7 +579,7 @@ mod tests {
         let mut here = nav(Vector3::new(0.3, -0.1, -2.1), 0.4);
         here.vel_ned_m_s = Vector3::new(0.8, -0.3, 0.05);
         // The first tick starts from the vehicle's position and velocity, not the old target.
-        let t = position(o.setpoint(&here, 0.1, 20.0));
+        let t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.1, 20.0));
         let v1 = Vector3::new(0.85, -0.32, 0.0);
         assert!((t.vel_ned_m_s - v1).norm() < 1e-12, "{:?}", t.vel_ned_m_s);
         let p1 = Vector3::new(0.3 + 0.085, -0.1 - 0.032, -2.0);
@@ -501,18 +587,18 @@ mod tests {
         assert_eq!(t.acc_ned_m_s2, Vector3::new(0.5, -0.2, 0.0));
         assert_eq!(t.yaw_rad, 0.4);
         // Then from its own target: the velocity climbs by the acceleration...
-        let t = position(o.setpoint(&here, 0.1, 20.0));
+        let t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.1, 20.0));
         assert!((t.vel_ned_m_s.x - 0.9).abs() < 1e-12 && (t.vel_ned_m_s.y + 0.34).abs() < 1e-12);
         // ...but no further than 1 m/s from the vehicle's, nor the target 1 m from it.
         for _ in 0..100 {
-            o.setpoint(&here, 0.1, 20.0);
+            o.setpoint(&here, &UnitQuaternion::identity(), 0.1, 20.0);
         }
-        let t = position(o.setpoint(&here, 0.1, 20.0));
+        let t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.1, 20.0));
         assert!((t.vel_ned_m_s.x - 1.8).abs() < 1e-12, "{:?}", t.vel_ned_m_s);
         assert!((t.pos_ned_m.x - 1.3).abs() < 1e-12, "{:?}", t.pos_ned_m);
         // A velocity next starts from where the acceleration's target was.
         o.receive(target([N, N, -2.0], [0.0, 0.0, N]), 0, 1.0);
-        let t = position(o.setpoint(&here, 0.1, 20.0));
+        let t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.1, 20.0));
         assert!((t.pos_ned_m.x - 1.3).abs() < 1e-12);
         // Back to an acceleration: it starts again from the vehicle.
         o.receive(
@@ -526,7 +612,7 @@ mod tests {
             0,
             1.0,
         );
-        let t = position(o.setpoint(&here, 0.1, 20.0));
+        let t = position(o.setpoint(&here, &UnitQuaternion::identity(), 0.1, 20.0));
         assert!((t.vel_ned_m_s - here.vel_ned_m_s).norm() < 1e-12);
     }
 
@@ -544,7 +630,12 @@ mod tests {
             1.0,
         );
         assert!(!o.last().unwrap().needs_position());
-        let sp = o.setpoint(&nav(Vector3::new(1.0, 0.0, -2.0), 0.5), 0.01, 30.0);
+        let sp = o.setpoint(
+            &nav(Vector3::new(1.0, 0.0, -2.0), 0.5),
+            &UnitQuaternion::identity(),
+            0.01,
+            30.0,
+        );
         assert_eq!(
             sp,
             Some(Setpoint::Manual {
@@ -557,13 +648,95 @@ mod tests {
         let hold = Setpoint::Position(PositionTarget::hold(Vector3::zeros(), 0.0));
         o.set_internal(hold);
         assert_eq!(
-            o.setpoint(&nav(Vector3::zeros(), 0.0), 0.01, 30.0),
+            o.setpoint(
+                &nav(Vector3::zeros(), 0.0),
+                &UnitQuaternion::identity(),
+                0.01,
+                30.0
+            ),
             Some(hold)
         );
         o.stop();
         assert!(matches!(
-            o.setpoint(&nav(Vector3::zeros(), 0.0), 0.01, 30.0),
+            o.setpoint(
+                &nav(Vector3::zeros(), 0.0),
+                &UnitQuaternion::identity(),
+                0.01,
+                30.0
+            ),
             Some(Setpoint::Manual { .. })
         ));
+    }
+
+    fn manual(sp: Option<Setpoint>) -> (UnitQuaternion<f64>, f64, Vertical) {
+        match sp {
+            Some(Setpoint::Manual {
+                q_ref,
+                yaw_rate_rad_s,
+                vertical,
+            }) => (q_ref, yaw_rate_rad_s, vertical),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    fn rates(n: f64, e: f64, d: f64) -> OffboardSetpoint {
+        OffboardSetpoint::Rates(RateSetpoint {
+            rate_rad_s: Vector3::new(n, e, d),
+            thrust: 0.5,
+        })
+    }
+
+    #[test]
+    fn body_rates_integrate_a_reference_from_the_vehicles_attitude_within_a_leash() {
+        let mut o = Offboard::default();
+        let here = nav(Vector3::new(0.0, 0.0, -2.0), 0.3);
+        let q0 = UnitQuaternion::from_euler_angles(0.1, -0.05, 0.3);
+        o.receive(rates(0.5, 0.0, 0.0), 0, 1.0);
+        assert!(!o.last().unwrap().needs_position());
+        // A vehicle that tracks the reference: after 1 s it has rolled 0.5 rad in its body.
+        let mut q = q0;
+        for _ in 0..100 {
+            let (q_ref, _, vertical) = manual(o.setpoint(&here, &q, 0.01, 30.0));
+            assert_eq!(vertical, Vertical::Thrust(15.0));
+            q = q_ref;
+        }
+        let want = q0 * UnitQuaternion::from_scaled_axis(Vector3::new(0.5, 0.0, 0.0));
+        assert!(q.angle_to(&want) < 1e-9, "{}", q.angle_to(&want));
+        // A vehicle that does not follow: the reference stops RATE_LEAD_RAD ahead of it.
+        o.receive(rates(2.0, 0.0, 0.0), 0, 1.0);
+        let mut q_ref = q;
+        for _ in 0..100 {
+            q_ref = manual(o.setpoint(&here, &q, 0.01, 30.0)).0;
+        }
+        assert!((q.angle_to(&q_ref) - RATE_LEAD_RAD).abs() < 1e-9);
+        // An attitude setpoint between: the next rates start from the vehicle again.
+        o.receive(
+            OffboardSetpoint::Attitude(AttitudeSetpoint {
+                q: q0,
+                thrust: 0.5,
+                yaw_rate_rad_s: 0.0,
+            }),
+            0,
+            1.0,
+        );
+        manual(o.setpoint(&here, &q, 0.01, 30.0));
+        o.receive(rates(0.0, 0.0, 0.0), 0, 1.0);
+        assert!(manual(o.setpoint(&here, &q, 0.01, 30.0)).0.angle_to(&q) < 1e-12);
+    }
+
+    #[test]
+    fn a_body_yaw_rate_is_the_heading_rate_when_level_and_rates_are_bounded() {
+        let mut o = Offboard::default();
+        let here = nav(Vector3::zeros(), 0.0);
+        let level = UnitQuaternion::identity();
+        o.receive(rates(0.0, 0.0, 0.3), 0, 1.0);
+        let (q_ref, yaw_rate, _) = manual(o.setpoint(&here, &level, 0.01, 30.0));
+        assert!((yaw_rate - 0.3).abs() < 1e-12, "{yaw_rate}");
+        assert!((q_ref.angle() - 0.003).abs() < 1e-12);
+        // 100 rad/s is flown as 220°/s.
+        let mut o = Offboard::default();
+        o.receive(rates(100.0, 0.0, 0.0), 0, 1.0);
+        let (q_ref, _, _) = manual(o.setpoint(&here, &level, 0.01, 30.0));
+        assert!((q_ref.angle() - MAX_RATE_RAD_S * 0.01).abs() < 1e-12);
     }
 }

@@ -49,7 +49,10 @@ impl Services {
                 if !super::header_target_ok(m.target_system) {
                     return true;
                 }
-                let sp = setpoint::attitude_target(m).map(OffboardSetpoint::Attitude);
+                let sp = setpoint::attitude_target(m).map(|t| match t {
+                    setpoint::AttitudeTarget::Attitude(a) => OffboardSetpoint::Attitude(a),
+                    setpoint::AttitudeTarget::Rates(r) => OffboardSetpoint::Rates(r),
+                });
                 ("SET_ATTITUDE_TARGET", sp)
             }
             _ => return false,
@@ -272,9 +275,10 @@ mod tests {
         assert_eq!(c.offboard_stream(), None, "a refused setpoint is no stream");
         // Another reason is said at once; the same one again after 5 s.
         out.clear();
+        // Neither an attitude nor a rate.
         let rates = MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
             target_system: 1,
-            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+            type_mask: AttitudeTargetTypemask::from_bits_truncate(0b1000_0111),
             ..SET_ATTITUDE_TARGET_DATA::DEFAULT
         });
         s.handle(&mut c, &API, &rates, 0, 1_000_000, &mut out);
@@ -283,7 +287,7 @@ mod tests {
         assert_eq!(
             texts(&out).concat(),
             [
-                "SET_ATTITUDE_TARGET refused: body-rate setpoints (ATTITUDE_IGNORE) are not supported",
+                "SET_ATTITUDE_TARGET refused: the type mask ignores the attitude and every body rate",
                 "SET_POSITION_TARGET_LOCAL_NED refused: force setpoints (FORCE_SET) are not supported",
                 "SET_POSITION_TARGET_LOCAL_NED refused: force setpoints (FORCE_SET) are not supported",
             ]
