@@ -71,6 +71,14 @@ def statustext(m, start, timeout):
     return text
 
 
+async def take_off(action, telemetry):
+    """MAVSDK's take-off to ALT_M, until the telemetry says it is there."""
+    await action.set_takeoff_altitude(ALT_M)
+    await action.arm()
+    await action.takeoff()
+    await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALT_M - 0.1, 60)
+
+
 async def squares(m):
     async with vehicle() as system:
         action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
@@ -81,10 +89,7 @@ async def squares(m):
             await offboard.start()
         assert e.value.result == OffboardResult.NO_SETPOINT_SET
 
-        await action.set_takeoff_altitude(ALT_M)
-        await action.arm()
-        await action.takeoff()
-        await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALT_M - 0.1, 60)
+        await take_off(action, telemetry)
         start = await asyncio.to_thread(local_position, m)
         n0, e0 = start.x, start.y
 
@@ -142,10 +147,7 @@ async def accelerations(m):
     async with vehicle() as system:
         action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
         await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 60)
-        await action.set_takeoff_altitude(ALT_M)
-        await action.arm()
-        await action.takeoff()
-        await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALT_M - 0.1, 60)
+        await take_off(action, telemetry)
         await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         await offboard.start()
         await asyncio.to_thread(heartbeat_mode, m, OFFBOARD, 5)
@@ -236,10 +238,7 @@ async def rates(m):
     async with vehicle() as system:
         action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
         await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 60)
-        await action.set_takeoff_altitude(ALT_M)
-        await action.arm()
-        await action.takeoff()
-        await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALT_M - 0.1, 60)
+        await take_off(action, telemetry)
         await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, HOVER_THRUST))
         await offboard.start()
         await asyncio.to_thread(heartbeat_mode, m, OFFBOARD, 5)
