@@ -7,6 +7,8 @@ import asyncio
 import math
 import threading
 import time
+import tomllib
+from pathlib import Path
 
 import pytest
 from mavsdk.asyncio.plugins.action import ActionAsync
@@ -191,8 +193,16 @@ def test_mavsdk_offboard_flies_an_acceleration(sitl):
     asyncio.run(asyncio.wait_for(accelerations(m), 200))
 
 
-# params/vehicle.toml: mass_kg 1.0 against four rotors of 5.73 N at full pulse.
-HOVER_THRUST = 9.81 * 1.0 / (4 * 5.73)
+def hover_thrust():
+    """The hover's share of the rotors' full thrust, from params/vehicle.toml (the SITL's
+    airframe): its weight over four rotors at full pulse."""
+    v = tomllib.loads((Path(__file__).resolve().parent.parent / "params" / "vehicle.toml").read_text())
+    motor = v["motor"]
+    full_n = motor["thrust_slope_n_per_ms"] * (motor["pw_max_ms"] - motor["pw_min_ms"])
+    return 9.81 * v["mass_kg"] / (4 * full_n)
+
+
+HOVER_THRUST = hover_thrust()
 
 
 class Watcher:
@@ -285,9 +295,9 @@ def test_mavsdk_offboard_flies_body_rates(sitl):
     """MAVSDK's set_attitude_rate (SET_ATTITUDE_TARGET with the attitude ignored): a yaw
     rate turns the heading at it, a roll rate (in the body, after the turn) tilts the body
     by its integral and holds there, each seen from an independent pymavlink client.
-    Measured, two runs: 30.16-30.17°/s, turned 90.4-91.8° (running on to 96.2-97.6° before
-    it settles: the stop's deceleration), tilt 0.29-0.30°; rolled 9.99-10.02°, back to
-    -0.14 to -0.16°, the height 2.51 m on the script's own thrust loop."""
+    Measured, three runs: 30.14-30.17°/s, turned 90.4-91.8° (running on to 96.2-97.6°
+    before it settles: the stop's deceleration), tilt 0.29-0.32°; rolled 9.99-10.13°, back
+    to -0.06 to -0.16°, the height 2.51 m on the script's own thrust loop."""
     sitl(speedup="1")
     m = connect()
     asyncio.run(asyncio.wait_for(rates(m), 200))
