@@ -210,10 +210,12 @@ def leg_overshoots(truth, reached, legs):
     return out
 
 
-def fly_the_issue_legs(sitl, tmp_path, tuning=(), position="vision", extra=()):
+def fly_the_issue_legs(sitl, tmp_path, tuning=(), position="vision", extra=(), stop=False):
     """The issue's legs: 1 m north at yaw 0, then (1, 1) turning to 170°, then home turning
     to -90°; `tuning` (name, value) pairs are uploaded first, as a user tuning from a
-    ground station would. Returns each leg's overshoot from the truth, m."""
+    ground station would. Returns each leg's overshoot from the truth, m; `stop` ends the
+    SITL after (another flight follows in the same test)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     s, m, truth = start(sitl, tmp_path, position, extra=extra)
     for name, value in tuning:
         set_param(m, name, value)
@@ -234,20 +236,27 @@ def fly_the_issue_legs(sitl, tmp_path, tuning=(), position="vision", extra=()):
         reached[r.seq] = vehicle_time_s(m)
     hover(m, 4.0)
     legs = [((0, 0), (1, 0), 1, 2), ((1, 0), (1, 1), 2, 3), ((1, 1), (0, 0), 3, 4)]
-    return leg_overshoots(truth, reached, legs)
+    over = leg_overshoots(truth, reached, legs)
+    if stop:
+        m.close()
+        s.stop()
+    return over
 
 
-def test_vision_legs_overshoot_under_1_2_cm(sitl, tmp_path):
-    """Default parameters. Measured 0.70-0.71, 0.27-0.35 and 0.32-0.35 cm (seed 1, four
-    runs); over sim seeds 1-3, one run each, 0.18-0.71, -0.32-0.27 and 0.14-0.51 cm: the
-    issue's 1 cm. Asserted at 1.2 cm for the CI's load (the noise draw depends on when the client
-    arms). 0.73-0.74, 0.93-0.96 and 0.32-0.33 cm before the horizontal bias turned with the
-    heading and was fed forward; -0.14, 1.37 and 2.09 cm at seed 1 before the estimate
-    arrived level at take-off, the integrator stopped winding up on a moving setpoint and
-    the tilt trusted the plan."""
-    over = fly_the_issue_legs(sitl, tmp_path)
-    print("vision legs overshoot: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
-    assert max(over) < 0.012, over
+def test_vision_legs_overshoot_under_1_cm_over_ten_seeds(sitl, tmp_path):
+    """Default parameters, sim seeds 1-10, the issue's 1 cm on every leg. Measured
+    0.28-0.83 cm on the worst leg per seed over three sweeps (mean 0.56-0.58 cm), one of
+    them beside two CPU hogs; seed 1 0.70-0.73 cm over seven runs. With the horizontal
+    bias not fed forward, seed 8 reached 1.02 cm. 0.73-0.74, 0.93-0.96 and
+    0.32-0.33 cm at seed 1 before the horizontal bias turned with the heading and was fed
+    forward; -0.14, 1.37 and 2.09 cm before the estimate arrived level at take-off, the
+    integrator stopped winding up on a moving setpoint and the tilt trusted the plan."""
+    worst = {}
+    for seed in range(1, 11):
+        over = fly_the_issue_legs(sitl, tmp_path / f"seed-{seed}", extra=["--seed", str(seed)], stop=True)
+        print(f"vision legs overshoot, seed {seed}: " + ", ".join(f"{o * 100:.2f} cm" for o in over))
+        worst[seed] = max(over)
+    assert max(worst.values()) < 0.010, worst
 
 
 def test_gps_legs_overshoot_under_2_5_cm(sitl, tmp_path):
