@@ -206,11 +206,11 @@ HOVER_THRUST = hover_thrust()
 
 
 class Watcher:
-    """The pymavlink client's latest ATTITUDE and LOCAL_POSITION_NED, read in a thread
-    while MAVSDK flies."""
+    """The pymavlink client's latest ATTITUDE and LOCAL_POSITION_NED, and every
+    ATTITUDE_TARGET with the wall time it came, read in a thread while MAVSDK flies."""
 
     def __init__(self, m):
-        self.m, self.latest, self.running = m, {}, True
+        self.m, self.latest, self.running, self.targets = m, {}, True, []
         drain(m)
         self.thread = threading.Thread(target=self.run, daemon=True)
         self.thread.start()
@@ -220,8 +220,13 @@ class Watcher:
 
     def run(self):
         while self.running:
-            msg = self.m.recv_match(type=["ATTITUDE", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
-            if msg is not None:
+            msg = self.m.recv_match(type=["ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET"],
+                                    blocking=True, timeout=0.5)
+            if msg is None:
+                continue
+            if msg.get_type() == "ATTITUDE_TARGET":
+                self.targets.append((time.time(), msg))
+            else:
                 self.latest[msg.get_type()] = msg
 
     def stop(self):
@@ -259,6 +264,14 @@ async def rates(m):
             # drag, so the start lags and the stop runs on a few degrees before it settles.
             yaw0 = w.latest["ATTITUDE"].yaw
             turn = await fly_rates(offboard, w, 0, 0, 30, 3.0, ALT_M)
+            # ATTITUDE_TARGET says the rates it flies, the rate fields not ignored.
+            echoed = [t for at, t in w.targets if time.time() - 1.5 <= at]
+            print(f"ATTITUDE_TARGET over the turn's last 1.5 s: {len(echoed)}, yaw rate "
+                  f"{sorted({round(math.degrees(t.body_yaw_rate), 2) for t in echoed})}°/s")
+            assert len(echoed) >= 5, len(echoed)
+            assert all(t.type_mask & 0b111 == 0 for t in echoed), [t.type_mask for t in echoed]
+            assert all(math.degrees(t.body_yaw_rate) == pytest.approx(30, abs=0.01) and t.body_roll_rate == 0
+                       and t.body_pitch_rate == 0 for t in echoed), echoed[-1]
             after = await fly_rates(offboard, w, 0, 0, 0, 2.0, ALT_M)
             a = w.latest["ATTITUDE"]
             heading = lambda s: math.degrees(math.remainder(s.yaw - yaw0, 2 * math.pi))
@@ -294,7 +307,8 @@ async def rates(m):
 def test_mavsdk_offboard_flies_body_rates(sitl):
     """MAVSDK's set_attitude_rate (SET_ATTITUDE_TARGET with the attitude ignored): a yaw
     rate turns the heading at it, a roll rate (in the body, after the turn) tilts the body
-    by its integral and holds there, each seen from an independent pymavlink client.
+    by its integral and holds there, each seen from an independent pymavlink client, which
+    also reads ATTITUDE_TARGET echo the 30°/s it flies.
     Measured, three runs: 30.14-30.17°/s, turned 90.4-91.8° (running on to 96.2-97.6°
     before it settles: the stop's deceleration), tilt 0.29-0.32°; rolled 9.99-10.13°, back
     to -0.06 to -0.16°, the height 2.51 m on the script's own thrust loop."""

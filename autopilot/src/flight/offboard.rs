@@ -326,6 +326,22 @@ impl FlightCore {
         self.mode == Mode::Offboard && self.armed && attitude
     }
 
+    /// The body rates Offboard flies now, rad/s (FRD, within ±MAX_RATE_RAD_S as flown),
+    /// while it flies a rate setpoint; ATTITUDE_TARGET echoes them.
+    pub fn offboard_rates(&self) -> Option<Vector3<f64>> {
+        match (
+            self.offboard_flies_attitude(),
+            self.offboard.internal,
+            self.offboard.last(),
+        ) {
+            (true, None, Some(OffboardSetpoint::Rates(r))) => Some(
+                r.rate_rad_s
+                    .map(|w| w.clamp(-MAX_RATE_RAD_S, MAX_RATE_RAD_S)),
+            ),
+            _ => None,
+        }
+    }
+
     /// The rotors' full collective thrust, N: an attitude setpoint's thrust 1.
     pub fn max_thrust_n(&self) -> f64 {
         4.0 * self.ctl.mixer.max_rotor_thrust_n()

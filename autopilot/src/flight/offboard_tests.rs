@@ -3,7 +3,7 @@
 
 use crate::flight::*;
 use crate::types::{ImuSample, PositionFix, RcInput, Sensors};
-use link_protocol::setpoint::{AttitudeSetpoint, TargetSetpoint};
+use link_protocol::setpoint::{AttitudeSetpoint, RateSetpoint, TargetSetpoint};
 use link_protocol::{ModeRequest, RefusalReason as R};
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -155,6 +155,34 @@ fn offboard_needs_a_live_stream_and_a_position_estimate_for_a_position_setpoint(
     b.cmd(Command::Mode(ModeRequest::Hold)).unwrap();
     b.run(0.01);
     assert_eq!(b.core.telemetry().mode, Mode::Idle);
+}
+
+#[test]
+fn a_rate_setpoint_is_echoed_as_flown_and_other_setpoints_have_no_rates() {
+    let mut b = Bench::flying(&[]);
+    assert_eq!(b.core.offboard_rates(), None, "a position setpoint");
+    let rates = |x: f64, z: f64| {
+        OffboardSetpoint::Rates(RateSetpoint {
+            rate_rad_s: Vector3::new(x, 0.0, z),
+            thrust: 0.5,
+        })
+    };
+    b.stream = Some(rates(0.0, 0.5));
+    b.run(0.1);
+    assert_eq!(b.core.offboard_rates(), Some(Vector3::new(0.0, 0.0, 0.5)));
+    // Past the limit it flies, and says, the limit.
+    b.stream = Some(rates(10.0, -10.0));
+    b.run(0.1);
+    let max = crate::flight::offboard::MAX_RATE_RAD_S;
+    assert_eq!(b.core.offboard_rates(), Some(Vector3::new(max, 0.0, -max)));
+    b.stream = Some(OffboardSetpoint::Attitude(AttitudeSetpoint {
+        q: UnitQuaternion::identity(),
+        thrust: 0.5,
+        yaw_rate_rad_s: 0.0,
+    }));
+    b.run(0.1);
+    assert!(b.core.offboard_flies_attitude());
+    assert_eq!(b.core.offboard_rates(), None, "an attitude setpoint");
 }
 
 #[test]

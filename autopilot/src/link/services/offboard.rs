@@ -9,6 +9,7 @@ use super::Services;
 use crate::flight::{Event, FlightCore, Mode, OffboardSetpoint};
 use link_protocol::setpoint::{self, SetpointError};
 use mavlink::dialects::common::*;
+use nalgebra::Vector3;
 
 /// Least wall time between two STATUSTEXTs for the same refused kind of setpoint, µs.
 const REFUSAL_TEXT_INTERVAL_US: u64 = 5_000_000;
@@ -125,16 +126,24 @@ pub fn attitude_target(core: &FlightCore, time_boot_ms: u32) -> Option<MavMessag
     let t = core.telemetry();
     let q = t.q_ref.into_inner();
     let max_n = core.max_thrust_n();
+    // A rate setpoint's rates are what it flies; an attitude setpoint's are not set.
+    let (rates, type_mask) = match core.offboard_rates() {
+        Some(w) => (w, AttitudeTargetTypemask::empty()),
+        None => (
+            Vector3::zeros(),
+            AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+        ),
+    };
     Some(MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
         time_boot_ms,
         q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-        body_roll_rate: 0.0,
-        body_pitch_rate: 0.0,
-        body_yaw_rate: 0.0,
+        body_roll_rate: rates.x as f32,
+        body_pitch_rate: rates.y as f32,
+        body_yaw_rate: rates.z as f32,
         thrust: (t.thrust_n / max_n).clamp(0.0, 1.0) as f32,
-        type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+        type_mask,
     }))
 }
 
