@@ -44,6 +44,12 @@ pub const RATE_LEAD_RAD: f64 = 0.1;
 /// Largest body rate a rate setpoint flies, rad/s (220°/s, PX4's MC_ROLLRATE_MAX default;
 /// within the attitude LQR's validated 290°/s).
 pub const MAX_RATE_RAD_S: f64 = 3.84;
+
+/// The body rates a rate setpoint flies (and ATTITUDE_TARGET echoes): each within the bound.
+fn flown_rates(r: &RateSetpoint) -> Vector3<f64> {
+    r.rate_rad_s
+        .map(|w| w.clamp(-MAX_RATE_RAD_S, MAX_RATE_RAD_S))
+}
 /// Weight of the newest interval in the stream's mean interval.
 const RATE_SMOOTHING: f64 = 0.3;
 
@@ -231,9 +237,7 @@ impl Offboard {
         attitude: &UnitQuaternion<f64>,
         dt_s: f64,
     ) -> (UnitQuaternion<f64>, f64) {
-        let rate = r
-            .rate_rad_s
-            .map(|w| w.clamp(-MAX_RATE_RAD_S, MAX_RATE_RAD_S));
+        let rate = flown_rates(r);
         let from = self.rate_ref.unwrap_or(*attitude);
         let q = from * UnitQuaternion::from_scaled_axis(rate * dt_s.max(0.0));
         // Within the leash of the vehicle: slerp back onto it when the vehicle lags.
@@ -334,10 +338,7 @@ impl FlightCore {
             self.offboard.internal,
             self.offboard.last(),
         ) {
-            (true, None, Some(OffboardSetpoint::Rates(r))) => Some(
-                r.rate_rad_s
-                    .map(|w| w.clamp(-MAX_RATE_RAD_S, MAX_RATE_RAD_S)),
-            ),
+            (true, None, Some(OffboardSetpoint::Rates(r))) => Some(flown_rates(&r)),
             _ => None,
         }
     }
