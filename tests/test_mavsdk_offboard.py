@@ -310,7 +310,7 @@ def test_mavsdk_offboard_flies_body_rates(sitl):
     by its integral and holds there, each seen from an independent pymavlink client, which
     also reads ATTITUDE_TARGET echo the 30°/s it flies.
     Measured, three runs: 30.14-30.17°/s, turned 90.4-91.8° (running on to 96.2-97.6°
-    before it settles: the stop's deceleration), tilt 0.29-0.32°; rolled 9.99-10.13°, back
+    before it settles: the stop's deceleration), tilt 0.29-0.32° (0.37° in a fourth); rolled 9.99-10.13°, back
     to -0.06 to -0.16°, the height 2.51 m on the script's own thrust loop."""
     sitl(speedup="1")
     m = connect()
